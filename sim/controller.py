@@ -14,20 +14,24 @@ Structure (eq. 11-13):
                                                             order would tilt the thrust) and its
                                                             twist about the thrust axis is yaw_ref.
      "Yaw held" thus means this twist, 2 atan2(q_z, q_w), is held; the ZYX Euler yaw equals it when
-     level and differs by second order in tilt while manoeuvring (< 0.04 rad at 22 deg tilt).
+     level and differs by second order in tilt while manoeuvring (< 0.09 rad at 35 deg tilt).
   4. q_err = conj(q_d) (x) q (body-frame error), sign chosen so w >= 0 (shortest path)
      tau = J (-Kp_att 2 ln q_err - Kd_att omega) + omega x J omega,  clipped to the torque limits
   F_th = |u|, clipped to [F_min, F_max].
 
 Gains (sim.params.ControlGains defaults; per unit mass / inertia, so kp = wn^2, kd = 2 zeta wn):
-  position xy: kp 2.25 1/s^2, kd 2.7 1/s  (wn 1.5 rad/s, zeta 0.9)
+  position xy: kp 9.0 1/s^2,  kd 4.8 1/s  (wn 3.0 rad/s, zeta 0.8)
   position z:  kp 4.0,        kd 3.6      (wn 2.0 rad/s, zeta 0.9)
-  roll/pitch:  kp 400,        kd 32       (wn 20 rad/s, zeta 0.8; >= 13x the position loop)
+  roll/pitch:  kp 400,        kd 32       (wn 20 rad/s, zeta 0.8; 6.7x the position loop)
   yaw:         kp 16,         kd 8        (wn 4 rad/s, zeta 1; yaw torque authority is small)
 Measured, 2 m step in x from hover at z = 1 m (dt 2 ms, default QuadParams; test_sim.py re-checks):
-  rise time 10-90 %: 1.82 s    overshoot: 0.005 % (none to speak of)
-  settle to +-0.15 m: 2.40 s   settle to +-2 % (0.04 m): 3.17 s    altitude excursion: +12 mm
-  peak tilt: 22 deg (limit 35 deg). Attitude loop wn 20 rad/s vs position 1.5 rad/s (13x).
+  rise time 10-90 %: 0.77 s    overshoot: 0.4 %
+  settle to +-0.15 m: 1.15 s   settle to +-2 % (0.04 m): 1.36 s    altitude excursion: +40 / -5 mm
+  peak tilt: 35 deg (the tilt limit: a 2 m step saturates it). Attitude loop wn 20 rad/s vs 3 rad/s.
+Why wn = 3 and not slower: eq. 8 keeps the reference h* (<= 0.4 m per axis) ahead of the *measured*
+position, and the PD (desired velocity 0) then cruises at v = (kp / kd) |h|: 0.75 m/s along an axis
+here, 0.33 m/s with wn 1.5. The slower loop made the paper's 4.4 phases too slow to settle and, with
+the vehicle lagging its reference, let agents meet.
 """
 
 from __future__ import annotations

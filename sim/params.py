@@ -121,8 +121,8 @@ class ControlGains:
     Defaults and the measured step response are documented in sim/controller.py.
     """
 
-    kp_xy: float = 2.25  # 1/s^2  (wn = 1.5 rad/s)
-    kd_xy: float = 2.7  # 1/s    (zeta = 0.9)
+    kp_xy: float = 9.0  # 1/s^2  (wn = 3 rad/s)
+    kd_xy: float = 4.8  # 1/s    (zeta = 0.8)
     kp_z: float = 4.0  # 1/s^2  (wn = 2 rad/s)
     kd_z: float = 3.6  # 1/s    (zeta = 0.9)
     kp_att: float = 400.0  # 1/s^2  (wn = 20 rad/s)

@@ -252,7 +252,7 @@ def test_step_response_settles(direction: tuple[float, float, float], yaw: float
     assert progress.max() < 2.0 * 1.10
     assert np.max(np.abs(pos[:, 2] - 1.0)) < 0.05
     assert twist_err < 1e-3  # the held yaw: twist about the thrust axis
-    assert euler_yaw_err < 0.05  # Euler yaw differs by second order in tilt while manoeuvring
+    assert euler_yaw_err < 0.12  # Euler yaw differs by second order in tilt (35 deg at most) while manoeuvring
     assert angle_diff(yaw_of(quad.quat_wxyz), yaw) < 1e-4  # and not at all once level again
     assert err[-1] < 0.01
 

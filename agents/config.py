@@ -1,0 +1,70 @@
+"""One agent's configuration: frozen, validated, loaded from TOML and then command-line overrides."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from swarm.keys import check_name
+from swarm.params import PlannerParams
+
+
+class AgentConfig(BaseModel):
+    """Everything an agent needs to fly; passed down explicitly, never read from globals."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    id: str = Field(description="agent id, [a-z0-9][a-z0-9_-]{0,31}")
+    fleet: str = Field("demo", description="fleet name")
+    x0_m: float = Field(0.0, ge=-10_000, le=10_000, allow_inf_nan=False, description="start x [m]")
+    y0_m: float = Field(0.0, ge=-10_000, le=10_000, allow_inf_nan=False, description="start y [m]")
+    params: PlannerParams = Field(default_factory=PlannerParams)
+    control_rate_hz: float = Field(100.0, gt=0, le=500, description="agent loop rate (vehicle + Algorithm 1)")
+    sim_dt_s: float = Field(0.002, gt=0, le=0.01, description="vehicle integration step [s]")
+    state_rate_hz: float = Field(20.0, gt=0, le=500, description="state publication rate")
+    stale_s: float = Field(0.5, gt=0, description="a neighbour state older than this is not planned with")
+    cell_m: float = Field(3.0, gt=0, description="cell size of the state key [m]")
+    takeoff_z_m: float = Field(1.0, gt=0, le=100, description="altitude after takeoff [m]")
+    auto_takeoff: bool = Field(True, description="take off at start (else wait for a takeoff command)")
+    climb_rate_mps: float = Field(0.8, gt=0, le=5, description="vertical speed of the z reference")
+    seed: int | None = Field(None, description="PSO seed (None: from the OS)")
+
+    @field_validator("id")
+    @classmethod
+    def _id(cls, v: str) -> str:
+        return check_name(v, "agent id")
+
+    @field_validator("fleet")
+    @classmethod
+    def _fleet(cls, v: str) -> str:
+        return check_name(v, "fleet")
+
+    @model_validator(mode="after")
+    def _rates(self) -> AgentConfig:
+        control_dt = 1.0 / self.control_rate_hz
+        if abs(control_dt / self.sim_dt_s - round(control_dt / self.sim_dt_s)) > 1e-6:
+            raise ValueError(f"1/control_rate_hz = {control_dt:g} s must be a multiple of sim_dt_s")
+        if self.params.tau_s < control_dt - 1e-12:
+            raise ValueError(f"tau_s = {self.params.tau_s:g} s is shorter than the control period {control_dt:g} s")
+        return self
+
+
+def load_agent_config(path: str | Path | None, **overrides: Any) -> AgentConfig:
+    """Read an agent TOML file (may be None) and apply non-None `overrides`; errors name file and field."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text())
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise ValueError(f"{p}: {exc}") from None
+    data.update({k: v for k, v in overrides.items() if v is not None})
+    try:
+        return AgentConfig.model_validate(data)
+    except ValidationError as exc:
+        where = f"{path}: " if path else ""
+        msgs = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors(include_url=False))
+        raise ValueError(f"{where}{msgs}") from None

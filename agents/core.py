@@ -1,0 +1,261 @@
+"""The agent as a pure state machine: bytes from the network in, one `tick` at a time, state out.
+
+`AgentCore` does no I/O and reads no clock: every input carries `now_s`. The lockstep simulator
+and the real-time Zenoh runtime feed it the *same* bytes (state messages encoded exactly as on the
+wire), so what is tested in one process is what flies over the network.
+
+Per tick (PAPER.md, Algorithm 1): step the vehicle one control period towards the reference; if
+any known neighbour is closer than c, or tau has passed since the last plan, find the neighbours
+within range l, sense the obstacles within d_obs, minimise L_i(h) with the PSO and set the new
+reference Y_d(t + tau) = Y(t) + h* (eq. 8, from the *measured* position).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import deque
+
+import numpy as np
+
+from agents.config import AgentConfig
+from agents.vehicle import Vehicle
+from swarm import keys
+from swarm.messages import (
+    BadMessage,
+    LandCmd,
+    PushCmd,
+    StateMsg,
+    TakeoffCmd,
+    TargetCmd,
+    decode_command,
+    decode_obstacle,
+    decode_state,
+)
+from swarm.neighbourhood import NeighbourTable
+from swarm.obstacles import ObstacleMap
+from swarm.pso.planner import PsoPlanner
+
+log = logging.getLogger("swarm.agent")
+
+LAND_Z_M = 0.03  # below this in `landing` the motors stop
+TAKEOFF_TOL_M = 0.1  # `takeoff` becomes `flying` within this of the takeoff altitude
+_SEEN_CMDS = 256  # how many recent cmd_ids are remembered for idempotence
+
+
+class RateLimitedLog:
+    """Log a rejection at most once per `period_s`, saying how many were suppressed in between."""
+
+    def __init__(self, logger: logging.Logger, period_s: float = 1.0) -> None:
+        self._log, self._period, self._last, self._suppressed = logger, period_s, -math.inf, 0
+
+    def warn(self, now_s: float, msg: str, *args: object) -> None:
+        if now_s - self._last >= self._period:
+            extra = f" ({self._suppressed} more suppressed)" if self._suppressed else ""
+            self._log.warning(msg + extra, *args)
+            self._last, self._suppressed = now_s, 0
+        else:
+            self._suppressed += 1
+
+
+class AgentCore:
+    """One agent's autonomy: its vehicle, its planner, its view of the fleet and of the world."""
+
+    def __init__(self, cfg: AgentConfig, vehicle: Vehicle, planner: PsoPlanner | None = None) -> None:
+        self.cfg = cfg
+        self.vehicle = vehicle
+        self.params = cfg.params
+        self.planner = planner or PsoPlanner(cfg.params, seed=cfg.seed)
+        self.table = NeighbourTable()
+        self.obstacles = ObstacleMap()
+        self.members: set[str] = set()  # peers known alive (liveliness), excluding self
+        self.control_dt_s = 1.0 / cfg.control_rate_hz
+        vehicle.reset((cfg.x0_m, cfg.y0_m, 0.0))
+        self.mode = "landed"
+        self.ref_m = np.array([cfg.x0_m, cfg.y0_m, 0.0])  # (3,) what the controller tracks
+        self.alt_m = cfg.takeoff_z_m  # the altitude in force
+        self.z_ref_m = 0.0  # ramped towards alt_m (takeoff) or 0 (landing)
+        self.target_m: tuple[float, float, float] | None = None
+        self.radius_m = cfg.params.dd_ip_m
+        self.hover_xy = (cfg.x0_m, cfg.y0_m)  # held when there is no target
+        self.neighbours: tuple[str, ...] = ()
+        self.cost = 0.0
+        self.cmd_id: str | None = None
+        self._seen_cmds: deque[str] = deque(maxlen=_SEEN_CMDS)
+        self.rejected = 0
+        self.deadline_misses = 0
+        self.seq = 0
+        self._last_plan_s = -math.inf
+        self.plan_times_us: list[float] = []
+        self._reject_log = RateLimitedLog(log)
+        self._pos = self.vehicle.pos_w
+        if cfg.auto_takeoff:
+            self._start_takeoff(cfg.takeoff_z_m)
+
+    # -- inputs -------------------------------------------------------------------------------
+    def reject(self, now_s: float, key: str, reason: str) -> None:
+        """Count and (rate-limited) log a bad message; nothing else changes (CONTRACT section 6)."""
+        self.rejected += 1
+        self._reject_log.warn(now_s, "%s: rejected message on %s: %s", self.cfg.id, key, reason)
+
+    def handle_state(self, key: str, payload: bytes, now_s: float) -> None:
+        """A peer's state from the wire: validated, checked against its key, stored in the table."""
+        try:
+            fleet, _cx, _cy, key_id = keys.parse_state_key(key)
+            msg = decode_state(payload)
+            if fleet != self.cfg.fleet:
+                raise BadMessage(f"key is not of fleet {self.cfg.fleet!r}")
+            if msg.id != key_id:
+                raise BadMessage(f"id {msg.id!r} disagrees with its key")
+        except ValueError as exc:
+            self.reject(now_s, key, str(exc))
+            return
+        if msg.id == self.cfg.id:
+            return  # our own publication, delivered locally by Zenoh
+        self.table.update(msg, now_s)
+
+    def peer_joined(self, agent_id: str) -> None:
+        if agent_id != self.cfg.id:
+            self.members.add(agent_id)
+
+    def peer_left(self, agent_id: str) -> None:
+        """Liveliness said `agent_id` is gone: it leaves the neighbourhood at once."""
+        self.members.discard(agent_id)
+        self.table.remove(agent_id)
+
+    def handle_command(self, key: str, payload: bytes, now_s: float) -> None:
+        """A fleet or own command; a repeated cmd_id is ignored so that senders may retry."""
+        try:
+            fleet, agent, verb = keys.parse_cmd_key(key)
+            if fleet != self.cfg.fleet or agent not in (None, self.cfg.id):
+                raise BadMessage("command key is not for this agent")
+            cmd = decode_command(verb, payload)
+        except ValueError as exc:
+            self.reject(now_s, key, str(exc))
+            return
+        if cmd.cmd_id in self._seen_cmds:
+            return
+        self._seen_cmds.append(cmd.cmd_id)
+        self.cmd_id = cmd.cmd_id
+        if isinstance(cmd, TargetCmd):
+            if cmd.z_m is not None:
+                self.alt_m = cmd.z_m  # the z ramp in tick() moves the reference there
+            fleet_of_one = not self.members and len(self.table) == 0
+            self.radius_m = cmd.radius_m if cmd.radius_m is not None else (0.0 if fleet_of_one else 1.0)
+            self.target_m = (cmd.x_m, cmd.y_m, self.alt_m)
+            self._last_plan_s = -math.inf  # plan at the next tick
+        elif isinstance(cmd, PushCmd):
+            self.vehicle.push(cmd.dpos_m or (0.0, 0.0, 0.0), cmd.dvel_mps or (0.0, 0.0, 0.0))
+            self._last_plan_s = -math.inf
+        elif isinstance(cmd, TakeoffCmd):
+            self.alt_m = cmd.z_m
+            if self.mode in ("landed", "landing"):
+                self._start_takeoff(cmd.z_m)
+        elif isinstance(cmd, LandCmd):
+            if self.mode != "landed":
+                self.mode = "landing"
+                pos = self.vehicle.pos_w
+                self.hover_xy = (float(pos[0]), float(pos[1]))
+                self.ref_m[:2] = self.hover_xy
+
+    def handle_obstacle(self, key: str, payload: bytes | None, now_s: float) -> None:
+        """An obstacle put (payload) or delete (None) on ``swarm/<fleet>/obstacle/<oid>``."""
+        parts = key.split("/")
+        if len(parts) != 4 or parts[:3] != [keys.ROOT, self.cfg.fleet, "obstacle"]:
+            self.reject(now_s, key, "not an obstacle key of this fleet")
+            return
+        oid = parts[3]
+        try:
+            keys.check_name(oid, "obstacle id")
+            if payload is None:
+                self.obstacles.delete(oid)
+                return
+            self.obstacles.put(oid, decode_obstacle(payload))
+        except ValueError as exc:
+            self.reject(now_s, key, str(exc))
+            return
+        self._last_plan_s = -math.inf
+
+    # -- time ---------------------------------------------------------------------------------
+    def tick(self, now_s: float, periods: int = 1) -> None:
+        """Advance by `periods` control periods: fly towards the reference, then Algorithm 1."""
+        dt = self.control_dt_s * periods
+        self._ramp_z(dt)
+        self.ref_m[2] = self.z_ref_m
+        self.vehicle.step(self.ref_m, dt, motors_on=self.mode != "landed")
+        self._pos = pos = self.vehicle.pos_w
+        if self.mode == "takeoff" and abs(pos[2] - self.alt_m) < TAKEOFF_TOL_M:
+            self.mode = "flying"
+            self._last_plan_s = -math.inf
+        elif self.mode == "landing" and pos[2] < LAND_Z_M and self.z_ref_m <= 0.0:
+            self.mode = "landed"
+        if self.mode == "flying" and self._should_plan(now_s, pos):
+            self._plan(now_s, pos)
+
+    def _ramp_z(self, dt: float) -> None:
+        goal = 0.0 if self.mode in ("landing", "landed") else self.alt_m
+        step = self.cfg.climb_rate_mps * dt
+        self.z_ref_m = min(goal, self.z_ref_m + step) if goal > self.z_ref_m else max(goal, self.z_ref_m - step)
+
+    def _start_takeoff(self, z_m: float) -> None:
+        self.mode = "takeoff"
+        self.alt_m = z_m
+        pos = self.vehicle.pos_w
+        self.hover_xy = (float(pos[0]), float(pos[1]))
+        self.ref_m[:2] = self.hover_xy
+
+    def _should_plan(self, now_s: float, pos: np.ndarray) -> bool:
+        """Every tau (half a control period of slack for float time), and at once when a d_ij < c."""
+        if now_s - self._last_plan_s >= self.params.tau_s - 0.5 * self.control_dt_s:
+            return True
+        n = len(self.table)
+        if n == 0:
+            return False
+        d = self.table.pos_m[:n, :2] - pos[:2]
+        return bool(np.min(d[:, 0] ** 2 + d[:, 1] ** 2) < self.params.c_m**2)
+
+    def _plan(self, now_s: float, pos: np.ndarray) -> None:
+        x, y = float(pos[0]), float(pos[1])
+        ids, nbr = self.table.within(x, y, self.params.range_m, now_s, self.cfg.stale_s)
+        obs = self.obstacles.sensed_points(x, y, self.params.d_obs_m)
+        if self.target_m is not None:
+            goal = np.array(self.target_m[:2])
+            dd_ip = self.radius_m
+        else:
+            goal = np.array(self.hover_xy)
+            dd_ip = 0.0
+        desired = np.full(len(ids), self.params.dd_ij_m)
+        t0 = time.perf_counter()
+        h, self.cost = self.planner.solve(pos[:2].copy(), goal, nbr, desired, obs, dd_ip_m=dd_ip)
+        self.plan_times_us.append((time.perf_counter() - t0) * 1e6)
+        self.ref_m[0], self.ref_m[1] = x + h[0], y + h[1]  # eq. 8
+        self.neighbours = tuple(ids)
+        self._last_plan_s = now_s
+
+    # -- output -------------------------------------------------------------------------------
+    def cell(self) -> tuple[int, int]:
+        return keys.cell_of(float(self._pos[0]), float(self._pos[1]), self.cfg.cell_m)
+
+    def state(self, t_s: float) -> StateMsg:
+        """The state to publish now (`t_s`: the sender's clock); increments `seq`."""
+        v = self.vehicle
+        msg = StateMsg(
+            id=self.cfg.id,
+            seq=self.seq,
+            t_s=t_s,
+            pos_m=tuple(v.pos_w.tolist()),
+            vel_mps=tuple(v.vel_w.tolist()),
+            quat_wxyz=tuple(v.quat_wxyz.tolist()),
+            ref_m=tuple(self.ref_m.tolist()),
+            target_m=self.target_m,
+            radius_m=self.radius_m,
+            mode=self.mode,
+            neighbours=self.neighbours,
+            cost=float(self.cost),
+            cmd_id=self.cmd_id,
+            rejected=self.rejected,
+            deadline_misses=self.deadline_misses,
+        )
+        self.seq += 1
+        return msg

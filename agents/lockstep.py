@@ -1,0 +1,170 @@
+"""Every agent of a scenario in one process, on one simulated clock, deterministically.
+
+Each agent is an `AgentCore` with its own vehicle and planner. They hear each other only through
+state messages encoded and decoded exactly as on the wire, delivered by a small bus that models
+the network: a publication rate, an optional delay, and the cell filter of the key space (an agent
+hears the 3 x 3 cells around its own, which is exact while range_m <= cell_m). Commands and
+obstacles reach the agents as the same payloads an operator would put. Same seed, same bytes.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict, deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from agents.config import AgentConfig
+from agents.core import AgentCore
+from sim.quadrotor import Quadrotor
+from swarm import keys
+from swarm.messages import (
+    CircleObstacleMsg,
+    LandCmd,
+    PushCmd,
+    SegmentObstacleMsg,
+    TargetCmd,
+    decode_state,
+    encode,
+)
+from swarm.metrics import Recording, compute_metrics
+from swarm.scenario import ObstacleEvent, PushEvent, Scenario, TargetEvent
+
+
+@dataclass
+class LockstepResult:
+    recording: Recording
+    cores: list[AgentCore]
+    metrics: dict
+    seed: int
+
+
+def agent_configs(scn: Scenario, seed: int, fleet: str | None = None) -> list[AgentConfig]:
+    """One AgentConfig per agent of the scenario; PSO seeds derived from the run's seed."""
+    return [
+        AgentConfig(
+            id=a.id,
+            fleet=fleet or scn.fleet,
+            x0_m=a.x0_m,
+            y0_m=a.y0_m,
+            params=scn.params,
+            state_rate_hz=scn.state_rate_hz,
+            cell_m=scn.cell_size_m,
+            takeoff_z_m=scn.takeoff_z_m,
+            seed=seed * 100_003 + i,
+        )
+        for i, a in enumerate(scn.agents_at(seed))
+    ]
+
+
+def event_messages(scn: Scenario, fleet: str) -> list[tuple[float, str, bytes | None, object]]:
+    """The scenario's events as (t_s, key, payload, event) an operator would put (payload None: delete)."""
+    out: list[tuple[float, str, bytes | None, object]] = []
+    for i, ev in enumerate(scn.events):
+        cmd_id = f"{scn.name}-{i}"
+        if isinstance(ev, TargetEvent):
+            cmd = TargetCmd(cmd_id=cmd_id, x_m=ev.x_m, y_m=ev.y_m, z_m=ev.z_m, radius_m=ev.radius_m)
+            key = keys.agent_cmd_key(fleet, ev.agent, "target") if ev.agent else keys.fleet_cmd_key(fleet, "target")
+            out.append((ev.t_s, key, encode(cmd), ev))
+        elif isinstance(ev, PushEvent):
+            cmd = PushCmd(cmd_id=cmd_id, dpos_m=ev.dpos_m, dvel_mps=ev.dvel_mps)
+            out.append((ev.t_s, keys.agent_cmd_key(fleet, ev.agent, "push"), encode(cmd), ev))
+        elif isinstance(ev, ObstacleEvent):
+            out.append((ev.t_s, keys.obstacle_key(fleet, ev.oid), obstacle_payload(ev), ev))
+        else:
+            key = keys.agent_cmd_key(fleet, ev.agent, "land") if ev.agent else keys.fleet_cmd_key(fleet, "land")
+            out.append((ev.t_s, key, encode(LandCmd(cmd_id=cmd_id)), ev))
+    return out
+
+
+def obstacle_msg(ev: ObstacleEvent) -> CircleObstacleMsg | SegmentObstacleMsg | None:
+    if ev.shape == "circle":
+        return CircleObstacleMsg(kind="circle", centre_m=ev.centre_m, radius_m=ev.radius_m)
+    if ev.shape == "segment":
+        return SegmentObstacleMsg(kind="segment", a_m=ev.a_m, b_m=ev.b_m, radius_m=ev.radius_m)
+    return None
+
+
+def obstacle_payload(ev: ObstacleEvent) -> bytes | None:
+    msg = obstacle_msg(ev)
+    return None if msg is None else encode(msg)
+
+
+def record_event(rec: Recording, t_s: float, ev: object) -> None:
+    """Log a sent event in the recording (what the metrics need of it)."""
+    if isinstance(ev, TargetEvent):
+        rec.add_event(t_s, "target", x_m=ev.x_m, y_m=ev.y_m, radius_m=ev.radius_m, agent=ev.agent)
+    elif isinstance(ev, PushEvent):
+        rec.add_event(t_s, "push", agent=ev.agent, dpos_m=ev.dpos_m, dvel_mps=ev.dvel_mps)
+    elif isinstance(ev, ObstacleEvent):
+        rec.add_obstacle(t_s, ev.oid, obstacle_msg(ev))
+        rec.add_event(t_s, "obstacle", oid=ev.oid, shape=ev.shape)
+    else:
+        rec.add_event(t_s, "land", agent=getattr(ev, "agent", None))
+
+
+def run_lockstep(
+    scn: Scenario,
+    seed: int | None = None,
+    progress: Callable[[float, float], None] | None = None,
+) -> LockstepResult:
+    """Fly the whole scenario in simulated time and score it; `progress(t_s, duration_s)` each second."""
+    seed = scn.seed if seed is None else seed
+    cfgs = agent_configs(scn, seed)
+    cores = [AgentCore(c, Quadrotor(dt_s=c.sim_dt_s)) for c in cfgs]
+    for core in cores:  # membership, as liveliness would report it
+        for other in cfgs:
+            core.peer_joined(other.id)
+    fleet = scn.fleet
+    dt = cores[0].control_dt_s
+    n_ticks = round(scn.duration_s / dt)
+    pub_every = max(1, round(cfgs[0].control_rate_hz / scn.state_rate_hz))
+    delay_ticks = max(1, round(scn.delay_s / dt))
+    rec = Recording(agents=[c.id for c in cfgs])
+    pending = deque(sorted(((round(t / dt), k, p, ev) for t, k, p, ev in event_messages(scn, fleet)), key=lambda e: e[0]))
+    bus: deque[tuple[int, str, bytes, tuple[int, int]]] = deque()
+    ticks_per_s = round(1.0 / dt)
+
+    for k in range(n_ticks + 1):
+        now = k * dt
+        while pending and pending[0][0] <= k:
+            _, key, payload, ev = pending.popleft()
+            record_event(rec, now, ev)
+            for core in cores:
+                if isinstance(ev, ObstacleEvent):
+                    core.handle_obstacle(key, payload, now)
+                else:
+                    core.handle_command(key, payload, now)
+        if bus and bus[0][0] <= k:
+            by_cell: dict[tuple[int, int], list[AgentCore]] = defaultdict(list)
+            for core in cores:
+                by_cell[core.cell()].append(core)
+            while bus and bus[0][0] <= k:
+                _, key, payload, (cx, cy) = bus.popleft()
+                for dx in (-1, 0, 1):
+                    for dy in (-1, 0, 1):
+                        for core in by_cell.get((cx + dx, cy + dy), ()):
+                            core.handle_state(key, payload, now)
+        for core in cores:
+            core.tick(now)
+        if k % pub_every == 0:
+            for core in cores:
+                cell = core.cell()
+                msg = core.state(now)
+                payload = encode(msg)
+                bus.append((k + delay_ticks, keys.state_key(fleet, msg.id, cell), payload, cell))
+                rec.add_state(now, decode_state(payload))
+        if progress is not None and k % ticks_per_s == 0:
+            progress(now, scn.duration_s)
+
+    plan_times = [t for c in cores for t in c.plan_times_us]
+    metrics = compute_metrics(
+        rec,
+        scenario=scn.name,
+        seed=seed,
+        duration_s=scn.duration_s,
+        dd_ij_m=scn.params.dd_ij_m,
+        c_m=scn.params.c_m,
+        dt_s=1.0 / scn.state_rate_hz,
+        plan_times_us=plan_times,
+    )
+    return LockstepResult(rec, cores, metrics, seed)

@@ -1,0 +1,222 @@
+"""One agent in real time over Zenoh: the I/O shell around `AgentCore`.
+
+Designed around ZENOH-NOTES' pitfalls:
+* no callback subscribers or queryables: every input (states, commands, obstacles, liveliness,
+  queries) arrives in a `RingChannel` that the control loop drains once per tick. There are no
+  per-sample Python thread wake-ups (the CPU cost per received sample is the budget at scale), a
+  slow loop never blocks Zenoh's receive path (a full FIFO would), and there is no callback thread
+  to keep the process alive at exit;
+* the session is opened in a `with` block and every entity is undeclared before close, so SIGINT,
+  SIGTERM or an unhandled error withdraws the liveliness token and ends the process;
+* state is put with DROP (never stalls the loop), commands are only received here.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import msgpack
+import zenoh
+from zenoh import handlers
+
+from agents.config import AgentConfig
+from agents.core import AgentCore
+from sim.quadrotor import Quadrotor
+from swarm import keys
+from swarm.messages import OBSTACLE_ENCODING, STATE_ENCODING, encode
+from swarm.transport import open_agent_session
+
+log = logging.getLogger("swarm.agent")
+
+STATS_ENCODING = "application/msgpack;swarm.stats.v1"
+_RING = 1024  # per input channel; the newest are kept if the loop falls behind
+
+
+def stats_key(fleet: str, agent_id: str) -> str:
+    """Extension of the contract: an agent's planner and loop statistics (queryable)."""
+    return f"{keys.fleet_prefix(fleet)}/agent/{keys.check_name(agent_id, 'agent id')}/stats"
+
+
+@dataclass(frozen=True)
+class LinkOptions:
+    """How the agent reaches the fleet: None for `listen` and `connect` means the local seed range."""
+
+    listen: list[str] | None = None
+    connect: list[str] | None = None
+    multicast: bool = False
+    zenoh_config: str | None = None
+    lease_ms: int = 3000
+
+
+class AgentRuntime:
+    """Runs `AgentCore` at `control_rate_hz` against the wall clock, with Zenoh I/O each tick."""
+
+    def __init__(self, cfg: AgentConfig, stop: threading.Event, link: LinkOptions) -> None:
+        self.cfg = cfg
+        self.stop = stop
+        self.link = link
+        self.core = AgentCore(cfg, Quadrotor(dt_s=cfg.sim_dt_s))
+        self._pub: Any = None
+        self._state_qbl: Any = None
+        self._cell: tuple[int, int] | None = None
+        self.ticks = 0
+
+    # -- entities ------------------------------------------------------------------------------
+    def _declare_state_key(self, s: zenoh.Session, cell: tuple[int, int]) -> None:
+        """Publisher and queryable on the state key of `cell` (new ones first, then the old go)."""
+        key = keys.state_key(self.cfg.fleet, self.cfg.id, cell)
+        pub = s.declare_publisher(key, encoding=zenoh.Encoding(STATE_ENCODING),
+                                  congestion_control=zenoh.CongestionControl.DROP,
+                                  priority=zenoh.Priority.DATA_HIGH, express=True)
+        qbl = s.declare_queryable(key, handlers.RingChannel(64))
+        for old in (self._pub, self._state_qbl):
+            if old is not None:
+                old.undeclare()
+        self._pub, self._state_qbl, self._cell, self._key = pub, qbl, cell, key
+
+    def run(self) -> int:
+        ln = self.link
+        session, listen = open_agent_session(listen=ln.listen, connect=ln.connect, multicast=ln.multicast,
+                                             zenoh_config=ln.zenoh_config, lease_ms=ln.lease_ms)
+        entities: list[Any] = []
+        with session as s:
+            try:
+                return self._run(s, listen, entities)
+            finally:
+                for e in [*entities, self._pub, self._state_qbl]:
+                    if e is not None:
+                        try:
+                            e.undeclare()
+                        except Exception:  # already gone with the session; nothing to withdraw
+                            pass
+
+    def _run(self, s: zenoh.Session, listen: list[str], entities: list[Any]) -> int:
+        cfg, core, fleet = self.cfg, self.core, self.cfg.fleet
+        others = [str(r.ok.key_expr) for r in s.liveliness().get(keys.alive_key(fleet, cfg.id), timeout=0.5) if r.ok]
+        if others:
+            log.error("agent id %r is already alive in fleet %r: pick another --id", cfg.id, fleet)
+            return 1
+        states = s.declare_subscriber(keys.state_selector(fleet), handlers.RingChannel(_RING))
+        cmds_fleet = s.declare_subscriber(keys.fleet_cmd_selector(fleet), handlers.RingChannel(64))
+        cmds_own = s.declare_subscriber(keys.agent_cmd_selector(fleet, cfg.id), handlers.RingChannel(64))
+        obstacles = s.declare_subscriber(keys.obstacle_selector(fleet), handlers.RingChannel(256))
+        members = s.liveliness().declare_subscriber(keys.alive_selector(fleet), handlers.RingChannel(_RING),
+                                                    history=True)
+        obs_qbl = s.declare_queryable(keys.obstacle_selector(fleet), handlers.RingChannel(64))
+        stats_qbl = s.declare_queryable(stats_key(fleet, cfg.id), handlers.RingChannel(16))
+        entities += [states, cmds_fleet, cmds_own, obstacles, members, obs_qbl, stats_qbl]
+        self._declare_state_key(s, core.cell())
+        t0 = time.monotonic()
+        self._late_join(s, t0)
+        token = s.liveliness().declare_token(keys.alive_key(fleet, cfg.id))
+        entities.append(token)
+        log.info("%s: fleet %r, listening on %s, first plan pending", cfg.id, fleet, ", ".join(listen))
+
+        period = core.control_dt_s
+        pub_every = max(1, round(cfg.control_rate_hz / cfg.state_rate_hz))
+        next_t = time.monotonic()
+        periods = 1
+        while not self.stop.is_set():
+            now = time.monotonic() - t0
+            self._drain(members, states, cmds_fleet, cmds_own, obstacles, now)
+            core.tick(now, periods)
+            self.ticks += periods
+            if self.ticks % pub_every < periods:
+                self._publish(s, now)
+            self._serve(obs_qbl, stats_qbl)
+            next_t += periods * period
+            lateness = time.monotonic() - next_t
+            if lateness > 0:
+                missed = 1 + int(lateness // period)
+                core.deadline_misses += 1
+                next_t += (missed - 1) * period
+                periods = missed  # catch the vehicle up so simulated time stays real time
+            else:
+                periods = 1
+                self.stop.wait(-lateness)
+        log.info("%s: stopping after %d ticks (%d deadline misses, %d rejected)", cfg.id, self.ticks,
+                 core.deadline_misses, core.rejected)
+        return 0
+
+    # -- per tick --------------------------------------------------------------------------------
+    def _late_join(self, s: zenoh.Session, t0: float) -> None:
+        """Fetch the fleet's states and the obstacle map before joining (late joiner)."""
+        now = time.monotonic() - t0
+        for r in s.get(keys.obstacle_selector(self.cfg.fleet), timeout=1.0):
+            if r.ok:
+                self.core.handle_obstacle(str(r.ok.key_expr), r.ok.payload.to_bytes(), now)
+        for r in s.liveliness().get(keys.alive_selector(self.cfg.fleet), timeout=1.0):
+            if r.ok:
+                self.core.peer_joined(keys.last_chunk(str(r.ok.key_expr)))
+
+    def _drain(self, members: Any, states: Any, cf: Any, co: Any, obstacles: Any, now: float) -> None:
+        core = self.core
+        while (smp := members.try_recv()) is not None:
+            agent = keys.last_chunk(str(smp.key_expr))
+            if smp.kind == zenoh.SampleKind.DELETE:
+                core.peer_left(agent)
+            else:
+                core.peer_joined(agent)
+        for sub in (cf, co):
+            while (smp := sub.try_recv()) is not None:
+                core.handle_command(str(smp.key_expr), smp.payload.to_bytes(), now)
+        while (smp := obstacles.try_recv()) is not None:
+            payload = None if smp.kind == zenoh.SampleKind.DELETE else smp.payload.to_bytes()
+            core.handle_obstacle(str(smp.key_expr), payload, now)
+        while (smp := states.try_recv()) is not None:
+            key = str(smp.key_expr)
+            agent = keys.last_chunk(key)
+            if agent != self.cfg.id and agent not in core.members:
+                core.peer_joined(agent)  # heard before its token: liveliness will confirm or remove
+            core.handle_state(key, smp.payload.to_bytes(), now)
+
+    def _publish(self, s: zenoh.Session, now: float) -> None:
+        cell = self.core.cell()
+        if cell != self._cell:
+            self._declare_state_key(s, cell)
+        self._last_payload = encode(self.core.state(time.time()))
+        self._pub.put(self._last_payload)
+
+    def _serve(self, obs_qbl: Any, stats_qbl: Any) -> None:
+        """Answer queries on our state key, on the obstacles we know and on our stats."""
+        while (q := self._state_qbl.try_recv()) is not None:
+            with q:
+                payload = getattr(self, "_last_payload", None) or encode(self.core.state(time.time()))
+                q.reply(self._key, payload, encoding=zenoh.Encoding(STATE_ENCODING))
+        while (q := obs_qbl.try_recv()) is not None:
+            with q:
+                qk = q.key_expr
+                for oid, obs in self.core.obstacles.items.items():
+                    k = keys.obstacle_key(self.cfg.fleet, oid)
+                    if qk.intersects(zenoh.KeyExpr(k)):
+                        q.reply(k, encode(obs), encoding=zenoh.Encoding(OBSTACLE_ENCODING))
+        while (q := stats_qbl.try_recv()) is not None:
+            with q:
+                q.reply(stats_key(self.cfg.fleet, self.cfg.id), msgpack.packb(self.stats()),
+                        encoding=zenoh.Encoding(STATS_ENCODING))
+
+    def stats(self) -> dict[str, Any]:
+        core = self.core
+        times = sorted(core.plan_times_us[-5000:])
+        pct = (lambda p: round(times[min(len(times) - 1, math.floor(p * len(times)))], 1)) if times else (lambda p: None)
+        return {"v": 1, "id": self.cfg.id, "ticks": self.ticks, "plans": len(core.plan_times_us),
+                "plan_time_us": {"p50": pct(0.5), "p99": pct(0.99)}, "plan_times_us": times[-2000:],
+                "deadline_misses": core.deadline_misses, "rejected": core.rejected}
+
+
+def run_agent(cfg: AgentConfig, link: LinkOptions | None = None) -> int:
+    """Run one agent until SIGINT or SIGTERM; returns the process exit code."""
+    stop = threading.Event()
+
+    def _on_signal(signum: int, _frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, _on_signal)
+    signal.signal(signal.SIGTERM, _on_signal)
+    return AgentRuntime(cfg, stop, link or LinkOptions()).run()

@@ -1,0 +1,26 @@
+"""The seam between an agent and what it flies: a `Vehicle` protocol that `sim.Quadrotor` satisfies."""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+
+class Vehicle(Protocol):
+    """A vehicle that tracks a position reference; the simulated quadrotor, or one day a real one."""
+
+    @property
+    def pos_w(self) -> np.ndarray: ...  # (3,) float64, world [m]
+
+    @property
+    def vel_w(self) -> np.ndarray: ...  # (3,) float64, world [m/s]
+
+    @property
+    def quat_wxyz(self) -> np.ndarray: ...  # (4,) float64, unit
+
+    def reset(self, pos_w: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None: ...
+
+    def step(self, ref_pos_w: np.ndarray, duration_s: float, motors_on: bool = True) -> None: ...
+
+    def push(self, dpos_m: tuple[float, ...] = (0.0, 0.0, 0.0), dvel_mps: tuple[float, ...] = (0.0, 0.0, 0.0)) -> None: ...

@@ -1,0 +1,221 @@
+"""The operator's side of the fleet: `swarm.Fleet`, a Zenoh *client* session and the contract's keys.
+
+    with swarm.Fleet.connect(fleet="demo") as fleet:
+        print(fleet.members())
+        result = fleet.set_target(1.0, 2.0)        # blocks until every member accepted, or wait_s
+        if result.missing: print("did not accept:", result.missing)
+
+Commands are put with BLOCK and INTERACTIVE_HIGH (CONTRACT section 2) and a fresh `cmd_id`, so a
+retry is harmless. Acceptance is read from the agents' states (`cmd_id`), as every tool must.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import zenoh
+
+from swarm import keys
+from swarm.messages import (
+    CMD_ENCODING,
+    OBSTACLE_ENCODING,
+    BadMessage,
+    CircleObstacleMsg,
+    LandCmd,
+    PushCmd,
+    SegmentObstacleMsg,
+    StateMsg,
+    TakeoffCmd,
+    TargetCmd,
+    decode_obstacle,
+    decode_state,
+    encode,
+)
+from swarm.transport import open_client_session
+
+Obstacle = CircleObstacleMsg | SegmentObstacleMsg
+
+
+@dataclass
+class CommandResult:
+    """What became of a command: who accepted it (their state shows its cmd_id) and who did not."""
+
+    cmd_id: str
+    accepted: list[str] = field(default_factory=list)
+    missing: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.missing
+
+
+class FleetError(RuntimeError):
+    """The fleet could not be reached or did not answer; the message says what to do."""
+
+
+class Fleet:
+    """A connection to one fleet; use `Fleet.connect(...)` as a context manager."""
+
+    def __init__(self, session: zenoh.Session, fleet: str) -> None:
+        self.session = session
+        self.fleet = keys.check_name(fleet, "fleet")
+        self._subs: list[Any] = []
+
+    @classmethod
+    def connect(
+        cls,
+        fleet: str = "demo",
+        connect: list[str] | None = None,
+        zenoh_config: str | Path | None = None,
+        multicast: bool = False,
+    ) -> Fleet:
+        """Open a client session to `connect` endpoints (default: the local seed range). Raises FleetError."""
+        keys.check_name(fleet, "fleet")
+        try:
+            session = open_client_session(connect=connect, multicast=multicast, zenoh_config=zenoh_config)
+        except (RuntimeError, ValueError) as exc:
+            raise FleetError(str(exc)) from None
+        return cls(session, fleet)
+
+    def __enter__(self) -> Fleet:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Undeclare subscriptions, then close the session (never hangs the interpreter at exit)."""
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except Exception:  # the session may already be closed
+                pass
+        self._subs.clear()
+        try:
+            self.session.close()
+        except Exception:  # "close operation timed out": nothing more to do from here
+            pass
+
+    # -- reading -----------------------------------------------------------------------------------
+    def members(self, timeout_s: float = 1.0) -> list[str]:
+        """Ids of the agents alive now (liveliness tokens), sorted."""
+        replies = self.session.liveliness().get(keys.alive_selector(self.fleet), timeout=timeout_s)
+        return sorted({keys.last_chunk(str(r.ok.key_expr)) for r in replies if r.ok})
+
+    def states(self, timeout_s: float = 1.0, cell: tuple[int, int] | None = None) -> dict[str, StateMsg]:
+        """The current state of every agent (or of the agents in `cell`), by id; bad replies skipped."""
+        sel = keys.state_selector(self.fleet) if cell is None else keys.state_cell_selector(self.fleet, cell)
+        out: dict[str, StateMsg] = {}
+        for r in self.session.get(sel, timeout=timeout_s):
+            if not r.ok:
+                continue
+            try:
+                msg = decode_state(r.ok.payload.to_bytes())
+            except BadMessage:
+                continue
+            out[msg.id] = msg
+        return dict(sorted(out.items()))
+
+    def stats(self, timeout_s: float = 1.0) -> dict[str, dict[str, Any]]:
+        """Each agent's planner and loop statistics (an extension key: swarm/<fleet>/agent/<id>/stats)."""
+        out = {}
+        for r in self.session.get(f"{keys.fleet_prefix(self.fleet)}/agent/*/stats", timeout=timeout_s):
+            if r.ok:
+                try:
+                    d = msgpack.unpackb(r.ok.payload.to_bytes())
+                    out[d["id"]] = d
+                except Exception:  # a reply we cannot read is skipped, like a bad state
+                    continue
+        return out
+
+    def obstacles(self, timeout_s: float = 1.0) -> dict[str, Obstacle]:
+        """The obstacles the agents know, by obstacle id."""
+        out: dict[str, Obstacle] = {}
+        for r in self.session.get(keys.obstacle_selector(self.fleet), timeout=timeout_s):
+            if r.ok:
+                try:
+                    out[keys.last_chunk(str(r.ok.key_expr))] = decode_obstacle(r.ok.payload.to_bytes())
+                except BadMessage:
+                    continue
+        return dict(sorted(out.items()))
+
+    def subscribe(self, callback: Callable[[StateMsg], None]) -> None:
+        """Call `callback(state)` for every valid state the fleet publishes (until `close`)."""
+
+        def _on(sample: zenoh.Sample) -> None:
+            try:
+                callback(decode_state(sample.payload.to_bytes()))
+            except BadMessage:
+                pass
+
+        self._subs.append(self.session.declare_subscriber(keys.state_selector(self.fleet), _on))
+
+    # -- commands ----------------------------------------------------------------------------------
+    def _send(self, verb: str, cmd: Any, agent: str | None) -> None:
+        key = keys.agent_cmd_key(self.fleet, agent, verb) if agent else keys.fleet_cmd_key(self.fleet, verb)
+        self.session.put(key, encode(cmd), encoding=zenoh.Encoding(CMD_ENCODING),
+                         congestion_control=zenoh.CongestionControl.BLOCK,
+                         priority=zenoh.Priority.INTERACTIVE_HIGH)
+
+    def _command(self, verb: str, cmd: Any, agent: str | None, wait_s: float) -> CommandResult:
+        expected = [agent] if agent else self.members()
+        if agent:
+            keys.check_name(agent, "agent id")
+        self._send(verb, cmd, agent)
+        result = CommandResult(cmd.cmd_id)
+        if wait_s <= 0:
+            return result
+        deadline = time.monotonic() + wait_s
+        accepted: set[str] = set()
+        while True:
+            for aid, st in self.states(timeout_s=min(1.0, max(0.1, deadline - time.monotonic()))).items():
+                if st.cmd_id == cmd.cmd_id:
+                    accepted.add(aid)
+            if accepted >= set(expected) or time.monotonic() >= deadline:
+                break
+            time.sleep(0.05)
+        result.accepted = sorted(accepted)
+        result.missing = sorted(set(expected) - accepted)
+        return result
+
+    @staticmethod
+    def new_cmd_id() -> str:
+        return uuid.uuid4().hex[:16]
+
+    def set_target(self, x_m: float, y_m: float, *, z_m: float | None = None, radius_m: float | None = None,
+                   agent: str | None = None, wait_s: float = 3.0) -> CommandResult:
+        """Send a target to the fleet (or one agent); blocks up to `wait_s` for acceptance."""
+        cmd = TargetCmd(cmd_id=self.new_cmd_id(), x_m=float(x_m), y_m=float(y_m),
+                        z_m=None if z_m is None else float(z_m), radius_m=None if radius_m is None else float(radius_m))
+        return self._command("target", cmd, agent, wait_s)
+
+    def push(self, agent: str, dpos_m: tuple[float, float, float] | None = None,
+             dvel_mps: tuple[float, float, float] | None = None, wait_s: float = 3.0) -> CommandResult:
+        """Disturb one simulated vehicle at once (paper 4.2)."""
+        cmd = PushCmd(cmd_id=self.new_cmd_id(), dpos_m=None if dpos_m is None else tuple(map(float, dpos_m)),
+                      dvel_mps=None if dvel_mps is None else tuple(map(float, dvel_mps)))
+        return self._command("push", cmd, agent, wait_s)
+
+    def takeoff(self, z_m: float = 1.0, agent: str | None = None, wait_s: float = 3.0) -> CommandResult:
+        return self._command("takeoff", TakeoffCmd(cmd_id=self.new_cmd_id(), z_m=float(z_m)), agent, wait_s)
+
+    def land(self, agent: str | None = None, wait_s: float = 3.0) -> CommandResult:
+        return self._command("land", LandCmd(cmd_id=self.new_cmd_id()), agent, wait_s)
+
+    def add_obstacle(self, oid: str, obstacle: Obstacle) -> None:
+        """Put an obstacle of the world; every agent keeps it and plans around it when it senses it."""
+        self.session.put(keys.obstacle_key(self.fleet, oid), encode(obstacle),
+                         encoding=zenoh.Encoding(OBSTACLE_ENCODING),
+                         congestion_control=zenoh.CongestionControl.BLOCK,
+                         priority=zenoh.Priority.INTERACTIVE_HIGH)
+
+    def remove_obstacle(self, oid: str) -> None:
+        self.session.delete(keys.obstacle_key(self.fleet, oid),
+                            congestion_control=zenoh.CongestionControl.BLOCK,
+                            priority=zenoh.Priority.INTERACTIVE_HIGH)

@@ -1,0 +1,120 @@
+"""The only place where key expressions of the fleet are built and parsed (CONTRACT.md sections 1-2).
+
+Every key lives under ``swarm/<fleet>/`` so that one ACL rule and one subscription cover a fleet.
+Names are validated here, before they can reach a key: the Zenoh key-expression characters
+``* $ # ? /`` must never appear in a fleet name, agent id or obstacle id.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+NAME_RE = re.compile(r"[a-z0-9][a-z0-9_-]{0,31}")
+ROOT = "swarm"
+VERBS = ("target", "push", "takeoff", "land")
+
+
+class InvalidNameError(ValueError):
+    """A fleet name, agent id or obstacle id that the contract refuses."""
+
+
+def check_name(value: str, what: str = "name") -> str:
+    """Return `value` if it matches ``[a-z0-9][a-z0-9_-]{0,31}``, else raise a ValueError saying why."""
+    if not isinstance(value, str) or NAME_RE.fullmatch(value) is None:
+        raise InvalidNameError(
+            f"{what} {value!r} is not valid: use 1-32 characters of a-z, 0-9, '_' or '-', "
+            "starting with a letter or digit (e.g. 'uav0')"
+        )
+    return value
+
+
+def cell_of(x_m: float, y_m: float, cell_m: float) -> tuple[int, int]:
+    """The (cx, cy) cell of a horizontal position: ``floor(x / cell_m)``, ``floor(y / cell_m)``."""
+    return math.floor(x_m / cell_m), math.floor(y_m / cell_m)
+
+
+def fleet_prefix(fleet: str) -> str:
+    return f"{ROOT}/{check_name(fleet, 'fleet')}"
+
+
+def alive_key(fleet: str, agent_id: str) -> str:
+    return f"{fleet_prefix(fleet)}/alive/{check_name(agent_id, 'agent id')}"
+
+
+def alive_selector(fleet: str) -> str:
+    return f"{fleet_prefix(fleet)}/alive/*"
+
+
+def state_key(fleet: str, agent_id: str, cell: tuple[int, int]) -> str:
+    return f"{fleet_prefix(fleet)}/state/{cell[0]}/{cell[1]}/{check_name(agent_id, 'agent id')}"
+
+
+def state_selector(fleet: str) -> str:
+    """Every agent's state, whatever its cell."""
+    return f"{fleet_prefix(fleet)}/state/**"
+
+
+def state_cell_selector(fleet: str, cell: tuple[int, int]) -> str:
+    """Every agent's state in one cell."""
+    return f"{fleet_prefix(fleet)}/state/{cell[0]}/{cell[1]}/*"
+
+
+def fleet_cmd_key(fleet: str, verb: str) -> str:
+    return f"{fleet_prefix(fleet)}/cmd/{_verb(verb)}"
+
+
+def agent_cmd_key(fleet: str, agent_id: str, verb: str) -> str:
+    return f"{fleet_prefix(fleet)}/agent/{check_name(agent_id, 'agent id')}/cmd/{_verb(verb)}"
+
+
+def fleet_cmd_selector(fleet: str) -> str:
+    return f"{fleet_prefix(fleet)}/cmd/*"
+
+
+def agent_cmd_selector(fleet: str, agent_id: str) -> str:
+    return f"{fleet_prefix(fleet)}/agent/{check_name(agent_id, 'agent id')}/cmd/*"
+
+
+def obstacle_key(fleet: str, oid: str) -> str:
+    return f"{fleet_prefix(fleet)}/obstacle/{check_name(oid, 'obstacle id')}"
+
+
+def obstacle_selector(fleet: str) -> str:
+    return f"{fleet_prefix(fleet)}/obstacle/*"
+
+
+def _verb(verb: str) -> str:
+    if verb not in VERBS:
+        raise ValueError(f"unknown command verb {verb!r}: expected one of {', '.join(VERBS)}")
+    return verb
+
+
+def last_chunk(key: str) -> str:
+    return key.rsplit("/", 1)[-1]
+
+
+def parse_state_key(key: str) -> tuple[str, int, int, str]:
+    """``swarm/<fleet>/state/<cx>/<cy>/<id>`` -> (fleet, cx, cy, id); ValueError if it is not one."""
+    parts = key.split("/")
+    if len(parts) != 6 or parts[0] != ROOT or parts[2] != "state":
+        raise ValueError(f"not a state key: {key!r}")
+    try:
+        cx, cy = int(parts[3]), int(parts[4])
+    except ValueError:
+        raise ValueError(f"state key with a non-integer cell: {key!r}") from None
+    return parts[1], cx, cy, parts[5]
+
+
+def parse_cmd_key(key: str) -> tuple[str, str | None, str]:
+    """A command key -> (fleet, agent id or None for the whole fleet, verb); ValueError otherwise."""
+    parts = key.split("/")
+    if len(parts) == 4 and parts[0] == ROOT and parts[2] == "cmd":
+        fleet, agent, verb = parts[1], None, parts[3]
+    elif len(parts) == 6 and parts[0] == ROOT and parts[2] == "agent" and parts[4] == "cmd":
+        fleet, agent, verb = parts[1], parts[3], parts[5]
+    else:
+        raise ValueError(f"not a command key: {key!r}")
+    if verb not in VERBS:
+        raise ValueError(f"unknown command verb {verb!r} in {key!r}")
+    return fleet, agent, verb

@@ -1,0 +1,206 @@
+"""Metrics of a run (CONTRACT.md section 9), computed from the states the fleet published.
+
+`swarm sim` and `swarm launch` both fill a `Recording` with the state messages they heard and the
+events they sent, so one function scores both. States of different agents arrive at different
+instants; they are resampled on a common grid at the state rate (linear interpolation) before
+pairwise distances are taken.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from swarm.messages import StateMsg
+from swarm.obstacles import Obstacle, edge_distance
+
+SETTLE_TOL_M = 0.15
+RECOVER_TOL_M = 0.1
+
+
+@dataclass
+class Recording:
+    """What an observer of the fleet saw: states per agent and the events sent, on one time base."""
+
+    agents: list[str]
+    t: dict[str, list[float]] = field(default_factory=dict)
+    pos: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)
+    ref: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)
+    last: dict[str, StateMsg] = field(default_factory=dict)
+    events: list[dict[str, Any]] = field(default_factory=list)  # {"t_s", "kind", ...}
+    obstacles: list[tuple[float, str, Obstacle | None]] = field(default_factory=list)
+
+    def add_state(self, t_s: float, msg: StateMsg) -> None:
+        self.t.setdefault(msg.id, []).append(t_s)
+        self.pos.setdefault(msg.id, []).append(msg.pos_m)
+        self.ref.setdefault(msg.id, []).append(msg.ref_m)
+        self.last[msg.id] = msg
+
+    def add_event(self, t_s: float, kind: str, **fields: Any) -> None:
+        self.events.append({"t_s": t_s, "kind": kind, **fields})
+
+    def add_obstacle(self, t_s: float, oid: str, obs: Obstacle | None) -> None:
+        self.obstacles.append((t_s, oid, obs))
+
+    def grid(self, dt_s: float, duration_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(T,) times, (T, N, 3) positions and (T, N, 3) references on a common grid (NaN before a first state)."""
+        tg = np.arange(0.0, duration_s + 1e-9, dt_s)
+        pos = np.full((len(tg), len(self.agents), 3), np.nan)
+        ref = np.full_like(pos, np.nan)
+        for j, a in enumerate(self.agents):
+            if not self.t.get(a):
+                continue
+            ta = np.asarray(self.t[a])
+            pa, ra = np.asarray(self.pos[a]), np.asarray(self.ref[a])
+            inside = (tg >= ta[0]) & (tg <= ta[-1])
+            for k in range(3):
+                pos[inside, j, k] = np.interp(tg[inside], ta, pa[:, k])
+                ref[inside, j, k] = np.interp(tg[inside], ta, ra[:, k])
+        return tg, pos, ref
+
+
+def _pair_distances(pos: np.ndarray) -> np.ndarray:  # (T, N, 3) -> (T, P) horizontal distances
+    n = pos.shape[1]
+    iu, ju = np.triu_indices(n, 1)
+    d = pos[:, iu, :2] - pos[:, ju, :2]
+    return np.hypot(d[..., 0], d[..., 1])
+
+
+def _r(x: float | None, nd: int = 4) -> float | None:
+    return None if x is None or not math.isfinite(x) else round(float(x), nd)
+
+
+def compute_metrics(
+    rec: Recording,
+    *,
+    scenario: str,
+    seed: int | None,
+    duration_s: float,
+    dd_ij_m: float,
+    c_m: float,
+    dt_s: float = 0.05,
+    plan_times_us: list[float] | None = None,
+) -> dict[str, Any]:
+    """Score a run: per target phase, and over the run (CONTRACT section 9)."""
+    tg, pos, ref = rec.grid(dt_s, duration_s)
+    n = len(rec.agents)
+    pair_d = _pair_distances(pos) if n > 1 else np.zeros((len(tg), 0))
+    form_err = np.abs(pair_d - dd_ij_m).max(axis=1) if n > 1 else np.zeros(len(tg))
+
+    targets = [e for e in rec.events if e["kind"] == "target" and e.get("agent") is None]
+    phases = []
+    for i, ev in enumerate(targets):
+        t0 = ev["t_s"]
+        t1 = targets[i + 1]["t_s"] if i + 1 < len(targets) else duration_s
+        radius = ev.get("radius_m")
+        if radius is None:
+            radius = 0.0 if n == 1 else 1.0
+        in_phase = (tg >= t0) & (tg < t1 - 1e-9)
+        idx = np.flatnonzero(in_phase)
+        dxy = pos[idx, :, :2] - np.array([ev["x_m"], ev["y_m"]])
+        tgt_err = np.abs(np.hypot(dxy[..., 0], dxy[..., 1]) - radius).max(axis=1)
+        err = np.maximum(tgt_err, form_err[idx])
+        bad = np.flatnonzero(~(err < SETTLE_TOL_M))  # NaN counts as not settled
+        if len(idx) == 0 or (len(bad) and bad[-1] == len(idx) - 1):
+            settle = None
+        else:
+            settle = float(tg[idx[bad[-1] + 1]] - t0) if len(bad) else 0.0
+        last = idx[-1] if len(idx) else None
+        phases.append(
+            {
+                "target_m": [ev["x_m"], ev["y_m"]],
+                "radius_m": radius,
+                "t_start_s": _r(t0),
+                "settle_time_s": _r(settle, 3),
+                "formation_error_m": _r(float(form_err[last])) if last is not None and n > 1 else (0.0 if n == 1 else None),
+                "target_error_m": _r(float(tgt_err[-1])) if len(idx) else None,
+            }
+        )
+
+    min_sep = float(np.nanmin(pair_d)) if pair_d.size and not np.all(np.isnan(pair_d)) else None
+    violations = int(np.sum(pair_d < c_m))
+    out: dict[str, Any] = {
+        "scenario": scenario,
+        "agents": n,
+        "seed": seed,
+        "duration_s": duration_s,
+        "phases": phases,
+        "min_separation_m": _r(min_sep),
+        "safety_violations": violations,
+        "min_obstacle_clearance_m": _r(_min_clearance(rec, tg, pos)),
+        "pushes": _push_metrics(rec, tg, pos, targets, n),
+        "plan_time_us": _percentiles(plan_times_us),
+        "deadline_misses": sum(m.deadline_misses for m in rec.last.values()),
+        "rejected": sum(m.rejected for m in rec.last.values()),
+    }
+    return out
+
+
+def _percentiles(xs: list[float] | None) -> dict[str, float] | None:
+    if not xs:
+        return None
+    a = np.asarray(xs)
+    return {"p50": round(float(np.percentile(a, 50)), 1), "p99": round(float(np.percentile(a, 99)), 1)}
+
+
+def _min_clearance(rec: Recording, tg: np.ndarray, pos: np.ndarray) -> float | None:
+    if not rec.obstacles:
+        return None
+    best = math.inf
+    present: dict[str, Obstacle] = {}
+    changes = sorted(rec.obstacles, key=lambda o: o[0])
+    ci = 0
+    for k, t in enumerate(tg):
+        while ci < len(changes) and changes[ci][0] <= t:
+            _, oid, obs = changes[ci]
+            if obs is None:
+                present.pop(oid, None)
+            else:
+                present[oid] = obs
+            ci += 1
+        for o in present.values():
+            for j in range(pos.shape[1]):
+                x, y = pos[k, j, 0], pos[k, j, 1]
+                if not math.isnan(x):
+                    best = min(best, edge_distance(o, x, y))
+    return best if math.isfinite(best) else None
+
+
+def _push_metrics(
+    rec: Recording, tg: np.ndarray, pos: np.ndarray, targets: list[dict[str, Any]], n: int
+) -> list[dict[str, Any]]:
+    """Per push: peak excursion from the pre-push position, and time until the target error is < 0.1 m again."""
+    out = []
+    events = sorted(rec.events, key=lambda e: e["t_s"])
+    for ev in (e for e in events if e["kind"] == "push"):
+        j = rec.agents.index(ev["agent"])
+        tp = ev["t_s"]
+        goal = next((t for t in reversed(targets) if t["t_s"] <= tp), None)
+        t_end = next((e["t_s"] for e in events if e["t_s"] > tp and e["kind"] in ("push", "target")), tg[-1])
+        k0 = max(0, int(np.searchsorted(tg, tp)) - 1)
+        win = np.flatnonzero((tg > tp) & (tg < t_end - 1e-9))  # the next event starts a new window
+        rec_t = None
+        if goal is not None and len(win):
+            radius = goal.get("radius_m")
+            radius = (0.0 if n == 1 else 1.0) if radius is None else radius
+            dxy = pos[win, j, :2] - np.array([goal["x_m"], goal["y_m"]])
+            err = np.abs(np.hypot(dxy[:, 0], dxy[:, 1]) - radius)
+            bad = np.flatnonzero(~(err < RECOVER_TOL_M))
+            if not (len(bad) and bad[-1] == len(win) - 1):
+                rec_t = float(tg[win[bad[-1] + 1]] - tp) if len(bad) else float(tg[win[0]] - tp)
+        upto = win if rec_t is None else win[tg[win] <= tp + rec_t]
+        exc = np.hypot(*(pos[upto, j, :2] - pos[k0, j, :2]).T) if len(upto) else np.array([0.0])
+        out.append(
+            {
+                "agent": ev["agent"],
+                "t_s": _r(tp),
+                "dpos_m": list(ev.get("dpos_m", (0.0, 0.0, 0.0))),
+                "dvel_mps": list(ev.get("dvel_mps", (0.0, 0.0, 0.0))),
+                "peak_excursion_m": _r(float(np.nanmax(exc))),
+                "recovery_time_s": _r(rec_t, 3),
+            }
+        )
+    return out

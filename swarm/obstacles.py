@@ -1,0 +1,67 @@
+"""The world's obstacles as an agent knows them, and what it senses of them (CONTRACT.md section 5).
+
+An agent keeps every obstacle it heard (circles and walls) in a small map keyed by obstacle id and,
+at each plan, turns the ones within ``d_obs`` into points for the paper's cost: for each sensed
+obstacle the nearest point of its *surface*, so that ``||x_obs - x||`` is the edge distance
+(``||centre_point - x|| - radius_m``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swarm.messages import CircleObstacleMsg, SegmentObstacleMsg
+
+Obstacle = CircleObstacleMsg | SegmentObstacleMsg
+
+
+def _nearest_on_axis(obs: Obstacle, x: float, y: float) -> tuple[float, float]:
+    """The nearest point to (x, y) of the obstacle's centre (circle) or centre line (wall)."""
+    if isinstance(obs, CircleObstacleMsg):
+        return obs.centre_m
+    (ax, ay), (bx, by) = obs.a_m, obs.b_m
+    dx, dy = bx - ax, by - ay
+    den = dx * dx + dy * dy
+    s = 0.0 if den == 0.0 else min(1.0, max(0.0, ((x - ax) * dx + (y - ay) * dy) / den))
+    return ax + s * dx, ay + s * dy
+
+
+def edge_distance(obs: Obstacle, x: float, y: float) -> float:
+    """Distance from (x, y) to the obstacle's surface; negative inside it."""
+    px, py = _nearest_on_axis(obs, x, y)
+    return math.hypot(x - px, y - py) - obs.radius_m
+
+
+def surface_point(obs: Obstacle, x: float, y: float) -> tuple[float, float]:
+    """The nearest point of the obstacle's surface to (x, y) (its x_obs_k in the paper's cost)."""
+    px, py = _nearest_on_axis(obs, x, y)
+    d = math.hypot(x - px, y - py)
+    if d == 0.0:
+        return px + obs.radius_m, py
+    k = obs.radius_m / d
+    return px + k * (x - px), py + k * (y - py)
+
+
+@dataclass
+class ObstacleMap:
+    """Obstacles heard on ``swarm/<fleet>/obstacle/<oid>``; a put replaces, a delete removes."""
+
+    items: dict[str, Obstacle] = field(default_factory=dict)
+
+    def put(self, oid: str, obs: Obstacle) -> None:
+        self.items[oid] = obs
+
+    def delete(self, oid: str) -> None:
+        self.items.pop(oid, None)
+
+    def sensed_points(self, x: float, y: float, d_obs_m: float) -> np.ndarray:  # (m, 2) float64
+        """Surface points of the obstacles whose edge is within `d_obs_m` of (x, y)."""
+        pts = [surface_point(o, x, y) for o in self.items.values() if edge_distance(o, x, y) <= d_obs_m]
+        return np.array(pts, dtype=np.float64).reshape(-1, 2)
+
+    def min_clearance(self, x: float, y: float) -> float:
+        """Edge distance to the nearest obstacle (inf with none)."""
+        return min((edge_distance(o, x, y) for o in self.items.values()), default=math.inf)

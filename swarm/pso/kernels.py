@@ -1,0 +1,551 @@
+"""numba kernels of the planner: the cost L_i(h) of Belkadi et al. (2017) and the PSO that minimises it.
+
+Why the module is shaped this way:
+
+- Kernels take only arrays and scalars. The planner's settings arrive packed in one float64 vector whose
+  layout is given by the ``P_*`` index constants below (``PlannerParams.as_array()`` builds it), so the
+  kernels never see a pydantic model and a change of settings never triggers a recompilation.
+- Range filtering (Algorithm 1: neighbours within ``range_m``, obstacles within ``d_obs_m``) and the
+  neighbour weights a_ij (eq. 3, which depend on the *current* distance d_ij, not on h) are done once
+  per solve, before the particle loop; the loop then evaluates a cost with precomputed weights only.
+- Randomness is a splitmix64 stream inside the kernel, started from a uint64 seed that the caller draws
+  from a ``np.random.Generator`` it owns. The same seed gives the same h* bit for bit, and no array of
+  random numbers has to be drawn in Python per solve.
+- ``pso_solve`` (one agent) and ``pso_solve_many`` (B agents, padded arrays + counts) both call the same
+  ``pso_solve_buffers`` on views, so they agree exactly. ``PsoPlanner`` calls ``pso_solve_buffers``
+  itself with scratch arrays it owns, so its hot path allocates nothing but the returned h*.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+# Layout of the float64 parameter vector (PlannerParams.as_array()).
+P_RHO = 0  # rho, weight of the target term (eq. 6)
+P_SIGMA = 1  # sigma, softness of the barrier terms (eq. 3 and 6)
+P_C = 2  # c, safety distance [m]
+P_D_OBS = 3  # d_obs, obstacle detection range [m]
+P_H_MAX = 4  # bound of each component of h [m]
+P_RANGE = 5  # l, neighbourhood range [m] (eq. 2)
+P_DD_IP = 6  # dd_ip, desired distance to the target [m]
+P_INERTIA = 7  # PSO inertia w (Clerc constriction chi)
+P_C1 = 8  # PSO cognitive coefficient
+P_C2 = 9  # PSO social coefficient
+P_VMAX = 10  # velocity clamp as a fraction of the box width 2 * h_max
+P_GUARD = 11  # separation guard: candidate distance to a neighbour below which GUARD_GAIN applies [m]; 0 = off
+P_GUARD_OBS = 12  # obstacle guard: candidate distance to an obstacle surface point, same rule [m]; 0 = off
+N_PARAMS = 13
+# Cost per metre of intrusion into a guard distance. Far above any slope of the paper's terms (rho = 5,
+# a_ij <= 1 + e^(c / sigma)), so inside the guard it dominates: the guard acts as a wall, and outside it
+# the cost is the paper's exactly (beyond the paper: its soft terms alone let agents meet, see README).
+GUARD_GAIN = 1000.0
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
+_MIX2 = np.uint64(0x94D049BB133111EB)
+_S30 = np.uint64(30)
+_S27 = np.uint64(27)
+_S31 = np.uint64(31)
+_S32 = np.uint64(32)
+_LOW32 = np.uint64(0xFFFFFFFF)
+_INV32 = 1.0 / 4294967296.0
+# fastmath without "nnan"/"ninf": lets LLVM vectorise the neighbour sum, keeps comparisons with inf exact.
+_FM = {"nsz", "arcp", "contract", "afn", "reassoc"}
+
+
+@njit(cache=True, inline="always")
+def _mix(z: np.uint64) -> np.uint64:
+    """Finaliser of splitmix64 (Steele, Lea, Flood 2014): a bijective avalanche of a 64-bit word."""
+    z = (z ^ (z >> _S30)) * _MIX1
+    z = (z ^ (z >> _S27)) * _MIX2
+    return z ^ (z >> _S31)
+
+
+@njit(cache=True, inline="always", fastmath=_FM)
+def _cost(
+    hx: float,
+    hy: float,
+    px: float,
+    py: float,
+    tx: float,
+    ty: float,
+    nb: np.ndarray,  # (>=nq, 5) float64: x_j, y_j, a_ij, dd_ij, guard_j
+    nq: int,
+    ob: np.ndarray,  # (>=nm, 3) float64: x_obs_k, y_obs_k, guard_k
+    nm: int,
+    rho: float,
+    inv_sigma: float,
+    c_over_sigma: float,
+    dd_ip: float,
+) -> float:
+    """L_i(h) of eq. 6 with the weights a_ij already computed (eq. 3) and the sets already filtered."""
+    x = px + hx
+    y = py + hy
+    dx = tx - x
+    dy = ty - y
+    f = rho * abs(np.sqrt(dx * dx + dy * dy) - dd_ip)
+    for j in range(nq):
+        dx = nb[j, 0] - x
+        dy = nb[j, 1] - y
+        d = np.sqrt(dx * dx + dy * dy)
+        f += nb[j, 2] * abs(d - nb[j, 3]) + GUARD_GAIN * max(0.0, nb[j, 4] - d)
+    for k in range(nm):
+        dx = ob[k, 0] - x
+        dy = ob[k, 1] - y
+        d = np.sqrt(dx * dx + dy * dy)
+        f += np.exp(c_over_sigma - d * inv_sigma) + GUARD_GAIN * max(0.0, ob[k, 2] - d)
+    return f
+
+
+@njit(cache=True)
+def _prepare(
+    pos: np.ndarray,  # (2,)
+    nbr: np.ndarray,  # (q, 2)
+    dd: np.ndarray,  # (q,)
+    nq_in: int,
+    obs: np.ndarray,  # (m, 2)
+    nm_in: int,
+    p: np.ndarray,  # (N_PARAMS,) float64
+    nb: np.ndarray,  # (>=q, 5) out: kept neighbours x, y, a_ij, dd_ij, guard
+    ob: np.ndarray,  # (>=m, 3) out: kept obstacle points, guard
+) -> tuple[int, int]:
+    """Keep the neighbours with d_ij <= l (eq. 2) and the obstacles within d_obs; weight them (eq. 3)."""
+    sigma = p[P_SIGMA]
+    c = p[P_C]
+    range_m = p[P_RANGE]
+    d_obs_m = p[P_D_OBS]
+    px = pos[0]
+    py = pos[1]
+    nq = 0
+    for j in range(nq_in):
+        dx = nbr[j, 0] - px
+        dy = nbr[j, 1] - py
+        d = np.sqrt(dx * dx + dy * dy)
+        if d <= range_m:
+            nb[nq, 0] = nbr[j, 0]
+            nb[nq, 1] = nbr[j, 1]
+            nb[nq, 2] = 1.0 + np.exp((c - d) / sigma)
+            nb[nq, 3] = dd[j]
+            nb[nq, 4] = p[P_GUARD]
+            nq += 1
+    nm = 0
+    for k in range(nm_in):
+        dx = obs[k, 0] - px
+        dy = obs[k, 1] - py
+        if np.sqrt(dx * dx + dy * dy) <= d_obs_m:
+            ob[nm, 0] = obs[k, 0]
+            ob[nm, 1] = obs[k, 1]
+            ob[nm, 2] = p[P_GUARD_OBS]
+            nm += 1
+    return nq, nm
+
+
+@njit(cache=True)
+def first_invalid(
+    pos: np.ndarray,  # (2,)
+    target: np.ndarray,  # (2,)
+    nbr: np.ndarray,  # (q, 2)
+    dd: np.ndarray,  # (q,)
+    obs: np.ndarray,  # (m, 2)
+) -> int:
+    """0 when every input is finite and dd >= 0; else 1-5, the first non-finite argument; 6 if dd < 0.
+
+    One pass in compiled code: the public ``plan`` validates for the price of one kernel call.
+    """
+    for v in pos.flat:
+        if not np.isfinite(v):
+            return 1
+    for v in target.flat:
+        if not np.isfinite(v):
+            return 2
+    for v in nbr.flat:
+        if not np.isfinite(v):
+            return 3
+    for v in dd.flat:
+        if not np.isfinite(v):
+            return 4
+    for v in obs.flat:
+        if not np.isfinite(v):
+            return 5
+    for v in dd.flat:
+        if v < 0.0:
+            return 6
+    return 0
+
+
+@njit(cache=True)
+def cost_at(
+    hx: float,
+    hy: float,
+    pos: np.ndarray,  # (2,) x_i, world [m]
+    target: np.ndarray,  # (2,) Pd, world [m]
+    nbr: np.ndarray,  # (q, 2) x_j, world [m], already filtered by range
+    dd: np.ndarray,  # (q,) dd_ij [m]
+    obs: np.ndarray,  # (m, 2) x_obs_k, world [m], already filtered by d_obs
+    rho: float,
+    sigma: float,
+    c: float,
+    dd_ip: float,
+) -> float:
+    """L_i(h) of eq. 6 on the given sets, no filtering; a_ij = 1 + exp((c - d_ij) / sigma) (eq. 3).
+
+    d_ij is the current distance ||x_j - x_i||, so a_ij does not depend on h.
+    """
+    px = pos[0]
+    py = pos[1]
+    x = px + hx
+    y = py + hy
+    dx = target[0] - x
+    dy = target[1] - y
+    f = rho * abs(np.sqrt(dx * dx + dy * dy) - dd_ip)
+    for j in range(nbr.shape[0]):
+        ex = nbr[j, 0] - px
+        ey = nbr[j, 1] - py
+        a = 1.0 + np.exp((c - np.sqrt(ex * ex + ey * ey)) / sigma)
+        dx = nbr[j, 0] - x
+        dy = nbr[j, 1] - y
+        f += a * abs(np.sqrt(dx * dx + dy * dy) - dd[j])
+    for k in range(obs.shape[0]):
+        dx = obs[k, 0] - x
+        dy = obs[k, 1] - y
+        f += np.exp((c - np.sqrt(dx * dx + dy * dy)) / sigma)
+    return f
+
+
+@njit(cache=True)
+def filtered_cost(
+    hx: float,
+    hy: float,
+    pos: np.ndarray,  # (2,)
+    target: np.ndarray,  # (2,)
+    nbr: np.ndarray,  # (q, 2)
+    dd: np.ndarray,  # (q,)
+    obs: np.ndarray,  # (m, 2)
+    p: np.ndarray,  # (N_PARAMS,) float64
+) -> float:
+    """L_i(h) after the range filtering of Algorithm 1, with the settings packed in ``p``."""
+    nb = np.empty((nbr.shape[0], 5))
+    ob = np.empty((obs.shape[0], 3))
+    sigma = p[P_SIGMA]
+    c = p[P_C]
+    nq, nm = _prepare(pos, nbr, dd, nbr.shape[0], obs, obs.shape[0], p, nb, ob)
+    return _cost(hx, hy, pos[0], pos[1], target[0], target[1], nb, nq, ob, nm,
+                 p[P_RHO], 1.0 / sigma, c / sigma, p[P_DD_IP])
+
+
+@njit(cache=True, inline="always")
+def _clip_eval(
+    x: float, y: float, sx: np.ndarray, sf: np.ndarray, i: int, hmax: float,
+    px: float, py: float, tx: float, ty: float, nb: np.ndarray, nq: int, ob: np.ndarray, nm: int,
+    rho: float, inv_sigma: float, c_over_sigma: float, dd_ip: float,
+) -> None:
+    x = min(max(x, -hmax), hmax)
+    y = min(max(y, -hmax), hmax)
+    sx[i, 0] = x
+    sx[i, 1] = y
+    sf[i] = _cost(x, y, px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip)
+
+
+@njit(cache=True)
+def _polish(
+    h: np.ndarray,  # (2,) in: start point, out: best point
+    f0: float,
+    px: float, py: float, tx: float, ty: float, nb: np.ndarray, nq: int, ob: np.ndarray, nm: int,
+    rho: float, inv_sigma: float, c_over_sigma: float, dd_ip: float,
+    hmax: float,
+    step: float,
+    budget: int,
+) -> float:
+    """Nelder-Mead (reflection 1, expansion 2, contraction 1/2, shrink 1/2) from h, points clipped to the box.
+
+    The cost is a sum of cones |r - d| whose minimum usually sits where two of their kink circles cross;
+    a PSO closes in on such a vertex slowly, while a simplex adapts its shape to the valley and reaches it
+    in a few dozen evaluations. Stops after ``budget`` evaluations; returns min cost, point in ``h``.
+    """
+    sx = np.empty((4, 2))  # 3 vertices + 1 trial point
+    sf = np.empty(4)
+    sx[0, 0] = h[0]
+    sx[0, 1] = h[1]
+    sf[0] = f0
+    sx[1, 0] = h[0] + step if h[0] + step <= hmax else h[0] - step
+    sx[1, 1] = h[1]
+    sf[1] = _cost(sx[1, 0], sx[1, 1], px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip)
+    sx[2, 0] = h[0]
+    sx[2, 1] = h[1] + step if h[1] + step <= hmax else h[1] - step
+    sf[2] = _cost(sx[2, 0], sx[2, 1], px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip)
+    used = 2
+    while used < budget:
+        # order: 0 best, 1 middle, 2 worst
+        for a, b in ((0, 1), (1, 2), (0, 1)):
+            if sf[b] < sf[a]:
+                sf[a], sf[b] = sf[b], sf[a]
+                sx[a, 0], sx[b, 0] = sx[b, 0], sx[a, 0]
+                sx[a, 1], sx[b, 1] = sx[b, 1], sx[a, 1]
+        cx = 0.5 * (sx[0, 0] + sx[1, 0])
+        cy = 0.5 * (sx[0, 1] + sx[1, 1])
+        dx = cx - sx[2, 0]
+        dy = cy - sx[2, 1]
+        if abs(dx) + abs(dy) < 1e-12:
+            break
+        _clip_eval(cx + dx, cy + dy, sx, sf, 3, hmax, px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma,
+                   c_over_sigma, dd_ip)
+        used += 1
+        fr = sf[3]
+        if fr < sf[0]:
+            rx = sx[3, 0]
+            ry = sx[3, 1]
+            _clip_eval(cx + 2.0 * dx, cy + 2.0 * dy, sx, sf, 3, hmax, px, py, tx, ty, nb, nq, ob, nm, rho,
+                       inv_sigma, c_over_sigma, dd_ip)
+            used += 1
+            if sf[3] < fr:
+                sx[2, 0] = sx[3, 0]
+                sx[2, 1] = sx[3, 1]
+                sf[2] = sf[3]
+            else:
+                sx[2, 0] = rx
+                sx[2, 1] = ry
+                sf[2] = fr
+        elif fr < sf[1]:
+            sx[2, 0] = sx[3, 0]
+            sx[2, 1] = sx[3, 1]
+            sf[2] = fr
+        else:
+            if fr < sf[2]:
+                _clip_eval(cx + 0.5 * dx, cy + 0.5 * dy, sx, sf, 3, hmax, px, py, tx, ty, nb, nq, ob, nm,
+                           rho, inv_sigma, c_over_sigma, dd_ip)
+            else:
+                _clip_eval(cx - 0.5 * dx, cy - 0.5 * dy, sx, sf, 3, hmax, px, py, tx, ty, nb, nq, ob, nm,
+                           rho, inv_sigma, c_over_sigma, dd_ip)
+            used += 1
+            if sf[3] < min(fr, sf[2]):
+                sx[2, 0] = sx[3, 0]
+                sx[2, 1] = sx[3, 1]
+                sf[2] = sf[3]
+            else:
+                for i in (1, 2):
+                    _clip_eval(0.5 * (sx[0, 0] + sx[i, 0]), 0.5 * (sx[0, 1] + sx[i, 1]), sx, sf, i, hmax,
+                               px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip)
+                used += 2
+    k = 0
+    for i in (1, 2):
+        if sf[i] < sf[k]:
+            k = i
+    h[0] = sx[k, 0]
+    h[1] = sx[k, 1]
+    return sf[k]
+
+
+@njit(cache=True)
+def pso_solve_buffers(
+    pos: np.ndarray,  # (2,)
+    target: np.ndarray,  # (2,)
+    nbr: np.ndarray,  # (>=nq_in, 2)
+    dd: np.ndarray,  # (>=nq_in,)
+    nq_in: int,
+    obs: np.ndarray,  # (>=nm_in, 2)
+    nm_in: int,
+    p: np.ndarray,  # (N_PARAMS,)
+    n_particles: int,
+    n_iters: int,
+    n_polish: int,
+    seed: np.uint64,
+    warm: np.ndarray,  # (2,) previous h*
+    use_warm: bool,
+    nb: np.ndarray,  # (>=nq_in, 5) scratch
+    ob: np.ndarray,  # (>=nm_in, 3) scratch
+    sw: np.ndarray,  # (>=n_particles, 7) scratch: x, y, vx, vy, pbest x, pbest y, pbest f
+    h_out: np.ndarray,  # (2,) out
+) -> float:
+    """Global-best PSO with constriction coefficients over [-h_max, h_max]^2; returns min L_i, h in h_out.
+
+    Particle 0 is h = 0 (staying put: the result is never worse), particle 1 the previous h* when
+    ``use_warm``, particle 2 the point of the box that heads for the desired distance to the target;
+    the others are uniform. Positions are clipped to the box and the velocity component that hit a wall
+    is zeroed. The global best is updated as soon as a particle improves (asynchronous update). Then
+    ``n_polish`` evaluations of Nelder-Mead (``_polish``) refine the global best.
+    """
+    sigma = p[P_SIGMA]
+    c = p[P_C]
+    rho = p[P_RHO]
+    dd_ip = p[P_DD_IP]
+    hmax = p[P_H_MAX]
+    w = p[P_INERTIA]
+    c1 = p[P_C1]
+    c2 = p[P_C2]
+    vmax = p[P_VMAX] * 2.0 * hmax
+    inv_sigma = 1.0 / sigma
+    c_over_sigma = c / sigma
+    px = pos[0]
+    py = pos[1]
+    tx = target[0]
+    ty = target[1]
+    nq, nm = _prepare(pos, nbr, dd, nq_in, obs, nm_in, p, nb, ob)
+
+    state = np.uint64(seed)
+    width = 2.0 * hmax
+    gx = 0.0
+    gy = 0.0
+    gf = np.inf
+    n = max(n_particles, 1)
+    for i in range(n):
+        if i == 0:
+            x = 0.0
+            y = 0.0
+        elif i == 1 and use_warm:
+            x = min(max(warm[0], -hmax), hmax)
+            y = min(max(warm[1], -hmax), hmax)
+        elif i == 2:
+            ex = tx - px
+            ey = ty - py
+            d = np.sqrt(ex * ex + ey * ey)
+            s = 1.0 - dd_ip / d if d > 0.0 else 0.0
+            x = min(max(s * ex, -hmax), hmax)
+            y = min(max(s * ey, -hmax), hmax)
+        else:
+            state += _GOLDEN
+            z = _mix(state)
+            x = -hmax + width * (float(z >> _S32) * _INV32)
+            y = -hmax + width * (float(z & _LOW32) * _INV32)
+        state += _GOLDEN
+        z = _mix(state)
+        sw[i, 0] = x
+        sw[i, 1] = y
+        sw[i, 2] = vmax * (2.0 * float(z >> _S32) * _INV32 - 1.0)
+        sw[i, 3] = vmax * (2.0 * float(z & _LOW32) * _INV32 - 1.0)
+        f = _cost(x, y, px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip)
+        sw[i, 4] = x
+        sw[i, 5] = y
+        sw[i, 6] = f
+        if f < gf:
+            gf = f
+            gx = x
+            gy = y
+
+    for _ in range(n_iters):
+        for i in range(n):
+            state += _GOLDEN
+            z1 = _mix(state)
+            state += _GOLDEN
+            z2 = _mix(state)
+            x = sw[i, 0]
+            y = sw[i, 1]
+            vx = (w * sw[i, 2] + c1 * (float(z1 >> _S32) * _INV32) * (sw[i, 4] - x)
+                  + c2 * (float(z2 >> _S32) * _INV32) * (gx - x))
+            vy = (w * sw[i, 3] + c1 * (float(z1 & _LOW32) * _INV32) * (sw[i, 5] - y)
+                  + c2 * (float(z2 & _LOW32) * _INV32) * (gy - y))
+            vx = min(max(vx, -vmax), vmax)
+            vy = min(max(vy, -vmax), vmax)
+            x += vx
+            y += vy
+            if x > hmax:
+                x = hmax
+                vx = 0.0
+            elif x < -hmax:
+                x = -hmax
+                vx = 0.0
+            if y > hmax:
+                y = hmax
+                vy = 0.0
+            elif y < -hmax:
+                y = -hmax
+                vy = 0.0
+            sw[i, 0] = x
+            sw[i, 1] = y
+            sw[i, 2] = vx
+            sw[i, 3] = vy
+            f = _cost(x, y, px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip)
+            if f < sw[i, 6]:
+                sw[i, 4] = x
+                sw[i, 5] = y
+                sw[i, 6] = f
+                if f < gf:
+                    gf = f
+                    gx = x
+                    gy = y
+    if n_polish > 0:
+        h_out[0] = gx
+        h_out[1] = gy
+        return _polish(h_out, gf, px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip,
+                       hmax, 0.02 * width, n_polish)
+    h_out[0] = gx
+    h_out[1] = gy
+    return gf
+
+
+@njit(cache=True)
+def pso_solve(
+    pos: np.ndarray,  # (2,) x_i, world [m]
+    target: np.ndarray,  # (2,) Pd, world [m]
+    nbr: np.ndarray,  # (q, 2) x_j, world [m]; those beyond range are ignored
+    dd: np.ndarray,  # (q,) dd_ij [m]
+    obs: np.ndarray,  # (m, 2) nearest points of sensed obstacles; those beyond d_obs are ignored
+    p: np.ndarray,  # (N_PARAMS,) float64, PlannerParams.as_array()
+    n_particles: int,
+    n_iters: int,
+    n_polish: int,
+    seed: np.uint64,
+    warm: np.ndarray,  # (2,) previous h*, used when use_warm
+    use_warm: bool,
+    h_out: np.ndarray,  # (2,) out: h*
+) -> float:
+    """Minimise L_i(h) (eq. 6) over [-h_max, h_max]^2 for one agent; write h* into h_out, return L_i(h*)."""
+    q = nbr.shape[0]
+    m = obs.shape[0]
+    nb = np.empty((q, 5))
+    ob = np.empty((m, 3))
+    sw = np.empty((max(n_particles, 1), 7))
+    return pso_solve_buffers(pos, target, nbr, dd, q, obs, m, p, n_particles, n_iters, n_polish, seed, warm,
+                             use_warm, nb, ob, sw, h_out)
+
+
+@njit(cache=True)
+def pso_solve_checked(
+    pos: np.ndarray,  # (2,)
+    target: np.ndarray,  # (2,)
+    nbr: np.ndarray,  # (q, 2)
+    dd: np.ndarray,  # (q,)
+    obs: np.ndarray,  # (m, 2)
+    p: np.ndarray,  # (N_PARAMS,)
+    n_particles: int,
+    n_iters: int,
+    n_polish: int,
+    seed: np.uint64,
+    h_out: np.ndarray,  # (2,) out
+) -> float:
+    """``first_invalid`` then ``pso_solve`` (no warm start) in one dispatch: ``plan``'s single kernel call.
+
+    Returns L_i(h*) >= 0, or minus the ``first_invalid`` code when an input is invalid (h_out untouched).
+    """
+    code = first_invalid(pos, target, nbr, dd, obs)
+    if code != 0:
+        return -float(code)
+    return pso_solve(pos, target, nbr, dd, obs, p, n_particles, n_iters, n_polish, seed, h_out, False, h_out)
+
+
+@njit(cache=True)
+def pso_solve_many(
+    pos: np.ndarray,  # (B, 2)
+    target: np.ndarray,  # (B, 2)
+    nbr: np.ndarray,  # (B, Q, 2) padded; row b uses the first nq[b]
+    dd: np.ndarray,  # (B, Q)
+    nq: np.ndarray,  # (B,) int64
+    obs: np.ndarray,  # (B, M, 2) padded; row b uses the first nm[b]
+    nm: np.ndarray,  # (B,) int64
+    p: np.ndarray,  # (N_PARAMS,)
+    n_particles: int,
+    n_iters: int,
+    n_polish: int,
+    seeds: np.ndarray,  # (B,) uint64
+    warm: np.ndarray,  # (B, 2)
+    use_warm: bool,
+    h_out: np.ndarray,  # (B, 2) out
+    cost_out: np.ndarray,  # (B,) out
+) -> None:
+    """``pso_solve`` for B independent agents in one call; row b equals pso_solve on row b's data."""
+    nb = np.empty((nbr.shape[1], 5))
+    ob = np.empty((obs.shape[1], 3))
+    sw = np.empty((max(n_particles, 1), 7))
+    for b in range(pos.shape[0]):
+        cost_out[b] = pso_solve_buffers(pos[b], target[b], nbr[b], dd[b], nq[b], obs[b], nm[b], p, n_particles,
+                             n_iters, n_polish, seeds[b], warm[b], use_warm, nb, ob, sw, h_out[b])

@@ -1,0 +1,270 @@
+"""Python face of the PSO planner: the public ``plan``/``cost`` calls and the agent's ``PsoPlanner``.
+
+Two entry points because they have two kinds of caller. ``plan`` and ``cost`` are the public API
+(CONTRACT.md section 10): they accept lists or arrays, validate everything and raise ``ValueError``
+naming the argument, and are stateless. ``PsoPlanner`` is the agent's hot path: its inputs were
+validated where they arrived from the network (STYLE.md "validate once"), so it skips validation, owns
+its random stream, its warm start and its scratch buffers, and calls the kernel directly.
+
+Validation is kept cheap because it runs on every public call: arrays that already are C-contiguous
+float64 are not copied, shapes are checked on attributes, and finiteness and the sign of the desired
+distances are checked by one compiled pass (``kernels.first_invalid``); NumPy reductions per array
+cost more than the whole check.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+from swarm.params import PlannerParams
+from swarm.pso import kernels as _k
+
+__all__ = ["PsoPlanner", "cost", "plan", "should_plan"]
+
+_DEFAULT = PlannerParams()
+_DEFAULT_ARRAY = _DEFAULT.as_array()
+_EMPTY_POINTS = np.empty((0, 2))
+_EMPTY_DIST = np.empty(0)
+_U64 = (1 << 64) - 1
+# Ticks of a clock advanced by adding dt_s drift from exact multiples of tau by a few ulps; a plan is due
+# when t_s has crossed a multiple of tau_s, counted with this tolerance in units of tau_s.
+_TICK_TOL = 1e-6
+
+
+def _as_float(value: object, name: str) -> np.ndarray:
+    """``value`` as a C-contiguous float64 array, without copying when it already is one."""
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.flags.c_contiguous:
+        return value
+    try:
+        return np.ascontiguousarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: expected numbers, got {type(value).__name__} ({exc})") from None
+
+
+def _vec2(value: object, name: str) -> np.ndarray:
+    a = _as_float(value, name)
+    if a.shape != (2,):
+        raise ValueError(f"{name}: expected shape (2,), got {a.shape}")
+    return a  # (2,)
+
+
+def _points(value: object, name: str) -> np.ndarray:
+    if type(value) is tuple and not value:
+        return _EMPTY_POINTS
+    a = _as_float(value, name)
+    if a.ndim != 2 or a.shape[1] != 2:
+        if a.size == 0:
+            return _EMPTY_POINTS
+        raise ValueError(f"{name}: expected shape (q, 2), got {a.shape}")
+    return a  # (q, 2)
+
+
+_NAMES = ("", "position_m", "target_m", "neighbours_m", "desired_m", "obstacles_m")
+
+
+def _raise_invalid(code: int, arrays: tuple[np.ndarray, ...]) -> None:
+    """Turn a ``kernels.first_invalid`` code into the ``ValueError`` that names the argument."""
+    if code == 6:
+        dd = arrays[3]
+        j = int(np.argmin(dd))
+        raise ValueError(f"desired_m: distances must be >= 0, got {dd[j]} at index {j}")
+    a = arrays[code - 1]
+    bad = a.flat[int(np.flatnonzero(~np.isfinite(a))[0])]
+    raise ValueError(f"{_NAMES[code]}: values must be finite, got {bad}")
+
+
+def _inputs(
+    position_m: object,
+    target_m: object,
+    neighbours_m: object,
+    desired_m: object,
+    obstacles_m: object,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Check types and shapes of the public inputs; ``ValueError`` names the argument and says why.
+
+    Finiteness and the sign of dd_ij are checked in compiled code (``kernels.first_invalid``), by the
+    caller, inside its one kernel call when it can.
+    """
+    pos = _vec2(position_m, "position_m")
+    target = _vec2(target_m, "target_m")
+    nbr = _points(neighbours_m, "neighbours_m")
+    if type(desired_m) is tuple and not desired_m:
+        dd = _EMPTY_DIST
+    else:
+        dd = _as_float(desired_m, "desired_m")
+        if dd.ndim != 1:
+            if dd.size == 0:
+                dd = _EMPTY_DIST
+            else:
+                raise ValueError(f"desired_m: expected shape (q,), got {dd.shape}")
+    if dd.shape[0] != nbr.shape[0]:
+        raise ValueError(
+            f"desired_m: expected shape ({nbr.shape[0]},) to match neighbours_m {nbr.shape}, got {dd.shape}"
+        )
+    obs = _points(obstacles_m, "obstacles_m")
+    return pos, target, nbr, dd, obs
+
+
+def _seed_word(seed: int | np.random.Generator | None) -> np.uint64:
+    """The kernel's uint64 seed: from an int (taken modulo 2**64), a Generator, or OS entropy."""
+    if seed is None:
+        return np.uint64(int.from_bytes(os.urandom(8), "little"))
+    if isinstance(seed, np.random.Generator):
+        return np.uint64(seed.bit_generator.random_raw())
+    if isinstance(seed, int | np.integer):
+        return np.uint64(int(seed) & _U64)
+    raise ValueError(f"seed: expected an int, a numpy Generator or None, got {type(seed).__name__}")
+
+
+def _param_array(params: PlannerParams | None) -> tuple[PlannerParams, np.ndarray]:
+    if params is None:
+        return _DEFAULT, _DEFAULT_ARRAY
+    if not isinstance(params, PlannerParams):
+        raise ValueError(f"params: expected PlannerParams or None, got {type(params).__name__}")
+    return params, params.as_array()
+
+
+def plan(
+    position_m: object,
+    target_m: object,
+    neighbours_m: object,
+    desired_m: object,
+    obstacles_m: object = (),
+    params: PlannerParams | None = None,
+    seed: int | np.random.Generator | None = None,
+) -> np.ndarray:
+    """The paper's h* for one agent: PSO minimum of L_i(h) (eq. 6) over [-h_max, h_max]^2.
+
+    Args:
+        position_m: x_i, (2,) world frame [m].
+        target_m: Pd, (2,) world frame [m].
+        neighbours_m: x_j, (q, 2) world frame [m]; those farther than ``params.range_m`` are ignored.
+        desired_m: dd_ij, (q,) [m], >= 0, one per neighbour.
+        obstacles_m: x_obs_k, (m, 2) nearest obstacle points [m]; those beyond ``params.d_obs_m``
+            are ignored.
+        params: planner settings; Table 1 defaults when None.
+        seed: int or Generator for a reproducible h* (same seed, same h* bit for bit); None draws one.
+
+    Returns:
+        h*, shape (2,) [m]; the reference handed to the controller is x_i + h* (eq. 8). Never costs
+        more than h = 0. Does not block beyond the computation (~tens of microseconds).
+
+    Raises:
+        ValueError: an input has a wrong shape, a non-finite value or a negative desired distance; the
+            message names the argument.
+    """
+    pos, target, nbr, dd, obs = _inputs(position_m, target_m, neighbours_m, desired_m, obstacles_m)
+    prm, p = _param_array(params)
+    h = np.empty(2)  # (2,)
+    f = _k.pso_solve_checked(pos, target, nbr, dd, obs, p, prm.n_particles, prm.n_iters, prm.n_polish,
+                             _seed_word(seed), h)
+    if f < 0.0:
+        _raise_invalid(int(-f), (pos, target, nbr, dd, obs))
+    return h
+
+
+def cost(
+    h: object,
+    position_m: object,
+    target_m: object,
+    neighbours_m: object,
+    desired_m: object,
+    obstacles_m: object = (),
+    params: PlannerParams | None = None,
+) -> float:
+    """L_i(h) of eq. 6 (a_ij of eq. 3 from the current distances), with the filtering of ``plan``.
+
+    ``h`` is the displacement (2,) [m]; it is not restricted to the box. Raises ``ValueError`` as ``plan``.
+    """
+    hv = _vec2(h, "h")
+    hx, hy = float(hv[0]), float(hv[1])
+    if not (math.isfinite(hx) and math.isfinite(hy)):
+        raise ValueError(f"h: values must be finite, got ({hx}, {hy})")
+    pos, target, nbr, dd, obs = _inputs(position_m, target_m, neighbours_m, desired_m, obstacles_m)
+    code = _k.first_invalid(pos, target, nbr, dd, obs)
+    if code:
+        _raise_invalid(code, (pos, target, nbr, dd, obs))
+    _, p = _param_array(params)
+    return float(_k.filtered_cost(hx, hy, pos, target, nbr, dd, obs, p))
+
+
+class PsoPlanner:
+    """The planner of one agent: its random stream, its warm start and its scratch buffers.
+
+    ``solve`` does no validation: pass C-contiguous float64 arrays that are finite, shaped as documented
+    and with q matching between ``nbr`` and ``dd`` (the agent validated them at the wire).
+    """
+
+    def __init__(self, params: PlannerParams | None = None, seed: int | np.random.Generator | None = None) -> None:
+        """Use ``params`` (Table 1 defaults when None); ``seed`` seeds the Generator the planner owns."""
+        self.params, self._p = _param_array(params)
+        self._rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        self._bits = self._rng.bit_generator
+        self._warm = np.zeros(2)  # (2,) last h*
+        self._has_warm = False
+        self._use_warm = self.params.warm_start
+        self._np = self.params.n_particles
+        self._ni = self.params.n_iters
+        self._npol = self.params.n_polish
+        self._sw = np.empty((self._np, 7))  # particle state, layout in kernels.pso_solve_buffers
+        self._nb = np.empty((0, 5))  # (q, 5) kept neighbours, grown on demand
+        self._ob = np.empty((0, 3))  # (m, 3) kept obstacle points, grown on demand
+
+    def reset(self) -> None:
+        """Forget the warm start (after a jump of target, a landing, ...)."""
+        self._has_warm = False
+
+    def solve(
+        self,
+        position: np.ndarray,  # (2,) x_i [m]
+        target: np.ndarray,  # (2,) Pd [m]
+        nbr: np.ndarray,  # (q, 2) x_j [m]
+        dd: np.ndarray,  # (q,) dd_ij [m]
+        obs: np.ndarray = _EMPTY_POINTS,  # (m, 2) x_obs_k [m]
+        dd_ip_m: float | None = None,
+    ) -> tuple[np.ndarray, float]:
+        """h* (2,) and L_i(h*); filters by range as ``plan`` does; warm-started when ``params.warm_start``.
+
+        ``dd_ip_m`` overrides ``params.dd_ip_m`` for this and later calls (a target command may carry
+        its own radius, CONTRACT section 4).
+        """
+        if dd_ip_m is not None and dd_ip_m != self._p[_k.P_DD_IP]:
+            self._p = self._p.copy()
+            self._p[_k.P_DD_IP] = dd_ip_m
+        q = nbr.shape[0]
+        m = obs.shape[0]
+        if self._nb.shape[0] < q:
+            self._nb = np.empty((max(q, 2 * self._nb.shape[0]), 5))
+        if self._ob.shape[0] < m:
+            self._ob = np.empty((max(m, 2 * self._ob.shape[0]), 3))
+        h = np.empty(2)  # (2,)
+        f = _k.pso_solve_buffers(position, target, nbr, dd, q, obs, m, self._p, self._np, self._ni, self._npol,
+                                 np.uint64(self._bits.random_raw()), self._warm,
+                                 self._use_warm and self._has_warm, self._nb, self._ob, self._sw, h)
+        self._warm[:] = h
+        self._has_warm = True
+        return h, f
+
+
+def should_plan(
+    t_s: float,
+    last_plan_t_s: float | None,
+    min_neighbour_distance: float,
+    params: PlannerParams | None = None,
+) -> bool:
+    """The trigger of Algorithm 1: plan when some d_ij < c, or when t is a multiple of tau.
+
+    "t is a multiple of tau" is read as "a multiple of tau has been reached since the last plan": the
+    period index floor(t / tau + 1e-6) is compared with the last plan's. The 1e-6 of a period absorbs the
+    drift of a clock advanced by adding dt (0.1 + 0.2 = 0.30000000000000004) and a jittery real-time tick
+    still plans once per period, locked to the multiples of tau. ``last_plan_t_s`` None (never planned)
+    plans; ``min_neighbour_distance`` is inf when there is no neighbour.
+    """
+    prm = _DEFAULT if params is None else params
+    if min_neighbour_distance < prm.c_m or last_plan_t_s is None:
+        return True
+    tau = prm.tau_s
+    return math.floor(t_s / tau + _TICK_TOL) > math.floor(last_plan_t_s / tau + _TICK_TOL)

@@ -1,0 +1,209 @@
+"""Scenario files (CONTRACT.md section 8): fleet parameters, agents, timed events, duration.
+
+A scenario is read whole and validated before anything runs; an error names the file, the field
+and the reason. The same file drives `swarm sim` (lockstep, one process) and `swarm launch` (one
+process per agent), so both produce comparable metrics.
+
+    name = "paper-4.4"
+    duration_s = 80.0
+    seed = 1
+    [params]                      # Table 1 keys (PlannerParams)
+    dd_ip_m = 1.0
+    [agents]
+    placement = "random"          # "list" | "random" | "grid"
+    count = 3
+    box_m = [-4.0, 4.0, -4.0, 4.0]
+    min_spacing_m = 1.6
+    [[agents.list]]               # with placement = "list"
+    id = "uav0"
+    x0_m = 0.0
+    y0_m = 0.0
+    [[events]]
+    t_s = 3.0
+    kind = "target"               # "target" | "push" | "obstacle" | "land"
+    x_m = 1.0
+    y_m = 2.0
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from swarm.keys import check_name
+from swarm.params import PlannerParams
+
+_CFG = ConfigDict(frozen=True, extra="forbid")
+Num = Annotated[float, Field(allow_inf_nan=False, ge=-10_000, le=10_000)]
+
+
+class AgentSpec(BaseModel):
+    model_config = _CFG
+    id: str
+    x0_m: Num
+    y0_m: Num
+
+    @field_validator("id")
+    @classmethod
+    def _id(cls, v: str) -> str:
+        return check_name(v, "agent id")
+
+
+class AgentsSpec(BaseModel):
+    model_config = _CFG
+    placement: Literal["list", "random", "grid"] = "list"
+    count: int = Field(1, ge=1, le=100_000)
+    box_m: tuple[Num, Num, Num, Num] = (-3.0, 3.0, -3.0, 3.0)  # xmin, xmax, ymin, ymax
+    min_spacing_m: float = Field(1.6, ge=0.0, le=1000.0)
+    spacing_m: float = Field(2.0, gt=0.0, le=1000.0, description="grid pitch")
+    prefix: str = "uav"
+    list: tuple[AgentSpec, ...] = ()
+
+    @model_validator(mode="after")
+    def _check(self) -> AgentsSpec:
+        if self.placement == "list":
+            if not self.list:
+                raise ValueError("placement = 'list' needs at least one [[agents.list]] entry")
+            ids = [a.id for a in self.list]
+            if len(set(ids)) != len(ids):
+                raise ValueError(f"agent ids repeat: {ids}")
+        elif self.list:
+            raise ValueError(f"[[agents.list]] given with placement = {self.placement!r}")
+        if self.box_m[0] >= self.box_m[1] or self.box_m[2] >= self.box_m[3]:
+            raise ValueError("box_m must be [xmin, xmax, ymin, ymax] with min < max")
+        return self
+
+
+class TargetEvent(BaseModel):
+    model_config = _CFG
+    t_s: float = Field(ge=0.0, allow_inf_nan=False)
+    kind: Literal["target"]
+    x_m: Num
+    y_m: Num
+    z_m: float | None = Field(None, gt=0.0, le=100.0)
+    radius_m: float | None = Field(None, ge=0.0, le=1000.0)
+    agent: str | None = None
+
+
+class PushEvent(BaseModel):
+    model_config = _CFG
+    t_s: float = Field(ge=0.0, allow_inf_nan=False)
+    kind: Literal["push"]
+    agent: str
+    dpos_m: tuple[Num, Num, Num] = (0.0, 0.0, 0.0)
+    dvel_mps: tuple[Num, Num, Num] = (0.0, 0.0, 0.0)
+
+
+class ObstacleEvent(BaseModel):
+    model_config = _CFG
+    t_s: float = Field(ge=0.0, allow_inf_nan=False)
+    kind: Literal["obstacle"]
+    oid: str
+    shape: Literal["circle", "segment", "remove"]
+    centre_m: tuple[Num, Num] | None = None
+    a_m: tuple[Num, Num] | None = None
+    b_m: tuple[Num, Num] | None = None
+    radius_m: float = Field(0.0, ge=0.0, le=1000.0)
+
+    @model_validator(mode="after")
+    def _check(self) -> ObstacleEvent:
+        check_name(self.oid, "obstacle id")
+        if self.shape == "circle" and self.centre_m is None:
+            raise ValueError("a circle obstacle needs centre_m = [x, y]")
+        if self.shape == "segment" and (self.a_m is None or self.b_m is None):
+            raise ValueError("a segment obstacle needs a_m = [x, y] and b_m = [x, y]")
+        return self
+
+
+class LandEvent(BaseModel):
+    model_config = _CFG
+    t_s: float = Field(ge=0.0, allow_inf_nan=False)
+    kind: Literal["land"]
+    agent: str | None = None
+
+
+Event = Annotated[TargetEvent | PushEvent | ObstacleEvent | LandEvent, Field(discriminator="kind")]
+
+
+class Scenario(BaseModel):
+    """A validated scenario; `agents_at(seed)` places the agents."""
+
+    model_config = _CFG
+    name: str
+    description: str = ""
+    duration_s: float = Field(gt=0.0, le=86_400.0)
+    seed: int = Field(0, ge=0)
+    fleet: str = "sim"
+    params: PlannerParams = Field(default_factory=PlannerParams)
+    state_rate_hz: float = Field(20.0, gt=0.0, le=500.0)
+    delay_s: float = Field(0.0, ge=0.0, le=10.0, description="lockstep: state delivery delay")
+    takeoff_z_m: float = Field(1.0, gt=0.0, le=100.0)
+    cell_m: float | None = Field(None, gt=0.0, description="state key cell size (default: range_m)")
+    agents: AgentsSpec
+    events: tuple[Event, ...] = ()
+
+    @model_validator(mode="after")
+    def _check(self) -> Scenario:
+        names = None if self.agents.placement != "list" else {a.id for a in self.agents.list}
+        for i, ev in enumerate(self.events):
+            if ev.t_s > self.duration_s:
+                raise ValueError(f"events.{i}: t_s = {ev.t_s} is after duration_s = {self.duration_s}")
+            agent = getattr(ev, "agent", None)
+            if agent is not None and names is not None and agent not in names:
+                raise ValueError(f"events.{i}: unknown agent {agent!r}")
+        if list(self.events) != sorted(self.events, key=lambda e: e.t_s):
+            raise ValueError("events must be in time order")
+        return self
+
+    @property
+    def cell_size_m(self) -> float:
+        return self.cell_m if self.cell_m is not None else self.params.range_m
+
+    def agents_at(self, seed: int | None = None) -> list[AgentSpec]:
+        """The agents and their start positions; random placement is drawn from `seed` (or the file's)."""
+        a = self.agents
+        if a.placement == "list":
+            return list(a.list)
+        if a.placement == "grid":
+            side = math.ceil(math.sqrt(a.count))
+            x0, y0 = a.box_m[0], a.box_m[2]
+            return [
+                AgentSpec(id=f"{a.prefix}{i}", x0_m=x0 + (i % side) * a.spacing_m, y0_m=y0 + (i // side) * a.spacing_m)
+                for i in range(a.count)
+            ]
+        return _random_placement(a, self.seed if seed is None else seed)
+
+
+def _random_placement(a: AgentsSpec, seed: int) -> list[AgentSpec]:
+    rng = np.random.default_rng(seed)
+    pts: list[tuple[float, float]] = []
+    for _ in range(100_000):
+        if len(pts) == a.count:
+            break
+        p = (float(rng.uniform(a.box_m[0], a.box_m[1])), float(rng.uniform(a.box_m[2], a.box_m[3])))
+        if all(math.dist(p, q) >= a.min_spacing_m for q in pts):
+            pts.append(p)
+    else:
+        raise ValueError(f"could not place {a.count} agents {a.min_spacing_m} m apart in box {a.box_m}")
+    return [AgentSpec(id=f"{a.prefix}{i}", x0_m=round(x, 3), y0_m=round(y, 3)) for i, (x, y) in enumerate(pts)]
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML; ValueError names the file, the field and the reason."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{p}: no such scenario file") from None
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ValueError(f"{p}: {exc}") from None
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        msgs = [f"{'.'.join(map(str, e['loc'])) or '(top level)'}: {e['msg']}" for e in exc.errors(include_url=False)]
+        raise ValueError(f"{p}: " + "; ".join(msgs)) from None

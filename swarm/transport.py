@@ -1,0 +1,155 @@
+"""Zenoh sessions for agents and operator tools: configuration, opening, and the default discovery.
+
+Default discovery on one host sends nothing off the machine (CONTRACT section 7): agents listen on
+``tcp/127.0.0.1`` ports of a fixed seed range and connect to that range; gossip spreads the other
+locators; multicast scouting stays off unless asked for (`multicast=True`, LAN use). Operator tools
+open a *client* session to the given endpoints (or the seed range): a client attached to any one
+agent reaches the whole fleet (ZENOH-NOTES pitfall 10).
+
+A user's own JSON5 config (`--zenoh-config`) is merged *under* ours: ours wins on the keys we set.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+SEED_HOST = "127.0.0.1"
+SEED_BASE_PORT = 7450
+SEED_COUNT = 8
+DEFAULT_LEASE_MS = 3000  # a frozen agent leaves liveliness after about one lease (ZENOH-NOTES section 5)
+
+
+def seed_endpoints(base: int = SEED_BASE_PORT, count: int = SEED_COUNT) -> list[str]:
+    return [f"tcp/{SEED_HOST}:{base + i}" for i in range(count)]
+
+
+def port_free(port: int, host: str = SEED_HOST) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+def free_port(host: str = SEED_HOST) -> int:
+    """A TCP port the OS says is free now (tests and `swarm launch` give one to each agent)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _load_user_config(path: str | Path | None) -> dict[str, Any]:
+    if path is None:
+        return {}
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ValueError(f"--zenoh-config {p}: {exc.strerror}") from None
+    try:
+        # zenoh parses JSON5; round-trip through it so comments and trailing commas work
+        return json.loads(zenoh.Config.from_json5(text).get_json(""))
+    except Exception as exc:
+        raise ValueError(f"--zenoh-config {p}: not a valid Zenoh JSON5 config: {exc}") from None
+
+
+def build_config(
+    *,
+    mode: str = "peer",
+    listen: list[str] | None = None,
+    connect: list[str] | None = None,
+    multicast: bool = False,
+    zenoh_config: str | Path | None = None,
+    lease_ms: int = DEFAULT_LEASE_MS,
+) -> zenoh.Config:
+    """A zenoh.Config for the fleet; ValueError with a clear message on a bad user config."""
+    ours: dict[str, Any] = {
+        "mode": mode,
+        "connect": {"endpoints": list(connect or [])},
+        "scouting": {
+            "multicast": {"enabled": bool(multicast)},
+            "gossip": {"enabled": True, "autoconnect_strategy": {"to_peer": "greater-zid", "to_router": "always"}},
+        },
+        "transport": {"link": {"tx": {"lease": lease_ms, "keep_alive": 4}}},
+    }
+    if mode != "client":
+        ours["listen"] = {"endpoints": list(listen or [])}
+    merged = _deep_merge(_load_user_config(zenoh_config), ours)
+    try:
+        return zenoh.Config.from_json5(json.dumps(merged))
+    except Exception as exc:
+        raise ValueError(f"invalid Zenoh configuration: {exc}") from None
+
+
+def open_session(cfg: zenoh.Config) -> zenoh.Session:
+    zenoh.init_log_from_env_or("error")
+    return zenoh.open(cfg)
+
+
+def open_agent_session(
+    *,
+    listen: list[str] | None,
+    connect: list[str] | None,
+    multicast: bool = False,
+    zenoh_config: str | Path | None = None,
+    lease_ms: int = DEFAULT_LEASE_MS,
+) -> tuple[zenoh.Session, list[str]]:
+    """Open a peer session; with no listen endpoint given, take the first free seed port (or any port).
+
+    Returns the session and the endpoints it listens on.
+    """
+    if connect is None and listen is None:
+        connect = seed_endpoints()
+    if listen is None:
+        candidates = [e for e in seed_endpoints() if port_free(int(e.rsplit(":", 1)[1]))]
+        candidates.append(f"tcp/{SEED_HOST}:{free_port()}")  # explicit: gossip must advertise a real port
+        last: Exception | None = None
+        for ep in candidates:
+            own = [ep]
+            peers = [c for c in (connect or []) if c != ep]
+            try:
+                cfg = build_config(mode="peer", listen=own, connect=peers, multicast=multicast,
+                                   zenoh_config=zenoh_config, lease_ms=lease_ms)
+                return open_session(cfg), own
+            except ValueError:
+                raise
+            except Exception as exc:  # the port was taken between the probe and the bind
+                last = exc
+        raise RuntimeError(f"could not listen on any seed port or an ephemeral one: {last}")
+    cfg = build_config(mode="peer", listen=listen, connect=connect, multicast=multicast,
+                       zenoh_config=zenoh_config, lease_ms=lease_ms)
+    try:
+        return open_session(cfg), list(listen)
+    except Exception as exc:
+        raise RuntimeError(f"could not open a Zenoh peer session listening on {listen}: {exc}") from None
+
+
+def open_client_session(
+    *,
+    connect: list[str] | None,
+    multicast: bool = False,
+    zenoh_config: str | Path | None = None,
+) -> zenoh.Session:
+    """A client session for operator tools; RuntimeError saying what to do when no agent answers."""
+    endpoints = list(connect) if connect else seed_endpoints()
+    cfg = build_config(mode="client", connect=endpoints, multicast=multicast, zenoh_config=zenoh_config)
+    try:
+        return open_session(cfg)
+    except Exception:
+        raise RuntimeError(
+            f"no agent or router reachable at {', '.join(endpoints)}: start agents (`swarm agent --id uav0`) "
+            "or pass --connect ENDPOINT of one of them"
+        ) from None

@@ -1,0 +1,106 @@
+"""The paper's experiments in lockstep (swarm sim): the thresholds of the core issue, on every run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents.lockstep import run_lockstep
+from swarm.cli import main
+from swarm.scenario import load_scenario
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+
+
+def scenario(name: str):
+    return load_scenario(SCENARIOS / f"{name}.toml")
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_paper_4_4_formation_at_every_target_and_never_closer_than_c(seed: int) -> None:
+    m = run_lockstep(scenario("paper-4.4"), seed=seed).metrics
+    assert len(m["phases"]) == 4
+    for p in m["phases"]:
+        assert p["formation_error_m"] < 0.1, p
+        assert p["target_error_m"] < 0.1, p
+        assert p["settle_time_s"] is not None, p
+    assert m["min_separation_m"] > 0.8
+    assert m["safety_violations"] == 0
+
+
+@pytest.mark.parametrize("name", ["paper-4.1", "paper-4.2a"])
+def test_single_agent_reaches_every_target(name: str) -> None:
+    m = run_lockstep(scenario(name)).metrics
+    assert len(m["phases"]) == 3
+    assert all(p["target_error_m"] < 0.1 for p in m["phases"]), m["phases"]
+
+
+@pytest.mark.parametrize("name", ["paper-4.2a", "paper-4.2b"])
+def test_back_within_0_1_m_after_every_push(name: str) -> None:
+    m = run_lockstep(scenario(name)).metrics
+    assert m["pushes"], "the scenario pushes"
+    for p in m["pushes"]:
+        assert p["recovery_time_s"] is not None, p
+        assert p["peak_excursion_m"] > 0.3, p  # the push really displaced it
+
+
+def test_4_2b_recovers_from_3_m() -> None:
+    m = run_lockstep(scenario("paper-4.2b")).metrics
+    assert max(p["peak_excursion_m"] for p in m["pushes"]) > 2.9
+
+
+def test_4_3_reference_bends_mainly_in_y_and_keeps_clear() -> None:
+    res = run_lockstep(scenario("paper-4.3"))
+    m = res.metrics
+    assert m["phases"][0]["target_error_m"] < 0.1
+    assert m["min_obstacle_clearance_m"] >= 0.3
+    _, _, ref = res.recording.grid(0.05, 16.0)
+    ref = ref[:, 0, :2]
+    # straight line from start (-2.5, 1) to target (2.5, 1): deviation of the reference
+    dev_y = np.nanmax(np.abs(ref[:, 1] - 1.0))
+    assert dev_y > 0.5  # it bent around the barrier (radius 0.5 m, centre 0.15 m below the path)
+    x = ref[:, 0]
+    assert np.all(np.diff(x[~np.isnan(x)]) > -0.02)  # x progresses: the correction is in y
+
+
+def test_same_seed_same_metrics_bytes(tmp_path: Path) -> None:
+    a, b = tmp_path / "a", tmp_path / "b"
+    for out in (a, b):
+        assert main(["sim", str(SCENARIOS / "paper-4.4.toml"), "--seed", "3", "--out", str(out), "--json"]) == 0
+    assert (a / "metrics.json").read_bytes() == (b / "metrics.json").read_bytes()
+    assert (a / "paper-4.4.png").stat().st_size > 10_000
+    m = json.loads((a / "metrics.json").read_text())
+    assert m["seed"] == 3 and m["agents"] == 3
+
+
+def test_different_seed_places_agents_differently() -> None:
+    s = scenario("paper-4.4")
+    assert s.agents_at(1) != s.agents_at(2)
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ('name = "x"\nduration_s = 10\n[agents]\nplacement = "list"\n', "needs at least one"),
+        ('name = "x"\nduration_s = -1\n[agents]\nplacement = "random"\n', "duration_s"),
+        ('name = "x"\nduration_s = 10\n[params]\nsigma = -1\n[agents]\nplacement = "random"\n', "params.sigma"),
+        ('name = "x"\nduration_s = 10\nbogus = 1\n[agents]\nplacement = "random"\n', "bogus"),
+        ('name = "x"\nduration_s = 10\n[agents]\nplacement = "random"\n[[events]]\nt_s = 1\nkind = "fly"\n',
+         "events.0"),
+        ('name = "x"\nduration_s = 10\n[agents]\nplacement = "random"\n[[events]]\nt_s = 20\nkind = "land"\n',
+         "after duration_s"),
+        ("this is not toml", "Expected"),
+    ],
+)
+def test_bad_scenario_refused_with_file_field_and_reason(tmp_path: Path, text: str, expected: str,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    with pytest.raises(ValueError, match=expected) as err:
+        load_scenario(f)
+    assert str(f) in str(err.value)
+    assert main(["sim", str(f)]) == 2  # bad usage; nothing ran
+    assert str(f) in capsys.readouterr().err

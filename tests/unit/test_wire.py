@@ -1,0 +1,158 @@
+"""Keys, messages and the agent's handling of bad input (CONTRACT sections 1-6), without a network."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import pytest
+
+from agents.config import AgentConfig
+from agents.core import AgentCore
+from sim.quadrotor import Quadrotor
+from swarm import keys
+from swarm.messages import BadMessage, StateMsg, TargetCmd, decode_command, decode_obstacle, decode_state, encode
+
+
+def state(**over) -> StateMsg:
+    base = dict(id="uav1", seq=0, t_s=1.0, pos_m=(1.0, 0.0, 1.0), vel_mps=(0.0, 0.0, 0.0),
+                quat_wxyz=(1.0, 0.0, 0.0, 0.0), ref_m=(1.0, 0.0, 1.0), target_m=None, radius_m=0.0,
+                mode="flying", neighbours=(), cost=0.0, cmd_id=None, rejected=0, deadline_misses=0)
+    return StateMsg(**{**base, **over})
+
+
+@pytest.mark.parametrize("name", ["a", "uav0", "fleet_1-b", "0" * 32])
+def test_good_names(name: str) -> None:
+    assert keys.check_name(name) == name
+
+
+@pytest.mark.parametrize("name", ["", "A", "-x", "a*", "a/b", "a$", "a#", "a?", "x" * 33, "ü"])
+def test_bad_names_refused(name: str) -> None:
+    with pytest.raises(ValueError, match="not valid"):
+        keys.check_name(name)
+
+
+def test_keys_follow_the_contract() -> None:
+    assert keys.state_key("demo", "uav0", (2, -1)) == "swarm/demo/state/2/-1/uav0"
+    assert keys.cell_of(-0.1, 6.0, 3.0) == (-1, 2)
+    assert keys.parse_state_key("swarm/demo/state/2/-1/uav0") == ("demo", 2, -1, "uav0")
+    assert keys.parse_cmd_key("swarm/demo/cmd/target") == ("demo", None, "target")
+    assert keys.parse_cmd_key("swarm/demo/agent/uav3/cmd/push") == ("demo", "uav3", "push")
+    assert keys.alive_key("demo", "uav0") == "swarm/demo/alive/uav0"
+    assert keys.obstacle_key("demo", "wall") == "swarm/demo/obstacle/wall"
+
+
+def test_state_round_trip() -> None:
+    s = state(neighbours=("uav2",), target_m=(1.0, 2.0, 1.0))
+    assert decode_state(encode(s)) == s
+
+
+GOOD = encode(state())
+BAD_STATES = {
+    "garbage": b"\xc1\xc1\xc1",
+    "not a map": msgpack.packb([1, 2, 3]),
+    "unknown field": msgpack.packb({**state().model_dump(), "extra": 1}),
+    "missing field": msgpack.packb({k: v for k, v in state().model_dump().items() if k != "seq"}),
+    "wrong type": msgpack.packb({**state().model_dump(), "seq": "7"}),
+    "nan": msgpack.packb({**state().model_dump(), "pos_m": [math.nan, 0.0, 1.0]}),
+    "inf": msgpack.packb({**state().model_dump(), "vel_mps": [math.inf, 0.0, 0.0]}),
+    "out of range": msgpack.packb({**state().model_dump(), "pos_m": [20_000.0, 0.0, 1.0]}),
+    "negative radius": msgpack.packb({**state().model_dump(), "radius_m": -1.0}),
+    "oversize": msgpack.packb({**state().model_dump(), "neighbours": ["a" * 30] * 200}),
+    "bad id": msgpack.packb({**state().model_dump(), "id": "uav*"}),
+    "version 2": msgpack.packb({**state().model_dump(), "v": 2}),
+}
+
+
+@pytest.mark.parametrize("payload", BAD_STATES.values(), ids=BAD_STATES.keys())
+def test_bad_state_refused(payload: bytes) -> None:
+    with pytest.raises(BadMessage):
+        decode_state(payload)
+
+
+def test_commands_and_obstacles_decode() -> None:
+    cmd = decode_command("target", encode(TargetCmd(cmd_id="c1", x_m=1.0, y_m=2.0)))
+    assert (cmd.x_m, cmd.y_m, cmd.z_m, cmd.radius_m) == (1.0, 2.0, None, None)
+    with pytest.raises(BadMessage, match="x_m"):
+        decode_command("target", msgpack.packb({"v": 1, "cmd_id": "c", "x_m": math.nan, "y_m": 0.0}))
+    with pytest.raises(BadMessage):
+        decode_command("fly", msgpack.packb({"v": 1, "cmd_id": "c"}))
+    o = decode_obstacle(msgpack.packb({"v": 1, "kind": "circle", "centre_m": [1, 2], "radius_m": 0.5}))
+    assert o.centre_m == (1.0, 2.0)
+    with pytest.raises(BadMessage):
+        decode_obstacle(msgpack.packb({"v": 1, "kind": "circle", "centre_m": [1, 2], "radius_m": -0.5}))
+
+
+def make_core(**over) -> AgentCore:
+    return AgentCore(AgentConfig(id="uav0", fleet="demo", **over), Quadrotor())
+
+
+def fly(core: AgentCore, seconds: float, t0: float = 0.0) -> float:
+    t = t0
+    for _ in range(round(seconds / core.control_dt_s)):
+        core.tick(t)
+        t += core.control_dt_s
+    return t
+
+
+def test_bad_input_on_every_key_is_counted_and_changes_nothing() -> None:
+    core = make_core()
+    t = fly(core, 3.0)
+    assert core.mode == "flying"
+    core.handle_state("swarm/demo/state/0/0/uav1", GOOD, t)
+    core.handle_command("swarm/demo/cmd/target", encode(TargetCmd(cmd_id="ok", x_m=1.0, y_m=1.0)), t)
+    before = (core.target_m, core.cmd_id, core.table.ids, core.mode, dict(core.obstacles.items))
+    bad = list(BAD_STATES.values())
+    for p in bad:
+        core.handle_state("swarm/demo/state/0/0/uav1", p, t)
+        core.handle_command("swarm/demo/cmd/target", p, t)
+        core.handle_obstacle("swarm/demo/obstacle/o1", p, t)
+    core.handle_state("swarm/demo/state/0/0/uav9", GOOD, t)  # key disagrees with its id
+    core.handle_state("swarm/other/state/0/0/uav1", GOOD, t)  # another fleet
+    core.handle_command("swarm/demo/agent/uav7/cmd/target", encode(TargetCmd(cmd_id="x", x_m=0, y_m=0)), t)
+    core.handle_command("swarm/demo/cmd/fly", GOOD, t)
+    core.handle_obstacle("swarm/demo/obstacle/BAD*", GOOD, t)
+    assert core.rejected == 3 * len(bad) + 5
+    assert (core.target_m, core.cmd_id, core.table.ids, core.mode, dict(core.obstacles.items)) == before
+    fly(core, 1.0, t)  # keeps flying
+    assert core.mode == "flying"
+    assert core.state(t).rejected == core.rejected
+
+
+def test_repeated_cmd_id_is_ignored() -> None:
+    core = make_core()
+    t = fly(core, 3.0)
+    core.handle_command("swarm/demo/cmd/target", encode(TargetCmd(cmd_id="c1", x_m=1.0, y_m=1.0)), t)
+    core.handle_command("swarm/demo/cmd/target", encode(TargetCmd(cmd_id="c2", x_m=2.0, y_m=2.0)), t)
+    core.handle_command("swarm/demo/cmd/target", encode(TargetCmd(cmd_id="c1", x_m=1.0, y_m=1.0)), t)
+    assert core.target_m[:2] == (2.0, 2.0) and core.cmd_id == "c2"
+
+
+def test_takeoff_fly_land() -> None:
+    core = make_core(auto_takeoff=False)
+    t = fly(core, 1.0)
+    assert core.mode == "landed" and core.vehicle.pos_w[2] == 0.0
+    core.handle_command("swarm/demo/cmd/takeoff", encode(decode_command("takeoff", msgpack.packb(
+        {"v": 1, "cmd_id": "t1", "z_m": 1.5}))), t)
+    t = fly(core, 4.0, t)
+    assert core.mode == "flying" and abs(core.vehicle.pos_w[2] - 1.5) < 0.1
+    core.handle_command("swarm/demo/cmd/land", msgpack.packb({"v": 1, "cmd_id": "l1"}), t)
+    fly(core, 5.0, t)
+    assert core.mode == "landed" and core.vehicle.pos_w[2] < 0.05
+
+
+def test_departed_and_stale_neighbours_are_not_planned_with() -> None:
+    core = make_core()
+    t = fly(core, 3.0)
+    core.peer_joined("uav1")
+    core.handle_state("swarm/demo/state/0/0/uav1", encode(state(pos_m=(1.5, 0.0, 1.0))), t)
+    t = fly(core, 0.2, t)
+    assert core.neighbours == ("uav1",)
+    t = fly(core, 1.0, t)  # no new state for longer than stale_s = 0.5 s
+    assert core.neighbours == ()
+    core.handle_state("swarm/demo/state/0/0/uav1", encode(state(seq=1, t_s=2.0, pos_m=(1.5, 0.0, 1.0))), t)
+    t = fly(core, 0.2, t)
+    assert core.neighbours == ("uav1",)
+    core.peer_left("uav1")
+    fly(core, 0.2, t)
+    assert core.neighbours == () and "uav1" not in core.table
