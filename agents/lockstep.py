@@ -120,7 +120,9 @@ def run_lockstep(
     pub_every = max(1, round(cfgs[0].control_rate_hz / scn.state_rate_hz))
     delay_ticks = max(1, round(scn.delay_s / dt))
     rec = Recording(agents=[c.id for c in cfgs])
-    pending = deque(sorted(((round(t / dt), k, p, ev) for t, k, p, ev in event_messages(scn, fleet)), key=lambda e: e[0]))
+    pending = deque(
+        sorted(((round(t / dt), k, p, ev) for t, k, p, ev in event_messages(scn, fleet)), key=lambda e: e[0])
+    )
     bus: deque[tuple[int, str, bytes, tuple[int, int]]] = deque()
     ticks_per_s = round(1.0 / dt)
 

@@ -71,9 +71,13 @@ class AgentRuntime:
     def _declare_state_key(self, s: zenoh.Session, cell: tuple[int, int]) -> None:
         """Publisher and queryable on the state key of `cell` (new ones first, then the old go)."""
         key = keys.state_key(self.cfg.fleet, self.cfg.id, cell)
-        pub = s.declare_publisher(key, encoding=zenoh.Encoding(STATE_ENCODING),
-                                  congestion_control=zenoh.CongestionControl.DROP,
-                                  priority=zenoh.Priority.DATA_HIGH, express=True)
+        pub = s.declare_publisher(
+            key,
+            encoding=zenoh.Encoding(STATE_ENCODING),
+            congestion_control=zenoh.CongestionControl.DROP,
+            priority=zenoh.Priority.DATA_HIGH,
+            express=True,
+        )
         qbl = s.declare_queryable(key, handlers.RingChannel(64))
         for old in (self._pub, self._state_qbl):
             if old is not None:
@@ -82,8 +86,13 @@ class AgentRuntime:
 
     def run(self) -> int:
         ln = self.link
-        session, listen = open_agent_session(listen=ln.listen, connect=ln.connect, multicast=ln.multicast,
-                                             zenoh_config=ln.zenoh_config, lease_ms=ln.lease_ms)
+        session, listen = open_agent_session(
+            listen=ln.listen,
+            connect=ln.connect,
+            multicast=ln.multicast,
+            zenoh_config=ln.zenoh_config,
+            lease_ms=ln.lease_ms,
+        )
         entities: list[Any] = []
         with session as s:
             try:
@@ -106,8 +115,9 @@ class AgentRuntime:
         cmds_fleet = s.declare_subscriber(keys.fleet_cmd_selector(fleet), handlers.RingChannel(64))
         cmds_own = s.declare_subscriber(keys.agent_cmd_selector(fleet, cfg.id), handlers.RingChannel(64))
         obstacles = s.declare_subscriber(keys.obstacle_selector(fleet), handlers.RingChannel(256))
-        members = s.liveliness().declare_subscriber(keys.alive_selector(fleet), handlers.RingChannel(_RING),
-                                                    history=True)
+        members = s.liveliness().declare_subscriber(
+            keys.alive_selector(fleet), handlers.RingChannel(_RING), history=True
+        )
         obs_qbl = s.declare_queryable(keys.obstacle_selector(fleet), handlers.RingChannel(64))
         stats_qbl = s.declare_queryable(stats_key(fleet, cfg.id), handlers.RingChannel(16))
         entities += [states, cmds_fleet, cmds_own, obstacles, members, obs_qbl, stats_qbl]
@@ -140,8 +150,13 @@ class AgentRuntime:
             else:
                 periods = 1
                 self.stop.wait(-lateness)
-        log.info("%s: stopping after %d ticks (%d deadline misses, %d rejected)", cfg.id, self.ticks,
-                 core.deadline_misses, core.rejected)
+        log.info(
+            "%s: stopping after %d ticks (%d deadline misses, %d rejected)",
+            cfg.id,
+            self.ticks,
+            core.deadline_misses,
+            core.rejected,
+        )
         return 0
 
     # -- per tick --------------------------------------------------------------------------------
@@ -198,16 +213,28 @@ class AgentRuntime:
                         q.reply(k, encode(obs), encoding=zenoh.Encoding(OBSTACLE_ENCODING))
         while (q := stats_qbl.try_recv()) is not None:
             with q:
-                q.reply(stats_key(self.cfg.fleet, self.cfg.id), msgpack.packb(self.stats()),
-                        encoding=zenoh.Encoding(STATS_ENCODING))
+                q.reply(
+                    stats_key(self.cfg.fleet, self.cfg.id),
+                    msgpack.packb(self.stats()),
+                    encoding=zenoh.Encoding(STATS_ENCODING),
+                )
 
     def stats(self) -> dict[str, Any]:
         core = self.core
         times = sorted(core.plan_times_us[-5000:])
-        pct = (lambda p: round(times[min(len(times) - 1, math.floor(p * len(times)))], 1)) if times else (lambda p: None)
-        return {"v": 1, "id": self.cfg.id, "ticks": self.ticks, "plans": len(core.plan_times_us),
-                "plan_time_us": {"p50": pct(0.5), "p99": pct(0.99)}, "plan_times_us": times[-2000:],
-                "deadline_misses": core.deadline_misses, "rejected": core.rejected}
+        pct = (
+            (lambda p: round(times[min(len(times) - 1, math.floor(p * len(times)))], 1)) if times else (lambda p: None)
+        )
+        return {
+            "v": 1,
+            "id": self.cfg.id,
+            "ticks": self.ticks,
+            "plans": len(core.plan_times_us),
+            "plan_time_us": {"p50": pct(0.5), "p99": pct(0.99)},
+            "plan_times_us": times[-2000:],
+            "deadline_misses": core.deadline_misses,
+            "rejected": core.rejected,
+        }
 
 
 def run_agent(cfg: AgentConfig, link: LinkOptions | None = None) -> int:

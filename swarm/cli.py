@@ -44,11 +44,18 @@ def cmd_sim(args: argparse.Namespace) -> int:
     else:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-        with Progress(TextColumn(f"[bold]{scn.name}[/] sim"), BarColumn(), TextColumn("{task.fields[t]}"),
-                      TimeElapsedColumn(), console=err, transient=True) as bar:
+        with Progress(
+            TextColumn(f"[bold]{scn.name}[/] sim"),
+            BarColumn(),
+            TextColumn("{task.fields[t]}"),
+            TimeElapsedColumn(),
+            console=err,
+            transient=True,
+        ) as bar:
             task = bar.add_task("sim", total=scn.duration_s, t="")
             result = run_lockstep(
-                scn, seed=args.seed,
+                scn,
+                seed=args.seed,
                 progress=lambda t, d: bar.update(task, completed=t, t=f"t = {t:5.1f} / {d:g} s"),
             )
     metrics = result.metrics
@@ -71,8 +78,14 @@ def write_outputs(out: Path, metrics: dict, rec: Any, scn: Any, extra: dict[str,
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     for name, data in (extra or {}).items():
         (out / name).write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
-    plot_run(rec, out / f"{scn.name}.png", title=scn.name, duration_s=scn.duration_s,
-             dd_ij_m=scn.params.dd_ij_m, c_m=scn.params.c_m)
+    plot_run(
+        rec,
+        out / f"{scn.name}.png",
+        title=scn.name,
+        duration_s=scn.duration_s,
+        dd_ij_m=scn.params.dd_ij_m,
+        c_m=scn.params.c_m,
+    )
 
 
 def passes(metrics: dict) -> bool:
@@ -89,16 +102,27 @@ def print_metrics(m: dict, out: Path | None = None) -> None:
     for col in ("phase", "target", "settle [s]", "formation err [m]", "target err [m]"):
         t.add_column(col, justify="right")
     for i, p in enumerate(m["phases"], 1):
-        t.add_row(str(i), f"({p['target_m'][0]:g}, {p['target_m'][1]:g}) r={p['radius_m']:g}",
-                  _fmt(p["settle_time_s"]), _fmt(p["formation_error_m"]), _fmt(p["target_error_m"]))
+        t.add_row(
+            str(i),
+            f"({p['target_m'][0]:g}, {p['target_m'][1]:g}) r={p['radius_m']:g}",
+            _fmt(p["settle_time_s"]),
+            _fmt(p["formation_error_m"]),
+            _fmt(p["target_error_m"]),
+        )
     con.print(t)
     if m.get("pushes"):
         pt = Table(title="pushes")
         for col in ("t [s]", "agent", "dpos [m]", "dvel [m/s]", "peak excursion [m]", "recovery [s]"):
             pt.add_column(col, justify="right")
         for p in m["pushes"]:
-            pt.add_row(_fmt(p["t_s"]), p["agent"], str(p["dpos_m"]), str(p["dvel_mps"]),
-                       _fmt(p["peak_excursion_m"]), _fmt(p["recovery_time_s"]))
+            pt.add_row(
+                _fmt(p["t_s"]),
+                p["agent"],
+                str(p["dpos_m"]),
+                str(p["dvel_mps"]),
+                _fmt(p["peak_excursion_m"]),
+                _fmt(p["recovery_time_s"]),
+            )
         con.print(pt)
     plan = m.get("plan_time_us") or {}
     rows = [
@@ -139,12 +163,24 @@ def cmd_agent(args: argparse.Namespace) -> int:
     from agents.runtime import LinkOptions, run_agent
 
     try:
-        cfg = load_agent_config(args.config, id=args.id, fleet=_fleet_name(args), x0_m=args.x0, y0_m=args.y0,
-                                seed=args.seed, auto_takeoff=False if args.no_takeoff else None)
+        cfg = load_agent_config(
+            args.config,
+            id=args.id,
+            fleet=_fleet_name(args),
+            x0_m=args.x0,
+            y0_m=args.y0,
+            seed=args.seed,
+            auto_takeoff=False if args.no_takeoff else None,
+        )
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    link = LinkOptions(listen=[args.listen] if args.listen else None, connect=args.connect or None,
-                       multicast=args.multicast, zenoh_config=args.zenoh_config, lease_ms=args.lease_ms)
+    link = LinkOptions(
+        listen=[args.listen] if args.listen else None,
+        connect=args.connect or None,
+        multicast=args.multicast,
+        zenoh_config=args.zenoh_config,
+        lease_ms=args.lease_ms,
+    )
     try:
         return run_agent(cfg, link)
     except (RuntimeError, ValueError) as exc:
@@ -156,8 +192,12 @@ def _open_fleet(args: argparse.Namespace) -> Any:
     from swarm.fleet import Fleet, FleetError
 
     try:
-        return Fleet.connect(fleet=_fleet_name(args), connect=args.connect or None,
-                             zenoh_config=args.zenoh_config, multicast=args.multicast)
+        return Fleet.connect(
+            fleet=_fleet_name(args),
+            connect=args.connect or None,
+            zenoh_config=args.zenoh_config,
+            multicast=args.multicast,
+        )
     except FleetError as exc:
         raise FleetFailure(str(exc)) from None
 
@@ -168,11 +208,19 @@ class FleetFailure(Exception):
 
 def state_row(st: Any) -> dict[str, Any]:
     return {
-        "id": st.id, "mode": st.mode, "pos_m": [round(v, 3) for v in st.pos_m],
-        "vel_mps": [round(v, 3) for v in st.vel_mps], "ref_m": [round(v, 3) for v in st.ref_m],
-        "target_m": None if st.target_m is None else list(st.target_m), "radius_m": st.radius_m,
-        "neighbours": list(st.neighbours), "cost": round(st.cost, 4), "cmd_id": st.cmd_id, "seq": st.seq,
-        "rejected": st.rejected, "deadline_misses": st.deadline_misses,
+        "id": st.id,
+        "mode": st.mode,
+        "pos_m": [round(v, 3) for v in st.pos_m],
+        "vel_mps": [round(v, 3) for v in st.vel_mps],
+        "ref_m": [round(v, 3) for v in st.ref_m],
+        "target_m": None if st.target_m is None else list(st.target_m),
+        "radius_m": st.radius_m,
+        "neighbours": list(st.neighbours),
+        "cost": round(st.cost, 4),
+        "cmd_id": st.cmd_id,
+        "seq": st.seq,
+        "rejected": st.rejected,
+        "deadline_misses": st.deadline_misses,
     }
 
 
@@ -188,8 +236,18 @@ def _status_table(members: list[str], states: dict[str, Any]) -> Any:
             t.add_row(aid, "(no state)", *[""] * 8)
             continue
         tgt = "-" if st.target_m is None else f"({st.target_m[0]:g}, {st.target_m[1]:g})"
-        t.add_row(aid, st.mode, f"{st.pos_m[0]:.2f}", f"{st.pos_m[1]:.2f}", f"{st.pos_m[2]:.2f}", tgt,
-                  ",".join(st.neighbours) or "-", f"{st.cost:.3f}", str(st.rejected), str(st.deadline_misses))
+        t.add_row(
+            aid,
+            st.mode,
+            f"{st.pos_m[0]:.2f}",
+            f"{st.pos_m[1]:.2f}",
+            f"{st.pos_m[2]:.2f}",
+            tgt,
+            ",".join(st.neighbours) or "-",
+            f"{st.cost:.3f}",
+            str(st.rejected),
+            str(st.deadline_misses),
+        )
     return t
 
 
@@ -197,8 +255,11 @@ def cmd_status(args: argparse.Namespace) -> int:
     with _open_fleet(args) as fleet:
         members, states = fleet.members(), fleet.states()
     if args.json:
-        print(json.dumps({"fleet": args.fleet, "members": members,
-                          "agents": [state_row(s) for s in states.values()]}, indent=2))
+        print(
+            json.dumps(
+                {"fleet": args.fleet, "members": members, "agents": [state_row(s) for s in states.values()]}, indent=2
+            )
+        )
     else:
         _console().print(_status_table(members, states))
     if not members:
@@ -230,8 +291,11 @@ def _report(result: Any, what: str, as_json: bool) -> int:
         print(f"{what}: no agent alive in the fleet", file=sys.stderr)
         return EXIT_FAILED
     if result.missing:
-        print(f"{what}: not accepted by {', '.join(result.missing)} (no state with cmd_id {result.cmd_id} "
-              "within --wait seconds)", file=sys.stderr)
+        print(
+            f"{what}: not accepted by {', '.join(result.missing)} (no state with cmd_id {result.cmd_id} "
+            "within --wait seconds)",
+            file=sys.stderr,
+        )
         return EXIT_FAILED
     return EXIT_OK
 
@@ -244,8 +308,9 @@ def cmd_target(args: argparse.Namespace) -> int:
 
 def cmd_push(args: argparse.Namespace) -> int:
     with _open_fleet(args) as fleet:
-        res = fleet.push(args.id, dpos_m=(args.dx, args.dy, args.dz), dvel_mps=(args.dvx, args.dvy, args.dvz),
-                         wait_s=args.wait)
+        res = fleet.push(
+            args.id, dpos_m=(args.dx, args.dy, args.dz), dvel_mps=(args.dvx, args.dvy, args.dvz), wait_s=args.wait
+        )
     return _report(res, f"push {args.id}", args.json)
 
 
@@ -284,8 +349,12 @@ def cmd_obstacle(args: argparse.Namespace) -> int:
             else:
                 if len(vals) not in (4, 5):
                     raise ValueError("add segment needs X1 Y1 X2 Y2 [R]")
-                msg = SegmentObstacleMsg(kind="segment", a_m=(vals[0], vals[1]), b_m=(vals[2], vals[3]),
-                                         radius_m=vals[4] if len(vals) == 5 else 0.0)
+                msg = SegmentObstacleMsg(
+                    kind="segment",
+                    a_m=(vals[0], vals[1]),
+                    b_m=(vals[2], vals[3]),
+                    radius_m=vals[4] if len(vals) == 5 else 0.0,
+                )
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     with _open_fleet(args) as fleet:
@@ -302,6 +371,57 @@ def cmd_obstacle(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# -- launch, demo --------------------------------------------------------------------------------
+def cmd_launch(
+    args: argparse.Namespace, scenario_path: str | Path | None = None, out_default: str | None = None
+) -> int:
+    """One process per agent of a scenario, driven over Zenoh; metrics and plots in --out."""
+    from agents.launch import LaunchError, launch
+    from swarm.scenario import load_scenario
+
+    try:
+        scn = load_scenario(scenario_path or args.scenario)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    out = Path(args.out or out_default or Path("swarm-launch") / scn.name)
+    err = _console(stderr=True)
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(
+        TextColumn("[bold]{task.description}[/]"),
+        BarColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        console=err,
+        transient=True,
+        disable=args.json,
+    ) as bar:
+        task = bar.add_task(f"{scn.name}: starting agents", total=1.0, info="")
+
+        def note(what: str, done: float, total: float) -> None:
+            info = f"{done:.0f}/{total:.0f} joined" if what == "joining" else f"t = {done:5.1f} / {total:g} s"
+            bar.update(task, description=f"{scn.name}: {what}", completed=done / max(total, 1e-9), info=info)
+
+        try:
+            metrics, rec = launch(scn, out, fleet=_fleet_name(args), seed=args.seed, progress=note)
+        except LaunchError as exc:
+            print(f"swarm {args.command}: {exc}", file=sys.stderr)
+            return EXIT_FAILED
+    write_outputs(out, metrics, rec, scn)
+    if args.json:
+        print(json.dumps(metrics, indent=2))
+    else:
+        print_metrics(metrics, out)
+    return EXIT_OK if passes(metrics) else EXIT_FAILED
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """Paper experiment 4.4 with 3 agent processes over real Zenoh on loopback."""
+    from swarm.scenario import shipped_scenario
+
+    return cmd_launch(args, scenario_path=shipped_scenario("paper-4.4"), out_default="swarm-demo")
+
+
 # -- parser ------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -309,21 +429,30 @@ def build_parser() -> argparse.ArgumentParser:
         description="zenoh-swarm: a decentralised quadrotor fleet over Eclipse Zenoh (Belkadi et al. 2017).",
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging on stderr")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument(
+        "-v", "--verbose", action="count", default=argparse.SUPPRESS, help="more logging on stderr (-v info, -vv debug)"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    p = sub.add_parser("sim", help="run a scenario in one process, lockstep and deterministic")
+    p = sub.add_parser("sim", parents=[common], help="run a scenario in one process, lockstep and deterministic")
     p.add_argument("scenario", help="scenario TOML file, e.g. scenarios/paper-4.4.toml")
     p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     p.add_argument("--out", default=None, help="output directory (default ./swarm-sim/<scenario>)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
     p.set_defaults(func=cmd_sim)
 
-    conn = argparse.ArgumentParser(add_help=False)
+    conn = argparse.ArgumentParser(add_help=False, parents=[common])
     g = conn.add_argument_group("connection")
-    g.add_argument("--fleet", default=os.environ.get("SWARM_FLEET", "demo"),
-                   help="fleet name (env SWARM_FLEET, default 'demo')")
-    g.add_argument("--connect", action="append", metavar="ENDPOINT",
-                   help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7450 (repeatable; default: the local seed range)")
+    g.add_argument(
+        "--fleet", default=os.environ.get("SWARM_FLEET", "demo"), help="fleet name (env SWARM_FLEET, default 'demo')"
+    )
+    g.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7450 (repeatable; default: the local seed range)",
+    )
     g.add_argument("--listen", metavar="ENDPOINT", help="Zenoh endpoint to listen on (agents)")
     g.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config merged under ours")
     g.add_argument("--multicast", action="store_true", help="enable multicast scouting (LAN; off by default)")
@@ -337,6 +466,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-takeoff", action="store_true", help="stay landed until a takeoff command")
     p.add_argument("--lease-ms", type=int, default=3000, help="Zenoh lease: a frozen agent leaves after it")
     p.set_defaults(func=cmd_agent)
+
+    p = sub.add_parser(
+        "demo", parents=[conn], help="paper experiment 4.4: 3 agent processes over Zenoh, metrics + plot"
+    )
+    p.add_argument("--out", default=None, help="output directory (default ./swarm-demo/)")
+    p.add_argument("--seed", type=int, default=None, help="placement and PSO seed (default: the scenario's)")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("launch", parents=[conn], help="one process per agent of a scenario; metrics + plot")
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--out", default=None, help="output directory (default ./swarm-launch/<scenario>)")
+    p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
+    p.set_defaults(func=cmd_launch)
 
     p = sub.add_parser("status", parents=[conn], help="members and their states")
     p.add_argument("--json", action="store_true")

@@ -159,9 +159,13 @@ class Fleet:
     # -- commands ----------------------------------------------------------------------------------
     def _send(self, verb: str, cmd: Any, agent: str | None) -> None:
         key = keys.agent_cmd_key(self.fleet, agent, verb) if agent else keys.fleet_cmd_key(self.fleet, verb)
-        self.session.put(key, encode(cmd), encoding=zenoh.Encoding(CMD_ENCODING),
-                         congestion_control=zenoh.CongestionControl.BLOCK,
-                         priority=zenoh.Priority.INTERACTIVE_HIGH)
+        self.session.put(
+            key,
+            encode(cmd),
+            encoding=zenoh.Encoding(CMD_ENCODING),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            priority=zenoh.Priority.INTERACTIVE_HIGH,
+        )
 
     def _command(self, verb: str, cmd: Any, agent: str | None, wait_s: float) -> CommandResult:
         expected = [agent] if agent else self.members()
@@ -188,18 +192,39 @@ class Fleet:
     def new_cmd_id() -> str:
         return uuid.uuid4().hex[:16]
 
-    def set_target(self, x_m: float, y_m: float, *, z_m: float | None = None, radius_m: float | None = None,
-                   agent: str | None = None, wait_s: float = 3.0) -> CommandResult:
+    def set_target(
+        self,
+        x_m: float,
+        y_m: float,
+        *,
+        z_m: float | None = None,
+        radius_m: float | None = None,
+        agent: str | None = None,
+        wait_s: float = 3.0,
+    ) -> CommandResult:
         """Send a target to the fleet (or one agent); blocks up to `wait_s` for acceptance."""
-        cmd = TargetCmd(cmd_id=self.new_cmd_id(), x_m=float(x_m), y_m=float(y_m),
-                        z_m=None if z_m is None else float(z_m), radius_m=None if radius_m is None else float(radius_m))
+        cmd = TargetCmd(
+            cmd_id=self.new_cmd_id(),
+            x_m=float(x_m),
+            y_m=float(y_m),
+            z_m=None if z_m is None else float(z_m),
+            radius_m=None if radius_m is None else float(radius_m),
+        )
         return self._command("target", cmd, agent, wait_s)
 
-    def push(self, agent: str, dpos_m: tuple[float, float, float] | None = None,
-             dvel_mps: tuple[float, float, float] | None = None, wait_s: float = 3.0) -> CommandResult:
+    def push(
+        self,
+        agent: str,
+        dpos_m: tuple[float, float, float] | None = None,
+        dvel_mps: tuple[float, float, float] | None = None,
+        wait_s: float = 3.0,
+    ) -> CommandResult:
         """Disturb one simulated vehicle at once (paper 4.2)."""
-        cmd = PushCmd(cmd_id=self.new_cmd_id(), dpos_m=None if dpos_m is None else tuple(map(float, dpos_m)),
-                      dvel_mps=None if dvel_mps is None else tuple(map(float, dvel_mps)))
+        cmd = PushCmd(
+            cmd_id=self.new_cmd_id(),
+            dpos_m=None if dpos_m is None else tuple(map(float, dpos_m)),
+            dvel_mps=None if dvel_mps is None else tuple(map(float, dvel_mps)),
+        )
         return self._command("push", cmd, agent, wait_s)
 
     def takeoff(self, z_m: float = 1.0, agent: str | None = None, wait_s: float = 3.0) -> CommandResult:
@@ -208,14 +233,33 @@ class Fleet:
     def land(self, agent: str | None = None, wait_s: float = 3.0) -> CommandResult:
         return self._command("land", LandCmd(cmd_id=self.new_cmd_id()), agent, wait_s)
 
+    def put_raw(self, key: str, payload: bytes | None) -> None:
+        """Put an already encoded command or obstacle on `key` (None: delete), with the contract's QoS.
+
+        Used by `swarm launch` to send a scenario's events exactly as `swarm sim` delivers them.
+        """
+        if not key.startswith(keys.fleet_prefix(self.fleet) + "/"):
+            raise ValueError(f"key {key!r} is not in fleet {self.fleet!r}")
+        qos = {"congestion_control": zenoh.CongestionControl.BLOCK, "priority": zenoh.Priority.INTERACTIVE_HIGH}
+        if payload is None:
+            self.session.delete(key, **qos)
+        else:
+            enc = OBSTACLE_ENCODING if "/obstacle/" in key else CMD_ENCODING
+            self.session.put(key, payload, encoding=zenoh.Encoding(enc), **qos)
+
     def add_obstacle(self, oid: str, obstacle: Obstacle) -> None:
         """Put an obstacle of the world; every agent keeps it and plans around it when it senses it."""
-        self.session.put(keys.obstacle_key(self.fleet, oid), encode(obstacle),
-                         encoding=zenoh.Encoding(OBSTACLE_ENCODING),
-                         congestion_control=zenoh.CongestionControl.BLOCK,
-                         priority=zenoh.Priority.INTERACTIVE_HIGH)
+        self.session.put(
+            keys.obstacle_key(self.fleet, oid),
+            encode(obstacle),
+            encoding=zenoh.Encoding(OBSTACLE_ENCODING),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            priority=zenoh.Priority.INTERACTIVE_HIGH,
+        )
 
     def remove_obstacle(self, oid: str) -> None:
-        self.session.delete(keys.obstacle_key(self.fleet, oid),
-                            congestion_control=zenoh.CongestionControl.BLOCK,
-                            priority=zenoh.Priority.INTERACTIVE_HIGH)
+        self.session.delete(
+            keys.obstacle_key(self.fleet, oid),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            priority=zenoh.Priority.INTERACTIVE_HIGH,
+        )

@@ -115,7 +115,9 @@ def compute_metrics(
                 "radius_m": radius,
                 "t_start_s": _r(t0),
                 "settle_time_s": _r(settle, 3),
-                "formation_error_m": _r(float(form_err[last])) if last is not None and n > 1 else (0.0 if n == 1 else None),
+                "formation_error_m": _r(float(form_err[last]))
+                if last is not None and n > 1
+                else (0.0 if n == 1 else None),
                 "target_error_m": _r(float(tgt_err[-1])) if len(idx) else None,
             }
         )

@@ -45,8 +45,15 @@ def plot_run(rec: Recording, path: str | Path, *, title: str, duration_s: float,
             ax.add_patch(plt.Circle(obs.centre_m, obs.radius_m, color="0.4", alpha=0.6))
         else:
             (x1, y1), (x2, y2) = obs.a_m, obs.b_m
-            ax.plot([x1, x2], [y1, y2], "-", color="0.3", lw=max(2.0, 2 * obs.radius_m * 40), alpha=0.7,
-                    solid_capstyle="round")
+            ax.plot(
+                [x1, x2],
+                [y1, y2],
+                "-",
+                color="0.3",
+                lw=max(2.0, 2 * obs.radius_m * 40),
+                alpha=0.7,
+                solid_capstyle="round",
+            )
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -60,8 +67,9 @@ def plot_run(rec: Recording, path: str | Path, *, title: str, duration_s: float,
             bx.plot(tg, ref[:, 0, k], ":", color=col, label=f"{name} PSO")
             tt = [0.0] + [e["t_s"] for e in targets] + [duration_s]
             vals = [np.nan] + [e["x_m" if k == 0 else "y_m"] for e in targets]
-            bx.step(tt[:-1] + [tt[-1]], vals + [vals[-1]], where="post", color=col, alpha=0.4, lw=3,
-                    label=f"{name} target")
+            bx.step(
+                tt[:-1] + [tt[-1]], vals + [vals[-1]], where="post", color=col, alpha=0.4, lw=3, label=f"{name} target"
+            )
         for e in rec.events:
             if e["kind"] == "push":
                 bx.axvline(e["t_s"], color="r", ls="--", lw=0.8)

@@ -207,3 +207,13 @@ def load_scenario(path: str | Path) -> Scenario:
     except ValidationError as exc:
         msgs = [f"{'.'.join(map(str, e['loc'])) or '(top level)'}: {e['msg']}" for e in exc.errors(include_url=False)]
         raise ValueError(f"{p}: " + "; ".join(msgs)) from None
+
+
+def shipped_scenario(name: str) -> Path:
+    """A scenario shipped with the package (``scenarios/<name>.toml``), from a checkout or a wheel."""
+    here = Path(__file__).resolve()
+    for base in (here.parent / "scenarios", here.parents[1] / "scenarios"):
+        path = base / f"{name}.toml"
+        if path.is_file():
+            return path
+    raise ValueError(f"no shipped scenario named {name!r}")

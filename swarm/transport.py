@@ -121,16 +121,23 @@ def open_agent_session(
             own = [ep]
             peers = [c for c in (connect or []) if c != ep]
             try:
-                cfg = build_config(mode="peer", listen=own, connect=peers, multicast=multicast,
-                                   zenoh_config=zenoh_config, lease_ms=lease_ms)
+                cfg = build_config(
+                    mode="peer",
+                    listen=own,
+                    connect=peers,
+                    multicast=multicast,
+                    zenoh_config=zenoh_config,
+                    lease_ms=lease_ms,
+                )
                 return open_session(cfg), own
             except ValueError:
                 raise
             except Exception as exc:  # the port was taken between the probe and the bind
                 last = exc
         raise RuntimeError(f"could not listen on any seed port or an ephemeral one: {last}")
-    cfg = build_config(mode="peer", listen=listen, connect=connect, multicast=multicast,
-                       zenoh_config=zenoh_config, lease_ms=lease_ms)
+    cfg = build_config(
+        mode="peer", listen=listen, connect=connect, multicast=multicast, zenoh_config=zenoh_config, lease_ms=lease_ms
+    )
     try:
         return open_session(cfg), list(listen)
     except Exception as exc:

@@ -88,15 +88,20 @@ def test_different_seed_places_agents_differently() -> None:
         ('name = "x"\nduration_s = -1\n[agents]\nplacement = "random"\n', "duration_s"),
         ('name = "x"\nduration_s = 10\n[params]\nsigma = -1\n[agents]\nplacement = "random"\n', "params.sigma"),
         ('name = "x"\nduration_s = 10\nbogus = 1\n[agents]\nplacement = "random"\n', "bogus"),
-        ('name = "x"\nduration_s = 10\n[agents]\nplacement = "random"\n[[events]]\nt_s = 1\nkind = "fly"\n',
-         "events.0"),
-        ('name = "x"\nduration_s = 10\n[agents]\nplacement = "random"\n[[events]]\nt_s = 20\nkind = "land"\n',
-         "after duration_s"),
+        (
+            'name = "x"\nduration_s = 10\n[agents]\nplacement = "random"\n[[events]]\nt_s = 1\nkind = "fly"\n',
+            "events.0",
+        ),
+        (
+            'name = "x"\nduration_s = 10\n[agents]\nplacement = "random"\n[[events]]\nt_s = 20\nkind = "land"\n',
+            "after duration_s",
+        ),
         ("this is not toml", "Expected"),
     ],
 )
-def test_bad_scenario_refused_with_file_field_and_reason(tmp_path: Path, text: str, expected: str,
-                                                          capsys: pytest.CaptureFixture[str]) -> None:
+def test_bad_scenario_refused_with_file_field_and_reason(
+    tmp_path: Path, text: str, expected: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     f = tmp_path / "bad.toml"
     f.write_text(text)
     with pytest.raises(ValueError, match=expected) as err:

@@ -15,9 +15,23 @@ from swarm.messages import BadMessage, StateMsg, TargetCmd, decode_command, deco
 
 
 def state(**over) -> StateMsg:
-    base = dict(id="uav1", seq=0, t_s=1.0, pos_m=(1.0, 0.0, 1.0), vel_mps=(0.0, 0.0, 0.0),
-                quat_wxyz=(1.0, 0.0, 0.0, 0.0), ref_m=(1.0, 0.0, 1.0), target_m=None, radius_m=0.0,
-                mode="flying", neighbours=(), cost=0.0, cmd_id=None, rejected=0, deadline_misses=0)
+    base = dict(
+        id="uav1",
+        seq=0,
+        t_s=1.0,
+        pos_m=(1.0, 0.0, 1.0),
+        vel_mps=(0.0, 0.0, 0.0),
+        quat_wxyz=(1.0, 0.0, 0.0, 0.0),
+        ref_m=(1.0, 0.0, 1.0),
+        target_m=None,
+        radius_m=0.0,
+        mode="flying",
+        neighbours=(),
+        cost=0.0,
+        cmd_id=None,
+        rejected=0,
+        deadline_misses=0,
+    )
     return StateMsg(**{**base, **over})
 
 
@@ -132,8 +146,11 @@ def test_takeoff_fly_land() -> None:
     core = make_core(auto_takeoff=False)
     t = fly(core, 1.0)
     assert core.mode == "landed" and core.vehicle.pos_w[2] == 0.0
-    core.handle_command("swarm/demo/cmd/takeoff", encode(decode_command("takeoff", msgpack.packb(
-        {"v": 1, "cmd_id": "t1", "z_m": 1.5}))), t)
+    core.handle_command(
+        "swarm/demo/cmd/takeoff",
+        encode(decode_command("takeoff", msgpack.packb({"v": 1, "cmd_id": "t1", "z_m": 1.5}))),
+        t,
+    )
     t = fly(core, 4.0, t)
     assert core.mode == "flying" and abs(core.vehicle.pos_w[2] - 1.5) < 0.1
     core.handle_command("swarm/demo/cmd/land", msgpack.packb({"v": 1, "cmd_id": "l1"}), t)

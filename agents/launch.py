@@ -1,0 +1,244 @@
+"""`swarm launch`: one OS process per agent of a scenario, driven over Zenoh like an operator would.
+
+The launcher is only an operator: it starts `python -m agents` processes (each in its own process
+group, with its own log file), waits until liveliness shows them all, sends the takeoff and then the
+scenario's events as the very payloads `swarm sim` delivers, records every state it hears, and
+scores the run with the same metrics. Whatever happens (success, failure, Ctrl-C) every process it
+started is stopped: SIGINT to its group, then SIGKILL after a grace period.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from agents.config import AgentConfig
+from agents.lockstep import agent_configs, event_messages, record_event
+from swarm.fleet import Fleet, FleetError
+from swarm.messages import StateMsg
+from swarm.metrics import Recording, compute_metrics
+from swarm.scenario import Scenario
+from swarm.transport import SEED_HOST, free_port
+
+log = logging.getLogger("swarm.launch")
+STOP_GRACE_S = 3.0
+
+
+class LaunchError(RuntimeError):
+    """The fleet did not come up or an agent died; the message names the agent and shows its log."""
+
+
+def dump_toml(cfg: AgentConfig) -> str:
+    """A TOML rendering of an AgentConfig (flat scalars plus the [params] table)."""
+
+    def val(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        return repr(v)
+
+    data = cfg.model_dump(exclude_none=True)
+    params = data.pop("params")
+    lines = [f"{k} = {val(v)}" for k, v in data.items()]
+    lines += ["", "[params]"] + [f"{k} = {val(v)}" for k, v in params.items()]
+    return "\n".join(lines) + "\n"
+
+
+@dataclass
+class AgentProcess:
+    cfg: AgentConfig
+    endpoint: str
+    log_path: Path
+    proc: subprocess.Popen[bytes] | None = None
+
+    def log_tail(self, lines: int = 30) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return "(no log)"
+
+
+@dataclass
+class Launch:
+    """Processes of one launch; `stop()` is idempotent and always safe to call."""
+
+    agents: list[AgentProcess] = field(default_factory=list)
+
+    def start(self, extra_args: list[str] | None = None) -> None:
+        seeds = [a.endpoint for a in self.agents[:3]]
+        for a in self.agents:
+            cfg_path = a.log_path.with_suffix(".toml")
+            cfg_path.write_text(dump_toml(a.cfg))
+            cmd = [
+                sys.executable,
+                "-m",
+                "agents",
+                "--id",
+                a.cfg.id,
+                "--fleet",
+                a.cfg.fleet,
+                "--config",
+                str(cfg_path),
+                "--listen",
+                a.endpoint,
+                "-v",
+                *(extra_args or []),
+            ]
+            for s in seeds:
+                if s != a.endpoint:
+                    cmd += ["--connect", s]
+            with open(a.log_path, "wb") as logf:
+                a.proc = subprocess.Popen(
+                    cmd, stdin=subprocess.DEVNULL, stdout=logf, stderr=subprocess.STDOUT, start_new_session=True
+                )
+
+    def dead(self) -> list[AgentProcess]:
+        return [a for a in self.agents if a.proc is not None and a.proc.poll() is not None]
+
+    def stop(self) -> None:
+        """SIGINT every process group, wait up to STOP_GRACE_S, then SIGKILL what is left."""
+        live = [a for a in self.agents if a.proc is not None and a.proc.poll() is None]
+        for a in live:
+            _signal_group(a.proc, signal.SIGINT)
+        deadline = time.monotonic() + STOP_GRACE_S
+        for a in live:
+            try:
+                a.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop within %.0f s: killed", a.cfg.id, STOP_GRACE_S)
+                _signal_group(a.proc, signal.SIGKILL)
+                a.proc.wait()
+
+
+def _signal_group(proc: subprocess.Popen[bytes], sig: int) -> None:
+    try:
+        os.killpg(proc.pid, sig)  # its own session: the group id is its pid
+    except ProcessLookupError:
+        pass
+
+
+def launch(
+    scn: Scenario,
+    out: Path,
+    *,
+    fleet: str,
+    seed: int | None = None,
+    progress: Callable[[str, float, float], None] | None = None,
+    startup_timeout_s: float = 60.0,
+) -> tuple[dict[str, Any], Recording]:
+    """Fly `scn` with one process per agent; returns (metrics, recording). Raises LaunchError."""
+    seed = scn.seed if seed is None else seed
+    cfgs = [c.model_copy(update={"auto_takeoff": False}) for c in agent_configs(scn, seed, fleet=fleet)]
+    logs = out / "agents"
+    logs.mkdir(parents=True, exist_ok=True)
+    run = Launch([AgentProcess(c, f"tcp/{SEED_HOST}:{free_port()}", logs / f"{c.id}.log") for c in cfgs])
+    note = progress or (lambda _what, _done, _total: None)
+    try:
+        run.start()
+        deadline = time.monotonic() + startup_timeout_s
+        with _connect_when_up(run, fleet, deadline) as fl:
+            _wait_members(fl, run, len(cfgs), deadline, startup_timeout_s, note)
+            rec = Recording(agents=[c.id for c in cfgs])
+            lock = threading.Lock()
+            t0 = [time.monotonic()]
+
+            def on_state(msg: StateMsg) -> None:
+                with lock:
+                    rec.add_state(time.monotonic() - t0[0], msg)
+
+            fl.subscribe(on_state)
+            t0[0] = time.monotonic()
+            res = fl.takeoff(z_m=scn.takeoff_z_m, wait_s=5.0)
+            if res.missing:
+                raise LaunchError(f"takeoff not accepted by {', '.join(res.missing)}")
+            _drive(fl, scn, fleet, rec, lock, t0[0], run, note)
+            stats = fl.stats(timeout_s=2.0)
+            fl.close()
+        with lock:
+            plan_times = [t for s in stats.values() for t in s.get("plan_times_us", [])]
+            metrics = compute_metrics(
+                rec,
+                scenario=scn.name,
+                seed=seed,
+                duration_s=scn.duration_s,
+                dd_ij_m=scn.params.dd_ij_m,
+                c_m=scn.params.c_m,
+                dt_s=1.0 / scn.state_rate_hz,
+                plan_times_us=plan_times,
+            )
+        metrics["processes"] = len(cfgs)
+        return metrics, rec
+    finally:
+        run.stop()
+
+
+def _check_alive(run: Launch, when: str) -> None:
+    dead = run.dead()
+    if dead:
+        a = dead[0]
+        raise LaunchError(
+            f"agent {a.cfg.id} exited with code {a.proc.returncode} {when}; its log ({a.log_path}):\n{a.log_tail()}"
+        )
+
+
+def _connect_when_up(run: Launch, fleet: str, deadline: float) -> Fleet:
+    """A client session to the first agents, retried while they start (a client open fails at once)."""
+    seeds = [a.endpoint for a in run.agents[:3]]
+    while True:
+        _check_alive(run, "during start-up")
+        try:
+            return Fleet.connect(fleet=fleet, connect=seeds)
+        except FleetError:
+            if time.monotonic() > deadline:
+                raise LaunchError(f"no agent listening at {', '.join(seeds)} after the start-up timeout") from None
+            time.sleep(0.1)
+
+
+def _wait_members(
+    fl: Fleet, run: Launch, n: int, deadline: float, timeout_s: float, note: Callable[[str, float, float], None]
+) -> None:
+    while True:
+        _check_alive(run, "during start-up")
+        members = fl.members(timeout_s=0.5)
+        note("joining", len(members), n)
+        if len(members) >= n:
+            return
+        if time.monotonic() > deadline:
+            raise LaunchError(f"only {len(members)} of {n} agents joined within {timeout_s:.0f} s: {members}")
+        time.sleep(0.1)
+
+
+def _drive(
+    fl: Fleet,
+    scn: Scenario,
+    fleet: str,
+    rec: Recording,
+    lock: threading.Lock,
+    t0: float,
+    run: Launch,
+    note: Callable[[str, float, float], None],
+) -> None:
+    """Send each event at its time (relative to the takeoff command) until the scenario's end."""
+    pending = list(event_messages(scn, fleet))
+    while True:
+        now = time.monotonic() - t0
+        while pending and pending[0][0] <= now:
+            _t, key, payload, ev = pending.pop(0)
+            fl.put_raw(key, payload)
+            with lock:
+                record_event(rec, now, ev)
+        _check_alive(run, f"at t = {now:.1f} s")
+        note("flying", min(now, scn.duration_s), scn.duration_s)
+        if now >= scn.duration_s:
+            return
+        time.sleep(0.02)
