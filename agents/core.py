@@ -42,6 +42,7 @@ log = logging.getLogger("swarm.agent")
 LAND_Z_M = 0.03  # below this in `landing` the motors stop
 TAKEOFF_TOL_M = 0.1  # `takeoff` becomes `flying` within this of the takeoff altitude
 _SEEN_CMDS = 256  # how many recent cmd_ids are remembered for idempotence
+PLAN_TIMES_KEPT = 20_000  # plan durations kept for statistics (a bounded memory)
 
 
 class RateLimitedLog:
@@ -87,7 +88,8 @@ class AgentCore:
         self.deadline_misses = 0
         self.seq = 0
         self._last_plan_s = -math.inf
-        self.plan_times_us: list[float] = []
+        self.plan_times_us: deque[float] = deque(maxlen=PLAN_TIMES_KEPT)  # wall-clock, most recent
+        self.plans = 0
         self._reject_log = RateLimitedLog(log)
         self._pos = self.vehicle.pos_w
         if cfg.auto_takeoff:
@@ -229,6 +231,7 @@ class AgentCore:
         t0 = time.perf_counter()
         h, self.cost = self.planner.solve(pos[:2].copy(), goal, nbr, desired, obs, dd_ip_m=dd_ip)
         self.plan_times_us.append((time.perf_counter() - t0) * 1e6)
+        self.plans += 1
         self.ref_m[0], self.ref_m[1] = x + h[0], y + h[1]  # eq. 8
         self.neighbours = tuple(ids)
         self._last_plan_s = now_s

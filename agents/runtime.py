@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import signal
 import threading
 import time
@@ -128,12 +129,16 @@ class AgentRuntime:
         entities.append(token)
         log.info("%s: fleet %r, listening on %s, first plan pending", cfg.id, fleet, ", ".join(listen))
 
+        # Fault injection for the tests: an unhandled error must end the process and withdraw its token.
+        fault_at = float(os.environ["SWARM_AGENT_FAULT_AFTER_S"]) if "SWARM_AGENT_FAULT_AFTER_S" in os.environ else None
         period = core.control_dt_s
         pub_every = max(1, round(cfg.control_rate_hz / cfg.state_rate_hz))
         next_t = time.monotonic()
         periods = 1
         while not self.stop.is_set():
             now = time.monotonic() - t0
+            if fault_at is not None and now > fault_at:
+                raise RuntimeError("injected fault (SWARM_AGENT_FAULT_AFTER_S)")
             self._drain(members, states, cmds_fleet, cmds_own, obstacles, now)
             core.tick(now, periods)
             self.ticks += periods
@@ -185,11 +190,7 @@ class AgentRuntime:
             payload = None if smp.kind == zenoh.SampleKind.DELETE else smp.payload.to_bytes()
             core.handle_obstacle(str(smp.key_expr), payload, now)
         while (smp := states.try_recv()) is not None:
-            key = str(smp.key_expr)
-            agent = keys.last_chunk(key)
-            if agent != self.cfg.id and agent not in core.members:
-                core.peer_joined(agent)  # heard before its token: liveliness will confirm or remove
-            core.handle_state(key, smp.payload.to_bytes(), now)
+            core.handle_state(str(smp.key_expr), smp.payload.to_bytes(), now)
 
     def _publish(self, s: zenoh.Session, now: float) -> None:
         cell = self.core.cell()
@@ -220,20 +221,25 @@ class AgentRuntime:
                 )
 
     def stats(self) -> dict[str, Any]:
+        """Planner and loop statistics, served on the stats key (an extension of the contract)."""
         core = self.core
-        times = sorted(core.plan_times_us[-5000:])
-        pct = (
-            (lambda p: round(times[min(len(times) - 1, math.floor(p * len(times)))], 1)) if times else (lambda p: None)
-        )
+        recent = list(core.plan_times_us)  # the last PLAN_TIMES_KEPT plans
+        ordered = sorted(recent)
+
+        def pct(q: float) -> float | None:
+            return round(ordered[min(len(ordered) - 1, math.floor(q * len(ordered)))], 1) if ordered else None
+
         return {
             "v": 1,
             "id": self.cfg.id,
             "ticks": self.ticks,
-            "plans": len(core.plan_times_us),
+            "plans": core.plans,
             "plan_time_us": {"p50": pct(0.5), "p99": pct(0.99)},
-            "plan_times_us": times[-2000:],
+            "plan_times_us": recent[-2000:],
             "deadline_misses": core.deadline_misses,
             "rejected": core.rejected,
+            "obstacles": sorted(core.obstacles.items),
+            "members": sorted(core.members),
         }
 
 

@@ -157,6 +157,23 @@ def _fleet_name(args: argparse.Namespace) -> str:
         raise UsageError(str(exc)) from None
 
 
+def _checked(args: argparse.Namespace, *names: str) -> None:
+    """Refuse bad ids and non-finite numbers before anything is sent (exit code 2)."""
+    import math
+
+    from swarm.keys import check_name
+
+    for name in names:
+        value = getattr(args, name, None)
+        if isinstance(value, str):
+            try:
+                check_name(value, "agent id")
+            except ValueError as exc:
+                raise UsageError(str(exc)) from None
+        elif isinstance(value, float) and not math.isfinite(value):
+            raise UsageError(f"--{name} must be a finite number, got {value}")
+
+
 def cmd_agent(args: argparse.Namespace) -> int:
     """One agent process: runs until SIGINT / SIGTERM, then leaves cleanly."""
     from agents.config import load_agent_config
@@ -301,12 +318,14 @@ def _report(result: Any, what: str, as_json: bool) -> int:
 
 
 def cmd_target(args: argparse.Namespace) -> int:
+    _checked(args, "agent", "x", "y", "z", "radius")
     with _open_fleet(args) as fleet:
         res = fleet.set_target(args.x, args.y, z_m=args.z, radius_m=args.radius, agent=args.agent, wait_s=args.wait)
     return _report(res, f"target ({args.x:g}, {args.y:g})", args.json)
 
 
 def cmd_push(args: argparse.Namespace) -> int:
+    _checked(args, "id", "dx", "dy", "dz", "dvx", "dvy", "dvz")
     with _open_fleet(args) as fleet:
         res = fleet.push(
             args.id, dpos_m=(args.dx, args.dy, args.dz), dvel_mps=(args.dvx, args.dvy, args.dvz), wait_s=args.wait
@@ -315,12 +334,14 @@ def cmd_push(args: argparse.Namespace) -> int:
 
 
 def cmd_takeoff(args: argparse.Namespace) -> int:
+    _checked(args, "agent", "z")
     with _open_fleet(args) as fleet:
         res = fleet.takeoff(z_m=args.z, agent=args.agent, wait_s=args.wait)
     return _report(res, "takeoff", args.json)
 
 
 def cmd_land(args: argparse.Namespace) -> int:
+    _checked(args, "agent")
     with _open_fleet(args) as fleet:
         res = fleet.land(agent=args.agent, wait_s=args.wait)
     return _report(res, "land", args.json)
@@ -531,6 +552,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from pydantic import ValidationError
+
     parser = build_parser()
     args = parser.parse_args(argv)
     level = logging.WARNING - 10 * args.verbose
@@ -543,6 +566,10 @@ def main(argv: list[str] | None = None) -> int:
     except FleetFailure as exc:
         print(f"swarm {args.command}: {exc}", file=sys.stderr)
         return EXIT_FAILED
+    except ValidationError as exc:  # a value the contract refuses, e.g. --radius -1
+        err = exc.errors(include_url=False)[0]
+        print(f"swarm {args.command}: error: {'.'.join(map(str, err['loc']))}: {err['msg']}", file=sys.stderr)
+        return EXIT_USAGE
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

@@ -1,0 +1,282 @@
+"""The fleet over real Zenoh: real `swarm agent` processes on loopback (CONTRACT.md sections 2-7)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import msgpack
+import pytest
+import zenoh
+
+from swarm.messages import CircleObstacleMsg
+from tests.integration.conftest import Swarm, wait_for
+
+pytestmark = [pytest.mark.integration]
+REPO = Path(__file__).resolve().parents[2]
+THREE = {"uav0": (-1.5, 0.0), "uav1": (1.5, 0.0), "uav2": (0.0, 2.0)}
+
+
+def start_three(swarm: Swarm) -> None:
+    for aid, (x, y) in THREE.items():
+        swarm.start(aid, x, y)
+    swarm.wait_members(set(THREE))
+    swarm.wait_flying(set(THREE))
+
+
+@pytest.mark.timeout(180)
+def test_launch_paper_4_4_over_three_processes(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    fleet = f"t-launch-{os.getpid()}"
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "swarm.cli",
+            "launch",
+            str(REPO / "scenarios/paper-4.4.toml"),
+            "--fleet",
+            fleet,
+            "--out",
+            str(out),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=170,
+    )
+    assert res.returncode == 0, res.stderr[-4000:]
+    m = json.loads(res.stdout)
+    assert m == json.loads((out / "metrics.json").read_text())
+    assert m["agents"] == 3 and m["processes"] == 3 and len(m["phases"]) == 4
+    for p in m["phases"]:
+        assert p["formation_error_m"] < 0.1, p
+        assert p["target_error_m"] < 0.1, p
+    assert m["min_separation_m"] > 0.8 and m["safety_violations"] == 0
+    assert m["plan_time_us"]["p50"] > 0
+    assert (out / "paper-4.4.png").stat().st_size > 10_000
+
+
+@pytest.mark.timeout(90)
+def test_plain_zenoh_client_reads_and_steers_the_fleet(swarm: Swarm) -> None:
+    """Knows only the contract: keys, msgpack maps, liveliness."""
+    start_three(swarm)
+    cfg = zenoh.Config.from_json5(
+        json.dumps(
+            {
+                "mode": "client",
+                "connect": {"endpoints": swarm.seeds[:1]},
+                "scouting": {"multicast": {"enabled": False}},
+            }
+        )
+    )
+    f = swarm.fleet
+    with zenoh.open(cfg) as s:
+        alive = {str(r.ok.key_expr) for r in s.liveliness().get(f"swarm/{f}/alive/*", timeout=2.0) if r.ok}
+        assert alive == {f"swarm/{f}/alive/{a}" for a in THREE}
+        replies = [r.ok for r in s.get(f"swarm/{f}/state/**", timeout=2.0) if r.ok]
+        states = {msgpack.unpackb(r.payload.to_bytes())["id"]: (str(r.key_expr), r) for r in replies}
+        assert set(states) == set(THREE)
+        for aid, (key, r) in states.items():
+            st = msgpack.unpackb(r.payload.to_bytes())
+            cx, cy = math.floor(st["pos_m"][0] / 3.0), math.floor(st["pos_m"][1] / 3.0)
+            assert key == f"swarm/{f}/state/{cx}/{cy}/{aid}"
+            assert str(r.encoding) == "application/msgpack;swarm.state.v1"
+            assert st["v"] == 1 and st["mode"] == "flying" and len(st["quat_wxyz"]) == 4
+        # a cell query returns exactly the agents of that cell
+        cell_of = {aid: key.split("/")[3:5] for aid, (key, _) in states.items()}
+        cx, cy = cell_of["uav0"]
+        in_cell = {
+            msgpack.unpackb(r.ok.payload.to_bytes())["id"]
+            for r in s.get(f"swarm/{f}/state/{cx}/{cy}/*", timeout=2.0)
+            if r.ok
+        }
+        assert in_cell == {a for a, c in cell_of.items() if c == [cx, cy]}
+        # steer: a target command put by hand
+        s.put(
+            f"swarm/{f}/cmd/target",
+            msgpack.packb({"v": 1, "cmd_id": "by-hand-1", "x_m": 0.5, "y_m": 0.5}),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            priority=zenoh.Priority.INTERACTIVE_HIGH,
+        )
+
+        def accepted() -> bool:
+            got = [msgpack.unpackb(r.ok.payload.to_bytes()) for r in s.get(f"swarm/{f}/state/**", timeout=1.0) if r.ok]
+            return len(got) == 3 and all(g["cmd_id"] == "by-hand-1" and g["target_m"][:2] == [0.5, 0.5] for g in got)
+
+        wait_for(accepted, 10.0, "every agent to accept the hand-made target")
+
+
+@pytest.mark.timeout(90)
+def test_kill_9_leaves_every_neighbourhood_and_the_others_keep_flying(swarm: Swarm) -> None:
+    start_three(swarm)
+    fl = swarm.client()
+    wait_for(
+        lambda: all("uav2" in st.neighbours for a, st in fl.states().items() if a != "uav2") or None,
+        10.0,
+        "uav2 in the others' neighbourhoods",
+    )
+    victim = swarm.agents["uav2"]
+    os.kill(victim.pid, signal.SIGKILL)
+    t_kill = time.monotonic()
+    wait_for(lambda: "uav2" not in fl.members(timeout_s=0.5), 5.0, "uav2 to leave liveliness", period_s=0.01)
+    t_gone = time.monotonic() - t_kill
+
+    def dropped() -> bool:
+        st = fl.states(timeout_s=0.5)
+        return set(st) == {"uav0", "uav1"} and all("uav2" not in s.neighbours for s in st.values())
+
+    wait_for(dropped, 5.0, "uav2 to leave the neighbourhoods", period_s=0.01)
+    t_dropped = time.monotonic() - t_kill
+    print(f"kill -9: gone from liveliness after {t_gone * 1e3:.0f} ms, from neighbours after {t_dropped * 1e3:.0f} ms")
+    before = fl.states()
+    time.sleep(0.5)  # let the survivors publish again
+    after = fl.states()
+    for a in ("uav0", "uav1"):
+        assert after[a].mode == "flying" and after[a].seq > before[a].seq
+
+
+@pytest.mark.timeout(90)
+def test_sigstop_drops_after_one_lease_and_sigcont_brings_it_back(swarm: Swarm) -> None:
+    start_three(swarm)
+    fl = swarm.client()
+    victim = swarm.agents["uav1"]
+    os.killpg(victim.pid, signal.SIGSTOP)
+    t_stop = time.monotonic()
+    wait_for(lambda: "uav1" not in fl.members(timeout_s=0.5), 10.0, "a frozen uav1 to leave", period_s=0.05)
+    t_gone = time.monotonic() - t_stop
+    print(f"SIGSTOP: gone after {t_gone:.2f} s (lease 3 s)")
+    assert t_gone >= 1.0  # it left because its lease expired, not at once
+    os.killpg(victim.pid, signal.SIGCONT)
+    swarm.wait_members(set(THREE), timeout_s=15.0)
+    wait_for(
+        lambda: all("uav1" in s.neighbours for a, s in fl.states().items() if a != "uav1") or None,
+        10.0,
+        "uav1 back in the neighbourhoods",
+    )
+
+
+@pytest.mark.timeout(90)
+def test_restarted_agent_rejoins_and_gets_the_obstacle_map(swarm: Swarm) -> None:
+    start_three(swarm)
+    fl = swarm.client()
+    fl.add_obstacle("pillar", CircleObstacleMsg(kind="circle", centre_m=(5.0, 5.0), radius_m=0.3))
+    wait_for(
+        lambda: all(s.get("obstacles") == ["pillar"] for s in fl.stats().values()) and len(fl.stats()) == 3,
+        10.0,
+        "every agent to know the pillar",
+    )
+    swarm.stop(swarm.agents["uav2"], signal.SIGTERM)
+    wait_for(lambda: "uav2" not in fl.members(timeout_s=0.5), 5.0, "uav2 to leave")
+    swarm.start("uav2", 0.0, 2.0)
+    swarm.wait_members(set(THREE))
+    st = wait_for(lambda: fl.stats().get("uav2"), 10.0, "stats of the restarted uav2")
+    assert st["obstacles"] == ["pillar"]
+    assert set(fl.obstacles()) == {"pillar"}
+
+
+@pytest.mark.timeout(90)
+def test_bad_payloads_on_every_key_are_counted_and_the_fleet_keeps_flying(swarm: Swarm) -> None:
+    start_three(swarm)
+    fl = swarm.client()
+    f = swarm.fleet
+    good = {"v": 1, "cmd_id": "x", "x_m": 1.0, "y_m": 1.0}
+    bad = [
+        b"\xc1garbage",
+        msgpack.packb({**good, "x_m": float("nan")}),
+        msgpack.packb({**good, "zz": 1}),
+        msgpack.packb({**good, "x_m": 1e9}),
+        b"\x00" * 5000,
+        msgpack.packb([1, 2]),
+    ]
+    keys = [
+        f"swarm/{f}/cmd/target",
+        f"swarm/{f}/agent/uav0/cmd/push",
+        f"swarm/{f}/obstacle/o1",
+        f"swarm/{f}/state/0/0/ghost",
+    ]
+    s = fl.session
+    for key in keys:
+        for p in bad:
+            s.put(key, p, congestion_control=zenoh.CongestionControl.BLOCK)
+    # a well-formed state whose key disagrees with its id
+    st = fl.states()["uav1"].model_dump()
+    s.put(f"swarm/{f}/state/0/0/uav7", msgpack.packb(st), congestion_control=zenoh.CongestionControl.BLOCK)
+    n = len(bad)
+    expected = {"uav0": 4 * n + 1, "uav1": 3 * n + 1, "uav2": 3 * n + 1}  # only uav0 hears its own cmd key
+
+    def counted() -> bool:
+        got = {a: x.rejected for a, x in fl.states().items()}
+        return all(got.get(a, 0) >= e for a, e in expected.items())
+
+    wait_for(counted, 10.0, f"rejection counters {expected}")
+    out = subprocess.run(
+        [sys.executable, "-m", "swarm.cli", "status", "--json", "--fleet", f, "--connect", swarm.seeds[0]],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert out.returncode == 0, out.stderr
+    rows = {r["id"]: r for r in json.loads(out.stdout)["agents"]}
+    assert all(rows[a]["rejected"] >= e for a, e in expected.items())
+    assert all(r["mode"] == "flying" and r["target_m"] is None for r in rows.values())
+    assert "ghost" not in fl.members()
+    res = fl.set_target(0.0, 0.5)  # still steerable
+    assert res.ok and res.accepted == sorted(THREE)
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signal_ends_the_agent_cleanly_and_withdraws_its_token(swarm: Swarm, sig: int) -> None:
+    a = swarm.start("uav0")
+    swarm.wait_members({"uav0"})
+    os.killpg(a.pid, sig)
+    t0 = time.monotonic()
+    a.proc.wait(timeout=10)
+    print(f"exit {a.proc.returncode} after {time.monotonic() - t0:.2f} s")
+    assert a.proc.returncode == 0
+    assert swarm.client().members() == []
+    assert "stopping after" in a.log.read_text()
+
+
+@pytest.mark.timeout(60)
+def test_unhandled_error_ends_the_process_and_withdraws_its_token(swarm: Swarm) -> None:
+    a = swarm.start("uav0", env={"SWARM_AGENT_FAULT_AFTER_S": "2.0"})
+    swarm.wait_members({"uav0"})
+    a.proc.wait(timeout=20)
+    assert a.proc.returncode == 1
+    assert "injected fault" in a.log.read_text()
+    assert swarm.client().members() == []
+
+
+@pytest.mark.timeout(60)
+def test_operator_cli_target_push_land(swarm: Swarm) -> None:
+    swarm.start("uav0")
+    swarm.wait_flying({"uav0"})
+    base = ["--fleet", swarm.fleet, "--connect", swarm.seeds[0]]
+
+    def cli(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "swarm.cli", *args, *base], capture_output=True, text=True, timeout=30
+        )
+
+    r = cli("target", "1", "0.5")
+    assert r.returncode == 0 and "accepted by uav0" in r.stdout, r.stderr
+    r = cli("target", "1", "0.5", "--agent", "nobody")
+    assert r.returncode == 1 and "nobody" in r.stderr
+    r = cli("target", "1", "0.5", "--agent", "BAD*")
+    assert r.returncode == 2
+    r = cli("push", "uav0", "--dx", "0.5")
+    assert r.returncode == 0, r.stderr
+    r = cli("obstacle", "add", "circle", "4", "4", "0.5", "--oid", "rock")
+    assert r.returncode == 0 and r.stdout.strip() == "rock"
+    wait_for(lambda: "rock" in json.loads(cli("obstacle", "list").stdout), 10.0, "the rock in obstacle list")
+    r = cli("land")
+    assert r.returncode == 0, r.stderr
+    wait_for(lambda: swarm.client().states()["uav0"].mode == "landed", 15.0, "uav0 landed")
