@@ -45,6 +45,17 @@ _SEEN_CMDS = 256  # how many recent cmd_ids are remembered for idempotence
 PLAN_TIMES_KEPT = 20_000  # plan durations kept for statistics (a bounded memory)
 
 
+def parse_state(key: str, payload: bytes, fleet: str) -> StateMsg:
+    """Decode a state payload and check it against its key; ValueError (BadMessage) says why not."""
+    key_fleet, _cx, _cy, key_id = keys.parse_state_key(key)
+    if key_fleet != fleet:
+        raise BadMessage(f"key is not of fleet {fleet!r}")
+    msg = decode_state(payload)
+    if msg.id != key_id:
+        raise BadMessage(f"id {msg.id!r} disagrees with its key")
+    return msg
+
+
 class RateLimitedLog:
     """Log a rejection at most once per `period_s`, saying how many were suppressed in between."""
 
@@ -104,18 +115,16 @@ class AgentCore:
     def handle_state(self, key: str, payload: bytes, now_s: float) -> None:
         """A peer's state from the wire: validated, checked against its key, stored in the table."""
         try:
-            fleet, _cx, _cy, key_id = keys.parse_state_key(key)
-            msg = decode_state(payload)
-            if fleet != self.cfg.fleet:
-                raise BadMessage(f"key is not of fleet {self.cfg.fleet!r}")
-            if msg.id != key_id:
-                raise BadMessage(f"id {msg.id!r} disagrees with its key")
+            msg = parse_state(key, payload, self.cfg.fleet)
         except ValueError as exc:
             self.reject(now_s, key, str(exc))
             return
-        if msg.id == self.cfg.id:
-            return  # our own publication, delivered locally by Zenoh
-        self.table.update(msg, now_s)
+        self.accept_state(msg, now_s)
+
+    def accept_state(self, msg: StateMsg, now_s: float) -> None:
+        """A state already validated by `parse_state` (the lockstep bus decodes each publication once)."""
+        if msg.id != self.cfg.id:  # our own publication comes back through Zenoh's local delivery
+            self.table.update(msg, now_s)
 
     def peer_joined(self, agent_id: str) -> None:
         if agent_id != self.cfg.id:
@@ -237,6 +246,11 @@ class AgentCore:
         self._last_plan_s = now_s
 
     # -- output -------------------------------------------------------------------------------
+    @property
+    def position_xy(self) -> tuple[float, float]:
+        """The vehicle's horizontal position at the last tick."""
+        return float(self._pos[0]), float(self._pos[1])
+
     def cell(self) -> tuple[int, int]:
         return keys.cell_of(float(self._pos[0]), float(self._pos[1]), self.cfg.cell_m)
 

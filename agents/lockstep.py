@@ -2,19 +2,21 @@
 
 Each agent is an `AgentCore` with its own vehicle and planner. They hear each other only through
 state messages encoded and decoded exactly as on the wire, delivered by a small bus that models
-the network: a publication rate, an optional delay, and the cell filter of the key space (an agent
-hears the 3 x 3 cells around its own, which is exact while range_m <= cell_m). Commands and
+the network: a publication rate, an optional delay, and a range filter standing in for the cell
+subscriptions (an agent hears the peers within range_m + 1 m; it plans only with those within range_m). Commands and
 obstacles reach the agents as the same payloads an operator would put. Same seed, same bytes.
 """
 
 from __future__ import annotations
 
-from collections import defaultdict, deque
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
+
 from agents.config import AgentConfig
-from agents.core import AgentCore
+from agents.core import AgentCore, parse_state
 from sim.quadrotor import Quadrotor
 from swarm import keys
 from swarm.messages import (
@@ -23,11 +25,12 @@ from swarm.messages import (
     PushCmd,
     SegmentObstacleMsg,
     TargetCmd,
-    decode_state,
     encode,
 )
 from swarm.metrics import Recording, compute_metrics
 from swarm.scenario import ObstacleEvent, PushEvent, Scenario, TargetEvent
+
+HEAR_MARGIN_M = 1.0  # more than any agent moves within stale_s
 
 
 @dataclass
@@ -123,7 +126,11 @@ def run_lockstep(
     pending = deque(
         sorted(((round(t / dt), k, p, ev) for t, k, p, ev in event_messages(scn, fleet)), key=lambda e: e[0])
     )
-    bus: deque[tuple[int, str, bytes, tuple[int, int]]] = deque()
+    bus: deque[tuple[int, str, bytes, np.ndarray]] = deque()
+    # Who hears a publication: everyone within range_m plus HEAR_MARGIN_M. An agent plans only with
+    # peers within range_m (eq. 2), so this is the same view as the 3 x 3 cell subscription of a real
+    # agent, without decoding states it would drop.
+    hear_m2 = (scn.params.range_m + HEAR_MARGIN_M) ** 2
     ticks_per_s = round(1.0 / dt)
 
     for k in range(n_ticks + 1):
@@ -137,24 +144,27 @@ def run_lockstep(
                 else:
                     core.handle_command(key, payload, now)
         if bus and bus[0][0] <= k:
-            by_cell: dict[tuple[int, int], list[AgentCore]] = defaultdict(list)
-            for core in cores:
-                by_cell[core.cell()].append(core)
+            pos = np.array([core.position_xy for core in cores])  # (N, 2) receivers, now
             while bus and bus[0][0] <= k:
-                _, key, payload, (cx, cy) = bus.popleft()
-                for dx in (-1, 0, 1):
-                    for dy in (-1, 0, 1):
-                        for core in by_cell.get((cx + dx, cy + dy), ()):
-                            core.handle_state(key, payload, now)
+                _, key, payload, sender_xy = bus.popleft()
+                try:
+                    msg = parse_state(key, payload, fleet)  # once per publication, as each receiver would
+                except ValueError as exc:
+                    for core in cores:
+                        core.reject(now, key, str(exc))
+                    continue
+                d2 = ((pos - sender_xy) ** 2).sum(axis=1)
+                for i in np.flatnonzero(d2 <= hear_m2):
+                    cores[i].accept_state(msg, now)
         for core in cores:
             core.tick(now)
         if k % pub_every == 0:
             for core in cores:
-                cell = core.cell()
                 msg = core.state(now)
                 payload = encode(msg)
-                bus.append((k + delay_ticks, keys.state_key(fleet, msg.id, cell), payload, cell))
-                rec.add_state(now, decode_state(payload))
+                key = keys.state_key(fleet, msg.id, core.cell())
+                bus.append((k + delay_ticks, key, payload, np.array(msg.pos_m[:2])))
+                rec.add_state(now, msg)
         if progress is not None and k % ticks_per_s == 0:
             progress(now, scn.duration_s)
 

@@ -112,6 +112,11 @@ def step_many(
 
 def _vec3(value: Vec3, name: str) -> np.ndarray:
     """Return ``value`` as a finite (3,) float64 array or raise ValueError naming ``name``."""
+    if type(value) is np.ndarray and value.shape == (3,) and value.dtype == np.float64:
+        # the agent's hot path (a reference array every tick): three scalar checks, no temporaries
+        if math.isfinite(value[0]) and math.isfinite(value[1]) and math.isfinite(value[2]):
+            return value
+        raise ValueError(f"{name} must be 3 finite numbers, got {value!r}")
     try:
         arr = np.array(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -122,7 +127,7 @@ def _vec3(value: Vec3, name: str) -> np.ndarray:
 
 
 def _n_steps(duration_s: float, dt_s: float) -> int:
-    if not (np.isfinite(duration_s) and duration_s >= 0.0):
+    if not (math.isfinite(duration_s) and duration_s >= 0.0):
         raise ValueError(f"duration_s must be finite and >= 0, got {duration_s!r}")
     return round(duration_s / dt_s)
 

@@ -1,0 +1,64 @@
+"""Lockstep real-time factor: simulated seconds per wall second for 3, 30 and 300 agents.
+
+Every agent runs the whole agent logic (wire-encoded states decoded by each receiver in the 3 x 3
+cells around it, Algorithm 1, PSO, vehicle at 2 ms) in one process on one core. Scenes: agents on a
+grid 2 m apart (>= 2 c) flying to a common target with dd_ip = 1 m (paper-4.4 parameters); the
+3-agent row is paper-4.4 itself.
+
+    python benchmarks/bench_lockstep.py            # table + benchmarks/results/bench_lockstep.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+from agents.lockstep import run_lockstep
+from swarm.scenario import Scenario, load_scenario, shipped_scenario
+
+
+def grid_scenario(n: int, duration_s: float) -> Scenario:
+    side = int(n**0.5 + 0.999)
+    return Scenario.model_validate({
+        "name": f"grid-{n}", "duration_s": duration_s, "seed": 1,
+        "params": {"dd_ip_m": 1.0},
+        "agents": {"placement": "grid", "count": n, "spacing_m": 2.0,
+                   "box_m": [-side, side, -side, side]},
+        "events": [{"t_s": 2.0, "kind": "target", "x_m": 0.0, "y_m": 0.0, "radius_m": 1.0}],
+    })
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    rows = []
+    paper = load_scenario(shipped_scenario("paper-4.4"))
+    run_lockstep(paper)  # compile / load the numba caches before timing
+    cases = [("paper-4.4", paper), ("grid-30", grid_scenario(30, 20.0)), ("grid-300", grid_scenario(300, 10.0))]
+    for name, scn in cases:
+        walls = []
+        for _ in range(1 if args.quick else args.repeats):
+            t0 = time.perf_counter()
+            res = run_lockstep(scn)
+            walls.append(time.perf_counter() - t0)
+        wall = statistics.median(walls)
+        m = res.metrics
+        rows.append({"case": name, "agents": m["agents"], "sim_s": scn.duration_s, "wall_s": round(wall, 3),
+                     "real_time_factor": round(scn.duration_s / wall, 2), "min_separation_m": m["min_separation_m"],
+                     "safety_violations": m["safety_violations"], "plan_time_us": m["plan_time_us"]})
+    print(f"{'case':<10} {'agents':>6} {'sim s':>6} {'wall s':>7} {'x real time':>11} {'min sep m':>9} {'viol':>5}")
+    for r in rows:
+        print(f"{r['case']:<10} {r['agents']:>6} {r['sim_s']:>6g} {r['wall_s']:>7.2f} {r['real_time_factor']:>11.2f} "
+              f"{r['min_separation_m']!s:>9} {r['safety_violations']:>5}")
+    out = Path(__file__).parent / "results" / "bench_lockstep.json"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps(rows, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
