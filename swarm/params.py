@@ -74,6 +74,12 @@ class PlannerParams(BaseModel):
         """Pack the kernel vector once: the model is frozen, and ``plan`` reads it on every call."""
         self._array = self._pack()
 
+    def model_copy(self, *, update: dict[str, object] | None = None, deep: bool = False) -> PlannerParams:
+        """A copy; with `update` the result is validated and repacked (pydantic's copy would keep the old vector)."""
+        if update:
+            return type(self).model_validate({**self.model_dump(), **update})
+        return super().model_copy(deep=deep)
+
     def as_array(self) -> np.ndarray:
         """The scalars packed for the kernels, layout ``swarm.pso.kernels.P_*``; shape (N_PARAMS,), read-only."""
         return self._array

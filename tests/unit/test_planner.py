@@ -349,3 +349,11 @@ def test_should_plan_every_tau_and_when_too_close() -> None:
     assert should_plan(0.05, 0.0, 0.79, prm)  # some d_ij < c: at once
     assert not should_plan(0.05, 0.0, 0.81, prm)
     assert should_plan(0.3, 0.25, 1.0, prm)  # period index advanced since the last plan
+
+
+def test_model_copy_with_update_repacks_and_validates() -> None:
+    p = PlannerParams()
+    q = p.model_copy(update={"guard": False, "c_m": 1.0})
+    assert q.guard is False and q.as_array()[kernels.P_GUARD] == 0.0 and q.as_array()[kernels.P_C] == 1.0
+    with pytest.raises(ValueError):
+        p.model_copy(update={"sigma": -1.0})
