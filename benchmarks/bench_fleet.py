@@ -28,6 +28,7 @@ import json
 import math
 import os
 import platform
+import random
 import shutil
 import signal
 import statistics
@@ -96,6 +97,7 @@ def role_probe(a: argparse.Namespace) -> int:
             orig_plan = self.core._plan
 
             def plan(now_s: float, pos: Any) -> None:
+                phases.setdefault("first_plan_start", time.time())
                 orig_plan(now_s, pos)
                 phases.setdefault("first_plan", time.time())
 
@@ -208,7 +210,7 @@ def role_rawsub(a: argparse.Namespace) -> int:
     with zenoh.open(_raw_config(None, a.connect)) as s:
         cb = s.declare_subscriber(a.key, on_sample)
         ring = s.declare_subscriber(a.key, handlers.RingChannel(1024))
-        nxt = time.monotonic()
+        nxt, ticks = time.monotonic(), 0
         try:
             while not stop.is_set():
                 while (smp := ring.try_recv()) is not None:
@@ -216,6 +218,9 @@ def role_rawsub(a: argparse.Namespace) -> int:
                     d = msgpack.unpackb(smp.payload.to_bytes())
                     ring_rx.append((t, t - d["t_s"], d["seq"]))
                 nxt += 0.01
+                ticks += 1
+                if ticks % 100 == 0:  # a new random phase each second: samples all drain phases
+                    nxt += random.uniform(0.0, 0.01)
                 late = time.monotonic() - nxt
                 if late > 0:
                     nxt += 0.01 * math.ceil(late / 0.01)
@@ -442,6 +447,7 @@ def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) 
         for k, p in allps.items():
             rss[k].append(p.memory_info().rss)
         threads = {k: p.num_threads() for k, p in allps.items()}
+        full = {k: p.memory_full_info() for k, p in allps.items()}  # uss/pss: smaps, once
         elapsed = m1 - m0
 
         per_agent: dict[str, Any] = {}
@@ -457,6 +463,8 @@ def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) 
                 "cpu_user_pct": round(100 * (c1.user - c0.user) / elapsed, 2),
                 "cpu_sys_pct": round(100 * (c1.system - c0.system) / elapsed, 2),
                 "rss_mib_max": round(max(rss[aid]) / 2**20, 1),
+                "uss_mib": round(full[aid].uss / 2**20, 1),
+                "pss_mib": round(full[aid].pss / 2**20, 1),
                 "threads": threads[aid],
                 "ticks": d_ticks,
                 "ticks_expected": round(elapsed * 100),
@@ -489,6 +497,11 @@ def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) 
     for r in inside:
         by_sender.setdefault(r[2], []).append(r[3])
     expected_span = sum(max(v) - min(v) + 1 for v in by_sender.values())
+    sender_med = sorted(statistics.median([r[1] for r in inside if r[2] == snd]) * 1e3 for snd in by_sender)
+    ours["per_sender_median_ms"] = {
+        "min": _r(sender_med[0], 3) if sender_med else None,
+        "max": _r(sender_med[-1], 3) if sender_med else None,
+    }
     plain = [v for v in per_agent.values() if not v["probe"]]
 
     def agg(key: str, f: Callable[[list[float]], float]) -> float | None:
@@ -523,6 +536,8 @@ def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) 
         "cpu_pct_total_agents": round(sum(a["cpu_pct"] for a in per_agent.values()), 1),
         "rss_mib_mean": _r(agg("rss_mib_max", statistics.mean)),
         "rss_mib_max": _r(agg("rss_mib_max", max)),
+        "uss_mib_mean": _r(agg("uss_mib", statistics.mean)),
+        "pss_mib_mean": _r(agg("pss_mib", statistics.mean)),
         "threads": _r(agg("threads", statistics.median)),
         "deadline_misses": misses,
         "ticks": ticks,
@@ -688,6 +703,8 @@ def print_report(res: dict[str, Any]) -> None:
                 lat["ratio_p99"],
                 lat["ratio_p99_vs_ring10ms"],
                 o["pooled"]["n"],
+                o["per_sender_median_ms"]["min"],
+                o["per_sender_median_ms"]["max"],
             ]
         )
     table(
@@ -704,6 +721,8 @@ def print_report(res: dict[str, Any]) -> None:
             "p99 ratio",
             "p99/ring10",
             "samples",
+            "snd med min",
+            "snd med max",
         ],
         rows,
     )
@@ -719,6 +738,8 @@ def print_report(res: dict[str, Any]) -> None:
                 f["machine_cpu_pct"],
                 f["rss_mib_mean"],
                 f["rss_mib_max"],
+                f["uss_mib_mean"],
+                f["pss_mib_mean"],
                 f["threads"],
                 f["deadline_misses"],
                 f["ticks"],
@@ -741,6 +762,8 @@ def print_report(res: dict[str, Any]) -> None:
             "machine",
             "rss MiB",
             "rss max",
+            "uss MiB",
+            "pss MiB",
             "thr",
             "misses",
             "ticks",
@@ -810,7 +833,7 @@ def main(argv: list[str] | None = None) -> int:
         return role_rawsub(a)
 
     sizes = [int(s) for s in (a.sizes or ("3,10" if a.quick else "3,10,20")).split(",")]
-    seconds = a.seconds if a.seconds is not None else (6.0 if a.quick else 20.0)
+    seconds = a.seconds if a.seconds is not None else (6.0 if a.quick else 30.0)
     chunks = a.chunks or (2 if a.quick else 4)
     warm_runs = a.warm_runs or (2 if a.quick else 5)
     import numba

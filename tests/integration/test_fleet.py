@@ -280,3 +280,13 @@ def test_operator_cli_target_push_land(swarm: Swarm) -> None:
     r = cli("land")
     assert r.returncode == 0, r.stderr
     wait_for(lambda: swarm.client().states()["uav0"].mode == "landed", 15.0, "uav0 landed")
+
+
+@pytest.mark.timeout(60)
+def test_an_id_already_alive_is_refused(swarm: Swarm) -> None:
+    swarm.start("uav0")
+    swarm.wait_members({"uav0"})
+    twin = swarm.start("uav0", 3.0, 3.0)
+    assert twin.proc.wait(timeout=20) == 1
+    assert "already alive" in twin.log.read_text()
+    assert swarm.client().members() == ["uav0"]
