@@ -22,7 +22,7 @@ class AgentConfig(BaseModel):
     x0_m: float = Field(0.0, ge=-10_000, le=10_000, allow_inf_nan=False, description="start x [m]")
     y0_m: float = Field(0.0, ge=-10_000, le=10_000, allow_inf_nan=False, description="start y [m]")
     params: PlannerParams = Field(default_factory=PlannerParams)
-    control_rate_hz: float = Field(100.0, gt=0, le=500, description="agent loop rate (vehicle + Algorithm 1)")
+    control_rate_hz: float = Field(50.0, gt=0, le=500, description="agent loop rate (vehicle + Algorithm 1)")
     sim_dt_s: float = Field(0.002, gt=0, le=0.01, description="vehicle integration step [s]")
     state_rate_hz: float = Field(20.0, gt=0, le=500, description="state publication rate")
     stale_s: float = Field(0.5, gt=0, description="a neighbour state older than this is not planned with")

@@ -45,6 +45,17 @@ _SEEN_CMDS = 256  # how many recent cmd_ids are remembered for idempotence
 PLAN_TIMES_KEPT = 20_000  # plan durations kept for statistics (a bounded memory)
 
 
+def publication_due(tick_before: int, tick_after: int, cfg: AgentConfig) -> bool:
+    """True when a state publication falls in ticks (tick_before, tick_after]: state_rate_hz on average.
+
+    Tick 0 publishes; with a 50 Hz loop and 20 Hz states the gaps alternate 2 and 3 ticks.
+    """
+    if tick_before < 0:
+        return True
+    ratio = cfg.state_rate_hz / cfg.control_rate_hz
+    return math.floor(tick_after * ratio + 1e-9) > math.floor(tick_before * ratio + 1e-9)
+
+
 def parse_state(key: str, payload: bytes, fleet: str) -> StateMsg:
     """Decode a state payload and check it against its key; ValueError (BadMessage) says why not."""
     key_fleet, _cx, _cy, key_id = keys.parse_state_key(key)

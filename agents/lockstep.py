@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.config import AgentConfig
-from agents.core import AgentCore, parse_state
+from agents.core import AgentCore, parse_state, publication_due
 from sim.quadrotor import Quadrotor
 from swarm import keys
 from swarm.messages import (
@@ -120,7 +120,6 @@ def run_lockstep(
     fleet = scn.fleet
     dt = cores[0].control_dt_s
     n_ticks = round(scn.duration_s / dt)
-    pub_every = max(1, round(cfgs[0].control_rate_hz / scn.state_rate_hz))
     delay_ticks = max(1, round(scn.delay_s / dt))
     rec = Recording(agents=[c.id for c in cfgs])
     pending = deque(
@@ -158,7 +157,7 @@ def run_lockstep(
                     cores[i].accept_state(msg, now)
         for core in cores:
             core.tick(now)
-        if k % pub_every == 0:
+        if publication_due(k - 1, k, cfgs[0]):
             for core in cores:
                 msg = core.state(now)
                 payload = encode(msg)

@@ -1,11 +1,11 @@
 """One agent in real time over Zenoh: the I/O shell around `AgentCore`.
 
 Designed around ZENOH-NOTES' pitfalls:
-* no callback subscribers or queryables: every input (states, commands, obstacles, liveliness,
-  queries) arrives in a `RingChannel` that the control loop drains once per tick. There are no
-  per-sample Python thread wake-ups (the CPU cost per received sample is the budget at scale), a
-  slow loop never blocks Zenoh's receive path (a full FIFO would), and there is no callback thread
-  to keep the process alive at exit;
+* one callback subscriber, for states: it validates a sample outside the lock and stores it in the
+  neighbour table under it, so a neighbour's state reaches the planner's view as fast as Zenoh
+  delivers it. Every other input (commands, obstacles, liveliness, queries) arrives in a
+  `RingChannel` drained once per tick: a slow loop never blocks Zenoh's receive path (a full FIFO
+  would), and a callback never runs long (pitfall 6);
 * the session is opened in a `with` block and every entity is undeclared before close, so SIGINT,
   SIGTERM or an unhandled error withdraws the liveliness token and ends the process;
 * state is put with DROP (never stalls the loop), commands are only received here.
@@ -27,7 +27,7 @@ import zenoh
 from zenoh import handlers
 
 from agents.config import AgentConfig
-from agents.core import AgentCore
+from agents.core import AgentCore, parse_state, publication_due
 from sim.quadrotor import Quadrotor
 from swarm import keys
 from swarm.messages import OBSTACLE_ENCODING, STATE_ENCODING, encode
@@ -63,6 +63,8 @@ class AgentRuntime:
         self.stop = stop
         self.link = link
         self.core = AgentCore(cfg, Quadrotor(dt_s=cfg.sim_dt_s))
+        self._lock = threading.Lock()  # the core is touched by the loop and by the state callback
+        self._t0 = time.monotonic()
         self._pub: Any = None
         self._state_qbl: Any = None
         self._cell: tuple[int, int] | None = None
@@ -112,19 +114,22 @@ class AgentRuntime:
         if others:
             log.error("agent id %r is already alive in fleet %r: pick another --id", cfg.id, fleet)
             return 1
-        states = s.declare_subscriber(keys.state_selector(fleet), handlers.RingChannel(_RING))
+        self._t0 = time.monotonic()
+        # States arrive in a callback that decodes outside the lock and stores under it, so a neighbour's
+        # state reaches the planner's view as soon as Zenoh delivers it, not up to a tick later.
+        states = s.declare_subscriber(keys.state_selector(fleet), self._on_state)
         cmds_fleet = s.declare_subscriber(keys.fleet_cmd_selector(fleet), handlers.RingChannel(64))
         cmds_own = s.declare_subscriber(keys.agent_cmd_selector(fleet, cfg.id), handlers.RingChannel(64))
         obstacles = s.declare_subscriber(keys.obstacle_selector(fleet), handlers.RingChannel(256))
         members = s.liveliness().declare_subscriber(
             keys.alive_selector(fleet), handlers.RingChannel(_RING), history=True
         )
+        entities += [states, cmds_fleet, cmds_own, obstacles, members]
+        self._late_join(s)  # before our own queryables exist: a get would wait for them to time out
         obs_qbl = s.declare_queryable(keys.obstacle_selector(fleet), handlers.RingChannel(64))
         stats_qbl = s.declare_queryable(stats_key(fleet, cfg.id), handlers.RingChannel(16))
-        entities += [states, cmds_fleet, cmds_own, obstacles, members, obs_qbl, stats_qbl]
+        entities += [obs_qbl, stats_qbl]
         self._declare_state_key(s, core.cell())
-        t0 = time.monotonic()
-        self._late_join(s, t0)
         token = s.liveliness().declare_token(keys.alive_key(fleet, cfg.id))
         entities.append(token)
         log.info("%s: fleet %r, listening on %s, first plan pending", cfg.id, fleet, ", ".join(listen))
@@ -132,19 +137,19 @@ class AgentRuntime:
         # Fault injection for the tests: an unhandled error must end the process and withdraw its token.
         fault_at = float(os.environ["SWARM_AGENT_FAULT_AFTER_S"]) if "SWARM_AGENT_FAULT_AFTER_S" in os.environ else None
         period = core.control_dt_s
-        pub_every = max(1, round(cfg.control_rate_hz / cfg.state_rate_hz))
         next_t = time.monotonic()
         periods = 1
         while not self.stop.is_set():
-            now = time.monotonic() - t0
-            if fault_at is not None and now > fault_at:
-                raise RuntimeError("injected fault (SWARM_AGENT_FAULT_AFTER_S)")
-            self._drain(members, states, cmds_fleet, cmds_own, obstacles, now)
-            core.tick(now, periods)
-            self.ticks += periods
-            if self.ticks % pub_every < periods:
-                self._publish(s, now)
-            self._serve(obs_qbl, stats_qbl)
+            with self._lock:
+                now = self._now()
+                if fault_at is not None and now > fault_at:
+                    raise RuntimeError("injected fault (SWARM_AGENT_FAULT_AFTER_S)")
+                self._drain(members, cmds_fleet, cmds_own, obstacles, now)
+                core.tick(now, periods)
+                self.ticks += periods
+                if publication_due(self.ticks - periods, self.ticks, cfg):
+                    self._publish(s)
+                self._serve(obs_qbl, stats_qbl)
             next_t += periods * period
             lateness = time.monotonic() - next_t
             if lateness > 0:
@@ -165,17 +170,38 @@ class AgentRuntime:
         return 0
 
     # -- per tick --------------------------------------------------------------------------------
-    def _late_join(self, s: zenoh.Session, t0: float) -> None:
-        """Fetch the fleet's states and the obstacle map before joining (late joiner)."""
-        now = time.monotonic() - t0
-        for r in s.get(keys.obstacle_selector(self.cfg.fleet), timeout=1.0):
+    def _late_join(self, s: zenoh.Session) -> None:
+        """Fetch the obstacle map, the members and their states before joining (late joiner)."""
+        core, fleet = self.core, self.cfg.fleet
+        for r in s.get(keys.obstacle_selector(fleet), timeout=1.0):
             if r.ok:
-                self.core.handle_obstacle(str(r.ok.key_expr), r.ok.payload.to_bytes(), now)
-        for r in s.liveliness().get(keys.alive_selector(self.cfg.fleet), timeout=1.0):
+                core.handle_obstacle(str(r.ok.key_expr), r.ok.payload.to_bytes(), self._now())
+        for r in s.liveliness().get(keys.alive_selector(fleet), timeout=1.0):
             if r.ok:
-                self.core.peer_joined(keys.last_chunk(str(r.ok.key_expr)))
+                core.peer_joined(keys.last_chunk(str(r.ok.key_expr)))
+        for r in s.get(keys.state_selector(fleet), timeout=1.0):
+            if r.ok:
+                self._on_state(r.ok)
 
-    def _drain(self, members: Any, states: Any, cf: Any, co: Any, obstacles: Any, now: float) -> None:
+    def _now(self) -> float:
+        return time.monotonic() - self._t0
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        """Zenoh's callback thread: validate outside the lock, store under it; never raises."""
+        key = str(sample.key_expr)
+        try:
+            msg = parse_state(key, sample.payload.to_bytes(), self.cfg.fleet)
+        except ValueError as exc:
+            with self._lock:
+                self.core.reject(self._now(), key, str(exc))
+            return
+        except Exception:  # a bug here must not die silently in Zenoh's thread
+            log.exception("%s: unexpected error on a state sample", self.cfg.id)
+            return
+        with self._lock:
+            self.core.accept_state(msg, self._now())
+
+    def _drain(self, members: Any, cf: Any, co: Any, obstacles: Any, now: float) -> None:
         core = self.core
         while (smp := members.try_recv()) is not None:
             agent = keys.last_chunk(str(smp.key_expr))
@@ -189,10 +215,8 @@ class AgentRuntime:
         while (smp := obstacles.try_recv()) is not None:
             payload = None if smp.kind == zenoh.SampleKind.DELETE else smp.payload.to_bytes()
             core.handle_obstacle(str(smp.key_expr), payload, now)
-        while (smp := states.try_recv()) is not None:
-            core.handle_state(str(smp.key_expr), smp.payload.to_bytes(), now)
 
-    def _publish(self, s: zenoh.Session, now: float) -> None:
+    def _publish(self, s: zenoh.Session) -> None:
         cell = self.core.cell()
         if cell != self._cell:
             self._declare_state_key(s, cell)

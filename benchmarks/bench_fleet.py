@@ -28,7 +28,6 @@ import json
 import math
 import os
 import platform
-import random
 import shutil
 import signal
 import statistics
@@ -47,6 +46,7 @@ _ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(_ROOT))
 RESULTS = _ROOT / "benchmarks" / "results" / "bench_fleet.json"
 HOST = "127.0.0.1"
+RING_PERIOD_S = 0.01002  # raw ring-drain loop period (see role_rawsub)
 SPACING_M = 1.7  # grid spacing of the start positions (about dd_ij)
 
 
@@ -210,20 +210,19 @@ def role_rawsub(a: argparse.Namespace) -> int:
     with zenoh.open(_raw_config(None, a.connect)) as s:
         cb = s.declare_subscriber(a.key, on_sample)
         ring = s.declare_subscriber(a.key, handlers.RingChannel(1024))
-        nxt, ticks = time.monotonic(), 0
+        nxt = time.monotonic()
         try:
             while not stop.is_set():
                 while (smp := ring.try_recv()) is not None:
                     t = time.time()
                     d = msgpack.unpackb(smp.payload.to_bytes())
                     ring_rx.append((t, t - d["t_s"], d["seq"]))
-                nxt += 0.01
-                ticks += 1
-                if ticks % 100 == 0:  # a new random phase each second: samples all drain phases
-                    nxt += random.uniform(0.0, 0.01)
+                # 10.02 ms, not 10: against the 50 ms publisher the drain phase sweeps all of
+                # [0, 10) ms every 5 s, so the figure is not one lucky or unlucky fixed phase
+                nxt += RING_PERIOD_S
                 late = time.monotonic() - nxt
                 if late > 0:
-                    nxt += 0.01 * math.ceil(late / 0.01)
+                    nxt += RING_PERIOD_S * math.ceil(late / RING_PERIOD_S)
                 else:
                     stop.wait(-late)
         finally:
@@ -317,6 +316,17 @@ def probe_cmd(fleet: str, aid: str, x: float, y: float, listen: str, connect: li
     for c in connect:
         cmd += ["--connect", c]
     return cmd
+
+
+def sched_ns(pid: int) -> int:
+    """Run time of all threads of `pid` from /proc/<pid>/task/*/schedstat (ns, not tick-sampled)."""
+    total = 0
+    for f in Path(f"/proc/{pid}/task").glob("*/schedstat"):
+        try:
+            total += int(f.read_text().split()[0])
+        except (OSError, ValueError, IndexError):  # a thread ended meanwhile
+            pass
+    return total
 
 
 def pct(xs: list[float], q: float) -> float | None:
@@ -433,6 +443,7 @@ def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) 
         allps = {**ps, **ps_raw}
         stats0 = client.stats(timeout_s=2.0)
         cpu0 = {k: p.cpu_times() for k, p in allps.items()}
+        sch0 = {k: sched_ns(p.pid) for k, p in allps.items()}
         w0, m0 = time.time(), time.monotonic()
         rss: dict[str, list[int]] = {k: [] for k in allps}
         sys_cpu0 = psutil.cpu_times()
@@ -441,6 +452,7 @@ def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) 
                 rss[k].append(p.memory_info().rss)
             time.sleep(min(2.0, max(0.0, seconds - (time.monotonic() - m0))))
         cpu1 = {k: p.cpu_times() for k, p in allps.items()}
+        sch1 = {k: sched_ns(p.pid) for k, p in allps.items()}
         w1, m1 = time.time(), time.monotonic()
         sys_cpu1 = psutil.cpu_times()
         stats1 = client.stats(timeout_s=2.0)
@@ -460,6 +472,7 @@ def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) 
             per_agent[aid] = {
                 "probe": aid == probe_id,
                 "cpu_pct": round(100 * ((c1.user + c1.system) - (c0.user + c0.system)) / elapsed, 2),
+                "cpu_pct_schedstat": round(100 * (sch1[aid] - sch0[aid]) / 1e9 / elapsed, 2),
                 "cpu_user_pct": round(100 * (c1.user - c0.user) / elapsed, 2),
                 "cpu_sys_pct": round(100 * (c1.system - c0.system) / elapsed, 2),
                 "rss_mib_max": round(max(rss[aid]) / 2**20, 1),
@@ -533,6 +546,7 @@ def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) 
         },
         "cpu_pct_mean": _r(agg("cpu_pct", statistics.mean)),
         "cpu_pct_max": _r(agg("cpu_pct", max)),
+        "cpu_pct_schedstat_mean": _r(agg("cpu_pct_schedstat", statistics.mean)),
         "cpu_pct_total_agents": round(sum(a["cpu_pct"] for a in per_agent.values()), 1),
         "rss_mib_mean": _r(agg("rss_mib_max", statistics.mean)),
         "rss_mib_max": _r(agg("rss_mib_max", max)),
@@ -734,6 +748,7 @@ def print_report(res: dict[str, Any]) -> None:
                 f["n"],
                 f["cpu_pct_mean"],
                 f["cpu_pct_max"],
+                f["cpu_pct_schedstat_mean"],
                 f["cpu_pct_total_agents"],
                 f["machine_cpu_pct"],
                 f["rss_mib_mean"],
@@ -758,8 +773,9 @@ def print_report(res: dict[str, Any]) -> None:
             "N",
             "cpu mean",
             "cpu max",
+            "cpu sched",
             "cpu all",
-            "machine",
+            "machine*",
             "rss MiB",
             "rss max",
             "uss MiB",
@@ -777,6 +793,8 @@ def print_report(res: dict[str, Any]) -> None:
         ],
         rows,
     )
+    print("   * machine: /proc/stat busy time over the window (tick-sampled; % of one core, 2 cores = 200)")
+    print("   cpu sched: from /proc/<pid>/task/*/schedstat (ns); in/s, lost: states entering the probe's table")
     su = res.get("startup")
     if su:
         wm = su["warm_median"]
@@ -856,7 +874,8 @@ def main(argv: list[str] | None = None) -> int:
             "chunks": chunks,
             "latency_definition": "ours: time.time() when a neighbour's state enters the probe agent's "
             "NeighbourTable (planner view) minus its t_s; raw-cb: time.time() in a plain zenoh callback "
-            "minus t_s; ring10: a RingChannel drained every 10 ms in a plain loop",
+            "minus t_s; ring10: a RingChannel drained every 10.02 ms in a plain loop "
+            "(its phase to the publisher sweeps)",
         },
         "fleets": [],
     }

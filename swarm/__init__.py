@@ -11,8 +11,33 @@ The agent itself (agents/) and the vehicle (sim/) build on these; this package n
 except the CLI.
 """
 
-from swarm.params import PlannerParams
-from swarm.pso.planner import PsoPlanner, cost, plan
+from __future__ import annotations
 
-__all__ = ["PlannerParams", "PsoPlanner", "cost", "plan"]
+from importlib import import_module
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from swarm.fleet import CommandResult, Fleet, FleetError
+    from swarm.params import PlannerParams
+    from swarm.pso.planner import PsoPlanner, cost, plan
+
+__all__ = ["CommandResult", "Fleet", "FleetError", "PlannerParams", "PsoPlanner", "cost", "plan"]
 __version__ = "0.1.0"
+
+# Imported on first use: operator commands (`swarm status`, ...) then start without loading numba,
+# and an agent process can keep SciPy out before numba is imported (swarm.cli.cmd_agent).
+_LAZY = {
+    "PlannerParams": "swarm.params",
+    "PsoPlanner": "swarm.pso.planner",
+    "cost": "swarm.pso.planner",
+    "plan": "swarm.pso.planner",
+    "Fleet": "swarm.fleet",
+    "FleetError": "swarm.fleet",
+    "CommandResult": "swarm.fleet",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'swarm' has no attribute {name!r}")

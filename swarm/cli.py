@@ -176,6 +176,9 @@ def _checked(args: argparse.Namespace, *names: str) -> None:
 
 def cmd_agent(args: argparse.Namespace) -> int:
     """One agent process: runs until SIGINT / SIGTERM, then leaves cleanly."""
+    # numba imports SciPy's BLAS wrappers whenever SciPy is installed (it is, with the dev extra); an
+    # agent never uses them, and they cost ~45 MiB of RSS per process. Hide SciPy from this process.
+    sys.modules.setdefault("scipy", None)  # type: ignore[arg-type]
     from agents.config import load_agent_config
     from agents.runtime import LinkOptions, run_agent
 

@@ -43,7 +43,8 @@ class Swarm:
 
     tmp: Path
     fleet: str = field(default_factory=lambda: f"t-{uuid.uuid4().hex[:10]}")
-    agents: dict[str, AgentProc] = field(default_factory=dict)
+    agents: dict[str, AgentProc] = field(default_factory=dict)  # the latest process of each id
+    started: list[AgentProc] = field(default_factory=list)  # every process, for cleanup
     seeds: list[str] = field(default_factory=list)
     _fleet: Fleet | None = None
 
@@ -84,6 +85,7 @@ class Swarm:
             )
         a = AgentProc(agent_id, endpoint, proc, log)
         self.agents[agent_id] = a
+        self.started.append(a)
         return a
 
     def client(self) -> Fleet:
@@ -117,7 +119,7 @@ class Swarm:
     def close(self) -> None:
         if self._fleet is not None:
             self._fleet.close()
-        for a in self.agents.values():
+        for a in self.started:
             _killpg(a.proc, signal.SIGCONT)  # a SIGSTOPped agent must be able to handle SIGINT
             self.stop(a)
 
