@@ -64,6 +64,7 @@ class AgentRuntime:
         self.link = link
         self.core = AgentCore(cfg, Quadrotor(dt_s=cfg.sim_dt_s))
         self._lock = threading.Lock()  # the core is touched by the loop and by the state callback
+        self._last_payload: bytes | None = None
         self._t0 = time.monotonic()
         self._pub: Any = None
         self._state_qbl: Any = None
@@ -140,16 +141,32 @@ class AgentRuntime:
         next_t = time.monotonic()
         periods = 1
         while not self.stop.is_set():
+            # Zenoh calls happen outside the lock: the state callback waits on it, and a Zenoh call
+            # made while holding it could wait on that callback's thread (a deadlock seen with 20 agents).
+            inbox = self._collect(members, cmds_fleet, cmds_own, obstacles)
+            queries = [(kind, q) for kind, qbl in (("state", self._state_qbl), ("obstacle", obs_qbl),
+                                                   ("stats", stats_qbl)) for q in _drain(qbl)]
+            payload = None
             with self._lock:
                 now = self._now()
                 if fault_at is not None and now > fault_at:
                     raise RuntimeError("injected fault (SWARM_AGENT_FAULT_AFTER_S)")
-                self._drain(members, cmds_fleet, cmds_own, obstacles, now)
+                self._apply(inbox, now)
                 core.tick(now, periods)
                 self.ticks += periods
                 if publication_due(self.ticks - periods, self.ticks, cfg):
-                    self._publish(s)
-                self._serve(obs_qbl, stats_qbl)
+                    cell = core.cell()
+                    payload = encode(core.state(time.time()))
+                answers = [(q, self._answer(kind, q)) for kind, q in queries]
+            if payload is not None:
+                if cell != self._cell:
+                    self._declare_state_key(s, cell)
+                self._last_payload = payload
+                self._pub.put(payload)
+            for q, replies in answers:
+                with q:
+                    for key, data, enc in replies:
+                        q.reply(key, data, encoding=zenoh.Encoding(enc))
             next_t += periods * period
             lateness = time.monotonic() - next_t
             if lateness > 0:
@@ -201,48 +218,43 @@ class AgentRuntime:
         with self._lock:
             self.core.accept_state(msg, self._now())
 
-    def _drain(self, members: Any, cf: Any, co: Any, obstacles: Any, now: float) -> None:
-        core = self.core
-        while (smp := members.try_recv()) is not None:
-            agent = keys.last_chunk(str(smp.key_expr))
-            if smp.kind == zenoh.SampleKind.DELETE:
-                core.peer_left(agent)
-            else:
-                core.peer_joined(agent)
+    def _collect(self, members: Any, cf: Any, co: Any, obstacles: Any) -> list[tuple[str, str, Any]]:
+        """Everything queued since the last tick, as (kind, key, data); no lock held."""
+        inbox: list[tuple[str, str, Any]] = []
+        for smp in _drain(members):
+            inbox.append(("left" if smp.kind == zenoh.SampleKind.DELETE else "joined", str(smp.key_expr), None))
         for sub in (cf, co):
-            while (smp := sub.try_recv()) is not None:
-                core.handle_command(str(smp.key_expr), smp.payload.to_bytes(), now)
-        while (smp := obstacles.try_recv()) is not None:
+            inbox.extend(("cmd", str(smp.key_expr), smp.payload.to_bytes()) for smp in _drain(sub))
+        for smp in _drain(obstacles):
             payload = None if smp.kind == zenoh.SampleKind.DELETE else smp.payload.to_bytes()
-            core.handle_obstacle(str(smp.key_expr), payload, now)
+            inbox.append(("obstacle", str(smp.key_expr), payload))
+        return inbox
 
-    def _publish(self, s: zenoh.Session) -> None:
-        cell = self.core.cell()
-        if cell != self._cell:
-            self._declare_state_key(s, cell)
-        self._last_payload = encode(self.core.state(time.time()))
-        self._pub.put(self._last_payload)
+    def _apply(self, inbox: list[tuple[str, str, Any]], now: float) -> None:
+        core = self.core
+        for kind, key, data in inbox:
+            if kind == "joined":
+                core.peer_joined(keys.last_chunk(key))
+            elif kind == "left":
+                core.peer_left(keys.last_chunk(key))
+            elif kind == "cmd":
+                core.handle_command(key, data, now)
+            else:
+                core.handle_obstacle(key, data, now)
 
-    def _serve(self, obs_qbl: Any, stats_qbl: Any) -> None:
-        """Answer queries on our state key, on the obstacles we know and on our stats."""
-        while (q := self._state_qbl.try_recv()) is not None:
-            with q:
-                payload = getattr(self, "_last_payload", None) or encode(self.core.state(time.time()))
-                q.reply(self._key, payload, encoding=zenoh.Encoding(STATE_ENCODING))
-        while (q := obs_qbl.try_recv()) is not None:
-            with q:
-                qk = q.key_expr
-                for oid, obs in self.core.obstacles.items.items():
-                    k = keys.obstacle_key(self.cfg.fleet, oid)
-                    if qk.intersects(zenoh.KeyExpr(k)):
-                        q.reply(k, encode(obs), encoding=zenoh.Encoding(OBSTACLE_ENCODING))
-        while (q := stats_qbl.try_recv()) is not None:
-            with q:
-                q.reply(
-                    stats_key(self.cfg.fleet, self.cfg.id),
-                    msgpack.packb(self.stats()),
-                    encoding=zenoh.Encoding(STATS_ENCODING),
-                )
+    def _answer(self, kind: str, q: zenoh.Query) -> list[tuple[str, bytes, str]]:
+        """Replies to a query on our state key, on the obstacles we know, or on our stats."""
+        if kind == "state":
+            payload = self._last_payload or encode(self.core.state(time.time()))
+            return [(self._key, payload, STATE_ENCODING)]
+        if kind == "obstacle":
+            out = []
+            for oid, obs in self.core.obstacles.items.items():
+                k = keys.obstacle_key(self.cfg.fleet, oid)
+                if q.key_expr.intersects(zenoh.KeyExpr(k)):
+                    out.append((k, encode(obs), OBSTACLE_ENCODING))
+            return out
+        return [(stats_key(self.cfg.fleet, self.cfg.id), msgpack.packb(self.stats()), STATS_ENCODING)]
 
     def stats(self) -> dict[str, Any]:
         """Planner and loop statistics, served on the stats key (an extension of the contract)."""
@@ -265,6 +277,14 @@ class AgentRuntime:
             "obstacles": sorted(core.obstacles.items),
             "members": sorted(core.members),
         }
+
+
+def _drain(channel: Any) -> list[Any]:
+    """Everything a RingChannel holds now (never blocks)."""
+    out = []
+    while (item := channel.try_recv()) is not None:
+        out.append(item)
+    return out
 
 
 def run_agent(cfg: AgentConfig, link: LinkOptions | None = None) -> int:

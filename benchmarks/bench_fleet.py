@@ -4,14 +4,14 @@ Sections (all in one invocation, same machine):
   1. state latency, ours vs raw zenoh-python. "Ours" is measured *inside a real agent loop*: one of
      the N agents is a probe, i.e. `agents.runtime.AgentRuntime` unchanged except that its
      `NeighbourTable.update` is wrapped to record time.time() - t_s when a neighbour's state enters
-     the planner view (so the up-to-one-tick drain delay, late ticks and the pydantic decode are all
+     the planner view (so the state callback, the lock, late ticks and the pydantic decode are all
      in it). "Raw" runs in the same window on the same loaded machine: one plain zenoh-python
      process puts a msgpack dict of the same size at 20 Hz (DROP, DATA_HIGH, express) and another
      receives it (a) with a plain callback and (b) through a RingChannel drained every 10 ms, like
      the agent. The window is cut in chunks; medians over chunks are reported.
   2. CPU (cpu_times delta over the window, all threads) and RSS per plain `python -m agents`
      process for each fleet size, deadline misses (delta of the `deadline_misses` counter over the
-     delta of ticks, 100 Hz) and inbound states per second (counted at the probe agent).
+     delta of ticks, 50 Hz) and inbound states per second (counted at the probe agent).
   3. start-up: spawn -> liveliness token, spawn -> first state, spawn -> first plan, numba cache
      cold (fresh NUMBA_CACHE_DIR) and warm (the same dir again), plus a phase breakdown measured
      inside a probe agent.
@@ -107,14 +107,20 @@ def role_probe(a: argparse.Namespace) -> int:
             phases["session_open"] = time.time()
             return super()._run(s, listen, entities)
 
-        def _late_join(self, s: Any, t0: float) -> None:
+        def _late_join(self, s: Any) -> None:
             phases["late_join_start"] = time.time()
-            super()._late_join(s, t0)
+            super()._late_join(s)
             phases["late_join_end"] = time.time()
 
-        def _publish(self, s: Any, now: float) -> None:
-            super()._publish(s, now)
-            phases.setdefault("first_publish", time.time())
+        def _declare_state_key(self, s: Any, cell: Any) -> None:
+            super()._declare_state_key(s, cell)
+            put = self._pub.put
+
+            def first_put(payload: bytes) -> None:
+                phases.setdefault("first_publish", time.time())
+                put(payload)
+
+            self._pub = type("Pub", (), {"put": staticmethod(first_put), "undeclare": self._pub.undeclare})()
 
     cfg = load_agent_config(a.config, id=a.id, fleet=a.fleet, x0_m=a.x0, y0_m=a.y0)
     link = LinkOptions(listen=[a.listen], connect=a.connect or None)
@@ -480,7 +486,7 @@ def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) 
                 "pss_mib": round(full[aid].pss / 2**20, 1),
                 "threads": threads[aid],
                 "ticks": d_ticks,
-                "ticks_expected": round(elapsed * 100),
+                "ticks_expected": round(elapsed * 50),  # the agent loop runs at 50 Hz
                 "deadline_misses": d_miss,
                 "miss_ratio": (d_miss / d_ticks) if d_ticks else None,
                 "plans_per_s": round(plans / elapsed, 1) if plans is not None else None,
