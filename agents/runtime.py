@@ -17,6 +17,7 @@ import logging
 import math
 import os
 import signal
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -89,6 +90,9 @@ class AgentRuntime:
         self._pub, self._state_qbl, self._cell, self._key = pub, qbl, cell, key
 
     def run(self) -> int:
+        # The state callback thread needs the GIL as soon as a sample lands; by default a running thread
+        # keeps it for up to 5 ms. 0.5 ms bounds that wait (the loop's own work per tick is ~0.3 ms).
+        sys.setswitchinterval(0.0005)
         ln = self.link
         session, listen = open_agent_session(
             listen=ln.listen,

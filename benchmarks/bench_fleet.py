@@ -641,7 +641,11 @@ def startup_once(tmp: Path, numba_dir: Path, variant: str, probe: bool = False) 
                 sub.undeclare()
     res = {k: round(v - t_spawn, 4) for k, v in ev.items()}
     if probe:
-        ph = wait_file(out, 10.0)["phases"]
+        try:
+            ph = wait_file(out, 10.0)["phases"]
+        except TimeoutError:  # the probe was killed before it wrote its phases: report the gap, go on
+            res["phases"] = None
+            return res
         res["phases"] = {k: round(v - t_spawn, 4) for k, v in sorted(ph.items(), key=lambda kv: kv[1])}
     return res
 
@@ -663,9 +667,9 @@ def run_startup(tmp: Path, warm_runs: int) -> dict[str, Any]:
 def _median_dicts(rs: list[dict[str, Any]]) -> dict[str, Any]:
     keys = {k for r in rs for k, v in r.items() if isinstance(v, int | float)}
     med = {k: round(statistics.median([r[k] for r in rs if k in r]), 4) for k in sorted(keys)}
-    if any("phases" in r for r in rs):
-        pk = {k for r in rs for k in r.get("phases", {})}
-        ph = {k: round(statistics.median([r["phases"][k] for r in rs if k in r.get("phases", {})]), 4) for k in pk}
+    if any(r.get("phases") for r in rs):
+        pk = {k for r in rs for k in (r.get("phases") or {})}
+        ph = {k: round(statistics.median([r["phases"][k] for r in rs if k in (r.get("phases") or {})]), 4) for k in pk}
         med["phases"] = dict(sorted(ph.items(), key=lambda kv: kv[1]))
     return med
 
