@@ -38,7 +38,9 @@ from swarm.pso.planner import plan
 
 H_MAX = 0.4
 W, C1, C2 = 0.7298, 1.49618, 1.49618
-PARAMS = PlannerParams(dd_ip_m=1.0)
+# Every solver minimises the same function, the paper's cost (eq. 6), and quality is measured on it:
+# our guard (a wall inside c + margin, swarm.params) is off here, or it would be a different problem.
+PARAMS = PlannerParams(dd_ip_m=1.0, guard=False)
 PARAM_ARRAY = PARAMS.as_array()
 RESULTS = Path(__file__).parent / "results" / "bench_planner.json"
 CELLS = [(fam, q, m) for fam in ("transit", "hover") for q in (2, 10, 50) for m in (0, 5)]
