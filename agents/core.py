@@ -21,6 +21,7 @@ import numpy as np
 
 from agents.config import AgentConfig
 from agents.vehicle import Vehicle
+from sim.quadrotor import Quadrotor
 from swarm import keys
 from swarm.messages import (
     BadMessage,
@@ -43,6 +44,13 @@ LAND_Z_M = 0.03  # below this in `landing` the motors stop
 TAKEOFF_TOL_M = 0.1  # `takeoff` becomes `flying` within this of the takeoff altitude
 _SEEN_CMDS = 256  # how many recent cmd_ids are remembered for idempotence
 PLAN_TIMES_KEPT = 20_000  # plan durations kept for statistics (a bounded memory)
+
+
+def warm_up(cfg: AgentConfig) -> None:
+    """Compile (cold numba cache, ~7 s) or load (warm, ~0.3 s) the vehicle and planner kernels."""
+    Quadrotor(dt_s=cfg.sim_dt_s).step(np.array([0.0, 0.0, 1.0]), 1.0 / cfg.control_rate_hz)
+    PsoPlanner(cfg.params, seed=0).solve(np.zeros(2), np.ones(2), np.full((1, 2), 2.0), np.ones(1),
+                                         np.full((1, 2), 1.5), dd_ip_m=cfg.params.dd_ip_m)
 
 
 def publication_due(tick_before: int, tick_after: int, cfg: AgentConfig) -> bool:

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.config import AgentConfig
+from agents.core import warm_up
 from agents.lockstep import agent_configs, event_messages, record_event
 from swarm.fleet import Fleet, FleetError
 from swarm.messages import StateMsg
@@ -143,6 +144,8 @@ def launch(
     logs.mkdir(parents=True, exist_ok=True)
     run = Launch([AgentProcess(c, f"tcp/{SEED_HOST}:{free_port()}", logs / f"{c.id}.log") for c in cfgs])
     note = progress or (lambda _what, _done, _total: None)
+    note("compiling", 0, len(cfgs))
+    warm_up(cfgs[0])  # fills the numba cache once, instead of every agent compiling it at the same time
     try:
         run.start()
         deadline = time.monotonic() + startup_timeout_s

@@ -28,7 +28,7 @@ import zenoh
 from zenoh import handlers
 
 from agents.config import AgentConfig
-from agents.core import AgentCore, parse_state, publication_due
+from agents.core import AgentCore, parse_state, publication_due, warm_up
 from sim.quadrotor import Quadrotor
 from swarm import keys
 from swarm.messages import OBSTACLE_ENCODING, STATE_ENCODING, encode
@@ -90,6 +90,7 @@ class AgentRuntime:
         self._pub, self._state_qbl, self._cell, self._key = pub, qbl, cell, key
 
     def run(self) -> int:
+        warm_up(self.cfg)  # before the agent announces itself: a member that answers is ready to fly
         # The state callback thread needs the GIL as soon as a sample lands; by default a running thread
         # keeps it for up to 5 ms. 0.5 ms bounds that wait (the loop's own work per tick is ~0.3 ms).
         sys.setswitchinterval(0.0005)

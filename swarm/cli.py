@@ -423,7 +423,12 @@ def cmd_launch(
         task = bar.add_task(f"{scn.name}: starting agents", total=1.0, info="")
 
         def note(what: str, done: float, total: float) -> None:
-            info = f"{done:.0f}/{total:.0f} joined" if what == "joining" else f"t = {done:5.1f} / {total:g} s"
+            if what == "compiling":
+                info = "numba kernels (about 7 s the first time, then cached)"
+            elif what == "joining":
+                info = f"{done:.0f}/{total:.0f} joined"
+            else:
+                info = f"t = {done:5.1f} / {total:g} s"
             bar.update(task, description=f"{scn.name}: {what}", completed=done / max(total, 1e-9), info=info)
 
         try:

@@ -290,3 +290,25 @@ def test_an_id_already_alive_is_refused(swarm: Swarm) -> None:
     assert twin.proc.wait(timeout=20) == 1
     assert "already alive" in twin.log.read_text()
     assert swarm.client().members() == ["uav0"]
+
+
+@pytest.mark.timeout(120)
+def test_ten_agents_all_answer_and_all_see_each_other(swarm: Swarm) -> None:
+    """A grid with agents on cell borders (x, y = 0, 3, 6 m with cell_m = 3): they re-declare their
+    state keys as they move, which once deadlocked agents against their own state callback."""
+    ids = {f"uav{i}" for i in range(10)}
+    for i in range(10):
+        swarm.start(f"uav{i}", (i % 4) * 3.0, (i // 4) * 3.0)
+    swarm.wait_members(ids, timeout_s=60.0)
+    fl = swarm.client()
+    fl.set_target(4.5, 3.0, wait_s=0)  # everyone moves, across cell borders
+    wait_for(lambda: set(fl.states(timeout_s=1.0)) == ids or None, 30.0, "a state reply from all 10")
+    wait_for(lambda: all(len(s["members"]) == 9 for s in fl.stats(timeout_s=1.0).values())
+             and len(fl.stats(timeout_s=1.0)) == 10, 30.0, "every agent to know the 9 others")
+    first = {a: st.seq for a, st in fl.states(timeout_s=1.0).items()}
+
+    def flew_on() -> bool:  # 3 s more of flight across borders, every agent still publishing and answering
+        now = fl.states(timeout_s=1.0)
+        return set(now) == ids and all(now[a].seq >= first[a] + 60 for a in ids)
+
+    wait_for(flew_on, 30.0, "3 more seconds of states from all 10")
