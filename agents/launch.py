@@ -26,7 +26,7 @@ from agents.core import warm_up
 from agents.lockstep import agent_configs, event_messages, record_event
 from swarm.fleet import Fleet, FleetError
 from swarm.messages import StateMsg
-from swarm.metrics import Recording, compute_metrics
+from swarm.metrics import Recording, score_scenario
 from swarm.scenario import Scenario
 from swarm.transport import SEED_HOST, free_port
 
@@ -169,16 +169,7 @@ def launch(
             fl.close()
         with lock:
             plan_times = [t for s in stats.values() for t in s.get("plan_times_us", [])]
-            metrics = compute_metrics(
-                rec,
-                scenario=scn.name,
-                seed=seed,
-                duration_s=scn.duration_s,
-                dd_ij_m=scn.params.dd_ij_m,
-                c_m=scn.params.c_m,
-                dt_s=1.0 / scn.state_rate_hz,
-                plan_times_us=plan_times,
-            )
+            metrics = score_scenario(rec, scn, seed, plan_times)
         metrics["processes"] = len(cfgs)
         return metrics, rec
     finally:

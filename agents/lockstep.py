@@ -27,7 +27,7 @@ from swarm.messages import (
     TargetCmd,
     encode,
 )
-from swarm.metrics import Recording, compute_metrics
+from swarm.metrics import Recording, score_scenario
 from swarm.scenario import ObstacleEvent, PushEvent, Scenario, TargetEvent
 
 HEAR_MARGIN_M = 1.0  # more than any agent moves within stale_s
@@ -168,14 +168,5 @@ def run_lockstep(
             progress(now, scn.duration_s)
 
     plan_times = [t for c in cores for t in c.plan_times_us]
-    metrics = compute_metrics(
-        rec,
-        scenario=scn.name,
-        seed=seed,
-        duration_s=scn.duration_s,
-        dd_ij_m=scn.params.dd_ij_m,
-        c_m=scn.params.c_m,
-        dt_s=1.0 / scn.state_rate_hz,
-        plan_times_us=plan_times,
-    )
+    metrics = score_scenario(rec, scn, seed, plan_times)
     return LockstepResult(rec, cores, metrics, seed)

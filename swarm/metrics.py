@@ -16,6 +16,7 @@ import numpy as np
 
 from swarm.messages import StateMsg
 from swarm.obstacles import Obstacle, edge_distance
+from swarm.scenario import Scenario
 
 SETTLE_TOL_M = 0.15
 RECOVER_TOL_M = 0.1
@@ -139,6 +140,20 @@ def compute_metrics(
         "rejected": sum(m.rejected for m in rec.last.values()),
     }
     return out
+
+
+def score_scenario(rec: Recording, scn: Scenario, seed: int, plan_times_us: list[float] | None) -> dict[str, Any]:
+    """`compute_metrics` with the scenario's own parameters (what `swarm sim` and `swarm launch` report)."""
+    return compute_metrics(
+        rec,
+        scenario=scn.name,
+        seed=seed,
+        duration_s=scn.duration_s,
+        dd_ij_m=scn.params.dd_ij_m,
+        c_m=scn.params.c_m,
+        dt_s=1.0 / scn.state_rate_hz,
+        plan_times_us=plan_times_us,
+    )
 
 
 def _percentiles(xs: list[float] | None) -> dict[str, float] | None:

@@ -145,7 +145,9 @@ def plan(
         desired_m: dd_ij, (q,) [m], >= 0, one per neighbour.
         obstacles_m: x_obs_k, (m, 2) nearest obstacle points [m]; those beyond ``params.d_obs_m``
             are ignored.
-        params: planner settings; Table 1 defaults when None.
+        params: planner settings; Table 1 defaults when None. The defaults include our separation and
+            obstacle guards (zero outside c + guard_margin_m and obstacle_guard_m); pass
+            ``PlannerParams(guard=False)`` for the paper's cost exactly.
         seed: int or Generator for a reproducible h* (same seed, same h* bit for bit); None draws one.
 
     Returns:
