@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -27,6 +27,9 @@ class AgentConfig(BaseModel):
     state_rate_hz: float = Field(20.0, gt=0, le=500, description="state publication rate")
     stale_s: float = Field(0.5, gt=0, description="a neighbour state older than this is not planned with")
     cell_m: float = Field(3.0, gt=0, description="cell size of the state key [m]")
+    state_filter: Literal["cells", "all"] = Field(
+        "cells", description="hear the 3 x 3 cells around the agent's own (needs cell_m >= range_m), or all states"
+    )
     takeoff_z_m: float = Field(1.0, gt=0, le=100, description="altitude after takeoff [m]")
     auto_takeoff: bool = Field(True, description="take off at start (else wait for a takeoff command)")
     climb_rate_mps: float = Field(0.8, gt=0, le=5, description="vertical speed of the z reference")
@@ -47,6 +50,11 @@ class AgentConfig(BaseModel):
         control_dt = 1.0 / self.control_rate_hz
         if abs(control_dt / self.sim_dt_s - round(control_dt / self.sim_dt_s)) > 1e-6:
             raise ValueError(f"1/control_rate_hz = {control_dt:g} s must be a multiple of sim_dt_s")
+        if self.state_filter == "cells" and self.cell_m < self.params.range_m:
+            raise ValueError(
+                f"cell_m = {self.cell_m:g} m is smaller than range_m = {self.params.range_m:g} m: the 3 x 3 cells "
+                "around an agent would not cover its neighbourhood; raise cell_m or use state_filter = 'all'"
+            )
         if self.params.tau_s < control_dt - 1e-12:
             raise ValueError(f"tau_s = {self.params.tau_s:g} s is shorter than the control period {control_dt:g} s")
         return self

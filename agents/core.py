@@ -49,8 +49,9 @@ PLAN_TIMES_KEPT = 20_000  # plan durations kept for statistics (a bounded memory
 def warm_up(cfg: AgentConfig) -> None:
     """Compile (cold numba cache, ~7 s) or load (warm, ~0.3 s) the vehicle and planner kernels."""
     Quadrotor(dt_s=cfg.sim_dt_s).step(np.array([0.0, 0.0, 1.0]), 1.0 / cfg.control_rate_hz)
-    PsoPlanner(cfg.params, seed=0).solve(np.zeros(2), np.ones(2), np.full((1, 2), 2.0), np.ones(1),
-                                         np.full((1, 2), 1.5), dd_ip_m=cfg.params.dd_ip_m)
+    PsoPlanner(cfg.params, seed=0).solve(
+        np.zeros(2), np.ones(2), np.full((1, 2), 2.0), np.ones(1), np.full((1, 2), 1.5), dd_ip_m=cfg.params.dd_ip_m
+    )
 
 
 def publication_due(tick_before: int, tick_after: int, cfg: AgentConfig) -> bool:

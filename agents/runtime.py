@@ -70,9 +70,23 @@ class AgentRuntime:
         self._pub: Any = None
         self._state_qbl: Any = None
         self._cell: tuple[int, int] | None = None
+        self._state_subs: dict[tuple[int, int] | None, Any] = {}  # by cell (None: the whole fleet)
         self.ticks = 0
 
     # -- entities ------------------------------------------------------------------------------
+    def _follow_cells(self, s: zenoh.Session, cell: tuple[int, int]) -> None:
+        """Subscribe to the states of the 3 x 3 cells around `cell` (new cells first, then drop the old).
+
+        With cell_m >= range_m every neighbour within range is in one of them, so the inbound rate
+        follows the local density, not the fleet's size (CONTRACT section 2).
+        """
+        cx, cy = cell
+        wanted = {(cx + dx, cy + dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)}
+        for c in wanted - self._state_subs.keys():
+            self._state_subs[c] = s.declare_subscriber(keys.state_cell_selector(self.cfg.fleet, c), self._on_state)
+        for c in [c for c in self._state_subs if c not in wanted]:
+            self._state_subs.pop(c).undeclare()
+
     def _declare_state_key(self, s: zenoh.Session, cell: tuple[int, int]) -> None:
         """Publisher and queryable on the state key of `cell` (new ones first, then the old go)."""
         key = keys.state_key(self.cfg.fleet, self.cfg.id, cell)
@@ -107,7 +121,7 @@ class AgentRuntime:
             try:
                 return self._run(s, listen, entities)
             finally:
-                for e in [*entities, self._pub, self._state_qbl]:
+                for e in [*self._state_subs.values(), *entities, self._pub, self._state_qbl]:
                     if e is not None:
                         try:
                             e.undeclare()
@@ -123,14 +137,17 @@ class AgentRuntime:
         self._t0 = time.monotonic()
         # States arrive in a callback that decodes outside the lock and stores under it, so a neighbour's
         # state reaches the planner's view as soon as Zenoh delivers it, not up to a tick later.
-        states = s.declare_subscriber(keys.state_selector(fleet), self._on_state)
+        if cfg.state_filter == "all":  # one subscription on every state of the fleet (for comparison)
+            self._state_subs[None] = s.declare_subscriber(keys.state_selector(fleet), self._on_state)
+        else:
+            self._follow_cells(s, core.cell())
         cmds_fleet = s.declare_subscriber(keys.fleet_cmd_selector(fleet), handlers.RingChannel(64))
         cmds_own = s.declare_subscriber(keys.agent_cmd_selector(fleet, cfg.id), handlers.RingChannel(64))
         obstacles = s.declare_subscriber(keys.obstacle_selector(fleet), handlers.RingChannel(256))
         members = s.liveliness().declare_subscriber(
             keys.alive_selector(fleet), handlers.RingChannel(_RING), history=True
         )
-        entities += [states, cmds_fleet, cmds_own, obstacles, members]
+        entities += [cmds_fleet, cmds_own, obstacles, members]
         self._late_join(s)  # before our own queryables exist: a get would wait for them to time out
         obs_qbl = s.declare_queryable(keys.obstacle_selector(fleet), handlers.RingChannel(64))
         stats_qbl = s.declare_queryable(stats_key(fleet, cfg.id), handlers.RingChannel(16))
@@ -149,8 +166,11 @@ class AgentRuntime:
             # Zenoh calls happen outside the lock: the state callback waits on it, and a Zenoh call
             # made while holding it could wait on that callback's thread (a deadlock seen with 20 agents).
             inbox = self._collect(members, cmds_fleet, cmds_own, obstacles)
-            queries = [(kind, q) for kind, qbl in (("state", self._state_qbl), ("obstacle", obs_qbl),
-                                                   ("stats", stats_qbl)) for q in _drain(qbl)]
+            queries = [
+                (kind, q)
+                for kind, qbl in (("state", self._state_qbl), ("obstacle", obs_qbl), ("stats", stats_qbl))
+                for q in _drain(qbl)
+            ]
             payload = None
             with self._lock:
                 now = self._now()
@@ -166,6 +186,8 @@ class AgentRuntime:
             if payload is not None:
                 if cell != self._cell:
                     self._declare_state_key(s, cell)
+                    if cfg.state_filter == "cells":
+                        self._follow_cells(s, cell)
                 self._last_payload = payload
                 self._pub.put(payload)
             for q, replies in answers:
@@ -281,6 +303,8 @@ class AgentRuntime:
             "rejected": core.rejected,
             "obstacles": sorted(core.obstacles.items),
             "members": sorted(core.members),
+            "heard": sorted(core.table.ids),
+            "state_subscriptions": len(self._state_subs),
         }
 
 

@@ -22,13 +22,16 @@ from swarm.scenario import Scenario, load_scenario, shipped_scenario
 
 def grid_scenario(n: int, duration_s: float) -> Scenario:
     side = int(n**0.5 + 0.999)
-    return Scenario.model_validate({
-        "name": f"grid-{n}", "duration_s": duration_s, "seed": 1,
-        "params": {"dd_ip_m": 1.0},
-        "agents": {"placement": "grid", "count": n, "spacing_m": 2.0,
-                   "box_m": [-side, side, -side, side]},
-        "events": [{"t_s": 2.0, "kind": "target", "x_m": 0.0, "y_m": 0.0, "radius_m": 1.0}],
-    })
+    return Scenario.model_validate(
+        {
+            "name": f"grid-{n}",
+            "duration_s": duration_s,
+            "seed": 1,
+            "params": {"dd_ip_m": 1.0},
+            "agents": {"placement": "grid", "count": n, "spacing_m": 2.0, "box_m": [-side, side, -side, side]},
+            "events": [{"t_s": 2.0, "kind": "target", "x_m": 0.0, "y_m": 0.0, "radius_m": 1.0}],
+        }
+    )
 
 
 def main() -> None:
@@ -48,13 +51,24 @@ def main() -> None:
             walls.append(time.perf_counter() - t0)
         wall = statistics.median(walls)
         m = res.metrics
-        rows.append({"case": name, "agents": m["agents"], "sim_s": scn.duration_s, "wall_s": round(wall, 3),
-                     "real_time_factor": round(scn.duration_s / wall, 2), "min_separation_m": m["min_separation_m"],
-                     "safety_violations": m["safety_violations"], "plan_time_us": m["plan_time_us"]})
+        rows.append(
+            {
+                "case": name,
+                "agents": m["agents"],
+                "sim_s": scn.duration_s,
+                "wall_s": round(wall, 3),
+                "real_time_factor": round(scn.duration_s / wall, 2),
+                "min_separation_m": m["min_separation_m"],
+                "safety_violations": m["safety_violations"],
+                "plan_time_us": m["plan_time_us"],
+            }
+        )
     print(f"{'case':<10} {'agents':>6} {'sim s':>6} {'wall s':>7} {'x real time':>11} {'min sep m':>9} {'viol':>5}")
     for r in rows:
-        print(f"{r['case']:<10} {r['agents']:>6} {r['sim_s']:>6g} {r['wall_s']:>7.2f} {r['real_time_factor']:>11.2f} "
-              f"{r['min_separation_m']!s:>9} {r['safety_violations']:>5}")
+        print(
+            f"{r['case']:<10} {r['agents']:>6} {r['sim_s']:>6g} {r['wall_s']:>7.2f} {r['real_time_factor']:>11.2f} "
+            f"{r['min_separation_m']!s:>9} {r['safety_violations']:>5}"
+        )
     out = Path(__file__).parent / "results" / "bench_lockstep.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps(rows, indent=2) + "\n")

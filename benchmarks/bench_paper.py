@@ -52,11 +52,25 @@ def main() -> None:
     scn = load_scenario(shipped_scenario("paper-4.4"))
     rows.append(summarise("paper-4.4", [run_lockstep(scn, seed=s).metrics for s in range(args.seeds)]))
     paper_only = scn.model_copy(update={"params": PlannerParams(**{**scn.params.model_dump(), "guard": False})})
-    rows.append(summarise("paper-4.4, paper cost only (guard off)",
-                          [run_lockstep(paper_only, seed=s).metrics for s in range(args.seeds)]))
-    cols = ["case", "runs", "max_formation_error_m", "max_target_error_m", "settle_s_median", "settle_s_max",
-            "min_separation_m", "runs_with_violations", "min_obstacle_clearance_m", "push_peak_excursion_m_max",
-            "push_recovery_s_max"]
+    rows.append(
+        summarise(
+            "paper-4.4, paper cost only (guard off)",
+            [run_lockstep(paper_only, seed=s).metrics for s in range(args.seeds)],
+        )
+    )
+    cols = [
+        "case",
+        "runs",
+        "max_formation_error_m",
+        "max_target_error_m",
+        "settle_s_median",
+        "settle_s_max",
+        "min_separation_m",
+        "runs_with_violations",
+        "min_obstacle_clearance_m",
+        "push_peak_excursion_m_max",
+        "push_recovery_s_max",
+    ]
     print(" | ".join(cols))
     for r in rows:
         print(" | ".join(str(r[c]) for c in cols))

@@ -191,6 +191,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
             y0_m=args.y0,
             seed=args.seed,
             auto_takeoff=False if args.no_takeoff else None,
+            state_filter="all" if args.all_states else None,
         )
     except ValueError as exc:
         raise UsageError(str(exc)) from None
@@ -493,6 +494,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=None, help="agent TOML config (AgentConfig fields)")
     p.add_argument("--seed", type=int, default=None, help="PSO seed")
     p.add_argument("--no-takeoff", action="store_true", help="stay landed until a takeoff command")
+    p.add_argument(
+        "--all-states",
+        action="store_true",
+        help="subscribe to every state of the fleet instead of the 3 x 3 cells around the agent",
+    )
     p.add_argument("--lease-ms", type=int, default=3000, help="Zenoh lease: a frozen agent leaves after it")
     p.set_defaults(func=cmd_agent)
 

@@ -303,8 +303,13 @@ def test_ten_agents_all_answer_and_all_see_each_other(swarm: Swarm) -> None:
     fl = swarm.client()
     fl.set_target(4.5, 3.0, wait_s=0)  # everyone moves, across cell borders
     wait_for(lambda: set(fl.states(timeout_s=1.0)) == ids or None, 30.0, "a state reply from all 10")
-    wait_for(lambda: all(len(s["members"]) == 9 for s in fl.stats(timeout_s=1.0).values())
-             and len(fl.stats(timeout_s=1.0)) == 10, 30.0, "every agent to know the 9 others")
+    wait_for(
+        lambda: (
+            all(len(s["members"]) == 9 for s in fl.stats(timeout_s=1.0).values()) and len(fl.stats(timeout_s=1.0)) == 10
+        ),
+        30.0,
+        "every agent to know the 9 others",
+    )
     first = {a: st.seq for a, st in fl.states(timeout_s=1.0).items()}
 
     def flew_on() -> bool:  # 3 s more of flight across borders, every agent still publishing and answering
@@ -312,3 +317,27 @@ def test_ten_agents_all_answer_and_all_see_each_other(swarm: Swarm) -> None:
         return set(now) == ids and all(now[a].seq >= first[a] + 60 for a in ids)
 
     wait_for(flew_on, 30.0, "3 more seconds of states from all 10")
+
+
+@pytest.mark.timeout(90)
+def test_cell_filter_hears_only_the_3_by_3_cells_around_and_follows_the_agent(swarm: Swarm) -> None:
+    """cell_m = 3: uav0 at (0, 0) and uav1 at (1.5, 0) share cell (0, 0); uav2 at (12, 0) is in cell (4, 0)."""
+    swarm.start("uav0", 0.0, 0.0)
+    swarm.start("uav1", 1.5, 0.0)
+    swarm.start("uav2", 12.0, 0.0)
+    swarm.start("uavall", 0.0, 12.0, "--all-states")
+    swarm.wait_flying({"uav0", "uav1", "uav2", "uavall"})
+    fl = swarm.client()
+
+    def heard() -> dict[str, list[str]]:
+        return {a: s["heard"] for a, s in fl.stats(timeout_s=1.0).items()}
+
+    wait_for(lambda: heard().get("uav0") == ["uav1"] and heard().get("uav1") == ["uav0"], 10.0, "uav0 and uav1")
+    h = heard()
+    assert h["uav2"] == []  # alone in its cells: hears nobody
+    assert h["uavall"] == ["uav0", "uav1", "uav2"]  # the unfiltered mode hears the whole fleet
+    assert fl.stats()["uav0"]["state_subscriptions"] == 9
+    # uav2 flies to uav0's cells: it must start hearing them (and they it) on the way, without gaps
+    fl.set_target(3.0, 0.0, agent="uav2", radius_m=0.0)
+    wait_for(lambda: set(heard().get("uav2", [])) == {"uav0", "uav1"}, 40.0, "uav2 to hear uav0 and uav1")
+    wait_for(lambda: "uav2" in heard().get("uav0", []), 10.0, "uav0 to hear uav2")
