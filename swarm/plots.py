@@ -38,6 +38,15 @@ def plot_run(rec: Recording, path: str | Path, *, title: str, duration_s: float,
     for i, e in enumerate(targets):
         ax.plot(e["x_m"], e["y_m"], "kx", ms=9, mew=2)
         ax.annotate(f"T{i + 1}", (e["x_m"], e["y_m"]), textcoords="offset points", xytext=(6, 6))
+        if 1 < n <= 12:  # the formation at the end of the phase (Fig. 11): its polygon, agents as dots
+            t_end = targets[i + 1]["t_s"] if i + 1 < len(targets) else duration_s
+            k = min(len(tg) - 1, max(0, int(np.searchsorted(tg, t_end)) - 1))
+            p = pos[k, :, :2]
+            if not np.isnan(p).any():
+                ang = np.arctan2(p[:, 1] - e["y_m"], p[:, 0] - e["x_m"])
+                ring = p[np.argsort(ang)]
+                ax.fill(ring[:, 0], ring[:, 1], color="0.5", alpha=0.12, lw=0)
+                ax.plot(*np.vstack([ring, ring[:1]]).T, "-", color="0.35", lw=0.8)
     for _t, _oid, obs in rec.obstacles:
         if obs is None:
             continue
