@@ -57,7 +57,8 @@ def warm_up(cfg: AgentConfig) -> None:
 def publication_due(tick_before: int, tick_after: int, cfg: AgentConfig) -> bool:
     """True when a state publication falls in ticks (tick_before, tick_after]: state_rate_hz on average.
 
-    Tick 0 publishes; with a 50 Hz loop and 20 Hz states the gaps alternate 2 and 3 ticks.
+    tick_before < 0 (before the first tick) publishes; with a 50 Hz loop and 20 Hz states the gaps
+    alternate 2 and 3 ticks.
     """
     if tick_before < 0:
         return True
@@ -244,7 +245,8 @@ class AgentCore:
         if n == 0:
             return False
         d = self.table.pos_m[:n, :2] - pos[:2]
-        return bool(np.min(d[:, 0] ** 2 + d[:, 1] ** 2) < self.params.c_m**2)
+        close = (d[:, 0] ** 2 + d[:, 1] ** 2 < self.params.c_m**2) & (now_s - self.table.rx_s[:n] <= self.cfg.stale_s)
+        return bool(close.any())  # a stale entry (a silent peer) does not trigger re-planning every tick
 
     def _plan(self, now_s: float, pos: np.ndarray) -> None:
         x, y = float(pos[0]), float(pos[1])
@@ -277,7 +279,10 @@ class AgentCore:
     def state(self, t_s: float) -> StateMsg:
         """The state to publish now (`t_s`: the sender's clock); increments `seq`."""
         v = self.vehicle
-        msg = StateMsg(
+        # Our own output is not validated: a vehicle pushed out of the wire's ranges (say, two 100 m/s
+        # pushes at once) must not crash its agent. Receivers reject such a state and count it.
+        msg = StateMsg.model_construct(
+            v=1,
             id=self.cfg.id,
             seq=self.seq,
             t_s=t_s,

@@ -144,6 +144,9 @@ def launch(
     logs.mkdir(parents=True, exist_ok=True)
     run = Launch([AgentProcess(c, f"tcp/{SEED_HOST}:{free_port()}", logs / f"{c.id}.log") for c in cfgs])
     note = progress or (lambda _what, _done, _total: None)
+    # SIGTERM or SIGHUP (a cancelled job, a closed terminal) must stop the agents too, not only
+    # Ctrl-C: turn them into SystemExit so that the `finally` below runs.
+    previous = {sig: signal.signal(sig, _exit_on_signal) for sig in (signal.SIGTERM, signal.SIGHUP)}
     note("compiling", 0, len(cfgs))
     warm_up(cfgs[0])  # fills the numba cache once, instead of every agent compiling it at the same time
     try:
@@ -174,6 +177,12 @@ def launch(
         return metrics, rec
     finally:
         run.stop()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _exit_on_signal(signum: int, _frame: object) -> None:
+    raise SystemExit(128 + signum)
 
 
 def _check_alive(run: Launch, when: str) -> None:

@@ -271,9 +271,8 @@ class AgentRuntime:
 
     def _answer(self, kind: str, q: zenoh.Query) -> list[tuple[str, bytes, str]]:
         """Replies to a query on our state key, on the obstacles we know, or on our stats."""
-        if kind == "state":
-            payload = self._last_payload or encode(self.core.state(time.time()))
-            return [(self._key, payload, STATE_ENCODING)]
+        if kind == "state":  # before the first publication there is no state yet: an empty answer
+            return [(self._key, self._last_payload, STATE_ENCODING)] if self._last_payload else []
         if kind == "obstacle":
             out = []
             for oid, obs in self.core.obstacles.items.items():

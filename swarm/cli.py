@@ -303,7 +303,10 @@ def cmd_watch(args: argparse.Namespace) -> int:
             return EXIT_OK
 
 
-def _report(result: Any, what: str, as_json: bool) -> int:
+def _report(result: Any, what: str, as_json: bool, waited: bool = True) -> int:
+    if not waited:  # --wait 0: sent, acceptance not checked
+        print(json.dumps({"cmd_id": result.cmd_id, "sent": True}) if as_json else f"{what}: sent ({result.cmd_id})")
+        return EXIT_OK
     if as_json:
         print(json.dumps({"cmd_id": result.cmd_id, "accepted": result.accepted, "missing": result.missing}))
     elif result.ok and result.accepted:
@@ -325,7 +328,7 @@ def cmd_target(args: argparse.Namespace) -> int:
     _checked(args, "agent", "x", "y", "z", "radius")
     with _open_fleet(args) as fleet:
         res = fleet.set_target(args.x, args.y, z_m=args.z, radius_m=args.radius, agent=args.agent, wait_s=args.wait)
-    return _report(res, f"target ({args.x:g}, {args.y:g})", args.json)
+    return _report(res, f"target ({args.x:g}, {args.y:g})", args.json, waited=args.wait > 0)
 
 
 def cmd_push(args: argparse.Namespace) -> int:
@@ -334,21 +337,21 @@ def cmd_push(args: argparse.Namespace) -> int:
         res = fleet.push(
             args.id, dpos_m=(args.dx, args.dy, args.dz), dvel_mps=(args.dvx, args.dvy, args.dvz), wait_s=args.wait
         )
-    return _report(res, f"push {args.id}", args.json)
+    return _report(res, f"push {args.id}", args.json, waited=args.wait > 0)
 
 
 def cmd_takeoff(args: argparse.Namespace) -> int:
     _checked(args, "agent", "z")
     with _open_fleet(args) as fleet:
         res = fleet.takeoff(z_m=args.z, agent=args.agent, wait_s=args.wait)
-    return _report(res, "takeoff", args.json)
+    return _report(res, "takeoff", args.json, waited=args.wait > 0)
 
 
 def cmd_land(args: argparse.Namespace) -> int:
     _checked(args, "agent")
     with _open_fleet(args) as fleet:
         res = fleet.land(agent=args.agent, wait_s=args.wait)
-    return _report(res, "land", args.json)
+    return _report(res, "land", args.json, waited=args.wait > 0)
 
 
 def cmd_obstacle(args: argparse.Namespace) -> int:

@@ -162,6 +162,8 @@ def _validate(adapter: TypeAdapter[Any], payload: bytes) -> Any:
     data = _unpack(payload)
     if not isinstance(data, dict):
         raise BadMessage(f"expected a msgpack map, got {type(data).__name__}")
+    if type(data.get("v")) is not int or data["v"] != 1:  # required on the wire, though the models default it
+        raise BadMessage(f"v: must be the integer 1, got {data.get('v')!r}")
     try:
         return adapter.validate_python(data)
     except ValidationError as exc:

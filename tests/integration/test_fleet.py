@@ -272,6 +272,8 @@ def test_operator_cli_target_push_land(swarm: Swarm) -> None:
     assert r.returncode == 1 and "nobody" in r.stderr
     r = cli("target", "1", "0.5", "--agent", "BAD*")
     assert r.returncode == 2
+    r = cli("target", "1", "0.5", "--wait", "0")
+    assert r.returncode == 0 and "sent" in r.stdout, r.stderr
     r = cli("push", "uav0", "--dx", "0.5")
     assert r.returncode == 0, r.stderr
     r = cli("obstacle", "add", "circle", "4", "4", "0.5", "--oid", "rock")
@@ -341,3 +343,53 @@ def test_cell_filter_hears_only_the_3_by_3_cells_around_and_follows_the_agent(sw
     fl.set_target(3.0, 0.0, agent="uav2", radius_m=0.0)
     wait_for(lambda: set(heard().get("uav2", [])) == {"uav0", "uav1"}, 40.0, "uav2 to hear uav0 and uav1")
     wait_for(lambda: "uav2" in heard().get("uav0", []), 10.0, "uav0 to hear uav2")
+
+
+def _pids_of_fleet(fleet: str) -> list[int]:
+    """Processes whose command line names `fleet` (to check, and to clean up by pid; never by name)."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if fleet.encode() in (d / "cmdline").read_bytes():
+                    found.append(int(d.name))
+            except OSError:
+                continue
+    return [p for p in found if p != os.getpid()]
+
+
+@pytest.mark.timeout(120)
+def test_sigterm_to_launch_stops_every_agent_it_started(tmp_path: Path) -> None:
+    fleet = f"t-term-{os.getpid()}"
+    out = tmp_path / "run"
+    launcher = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "swarm.cli",
+            "launch",
+            str(REPO / "scenarios/paper-4.4.toml"),
+            "--fleet",
+            fleet,
+            "--out",
+            str(out),
+            "--json",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    try:
+        logs = [out / "agents" / f"uav{i}.log" for i in range(3)]
+        wait_for(lambda: all(p.exists() and "listening" in p.read_text() for p in logs), 90.0, "3 agents up")
+        assert len([p for p in _pids_of_fleet(fleet) if p != launcher.pid]) >= 3
+        launcher.send_signal(signal.SIGTERM)
+        assert launcher.wait(timeout=20) != 0
+        left = [p for p in _pids_of_fleet(fleet) if p != launcher.pid]
+        assert left == [], f"agents left running after SIGTERM to launch: {left}"
+    finally:
+        for pid in [launcher.pid, *_pids_of_fleet(fleet)]:
+            try:
+                os.killpg(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass

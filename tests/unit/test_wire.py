@@ -75,6 +75,8 @@ BAD_STATES = {
     "oversize": msgpack.packb({**state().model_dump(), "neighbours": ["a" * 30] * 200}),
     "bad id": msgpack.packb({**state().model_dump(), "id": "uav*"}),
     "version 2": msgpack.packb({**state().model_dump(), "v": 2}),
+    "no version": msgpack.packb({k: v for k, v in state().model_dump().items() if k != "v"}),
+    "bool version": msgpack.packb({**state().model_dump(), "v": True}),
 }
 
 
@@ -131,6 +133,25 @@ def test_bad_input_on_every_key_is_counted_and_changes_nothing() -> None:
     fly(core, 1.0, t)  # keeps flying
     assert core.mode == "flying"
     assert core.state(t).rejected == core.rejected
+
+
+def test_commands_need_their_version() -> None:
+    with pytest.raises(BadMessage, match="v: must be the integer 1"):
+        decode_command("land", msgpack.packb({"cmd_id": "x"}))
+
+
+def test_pushed_out_of_the_wire_ranges_the_agent_keeps_running() -> None:
+    core = make_core()
+    t = fly(core, 3.0)
+    for i in range(2):  # each push is valid; together they leave the state's speed range
+        core.handle_command(
+            "swarm/demo/agent/uav0/cmd/push",
+            msgpack.packb({"v": 1, "cmd_id": f"p{i}", "dvel_mps": [100.0, 0.0, 0.0]}),
+            t,
+        )
+    fly(core, 0.1, t)
+    with pytest.raises(BadMessage):  # what it publishes is refused by its peers, and counted there
+        decode_state(encode(core.state(t)))
 
 
 def test_repeated_cmd_id_is_ignored() -> None:
