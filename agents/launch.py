@@ -74,30 +74,38 @@ class Launch:
     """Processes of one launch; `stop()` is idempotent and always safe to call."""
 
     agents: list[AgentProcess] = field(default_factory=list)
+    router: str | None = None  # endpoint of a router to start, with the agents as its clients
+    router_log: Path | None = None
+    router_proc: subprocess.Popen[bytes] | None = None
+
+    @property
+    def entry_points(self) -> list[str]:
+        """Where an operator client attaches: the router, or the first agents (the mesh's seeds)."""
+        return [self.router] if self.router else [a.endpoint for a in self.agents[:3]]
 
     def start(self, extra_args: list[str] | None = None) -> None:
-        seeds = [a.endpoint for a in self.agents[:3]]
+        if self.router:
+            with open(self.router_log or os.devnull, "wb") as logf:
+                self.router_proc = subprocess.Popen(
+                    [sys.executable, "-m", "swarm.cli", "router", "--listen", self.router],
+                    stdin=subprocess.DEVNULL,
+                    stdout=logf,
+                    stderr=subprocess.STDOUT,
+                    start_new_session=True,
+                )
+        seeds = self.entry_points
         for a in self.agents:
             cfg_path = a.log_path.with_suffix(".toml")
             cfg_path.write_text(dump_toml(a.cfg))
-            cmd = [
-                sys.executable,
-                "-m",
-                "agents",
-                "--id",
-                a.cfg.id,
-                "--fleet",
-                a.cfg.fleet,
-                "--config",
-                str(cfg_path),
-                "--listen",
-                a.endpoint,
-                "-v",
-                *(extra_args or []),
-            ]
-            for s in seeds:
-                if s != a.endpoint:
-                    cmd += ["--connect", s]
+            cmd = [sys.executable, "-m", "agents", "--id", a.cfg.id, "--fleet", a.cfg.fleet]
+            cmd += ["--config", str(cfg_path), "-v", *(extra_args or [])]
+            if self.router:
+                cmd += ["--mode", "client", "--connect", self.router]
+            else:
+                cmd += ["--listen", a.endpoint]
+                for s in seeds:
+                    if s != a.endpoint:
+                        cmd += ["--connect", s]
             with open(a.log_path, "wb") as logf:
                 a.proc = subprocess.Popen(
                     cmd, stdin=subprocess.DEVNULL, stdout=logf, stderr=subprocess.STDOUT, start_new_session=True
@@ -119,6 +127,13 @@ class Launch:
                 log.warning("%s did not stop within %.0f s: killed", a.cfg.id, STOP_GRACE_S)
                 _signal_group(a.proc, signal.SIGKILL)
                 a.proc.wait()
+        if self.router_proc is not None and self.router_proc.poll() is None:  # the router goes last
+            _signal_group(self.router_proc, signal.SIGINT)
+            try:
+                self.router_proc.wait(timeout=STOP_GRACE_S)
+            except subprocess.TimeoutExpired:
+                _signal_group(self.router_proc, signal.SIGKILL)
+                self.router_proc.wait()
 
 
 def _signal_group(proc: subprocess.Popen[bytes], sig: int) -> None:
@@ -136,6 +151,7 @@ def launch(
     seed: int | None = None,
     progress: Callable[[str, float, float], None] | None = None,
     startup_timeout_s: float = 60.0,
+    router: bool = False,
 ) -> tuple[dict[str, Any], Recording]:
     """Fly `scn` with one process per agent; returns (metrics, recording). Raises LaunchError."""
     seed = scn.seed if seed is None else seed
@@ -143,6 +159,8 @@ def launch(
     logs = out / "agents"
     logs.mkdir(parents=True, exist_ok=True)
     run = Launch([AgentProcess(c, f"tcp/{SEED_HOST}:{free_port()}", logs / f"{c.id}.log") for c in cfgs])
+    if router:
+        run.router, run.router_log = f"tcp/{SEED_HOST}:{free_port()}", logs / "router.log"
     note = progress or (lambda _what, _done, _total: None)
     # SIGTERM or SIGHUP (a cancelled job, a closed terminal) must stop the agents too, not only
     # Ctrl-C: turn them into SystemExit so that the `finally` below runs.
@@ -174,6 +192,7 @@ def launch(
             plan_times = [t for s in stats.values() for t in s.get("plan_times_us", [])]
             metrics = score_scenario(rec, scn, seed, plan_times)
         metrics["processes"] = len(cfgs)
+        metrics["topology"] = "router" if router else "mesh"
         return metrics, rec
     finally:
         run.stop()
@@ -186,6 +205,8 @@ def _exit_on_signal(signum: int, _frame: object) -> None:
 
 
 def _check_alive(run: Launch, when: str) -> None:
+    if run.router_proc is not None and run.router_proc.poll() is not None:
+        raise LaunchError(f"the router exited with code {run.router_proc.returncode} {when}; see {run.router_log}")
     dead = run.dead()
     if dead:
         a = dead[0]
@@ -196,7 +217,7 @@ def _check_alive(run: Launch, when: str) -> None:
 
 def _connect_when_up(run: Launch, fleet: str, deadline: float) -> Fleet:
     """A client session to the first agents, retried while they start (a client open fails at once)."""
-    seeds = [a.endpoint for a in run.agents[:3]]
+    seeds = run.entry_points
     while True:
         _check_alive(run, "during start-up")
         try:

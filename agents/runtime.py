@@ -54,6 +54,7 @@ class LinkOptions:
     multicast: bool = False
     zenoh_config: str | None = None
     lease_ms: int = 3000
+    mode: str = "peer"  # or "client": behind one or more routers (`swarm router`)
 
 
 class AgentRuntime:
@@ -115,6 +116,7 @@ class AgentRuntime:
             multicast=ln.multicast,
             zenoh_config=ln.zenoh_config,
             lease_ms=ln.lease_ms,
+            mode=ln.mode,
         )
         entities: list[Any] = []
         with session as s:
@@ -155,7 +157,8 @@ class AgentRuntime:
         self._declare_state_key(s, core.cell())
         token = s.liveliness().declare_token(keys.alive_key(fleet, cfg.id))
         entities.append(token)
-        log.info("%s: fleet %r, listening on %s, first plan pending", cfg.id, fleet, ", ".join(listen))
+        where = f"listening on {', '.join(listen)}" if listen else f"client of {', '.join(self.link.connect or [])}"
+        log.info("%s: fleet %r, %s, first plan pending", cfg.id, fleet, where)
 
         # Fault injection for the tests: an unhandled error must end the process and withdraw its token.
         fault_at = float(os.environ["SWARM_AGENT_FAULT_AFTER_S"]) if "SWARM_AGENT_FAULT_AFTER_S" in os.environ else None
@@ -223,9 +226,19 @@ class AgentRuntime:
         for r in s.liveliness().get(keys.alive_selector(fleet), timeout=1.0):
             if r.ok:
                 core.peer_joined(keys.last_chunk(str(r.ok.key_expr)))
+        cx, cy = core.cell()
         for r in s.get(keys.state_selector(fleet), timeout=1.0):
-            if r.ok:
-                self._on_state(r.ok)
+            if not r.ok:
+                continue
+            if self.cfg.state_filter == "cells":  # the same view the cell subscriptions will give
+                try:
+                    _, rx, ry, _ = keys.parse_state_key(str(r.ok.key_expr))
+                except ValueError:
+                    pass  # _on_state counts the bad key
+                else:
+                    if abs(rx - cx) > 1 or abs(ry - cy) > 1:
+                        continue
+            self._on_state(r.ok)
 
     def _now(self) -> float:
         return time.monotonic() - self._t0

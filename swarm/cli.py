@@ -195,7 +195,10 @@ def cmd_agent(args: argparse.Namespace) -> int:
         )
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    if args.mode == "client" and args.listen:
+        raise UsageError("--listen makes no sense with --mode client (a client listens on nothing)")
     link = LinkOptions(
+        mode=args.mode,
         listen=[args.listen] if args.listen else None,
         connect=args.connect or None,
         multicast=args.multicast,
@@ -399,6 +402,31 @@ def cmd_obstacle(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# -- router ------------------------------------------------------------------------------------
+def cmd_router(args: argparse.Namespace) -> int:
+    """A Zenoh router (zenoh-python in router mode) for agents started with --mode client."""
+    import signal
+    import threading
+
+    from swarm.transport import SEED_HOST, build_router_session, router_config
+
+    cfg = router_config(listen=[args.listen or f"tcp/{SEED_HOST}:7447"], connect=args.connect, lease_ms=args.lease_ms)
+    if args.print_config:
+        print(json.dumps(cfg, indent=2))
+        return EXIT_OK
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        session = build_router_session(cfg)
+    except RuntimeError as exc:
+        raise FleetFailure(str(exc)) from None
+    with session:
+        print(f"router {session.zid()} listening on {', '.join(cfg['listen']['endpoints'])}", file=sys.stderr)
+        stop.wait()
+    return EXIT_OK
+
+
 # -- launch, demo --------------------------------------------------------------------------------
 def cmd_launch(
     args: argparse.Namespace, scenario_path: str | Path | None = None, out_default: str | None = None
@@ -436,7 +464,9 @@ def cmd_launch(
             bar.update(task, description=f"{scn.name}: {what}", completed=done / max(total, 1e-9), info=info)
 
         try:
-            metrics, rec = launch(scn, out, fleet=_fleet_name(args), seed=args.seed, progress=note)
+            metrics, rec = launch(
+                scn, out, fleet=_fleet_name(args), seed=args.seed, progress=note, router=getattr(args, "router", False)
+            )
         except LaunchError as exc:
             print(f"swarm {args.command}: {exc}", file=sys.stderr)
             return EXIT_FAILED
@@ -503,6 +533,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="subscribe to every state of the fleet instead of the 3 x 3 cells around the agent",
     )
     p.add_argument("--lease-ms", type=int, default=3000, help="Zenoh lease: a frozen agent leaves after it")
+    p.add_argument(
+        "--mode",
+        choices=("peer", "client"),
+        default="peer",
+        help="peer (default: a mesh with the others) or client of the routers given with --connect",
+    )
     p.set_defaults(func=cmd_agent)
 
     p = sub.add_parser(
@@ -518,7 +554,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output directory (default ./swarm-launch/<scenario>)")
     p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
+    p.add_argument("--router", action="store_true", help="start a router and run the agents as its clients")
     p.set_defaults(func=cmd_launch)
+
+    p = sub.add_parser("router", parents=[common], help="a Zenoh router for agents in --mode client")
+    p.add_argument("--listen", metavar="ENDPOINT", default=None, help="default tcp/127.0.0.1:7447")
+    p.add_argument("--connect", action="append", metavar="ENDPOINT", help="another router to join (repeatable)")
+    p.add_argument("--lease-ms", type=int, default=3000)
+    p.add_argument("--print-config", action="store_true", help="print the JSON config (also for zenohd -c) and exit")
+    p.set_defaults(func=cmd_router)
 
     p = sub.add_parser("status", parents=[conn], help="members and their states")
     p.add_argument("--json", action="store_true")

@@ -106,11 +106,25 @@ def open_agent_session(
     multicast: bool = False,
     zenoh_config: str | Path | None = None,
     lease_ms: int = DEFAULT_LEASE_MS,
+    mode: str = "peer",
 ) -> tuple[zenoh.Session, list[str]]:
     """Open a peer session; with no listen endpoint given, take the first free seed port (or any port).
 
-    Returns the session and the endpoints it listens on.
+    `mode = "client"`: a client of the routers in `connect` (large fleets, several hosts); it listens
+    on nothing. Returns the session and the endpoints it listens on.
     """
+    if mode == "client":
+        if not connect:
+            raise ValueError("--mode client needs --connect ROUTER_ENDPOINT (one or more)")
+        cfg = build_config(
+            mode="client", connect=connect, multicast=multicast, zenoh_config=zenoh_config, lease_ms=lease_ms
+        )
+        try:
+            return open_session(cfg), []
+        except Exception as exc:
+            raise RuntimeError(
+                f"no router reachable at {', '.join(connect)}: start one (`swarm router`) ({exc})"
+            ) from None
     if connect is None and listen is None:
         connect = seed_endpoints()
     if listen is None:
@@ -160,3 +174,28 @@ def open_client_session(
             f"no agent or router reachable at {', '.join(endpoints)}: start agents (`swarm agent --id uav0`) "
             "or pass --connect ENDPOINT of one of them"
         ) from None
+
+
+def router_config(
+    *, listen: list[str], connect: list[str] | None = None, lease_ms: int = DEFAULT_LEASE_MS
+) -> dict[str, Any]:
+    """The JSON config of a fleet router: loopback or explicit endpoints, multicast off, other routers to join.
+
+    The same dict serves a zenoh-python router (`swarm router`) and a Rust `zenohd -c FILE`
+    (`swarm router --print-config > router.json5`).
+    """
+    return {
+        "mode": "router",
+        "listen": {"endpoints": list(listen)},
+        "connect": {"endpoints": list(connect or [])},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
+        "transport": {"link": {"tx": {"lease": lease_ms, "keep_alive": 4}}},
+    }
+
+
+def build_router_session(cfg: dict[str, Any]) -> zenoh.Session:
+    """Open a router session from `router_config`; RuntimeError with the reason if it cannot listen."""
+    try:
+        return open_session(zenoh.Config.from_json5(json.dumps(cfg)))
+    except Exception as exc:
+        raise RuntimeError(f"could not start a router on {cfg['listen']['endpoints']}: {exc}") from None

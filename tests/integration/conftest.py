@@ -49,30 +49,29 @@ class Swarm:
     _fleet: Fleet | None = None
 
     def start(
-        self, agent_id: str, x0: float = 0.0, y0: float = 0.0, *extra: str, env: dict[str, str] | None = None
+        self,
+        agent_id: str,
+        x0: float = 0.0,
+        y0: float = 0.0,
+        *extra: str,
+        env: dict[str, str] | None = None,
+        client_of: str | None = None,
     ) -> AgentProc:
-        endpoint = f"tcp/127.0.0.1:{free_port()}"
-        cmd = [
-            sys.executable,
-            "-m",
-            "agents",
-            "--id",
-            agent_id,
-            "--fleet",
-            self.fleet,
-            "--x0",
-            str(x0),
-            "--y0",
-            str(y0),
-            "--listen",
-            endpoint,
-            "-v",
-            *extra,
-        ]
-        for s in self.seeds:
-            cmd += ["--connect", s]
-        if len(self.seeds) < 2:
-            self.seeds.append(endpoint)
+        """A peer agent on a free port (the first two become the seeds), or a client of a router."""
+        cmd = [sys.executable, "-m", "agents", "--id", agent_id, "--fleet", self.fleet, "--x0", str(x0)]
+        cmd += ["--y0", str(y0), "-v", *extra]
+        if client_of is not None:
+            endpoint = client_of
+            cmd += ["--mode", "client", "--connect", client_of]
+            if not self.seeds:
+                self.seeds.append(client_of)  # the test's own client attaches to the router too
+        else:
+            endpoint = f"tcp/127.0.0.1:{free_port()}"
+            cmd += ["--listen", endpoint]
+            for s in self.seeds:
+                cmd += ["--connect", s]
+            if len(self.seeds) < 2:
+                self.seeds.append(endpoint)
         log = self.tmp / f"{agent_id}-{len(self.agents)}.log"
         with open(log, "wb") as f:
             proc = subprocess.Popen(

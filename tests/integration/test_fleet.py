@@ -16,6 +16,7 @@ import pytest
 import zenoh
 
 from swarm.messages import CircleObstacleMsg
+from swarm.transport import free_port
 from tests.integration.conftest import Swarm, wait_for
 
 pytestmark = [pytest.mark.integration]
@@ -393,3 +394,66 @@ def test_sigterm_to_launch_stops_every_agent_it_started(tmp_path: Path) -> None:
                 os.killpg(pid, signal.SIGKILL)
             except (ProcessLookupError, PermissionError):
                 pass
+
+
+@pytest.mark.timeout(90)
+def test_agents_as_clients_behind_a_router(swarm: Swarm) -> None:
+    """`swarm router` + `swarm agent --mode client --connect ROUTER`: one fleet, planning with each other."""
+    router_ep = f"tcp/127.0.0.1:{free_port()}"
+    log = swarm.tmp / "router.log"
+    with open(log, "wb") as f:
+        router = subprocess.Popen(
+            [sys.executable, "-m", "swarm.cli", "router", "--listen", router_ep],
+            stdout=f,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+    try:
+        wait_for(lambda: "listening on" in log.read_text(), 30.0, "the router to listen")
+        for aid, (x, y) in THREE.items():
+            swarm.start(aid, x, y, client_of=router_ep)
+        swarm.wait_members(set(THREE))
+        fl = swarm.client()
+        wait_for(
+            lambda: len(st := fl.states()) == 3 and all(len(s.neighbours) >= 1 for s in st.values()),
+            20.0,
+            "the client agents to plan with each other",
+        )
+        assert fl.set_target(0.0, 0.5).ok
+        bad = swarm.start("uav9", 5.0, 5.0, "--listen", "tcp/127.0.0.1:1", client_of=router_ep)
+        assert bad.proc.wait(timeout=20) == 2  # a client listens on nothing: bad usage
+    finally:
+        swarm.close()
+        os.killpg(router.pid, signal.SIGINT)
+        try:
+            router.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            os.killpg(router.pid, signal.SIGKILL)
+
+
+@pytest.mark.timeout(120)
+def test_launch_behind_a_router(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "swarm.cli",
+            "launch",
+            str(REPO / "scenarios/paper-4.3.toml"),
+            "--router",
+            "--fleet",
+            f"t-router-{os.getpid()}",
+            "--out",
+            str(out),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=110,
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    m = json.loads(res.stdout)
+    assert m["topology"] == "router" and m["phases"][0]["target_error_m"] < 0.1
+    assert m["min_obstacle_clearance_m"] >= 0.3
+    assert "listening on" in (out / "agents" / "router.log").read_text()
