@@ -49,17 +49,14 @@ class PlannerParams(BaseModel):
     inertia: FiniteFloat = Field(0.7298, gt=0.0, lt=1.0, description="inertia w (constriction chi)")
     c1: FiniteFloat = Field(1.49618, gt=0.0, description="cognitive coefficient")
     c2: FiniteFloat = Field(1.49618, gt=0.0, description="social coefficient")
-    v_max_frac: FiniteFloat = Field(
-        0.5, gt=0.0, le=1.0, description="velocity clamp per axis, as a fraction of the box width"
-    )
+    v_max_frac: FiniteFloat = Field(0.5, gt=0.0, le=1.0,
+                                    description="velocity clamp per axis, as a fraction of the box width")
     warm_start: bool = Field(True, description="seed one particle with the previous h* (PsoPlanner)")
     guard: bool = Field(True, description="add the separation and obstacle guards to the paper's cost")
-    guard_margin_m: float = Field(
-        0.25, ge=0.0, allow_inf_nan=False, description="neighbour guard at c_m + this from a neighbour's position [m]"
-    )
-    obstacle_guard_m: float = Field(
-        0.45, ge=0.0, allow_inf_nan=False, description="obstacle guard: distance to an obstacle's surface point [m]"
-    )
+    guard_margin_m: float = Field(0.25, ge=0.0, allow_inf_nan=False,
+                                  description="neighbour guard at c_m + this from a neighbour's position [m]")
+    obstacle_guard_m: float = Field(0.45, ge=0.0, allow_inf_nan=False,
+                                    description="obstacle guard: distance to an obstacle's surface point [m]")
 
     _array: np.ndarray = PrivateAttr()
 

@@ -230,31 +230,15 @@ def filtered_cost(
     sigma = p[P_SIGMA]
     c = p[P_C]
     nq, nm = _prepare(pos, nbr, dd, nbr.shape[0], obs, obs.shape[0], p, nb, ob)
-    return _cost(
-        hx, hy, pos[0], pos[1], target[0], target[1], nb, nq, ob, nm, p[P_RHO], 1.0 / sigma, c / sigma, p[P_DD_IP]
-    )
+    return _cost(hx, hy, pos[0], pos[1], target[0], target[1], nb, nq, ob, nm,
+                 p[P_RHO], 1.0 / sigma, c / sigma, p[P_DD_IP])
 
 
 @njit(cache=True, inline="always")
 def _clip_eval(
-    x: float,
-    y: float,
-    sx: np.ndarray,
-    sf: np.ndarray,
-    i: int,
-    hmax: float,
-    px: float,
-    py: float,
-    tx: float,
-    ty: float,
-    nb: np.ndarray,
-    nq: int,
-    ob: np.ndarray,
-    nm: int,
-    rho: float,
-    inv_sigma: float,
-    c_over_sigma: float,
-    dd_ip: float,
+    x: float, y: float, sx: np.ndarray, sf: np.ndarray, i: int, hmax: float,
+    px: float, py: float, tx: float, ty: float, nb: np.ndarray, nq: int, ob: np.ndarray, nm: int,
+    rho: float, inv_sigma: float, c_over_sigma: float, dd_ip: float,
 ) -> None:
     x = min(max(x, -hmax), hmax)
     y = min(max(y, -hmax), hmax)
@@ -267,18 +251,8 @@ def _clip_eval(
 def _polish(
     h: np.ndarray,  # (2,) in: start point, out: best point
     f0: float,
-    px: float,
-    py: float,
-    tx: float,
-    ty: float,
-    nb: np.ndarray,
-    nq: int,
-    ob: np.ndarray,
-    nm: int,
-    rho: float,
-    inv_sigma: float,
-    c_over_sigma: float,
-    dd_ip: float,
+    px: float, py: float, tx: float, ty: float, nb: np.ndarray, nq: int, ob: np.ndarray, nm: int,
+    rho: float, inv_sigma: float, c_over_sigma: float, dd_ip: float,
     hmax: float,
     step: float,
     budget: int,
@@ -314,34 +288,15 @@ def _polish(
         dy = cy - sx[2, 1]
         if abs(dx) + abs(dy) < 1e-12:
             break
-        _clip_eval(
-            cx + dx, cy + dy, sx, sf, 3, hmax, px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip
-        )
+        _clip_eval(cx + dx, cy + dy, sx, sf, 3, hmax, px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma,
+                   c_over_sigma, dd_ip)
         used += 1
         fr = sf[3]
         if fr < sf[0]:
             rx = sx[3, 0]
             ry = sx[3, 1]
-            _clip_eval(
-                cx + 2.0 * dx,
-                cy + 2.0 * dy,
-                sx,
-                sf,
-                3,
-                hmax,
-                px,
-                py,
-                tx,
-                ty,
-                nb,
-                nq,
-                ob,
-                nm,
-                rho,
-                inv_sigma,
-                c_over_sigma,
-                dd_ip,
-            )
+            _clip_eval(cx + 2.0 * dx, cy + 2.0 * dy, sx, sf, 3, hmax, px, py, tx, ty, nb, nq, ob, nm, rho,
+                       inv_sigma, c_over_sigma, dd_ip)
             used += 1
             if sf[3] < fr:
                 sx[2, 0] = sx[3, 0]
@@ -357,47 +312,11 @@ def _polish(
             sf[2] = fr
         else:
             if fr < sf[2]:
-                _clip_eval(
-                    cx + 0.5 * dx,
-                    cy + 0.5 * dy,
-                    sx,
-                    sf,
-                    3,
-                    hmax,
-                    px,
-                    py,
-                    tx,
-                    ty,
-                    nb,
-                    nq,
-                    ob,
-                    nm,
-                    rho,
-                    inv_sigma,
-                    c_over_sigma,
-                    dd_ip,
-                )
+                _clip_eval(cx + 0.5 * dx, cy + 0.5 * dy, sx, sf, 3, hmax, px, py, tx, ty, nb, nq, ob, nm,
+                           rho, inv_sigma, c_over_sigma, dd_ip)
             else:
-                _clip_eval(
-                    cx - 0.5 * dx,
-                    cy - 0.5 * dy,
-                    sx,
-                    sf,
-                    3,
-                    hmax,
-                    px,
-                    py,
-                    tx,
-                    ty,
-                    nb,
-                    nq,
-                    ob,
-                    nm,
-                    rho,
-                    inv_sigma,
-                    c_over_sigma,
-                    dd_ip,
-                )
+                _clip_eval(cx - 0.5 * dx, cy - 0.5 * dy, sx, sf, 3, hmax, px, py, tx, ty, nb, nq, ob, nm,
+                           rho, inv_sigma, c_over_sigma, dd_ip)
             used += 1
             if sf[3] < min(fr, sf[2]):
                 sx[2, 0] = sx[3, 0]
@@ -405,26 +324,8 @@ def _polish(
                 sf[2] = sf[3]
             else:
                 for i in (1, 2):
-                    _clip_eval(
-                        0.5 * (sx[0, 0] + sx[i, 0]),
-                        0.5 * (sx[0, 1] + sx[i, 1]),
-                        sx,
-                        sf,
-                        i,
-                        hmax,
-                        px,
-                        py,
-                        tx,
-                        ty,
-                        nb,
-                        nq,
-                        ob,
-                        nm,
-                        rho,
-                        inv_sigma,
-                        c_over_sigma,
-                        dd_ip,
-                    )
+                    _clip_eval(0.5 * (sx[0, 0] + sx[i, 0]), 0.5 * (sx[0, 1] + sx[i, 1]), sx, sf, i, hmax,
+                               px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip)
                 used += 2
     k = 0
     for i in (1, 2):
@@ -529,16 +430,10 @@ def pso_solve_buffers(
             z2 = _mix(state)
             x = sw[i, 0]
             y = sw[i, 1]
-            vx = (
-                w * sw[i, 2]
-                + c1 * (float(z1 >> _S32) * _INV32) * (sw[i, 4] - x)
-                + c2 * (float(z2 >> _S32) * _INV32) * (gx - x)
-            )
-            vy = (
-                w * sw[i, 3]
-                + c1 * (float(z1 & _LOW32) * _INV32) * (sw[i, 5] - y)
-                + c2 * (float(z2 & _LOW32) * _INV32) * (gy - y)
-            )
+            vx = (w * sw[i, 2] + c1 * (float(z1 >> _S32) * _INV32) * (sw[i, 4] - x)
+                  + c2 * (float(z2 >> _S32) * _INV32) * (gx - x))
+            vy = (w * sw[i, 3] + c1 * (float(z1 & _LOW32) * _INV32) * (sw[i, 5] - y)
+                  + c2 * (float(z2 & _LOW32) * _INV32) * (gy - y))
             vx = min(max(vx, -vmax), vmax)
             vy = min(max(vy, -vmax), vmax)
             x += vx
@@ -571,9 +466,8 @@ def pso_solve_buffers(
     if n_polish > 0:
         h_out[0] = gx
         h_out[1] = gy
-        return _polish(
-            h_out, gf, px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip, hmax, 0.02 * width, n_polish
-        )
+        return _polish(h_out, gf, px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip,
+                       hmax, 0.02 * width, n_polish)
     h_out[0] = gx
     h_out[1] = gy
     return gf
@@ -601,9 +495,8 @@ def pso_solve(
     nb = np.empty((q, 5))
     ob = np.empty((m, 3))
     sw = np.empty((max(n_particles, 1), 7))
-    return pso_solve_buffers(
-        pos, target, nbr, dd, q, obs, m, p, n_particles, n_iters, n_polish, seed, warm, use_warm, nb, ob, sw, h_out
-    )
+    return pso_solve_buffers(pos, target, nbr, dd, q, obs, m, p, n_particles, n_iters, n_polish, seed, warm,
+                             use_warm, nb, ob, sw, h_out)
 
 
 @njit(cache=True)
@@ -654,23 +547,5 @@ def pso_solve_many(
     ob = np.empty((obs.shape[1], 3))
     sw = np.empty((max(n_particles, 1), 7))
     for b in range(pos.shape[0]):
-        cost_out[b] = pso_solve_buffers(
-            pos[b],
-            target[b],
-            nbr[b],
-            dd[b],
-            nq[b],
-            obs[b],
-            nm[b],
-            p,
-            n_particles,
-            n_iters,
-            n_polish,
-            seeds[b],
-            warm[b],
-            use_warm,
-            nb,
-            ob,
-            sw,
-            h_out[b],
-        )
+        cost_out[b] = pso_solve_buffers(pos[b], target[b], nbr[b], dd[b], nq[b], obs[b], nm[b], p, n_particles,
+                             n_iters, n_polish, seeds[b], warm[b], use_warm, nb, ob, sw, h_out[b])

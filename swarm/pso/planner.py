@@ -161,9 +161,8 @@ def plan(
     pos, target, nbr, dd, obs = _inputs(position_m, target_m, neighbours_m, desired_m, obstacles_m)
     prm, p = _param_array(params)
     h = np.empty(2)  # (2,)
-    f = _k.pso_solve_checked(
-        pos, target, nbr, dd, obs, p, prm.n_particles, prm.n_iters, prm.n_polish, _seed_word(seed), h
-    )
+    f = _k.pso_solve_checked(pos, target, nbr, dd, obs, p, prm.n_particles, prm.n_iters, prm.n_polish,
+                             _seed_word(seed), h)
     if f < 0.0:
         _raise_invalid(int(-f), (pos, target, nbr, dd, obs))
     return h
@@ -244,26 +243,9 @@ class PsoPlanner:
         if self._ob.shape[0] < m:
             self._ob = np.empty((max(m, 2 * self._ob.shape[0]), 3))
         h = np.empty(2)  # (2,)
-        f = _k.pso_solve_buffers(
-            position,
-            target,
-            nbr,
-            dd,
-            q,
-            obs,
-            m,
-            self._p,
-            self._np,
-            self._ni,
-            self._npol,
-            np.uint64(self._bits.random_raw()),
-            self._warm,
-            self._use_warm and self._has_warm,
-            self._nb,
-            self._ob,
-            self._sw,
-            h,
-        )
+        f = _k.pso_solve_buffers(position, target, nbr, dd, q, obs, m, self._p, self._np, self._ni, self._npol,
+                                 np.uint64(self._bits.random_raw()), self._warm,
+                                 self._use_warm and self._has_warm, self._nb, self._ob, self._sw, h)
         self._warm[:] = h
         self._has_warm = True
         return h, f

@@ -54,13 +54,8 @@ def grid_min(scene: dict, prm: PlannerParams, n: int = 401) -> float:
     for idx in np.argsort(f)[:3]:
         c, s = pts[idx], g[1] - g[0]
         for _ in range(4):
-            z = np.stack(
-                np.meshgrid(
-                    np.clip(np.linspace(c[0] - s, c[0] + s, 21), -hm, hm),
-                    np.clip(np.linspace(c[1] - s, c[1] + s, 21), -hm, hm),
-                ),
-                axis=-1,
-            ).reshape(-1, 2)
+            z = np.stack(np.meshgrid(np.clip(np.linspace(c[0] - s, c[0] + s, 21), -hm, hm),
+                                     np.clip(np.linspace(c[1] - s, c[1] + s, 21), -hm, hm)), axis=-1).reshape(-1, 2)
             zf = ref_cost(z, **scene, prm=prm)
             c, s = z[np.argmin(zf)], s / 10
             best = min(best, float(zf.min()))
@@ -160,17 +155,8 @@ def test_kernel_cost_matches_reference(seed: int) -> None:
     ref = ref_cost(hs, **sc, prm=FLEET.model_copy(update={"guard": False}))
     # cost_at (no filtering) on pre-filtered sets, compiled and pure-Python, agrees too
     keep = np.linalg.norm(sc["nbr"] - sc["pos"], axis=1) <= 3.0
-    args = (
-        sc["pos"],
-        sc["target"],
-        np.ascontiguousarray(sc["nbr"][keep]),
-        sc["dd"][keep],
-        np.ascontiguousarray(sc["obs"]),
-        5.0,
-        0.4,
-        0.8,
-        1.0,
-    )
+    args = (sc["pos"], sc["target"], np.ascontiguousarray(sc["nbr"][keep]), sc["dd"][keep],
+            np.ascontiguousarray(sc["obs"]), 5.0, 0.4, 0.8, 1.0)
     assert kernels.cost_at(*hs[0], *args) == pytest.approx(ref[0], rel=1e-12)
     assert kernels.cost_at.py_func(*hs[0], *args) == pytest.approx(ref[0], rel=1e-12)
 
@@ -207,7 +193,6 @@ def test_bounds_held_and_never_worse_than_staying() -> None:
 
 
 # --- determinism ------------------------------------------------------------------------------------
-
 
 def test_same_seed_same_bits_different_seeds_differ() -> None:
     rng = np.random.default_rng(3)
@@ -254,31 +239,17 @@ def test_solve_many_equals_single() -> None:
     warm = rng.uniform(-0.4, 0.4, (n, 2))
     p, prm = FLEET.as_array(), FLEET
     h_many, c_many = np.empty((n, 2)), np.empty(n)
-    kernels.pso_solve_many(
-        pos, tgt, nbr, dd, nq, obs, nm, p, prm.n_particles, prm.n_iters, prm.n_polish, seeds, warm, True, h_many, c_many
-    )
+    kernels.pso_solve_many(pos, tgt, nbr, dd, nq, obs, nm, p, prm.n_particles, prm.n_iters, prm.n_polish,
+                           seeds, warm, True, h_many, c_many)
     for b, s in enumerate(scenes):
         h = np.empty(2)
-        c = kernels.pso_solve(
-            s["pos"],
-            s["target"],
-            np.ascontiguousarray(s["nbr"]),
-            s["dd"],
-            np.ascontiguousarray(s["obs"]),
-            p,
-            prm.n_particles,
-            prm.n_iters,
-            prm.n_polish,
-            seeds[b],
-            warm[b],
-            True,
-            h,
-        )
+        c = kernels.pso_solve(s["pos"], s["target"], np.ascontiguousarray(s["nbr"]), s["dd"],
+                              np.ascontiguousarray(s["obs"]), p, prm.n_particles, prm.n_iters, prm.n_polish,
+                              seeds[b], warm[b], True, h)
         assert h.tobytes() == h_many[b].tobytes() and c == c_many[b]
 
 
 # --- filtering --------------------------------------------------------------------------------------
-
 
 def test_far_neighbours_and_obstacles_ignored() -> None:
     rng = np.random.default_rng(6)
@@ -286,13 +257,8 @@ def test_far_neighbours_and_obstacles_ignored() -> None:
         sc = make_scene(rng, "hover", 5, 3)
         keep_n = np.linalg.norm(sc["nbr"] - sc["pos"], axis=1) <= FLEET.range_m
         keep_o = np.linalg.norm(sc["obs"] - sc["pos"], axis=1) <= FLEET.d_obs_m
-        near = {
-            "pos": sc["pos"],
-            "target": sc["target"],
-            "nbr": sc["nbr"][keep_n],
-            "dd": sc["dd"][keep_n],
-            "obs": sc["obs"][keep_o],
-        }
+        near = {"pos": sc["pos"], "target": sc["target"], "nbr": sc["nbr"][keep_n], "dd": sc["dd"][keep_n],
+                "obs": sc["obs"][keep_o]}
         far = dict(near)
         far["nbr"] = np.vstack([near["nbr"], sc["pos"] + _ring(rng, 4, 3.01, 9.0)])
         far["dd"] = np.concatenate([near["dd"], [1.0, 1.7, 2.0, 0.5]])
@@ -308,13 +274,8 @@ def test_empty_neighbours_and_obstacles(empty) -> None:
 
 # --- validation -------------------------------------------------------------------------------------
 
-GOOD = {
-    "position_m": (0.0, 0.0),
-    "target_m": (1.0, 0.0),
-    "neighbours_m": [(1.0, 1.0), (2.0, 0.0)],
-    "desired_m": [1.7, 1.7],
-    "obstacles_m": [(0.0, 1.5)],
-}
+GOOD = {"position_m": (0.0, 0.0), "target_m": (1.0, 0.0), "neighbours_m": [(1.0, 1.0), (2.0, 0.0)],
+        "desired_m": [1.7, 1.7], "obstacles_m": [(0.0, 1.5)]}
 BAD = [
     ("position_m", (0.0, np.nan), "finite"),
     ("target_m", (np.inf, 0.0), "finite"),
@@ -354,38 +315,18 @@ def test_bad_h_and_seed_raise() -> None:
 
 # --- parameters and trigger -------------------------------------------------------------------------
 
-
 def test_params_defaults_are_table_1() -> None:
     p = PlannerParams()
     assert (p.rho, p.sigma, p.c_m, p.d_obs_m, p.h_max_m, p.tau_s, p.dd_ij_m, p.dd_ip_m, p.range_m) == (
-        5.0,
-        0.4,
-        0.8,
-        3.0,
-        0.4,
-        0.1,
-        1.732,
-        0.0,
-        3.0,
-    )
+        5.0, 0.4, 0.8, 3.0, 0.4, 0.1, 1.732, 0.0, 3.0)
     a = p.as_array()
     assert a.dtype == np.float64 and a.shape == (kernels.N_PARAMS,)
     assert a[kernels.P_SIGMA] == 0.4 and a[kernels.P_INERTIA] == 0.7298
 
 
-@pytest.mark.parametrize(
-    "bad",
-    [
-        {"sigma": -0.4},
-        {"rho": 0.0},
-        {"h_max_m": float("nan")},
-        {"c_m": float("inf")},
-        {"dd_ip_m": -1.0},
-        {"n_particles": 0},
-        {"unknown": 1.0},
-        {"c1": 2.05, "c2": 2.05},
-    ],
-)
+@pytest.mark.parametrize("bad", [{"sigma": -0.4}, {"rho": 0.0}, {"h_max_m": float("nan")}, {"c_m": float("inf")},
+                                 {"dd_ip_m": -1.0}, {"n_particles": 0}, {"unknown": 1.0},
+                                 {"c1": 2.05, "c2": 2.05}])
 def test_params_validation(bad: dict) -> None:
     with pytest.raises(pydantic.ValidationError):
         PlannerParams(**bad)
