@@ -24,6 +24,12 @@ REPO = Path(__file__).resolve().parents[2]
 THREE = {"uav0": (-1.5, 0.0), "uav1": (1.5, 0.0), "uav2": (0.0, 2.0)}
 
 
+def launch_cli(scenario: str, out: Path, *args: str, timeout_s: float) -> subprocess.CompletedProcess[str]:
+    """`swarm launch scenarios/<scenario>.toml --out OUT --json ARGS...` as a subprocess."""
+    cmd = [sys.executable, "-m", "swarm.cli", "launch", str(REPO / f"scenarios/{scenario}.toml"), "--out", str(out)]
+    return subprocess.run([*cmd, "--json", *args], capture_output=True, text=True, timeout=timeout_s)
+
+
 def start_three(swarm: Swarm) -> None:
     for aid, (x, y) in THREE.items():
         swarm.start(aid, x, y)
@@ -34,24 +40,7 @@ def start_three(swarm: Swarm) -> None:
 @pytest.mark.timeout(180)
 def test_launch_paper_4_4_over_three_processes(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    fleet = f"t-launch-{os.getpid()}"
-    res = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "swarm.cli",
-            "launch",
-            str(REPO / "scenarios/paper-4.4.toml"),
-            "--fleet",
-            fleet,
-            "--out",
-            str(out),
-            "--json",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=170,
-    )
+    res = launch_cli("paper-4.4", out, "--fleet", f"t-launch-{os.getpid()}", timeout_s=170)
     assert res.returncode == 0, res.stderr[-4000:]
     m = json.loads(res.stdout)
     assert m == json.loads((out / "metrics.json").read_text())
@@ -434,24 +423,7 @@ def test_agents_as_clients_behind_a_router(swarm: Swarm) -> None:
 @pytest.mark.timeout(120)
 def test_launch_behind_a_router(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    res = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "swarm.cli",
-            "launch",
-            str(REPO / "scenarios/paper-4.3.toml"),
-            "--router",
-            "--fleet",
-            f"t-router-{os.getpid()}",
-            "--out",
-            str(out),
-            "--json",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=110,
-    )
+    res = launch_cli("paper-4.3", out, "--router", "--fleet", f"t-router-{os.getpid()}", timeout_s=110)
     assert res.returncode == 0, res.stderr[-3000:]
     m = json.loads(res.stdout)
     assert m["topology"] == "router" and m["phases"][0]["target_error_m"] < 0.1
