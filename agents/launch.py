@@ -10,7 +10,6 @@ started is stopped: SIGINT to its group, then SIGKILL after a grace period.
 from __future__ import annotations
 
 import logging
-import os
 import signal
 import subprocess
 import sys
@@ -24,6 +23,7 @@ from typing import Any
 from agents.config import AgentConfig
 from agents.core import warm_up
 from agents.lockstep import agent_configs, event_messages, record_event
+from agents.processes import signal_group, spawn_group, stop_group, wait_or_kill
 from swarm.fleet import Fleet, FleetError
 from swarm.messages import StateMsg
 from swarm.metrics import Recording, score_scenario
@@ -85,14 +85,8 @@ class Launch:
 
     def start(self, extra_args: list[str] | None = None) -> None:
         if self.router:
-            with open(self.router_log or os.devnull, "wb") as logf:
-                self.router_proc = subprocess.Popen(
-                    [sys.executable, "-m", "swarm.cli", "router", "--listen", self.router],
-                    stdin=subprocess.DEVNULL,
-                    stdout=logf,
-                    stderr=subprocess.STDOUT,
-                    start_new_session=True,
-                )
+            cmd = [sys.executable, "-m", "swarm.cli", "router", "--listen", self.router]
+            self.router_proc = spawn_group(cmd, self.router_log)
         seeds = self.entry_points
         for a in self.agents:
             cfg_path = a.log_path.with_suffix(".toml")
@@ -106,10 +100,7 @@ class Launch:
                 for s in seeds:
                     if s != a.endpoint:
                         cmd += ["--connect", s]
-            with open(a.log_path, "wb") as logf:
-                a.proc = subprocess.Popen(
-                    cmd, stdin=subprocess.DEVNULL, stdout=logf, stderr=subprocess.STDOUT, start_new_session=True
-                )
+            a.proc = spawn_group(cmd, a.log_path)
 
     def dead(self) -> list[AgentProcess]:
         return [a for a in self.agents if a.proc is not None and a.proc.poll() is not None]
@@ -118,29 +109,13 @@ class Launch:
         """SIGINT every process group, wait up to STOP_GRACE_S, then SIGKILL what is left."""
         live = [a for a in self.agents if a.proc is not None and a.proc.poll() is None]
         for a in live:
-            _signal_group(a.proc, signal.SIGINT)
+            signal_group(a.proc, signal.SIGINT)  # all at once, then one shared grace period
         deadline = time.monotonic() + STOP_GRACE_S
         for a in live:
-            try:
-                a.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
+            if wait_or_kill(a.proc, deadline - time.monotonic()):
                 log.warning("%s did not stop within %.0f s: killed", a.cfg.id, STOP_GRACE_S)
-                _signal_group(a.proc, signal.SIGKILL)
-                a.proc.wait()
-        if self.router_proc is not None and self.router_proc.poll() is None:  # the router goes last
-            _signal_group(self.router_proc, signal.SIGINT)
-            try:
-                self.router_proc.wait(timeout=STOP_GRACE_S)
-            except subprocess.TimeoutExpired:
-                _signal_group(self.router_proc, signal.SIGKILL)
-                self.router_proc.wait()
-
-
-def _signal_group(proc: subprocess.Popen[bytes], sig: int) -> None:
-    try:
-        os.killpg(proc.pid, sig)  # its own session: the group id is its pid
-    except ProcessLookupError:
-        pass
+        if self.router_proc is not None:  # the router goes last
+            stop_group(self.router_proc, STOP_GRACE_S)
 
 
 def launch(

@@ -6,7 +6,6 @@ never hear each other or a user's fleet. Multicast scouting stays off (the agent
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -19,6 +18,7 @@ from typing import Any, TypeVar
 
 import pytest
 
+from agents.processes import signal_group, spawn_group, stop_group
 from swarm.fleet import Fleet
 from swarm.transport import free_port
 
@@ -73,15 +73,7 @@ class Swarm:
             if len(self.seeds) < 2:
                 self.seeds.append(endpoint)
         log = self.tmp / f"{agent_id}-{len(self.agents)}.log"
-        with open(log, "wb") as f:
-            proc = subprocess.Popen(
-                cmd,
-                stdin=subprocess.DEVNULL,
-                stdout=f,
-                stderr=subprocess.STDOUT,
-                start_new_session=True,
-                env={**os.environ, **(env or {})},
-            )
+        proc = spawn_group(cmd, log, env=env or {})
         a = AgentProc(agent_id, endpoint, proc, log)
         self.agents[agent_id] = a
         self.started.append(a)
@@ -106,33 +98,19 @@ class Swarm:
         return wait_for(flying, timeout_s, f"{sorted(ids)} flying")
 
     def stop(self, a: AgentProc, sig: int = signal.SIGINT, grace_s: float = 5.0) -> None:
-        if a.proc.poll() is not None:
-            return
-        _killpg(a.proc, sig)
-        try:
-            a.proc.wait(timeout=grace_s)
-        except subprocess.TimeoutExpired:
-            _killpg(a.proc, signal.SIGKILL)
-            a.proc.wait()
+        stop_group(a.proc, grace_s, sig)
 
     def close(self) -> None:
         if self._fleet is not None:
             self._fleet.close()
         for a in self.started:
-            _killpg(a.proc, signal.SIGCONT)  # a SIGSTOPped agent must be able to handle SIGINT
+            signal_group(a.proc, signal.SIGCONT)  # a SIGSTOPped agent must be able to handle SIGINT
             self.stop(a)
 
     def logs(self) -> str:
         return "\n".join(
             f"----- {p.name}\n{p.read_text(errors='replace')[-3000:]}" for p in sorted(self.tmp.glob("*.log"))
         )
-
-
-def _killpg(proc: subprocess.Popen[bytes], sig: int) -> None:
-    try:
-        os.killpg(proc.pid, sig)
-    except ProcessLookupError:
-        pass
 
 
 def _try_connect(fleet: str, seeds: list[str]) -> Fleet | None:

@@ -15,6 +15,7 @@ import msgpack
 import pytest
 import zenoh
 
+from agents.processes import spawn_group, stop_group
 from swarm.messages import CircleObstacleMsg
 from swarm.transport import free_port
 from tests.integration.conftest import Swarm, wait_for
@@ -390,13 +391,7 @@ def test_agents_as_clients_behind_a_router(swarm: Swarm) -> None:
     """`swarm router` + `swarm agent --mode client --connect ROUTER`: one fleet, planning with each other."""
     router_ep = f"tcp/127.0.0.1:{free_port()}"
     log = swarm.tmp / "router.log"
-    with open(log, "wb") as f:
-        router = subprocess.Popen(
-            [sys.executable, "-m", "swarm.cli", "router", "--listen", router_ep],
-            stdout=f,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
+    router = spawn_group([sys.executable, "-m", "swarm.cli", "router", "--listen", router_ep], log)
     try:
         wait_for(lambda: "listening on" in log.read_text(), 30.0, "the router to listen")
         for aid, (x, y) in THREE.items():
@@ -413,11 +408,7 @@ def test_agents_as_clients_behind_a_router(swarm: Swarm) -> None:
         assert bad.proc.wait(timeout=20) == 2  # a client listens on nothing: bad usage
     finally:
         swarm.close()
-        os.killpg(router.pid, signal.SIGINT)
-        try:
-            router.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            os.killpg(router.pid, signal.SIGKILL)
+        stop_group(router, 5.0)
 
 
 @pytest.mark.timeout(120)
