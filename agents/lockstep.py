@@ -28,7 +28,7 @@ from swarm.messages import (
     encode,
 )
 from swarm.metrics import Recording, score_scenario
-from swarm.scenario import ObstacleEvent, PushEvent, Scenario, TargetEvent
+from swarm.scenario import FormationEvent, ObstacleEvent, PushEvent, Scenario, TargetEvent
 
 HEAR_MARGIN_M = 1.0  # more than any agent moves within stale_s
 
@@ -60,11 +60,19 @@ def agent_configs(scn: Scenario, seed: int, fleet: str | None = None) -> list[Ag
 
 
 def event_messages(scn: Scenario, fleet: str) -> list[tuple[float, str, bytes | None, object]]:
-    """The scenario's events as (t_s, key, payload, event) an operator would put (payload None: delete)."""
+    """The scenario's events as (t_s, key, payload, event) an operator would put (payload None: delete).
+
+    A formation becomes one target command per agent; the event rides on the first of them only
+    (the others carry None), so that it is recorded once.
+    """
     out: list[tuple[float, str, bytes | None, object]] = []
     for i, ev in enumerate(scn.events):
         cmd_id = f"{scn.name}-{i}"
-        if isinstance(ev, TargetEvent):
+        if isinstance(ev, FormationEvent):
+            for k, (agent, x, y) in enumerate(scn.formation_targets(ev)):
+                cmd = TargetCmd(cmd_id=f"{cmd_id}-{agent}", x_m=x, y_m=y, z_m=ev.z_m, radius_m=0.0)
+                out.append((ev.t_s, keys.agent_cmd_key(fleet, agent, "target"), encode(cmd), ev if k == 0 else None))
+        elif isinstance(ev, TargetEvent):
             cmd = TargetCmd(cmd_id=cmd_id, x_m=ev.x_m, y_m=ev.y_m, z_m=ev.z_m, radius_m=ev.radius_m)
             key = keys.agent_cmd_key(fleet, ev.agent, "target") if ev.agent else keys.fleet_cmd_key(fleet, "target")
             out.append((ev.t_s, key, encode(cmd), ev))
@@ -92,9 +100,17 @@ def obstacle_payload(ev: ObstacleEvent) -> bytes | None:
     return None if msg is None else encode(msg)
 
 
-def record_event(rec: Recording, t_s: float, ev: object) -> None:
-    """Log a sent event in the recording (what the metrics need of it)."""
-    if isinstance(ev, TargetEvent):
+def record_event(rec: Recording, t_s: float, ev: object, scn: Scenario | None = None) -> None:
+    """Log a sent event in the recording (what the metrics need of it); None: nothing to log."""
+    if ev is None:
+        return
+    if isinstance(ev, FormationEvent):
+        assert scn is not None, "a formation is recorded with its scenario (for the sites)"
+        sites = {a: [x, y] for a, x, y in scn.formation_targets(ev)}
+        pitch = ev.pitch_m or scn.params.dd_ij_m
+        centre = ev.centre_m or tuple(np.mean(list(sites.values()), axis=0).round(4))
+        rec.add_event(t_s, "formation", centre_m=[float(v) for v in centre], pitch_m=pitch, sites=sites)
+    elif isinstance(ev, TargetEvent):
         rec.add_event(t_s, "target", x_m=ev.x_m, y_m=ev.y_m, radius_m=ev.radius_m, agent=ev.agent)
     elif isinstance(ev, PushEvent):
         rec.add_event(t_s, "push", agent=ev.agent, dpos_m=ev.dpos_m, dvel_mps=ev.dvel_mps)
@@ -114,6 +130,7 @@ def run_lockstep(
     seed = scn.seed if seed is None else seed
     cfgs = agent_configs(scn, seed)
     cores = [AgentCore(c, Quadrotor(dt_s=c.sim_dt_s)) for c in cfgs]
+    by_id = {core.cfg.id: core for core in cores}
     for core in cores:  # membership, as liveliness would report it
         for other in cfgs:
             core.peer_joined(other.id)
@@ -136,12 +153,14 @@ def run_lockstep(
         now = k * dt
         while pending and pending[0][0] <= k:
             _, key, payload, ev = pending.popleft()
-            record_event(rec, now, ev)
-            for core in cores:
-                if isinstance(ev, ObstacleEvent):
+            record_event(rec, now, ev, scn)
+            if key.split("/")[2] == "obstacle":
+                for core in cores:
                     core.handle_obstacle(key, payload, now)
-                else:
-                    core.handle_command(key, payload, now)
+                continue
+            _, agent, _ = keys.parse_cmd_key(key)  # an agent's own command reaches that agent only
+            for core in cores if agent is None else [by_id[agent]]:
+                core.handle_command(key, payload, now)
         if bus and bus[0][0] <= k:
             pos = np.array([core.position_xy for core in cores])  # (N, 2) receivers, now
             while bus and bus[0][0] <= k:

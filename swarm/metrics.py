@@ -70,6 +70,50 @@ def _pair_distances(pos: np.ndarray) -> np.ndarray:  # (T, N, 3) -> (T, P) horiz
     return np.hypot(d[..., 0], d[..., 1])
 
 
+_PAIR_CHUNK = 4_000_000  # pair distances held at once: 1,000 agents stay within ~100 MB
+
+
+def _pair_stats(pos: np.ndarray, dd_ij_m: float, c_m: float) -> tuple[np.ndarray, float | None, int]:
+    """Per time step the worst |d_ij - dd_ij| over all pairs; min separation; samples below c.
+
+    Computed a few time steps at a time, so that memory stays bounded for a thousand agents.
+    """
+    t, n = pos.shape[:2]
+    form_err = np.zeros(t)
+    if n < 2:
+        return form_err, None, 0
+    step = max(1, _PAIR_CHUNK // (n * (n - 1) // 2))
+    min_sep, violations = math.inf, 0
+    for k in range(0, t, step):
+        d = _pair_distances(pos[k : k + step])
+        with np.errstate(invalid="ignore"):
+            form_err[k : k + step] = np.abs(d - dd_ij_m).max(axis=1)
+            violations += int(np.sum(d < c_m))
+        if not np.all(np.isnan(d)):
+            min_sep = min(min_sep, float(np.nanmin(d)))
+    return form_err, (min_sep if math.isfinite(min_sep) else None), violations
+
+
+def _phase_errors(ev: dict[str, Any], agents: list[str], pos: np.ndarray, all_pairs_err: np.ndarray) -> tuple:
+    """(target error, formation error) per time step of `pos` (T, N, 3) for a target or formation event."""
+    n = len(agents)
+    if ev["kind"] == "formation":  # each agent to its own site; pairs of neighbouring sites at the pitch
+        sites = np.array([ev["sites"][a] for a in agents])
+        dxy = pos[..., :2] - sites
+        tgt_err = np.hypot(dxy[..., 0], dxy[..., 1]).max(axis=1)
+        iu, ju = np.triu_indices(n, 1)
+        near = np.hypot(*(sites[iu] - sites[ju]).T) < 1.01 * ev["pitch_m"]
+        iu, ju = iu[near], ju[near]
+        d = np.hypot(*(pos[:, iu, :2] - pos[:, ju, :2]).transpose(2, 0, 1))
+        form_err = np.abs(d - ev["pitch_m"]).max(axis=1) if len(iu) else np.zeros(len(pos))
+        return tgt_err, form_err
+    radius = ev.get("radius_m")
+    if radius is None:
+        radius = 0.0 if n == 1 else 1.0
+    dxy = pos[..., :2] - np.array([ev["x_m"], ev["y_m"]])
+    return np.abs(np.hypot(dxy[..., 0], dxy[..., 1]) - radius).max(axis=1), all_pairs_err
+
+
 def _r(x: float | None, nd: int = 4) -> float | None:
     return None if x is None or not math.isfinite(x) else round(float(x), nd)
 
@@ -88,43 +132,39 @@ def compute_metrics(
     """Score a run: per target phase, and over the run (CONTRACT section 9)."""
     tg, pos, ref = rec.grid(dt_s, duration_s)
     n = len(rec.agents)
-    pair_d = _pair_distances(pos) if n > 1 else np.zeros((len(tg), 0))
-    form_err = np.abs(pair_d - dd_ij_m).max(axis=1) if n > 1 else np.zeros(len(tg))
+    form_err, min_sep, violations = _pair_stats(pos, dd_ij_m, c_m)
 
-    targets = [e for e in rec.events if e["kind"] == "target" and e.get("agent") is None]
+    # Phases start at a fleet target or a formation (per-agent targets of a formation are not phases).
+    targets = [e for e in rec.events if (e["kind"] == "target" and e.get("agent") is None) or e["kind"] == "formation"]
     phases = []
     for i, ev in enumerate(targets):
         t0 = ev["t_s"]
         t1 = targets[i + 1]["t_s"] if i + 1 < len(targets) else duration_s
-        radius = ev.get("radius_m")
-        if radius is None:
-            radius = 0.0 if n == 1 else 1.0
         in_phase = (tg >= t0) & (tg < t1 - 1e-9)
         idx = np.flatnonzero(in_phase)
-        dxy = pos[idx, :, :2] - np.array([ev["x_m"], ev["y_m"]])
-        tgt_err = np.abs(np.hypot(dxy[..., 0], dxy[..., 1]) - radius).max(axis=1)
-        err = np.maximum(tgt_err, form_err[idx])
+        tgt_err, phase_form = _phase_errors(ev, rec.agents, pos[idx], form_err[idx])
+        err = np.maximum(tgt_err, phase_form)
         bad = np.flatnonzero(~(err < SETTLE_TOL_M))  # NaN counts as not settled
         if len(idx) == 0 or (len(bad) and bad[-1] == len(idx) - 1):
             settle = None
         else:
             settle = float(tg[idx[bad[-1] + 1]] - t0) if len(bad) else 0.0
-        last = idx[-1] if len(idx) else None
+        if ev["kind"] == "formation":
+            where = {"formation": "lattice", "centre_m": ev["centre_m"], "pitch_m": ev["pitch_m"]}
+        else:
+            where = {"target_m": [ev["x_m"], ev["y_m"]], "radius_m": ev.get("radius_m")}
+            if where["radius_m"] is None:
+                where["radius_m"] = 0.0 if n == 1 else 1.0
         phases.append(
             {
-                "target_m": [ev["x_m"], ev["y_m"]],
-                "radius_m": radius,
+                **where,
                 "t_start_s": _r(t0),
                 "settle_time_s": _r(settle, 3),
-                "formation_error_m": _r(float(form_err[last]))
-                if last is not None and n > 1
-                else (0.0 if n == 1 else None),
+                "formation_error_m": _r(float(phase_form[-1])) if len(idx) and n > 1 else (0.0 if n == 1 else None),
                 "target_error_m": _r(float(tgt_err[-1])) if len(idx) else None,
             }
         )
 
-    min_sep = float(np.nanmin(pair_d)) if pair_d.size and not np.all(np.isnan(pair_d)) else None
-    violations = int(np.sum(pair_d < c_m))
     out: dict[str, Any] = {
         "scenario": scenario,
         "agents": n,
@@ -134,7 +174,7 @@ def compute_metrics(
         "min_separation_m": _r(min_sep),
         "safety_violations": violations,
         "min_obstacle_clearance_m": _r(_min_clearance(rec, tg, pos)),
-        "pushes": _push_metrics(rec, tg, pos, targets, n),
+        "pushes": _push_metrics(rec, tg, pos, [e for e in targets if e["kind"] == "target"], n),
         "plan_time_us": _percentiles(plan_times_us),
         "deadline_misses": sum(m.deadline_misses for m in rec.last.values()),
         "rejected": sum(m.rejected for m in rec.last.values()),

@@ -47,6 +47,10 @@ def plot_run(rec: Recording, path: str | Path, *, title: str, duration_s: float,
                 ring = p[np.argsort(ang)]
                 ax.fill(ring[:, 0], ring[:, 1], color="0.5", alpha=0.12, lw=0)
                 ax.plot(*np.vstack([ring, ring[:1]]).T, "-", color="0.35", lw=0.8)
+    for e in rec.events:
+        if e["kind"] == "formation":  # each agent's site
+            sites = np.array(list(e["sites"].values()))
+            ax.plot(sites[:, 0], sites[:, 1], "k+", ms=6, mew=1, label="formation sites")
     for _t, _oid, obs in rec.obstacles:
         if obs is None:
             continue
@@ -67,7 +71,8 @@ def plot_run(rec: Recording, path: str | Path, *, title: str, duration_s: float,
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
+    if ax.get_legend_handles_labels()[1]:
+        ax.legend(fontsize=7, loc="best")
     ax.set_title(f"{title}: trajectories (x = targets)")
 
     if n == 1:
@@ -84,6 +89,15 @@ def plot_run(rec: Recording, path: str | Path, *, title: str, duration_s: float,
                 bx.axvline(e["t_s"], color="r", ls="--", lw=0.8)
         bx.set_ylabel("position [m]")
         bx.set_title("position per axis (red: pushes)")
+    elif n > 12:  # too many pairs to draw: the closest pair at each instant
+        d_k = (_pair_distances(pos[k : k + 1]) for k in range(len(tg)))
+        closest = np.array([np.nan if np.isnan(d).all() else np.nanmin(d) for d in d_k])
+        bx.plot(tg, closest, lw=1.2, label="closest pair")
+        bx.axhline(dd_ij_m, color="g", ls="--", label=f"dd_ij = {dd_ij_m:g} m")
+        bx.axhline(c_m, color="r", ls="--", label=f"c = {c_m:g} m")
+        bx.set_ylim(0, max(3.0, dd_ij_m * 1.5))
+        bx.set_ylabel("min pairwise distance [m]")
+        bx.set_title(f"closest pair among {n} agents")
     else:
         d = _pair_distances(pos)
         iu, ju = np.triu_indices(n, 1)

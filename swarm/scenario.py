@@ -20,9 +20,16 @@ process per agent), so both produce comparable metrics.
     y0_m = 0.0
     [[events]]
     t_s = 3.0
-    kind = "target"               # "target" | "push" | "obstacle" | "land"
+    kind = "target"               # "target" | "push" | "obstacle" | "land" | "formation"
     x_m = 1.0
     y_m = 2.0
+
+A `formation` event (an extension of the contract, for large fleets) gives every agent its own target:
+the sites of a hexagonal lattice of pitch `pitch_m` (default dd_ij_m) centred on `centre_m` (default
+the centroid of the start positions, so that the flight stays local as the fleet grows), agent i
+taking site i (row-major, as many columns as the start grid). With range_m < pitch * sqrt(3) every
+neighbour in range sits at exactly dd_ij in the formation, so it is a zero of the paper's cost, and
+the neighbourhood stays local whatever the fleet's size.
 """
 
 from __future__ import annotations
@@ -120,6 +127,31 @@ class ObstacleEvent(BaseModel):
         return self
 
 
+class FormationEvent(BaseModel):
+    model_config = _CFG
+    t_s: float = Field(ge=0.0, allow_inf_nan=False)
+    kind: Literal["formation"]
+    shape: Literal["lattice"] = "lattice"
+    centre_m: tuple[Num, Num] | None = Field(None, description="lattice centre (default: the start centroid)")
+    pitch_m: float | None = Field(None, gt=0.0, le=1000.0, description="lattice pitch (default dd_ij_m)")
+    z_m: float | None = Field(None, gt=0.0, le=100.0)
+
+
+def lattice_sites(n: int, pitch_m: float, centre_m: tuple[float, float]) -> np.ndarray:
+    """(n, 2) sites of a hexagonal lattice, row-major with ceil(sqrt(n)) columns, centred on `centre_m`.
+
+    Odd rows are offset by half a pitch and rows are pitch * sqrt(3) / 2 apart, so every site's
+    nearest neighbours are exactly `pitch_m` away and the next nearest pitch * sqrt(3).
+    """
+    side = math.ceil(math.sqrt(n))
+    rows = math.ceil(n / side)
+    i = np.arange(n)
+    r, q = i // side, i % side
+    x = (q - (side - 1) / 2 + 0.5 * (r % 2) - 0.25) * pitch_m
+    y = (r - (rows - 1) / 2) * pitch_m * math.sqrt(3) / 2
+    return np.round(np.stack([x + centre_m[0], y + centre_m[1]], axis=1), 4)
+
+
 class LandEvent(BaseModel):
     model_config = _CFG
     t_s: float = Field(ge=0.0, allow_inf_nan=False)
@@ -127,7 +159,7 @@ class LandEvent(BaseModel):
     agent: str | None = None
 
 
-Event = Annotated[TargetEvent | PushEvent | ObstacleEvent | LandEvent, Field(discriminator="kind")]
+Event = Annotated[TargetEvent | PushEvent | ObstacleEvent | LandEvent | FormationEvent, Field(discriminator="kind")]
 
 
 class Scenario(BaseModel):
@@ -159,6 +191,23 @@ class Scenario(BaseModel):
         if list(self.events) != sorted(self.events, key=lambda e: e.t_s):
             raise ValueError("events must be in time order")
         return self
+
+    def with_agents(self, count: int) -> Scenario:
+        """The same scenario with `count` agents (grid or random placement only)."""
+        if self.agents.placement == "list":
+            raise ValueError(f"{self.name}: its agents are listed one by one; --agents needs grid or random placement")
+        data = self.model_dump()
+        data["agents"]["count"] = count
+        data["agents"].pop("list")
+        return Scenario.model_validate(data)
+
+    def formation_targets(self, ev: FormationEvent) -> list[tuple[str, float, float]]:
+        """(agent id, x, y) of each agent's site in the lattice of `ev`."""
+        start = self.agents_at()
+        ids = [a.id for a in start]
+        centre = ev.centre_m or (sum(a.x0_m for a in start) / len(start), sum(a.y0_m for a in start) / len(start))
+        sites = lattice_sites(len(ids), ev.pitch_m or self.params.dd_ij_m, centre)
+        return [(i, float(x), float(y)) for i, (x, y) in zip(ids, sites, strict=True)]
 
     @property
     def cell_size_m(self) -> float:

@@ -109,3 +109,37 @@ def test_bad_scenario_refused_with_file_field_and_reason(
     assert str(f) in str(err.value)
     assert main(["sim", str(f)]) == 2  # bad usage; nothing ran
     assert str(f) in capsys.readouterr().err
+
+
+# -- scale: formation events, --agents -----------------------------------------------------------
+def test_lattice_sites_are_a_pitch_from_their_nearest_and_pitch_sqrt3_from_the_next() -> None:
+    from swarm.scenario import lattice_sites
+
+    sites = lattice_sites(50, 2.0, (3.0, -1.0))
+    d = np.hypot(*(sites[:, None, :] - sites[None, :, :]).transpose(2, 0, 1))
+    d[np.diag_indices(50)] = np.inf
+    assert np.allclose(d.min(axis=1), 2.0, atol=1e-3)
+    assert np.all((np.abs(d - 2.0) < 1e-3) | (d > 2.0 * np.sqrt(3) - 1e-3))  # nothing in between
+    assert np.allclose(sites.mean(axis=0), (3.0, -1.0), atol=1.0)
+
+
+@pytest.mark.parametrize("n", [7, 30])
+def test_scale_lattice_forms_without_a_violation_and_hears_only_locally(n: int) -> None:
+    scn = load_scenario(SCENARIOS / "scale-lattice.toml").with_agents(n)
+    res = run_lockstep(scn)
+    m = res.metrics
+    (phase,) = m["phases"]
+    assert phase["formation"] == "lattice"
+    assert phase["formation_error_m"] < 0.1 and phase["target_error_m"] < 0.1
+    assert m["safety_violations"] == 0 and m["min_separation_m"] > scn.params.c_m
+    assert m["rejected"] == 0  # an agent's own target reaches that agent only
+    # In the lattice nobody plans with more than its 6 nearest sites (range 2.5 m < 2 sqrt(3) m).
+    assert max(len(c.neighbours) for c in res.cores) <= 6
+
+
+def test_agents_override_refused_for_listed_agents_and_bad_counts(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="--agents needs grid or random"):
+        load_scenario(SCENARIOS / "paper-4.1.toml").with_agents(3)
+    with pytest.raises(ValueError, match="count"):
+        load_scenario(SCENARIOS / "scale-lattice.toml").with_agents(0)
+    assert main(["sim", str(SCENARIOS / "paper-4.1.toml"), "--agents", "3", "--out", str(tmp_path)]) == 2
