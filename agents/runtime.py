@@ -16,10 +16,12 @@ from __future__ import annotations
 import logging
 import math
 import os
+import random
 import signal
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,6 +40,7 @@ log = logging.getLogger("swarm.agent")
 
 STATS_ENCODING = "application/msgpack;swarm.stats.v1"
 _RING = 1024  # per input channel; the newest are kept if the loop falls behind
+RECONCILE_S = 5.0  # membership re-read from a liveliness get about this often (jittered per agent)
 
 
 def stats_key(fleet: str, agent_id: str) -> str:
@@ -72,6 +75,13 @@ class AgentRuntime:
         self._state_qbl: Any = None
         self._cell: tuple[int, int] | None = None
         self._state_subs: dict[tuple[int, int] | None, Any] = {}  # by cell (None: the whole fleet)
+        self._entities: list[Any] = []
+        self._session: Any = None
+        self._fault_at: float | None = None
+        self._rng = random.Random(cfg.id)
+        self._next_reconcile = math.inf
+        self._alive_answers: deque[set[str]] = deque()  # finished liveliness gets, from Zenoh's thread
+        self.reconciled = 0  # members found by reconciliation that the liveliness subscriber had missed
         self.ticks = 0
 
     # -- entities ------------------------------------------------------------------------------
@@ -106,36 +116,25 @@ class AgentRuntime:
 
     def run(self) -> int:
         warm_up(self.cfg)  # before the agent announces itself: a member that answers is ready to fly
-        # The state callback thread needs the GIL as soon as a sample lands; by default a running thread
-        # keeps it for up to 5 ms. 0.5 ms bounds that wait (the loop's own work per tick is ~0.3 ms).
-        sys.setswitchinterval(0.0005)
-        ln = self.link
-        session, listen = open_agent_session(
-            listen=ln.listen,
-            connect=ln.connect,
-            multicast=ln.multicast,
-            zenoh_config=ln.zenoh_config,
-            lease_ms=ln.lease_ms,
-            mode=ln.mode,
-        )
-        entities: list[Any] = []
-        with session as s:
+        tune_interpreter()
+        with open_runtime_session(self.link) as s:
             try:
-                return self._run(s, listen, entities)
+                if not self.start(s):
+                    return 1
+                run_loop(self.stop, self.core.control_dt_s, [self])
             finally:
-                for e in [*self._state_subs.values(), *entities, self._pub, self._state_qbl]:
-                    if e is not None:
-                        try:
-                            e.undeclare()
-                        except Exception:  # already gone with the session; nothing to withdraw
-                            pass
+                self.close()
+        self.log_summary()
+        return 0
 
-    def _run(self, s: zenoh.Session, listen: list[str], entities: list[Any]) -> int:
+    def start(self, s: zenoh.Session) -> bool:
+        """Declare everything, fetch what a late joiner needs, then announce the agent; False if its id is taken."""
         cfg, core, fleet = self.cfg, self.core, self.cfg.fleet
+        self._session = s
         others = [str(r.ok.key_expr) for r in s.liveliness().get(keys.alive_key(fleet, cfg.id), timeout=0.5) if r.ok]
         if others:
             log.error("agent id %r is already alive in fleet %r: pick another --id", cfg.id, fleet)
-            return 1
+            return False
         self._t0 = time.monotonic()
         # States arrive in a callback that decodes outside the lock and stores under it, so a neighbour's
         # state reaches the planner's view as soon as Zenoh delivers it, not up to a tick later.
@@ -143,78 +142,116 @@ class AgentRuntime:
             self._state_subs[None] = s.declare_subscriber(keys.state_selector(fleet), self._on_state)
         else:
             self._follow_cells(s, core.cell())
-        cmds_fleet = s.declare_subscriber(keys.fleet_cmd_selector(fleet), handlers.RingChannel(64))
-        cmds_own = s.declare_subscriber(keys.agent_cmd_selector(fleet, cfg.id), handlers.RingChannel(64))
-        obstacles = s.declare_subscriber(keys.obstacle_selector(fleet), handlers.RingChannel(256))
-        members = s.liveliness().declare_subscriber(
+        self._cmds_fleet = s.declare_subscriber(keys.fleet_cmd_selector(fleet), handlers.RingChannel(64))
+        self._cmds_own = s.declare_subscriber(keys.agent_cmd_selector(fleet, cfg.id), handlers.RingChannel(64))
+        self._obstacles = s.declare_subscriber(keys.obstacle_selector(fleet), handlers.RingChannel(256))
+        self._members = s.liveliness().declare_subscriber(
             keys.alive_selector(fleet), handlers.RingChannel(_RING), history=True
         )
-        entities += [cmds_fleet, cmds_own, obstacles, members]
+        self._entities += [self._cmds_fleet, self._cmds_own, self._obstacles, self._members]
         self._late_join(s)  # before our own queryables exist: a get would wait for them to time out
-        obs_qbl = s.declare_queryable(keys.obstacle_selector(fleet), handlers.RingChannel(64))
-        stats_qbl = s.declare_queryable(stats_key(fleet, cfg.id), handlers.RingChannel(16))
-        entities += [obs_qbl, stats_qbl]
+        self._obs_qbl = s.declare_queryable(keys.obstacle_selector(fleet), handlers.RingChannel(64))
+        self._stats_qbl = s.declare_queryable(stats_key(fleet, cfg.id), handlers.RingChannel(16))
+        self._entities += [self._obs_qbl, self._stats_qbl]
         self._declare_state_key(s, core.cell())
-        token = s.liveliness().declare_token(keys.alive_key(fleet, cfg.id))
-        entities.append(token)
-        where = f"listening on {', '.join(listen)}" if listen else f"client of {', '.join(self.link.connect or [])}"
+        self._entities.append(s.liveliness().declare_token(keys.alive_key(fleet, cfg.id)))
+        ln = self.link
+        peer = f"listening on {', '.join(ln.listen) if ln.listen else 'the local seed range'}"
+        where = f"client of {', '.join(ln.connect or [])}" if ln.mode == "client" else peer
         log.info("%s: fleet %r, %s, first plan pending", cfg.id, fleet, where)
-
         # Fault injection for the tests: an unhandled error must end the process and withdraw its token.
-        fault_at = float(os.environ["SWARM_AGENT_FAULT_AFTER_S"]) if "SWARM_AGENT_FAULT_AFTER_S" in os.environ else None
-        period = core.control_dt_s
-        next_t = time.monotonic()
-        periods = 1
-        while not self.stop.is_set():
-            # Zenoh calls happen outside the lock: the state callback waits on it, and a Zenoh call
-            # made while holding it could wait on that callback's thread (a deadlock seen with 20 agents).
-            inbox = self._collect(members, cmds_fleet, cmds_own, obstacles)
-            queries = [
-                (kind, q)
-                for kind, qbl in (("state", self._state_qbl), ("obstacle", obs_qbl), ("stats", stats_qbl))
-                for q in _drain(qbl)
-            ]
-            payload = None
+        if "SWARM_AGENT_FAULT_AFTER_S" in os.environ:
+            self._fault_at = float(os.environ["SWARM_AGENT_FAULT_AFTER_S"])
+        self._next_reconcile = self._now() + RECONCILE_S * (0.5 + self._rng.random())
+        return True
+
+    def step(self, periods: int) -> None:
+        """One control period (or `periods` of them, to catch up): inputs, the core's tick, publication, answers."""
+        s, cfg, core = self._session, self.cfg, self.core
+        # Zenoh calls happen outside the lock: the state callback waits on it, and a Zenoh call
+        # made while holding it could wait on that callback's thread (a deadlock seen with 20 agents).
+        inbox = self._collect(self._members, self._cmds_fleet, self._cmds_own, self._obstacles)
+        queries = [
+            (kind, q)
+            for kind, qbl in (("state", self._state_qbl), ("obstacle", self._obs_qbl), ("stats", self._stats_qbl))
+            for q in _drain(qbl)
+        ]
+        inbox += self._reconcile(s)
+        payload = None
+        with self._lock:
+            now = self._now()
+            if self._fault_at is not None and now > self._fault_at:
+                raise RuntimeError("injected fault (SWARM_AGENT_FAULT_AFTER_S)")
+            self._apply(inbox, now)
+            core.tick(now, periods)
+            self.ticks += periods
+            if publication_due(self.ticks - periods, self.ticks, cfg):
+                cell = core.cell()
+                payload = encode(core.state(time.time()))
+            answers = [(q, self._answer(kind, q)) for kind, q in queries]
+        if payload is not None:
+            if cell != self._cell:
+                self._declare_state_key(s, cell)
+                if cfg.state_filter == "cells":
+                    self._follow_cells(s, cell)
+            self._last_payload = payload
+            self._pub.put(payload)
+        for q, replies in answers:
+            with q:
+                for key, data, enc in replies:
+                    q.reply(key, data, encoding=zenoh.Encoding(enc))
+
+    def _reconcile(self, s: zenoh.Session) -> list[tuple[str, str, Any]]:
+        """Membership re-read from liveliness every ~RECONCILE_S (ZENOH-NOTES 2.2: after a mass start a
+        subscriber can miss tokens). The get runs in the background; its answer is used at a later tick,
+        as joins the subscriber missed (a missing member is only dropped on its DELETE)."""
+        fixes: list[tuple[str, str, Any]] = []
+        while self._alive_answers:
+            alive = self._alive_answers.popleft()
             with self._lock:
-                now = self._now()
-                if fault_at is not None and now > fault_at:
-                    raise RuntimeError("injected fault (SWARM_AGENT_FAULT_AFTER_S)")
-                self._apply(inbox, now)
-                core.tick(now, periods)
-                self.ticks += periods
-                if publication_due(self.ticks - periods, self.ticks, cfg):
-                    cell = core.cell()
-                    payload = encode(core.state(time.time()))
-                answers = [(q, self._answer(kind, q)) for kind, q in queries]
-            if payload is not None:
-                if cell != self._cell:
-                    self._declare_state_key(s, cell)
-                    if cfg.state_filter == "cells":
-                        self._follow_cells(s, cell)
-                self._last_payload = payload
-                self._pub.put(payload)
-            for q, replies in answers:
-                with q:
-                    for key, data, enc in replies:
-                        q.reply(key, data, encoding=zenoh.Encoding(enc))
-            next_t += periods * period
-            lateness = time.monotonic() - next_t
-            if lateness > 0:
-                missed = 1 + int(lateness // period)
-                core.deadline_misses += 1
-                next_t += (missed - 1) * period
-                periods = missed  # catch the vehicle up so simulated time stays real time
-            else:
-                periods = 1
-                self.stop.wait(-lateness)
+                missed = sorted(alive - self.core.members - {self.cfg.id})
+            fixes += [("joined", keys.alive_key(self.cfg.fleet, a), None) for a in missed]
+            self.reconciled += len(missed)
+            if missed:
+                log.info("%s: reconciliation found %d member(s) the subscriber had missed", self.cfg.id, len(missed))
+        if self._now() >= self._next_reconcile:
+            self._next_reconcile = self._now() + RECONCILE_S * (0.75 + 0.5 * self._rng.random())
+            replies: set[str] = set()
+
+            def on_reply(r: Any) -> None:
+                if r.ok:
+                    replies.add(keys.last_chunk(str(r.ok.key_expr)))
+
+            try:
+                s.liveliness().get(
+                    keys.alive_selector(self.cfg.fleet),
+                    handlers.Callback(on_reply, lambda: self._alive_answers.append(replies)),
+                    timeout=1.0,
+                )
+            except Exception as exc:  # a failed get must not end the agent; the subscriber still runs
+                log.warning("%s: liveliness reconciliation failed: %s", self.cfg.id, exc)
+        return fixes
+
+    def close(self) -> None:
+        """Undeclare every entity (before the session closes: ZENOH-NOTES pitfalls 1 and 4)."""
+        for e in [*self._state_subs.values(), *self._entities, self._pub, self._state_qbl]:
+            if e is not None:
+                try:
+                    e.undeclare()
+                except Exception:  # already gone with the session; nothing to withdraw
+                    pass
+        self._state_subs.clear()
+        self._entities.clear()
+        self._pub = self._state_qbl = None
+
+    def log_summary(self) -> None:
         log.info(
             "%s: stopping after %d ticks (%d deadline misses, %d rejected)",
-            cfg.id,
+            self.cfg.id,
             self.ticks,
-            core.deadline_misses,
-            core.rejected,
+            self.core.deadline_misses,
+            self.core.rejected,
         )
-        return 0
 
     # -- per tick --------------------------------------------------------------------------------
     def _late_join(self, s: zenoh.Session) -> None:
@@ -317,6 +354,7 @@ class AgentRuntime:
             "members": sorted(core.members),
             "heard": sorted(core.table.ids),
             "state_subscriptions": len(self._state_subs),
+            "reconciled": self.reconciled,
         }
 
 
@@ -326,6 +364,48 @@ def _drain(channel: Any) -> list[Any]:
     while (item := channel.try_recv()) is not None:
         out.append(item)
     return out
+
+
+def tune_interpreter() -> None:
+    """The state callback thread needs the GIL as soon as a sample lands; by default a running thread
+    keeps it for up to 5 ms. 0.5 ms bounds that wait (the loop's own work per tick is ~0.3 ms)."""
+    sys.setswitchinterval(0.0005)
+
+
+def open_runtime_session(link: LinkOptions) -> zenoh.Session:
+    session, _listen = open_agent_session(
+        listen=link.listen,
+        connect=link.connect,
+        multicast=link.multicast,
+        zenoh_config=link.zenoh_config,
+        lease_ms=link.lease_ms,
+        mode=link.mode,
+    )
+    return session
+
+
+def run_loop(stop: threading.Event, period_s: float, agents: list[AgentRuntime]) -> None:
+    """Step `agents` every `period_s` against the wall clock until `stop`.
+
+    A late period counts one deadline miss per agent and the next step catches the vehicles up by the
+    periods missed, so simulated time stays real time.
+    """
+    next_t = time.monotonic()
+    periods = 1
+    while not stop.is_set():
+        for a in agents:
+            a.step(periods)
+        next_t += periods * period_s
+        lateness = time.monotonic() - next_t
+        if lateness > 0:
+            missed = 1 + int(lateness // period_s)
+            for a in agents:
+                a.core.deadline_misses += 1
+            next_t += (missed - 1) * period_s
+            periods = missed
+        else:
+            periods = 1
+            stop.wait(-lateness)
 
 
 def run_agent(cfg: AgentConfig, link: LinkOptions | None = None) -> int:

@@ -103,9 +103,9 @@ def role_probe(a: argparse.Namespace) -> int:
 
             self.core._plan = plan  # type: ignore[method-assign]
 
-        def _run(self, s: Any, listen: list[str], entities: list[Any]) -> int:
+        def start(self, s: Any) -> bool:
             phases["session_open"] = time.time()
-            return super()._run(s, listen, entities)
+            return super().start(s)
 
         def _late_join(self, s: Any) -> None:
             phases["late_join_start"] = time.time()
