@@ -9,7 +9,9 @@ started is stopped: SIGINT to its group, then SIGKILL after a grace period.
 
 from __future__ import annotations
 
+import json
 import logging
+import random
 import signal
 import subprocess
 import sys
@@ -83,36 +85,66 @@ class Launch:
         """Where an operator client attaches: the router, or the first agents (the mesh's seeds)."""
         return [self.router] if self.router else [a.endpoint for a in self.agents[:3]]
 
+    agents_per_process: int = 1
+    start_gap_s: float = 0.0  # between process starts (ZENOH-NOTES 2.2: a mass start of a mesh races)
+
     def start(self, extra_args: list[str] | None = None) -> None:
         if self.router:
             cmd = [sys.executable, "-m", "swarm.cli", "router", "--listen", self.router]
             self.router_proc = spawn_group(cmd, self.router_log)
-        seeds = self.entry_points
+        k = self.agents_per_process
+        for i in range(0, len(self.agents), k):
+            group = self.agents[i : i + k]
+            cmd = self._agent_cmd(group[0], extra_args) if k == 1 else self._host_cmd(group)
+            proc = spawn_group(cmd, group[0].log_path)
+            for a in group:
+                a.proc = proc
+            if self.start_gap_s:
+                time.sleep(self.start_gap_s * (0.5 + random.random()))  # jittered, as ZENOH-NOTES 7 advises
+
+    def _link(self, a: AgentProcess) -> dict[str, Any]:
+        if self.router:
+            return {"mode": "client", "connect": [self.router]}
+        return {"listen": [a.endpoint], "connect": [s for s in self.entry_points if s != a.endpoint]}
+
+    def _agent_cmd(self, a: AgentProcess, extra_args: list[str] | None) -> list[str]:
+        cfg_path = a.log_path.with_suffix(".toml")
+        cfg_path.write_text(dump_toml(a.cfg))
+        cmd = [sys.executable, "-m", "agents", "--id", a.cfg.id, "--fleet", a.cfg.fleet]
+        cmd += ["--config", str(cfg_path), "-v", *(extra_args or [])]
+        link = self._link(a)
+        if self.router:
+            return cmd + ["--mode", "client", "--connect", self.router]
+        cmd += ["--listen", a.endpoint]
+        for s in link["connect"]:
+            cmd += ["--connect", s]
+        return cmd
+
+    def _host_cmd(self, group: list[AgentProcess]) -> list[str]:
+        spec = {"agents": [{"config": a.cfg.model_dump(), "link": self._link(a)} for a in group]}
+        spec_path = group[0].log_path.with_suffix(".host.json")
+        spec_path.write_text(json.dumps(spec, indent=1))
+        return [sys.executable, "-m", "agents.host", str(spec_path)]
+
+    def processes(self) -> list[tuple[AgentProcess, subprocess.Popen[bytes]]]:
+        """Each started process once, with the first agent it runs."""
+        seen: dict[int, tuple[AgentProcess, subprocess.Popen[bytes]]] = {}
         for a in self.agents:
-            cfg_path = a.log_path.with_suffix(".toml")
-            cfg_path.write_text(dump_toml(a.cfg))
-            cmd = [sys.executable, "-m", "agents", "--id", a.cfg.id, "--fleet", a.cfg.fleet]
-            cmd += ["--config", str(cfg_path), "-v", *(extra_args or [])]
-            if self.router:
-                cmd += ["--mode", "client", "--connect", self.router]
-            else:
-                cmd += ["--listen", a.endpoint]
-                for s in seeds:
-                    if s != a.endpoint:
-                        cmd += ["--connect", s]
-            a.proc = spawn_group(cmd, a.log_path)
+            if a.proc is not None:
+                seen.setdefault(a.proc.pid, (a, a.proc))
+        return list(seen.values())
 
     def dead(self) -> list[AgentProcess]:
-        return [a for a in self.agents if a.proc is not None and a.proc.poll() is not None]
+        return [a for a, p in self.processes() if p.poll() is not None]
 
     def stop(self) -> None:
         """SIGINT every process group, wait up to STOP_GRACE_S, then SIGKILL what is left."""
-        live = [a for a in self.agents if a.proc is not None and a.proc.poll() is None]
-        for a in live:
-            signal_group(a.proc, signal.SIGINT)  # all at once, then one shared grace period
+        live = [(a, p) for a, p in self.processes() if p.poll() is None]
+        for _a, p in live:
+            signal_group(p, signal.SIGINT)  # all at once, then one shared grace period
         deadline = time.monotonic() + STOP_GRACE_S
-        for a in live:
-            if wait_or_kill(a.proc, deadline - time.monotonic()):
+        for a, p in live:
+            if wait_or_kill(p, deadline - time.monotonic()):
                 log.warning("%s did not stop within %.0f s: killed", a.cfg.id, STOP_GRACE_S)
         if self.router_proc is not None:  # the router goes last
             stop_group(self.router_proc, STOP_GRACE_S)
@@ -127,13 +159,24 @@ def launch(
     progress: Callable[[str, float, float], None] | None = None,
     startup_timeout_s: float = 60.0,
     router: bool = False,
+    agents_per_process: int = 1,
+    start_gap_s: float | None = None,
 ) -> tuple[dict[str, Any], Recording]:
-    """Fly `scn` with one process per agent; returns (metrics, recording). Raises LaunchError."""
+    """Fly `scn` with one process per agent (or per `agents_per_process`); returns (metrics, recording).
+
+    `start_gap_s` spaces the process starts (default: 20 ms per process in a mesh of more than 20,
+    none behind a router). Raises LaunchError.
+    """
+    if agents_per_process < 1:
+        raise ValueError("agents_per_process must be at least 1")
     seed = scn.seed if seed is None else seed
     cfgs = [c.model_copy(update={"auto_takeoff": False}) for c in agent_configs(scn, seed, fleet=fleet)]
     logs = out / "agents"
     logs.mkdir(parents=True, exist_ok=True)
     run = Launch([AgentProcess(c, f"tcp/{SEED_HOST}:{free_port()}", logs / f"{c.id}.log") for c in cfgs])
+    run.agents_per_process = agents_per_process
+    n_procs = -(-len(cfgs) // agents_per_process)
+    run.start_gap_s = start_gap_s if start_gap_s is not None else (0.02 if not router and n_procs > 20 else 0.0)
     if router:
         run.router, run.router_log = f"tcp/{SEED_HOST}:{free_port()}", logs / "router.log"
     note = progress or (lambda _what, _done, _total: None)
@@ -166,7 +209,8 @@ def launch(
         with lock:
             plan_times = [t for s in stats.values() for t in s.get("plan_times_us", [])]
             metrics = score_scenario(rec, scn, seed, plan_times)
-        metrics["processes"] = len(cfgs)
+        metrics["processes"] = n_procs
+        metrics["agents_per_process"] = agents_per_process
         metrics["topology"] = "router" if router else "mesh"
         return metrics, rec
     finally:
@@ -235,7 +279,7 @@ def _drive(
             _t, key, payload, ev = pending.pop(0)
             fl.put_raw(key, payload)
             with lock:
-                record_event(rec, now, ev)
+                record_event(rec, now, ev, scn)
         _check_alive(run, f"at t = {now:.1f} s")
         note("flying", min(now, scn.duration_s), scn.duration_s)
         if now >= scn.duration_s:

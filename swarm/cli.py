@@ -28,15 +28,23 @@ def _console(stderr: bool = False) -> Any:
 
 
 # -- sim ---------------------------------------------------------------------------------------
-def cmd_sim(args: argparse.Namespace) -> int:
-    """Run a scenario in one process, lockstep and deterministic."""
-    from agents.lockstep import run_lockstep
+def _scenario(args: argparse.Namespace, path: str | Path) -> Any:
+    """The scenario file, with --agents applied; a bad file or count is a usage error (exit 2)."""
     from swarm.scenario import load_scenario
 
     try:
-        scn = load_scenario(args.scenario)
+        scn = load_scenario(path)
+        n = getattr(args, "agents", None)
+        return scn if n is None else scn.with_agents(n)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    """Run a scenario in one process, lockstep and deterministic."""
+    from agents.lockstep import run_lockstep
+
+    scn = _scenario(args, args.scenario)
     out = Path(args.out) if args.out else Path("swarm-sim") / scn.name
     err = _console(stderr=True)
     if args.json:
@@ -102,9 +110,13 @@ def print_metrics(m: dict, out: Path | None = None) -> None:
     for col in ("phase", "target", "settle [s]", "formation err [m]", "target err [m]"):
         t.add_column(col, justify="right")
     for i, p in enumerate(m["phases"], 1):
+        if "formation" in p:
+            what = f"{p['formation']} of pitch {p['pitch_m']:g} at ({p['centre_m'][0]:g}, {p['centre_m'][1]:g})"
+        else:
+            what = f"({p['target_m'][0]:g}, {p['target_m'][1]:g}) r={p['radius_m']:g}"
         t.add_row(
             str(i),
-            f"({p['target_m'][0]:g}, {p['target_m'][1]:g}) r={p['radius_m']:g}",
+            what,
             _fmt(p["settle_time_s"]),
             _fmt(p["formation_error_m"]),
             _fmt(p["target_error_m"]),
@@ -433,12 +445,10 @@ def cmd_launch(
 ) -> int:
     """One process per agent of a scenario, driven over Zenoh; metrics and plots in --out."""
     from agents.launch import LaunchError, launch
-    from swarm.scenario import load_scenario
 
-    try:
-        scn = load_scenario(scenario_path or args.scenario)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
+    scn = _scenario(args, scenario_path or args.scenario)
+    if args.agents_per_process < 1:
+        raise UsageError("--agents-per-process must be at least 1")
     out = Path(args.out or out_default or Path("swarm-launch") / scn.name)
     err = _console(stderr=True)
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -465,7 +475,13 @@ def cmd_launch(
 
         try:
             metrics, rec = launch(
-                scn, out, fleet=_fleet_name(args), seed=args.seed, progress=note, router=getattr(args, "router", False)
+                scn,
+                out,
+                fleet=_fleet_name(args),
+                seed=args.seed,
+                progress=note,
+                router=args.router,
+                agents_per_process=args.agents_per_process,
             )
         except LaunchError as exc:
             print(f"swarm {args.command}: {exc}", file=sys.stderr)
@@ -482,6 +498,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     """Paper experiment 4.4 with 3 agent processes over real Zenoh on loopback."""
     from swarm.scenario import shipped_scenario
 
+    args.router, args.agents, args.agents_per_process = False, None, 1
     return cmd_launch(args, scenario_path=shipped_scenario("paper-4.4"), out_default="swarm-demo")
 
 
@@ -503,6 +520,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     p.add_argument("--out", default=None, help="output directory (default ./swarm-sim/<scenario>)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
+    p.add_argument("--agents", type=int, default=None, metavar="N", help="override the scenario's agent count")
     p.set_defaults(func=cmd_sim)
 
     conn = argparse.ArgumentParser(add_help=False, parents=[common])
@@ -555,7 +573,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
     p.add_argument("--router", action="store_true", help="start a router and run the agents as its clients")
-    p.set_defaults(func=cmd_launch)
+    p.add_argument("--agents", type=int, default=None, metavar="N", help="override the scenario's agent count")
+    p.add_argument(
+        "--agents-per-process",
+        type=int,
+        default=1,
+        metavar="K",
+        help="run K agents in each OS process (each its own session, token, planner, vehicle; default 1)",
+    )
+    p.set_defaults(func=cmd_launch, agents=None)
 
     p = sub.add_parser("router", parents=[common], help="a Zenoh router for agents in --mode client")
     p.add_argument("--listen", metavar="ENDPOINT", default=None, help="default tcp/127.0.0.1:7447")

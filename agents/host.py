@@ -1,0 +1,84 @@
+"""K independent agents in one OS process (`swarm launch --agents-per-process K`).
+
+Each agent keeps everything an agent process has: its own Zenoh session, liveliness token,
+subscriptions, planner and vehicle. They share only the interpreter and one wall-clock loop that
+steps them one after the other every control period, so a process wakes once per period instead of
+K times. Nothing of one agent's state is visible to another; they hear each other over Zenoh like
+agents in different processes do.
+
+    python -m agents.host SPEC.json
+
+SPEC.json is what `swarm launch` writes: {"agents": [{"config": {AgentConfig fields}, "link":
+{LinkOptions fields}}, ...]}.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from agents.config import AgentConfig
+from agents.core import warm_up
+from agents.runtime import AgentRuntime, LinkOptions, open_runtime_session, run_loop, tune_interpreter
+
+log = logging.getLogger("swarm.agent")
+
+
+def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threading.Event) -> int:
+    """Run the agents until `stop`; 1 if one of them could not start (its id was taken)."""
+    if not cfgs or len(cfgs) != len(links):
+        raise ValueError("run_agents needs one link per agent, and at least one agent")
+    if len({c.control_rate_hz for c in cfgs}) != 1:
+        raise ValueError("agents sharing a process share its loop: give them one control_rate_hz")
+    warm_up(cfgs[0])  # one cache load for the whole process
+    tune_interpreter()
+    agents = [AgentRuntime(c, stop, ln) for c, ln in zip(cfgs, links, strict=True)]
+    with contextlib.ExitStack() as stack:
+        started: list[AgentRuntime] = []
+        try:
+            for a in agents:
+                s = stack.enter_context(open_runtime_session(a.link))
+                if not a.start(s):
+                    return 1
+                started.append(a)
+            log.info("%d agents in this process: %s", len(agents), ", ".join(c.id for c in cfgs))
+            run_loop(stop, agents[0].core.control_dt_s, agents)
+        finally:
+            for a in started + [a for a in agents if a not in started]:
+                a.close()  # before the sessions close (the ExitStack closes them in reverse order)
+    for a in agents:
+        a.log_summary()
+    return 0
+
+
+def load_spec(path: str | Path) -> tuple[list[AgentConfig], list[LinkOptions]]:
+    data = json.loads(Path(path).read_text())
+    entries = data["agents"]
+    return [AgentConfig.model_validate(e["config"]) for e in entries], [LinkOptions(**e["link"]) for e in entries]
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 1:
+        print("usage: python -m agents.host SPEC.json", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    sys.modules.setdefault("scipy", None)  # type: ignore[arg-type]  # as `swarm agent` (RSS)
+    try:
+        cfgs, links = load_spec(args[0])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        print(f"agents.host: bad spec {args[0]}: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda _s, _f: stop.set())
+    return run_agents(cfgs, links, stop)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
