@@ -114,6 +114,7 @@ class AgentCore:
         self.hover_xy = (cfg.x0_m, cfg.y0_m)  # held when there is no target
         self.neighbours: tuple[str, ...] = ()
         self.cost = 0.0
+        self.closest_m = math.inf  # the closest fresh neighbour seen at any plan (its last state)
         self.cmd_id: str | None = None
         self._seen_cmds: deque[str] = deque(maxlen=_SEEN_CMDS)
         self.rejected = 0
@@ -259,6 +260,8 @@ class AgentCore:
             goal = np.array(self.hover_xy)
             dd_ip = 0.0
         desired = np.full(len(ids), self.params.dd_ij_m)
+        if len(ids):
+            self.closest_m = min(self.closest_m, float(np.hypot(nbr[:, 0] - x, nbr[:, 1] - y).min()))
         t0 = time.perf_counter()
         h, self.cost = self.planner.solve(pos[:2].copy(), goal, nbr, desired, obs, dd_ip_m=dd_ip)
         self.plan_times_us.append((time.perf_counter() - t0) * 1e6)

@@ -150,6 +150,22 @@ class Launch:
             stop_group(self.router_proc, STOP_GRACE_S)
 
 
+class LaunchProbe:
+    """Hooks into a launch's stages; the default does nothing (benchmarks/scale.py measures here)."""
+
+    def started(self, run: Launch) -> None:
+        """Every process has been spawned."""
+
+    def joined(self, fl: Fleet, run: Launch) -> None:
+        """The operator's client sees every agent's token."""
+
+    def flying(self, fl: Fleet, run: Launch) -> None:
+        """Every agent accepted the takeoff; the scenario's events start now."""
+
+    def finished(self, fl: Fleet, run: Launch) -> None:
+        """The scenario's duration is over; the agents still run."""
+
+
 def launch(
     scn: Scenario,
     out: Path,
@@ -161,16 +177,23 @@ def launch(
     router: bool = False,
     agents_per_process: int = 1,
     start_gap_s: float | None = None,
+    agent_overrides: dict[str, Any] | None = None,
+    probe: LaunchProbe | None = None,
+    record: bool = True,
 ) -> tuple[dict[str, Any], Recording]:
     """Fly `scn` with one process per agent (or per `agents_per_process`); returns (metrics, recording).
 
     `start_gap_s` spaces the process starts (default: 20 ms per process in a mesh of more than 20,
-    none behind a router). Raises LaunchError.
+    none behind a router). `agent_overrides` are AgentConfig fields for every agent (e.g.
+    state_filter). `probe` is called at each stage (benchmarks measure there). With `record=False`
+    the launcher does not subscribe to the states (at a thousand agents it would be the busiest
+    process); the metrics then have no trajectories. Raises LaunchError.
     """
     if agents_per_process < 1:
         raise ValueError("agents_per_process must be at least 1")
     seed = scn.seed if seed is None else seed
-    cfgs = [c.model_copy(update={"auto_takeoff": False}) for c in agent_configs(scn, seed, fleet=fleet)]
+    update = {**(agent_overrides or {}), "auto_takeoff": False}
+    cfgs = [AgentConfig.model_validate({**c.model_dump(), **update}) for c in agent_configs(scn, seed, fleet=fleet)]
     logs = out / "agents"
     logs.mkdir(parents=True, exist_ok=True)
     run = Launch([AgentProcess(c, f"tcp/{SEED_HOST}:{free_port()}", logs / f"{c.id}.log") for c in cfgs])
@@ -187,9 +210,13 @@ def launch(
     warm_up(cfgs[0])  # fills the numba cache once, instead of every agent compiling it at the same time
     try:
         run.start()
+        if probe:
+            probe.started(run)
         deadline = time.monotonic() + startup_timeout_s
         with _connect_when_up(run, fleet, deadline) as fl:
             _wait_members(fl, run, len(cfgs), deadline, startup_timeout_s, note)
+            if probe:
+                probe.joined(fl, run)
             rec = Recording(agents=[c.id for c in cfgs])
             lock = threading.Lock()
             t0 = [time.monotonic()]
@@ -198,12 +225,17 @@ def launch(
                 with lock:
                     rec.add_state(time.monotonic() - t0[0], msg)
 
-            fl.subscribe(on_state)
+            if record:
+                fl.subscribe(on_state)
             t0[0] = time.monotonic()
             res = fl.takeoff(z_m=scn.takeoff_z_m, wait_s=5.0)
             if res.missing:
                 raise LaunchError(f"takeoff not accepted by {', '.join(res.missing)}")
+            if probe:
+                probe.flying(fl, run)
             _drive(fl, scn, fleet, rec, lock, t0[0], run, note)
+            if probe:
+                probe.finished(fl, run)
             stats = fl.stats(timeout_s=2.0)
             fl.close()
         with lock:

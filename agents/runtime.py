@@ -40,6 +40,7 @@ log = logging.getLogger("swarm.agent")
 
 STATS_ENCODING = "application/msgpack;swarm.stats.v1"
 _RING = 1024  # per input channel; the newest are kept if the loop falls behind
+LATENCY_KEPT = 1000  # state latencies kept for statistics (the most recent)
 RECONCILE_S = 5.0  # membership re-read from a liveliness get about this often (jittered per agent)
 
 
@@ -82,6 +83,9 @@ class AgentRuntime:
         self._next_reconcile = math.inf
         self._alive_answers: deque[set[str]] = deque()  # finished liveliness gets, from Zenoh's thread
         self.reconciled = 0  # members found by reconciliation that the liveliness subscriber had missed
+        self.rx_states = 0  # state samples received (valid or not) and their bytes
+        self.rx_bytes = 0
+        self.latency_ms: deque[float] = deque(maxlen=LATENCY_KEPT)  # publication to planner view
         self.ticks = 0
 
     # -- entities ------------------------------------------------------------------------------
@@ -283,16 +287,23 @@ class AgentRuntime:
     def _on_state(self, sample: zenoh.Sample) -> None:
         """Zenoh's callback thread: validate outside the lock, store under it; never raises."""
         key = str(sample.key_expr)
+        data = sample.payload.to_bytes()
         try:
-            msg = parse_state(key, sample.payload.to_bytes(), self.cfg.fleet)
+            msg = parse_state(key, data, self.cfg.fleet)
         except ValueError as exc:
             with self._lock:
+                self.rx_states += 1
+                self.rx_bytes += len(data)
                 self.core.reject(self._now(), key, str(exc))
             return
         except Exception:  # a bug here must not die silently in Zenoh's thread
             log.exception("%s: unexpected error on a state sample", self.cfg.id)
             return
         with self._lock:
+            if msg.id != self.cfg.id:  # Zenoh also delivers our own publications to our cell subscription
+                self.rx_states += 1
+                self.rx_bytes += len(data)
+                self.latency_ms.append((time.time() - msg.t_s) * 1e3)  # one clock when on one host
             self.core.accept_state(msg, self._now())
 
     def _collect(self, members: Any, cf: Any, co: Any, obstacles: Any) -> list[tuple[str, str, Any]]:
@@ -330,10 +341,15 @@ class AgentRuntime:
                 if q.key_expr.intersects(zenoh.KeyExpr(k)):
                     out.append((k, encode(obs), OBSTACLE_ENCODING))
             return out
-        return [(stats_key(self.cfg.fleet, self.cfg.id), msgpack.packb(self.stats()), STATS_ENCODING)]
+        brief = "brief" in str(q.parameters)  # `...stats?brief`: counters only, no sample lists
+        return [(stats_key(self.cfg.fleet, self.cfg.id), msgpack.packb(self.stats(brief)), STATS_ENCODING)]
 
-    def stats(self) -> dict[str, Any]:
-        """Planner and loop statistics, served on the stats key (an extension of the contract)."""
+    def stats(self, brief: bool = False) -> dict[str, Any]:
+        """Planner and loop statistics, served on the stats key (an extension of the contract).
+
+        `brief` leaves out the lists (recent plan times and latencies, members, heard) but keeps their
+        sizes: a thousand agents polled during start-up answer in a few kB each.
+        """
         core = self.core
         recent = list(core.plan_times_us)  # the last PLAN_TIMES_KEPT plans
         ordered = sorted(recent)
@@ -341,7 +357,7 @@ class AgentRuntime:
         def pct(q: float) -> float | None:
             return round(ordered[min(len(ordered) - 1, math.floor(q * len(ordered)))], 1) if ordered else None
 
-        return {
+        out = {
             "v": 1,
             "id": self.cfg.id,
             "ticks": self.ticks,
@@ -355,7 +371,17 @@ class AgentRuntime:
             "heard": sorted(core.table.ids),
             "state_subscriptions": len(self._state_subs),
             "reconciled": self.reconciled,
+            "rx_states": self.rx_states,
+            "rx_bytes": self.rx_bytes,
+            "latency_ms": [round(x, 3) for x in self.latency_ms],
+            "closest_m": None if math.isinf(core.closest_m) else round(core.closest_m, 4),
+            "n_members": len(core.members),
+            "n_heard": len(core.table),
         }
+        if brief:
+            for k in ("plan_times_us", "latency_ms", "members", "heard", "obstacles"):
+                del out[k]
+        return out
 
 
 def _drain(channel: Any) -> list[Any]:

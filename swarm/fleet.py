@@ -122,10 +122,14 @@ class Fleet:
             out[msg.id] = msg
         return dict(sorted(out.items()))
 
-    def stats(self, timeout_s: float = 1.0) -> dict[str, dict[str, Any]]:
-        """Each agent's planner and loop statistics (an extension key: swarm/<fleet>/agent/<id>/stats)."""
+    def stats(self, timeout_s: float = 1.0, brief: bool = False) -> dict[str, dict[str, Any]]:
+        """Each agent's planner and loop statistics (an extension key: swarm/<fleet>/agent/<id>/stats).
+
+        `brief`: counters only, without the lists of recent samples (for polling a large fleet).
+        """
         out = {}
-        for r in self.session.get(f"{keys.fleet_prefix(self.fleet)}/agent/*/stats", timeout=timeout_s):
+        sel = f"{keys.fleet_prefix(self.fleet)}/agent/*/stats" + ("?brief" if brief else "")
+        for r in self.session.get(sel, timeout=timeout_s):
             if r.ok:
                 try:
                     d = msgpack.unpackb(r.ok.payload.to_bytes())

@@ -1,0 +1,316 @@
+"""Scale benchmark: the scale-lattice scenario flown by real agent processes over Zenoh on loopback.
+
+Each run is `swarm launch` of scenarios/scale-lattice.toml with N agents (a grid 2.5 m apart flying
+to a 2 m hexagonal lattice, the same density at every N), in one topology (a peer mesh, or clients
+of one `swarm router`), with the states filtered by cell (the default) or not (every agent
+subscribes to every state), and K agents per process. A probe on the launch measures:
+
+  membership_s      from the last process spawned until every agent's stats report all N - 1 others
+                    (polled ~2 Hz with `stats?brief`; None if not within the timeout)
+  miss_ratio        deadline misses / ticks over the flight, all agents pooled (50 Hz loop)
+  rx_msgs_s, rx_B_s inbound state samples (others' states, valid or not) per agent per second over
+                    the flight: median over the agents
+  latency p50 / p99 publication (sender's wall clock in the state) to the receiver's planner view
+                    (its state callback), pooled over every agent's most recent 1,000 samples
+  cpu_pct_agent     utime + stime of every agent process over the flight / flight time / N, in % of
+                    one core (the router's own CPU is reported apart)
+  rss_MiB, pss_MiB  per process at the end of the flight (median); PSS shares the common pages
+  min_sep_m, viol   from the launcher's recording of every state (N <= --record-max), and the
+                    agents' own view (closest fresh neighbour at any plan) for every N
+
+All traffic stays on 127.0.0.1 with multicast off. Every process is in its own process group and
+is stopped by pid (launch's own cleanup), whatever happens.
+
+Run: python benchmarks/scale.py [--quick] [--sizes 10,20,50,100] [--topologies mesh,router]
+       [--filters cells,all] [--large 200x10,500x25,1000x50]
+Writes benchmarks/results/scale.json and scale-*.png (one figure per metric against N).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(_ROOT))
+
+from agents.launch import Launch, LaunchError, LaunchProbe, launch  # noqa: E402
+from swarm.fleet import Fleet  # noqa: E402
+from swarm.scenario import load_scenario  # noqa: E402
+
+RESULTS = _ROOT / "benchmarks" / "results"
+SCENARIO = _ROOT / "scenarios" / "scale-lattice.toml"
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+def proc_cpu_s(pid: int) -> float | None:
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(f[11]) + int(f[12])) / TICK
+
+
+def proc_mem_mib(pid: int) -> tuple[float | None, float | None]:
+    """(VmRSS, Pss) in MiB."""
+    rss = pss = None
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                rss = int(line.split()[1]) / 1024
+        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+            if line.startswith("Pss:"):
+                pss = int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return rss, pss
+
+
+def pct(xs: list[float], q: float) -> float | None:
+    if not xs:
+        return None
+    s = sorted(xs)
+    return s[min(len(s) - 1, int(q * len(s)))]
+
+
+class ScaleProbe(LaunchProbe):
+    """Measures one launch at its stages (see the module docstring)."""
+
+    def __init__(self, n: int, membership_timeout_s: float) -> None:
+        self.n = n
+        self.timeout_s = membership_timeout_s
+        self.out: dict[str, Any] = {}
+
+    def started(self, run: Launch) -> None:
+        self.t_last_start = time.monotonic()
+        self.pids = [p.pid for _a, p in run.processes()]
+        self.router_pid = run.router_proc.pid if run.router_proc else None
+
+    def joined(self, fl: Fleet, run: Launch) -> None:
+        deadline = self.t_last_start + self.timeout_s
+        full = 0
+        while time.monotonic() < deadline:
+            st = fl.stats(timeout_s=2.0, brief=True)
+            full = sum(1 for s in st.values() if s.get("n_members", 0) >= self.n - 1)
+            if full == self.n:
+                self.out["membership_s"] = round(time.monotonic() - self.t_last_start, 2)
+                break
+            time.sleep(0.5)
+        else:
+            self.out["membership_s"] = None
+        self.out["agents_with_full_view"] = full
+
+    def _snapshot(self, fl: Fleet, brief: bool) -> tuple[float, dict[str, Any], dict[int, float | None]]:
+        cpu = {p: proc_cpu_s(p) for p in [*self.pids, *([self.router_pid] if self.router_pid else [])]}
+        return time.monotonic(), fl.stats(timeout_s=10.0, brief=brief), cpu
+
+    def flying(self, fl: Fleet, run: Launch) -> None:
+        self.s0 = self._snapshot(fl, brief=True)
+
+    def finished(self, fl: Fleet, run: Launch) -> None:
+        t1, st1, cpu1 = self._snapshot(fl, brief=False)
+        t0, st0, cpu0 = self.s0
+        dt = t1 - t0
+        both = [a for a in st1 if a in st0]
+        ticks = sum(st1[a]["ticks"] - st0[a]["ticks"] for a in both)
+        misses = sum(st1[a]["deadline_misses"] - st0[a]["deadline_misses"] for a in both)
+        rx = [(st1[a]["rx_states"] - st0[a]["rx_states"]) / dt for a in both]
+        rxb = [(st1[a]["rx_bytes"] - st0[a]["rx_bytes"]) / dt for a in both]
+        lat = [x for a in both for x in st1[a].get("latency_ms", [])]
+        closest = [st1[a]["closest_m"] for a in both if st1[a].get("closest_m") is not None]
+        agent_cpu = sum((cpu1[p] or 0) - (cpu0[p] or 0) for p in self.pids if cpu0.get(p) is not None)
+        mem = [proc_mem_mib(p) for p in self.pids]
+        self.out.update(
+            {
+                "window_s": round(dt, 1),
+                "stats_answered": len(both),
+                "miss_ratio": misses / ticks if ticks else None,
+                "rx_msgs_s": round(statistics.median(rx), 1) if rx else None,
+                "rx_msgs_s_max": round(max(rx), 1) if rx else None,
+                "rx_B_s": round(statistics.median(rxb)) if rxb else None,
+                "latency_ms_p50": pct(lat, 0.5),
+                "latency_ms_p99": pct(lat, 0.99),
+                "cpu_pct_agent": round(100 * agent_cpu / dt / self.n, 2),
+                "cpu_pct_total": round(100 * agent_cpu / dt, 1),
+                "router_cpu_pct": round(100 * ((cpu1[self.router_pid] or 0) - (cpu0[self.router_pid] or 0)) / dt, 1)
+                if self.router_pid and cpu0.get(self.router_pid) is not None
+                else None,
+                "rss_MiB": round(statistics.median(m[0] for m in mem if m[0]), 1) if mem else None,
+                "pss_MiB": round(statistics.median(m[1] for m in mem if m[1]), 1) if mem else None,
+                "agent_view_closest_m": min(closest) if closest else None,
+                "reconciled": sum(st1[a].get("reconciled", 0) for a in both),
+            }
+        )
+
+
+def run_one(
+    n: int, topology: str, state_filter: str, k: int, record_max: int, tmp: Path, timeout_s: float
+) -> dict[str, Any]:
+    scn = load_scenario(SCENARIO).with_agents(n)
+    probe = ScaleProbe(n, membership_timeout_s=timeout_s)
+    row: dict[str, Any] = {"n": n, "topology": topology, "filter": state_filter, "agents_per_process": k}
+    out = tmp / f"{topology}-{state_filter}-{n}x{k}"
+    t = time.monotonic()
+    try:
+        metrics, _rec = launch(
+            scn,
+            out,
+            fleet=f"scale-{uuid.uuid4().hex[:8]}",
+            router=topology == "router",
+            agents_per_process=k,
+            agent_overrides={"state_filter": state_filter},
+            probe=probe,
+            record=n <= record_max,
+            startup_timeout_s=timeout_s,
+        )
+    except LaunchError as exc:
+        row["error"] = str(exc).splitlines()[0]
+        row.update(probe.out)
+        return row
+    row.update(probe.out)
+    row["processes"] = metrics["processes"]
+    if n <= record_max:
+        row["min_sep_m"] = metrics["min_separation_m"]
+        row["violations"] = metrics["safety_violations"]
+        (phase,) = metrics["phases"]
+        row["formation_err_m"] = phase["formation_error_m"]
+        row["settle_s"] = phase["settle_time_s"]
+    row["wall_s"] = round(time.monotonic() - t, 1)
+    return row
+
+
+COLS = [
+    ("n", "N"),
+    ("topology", "topology"),
+    ("filter", "filter"),
+    ("agents_per_process", "K"),
+    ("membership_s", "member s"),
+    ("miss_ratio", "miss %"),
+    ("rx_msgs_s", "rx msg/s"),
+    ("rx_B_s", "rx B/s"),
+    ("latency_ms_p50", "lat p50 ms"),
+    ("latency_ms_p99", "lat p99 ms"),
+    ("cpu_pct_agent", "CPU %/agent"),
+    ("rss_MiB", "RSS MiB"),
+    ("pss_MiB", "PSS MiB"),
+    ("min_sep_m", "min sep m"),
+    ("violations", "viol"),
+    ("agent_view_closest_m", "closest (agents) m"),
+]
+
+
+def fmt(key: str, v: Any) -> str:
+    if v is None:
+        return "-"
+    if key == "miss_ratio":
+        return f"{100 * v:.2f}"
+    if isinstance(v, float):
+        return f"{v:.2f}" if abs(v) < 100 else f"{v:.0f}"
+    return str(v)
+
+
+def print_table(rows: list[dict[str, Any]]) -> None:
+    cells = [[h for _k, h in COLS]] + [[fmt(k, r.get(k)) for k, _h in COLS] for r in rows]
+    widths = [max(len(c[i]) for c in cells) for i in range(len(COLS))]
+    for j, c in enumerate(cells):
+        print("  ".join(x.rjust(w) for x, w in zip(c, widths, strict=True)))
+        if j == 0:
+            print("  ".join("-" * w for w in widths))
+    for r in rows:
+        if "error" in r:
+            print(f"N={r['n']} {r['topology']} {r['filter']} K={r['agents_per_process']}: {r['error']}")
+
+
+def plot(rows: list[dict[str, Any]], out_dir: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figs = [
+        ("membership_s", "time to full membership [s]"),
+        ("miss_ratio", "deadline-miss ratio"),
+        ("rx_msgs_s", "inbound states per agent [1/s]"),
+        ("latency_ms_p99", "state latency p99 [ms]"),
+        ("cpu_pct_agent", "CPU per agent [% of a core]"),
+        ("rss_MiB", "RSS per process [MiB]"),
+    ]
+    paths = []
+    series: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        series.setdefault(f"{r['topology']}, {r['filter']}, K={r['agents_per_process']}", []).append(r)
+    for key, label in figs:
+        fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+        for name, rs in series.items():
+            pts = sorted((r["n"], r[key]) for r in rs if r.get(key) is not None)
+            if pts:
+                ax.plot(*zip(*pts, strict=True), "o-", label=name)
+        ax.set_xscale("log")
+        ax.set_xlabel("agents N")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[1]:
+            ax.legend(fontsize=7)
+        p = out_dir / f"scale-{key}.png"
+        fig.savefig(p, dpi=100)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="N = 10, 20 only, router and mesh, filtered")
+    ap.add_argument("--sizes", default="10,20,50,100", help="agent counts with one process per agent")
+    ap.add_argument("--topologies", default="mesh,router")
+    ap.add_argument("--filters", default="cells,all")
+    ap.add_argument(
+        "--large", default="200x10,500x25,1000x50", help="NxK runs with K agents per process (router, cells)"
+    )
+    ap.add_argument("--record-max", type=int, default=200, help="the launcher records every state up to this N")
+    ap.add_argument("--timeout", type=float, default=180.0, help="start-up and membership timeout per run [s]")
+    ap.add_argument("--out", default=str(RESULTS))
+    a = ap.parse_args(argv)
+    if a.quick:
+        a.sizes, a.filters, a.large = "10,20", "cells", ""
+    out_dir = Path(a.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    plan = [
+        (n, topo, flt, 1)
+        for flt in a.filters.split(",")
+        for topo in a.topologies.split(",")
+        for n in map(int, a.sizes.split(","))
+    ]
+    for spec in filter(None, a.large.split(",")):
+        n, k = map(int, spec.split("x"))
+        plan.append((n, "router", "cells", k))
+    rows: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory(prefix="swarm-scale-") as td:
+        for i, (n, topo, flt, k) in enumerate(plan, 1):
+            print(f"[{i}/{len(plan)}] N={n} {topo} {flt} K={k} ...", file=sys.stderr, flush=True)
+            row = run_one(n, topo, flt, k, a.record_max, Path(td), a.timeout)
+            print(f"    {json.dumps(row)}", file=sys.stderr, flush=True)
+            rows.append(row)
+    print_table(rows)
+    res = {
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
+        "scenario": str(SCENARIO.relative_to(_ROOT)),
+        "rows": rows,
+    }
+    (out_dir / "scale.json").write_text(json.dumps(res, indent=1))
+    pngs = plot(rows, out_dir)
+    print(f"wrote {out_dir / 'scale.json'} and {len(pngs)} figures ({out_dir}/scale-*.png)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
