@@ -26,9 +26,22 @@ THREE = {"uav0": (-1.5, 0.0), "uav1": (1.5, 0.0), "uav2": (0.0, 2.0)}
 
 
 def launch_cli(scenario: str, out: Path, *args: str, timeout_s: float) -> subprocess.CompletedProcess[str]:
-    """`swarm launch scenarios/<scenario>.toml --out OUT --json ARGS...` as a subprocess."""
+    """`swarm launch scenarios/<scenario>.toml --out OUT --json ARGS...` as a subprocess.
+
+    On timeout the launcher gets SIGTERM first, so that it stops every agent it started (a SIGKILL
+    would orphan them), and only then SIGKILL.
+    """
     cmd = [sys.executable, "-m", "swarm.cli", "launch", str(REPO / f"scenarios/{scenario}.toml"), "--out", str(out)]
-    return subprocess.run([*cmd, "--json", *args], capture_output=True, text=True, timeout=timeout_s)
+    proc = subprocess.Popen(
+        [*cmd, "--json", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    try:
+        stdout, stderr = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        stop_group(proc, 15.0, signal.SIGTERM)
+        proc.communicate()
+        raise
+    return subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
 
 
 def start_three(swarm: Swarm) -> None:
@@ -52,6 +65,27 @@ def test_launch_paper_4_4_over_three_processes(tmp_path: Path) -> None:
     assert m["min_separation_m"] > 0.8 and m["safety_violations"] == 0
     assert m["plan_time_us"]["p50"] > 0
     assert (out / "paper-4.4.png").stat().st_size > 10_000
+
+
+@pytest.mark.timeout(150)
+def test_launch_several_agents_per_process_forms_the_lattice(tmp_path: Path) -> None:
+    """--agents-per-process 3: 6 agents in 2 processes, each agent its own session, token and planner."""
+    out = tmp_path / "run"
+    fleet = f"t-app-{os.getpid()}"
+    res = launch_cli(
+        "scale-lattice", out, "--agents", "6", "--agents-per-process", "3", "--router", "--fleet", fleet, timeout_s=140
+    )
+    assert res.returncode == 0, res.stderr[-4000:]
+    m = json.loads(res.stdout)
+    assert m["agents"] == 6 and m["processes"] == 2 and m["agents_per_process"] == 3
+    (phase,) = m["phases"]
+    assert phase["formation_error_m"] < 0.1 and phase["target_error_m"] < 0.1, phase
+    assert m["min_separation_m"] > 0.8 and m["safety_violations"] == 0
+    hosts = sorted((out / "agents").glob("*.host.json"))
+    assert len(hosts) == 2
+    for h in hosts:  # the log of each host process names its three agents
+        log = h.with_name(h.name.replace(".host.json", ".log")).read_text()
+        assert "3 agents in this process" in log, log[-2000:]
 
 
 @pytest.mark.timeout(90)

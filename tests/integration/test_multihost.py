@@ -1,0 +1,355 @@
+"""A fleet split over two "hosts" (network namespaces) forms one formation across them.
+
+The test builds the hosts itself: two network namespaces joined by a veth pair on a private /24,
+each with only `lo` and its veth end (no route anywhere else; multicast scouting is off in every
+config), a `swarm router` in each (router B joins router A over the veth) and two agents in each,
+clients of their own host's router. Nothing of the fleet is reachable from the test's own
+namespace, so every query and command is made from inside the namespaces: by a small operator
+process in each (a `swarm.Fleet` client of the local router, driven over a pipe) and by
+`swarm target` run in host B.
+
+What it proves: liveliness, state publications, stats queries and fleet commands cross the
+router-to-router link both ways; an operator on either host sees the whole fleet; and the agents
+of the two hosts plan *with each other*: 4 agents around one target at dd_ip = 1 m with
+dd_ij = sqrt(2) m settle into the square inscribed in that circle, placed so that every side of
+the square joins an agent of host A to one of host B (the two diagonals, 2 m, join agents of the
+same host). With 4 agents every pair cannot be at dd_ij (paper 4.4's all-pairs formation error
+is for 3), so the square is checked side by side, with paper 4.4's 0.1 m tolerance.
+
+Where the machine does not allow it (not root, no `ip`, namespaces or veth refused), it skips
+with the reason.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+import random
+import select
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from agents.processes import signal_group, spawn_group, wait_or_kill
+from swarm.transport import router_config
+from tests.integration.conftest import wait_for
+
+pytestmark = [pytest.mark.integration]
+
+PORT = 7447  # each namespace has its own port space: a fixed port cannot collide with anything
+DD_IJ_M = math.sqrt(2.0)  # the side of the square inscribed in a circle of radius 1 m
+RADIUS_M = 1.0
+DIAGONAL_M = 2.0 * RADIUS_M
+C_M = 0.8  # the planner's safety distance c (PlannerParams default)
+TOL_M = 0.1  # paper 4.4's formation and target tolerance (test_fleet, launch of paper-4.4)
+TARGET = (0.5, 0.3)
+# Corners of a 2.4 m square, hosts alternating: each agent starts within range_m = 3 m of both agents
+# of the other host (2.4 m) and out of range of its own host's other agent (3.4 m diagonal).
+START = {
+    "a": {"ua0": (-1.2, -1.2), "ua1": (1.2, 1.2)},
+    "b": {"ub0": (1.2, -1.2), "ub1": (-1.2, 1.2)},
+}
+HOST_OF = {aid: host for host, agents in START.items() for aid in agents}
+ALL = set(HOST_OF)
+
+# The operator inside a namespace: a Fleet client of the local router answering one JSON line per
+# request line on stdin (a process per query would cost a Python start-up each time).
+OPERATOR = r"""
+import json, sys
+from swarm.cli import state_row
+from swarm.fleet import Fleet
+
+fleet = Fleet.connect(fleet=sys.argv[1], connect=[sys.argv[2]])
+print(json.dumps("ready"), flush=True)
+try:
+    for line in sys.stdin:
+        op = json.loads(line)
+        if op == "members":
+            out = fleet.members(timeout_s=1.0)
+        elif op == "states":
+            out = {a: state_row(s) for a, s in fleet.states(timeout_s=1.0).items()}
+        else:
+            out = {a: {k: s[k] for k in ("members", "heard")} for a, s in fleet.stats(timeout_s=1.0).items()}
+        print(json.dumps(out), flush=True)
+except KeyboardInterrupt:  # the test's cleanup: SIGINT to the group
+    pass
+finally:
+    fleet.close()
+"""
+
+
+def _ip(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=10)
+
+
+@dataclass
+class Host:
+    ns: str
+    addr: str
+    veth: str
+
+    @property
+    def router(self) -> str:
+        return f"tcp/{self.addr}:{PORT}"
+
+
+@pytest.fixture
+def hosts() -> Iterator[dict[str, Host]]:
+    """Two namespaces `zs-<hex>-a` / `-b` joined by a veth pair; deleted whatever happens."""
+    if os.geteuid() != 0:
+        pytest.skip("network namespaces need root (ip netns add)")
+    if shutil.which("ip") is None:
+        pytest.skip("no `ip` command (iproute2) to create network namespaces")
+    tag = uuid.uuid4().hex[:8]
+    subnet = f"10.213.{random.randint(1, 254)}"
+    # interface names stop at 15 characters: zs<8 hex><a|b> is 11
+    hs = {h: Host(f"zs-{tag}-{h}", f"{subnet}.{i}", f"zs{tag}{h}") for i, h in ((1, "a"), (2, "b"))}
+    created: list[str] = []
+    try:
+        for h in hs.values():
+            r = _ip("netns", "add", h.ns)
+            if r.returncode != 0:
+                pytest.skip(f"cannot create a network namespace: ip netns add: {r.stderr.strip()}")
+            created.append(h.ns)
+        a, b = hs["a"], hs["b"]
+        r = _ip("link", "add", a.veth, "netns", a.ns, "type", "veth", "peer", "name", b.veth, "netns", b.ns)
+        if r.returncode != 0:
+            pytest.skip(f"cannot create a veth pair between namespaces: ip link add: {r.stderr.strip()}")
+        for h in hs.values():
+            for cmd in (
+                ("addr", "add", f"{h.addr}/24", "dev", h.veth),
+                ("link", "set", "lo", "up"),  # each router's agents and operator reach it on its host's address
+                ("link", "set", h.veth, "up"),
+            ):
+                r = _ip("-n", h.ns, *cmd)
+                assert r.returncode == 0, f"ip -n {h.ns} {' '.join(cmd)}: {r.stderr}"
+        yield hs
+    finally:
+        for ns in created:  # the veth pair goes with its namespaces
+            _ip("netns", "delete", ns)
+
+
+class Operator:
+    """The OPERATOR script in one namespace, asked over its pipes (with a deadline on every answer)."""
+
+    def __init__(self, proc: subprocess.Popen[bytes]) -> None:
+        self.proc = proc
+        self._buf = b""
+
+    def read(self, timeout_s: float) -> Any:
+        deadline = time.monotonic() + timeout_s
+        assert self.proc.stdout is not None
+        fd = self.proc.stdout.fileno()
+        while b"\n" not in self._buf:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([fd], [], [], left)[0]:
+                pytest.fail(f"operator process gave no answer within {timeout_s:g} s")
+            chunk = os.read(fd, 65536)
+            if not chunk:
+                pytest.fail(f"operator process ended (exit {self.proc.wait()})")
+            self._buf += chunk
+        line, self._buf = self._buf.split(b"\n", 1)
+        return json.loads(line)
+
+    def ask(self, op: str) -> Any:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(json.dumps(op).encode() + b"\n")
+        self.proc.stdin.flush()
+        return self.read(10.0)
+
+
+@dataclass
+class Cluster:
+    """Every process the test starts, each in its own process group; all stopped by pid at the end."""
+
+    hosts: dict[str, Host]
+    tmp: Path
+    fleet: str = field(default_factory=lambda: f"t-mh-{uuid.uuid4().hex[:8]}")
+    procs: list[subprocess.Popen[bytes]] = field(default_factory=list)
+
+    def in_ns(self, host: str, *argv: str) -> list[str]:
+        return ["ip", "netns", "exec", self.hosts[host].ns, *argv]  # ip execs argv: same pid, same group
+
+    def spawn(self, host: str, name: str, *argv: str) -> Path:
+        log = self.tmp / f"{name}.log"
+        self.procs.append(spawn_group(self.in_ns(host, sys.executable, *argv), log))
+        return log
+
+    def router(self, host: str, *connect: str) -> Path:
+        argv = ["-m", "swarm.cli", "router", "--listen", self.hosts[host].router]
+        for ep in connect:
+            argv += ["--connect", ep]
+        return self.spawn(host, f"router-{host}", *argv)
+
+    def agent(self, host: str, aid: str, x0: float, y0: float, config: Path) -> None:
+        argv = ["-m", "agents", "--id", aid, "--fleet", self.fleet, "--x0", str(x0), "--y0", str(y0)]
+        argv += ["--mode", "client", "--connect", self.hosts[host].router, "--config", str(config), "-v"]
+        self.spawn(host, aid, *argv)
+
+    def operator(self, host: str) -> Operator:
+        with open(self.tmp / f"operator-{host}.log", "wb") as err:
+            proc = subprocess.Popen(
+                self.in_ns(host, sys.executable, "-c", OPERATOR, self.fleet, self.hosts[host].router),
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                stderr=err,
+                start_new_session=True,
+            )
+        self.procs.append(proc)
+        op = Operator(proc)
+        assert op.read(30.0) == "ready"
+        return op
+
+    def run(self, host: str, *argv: str, timeout_s: float = 30.0) -> tuple[int, str, str]:
+        """A short-lived command in `host`, in its own group too (killed as a group on timeout)."""
+        proc = subprocess.Popen(
+            self.in_ns(host, sys.executable, *argv),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            start_new_session=True,
+        )
+        self.procs.append(proc)
+        try:
+            out, err = proc.communicate(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            signal_group(proc, signal.SIGKILL)
+            out, err = proc.communicate()
+            pytest.fail(f"{' '.join(argv)} in host {host} took over {timeout_s:g} s: {err.decode()[-2000:]}")
+        return proc.returncode, out.decode(), err.decode()
+
+    def close(self) -> None:
+        for p in self.procs:  # signal every group first, so that they all wind down at once
+            if p.poll() is None:
+                signal_group(p, signal.SIGINT)
+        for p in self.procs:
+            wait_or_kill(p, 5.0)
+            for pipe in (p.stdin, p.stdout, p.stderr):
+                if pipe is not None:
+                    pipe.close()
+
+    def logs(self) -> str:
+        return "\n".join(
+            f"----- {p.name}\n{p.read_text(errors='replace')[-3000:]}" for p in sorted(self.tmp.glob("*.log"))
+        )
+
+
+@pytest.fixture
+def cluster(hosts: dict[str, Host], tmp_path: Path) -> Iterator[Cluster]:
+    c = Cluster(hosts, tmp_path)
+    try:
+        yield c
+    finally:
+        c.close()  # before `hosts` deletes the namespaces the processes live in
+        print(c.logs())  # shown only when the test failed
+
+
+def _wait_log(log: Path, text: str, what: str) -> None:
+    wait_for(lambda: log.exists() and text in log.read_text(errors="replace"), 30.0, what)
+
+
+def _veth_bytes(h: Host) -> tuple[int, int]:
+    """(rx, tx) bytes of the host's veth end so far."""
+    r = _ip("-n", h.ns, "-s", "-j", "link", "show", "dev", h.veth)
+    assert r.returncode == 0, r.stderr
+    st = json.loads(r.stdout)[0]["stats64"]
+    return st["rx"]["bytes"], st["tx"]["bytes"]
+
+
+def _square_errors(states: dict[str, dict[str, Any]]) -> tuple[float, float]:
+    """(formation error, target error): the worst side/diagonal deviation, the worst |d_ip - dd_ip|."""
+    pos = {a: s["pos_m"][:2] for a, s in states.items()}
+    form = 0.0
+    for i, j in itertools.combinations(sorted(pos), 2):
+        want = DD_IJ_M if HOST_OF[i] != HOST_OF[j] else DIAGONAL_M  # sides cross hosts, diagonals do not
+        form = max(form, abs(math.dist(pos[i], pos[j]) - want))
+    tgt = max(abs(math.dist(p, TARGET) - RADIUS_M) for p in pos.values())
+    return form, tgt
+
+
+def _min_separation(states: dict[str, dict[str, Any]]) -> float:
+    return min(math.dist(s["pos_m"][:2], t["pos_m"][:2]) for s, t in itertools.combinations(states.values(), 2))
+
+
+@pytest.mark.timeout(120)
+def test_fleet_split_over_two_hosts_forms_its_formation_across_them(cluster: Cluster, tmp_path: Path) -> None:
+    a, b = cluster.hosts["a"], cluster.hosts["b"]
+    # The router config the CLI uses: scouting by multicast stays off, so nothing is sent beyond the veth.
+    assert router_config(listen=[b.router], connect=[a.router])["scouting"]["multicast"]["enabled"] is False
+    config = tmp_path / "agent.toml"
+    config.write_text(f"[params]\ndd_ij_m = {DD_IJ_M!r}\n")
+
+    t0 = time.monotonic()
+    _wait_log(cluster.router("a"), "listening on", "router A to listen")
+    log_b = cluster.router("b", a.router)  # B joins A over the veth
+    for aid, (x, y) in START["a"].items():
+        cluster.agent("a", aid, x, y, config)
+    _wait_log(log_b, "listening on", "router B to listen")
+    for aid, (x, y) in START["b"].items():
+        cluster.agent("b", aid, x, y, config)
+    ops = {"a": cluster.operator("a"), "b": cluster.operator("b")}
+
+    # Every member visible from both hosts, and every agent knowing the 3 others (its own host's and the other's).
+    for h, op in ops.items():
+        wait_for(lambda op=op: set(op.ask("members")) == ALL, 40.0, f"the operator in host {h} to see {sorted(ALL)}")
+    wait_for(
+        lambda: (
+            (st := ops["b"].ask("stats")).keys() == ALL and all(set(s["members"]) == ALL - {i} for i, s in st.items())
+        ),
+        20.0,
+        "every agent to know the 3 others",
+    )
+    wait_for(
+        lambda: (st := ops["a"].ask("states")).keys() == ALL and all(s["mode"] == "flying" for s in st.values()),
+        30.0,
+        "all 4 agents flying",
+    )
+    t_up = time.monotonic() - t0
+    rx0, tx0 = _veth_bytes(a)
+
+    # The command goes out from host B and must be accepted by the agents of both hosts.
+    target = ["target", str(TARGET[0]), str(TARGET[1]), "--radius", str(RADIUS_M), "--wait", "5", "--json"]
+    rc, out, err = cluster.run("b", "-m", "swarm.cli", *target, "--connect", b.router, "--fleet", cluster.fleet)
+    assert rc == 0, err
+    assert json.loads(out)["accepted"] == sorted(ALL)
+
+    # Poll from host A until the square holds in 3 polls in a row; the separation is checked at every poll
+    # (a few per second: a close pass between two polls could be missed, a collision could not).
+    seen = {"min_sep": math.inf, "streak": 0, "last": {}}
+
+    def formed() -> bool:
+        st = ops["a"].ask("states")
+        if st.keys() != ALL:
+            seen["streak"] = 0
+            return False
+        seen["min_sep"] = min(seen["min_sep"], _min_separation(st))
+        ok = max(_square_errors(st)) < TOL_M
+        seen["streak"] = seen["streak"] + 1 if ok else 0
+        seen["last"] = st
+        return seen["streak"] >= 3
+
+    t1 = time.monotonic()
+    wait_for(formed, 30.0, f"the square around {TARGET} (errors < {TOL_M} m)")
+    st = seen["last"]
+    form, tgt = _square_errors(st)
+    print(f"up in {t_up:.1f} s, formed {time.monotonic() - t1:.1f} s after the target: errors {form:.3f} / {tgt:.3f} m")
+    assert seen["min_sep"] > C_M, f"two agents came within {seen['min_sep']:.3f} m (c = {C_M} m)"
+    # The agents' states went over the veth, both ways (2 agents x 20 Hz x ~250 B is ~10 kB/s each way).
+    rx, tx = _veth_bytes(a)
+    assert rx - rx0 > 5000 and tx - tx0 > 5000, f"veth of host A: {rx - rx0} B in, {tx - tx0} B out"
+    # Each agent plans with the agents of the other host (its neighbours) and hears their states.
+    stats = ops["a"].ask("stats")
+    for aid, s in st.items():
+        other = {j for j in ALL if HOST_OF[j] != HOST_OF[aid]}
+        assert other <= set(s["neighbours"]), f"{aid} plans with {s['neighbours']}, not with {sorted(other)}"
+        assert other <= set(stats[aid]["heard"]), f"{aid} hears {stats[aid]['heard']}"
