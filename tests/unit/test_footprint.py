@@ -1,0 +1,57 @@
+"""The agent process's footprint: which pages it may drop after warm-up."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+from agents.footprint import _clean_mappings, release_compiler_pages
+from sim.quadrotor import Quadrotor
+
+SMAPS = """\
+7f0000000000-7f0000100000 r--p 00000000 08:01 11 /venv/llvmlite/binding/libllvmlite.so
+Rss:                 400 kB
+Private_Dirty:         0 kB
+Anonymous:             0 kB
+7f0000100000-7f0000400000 r-xp 00100000 08:01 11 /venv/llvmlite/binding/libllvmlite.so
+Rss:                3000 kB
+Private_Dirty:         0 kB
+Anonymous:             0 kB
+7f0000400000-7f0000410000 r--p 00400000 08:01 11 /venv/llvmlite/binding/libllvmlite.so
+Private_Dirty:        64 kB
+Anonymous:            64 kB
+7f0000410000-7f0000420000 rw-p 00410000 08:01 11 /venv/llvmlite/binding/libllvmlite.so
+Private_Dirty:         0 kB
+7f0000500000-7f0000600000 r-xp 00000000 08:01 12 /usr/lib/libc.so.6
+Private_Dirty:         0 kB
+7f0000600000-7f0000700000 rw-p 00000000 00:00 0
+Anonymous:           100 kB
+"""
+
+
+def test_only_clean_read_only_mappings_of_the_compiler_are_chosen() -> None:
+    # relro with relocated (dirty) pages, writable data, other libraries and anonymous memory stay
+    assert _clean_mappings(SMAPS, ("libllvmlite",)) == [
+        (0x7F0000000000, 0x7F0000100000),
+        (0x7F0000100000, 0x7F0000400000),
+    ]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc/self/smaps is Linux only")
+def test_kernels_still_run_and_compile_after_the_pages_are_dropped() -> None:
+    q = Quadrotor(dt_s=0.002)
+    q.step(np.array([0.0, 0.0, 1.0]), 0.02)  # numba initialised, kernels loaded
+    before = q.state.copy()
+    assert release_compiler_pages() > 0
+    q.step(np.array([0.0, 0.0, 1.0]), 0.02)
+    assert not np.array_equal(q.state, before)
+
+    from numba import njit
+
+    @njit(cache=False)
+    def twice(x: float) -> float:
+        return 2.0 * x
+
+    assert twice(1.5) == 3.0  # the compiler faults its pages back in
