@@ -1,8 +1,14 @@
 """`python -m agents --id uav0 ...`: the same as `swarm agent` (used by `swarm launch` and the tests)."""
 
+import signal
 import sys
 
-from swarm.cli import main
+# A process started from a non-interactive shell inherits SIGINT ignored, and the agent installs its
+# own handlers only after its imports (~0.5 s, seconds on a loaded host): until then Ctrl-C or the
+# launcher's SIGINT would be lost. Restore the default at once so that an early SIGINT ends it.
+signal.signal(signal.SIGINT, signal.default_int_handler)
+
+from swarm.cli import main  # noqa: E402
 
 if __name__ == "__main__":
     sys.exit(main(["agent", *sys.argv[1:]]))

@@ -30,6 +30,19 @@ class AgentConfig(BaseModel):
     state_filter: Literal["cells", "all"] = Field(
         "cells", description="hear the 3 x 3 cells around the agent's own (needs cell_m >= range_m), or all states"
     )
+    state_delivery: Literal["callback", "direct", "tick"] = Field(
+        "callback",
+        description="how neighbour states reach the planner view: a Python callback thread as they land "
+        "(lowest latency), the callback run on Zenoh's receive thread, or drained once per tick (fewest wake-ups)",
+    )
+    state_express: bool = Field(
+        True, description="publish states express (CONTRACT QoS, lowest latency); false lets Zenoh batch them"
+    )
+    align_ticks: bool = Field(
+        False,
+        description="tick on multiples of the period of the wall clock, so the agents of a host publish together "
+        "and a receiver takes its neighbours' states in one wake-up",
+    )
     takeoff_z_m: float = Field(1.0, gt=0, le=100, description="altitude after takeoff [m]")
     auto_takeoff: bool = Field(True, description="take off at start (else wait for a takeoff command)")
     climb_rate_mps: float = Field(0.8, gt=0, le=5, description="vertical speed of the z reference")

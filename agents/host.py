@@ -24,6 +24,7 @@ from pathlib import Path
 
 from agents.config import AgentConfig
 from agents.core import warm_up
+from agents.footprint import lean_zenoh_runtime
 from agents.runtime import AgentRuntime, LinkOptions, open_runtime_session, run_loop, tune_interpreter
 
 log = logging.getLogger("swarm.agent")
@@ -69,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     sys.modules.setdefault("scipy", None)  # type: ignore[arg-type]  # as `swarm agent` (RSS)
+    lean_zenoh_runtime()
     try:
         cfgs, links = load_spec(args[0])
     except (OSError, ValueError, KeyError, TypeError) as exc:

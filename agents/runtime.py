@@ -13,6 +13,7 @@ Designed around ZENOH-NOTES' pitfalls:
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import os
@@ -31,6 +32,7 @@ from zenoh import handlers
 
 from agents.config import AgentConfig
 from agents.core import AgentCore, parse_state, publication_due, warm_up
+from agents.footprint import release_compiler_pages
 from sim.quadrotor import Quadrotor
 from swarm import keys
 from swarm.messages import OBSTACLE_ENCODING, STATE_ENCODING, encode
@@ -98,9 +100,19 @@ class AgentRuntime:
         cx, cy = cell
         wanted = {(cx + dx, cy + dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)}
         for c in wanted - self._state_subs.keys():
-            self._state_subs[c] = s.declare_subscriber(keys.state_cell_selector(self.cfg.fleet, c), self._on_state)
+            self._state_subs[c] = s.declare_subscriber(
+                keys.state_cell_selector(self.cfg.fleet, c), self._state_handler()
+            )
         for c in [c for c in self._state_subs if c not in wanted]:
             self._state_subs.pop(c).undeclare()
+
+    def _state_handler(self) -> Any:
+        mode = self.cfg.state_delivery
+        if mode == "tick":
+            return handlers.RingChannel(_RING)
+        if mode == "direct":
+            return handlers.Callback(self._on_state, indirect=False)
+        return self._on_state
 
     def _declare_state_key(self, s: zenoh.Session, cell: tuple[int, int]) -> None:
         """Publisher and queryable on the state key of `cell` (new ones first, then the old go)."""
@@ -110,7 +122,7 @@ class AgentRuntime:
             encoding=zenoh.Encoding(STATE_ENCODING),
             congestion_control=zenoh.CongestionControl.DROP,
             priority=zenoh.Priority.DATA_HIGH,
-            express=True,
+            express=self.cfg.state_express,
         )
         qbl = s.declare_queryable(key, handlers.RingChannel(64))
         for old in (self._pub, self._state_qbl):
@@ -143,7 +155,7 @@ class AgentRuntime:
         # States arrive in a callback that decodes outside the lock and stores under it, so a neighbour's
         # state reaches the planner's view as soon as Zenoh delivers it, not up to a tick later.
         if cfg.state_filter == "all":  # one subscription on every state of the fleet (for comparison)
-            self._state_subs[None] = s.declare_subscriber(keys.state_selector(fleet), self._on_state)
+            self._state_subs[None] = s.declare_subscriber(keys.state_selector(fleet), self._state_handler())
         else:
             self._follow_cells(s, core.cell())
         self._cmds_fleet = s.declare_subscriber(keys.fleet_cmd_selector(fleet), handlers.RingChannel(64))
@@ -174,6 +186,10 @@ class AgentRuntime:
         s, cfg, core = self._session, self.cfg, self.core
         # Zenoh calls happen outside the lock: the state callback waits on it, and a Zenoh call
         # made while holding it could wait on that callback's thread (a deadlock seen with 20 agents).
+        if cfg.state_delivery == "tick":
+            for sub in list(self._state_subs.values()):
+                for smp in _drain(sub):
+                    self._on_state(smp)
         inbox = self._collect(self._members, self._cmds_fleet, self._cmds_own, self._obstacles)
         queries = [
             (kind, q)
@@ -393,8 +409,14 @@ def _drain(channel: Any) -> list[Any]:
 
 
 def tune_interpreter() -> None:
-    """The state callback thread needs the GIL as soon as a sample lands; by default a running thread
-    keeps it for up to 5 ms. 0.5 ms bounds that wait (the loop's own work per tick is ~0.3 ms)."""
+    """After warm-up: drop the compiler's pages and bound the GIL hand-off.
+
+    The kernels are loaded, so libllvmlite's clean pages (~65 MiB of RSS) need not stay resident
+    (agents/footprint.py). The state callback thread needs the GIL as soon as a sample lands; by
+    default a running thread keeps it for up to 5 ms, 0.5 ms bounds that wait.
+    """
+    released = release_compiler_pages()
+    log.debug("released %.0f MiB of compiler pages", released / 2**20)
     sys.setswitchinterval(0.0005)
 
 
@@ -416,7 +438,14 @@ def run_loop(stop: threading.Event, period_s: float, agents: list[AgentRuntime])
     A late period counts one deadline miss per agent and the next step catches the vehicles up by the
     periods missed, so simulated time stays real time.
     """
+    # Everything made so far (numba's, pydantic's and Zenoh's objects: most of the heap) lives as long
+    # as the process; frozen, the cyclic GC stops walking it in every full collection (it was about a
+    # tenth of an agent's CPU at 20 neighbours).
+    gc.freeze()
     next_t = time.monotonic()
+    if agents[0].cfg.align_ticks:  # tick on the wall clock's multiples of the period, like every agent here
+        next_t += (-time.time()) % period_s
+        time.sleep(max(0.0, next_t - time.monotonic()))
     periods = 1
     while not stop.is_set():
         for a in agents:
@@ -431,7 +460,9 @@ def run_loop(stop: threading.Event, period_s: float, agents: list[AgentRuntime])
             periods = missed
         else:
             periods = 1
-            stop.wait(-lateness)
+            # Not stop.wait: a Condition wait costs ~0.3 % of a core more at 50 Hz on a 2-core VM; a
+            # signal handler setting `stop` still ends the loop within one period.
+            time.sleep(-lateness)
 
 
 def run_agent(cfg: AgentConfig, link: LinkOptions | None = None) -> int:

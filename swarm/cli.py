@@ -191,6 +191,9 @@ def cmd_agent(args: argparse.Namespace) -> int:
     # numba imports SciPy's BLAS wrappers whenever SciPy is installed (it is, with the dev extra); an
     # agent never uses them, and they cost ~45 MiB of RSS per process. Hide SciPy from this process.
     sys.modules.setdefault("scipy", None)  # type: ignore[arg-type]
+    from agents.footprint import lean_zenoh_runtime
+
+    lean_zenoh_runtime()
     from agents.config import load_agent_config
     from agents.runtime import LinkOptions, run_agent
 
