@@ -14,6 +14,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from pydantic import ValidationError
 
 from agents.config import AgentConfig
 from agents.core import AgentCore, parse_state, publication_due
@@ -42,9 +43,21 @@ class LockstepResult:
 
 
 def agent_configs(scn: Scenario, seed: int, fleet: str | None = None) -> list[AgentConfig]:
-    """One AgentConfig per agent of the scenario; PSO seeds derived from the run's seed."""
+    """One AgentConfig per agent of the scenario; PSO seeds derived from the run's seed.
+
+    Raises ValueError naming the field if the scenario's [agent] table is not a valid AgentConfig.
+    """
+    try:
+        return _agent_configs(scn, seed, fleet)
+    except ValidationError as exc:
+        msgs = [f"agent.{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors(include_url=False)]
+        raise ValueError(f"scenario {scn.name}: " + "; ".join(msgs)) from None
+
+
+def _agent_configs(scn: Scenario, seed: int, fleet: str | None) -> list[AgentConfig]:
     return [
         AgentConfig(
+            **scn.agent,
             id=a.id,
             fleet=fleet or scn.fleet,
             x0_m=a.x0_m,

@@ -153,11 +153,20 @@ class ScaleProbe(LaunchProbe):
 
 
 def run_one(
-    n: int, topology: str, state_filter: str, k: int, record_max: int, tmp: Path, timeout_s: float
+    n: int,
+    topology: str,
+    state_filter: str,
+    k: int,
+    record_max: int,
+    tmp: Path,
+    timeout_s: float,
+    overrides: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     scn = load_scenario(SCENARIO).with_agents(n)
     probe = ScaleProbe(n, membership_timeout_s=timeout_s)
     row: dict[str, Any] = {"n": n, "topology": topology, "filter": state_filter, "agents_per_process": k}
+    if overrides:
+        row["overrides"] = overrides
     out = tmp / f"{topology}-{state_filter}-{n}x{k}"
     t = time.monotonic()
     try:
@@ -167,7 +176,7 @@ def run_one(
             fleet=f"scale-{uuid.uuid4().hex[:8]}",
             router=topology == "router",
             agents_per_process=k,
-            agent_overrides={"state_filter": state_filter},
+            agent_overrides={"state_filter": state_filter, **(overrides or {})},
             probe=probe,
             record=n <= record_max,
             startup_timeout_s=timeout_s,
@@ -278,8 +287,19 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--record-max", type=int, default=200, help="the launcher records every state up to this N")
     ap.add_argument("--timeout", type=float, default=180.0, help="start-up and membership timeout per run [s]")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="AgentConfig override, e.g. control_rate_hz=25",
+    )
     ap.add_argument("--out", default=str(RESULTS))
     a = ap.parse_args(argv)
+    overrides = {
+        k: json.loads(v) if v[:1].isdigit() or v in ("true", "false") else v
+        for k, v in (kv.split("=", 1) for kv in a.set)
+    }
     if a.quick:
         a.sizes, a.filters, a.large = "10,20", "cells", ""
     out_dir = Path(a.out)
@@ -297,13 +317,14 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="swarm-scale-") as td:
         for i, (n, topo, flt, k) in enumerate(plan, 1):
             print(f"[{i}/{len(plan)}] N={n} {topo} {flt} K={k} ...", file=sys.stderr, flush=True)
-            row = run_one(n, topo, flt, k, a.record_max, Path(td), a.timeout)
+            row = run_one(n, topo, flt, k, a.record_max, Path(td), a.timeout, overrides)
             print(f"    {json.dumps(row)}", file=sys.stderr, flush=True)
             rows.append(row)
     print_table(rows)
     res = {
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
         "scenario": str(SCENARIO.relative_to(_ROOT)),
+        "overrides": overrides,
         "rows": rows,
     }
     (out_dir / "scale.json").write_text(json.dumps(res, indent=1))

@@ -176,11 +176,18 @@ class Scenario(BaseModel):
     delay_s: float = Field(0.0, ge=0.0, le=10.0, description="lockstep: state delivery delay")
     takeoff_z_m: float = Field(1.0, gt=0.0, le=100.0)
     cell_m: float | None = Field(None, gt=0.0, description="state key cell size (default: range_m)")
+    agent: dict[str, bool | int | float | str] = Field(
+        default_factory=dict,
+        description="AgentConfig fields for every agent, e.g. control_rate_hz (checked when the agents are built)",
+    )
     agents: AgentsSpec
     events: tuple[Event, ...] = ()
 
     @model_validator(mode="after")
     def _check(self) -> Scenario:
+        fixed = {"id", "fleet", "x0_m", "y0_m", "params", "seed", "state_rate_hz", "cell_m", "takeoff_z_m"}
+        if fixed & self.agent.keys():
+            raise ValueError(f"[agent] cannot set {sorted(fixed & self.agent.keys())}: they come from the scenario")
         names = None if self.agents.placement != "list" else {a.id for a in self.agents.list}
         for i, ev in enumerate(self.events):
             if ev.t_s > self.duration_s:
