@@ -20,6 +20,7 @@ import logging
 import signal
 import sys
 import threading
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from agents.config import AgentConfig
@@ -42,11 +43,13 @@ def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threadin
     with contextlib.ExitStack() as stack:
         started: list[AgentRuntime] = []
         try:
-            for a in agents:
-                s = stack.enter_context(open_runtime_session(a.link))
-                if not a.start(s):
-                    return 1
-                started.append(a)
+            sessions = [stack.enter_context(open_runtime_session(a.link)) for a in agents]
+            # Each start waits on a few gets (late join); the agents of a host start side by side.
+            with ThreadPoolExecutor(max_workers=min(16, len(agents))) as pool:
+                ok = list(pool.map(lambda pair: pair[0].start(pair[1]), zip(agents, sessions, strict=True)))
+            started = [a for a, good in zip(agents, ok, strict=True) if good]
+            if not all(ok):
+                return 1
             log.info("%d agents in this process: %s", len(agents), ", ".join(c.id for c in cfgs))
             run_loop(stop, agents[0].core.control_dt_s, agents)
         finally:

@@ -87,20 +87,33 @@ class Launch:
 
     agents_per_process: int = 1
     start_gap_s: float = 0.0  # between process starts (ZENOH-NOTES 2.2: a mass start of a mesh races)
+    _next: int = 0  # index of the next agent to start
 
-    def start(self, extra_args: list[str] | None = None) -> None:
+    def start_router(self) -> None:
         if self.router:
             cmd = [sys.executable, "-m", "swarm.cli", "router", "--listen", self.router]
             self.router_proc = spawn_group(cmd, self.router_log)
+
+    def spawn(self, processes: int, extra_args: list[str] | None = None) -> int:
+        """Start up to `processes` more agent processes; returns how many agents are started in all."""
         k = self.agents_per_process
-        for i in range(0, len(self.agents), k):
-            group = self.agents[i : i + k]
+        for _ in range(processes):
+            if self._next >= len(self.agents):
+                break
+            group = self.agents[self._next : self._next + k]
             cmd = self._agent_cmd(group[0], extra_args) if k == 1 else self._host_cmd(group)
             proc = spawn_group(cmd, group[0].log_path)
             for a in group:
                 a.proc = proc
+            self._next += len(group)
             if self.start_gap_s:
                 time.sleep(self.start_gap_s * (0.5 + random.random()))  # jittered, as ZENOH-NOTES 7 advises
+        return self._next
+
+    def start(self, extra_args: list[str] | None = None) -> None:
+        """The router (if any) and every agent process at once."""
+        self.start_router()
+        self.spawn(len(self.agents), extra_args)
 
     def _link(self, a: AgentProcess) -> dict[str, Any]:
         if self.router:
@@ -180,6 +193,7 @@ def launch(
     agent_overrides: dict[str, Any] | None = None,
     probe: LaunchProbe | None = None,
     record: bool = True,
+    max_starting: int = 4,
 ) -> tuple[dict[str, Any], Recording]:
     """Fly `scn` with one process per agent (or per `agents_per_process`); returns (metrics, recording).
 
@@ -187,7 +201,8 @@ def launch(
     none behind a router). `agent_overrides` are AgentConfig fields for every agent (e.g.
     state_filter). `probe` is called at each stage (benchmarks measure there). With `record=False`
     the launcher does not subscribe to the states (at a thousand agents it would be the busiest
-    process); the metrics then have no trajectories. Raises LaunchError.
+    process); the metrics then have no trajectories. At most `max_starting` processes are starting
+    (spawned, not yet in liveliness) at any time. Raises LaunchError.
     """
     if agents_per_process < 1:
         raise ValueError("agents_per_process must be at least 1")
@@ -209,11 +224,16 @@ def launch(
     note("compiling", 0, len(cfgs))
     warm_up(cfgs[0])  # fills the numba cache once, instead of every agent compiling it at the same time
     try:
-        run.start()
-        if probe:
-            probe.started(run)
+        run.start_router()
+        # The seeds (or one process behind the router) first, then the others in waves of at most
+        # `max_starting` processes not yet in liveliness: a hundred interpreters importing numba at
+        # once would take the machine for a minute and starve the agents already flying.
+        run.spawn(1 if router else -(-3 // agents_per_process))
         deadline = time.monotonic() + startup_timeout_s
         with _connect_when_up(run, fleet, deadline) as fl:
+            _start_in_waves(fl, run, max_starting, deadline, note)
+            if probe:
+                probe.started(run)
             _wait_members(fl, run, len(cfgs), deadline, startup_timeout_s, note)
             if probe:
                 probe.joined(fl, run)
@@ -277,6 +297,24 @@ def _connect_when_up(run: Launch, fleet: str, deadline: float) -> Fleet:
             if time.monotonic() > deadline:
                 raise LaunchError(f"no agent listening at {', '.join(seeds)} after the start-up timeout") from None
             time.sleep(0.1)
+
+
+def _start_in_waves(
+    fl: Fleet, run: Launch, max_starting: int, deadline: float, note: Callable[[str, float, float], None]
+) -> None:
+    n, k = len(run.agents), run.agents_per_process
+    started = run._next
+    while started < n:
+        _check_alive(run, "during start-up")
+        up = len(fl.members(timeout_s=0.5))
+        note("starting", up, n)
+        starting = -(-(started - up) // k)  # processes spawned whose agents are not all up yet
+        if starting < max_starting:
+            started = run.spawn(max_starting - starting)
+            continue
+        if time.monotonic() > deadline:
+            raise LaunchError(f"only {up} of {n} agents up within the start-up timeout")
+        time.sleep(0.1)
 
 
 def _wait_members(

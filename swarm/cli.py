@@ -470,6 +470,8 @@ def cmd_launch(
         def note(what: str, done: float, total: float) -> None:
             if what == "compiling":
                 info = "numba kernels (about 7 s the first time, then cached)"
+            elif what == "starting":
+                info = f"{done:.0f}/{total:.0f} up"
             elif what == "joining":
                 info = f"{done:.0f}/{total:.0f} joined"
             else:
