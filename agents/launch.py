@@ -30,7 +30,7 @@ from swarm.fleet import Fleet, FleetError
 from swarm.messages import StateMsg
 from swarm.metrics import Recording, score_scenario
 from swarm.scenario import Scenario
-from swarm.transport import SEED_HOST, free_port
+from swarm.transport import SEED_HOST, free_ports
 
 log = logging.getLogger("swarm.launch")
 STOP_GRACE_S = 3.0
@@ -211,12 +211,14 @@ def launch(
     cfgs = [AgentConfig.model_validate({**c.model_dump(), **update}) for c in agent_configs(scn, seed, fleet=fleet)]
     logs = out / "agents"
     logs.mkdir(parents=True, exist_ok=True)
-    run = Launch([AgentProcess(c, f"tcp/{SEED_HOST}:{free_port()}", logs / f"{c.id}.log") for c in cfgs])
+    ports = free_ports(len(cfgs) + 1)  # distinct; the last one for the router
+    eps = [f"tcp/{SEED_HOST}:{p}" for p in ports]
+    run = Launch([AgentProcess(c, ep, logs / f"{c.id}.log") for c, ep in zip(cfgs, eps[:-1], strict=True)])
     run.agents_per_process = agents_per_process
     n_procs = -(-len(cfgs) // agents_per_process)
     run.start_gap_s = start_gap_s if start_gap_s is not None else (0.02 if not router and n_procs > 20 else 0.0)
     if router:
-        run.router, run.router_log = f"tcp/{SEED_HOST}:{free_port()}", logs / "router.log"
+        run.router, run.router_log = eps[-1], logs / "router.log"
     note = progress or (lambda _what, _done, _total: None)
     # SIGTERM or SIGHUP (a cancelled job, a closed terminal) must stop the agents too, not only
     # Ctrl-C: turn them into SystemExit so that the `finally` below runs.

@@ -12,6 +12,7 @@ A user's own JSON5 config (`--zenoh-config`) is merged *under* ours: ours wins o
 from __future__ import annotations
 
 import json
+import random
 import socket
 from pathlib import Path
 from typing import Any
@@ -37,11 +38,46 @@ def port_free(port: int, host: str = SEED_HOST) -> bool:
     return True
 
 
+def _ephemeral_range() -> tuple[int, int]:
+    try:
+        lo, hi = (int(x) for x in Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split())
+        return lo, hi
+    except (OSError, ValueError):
+        return 32768, 60999  # Linux's default
+
+
+_handed_out: set[int] = set()  # ports this process gave out: never twice
+
+
 def free_port(host: str = SEED_HOST) -> int:
-    """A TCP port the OS says is free now (tests and `swarm launch` give one to each agent)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+    """A TCP port that is free now and outside the OS's ephemeral range (tests and `swarm launch`
+    give one to each agent to listen on).
+
+    A port from the ephemeral range can be taken by any outgoing connection before the agent that
+    was given it binds it: a mesh of 100 agents opens ~5,000 connections while it starts, and that
+    happened. Ports below the range are only ever taken by someone binding them on purpose.
+    """
+    lo, _hi = _ephemeral_range()
+    rng = random.Random()
+    for _ in range(200):
+        port = rng.randrange(20000, lo) if lo > 21000 else rng.randrange(lo // 2, lo)
+        if port in _handed_out:  # not bound yet by whoever got it
+            continue
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            try:
+                s.bind((host, port))
+            except OSError:
+                continue
+            _handed_out.add(port)
+            return port
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:  # crowded below the range: let the OS choose
         s.bind((host, 0))
         return int(s.getsockname()[1])
+
+
+def free_ports(n: int, host: str = SEED_HOST) -> list[int]:
+    """`n` distinct ports as `free_port` picks them."""
+    return [free_port(host) for _ in range(n)]
 
 
 def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
