@@ -30,12 +30,15 @@ def _console(stderr: bool = False) -> Any:
 # -- sim ---------------------------------------------------------------------------------------
 def _scenario(args: argparse.Namespace, path: str | Path) -> Any:
     """The scenario file, with --agents applied; a bad file or count is a usage error (exit 2)."""
+    from agents.lockstep import agent_configs
     from swarm.scenario import load_scenario
 
     try:
         scn = load_scenario(path)
         n = getattr(args, "agents", None)
-        return scn if n is None else scn.with_agents(n)
+        scn = scn if n is None else scn.with_agents(n)
+        agent_configs(scn, scn.seed)  # its [agent] table must make valid agents: say so now, not mid-run
+        return scn
     except ValueError as exc:
         raise UsageError(str(exc)) from None
 

@@ -143,3 +143,20 @@ def test_agents_override_refused_for_listed_agents_and_bad_counts(tmp_path: Path
     with pytest.raises(ValueError, match="count"):
         load_scenario(SCENARIOS / "scale-lattice.toml").with_agents(0)
     assert main(["sim", str(SCENARIOS / "paper-4.1.toml"), "--agents", "3", "--out", str(tmp_path)]) == 2
+
+
+def test_agent_table_sets_agent_fields_and_refuses_bad_or_reserved_ones(tmp_path: Path) -> None:
+    from agents.lockstep import agent_configs
+
+    scn = load_scenario(SCENARIOS / "scale-lattice.toml")
+    cfg = agent_configs(scn.with_agents(2), 1)[0]
+    assert (cfg.control_rate_hz, cfg.state_delivery, cfg.align_ticks) == (10.0, "tick", True)
+    base = (SCENARIOS / "scale-lattice.toml").read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(base.replace('state_delivery = "tick"', 'state_delivery = "sometimes"'))
+    with pytest.raises(ValueError, match="agent.state_delivery"):
+        agent_configs(load_scenario(bad), 1)
+    assert main(["sim", str(bad), "--out", str(tmp_path / "out")]) == 2  # refused before it runs
+    bad.write_text(base.replace('state_delivery = "tick"', 'id = "x"'))
+    with pytest.raises(ValueError, match=r"\[agent\] cannot set \['id'\]"):
+        load_scenario(bad)
