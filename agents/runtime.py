@@ -133,6 +133,8 @@ class AgentRuntime:
     def run(self) -> int:
         warm_up(self.cfg)  # before the agent announces itself: a member that answers is ready to fly
         tune_interpreter()
+        if self.stop.is_set():  # stopped while warming up: never join
+            return 0
         with open_runtime_session(self.link) as s:
             try:
                 if not self.start(s):

@@ -76,7 +76,10 @@ def role_probe(a: argparse.Namespace) -> int:
     stop = _stop_event()
     phases: dict[str, float] = {"main": _T_MAIN}
     from agents.config import load_agent_config
+    from agents.footprint import lean_zenoh_runtime
     from agents.runtime import AgentRuntime, LinkOptions
+
+    lean_zenoh_runtime()  # as `swarm agent` does
 
     phases["imports"] = time.time()
     rx: list[tuple[float, float, str, int]] = []  # (wall at planner view, latency s, sender, seq)

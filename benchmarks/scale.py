@@ -183,6 +183,7 @@ def run_one(
         )
     except LaunchError as exc:
         row["error"] = str(exc).splitlines()[0]
+        row["error_log"] = "\n".join(str(exc).splitlines()[1:])[-1500:]  # the failed agent's log tail
         row.update(probe.out)
         return row
     row.update(probe.out)
@@ -285,7 +286,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--large", default="200x10,500x25,1000x50", help="NxK runs with K agents per process (router, cells)"
     )
-    ap.add_argument("--record-max", type=int, default=200, help="the launcher records every state up to this N")
+    ap.add_argument("--record-max", type=int, default=100, help="the launcher records every state up to this N")
+    ap.add_argument("--merge", action="store_true", help="keep the other rows of an existing scale.json")
     ap.add_argument("--timeout", type=float, default=180.0, help="start-up and membership timeout per run [s]")
     ap.add_argument(
         "--set",
@@ -320,6 +322,17 @@ def main(argv: list[str] | None = None) -> int:
             row = run_one(n, topo, flt, k, a.record_max, Path(td), a.timeout, overrides)
             print(f"    {json.dumps(row)}", file=sys.stderr, flush=True)
             rows.append(row)
+    if a.merge and (out_dir / "scale.json").exists():
+
+        def key(r: dict[str, Any]) -> tuple:
+            return (r["n"], r["topology"], r["filter"], r["agents_per_process"])
+
+        new = {key(r) for r in rows}
+        old = json.loads((out_dir / "scale.json").read_text())["rows"]
+        rows = sorted(
+            [r for r in old if key(r) not in new] + rows,
+            key=lambda r: (r["agents_per_process"] > 1, r["filter"] != "cells", r["topology"], r["n"]),
+        )
     print_table(rows)
     res = {
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
