@@ -102,6 +102,12 @@ def _load_user_config(path: str | Path | None) -> dict[str, Any]:
         raise ValueError(f"--zenoh-config {p}: not a valid Zenoh JSON5 config: {exc}") from None
 
 
+# Defaults a user's --zenoh-config may override. Shared memory off: Zenoh 1.x sends any message over
+# 3 KiB (a stats reply) through a 16 MiB segment per process, which every peer routing it then maps;
+# a seed agent measured 308 MiB RSS, 177 MiB of it others' segments. States are ~400 B.
+_DEFAULTS: dict[str, Any] = {"transport": {"shared_memory": {"enabled": False}}}
+
+
 def build_config(
     *,
     mode: str = "peer",
@@ -123,7 +129,7 @@ def build_config(
     }
     if mode != "client":
         ours["listen"] = {"endpoints": list(listen or [])}
-    merged = _deep_merge(_load_user_config(zenoh_config), ours)
+    merged = _deep_merge(_deep_merge(_DEFAULTS, _load_user_config(zenoh_config)), ours)
     try:
         return zenoh.Config.from_json5(json.dumps(merged))
     except Exception as exc:
@@ -225,7 +231,7 @@ def router_config(
         "listen": {"endpoints": list(listen)},
         "connect": {"endpoints": list(connect or [])},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
-        "transport": {"link": {"tx": {"lease": lease_ms, "keep_alive": 4}}},
+        "transport": {"link": {"tx": {"lease": lease_ms, "keep_alive": 4}}, "shared_memory": {"enabled": False}},
     }
 
 
