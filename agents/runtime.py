@@ -13,6 +13,7 @@ Designed around ZENOH-NOTES' pitfalls:
 
 from __future__ import annotations
 
+import functools
 import gc
 import logging
 import math
@@ -44,6 +45,11 @@ STATS_ENCODING = "application/msgpack;swarm.stats.v1"
 _RING = 1024  # per input channel; the newest are kept if the loop falls behind
 LATENCY_KEPT = 1000  # state latencies kept for statistics (the most recent)
 RECONCILE_S = 5.0  # membership re-read from a liveliness get about this often (jittered per agent)
+
+
+# The agents of one process (agents per process > 1) hear many of the same states; each decodes it
+# once for all of them. A decoded state is a frozen message, wire data, not any agent's own state.
+_parse_shared = functools.lru_cache(maxsize=4096)(parse_state)
 
 
 def stats_key(fleet: str, agent_id: str) -> str:
@@ -307,7 +313,7 @@ class AgentRuntime:
         key = str(sample.key_expr)
         data = sample.payload.to_bytes()
         try:
-            msg = parse_state(key, data, self.cfg.fleet)
+            msg = _parse_shared(key, data, self.cfg.fleet)
         except ValueError as exc:
             with self._lock:
                 self.rx_states += 1
