@@ -26,7 +26,14 @@ from pathlib import Path
 from agents.config import AgentConfig
 from agents.core import warm_up
 from agents.footprint import lean_zenoh_runtime
-from agents.runtime import AgentRuntime, LinkOptions, open_runtime_session, run_loop, tune_interpreter
+from agents.runtime import (
+    AgentRuntime,
+    LinkOptions,
+    open_runtime_session,
+    run_loop,
+    share_decoding,
+    tune_interpreter,
+)
 
 log = logging.getLogger("swarm.agent")
 
@@ -39,6 +46,8 @@ def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threadin
         raise ValueError("agents sharing a process share its loop: give them one control_rate_hz")
     warm_up(cfgs[0])  # one cache load for the whole process
     tune_interpreter()
+    if len(cfgs) > 1:
+        share_decoding()
     agents = [AgentRuntime(c, stop, ln) for c, ln in zip(cfgs, links, strict=True)]
     with contextlib.ExitStack() as stack:
         started: list[AgentRuntime] = []

@@ -24,6 +24,7 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -47,9 +48,16 @@ LATENCY_KEPT = 1000  # state latencies kept for statistics (the most recent)
 RECONCILE_S = 5.0  # membership re-read from a liveliness get about this often (jittered per agent)
 
 
-# The agents of one process (agents per process > 1) hear many of the same states; each decodes it
-# once for all of them. A decoded state is a frozen message, wire data, not any agent's own state.
-_parse_shared = functools.lru_cache(maxsize=4096)(parse_state)
+# The agents of one process (agents per process > 1) hear many of the same states; `share_decoding`
+# makes them decode each once for all. A decoded state is a frozen message: wire data, not any
+# agent's own state. A lone agent never hears a payload twice, so it keeps the plain parser.
+_parse: Callable[[str, bytes, str], Any] = parse_state
+
+
+def share_decoding(maxsize: int = 4096) -> None:
+    """Decode each state payload once per process (agents/host.py calls it)."""
+    global _parse
+    _parse = functools.lru_cache(maxsize=maxsize)(parse_state)
 
 
 def stats_key(fleet: str, agent_id: str) -> str:
@@ -313,7 +321,7 @@ class AgentRuntime:
         key = str(sample.key_expr)
         data = sample.payload.to_bytes()
         try:
-            msg = _parse_shared(key, data, self.cfg.fleet)
+            msg = _parse(key, data, self.cfg.fleet)
         except ValueError as exc:
             with self._lock:
                 self.rx_states += 1

@@ -194,3 +194,20 @@ def test_departed_and_stale_neighbours_are_not_planned_with() -> None:
     core.peer_left("uav1")
     fly(core, 0.2, t)
     assert core.neighbours == () and "uav1" not in core.table
+
+
+def test_shared_decoding_returns_one_message_per_payload_and_still_refuses_bad_ones() -> None:
+    import agents.runtime as rt
+
+    core = AgentCore(AgentConfig(id="a1", fleet="f"), Quadrotor())
+    payload = encode(core.state(1.0))
+    key = keys.state_key("f", "a1", core.cell())
+    before = rt._parse
+    try:
+        rt.share_decoding(maxsize=8)
+        assert rt._parse(key, payload, "f") is rt._parse(key, payload, "f")  # decoded once
+        for _ in range(2):  # an error is not cached: every bad sample is refused and counted
+            with pytest.raises(BadMessage):
+                rt._parse(keys.state_key("f", "a2", core.cell()), payload, "f")
+    finally:
+        rt._parse = before
