@@ -50,19 +50,17 @@ def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threadin
         share_decoding()
     agents = [AgentRuntime(c, stop, ln) for c, ln in zip(cfgs, links, strict=True)]
     with contextlib.ExitStack() as stack:
-        started: list[AgentRuntime] = []
         try:
             sessions = [stack.enter_context(open_runtime_session(a.link)) for a in agents]
             # Each start waits on a few gets (late join); the agents of a host start side by side.
             with ThreadPoolExecutor(max_workers=min(16, len(agents))) as pool:
                 ok = list(pool.map(lambda pair: pair[0].start(pair[1]), zip(agents, sessions, strict=True)))
-            started = [a for a, good in zip(agents, ok, strict=True) if good]
             if not all(ok):
                 return 1
             log.info("%d agents in this process: %s", len(agents), ", ".join(c.id for c in cfgs))
             run_loop(stop, agents[0].core.control_dt_s, agents)
         finally:
-            for a in started + [a for a in agents if a not in started]:
+            for a in agents:  # started or not: close() undeclares what exists
                 a.close()  # before the sessions close (the ExitStack closes them in reverse order)
     for a in agents:
         a.log_summary()

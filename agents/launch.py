@@ -79,58 +79,55 @@ class Launch:
     router: str | None = None  # endpoint of a router to start, with the agents as its clients
     router_log: Path | None = None
     router_proc: subprocess.Popen[bytes] | None = None
+    agents_per_process: int = 1
+    start_gap_s: float = 0.0  # between process starts (ZENOH-NOTES 2.2: a mass start of a mesh races)
+    started: int = 0  # agents whose process has been spawned (the first `started` of `agents`)
 
     @property
     def entry_points(self) -> list[str]:
         """Where an operator client attaches: the router, or the first agents (the mesh's seeds)."""
         return [self.router] if self.router else [a.endpoint for a in self.agents[:3]]
 
-    agents_per_process: int = 1
-    start_gap_s: float = 0.0  # between process starts (ZENOH-NOTES 2.2: a mass start of a mesh races)
-    _next: int = 0  # index of the next agent to start
-
     def start_router(self) -> None:
         if self.router:
             cmd = [sys.executable, "-m", "swarm.cli", "router", "--listen", self.router]
             self.router_proc = spawn_group(cmd, self.router_log)
 
-    def spawn(self, processes: int, extra_args: list[str] | None = None) -> int:
+    def spawn(self, processes: int) -> int:
         """Start up to `processes` more agent processes; returns how many agents are started in all."""
         k = self.agents_per_process
         for _ in range(processes):
-            if self._next >= len(self.agents):
+            if self.started >= len(self.agents):
                 break
-            group = self.agents[self._next : self._next + k]
-            cmd = self._agent_cmd(group[0], extra_args) if k == 1 else self._host_cmd(group)
+            group = self.agents[self.started : self.started + k]
+            cmd = self._agent_cmd(group[0]) if k == 1 else self._host_cmd(group)
             proc = spawn_group(cmd, group[0].log_path)
             for a in group:
                 a.proc = proc
-            self._next += len(group)
+            self.started += len(group)
             if self.start_gap_s:
                 time.sleep(self.start_gap_s * (0.5 + random.random()))  # jittered, as ZENOH-NOTES 7 advises
-        return self._next
-
-    def start(self, extra_args: list[str] | None = None) -> None:
-        """The router (if any) and every agent process at once."""
-        self.start_router()
-        self.spawn(len(self.agents), extra_args)
+        return self.started
 
     def _link(self, a: AgentProcess) -> dict[str, Any]:
+        """LinkOptions fields of agent `a`: a client of the router, or a peer listening on its endpoint."""
         if self.router:
             return {"mode": "client", "connect": [self.router]}
         return {"listen": [a.endpoint], "connect": [s for s in self.entry_points if s != a.endpoint]}
 
-    def _agent_cmd(self, a: AgentProcess, extra_args: list[str] | None) -> list[str]:
+    def _agent_cmd(self, a: AgentProcess) -> list[str]:
+        """`python -m agents` for one agent, with the link of `_link` as command-line options."""
         cfg_path = a.log_path.with_suffix(".toml")
         cfg_path.write_text(dump_toml(a.cfg))
         cmd = [sys.executable, "-m", "agents", "--id", a.cfg.id, "--fleet", a.cfg.fleet]
-        cmd += ["--config", str(cfg_path), "-v", *(extra_args or [])]
+        cmd += ["--config", str(cfg_path), "-v"]
         link = self._link(a)
-        if self.router:
-            return cmd + ["--mode", "client", "--connect", self.router]
-        cmd += ["--listen", a.endpoint]
-        for s in link["connect"]:
-            cmd += ["--connect", s]
+        if "mode" in link:
+            cmd += ["--mode", link["mode"]]
+        for ep in link.get("listen", []):
+            cmd += ["--listen", ep]
+        for ep in link["connect"]:
+            cmd += ["--connect", ep]
         return cmd
 
     def _host_cmd(self, group: list[AgentProcess]) -> list[str]:
@@ -305,7 +302,7 @@ def _start_in_waves(
     fl: Fleet, run: Launch, max_starting: int, deadline: float, note: Callable[[str, float, float], None]
 ) -> None:
     n, k = len(run.agents), run.agents_per_process
-    started = run._next
+    started = run.started
     while started < n:
         _check_alive(run, "during start-up")
         up = len(fl.members(timeout_s=0.5))
