@@ -111,8 +111,7 @@ class AgentRuntime:
         With cell_m >= range_m every neighbour within range is in one of them, so the inbound rate
         follows the local density, not the fleet's size (CONTRACT section 2).
         """
-        cx, cy = cell
-        wanted = {(cx + dx, cy + dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)}
+        wanted = _cells_around(cell)
         for c in wanted - self._state_subs.keys():
             self._state_subs[c] = s.declare_subscriber(
                 keys.state_cell_selector(self.cfg.fleet, c), self._state_handler()
@@ -203,10 +202,10 @@ class AgentRuntime:
         # Zenoh calls happen outside the lock: the state callback waits on it, and a Zenoh call
         # made while holding it could wait on that callback's thread (a deadlock seen with 20 agents).
         if cfg.state_delivery == "tick":
-            for sub in list(self._state_subs.values()):
+            for sub in self._state_subs.values():
                 for smp in _drain(sub):
                     self._on_state(smp)
-        inbox = self._collect(self._members, self._cmds_fleet, self._cmds_own, self._obstacles)
+        inbox = self._collect()
         queries = [
             (kind, q)
             for kind, qbl in (("state", self._state_qbl), ("obstacle", self._obs_qbl), ("stats", self._stats_qbl))
@@ -250,8 +249,9 @@ class AgentRuntime:
             self.reconciled += len(missed)
             if missed:
                 log.info("%s: reconciliation found %d member(s) the subscriber had missed", self.cfg.id, len(missed))
-        if self._now() >= self._next_reconcile:
-            self._next_reconcile = self._now() + RECONCILE_S * (0.75 + 0.5 * self._rng.random())
+        now = self._now()
+        if now >= self._next_reconcile:
+            self._next_reconcile = now + RECONCILE_S * (0.75 + 0.5 * self._rng.random())
             replies: set[str] = set()
 
             def on_reply(r: Any) -> None:
@@ -299,7 +299,7 @@ class AgentRuntime:
         for r in s.liveliness().get(keys.alive_selector(fleet), timeout=1.0):
             if r.ok:
                 core.peer_joined(keys.last_chunk(str(r.ok.key_expr)))
-        cx, cy = core.cell()
+        around = _cells_around(core.cell())
         for r in s.get(keys.state_selector(fleet), timeout=1.0):
             if not r.ok:
                 continue
@@ -309,7 +309,7 @@ class AgentRuntime:
                 except ValueError:
                     pass  # _on_state counts the bad key
                 else:
-                    if abs(rx - cx) > 1 or abs(ry - cy) > 1:
+                    if (rx, ry) not in around:
                         continue
             self._on_state(r.ok)
 
@@ -338,14 +338,14 @@ class AgentRuntime:
                 self.latency_ms.append((time.time() - msg.t_s) * 1e3)  # one clock when on one host
             self.core.accept_state(msg, self._now())
 
-    def _collect(self, members: Any, cf: Any, co: Any, obstacles: Any) -> list[tuple[str, str, Any]]:
+    def _collect(self) -> list[tuple[str, str, Any]]:
         """Everything queued since the last tick, as (kind, key, data); no lock held."""
         inbox: list[tuple[str, str, Any]] = []
-        for smp in _drain(members):
+        for smp in _drain(self._members):
             inbox.append(("left" if smp.kind == zenoh.SampleKind.DELETE else "joined", str(smp.key_expr), None))
-        for sub in (cf, co):
+        for sub in (self._cmds_fleet, self._cmds_own):
             inbox.extend(("cmd", str(smp.key_expr), smp.payload.to_bytes()) for smp in _drain(sub))
-        for smp in _drain(obstacles):
+        for smp in _drain(self._obstacles):
             payload = None if smp.kind == zenoh.SampleKind.DELETE else smp.payload.to_bytes()
             inbox.append(("obstacle", str(smp.key_expr), payload))
         return inbox
@@ -414,6 +414,12 @@ class AgentRuntime:
             for k in ("plan_times_us", "latency_ms", "members", "heard", "obstacles"):
                 del out[k]
         return out
+
+
+def _cells_around(cell: tuple[int, int]) -> set[tuple[int, int]]:
+    """The 3 x 3 cells centred on `cell`: where every neighbour within range_m <= cell_m is."""
+    cx, cy = cell
+    return {(cx + dx, cy + dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)}
 
 
 def _drain(channel: Any) -> list[Any]:
