@@ -107,11 +107,14 @@ def _phase_errors(ev: dict[str, Any], agents: list[str], pos: np.ndarray, all_pa
         d = np.hypot(*(pos[:, iu, :2] - pos[:, ju, :2]).transpose(2, 0, 1))
         form_err = np.abs(d - ev["pitch_m"]).max(axis=1) if len(iu) else np.zeros(len(pos))
         return tgt_err, form_err
-    radius = ev.get("radius_m")
-    if radius is None:
-        radius = 0.0 if n == 1 else 1.0
     dxy = pos[..., :2] - np.array([ev["x_m"], ev["y_m"]])
-    return np.abs(np.hypot(dxy[..., 0], dxy[..., 1]) - radius).max(axis=1), all_pairs_err
+    return np.abs(np.hypot(dxy[..., 0], dxy[..., 1]) - _radius(ev, n)).max(axis=1), all_pairs_err
+
+
+def _radius(ev: dict[str, Any], n: int) -> float:
+    """A target's dd_ip: as sent, or the agents' own default when the command had none (AgentCore)."""
+    r = ev.get("radius_m")
+    return (0.0 if n == 1 else 1.0) if r is None else r
 
 
 def _r(x: float | None, nd: int = 4) -> float | None:
@@ -152,9 +155,7 @@ def compute_metrics(
         if ev["kind"] == "formation":
             where = {"formation": "lattice", "centre_m": ev["centre_m"], "pitch_m": ev["pitch_m"]}
         else:
-            where = {"target_m": [ev["x_m"], ev["y_m"]], "radius_m": ev.get("radius_m")}
-            if where["radius_m"] is None:
-                where["radius_m"] = 0.0 if n == 1 else 1.0
+            where = {"target_m": [ev["x_m"], ev["y_m"]], "radius_m": _radius(ev, n)}
         phases.append(
             {
                 **where,
@@ -241,10 +242,8 @@ def _push_metrics(
         win = np.flatnonzero((tg > tp) & (tg < t_end - 1e-9))  # the next event starts a new window
         rec_t = None
         if goal is not None and len(win):
-            radius = goal.get("radius_m")
-            radius = (0.0 if n == 1 else 1.0) if radius is None else radius
             dxy = pos[win, j, :2] - np.array([goal["x_m"], goal["y_m"]])
-            err = np.abs(np.hypot(dxy[:, 0], dxy[:, 1]) - radius)
+            err = np.abs(np.hypot(dxy[:, 0], dxy[:, 1]) - _radius(goal, n))
             bad = np.flatnonzero(~(err < RECOVER_TOL_M))
             if not (len(bad) and bad[-1] == len(win) - 1):
                 rec_t = float(tg[win[bad[-1] + 1]] - tp) if len(bad) else float(tg[win[0]] - tp)
