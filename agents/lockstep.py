@@ -82,7 +82,7 @@ def event_messages(scn: Scenario, fleet: str) -> list[tuple[float, str, bytes | 
     for i, ev in enumerate(scn.events):
         cmd_id = f"{scn.name}-{i}"
         if isinstance(ev, FormationEvent):
-            for k, (agent, x, y) in enumerate(scn.formation_targets(ev)):
+            for k, (agent, x, y) in enumerate(scn.formation(ev).targets):
                 cmd = TargetCmd(cmd_id=f"{cmd_id}-{agent}", x_m=x, y_m=y, z_m=ev.z_m, radius_m=0.0)
                 out.append((ev.t_s, keys.agent_cmd_key(fleet, agent, "target"), encode(cmd), ev if k == 0 else None))
         elif isinstance(ev, TargetEvent):
@@ -119,10 +119,9 @@ def record_event(rec: Recording, t_s: float, ev: object, scn: Scenario | None = 
         return
     if isinstance(ev, FormationEvent):
         assert scn is not None, "a formation is recorded with its scenario (for the sites)"
-        sites = {a: [x, y] for a, x, y in scn.formation_targets(ev)}
-        pitch = ev.pitch_m or scn.params.dd_ij_m
-        centre = ev.centre_m or tuple(np.mean(list(sites.values()), axis=0).round(4))
-        rec.add_event(t_s, "formation", centre_m=[float(v) for v in centre], pitch_m=pitch, sites=sites)
+        f = scn.formation(ev)
+        sites = {a: [x, y] for a, x, y in f.targets}
+        rec.add_event(t_s, "formation", centre_m=[round(v, 4) for v in f.centre_m], pitch_m=f.pitch_m, sites=sites)
     elif isinstance(ev, TargetEvent):
         rec.add_event(t_s, "target", x_m=ev.x_m, y_m=ev.y_m, radius_m=ev.radius_m, agent=ev.agent)
     elif isinstance(ev, PushEvent):

@@ -37,7 +37,7 @@ from __future__ import annotations
 import math
 import tomllib
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Literal, NamedTuple
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -137,6 +137,12 @@ class FormationEvent(BaseModel):
     z_m: float | None = Field(None, gt=0.0, le=100.0)
 
 
+class Formation(NamedTuple):
+    centre_m: tuple[float, float]
+    pitch_m: float
+    targets: list[tuple[str, float, float]]  # (agent id, x, y) of each agent's site
+
+
 def lattice_sites(n: int, pitch_m: float, centre_m: tuple[float, float]) -> np.ndarray:
     """(n, 2) sites of a hexagonal lattice, row-major with ceil(sqrt(n)) columns, centred on `centre_m`.
 
@@ -208,13 +214,15 @@ class Scenario(BaseModel):
         data["agents"].pop("list")
         return Scenario.model_validate(data)
 
-    def formation_targets(self, ev: FormationEvent) -> list[tuple[str, float, float]]:
-        """(agent id, x, y) of each agent's site in the lattice of `ev`."""
+    def formation(self, ev: FormationEvent) -> Formation:
+        """The lattice of `ev` as flown: its centre, its pitch and each agent's site."""
         start = self.agents_at()
         ids = [a.id for a in start]
         centre = ev.centre_m or (sum(a.x0_m for a in start) / len(start), sum(a.y0_m for a in start) / len(start))
-        sites = lattice_sites(len(ids), ev.pitch_m or self.params.dd_ij_m, centre)
-        return [(i, float(x), float(y)) for i, (x, y) in zip(ids, sites, strict=True)]
+        pitch = ev.pitch_m or self.params.dd_ij_m
+        sites = lattice_sites(len(ids), pitch, centre)
+        targets = [(i, float(x), float(y)) for i, (x, y) in zip(ids, sites, strict=True)]
+        return Formation((float(centre[0]), float(centre[1])), pitch, targets)
 
     @property
     def cell_size_m(self) -> float:
