@@ -506,7 +506,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
     """Paper experiment 4.4 with 3 agent processes over real Zenoh on loopback."""
     from swarm.scenario import shipped_scenario
 
-    args.router, args.agents, args.agents_per_process = False, None, 1
     return cmd_launch(args, scenario_path=shipped_scenario("paper-4.4"), out_default="swarm-demo")
 
 
@@ -573,7 +572,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output directory (default ./swarm-demo/)")
     p.add_argument("--seed", type=int, default=None, help="placement and PSO seed (default: the scenario's)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
-    p.set_defaults(func=cmd_demo)
+    p.set_defaults(func=cmd_demo, router=False, agents=None, agents_per_process=1)  # launch's options, fixed
 
     p = sub.add_parser("launch", parents=[conn], help="one process per agent of a scenario; metrics + plot")
     p.add_argument("scenario", help="scenario TOML file")
@@ -589,7 +588,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="K",
         help="run K agents in each OS process (each its own session, token, planner, vehicle; default 1)",
     )
-    p.set_defaults(func=cmd_launch, agents=None)
+    p.set_defaults(func=cmd_launch)
 
     p = sub.add_parser("router", parents=[common], help="a Zenoh router for agents in --mode client")
     p.add_argument("--listen", metavar="ENDPOINT", default=None, help="default tcp/127.0.0.1:7447")
