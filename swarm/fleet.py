@@ -37,7 +37,7 @@ from swarm.messages import (
     decode_state,
     encode,
 )
-from swarm.transport import open_client_session
+from swarm.transport import open_client_session, replies
 
 Obstacle = CircleObstacleMsg | SegmentObstacleMsg
 
@@ -105,14 +105,14 @@ class Fleet:
     # -- reading -----------------------------------------------------------------------------------
     def members(self, timeout_s: float = 1.0) -> list[str]:
         """Ids of the agents alive now (liveliness tokens), sorted."""
-        replies = self.session.liveliness().get(keys.alive_selector(self.fleet), timeout=timeout_s)
-        return sorted({keys.last_chunk(str(r.ok.key_expr)) for r in replies if r.ok})
+        got = self.session.liveliness().get(keys.alive_selector(self.fleet), replies(), timeout=timeout_s)
+        return sorted({keys.last_chunk(str(r.ok.key_expr)) for r in got if r.ok})
 
     def states(self, timeout_s: float = 1.0, cell: tuple[int, int] | None = None) -> dict[str, StateMsg]:
         """The current state of every agent (or of the agents in `cell`), by id; bad replies skipped."""
         sel = keys.state_selector(self.fleet) if cell is None else keys.state_cell_selector(self.fleet, cell)
         out: dict[str, StateMsg] = {}
-        for r in self.session.get(sel, timeout=timeout_s):
+        for r in self.session.get(sel, replies(), timeout=timeout_s):
             if not r.ok:
                 continue
             try:
@@ -129,7 +129,7 @@ class Fleet:
         """
         out = {}
         sel = f"{keys.fleet_prefix(self.fleet)}/agent/*/stats" + ("?brief" if brief else "")
-        for r in self.session.get(sel, timeout=timeout_s):
+        for r in self.session.get(sel, replies(), timeout=timeout_s):
             if r.ok:
                 try:
                     d = msgpack.unpackb(r.ok.payload.to_bytes())
@@ -141,7 +141,7 @@ class Fleet:
     def obstacles(self, timeout_s: float = 1.0) -> dict[str, Obstacle]:
         """The obstacles the agents know, by obstacle id."""
         out: dict[str, Obstacle] = {}
-        for r in self.session.get(keys.obstacle_selector(self.fleet), timeout=timeout_s):
+        for r in self.session.get(keys.obstacle_selector(self.fleet), replies(), timeout=timeout_s):
             if r.ok:
                 try:
                     out[keys.last_chunk(str(r.ok.key_expr))] = decode_obstacle(r.ok.payload.to_bytes())

@@ -24,6 +24,19 @@ SEED_BASE_PORT = 7450
 SEED_COUNT = 8
 DEFAULT_LEASE_MS = 3000  # a frozen agent leaves liveliness after about one lease (ZENOH-NOTES section 5)
 
+# Room for every reply of one get. Zenoh's default handler holds 256, and a session answers a
+# liveliness get from the tokens it already knows inside `get()` itself, on the caller's thread and
+# under the session's lock: with more than 256 members the 257th reply blocks that thread for good,
+# and with it the session and the receive thread it shares with the process's other sessions
+# (zenoh-python 1.10: a fleet of 300 never finished starting). The queue grows as replies come; it
+# is not allocated up front.
+MAX_REPLIES = 1 << 16
+
+
+def replies() -> zenoh.handlers.FifoChannel:
+    """The handler for every get of ours (pass it to `get` / `liveliness().get`)."""
+    return zenoh.handlers.FifoChannel(MAX_REPLIES)
+
 
 def seed_endpoints(base: int = SEED_BASE_PORT, count: int = SEED_COUNT) -> list[str]:
     return [f"tcp/{SEED_HOST}:{base + i}" for i in range(count)]

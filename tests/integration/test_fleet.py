@@ -445,6 +445,57 @@ def test_agents_as_clients_behind_a_router(swarm: Swarm) -> None:
         stop_group(router, 5.0)
 
 
+# A client session holding `count` liveliness tokens of `fleet` until SIGINT or SIGTERM: members
+# that publish nothing, enough of them to overflow Zenoh's default reply queue (256).
+_CROWD = """
+import signal, sys
+from swarm.transport import build_config, open_session
+signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+router, fleet, count = sys.argv[1], sys.argv[2], int(sys.argv[3])
+s = open_session(build_config(mode="client", connect=[router]))
+tokens = [s.liveliness().declare_token(f"swarm/{fleet}/alive/ghost{i}") for i in range(count)]
+print("ready", flush=True)
+signal.sigwait({signal.SIGINT, signal.SIGTERM})
+for t in tokens:
+    t.undeclare()
+s.close()
+"""
+
+
+@pytest.mark.timeout(90)
+def test_an_agent_joins_a_fleet_of_more_than_256_members(swarm: Swarm) -> None:
+    """300 members: the liveliness gets of a joining agent and of the operator return all of them.
+
+    With Zenoh's default reply handler, a session that already knows more than 256 tokens blocks
+    for good inside `liveliness().get()` (swarm/transport.py `replies`): the agent never joined.
+    """
+    router_ep = f"tcp/127.0.0.1:{free_port()}"
+    log = swarm.tmp / "router.log"
+    router = spawn_group([sys.executable, "-m", "swarm.cli", "router", "--listen", router_ep], log)
+    crowd_log = swarm.tmp / "crowd.log"
+    crowd = None
+    try:
+        wait_for(lambda: "listening on" in log.read_text(), 30.0, "the router to listen")
+        crowd = spawn_group([sys.executable, "-c", _CROWD, router_ep, swarm.fleet, "300"], crowd_log)
+        wait_for(lambda: "ready" in crowd_log.read_text(), 30.0, "300 tokens declared")
+        swarm.start("uav0", 0.0, 0.0, client_of=router_ep)
+        fl = swarm.client()
+
+        def joined() -> list[str] | None:
+            m = fl.members(timeout_s=2.0)
+            return m if "uav0" in m else None
+
+        members = wait_for(joined, 30.0, "uav0 joined")
+        assert len(members) == 301
+        stats = wait_for(lambda: fl.stats(timeout_s=2.0, brief=True).get("uav0"), 10.0, "uav0's stats")
+        assert stats["n_members"] == 300  # every ghost, from its late-join get and its subscriber
+    finally:
+        swarm.close()
+        if crowd is not None:
+            stop_group(crowd, 5.0)
+        stop_group(router, 5.0)
+
+
 @pytest.mark.timeout(120)
 def test_launch_behind_a_router(tmp_path: Path) -> None:
     out = tmp_path / "run"
