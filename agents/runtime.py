@@ -38,14 +38,18 @@ from agents.footprint import release_compiler_pages
 from sim.quadrotor import Quadrotor
 from swarm import keys
 from swarm.messages import OBSTACLE_ENCODING, STATE_ENCODING, encode
-from swarm.transport import open_agent_session
+from swarm.transport import open_agent_session, replies
 
 log = logging.getLogger("swarm.agent")
 
 STATS_ENCODING = "application/msgpack;swarm.stats.v1"
 _RING = 1024  # per input channel; the newest are kept if the loop falls behind
+# State subscriptions take other sessions' publications only: our own would come back through
+# Zenoh's local delivery once a tick, to be decoded and dropped.
+_OTHERS = zenoh.Locality.REMOTE
 LATENCY_KEPT = 1000  # state latencies kept for statistics (the most recent)
-RECONCILE_S = 5.0  # membership re-read from a liveliness get about this often (jittered per agent)
+RECONCILE_S = 5.0  # the first membership re-read from a liveliness get comes about this long after joining
+RECONCILE_MAX_S = 60.0  # each re-read that finds nothing doubles the gap, up to this (or N / 10 s)
 
 
 # The agents of one process (agents per process > 1) hear many of the same states; `share_decoding`
@@ -86,7 +90,8 @@ class AgentRuntime:
         self.link = link
         self.core = AgentCore(cfg, Quadrotor(dt_s=cfg.sim_dt_s))
         self._lock = threading.Lock()  # the core is touched by the loop and by the state callback
-        self._last_payload: bytes | None = None
+        self._last_payload: bytes | None = None  # the newest state put (answers `get` on our key)
+        self._outbox: bytes | None = None  # made by `step`, put by `publish`
         self._t0 = time.monotonic()
         self._pub: Any = None
         self._state_qbl: Any = None
@@ -97,7 +102,10 @@ class AgentRuntime:
         self._fault_at: float | None = None
         self._rng = random.Random(cfg.id)
         self._next_reconcile = math.inf
-        self._alive_answers: deque[set[str]] = deque()  # finished liveliness gets, from Zenoh's thread
+        self._reconcile_gap_s = RECONCILE_S
+        self._alive_get: Any = None  # the reconciliation get in flight, and the names it gave so far
+        self._alive_names: set[str] = set()
+        self._departed: set[str] = set()  # members that left since that get went out
         self.reconciled = 0  # members found by reconciliation that the liveliness subscriber had missed
         self.rx_states = 0  # state samples received (valid or not) and their bytes
         self.rx_bytes = 0
@@ -114,7 +122,7 @@ class AgentRuntime:
         wanted = _cells_around(cell)
         for c in wanted - self._state_subs.keys():
             self._state_subs[c] = s.declare_subscriber(
-                keys.state_cell_selector(self.cfg.fleet, c), self._state_handler()
+                keys.state_cell_selector(self.cfg.fleet, c), self._state_handler(), allowed_origin=_OTHERS
             )
         for c in [c for c in self._state_subs if c not in wanted]:
             self._state_subs.pop(c).undeclare()
@@ -162,7 +170,8 @@ class AgentRuntime:
         """Declare everything, fetch what a late joiner needs, then announce the agent; False if its id is taken."""
         cfg, core, fleet = self.cfg, self.core, self.cfg.fleet
         self._session = s
-        others = [str(r.ok.key_expr) for r in s.liveliness().get(keys.alive_key(fleet, cfg.id), timeout=0.5) if r.ok]
+        taken = s.liveliness().get(keys.alive_key(fleet, cfg.id), replies(), timeout=0.5)
+        others = [str(r.ok.key_expr) for r in taken if r.ok]
         if others:
             log.error("agent id %r is already alive in fleet %r: pick another --id", cfg.id, fleet)
             return False
@@ -170,7 +179,9 @@ class AgentRuntime:
         # States arrive in a callback that decodes outside the lock and stores under it, so a neighbour's
         # state reaches the planner's view as soon as Zenoh delivers it, not up to a tick later.
         if cfg.state_filter == "all":  # one subscription on every state of the fleet (for comparison)
-            self._state_subs[None] = s.declare_subscriber(keys.state_selector(fleet), self._state_handler())
+            self._state_subs[None] = s.declare_subscriber(
+                keys.state_selector(fleet), self._state_handler(), allowed_origin=_OTHERS
+            )
         else:
             self._follow_cells(s, core.cell())
         self._cmds_fleet = s.declare_subscriber(keys.fleet_cmd_selector(fleet), handlers.RingChannel(64))
@@ -211,7 +222,7 @@ class AgentRuntime:
             for kind, qbl in (("state", self._state_qbl), ("obstacle", self._obs_qbl), ("stats", self._stats_qbl))
             for q in _drain(qbl)
         ]
-        inbox += self._reconcile(s)
+        inbox += self._reconcile(s, inbox)
         payload = None
         with self._lock:
             now = self._now()
@@ -229,41 +240,45 @@ class AgentRuntime:
                 self._declare_state_key(s, cell)
                 if cfg.state_filter == "cells":
                     self._follow_cells(s, cell)
-            self._last_payload = payload
-            self._pub.put(payload)
-        for q, replies in answers:
+            self._last_payload = self._outbox = payload
+        for q, answer in answers:
             with q:
-                for key, data, enc in replies:
+                for key, data, enc in answer:
                     q.reply(key, data, encoding=zenoh.Encoding(enc))
 
-    def _reconcile(self, s: zenoh.Session) -> list[tuple[str, str, Any]]:
-        """Membership re-read from liveliness every ~RECONCILE_S (ZENOH-NOTES 2.2: after a mass start a
-        subscriber can miss tokens). The get runs in the background; its answer is used at a later tick,
-        as joins the subscriber missed (a missing member is only dropped on its DELETE)."""
+    def publish(self) -> None:
+        """Put the state `step` made, if it made one. The loop calls this for every agent of the process
+        after stepping them all: the puts go out in one burst, so Zenoh's threads (ours and the
+        router's) wake once for all of them instead of once per agent, and batch what shares a link."""
+        if self._outbox is not None:
+            self._pub.put(self._outbox)
+            self._outbox = None
+
+    def _reconcile(self, s: zenoh.Session, inbox: list[tuple[str, str, Any]]) -> list[tuple[str, str, Any]]:
+        """Membership re-read from liveliness (ZENOH-NOTES 2.2: after a mass start a subscriber can miss
+        tokens). The get runs in the background; its answer is used at a later tick, as joins the
+        subscriber missed (a missing member is only dropped on its DELETE), except those whose DELETE
+        came after the get went out (this tick's `inbox` included). The gap between re-reads
+        backs off while they find nothing (`reconcile_gap_s`): every get is answered by every member,
+        so at a fixed gap a fleet's re-reads would cost N^2 replies per gap."""
         fixes: list[tuple[str, str, Any]] = []
-        while self._alive_answers:
-            alive = self._alive_answers.popleft()
+        if self._alive_get is not None and _drain_names(self._alive_get, self._alive_names):
+            alive, self._alive_get, self._alive_names = self._alive_names, None, set()
+            gone = self._departed | {keys.last_chunk(k) for kind, k, _ in inbox if kind == "left"}
             with self._lock:
-                missed = sorted(alive - self.core.members - {self.cfg.id})
+                missed = sorted(alive - self.core.members - gone - {self.cfg.id})
+                n_members = len(self.core.members)
             fixes += [("joined", keys.alive_key(self.cfg.fleet, a), None) for a in missed]
             self.reconciled += len(missed)
+            self._reconcile_gap_s = reconcile_gap_s(self._reconcile_gap_s, len(missed), n_members)
             if missed:
                 log.info("%s: reconciliation found %d member(s) the subscriber had missed", self.cfg.id, len(missed))
         now = self._now()
-        if now >= self._next_reconcile:
-            self._next_reconcile = now + RECONCILE_S * (0.75 + 0.5 * self._rng.random())
-            replies: set[str] = set()
-
-            def on_reply(r: Any) -> None:
-                if r.ok:
-                    replies.add(keys.last_chunk(str(r.ok.key_expr)))
-
-            try:
-                s.liveliness().get(
-                    keys.alive_selector(self.cfg.fleet),
-                    handlers.Callback(on_reply, lambda: self._alive_answers.append(replies)),
-                    timeout=1.0,
-                )
+        if now >= self._next_reconcile and self._alive_get is None:
+            self._next_reconcile = now + self._reconcile_gap_s * (0.75 + 0.5 * self._rng.random())
+            self._departed.clear()
+            try:  # the replies queue up in Zenoh; the next ticks take them (no thread, no callback)
+                self._alive_get = s.liveliness().get(keys.alive_selector(self.cfg.fleet), replies(), timeout=1.0)
             except Exception as exc:  # a failed get must not end the agent; the subscriber still runs
                 log.warning("%s: liveliness reconciliation failed: %s", self.cfg.id, exc)
         return fixes
@@ -293,14 +308,14 @@ class AgentRuntime:
     def _late_join(self, s: zenoh.Session) -> None:
         """Fetch the obstacle map, the members and their states before joining (late joiner)."""
         core, fleet = self.core, self.cfg.fleet
-        for r in s.get(keys.obstacle_selector(fleet), timeout=1.0):
+        for r in s.get(keys.obstacle_selector(fleet), replies(), timeout=1.0):
             if r.ok:
                 core.handle_obstacle(str(r.ok.key_expr), r.ok.payload.to_bytes(), self._now())
-        for r in s.liveliness().get(keys.alive_selector(fleet), timeout=1.0):
+        for r in s.liveliness().get(keys.alive_selector(fleet), replies(), timeout=1.0):
             if r.ok:
                 core.peer_joined(keys.last_chunk(str(r.ok.key_expr)))
         around = _cells_around(core.cell())
-        for r in s.get(keys.state_selector(fleet), timeout=1.0):
+        for r in s.get(keys.state_selector(fleet), replies(), timeout=1.0):
             if not r.ok:
                 continue
             if self.cfg.state_filter == "cells":  # the same view the cell subscriptions will give
@@ -332,7 +347,7 @@ class AgentRuntime:
             log.exception("%s: unexpected error on a state sample", self.cfg.id)
             return
         with self._lock:
-            if msg.id != self.cfg.id:  # Zenoh also delivers our own publications to our cell subscription
+            if msg.id != self.cfg.id:  # our own id from another session (a stranger) is not counted as heard
                 self.rx_states += 1
                 self.rx_bytes += len(data)
                 self.latency_ms.append((time.time() - msg.t_s) * 1e3)  # one clock when on one host
@@ -357,6 +372,7 @@ class AgentRuntime:
                 core.peer_joined(keys.last_chunk(key))
             elif kind == "left":
                 core.peer_left(keys.last_chunk(key))
+                self._departed.add(keys.last_chunk(key))
             elif kind == "cmd":
                 core.handle_command(key, data, now)
             else:
@@ -416,10 +432,29 @@ class AgentRuntime:
         return out
 
 
+def reconcile_gap_s(gap_s: float, found: int, n_members: int) -> float:
+    """The gap to the next membership re-read: back to RECONCILE_S when one found a missed member,
+    else twice the last, up to RECONCILE_MAX_S or n_members / 10 s, whichever is longer."""
+    if found:
+        return RECONCILE_S
+    return min(2.0 * gap_s, max(RECONCILE_MAX_S, n_members / 10.0))
+
+
 def _cells_around(cell: tuple[int, int]) -> set[tuple[int, int]]:
     """The 3 x 3 cells centred on `cell`: where every neighbour within range_m <= cell_m is."""
     cx, cy = cell
     return {(cx + dx, cy + dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)}
+
+
+def _drain_names(replies: Any, into: set[str]) -> bool:
+    """Add the agent ids of the liveliness replies that have arrived to `into`; True once the get is over."""
+    try:
+        while (r := replies.try_recv()) is not None:
+            if r.ok:
+                into.add(keys.last_chunk(str(r.ok.key_expr)))
+    except zenoh.ZError:  # "channel is empty and closed": every reply is in
+        return True
+    return False
 
 
 def _drain(channel: Any) -> list[Any]:
@@ -472,6 +507,8 @@ def run_loop(stop: threading.Event, period_s: float, agents: list[AgentRuntime])
     while not stop.is_set():
         for a in agents:
             a.step(periods)
+        for a in agents:
+            a.publish()
         next_t += periods * period_s
         lateness = time.monotonic() - next_t
         if lateness > 0:

@@ -59,6 +59,8 @@ class ObstacleMap:
 
     def sensed_points(self, x: float, y: float, d_obs_m: float) -> np.ndarray:  # (m, 2) float64
         """Surface points of the obstacles whose edge is within `d_obs_m` of (x, y)."""
+        if not self.items:  # the common case, planned with at every tick
+            return np.empty((0, 2))
         pts = [surface_point(o, x, y) for o in self.items.values() if edge_distance(o, x, y) <= d_obs_m]
         return np.array(pts, dtype=np.float64).reshape(-1, 2)
 

@@ -211,3 +211,16 @@ def test_shared_decoding_returns_one_message_per_payload_and_still_refuses_bad_o
                 rt._parse(keys.state_key("f", "a2", core.cell()), payload, "f")
     finally:
         rt._parse = before
+
+
+def test_membership_rereads_back_off_while_they_find_nothing() -> None:
+    from agents.runtime import RECONCILE_MAX_S, RECONCILE_S, reconcile_gap_s
+
+    gap, gaps = RECONCILE_S, []
+    for _ in range(6):
+        gap = reconcile_gap_s(gap, found=0, n_members=20)
+        gaps.append(gap)
+    assert gaps == [10.0, 20.0, 40.0, RECONCILE_MAX_S, RECONCILE_MAX_S, RECONCILE_MAX_S]
+    assert reconcile_gap_s(RECONCILE_MAX_S, found=2, n_members=20) == RECONCILE_S  # a miss: look again soon
+    # 1,000 members answer every re-read: the gap grows to N / 10 s, so the fleet's replies stay ~N * 10/s
+    assert reconcile_gap_s(RECONCILE_MAX_S, found=0, n_members=1000) == 100.0
