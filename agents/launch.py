@@ -326,7 +326,12 @@ def _wait_members(
         if len(members) >= n:
             return
         if time.monotonic() > deadline:
-            raise LaunchError(f"only {len(members)} of {n} agents joined within {timeout_s:.0f} s: {members}")
+            missing = sorted(set(a.cfg.id for a in run.agents) - set(members))
+            more = f" and {len(missing) - 10} more" if len(missing) > 10 else ""
+            raise LaunchError(
+                f"only {len(members)} of {n} agents joined within {timeout_s:.0f} s;"
+                f" missing: {', '.join(missing[:10])}{more}"
+            )
         time.sleep(0.1)
 
 

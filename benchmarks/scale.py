@@ -310,7 +310,7 @@ def main(argv: list[str] | None = None) -> int:
         (n, topo, flt, 1)
         for flt in a.filters.split(",")
         for topo in a.topologies.split(",")
-        for n in map(int, a.sizes.split(","))
+        for n in map(int, filter(None, a.sizes.split(",")))
     ]
     for spec in filter(None, a.large.split(",")):
         n, k = map(int, spec.split("x"))
