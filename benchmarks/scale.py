@@ -10,6 +10,8 @@ subscribes to every state), and K agents per process. A probe on the launch meas
   miss_ratio        deadline misses / ticks over the flight, all agents pooled (50 Hz loop)
   rx_msgs_s, rx_B_s inbound state samples (others' states, valid or not) per agent per second over
                     the flight: median over the agents
+  cell_peers_*      the others in the median agent's 3 x 3 cells, on the start grid and in the
+                    lattice (geometry only: what the filter should deliver, times state_rate_hz)
   latency p50 / p99 publication (sender's wall clock in the state) to the receiver's planner view
                     (its state callback), pooled over every agent's most recent 1,000 samples
   cpu_pct_agent     utime + stime of every agent process over the flight / flight time / N, in % of
@@ -152,6 +154,31 @@ class ScaleProbe(LaunchProbe):
         )
 
 
+def cell_peers(scn: Any) -> tuple[float, float]:
+    """How many others the median agent's 3 x 3 cells hold, on the start grid and in the lattice.
+
+    What a cell filter can at best deliver: the inbound rate is about this times state_rate_hz
+    (the flight passes from the first figure to the second). A small fleet is all edge, so at
+    N = 10 it is below the figure of an agent inside a large one.
+    """
+    import numpy as np
+
+    cell = scn.cell_size_m
+    start = np.array([[a.x0_m, a.y0_m] for a in scn.agents_at()])
+    (ev,) = [e for e in scn.events if e.kind == "formation"]
+    sites = np.array([[x, y] for _i, x, y in scn.formation(ev).targets])
+
+    def median_peers(p: np.ndarray) -> float:
+        c = np.floor(p / cell).astype(np.int64)
+        near = np.zeros(len(p), dtype=np.int64)
+        for i in range(0, len(p), 256):  # chunks: bounded memory at N = 1,000
+            d = np.abs(c[i : i + 256, None, :] - c[None, :, :]).max(axis=2)
+            near[i : i + 256] = (d <= 1).sum(axis=1) - 1
+        return float(np.median(near))
+
+    return median_peers(start), median_peers(sites)
+
+
 def run_one(
     n: int,
     topology: str,
@@ -165,6 +192,7 @@ def run_one(
     scn = load_scenario(SCENARIO).with_agents(n)
     probe = ScaleProbe(n, membership_timeout_s=timeout_s)
     row: dict[str, Any] = {"n": n, "topology": topology, "filter": state_filter, "agents_per_process": k}
+    row["cell_peers_start"], row["cell_peers_lattice"] = cell_peers(scn)
     if overrides:
         row["overrides"] = overrides
     out = tmp / f"{topology}-{state_filter}-{n}x{k}"
@@ -206,6 +234,7 @@ COLS = [
     ("membership_s", "member s"),
     ("miss_ratio", "miss %"),
     ("rx_msgs_s", "rx msg/s"),
+    ("cell_peers_lattice", "in cells"),
     ("rx_B_s", "rx B/s"),
     ("latency_ms_p50", "lat p50 ms"),
     ("latency_ms_p99", "lat p99 ms"),
