@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
 from collections import deque
 
@@ -118,6 +119,7 @@ class AgentCore:
         self.cmd_id: str | None = None
         self._seen_cmds: deque[str] = deque(maxlen=_SEEN_CMDS)
         self.rejected = 0
+        self._reject_lock = threading.Lock()  # the loop (commands) and a state callback both reject
         self.deadline_misses = 0
         self.seq = 0
         self._last_plan_s = -math.inf
@@ -131,8 +133,9 @@ class AgentCore:
     # -- inputs -------------------------------------------------------------------------------
     def reject(self, now_s: float, key: str, reason: str) -> None:
         """Count and (rate-limited) log a bad message; nothing else changes (CONTRACT section 6)."""
-        self.rejected += 1
-        self._reject_log.warn(now_s, "%s: rejected message on %s: %s", self.cfg.id, key, reason)
+        with self._reject_lock:
+            self.rejected += 1
+            self._reject_log.warn(now_s, "%s: rejected message on %s: %s", self.cfg.id, key, reason)
 
     def handle_state(self, key: str, payload: bytes, now_s: float) -> None:
         """A peer's state from the wire: validated, checked against its key, stored in the table."""
@@ -242,12 +245,8 @@ class AgentCore:
         """Every tau (half a control period of slack for float time), and at once when a d_ij < c."""
         if now_s - self._last_plan_s >= self.params.tau_s - 0.5 * self.control_dt_s:
             return True
-        n = len(self.table)
-        if n == 0:
-            return False
-        d = self.table.pos_m[:n, :2] - pos[:2]
-        close = (d[:, 0] ** 2 + d[:, 1] ** 2 < self.params.c_m**2) & (now_s - self.table.rx_s[:n] <= self.cfg.stale_s)
-        return bool(close.any())  # a stale entry (a silent peer) does not trigger re-planning every tick
+        # a stale entry (a silent peer) does not trigger re-planning every tick
+        return self.table.any_within(float(pos[0]), float(pos[1]), self.params.c_m, now_s, self.cfg.stale_s)
 
     def _plan(self, now_s: float, pos: np.ndarray) -> None:
         x, y = float(pos[0]), float(pos[1])

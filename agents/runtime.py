@@ -1,11 +1,11 @@
 """One agent in real time over Zenoh: the I/O shell around `AgentCore`.
 
 Designed around ZENOH-NOTES' pitfalls:
-* one callback subscriber, for states: it validates a sample outside the lock and stores it in the
-  neighbour table under it, so a neighbour's state reaches the planner's view as fast as Zenoh
-  delivers it. Every other input (commands, obstacles, liveliness, queries) arrives in a
-  `RingChannel` drained once per tick: a slow loop never blocks Zenoh's receive path (a full FIFO
-  would), and a callback never runs long (pitfall 6);
+* one callback subscriber, for states: it validates a sample and stores it in the neighbour table
+  (which has its own lock; nothing holds a lock across the loop's tick), so a neighbour's state
+  reaches the planner's view as fast as Zenoh delivers it. Every other input (commands, obstacles,
+  liveliness, queries) arrives in a `RingChannel` drained once per tick: a slow loop never blocks
+  Zenoh's receive path (a full FIFO would), and a callback never runs long (pitfall 6);
 * the session is opened in a `with` block and every entity is undeclared before close, so SIGINT,
   SIGTERM or an unhandled error withdraws the liveliness token and ends the process;
 * state is put with DROP (never stalls the loop), commands are only received here.
@@ -89,9 +89,12 @@ class AgentRuntime:
         self.stop = stop
         self.link = link
         self.core = AgentCore(cfg, Quadrotor(dt_s=cfg.sim_dt_s))
-        self._lock = threading.Lock()  # the core is touched by the loop and by the state callback
+        # The state callback shares with the loop only the neighbour table (its own lock), the
+        # rejection count (the core's lock) and these receive counters.
+        self._rx_lock = threading.Lock()
+        self._answers: list[tuple[Any, list[tuple[str, bytes, str]]]] = []  # made by `step`, sent by `flush`
         self._last_payload: bytes | None = None  # the newest state put (answers `get` on our key)
-        self._outbox: bytes | None = None  # made by `step`, put by `publish`
+        self._outbox: bytes | None = None  # made by `step`, put by `flush`
         self._t0 = time.monotonic()
         self._pub: Any = None
         self._state_qbl: Any = None
@@ -210,8 +213,6 @@ class AgentRuntime:
     def step(self, periods: int) -> None:
         """One control period (or `periods` of them, to catch up): inputs, the core's tick, publication, answers."""
         s, cfg, core = self._session, self.cfg, self.core
-        # Zenoh calls happen outside the lock: the state callback waits on it, and a Zenoh call
-        # made while holding it could wait on that callback's thread (a deadlock seen with 20 agents).
         if cfg.state_delivery == "tick":
             for sub in self._state_subs.values():
                 for smp in _drain(sub):
@@ -223,36 +224,39 @@ class AgentRuntime:
             for q in _drain(qbl)
         ]
         inbox += self._reconcile(s, inbox)
-        payload = None
-        with self._lock:
-            now = self._now()
-            if self._fault_at is not None and now > self._fault_at:
-                raise RuntimeError("injected fault (SWARM_AGENT_FAULT_AFTER_S)")
-            self._apply(inbox, now)
-            core.tick(now, periods)
-            self.ticks += periods
-            if publication_due(self.ticks - periods, self.ticks, cfg):
-                cell = core.cell()
-                payload = encode(core.state(time.time()))
-            answers = [(q, self._answer(kind, q)) for kind, q in queries]
-        if payload is not None:
+        now = self._now()
+        if self._fault_at is not None and now > self._fault_at:
+            raise RuntimeError("injected fault (SWARM_AGENT_FAULT_AFTER_S)")
+        # No lock is held across the tick: a state callback meanwhile waits only for the neighbour
+        # table's own lock (microseconds), not for the vehicle step and the plan.
+        self._apply(inbox, now)
+        core.tick(now, periods)
+        self.ticks += periods
+        if publication_due(self.ticks - periods, self.ticks, cfg):
+            cell = core.cell()
+            payload = encode(core.state(time.time()))
             if cell != self._cell:
                 self._declare_state_key(s, cell)
                 if cfg.state_filter == "cells":
                     self._follow_cells(s, cell)
             self._last_payload = self._outbox = payload
-        for q, answer in answers:
-            with q:
-                for key, data, enc in answer:
-                    q.reply(key, data, encoding=zenoh.Encoding(enc))
+        self._answers = [(q, self._answer(kind, q)) for kind, q in queries]
 
-    def publish(self) -> None:
-        """Put the state `step` made, if it made one. The loop calls this for every agent of the process
-        after stepping them all: the puts go out in one burst, so Zenoh's threads (ours and the
-        router's) wake once for all of them instead of once per agent, and batch what shares a link."""
+    def flush(self) -> None:
+        """Put the state `step` made, then answer the queries it took.
+
+        The loop calls this for every agent of the process after stepping them all: the puts go out
+        in one burst, so Zenoh's threads (ours and the router's) wake once for all of them instead of
+        once per agent, and batch what shares a link.
+        """
         if self._outbox is not None:
             self._pub.put(self._outbox)
             self._outbox = None
+        for q, answer in self._answers:
+            with q:
+                for key, data, enc in answer:
+                    q.reply(key, data, encoding=zenoh.Encoding(enc))
+        self._answers = []
 
     def _reconcile(self, s: zenoh.Session, inbox: list[tuple[str, str, Any]]) -> list[tuple[str, str, Any]]:
         """Membership re-read from liveliness (ZENOH-NOTES 2.2: after a mass start a subscriber can miss
@@ -265,9 +269,8 @@ class AgentRuntime:
         if self._alive_get is not None and _drain_names(self._alive_get, self._alive_names):
             alive, self._alive_get, self._alive_names = self._alive_names, None, set()
             gone = self._departed | {keys.last_chunk(k) for kind, k, _ in inbox if kind == "left"}
-            with self._lock:
-                missed = sorted(alive - self.core.members - gone - {self.cfg.id})
-                n_members = len(self.core.members)
+            missed = sorted(alive - self.core.members - gone - {self.cfg.id})
+            n_members = len(self.core.members)
             fixes += [("joined", keys.alive_key(self.cfg.fleet, a), None) for a in missed]
             self.reconciled += len(missed)
             self._reconcile_gap_s = reconcile_gap_s(self._reconcile_gap_s, len(missed), n_members)
@@ -332,26 +335,27 @@ class AgentRuntime:
         return time.monotonic() - self._t0
 
     def _on_state(self, sample: zenoh.Sample) -> None:
-        """Zenoh's callback thread: validate outside the lock, store under it; never raises."""
+        """A state sample (on Zenoh's callback thread, or on the loop's with tick delivery); never raises."""
         key = str(sample.key_expr)
         data = sample.payload.to_bytes()
         try:
             msg = _parse(key, data, self.cfg.fleet)
         except ValueError as exc:
-            with self._lock:
+            with self._rx_lock:
                 self.rx_states += 1
                 self.rx_bytes += len(data)
-                self.core.reject(self._now(), key, str(exc))
+            self.core.reject(self._now(), key, str(exc))
             return
         except Exception:  # a bug here must not die silently in Zenoh's thread
             log.exception("%s: unexpected error on a state sample", self.cfg.id)
             return
-        with self._lock:
-            if msg.id != self.cfg.id:  # our own id from another session (a stranger) is not counted as heard
+        now = self._now()
+        if msg.id != self.cfg.id:  # our own id from another session (a stranger) is not counted as heard
+            with self._rx_lock:
                 self.rx_states += 1
                 self.rx_bytes += len(data)
                 self.latency_ms.append((time.time() - msg.t_s) * 1e3)  # one clock when on one host
-            self.core.accept_state(msg, self._now())
+        self.core.accept_state(msg, now)  # the neighbour table's own lock
 
     def _collect(self) -> list[tuple[str, str, Any]]:
         """Everything queued since the last tick, as (kind, key, data); no lock held."""
@@ -508,7 +512,7 @@ def run_loop(stop: threading.Event, period_s: float, agents: list[AgentRuntime])
         for a in agents:
             a.step(periods)
         for a in agents:
-            a.publish()
+            a.flush()
         next_t += periods * period_s
         lateness = time.monotonic() - next_t
         if lateness > 0:

@@ -54,7 +54,7 @@ def _advance(
         u_out[i] = u[i]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # the agent's state callback may run meanwhile
 def simulate(
     x: np.ndarray,  # (13,) float64, advanced in place
     ref_pos_w: np.ndarray,  # (3,) float64, m, world

@@ -3,9 +3,15 @@
 Zenoh callbacks (or the lockstep bus) store decoded states here; the planner reads positions as
 one (q, 2) array per plan. Staleness is judged on the *receiver's* clock (time of receipt), never
 on the sender's ``t_s``, because clocks of different hosts are not synchronised.
+
+The table has its own lock, held for a few microseconds by each update, removal and read: Zenoh's
+callback thread stores a state while the agent's loop steps the vehicle and plans, and neither
+waits for the other's work, only for the other's access to the table.
 """
 
 from __future__ import annotations
+
+import threading
 
 import numpy as np
 
@@ -23,6 +29,7 @@ class NeighbourTable:
         self.rx_s = np.zeros(capacity)  # (cap,) receiver clock at receipt
         self.sent_s = np.zeros(capacity)  # (cap,) sender clock t_s
         self.seq = np.zeros(capacity, dtype=np.int64)  # (cap,)
+        self._lock = threading.Lock()
 
     def __len__(self) -> int:
         return len(self._ids)
@@ -40,6 +47,10 @@ class NeighbourTable:
         A restarted peer starts its `seq` again from 0, so an older seq is accepted when the
         sender's clock moved forward.
         """
+        with self._lock:
+            return self._update(msg, now_s)
+
+    def _update(self, msg: StateMsg, now_s: float) -> bool:
         i = self._slot.get(msg.id)
         if i is None:
             i = len(self._ids)
@@ -58,6 +69,10 @@ class NeighbourTable:
 
     def remove(self, agent_id: str) -> None:
         """Forget a peer at once (it left: liveliness DELETE). Swaps the last slot into its place."""
+        with self._lock:
+            self._remove(agent_id)
+
+    def _remove(self, agent_id: str) -> None:
         i = self._slot.pop(agent_id, None)
         if i is None:
             return
@@ -74,14 +89,25 @@ class NeighbourTable:
         self, x_m: float, y_m: float, range_m: float, now_s: float, stale_s: float
     ) -> tuple[list[str], np.ndarray]:
         """Ids and (q, 2) positions of fresh peers within `range_m` of (x, y): the paper's Xi_i (eq. 2)."""
+        with self._lock:
+            idx = self._within(x_m, y_m, range_m, now_s, stale_s)
+            return [self._ids[i] for i in idx], self.pos_m[idx, :2]  # fancy indexing: a copy
+
+    def any_within(self, x_m: float, y_m: float, range_m: float, now_s: float, stale_s: float) -> bool:
+        """Whether a fresh peer is strictly closer than `range_m` to (x, y)."""
+        with self._lock:
+            return len(self._within(x_m, y_m, range_m, now_s, stale_s, strict=True)) > 0
+
+    def _within(
+        self, x_m: float, y_m: float, range_m: float, now_s: float, stale_s: float, strict: bool = False
+    ) -> np.ndarray:
         n = len(self._ids)
         if n == 0:
-            return [], np.empty((0, 2))
-        p = self.pos_m[:n, :2]
+            return np.empty(0, dtype=np.intp)
+        p = self.pos_m[:n]
         d2 = (p[:, 0] - x_m) ** 2 + (p[:, 1] - y_m) ** 2
-        mask = (d2 <= range_m * range_m) & (now_s - self.rx_s[:n] <= stale_s)
-        idx = np.flatnonzero(mask)
-        return [self._ids[i] for i in idx], p[idx].copy()
+        near = d2 < range_m * range_m if strict else d2 <= range_m * range_m
+        return np.flatnonzero(near & (now_s - self.rx_s[:n] <= stale_s))
 
     def _grow(self) -> None:
         for name in ("pos_m", "vel_mps", "rx_s", "sent_s", "seq"):

@@ -336,7 +336,7 @@ def _polish(
     return sf[k]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # the agent's state callback may run while it plans
 def pso_solve_buffers(
     pos: np.ndarray,  # (2,)
     target: np.ndarray,  # (2,)
