@@ -179,8 +179,8 @@ class AgentRuntime:
             log.error("agent id %r is already alive in fleet %r: pick another --id", cfg.id, fleet)
             return False
         self._t0 = time.monotonic()
-        # States arrive in a callback that decodes outside the lock and stores under it, so a neighbour's
-        # state reaches the planner's view as soon as Zenoh delivers it, not up to a tick later.
+        # By default states arrive in a callback that stores them in the neighbour table at once, so a
+        # neighbour's state reaches the planner's view as soon as Zenoh delivers it, not a tick later.
         if cfg.state_filter == "all":  # one subscription on every state of the fleet (for comparison)
             self._state_subs[None] = s.declare_subscriber(
                 keys.state_selector(fleet), self._state_handler(), allowed_origin=_OTHERS
@@ -450,10 +450,10 @@ def _cells_around(cell: tuple[int, int]) -> set[tuple[int, int]]:
     return {(cx + dx, cy + dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)}
 
 
-def _drain_names(replies: Any, into: set[str]) -> bool:
+def _drain_names(pending: Any, into: set[str]) -> bool:
     """Add the agent ids of the liveliness replies that have arrived to `into`; True once the get is over."""
     try:
-        while (r := replies.try_recv()) is not None:
+        while (r := pending.try_recv()) is not None:
             if r.ok:
                 into.add(keys.last_chunk(str(r.ok.key_expr)))
     except zenoh.ZError:  # "channel is empty and closed": every reply is in
