@@ -15,6 +15,11 @@ from pathlib import Path
 from typing import Any
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+# A router's clients drop it after this long without a word from it. Longer than an agent's 3 s:
+# a router serving hundreds of clients can be starved for seconds while they all start, and a
+# dead router closes its sockets anyway. Each side waits out the other's lease, so an agent that
+# freezes is still dropped after its own 3 s.
+ROUTER_LEASE_MS = 10_000
 
 
 class UsageError(Exception):
@@ -593,7 +598,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("router", parents=[common], help="a Zenoh router for agents in --mode client")
     p.add_argument("--listen", metavar="ENDPOINT", default=None, help="default tcp/127.0.0.1:7447")
     p.add_argument("--connect", action="append", metavar="ENDPOINT", help="another router to join (repeatable)")
-    p.add_argument("--lease-ms", type=int, default=3000)
+    p.add_argument(
+        "--lease-ms",
+        type=int,
+        default=ROUTER_LEASE_MS,
+        help=f"how long the router's clients wait for it (default {ROUTER_LEASE_MS}); agents keep their own",
+    )
     p.add_argument("--print-config", action="store_true", help="print the JSON config (also for zenohd -c) and exit")
     p.set_defaults(func=cmd_router)
 
