@@ -33,6 +33,7 @@ from swarm.scenario import Scenario
 from swarm.transport import SEED_HOST, free_ports
 
 log = logging.getLogger("swarm.launch")
+MESH_MAX_PROCESSES = 50  # beyond this a peer mesh on one 2-core host is not real time (README, Scale)
 STOP_GRACE_S = 3.0
 
 
@@ -216,6 +217,13 @@ def launch(
     run.start_gap_s = start_gap_s if start_gap_s is not None else (0.02 if not router and n_procs > 20 else 0.0)
     if router:
         run.router, run.router_log = eps[-1], logs / "router.log"
+    elif n_procs > MESH_MAX_PROCESSES:
+        log.warning(
+            "%d processes in a peer mesh: on a 2-core machine 100 peers saturated it and collided"
+            " (benchmarks/scale.py); use --router beyond ~%d",
+            n_procs,
+            MESH_MAX_PROCESSES,
+        )
     note = progress or (lambda _what, _done, _total: None)
     # SIGTERM or SIGHUP (a cancelled job, a closed terminal) must stop the agents too, not only
     # Ctrl-C: turn them into SystemExit so that the `finally` below runs.
