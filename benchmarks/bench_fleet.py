@@ -444,7 +444,8 @@ def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) 
             return st if want <= set(st) and all(s.mode == "flying" for s in st.values()) else None
 
         wait_for(flying, 30.0, "all flying")
-        wait_for(lambda: len(client.stats(timeout_s=1.0)) == n, 10.0, "stats from all")
+        # Full stats are ~30 kB an agent; 20 agents at 50 Hz fill both cores, so give the replies time.
+        wait_for(lambda: len(client.stats(timeout_s=3.0)) == n, 30.0, "stats from all")
         time.sleep(2.0)  # settle: takeoff transients, raw pair connected
 
         ps = {aid: psutil.Process(p.pid) for aid, p in agents.items()}
