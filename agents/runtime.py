@@ -403,6 +403,8 @@ class AgentRuntime:
         sizes: a thousand agents polled during start-up answer in a few kB each.
         """
         core = self.core
+        with self._rx_lock:  # the state callback appends to these meanwhile
+            rx_states, rx_bytes, latencies = self.rx_states, self.rx_bytes, list(self.latency_ms)
         recent = list(core.plan_times_us)  # the last PLAN_TIMES_KEPT plans
         ordered = sorted(recent)
 
@@ -423,9 +425,9 @@ class AgentRuntime:
             "heard": sorted(core.table.ids),
             "state_subscriptions": len(self._state_subs),
             "reconciled": self.reconciled,
-            "rx_states": self.rx_states,
-            "rx_bytes": self.rx_bytes,
-            "latency_ms": [round(x, 3) for x in self.latency_ms],
+            "rx_states": rx_states,
+            "rx_bytes": rx_bytes,
+            "latency_ms": [round(x, 3) for x in latencies],
             "closest_m": None if math.isinf(core.closest_m) else round(core.closest_m, 4),
             "n_members": len(core.members),
             "n_heard": len(core.table),

@@ -224,3 +224,56 @@ def test_membership_rereads_back_off_while_they_find_nothing() -> None:
     assert reconcile_gap_s(RECONCILE_MAX_S, found=2, n_members=20) == RECONCILE_S  # a miss: look again soon
     # 1,000 members answer every re-read: the gap grows to N / 10 s, so the fleet's replies stay ~N * 10/s
     assert reconcile_gap_s(RECONCILE_MAX_S, found=0, n_members=1000) == 100.0
+
+
+def test_the_state_callback_and_the_loop_share_an_agent_without_a_lock_across_the_tick() -> None:
+    """A callback thread stores states while the loop ticks, plans and serves stats: nothing breaks
+    and nothing is lost (stats once iterated the latency deque as the callback appended to it)."""
+    import sys
+    import threading
+
+    import agents.runtime as rt
+
+    class Sample:  # what _on_state reads of a zenoh.Sample
+        def __init__(self, key: str, data: bytes) -> None:
+            self.key_expr, self._data = key, data
+            self.payload = self
+
+        def to_bytes(self) -> bytes:
+            return self._data
+
+    agent = rt.AgentRuntime(AgentConfig(id="a0", fleet="f"), threading.Event(), rt.LinkOptions())
+    agent.core.mode = "flying"
+    peers = [AgentCore(AgentConfig(id=f"p{i}", fleet="f", x0_m=1.0 + i, y0_m=0.5), Quadrotor()) for i in range(5)]
+    samples = []
+    for seq in range(400):
+        for p in peers:
+            msg = p.state(1.0 + seq * 0.01).model_copy(update={"seq": seq})
+            samples.append(Sample(keys.state_key("f", p.cfg.id, p.cell()), encode(msg)))
+    samples.append(Sample("swarm/f/state/0/0/p9", b"\xc1garbage"))  # one bad sample, counted
+
+    def feed() -> None:
+        for _ in range(ROUNDS):  # repeats are older than what the table holds: counted, not stored
+            for smp in samples:
+                agent._on_state(smp)
+
+    ROUNDS = 5
+    agent.core.tick(0.0)  # warm: the first tick may compile
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # hand the GIL over as often as possible: races show up at once
+    try:
+        t = threading.Thread(target=feed)
+        t.start()
+        ticks = 0
+        while t.is_alive() or ticks < 5:
+            agent.core.tick(ticks * agent.core.control_dt_s)
+            for _ in range(20):
+                stats = agent.stats()
+            ticks += 1
+        t.join()
+    finally:
+        sys.setswitchinterval(switch)
+    stats = agent.stats()
+    assert stats["rx_states"] == ROUNDS * len(samples) and stats["rejected"] == ROUNDS
+    assert sorted(stats["heard"]) == [p.cfg.id for p in peers]
+    assert len(stats["latency_ms"]) == rt.LATENCY_KEPT
