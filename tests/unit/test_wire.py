@@ -253,11 +253,11 @@ def test_the_state_callback_and_the_loop_share_an_agent_without_a_lock_across_th
     samples.append(Sample("swarm/f/state/0/0/p9", b"\xc1garbage"))  # one bad sample, counted
 
     def feed() -> None:
-        for _ in range(ROUNDS):  # repeats are older than what the table holds: counted, not stored
+        for _ in range(rounds):  # repeats are older than what the table holds: counted, not stored
             for smp in samples:
                 agent._on_state(smp)
 
-    ROUNDS = 5
+    rounds = 5
     agent.core.tick(0.0)  # warm: the first tick may compile
     switch = sys.getswitchinterval()
     sys.setswitchinterval(1e-6)  # hand the GIL over as often as possible: races show up at once
@@ -274,6 +274,6 @@ def test_the_state_callback_and_the_loop_share_an_agent_without_a_lock_across_th
     finally:
         sys.setswitchinterval(switch)
     stats = agent.stats()
-    assert stats["rx_states"] == ROUNDS * len(samples) and stats["rejected"] == ROUNDS
+    assert stats["rx_states"] == rounds * len(samples) and stats["rejected"] == rounds
     assert sorted(stats["heard"]) == [p.cfg.id for p in peers]
     assert len(stats["latency_ms"]) == rt.LATENCY_KEPT
