@@ -30,10 +30,10 @@ class AgentConfig(BaseModel):
     state_filter: Literal["cells", "all"] = Field(
         "cells", description="hear the 3 x 3 cells around the agent's own (needs cell_m >= range_m), or all states"
     )
-    state_delivery: Literal["callback", "direct", "tick"] = Field(
+    state_delivery: Literal["callback", "tick"] = Field(
         "callback",
         description="how neighbour states reach the planner view: a Python callback thread as they land "
-        "(lowest latency), the callback run on Zenoh's receive thread, or drained once per tick (fewest wake-ups)",
+        "(lowest latency), or drained once per tick (fewest wake-ups)",
     )
     state_express: bool = Field(
         True, description="publish states express (CONTRACT QoS, lowest latency); false lets Zenoh batch them"

@@ -131,12 +131,7 @@ class AgentRuntime:
             self._state_subs.pop(c).undeclare()
 
     def _state_handler(self) -> Any:
-        mode = self.cfg.state_delivery
-        if mode == "tick":
-            return handlers.RingChannel(_RING)
-        if mode == "direct":
-            return handlers.Callback(self._on_state, indirect=False)
-        return self._on_state
+        return handlers.RingChannel(_RING) if self.cfg.state_delivery == "tick" else self._on_state
 
     def _declare_state_key(self, s: zenoh.Session, cell: tuple[int, int]) -> None:
         """Publisher and queryable on the state key of `cell` (new ones first, then the old go)."""
