@@ -227,6 +227,8 @@ class AgentRuntime:
         self._apply(inbox, now)
         core.tick(now, periods)
         self.ticks += periods
+        # Answered on the key the queries came in on: before a cell change moves our state key.
+        self._answers = [(q, self._answer(kind, q)) for kind, q in queries]
         if publication_due(self.ticks - periods, self.ticks, cfg):
             cell = core.cell()
             payload = encode(core.state(time.time()))
@@ -235,7 +237,6 @@ class AgentRuntime:
                 if cfg.state_filter == "cells":
                     self._follow_cells(s, cell)
             self._last_payload = self._outbox = payload
-        self._answers = [(q, self._answer(kind, q)) for kind, q in queries]
 
     def flush(self) -> None:
         """Put the state `step` made, then answer the queries it took.
@@ -247,11 +248,14 @@ class AgentRuntime:
         if self._outbox is not None:
             self._pub.put(self._outbox)
             self._outbox = None
-        for q, answer in self._answers:
-            with q:
-                for key, data, enc in answer:
-                    q.reply(key, data, encoding=zenoh.Encoding(enc))
-        self._answers = []
+        answers, self._answers = self._answers, []
+        for q, answer in answers:
+            try:
+                with q:
+                    for key, data, enc in answer:
+                        q.reply(key, data, encoding=zenoh.Encoding(enc))
+            except zenoh.ZError as exc:  # one refused reply must not end the agent (or its process's others)
+                self.core.reject(self._now(), str(q.key_expr), f"reply refused: {exc}")
 
     def _reconcile(self, s: zenoh.Session, inbox: list[tuple[str, str, Any]]) -> list[tuple[str, str, Any]]:
         """Membership re-read from liveliness (ZENOH-NOTES 2.2: after a mass start a subscriber can miss
@@ -264,22 +268,27 @@ class AgentRuntime:
         if self._alive_get is not None and _drain_names(self._alive_get, self._alive_names):
             alive, self._alive_get, self._alive_names = self._alive_names, None, set()
             gone = self._departed | {keys.last_chunk(k) for kind, k, _ in inbox if kind == "left"}
-            missed = sorted(alive - self.core.members - gone - {self.cfg.id})
+            joining = {keys.last_chunk(k) for kind, k, _ in inbox if kind == "joined"}  # the subscriber has them
+            missed = sorted(alive - self.core.members - joining - gone - {self.cfg.id})
             n_members = len(self.core.members)
             fixes += [("joined", keys.alive_key(self.cfg.fleet, a), None) for a in missed]
             self.reconciled += len(missed)
             self._reconcile_gap_s = reconcile_gap_s(self._reconcile_gap_s, len(missed), n_members)
+            self._schedule_reconcile()  # the next re-read counts from this one's answer, with the new gap
             if missed:
                 log.info("%s: reconciliation found %d member(s) the subscriber had missed", self.cfg.id, len(missed))
-        now = self._now()
-        if now >= self._next_reconcile and self._alive_get is None:
-            self._next_reconcile = now + self._reconcile_gap_s * (0.75 + 0.5 * self._rng.random())
+        if self._now() >= self._next_reconcile and self._alive_get is None:
+            self._next_reconcile = math.inf  # until this get is answered
             self._departed.clear()
             try:  # the replies queue up in Zenoh; the next ticks take them (no thread, no callback)
                 self._alive_get = s.liveliness().get(keys.alive_selector(self.cfg.fleet), replies(), timeout=1.0)
             except Exception as exc:  # a failed get must not end the agent; the subscriber still runs
                 log.warning("%s: liveliness reconciliation failed: %s", self.cfg.id, exc)
+                self._schedule_reconcile()
         return fixes
+
+    def _schedule_reconcile(self) -> None:
+        self._next_reconcile = self._now() + self._reconcile_gap_s * (0.75 + 0.5 * self._rng.random())
 
     def close(self) -> None:
         """Undeclare every entity (before the session closes: ZENOH-NOTES pitfalls 1 and 4)."""
