@@ -218,13 +218,13 @@ class AgentRuntime:
             for kind, qbl in (("state", self._state_qbl), ("obstacle", self._obs_qbl), ("stats", self._stats_qbl))
             for q in _drain(qbl)
         ]
-        inbox += self._reconcile(s, inbox)
         now = self._now()
         if self._fault_at is not None and now > self._fault_at:
             raise RuntimeError("injected fault (SWARM_AGENT_FAULT_AFTER_S)")
         # No lock is held across the tick: a state callback meanwhile waits only for the neighbour
         # table's own lock (microseconds), not for the vehicle step and the plan.
         self._apply(inbox, now)
+        self._apply(self._reconcile(s), now)  # after the inbox: its joins and departures are known
         core.tick(now, periods)
         self.ticks += periods
         # Answered on the key the queries came in on: before a cell change moves our state key.
@@ -257,19 +257,17 @@ class AgentRuntime:
             except zenoh.ZError as exc:  # one refused reply must not end the agent (or its process's others)
                 self.core.reject(self._now(), str(q.key_expr), f"reply refused: {exc}")
 
-    def _reconcile(self, s: zenoh.Session, inbox: list[tuple[str, str, Any]]) -> list[tuple[str, str, Any]]:
+    def _reconcile(self, s: zenoh.Session) -> list[tuple[str, str, Any]]:
         """Membership re-read from liveliness (ZENOH-NOTES 2.2: after a mass start a subscriber can miss
         tokens). The get runs in the background; its answer is used at a later tick, as joins the
         subscriber missed (a missing member is only dropped on its DELETE), except those whose DELETE
-        came after the get went out (this tick's `inbox` included). The gap between re-reads
+        came after the get went out. Called after the tick's inbox is applied. The gap between re-reads
         backs off while they find nothing (`reconcile_gap_s`): every get is answered by every member,
         so at a fixed gap a fleet's re-reads would cost N^2 replies per gap."""
         fixes: list[tuple[str, str, Any]] = []
         if self._alive_get is not None and _drain_names(self._alive_get, self._alive_names):
             alive, self._alive_get, self._alive_names = self._alive_names, None, set()
-            gone = self._departed | {keys.last_chunk(k) for kind, k, _ in inbox if kind == "left"}
-            joining = {keys.last_chunk(k) for kind, k, _ in inbox if kind == "joined"}  # the subscriber has them
-            missed = sorted(alive - self.core.members - joining - gone - {self.cfg.id})
+            missed = sorted(alive - self.core.members - self._departed - {self.cfg.id})
             n_members = len(self.core.members)
             fixes += [("joined", keys.alive_key(self.cfg.fleet, a), None) for a in missed]
             self.reconciled += len(missed)
