@@ -15,11 +15,6 @@ from pathlib import Path
 from typing import Any
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
-# A router's clients drop it after this long without a word from it. Longer than an agent's 3 s:
-# a router serving hundreds of clients can be starved for seconds while they all start, and a
-# dead router closes its sockets anyway. Each side waits out the other's lease, so an agent that
-# freezes is still dropped after its own 3 s.
-ROUTER_LEASE_MS = 10_000
 
 
 class UsageError(Exception):
@@ -433,7 +428,8 @@ def cmd_router(args: argparse.Namespace) -> int:
 
     from swarm.transport import SEED_HOST, build_router_session, router_config
 
-    cfg = router_config(listen=[args.listen or f"tcp/{SEED_HOST}:7447"], connect=args.connect, lease_ms=args.lease_ms)
+    lease = {} if args.lease_ms is None else {"lease_ms": args.lease_ms}  # else router_config's ROUTER_LEASE_MS
+    cfg = router_config(listen=[args.listen or f"tcp/{SEED_HOST}:7447"], connect=args.connect, **lease)
     if args.print_config:
         print(json.dumps(cfg, indent=2))
         return EXIT_OK
@@ -601,8 +597,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--lease-ms",
         type=int,
-        default=ROUTER_LEASE_MS,
-        help=f"how long the router's clients wait for it (default {ROUTER_LEASE_MS}); agents keep their own",
+        default=None,
+        help="how long the router's clients wait for it (default 10000, swarm/transport.py); agents keep their own",
     )
     p.add_argument("--print-config", action="store_true", help="print the JSON config (also for zenohd -c) and exit")
     p.set_defaults(func=cmd_router)

@@ -23,6 +23,11 @@ SEED_HOST = "127.0.0.1"
 SEED_BASE_PORT = 7450
 SEED_COUNT = 8
 DEFAULT_LEASE_MS = 3000  # a frozen agent leaves liveliness after about one lease (ZENOH-NOTES section 5)
+# A router's clients drop it after this long without a word from it. Longer than an agent's 3 s:
+# a router serving hundreds of clients can be starved for seconds while they all start, and a
+# dead router closes its sockets anyway. Each side waits out the other's lease, so an agent that
+# freezes is still dropped after its own 3 s.
+ROUTER_LEASE_MS = 10_000
 
 # Room for every reply of one get. Zenoh's default handler holds 256, and a session answers a
 # liveliness get from the tokens it already knows inside `get()` itself, on the caller's thread and
@@ -232,7 +237,7 @@ def open_client_session(
 
 
 def router_config(
-    *, listen: list[str], connect: list[str] | None = None, lease_ms: int = DEFAULT_LEASE_MS
+    *, listen: list[str], connect: list[str] | None = None, lease_ms: int = ROUTER_LEASE_MS
 ) -> dict[str, Any]:
     """The JSON config of a fleet router: loopback or explicit endpoints, multicast off, other routers to join.
 
