@@ -154,11 +154,13 @@ class AgentCore:
     def peer_joined(self, agent_id: str) -> None:
         if agent_id != self.cfg.id:
             self.members.add(agent_id)
+            self.table.readmit(agent_id)
 
-    def peer_left(self, agent_id: str) -> None:
-        """Liveliness said `agent_id` is gone: it leaves the neighbourhood at once."""
+    def peer_left(self, agent_id: str, now_s: float) -> None:
+        """Liveliness said `agent_id` is gone: it leaves the neighbourhood at once, and a state of it
+        that was still on its way when the DELETE came does not bring it back (for `stale_s`)."""
         self.members.discard(agent_id)
-        self.table.remove(agent_id)
+        self.table.remove(agent_id, now_s, hold_s=self.cfg.stale_s)
 
     def handle_command(self, key: str, payload: bytes, now_s: float) -> None:
         """A fleet or own command; a repeated cmd_id is ignored so that senders may retry."""

@@ -377,7 +377,7 @@ class AgentRuntime:
             if kind == "joined":
                 core.peer_joined(keys.last_chunk(key))
             elif kind == "left":
-                core.peer_left(keys.last_chunk(key))
+                core.peer_left(keys.last_chunk(key), now)
                 self._departed.add(keys.last_chunk(key))
             elif kind == "cmd":
                 core.handle_command(key, data, now)

@@ -29,6 +29,7 @@ class NeighbourTable:
         self.rx_s = np.zeros(capacity)  # (cap,) receiver clock at receipt
         self.sent_s = np.zeros(capacity)  # (cap,) sender clock t_s
         self.seq = np.zeros(capacity, dtype=np.int64)  # (cap,)
+        self._gone: dict[str, float] = {}  # departed peer id -> until when its late states are refused
         self._lock = threading.Lock()
 
     def __len__(self) -> int:
@@ -51,6 +52,12 @@ class NeighbourTable:
             return self._update(msg, now_s)
 
     def _update(self, msg: StateMsg, now_s: float) -> bool:
+        if self._gone:
+            until = self._gone.get(msg.id)
+            if until is not None:
+                if now_s < until:
+                    return False
+                del self._gone[msg.id]
         i = self._slot.get(msg.id)
         if i is None:
             i = len(self._ids)
@@ -67,10 +74,25 @@ class NeighbourTable:
         self.seq[i] = msg.seq
         return True
 
-    def remove(self, agent_id: str) -> None:
-        """Forget a peer at once (it left: liveliness DELETE). Swaps the last slot into its place."""
+    def remove(self, agent_id: str, now_s: float = 0.0, hold_s: float = 0.0) -> None:
+        """Forget a peer at once (it left: liveliness DELETE). Swaps the last slot into its place.
+
+        With `hold_s`, states of that peer that come after its removal are refused until now_s + hold_s
+        (or `readmit`): a state still in a callback when the DELETE was applied must not bring the
+        departed peer back into the view. The hold is bounded, so that a peer that did come back, and
+        whose join was missed, is heard again after it.
+        """
         with self._lock:
             self._remove(agent_id)
+            if hold_s > 0.0:
+                for gone in [g for g, until in self._gone.items() if until <= now_s]:
+                    del self._gone[gone]
+                self._gone[agent_id] = now_s + hold_s
+
+    def readmit(self, agent_id: str) -> None:
+        """The peer joined (again): its states are taken at once."""
+        with self._lock:
+            self._gone.pop(agent_id, None)
 
     def _remove(self, agent_id: str) -> None:
         i = self._slot.pop(agent_id, None)

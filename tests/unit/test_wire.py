@@ -191,9 +191,30 @@ def test_departed_and_stale_neighbours_are_not_planned_with() -> None:
     core.handle_state("swarm/demo/state/0/0/uav1", encode(state(seq=1, t_s=2.0, pos_m=(1.5, 0.0, 1.0))), t)
     t = fly(core, 0.2, t)
     assert core.neighbours == ("uav1",)
-    core.peer_left("uav1")
-    fly(core, 0.2, t)
+    core.peer_left("uav1", t)
+    t = fly(core, 0.2, t)
     assert core.neighbours == () and "uav1" not in core.table
+
+
+def test_a_state_that_comes_after_its_peers_departure_does_not_bring_it_back() -> None:
+    """A state still in a callback when the DELETE was applied: refused for stale_s, or until a re-join."""
+    core = make_core()
+    t = fly(core, 3.0)
+    at = "swarm/demo/state/0/0/uav1"
+    core.peer_joined("uav1")
+    core.handle_state(at, encode(state(seq=1, t_s=1.0, pos_m=(1.5, 0.0, 1.0))), t)
+    core.peer_left("uav1", t)
+    core.handle_state(at, encode(state(seq=2, t_s=1.1, pos_m=(1.5, 0.0, 1.0))), t + 0.01)
+    t = fly(core, 0.2, t)
+    assert core.neighbours == () and "uav1" not in core.table
+    core.peer_joined("uav1")  # it came back: heard at once
+    core.handle_state(at, encode(state(seq=0, t_s=5.0, pos_m=(1.5, 0.0, 1.0))), t)
+    t = fly(core, 0.2, t)
+    assert core.neighbours == ("uav1",)
+    core.peer_left("uav1", t)  # gone again, and its join is missed: heard again once stale_s has passed
+    core.handle_state(at, encode(state(seq=1, t_s=6.0, pos_m=(1.5, 0.0, 1.0))), t + core.cfg.stale_s + 0.01)
+    fly(core, 0.2, t + core.cfg.stale_s + 0.01)
+    assert core.neighbours == ("uav1",)
 
 
 def test_shared_decoding_returns_one_message_per_payload_and_still_refuses_bad_ones() -> None:
