@@ -5,10 +5,15 @@ Sections (all in one invocation, same machine):
      the N agents is a probe, i.e. `agents.runtime.AgentRuntime` unchanged except that its
      `NeighbourTable.update` is wrapped to record time.time() - t_s when a neighbour's state enters
      the planner view (so the state callback, the lock, late ticks and the pydantic decode are all
-     in it). "Raw" runs in the same window on the same loaded machine: one plain zenoh-python
-     process puts a msgpack dict of the same size at 20 Hz (DROP, DATA_HIGH, express) and another
-     receives it (a) with a plain callback and (b) through a RingChannel drained every 10 ms, like
-     the agent. The window is cut in chunks; medians over chunks are reported.
+     in it). Two raw baselines:
+     - a raw pair, in the same window on the same loaded machine: one plain zenoh-python process
+       puts a msgpack dict of the same size at 20 Hz (DROP, DATA_HIGH, express) and another receives
+       it (a) with a plain callback and (b) through a RingChannel drained every 10 ms;
+     - a raw fleet, in a second window while our fleet still flies: N plain zenoh-python peers
+       all-to-all at 20 Hz with the same payload and QoS, i.e. the fleet's traffic (each put fanned
+       out to N - 1 peers) with nothing of ours in it, taken at the last peer started, against ours
+       in the same window. CPU, memory and misses come from the first window only.
+     The window is cut in chunks; medians over chunks are reported.
   2. CPU (cpu_times delta over the window, all threads) and RSS per plain `python -m agents`
      process for each fleet size, deadline misses (delta of the `deadline_misses` counter over the
      delta of ticks, 50 Hz) and inbound states per second (counted at the probe agent).
@@ -238,6 +243,59 @@ def role_rawsub(a: argparse.Namespace) -> int:
             cb.undeclare()
             ring.undeclare()
     _write_json(a.out, {"callback": cb_rx, "ring10ms": ring_rx})
+    return 0
+
+
+def role_rawpeer(a: argparse.Namespace) -> int:
+    """One of N plain zenoh-python peers, all-to-all: the fleet's traffic with nothing of ours in it.
+
+    It listens on its endpoint, connects to every peer started before it (a full mesh without gossip),
+    puts the same msgpack state at 20 Hz on `<key>/<id>` (DROP, DATA_HIGH, express, like an agent)
+    and takes every other peer's with a plain callback. Every second it writes how many senders it
+    has heard, so that the parent can start the window once the mesh is whole.
+    """
+    import msgpack
+    import zenoh
+
+    stop = _stop_event()
+    zenoh.init_log_from_env_or("error")
+    rx: list[tuple[float, float, str, int]] = []
+    lock = threading.Lock()
+
+    def on_sample(smp: Any) -> None:
+        t = time.time()
+        d = msgpack.unpackb(smp.payload.to_bytes())
+        with lock:
+            rx.append((t, t - d["t_s"], d["id"], d["seq"]))
+
+    with zenoh.open(_raw_config(a.listen, a.connect)) as s:
+        sub = s.declare_subscriber(f"{a.key}/*", on_sample, allowed_origin=zenoh.Locality.REMOTE)
+        pub = s.declare_publisher(
+            f"{a.key}/{a.id}",
+            encoding=zenoh.Encoding("application/msgpack"),
+            congestion_control=zenoh.CongestionControl.DROP,
+            priority=zenoh.Priority.DATA_HIGH,
+            express=True,
+        )
+        period, seq, nxt, report = 1.0 / a.hz, 0, time.monotonic(), time.monotonic()
+        try:
+            while not stop.is_set():
+                state = _raw_state(seq)
+                state["id"] = a.id
+                pub.put(msgpack.packb(state))
+                seq += 1
+                if time.monotonic() >= report:
+                    with lock:
+                        heard = len({r[2] for r in rx[-2000:]})
+                    _write_json(a.out + ".heard", heard)
+                    report += 1.0
+                nxt += period
+                stop.wait(max(0.0, nxt - time.monotonic()))
+        finally:
+            sub.undeclare()
+            pub.undeclare()
+    with lock:
+        _write_json(a.out, {"rx": rx, "sent": seq})
     return 0
 
 
@@ -471,6 +529,9 @@ def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) 
         threads = {k: p.num_threads() for k, p in allps.items()}
         full = {k: p.memory_full_info() for k, p in allps.items()}  # uss/pss: smaps, once
         elapsed = m1 - m0
+        # Second window: the raw fleet next to ours (the CPU and misses above are of ours alone).
+        print(f"raw fleet of {n} next to it ...", flush=True)
+        raw_fleet = run_raw_fleet(n, seconds, chunks, tmp, 0.02)
 
         per_agent: dict[str, Any] = {}
         for aid in ids:
@@ -512,6 +573,7 @@ def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) 
     raw = wait_file(raw_out, 10.0)
     rawpub_info = wait_file(rawpub_out, 10.0)
     ours = chunked_stats(probe["rx"], w0, w1, chunks)
+    ours_next_to_raw_fleet = chunked_stats(probe["rx"], *raw_fleet.pop("window"), chunks)
     raw_cb = chunked_stats(raw["callback"], w0, w1, chunks)
     raw_ring = chunked_stats(raw["ring10ms"], w0, w1, chunks)
     # inbound at the probe: per sender, count and seq span (loss = span - count)
@@ -546,6 +608,10 @@ def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) 
             "ratio_p50": _ratio(ours["p50_ms"], raw_cb["p50_ms"]),
             "ratio_p99": _ratio(ours["p99_ms"], raw_cb["p99_ms"]),
             "ratio_p99_vs_ring10ms": _ratio(ours["p99_ms"], raw_ring["p99_ms"]),
+            "ours_next_to_raw_fleet": ours_next_to_raw_fleet,
+            "raw_fleet": raw_fleet,
+            "ratio_p50_vs_raw_fleet": _ratio(ours_next_to_raw_fleet["p50_ms"], raw_fleet["p50_ms"]),
+            "ratio_p99_vs_raw_fleet": _ratio(ours_next_to_raw_fleet["p99_ms"], raw_fleet["p99_ms"]),
             "raw_payload_b": rawpub_info.get("payload_b"),
         },
         "inbound_at_probe": {
@@ -574,6 +640,60 @@ def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) 
         "probe_ticks_total": probe["ticks"],
         "agents": per_agent,
     }
+
+
+def run_raw_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) -> dict[str, Any]:
+    """N plain zenoh-python peers, all-to-all at 20 Hz (`role_rawpeer`), for a window of `seconds`.
+
+    The same traffic as a fleet of N agents (N publishers, each fanned out to N - 1 subscribers, the
+    same payload and QoS), with nothing of ours in it: no vehicle, no planner, no validation, no loop.
+    `run_fleet` runs it while its agents still fly, so that both see the same loaded machine; the
+    latency is taken at the last peer started, as ours is at the last agent. Returns the stats and
+    the window (wall clock).
+    """
+    from swarm.transport import free_port
+
+    tag = uuid.uuid4().hex[:8]
+    procs = Procs(tmp)
+    key = f"rawfleet/{tag}/state"
+    here = str(Path(__file__).resolve())
+    outs: list[Path] = []
+    eps: list[str] = []
+    try:
+        for i in range(n):
+            ep = f"tcp/{HOST}:{free_port()}"
+            out = tmp / f"rawpeer-{tag}-{i}.json"
+            cmd = [sys.executable, here, "--role", "rawpeer", "--id", f"raw{i}", "--listen", ep, "--key", key]
+            cmd += ["--out", str(out)]
+            for c in eps:
+                cmd += ["--connect", c]
+            procs.spawn(cmd, f"rawpeer{i}")
+            eps.append(ep)
+            outs.append(out)
+            time.sleep(stagger_s)
+        last = outs[-1].with_name(outs[-1].name + ".heard")
+
+        def whole() -> bool:
+            for p in procs.procs:
+                if p.poll() is not None:
+                    raise RuntimeError(f"a raw peer exited with {p.returncode}; see {tmp}")
+            try:
+                return json.loads(last.read_text()) >= n - 1
+            except (OSError, ValueError):
+                return False
+
+        wait_for(whole, 60.0, f"the raw mesh of {n}")
+        time.sleep(2.0)  # settle, as for ours
+        w0 = time.time()
+        time.sleep(seconds)
+        w1 = time.time()
+    finally:
+        procs.close()
+    rows = wait_file(outs[-1], 10.0)["rx"]
+    got = chunked_stats(rows, w0, w1, chunks)
+    got["inbound_per_s"] = round(len([r for r in rows if w0 <= r[0] < w1]) / (w1 - w0), 1)
+    got["window"] = [w0, w1]
+    return got
 
 
 def _r(x: float | None, nd: int = 2) -> float | None:
@@ -717,7 +837,7 @@ def print_report(res: dict[str, Any]) -> None:
     rows = []
     for f in fl:
         lat = f["latency"]
-        o, c, g = lat["ours"], lat["raw_callback"], lat["raw_ring10ms"]
+        o, c, g, rf = lat["ours"], lat["raw_callback"], lat["raw_ring10ms"], lat.get("raw_fleet", {})
         rows.append(
             [
                 f["n"],
@@ -727,9 +847,13 @@ def print_report(res: dict[str, Any]) -> None:
                 c["p99_ms"],
                 g["p50_ms"],
                 g["p99_ms"],
+                lat.get("ours_next_to_raw_fleet", {}).get("p99_ms"),
+                rf.get("p50_ms"),
+                rf.get("p99_ms"),
                 lat["ratio_p50"],
                 lat["ratio_p99"],
                 lat["ratio_p99_vs_ring10ms"],
+                lat.get("ratio_p99_vs_raw_fleet"),
                 o["pooled"]["n"],
                 o["per_sender_median_ms"]["min"],
                 o["per_sender_median_ms"]["max"],
@@ -745,15 +869,22 @@ def print_report(res: dict[str, Any]) -> None:
             "raw-cb p99",
             "ring10 p50",
             "ring10 p99",
+            "ours p99 (2)",
+            "rawfleet p50",
+            "rawfleet p99",
             "p50 ratio",
             "p99 ratio",
             "p99/ring10",
+            "p99/rawfleet",
             "samples",
             "snd med min",
             "snd med max",
         ],
         rows,
     )
+    print("   raw-cb, ring10: one raw publisher and subscriber in our window; rawfleet: N raw peers all-to-all")
+    print("   (the fleet's traffic) in a second window, next to ours, where ours is 'ours p99 (2)'; p99/rawfleet")
+    print("   is ours (2) over rawfleet, the other ratios are ours over raw in the first window")
     rows = []
     for f in fl:
         ib = f["inbound_at_probe"]
@@ -849,7 +980,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(RESULTS))
     ap.add_argument("--keep-tmp", action="store_true", help="keep the logs and per-sample data")
     # internal roles
-    ap.add_argument("--role", choices=["probe", "rawpub", "rawsub"], help=argparse.SUPPRESS)
+    ap.add_argument("--role", choices=["probe", "rawpub", "rawsub", "rawpeer"], help=argparse.SUPPRESS)
     for f in ("--id", "--fleet", "--listen", "--key", "--config"):
         ap.add_argument(f, help=argparse.SUPPRESS)
     ap.add_argument("--connect", action="append", default=[], help=argparse.SUPPRESS)
@@ -863,6 +994,8 @@ def main(argv: list[str] | None = None) -> int:
         return role_rawpub(a)
     if a.role == "rawsub":
         return role_rawsub(a)
+    if a.role == "rawpeer":
+        return role_rawpeer(a)
 
     sizes = [int(s) for s in (a.sizes or ("3,10" if a.quick else "3,10,20")).split(",")]
     seconds = a.seconds if a.seconds is not None else (6.0 if a.quick else 30.0)
@@ -889,7 +1022,8 @@ def main(argv: list[str] | None = None) -> int:
             "latency_definition": "ours: time.time() when a neighbour's state enters the probe agent's "
             "NeighbourTable (planner view) minus its t_s; raw-cb: time.time() in a plain zenoh callback "
             "minus t_s; ring10: a RingChannel drained every 10.02 ms in a plain loop "
-            "(its phase to the publisher sweeps)",
+            "(its phase to the publisher sweeps); raw fleet: N plain zenoh-python peers all-to-all at 20 Hz "
+            "with callbacks, in a second window next to ours, taken at the last peer started",
         },
         "fleets": [],
     }
