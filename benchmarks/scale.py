@@ -12,6 +12,8 @@ subscribes to every state), and K agents per process. A probe on the launch meas
                     the flight: median over the agents
   cell_peers_*      the others in the median agent's 3 x 3 cells, on the start grid and in the
                     lattice (geometry only: what the filter should deliver, times state_rate_hz)
+  range_peers_*     the others within range l of the median agent, likewise: what an ideal filter
+                    (one that delivered exactly the neighbours the planner may use) would deliver
   latency p50 / p99 publication (sender's wall clock in the state) to the receiver's planner view
                     (its state callback), pooled over every agent's most recent 1,000 samples
   cpu_pct_agent     utime + stime of every agent process over the flight / flight time / N, in % of
@@ -154,29 +156,35 @@ class ScaleProbe(LaunchProbe):
         )
 
 
-def cell_peers(scn: Any) -> tuple[float, float]:
-    """How many others the median agent's 3 x 3 cells hold, on the start grid and in the lattice.
+def cell_peers(scn: Any) -> dict[str, float]:
+    """How many others the median agent's 3 x 3 cells hold, and how many are within range l of it,
+    on the start grid and in the lattice.
 
     What a cell filter can at best deliver: the inbound rate is about this times state_rate_hz
     (the flight passes from the first figure to the second). A small fleet is all edge, so at
-    N = 10 it is below the figure of an agent inside a large one.
+    N = 10 it is below the figure of an agent inside a large one, for the cells and for an ideal
+    filter (the neighbours within range) alike.
     """
     import numpy as np
 
-    cell = scn.cell_size_m
+    cell, l_m = scn.cell_size_m, scn.params.range_m
     start = np.array([[a.x0_m, a.y0_m] for a in scn.agents_at()])
     (ev,) = [e for e in scn.events if e.kind == "formation"]
     sites = np.array([[x, y] for _i, x, y in scn.formation(ev).targets])
 
-    def median_peers(p: np.ndarray) -> float:
+    def median_peers(p: np.ndarray) -> tuple[float, float]:
         c = np.floor(p / cell).astype(np.int64)
         near = np.zeros(len(p), dtype=np.int64)
+        close = np.zeros(len(p), dtype=np.int64)
         for i in range(0, len(p), 256):  # chunks: bounded memory at N = 1,000
             d = np.abs(c[i : i + 256, None, :] - c[None, :, :]).max(axis=2)
             near[i : i + 256] = (d <= 1).sum(axis=1) - 1
-        return float(np.median(near))
+            d2 = ((p[i : i + 256, None, :] - p[None, :, :]) ** 2).sum(axis=2)
+            close[i : i + 256] = (d2 <= l_m * l_m).sum(axis=1) - 1
+        return float(np.median(near)), float(np.median(close))
 
-    return median_peers(start), median_peers(sites)
+    (cs, rs), (cl, rl) = median_peers(start), median_peers(sites)
+    return {"cell_peers_start": cs, "cell_peers_lattice": cl, "range_peers_start": rs, "range_peers_lattice": rl}
 
 
 def run_one(
@@ -192,7 +200,7 @@ def run_one(
     scn = load_scenario(SCENARIO).with_agents(n)
     probe = ScaleProbe(n, membership_timeout_s=timeout_s)
     row: dict[str, Any] = {"n": n, "topology": topology, "filter": state_filter, "agents_per_process": k}
-    row["cell_peers_start"], row["cell_peers_lattice"] = cell_peers(scn)
+    row.update(cell_peers(scn))
     if overrides:
         row["overrides"] = overrides
     out = tmp / f"{topology}-{state_filter}-{n}x{k}"
@@ -235,6 +243,7 @@ COLS = [
     ("miss_ratio", "miss %"),
     ("rx_msgs_s", "rx msg/s"),
     ("cell_peers_lattice", "in cells"),
+    ("range_peers_lattice", "in range"),
     ("rx_B_s", "rx B/s"),
     ("latency_ms_p50", "lat p50 ms"),
     ("latency_ms_p99", "lat p99 ms"),
