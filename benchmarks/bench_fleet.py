@@ -5,7 +5,8 @@ Sections (all in one invocation, same machine):
      the N agents is a probe, i.e. `agents.runtime.AgentRuntime` unchanged except that its
      `NeighbourTable.update` is wrapped to record time.time() - t_s when a neighbour's state enters
      the planner view (so the state callback, the lock, late ticks and the pydantic decode are all
-     in it). Two raw baselines:
+     in it); "at cb" is the same up to the state callback's first line, before any code of ours
+     runs on the sample. Two raw baselines:
      - a raw pair, in the same window on the same loaded machine: one plain zenoh-python process
        puts a msgpack dict of the same size at 20 Hz (DROP, DATA_HIGH, express) and another receives
        it (a) with a plain callback and (b) through a RingChannel drained every 10 ms;
@@ -21,7 +22,7 @@ Sections (all in one invocation, same machine):
      cold (fresh NUMBA_CACHE_DIR) and warm (the same dir again), plus a phase breakdown measured
      inside a probe agent.
 
-Run: python benchmarks/bench_fleet.py [--quick] [--sizes 3,10,20] [--seconds 20]
+Run: python benchmarks/bench_fleet.py [--quick] [--sizes 3,10,20] [--seconds 20] [--repeats 3]
 Writes benchmarks/results/bench_fleet.json. Every process started here is in its own process group
 and is stopped by pid (SIGINT, then SIGKILL after a grace period), whatever happens.
 """
@@ -87,7 +88,9 @@ def role_probe(a: argparse.Namespace) -> int:
     lean_zenoh_runtime()  # as `swarm agent` does
 
     phases["imports"] = time.time()
-    rx: list[tuple[float, float, str, int]] = []  # (wall at planner view, latency s, sender, seq)
+    # (wall at planner view, latency s, sender, seq, latency s at the state callback's first line)
+    rx: list[tuple[float, float, str, int, float]] = []
+    entry = threading.local()  # when the callback began, on the thread that runs it
 
     class ProbeRuntime(AgentRuntime):
         def __init__(self, *args: Any) -> None:
@@ -98,7 +101,7 @@ def role_probe(a: argparse.Namespace) -> int:
 
             def update(msg: Any, now_s: float) -> bool:
                 t = time.time()
-                rx.append((t, t - msg.t_s, msg.id, msg.seq))
+                rx.append((t, t - msg.t_s, msg.id, msg.seq, getattr(entry, "t", t) - msg.t_s))
                 return orig_update(msg, now_s)
 
             table.update = update  # type: ignore[method-assign]
@@ -110,6 +113,10 @@ def role_probe(a: argparse.Namespace) -> int:
                 phases.setdefault("first_plan", time.time())
 
             self.core._plan = plan  # type: ignore[method-assign]
+
+        def _on_state(self, sample: Any) -> None:
+            entry.t = time.time()  # Zenoh's part (and the GIL's) ends here; decode and checks follow
+            super()._on_state(sample)
 
         def start(self, s: Any) -> bool:
             phases["session_open"] = time.time()
@@ -574,6 +581,7 @@ def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) 
     rawpub_info = wait_file(rawpub_out, 10.0)
     ours = chunked_stats(probe["rx"], w0, w1, chunks)
     ours_next_to_raw_fleet = chunked_stats(probe["rx"], *raw_fleet.pop("window"), chunks)
+    ours_at_callback = chunked_stats([(r[0], r[4]) for r in probe["rx"]], w0, w1, chunks)
     raw_cb = chunked_stats(raw["callback"], w0, w1, chunks)
     raw_ring = chunked_stats(raw["ring10ms"], w0, w1, chunks)
     # inbound at the probe: per sender, count and seq span (loss = span - count)
@@ -603,6 +611,7 @@ def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) 
         "machine_cpu_pct": machine_cpu,
         "latency": {
             "ours": ours,
+            "ours_at_callback": ours_at_callback,
             "raw_callback": raw_cb,
             "raw_ring10ms": raw_ring,
             "ratio_p50": _ratio(ours["p50_ms"], raw_cb["p50_ms"]),
@@ -832,6 +841,38 @@ def table(title: str, head: list[str], rows: list[list[Any]]) -> None:
         print(" ".join(_fmt(v, w[i]) for i, v in enumerate(r)))
 
 
+MEDIAN_KEYS = {  # what the summary over runs reports: a path into a fleet's result
+    "ours_p99_ms": ("latency", "ours", "p99_ms"),
+    "at_callback_p99_ms": ("latency", "ours_at_callback", "p99_ms"),
+    "raw_pair_p99_ms": ("latency", "raw_callback", "p99_ms"),
+    "ratio_p99_vs_raw_pair": ("latency", "ratio_p99"),
+    "ours_p99_next_to_raw_fleet_ms": ("latency", "ours_next_to_raw_fleet", "p99_ms"),
+    "raw_fleet_p99_ms": ("latency", "raw_fleet", "p99_ms"),
+    "ratio_p99_vs_raw_fleet": ("latency", "ratio_p99_vs_raw_fleet"),
+    "cpu_pct_mean": ("cpu_pct_mean",),
+    "miss_ratio": ("miss_ratio",),
+}
+
+
+def median_over_runs(fleets: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per fleet size: the median of each MEDIAN_KEYS figure over the runs, and the runs' values."""
+    out: dict[str, dict[str, Any]] = {}
+    for n in sorted({f["n"] for f in fleets}):
+        runs = [f for f in fleets if f["n"] == n]
+        row: dict[str, Any] = {"runs": len(runs)}
+        for name, path in MEDIAN_KEYS.items():
+            vals = []
+            for f in runs:
+                v: Any = f
+                for k in path:
+                    v = v.get(k) if isinstance(v, dict) else None
+                if v is not None:
+                    vals.append(v)
+            row[name] = {"median": _r(statistics.median(vals), 4) if vals else None, "runs": vals}
+        out[str(n)] = row
+    return out
+
+
 def print_report(res: dict[str, Any]) -> None:
     fl = res["fleets"]
     rows = []
@@ -843,6 +884,8 @@ def print_report(res: dict[str, Any]) -> None:
                 f["n"],
                 o["p50_ms"],
                 o["p99_ms"],
+                lat.get("ours_at_callback", {}).get("p50_ms"),
+                lat.get("ours_at_callback", {}).get("p99_ms"),
                 c["p50_ms"],
                 c["p99_ms"],
                 g["p50_ms"],
@@ -865,6 +908,8 @@ def print_report(res: dict[str, Any]) -> None:
             "N",
             "ours p50",
             "ours p99",
+            "at cb p50",
+            "at cb p99",
             "raw-cb p50",
             "raw-cb p99",
             "ring10 p50",
@@ -882,6 +927,7 @@ def print_report(res: dict[str, Any]) -> None:
         ],
         rows,
     )
+    print("   at cb: ours up to the first line of the agent's state callback (Zenoh, the OS and the GIL)")
     print("   raw-cb, ring10: one raw publisher and subscriber in our window; rawfleet: N raw peers all-to-all")
     print("   (the fleet's traffic) in a second window, next to ours, where ours is 'ours p99 (2)'; p99/rawfleet")
     print("   is ours (2) over rawfleet, the other ratios are ours over raw in the first window")
@@ -940,6 +986,15 @@ def print_report(res: dict[str, Any]) -> None:
     )
     print("   * machine: /proc/stat busy time over the window (tick-sampled; % of one core, 2 cores = 200)")
     print("   cpu sched: from /proc/<pid>/task/*/schedstat (ns); in/s, lost: states entering the probe's table")
+    med = res.get("medians", {})
+    if med and max(m["runs"] for m in med.values()) > 1:
+        keys = ["ours_p99_ms", "raw_pair_p99_ms", "ratio_p99_vs_raw_pair"]
+        keys += ["ours_p99_next_to_raw_fleet_ms", "raw_fleet_p99_ms", "ratio_p99_vs_raw_fleet"]
+        table(
+            "1b. medians over runs (each run side by side in one window, as in table 1)",
+            ["N", "runs", "ours p99", "raw pair p99", "p99 ratio", "ours p99 (2)", "rawfleet p99", "p99/rawfleet"],
+            [[int(n), m["runs"], *(m[k]["median"] for k in keys)] for n, m in med.items()],
+        )
     su = res.get("startup")
     if su:
         wm = su["warm_median"]
@@ -975,6 +1030,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=None, help="measurement window per size [s]")
     ap.add_argument("--chunks", type=int, default=None, help="latency chunks per window (repeats)")
     ap.add_argument("--warm-runs", type=int, default=None)
+    ap.add_argument("--repeats", type=int, default=1, help="runs of every size; medians over them are printed")
     ap.add_argument("--stagger", type=float, default=0.1, help="delay between agent starts [s]")
     ap.add_argument("--no-startup", action="store_true")
     ap.add_argument("--out", default=str(RESULTS))
@@ -1031,9 +1087,11 @@ def main(argv: list[str] | None = None) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="bench-fleet-"))
     ok = False
     try:
-        for n in sizes:
-            print(f"fleet of {n} ...", flush=True)
-            res["fleets"].append(run_fleet(n, seconds, chunks, tmp, a.stagger))
+        for rep in range(a.repeats):  # sizes interleaved: a slow spell of the machine hits every size
+            for n in sizes:
+                print(f"fleet of {n} (run {rep + 1} of {a.repeats}) ...", flush=True)
+                res["fleets"].append({**run_fleet(n, seconds, chunks, tmp, a.stagger), "run": rep + 1})
+        res["medians"] = median_over_runs(res["fleets"])
         if not a.no_startup:
             print("start-up ...", flush=True)
             res["startup"] = run_startup(tmp, warm_runs)
