@@ -356,7 +356,10 @@ class Procs:
             except ProcessLookupError:
                 pass
         for p in live:
-            self.stop(p)
+            try:
+                self.stop(p)
+            except (OSError, subprocess.TimeoutExpired) as exc:  # one stuck child must not spare the others
+                print(f"could not stop pid {p.pid}: {exc}", file=sys.stderr)
         self.procs.clear()
 
 
@@ -680,14 +683,13 @@ def run_raw_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: flo
             eps.append(ep)
             outs.append(out)
             time.sleep(stagger_s)
-        last = outs[-1].with_name(outs[-1].name + ".heard")
 
-        def whole() -> bool:
+        def whole() -> bool:  # every peer hears all the others: the whole mesh is up, not only the last peer's links
             for p in procs.procs:
                 if p.poll() is not None:
                     raise RuntimeError(f"a raw peer exited with {p.returncode}; see {tmp}")
             try:
-                return json.loads(last.read_text()) >= n - 1
+                return all(json.loads(o.with_name(o.name + ".heard").read_text()) >= n - 1 for o in outs)
             except (OSError, ValueError):
                 return False
 
@@ -868,7 +870,7 @@ def median_over_runs(fleets: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
                     v = v.get(k) if isinstance(v, dict) else None
                 if v is not None:
                     vals.append(v)
-            row[name] = {"median": _r(statistics.median(vals), 4) if vals else None, "runs": vals}
+            row[name] = {"median": _r(statistics.median(vals), 6) if vals else None, "runs": vals}
         out[str(n)] = row
     return out
 
@@ -882,6 +884,7 @@ def print_report(res: dict[str, Any]) -> None:
         rows.append(
             [
                 f["n"],
+                f.get("run"),
                 o["p50_ms"],
                 o["p99_ms"],
                 lat.get("ours_at_callback", {}).get("p50_ms"),
@@ -906,6 +909,7 @@ def print_report(res: dict[str, Any]) -> None:
         "1. state latency [ms], medians over chunks: ours (probe agent's planner view) vs raw zenoh-python",
         [
             "N",
+            "run",
             "ours p50",
             "ours p99",
             "at cb p50",
@@ -937,6 +941,7 @@ def print_report(res: dict[str, Any]) -> None:
         rows.append(
             [
                 f["n"],
+                f.get("run"),
                 f["cpu_pct_mean"],
                 f["cpu_pct_max"],
                 f["cpu_pct_schedstat_mean"],
@@ -952,6 +957,7 @@ def print_report(res: dict[str, Any]) -> None:
                 round(100 * f["miss_ratio"], 3) if f["miss_ratio"] is not None else None,
                 round(100 * f["miss_ratio_worst_agent"], 3),
                 ib["per_s"],
+                f["latency"].get("raw_fleet", {}).get("inbound_per_s"),
                 ib["expected_per_s"],
                 ib["lost"],
                 f["plans_per_s_mean"],
@@ -962,6 +968,7 @@ def print_report(res: dict[str, Any]) -> None:
         "2. per agent process (plain `python -m agents`; CPU in % of one core, over the window)",
         [
             "N",
+            "run",
             "cpu mean",
             "cpu max",
             "cpu sched",
@@ -977,6 +984,7 @@ def print_report(res: dict[str, Any]) -> None:
             "miss %",
             "worst %",
             "in/s",
+            "raw in/s",
             "exp/s",
             "lost",
             "plans/s",
@@ -986,12 +994,14 @@ def print_report(res: dict[str, Any]) -> None:
     )
     print("   * machine: /proc/stat busy time over the window (tick-sampled; % of one core, 2 cores = 200)")
     print("   cpu sched: from /proc/<pid>/task/*/schedstat (ns); in/s, lost: states entering the probe's table")
+    print("   raw in/s: states the raw fleet's last peer took (all-to-all; ours are filtered by cell, so from")
+    print("   20 agents on the raw fleet carries more than ours)")
     med = res.get("medians", {})
     if med and max(m["runs"] for m in med.values()) > 1:
         keys = ["ours_p99_ms", "raw_pair_p99_ms", "ratio_p99_vs_raw_pair"]
         keys += ["ours_p99_next_to_raw_fleet_ms", "raw_fleet_p99_ms", "ratio_p99_vs_raw_fleet"]
         table(
-            "1b. medians over runs (each run side by side in one window, as in table 1)",
+            "1b. medians over runs (ours vs raw pair from window 1, ours (2) vs raw fleet from window 2)",
             ["N", "runs", "ours p99", "raw pair p99", "p99 ratio", "ours p99 (2)", "rawfleet p99", "p99/rawfleet"],
             [[int(n), m["runs"], *(m[k]["median"] for k in keys)] for n, m in med.items()],
         )
@@ -1044,6 +1054,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--y0", type=float, default=0.0, help=argparse.SUPPRESS)
     ap.add_argument("--hz", type=float, default=20.0, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
+    if a.repeats < 1:
+        ap.error("--repeats must be at least 1")
     if a.role == "probe":
         return role_probe(a)
     if a.role == "rawpub":
