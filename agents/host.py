@@ -20,8 +20,10 @@ import logging
 import signal
 import sys
 import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
 from agents.config import AgentConfig
 from agents.core import warm_up
@@ -36,6 +38,24 @@ from agents.runtime import (
 )
 
 log = logging.getLogger("swarm.agent")
+OPEN_PATIENCE_S = 60.0  # how long a host keeps trying to reach a busy router before it gives up
+
+
+def open_patiently(link: LinkOptions, stop: threading.Event, patience_s: float = OPEN_PATIENCE_S) -> Any:
+    """A session for one agent of this host. A router taking hundreds of clients at once can let a
+    handshake time out; a client then tries again (1, 2, 4, 5, 5 ... s apart) until `patience_s` has
+    passed, instead of ending the whole host. A peer session, or a stop, fails at once as before."""
+    deadline, gap = time.monotonic() + patience_s, 1.0
+    while True:
+        try:
+            return open_runtime_session(link)
+        except RuntimeError as exc:
+            if link.mode != "client" or stop.is_set() or time.monotonic() + gap > deadline:
+                raise
+            log.warning("%s; trying again in %.0f s", exc, gap)
+            if stop.wait(gap):
+                raise
+            gap = min(2 * gap, 5.0)
 
 
 def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threading.Event) -> int:
@@ -51,7 +71,7 @@ def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threadin
     agents = [AgentRuntime(c, stop, ln) for c, ln in zip(cfgs, links, strict=True)]
     with contextlib.ExitStack() as stack:
         try:
-            sessions = [stack.enter_context(open_runtime_session(a.link)) for a in agents]
+            sessions = [stack.enter_context(open_patiently(a.link, stop)) for a in agents]
             # Each start waits on a few gets (late join); the agents of a host start side by side.
             with ThreadPoolExecutor(max_workers=min(16, len(agents))) as pool:
                 ok = list(pool.map(lambda pair: pair[0].start(pair[1]), zip(agents, sessions, strict=True)))

@@ -29,10 +29,9 @@ DEFAULT_LEASE_MS = 3000  # a frozen agent leaves liveliness after about one leas
 # freezes is still dropped after its own 3 s.
 ROUTER_LEASE_MS = 10_000
 # Zenoh refuses the 1,001st session by default (transport/unicast/max_sessions = 1000), and a
-# 1,000-agent fleet also has its launcher, tools and other routers. The hosts of a large fleet open
-# their sessions in bursts, more than the default 100 handshakes in progress (accept_pending).
+# 1,000-agent fleet also has its launcher, tools and other routers. (Zenoh's default of 100
+# handshakes in progress stays: with 1,000, one 1,000-agent start got no agent in within 180 s.)
 ROUTER_MAX_SESSIONS = 10_000
-ROUTER_ACCEPT_PENDING = 1_000
 
 # Room for every reply of one get. Zenoh's default handler holds 256, and a session answers a
 # liveliness get from the tokens it already knows inside `get()` itself, on the caller's thread and
@@ -255,7 +254,7 @@ def router_config(
         "connect": {"endpoints": list(connect or [])},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
         "transport": {
-            "unicast": {"max_sessions": ROUTER_MAX_SESSIONS, "accept_pending": ROUTER_ACCEPT_PENDING},
+            "unicast": {"max_sessions": ROUTER_MAX_SESSIONS},
             "link": {"tx": {"lease": lease_ms, "keep_alive": 4}},
             "shared_memory": {"enabled": False},
         },

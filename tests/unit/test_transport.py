@@ -26,4 +26,34 @@ def test_a_router_takes_more_than_zenohs_default_1000_sessions() -> None:
 
     cfg = zenoh.Config.from_json5(json.dumps(router_config(listen=["tcp/127.0.0.1:7447"])))
     assert json.loads(cfg.get_json("transport/unicast/max_sessions")) == ROUTER_MAX_SESSIONS > 1000
-    assert json.loads(cfg.get_json("transport/unicast/accept_pending")) > 100
+
+
+def test_a_host_waits_for_a_router_that_is_late_or_busy_instead_of_ending() -> None:
+    """`agents.host` retries a client's session open (a router starting hundreds of clients at once
+    lets handshakes time out), and still gives up with the clear error once its patience is spent."""
+    import threading
+    import time
+
+    import pytest
+
+    from agents.host import open_patiently
+    from agents.runtime import LinkOptions
+    from swarm.transport import build_router_session, free_port, router_config
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    link = LinkOptions(connect=[ep], mode="client")
+    stop = threading.Event()
+    t0 = time.monotonic()
+    with pytest.raises(RuntimeError, match="no router reachable"):
+        open_patiently(link, stop, patience_s=2.5)  # nothing listens: tries at 0, 1 and 3 s... gives up
+    assert 1.0 <= time.monotonic() - t0 < 10.0
+    router: list[object] = []
+    late = threading.Timer(1.5, lambda: router.append(build_router_session(router_config(listen=[ep]))))
+    late.start()
+    try:
+        session = open_patiently(link, stop, patience_s=30.0)  # the router comes up 1.5 s later
+        session.close()
+    finally:
+        late.join()
+        for r in router:
+            r.close()  # type: ignore[attr-defined]
