@@ -30,7 +30,7 @@ DEFAULT_LEASE_MS = 3000  # a frozen agent leaves liveliness after about one leas
 ROUTER_LEASE_MS = 10_000
 # Zenoh refuses the 1,001st session by default (transport/unicast/max_sessions = 1000), and a
 # 1,000-agent fleet also has its launcher, tools and other routers. (Zenoh's default of 100
-# handshakes in progress stays: with 1,000, one 1,000-agent start got no agent in within 180 s.)
+# handshakes in progress stays: raising it to 1,000 did not help a 1,000-agent start.)
 ROUTER_MAX_SESSIONS = 10_000
 
 # Room for every reply of one get. Zenoh's default handler holds 256, and a session answers a
