@@ -160,11 +160,11 @@ def _raw_config(listen: str | None, connect: list[str]) -> Any:
     return zenoh.Config.from_json5(json.dumps(cfg))
 
 
-def _raw_state(seq: int) -> dict[str, Any]:
+def _raw_state(seq: int, sender: str = "raw0") -> dict[str, Any]:
     """A msgpack dict with the fields (and about the size) of the agents' StateMsg."""
     return {
         "v": 1,
-        "id": "raw0",
+        "id": sender,
         "seq": seq,
         "t_s": time.time(),
         "pos_m": [1.234567, -2.345678, 1.000123],
@@ -182,6 +182,19 @@ def _raw_state(seq: int) -> dict[str, Any]:
     }
 
 
+def _raw_publisher(s: Any, key: str) -> Any:
+    """A publisher with the agents' state QoS (CONTRACT): DROP, DATA_HIGH, express."""
+    import zenoh
+
+    return s.declare_publisher(
+        key,
+        encoding=zenoh.Encoding("application/msgpack"),
+        congestion_control=zenoh.CongestionControl.DROP,
+        priority=zenoh.Priority.DATA_HIGH,
+        express=True,
+    )
+
+
 def role_rawpub(a: argparse.Namespace) -> int:
     import msgpack
     import zenoh
@@ -189,13 +202,7 @@ def role_rawpub(a: argparse.Namespace) -> int:
     stop = _stop_event()
     zenoh.init_log_from_env_or("error")
     with zenoh.open(_raw_config(a.listen, [])) as s:
-        pub = s.declare_publisher(
-            a.key,
-            encoding=zenoh.Encoding("application/msgpack"),
-            congestion_control=zenoh.CongestionControl.DROP,
-            priority=zenoh.Priority.DATA_HIGH,
-            express=True,
-        )
+        pub = _raw_publisher(s, a.key)
         period, seq, nxt = 1.0 / a.hz, 0, time.monotonic()
         size = 0
         try:
@@ -277,19 +284,11 @@ def role_rawpeer(a: argparse.Namespace) -> int:
 
     with zenoh.open(_raw_config(a.listen, a.connect)) as s:
         sub = s.declare_subscriber(f"{a.key}/*", on_sample, allowed_origin=zenoh.Locality.REMOTE)
-        pub = s.declare_publisher(
-            f"{a.key}/{a.id}",
-            encoding=zenoh.Encoding("application/msgpack"),
-            congestion_control=zenoh.CongestionControl.DROP,
-            priority=zenoh.Priority.DATA_HIGH,
-            express=True,
-        )
+        pub = _raw_publisher(s, f"{a.key}/{a.id}")
         period, seq, nxt, report = 1.0 / a.hz, 0, time.monotonic(), time.monotonic()
         try:
             while not stop.is_set():
-                state = _raw_state(seq)
-                state["id"] = a.id
-                pub.put(msgpack.packb(state))
+                pub.put(msgpack.packb(_raw_state(seq, a.id)))
                 seq += 1
                 if time.monotonic() >= report:
                     with lock:

@@ -45,7 +45,7 @@ def test_a_host_waits_for_a_router_that_is_late_or_busy_instead_of_ending() -> N
     stop = threading.Event()
     t0 = time.monotonic()
     with pytest.raises(RuntimeError, match="no router reachable"):
-        open_patiently(link, stop, patience_s=2.5)  # nothing listens: tries at 0, 1 and 3 s... gives up
+        open_patiently(link, stop, patience_s=2.5)  # nothing listens: tries at 0 and 1 s; 3 s is past it
     assert 1.0 <= time.monotonic() - t0 < 10.0
     router: list[object] = []
     late = threading.Timer(1.5, lambda: router.append(build_router_session(router_config(listen=[ep]))))
