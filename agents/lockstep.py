@@ -121,7 +121,9 @@ def record_event(rec: Recording, t_s: float, ev: object, scn: Scenario | None = 
         assert scn is not None, "a formation is recorded with its scenario (for the sites)"
         f = scn.formation(ev)
         sites = {a: [x, y] for a, x, y in f.targets}
-        rec.add_event(t_s, "formation", centre_m=[round(v, 4) for v in f.centre_m], pitch_m=f.pitch_m, sites=sites)
+        rec.add_event(
+            t_s, "formation", shape=f.shape, centre_m=[round(v, 4) for v in f.centre_m], pitch_m=f.pitch_m, sites=sites
+        )
     elif isinstance(ev, TargetEvent):
         rec.add_event(t_s, "target", x_m=ev.x_m, y_m=ev.y_m, radius_m=ev.radius_m, agent=ev.agent)
     elif isinstance(ev, PushEvent):

@@ -1,7 +1,8 @@
-"""Scale benchmark: the scale-lattice scenario flown by real agent processes over Zenoh on loopback.
+"""Scale benchmark: a scale scenario flown by real agent processes over Zenoh on loopback.
 
 Each run is `swarm launch` of scenarios/scale-lattice.toml with N agents (a grid 2.5 m apart flying
-to a 2 m hexagonal lattice, the same density at every N), in one topology (a peer mesh, or clients
+to a 2 m hexagonal lattice, the same density at every N; `--scenario scale-ring`: to a ring of 2 m
+chords, two neighbours each at every N, no edge), in one topology (a peer mesh, or clients
 of one `swarm router`), with the states filtered by cell (the default) or not (every agent
 subscribes to every state), and K agents per process. A probe on the launch measures:
 
@@ -10,8 +11,9 @@ subscribes to every state), and K agents per process. A probe on the launch meas
   miss_ratio        deadline misses / ticks over the flight, all agents pooled (50 Hz loop)
   rx_msgs_s, rx_B_s inbound state samples (others' states, valid or not) per agent per second over
                     the flight: median over the agents
+  rx_msgs_s_steady  the same over the flight's last --steady-s seconds (the formation held)
   cell_peers_*      the others in the median agent's 3 x 3 cells, on the start grid and in the
-                    lattice (geometry only: what the filter should deliver, times state_rate_hz)
+                    formation (geometry only: what the filter should deliver, times state_rate_hz)
   range_peers_*     the others within range l of the median agent, likewise: what an ideal filter
                     (one that delivered exactly the neighbours the planner may use) would deliver
   latency p50 / p99 publication (sender's wall clock in the state) to the receiver's planner view
@@ -25,9 +27,11 @@ subscribes to every state), and K agents per process. A probe on the launch meas
 All traffic stays on 127.0.0.1 with multicast off. Every process is in its own process group and
 is stopped by pid (launch's own cleanup), whatever happens.
 
-Run: python benchmarks/scale.py [--quick] [--sizes 10,20,50,100] [--topologies mesh,router]
-       [--filters cells,all] [--large 200x10,500x25,1000x50]
-Writes benchmarks/results/scale.json and scale-*.png (one figure per metric against N).
+Run: python benchmarks/scale.py [--quick] [--scenario scale-lattice|scale-ring|FILE]
+       [--sizes 10,20,50,100] [--topologies mesh,router] [--filters cells,all]
+       [--large 200x10,500x25,1000x50]
+Writes benchmarks/results/scale.json and scale-*.png (one figure per metric against N); with
+another scenario than scale-lattice, <scenario>.json and <scenario>-*.png.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ import platform
 import statistics
 import sys
 import tempfile
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -49,10 +54,11 @@ sys.path.insert(0, str(_ROOT))
 
 from agents.launch import Launch, LaunchError, LaunchProbe, launch  # noqa: E402
 from swarm.fleet import Fleet  # noqa: E402
-from swarm.scenario import load_scenario  # noqa: E402
+from swarm.scenario import load_scenario, shipped_scenario  # noqa: E402
 
 RESULTS = _ROOT / "benchmarks" / "results"
 SCENARIO = _ROOT / "scenarios" / "scale-lattice.toml"
+STEADY_S = 15.0  # the window at the end of the flight for the steady inbound rate
 TICK = os.sysconf("SC_CLK_TCK")
 
 
@@ -89,9 +95,11 @@ def pct(xs: list[float], q: float) -> float | None:
 class ScaleProbe(LaunchProbe):
     """Measures one launch at its stages (see the module docstring)."""
 
-    def __init__(self, n: int, membership_timeout_s: float) -> None:
+    def __init__(self, n: int, membership_timeout_s: float, steady_from_s: float | None = None) -> None:
         self.n = n
         self.timeout_s = membership_timeout_s
+        self.steady_from_s = steady_from_s  # flight time of the steady window's first snapshot
+        self.s_steady: tuple[float, dict[str, Any], dict[int, float | None]] | None = None
         self.out: dict[str, Any] = {}
 
     def started(self, run: Launch) -> None:
@@ -119,10 +127,27 @@ class ScaleProbe(LaunchProbe):
 
     def flying(self, fl: Fleet, run: Launch) -> None:
         self.s0 = self._snapshot(fl, brief=True)
+        self.timer = None
+        if self.steady_from_s is not None and self.steady_from_s > 0:
+
+            def take() -> None:
+                self.s_steady = self._snapshot(fl, brief=True)
+
+            self.timer = threading.Timer(self.steady_from_s, take)
+            self.timer.daemon = True
+            self.timer.start()
 
     def finished(self, fl: Fleet, run: Launch) -> None:
+        if self.timer is not None:
+            self.timer.join(timeout=15.0)  # a snapshot under way ends before the fleet closes
+            self.timer.cancel()
         t1, st1, cpu1 = self._snapshot(fl, brief=False)
         t0, st0, cpu0 = self.s0
+        if self.s_steady is not None:
+            ts, sts, _ = self.s_steady
+            rx_s = [(st1[a]["rx_states"] - sts[a]["rx_states"]) / (t1 - ts) for a in st1 if a in sts]
+            self.out["rx_msgs_s_steady"] = round(statistics.median(rx_s), 1) if rx_s else None
+            self.out["steady_window_s"] = round(t1 - ts, 1)
         dt = t1 - t0
         both = [a for a in st1 if a in st0]
         ticks = sum(st1[a]["ticks"] - st0[a]["ticks"] for a in both)
@@ -158,7 +183,7 @@ class ScaleProbe(LaunchProbe):
 
 def cell_peers(scn: Any) -> dict[str, float]:
     """How many others the median agent's 3 x 3 cells hold, and how many are within range l of it,
-    on the start grid and in the lattice.
+    on the start grid and in the formation (`*_lattice`, the key it had when that was the only one).
 
     What a cell filter can at best deliver: the inbound rate is about this times state_rate_hz
     (the flight passes from the first figure to the second). A small fleet is all edge, so at
@@ -196,10 +221,18 @@ def run_one(
     tmp: Path,
     timeout_s: float,
     overrides: dict[str, Any] | None = None,
+    scenario: Path = SCENARIO,
+    steady_s: float = STEADY_S,
 ) -> dict[str, Any]:
-    scn = load_scenario(SCENARIO).with_agents(n)
-    probe = ScaleProbe(n, membership_timeout_s=timeout_s)
-    row: dict[str, Any] = {"n": n, "topology": topology, "filter": state_filter, "agents_per_process": k}
+    scn = load_scenario(scenario).with_agents(n)
+    probe = ScaleProbe(n, membership_timeout_s=timeout_s, steady_from_s=scn.duration_s - steady_s)
+    row: dict[str, Any] = {
+        "n": n,
+        "scenario": scn.name,
+        "topology": topology,
+        "filter": state_filter,
+        "agents_per_process": k,
+    }
     row.update(cell_peers(scn))
     if overrides:
         row["overrides"] = overrides
@@ -242,6 +275,7 @@ COLS = [
     ("membership_s", "member s"),
     ("miss_ratio", "miss %"),
     ("rx_msgs_s", "rx msg/s"),
+    ("rx_msgs_s_steady", "rx steady"),
     ("cell_peers_lattice", "in cells"),
     ("range_peers_lattice", "in range"),
     ("rx_B_s", "rx B/s"),
@@ -278,7 +312,7 @@ def print_table(rows: list[dict[str, Any]]) -> None:
             print(f"N={r['n']} {r['topology']} {r['filter']} K={r['agents_per_process']}: {r['error']}")
 
 
-def plot(rows: list[dict[str, Any]], out_dir: Path) -> list[Path]:
+def plot(rows: list[dict[str, Any]], out_dir: Path, stem: str = "scale") -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -308,7 +342,7 @@ def plot(rows: list[dict[str, Any]], out_dir: Path) -> list[Path]:
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[1]:
             ax.legend(fontsize=7)
-        p = out_dir / f"scale-{key}.png"
+        p = out_dir / f"{stem}-{key}.png"
         fig.savefig(p, dpi=100)
         plt.close(fig)
         paths.append(p)
@@ -318,6 +352,12 @@ def plot(rows: list[dict[str, Any]], out_dir: Path) -> list[Path]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="N = 10, 20 only, router and mesh, filtered")
+    ap.add_argument(
+        "--scenario", default="scale-lattice", help="a shipped scenario's name (scale-lattice, scale-ring) or a file"
+    )
+    ap.add_argument(
+        "--steady-s", type=float, default=STEADY_S, help="the window at the flight's end for 'rx steady' [s]"
+    )
     ap.add_argument("--sizes", default="10,20,50,100", help="agent counts with one process per agent")
     ap.add_argument("--topologies", default="mesh,router")
     ap.add_argument("--filters", default="cells,all")
@@ -325,7 +365,7 @@ def main(argv: list[str] | None = None) -> int:
         "--large", default="200x10,500x25,1000x50", help="NxK runs with K agents per process (router, cells)"
     )
     ap.add_argument("--record-max", type=int, default=100, help="the launcher records every state up to this N")
-    ap.add_argument("--merge", action="store_true", help="keep the other rows of an existing scale.json")
+    ap.add_argument("--merge", action="store_true", help="keep the other rows of an existing results file")
     ap.add_argument("--timeout", type=float, default=180.0, help="start-up and membership timeout per run [s]")
     ap.add_argument(
         "--set",
@@ -336,6 +376,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--out", default=str(RESULTS))
     a = ap.parse_args(argv)
+    try:
+        scenario = Path(a.scenario) if a.scenario.endswith(".toml") else shipped_scenario(a.scenario)
+        duration_s = load_scenario(scenario).duration_s
+    except ValueError as exc:
+        ap.error(str(exc))
+    if not 0 < a.steady_s < duration_s:
+        ap.error(f"--steady-s must be between 0 and the flight's {duration_s:g} s")
+    stem = "scale" if scenario.stem == "scale-lattice" else scenario.stem  # scale.json: the lattice, as before
+    results = Path(a.out) / f"{stem}.json"
     overrides = {
         k: json.loads(v) if v[:1].isdigit() or v in ("true", "false") else v
         for k, v in (kv.split("=", 1) for kv in a.set)
@@ -357,16 +406,16 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="swarm-scale-") as td:
         for i, (n, topo, flt, k) in enumerate(plan, 1):
             print(f"[{i}/{len(plan)}] N={n} {topo} {flt} K={k} ...", file=sys.stderr, flush=True)
-            row = run_one(n, topo, flt, k, a.record_max, Path(td), a.timeout, overrides)
+            row = run_one(n, topo, flt, k, a.record_max, Path(td), a.timeout, overrides, scenario, a.steady_s)
             print(f"    {json.dumps(row)}", file=sys.stderr, flush=True)
             rows.append(row)
-    if a.merge and (out_dir / "scale.json").exists():
+    if a.merge and results.exists():
 
         def key(r: dict[str, Any]) -> tuple:
             return (r["n"], r["topology"], r["filter"], r["agents_per_process"])
 
         new = {key(r) for r in rows}
-        old = json.loads((out_dir / "scale.json").read_text())["rows"]
+        old = json.loads(results.read_text())["rows"]
         rows = sorted(
             [r for r in old if key(r) not in new] + rows,
             key=lambda r: (r["agents_per_process"] > 1, r["filter"] != "cells", r["topology"], r["n"]),
@@ -374,13 +423,16 @@ def main(argv: list[str] | None = None) -> int:
     print_table(rows)
     res = {
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
-        "scenario": str(SCENARIO.relative_to(_ROOT)),
+        "scenario": str(scenario.resolve().relative_to(_ROOT))
+        if scenario.resolve().is_relative_to(_ROOT)
+        else str(scenario),
+        "steady_s": a.steady_s,
         "overrides": overrides,
         "rows": rows,
     }
-    (out_dir / "scale.json").write_text(json.dumps(res, indent=1))
-    pngs = plot(rows, out_dir)
-    print(f"wrote {out_dir / 'scale.json'} and {len(pngs)} figures ({out_dir}/scale-*.png)")
+    results.write_text(json.dumps(res, indent=1))
+    pngs = plot(rows, out_dir, stem)
+    print(f"wrote {results} and {len(pngs)} figures ({out_dir}/{stem}-*.png)")
     return 0
 
 

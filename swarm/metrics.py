@@ -153,7 +153,7 @@ def compute_metrics(
         else:
             settle = float(tg[idx[bad[-1] + 1]] - t0) if len(bad) else 0.0
         if ev["kind"] == "formation":
-            where = {"formation": "lattice", "centre_m": ev["centre_m"], "pitch_m": ev["pitch_m"]}
+            where = {"formation": ev.get("shape", "lattice"), "centre_m": ev["centre_m"], "pitch_m": ev["pitch_m"]}
         else:
             where = {"target_m": [ev["x_m"], ev["y_m"]], "radius_m": _radius(ev, n)}
         phases.append(

@@ -30,6 +30,11 @@ the centroid of the start positions, so that the flight stays local as the fleet
 taking site i (row-major, as many columns as the start grid). With range_m < pitch * sqrt(3) every
 neighbour in range sits at exactly dd_ij in the formation, so it is a zero of the paper's cost, and
 the neighbourhood stays local whatever the fleet's size.
+
+`shape = "ring"` puts the sites on a circle instead, `pitch_m` apart along their chords (radius
+pitch / (2 sin(pi / N))), the agents taking them in the order of their bearings from the centre.
+A ring has no edge: every agent has two neighbours at the pitch, at N = 10 as at N = 1,000, so it
+keeps the local density of a small fleet equal to a large one's (a lattice of 10 is all edge).
 """
 
 from __future__ import annotations
@@ -131,13 +136,14 @@ class FormationEvent(BaseModel):
     model_config = _CFG
     t_s: float = Field(ge=0.0, allow_inf_nan=False)
     kind: Literal["formation"]
-    shape: Literal["lattice"] = "lattice"
-    centre_m: tuple[Num, Num] | None = Field(None, description="lattice centre (default: the start centroid)")
-    pitch_m: float | None = Field(None, gt=0.0, le=1000.0, description="lattice pitch (default dd_ij_m)")
+    shape: Literal["lattice", "ring"] = "lattice"
+    centre_m: tuple[Num, Num] | None = Field(None, description="formation centre (default: the start centroid)")
+    pitch_m: float | None = Field(None, gt=0.0, le=1000.0, description="site spacing (default dd_ij_m)")
     z_m: float | None = Field(None, gt=0.0, le=100.0)
 
 
 class Formation(NamedTuple):
+    shape: str
     centre_m: tuple[float, float]
     pitch_m: float
     targets: list[tuple[str, float, float]]  # (agent id, x, y) of each agent's site
@@ -156,6 +162,24 @@ def lattice_sites(n: int, pitch_m: float, centre_m: tuple[float, float]) -> np.n
     x = (q - (side - 1) / 2 + 0.5 * (r % 2) - 0.25) * pitch_m
     y = (r - (rows - 1) / 2) * pitch_m * math.sqrt(3) / 2
     return np.round(np.stack([x + centre_m[0], y + centre_m[1]], axis=1), 4)
+
+
+def ring_sites(start: np.ndarray, pitch_m: float, centre_m: tuple[float, float]) -> np.ndarray:
+    """(n, 2) sites on a circle around `centre_m`, neighbouring sites `pitch_m` apart (the chord), for
+    agents starting at `start` (n, 2): the agent with the k-th smallest bearing from the centre takes
+    the k-th site counter-clockwise from that first agent's bearing, so that paths rarely cross."""
+    n = len(start)
+    if n == 1:
+        return np.array([centre_m], dtype=np.float64)
+    radius = pitch_m / (2.0 * math.sin(math.pi / n))
+    rel = np.asarray(start, dtype=np.float64) - np.asarray(centre_m)
+    bearing = np.arctan2(rel[:, 1], rel[:, 0])
+    order = np.argsort(bearing, kind="stable")
+    theta = bearing[order[0]] + 2.0 * math.pi * np.arange(n) / n
+    sites = np.empty((n, 2))
+    sites[order, 0] = centre_m[0] + radius * np.cos(theta)
+    sites[order, 1] = centre_m[1] + radius * np.sin(theta)
+    return np.round(sites, 4)
 
 
 class LandEvent(BaseModel):
@@ -215,14 +239,17 @@ class Scenario(BaseModel):
         return Scenario.model_validate(data)
 
     def formation(self, ev: FormationEvent) -> Formation:
-        """The lattice of `ev` as flown: its centre, its pitch and each agent's site."""
+        """The formation of `ev` as flown: its shape, centre, pitch and each agent's site."""
         start = self.agents_at()
         ids = [a.id for a in start]
         centre = ev.centre_m or (sum(a.x0_m for a in start) / len(start), sum(a.y0_m for a in start) / len(start))
         pitch = ev.pitch_m or self.params.dd_ij_m
-        sites = lattice_sites(len(ids), pitch, centre)
+        if ev.shape == "ring":
+            sites = ring_sites(np.array([[a.x0_m, a.y0_m] for a in start]), pitch, centre)
+        else:
+            sites = lattice_sites(len(ids), pitch, centre)
         targets = [(i, float(x), float(y)) for i, (x, y) in zip(ids, sites, strict=True)]
-        return Formation((float(centre[0]), float(centre[1])), pitch, targets)
+        return Formation(ev.shape, (float(centre[0]), float(centre[1])), pitch, targets)
 
     @property
     def cell_size_m(self) -> float:

@@ -137,6 +137,38 @@ def test_scale_lattice_forms_without_a_violation_and_hears_only_locally(n: int) 
     assert max(len(c.neighbours) for c in res.cores) <= 6
 
 
+def test_ring_sites_are_a_pitch_apart_around_the_centre_in_the_agents_bearing_order() -> None:
+    from swarm.scenario import ring_sites
+
+    rng = np.random.default_rng(3)
+    start = rng.uniform(-5.0, 5.0, size=(40, 2))
+    sites = ring_sites(start, 2.0, (1.0, 2.0))
+    r = np.hypot(sites[:, 0] - 1.0, sites[:, 1] - 2.0)
+    assert np.allclose(r, 2.0 / (2 * np.sin(np.pi / 40)), atol=1e-3)
+    d = np.hypot(*(sites[:, None, :] - sites[None, :, :]).transpose(2, 0, 1))
+    d[np.diag_indices(40)] = np.inf
+    assert np.all(np.sort(d, axis=1)[:, :2] == pytest.approx(2.0, abs=1e-3))  # two neighbours at the pitch
+    assert np.all(np.sort(d, axis=1)[:, 2] > 3.9)  # and the next one far beyond
+    # The agents keep their bearing order around the ring (so that their paths rarely cross).
+    bearing = np.arctan2(start[:, 1] - 2.0, start[:, 0] - 1.0)
+    site_bearing = np.arctan2(sites[:, 1] - 2.0, sites[:, 0] - 1.0)
+    order = np.argsort(bearing)
+    steps = np.diff(np.unwrap(site_bearing[order]))
+    assert np.allclose(steps, 2 * np.pi / 40, atol=1e-3)
+    assert ring_sites(start[:1], 2.0, (1.0, 2.0)).tolist() == [[1.0, 2.0]]
+
+
+def test_scale_ring_forms_without_a_violation_and_ends_with_two_neighbours_each() -> None:
+    scn = load_scenario(SCENARIOS / "scale-ring.toml").with_agents(12)
+    res = run_lockstep(scn)
+    m = res.metrics
+    (phase,) = m["phases"]
+    assert phase["formation"] == "ring"
+    assert phase["formation_error_m"] < 0.1 and phase["target_error_m"] < 0.1
+    assert m["safety_violations"] == 0 and m["min_separation_m"] > scn.params.c_m
+    assert sorted({len(c.neighbours) for c in res.cores}) == [2]
+
+
 def test_agents_override_refused_for_listed_agents_and_bad_counts(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="--agents needs grid or random"):
         load_scenario(SCENARIOS / "paper-4.1.toml").with_agents(3)
