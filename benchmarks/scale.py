@@ -337,6 +337,7 @@ def plot(rows: list[dict[str, Any]], out_dir: Path, stem: str = "scale") -> list
             if pts:
                 ax.plot(*zip(*pts, strict=True), "o-", label=name)
         ax.set_xscale("log")
+        ax.set_ylim(bottom=0)  # every figure is a rate, a time or a size: its zero is the reference
         ax.set_xlabel("agents N")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
