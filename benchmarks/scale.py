@@ -20,6 +20,10 @@ subscribes to every state), and K agents per process. A probe on the launch meas
                     (its state callback), pooled over every agent's most recent 1,000 samples
   cpu_pct_agent     utime + stime of every agent process over the flight / flight time / N, in % of
                     one core (the router's own CPU is reported apart)
+  cpu_split_pct     the same CPU by thread name, in % of one core: "python" (the agents' own code:
+                    draining, decoding, planning, stepping, putting), "rx"/"tx"/"net"/"app" (Zenoh)
+  plan_us_p50       the median agent's median plan time; plan_cpu_pct: that times the plans made
+                    over the flight, in % of one core (what one batched planner call could save)
   rss_MiB, pss_MiB  per process at the end of the flight (median); PSS shares the common pages
   min_sep_m, viol   from the launcher's recording of every state (N <= --record-max), and the
                     agents' own view (closest fresh neighbour at any plan) for every N
@@ -68,6 +72,34 @@ def proc_cpu_s(pid: int) -> float | None:
     except OSError:
         return None
     return (int(f[11]) + int(f[12])) / TICK
+
+
+def threads_cpu_s(pids: list[int]) -> dict[tuple[int, str], tuple[str, float]]:
+    """utime + stime of every thread of `pids`, by (pid, tid), with the thread's name: "python" for
+    the interpreter's threads (the agents' loop), "rx-0", "tx-0", "net-0" ... for Zenoh's runtime."""
+    out = {}
+    for pid in pids:
+        try:
+            tids = os.listdir(f"/proc/{pid}/task")
+        except OSError:
+            continue
+        for tid in tids:
+            try:
+                st = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
+            except OSError:
+                continue
+            name = st[st.index("(") + 1 : st.rindex(")")].rstrip("0123456789").rstrip("-_")
+            f = st.rsplit(")", 1)[1].split()
+            out[(pid, tid)] = (name, (int(f[11]) + int(f[12])) / TICK)
+    return out
+
+
+def cpu_split(t0: dict, t1: dict, dt: float) -> dict[str, float]:
+    """% of one core by thread name over `dt` (threads that ended meanwhile are not counted)."""
+    split: dict[str, float] = {}
+    for k, (name, cpu) in t1.items():
+        split[name] = split.get(name, 0.0) + cpu - (t0[k][1] if k in t0 else 0.0)
+    return {name: round(100 * v / dt, 1) for name, v in sorted(split.items(), key=lambda x: -x[1]) if v > 0}
 
 
 def proc_mem_mib(pid: int) -> tuple[float | None, float | None]:
@@ -126,6 +158,7 @@ class ScaleProbe(LaunchProbe):
         return time.monotonic(), fl.stats(timeout_s=10.0, brief=brief), cpu
 
     def flying(self, fl: Fleet, run: Launch) -> None:
+        self.threads0 = threads_cpu_s(self.pids)  # where the agents' CPU goes, by thread
         self.s0 = self._snapshot(fl, brief=True)
         self.timer = None
         if self.steady_from_s is not None and self.steady_from_s > 0:
@@ -142,6 +175,7 @@ class ScaleProbe(LaunchProbe):
             self.timer.join(timeout=15.0)  # a snapshot under way ends before the fleet closes
             self.timer.cancel()
         t1, st1, cpu1 = self._snapshot(fl, brief=False)
+        threads1 = threads_cpu_s(self.pids)
         t0, st0, cpu0 = self.s0
         if self.s_steady is not None:
             ts, sts, _ = self.s_steady
@@ -155,6 +189,8 @@ class ScaleProbe(LaunchProbe):
         rx = [(st1[a]["rx_states"] - st0[a]["rx_states"]) / dt for a in both]
         rxb = [(st1[a]["rx_bytes"] - st0[a]["rx_bytes"]) / dt for a in both]
         lat = [x for a in both for x in st1[a].get("latency_ms", [])]
+        plan_p50 = [st1[a]["plan_time_us"]["p50"] for a in both if st1[a]["plan_time_us"]["p50"] is not None]
+        plans = sum(st1[a]["plans"] - st0[a]["plans"] for a in both)
         closest = [st1[a]["closest_m"] for a in both if st1[a].get("closest_m") is not None]
         agent_cpu = sum((cpu1[p] or 0) - (cpu0[p] or 0) for p in self.pids if cpu0.get(p) is not None)
         mem = [proc_mem_mib(p) for p in self.pids]
@@ -177,6 +213,11 @@ class ScaleProbe(LaunchProbe):
                 "pss_MiB": round(statistics.median(m[1] for m in mem if m[1]), 1) if mem else None,
                 "agent_view_closest_m": min(closest) if closest else None,
                 "reconciled": sum(st1[a].get("reconciled", 0) for a in both),
+                # all agents' processes, % of one core by thread: "python" is the agents' own code
+                "cpu_split_pct": cpu_split(self.threads0, threads1, dt),
+                # the median agent's median plan (its last PLAN_TIMES_KEPT), and what all plans cost
+                "plan_us_p50": round(statistics.median(plan_p50), 1) if plan_p50 else None,
+                "plan_cpu_pct": round(100 * statistics.median(plan_p50) * 1e-6 * plans / dt, 1) if plan_p50 else None,
             }
         )
 
