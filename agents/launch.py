@@ -260,7 +260,7 @@ def launch(
                 raise LaunchError(f"takeoff not accepted by {', '.join(res.missing)}")
             if probe:
                 probe.flying(fl, run)
-            _drive(fl, scn, fleet, rec, lock, t0[0], run, note)
+            _drive(fl, scn, seed, fleet, rec, lock, t0[0], run, note)
             if probe:
                 probe.finished(fl, run)
             stats = fl.stats(timeout_s=2.0)
@@ -346,6 +346,7 @@ def _wait_members(
 def _drive(
     fl: Fleet,
     scn: Scenario,
+    seed: int,
     fleet: str,
     rec: Recording,
     lock: threading.Lock,
@@ -354,14 +355,14 @@ def _drive(
     note: Callable[[str, float, float], None],
 ) -> None:
     """Send each event at its time (relative to the takeoff command) until the scenario's end."""
-    pending = list(event_messages(scn, fleet))
+    pending = list(event_messages(scn, fleet, seed))  # a formation's sites follow the seed's starts
     while True:
         now = time.monotonic() - t0
         while pending and pending[0][0] <= now:
             _t, key, payload, ev = pending.pop(0)
             fl.put_raw(key, payload)
             with lock:
-                record_event(rec, now, ev, scn)
+                record_event(rec, now, ev, scn, seed)
         _check_alive(run, f"at t = {now:.1f} s")
         note("flying", min(now, scn.duration_s), scn.duration_s)
         if now >= scn.duration_s:

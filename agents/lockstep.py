@@ -72,7 +72,7 @@ def _agent_configs(scn: Scenario, seed: int, fleet: str | None) -> list[AgentCon
     ]
 
 
-def event_messages(scn: Scenario, fleet: str) -> list[tuple[float, str, bytes | None, object]]:
+def event_messages(scn: Scenario, fleet: str, seed: int | None = None) -> list[tuple[float, str, bytes | None, object]]:
     """The scenario's events as (t_s, key, payload, event) an operator would put (payload None: delete).
 
     A formation becomes one target command per agent; the event rides on the first of them only
@@ -82,7 +82,7 @@ def event_messages(scn: Scenario, fleet: str) -> list[tuple[float, str, bytes | 
     for i, ev in enumerate(scn.events):
         cmd_id = f"{scn.name}-{i}"
         if isinstance(ev, FormationEvent):
-            for k, (agent, x, y) in enumerate(scn.formation(ev).targets):
+            for k, (agent, x, y) in enumerate(scn.formation(ev, seed).targets):
                 cmd = TargetCmd(cmd_id=f"{cmd_id}-{agent}", x_m=x, y_m=y, z_m=ev.z_m, radius_m=0.0)
                 out.append((ev.t_s, keys.agent_cmd_key(fleet, agent, "target"), encode(cmd), ev if k == 0 else None))
         elif isinstance(ev, TargetEvent):
@@ -113,13 +113,13 @@ def obstacle_payload(ev: ObstacleEvent) -> bytes | None:
     return None if msg is None else encode(msg)
 
 
-def record_event(rec: Recording, t_s: float, ev: object, scn: Scenario | None = None) -> None:
+def record_event(rec: Recording, t_s: float, ev: object, scn: Scenario | None = None, seed: int | None = None) -> None:
     """Log a sent event in the recording (what the metrics need of it); None: nothing to log."""
     if ev is None:
         return
     if isinstance(ev, FormationEvent):
         assert scn is not None, "a formation is recorded with its scenario (for the sites)"
-        f = scn.formation(ev)
+        f = scn.formation(ev, seed)
         sites = {a: [x, y] for a, x, y in f.targets}
         rec.add_event(
             t_s, "formation", shape=f.shape, centre_m=[round(v, 4) for v in f.centre_m], pitch_m=f.pitch_m, sites=sites
@@ -154,7 +154,7 @@ def run_lockstep(
     delay_ticks = max(1, round(scn.delay_s / dt))
     rec = Recording(agents=[c.id for c in cfgs])
     pending = deque(
-        sorted(((round(t / dt), k, p, ev) for t, k, p, ev in event_messages(scn, fleet)), key=lambda e: e[0])
+        sorted(((round(t / dt), k, p, ev) for t, k, p, ev in event_messages(scn, fleet, seed)), key=lambda e: e[0])
     )
     bus: deque[tuple[int, str, bytes, np.ndarray]] = deque()
     # Who hears a publication: everyone within range_m plus HEAR_MARGIN_M. An agent plans only with
@@ -167,7 +167,7 @@ def run_lockstep(
         now = k * dt
         while pending and pending[0][0] <= k:
             _, key, payload, ev = pending.popleft()
-            record_event(rec, now, ev, scn)
+            record_event(rec, now, ev, scn, seed)
             if key.split("/")[2] == "obstacle":
                 for core in cores:
                     core.handle_obstacle(key, payload, now)

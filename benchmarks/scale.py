@@ -22,8 +22,9 @@ subscribes to every state), and K agents per process. A probe on the launch meas
                     one core (the router's own CPU is reported apart)
   cpu_split_pct     the same CPU by thread name, in % of one core: "python" (the agents' own code:
                     draining, decoding, planning, stepping, putting), "rx"/"tx"/"net"/"app" (Zenoh)
-  plan_us_p50       the median agent's median plan time; plan_cpu_pct: that times the plans made
-                    over the flight, in % of one core (what one batched planner call could save)
+  plan_us_p50       the median agent's median plan time (wall clock, over its last 20,000 plans);
+                    plan_cpu_pct: that times the plans made over the flight, in % of one core (what
+                    one batched planner call could save at most; on a loaded host, an upper bound)
   rss_MiB, pss_MiB  per process at the end of the flight (median); PSS shares the common pages
   min_sep_m, viol   from the launcher's recording of every state (N <= --record-max), and the
                     agents' own view (closest fresh neighbour at any plan) for every N
@@ -51,7 +52,7 @@ import threading
 import time
 import uuid
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 _ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(_ROOT))
@@ -76,7 +77,9 @@ def proc_cpu_s(pid: int) -> float | None:
 
 def threads_cpu_s(pids: list[int]) -> dict[tuple[int, str], tuple[str, float]]:
     """utime + stime of every thread of `pids`, by (pid, tid), with the thread's name: "python" for
-    the interpreter's threads (the agents' loop), "rx-0", "tx-0", "net-0" ... for Zenoh's runtime."""
+    the interpreter's threads (the agents' loop), "rx", "tx", "net" ... for Zenoh's runtime. Python
+    callbacks Zenoh runs on its own threads (liveliness, commands, queries) count as Zenoh's; with
+    `state_delivery = "tick"` the states are taken on the loop's thread."""
     out = {}
     for pid in pids:
         try:
@@ -89,6 +92,7 @@ def threads_cpu_s(pids: list[int]) -> dict[tuple[int, str], tuple[str, float]]:
             except OSError:
                 continue
             name = st[st.index("(") + 1 : st.rindex(")")].rstrip("0123456789").rstrip("-_")
+            name = "python" if name.startswith("python") else name  # python3.11 -> python3. (15 chars)
             f = st.rsplit(")", 1)[1].split()
             out[(pid, tid)] = (name, (int(f[11]) + int(f[12])) / TICK)
     return out
@@ -124,6 +128,13 @@ def pct(xs: list[float], q: float) -> float | None:
     return s[min(len(s) - 1, int(q * len(s)))]
 
 
+class Snapshot(NamedTuple):
+    t: float
+    stats: dict[str, Any]
+    cpu: dict[int, float | None]
+    threads: dict[tuple[int, str], tuple[str, float]]
+
+
 class ScaleProbe(LaunchProbe):
     """Measures one launch at its stages (see the module docstring)."""
 
@@ -131,7 +142,7 @@ class ScaleProbe(LaunchProbe):
         self.n = n
         self.timeout_s = membership_timeout_s
         self.steady_from_s = steady_from_s  # flight time of the steady window's first snapshot
-        self.s_steady: tuple[float, dict[str, Any], dict[int, float | None]] | None = None
+        self.s_steady: Snapshot | None = None
         self.out: dict[str, Any] = {}
 
     def started(self, run: Launch) -> None:
@@ -153,15 +164,17 @@ class ScaleProbe(LaunchProbe):
             self.out["membership_s"] = None
         self.out["agents_with_full_view"] = full
 
-    def _snapshot(self, fl: Fleet, brief: bool) -> tuple[float, dict[str, Any], dict[int, float | None]]:
+    def _snapshot(self, fl: Fleet, brief: bool) -> Snapshot:
+        """The time, the CPU counters (by process and by thread), then the agents' stats: the CPU
+        is read first, so that serving the stats query is not counted in the window it closes."""
+        t = time.monotonic()
         cpu = {p: proc_cpu_s(p) for p in [*self.pids, *([self.router_pid] if self.router_pid else [])]}
-        return time.monotonic(), fl.stats(timeout_s=10.0, brief=brief), cpu
+        threads = threads_cpu_s(self.pids)
+        return Snapshot(t, fl.stats(timeout_s=10.0, brief=brief), cpu, threads)
 
     def flying(self, fl: Fleet, run: Launch) -> None:
-        self.threads0 = threads_cpu_s(self.pids)  # where the agents' CPU goes, by thread
-        self.s0 = self._snapshot(fl, brief=True)
         self.timer = None
-        if self.steady_from_s is not None and self.steady_from_s > 0:
+        if self.steady_from_s is not None and self.steady_from_s > 0:  # first: the flight clock runs
 
             def take() -> None:
                 self.s_steady = self._snapshot(fl, brief=True)
@@ -169,16 +182,21 @@ class ScaleProbe(LaunchProbe):
             self.timer = threading.Timer(self.steady_from_s, take)
             self.timer.daemon = True
             self.timer.start()
+        self.s0 = self._snapshot(fl, brief=True)
+
+    def close(self) -> None:
+        """Stop the steady window's snapshot if it has not run (the launch ended early)."""
+        if getattr(self, "timer", None) is not None:
+            self.timer.cancel()
 
     def finished(self, fl: Fleet, run: Launch) -> None:
         if self.timer is not None:
-            self.timer.join(timeout=15.0)  # a snapshot under way ends before the fleet closes
-            self.timer.cancel()
-        t1, st1, cpu1 = self._snapshot(fl, brief=False)
-        threads1 = threads_cpu_s(self.pids)
-        t0, st0, cpu0 = self.s0
-        if self.s_steady is not None:
-            ts, sts, _ = self.s_steady
+            self.timer.cancel()  # not started yet: it never will (no steady figure)
+            self.timer.join(timeout=15.0)  # under way: it ends before the last snapshot
+        t1, st1, cpu1, threads1 = self._snapshot(fl, brief=False)
+        t0, st0, cpu0, threads0 = self.s0
+        if self.s_steady is not None and self.s_steady.t < t1:
+            ts, sts = self.s_steady.t, self.s_steady.stats
             rx_s = [(st1[a]["rx_states"] - sts[a]["rx_states"]) / (t1 - ts) for a in st1 if a in sts]
             self.out["rx_msgs_s_steady"] = round(statistics.median(rx_s), 1) if rx_s else None
             self.out["steady_window_s"] = round(t1 - ts, 1)
@@ -214,7 +232,7 @@ class ScaleProbe(LaunchProbe):
                 "agent_view_closest_m": min(closest) if closest else None,
                 "reconciled": sum(st1[a].get("reconciled", 0) for a in both),
                 # all agents' processes, % of one core by thread: "python" is the agents' own code
-                "cpu_split_pct": cpu_split(self.threads0, threads1, dt),
+                "cpu_split_pct": cpu_split(threads0, threads1, dt),
                 # the median agent's median plan (its last PLAN_TIMES_KEPT), and what all plans cost
                 "plan_us_p50": round(statistics.median(plan_p50), 1) if plan_p50 else None,
                 "plan_cpu_pct": round(100 * statistics.median(plan_p50) * 1e-6 * plans / dt, 1) if plan_p50 else None,
@@ -296,6 +314,8 @@ def run_one(
         row["error_log"] = "\n".join(str(exc).splitlines()[1:])[-1500:]  # the failed agent's log tail
         row.update(probe.out)
         return row
+    finally:
+        probe.close()
     row.update(probe.out)
     row["processes"] = metrics["processes"]
     if n <= record_max:
@@ -404,7 +424,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--topologies", default="mesh,router")
     ap.add_argument("--filters", default="cells,all")
     ap.add_argument(
-        "--large", default="200x10,500x25,1000x50", help="NxK runs with K agents per process (router, cells)"
+        "--large",
+        default=None,
+        help="NxK runs with K agents per process (router, cells); default 200x10,500x25,1000x50 for the"
+        " lattice, none for other scenarios (a ring of 1,000 has a 318 m radius and would not settle)",
     )
     ap.add_argument("--record-max", type=int, default=100, help="the launcher records every state up to this N")
     ap.add_argument("--merge", action="store_true", help="keep the other rows of an existing results file")
@@ -425,6 +448,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(exc))
     if not 0 < a.steady_s < duration_s:
         ap.error(f"--steady-s must be between 0 and the flight's {duration_s:g} s")
+    if a.large is None:
+        a.large = "200x10,500x25,1000x50" if scenario.stem == "scale-lattice" else ""
     stem = "scale" if scenario.stem == "scale-lattice" else scenario.stem  # scale.json: the lattice, as before
     results = Path(a.out) / f"{stem}.json"
     overrides = {

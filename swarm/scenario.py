@@ -33,8 +33,9 @@ the neighbourhood stays local whatever the fleet's size.
 
 `shape = "ring"` puts the sites on a circle instead, `pitch_m` apart along their chords (radius
 pitch / (2 sin(pi / N))), the agents taking them in the order of their bearings from the centre.
-A ring has no edge: every agent has two neighbours at the pitch, at N = 10 as at N = 1,000, so it
-keeps the local density of a small fleet equal to a large one's (a lattice of 10 is all edge).
+A ring has no edge: for N >= 3 every agent has two neighbours at the pitch and the next site
+2 pitch cos(pi / N) away, at N = 10 as at N = 1,000, so a small fleet's local density is a
+large one's (a lattice of 10 is all edge).
 """
 
 from __future__ import annotations
@@ -143,7 +144,7 @@ class FormationEvent(BaseModel):
 
 
 class Formation(NamedTuple):
-    shape: str
+    shape: Literal["lattice", "ring"]
     centre_m: tuple[float, float]
     pitch_m: float
     targets: list[tuple[str, float, float]]  # (agent id, x, y) of each agent's site
@@ -167,7 +168,8 @@ def lattice_sites(n: int, pitch_m: float, centre_m: tuple[float, float]) -> np.n
 def ring_sites(start: np.ndarray, pitch_m: float, centre_m: tuple[float, float]) -> np.ndarray:
     """(n, 2) sites on a circle around `centre_m`, neighbouring sites `pitch_m` apart (the chord), for
     agents starting at `start` (n, 2): the agent with the k-th smallest bearing from the centre takes
-    the k-th site counter-clockwise from that first agent's bearing, so that paths rarely cross."""
+    the k-th site counter-clockwise, so that paths rarely cross. The ring is turned to the agents'
+    mean bearing offset, which keeps every agent's turn from its own bearing small."""
     n = len(start)
     if n == 1:
         return np.array([centre_m], dtype=np.float64)
@@ -175,7 +177,9 @@ def ring_sites(start: np.ndarray, pitch_m: float, centre_m: tuple[float, float])
     rel = np.asarray(start, dtype=np.float64) - np.asarray(centre_m)
     bearing = np.arctan2(rel[:, 1], rel[:, 0])
     order = np.argsort(bearing, kind="stable")
-    theta = bearing[order[0]] + 2.0 * math.pi * np.arange(n) / n
+    step = 2.0 * math.pi * np.arange(n) / n
+    offset = np.angle(np.exp(1j * (bearing[order] - step)).mean())  # circular mean of bearing - site angle
+    theta = offset + step
     sites = np.empty((n, 2))
     sites[order, 0] = centre_m[0] + radius * np.cos(theta)
     sites[order, 1] = centre_m[1] + radius * np.sin(theta)
@@ -238,9 +242,10 @@ class Scenario(BaseModel):
         data["agents"].pop("list")
         return Scenario.model_validate(data)
 
-    def formation(self, ev: FormationEvent) -> Formation:
-        """The formation of `ev` as flown: its shape, centre, pitch and each agent's site."""
-        start = self.agents_at()
+    def formation(self, ev: FormationEvent, seed: int | None = None) -> Formation:
+        """The formation of `ev` as flown from the starts of `seed` (the file's by default): its shape,
+        centre, pitch and each agent's site."""
+        start = self.agents_at(seed)
         ids = [a.id for a in start]
         centre = ev.centre_m or (sum(a.x0_m for a in start) / len(start), sum(a.y0_m for a in start) / len(start))
         pitch = ev.pitch_m or self.params.dd_ij_m

@@ -156,6 +156,26 @@ def test_ring_sites_are_a_pitch_apart_around_the_centre_in_the_agents_bearing_or
     steps = np.diff(np.unwrap(site_bearing[order]))
     assert np.allclose(steps, 2 * np.pi / 40, atol=1e-3)
     assert ring_sites(start[:1], 2.0, (1.0, 2.0)).tolist() == [[1.0, 2.0]]
+    for n in (2, 3):  # a pair a pitch apart, a triangle of side pitch
+        few = ring_sites(start[:n], 2.0, (1.0, 2.0))
+        d = np.hypot(*(few[:, None, :] - few[None, :, :]).transpose(2, 0, 1))
+        assert np.allclose(d[np.triu_indices(n, 1)], 2.0, atol=1e-3)
+
+
+def test_a_formation_follows_the_starts_of_the_runs_seed(tmp_path: Path) -> None:
+    f = tmp_path / "ring.toml"
+    f.write_text(
+        'name = "r"\nduration_s = 5.0\nseed = 1\n[agents]\nplacement = "random"\ncount = 6\n'
+        "box_m = [0.0, 20.0, 0.0, 20.0]\nmin_spacing_m = 2.0\n"
+        '[[events]]\nt_s = 1.0\nkind = "formation"\nshape = "ring"\n'
+    )
+    scn = load_scenario(f)
+    (ev,) = scn.events
+    for seed in (1, 7):
+        start = scn.agents_at(seed)
+        centroid = (np.mean([a.x0_m for a in start]), np.mean([a.y0_m for a in start]))
+        assert scn.formation(ev, seed).centre_m == pytest.approx(centroid)
+    assert scn.formation(ev, 7).targets != scn.formation(ev, 1).targets
 
 
 def test_scale_ring_forms_without_a_violation_and_ends_with_two_neighbours_each() -> None:
