@@ -319,19 +319,17 @@ class AgentRuntime:
         for r in s.liveliness().get(keys.alive_selector(fleet), replies(), timeout=1.0):
             if r.ok:
                 core.peer_joined(keys.last_chunk(str(r.ok.key_expr)))
-        around = _cells_around(core.cell())
-        for r in s.get(keys.state_selector(fleet), replies(), timeout=1.0):
-            if not r.ok:
-                continue
-            if self.cfg.state_filter == "cells":  # the same view the cell subscriptions will give
-                try:
-                    _, rx, ry, _ = keys.parse_state_key(str(r.ok.key_expr))
-                except ValueError:
-                    pass  # _on_state counts the bad key
-                else:
-                    if (rx, ry) not in around:
-                        continue
-            self._on_state(r.ok)
+        # With the cell filter, only the 3 x 3 cells around ours: the view the subscriptions will give,
+        # and replies from the neighbours only (a get of every state costs the fleet N replies per
+        # joining agent, N^2 for a fleet's start). The gets go out together and are drained after.
+        if self.cfg.state_filter == "cells":
+            sels = [keys.state_cell_selector(fleet, c) for c in sorted(_cells_around(core.cell()))]
+        else:
+            sels = [keys.state_selector(fleet)]
+        for pending in [s.get(sel, replies(), timeout=1.0) for sel in sels]:
+            for r in pending:
+                if r.ok:
+                    self._on_state(r.ok)
 
     def _now(self) -> float:
         return time.monotonic() - self._t0
