@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.lockstep import run_lockstep
+from agents.lockstep import LockstepResult, run_lockstep
 from swarm.cli import main
 from swarm.scenario import load_scenario
 
@@ -112,12 +112,31 @@ def test_bad_scenario_refused_with_file_field_and_reason(
 
 
 # -- scale: formation events, --agents -----------------------------------------------------------
+def _pairwise_m(sites: np.ndarray) -> np.ndarray:
+    """(n, n) distances between `sites`, with inf on the diagonal."""
+    d = np.hypot(*(sites[:, None, :] - sites[None, :, :]).transpose(2, 0, 1))
+    d[np.diag_indices(len(sites))] = np.inf
+    return d
+
+
+def _fly_formation(name: str, n: int, shape: str) -> LockstepResult:
+    """Fly scenarios/<name>.toml with n agents in lockstep; its one phase must end in formation, with no
+    pair ever closer than c."""
+    scn = load_scenario(SCENARIOS / f"{name}.toml").with_agents(n)
+    res = run_lockstep(scn)
+    m = res.metrics
+    (phase,) = m["phases"]
+    assert phase["formation"] == shape
+    assert phase["formation_error_m"] < 0.1 and phase["target_error_m"] < 0.1
+    assert m["safety_violations"] == 0 and m["min_separation_m"] > scn.params.c_m
+    return res
+
+
 def test_lattice_sites_are_a_pitch_from_their_nearest_and_pitch_sqrt3_from_the_next() -> None:
     from swarm.scenario import lattice_sites
 
     sites = lattice_sites(50, 2.0, (3.0, -1.0))
-    d = np.hypot(*(sites[:, None, :] - sites[None, :, :]).transpose(2, 0, 1))
-    d[np.diag_indices(50)] = np.inf
+    d = _pairwise_m(sites)
     assert np.allclose(d.min(axis=1), 2.0, atol=1e-3)
     assert np.all((np.abs(d - 2.0) < 1e-3) | (d > 2.0 * np.sqrt(3) - 1e-3))  # nothing in between
     assert np.allclose(sites.mean(axis=0), (3.0, -1.0), atol=1.0)
@@ -125,14 +144,8 @@ def test_lattice_sites_are_a_pitch_from_their_nearest_and_pitch_sqrt3_from_the_n
 
 @pytest.mark.parametrize("n", [7, 30])
 def test_scale_lattice_forms_without_a_violation_and_hears_only_locally(n: int) -> None:
-    scn = load_scenario(SCENARIOS / "scale-lattice.toml").with_agents(n)
-    res = run_lockstep(scn)
-    m = res.metrics
-    (phase,) = m["phases"]
-    assert phase["formation"] == "lattice"
-    assert phase["formation_error_m"] < 0.1 and phase["target_error_m"] < 0.1
-    assert m["safety_violations"] == 0 and m["min_separation_m"] > scn.params.c_m
-    assert m["rejected"] == 0  # an agent's own target reaches that agent only
+    res = _fly_formation("scale-lattice", n, "lattice")
+    assert res.metrics["rejected"] == 0  # an agent's own target reaches that agent only
     # In the lattice nobody plans with more than its 6 nearest sites (range 2.5 m < 2 sqrt(3) m).
     assert max(len(c.neighbours) for c in res.cores) <= 6
 
@@ -145,8 +158,7 @@ def test_ring_sites_are_a_pitch_apart_around_the_centre_in_the_agents_bearing_or
     sites = ring_sites(start, 2.0, (1.0, 2.0))
     r = np.hypot(sites[:, 0] - 1.0, sites[:, 1] - 2.0)
     assert np.allclose(r, 2.0 / (2 * np.sin(np.pi / 40)), atol=1e-3)
-    d = np.hypot(*(sites[:, None, :] - sites[None, :, :]).transpose(2, 0, 1))
-    d[np.diag_indices(40)] = np.inf
+    d = _pairwise_m(sites)
     assert np.all(np.sort(d, axis=1)[:, :2] == pytest.approx(2.0, abs=1e-3))  # two neighbours at the pitch
     assert np.all(np.sort(d, axis=1)[:, 2] > 3.9)  # and the next one far beyond
     # The agents keep their bearing order around the ring (so that their paths rarely cross).
@@ -157,8 +169,7 @@ def test_ring_sites_are_a_pitch_apart_around_the_centre_in_the_agents_bearing_or
     assert np.allclose(steps, 2 * np.pi / 40, atol=1e-3)
     assert ring_sites(start[:1], 2.0, (1.0, 2.0)).tolist() == [[1.0, 2.0]]
     for n in (2, 3):  # a pair a pitch apart, a triangle of side pitch
-        few = ring_sites(start[:n], 2.0, (1.0, 2.0))
-        d = np.hypot(*(few[:, None, :] - few[None, :, :]).transpose(2, 0, 1))
+        d = _pairwise_m(ring_sites(start[:n], 2.0, (1.0, 2.0)))
         assert np.allclose(d[np.triu_indices(n, 1)], 2.0, atol=1e-3)
 
 
@@ -179,13 +190,7 @@ def test_a_formation_follows_the_starts_of_the_runs_seed(tmp_path: Path) -> None
 
 
 def test_scale_ring_forms_without_a_violation_and_ends_with_two_neighbours_each() -> None:
-    scn = load_scenario(SCENARIOS / "scale-ring.toml").with_agents(12)
-    res = run_lockstep(scn)
-    m = res.metrics
-    (phase,) = m["phases"]
-    assert phase["formation"] == "ring"
-    assert phase["formation_error_m"] < 0.1 and phase["target_error_m"] < 0.1
-    assert m["safety_violations"] == 0 and m["min_separation_m"] > scn.params.c_m
+    res = _fly_formation("scale-ring", 12, "ring")
     assert sorted({len(c.neighbours) for c in res.cores}) == [2]
 
 
