@@ -67,12 +67,17 @@ STEADY_S = 15.0  # the window at the end of the flight for the steady inbound ra
 TICK = os.sysconf("SC_CLK_TCK")
 
 
+def _stat_cpu_s(stat: str) -> float:
+    """utime + stime in seconds from a /proc/<pid>[/task/<tid>]/stat line."""
+    f = stat.rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / TICK
+
+
 def proc_cpu_s(pid: int) -> float | None:
     try:
-        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return _stat_cpu_s(Path(f"/proc/{pid}/stat").read_text())
     except OSError:
         return None
-    return (int(f[11]) + int(f[12])) / TICK
 
 
 def threads_cpu_s(pids: list[int]) -> dict[tuple[int, str], tuple[str, float]]:
@@ -93,8 +98,7 @@ def threads_cpu_s(pids: list[int]) -> dict[tuple[int, str], tuple[str, float]]:
                 continue
             name = st[st.index("(") + 1 : st.rindex(")")].rstrip("0123456789").rstrip("-_")
             name = "python" if name.startswith("python") else name  # python3.11 -> python3. (15 chars)
-            f = st.rsplit(")", 1)[1].split()
-            out[(pid, tid)] = (name, (int(f[11]) + int(f[12])) / TICK)
+            out[(pid, tid)] = (name, _stat_cpu_s(st))
     return out
 
 
@@ -143,6 +147,7 @@ class ScaleProbe(LaunchProbe):
         self.timeout_s = membership_timeout_s
         self.steady_from_s = steady_from_s  # flight time of the steady window's first snapshot
         self.s_steady: Snapshot | None = None
+        self.timer: threading.Timer | None = None  # takes s_steady, from flying() on
         self.out: dict[str, Any] = {}
 
     def started(self, run: Launch) -> None:
@@ -173,7 +178,6 @@ class ScaleProbe(LaunchProbe):
         return Snapshot(t, fl.stats(timeout_s=10.0, brief=brief), cpu, threads)
 
     def flying(self, fl: Fleet, run: Launch) -> None:
-        self.timer = None
         if self.steady_from_s is not None and self.steady_from_s > 0:  # first: the flight clock runs
 
             def take() -> None:
@@ -186,7 +190,7 @@ class ScaleProbe(LaunchProbe):
 
     def close(self) -> None:
         """Stop the steady window's snapshot if it has not run (the launch ended early)."""
-        if getattr(self, "timer", None) is not None:
+        if self.timer is not None:
             self.timer.cancel()
 
     def finished(self, fl: Fleet, run: Launch) -> None:
@@ -448,9 +452,10 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(exc))
     if not 0 < a.steady_s < duration_s:
         ap.error(f"--steady-s must be between 0 and the flight's {duration_s:g} s")
+    lattice = scenario.stem == "scale-lattice"
     if a.large is None:
-        a.large = "200x10,500x25,1000x50" if scenario.stem == "scale-lattice" else ""
-    stem = "scale" if scenario.stem == "scale-lattice" else scenario.stem  # scale.json: the lattice, as before
+        a.large = "200x10,500x25,1000x50" if lattice else ""
+    stem = "scale" if lattice else scenario.stem  # scale.json: the lattice's, as before
     results = Path(a.out) / f"{stem}.json"
     overrides = {
         k: json.loads(v) if v[:1].isdigit() or v in ("true", "false") else v
