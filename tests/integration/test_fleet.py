@@ -1,4 +1,7 @@
-"""The fleet over real Zenoh: real `swarm agent` processes on loopback (CONTRACT.md sections 2-7)."""
+"""The fleet over real Zenoh: real `swarm agent` processes on loopback (docs/contract.md sections 2-7).
+
+Every fleet comes from the package's own pytest plugin (`swarm_fleet`, swarm/testing/plugin.py).
+"""
 
 from __future__ import annotations
 
@@ -9,16 +12,17 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import msgpack
 import pytest
 import zenoh
 
-from agents.processes import spawn_group, stop_group
 from swarm.messages import CircleObstacleMsg
-from swarm.transport import free_port
-from tests.integration.conftest import Swarm, wait_for
+from swarm.processes import stop_group
+from swarm.testing import SwarmFleet, wait_until
 
 pytestmark = [pytest.mark.integration]
 REPO = Path(__file__).resolve().parents[2]
@@ -44,11 +48,11 @@ def launch_cli(scenario: str, out: Path, *args: str, timeout_s: float) -> subpro
     return subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
 
 
-def start_three(swarm: Swarm) -> None:
-    for aid, (x, y) in THREE.items():
-        swarm.start(aid, x, y)
-    swarm.wait_members(set(THREE))
-    swarm.wait_flying(set(THREE))
+def start_three(swarm_fleet: Callable[..., SwarmFleet], **kw: Any) -> SwarmFleet:
+    """uav0, uav1, uav2 at THREE's positions, all members and flying."""
+    fleet = swarm_fleet(3, positions=list(THREE.values()), **kw)
+    assert fleet.ids == list(THREE)
+    return fleet
 
 
 @pytest.mark.timeout(180)
@@ -89,19 +93,19 @@ def test_launch_several_agents_per_process_forms_the_lattice(tmp_path: Path) -> 
 
 
 @pytest.mark.timeout(90)
-def test_plain_zenoh_client_reads_and_steers_the_fleet(swarm: Swarm) -> None:
+def test_plain_zenoh_client_reads_and_steers_the_fleet(swarm_fleet: Callable[..., SwarmFleet]) -> None:
     """Knows only the contract: keys, msgpack maps, liveliness."""
-    start_three(swarm)
+    fleet = start_three(swarm_fleet)
     cfg = zenoh.Config.from_json5(
         json.dumps(
             {
                 "mode": "client",
-                "connect": {"endpoints": swarm.seeds[:1]},
+                "connect": {"endpoints": fleet.endpoints[:1]},
                 "scouting": {"multicast": {"enabled": False}},
             }
         )
     )
-    f = swarm.fleet
+    f = fleet.fleet_name
     with zenoh.open(cfg) as s:
         alive = {str(r.ok.key_expr) for r in s.liveliness().get(f"swarm/{f}/alive/*", timeout=2.0) if r.ok}
         assert alive == {f"swarm/{f}/alive/{a}" for a in THREE}
@@ -135,29 +139,29 @@ def test_plain_zenoh_client_reads_and_steers_the_fleet(swarm: Swarm) -> None:
             got = [msgpack.unpackb(r.ok.payload.to_bytes()) for r in s.get(f"swarm/{f}/state/**", timeout=1.0) if r.ok]
             return len(got) == 3 and all(g["cmd_id"] == "by-hand-1" and g["target_m"][:2] == [0.5, 0.5] for g in got)
 
-        wait_for(accepted, 10.0, "every agent to accept the hand-made target")
+        fleet.wait_until(accepted, 10.0, "every agent to accept the hand-made target")
 
 
 @pytest.mark.timeout(90)
-def test_kill_9_leaves_every_neighbourhood_and_the_others_keep_flying(swarm: Swarm) -> None:
-    start_three(swarm)
-    fl = swarm.client()
-    wait_for(
+def test_kill_9_leaves_every_neighbourhood_and_the_others_keep_flying(swarm_fleet: Callable[..., SwarmFleet]) -> None:
+    fleet = start_three(swarm_fleet)
+    fl = fleet.client
+    fleet.wait_until(
         lambda: all("uav2" in st.neighbours for a, st in fl.states().items() if a != "uav2") or None,
         10.0,
         "uav2 in the others' neighbourhoods",
     )
-    victim = swarm.agents["uav2"]
-    os.kill(victim.pid, signal.SIGKILL)
+    fleet.kill("uav2")
     t_kill = time.monotonic()
-    wait_for(lambda: "uav2" not in fl.members(timeout_s=0.5), 5.0, "uav2 to leave liveliness", period_s=0.01)
+    assert fleet.agent("uav2").returncode == -signal.SIGKILL
+    fleet.wait_until(lambda: "uav2" not in fl.members(timeout_s=0.5), 5.0, "uav2 to leave liveliness", period_s=0.01)
     t_gone = time.monotonic() - t_kill
 
     def dropped() -> bool:
         st = fl.states(timeout_s=0.5)
         return set(st) == {"uav0", "uav1"} and all("uav2" not in s.neighbours for s in st.values())
 
-    wait_for(dropped, 5.0, "uav2 to leave the neighbourhoods", period_s=0.01)
+    fleet.wait_until(dropped, 5.0, "uav2 to leave the neighbourhoods", period_s=0.01)
     t_dropped = time.monotonic() - t_kill
     print(f"kill -9: gone from liveliness after {t_gone * 1e3:.0f} ms, from neighbours after {t_dropped * 1e3:.0f} ms")
     before = fl.states()
@@ -168,19 +172,18 @@ def test_kill_9_leaves_every_neighbourhood_and_the_others_keep_flying(swarm: Swa
 
 
 @pytest.mark.timeout(90)
-def test_sigstop_drops_after_one_lease_and_sigcont_brings_it_back(swarm: Swarm) -> None:
-    start_three(swarm)
-    fl = swarm.client()
-    victim = swarm.agents["uav1"]
-    os.killpg(victim.pid, signal.SIGSTOP)
+def test_sigstop_drops_after_one_lease_and_sigcont_brings_it_back(swarm_fleet: Callable[..., SwarmFleet]) -> None:
+    fleet = start_three(swarm_fleet)
+    fl = fleet.client
+    fleet.freeze("uav1")
     t_stop = time.monotonic()
-    wait_for(lambda: "uav1" not in fl.members(timeout_s=0.5), 10.0, "a frozen uav1 to leave", period_s=0.05)
+    fleet.wait_until(lambda: "uav1" not in fl.members(timeout_s=0.5), 10.0, "a frozen uav1 to leave", period_s=0.05)
     t_gone = time.monotonic() - t_stop
     print(f"SIGSTOP: gone after {t_gone:.2f} s (lease 3 s)")
     assert t_gone >= 1.0  # it left because its lease expired, not at once
-    os.killpg(victim.pid, signal.SIGCONT)
-    swarm.wait_members(set(THREE), timeout_s=15.0)
-    wait_for(
+    fleet.thaw("uav1")
+    fleet.wait_until(lambda: fl.members(timeout_s=0.5) == sorted(THREE), 15.0, f"members == {sorted(THREE)}")
+    fleet.wait_until(
         lambda: all("uav1" in s.neighbours for a, s in fl.states().items() if a != "uav1") or None,
         10.0,
         "uav1 back in the neighbourhoods",
@@ -188,29 +191,33 @@ def test_sigstop_drops_after_one_lease_and_sigcont_brings_it_back(swarm: Swarm) 
 
 
 @pytest.mark.timeout(90)
-def test_restarted_agent_rejoins_and_gets_the_obstacle_map(swarm: Swarm) -> None:
-    start_three(swarm)
-    fl = swarm.client()
+def test_restarted_agent_rejoins_and_gets_the_obstacle_map(swarm_fleet: Callable[..., SwarmFleet]) -> None:
+    fleet = start_three(swarm_fleet)
+    fl = fleet.client
     fl.add_obstacle("pillar", CircleObstacleMsg(kind="circle", centre_m=(5.0, 5.0), radius_m=0.3))
-    wait_for(
+    fleet.wait_until(
         lambda: all(s.get("obstacles") == ["pillar"] for s in fl.stats().values()) and len(fl.stats()) == 3,
         10.0,
         "every agent to know the pillar",
     )
-    swarm.stop(swarm.agents["uav2"], signal.SIGTERM)
-    wait_for(lambda: "uav2" not in fl.members(timeout_s=0.5), 5.0, "uav2 to leave")
-    swarm.start("uav2", 0.0, 2.0)
-    swarm.wait_members(set(THREE))
-    st = wait_for(lambda: fl.stats().get("uav2"), 10.0, "stats of the restarted uav2")
+    first = fleet.agent("uav2")
+    assert fleet.stop("uav2") == 0  # SIGTERM: a clean exit
+    fleet.wait_until(lambda: "uav2" not in fl.members(timeout_s=0.5), 5.0, "uav2 to leave")
+    again = fleet.restart("uav2")  # where it started, and waits until it is a member and flying
+    assert again.pid != first.pid and (again.x0_m, again.y0_m) == THREE["uav2"]
+    fleet.wait_until(lambda: fl.members(timeout_s=0.5) == sorted(THREE), 10.0, f"members == {sorted(THREE)}")
+    st = fleet.wait_until(lambda: fl.stats().get("uav2"), 10.0, "stats of the restarted uav2")
     assert st["obstacles"] == ["pillar"]
     assert set(fl.obstacles()) == {"pillar"}
 
 
 @pytest.mark.timeout(90)
-def test_bad_payloads_on_every_key_are_counted_and_the_fleet_keeps_flying(swarm: Swarm) -> None:
-    start_three(swarm)
-    fl = swarm.client()
-    f = swarm.fleet
+def test_bad_payloads_on_every_key_are_counted_and_the_fleet_keeps_flying(
+    swarm_fleet: Callable[..., SwarmFleet],
+) -> None:
+    fleet = start_three(swarm_fleet)
+    fl = fleet.client
+    f = fleet.fleet_name
     good = {"v": 1, "cmd_id": "x", "x_m": 1.0, "y_m": 1.0}
     bad = [
         b"\xc1garbage",
@@ -240,9 +247,9 @@ def test_bad_payloads_on_every_key_are_counted_and_the_fleet_keeps_flying(swarm:
         got = {a: x.rejected for a, x in fl.states().items()}
         return all(got.get(a, 0) >= e for a, e in expected.items())
 
-    wait_for(counted, 10.0, f"rejection counters {expected}")
+    fleet.wait_until(counted, 10.0, f"rejection counters {expected}")
     out = subprocess.run(
-        [sys.executable, "-m", "swarm.cli", "status", "--json", "--fleet", f, "--connect", swarm.seeds[0]],
+        [sys.executable, "-m", "swarm.cli", "status", "--json", "--fleet", f, "--connect", fleet.endpoints[0]],
         capture_output=True,
         text=True,
         timeout=30,
@@ -258,33 +265,37 @@ def test_bad_payloads_on_every_key_are_counted_and_the_fleet_keeps_flying(swarm:
 
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_signal_ends_the_agent_cleanly_and_withdraws_its_token(swarm: Swarm, sig: int) -> None:
-    a = swarm.start("uav0")
-    swarm.wait_members({"uav0"})
+def test_signal_ends_the_agent_cleanly_and_withdraws_its_token(
+    swarm_fleet: Callable[..., SwarmFleet], sig: int
+) -> None:
+    fleet = swarm_fleet(0)
+    a = fleet.start("uav0", wait=False)
+    fleet.wait_members(["uav0"])
     os.killpg(a.pid, sig)
     t0 = time.monotonic()
     a.proc.wait(timeout=10)
     print(f"exit {a.proc.returncode} after {time.monotonic() - t0:.2f} s")
     assert a.proc.returncode == 0
-    assert swarm.client().members() == []
-    assert "stopping after" in a.log.read_text()
+    assert fleet.client.members() == []
+    assert "stopping after" in fleet.logs("uav0")
 
 
 @pytest.mark.timeout(60)
-def test_unhandled_error_ends_the_process_and_withdraws_its_token(swarm: Swarm) -> None:
-    a = swarm.start("uav0", env={"SWARM_AGENT_FAULT_AFTER_S": "2.0"})
-    swarm.wait_members({"uav0"})
+def test_unhandled_error_ends_the_process_and_withdraws_its_token(swarm_fleet: Callable[..., SwarmFleet]) -> None:
+    fleet = swarm_fleet(0)
+    a = fleet.start("uav0", env={"SWARM_AGENT_FAULT_AFTER_S": "2.0"}, wait=False)
+    fleet.wait_members(["uav0"])
     a.proc.wait(timeout=20)
     assert a.proc.returncode == 1
-    assert "injected fault" in a.log.read_text()
-    assert swarm.client().members() == []
+    assert "injected fault" in fleet.logs("uav0")
+    assert fleet.client.members() == []
 
 
 @pytest.mark.timeout(60)
-def test_operator_cli_target_push_land(swarm: Swarm) -> None:
-    swarm.start("uav0")
-    swarm.wait_flying({"uav0"})
-    base = ["--fleet", swarm.fleet, "--connect", swarm.seeds[0]]
+def test_operator_cli_target_push_land(swarm_fleet: Callable[..., SwarmFleet]) -> None:
+    fleet = swarm_fleet(1)
+    assert fleet.ids == ["uav0"]
+    base = ["--fleet", fleet.fleet_name, "--connect", fleet.endpoints[0]]
 
     def cli(*args: str) -> subprocess.CompletedProcess[str]:
         return subprocess.run(
@@ -303,34 +314,34 @@ def test_operator_cli_target_push_land(swarm: Swarm) -> None:
     assert r.returncode == 0, r.stderr
     r = cli("obstacle", "add", "circle", "4", "4", "0.5", "--oid", "rock")
     assert r.returncode == 0 and r.stdout.strip() == "rock"
-    wait_for(lambda: "rock" in json.loads(cli("obstacle", "list").stdout), 10.0, "the rock in obstacle list")
+    fleet.wait_until(lambda: "rock" in json.loads(cli("obstacle", "list").stdout), 10.0, "the rock in obstacle list")
     r = cli("land")
     assert r.returncode == 0, r.stderr
-    wait_for(lambda: swarm.client().states()["uav0"].mode == "landed", 15.0, "uav0 landed")
+    fleet.wait_until(lambda: fleet.states()["uav0"].mode == "landed", 15.0, "uav0 landed")
 
 
 @pytest.mark.timeout(60)
-def test_an_id_already_alive_is_refused(swarm: Swarm) -> None:
-    swarm.start("uav0")
-    swarm.wait_members({"uav0"})
-    twin = swarm.start("uav0", 3.0, 3.0)
+def test_an_id_already_alive_is_refused(swarm_fleet: Callable[..., SwarmFleet]) -> None:
+    fleet = swarm_fleet(0)
+    fleet.start("uav0", wait=False)
+    fleet.wait_members(["uav0"])
+    twin = fleet.start("uav0", 3.0, 3.0, wait=False)
     assert twin.proc.wait(timeout=20) == 1
-    assert "already alive" in twin.log.read_text()
-    assert swarm.client().members() == ["uav0"]
+    assert "already alive" in twin.log()
+    assert fleet.client.members() == ["uav0"]
 
 
 @pytest.mark.timeout(120)
-def test_ten_agents_all_answer_and_all_see_each_other(swarm: Swarm) -> None:
+def test_ten_agents_all_answer_and_all_see_each_other(swarm_fleet: Callable[..., SwarmFleet]) -> None:
     """A grid with agents on cell borders (x, y = 0, 3, 6 m with cell_m = 3): they re-declare their
     state keys as they move, which once deadlocked agents against their own state callback."""
     ids = {f"uav{i}" for i in range(10)}
-    for i in range(10):
-        swarm.start(f"uav{i}", (i % 4) * 3.0, (i // 4) * 3.0)
-    swarm.wait_members(ids, timeout_s=60.0)
-    fl = swarm.client()
+    fleet = swarm_fleet(10, positions=[((i % 4) * 3.0, (i // 4) * 3.0) for i in range(10)], ready_timeout_s=60.0)
+    assert set(fleet.ids) == ids
+    fl = fleet.client
     fl.set_target(4.5, 3.0, wait_s=0)  # everyone moves, across cell borders
-    wait_for(lambda: set(fl.states(timeout_s=1.0)) == ids or None, 30.0, "a state reply from all 10")
-    wait_for(
+    fleet.wait_until(lambda: set(fl.states(timeout_s=1.0)) == ids or None, 30.0, "a state reply from all 10")
+    fleet.wait_until(
         lambda: (
             all(len(s["members"]) == 9 for s in fl.stats(timeout_s=1.0).values()) and len(fl.stats(timeout_s=1.0)) == 10
         ),
@@ -343,31 +354,31 @@ def test_ten_agents_all_answer_and_all_see_each_other(swarm: Swarm) -> None:
         now = fl.states(timeout_s=1.0)
         return set(now) == ids and all(now[a].seq >= first[a] + 60 for a in ids)
 
-    wait_for(flew_on, 30.0, "3 more seconds of states from all 10")
+    fleet.wait_until(flew_on, 30.0, "3 more seconds of states from all 10")
 
 
 @pytest.mark.timeout(90)
-def test_cell_filter_hears_only_the_3_by_3_cells_around_and_follows_the_agent(swarm: Swarm) -> None:
+def test_cell_filter_hears_only_the_3_by_3_cells_around_and_follows_the_agent(
+    swarm_fleet: Callable[..., SwarmFleet],
+) -> None:
     """cell_m = 3: uav0 at (0, 0) and uav1 at (1.5, 0) share cell (0, 0); uav2 at (12, 0) is in cell (4, 0)."""
-    swarm.start("uav0", 0.0, 0.0)
-    swarm.start("uav1", 1.5, 0.0)
-    swarm.start("uav2", 12.0, 0.0)
-    swarm.start("uavall", 0.0, 12.0, "--all-states")
-    swarm.wait_flying({"uav0", "uav1", "uav2", "uavall"})
-    fl = swarm.client()
+    fleet = swarm_fleet(3, positions=[(0.0, 0.0), (1.5, 0.0), (12.0, 0.0)])
+    fleet.start("uavall", 0.0, 12.0, ["--all-states"])  # waits until it is a member and flying too
+    fleet.wait_ready(["uav0", "uav1", "uav2", "uavall"])
+    fl = fleet.client
 
     def heard() -> dict[str, list[str]]:
         return {a: s["heard"] for a, s in fl.stats(timeout_s=1.0).items()}
 
-    wait_for(lambda: heard().get("uav0") == ["uav1"] and heard().get("uav1") == ["uav0"], 10.0, "uav0 and uav1")
+    fleet.wait_until(lambda: heard().get("uav0") == ["uav1"] and heard().get("uav1") == ["uav0"], 10.0, "uav0 and uav1")
     h = heard()
     assert h["uav2"] == []  # alone in its cells: hears nobody
     assert h["uavall"] == ["uav0", "uav1", "uav2"]  # the unfiltered mode hears the whole fleet
     assert fl.stats()["uav0"]["state_subscriptions"] == 9
     # uav2 flies to uav0's cells: it must start hearing them (and they it) on the way, without gaps
     fl.set_target(3.0, 0.0, agent="uav2", radius_m=0.0)
-    wait_for(lambda: set(heard().get("uav2", [])) == {"uav0", "uav1"}, 40.0, "uav2 to hear uav0 and uav1")
-    wait_for(lambda: "uav2" in heard().get("uav0", []), 10.0, "uav0 to hear uav2")
+    fleet.wait_until(lambda: set(heard().get("uav2", [])) == {"uav0", "uav1"}, 40.0, "uav2 to hear uav0 and uav1")
+    fleet.wait_until(lambda: "uav2" in heard().get("uav0", []), 10.0, "uav0 to hear uav2")
 
 
 def _pids_of_fleet(fleet: str) -> list[int]:
@@ -406,7 +417,7 @@ def test_sigterm_to_launch_stops_every_agent_it_started(tmp_path: Path) -> None:
     )
     try:
         logs = [out / "agents" / f"uav{i}.log" for i in range(3)]
-        wait_for(lambda: all(p.exists() and "listening" in p.read_text() for p in logs), 90.0, "3 agents up")
+        wait_until(lambda: all(p.exists() and "listening" in p.read_text() for p in logs), 90.0, "3 agents up")
         assert len([p for p in _pids_of_fleet(fleet) if p != launcher.pid]) >= 3
         launcher.send_signal(signal.SIGTERM)
         assert launcher.wait(timeout=20) != 0
@@ -421,28 +432,21 @@ def test_sigterm_to_launch_stops_every_agent_it_started(tmp_path: Path) -> None:
 
 
 @pytest.mark.timeout(90)
-def test_agents_as_clients_behind_a_router(swarm: Swarm) -> None:
+def test_agents_as_clients_behind_a_router(swarm_fleet: Callable[..., SwarmFleet]) -> None:
     """`swarm router` + `swarm agent --mode client --connect ROUTER`: one fleet, planning with each other."""
-    router_ep = f"tcp/127.0.0.1:{free_port()}"
-    log = swarm.tmp / "router.log"
-    router = spawn_group([sys.executable, "-m", "swarm.cli", "router", "--listen", router_ep], log)
-    try:
-        wait_for(lambda: "listening on" in log.read_text(), 30.0, "the router to listen")
-        for aid, (x, y) in THREE.items():
-            swarm.start(aid, x, y, client_of=router_ep)
-        swarm.wait_members(set(THREE))
-        fl = swarm.client()
-        wait_for(
-            lambda: len(st := fl.states()) == 3 and all(len(s.neighbours) >= 1 for s in st.values()),
-            20.0,
-            "the client agents to plan with each other",
-        )
-        assert fl.set_target(0.0, 0.5).ok
-        bad = swarm.start("uav9", 5.0, 5.0, "--listen", "tcp/127.0.0.1:1", client_of=router_ep)
-        assert bad.proc.wait(timeout=20) == 2  # a client listens on nothing: bad usage
-    finally:
-        swarm.close()
-        stop_group(router, 5.0)
+    fleet = start_three(swarm_fleet, router=True)
+    assert fleet.endpoints == [fleet.router_endpoint]
+    assert "listening on" in (fleet.tmp_dir / "router.log").read_text()
+    assert all(fleet.agent(a).endpoint is None for a in THREE)  # clients listen on nothing
+    fl = fleet.client
+    fleet.wait_until(
+        lambda: len(st := fl.states()) == 3 and all(len(s.neighbours) >= 1 for s in st.values()),
+        20.0,
+        "the client agents to plan with each other",
+    )
+    assert fl.set_target(0.0, 0.5).ok
+    bad = fleet.start("uav9", 5.0, 5.0, ["--listen", "tcp/127.0.0.1:1"], wait=False)
+    assert bad.proc.wait(timeout=20) == 2  # a client listens on nothing: bad usage
 
 
 # A client session holding `count` liveliness tokens of `fleet` until SIGINT or SIGTERM: members
@@ -463,37 +467,28 @@ s.close()
 
 
 @pytest.mark.timeout(90)
-def test_an_agent_joins_a_fleet_of_more_than_256_members(swarm: Swarm) -> None:
+def test_an_agent_joins_a_fleet_of_more_than_256_members(swarm_fleet: Callable[..., SwarmFleet]) -> None:
     """300 members: the liveliness gets of a joining agent and of the operator return all of them.
 
     With Zenoh's default reply handler, a session that already knows more than 256 tokens blocks
     for good inside `liveliness().get()` (swarm/transport.py `replies`): the agent never joined.
     """
-    router_ep = f"tcp/127.0.0.1:{free_port()}"
-    log = swarm.tmp / "router.log"
-    router = spawn_group([sys.executable, "-m", "swarm.cli", "router", "--listen", router_ep], log)
-    crowd_log = swarm.tmp / "crowd.log"
-    crowd = None
-    try:
-        wait_for(lambda: "listening on" in log.read_text(), 30.0, "the router to listen")
-        crowd = spawn_group([sys.executable, "-c", _CROWD, router_ep, swarm.fleet, "300"], crowd_log)
-        wait_for(lambda: "ready" in crowd_log.read_text(), 30.0, "300 tokens declared")
-        swarm.start("uav0", 0.0, 0.0, client_of=router_ep)
-        fl = swarm.client()
+    fleet = swarm_fleet(0, router=True)  # the router only; its processes all stop with the fleet
+    assert fleet.router_endpoint is not None
+    crowd_log = fleet.tmp_dir / "crowd.log"
+    fleet.spawn("crowd", [sys.executable, "-c", _CROWD, fleet.router_endpoint, fleet.fleet_name, "300"])
+    fleet.wait_until(lambda: "ready" in crowd_log.read_text(), 30.0, "300 tokens declared")
+    fleet.start("uav0", 0.0, 0.0, wait=False)
+    fl = fleet.client
 
-        def joined() -> list[str] | None:
-            m = fl.members(timeout_s=2.0)
-            return m if "uav0" in m else None
+    def joined() -> list[str] | None:
+        m = fl.members(timeout_s=2.0)
+        return m if "uav0" in m else None
 
-        members = wait_for(joined, 30.0, "uav0 joined")
-        assert len(members) == 301
-        stats = wait_for(lambda: fl.stats(timeout_s=2.0, brief=True).get("uav0"), 10.0, "uav0's stats")
-        assert stats["n_members"] == 300  # every ghost, from its late-join get and its subscriber
-    finally:
-        swarm.close()
-        if crowd is not None:
-            stop_group(crowd, 5.0)
-        stop_group(router, 5.0)
+    members = fleet.wait_until(joined, 30.0, "uav0 joined")
+    assert len(members) == 301
+    stats = fleet.wait_until(lambda: fl.stats(timeout_s=2.0, brief=True).get("uav0"), 10.0, "uav0's stats")
+    assert stats["n_members"] == 300  # every ghost, from its late-join get and its subscriber
 
 
 @pytest.mark.timeout(120)

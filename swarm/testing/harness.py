@@ -1,0 +1,479 @@
+"""A real fleet for one test: agent processes on loopback, a client, and cleanup that always happens.
+
+`SwarmFleet` is what the `swarm_fleet` fixture hands out (see `swarm.testing.plugin`); it can also
+be used directly, as a context manager, outside pytest. Every agent is a `python -m agents` process
+of its own, in its own process group, logging to its own file in the test's directory, listening on
+a loopback port the OS says is free (or a client of a `swarm router` on such a port), in a fleet
+named `t-<random>`, with multicast scouting off (the agents' default). The test never hears
+another test's fleet, and a user's fleet never hears the test.
+
+Stopping is by pid and process group only, never by name: `close()` sends SIGTERM to every group at
+once (SIGCONT too, so that a frozen agent can handle it), waits one shared grace period and
+SIGKILLs what is left. The library does not import `agents`: agents are separate processes.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import sys
+import uuid
+import warnings
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+from swarm.fleet import Fleet, FleetError
+from swarm.messages import StateMsg
+from swarm.processes import signal_group, spawn_group, stop_groups, wait_or_kill
+from swarm.testing.wait import WaitTimeout, wait_until
+from swarm.transport import SEED_HOST, free_port
+
+T = TypeVar("T")
+
+STOP_GRACE_S = 3.0  # SIGTERM to SIGKILL at teardown; an agent leaves cleanly in well under 1 s
+READY_TIMEOUT_S = 30.0  # generous: a loaded CI machine, or a cold numba cache (~7 s of compiling)
+SPREAD_PITCH_M = 2.0  # default start grid: farther apart than c + guard, within range_m of a neighbour
+LOG_TAIL_LINES = 40
+
+
+def safe_spread(n: int, pitch_m: float = SPREAD_PITCH_M) -> list[tuple[float, float]]:
+    """`n` start positions on a square grid of pitch `pitch_m`, centred on the origin (row-major)."""
+    side = max(1, math.ceil(math.sqrt(n)))
+    rows = math.ceil(n / side) if n else 0
+    x0, y0 = -(side - 1) * pitch_m / 2, -(rows - 1) * pitch_m / 2
+    return [(round(x0 + (i % side) * pitch_m, 6), round(y0 + (i // side) * pitch_m, 6)) for i in range(n)]
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    raise TypeError(f"agent config values must be str, bool, int or float, got {type(v).__name__}")
+
+
+def config_toml(config: Mapping[str, Any]) -> str:
+    """An agent TOML file (AgentConfig fields) from a dict; nested dicts (`params`) become tables."""
+    flat = [f"{k} = {_toml_value(v)}" for k, v in config.items() if not isinstance(v, Mapping)]
+    tables = [
+        "\n".join([f"[{k}]", *(f"{kk} = {_toml_value(vv)}" for kk, vv in v.items())])
+        for k, v in config.items()
+        if isinstance(v, Mapping)
+    ]
+    return "\n\n".join(["\n".join(flat), *tables]).strip() + "\n"
+
+
+@dataclass
+class AgentProcess:
+    """One agent process of the fleet (a restarted agent gets a new one)."""
+
+    id: str
+    endpoint: str | None  # where it listens; None for a client of the router
+    proc: subprocess.Popen[bytes]
+    log_path: Path
+    x0_m: float
+    y0_m: float
+    args: tuple[str, ...] = ()
+    env: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def pid(self) -> int:
+        """Its pid, which is also its process group id."""
+        return self.proc.pid
+
+    @property
+    def returncode(self) -> int | None:
+        """Its exit code, or None while it runs."""
+        return self.proc.poll()
+
+    def log(self) -> str:
+        """Everything it wrote so far (stdout and stderr)."""
+        try:
+            return self.log_path.read_text(errors="replace")
+        except OSError:
+            return ""
+
+
+class SwarmFleet:
+    """Agent processes of one test fleet, a connected client, and the waits a test needs.
+
+    Attributes:
+        fleet_name: the unique fleet name (`t-<hex>`).
+        tmp_dir: where the logs and the agent config file are written.
+        router_endpoint: the router's endpoint when the agents are its clients, else None.
+    """
+
+    def __init__(
+        self,
+        tmp_dir: Path,
+        *,
+        router: bool = False,
+        config: Mapping[str, Any] | str | Path | None = None,
+        agent_args: Sequence[str] = (),
+        fleet_name: str | None = None,
+    ) -> None:
+        self.tmp_dir = Path(tmp_dir)
+        self.tmp_dir.mkdir(parents=True, exist_ok=True)
+        self.fleet_name = fleet_name or f"t-{uuid.uuid4().hex[:10]}"
+        self.agent_args = tuple(agent_args)
+        self.router_endpoint: str | None = f"tcp/{SEED_HOST}:{free_port()}" if router else None
+        self._router: subprocess.Popen[bytes] | None = None  # started with the first agent
+        self._agents: dict[str, AgentProcess] = {}  # the latest process of each id, in start order
+        self._procs: list[tuple[str, subprocess.Popen[bytes], Path]] = []  # every process, for cleanup
+        self._seeds: list[str] = []
+        self._client: Fleet | None = None
+        self._client_endpoint: str | None = None  # the one endpoint the client is attached to
+        self._frozen: set[str] = set()
+        self._closed = False
+        self._config_path: Path | None = None
+        if isinstance(config, Mapping):
+            self._config_path = self.tmp_dir / "agent.toml"
+            self._config_path.write_text(config_toml(config))
+        elif config is not None:
+            self._config_path = Path(config)
+
+    # -- the fleet as a whole ------------------------------------------------------------------
+    def __enter__(self) -> SwarmFleet:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    @property
+    def ids(self) -> list[str]:
+        """Every agent id started in this fleet, in start order (stopped and killed ones included)."""
+        return list(self._agents)
+
+    @property
+    def endpoints(self) -> list[str]:
+        """Where a client attaches: the router, or the first agents (the seeds the others connect to)."""
+        return [self.router_endpoint] if self.router_endpoint else list(self._seeds)
+
+    @property
+    def client(self) -> Fleet:
+        """A connected `swarm.Fleet` client of this fleet, opened on first use, closed at teardown.
+
+        It is attached to one endpoint: the router, or the first agent. Before `kill`, `freeze` or
+        `stop` takes that agent away, the client is re-opened on another running agent, so read
+        `fleet.client` again after those calls rather than keeping the old object.
+        """
+        if self._client is None:
+            if not self.endpoints:
+                raise RuntimeError("no agent or router started yet: nothing for a client to attach to")
+            self._attach(self.endpoints[0])
+        assert self._client is not None
+        return self._client
+
+    def _attach(self, endpoint: str) -> None:
+        def connect() -> Fleet | None:
+            try:
+                return Fleet.connect(fleet=self.fleet_name, connect=[endpoint])
+            except FleetError:  # not listening yet: a client open fails at once
+                return None
+
+        client = wait_until(connect, READY_TIMEOUT_S, f"a client session to {endpoint}")
+        old, self._client, self._client_endpoint = self._client, client, endpoint
+        if old is not None:
+            old.close()
+
+    def _losing(self, agent_id: str) -> None:
+        """`agent_id` is about to stop answering: move the client off it, if it is attached there."""
+        a = self.agent(agent_id)
+        if self._client is None or a.endpoint is None or a.endpoint != self._client_endpoint:
+            return
+        for b in self._agents.values():
+            if b.endpoint and b.id != agent_id and b.id not in self._frozen and b.returncode is None:
+                self._attach(b.endpoint)
+                return
+
+    def start_fleet(
+        self, n: int, positions: Sequence[tuple[float, float]] | None = None, *, timeout_s: float = READY_TIMEOUT_S
+    ) -> list[str]:
+        """Start agents `uav0` ... `uav<n-1>` at `positions` (default `safe_spread(n)`) and wait until
+        every one is a member and flying. Returns their ids. Raises WaitTimeout."""
+        pos = list(positions) if positions is not None else safe_spread(n)
+        if len(pos) != n:
+            raise ValueError(f"{len(pos)} positions for {n} agents")
+        ids = [f"uav{i}" for i in range(n)]
+        for aid, (x, y) in zip(ids, pos, strict=True):
+            self.start(aid, x, y, wait=False)
+        if ids:
+            self.wait_ready(ids, timeout_s)
+        else:
+            self._ensure_router()
+        return ids
+
+    def start(
+        self,
+        agent_id: str,
+        x0_m: float = 0.0,
+        y0_m: float = 0.0,
+        args: Sequence[str] = (),
+        *,
+        env: Mapping[str, str] | None = None,
+        wait: bool = True,
+        timeout_s: float = READY_TIMEOUT_S,
+    ) -> AgentProcess:
+        """Start one more agent process (`args`: more `swarm agent` options); it becomes `agent(id)`.
+
+        A peer agent listens on a free loopback port and connects to the fleet's first two agents
+        (the first two become those seeds); with a router it is a client of the router. With `wait`,
+        blocks until it is a member and flying (WaitTimeout, naming it, if not within `timeout_s`).
+        """
+        cmd = [sys.executable, "-m", "agents", "--id", agent_id, "--fleet", self.fleet_name]
+        cmd += ["--x0", repr(float(x0_m)), "--y0", repr(float(y0_m)), "-v"]
+        if self._config_path is not None:
+            cmd += ["--config", str(self._config_path)]
+        endpoint: str | None = None
+        if self.router_endpoint:
+            self._ensure_router()
+            cmd += ["--mode", "client", "--connect", self.router_endpoint]
+        else:
+            endpoint = f"tcp/{SEED_HOST}:{free_port()}"
+            cmd += ["--listen", endpoint]
+            for s in self._seeds:
+                cmd += ["--connect", s]
+            if len(self._seeds) < 2:
+                self._seeds.append(endpoint)
+        cmd += [*self.agent_args, *args]
+        n_before = sum(1 for name, _p, _l in self._procs if name == agent_id)
+        log = self.tmp_dir / (f"{agent_id}.log" if n_before == 0 else f"{agent_id}-{n_before}.log")
+        proc = self._spawn(agent_id, cmd, log, dict(env or {}))
+        a = AgentProcess(agent_id, endpoint, proc, log, float(x0_m), float(y0_m), tuple(args), dict(env or {}))
+        self._agents[agent_id] = a
+        self._frozen.discard(agent_id)
+        if wait:
+            self.wait_ready([agent_id], timeout_s)
+        return a
+
+    def spawn(self, name: str, argv: Sequence[str], *, env: Mapping[str, str] | None = None) -> subprocess.Popen[bytes]:
+        """Start any other process (a router, a tool) under this fleet's cleanup, logging to `<name>.log`.
+
+        It gets its own process group and is stopped with the agents at teardown.
+        """
+        return self._spawn(name, list(argv), self.tmp_dir / f"{name}.log", dict(env or {}))
+
+    def _spawn(self, name: str, cmd: list[str], log: Path, env: dict[str, str]) -> subprocess.Popen[bytes]:
+        if self._closed:
+            raise RuntimeError(f"fleet {self.fleet_name} is closed")
+        proc = spawn_group(cmd, log, env=env)
+        self._procs.append((name, proc, log))
+        return proc
+
+    def _ensure_router(self) -> None:
+        if self._router is not None or self.router_endpoint is None:
+            return
+        log = self.tmp_dir / "router.log"
+        proc = self.spawn("router", [sys.executable, "-m", "swarm.cli", "router", "--listen", self.router_endpoint])
+        self._router = proc
+
+        def listening() -> bool:
+            if proc.poll() is not None:
+                raise RuntimeError(f"the router exited with code {proc.returncode}:\n{_tail(log)}")
+            return "listening on" in _read(log)
+
+        wait_until(listening, READY_TIMEOUT_S, f"the router to listen on {self.router_endpoint}")
+
+    def close(self) -> None:
+        """Close the client, then stop every process (SIGTERM, one shared grace, SIGKILL). Idempotent."""
+        self._closed = True
+        if self._client is not None:
+            self._client.close()
+            self._client = None
+        killed = set(stop_groups([p for _n, p, _l in self._procs], STOP_GRACE_S, signal.SIGTERM))
+        for name, p, log in self._procs:
+            if p.pid in killed:
+                warnings.warn(
+                    f"{name} (pid {p.pid}, fleet {self.fleet_name}) did not exit within {STOP_GRACE_S:g} s of"
+                    f" SIGTERM and was killed; see {log}",
+                    stacklevel=2,
+                )
+
+    def running(self) -> list[int]:
+        """Pids of this fleet's processes that have not exited (empty after `close`)."""
+        return [p.pid for _n, p, _l in self._procs if p.poll() is None]
+
+    # -- reading the fleet ---------------------------------------------------------------------
+    def agent(self, agent_id: str) -> AgentProcess:
+        """The latest process of `agent_id` (KeyError if it was never started)."""
+        try:
+            return self._agents[agent_id]
+        except KeyError:
+            raise KeyError(f"no agent {agent_id!r} in fleet {self.fleet_name} (agents: {self.ids})") from None
+
+    def members(self, timeout_s: float = 0.5) -> list[str]:
+        """Ids alive now (liveliness tokens), sorted."""
+        return self.client.members(timeout_s=timeout_s)
+
+    def states(self, timeout_s: float = 0.5) -> dict[str, StateMsg]:
+        """The current state of every agent that answers, by id."""
+        return self.client.states(timeout_s=timeout_s)
+
+    def logs(self, agent_id: str | None = None) -> str:
+        """The log of the latest process of `agent_id`; with None, every log of the fleet under headers."""
+        if agent_id is not None:
+            return self.agent(agent_id).log()
+        return "\n".join(f"----- {log.name}\n{_read(log)}" for _n, _p, log in self._procs)
+
+    def log_tails(self, lines: int = LOG_TAIL_LINES) -> list[tuple[str, str]]:
+        """(log file name, its last `lines` lines) for every process started, in start order."""
+        return [(log.name, _tail(log, lines)) for _n, _p, log in self._procs]
+
+    def describe(self) -> str:
+        """Members, the last states and any process that exited: what a timeout message shows."""
+        lines = []
+        for name, proc, log in self._procs:
+            if proc.poll() is not None:
+                lines.append(f"{name} (pid {proc.pid}) exited with code {proc.returncode}; {log.name} ends:")
+                lines += ["    " + s for s in _tail(log, 10).splitlines()]
+        if self._client is None and not self.endpoints:
+            return "\n".join(lines or ["no client: no agent or router started with start()"])
+        try:
+            members = self.members()
+            states = self.states()
+        except Exception as exc:  # a broken session: say so, the timeout is the real error
+            return "\n".join([*lines, f"could not query the fleet: {exc!r}"])
+        lines.append(f"members: {members}")
+        lines.append(f"last states ({len(states)}):" if states else "last states: none answered")
+        lines += ["    " + _state_line(s) for s in states.values()]
+        return "\n".join(lines)
+
+    # -- waiting -------------------------------------------------------------------------------
+    def wait_until(
+        self,
+        predicate: Callable[[], T],
+        timeout_s: float = 10.0,
+        what: str = "the condition",
+        *,
+        period_s: float = 0.05,
+    ) -> T:
+        """Poll `predicate()` every `period_s` until truthy and return its answer; on timeout,
+        WaitTimeout naming `what`, with the fleet's members, last states and exited processes."""
+        return wait_until(predicate, timeout_s, what, period_s=period_s, describe=self.describe)
+
+    def wait_members(self, ids: Iterable[str] | None = None, timeout_s: float = READY_TIMEOUT_S) -> list[str]:
+        """Wait until every agent of `ids` (default: all) is a member (its token is up); returns the members."""
+        want = set(self.ids if ids is None else ids)
+
+        def joined() -> list[str] | None:
+            m = self.members()
+            return m if want <= set(m) else None
+
+        return self.wait_until(joined, timeout_s, f"{sorted(want)} to be members")
+
+    def wait_ready(self, ids: Iterable[str] | None = None, timeout_s: float = READY_TIMEOUT_S) -> dict[str, StateMsg]:
+        """Wait until every agent of `ids` (default: all) is a member and flying; returns the states.
+
+        Fails at once (WaitTimeout with its log) if one of their processes exits meanwhile.
+        """
+        want = set(self.ids if ids is None else ids)
+
+        def ready() -> dict[str, StateMsg] | None:
+            for aid in sorted(want):
+                a = self.agent(aid)
+                if a.returncode is not None:
+                    raise WaitTimeout(
+                        f"{aid} (pid {a.pid}) exited with code {a.returncode} before it was ready;"
+                        f" {a.log_path.name} ends:\n{_tail(a.log_path)}"
+                    )
+            if not want <= set(self.members()):
+                return None
+            st = self.states()
+            return st if want <= set(st) and all(st[i].mode == "flying" for i in want) else None
+
+        return self.wait_until(ready, timeout_s, f"{sorted(want)} to be members and flying")
+
+    def wait_arrived(
+        self, ids: Iterable[str] | None = None, tol_m: float = 0.15, timeout_s: float = 60.0
+    ) -> dict[str, StateMsg]:
+        """Wait until every agent of `ids` (default: all running ones) has arrived; returns the states.
+
+        Arrived: it has a target, its horizontal distance to the target is within `tol_m` of its
+        radius (the dd_ip circle it settles on), and it moves slower than `tol_m` per second.
+        """
+        want = set(self.ids if ids is None else ids)
+        if ids is None:
+            want = {a for a in want if self.agent(a).returncode is None}
+
+        def arrived() -> dict[str, StateMsg] | None:
+            st = self.states()
+            if not want <= set(st):
+                return None
+            return st if all(_arrival_error_m(st[a]) <= tol_m for a in want) else None
+
+        return self.wait_until(arrived, timeout_s, f"{sorted(want)} to arrive within {tol_m:g} m")
+
+    # -- one agent -----------------------------------------------------------------------------
+    def kill(self, agent_id: str) -> None:
+        """SIGKILL the agent's process group and reap it: no goodbye, its token expires with its lease."""
+        self._losing(agent_id)
+        a = self.agent(agent_id)
+        signal_group(a.proc, signal.SIGKILL)
+        a.proc.wait()
+
+    def freeze(self, agent_id: str) -> None:
+        """SIGSTOP the agent's process group: it stops publishing and answering, its sockets stay open."""
+        self._losing(agent_id)
+        signal_group(self.agent(agent_id).proc, signal.SIGSTOP)
+        self._frozen.add(agent_id)
+
+    def thaw(self, agent_id: str) -> None:
+        """SIGCONT a frozen agent."""
+        signal_group(self.agent(agent_id).proc, signal.SIGCONT)
+        self._frozen.discard(agent_id)
+
+    def stop(self, agent_id: str, timeout_s: float = 5.0) -> int:
+        """SIGTERM the agent and wait for its clean exit; returns its exit code.
+
+        Raises WaitTimeout (with its log) if it did not exit within `timeout_s` (it is then SIGKILLed).
+        """
+        a = self.agent(agent_id)
+        if a.returncode is not None:
+            return a.returncode
+        self._losing(agent_id)
+        signal_group(a.proc, signal.SIGTERM)
+        signal_group(a.proc, signal.SIGCONT)  # a frozen agent must run to handle it
+        self._frozen.discard(agent_id)
+        if wait_or_kill(a.proc, timeout_s):
+            raise WaitTimeout(
+                f"{agent_id} did not exit within {timeout_s:g} s of SIGTERM (killed):\n{_tail(a.log_path)}"
+            )
+        return a.proc.returncode
+
+    def restart(self, agent_id: str, timeout_s: float = READY_TIMEOUT_S) -> AgentProcess:
+        """Stop the agent if it runs, wait until its token is gone, start it again where it started
+        (same options) and wait until it is a member and flying. Returns the new process."""
+        old = self.agent(agent_id)
+        if old.returncode is None:
+            self.stop(agent_id)
+        self.wait_until(lambda: agent_id not in self.members(), timeout_s, f"{agent_id}'s old token to go")
+        return self.start(agent_id, old.x0_m, old.y0_m, old.args, env=old.env, wait=True, timeout_s=timeout_s)
+
+
+def _arrival_error_m(s: StateMsg) -> float:
+    if s.target_m is None:
+        return math.inf
+    d = math.hypot(s.pos_m[0] - s.target_m[0], s.pos_m[1] - s.target_m[1])
+    return max(abs(d - s.radius_m), math.hypot(s.vel_mps[0], s.vel_mps[1]))
+
+
+def _state_line(s: StateMsg) -> str:
+    pos = ", ".join(f"{v:.2f}" for v in s.pos_m)
+    tgt = "none" if s.target_m is None else ", ".join(f"{v:.2f}" for v in s.target_m)
+    return f"{s.id}: {s.mode} at ({pos}) target ({tgt}) r {s.radius_m:g} seq {s.seq} neighbours {list(s.neighbours)}"
+
+
+def _read(path: Path) -> str:
+    try:
+        return path.read_text(errors="replace")
+    except OSError:
+        return ""
+
+
+def _tail(path: Path, lines: int = LOG_TAIL_LINES) -> str:
+    return "\n".join(_read(path).splitlines()[-lines:]) or "(empty log)"
