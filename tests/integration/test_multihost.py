@@ -16,6 +16,10 @@ the square joins an agent of host A to one of host B (the two diagonals, 2 m, jo
 same host). With 4 agents every pair cannot be at dd_ij (paper 4.4's all-pairs formation error
 is for 3), so the square is checked side by side, with paper 4.4's 0.1 m tolerance.
 
+Every router and agent is started through the package's pytest plugin (`swarm_fleet(0)`: an empty
+fleet with a unique name whose `spawn` puts each process in its own group, stops them all by pid at
+the end and attaches their log tails to a failing test's report), run in a namespace by `ip netns exec`.
+
 Where the machine does not allow it (not root, no `ip`, namespaces or veth refused), it skips
 with the reason.
 """
@@ -34,16 +38,16 @@ import subprocess
 import sys
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from agents.processes import signal_group, spawn_group, wait_or_kill
+from swarm.processes import signal_group, wait_or_kill
+from swarm.testing import SwarmFleet
 from swarm.transport import router_config
-from tests.integration.conftest import wait_for
 
 pytestmark = [pytest.mark.integration]
 
@@ -171,20 +175,26 @@ class Operator:
 
 @dataclass
 class Cluster:
-    """Every process the test starts, each in its own process group; all stopped by pid at the end."""
+    """Every process the test starts, each in its own process group; all stopped by pid at the end.
+
+    Routers and agents belong to `fleet` (the plugin's harness); the operators and the short-lived
+    commands, which the test talks to over pipes, are in `procs`.
+    """
 
     hosts: dict[str, Host]
-    tmp: Path
-    fleet: str = field(default_factory=lambda: f"t-mh-{uuid.uuid4().hex[:8]}")
+    fleet: SwarmFleet
     procs: list[subprocess.Popen[bytes]] = field(default_factory=list)
+
+    @property
+    def tmp(self) -> Path:
+        return self.fleet.tmp_dir
 
     def in_ns(self, host: str, *argv: str) -> list[str]:
         return ["ip", "netns", "exec", self.hosts[host].ns, *argv]  # ip execs argv: same pid, same group
 
     def spawn(self, host: str, name: str, *argv: str) -> Path:
-        log = self.tmp / f"{name}.log"
-        self.procs.append(spawn_group(self.in_ns(host, sys.executable, *argv), log))
-        return log
+        self.fleet.spawn(name, self.in_ns(host, sys.executable, *argv))
+        return self.tmp / f"{name}.log"
 
     def router(self, host: str, *connect: str) -> Path:
         argv = ["-m", "swarm.cli", "router", "--listen", self.hosts[host].router]
@@ -193,14 +203,14 @@ class Cluster:
         return self.spawn(host, f"router-{host}", *argv)
 
     def agent(self, host: str, aid: str, x0: float, y0: float, config: Path) -> None:
-        argv = ["-m", "agents", "--id", aid, "--fleet", self.fleet, "--x0", str(x0), "--y0", str(y0)]
+        argv = ["-m", "agents", "--id", aid, "--fleet", self.fleet.fleet_name, "--x0", str(x0), "--y0", str(y0)]
         argv += ["--mode", "client", "--connect", self.hosts[host].router, "--config", str(config), "-v"]
         self.spawn(host, aid, *argv)
 
     def operator(self, host: str) -> Operator:
         with open(self.tmp / f"operator-{host}.log", "wb") as err:
             proc = subprocess.Popen(
-                self.in_ns(host, sys.executable, "-c", OPERATOR, self.fleet, self.hosts[host].router),
+                self.in_ns(host, sys.executable, "-c", OPERATOR, self.fleet.fleet_name, self.hosts[host].router),
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 stderr=err,
@@ -228,7 +238,11 @@ class Cluster:
             pytest.fail(f"{' '.join(argv)} in host {host} took over {timeout_s:g} s: {err.decode()[-2000:]}")
         return proc.returncode, out.decode(), err.decode()
 
+    def wait_log(self, log: Path, text: str, what: str) -> None:
+        self.fleet.wait_until(lambda: log.exists() and text in log.read_text(errors="replace"), 30.0, what)
+
     def close(self) -> None:
+        """The operators first (they are clients of the routers), then the fleet's routers and agents."""
         for p in self.procs:  # signal every group first, so that they all wind down at once
             if p.poll() is None:
                 signal_group(p, signal.SIGINT)
@@ -237,25 +251,22 @@ class Cluster:
             for pipe in (p.stdin, p.stdout, p.stderr):
                 if pipe is not None:
                     pipe.close()
+        self.fleet.close()
 
-    def logs(self) -> str:
+    def operator_logs(self) -> str:
         return "\n".join(
-            f"----- {p.name}\n{p.read_text(errors='replace')[-3000:]}" for p in sorted(self.tmp.glob("*.log"))
+            f"----- {p.name}\n{p.read_text(errors='replace')[-3000:]}" for p in sorted(self.tmp.glob("operator-*.log"))
         )
 
 
 @pytest.fixture
-def cluster(hosts: dict[str, Host], tmp_path: Path) -> Iterator[Cluster]:
-    c = Cluster(hosts, tmp_path)
+def cluster(hosts: dict[str, Host], swarm_fleet: Callable[..., SwarmFleet]) -> Iterator[Cluster]:
+    c = Cluster(hosts, swarm_fleet(0))  # an empty fleet: a unique name, a log folder, process-group cleanup
     try:
         yield c
     finally:
         c.close()  # before `hosts` deletes the namespaces the processes live in
-        print(c.logs())  # shown only when the test failed
-
-
-def _wait_log(log: Path, text: str, what: str) -> None:
-    wait_for(lambda: log.exists() and text in log.read_text(errors="replace"), 30.0, what)
+        print(c.operator_logs())  # shown only when the test failed (the plugin attaches the fleet's logs)
 
 
 def _veth_bytes(h: Host) -> tuple[int, int]:
@@ -290,26 +301,28 @@ def test_fleet_split_over_two_hosts_forms_its_formation_across_them(cluster: Clu
     config.write_text(f"[params]\ndd_ij_m = {DD_IJ_M!r}\n")
 
     t0 = time.monotonic()
-    _wait_log(cluster.router("a"), "listening on", "router A to listen")
+    cluster.wait_log(cluster.router("a"), "listening on", "router A to listen")
     log_b = cluster.router("b", a.router)  # B joins A over the veth
     for aid, (x, y) in START["a"].items():
         cluster.agent("a", aid, x, y, config)
-    _wait_log(log_b, "listening on", "router B to listen")
+    cluster.wait_log(log_b, "listening on", "router B to listen")
     for aid, (x, y) in START["b"].items():
         cluster.agent("b", aid, x, y, config)
     ops = {"a": cluster.operator("a"), "b": cluster.operator("b")}
 
     # Every member visible from both hosts, and every agent knowing the 3 others (its own host's and the other's).
     for h, op in ops.items():
-        wait_for(lambda op=op: set(op.ask("members")) == ALL, 40.0, f"the operator in host {h} to see {sorted(ALL)}")
-    wait_for(
+        cluster.fleet.wait_until(
+            lambda op=op: set(op.ask("members")) == ALL, 40.0, f"the operator in host {h} to see {sorted(ALL)}"
+        )
+    cluster.fleet.wait_until(
         lambda: (
             (st := ops["b"].ask("stats")).keys() == ALL and all(set(s["members"]) == ALL - {i} for i, s in st.items())
         ),
         20.0,
         "every agent to know the 3 others",
     )
-    wait_for(
+    cluster.fleet.wait_until(
         lambda: (st := ops["a"].ask("states")).keys() == ALL and all(s["mode"] == "flying" for s in st.values()),
         30.0,
         "all 4 agents flying",
@@ -319,7 +332,9 @@ def test_fleet_split_over_two_hosts_forms_its_formation_across_them(cluster: Clu
 
     # The command goes out from host B and must be accepted by the agents of both hosts.
     target = ["target", str(TARGET[0]), str(TARGET[1]), "--radius", str(RADIUS_M), "--wait", "5", "--json"]
-    rc, out, err = cluster.run("b", "-m", "swarm.cli", *target, "--connect", b.router, "--fleet", cluster.fleet)
+    rc, out, err = cluster.run(
+        "b", "-m", "swarm.cli", *target, "--connect", b.router, "--fleet", cluster.fleet.fleet_name
+    )
     assert rc == 0, err
     assert json.loads(out)["accepted"] == sorted(ALL)
 
@@ -339,7 +354,7 @@ def test_fleet_split_over_two_hosts_forms_its_formation_across_them(cluster: Clu
         return seen["streak"] >= 3
 
     t1 = time.monotonic()
-    wait_for(formed, 30.0, f"the square around {TARGET} (errors < {TOL_M} m)")
+    cluster.fleet.wait_until(formed, 30.0, f"the square around {TARGET} (errors < {TOL_M} m)")
     st = seen["last"]
     form, tgt = _square_errors(st)
     print(f"up in {t_up:.1f} s, formed {time.monotonic() - t1:.1f} s after the target: errors {form:.3f} / {tgt:.3f} m")
