@@ -37,6 +37,30 @@ STOP_GRACE_S = 3.0  # SIGTERM to SIGKILL at teardown; an agent leaves cleanly in
 READY_TIMEOUT_S = 30.0  # generous: a loaded CI machine, or a cold numba cache (~7 s of compiling)
 SPREAD_PITCH_M = 2.0  # default start grid: farther apart than c + guard, within range_m of a neighbour
 LOG_TAIL_LINES = 40
+WARM_UP_TIMEOUT_S = 120.0
+
+# Compiles (cold numba cache) or loads (warm) the vehicle and planner kernels, in a process of its own:
+# the library does not import `agents`. Once per test process, before its first agent, so that with
+# a cold cache (a fresh CI runner) the kernels are compiled once instead of by every agent at the
+# same time, each slowing the others down.
+_WARM_UP = "from agents.config import AgentConfig; from agents.core import warm_up; warm_up(AgentConfig(id='warm-up'))"
+_warmed = False
+
+
+def warm_numba_cache(log_path: Path) -> bool:
+    """Fill the numba cache for the agents (once per process); True if the warm-up process succeeded."""
+    global _warmed
+    if _warmed:
+        return True
+    proc = spawn_group([sys.executable, "-c", _WARM_UP], log_path)
+    try:
+        proc.wait(timeout=WARM_UP_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        pass
+    finally:
+        wait_or_kill(proc, 0.0)  # gone already, or killed now
+    _warmed = True  # whatever happened: the agents compile for themselves, and say why in their logs
+    return proc.returncode == 0
 
 
 def safe_spread(n: int, pitch_m: float = SPREAD_PITCH_M) -> list[tuple[float, float]]:
@@ -225,6 +249,7 @@ class SwarmFleet:
         (the first two become those seeds); with a router it is a client of the router. With `wait`,
         blocks until it is a member and flying (WaitTimeout, naming it, if not within `timeout_s`).
         """
+        warm_numba_cache(self.tmp_dir / "warm-up.log")
         cmd = [sys.executable, "-m", "agents", "--id", agent_id, "--fleet", self.fleet_name]
         cmd += ["--x0", repr(float(x0_m)), "--y0", repr(float(y0_m)), "-v"]
         if self._config_path is not None:
