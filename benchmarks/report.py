@@ -15,6 +15,7 @@ import json
 import math
 import re
 import sys
+import textwrap
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -368,7 +369,8 @@ def render_results(results_dir: Path = RESULTS_DIR) -> str:
     for s in SECTIONS:
         data = load(results_dir, s.json_name)
         where = f"benchmarks/results/{s.json_name}"
-        lines += ["", f"## {s.title}", "", s.what, "", f"Command: `{s.command}` writes `{where}`.", ""]
+        lines += ["", f"## {s.title}", "", textwrap.fill(s.what, 100), ""]
+        lines += [f"Command: `{s.command}` writes `{where}`.", ""]
         if data is None:
             lines.append(f"{NOT_RUN[0].upper()}{NOT_RUN[1:]}: `benchmarks/results/{s.json_name}` is absent.")
             continue
