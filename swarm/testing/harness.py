@@ -352,20 +352,20 @@ class SwarmFleet:
     def describe(self) -> str:
         """Members, the last states and any process that exited: what a timeout message shows."""
         lines = []
+        if self._client is None and not self.endpoints:
+            lines.append("no client: no agent or router started with start()")
+        else:
+            try:
+                members, states = self.members(), self.states()
+                lines.append(f"members: {members}")
+                lines.append(f"last states ({len(states)}):" if states else "last states: none answered")
+                lines += ["    " + _state_line(s) for s in states.values()]
+            except Exception as exc:  # a broken session: say so, the timeout is the real error
+                lines.append(f"could not query the fleet: {exc!r}")
         for name, proc, log in self._procs:
             if proc.poll() is not None:
                 lines.append(f"{name} (pid {proc.pid}) exited with code {proc.returncode}; {log.name} ends:")
                 lines += ["    " + s for s in _tail(log, 10).splitlines()]
-        if self._client is None and not self.endpoints:
-            return "\n".join(lines or ["no client: no agent or router started with start()"])
-        try:
-            members = self.members()
-            states = self.states()
-        except Exception as exc:  # a broken session: say so, the timeout is the real error
-            return "\n".join([*lines, f"could not query the fleet: {exc!r}"])
-        lines.append(f"members: {members}")
-        lines.append(f"last states ({len(states)}):" if states else "last states: none answered")
-        lines += ["    " + _state_line(s) for s in states.values()]
         return "\n".join(lines)
 
     # -- waiting -------------------------------------------------------------------------------

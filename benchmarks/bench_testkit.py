@@ -1,0 +1,252 @@
+"""The test kit (swarm.testing): how fast a fleet is ready and gone, and that nothing is left behind.
+
+Two parts, in one invocation on one machine:
+  1. ready and teardown: `SwarmFleet.start_fleet(3)` (spawn -> every agent a member and flying) and
+     `close()` (SIGTERM to every group -> every process reaped), `--rounds` times with a warm numba
+     cache (the cache is filled first, and that one-off warm-up is timed on its own).
+  2. leftovers: `--uses` consecutive uses of the `swarm_fleet` fixture by pytest runs of a small user
+     project in a temporary folder outside the repository, found through the package's pytest11
+     entry point: tests that pass, fail, time out (pytest-timeout) and pytest runs interrupted by
+     SIGINT (Ctrl-C) or SIGTERM (a cancelled CI job) once their fleet flies. Every pytest run gets
+     a marker in its environment, which every process it starts inherits; after each run the
+     processes carrying the marker are counted (and then killed by pid, so that a leftover
+     cannot spoil the next run).
+
+Run: python benchmarks/bench_testkit.py [--rounds 5] [--uses 20]
+Prints the figures and writes benchmarks/results/bench_testkit.json. Timing on a shared machine is
+noisy: medians are reported, with the load average at the start and the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(_ROOT))
+RESULTS = _ROOT / "benchmarks" / "results" / "bench_testkit.json"
+
+from swarm.testing.harness import SwarmFleet, warm_numba_cache  # noqa: E402
+
+# The user project: every test writes its fleet's name to a file first; `ready` tells the benchmark
+# when to interrupt a run of `test_interrupted`.
+USER_TESTS = """
+import os
+from pathlib import Path
+
+import pytest
+
+HERE = Path(__file__).parent
+
+
+def _note(fleet):
+    with open(HERE / "fleets.txt", "a") as f:
+        f.write(fleet.fleet_name + "\\n")
+
+
+def test_passes(swarm_fleet):
+    fleet = swarm_fleet(3)
+    _note(fleet)
+    assert fleet.client.set_target(0.0, 0.5).ok
+
+
+def test_fails(swarm_fleet):
+    fleet = swarm_fleet(3)
+    _note(fleet)
+    assert fleet.states()["uav0"].mode == "landed", "fails on purpose"
+
+
+@pytest.mark.timeout(15)
+def test_times_out(swarm_fleet):
+    fleet = swarm_fleet(3)
+    _note(fleet)
+    fleet.wait_until(lambda: False, 60.0, "something that never happens")
+
+
+def test_interrupted(swarm_fleet):
+    fleet = swarm_fleet(3)
+    _note(fleet)
+    (HERE / "ready").write_text(fleet.fleet_name)
+    fleet.wait_until(lambda: False, 120.0, "the interrupt")
+"""
+
+
+def marked_pids(marker: bytes) -> list[int]:
+    """Processes whose environment carries `marker` (never this one)."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            if marker in (d / "environ").read_bytes():
+                found.append(int(d.name))
+        except OSError:
+            continue
+    return found
+
+
+def kill_pids(pids: list[int]) -> None:
+    for pid in pids:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+
+def loadavg() -> list[float]:
+    return [round(x, 2) for x in os.getloadavg()]
+
+
+def ready_and_teardown(rounds: int, base: Path) -> dict[str, Any]:
+    t0 = time.monotonic()
+    warmed = warm_numba_cache(base / "warm-up.log")
+    warm_up_s = time.monotonic() - t0
+    ready, teardown, left = [], [], 0
+    for k in range(rounds):
+        fl = SwarmFleet(base / f"round-{k}")
+        try:
+            t0 = time.monotonic()
+            fl.start_fleet(3)
+            ready.append(time.monotonic() - t0)
+        finally:
+            t1 = time.monotonic()
+            fl.close()
+            teardown.append(time.monotonic() - t1)
+            left += len(fl.running())
+        print(f"  round {k}: ready {ready[-1]:.2f} s, teardown {teardown[-1]:.3f} s")
+    return {
+        "warm_up_s": round(warm_up_s, 3),
+        "warm_up_ok": warmed,
+        "ready_s": [round(x, 3) for x in ready],
+        "ready_s_median": round(statistics.median(ready), 3),
+        "teardown_s": [round(x, 4) for x in teardown],
+        "teardown_s_median": round(statistics.median(teardown), 4),
+        "teardown_s_max": round(max(teardown), 4),
+        "processes_left": left,
+    }
+
+
+def run_pytest(
+    project: Path, tests: list[str], marker: str, interrupt: int | None, timeout_s: float = 240.0
+) -> dict[str, Any]:
+    """One pytest run of the user project; with `interrupt`, that signal once its fleet flies."""
+    (project / "ready").unlink(missing_ok=True)
+    (project / "fleets.txt").unlink(missing_ok=True)
+    env = {k: v for k, v in os.environ.items() if k != "PYTEST_DISABLE_PLUGIN_AUTOLOAD"}
+    env["SWARM_TESTKIT_BENCH"] = marker
+    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *(f"test_user.py::{t}" for t in tests)]
+    proc = subprocess.Popen(
+        cmd, cwd=project, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True
+    )
+    t_signal = None
+    try:
+        if interrupt is not None:
+            deadline = time.monotonic() + timeout_s
+            while not (project / "ready").exists():
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError("the interrupted test never got its fleet flying")
+                time.sleep(0.05)
+            proc.send_signal(interrupt)  # to pytest only, as a terminal's Ctrl-C or a CI runner would
+            t_signal = time.monotonic()
+        out, _ = proc.communicate(timeout=timeout_s)
+    except BaseException:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        raise
+    exit_s = None if t_signal is None else round(time.monotonic() - t_signal, 3)
+    left = marked_pids(f"SWARM_TESTKIT_BENCH={marker}".encode())
+    kill_pids(left)
+    fleets = (project / "fleets.txt").read_text().split() if (project / "fleets.txt").exists() else []
+    summary = out.decode(errors="replace").strip().splitlines()[-1:] or [""]
+    return {
+        "tests": tests,
+        "signal": None if interrupt is None else signal.Signals(interrupt).name,
+        "returncode": proc.returncode,
+        "summary": summary[0],
+        "fleet_uses": len(fleets),
+        "signal_to_exit_s": exit_s,
+        "processes_left": len(left),
+    }
+
+
+def leftovers(uses: int, base: Path) -> dict[str, Any]:
+    project = base / "user-project"
+    project.mkdir()
+    (project / "test_user.py").write_text(textwrap.dedent(USER_TESTS))
+    # cycles of: one run with a pass, a failure and a timeout, one run stopped by SIGINT, one by SIGTERM
+    plan: list[tuple[list[str], int | None]] = []
+    n = 0
+    while n < uses:
+        for tests, sig in (
+            (["test_passes", "test_fails", "test_times_out"], None),
+            (["test_interrupted"], signal.SIGINT),
+            (["test_interrupted"], signal.SIGTERM),
+        ):
+            if n < uses:
+                tests = tests[: uses - n]
+                plan.append((tests, sig))
+                n += len(tests)
+    runs = []
+    for tests, sig in plan:
+        r = run_pytest(project, tests, uuid.uuid4().hex, sig)
+        runs.append(r)
+        print(
+            f"  {'+'.join(tests)} {r['signal'] or ''}: exit {r['returncode']}, {r['fleet_uses']} fleet(s),"
+            f" {r['processes_left']} left; {r['summary']}"
+        )
+    return {
+        "uses": sum(r["fleet_uses"] for r in runs),
+        "pytest_runs": len(runs),
+        "processes_left": sum(r["processes_left"] for r in runs),
+        "interrupt_to_exit_s_median": statistics.median(
+            [r["signal_to_exit_s"] for r in runs if r["signal_to_exit_s"] is not None] or [float("nan")]
+        ),
+        "runs": runs,
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rounds", type=int, default=5, help="fleets of 3 started and stopped for the timings")
+    ap.add_argument("--uses", type=int, default=20, help="fixture uses by pytest runs of the user project")
+    args = ap.parse_args()
+    out: dict[str, Any] = {
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "loadavg_start": loadavg()},
+    }
+    with tempfile.TemporaryDirectory(prefix="bench-testkit-") as tmp:
+        base = Path(tmp)
+        print(f"ready and teardown of swarm_fleet(3), {args.rounds} rounds (load {loadavg()}):")
+        out["fleet3"] = ready_and_teardown(args.rounds, base)
+        f = out["fleet3"]
+        print(
+            f"  warm-up {f['warm_up_s']:.2f} s once; ready median {f['ready_s_median']:.2f} s,"
+            f" teardown median {f['teardown_s_median']:.3f} s (max {f['teardown_s_max']:.3f} s)"
+        )
+        print(f"{args.uses} fixture uses by pytest runs of a user project:")
+        out["leftovers"] = leftovers(args.uses, base)
+        lo = out["leftovers"]
+        print(
+            f"  {lo['uses']} uses in {lo['pytest_runs']} pytest runs: {lo['processes_left']} processes left;"
+            f" interrupt -> pytest exit median {lo['interrupt_to_exit_s_median']:.2f} s"
+        )
+    out["machine"]["loadavg_end"] = loadavg()
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {RESULTS}")
+    return 0 if out["fleet3"]["processes_left"] == 0 and out["leftovers"]["processes_left"] == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
