@@ -249,6 +249,8 @@ class SwarmFleet:
         (the first two become those seeds); with a router it is a client of the router. With `wait`,
         blocks until it is a member and flying (WaitTimeout, naming it, if not within `timeout_s`).
         """
+        if self._closed:
+            raise RuntimeError(f"fleet {self.fleet_name} is closed")
         warm_numba_cache(self.tmp_dir / "warm-up.log")
         cmd = [sys.executable, "-m", "agents", "--id", agent_id, "--fleet", self.fleet_name]
         cmd += ["--x0", repr(float(x0_m)), "--y0", repr(float(y0_m)), "-v"]
