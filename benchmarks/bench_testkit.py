@@ -38,7 +38,8 @@ _ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(_ROOT))
 RESULTS = _ROOT / "benchmarks" / "results" / "bench_testkit.json"
 
-from swarm.testing.harness import SwarmFleet, warm_numba_cache  # noqa: E402
+from swarm.testing.agent import warm_numba_cache  # noqa: E402
+from swarm.testing.harness import SwarmFleet  # noqa: E402
 
 # The user project: every test writes its fleet's name to a file first; `ready` tells the benchmark
 # when to interrupt a run of `test_interrupted`.

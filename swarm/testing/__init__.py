@@ -5,6 +5,7 @@ How the pieces fit:
             tails of a failing test's agents attached to its report
   harness   SwarmFleet: agent processes on free loopback ports, each in its own process group, a
             connected `swarm.Fleet` client, waits with deadlines, kill / freeze / restart, cleanup
+  agent     one agent process: default start positions, config file, numba warm-up, its record
   wait      wait_until: poll with a deadline, fail naming what was awaited and what was seen
   sim       run_sim: a scenario flown lockstep in-process, as `swarm sim` does
 
@@ -17,16 +18,17 @@ from importlib import import_module
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from swarm.testing.harness import AgentProcess, SwarmFleet, safe_spread
+    from swarm.testing.agent import AgentProcess, safe_spread
+    from swarm.testing.harness import SwarmFleet
     from swarm.testing.sim import SimResult, run_sim
     from swarm.testing.wait import WaitTimeout, wait_until
 
 __all__ = ["AgentProcess", "SimResult", "SwarmFleet", "WaitTimeout", "run_sim", "safe_spread", "wait_until"]
 
 _LAZY = {
-    "AgentProcess": "swarm.testing.harness",
+    "AgentProcess": "swarm.testing.agent",
     "SwarmFleet": "swarm.testing.harness",
-    "safe_spread": "swarm.testing.harness",
+    "safe_spread": "swarm.testing.agent",
     "SimResult": "swarm.testing.sim",
     "run_sim": "swarm.testing.sim",
     "WaitTimeout": "swarm.testing.wait",

@@ -9,7 +9,9 @@ another test's fleet, and a user's fleet never hears the test.
 
 Stopping is by pid and process group only, never by name: `close()` sends SIGTERM to every group at
 once (SIGCONT too, so that a frozen agent can handle it), waits one shared grace period and
-SIGKILLs what is left. The library does not import `agents`: agents are separate processes.
+SIGKILLs what is left. The library does not import `agents`: agents are separate processes. What
+concerns one agent process alone (start positions, config file, numba warm-up, its record) is in
+`swarm.testing.agent`.
 """
 
 from __future__ import annotations
@@ -21,13 +23,21 @@ import sys
 import uuid
 import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
 from swarm.fleet import Fleet, FleetError
 from swarm.messages import StateMsg
 from swarm.processes import signal_group, spawn_group, stop_groups, wait_or_kill
+from swarm.testing.agent import (
+    LOG_TAIL_LINES,
+    AgentProcess,
+    config_toml,
+    log_tail,
+    read_log,
+    safe_spread,
+    warm_numba_cache,
+)
 from swarm.testing.wait import WaitTimeout, wait_until
 from swarm.transport import SEED_HOST, free_port
 
@@ -35,92 +45,6 @@ T = TypeVar("T")
 
 STOP_GRACE_S = 3.0  # SIGTERM to SIGKILL at teardown; an agent leaves cleanly in well under 1 s
 READY_TIMEOUT_S = 30.0  # generous: a loaded CI machine, or a cold numba cache (~7 s of compiling)
-SPREAD_PITCH_M = 2.0  # default start grid: farther apart than c + guard, within range_m of a neighbour
-LOG_TAIL_LINES = 40
-WARM_UP_TIMEOUT_S = 120.0
-
-# Compiles (cold numba cache) or loads (warm) the vehicle and planner kernels, in a process of its own:
-# the library does not import `agents`. Once per test process, before its first agent, so that with
-# a cold cache (a fresh CI runner) the kernels are compiled once instead of by every agent at the
-# same time, each slowing the others down.
-_WARM_UP = "from agents.config import AgentConfig; from agents.core import warm_up; warm_up(AgentConfig(id='warm-up'))"
-_warmed = False
-
-
-def warm_numba_cache(log_path: Path) -> bool:
-    """Fill the numba cache for the agents (once per process); True if the warm-up process succeeded."""
-    global _warmed
-    if _warmed:
-        return True
-    proc = spawn_group([sys.executable, "-c", _WARM_UP], log_path)
-    try:
-        proc.wait(timeout=WARM_UP_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        pass
-    finally:
-        wait_or_kill(proc, 0.0)  # gone already, or killed now
-    _warmed = True  # whatever happened: the agents compile for themselves, and say why in their logs
-    return proc.returncode == 0
-
-
-def safe_spread(n: int, pitch_m: float = SPREAD_PITCH_M) -> list[tuple[float, float]]:
-    """`n` start positions on a square grid of pitch `pitch_m`, centred on the origin (row-major)."""
-    side = max(1, math.ceil(math.sqrt(n)))
-    rows = math.ceil(n / side) if n else 0
-    x0, y0 = -(side - 1) * pitch_m / 2, -(rows - 1) * pitch_m / 2
-    return [(round(x0 + (i % side) * pitch_m, 6), round(y0 + (i // side) * pitch_m, 6)) for i in range(n)]
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int | float):
-        return repr(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    raise TypeError(f"agent config values must be str, bool, int or float, got {type(v).__name__}")
-
-
-def config_toml(config: Mapping[str, Any]) -> str:
-    """An agent TOML file (AgentConfig fields) from a dict; nested dicts (`params`) become tables."""
-    flat = [f"{k} = {_toml_value(v)}" for k, v in config.items() if not isinstance(v, Mapping)]
-    tables = [
-        "\n".join([f"[{k}]", *(f"{kk} = {_toml_value(vv)}" for kk, vv in v.items())])
-        for k, v in config.items()
-        if isinstance(v, Mapping)
-    ]
-    return "\n\n".join(["\n".join(flat), *tables]).strip() + "\n"
-
-
-@dataclass
-class AgentProcess:
-    """One agent process of the fleet (a restarted agent gets a new one)."""
-
-    id: str
-    endpoint: str | None  # where it listens; None for a client of the router
-    proc: subprocess.Popen[bytes]
-    log_path: Path
-    x0_m: float
-    y0_m: float
-    args: tuple[str, ...] = ()
-    env: dict[str, str] = field(default_factory=dict)
-
-    @property
-    def pid(self) -> int:
-        """Its pid, which is also its process group id."""
-        return self.proc.pid
-
-    @property
-    def returncode(self) -> int | None:
-        """Its exit code, or None while it runs."""
-        return self.proc.poll()
-
-    def log(self) -> str:
-        """Everything it wrote so far (stdout and stderr)."""
-        try:
-            return self.log_path.read_text(errors="replace")
-        except OSError:
-            return ""
 
 
 class SwarmFleet:
@@ -265,11 +189,13 @@ class SwarmFleet:
             cmd += ["--listen", endpoint]
             for s in self._seeds:
                 cmd += ["--connect", s]
-            if len(self._seeds) < 2:
+            old = self._agents.get(agent_id)
+            if old is not None and old.returncode is not None and old.endpoint in self._seeds:
+                self._seeds[self._seeds.index(old.endpoint)] = endpoint  # a seed restarted: where it listens now
+            elif len(self._seeds) < 2:
                 self._seeds.append(endpoint)
         cmd += [*self.agent_args, *args]
-        n_before = sum(1 for name, _p, _l in self._procs if name == agent_id)
-        log = self.tmp_dir / (f"{agent_id}.log" if n_before == 0 else f"{agent_id}-{n_before}.log")
+        log = self._log_path(agent_id)
         proc = self._spawn(agent_id, cmd, log, dict(env or {}))
         a = AgentProcess(agent_id, endpoint, proc, log, float(x0_m), float(y0_m), tuple(args), dict(env or {}))
         self._agents[agent_id] = a
@@ -281,9 +207,15 @@ class SwarmFleet:
     def spawn(self, name: str, argv: Sequence[str], *, env: Mapping[str, str] | None = None) -> subprocess.Popen[bytes]:
         """Start any other process (a router, a tool) under this fleet's cleanup, logging to `<name>.log`.
 
-        It gets its own process group and is stopped with the agents at teardown.
+        It gets its own process group and is stopped with the agents at teardown. A second process
+        of the same name logs to `<name>-1.log`, and so on.
         """
-        return self._spawn(name, list(argv), self.tmp_dir / f"{name}.log", dict(env or {}))
+        return self._spawn(name, list(argv), self._log_path(name), dict(env or {}))
+
+    def _log_path(self, name: str) -> Path:
+        """`<name>.log`, then `<name>-1.log`, ... for the next processes of that name."""
+        k = sum(1 for n, _p, _l in self._procs if n == name)
+        return self.tmp_dir / (f"{name}.log" if k == 0 else f"{name}-{k}.log")
 
     def _spawn(self, name: str, cmd: list[str], log: Path, env: dict[str, str]) -> subprocess.Popen[bytes]:
         if self._closed:
@@ -301,8 +233,8 @@ class SwarmFleet:
 
         def listening() -> bool:
             if proc.poll() is not None:
-                raise RuntimeError(f"the router exited with code {proc.returncode}:\n{_tail(log)}")
-            return "listening on" in _read(log)
+                raise RuntimeError(f"the router exited with code {proc.returncode}:\n{log_tail(log)}")
+            return "listening on" in read_log(log)
 
         wait_until(listening, READY_TIMEOUT_S, f"the router to listen on {self.router_endpoint}")
 
@@ -345,11 +277,11 @@ class SwarmFleet:
         """The log of the latest process of `agent_id`; with None, every log of the fleet under headers."""
         if agent_id is not None:
             return self.agent(agent_id).log()
-        return "\n".join(f"----- {log.name}\n{_read(log)}" for _n, _p, log in self._procs)
+        return "\n".join(f"----- {log.name}\n{read_log(log)}" for _n, _p, log in self._procs)
 
     def log_tails(self, lines: int = LOG_TAIL_LINES) -> list[tuple[str, str]]:
         """(log file name, its last `lines` lines) for every process started, in start order."""
-        return [(log.name, _tail(log, lines)) for _n, _p, log in self._procs]
+        return [(log.name, log_tail(log, lines)) for _n, _p, log in self._procs]
 
     def describe(self) -> str:
         """Members, the last states and any process that exited: what a timeout message shows."""
@@ -367,7 +299,7 @@ class SwarmFleet:
         for name, proc, log in self._procs:
             if proc.poll() is not None:
                 lines.append(f"{name} (pid {proc.pid}) exited with code {proc.returncode}; {log.name} ends:")
-                lines += ["    " + s for s in _tail(log, 10).splitlines()]
+                lines += ["    " + s for s in log_tail(log, 10).splitlines()]
         return "\n".join(lines)
 
     # -- waiting -------------------------------------------------------------------------------
@@ -406,7 +338,7 @@ class SwarmFleet:
                 if a.returncode is not None:
                     raise WaitTimeout(
                         f"{aid} (pid {a.pid}) exited with code {a.returncode} before it was ready;"
-                        f" {a.log_path.name} ends:\n{_tail(a.log_path)}"
+                        f" {a.log_path.name} ends:\n{log_tail(a.log_path)}"
                     )
             if not want <= set(self.members()):
                 return None
@@ -468,7 +400,7 @@ class SwarmFleet:
         self._frozen.discard(agent_id)
         if wait_or_kill(a.proc, timeout_s):
             raise WaitTimeout(
-                f"{agent_id} did not exit within {timeout_s:g} s of SIGTERM (killed):\n{_tail(a.log_path)}"
+                f"{agent_id} did not exit within {timeout_s:g} s of SIGTERM (killed):\n{log_tail(a.log_path)}"
             )
         return a.proc.returncode
 
@@ -493,14 +425,3 @@ def _state_line(s: StateMsg) -> str:
     pos = ", ".join(f"{v:.2f}" for v in s.pos_m)
     tgt = "none" if s.target_m is None else ", ".join(f"{v:.2f}" for v in s.target_m)
     return f"{s.id}: {s.mode} at ({pos}) target ({tgt}) r {s.radius_m:g} seq {s.seq} neighbours {list(s.neighbours)}"
-
-
-def _read(path: Path) -> str:
-    try:
-        return path.read_text(errors="replace")
-    except OSError:
-        return ""
-
-
-def _tail(path: Path, lines: int = LOG_TAIL_LINES) -> str:
-    return "\n".join(_read(path).splitlines()[-lines:]) or "(empty log)"

@@ -45,7 +45,7 @@ from typing import Any
 
 import pytest
 
-from swarm.processes import signal_group, wait_or_kill
+from swarm.processes import signal_group, stop_groups
 from swarm.testing import SwarmFleet
 from swarm.transport import router_config
 
@@ -242,13 +242,23 @@ class Cluster:
         self.fleet.wait_until(lambda: log.exists() and text in log.read_text(errors="replace"), 30.0, what)
 
     def close(self) -> None:
-        """The operators first (they are clients of the routers), then the fleet's routers and agents."""
-        for p in self.procs:  # signal every group first, so that they all wind down at once
-            if p.poll() is None:
-                signal_group(p, signal.SIGINT)
+        """The operators first (they are clients of the routers), then the fleet's routers and agents.
+
+        An operator ends at the end of its input; SIGTERM, then SIGKILL, is for one that does not
+        (SIGINT would not do: a process started in the background inherits it ignored).
+        """
         for p in self.procs:
-            wait_or_kill(p, 5.0)
-            for pipe in (p.stdin, p.stdout, p.stderr):
+            if p.stdin is not None:
+                p.stdin.close()
+        deadline = time.monotonic() + 2.0
+        for p in self.procs:
+            try:
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        stop_groups(self.procs, 3.0)  # what did not end with its input
+        for p in self.procs:
+            for pipe in (p.stdout, p.stderr):
                 if pipe is not None:
                     pipe.close()
         self.fleet.close()

@@ -19,7 +19,7 @@ from agents.config import load_agent_config
 from swarm.processes import spawn_group, stop_groups
 from swarm.scenario import load_scenario, shipped_scenario
 from swarm.testing import SimResult, SwarmFleet, WaitTimeout, safe_spread, wait_until
-from swarm.testing.harness import config_toml
+from swarm.testing.agent import config_toml
 
 ROOT = Path(__file__).resolve().parents[2]
 HOP = {
