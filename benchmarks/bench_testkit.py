@@ -31,6 +31,7 @@ import tempfile
 import textwrap
 import time
 import uuid
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -110,28 +111,47 @@ def loadavg() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
+def listening_s(fl: SwarmFleet, t0_wall: float) -> float:
+    """Call -> the last agent's "listening on" log line (interpreter, imports, kernels, session)."""
+    latest = 0.0
+    for aid in fl.ids:
+        for line in fl.logs(aid).splitlines():
+            if "listening on" in line:
+                stamp = datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
+                latest = max(latest, stamp - t0_wall)
+                break
+    return latest
+
+
 def ready_and_teardown(rounds: int, base: Path) -> dict[str, Any]:
     t0 = time.monotonic()
     warmed = warm_numba_cache(base / "warm-up.log")
     warm_up_s = time.monotonic() - t0
-    ready, teardown, left = [], [], 0
+    ready, listening, teardown, left = [], [], [], 0
     for k in range(rounds):
         fl = SwarmFleet(base / f"round-{k}")
         try:
-            t0 = time.monotonic()
+            t0, t0_wall = time.monotonic(), time.time()
             fl.start_fleet(3)
             ready.append(time.monotonic() - t0)
+            listening.append(listening_s(fl, t0_wall))
         finally:
             t1 = time.monotonic()
             fl.close()
             teardown.append(time.monotonic() - t1)
             left += len(fl.running())
-        print(f"  round {k}: ready {ready[-1]:.2f} s, teardown {teardown[-1]:.3f} s")
+        print(
+            f"  round {k}: ready {ready[-1]:.2f} s (last agent listening after {listening[-1]:.2f} s),"
+            f" teardown {teardown[-1]:.3f} s"
+        )
     return {
         "warm_up_s": round(warm_up_s, 3),
         "warm_up_ok": warmed,
         "ready_s": [round(x, 3) for x in ready],
         "ready_s_median": round(statistics.median(ready), 3),
+        "ready_within_5_s": sum(r <= 5.0 for r in ready),
+        "last_agent_listening_s": [round(x, 3) for x in listening],
+        "last_agent_listening_s_median": round(statistics.median(listening), 3),
         "teardown_s": [round(x, 4) for x in teardown],
         "teardown_s_median": round(statistics.median(teardown), 4),
         "teardown_s_max": round(max(teardown), 4),
@@ -147,7 +167,9 @@ def run_pytest(
     (project / "fleets.txt").unlink(missing_ok=True)
     env = {k: v for k, v in os.environ.items() if k != "PYTEST_DISABLE_PLUGIN_AUTOLOAD"}
     env["SWARM_TESTKIT_BENCH"] = marker
-    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *(f"test_user.py::{t}" for t in tests)]
+    basetemp = project / f"bt-{marker[:8]}"
+    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", f"--basetemp={basetemp}"]
+    cmd += [f"test_user.py::{t}" for t in tests]
     proc = subprocess.Popen(
         cmd, cwd=project, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True
     )
@@ -169,7 +191,9 @@ def run_pytest(
     exit_s = None if t_signal is None else round(time.monotonic() - t_signal, 3)
     left = marked_pids(f"SWARM_TESTKIT_BENCH={marker}".encode())
     kill_pids(left)
-    fleets = (project / "fleets.txt").read_text().split() if (project / "fleets.txt").exists() else []
+    # a use is a call of swarm_fleet, finished or not (a fleet can be interrupted while it starts)
+    fleets = [d for d in basetemp.glob("*/fleet-*") if not d.parent.is_symlink()]
+    noted = (project / "fleets.txt").read_text().split() if (project / "fleets.txt").exists() else []
     summary = out.decode(errors="replace").strip().splitlines()[-1:] or [""]
     return {
         "tests": tests,
@@ -177,6 +201,7 @@ def run_pytest(
         "returncode": proc.returncode,
         "summary": summary[0],
         "fleet_uses": len(fleets),
+        "fleets_ready": len(noted),
         "signal_to_exit_s": exit_s,
         "processes_left": len(left),
     }
@@ -204,7 +229,8 @@ def leftovers(uses: int, base: Path) -> dict[str, Any]:
         r = run_pytest(project, tests, uuid.uuid4().hex, sig)
         runs.append(r)
         print(
-            f"  {'+'.join(tests)} {r['signal'] or ''}: exit {r['returncode']}, {r['fleet_uses']} fleet(s),"
+            f"  {'+'.join(tests)} {r['signal'] or ''}: exit {r['returncode']}, {r['fleet_uses']} fleet(s)"
+            f" ({r['fleets_ready']} ready),"
             f" {r['processes_left']} left; {r['summary']}"
         )
     return {
@@ -223,6 +249,9 @@ def main() -> int:
     ap.add_argument("--rounds", type=int, default=5, help="fleets of 3 started and stopped for the timings")
     ap.add_argument("--uses", type=int, default=20, help="fixture uses by pytest runs of the user project")
     args = ap.parse_args()
+    # A process started in the background inherits SIGINT ignored, and so would the pytest runs: with
+    # a handler of our own here they start with the default, as from a terminal, and Ctrl-C works.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     out: dict[str, Any] = {
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "loadavg_start": loadavg()},
     }

@@ -53,12 +53,10 @@ def _unwatch_sigterm() -> None:
 
 
 def _close(fl: SwarmFleet) -> None:
-    try:
-        fl.close()
-    finally:
-        if fl in _live:
-            _live.remove(fl)
-        _unwatch_sigterm()
+    fl.close()  # if this is interrupted (a second Ctrl-C), the fleet stays in _live for _close_all
+    if fl in _live:
+        _live.remove(fl)
+    _unwatch_sigterm()
 
 
 @atexit.register
@@ -106,8 +104,14 @@ def swarm_fleet(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Call
     try:
         yield factory
     finally:
-        for fl in made:
-            _close(fl)
+        errors = []
+        for fl in made:  # every fleet is stopped, even if stopping one of them failed
+            try:
+                _close(fl)
+            except Exception as exc:
+                errors.append(exc)
+        if errors:
+            raise errors[0]
 
 
 @pytest.fixture
