@@ -1,0 +1,120 @@
+"""Section 3 of the fleet benchmark: an agent's start-up, from spawn to its first plan.
+
+One agent at a time joins an empty fleet watched by a raw Zenoh peer session here, and the times
+from just before `Popen` are taken from what that session receives: the liveliness token, the
+first state and the first state with mode 'flying' (`STARTUP_DEFS` defines each). The numba cache
+is cold for the first run (a fresh `NUMBA_CACHE_DIR`) and warm for the others (the same folder
+again); a probe agent (`fleet_roles.role_probe`) adds the phases inside the process.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+from fleet_roles import agent_cmd, probe_cmd, raw_config
+from harness import HOST, Procs, median_fields, wait_file, wait_for
+
+STARTUP_DEFS = {
+    "t0": "time.time() in the benchmark just before subprocess.Popen of the agent",
+    "token": "the benchmark's liveliness subscriber sees the agent's token (receipt time)",
+    "first_state": "t_s (sender clock, same host) of the first state received",
+    "first_plan": "'no-climb': t_s of the first state with mode 'flying' (takeoff_z_m = 0.05 so the agent "
+    "is flying at tick 1 and plans in that tick; the state is put up to 50 ms later). 'default': the "
+    "same with the default 1 m takeoff, so it includes the simulated climb",
+    "phases": "inside a probe agent (AgentRuntime + timestamps): main = interpreter reached the script, "
+    "imports, core_built (AgentCore + PSO planner), session_open, late_join_start/end, first_publish, first_plan",
+    "cold": "NUMBA_CACHE_DIR = a fresh empty dir (numba compiles); warm = that dir again",
+}
+
+
+def startup_once(tmp: Path, numba_dir: Path, variant: str, probe: bool = False) -> dict[str, Any]:
+    """One agent into an empty fleet watched by a peer session here; times from just before Popen.
+
+    Args:
+        tmp: logs and the probe's output go here.
+        numba_dir: the agent's NUMBA_CACHE_DIR.
+        variant: "default" (the 1 m take-off) or "no-climb" (flying from tick 1).
+        probe: run the probe agent, which adds its phases.
+    """
+    import msgpack
+    import zenoh
+
+    from swarm.transport import free_port
+
+    fleet = f"bench-{uuid.uuid4().hex[:8]}"
+    watch_ep = f"tcp/{HOST}:{free_port()}"
+    ep = f"tcp/{HOST}:{free_port()}"
+    ev: dict[str, float] = {}
+    lock = threading.Lock()
+
+    def on_alive(smp: Any) -> None:
+        if smp.kind == zenoh.SampleKind.PUT:
+            with lock:
+                ev.setdefault("token", time.time())
+
+    def on_state(smp: Any) -> None:
+        d = msgpack.unpackb(smp.payload.to_bytes())
+        with lock:
+            ev.setdefault("first_state", d["t_s"])
+            ev.setdefault("first_state_rx", time.time())
+            if d["mode"] == "flying":
+                ev.setdefault("first_flying_state", d["t_s"])
+
+    extra: list[str] = []
+    if variant == "no-climb":
+        cfg = tmp / "noclimb.toml"
+        cfg.write_text("takeoff_z_m = 0.05\n")  # within TAKEOFF_TOL of z=0: flying, and planning, from tick 1
+        extra = ["--config", str(cfg)]
+    procs = Procs(tmp)
+    out = tmp / f"startup-probe-{fleet}.json"
+    with zenoh.open(raw_config(watch_ep, [])) as s:
+        subs = [
+            s.liveliness().declare_subscriber(f"swarm/{fleet}/alive/*", on_alive, history=True),
+            s.declare_subscriber(f"swarm/{fleet}/state/**", on_state),
+        ]
+        try:
+            env = {"NUMBA_CACHE_DIR": str(numba_dir)}
+            if probe:
+                cmd = probe_cmd(fleet, "uav0", 0.0, 0.0, ep, [watch_ep], out, *extra)
+            else:
+                cmd = agent_cmd(fleet, "uav0", 0.0, 0.0, ep, [watch_ep], *extra)
+            t_spawn = time.time()
+            procs.spawn(cmd, "startup", env=env)
+            wait_for(lambda: "first_flying_state" in ev, 120.0, "first flying state", period_s=0.005, procs=procs)
+        finally:
+            procs.close()
+            for sub in subs:
+                sub.undeclare()
+    res = {k: round(v - t_spawn, 4) for k, v in ev.items()}
+    if probe:
+        try:
+            ph = wait_file(out, 10.0)["phases"]
+        except TimeoutError:  # the probe was killed before it wrote its phases: report the gap, go on
+            res["phases"] = None
+            return res
+        res["phases"] = {k: round(v - t_spawn, 4) for k, v in sorted(ph.items(), key=lambda kv: kv[1])}
+    return res
+
+
+def run_startup(tmp: Path, warm_runs: int) -> dict[str, Any]:
+    """One cold start-up, then `warm_runs` of each variant interleaved, and the warm medians.
+
+    Returns:
+        The `startup` record of bench_fleet.json: `definitions`, `cold`, `warm_runs`, `warm_median`.
+    """
+    numba_dir = Path(tempfile.mkdtemp(prefix="numba-bench-", dir=tmp))
+    out: dict[str, Any] = {"definitions": STARTUP_DEFS}
+    out["cold"] = startup_once(tmp, numba_dir, "no-climb", probe=True)  # fills numba_dir
+    warm: dict[str, list[dict[str, Any]]] = {"default": [], "no-climb": [], "no-climb-probe": []}
+    for _ in range(warm_runs):  # interleaved
+        warm["default"].append(startup_once(tmp, numba_dir, "default"))
+        warm["no-climb"].append(startup_once(tmp, numba_dir, "no-climb"))
+        warm["no-climb-probe"].append(startup_once(tmp, numba_dir, "no-climb", probe=True))
+    out["warm_runs"] = warm
+    out["warm_median"] = {v: median_fields(rs) for v, rs in warm.items()}
+    return out

@@ -1,0 +1,253 @@
+"""What every benchmark shares: child processes, waiting with deadlines, statistics, result JSON.
+
+A benchmark here is a script run as `python benchmarks/<name>.py` from the repository root with the
+package installed; Python puts the script's own folder first on `sys.path`, so the scripts import
+this module as `harness` and nothing edits `sys.path`. It imports only the standard library and
+`agents.processes`, so `benchmarks.harness` also imports from the unit tests.
+
+- Processes: `Procs` starts children with `agents.processes` (each in its own process group, logged
+  to a file) and stops every one of them by pid, SIGINT first and SIGKILL after a grace period.
+- Waiting: `wait_for` polls a predicate until a deadline and raises `TimeoutError` naming what it
+  waited for; a `Procs` given to it makes a child that died end the wait at once.
+- Statistics: percentiles by rank (`pct`), medians that tolerate missing values, and latency
+  statistics per chunk of a window (`window_stats`), whose medians over chunks resist one slow spell
+  of a shared machine.
+- Results: `write_json` writes atomically (a polling reader never sees half a file);
+  `result_path(name)` is `benchmarks/results/<name>.json`; `machine()` describes the host a figure
+  was taken on.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import signal
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+from agents.processes import signal_group, spawn_group, wait_or_kill
+
+T = TypeVar("T")
+
+ROOT = Path(__file__).resolve().parents[1]  # the repository: paths in results are relative to it
+RESULTS_DIR = ROOT / "benchmarks" / "results"
+HOST = "127.0.0.1"  # every benchmark listens and connects on loopback only
+
+
+# ---- processes --------------------------------------------------------------------------------
+class Procs:
+    """The child processes of one benchmark stage, each in its own process group, logged under `tmp`."""
+
+    def __init__(self, tmp: Path) -> None:
+        """Log files go to `tmp` as `<name>-<k>.log`."""
+        self.tmp = tmp
+        self.procs: list[subprocess.Popen[bytes]] = []
+        self.names: list[str] = []
+
+    def spawn(self, cmd: list[str], name: str, env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
+        """Start `cmd` (stdin closed, output to its log) with `env` added to this process's environment."""
+        p = spawn_group(cmd, self.log(len(self.procs), name), env=env or {})
+        self.procs.append(p)
+        self.names.append(name)
+        return p
+
+    def log(self, k: int, name: str) -> Path:
+        """The log file of the `k`-th child, named `name`."""
+        return self.tmp / f"{name}-{k}.log"
+
+    def check(self) -> None:
+        """Raise `RuntimeError` naming the first child that has exited (a benchmark's children run until closed)."""
+        for k, (name, p) in enumerate(zip(self.names, self.procs, strict=True)):
+            if p.poll() is not None:
+                raise RuntimeError(f"{name} exited with {p.returncode}; see {self.log(k, name)}")
+
+    def close(self, grace_s: float = 5.0) -> None:
+        """Stop every child: all are signalled first, so they stop in parallel, then each is awaited.
+
+        SIGCONT goes first (a stopped child must be able to handle SIGINT), then SIGINT; a child
+        still running after `grace_s` is killed with its group. One that cannot be stopped is
+        reported and does not spare the others.
+        """
+        live = [p for p in self.procs if p.poll() is None]
+        for p in live:
+            signal_group(p, signal.SIGCONT)
+            signal_group(p, signal.SIGINT)
+        for p in live:
+            try:
+                wait_or_kill(p, grace_s)
+            except OSError as exc:
+                print(f"could not stop pid {p.pid}: {exc}", file=sys.stderr)
+        self.procs.clear()
+        self.names.clear()
+
+
+# ---- waiting ----------------------------------------------------------------------------------
+def wait_for(
+    pred: Callable[[], T | None],
+    timeout_s: float,
+    what: str,
+    period_s: float = 0.05,
+    procs: Procs | None = None,
+) -> T:
+    """Poll `pred` every `period_s` until it returns something truthy, and return that.
+
+    Raises:
+        TimeoutError: at the deadline, naming `what`.
+        RuntimeError: from `procs.check()` when one of the children it watches has exited.
+    """
+    deadline = time.monotonic() + timeout_s
+    while not (got := pred()):
+        if procs is not None:
+            procs.check()
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+        time.sleep(period_s)
+    return got
+
+
+def wait_file(path: Path, timeout_s: float) -> Any:
+    """Wait until the JSON file `path` exists (children write it atomically when they stop) and load it."""
+    wait_for(path.exists, timeout_s, path.name)
+    return json.loads(path.read_text())
+
+
+# ---- statistics -------------------------------------------------------------------------------
+def pct(xs: Sequence[float], q: float) -> float | None:
+    """The `q`-quantile of `xs` by rank (the sample at floor(q * len)), None for no samples."""
+    if not xs:
+        return None
+    s = sorted(xs)
+    return s[min(len(s) - 1, math.floor(q * len(s)))]
+
+
+def median(xs: Iterable[float | None], nd: int | None = None) -> float | None:
+    """The median of the values that are not None (rounded to `nd` digits if given); None if there are none."""
+    v = [x for x in xs if x is not None]
+    if not v:
+        return None
+    m = statistics.median(v)
+    return m if nd is None else round(m, nd)
+
+
+def rnd(x: float | None, nd: int = 2) -> float | None:
+    """`round` that passes None through."""
+    return None if x is None else round(x, nd)
+
+
+def ms(x_s: float | None) -> float | None:
+    """Seconds to milliseconds, to the microsecond; None passes through."""
+    return None if x_s is None else round(x_s * 1e3, 3)
+
+
+def ratio(a: float | None, b: float | None) -> float | None:
+    """a / b to two digits; None when either is missing or `b` is zero."""
+    return round(a / b, 2) if a is not None and b else None
+
+
+def window_stats(rows: Sequence[Sequence[Any]], t0: float, t1: float, chunks: int) -> dict[str, Any]:
+    """Latency p50 / p99 in each of `chunks` equal parts of [t0, t1), and their medians over the chunks.
+
+    Args:
+        rows: samples `(t_rx, latency_s, ...)`, the receipt time on the same clock as `t0` and `t1`.
+        t0: the window's start.
+        t1: the window's end (excluded).
+        chunks: how many parts the window is cut into.
+
+    Returns:
+        `p50_ms`, `p99_ms` (medians over the chunks), `pooled` (p50, p99, max and count over the
+        whole window) and `chunks` (each chunk's p50, p99 and count).
+    """
+    inside = [r for r in rows if t0 <= r[0] < t1]
+    width = (t1 - t0) / chunks
+    per: list[dict[str, Any]] = []
+    for k in range(chunks):
+        lat = [r[1] for r in inside if t0 + k * width <= r[0] < t0 + (k + 1) * width]
+        per.append({"p50_ms": ms(pct(lat, 0.5)), "p99_ms": ms(pct(lat, 0.99)), "n": len(lat)})
+    pooled = [r[1] for r in inside]
+    return {
+        "p50_ms": median((c["p50_ms"] for c in per), 3),
+        "p99_ms": median((c["p99_ms"] for c in per), 3),
+        "pooled": {
+            "p50_ms": ms(pct(pooled, 0.5)),
+            "p99_ms": ms(pct(pooled, 0.99)),
+            "max_ms": ms(max(pooled) if pooled else None),
+            "n": len(pooled),
+        },
+        "chunks": per,
+    }
+
+
+def median_fields(runs: Sequence[dict[str, Any]], nd: int = 4) -> dict[str, Any]:
+    """Field by field, the median over `runs` of every numeric field (a run may lack some).
+
+    A `phases` field (a dict of times) is reduced the same way, phase by phase, and comes back
+    ordered by time.
+    """
+    keys = sorted({k for r in runs for k, v in r.items() if isinstance(v, int | float)})
+    out: dict[str, Any] = {k: median((r.get(k) for r in runs), nd) for k in keys}
+    phases = [r["phases"] for r in runs if r.get("phases")]
+    if phases:
+        names = {k for ph in phases for k in ph}
+        ph_med = {k: median((ph.get(k) for ph in phases), nd) for k in names}
+        out["phases"] = dict(sorted(ph_med.items(), key=lambda kv: kv[1]))
+    return out
+
+
+# ---- results and the machine ------------------------------------------------------------------
+def result_path(name: str) -> Path:
+    """Where the benchmark `name` writes its figures: benchmarks/results/<name>.json."""
+    return RESULTS_DIR / f"{name}.json"
+
+
+def write_json(path: Path | str, data: Any, indent: int | None = 1) -> Path:
+    """Write `data` as JSON to `path` atomically (through a temporary file and a rename); parents are made.
+
+    Returns:
+        The path written.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=indent) + ("\n" if indent is not None else ""))
+    os.replace(tmp, path)
+    return path
+
+
+def machine() -> dict[str, Any]:
+    """The host a figure was taken on: name, CPUs and their model, Python, OS, and the 1-minute load."""
+    return {
+        "host": platform.node(),
+        "cpus": os.cpu_count(),
+        "cpu_model": cpu_model(),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "load_1m": round(os.getloadavg()[0], 2),
+    }
+
+
+def cpu_model() -> str:
+    """The CPU's model name from /proc/cpuinfo (elsewhere what `platform` knows)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def dist_version(name: str) -> str | None:
+    """The installed version of the distribution `name`, None if it is not installed."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(name)
+    except PackageNotFoundError:
+        return None

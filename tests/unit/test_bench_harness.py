@@ -1,0 +1,137 @@
+"""The benchmarks' shared harness: its statistics, JSON writing, waiting and process checks."""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+from benchmarks import harness
+
+
+def test_pct_is_by_rank_and_none_for_no_samples() -> None:
+    xs = [float(x) for x in range(1, 101)]  # 1 .. 100, shuffled order must not matter
+    assert harness.pct(list(reversed(xs)), 0.5) == 51.0  # floor(0.5 * 100) = index 50
+    assert harness.pct(xs, 0.99) == 100.0
+    assert harness.pct(xs, 1.0) == 100.0  # clamped to the last sample
+    assert harness.pct(xs, 0.0) == 1.0
+    assert harness.pct([], 0.5) is None
+
+
+def test_median_skips_missing_values_and_rounds() -> None:
+    assert harness.median([3.0, None, 1.0, 2.0]) == 2.0
+    assert harness.median([1.0, 2.0], 1) == 1.5
+    assert harness.median([1 / 3, 2 / 3], 3) == 0.5
+    assert harness.median([None, None]) is None
+    assert harness.median([]) is None
+
+
+def test_small_helpers_pass_none_through() -> None:
+    assert harness.ms(0.0012345) == 1.234  # rounded to the microsecond, in ms
+    assert harness.ms(None) is None
+    assert harness.rnd(1.23456, 3) == 1.235
+    assert harness.rnd(None) is None
+    assert harness.ratio(3.0, 2.0) == 1.5
+    assert harness.ratio(3.0, 0.0) is None
+    assert harness.ratio(None, 2.0) is None
+
+
+def test_window_stats_cuts_the_window_in_chunks_and_takes_medians() -> None:
+    # 4 chunks of 1 s; in chunk k every latency is k + 1 ms, samples outside [0, 4) are ignored
+    rows = [(k + i / 10, (k + 1) * 1e-3, "uav1") for k in range(4) for i in range(10)]
+    rows += [(-0.5, 1.0, "uav1"), (4.0, 1.0, "uav1")]
+    st = harness.window_stats(rows, 0.0, 4.0, 4)
+    assert [c["n"] for c in st["chunks"]] == [10, 10, 10, 10]
+    assert [c["p50_ms"] for c in st["chunks"]] == [1.0, 2.0, 3.0, 4.0]
+    assert st["p50_ms"] == 2.5 and st["p99_ms"] == 2.5  # medians over the chunks
+    assert st["pooled"] == {"p50_ms": 3.0, "p99_ms": 4.0, "max_ms": 4.0, "n": 40}
+
+
+def test_window_stats_of_an_empty_window() -> None:
+    st = harness.window_stats([(10.0, 0.001)], 0.0, 1.0, 2)
+    assert st["p50_ms"] is None and st["p99_ms"] is None
+    assert st["pooled"] == {"p50_ms": None, "p99_ms": None, "max_ms": None, "n": 0}
+    assert [c["n"] for c in st["chunks"]] == [0, 0]
+
+
+def test_median_fields_reduces_numbers_and_phases_and_skips_the_rest() -> None:
+    runs = [
+        {"token": 1.0, "first_state": 2.0, "label": "a", "phases": {"main": 0.1, "imports": 0.9}},
+        {"token": 3.0, "first_state": 4.0, "label": "b", "phases": {"main": 0.3, "imports": 0.5}},
+        {"token": 2.0, "phases": None},
+    ]
+    med = harness.median_fields(runs)
+    assert med["token"] == 2.0
+    assert med["first_state"] == 3.0  # the run without it does not count
+    assert "label" not in med
+    assert med["phases"] == {"main": 0.2, "imports": 0.7}
+    assert list(med["phases"]) == ["main", "imports"]  # ordered by time
+
+
+def test_write_json_round_trips_makes_parents_and_leaves_no_temporary(tmp_path: Path) -> None:
+    data = {"meta": {"cpus": 2}, "rows": [{"n": 3, "p99_ms": 1.5, "error": None}]}
+    path = harness.write_json(tmp_path / "results" / "x.json", data)
+    assert path == tmp_path / "results" / "x.json"
+    assert json.loads(path.read_text()) == data
+    harness.write_json(path, [1, 2], indent=None)  # replaces the file whole
+    assert json.loads(path.read_text()) == [1, 2]
+    assert [p.name for p in path.parent.iterdir()] == ["x.json"]
+
+
+def test_result_path_is_under_benchmarks_results() -> None:
+    p = harness.result_path("bench_fleet")
+    assert p.name == "bench_fleet.json"
+    assert p.parent == Path(harness.__file__).resolve().parent / "results"
+
+
+def test_machine_describes_the_host() -> None:
+    m = harness.machine()
+    assert m["cpus"] and m["cpus"] >= 1
+    assert m["python"].count(".") == 2
+    assert {"host", "cpu_model", "platform", "load_1m"} <= set(m)
+    assert harness.dist_version("pytest") == pytest.__version__
+    assert harness.dist_version("no-such-distribution-here") is None
+
+
+def test_wait_for_returns_the_first_truthy_value() -> None:
+    calls = iter([None, 0, [], {"ready": True}])
+    assert harness.wait_for(lambda: next(calls), 5.0, "ready", period_s=0.001) == {"ready": True}
+
+
+def test_wait_for_names_what_it_waited_for_at_the_deadline() -> None:
+    with pytest.raises(TimeoutError, match="waiting for the moon"):
+        harness.wait_for(lambda: None, 0.05, "the moon", period_s=0.01)
+
+
+def test_wait_for_sees_an_event_set_by_another_thread() -> None:
+    ev = threading.Event()
+    threading.Timer(0.05, ev.set).start()
+    assert harness.wait_for(ev.is_set, 10.0, "the event", period_s=0.005) is True
+
+
+@pytest.mark.timeout(30)
+def test_a_child_that_exits_ends_the_wait_naming_it(tmp_path: Path) -> None:
+    procs = harness.Procs(tmp_path)
+    try:
+        procs.spawn([sys.executable, "-c", "print('bye'); raise SystemExit(3)"], "quitter")
+        with pytest.raises(RuntimeError, match=r"quitter exited with 3; see .*quitter-0\.log"):
+            harness.wait_for(lambda: False, 20.0, "never", period_s=0.01, procs=procs)
+        assert "bye" in (tmp_path / "quitter-0.log").read_text()
+    finally:
+        procs.close()
+
+
+@pytest.mark.timeout(30)
+def test_close_stops_every_child_by_its_group(tmp_path: Path) -> None:
+    procs = harness.Procs(tmp_path)
+    sleeper = [sys.executable, "-c", "import time\nwhile True: time.sleep(0.05)"]
+    try:
+        children = [procs.spawn(sleeper, f"sleeper{i}") for i in range(2)]
+        procs.check()  # both still run
+    finally:
+        procs.close(grace_s=10.0)
+    assert all(p.returncode is not None for p in children)  # SIGINT ended them: KeyboardInterrupt
+    assert procs.procs == []
