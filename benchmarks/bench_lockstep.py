@@ -11,10 +11,10 @@ grid 2 m apart (>= 2 c) flying to a common target with dd_ip = 1 m (paper-4.4 pa
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
-from pathlib import Path
+
+from harness import result_path, write_json
 
 from agents.lockstep import run_lockstep
 from swarm.scenario import Scenario, load_scenario, shipped_scenario
@@ -69,9 +69,7 @@ def main() -> None:
             f"{r['case']:<10} {r['agents']:>6} {r['sim_s']:>6g} {r['wall_s']:>7.2f} {r['real_time_factor']:>11.2f} "
             f"{r['min_separation_m']!s:>9} {r['safety_violations']:>5}"
         )
-    out = Path(__file__).parent / "results" / "bench_lockstep.json"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps(rows, indent=2) + "\n")
+    print(f"wrote {write_json(result_path('bench_lockstep'), rows)}")
 
 
 if __name__ == "__main__":

@@ -9,9 +9,9 @@ paper's cost exactly, without our separation guard), to show what the guard buys
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
-from pathlib import Path
+
+from harness import result_path, write_json
 
 from agents.lockstep import run_lockstep
 from swarm.params import PlannerParams
@@ -74,9 +74,7 @@ def main() -> None:
     print(" | ".join(cols))
     for r in rows:
         print(" | ".join(str(r[c]) for c in cols))
-    out = Path(__file__).parent / "results" / "bench_paper.json"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps(rows, indent=2) + "\n")
+    print(f"wrote {write_json(result_path('bench_paper'), rows)}")
 
 
 if __name__ == "__main__":

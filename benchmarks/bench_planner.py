@@ -1,4 +1,4 @@
-"""Benchmark of the PSO planner against pyswarms and a NumPy PSO, measured as /work/shared/PERF-ANCHORS.md says.
+"""Benchmark of the PSO planner against pyswarms and a NumPy PSO: time and quality on the same cost.
 
 Every solver is timed in the same process, interleaved in rotating order scene by scene, on random 2-D
 scenes of two families: *transit* (goal 1.5-4 m away, q neighbours in the 1-4 m annulus) and *hover* (goal
@@ -12,7 +12,7 @@ obstacles within 3 m) is applied once per scene, so "q" is the number of neighbo
 
 Quality is the gap to f*, the best of a 401 x 401 grid refined by six 21 x 21 zooms around its five best
 points and of every solver's answer: gap = (f(h) - f*) / |f*|. The table also gives the share of solves
-within 1 % of the achievable improvement f(0) - f* (PERF-ANCHORS' stricter measure).
+within 1 % of the achievable improvement f(0) - f* (the stricter measure).
 
 ``--sweep`` times the bare kernel (warm, not interleaved) at several budgets (n_particles x n_iters +
 n_polish) and scores them the same way: the measurement behind PlannerParams' defaults, summarised in
@@ -24,13 +24,12 @@ it 50-70 us over a warm loop (about 24 us at q = 10, m = 5).
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
+from harness import machine, result_path, write_json
 
 from swarm.params import PlannerParams
 from swarm.pso import kernels
@@ -42,7 +41,7 @@ W, C1, C2 = 0.7298, 1.49618, 1.49618
 # our guard (a wall inside c + margin, swarm.params) is off here, or it would be a different problem.
 PARAMS = PlannerParams(dd_ip_m=1.0, guard=False)
 PARAM_ARRAY = PARAMS.as_array()
-RESULTS = Path(__file__).parent / "results" / "bench_planner.json"
+RESULTS = result_path("bench_planner")
 CELLS = [(fam, q, m) for fam in ("transit", "hover") for q in (2, 10, 50) for m in (0, 5)]
 
 
@@ -284,16 +283,13 @@ def main(argv: list[str] | None = None) -> None:
     if args.sweep:
         budgets = [(10, 10, 80), (12, 12, 100), (16, 16, 100), (20, 20, 0), (40, 50, 0)]
         rows = sweep(n_scenes, budgets, args.seed)
-        RESULTS.parent.mkdir(parents=True, exist_ok=True)
-        RESULTS.with_name("bench_planner_sweep.json").write_text(json.dumps(rows, indent=1))
+        print(f"wrote {write_json(result_path('bench_planner_sweep'), rows)}")
         return
     cells = [run_cell(fam, q, m, n_scenes, args.seed) for fam, q, m in CELLS]
     _print_table(cells)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
     meta = {"params": PARAMS.model_dump(), "scenes_per_cell": n_scenes, "seed": args.seed,
-            "numpy": np.__version__}
-    RESULTS.write_text(json.dumps({"meta": meta, "cells": cells}, indent=1))
-    print(f"wrote {RESULTS}")
+            "numpy": np.__version__, "machine": machine()}
+    print(f"wrote {write_json(RESULTS, {'meta': meta, 'cells': cells})}")
 
 
 if __name__ == "__main__":

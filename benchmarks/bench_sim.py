@@ -13,29 +13,24 @@ Run: python benchmarks/bench_sim.py [--quick]
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
-import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
+from harness import ROOT, machine, result_path, write_json
 
-_ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(_ROOT))
-
-from sim import ControlGains, QuadParams, Quadrotor, make_state, step_many  # noqa: E402
+from sim import ControlGains, QuadParams, Quadrotor, make_state, step_many
 
 DT_S = 0.002
 PARAMS = QuadParams()
 GAINS = ControlGains()
-RESULTS = _ROOT / "benchmarks" / "results" / "bench_sim.json"
+RESULTS = result_path("bench_sim")
 
 
-# ---- plain NumPy version of the same model (PAPER.md eq. 10-13) --------------------------------
+# ---- plain NumPy version of the same model (docs/paper.md, eq. 10-13) --------------------------------
 _I1 = np.array([1, 2, 0])
 _I2 = np.array([2, 0, 1])
 
@@ -232,31 +227,29 @@ def main() -> None:
           f"{'met' if medians['numba_single'] >= target else 'NOT met'} (single), "
           f"{'met' if medians['numba_many_300'] >= target else 'NOT met'} (step_many)")  # fmt: skip
 
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(
-        json.dumps(
-            {
-                "benchmark": "bench_sim",
-                "quick": args.quick,
-                "dt_s": DT_S,
-                "repeats": repeats,
-                "unit": "RK4+controller steps per second, one thread",
-                "median_steps_per_s": medians,
-                "all_steps_per_s": rates,
-                "ratio_to_numpy": {name: m / numpy_rate for name, m in medians.items()},
-                "rotorpy": "measured" if rotorpy_case is not None else "not installed",
-                "numba_vs_numpy_max_pos_diff_m": model_diff_m,
-                "warmup_s": warmup_s,
-                "python": platform.python_version(),
-                "numpy": np.__version__,
-                "machine": platform.machine(),
-                "processor": platform.processor(),
-                "cpu_count": os.cpu_count(),
-            },
-            indent=2,
-        )
+    write_json(
+        RESULTS,
+        {
+            "benchmark": "bench_sim",
+            "quick": args.quick,
+            "dt_s": DT_S,
+            "repeats": repeats,
+            "unit": "RK4+controller steps per second, one thread",
+            "median_steps_per_s": medians,
+            "all_steps_per_s": rates,
+            "ratio_to_numpy": {name: m / numpy_rate for name, m in medians.items()},
+            "rotorpy": "measured" if rotorpy_case is not None else "not installed",
+            "numba_vs_numpy_max_pos_diff_m": model_diff_m,
+            "warmup_s": warmup_s,
+            "python": platform.python_version(),
+            "numpy": np.__version__,
+            "machine": platform.machine(),
+            "processor": platform.processor(),
+            "cpu_count": os.cpu_count(),
+            "system": machine(),
+        },
     )
-    print(f"wrote {RESULTS.relative_to(_ROOT)}")
+    print(f"wrote {RESULTS.relative_to(ROOT)}")
 
 
 if __name__ == "__main__":

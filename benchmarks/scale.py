@@ -43,8 +43,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import sys
 import tempfile
@@ -54,82 +52,16 @@ import uuid
 from pathlib import Path
 from typing import Any, NamedTuple
 
-_ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(_ROOT))
+from harness import RESULTS_DIR, ROOT, machine, pct, write_json
+from procstat import cpu_split, proc_cpu_s, proc_mem_mib, threads_cpu_s
+from scale_report import plot, print_table
 
-from agents.launch import Launch, LaunchError, LaunchProbe, launch  # noqa: E402
-from swarm.fleet import Fleet  # noqa: E402
-from swarm.scenario import load_scenario, shipped_scenario  # noqa: E402
+from agents.launch import Launch, LaunchError, LaunchProbe, launch
+from swarm.fleet import Fleet
+from swarm.scenario import load_scenario, shipped_scenario
 
-RESULTS = _ROOT / "benchmarks" / "results"
-SCENARIO = _ROOT / "scenarios" / "scale-lattice.toml"
+SCENARIO = shipped_scenario("scale-lattice")
 STEADY_S = 15.0  # the window at the end of the flight for the steady inbound rate
-TICK = os.sysconf("SC_CLK_TCK")
-
-
-def _stat_cpu_s(stat: str) -> float:
-    """utime + stime in seconds from a /proc/<pid>[/task/<tid>]/stat line."""
-    f = stat.rsplit(")", 1)[1].split()
-    return (int(f[11]) + int(f[12])) / TICK
-
-
-def proc_cpu_s(pid: int) -> float | None:
-    try:
-        return _stat_cpu_s(Path(f"/proc/{pid}/stat").read_text())
-    except OSError:
-        return None
-
-
-def threads_cpu_s(pids: list[int]) -> dict[tuple[int, str], tuple[str, float]]:
-    """utime + stime of every thread of `pids`, by (pid, tid), with the thread's name: "python" for
-    the interpreter's threads (the agents' loop), "rx", "tx", "net" ... for Zenoh's runtime. Python
-    callbacks Zenoh runs on its own threads (liveliness, commands, queries) count as Zenoh's; with
-    `state_delivery = "tick"` the states are taken on the loop's thread."""
-    out = {}
-    for pid in pids:
-        try:
-            tids = os.listdir(f"/proc/{pid}/task")
-        except OSError:
-            continue
-        for tid in tids:
-            try:
-                st = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
-            except OSError:
-                continue
-            name = st[st.index("(") + 1 : st.rindex(")")].rstrip("0123456789").rstrip("-_")
-            name = "python" if name.startswith("python") else name  # python3.11 -> python3. (15 chars)
-            out[(pid, tid)] = (name, _stat_cpu_s(st))
-    return out
-
-
-def cpu_split(t0: dict, t1: dict, dt: float) -> dict[str, float]:
-    """% of one core by thread name over `dt` (threads that ended meanwhile are not counted)."""
-    split: dict[str, float] = {}
-    for k, (name, cpu) in t1.items():
-        split[name] = split.get(name, 0.0) + cpu - (t0[k][1] if k in t0 else 0.0)
-    return {name: round(100 * v / dt, 1) for name, v in sorted(split.items(), key=lambda x: -x[1]) if v > 0}
-
-
-def proc_mem_mib(pid: int) -> tuple[float | None, float | None]:
-    """(VmRSS, Pss) in MiB."""
-    rss = pss = None
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                rss = int(line.split()[1]) / 1024
-        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
-            if line.startswith("Pss:"):
-                pss = int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    return rss, pss
-
-
-def pct(xs: list[float], q: float) -> float | None:
-    if not xs:
-        return None
-    s = sorted(xs)
-    return s[min(len(s) - 1, int(q * len(s)))]
 
 
 class Snapshot(NamedTuple):
@@ -332,89 +264,6 @@ def run_one(
     return row
 
 
-COLS = [
-    ("n", "N"),
-    ("topology", "topology"),
-    ("filter", "filter"),
-    ("agents_per_process", "K"),
-    ("membership_s", "member s"),
-    ("miss_ratio", "miss %"),
-    ("rx_msgs_s", "rx msg/s"),
-    ("rx_msgs_s_steady", "rx steady"),
-    ("cell_peers_lattice", "in cells"),
-    ("range_peers_lattice", "in range"),
-    ("rx_B_s", "rx B/s"),
-    ("latency_ms_p50", "lat p50 ms"),
-    ("latency_ms_p99", "lat p99 ms"),
-    ("cpu_pct_agent", "CPU %/agent"),
-    ("rss_MiB", "RSS MiB"),
-    ("pss_MiB", "PSS MiB"),
-    ("min_sep_m", "min sep m"),
-    ("violations", "viol"),
-    ("agent_view_closest_m", "closest (agents) m"),
-]
-
-
-def fmt(key: str, v: Any) -> str:
-    if v is None:
-        return "-"
-    if key == "miss_ratio":
-        return f"{100 * v:.2f}"
-    if isinstance(v, float):
-        return f"{v:.2f}" if abs(v) < 100 else f"{v:.0f}"
-    return str(v)
-
-
-def print_table(rows: list[dict[str, Any]]) -> None:
-    cells = [[h for _k, h in COLS]] + [[fmt(k, r.get(k)) for k, _h in COLS] for r in rows]
-    widths = [max(len(c[i]) for c in cells) for i in range(len(COLS))]
-    for j, c in enumerate(cells):
-        print("  ".join(x.rjust(w) for x, w in zip(c, widths, strict=True)))
-        if j == 0:
-            print("  ".join("-" * w for w in widths))
-    for r in rows:
-        if "error" in r:
-            print(f"N={r['n']} {r['topology']} {r['filter']} K={r['agents_per_process']}: {r['error']}")
-
-
-def plot(rows: list[dict[str, Any]], out_dir: Path, stem: str = "scale") -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figs = [
-        ("membership_s", "time to full membership [s]"),
-        ("miss_ratio", "deadline-miss ratio"),
-        ("rx_msgs_s", "inbound states per agent [1/s]"),
-        ("latency_ms_p99", "state latency p99 [ms]"),
-        ("cpu_pct_agent", "CPU per agent [% of a core]"),
-        ("rss_MiB", "RSS per process [MiB]"),
-    ]
-    paths = []
-    series: dict[str, list[dict[str, Any]]] = {}
-    for r in rows:
-        series.setdefault(f"{r['topology']}, {r['filter']}, K={r['agents_per_process']}", []).append(r)
-    for key, label in figs:
-        fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
-        for name, rs in series.items():
-            pts = sorted((r["n"], r[key]) for r in rs if r.get(key) is not None)
-            if pts:
-                ax.plot(*zip(*pts, strict=True), "o-", label=name)
-        ax.set_xscale("log")
-        ax.set_ylim(bottom=0)  # every figure is a rate, a time or a size: its zero is the reference
-        ax.set_xlabel("agents N")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-        if ax.get_legend_handles_labels()[1]:
-            ax.legend(fontsize=7)
-        p = out_dir / f"{stem}-{key}.png"
-        fig.savefig(p, dpi=100)
-        plt.close(fig)
-        paths.append(p)
-    return paths
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="N = 10, 20 only, router and mesh, filtered")
@@ -443,7 +292,7 @@ def main(argv: list[str] | None = None) -> int:
         metavar="FIELD=VALUE",
         help="AgentConfig override, e.g. control_rate_hz=25",
     )
-    ap.add_argument("--out", default=str(RESULTS))
+    ap.add_argument("--out", default=str(RESULTS_DIR))
     a = ap.parse_args(argv)
     try:
         scenario = Path(a.scenario) if a.scenario.endswith(".toml") else shipped_scenario(a.scenario)
@@ -494,15 +343,15 @@ def main(argv: list[str] | None = None) -> int:
         )
     print_table(rows)
     res = {
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
-        "scenario": str(scenario.resolve().relative_to(_ROOT))
-        if scenario.resolve().is_relative_to(_ROOT)
+        "machine": machine(),
+        "scenario": str(scenario.resolve().relative_to(ROOT))
+        if scenario.resolve().is_relative_to(ROOT)
         else str(scenario),
         "steady_s": a.steady_s,
         "overrides": overrides,
         "rows": rows,
     }
-    results.write_text(json.dumps(res, indent=1))
+    write_json(results, res)
     pngs = plot(rows, out_dir, stem)
     print(f"wrote {results} and {len(pngs)} figures ({out_dir}/{stem}-*.png)")
     return 0

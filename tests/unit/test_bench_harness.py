@@ -1,15 +1,16 @@
-"""The benchmarks' shared harness: its statistics, JSON writing, waiting and process checks."""
+"""The benchmarks' shared harness (statistics, JSON writing, waiting, processes) and its /proc readers."""
 
 from __future__ import annotations
 
 import json
+import os
 import sys
 import threading
 from pathlib import Path
 
 import pytest
 
-from benchmarks import harness
+from benchmarks import harness, procstat
 
 
 def test_pct_is_by_rank_and_none_for_no_samples() -> None:
@@ -135,3 +136,29 @@ def test_close_stops_every_child_by_its_group(tmp_path: Path) -> None:
         procs.close(grace_s=10.0)
     assert all(p.returncode is not None for p in children)  # SIGINT ended them: KeyboardInterrupt
     assert procs.procs == []
+
+
+def test_procstat_reads_this_process() -> None:
+    pid = os.getpid()
+    sum(i * i for i in range(200_000))  # some CPU time to count
+    cpu_s = procstat.proc_cpu_s(pid)
+    assert cpu_s is not None and cpu_s > 0
+    threads = procstat.threads_cpu_s([pid])
+    assert threads and all(k[0] == pid and cpu >= 0 for k, (_name, cpu) in threads.items())
+    assert procstat.sched_ns(pid) > 0
+    rss_mib, pss_mib = procstat.proc_mem_mib(pid)
+    assert rss_mib is not None and rss_mib > 1
+    assert procstat.proc_cpu_s(2**22 + 1) is None  # above the kernel's pid limit: gone is not an error
+    assert procstat.threads_cpu_s([2**22 + 1]) == {}
+
+
+def test_stat_cpu_s_parses_a_name_with_spaces_and_parentheses() -> None:
+    fields = ["S"] + ["0"] * 10 + [str(3 * procstat.TICK_HZ), str(procstat.TICK_HZ)] + ["0"] * 30
+    line = "1234 (a (weird) name) " + " ".join(fields)
+    assert procstat.stat_cpu_s(line) == 4.0  # utime 3 s + stime 1 s
+
+
+def test_cpu_split_counts_by_thread_name_over_the_window() -> None:
+    t0 = {(1, "11"): ("python", 1.0), (1, "12"): ("rx", 0.5), (1, "13"): ("tx", 2.0)}
+    t1 = {(1, "11"): ("python", 1.5), (1, "12"): ("rx", 0.75), (1, "14"): ("rx", 0.25)}  # 13 ended, 14 began
+    assert procstat.cpu_split(t0, t1, 2.0) == {"python": 25.0, "rx": 25.0}
