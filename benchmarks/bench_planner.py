@@ -288,7 +288,7 @@ def main(argv: list[str] | None = None) -> None:
     cells = [run_cell(fam, q, m, n_scenes, args.seed) for fam, q, m in CELLS]
     _print_table(cells)
     meta = {"params": PARAMS.model_dump(), "scenes_per_cell": n_scenes, "seed": args.seed,
-            "numpy": np.__version__, "machine": machine()}
+            "numpy": np.__version__, **machine()}
     print(f"wrote {write_json(RESULTS, {'meta': meta, 'cells': cells})}")
 
 

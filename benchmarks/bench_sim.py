@@ -246,7 +246,7 @@ def main() -> None:
             "machine": platform.machine(),
             "processor": platform.processor(),
             "cpu_count": os.cpu_count(),
-            "system": machine(),
+            "meta": {k: v for k, v in machine().items() if k not in ("cpus", "python")},  # those are above
         },
     )
     print(f"wrote {RESULTS.relative_to(ROOT)}")
