@@ -44,7 +44,7 @@ from typing import Any
 from fleet_report import median_over_runs, print_report
 from fleet_run import run_fleet
 from fleet_startup import run_startup
-from harness import dist_version, machine, result_path, write_json
+from harness import add_out_option, dist_version, machine, write_json
 
 LATENCY_DEFINITION = (
     "ours: time.time() when a neighbour's state enters the probe agent's "
@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=1, help="runs of every size; medians over them are printed")
     ap.add_argument("--stagger", type=float, default=0.1, help="delay between agent starts [s]")
     ap.add_argument("--no-startup", action="store_true")
-    ap.add_argument("--out", default=str(result_path("bench_fleet")))
+    add_out_option(ap, "bench_fleet")
     ap.add_argument("--keep-tmp", action="store_true", help="keep the logs and per-sample data")
     a = ap.parse_args(argv)
     if a.repeats < 1:

@@ -5,7 +5,7 @@ cells around it, Algorithm 1, PSO, vehicle at 2 ms) in one process on one core. 
 grid 2 m apart (>= 2 c) flying to a common target with dd_ip = 1 m (paper-4.4 parameters); the
 3-agent row is paper-4.4 itself.
 
-    python benchmarks/bench_lockstep.py            # table + benchmarks/results/bench_lockstep.json
+    python benchmarks/bench_lockstep.py [--quick] [--out FILE]   # table + benchmarks/results/bench_lockstep.json
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import argparse
 import statistics
 import time
 
-from harness import result_path, write_json
+from harness import add_out_option, write_json
 
 from agents.lockstep import run_lockstep
 from swarm.scenario import Scenario, load_scenario, shipped_scenario
@@ -38,6 +38,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--quick", action="store_true")
+    add_out_option(ap, "bench_lockstep")
     args = ap.parse_args()
     rows = []
     paper = load_scenario(shipped_scenario("paper-4.4"))
@@ -69,7 +70,7 @@ def main() -> None:
             f"{r['case']:<10} {r['agents']:>6} {r['sim_s']:>6g} {r['wall_s']:>7.2f} {r['real_time_factor']:>11.2f} "
             f"{r['min_separation_m']!s:>9} {r['safety_violations']:>5}"
         )
-    print(f"wrote {write_json(result_path('bench_lockstep'), rows)}")
+    print(f"wrote {write_json(args.out, rows)}")
 
 
 if __name__ == "__main__":

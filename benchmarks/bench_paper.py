@@ -3,7 +3,7 @@
 For each scenario and seed, `swarm sim`'s metrics; for paper-4.4 also with `guard = false` (the
 paper's cost exactly, without our separation guard), to show what the guard buys.
 
-    python benchmarks/bench_paper.py [--seeds 20]   # table + benchmarks/results/bench_paper.json
+    python benchmarks/bench_paper.py [--seeds 20] [--out FILE]   # table + benchmarks/results/bench_paper.json
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import statistics
 
-from harness import result_path, write_json
+from harness import add_out_option, write_json
 
 from agents.lockstep import run_lockstep
 from swarm.params import PlannerParams
@@ -45,6 +45,7 @@ def summarise(name: str, runs: list[dict]) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20, help="seeds for paper-4.4 (the others are seed-independent)")
+    add_out_option(ap, "bench_paper")
     args = ap.parse_args()
     rows = []
     for name in ("paper-4.1", "paper-4.2a", "paper-4.2b", "paper-4.3"):
@@ -74,7 +75,7 @@ def main() -> None:
     print(" | ".join(cols))
     for r in rows:
         print(" | ".join(str(r[c]) for c in cols))
-    print(f"wrote {write_json(result_path('bench_paper'), rows)}")
+    print(f"wrote {write_json(args.out, rows)}")
 
 
 if __name__ == "__main__":

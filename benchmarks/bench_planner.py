@@ -27,6 +27,7 @@ import argparse
 import logging
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 from harness import machine, result_path, write_json
@@ -41,7 +42,6 @@ W, C1, C2 = 0.7298, 1.49618, 1.49618
 # our guard (a wall inside c + margin, swarm.params) is off here, or it would be a different problem.
 PARAMS = PlannerParams(dd_ip_m=1.0, guard=False)
 PARAM_ARRAY = PARAMS.as_array()
-RESULTS = result_path("bench_planner")
 CELLS = [(fam, q, m) for fam in ("transit", "hover") for q in (2, 10, 50) for m in (0, 5)]
 
 
@@ -276,6 +276,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--scenes", type=int, default=None, help="scenes per cell")
     ap.add_argument("--seed", type=int, default=2017)
     ap.add_argument("--sweep", action="store_true", help="sweep the kernel's budget instead")
+    ap.add_argument("--out", type=Path, default=None, help="the JSON file (default bench_planner[_sweep].json)")
     args = ap.parse_args(argv)
     n_scenes = args.scenes or (40 if args.quick else 300)
     logging.getLogger("pyswarms").setLevel(logging.ERROR)
@@ -283,13 +284,15 @@ def main(argv: list[str] | None = None) -> None:
     if args.sweep:
         budgets = [(10, 10, 80), (12, 12, 100), (16, 16, 100), (20, 20, 0), (40, 50, 0)]
         rows = sweep(n_scenes, budgets, args.seed)
-        print(f"wrote {write_json(result_path('bench_planner_sweep'), rows)}")
+        out = write_json(args.out or result_path("bench_planner_sweep"), rows)
+        print(f"wrote {out}")
         return
     cells = [run_cell(fam, q, m, n_scenes, args.seed) for fam, q, m in CELLS]
     _print_table(cells)
     meta = {"params": PARAMS.model_dump(), "scenes_per_cell": n_scenes, "seed": args.seed,
             "numpy": np.__version__, **machine()}
-    print(f"wrote {write_json(RESULTS, {'meta': meta, 'cells': cells})}")
+    out = write_json(args.out or result_path("bench_planner"), {"meta": meta, "cells": cells})
+    print(f"wrote {out}")
 
 
 if __name__ == "__main__":

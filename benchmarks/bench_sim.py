@@ -7,7 +7,7 @@ Measures (single thread, so "per core"):
                    per step for one vehicle (the "obvious" implementation)
   rotorpy          RotorPy's Multirotor.step at dt 2 ms, if rotorpy is importable (not installed here)
 Cases run interleaved in rotating order; medians over repeats. Writes benchmarks/results/bench_sim.json.
-Run: python benchmarks/bench_sim.py [--quick]
+Run: python benchmarks/bench_sim.py [--quick] [--out FILE]
 """
 
 from __future__ import annotations
@@ -20,14 +20,13 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-from harness import ROOT, machine, result_path, write_json
+from harness import add_out_option, machine, write_json
 
 from sim import ControlGains, QuadParams, Quadrotor, make_state, step_many
 
 DT_S = 0.002
 PARAMS = QuadParams()
 GAINS = ControlGains()
-RESULTS = result_path("bench_sim")
 
 
 # ---- plain NumPy version of the same model (docs/paper.md, eq. 10-13) --------------------------------
@@ -182,6 +181,7 @@ def main() -> None:
     """Run the benchmark, print a table and write the JSON results."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small sizes and fewer repeats")
+    add_out_option(parser, "bench_sim")
     args = parser.parse_args()
     repeats = 3 if args.quick else 7
     scale = 10 if args.quick else 1
@@ -227,8 +227,8 @@ def main() -> None:
           f"{'met' if medians['numba_single'] >= target else 'NOT met'} (single), "
           f"{'met' if medians['numba_many_300'] >= target else 'NOT met'} (step_many)")  # fmt: skip
 
-    write_json(
-        RESULTS,
+    out = write_json(
+        args.out,
         {
             "benchmark": "bench_sim",
             "quick": args.quick,
@@ -249,7 +249,7 @@ def main() -> None:
             "meta": {k: v for k, v in machine().items() if k not in ("cpus", "python")},  # those are above
         },
     )
-    print(f"wrote {RESULTS.relative_to(ROOT)}")
+    print(f"wrote {out}")
 
 
 if __name__ == "__main__":

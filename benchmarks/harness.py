@@ -19,6 +19,7 @@ this module as `harness` and nothing edits `sys.path`. It imports only the stand
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
@@ -204,6 +205,14 @@ def median_fields(runs: Sequence[dict[str, Any]], nd: int = 4) -> dict[str, Any]
 def result_path(name: str) -> Path:
     """Where the benchmark `name` writes its figures: benchmarks/results/<name>.json."""
     return RESULTS_DIR / f"{name}.json"
+
+
+def add_out_option(ap: argparse.ArgumentParser, name: str) -> None:
+    """The `--out` option every benchmark has: where its JSON goes, `result_path(name)` by default.
+
+    A trial run can write elsewhere and leave the committed results as they are.
+    """
+    ap.add_argument("--out", type=Path, default=result_path(name), help=f"the JSON file (default {name}.json)")
 
 
 def write_json(path: Path | str, data: Any, indent: int | None = 1) -> Path:
