@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -29,13 +30,13 @@ SETTLE_S = 2.0  # after everyone flies: take-off transients pass, the raw pair c
 
 @dataclass
 class Layout:
-    """Who was started where: the agents by id, the probe's id and the raw pair's output files."""
+    """What `_start` started: the agents' ids, the probe's, the seeds, and every process by name."""
 
     ids: list[str]
     probe_id: str
-    seeds: list[str]
-    agents: dict[str, Any] = field(default_factory=dict)  # id -> Popen
-    raw: dict[str, Any] = field(default_factory=dict)  # "rawpub" / "rawsub" -> Popen
+    seeds: list[str]  # the first two agents' endpoints: every later agent connects to them
+    agents: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)  # by id
+    raw: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)  # "rawpub", "rawsub"
 
 
 def _start(procs: Procs, fleet: str, n: int, tmp: Path, stagger_s: float) -> Layout:
