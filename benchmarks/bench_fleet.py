@@ -44,7 +44,7 @@ from typing import Any
 from fleet_report import median_over_runs, print_report
 from fleet_run import run_fleet
 from fleet_startup import run_startup
-from harness import add_out_option, dist_version, machine, write_json
+from harness import add_out_option, dist_version, run_meta, write_json
 
 LATENCY_DEFINITION = (
     "ours: time.time() when a neighbour's state enters the probe agent's "
@@ -81,12 +81,10 @@ def main(argv: list[str] | None = None) -> int:
 
     res: dict[str, Any] = {
         "meta": {
-            "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            **machine(),
+            **run_meta(),
             "zenoh": dist_version("eclipse-zenoh"),
             "numba": numba.__version__,
             "psutil": psutil.__version__,
-            "argv": sys.argv,
             "sizes": sizes,
             "seconds": seconds,
             "chunks": chunks,

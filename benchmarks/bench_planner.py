@@ -30,7 +30,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from harness import machine, result_path, write_json
+from harness import result_path, run_meta, write_json
 
 from swarm.params import PlannerParams
 from swarm.pso import kernels
@@ -290,7 +290,7 @@ def main(argv: list[str] | None = None) -> None:
     cells = [run_cell(fam, q, m, n_scenes, args.seed) for fam, q, m in CELLS]
     _print_table(cells)
     meta = {"params": PARAMS.model_dump(), "scenes_per_cell": n_scenes, "seed": args.seed,
-            "numpy": np.__version__, **machine()}
+            "numpy": np.__version__, **run_meta()}
     out = write_json(args.out or result_path("bench_planner"), {"meta": meta, "cells": cells})
     print(f"wrote {out}")
 

@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-from harness import add_out_option, machine, write_json
+from harness import add_out_option, run_meta, write_json
 
 from sim import ControlGains, QuadParams, Quadrotor, make_state, step_many
 
@@ -246,7 +246,7 @@ def main() -> None:
             "machine": platform.machine(),
             "processor": platform.processor(),
             "cpu_count": os.cpu_count(),
-            "meta": {k: v for k, v in machine().items() if k not in ("cpus", "python")},  # those are above
+            "meta": {k: v for k, v in run_meta().items() if k not in ("cpus", "python")},  # those are above
         },
     )
     print(f"wrote {out}")

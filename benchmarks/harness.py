@@ -13,8 +13,8 @@ this module as `harness` and nothing edits `sys.path`. It imports only the stand
   statistics per chunk of a window (`window_stats`), whose medians over chunks resist one slow spell
   of a shared machine.
 - Results: `write_json` writes atomically (a polling reader never sees half a file);
-  `result_path(name)` is `benchmarks/results/<name>.json`; `machine()` describes the host a figure
-  was taken on.
+  `result_path(name)` is `benchmarks/results/<name>.json` (`add_out_option` makes it `--out`'s
+  default); `run_meta()` says when, how (`argv`) and on which host (`machine()`) a figure was taken.
 """
 
 from __future__ import annotations
@@ -227,6 +227,16 @@ def write_json(path: Path | str, data: Any, indent: int | None = 1) -> Path:
     tmp.write_text(json.dumps(data, indent=indent) + ("\n" if indent is not None else ""))
     os.replace(tmp, path)
     return path
+
+
+def invocation() -> dict[str, Any]:
+    """When and how this benchmark was run: the local time and its command line (`argv`)."""
+    return {"date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "argv": list(sys.argv)}
+
+
+def run_meta() -> dict[str, Any]:
+    """`invocation()` and `machine()` in one dict: what a result's `meta` holds."""
+    return {**invocation(), **machine()}
 
 
 def machine() -> dict[str, Any]:

@@ -52,7 +52,7 @@ import uuid
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from harness import RESULTS_DIR, ROOT, machine, pct, write_json
+from harness import RESULTS_DIR, ROOT, invocation, machine, pct, write_json
 from procstat import cpu_split, proc_cpu_s, proc_mem_mib, threads_cpu_s
 from scale_report import plot, print_table
 
@@ -343,6 +343,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     print_table(rows)
     res = {
+        "meta": invocation(),
         "machine": machine(),
         "scenario": str(scenario.resolve().relative_to(ROOT))
         if scenario.resolve().is_relative_to(ROOT)

@@ -97,6 +97,13 @@ def test_machine_describes_the_host() -> None:
     assert harness.dist_version("no-such-distribution-here") is None
 
 
+def test_run_meta_says_when_how_and_where() -> None:
+    meta = harness.run_meta()
+    assert meta["argv"] == sys.argv and meta["argv"] is not sys.argv  # a copy, as the command was
+    assert meta["date"][:2] == "20" and "T" in meta["date"]
+    assert set(harness.machine()) <= set(meta)
+
+
 def test_wait_for_returns_the_first_truthy_value() -> None:
     calls = iter([None, 0, [], {"ready": True}])
     assert harness.wait_for(lambda: next(calls), 5.0, "ready", period_s=0.001) == {"ready": True}
