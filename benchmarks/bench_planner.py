@@ -17,8 +17,10 @@ within 1 % of the achievable improvement f(0) - f* (the stricter measure).
 ``--sweep`` times the bare kernel (warm, not interleaved) at several budgets (n_particles x n_iters +
 n_polish) and scores them the same way: the measurement behind PlannerParams' defaults, summarised in
 the docstring of ``swarm.params.PlannerParams``. The timed ``swarm.plan`` includes validation, seeding
-and the kernel dispatch; interleaving with pyswarms and the NumPy PSO leaves its caches cold, which costs
-it 50-70 us over a warm loop (about 24 us at q = 10, m = 5).
+and the kernel dispatch; interleaving with pyswarms and the NumPy PSO leaves its caches cold, so it is
+slower here than in a warm loop (compare the sweep's warm figures in docs/results.md).
+
+    python benchmarks/bench_planner.py [--quick | --scenes N] [--sweep] [--out FILE]
 """
 
 from __future__ import annotations
