@@ -18,7 +18,7 @@ within 1 % of the achievable improvement f(0) - f* (the stricter measure).
 n_polish) and scores them the same way: the measurement behind PlannerParams' defaults, summarised in
 the docstring of ``swarm.params.PlannerParams``. The timed ``swarm.plan`` includes validation, seeding
 and the kernel dispatch; interleaving with pyswarms and the NumPy PSO leaves its caches cold, so it is
-slower here than in a warm loop (compare the sweep's warm figures in docs/results.md).
+slower here than in a warm loop (the sweep's kernel figures are warm).
 
     python benchmarks/bench_planner.py [--quick | --scenes N] [--sweep] [--out FILE]
 """
