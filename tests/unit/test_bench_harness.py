@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import sys
 import threading
 from pathlib import Path
+from types import ModuleType, SimpleNamespace
+from typing import Any
 
 import pytest
 
@@ -169,3 +172,112 @@ def test_cpu_split_counts_by_thread_name_over_the_window() -> None:
     t0 = {(1, "11"): ("python", 1.0), (1, "12"): ("rx", 0.5), (1, "13"): ("tx", 2.0)}
     t1 = {(1, "11"): ("python", 1.5), (1, "12"): ("rx", 0.75), (1, "14"): ("rx", 0.25)}  # 13 ended, 14 began
     assert procstat.cpu_split(t0, t1, 2.0) == {"python": 25.0, "rx": 25.0}
+
+
+# ---- the fleet benchmark's figures, from synthetic windows (no processes) ----------------------
+@pytest.fixture
+def fleet_modules(monkeypatch: pytest.MonkeyPatch) -> tuple[ModuleType, ModuleType]:
+    """fleet_summary and fleet_report, imported as `python benchmarks/bench_fleet.py` imports them."""
+    monkeypatch.syspath_prepend(str(Path(harness.__file__).parent))
+    return importlib.import_module("fleet_summary"), importlib.import_module("fleet_report")
+
+
+def _cpu(user_s: float, system_s: float) -> SimpleNamespace:
+    return SimpleNamespace(user=user_s, system=system_s)
+
+
+def _window(fs: ModuleType) -> Any:
+    """Three agents (uav2 the probe) and the raw pair over a 10 s window [100, 110) of the wall clock."""
+    names = ["uav0", "uav1", "uav2", "rawpub", "rawsub"]
+
+    def stats(ticks: int, misses: int, plans: int) -> dict[str, Any]:
+        return {"ticks": ticks, "deadline_misses": misses, "plans": plans, "plan_time_us": {"p50": 40.0, "p99": 90.0}}
+
+    return fs.Window(
+        w0=100.0,
+        w1=110.0,
+        elapsed_s=10.0,
+        stats0={a: stats(1000, 0, 100) for a in names[:3]},
+        stats1={"uav0": stats(1500, 5, 200), "uav1": stats(1500, 0, 200), "uav2": stats(1500, 0, 200)},
+        cpu0={k: _cpu(1.0, 0.5) for k in names},
+        cpu1={
+            "uav0": _cpu(1.2, 0.6),
+            "uav1": _cpu(1.4, 0.6),
+            "uav2": _cpu(2.0, 1.0),
+            "rawpub": _cpu(1.1, 0.5),
+            "rawsub": _cpu(1.0, 0.7),
+        },
+        sched0={k: 0 for k in names},
+        sched1={k: 500_000_000 for k in names},
+        rss={k: [100 * 2**20, 110 * 2**20] for k in names},
+        threads={k: 16 for k in names},
+        full={k: SimpleNamespace(uss=60 * 2**20, pss=70 * 2**20) for k in names},
+        machine_busy_s=12.0,
+    )
+
+
+def _children() -> dict[str, Any]:
+    # the probe heard uav0 at seq 0..9 but seq 5 (one lost) and uav1 at 0..9, each sample 2 ms old (1 ms at
+    # its callback); one sample outside the window does not count
+    rx = [
+        [100.0 + 0.5 * s + 0.01 * i, 0.002, snd, s, 0.001]
+        for i, snd in enumerate(["uav0", "uav1"])
+        for s in range(10)
+        if (snd, s) != ("uav0", 5)
+    ]
+    rx.append([111.0, 0.5, "uav0", 10, 0.5])
+    raw = [[100.0 + 0.5 * s, 0.001, s] for s in range(20)]
+    return {
+        "probe": {"rx": rx, "ticks": 500},
+        "rawsub": {"callback": raw, "ring10ms": raw},
+        "rawpub": {"payload_b": 230},
+    }
+
+
+def test_fleet_summary_from_synthetic_windows(fleet_modules: tuple[ModuleType, ModuleType]) -> None:
+    fs, _report = fleet_modules
+    raw_fleet = {**harness.window_stats([[200.0 + s, 0.004] for s in range(10)], 200.0, 210.0, 2), "window": [100, 110]}
+    raw_fleet["inbound_per_s"] = 1.0
+    got = fs.summarise(["uav0", "uav1", "uav2"], "uav2", _window(fs), _children(), raw_fleet, 2, 1.234)
+    assert got["window_s"] == 10.0 and got["membership_s"] == 1.23
+    assert got["machine_cpu_pct"] == 120.0
+    a = got["agents"]
+    assert a["uav0"]["cpu_pct"] == 3.0 and a["uav1"]["cpu_pct"] == 5.0 and a["uav2"]["probe"]
+    assert a["uav0"]["cpu_pct_schedstat"] == 5.0 and a["uav0"]["ticks_expected"] == 500
+    assert a["uav0"]["miss_ratio"] == 5 / 500 and a["uav0"]["plans_per_s"] == 10.0
+    assert a["uav0"]["rss_mib_max"] == 110.0 and a["uav0"]["uss_mib"] == 60.0
+    assert got["cpu_pct_mean"] == 4.0  # the plain agents only: the probe (15 %) is left out
+    assert got["cpu_pct_total_agents"] == 23.0  # all three
+    assert got["deadline_misses"] == 5 and got["ticks"] == 1500 and got["miss_ratio"] == 5 / 1500
+    assert got["miss_ratio_worst_agent"] == 5 / 500
+    assert got["raw_cpu_pct"] == {"rawpub": 1.0, "rawsub": 2.0}
+    assert got["probe_ticks_total"] == 500
+    ib = got["inbound_at_probe"]
+    assert ib == {"per_s": 1.9, "expected_per_s": 40, "senders": 2, "lost": 1}
+    lat = got["latency"]
+    assert lat["ours"]["p50_ms"] == 2.0 and lat["ours_at_callback"]["p50_ms"] == 1.0
+    assert lat["raw_callback"]["p99_ms"] == 1.0 and lat["ratio_p99"] == 2.0 and lat["ratio_p99_vs_ring10ms"] == 2.0
+    assert lat["ours"]["per_sender_median_ms"] == {"min": 2.0, "max": 2.0}
+    assert lat["raw_fleet"]["p99_ms"] == 4.0 and "window" not in lat["raw_fleet"]
+    assert lat["ours_next_to_raw_fleet"]["p99_ms"] == 2.0 and lat["ratio_p99_vs_raw_fleet"] == 0.5
+    assert lat["raw_payload_b"] == 230
+
+
+def test_fleet_medians_over_runs_and_the_printed_report(
+    fleet_modules: tuple[ModuleType, ModuleType], capsys: pytest.CaptureFixture[str]
+) -> None:
+    fs, report = fleet_modules
+    runs = []
+    for run, p99 in ((1, 3.0), (2, 5.0), (3, 4.0)):
+        raw_fleet = {**harness.window_stats([], 0.0, 1.0, 1), "window": [100, 110], "inbound_per_s": 0.0}
+        rec = fs.summarise(["uav0", "uav1", "uav2"], "uav2", _window(fs), _children(), raw_fleet, 2, 1.0)
+        rec["latency"]["ours"]["p99_ms"] = p99
+        runs.append({"n": 3, "fleet": "f", **rec, "run": run})
+    med = report.median_over_runs(runs)
+    assert med["3"]["runs"] == 3
+    assert med["3"]["ours_p99_ms"] == {"median": 4.0, "runs": [3.0, 5.0, 4.0]}
+    assert med["3"]["raw_fleet_p99_ms"] == {"median": None, "runs": []}  # an empty raw window has no p99
+    report.print_report({"fleets": runs, "medians": med})
+    out = capsys.readouterr().out
+    assert "## 1. state latency" in out and "## 1b. medians over runs" in out and "## 2. per agent process" in out
+    assert "## 3." not in out  # no start-up section in this result
