@@ -199,13 +199,8 @@ class AgentCore:
 
     def handle_obstacle(self, key: str, payload: bytes | None, now_s: float) -> None:
         """An obstacle put (payload) or delete (None) on ``swarm/<fleet>/obstacle/<oid>``."""
-        parts = key.split("/")
-        if len(parts) != 4 or parts[:3] != [keys.ROOT, self.cfg.fleet, "obstacle"]:
-            self.reject(now_s, key, "not an obstacle key of this fleet")
-            return
-        oid = parts[3]
         try:
-            keys.check_name(oid, "obstacle id")
+            oid = keys.parse_obstacle_key(key, self.cfg.fleet)
             if payload is None:
                 self.obstacles.delete(oid)
                 return

@@ -168,7 +168,7 @@ def run_lockstep(
         while pending and pending[0][0] <= k:
             _, key, payload, ev = pending.popleft()
             record_event(rec, now, ev, scn, seed)
-            if key.split("/")[2] == "obstacle":
+            if keys.is_obstacle_key(key):
                 for core in cores:
                     core.handle_obstacle(key, payload, now)
                 continue

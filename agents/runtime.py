@@ -38,7 +38,7 @@ from agents.footprint import release_compiler_pages
 from sim.quadrotor import Quadrotor
 from swarm import keys
 from swarm.messages import OBSTACLE_ENCODING, STATE_ENCODING, encode
-from swarm.transport import open_agent_session, replies
+from swarm.transport import DEFAULT_LEASE_MS, open_agent_session, replies
 
 log = logging.getLogger("swarm.agent")
 
@@ -64,11 +64,6 @@ def share_decoding(maxsize: int = 4096) -> None:
     _parse = functools.lru_cache(maxsize=maxsize)(parse_state)
 
 
-def stats_key(fleet: str, agent_id: str) -> str:
-    """Extension of the contract: an agent's planner and loop statistics (queryable)."""
-    return f"{keys.fleet_prefix(fleet)}/agent/{keys.check_name(agent_id, 'agent id')}/stats"
-
-
 @dataclass(frozen=True)
 class LinkOptions:
     """How the agent reaches the fleet: None for `listen` and `connect` means the local seed range."""
@@ -77,7 +72,7 @@ class LinkOptions:
     connect: list[str] | None = None
     multicast: bool = False
     zenoh_config: str | None = None
-    lease_ms: int = 3000
+    lease_ms: int = DEFAULT_LEASE_MS
     mode: str = "peer"  # or "client": behind one or more routers (`swarm router`)
 
 
@@ -191,7 +186,7 @@ class AgentRuntime:
         self._entities += [self._cmds_fleet, self._cmds_own, self._obstacles, self._members]
         self._late_join(s)  # before our own queryables exist: a get would wait for them to time out
         self._obs_qbl = s.declare_queryable(keys.obstacle_selector(fleet), handlers.RingChannel(64))
-        self._stats_qbl = s.declare_queryable(stats_key(fleet, cfg.id), handlers.RingChannel(16))
+        self._stats_qbl = s.declare_queryable(keys.stats_key(fleet, cfg.id), handlers.RingChannel(16))
         self._entities += [self._obs_qbl, self._stats_qbl]
         self._declare_state_key(s, core.cell())
         self._entities.append(s.liveliness().declare_token(keys.alive_key(fleet, cfg.id)))
@@ -394,7 +389,7 @@ class AgentRuntime:
                     out.append((k, encode(obs), OBSTACLE_ENCODING))
             return out
         brief = "brief" in str(q.parameters)  # `...stats?brief`: counters only, no sample lists
-        return [(stats_key(self.cfg.fleet, self.cfg.id), msgpack.packb(self.stats(brief)), STATS_ENCODING)]
+        return [(keys.stats_key(self.cfg.fleet, self.cfg.id), msgpack.packb(self.stats(brief)), STATS_ENCODING)]
 
     def stats(self, brief: bool = False) -> dict[str, Any]:
         """Planner and loop statistics, served on the stats key (an extension of the contract).

@@ -512,6 +512,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 # -- parser ------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
+    from swarm.transport import DEFAULT_LEASE_MS
+
     parser = argparse.ArgumentParser(
         prog="swarm",
         description="zenoh-swarm: a decentralised quadrotor fleet over Eclipse Zenoh (Belkadi et al. 2017).",
@@ -558,7 +560,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="subscribe to every state of the fleet instead of the 3 x 3 cells around the agent",
     )
-    p.add_argument("--lease-ms", type=int, default=3000, help="Zenoh lease: a frozen agent leaves after it")
+    p.add_argument(
+        "--lease-ms",
+        type=int,
+        default=DEFAULT_LEASE_MS,
+        help=f"Zenoh lease: a frozen agent leaves after it (default {DEFAULT_LEASE_MS})",
+    )
     p.add_argument(
         "--mode",
         choices=("peer", "client"),

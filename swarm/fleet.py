@@ -128,7 +128,7 @@ class Fleet:
         `brief`: counters only, without the lists of recent samples (for polling a large fleet).
         """
         out = {}
-        sel = f"{keys.fleet_prefix(self.fleet)}/agent/*/stats" + ("?brief" if brief else "")
+        sel = keys.stats_selector(self.fleet) + ("?brief" if brief else "")
         for r in self.session.get(sel, replies(), timeout=timeout_s):
             if r.ok:
                 try:
@@ -144,8 +144,9 @@ class Fleet:
         for r in self.session.get(keys.obstacle_selector(self.fleet), replies(), timeout=timeout_s):
             if r.ok:
                 try:
-                    out[keys.last_chunk(str(r.ok.key_expr))] = decode_obstacle(r.ok.payload.to_bytes())
-                except BadMessage:
+                    oid = keys.parse_obstacle_key(str(r.ok.key_expr), self.fleet)
+                    out[oid] = decode_obstacle(r.ok.payload.to_bytes())
+                except ValueError:  # BadMessage included
                     continue
         return dict(sorted(out.items()))
 
@@ -248,7 +249,7 @@ class Fleet:
         if payload is None:
             self.session.delete(key, **qos)
         else:
-            enc = OBSTACLE_ENCODING if "/obstacle/" in key else CMD_ENCODING
+            enc = OBSTACLE_ENCODING if keys.is_obstacle_key(key) else CMD_ENCODING
             self.session.put(key, payload, encoding=zenoh.Encoding(enc), **qos)
 
     def add_obstacle(self, oid: str, obstacle: Obstacle) -> None:

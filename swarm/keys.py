@@ -84,6 +84,16 @@ def obstacle_selector(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/obstacle/*"
 
 
+def stats_key(fleet: str, agent_id: str) -> str:
+    """An agent's planner and loop statistics (a queryable; an extension of the contract, section 2)."""
+    return f"{fleet_prefix(fleet)}/agent/{check_name(agent_id, 'agent id')}/stats"
+
+
+def stats_selector(fleet: str) -> str:
+    """Every agent's statistics."""
+    return f"{fleet_prefix(fleet)}/agent/*/stats"
+
+
 def _verb(verb: str) -> str:
     if verb not in VERBS:
         raise ValueError(f"unknown command verb {verb!r}: expected one of {', '.join(VERBS)}")
@@ -104,6 +114,21 @@ def parse_state_key(key: str) -> tuple[str, int, int, str]:
     except ValueError:
         raise ValueError(f"state key with a non-integer cell: {key!r}") from None
     return parts[1], cx, cy, parts[5]
+
+
+def parse_obstacle_key(key: str, fleet: str | None = None) -> str:
+    """``swarm/<fleet>/obstacle/<oid>`` -> oid (a valid name); ValueError if it is not one (of `fleet`)."""
+    parts = key.split("/")
+    if len(parts) != 4 or parts[0] != ROOT or parts[2] != "obstacle" or (fleet is not None and parts[1] != fleet):
+        where = "" if fleet is None else f" of fleet {fleet!r}"
+        raise ValueError(f"not an obstacle key{where}: {key!r}")
+    return check_name(parts[3], "obstacle id")
+
+
+def is_obstacle_key(key: str) -> bool:
+    """Whether `key` is in the obstacle space of some fleet (``swarm/<fleet>/obstacle/...``)."""
+    parts = key.split("/")
+    return len(parts) >= 3 and parts[0] == ROOT and parts[2] == "obstacle"
 
 
 def parse_cmd_key(key: str) -> tuple[str, str | None, str]:

@@ -22,7 +22,8 @@ import zenoh
 SEED_HOST = "127.0.0.1"
 SEED_BASE_PORT = 7450
 SEED_COUNT = 8
-DEFAULT_LEASE_MS = 3000  # a frozen agent leaves liveliness after about one lease (ZENOH-NOTES section 5)
+# The one default lease of agents and tools: a frozen agent leaves liveliness after about one lease.
+DEFAULT_LEASE_MS = 3000
 # A router's clients drop it after this long without a word from it. Longer than an agent's 3 s:
 # a router serving hundreds of clients can be starved for seconds while they all start, and a
 # dead router closes its sockets anyway. Each side waits out the other's lease, so an agent that
