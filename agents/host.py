@@ -17,31 +17,24 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import signal
 import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any
 
 from agents.config import AgentConfig
-from agents.core import warm_up
+from agents.core import parse_state, warm_up
 from agents.footprint import lean_zenoh_runtime
-from agents.runtime import (
-    AgentRuntime,
-    LinkOptions,
-    open_runtime_session,
-    run_loop,
-    share_decoding,
-    tune_interpreter,
-)
+from agents.loop import run_loop, stop_on_signals, tune_interpreter
+from agents.runtime import AgentRuntime, LinkOptions, open_runtime_session, shared_state_parser
+from swarm.zenoh_bus import ZenohTransport
 
 log = logging.getLogger("swarm.agent")
 OPEN_PATIENCE_S = 60.0  # how long a host keeps trying to reach a busy router before it gives up
 
 
-def open_patiently(link: LinkOptions, stop: threading.Event, patience_s: float = OPEN_PATIENCE_S) -> Any:
+def open_patiently(link: LinkOptions, stop: threading.Event, patience_s: float = OPEN_PATIENCE_S) -> ZenohTransport:
     """A session for one agent of this host. A router taking hundreds of clients at once can let a
     handshake time out; a client then tries again (1, 2, 4, 5, 5 ... s apart) until `patience_s` has
     passed, instead of ending the whole host. A peer session, or a stop, fails at once as before."""
@@ -66,9 +59,8 @@ def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threadin
         raise ValueError("agents sharing a process share its loop: give them one control_rate_hz")
     warm_up(cfgs[0])  # one cache load for the whole process
     tune_interpreter()
-    if len(cfgs) > 1:
-        share_decoding()
-    agents = [AgentRuntime(c, stop, ln) for c, ln in zip(cfgs, links, strict=True)]
+    parse = shared_state_parser() if len(cfgs) > 1 else parse_state
+    agents = [AgentRuntime(c, stop, ln, parse) for c, ln in zip(cfgs, links, strict=True)]
     with contextlib.ExitStack() as stack:
         try:
             sessions = [stack.enter_context(open_patiently(a.link, stop)) for a in agents]
@@ -107,8 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"agents.host: bad spec {args[0]}: {exc}", file=sys.stderr)
         return 2
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda _s, _f: stop.set())
+    stop_on_signals(stop)
     return run_agents(cfgs, links, stop)
 
 

@@ -100,6 +100,25 @@ def _verb(verb: str) -> str:
     return verb
 
 
+def intersects(a: str, b: str) -> bool:
+    """Whether key expressions `a` and `b` have a key in common (``*``: one chunk, ``**``: any number).
+
+    The subset of Zenoh's key-expression rules that the fleet's keys use, for transports other
+    than Zenoh (the in-memory bus of the tests) and for checks before a reply.
+    """
+    return _intersects(tuple(a.split("/")), tuple(b.split("/")))
+
+
+def _intersects(a: tuple[str, ...], b: tuple[str, ...]) -> bool:
+    if not a or not b:
+        return all(c == "**" for c in a + b)
+    if a[0] == "**":
+        return _intersects(a[1:], b) or _intersects(a, b[1:])
+    if b[0] == "**":
+        return _intersects(a, b[1:]) or _intersects(a[1:], b)
+    return (a[0] == b[0] or "*" in (a[0], b[0])) and _intersects(a[1:], b[1:])
+
+
 def last_chunk(key: str) -> str:
     return key.rsplit("/", 1)[-1]
 

@@ -115,6 +115,60 @@ class SegmentObstacleMsg(BaseModel):
     radius_m: Radius = 0.0
 
 
+class PlanTimes(BaseModel):
+    """Percentiles of an agent's recent plan times [us]; None before its first plan."""
+
+    model_config = _STRICT
+    p50: FiniteFloat | None
+    p99: FiniteFloat | None
+
+
+Count = Annotated[int, Field(ge=0)]
+
+
+class StatsMsg(BaseModel):
+    """An agent's planner and loop statistics, the reply on ``swarm/<fleet>/agent/<id>/stats``.
+
+    A query with the parameter ``brief`` gets the counters only: the five list fields
+    (`plan_times_us`, `latency_ms`, `members`, `heard`, `obstacles`) are then absent from the
+    wire, and None here. Fields an agent of a later version adds are kept (``extra="allow"``), so a
+    tool reads what it knows from a newer fleet.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="allow", strict=True)
+    v: Literal[1] = 1
+    id: AgentId
+    ticks: Count
+    plans: Count
+    plan_time_us: PlanTimes
+    plan_times_us: tuple[FiniteFloat, ...] | None = None
+    deadline_misses: Count
+    rejected: Count
+    obstacles: tuple[str, ...] | None = None
+    members: tuple[AgentId, ...] | None = None
+    heard: tuple[AgentId, ...] | None = None
+    state_subscriptions: Count
+    reconciled: Count
+    rx_states: Count
+    rx_bytes: Count
+    latency_ms: tuple[FiniteFloat, ...] | None = None
+    closest_m: FiniteFloat | None
+    n_members: Count
+    n_heard: Count
+
+    def wire(self) -> dict[str, Any]:
+        """The reply as the agent sends it: a plain map, lists as lists, the absent fields left out."""
+        return _plain({"v": self.v, **self.model_dump(exclude_unset=True)})
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, tuple | list):
+        return [_plain(v) for v in x]
+    return x
+
+
 Command = TargetCmd | PushCmd | TakeoffCmd | LandCmd
 ObstacleMsg = Annotated[CircleObstacleMsg | SegmentObstacleMsg, Field(discriminator="kind")]
 
@@ -127,10 +181,15 @@ COMMANDS: dict[str, type[BaseModel]] = {
 _STATE = TypeAdapter(StateMsg)
 _OBSTACLE: TypeAdapter[CircleObstacleMsg | SegmentObstacleMsg] = TypeAdapter(ObstacleMsg)
 _COMMAND = {verb: TypeAdapter(model) for verb, model in COMMANDS.items()}
+_STATS = TypeAdapter(StatsMsg)
 
 STATE_ENCODING = "application/msgpack;swarm.state.v1"
 CMD_ENCODING = "application/msgpack;swarm.cmd.v1"
 OBSTACLE_ENCODING = "application/msgpack;swarm.obstacle.v1"
+STATS_ENCODING = "application/msgpack;swarm.stats.v1"
+# A full stats reply carries up to 2,000 plan times, 1,000 latencies and the member lists of a
+# thousand-agent fleet: tens of kB, far above a state's limit.
+MAX_STATS_PAYLOAD_B = 1 << 20
 
 
 class BadMessage(ValueError):
@@ -142,9 +201,16 @@ def encode(msg: BaseModel) -> bytes:
     return msgpack.packb(msg.model_dump(), use_bin_type=True)
 
 
-def _unpack(payload: bytes) -> Any:
-    if len(payload) > MAX_PAYLOAD_B:
-        raise BadMessage(f"payload of {len(payload)} B exceeds {MAX_PAYLOAD_B} B")
+def encode_stats(msg: StatsMsg) -> bytes:
+    """Pack a stats reply: the fields it was built with (a brief reply leaves out the lists)."""
+    return msgpack.packb(msg.wire(), use_bin_type=True)
+
+
+def _unpack(payload: bytes, limit_b: int = MAX_PAYLOAD_B) -> Any:
+    if not isinstance(payload, bytes | bytearray | memoryview):
+        raise BadMessage(f"payload must be bytes, got {type(payload).__name__}")
+    if len(payload) > limit_b:
+        raise BadMessage(f"payload of {len(payload)} B exceeds {limit_b} B")
     try:
         return msgpack.unpackb(payload, raw=False, use_list=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types on garbage
@@ -158,8 +224,8 @@ def _reason(exc: ValidationError) -> str:
     return f"{where}: {err['msg']}{more}"
 
 
-def _validate(adapter: TypeAdapter[Any], payload: bytes) -> Any:
-    data = _unpack(payload)
+def _validate(adapter: TypeAdapter[Any], payload: bytes, limit_b: int = MAX_PAYLOAD_B) -> Any:
+    data = _unpack(payload, limit_b)
     if not isinstance(data, dict):
         raise BadMessage(f"expected a msgpack map, got {type(data).__name__}")
     if type(data.get("v")) is not int or data["v"] != 1:  # required on the wire, though the models default it
@@ -183,3 +249,8 @@ def decode_command(verb: str, payload: bytes) -> Command:
 
 def decode_obstacle(payload: bytes) -> CircleObstacleMsg | SegmentObstacleMsg:
     return _validate(_OBSTACLE, payload)
+
+
+def decode_stats(payload: bytes) -> StatsMsg:
+    """A stats reply, validated (BadMessage with the reason otherwise)."""
+    return _validate(_STATS, payload, MAX_STATS_PAYLOAD_B)

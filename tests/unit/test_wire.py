@@ -223,15 +223,12 @@ def test_shared_decoding_returns_one_message_per_payload_and_still_refuses_bad_o
     core = AgentCore(AgentConfig(id="a1", fleet="f"), Quadrotor())
     payload = encode(core.state(1.0))
     key = keys.state_key("f", "a1", core.cell())
-    before = rt._parse
-    try:
-        rt.share_decoding(maxsize=8)
-        assert rt._parse(key, payload, "f") is rt._parse(key, payload, "f")  # decoded once
-        for _ in range(2):  # an error is not cached: every bad sample is refused and counted
-            with pytest.raises(BadMessage):
-                rt._parse(keys.state_key("f", "a2", core.cell()), payload, "f")
-    finally:
-        rt._parse = before
+    parse = rt.shared_state_parser(maxsize=8)
+    assert parse(key, payload, "f") is parse(key, payload, "f")  # decoded once
+    assert rt.parse_state(key, payload, "f") is not rt.parse_state(key, payload, "f")  # the plain one: each time
+    for _ in range(2):  # an error is not cached: every bad sample is refused and counted
+        with pytest.raises(BadMessage):
+            parse(keys.state_key("f", "a2", core.cell()), payload, "f")
 
 
 def test_membership_rereads_back_off_while_they_find_nothing() -> None:
@@ -255,13 +252,7 @@ def test_the_state_callback_and_the_loop_share_an_agent_without_a_lock_across_th
 
     import agents.runtime as rt
 
-    class Sample:  # what _on_state reads of a zenoh.Sample
-        def __init__(self, key: str, data: bytes) -> None:
-            self.key_expr, self._data = key, data
-            self.payload = self
-
-        def to_bytes(self) -> bytes:
-            return self._data
+    from swarm.bus import Sample
 
     agent = rt.AgentRuntime(AgentConfig(id="a0", fleet="f"), threading.Event(), rt.LinkOptions())
     agent.core.mode = "flying"
