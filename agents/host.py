@@ -35,9 +35,12 @@ OPEN_PATIENCE_S = 60.0  # how long a host keeps trying to reach a busy router be
 
 
 def open_patiently(link: LinkOptions, stop: threading.Event, patience_s: float = OPEN_PATIENCE_S) -> ZenohTransport:
-    """A session for one agent of this host. A router taking hundreds of clients at once can let a
-    handshake time out; a client then tries again (1, 2, 4, 5, 5 ... s apart) until `patience_s` has
-    passed, instead of ending the whole host. A peer session, or a stop, fails at once as before."""
+    """A session for one agent of this host, tried again while a router is late or busy.
+
+    A router taking hundreds of clients at once can let a handshake time out; a client then tries
+    again (1, 2, 4, 5, 5 ... s apart) until `patience_s` has passed, instead of ending the whole
+    host. A peer session, or a stop, fails at once.
+    """
     deadline, gap = time.monotonic() + patience_s, 1.0
     while True:
         try:
@@ -80,12 +83,14 @@ def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threadin
 
 
 def load_spec(path: str | Path) -> tuple[list[AgentConfig], list[LinkOptions]]:
+    """Read a host spec (what `swarm launch` writes): one AgentConfig and one LinkOptions per agent."""
     data = json.loads(Path(path).read_text())
     entries = data["agents"]
     return [AgentConfig.model_validate(e["config"]) for e in entries], [LinkOptions(**e["link"]) for e in entries]
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m agents.host SPEC.json`: run the spec's agents in this process until SIGINT / SIGTERM."""
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 1:
         print("usage: python -m agents.host SPEC.json", file=sys.stderr)

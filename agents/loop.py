@@ -33,10 +33,14 @@ class Stepped(Protocol):
     """What the loop needs of an agent runtime."""
 
     @property
-    def cfg(self) -> _Config: ...
+    def cfg(self) -> _Config:
+        """The agent's configuration (the loop reads `align_ticks`)."""
+        ...
 
     @property
-    def core(self) -> _Core: ...
+    def core(self) -> _Core:
+        """The agent's core (the loop counts its deadline misses)."""
+        ...
 
     def step(self, periods: int) -> None:
         """One control period, or `periods` of them to catch up."""

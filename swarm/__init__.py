@@ -1,7 +1,7 @@
 """zenoh-swarm: a decentralised quadrotor fleet over Eclipse Zenoh (Belkadi et al., IFAC 2017).
 
 How the pieces fit:
-  keys, messages        the wire: key expressions and msgpack/pydantic messages (CONTRACT.md)
+  keys, messages        the wire: key expressions and msgpack/pydantic messages (docs/contract.md)
   params, pso/          the planner: Table 1 parameters, the paper's cost and its numba PSO
   neighbourhood         what an agent knows of the others (latest state per peer, staleness)
   obstacles             the obstacle map and what an agent senses of it

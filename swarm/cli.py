@@ -190,44 +190,13 @@ def _checked(args: argparse.Namespace, *names: str) -> None:
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
-    """One agent process: runs until SIGINT / SIGTERM, then leaves cleanly."""
-    # numba imports SciPy's BLAS wrappers whenever SciPy is installed (it is, with the dev extra); an
-    # agent never uses them, and they cost ~45 MiB of RSS per process. Hide SciPy from this process.
-    sys.modules.setdefault("scipy", None)  # type: ignore[arg-type]
-    from agents.footprint import lean_zenoh_runtime
-
-    lean_zenoh_runtime()
-    from agents.config import load_agent_config
-    from agents.runtime import LinkOptions, run_agent
+    """One agent process: runs until SIGINT / SIGTERM, then leaves cleanly (`agents.entry`)."""
+    from agents.entry import run
 
     try:
-        cfg = load_agent_config(
-            args.config,
-            id=args.id,
-            fleet=_fleet_name(args),
-            x0_m=args.x0,
-            y0_m=args.y0,
-            seed=args.seed,
-            auto_takeoff=False if args.no_takeoff else None,
-            state_filter="all" if args.all_states else None,
-        )
+        return run(args)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    if args.mode == "client" and args.listen:
-        raise UsageError("--listen makes no sense with --mode client (a client listens on nothing)")
-    link = LinkOptions(
-        mode=args.mode,
-        listen=[args.listen] if args.listen else None,
-        connect=args.connect or None,
-        multicast=args.multicast,
-        zenoh_config=args.zenoh_config,
-        lease_ms=args.lease_ms,
-    )
-    try:
-        return run_agent(cfg, link)
-    except (RuntimeError, ValueError) as exc:
-        print(f"swarm agent: error: {exc}", file=sys.stderr)
-        return EXIT_FAILED
 
 
 def _open_fleet(args: argparse.Namespace) -> Any:
@@ -249,6 +218,7 @@ class FleetFailure(Exception):
 
 
 def state_row(st: Any) -> dict[str, Any]:
+    """One state as the JSON row `swarm status --json` prints."""
     return {
         "id": st.id,
         "mode": st.mode,
@@ -294,6 +264,7 @@ def _status_table(members: list[str], states: dict[str, Any]) -> Any:
 
 
 def cmd_status(args: argparse.Namespace) -> int:
+    """`swarm status`: the members and their states, as a table or JSON; exit 1 when no agent is alive."""
     with _open_fleet(args) as fleet:
         members, states = fleet.members(), fleet.states()
     if args.json:
@@ -311,6 +282,7 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 
 def cmd_watch(args: argparse.Namespace) -> int:
+    """`swarm watch`: the status table, refreshed every --interval seconds until Ctrl-C."""
     import time
 
     from rich.live import Live
@@ -346,6 +318,7 @@ def _report(result: Any, what: str, as_json: bool, waited: bool = True) -> int:
 
 
 def cmd_target(args: argparse.Namespace) -> int:
+    """`swarm target X Y`: send a target and wait for its acceptance."""
     _checked(args, "agent", "x", "y", "z", "radius")
     with _open_fleet(args) as fleet:
         res = fleet.set_target(args.x, args.y, z_m=args.z, radius_m=args.radius, agent=args.agent, wait_s=args.wait)
@@ -353,6 +326,7 @@ def cmd_target(args: argparse.Namespace) -> int:
 
 
 def cmd_push(args: argparse.Namespace) -> int:
+    """`swarm push ID`: disturb one simulated vehicle and wait for its acceptance."""
     _checked(args, "id", "dx", "dy", "dz", "dvx", "dvy", "dvz")
     with _open_fleet(args) as fleet:
         res = fleet.push(
@@ -362,6 +336,7 @@ def cmd_push(args: argparse.Namespace) -> int:
 
 
 def cmd_takeoff(args: argparse.Namespace) -> int:
+    """`swarm takeoff`: take off and wait for acceptance."""
     _checked(args, "agent", "z")
     with _open_fleet(args) as fleet:
         res = fleet.takeoff(z_m=args.z, agent=args.agent, wait_s=args.wait)
@@ -369,6 +344,7 @@ def cmd_takeoff(args: argparse.Namespace) -> int:
 
 
 def cmd_land(args: argparse.Namespace) -> int:
+    """`swarm land`: land and wait for acceptance."""
     _checked(args, "agent")
     with _open_fleet(args) as fleet:
         res = fleet.land(agent=args.agent, wait_s=args.wait)
@@ -376,6 +352,7 @@ def cmd_land(args: argparse.Namespace) -> int:
 
 
 def cmd_obstacle(args: argparse.Namespace) -> int:
+    """`swarm obstacle add|rm|list`: put, delete or list the world's obstacles."""
     from swarm.keys import check_name
     from swarm.messages import CircleObstacleMsg, SegmentObstacleMsg
 
@@ -512,17 +489,16 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 # -- parser ------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    from swarm.transport import DEFAULT_LEASE_MS
+    """The `swarm` command's parser: one sub-command per operation."""
+    from agents.entry import add_agent_options
+    from swarm.options import connection_parent, verbosity_parent
 
     parser = argparse.ArgumentParser(
         prog="swarm",
         description="zenoh-swarm: a decentralised quadrotor fleet over Eclipse Zenoh (Belkadi et al. 2017).",
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging on stderr")
-    common = argparse.ArgumentParser(add_help=False)
-    common.add_argument(
-        "-v", "--verbose", action="count", default=argparse.SUPPRESS, help="more logging on stderr (-v info, -vv debug)"
-    )
+    common = verbosity_parent()
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     p = sub.add_parser("sim", parents=[common], help="run a scenario in one process, lockstep and deterministic")
@@ -533,45 +509,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agents", type=int, default=None, metavar="N", help="override the scenario's agent count")
     p.set_defaults(func=cmd_sim)
 
-    conn = argparse.ArgumentParser(add_help=False, parents=[common])
-    g = conn.add_argument_group("connection")
-    g.add_argument(
-        "--fleet", default=os.environ.get("SWARM_FLEET", "demo"), help="fleet name (env SWARM_FLEET, default 'demo')"
-    )
-    g.add_argument(
-        "--connect",
-        action="append",
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7450 (repeatable; default: the local seed range)",
-    )
-    g.add_argument("--listen", metavar="ENDPOINT", help="Zenoh endpoint to listen on (agents)")
-    g.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config merged under ours")
-    g.add_argument("--multicast", action="store_true", help="enable multicast scouting (LAN; off by default)")
+    conn = connection_parent(common)
 
     p = sub.add_parser("agent", parents=[conn], help="run one agent process (until SIGINT / SIGTERM)")
-    p.add_argument("--id", required=True, help="agent id, e.g. uav0")
-    p.add_argument("--x0", type=float, default=None, help="start x [m]")
-    p.add_argument("--y0", type=float, default=None, help="start y [m]")
-    p.add_argument("--config", default=None, help="agent TOML config (AgentConfig fields)")
-    p.add_argument("--seed", type=int, default=None, help="PSO seed")
-    p.add_argument("--no-takeoff", action="store_true", help="stay landed until a takeoff command")
-    p.add_argument(
-        "--all-states",
-        action="store_true",
-        help="subscribe to every state of the fleet instead of the 3 x 3 cells around the agent",
-    )
-    p.add_argument(
-        "--lease-ms",
-        type=int,
-        default=DEFAULT_LEASE_MS,
-        help=f"Zenoh lease: a frozen agent leaves after it (default {DEFAULT_LEASE_MS})",
-    )
-    p.add_argument(
-        "--mode",
-        choices=("peer", "client"),
-        default="peer",
-        help="peer (default: a mesh with the others) or client of the routers given with --connect",
-    )
+    add_agent_options(p)
     p.set_defaults(func=cmd_agent)
 
     p = sub.add_parser(
@@ -659,6 +600,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the `swarm` command on `argv` (default: the process's arguments); the exit code."""
     from pydantic import ValidationError
 
     parser = build_parser()

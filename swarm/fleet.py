@@ -5,12 +5,13 @@
         result = fleet.set_target(1.0, 2.0)        # blocks until every member accepted, or wait_s
         if result.missing: print("did not accept:", result.missing)
 
-Commands are put with BLOCK and INTERACTIVE_HIGH (CONTRACT section 2) and a fresh `cmd_id`, so a
+Commands are put with BLOCK and INTERACTIVE_HIGH (docs/contract.md section 2) and a fresh `cmd_id`, so a
 retry is harmless. Acceptance is read from the agents' states (`cmd_id`), as every tool must.
 """
 
 from __future__ import annotations
 
+import logging
 import time
 import uuid
 from collections.abc import Callable
@@ -18,10 +19,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import msgpack
 import zenoh
 
 from swarm import keys
+from swarm.bus import CONTROL_QOS, Entity, Sample, Transport
 from swarm.messages import (
     CMD_ENCODING,
     OBSTACLE_ENCODING,
@@ -31,14 +32,18 @@ from swarm.messages import (
     PushCmd,
     SegmentObstacleMsg,
     StateMsg,
+    StatsMsg,
     TakeoffCmd,
     TargetCmd,
     decode_obstacle,
     decode_state,
+    decode_stats,
     encode,
 )
-from swarm.transport import open_client_session, replies
+from swarm.transport import open_client_session
+from swarm.zenoh_bus import ZenohTransport
 
+log = logging.getLogger("swarm.fleet")
 Obstacle = CircleObstacleMsg | SegmentObstacleMsg
 
 
@@ -52,6 +57,7 @@ class CommandResult:
 
     @property
     def ok(self) -> bool:
+        """Whether every expected member accepted."""
         return not self.missing
 
 
@@ -62,10 +68,19 @@ class FleetError(RuntimeError):
 class Fleet:
     """A connection to one fleet; use `Fleet.connect(...)` as a context manager."""
 
-    def __init__(self, session: zenoh.Session, fleet: str) -> None:
-        self.session = session
+    def __init__(self, session: Transport | zenoh.Session, fleet: str) -> None:
+        """Use `session` (a transport, or a Zenoh session that is then wrapped) for fleet `fleet`."""
+        self.bus: Transport = ZenohTransport(session) if isinstance(session, zenoh.Session) else session
         self.fleet = keys.check_name(fleet, "fleet")
-        self._subs: list[Any] = []
+        self.bad_replies = 0  # replies skipped because they did not validate (each one logged)
+        self._subs: list[Entity] = []
+
+    @property
+    def session(self) -> zenoh.Session:
+        """The Zenoh session under the transport (for raw puts; only with a Zenoh transport)."""
+        if not isinstance(self.bus, ZenohTransport):
+            raise AttributeError("this Fleet runs on a transport without a Zenoh session")
+        return self.bus.session
 
     @classmethod
     def connect(
@@ -98,79 +113,83 @@ class Fleet:
                 pass
         self._subs.clear()
         try:
-            self.session.close()
+            self.bus.close()
         except Exception:  # "close operation timed out": nothing more to do from here
             pass
 
     # -- reading -----------------------------------------------------------------------------------
+    def _skip(self, what: str, key: str, exc: ValueError) -> None:
+        self.bad_replies += 1
+        log.warning("skipped a bad %s reply on %s: %s", what, key, exc)
+
     def members(self, timeout_s: float = 1.0) -> list[str]:
         """Ids of the agents alive now (liveliness tokens), sorted."""
-        got = self.session.liveliness().get(keys.alive_selector(self.fleet), replies(), timeout=timeout_s)
-        return sorted({keys.last_chunk(str(r.ok.key_expr)) for r in got if r.ok})
+        got = self.bus.liveliness_get(keys.alive_selector(self.fleet), timeout_s=timeout_s).wait()
+        return sorted({keys.last_chunk(r.key) for r in got})
 
     def states(self, timeout_s: float = 1.0, cell: tuple[int, int] | None = None) -> dict[str, StateMsg]:
         """The current state of every agent (or of the agents in `cell`), by id; bad replies skipped."""
         sel = keys.state_selector(self.fleet) if cell is None else keys.state_cell_selector(self.fleet, cell)
         out: dict[str, StateMsg] = {}
-        for r in self.session.get(sel, replies(), timeout=timeout_s):
-            if not r.ok:
-                continue
+        for r in self.bus.get(sel, timeout_s=timeout_s).wait():
             try:
-                msg = decode_state(r.ok.payload.to_bytes())
-            except BadMessage:
+                msg = decode_state(r.payload or b"")
+            except BadMessage as exc:
+                self._skip("state", r.key, exc)
+                continue
+            out[msg.id] = msg
+        return dict(sorted(out.items()))
+
+    def agent_stats(self, timeout_s: float = 1.0, brief: bool = False) -> dict[str, StatsMsg]:
+        """Each agent's planner and loop statistics (swarm/<fleet>/agent/<id>/stats), validated, by id.
+
+        `brief`: counters only, without the lists of recent samples (for polling a large fleet). A
+        reply that does not validate, or whose id is not the one of its key, is skipped, counted in
+        `bad_replies` and logged with the reason.
+        """
+        out: dict[str, StatsMsg] = {}
+        params = "brief" if brief else ""
+        for r in self.bus.get(keys.stats_selector(self.fleet), timeout_s=timeout_s, parameters=params).wait():
+            try:
+                msg = decode_stats(r.payload or b"")
+                if r.key != keys.stats_key(self.fleet, msg.id):
+                    raise BadMessage(f"id {msg.id!r} does not match the key")
+            except BadMessage as exc:
+                self._skip("stats", r.key, exc)
                 continue
             out[msg.id] = msg
         return dict(sorted(out.items()))
 
     def stats(self, timeout_s: float = 1.0, brief: bool = False) -> dict[str, dict[str, Any]]:
-        """Each agent's planner and loop statistics (an extension key: swarm/<fleet>/agent/<id>/stats).
-
-        `brief`: counters only, without the lists of recent samples (for polling a large fleet).
-        """
-        out = {}
-        sel = keys.stats_selector(self.fleet) + ("?brief" if brief else "")
-        for r in self.session.get(sel, replies(), timeout=timeout_s):
-            if r.ok:
-                try:
-                    d = msgpack.unpackb(r.ok.payload.to_bytes())
-                    out[d["id"]] = d
-                except Exception:  # a reply we cannot read is skipped, like a bad state
-                    continue
-        return out
+        """`agent_stats` as plain maps with the wire's field names (what `swarm` prints as JSON)."""
+        return {aid: msg.wire() for aid, msg in self.agent_stats(timeout_s, brief).items()}
 
     def obstacles(self, timeout_s: float = 1.0) -> dict[str, Obstacle]:
         """The obstacles the agents know, by obstacle id."""
         out: dict[str, Obstacle] = {}
-        for r in self.session.get(keys.obstacle_selector(self.fleet), replies(), timeout=timeout_s):
-            if r.ok:
-                try:
-                    oid = keys.parse_obstacle_key(str(r.ok.key_expr), self.fleet)
-                    out[oid] = decode_obstacle(r.ok.payload.to_bytes())
-                except ValueError:  # BadMessage included
-                    continue
+        for r in self.bus.get(keys.obstacle_selector(self.fleet), timeout_s=timeout_s).wait():
+            try:
+                oid = keys.parse_obstacle_key(r.key, self.fleet)
+                out[oid] = decode_obstacle(r.payload or b"")
+            except ValueError as exc:  # BadMessage included
+                self._skip("obstacle", r.key, exc)
         return dict(sorted(out.items()))
 
     def subscribe(self, callback: Callable[[StateMsg], None]) -> None:
         """Call `callback(state)` for every valid state the fleet publishes (until `close`)."""
 
-        def _on(sample: zenoh.Sample) -> None:
+        def _on(sample: Sample) -> None:
             try:
-                callback(decode_state(sample.payload.to_bytes()))
+                callback(decode_state(sample.payload or b""))
             except BadMessage:
                 pass
 
-        self._subs.append(self.session.declare_subscriber(keys.state_selector(self.fleet), _on))
+        self._subs.append(self.bus.subscribe(keys.state_selector(self.fleet), _on))
 
     # -- commands ----------------------------------------------------------------------------------
     def _send(self, verb: str, cmd: Any, agent: str | None) -> None:
         key = keys.agent_cmd_key(self.fleet, agent, verb) if agent else keys.fleet_cmd_key(self.fleet, verb)
-        self.session.put(
-            key,
-            encode(cmd),
-            encoding=zenoh.Encoding(CMD_ENCODING),
-            congestion_control=zenoh.CongestionControl.BLOCK,
-            priority=zenoh.Priority.INTERACTIVE_HIGH,
-        )
+        self.bus.put(key, encode(cmd), CMD_ENCODING, CONTROL_QOS)
 
     def _command(self, verb: str, cmd: Any, agent: str | None, wait_s: float) -> CommandResult:
         expected = [agent] if agent else self.members()
@@ -195,6 +214,7 @@ class Fleet:
 
     @staticmethod
     def new_cmd_id() -> str:
+        """A fresh command id (16 hex digits): a retried command is recognised by it."""
         return uuid.uuid4().hex[:16]
 
     def set_target(
@@ -233,9 +253,11 @@ class Fleet:
         return self._command("push", cmd, agent, wait_s)
 
     def takeoff(self, z_m: float = 1.0, agent: str | None = None, wait_s: float = 3.0) -> CommandResult:
+        """Take off to `z_m` (the fleet, or one agent); blocks up to `wait_s` for acceptance."""
         return self._command("takeoff", TakeoffCmd(cmd_id=self.new_cmd_id(), z_m=float(z_m)), agent, wait_s)
 
     def land(self, agent: str | None = None, wait_s: float = 3.0) -> CommandResult:
+        """Land (the fleet, or one agent); blocks up to `wait_s` for acceptance."""
         return self._command("land", LandCmd(cmd_id=self.new_cmd_id()), agent, wait_s)
 
     def put_raw(self, key: str, payload: bytes | None) -> None:
@@ -245,26 +267,16 @@ class Fleet:
         """
         if not key.startswith(keys.fleet_prefix(self.fleet) + "/"):
             raise ValueError(f"key {key!r} is not in fleet {self.fleet!r}")
-        qos = {"congestion_control": zenoh.CongestionControl.BLOCK, "priority": zenoh.Priority.INTERACTIVE_HIGH}
         if payload is None:
-            self.session.delete(key, **qos)
+            self.bus.delete(key, CONTROL_QOS)
         else:
             enc = OBSTACLE_ENCODING if keys.is_obstacle_key(key) else CMD_ENCODING
-            self.session.put(key, payload, encoding=zenoh.Encoding(enc), **qos)
+            self.bus.put(key, payload, enc, CONTROL_QOS)
 
     def add_obstacle(self, oid: str, obstacle: Obstacle) -> None:
         """Put an obstacle of the world; every agent keeps it and plans around it when it senses it."""
-        self.session.put(
-            keys.obstacle_key(self.fleet, oid),
-            encode(obstacle),
-            encoding=zenoh.Encoding(OBSTACLE_ENCODING),
-            congestion_control=zenoh.CongestionControl.BLOCK,
-            priority=zenoh.Priority.INTERACTIVE_HIGH,
-        )
+        self.bus.put(keys.obstacle_key(self.fleet, oid), encode(obstacle), OBSTACLE_ENCODING, CONTROL_QOS)
 
     def remove_obstacle(self, oid: str) -> None:
-        self.session.delete(
-            keys.obstacle_key(self.fleet, oid),
-            congestion_control=zenoh.CongestionControl.BLOCK,
-            priority=zenoh.Priority.INTERACTIVE_HIGH,
-        )
+        """Delete an obstacle: every agent forgets it."""
+        self.bus.delete(keys.obstacle_key(self.fleet, oid), CONTROL_QOS)

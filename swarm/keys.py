@@ -1,4 +1,4 @@
-"""The only place where key expressions of the fleet are built and parsed (CONTRACT.md sections 1-2).
+"""The only place where key expressions of the fleet are built and parsed (docs/contract.md sections 1-2).
 
 Every key lives under ``swarm/<fleet>/`` so that one ACL rule and one subscription cover a fleet.
 Names are validated here, before they can reach a key: the Zenoh key-expression characters
@@ -35,18 +35,22 @@ def cell_of(x_m: float, y_m: float, cell_m: float) -> tuple[int, int]:
 
 
 def fleet_prefix(fleet: str) -> str:
+    """``swarm/<fleet>``: the prefix of every key of a fleet (ValueError for a bad name)."""
     return f"{ROOT}/{check_name(fleet, 'fleet')}"
 
 
 def alive_key(fleet: str, agent_id: str) -> str:
+    """The liveliness token of an agent: ``swarm/<fleet>/alive/<id>``."""
     return f"{fleet_prefix(fleet)}/alive/{check_name(agent_id, 'agent id')}"
 
 
 def alive_selector(fleet: str) -> str:
+    """Every liveliness token of the fleet."""
     return f"{fleet_prefix(fleet)}/alive/*"
 
 
 def state_key(fleet: str, agent_id: str, cell: tuple[int, int]) -> str:
+    """An agent's state key: ``swarm/<fleet>/state/<cx>/<cy>/<id>``, in the cell it is in."""
     return f"{fleet_prefix(fleet)}/state/{cell[0]}/{cell[1]}/{check_name(agent_id, 'agent id')}"
 
 
@@ -61,26 +65,32 @@ def state_cell_selector(fleet: str, cell: tuple[int, int]) -> str:
 
 
 def fleet_cmd_key(fleet: str, verb: str) -> str:
+    """A command to the whole fleet: ``swarm/<fleet>/cmd/<verb>``."""
     return f"{fleet_prefix(fleet)}/cmd/{_verb(verb)}"
 
 
 def agent_cmd_key(fleet: str, agent_id: str, verb: str) -> str:
+    """A command to one agent: ``swarm/<fleet>/agent/<id>/cmd/<verb>``."""
     return f"{fleet_prefix(fleet)}/agent/{check_name(agent_id, 'agent id')}/cmd/{_verb(verb)}"
 
 
 def fleet_cmd_selector(fleet: str) -> str:
+    """Every fleet-wide command."""
     return f"{fleet_prefix(fleet)}/cmd/*"
 
 
 def agent_cmd_selector(fleet: str, agent_id: str) -> str:
+    """Every command addressed to one agent."""
     return f"{fleet_prefix(fleet)}/agent/{check_name(agent_id, 'agent id')}/cmd/*"
 
 
 def obstacle_key(fleet: str, oid: str) -> str:
+    """An obstacle of the world: ``swarm/<fleet>/obstacle/<oid>``."""
     return f"{fleet_prefix(fleet)}/obstacle/{check_name(oid, 'obstacle id')}"
 
 
 def obstacle_selector(fleet: str) -> str:
+    """Every obstacle of the fleet."""
     return f"{fleet_prefix(fleet)}/obstacle/*"
 
 
@@ -120,6 +130,7 @@ def _intersects(a: tuple[str, ...], b: tuple[str, ...]) -> bool:
 
 
 def last_chunk(key: str) -> str:
+    """The last chunk of `key` (the agent id of a liveliness or state key)."""
     return key.rsplit("/", 1)[-1]
 
 

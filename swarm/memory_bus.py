@@ -67,6 +67,7 @@ class MemoryQuery:
     """A get as one queryable sees it."""
 
     def __init__(self, pending: MemoryPendingGet, key: str, parameters: str) -> None:
+        """A query of the get `pending` on selector `key`."""
         self._pending = pending
         self._key = key
         self._parameters = parameters
@@ -74,13 +75,16 @@ class MemoryQuery:
 
     @property
     def key(self) -> str:
+        """The selector the get asked for."""
         return self._key
 
     @property
     def parameters(self) -> str:
+        """The selector's parameters."""
         return self._parameters
 
     def reply(self, key: str, payload: bytes, encoding: str) -> None:
+        """One reply; ValueError once finished or outside the selector (as Zenoh refuses it)."""
         if not self._open:
             raise ValueError("reply refused: the query is finished")
         if not intersects(key, self._key):
@@ -88,6 +92,7 @@ class MemoryQuery:
         self._pending._add(Sample(key, bytes(payload)))
 
     def finish(self) -> None:
+        """This queryable is done with the query."""
         if self._open:
             self._open = False
             self._pending._finish_one()
@@ -97,6 +102,7 @@ class MemoryPendingGet:
     """Replies of one get; over when every queryable it reached has finished, or at its deadline."""
 
     def __init__(self, net: MemoryNetwork, timeout_s: float) -> None:
+        """Over after `timeout_s` at the latest."""
         self._net = net
         self._cond = threading.Condition()
         self._replies: list[Sample] = []
@@ -117,11 +123,13 @@ class MemoryPendingGet:
         return self._outstanding <= 0 or time.monotonic() >= self._deadline
 
     def poll(self) -> tuple[list[Sample], bool]:
+        """The replies since the last poll, and whether the get is over."""
         with self._cond:
             out, self._replies = self._replies, []
             return out, self._over()
 
     def wait(self) -> list[Sample]:
+        """Pump the network (or wait) until the get is over; the replies not yet polled."""
         while True:
             with self._cond:
                 if self._over():
@@ -137,6 +145,7 @@ class MemoryNetwork:
     """One bus in memory; `transport()` opens a session on it."""
 
     def __init__(self) -> None:
+        """An empty bus."""
         self._lock = threading.RLock()
         self._decls: list[_Decl] = []
         self._ids = itertools.count()
@@ -224,6 +233,7 @@ class MemoryTransport:
     """A session on a `MemoryNetwork` (satisfies `swarm.bus.Transport`)."""
 
     def __init__(self, net: MemoryNetwork, session: int) -> None:
+        """Session number `session` on `net` (use `MemoryNetwork.transport`)."""
         self.net = net
         self.id = session
         self.closed = False
@@ -243,13 +253,16 @@ class MemoryTransport:
         return self.net._declare(_Decl(self.net, self.id, kind, key, queue or _Queue(1), remote_only))
 
     def publisher(self, key: str, encoding: str, qos: QoS) -> _Decl:
+        """A publisher on `key` (encoding and QoS make no difference in memory)."""
         return self._decl("publisher", key)
 
     def put(self, key: str, payload: bytes, encoding: str, qos: QoS) -> None:
+        """Deliver `payload` to the subscribers of `key`."""
         self._check()
         self.net._publish(self.id, key, bytes(payload))
 
     def delete(self, key: str, qos: QoS) -> None:
+        """Deliver a deletion of `key` (payload None)."""
         self._check()
         self.net._publish(self.id, key, None)
 
@@ -261,19 +274,24 @@ class MemoryTransport:
         capacity: int = 64,
         remote_only: bool = False,
     ) -> _Decl:
+        """Subscribe into `callback`, or else into an inbox of `capacity`."""
         return self._decl("sub", selector, _Queue(capacity, callback), remote_only)
 
     def queryable(self, key: str, capacity: int = 64) -> _Decl:
+        """Queue the queries that intersect `key`."""
         return self._decl("queryable", key, _Queue(capacity))
 
     def get(self, selector: str, timeout_s: float, parameters: str = "") -> MemoryPendingGet:
+        """Queue a query on every queryable that intersects `selector`."""
         self._check()
         return self.net._get(selector, timeout_s, parameters)
 
     def liveliness_token(self, key: str) -> _Decl:
+        """Announce `key` until undeclared or closed."""
         return self._decl("token", key)
 
     def liveliness_subscribe(self, selector: str, capacity: int = 1024, history: bool = True) -> _Decl:
+        """Tokens that appear and vanish under `selector` (with `history`, the present ones first)."""
         d = _Decl(self.net, self.id, "alive-sub", selector, _Queue(capacity))
         self._check()
         with self.net._lock:
@@ -284,10 +302,12 @@ class MemoryTransport:
             return self.net._declare(d)
 
     def liveliness_get(self, selector: str, timeout_s: float) -> MemoryPendingGet:
+        """The tokens alive now under `selector` (answered at once)."""
         self._check()
         return self.net._alive_get(selector)
 
     def close(self) -> None:
+        """Withdraw every declaration of this session (its tokens vanish for the others)."""
         if not self.closed:
             self.closed = True
             self.net._close(self.id)

@@ -1,4 +1,4 @@
-"""Wire types of the fleet (CONTRACT.md sections 3-6) and their msgpack encoding.
+"""Wire types of the fleet (docs/contract.md sections 3-6) and their msgpack encoding.
 
 Validation happens once, where bytes arrive from the network: `decode_*` turns a payload into a
 frozen pydantic model or raises `BadMessage` with a short reason. Everything downstream (the
@@ -84,6 +84,8 @@ class PushCmd(BaseModel):
 
 
 class TakeoffCmd(BaseModel):
+    """Take off to z_m."""
+
     model_config = _STRICT
     v: Literal[1] = 1
     cmd_id: CmdId
@@ -91,12 +93,16 @@ class TakeoffCmd(BaseModel):
 
 
 class LandCmd(BaseModel):
+    """Land where the agent is."""
+
     model_config = _STRICT
     v: Literal[1] = 1
     cmd_id: CmdId
 
 
 class CircleObstacleMsg(BaseModel):
+    """A round obstacle (a pillar) of radius_m around centre_m."""
+
     model_config = _STRICT
     v: Literal[1] = 1
     kind: Literal["circle"]
@@ -237,10 +243,12 @@ def _validate(adapter: TypeAdapter[Any], payload: bytes, limit_b: int = MAX_PAYL
 
 
 def decode_state(payload: bytes) -> StateMsg:
+    """A state payload, validated (BadMessage with the reason otherwise)."""
     return _validate(_STATE, payload)
 
 
 def decode_command(verb: str, payload: bytes) -> Command:
+    """A command payload of `verb`, validated (BadMessage with the reason otherwise)."""
     adapter = _COMMAND.get(verb)
     if adapter is None:
         raise BadMessage(f"unknown command verb {verb!r}")
@@ -248,6 +256,7 @@ def decode_command(verb: str, payload: bytes) -> Command:
 
 
 def decode_obstacle(payload: bytes) -> CircleObstacleMsg | SegmentObstacleMsg:
+    """An obstacle payload (circle or segment), validated (BadMessage with the reason otherwise)."""
     return _validate(_OBSTACLE, payload)
 
 

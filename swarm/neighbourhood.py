@@ -22,6 +22,7 @@ class NeighbourTable:
     """Latest state per peer id: position, velocity, receipt time and seq, in arrays of `capacity`."""
 
     def __init__(self, capacity: int = 64) -> None:
+        """Room for `capacity` peers at first; the arrays double when a peer more comes."""
         self._slot: dict[str, int] = {}
         self._ids: list[str] = []
         self.pos_m = np.zeros((capacity, 3))  # (cap, 3) float64, world
@@ -40,6 +41,7 @@ class NeighbourTable:
 
     @property
     def ids(self) -> list[str]:
+        """The peers held, in slot order."""
         return list(self._ids)
 
     def update(self, msg: StateMsg, now_s: float) -> bool:

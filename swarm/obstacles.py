@@ -1,4 +1,4 @@
-"""The world's obstacles as an agent knows them, and what it senses of them (CONTRACT.md section 5).
+"""The world's obstacles as an agent knows them, and what it senses of them (docs/contract.md section 5).
 
 An agent keeps every obstacle it heard (circles and walls) in a small map keyed by obstacle id and,
 at each plan, turns the ones within ``d_obs`` into points for the paper's cost: for each sensed
@@ -52,9 +52,11 @@ class ObstacleMap:
     items: dict[str, Obstacle] = field(default_factory=dict)
 
     def put(self, oid: str, obs: Obstacle) -> None:
+        """Keep `obs` as obstacle `oid` (replacing what it was)."""
         self.items[oid] = obs
 
     def delete(self, oid: str) -> None:
+        """Forget obstacle `oid` (nothing if unknown)."""
         self.items.pop(oid, None)
 
     def sensed_points(self, x: float, y: float, d_obs_m: float) -> np.ndarray:  # (m, 2) float64

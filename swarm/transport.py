@@ -1,10 +1,10 @@
 """Zenoh sessions for agents and operator tools: configuration, opening, and the default discovery.
 
-Default discovery on one host sends nothing off the machine (CONTRACT section 7): agents listen on
+Default discovery on one host sends nothing off the machine (docs/contract.md section 7): agents listen on
 ``tcp/127.0.0.1`` ports of a fixed seed range and connect to that range; gossip spreads the other
 locators; multicast scouting stays off unless asked for (`multicast=True`, LAN use). Operator tools
 open a *client* session to the given endpoints (or the seed range): a client attached to any one
-agent reaches the whole fleet (ZENOH-NOTES pitfall 10).
+agent reaches the whole fleet (Zenoh routes between a client's peer and the rest of the mesh).
 
 A user's own JSON5 config (`--zenoh-config`) is merged *under* ours: ours wins on the keys we set.
 """
@@ -49,10 +49,12 @@ def replies() -> zenoh.handlers.FifoChannel:
 
 
 def seed_endpoints(base: int = SEED_BASE_PORT, count: int = SEED_COUNT) -> list[str]:
+    """The `count` loopback endpoints of the seed range from port `base`."""
     return [f"tcp/{SEED_HOST}:{base + i}" for i in range(count)]
 
 
 def port_free(port: int, host: str = SEED_HOST) -> bool:
+    """Whether TCP `port` can be bound on `host` now."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         try:
             s.bind((host, port))
@@ -73,12 +75,12 @@ _handed_out: set[int] = set()  # ports this process gave out: never twice
 
 
 def free_port(host: str = SEED_HOST) -> int:
-    """A TCP port that is free now and outside the OS's ephemeral range (tests and `swarm launch`
-    give one to each agent to listen on).
+    """A TCP port that is free now and outside the OS's ephemeral range.
 
-    A port from the ephemeral range can be taken by any outgoing connection before the agent that
-    was given it binds it: a mesh of 100 agents opens ~5,000 connections while it starts, and that
-    happened. Ports below the range are only ever taken by someone binding them on purpose.
+    Tests and `swarm launch` give one to each agent to listen on. A port from the ephemeral range
+    can be taken by any outgoing connection before the agent that was given it binds it: a mesh of
+    100 agents opens ~5,000 connections while it starts. Ports below the range are only ever taken
+    by someone binding them on purpose.
     """
     lo, _hi = _ephemeral_range()
     rng = random.Random()
@@ -160,6 +162,7 @@ def build_config(
 
 
 def open_session(cfg: zenoh.Config) -> zenoh.Session:
+    """Open a Zenoh session with `cfg` (Zenoh's own logging at error level unless RUST_LOG says otherwise)."""
     zenoh.init_log_from_env_or("error")
     return zenoh.open(cfg)
 

@@ -71,23 +71,28 @@ class ZenohQuery:
     __slots__ = ("_q",)
 
     def __init__(self, q: zenoh.Query) -> None:
+        """Wrap `q`."""
         self._q = q
 
     @property
     def key(self) -> str:
+        """The key expression the get asked for."""
         return str(self._q.key_expr)
 
     @property
     def parameters(self) -> str:
+        """The selector's parameters."""
         return str(self._q.parameters)
 
     def reply(self, key: str, payload: bytes, encoding: str) -> None:
+        """One reply; ValueError if Zenoh refuses it."""
         try:
             self._q.reply(key, payload, encoding=zenoh.Encoding(encoding))
         except zenoh.ZError as exc:
             raise ValueError(f"reply refused: {exc}") from None
 
     def finish(self) -> None:
+        """Finalise the query: the asker's get ends when every queryable it reached has."""
         self._q.drop()
 
 
@@ -121,6 +126,7 @@ class ZenohTransport:
     """The seam over `session`; `close()` (or leaving a `with` block) closes the session."""
 
     def __init__(self, session: zenoh.Session) -> None:
+        """Wrap an open `session`."""
         self.session = session
 
     def __enter__(self) -> ZenohTransport:
@@ -130,12 +136,15 @@ class ZenohTransport:
         self.close()
 
     def publisher(self, key: str, encoding: str, qos: QoS) -> _Publisher:
+        """A Zenoh publisher on `key`."""
         return _Publisher(self.session.declare_publisher(key, encoding=zenoh.Encoding(encoding), **_qos(qos)))
 
     def put(self, key: str, payload: bytes, encoding: str, qos: QoS) -> None:
+        """One put on `key`."""
         self.session.put(key, payload, encoding=zenoh.Encoding(encoding), **_qos(qos))
 
     def delete(self, key: str, qos: QoS) -> None:
+        """A delete of `key`."""
         self.session.delete(key, **_qos(qos))
 
     def subscribe(
@@ -146,6 +155,7 @@ class ZenohTransport:
         capacity: int = 64,
         remote_only: bool = False,
     ) -> _Inbox[Sample]:
+        """A subscriber on `selector`: a callback on Zenoh's thread, or a ring channel of `capacity`."""
         origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
         if callback is None:
             sub = self.session.declare_subscriber(selector, handlers.RingChannel(capacity), allowed_origin=origin)
@@ -157,23 +167,29 @@ class ZenohTransport:
         return _Inbox(self.session.declare_subscriber(selector, on_sample, allowed_origin=origin), None)
 
     def queryable(self, key: str, capacity: int = 64) -> _Inbox[ZenohQuery]:
+        """A queryable on `key` whose queries queue in a ring channel."""
         return _Inbox(self.session.declare_queryable(key, handlers.RingChannel(capacity)), ZenohQuery)  # type: ignore[arg-type]
 
     def get(self, selector: str, timeout_s: float, parameters: str = "") -> PendingGet:
+        """A get on `selector` (with `parameters`), its replies in a FIFO."""
         sel = f"{selector}?{parameters}" if parameters else selector
         return _Pending(self.session.get(sel, replies(), timeout=timeout_s))
 
     def liveliness_token(self, key: str) -> zenoh.LivelinessToken:
+        """A liveliness token on `key`."""
         return self.session.liveliness().declare_token(key)
 
     def liveliness_subscribe(self, selector: str, capacity: int = 1024, history: bool = True) -> _Inbox[Sample]:
+        """A liveliness subscriber on `selector` (with `history`: the present tokens first)."""
         sub = self.session.liveliness().declare_subscriber(selector, handlers.RingChannel(capacity), history=history)
         return _Inbox(sub, _sample)  # type: ignore[arg-type]
 
     def liveliness_get(self, selector: str, timeout_s: float) -> PendingGet:
+        """A liveliness get on `selector`."""
         return _Pending(self.session.liveliness().get(selector, replies(), timeout=timeout_s))
 
     def close(self) -> None:
+        """Close the session (a close that times out is ignored: nothing more can be done)."""
         try:
             self.session.close()
         except Exception:  # "close operation timed out", or closed already: nothing more to do from here

@@ -251,7 +251,6 @@ def test_the_state_callback_and_the_loop_share_an_agent_without_a_lock_across_th
     import threading
 
     import agents.runtime as rt
-
     from swarm.bus import Sample
 
     agent = rt.AgentRuntime(AgentConfig(id="a0", fleet="f"), threading.Event(), rt.LinkOptions())
