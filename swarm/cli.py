@@ -428,7 +428,7 @@ def cmd_launch(
     args: argparse.Namespace, scenario_path: str | Path | None = None, out_default: str | None = None
 ) -> int:
     """One process per agent of a scenario, driven over Zenoh; metrics and plots in --out."""
-    from agents.launch import LaunchError, launch
+    from swarm.launch import LaunchError, launch
 
     scn = _scenario(args, scenario_path or args.scenario)
     if args.agents_per_process < 1:
