@@ -57,8 +57,8 @@ from typing import Any, NamedTuple
 _ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(_ROOT))
 
-from swarm.launch import Launch, LaunchError, LaunchProbe, launch  # noqa: E402
 from swarm.fleet import Fleet  # noqa: E402
+from swarm.launch import Launch, LaunchError, LaunchProbe, launch  # noqa: E402
 from swarm.scenario import load_scenario, shipped_scenario  # noqa: E402
 
 RESULTS = _ROOT / "benchmarks" / "results"

@@ -6,9 +6,12 @@ How the pieces fit:
   neighbourhood         what an agent knows of the others (latest state per peer, staleness)
   obstacles             the obstacle map and what an agent senses of it
   scenario, metrics     scenario files and the scores of a run; plots draws them
-  cli                   the `swarm` command (reaches up into agents/ to run them)
+  bus                   the transport seam (zenoh_bus: over Zenoh; memory_bus: in memory, for tests)
+  transport, options    Zenoh sessions and their configuration; the shared command-line options
+  fleet                 the operator's Python API (`swarm.Fleet`)
+  cli, launch           the `swarm` command and `swarm launch` (they reach into agents/ to run them)
 The agent itself (agents/) and the vehicle (sim/) build on these; this package never imports them,
-except the CLI.
+except the operator's side (cli, launch). tests/unit/test_layers.py checks every arrow.
 """
 
 from __future__ import annotations

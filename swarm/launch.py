@@ -33,7 +33,7 @@ from swarm.scenario import Scenario
 from swarm.transport import SEED_HOST, free_ports
 
 log = logging.getLogger("swarm.launch")
-MESH_MAX_PROCESSES = 50  # beyond this a peer mesh on one 2-core host is not real time (README, Scale)
+MESH_MAX_PROCESSES = 50  # beyond this a peer mesh on one 2-core host is not real time (docs/results.md)
 STOP_GRACE_S = 3.0
 
 
@@ -60,12 +60,15 @@ def dump_toml(cfg: AgentConfig) -> str:
 
 @dataclass
 class AgentProcess:
+    """One agent of a launch: its configuration, endpoint, log file and the process that runs it."""
+
     cfg: AgentConfig
     endpoint: str
     log_path: Path
     proc: subprocess.Popen[bytes] | None = None
 
     def log_tail(self, lines: int = 30) -> str:
+        """The last `lines` lines of the agent's log (for an error message)."""
         try:
             return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
         except OSError:
@@ -81,7 +84,7 @@ class Launch:
     router_log: Path | None = None
     router_proc: subprocess.Popen[bytes] | None = None
     agents_per_process: int = 1
-    start_gap_s: float = 0.0  # between process starts (ZENOH-NOTES 2.2: a mass start of a mesh races)
+    start_gap_s: float = 0.0  # between process starts: in a mass start of a mesh, discovery races
     started: int = 0  # agents whose process has been spawned (the first `started` of `agents`)
 
     @property
@@ -90,6 +93,7 @@ class Launch:
         return [self.router] if self.router else [a.endpoint for a in self.agents[:3]]
 
     def start_router(self) -> None:
+        """Start the router the agents are clients of (when the launch has one)."""
         if self.router:
             cmd = [sys.executable, "-m", "swarm.cli", "router", "--listen", self.router]
             self.router_proc = spawn_group(cmd, self.router_log)
@@ -107,7 +111,7 @@ class Launch:
                 a.proc = proc
             self.started += len(group)
             if self.start_gap_s:
-                time.sleep(self.start_gap_s * (0.5 + random.random()))  # jittered, as ZENOH-NOTES 7 advises
+                time.sleep(self.start_gap_s * (0.5 + random.random()))  # jittered, so the starts do not fall in step
         return self.started
 
     def _link(self, a: AgentProcess) -> dict[str, Any]:
@@ -146,6 +150,7 @@ class Launch:
         return list(seen.values())
 
     def dead(self) -> list[AgentProcess]:
+        """The agents whose process has exited."""
         return [a for a, p in self.processes() if p.poll() is not None]
 
     def stop(self) -> None:
