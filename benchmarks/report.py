@@ -224,7 +224,7 @@ def render_fleet(data: Any) -> list[str]:
                   "ours / raw pair p99", "ours / raw fleet p99 (window 2)", "ratio"], lat_rows)
     out += ["", "Per agent process, over the first window:", ""]
     out += table(["agents", "run", "CPU % of a core", "CPU % all agents", "deadline misses",
-                  "states in /s", "all-to-all would be /s", "RSS MiB", "USS MiB", "full membership s"], proc_rows)
+                  "states in /s", "all-to-all /s", "RSS MiB", "USS MiB", "full membership s"], proc_rows)
     med = dig(data, "medians") or {}
     if med and max((m.get("runs") or 0) for m in med.values()) > 1:
         out += ["", "Medians over the runs:", ""]
@@ -365,12 +365,19 @@ def render_results(results_dir: Path = RESULTS_DIR) -> str:
         "measured side by side in one run (the ratios), not figures from different runs.",
         "",
     ]
+    note = dig(load(results_dir, "conditions.json"), "note")
+    if note:
+        lines += [textwrap.fill(f"Conditions of these runs (`benchmarks/results/conditions.json`): {note}", 100), ""]
     lines += [f"* [{s.title}](#{s.anchor})" for s in SECTIONS]
     for s in SECTIONS:
         data = load(results_dir, s.json_name)
         where = f"benchmarks/results/{s.json_name}"
         lines += ["", f"## {s.title}", "", textwrap.fill(s.what, 100), ""]
         lines += [f"Command: `{s.command}` writes `{where}`.", ""]
+        argv = dig(data, "meta", "argv")
+        if isinstance(argv, list) and argv:
+            script = f"benchmarks/{Path(str(argv[0])).name}"
+            lines += [f"These figures: `python {' '.join([script, *map(str, argv[1:])])}`.", ""]
         if data is None:
             lines.append(f"{NOT_RUN[0].upper()}{NOT_RUN[1:]}: `benchmarks/results/{s.json_name}` is absent.")
             continue
@@ -450,9 +457,13 @@ def _fleet_row(fleet: Any) -> str | None:
     fl = dig(fleet, "fleets") or []
     if not fl:
         return None
-    ratios = ", ".join(f"{num(f.get('n'))} agents {num(dig(f, 'latency', 'ratio_p99'))}x" for f in fl)
-    cpu = ", ".join(f"{num(f.get('cpu_pct_mean'))} %" for f in fl)
-    return f"{ratios}; CPU per agent {cpu} of a core"
+    parts = [
+        f"{num(f.get('n'))} agents: {num(dig(f, 'latency', 'ratio_p99'))}x a raw pair, "
+        f"{num(dig(f, 'latency', 'ratio_p99_vs_raw_fleet'))}x a raw fleet, "
+        f"{num(f.get('cpu_pct_mean'))} % of a core per agent"
+        for f in fl
+    ]
+    return "; ".join(parts)
 
 
 def _scale_row(scale: Any) -> str | None:
@@ -478,7 +489,7 @@ def headline_rows(results_dir: Path = RESULTS_DIR) -> list[tuple[str, str, str]]
         ("one plan (`swarm.plan`)", _planner_row(load(results_dir, "bench_planner.json")), "bench_planner.json"),
         ("vehicle: RK4 + controller, dt = 2 ms", _sim_row(load(results_dir, "bench_sim.json")), "bench_sim.json"),
         ("lockstep, one process", _lockstep_row(load(results_dir, "bench_lockstep.json")), "bench_lockstep.json"),
-        ("fleet over Zenoh: state latency p99, ours / raw zenoh-python pair",
+        ("fleet over Zenoh: state latency p99, ours over raw zenoh-python",
          _fleet_row(load(results_dir, "bench_fleet.json")), "bench_fleet.json"),
         ("largest fleet in real time (< 5 % late periods)", _scale_row(load(results_dir, "scale.json")),
          "scale.json"),
