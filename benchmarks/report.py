@@ -246,31 +246,38 @@ def render_fleet(data: Any) -> list[str]:
     return out
 
 
-SCALE_COLS: list[tuple[str, str, Callable[[Any], str]]] = [
-    ("n", "N", num),
-    ("topology", "topology", str),
-    ("filter", "states", str),
-    ("agents_per_process", "K", num),
-    ("membership_s", "member s", num),
-    ("miss_ratio", "misses", pct),
-    ("rx_msgs_s", "states in /s per agent", num),
-    ("rx_msgs_s_steady", "in /s, last part", num),
-    ("latency_ms_p50", "latency p50 ms", num),
-    ("latency_ms_p99", "latency p99 ms", num),
-    ("cpu_pct_agent", "CPU % per agent", num),
-    ("router_cpu_pct", "router CPU %", num),
-    ("rss_MiB", "RSS MiB per process", num),
-    ("min_sep_m", "min sep m", num),
-    ("agent_view_closest_m", "closest m", num),
-    ("violations", "violations", num),
+def _field(key: str, fmt: Callable[[Any], str] = num) -> Callable[[dict[str, Any]], str | None]:
+    return lambda r: None if r.get(key) is None else fmt(r[key])
+
+
+def _pair(a: str, b: str) -> Callable[[dict[str, Any]], str | None]:
+    return lambda r: None if r.get(a) is None and r.get(b) is None else f"{num(r.get(a))} / {num(r.get(b))}"
+
+
+SCALE_COLS: list[tuple[str, Callable[[dict[str, Any]], str | None]]] = [
+    ("N", _field("n")),
+    ("topology", _field("topology", str)),
+    ("states", _field("filter", str)),
+    ("K", _field("agents_per_process")),
+    ("member s", _field("membership_s")),
+    ("misses", _field("miss_ratio", pct)),
+    ("states in /s per agent", _field("rx_msgs_s")),
+    ("in /s, last part", _field("rx_msgs_s_steady")),
+    ("others in cells: start / end", _pair("cell_peers_start", "cell_peers_lattice")),
+    ("latency p50 / p99 ms", _pair("latency_ms_p50", "latency_ms_p99")),
+    ("CPU % per agent", _field("cpu_pct_agent")),
+    ("router CPU %", _field("router_cpu_pct")),
+    ("RSS MiB per process", _field("rss_MiB")),
+    ("min sep m", _field("min_sep_m")),
+    ("closest m", _field("agent_view_closest_m")),
+    ("violations", _field("violations")),
 ]
 
 
 def render_scale(data: Any) -> list[str]:
     rows = rows_of(data)
-    cols = [c for c in SCALE_COLS if any(r.get(c[0]) is not None for r in rows)]
-    body = [[fmt(r.get(key)) if r.get(key) is not None else "-" for key, _h, fmt in cols] for r in rows]
-    out = table([h for _k, h, _f in cols], body)
+    cols = [(h, get) for h, get in SCALE_COLS if any(get(r) is not None for r in rows)]
+    out = table([h for h, _g in cols], [[get(r) or "-" for _h, get in cols] for r in rows])
     failed = [r for r in rows if r.get("error")]
     if failed:
         out += ["", "Runs that did not complete:", ""]
@@ -467,15 +474,17 @@ def _fleet_row(fleet: Any) -> str | None:
 
 
 def _scale_row(scale: Any) -> str | None:
-    ok = [r for r in rows_of(scale) if not r.get("error") and isinstance(r.get("miss_ratio"), (int, float))
+    rows = rows_of(scale)
+    ok = [r for r in rows if not r.get("error") and isinstance(r.get("miss_ratio"), (int, float))
           and r["miss_ratio"] < 0.05]
     if not ok:
         return None
-    best = max(ok, key=lambda r: (r.get("n") or 0, -(r.get("agents_per_process") or 1)))
+    best = max(ok, key=lambda r: (r.get("n") or 0, -r["miss_ratio"], -(r.get("agents_per_process") or 1)))
+    tried = max(r.get("n") or 0 for r in rows)
     return (
-        f"{num(best.get('n'))} agents, {best.get('topology')}, {num(best.get('agents_per_process'))} per process: "
-        f"{pct(best.get('miss_ratio'))} late, all members in {num(best.get('membership_s'))} s, "
-        f"{num(best.get('cpu_pct_agent'))} % of a core per agent"
+        f"{num(best.get('n'))} agents (of up to {num(tried)} run), {best.get('topology')}, "
+        f"{num(best.get('agents_per_process'))} per process: {pct(best.get('miss_ratio'))} late, all members in "
+        f"{num(best.get('membership_s'))} s, {num(best.get('cpu_pct_agent'))} % of a core per agent"
     )
 
 
@@ -491,7 +500,7 @@ def headline_rows(results_dir: Path = RESULTS_DIR) -> list[tuple[str, str, str]]
         ("lockstep, one process", _lockstep_row(load(results_dir, "bench_lockstep.json")), "bench_lockstep.json"),
         ("fleet over Zenoh: state latency p99, ours over raw zenoh-python",
          _fleet_row(load(results_dir, "bench_fleet.json")), "bench_fleet.json"),
-        ("largest fleet in real time (< 5 % late periods)", _scale_row(load(results_dir, "scale.json")),
+        ("scale: the largest fleet with < 5 % late periods", _scale_row(load(results_dir, "scale.json")),
          "scale.json"),
     ]
     return [(what, NOT_RUN if result is None else result, anchors[name]) for what, result, name in rows]
