@@ -17,34 +17,30 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import signal
 import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any
 
 from agents.config import AgentConfig
-from agents.core import warm_up
+from agents.core import parse_state, warm_up
 from agents.footprint import lean_zenoh_runtime
-from agents.runtime import (
-    AgentRuntime,
-    LinkOptions,
-    open_runtime_session,
-    run_loop,
-    share_decoding,
-    tune_interpreter,
-)
+from agents.loop import run_loop, stop_on_signals, tune_interpreter
+from agents.runtime import AgentRuntime, LinkOptions, open_runtime_session, shared_state_parser
+from swarm.zenoh_bus import ZenohTransport
 
 log = logging.getLogger("swarm.agent")
 OPEN_PATIENCE_S = 60.0  # how long a host keeps trying to reach a busy router before it gives up
 
 
-def open_patiently(link: LinkOptions, stop: threading.Event, patience_s: float = OPEN_PATIENCE_S) -> Any:
-    """A session for one agent of this host. A router taking hundreds of clients at once can let a
-    handshake time out; a client then tries again (1, 2, 4, 5, 5 ... s apart) until `patience_s` has
-    passed, instead of ending the whole host. A peer session, or a stop, fails at once as before."""
+def open_patiently(link: LinkOptions, stop: threading.Event, patience_s: float = OPEN_PATIENCE_S) -> ZenohTransport:
+    """A session for one agent of this host, tried again while a router is late or busy.
+
+    A router taking hundreds of clients at once can let a handshake time out; a client then tries
+    again (1, 2, 4, 5, 5 ... s apart) until `patience_s` has passed, instead of ending the whole
+    host. A peer session, or a stop, fails at once.
+    """
     deadline, gap = time.monotonic() + patience_s, 1.0
     while True:
         try:
@@ -66,9 +62,8 @@ def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threadin
         raise ValueError("agents sharing a process share its loop: give them one control_rate_hz")
     warm_up(cfgs[0])  # one cache load for the whole process
     tune_interpreter()
-    if len(cfgs) > 1:
-        share_decoding()
-    agents = [AgentRuntime(c, stop, ln) for c, ln in zip(cfgs, links, strict=True)]
+    parse = shared_state_parser() if len(cfgs) > 1 else parse_state
+    agents = [AgentRuntime(c, stop, ln, parse) for c, ln in zip(cfgs, links, strict=True)]
     with contextlib.ExitStack() as stack:
         try:
             sessions = [stack.enter_context(open_patiently(a.link, stop)) for a in agents]
@@ -88,12 +83,14 @@ def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threadin
 
 
 def load_spec(path: str | Path) -> tuple[list[AgentConfig], list[LinkOptions]]:
+    """Read a host spec (what `swarm launch` writes): one AgentConfig and one LinkOptions per agent."""
     data = json.loads(Path(path).read_text())
     entries = data["agents"]
     return [AgentConfig.model_validate(e["config"]) for e in entries], [LinkOptions(**e["link"]) for e in entries]
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m agents.host SPEC.json`: run the spec's agents in this process until SIGINT / SIGTERM."""
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 1:
         print("usage: python -m agents.host SPEC.json", file=sys.stderr)
@@ -107,8 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"agents.host: bad spec {args[0]}: {exc}", file=sys.stderr)
         return 2
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda _s, _f: stop.set())
+    stop_on_signals(stop)
     return run_agents(cfgs, links, stop)
 
 

@@ -1,4 +1,4 @@
-"""The only place where key expressions of the fleet are built and parsed (CONTRACT.md sections 1-2).
+"""The only place where key expressions of the fleet are built and parsed (docs/contract.md sections 1-2).
 
 Every key lives under ``swarm/<fleet>/`` so that one ACL rule and one subscription cover a fleet.
 Names are validated here, before they can reach a key: the Zenoh key-expression characters
@@ -35,18 +35,22 @@ def cell_of(x_m: float, y_m: float, cell_m: float) -> tuple[int, int]:
 
 
 def fleet_prefix(fleet: str) -> str:
+    """``swarm/<fleet>``: the prefix of every key of a fleet (ValueError for a bad name)."""
     return f"{ROOT}/{check_name(fleet, 'fleet')}"
 
 
 def alive_key(fleet: str, agent_id: str) -> str:
+    """The liveliness token of an agent: ``swarm/<fleet>/alive/<id>``."""
     return f"{fleet_prefix(fleet)}/alive/{check_name(agent_id, 'agent id')}"
 
 
 def alive_selector(fleet: str) -> str:
+    """Every liveliness token of the fleet."""
     return f"{fleet_prefix(fleet)}/alive/*"
 
 
 def state_key(fleet: str, agent_id: str, cell: tuple[int, int]) -> str:
+    """An agent's state key: ``swarm/<fleet>/state/<cx>/<cy>/<id>``, in the cell it is in."""
     return f"{fleet_prefix(fleet)}/state/{cell[0]}/{cell[1]}/{check_name(agent_id, 'agent id')}"
 
 
@@ -61,27 +65,43 @@ def state_cell_selector(fleet: str, cell: tuple[int, int]) -> str:
 
 
 def fleet_cmd_key(fleet: str, verb: str) -> str:
+    """A command to the whole fleet: ``swarm/<fleet>/cmd/<verb>``."""
     return f"{fleet_prefix(fleet)}/cmd/{_verb(verb)}"
 
 
 def agent_cmd_key(fleet: str, agent_id: str, verb: str) -> str:
+    """A command to one agent: ``swarm/<fleet>/agent/<id>/cmd/<verb>``."""
     return f"{fleet_prefix(fleet)}/agent/{check_name(agent_id, 'agent id')}/cmd/{_verb(verb)}"
 
 
 def fleet_cmd_selector(fleet: str) -> str:
+    """Every fleet-wide command."""
     return f"{fleet_prefix(fleet)}/cmd/*"
 
 
 def agent_cmd_selector(fleet: str, agent_id: str) -> str:
+    """Every command addressed to one agent."""
     return f"{fleet_prefix(fleet)}/agent/{check_name(agent_id, 'agent id')}/cmd/*"
 
 
 def obstacle_key(fleet: str, oid: str) -> str:
+    """An obstacle of the world: ``swarm/<fleet>/obstacle/<oid>``."""
     return f"{fleet_prefix(fleet)}/obstacle/{check_name(oid, 'obstacle id')}"
 
 
 def obstacle_selector(fleet: str) -> str:
+    """Every obstacle of the fleet."""
     return f"{fleet_prefix(fleet)}/obstacle/*"
+
+
+def stats_key(fleet: str, agent_id: str) -> str:
+    """An agent's planner and loop statistics (a queryable; an extension of the contract, section 2)."""
+    return f"{fleet_prefix(fleet)}/agent/{check_name(agent_id, 'agent id')}/stats"
+
+
+def stats_selector(fleet: str) -> str:
+    """Every agent's statistics."""
+    return f"{fleet_prefix(fleet)}/agent/*/stats"
 
 
 def _verb(verb: str) -> str:
@@ -90,7 +110,27 @@ def _verb(verb: str) -> str:
     return verb
 
 
+def intersects(a: str, b: str) -> bool:
+    """Whether key expressions `a` and `b` have a key in common (``*``: one chunk, ``**``: any number).
+
+    The subset of Zenoh's key-expression rules that the fleet's keys use, for transports other
+    than Zenoh (the in-memory bus of the tests) and for checks before a reply.
+    """
+    return _intersects(tuple(a.split("/")), tuple(b.split("/")))
+
+
+def _intersects(a: tuple[str, ...], b: tuple[str, ...]) -> bool:
+    if not a or not b:
+        return all(c == "**" for c in a + b)
+    if a[0] == "**":
+        return _intersects(a[1:], b) or _intersects(a, b[1:])
+    if b[0] == "**":
+        return _intersects(a, b[1:]) or _intersects(a[1:], b)
+    return (a[0] == b[0] or "*" in (a[0], b[0])) and _intersects(a[1:], b[1:])
+
+
 def last_chunk(key: str) -> str:
+    """The last chunk of `key` (the agent id of a liveliness or state key)."""
     return key.rsplit("/", 1)[-1]
 
 
@@ -104,6 +144,21 @@ def parse_state_key(key: str) -> tuple[str, int, int, str]:
     except ValueError:
         raise ValueError(f"state key with a non-integer cell: {key!r}") from None
     return parts[1], cx, cy, parts[5]
+
+
+def parse_obstacle_key(key: str, fleet: str | None = None) -> str:
+    """``swarm/<fleet>/obstacle/<oid>`` -> oid (a valid name); ValueError if it is not one (of `fleet`)."""
+    parts = key.split("/")
+    if len(parts) != 4 or parts[0] != ROOT or parts[2] != "obstacle" or (fleet is not None and parts[1] != fleet):
+        where = "" if fleet is None else f" of fleet {fleet!r}"
+        raise ValueError(f"not an obstacle key{where}: {key!r}")
+    return check_name(parts[3], "obstacle id")
+
+
+def is_obstacle_key(key: str) -> bool:
+    """Whether `key` is in the obstacle space of some fleet (``swarm/<fleet>/obstacle/...``)."""
+    parts = key.split("/")
+    return len(parts) >= 3 and parts[0] == ROOT and parts[2] == "obstacle"
 
 
 def parse_cmd_key(key: str) -> tuple[str, str | None, str]:
