@@ -1,9 +1,11 @@
-"""docs/results.md and README's results table are what benchmarks/report.py makes of the committed JSON."""
+"""The docs: docs/results.md and README's results table are what benchmarks/report.py makes of the committed
+JSON, and every link of README and docs/ stays inside the repository."""
 
 from __future__ import annotations
 
 import importlib.util
 import json
+import re
 import sys
 from pathlib import Path
 from types import ModuleType
@@ -69,3 +71,33 @@ def test_figures_come_from_the_json(tmp_path: Path) -> None:
 def test_a_readme_without_the_markers_is_refused() -> None:
     with pytest.raises(ValueError, match="no results block"):
         report.with_headline("# a README\n", report.render_headline(Path("/nonexistent")))
+
+
+def _front_door_and_docs() -> list[Path]:
+    return [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+
+
+def _anchors(text: str) -> set[str]:
+    """GitHub's anchors of a Markdown file's headings."""
+    heads = (line.lstrip("#").strip().lower() for line in text.splitlines() if line.startswith("#"))
+    return {re.sub(r"[^a-z0-9 _-]", "", h).replace(" ", "-") for h in heads}
+
+
+def test_every_link_of_the_docs_resolves_inside_the_repository() -> None:
+    for doc in _front_door_and_docs():
+        for link in re.findall(r"\]\(([^)\s]+)\)", doc.read_text()):
+            if link.startswith(("http://", "https://")):
+                continue
+            path, _, anchor = link.partition("#")
+            target = (doc.parent / path).resolve() if path else doc
+            assert target.is_relative_to(ROOT) and target.exists(), f"{doc.name}: {link} is not in the repository"
+            if anchor and target.suffix == ".md":
+                assert anchor in _anchors(target.read_text()), f"{doc.name}: no heading for #{anchor} in {path}"
+
+
+def test_the_docs_cite_no_file_outside_the_repository() -> None:
+    outside = ("../shared", "/work/", "ZENOH-NOTES", "PERF-ANCHORS", "SECURITY-NOTES", "OBSERVABILITY-NOTES",
+               "CONTRACT.md", "PAPER.md")
+    for doc in _front_door_and_docs():
+        text = doc.read_text()
+        assert not [name for name in outside if name in text], f"{doc.name} cites a file outside the repository"
