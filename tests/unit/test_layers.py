@@ -1,6 +1,7 @@
 """Dependencies point one way: every import arrow between the packages is checked here (ast scan).
 
-* the library (swarm/ without the operator's command and launcher) never imports agents/;
+* the library (swarm/ without the operator's side: the command, the launcher and the test kit's
+  lockstep runner, which fly agents) never imports agents/;
 * agents/ never imports the operator's tools (swarm.cli, swarm.launch, swarm.fleet);
 * sim/ imports neither swarm nor agents, nor zenoh or pydantic.
 Imports inside functions count as much as those at the top of a module.
@@ -14,7 +15,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-OPERATOR = {"swarm.cli", "swarm.launch"}  # the operator's side: may reach into agents/ to run them
+OPERATOR = {"swarm.cli", "swarm.launch", "swarm.testing.sim"}  # the operator's side: may reach into agents/ to run them
 TOOLS = {"swarm.cli", "swarm.launch", "swarm.fleet"}
 
 
