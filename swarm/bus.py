@@ -26,6 +26,9 @@ class Sample(NamedTuple):
     payload: bytes | None  # None: the key (or a liveliness token) was deleted
 
 
+OnSample = Callable[[Sample], None]  # a subscription's callback
+
+
 @dataclass(frozen=True)
 class QoS:
     """How a put travels (the contract's QoS, section 2).
@@ -113,12 +116,7 @@ class Transport(Protocol):
         """Delete `key`: its subscribers get a Sample with payload None."""
 
     def subscribe(
-        self,
-        selector: str,
-        callback: Callable[[Sample], None] | None = None,
-        *,
-        capacity: int = 64,
-        remote_only: bool = False,
+        self, selector: str, callback: OnSample | None = None, *, capacity: int = 64, remote_only: bool = False
     ) -> Inbox[Sample]:
         """Subscribe to `selector`: into `callback` (on the bus's thread) or else into an inbox of `capacity`.
 

@@ -21,7 +21,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from swarm.bus import QoS, Sample
+from swarm.bus import OnSample, QoS, Sample
 from swarm.keys import intersects
 
 
@@ -267,12 +267,7 @@ class MemoryTransport:
         self.net._publish(self.id, key, None)
 
     def subscribe(
-        self,
-        selector: str,
-        callback: Callable[[Sample], None] | None = None,
-        *,
-        capacity: int = 64,
-        remote_only: bool = False,
+        self, selector: str, callback: OnSample | None = None, *, capacity: int = 64, remote_only: bool = False
     ) -> _Decl:
         """Subscribe into `callback`, or else into an inbox of `capacity`."""
         return self._decl("sub", selector, _Queue(capacity, callback), remote_only)

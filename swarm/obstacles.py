@@ -39,8 +39,14 @@ def surface_point(obs: Obstacle, x: float, y: float) -> tuple[float, float]:
     """The nearest point of the obstacle's surface to (x, y) (its x_obs_k in the paper's cost)."""
     px, py = _nearest_on_axis(obs, x, y)
     d = math.hypot(x - px, y - py)
-    if d == 0.0:
-        return px + obs.radius_m, py
+    if d == 0.0:  # on the axis: any direction away from it reaches the surface, but along a wall it would not
+        ux, uy = 1.0, 0.0
+        if isinstance(obs, SegmentObstacleMsg):
+            dx, dy = obs.b_m[0] - obs.a_m[0], obs.b_m[1] - obs.a_m[1]
+            length = math.hypot(dx, dy)
+            if length > 0.0:
+                ux, uy = -dy / length, dx / length  # across the wall
+        return px + obs.radius_m * ux, py + obs.radius_m * uy
     k = obs.radius_m / d
     return px + k * (x - px), py + k * (y - py)
 

@@ -13,7 +13,7 @@ from typing import Generic, TypeVar
 import zenoh
 from zenoh import handlers
 
-from swarm.bus import PendingGet, QoS, Sample
+from swarm.bus import OnSample, PendingGet, QoS, Sample
 from swarm.transport import replies
 
 _PRIORITY = {"data_high": zenoh.Priority.DATA_HIGH, "interactive_high": zenoh.Priority.INTERACTIVE_HIGH}
@@ -148,12 +148,7 @@ class ZenohTransport:
         self.session.delete(key, **_qos(qos))
 
     def subscribe(
-        self,
-        selector: str,
-        callback: Callable[[Sample], None] | None = None,
-        *,
-        capacity: int = 64,
-        remote_only: bool = False,
+        self, selector: str, callback: OnSample | None = None, *, capacity: int = 64, remote_only: bool = False
     ) -> _Inbox[Sample]:
         """A subscriber on `selector`: a callback on Zenoh's thread, or a ring channel of `capacity`."""
         origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY

@@ -1,0 +1,100 @@
+"""NeighbourTable: swap-remove keeps every slot consistent, the arrays grow, staleness and range hold."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from swarm.messages import StateMsg
+from swarm.neighbourhood import NeighbourTable
+
+
+def state(aid: str, x_m: float, seq: int = 0, t_s: float = 1.0) -> StateMsg:
+    return StateMsg(
+        id=aid,
+        seq=seq,
+        t_s=t_s,
+        pos_m=(x_m, 0.0, 1.0),
+        vel_mps=(0.0, 0.0, 0.0),
+        quat_wxyz=(1.0, 0.0, 0.0, 0.0),
+        ref_m=(x_m, 0.0, 1.0),
+        target_m=None,
+        radius_m=0.0,
+        mode="flying",
+        neighbours=(),
+        cost=0.0,
+        cmd_id=None,
+        rejected=0,
+        deadline_misses=0,
+    )
+
+
+def held(t: NeighbourTable) -> dict[str, tuple[float, int]]:
+    """id -> (x, seq) as the table's arrays hold it, slot by slot."""
+    return {aid: (float(t.pos_m[i, 0]), int(t.seq[i])) for i, aid in enumerate(t.ids)}
+
+
+def test_removing_a_peer_moves_the_last_slot_into_its_place() -> None:
+    t = NeighbourTable(capacity=4)
+    for i, aid in enumerate("abc"):
+        t.update(state(aid, float(i), seq=10 + i), 0.0)
+    t.remove("a")
+    assert t.ids == ["c", "b"] and len(t) == 2 and "a" not in t
+    assert held(t) == {"c": (2.0, 12), "b": (1.0, 11)}
+    t.remove("c")  # the last slot: nothing moves
+    assert held(t) == {"b": (1.0, 11)}
+    t.remove("zz")  # unknown: nothing happens
+    assert t.ids == ["b"]
+
+
+def test_the_arrays_double_when_a_peer_more_comes_and_keep_what_they_held() -> None:
+    t = NeighbourTable(capacity=2)
+    for i in range(9):
+        assert t.update(state(f"p{i}", float(i), seq=i), 0.0)
+    assert len(t.rx_s) == 16 and t.pos_m.shape == (16, 3)
+    assert held(t) == {f"p{i}": (float(i), i) for i in range(9)}
+
+
+def test_older_states_are_refused_and_a_restart_is_taken_when_the_clock_moved() -> None:
+    t = NeighbourTable()
+    assert t.update(state("a", 1.0, seq=5, t_s=2.0), 0.0)
+    assert not t.update(state("a", 9.0, seq=4, t_s=1.0), 0.1)  # older in both
+    assert t.update(state("a", 3.0, seq=0, t_s=3.0), 0.2)  # a restart: seq from 0, later clock
+    assert held(t) == {"a": (3.0, 0)}
+
+
+def test_within_takes_fresh_peers_in_range_only() -> None:
+    t = NeighbourTable()
+    t.update(state("near", 1.0), 0.0)
+    t.update(state("far", 5.0), 0.0)
+    t.update(state("stale", 0.5), -1.0)  # received a second before the others
+    ids, pos = t.within(0.0, 0.0, 2.0, now_s=0.2, stale_s=0.5)
+    assert ids == ["near"] and np.array_equal(pos, [[1.0, 0.0]])
+    assert t.any_within(0.0, 0.0, 1.01, 0.2, 0.5) and not t.any_within(0.0, 0.0, 1.0, 0.2, 0.5)  # strict
+
+
+def test_a_departed_peer_is_held_out_for_hold_s_or_until_readmitted() -> None:
+    t = NeighbourTable()
+    t.update(state("a", 1.0, seq=1), 0.0)
+    t.remove("a", now_s=1.0, hold_s=0.5)
+    assert not t.update(state("a", 1.0, seq=2, t_s=2.0), 1.2) and "a" not in t
+    assert t.update(state("a", 1.0, seq=3, t_s=3.0), 1.6)  # the hold is over
+    t.remove("a", now_s=2.0, hold_s=10.0)
+    t.readmit("a")
+    assert t.update(state("a", 1.0, seq=4, t_s=4.0), 2.1)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.booleans(), st.integers(0, 12)), max_size=60))
+def test_any_sequence_of_updates_and_removals_matches_a_dict(ops: list[tuple[bool, int]]) -> None:
+    t, model = NeighbourTable(capacity=2), {}
+    for seq, (add, k) in enumerate(ops):
+        aid = f"p{k}"
+        if add:
+            t.update(state(aid, float(seq), seq=seq, t_s=float(seq)), 0.0)
+            model[aid] = (float(seq), seq)
+        else:
+            t.remove(aid)
+            model.pop(aid, None)
+    assert held(t) == model and sorted(t.ids) == sorted(model) and len(t) == len(model)

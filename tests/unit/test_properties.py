@@ -1,0 +1,175 @@
+"""Property tests (hypothesis): every wire decoder and key parser, and the obstacle geometry.
+
+A decoder, given any bytes, returns a message or raises BadMessage (a ValueError), nothing else;
+decode(encode(m)) == m for every valid message. A key parser, given any text, returns its parts or
+raises ValueError. The obstacle geometry agrees with a brute-force search over the obstacle.
+"""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from agents.core import parse_state
+from swarm import keys
+from swarm.messages import (
+    COMMANDS,
+    BadMessage,
+    CircleObstacleMsg,
+    SegmentObstacleMsg,
+    StateMsg,
+    StatsMsg,
+    decode_command,
+    decode_obstacle,
+    decode_state,
+    decode_stats,
+    encode,
+    encode_stats,
+)
+from swarm.obstacles import edge_distance, surface_point
+from tests import strategies as strat
+
+FAST = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+DECODERS = [
+    ("state", decode_state, list(StateMsg.model_fields)),
+    ("obstacle", decode_obstacle, ["kind", "centre_m", "a_m", "b_m", "radius_m"]),
+    ("stats", decode_stats, list(StatsMsg.model_fields)),
+    *[
+        (f"cmd-{verb}", lambda p, verb=verb: decode_command(verb, p), list(model.model_fields))
+        for verb, model in COMMANDS.items()
+    ],
+]
+
+
+def _only_bad_message(decode, payload: bytes) -> None:  # noqa: ANN001
+    try:
+        decode(payload)
+    except BadMessage:
+        pass
+
+
+@pytest.mark.parametrize(("name", "decode", "fields"), DECODERS, ids=[d[0] for d in DECODERS])
+@FAST
+@given(data=st.data())
+def test_decoders_refuse_anything_with_bad_message_only(name: str, decode, fields: list[str], data) -> None:  # noqa: ANN001
+    payload = data.draw(st.binary(max_size=200) | strat.maps_like(fields) | strat.msgpack_values.map(msgpack.packb))
+    _only_bad_message(decode, payload)
+
+
+@FAST
+@given(strat.states)
+def test_state_round_trip(msg: StateMsg) -> None:
+    assert decode_state(encode(msg)) == msg
+
+
+@FAST
+@given(strat.commands)
+def test_command_round_trip(verb_msg) -> None:  # noqa: ANN001
+    verb, msg = verb_msg
+    assert decode_command(verb, encode(msg)) == msg
+
+
+@FAST
+@given(strat.obstacles)
+def test_obstacle_round_trip(msg: CircleObstacleMsg | SegmentObstacleMsg) -> None:
+    assert decode_obstacle(encode(msg)) == msg
+
+
+@FAST
+@given(strat.stats())
+def test_stats_round_trip_keeps_brief_replies_brief(msg: StatsMsg) -> None:
+    back = decode_stats(encode_stats(msg))
+    assert back == msg and back.wire() == msg.wire()
+    assert ("members" in msg.wire()) == (msg.members is not None)
+
+
+@FAST
+@given(key=strat.key_texts, payload=st.binary(max_size=64), fleet=strat.names)
+def test_the_agents_state_parser_refuses_with_value_error_only(key: str, payload: bytes, fleet: str) -> None:
+    try:
+        parse_state(key, payload, fleet)
+    except ValueError:
+        pass
+
+
+@FAST
+@given(strat.key_texts)
+def test_key_parsers_refuse_with_value_error_only(key: str) -> None:
+    for parse in (keys.parse_state_key, keys.parse_cmd_key, keys.parse_obstacle_key):
+        try:
+            parse(key)
+        except ValueError:
+            pass
+    keys.is_obstacle_key(key)
+    keys.last_chunk(key)
+
+
+@FAST
+@given(fleet=strat.names, aid=strat.names, cx=st.integers(-(10**6), 10**6), cy=st.integers(-(10**6), 10**6))
+def test_keys_round_trip(fleet: str, aid: str, cx: int, cy: int) -> None:
+    assert keys.parse_state_key(keys.state_key(fleet, aid, (cx, cy))) == (fleet, cx, cy, aid)
+    assert keys.parse_obstacle_key(keys.obstacle_key(fleet, aid), fleet) == aid
+    for verb in keys.VERBS:
+        assert keys.parse_cmd_key(keys.agent_cmd_key(fleet, aid, verb)) == (fleet, aid, verb)
+        assert keys.parse_cmd_key(keys.fleet_cmd_key(fleet, verb)) == (fleet, None, verb)
+    key = keys.state_key(fleet, aid, (cx, cy))
+    assert keys.intersects(keys.state_selector(fleet), key)
+    assert keys.intersects(keys.state_cell_selector(fleet, (cx, cy)), key)
+    assert not keys.intersects(keys.state_cell_selector(fleet, (cx + 1, cy)), key)
+    assert keys.intersects(keys.stats_selector(fleet), keys.stats_key(fleet, aid))
+
+
+@FAST
+@given(a=strat.key_texts, b=strat.key_texts)
+def test_intersection_is_symmetric_and_a_key_meets_itself(a: str, b: str) -> None:
+    assert keys.intersects(a, b) == keys.intersects(b, a)
+    assert keys.intersects(a, a)
+    assert keys.intersects("**", a)
+
+
+def _brute_edge(obs: CircleObstacleMsg | SegmentObstacleMsg, x: float, y: float, n: int = 401) -> float:
+    """Distance to the obstacle's axis by sampling it, minus its radius (an upper bound of the true one)."""
+    if isinstance(obs, CircleObstacleMsg):
+        return math.hypot(x - obs.centre_m[0], y - obs.centre_m[1]) - obs.radius_m
+    (ax, ay), (bx, by) = obs.a_m, obs.b_m
+    return min(math.hypot(x - (ax + k / (n - 1) * (bx - ax)), y - (ay + k / (n - 1) * (by - ay))) for k in range(n)) - (
+        obs.radius_m
+    )
+
+
+@FAST
+@given(obs=strat.small_obstacles, x=strat.small, y=strat.small)
+def test_edge_distance_is_the_distance_to_the_nearest_point_of_the_axis_minus_the_radius(
+    obs, x: float, y: float
+) -> None:  # noqa: ANN001
+    d = edge_distance(obs, x, y)
+    brute = _brute_edge(obs, x, y)
+    if isinstance(obs, SegmentObstacleMsg):
+        length = math.hypot(obs.b_m[0] - obs.a_m[0], obs.b_m[1] - obs.a_m[1])
+        step = length / 400
+        assert d <= brute + 1e-9  # never farther than a sampled point of the axis
+        assert brute - d <= step / 2 + 1e-9  # and no nearer than the sampling allows
+    else:
+        assert d == pytest.approx(brute, abs=1e-9)
+    assert d >= -obs.radius_m - 1e-9
+
+
+@FAST
+@given(obs=strat.small_obstacles, x=strat.small, y=strat.small)
+def test_the_surface_point_is_on_the_surface_and_at_the_edge_distance(obs, x: float, y: float) -> None:  # noqa: ANN001
+    px, py = surface_point(obs, x, y)
+    assert edge_distance(obs, px, py) == pytest.approx(0.0, abs=1e-7)
+    assert math.hypot(x - px, y - py) == pytest.approx(abs(edge_distance(obs, x, y)), abs=1e-7)
+
+
+@FAST
+@given(c=st.tuples(strat.small, strat.small), r=strat.small_radii, x=strat.small, y=strat.small)
+def test_a_segment_of_zero_length_is_a_circle(c: tuple[float, float], r: float, x: float, y: float) -> None:
+    seg = SegmentObstacleMsg(kind="segment", a_m=c, b_m=c, radius_m=r)
+    circ = CircleObstacleMsg(kind="circle", centre_m=c, radius_m=r)
+    assert edge_distance(seg, x, y) == edge_distance(circ, x, y)
+    assert surface_point(seg, x, y) == surface_point(circ, x, y)
