@@ -66,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
 
     lean_zenoh_runtime()
     from agents.config import load_agent_config
-    from agents.runtime import LinkOptions, run_agent
+    from agents.link import LinkOptions
+    from agents.runtime import run_agent
     from swarm.keys import check_name
 
     cfg = load_agent_config(

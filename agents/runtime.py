@@ -29,30 +29,14 @@ from dataclasses import dataclass
 
 from agents.config import AgentConfig
 from agents.core import AgentCore, parse_state, publication_due, warm_up
+from agents.link import LinkOptions, open_runtime_session  # noqa: F401  (open_runtime_session: re-exported)
 from agents.loop import run_loop, stop_on_signals, tune_interpreter
-from agents.membership import RECONCILE_MAX_S, RECONCILE_S, Reconciler, reconcile_gap_s
-from agents.stats import LATENCY_KEPT, RxCounters, build_stats
+from agents.membership import Reconciler
+from agents.stats import RxCounters, build_stats
 from sim.quadrotor import Quadrotor
 from swarm import keys
 from swarm.bus import Entity, Inbox, PendingGet, Publisher, QoS, Query, Sample, Transport
 from swarm.messages import OBSTACLE_ENCODING, STATE_ENCODING, STATS_ENCODING, StateMsg, StatsMsg, encode, encode_stats
-from swarm.transport import DEFAULT_LEASE_MS, open_agent_session
-from swarm.zenoh_bus import ZenohTransport
-
-__all__ = [
-    "LATENCY_KEPT",
-    "RECONCILE_MAX_S",
-    "RECONCILE_S",
-    "AgentRuntime",
-    "LinkOptions",
-    "StateParser",
-    "open_runtime_session",
-    "reconcile_gap_s",
-    "run_agent",
-    "run_loop",
-    "shared_state_parser",
-    "tune_interpreter",
-]
 
 log = logging.getLogger("swarm.agent")
 
@@ -69,18 +53,6 @@ def shared_state_parser(maxsize: int = 4096) -> StateParser:
     lone agent never hears a payload twice, so it keeps the plain `parse_state`.
     """
     return functools.lru_cache(maxsize=maxsize)(parse_state)
-
-
-@dataclass(frozen=True)
-class LinkOptions:
-    """How the agent reaches the fleet: None for `listen` and `connect` means the local seed range."""
-
-    listen: list[str] | None = None
-    connect: list[str] | None = None
-    multicast: bool = False
-    zenoh_config: str | None = None
-    lease_ms: int = DEFAULT_LEASE_MS
-    mode: str = "peer"  # or "client": behind one or more routers (`swarm router`)
 
 
 @dataclass
@@ -425,19 +397,6 @@ def _cells_around(cell: tuple[int, int]) -> set[tuple[int, int]]:
     """The 3 x 3 cells centred on `cell`: where every neighbour within range_m <= cell_m is."""
     cx, cy = cell
     return {(cx + dx, cy + dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)}
-
-
-def open_runtime_session(link: LinkOptions) -> ZenohTransport:
-    """Open the Zenoh session `link` describes, as a transport (RuntimeError or ValueError saying why not)."""
-    session, _listen = open_agent_session(
-        listen=link.listen,
-        connect=link.connect,
-        multicast=link.multicast,
-        zenoh_config=link.zenoh_config,
-        lease_ms=link.lease_ms,
-        mode=link.mode,
-    )
-    return ZenohTransport(session)
 
 
 def run_agent(cfg: AgentConfig, link: LinkOptions | None = None) -> int:

@@ -1,7 +1,7 @@
 """Dependencies point one way: every import arrow between the packages is checked here (ast scan).
 
 * the library (swarm/ without the operator's command and launcher) never imports agents/;
-* agents/ never imports the operator's tools (swarm.cli, swarm.launch, swarm.fleet);
+* agents/ never imports the operator's tools (swarm.cli, swarm.cli_fleet, swarm.launch, swarm.fleet);
 * sim/ imports neither swarm nor agents, nor zenoh or pydantic.
 Imports inside functions count as much as those at the top of a module.
 """
@@ -15,7 +15,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 OPERATOR = {"swarm.cli", "swarm.launch"}  # the operator's side: may reach into agents/ to run them
-TOOLS = {"swarm.cli", "swarm.launch", "swarm.fleet"}
+TOOLS = {"swarm.cli", "swarm.cli_fleet", "swarm.launch", "swarm.fleet"}
 
 
 def imported(path: Path, package: str | None = None) -> set[str]:

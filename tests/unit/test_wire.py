@@ -232,7 +232,7 @@ def test_shared_decoding_returns_one_message_per_payload_and_still_refuses_bad_o
 
 
 def test_membership_rereads_back_off_while_they_find_nothing() -> None:
-    from agents.runtime import RECONCILE_MAX_S, RECONCILE_S, reconcile_gap_s
+    from agents.membership import RECONCILE_MAX_S, RECONCILE_S, reconcile_gap_s
 
     gap, gaps = RECONCILE_S, []
     for _ in range(6):
@@ -251,6 +251,7 @@ def test_the_state_callback_and_the_loop_share_an_agent_without_a_lock_across_th
     import threading
 
     import agents.runtime as rt
+    from agents.stats import LATENCY_KEPT
     from swarm.bus import Sample
 
     agent = rt.AgentRuntime(AgentConfig(id="a0", fleet="f"), threading.Event(), rt.LinkOptions())
@@ -287,4 +288,4 @@ def test_the_state_callback_and_the_loop_share_an_agent_without_a_lock_across_th
     stats = agent.stats()
     assert stats["rx_states"] == rounds * len(samples) and stats["rejected"] == rounds
     assert sorted(stats["heard"]) == [p.cfg.id for p in peers]
-    assert len(stats["latency_ms"]) == rt.LATENCY_KEPT
+    assert len(stats["latency_ms"]) == LATENCY_KEPT
