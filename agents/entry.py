@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the agent that `args` describes; ValueError (bad usage, exit code 2) before it starts.
 
     numba imports SciPy's BLAS wrappers whenever SciPy is installed (it is, with the dev extra); an
-    agent never uses them, and they cost ~45 MiB of RSS per process, so SciPy is hidden from it.
+    agent never uses them, and they cost tens of MiB of RSS per process, so SciPy is hidden from it.
     """
     sys.modules.setdefault("scipy", None)  # type: ignore[arg-type]
     from agents.footprint import lean_zenoh_runtime

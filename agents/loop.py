@@ -56,8 +56,8 @@ def run_loop(stop: threading.Event, period_s: float, agents: Sequence[Stepped]) 
     periods missed, so simulated time stays real time.
     """
     # Everything made so far (numba's, pydantic's and Zenoh's objects: most of the heap) lives as long
-    # as the process; frozen, the cyclic GC stops walking it in every full collection (it was about a
-    # tenth of an agent's CPU at 20 neighbours).
+    # as the process; frozen, the cyclic GC stops walking it in every full collection, a visible share
+    # of an agent's CPU otherwise.
     gc.freeze()
     next_t = time.monotonic()
     if agents[0].cfg.align_ticks:  # tick on the wall clock's multiples of the period, like every agent here
@@ -79,8 +79,8 @@ def run_loop(stop: threading.Event, period_s: float, agents: Sequence[Stepped]) 
             periods = missed
         else:
             periods = 1
-            # Not stop.wait: a Condition wait costs ~0.3 % of a core more at 50 Hz on a 2-core VM; a
-            # signal handler setting `stop` still ends the loop within one period.
+            # Not stop.wait: a Condition wait costs more CPU per period than a sleep; a signal handler
+            # setting `stop` still ends the loop within one period.
             time.sleep(-lateness)
 
 
@@ -97,7 +97,7 @@ def stop_on_signals(stop: threading.Event) -> None:
 def tune_interpreter() -> None:
     """After warm-up: drop the compiler's pages and bound the GIL hand-off.
 
-    The kernels are loaded, so libllvmlite's clean pages (~65 MiB of RSS) need not stay resident
+    The kernels are loaded, so libllvmlite's clean pages (tens of MiB of RSS) need not stay resident
     (agents/footprint.py). The state callback thread needs the GIL as soon as a sample lands; by
     default a running thread keeps it for up to 5 ms, 0.5 ms bounds that wait.
     """

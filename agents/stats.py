@@ -51,7 +51,7 @@ def build_stats(
     """The stats reply of the agent around `core`.
 
     `brief` leaves out the lists (recent plan times and latencies, members, heard, obstacles) but
-    keeps their sizes: a thousand agents polled during start-up answer in a few kB each.
+    keeps their sizes, so that polling a large fleet while it starts stays cheap.
     """
     rx_states, rx_bytes, latencies = rx.snapshot()
     recent = list(core.plan_times_us)  # the last PLAN_TIMES_KEPT plans

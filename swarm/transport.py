@@ -78,9 +78,9 @@ def free_port(host: str = SEED_HOST) -> int:
     """A TCP port that is free now and outside the OS's ephemeral range.
 
     Tests and `swarm launch` give one to each agent to listen on. A port from the ephemeral range
-    can be taken by any outgoing connection before the agent that was given it binds it: a mesh of
-    100 agents opens ~5,000 connections while it starts. Ports below the range are only ever taken
-    by someone binding them on purpose.
+    can be taken by any outgoing connection before the agent that was given it binds it, and a
+    starting mesh opens thousands of connections. Ports below the range are only ever taken by
+    someone binding them on purpose.
     """
     lo, _hi = _ephemeral_range()
     rng = random.Random()
