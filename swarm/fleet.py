@@ -124,8 +124,13 @@ class Fleet:
 
     def members(self, timeout_s: float = 1.0) -> list[str]:
         """Ids of the agents alive now (liveliness tokens), sorted."""
-        got = self.bus.liveliness_get(keys.alive_selector(self.fleet), timeout_s=timeout_s).wait()
-        return sorted({keys.last_chunk(r.key) for r in got})
+        out: set[str] = set()
+        for r in self.bus.liveliness_get(keys.alive_selector(self.fleet), timeout_s=timeout_s).wait():
+            try:
+                out.add(keys.check_name(keys.last_chunk(r.key), "agent id"))
+            except ValueError as exc:  # a token no agent could have declared
+                self._skip("liveliness", r.key, exc)
+        return sorted(out)
 
     def states(self, timeout_s: float = 1.0, cell: tuple[int, int] | None = None) -> dict[str, StateMsg]:
         """The current state of every agent (or of the agents in `cell`), by id; bad replies skipped."""

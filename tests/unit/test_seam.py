@@ -73,9 +73,11 @@ def test_a_member_that_never_accepts_is_reported_missing(bus: Bus) -> None:
     bus.agent("a0")
     mute = bus.net.transport()  # a token without an agent behind it: alive, never shows a cmd_id
     mute.liveliness_token(keys.alive_key(FLEET, "ghost"))
+    mute.liveliness_token("swarm/mem/alive/NOT-A-NAME")  # refused by Fleet, never expected to accept
     fl = bus.fleet()
     res = fl.takeoff(wait_s=0.3)
     assert res.accepted == ["a0"] and res.missing == ["ghost"] and not res.ok
+    assert fl.bad_replies == 1
 
 
 def test_a_taken_id_refuses_to_start_and_a_closed_session_leaves_the_fleet(bus: Bus) -> None:
