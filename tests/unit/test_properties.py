@@ -173,3 +173,33 @@ def test_a_segment_of_zero_length_is_a_circle(c: tuple[float, float], r: float, 
     circ = CircleObstacleMsg(kind="circle", centre_m=c, radius_m=r)
     assert edge_distance(seg, x, y) == edge_distance(circ, x, y)
     assert surface_point(seg, x, y) == surface_point(circ, x, y)
+
+
+@pytest.fixture(scope="module")
+def core():  # noqa: ANN201
+    from agents.config import AgentConfig
+    from agents.core import AgentCore
+    from sim.quadrotor import Quadrotor
+
+    return AgentCore(AgentConfig(id="a0", fleet="f"), Quadrotor())
+
+
+@FAST
+@given(
+    key=strat.key_texts | st.sampled_from(["swarm/f/cmd/target", "swarm/f/obstacle/o1", "swarm/f/state/0/0/b"]),
+    payload=st.binary(max_size=64) | strat.msgpack_values.map(msgpack.packb),
+)
+def test_an_agent_refuses_any_input_without_raising(core, key: str, payload: bytes) -> None:  # noqa: ANN001
+    """Whatever arrives on whatever key: counted as rejected (or taken, if valid), never an exception."""
+    core.handle_command(key, payload, 1.0)
+    core.handle_obstacle(key, payload, 1.0)
+    core.handle_obstacle(key, None, 1.0)
+    try:
+        decode_state(payload)
+        valid = True
+    except BadMessage:
+        valid = False
+    before = core.rejected
+    core.handle_state(key, payload, 1.0)
+    if not valid:  # a payload that is no state is refused and counted once, whatever its key
+        assert core.rejected == before + 1
