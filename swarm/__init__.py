@@ -10,8 +10,9 @@ How the pieces fit:
   transport, options    Zenoh sessions and their configuration; the shared command-line options
   fleet                 the operator's Python API (`swarm.Fleet`)
   cli, launch           the `swarm` command and `swarm launch` (they reach into agents/ to run them)
+  testing               the test kit: real fleets and lockstep runs inside a user's tests
 The agent itself (agents/) and the vehicle (sim/) build on these; this package never imports them,
-except the operator's side (cli, launch). tests/unit/test_layers.py checks every arrow.
+except the operator's side (cli, launch, testing). tests/unit/test_layers.py checks every arrow.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Dependencies point one way: every import arrow between the packages is checked here (ast scan).
 
-* the library (swarm/ without the operator's command and launcher) never imports agents/;
-* agents/ never imports the operator's tools (swarm.cli, swarm.cli_fleet, swarm.launch, swarm.fleet);
+* the library (swarm/ without the operator's command, launcher and test kit) never imports agents/;
+* agents/ never imports the operator's tools (those, swarm.cli_fleet and swarm.fleet);
 * sim/ imports neither swarm nor agents, nor zenoh or pydantic.
 Imports inside functions count as much as those at the top of a module.
 """
@@ -14,8 +14,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-OPERATOR = {"swarm.cli", "swarm.launch"}  # the operator's side: may reach into agents/ to run them
-TOOLS = {"swarm.cli", "swarm.cli_fleet", "swarm.launch", "swarm.fleet"}
+# The operator's side (the command, the launcher, the test kit): may reach into agents/ to run them.
+OPERATOR = {"swarm.cli", "swarm.launch", "swarm.testing"}
+TOOLS = {*OPERATOR, "swarm.cli_fleet", "swarm.fleet"}
 
 
 def imported(path: Path, package: str | None = None) -> set[str]:
@@ -53,7 +54,7 @@ def test_the_scan_sees_imports_inside_functions_and_relative_ones(tmp_path: Path
 
 @pytest.mark.parametrize(("name", "path"), modules("swarm"), ids=lambda x: str(x) if isinstance(x, str) else "")
 def test_the_library_never_imports_agents(name: str, path: Path) -> None:
-    if name in OPERATOR:
+    if _under(name, OPERATOR):
         return
     bad = {m for m in imported(path) if _under(m, {"agents"})}
     assert not bad, f"{name} imports {sorted(bad)}: only {sorted(OPERATOR)} may reach into agents/"
