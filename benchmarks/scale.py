@@ -178,7 +178,8 @@ class ScaleProbe(LaunchProbe):
 
 def cell_peers(scn: Any) -> dict[str, float]:
     """How many others the median agent's 3 x 3 cells hold, and how many are within range l of it,
-    on the start grid and in the formation (`*_lattice`, the key it had when that was the only one).
+    on the start grid and in the formation (keys `*_start` and `*_lattice`; `*_lattice` is the
+    formation's figure for every scenario, the ring's too).
 
     What a cell filter can at best deliver: the inbound rate is about this times state_rate_hz
     (the flight passes from the first figure to the second). A small fleet is all edge, so at
@@ -304,7 +305,7 @@ def main(argv: list[str] | None = None) -> int:
     lattice = scenario.stem == "scale-lattice"
     if a.large is None:
         a.large = "200x10,500x25,1000x50" if lattice else ""
-    stem = "scale" if lattice else scenario.stem  # scale.json: the lattice's, as before
+    stem = "scale" if lattice else scenario.stem  # scale.json is the lattice's; another scenario has its own
     results = Path(a.out) / f"{stem}.json"
     overrides = {
         k: json.loads(v) if v[:1].isdigit() or v in ("true", "false") else v
