@@ -12,7 +12,7 @@ Two parts, in one invocation on one machine:
      processes carrying the marker are counted (and then killed by pid, so that a leftover
      cannot spoil the next run).
 
-Run: python benchmarks/bench_testkit.py [--rounds 5] [--uses 20]
+Run: python benchmarks/bench_testkit.py [--rounds 5] [--uses 20] [--out FILE]
 Prints the figures and writes benchmarks/results/bench_testkit.json. Timing on a shared machine is
 noisy: medians are reported, with the load average at the start and the end.
 """
@@ -20,9 +20,7 @@ noisy: medians are reported, with the load average at the start and the end.
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
 import signal
 import statistics
 import subprocess
@@ -34,11 +32,10 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-_ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(_ROOT))
-RESULTS = _ROOT / "benchmarks" / "results" / "bench_testkit.json"
+from harness import add_out_option, invocation, machine, wait_for, write_json
 
-from swarm.testing.harness import SwarmFleet, warm_numba_cache  # noqa: E402
+from agents.processes import signal_group
+from swarm.testing.harness import SwarmFleet, warm_numba_cache
 
 # The user project: every test writes its fleet's name to a file first; `ready` tells the benchmark
 # when to interrupt a run of `test_interrupted`.
@@ -153,16 +150,14 @@ def run_pytest(
     t_signal = None
     try:
         if interrupt is not None:
-            deadline = time.monotonic() + timeout_s
-            while not (project / "ready").exists():
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    raise RuntimeError("the interrupted test never got its fleet flying")
-                time.sleep(0.05)
+            wait_for(lambda: (project / "ready").exists() or proc.poll() is not None, timeout_s, "a flying fleet")
+            if proc.poll() is not None:
+                raise RuntimeError("the interrupted test never got its fleet flying")
             proc.send_signal(interrupt)  # to pytest only, as a terminal's Ctrl-C or a CI runner would
             t_signal = time.monotonic()
         out, _ = proc.communicate(timeout=timeout_s)
     except BaseException:
-        os.killpg(proc.pid, signal.SIGKILL)
+        signal_group(proc, signal.SIGKILL)
         proc.communicate()
         raise
     exit_s = None if t_signal is None else round(time.monotonic() - t_signal, 3)
@@ -221,10 +216,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rounds", type=int, default=5, help="fleets of 3 started and stopped for the timings")
     ap.add_argument("--uses", type=int, default=20, help="fixture uses by pytest runs of the user project")
+    add_out_option(ap, "bench_testkit")
     args = ap.parse_args()
-    out: dict[str, Any] = {
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "loadavg_start": loadavg()},
-    }
+    out: dict[str, Any] = {"meta": invocation(), "machine": {**machine(), "loadavg_start": loadavg()}}
     with tempfile.TemporaryDirectory(prefix="bench-testkit-") as tmp:
         base = Path(tmp)
         print(f"ready and teardown of swarm_fleet(3), {args.rounds} rounds (load {loadavg()}):")
@@ -242,9 +236,7 @@ def main() -> int:
             f" interrupt -> pytest exit median {lo['interrupt_to_exit_s_median']:.2f} s"
         )
     out["machine"]["loadavg_end"] = loadavg()
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(out, indent=2) + "\n")
-    print(f"wrote {RESULTS}")
+    print(f"wrote {write_json(args.out, out)}")
     return 0 if out["fleet3"]["processes_left"] == 0 and out["leftovers"]["processes_left"] == 0 else 1
 
 
