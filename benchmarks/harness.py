@@ -5,8 +5,8 @@ package installed; Python puts the script's own folder first on `sys.path`, so t
 this module as `harness` and nothing edits `sys.path`. It imports only the standard library and
 `agents.processes`, so `benchmarks.harness` also imports from the unit tests.
 
-- Processes: `Procs` starts children with `agents.processes` (each in its own process group, logged
-  to a file) and stops every one of them by pid, SIGINT first and SIGKILL after a grace period.
+- Processes: `Procs` starts and stops children with `agents.processes` (each in its own process
+  group, logged to a file), every one by pid, SIGINT first and SIGKILL after a grace period.
 - Waiting: `wait_for` polls a predicate until a deadline and raises `TimeoutError` naming what it
   waited for; a `Procs` given to it makes a child that died end the wait at once.
 - Statistics: percentiles by rank (`pct`), medians that tolerate missing values, and latency
@@ -33,7 +33,7 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
-from agents.processes import signal_group, spawn_group, wait_or_kill
+from agents.processes import spawn_group, stop_groups
 
 T = TypeVar("T")
 
@@ -69,22 +69,14 @@ class Procs:
             if p.poll() is not None:
                 raise RuntimeError(f"{name} exited with {p.returncode}; see {self.log(k, name)}")
 
-    def close(self, grace_s: float = 5.0) -> None:
-        """Stop every child: all are signalled first, so they stop in parallel, then each is awaited.
-
-        SIGCONT goes first (a stopped child must be able to handle SIGINT), then SIGINT; a child
-        still running after `grace_s` is killed with its group. One that cannot be stopped is
-        reported and does not spare the others.
-        """
-        live = [p for p in self.procs if p.poll() is None]
-        for p in live:
-            signal_group(p, signal.SIGCONT)
-            signal_group(p, signal.SIGINT)
-        for p in live:
-            try:
-                wait_or_kill(p, grace_s)
-            except OSError as exc:
-                print(f"could not stop pid {p.pid}: {exc}", file=sys.stderr)
+    def close(self, grace_s: float = 15.0) -> None:
+        """Stop every child with `agents.processes.stop_groups`: SIGINT to every group at once (and
+        SIGCONT, so that a stopped child can handle it), one shared `grace_s`, then SIGKILL for the
+        groups still running, which are named on stderr. The grace is generous: a probe writes its
+        samples when it stops, and on a loaded machine a whole fleet takes seconds to stop."""
+        killed = stop_groups(self.procs, grace_s, signal.SIGINT)
+        if killed:
+            print(f"killed after {grace_s:g} s: pids {killed}", file=sys.stderr)
         self.procs.clear()
         self.names.clear()
 
