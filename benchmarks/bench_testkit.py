@@ -29,6 +29,7 @@ import tempfile
 import textwrap
 import time
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -221,20 +222,26 @@ def main() -> int:
     out: dict[str, Any] = {"meta": invocation(), "machine": {**machine(), "loadavg_start": loadavg()}}
     with tempfile.TemporaryDirectory(prefix="bench-testkit-") as tmp:
         base = Path(tmp)
-        print(f"ready and teardown of swarm_fleet(3), {args.rounds} rounds (load {loadavg()}):")
-        out["fleet3"] = ready_and_teardown(args.rounds, base)
-        f = out["fleet3"]
-        print(
-            f"  warm-up {f['warm_up_s']:.2f} s once; ready median {f['ready_s_median']:.2f} s,"
-            f" teardown median {f['teardown_s_median']:.3f} s (max {f['teardown_s_max']:.3f} s)"
-        )
-        print(f"{args.uses} fixture uses by pytest runs of a user project:")
-        out["leftovers"] = leftovers(args.uses, base)
-        lo = out["leftovers"]
-        print(
-            f"  {lo['uses']} uses in {lo['pytest_runs']} pytest runs: {lo['processes_left']} processes left;"
-            f" interrupt -> pytest exit median {lo['interrupt_to_exit_s_median']:.2f} s"
-        )
+        parts: list[tuple[str, str, Callable[[], dict[str, Any]], str]] = [
+            (
+                "fleet3",
+                f"ready and teardown of swarm_fleet(3), {args.rounds} rounds (load {loadavg()}):",
+                lambda: ready_and_teardown(args.rounds, base),
+                "  warm-up {warm_up_s:.2f} s once; ready median {ready_s_median:.2f} s,"
+                " teardown median {teardown_s_median:.3f} s (max {teardown_s_max:.3f} s)",
+            ),
+            (
+                "leftovers",
+                f"{args.uses} fixture uses by pytest runs of a user project:",
+                lambda: leftovers(args.uses, base),
+                "  {uses} uses in {pytest_runs} pytest runs: {processes_left} processes left;"
+                " interrupt -> pytest exit median {interrupt_to_exit_s_median:.2f} s",
+            ),
+        ]
+        for key, title, run, summary in parts:
+            print(title)
+            out[key] = run()
+            print(summary.format(**out[key]))
     out["machine"]["loadavg_end"] = loadavg()
     print(f"wrote {write_json(args.out, out)}")
     return 0 if out["fleet3"]["processes_left"] == 0 and out["leftovers"]["processes_left"] == 0 else 1
