@@ -9,22 +9,28 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import sys
 from pathlib import Path
 from typing import Any
 
-EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
-
-
-class UsageError(Exception):
-    """Bad usage: exit code 2 with the message."""
-
-
-def _console(stderr: bool = False) -> Any:
-    from rich.console import Console
-
-    return Console(stderr=stderr, no_color=bool(os.environ.get("NO_COLOR")), highlight=False)
+from swarm.cli_fleet import (  # noqa: F401  (state_row and FleetFailure: part of this module's API)
+    EXIT_FAILED,
+    EXIT_OK,
+    EXIT_USAGE,
+    FleetFailure,
+    UsageError,
+    _console,
+    _fleet_name,
+    cmd_land,
+    cmd_obstacle,
+    cmd_push,
+    cmd_router,
+    cmd_status,
+    cmd_takeoff,
+    cmd_target,
+    cmd_watch,
+    state_row,
+)
 
 
 # -- sim ---------------------------------------------------------------------------------------
@@ -162,288 +168,15 @@ def _fmt(x: Any) -> str:
     return "-" if x is None else f"{x:.3f}" if isinstance(x, float) else str(x)
 
 
-# -- fleet: agent, status, watch, target, push, takeoff, land, obstacle ----------------------------
-def _fleet_name(args: argparse.Namespace) -> str:
-    from swarm.keys import check_name
-
-    try:
-        return check_name(args.fleet, "fleet")
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-
-
-def _checked(args: argparse.Namespace, *names: str) -> None:
-    """Refuse bad ids and non-finite numbers before anything is sent (exit code 2)."""
-    import math
-
-    from swarm.keys import check_name
-
-    for name in names:
-        value = getattr(args, name, None)
-        if isinstance(value, str):
-            try:
-                check_name(value, "agent id")
-            except ValueError as exc:
-                raise UsageError(str(exc)) from None
-        elif isinstance(value, float) and not math.isfinite(value):
-            raise UsageError(f"--{name} must be a finite number, got {value}")
-
-
+# -- agent ----------------------------------------------------------------------------------------
 def cmd_agent(args: argparse.Namespace) -> int:
-    """One agent process: runs until SIGINT / SIGTERM, then leaves cleanly."""
-    # numba imports SciPy's BLAS wrappers whenever SciPy is installed (it is, with the dev extra); an
-    # agent never uses them, and they cost ~45 MiB of RSS per process. Hide SciPy from this process.
-    sys.modules.setdefault("scipy", None)  # type: ignore[arg-type]
-    from agents.footprint import lean_zenoh_runtime
-
-    lean_zenoh_runtime()
-    from agents.config import load_agent_config
-    from agents.runtime import LinkOptions, run_agent
+    """One agent process: runs until SIGINT / SIGTERM, then leaves cleanly (`agents.entry`)."""
+    from agents.entry import run
 
     try:
-        cfg = load_agent_config(
-            args.config,
-            id=args.id,
-            fleet=_fleet_name(args),
-            x0_m=args.x0,
-            y0_m=args.y0,
-            seed=args.seed,
-            auto_takeoff=False if args.no_takeoff else None,
-            state_filter="all" if args.all_states else None,
-        )
+        return run(args)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    if args.mode == "client" and args.listen:
-        raise UsageError("--listen makes no sense with --mode client (a client listens on nothing)")
-    link = LinkOptions(
-        mode=args.mode,
-        listen=[args.listen] if args.listen else None,
-        connect=args.connect or None,
-        multicast=args.multicast,
-        zenoh_config=args.zenoh_config,
-        lease_ms=args.lease_ms,
-    )
-    try:
-        return run_agent(cfg, link)
-    except (RuntimeError, ValueError) as exc:
-        print(f"swarm agent: error: {exc}", file=sys.stderr)
-        return EXIT_FAILED
-
-
-def _open_fleet(args: argparse.Namespace) -> Any:
-    from swarm.fleet import Fleet, FleetError
-
-    try:
-        return Fleet.connect(
-            fleet=_fleet_name(args),
-            connect=args.connect or None,
-            zenoh_config=args.zenoh_config,
-            multicast=args.multicast,
-        )
-    except FleetError as exc:
-        raise FleetFailure(str(exc)) from None
-
-
-class FleetFailure(Exception):
-    """The fleet did not do what was asked: exit code 1 with the reason."""
-
-
-def state_row(st: Any) -> dict[str, Any]:
-    return {
-        "id": st.id,
-        "mode": st.mode,
-        "pos_m": [round(v, 3) for v in st.pos_m],
-        "vel_mps": [round(v, 3) for v in st.vel_mps],
-        "ref_m": [round(v, 3) for v in st.ref_m],
-        "target_m": None if st.target_m is None else list(st.target_m),
-        "radius_m": st.radius_m,
-        "neighbours": list(st.neighbours),
-        "cost": round(st.cost, 4),
-        "cmd_id": st.cmd_id,
-        "seq": st.seq,
-        "rejected": st.rejected,
-        "deadline_misses": st.deadline_misses,
-    }
-
-
-def _status_table(members: list[str], states: dict[str, Any]) -> Any:
-    from rich.table import Table
-
-    t = Table(title=f"{len(members)} member(s)")
-    for col in ("id", "mode", "x [m]", "y [m]", "z [m]", "target", "neighbours", "cost", "rejected", "late"):
-        t.add_column(col, justify="right")
-    for aid in sorted(set(members) | set(states)):
-        st = states.get(aid)
-        if st is None:
-            t.add_row(aid, "(no state)", *[""] * 8)
-            continue
-        tgt = "-" if st.target_m is None else f"({st.target_m[0]:g}, {st.target_m[1]:g})"
-        t.add_row(
-            aid,
-            st.mode,
-            f"{st.pos_m[0]:.2f}",
-            f"{st.pos_m[1]:.2f}",
-            f"{st.pos_m[2]:.2f}",
-            tgt,
-            ",".join(st.neighbours) or "-",
-            f"{st.cost:.3f}",
-            str(st.rejected),
-            str(st.deadline_misses),
-        )
-    return t
-
-
-def cmd_status(args: argparse.Namespace) -> int:
-    with _open_fleet(args) as fleet:
-        members, states = fleet.members(), fleet.states()
-    if args.json:
-        print(
-            json.dumps(
-                {"fleet": args.fleet, "members": members, "agents": [state_row(s) for s in states.values()]}, indent=2
-            )
-        )
-    else:
-        _console().print(_status_table(members, states))
-    if not members:
-        print(f"no agent alive in fleet {args.fleet!r}", file=sys.stderr)
-        return EXIT_FAILED
-    return EXIT_OK
-
-
-def cmd_watch(args: argparse.Namespace) -> int:
-    import time
-
-    from rich.live import Live
-
-    with _open_fleet(args) as fleet, Live(console=_console(), refresh_per_second=4) as live:
-        try:
-            while True:
-                live.update(_status_table(fleet.members(timeout_s=0.5), fleet.states(timeout_s=0.5)))
-                time.sleep(args.interval)
-        except KeyboardInterrupt:
-            return EXIT_OK
-
-
-def _report(result: Any, what: str, as_json: bool, waited: bool = True) -> int:
-    if not waited:  # --wait 0: sent, acceptance not checked
-        print(json.dumps({"cmd_id": result.cmd_id, "sent": True}) if as_json else f"{what}: sent ({result.cmd_id})")
-        return EXIT_OK
-    if as_json:
-        print(json.dumps({"cmd_id": result.cmd_id, "accepted": result.accepted, "missing": result.missing}))
-    elif result.ok and result.accepted:
-        print(f"{what}: accepted by {', '.join(result.accepted)}")
-    if not result.accepted and not result.missing:
-        print(f"{what}: no agent alive in the fleet", file=sys.stderr)
-        return EXIT_FAILED
-    if result.missing:
-        print(
-            f"{what}: not accepted by {', '.join(result.missing)} (no state with cmd_id {result.cmd_id} "
-            "within --wait seconds)",
-            file=sys.stderr,
-        )
-        return EXIT_FAILED
-    return EXIT_OK
-
-
-def cmd_target(args: argparse.Namespace) -> int:
-    _checked(args, "agent", "x", "y", "z", "radius")
-    with _open_fleet(args) as fleet:
-        res = fleet.set_target(args.x, args.y, z_m=args.z, radius_m=args.radius, agent=args.agent, wait_s=args.wait)
-    return _report(res, f"target ({args.x:g}, {args.y:g})", args.json, waited=args.wait > 0)
-
-
-def cmd_push(args: argparse.Namespace) -> int:
-    _checked(args, "id", "dx", "dy", "dz", "dvx", "dvy", "dvz")
-    with _open_fleet(args) as fleet:
-        res = fleet.push(
-            args.id, dpos_m=(args.dx, args.dy, args.dz), dvel_mps=(args.dvx, args.dvy, args.dvz), wait_s=args.wait
-        )
-    return _report(res, f"push {args.id}", args.json, waited=args.wait > 0)
-
-
-def cmd_takeoff(args: argparse.Namespace) -> int:
-    _checked(args, "agent", "z")
-    with _open_fleet(args) as fleet:
-        res = fleet.takeoff(z_m=args.z, agent=args.agent, wait_s=args.wait)
-    return _report(res, "takeoff", args.json, waited=args.wait > 0)
-
-
-def cmd_land(args: argparse.Namespace) -> int:
-    _checked(args, "agent")
-    with _open_fleet(args) as fleet:
-        res = fleet.land(agent=args.agent, wait_s=args.wait)
-    return _report(res, "land", args.json, waited=args.wait > 0)
-
-
-def cmd_obstacle(args: argparse.Namespace) -> int:
-    from swarm.keys import check_name
-    from swarm.messages import CircleObstacleMsg, SegmentObstacleMsg
-
-    if args.action == "list":
-        with _open_fleet(args) as fleet:
-            obs = fleet.obstacles()
-        print(json.dumps({oid: o.model_dump() for oid, o in obs.items()}, indent=2))
-        return EXIT_OK
-    try:
-        raw_oid = args.shape if args.action == "rm" else args.oid
-        oid = check_name(raw_oid, "obstacle id") if raw_oid else None
-        if args.action == "add" and args.shape not in ("circle", "segment"):
-            raise ValueError("add needs a shape: circle X Y R | segment X1 Y1 X2 Y2 [R]")
-        if args.action == "add":
-            vals = [float(v) for v in args.values]
-            if args.shape == "circle":
-                if len(vals) != 3:
-                    raise ValueError("add circle needs X Y R")
-                msg: Any = CircleObstacleMsg(kind="circle", centre_m=(vals[0], vals[1]), radius_m=vals[2])
-            else:
-                if len(vals) not in (4, 5):
-                    raise ValueError("add segment needs X1 Y1 X2 Y2 [R]")
-                msg = SegmentObstacleMsg(
-                    kind="segment",
-                    a_m=(vals[0], vals[1]),
-                    b_m=(vals[2], vals[3]),
-                    radius_m=vals[4] if len(vals) == 5 else 0.0,
-                )
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    with _open_fleet(args) as fleet:
-        if args.action == "add":
-            from swarm.fleet import Fleet
-
-            oid = oid or f"obs-{Fleet.new_cmd_id()[:8]}"
-            fleet.add_obstacle(oid, msg)
-            print(oid)
-        else:
-            if oid is None:
-                raise UsageError("obstacle rm needs OID")
-            fleet.remove_obstacle(oid)
-    return EXIT_OK
-
-
-# -- router ------------------------------------------------------------------------------------
-def cmd_router(args: argparse.Namespace) -> int:
-    """A Zenoh router (zenoh-python in router mode) for agents started with --mode client."""
-    import signal
-    import threading
-
-    from swarm.transport import SEED_HOST, build_router_session, router_config
-
-    lease = {} if args.lease_ms is None else {"lease_ms": args.lease_ms}  # else router_config's ROUTER_LEASE_MS
-    cfg = router_config(listen=[args.listen or f"tcp/{SEED_HOST}:7447"], connect=args.connect, **lease)
-    if args.print_config:
-        print(json.dumps(cfg, indent=2))
-        return EXIT_OK
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    try:
-        session = build_router_session(cfg)
-    except RuntimeError as exc:
-        raise FleetFailure(str(exc)) from None
-    with session:
-        print(f"router {session.zid()} listening on {', '.join(cfg['listen']['endpoints'])}", file=sys.stderr)
-        stop.wait()
-    return EXIT_OK
 
 
 # -- launch, demo --------------------------------------------------------------------------------
@@ -451,7 +184,7 @@ def cmd_launch(
     args: argparse.Namespace, scenario_path: str | Path | None = None, out_default: str | None = None
 ) -> int:
     """One process per agent of a scenario, driven over Zenoh; metrics and plots in --out."""
-    from agents.launch import LaunchError, launch
+    from swarm.launch import LaunchError, launch
 
     scn = _scenario(args, scenario_path or args.scenario)
     if args.agents_per_process < 1:
@@ -512,15 +245,16 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 # -- parser ------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
+    """The `swarm` command's parser: one sub-command per operation."""
+    from agents.entry import add_agent_options
+    from swarm.options import connection_parent, verbosity_parent
+
     parser = argparse.ArgumentParser(
         prog="swarm",
         description="zenoh-swarm: a decentralised quadrotor fleet over Eclipse Zenoh (Belkadi et al. 2017).",
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging on stderr")
-    common = argparse.ArgumentParser(add_help=False)
-    common.add_argument(
-        "-v", "--verbose", action="count", default=argparse.SUPPRESS, help="more logging on stderr (-v info, -vv debug)"
-    )
+    common = verbosity_parent()
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     p = sub.add_parser("sim", parents=[common], help="run a scenario in one process, lockstep and deterministic")
@@ -531,40 +265,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agents", type=int, default=None, metavar="N", help="override the scenario's agent count")
     p.set_defaults(func=cmd_sim)
 
-    conn = argparse.ArgumentParser(add_help=False, parents=[common])
-    g = conn.add_argument_group("connection")
-    g.add_argument(
-        "--fleet", default=os.environ.get("SWARM_FLEET", "demo"), help="fleet name (env SWARM_FLEET, default 'demo')"
-    )
-    g.add_argument(
-        "--connect",
-        action="append",
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7450 (repeatable; default: the local seed range)",
-    )
-    g.add_argument("--listen", metavar="ENDPOINT", help="Zenoh endpoint to listen on (agents)")
-    g.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config merged under ours")
-    g.add_argument("--multicast", action="store_true", help="enable multicast scouting (LAN; off by default)")
+    conn = connection_parent(common)
 
     p = sub.add_parser("agent", parents=[conn], help="run one agent process (until SIGINT / SIGTERM)")
-    p.add_argument("--id", required=True, help="agent id, e.g. uav0")
-    p.add_argument("--x0", type=float, default=None, help="start x [m]")
-    p.add_argument("--y0", type=float, default=None, help="start y [m]")
-    p.add_argument("--config", default=None, help="agent TOML config (AgentConfig fields)")
-    p.add_argument("--seed", type=int, default=None, help="PSO seed")
-    p.add_argument("--no-takeoff", action="store_true", help="stay landed until a takeoff command")
-    p.add_argument(
-        "--all-states",
-        action="store_true",
-        help="subscribe to every state of the fleet instead of the 3 x 3 cells around the agent",
-    )
-    p.add_argument("--lease-ms", type=int, default=3000, help="Zenoh lease: a frozen agent leaves after it")
-    p.add_argument(
-        "--mode",
-        choices=("peer", "client"),
-        default="peer",
-        help="peer (default: a mesh with the others) or client of the routers given with --connect",
-    )
+    add_agent_options(p)
     p.set_defaults(func=cmd_agent)
 
     p = sub.add_parser(
@@ -652,6 +356,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the `swarm` command on `argv` (default: the process's arguments); the exit code."""
     from pydantic import ValidationError
 
     parser = build_parser()

@@ -1,4 +1,4 @@
-"""The world's obstacles as an agent knows them, and what it senses of them (CONTRACT.md section 5).
+"""The world's obstacles as an agent knows them, and what it senses of them (docs/contract.md section 5).
 
 An agent keeps every obstacle it heard (circles and walls) in a small map keyed by obstacle id and,
 at each plan, turns the ones within ``d_obs`` into points for the paper's cost: for each sensed
@@ -39,8 +39,14 @@ def surface_point(obs: Obstacle, x: float, y: float) -> tuple[float, float]:
     """The nearest point of the obstacle's surface to (x, y) (its x_obs_k in the paper's cost)."""
     px, py = _nearest_on_axis(obs, x, y)
     d = math.hypot(x - px, y - py)
-    if d == 0.0:
-        return px + obs.radius_m, py
+    if d == 0.0:  # on the axis: any direction away from it reaches the surface, but along a wall it would not
+        ux, uy = 1.0, 0.0
+        if isinstance(obs, SegmentObstacleMsg):
+            dx, dy = obs.b_m[0] - obs.a_m[0], obs.b_m[1] - obs.a_m[1]
+            length = math.hypot(dx, dy)
+            if length > 0.0:
+                ux, uy = -dy / length, dx / length  # across the wall
+        return px + obs.radius_m * ux, py + obs.radius_m * uy
     k = obs.radius_m / d
     return px + k * (x - px), py + k * (y - py)
 
@@ -52,9 +58,11 @@ class ObstacleMap:
     items: dict[str, Obstacle] = field(default_factory=dict)
 
     def put(self, oid: str, obs: Obstacle) -> None:
+        """Keep `obs` as obstacle `oid` (replacing what it was)."""
         self.items[oid] = obs
 
     def delete(self, oid: str) -> None:
+        """Forget obstacle `oid` (nothing if unknown)."""
         self.items.pop(oid, None)
 
     def sensed_points(self, x: float, y: float, d_obs_m: float) -> np.ndarray:  # (m, 2) float64

@@ -65,6 +65,15 @@ class SwarmFleet:
         agent_args: Sequence[str] = (),
         fleet_name: str | None = None,
     ) -> None:
+        """A fleet with nothing started yet; `start_fleet` and `start` start its agents.
+
+        Args:
+            tmp_dir: where logs and the agent config file go (created if needed).
+            router: run the agents as clients of a `swarm router` started with the first of them.
+            config: an agent TOML file, or a dict of AgentConfig fields, for every agent.
+            agent_args: more `swarm agent` options for every agent.
+            fleet_name: default `t-<10 random hex digits>`.
+        """
         self.tmp_dir = Path(tmp_dir)
         self.tmp_dir.mkdir(parents=True, exist_ok=True)
         self.fleet_name = fleet_name or f"t-{uuid.uuid4().hex[:10]}"
@@ -142,8 +151,19 @@ class SwarmFleet:
     def start_fleet(
         self, n: int, positions: Sequence[tuple[float, float]] | None = None, *, timeout_s: float = READY_TIMEOUT_S
     ) -> list[str]:
-        """Start agents `uav0` ... `uav<n-1>` at `positions` (default `safe_spread(n)`) and wait until
-        every one is a member and flying. Returns their ids. Raises WaitTimeout."""
+        """Start agents `uav0` ... `uav<n-1>` and wait until every one is a member and flying.
+
+        Args:
+            n: how many agents (0: none; with a router, the router alone is started).
+            positions: their (x, y) start positions [m]; default `safe_spread(n)`.
+            timeout_s: the deadline for all of them to be ready.
+
+        Returns:
+            Their ids.
+
+        Raises:
+            WaitTimeout: not all ready within `timeout_s`, or one of them exited first (with its log).
+        """
         pos = list(positions) if positions is not None else safe_spread(n)
         if len(pos) != n:
             raise ValueError(f"{len(pos)} positions for {n} agents")
@@ -311,8 +331,11 @@ class SwarmFleet:
         *,
         period_s: float = 0.05,
     ) -> T:
-        """Poll `predicate()` every `period_s` until truthy and return its answer; on timeout,
-        WaitTimeout naming `what`, with the fleet's members, last states and exited processes."""
+        """Poll `predicate()` every `period_s` until truthy and return its answer.
+
+        On timeout, WaitTimeout names `what` and shows the fleet's members, last states and exited
+        processes (see `swarm.testing.wait_until`).
+        """
         return wait_until(predicate, timeout_s, what, period_s=period_s, describe=self.describe)
 
     def wait_members(self, ids: Iterable[str] | None = None, timeout_s: float = READY_TIMEOUT_S) -> list[str]:
@@ -405,8 +428,11 @@ class SwarmFleet:
         return a.proc.returncode
 
     def restart(self, agent_id: str, timeout_s: float = READY_TIMEOUT_S) -> AgentProcess:
-        """Stop the agent if it runs, wait until its token is gone, start it again where it started
-        (same options) and wait until it is a member and flying. Returns the new process."""
+        """Start the agent again where it started, with the same options; returns the new process.
+
+        Stops it first if it runs (SIGTERM), waits until its token is gone, then waits until the new
+        process is a member and flying (WaitTimeout if not within `timeout_s`).
+        """
         old = self.agent(agent_id)
         if old.returncode is None:
             self.stop(agent_id)

@@ -116,8 +116,10 @@ def swarm_fleet(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Call
 
 @pytest.fixture
 def swarm_sim(tmp_path: Path) -> Callable[..., SimResult]:
-    """Run a scenario lockstep in this process, as `swarm sim` does: `swarm_sim(scenario, seed=None,
-    agents=None, write=False)` returns a `swarm.testing.SimResult` (metrics, recording, scenario).
+    """Run a scenario lockstep in this process, as `swarm sim` does.
+
+    `swarm_sim(scenario, seed=None, agents=None, write=False)` returns a `swarm.testing.SimResult`
+    (metrics, recording, scenario).
 
     `scenario`: a scenario file, a `swarm.scenario.Scenario`, or a dict of its fields. With `write`,
     `swarm sim`'s outputs (metrics.json, timing.json, the PNG) go to `tmp_path/sim-<name>/`.

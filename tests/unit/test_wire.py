@@ -223,19 +223,16 @@ def test_shared_decoding_returns_one_message_per_payload_and_still_refuses_bad_o
     core = AgentCore(AgentConfig(id="a1", fleet="f"), Quadrotor())
     payload = encode(core.state(1.0))
     key = keys.state_key("f", "a1", core.cell())
-    before = rt._parse
-    try:
-        rt.share_decoding(maxsize=8)
-        assert rt._parse(key, payload, "f") is rt._parse(key, payload, "f")  # decoded once
-        for _ in range(2):  # an error is not cached: every bad sample is refused and counted
-            with pytest.raises(BadMessage):
-                rt._parse(keys.state_key("f", "a2", core.cell()), payload, "f")
-    finally:
-        rt._parse = before
+    parse = rt.shared_state_parser(maxsize=8)
+    assert parse(key, payload, "f") is parse(key, payload, "f")  # decoded once
+    assert rt.parse_state(key, payload, "f") is not rt.parse_state(key, payload, "f")  # the plain one: each time
+    for _ in range(2):  # an error is not cached: every bad sample is refused and counted
+        with pytest.raises(BadMessage):
+            parse(keys.state_key("f", "a2", core.cell()), payload, "f")
 
 
 def test_membership_rereads_back_off_while_they_find_nothing() -> None:
-    from agents.runtime import RECONCILE_MAX_S, RECONCILE_S, reconcile_gap_s
+    from agents.membership import RECONCILE_MAX_S, RECONCILE_S, reconcile_gap_s
 
     gap, gaps = RECONCILE_S, []
     for _ in range(6):
@@ -254,14 +251,8 @@ def test_the_state_callback_and_the_loop_share_an_agent_without_a_lock_across_th
     import threading
 
     import agents.runtime as rt
-
-    class Sample:  # what _on_state reads of a zenoh.Sample
-        def __init__(self, key: str, data: bytes) -> None:
-            self.key_expr, self._data = key, data
-            self.payload = self
-
-        def to_bytes(self) -> bytes:
-            return self._data
+    from agents.stats import LATENCY_KEPT
+    from swarm.bus import Sample
 
     agent = rt.AgentRuntime(AgentConfig(id="a0", fleet="f"), threading.Event(), rt.LinkOptions())
     agent.core.mode = "flying"
@@ -297,4 +288,4 @@ def test_the_state_callback_and_the_loop_share_an_agent_without_a_lock_across_th
     stats = agent.stats()
     assert stats["rx_states"] == rounds * len(samples) and stats["rejected"] == rounds
     assert sorted(stats["heard"]) == [p.cfg.id for p in peers]
-    assert len(stats["latency_ms"]) == rt.LATENCY_KEPT
+    assert len(stats["latency_ms"]) == LATENCY_KEPT
