@@ -56,26 +56,26 @@ def _note(fleet):
 
 
 def test_passes(swarm_fleet):
-    fleet = swarm_fleet(3)
+    fleet = swarm_fleet(3, ready_timeout_s=90.0)  # a shared machine can be very busy
     _note(fleet)
     assert fleet.client.set_target(0.0, 0.5).ok
 
 
 def test_fails(swarm_fleet):
-    fleet = swarm_fleet(3)
+    fleet = swarm_fleet(3, ready_timeout_s=90.0)  # a shared machine can be very busy
     _note(fleet)
     assert fleet.states()["uav0"].mode == "landed", "fails on purpose"
 
 
 @pytest.mark.timeout(15)
 def test_times_out(swarm_fleet):
-    fleet = swarm_fleet(3)
+    fleet = swarm_fleet(3, ready_timeout_s=90.0)  # a shared machine can be very busy
     _note(fleet)
     fleet.wait_until(lambda: False, 60.0, "something that never happens")
 
 
 def test_interrupted(swarm_fleet):
-    fleet = swarm_fleet(3)
+    fleet = swarm_fleet(3, ready_timeout_s=90.0)  # a shared machine can be very busy
     _note(fleet)
     (HERE / "ready").write_text(fleet.fleet_name)
     fleet.wait_until(lambda: False, 120.0, "the interrupt")
@@ -174,10 +174,9 @@ def run_pytest(
     try:
         if interrupt is not None:
             wait_for(lambda: (project / "ready").exists() or proc.poll() is not None, timeout_s, "a flying fleet")
-            if proc.poll() is not None:
-                raise RuntimeError("the interrupted test never got its fleet flying")
-            proc.send_signal(interrupt)  # to pytest only, as a terminal's Ctrl-C or a CI runner would
-            t_signal = time.monotonic()
+            if proc.poll() is None:  # else its fleet failed to start: a failed use, reported as such
+                proc.send_signal(interrupt)  # to pytest only, as a terminal's Ctrl-C or a CI runner would
+                t_signal = time.monotonic()
         out, _ = proc.communicate(timeout=timeout_s)
     except BaseException:
         signal_group(proc, signal.SIGKILL)
@@ -192,7 +191,7 @@ def run_pytest(
     summary = out.decode(errors="replace").strip().splitlines()[-1:] or [""]
     return {
         "tests": tests,
-        "signal": None if interrupt is None else signal.Signals(interrupt).name,
+        "signal": None if t_signal is None or interrupt is None else signal.Signals(interrupt).name,
         "returncode": proc.returncode,
         "summary": summary[0],
         "fleet_uses": len(fleets),

@@ -9,10 +9,13 @@ reading its log.
 from __future__ import annotations
 
 import math
+import os
+import re
 import subprocess
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from importlib.util import find_spec
 from pathlib import Path
 from typing import Any
 
@@ -22,18 +25,43 @@ SPREAD_PITCH_M = 2.0  # default start grid: farther apart than c + guard, within
 LOG_TAIL_LINES = 40
 WARM_UP_TIMEOUT_S = 120.0
 
-# Compiles (cold numba cache) or loads (warm) the vehicle and planner kernels, in a process of its own:
-# the library does not import `agents`. Once per test process, before its first agent, so that with
-# a cold cache (a fresh CI runner) the kernels are compiled once instead of by every agent at the
-# same time, each slowing the others down.
+# Compiles (cold numba cache) the vehicle and planner kernels, in a process of its own: the library
+# does not import `agents`. Once per test process, before its first agent, so that with a cold cache
+# (a fresh CI runner) the kernels are compiled once instead of by every agent at the same time, each
+# slowing the others down. Skipped when the cache already holds an index for every cached kernel
+# module that is newer than its source (a warm-up would then only cost an interpreter start).
 _WARM_UP = "from agents.config import AgentConfig; from agents.core import warm_up; warm_up(AgentConfig(id='warm-up'))"
 _warmed = False
+_CACHED_KERNEL = re.compile(r"^\s*@(numba\.)?n?jit\(.*\bcache=True", re.M)  # a decorator, not a mention
+
+
+def numba_cache_looks_warm() -> bool:
+    """Whether the agents' numba kernels look compiled and cached already (False when in doubt).
+
+    True if every module of `swarm` and `sim` with cached kernels has a cache index newer than its
+    source, next to it (`__pycache__`) or under NUMBA_CACHE_DIR.
+    """
+    roots = [Path(spec.origin).parent for name in ("swarm", "sim") if (spec := find_spec(name)) and spec.origin]
+    sources = [p for r in roots for p in r.rglob("*.py") if _CACHED_KERNEL.search(p.read_text(errors="replace"))]
+    extra = [Path(d) for d in [os.environ.get("NUMBA_CACHE_DIR")] if d]
+    for src in sources:
+        indexes = [i for d in [src.parent / "__pycache__", *extra] for i in d.rglob(f"{src.stem}.*.nbi")]
+        if not any(i.stat().st_mtime >= src.stat().st_mtime for i in indexes):
+            return False
+    return bool(sources)
 
 
 def warm_numba_cache(log_path: Path) -> bool:
-    """Fill the numba cache for the agents (once per process); True if the warm-up process succeeded."""
+    """Fill the numba cache for the agents (once per process, unless it looks warm already).
+
+    Returns:
+        True if the cache looked warm or the warm-up process succeeded.
+    """
     global _warmed
     if _warmed:
+        return True
+    if numba_cache_looks_warm():
+        _warmed = True
         return True
     proc = spawn_group([sys.executable, "-c", _WARM_UP], log_path)
     try:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -181,3 +182,27 @@ def _scenario_toml(d: dict) -> str:
     for ev in d["events"]:
         lines += ["[[events]]"] + [f"{k} = {json.dumps(v)}" for k, v in ev.items()]
     return "\n".join(lines) + "\n"
+
+
+def test_the_numba_warm_up_is_skipped_only_when_every_cached_module_has_a_fresh_index(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from types import SimpleNamespace
+
+    from swarm.testing import agent
+
+    pkg = tmp_path / "swarm"
+    (pkg / "__pycache__").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "mentions.py").write_text('"""Say cache=True in prose: no kernel here."""\n')
+    kernels = pkg / "kernels.py"
+    kernels.write_text("from numba import njit\n\n\n@njit(cache=True)\ndef f(x):\n    return x\n")
+    monkeypatch.setattr(agent, "find_spec", lambda name: SimpleNamespace(origin=str(pkg / "__init__.py")))
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    assert not agent.numba_cache_looks_warm()  # no index at all
+    index = pkg / "__pycache__" / "kernels.f-4.py311.nbi"
+    index.write_bytes(b"")
+    assert agent.numba_cache_looks_warm()
+    st = kernels.stat()
+    os.utime(kernels, (st.st_atime, index.stat().st_mtime + 60))  # the source changed since
+    assert not agent.numba_cache_looks_warm()
