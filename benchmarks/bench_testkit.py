@@ -129,7 +129,7 @@ def ready_and_teardown(rounds: int, base: Path) -> dict[str, Any]:
         fl = SwarmFleet(base / f"round-{k}")
         try:
             t0, t0_wall = time.monotonic(), time.time()
-            fl.start_fleet(3)
+            fl.start_fleet(3, timeout_s=120.0)  # a shared machine can be very busy: measure, do not fail
             ready.append(time.monotonic() - t0)
             listening.append(listening_s(fl, t0_wall))
         finally:
