@@ -44,7 +44,7 @@ from swarm.transport import SEED_HOST, free_port
 T = TypeVar("T")
 
 STOP_GRACE_S = 3.0  # SIGTERM to SIGKILL at teardown; an agent leaves cleanly in well under 1 s
-READY_TIMEOUT_S = 30.0  # generous: a loaded CI machine, or a cold numba cache (~7 s of compiling)
+READY_TIMEOUT_S = 60.0  # generous: a busy CI machine (a 3-agent start took over 30 s at load 30 on 2 cores)
 
 
 class SwarmFleet:

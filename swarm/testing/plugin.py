@@ -75,7 +75,7 @@ def swarm_fleet(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Call
     until every agent is a member and flying, and returns its `swarm.testing.SwarmFleet` handle.
     `positions`: (x, y) start positions in metres (default `safe_spread(n)`); `agent_args`: more
     `swarm agent` options for every agent; `config`: an agent TOML file or a dict of AgentConfig
-    fields (`{"params": {"dd_ij_m": 1.5}}`). `ready_timeout_s` (default 30) bounds the wait.
+    fields (`{"params": {"dd_ij_m": 1.5}}`). `ready_timeout_s` (default 60) bounds the wait.
 
     Every process is stopped at the end of the test, whatever its outcome; logs are kept in
     `tmp_path/fleet-<k>/`, and their tails are attached to the report of a failing test.
