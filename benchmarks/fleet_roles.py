@@ -51,7 +51,8 @@ def role_probe(a: argparse.Namespace) -> int:
     phases: dict[str, float] = {"main": T_MAIN}
     from agents.config import load_agent_config
     from agents.footprint import lean_zenoh_runtime
-    from agents.runtime import AgentRuntime, LinkOptions
+    from agents.link import LinkOptions
+    from agents.runtime import AgentRuntime
 
     lean_zenoh_runtime()  # as `swarm agent` does
 
