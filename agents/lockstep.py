@@ -139,8 +139,13 @@ def run_lockstep(
     scn: Scenario,
     seed: int | None = None,
     progress: Callable[[float, float], None] | None = None,
+    tap: Callable[[float, str, bytes | None], None] | None = None,
 ) -> LockstepResult:
-    """Fly the whole scenario in simulated time and score it; `progress(t_s, duration_s)` each second."""
+    """Fly the whole scenario in simulated time and score it; `progress(t_s, duration_s)` each second.
+
+    `tap(t_s, key, payload)` sees every sample put on the bus, as a recorder on the wire would: the
+    liveliness of each agent at t = 0 (payload b""), each event (None: a delete) and each state.
+    """
     seed = scn.seed if seed is None else seed
     cfgs = agent_configs(scn, seed)
     cores = [AgentCore(c, Quadrotor(dt_s=c.sim_dt_s)) for c in cfgs]
@@ -148,6 +153,9 @@ def run_lockstep(
     for core in cores:  # membership, as liveliness would report it
         for other in cfgs:
             core.peer_joined(other.id)
+    if tap is not None:
+        for c in cfgs:
+            tap(0.0, keys.alive_key(scn.fleet, c.id), b"")
     fleet = scn.fleet
     dt = cores[0].control_dt_s
     n_ticks = round(scn.duration_s / dt)
@@ -168,6 +176,8 @@ def run_lockstep(
         while pending and pending[0][0] <= k:
             _, key, payload, ev = pending.popleft()
             record_event(rec, now, ev, scn, seed)
+            if tap is not None:
+                tap(now, key, payload)
             if key.split("/")[2] == "obstacle":
                 for core in cores:
                     core.handle_obstacle(key, payload, now)
@@ -196,6 +206,8 @@ def run_lockstep(
                 payload = encode(msg)
                 key = keys.state_key(fleet, msg.id, core.cell())
                 bus.append((k + delay_ticks, key, payload, np.array(msg.pos_m[:2])))
+                if tap is not None:
+                    tap(now, key, payload)
                 rec.add_state(now, msg)
         if progress is not None and k % ticks_per_s == 0:
             progress(now, scn.duration_s)

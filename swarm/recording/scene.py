@@ -1,0 +1,253 @@
+"""What an observer knows of the fleet, and the Foxglove messages drawn from it.
+
+`FleetView` follows the raw samples (states, liveliness, commands, obstacles) and keeps the latest
+of each; it decodes with the wire's own decoders, so a payload an agent would reject is counted and
+logged, never drawn. The `*_message` functions turn a view into foxglove-sdk messages: frame
+transforms world -> drone, one scene update (a sphere with a label per drone, its PSO reference,
+its target, a line to each neighbour it plans with, the obstacles) and log lines.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from foxglove.messages import (
+    Color,
+    CubePrimitive,
+    CylinderPrimitive,
+    FrameTransform,
+    FrameTransforms,
+    LinePrimitive,
+    LinePrimitiveLineType,
+    Log,
+    LogLevel,
+    Point3,
+    Pose,
+    Quaternion,
+    SceneEntity,
+    SceneEntityDeletion,
+    SceneEntityDeletionType,
+    SceneUpdate,
+    SpherePrimitive,
+    TextPrimitive,
+    Timestamp,
+    Vector3,
+)
+
+from swarm import keys
+from swarm.messages import (
+    BadMessage,
+    CircleObstacleMsg,
+    SegmentObstacleMsg,
+    StateMsg,
+    decode_command,
+    decode_obstacle,
+    decode_state,
+)
+from swarm.recording.topics import WORLD_FRAME, family_of
+
+DRONE_DIAMETER_M = 0.3
+OBSTACLE_HEIGHT_M = 2.0
+MODE_COLOURS = {  # r, g, b
+    "landed": (0.5, 0.5, 0.5),
+    "takeoff": (1.0, 0.75, 0.1),
+    "flying": (0.1, 0.55, 1.0),
+    "landing": (1.0, 0.4, 0.1),
+}
+_IDENTITY = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+
+
+@dataclass
+class FleetView:
+    """The latest state per agent, the members, the obstacles; fed with raw samples in time order."""
+
+    states: dict[str, StateMsg] = field(default_factory=dict)
+    members: set[str] = field(default_factory=set)
+    obstacles: dict[str, CircleObstacleMsg | SegmentObstacleMsg] = field(default_factory=dict)
+    gone: set[str] = field(default_factory=set)  # entity ids to delete in the next scene
+    pending: dict[str, tuple[str, bytes]] = field(default_factory=dict)  # latest undecoded state per agent
+    rejected: int = 0
+
+    def refresh(self) -> list[str]:
+        """Decode the latest state of each agent heard since the last refresh; log lines for those refused.
+
+        States are decoded here, once per agent per derived message, rather than on arrival: a fleet
+        at 20 Hz drawn at 10 Hz decodes half of them, and a live view nobody watches decodes none.
+        """
+        lines = []
+        for aid, (key, payload) in self.pending.items():
+            try:
+                msg = decode_state(payload)
+                if msg.id != aid:
+                    raise BadMessage(f"id {msg.id!r} differs from the key's {aid!r}")
+                self.states[aid] = msg
+            except BadMessage as exc:
+                self.rejected += 1
+                lines.append(f"rejected {key}: {exc}")
+        self.pending.clear()
+        return lines
+
+    def apply(self, key: str, payload: bytes | None) -> str | None:
+        """Take one sample into the view; returns a log line for joins, leaves, commands and obstacles."""
+        family = family_of(key)
+        try:
+            if family == "state":
+                if payload is None:
+                    return None
+                _fleet, _cx, _cy, aid = keys.parse_state_key(key)
+                self.pending[aid] = (key, payload)
+                return None
+            if family == "alive":
+                aid = keys.last_chunk(key)
+                if payload is None:
+                    self.members.discard(aid)
+                    self.states.pop(aid, None)
+                    self.pending.pop(aid, None)
+                    self.gone.add(f"drone/{aid}")
+                    return f"{aid} left"
+                self.members.add(aid)
+                self.gone.discard(f"drone/{aid}")
+                return f"{aid} joined"
+            if family == "obstacle":
+                oid = keys.last_chunk(key)
+                if payload is None:
+                    self.obstacles.pop(oid, None)
+                    self.gone.add(f"obstacle/{oid}")
+                    return f"obstacle {oid} removed"
+                obs = decode_obstacle(payload)
+                self.obstacles[oid] = obs
+                self.gone.discard(f"obstacle/{oid}")
+                return f"obstacle {oid} {obs.model_dump(exclude={'v'})}"
+            _fleet, agent, verb = keys.parse_cmd_key(key)
+            if payload is None:
+                return None
+            cmd = decode_command(verb, payload)
+            return f"{verb} to {agent or 'the fleet'}: {cmd.model_dump(exclude={'v'}, exclude_none=True)}"
+        except (BadMessage, ValueError) as exc:
+            self.rejected += 1
+            return f"rejected {key}: {exc}"
+
+
+def _stamp(t_ns: int) -> Timestamp:
+    return Timestamp(sec=t_ns // 1_000_000_000, nsec=t_ns % 1_000_000_000)
+
+
+def _v3(p: tuple[float, float, float]) -> Vector3:
+    return Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+
+
+def _pose(p: tuple[float, float, float], q: Quaternion = _IDENTITY) -> Pose:
+    return Pose(position=_v3(p), orientation=q)
+
+
+def _quat_xyzw(wxyz: tuple[float, float, float, float]) -> Quaternion:
+    w, x, y, z = wxyz
+    return Quaternion(x=x, y=y, z=z, w=w)
+
+
+def transforms_message(view: FleetView, t_ns: int) -> FrameTransforms:
+    """world -> <id> for every agent with a state, stamped `t_ns`."""
+    ts = _stamp(t_ns)
+    return FrameTransforms(
+        transforms=[
+            FrameTransform(
+                timestamp=ts,
+                parent_frame_id=WORLD_FRAME,
+                child_frame_id=aid,
+                translation=_v3(st.pos_m),
+                rotation=_quat_xyzw(st.quat_wxyz),
+            )
+            for aid, st in sorted(view.states.items())
+        ]
+    )
+
+
+def _drone_entity(st: StateMsg, view: FleetView, ts: Timestamp) -> SceneEntity:
+    r, g, b = MODE_COLOURS.get(st.mode, (1.0, 1.0, 1.0))
+    size = Vector3(x=DRONE_DIAMETER_M, y=DRONE_DIAMETER_M, z=DRONE_DIAMETER_M)
+    ref_size = Vector3(x=0.1, y=0.1, z=0.1)
+    spheres = [
+        SpherePrimitive(pose=_pose(st.pos_m), size=size, color=Color(r=r, g=g, b=b, a=1.0)),
+        SpherePrimitive(pose=_pose(st.ref_m), size=ref_size, color=Color(r=r, g=g, b=b, a=0.45)),
+    ]
+    cubes = []
+    if st.target_m is not None:
+        cubes.append(
+            CubePrimitive(
+                pose=_pose(st.target_m), size=Vector3(x=0.12, y=0.12, z=0.12), color=Color(r=0.1, g=0.8, b=0.2, a=0.8)
+            )
+        )
+    here = Point3(x=st.pos_m[0], y=st.pos_m[1], z=st.pos_m[2])
+    links = []
+    for nid in st.neighbours:
+        other = view.states.get(nid)
+        if other is not None:
+            links += [here, Point3(x=other.pos_m[0], y=other.pos_m[1], z=other.pos_m[2])]
+    lines = []
+    if links:
+        lines.append(
+            LinePrimitive(
+                type=LinePrimitiveLineType.LineList,
+                pose=_pose((0.0, 0.0, 0.0)),
+                thickness=0.02,
+                scale_invariant=False,
+                points=links,
+                color=Color(r=r, g=g, b=b, a=0.5),
+            )
+        )
+    label = (st.pos_m[0], st.pos_m[1], st.pos_m[2] + 0.3)
+    texts = [
+        TextPrimitive(
+            pose=_pose(label),
+            billboard=True,
+            font_size=14.0,
+            scale_invariant=True,
+            color=Color(r=1.0, g=1.0, b=1.0, a=1.0),
+            text=f"{st.id} {st.mode}",
+        )
+    ]
+    return SceneEntity(
+        timestamp=ts, frame_id=WORLD_FRAME, id=f"drone/{st.id}", spheres=spheres, cubes=cubes, lines=lines, texts=texts
+    )
+
+
+def _obstacle_entity(oid: str, obs: CircleObstacleMsg | SegmentObstacleMsg, ts: Timestamp) -> SceneEntity:
+    grey = Color(r=0.45, g=0.45, b=0.45, a=0.7)
+    h = OBSTACLE_HEIGHT_M
+    if isinstance(obs, CircleObstacleMsg):
+        d = 2.0 * obs.radius_m
+        cyl = CylinderPrimitive(
+            pose=_pose((obs.centre_m[0], obs.centre_m[1], h / 2)),
+            size=Vector3(x=d, y=d, z=h),
+            bottom_scale=1.0,
+            top_scale=1.0,
+            color=grey,
+        )
+        return SceneEntity(timestamp=ts, frame_id=WORLD_FRAME, id=f"obstacle/{oid}", cylinders=[cyl])
+    (x1, y1), (x2, y2) = obs.a_m, obs.b_m
+    yaw = math.atan2(y2 - y1, x2 - x1)
+    q = Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
+    width = max(0.05, 2.0 * obs.radius_m)
+    cube = CubePrimitive(
+        pose=_pose(((x1 + x2) / 2, (y1 + y2) / 2, h / 2), q),
+        size=Vector3(x=math.hypot(x2 - x1, y2 - y1) + 2.0 * obs.radius_m, y=width, z=h),
+        color=grey,
+    )
+    return SceneEntity(timestamp=ts, frame_id=WORLD_FRAME, id=f"obstacle/{oid}", cubes=[cube])
+
+
+def scene_message(view: FleetView, t_ns: int) -> SceneUpdate:
+    """Every drone and obstacle of the view as scene entities; deletions for those gone since the last one."""
+    ts = _stamp(t_ns)
+    deletions = [
+        SceneEntityDeletion(timestamp=ts, type=SceneEntityDeletionType.MatchingId, id=eid) for eid in sorted(view.gone)
+    ]
+    view.gone.clear()
+    entities = [_drone_entity(st, view, ts) for _aid, st in sorted(view.states.items())]
+    entities += [_obstacle_entity(oid, obs, ts) for oid, obs in sorted(view.obstacles.items())]
+    return SceneUpdate(deletions=deletions, entities=entities)
+
+
+def log_message(text: str, t_ns: int, warning: bool = False) -> Log:
+    return Log(timestamp=_stamp(t_ns), level=LogLevel.Warning if warning else LogLevel.Info, message=text, name="swarm")

@@ -1,0 +1,107 @@
+"""Channels of a fleet recording (docs/recording.md): raw wire channels per key family, derived ones.
+
+A raw channel carries each Zenoh sample exactly as it crossed the wire, wrapped in a small msgpack
+envelope ``{"key": <zenoh key>, "payload": <bytes> | nil}`` (nil: a delete, or a liveliness token
+that went away), so that a replay puts the very same key and bytes. The derived channels use
+Foxglove's schemas so that the Foxglove app draws them in its 3D and Log panels.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import msgpack
+
+from swarm import keys
+from swarm.messages import CMD_ENCODING, OBSTACLE_ENCODING, STATE_ENCODING
+
+RAW_ENCODING = "msgpack"  # MCAP message encoding of the raw channels (the envelope)
+RAW_SCHEMA = "swarm.wire.v1"  # schema name of the envelope
+
+# family -> (topic, wire encoding of its payloads)
+FAMILIES: dict[str, tuple[str, str]] = {
+    "state": ("/swarm/state", STATE_ENCODING),
+    "alive": ("/swarm/alive", ""),
+    "cmd": ("/swarm/cmd", CMD_ENCODING),
+    "obstacle": ("/swarm/obstacle", OBSTACLE_ENCODING),
+}
+RAW_TOPICS = {topic: family for family, (topic, _enc) in FAMILIES.items()}
+
+TF_TOPIC = "/tf"  # foxglove.FrameTransforms: world -> each drone
+SCENE_TOPIC = "/scene"  # foxglove.SceneUpdate: drones, references, targets, links, obstacles
+LOG_TOPIC = "/log"  # foxglove.Log: joins, leaves, commands, obstacles, rejected payloads
+EVENTS_TOPIC = "/swarm/events"  # JSON: the run's scenario events as the metrics read them
+EVENTS_SCHEMA = "swarm.event.v1"
+DERIVED_TOPICS = (TF_TOPIC, SCENE_TOPIC, LOG_TOPIC)
+KNOWN_TOPICS = frozenset(RAW_TOPICS) | frozenset(DERIVED_TOPICS) | {EVENTS_TOPIC}
+
+RUN_METADATA = "swarm.run"  # MCAP metadata record: fleet, t0_ns, source, scenario parameters
+WORLD_FRAME = "world"
+
+
+class NotFleetKey(ValueError):
+    """A key that is not one of the fleet's recorded key families."""
+
+
+def family_of(key: str) -> str:
+    """The key family of a fleet key: state, alive, cmd or obstacle; NotFleetKey otherwise."""
+    parts = key.split("/")
+    if len(parts) < 4 or parts[0] != keys.ROOT:
+        raise NotFleetKey(f"not a fleet key: {key!r}")
+    kind = parts[2]
+    if kind == "state" and len(parts) == 6:
+        return "state"
+    if kind in ("alive", "obstacle") and len(parts) == 4:
+        return kind
+    if (kind == "cmd" and len(parts) == 4) or (kind == "agent" and len(parts) == 6 and parts[4] == "cmd"):
+        return "cmd"
+    raise NotFleetKey(f"not a recorded key family: {key!r}")
+
+
+def fleet_of(key: str) -> str:
+    return key.split("/")[1]
+
+
+def with_fleet(key: str, fleet: str) -> str:
+    """`key` moved under fleet `fleet` (same family, same rest of the key)."""
+    parts = key.split("/")
+    parts[1] = keys.check_name(fleet, "fleet")
+    return "/".join(parts)
+
+
+def _header(n: int, small: int, tags: tuple[int, int, int]) -> bytes:
+    if n < small:
+        return bytes((0xA0 | n,))
+    if n < 1 << 8:
+        return bytes((tags[0], n))
+    if n < 1 << 16:
+        return bytes((tags[1],)) + n.to_bytes(2, "big")
+    return bytes((tags[2],)) + n.to_bytes(4, "big")
+
+
+_KEY_TAG = b"\x82\xa3key"
+_PAYLOAD_TAG = b"\xa7payload"
+
+
+def pack_envelope(key: str, payload: bytes | None) -> bytes:
+    """The msgpack map ``{"key": key, "payload": payload}``, byte for byte as msgpack.packb writes it.
+
+    Built by hand: it is the recorder's per-sample cost, and a Packer shared between threads is not safe.
+    """
+    k = key.encode()
+    body = b"\xc0" if payload is None else _header(len(payload), 0, (0xC4, 0xC5, 0xC6)) + payload
+    return b"".join((_KEY_TAG, _header(len(k), 32, (0xD9, 0xDA, 0xDB)), k, _PAYLOAD_TAG, body))
+
+
+def unpack_envelope(data: bytes) -> tuple[str, bytes | None]:
+    """(key, payload) of a raw channel's message; ValueError if it is not an envelope."""
+    try:
+        env: Any = msgpack.unpackb(data, raw=False)
+    except Exception as exc:  # msgpack raises several unrelated types on garbage
+        raise ValueError(f"not a msgpack envelope: {type(exc).__name__}") from None
+    if not isinstance(env, dict) or not isinstance(env.get("key"), str):
+        raise ValueError("envelope without a string 'key'")
+    payload = env.get("payload")
+    if payload is not None and not isinstance(payload, bytes):
+        raise ValueError("envelope 'payload' is neither bytes nor nil")
+    return env["key"], payload

@@ -1,0 +1,250 @@
+"""Write a fleet's wire samples to MCAP and/or a live Foxglove server, with derived scene channels.
+
+    rec = Recorder([McapSink("run.mcap", metadata={"fleet": "demo"})])
+    rec.wire(t_s, key, payload)        # every sample seen on the wire, in time order
+    rec.close()                        # an indexed, finished file
+
+Raw channels (one per key family) keep the Zenoh key and the exact payload; the derived channels
+(`/tf`, `/scene`, `/log`) are built at most every `derive_period_s` of log time, and only when a sink
+wants them (a file always does; a live server only while a client subscribes). Log times are
+``t0_ns + t_s * 1e9``: with simulated time and t0_ns = 0, the same run gives the same bytes.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+import time
+from pathlib import Path
+from typing import IO, Any, Protocol
+
+from foxglove.messages import FrameTransforms, Log, SceneUpdate
+from mcap.writer import CompressionType, Writer
+
+from swarm.recording import scene
+from swarm.recording.topics import (
+    EVENTS_SCHEMA,
+    EVENTS_TOPIC,
+    FAMILIES,
+    LOG_TOPIC,
+    RAW_ENCODING,
+    RUN_METADATA,
+    SCENE_TOPIC,
+    TF_TOPIC,
+    NotFleetKey,
+    family_of,
+    pack_envelope,
+)
+
+log = logging.getLogger("swarm.recording")
+DERIVED_TYPES = {TF_TOPIC: FrameTransforms, SCENE_TOPIC: SceneUpdate, LOG_TOPIC: Log}
+EVENT_JSON_SCHEMA = {"type": "object", "properties": {"t_s": {"type": "number"}, "kind": {"type": "string"}}}
+
+
+class Sink(Protocol):
+    """Where a Recorder's messages go: an MCAP file, a live server."""
+
+    def wants(self, topic: str) -> bool: ...
+
+    def raw(self, topic: str, t_ns: int, data: bytes) -> None: ...
+
+    def derived(self, topic: str, t_ns: int, msg: Any) -> None: ...
+
+    def json(self, topic: str, t_ns: int, obj: dict[str, Any]) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class McapSink:
+    """An MCAP file: zstd chunks, every index, a summary; `flush_every_s` bounds what a kill -9 loses.
+
+    `derived=False` writes the raw and event channels only (the derived ones can be rebuilt from them).
+    With `flush_every_s` (wall clock) the open chunk is closed and written that often, so a file cut
+    by a crash is readable up to the last flush. Leave it None for a deterministic file (simulation).
+    """
+
+    def __init__(
+        self,
+        out: str | Path | IO[bytes],
+        *,
+        metadata: dict[str, str] | None = None,
+        flush_every_s: float | None = None,
+        chunk_size_b: int = 1 << 20,
+        derived: bool = True,
+    ) -> None:
+        self._own = not hasattr(out, "write")
+        self._file: IO[bytes] = open(out, "wb") if self._own else out  # type: ignore[arg-type]  # noqa: SIM115
+        self._w = Writer(self._file, chunk_size=chunk_size_b, compression=CompressionType.ZSTD)
+        self._w.start(profile="", library="zenoh-swarm")
+        if metadata:
+            self._w.add_metadata(RUN_METADATA, {k: str(v) for k, v in metadata.items()})
+        self._channels: dict[str, int] = {}
+        self._seq: dict[int, int] = {}
+        for family, (topic, enc) in FAMILIES.items():
+            meta = {"family": family, "wire_encoding": enc, "envelope": "msgpack {key: str, payload: bin | nil}"}
+            self._channels[topic] = self._w.register_channel(topic, RAW_ENCODING, 0, meta)
+        for topic, typ in DERIVED_TYPES.items():
+            s = typ.get_schema()
+            sid = self._w.register_schema(s.name, s.encoding, s.data)
+            self._channels[topic] = self._w.register_channel(topic, "protobuf", sid)
+        sid = self._w.register_schema(EVENTS_SCHEMA, "jsonschema", json.dumps(EVENT_JSON_SCHEMA).encode())
+        self._channels[EVENTS_TOPIC] = self._w.register_channel(EVENTS_TOPIC, "json", sid)
+        self._flush_every_s = flush_every_s
+        self._last_flush = time.monotonic()
+        self._closed = False
+        self._derived = derived
+        self.bytes_raw = 0  # payload bytes handed to the raw channels (before compression)
+
+    def wants(self, topic: str) -> bool:
+        return not self._closed and (self._derived or topic not in DERIVED_TYPES)
+
+    def _add(self, topic: str, t_ns: int, data: bytes) -> None:
+        cid = self._channels[topic]
+        seq = self._seq.get(cid, 0)
+        self._seq[cid] = seq + 1
+        self._w.add_message(cid, log_time=t_ns, data=data, publish_time=t_ns, sequence=seq)
+        if self._flush_every_s is not None and time.monotonic() - self._last_flush >= self._flush_every_s:
+            self.flush()
+
+    def raw(self, topic: str, t_ns: int, data: bytes) -> None:
+        self.bytes_raw += len(data)
+        self._add(topic, t_ns, data)
+
+    def derived(self, topic: str, t_ns: int, msg: Any) -> None:
+        self._add(topic, t_ns, msg.encode())
+
+    def json(self, topic: str, t_ns: int, obj: dict[str, Any]) -> None:
+        self._add(topic, t_ns, json.dumps(obj, sort_keys=True, separators=(",", ":")).encode())
+
+    def flush(self) -> None:
+        """Write the open chunk and flush the file (readable up to here even if the process dies)."""
+        self._w.flush()
+        self._last_flush = time.monotonic()
+
+    def close(self) -> None:
+        """Finish the file: the last chunk, the indexes, the summary and the footer."""
+        if self._closed:
+            return
+        self._closed = True
+        self._w.finish()
+        if self._own:
+            self._file.close()
+        else:
+            self._file.flush()
+
+
+class Recorder:
+    """Feeds every sink with raw samples and the derived channels; thread-safe.
+
+    Args:
+        sinks: where to write (McapSink, recording.live.LiveSink).
+        t0_ns: log time of t_s = 0.
+        derive_period_s: at most one /tf and one /scene message per this much log time.
+    """
+
+    def __init__(self, sinks: list[Sink], *, t0_ns: int = 0, derive_period_s: float = 0.1) -> None:
+        self.sinks = sinks
+        self.t0_ns = t0_ns
+        self.period_s = derive_period_s
+        self.view = scene.FleetView()
+        self._next_derive_s = -math.inf
+        self._lock = threading.Lock()
+        self.counts: dict[str, int] = {family: 0 for family in FAMILIES}
+        self.skipped = 0  # samples of keys outside the recorded families
+        self.derive_s = 0.0  # time spent building and logging derived messages
+        self.derive_count = 0
+
+    def _t_ns(self, t_s: float) -> int:
+        return self.t0_ns + round(t_s * 1e9)
+
+    def wire(self, t_s: float, key: str, payload: bytes | None) -> None:
+        """One sample seen on the wire at `t_s`: a put (`payload`) or a delete (None).
+
+        Liveliness is a sample of ``swarm/<fleet>/alive/<id>``: b"" when the token appears, None when it goes.
+        """
+        try:
+            family = family_of(key)
+        except NotFleetKey:
+            self.skipped += 1
+            return
+        with self._lock:
+            t_ns = self._t_ns(t_s)
+            topic = FAMILIES[family][0]
+            env = pack_envelope(key, payload)
+            for s in self.sinks:
+                if s.wants(topic):
+                    s.raw(topic, t_ns, env)
+            self.counts[family] += 1
+            line = self.view.apply(key, payload)
+            if line is not None:
+                self._log(t_ns, line, warning=line.startswith("rejected"))
+            if t_s >= self._next_derive_s:
+                self._derive(t_ns)
+                self._next_derive_s = (math.floor(t_s / self.period_s + 1e-9) + 1) * self.period_s
+
+    def event(self, t_s: float, ev: dict[str, Any]) -> None:
+        """A scenario event as the metrics read it (`Recording.events`), on /swarm/events."""
+        with self._lock:
+            for s in self.sinks:
+                if s.wants(EVENTS_TOPIC):
+                    s.json(EVENTS_TOPIC, self._t_ns(t_s), ev)
+
+    def note(self, t_s: float, text: str, warning: bool = False) -> None:
+        """A line on /log (e.g. what the recorder itself did)."""
+        with self._lock:
+            self._log(self._t_ns(t_s), text, warning)
+
+    def _log(self, t_ns: int, text: str, warning: bool) -> None:
+        wanting = [s for s in self.sinks if s.wants(LOG_TOPIC)]
+        if wanting:
+            msg = scene.log_message(text, t_ns, warning)
+            for s in wanting:
+                s.derived(LOG_TOPIC, t_ns, msg)
+
+    def _derive(self, t_ns: int) -> None:
+        t = time.perf_counter()
+        if not any(s.wants(TF_TOPIC) or s.wants(SCENE_TOPIC) for s in self.sinks):
+            return
+        for line in self.view.refresh():
+            self._log(t_ns, line, warning=True)
+        for topic, build in ((TF_TOPIC, scene.transforms_message), (SCENE_TOPIC, scene.scene_message)):
+            wanting = [s for s in self.sinks if s.wants(topic)]
+            if wanting:
+                msg = build(self.view, t_ns)
+                for s in wanting:
+                    s.derived(topic, t_ns, msg)
+        self.derive_s += time.perf_counter() - t
+        self.derive_count += 1
+
+    def close(self) -> None:
+        """Close every sink (a file gets its indexes and summary)."""
+        with self._lock:
+            for s in self.sinks:
+                try:
+                    s.close()
+                except Exception as exc:  # one sink failing must not lose the others
+                    log.warning("closing %s failed: %s", type(s).__name__, exc)
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+def run_metadata(scn: Any, seed: int, *, fleet: str, source: str, t0_ns: int = 0) -> dict[str, str]:
+    """The swarm.run metadata of a scenario's run: what `swarm plot` needs to draw it as `swarm sim` does."""
+    return {
+        "source": source,
+        "fleet": fleet,
+        "t0_ns": str(t0_ns),
+        "scenario": scn.name,
+        "seed": str(seed),
+        "duration_s": repr(float(scn.duration_s)),
+        "dd_ij_m": repr(float(scn.params.dd_ij_m)),
+        "c_m": repr(float(scn.params.c_m)),
+        "state_rate_hz": repr(float(scn.state_rate_hz)),
+        "params": json.dumps(scn.params.model_dump(), sort_keys=True),
+    }

@@ -1,0 +1,255 @@
+"""Recordings: lockstep -> MCAP -> read back with the mcap package; determinism; bad files."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import msgpack
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+from agents.lockstep import obstacle_msg, run_lockstep
+from swarm import keys
+from swarm.messages import encode
+from swarm.recording import McapSink, Recorder, RecordingError, open_recording, to_recording
+from swarm.recording.scene import FleetView
+from swarm.recording.topics import FAMILIES, pack_envelope, unpack_envelope, with_fleet
+from swarm.recording.writer import run_metadata
+from swarm.scenario import Scenario, load_scenario
+
+SCENARIO = """
+name = "rec-test"
+duration_s = 4.0
+seed = 3
+fleet = "rectest"
+state_rate_hz = 10.0
+
+[params]
+dd_ip_m = 1.0
+
+[agents]
+placement = "list"
+list = [{id = "a0", x0_m = -1.0, y0_m = 0.0}, {id = "a1", x0_m = 1.0, y0_m = 0.0}, {id = "a2", x0_m = 0.0, y0_m = 1.5}]
+
+[[events]]
+t_s = 0.0
+kind = "obstacle"
+oid = "post"
+shape = "circle"
+centre_m = [3.0, 3.0]
+radius_m = 0.3
+
+[[events]]
+t_s = 1.0
+kind = "target"
+x_m = 0.5
+y_m = 0.5
+radius_m = 1.0
+
+[[events]]
+t_s = 2.5
+kind = "push"
+agent = "a1"
+dpos_m = [0.2, 0.0, 0.0]
+"""
+
+
+@pytest.fixture(scope="module")
+def scn(tmp_path_factory: pytest.TempPathFactory) -> Scenario:
+    p = tmp_path_factory.mktemp("scn") / "rec-test.toml"
+    p.write_text(SCENARIO)
+    return load_scenario(p)
+
+
+def record_sim(scn: Scenario, out: Path | io.BytesIO) -> tuple[Recorder, object]:
+    md = run_metadata(scn, scn.seed, fleet=scn.fleet, source="sim")
+    md["agents"] = ",".join(a.id for a in scn.agents_at(scn.seed))
+    rec = Recorder([McapSink(out, metadata=md)])
+    res = run_lockstep(scn, tap=rec.wire)
+    for ev in res.recording.events:
+        rec.event(ev["t_s"], ev)
+    rec.close()
+    return rec, res
+
+
+@pytest.fixture(scope="module")
+def recorded(scn: Scenario, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Recorder, object]:
+    path = tmp_path_factory.mktemp("rec") / "run.mcap"
+    rec, res = record_sim(scn, path)
+    return path, rec, res
+
+
+def test_channels_schemas_counts_and_order(recorded: tuple[Path, Recorder, object]) -> None:
+    path, rec, res = recorded
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        topics = {ch.topic: ch for ch in summary.channels.values()}
+        assert set(topics) == {
+            "/swarm/state",
+            "/swarm/alive",
+            "/swarm/cmd",
+            "/swarm/obstacle",
+            "/tf",
+            "/scene",
+            "/log",
+            "/swarm/events",
+        }
+        schemas = {topics[t].topic: summary.schemas[topics[t].schema_id].name for t in ("/tf", "/scene", "/log")}
+        assert schemas == {"/tf": "foxglove.FrameTransforms", "/scene": "foxglove.SceneUpdate", "/log": "foxglove.Log"}
+        assert topics["/swarm/state"].metadata["family"] == "state"
+        counts = {
+            topics_by_id.topic: summary.statistics.channel_message_counts[cid]
+            for cid, topics_by_id in summary.channels.items()
+        }
+        n_states = sum(len(v) for v in res.recording.t.values())
+        assert counts["/swarm/state"] == n_states == rec.counts["state"]
+        assert counts["/swarm/alive"] == 3
+        assert counts["/swarm/cmd"] == 2  # the fleet target, the push
+        assert counts["/swarm/obstacle"] == 1
+        assert counts["/swarm/events"] == len(res.recording.events) == 3
+        assert counts["/tf"] == counts["/scene"] > 0
+        times = []
+        first_state = None
+        for _schema, _ch, m in reader.iter_messages(topics=["/swarm/state"], log_time_order=True):
+            times.append(m.log_time)
+            key, payload = unpack_envelope(m.data)
+            if first_state is None:
+                first_state = (key, msgpack.unpackb(payload))
+        assert times == sorted(times)
+        assert first_state[0].startswith("swarm/rectest/state/") and first_state[1]["t_s"] == 0.0
+        assert times[0] == 0 and times[-1] == round(4.0 * 1e9)  # log time is simulated time
+
+
+def test_raw_payloads_are_the_wire_bytes(scn: Scenario, recorded: tuple[Path, Recorder, object]) -> None:
+    path, _rec, _res = recorded
+    seen: list[tuple[int, str, bytes | None]] = []
+    run_lockstep(scn, tap=lambda t, k, p: seen.append((round(t * 1e9), k, p)))
+    rf = open_recording(path)
+    assert [(s.t_ns, s.key, s.payload) for s in rf.samples()] == sorted(seen, key=lambda x: x[0])
+    assert rf.warnings == []
+
+
+def test_same_seed_gives_the_same_bytes(scn: Scenario, recorded: tuple[Path, Recorder, object]) -> None:
+    path, _rec, _res = recorded
+    again = io.BytesIO()
+    record_sim(scn, again)
+    assert again.getvalue() == path.read_bytes()
+    other = io.BytesIO()
+    record_sim(scn.model_copy(update={"seed": 4}), other)
+    assert other.getvalue() != path.read_bytes()
+
+
+def test_recording_rebuilt_from_the_file(recorded: tuple[Path, Recorder, object]) -> None:
+    path, _rec, res = recorded
+    rec, info = to_recording(open_recording(path))
+    assert rec.agents == res.recording.agents
+    assert rec.pos == res.recording.pos and rec.ref == res.recording.ref
+    for a, ts in res.recording.t.items():  # log times are whole nanoseconds
+        assert rec.t[a] == pytest.approx(ts, abs=1e-9)
+    assert [e["kind"] for e in rec.events] == [e["kind"] for e in res.recording.events]
+    assert [o[1] for o in rec.obstacles] == ["post"]
+    assert info == {"title": "rec-test", "duration_s": 4.0, "dd_ij_m": 1.732, "c_m": 0.8}
+
+
+def test_not_mcap_is_a_clear_error(tmp_path: Path) -> None:
+    bad = tmp_path / "x.mcap"
+    bad.write_bytes(b"hello, not a recording at all")
+    with pytest.raises(RecordingError, match="not an MCAP file"):
+        open_recording(bad)
+    with pytest.raises(RecordingError, match="cannot read"):
+        open_recording(tmp_path / "missing.mcap")
+
+
+def test_truncated_file_reads_up_to_the_cut(tmp_path: Path) -> None:
+    path = tmp_path / "cut.mcap"
+    sink = McapSink(path, flush_every_s=0.0, chunk_size_b=1 << 20)  # every message flushed: what a crash leaves
+    rec = Recorder([sink])
+    payload = b"\x80"  # not a state: the view refuses it, the raw channel keeps it
+    for i in range(50):
+        rec.wire(i * 0.1, "swarm/f/state/0/0/a", payload)
+    sink.flush()
+    data = path.read_bytes()  # never finished: no summary, no footer
+    (tmp_path / "cut2.mcap").write_bytes(data[: len(data) - 7])  # and cut inside a record
+    for p in (path, tmp_path / "cut2.mcap"):
+        rf = open_recording(p)
+        got = list(rf.samples())
+        assert not rf.indexed and rf.warnings
+        assert 40 <= len(got) <= 50 and all(s.payload == payload for s in got)
+    sink.close()
+    assert open_recording(path).indexed
+
+
+def test_unknown_channels_are_named_and_skipped(tmp_path: Path) -> None:
+    path = tmp_path / "mixed.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        cid = w.register_channel("/swarm/state", "msgpack", 0)
+        other = w.register_channel("/camera/image", "raw", 0)
+        key = "swarm/f/state/0/0/a"
+        w.add_message(cid, log_time=1, data=pack_envelope(key, b"xx"), publish_time=1)
+        w.add_message(cid, log_time=2, data=b"\x01garbage", publish_time=2)
+        w.add_message(other, log_time=3, data=b"img", publish_time=3)
+        w.finish()
+    rf = open_recording(path)
+    samples = list(rf.samples())
+    assert [s.key for s in samples] == [key]
+    assert any("/camera/image" in w for w in rf.warnings)
+    assert any("not swarm wire envelopes" in w for w in rf.warnings)
+    rec, _info = to_recording(rf)  # b"xx" is no state: skipped, not raised
+    assert rec.t == {} and any("refuse" in w for w in rf.warnings)
+
+
+def test_file_without_swarm_channels_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "other.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        w.add_message(w.register_channel("/imu", "json", 0), log_time=1, data=b"{}", publish_time=1)
+        w.finish()
+    with pytest.raises(RecordingError, match="not a fleet recording"):
+        open_recording(path)
+
+
+def test_view_refuses_what_the_wire_refuses() -> None:
+    view = FleetView()
+    assert view.apply(keys.alive_key("f", "a"), b"") == "a joined"
+    view.apply("swarm/f/state/0/0/a", b"\x80")
+    assert view.refresh()[0].startswith("rejected swarm/f/state/0/0/a")
+    assert view.apply(keys.fleet_cmd_key("f", "target"), b"\x81\xa1v\x02").startswith("rejected")
+    assert view.rejected == 2 and view.states == {}
+    assert view.apply(keys.alive_key("f", "a"), None) == "a left"
+    assert "drone/a" in view.gone
+
+
+def test_envelope_round_trip_and_fleet_rename() -> None:
+    key = keys.agent_cmd_key("f", "a", "land")
+    assert unpack_envelope(pack_envelope(key, b"\x01\x02")) == (key, b"\x01\x02")
+    assert unpack_envelope(pack_envelope(key, None)) == (key, None)
+    assert with_fleet(key, "g") == keys.agent_cmd_key("g", "a", "land")
+    with pytest.raises(ValueError):
+        unpack_envelope(encode_list())
+    assert set(FAMILIES) == {"state", "alive", "cmd", "obstacle"}
+
+
+def encode_list() -> bytes:
+    return msgpack.packb([1, 2])
+
+
+def test_recorder_skips_keys_outside_the_families() -> None:
+    rec = Recorder([McapSink(io.BytesIO())])
+    rec.wire(0.0, "swarm/f/agent/a/stats", b"")
+    rec.wire(0.0, "other/key", b"")
+    assert rec.skipped == 2 and sum(rec.counts.values()) == 0
+    rec.close()
+
+
+def test_tap_sees_the_encoded_events(scn: Scenario) -> None:
+    seen = []
+    run_lockstep(scn.model_copy(update={"duration_s": 0.2}), tap=lambda t, k, p: seen.append((k, p)))
+    obstacles = [p for k, p in seen if "/obstacle/" in k]
+    assert obstacles == [encode(obstacle_msg(scn.events[0]))]
+    assert [k for k, _p in seen if "/alive/" in k] == [keys.alive_key("rectest", a) for a in ("a0", "a1", "a2")]
