@@ -192,6 +192,7 @@ def launch(
     probe: LaunchProbe | None = None,
     record: bool = True,
     max_starting: int = 4,
+    tap: Callable[[float, str, bytes | None], None] | None = None,
 ) -> tuple[dict[str, Any], Recording]:
     """Fly `scn` with one process per agent (or per `agents_per_process`); returns (metrics, recording).
 
@@ -200,7 +201,8 @@ def launch(
     state_filter). `probe` is called at each stage (benchmarks measure there). With `record=False`
     the launcher does not subscribe to the states (at a thousand agents it would be the busiest
     process); the metrics then have no trajectories. At most `max_starting` processes are starting
-    (spawned, not yet in liveliness) at any time. Raises LaunchError.
+    (spawned, not yet in liveliness) at any time. `tap(t_s, key, payload)` hears every sample of the
+    fleet from the takeoff on (swarm.recording.tap), on the launcher's time base. Raises LaunchError.
     """
     if agents_per_process < 1:
         raise ValueError("agents_per_process must be at least 1")
@@ -255,6 +257,10 @@ def launch(
             if record:
                 fl.subscribe(on_state)
             t0[0] = time.monotonic()
+            if tap is not None:
+                from swarm.recording.tap import tap_fleet
+
+                tap_fleet(fl.session, fleet, lambda key, payload: tap(time.monotonic() - t0[0], key, payload))
             res = fl.takeoff(z_m=scn.takeoff_z_m, wait_s=5.0)
             if res.missing:
                 raise LaunchError(f"takeoff not accepted by {', '.join(res.missing)}")

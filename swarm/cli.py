@@ -45,13 +45,39 @@ def _scenario(args: argparse.Namespace, path: str | Path) -> Any:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     """Run a scenario in one process, lockstep and deterministic."""
-    from agents.lockstep import run_lockstep
-
     scn = _scenario(args, args.scenario)
     out = Path(args.out) if args.out else Path("swarm-sim") / scn.name
     err = _console(stderr=True)
+    seed = scn.seed if args.seed is None else args.seed
+    rec = _recorder(args, args.mcap, _run_metadata(scn, seed, scn.fleet, "sim"), name=f"swarm sim {scn.name}")
+    tap = None if rec is None else _paced(rec.wire) if args.foxglove is not None else rec.wire
+    try:
+        result = _sim(args, scn, err, tap)
+        if rec is not None:
+            for ev in result.recording.events:
+                rec.event(ev["t_s"], ev)
+    finally:
+        if rec is not None:
+            rec.close()
+    if args.mcap:
+        err.print(f"wrote {args.mcap}")
+    metrics = result.metrics
+    timing = {"plan_time_us": metrics["plan_time_us"]}
+    # metrics.json is byte-identical for a given seed: wall-clock timing goes in timing.json.
+    deterministic = {**metrics, "plan_time_us": None}
+    write_outputs(out, deterministic, result.recording, scn, extra={"timing.json": timing})
     if args.json:
-        result = run_lockstep(scn, seed=args.seed)
+        print(json.dumps(metrics, indent=2))
+    else:
+        print_metrics(metrics, out)
+    return EXIT_OK if passes(metrics) else EXIT_FAILED
+
+
+def _sim(args: argparse.Namespace, scn: Any, err: Any, tap: Any) -> Any:
+    from agents.lockstep import run_lockstep
+
+    if args.json:
+        return run_lockstep(scn, seed=args.seed, tap=tap)
     else:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -64,21 +90,80 @@ def cmd_sim(args: argparse.Namespace) -> int:
             transient=True,
         ) as bar:
             task = bar.add_task("sim", total=scn.duration_s, t="")
-            result = run_lockstep(
+            return run_lockstep(
                 scn,
                 seed=args.seed,
                 progress=lambda t, d: bar.update(task, completed=t, t=f"t = {t:5.1f} / {d:g} s"),
+                tap=tap,
             )
-    metrics = result.metrics
-    timing = {"plan_time_us": metrics["plan_time_us"]}
-    # metrics.json is byte-identical for a given seed: wall-clock timing goes in timing.json.
-    deterministic = {**metrics, "plan_time_us": None}
-    write_outputs(out, deterministic, result.recording, scn, extra={"timing.json": timing})
-    if args.json:
-        print(json.dumps(metrics, indent=2))
-    else:
-        print_metrics(metrics, out)
-    return EXIT_OK if passes(metrics) else EXIT_FAILED
+
+
+def _run_metadata(scn: Any, seed: int, fleet: str, source: str, t0_ns: int = 0) -> dict[str, str]:
+    from swarm.recording.writer import run_metadata
+
+    md = run_metadata(scn, seed, fleet=fleet, source=source, t0_ns=t0_ns)
+    md["agents"] = ",".join(a.id for a in scn.agents_at(seed))
+    return md
+
+
+def _live(args: argparse.Namespace, name: str, **playback: Any) -> Any:
+    """The Foxglove server of --foxglove[=[HOST:]PORT], its URL printed; None without the option."""
+    from swarm.recording.live import LiveSink, parse_foxglove
+
+    try:
+        where = parse_foxglove(getattr(args, "foxglove", None))
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if where is None:
+        return None
+    try:
+        sink = LiveSink(name, host=where[0], port=where[1], **playback)
+    except RuntimeError as exc:
+        raise UsageError(str(exc)) from None
+    print(f"Foxglove: open {sink.url} in the Foxglove app (Open connection -> Foxglove WebSocket)", file=sys.stderr)
+    return sink
+
+
+def _recorder(
+    args: argparse.Namespace,
+    path: str | Path | None,
+    metadata: dict[str, str],
+    *,
+    name: str,
+    t0_ns: int = 0,
+    flush_every_s: float | None = None,
+) -> Any:
+    """A Recorder writing `path` (MCAP) and/or serving --foxglove; None when neither is asked."""
+    from swarm.recording import McapSink, Recorder
+
+    sinks: list[Any] = []
+    live = _live(args, name)
+    if live is not None:
+        sinks.append(live)
+    if path:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        try:
+            sinks.append(McapSink(path, metadata=metadata, flush_every_s=flush_every_s))
+        except OSError as exc:
+            for sink in sinks:
+                sink.close()
+            raise UsageError(f"cannot write {path}: {exc.strerror or exc}") from None
+    return Recorder(sinks, t0_ns=t0_ns) if sinks else None
+
+
+def _paced(tap: Any) -> Any:
+    """`tap`, holding the simulation back to real time (a live viewer of `swarm sim` sees it fly)."""
+    import time
+
+    start = time.monotonic()
+
+    def paced(t_s: float, key: str, payload: bytes | None) -> None:
+        ahead = t_s - (time.monotonic() - start)
+        if ahead > 0:
+            time.sleep(ahead)
+        tap(t_s, key, payload)
+
+    return paced
 
 
 def write_outputs(out: Path, metrics: dict, rec: Any, scn: Any, extra: dict[str, Any] | None = None) -> None:
@@ -315,13 +400,22 @@ def cmd_watch(args: argparse.Namespace) -> int:
 
     from rich.live import Live
 
+    rec = _recorder(args, None, {}, name=f"swarm watch {args.fleet}", t0_ns=time.time_ns())
     with _open_fleet(args) as fleet, Live(console=_console(), refresh_per_second=4) as live:
+        if rec is not None:
+            from swarm.recording.tap import tap_fleet
+
+            t0 = time.monotonic()
+            tap_fleet(fleet.session, fleet.fleet, lambda key, payload: rec.wire(time.monotonic() - t0, key, payload))
         try:
             while True:
                 live.update(_status_table(fleet.members(timeout_s=0.5), fleet.states(timeout_s=0.5)))
                 time.sleep(args.interval)
         except KeyboardInterrupt:
             return EXIT_OK
+        finally:
+            if rec is not None:
+                rec.close()
 
 
 def _report(result: Any, what: str, as_json: bool, waited: bool = True) -> int:
@@ -420,6 +514,150 @@ def cmd_obstacle(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# -- record, plot, replay ------------------------------------------------------------------------
+def cmd_record(args: argparse.Namespace) -> int:
+    """Record a live fleet to MCAP until --duration or Ctrl-C (the file is finished either way)."""
+    import signal
+    import time
+
+    from swarm.recording.tap import tap_fleet
+
+    fleet_name = _fleet_name(args)
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError("--duration must be a positive number of seconds")
+    out = Path(args.output or f"swarm-{fleet_name}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
+    t0_ns = time.time_ns()
+    md = {"source": "record", "fleet": fleet_name, "t0_ns": str(t0_ns)}
+    fleet = _open_fleet(args)
+    rec = None
+    previous = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        rec = _recorder(args, out, md, name=f"swarm record {fleet_name}", t0_ns=t0_ns, flush_every_s=1.0)
+        t0 = time.monotonic()
+        tap_fleet(fleet.session, fleet_name, lambda key, payload: rec.wire(time.monotonic() - t0, key, payload))
+        err = _console(stderr=True)
+        err.print(f"recording fleet {fleet_name!r} to {out} (Ctrl-C to stop)")
+        last = 0.0
+        while args.duration is None or time.monotonic() - t0 < args.duration:
+            time.sleep(0.1)
+            now = time.monotonic() - t0
+            if now - last >= 1.0 and not args.quiet:
+                last = now
+                c = rec.counts
+                err.print(
+                    f"t = {now:6.1f} s  members {len(rec.view.members):3d}  states {c['state']:7d}  "
+                    f"commands {c['cmd']:4d}  obstacles {c['obstacle']:3d}  liveliness {c['alive']:4d}"
+                )
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        fleet.close()
+        if rec is not None:
+            rec.close()
+    print(f"wrote {out}: {sum(rec.counts.values()) if rec else 0} samples ({rec.counts if rec else {}})")
+    return EXIT_OK
+
+
+def _open_recording(args: argparse.Namespace) -> Any:
+    """The recording of args.file; unusable input is a usage error (exit 2), warnings go to stderr."""
+    from swarm.recording import RecordingError, open_recording
+
+    try:
+        rf = open_recording(args.file)
+    except RecordingError as exc:
+        raise UsageError(str(exc)) from None
+    return rf
+
+
+def _warn(args: argparse.Namespace, rf: Any) -> None:
+    for w in dict.fromkeys(rf.warnings):
+        print(f"swarm {args.command}: warning: {w}", file=sys.stderr)
+    rf.warnings.clear()
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    """The paper-style figure (trajectories, distances) and metrics of a recording."""
+    from swarm.metrics import compute_metrics
+    from swarm.plots import plot_run
+    from swarm.recording import to_recording
+
+    rf = _open_recording(args)
+    rec, info = to_recording(rf)
+    _warn(args, rf)
+    if not rec.t:
+        raise UsageError(f"{args.file} holds no state the wire's decoder accepts: nothing to plot")
+    out = Path(args.out) if args.out else Path(args.file).with_suffix("")
+    out.mkdir(parents=True, exist_ok=True)
+    png = plot_run(
+        rec,
+        out / f"{info['title']}.png",
+        title=info["title"],
+        duration_s=info["duration_s"],
+        dd_ij_m=info["dd_ij_m"],
+        c_m=info["c_m"],
+    )
+    metrics = compute_metrics(
+        rec,
+        scenario=info["title"],
+        seed=info["seed"],
+        duration_s=info["duration_s"],
+        dd_ij_m=info["dd_ij_m"],
+        c_m=info["c_m"],
+    )
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+    print(f"wrote {png} and {out / 'metrics.json'}")
+    return EXIT_OK
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Play a recording to Foxglove or over Zenoh, or re-fly one agent with other parameters."""
+    from swarm.recording import replay
+
+    rf = _open_recording(args)
+    _warn(args, rf)
+    modes = [m for m in (args.zenoh, args.foxglove is not None, args.agent is not None) if m]
+    if len(modes) != 1:
+        raise UsageError("choose one of --zenoh, --foxglove[=PORT] or --agent ID (what-if)")
+    if not args.rate > 0:
+        raise UsageError("--rate must be positive")
+    if args.agent is not None:
+        from agents.whatif import WhatIfError, what_if
+
+        try:
+            result = what_if(rf, args.agent, args.set or [], Path(args.out) if args.out else None)
+        except WhatIfError as exc:
+            raise UsageError(str(exc)) from None
+        _warn(args, rf)
+        print(result.summary())
+        return EXIT_OK
+    try:
+        window = replay.Window.of(rf, args.start, args.end)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if args.zenoh:
+        fleet = _fleet_name(argparse.Namespace(fleet=args.fleet if args.fleet_given else replay.replay_fleet_name(rf)))
+        with _open_fleet(argparse.Namespace(**{**vars(args), "fleet": fleet})) as fl:
+            print(f"replaying {args.file} over Zenoh as fleet {fleet!r} (Ctrl-C to stop)", file=sys.stderr)
+            try:
+                stats = replay.to_zenoh(rf, fl.session, fleet, window, rate=args.rate, loop=args.loop)
+            except KeyboardInterrupt:
+                stats = "interrupted"
+    else:
+        playback = replay.Playback(window, args.rate)
+        opts = replay.foxglove_playback_options(window, playback)
+        live = _live(args, f"swarm replay {Path(args.file).name}", **opts)
+        try:
+            stats = replay.to_foxglove(rf, live, window, playback, loop=args.loop, exit_at_end=args.exit_at_end)
+        except KeyboardInterrupt:
+            stats = "interrupted"
+        finally:
+            live.close()
+    _warn(args, rf)
+    print(f"replayed: {stats}")
+    return EXIT_OK
+
+
 # -- router ------------------------------------------------------------------------------------
 def cmd_router(args: argparse.Namespace) -> int:
     """A Zenoh router (zenoh-python in router mode) for agents started with --mode client."""
@@ -482,24 +720,43 @@ def cmd_launch(
                 info = f"t = {done:5.1f} / {total:g} s"
             bar.update(task, description=f"{scn.name}: {what}", completed=done / max(total, 1e-9), info=info)
 
+        import time
+
+        fleet = _fleet_name(args)
+        seed = scn.seed if args.seed is None else args.seed
+        mcap_path = None if args.no_mcap else Path(args.mcap) if args.mcap else out / f"{scn.name}.mcap"
+        t0_ns = time.time_ns()
+        md = _run_metadata(scn, seed, fleet, args.command, t0_ns=t0_ns)
+        recorder = _recorder(
+            args, mcap_path, md, name=f"swarm {args.command} {scn.name}", t0_ns=t0_ns, flush_every_s=1.0
+        )
         try:
             metrics, rec = launch(
                 scn,
                 out,
-                fleet=_fleet_name(args),
+                fleet=fleet,
                 seed=args.seed,
                 progress=note,
                 router=args.router,
                 agents_per_process=args.agents_per_process,
+                tap=None if recorder is None else recorder.wire,
             )
+            if recorder is not None:
+                for ev in rec.events:
+                    recorder.event(ev["t_s"], ev)
         except LaunchError as exc:
             print(f"swarm {args.command}: {exc}", file=sys.stderr)
             return EXIT_FAILED
+        finally:
+            if recorder is not None:
+                recorder.close()
     write_outputs(out, metrics, rec, scn)
     if args.json:
         print(json.dumps(metrics, indent=2))
     else:
         print_metrics(metrics, out)
+        if mcap_path is not None:
+            print(f"recorded {mcap_path} (swarm plot / swarm replay; opens in Foxglove)")
     return EXIT_OK if passes(metrics) else EXIT_FAILED
 
 
@@ -529,6 +786,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output directory (default ./swarm-sim/<scenario>)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
     p.add_argument("--agents", type=int, default=None, metavar="N", help="override the scenario's agent count")
+    p.add_argument("--mcap", metavar="FILE", help="also record the run to FILE (MCAP, log time = sim time)")
+    _foxglove_option(p, "serve the run live to Foxglove (the simulation is then paced to real time)")
     p.set_defaults(func=cmd_sim)
 
     conn = argparse.ArgumentParser(add_help=False, parents=[common])
@@ -573,6 +832,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output directory (default ./swarm-demo/)")
     p.add_argument("--seed", type=int, default=None, help="placement and PSO seed (default: the scenario's)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
+    _mcap_options(p)
     p.set_defaults(func=cmd_demo, router=False, agents=None, agents_per_process=1)  # launch's options, fixed
 
     p = sub.add_parser("launch", parents=[conn], help="one process per agent of a scenario; metrics + plot")
@@ -589,6 +849,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="K",
         help="run K agents in each OS process (each its own session, token, planner, vehicle; default 1)",
     )
+    _mcap_options(p)
     p.set_defaults(func=cmd_launch)
 
     p = sub.add_parser("router", parents=[common], help="a Zenoh router for agents in --mode client")
@@ -609,7 +870,38 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("watch", parents=[conn], help="a live table of the fleet until Ctrl-C")
     p.add_argument("--interval", type=float, default=0.5, help="refresh period [s]")
+    _foxglove_option(p, "also serve the fleet live to Foxglove")
     p.set_defaults(func=cmd_watch)
+
+    p = sub.add_parser("record", parents=[conn], help="record a live fleet to MCAP until --duration or Ctrl-C")
+    p.add_argument("-o", "--output", default=None, metavar="FILE", help="default ./swarm-<fleet>-<date>.mcap")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    _foxglove_option(p, "also serve the fleet live to Foxglove")
+    p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("plot", parents=[common], help="paper-style figure and metrics of a recording")
+    p.add_argument("file", help="an MCAP recording (swarm record, sim --mcap, launch, demo)")
+    p.add_argument("--out", default=None, help="output directory (default: the file's name without .mcap)")
+    p.set_defaults(func=cmd_plot)
+
+    p = sub.add_parser(
+        "replay", parents=[conn], help="play a recording to Foxglove or over Zenoh; what-if re-flight of an agent"
+    )
+    p.add_argument("file", help="an MCAP recording")
+    p.add_argument("--zenoh", action="store_true", help="re-publish over Zenoh (as <fleet>-replay unless --fleet)")
+    _foxglove_option(p, "serve to Foxglove with play, pause and seek")
+    p.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1: real time)")
+    p.add_argument("--start", type=float, default=None, metavar="S", help="from S seconds into the recording")
+    p.add_argument("--end", type=float, default=None, metavar="S", help="up to S seconds into the recording")
+    p.add_argument("--loop", action="store_true", help="start again at the end (until Ctrl-C)")
+    p.add_argument("--exit-at-end", action="store_true", help="--foxglove: stop serving at the end (default: Ctrl-C)")
+    p.add_argument("--agent", default=None, metavar="ID", help="what-if: re-fly this agent against what it heard")
+    p.add_argument(
+        "--set", action="append", metavar="PARAM=VALUE", help="what-if: a planner parameter to change (repeatable)"
+    )
+    p.add_argument("--out", default=None, help="what-if: output directory (default: next to the file)")
+    p.set_defaults(func=cmd_replay)
 
     def waiting(p: argparse.ArgumentParser) -> None:
         p.add_argument("--wait", type=float, default=3.0, help="seconds to wait for acceptance (0: do not wait)")
@@ -651,11 +943,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _foxglove_option(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument(
+        "--foxglove",
+        nargs="?",
+        const="default",
+        default=None,
+        metavar="[HOST:]PORT",
+        help=f"{what}; WebSocket on 127.0.0.1:8765 unless given (write --foxglove=PORT before a positional)",
+    )
+
+
+def _mcap_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--mcap", default=None, metavar="FILE", help="record the run here (default <out>/<scenario>.mcap)")
+    p.add_argument("--no-mcap", action="store_true", help="do not record the run to MCAP")
+    _foxglove_option(p, "serve the run live to Foxglove")
+
+
 def main(argv: list[str] | None = None) -> int:
     from pydantic import ValidationError
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.fleet_given = any(a == "--fleet" or a.startswith("--fleet=") for a in (sys.argv[1:] if argv is None else argv))
     level = logging.WARNING - 10 * args.verbose
     logging.basicConfig(level=level, stream=sys.stderr, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:

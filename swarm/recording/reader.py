@@ -140,7 +140,10 @@ def open_recording(path: str | Path) -> RecordingFile:
     if unknown:
         rf.warnings.append(f"{p}: skipped channel(s) we do not know: {', '.join(unknown)}")
     if not any(t in RAW_TOPICS for t in rf.topics):
-        raise RecordingError(f"{p} has no swarm wire channel ({', '.join(sorted(RAW_TOPICS))}): not a fleet recording")
+        why = f" ({'; '.join(rf.warnings)})" if not rf.indexed else ""
+        raise RecordingError(
+            f"{p} has no swarm wire channel ({', '.join(sorted(RAW_TOPICS))}): not a fleet recording{why}"
+        )
     return rf
 
 
@@ -218,6 +221,7 @@ def to_recording(rf: RecordingFile) -> tuple[Recording, dict[str, Any]]:
         "duration_s": float(md["duration_s"]) if "duration_s" in md else math.ceil(last_t * 10) / 10 or 0.1,
         "dd_ij_m": float(md.get("dd_ij_m", 1.732)),
         "c_m": float(md.get("c_m", 0.8)),
+        "seed": int(md["seed"]) if md.get("seed", "").isdigit() else None,
     }
     return rec, info
 
