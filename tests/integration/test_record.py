@@ -1,0 +1,205 @@
+"""Recording a live fleet, replaying over Zenoh, serving Foxglove: real processes and sessions on loopback."""
+
+from __future__ import annotations
+
+import json
+import signal
+import struct
+import sys
+import threading
+from pathlib import Path
+
+import msgpack
+import pytest
+import zenoh
+from mcap.exceptions import EndOfFile
+from mcap.reader import make_reader
+from mcap.records import Message
+from mcap.stream_reader import StreamReader
+from websockets.sync.client import connect as ws_connect
+
+from agents.processes import signal_group, spawn_group, stop_group
+from swarm import keys
+from swarm.messages import CircleObstacleMsg, StateMsg, encode
+from swarm.recording import McapSink, Recorder, open_recording
+from swarm.recording.live import LiveSink
+from swarm.recording.scene import FleetView, scene_message
+from swarm.recording.topics import unpack_envelope
+from swarm.transport import free_port
+from tests.integration.conftest import Swarm, wait_for
+
+pytestmark = [pytest.mark.integration]
+
+
+def _state(aid: str, seq: int, x: float = 0.0, neighbours: tuple[str, ...] = ()) -> StateMsg:
+    return StateMsg(
+        id=aid, seq=seq, t_s=seq * 0.1, pos_m=(x, 0.0, 1.0), vel_mps=(0.0, 0.0, 0.0), quat_wxyz=(1.0, 0.0, 0.0, 0.0),
+        ref_m=(x, 0.0, 1.0), target_m=None, radius_m=0.0, mode="flying", neighbours=neighbours, cost=0.0,
+        cmd_id=None, rejected=0, deadline_misses=0,
+    )  # fmt: skip
+
+
+def _record_cmd(swarm: Swarm, out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "swarm.cli", "record", "-o", str(out), "--fleet", swarm.fleet,
+            "--connect", swarm.seeds[0], *extra]  # fmt: skip
+
+
+@pytest.mark.timeout(120)
+def test_record_a_live_fleet_ctrl_c_and_kill_9(swarm: Swarm, tmp_path: Path) -> None:
+    swarm.start("uav0", -1.0, 0.0)
+    swarm.start("uav1", 1.0, 0.0)
+    swarm.wait_members({"uav0", "uav1"})
+    swarm.wait_flying({"uav0", "uav1"})
+    clean, killed = tmp_path / "clean.mcap", tmp_path / "killed.mcap"
+    procs = [spawn_group(_record_cmd(swarm, p), tmp_path / f"{p.stem}.log") for p in (clean, killed)]
+    try:
+        log = tmp_path / "clean.log"
+        wait_for(lambda: "members   2" in log.read_text(), 30.0, "the recorder to see both members")
+        fl = swarm.client()
+        fl.add_obstacle("post", CircleObstacleMsg(kind="circle", centre_m=(4.0, 4.0), radius_m=0.2))
+        assert fl.set_target(0.0, 1.0, wait_s=5.0).ok
+        wait_for(lambda: "commands    1" in log.read_text(), 10.0, "the recorder to see the target")
+        # kill -9 once the killed recorder flushed a chunk with states (it flushes every second)
+        wait_for(lambda: killed.stat().st_size > 2000, 20.0, "a flushed chunk in killed.mcap")
+        signal_group(procs[1], signal.SIGKILL)
+        procs[1].wait(timeout=10)
+        assert stop_group(procs[0], 10.0, signal.SIGINT) is False  # stopped by Ctrl-C, not killed
+        assert procs[0].returncode == 0, (tmp_path / "clean.log").read_text()
+    finally:
+        for p in procs:
+            stop_group(p, 5.0)
+
+    with open(clean, "rb") as f:  # Ctrl-C: finished, indexed
+        summary = make_reader(f).get_summary()
+        counts = {
+            ch.topic: summary.statistics.channel_message_counts.get(cid, 0) for cid, ch in summary.channels.items()
+        }
+    assert counts["/swarm/state"] > 10 and counts["/swarm/cmd"] == 1 and counts["/swarm/obstacle"] == 1
+    assert counts["/swarm/alive"] >= 2 and counts["/scene"] > 0 and counts["/tf"] > 0
+    rf = open_recording(clean)
+    assert rf.indexed and rf.metadata["fleet"] == swarm.fleet
+    samples = list(rf.samples())
+    assert {keys.last_chunk(s.key) for s in samples if s.family == "alive"} == {"uav0", "uav1"}
+    cmd = next(s for s in samples if s.family == "cmd")
+    assert cmd.key == keys.fleet_cmd_key(swarm.fleet, "target") and msgpack.unpackb(cmd.payload)["x_m"] == 0.0
+
+    n = 0
+    with open(killed, "rb") as f:  # the mcap package reads the file a kill -9 left, up to its last flush
+        try:
+            for r in StreamReader(f).records:
+                n += isinstance(r, Message)
+        except EndOfFile:  # no footer: the process died before writing it
+            pass
+    assert n > 0
+    rk = open_recording(killed)
+    assert not rk.indexed and any(s.family == "state" for s in rk.samples())
+
+
+def _file_with_bad_samples(path: Path, fleet: str) -> list[tuple[str, bytes]]:
+    """A recording of two agents' states, with a payload the wire refuses in between; returns the good ones."""
+    rec = Recorder([McapSink(path, metadata={"fleet": fleet})])
+    good = []
+    rec.wire(0.0, keys.alive_key(fleet, "a0"), b"")
+    for i in range(10):
+        for aid in ("a0", "a1"):
+            key, payload = keys.state_key(fleet, aid, (0, 0)), encode(_state(aid, i, x=0.1 * i))
+            rec.wire(i * 0.05, key, payload)
+            good.append((key, payload))
+        rec.wire(i * 0.05, keys.state_key(fleet, "a0", (0, 0)), b"\x81\xa1v\x07")  # v = 7: refused
+    rec.wire(0.5, keys.alive_key(fleet, "a0"), None)
+    rec.close()
+    return good
+
+
+@pytest.mark.timeout(60)
+def test_replay_over_zenoh_seen_by_a_plain_subscriber(tmp_path: Path) -> None:
+    path = tmp_path / "bad.mcap"
+    good = _file_with_bad_samples(path, "recd")
+    port = free_port()
+    cfg = {
+        "mode": "peer",
+        "listen": {"endpoints": [f"tcp/127.0.0.1:{port}"]},
+        "connect": {"endpoints": []},
+        "scouting": {"multicast": {"enabled": False}},
+    }
+    got: list[tuple[str, bytes]] = []
+    tokens: list[tuple[str, str]] = []
+    lock = threading.Lock()
+    done = threading.Event()
+    with zenoh.open(zenoh.Config.from_json5(json.dumps(cfg))) as s:
+
+        def on_state(sample: zenoh.Sample) -> None:
+            with lock:
+                got.append((str(sample.key_expr), sample.payload.to_bytes()))
+
+        def on_token(sample: zenoh.Sample) -> None:
+            with lock:
+                tokens.append((str(sample.key_expr), str(sample.kind)))
+                if sample.kind == zenoh.SampleKind.DELETE:
+                    done.set()
+
+        s.declare_subscriber("swarm/recd-replay/**", on_state)
+        s.declare_subscriber("swarm/recd/**", lambda _s: pytest.fail("the replay fed the recorded fleet"))
+        s.liveliness().declare_subscriber("swarm/recd-replay/alive/*", on_token)
+        cmd = [sys.executable, "-m", "swarm.cli", "replay", str(path), "--zenoh", "--rate", "2",
+               "--connect", f"tcp/127.0.0.1:{port}"]  # fmt: skip
+        proc = spawn_group(cmd, tmp_path / "replay.log")
+        try:
+            assert proc.wait(timeout=40) == 0, (tmp_path / "replay.log").read_text()
+        finally:
+            stop_group(proc, 5.0)
+        wait_for(lambda: done.is_set() and len(got) >= len(good), 10.0, "every good state and the token's end")
+    want = [(k.replace("swarm/recd/", "swarm/recd-replay/"), p) for k, p in good]
+    assert got == want  # the refused payloads were not put, the others byte for byte, in order
+    assert tokens == [
+        ("swarm/recd-replay/alive/a0", "SampleKind.PUT"),
+        ("swarm/recd-replay/alive/a0", "SampleKind.DELETE"),
+    ]
+    assert "10 refused and skipped" in (tmp_path / "replay.log").read_text()
+
+
+@pytest.mark.timeout(60)
+def test_live_foxglove_client_subscribes_and_decodes_a_scene() -> None:
+    live = LiveSink("test", port=0)
+    rec = Recorder([live], derive_period_s=0.05)
+    try:
+        assert not live.wants("/scene")
+        rec.wire(0.0, keys.state_key("lv", "a0", (0, 0)), encode(_state("a0", 0)))
+        assert rec.derive_count == 0  # nobody subscribed: nothing derived
+        with ws_connect(f"ws://127.0.0.1:{live.port}", subprotocols=["foxglove.sdk.v1"], open_timeout=10) as ws:
+            channels: dict[str, int] = {}
+            while "/scene" not in channels:
+                msg = json.loads(ws.recv(timeout=10))
+                if msg["op"] == "advertise":
+                    channels.update({c["topic"]: c["id"] for c in msg["channels"]})
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels["/scene"]}]}))
+            wait_for(lambda: live.wants("/scene"), 10.0, "the server to see the subscription")
+            view = FleetView()
+            t = 0.1
+            for i in range(1, 4):
+                t = i * 0.1
+                for aid, x in (("a0", 0.0), ("a1", 1.0)):
+                    key, payload = (
+                        keys.state_key("lv", aid, (0, 0)),
+                        encode(_state(aid, i, x=x, neighbours=("a0", "a1"))),
+                    )
+                    rec.wire(t, key, payload)
+                    view.apply(key, payload)
+            while True:
+                frame = ws.recv(timeout=10)
+                if isinstance(frame, bytes):
+                    op, sub, log_time = struct.unpack_from("<BIQ", frame)
+                    if log_time == round(t * 1e9):
+                        break
+        assert op == 0x01 and sub == 7
+        view.refresh()
+        assert frame[13:] == scene_message(view, log_time).encode()  # the scene of both drones, as drawn
+    finally:
+        rec.close()
+
+
+def test_envelopes_of_the_replay_file_are_wire_payloads(tmp_path: Path) -> None:
+    good = _file_with_bad_samples(tmp_path / "x.mcap", "recd")
+    with open(tmp_path / "x.mcap", "rb") as f:
+        raw = [unpack_envelope(m.data) for _s, ch, m in make_reader(f).iter_messages() if ch.topic == "/swarm/state"]
+    assert [r for r in raw if r[1] != b"\x81\xa1v\x07"] == good
