@@ -625,7 +625,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         from agents.whatif import WhatIfError, what_if
 
         try:
-            result = what_if(rf, args.agent, args.set or [], Path(args.out) if args.out else None)
+            result = what_if(rf, args.agent, args.set or [], Path(args.out) if args.out else Path(args.file).parent)
         except WhatIfError as exc:
             raise UsageError(str(exc)) from None
         _warn(args, rf)

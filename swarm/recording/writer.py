@@ -247,4 +247,5 @@ def run_metadata(scn: Any, seed: int, *, fleet: str, source: str, t0_ns: int = 0
         "c_m": repr(float(scn.params.c_m)),
         "state_rate_hz": repr(float(scn.state_rate_hz)),
         "params": json.dumps(scn.params.model_dump(), sort_keys=True),
+        "scenario_json": scn.model_dump_json(),  # what-if replay rebuilds each agent's exact config from it
     }

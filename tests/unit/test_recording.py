@@ -11,6 +11,7 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from agents.lockstep import obstacle_msg, run_lockstep
+from agents.whatif import WhatIfError, what_if
 from swarm import keys
 from swarm.messages import encode
 from swarm.recording import McapSink, Recorder, RecordingError, open_recording, to_recording
@@ -253,3 +254,42 @@ def test_tap_sees_the_encoded_events(scn: Scenario) -> None:
     obstacles = [p for k, p in seen if "/obstacle/" in k]
     assert obstacles == [encode(obstacle_msg(scn.events[0]))]
     assert [k for k, _p in seen if "/alive/" in k] == [keys.alive_key("rectest", a) for a in ("a0", "a1", "a2")]
+
+
+def test_what_if_without_change_gives_back_the_recorded_path(recorded: tuple[Path, Recorder, object]) -> None:
+    path, _rec, _res = recorded
+    res = what_if(open_recording(path), "a1", [], None)
+    assert [(t, m.pos_m, m.neighbours) for t, m in res.replayed] == [
+        (pytest.approx(t, abs=1e-9), m.pos_m, m.neighbours) for t, m in res.recorded
+    ]
+    assert res.stats["max_path_gap_m"] == 0.0
+
+
+def test_what_if_with_a_change_is_deterministic_and_written(
+    recorded: tuple[Path, Recorder, object], tmp_path: Path
+) -> None:
+    path, _rec, _res = recorded
+    a = what_if(open_recording(path), "a1", ["dd_ij_m=2.6"], tmp_path / "wi")
+    b = what_if(open_recording(path), "a1", {"dd_ij_m": 2.6}, None)
+    assert [m.pos_m for _t, m in a.replayed] == [m.pos_m for _t, m in b.replayed]
+    assert a.stats["max_path_gap_m"] > 0.05  # the planner now keeps 2.6 m from its neighbours
+    assert a.png.stat().st_size > 10_000
+    rec, _info = to_recording(open_recording(a.mcap))  # the new path next to the recorded one
+    assert set(rec.agents) == {"a0", "a1", "a2", "a1-whatif"}
+    assert rec.pos["a1-whatif"] == [m.pos_m for _t, m in a.replayed]
+
+
+@pytest.mark.parametrize(
+    ("agent", "sets", "match"),
+    [
+        ("zz", [], "no state of agent"),
+        ("a1", ["dd_ij_m"], "expected PARAM=VALUE"),
+        ("a1", ["warp=9"], "not a planner parameter"),
+        ("a1", ["c_m=-1"], "c_m"),
+    ],
+)
+def test_what_if_refuses_bad_requests(
+    recorded: tuple[Path, Recorder, object], agent: str, sets: list[str], match: str
+) -> None:
+    with pytest.raises(WhatIfError, match=match):
+        what_if(open_recording(recorded[0]), agent, sets, None)
