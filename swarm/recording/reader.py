@@ -79,7 +79,7 @@ class RecordingFile:
         with open(self.path, "rb") as f:
             try:
                 for _s, ch, m in SeekingReader(f).iter_messages(
-                    topics=list(topics) if topics is not None else None, start_time=start_ns, end_time=end_ns
+                    topics=list(topics) if topics is not None else None, starting_at=start_ns, ending_before=end_ns
                 ):
                     yield ch.topic, m
             except (McapError, ValueError, EOFError) as exc:

@@ -3,8 +3,9 @@
 `FleetView` follows the raw samples (states, liveliness, commands, obstacles) and keeps the latest
 of each; it decodes with the wire's own decoders, so a payload an agent would reject is counted and
 logged, never drawn. The `*_message` functions turn a view into foxglove-sdk messages: frame
-transforms world -> drone, one scene update (a sphere with a label per drone, its PSO reference,
-its target, a line to each neighbour it plans with, the obstacles) and log lines.
+transforms world -> drone, one scene update (a sphere with a label per drone, locked to its frame so
+that it moves with /tf between scenes; its PSO reference, its target, a line to each neighbour it
+plans with; the obstacles) and log lines.
 """
 
 from __future__ import annotations
@@ -104,10 +105,10 @@ class FleetView:
                     self.members.discard(aid)
                     self.states.pop(aid, None)
                     self.pending.pop(aid, None)
-                    self.gone.add(f"drone/{aid}")
+                    self.gone.update((f"drone/{aid}", f"plan/{aid}"))
                     return f"{aid} left"
                 self.members.add(aid)
-                self.gone.discard(f"drone/{aid}")
+                self.gone.difference_update((f"drone/{aid}", f"plan/{aid}"))
                 return f"{aid} joined"
             if family == "obstacle":
                 oid = keys.last_chunk(key)
@@ -163,21 +164,40 @@ def transforms_message(view: FleetView, t_ns: int) -> FrameTransforms:
     )
 
 
-def _drone_entity(st: StateMsg, view: FleetView, ts: Timestamp) -> SceneEntity:
-    r, g, b = MODE_COLOURS.get(st.mode, (1.0, 1.0, 1.0))
-    size = Vector3(x=DRONE_DIAMETER_M, y=DRONE_DIAMETER_M, z=DRONE_DIAMETER_M)
-    ref_size = Vector3(x=0.1, y=0.1, z=0.1)
-    spheres = [
-        SpherePrimitive(pose=_pose(st.pos_m), size=size, color=Color(r=r, g=g, b=b, a=1.0)),
-        SpherePrimitive(pose=_pose(st.ref_m), size=ref_size, color=Color(r=r, g=g, b=b, a=0.45)),
-    ]
-    cubes = []
-    if st.target_m is not None:
-        cubes.append(
-            CubePrimitive(
-                pose=_pose(st.target_m), size=Vector3(x=0.12, y=0.12, z=0.12), color=Color(r=0.1, g=0.8, b=0.2, a=0.8)
+_DRONE_SIZE = Vector3(x=DRONE_DIAMETER_M, y=DRONE_DIAMETER_M, z=DRONE_DIAMETER_M)
+_REF_SIZE = Vector3(x=0.1, y=0.1, z=0.1)
+_TARGET_SIZE = Vector3(x=0.12, y=0.12, z=0.12)
+_TARGET_COLOUR = Color(r=0.1, g=0.8, b=0.2, a=0.8)
+_WHITE = Color(r=1.0, g=1.0, b=1.0, a=1.0)
+_ORIGIN = Pose(position=Vector3(x=0.0, y=0.0, z=0.0), orientation=_IDENTITY)
+_LABEL = Pose(position=Vector3(x=0.0, y=0.0, z=0.3), orientation=_IDENTITY)
+_COLOURS = {m: (Color(r=r, g=g, b=b, a=1.0), Color(r=r, g=g, b=b, a=0.45)) for m, (r, g, b) in MODE_COLOURS.items()}
+
+
+def _drone_entities(st: StateMsg, view: FleetView, ts: Timestamp) -> list[SceneEntity]:
+    """`drone/<id>`: a sphere and its label, locked to the drone's frame (they follow /tf between
+    scenes); `plan/<id>`: its PSO reference, its target and a line to each neighbour it plans with."""
+    solid, faint = _COLOURS.get(st.mode, (_WHITE, _WHITE))
+    drone = SceneEntity(
+        timestamp=ts,
+        frame_id=st.id,
+        id=f"drone/{st.id}",
+        frame_locked=True,
+        spheres=[SpherePrimitive(pose=_ORIGIN, size=_DRONE_SIZE, color=solid)],
+        texts=[
+            TextPrimitive(
+                pose=_LABEL,
+                billboard=True,
+                font_size=14.0,
+                scale_invariant=True,
+                color=_WHITE,
+                text=f"{st.id} {st.mode}",
             )
-        )
+        ],
+    )
+    cubes = (
+        [] if st.target_m is None else [CubePrimitive(pose=_pose(st.target_m), size=_TARGET_SIZE, color=_TARGET_COLOUR)]
+    )
     here = Point3(x=st.pos_m[0], y=st.pos_m[1], z=st.pos_m[2])
     links = []
     for nid in st.neighbours:
@@ -188,28 +208,19 @@ def _drone_entity(st: StateMsg, view: FleetView, ts: Timestamp) -> SceneEntity:
     if links:
         lines.append(
             LinePrimitive(
-                type=LinePrimitiveLineType.LineList,
-                pose=_pose((0.0, 0.0, 0.0)),
-                thickness=0.02,
-                scale_invariant=False,
-                points=links,
-                color=Color(r=r, g=g, b=b, a=0.5),
+                type=LinePrimitiveLineType.LineList, pose=_ORIGIN, thickness=0.02, scale_invariant=False, points=links,
+                color=faint,
             )
-        )
-    label = (st.pos_m[0], st.pos_m[1], st.pos_m[2] + 0.3)
-    texts = [
-        TextPrimitive(
-            pose=_pose(label),
-            billboard=True,
-            font_size=14.0,
-            scale_invariant=True,
-            color=Color(r=1.0, g=1.0, b=1.0, a=1.0),
-            text=f"{st.id} {st.mode}",
-        )
-    ]
-    return SceneEntity(
-        timestamp=ts, frame_id=WORLD_FRAME, id=f"drone/{st.id}", spheres=spheres, cubes=cubes, lines=lines, texts=texts
+        )  # fmt: skip
+    plan = SceneEntity(
+        timestamp=ts,
+        frame_id=WORLD_FRAME,
+        id=f"plan/{st.id}",
+        spheres=[SpherePrimitive(pose=_pose(st.ref_m), size=_REF_SIZE, color=faint)],
+        cubes=cubes,
+        lines=lines,
     )
+    return [drone, plan]
 
 
 def _obstacle_entity(oid: str, obs: CircleObstacleMsg | SegmentObstacleMsg, ts: Timestamp) -> SceneEntity:
@@ -244,7 +255,7 @@ def scene_message(view: FleetView, t_ns: int) -> SceneUpdate:
         SceneEntityDeletion(timestamp=ts, type=SceneEntityDeletionType.MatchingId, id=eid) for eid in sorted(view.gone)
     ]
     view.gone.clear()
-    entities = [_drone_entity(st, view, ts) for _aid, st in sorted(view.states.items())]
+    entities = [e for _aid, st in sorted(view.states.items()) for e in _drone_entities(st, view, ts)]
     entities += [_obstacle_entity(oid, obs, ts) for oid, obs in sorted(view.obstacles.items())]
     return SceneUpdate(deletions=deletions, entities=entities)
 

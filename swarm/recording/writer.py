@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import IO, Any, Protocol
 
 from foxglove.messages import FrameTransforms, Log, SceneUpdate
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from swarm.recording import scene
 from swarm.recording.topics import (
@@ -40,6 +40,7 @@ from swarm.recording.topics import (
 
 log = logging.getLogger("swarm.recording")
 DERIVED_TYPES = {TF_TOPIC: FrameTransforms, SCENE_TOPIC: SceneUpdate, LOG_TOPIC: Log}
+_BUILD = {TF_TOPIC: scene.transforms_message, SCENE_TOPIC: scene.scene_message}
 EVENT_JSON_SCHEMA = {"type": "object", "properties": {"t_s": {"type": "number"}, "kind": {"type": "string"}}}
 
 
@@ -76,7 +77,10 @@ class McapSink:
     ) -> None:
         self._own = not hasattr(out, "write")
         self._file: IO[bytes] = open(out, "wb") if self._own else out  # type: ignore[arg-type]  # noqa: SIM115
-        self._w = Writer(self._file, chunk_size=chunk_size_b, compression=CompressionType.ZSTD)
+        # Chunk indexes, no per-message indexes: those are 16 uncompressed bytes per message (a state
+        # is about 100 B); readers seek by chunk and order the messages of a chunk themselves.
+        index = IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA
+        self._w = Writer(self._file, chunk_size=chunk_size_b, compression=CompressionType.ZSTD, index_types=index)
         self._w.start(profile="", library="zenoh-swarm")
         if metadata:
             self._w.add_metadata(RUN_METADATA, {k: str(v) for k, v in metadata.items()})
@@ -141,15 +145,19 @@ class Recorder:
     Args:
         sinks: where to write (McapSink, recording.live.LiveSink).
         t0_ns: log time of t_s = 0.
-        derive_period_s: at most one /tf and one /scene message per this much log time.
+        tf_period_s: at most one /tf message per this much log time.
+        scene_period_s: at most one /scene message per this much log time (the drones' spheres are
+            locked to their /tf frames, so they move smoothly in between).
     """
 
-    def __init__(self, sinks: list[Sink], *, t0_ns: int = 0, derive_period_s: float = 0.1) -> None:
+    def __init__(
+        self, sinks: list[Sink], *, t0_ns: int = 0, tf_period_s: float = 0.1, scene_period_s: float = 0.5
+    ) -> None:
         self.sinks = sinks
         self.t0_ns = t0_ns
-        self.period_s = derive_period_s
+        self.periods_s = {TF_TOPIC: tf_period_s, SCENE_TOPIC: scene_period_s}
         self.view = scene.FleetView()
-        self._next_derive_s = -math.inf
+        self._next_s = {TF_TOPIC: -math.inf, SCENE_TOPIC: -math.inf}
         self._lock = threading.Lock()
         self.counts: dict[str, int] = {family: 0 for family in FAMILIES}
         self.skipped = 0  # samples of keys outside the recorded families
@@ -180,9 +188,12 @@ class Recorder:
             line = self.view.apply(key, payload)
             if line is not None:
                 self._log(t_ns, line, warning=line.startswith("rejected"))
-            if t_s >= self._next_derive_s:
-                self._derive(t_ns)
-                self._next_derive_s = (math.floor(t_s / self.period_s + 1e-9) + 1) * self.period_s
+            due = [topic for topic, nxt in self._next_s.items() if t_s >= nxt - 1e-9]
+            if due:
+                self._derive(t_ns, due)
+                for topic in due:
+                    p = self.periods_s[topic]
+                    self._next_s[topic] = (math.floor(t_s / p + 1e-9) + 1) * p
 
     def event(self, t_s: float, ev: dict[str, Any]) -> None:
         """A scenario event as the metrics read it (`Recording.events`), on /swarm/events."""
@@ -203,16 +214,16 @@ class Recorder:
             for s in wanting:
                 s.derived(LOG_TOPIC, t_ns, msg)
 
-    def _derive(self, t_ns: int) -> None:
+    def _derive(self, t_ns: int, due: list[str]) -> None:
         t = time.perf_counter()
-        if not any(s.wants(TF_TOPIC) or s.wants(SCENE_TOPIC) for s in self.sinks):
+        if not any(s.wants(topic) for s in self.sinks for topic in due):
             return
         for line in self.view.refresh():
             self._log(t_ns, line, warning=True)
-        for topic, build in ((TF_TOPIC, scene.transforms_message), (SCENE_TOPIC, scene.scene_message)):
+        for topic in due:
             wanting = [s for s in self.sinks if s.wants(topic)]
             if wanting:
-                msg = build(self.view, t_ns)
+                msg = _BUILD[topic](self.view, t_ns)
                 for s in wanting:
                     s.derived(topic, t_ns, msg)
         self.derive_s += time.perf_counter() - t

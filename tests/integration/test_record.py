@@ -161,7 +161,7 @@ def test_replay_over_zenoh_seen_by_a_plain_subscriber(tmp_path: Path) -> None:
 @pytest.mark.timeout(60)
 def test_live_foxglove_client_subscribes_and_decodes_a_scene() -> None:
     live = LiveSink("test", port=0)
-    rec = Recorder([live], derive_period_s=0.05)
+    rec = Recorder([live], scene_period_s=0.05)
     try:
         assert not live.wants("/scene")
         rec.wire(0.0, keys.state_key("lv", "a0", (0, 0)), encode(_state("a0", 0)))

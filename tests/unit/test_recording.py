@@ -111,7 +111,7 @@ def test_channels_schemas_counts_and_order(recorded: tuple[Path, Recorder, objec
         assert counts["/swarm/cmd"] == 2  # the fleet target, the push
         assert counts["/swarm/obstacle"] == 1
         assert counts["/swarm/events"] == len(res.recording.events) == 3
-        assert counts["/tf"] == counts["/scene"] > 0
+        assert counts["/tf"] == 41 and counts["/scene"] == 9  # 4 s at 10 Hz and at 2 Hz, from t = 0
         times = []
         first_state = None
         for _schema, _ch, m in reader.iter_messages(topics=["/swarm/state"], log_time_order=True):

@@ -1,0 +1,185 @@
+"""Recorder cost: CPU per state, bytes per state on disk, and what a live Foxglove subscriber adds.
+
+A synthetic fleet of N agents publishing at 10 Hz (smooth circles, full float64 states with 4
+neighbours each, as the agents put them) is fed to `swarm.recording.Recorder` as fast as it takes
+it, so the CPU figure is the recorder's own work per state (envelope, MCAP chunking and zstd, the
+derived /tf and /scene at 10 Hz), without Zenoh. Bytes per state = file size / states. The live
+row serves the same stream through a `LiveSink` with a WebSocket client subscribed to every channel
+and reports the time per 0.1 s tick (N states + one derived scene) spent in the serving process.
+
+    python benchmarks/bench_record.py            # table + benchmarks/results/bench_record.json
+    python benchmarks/bench_record.py --quick    # shorter streams
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import math
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from swarm import keys
+from swarm.messages import StateMsg, encode
+from swarm.recording import McapSink, Recorder
+from swarm.recording.live import LiveSink
+
+RATE_HZ = 10.0
+FLEET = "bench"
+
+
+def fleet_stream(n: int, duration_s: float) -> list[tuple[float, str, bytes]]:
+    """(t_s, key, payload) of n agents at 10 Hz: each on its own circle, ids a0..a<n-1>."""
+    out = []
+    ids = [f"a{i}" for i in range(n)]
+    side = math.ceil(math.sqrt(n))
+    for k in range(round(duration_s * RATE_HZ)):
+        t = k / RATE_HZ
+        for i, aid in enumerate(ids):
+            cx, cy = 2.0 * (i % side), 2.0 * (i // side)
+            w, ph = 0.3 + 0.01 * (i % 7), 0.37 * i
+            x, y = cx + 0.8 * math.cos(w * t + ph), cy + 0.8 * math.sin(w * t + ph)
+            vx, vy = -0.8 * w * math.sin(w * t + ph), 0.8 * w * math.cos(w * t + ph)
+            z = 1.0 + 0.01 * math.sin(3.1 * t + i)
+            yaw = w * t + ph
+            msg = StateMsg(
+                id=aid, seq=k, t_s=t, pos_m=(x, y, z), vel_mps=(vx, vy, 0.031 * math.cos(3.1 * t + i)),
+                quat_wxyz=(math.cos(yaw / 2), 0.001 * math.sin(t), 0.001 * math.cos(t), math.sin(yaw / 2)),
+                ref_m=(x + 0.1 * vx, y + 0.1 * vy, 1.0), target_m=(cx, cy, 1.0), radius_m=0.8, mode="flying",
+                neighbours=tuple(ids[(i + d) % n] for d in (1, 2, 3, 4) if n > d), cost=0.5 + 0.1 * math.sin(t + i),
+                cmd_id="a1b2c3d4e5f60718", rejected=0, deadline_misses=0,
+            )  # fmt: skip
+            out.append((t, keys.state_key(FLEET, aid, keys.cell_of(x, y, 3.0)), encode(msg)))
+    return out
+
+
+def record_once(stream: list[tuple[float, str, bytes]], n: int, derived: bool) -> dict[str, float]:
+    buf = io.BytesIO()
+    rec = Recorder([McapSink(buf, derived=derived)])
+    for a in range(n):
+        rec.wire(0.0, keys.alive_key(FLEET, f"a{a}"), b"")
+    c0, w0 = time.process_time(), time.perf_counter()
+    for t, key, payload in stream:
+        rec.wire(t, key, payload)
+    rec.close()
+    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    states = len(stream)
+    return {
+        "cpu_us_per_state": cpu / states * 1e6,
+        "wall_us_per_state": wall / states * 1e6,
+        "bytes_per_state": len(buf.getvalue()) / states,
+    }
+
+
+def client(url: str) -> None:
+    """A Foxglove WebSocket client of its own process: subscribes to every channel, counts frames."""
+    from websockets.sync.client import connect
+
+    frames = 0
+    with connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=10) as ws:
+        try:
+            while True:
+                msg = ws.recv()
+                if isinstance(msg, bytes):
+                    frames += 1
+                    continue
+                m = json.loads(msg)
+                if m.get("op") == "advertise":
+                    subs = [{"id": c["id"], "channelId": c["id"]} for c in m["channels"]]
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+        except Exception:  # the server stopped: done
+            pass
+    print(frames, flush=True)
+
+
+def live_once(stream: list[tuple[float, str, bytes]], n: int, subscriber: bool) -> dict[str, float]:
+    """Time per 0.1 s tick (n states + the derived messages) in a process serving Foxglove.
+
+    The subscriber is another process, as the Foxglove app would be: its own CPU is not counted.
+    """
+    live = LiveSink("bench", port=0)
+    rec = Recorder([live])
+    proc = None
+    if subscriber:
+        cmd = [sys.executable, __file__, "--client", f"ws://127.0.0.1:{live.port}"]
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, start_new_session=True)
+        deadline = time.monotonic() + 20.0
+        while not (live.wants("/scene") and live.wants("/tf") and live.wants("/swarm/state")):
+            if time.monotonic() > deadline:
+                proc.kill()
+                raise RuntimeError("the WebSocket client did not subscribe")
+            time.sleep(0.01)
+    ticks: list[float] = []
+    c0 = time.process_time()
+    for k in range(0, len(stream), n):
+        t0 = time.perf_counter()
+        for t, key, payload in stream[k : k + n]:
+            rec.wire(t, key, payload)
+        ticks.append(time.perf_counter() - t0)
+    cpu = time.process_time() - c0
+    rec.close()
+    frames = 0
+    if proc is not None:
+        out, _ = proc.communicate(timeout=20)
+        frames = int(out.strip() or 0)
+    p90 = sorted(ticks)[int(0.9 * len(ticks))]
+    return {
+        "ms_per_tick_median": statistics.median(ticks) * 1e3,
+        "ms_per_tick_mean": statistics.fmean(ticks) * 1e3,
+        "ms_per_tick_p90": p90 * 1e3,
+        "cpu_ms_per_tick": cpu / len(ticks) * 1e3,
+        "frames_received": frames,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="20 s streams instead of 60 s")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--client", metavar="URL", help=argparse.SUPPRESS)  # the live row's subscriber process
+    args = ap.parse_args()
+    if args.client:
+        client(args.client)
+        return
+    duration = 20.0 if args.quick else 60.0
+    rows = []
+    for n in (10, 100):
+        stream = fleet_stream(n, duration)
+        row: dict[str, object] = {"agents": n, "rate_hz": RATE_HZ, "states": len(stream)}
+        for derived in (True, False):
+            runs = [record_once(stream, n, derived) for _ in range(args.repeats)]
+            med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+            tag = "file" if derived else "file_raw_only"
+            row[f"{tag}_cpu_us_per_state"] = round(med["cpu_us_per_state"], 2)
+            row[f"{tag}_bytes_per_state"] = round(med["bytes_per_state"], 1)
+            row[f"{tag}_cpu_fraction_of_one_core"] = round(med["cpu_us_per_state"] * 1e-6 * n * RATE_HZ, 4)
+        for sub in (False, True):
+            lv = live_once(stream[: round(10 * RATE_HZ) * n], n, sub)
+            tag = "live_subscribed" if sub else "live_no_subscriber"
+            row[f"{tag}_ms_per_tick"] = round(lv["ms_per_tick_median"], 3)
+            row[f"{tag}_ms_per_tick_mean"] = round(lv["ms_per_tick_mean"], 3)
+            row[f"{tag}_ms_per_tick_p90"] = round(lv["ms_per_tick_p90"], 3)
+            row[f"{tag}_cpu_ms_per_tick"] = round(lv["cpu_ms_per_tick"], 3)
+            if sub:
+                row["live_frames_received"] = lv["frames_received"]
+        rows.append(row)
+        print(
+            f"N = {n:3d}: file {row['file_cpu_us_per_state']:6.1f} us/state = "
+            f"{100 * row['file_cpu_fraction_of_one_core']:5.2f} % of a core at 10 Hz, "
+            f"{row['file_bytes_per_state']:5.1f} B/state (raw only: {row['file_raw_only_bytes_per_state']:5.1f} B, "
+            f"{100 * row['file_raw_only_cpu_fraction_of_one_core']:5.2f} %); live per 0.1 s tick: "
+            f"{row['live_no_subscriber_ms_per_tick']:.3f} ms unwatched, "
+            f"{row['live_subscribed_ms_per_tick']:.3f} ms watched (mean {row['live_subscribed_ms_per_tick_mean']:.3f})"
+        )
+    out = Path(__file__).resolve().parent / "results" / "bench_record.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"duration_s": duration, "repeats": args.repeats, "rows": rows}, indent=2) + "\n")
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
