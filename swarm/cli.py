@@ -604,6 +604,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
         duration_s=info["duration_s"],
         dd_ij_m=info["dd_ij_m"],
         c_m=info["c_m"],
+        dt_s=info["dt_s"],
     )
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     print(f"wrote {png} and {out / 'metrics.json'}")

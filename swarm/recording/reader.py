@@ -222,6 +222,7 @@ def to_recording(rf: RecordingFile) -> tuple[Recording, dict[str, Any]]:
         "dd_ij_m": float(md.get("dd_ij_m", 1.732)),
         "c_m": float(md.get("c_m", 0.8)),
         "seed": int(md["seed"]) if md.get("seed", "").isdigit() else None,
+        "dt_s": 1.0 / float(md["state_rate_hz"]) if "state_rate_hz" in md else 0.05,  # the metrics' grid
     }
     return rec, info
 

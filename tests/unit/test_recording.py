@@ -152,7 +152,7 @@ def test_recording_rebuilt_from_the_file(recorded: tuple[Path, Recorder, object]
         assert rec.t[a] == pytest.approx(ts, abs=1e-9)
     assert [e["kind"] for e in rec.events] == [e["kind"] for e in res.recording.events]
     assert [o[1] for o in rec.obstacles] == ["post"]
-    assert info == {"title": "rec-test", "duration_s": 4.0, "dd_ij_m": 1.732, "c_m": 0.8, "seed": 3}
+    assert info == {"title": "rec-test", "duration_s": 4.0, "dd_ij_m": 1.732, "c_m": 0.8, "seed": 3, "dt_s": 0.1}
 
 
 def test_not_mcap_is_a_clear_error(tmp_path: Path) -> None:
