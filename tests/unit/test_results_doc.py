@@ -47,39 +47,16 @@ def test_an_absent_benchmark_is_reported_as_not_run(tmp_path: Path) -> None:
 
 def test_figures_come_from_the_json(tmp_path: Path) -> None:
     rows = [
-        {
-            "case": "paper-4.4",
-            "runs": 17,
-            "max_formation_error_m": 0.0123,
-            "max_target_error_m": 0.0456,
-            "settle_s_median": 6.54,
-            "settle_s_max": 9.87,
-            "unsettled_phases": 0,
-            "min_separation_m": 0.8766,
-            "runs_with_violations": 3,
-            "min_obstacle_clearance_m": None,
-            "push_peak_excursion_m_max": None,
-            "push_recovery_s_max": None,
-            "plan_time_us_p50": 12.3,
-        },
+        {"case": "paper-4.4", "runs": 17, "max_formation_error_m": 0.0123, "max_target_error_m": 0.0456,
+         "settle_s_median": 6.54, "settle_s_max": 9.87, "unsettled_phases": 0, "min_separation_m": 0.8766,
+         "runs_with_violations": 3, "min_obstacle_clearance_m": None, "push_peak_excursion_m_max": None,
+         "push_recovery_s_max": None, "plan_time_us_p50": 12.3},
     ]
     (tmp_path / "bench_paper.json").write_text(json.dumps(rows))
-    (tmp_path / "bench_lockstep.json").write_text(
-        json.dumps(
-            [
-                {
-                    "case": "grid-300",
-                    "agents": 300,
-                    "sim_s": 10.0,
-                    "wall_s": 4.321,
-                    "real_time_factor": 2.31,
-                    "min_separation_m": 0.9,
-                    "safety_violations": 0,
-                    "plan_time_us": {"p50": 15.0, "p99": 40.0},
-                },
-            ]
-        )
-    )
+    (tmp_path / "bench_lockstep.json").write_text(json.dumps([
+        {"case": "grid-300", "agents": 300, "sim_s": 10.0, "wall_s": 4.321, "real_time_factor": 2.31,
+         "min_separation_m": 0.9, "safety_violations": 0, "plan_time_us": {"p50": 15.0, "p99": 40.0}},
+    ]))
     text = report.render_results(tmp_path)
     for figure in ("17", "0.0123", "6.54 / 9.87", "0.877", "| 3 |", "4.32", "2.31x"):
         assert figure in text
