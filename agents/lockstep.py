@@ -178,7 +178,7 @@ def run_lockstep(
             record_event(rec, now, ev, scn, seed)
             if tap is not None:
                 tap(now, key, payload)
-            if key.split("/")[2] == "obstacle":
+            if keys.is_obstacle_key(key):
                 for core in cores:
                     core.handle_obstacle(key, payload, now)
                 continue

@@ -42,6 +42,8 @@ class WhatIfError(ValueError):
 
 @dataclass
 class WhatIfResult:
+    """The recorded and the re-flown path of one agent, the files written, a comparison."""
+
     agent: str
     new_id: str
     settings: dict[str, Any]
@@ -53,6 +55,7 @@ class WhatIfResult:
     cell_m: float = 3.0
 
     def summary(self) -> str:
+        """A few lines for the terminal."""
         s = self.stats
         lines = [
             f"what-if {self.agent} with {self.settings or 'no change'}: {len(self.replayed)} states "

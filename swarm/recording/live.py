@@ -60,6 +60,7 @@ class LiveSink:
     """
 
     def __init__(self, name: str, host: str = "127.0.0.1", port: int = DEFAULT_PORT, **playback: Any) -> None:
+        """Start the server (RuntimeError if it cannot bind)."""
         self.ctx = foxglove.Context()
         schema = foxglove.Schema(name=RAW_SCHEMA, encoding="", data=b"")
         self._ch: dict[str, Any] = {
@@ -85,6 +86,7 @@ class LiveSink:
 
     @property
     def port(self) -> int:
+        """The TCP port the server listens on."""
         return self.server.port
 
     @property
@@ -93,16 +95,21 @@ class LiveSink:
         return f"ws://{self.host}:{self.port}"
 
     def wants(self, topic: str) -> bool:
+        """True while a client is subscribed to `topic`."""
         return self._ch[topic].has_sinks()
 
     def raw(self, topic: str, t_ns: int, data: bytes) -> None:
+        """Send a raw envelope to the subscribers of `topic`."""
         self._ch[topic].log(data, log_time=t_ns)
 
     def derived(self, topic: str, t_ns: int, msg: Any) -> None:
+        """Send a foxglove-sdk message to the subscribers of `topic`."""
         self._ch[topic].log(msg, log_time=t_ns)
 
     def json(self, topic: str, t_ns: int, obj: dict[str, Any]) -> None:
+        """Send a JSON object to the subscribers of `topic`."""
         self._ch[topic].log(json.dumps(obj, sort_keys=True).encode(), log_time=t_ns)
 
     def close(self) -> None:
+        """Stop the server."""
         self.server.stop()

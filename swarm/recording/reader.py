@@ -62,6 +62,7 @@ class RecordingFile:
 
     @property
     def t0_ns(self) -> int:
+        """Log time of t = 0 (the swarm.run metadata's t0_ns; 0 without it)."""
         return int(self.metadata.get("t0_ns", "0"))
 
     def messages(

@@ -90,6 +90,8 @@ def checked(s: Sample) -> bool:
 
 @dataclass
 class ReplayStats:
+    """What a replay put: samples per family, those refused, passes over the window."""
+
     published: int = 0
     skipped: int = 0  # samples the wire's decoders refuse
     loops: int = 0
@@ -163,6 +165,7 @@ class Playback(ServerListener):
     """Play, pause, speed and seek requested by a Foxglove client."""
 
     def __init__(self, window: Window, rate: float) -> None:
+        """Playing at `rate` from the start of `window`."""
         self.lock = threading.Lock()
         self.playing = True
         self.speed = rate
@@ -171,6 +174,7 @@ class Playback(ServerListener):
         self.request_id: str | None = None
 
     def on_playback_control_request(self, req: Any) -> Any:
+        """Take a client's play, pause, speed or seek; the player loop acts on it."""
         with self.lock:
             self.playing = req.playback_command == PlaybackCommand.Play
             if req.playback_speed and req.playback_speed > 0:

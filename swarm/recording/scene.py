@@ -148,7 +148,7 @@ def _quat_xyzw(wxyz: tuple[float, float, float, float]) -> Quaternion:
 
 
 def transforms_message(view: FleetView, t_ns: int) -> FrameTransforms:
-    """world -> <id> for every agent with a state, stamped `t_ns`."""
+    """World -> <id> for every agent with a state, stamped `t_ns`."""
     ts = _stamp(t_ns)
     return FrameTransforms(
         transforms=[
@@ -175,8 +175,11 @@ _COLOURS = {m: (Color(r=r, g=g, b=b, a=1.0), Color(r=r, g=g, b=b, a=0.45)) for m
 
 
 def _drone_entities(st: StateMsg, view: FleetView, ts: Timestamp) -> list[SceneEntity]:
-    """`drone/<id>`: a sphere and its label, locked to the drone's frame (they follow /tf between
-    scenes); `plan/<id>`: its PSO reference, its target and a line to each neighbour it plans with."""
+    """The two entities of a drone: `drone/<id>` and `plan/<id>`.
+
+    `drone/<id>`: a sphere and its label, locked to the drone's frame (they follow /tf between
+    scenes); `plan/<id>`: its PSO reference, its target and a line to each neighbour it plans with.
+    """
     solid, faint = _COLOURS.get(st.mode, (_WHITE, _WHITE))
     drone = SceneEntity(
         timestamp=ts,
@@ -261,4 +264,5 @@ def scene_message(view: FleetView, t_ns: int) -> SceneUpdate:
 
 
 def log_message(text: str, t_ns: int, warning: bool = False) -> Log:
+    """A foxglove Log line named "swarm" (level Warning or Info)."""
     return Log(timestamp=_stamp(t_ns), level=LogLevel.Warning if warning else LogLevel.Info, message=text, name="swarm")

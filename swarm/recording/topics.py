@@ -59,6 +59,7 @@ def family_of(key: str) -> str:
 
 
 def fleet_of(key: str) -> str:
+    """The fleet chunk of a ``swarm/<fleet>/...`` key."""
     return key.split("/")[1]
 
 

@@ -47,19 +47,29 @@ EVENT_JSON_SCHEMA = {"type": "object", "properties": {"t_s": {"type": "number"},
 class Sink(Protocol):
     """Where a Recorder's messages go: an MCAP file, a live server."""
 
-    def wants(self, topic: str) -> bool: ...
+    def wants(self, topic: str) -> bool:
+        """True when the sink takes messages of `topic` now (a live server: while a client subscribes)."""
+        ...
 
-    def raw(self, topic: str, t_ns: int, data: bytes) -> None: ...
+    def raw(self, topic: str, t_ns: int, data: bytes) -> None:
+        """A raw wire envelope on `topic` at log time `t_ns`."""
+        ...
 
-    def derived(self, topic: str, t_ns: int, msg: Any) -> None: ...
+    def derived(self, topic: str, t_ns: int, msg: Any) -> None:
+        """A foxglove-sdk message (/tf, /scene, /log) at log time `t_ns`."""
+        ...
 
-    def json(self, topic: str, t_ns: int, obj: dict[str, Any]) -> None: ...
+    def json(self, topic: str, t_ns: int, obj: dict[str, Any]) -> None:
+        """A JSON object (/swarm/events) at log time `t_ns`."""
+        ...
 
-    def close(self) -> None: ...
+    def close(self) -> None:
+        """Finish and release the sink."""
+        ...
 
 
 class McapSink:
-    """An MCAP file: zstd chunks, every index, a summary; `flush_every_s` bounds what a kill -9 loses.
+    """An MCAP file: zstd chunks, chunk indexes, a summary; `flush_every_s` bounds what a kill -9 loses.
 
     `derived=False` writes the raw and event channels only (the derived ones can be rebuilt from them).
     With `flush_every_s` (wall clock) the open chunk is closed and written that often, so a file cut
@@ -75,6 +85,7 @@ class McapSink:
         chunk_size_b: int = 1 << 20,
         derived: bool = True,
     ) -> None:
+        """Open `out` (a path or a binary file object) and write the header, metadata and channels."""
         self._own = not hasattr(out, "write")
         self._file: IO[bytes] = open(out, "wb") if self._own else out  # type: ignore[arg-type]  # noqa: SIM115
         # Chunk indexes, no per-message indexes: those are 16 uncompressed bytes per message (a state
@@ -102,6 +113,7 @@ class McapSink:
         self.bytes_raw = 0  # payload bytes handed to the raw channels (before compression)
 
     def wants(self, topic: str) -> bool:
+        """Every topic until closed (the derived ones only with `derived`)."""
         return not self._closed and (self._derived or topic not in DERIVED_TYPES)
 
     def _add(self, topic: str, t_ns: int, data: bytes) -> None:
@@ -113,13 +125,16 @@ class McapSink:
             self.flush()
 
     def raw(self, topic: str, t_ns: int, data: bytes) -> None:
+        """Write a raw envelope."""
         self.bytes_raw += len(data)
         self._add(topic, t_ns, data)
 
     def derived(self, topic: str, t_ns: int, msg: Any) -> None:
+        """Write a foxglove-sdk message, protobuf-encoded."""
         self._add(topic, t_ns, msg.encode())
 
     def json(self, topic: str, t_ns: int, obj: dict[str, Any]) -> None:
+        """Write a JSON object (sorted keys, compact)."""
         self._add(topic, t_ns, json.dumps(obj, sort_keys=True, separators=(",", ":")).encode())
 
     def flush(self) -> None:
@@ -153,6 +168,7 @@ class Recorder:
     def __init__(
         self, sinks: list[Sink], *, t0_ns: int = 0, tf_period_s: float = 0.1, scene_period_s: float = 0.5
     ) -> None:
+        """Record into `sinks` (see the class docstring for the arguments)."""
         self.sinks = sinks
         self.t0_ns = t0_ns
         self.periods_s = {TF_TOPIC: tf_period_s, SCENE_TOPIC: scene_period_s}
