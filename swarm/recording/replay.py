@@ -232,7 +232,7 @@ def to_foxglove(
         now = time.monotonic()
         if seek is not None:  # rebuild what the viewer knew at the seek time, then go on from there
             rec = Recorder([live], t0_ns=t0)
-            i = bisect.bisect_right(times, seek)
+            i = bisect.bisect_left(times, seek)  # what came before the seek time: into the view, silently
             for s in samples[:i]:
                 if checked(s):
                     rec.view.apply(s.key, s.payload)

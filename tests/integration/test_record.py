@@ -7,6 +7,7 @@ import signal
 import struct
 import sys
 import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import msgpack
@@ -203,3 +204,65 @@ def test_envelopes_of_the_replay_file_are_wire_payloads(tmp_path: Path) -> None:
     with open(tmp_path / "x.mcap", "rb") as f:
         raw = [unpack_envelope(m.data) for _s, ch, m in make_reader(f).iter_messages() if ch.topic == "/swarm/state"]
     assert [r for r in raw if r[1] != b"\x81\xa1v\x07"] == good
+
+
+@pytest.mark.timeout(60)
+def test_replay_to_foxglove_plays_pauses_and_seeks(tmp_path: Path) -> None:
+    from types import SimpleNamespace
+
+    from foxglove.websocket import PlaybackCommand
+
+    from swarm.recording import replay
+
+    path = tmp_path / "r.mcap"
+    good = _file_with_bad_samples(path, "recd")
+    rf = open_recording(path)
+    window = replay.Window.of(rf, None, None)
+    playback = replay.Playback(window, rate=4.0)
+    live = LiveSink("replay-test", port=0, **replay.foxglove_playback_options(window, playback))
+    good_times = [s.t_ns for s in rf.samples() if s.family == "state" and replay.checked(s)]
+    stop = threading.Event()
+    result: list[replay.ReplayStats] = []
+    player = threading.Thread(target=lambda: result.append(replay.to_foxglove(rf, live, window, playback, stop=stop)))
+    times: list[int] = []
+    try:
+        playback.playing = False  # paused until the client is subscribed (what lies at the start goes at once)
+        player.start()
+        with ws_connect(f"ws://127.0.0.1:{live.port}", subprotocols=["foxglove.sdk.v1"], open_timeout=10) as ws:
+            channels: dict[str, int] = {}
+            while "/swarm/state" not in channels:
+                raw = ws.recv(timeout=10)
+                msg = {} if isinstance(raw, bytes) else json.loads(raw)  # binary: the server's time
+                if msg.get("op") == "advertise":
+                    channels.update({c["topic"]: c["id"] for c in msg["channels"]})
+            ws.send(
+                json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channels["/swarm/state"]}]})
+            )
+            wait_for(lambda: live.wants("/swarm/state"), 10.0, "the subscription")
+            play = SimpleNamespace(
+                playback_command=PlaybackCommand.Play, playback_speed=4.0, seek_time=None, request_id="1"
+            )
+            playback.on_playback_control_request(play)
+
+            def frames_until(done: Callable[[], bool]) -> None:
+                while not done():
+                    frame = ws.recv(timeout=10)
+                    if isinstance(frame, bytes) and frame[0] == 1:
+                        times.append(struct.unpack_from("<Q", frame, 5)[0])
+
+            last = good_times[-1]
+            frames_until(lambda: times.count(last) == 2)  # played to the end
+            n_first = len(times)
+            seek = SimpleNamespace(
+                playback_command=PlaybackCommand.Play, playback_speed=4.0, seek_time=0, request_id="2"
+            )
+            playback.on_playback_control_request(seek)  # back to the start
+            frames_until(lambda: len(times) >= n_first + 4)
+    finally:
+        stop.set()
+        player.join(10)
+        live.close()
+    first = times[:n_first]
+    assert first == sorted(first) and set(first) <= set(good_times) and n_first >= len(good) - 4
+    assert times[n_first : n_first + 4] == good_times[:4]  # the seek went back to the first states
+    assert result and result[0].skipped >= 10  # the refused payloads were never served
