@@ -29,6 +29,7 @@ from swarm.recording import McapSink, Recorder
 from swarm.recording.live import LiveSink
 
 RATE_HZ = 10.0
+THREE_D = ("/tf", "/scene", "/log")  # what Foxglove's 3D and Log panels subscribe to
 FLEET = "bench"
 
 
@@ -75,8 +76,8 @@ def record_once(stream: list[tuple[float, str, bytes]], n: int, derived: bool) -
     }
 
 
-def client(url: str) -> None:
-    """A Foxglove WebSocket client of its own process: subscribes to every channel, counts frames."""
+def client(url: str, topics: str) -> None:
+    """A Foxglove WebSocket client of its own process: subscribes to `topics` ("all" or "3d"), counts frames."""
     from websockets.sync.client import connect
 
     frames = 0
@@ -89,14 +90,15 @@ def client(url: str) -> None:
                     continue
                 m = json.loads(msg)
                 if m.get("op") == "advertise":
-                    subs = [{"id": c["id"], "channelId": c["id"]} for c in m["channels"]]
+                    wanted = [c for c in m["channels"] if topics == "all" or c["topic"] in THREE_D]
+                    subs = [{"id": c["id"], "channelId": c["id"]} for c in wanted]
                     ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
         except Exception:  # the server stopped: done
             pass
     print(frames, flush=True)
 
 
-def live_once(stream: list[tuple[float, str, bytes]], n: int, subscriber: bool) -> dict[str, float]:
+def live_once(stream: list[tuple[float, str, bytes]], n: int, subscriber: str | None) -> dict[str, float]:
     """Time per 0.1 s tick (n states + the derived messages) in a process serving Foxglove.
 
     The subscriber is another process, as the Foxglove app would be: its own CPU is not counted.
@@ -105,10 +107,10 @@ def live_once(stream: list[tuple[float, str, bytes]], n: int, subscriber: bool) 
     rec = Recorder([live])
     proc = None
     if subscriber:
-        cmd = [sys.executable, __file__, "--client", f"ws://127.0.0.1:{live.port}"]
+        cmd = [sys.executable, __file__, "--client", f"ws://127.0.0.1:{live.port}", "--topics", subscriber]
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, start_new_session=True)
         deadline = time.monotonic() + 20.0
-        while not (live.wants("/scene") and live.wants("/tf") and live.wants("/swarm/state")):
+        while not (live.wants("/scene") and live.wants("/tf") and (subscriber == "3d" or live.wants("/swarm/state"))):
             if time.monotonic() > deadline:
                 proc.kill()
                 raise RuntimeError("the WebSocket client did not subscribe")
@@ -141,9 +143,10 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="20 s streams instead of 60 s")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--client", metavar="URL", help=argparse.SUPPRESS)  # the live row's subscriber process
+    ap.add_argument("--topics", default="all", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.client:
-        client(args.client)
+        client(args.client, args.topics)
         return
     duration = 20.0 if args.quick else 60.0
     rows = []
@@ -157,15 +160,15 @@ def main() -> None:
             row[f"{tag}_cpu_us_per_state"] = round(med["cpu_us_per_state"], 2)
             row[f"{tag}_bytes_per_state"] = round(med["bytes_per_state"], 1)
             row[f"{tag}_cpu_fraction_of_one_core"] = round(med["cpu_us_per_state"] * 1e-6 * n * RATE_HZ, 4)
-        for sub in (False, True):
+        for sub in (None, "3d", "all"):
             lv = live_once(stream[: round(10 * RATE_HZ) * n], n, sub)
-            tag = "live_subscribed" if sub else "live_no_subscriber"
+            tag = {None: "live_no_subscriber", "3d": "live_3d_panel", "all": "live_subscribed"}[sub]
             row[f"{tag}_ms_per_tick"] = round(lv["ms_per_tick_median"], 3)
             row[f"{tag}_ms_per_tick_mean"] = round(lv["ms_per_tick_mean"], 3)
             row[f"{tag}_ms_per_tick_p90"] = round(lv["ms_per_tick_p90"], 3)
             row[f"{tag}_cpu_ms_per_tick"] = round(lv["cpu_ms_per_tick"], 3)
             if sub:
-                row["live_frames_received"] = lv["frames_received"]
+                row[f"{tag}_frames_received"] = lv["frames_received"]
         rows.append(row)
         print(
             f"N = {n:3d}: file {row['file_cpu_us_per_state']:6.1f} us/state = "
@@ -173,7 +176,9 @@ def main() -> None:
             f"{row['file_bytes_per_state']:5.1f} B/state (raw only: {row['file_raw_only_bytes_per_state']:5.1f} B, "
             f"{100 * row['file_raw_only_cpu_fraction_of_one_core']:5.2f} %); live per 0.1 s tick: "
             f"{row['live_no_subscriber_ms_per_tick']:.3f} ms unwatched, "
-            f"{row['live_subscribed_ms_per_tick']:.3f} ms watched (mean {row['live_subscribed_ms_per_tick_mean']:.3f})"
+            f"{row['live_3d_panel_ms_per_tick']:.3f} ms with the 3D panel "
+            f"(CPU {row['live_3d_panel_cpu_ms_per_tick']:.3f}), {row['live_subscribed_ms_per_tick']:.3f} ms "
+            f"with every channel (CPU {row['live_subscribed_cpu_ms_per_tick']:.3f})"
         )
     out = Path(__file__).resolve().parent / "results" / "bench_record.json"
     out.parent.mkdir(parents=True, exist_ok=True)

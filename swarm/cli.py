@@ -49,7 +49,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("swarm-sim") / scn.name
     err = _console(stderr=True)
     seed = scn.seed if args.seed is None else args.seed
-    rec = _recorder(args, args.mcap, _run_metadata(scn, seed, scn.fleet, "sim"), name=f"swarm sim {scn.name}")
+    rec = None  # the recording modules (mcap, foxglove) are imported only when asked for
+    if args.mcap or args.foxglove is not None:
+        rec = _recorder(args, args.mcap, _run_metadata(scn, seed, scn.fleet, "sim"), name=f"swarm sim {scn.name}")
     tap = None if rec is None else _paced(rec.wire) if args.foxglove is not None else rec.wire
     try:
         result = _sim(args, scn, err, tap)
