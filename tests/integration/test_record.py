@@ -19,15 +19,15 @@ from mcap.records import Message
 from mcap.stream_reader import StreamReader
 from websockets.sync.client import connect as ws_connect
 
-from agents.processes import signal_group, spawn_group, stop_group
 from swarm import keys
 from swarm.messages import CircleObstacleMsg, StateMsg, encode
+from swarm.processes import signal_group, spawn_group, stop_group
 from swarm.recording import McapSink, Recorder, open_recording
 from swarm.recording.live import LiveSink
 from swarm.recording.scene import FleetView, scene_message
 from swarm.recording.topics import unpack_envelope
+from swarm.testing import SwarmFleet, wait_until
 from swarm.transport import free_port
-from tests.integration.conftest import Swarm, wait_for
 
 pytestmark = [pytest.mark.integration]
 
@@ -40,32 +40,29 @@ def _state(aid: str, seq: int, x: float = 0.0, neighbours: tuple[str, ...] = ())
     )  # fmt: skip
 
 
-def _record_cmd(swarm: Swarm, out: Path, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "swarm.cli", "record", "-o", str(out), "--fleet", swarm.fleet,
-            "--connect", swarm.seeds[0], *extra]  # fmt: skip
+def _record_cmd(fleet: SwarmFleet, out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "swarm.cli", "record", "-o", str(out), "--fleet", fleet.fleet_name,
+            "--connect", fleet.endpoints[0], *extra]  # fmt: skip
 
 
 @pytest.mark.timeout(120)
-def test_record_a_live_fleet_ctrl_c_and_kill_9(swarm: Swarm, tmp_path: Path) -> None:
-    swarm.start("uav0", -1.0, 0.0)
-    swarm.start("uav1", 1.0, 0.0)
-    swarm.wait_members({"uav0", "uav1"})
-    swarm.wait_flying({"uav0", "uav1"})
+def test_record_a_live_fleet_ctrl_c_and_kill_9(swarm_fleet: Callable[..., SwarmFleet], tmp_path: Path) -> None:
+    swarm = swarm_fleet(n=2, positions=[(-1.0, 0.0), (1.0, 0.0)])
     clean, killed = tmp_path / "clean.mcap", tmp_path / "killed.mcap"
-    procs = [spawn_group(_record_cmd(swarm, p), tmp_path / f"{p.stem}.log") for p in (clean, killed)]
+    procs = [swarm.spawn(p.stem, _record_cmd(swarm, p)) for p in (clean, killed)]
     try:
-        log = tmp_path / "clean.log"
-        wait_for(lambda: "members   2" in log.read_text(), 30.0, "the recorder to see both members")
-        fl = swarm.client()
+        log = swarm.tmp_dir / "clean.log"
+        wait_until(lambda: "members   2" in log.read_text(), 30.0, "the recorder to see both members")
+        fl = swarm.client
         fl.add_obstacle("post", CircleObstacleMsg(kind="circle", centre_m=(4.0, 4.0), radius_m=0.2))
         assert fl.set_target(0.0, 1.0, wait_s=5.0).ok
-        wait_for(lambda: "commands    1" in log.read_text(), 10.0, "the recorder to see the target")
+        wait_until(lambda: "commands    1" in log.read_text(), 10.0, "the recorder to see the target")
         # kill -9 once the killed recorder flushed a chunk with states (it flushes every second)
-        wait_for(lambda: killed.stat().st_size > 2000, 20.0, "a flushed chunk in killed.mcap")
+        wait_until(lambda: killed.stat().st_size > 2000, 20.0, "a flushed chunk in killed.mcap")
         signal_group(procs[1], signal.SIGKILL)
         procs[1].wait(timeout=10)
         assert stop_group(procs[0], 10.0, signal.SIGINT) is False  # stopped by Ctrl-C, not killed
-        assert procs[0].returncode == 0, (tmp_path / "clean.log").read_text()
+        assert procs[0].returncode == 0, log.read_text()
     finally:
         for p in procs:
             stop_group(p, 5.0)
@@ -78,11 +75,11 @@ def test_record_a_live_fleet_ctrl_c_and_kill_9(swarm: Swarm, tmp_path: Path) -> 
     assert counts["/swarm/state"] > 10 and counts["/swarm/cmd"] == 1 and counts["/swarm/obstacle"] == 1
     assert counts["/swarm/alive"] >= 2 and counts["/scene"] > 0 and counts["/tf"] > 0
     rf = open_recording(clean)
-    assert rf.indexed and rf.metadata["fleet"] == swarm.fleet
+    assert rf.indexed and rf.metadata["fleet"] == swarm.fleet_name
     samples = list(rf.samples())
     assert {keys.last_chunk(s.key) for s in samples if s.family == "alive"} == {"uav0", "uav1"}
     cmd = next(s for s in samples if s.family == "cmd")
-    assert cmd.key == keys.fleet_cmd_key(swarm.fleet, "target") and msgpack.unpackb(cmd.payload)["x_m"] == 0.0
+    assert cmd.key == keys.fleet_cmd_key(swarm.fleet_name, "target") and msgpack.unpackb(cmd.payload)["x_m"] == 0.0
 
     n = 0
     with open(killed, "rb") as f:  # the mcap package reads the file a kill -9 left, up to its last flush
@@ -149,7 +146,7 @@ def test_replay_over_zenoh_seen_by_a_plain_subscriber(tmp_path: Path) -> None:
             assert proc.wait(timeout=40) == 0, (tmp_path / "replay.log").read_text()
         finally:
             stop_group(proc, 5.0)
-        wait_for(lambda: done.is_set() and len(got) >= len(good), 10.0, "every good state and the token's end")
+        wait_until(lambda: done.is_set() and len(got) >= len(good), 10.0, "every good state and the token's end")
     want = [(k.replace("swarm/recd/", "swarm/recd-replay/"), p) for k, p in good]
     assert got == want  # the refused payloads were not put, the others byte for byte, in order
     assert tokens == [
@@ -174,7 +171,7 @@ def test_live_foxglove_client_subscribes_and_decodes_a_scene() -> None:
                 if msg["op"] == "advertise":
                     channels.update({c["topic"]: c["id"] for c in msg["channels"]})
             ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels["/scene"]}]}))
-            wait_for(lambda: live.wants("/scene"), 10.0, "the server to see the subscription")
+            wait_until(lambda: live.wants("/scene"), 10.0, "the server to see the subscription")
             view = FleetView()
             t = 0.1
             for i in range(1, 4):
@@ -238,7 +235,7 @@ def test_replay_to_foxglove_plays_pauses_and_seeks(tmp_path: Path) -> None:
             ws.send(
                 json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channels["/swarm/state"]}]})
             )
-            wait_for(lambda: live.wants("/swarm/state"), 10.0, "the subscription")
+            wait_until(lambda: live.wants("/swarm/state"), 10.0, "the subscription")
             play = SimpleNamespace(
                 playback_command=PlaybackCommand.Play, playback_speed=4.0, seek_time=None, request_id="1"
             )

@@ -10,11 +10,11 @@ from pathlib import Path
 import pytest
 from websockets.sync.client import connect as ws_connect
 
-from agents.processes import spawn_group, stop_group
 from swarm.cli import main
+from swarm.processes import spawn_group, stop_group
 from swarm.recording import open_recording
+from swarm.testing import wait_until
 from swarm.transport import free_port
-from tests.integration.conftest import wait_for
 
 pytestmark = [pytest.mark.integration]
 
@@ -75,7 +75,7 @@ def test_sim_serves_foxglove_live(scenario: Path, tmp_path: Path) -> None:
     log = tmp_path / "sim.log"
     proc = spawn_group(cmd, log)
     try:
-        wait_for(lambda: f"ws://127.0.0.1:{port}" in log.read_text(), 30.0, "the Foxglove URL")
+        wait_until(lambda: f"ws://127.0.0.1:{port}" in log.read_text(), 30.0, "the Foxglove URL")
         with ws_connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=10) as ws:
             channels: dict[str, int] = {}
             while "/tf" not in channels:
