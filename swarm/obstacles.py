@@ -16,6 +16,7 @@ import numpy as np
 from swarm.messages import CircleObstacleMsg, SegmentObstacleMsg
 
 Obstacle = CircleObstacleMsg | SegmentObstacleMsg
+_ON_AXIS_M = 1e-9  # closer than this to the centre or centre line counts as on it
 
 
 def _nearest_on_axis(obs: Obstacle, x: float, y: float) -> tuple[float, float]:
@@ -39,7 +40,9 @@ def surface_point(obs: Obstacle, x: float, y: float) -> tuple[float, float]:
     """The nearest point of the obstacle's surface to (x, y) (its x_obs_k in the paper's cost)."""
     px, py = _nearest_on_axis(obs, x, y)
     d = math.hypot(x - px, y - py)
-    if d == 0.0:  # on the axis: any direction away from it reaches the surface, but along a wall it would not
+    # On the axis (within rounding: the projection onto a wall is off by ulps): any direction away from it
+    # reaches a circle's surface, but along a wall it would not, so a wall's point is taken across it.
+    if d < _ON_AXIS_M:
         ux, uy = 1.0, 0.0
         if isinstance(obs, SegmentObstacleMsg):
             dx, dy = obs.b_m[0] - obs.a_m[0], obs.b_m[1] - obs.a_m[1]
