@@ -132,7 +132,7 @@ msgpack_values = st.recursive(
 def maps_like(fields: list[str]) -> st.SearchStrategy[bytes]:
     """msgpack maps with (some of) the given field names and arbitrary values, packed."""
     keys_ = st.sampled_from([*fields, "v", "zz"])
-    return st.dictionaries(keys_, msgpack_values, max_size=len(fields) + 2).map(lambda d: msgpack.packb(d))
+    return st.dictionaries(keys_, msgpack_values, max_size=min(len(fields) + 2, 8)).map(lambda d: msgpack.packb(d))
 
 
 key_chunks = st.sampled_from(

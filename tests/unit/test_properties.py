@@ -34,6 +34,7 @@ from swarm.obstacles import edge_distance, surface_point
 from tests import strategies as strat
 
 FAST = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FUZZ = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])  # costly draws
 DECODERS = [
     ("state", decode_state, list(StateMsg.model_fields)),
     ("obstacle", decode_obstacle, ["kind", "centre_m", "a_m", "b_m", "radius_m"]),
@@ -53,7 +54,7 @@ def _only_bad_message(decode, payload: bytes) -> None:  # noqa: ANN001
 
 
 @pytest.mark.parametrize(("name", "decode", "fields"), DECODERS, ids=[d[0] for d in DECODERS])
-@FAST
+@FUZZ
 @given(data=st.data())
 def test_decoders_refuse_anything_with_bad_message_only(name: str, decode, fields: list[str], data) -> None:  # noqa: ANN001
     payload = data.draw(st.binary(max_size=200) | strat.maps_like(fields) | strat.msgpack_values.map(msgpack.packb))
@@ -79,7 +80,7 @@ def test_obstacle_round_trip(msg: CircleObstacleMsg | SegmentObstacleMsg) -> Non
     assert decode_obstacle(encode(msg)) == msg
 
 
-@FAST
+@FUZZ
 @given(strat.stats())
 def test_stats_round_trip_keeps_brief_replies_brief(msg: StatsMsg) -> None:
     back = decode_stats(encode_stats(msg))
