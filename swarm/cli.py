@@ -31,6 +31,7 @@ from swarm.cli_fleet import (  # noqa: F401  (state_row and FleetFailure: part o
     cmd_watch,
     state_row,
 )
+from swarm.cli_record import _paced, _recorder, _run_metadata, cmd_plot, cmd_record, cmd_replay
 
 
 # -- sim ---------------------------------------------------------------------------------------
@@ -51,13 +52,41 @@ def _scenario(args: argparse.Namespace, path: str | Path) -> Any:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     """Run a scenario in one process, lockstep and deterministic."""
-    from agents.lockstep import run_lockstep
-
     scn = _scenario(args, args.scenario)
     out = Path(args.out) if args.out else Path("swarm-sim") / scn.name
     err = _console(stderr=True)
+    seed = scn.seed if args.seed is None else args.seed
+    rec = None  # the recording modules (mcap, foxglove) are imported only when asked for
+    if args.mcap or args.foxglove is not None:
+        rec = _recorder(args, args.mcap, _run_metadata(scn, seed, scn.fleet, "sim"), name=f"swarm sim {scn.name}")
+    tap = None if rec is None else _paced(rec.wire) if args.foxglove is not None else rec.wire
+    try:
+        result = _sim(args, scn, err, tap)
+        if rec is not None:
+            for ev in result.recording.events:
+                rec.event(ev["t_s"], ev)
+    finally:
+        if rec is not None:
+            rec.close()
+    if args.mcap:
+        err.print(f"wrote {args.mcap}")
+    metrics = result.metrics
+    timing = {"plan_time_us": metrics["plan_time_us"]}
+    # metrics.json is byte-identical for a given seed: wall-clock timing goes in timing.json.
+    deterministic = {**metrics, "plan_time_us": None}
+    write_outputs(out, deterministic, result.recording, scn, extra={"timing.json": timing})
     if args.json:
-        result = run_lockstep(scn, seed=args.seed)
+        print(json.dumps(metrics, indent=2))
+    else:
+        print_metrics(metrics, out)
+    return EXIT_OK if passes(metrics) else EXIT_FAILED
+
+
+def _sim(args: argparse.Namespace, scn: Any, err: Any, tap: Any) -> Any:
+    from agents.lockstep import run_lockstep
+
+    if args.json:
+        return run_lockstep(scn, seed=args.seed, tap=tap)
     else:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -70,21 +99,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
             transient=True,
         ) as bar:
             task = bar.add_task("sim", total=scn.duration_s, t="")
-            result = run_lockstep(
+            return run_lockstep(
                 scn,
                 seed=args.seed,
                 progress=lambda t, d: bar.update(task, completed=t, t=f"t = {t:5.1f} / {d:g} s"),
+                tap=tap,
             )
-    metrics = result.metrics
-    timing = {"plan_time_us": metrics["plan_time_us"]}
-    # metrics.json is byte-identical for a given seed: wall-clock timing goes in timing.json.
-    deterministic = {**metrics, "plan_time_us": None}
-    write_outputs(out, deterministic, result.recording, scn, extra={"timing.json": timing})
-    if args.json:
-        print(json.dumps(metrics, indent=2))
-    else:
-        print_metrics(metrics, out)
-    return EXIT_OK if passes(metrics) else EXIT_FAILED
 
 
 def write_outputs(out: Path, metrics: dict, rec: Any, scn: Any, extra: dict[str, Any] | None = None) -> None:
@@ -215,24 +235,43 @@ def cmd_launch(
                 info = f"t = {done:5.1f} / {total:g} s"
             bar.update(task, description=f"{scn.name}: {what}", completed=done / max(total, 1e-9), info=info)
 
+        import time
+
+        fleet = _fleet_name(args)
+        seed = scn.seed if args.seed is None else args.seed
+        mcap_path = None if args.no_mcap else Path(args.mcap) if args.mcap else out / f"{scn.name}.mcap"
+        t0_ns = time.time_ns()
+        md = _run_metadata(scn, seed, fleet, args.command, t0_ns=t0_ns)
+        recorder = _recorder(
+            args, mcap_path, md, name=f"swarm {args.command} {scn.name}", t0_ns=t0_ns, flush_every_s=1.0
+        )
         try:
             metrics, rec = launch(
                 scn,
                 out,
-                fleet=_fleet_name(args),
+                fleet=fleet,
                 seed=args.seed,
                 progress=note,
                 router=args.router,
                 agents_per_process=args.agents_per_process,
+                tap=None if recorder is None else recorder.wire,
             )
+            if recorder is not None:
+                for ev in rec.events:
+                    recorder.event(ev["t_s"], ev)
         except LaunchError as exc:
             print(f"swarm {args.command}: {exc}", file=sys.stderr)
             return EXIT_FAILED
+        finally:
+            if recorder is not None:
+                recorder.close()
     write_outputs(out, metrics, rec, scn)
     if args.json:
         print(json.dumps(metrics, indent=2))
     else:
         print_metrics(metrics, out)
+        if mcap_path is not None:
+            print(f"recorded {mcap_path} (swarm plot / swarm replay; opens in Foxglove)")
     return EXIT_OK if passes(metrics) else EXIT_FAILED
 
 
@@ -263,6 +302,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output directory (default ./swarm-sim/<scenario>)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
     p.add_argument("--agents", type=int, default=None, metavar="N", help="override the scenario's agent count")
+    p.add_argument("--mcap", metavar="FILE", help="also record the run to FILE (MCAP, log time = sim time)")
+    _foxglove_option(p, "serve the run live to Foxglove (the simulation is then paced to real time)")
     p.set_defaults(func=cmd_sim)
 
     conn = connection_parent(common)
@@ -277,6 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output directory (default ./swarm-demo/)")
     p.add_argument("--seed", type=int, default=None, help="placement and PSO seed (default: the scenario's)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
+    _mcap_options(p)
     p.set_defaults(func=cmd_demo, router=False, agents=None, agents_per_process=1)  # launch's options, fixed
 
     p = sub.add_parser("launch", parents=[conn], help="one process per agent of a scenario; metrics + plot")
@@ -293,6 +335,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="K",
         help="run K agents in each OS process (each its own session, token, planner, vehicle; default 1)",
     )
+    _mcap_options(p)
     p.set_defaults(func=cmd_launch)
 
     p = sub.add_parser("router", parents=[common], help="a Zenoh router for agents in --mode client")
@@ -313,7 +356,38 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("watch", parents=[conn], help="a live table of the fleet until Ctrl-C")
     p.add_argument("--interval", type=float, default=0.5, help="refresh period [s]")
+    _foxglove_option(p, "also serve the fleet live to Foxglove")
     p.set_defaults(func=cmd_watch)
+
+    p = sub.add_parser("record", parents=[conn], help="record a live fleet to MCAP until --duration or Ctrl-C")
+    p.add_argument("-o", "--output", default=None, metavar="FILE", help="default ./swarm-<fleet>-<date>.mcap")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    _foxglove_option(p, "also serve the fleet live to Foxglove")
+    p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("plot", parents=[common], help="paper-style figure and metrics of a recording")
+    p.add_argument("file", help="an MCAP recording (swarm record, sim --mcap, launch, demo)")
+    p.add_argument("--out", default=None, help="output directory (default: the file's name without .mcap)")
+    p.set_defaults(func=cmd_plot)
+
+    p = sub.add_parser(
+        "replay", parents=[conn], help="play a recording to Foxglove or over Zenoh; what-if re-flight of an agent"
+    )
+    p.add_argument("file", help="an MCAP recording")
+    p.add_argument("--zenoh", action="store_true", help="re-publish over Zenoh (as <fleet>-replay unless --fleet)")
+    _foxglove_option(p, "serve to Foxglove with play, pause and seek")
+    p.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1: real time)")
+    p.add_argument("--start", type=float, default=None, metavar="S", help="from S seconds into the recording")
+    p.add_argument("--end", type=float, default=None, metavar="S", help="up to S seconds into the recording")
+    p.add_argument("--loop", action="store_true", help="start again at the end (until Ctrl-C)")
+    p.add_argument("--exit-at-end", action="store_true", help="--foxglove: stop serving at the end (default: Ctrl-C)")
+    p.add_argument("--agent", default=None, metavar="ID", help="what-if: re-fly this agent against what it heard")
+    p.add_argument(
+        "--set", action="append", metavar="PARAM=VALUE", help="what-if: a planner parameter to change (repeatable)"
+    )
+    p.add_argument("--out", default=None, help="what-if: output directory (default: next to the file)")
+    p.set_defaults(func=cmd_replay)
 
     def waiting(p: argparse.ArgumentParser) -> None:
         p.add_argument("--wait", type=float, default=3.0, help="seconds to wait for acceptance (0: do not wait)")
@@ -355,12 +429,30 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _foxglove_option(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument(
+        "--foxglove",
+        nargs="?",
+        const="default",
+        default=None,
+        metavar="[HOST:]PORT",
+        help=f"{what}; WebSocket on 127.0.0.1:8765 unless given (write --foxglove=PORT before a positional)",
+    )
+
+
+def _mcap_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--mcap", default=None, metavar="FILE", help="record the run here (default <out>/<scenario>.mcap)")
+    p.add_argument("--no-mcap", action="store_true", help="do not record the run to MCAP")
+    _foxglove_option(p, "serve the run live to Foxglove")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the `swarm` command on `argv` (default: the process's arguments); the exit code."""
     from pydantic import ValidationError
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.fleet_given = any(a == "--fleet" or a.startswith("--fleet=") for a in (sys.argv[1:] if argv is None else argv))
     level = logging.WARNING - 10 * args.verbose
     logging.basicConfig(level=level, stream=sys.stderr, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:

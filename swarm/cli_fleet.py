@@ -140,13 +140,24 @@ def cmd_watch(args: argparse.Namespace) -> int:
 
     from rich.live import Live
 
+    from swarm.cli_record import _recorder  # --foxglove: the recording modules only when asked for
+
+    rec = _recorder(args, None, {}, name=f"swarm watch {args.fleet}", t0_ns=time.time_ns())
     with _open_fleet(args) as fleet, Live(console=_console(), refresh_per_second=4) as live:
+        if rec is not None:
+            from swarm.recording.tap import tap_fleet
+
+            t0 = time.monotonic()
+            tap_fleet(fleet.session, fleet.fleet, lambda key, payload: rec.wire(time.monotonic() - t0, key, payload))
         try:
             while True:
                 live.update(_status_table(fleet.members(timeout_s=0.5), fleet.states(timeout_s=0.5)))
                 time.sleep(args.interval)
         except KeyboardInterrupt:
             return EXIT_OK
+        finally:
+            if rec is not None:
+                rec.close()
 
 
 def _report(result: Any, what: str, as_json: bool, waited: bool = True) -> int:
