@@ -25,7 +25,7 @@ from typing import Any
 from agents.config import AgentConfig
 from agents.core import warm_up
 from agents.lockstep import agent_configs, event_messages, record_event
-from agents.processes import signal_group, spawn_group, stop_group, wait_or_kill
+from swarm.processes import signal_group, spawn_group, stop_group, wait_or_kill
 from swarm.fleet import Fleet, FleetError
 from swarm.messages import StateMsg
 from swarm.metrics import Recording, score_scenario
