@@ -25,10 +25,10 @@ from typing import Any
 from agents.config import AgentConfig
 from agents.core import warm_up
 from agents.lockstep import agent_configs, event_messages, record_event
-from swarm.processes import signal_group, spawn_group, stop_group, wait_or_kill
 from swarm.fleet import Fleet, FleetError
 from swarm.messages import StateMsg
 from swarm.metrics import Recording, score_scenario
+from swarm.processes import signal_group, spawn_group, stop_group, wait_or_kill
 from swarm.scenario import Scenario
 from swarm.transport import SEED_HOST, free_ports
 
