@@ -79,6 +79,8 @@ class LinkOptions:
     zenoh_config: str | None = None
     lease_ms: int = 3000
     mode: str = "peer"  # or "client": behind one or more routers (`swarm router`)
+    keys: str | None = None  # a fleet's keys directory (swarm/security): mutual TLS and access control
+    identity: str | None = None  # the agent's name in `keys` (its id)
 
 
 class AgentRuntime:
@@ -484,6 +486,16 @@ def tune_interpreter() -> None:
 
 
 def open_runtime_session(link: LinkOptions) -> zenoh.Session:
+    """The agent's session. With keys, a peer holds the fleet's access rules (every peer of a mesh
+    must); a client leaves them to its router, the only node it talks to."""
+    security = None
+    if link.keys is not None:
+        from swarm.security import KeysError, node_security
+
+        try:
+            security = node_security(link.keys, link.identity or "", enforce=link.mode != "client")
+        except KeysError as exc:
+            raise RuntimeError(str(exc)) from None
     session, _listen = open_agent_session(
         listen=link.listen,
         connect=link.connect,
@@ -491,6 +503,7 @@ def open_runtime_session(link: LinkOptions) -> zenoh.Session:
         zenoh_config=link.zenoh_config,
         lease_ms=link.lease_ms,
         mode=link.mode,
+        security=security,
     )
     return session
 

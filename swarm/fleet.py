@@ -40,6 +40,7 @@ from swarm.messages import (
 from swarm.transport import open_client_session, replies
 
 Obstacle = CircleObstacleMsg | SegmentObstacleMsg
+SETTLE_S = 3.0  # a secure tool's longest wait for its direct links to the whole mesh
 
 
 @dataclass
@@ -74,14 +75,45 @@ class Fleet:
         connect: list[str] | None = None,
         zenoh_config: str | Path | None = None,
         multicast: bool = False,
+        keys_dir: str | Path | None = None,
+        identity: str = "operator",
     ) -> Fleet:
-        """Open a client session to `connect` endpoints (default: the local seed range). Raises FleetError."""
+        """Open a session to `connect` endpoints (default: the local seed range). Raises FleetError.
+
+        With `keys_dir` (swarm/security) the session is mutual TLS as `identity` of that directory,
+        holds the fleet's access rules, and links to every member directly (a secure mesh takes
+        commands from no relay): it returns once it is linked to as many agents as they report, or
+        after `SETTLE_S`.
+        """
         keys.check_name(fleet, "fleet")
+        security = None
+        if keys_dir is not None:
+            from swarm.security import KeysError, node_security
+
+            try:
+                security = node_security(keys_dir, identity, fleet)
+            except KeysError as exc:
+                raise FleetError(str(exc)) from None
         try:
-            session = open_client_session(connect=connect, multicast=multicast, zenoh_config=zenoh_config)
+            session = open_client_session(
+                connect=connect, multicast=multicast, zenoh_config=zenoh_config, security=security
+            )
         except (RuntimeError, ValueError) as exc:
             raise FleetError(str(exc)) from None
-        return cls(session, fleet)
+        out = cls(session, fleet)
+        if security is not None:
+            out._settle(SETTLE_S)
+        return out
+
+    def _settle(self, timeout_s: float) -> None:
+        """Wait until this peer sees as many members as any agent it reaches does (or `timeout_s`)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            seen = len(self.members(timeout_s=0.5))
+            reported = [int(s.get("n_members", 0)) + 1 for s in self.stats(timeout_s=0.5, brief=True).values()]
+            if seen >= max(reported, default=0):
+                return
+            time.sleep(0.05)
 
     def __enter__(self) -> Fleet:
         return self

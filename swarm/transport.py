@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import random
 import socket
+import time
 from pathlib import Path
 from typing import Any
 
@@ -47,8 +48,9 @@ def replies() -> zenoh.handlers.FifoChannel:
     return zenoh.handlers.FifoChannel(MAX_REPLIES)
 
 
-def seed_endpoints(base: int = SEED_BASE_PORT, count: int = SEED_COUNT) -> list[str]:
-    return [f"tcp/{SEED_HOST}:{base + i}" for i in range(count)]
+def seed_endpoints(base: int = SEED_BASE_PORT, count: int = SEED_COUNT, proto: str = "tcp") -> list[str]:
+    """The local seed range; `proto` "tls" for a fleet with keys (swarm/security)."""
+    return [f"{proto}/{SEED_HOST}:{base + i}" for i in range(count)]
 
 
 def port_free(port: int, host: str = SEED_HOST) -> bool:
@@ -138,20 +140,26 @@ def build_config(
     multicast: bool = False,
     zenoh_config: str | Path | None = None,
     lease_ms: int = DEFAULT_LEASE_MS,
+    security: dict[str, Any] | None = None,
+    to_peer: str = "greater-zid",
 ) -> zenoh.Config:
-    """A zenoh.Config for the fleet; ValueError with a clear message on a bad user config."""
+    """A zenoh.Config for the fleet; ValueError with a clear message on a bad user config.
+
+    `security` (swarm.security.node_security: mutual TLS and access control) is merged over
+    everything else. `to_peer` is gossip's autoconnect strategy towards peers.
+    """
     ours: dict[str, Any] = {
         "mode": mode,
         "connect": {"endpoints": list(connect or [])},
         "scouting": {
             "multicast": {"enabled": bool(multicast)},
-            "gossip": {"enabled": True, "autoconnect_strategy": {"to_peer": "greater-zid", "to_router": "always"}},
+            "gossip": {"enabled": True, "autoconnect_strategy": {"to_peer": to_peer, "to_router": "always"}},
         },
         "transport": {"link": {"tx": {"lease": lease_ms, "keep_alive": 4}}},
     }
     if mode != "client":
         ours["listen"] = {"endpoints": list(listen or [])}
-    merged = _deep_merge(_deep_merge(_DEFAULTS, _load_user_config(zenoh_config)), ours)
+    merged = _deep_merge(_deep_merge(_deep_merge(_DEFAULTS, _load_user_config(zenoh_config)), ours), security or {})
     try:
         return zenoh.Config.from_json5(json.dumps(merged))
     except Exception as exc:
@@ -171,17 +179,25 @@ def open_agent_session(
     zenoh_config: str | Path | None = None,
     lease_ms: int = DEFAULT_LEASE_MS,
     mode: str = "peer",
+    security: dict[str, Any] | None = None,
 ) -> tuple[zenoh.Session, list[str]]:
     """Open a peer session; with no listen endpoint given, take the first free seed port (or any port).
 
     `mode = "client"`: a client of the routers in `connect` (large fleets, several hosts); it listens
-    on nothing. Returns the session and the endpoints it listens on.
+    on nothing. `security`: the node's mutual-TLS and access-control block (the seeds are then
+    ``tls/``). Returns the session and the endpoints it listens on.
     """
+    proto = "tls" if security else "tcp"
     if mode == "client":
         if not connect:
             raise ValueError("--mode client needs --connect ROUTER_ENDPOINT (one or more)")
         cfg = build_config(
-            mode="client", connect=connect, multicast=multicast, zenoh_config=zenoh_config, lease_ms=lease_ms
+            mode="client",
+            connect=connect,
+            multicast=multicast,
+            zenoh_config=zenoh_config,
+            lease_ms=lease_ms,
+            security=security,
         )
         try:
             return open_session(cfg), []
@@ -190,10 +206,10 @@ def open_agent_session(
                 f"no router reachable at {', '.join(connect)}: start one (`swarm router`) ({exc})"
             ) from None
     if connect is None and listen is None:
-        connect = seed_endpoints()
+        connect = seed_endpoints(proto=proto)
     if listen is None:
-        candidates = [e for e in seed_endpoints() if port_free(int(e.rsplit(":", 1)[1]))]
-        candidates.append(f"tcp/{SEED_HOST}:{free_port()}")  # explicit: gossip must advertise a real port
+        candidates = [e for e in seed_endpoints(proto=proto) if port_free(int(e.rsplit(":", 1)[1]))]
+        candidates.append(f"{proto}/{SEED_HOST}:{free_port()}")  # explicit: gossip must advertise a real port
         last: Exception | None = None
         for ep in candidates:
             own = [ep]
@@ -206,6 +222,7 @@ def open_agent_session(
                     multicast=multicast,
                     zenoh_config=zenoh_config,
                     lease_ms=lease_ms,
+                    security=security,
                 )
                 return open_session(cfg), own
             except ValueError:
@@ -214,7 +231,13 @@ def open_agent_session(
                 last = exc
         raise RuntimeError(f"could not listen on any seed port or an ephemeral one: {last}")
     cfg = build_config(
-        mode="peer", listen=listen, connect=connect, multicast=multicast, zenoh_config=zenoh_config, lease_ms=lease_ms
+        mode="peer",
+        listen=listen,
+        connect=connect,
+        multicast=multicast,
+        zenoh_config=zenoh_config,
+        lease_ms=lease_ms,
+        security=security,
     )
     try:
         return open_session(cfg), list(listen)
@@ -227,28 +250,72 @@ def open_client_session(
     connect: list[str] | None,
     multicast: bool = False,
     zenoh_config: str | Path | None = None,
+    security: dict[str, Any] | None = None,
 ) -> zenoh.Session:
-    """A client session for operator tools; RuntimeError saying what to do when no agent answers."""
-    endpoints = list(connect) if connect else seed_endpoints()
-    cfg = build_config(mode="client", connect=endpoints, multicast=multicast, zenoh_config=zenoh_config)
+    """A session for operator tools; RuntimeError saying what to do when no agent answers.
+
+    Without `security` a client session: the node it attaches to relays for it. With `security` a
+    peer that listens on nothing and dials every node gossip tells it of: in a secure mesh each agent
+    accepts a command only over a direct link from an identity that may send it, never relayed by
+    another agent (whose own certificate may not command).
+    """
+    endpoints = list(connect) if connect else seed_endpoints(proto="tls" if security else "tcp")
+    if security:
+        cfg = build_config(
+            mode="peer",
+            listen=[],
+            connect=endpoints,
+            multicast=multicast,
+            zenoh_config=zenoh_config,
+            security=security,
+            to_peer="always",
+        )
+    else:
+        cfg = build_config(mode="client", connect=endpoints, multicast=multicast, zenoh_config=zenoh_config)
     try:
-        return open_session(cfg)
+        session = open_session(cfg)
     except Exception:
+        session = None
+    if session is not None and security and not _await_link(session, LINK_WAIT_S):
+        session.close()  # a peer's open does not fail when nothing accepts it: no link is the failure
+        session = None
+    if session is None:
+        keys_hint = " and accept the certificate of --keys (the same fleet's CA)" if security else ""
         raise RuntimeError(
-            f"no agent or router reachable at {', '.join(endpoints)}: start agents (`swarm agent --id uav0`) "
-            "or pass --connect ENDPOINT of one of them"
+            f"no agent or router reachable at {', '.join(endpoints)}{keys_hint}: start agents "
+            "(`swarm agent --id uav0`) or pass --connect ENDPOINT of one of them"
         ) from None
+    return session
+
+
+LINK_WAIT_S = 3.0  # how long a secure tool waits for its first mutual-TLS link
+
+
+def _await_link(session: zenoh.Session, timeout_s: float) -> bool:
+    """True once `session` has a link to a peer or a router, False if none came within `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if any(True for _ in session.info.peers_zid()) or any(True for _ in session.info.routers_zid()):
+            return True
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
 
 
 def router_config(
-    *, listen: list[str], connect: list[str] | None = None, lease_ms: int = ROUTER_LEASE_MS
+    *,
+    listen: list[str],
+    connect: list[str] | None = None,
+    lease_ms: int = ROUTER_LEASE_MS,
+    security: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The JSON config of a fleet router: loopback or explicit endpoints, multicast off, other routers to join.
 
     The same dict serves a zenoh-python router (`swarm router`) and a Rust `zenohd -c FILE`
-    (`swarm router --print-config > router.json5`).
+    (`swarm router --print-config > router.json5`). `security`: the router's mutual-TLS and
+    access-control block (swarm.security.node_security), merged over the rest.
     """
-    return {
+    cfg = {
         "mode": "router",
         "listen": {"endpoints": list(listen)},
         "connect": {"endpoints": list(connect or [])},
@@ -259,6 +326,7 @@ def router_config(
             "shared_memory": {"enabled": False},
         },
     }
+    return _deep_merge(cfg, security or {})
 
 
 def build_router_session(cfg: dict[str, Any]) -> zenoh.Session:

@@ -1,0 +1,120 @@
+"""What a secure Zenoh node needs from a keys directory: the mutual-TLS block and the access control.
+
+The rules are generated from the roster (`swarm.security.keystore`) and judged by Zenoh per link,
+by the CN of the remote's certificate: *ingress* is what this node accepts from that remote, *egress*
+what it sends to it. Only the node holding the rules enforces them, so in a peer mesh every agent
+holds them (each one refuses what its neighbours may not send), and behind routers the routers do.
+Everything not allowed is denied; a denied message vanishes silently.
+
+Every member of the roster may subscribe to, query and hear the fleet's keys. On top of that:
+
+* agent ``a`` may put its own state (``swarm/<f>/state/*/*/a``), hold its own liveliness token
+  (``swarm/<f>/alive/a``), answer queries on its state, its stats key and the obstacle map, and is
+  sent the commands addressed to it (``swarm/<f>/agent/a/cmd/*``) besides the fleet's;
+* an operator may put commands to the fleet and to any agent, and put or delete obstacles;
+* an observer has nothing more: it can read and never put, declare a token or answer a query;
+* a router may send and receive anything of the fleet: it relays its clients, and the rules it holds
+  judge those clients.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from swarm import keys
+from swarm.security.keystore import Identity, Roster
+
+READ_IN = ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"]
+DECLARE_OUT = [
+    "declare_subscriber",
+    "declare_queryable",
+    "liveliness_token",
+    "declare_liveliness_subscriber",
+    "query",
+    "liveliness_query",
+]
+DATA = ["put", "delete", "reply"]
+ALL_MESSAGES = sorted({*READ_IN, *DECLARE_OUT, *DATA})
+
+
+def _rule(rid: str, flow: str, messages: list[str], key_exprs: list[str]) -> dict[str, Any]:
+    return {"id": rid, "permission": "allow", "flows": [flow], "messages": messages, "key_exprs": key_exprs}
+
+
+def access_control(roster: Roster) -> dict[str, Any]:
+    """The ``access_control`` section of every secure node of the roster's fleet (default deny)."""
+    p = keys.fleet_prefix(roster.fleet)
+    everyone = [m.name for m in roster.members]
+    rules = [
+        _rule("read-in", "ingress", READ_IN, [f"{p}/**"]),
+        _rule("declare-out", "egress", DECLARE_OUT, [f"{p}/**"]),
+        _rule(
+            "data-out",
+            "egress",
+            DATA,
+            [f"{p}/state/**", f"{p}/alive/*", f"{p}/obstacle/*", f"{p}/cmd/*", f"{p}/agent/*/stats"],
+        ),
+        _rule("command-in", "ingress", ["put", "delete"], [f"{p}/cmd/*", f"{p}/agent/*/cmd/*", f"{p}/obstacle/*"]),
+        _rule("router-in", "ingress", ALL_MESSAGES, [f"{p}/**"]),
+        _rule("router-out", "egress", ALL_MESSAGES, [f"{p}/**"]),
+    ]
+    subjects: list[dict[str, Any]] = [{"id": "members", "cert_common_names": everyone}]
+    policies: list[dict[str, Any]] = [{"rules": ["read-in", "declare-out", "data-out"], "subjects": ["members"]}]
+    for role, rule_ids in (("operator", ["command-in"]), ("router", ["router-in", "router-out"])):
+        names = roster.named(role)
+        if names:
+            subjects.append({"id": f"{role}s", "cert_common_names": names})
+            policies.append({"rules": rule_ids, "subjects": [f"{role}s"]})
+    for i, a in enumerate(roster.named("agent")):
+        own = f"own-{i}"
+        rules += [
+            _rule(
+                f"{own}-in",
+                "ingress",
+                ["put", "delete", "declare_queryable", "reply"],
+                [f"{p}/state/*/*/{a}", f"{p}/agent/{a}/stats"],
+            ),
+            _rule(f"{own}-obstacles-in", "ingress", ["declare_queryable", "reply"], [f"{p}/obstacle/*"]),
+            _rule(f"{own}-token-in", "ingress", ["liveliness_token"], [f"{p}/alive/{a}"]),
+            _rule(f"{own}-cmd-out", "egress", ["put"], [f"{p}/agent/{a}/cmd/*"]),
+        ]
+        subjects.append({"id": f"agent-{i}", "cert_common_names": [a]})
+        policies.append(
+            {
+                "rules": [f"{own}-in", f"{own}-obstacles-in", f"{own}-token-in", f"{own}-cmd-out"],
+                "subjects": [f"agent-{i}"],
+            }
+        )
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
+
+
+def tls_block(identity: Identity) -> dict[str, Any]:
+    """``transport/link/tls``: trust the fleet CA only, present the identity's certificate both ways."""
+    cert, key = str(identity.cert), str(identity.key)
+    return {
+        "root_ca_certificate": str(identity.ca),
+        "enable_mtls": True,  # on the connecting side too, or it sends no certificate
+        "verify_name_on_connect": True,  # the endpoint must be in the SANs; never off (it would trust Web PKI roots)
+        "listen_certificate": cert,
+        "listen_private_key": key,
+        "connect_certificate": cert,
+        "connect_private_key": key,
+    }
+
+
+def security_config(identity: Identity, *, enforce: bool = True) -> dict[str, Any]:
+    """The part of a node's Zenoh config that makes it a secure member of the identity's fleet.
+
+    `enforce`: hold the access-control rules (every peer of a mesh and every router; a client
+    behind a router leaves it to the router, whose link is the only one it has).
+    """
+    out: dict[str, Any] = {"transport": {"link": {"protocols": ["tls"], "tls": tls_block(identity)}}}
+    if enforce:
+        out["access_control"] = access_control(identity.roster)
+    return out

@@ -1,0 +1,208 @@
+"""Fleet keys, their checks, and the Zenoh blocks made from them (swarm/security)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import stat
+from pathlib import Path
+
+import pytest
+from cryptography import x509
+from cryptography.x509.oid import NameOID
+
+from swarm.security import (
+    KeysError,
+    LinkPolicyError,
+    access_control,
+    add_identity,
+    check_links,
+    init_keys,
+    list_identities,
+    load_identity,
+    load_roster,
+    node_security,
+)
+
+
+@pytest.fixture(scope="module")
+def keys_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("keys") / "f"
+    init_keys(d, "f", ["a1", "a2"], hosts=["127.0.0.1", "localhost", "drone.lab"])
+    return d
+
+
+def _copy(keys_dir: Path, tmp_path: Path) -> Path:
+    d = tmp_path / "copy"
+    shutil.copytree(keys_dir, d)
+    return d
+
+
+def test_init_makes_a_ca_and_one_identity_per_agent_operator_observer_and_router(keys_dir: Path) -> None:
+    roster = load_roster(keys_dir)
+    assert roster.fleet == "f"
+    assert [(m.name, m.role) for m in roster.members] == [
+        ("a1", "agent"),
+        ("a2", "agent"),
+        ("operator", "operator"),
+        ("observer", "observer"),
+        ("router", "router"),
+    ]
+    for name in ("ca", "a1", "a2", "operator", "observer", "router"):
+        assert (keys_dir / f"{name}.pem").is_file()
+        assert stat.S_IMODE((keys_dir / f"{name}.key").stat().st_mode) == 0o600
+    cert = x509.load_pem_x509_certificate((keys_dir / "a1.pem").read_bytes())
+    assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == "a1"
+    san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert [str(ip) for ip in san.get_values_for_type(x509.IPAddress)] == ["127.0.0.1"]
+    assert san.get_values_for_type(x509.DNSName) == ["localhost", "drone.lab"]
+    assert not cert.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
+    ca = x509.load_pem_x509_certificate((keys_dir / "ca.pem").read_bytes())
+    cert.verify_directly_issued_by(ca)
+    assert json.loads((keys_dir / "roster.json").read_text())["v"] == 1
+
+
+def test_init_refuses_a_directory_that_has_keys_and_bad_names(keys_dir: Path, tmp_path: Path) -> None:
+    with pytest.raises(KeysError, match="already holds"):
+        init_keys(keys_dir, "f", ["a3"])
+    with pytest.raises(ValueError, match="agent id 'A/1'"):
+        init_keys(tmp_path / "x", "f", ["A/1"])
+    assert not (tmp_path / "x").exists()  # nothing written for a refused roster
+
+
+def test_add_signs_one_more_identity_and_lists_them(keys_dir: Path, tmp_path: Path) -> None:
+    d = _copy(keys_dir, tmp_path)
+    add_identity(d, "a3", "agent")
+    add_identity(d, "ground", "observer")
+    assert load_roster(d).role_of("a3") == "agent"
+    assert load_identity(d, "a3").role == "agent"
+    with pytest.raises(KeysError, match="already in the roster"):
+        add_identity(d, "a3", "agent")
+    with pytest.raises(KeysError, match="role 'pilot'"):
+        add_identity(d, "p1", "pilot")
+    assert not (d / "p1.key").exists()
+    rows = list_identities(d)
+    assert [r["name"] for r in rows][-2:] == ["a3", "ground"] and all(r["ok"] for r in rows)
+
+
+def test_a_missing_or_unreadable_file_is_refused_naming_it(keys_dir: Path, tmp_path: Path) -> None:
+    with pytest.raises(KeysError, match="keys directory .* does not exist"):
+        load_identity(tmp_path / "nowhere", "a1")
+    d = _copy(keys_dir, tmp_path)
+    (d / "a1.key").unlink()
+    with pytest.raises(KeysError, match=r"private key of 'a1' .*a1.key does not exist"):
+        load_identity(d, "a1")
+    (d / "a2.pem").unlink()
+    (d / "a2.pem").mkdir()  # a directory in place of the file: unreadable whoever runs this
+    with pytest.raises(KeysError, match=r"certificate of 'a2' .*a2.pem cannot be read"):
+        load_identity(d, "a2")
+    (d / "operator.pem").write_text("not a certificate")
+    with pytest.raises(KeysError, match="operator.pem is not a PEM certificate"):
+        load_identity(d, "operator")
+    with pytest.raises(KeysError, match="'stranger' is not in the roster"):
+        load_identity(d, "stranger")
+
+
+def test_a_certificate_of_another_ca_another_name_or_key_is_refused(keys_dir: Path, tmp_path: Path) -> None:
+    other = tmp_path / "other"
+    init_keys(other, "f", ["a1"])
+    d = _copy(keys_dir, tmp_path)
+    shutil.copy(other / "a1.pem", d / "a1.pem")
+    shutil.copy(other / "a1.key", d / "a1.key")
+    with pytest.raises(KeysError, match="a1.pem is not signed by the fleet CA"):
+        load_identity(d, "a1")
+    shutil.copy(d / "a2.pem", d / "observer.pem")
+    shutil.copy(d / "a2.key", d / "observer.key")
+    with pytest.raises(KeysError, match="is for CN='a2', not for the identity 'observer'"):
+        load_identity(d, "observer")
+    shutil.copy(d / "operator.key", d / "router.key")
+    with pytest.raises(KeysError, match="router.key does not belong to the certificate"):
+        load_identity(d, "router")
+    with pytest.raises(KeysError, match="for fleet 'f', not 'g'"):
+        load_identity(d, "a2", fleet="g")
+
+
+def test_the_acl_is_default_deny_and_gives_each_agent_its_own_keys_only(keys_dir: Path) -> None:
+    acl = access_control(load_roster(keys_dir))
+    assert acl["enabled"] and acl["default_permission"] == "deny"
+    rules = {r["id"]: r for r in acl["rules"]}
+    subjects = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
+    granted: dict[str, list[dict]] = {}
+    for pol in acl["policies"]:
+        for subj in pol["subjects"]:
+            for cn in subjects[subj]:
+                granted.setdefault(cn, []).extend(rules[r] for r in pol["rules"])
+
+    def allowed(cn: str, flow: str, message: str, key: str) -> bool:
+        import zenoh
+
+        return any(
+            flow in r["flows"]
+            and message in r["messages"]
+            and any(zenoh.KeyExpr(k).includes(zenoh.KeyExpr(key)) for k in r["key_exprs"])
+            for r in granted.get(cn, [])
+        )
+
+    assert allowed("a1", "ingress", "put", "swarm/f/state/0/-1/a1")
+    assert not allowed("a1", "ingress", "put", "swarm/f/state/0/-1/a2")
+    assert allowed("a1", "ingress", "liveliness_token", "swarm/f/alive/a1")
+    assert not allowed("a1", "ingress", "liveliness_token", "swarm/f/alive/a2")
+    assert not allowed("a1", "ingress", "put", "swarm/f/cmd/land")
+    assert not allowed("a1", "ingress", "reply", "swarm/f/agent/a2/stats")
+    assert allowed("a1", "egress", "put", "swarm/f/agent/a1/cmd/push")
+    assert not allowed("a1", "egress", "put", "swarm/f/agent/a2/cmd/push")
+    assert allowed("operator", "ingress", "put", "swarm/f/cmd/land")
+    assert allowed("operator", "ingress", "put", "swarm/f/agent/a2/cmd/push")
+    assert allowed("operator", "ingress", "delete", "swarm/f/obstacle/o1")
+    assert not allowed("operator", "ingress", "put", "swarm/f/state/0/0/a1")
+    for msg in ("put", "delete", "reply", "liveliness_token", "declare_queryable"):
+        assert not allowed("observer", "ingress", msg, "swarm/f/cmd/land")
+        assert not allowed("observer", "ingress", msg, "swarm/f/state/0/0/a1")
+    assert allowed("observer", "ingress", "declare_subscriber", "swarm/f/state/**")
+    assert allowed("observer", "egress", "put", "swarm/f/state/3/4/a2")
+    assert not allowed("observer", "ingress", "declare_subscriber", "swarm/g/state/**")  # another fleet
+    assert not allowed("stranger", "ingress", "declare_subscriber", "swarm/f/state/**")
+
+
+def test_the_security_block_is_a_config_zenoh_accepts(keys_dir: Path) -> None:
+    import zenoh
+
+    from swarm.transport import build_config, router_config
+
+    sec = node_security(keys_dir, "a1", "f")
+    cfg = build_config(mode="peer", listen=["tls/127.0.0.1:7450"], connect=[], security=sec)
+    assert json.loads(cfg.get_json("transport/link/protocols")) == ["tls"]
+    tls = json.loads(cfg.get_json("transport/link/tls"))
+    assert tls["enable_mtls"] and tls["verify_name_on_connect"]
+    assert Path(tls["connect_certificate"]).name == "a1.pem" and Path(tls["root_ca_certificate"]).name == "ca.pem"
+    assert json.loads(cfg.get_json("access_control/default_permission")) == "deny"
+    rc = router_config(listen=["tls/127.0.0.1:7447"], security=node_security(keys_dir, "router", "f"))
+    zenoh.Config.from_json5(json.dumps(rc))
+    assert rc["access_control"]["enabled"] and rc["transport"]["unicast"]["max_sessions"] > 1000
+    assert "access_control" not in node_security(keys_dir, "a1", enforce=False)
+
+
+@pytest.mark.parametrize(
+    ("listen", "connect", "secure", "insecure", "why"),
+    [
+        (["tcp/127.0.0.1:7450"], None, True, False, "is not tls/"),
+        (None, ["tcp/127.0.0.1:7450"], True, False, "is not tls/"),
+        (["tcp/0.0.0.0:7450"], None, False, False, "refusing to listen on 'tcp/0.0.0.0:7450' without --keys"),
+        (["tcp/192.168.1.5:7450"], None, False, False, "refusing to listen"),
+        (["tcp/drone.lab:7450"], None, False, False, "refusing to listen"),
+        (["tcp/[::]:7450"], None, False, False, "refusing to listen"),
+        (["garbage"], None, False, False, "not of the form"),
+    ],
+)
+def test_links_that_contradict_the_security_are_refused(
+    listen: list[str] | None, connect: list[str] | None, secure: bool, insecure: bool, why: str
+) -> None:
+    with pytest.raises(LinkPolicyError, match=why):
+        check_links(listen, connect, secure=secure, insecure=insecure)
+
+
+def test_loopback_without_keys_tls_with_keys_and_insecure_on_purpose_are_accepted() -> None:
+    for ep in ("tcp/127.0.0.1:7450", "tcp/localhost:7450", "tcp/[::1]:7450", "tcp/127.0.0.2:7450#iface=lo"):
+        check_links([ep], ["tcp/10.0.0.1:7450"], secure=False)
+    check_links(["tls/0.0.0.0:7450"], ["tls/127.0.0.1:7451"], secure=True)
+    check_links(["tcp/0.0.0.0:7450"], None, secure=False, insecure=True)
