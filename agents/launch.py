@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import logging
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -83,6 +84,8 @@ class Launch:
     agents_per_process: int = 1
     start_gap_s: float = 0.0  # between process starts (ZENOH-NOTES 2.2: a mass start of a mesh races)
     started: int = 0  # agents whose process has been spawned (the first `started` of `agents`)
+    keys_dir: Path | None = None  # a fleet's keys (swarm/security): every process over mutual TLS with access control
+    operator: str = "operator"  # the launcher's identity in `keys_dir`
 
     @property
     def entry_points(self) -> list[str]:
@@ -91,7 +94,7 @@ class Launch:
 
     def start_router(self) -> None:
         if self.router:
-            cmd = [sys.executable, "-m", "swarm.cli", "router", "--listen", self.router]
+            cmd = [sys.executable, "-m", "swarm.cli", "router", "--listen", self.router, *self._keys_args()]
             self.router_proc = spawn_group(cmd, self.router_log)
 
     def spawn(self, processes: int) -> int:
@@ -110,18 +113,22 @@ class Launch:
                 time.sleep(self.start_gap_s * (0.5 + random.random()))  # jittered, as ZENOH-NOTES 7 advises
         return self.started
 
+    def _keys_args(self) -> list[str]:
+        return ["--keys", str(self.keys_dir)] if self.keys_dir else []
+
     def _link(self, a: AgentProcess) -> dict[str, Any]:
         """LinkOptions fields of agent `a`: a client of the router, or a peer listening on its endpoint."""
+        sec = {"keys": str(self.keys_dir), "identity": a.cfg.id} if self.keys_dir else {}
         if self.router:
-            return {"mode": "client", "connect": [self.router]}
-        return {"listen": [a.endpoint], "connect": [s for s in self.entry_points if s != a.endpoint]}
+            return {"mode": "client", "connect": [self.router], **sec}
+        return {"listen": [a.endpoint], "connect": [s for s in self.entry_points if s != a.endpoint], **sec}
 
     def _agent_cmd(self, a: AgentProcess) -> list[str]:
         """`python -m agents` for one agent, with the link of `_link` as command-line options."""
         cfg_path = a.log_path.with_suffix(".toml")
         cfg_path.write_text(dump_toml(a.cfg))
         cmd = [sys.executable, "-m", "agents", "--id", a.cfg.id, "--fleet", a.cfg.fleet]
-        cmd += ["--config", str(cfg_path), "-v"]
+        cmd += ["--config", str(cfg_path), "-v", *self._keys_args()]
         link = self._link(a)
         if "mode" in link:
             cmd += ["--mode", link["mode"]]
@@ -192,6 +199,9 @@ def launch(
     probe: LaunchProbe | None = None,
     record: bool = True,
     max_starting: int = 4,
+    keys_dir: Path | str | None = None,
+    secure: bool = False,
+    operator: str = "operator",
 ) -> tuple[dict[str, Any], Recording]:
     """Fly `scn` with one process per agent (or per `agents_per_process`); returns (metrics, recording).
 
@@ -200,7 +210,9 @@ def launch(
     state_filter). `probe` is called at each stage (benchmarks measure there). With `record=False`
     the launcher does not subscribe to the states (at a thousand agents it would be the busiest
     process); the metrics then have no trajectories. At most `max_starting` processes are starting
-    (spawned, not yet in liveliness) at any time. Raises LaunchError.
+    (spawned, not yet in liveliness) at any time. `keys_dir`: fly over mutual TLS with access control
+    as the identities of that keys directory (the launcher as `operator`); `secure`: the same with a
+    throwaway CA made in `out`/keys for this run. Raises LaunchError.
     """
     if agents_per_process < 1:
         raise ValueError("agents_per_process must be at least 1")
@@ -209,9 +221,14 @@ def launch(
     cfgs = [AgentConfig.model_validate({**c.model_dump(), **update}) for c in agent_configs(scn, seed, fleet=fleet)]
     logs = out / "agents"
     logs.mkdir(parents=True, exist_ok=True)
+    if secure:
+        keys_dir = throwaway_keys(out / "keys", fleet, [c.id for c in cfgs])
+    if keys_dir is not None:
+        check_roster(Path(keys_dir), fleet, [c.id for c in cfgs], operator)
     ports = free_ports(len(cfgs) + 1)  # distinct; the last one for the router
-    eps = [f"tcp/{SEED_HOST}:{p}" for p in ports]
+    eps = [f"{'tls' if keys_dir else 'tcp'}/{SEED_HOST}:{p}" for p in ports]
     run = Launch([AgentProcess(c, ep, logs / f"{c.id}.log") for c, ep in zip(cfgs, eps[:-1], strict=True)])
+    run.keys_dir, run.operator = (Path(keys_dir), operator) if keys_dir else (None, operator)
     run.agents_per_process = agents_per_process
     n_procs = -(-len(cfgs) // agents_per_process)
     run.start_gap_s = start_gap_s if start_gap_s is not None else (0.02 if not router and n_procs > 20 else 0.0)
@@ -271,11 +288,39 @@ def launch(
         metrics["processes"] = n_procs
         metrics["agents_per_process"] = agents_per_process
         metrics["topology"] = "router" if router else "mesh"
+        metrics["secure"] = keys_dir is not None
         return metrics, rec
     finally:
         run.stop()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def throwaway_keys(keys_dir: Path, fleet: str, agent_ids: list[str]) -> Path:
+    """A fresh CA and identities for one run (`--secure`), replacing the previous run's."""
+    from swarm.security import init_keys
+
+    if (keys_dir / "roster.json").exists():  # only ever a directory this function made
+        shutil.rmtree(keys_dir)
+    init_keys(keys_dir, fleet, agent_ids)
+    return keys_dir
+
+
+def check_roster(keys_dir: Path, fleet: str, agent_ids: list[str], operator: str) -> None:
+    """LaunchError unless `keys_dir` is `fleet`'s and holds the operator and every agent as agents."""
+    from swarm.security import KeysError, load_identity, load_roster
+
+    try:
+        load_identity(keys_dir, operator, fleet)
+        roster = load_roster(keys_dir)
+    except KeysError as exc:
+        raise LaunchError(str(exc)) from None
+    missing = [a for a in agent_ids if roster.role_of(a) != "agent"]
+    if missing:
+        raise LaunchError(
+            f"the roster of {keys_dir} has no agent {', '.join(missing[:10])}: add them (`swarm keys add "
+            f"{keys_dir} {missing[0]} --role agent`) or use --secure for a throwaway CA"
+        )
 
 
 def _exit_on_signal(signum: int, _frame: object) -> None:
@@ -299,7 +344,7 @@ def _connect_when_up(run: Launch, fleet: str, deadline: float) -> Fleet:
     while True:
         _check_alive(run, "during start-up")
         try:
-            return Fleet.connect(fleet=fleet, connect=seeds)
+            return Fleet.connect(fleet=fleet, connect=seeds, keys_dir=run.keys_dir, identity=run.operator)
         except FleetError:
             if time.monotonic() > deadline:
                 raise LaunchError(f"no agent listening at {', '.join(seeds)} after the start-up timeout") from None

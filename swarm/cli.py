@@ -189,6 +189,25 @@ def _checked(args: argparse.Namespace, *names: str) -> None:
             raise UsageError(f"--{name} must be a finite number, got {value}")
 
 
+def _secure_links(
+    args: argparse.Namespace, identity: str, listen: list[str] | None, connect: list[str] | None
+) -> str | None:
+    """Check a node's endpoints and identity against `--keys` / `--insecure` (UsageError saying why).
+
+    Returns the keys directory, or None for a node without keys (loopback only, unless --insecure).
+    """
+    from swarm.security import KeysError, LinkPolicyError, check_links, load_identity
+
+    keys_dir = getattr(args, "keys", None)
+    try:
+        check_links(listen, connect, secure=keys_dir is not None, insecure=getattr(args, "insecure", False))
+        if keys_dir is not None:
+            load_identity(keys_dir, identity, _fleet_name(args) if hasattr(args, "fleet") else None)
+    except (KeysError, LinkPolicyError) as exc:
+        raise UsageError(str(exc)) from None
+    return keys_dir
+
+
 def cmd_agent(args: argparse.Namespace) -> int:
     """One agent process: runs until SIGINT / SIGTERM, then leaves cleanly."""
     # numba imports SciPy's BLAS wrappers whenever SciPy is installed (it is, with the dev extra); an
@@ -215,6 +234,9 @@ def cmd_agent(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     if args.mode == "client" and args.listen:
         raise UsageError("--listen makes no sense with --mode client (a client listens on nothing)")
+    if args.as_ not in (None, args.id):
+        raise UsageError(f"an agent's identity is its --id ({args.id!r}): --as {args.as_} makes no sense here")
+    keys_dir = _secure_links(args, args.id, [args.listen] if args.listen else None, args.connect)
     link = LinkOptions(
         mode=args.mode,
         listen=[args.listen] if args.listen else None,
@@ -222,6 +244,8 @@ def cmd_agent(args: argparse.Namespace) -> int:
         multicast=args.multicast,
         zenoh_config=args.zenoh_config,
         lease_ms=args.lease_ms,
+        keys=keys_dir,
+        identity=args.id if keys_dir else None,
     )
     try:
         return run_agent(cfg, link)
@@ -233,12 +257,16 @@ def cmd_agent(args: argparse.Namespace) -> int:
 def _open_fleet(args: argparse.Namespace) -> Any:
     from swarm.fleet import Fleet, FleetError
 
+    identity = args.as_ or "operator"
+    keys_dir = _secure_links(args, identity, None, args.connect)
     try:
         return Fleet.connect(
             fleet=_fleet_name(args),
             connect=args.connect or None,
             zenoh_config=args.zenoh_config,
             multicast=args.multicast,
+            keys_dir=keys_dir,
+            identity=identity,
         )
     except FleetError as exc:
         raise FleetFailure(str(exc)) from None
@@ -426,10 +454,15 @@ def cmd_router(args: argparse.Namespace) -> int:
     import signal
     import threading
 
+    from swarm.security import node_security
     from swarm.transport import SEED_HOST, build_router_session, router_config
 
     lease = {} if args.lease_ms is None else {"lease_ms": args.lease_ms}  # else router_config's ROUTER_LEASE_MS
-    cfg = router_config(listen=[args.listen or f"tcp/{SEED_HOST}:7447"], connect=args.connect, **lease)
+    identity = args.as_ or "router"
+    listen = [args.listen or f"{'tls' if args.keys else 'tcp'}/{SEED_HOST}:7447"]
+    keys_dir = _secure_links(args, identity, listen, args.connect)
+    security = node_security(keys_dir, identity) if keys_dir else None
+    cfg = router_config(listen=listen, connect=args.connect, security=security, **lease)
     if args.print_config:
         print(json.dumps(cfg, indent=2))
         return EXIT_OK
@@ -456,6 +489,9 @@ def cmd_launch(
     scn = _scenario(args, scenario_path or args.scenario)
     if args.agents_per_process < 1:
         raise UsageError("--agents-per-process must be at least 1")
+    if args.secure and args.keys:
+        raise UsageError("--secure makes a throwaway CA: give it or --keys DIR, not both")
+    keys_dir = _secure_links(args, args.as_ or "operator", None, args.connect)
     out = Path(args.out or out_default or Path("swarm-launch") / scn.name)
     err = _console(stderr=True)
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -491,6 +527,9 @@ def cmd_launch(
                 progress=note,
                 router=args.router,
                 agents_per_process=args.agents_per_process,
+                keys_dir=keys_dir,
+                secure=args.secure,
+                operator=args.as_ or "operator",
             )
         except LaunchError as exc:
             print(f"swarm {args.command}: {exc}", file=sys.stderr)
@@ -508,6 +547,46 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from swarm.scenario import shipped_scenario
 
     return cmd_launch(args, scenario_path=shipped_scenario("paper-4.4"), out_default="swarm-demo")
+
+
+# -- keys --------------------------------------------------------------------------------------
+def _names(text: str, what: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise UsageError(f"{what} needs at least one name (comma-separated)")
+    return names
+
+
+def cmd_keys(args: argparse.Namespace) -> int:
+    """A fleet's keys directory: `init` (CA + identities + roster), `add` one identity, `list` them."""
+    from swarm.security import KeysError, add_identity, init_keys, list_identities
+
+    hosts = _names(args.hosts, "--hosts") if getattr(args, "hosts", None) else None
+    try:
+        if args.action == "init":
+            roster = init_keys(args.dir, _fleet_name(args), _names(args.agents, "--agents"), hosts)
+            names = ", ".join(f"{m.name} ({m.role})" for m in roster.members)
+            print(f"fleet {roster.fleet!r}: CA and identities {names} in {args.dir}", file=sys.stderr)
+            return EXIT_OK
+        if args.action == "add":
+            m = add_identity(args.dir, args.name, args.role, hosts)
+            print(f"added {m.name} ({m.role}) to {args.dir}", file=sys.stderr)
+            return EXIT_OK
+        rows = list_identities(args.dir)
+    except (KeysError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        from rich.table import Table
+
+        t = Table(title=f"identities in {args.dir}")
+        for col in ("name", "role", "expires", "check"):
+            t.add_column(col)
+        for r in rows:
+            t.add_row(r["name"], r["role"], r.get("expires", "-"), "ok" if r["ok"] else r["problem"])
+        _console().print(t)
+    return EXIT_OK if all(r["ok"] for r in rows) else EXIT_FAILED
 
 
 # -- parser ------------------------------------------------------------------------------------
@@ -545,6 +624,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--listen", metavar="ENDPOINT", help="Zenoh endpoint to listen on (agents)")
     g.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config merged under ours")
     g.add_argument("--multicast", action="store_true", help="enable multicast scouting (LAN; off by default)")
+    security_options(g, "operator tools: --as, default 'operator'; an agent: its --id")
 
     p = sub.add_parser("agent", parents=[conn], help="run one agent process (until SIGINT / SIGTERM)")
     p.add_argument("--id", required=True, help="agent id, e.g. uav0")
@@ -573,6 +653,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output directory (default ./swarm-demo/)")
     p.add_argument("--seed", type=int, default=None, help="placement and PSO seed (default: the scenario's)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
+    secure_option(p)
     p.set_defaults(func=cmd_demo, router=False, agents=None, agents_per_process=1)  # launch's options, fixed
 
     p = sub.add_parser("launch", parents=[conn], help="one process per agent of a scenario; metrics + plot")
@@ -589,10 +670,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="K",
         help="run K agents in each OS process (each its own session, token, planner, vehicle; default 1)",
     )
+    secure_option(p)
     p.set_defaults(func=cmd_launch)
 
     p = sub.add_parser("router", parents=[common], help="a Zenoh router for agents in --mode client")
-    p.add_argument("--listen", metavar="ENDPOINT", default=None, help="default tcp/127.0.0.1:7447")
+    p.add_argument("--listen", metavar="ENDPOINT", default=None, help="default tcp/127.0.0.1:7447 (tls/ with --keys)")
+    security_options(p.add_argument_group("security"), "--as, default 'router'")
     p.add_argument("--connect", action="append", metavar="ENDPOINT", help="another router to join (repeatable)")
     p.add_argument(
         "--lease-ms",
@@ -648,7 +731,49 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("values", nargs="*", help="coordinates [m]")
     p.add_argument("--oid", default=None, help="obstacle id for add (default: generated)")
     p.set_defaults(func=cmd_obstacle)
+
+    p = sub.add_parser("keys", parents=[common], help="a fleet's CA, identities and roster: init, add, list")
+    ks = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    k = ks.add_parser("init", help="a CA and identities for the agents, operator, observer and router")
+    k.add_argument("dir", help="keys directory to create (private keys mode 0600)")
+    k.add_argument("--fleet", default=os.environ.get("SWARM_FLEET", "demo"), help="fleet name (env SWARM_FLEET)")
+    k.add_argument("--agents", required=True, help="agent ids, comma-separated, e.g. a1,a2,a3")
+    k.add_argument("--hosts", default=None, help="SANs of the certificates (default 127.0.0.1,localhost)")
+    k = ks.add_parser("add", help="sign one more identity with the directory's CA")
+    k.add_argument("dir")
+    k.add_argument("name", help="identity name (an agent's is its --id)")
+    k.add_argument("--role", required=True, choices=("agent", "operator", "observer", "router"))
+    k.add_argument("--hosts", default=None, help="SANs (default: the roster's hosts)")
+    k = ks.add_parser("list", help="the identities, their roles and whether their files check out")
+    k.add_argument("dir")
+    k.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_keys)
     return parser
+
+
+def security_options(group: Any, whose: str) -> None:
+    """`--keys`, `--as` and `--insecure` (every verb that opens a Zenoh session)."""
+    group.add_argument(
+        "--keys",
+        metavar="DIR",
+        default=None,
+        help="a fleet's keys directory (`swarm keys init`): mutual TLS as this node's identity and access control",
+    )
+    group.add_argument("--as", dest="as_", metavar="NAME", default=None, help=f"identity in --keys ({whose})")
+    group.add_argument(
+        "--insecure",
+        action="store_true",
+        help="allow listening on a non-loopback address without --keys (no authentication: anyone reaching it "
+        "can read and command the fleet)",
+    )
+
+
+def secure_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--secure",
+        action="store_true",
+        help="make a throwaway CA in the output directory and fly the fleet over mutual TLS with access control",
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

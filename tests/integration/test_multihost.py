@@ -187,7 +187,8 @@ class Cluster:
         return log
 
     def router(self, host: str, *connect: str) -> Path:
-        argv = ["-m", "swarm.cli", "router", "--listen", self.hosts[host].router]
+        # --insecure: a router without keys listens only on loopback unless told; the veth is the test's own
+        argv = ["-m", "swarm.cli", "router", "--listen", self.hosts[host].router, "--insecure"]
         for ep in connect:
             argv += ["--connect", ep]
         return self.spawn(host, f"router-{host}", *argv)
