@@ -69,15 +69,17 @@ def test_launch_paper_4_4_over_three_processes(tmp_path: Path) -> None:
 
 @pytest.mark.timeout(150)
 def test_launch_several_agents_per_process_forms_the_lattice(tmp_path: Path) -> None:
-    """--agents-per-process 3: 6 agents in 2 processes, each agent its own session, token and planner."""
+    """--agents-per-process 3: 6 agents in 2 processes, each agent its own session, token and planner;
+    --secure: the router, every agent and the launcher over mutual TLS with a throwaway CA."""
     out = tmp_path / "run"
     fleet = f"t-app-{os.getpid()}"
-    res = launch_cli(
-        "scale-lattice", out, "--agents", "6", "--agents-per-process", "3", "--router", "--fleet", fleet, timeout_s=140
-    )
+    args = ("--agents", "6", "--agents-per-process", "3", "--router", "--secure", "--fleet", fleet)
+    res = launch_cli("scale-lattice", out, *args, timeout_s=140)
     assert res.returncode == 0, res.stderr[-4000:]
     m = json.loads(res.stdout)
-    assert m["agents"] == 6 and m["processes"] == 2 and m["agents_per_process"] == 3
+    assert m["agents"] == 6 and m["processes"] == 2 and m["agents_per_process"] == 3 and m["secure"]
+    assert "listening on tls/127.0.0.1:" in (out / "agents" / "router.log").read_text()
+    assert (out / "keys" / "ca.pem").is_file() and (out / "keys" / "uav5.pem").is_file()
     (phase,) = m["phases"]
     assert phase["formation_error_m"] < 0.1 and phase["target_error_m"] < 0.1, phase
     assert m["min_separation_m"] > 0.8 and m["safety_violations"] == 0

@@ -206,3 +206,48 @@ def test_loopback_without_keys_tls_with_keys_and_insecure_on_purpose_are_accepte
         check_links([ep], ["tcp/10.0.0.1:7450"], secure=False)
     check_links(["tls/0.0.0.0:7450"], ["tls/127.0.0.1:7451"], secure=True)
     check_links(["tcp/0.0.0.0:7450"], None, secure=False, insecure=True)
+
+
+def test_swarm_keys_init_add_list(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from swarm.cli import main
+
+    d = str(tmp_path / "k")
+    assert main(["keys", "init", d, "--fleet", "f", "--agents", "a1,a2", "--hosts", "127.0.0.1,localhost"]) == 0
+    assert main(["keys", "init", d, "--fleet", "f", "--agents", "a1"]) == 2  # never over a fleet's keys
+    assert main(["keys", "add", d, "ground", "--role", "observer"]) == 0
+    assert main(["keys", "add", d, "a1", "--role", "agent"]) == 2
+    capsys.readouterr()
+    assert main(["keys", "list", d, "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [(r["name"], r["role"], r["ok"]) for r in rows][-1] == ("ground", "observer", True)
+    Path(d, "a2.pem").write_text("broken")
+    assert main(["keys", "list", d]) == 1  # a broken identity is shown and fails the listing
+
+
+def test_verbs_refuse_links_their_security_forbids_before_opening_anything(keys_dir: Path) -> None:
+    from swarm.cli import main
+
+    k = str(keys_dir)
+    assert main(["router", "--listen", "tcp/0.0.0.0:7447"]) == 2
+    assert main(["router", "--listen", "tcp/0.0.0.0:7447", "--insecure", "--print-config"]) == 0
+    assert main(["router", "--keys", k, "--listen", "tcp/127.0.0.1:7447"]) == 2
+    assert main(["router", "--keys", k, "--as", "a1", "--print-config"]) == 0  # any identity of the roster
+    assert main(["status", "--keys", k, "--fleet", "g"]) == 2  # another fleet's keys
+    assert main(["status", "--keys", str(keys_dir.parent / "missing"), "--fleet", "f"]) == 2
+    assert main(["target", "1", "2", "--keys", k, "--fleet", "f", "--connect", "tcp/127.0.0.1:7450"]) == 2
+    assert main(["land", "--keys", k, "--fleet", "f", "--as", "stranger"]) == 2
+
+
+@pytest.mark.timeout(60)
+def test_an_agent_refuses_tcp_with_keys_and_a_non_loopback_listen_without(keys_dir: Path) -> None:
+    import subprocess
+    import sys
+
+    base = [sys.executable, "-m", "agents", "--id", "a1", "--fleet", "f"]
+    for extra, why in (
+        (["--keys", str(keys_dir), "--listen", "tcp/127.0.0.1:7450"], "is not tls/"),
+        (["--listen", "tcp/0.0.0.0:7450"], "refusing to listen on 'tcp/0.0.0.0:7450' without --keys"),
+        (["--keys", str(keys_dir), "--as", "a2"], "an agent's identity is its --id"),
+    ):
+        res = subprocess.run([*base, *extra], capture_output=True, text=True, timeout=50, stdin=subprocess.DEVNULL)
+        assert res.returncode == 2 and why in res.stderr, res.stderr
