@@ -186,6 +186,18 @@ def _self_signed(tmp: Path, cn: str) -> tuple[Path, Path]:
     return c, k
 
 
+def _stranger(keys_dir: Path, tmp: Path) -> dict[str, Any]:
+    """The TLS block of `stranger`: signed by the fleet's CA, yet in no roster."""
+    from swarm.security.pki import Credentials, make_identity
+
+    ca = Credentials((keys_dir / "ca.pem").read_bytes(), (keys_dir / "ca.key").read_bytes())
+    creds = make_identity(ca, "stranger", ["127.0.0.1", "localhost"])
+    cert, key = tmp / "stranger.pem", tmp / "stranger.key"
+    cert.write_bytes(creds.cert_pem)
+    key.write_bytes(creds.key_pem)
+    return _tls(keys_dir / "ca.pem", cert, key)
+
+
 def _tls(ca: Path, cert: Path | None, key: Path | None) -> dict[str, Any]:
     tls: dict[str, Any] = {"root_ca_certificate": str(ca), "verify_name_on_connect": True, "enable_mtls": False}
     if cert is not None:
@@ -218,6 +230,14 @@ def test_no_certificate_a_self_signed_or_another_fleets_cannot_connect(secure_fl
         with pytest.raises(zenoh.ZError, match="Unable to connect"):
             open_session(build_config(mode="client", connect=sf.entry, security=block)).close()
         print(f"{sf.topology}: {what}: refused")
+    # a certificate of the fleet's CA for a name the roster does not hold: it connects and gets nothing
+    stranger = _stranger(sf.keys, sf.logs)
+    s = open_session(build_config(mode="client", connect=sf.entry, security=stranger))
+    try:
+        assert not [r for r in s.liveliness().get(keys.alive_selector(sf.fleet), timeout=1.0) if r.ok]
+        assert not [r for r in s.get(keys.state_selector(sf.fleet), timeout=1.0) if r.ok]
+    finally:
+        s.close()
     with pytest.raises(zenoh.ZError, match="Unable to connect"):  # plain TCP to the TLS port
         open_session(build_config(mode="client", connect=["tcp/" + sf.entry[0].split("/", 1)[1]])).close()
     # the same attempt with the fleet's observer certificate connects and reads the fleet (a client holds
