@@ -192,66 +192,24 @@ def _checked(args: argparse.Namespace, *names: str) -> None:
 def _secure_links(
     args: argparse.Namespace, identity: str, listen: list[str] | None, connect: list[str] | None
 ) -> str | None:
-    """Check a node's endpoints and identity against `--keys` / `--insecure` (UsageError saying why).
+    """`swarm.security.checked_keys` for this command's options; UsageError (exit 2) saying why not."""
+    from swarm.security import checked_keys
 
-    Returns the keys directory, or None for a node without keys (loopback only, unless --insecure).
-    """
-    from swarm.security import KeysError, LinkPolicyError, check_links, load_identity
-
-    keys_dir = getattr(args, "keys", None)
+    fleet = _fleet_name(args) if hasattr(args, "fleet") else None
     try:
-        check_links(listen, connect, secure=keys_dir is not None, insecure=getattr(args, "insecure", False))
-        if keys_dir is not None:
-            load_identity(keys_dir, identity, _fleet_name(args) if hasattr(args, "fleet") else None)
-    except (KeysError, LinkPolicyError) as exc:
+        return checked_keys(args, identity, fleet, listen, connect)
+    except ValueError as exc:
         raise UsageError(str(exc)) from None
-    return keys_dir
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
-    """One agent process: runs until SIGINT / SIGTERM, then leaves cleanly."""
-    # numba imports SciPy's BLAS wrappers whenever SciPy is installed (it is, with the dev extra); an
-    # agent never uses them, and they cost ~45 MiB of RSS per process. Hide SciPy from this process.
-    sys.modules.setdefault("scipy", None)  # type: ignore[arg-type]
-    from agents.footprint import lean_zenoh_runtime
-
-    lean_zenoh_runtime()
-    from agents.config import load_agent_config
-    from agents.runtime import LinkOptions, run_agent
+    """One agent process: runs until SIGINT / SIGTERM, then leaves cleanly (`agents.entry`)."""
+    from agents.entry import run
 
     try:
-        cfg = load_agent_config(
-            args.config,
-            id=args.id,
-            fleet=_fleet_name(args),
-            x0_m=args.x0,
-            y0_m=args.y0,
-            seed=args.seed,
-            auto_takeoff=False if args.no_takeoff else None,
-            state_filter="all" if args.all_states else None,
-        )
+        return run(args)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    if args.mode == "client" and args.listen:
-        raise UsageError("--listen makes no sense with --mode client (a client listens on nothing)")
-    if args.as_ not in (None, args.id):
-        raise UsageError(f"an agent's identity is its --id ({args.id!r}): --as {args.as_} makes no sense here")
-    keys_dir = _secure_links(args, args.id, [args.listen] if args.listen else None, args.connect)
-    link = LinkOptions(
-        mode=args.mode,
-        listen=[args.listen] if args.listen else None,
-        connect=args.connect or None,
-        multicast=args.multicast,
-        zenoh_config=args.zenoh_config,
-        lease_ms=args.lease_ms,
-        keys=keys_dir,
-        identity=args.id if keys_dir else None,
-    )
-    try:
-        return run_agent(cfg, link)
-    except (RuntimeError, ValueError) as exc:
-        print(f"swarm agent: error: {exc}", file=sys.stderr)
-        return EXIT_FAILED
 
 
 def _open_fleet(args: argparse.Namespace) -> Any:
@@ -277,6 +235,7 @@ class FleetFailure(Exception):
 
 
 def state_row(st: Any) -> dict[str, Any]:
+    """One state as the JSON row `swarm status --json` prints."""
     return {
         "id": st.id,
         "mode": st.mode,
@@ -322,6 +281,7 @@ def _status_table(members: list[str], states: dict[str, Any]) -> Any:
 
 
 def cmd_status(args: argparse.Namespace) -> int:
+    """`swarm status`: the members and their states, as a table or JSON; exit 1 when no agent is alive."""
     with _open_fleet(args) as fleet:
         members, states = fleet.members(), fleet.states()
     if args.json:
@@ -339,6 +299,7 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 
 def cmd_watch(args: argparse.Namespace) -> int:
+    """`swarm watch`: the status table, refreshed every --interval seconds until Ctrl-C."""
     import time
 
     from rich.live import Live
@@ -374,6 +335,7 @@ def _report(result: Any, what: str, as_json: bool, waited: bool = True) -> int:
 
 
 def cmd_target(args: argparse.Namespace) -> int:
+    """`swarm target X Y`: send a target and wait for its acceptance."""
     _checked(args, "agent", "x", "y", "z", "radius")
     with _open_fleet(args) as fleet:
         res = fleet.set_target(args.x, args.y, z_m=args.z, radius_m=args.radius, agent=args.agent, wait_s=args.wait)
@@ -381,6 +343,7 @@ def cmd_target(args: argparse.Namespace) -> int:
 
 
 def cmd_push(args: argparse.Namespace) -> int:
+    """`swarm push ID`: disturb one simulated vehicle and wait for its acceptance."""
     _checked(args, "id", "dx", "dy", "dz", "dvx", "dvy", "dvz")
     with _open_fleet(args) as fleet:
         res = fleet.push(
@@ -390,6 +353,7 @@ def cmd_push(args: argparse.Namespace) -> int:
 
 
 def cmd_takeoff(args: argparse.Namespace) -> int:
+    """`swarm takeoff`: take off and wait for acceptance."""
     _checked(args, "agent", "z")
     with _open_fleet(args) as fleet:
         res = fleet.takeoff(z_m=args.z, agent=args.agent, wait_s=args.wait)
@@ -397,6 +361,7 @@ def cmd_takeoff(args: argparse.Namespace) -> int:
 
 
 def cmd_land(args: argparse.Namespace) -> int:
+    """`swarm land`: land and wait for acceptance."""
     _checked(args, "agent")
     with _open_fleet(args) as fleet:
         res = fleet.land(agent=args.agent, wait_s=args.wait)
@@ -404,6 +369,7 @@ def cmd_land(args: argparse.Namespace) -> int:
 
 
 def cmd_obstacle(args: argparse.Namespace) -> int:
+    """`swarm obstacle add|rm|list`: put, delete or list the world's obstacles."""
     from swarm.keys import check_name
     from swarm.messages import CircleObstacleMsg, SegmentObstacleMsg
 
@@ -484,7 +450,7 @@ def cmd_launch(
     args: argparse.Namespace, scenario_path: str | Path | None = None, out_default: str | None = None
 ) -> int:
     """One process per agent of a scenario, driven over Zenoh; metrics and plots in --out."""
-    from agents.launch import LaunchError, launch
+    from swarm.launch import LaunchError, launch
 
     scn = _scenario(args, scenario_path or args.scenario)
     if args.agents_per_process < 1:
@@ -591,15 +557,16 @@ def cmd_keys(args: argparse.Namespace) -> int:
 
 # -- parser ------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
+    """The `swarm` command's parser: one sub-command per operation."""
+    from agents.entry import add_agent_options
+    from swarm.options import connection_parent, security_options, verbosity_parent
+
     parser = argparse.ArgumentParser(
         prog="swarm",
         description="zenoh-swarm: a decentralised quadrotor fleet over Eclipse Zenoh (Belkadi et al. 2017).",
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging on stderr")
-    common = argparse.ArgumentParser(add_help=False)
-    common.add_argument(
-        "-v", "--verbose", action="count", default=argparse.SUPPRESS, help="more logging on stderr (-v info, -vv debug)"
-    )
+    common = verbosity_parent()
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     p = sub.add_parser("sim", parents=[common], help="run a scenario in one process, lockstep and deterministic")
@@ -610,41 +577,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agents", type=int, default=None, metavar="N", help="override the scenario's agent count")
     p.set_defaults(func=cmd_sim)
 
-    conn = argparse.ArgumentParser(add_help=False, parents=[common])
-    g = conn.add_argument_group("connection")
-    g.add_argument(
-        "--fleet", default=os.environ.get("SWARM_FLEET", "demo"), help="fleet name (env SWARM_FLEET, default 'demo')"
-    )
-    g.add_argument(
-        "--connect",
-        action="append",
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7450 (repeatable; default: the local seed range)",
-    )
-    g.add_argument("--listen", metavar="ENDPOINT", help="Zenoh endpoint to listen on (agents)")
-    g.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config merged under ours")
-    g.add_argument("--multicast", action="store_true", help="enable multicast scouting (LAN; off by default)")
-    security_options(g, "operator tools: --as, default 'operator'; an agent: its --id")
+    conn = connection_parent(common)
 
     p = sub.add_parser("agent", parents=[conn], help="run one agent process (until SIGINT / SIGTERM)")
-    p.add_argument("--id", required=True, help="agent id, e.g. uav0")
-    p.add_argument("--x0", type=float, default=None, help="start x [m]")
-    p.add_argument("--y0", type=float, default=None, help="start y [m]")
-    p.add_argument("--config", default=None, help="agent TOML config (AgentConfig fields)")
-    p.add_argument("--seed", type=int, default=None, help="PSO seed")
-    p.add_argument("--no-takeoff", action="store_true", help="stay landed until a takeoff command")
-    p.add_argument(
-        "--all-states",
-        action="store_true",
-        help="subscribe to every state of the fleet instead of the 3 x 3 cells around the agent",
-    )
-    p.add_argument("--lease-ms", type=int, default=3000, help="Zenoh lease: a frozen agent leaves after it")
-    p.add_argument(
-        "--mode",
-        choices=("peer", "client"),
-        default="peer",
-        help="peer (default: a mesh with the others) or client of the routers given with --connect",
-    )
+    add_agent_options(p)
     p.set_defaults(func=cmd_agent)
 
     p = sub.add_parser(
@@ -751,24 +687,8 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def security_options(group: Any, whose: str) -> None:
-    """`--keys`, `--as` and `--insecure` (every verb that opens a Zenoh session)."""
-    group.add_argument(
-        "--keys",
-        metavar="DIR",
-        default=None,
-        help="a fleet's keys directory (`swarm keys init`): mutual TLS as this node's identity and access control",
-    )
-    group.add_argument("--as", dest="as_", metavar="NAME", default=None, help=f"identity in --keys ({whose})")
-    group.add_argument(
-        "--insecure",
-        action="store_true",
-        help="allow listening on a non-loopback address without --keys (no authentication: anyone reaching it "
-        "can read and command the fleet)",
-    )
-
-
 def secure_option(p: argparse.ArgumentParser) -> None:
+    """`--secure` of `swarm launch` and `swarm demo`."""
     p.add_argument(
         "--secure",
         action="store_true",
@@ -777,6 +697,7 @@ def secure_option(p: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the `swarm` command on `argv` (default: the process's arguments); the exit code."""
     from pydantic import ValidationError
 
     parser = build_parser()

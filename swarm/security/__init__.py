@@ -13,7 +13,7 @@ from swarm.security.keystore import (
     load_identity,
     load_roster,
 )
-from swarm.security.links import LinkPolicyError, check_links, node_security
+from swarm.security.links import LinkPolicyError, check_links, checked_keys, node_security
 from swarm.security.pki import KeysError
 
 __all__ = [
@@ -27,6 +27,7 @@ __all__ = [
     "access_control",
     "add_identity",
     "check_links",
+    "checked_keys",
     "init_keys",
     "list_identities",
     "load_identity",

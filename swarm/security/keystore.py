@@ -72,9 +72,11 @@ class Roster:
         return [m.name for m in self.members if m.role == role]
 
     def role_of(self, name: str) -> str | None:
+        """The role of identity `name`, or None if the roster does not hold it."""
         return next((m.role for m in self.members if m.name == name), None)
 
     def to_json(self) -> dict[str, Any]:
+        """The roster file's content (`roster.json`)."""
         return {
             "v": ROSTER_VERSION,
             "fleet": self.fleet,
@@ -84,6 +86,7 @@ class Roster:
 
     @classmethod
     def from_json(cls, data: Any, where: str = "roster") -> Roster:
+        """A roster from the content of `roster.json`; KeysError naming `where` if it is not one."""
         try:
             if data.get("v") != ROSTER_VERSION:
                 raise KeysError(f"{where}: version {data.get('v')!r}, expected {ROSTER_VERSION}")

@@ -33,6 +33,7 @@ def endpoint_host(endpoint: str) -> tuple[str, str]:
 
 
 def is_loopback(host: str) -> bool:
+    """Whether `host` (an IP address or ``localhost``) is this machine's loopback; names are not resolved."""
     if host == "localhost":
         return True
     try:
@@ -59,6 +60,26 @@ def check_links(listen: list[str] | None, connect: list[str] | None, *, secure: 
                 "fleet and command every drone. Give --keys DIR (mutual TLS and access control; see `swarm keys "
                 "init`), listen on 127.0.0.1, or pass --insecure to accept the risk"
             )
+
+
+def checked_keys(
+    args: Any, identity: str, fleet: str | None, listen: list[str] | None, connect: list[str] | None
+) -> str | None:
+    """Check a node's endpoints and identity against its `--keys` / `--insecure` options (`args`).
+
+    Returns:
+        The keys directory, or None for a node without keys (it may listen on loopback only, unless
+        `args.insecure`).
+
+    Raises:
+        LinkPolicyError: an endpoint the node's security refuses.
+        KeysError: the identity cannot be loaded or checked (naming the file and the reason).
+    """
+    keys_dir = getattr(args, "keys", None)
+    check_links(listen, connect, secure=keys_dir is not None, insecure=getattr(args, "insecure", False))
+    if keys_dir is not None:
+        load_identity(keys_dir, identity, fleet)
+    return keys_dir
 
 
 def node_security(keys_dir: str | Path, name: str, fleet: str | None = None, *, enforce: bool = True) -> dict[str, Any]:

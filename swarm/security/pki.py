@@ -156,6 +156,7 @@ def read_file(path: Path, what: str) -> bytes:
 
 
 def load_cert(path: Path, what: str) -> x509.Certificate:
+    """The PEM certificate at `path`; KeysError naming `what` and the file if it cannot be had."""
     pem = read_file(path, what)
     try:
         return x509.load_pem_x509_certificate(pem)
@@ -164,6 +165,7 @@ def load_cert(path: Path, what: str) -> x509.Certificate:
 
 
 def common_name(cert: x509.Certificate) -> str | None:
+    """The first CN of `cert`'s subject, or None."""
     cns = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
     return str(cns[0].value) if cns else None
 
