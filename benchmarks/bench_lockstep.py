@@ -5,16 +5,16 @@ cells around it, Algorithm 1, PSO, vehicle at 2 ms) in one process on one core. 
 grid 2 m apart (>= 2 c) flying to a common target with dd_ip = 1 m (paper-4.4 parameters); the
 3-agent row is paper-4.4 itself.
 
-    python benchmarks/bench_lockstep.py            # table + benchmarks/results/bench_lockstep.json
+    python benchmarks/bench_lockstep.py [--quick] [--out FILE]   # table + benchmarks/results/bench_lockstep.json
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
-from pathlib import Path
+
+from harness import add_out_option, write_json
 
 from agents.lockstep import run_lockstep
 from swarm.scenario import Scenario, load_scenario, shipped_scenario
@@ -38,6 +38,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--quick", action="store_true")
+    add_out_option(ap, "bench_lockstep")
     args = ap.parse_args()
     rows = []
     paper = load_scenario(shipped_scenario("paper-4.4"))
@@ -69,9 +70,7 @@ def main() -> None:
             f"{r['case']:<10} {r['agents']:>6} {r['sim_s']:>6g} {r['wall_s']:>7.2f} {r['real_time_factor']:>11.2f} "
             f"{r['min_separation_m']!s:>9} {r['safety_violations']:>5}"
         )
-    out = Path(__file__).parent / "results" / "bench_lockstep.json"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps(rows, indent=2) + "\n")
+    print(f"wrote {write_json(args.out, rows)}")
 
 
 if __name__ == "__main__":
