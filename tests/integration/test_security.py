@@ -36,8 +36,8 @@ from swarm import keys
 from swarm.fleet import Fleet
 from swarm.messages import CMD_ENCODING, CircleObstacleMsg, LandCmd, StateMsg, TargetCmd, encode
 from swarm.security import init_keys, node_security
+from swarm.testing.wait import wait_until
 from swarm.transport import build_config, free_port, open_session
-from tests.integration.conftest import wait_for
 
 pytestmark = [pytest.mark.integration]
 AGENTS = {"a1": (0.0, 0.0), "a2": (2.0, 0.0)}
@@ -66,7 +66,7 @@ class SecureFleet:
             mode="peer", listen=[f"tls/127.0.0.1:{free_port()}"], connect=self.entry, security=sec, to_peer="always"
         )
         s = open_session(cfg)
-        wait_for(lambda: len(list(s.info.peers_zid())) >= len(AGENTS), 10.0, f"{identity}'s links to the agents")
+        wait_until(lambda: len(list(s.info.peers_zid())) >= len(AGENTS), 10.0, f"{identity}'s links to the agents")
         return s
 
     def dump_logs(self) -> str:
@@ -107,7 +107,7 @@ def secure_fleet(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPa
                 st = op.states(timeout_s=0.5)
                 return set(st) == set(AGENTS) and all(s.mode == "flying" for s in st.values())
 
-            wait_for(flying, 60.0, f"a1 and a2 flying over mutual TLS ({topology})")
+            wait_until(flying, 60.0, f"a1 and a2 flying over mutual TLS ({topology})")
         yield sf
     except BaseException:
         print(sf.dump_logs())
@@ -124,7 +124,7 @@ def _connect(sf: SecureFleet, identity: str = "operator") -> Fleet:
         except Exception:
             return None
 
-    return wait_for(attempt, 30.0, f"a {identity} session")
+    return wait_until(attempt, 30.0, f"a {identity} session")
 
 
 class StateWitness:
@@ -154,7 +154,7 @@ class StateWitness:
             got = self.since(mark)
             return got if all(sum(s.id == i for s in got) >= n for i in ids) else None
 
-        return wait_for(enough, 15.0, what)
+        return wait_until(enough, 15.0, what)
 
 
 def _self_signed(tmp: Path, cn: str) -> tuple[Path, Path]:
@@ -290,7 +290,7 @@ def test_the_observers_and_an_agents_commands_have_no_effect_the_operators_do(se
         obstacles = op.obstacles()
         assert not [o for o in obstacles if o.startswith("x")], f"an attacker's obstacle is known: {obstacles}"
         op.add_obstacle("genuine", CircleObstacleMsg(kind="circle", centre_m=(-5.0, -5.0), radius_m=0.2))
-        wait_for(lambda: "genuine" in op.obstacles(), 10.0, "the operator's obstacle in the agents' map")
+        wait_until(lambda: "genuine" in op.obstacles(), 10.0, "the operator's obstacle in the agents' map")
         assert not [s for s in witness.since(0) if s.cmd_id in spoofed]
 
 
@@ -369,7 +369,7 @@ def test_an_agent_hears_its_own_commands_not_anothers(secure_fleet: SecureFleet)
                 op.push("a1", dvel_mps=(0.0, 0.0, 0.0), wait_s=0)  # for a1: heard once the subscription is known
                 return any("/agent/a1/" in k for k in list(got))
 
-            wait_for(own_heard, 10.0, "a1's certificate hearing a command addressed to a1", period_s=0.2)
+            wait_until(own_heard, 10.0, "a1's certificate hearing a command addressed to a1", period_s=0.2)
             op.push("a2", dvel_mps=(0.0, 0.0, 0.0), wait_s=10.0)  # after a1's, on the same links
         assert not [k for k in got if "/agent/a2/" in k], got
     finally:
