@@ -21,9 +21,12 @@ Sections (all in one invocation, same machine):
   3. start-up: spawn -> liveliness token, spawn -> first state, spawn -> first plan, numba cache
      cold (fresh NUMBA_CACHE_DIR) and warm (the same dir again), plus a phase breakdown measured
      inside a probe agent.
+  4. with --secure: each fleet again over mutual TLS with access control right after the plain one,
+     and warm start-ups plain and secure interleaved; CPU per agent, latency p99 and start-up side by
+     side (fleet_secure.py).
 
-Run: python benchmarks/bench_fleet.py [--quick] [--sizes 3,10,20] [--seconds 20] [--repeats 3]
-Writes benchmarks/results/bench_fleet.json. Every process started here is in its own process group
+Run: python benchmarks/bench_fleet.py [--quick] [--sizes 3,10,20] [--seconds 20] [--repeats 3] [--secure]
+Writes benchmarks/results/bench_fleet.json (bench_fleet_secure.json with --secure). Every process started here is in its own process group
 and is stopped by pid (SIGINT, then SIGKILL after a grace period), whatever happens.
 
 The parts: fleet_roles.py (the probe agent and the raw Zenoh peers, run as child processes),
@@ -43,8 +46,9 @@ from typing import Any
 
 from fleet_report import median_over_runs, print_report
 from fleet_run import run_fleet
+from fleet_secure import compare_fleets, print_security, run_startup_pairs, verdict
 from fleet_startup import run_startup
-from harness import add_out_option, dist_version, run_meta, write_json
+from harness import add_out_option, dist_version, result_path, run_meta, write_json
 
 LATENCY_DEFINITION = (
     "ours: time.time() when a neighbour's state enters the probe agent's "
@@ -66,11 +70,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=1, help="runs of every size; medians over them are printed")
     ap.add_argument("--stagger", type=float, default=0.1, help="delay between agent starts [s]")
     ap.add_argument("--no-startup", action="store_true")
+    ap.add_argument(
+        "--secure",
+        action="store_true",
+        help="also fly each fleet over mutual TLS with access control, and compare (fleet_secure.py); "
+        "writes bench_fleet_secure.json unless --out is given",
+    )
     add_out_option(ap, "bench_fleet")
     ap.add_argument("--keep-tmp", action="store_true", help="keep the logs and per-sample data")
     a = ap.parse_args(argv)
     if a.repeats < 1:
         ap.error("--repeats must be at least 1")
+    if a.secure and a.out == result_path("bench_fleet"):
+        a.out = result_path("bench_fleet_secure")
     sizes = [int(s) for s in (a.sizes or ("3,10" if a.quick else "3,10,20")).split(",")]
     seconds = a.seconds if a.seconds is not None else (6.0 if a.quick else 30.0)
     chunks = a.chunks or (2 if a.quick else 4)
@@ -100,7 +112,17 @@ def main(argv: list[str] | None = None) -> int:
             for n in sizes:
                 print(f"fleet of {n} (run {rep + 1} of {a.repeats}) ...", flush=True)
                 res["fleets"].append({**run_fleet(n, seconds, chunks, tmp, a.stagger), "run": rep + 1})
+                if a.secure:  # the same fleet with security, right after: the pair shares the machine's state
+                    print(f"fleet of {n}, secure (run {rep + 1} of {a.repeats}) ...", flush=True)
+                    secure = run_fleet(n, seconds, chunks, tmp, a.stagger, secure=True)
+                    res.setdefault("fleets_secure", []).append({**secure, "run": rep + 1})
         res["medians"] = median_over_runs(res["fleets"])
+        if a.secure:
+            res["security"] = {"fleets": compare_fleets(res["fleets"], res["fleets_secure"])}
+            if not a.no_startup:
+                print("start-up, plain and secure ...", flush=True)
+                res["security"]["startup"] = run_startup_pairs(tmp, warm_runs)
+            res["security"]["verdict"] = verdict(res["security"])
         if not a.no_startup:
             print("start-up ...", flush=True)
             res["startup"] = run_startup(tmp, warm_runs)
@@ -110,6 +132,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"logs kept in {tmp}", file=sys.stderr)
     res["meta"]["total_s"] = round(time.monotonic() - t_all, 1)
     print_report(res)
+    if a.secure:
+        print_security(res["security"])
     out = write_json(a.out, res)
     print(f"\nwrote {out} ({res['meta']['total_s']} s)")
     if a.keep_tmp:

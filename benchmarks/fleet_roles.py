@@ -106,7 +106,7 @@ def role_probe(a: argparse.Namespace) -> int:
             self._pub = type("Pub", (), {"put": staticmethod(first_put), "undeclare": self._pub.undeclare})()
 
     cfg = load_agent_config(a.config, id=a.id, fleet=a.fleet, x0_m=a.x0, y0_m=a.y0)
-    link = LinkOptions(listen=[a.listen], connect=a.connect or None)
+    link = LinkOptions(listen=[a.listen], connect=a.connect or None, keys=a.keys, identity=a.id if a.keys else None)
     rt = ProbeRuntime(cfg, stop, link)
     try:
         code = rt.run()
@@ -304,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     roles = {"probe": role_probe, "rawpub": role_rawpub, "rawsub": role_rawsub, "rawpeer": role_rawpeer}
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("role", choices=sorted(roles))
-    for f in ("--id", "--fleet", "--listen", "--key", "--config", "--out"):
+    for f in ("--id", "--fleet", "--listen", "--key", "--config", "--out", "--keys"):
         ap.add_argument(f)
     ap.add_argument("--connect", action="append", default=[])
     ap.add_argument("--x0", type=float, default=0.0)

@@ -39,20 +39,27 @@ class Layout:
     raw: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)  # "rawpub", "rawsub"
 
 
-def _start(procs: Procs, fleet: str, n: int, tmp: Path, stagger_s: float) -> Layout:
-    """N agents on a grid (the last a probe), the first two the seeds of the others, then the raw pair."""
+def _start(procs: Procs, fleet: str, n: int, tmp: Path, stagger_s: float, keys: Path | None = None) -> Layout:
+    """N agents on a grid (the last a probe), the first two the seeds of the others, then the raw pair.
+
+    With `keys` (a keys directory holding `uav0` ... `uav<n-1>`) the agents fly over mutual TLS with
+    access control; the raw pair stays plain (it is the baseline).
+    """
     from swarm.transport import free_port
+
+    sec = ["--keys", str(keys)] if keys else []
+    proto = "tls" if keys else "tcp"
 
     cols = math.ceil(math.sqrt(n))
     ids = [f"uav{i}" for i in range(n)]
     lay = Layout(ids=ids, probe_id=ids[-1], seeds=[])
     for i, aid in enumerate(ids):
-        ep = f"tcp/{HOST}:{free_port()}"
+        ep = f"{proto}/{HOST}:{free_port()}"
         x, y = (i % cols) * SPACING_M, (i // cols) * SPACING_M
         if aid == lay.probe_id:
-            cmd = probe_cmd(fleet, aid, x, y, ep, lay.seeds, tmp / f"probe-{fleet}.json")
+            cmd = probe_cmd(fleet, aid, x, y, ep, lay.seeds, tmp / f"probe-{fleet}.json", *sec)
         else:
-            cmd = agent_cmd(fleet, aid, x, y, ep, lay.seeds)
+            cmd = agent_cmd(fleet, aid, x, y, ep, lay.seeds, *sec)
         lay.agents[aid] = procs.spawn(cmd, aid)
         if len(lay.seeds) < 2:
             lay.seeds.append(ep)
@@ -66,11 +73,11 @@ def _start(procs: Procs, fleet: str, n: int, tmp: Path, stagger_s: float) -> Lay
     return lay
 
 
-def _connect(fleet: str, seeds: list[str]) -> Any:
+def _connect(fleet: str, seeds: list[str], keys: Path | None = None) -> Any:
     from swarm.fleet import Fleet
 
     try:
-        return Fleet.connect(fleet=fleet, connect=seeds[:1])
+        return Fleet.connect(fleet=fleet, connect=seeds[:1], keys_dir=keys)
     except Exception:  # the seed is not listening yet: try again
         return None
 
@@ -136,8 +143,22 @@ def _measure(client: Any, pids: dict[str, int], seconds: float) -> Window:
     )
 
 
-def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) -> dict[str, Any]:
+def fleet_keys(tmp: Path, fleet: str, ids: list[str]) -> Path:
+    """A throwaway CA and identities for `ids` of `fleet` (as `swarm launch --secure` makes)."""
+    from swarm.security import init_keys
+
+    keys = tmp / f"keys-{fleet}"
+    init_keys(keys, fleet, ids)
+    return keys
+
+
+def run_fleet(
+    n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float, secure: bool = False
+) -> dict[str, Any]:
     """One fleet of `n` agents measured over a window of `seconds`, then the raw fleet next to it.
+
+    With `secure` the fleet (and the benchmark's client) flies over mutual TLS with access control,
+    with a throwaway CA.
 
     Returns:
         The fleet's figures (`fleet_summary.summarise`); its keys are what bench_fleet.json holds per fleet.
@@ -147,12 +168,13 @@ def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) 
         RuntimeError: a child exited before it was stopped.
     """
     fleet = f"bench-{uuid.uuid4().hex[:8]}"
+    keys = fleet_keys(tmp, fleet, [f"uav{i}" for i in range(n)]) if secure else None
     procs = Procs(tmp)
     client: Any = None
     try:
-        lay = _start(procs, fleet, n, tmp, stagger_s)
+        lay = _start(procs, fleet, n, tmp, stagger_s, keys)
         t_spawned = time.monotonic()
-        client = wait_for(lambda: _connect(fleet, lay.seeds), 30.0, "a client session", procs=procs)
+        client = wait_for(lambda: _connect(fleet, lay.seeds, keys), 30.0, "a client session", procs=procs)
         t_members = _wait_ready(procs, client, n, set(lay.ids), t_spawned)
         pids = {k: p.pid for k, p in {**lay.agents, **lay.raw}.items()}
         win = _measure(client, pids, seconds)
@@ -168,7 +190,7 @@ def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) 
         "rawsub": wait_file(tmp / f"rawsub-{fleet}.json", 10.0),
         "rawpub": wait_file(tmp / f"rawpub-{fleet}.json", 10.0),
     }
-    out = {"n": n, "fleet": fleet}
+    out = {"n": n, "fleet": fleet, "secure": keys is not None}
     return {**out, **summarise(lay.ids, lay.probe_id, win, children, raw_fleet, chunks, t_members)}
 
 

@@ -9,6 +9,7 @@ again); a probe agent (`fleet_roles.role_probe`) adds the phases inside the proc
 
 from __future__ import annotations
 
+import json
 import tempfile
 import threading
 import time
@@ -17,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from fleet_roles import agent_cmd, probe_cmd, raw_config
+from fleet_run import fleet_keys
 from harness import HOST, Procs, median_fields, wait_file, wait_for
 
 STARTUP_DEFS = {
@@ -32,7 +34,9 @@ STARTUP_DEFS = {
 }
 
 
-def startup_once(tmp: Path, numba_dir: Path, variant: str, probe: bool = False) -> dict[str, Any]:
+def startup_once(
+    tmp: Path, numba_dir: Path, variant: str, probe: bool = False, secure: bool = False
+) -> dict[str, Any]:
     """One agent into an empty fleet watched by a peer session here; times from just before Popen.
 
     Args:
@@ -40,6 +44,8 @@ def startup_once(tmp: Path, numba_dir: Path, variant: str, probe: bool = False) 
         numba_dir: the agent's NUMBA_CACHE_DIR.
         variant: "default" (the 1 m take-off) or "no-climb" (flying from tick 1).
         probe: run the probe agent, which adds its phases.
+        secure: the agent with keys (a throwaway CA; it checks its identity and holds the access
+            rules), over mutual TLS to the watching session (the fleet's observer).
     """
     import msgpack
     import zenoh
@@ -47,8 +53,20 @@ def startup_once(tmp: Path, numba_dir: Path, variant: str, probe: bool = False) 
     from swarm.transport import free_port
 
     fleet = f"bench-{uuid.uuid4().hex[:8]}"
-    watch_ep = f"tcp/{HOST}:{free_port()}"
-    ep = f"tcp/{HOST}:{free_port()}"
+    proto = "tls" if secure else "tcp"
+    watch_ep = f"{proto}/{HOST}:{free_port()}"
+    ep = f"{proto}/{HOST}:{free_port()}"
+    watch_cfg = raw_config(watch_ep, [])
+    if secure:
+        from swarm.security import node_security
+
+        keys = fleet_keys(tmp, fleet, ["uav0"])
+        link = node_security(keys, "observer", enforce=False)["transport"]["link"]
+        watch_cfg.insert_json5("transport/link/protocols", json.dumps(link["protocols"]))
+        watch_cfg.insert_json5("transport/link/tls", json.dumps(link["tls"]))
+        extra_keys = ["--keys", str(keys)]
+    else:
+        extra_keys = []
     ev: dict[str, float] = {}
     lock = threading.Lock()
 
@@ -72,7 +90,7 @@ def startup_once(tmp: Path, numba_dir: Path, variant: str, probe: bool = False) 
         extra = ["--config", str(cfg)]
     procs = Procs(tmp)
     out = tmp / f"startup-probe-{fleet}.json"
-    with zenoh.open(raw_config(watch_ep, [])) as s:
+    with zenoh.open(watch_cfg) as s:
         subs = [
             s.liveliness().declare_subscriber(f"swarm/{fleet}/alive/*", on_alive, history=True),
             s.declare_subscriber(f"swarm/{fleet}/state/**", on_state),
@@ -80,9 +98,9 @@ def startup_once(tmp: Path, numba_dir: Path, variant: str, probe: bool = False) 
         try:
             env = {"NUMBA_CACHE_DIR": str(numba_dir)}
             if probe:
-                cmd = probe_cmd(fleet, "uav0", 0.0, 0.0, ep, [watch_ep], out, *extra)
+                cmd = probe_cmd(fleet, "uav0", 0.0, 0.0, ep, [watch_ep], out, *extra, *extra_keys)
             else:
-                cmd = agent_cmd(fleet, "uav0", 0.0, 0.0, ep, [watch_ep], *extra)
+                cmd = agent_cmd(fleet, "uav0", 0.0, 0.0, ep, [watch_ep], *extra, *extra_keys)
             t_spawn = time.time()
             procs.spawn(cmd, "startup", env=env)
             wait_for(lambda: "first_flying_state" in ev, 120.0, "first flying state", period_s=0.005, procs=procs)
