@@ -21,13 +21,15 @@ Sections (all in one invocation, same machine):
   3. start-up: spawn -> liveliness token, spawn -> first state, spawn -> first plan, numba cache
      cold (fresh NUMBA_CACHE_DIR) and warm (the same dir again), plus a phase breakdown measured
      inside a probe agent.
-  4. with --secure: each fleet again over mutual TLS with access control right after the plain one,
-     and warm start-ups plain and secure interleaved; CPU per agent, latency p99 and start-up side by
-     side (fleet_secure.py).
+  4. with --secure: each plain fleet flies next to a secure one of the same size (mutual TLS and
+     access control), both measured over one window, and warm start-ups run plain and secure
+     interleaved; CPU per agent, latency p99 and start-up side by side (fleet_secure.py). The
+     fleets of sections 1 and 2 are then those plain fleets, which shared the machine with another.
 
 Run: python benchmarks/bench_fleet.py [--quick] [--sizes 3,10,20] [--seconds 20] [--repeats 3] [--secure]
-Writes benchmarks/results/bench_fleet.json (bench_fleet_secure.json with --secure). Every process started here is in its own process group
-and is stopped by pid (SIGINT, then SIGKILL after a grace period), whatever happens.
+Writes benchmarks/results/bench_fleet.json (bench_fleet_secure.json with --secure). Every process
+started here is in its own process group and is stopped by pid (SIGINT, then SIGKILL after a grace
+period), whatever happens.
 
 The parts: fleet_roles.py (the probe agent and the raw Zenoh peers, run as child processes),
 fleet_run.py (sections 1 and 2: one fleet and its windows), fleet_summary.py (their figures),
@@ -46,7 +48,7 @@ from typing import Any
 
 from fleet_report import median_over_runs, print_report
 from fleet_run import run_fleet
-from fleet_secure import compare_fleets, print_security, run_startup_pairs, verdict
+from fleet_secure import compare_fleets, print_security, run_fleet_pair, run_startup_pairs, verdict
 from fleet_startup import run_startup
 from harness import add_out_option, dist_version, result_path, run_meta, write_json
 
@@ -110,12 +112,14 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for rep in range(a.repeats):  # sizes interleaved: a slow spell of the machine hits every size
             for n in sizes:
+                if a.secure:  # a plain and a secure fleet side by side, measured over one window
+                    print(f"fleets of {n}, plain and secure together (run {rep + 1} of {a.repeats}) ...", flush=True)
+                    plain, secure = run_fleet_pair(n, seconds, chunks, tmp, a.stagger)
+                    res["fleets"].append({**plain, "run": rep + 1})
+                    res.setdefault("fleets_secure", []).append({**secure, "run": rep + 1})
+                    continue
                 print(f"fleet of {n} (run {rep + 1} of {a.repeats}) ...", flush=True)
                 res["fleets"].append({**run_fleet(n, seconds, chunks, tmp, a.stagger), "run": rep + 1})
-                if a.secure:  # the same fleet with security, right after: the pair shares the machine's state
-                    print(f"fleet of {n}, secure (run {rep + 1} of {a.repeats}) ...", flush=True)
-                    secure = run_fleet(n, seconds, chunks, tmp, a.stagger, secure=True)
-                    res.setdefault("fleets_secure", []).append({**secure, "run": rep + 1})
         res["medians"] = median_over_runs(res["fleets"])
         if a.secure:
             res["security"] = {"fleets": compare_fleets(res["fleets"], res["fleets_secure"])}

@@ -152,13 +152,8 @@ def fleet_keys(tmp: Path, fleet: str, ids: list[str]) -> Path:
     return keys
 
 
-def run_fleet(
-    n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float, secure: bool = False
-) -> dict[str, Any]:
+def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) -> dict[str, Any]:
     """One fleet of `n` agents measured over a window of `seconds`, then the raw fleet next to it.
-
-    With `secure` the fleet (and the benchmark's client) flies over mutual TLS with access control,
-    with a throwaway CA.
 
     Returns:
         The fleet's figures (`fleet_summary.summarise`); its keys are what bench_fleet.json holds per fleet.
@@ -168,13 +163,12 @@ def run_fleet(
         RuntimeError: a child exited before it was stopped.
     """
     fleet = f"bench-{uuid.uuid4().hex[:8]}"
-    keys = fleet_keys(tmp, fleet, [f"uav{i}" for i in range(n)]) if secure else None
     procs = Procs(tmp)
     client: Any = None
     try:
-        lay = _start(procs, fleet, n, tmp, stagger_s, keys)
+        lay = _start(procs, fleet, n, tmp, stagger_s)
         t_spawned = time.monotonic()
-        client = wait_for(lambda: _connect(fleet, lay.seeds, keys), 30.0, "a client session", procs=procs)
+        client = wait_for(lambda: _connect(fleet, lay.seeds), 30.0, "a client session", procs=procs)
         t_members = _wait_ready(procs, client, n, set(lay.ids), t_spawned)
         pids = {k: p.pid for k, p in {**lay.agents, **lay.raw}.items()}
         win = _measure(client, pids, seconds)
@@ -185,13 +179,20 @@ def run_fleet(
         if client is not None:
             client.close()
         procs.close()
+    out = {"n": n, "fleet": fleet}
+    return {**out, **figures(tmp, fleet, lay, win, raw_fleet, chunks, t_members)}
+
+
+def figures(
+    tmp: Path, fleet: str, lay: Layout, win: Window, raw_fleet: dict[str, Any], chunks: int, t_members: float
+) -> dict[str, Any]:
+    """`summarise` of one measured fleet, with what its probe and raw pair wrote once stopped."""
     children = {
         "probe": wait_file(tmp / f"probe-{fleet}.json", 10.0),
         "rawsub": wait_file(tmp / f"rawsub-{fleet}.json", 10.0),
         "rawpub": wait_file(tmp / f"rawpub-{fleet}.json", 10.0),
     }
-    out = {"n": n, "fleet": fleet, "secure": keys is not None}
-    return {**out, **summarise(lay.ids, lay.probe_id, win, children, raw_fleet, chunks, t_members)}
+    return summarise(lay.ids, lay.probe_id, win, children, raw_fleet, chunks, t_members)
 
 
 def run_raw_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) -> dict[str, Any]:

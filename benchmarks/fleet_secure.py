@@ -1,10 +1,12 @@
 """`bench_fleet.py --secure`: the same fleets and start-ups with and without security, side by side.
 
-For every size and run, a plain fleet and then a secure one (mutual TLS and access control, a
-throwaway CA, `fleet_run.run_fleet(secure=True)`) fly in turn on the same machine; the ratios are
-taken pair by pair (secure over plain), then their medians over the runs. Start-up: warm no-climb
-start-ups (`fleet_startup.startup_once`), plain and secure interleaved, after one plain run that
-fills the numba cache; the extra time is the difference of their medians.
+For every size and run, a plain fleet and a secure one (mutual TLS and access control, a throwaway
+CA) of N agents each fly *at the same time* on the same machine and are measured over the same
+window (`run_fleet_pair`): on a shared, noisy machine two windows one after the other differ more
+than security does (the raw Zenoh pair's own p99 moved 0.5 to 40 ms between such windows). The
+ratios are taken pair by pair (secure over plain), then their medians over the runs. Start-up:
+warm no-climb start-ups (`fleet_startup.startup_once`), plain and secure interleaved, after one
+plain run that fills the numba cache; the extra time is the difference of their medians.
 
 Figures: CPU per agent (`cpu_pct_mean`, the plain agents of the fleet, % of one core over the
 window), state latency p99 at the probe agent (`latency.ours.p99_ms`, median over chunks), and
@@ -14,15 +16,72 @@ start-up from spawn to the liveliness token, the first state and the first flyin
 from __future__ import annotations
 
 import tempfile
+import threading
+import time
+import uuid
 from pathlib import Path
 from typing import Any
 
 from fleet_report import table
+from fleet_run import _connect, _measure, _start, _wait_ready, figures, fleet_keys, run_raw_fleet
 from fleet_startup import startup_once
-from harness import median_fields, ratio
+from harness import Procs, median_fields, ratio, wait_for
 
 TARGETS = {"cpu_ratio_max": 1.1, "p99_ratio_max": 1.2, "startup_extra_s_max": 0.2}
 STARTUP_KEYS = ("token", "first_state", "first_flying_state")
+
+
+def run_fleet_pair(
+    n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A plain and a secure fleet of `n` agents, flying together, measured over one window.
+
+    Each has its own probe agent, raw pair and client (the secure one's with the operator's keys);
+    both windows start together (one thread each), then one raw fleet window follows next to both.
+
+    Returns:
+        The plain fleet's figures and the secure one's (`fleet_run.figures`), each with `n`, `fleet`
+        and `secure`.
+    """
+    kinds = ("plain", "secure")
+    names = {k: f"bench-{uuid.uuid4().hex[:8]}" for k in kinds}
+    keys = {"plain": None, "secure": fleet_keys(tmp, names["secure"], [f"uav{i}" for i in range(n)])}
+    procs = Procs(tmp)
+    clients: dict[str, Any] = {}
+    wins: dict[str, Any] = {}
+    try:
+        lays = {k: _start(procs, names[k], n, tmp, stagger_s, keys[k]) for k in kinds}
+        t_spawned = time.monotonic()
+        t_members = {}
+        for k in kinds:
+            clients[k] = wait_for(
+                lambda k=k: _connect(names[k], lays[k].seeds, keys[k]), 30.0, f"a {k} client", procs=procs
+            )
+            t_members[k] = _wait_ready(procs, clients[k], n, set(lays[k].ids), t_spawned)
+        pids = {k: {name: p.pid for name, p in {**lays[k].agents, **lays[k].raw}.items()} for k in kinds}
+
+        def measure(k: str) -> None:
+            wins[k] = _measure(clients[k], pids[k], seconds)
+
+        threads = [threading.Thread(target=measure, args=(k,)) for k in kinds]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        if set(wins) != set(kinds):
+            raise RuntimeError("a measurement window failed (see the traceback above)")
+        print(f"raw fleet of {n} next to both ...", flush=True)
+        raw_fleet = run_raw_fleet(n, seconds, chunks, tmp, 0.02)
+    finally:
+        for c in clients.values():
+            c.close()
+        procs.close()
+    out = {
+        k: {"n": n, "fleet": names[k], "secure": k == "secure"}
+        | figures(tmp, names[k], lays[k], wins[k], dict(raw_fleet), chunks, t_members[k])  # summarise pops from it
+        for k in kinds
+    }
+    return out["plain"], out["secure"]
 
 
 def _p99(f: dict[str, Any]) -> float | None:

@@ -34,9 +34,7 @@ STARTUP_DEFS = {
 }
 
 
-def startup_once(
-    tmp: Path, numba_dir: Path, variant: str, probe: bool = False, secure: bool = False
-) -> dict[str, Any]:
+def startup_once(tmp: Path, numba_dir: Path, variant: str, probe: bool = False, secure: bool = False) -> dict[str, Any]:
     """One agent into an empty fleet watched by a peer session here; times from just before Popen.
 
     Args:
