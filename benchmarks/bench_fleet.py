@@ -125,7 +125,10 @@ def main(argv: list[str] | None = None) -> int:
             res["security"] = {"fleets": compare_fleets(res["fleets"], res["fleets_secure"])}
             if not a.no_startup:
                 print("start-up, plain and secure ...", flush=True)
-                res["security"]["startup"] = run_startup_pairs(tmp, warm_runs)
+                try:  # a start-up that times out on a loaded machine must not lose the fleets' figures
+                    res["security"]["startup"] = run_startup_pairs(tmp, warm_runs)
+                except (TimeoutError, RuntimeError) as exc:
+                    res["security"]["startup"] = {"error": str(exc)}
             res["security"]["verdict"] = verdict(res["security"])
         if not a.no_startup:
             print("start-up ...", flush=True)

@@ -5,8 +5,8 @@ CA) of N agents each fly *at the same time* on the same machine and are measured
 window (`run_fleet_pair`): on a shared, noisy machine two windows one after the other differ more
 than security does (the raw Zenoh pair's own p99 moved 0.5 to 40 ms between such windows). The
 ratios are taken pair by pair (secure over plain), then their medians over the runs. Start-up:
-warm no-climb start-ups (`fleet_startup.startup_once`), plain and secure interleaved, after one
-plain run that fills the numba cache; the extra time is the difference of their medians.
+warm no-climb start-ups (`fleet_startup.startup_once`), plain and secure interleaved, on numba's
+own cache after one unmeasured run fills it; the extra time is the difference of their medians.
 
 Figures: CPU per agent (`cpu_pct_mean`, the plain agents of the fleet, % of one core over the
 window), state latency p99 at the probe agent (`latency.ours.p99_ms`, median over chunks), and
@@ -15,7 +15,6 @@ start-up from spawn to the liveliness token, the first state and the first flyin
 
 from __future__ import annotations
 
-import tempfile
 import threading
 import time
 import uuid
@@ -113,12 +112,11 @@ def compare_fleets(plain: list[dict[str, Any]], secure: list[dict[str, Any]]) ->
 
 def run_startup_pairs(tmp: Path, warm_runs: int) -> dict[str, Any]:
     """`warm_runs` start-ups of each kind, plain and secure interleaved, and the secure extra time."""
-    numba_dir = Path(tempfile.mkdtemp(prefix="numba-bench-", dir=tmp))
-    startup_once(tmp, numba_dir, "no-climb")  # fills the cache: every measured run is warm
+    startup_once(tmp, None, "no-climb")  # not measured: fills numba's own cache, so every run below is warm
     runs: dict[str, list[dict[str, Any]]] = {"plain": [], "secure": []}
     for _ in range(warm_runs):
-        runs["plain"].append(startup_once(tmp, numba_dir, "no-climb"))
-        runs["secure"].append(startup_once(tmp, numba_dir, "no-climb", secure=True))
+        runs["plain"].append(startup_once(tmp, None, "no-climb"))
+        runs["secure"].append(startup_once(tmp, None, "no-climb", secure=True))
     med = {k: median_fields(v) for k, v in runs.items()}
     extra = {k: _minus(med["secure"].get(k), med["plain"].get(k)) for k in STARTUP_KEYS}
     return {"runs": runs, "median": med, "extra_s": extra}
@@ -165,7 +163,7 @@ def print_security(sec: dict[str, Any]) -> None:
     head = ["N", "CPU/agent plain %", "secure %", "ratio", "p99 plain ms", "secure ms", "ratio"]
     table("4. security: plain vs mutual TLS + access control (medians over runs of per-run ratios)", head, rows)
     su = sec.get("startup")
-    if su:
+    if su and "median" in su:
         med = su["median"]
         srows = [[k, med["plain"].get(k), med["secure"].get(k), su["extra_s"][k]] for k in STARTUP_KEYS]
         table("4b. security: warm start-up [s from spawn, medians]", ["to", "plain", "secure", "extra"], srows)

@@ -34,12 +34,14 @@ STARTUP_DEFS = {
 }
 
 
-def startup_once(tmp: Path, numba_dir: Path, variant: str, probe: bool = False, secure: bool = False) -> dict[str, Any]:
+def startup_once(
+    tmp: Path, numba_dir: Path | None, variant: str, probe: bool = False, secure: bool = False
+) -> dict[str, Any]:
     """One agent into an empty fleet watched by a peer session here; times from just before Popen.
 
     Args:
         tmp: logs and the probe's output go here.
-        numba_dir: the agent's NUMBA_CACHE_DIR.
+        numba_dir: the agent's NUMBA_CACHE_DIR (None: numba's default cache, as the fleets use).
         variant: "default" (the 1 m take-off) or "no-climb" (flying from tick 1).
         probe: run the probe agent, which adds its phases.
         secure: the agent with keys (a throwaway CA; it checks its identity and holds the access
@@ -94,7 +96,7 @@ def startup_once(tmp: Path, numba_dir: Path, variant: str, probe: bool = False, 
             s.declare_subscriber(f"swarm/{fleet}/state/**", on_state),
         ]
         try:
-            env = {"NUMBA_CACHE_DIR": str(numba_dir)}
+            env = {"NUMBA_CACHE_DIR": str(numba_dir)} if numba_dir else {}  # None: numba's own cache
             if probe:
                 cmd = probe_cmd(fleet, "uav0", 0.0, 0.0, ep, [watch_ep], out, *extra, *extra_keys)
             else:
