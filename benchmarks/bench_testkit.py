@@ -12,7 +12,7 @@ Two parts, in one invocation on one machine:
      processes carrying the marker are counted (and then killed by pid, so that a leftover
      cannot spoil the next run).
 
-Run: python benchmarks/bench_testkit.py [--rounds 5] [--uses 20]
+Run: python benchmarks/bench_testkit.py [--rounds 5] [--uses 20] [--out FILE]
 Prints the figures and writes benchmarks/results/bench_testkit.json. Timing on a shared machine is
 noisy: medians are reported, with the load average at the start and the end.
 """
@@ -20,9 +20,7 @@ noisy: medians are reported, with the load average at the start and the end.
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
 import signal
 import statistics
 import subprocess
@@ -31,14 +29,15 @@ import tempfile
 import textwrap
 import time
 import uuid
+from collections.abc import Callable
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-_ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(_ROOT))
-RESULTS = _ROOT / "benchmarks" / "results" / "bench_testkit.json"
+from harness import add_out_option, invocation, machine, wait_for, write_json
 
-from swarm.testing.harness import SwarmFleet, warm_numba_cache  # noqa: E402
+from agents.processes import signal_group
+from swarm.testing.harness import SwarmFleet, warm_numba_cache
 
 # The user project: every test writes its fleet's name to a file first; `ready` tells the benchmark
 # when to interrupt a run of `test_interrupted`.
@@ -109,28 +108,47 @@ def loadavg() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
+def listening_s(fl: SwarmFleet, t0_wall: float) -> float:
+    """Call -> the last agent's "listening on" log line (interpreter, imports, kernels, session)."""
+    latest = 0.0
+    for aid in fl.ids:
+        for line in fl.logs(aid).splitlines():
+            if "listening on" in line:
+                stamp = datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
+                latest = max(latest, stamp - t0_wall)
+                break
+    return latest
+
+
 def ready_and_teardown(rounds: int, base: Path) -> dict[str, Any]:
     t0 = time.monotonic()
     warmed = warm_numba_cache(base / "warm-up.log")
     warm_up_s = time.monotonic() - t0
-    ready, teardown, left = [], [], 0
+    ready, listening, teardown, left = [], [], [], 0
     for k in range(rounds):
         fl = SwarmFleet(base / f"round-{k}")
         try:
-            t0 = time.monotonic()
+            t0, t0_wall = time.monotonic(), time.time()
             fl.start_fleet(3)
             ready.append(time.monotonic() - t0)
+            listening.append(listening_s(fl, t0_wall))
         finally:
             t1 = time.monotonic()
             fl.close()
             teardown.append(time.monotonic() - t1)
             left += len(fl.running())
-        print(f"  round {k}: ready {ready[-1]:.2f} s, teardown {teardown[-1]:.3f} s")
+        print(
+            f"  round {k}: ready {ready[-1]:.2f} s (last agent listening after {listening[-1]:.2f} s),"
+            f" teardown {teardown[-1]:.3f} s"
+        )
     return {
         "warm_up_s": round(warm_up_s, 3),
         "warm_up_ok": warmed,
         "ready_s": [round(x, 3) for x in ready],
         "ready_s_median": round(statistics.median(ready), 3),
+        "ready_within_5_s": sum(r <= 5.0 for r in ready),
+        "last_agent_listening_s": [round(x, 3) for x in listening],
+        "last_agent_listening_s_median": round(statistics.median(listening), 3),
         "teardown_s": [round(x, 4) for x in teardown],
         "teardown_s_median": round(statistics.median(teardown), 4),
         "teardown_s_max": round(max(teardown), 4),
@@ -146,29 +164,31 @@ def run_pytest(
     (project / "fleets.txt").unlink(missing_ok=True)
     env = {k: v for k, v in os.environ.items() if k != "PYTEST_DISABLE_PLUGIN_AUTOLOAD"}
     env["SWARM_TESTKIT_BENCH"] = marker
-    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *(f"test_user.py::{t}" for t in tests)]
+    basetemp = project / f"bt-{marker[:8]}"
+    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", f"--basetemp={basetemp}"]
+    cmd += [f"test_user.py::{t}" for t in tests]
     proc = subprocess.Popen(
         cmd, cwd=project, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True
     )
     t_signal = None
     try:
         if interrupt is not None:
-            deadline = time.monotonic() + timeout_s
-            while not (project / "ready").exists():
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    raise RuntimeError("the interrupted test never got its fleet flying")
-                time.sleep(0.05)
+            wait_for(lambda: (project / "ready").exists() or proc.poll() is not None, timeout_s, "a flying fleet")
+            if proc.poll() is not None:
+                raise RuntimeError("the interrupted test never got its fleet flying")
             proc.send_signal(interrupt)  # to pytest only, as a terminal's Ctrl-C or a CI runner would
             t_signal = time.monotonic()
         out, _ = proc.communicate(timeout=timeout_s)
     except BaseException:
-        os.killpg(proc.pid, signal.SIGKILL)
+        signal_group(proc, signal.SIGKILL)
         proc.communicate()
         raise
     exit_s = None if t_signal is None else round(time.monotonic() - t_signal, 3)
     left = marked_pids(f"SWARM_TESTKIT_BENCH={marker}".encode())
     kill_pids(left)
-    fleets = (project / "fleets.txt").read_text().split() if (project / "fleets.txt").exists() else []
+    # a use is a call of swarm_fleet, finished or not (a fleet can be interrupted while it starts)
+    fleets = [d for d in basetemp.glob("*/fleet-*") if not d.parent.is_symlink()]
+    noted = (project / "fleets.txt").read_text().split() if (project / "fleets.txt").exists() else []
     summary = out.decode(errors="replace").strip().splitlines()[-1:] or [""]
     return {
         "tests": tests,
@@ -176,6 +196,7 @@ def run_pytest(
         "returncode": proc.returncode,
         "summary": summary[0],
         "fleet_uses": len(fleets),
+        "fleets_ready": len(noted),
         "signal_to_exit_s": exit_s,
         "processes_left": len(left),
     }
@@ -203,7 +224,8 @@ def leftovers(uses: int, base: Path) -> dict[str, Any]:
         r = run_pytest(project, tests, uuid.uuid4().hex, sig)
         runs.append(r)
         print(
-            f"  {'+'.join(tests)} {r['signal'] or ''}: exit {r['returncode']}, {r['fleet_uses']} fleet(s),"
+            f"  {'+'.join(tests)} {r['signal'] or ''}: exit {r['returncode']}, {r['fleet_uses']} fleet(s)"
+            f" ({r['fleets_ready']} ready),"
             f" {r['processes_left']} left; {r['summary']}"
         )
     return {
@@ -221,30 +243,36 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rounds", type=int, default=5, help="fleets of 3 started and stopped for the timings")
     ap.add_argument("--uses", type=int, default=20, help="fixture uses by pytest runs of the user project")
+    add_out_option(ap, "bench_testkit")
     args = ap.parse_args()
-    out: dict[str, Any] = {
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "loadavg_start": loadavg()},
-    }
+    # A process started in the background inherits SIGINT ignored, and so would the pytest runs: with
+    # a handler of our own here they start with the default, as from a terminal, and Ctrl-C works.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    out: dict[str, Any] = {"meta": invocation(), "machine": {**machine(), "loadavg_start": loadavg()}}
     with tempfile.TemporaryDirectory(prefix="bench-testkit-") as tmp:
         base = Path(tmp)
-        print(f"ready and teardown of swarm_fleet(3), {args.rounds} rounds (load {loadavg()}):")
-        out["fleet3"] = ready_and_teardown(args.rounds, base)
-        f = out["fleet3"]
-        print(
-            f"  warm-up {f['warm_up_s']:.2f} s once; ready median {f['ready_s_median']:.2f} s,"
-            f" teardown median {f['teardown_s_median']:.3f} s (max {f['teardown_s_max']:.3f} s)"
-        )
-        print(f"{args.uses} fixture uses by pytest runs of a user project:")
-        out["leftovers"] = leftovers(args.uses, base)
-        lo = out["leftovers"]
-        print(
-            f"  {lo['uses']} uses in {lo['pytest_runs']} pytest runs: {lo['processes_left']} processes left;"
-            f" interrupt -> pytest exit median {lo['interrupt_to_exit_s_median']:.2f} s"
-        )
+        parts: list[tuple[str, str, Callable[[], dict[str, Any]], str]] = [
+            (
+                "fleet3",
+                f"ready and teardown of swarm_fleet(3), {args.rounds} rounds (load {loadavg()}):",
+                lambda: ready_and_teardown(args.rounds, base),
+                "  warm-up {warm_up_s:.2f} s once; ready median {ready_s_median:.2f} s,"
+                " teardown median {teardown_s_median:.3f} s (max {teardown_s_max:.3f} s)",
+            ),
+            (
+                "leftovers",
+                f"{args.uses} fixture uses by pytest runs of a user project:",
+                lambda: leftovers(args.uses, base),
+                "  {uses} uses in {pytest_runs} pytest runs: {processes_left} processes left;"
+                " interrupt -> pytest exit median {interrupt_to_exit_s_median:.2f} s",
+            ),
+        ]
+        for key, title, run, summary in parts:
+            print(title)
+            out[key] = run()
+            print(summary.format(**out[key]))
     out["machine"]["loadavg_end"] = loadavg()
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(out, indent=2) + "\n")
-    print(f"wrote {RESULTS}")
+    print(f"wrote {write_json(args.out, out)}")
     return 0 if out["fleet3"]["processes_left"] == 0 and out["leftovers"]["processes_left"] == 0 else 1
 
 

@@ -14,17 +14,26 @@ import sys
 from pathlib import Path
 from typing import Any
 
-EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
-
-
-class UsageError(Exception):
-    """Bad usage: exit code 2 with the message."""
-
-
-def _console(stderr: bool = False) -> Any:
-    from rich.console import Console
-
-    return Console(stderr=stderr, no_color=bool(os.environ.get("NO_COLOR")), highlight=False)
+from swarm.cli_fleet import (  # noqa: F401  (state_row and FleetFailure: part of this module's API)
+    EXIT_FAILED,
+    EXIT_OK,
+    EXIT_USAGE,
+    FleetFailure,
+    UsageError,
+    _console,
+    _fleet_name,
+    _secure_links,
+    cmd_land,
+    cmd_obstacle,
+    cmd_push,
+    cmd_router,
+    cmd_status,
+    cmd_takeoff,
+    cmd_target,
+    cmd_watch,
+    state_row,
+)
+from swarm.cli_record import _paced, _recorder, _run_metadata, cmd_plot, cmd_record, cmd_replay
 
 
 # -- sim ---------------------------------------------------------------------------------------
@@ -45,13 +54,41 @@ def _scenario(args: argparse.Namespace, path: str | Path) -> Any:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     """Run a scenario in one process, lockstep and deterministic."""
-    from agents.lockstep import run_lockstep
-
     scn = _scenario(args, args.scenario)
     out = Path(args.out) if args.out else Path("swarm-sim") / scn.name
     err = _console(stderr=True)
+    seed = scn.seed if args.seed is None else args.seed
+    rec = None  # the recording modules (mcap, foxglove) are imported only when asked for
+    if args.mcap or args.foxglove is not None:
+        rec = _recorder(args, args.mcap, _run_metadata(scn, seed, scn.fleet, "sim"), name=f"swarm sim {scn.name}")
+    tap = None if rec is None else _paced(rec.wire) if args.foxglove is not None else rec.wire
+    try:
+        result = _sim(args, scn, err, tap)
+        if rec is not None:
+            for ev in result.recording.events:
+                rec.event(ev["t_s"], ev)
+    finally:
+        if rec is not None:
+            rec.close()
+    if args.mcap:
+        err.print(f"wrote {args.mcap}")
+    metrics = result.metrics
+    timing = {"plan_time_us": metrics["plan_time_us"]}
+    # metrics.json is byte-identical for a given seed: wall-clock timing goes in timing.json.
+    deterministic = {**metrics, "plan_time_us": None}
+    write_outputs(out, deterministic, result.recording, scn, extra={"timing.json": timing})
     if args.json:
-        result = run_lockstep(scn, seed=args.seed)
+        print(json.dumps(metrics, indent=2))
+    else:
+        print_metrics(metrics, out)
+    return EXIT_OK if passes(metrics) else EXIT_FAILED
+
+
+def _sim(args: argparse.Namespace, scn: Any, err: Any, tap: Any) -> Any:
+    from agents.lockstep import run_lockstep
+
+    if args.json:
+        return run_lockstep(scn, seed=args.seed, tap=tap)
     else:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -64,21 +101,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
             transient=True,
         ) as bar:
             task = bar.add_task("sim", total=scn.duration_s, t="")
-            result = run_lockstep(
+            return run_lockstep(
                 scn,
                 seed=args.seed,
                 progress=lambda t, d: bar.update(task, completed=t, t=f"t = {t:5.1f} / {d:g} s"),
+                tap=tap,
             )
-    metrics = result.metrics
-    timing = {"plan_time_us": metrics["plan_time_us"]}
-    # metrics.json is byte-identical for a given seed: wall-clock timing goes in timing.json.
-    deterministic = {**metrics, "plan_time_us": None}
-    write_outputs(out, deterministic, result.recording, scn, extra={"timing.json": timing})
-    if args.json:
-        print(json.dumps(metrics, indent=2))
-    else:
-        print_metrics(metrics, out)
-    return EXIT_OK if passes(metrics) else EXIT_FAILED
 
 
 def write_outputs(out: Path, metrics: dict, rec: Any, scn: Any, extra: dict[str, Any] | None = None) -> None:
@@ -162,46 +190,7 @@ def _fmt(x: Any) -> str:
     return "-" if x is None else f"{x:.3f}" if isinstance(x, float) else str(x)
 
 
-# -- fleet: agent, status, watch, target, push, takeoff, land, obstacle ----------------------------
-def _fleet_name(args: argparse.Namespace) -> str:
-    from swarm.keys import check_name
-
-    try:
-        return check_name(args.fleet, "fleet")
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-
-
-def _checked(args: argparse.Namespace, *names: str) -> None:
-    """Refuse bad ids and non-finite numbers before anything is sent (exit code 2)."""
-    import math
-
-    from swarm.keys import check_name
-
-    for name in names:
-        value = getattr(args, name, None)
-        if isinstance(value, str):
-            try:
-                check_name(value, "agent id")
-            except ValueError as exc:
-                raise UsageError(str(exc)) from None
-        elif isinstance(value, float) and not math.isfinite(value):
-            raise UsageError(f"--{name} must be a finite number, got {value}")
-
-
-def _secure_links(
-    args: argparse.Namespace, identity: str, listen: list[str] | None, connect: list[str] | None
-) -> str | None:
-    """`swarm.security.checked_keys` for this command's options; UsageError (exit 2) saying why not."""
-    from swarm.security import checked_keys
-
-    fleet = _fleet_name(args) if hasattr(args, "fleet") else None
-    try:
-        return checked_keys(args, identity, fleet, listen, connect)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-
-
+# -- agent ----------------------------------------------------------------------------------------
 def cmd_agent(args: argparse.Namespace) -> int:
     """One agent process: runs until SIGINT / SIGTERM, then leaves cleanly (`agents.entry`)."""
     from agents.entry import run
@@ -210,239 +199,6 @@ def cmd_agent(args: argparse.Namespace) -> int:
         return run(args)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-
-
-def _open_fleet(args: argparse.Namespace) -> Any:
-    from swarm.fleet import Fleet, FleetError
-
-    identity = args.as_ or "operator"
-    keys_dir = _secure_links(args, identity, None, args.connect)
-    try:
-        return Fleet.connect(
-            fleet=_fleet_name(args),
-            connect=args.connect or None,
-            zenoh_config=args.zenoh_config,
-            multicast=args.multicast,
-            keys_dir=keys_dir,
-            identity=identity,
-        )
-    except FleetError as exc:
-        raise FleetFailure(str(exc)) from None
-
-
-class FleetFailure(Exception):
-    """The fleet did not do what was asked: exit code 1 with the reason."""
-
-
-def state_row(st: Any) -> dict[str, Any]:
-    """One state as the JSON row `swarm status --json` prints."""
-    return {
-        "id": st.id,
-        "mode": st.mode,
-        "pos_m": [round(v, 3) for v in st.pos_m],
-        "vel_mps": [round(v, 3) for v in st.vel_mps],
-        "ref_m": [round(v, 3) for v in st.ref_m],
-        "target_m": None if st.target_m is None else list(st.target_m),
-        "radius_m": st.radius_m,
-        "neighbours": list(st.neighbours),
-        "cost": round(st.cost, 4),
-        "cmd_id": st.cmd_id,
-        "seq": st.seq,
-        "rejected": st.rejected,
-        "deadline_misses": st.deadline_misses,
-    }
-
-
-def _status_table(members: list[str], states: dict[str, Any]) -> Any:
-    from rich.table import Table
-
-    t = Table(title=f"{len(members)} member(s)")
-    for col in ("id", "mode", "x [m]", "y [m]", "z [m]", "target", "neighbours", "cost", "rejected", "late"):
-        t.add_column(col, justify="right")
-    for aid in sorted(set(members) | set(states)):
-        st = states.get(aid)
-        if st is None:
-            t.add_row(aid, "(no state)", *[""] * 8)
-            continue
-        tgt = "-" if st.target_m is None else f"({st.target_m[0]:g}, {st.target_m[1]:g})"
-        t.add_row(
-            aid,
-            st.mode,
-            f"{st.pos_m[0]:.2f}",
-            f"{st.pos_m[1]:.2f}",
-            f"{st.pos_m[2]:.2f}",
-            tgt,
-            ",".join(st.neighbours) or "-",
-            f"{st.cost:.3f}",
-            str(st.rejected),
-            str(st.deadline_misses),
-        )
-    return t
-
-
-def cmd_status(args: argparse.Namespace) -> int:
-    """`swarm status`: the members and their states, as a table or JSON; exit 1 when no agent is alive."""
-    with _open_fleet(args) as fleet:
-        members, states = fleet.members(), fleet.states()
-    if args.json:
-        print(
-            json.dumps(
-                {"fleet": args.fleet, "members": members, "agents": [state_row(s) for s in states.values()]}, indent=2
-            )
-        )
-    else:
-        _console().print(_status_table(members, states))
-    if not members:
-        print(f"no agent alive in fleet {args.fleet!r}", file=sys.stderr)
-        return EXIT_FAILED
-    return EXIT_OK
-
-
-def cmd_watch(args: argparse.Namespace) -> int:
-    """`swarm watch`: the status table, refreshed every --interval seconds until Ctrl-C."""
-    import time
-
-    from rich.live import Live
-
-    with _open_fleet(args) as fleet, Live(console=_console(), refresh_per_second=4) as live:
-        try:
-            while True:
-                live.update(_status_table(fleet.members(timeout_s=0.5), fleet.states(timeout_s=0.5)))
-                time.sleep(args.interval)
-        except KeyboardInterrupt:
-            return EXIT_OK
-
-
-def _report(result: Any, what: str, as_json: bool, waited: bool = True) -> int:
-    if not waited:  # --wait 0: sent, acceptance not checked
-        print(json.dumps({"cmd_id": result.cmd_id, "sent": True}) if as_json else f"{what}: sent ({result.cmd_id})")
-        return EXIT_OK
-    if as_json:
-        print(json.dumps({"cmd_id": result.cmd_id, "accepted": result.accepted, "missing": result.missing}))
-    elif result.ok and result.accepted:
-        print(f"{what}: accepted by {', '.join(result.accepted)}")
-    if not result.accepted and not result.missing:
-        print(f"{what}: no agent alive in the fleet", file=sys.stderr)
-        return EXIT_FAILED
-    if result.missing:
-        print(
-            f"{what}: not accepted by {', '.join(result.missing)} (no state with cmd_id {result.cmd_id} "
-            "within --wait seconds)",
-            file=sys.stderr,
-        )
-        return EXIT_FAILED
-    return EXIT_OK
-
-
-def cmd_target(args: argparse.Namespace) -> int:
-    """`swarm target X Y`: send a target and wait for its acceptance."""
-    _checked(args, "agent", "x", "y", "z", "radius")
-    with _open_fleet(args) as fleet:
-        res = fleet.set_target(args.x, args.y, z_m=args.z, radius_m=args.radius, agent=args.agent, wait_s=args.wait)
-    return _report(res, f"target ({args.x:g}, {args.y:g})", args.json, waited=args.wait > 0)
-
-
-def cmd_push(args: argparse.Namespace) -> int:
-    """`swarm push ID`: disturb one simulated vehicle and wait for its acceptance."""
-    _checked(args, "id", "dx", "dy", "dz", "dvx", "dvy", "dvz")
-    with _open_fleet(args) as fleet:
-        res = fleet.push(
-            args.id, dpos_m=(args.dx, args.dy, args.dz), dvel_mps=(args.dvx, args.dvy, args.dvz), wait_s=args.wait
-        )
-    return _report(res, f"push {args.id}", args.json, waited=args.wait > 0)
-
-
-def cmd_takeoff(args: argparse.Namespace) -> int:
-    """`swarm takeoff`: take off and wait for acceptance."""
-    _checked(args, "agent", "z")
-    with _open_fleet(args) as fleet:
-        res = fleet.takeoff(z_m=args.z, agent=args.agent, wait_s=args.wait)
-    return _report(res, "takeoff", args.json, waited=args.wait > 0)
-
-
-def cmd_land(args: argparse.Namespace) -> int:
-    """`swarm land`: land and wait for acceptance."""
-    _checked(args, "agent")
-    with _open_fleet(args) as fleet:
-        res = fleet.land(agent=args.agent, wait_s=args.wait)
-    return _report(res, "land", args.json, waited=args.wait > 0)
-
-
-def cmd_obstacle(args: argparse.Namespace) -> int:
-    """`swarm obstacle add|rm|list`: put, delete or list the world's obstacles."""
-    from swarm.keys import check_name
-    from swarm.messages import CircleObstacleMsg, SegmentObstacleMsg
-
-    if args.action == "list":
-        with _open_fleet(args) as fleet:
-            obs = fleet.obstacles()
-        print(json.dumps({oid: o.model_dump() for oid, o in obs.items()}, indent=2))
-        return EXIT_OK
-    try:
-        raw_oid = args.shape if args.action == "rm" else args.oid
-        oid = check_name(raw_oid, "obstacle id") if raw_oid else None
-        if args.action == "add" and args.shape not in ("circle", "segment"):
-            raise ValueError("add needs a shape: circle X Y R | segment X1 Y1 X2 Y2 [R]")
-        if args.action == "add":
-            vals = [float(v) for v in args.values]
-            if args.shape == "circle":
-                if len(vals) != 3:
-                    raise ValueError("add circle needs X Y R")
-                msg: Any = CircleObstacleMsg(kind="circle", centre_m=(vals[0], vals[1]), radius_m=vals[2])
-            else:
-                if len(vals) not in (4, 5):
-                    raise ValueError("add segment needs X1 Y1 X2 Y2 [R]")
-                msg = SegmentObstacleMsg(
-                    kind="segment",
-                    a_m=(vals[0], vals[1]),
-                    b_m=(vals[2], vals[3]),
-                    radius_m=vals[4] if len(vals) == 5 else 0.0,
-                )
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    with _open_fleet(args) as fleet:
-        if args.action == "add":
-            from swarm.fleet import Fleet
-
-            oid = oid or f"obs-{Fleet.new_cmd_id()[:8]}"
-            fleet.add_obstacle(oid, msg)
-            print(oid)
-        else:
-            if oid is None:
-                raise UsageError("obstacle rm needs OID")
-            fleet.remove_obstacle(oid)
-    return EXIT_OK
-
-
-# -- router ------------------------------------------------------------------------------------
-def cmd_router(args: argparse.Namespace) -> int:
-    """A Zenoh router (zenoh-python in router mode) for agents started with --mode client."""
-    import signal
-    import threading
-
-    from swarm.security import node_security
-    from swarm.transport import SEED_HOST, build_router_session, router_config
-
-    lease = {} if args.lease_ms is None else {"lease_ms": args.lease_ms}  # else router_config's ROUTER_LEASE_MS
-    identity = args.as_ or "router"
-    listen = [args.listen or f"{'tls' if args.keys else 'tcp'}/{SEED_HOST}:7447"]
-    keys_dir = _secure_links(args, identity, listen, args.connect)
-    security = node_security(keys_dir, identity) if keys_dir else None
-    cfg = router_config(listen=listen, connect=args.connect, security=security, **lease)
-    if args.print_config:
-        print(json.dumps(cfg, indent=2))
-        return EXIT_OK
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    try:
-        session = build_router_session(cfg)
-    except RuntimeError as exc:
-        raise FleetFailure(str(exc)) from None
-    with session:
-        print(f"router {session.zid()} listening on {', '.join(cfg['listen']['endpoints'])}", file=sys.stderr)
-        stop.wait()
-    return EXIT_OK
 
 
 # -- launch, demo --------------------------------------------------------------------------------
@@ -484,11 +240,21 @@ def cmd_launch(
                 info = f"t = {done:5.1f} / {total:g} s"
             bar.update(task, description=f"{scn.name}: {what}", completed=done / max(total, 1e-9), info=info)
 
+        import time
+
+        fleet = _fleet_name(args)
+        seed = scn.seed if args.seed is None else args.seed
+        mcap_path = None if args.no_mcap else Path(args.mcap) if args.mcap else out / f"{scn.name}.mcap"
+        t0_ns = time.time_ns()
+        md = _run_metadata(scn, seed, fleet, args.command, t0_ns=t0_ns)
+        recorder = _recorder(
+            args, mcap_path, md, name=f"swarm {args.command} {scn.name}", t0_ns=t0_ns, flush_every_s=1.0
+        )
         try:
             metrics, rec = launch(
                 scn,
                 out,
-                fleet=_fleet_name(args),
+                fleet=fleet,
                 seed=args.seed,
                 progress=note,
                 router=args.router,
@@ -496,15 +262,24 @@ def cmd_launch(
                 keys_dir=keys_dir,
                 secure=args.secure,
                 operator=args.as_ or "operator",
+                tap=None if recorder is None else recorder.wire,
             )
+            if recorder is not None:
+                for ev in rec.events:
+                    recorder.event(ev["t_s"], ev)
         except LaunchError as exc:
             print(f"swarm {args.command}: {exc}", file=sys.stderr)
             return EXIT_FAILED
+        finally:
+            if recorder is not None:
+                recorder.close()
     write_outputs(out, metrics, rec, scn)
     if args.json:
         print(json.dumps(metrics, indent=2))
     else:
         print_metrics(metrics, out)
+        if mcap_path is not None:
+            print(f"recorded {mcap_path} (swarm plot / swarm replay; opens in Foxglove)")
     return EXIT_OK if passes(metrics) else EXIT_FAILED
 
 
@@ -575,6 +350,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output directory (default ./swarm-sim/<scenario>)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
     p.add_argument("--agents", type=int, default=None, metavar="N", help="override the scenario's agent count")
+    p.add_argument("--mcap", metavar="FILE", help="also record the run to FILE (MCAP, log time = sim time)")
+    _foxglove_option(p, "serve the run live to Foxglove (the simulation is then paced to real time)")
     p.set_defaults(func=cmd_sim)
 
     conn = connection_parent(common)
@@ -590,6 +367,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="placement and PSO seed (default: the scenario's)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
     secure_option(p)
+    _mcap_options(p)
     p.set_defaults(func=cmd_demo, router=False, agents=None, agents_per_process=1)  # launch's options, fixed
 
     p = sub.add_parser("launch", parents=[conn], help="one process per agent of a scenario; metrics + plot")
@@ -607,6 +385,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="run K agents in each OS process (each its own session, token, planner, vehicle; default 1)",
     )
     secure_option(p)
+    _mcap_options(p)
     p.set_defaults(func=cmd_launch)
 
     p = sub.add_parser("router", parents=[common], help="a Zenoh router for agents in --mode client")
@@ -628,7 +407,38 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("watch", parents=[conn], help="a live table of the fleet until Ctrl-C")
     p.add_argument("--interval", type=float, default=0.5, help="refresh period [s]")
+    _foxglove_option(p, "also serve the fleet live to Foxglove")
     p.set_defaults(func=cmd_watch)
+
+    p = sub.add_parser("record", parents=[conn], help="record a live fleet to MCAP until --duration or Ctrl-C")
+    p.add_argument("-o", "--output", default=None, metavar="FILE", help="default ./swarm-<fleet>-<date>.mcap")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    _foxglove_option(p, "also serve the fleet live to Foxglove")
+    p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("plot", parents=[common], help="paper-style figure and metrics of a recording")
+    p.add_argument("file", help="an MCAP recording (swarm record, sim --mcap, launch, demo)")
+    p.add_argument("--out", default=None, help="output directory (default: the file's name without .mcap)")
+    p.set_defaults(func=cmd_plot)
+
+    p = sub.add_parser(
+        "replay", parents=[conn], help="play a recording to Foxglove or over Zenoh; what-if re-flight of an agent"
+    )
+    p.add_argument("file", help="an MCAP recording")
+    p.add_argument("--zenoh", action="store_true", help="re-publish over Zenoh (as <fleet>-replay unless --fleet)")
+    _foxglove_option(p, "serve to Foxglove with play, pause and seek")
+    p.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1: real time)")
+    p.add_argument("--start", type=float, default=None, metavar="S", help="from S seconds into the recording")
+    p.add_argument("--end", type=float, default=None, metavar="S", help="up to S seconds into the recording")
+    p.add_argument("--loop", action="store_true", help="start again at the end (until Ctrl-C)")
+    p.add_argument("--exit-at-end", action="store_true", help="--foxglove: stop serving at the end (default: Ctrl-C)")
+    p.add_argument("--agent", default=None, metavar="ID", help="what-if: re-fly this agent against what it heard")
+    p.add_argument(
+        "--set", action="append", metavar="PARAM=VALUE", help="what-if: a planner parameter to change (repeatable)"
+    )
+    p.add_argument("--out", default=None, help="what-if: output directory (default: next to the file)")
+    p.set_defaults(func=cmd_replay)
 
     def waiting(p: argparse.ArgumentParser) -> None:
         p.add_argument("--wait", type=float, default=3.0, help="seconds to wait for acceptance (0: do not wait)")
@@ -696,12 +506,30 @@ def secure_option(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _foxglove_option(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument(
+        "--foxglove",
+        nargs="?",
+        const="default",
+        default=None,
+        metavar="[HOST:]PORT",
+        help=f"{what}; WebSocket on 127.0.0.1:8765 unless given (write --foxglove=PORT before a positional)",
+    )
+
+
+def _mcap_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--mcap", default=None, metavar="FILE", help="record the run here (default <out>/<scenario>.mcap)")
+    p.add_argument("--no-mcap", action="store_true", help="do not record the run to MCAP")
+    _foxglove_option(p, "serve the run live to Foxglove")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the `swarm` command on `argv` (default: the process's arguments); the exit code."""
     from pydantic import ValidationError
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.fleet_given = any(a == "--fleet" or a.startswith("--fleet=") for a in (sys.argv[1:] if argv is None else argv))
     level = logging.WARNING - 10 * args.verbose
     logging.basicConfig(level=level, stream=sys.stderr, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:

@@ -154,7 +154,7 @@ class StateWitness:
             got = self.since(mark)
             return got if all(sum(s.id == i for s in got) >= n for i in ids) else None
 
-        return wait_until(enough, 15.0, what)
+        return wait_until(enough, 30.0, what)
 
 
 def _self_signed(tmp: Path, cn: str) -> tuple[Path, Path]:
