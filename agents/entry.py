@@ -69,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
     from agents.link import LinkOptions
     from agents.runtime import run_agent
     from swarm.keys import check_name
+    from swarm.security import checked_keys
 
     cfg = load_agent_config(
         args.config,
@@ -82,13 +83,19 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.mode == "client" and args.listen:
         raise ValueError("--listen makes no sense with --mode client (a client listens on nothing)")
+    if args.as_ not in (None, args.id):
+        raise ValueError(f"an agent's identity is its --id ({args.id!r}): --as {args.as_} makes no sense here")
+    listen = [args.listen] if args.listen else None
+    keys_dir = checked_keys(args, args.id, cfg.fleet, listen, args.connect)  # with keys: tls/ only, a valid identity
     link = LinkOptions(
         mode=args.mode,
-        listen=[args.listen] if args.listen else None,
+        listen=listen,
         connect=args.connect or None,
         multicast=args.multicast,
         zenoh_config=args.zenoh_config,
         lease_ms=args.lease_ms,
+        keys=keys_dir,
+        identity=args.id if keys_dir else None,
     )
     try:
         return run_agent(cfg, link)

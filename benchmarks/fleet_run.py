@@ -39,20 +39,27 @@ class Layout:
     raw: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)  # "rawpub", "rawsub"
 
 
-def _start(procs: Procs, fleet: str, n: int, tmp: Path, stagger_s: float) -> Layout:
-    """N agents on a grid (the last a probe), the first two the seeds of the others, then the raw pair."""
+def _start(procs: Procs, fleet: str, n: int, tmp: Path, stagger_s: float, keys: Path | None = None) -> Layout:
+    """N agents on a grid (the last a probe), the first two the seeds of the others, then the raw pair.
+
+    With `keys` (a keys directory holding `uav0` ... `uav<n-1>`) the agents fly over mutual TLS with
+    access control; the raw pair stays plain (it is the baseline).
+    """
     from swarm.transport import free_port
+
+    sec = ["--keys", str(keys)] if keys else []
+    proto = "tls" if keys else "tcp"
 
     cols = math.ceil(math.sqrt(n))
     ids = [f"uav{i}" for i in range(n)]
     lay = Layout(ids=ids, probe_id=ids[-1], seeds=[])
     for i, aid in enumerate(ids):
-        ep = f"tcp/{HOST}:{free_port()}"
+        ep = f"{proto}/{HOST}:{free_port()}"
         x, y = (i % cols) * SPACING_M, (i // cols) * SPACING_M
         if aid == lay.probe_id:
-            cmd = probe_cmd(fleet, aid, x, y, ep, lay.seeds, tmp / f"probe-{fleet}.json")
+            cmd = probe_cmd(fleet, aid, x, y, ep, lay.seeds, tmp / f"probe-{fleet}.json", *sec)
         else:
-            cmd = agent_cmd(fleet, aid, x, y, ep, lay.seeds)
+            cmd = agent_cmd(fleet, aid, x, y, ep, lay.seeds, *sec)
         lay.agents[aid] = procs.spawn(cmd, aid)
         if len(lay.seeds) < 2:
             lay.seeds.append(ep)
@@ -66,11 +73,11 @@ def _start(procs: Procs, fleet: str, n: int, tmp: Path, stagger_s: float) -> Lay
     return lay
 
 
-def _connect(fleet: str, seeds: list[str]) -> Any:
+def _connect(fleet: str, seeds: list[str], keys: Path | None = None) -> Any:
     from swarm.fleet import Fleet
 
     try:
-        return Fleet.connect(fleet=fleet, connect=seeds[:1])
+        return Fleet.connect(fleet=fleet, connect=seeds[:1], keys_dir=keys)
     except Exception:  # the seed is not listening yet: try again
         return None
 
@@ -136,6 +143,15 @@ def _measure(client: Any, pids: dict[str, int], seconds: float) -> Window:
     )
 
 
+def fleet_keys(tmp: Path, fleet: str, ids: list[str]) -> Path:
+    """A throwaway CA and identities for `ids` of `fleet` (as `swarm launch --secure` makes)."""
+    from swarm.security import init_keys
+
+    keys = tmp / f"keys-{fleet}"
+    init_keys(keys, fleet, ids)
+    return keys
+
+
 def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) -> dict[str, Any]:
     """One fleet of `n` agents measured over a window of `seconds`, then the raw fleet next to it.
 
@@ -163,13 +179,20 @@ def run_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) 
         if client is not None:
             client.close()
         procs.close()
+    out = {"n": n, "fleet": fleet}
+    return {**out, **figures(tmp, fleet, lay, win, raw_fleet, chunks, t_members)}
+
+
+def figures(
+    tmp: Path, fleet: str, lay: Layout, win: Window, raw_fleet: dict[str, Any], chunks: int, t_members: float
+) -> dict[str, Any]:
+    """`summarise` of one measured fleet, with what its probe and raw pair wrote once stopped."""
     children = {
         "probe": wait_file(tmp / f"probe-{fleet}.json", 10.0),
         "rawsub": wait_file(tmp / f"rawsub-{fleet}.json", 10.0),
         "rawpub": wait_file(tmp / f"rawpub-{fleet}.json", 10.0),
     }
-    out = {"n": n, "fleet": fleet}
-    return {**out, **summarise(lay.ids, lay.probe_id, win, children, raw_fleet, chunks, t_members)}
+    return summarise(lay.ids, lay.probe_id, win, children, raw_fleet, chunks, t_members)
 
 
 def run_raw_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float) -> dict[str, Any]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,7 @@ from swarm.cli_fleet import (  # noqa: F401  (state_row and FleetFailure: part o
     UsageError,
     _console,
     _fleet_name,
+    _secure_links,
     cmd_land,
     cmd_obstacle,
     cmd_push,
@@ -209,6 +211,9 @@ def cmd_launch(
     scn = _scenario(args, scenario_path or args.scenario)
     if args.agents_per_process < 1:
         raise UsageError("--agents-per-process must be at least 1")
+    if args.secure and args.keys:
+        raise UsageError("--secure makes a throwaway CA: give it or --keys DIR, not both")
+    keys_dir = _secure_links(args, args.as_ or "operator", None, args.connect)
     out = Path(args.out or out_default or Path("swarm-launch") / scn.name)
     err = _console(stderr=True)
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -254,6 +259,9 @@ def cmd_launch(
                 progress=note,
                 router=args.router,
                 agents_per_process=args.agents_per_process,
+                keys_dir=keys_dir,
+                secure=args.secure,
+                operator=args.as_ or "operator",
                 tap=None if recorder is None else recorder.wire,
             )
             if recorder is not None:
@@ -282,11 +290,51 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return cmd_launch(args, scenario_path=shipped_scenario("paper-4.4"), out_default="swarm-demo")
 
 
+# -- keys --------------------------------------------------------------------------------------
+def _names(text: str, what: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise UsageError(f"{what} needs at least one name (comma-separated)")
+    return names
+
+
+def cmd_keys(args: argparse.Namespace) -> int:
+    """A fleet's keys directory: `init` (CA + identities + roster), `add` one identity, `list` them."""
+    from swarm.security import KeysError, add_identity, init_keys, list_identities
+
+    hosts = _names(args.hosts, "--hosts") if getattr(args, "hosts", None) else None
+    try:
+        if args.action == "init":
+            roster = init_keys(args.dir, _fleet_name(args), _names(args.agents, "--agents"), hosts)
+            names = ", ".join(f"{m.name} ({m.role})" for m in roster.members)
+            print(f"fleet {roster.fleet!r}: CA and identities {names} in {args.dir}", file=sys.stderr)
+            return EXIT_OK
+        if args.action == "add":
+            m = add_identity(args.dir, args.name, args.role, hosts)
+            print(f"added {m.name} ({m.role}) to {args.dir}", file=sys.stderr)
+            return EXIT_OK
+        rows = list_identities(args.dir)
+    except (KeysError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        from rich.table import Table
+
+        t = Table(title=f"identities in {args.dir}")
+        for col in ("name", "role", "expires", "check"):
+            t.add_column(col)
+        for r in rows:
+            t.add_row(r["name"], r["role"], r.get("expires", "-"), "ok" if r["ok"] else r["problem"])
+        _console().print(t)
+    return EXIT_OK if all(r["ok"] for r in rows) else EXIT_FAILED
+
+
 # -- parser ------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     """The `swarm` command's parser: one sub-command per operation."""
     from agents.entry import add_agent_options
-    from swarm.options import connection_parent, verbosity_parent
+    from swarm.options import connection_parent, security_options, verbosity_parent
 
     parser = argparse.ArgumentParser(
         prog="swarm",
@@ -318,6 +366,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output directory (default ./swarm-demo/)")
     p.add_argument("--seed", type=int, default=None, help="placement and PSO seed (default: the scenario's)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
+    secure_option(p)
     _mcap_options(p)
     p.set_defaults(func=cmd_demo, router=False, agents=None, agents_per_process=1)  # launch's options, fixed
 
@@ -335,11 +384,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="K",
         help="run K agents in each OS process (each its own session, token, planner, vehicle; default 1)",
     )
+    secure_option(p)
     _mcap_options(p)
     p.set_defaults(func=cmd_launch)
 
     p = sub.add_parser("router", parents=[common], help="a Zenoh router for agents in --mode client")
-    p.add_argument("--listen", metavar="ENDPOINT", default=None, help="default tcp/127.0.0.1:7447")
+    p.add_argument("--listen", metavar="ENDPOINT", default=None, help="default tcp/127.0.0.1:7447 (tls/ with --keys)")
+    security_options(p.add_argument_group("security"), "--as, default 'router'")
     p.add_argument("--connect", action="append", metavar="ENDPOINT", help="another router to join (repeatable)")
     p.add_argument(
         "--lease-ms",
@@ -426,7 +477,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("values", nargs="*", help="coordinates [m]")
     p.add_argument("--oid", default=None, help="obstacle id for add (default: generated)")
     p.set_defaults(func=cmd_obstacle)
+
+    p = sub.add_parser("keys", parents=[common], help="a fleet's CA, identities and roster: init, add, list")
+    ks = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    k = ks.add_parser("init", help="a CA and identities for the agents, operator, observer and router")
+    k.add_argument("dir", help="keys directory to create (private keys mode 0600)")
+    k.add_argument("--fleet", default=os.environ.get("SWARM_FLEET", "demo"), help="fleet name (env SWARM_FLEET)")
+    k.add_argument("--agents", required=True, help="agent ids, comma-separated, e.g. a1,a2,a3")
+    k.add_argument("--hosts", default=None, help="SANs of the certificates (default 127.0.0.1,localhost)")
+    k = ks.add_parser("add", help="sign one more identity with the directory's CA")
+    k.add_argument("dir")
+    k.add_argument("name", help="identity name (an agent's is its --id)")
+    k.add_argument("--role", required=True, choices=("agent", "operator", "observer", "router"))
+    k.add_argument("--hosts", default=None, help="SANs (default: the roster's hosts)")
+    k = ks.add_parser("list", help="the identities, their roles and whether their files check out")
+    k.add_argument("dir")
+    k.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_keys)
     return parser
+
+
+def secure_option(p: argparse.ArgumentParser) -> None:
+    """`--secure` of `swarm launch` and `swarm demo`."""
+    p.add_argument(
+        "--secure",
+        action="store_true",
+        help="make a throwaway CA in the output directory and fly the fleet over mutual TLS with access control",
+    )
 
 
 def _foxglove_option(p: argparse.ArgumentParser, what: str) -> None:

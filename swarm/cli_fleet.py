@@ -52,15 +52,32 @@ def _checked(args: argparse.Namespace, *names: str) -> None:
             raise UsageError(f"--{name} must be a finite number, got {value}")
 
 
+def _secure_links(
+    args: argparse.Namespace, identity: str, listen: list[str] | None, connect: list[str] | None
+) -> str | None:
+    """`swarm.security.checked_keys` for this command's options; UsageError (exit 2) saying why not."""
+    from swarm.security import checked_keys
+
+    fleet = _fleet_name(args) if hasattr(args, "fleet") else None
+    try:
+        return checked_keys(args, identity, fleet, listen, connect)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def _open_fleet(args: argparse.Namespace) -> Any:
     from swarm.fleet import Fleet, FleetError
 
+    identity = args.as_ or "operator"
+    keys_dir = _secure_links(args, identity, None, args.connect)
     try:
         return Fleet.connect(
             fleet=_fleet_name(args),
             connect=args.connect or None,
             zenoh_config=args.zenoh_config,
             multicast=args.multicast,
+            keys_dir=keys_dir,
+            identity=identity,
         )
     except FleetError as exc:
         raise FleetFailure(str(exc)) from None
@@ -267,10 +284,15 @@ def cmd_router(args: argparse.Namespace) -> int:
     import signal
     import threading
 
+    from swarm.security import node_security
     from swarm.transport import SEED_HOST, build_router_session, router_config
 
     lease = {} if args.lease_ms is None else {"lease_ms": args.lease_ms}  # else router_config's ROUTER_LEASE_MS
-    cfg = router_config(listen=[args.listen or f"tcp/{SEED_HOST}:7447"], connect=args.connect, **lease)
+    identity = args.as_ or "router"
+    listen = [args.listen or f"{'tls' if args.keys else 'tcp'}/{SEED_HOST}:7447"]
+    keys_dir = _secure_links(args, identity, listen, args.connect)
+    security = node_security(keys_dir, identity) if keys_dir else None
+    cfg = router_config(listen=listen, connect=args.connect, security=security, **lease)
     if args.print_config:
         print(json.dumps(cfg, indent=2))
         return EXIT_OK

@@ -20,7 +20,7 @@ def verbosity_parent() -> argparse.ArgumentParser:
 
 
 def connection_parent(common: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """A parent parser with the connection options: fleet, endpoints, a Zenoh config, multicast."""
+    """A parent parser with the connection options: fleet, endpoints, a Zenoh config, multicast, keys."""
     conn = argparse.ArgumentParser(add_help=False, parents=[common])
     g = conn.add_argument_group("connection")
     g.add_argument(
@@ -35,4 +35,22 @@ def connection_parent(common: argparse.ArgumentParser) -> argparse.ArgumentParse
     g.add_argument("--listen", metavar="ENDPOINT", help="Zenoh endpoint to listen on (agents)")
     g.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config merged under ours")
     g.add_argument("--multicast", action="store_true", help="enable multicast scouting (LAN; off by default)")
+    security_options(g, "operator tools: --as, default 'operator'; an agent: its --id")
     return conn
+
+
+def security_options(group: argparse._ActionsContainer, whose: str) -> None:
+    """`--keys`, `--as` and `--insecure` (every verb that opens a Zenoh session)."""
+    group.add_argument(
+        "--keys",
+        metavar="DIR",
+        default=None,
+        help="a fleet's keys directory (`swarm keys init`): mutual TLS as this node's identity and access control",
+    )
+    group.add_argument("--as", dest="as_", metavar="NAME", default=None, help=f"identity in --keys ({whose})")
+    group.add_argument(
+        "--insecure",
+        action="store_true",
+        help="allow listening on a non-loopback address without --keys (no authentication: anyone reaching it "
+        "can read and command the fleet)",
+    )
