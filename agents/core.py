@@ -37,7 +37,8 @@ from swarm.messages import (
 )
 from swarm.neighbourhood import NeighbourTable
 from swarm.obstacles import ObstacleMap
-from swarm.pso.planner import PsoPlanner
+from swarm.params import default_radius_m
+from swarm.pso.planner import PsoPlanner, should_plan
 
 log = logging.getLogger("swarm.agent")
 
@@ -45,6 +46,10 @@ LAND_Z_M = 0.03  # below this in `landing` the motors stop
 TAKEOFF_TOL_M = 0.1  # `takeoff` becomes `flying` within this of the takeoff altitude
 _SEEN_CMDS = 256  # how many recent cmd_ids are remembered for idempotence
 PLAN_TIMES_KEPT = 20_000  # plan durations kept for statistics (a bounded memory)
+SAME_GOAL_TOL_M = 1e-3  # two states with targets and radii this close share a goal (the formation term applies)
+ARRIVE_TOL_M = 0.1  # "arrived": within this of the own target (of the circle of radius dd_ip around it)
+PROGRESS_M = 0.1  # "blocked": the best distance to the target has not shrunk by this ...
+BLOCKED_S = 15.0  # ... for this long
 
 
 def warm_up(cfg: AgentConfig) -> None:
@@ -123,6 +128,10 @@ class AgentCore:
         self.deadline_misses = 0
         self.seq = 0
         self._last_plan_s = -math.inf
+        self.goal_status = "none"  # messages.GoalStatus, published in every state
+        self._best_goal_m = math.inf  # closest approach to the own target so far ...
+        self._best_goal_s = 0.0  # ... and when it last shrank by PROGRESS_M
+        self._hold_xy: tuple[float, float] | None = None  # where an unreachable target is waited for
         self.plan_times_us: deque[float] = deque(maxlen=PLAN_TIMES_KEPT)  # wall-clock, most recent
         self.plans = 0
         self._reject_log = RateLimitedLog(log)
@@ -179,9 +188,10 @@ class AgentCore:
         if isinstance(cmd, TargetCmd):
             if cmd.z_m is not None:
                 self.alt_m = cmd.z_m  # the z ramp in tick() moves the reference there
-            fleet_of_one = not self.members and len(self.table) == 0
-            self.radius_m = cmd.radius_m if cmd.radius_m is not None else (0.0 if fleet_of_one else 1.0)
+            n_agents = 1 + len(self.members | set(self.table.ids))
+            self.radius_m = cmd.radius_m if cmd.radius_m is not None else default_radius_m(n_agents)
             self.target_m = (cmd.x_m, cmd.y_m, self.alt_m)
+            self._best_goal_m = math.inf  # progress towards the new target is measured afresh
             self._last_plan_s = -math.inf  # plan at the next tick
         elif isinstance(cmd, PushCmd):
             self.vehicle.push(cmd.dpos_m or (0.0, 0.0, 0.0), cmd.dvel_mps or (0.0, 0.0, 0.0))
@@ -244,27 +254,54 @@ class AgentCore:
         self.ref_m[:2] = self.hover_xy
 
     def _should_plan(self, now_s: float, pos: np.ndarray) -> bool:
-        """Every tau (half a control period of slack for float time), and at once when a d_ij < c."""
-        if now_s - self._last_plan_s >= self.params.tau_s - 0.5 * self.control_dt_s:
-            return True
+        """Algorithm 1's trigger, ``swarm.pso.planner.should_plan``: every tau, and at once when a d_ij < c."""
+        last = None if self._last_plan_s == -math.inf else self._last_plan_s
         # a stale entry (a silent peer) does not trigger re-planning every tick
-        return self.table.any_within(float(pos[0]), float(pos[1]), self.params.c_m, now_s, self.cfg.stale_s)
+        too_close = self.table.any_within(float(pos[0]), float(pos[1]), self.params.c_m, now_s, self.cfg.stale_s)
+        return should_plan(now_s, last, 0.0 if too_close else math.inf, self.params)
+
+    def _goal_status(self, now_s: float, x: float, y: float, nbr: np.ndarray, landed: np.ndarray) -> str:
+        """Where this agent stands towards its own target (``messages.GoalStatus``), from what it senses."""
+        if self.target_m is None:
+            return "none"
+        tx, ty = self.target_m[0], self.target_m[1]
+        err = abs(math.hypot(tx - x, ty - y) - self.radius_m)
+        if err < ARRIVE_TOL_M:
+            self._best_goal_m, self._best_goal_s = err, now_s
+            return "arrived"
+        if self.radius_m == 0.0:  # a point target: can it be occupied at all?
+            if self.obstacles.min_clearance(tx, ty) < 0.5 * self.params.c_m:
+                return "unreachable"
+            if landed.any() and np.hypot(nbr[landed, 0] - tx, nbr[landed, 1] - ty).min() < self.params.c_m:
+                return "unreachable"
+        if err < self._best_goal_m - PROGRESS_M or self._best_goal_m == math.inf:
+            self._best_goal_m, self._best_goal_s = err, now_s
+        return "blocked" if now_s - self._best_goal_s > BLOCKED_S else "going"
 
     def _plan(self, now_s: float, pos: np.ndarray) -> None:
         x, y = float(pos[0]), float(pos[1])
-        ids, nbr = self.table.within(x, y, self.params.range_m, now_s, self.cfg.stale_s)
+        ids, nbr, goals, landed = self.table.within_goals(x, y, self.params.range_m, now_s, self.cfg.stale_s)
         obs = self.obstacles.sensed_points(x, y, self.params.d_obs_m)
-        if self.target_m is not None:
+        self.goal_status = self._goal_status(now_s, x, y, nbr, landed)
+        if self.target_m is not None and self.goal_status != "unreachable":
             goal = np.array(self.target_m[:2])
             dd_ip = self.radius_m
-        else:
-            goal = np.array(self.hover_xy)
+            # the formation term only towards the neighbours that share this goal (target and radius)
+            same = (np.abs(goals[:, 0] - goal[0]) <= SAME_GOAL_TOL_M) & (np.abs(goals[:, 1] - goal[1]) <= SAME_GOAL_TOL_M)
+            same &= np.abs(goals[:, 2] - dd_ip) <= SAME_GOAL_TOL_M  # NaN rows (no target) compare False
+            self._hold_xy = None
+        else:  # no target: hover; an unreachable one: hold where that was found, not push at it
+            if self.target_m is not None and self._hold_xy is None:
+                self._hold_xy = (x, y)
+            goal = np.array(self.hover_xy if self.target_m is None else self._hold_xy)
             dd_ip = 0.0
-        desired = np.full(len(ids), self.params.dd_ij_m)
+            same = np.zeros(len(ids), dtype=bool)
+        form = same.astype(np.float64)
+        desired = np.where(same, self.params.dd_ij_m, self.params.clear_m)
         if len(ids):
             self.closest_m = min(self.closest_m, float(np.hypot(nbr[:, 0] - x, nbr[:, 1] - y).min()))
         t0 = time.perf_counter()
-        h, self.cost = self.planner.solve(pos[:2].copy(), goal, nbr, desired, obs, dd_ip_m=dd_ip)
+        h, self.cost = self.planner.solve(pos[:2].copy(), goal, nbr, desired, obs, dd_ip_m=dd_ip, form=form)
         self.plan_times_us.append((time.perf_counter() - t0) * 1e6)
         self.plans += 1
         self.ref_m[0], self.ref_m[1] = x + h[0], y + h[1]  # eq. 8
@@ -302,6 +339,7 @@ class AgentCore:
             cmd_id=self.cmd_id,
             rejected=self.rejected,
             deadline_misses=self.deadline_misses,
+            goal_status=self.goal_status,
         )
         self.seq += 1
         return msg

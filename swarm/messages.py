@@ -35,6 +35,10 @@ CmdId = Annotated[str, StringConstraints(min_length=1, max_length=64)]
 Vec2 = tuple[Coord, Coord]
 Vec3 = tuple[Coord, Coord, Coord]
 Mode = Literal["landed", "takeoff", "flying", "landing"]
+# How an agent stands towards its own target (docs/goals.md): "none" (no target), "going", "arrived"
+# (within 0.1 m of it), "blocked" (no progress for a while; it keeps trying) or "unreachable" (the target
+# is inside an obstacle or taken by a landed agent; it holds its position until that changes).
+GoalStatus = Literal["none", "going", "arrived", "blocked", "unreachable"]
 
 _STRICT = ConfigDict(frozen=True, extra="forbid", strict=True)  # no "1" -> 1 coercion
 
@@ -59,6 +63,7 @@ class StateMsg(BaseModel):
     cmd_id: CmdId | None
     rejected: Annotated[int, Field(ge=0)]
     deadline_misses: Annotated[int, Field(ge=0)]
+    goal_status: GoalStatus = "none"  # optional on the wire: a state without it decodes as "none"
 
 
 class TargetCmd(BaseModel):

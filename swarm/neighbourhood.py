@@ -29,6 +29,8 @@ class NeighbourTable:
         self.rx_s = np.zeros(capacity)  # (cap,) receiver clock at receipt
         self.sent_s = np.zeros(capacity)  # (cap,) sender clock t_s
         self.seq = np.zeros(capacity, dtype=np.int64)  # (cap,)
+        self.goal_m = np.full((capacity, 3), np.nan)  # (cap, 3) the peer's target x, y and radius; NaN: none
+        self.landed = np.zeros(capacity, dtype=bool)  # (cap,) the peer's mode is "landed"
         self._gone: dict[str, float] = {}  # departed peer id -> until when its late states are refused
         self._lock = threading.Lock()
 
@@ -72,6 +74,12 @@ class NeighbourTable:
         self.rx_s[i] = now_s
         self.sent_s[i] = msg.t_s
         self.seq[i] = msg.seq
+        tgt = msg.target_m
+        if tgt is None:
+            self.goal_m[i] = np.nan
+        else:
+            self.goal_m[i, 0], self.goal_m[i, 1], self.goal_m[i, 2] = tgt[0], tgt[1], msg.radius_m
+        self.landed[i] = msg.mode == "landed"
         return True
 
     def remove(self, agent_id: str, now_s: float = 0.0, hold_s: float = 0.0) -> None:
@@ -103,7 +111,7 @@ class NeighbourTable:
             moved = self._ids[last]
             self._ids[i] = moved
             self._slot[moved] = i
-            for arr in (self.pos_m, self.vel_mps, self.rx_s, self.sent_s, self.seq):
+            for arr in (self.pos_m, self.vel_mps, self.rx_s, self.sent_s, self.seq, self.goal_m, self.landed):
                 arr[i] = arr[last]
         self._ids.pop()
 
@@ -114,6 +122,15 @@ class NeighbourTable:
         with self._lock:
             idx = self._within(x_m, y_m, range_m, now_s, stale_s)
             return [self._ids[i] for i in idx], self.pos_m[idx, :2]  # fancy indexing: a copy
+
+    def within_goals(
+        self, x_m: float, y_m: float, range_m: float, now_s: float, stale_s: float
+    ) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
+        """As ``within``, plus each peer's (q, 3) goal (target x, y, radius; NaN rows: no target) and
+        (q,) landed flags, from the same read of the table."""
+        with self._lock:
+            idx = self._within(x_m, y_m, range_m, now_s, stale_s)
+            return [self._ids[i] for i in idx], self.pos_m[idx, :2], self.goal_m[idx], self.landed[idx]
 
     def any_within(self, x_m: float, y_m: float, range_m: float, now_s: float, stale_s: float) -> bool:
         """Whether a fresh peer is strictly closer than `range_m` to (x, y)."""
@@ -132,6 +149,6 @@ class NeighbourTable:
         return np.flatnonzero(near & (now_s - self.rx_s[:n] <= stale_s))
 
     def _grow(self) -> None:
-        for name in ("pos_m", "vel_mps", "rx_s", "sent_s", "seq"):
+        for name in ("pos_m", "vel_mps", "rx_s", "sent_s", "seq", "goal_m", "landed"):
             arr = getattr(self, name)
             setattr(self, name, np.concatenate([arr, np.zeros_like(arr)]))

@@ -14,6 +14,12 @@ from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, PositiveInt, Pri
 from swarm.pso import kernels as _k
 
 
+def default_radius_m(n_agents: int) -> float:
+    """dd_ip of a target command that gives none: 0 for an agent alone (fly onto the point), else 1 m
+    (the fleet forms around it, as in the paper's section 4.4). ``n_agents`` counts the agent itself."""
+    return 0.0 if n_agents <= 1 else 1.0
+
+
 class PlannerParams(BaseModel):
     """Settings of one agent's planner; fields named as the Table 1 keys (CONTRACT.md section 8).
 
@@ -57,6 +63,12 @@ class PlannerParams(BaseModel):
                                   description="neighbour guard at c_m + this from a neighbour's position [m]")
     obstacle_guard_m: float = Field(0.45, ge=0.0, allow_inf_nan=False,
                                     description="obstacle guard: distance to an obstacle's surface point [m]")
+    clear_m: float = Field(1.2, ge=0.0, allow_inf_nan=False,
+                           description="towards a neighbour with another goal: the one-sided term acts below this [m]")
+    pass_gain: float = Field(3.0, ge=0.0, allow_inf_nan=False,
+                             description="passing-side preference per neighbour ahead with another goal; 0 = off")
+    pass_range_m: float = Field(2.5, gt=0.0, allow_inf_nan=False,
+                                description="neighbours ahead closer than this add the passing preference [m]")
 
     _array: np.ndarray = PrivateAttr()
 
@@ -99,5 +111,7 @@ class PlannerParams(BaseModel):
         p[_k.P_VMAX] = self.v_max_frac
         p[_k.P_GUARD] = self.c_m + self.guard_margin_m if self.guard else 0.0
         p[_k.P_GUARD_OBS] = self.obstacle_guard_m if self.guard else 0.0
+        p[_k.P_PASS_GAIN] = self.pass_gain
+        p[_k.P_PASS_RANGE] = self.pass_range_m
         p.flags.writeable = False
         return p

@@ -69,11 +69,16 @@ class AgentSpec(BaseModel):
 
 class AgentsSpec(BaseModel):
     model_config = _CFG
-    placement: Literal["list", "random", "grid"] = "list"
+    placement: Literal["list", "random", "grid", "circle"] = "list"
     count: int = Field(1, ge=1, le=100_000)
     box_m: tuple[Num, Num, Num, Num] = (-3.0, 3.0, -3.0, 3.0)  # xmin, xmax, ymin, ymax
+    area_per_agent_m2: float | None = Field(
+        None, gt=0.0, le=1e6, description="random placement: a square box of count x this area, centred on box_m's"
+    )
     min_spacing_m: float = Field(1.6, ge=0.0, le=1000.0)
-    spacing_m: float = Field(2.0, gt=0.0, le=1000.0, description="grid pitch")
+    spacing_m: float = Field(2.0, gt=0.0, le=1000.0, description="grid pitch; circle: chord between neighbours")
+    centre_m: tuple[Num, Num] = (0.0, 0.0)
+    
     prefix: str = "uav"
     list: tuple[AgentSpec, ...] = ()
 
@@ -137,14 +142,14 @@ class FormationEvent(BaseModel):
     model_config = _CFG
     t_s: float = Field(ge=0.0, allow_inf_nan=False)
     kind: Literal["formation"]
-    shape: Literal["lattice", "ring"] = "lattice"
+    shape: Literal["lattice", "ring", "antipodes", "random"] = "lattice"
     centre_m: tuple[Num, Num] | None = Field(None, description="formation centre (default: the start centroid)")
     pitch_m: float | None = Field(None, gt=0.0, le=1000.0, description="site spacing (default dd_ij_m)")
     z_m: float | None = Field(None, gt=0.0, le=100.0)
 
 
 class Formation(NamedTuple):
-    shape: Literal["lattice", "ring"]
+    shape: Literal["lattice", "ring", "antipodes", "random"]
     centre_m: tuple[float, float]
     pitch_m: float
     targets: list[tuple[str, float, float]]  # (agent id, x, y) of each agent's site
@@ -234,7 +239,7 @@ class Scenario(BaseModel):
         return self
 
     def with_agents(self, count: int) -> Scenario:
-        """The same scenario with `count` agents (grid or random placement only)."""
+        """The same scenario with `count` agents (grid, random or circle placement only)."""
         if self.agents.placement == "list":
             raise ValueError(f"{self.name}: its agents are listed one by one; --agents needs grid or random placement")
         data = self.model_dump()
@@ -249,8 +254,13 @@ class Scenario(BaseModel):
         ids = [a.id for a in start]
         centre = ev.centre_m or (sum(a.x0_m for a in start) / len(start), sum(a.y0_m for a in start) / len(start))
         pitch = ev.pitch_m or self.params.dd_ij_m
+        xy = np.array([[a.x0_m, a.y0_m] for a in start])
         if ev.shape == "ring":
-            sites = ring_sites(np.array([[a.x0_m, a.y0_m] for a in start]), pitch, centre)
+            sites = ring_sites(xy, pitch, centre)
+        elif ev.shape == "antipodes":
+            sites = np.round(2.0 * np.asarray(centre) - xy, 4)
+        elif ev.shape == "random":
+            sites = random_sites(self.agents, len(ids), 2.0 * self.params.c_m, self.seed if seed is None else seed)
         else:
             sites = lattice_sites(len(ids), pitch, centre)
         targets = [(i, float(x), float(y)) for i, (x, y) in zip(ids, sites, strict=True)]
@@ -272,21 +282,57 @@ class Scenario(BaseModel):
                 AgentSpec(id=f"{a.prefix}{i}", x0_m=x0 + (i % side) * a.spacing_m, y0_m=y0 + (i // side) * a.spacing_m)
                 for i in range(a.count)
             ]
+        if a.placement == "circle":
+            return _circle_placement(a)
         return _random_placement(a, self.seed if seed is None else seed)
 
 
-def _random_placement(a: AgentsSpec, seed: int) -> list[AgentSpec]:
-    rng = np.random.default_rng(seed)
+def placement_box(a: AgentsSpec) -> tuple[float, float, float, float]:
+    """The box random starts (and random goals) are drawn in: box_m, or with ``area_per_agent_m2`` a
+    square of count x that area centred on box_m's centre (the density stays as ``--agents`` grows)."""
+    if a.area_per_agent_m2 is None:
+        return a.box_m
+    cx, cy = 0.5 * (a.box_m[0] + a.box_m[1]), 0.5 * (a.box_m[2] + a.box_m[3])
+    half = 0.5 * math.sqrt(a.count * a.area_per_agent_m2)
+    return (cx - half, cx + half, cy - half, cy + half)
+
+
+def _draw_points(box: tuple[float, float, float, float], n: int, spacing_m: float, rng: np.random.Generator) -> list:
     pts: list[tuple[float, float]] = []
     for _ in range(100_000):
-        if len(pts) == a.count:
+        if len(pts) == n:
             break
-        p = (float(rng.uniform(a.box_m[0], a.box_m[1])), float(rng.uniform(a.box_m[2], a.box_m[3])))
-        if all(math.dist(p, q) >= a.min_spacing_m for q in pts):
+        p = (float(rng.uniform(box[0], box[1])), float(rng.uniform(box[2], box[3])))
+        if all(math.dist(p, q) >= spacing_m for q in pts):
             pts.append(p)
     else:
-        raise ValueError(f"could not place {a.count} agents {a.min_spacing_m} m apart in box {a.box_m}")
+        raise ValueError(f"could not place {n} points {spacing_m} m apart in box {box}")
+    return pts
+
+
+def random_sites(a: AgentsSpec, n: int, spacing_m: float, seed: int) -> np.ndarray:
+    """(n, 2) distinct goals at least `spacing_m` apart, uniform in the placement box, from `seed`
+    (a stream of its own: the same seed's starts do not shift the goals)."""
+    rng = np.random.default_rng([seed, 0x60A15])
+    return np.round(np.array(_draw_points(placement_box(a), n, spacing_m, rng), dtype=np.float64), 3)
+
+
+def _random_placement(a: AgentsSpec, seed: int) -> list[AgentSpec]:
+    pts = _draw_points(placement_box(a), a.count, a.min_spacing_m, np.random.default_rng(seed))
     return [AgentSpec(id=f"{a.prefix}{i}", x0_m=round(x, 3), y0_m=round(y, 3)) for i, (x, y) in enumerate(pts)]
+
+
+def _circle_placement(a: AgentsSpec) -> list[AgentSpec]:
+    """`count` agents evenly on a circle around centre_m, neighbours `spacing_m` apart along the chord
+    (radius spacing / (2 sin(pi / count))), agent i at bearing 2 pi i / count."""
+    n = a.count
+    radius = a.spacing_m / (2.0 * math.sin(math.pi / n)) if n > 1 else 0.0
+    out = []
+    for i in range(n):
+        th = 2.0 * math.pi * i / n
+        x, y = a.centre_m[0] + radius * math.cos(th), a.centre_m[1] + radius * math.sin(th)
+        out.append(AgentSpec(id=f"{a.prefix}{i}", x0_m=round(x, 4), y0_m=round(y, 4)))
+    return out
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -35,7 +35,9 @@ P_C2 = 9  # PSO social coefficient
 P_VMAX = 10  # velocity clamp as a fraction of the box width 2 * h_max
 P_GUARD = 11  # separation guard: candidate distance to a neighbour below which GUARD_GAIN applies [m]; 0 = off
 P_GUARD_OBS = 12  # obstacle guard: candidate distance to an obstacle surface point, same rule [m]; 0 = off
-N_PARAMS = 13
+P_PASS_GAIN = 13  # passing-side preference per separation-only neighbour ahead (cost per metre of h); 0 = off
+P_PASS_RANGE = 14  # neighbours ahead closer than this add the passing-side preference [m]
+N_PARAMS = 15
 # Cost per metre of intrusion into a guard distance. Far above any slope of the paper's terms (rho = 5,
 # a_ij <= 1 + e^(c / sigma)), so inside the guard it dominates: the guard acts as a wall, and outside it
 # the cost is the paper's exactly (beyond the paper: its soft terms alone let agents meet, see README).
@@ -70,7 +72,7 @@ def _cost(
     py: float,
     tx: float,
     ty: float,
-    nb: np.ndarray,  # (>=nq, 5) float64: x_j, y_j, a_ij, dd_ij, guard_j
+    nb: np.ndarray,  # (>=nq, 6) float64: x_j, y_j, a_ij, dd_ij, guard_j, formation_j (1 formation, 0 separation)
     nq: int,
     ob: np.ndarray,  # (>=nm, 3) float64: x_obs_k, y_obs_k, guard_k
     nm: int,
@@ -78,18 +80,28 @@ def _cost(
     inv_sigma: float,
     c_over_sigma: float,
     dd_ip: float,
+    bx: float,
+    by: float,
 ) -> float:
-    """L_i(h) of eq. 6 with the weights a_ij already computed (eq. 3) and the sets already filtered."""
+    """L_i(h) of eq. 6 with the weights a_ij already computed (eq. 3) and the sets already filtered.
+
+    A neighbour with formation_j = 1 adds the paper's a_ij |d_ij - dd_ij|; one with formation_j = 0 (it
+    does not share this agent's goal) adds only the one-sided a_ij max(0, dd_ij - d_ij). (bx, by) is the
+    passing-side preference: the cost falls by bx hx + by hy (zero when no neighbour needs passing).
+    """
     x = px + hx
     y = py + hy
     dx = tx - x
     dy = ty - y
-    f = rho * abs(np.sqrt(dx * dx + dy * dy) - dd_ip)
+    f = rho * abs(np.sqrt(dx * dx + dy * dy) - dd_ip) - bx * hx - by * hy
     for j in range(nq):
         dx = nb[j, 0] - x
         dy = nb[j, 1] - y
         d = np.sqrt(dx * dx + dy * dy)
-        f += nb[j, 2] * abs(d - nb[j, 3]) + GUARD_GAIN * max(0.0, nb[j, 4] - d)
+        e = d - nb[j, 3]
+        if nb[j, 5] == 0.0:
+            e = min(e, 0.0)
+        f += nb[j, 2] * abs(e) + GUARD_GAIN * max(0.0, nb[j, 4] - d)
     for k in range(nm):
         dx = ob[k, 0] - x
         dy = ob[k, 1] - y
@@ -101,22 +113,43 @@ def _cost(
 @njit(cache=True)
 def _prepare(
     pos: np.ndarray,  # (2,)
+    target: np.ndarray,  # (2,)
     nbr: np.ndarray,  # (q, 2)
     dd: np.ndarray,  # (q,)
+    form: np.ndarray,  # (q,) 1.0 formation term, 0.0 separation only
     nq_in: int,
     obs: np.ndarray,  # (m, 2)
     nm_in: int,
     p: np.ndarray,  # (N_PARAMS,) float64
-    nb: np.ndarray,  # (>=q, 5) out: kept neighbours x, y, a_ij, dd_ij, guard
+    nb: np.ndarray,  # (>=q, 6) out: kept neighbours x, y, a_ij, dd_ij, guard, formation
     ob: np.ndarray,  # (>=m, 3) out: kept obstacle points, guard
+    bias: np.ndarray,  # (2,) out: passing-side preference (bx, by)
 ) -> tuple[int, int]:
-    """Keep the neighbours with d_ij <= l (eq. 2) and the obstacles within d_obs; weight them (eq. 3)."""
+    """Keep the neighbours with d_ij <= l (eq. 2) and the obstacles within d_obs; weight them (eq. 3).
+
+    Also sums the passing-side preference: each separation-only neighbour j ahead (towards the goal,
+    e_j = unit vector to it, g = unit vector to the goal, e_j . g > 0) and closer than pass_range adds
+    gain (e_j . g) (1 - d_ij / pass_range) times its right-hand normal (e_jy, -e_jx), scaled down within
+    1 m of the goal. Every agent turns the same way, so two that meet head-on pass each other on
+    their right, and a jam of many turns into a roundabout instead of a balance.
+    """
     sigma = p[P_SIGMA]
     c = p[P_C]
     range_m = p[P_RANGE]
     d_obs_m = p[P_D_OBS]
+    gain = p[P_PASS_GAIN]
+    pass_range = p[P_PASS_RANGE]
     px = pos[0]
     py = pos[1]
+    gx = target[0] - px
+    gy = target[1] - py
+    dg = np.sqrt(gx * gx + gy * gy)
+    if dg > 0.0:
+        gx /= dg
+        gy /= dg
+    near_goal = min(1.0, dg)  # the preference fades within 1 m of the goal, so that arrivals settle
+    bx = 0.0
+    by = 0.0
     nq = 0
     for j in range(nq_in):
         dx = nbr[j, 0] - px
@@ -128,6 +161,15 @@ def _prepare(
             nb[nq, 2] = 1.0 + np.exp((c - d) / sigma)
             nb[nq, 3] = dd[j]
             nb[nq, 4] = p[P_GUARD]
+            nb[nq, 5] = 1.0 if form[j] != 0.0 else 0.0
+            if form[j] == 0.0 and gain > 0.0 and 0.0 < d < pass_range and dg > 0.0:
+                ex = dx / d
+                ey = dy / d
+                ahead = ex * gx + ey * gy
+                if ahead > 0.0:
+                    w = gain * ahead * (1.0 - d / pass_range) * near_goal
+                    bx += w * ey
+                    by -= w * ex
             nq += 1
     nm = 0
     for k in range(nm_in):
@@ -138,6 +180,8 @@ def _prepare(
             ob[nm, 1] = obs[k, 1]
             ob[nm, 2] = p[P_GUARD_OBS]
             nm += 1
+    bias[0] = bx
+    bias[1] = by
     return nq, nm
 
 
@@ -214,6 +258,29 @@ def cost_at(
 
 
 @njit(cache=True)
+def filtered_cost_mixed(
+    hx: float,
+    hy: float,
+    pos: np.ndarray,  # (2,)
+    target: np.ndarray,  # (2,)
+    nbr: np.ndarray,  # (q, 2)
+    dd: np.ndarray,  # (q,)
+    form: np.ndarray,  # (q,) 1.0 formation term, 0.0 separation only
+    obs: np.ndarray,  # (m, 2)
+    p: np.ndarray,  # (N_PARAMS,) float64
+) -> float:
+    """L_i(h) after the range filtering of Algorithm 1, each neighbour's term chosen by ``form``."""
+    nb = np.empty((nbr.shape[0], 6))
+    ob = np.empty((obs.shape[0], 3))
+    bias = np.empty(2)
+    sigma = p[P_SIGMA]
+    c = p[P_C]
+    nq, nm = _prepare(pos, target, nbr, dd, form, nbr.shape[0], obs, obs.shape[0], p, nb, ob, bias)
+    return _cost(hx, hy, pos[0], pos[1], target[0], target[1], nb, nq, ob, nm,
+                 p[P_RHO], 1.0 / sigma, c / sigma, p[P_DD_IP], bias[0], bias[1])
+
+
+@njit(cache=True)
 def filtered_cost(
     hx: float,
     hy: float,
@@ -224,27 +291,22 @@ def filtered_cost(
     obs: np.ndarray,  # (m, 2)
     p: np.ndarray,  # (N_PARAMS,) float64
 ) -> float:
-    """L_i(h) after the range filtering of Algorithm 1, with the settings packed in ``p``."""
-    nb = np.empty((nbr.shape[0], 5))
-    ob = np.empty((obs.shape[0], 3))
-    sigma = p[P_SIGMA]
-    c = p[P_C]
-    nq, nm = _prepare(pos, nbr, dd, nbr.shape[0], obs, obs.shape[0], p, nb, ob)
-    return _cost(hx, hy, pos[0], pos[1], target[0], target[1], nb, nq, ob, nm,
-                 p[P_RHO], 1.0 / sigma, c / sigma, p[P_DD_IP])
+    """L_i(h) after the range filtering of Algorithm 1, with the settings packed in ``p`` (every neighbour
+    a formation neighbour: the paper's cost)."""
+    return filtered_cost_mixed(hx, hy, pos, target, nbr, dd, np.ones(nbr.shape[0]), obs, p)
 
 
 @njit(cache=True, inline="always")
 def _clip_eval(
     x: float, y: float, sx: np.ndarray, sf: np.ndarray, i: int, hmax: float,
     px: float, py: float, tx: float, ty: float, nb: np.ndarray, nq: int, ob: np.ndarray, nm: int,
-    rho: float, inv_sigma: float, c_over_sigma: float, dd_ip: float,
+    rho: float, inv_sigma: float, c_over_sigma: float, dd_ip: float, bx: float, by: float,
 ) -> None:
     x = min(max(x, -hmax), hmax)
     y = min(max(y, -hmax), hmax)
     sx[i, 0] = x
     sx[i, 1] = y
-    sf[i] = _cost(x, y, px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip)
+    sf[i] = _cost(x, y, px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip, bx, by)
 
 
 @njit(cache=True)
@@ -252,7 +314,7 @@ def _polish(
     h: np.ndarray,  # (2,) in: start point, out: best point
     f0: float,
     px: float, py: float, tx: float, ty: float, nb: np.ndarray, nq: int, ob: np.ndarray, nm: int,
-    rho: float, inv_sigma: float, c_over_sigma: float, dd_ip: float,
+    rho: float, inv_sigma: float, c_over_sigma: float, dd_ip: float, bx: float, by: float,
     hmax: float,
     step: float,
     budget: int,
@@ -270,10 +332,10 @@ def _polish(
     sf[0] = f0
     sx[1, 0] = h[0] + step if h[0] + step <= hmax else h[0] - step
     sx[1, 1] = h[1]
-    sf[1] = _cost(sx[1, 0], sx[1, 1], px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip)
+    sf[1] = _cost(sx[1, 0], sx[1, 1], px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip, bx, by)
     sx[2, 0] = h[0]
     sx[2, 1] = h[1] + step if h[1] + step <= hmax else h[1] - step
-    sf[2] = _cost(sx[2, 0], sx[2, 1], px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip)
+    sf[2] = _cost(sx[2, 0], sx[2, 1], px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip, bx, by)
     used = 2
     while used < budget:
         # order: 0 best, 1 middle, 2 worst
@@ -289,14 +351,14 @@ def _polish(
         if abs(dx) + abs(dy) < 1e-12:
             break
         _clip_eval(cx + dx, cy + dy, sx, sf, 3, hmax, px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma,
-                   c_over_sigma, dd_ip)
+                   c_over_sigma, dd_ip, bx, by)
         used += 1
         fr = sf[3]
         if fr < sf[0]:
             rx = sx[3, 0]
             ry = sx[3, 1]
             _clip_eval(cx + 2.0 * dx, cy + 2.0 * dy, sx, sf, 3, hmax, px, py, tx, ty, nb, nq, ob, nm, rho,
-                       inv_sigma, c_over_sigma, dd_ip)
+                       inv_sigma, c_over_sigma, dd_ip, bx, by)
             used += 1
             if sf[3] < fr:
                 sx[2, 0] = sx[3, 0]
@@ -313,10 +375,10 @@ def _polish(
         else:
             if fr < sf[2]:
                 _clip_eval(cx + 0.5 * dx, cy + 0.5 * dy, sx, sf, 3, hmax, px, py, tx, ty, nb, nq, ob, nm,
-                           rho, inv_sigma, c_over_sigma, dd_ip)
+                           rho, inv_sigma, c_over_sigma, dd_ip, bx, by)
             else:
                 _clip_eval(cx - 0.5 * dx, cy - 0.5 * dy, sx, sf, 3, hmax, px, py, tx, ty, nb, nq, ob, nm,
-                           rho, inv_sigma, c_over_sigma, dd_ip)
+                           rho, inv_sigma, c_over_sigma, dd_ip, bx, by)
             used += 1
             if sf[3] < min(fr, sf[2]):
                 sx[2, 0] = sx[3, 0]
@@ -325,7 +387,7 @@ def _polish(
             else:
                 for i in (1, 2):
                     _clip_eval(0.5 * (sx[0, 0] + sx[i, 0]), 0.5 * (sx[0, 1] + sx[i, 1]), sx, sf, i, hmax,
-                               px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip)
+                               px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip, bx, by)
                 used += 2
     k = 0
     for i in (1, 2):
@@ -337,11 +399,12 @@ def _polish(
 
 
 @njit(cache=True, nogil=True)  # the agent's state callback may run while it plans
-def pso_solve_buffers(
+def pso_solve_mixed(
     pos: np.ndarray,  # (2,)
     target: np.ndarray,  # (2,)
     nbr: np.ndarray,  # (>=nq_in, 2)
     dd: np.ndarray,  # (>=nq_in,)
+    form: np.ndarray,  # (>=nq_in,) 1.0 formation term, 0.0 separation only (see _cost)
     nq_in: int,
     obs: np.ndarray,  # (>=nm_in, 2)
     nm_in: int,
@@ -352,7 +415,7 @@ def pso_solve_buffers(
     seed: np.uint64,
     warm: np.ndarray,  # (2,) previous h*
     use_warm: bool,
-    nb: np.ndarray,  # (>=nq_in, 5) scratch
+    nb: np.ndarray,  # (>=nq_in, 6) scratch
     ob: np.ndarray,  # (>=nm_in, 3) scratch
     sw: np.ndarray,  # (>=n_particles, 7) scratch: x, y, vx, vy, pbest x, pbest y, pbest f
     h_out: np.ndarray,  # (2,) out
@@ -380,7 +443,10 @@ def pso_solve_buffers(
     py = pos[1]
     tx = target[0]
     ty = target[1]
-    nq, nm = _prepare(pos, nbr, dd, nq_in, obs, nm_in, p, nb, ob)
+    bias = np.empty(2)
+    nq, nm = _prepare(pos, target, nbr, dd, form, nq_in, obs, nm_in, p, nb, ob, bias)
+    bx = bias[0]
+    by = bias[1]
 
     state = np.uint64(seed)
     width = 2.0 * hmax
@@ -413,7 +479,7 @@ def pso_solve_buffers(
         sw[i, 1] = y
         sw[i, 2] = vmax * (2.0 * float(z >> _S32) * _INV32 - 1.0)
         sw[i, 3] = vmax * (2.0 * float(z & _LOW32) * _INV32 - 1.0)
-        f = _cost(x, y, px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip)
+        f = _cost(x, y, px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip, bx, by)
         sw[i, 4] = x
         sw[i, 5] = y
         sw[i, 6] = f
@@ -454,7 +520,7 @@ def pso_solve_buffers(
             sw[i, 1] = y
             sw[i, 2] = vx
             sw[i, 3] = vy
-            f = _cost(x, y, px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip)
+            f = _cost(x, y, px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip, bx, by)
             if f < sw[i, 6]:
                 sw[i, 4] = x
                 sw[i, 5] = y
@@ -466,11 +532,37 @@ def pso_solve_buffers(
     if n_polish > 0:
         h_out[0] = gx
         h_out[1] = gy
-        return _polish(h_out, gf, px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip,
+        return _polish(h_out, gf, px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip, bx, by,
                        hmax, 0.02 * width, n_polish)
     h_out[0] = gx
     h_out[1] = gy
     return gf
+
+
+@njit(cache=True, nogil=True)
+def pso_solve_buffers(
+    pos: np.ndarray,  # (2,)
+    target: np.ndarray,  # (2,)
+    nbr: np.ndarray,  # (>=nq_in, 2)
+    dd: np.ndarray,  # (>=nq_in,)
+    nq_in: int,
+    obs: np.ndarray,  # (>=nm_in, 2)
+    nm_in: int,
+    p: np.ndarray,  # (N_PARAMS,)
+    n_particles: int,
+    n_iters: int,
+    n_polish: int,
+    seed: np.uint64,
+    warm: np.ndarray,  # (2,) previous h*
+    use_warm: bool,
+    nb: np.ndarray,  # (>=nq_in, 6) scratch
+    ob: np.ndarray,  # (>=nm_in, 3) scratch
+    sw: np.ndarray,  # (>=n_particles, 7) scratch
+    h_out: np.ndarray,  # (2,) out
+) -> float:
+    """``pso_solve_mixed`` with every neighbour a formation neighbour: the paper's cost."""
+    return pso_solve_mixed(pos, target, nbr, dd, np.ones(max(nq_in, 1)), nq_in, obs, nm_in, p, n_particles,
+                           n_iters, n_polish, seed, warm, use_warm, nb, ob, sw, h_out)
 
 
 @njit(cache=True)
@@ -492,7 +584,7 @@ def pso_solve(
     """Minimise L_i(h) (eq. 6) over [-h_max, h_max]^2 for one agent; write h* into h_out, return L_i(h*)."""
     q = nbr.shape[0]
     m = obs.shape[0]
-    nb = np.empty((q, 5))
+    nb = np.empty((q, 6))
     ob = np.empty((m, 3))
     sw = np.empty((max(n_particles, 1), 7))
     return pso_solve_buffers(pos, target, nbr, dd, q, obs, m, p, n_particles, n_iters, n_polish, seed, warm,
@@ -543,7 +635,7 @@ def pso_solve_many(
     cost_out: np.ndarray,  # (B,) out
 ) -> None:
     """``pso_solve`` for B independent agents in one call; row b equals pso_solve on row b's data."""
-    nb = np.empty((nbr.shape[1], 5))
+    nb = np.empty((nbr.shape[1], 6))
     ob = np.empty((obs.shape[1], 3))
     sw = np.empty((max(n_particles, 1), 7))
     for b in range(pos.shape[0]):
