@@ -50,6 +50,12 @@ SAME_GOAL_TOL_M = 1e-3  # two states with targets and radii this close share a g
 ARRIVE_TOL_M = 0.1  # "arrived": within this of the own target (of the circle of radius dd_ip around it)
 PROGRESS_M = 0.1  # "blocked": the best distance to the target has not shrunk by this ...
 BLOCKED_S = 15.0  # ... for this long
+STALL_S = 2.0  # without progress for this long, the passing preference grows ...
+STALL_GROWTH_PER_S = 1.0  # ... by this many times params.pass_gain per further second ...
+STALL_MAX_FACTOR = 10.0  # ... up to this factor, and falls back as soon as the agent progresses again
+YIELD_MARGIN_M = 1.0  # a neighbour with this much farther to go to its own target has the right of way:
+YIELD_WEIGHT = 5.0  # the one-sided term towards it weighs this much, above the target term's rho
+MAX_PREDICT_S = 0.5  # a neighbour with another goal is extrapolated along its velocity at most this far
 
 
 def warm_up(cfg: AgentConfig) -> None:
@@ -280,15 +286,15 @@ class AgentCore:
 
     def _plan(self, now_s: float, pos: np.ndarray) -> None:
         x, y = float(pos[0]), float(pos[1])
-        ids, nbr, goals, landed = self.table.within_goals(x, y, self.params.range_m, now_s, self.cfg.stale_s)
+        view = self.table.within_goals(x, y, self.params.range_m, now_s, self.cfg.stale_s)
+        ids, nbr, goals = view.ids, view.pos_m, view.goal_m
         obs = self.obstacles.sensed_points(x, y, self.params.d_obs_m)
-        self.goal_status = self._goal_status(now_s, x, y, nbr, landed)
+        self.goal_status = self._goal_status(now_s, x, y, nbr, view.landed)
         if self.target_m is not None and self.goal_status != "unreachable":
             goal = np.array(self.target_m[:2])
             dd_ip = self.radius_m
             # the formation term only towards the neighbours that share this goal (target and radius)
-            same = (np.abs(goals[:, 0] - goal[0]) <= SAME_GOAL_TOL_M) & (np.abs(goals[:, 1] - goal[1]) <= SAME_GOAL_TOL_M)
-            same &= np.abs(goals[:, 2] - dd_ip) <= SAME_GOAL_TOL_M  # NaN rows (no target) compare False
+            same = np.abs(goals - (goal[0], goal[1], dd_ip)).max(axis=1) <= SAME_GOAL_TOL_M  # NaN rows: False
             self._hold_xy = None
         else:  # no target: hover; an unreachable one: hold where that was found, not push at it
             if self.target_m is not None and self._hold_xy is None:
@@ -296,12 +302,23 @@ class AgentCore:
             goal = np.array(self.hover_xy if self.target_m is None else self._hold_xy)
             dd_ip = 0.0
             same = np.zeros(len(ids), dtype=bool)
-        form = same.astype(np.float64)
+        sep = np.where(same, 0.0, 1.0)
+        if not same.all():  # give way to a neighbour with much farther to go (an arrived agent steps aside)
+            left_me = math.hypot(goal[0] - x, goal[1] - y)
+            left_j = np.hypot(goals[:, 0] - nbr[:, 0], goals[:, 1] - nbr[:, 1])  # NaN: no target, no priority
+            sep[~same & (left_j > left_me + YIELD_MARGIN_M)] = YIELD_WEIGHT
         desired = np.where(same, self.params.dd_ij_m, self.params.clear_m)
         if len(ids):
             self.closest_m = min(self.closest_m, float(np.hypot(nbr[:, 0] - x, nbr[:, 1] - y).min()))
+            if not same.all():  # the others where they will be when this plan's reference is reached
+                ahead_s = np.minimum(view.age_s + self.params.tau_s, MAX_PREDICT_S)[:, None]
+                nbr = np.where(same[:, None], nbr, nbr + view.vel_mps * ahead_s)
+        stall_s = now_s - self._best_goal_s if self.goal_status in ("going", "blocked") else 0.0
+        gain = self.params.pass_gain * min(STALL_MAX_FACTOR, 1.0 + STALL_GROWTH_PER_S * max(0.0, stall_s - STALL_S))
         t0 = time.perf_counter()
-        h, self.cost = self.planner.solve(pos[:2].copy(), goal, nbr, desired, obs, dd_ip_m=dd_ip, form=form)
+        h, self.cost = self.planner.solve(
+            pos[:2].copy(), goal, nbr, desired, obs, dd_ip_m=dd_ip, sep=sep, pass_gain=gain
+        )
         self.plan_times_us.append((time.perf_counter() - t0) * 1e6)
         self.plans += 1
         self.ref_m[0], self.ref_m[1] = x + h[0], y + h[1]  # eq. 8

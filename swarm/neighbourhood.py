@@ -12,10 +12,22 @@ waits for the other's work, only for the other's access to the table.
 from __future__ import annotations
 
 import threading
+from typing import NamedTuple
 
 import numpy as np
 
 from swarm.messages import StateMsg
+
+
+class PeerView(NamedTuple):
+    """The fresh peers within a range, as ``NeighbourTable.within_goals`` read them (q rows each)."""
+
+    ids: list[str]
+    pos_m: np.ndarray  # (q, 2) last known positions
+    vel_mps: np.ndarray  # (q, 2) last known velocities
+    age_s: np.ndarray  # (q,) receiver time since each state arrived
+    goal_m: np.ndarray  # (q, 3) target x, y and radius; NaN rows: no target
+    landed: np.ndarray  # (q,) bool, mode "landed"
 
 
 class NeighbourTable:
@@ -123,14 +135,18 @@ class NeighbourTable:
             idx = self._within(x_m, y_m, range_m, now_s, stale_s)
             return [self._ids[i] for i in idx], self.pos_m[idx, :2]  # fancy indexing: a copy
 
-    def within_goals(
-        self, x_m: float, y_m: float, range_m: float, now_s: float, stale_s: float
-    ) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
-        """As ``within``, plus each peer's (q, 3) goal (target x, y, radius; NaN rows: no target) and
-        (q,) landed flags, from the same read of the table."""
+    def within_goals(self, x_m: float, y_m: float, range_m: float, now_s: float, stale_s: float) -> PeerView:
+        """As ``within``, plus each peer's velocity, age, goal and landed flag, from the same read of the table."""
         with self._lock:
             idx = self._within(x_m, y_m, range_m, now_s, stale_s)
-            return [self._ids[i] for i in idx], self.pos_m[idx, :2], self.goal_m[idx], self.landed[idx]
+            return PeerView(
+                [self._ids[i] for i in idx],
+                self.pos_m[idx, :2],
+                self.vel_mps[idx, :2],
+                now_s - self.rx_s[idx],
+                self.goal_m[idx],
+                self.landed[idx],
+            )
 
     def any_within(self, x_m: float, y_m: float, range_m: float, now_s: float, stale_s: float) -> bool:
         """Whether a fresh peer is strictly closer than `range_m` to (x, y)."""

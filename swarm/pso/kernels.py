@@ -72,7 +72,7 @@ def _cost(
     py: float,
     tx: float,
     ty: float,
-    nb: np.ndarray,  # (>=nq, 6) float64: x_j, y_j, a_ij, dd_ij, guard_j, formation_j (1 formation, 0 separation)
+    nb: np.ndarray,  # (>=nq, 6) float64: x_j, y_j, a_ij, dd_ij, guard_j, sep_j (0: formation neighbour)
     nq: int,
     ob: np.ndarray,  # (>=nm, 3) float64: x_obs_k, y_obs_k, guard_k
     nm: int,
@@ -85,8 +85,8 @@ def _cost(
 ) -> float:
     """L_i(h) of eq. 6 with the weights a_ij already computed (eq. 3) and the sets already filtered.
 
-    A neighbour with formation_j = 1 adds the paper's a_ij |d_ij - dd_ij|; one with formation_j = 0 (it
-    does not share this agent's goal) adds only the one-sided a_ij max(0, dd_ij - d_ij). (bx, by) is the
+    A neighbour with sep_j = 0 (it shares this agent's goal) adds the paper's a_ij |d_ij - dd_ij|; one with
+    sep_j > 0 (it does not) adds only the one-sided sep_j a_ij max(0, dd_ij - d_ij). (bx, by) is the
     passing-side preference: the cost falls by bx hx + by hy (zero when no neighbour needs passing).
     """
     x = px + hx
@@ -100,8 +100,10 @@ def _cost(
         d = np.sqrt(dx * dx + dy * dy)
         e = d - nb[j, 3]
         if nb[j, 5] == 0.0:
-            e = min(e, 0.0)
-        f += nb[j, 2] * abs(e) + GUARD_GAIN * max(0.0, nb[j, 4] - d)
+            f += nb[j, 2] * abs(e)
+        else:
+            f += nb[j, 5] * nb[j, 2] * max(0.0, -e)
+        f += GUARD_GAIN * max(0.0, nb[j, 4] - d)
     for k in range(nm):
         dx = ob[k, 0] - x
         dy = ob[k, 1] - y
@@ -116,12 +118,12 @@ def _prepare(
     target: np.ndarray,  # (2,)
     nbr: np.ndarray,  # (q, 2)
     dd: np.ndarray,  # (q,)
-    form: np.ndarray,  # (q,) 1.0 formation term, 0.0 separation only
+    sep: np.ndarray,  # (q,) 0.0 formation neighbour; > 0 separation only, with this weight
     nq_in: int,
     obs: np.ndarray,  # (m, 2)
     nm_in: int,
     p: np.ndarray,  # (N_PARAMS,) float64
-    nb: np.ndarray,  # (>=q, 6) out: kept neighbours x, y, a_ij, dd_ij, guard, formation
+    nb: np.ndarray,  # (>=q, 6) out: kept neighbours x, y, a_ij, dd_ij, guard, sep
     ob: np.ndarray,  # (>=m, 3) out: kept obstacle points, guard
     bias: np.ndarray,  # (2,) out: passing-side preference (bx, by)
 ) -> tuple[int, int]:
@@ -161,8 +163,8 @@ def _prepare(
             nb[nq, 2] = 1.0 + np.exp((c - d) / sigma)
             nb[nq, 3] = dd[j]
             nb[nq, 4] = p[P_GUARD]
-            nb[nq, 5] = 1.0 if form[j] != 0.0 else 0.0
-            if form[j] == 0.0 and gain > 0.0 and 0.0 < d < pass_range and dg > 0.0:
+            nb[nq, 5] = sep[j]
+            if sep[j] > 0.0 and gain > 0.0 and 0.0 < d < pass_range and dg > 0.0:
                 ex = dx / d
                 ey = dy / d
                 ahead = ex * gx + ey * gy
@@ -265,17 +267,17 @@ def filtered_cost_mixed(
     target: np.ndarray,  # (2,)
     nbr: np.ndarray,  # (q, 2)
     dd: np.ndarray,  # (q,)
-    form: np.ndarray,  # (q,) 1.0 formation term, 0.0 separation only
+    sep: np.ndarray,  # (q,) 0.0 formation neighbour; > 0 separation only, with this weight
     obs: np.ndarray,  # (m, 2)
     p: np.ndarray,  # (N_PARAMS,) float64
 ) -> float:
-    """L_i(h) after the range filtering of Algorithm 1, each neighbour's term chosen by ``form``."""
+    """L_i(h) after the range filtering of Algorithm 1, each neighbour's term chosen by ``sep``."""
     nb = np.empty((nbr.shape[0], 6))
     ob = np.empty((obs.shape[0], 3))
     bias = np.empty(2)
     sigma = p[P_SIGMA]
     c = p[P_C]
-    nq, nm = _prepare(pos, target, nbr, dd, form, nbr.shape[0], obs, obs.shape[0], p, nb, ob, bias)
+    nq, nm = _prepare(pos, target, nbr, dd, sep, nbr.shape[0], obs, obs.shape[0], p, nb, ob, bias)
     return _cost(hx, hy, pos[0], pos[1], target[0], target[1], nb, nq, ob, nm,
                  p[P_RHO], 1.0 / sigma, c / sigma, p[P_DD_IP], bias[0], bias[1])
 
@@ -293,7 +295,7 @@ def filtered_cost(
 ) -> float:
     """L_i(h) after the range filtering of Algorithm 1, with the settings packed in ``p`` (every neighbour
     a formation neighbour: the paper's cost)."""
-    return filtered_cost_mixed(hx, hy, pos, target, nbr, dd, np.ones(nbr.shape[0]), obs, p)
+    return filtered_cost_mixed(hx, hy, pos, target, nbr, dd, np.zeros(nbr.shape[0]), obs, p)
 
 
 @njit(cache=True, inline="always")
@@ -404,7 +406,7 @@ def pso_solve_mixed(
     target: np.ndarray,  # (2,)
     nbr: np.ndarray,  # (>=nq_in, 2)
     dd: np.ndarray,  # (>=nq_in,)
-    form: np.ndarray,  # (>=nq_in,) 1.0 formation term, 0.0 separation only (see _cost)
+    sep: np.ndarray,  # (>=nq_in,) 0.0 formation neighbour; > 0 separation only, with this weight (_cost)
     nq_in: int,
     obs: np.ndarray,  # (>=nm_in, 2)
     nm_in: int,
@@ -444,7 +446,7 @@ def pso_solve_mixed(
     tx = target[0]
     ty = target[1]
     bias = np.empty(2)
-    nq, nm = _prepare(pos, target, nbr, dd, form, nq_in, obs, nm_in, p, nb, ob, bias)
+    nq, nm = _prepare(pos, target, nbr, dd, sep, nq_in, obs, nm_in, p, nb, ob, bias)
     bx = bias[0]
     by = bias[1]
 
@@ -561,7 +563,7 @@ def pso_solve_buffers(
     h_out: np.ndarray,  # (2,) out
 ) -> float:
     """``pso_solve_mixed`` with every neighbour a formation neighbour: the paper's cost."""
-    return pso_solve_mixed(pos, target, nbr, dd, np.ones(max(nq_in, 1)), nq_in, obs, nm_in, p, n_particles,
+    return pso_solve_mixed(pos, target, nbr, dd, np.zeros(max(nq_in, 1)), nq_in, obs, nm_in, p, n_particles,
                            n_iters, n_polish, seed, warm, use_warm, nb, ob, sw, h_out)
 
 

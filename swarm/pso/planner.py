@@ -213,7 +213,7 @@ class PsoPlanner:
         self._npol = self.params.n_polish
         self._sw = np.empty((self._np, 7))  # particle state, layout in kernels.pso_solve_buffers
         self._nb = np.empty((0, 6))  # (q, 6) kept neighbours, grown on demand
-        self._ones = np.ones(0)  # (q,) every neighbour a formation neighbour, grown on demand
+        self._zeros = np.zeros(0)  # (q,) every neighbour a formation neighbour, grown on demand
         self._ob = np.empty((0, 3))  # (m, 3) kept obstacle points, grown on demand
 
     def reset(self) -> None:
@@ -228,30 +228,35 @@ class PsoPlanner:
         dd: np.ndarray,  # (q,) dd_ij [m]
         obs: np.ndarray = _EMPTY_POINTS,  # (m, 2) x_obs_k [m]
         dd_ip_m: float | None = None,
-        form: np.ndarray | None = None,  # (q,) float64: 1.0 formation term, 0.0 separation only
+        sep: np.ndarray | None = None,  # (q,) float64: 0.0 formation neighbour, > 0 separation weight
+        pass_gain: float | None = None,
     ) -> tuple[np.ndarray, float]:
         """h* (2,) and L_i(h*); filters by range as ``plan`` does; warm-started when ``params.warm_start``.
 
         ``dd_ip_m`` overrides ``params.dd_ip_m`` for this and later calls (a target command may carry
-        its own radius, docs/contract.md section 4). ``form`` says, per neighbour, whether it shares this
-        agent's goal (1.0: the paper's formation term) or not (0.0: separation only, and the passing-side
-        preference); None: every neighbour shares it.
+        its own radius, docs/contract.md section 4). ``sep`` says, per neighbour, whether it shares this
+        agent's goal (0.0: the paper's formation term) or not (> 0: only a one-sided separation term of
+        that weight, and the passing-side preference); None: every neighbour shares it. ``pass_gain`` overrides ``params.pass_gain`` for this
+        and later calls (the agent raises it while it makes no progress).
         """
         if dd_ip_m is not None and dd_ip_m != self._p[_k.P_DD_IP]:
             self._p = self._p.copy()
             self._p[_k.P_DD_IP] = dd_ip_m
+        if pass_gain is not None and pass_gain != self._p[_k.P_PASS_GAIN]:
+            self._p = self._p.copy()
+            self._p[_k.P_PASS_GAIN] = pass_gain
         q = nbr.shape[0]
         m = obs.shape[0]
         if self._nb.shape[0] < q:
             self._nb = np.empty((max(q, 2 * self._nb.shape[0]), 6))
-        if form is None:
-            if self._ones.shape[0] < q:
-                self._ones = np.ones(max(q, 2 * self._ones.shape[0]))
-            form = self._ones
+        if sep is None:
+            if self._zeros.shape[0] < q:
+                self._zeros = np.zeros(max(q, 2 * self._zeros.shape[0]))
+            sep = self._zeros
         if self._ob.shape[0] < m:
             self._ob = np.empty((max(m, 2 * self._ob.shape[0]), 3))
         h = np.empty(2)  # (2,)
-        f = _k.pso_solve_mixed(position, target, nbr, dd, form, q, obs, m, self._p, self._np, self._ni, self._npol,
+        f = _k.pso_solve_mixed(position, target, nbr, dd, sep, q, obs, m, self._p, self._np, self._ni, self._npol,
                                  np.uint64(self._bits.random_raw()), self._warm,
                                  self._use_warm and self._has_warm, self._nb, self._ob, self._sw, h)
         self._warm[:] = h
