@@ -113,7 +113,9 @@ def print_metrics(m: dict, out: Path | None = None) -> None:
     for col in ("phase", "target", "settle [s]", "formation err [m]", "target err [m]"):
         t.add_column(col, justify="right")
     for i, p in enumerate(m["phases"], 1):
-        if "formation" in p:
+        if p.get("formation") in ("antipodes", "random"):
+            what = f"{p['formation']}: own goals"
+        elif "formation" in p:
             what = f"{p['formation']} of pitch {p['pitch_m']:g} at ({p['centre_m'][0]:g}, {p['centre_m'][1]:g})"
         else:
             what = f"({p['target_m'][0]:g}, {p['target_m'][1]:g}) r={p['radius_m']:g}"
@@ -139,8 +141,12 @@ def print_metrics(m: dict, out: Path | None = None) -> None:
                 _fmt(p["recovery_time_s"]),
             )
         con.print(pt)
+    _print_goals(con, m)
     plan = m.get("plan_time_us") or {}
+    with_goal = sum(a["goal_m"] is not None for a in m.get("per_agent", []))
     rows = [
+        ("arrived at own goal (within 0.1 m)", f"{m.get('arrived', 0)} / {with_goal}"),
+        ("makespan \\[s]", _fmt(m.get("makespan_s"))),
         ("min separation [m]", _fmt(m["min_separation_m"])),
         ("safety violations (pair-instants < c)", str(m["safety_violations"])),
         ("min obstacle clearance [m]", _fmt(m["min_obstacle_clearance_m"])),
@@ -156,6 +162,35 @@ def print_metrics(m: dict, out: Path | None = None) -> None:
     con.print(rt)
     if out is not None:
         con.print(f"wrote {out / 'metrics.json'} and {out}/*.png")
+
+
+_GOAL_ROWS = 40  # a larger fleet lists only the agents that did not arrive
+
+
+def _print_goals(con: Any, m: dict) -> None:
+    """One row per agent with a goal: the goal, the arrival time after it was sent, the final position."""
+    from rich.table import Table
+
+    rows = [a for a in m.get("per_agent", []) if a["goal_m"] is not None]
+    if not rows or all(a["goal_m"] == rows[0]["goal_m"] for a in rows):  # a fleet target: the phases say it
+        return
+    late = [a for a in rows if a["arrival_s"] is None]
+    shown = rows if len(rows) <= _GOAL_ROWS else late
+    if not shown:
+        return
+    t = Table(title="own goals" if shown is rows else f"own goals: the {len(late)} agent(s) that did not arrive")
+    for col in ("id", "goal", "arrival \\[s]", "final x, y \\[m]", "status"):
+        t.add_column(col, justify="right")
+    for a in shown:
+        fin = a["final_pos_m"]
+        t.add_row(
+            a["id"],
+            f"({a['goal_m'][0]:g}, {a['goal_m'][1]:g})",
+            _fmt(a["arrival_s"]),
+            "-" if fin is None else f"{fin[0]:.2f}, {fin[1]:.2f}",
+            a.get("status") or "-",
+        )
+    con.print(t)
 
 
 def _fmt(x: Any) -> str:
@@ -263,6 +298,7 @@ def state_row(st: Any) -> dict[str, Any]:
         "seq": st.seq,
         "rejected": st.rejected,
         "deadline_misses": st.deadline_misses,
+        "goal_status": st.goal_status,
     }
 
 
@@ -270,12 +306,13 @@ def _status_table(members: list[str], states: dict[str, Any]) -> Any:
     from rich.table import Table
 
     t = Table(title=f"{len(members)} member(s)")
-    for col in ("id", "mode", "x [m]", "y [m]", "z [m]", "target", "neighbours", "cost", "rejected", "late"):
+    cols = ("id", "mode", "x [m]", "y [m]", "z [m]", "target", "goal", "neighbours", "cost", "rejected", "late")
+    for col in cols:
         t.add_column(col, justify="right")
     for aid in sorted(set(members) | set(states)):
         st = states.get(aid)
         if st is None:
-            t.add_row(aid, "(no state)", *[""] * 8)
+            t.add_row(aid, "(no state)", *[""] * (len(cols) - 2))
             continue
         tgt = "-" if st.target_m is None else f"({st.target_m[0]:g}, {st.target_m[1]:g})"
         t.add_row(
@@ -285,6 +322,7 @@ def _status_table(members: list[str], states: dict[str, Any]) -> Any:
             f"{st.pos_m[1]:.2f}",
             f"{st.pos_m[2]:.2f}",
             tgt,
+            st.goal_status,
             ",".join(st.neighbours) or "-",
             f"{st.cost:.3f}",
             str(st.rejected),
@@ -345,7 +383,23 @@ def _report(result: Any, what: str, as_json: bool, waited: bool = True) -> int:
     return EXIT_OK
 
 
+def _target_where(args: argparse.Namespace) -> None:
+    """`swarm target X Y [--agent ID]` or `swarm target ID X Y`: sets args.agent, args.x and args.y."""
+    where = list(args.where)
+    if len(where) == 3:
+        if args.agent is not None and args.agent != where[0]:
+            raise UsageError(f"target: agent given twice ({where[0]!r} and --agent {args.agent!r})")
+        args.agent = where.pop(0)
+    if len(where) != 2:
+        raise UsageError("target: expected X Y or ID X Y")
+    try:
+        args.x, args.y = float(where[0]), float(where[1])
+    except ValueError:
+        raise UsageError(f"target: X and Y must be numbers, got {where[0]!r} {where[1]!r}") from None
+
+
 def cmd_target(args: argparse.Namespace) -> int:
+    _target_where(args)
     _checked(args, "agent", "x", "y", "z", "radius")
     with _open_fleet(args) as fleet:
         res = fleet.set_target(args.x, args.y, z_m=args.z, radius_m=args.radius, agent=args.agent, wait_s=args.wait)
@@ -615,10 +669,11 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--wait", type=float, default=3.0, help="seconds to wait for acceptance (0: do not wait)")
         p.add_argument("--json", action="store_true")
 
-    p = sub.add_parser("target", parents=[conn], help="send a target; waits for acceptance")
-    p.add_argument("x", type=float)
-    p.add_argument("y", type=float)
-    p.add_argument("--agent", default=None, help="only this agent (default: the whole fleet)")
+    p = sub.add_parser(
+        "target", parents=[conn], help="send a target (X Y: the fleet's; ID X Y: one agent's own); waits for acceptance"
+    )
+    p.add_argument("where", nargs="+", metavar="[ID] X Y", help="X Y for the fleet, or ID X Y for one agent")
+    p.add_argument("--agent", default=None, help="only this agent (default: the whole fleet); same as the ID form")
     p.add_argument("--radius", type=float, default=None, help="desired distance to the target dd_ip [m]")
     p.add_argument("--z", type=float, default=None, help="altitude [m] (default: the altitude in force)")
     waiting(p)

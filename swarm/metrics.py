@@ -16,10 +16,13 @@ import numpy as np
 
 from swarm.messages import StateMsg
 from swarm.obstacles import Obstacle, edge_distance
+from swarm.params import default_radius_m
 from swarm.scenario import Scenario
 
 SETTLE_TOL_M = 0.15
 RECOVER_TOL_M = 0.1
+ARRIVE_TOL_M = 0.1  # an agent has arrived when it first comes within this of its own goal
+_OWN_GOAL_SHAPES = ("antipodes", "random")  # formations whose sites are goals only, not a formation
 
 
 @dataclass
@@ -101,6 +104,8 @@ def _phase_errors(ev: dict[str, Any], agents: list[str], pos: np.ndarray, all_pa
         sites = np.array([ev["sites"][a] for a in agents])
         dxy = pos[..., :2] - sites
         tgt_err = np.hypot(dxy[..., 0], dxy[..., 1]).max(axis=1)
+        if ev.get("shape") in _OWN_GOAL_SHAPES:  # own goals: no pitch to hold between them
+            return tgt_err, np.zeros(len(pos))
         iu, ju = np.triu_indices(n, 1)
         near = np.hypot(*(sites[iu] - sites[ju]).T) < 1.01 * ev["pitch_m"]
         iu, ju = iu[near], ju[near]
@@ -114,7 +119,54 @@ def _phase_errors(ev: dict[str, Any], agents: list[str], pos: np.ndarray, all_pa
 def _radius(ev: dict[str, Any], n: int) -> float:
     """A target's dd_ip: as sent, or the agents' own default when the command had none (AgentCore)."""
     r = ev.get("radius_m")
-    return (0.0 if n == 1 else 1.0) if r is None else r
+    return default_radius_m(n) if r is None else r
+
+
+def own_goals(rec: Recording) -> dict[str, tuple[float, float, float, float]]:
+    """Each agent's last goal as (t_s it was sent, x, y, radius): from fleet and own targets and formation
+    sites; agents that were never given one are absent."""
+    n = len(rec.agents)
+    goals: dict[str, tuple[float, float, float, float]] = {}
+    for ev in sorted(rec.events, key=lambda e: e["t_s"]):
+        if ev["kind"] == "target":
+            for a in rec.agents if ev.get("agent") is None else [ev["agent"]]:
+                goals[a] = (ev["t_s"], ev["x_m"], ev["y_m"], _radius(ev, n))
+        elif ev["kind"] == "formation":
+            for a, (x, y) in ev["sites"].items():
+                goals[a] = (ev["t_s"], x, y, 0.0)
+    return goals
+
+
+def _per_agent(rec: Recording, tg: np.ndarray, pos: np.ndarray) -> tuple[list[dict[str, Any]], int, float | None]:
+    """Per agent: its goal, when it first came within ARRIVE_TOL_M of it (seconds after the goal was sent)
+    and where it ended; the number arrived; the makespan (last arrival after the first goal, None unless
+    every agent with a goal arrived)."""
+    goals = own_goals(rec)
+    rows, arrived, last_t, first_t = [], 0, -math.inf, math.inf
+    for j, a in enumerate(rec.agents):
+        valid = np.flatnonzero(~np.isnan(pos[:, j, 0]))
+        final = [_r(float(v)) for v in pos[valid[-1], j]] if len(valid) else None
+        status = rec.last[a].goal_status if a in rec.last else None
+        g = goals.get(a)
+        if g is None:
+            rows.append({"id": a, "goal_m": None, "goal_t_s": None, "arrival_s": None, "final_pos_m": final,
+                         "status": status})
+            continue
+        t0, gx, gy, r = g
+        first_t = min(first_t, t0)
+        after = tg >= t0 - 1e-9
+        with np.errstate(invalid="ignore"):
+            err = np.abs(np.hypot(pos[:, j, 0] - gx, pos[:, j, 1] - gy) - r)
+        hit = np.flatnonzero(after & (err < ARRIVE_TOL_M))
+        arrival = float(tg[hit[0]] - t0) if len(hit) else None
+        if arrival is not None:
+            arrived += 1
+            last_t = max(last_t, tg[hit[0]])
+        rows.append({"id": a, "goal_m": [gx, gy], "goal_t_s": _r(t0), "arrival_s": _r(arrival, 3),
+                     "final_pos_m": final, "status": status})
+    with_goal = len(goals)
+    makespan = float(last_t - first_t) if with_goal and arrived == with_goal else None
+    return rows, arrived, _r(makespan, 3)
 
 
 def _r(x: float | None, nd: int = 4) -> float | None:
@@ -156,22 +208,28 @@ def compute_metrics(
             where = {"formation": ev.get("shape", "lattice"), "centre_m": ev["centre_m"], "pitch_m": ev["pitch_m"]}
         else:
             where = {"target_m": [ev["x_m"], ev["y_m"]], "radius_m": _radius(ev, n)}
+        own = ev["kind"] == "formation" and ev.get("shape") in _OWN_GOAL_SHAPES
         phases.append(
             {
                 **where,
                 "t_start_s": _r(t0),
                 "settle_time_s": _r(settle, 3),
-                "formation_error_m": _r(float(phase_form[-1])) if len(idx) and n > 1 else (0.0 if n == 1 else None),
+                "formation_error_m": None if own else
+                _r(float(phase_form[-1])) if len(idx) and n > 1 else (0.0 if n == 1 else None),
                 "target_error_m": _r(float(tgt_err[-1])) if len(idx) else None,
             }
         )
 
+    per_agent, arrived, makespan = _per_agent(rec, tg, pos)
     out: dict[str, Any] = {
         "scenario": scenario,
         "agents": n,
         "seed": seed,
         "duration_s": duration_s,
         "phases": phases,
+        "per_agent": per_agent,
+        "arrived": arrived,
+        "makespan_s": makespan,
         "min_separation_m": _r(min_sep),
         "safety_violations": violations,
         "min_obstacle_clearance_m": _r(_min_clearance(rec, tg, pos)),

@@ -1,7 +1,8 @@
 """Paper-style figures of a run, as PNG (matplotlib, Agg backend: works headless in CI).
 
 Left: trajectories (vehicle solid, PSO reference dotted) and targets in the plane, obstacles drawn,
-as in the paper's Fig. 1, 4, 8, 11-12. Right: for one agent, x and y against time with the target
+as in the paper's Fig. 1, 4, 8, 11-12; with own goals, each agent's goal (x) and the straight line to it
+(dashed) in the agent's colour. Right: for one agent, x and y against time with the target
 and the reference (Fig. 2, 5, 7, 9); for a fleet, every pairwise distance against time with dd_ij
 and c marked (Fig. 13).
 """
@@ -13,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm.messages import CircleObstacleMsg
-from swarm.metrics import Recording, _pair_distances
+from swarm.metrics import Recording, _pair_distances, own_goals
 
 
 def plot_run(rec: Recording, path: str | Path, *, title: str, duration_s: float, dd_ij_m: float, c_m: float) -> Path:
@@ -34,7 +35,17 @@ def plot_run(rec: Recording, path: str | Path, *, title: str, duration_s: float,
         first = np.flatnonzero(~np.isnan(pos[:, j, 0]))
         if len(first):
             ax.plot(pos[first[0], j, 0], pos[first[0], j, 1], "o", color=col, ms=5)
-    targets = [e for e in rec.events if e["kind"] == "target"]
+    goals = own_goals(rec)
+    if len({(g[1], g[2]) for g in goals.values()}) > 1:  # own goals: each agent's, in its colour, and its line
+        for j, a in enumerate(rec.agents):
+            g = goals.get(a)
+            first = np.flatnonzero(~np.isnan(pos[:, j, 0]))
+            if g is None or not len(first):
+                continue
+            col = colours[j % len(colours)]
+            ax.plot([pos[first[0], j, 0], g[1]], [pos[first[0], j, 1], g[2]], "--", color=col, lw=0.5, alpha=0.5)
+            ax.plot(g[1], g[2], "x", color=col, ms=6, mew=1.5)
+    targets = [e for e in rec.events if e["kind"] == "target" and e.get("agent") is None]
     for i, e in enumerate(targets):
         ax.plot(e["x_m"], e["y_m"], "kx", ms=9, mew=2)
         ax.annotate(f"T{i + 1}", (e["x_m"], e["y_m"]), textcoords="offset points", xytext=(6, 6))
@@ -48,7 +59,7 @@ def plot_run(rec: Recording, path: str | Path, *, title: str, duration_s: float,
                 ax.fill(ring[:, 0], ring[:, 1], color="0.5", alpha=0.12, lw=0)
                 ax.plot(*np.vstack([ring, ring[:1]]).T, "-", color="0.35", lw=0.8)
     for e in rec.events:
-        if e["kind"] == "formation":  # each agent's site
+        if e["kind"] == "formation" and e.get("shape") not in ("antipodes", "random"):  # each agent's site
             sites = np.array(list(e["sites"].values()))
             ax.plot(sites[:, 0], sites[:, 1], "k+", ms=6, mew=1, label="formation sites")
     for _t, _oid, obs in rec.obstacles:

@@ -236,8 +236,9 @@ class PsoPlanner:
         ``dd_ip_m`` overrides ``params.dd_ip_m`` for this and later calls (a target command may carry
         its own radius, docs/contract.md section 4). ``sep`` says, per neighbour, whether it shares this
         agent's goal (0.0: the paper's formation term) or not (> 0: only a one-sided separation term of
-        that weight, and the passing-side preference); None: every neighbour shares it. ``pass_gain`` overrides ``params.pass_gain`` for this
-        and later calls (the agent raises it while it makes no progress).
+        that weight, and the passing-side preference); None: every neighbour shares it. ``pass_gain``
+        overrides ``params.pass_gain`` for this and later calls (the agent raises it while it makes no
+        progress).
         """
         if dd_ip_m is not None and dd_ip_m != self._p[_k.P_DD_IP]:
             self._p = self._p.copy()
