@@ -1,0 +1,216 @@
+"""Own goals in lockstep: circle swaps and random goals over seeds, against a lone agent and straight lines.
+
+For each case (scenarios/swap-circle.toml with N = 8, 16, 32, 64; scenarios/random-goals.toml with
+N = 20, 50) and each seed, the whole fleet is flown by `run_lockstep` and scored by `swarm sim`'s metrics:
+
+- success: every agent came within 0.1 m of its own goal and no pair came closer than c;
+- makespan: the last arrival after the goals were sent, over the lone-agent time: one agent flying the
+  run's longest start-to-goal distance alone, measured in the same run (same simulator, same planner);
+- min separation, path length over straight-line length per agent, plan time per solve;
+- the straight-line baseline: every agent flying its straight line at the lone agent's mean speed,
+  with no avoidance; how many pairs would come closer than c, and how close.
+
+A run gets the goals at t = 3 s and lasts until 3 s + TIME_LIMIT x the lone-agent time (so a run slower
+than that counts as a failure). Writes benchmarks/results/bench_goals.json.
+
+    nice -n 10 python benchmarks/bench_goals.py [--seeds 20] [--jobs 2] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from agents.lockstep import run_lockstep
+from swarm.metrics import own_goals
+from swarm.scenario import Scenario, load_scenario, shipped_scenario
+
+CASES = [("swap-circle", 8), ("swap-circle", 16), ("swap-circle", 32), ("swap-circle", 64),
+         ("random-goals", 20), ("random-goals", 50)]
+QUICK = [("swap-circle", 8), ("swap-circle", 16), ("random-goals", 20)]
+TIME_LIMIT = 2.5  # a run lasts until the goals' time + this many lone-agent times
+GOAL_T_S = 3.0
+MIN_DURATION_S = 20.0
+ARRIVE_TOL_M = 0.1
+
+
+def _scenario(name: str, n: int, duration_s: float | None = None) -> Scenario:
+    scn = load_scenario(shipped_scenario(name)).with_agents(n)
+    if duration_s is None:
+        return scn
+    return Scenario.model_validate({**scn.model_dump(), "duration_s": duration_s})
+
+
+def _goals(scn: Scenario, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2) starts and (N, 2) goals of a run, as the scenario gives them (its one formation event)."""
+    ev = next(e for e in scn.events if e.kind == "formation")
+    f = scn.formation(ev, seed)
+    start = np.array([[a.x0_m, a.y0_m] for a in scn.agents_at(seed)])
+    return start, np.array([[x, y] for _, x, y in f.targets])
+
+
+def lone_time_s(distance_m: float, params: object) -> tuple[float, float]:
+    """Time for one agent alone to come within 0.1 m of a goal `distance_m` away, and its mean speed."""
+    horizon = GOAL_T_S + 10.0 + 3.0 * distance_m
+    scn = Scenario.model_validate({
+        "name": "lone", "duration_s": horizon, "params": params.model_dump(),
+        "agents": {"placement": "list", "list": [{"id": "lone", "x0_m": 0.0, "y0_m": 0.0}]},
+        "events": [{"t_s": GOAL_T_S, "kind": "target", "x_m": distance_m, "y_m": 0.0, "radius_m": 0.0}],
+    })
+    res = run_lockstep(scn, seed=0)
+    tg, pos, _ = res.recording.grid(0.05, horizon)
+    err = np.hypot(pos[:, 0, 0] - distance_m, pos[:, 0, 1])
+    hit = np.flatnonzero((tg >= GOAL_T_S) & (err < ARRIVE_TOL_M))
+    if not len(hit):
+        raise RuntimeError(f"a lone agent did not reach a goal {distance_m} m away in {horizon} s")
+    t = float(tg[hit[0]] - GOAL_T_S)
+    return t, distance_m / t
+
+
+def straight_line_baseline(start: np.ndarray, goal: np.ndarray, speed_mps: float, c_m: float) -> dict:
+    """Every agent on its straight line at `speed_mps`, all leaving at once, no avoidance: pairs within c."""
+    dist = np.hypot(*(goal - start).T)
+    t_end = float(dist.max() / speed_mps)
+    t = np.linspace(0.0, t_end, max(2, int(t_end / 0.05) + 1))
+    frac = np.minimum(1.0, (t[:, None] * speed_mps) / np.maximum(dist, 1e-9)[None, :])  # (T, N)
+    p = start[None] + frac[..., None] * (goal - start)[None]  # (T, N, 2)
+    iu, ju = np.triu_indices(len(start), 1)
+    closest = np.full(len(iu), np.inf)
+    for k in range(0, len(t), 200):
+        d = np.hypot(*(p[k:k + 200, iu] - p[k:k + 200, ju]).transpose(2, 0, 1))
+        closest = np.minimum(closest, d.min(axis=0))
+    return {"pairs_within_c": int(np.sum(closest < c_m)), "min_separation_m": round(float(closest.min()), 4)}
+
+
+def run_one(task: tuple[str, int, int]) -> dict:
+    """One seed of one case: fly it, score it, and measure its lone-agent time and its baseline."""
+    name, n, seed = task
+    base = _scenario(name, n)
+    start, goal = _goals(base, seed)
+    dist = np.hypot(*(goal - start).T)
+    lone_s, speed = lone_time_s(float(dist.max()), base.params)
+    scn = _scenario(name, n, max(MIN_DURATION_S, GOAL_T_S + TIME_LIMIT * lone_s))
+    t0 = time.perf_counter()
+    res = run_lockstep(scn, seed=seed)
+    wall_s = time.perf_counter() - t0
+    m = res.metrics
+    rec = res.recording
+    tg, pos, _ = rec.grid(0.05, scn.duration_s)
+    goals = own_goals(rec)
+    ratios = []
+    for j, a in enumerate(rec.agents):
+        t_goal, gx, gy, _ = goals[a]
+        k = np.flatnonzero(tg >= t_goal)
+        path = pos[k, j, :2]
+        path = path[~np.isnan(path[:, 0])]
+        arr = next(r["arrival_s"] for r in m["per_agent"] if r["id"] == a)
+        if arr is not None:
+            path = path[: int(round(arr / 0.05)) + 1]
+        length = float(np.hypot(*np.diff(path, axis=0).T).sum())
+        straight = float(np.hypot(gx - path[0, 0], gy - path[0, 1]))
+        ratios.append(length / straight if straight > 0.5 else 1.0)
+    makespan = m["makespan_s"]
+    return {
+        "case": f"{name} N={n}",
+        "scenario": name,
+        "agents": n,
+        "seed": seed,
+        "success": m["arrived"] == n and m["safety_violations"] == 0,
+        "arrived": m["arrived"],
+        "makespan_s": makespan,
+        "lone_s": round(lone_s, 3),
+        "makespan_over_lone": None if makespan is None else round(makespan / lone_s, 3),
+        "longest_straight_m": round(float(dist.max()), 3),
+        "min_separation_m": m["min_separation_m"],
+        "safety_violations": m["safety_violations"],
+        "path_over_straight_p50": round(statistics.median(ratios), 3),
+        "path_over_straight_max": round(max(ratios), 3),
+        "plan_time_us_p50": m["plan_time_us"]["p50"],
+        "plan_time_us_p99": m["plan_time_us"]["p99"],
+        "not_arrived_status": sorted(r["status"] or "-" for r in m["per_agent"] if r["arrival_s"] is None),
+        "baseline": straight_line_baseline(start, goal, speed, scn.params.c_m),
+        "wall_s": round(wall_s, 1),
+    }
+
+
+def _pct(xs: list[float], q: float) -> float | None:
+    return None if not xs else round(float(np.percentile(np.asarray(xs), q)), 3)
+
+
+def summarise(runs: list[dict]) -> dict:
+    """One row per case: success rate, makespan ratio p50/p95, separation, path ratios, plan time."""
+    ratios = [r["makespan_over_lone"] for r in runs if r["makespan_over_lone"] is not None]
+    return {
+        "case": runs[0]["case"],
+        "runs": len(runs),
+        "success_rate": round(sum(r["success"] for r in runs) / len(runs), 3),
+        "makespan_over_lone_p50": _pct(ratios, 50),
+        "makespan_over_lone_p95": _pct(ratios, 95),
+        "makespan_s_p50": _pct([r["makespan_s"] for r in runs if r["makespan_s"] is not None], 50),
+        "lone_s_p50": _pct([r["lone_s"] for r in runs], 50),
+        "min_separation_m": min(r["min_separation_m"] for r in runs),
+        "runs_with_violations": sum(r["safety_violations"] > 0 for r in runs),
+        "path_over_straight_p50": _pct([r["path_over_straight_p50"] for r in runs], 50),
+        "path_over_straight_max": max(r["path_over_straight_max"] for r in runs),
+        "plan_time_us_p50": _pct([r["plan_time_us_p50"] for r in runs], 50),
+        "plan_time_us_p99_max": max(r["plan_time_us_p99"] for r in runs),
+        "baseline_pairs_within_c_mean": round(statistics.mean(r["baseline"]["pairs_within_c"] for r in runs), 1),
+        "baseline_min_separation_m": min(r["baseline"]["min_separation_m"] for r in runs),
+        "wall_s_total": round(sum(r["wall_s"] for r in runs), 1),
+    }
+
+
+COLS = ["case", "runs", "success_rate", "makespan_over_lone_p50", "makespan_over_lone_p95", "lone_s_p50",
+        "min_separation_m", "runs_with_violations", "path_over_straight_p50", "path_over_straight_max",
+        "plan_time_us_p50", "baseline_pairs_within_c_mean", "baseline_min_separation_m"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=20, help="seeds per case")
+    ap.add_argument("--quick", action="store_true", help="circle 8 and 16, random 20, 3 seeds")
+    ap.add_argument("--jobs", type=int, default=1, help="worker processes over the runs (spawn)")
+    ap.add_argument("--cases", default=None, help="comma-separated subset, e.g. swap-circle:64,random-goals:50")
+    ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "bench_goals.json"))
+    args = ap.parse_args()
+    cases = QUICK if args.quick else CASES
+    if args.cases:
+        cases = [(c.split(":")[0], int(c.split(":")[1])) for c in args.cases.split(",")]
+    seeds = 3 if args.quick and args.seeds == 20 else args.seeds
+    tasks = [(name, n, s) for name, n in cases for s in range(seeds)]
+    t0 = time.perf_counter()
+    if args.jobs > 1:
+        with mp.get_context("spawn").Pool(args.jobs) as pool:
+            runs = pool.map(run_one, tasks, chunksize=1)
+    else:
+        runs = [run_one(t) for t in tasks]
+    rows = [summarise([r for r in runs if (r["scenario"], r["agents"]) == c]) for c in cases]
+    print(" | ".join(COLS))
+    for r in rows:
+        print(" | ".join(str(r[c]) for c in COLS))
+    failed = [(r["case"], r["seed"], r["arrived"], r["not_arrived_status"], r["safety_violations"])
+              for r in runs if not r["success"]]
+    for f in failed:
+        print("failed:", *f)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({
+        "command": "python benchmarks/bench_goals.py" + (" --quick" if args.quick else "")
+        + (f" --seeds {args.seeds}" if args.seeds != 20 else "") + (f" --cases {args.cases}" if args.cases else ""),
+        "time_limit_lone_times": TIME_LIMIT,
+        "wall_s": round(time.perf_counter() - t0, 1),
+        "summary": rows,
+        "runs": runs,
+    }, indent=2) + "\n")
+    print(f"wrote {out} in {math.ceil(time.perf_counter() - t0)} s")
+
+
+if __name__ == "__main__":
+    main()
