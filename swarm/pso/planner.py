@@ -135,6 +135,7 @@ def plan(
     obstacles_m: object = (),
     params: PlannerParams | None = None,
     seed: int | np.random.Generator | None = None,
+    same_goal: object = None,
 ) -> np.ndarray:
     """The paper's h* for one agent: PSO minimum of L_i(h) (eq. 6) over [-h_max, h_max]^2.
 
@@ -149,6 +150,10 @@ def plan(
             obstacle guards (zero outside c + guard_margin_m and obstacle_guard_m); pass
             ``PlannerParams(guard=False)`` for the paper's cost exactly.
         seed: int or Generator for a reproducible h* (same seed, same h* bit for bit); None draws one.
+        same_goal: (q,) bools, whether each neighbour shares this agent's goal (target and radius).
+            True: the paper's formation term a_ij |d_ij - dd_ij|; False: only the one-sided separation
+            a_ij max(0, dd_ij - d_ij) and the passing-side preference (docs/goals.md). None: all True,
+            the paper's cost.
 
     Returns:
         h*, shape (2,) [m]; the reference handed to the controller is x_i + h* (eq. 8). Never costs
@@ -161,6 +166,15 @@ def plan(
     pos, target, nbr, dd, obs = _inputs(position_m, target_m, neighbours_m, desired_m, obstacles_m)
     prm, p = _param_array(params)
     h = np.empty(2)  # (2,)
+    if same_goal is not None:
+        sep = _separation_weights(same_goal, nbr.shape[0])
+        code = _k.first_invalid(pos, target, nbr, dd, obs)
+        if code:
+            _raise_invalid(code, (pos, target, nbr, dd, obs))
+        _k.pso_solve_mixed(pos, target, nbr, dd, sep, nbr.shape[0], obs, obs.shape[0], p, prm.n_particles,
+                           prm.n_iters, prm.n_polish, _seed_word(seed), h, False, np.empty((nbr.shape[0], 6)),
+                           np.empty((obs.shape[0], 3)), np.empty((prm.n_particles, 7)), h)
+        return h
     f = _k.pso_solve_checked(pos, target, nbr, dd, obs, p, prm.n_particles, prm.n_iters, prm.n_polish,
                              _seed_word(seed), h)
     if f < 0.0:
@@ -176,10 +190,12 @@ def cost(
     desired_m: object,
     obstacles_m: object = (),
     params: PlannerParams | None = None,
+    same_goal: object = None,
 ) -> float:
     """L_i(h) of eq. 6 (a_ij of eq. 3 from the current distances), with the filtering of ``plan``.
 
-    ``h`` is the displacement (2,) [m]; it is not restricted to the box. Raises ``ValueError`` as ``plan``.
+    ``h`` is the displacement (2,) [m]; it is not restricted to the box. ``same_goal`` as in ``plan``.
+    Raises ``ValueError`` as ``plan``.
     """
     hv = _vec2(h, "h")
     hx, hy = float(hv[0]), float(hv[1])
@@ -190,7 +206,21 @@ def cost(
     if code:
         _raise_invalid(code, (pos, target, nbr, dd, obs))
     _, p = _param_array(params)
+    if same_goal is not None:
+        sep = _separation_weights(same_goal, nbr.shape[0])
+        return float(_k.filtered_cost_mixed(hx, hy, pos, target, nbr, dd, sep, obs, p))
     return float(_k.filtered_cost(hx, hy, pos, target, nbr, dd, obs, p))
+
+
+def _separation_weights(same_goal: object, q: int) -> np.ndarray:
+    """The kernels' per-neighbour ``sep`` (0.0: formation neighbour, 1.0: separation only) from bools."""
+    try:
+        same = np.asarray(same_goal, dtype=bool).reshape(-1) if q or np.size(same_goal) else np.zeros(0, bool)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"same_goal: expected booleans ({exc})") from None
+    if same.shape != (q,):
+        raise ValueError(f"same_goal: expected shape ({q},) to match neighbours_m, got {same.shape}")
+    return np.where(same, 0.0, 1.0)
 
 
 class PsoPlanner:
