@@ -32,8 +32,8 @@ from agents.lockstep import run_lockstep
 from swarm.metrics import own_goals
 from swarm.scenario import Scenario, load_scenario, shipped_scenario
 
-CASES = [("swap-circle", 8), ("swap-circle", 16), ("swap-circle", 32), ("swap-circle", 64),
-         ("random-goals", 20), ("random-goals", 50)]
+CASES = [("swap-circle", 8), ("swap-circle", 16), ("swap-circle", 32), ("random-goals", 20),
+         ("swap-circle", 64), ("random-goals", 50)]
 QUICK = [("swap-circle", 8), ("swap-circle", 16), ("random-goals", 20)]
 TIME_LIMIT = 2.5  # a run lasts until the goals' time + this many lone-agent times
 GOAL_T_S = 3.0
@@ -186,12 +186,34 @@ def main() -> None:
     seeds = 3 if args.quick and args.seeds == 20 else args.seeds
     tasks = [(name, n, s) for name, n in cases for s in range(seeds)]
     t0 = time.perf_counter()
-    if args.jobs > 1:
-        with mp.get_context("spawn").Pool(args.jobs) as pool:
-            runs = pool.map(run_one, tasks, chunksize=1)
-    else:
-        runs = [run_one(t) for t in tasks]
-    rows = [summarise([r for r in runs if (r["scenario"], r["agents"]) == c]) for c in cases]
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    command = "python benchmarks/bench_goals.py" + (" --quick" if args.quick else "")
+    command += (f" --seeds {args.seeds}" if args.seeds != 20 else "") + (f" --cases {args.cases}" if args.cases else "")
+    runs: list[dict] = []
+
+    def write(done: bool) -> list[dict]:
+        """Summarise the cases finished so far and write the JSON (after each case, so a long sweep keeps them)."""
+        groups = [[r for r in runs if (r["scenario"], r["agents"]) == c] for c in cases]
+        rows = [summarise(g) for g in groups if len(g) == seeds]
+        out.write_text(json.dumps({
+            "command": command, "complete": done, "time_limit_lone_times": TIME_LIMIT,
+            "wall_s": round(time.perf_counter() - t0, 1), "summary": rows, "runs": runs,
+        }, indent=2) + "\n")
+        return rows
+
+    pool = mp.get_context("spawn").Pool(args.jobs) if args.jobs > 1 else None
+    try:
+        results = pool.imap(run_one, tasks, chunksize=1) if pool else map(run_one, tasks)
+        for k, r in enumerate(results, 1):
+            runs.append(r)
+            if k % seeds == 0:
+                write(False)
+                print(f"{r['case']}: done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    finally:
+        if pool:
+            pool.terminate()
+    rows = write(True)
     print(" | ".join(COLS))
     for r in rows:
         print(" | ".join(str(r[c]) for c in COLS))
@@ -199,16 +221,6 @@ def main() -> None:
               for r in runs if not r["success"]]
     for f in failed:
         print("failed:", *f)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({
-        "command": "python benchmarks/bench_goals.py" + (" --quick" if args.quick else "")
-        + (f" --seeds {args.seeds}" if args.seeds != 20 else "") + (f" --cases {args.cases}" if args.cases else ""),
-        "time_limit_lone_times": TIME_LIMIT,
-        "wall_s": round(time.perf_counter() - t0, 1),
-        "summary": rows,
-        "runs": runs,
-    }, indent=2) + "\n")
     print(f"wrote {out} in {math.ceil(time.perf_counter() - t0)} s")
 
 

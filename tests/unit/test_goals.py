@@ -116,7 +116,7 @@ def test_a_neighbour_ahead_with_another_goal_is_passed_on_the_right() -> None:
         h = plan([0.0, 0.0], [6.0, 0.0], [[1.6, 0.0]], [1.2], seed=seed, same_goal=[False])
         assert h[1] < -0.1, h
         assert h[0] > 0.1, h  # and still progresses
-    # the same neighbour sharing the goal: the paper's symmetric cost, no preferred side from the cost
+    # with the preference off, the cost alone has no side to prefer: the step stays on the line
     prm = PlannerParams(pass_gain=0.0)
     h = plan([0.0, 0.0], [6.0, 0.0], [[1.6, 0.0]], [1.2], params=prm, seed=0, same_goal=[False])
     assert abs(h[1]) < 0.05, h
