@@ -172,6 +172,41 @@ COLS = ["case", "runs", "success_rate", "makespan_over_lone_p50", "makespan_over
         "plan_time_us_p50", "baseline_pairs_within_c_mean", "baseline_min_separation_m"]
 
 
+def launch_swap(n: int, out: Path) -> None:
+    """The circle swap of `n` agents with one agent process each over Zenoh on loopback (`swarm launch`)."""
+    import os
+    import tempfile
+
+    from agents.launch import launch
+
+    scn = _scenario("swap-circle", n)
+    lone_s, _ = lone_time_s(float(2.0 / math.sin(math.pi / n)), scn.params)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        m, _ = launch(scn, Path(tmp), fleet=f"bench-goals-{os.getpid()}", seed=scn.seed)
+        wall_s = time.perf_counter() - t0
+    row = {
+        "command": f"python benchmarks/bench_goals.py --launch {n}",
+        "case": f"swap-circle N={n}, {n} processes over Zenoh",
+        "arrived": m["arrived"],
+        "agents": n,
+        "success": m["arrived"] == n and m["safety_violations"] == 0,
+        "makespan_s": m["makespan_s"],
+        "lone_s": round(lone_s, 3),
+        "makespan_over_lone": None if m["makespan_s"] is None else round(m["makespan_s"] / lone_s, 3),
+        "min_separation_m": m["min_separation_m"],
+        "safety_violations": m["safety_violations"],
+        "deadline_misses": m["deadline_misses"],
+        "rejected": m["rejected"],
+        "plan_time_us": m["plan_time_us"],
+        "per_agent": m["per_agent"],
+        "wall_s": round(wall_s, 1),
+    }
+    print(json.dumps({k: v for k, v in row.items() if k != "per_agent"}, indent=2))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(row, indent=2) + "\n")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20, help="seeds per case")
@@ -179,7 +214,12 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=1, help="worker processes over the runs (spawn)")
     ap.add_argument("--cases", default=None, help="comma-separated subset, e.g. swap-circle:64,random-goals:50")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "bench_goals.json"))
+    ap.add_argument("--launch", type=int, default=None, metavar="N",
+                    help="instead: the circle swap of N agents as N processes over Zenoh (bench_goals_launch.json)")
     args = ap.parse_args()
+    if args.launch:
+        launch_swap(args.launch, Path(args.out).with_name("bench_goals_launch.json"))
+        return
     cases = QUICK if args.quick else CASES
     if args.cases:
         cases = [(c.split(":")[0], int(c.split(":")[1])) for c in args.cases.split(",")]
