@@ -35,7 +35,7 @@ from swarm.messages import (
     decode_obstacle,
     decode_state,
 )
-from swarm.neighbourhood import NeighbourTable
+from swarm.neighbourhood import NeighbourTable, PeerView
 from swarm.obstacles import ObstacleMap
 from swarm.params import default_radius_m
 from swarm.pso.planner import PsoPlanner, should_plan
@@ -284,6 +284,24 @@ class AgentCore:
             self._best_goal_m, self._best_goal_s = err, now_s
         return "blocked" if now_s - self._best_goal_s > BLOCKED_S else "going"
 
+    def _neighbour_terms(
+        self, view: PeerView, same: np.ndarray, left_m: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per neighbour: the position planned against, dd_ij and the kernels' ``sep`` weight (docs/goals.md).
+
+        A neighbour sharing the goal is a formation neighbour (sep 0, dd_ij, where it was heard). Any other
+        is separation only (clear_m), extrapolated along its velocity to when this plan's reference is
+        reached, and weighted YIELD_WEIGHT when it has YIELD_MARGIN_M farther to go than ``left_m``.
+        """
+        nbr, goals = view.pos_m, view.goal_m
+        if same.all():
+            return nbr, np.full(len(same), self.params.dd_ij_m), np.zeros(len(same))
+        left_j = np.abs(np.hypot(goals[:, 0] - nbr[:, 0], goals[:, 1] - nbr[:, 1]) - goals[:, 2])  # NaN: no target
+        sep = np.where(same, 0.0, np.where(left_j > abs(left_m) + YIELD_MARGIN_M, YIELD_WEIGHT, 1.0))
+        desired = np.where(same, self.params.dd_ij_m, self.params.clear_m)
+        ahead_s = np.minimum(view.age_s + self.params.tau_s, MAX_PREDICT_S)[:, None]
+        return np.where(same[:, None], nbr, nbr + view.vel_mps * ahead_s), desired, sep
+
     def _plan(self, now_s: float, pos: np.ndarray) -> None:
         x, y = float(pos[0]), float(pos[1])
         view = self.table.within_goals(x, y, self.params.range_m, now_s, self.cfg.stale_s)
@@ -302,17 +320,9 @@ class AgentCore:
             goal = np.array(self.hover_xy if self.target_m is None else self._hold_xy)
             dd_ip = 0.0
             same = np.zeros(len(ids), dtype=bool)
-        sep = np.where(same, 0.0, 1.0)
-        if not same.all():  # give way to a neighbour with much farther to go (an arrived agent steps aside)
-            left_me = math.hypot(goal[0] - x, goal[1] - y)
-            left_j = np.hypot(goals[:, 0] - nbr[:, 0], goals[:, 1] - nbr[:, 1])  # NaN: no target, no priority
-            sep[~same & (left_j > left_me + YIELD_MARGIN_M)] = YIELD_WEIGHT
-        desired = np.where(same, self.params.dd_ij_m, self.params.clear_m)
         if len(ids):
             self.closest_m = min(self.closest_m, float(np.hypot(nbr[:, 0] - x, nbr[:, 1] - y).min()))
-            if not same.all():  # the others where they will be when this plan's reference is reached
-                ahead_s = np.minimum(view.age_s + self.params.tau_s, MAX_PREDICT_S)[:, None]
-                nbr = np.where(same[:, None], nbr, nbr + view.vel_mps * ahead_s)
+        nbr, desired, sep = self._neighbour_terms(view, same, math.hypot(goal[0] - x, goal[1] - y) - dd_ip)
         stall_s = now_s - self._best_goal_s if self.goal_status in ("going", "blocked") else 0.0
         gain = self.params.pass_gain * min(STALL_MAX_FACTOR, 1.0 + STALL_GROWTH_PER_S * max(0.0, stall_s - STALL_S))
         t0 = time.perf_counter()
