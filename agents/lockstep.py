@@ -139,8 +139,13 @@ def run_lockstep(
     scn: Scenario,
     seed: int | None = None,
     progress: Callable[[float, float], None] | None = None,
+    until: Callable[[list[AgentCore]], bool] | None = None,
 ) -> LockstepResult:
-    """Fly the whole scenario in simulated time and score it; `progress(t_s, duration_s)` each second."""
+    """Fly the whole scenario in simulated time and score it; `progress(t_s, duration_s)` each second.
+
+    `until(cores)`, asked each simulated second, ends the flight early when it returns True (a benchmark
+    stops once every agent has arrived); the metrics then see no states after that instant.
+    """
     seed = scn.seed if seed is None else seed
     cfgs = agent_configs(scn, seed)
     cores = [AgentCore(c, Quadrotor(dt_s=c.sim_dt_s)) for c in cfgs]
@@ -197,8 +202,11 @@ def run_lockstep(
                 key = keys.state_key(fleet, msg.id, core.cell())
                 bus.append((k + delay_ticks, key, payload, np.array(msg.pos_m[:2])))
                 rec.add_state(now, msg)
-        if progress is not None and k % ticks_per_s == 0:
-            progress(now, scn.duration_s)
+        if k % ticks_per_s == 0:
+            if progress is not None:
+                progress(now, scn.duration_s)
+            if until is not None and until(cores):
+                break
 
     plan_times = [t for c in cores for t in c.plan_times_us]
     metrics = score_scenario(rec, scn, seed, plan_times)

@@ -11,7 +11,8 @@ N = 20, 50) and each seed, the whole fleet is flown by `run_lockstep` and scored
   with no avoidance; how many pairs would come closer than c, and how close.
 
 A run gets the goals at t = 3 s and lasts until 3 s + TIME_LIMIT x the lone-agent time (so a run slower
-than that counts as a failure). Writes benchmarks/results/bench_goals.json.
+than that counts as a failure), or ends a second after every agent has said it arrived. Writes
+benchmarks/results/bench_goals.json.
 
     nice -n 10 python benchmarks/bench_goals.py [--seeds 20] [--jobs 2] [--quick]
 """
@@ -22,6 +23,7 @@ import argparse
 import json
 import math
 import multiprocessing as mp
+import signal
 import statistics
 import time
 from pathlib import Path
@@ -89,6 +91,19 @@ def straight_line_baseline(start: np.ndarray, goal: np.ndarray, speed_mps: float
     return {"pairs_within_c": int(np.sum(closest < c_m)), "min_separation_m": round(float(closest.min()), 4)}
 
 
+class AllArrived:
+    """`run_lockstep`'s `until`: every agent has said "arrived" at two successive seconds. Then nothing
+    moves any more (arrived agents are at least 2 c apart, outside each other's separation terms), so
+    the rest of the run would change no figure."""
+
+    def __init__(self) -> None:
+        self.streak = 0
+
+    def __call__(self, cores: list) -> bool:
+        self.streak = self.streak + 1 if all(c.goal_status == "arrived" for c in cores) else 0
+        return self.streak >= 2
+
+
 def run_one(task: tuple[str, int, int]) -> dict:
     """One seed of one case: fly it, score it, and measure its lone-agent time and its baseline."""
     name, n, seed = task
@@ -98,7 +113,7 @@ def run_one(task: tuple[str, int, int]) -> dict:
     lone_s, speed = lone_time_s(float(dist.max()), base.params)
     scn = _scenario(name, n, max(MIN_DURATION_S, GOAL_T_S + TIME_LIMIT * lone_s))
     t0 = time.perf_counter()
-    res = run_lockstep(scn, seed=seed)
+    res = run_lockstep(scn, seed=seed, until=AllArrived())
     wall_s = time.perf_counter() - t0
     m = res.metrics
     rec = res.recording
@@ -207,6 +222,10 @@ def launch_swap(n: int, out: Path) -> None:
     out.write_text(json.dumps(row, indent=2) + "\n")
 
 
+def _exit(signum: int, _frame: object) -> None:
+    raise SystemExit(128 + signum)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20, help="seeds per case")
@@ -242,6 +261,7 @@ def main() -> None:
         }, indent=2) + "\n")
         return rows
 
+    signal.signal(signal.SIGTERM, _exit)  # a SIGTERM ends the workers too (the `finally` below)
     pool = mp.get_context("spawn").Pool(args.jobs) if args.jobs > 1 else None
     try:
         results = pool.imap(run_one, tasks, chunksize=1) if pool else map(run_one, tasks)
