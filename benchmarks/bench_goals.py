@@ -192,7 +192,7 @@ def launch_swap(n: int, out: Path) -> None:
     import os
     import tempfile
 
-    from agents.launch import launch
+    from swarm.launch import launch
 
     scn = _scenario("swap-circle", n)
     lone_s, _ = lone_time_s(float(2.0 / math.sin(math.pi / n)), scn.params)
