@@ -4,10 +4,12 @@ For each case (scenarios/swap-circle.toml with N = 8, 16, 32, 64; scenarios/rand
 N = 20, 50) and each seed, the whole fleet is flown by `run_lockstep` and scored by `swarm sim`'s metrics:
 
 - success: every agent came within 0.1 m of its own goal and no pair came closer than c;
-- makespan: the last arrival after the goals were sent, over the lone-agent time: one agent flying the
-  run's longest start-to-goal distance alone, measured in the same run (same simulator, same planner);
+- makespan: the last arrival after the goals were sent, over the lone-agent time: the longest time any
+  agent of the run needs to fly its own start-to-goal line alone (same distance, same direction: each
+  component of a step is bounded, so diagonals are faster), measured in the same run with the same
+  simulator and planner; no schedule can do better;
 - min separation, path length over straight-line length per agent, plan time per solve;
-- the straight-line baseline: every agent flying its straight line at the lone agent's mean speed,
+- the straight-line baseline: every agent flying its straight line at the lone agents' median speed,
   with no avoidance; how many pairs would come closer than c, and how close.
 
 A run gets the goals at t = 3 s and lasts until 3 s + TIME_LIMIT x the lone-agent time (so a run slower
@@ -58,22 +60,40 @@ def _goals(scn: Scenario, seed: int) -> tuple[np.ndarray, np.ndarray]:
     return start, np.array([[x, y] for _, x, y in f.targets])
 
 
-def lone_time_s(distance_m: float, params: object) -> tuple[float, float]:
-    """Time for one agent alone to come within 0.1 m of a goal `distance_m` away, and its mean speed."""
-    horizon = GOAL_T_S + 10.0 + 3.0 * distance_m
+def lone_time_s(dx_m: float, dy_m: float, params: object) -> float:
+    """Time for one agent alone to come within 0.1 m of a goal (dx_m, dy_m) away.
+
+    The direction matters, not only the distance: each component of a step is bounded by h_max, so a
+    diagonal flight is faster than one along an axis. Cached on the distance (1 cm) and the bearing
+    folded into [0, 45] degrees (0.5 degree), the square box's symmetry.
+    """
+    dist = math.hypot(dx_m, dy_m)
+    fold = math.degrees(math.atan2(abs(dy_m), abs(dx_m)))
+    fold = min(fold, 90.0 - fold)
+    key = (round(dist, 2), round(2.0 * fold) / 2.0, params.model_dump_json())
+    if key not in _LONE:
+        _LONE[key] = _lone_flight(key[0], math.radians(key[1]), params)
+    return _LONE[key]
+
+
+_LONE: dict[tuple, float] = {}
+
+
+def _lone_flight(dist_m: float, bearing_rad: float, params: object) -> float:
+    horizon = GOAL_T_S + 10.0 + 3.0 * dist_m
+    gx, gy = dist_m * math.cos(bearing_rad), dist_m * math.sin(bearing_rad)
     scn = Scenario.model_validate({
         "name": "lone", "duration_s": horizon, "params": params.model_dump(),
         "agents": {"placement": "list", "list": [{"id": "lone", "x0_m": 0.0, "y0_m": 0.0}]},
-        "events": [{"t_s": GOAL_T_S, "kind": "target", "x_m": distance_m, "y_m": 0.0, "radius_m": 0.0}],
+        "events": [{"t_s": GOAL_T_S, "kind": "target", "x_m": gx, "y_m": gy, "radius_m": 0.0}],
     })
-    res = run_lockstep(scn, seed=0)
+    res = run_lockstep(scn, seed=0, until=AllArrived())
     tg, pos, _ = res.recording.grid(0.05, horizon)
-    err = np.hypot(pos[:, 0, 0] - distance_m, pos[:, 0, 1])
-    hit = np.flatnonzero((tg >= GOAL_T_S) & (err < ARRIVE_TOL_M))
+    with np.errstate(invalid="ignore"):
+        hit = np.flatnonzero((tg >= GOAL_T_S) & (np.hypot(pos[:, 0, 0] - gx, pos[:, 0, 1] - gy) < ARRIVE_TOL_M))
     if not len(hit):
-        raise RuntimeError(f"a lone agent did not reach a goal {distance_m} m away in {horizon} s")
-    t = float(tg[hit[0]] - GOAL_T_S)
-    return t, distance_m / t
+        raise RuntimeError(f"a lone agent did not reach a goal {dist_m} m away in {horizon} s")
+    return float(tg[hit[0]] - GOAL_T_S)
 
 
 def straight_line_baseline(start: np.ndarray, goal: np.ndarray, speed_mps: float, c_m: float) -> dict:
@@ -110,7 +130,9 @@ def run_one(task: tuple[str, int, int]) -> dict:
     base = _scenario(name, n)
     start, goal = _goals(base, seed)
     dist = np.hypot(*(goal - start).T)
-    lone_s, speed = lone_time_s(float(dist.max()), base.params)
+    lone = [lone_time_s(float(dx), float(dy), base.params) for dx, dy in goal - start]
+    lone_s = max(lone)  # no schedule can end before the slowest agent alone would arrive
+    speed = float(np.median(dist / np.maximum(lone, 1e-9)))
     scn = _scenario(name, n, max(MIN_DURATION_S, GOAL_T_S + TIME_LIMIT * lone_s))
     t0 = time.perf_counter()
     res = run_lockstep(scn, seed=seed, until=AllArrived())
@@ -195,7 +217,8 @@ def launch_swap(n: int, out: Path) -> None:
     from swarm.launch import launch
 
     scn = _scenario("swap-circle", n)
-    lone_s, _ = lone_time_s(float(2.0 / math.sin(math.pi / n)), scn.params)
+    start, goal = _goals(scn, scn.seed)
+    lone_s = max(lone_time_s(float(dx), float(dy), scn.params) for dx, dy in goal - start)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         m, _ = launch(scn, Path(tmp), fleet=f"bench-goals-{os.getpid()}", seed=scn.seed)
