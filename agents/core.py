@@ -54,7 +54,8 @@ STALL_S = 2.0  # without progress for this long, the passing preference grows ..
 STALL_GROWTH_PER_S = 1.0  # ... by this many times params.pass_gain per further second ...
 STALL_MAX_FACTOR = 10.0  # ... up to this factor, and falls back as soon as the agent progresses again
 YIELD_MARGIN_M = 1.0  # a neighbour with this much farther to go to its own target has the right of way:
-YIELD_WEIGHT = 5.0  # the one-sided term towards it weighs this much, above the target term's rho
+YIELD_WEIGHT = 5.0  # the one-sided term towards it weighs this much, above the target term's rho,
+YIELD_NEAR_M = 2.0  # when this agent is within this of its own target (far from it, it passes instead)
 MAX_PREDICT_S = 0.5  # a neighbour with another goal is extrapolated along its velocity at most this far
 
 
@@ -286,13 +287,15 @@ class AgentCore:
 
         A neighbour sharing the goal is a formation neighbour (sep 0, dd_ij, where it was heard). Any other
         is separation only (clear_m), extrapolated along its velocity to when this plan's reference is
-        reached, and weighted YIELD_WEIGHT when it has YIELD_MARGIN_M farther to go than ``left_m``.
+        reached, and weighted YIELD_WEIGHT when this agent is within YIELD_NEAR_M of its goal (``left_m``)
+        and the neighbour has YIELD_MARGIN_M farther to go than that.
         """
         nbr, goals = view.pos_m, view.goal_m
         if same.all():
             return nbr, np.full(len(same), self.params.dd_ij_m), np.zeros(len(same))
         left_j = np.abs(np.hypot(goals[:, 0] - nbr[:, 0], goals[:, 1] - nbr[:, 1]) - goals[:, 2])  # NaN: no target
-        sep = np.where(same, 0.0, np.where(left_j > abs(left_m) + YIELD_MARGIN_M, YIELD_WEIGHT, 1.0))
+        yields = (left_j > abs(left_m) + YIELD_MARGIN_M) & (abs(left_m) < YIELD_NEAR_M)
+        sep = np.where(same, 0.0, np.where(yields, YIELD_WEIGHT, 1.0))
         desired = np.where(same, self.params.dd_ij_m, self.params.clear_m)
         ahead_s = np.minimum(view.age_s + self.params.tau_s, MAX_PREDICT_S)[:, None]
         return np.where(same[:, None], nbr, nbr + view.vel_mps * ahead_s), desired, sep
