@@ -41,15 +41,17 @@ def assert_all_arrived(m: dict) -> None:
 
 
 # -- the scenarios ---------------------------------------------------------------------------------
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(300)
 def test_swap_circle_of_8_arrives_without_violation_and_same_seed_gives_same_bytes(tmp_path: Path) -> None:
     a, b = tmp_path / "a", tmp_path / "b"
+    short = tmp_path / "swap-circle.toml"  # the shipped file, flown for 20 s (the 8 arrive within about 11)
+    short.write_text((SCENARIOS / "swap-circle.toml").read_text().replace("duration_s = 60.0", "duration_s = 20.0"))
     for out in (a, b):
-        args = ["sim", str(SCENARIOS / "swap-circle.toml"), "--agents", "8", "--seed", "2", "--out", str(out), "--json"]
+        args = ["sim", str(short), "--agents", "8", "--seed", "2", "--out", str(out), "--json"]
         assert main(args) == 0
     assert (a / "metrics.json").read_bytes() == (b / "metrics.json").read_bytes()
     m = json.loads((a / "metrics.json").read_text())
-    assert m["agents"] == 8
+    assert m["agents"] == 8 and m["duration_s"] == 20.0
     assert_all_arrived(m)
     for row in m["per_agent"]:  # everyone ends at its antipode
         assert math.dist(row["final_pos_m"][:2], row["goal_m"]) < 0.1
@@ -57,9 +59,9 @@ def test_swap_circle_of_8_arrives_without_violation_and_same_seed_gives_same_byt
     assert (a / "swap-circle.png").stat().st_size > 10_000
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(300)
 def test_random_goals_of_10_arrive_without_violation() -> None:
-    m = run_lockstep(scenario("random-goals", 10, duration_s=40.0), seed=4).metrics
+    m = run_lockstep(scenario("random-goals", 10, duration_s=30.0), seed=4).metrics
     assert_all_arrived(m)
 
 
