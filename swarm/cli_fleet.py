@@ -103,6 +103,7 @@ def state_row(st: Any) -> dict[str, Any]:
         "seq": st.seq,
         "rejected": st.rejected,
         "deadline_misses": st.deadline_misses,
+        "goal_status": st.goal_status,
     }
 
 
@@ -110,12 +111,13 @@ def _status_table(members: list[str], states: dict[str, Any]) -> Any:
     from rich.table import Table
 
     t = Table(title=f"{len(members)} member(s)")
-    for col in ("id", "mode", "x [m]", "y [m]", "z [m]", "target", "neighbours", "cost", "rejected", "late"):
+    cols = ("id", "mode", "x [m]", "y [m]", "z [m]", "target", "goal", "neighbours", "cost", "rejected", "late")
+    for col in cols:
         t.add_column(col, justify="right")
     for aid in sorted(set(members) | set(states)):
         st = states.get(aid)
         if st is None:
-            t.add_row(aid, "(no state)", *[""] * 8)
+            t.add_row(aid, "(no state)", *[""] * (len(cols) - 2))
             continue
         tgt = "-" if st.target_m is None else f"({st.target_m[0]:g}, {st.target_m[1]:g})"
         t.add_row(
@@ -125,6 +127,7 @@ def _status_table(members: list[str], states: dict[str, Any]) -> Any:
             f"{st.pos_m[1]:.2f}",
             f"{st.pos_m[2]:.2f}",
             tgt,
+            st.goal_status,
             ",".join(st.neighbours) or "-",
             f"{st.cost:.3f}",
             str(st.rejected),
@@ -198,8 +201,24 @@ def _report(result: Any, what: str, as_json: bool, waited: bool = True) -> int:
     return EXIT_OK
 
 
+def _target_where(args: argparse.Namespace) -> None:
+    """`swarm target X Y [--agent ID]` or `swarm target ID X Y`: sets args.agent, args.x and args.y."""
+    where = list(args.where)
+    if len(where) == 3:
+        if args.agent is not None and args.agent != where[0]:
+            raise UsageError(f"target: agent given twice ({where[0]!r} and --agent {args.agent!r})")
+        args.agent = where.pop(0)
+    if len(where) != 2:
+        raise UsageError("target: expected X Y or ID X Y")
+    try:
+        args.x, args.y = float(where[0]), float(where[1])
+    except ValueError:
+        raise UsageError(f"target: X and Y must be numbers, got {where[0]!r} {where[1]!r}") from None
+
+
 def cmd_target(args: argparse.Namespace) -> int:
-    """`swarm target X Y`: send a target and wait for its acceptance."""
+    """`swarm target X Y` (the fleet) or `swarm target ID X Y` (one agent): send a target, wait for acceptance."""
+    _target_where(args)
     _checked(args, "agent", "x", "y", "z", "radius")
     with _open_fleet(args) as fleet:
         res = fleet.set_target(args.x, args.y, z_m=args.z, radius_m=args.radius, agent=args.agent, wait_s=args.wait)

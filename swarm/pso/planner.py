@@ -135,6 +135,7 @@ def plan(
     obstacles_m: object = (),
     params: PlannerParams | None = None,
     seed: int | np.random.Generator | None = None,
+    same_goal: object = None,
 ) -> np.ndarray:
     """The paper's h* for one agent: PSO minimum of L_i(h) (eq. 6) over [-h_max, h_max]^2.
 
@@ -149,6 +150,10 @@ def plan(
             obstacle guards (zero outside c + guard_margin_m and obstacle_guard_m); pass
             ``PlannerParams(guard=False)`` for the paper's cost exactly.
         seed: int or Generator for a reproducible h* (same seed, same h* bit for bit); None draws one.
+        same_goal: (q,) bools, whether each neighbour shares this agent's goal (target and radius).
+            True: the paper's formation term a_ij |d_ij - dd_ij|; False: only the one-sided separation
+            a_ij max(0, dd_ij - d_ij) and the passing-side preference (docs/goals.md). None: all True,
+            the paper's cost.
 
     Returns:
         h*, shape (2,) [m]; the reference handed to the controller is x_i + h* (eq. 8). Never costs
@@ -161,6 +166,15 @@ def plan(
     pos, target, nbr, dd, obs = _inputs(position_m, target_m, neighbours_m, desired_m, obstacles_m)
     prm, p = _param_array(params)
     h = np.empty(2)  # (2,)
+    if same_goal is not None:
+        sep = _separation_weights(same_goal, nbr.shape[0])
+        code = _k.first_invalid(pos, target, nbr, dd, obs)
+        if code:
+            _raise_invalid(code, (pos, target, nbr, dd, obs))
+        _k.pso_solve_mixed(pos, target, nbr, dd, sep, nbr.shape[0], obs, obs.shape[0], p, prm.n_particles,
+                           prm.n_iters, prm.n_polish, _seed_word(seed), h, False, np.empty((nbr.shape[0], 6)),
+                           np.empty((obs.shape[0], 3)), np.empty((prm.n_particles, 7)), h)
+        return h
     f = _k.pso_solve_checked(pos, target, nbr, dd, obs, p, prm.n_particles, prm.n_iters, prm.n_polish,
                              _seed_word(seed), h)
     if f < 0.0:
@@ -176,10 +190,12 @@ def cost(
     desired_m: object,
     obstacles_m: object = (),
     params: PlannerParams | None = None,
+    same_goal: object = None,
 ) -> float:
     """L_i(h) of eq. 6 (a_ij of eq. 3 from the current distances), with the filtering of ``plan``.
 
-    ``h`` is the displacement (2,) [m]; it is not restricted to the box. Raises ``ValueError`` as ``plan``.
+    ``h`` is the displacement (2,) [m]; it is not restricted to the box. ``same_goal`` as in ``plan``.
+    Raises ``ValueError`` as ``plan``.
     """
     hv = _vec2(h, "h")
     hx, hy = float(hv[0]), float(hv[1])
@@ -190,7 +206,21 @@ def cost(
     if code:
         _raise_invalid(code, (pos, target, nbr, dd, obs))
     _, p = _param_array(params)
+    if same_goal is not None:
+        sep = _separation_weights(same_goal, nbr.shape[0])
+        return float(_k.filtered_cost_mixed(hx, hy, pos, target, nbr, dd, sep, obs, p))
     return float(_k.filtered_cost(hx, hy, pos, target, nbr, dd, obs, p))
+
+
+def _separation_weights(same_goal: object, q: int) -> np.ndarray:
+    """The kernels' per-neighbour ``sep`` (0.0: formation neighbour, 1.0: separation only) from bools."""
+    try:
+        same = np.asarray(same_goal, dtype=bool).reshape(-1) if q or np.size(same_goal) else np.zeros(0, bool)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"same_goal: expected booleans ({exc})") from None
+    if same.shape != (q,):
+        raise ValueError(f"same_goal: expected shape ({q},) to match neighbours_m, got {same.shape}")
+    return np.where(same, 0.0, 1.0)
 
 
 class PsoPlanner:
@@ -212,7 +242,8 @@ class PsoPlanner:
         self._ni = self.params.n_iters
         self._npol = self.params.n_polish
         self._sw = np.empty((self._np, 7))  # particle state, layout in kernels.pso_solve_buffers
-        self._nb = np.empty((0, 5))  # (q, 5) kept neighbours, grown on demand
+        self._nb = np.empty((0, 6))  # (q, 6) kept neighbours, grown on demand
+        self._zeros = np.zeros(0)  # (q,) every neighbour a formation neighbour, grown on demand
         self._ob = np.empty((0, 3))  # (m, 3) kept obstacle points, grown on demand
 
     def reset(self) -> None:
@@ -227,23 +258,36 @@ class PsoPlanner:
         dd: np.ndarray,  # (q,) dd_ij [m]
         obs: np.ndarray = _EMPTY_POINTS,  # (m, 2) x_obs_k [m]
         dd_ip_m: float | None = None,
+        sep: np.ndarray | None = None,  # (q,) float64: 0.0 formation neighbour, > 0 separation weight
+        pass_gain: float | None = None,
     ) -> tuple[np.ndarray, float]:
         """h* (2,) and L_i(h*); filters by range as ``plan`` does; warm-started when ``params.warm_start``.
 
         ``dd_ip_m`` overrides ``params.dd_ip_m`` for this and later calls (a target command may carry
-        its own radius, CONTRACT section 4).
+        its own radius, docs/contract.md section 4). ``sep`` says, per neighbour, whether it shares this
+        agent's goal (0.0: the paper's formation term) or not (> 0: only a one-sided separation term of
+        that weight, and the passing-side preference); None: every neighbour shares it. ``pass_gain``
+        overrides ``params.pass_gain`` for this and later calls (the agent raises it while it makes no
+        progress).
         """
         if dd_ip_m is not None and dd_ip_m != self._p[_k.P_DD_IP]:
             self._p = self._p.copy()
             self._p[_k.P_DD_IP] = dd_ip_m
+        if pass_gain is not None and pass_gain != self._p[_k.P_PASS_GAIN]:
+            self._p = self._p.copy()
+            self._p[_k.P_PASS_GAIN] = pass_gain
         q = nbr.shape[0]
         m = obs.shape[0]
         if self._nb.shape[0] < q:
-            self._nb = np.empty((max(q, 2 * self._nb.shape[0]), 5))
+            self._nb = np.empty((max(q, 2 * self._nb.shape[0]), 6))
+        if sep is None:
+            if self._zeros.shape[0] < q:
+                self._zeros = np.zeros(max(q, 2 * self._zeros.shape[0]))
+            sep = self._zeros
         if self._ob.shape[0] < m:
             self._ob = np.empty((max(m, 2 * self._ob.shape[0]), 3))
         h = np.empty(2)  # (2,)
-        f = _k.pso_solve_buffers(position, target, nbr, dd, q, obs, m, self._p, self._np, self._ni, self._npol,
+        f = _k.pso_solve_mixed(position, target, nbr, dd, sep, q, obs, m, self._p, self._np, self._ni, self._npol,
                                  np.uint64(self._bits.random_raw()), self._warm,
                                  self._use_warm and self._has_warm, self._nb, self._ob, self._sw, h)
         self._warm[:] = h
