@@ -7,6 +7,7 @@ import importlib.util
 import json
 import re
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
 
@@ -15,39 +16,40 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _report() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("benchmarks_report", ROOT / "benchmarks" / "report.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
+@pytest.fixture(scope="module")
+def report() -> Iterator[ModuleType]:
+    """benchmarks/report.py loaded by path, with its own directory on sys.path as when it runs as a script."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.syspath_prepend(str(ROOT / "benchmarks"))
+        spec = importlib.util.spec_from_file_location("benchmarks_report", ROOT / "benchmarks" / "report.py")
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        mp.setitem(sys.modules, spec.name, module)  # dataclasses look their module up there
+        spec.loader.exec_module(module)
+        yield module
 
 
-report = _report()
-
-
-def test_results_md_is_generated_from_the_committed_json() -> None:
+def test_results_md_is_generated_from_the_committed_json(report: ModuleType) -> None:
     assert (ROOT / "docs" / "results.md").read_text() == report.render_results(report.RESULTS_DIR), (
         "docs/results.md differs from the JSON in benchmarks/results/: run `python benchmarks/report.py`"
     )
 
 
-def test_readme_results_table_is_generated_from_the_committed_json() -> None:
+def test_readme_results_table_is_generated_from_the_committed_json(report: ModuleType) -> None:
     readme = (ROOT / "README.md").read_text()
     assert report.with_headline(readme, report.render_headline(report.RESULTS_DIR)) == readme, (
         "README.md's results table differs from the JSON: run `python benchmarks/report.py`"
     )
 
 
-def test_an_absent_benchmark_is_reported_as_not_run(tmp_path: Path) -> None:
+def test_an_absent_benchmark_is_reported_as_not_run(report: ModuleType, tmp_path: Path) -> None:
     text = report.render_results(tmp_path)
     for section in report.SECTIONS:
         assert f"`benchmarks/results/{section.json_name}` is absent" in text
     assert all(result == "not run" for _what, result, _anchor in report.headline_rows(tmp_path))
 
 
-def test_figures_come_from_the_json(tmp_path: Path) -> None:
+def test_figures_come_from_the_json(report: ModuleType, tmp_path: Path) -> None:
     rows = [
         {"case": "paper-4.4", "runs": 17, "max_formation_error_m": 0.0123, "max_target_error_m": 0.0456,
          "settle_s_median": 6.54, "settle_s_max": 9.87, "unsettled_phases": 0, "min_separation_m": 0.8766,
@@ -68,7 +70,7 @@ def test_figures_come_from_the_json(tmp_path: Path) -> None:
     assert "300 agents at 2.31x real time" in headline["lockstep, one process"]
 
 
-def test_a_readme_without_the_markers_is_refused() -> None:
+def test_a_readme_without_the_markers_is_refused(report: ModuleType) -> None:
     with pytest.raises(ValueError, match="no results block"):
         report.with_headline("# a README\n", report.render_headline(Path("/nonexistent")))
 

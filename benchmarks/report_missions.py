@@ -1,0 +1,109 @@
+"""The section renderers of docs/results.md for the flights that score a mission: own goals (lockstep and
+over Zenoh), the bad-network sweep and the soak. Each takes a benchmark's JSON and gives its Markdown lines,
+every figure from that JSON."""
+
+from __future__ import annotations
+
+from collections import Counter
+from typing import Any
+
+from report_format import dig, num, pct, rows_of, table
+
+
+def _commands(data: Any) -> list[str]:
+    """The commands a JSON says made it: its "commands" (a list) or its "command"."""
+    cmds = dig(data, "commands")
+    if isinstance(cmds, list):
+        return [str(c) for c in cmds]
+    cmd = dig(data, "command")
+    return [str(cmd)] if cmd else []
+
+
+def _these_figures(data: Any) -> list[str]:
+    cmds = _commands(data)
+    if not cmds:
+        return []
+    return ["These figures: " + "; ".join(f"`{c}`" for c in cmds) + ".", ""]
+
+
+def render_goals(data: Any) -> list[str]:
+    out = _these_figures(data)
+    if dig(data, "complete") is False:
+        out += ["The sweep did not finish: the cases below are the ones it completed.", ""]
+    rows = [
+        [str(r.get("case")), num(r.get("runs")), pct(r.get("success_rate"), 0),
+         f"{num(r.get('makespan_over_lone_p50'))}x / {num(r.get('makespan_over_lone_p95'))}x",
+         f"{num(r.get('makespan_s_p50'))} / {num(r.get('lone_s_p50'))}", num(r.get("min_separation_m")),
+         num(r.get("runs_with_violations")),
+         f"{num(r.get('path_over_straight_p50'))} / {num(r.get('path_over_straight_max'))}",
+         f"{num(r.get('plan_time_us_p50'))} / {num(r.get('plan_time_us_p99_max'))}",
+         num(r.get("baseline_pairs_within_c_mean")), num(r.get("baseline_min_separation_m"))]
+        for r in dig(data, "summary") or []
+    ]
+    out += table(["case", "runs", "success", "makespan / lone-agent time p50 / p95", "makespan p50 / lone p50 s",
+                  "min separation m", "runs with violations", "path / straight line p50 / max",
+                  "plan us p50 / worst run's p99", "straight lines: pairs within c (mean)",
+                  "straight lines: min separation m"], rows)
+    limit = dig(data, "time_limit_lone_times")
+    if limit is not None:
+        out += ["", f"A run fails when it takes longer than {num(limit)}x its lone-agent time."]
+    if dig(data, "note"):
+        out += ["", f"Conditions: {dig(data, 'note')}."]
+    return out
+
+
+def render_goals_launch(data: Any) -> list[str]:
+    out = _these_figures(data)
+    row = [str(dig(data, "case")), num(dig(data, "agents")), num(dig(data, "arrived")),
+           {True: "yes", False: "no"}.get(dig(data, "success"), "-"),
+           f"{num(dig(data, 'makespan_s'))} / {num(dig(data, 'lone_s'))}", f"{num(dig(data, 'makespan_over_lone'))}x",
+           num(dig(data, "min_separation_m")), num(dig(data, "safety_violations")),
+           num(dig(data, "deadline_misses")), num(dig(data, "rejected")),
+           f"{num(dig(data, 'plan_time_us', 'p50'))} / {num(dig(data, 'plan_time_us', 'p99'))}",
+           num(dig(data, "wall_s"))]
+    out += table(["case", "agents", "arrived", "success", "makespan / lone s", "makespan / lone", "min separation m",
+                  "violations", "deadline misses", "rejected", "plan us p50 / p99", "wall s"], [row])
+    statuses = Counter(str(a.get("status")) for a in dig(data, "per_agent") or [])
+    if statuses:
+        out += ["", "Agents by final status: " + ", ".join(f"{k} {v}" for k, v in sorted(statuses.items())) + "."]
+    return out
+
+
+def render_network(data: Any) -> list[str]:
+    rows = [
+        [str(c.get("scenario")), num(c.get("delay_s")), pct(c.get("loss"), 0), num(c.get("seeds")),
+         num(c.get("runs_with_violations")), num(c.get("min_separation_m")),
+         f"{num(c.get('all_arrived_runs'))} of {num(c.get('seeds'))}", pct(c.get("arrived_fraction"), 1),
+         num(c.get("makespan_s_median")),
+         f"{num(c.get('makespan_ratio_median'))} / {num(c.get('makespan_ratio_max'))}"]
+        for c in rows_of(data)
+    ]
+    out = table(["scenario", "delay s", "loss", "seeds", "runs with violations", "min separation m",
+                 "runs where all arrived", "agents arrived", "makespan s (median)",
+                 "makespan / undelayed lossless: median / max"], rows)
+    if dig(data, "jitter_s") is not None:
+        out += ["", f"Jitter {num(dig(data, 'jitter_s'))} s whenever the delay is not 0; a makespan is '-' where "
+                "some run had an agent that did not arrive."]
+    return out
+
+
+def render_soak(data: Any) -> list[str]:
+    router = dig(data, "router_rss_mib") or []
+    rows = [
+        ["agents, minutes", f"{num(dig(data, 'agents'))}, {num(dig(data, 'minutes'))}"],
+        ["operator commands acknowledged by every live agent",
+         f"{num(dig(data, 'commands_acknowledged_by_all'))} of {num(dig(data, 'commands'))}"],
+        ["kill -9 + restarts that resumed the mission",
+         f"{num(dig(data, 'restarts_resumed'))} of {num(dig(data, 'restarts'))}"],
+        ["state samples, pairs below c", f"{num(dig(data, 'state_samples'))}, {num(dig(data, 'samples_below_c'))}"],
+        ["min separation m", num(dig(data, "min_separation_m"))],
+        ["agents that lived the whole run", num(dig(data, "survivors"))],
+        ["their RSS growth, median / max", f"{num(dig(data, 'rss_growth_median_pct'))} % / "
+         f"{num(dig(data, 'rss_growth_max_pct'))} %"],
+        ["router RSS MiB, first / last", " / ".join(num(x) for x in router) if router else "-"],
+    ]
+    out = table(["", ""], rows)
+    missed = dig(data, "unacknowledged") or []
+    if missed:
+        out += ["", f"Commands not acknowledged by every live agent: {len(missed)}."]
+    return out
