@@ -146,6 +146,16 @@ def test_goals_network_and_soak_figures_come_from_their_json(report: ModuleType,
     assert "10 of 11 kill -9 restarts resumed, 13 of 14 commands" in headline["soak: kill -9, restarts and commands"]
 
 
+def test_an_unfinished_goals_sweep_says_so(report: ModuleType, tmp_path: Path) -> None:
+    """bench_goals.py writes its JSON after each case, with "command" and "complete": false until it is done."""
+    unfinished = {"command": "python benchmarks/bench_goals.py --seeds 3", "complete": False, "wall_s": 12.0,
+                  "time_limit_lone_times": 2.5, "summary": GOALS["summary"][:1], "runs": []}
+    (tmp_path / "bench_goals.json").write_text(json.dumps(unfinished))
+    text = report.render_results(tmp_path)
+    assert "These figures: `python benchmarks/bench_goals.py --seeds 3`." in text
+    assert "The sweep did not finish" in text and "| swap-circle N=8 | 20 | 100 % |" in text
+
+
 def test_recorder_security_and_testkit_rows_come_from_their_json(report: ModuleType, tmp_path: Path) -> None:
     record = {"duration_s": 60.0, "repeats": 3, "rows": [
         {"agents": 100, "rate_hz": 10.0, "states": 60000, "file_cpu_us_per_state": 25.25,
