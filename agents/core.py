@@ -4,7 +4,7 @@
 and the real-time Zenoh runtime feed it the *same* bytes (state messages encoded exactly as on the
 wire), so what is tested in one process is what flies over the network.
 
-Per tick (PAPER.md, Algorithm 1): step the vehicle one control period towards the reference; if
+Per tick (docs/paper.md, Algorithm 1): step the vehicle one control period towards the reference; if
 any known neighbour is closer than c, or tau has passed since the last plan, find the neighbours
 within range l, sense the obstacles within d_obs, minimise L_i(h) with the PSO and set the new
 reference Y_d(t + tau) = Y(t) + h* (eq. 8, from the *measured* position).
@@ -148,7 +148,7 @@ class AgentCore:
 
     # -- inputs -------------------------------------------------------------------------------
     def reject(self, now_s: float, key: str, reason: str) -> None:
-        """Count and (rate-limited) log a bad message; nothing else changes (CONTRACT section 6)."""
+        """Count and (rate-limited) log a bad message; nothing else changes (docs/contract.md section 6)."""
         with self._reject_lock:
             self.rejected += 1
             self._reject_log.warn(now_s, "%s: rejected message on %s: %s", self.cfg.id, key, reason)

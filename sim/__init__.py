@@ -3,7 +3,7 @@
 How the pieces fit:
   params.py      QuadParams / ControlGains (frozen) -> float64 vectors for the kernels
   state.py       13-state layout [p, v, q_wxyz, omega_b], index constants, StateView
-  dynamics.py    state_derivative (PAPER.md eq. 10), ground_contact          @njit
+  dynamics.py    state_derivative (docs/paper.md eq. 10), ground_contact          @njit
   controller.py  control (eq. 11-13): position PD -> attitude ref -> torques @njit
   integrators.py rk4_step (zero-order hold on the input)                     @njit
   quadrotor.py   Quadrotor, QuadrotorBatch: stateful shells; simulate / step_many run many

@@ -1,4 +1,4 @@
-"""Quaternion position/attitude controller of PAPER.md eq. 11-13 (Carino, Abaunza, Castillo 2015).
+"""Quaternion position/attitude controller of docs/paper.md eq. 11-13 (Carino, Abaunza, Castillo 2015).
 
 One kernel, ``control``, maps state + position reference + held yaw to ``[F_th, tau_x, tau_y, tau_z]``.
 It is a plain function of arrays (callable through ``control.py_func`` by the independent reference

@@ -1,11 +1,11 @@
-"""Rigid-body quadrotor model (PAPER.md eq. 10) and a crude ground contact, as numba kernels.
+"""Rigid-body quadrotor model (docs/paper.md eq. 10) and a crude ground contact, as numba kernels.
 
 The input is the collective thrust and body torques ``u = [F_th (N), tau_x, tau_y, tau_z (N m)]``
 rather than rotor speeds: the paper's controller (eq. 11-13) outputs exactly these, and a rotor
 mixer would add states and parameters the experiments do not need.
 
 Each kernel comes twice: a ``*_t`` core on tuples of floats (``State`` = 13 floats, sim/state.py
-layout), and the array form of STYLE.md (``state_derivative(x, u, p, out)``) that wraps it. The
+layout), and the array form every kernel shares (``state_derivative(x, u, p, out)``) that wraps it. The
 tuple core is what the integration loops use: tuples live in registers, whereas writing the stages
 into arrays that numba must assume may alias each other made RK4 ~5x slower (measured: 2.9 M vs
 14 M RK4 steps/s). The equations exist once, in the tuple core.

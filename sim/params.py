@@ -1,10 +1,10 @@
 """Vehicle parameters and controller gains as frozen dataclasses, flattened once into float64 vectors.
 
-Kernels in this package take only arrays and scalars (STYLE.md, numba kernels), so each dataclass
+Kernels in this package take only arrays and scalars (docs/design.md, packages), so each dataclass
 has an ``as_array()`` whose layout is fixed by the ``P_*`` / ``G_*`` index constants below. The
 dataclasses are the readable, validated form; the vectors are what the kernels index.
 
-Vehicle: a Parrot AR.Drone 2.0 class quadrotor with its indoor hull (PAPER.md, "Control").
+Vehicle: a Parrot AR.Drone 2.0 class quadrotor with its indoor hull (docs/paper.md, "Control").
 Where no primary identification source was checked, the value is marked *estimate*.
 """
 
@@ -51,7 +51,7 @@ _THRUST_TO_WEIGHT = 2.2
 class QuadParams:
     """Physical parameters of the simulated quadrotor (SI units, body frame x-forward, z-up)."""
 
-    # Parrot AR.Drone 2.0 spec sheet: 380 g with outdoor hull, 420 g with indoor hull; PAPER.md too.
+    # Parrot AR.Drone 2.0 spec sheet: 380 g with outdoor hull, 420 g with indoor hull; docs/paper.md too.
     mass_kg: float = _MASS_KG
     # Estimate. Diagonal inertia of the order of magnitude reported for the AR.Drone 2.0 in
     # grey-box identification work (published values disagree, Izz especially); not checked
@@ -114,7 +114,7 @@ class QuadParams:
 
 @dataclass(frozen=True)
 class ControlGains:
-    """PD gains of the position and attitude loops (PAPER.md eq. 11-13), normalised.
+    """PD gains of the position and attitude loops (docs/paper.md eq. 11-13), normalised.
 
     Position gains multiply the mass (u_pos = m (-kp e - kd v) + m g e3), attitude gains multiply
     the inertia (tau = J (-kp 2 ln q_err - kd omega)), so kp = wn^2 and kd = 2 zeta wn directly.

@@ -1,11 +1,11 @@
 """Stateful vehicle shells over the kernels: ``Quadrotor`` (one) and ``QuadrotorBatch`` / ``step_many``.
 
-Why this shape: the agent loop asks for "fly towards this reference for tau seconds" (PAPER.md,
+Why this shape: the agent loop asks for "fly towards this reference for tau seconds" (docs/paper.md,
 Algorithm 1, tau = 0.1 s), which is ~50 integration steps at dt = 2 ms. Doing those sub-steps inside
 one njit call (controller + RK4 + ground, zero-order hold per step) keeps the Python overhead to one
 call per planning tick. A lockstep simulator of hundreds of agents uses ``step_many``, which runs
 every vehicle for ``n_steps`` in one call. The shells validate input once and hold the buffers; they
-do no I/O. The heading reference is the yaw at reset, held (PAPER.md "Control": yaw is held).
+do no I/O. The heading reference is the yaw at reset, held (docs/paper.md "Control": yaw is held).
 """
 
 from __future__ import annotations
@@ -176,7 +176,7 @@ class Quadrotor:
         self._t_s += n * self.dt_s
 
     def push(self, dpos_m: Vec3 = (0.0, 0.0, 0.0), dvel_mps: Vec3 = (0.0, 0.0, 0.0)) -> None:
-        """Displace the vehicle by ``dpos_m`` and add ``dvel_mps`` at once (PAPER.md section 4.2)."""
+        """Displace the vehicle by ``dpos_m`` and add ``dvel_mps`` at once (docs/paper.md section 4.2)."""
         dp = _vec3(dpos_m, "dpos_m")
         dv = _vec3(dvel_mps, "dvel_mps")
         self._x[POS] += dp

@@ -2,7 +2,7 @@
 
 Kernels index the state with the integer offsets (numba folds them as compile-time constants);
 Python code uses the slices or a ``StateView``. Keeping both here means one place defines the
-layout that sim/dynamics.py, sim/controller.py and their callers all share (PAPER.md eq. 10):
+layout that sim/dynamics.py, sim/controller.py and their callers all share (docs/paper.md eq. 10):
 
     x = [p (3, world, m), v (3, world, m/s), q (4, wxyz, unit, body->world), omega (3, body, rad/s)]
 """

@@ -1,4 +1,4 @@
-"""Metrics of a run (CONTRACT.md section 9), computed from the states the fleet published.
+"""Metrics of a run (docs/contract.md section 9), computed from the states the fleet published.
 
 `swarm sim` and `swarm launch` both fill a `Recording` with the state messages they heard and the
 events they sent, so one function scores both. States of different agents arrive at different
@@ -184,7 +184,7 @@ def compute_metrics(
     dt_s: float = 0.05,
     plan_times_us: list[float] | None = None,
 ) -> dict[str, Any]:
-    """Score a run: per target phase, and over the run (CONTRACT section 9)."""
+    """Score a run: per target phase, and over the run (docs/contract.md section 9)."""
     tg, pos, ref = rec.grid(dt_s, duration_s)
     n = len(rec.agents)
     form_err, min_sep, violations = _pair_stats(pos, dd_ij_m, c_m)

@@ -1,4 +1,4 @@
-"""Scenario files (CONTRACT.md section 8): fleet parameters, agents, timed events, duration.
+"""Scenario files (docs/contract.md section 8): fleet parameters, agents, timed events, duration.
 
 A scenario is read whole and validated before anything runs; an error names the file, the field
 and the reason. The same file drives `swarm sim` (lockstep, one process) and `swarm launch` (one

@@ -40,7 +40,7 @@ P_PASS_RANGE = 14  # neighbours ahead closer than this add the passing-side pref
 N_PARAMS = 15
 # Cost per metre of intrusion into a guard distance. Far above any slope of the paper's terms (rho = 5,
 # a_ij <= 1 + e^(c / sigma)), so inside the guard it dominates: the guard acts as a wall, and outside it
-# the cost is the paper's exactly (beyond the paper: its soft terms alone let agents meet, see README).
+# the cost is the paper's exactly (beyond the paper: its soft terms alone let agents meet, see docs/paper.md).
 GUARD_GAIN = 1000.0
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)

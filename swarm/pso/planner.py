@@ -1,9 +1,9 @@
 """Python face of the PSO planner: the public ``plan``/``cost`` calls and the agent's ``PsoPlanner``.
 
 Two entry points because they have two kinds of caller. ``plan`` and ``cost`` are the public API
-(CONTRACT.md section 10): they accept lists or arrays, validate everything and raise ``ValueError``
+(docs/contract.md section 10): they accept lists or arrays, validate everything and raise ``ValueError``
 naming the argument, and are stateless. ``PsoPlanner`` is the agent's hot path: its inputs were
-validated where they arrived from the network (STYLE.md "validate once"), so it skips validation, owns
+validated where they arrived from the network (validate once, at the wire: docs/design.md), so it skips validation, owns
 its random stream, its warm start and its scratch buffers, and calls the kernel directly.
 
 Validation is kept cheap because it runs on every public call: arrays that already are C-contiguous

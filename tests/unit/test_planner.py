@@ -68,7 +68,7 @@ def _ring(rng: np.random.Generator, n: int, lo: float, hi: float) -> np.ndarray:
 
 
 def make_scene(rng: np.random.Generator, family: str, q: int, m: int) -> dict:
-    """PERF-ANCHORS scene families: transit (goal 1.5-4 m, annulus 1-4 m) and hover (jittered lattice)."""
+    """The benchmark's scene families: transit (goal 1.5-4 m, annulus 1-4 m) and hover (jittered lattice)."""
     pos = rng.uniform(-2, 2, 2)
     if family == "transit":
         target, nbr = pos + _ring(rng, 1, 1.5, 4.0)[0], pos + _ring(rng, q, 1.0, 4.0)

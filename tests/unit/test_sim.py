@@ -1,6 +1,6 @@
 """Unit tests of sim/: the numba model, integrator and controller against an independent reference.
 
-The reference below re-writes PAPER.md eq. 10 in plain numpy (rotation matrix, quaternion product,
+The reference below re-writes docs/paper.md eq. 10 in plain numpy (rotation matrix, quaternion product,
 np.cross) and integrates it with scipy's DOP853 at rtol 1e-10 / atol 1e-12. Closed-loop runs hold the
 controller output over each step (zero-order hold) in the reference too, since that is the system the
 simulator models; the controller itself is the same code, called through ``control.py_func``.
@@ -67,7 +67,7 @@ def rot_matrix(q: np.ndarray) -> np.ndarray:
 
 
 def reference_rhs(x: np.ndarray, u: np.ndarray, prm: QuadParams) -> np.ndarray:
-    """PAPER.md eq. 10 in plain numpy."""
+    """docs/paper.md eq. 10 in plain numpy."""
     v, q, w = x[3:6], x[6:10], x[10:13]
     inertia = np.diag([prm.ixx_kgm2, prm.iyy_kgm2, prm.izz_kgm2])
     dv = rot_matrix(q) @ np.array([0.0, 0.0, u[0] / prm.mass_kg]) + np.array([0, 0, -prm.g_mps2])
@@ -387,7 +387,7 @@ def test_bad_input_raises(call: Callable[[], object], name: str) -> None:
 
 
 def test_sim_imports_only_numpy_and_numba() -> None:
-    """sim/ never imports zenoh, pydantic, scipy, swarm or agents (STYLE.md layout rule)."""
+    """sim/ never imports zenoh, pydantic, scipy, swarm or agents (docs/design.md, packages)."""
     allowed = {"numpy", "numba", "sim", "math", "dataclasses", "collections", "__future__"}
     for path in (_ROOT / "sim").glob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):

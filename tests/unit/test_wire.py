@@ -1,4 +1,4 @@
-"""Keys, messages and the agent's handling of bad input (CONTRACT sections 1-6), without a network."""
+"""Keys, messages and the agent's handling of bad input (docs/contract.md sections 1-6), without a network."""
 
 from __future__ import annotations
 
