@@ -36,7 +36,7 @@ class AgentConfig(BaseModel):
         "(lowest latency), or drained once per tick (fewest wake-ups)",
     )
     state_express: bool = Field(
-        True, description="publish states express (docs/contract.md section 2: lowest latency); false lets Zenoh batch them"
+        True, description="publish states express (lowest latency, docs/contract.md 2); false lets Zenoh batch"
     )
     align_ticks: bool = Field(
         False,
