@@ -8,26 +8,11 @@ from hypothesis import strategies as st
 
 from swarm.messages import StateMsg
 from swarm.neighbourhood import NeighbourTable
+from tests.factories import state_msg
 
 
 def state(aid: str, x_m: float, seq: int = 0, t_s: float = 1.0) -> StateMsg:
-    return StateMsg(
-        id=aid,
-        seq=seq,
-        t_s=t_s,
-        pos_m=(x_m, 0.0, 1.0),
-        vel_mps=(0.0, 0.0, 0.0),
-        quat_wxyz=(1.0, 0.0, 0.0, 0.0),
-        ref_m=(x_m, 0.0, 1.0),
-        target_m=None,
-        radius_m=0.0,
-        mode="flying",
-        neighbours=(),
-        cost=0.0,
-        cmd_id=None,
-        rejected=0,
-        deadline_misses=0,
-    )
+    return state_msg(aid, x_m, seq=seq, t_s=t_s)
 
 
 def held(t: NeighbourTable) -> dict[str, tuple[float, int]]:

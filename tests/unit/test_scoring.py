@@ -6,28 +6,13 @@ import pytest
 
 from swarm.messages import StateMsg
 from swarm.metrics import Recording, compute_metrics
+from tests.factories import state_msg
 
 DT = 0.05
 
 
 def at(x_m: float, t_s: float) -> StateMsg:
-    return StateMsg(
-        id="a0",
-        seq=round(t_s / DT),
-        t_s=t_s,
-        pos_m=(x_m, 0.0, 1.0),
-        vel_mps=(0.0, 0.0, 0.0),
-        quat_wxyz=(1.0, 0.0, 0.0, 0.0),
-        ref_m=(x_m, 0.0, 1.0),
-        target_m=(0.0, 0.0, 1.0),
-        radius_m=0.0,
-        mode="flying",
-        neighbours=(),
-        cost=0.0,
-        cmd_id=None,
-        rejected=0,
-        deadline_misses=0,
-    )
+    return state_msg("a0", x_m, seq=round(t_s / DT), t_s=t_s, target_m=(0.0, 0.0, 1.0))
 
 
 def flight(x_of_t, duration_s: float) -> Recording:  # noqa: ANN001

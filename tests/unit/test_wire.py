@@ -12,27 +12,11 @@ from agents.core import AgentCore
 from sim.quadrotor import Quadrotor
 from swarm import keys
 from swarm.messages import BadMessage, StateMsg, TargetCmd, decode_command, decode_obstacle, decode_state, encode
+from tests.factories import state_msg
 
 
-def state(**over) -> StateMsg:
-    base = dict(
-        id="uav1",
-        seq=0,
-        t_s=1.0,
-        pos_m=(1.0, 0.0, 1.0),
-        vel_mps=(0.0, 0.0, 0.0),
-        quat_wxyz=(1.0, 0.0, 0.0, 0.0),
-        ref_m=(1.0, 0.0, 1.0),
-        target_m=None,
-        radius_m=0.0,
-        mode="flying",
-        neighbours=(),
-        cost=0.0,
-        cmd_id=None,
-        rejected=0,
-        deadline_misses=0,
-    )
-    return StateMsg(**{**base, **over})
+def state(**over) -> StateMsg:  # noqa: ANN003
+    return state_msg("uav1", **over)
 
 
 @pytest.mark.parametrize("name", ["a", "uav0", "fleet_1-b", "0" * 32])
