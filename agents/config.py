@@ -25,7 +25,30 @@ class AgentConfig(BaseModel):
     control_rate_hz: float = Field(50.0, gt=0, le=500, description="agent loop rate (vehicle + Algorithm 1)")
     sim_dt_s: float = Field(0.002, gt=0, le=0.01, description="vehicle integration step [s]")
     state_rate_hz: float = Field(20.0, gt=0, le=500, description="state publication rate")
-    stale_s: float = Field(0.5, gt=0, description="a neighbour state older than this is not planned with")
+    stale_s: float = Field(
+        0.5, gt=0, description="a neighbour state received longer ago than this is late (counted in health)"
+    )
+    keep_s: float = Field(
+        3.0,
+        gt=0,
+        description="a late neighbour is planned with, with its uncertainty, until its state is this old; "
+        "then it counts as lost in health (docs/network.md)",
+    )
+    peer_speed_mps: float = Field(
+        1.2, gt=0, le=100, description="bound of a neighbour's speed, for how far a late one could be [m/s]"
+    )
+    peer_accel_mps2: float = Field(
+        4.0, gt=0, le=1000, description="bound of a neighbour's acceleration, for how far it could deviate [m/s^2]"
+    )
+    max_transit_s: float = Field(
+        1.0, ge=0, le=60, description="bound of a state's measured transit time (sender t_s to receipt) [s]"
+    )
+    slow_uncertainty_m: float = Field(
+        0.6, ge=0, le=100, description="above this uncertainty of a neighbour in range, the agent slows [m]"
+    )
+    hold_uncertainty_m: float = Field(
+        1.5, gt=0, le=100, description="at this uncertainty of a neighbour in range, the agent holds [m]"
+    )
     cell_m: float = Field(3.0, gt=0, description="cell size of the state key [m]")
     state_filter: Literal["cells", "all"] = Field(
         "cells", description="hear the 3 x 3 cells around the agent's own (needs cell_m >= range_m), or all states"
@@ -68,6 +91,10 @@ class AgentConfig(BaseModel):
                 f"cell_m = {self.cell_m:g} m is smaller than range_m = {self.params.range_m:g} m: the 3 x 3 cells "
                 "around an agent would not cover its neighbourhood; raise cell_m or use state_filter = 'all'"
             )
+        if self.hold_uncertainty_m <= self.slow_uncertainty_m:
+            raise ValueError("hold_uncertainty_m must be above slow_uncertainty_m")
+        if self.keep_s < self.stale_s:
+            raise ValueError(f"keep_s = {self.keep_s:g} s is shorter than stale_s = {self.stale_s:g} s")
         if self.params.tau_s < control_dt - 1e-12:
             raise ValueError(f"tau_s = {self.params.tau_s:g} s is shorter than the control period {control_dt:g} s")
         return self

@@ -21,6 +21,7 @@ from collections import deque
 import numpy as np
 
 from agents.config import AgentConfig
+from agents.uncertainty import HEALTHY, Health, nearest_possible, speed_factor, uncertainty_m
 from agents.vehicle import Vehicle
 from sim.quadrotor import Quadrotor
 from swarm import keys
@@ -140,6 +141,9 @@ class AgentCore:
         self._hold_xy: tuple[float, float] | None = None  # where an unreachable target is waited for
         self.plan_times_us: deque[float] = deque(maxlen=PLAN_TIMES_KEPT)  # wall-clock, most recent
         self.plans = 0
+        self.health = HEALTHY  # agents.uncertainty.Health at the last plan
+        self.lateness_s = 0.0  # the loop's lateness at its last late period (the runtime sets it)
+        self.impaired = False  # the receive path is emulating a bad network (`swarm agent --impair`)
         self._reject_log = RateLimitedLog(log)
         self._pos = self.vehicle.pos_w
         if cfg.auto_takeoff:
@@ -161,10 +165,14 @@ class AgentCore:
             return
         self.accept_state(msg, now_s)
 
-    def accept_state(self, msg: StateMsg, now_s: float) -> None:
-        """A state already validated by `parse_state` (the lockstep bus decodes each publication once)."""
+    def accept_state(self, msg: StateMsg, now_s: float, transit_s: float = 0.0) -> None:
+        """A state already validated by `parse_state` (the lockstep bus decodes each publication once).
+
+        `transit_s`: how long it was on its way (the receiver's wall clock minus the sender's t_s),
+        bounded to [0, max_transit_s]; it adds to the state's age (docs/network.md).
+        """
         if msg.id != self.cfg.id:  # our own publication comes back through Zenoh's local delivery
-            self.table.update(msg, now_s)
+            self.table.update(msg, now_s, min(max(transit_s, 0.0), self.cfg.max_transit_s))
 
     def peer_joined(self, agent_id: str) -> None:
         if agent_id != self.cfg.id:
@@ -297,9 +305,31 @@ class AgentCore:
         ahead_s = np.minimum(view.age_s + self.params.tau_s, MAX_PREDICT_S)[:, None]
         return np.where(same[:, None], nbr, nbr + view.vel_mps * ahead_s), desired, sep
 
+    def _uncertain(self, own_xy: np.ndarray, view: PeerView, nbr: np.ndarray, now_s: float) -> np.ndarray:
+        """Each neighbour planned at the nearest point of where it could be (agents/uncertainty.py); sets `health`."""
+        cfg = self.cfg
+        r = uncertainty_m(view.age_s, cfg.peer_speed_mps, cfg.peer_accel_mps2)
+        guarded = nearest_possible(own_xy, nbr, r)
+        gap = np.hypot(guarded[:, 0] - own_xy[0], guarded[:, 1] - own_xy[1])
+        near = gap < self.params.c_m + self.params.guard_margin_m  # its possible disk reaches the guard
+        r_near = float(r[near].max()) if near.any() else 0.0
+        heard = self.table.ids
+        ages = self.table.ages(now_s)
+        lost = len(self.members - set(heard)) + sum(
+            1 for a, age in zip(heard, ages, strict=True) if age > cfg.keep_s and a in self.members
+        )
+        self.health = Health(
+            late=int((view.age_s > cfg.stale_s).sum()),
+            lost=lost,
+            uncertainty_m=float(r.max()) if len(r) else 0.0,
+            speed=speed_factor(r_near, cfg.slow_uncertainty_m, cfg.hold_uncertainty_m),
+        )
+        return guarded
+
     def _plan(self, now_s: float, pos: np.ndarray) -> None:
         x, y = float(pos[0]), float(pos[1])
-        view = self.table.within_goals(x, y, self.params.range_m, now_s, self.cfg.stale_s)
+        # late neighbours are kept (until keep_s), with the uncertainty of their age (docs/network.md)
+        view = self.table.around(x, y, self.params.range_m, now_s, self.cfg.keep_s, self.cfg.peer_speed_mps)
         ids, nbr, goals = view.ids, view.pos_m, view.goal_m
         obs = self.obstacles.sensed_points(x, y, self.params.d_obs_m)
         self.goal_status = self._goal_status(now_s, x, y, nbr, view.landed)
@@ -318,6 +348,7 @@ class AgentCore:
         if len(ids):
             self.closest_m = min(self.closest_m, float(np.hypot(nbr[:, 0] - x, nbr[:, 1] - y).min()))
         nbr, desired, sep = self._neighbour_terms(view, same, math.hypot(goal[0] - x, goal[1] - y) - dd_ip)
+        nbr = self._uncertain(pos[:2], view, nbr, now_s)
         stall_s = now_s - self._best_goal_s if self.goal_status in ("going", "blocked") else 0.0
         gain = self.params.pass_gain * min(STALL_MAX_FACTOR, 1.0 + STALL_GROWTH_PER_S * max(0.0, stall_s - STALL_S))
         t0 = time.perf_counter()
@@ -326,6 +357,7 @@ class AgentCore:
         )
         self.plan_times_us.append((time.perf_counter() - t0) * 1e6)
         self.plans += 1
+        h = h * self.health.speed  # slow, or hold, while the picture is too uncertain
         self.ref_m[0], self.ref_m[1] = x + h[0], y + h[1]  # eq. 8
         self.neighbours = tuple(ids)
         self._last_plan_s = now_s

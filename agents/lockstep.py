@@ -2,13 +2,16 @@
 
 Each agent is an `AgentCore` with its own vehicle and planner. They hear each other only through
 state messages encoded and decoded exactly as on the wire, delivered by a small bus that models
-the network: a publication rate, an optional delay, and a range filter standing in for the cell
-subscriptions (an agent hears the peers within range_m + 1 m; it plans only with those within range_m). Commands and
-obstacles reach the agents as the same payloads an operator would put. Same seed, same bytes.
+the network: a publication rate, a range filter standing in for the cell subscriptions (an agent
+hears the peers within range_m + 1 m; it plans only with those within range_m), and the scenario's
+seeded network model (``[network]``, docs/network.md: delay and jitter, loss per state and receiver,
+radio range, partitions). Commands and obstacles reach the agents as the same payloads an operator
+would put. Same seed, same bytes.
 """
 
 from __future__ import annotations
 
+import heapq
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -29,7 +32,7 @@ from swarm.messages import (
     encode,
 )
 from swarm.metrics import Recording, score_scenario
-from swarm.scenario import FormationEvent, ObstacleEvent, PushEvent, Scenario, TargetEvent
+from swarm.scenario import FormationEvent, NetworkSpec, ObstacleEvent, PushEvent, Scenario, TargetEvent
 
 HEAR_MARGIN_M = 1.0  # more than any agent moves within stale_s
 
@@ -151,12 +154,11 @@ def run_lockstep(
     fleet = scn.fleet
     dt = cores[0].control_dt_s
     n_ticks = round(scn.duration_s / dt)
-    delay_ticks = max(1, round(scn.delay_s / dt))
     rec = Recording(agents=[c.id for c in cfgs])
     pending = deque(
         sorted(((round(t / dt), k, p, ev) for t, k, p, ev in event_messages(scn, fleet, seed)), key=lambda e: e[0])
     )
-    bus: deque[tuple[int, str, bytes, np.ndarray]] = deque()
+    net = NetworkBus(scn.net, [c.id for c in cfgs], dt, seed)
     # Who hears a publication: everyone within range_m plus HEAR_MARGIN_M. An agent plans only with
     # peers within range_m (eq. 2), so this is the same view as the 3 x 3 cell subscription of a real
     # agent, without decoding states it would drop.
@@ -175,27 +177,27 @@ def run_lockstep(
             _, agent, _ = keys.parse_cmd_key(key)  # an agent's own command reaches that agent only
             for core in cores if agent is None else [by_id[agent]]:
                 core.handle_command(key, payload, now)
-        if bus and bus[0][0] <= k:
+        arrivals = net.due(k)
+        if arrivals:
             pos = np.array([core.position_xy for core in cores])  # (N, 2) receivers, now
-            while bus and bus[0][0] <= k:
-                _, key, payload, sender_xy = bus.popleft()
+            for key, payload, sender_xy, receivers in arrivals:
                 try:
                     msg = parse_state(key, payload, fleet)  # once per publication, as each receiver would
                 except ValueError as exc:
-                    for core in cores:
-                        core.reject(now, key, str(exc))
+                    for i in receivers:
+                        cores[i].reject(now, key, str(exc))
                     continue
-                d2 = ((pos - sender_xy) ** 2).sum(axis=1)
-                for i in np.flatnonzero(d2 <= hear_m2):
-                    cores[i].accept_state(msg, now)
+                d2 = ((pos[receivers] - sender_xy) ** 2).sum(axis=1)
+                for i in receivers[d2 <= min(hear_m2, net.radio_m2)]:
+                    cores[i].accept_state(msg, now, transit_s=now - msg.t_s)  # one simulated clock
         for core in cores:
             core.tick(now)
         if publication_due(k - 1, k, cfgs[0]):
-            for core in cores:
+            for j, core in enumerate(cores):
                 msg = core.state(now)
                 payload = encode(msg)
                 key = keys.state_key(fleet, msg.id, core.cell())
-                bus.append((k + delay_ticks, key, payload, np.array(msg.pos_m[:2])))
+                net.send(k, j, key, payload, np.array(msg.pos_m[:2]))
                 rec.add_state(now, msg)
         if progress is not None and k % ticks_per_s == 0:
             progress(now, scn.duration_s)
@@ -203,3 +205,59 @@ def run_lockstep(
     plan_times = [t for c in cores for t in c.plan_times_us]
     metrics = score_scenario(rec, scn, seed, plan_times)
     return LockstepResult(rec, cores, metrics, seed)
+
+
+class NetworkBus:
+    """The lockstep bus's network model: per publication and receiver, a delay with jitter, a loss, a partition.
+
+    Draws come from a stream of their own (``[seed, 0x4E7]``), in a fixed order, so the same seed gives
+    the same deliveries; a model without loss, jitter or partitions draws nothing (one delivery per
+    publication, as a fixed delay). The radio range is applied at delivery, with ``radio_m2``.
+    """
+
+    def __init__(self, net: NetworkSpec, ids: list[str], dt_s: float, seed: int) -> None:
+        """Model `net` for the agents `ids` (in the order of the cores), at a control period of `dt_s`."""
+        self.net, self.dt_s, self.n = net, dt_s, len(ids)
+        self.delay_ticks = max(1, round((net.delay_s or 0.0) / dt_s))
+        self.radio_m2 = net.range_m**2 if net.range_m > 0.0 else float("inf")
+        self._rng = np.random.default_rng([seed, 0x4E7])
+        self._heap: list[tuple[int, int, str, bytes, np.ndarray, np.ndarray]] = []
+        self._count = 0
+        self._everyone = np.arange(self.n)
+        index = {a: i for i, a in enumerate(ids)}
+        # per partition: (from tick, until tick, group of each agent; -1: in no group)
+        self._cuts: list[tuple[int, int, np.ndarray]] = []
+        for ev in net.events:
+            group = np.full(self.n, -1)
+            for g, members in enumerate(ev.groups):
+                group[[index[a] for a in members]] = g
+            self._cuts.append((round(ev.t_s / dt_s), round((ev.t_s + ev.duration_s) / dt_s), group))
+
+    def send(self, tick: int, sender: int, key: str, payload: bytes, sender_xy: np.ndarray) -> None:
+        """A publication of agent `sender` at `tick`: queue its deliveries."""
+        receivers = self._everyone
+        keep = np.ones(self.n, dtype=bool)
+        keep[sender] = False
+        for t0, t1, group in self._cuts:
+            if t0 <= tick < t1 and group[sender] >= 0:
+                keep &= (group < 0) | (group == group[sender])
+        if self.net.loss > 0.0:
+            keep &= self._rng.random(self.n) >= self.net.loss
+        if self.net.jitter_s > 0.0:
+            jitter = self._rng.uniform(-self.net.jitter_s, self.net.jitter_s, self.n)
+            ticks = np.maximum(1, np.round(((self.net.delay_s or 0.0) + jitter) / self.dt_s).astype(np.int64))
+        else:
+            ticks = np.full(self.n, self.delay_ticks)
+        receivers = receivers[keep]
+        ticks = ticks[keep]
+        for d in np.unique(ticks):
+            self._count += 1
+            heapq.heappush(self._heap, (tick + int(d), self._count, key, payload, sender_xy, receivers[ticks == d]))
+
+    def due(self, tick: int) -> list[tuple[str, bytes, np.ndarray, np.ndarray]]:
+        """The deliveries due by `tick`, in the order they were sent: (key, payload, sender_xy, receivers)."""
+        out = []
+        while self._heap and self._heap[0][0] <= tick:
+            _, _, key, payload, xy, receivers = heapq.heappop(self._heap)
+            out.append((key, payload, xy, receivers))
+        return out

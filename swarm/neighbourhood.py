@@ -1,8 +1,10 @@
 """What an agent knows of the others: the latest state of each peer, in preallocated arrays.
 
 Zenoh callbacks (or the lockstep bus) store decoded states here; the planner reads positions as
-one (q, 2) array per plan. Staleness is judged on the *receiver's* clock (time of receipt), never
-on the sender's ``t_s``, because clocks of different hosts are not synchronised.
+one (q, 2) array per plan. Freshness (``stale_s``) is judged on the *receiver's* clock (time of
+receipt). The age of the information itself adds the transit time the receiver measured at receipt
+(``transit_s``: its wall clock minus the sender's ``t_s``, bounded; docs/network.md), so a state that
+spent 0.3 s on the way is 0.3 s old when it lands.
 
 The table has its own lock, held for a few microseconds by each update, removal and read: Zenoh's
 callback thread stores a state while the agent's loop steps the vehicle and plans, and neither
@@ -25,7 +27,7 @@ class PeerView(NamedTuple):
     ids: list[str]
     pos_m: np.ndarray  # (q, 2) last known positions
     vel_mps: np.ndarray  # (q, 2) last known velocities
-    age_s: np.ndarray  # (q,) receiver time since each state arrived
+    age_s: np.ndarray  # (q,) age of each state: receiver time since it arrived, plus its transit time
     goal_m: np.ndarray  # (q, 3) target x, y and radius; NaN rows: no target
     landed: np.ndarray  # (q,) bool, mode "landed"
 
@@ -41,6 +43,7 @@ class NeighbourTable:
         self.vel_mps = np.zeros((capacity, 3))  # (cap, 3) float64, world
         self.rx_s = np.zeros(capacity)  # (cap,) receiver clock at receipt
         self.sent_s = np.zeros(capacity)  # (cap,) sender clock t_s
+        self.seen_s = np.zeros(capacity)  # (cap,) receiver clock of the instant the state describes (rx - transit)
         self.seq = np.zeros(capacity, dtype=np.int64)  # (cap,)
         self.goal_m = np.full((capacity, 3), np.nan)  # (cap, 3) the peer's target x, y and radius; NaN: none
         self.landed = np.zeros(capacity, dtype=bool)  # (cap,) the peer's mode is "landed"
@@ -58,16 +61,16 @@ class NeighbourTable:
         """The peers held, in slot order."""
         return list(self._ids)
 
-    def update(self, msg: StateMsg, now_s: float) -> bool:
+    def update(self, msg: StateMsg, now_s: float, transit_s: float = 0.0) -> bool:
         """Store `msg` as the peer's latest state; False if it is older than what the table holds.
 
         A restarted peer starts its `seq` again from 0, so an older seq is accepted when the
-        sender's clock moved forward.
+        sender's clock moved forward. `transit_s` (>= 0) is how long the state was on its way.
         """
         with self._lock:
-            return self._update(msg, now_s)
+            return self._update(msg, now_s, transit_s)
 
-    def _update(self, msg: StateMsg, now_s: float) -> bool:
+    def _update(self, msg: StateMsg, now_s: float, transit_s: float = 0.0) -> bool:
         if self._gone:
             until = self._gone.get(msg.id)
             if until is not None:
@@ -87,6 +90,7 @@ class NeighbourTable:
         self.vel_mps[i] = msg.vel_mps
         self.rx_s[i] = now_s
         self.sent_s[i] = msg.t_s
+        self.seen_s[i] = now_s - max(0.0, transit_s)
         self.seq[i] = msg.seq
         tgt = msg.target_m
         if tgt is None:
@@ -125,7 +129,16 @@ class NeighbourTable:
             moved = self._ids[last]
             self._ids[i] = moved
             self._slot[moved] = i
-            for arr in (self.pos_m, self.vel_mps, self.rx_s, self.sent_s, self.seq, self.goal_m, self.landed):
+            for arr in (
+                self.pos_m,
+                self.vel_mps,
+                self.rx_s,
+                self.sent_s,
+                self.seen_s,
+                self.seq,
+                self.goal_m,
+                self.landed,
+            ):
                 arr[i] = arr[last]
         self._ids.pop()
 
@@ -140,15 +153,37 @@ class NeighbourTable:
     def within_goals(self, x_m: float, y_m: float, range_m: float, now_s: float, stale_s: float) -> PeerView:
         """As ``within``, plus each peer's velocity, age, goal and landed flag, from the same read of the table."""
         with self._lock:
-            idx = self._within(x_m, y_m, range_m, now_s, stale_s)
-            return PeerView(
-                [self._ids[i] for i in idx],
-                self.pos_m[idx, :2],
-                self.vel_mps[idx, :2],
-                now_s - self.rx_s[idx],
-                self.goal_m[idx],
-                self.landed[idx],
-            )
+            return self._view(self._within(x_m, y_m, range_m, now_s, stale_s), now_s)
+
+    def around(self, x_m: float, y_m: float, range_m: float, now_s: float, keep_s: float, reach_mps: float) -> PeerView:
+        """Every peer that could be within `range_m` of (x, y) now (late peers are kept, docs/network.md).
+
+        That is: heard within `keep_s`, and its last position within range_m + reach_mps x its age.
+        """
+        with self._lock:
+            n = len(self._ids)
+            if n == 0:
+                return self._view(np.empty(0, dtype=np.intp), now_s)
+            p = self.pos_m[:n]
+            age = now_s - self.seen_s[:n]
+            reach = range_m + reach_mps * np.maximum(age, 0.0)
+            d2 = (p[:, 0] - x_m) ** 2 + (p[:, 1] - y_m) ** 2
+            return self._view(np.flatnonzero((d2 <= reach * reach) & (now_s - self.rx_s[:n] <= keep_s)), now_s)
+
+    def ages(self, now_s: float) -> np.ndarray:
+        """(n,) receiver time since each held peer's last state arrived, in slot order."""
+        with self._lock:
+            return now_s - self.rx_s[: len(self._ids)]
+
+    def _view(self, idx: np.ndarray, now_s: float) -> PeerView:
+        return PeerView(
+            [self._ids[i] for i in idx],
+            self.pos_m[idx, :2],
+            self.vel_mps[idx, :2],
+            np.maximum(now_s - self.seen_s[idx], 0.0),
+            self.goal_m[idx],
+            self.landed[idx],
+        )
 
     def any_within(self, x_m: float, y_m: float, range_m: float, now_s: float, stale_s: float) -> bool:
         """Whether a fresh peer is strictly closer than `range_m` to (x, y)."""
@@ -167,6 +202,6 @@ class NeighbourTable:
         return np.flatnonzero(near & (now_s - self.rx_s[:n] <= stale_s))
 
     def _grow(self) -> None:
-        for name in ("pos_m", "vel_mps", "rx_s", "sent_s", "seq", "goal_m", "landed"):
+        for name in ("pos_m", "vel_mps", "rx_s", "sent_s", "seen_s", "seq", "goal_m", "landed"):
             arr = getattr(self, name)
             setattr(self, name, np.concatenate([arr, np.zeros_like(arr)]))

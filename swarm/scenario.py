@@ -201,6 +201,47 @@ class LandEvent(BaseModel):
 Event = Annotated[TargetEvent | PushEvent | ObstacleEvent | LandEvent | FormationEvent, Field(discriminator="kind")]
 
 
+class PartitionEvent(BaseModel):
+    """From t_s for duration_s, agents in different groups hear nothing from each other (docs/network.md).
+
+    An agent in no group hears and is heard by everyone.
+    """
+
+    model_config = _CFG
+    t_s: float = Field(ge=0.0, allow_inf_nan=False)
+    kind: Literal["partition"]
+    groups: tuple[tuple[str, ...], ...] = Field(min_length=2)
+    duration_s: float = Field(gt=0.0, le=86_400.0, allow_inf_nan=False)
+
+    @model_validator(mode="after")
+    def _check(self) -> PartitionEvent:
+        ids = [a for g in self.groups for a in g]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"an agent is in two groups of a partition: {ids}")
+        return self
+
+
+class NetworkSpec(BaseModel):
+    """The seeded network model of the lockstep bus, and what `swarm launch` emulates (docs/network.md).
+
+    Per state and per receiver: a delay of ``delay_s`` plus a uniform jitter in [-jitter_s, jitter_s]
+    (at least one control period), lost with probability ``loss``, and heard only within ``range_m``
+    of the sender (0: no radio limit). Partition events cut the fleet into groups for a while.
+    """
+
+    model_config = _CFG
+    delay_s: float | None = Field(None, ge=0.0, le=10.0, description="mean state delivery delay [s]")
+    jitter_s: float = Field(0.0, ge=0.0, le=10.0, description="uniform delay jitter, +- this [s]")
+    loss: float = Field(0.0, ge=0.0, le=1.0, description="probability that one state is lost for one receiver")
+    range_m: float = Field(0.0, ge=0.0, le=10_000.0, description="radio range [m]; 0 = no limit")
+    events: tuple[PartitionEvent, ...] = ()
+
+    @property
+    def impaired(self) -> bool:
+        """Whether anything besides a fixed delay is modelled (loss, jitter, range or partitions)."""
+        return self.loss > 0.0 or self.jitter_s > 0.0 or self.range_m > 0.0 or bool(self.events)
+
+
 class Scenario(BaseModel):
     """A validated scenario; `agents_at(seed)` places the agents."""
 
@@ -212,7 +253,8 @@ class Scenario(BaseModel):
     fleet: str = "sim"
     params: PlannerParams = Field(default_factory=PlannerParams)
     state_rate_hz: float = Field(20.0, gt=0.0, le=500.0)
-    delay_s: float = Field(0.0, ge=0.0, le=10.0, description="lockstep: state delivery delay")
+    delay_s: float = Field(0.0, ge=0.0, le=10.0, description="lockstep: state delivery delay (or network.delay_s)")
+    network: NetworkSpec = Field(default_factory=NetworkSpec)
     takeoff_z_m: float = Field(1.0, gt=0.0, le=100.0)
     cell_m: float | None = Field(None, gt=0.0, description="state key cell size (default: range_m)")
     agent: dict[str, bool | int | float | str] = Field(
@@ -236,7 +278,31 @@ class Scenario(BaseModel):
                 raise ValueError(f"events.{i}: unknown agent {agent!r}")
         if list(self.events) != sorted(self.events, key=lambda e: e.t_s):
             raise ValueError("events must be in time order")
+        if self.network.delay_s is not None and self.delay_s and self.delay_s != self.network.delay_s:
+            raise ValueError("delay_s and network.delay_s disagree: give the delay once, in [network]")
+        for i, ev in enumerate(self.network.events):
+            if ev.t_s > self.duration_s:
+                raise ValueError(f"network.events.{i}: t_s = {ev.t_s} is after duration_s = {self.duration_s}")
+            unknown = sorted({a for g in ev.groups for a in g} - names) if names is not None else []
+            if unknown:
+                raise ValueError(f"network.events.{i}: unknown agents {unknown}")
         return self
+
+    @property
+    def net(self) -> NetworkSpec:
+        """The network model in force: ``[network]``, its delay taken from the top-level ``delay_s`` if unset."""
+        if self.network.delay_s is not None:
+            return self.network
+        return self.network.model_copy(update={"delay_s": self.delay_s})
+
+    def with_network(self, **fields: object) -> Scenario:
+        """The same scenario with these ``[network]`` fields replaced (delay_s, jitter_s, loss, range_m, events)."""
+        data = self.model_dump()
+        data["delay_s"] = 0.0
+        data["network"] = {**self.net.model_dump(), **fields}
+        if data["agents"]["placement"] != "list":
+            data["agents"].pop("list")
+        return Scenario.model_validate(data)
 
     def with_agents(self, count: int) -> Scenario:
         """The same scenario with `count` agents (grid, random or circle placement only)."""

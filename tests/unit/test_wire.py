@@ -179,15 +179,18 @@ def test_takeoff_fly_land() -> None:
     assert core.mode == "landed" and core.vehicle.pos_w[2] < 0.05
 
 
-def test_departed_and_stale_neighbours_are_not_planned_with() -> None:
+def test_late_neighbours_are_kept_until_keep_s_and_departed_ones_leave() -> None:
+    """A late state is planned with (docs/network.md) and counted in health; past keep_s it is lost."""
     core = make_core()
     t = fly(core, 3.0)
     core.peer_joined("uav1")
     core.handle_state("swarm/demo/state/0/0/uav1", encode(state(pos_m=(1.5, 0.0, 1.0))), t)
     t = fly(core, 0.2, t)
-    assert core.neighbours == ("uav1",)
-    t = fly(core, 1.0, t)  # no new state for longer than stale_s = 0.5 s
-    assert core.neighbours == ()
+    assert core.neighbours == ("uav1",) and core.health.late == 0
+    t = fly(core, 1.0, t)  # no new state for longer than stale_s = 0.5 s: late, not absent
+    assert core.neighbours == ("uav1",) and core.health.late == 1 and core.health.uncertainty_m > 0.5
+    t = fly(core, core.cfg.keep_s, t)  # older than keep_s: lost, and said so
+    assert core.neighbours == () and core.health.lost == 1
     core.handle_state("swarm/demo/state/0/0/uav1", encode(state(seq=1, t_s=2.0, pos_m=(1.5, 0.0, 1.0))), t)
     t = fly(core, 0.2, t)
     assert core.neighbours == ("uav1",)

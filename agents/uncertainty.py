@@ -1,0 +1,64 @@
+"""How far a neighbour could be from where the agent plans it, and what the agent does about it.
+
+A neighbour's state is `age_s` old when the agent plans (its transit time plus the time since it
+arrived, ``swarm.neighbourhood``). The agent plans against the neighbour extrapolated along its last
+velocity; since that state the neighbour may have turned, braked or sped up, within its bounds
+(``AgentConfig.peer_speed_mps``, ``peer_accel_mps2``). Its deviation from the extrapolation is then at most
+
+    r(age) = min(a_max age^2 / 2, 2 v_max age)
+
+(the acceleration bound, and the two displacements of at most v_max age each). The planner keeps clear
+of that whole disk: the neighbour is planned at the disk's point nearest to the agent, which enlarges its
+separation guard by r. When some neighbour in range is more uncertain than ``slow_uncertainty_m``, the
+step is shortened, down to a hold at ``hold_uncertainty_m`` (docs/network.md).
+
+Pure functions of arrays: no clock, no I/O.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+NEAREST_M = 0.05  # a disk that covers the agent itself is planned this far from it, on the neighbour's side
+
+
+class Health(NamedTuple):
+    """What an agent knows of its own picture, at its last plan (published in its state)."""
+
+    late: int  # neighbours planned with whose state arrived longer ago than stale_s
+    lost: int  # members whose last state is older than keep_s, or who were never heard
+    uncertainty_m: float  # the largest r of a neighbour planned with
+    speed: float  # the step factor in force: 1 flying, 0 holding
+
+
+HEALTHY = Health(0, 0, 0.0, 1.0)
+
+
+def uncertainty_m(age_s: np.ndarray, speed_mps: float, accel_mps2: float) -> np.ndarray:
+    """(q,) the radius r(age) around each extrapolated position within which the neighbour is now."""
+    age = np.maximum(age_s, 0.0)
+    return np.minimum(0.5 * accel_mps2 * age * age, 2.0 * speed_mps * age)
+
+
+def nearest_possible(own_xy: np.ndarray, nbr_m: np.ndarray, r_m: np.ndarray) -> np.ndarray:
+    """(q, 2) the point of each disk (centre `nbr_m`, radius `r_m`) nearest to `own_xy`.
+
+    A disk that covers `own_xy` gives the point NEAREST_M from it towards the centre (or along +x when
+    the centre is the agent's own position), so the guard pushes the agent away from the neighbour.
+    """
+    if len(nbr_m) == 0:
+        return nbr_m
+    rel = nbr_m - own_xy
+    d = np.hypot(rel[:, 0], rel[:, 1])
+    unit = np.where(d[:, None] > 1e-9, rel / np.maximum(d, 1e-9)[:, None], np.array([1.0, 0.0]))
+    keep = np.maximum(d - r_m, NEAREST_M)
+    return np.where((r_m > 0.0)[:, None], own_xy + unit * np.minimum(keep, d)[:, None], nbr_m)
+
+
+def speed_factor(r_max_m: float, slow_m: float, hold_m: float) -> float:
+    """The step factor for the largest uncertainty in range: 1 up to `slow_m`, 0 from `hold_m`, linear between."""
+    if r_max_m <= slow_m:
+        return 1.0
+    return max(0.0, (hold_m - r_max_m) / (hold_m - slow_m))
