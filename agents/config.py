@@ -70,11 +70,21 @@ class AgentConfig(BaseModel):
     auto_takeoff: bool = Field(True, description="take off at start (else wait for a takeoff command)")
     climb_rate_mps: float = Field(0.8, gt=0, le=5, description="vertical speed of the z reference")
     seed: int | None = Field(None, description="PSO seed (None: from the OS)")
+    impair: str = Field(
+        "", description="test tool: emulate delay_s, jitter_s and loss on the state receive path (agents/impair.py)"
+    )
 
     @field_validator("id")
     @classmethod
     def _id(cls, v: str) -> str:
         return check_name(v, "agent id")
+
+    @field_validator("impair")
+    @classmethod
+    def _impair(cls, v: str) -> str:
+        from agents.impair import parse_impairment
+
+        return parse_impairment(v).spec()
 
     @field_validator("fleet")
     @classmethod

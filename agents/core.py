@@ -27,6 +27,7 @@ from sim.quadrotor import Quadrotor
 from swarm import keys
 from swarm.messages import (
     BadMessage,
+    HealthMsg,
     LandCmd,
     PushCmd,
     StateMsg,
@@ -394,6 +395,19 @@ class AgentCore:
             rejected=self.rejected,
             deadline_misses=self.deadline_misses,
             goal_status=self.goal_status,
+            health=self.health_msg(),
         )
         self.seq += 1
         return msg
+
+    def health_msg(self) -> HealthMsg:
+        """The health published in the state (``swarm.messages.HealthMsg``)."""
+        h = self.health
+        return HealthMsg.model_construct(
+            late=h.late,
+            lost=h.lost,
+            uncertainty_m=round(h.uncertainty_m, 3),
+            speed=round(h.speed, 3),
+            lateness_ms=round(self.lateness_s * 1e3, 1),
+            impaired=self.impaired,
+        )

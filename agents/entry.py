@@ -37,6 +37,12 @@ def add_agent_options(p: argparse.ArgumentParser) -> None:
         help=f"Zenoh lease: a frozen agent leaves after it (default {DEFAULT_LEASE_MS})",
     )
     p.add_argument(
+        "--impair",
+        default=None,
+        metavar="SPEC",
+        help="test tool: emulate a bad network on the receive path of states, e.g. delay_s=0.3,jitter_s=0.05,loss=0.2",
+    )
+    p.add_argument(
         "--mode",
         choices=("peer", "client"),
         default="peer",
@@ -78,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         auto_takeoff=False if args.no_takeoff else None,
         state_filter="all" if args.all_states else None,
+        impair=args.impair,
     )
     if args.mode == "client" and args.listen:
         raise ValueError("--listen makes no sense with --mode client (a client listens on nothing)")

@@ -19,9 +19,12 @@ from agents.footprint import release_compiler_pages
 
 log = logging.getLogger("swarm.agent")
 
+LATENESS_FADE = 0.95  # per punctual period: a late period's lateness fades to a tenth in ~45 periods
+
 
 class _Core(Protocol):
     deadline_misses: int
+    lateness_s: float
 
 
 class _Config(Protocol):
@@ -75,10 +78,13 @@ def run_loop(stop: threading.Event, period_s: float, agents: Sequence[Stepped]) 
             missed = 1 + int(lateness // period_s)
             for a in agents:
                 a.core.deadline_misses += 1
+                a.core.lateness_s = max(lateness, a.core.lateness_s)
             next_t += (missed - 1) * period_s
             periods = missed
         else:
             periods = 1
+            for a in agents:  # the health's lateness fades within about a second of punctual periods
+                a.core.lateness_s *= LATENESS_FADE
             # Not stop.wait: a Condition wait costs ~0.3 % of a core more at 50 Hz on a 2-core VM; a
             # signal handler setting `stop` still ends the loop within one period.
             time.sleep(-lateness)

@@ -28,7 +28,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from agents.config import AgentConfig
-from agents.core import AgentCore, parse_state, publication_due, warm_up
+from agents.core import AgentCore, RateLimitedLog, parse_state, publication_due, warm_up
+from agents.impair import ImpairedInbox, parse_impairment
 from agents.loop import run_loop, stop_on_signals, tune_interpreter
 from agents.membership import RECONCILE_MAX_S, RECONCILE_S, Reconciler, reconcile_gap_s
 from agents.stats import LATENCY_KEPT, RxCounters, build_stats
@@ -57,6 +58,7 @@ __all__ = [
 log = logging.getLogger("swarm.agent")
 
 _RING = 1024  # per input inbox; the newest are kept if the loop falls behind
+HEALTH_LOG_S = 5.0  # an unhealthy agent warns at most this often
 StateParser = Callable[[str, bytes, str], StateMsg]  # (key, payload, fleet) -> state, or ValueError
 
 
@@ -126,6 +128,10 @@ class AgentRuntime:
         self.link = link
         self.parse = parse
         self.core = AgentCore(cfg, Quadrotor(dt_s=cfg.sim_dt_s))
+        imp = parse_impairment(cfg.impair)
+        self._impaired = ImpairedInbox(imp, cfg.id) if imp.active else None
+        self.core.impaired = imp.active
+        self._health_log = RateLimitedLog(log, HEALTH_LOG_S)
         self._state_qos = QoS(block=False, priority="data_high", express=cfg.state_express)
         self._bus: Transport | None = None
         self._io: _Inputs | None = None
@@ -248,7 +254,13 @@ class AgentRuntime:
         # table's own lock (microseconds), not for the vehicle step and the plan.
         self._apply(inbox, now)
         self._apply(self._reconcile(t, now), now)  # after the inbox: its joins and departures are known
+        if self._impaired is not None:
+            for msg in self._impaired.due(now):
+                core.accept_state(msg, now, time.time() - msg.t_s)
         core.tick(now, periods)
+        health = core.health_msg()
+        if not health.ok and core.mode == "flying":
+            self._health_log.warn(now, "%s: health: %s", cfg.id, health.summary())
         self.ticks += periods
         # Answered on the key the queries came in on: before a cell change moves our state key.
         self._answers = [(q, self._answer(kind, q)) for kind, q in queries]
@@ -364,9 +376,13 @@ class AgentRuntime:
             log.exception("%s: unexpected error on a state sample", self.cfg.id)
             return
         now = self._now()
+        transit_s = time.time() - msg.t_s  # the sender's clock against ours (docs/network.md)
         if msg.id != self.cfg.id:  # our own id from another session (a stranger) is not counted as heard
-            self.rx.count(len(data), (time.time() - msg.t_s) * 1e3)  # one clock when on one host
-        self.core.accept_state(msg, now)  # the neighbour table's own lock
+            self.rx.count(len(data), transit_s * 1e3)  # one clock when on one host
+        if self._impaired is not None and msg.id != self.cfg.id:
+            self._impaired.offer(msg, now)  # taken by the loop when its emulated arrival is due
+            return
+        self.core.accept_state(msg, now, transit_s)  # the neighbour table's own lock
 
     def _collect(self, io: _Inputs) -> list[tuple[str, str, bytes | None]]:
         """Everything queued since the last tick, as (kind, key, data); no lock held."""

@@ -269,6 +269,7 @@ def state_row(st: Any) -> dict[str, Any]:
         "rejected": st.rejected,
         "deadline_misses": st.deadline_misses,
         "goal_status": st.goal_status,
+        "health": None if st.health is None else st.health.model_dump(),
     }
 
 
@@ -276,7 +277,20 @@ def _status_table(members: list[str], states: dict[str, Any]) -> Any:
     from rich.table import Table
 
     t = Table(title=f"{len(members)} member(s)")
-    cols = ("id", "mode", "x [m]", "y [m]", "z [m]", "target", "goal", "neighbours", "cost", "rejected", "late")
+    cols = (
+        "id",
+        "mode",
+        "x [m]",
+        "y [m]",
+        "z [m]",
+        "target",
+        "goal",
+        "neighbours",
+        "cost",
+        "rejected",
+        "late",
+        "health",
+    )
     for col in cols:
         t.add_column(col, justify="right")
     for aid in sorted(set(members) | set(states)):
@@ -297,6 +311,7 @@ def _status_table(members: list[str], states: dict[str, Any]) -> Any:
             f"{st.cost:.3f}",
             str(st.rejected),
             str(st.deadline_misses),
+            "-" if st.health is None else st.health.summary(),
         )
     return t
 

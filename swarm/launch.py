@@ -210,7 +210,7 @@ def launch(
     if agents_per_process < 1:
         raise ValueError("agents_per_process must be at least 1")
     seed = scn.seed if seed is None else seed
-    update = {**(agent_overrides or {}), "auto_takeoff": False}
+    update = {"impair": network_impairment(scn), **(agent_overrides or {}), "auto_takeoff": False}
     cfgs = [AgentConfig.model_validate({**c.model_dump(), **update}) for c in agent_configs(scn, seed, fleet=fleet)]
     logs = out / "agents"
     logs.mkdir(parents=True, exist_ok=True)
@@ -281,6 +281,19 @@ def launch(
         run.stop()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def network_impairment(scn: Scenario) -> str:
+    """The scenario's ``[network]`` delay, jitter and loss as an agent's ``impair`` (agents/impair.py).
+
+    Real processes emulate them on their receive path; the radio range and partitions are lockstep only
+    (a warning says so).
+    """
+    net = scn.net
+    if net.range_m > 0.0 or net.events:
+        log.warning("%s: network.range_m and partition events are modelled in lockstep only", scn.name)
+    parts = [("delay_s", net.delay_s or 0.0), ("jitter_s", net.jitter_s), ("loss", net.loss)]
+    return ",".join(f"{k}={v:g}" for k, v in parts if v)
 
 
 def _exit_on_signal(signum: int, _frame: object) -> None:

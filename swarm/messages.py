@@ -43,6 +43,39 @@ GoalStatus = Literal["none", "going", "arrived", "blocked", "unreachable"]
 _STRICT = ConfigDict(frozen=True, extra="forbid", strict=True)  # no "1" -> 1 coercion
 
 
+class HealthMsg(BaseModel):
+    """How an agent stands towards its own picture of the fleet (docs/network.md), in its state.
+
+    `late`: neighbours planned with whose state arrived longer ago than stale_s; `lost`: members whose
+    last state is older than keep_s (or never heard); `uncertainty_m`: the largest radius of where a
+    neighbour planned with could be; `speed`: the step factor in force (1: flying, 0: holding);
+    `lateness_ms`: the control loop's recent lateness (it fades within about a second); `impaired`: the receive path
+    emulates a bad network (`swarm agent --impair`).
+    """
+
+    model_config = _STRICT
+    late: Annotated[int, Field(ge=0)] = 0
+    lost: Annotated[int, Field(ge=0)] = 0
+    uncertainty_m: Annotated[FiniteFloat, Field(ge=0.0)] = 0.0
+    speed: Annotated[FiniteFloat, Field(ge=0.0, le=1.0)] = 1.0
+    lateness_ms: Annotated[FiniteFloat, Field(ge=0.0)] = 0.0
+    impaired: bool = False
+
+    @property
+    def ok(self) -> bool:
+        """Nothing late, lost or slowed, and the loop on time (within one 50 Hz period)."""
+        return not (self.late or self.lost or self.speed < 1.0 or self.lateness_ms > 20.0 or self.impaired)
+
+    def summary(self) -> str:
+        """A short text for tables and logs: "ok", or what is wrong."""
+        if self.ok:
+            return "ok"
+        parts = [f"{self.late} late" if self.late else "", f"{self.lost} lost" if self.lost else ""]
+        parts += [f"speed {self.speed:.2f}" if self.speed < 1.0 else "", "impaired" if self.impaired else ""]
+        parts += [f"loop +{self.lateness_ms:.0f} ms" if self.lateness_ms > 20.0 else ""]
+        return ", ".join(p for p in parts if p)
+
+
 class StateMsg(BaseModel):
     """One agent's state, put at ``state_rate_hz`` on ``swarm/<fleet>/state/<cx>/<cy>/<id>``."""
 
@@ -64,6 +97,7 @@ class StateMsg(BaseModel):
     rejected: Annotated[int, Field(ge=0)]
     deadline_misses: Annotated[int, Field(ge=0)]
     goal_status: GoalStatus = "none"  # optional on the wire: a state without it decodes as "none"
+    health: HealthMsg | None = None  # optional on the wire: a state without it decodes as None
 
 
 class TargetCmd(BaseModel):

@@ -78,7 +78,7 @@ class AgentsSpec(BaseModel):
     min_spacing_m: float = Field(1.6, ge=0.0, le=1000.0)
     spacing_m: float = Field(2.0, gt=0.0, le=1000.0, description="grid pitch; circle: chord between neighbours")
     centre_m: tuple[Num, Num] = (0.0, 0.0)
-    
+
     prefix: str = "uav"
     list: tuple[AgentSpec, ...] = ()
 

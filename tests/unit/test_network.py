@@ -1,0 +1,132 @@
+"""The network model (docs/network.md): the [network] table, the seeded lockstep bus, the uncertainty
+of late neighbours, health in the state, and the receive-path impairment of real agents."""
+
+from __future__ import annotations
+
+import msgpack
+import numpy as np
+import pytest
+
+from agents.config import AgentConfig
+from agents.core import AgentCore
+from agents.impair import ImpairedInbox, Impairment, parse_impairment
+from agents.lockstep import NetworkBus, run_lockstep
+from agents.uncertainty import nearest_possible, speed_factor, uncertainty_m
+from sim.quadrotor import Quadrotor
+from swarm.launch import network_impairment
+from swarm.messages import decode_state, encode
+from swarm.scenario import Scenario
+
+TWO = {
+    "name": "two",
+    "duration_s": 6.0,
+    "seed": 3,
+    "agents": {
+        "placement": "list",
+        "list": [{"id": "a", "x0_m": 0.0, "y0_m": 0.0}, {"id": "b", "x0_m": 2.0, "y0_m": 0.0}],
+    },
+    "events": [{"t_s": 1.0, "kind": "target", "x_m": 1.0, "y_m": 1.0, "radius_m": 1.0}],
+}
+
+
+def scenario(**network: object) -> Scenario:
+    return Scenario.model_validate({**TWO, "network": network})
+
+
+def test_the_network_table_and_the_old_top_level_delay() -> None:
+    assert scenario(delay_s=0.3, jitter_s=0.05, loss=0.2).net.delay_s == 0.3
+    old = Scenario.model_validate({**TWO, "delay_s": 0.2})
+    assert old.net.delay_s == 0.2 and old.net.loss == 0.0
+    with pytest.raises(ValueError, match="disagree"):
+        Scenario.model_validate({**TWO, "delay_s": 0.2, "network": {"delay_s": 0.3}})
+    with pytest.raises(ValueError, match="unknown agents"):
+        scenario(events=[{"t_s": 1.0, "kind": "partition", "groups": [["a"], ["z"]], "duration_s": 1.0}])
+    with pytest.raises(ValueError):
+        scenario(loss=1.5)
+
+
+def test_same_seed_same_bytes_and_loss_changes_them() -> None:
+    scn = scenario(delay_s=0.1, jitter_s=0.05, loss=0.3)
+    r1, r2 = run_lockstep(scn, 5), run_lockstep(scn, 5)
+    assert r1.recording.pos == r2.recording.pos
+    clean = run_lockstep(scenario(delay_s=0.1), 5)
+    assert clean.recording.pos != r1.recording.pos
+
+
+def test_a_lossless_fixed_delay_is_the_old_delay_s() -> None:
+    a = run_lockstep(Scenario.model_validate({**TWO, "delay_s": 0.2}), 1)
+    b = run_lockstep(scenario(delay_s=0.2), 1)
+    assert a.recording.pos == b.recording.pos
+
+
+def test_the_bus_loses_per_receiver_and_partitions_cut_groups() -> None:
+    spec = scenario(
+        loss=0.5, events=[{"t_s": 1.0, "kind": "partition", "groups": [["a"], ["b"]], "duration_s": 1.0}]
+    ).net
+    bus = NetworkBus(spec, ["a", "b", "c"], 0.02, seed=0)
+    heard = np.zeros(3)
+    for k in range(40):  # before the partition: about half of the states reach each receiver
+        bus.send(k, 0, "k", b"", np.zeros(2))
+        for _key, _p, _xy, receivers in bus.due(k + 1):
+            heard[receivers] += 1
+    assert heard[0] == 0 and 8 < heard[1] < 32 and 8 < heard[2] < 32
+    got: list[int] = []
+    for k in range(50, 100):  # t = 1.0 .. 2.0 s: a hears nothing of b, c (in no group) hears both
+        bus.send(k, 1, "k", b"", np.zeros(2))
+        for _key, _p, _xy, receivers in bus.due(k + 1):
+            got += receivers.tolist()
+    assert 0 not in got and 2 in got
+
+
+def test_uncertainty_grows_with_age_and_the_plan_keeps_clear_of_it() -> None:
+    r = uncertainty_m(np.array([0.0, 0.1, 0.5, 2.0]), 1.2, 4.0)
+    assert r[0] == 0.0 and np.all(np.diff(r) > 0) and r[3] == pytest.approx(2 * 1.2 * 2.0)
+    own = np.array([0.0, 0.0])
+    p = nearest_possible(own, np.array([[2.0, 0.0], [0.5, 0.0]]), np.array([0.5, 1.0]))
+    assert p[0] == pytest.approx([1.5, 0.0]) and p[1] == pytest.approx([0.05, 0.0])
+    assert speed_factor(0.3, 0.6, 1.5) == 1.0 and speed_factor(2.0, 0.6, 1.5) == 0.0
+    assert 0.0 < speed_factor(1.0, 0.6, 1.5) < 1.0
+
+
+def test_a_late_close_neighbour_slows_the_agent_and_health_says_so() -> None:
+    core = AgentCore(AgentConfig(id="uav0", fleet="demo"), Quadrotor())
+    t = 0.0
+    for _ in range(150):  # take off
+        core.tick(t)
+        t += core.control_dt_s
+    core.peer_joined("uav1")
+    st = decode_state(encode(core.state(t)))
+    msg = st.model_copy(update={"id": "uav1", "pos_m": (1.2, 0.0, 1.0)})
+    core.accept_state(msg, t, transit_s=0.9)  # 0.9 s on its way: it could be 1.6 m from there
+    for _ in range(10):
+        core.tick(t)
+        t += core.control_dt_s
+    assert core.health.late == 1 and core.health.speed == 0.0
+    back = decode_state(encode(core.state(t)))
+    assert back.health is not None and back.health.speed == 0.0 and not back.health.ok
+
+
+def test_an_old_state_without_health_decodes() -> None:
+    core = AgentCore(AgentConfig(id="uav0", fleet="demo"), Quadrotor())
+    data = msgpack.unpackb(encode(core.state(0.0)))
+    del data["health"]
+    assert decode_state(msgpack.packb(data)).health is None
+
+
+def test_impair_spec_and_the_receive_path() -> None:
+    imp = parse_impairment("delay_s=0.3,jitter_s=0.05,loss=0.2")
+    assert imp == Impairment(0.3, 0.05, 0.2) and parse_impairment(imp.spec()) == imp
+    assert not parse_impairment("").active
+    for bad in ("delay=1", "loss=2", "delay_s=x", "loss"):
+        with pytest.raises(ValueError, match="impair"):
+            parse_impairment(bad)
+    with pytest.raises(ValueError, match="impair"):
+        AgentConfig(id="a", impair="loss=7")
+    core = AgentCore(AgentConfig(id="uav0", fleet="demo"), Quadrotor())
+    msg = core.state(0.0)
+    box = ImpairedInbox(Impairment(delay_s=0.3, loss=0.5), "uav1")
+    for i in range(200):
+        box.offer(msg, i * 0.001)
+    assert box.due(0.25) == [] and 50 < len(box.due(1.0)) < 150 and 50 < box.dropped < 150
+    launched = network_impairment(scenario(delay_s=0.3, jitter_s=0.05, loss=0.2))
+    assert parse_impairment(launched) == imp
