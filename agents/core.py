@@ -58,6 +58,7 @@ STALL_MAX_FACTOR = 10.0  # ... up to this factor, and falls back as soon as the 
 YIELD_MARGIN_M = 1.0  # a neighbour with this much farther to go to its own target has the right of way:
 YIELD_WEIGHT = 5.0  # the one-sided term towards it weighs this much, above the target term's rho
 MAX_PREDICT_S = 0.5  # a neighbour with another goal is extrapolated along its velocity at most this far
+MISSION_KEEP_S = 300.0  # a departed peer's last state is remembered this long, for its restart (docs/network.md)
 
 
 def warm_up(cfg: AgentConfig) -> None:
@@ -146,6 +147,9 @@ class AgentCore:
         self.lateness_s = 0.0  # the loop's lateness at its last late period (the runtime sets it)
         self.impaired = False  # the receive path is emulating a bad network (`swarm agent --impair`)
         self._reject_log = RateLimitedLog(log)
+        self.last_fleet_cmd: tuple[str, bytes] | None = None  # (key, payload) of the fleet command in force
+        self.last_heard: dict[str, StateMsg] = {}  # each peer's newest state, kept after it departs
+        self._departed: dict[str, float] = {}  # departed peer -> when (its last state is forgotten later)
         self._pos = self.vehicle.pos_w
         if cfg.auto_takeoff:
             self._start_takeoff(cfg.takeoff_z_m)
@@ -173,7 +177,35 @@ class AgentCore:
         bounded to [0, max_transit_s]; it adds to the state's age (docs/network.md).
         """
         if msg.id != self.cfg.id:  # our own publication comes back through Zenoh's local delivery
-            self.table.update(msg, now_s, min(max(transit_s, 0.0), self.cfg.max_transit_s))
+            if self.table.update(msg, now_s, min(max(transit_s, 0.0), self.cfg.max_transit_s)):
+                self.last_heard[msg.id] = msg
+
+    def remembered(self, agent_id: str) -> StateMsg | None:
+        """The newest state heard of `agent_id` (also after it departed, for MISSION_KEEP_S): what a
+        restarted `agent_id` adopts its mission from."""
+        return self.last_heard.get(agent_id)
+
+    def adopt_mission(self, msg: StateMsg, now_s: float) -> bool:
+        """Take over the mission of our own last state, as a neighbour remembered it (restart, late join).
+
+        Only before any command reached this agent: its target, radius and altitude, a land order
+        (landing or landed: stay down), or a flight (take off again to its altitude). The command id
+        is marked seen, so a retry of the same command is not applied twice. True if adopted.
+        """
+        if self.cmd_id is not None or msg.id != self.cfg.id or msg.cmd_id is None:
+            return False
+        self.cmd_id = msg.cmd_id
+        self._seen_cmds.append(msg.cmd_id)
+        if msg.target_m is not None:
+            self.target_m, self.radius_m = tuple(msg.target_m), msg.radius_m  # type: ignore[assignment]
+            self.alt_m = msg.target_m[2]
+            self._best_goal_m, self._last_plan_s = math.inf, -math.inf
+        if msg.mode in ("flying", "takeoff") and self.mode in ("landed", "landing"):
+            self._start_takeoff(msg.target_m[2] if msg.target_m is not None else max(msg.pos_m[2], LAND_Z_M * 10))
+        elif msg.mode in ("landing", "landed") and self.mode != "landed":
+            self.mode = "landing"
+        log.info("%s: adopted the mission of its last state (cmd %s, %s)", self.cfg.id, msg.cmd_id, msg.mode)
+        return True
 
     def peer_joined(self, agent_id: str) -> None:
         if agent_id != self.cfg.id:
@@ -185,6 +217,11 @@ class AgentCore:
         that was still on its way when the DELETE came does not bring it back (for `stale_s`)."""
         self.members.discard(agent_id)
         self.table.remove(agent_id, now_s, hold_s=self.cfg.stale_s)
+        self._departed[agent_id] = now_s
+        for gone in [a for a, t in self._departed.items() if now_s - t > MISSION_KEEP_S]:
+            del self._departed[gone]
+            if gone not in self.members:
+                self.last_heard.pop(gone, None)
 
     def handle_command(self, key: str, payload: bytes, now_s: float) -> None:
         """A fleet or own command; a repeated cmd_id is ignored so that senders may retry."""
@@ -200,6 +237,8 @@ class AgentCore:
             return
         self._seen_cmds.append(cmd.cmd_id)
         self.cmd_id = cmd.cmd_id
+        if agent is None and not isinstance(cmd, PushCmd):  # served to late joiners (docs/network.md)
+            self.last_fleet_cmd = (key, payload)
         if isinstance(cmd, TargetCmd):
             if cmd.z_m is not None:
                 self.alt_m = cmd.z_m  # the z ramp in tick() moves the reference there

@@ -36,7 +36,17 @@ from agents.stats import LATENCY_KEPT, RxCounters, build_stats
 from sim.quadrotor import Quadrotor
 from swarm import keys
 from swarm.bus import Entity, Inbox, PendingGet, Publisher, QoS, Query, Sample, Transport
-from swarm.messages import OBSTACLE_ENCODING, STATE_ENCODING, STATS_ENCODING, StateMsg, StatsMsg, encode, encode_stats
+from swarm.messages import (
+    CMD_ENCODING,
+    OBSTACLE_ENCODING,
+    STATE_ENCODING,
+    STATS_ENCODING,
+    StateMsg,
+    StatsMsg,
+    decode_state,
+    encode,
+    encode_stats,
+)
 from swarm.transport import DEFAULT_LEASE_MS, open_agent_session
 from swarm.zenoh_bus import ZenohTransport
 
@@ -95,6 +105,8 @@ class _Inputs:
     members: Inbox[Sample]
     obstacle_qbl: Inbox[Query]
     stats_qbl: Inbox[Query]
+    mission_qbl: Inbox[Query]
+    fleet_cmd_qbl: Inbox[Query]
     token: Entity
 
     def entities(self) -> list[Entity]:
@@ -106,6 +118,8 @@ class _Inputs:
             self.members,
             self.obstacle_qbl,
             self.stats_qbl,
+            self.mission_qbl,
+            self.fleet_cmd_qbl,
         ]
 
 
@@ -220,9 +234,13 @@ class AgentRuntime:
         self._late_join(t)  # before our own queryables exist: a get would wait for them to time out
         obstacle_qbl = t.queryable(keys.obstacle_selector(fleet), 64)
         stats_qbl = t.queryable(keys.stats_key(fleet, cfg.id), 16)
+        mission_qbl = t.queryable(keys.mission_selector(fleet), 64)
+        fleet_cmd_qbl = t.queryable(keys.fleet_cmd_selector(fleet), 64)
         self._declare_state_key(t, core.cell())
         token = t.liveliness_token(keys.alive_key(fleet, cfg.id))
-        self._io = _Inputs(cmds_fleet, cmds_own, obstacles, members, obstacle_qbl, stats_qbl, token)
+        self._io = _Inputs(
+            cmds_fleet, cmds_own, obstacles, members, obstacle_qbl, stats_qbl, mission_qbl, fleet_cmd_qbl, token
+        )
         ln = self.link
         peer = f"listening on {', '.join(ln.listen) if ln.listen else 'the local seed range'}"
         where = f"client of {', '.join(ln.connect or [])}" if ln.mode == "client" else peer
@@ -244,7 +262,13 @@ class AgentRuntime:
         inbox = self._collect(io)
         queries = [
             (kind, q)
-            for kind, qbl in (("state", self._state_qbl), ("obstacle", io.obstacle_qbl), ("stats", io.stats_qbl))
+            for kind, qbl in (
+                ("state", self._state_qbl),
+                ("obstacle", io.obstacle_qbl),
+                ("stats", io.stats_qbl),
+                ("mission", io.mission_qbl),
+                ("fleet_cmd", io.fleet_cmd_qbl),
+            )
             for q in qbl.drain()
         ]
         now = self._now()
@@ -355,9 +379,39 @@ class AgentRuntime:
             sels = [keys.state_cell_selector(fleet, c) for c in sorted(_cells_around(core.cell()))]
         else:
             sels = [keys.state_selector(fleet)]
+        mission = t.get(keys.mission_key(fleet, self.cfg.id), timeout_s=1.0)
+        fleet_cmd = t.get(keys.fleet_cmd_selector(fleet), timeout_s=1.0)
         for pending in [t.get(sel, timeout_s=1.0) for sel in sels]:
             for r in pending.wait():
                 self._on_state(r)
+        self._adopt(mission.wait(), fleet_cmd.wait())
+
+    def _adopt(self, replies: list[Sample], fleet_cmds: list[Sample]) -> None:
+        """A restarted or late agent takes over its mission (docs/network.md).
+
+        The newest state of its own that a neighbour remembers (a restart), else the fleet command in
+        force that the others answer with (a late join): the one most of them hold, the newest on a tie.
+        """
+        own: list[StateMsg] = []
+        for key, data in replies:
+            try:
+                msg = decode_state(data or b"")
+            except ValueError as exc:
+                self.core.reject(self._now(), key, str(exc))
+                continue
+            if msg.id == self.cfg.id:
+                own.append(msg)
+        if own and self.core.adopt_mission(max(own, key=lambda m: m.t_s), self._now()):
+            return
+        votes: dict[tuple[str, bytes], int] = {}
+        for key, data in fleet_cmds:
+            if data:
+                votes[(key, data)] = votes.get((key, data), 0) + 1
+        if votes:
+            key, data = max(votes, key=lambda kd: votes[kd])
+            self.core.handle_command(key, data, self._now())
+            if self.core.cmd_id is not None:
+                log.info("%s: adopted the fleet command in force (%s)", self.cfg.id, keys.last_chunk(key))
 
     def _now(self) -> float:
         return time.monotonic() - self._t0
@@ -418,6 +472,14 @@ class AgentRuntime:
                 if keys.intersects(q.key, k):
                     out.append((k, encode(obs), OBSTACLE_ENCODING))
             return out
+        if kind == "fleet_cmd":  # the fleet command in force, for a late joiner
+            last = self.core.last_fleet_cmd
+            return [(last[0], last[1], CMD_ENCODING)] if last is not None and keys.intersects(q.key, last[0]) else []
+        if kind == "mission":  # the last state we heard of the agent asked about, if we remember it
+            agent = q.key.split("/")[-2]
+            msg = self.core.remembered(agent) if keys.NAME_RE.fullmatch(agent) else None
+            key = keys.mission_key(self.cfg.fleet, agent) if msg is not None else ""
+            return [(key, encode(msg), STATE_ENCODING)] if msg is not None else []
         brief = "brief" in q.parameters  # `...stats?brief`: counters only, no sample lists
         return [(keys.stats_key(self.cfg.fleet, self.cfg.id), encode_stats(self.stats_msg(brief)), STATS_ENCODING)]
 

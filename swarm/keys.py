@@ -104,6 +104,16 @@ def stats_selector(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/agent/*/stats"
 
 
+def mission_key(fleet: str, agent_id: str) -> str:
+    """``swarm/<fleet>/agent/<id>/mission``: the last state of `agent_id` its neighbours remember (docs/network.md)."""
+    return f"{fleet_prefix(fleet)}/agent/{check_name(agent_id, 'agent id')}/mission"
+
+
+def mission_selector(fleet: str) -> str:
+    """Every agent's mission key: what each agent's mission queryable is declared on."""
+    return f"{fleet_prefix(fleet)}/agent/*/mission"
+
+
 def _verb(verb: str) -> str:
     if verb not in VERBS:
         raise ValueError(f"unknown command verb {verb!r}: expected one of {', '.join(VERBS)}")
