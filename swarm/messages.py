@@ -24,6 +24,7 @@ from swarm.keys import NAME_RE
 MAX_PAYLOAD_B = 4096
 MAX_COORD_M = 10_000.0
 MAX_SPEED_MPS = 100.0
+MAX_SEQ = 2**63 - 1  # a state's seq fits a signed 64-bit integer (the neighbour table stores it so)
 
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]  # checked in pydantic-core, not Python
@@ -82,7 +83,7 @@ class StateMsg(BaseModel):
     model_config = _STRICT
     v: Literal[1] = 1
     id: AgentId
-    seq: Annotated[int, Field(ge=0)]
+    seq: Annotated[int, Field(ge=0, le=MAX_SEQ)]
     t_s: FiniteFloat
     pos_m: Vec3
     vel_mps: tuple[Speed, Speed, Speed]
