@@ -143,11 +143,14 @@ def run_lockstep(
     seed: int | None = None,
     progress: Callable[[float, float], None] | None = None,
     tap: Callable[[float, str, bytes | None], None] | None = None,
+    until: Callable[[list[AgentCore]], bool] | None = None,
 ) -> LockstepResult:
     """Fly the whole scenario in simulated time and score it; `progress(t_s, duration_s)` each second.
 
     `tap(t_s, key, payload)` sees every sample put on the bus, as a recorder on the wire would: the
     liveliness of each agent at t = 0 (payload b""), each event (None: a delete) and each state.
+    `until(cores)`, asked each simulated second, ends the flight early when it returns True (a benchmark
+    stops once every agent has arrived); the metrics then see no states after that instant.
     """
     seed = scn.seed if seed is None else seed
     cfgs = agent_configs(scn, seed)
@@ -211,8 +214,11 @@ def run_lockstep(
                 if tap is not None:
                     tap(now, key, payload)
                 rec.add_state(now, msg)
-        if progress is not None and k % ticks_per_s == 0:
-            progress(now, scn.duration_s)
+        if k % ticks_per_s == 0:
+            if progress is not None:
+                progress(now, scn.duration_s)
+            if until is not None and until(cores):
+                break
 
     plan_times = [t for c in cores for t in c.plan_times_us]
     metrics = score_scenario(rec, scn, seed, plan_times)

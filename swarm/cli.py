@@ -393,10 +393,11 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--wait", type=float, default=3.0, help="seconds to wait for acceptance (0: do not wait)")
         p.add_argument("--json", action="store_true")
 
-    p = sub.add_parser("target", parents=[conn], help="send a target; waits for acceptance")
-    p.add_argument("x", type=float)
-    p.add_argument("y", type=float)
-    p.add_argument("--agent", default=None, help="only this agent (default: the whole fleet)")
+    p = sub.add_parser(
+        "target", parents=[conn], help="send a target (X Y: the fleet's; ID X Y: one agent's own); waits for acceptance"
+    )
+    p.add_argument("where", nargs="+", metavar="[ID] X Y", help="X Y for the fleet, or ID X Y for one agent")
+    p.add_argument("--agent", default=None, help="only this agent (default: the whole fleet); same as the ID form")
     p.add_argument("--radius", type=float, default=None, help="desired distance to the target dd_ip [m]")
     p.add_argument("--z", type=float, default=None, help="altitude [m] (default: the altitude in force)")
     waiting(p)
