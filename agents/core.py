@@ -353,11 +353,7 @@ class AgentCore:
         gap = np.hypot(guarded[:, 0] - own_xy[0], guarded[:, 1] - own_xy[1])
         near = gap < self.params.c_m + self.params.guard_margin_m  # its possible disk reaches the guard
         r_near = float(r[near].max()) if near.any() else 0.0
-        heard = self.table.ids
-        ages = self.table.ages(now_s)
-        lost = len(self.members - set(heard)) + sum(
-            1 for a, age in zip(heard, ages, strict=True) if age > cfg.keep_s and a in self.members
-        )
+        lost = self.table.lost_near(float(own_xy[0]), float(own_xy[1]), self.params.range_m, now_s, cfg.keep_s)
         self.health = Health(
             late=int((view.age_s > cfg.stale_s).sum()),
             lost=lost,

@@ -28,7 +28,7 @@ class Health(NamedTuple):
     """What an agent knows of its own picture, at its last plan (published in its state)."""
 
     late: int  # neighbours planned with whose state arrived longer ago than stale_s
-    lost: int  # members whose last state is older than keep_s, or who were never heard
+    lost: int  # peers last heard within range whose state is older than keep_s (no longer planned with)
     uncertainty_m: float  # the largest r of a neighbour planned with
     speed: float  # the step factor in force: 1 flying, 0 holding
 

@@ -47,11 +47,11 @@ _STRICT = ConfigDict(frozen=True, extra="forbid", strict=True)  # no "1" -> 1 co
 class HealthMsg(BaseModel):
     """How an agent stands towards its own picture of the fleet (docs/network.md), in its state.
 
-    `late`: neighbours planned with whose state arrived longer ago than stale_s; `lost`: members whose
-    last state is older than keep_s (or never heard); `uncertainty_m`: the largest radius of where a
-    neighbour planned with could be; `speed`: the step factor in force (1: flying, 0: holding);
-    `lateness_ms`: the control loop's recent lateness (it fades within about a second); `impaired`: the receive path
-    emulates a bad network (`swarm agent --impair`).
+    `late`: neighbours planned with whose state arrived longer ago than stale_s; `lost`: peers last
+    heard within range whose state is older than keep_s (no longer planned with); `uncertainty_m`:
+    the largest radius of where a neighbour planned with could be; `speed`: the step factor in force
+    (1: flying, 0: holding); `lateness_ms`: the control loop's recent lateness (it fades within about
+    a second); `impaired`: the receive path emulates a bad network (`swarm agent --impair`).
     """
 
     model_config = _STRICT

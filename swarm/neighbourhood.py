@@ -170,10 +170,13 @@ class NeighbourTable:
             d2 = (p[:, 0] - x_m) ** 2 + (p[:, 1] - y_m) ** 2
             return self._view(np.flatnonzero((d2 <= reach * reach) & (now_s - self.rx_s[:n] <= keep_s)), now_s)
 
-    def ages(self, now_s: float) -> np.ndarray:
-        """(n,) receiver time since each held peer's last state arrived, in slot order."""
+    def lost_near(self, x_m: float, y_m: float, range_m: float, now_s: float, keep_s: float) -> int:
+        """How many held peers were last heard within `range_m` of (x, y), longer than `keep_s` ago."""
         with self._lock:
-            return now_s - self.rx_s[: len(self._ids)]
+            n = len(self._ids)
+            p = self.pos_m[:n]
+            d2 = (p[:, 0] - x_m) ** 2 + (p[:, 1] - y_m) ** 2
+            return int(((d2 <= range_m * range_m) & (now_s - self.rx_s[:n] > keep_s)).sum())
 
     def _view(self, idx: np.ndarray, now_s: float) -> PeerView:
         return PeerView(
