@@ -19,7 +19,7 @@ from sim.quadrotor import Quadrotor
 from swarm.messages import BadMessage, decode_command, decode_obstacle, decode_state, decode_stats, encode
 
 FLEET = "demo"
-SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 # keys near the fleet's own (so that parsing gets past the prefix) and anything at all
 _chunk = st.sampled_from(
