@@ -7,6 +7,7 @@ No exception escapes a handler, a refused input is counted, and the agent's own 
 from __future__ import annotations
 
 import math
+import os
 
 import msgpack
 from hypothesis import HealthCheck, example, given, settings
@@ -19,7 +20,11 @@ from sim.quadrotor import Quadrotor
 from swarm.messages import BadMessage, decode_command, decode_obstacle, decode_state, decode_stats, encode
 
 FLEET = "demo"
-SETTINGS = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = settings(
+    max_examples=int(os.environ.get("SWARM_FUZZ_EXAMPLES", "100")),
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
 
 # keys near the fleet's own (so that parsing gets past the prefix) and anything at all
 _chunk = st.sampled_from(
