@@ -162,14 +162,18 @@ class AgentCore:
             self.rejected += 1
             self._reject_log.warn(now_s, "%s: rejected message on %s: %s", self.cfg.id, key, reason)
 
-    def handle_state(self, key: str, payload: bytes, now_s: float) -> None:
-        """A peer's state from the wire: validated, checked against its key, stored in the table."""
+    def handle_state(self, key: str, payload: bytes, now_s: float, sender_clock: bool = False) -> None:
+        """A peer's state from the wire: validated, checked against its key, stored in the table.
+
+        `sender_clock`: the senders' t_s are on this agent's clock (lockstep, a what-if replay), so the
+        state's transit time is now_s - t_s.
+        """
         try:
             msg = parse_state(key, payload, self.cfg.fleet)
         except ValueError as exc:
             self.reject(now_s, key, str(exc))
             return
-        self.accept_state(msg, now_s)
+        self.accept_state(msg, now_s, now_s - msg.t_s if sender_clock else 0.0)
 
     def accept_state(self, msg: StateMsg, now_s: float, transit_s: float = 0.0) -> None:
         """A state already validated by `parse_state` (the lockstep bus decodes each publication once).

@@ -201,7 +201,7 @@ def what_if(rf: RecordingFile, agent: str, settings: list[str] | dict[str, Any],
 
 def _deliver(core: AgentCore, s: Sample, now: float, agent: str) -> None:
     if s.family == "state" and s.payload is not None:
-        core.handle_state(s.key, s.payload, now)
+        core.handle_state(s.key, s.payload, now, sender_clock=True)  # the recording's one clock
     elif s.family == "alive":
         aid = keys.last_chunk(s.key)
         if s.payload is None:

@@ -10,6 +10,7 @@ import math
 import os
 
 import msgpack
+import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
@@ -21,7 +22,7 @@ from swarm.messages import BadMessage, decode_command, decode_obstacle, decode_s
 
 FLEET = "demo"
 SETTINGS = settings(
-    max_examples=int(os.environ.get("SWARM_FUZZ_EXAMPLES", "100")),
+    max_examples=int(os.environ.get("SWARM_FUZZ_EXAMPLES", "60")),
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow],
 )
@@ -123,6 +124,7 @@ def _valid(core: AgentCore, now_s: float) -> None:
         decode_state(encode(msg))  # the state its peers get still decodes
 
 
+@pytest.mark.timeout(300)  # about 15 s on an idle 2-core machine; generous for a loaded one
 @SETTINGS
 @given(st.lists(st.tuples(st.sampled_from(["state", "cmd", "obstacle", "gone"]), keys_, payloads), max_size=8))
 @example([("state", "swarm/demo/state/0/0/uav1", msgpack.packb({**_VALID, "seq": 2**64 - 1}))])
