@@ -21,11 +21,13 @@ from collections import deque
 import numpy as np
 
 from agents.config import AgentConfig
+from agents.uncertainty import HEALTHY, Health, nearest_possible, speed_factor, uncertainty_m
 from agents.vehicle import Vehicle
 from sim.quadrotor import Quadrotor
 from swarm import keys
 from swarm.messages import (
     BadMessage,
+    HealthMsg,
     LandCmd,
     PushCmd,
     StateMsg,
@@ -57,6 +59,7 @@ YIELD_MARGIN_M = 1.0  # a neighbour with this much farther to go to its own targ
 YIELD_WEIGHT = 5.0  # the one-sided term towards it weighs this much, above the target term's rho,
 YIELD_NEAR_M = 2.0  # when this agent is within this of its own target (far from it, it passes instead)
 MAX_PREDICT_S = 0.5  # a neighbour with another goal is extrapolated along its velocity at most this far
+MISSION_KEEP_S = 300.0  # a departed peer's last state is remembered this long, for its restart (docs/network.md)
 
 
 def warm_up(cfg: AgentConfig) -> None:
@@ -141,7 +144,13 @@ class AgentCore:
         self._hold_xy: tuple[float, float] | None = None  # where an unreachable target is waited for
         self.plan_times_us: deque[float] = deque(maxlen=PLAN_TIMES_KEPT)  # wall-clock, most recent
         self.plans = 0
+        self.health = HEALTHY  # agents.uncertainty.Health at the last plan
+        self.lateness_s = 0.0  # the loop's lateness at its last late period (the runtime sets it)
+        self.impaired = False  # the receive path is emulating a bad network (`swarm agent --impair`)
         self._reject_log = RateLimitedLog(log)
+        self.last_fleet_cmd: tuple[str, bytes] | None = None  # (key, payload) of the fleet command in force
+        self.last_heard: dict[str, StateMsg] = {}  # each peer's newest state, kept after it departs
+        self._departed: dict[str, float] = {}  # departed peer -> when (its last state is forgotten later)
         self._pos = self.vehicle.pos_w
         if cfg.auto_takeoff:
             self._start_takeoff(cfg.takeoff_z_m)
@@ -153,19 +162,55 @@ class AgentCore:
             self.rejected += 1
             self._reject_log.warn(now_s, "%s: rejected message on %s: %s", self.cfg.id, key, reason)
 
-    def handle_state(self, key: str, payload: bytes, now_s: float) -> None:
-        """A peer's state from the wire: validated, checked against its key, stored in the table."""
+    def handle_state(self, key: str, payload: bytes, now_s: float, sender_clock: bool = False) -> None:
+        """A peer's state from the wire: validated, checked against its key, stored in the table.
+
+        `sender_clock`: the senders' t_s are on this agent's clock (lockstep, a what-if replay), so the
+        state's transit time is now_s - t_s.
+        """
         try:
             msg = parse_state(key, payload, self.cfg.fleet)
         except ValueError as exc:
             self.reject(now_s, key, str(exc))
             return
-        self.accept_state(msg, now_s)
+        self.accept_state(msg, now_s, now_s - msg.t_s if sender_clock else 0.0)
 
-    def accept_state(self, msg: StateMsg, now_s: float) -> None:
-        """A state already validated by `parse_state` (the lockstep bus decodes each publication once)."""
+    def accept_state(self, msg: StateMsg, now_s: float, transit_s: float = 0.0) -> None:
+        """A state already validated by `parse_state` (the lockstep bus decodes each publication once).
+
+        `transit_s`: how long it was on its way (the receiver's wall clock minus the sender's t_s),
+        bounded to [0, max_transit_s]; it adds to the state's age (docs/network.md).
+        """
         if msg.id != self.cfg.id:  # our own publication comes back through Zenoh's local delivery
-            self.table.update(msg, now_s)
+            if self.table.update(msg, now_s, min(max(transit_s, 0.0), self.cfg.max_transit_s)):
+                self.last_heard[msg.id] = msg
+
+    def remembered(self, agent_id: str) -> StateMsg | None:
+        """The newest state heard of `agent_id` (also after it departed, for MISSION_KEEP_S): what a
+        restarted `agent_id` adopts its mission from."""
+        return self.last_heard.get(agent_id)
+
+    def adopt_mission(self, msg: StateMsg, now_s: float) -> bool:
+        """Take over the mission of our own last state, as a neighbour remembered it (restart, late join).
+
+        Only before any command reached this agent: its target, radius and altitude, a land order
+        (landing or landed: stay down), or a flight (take off again to its altitude). The command id
+        is marked seen, so a retry of the same command is not applied twice. True if adopted.
+        """
+        if self.cmd_id is not None or msg.id != self.cfg.id or msg.cmd_id is None:
+            return False
+        self.cmd_id = msg.cmd_id
+        self._seen_cmds.append(msg.cmd_id)
+        if msg.target_m is not None:
+            self.target_m, self.radius_m = tuple(msg.target_m), msg.radius_m  # type: ignore[assignment]
+            self.alt_m = msg.target_m[2]
+            self._best_goal_m, self._last_plan_s = math.inf, -math.inf
+        if msg.mode in ("flying", "takeoff") and self.mode in ("landed", "landing"):
+            self._start_takeoff(msg.target_m[2] if msg.target_m is not None else max(msg.pos_m[2], LAND_Z_M * 10))
+        elif msg.mode in ("landing", "landed") and self.mode != "landed":
+            self.mode = "landing"
+        log.info("%s: adopted the mission of its last state (cmd %s, %s)", self.cfg.id, msg.cmd_id, msg.mode)
+        return True
 
     def peer_joined(self, agent_id: str) -> None:
         if agent_id != self.cfg.id:
@@ -177,6 +222,11 @@ class AgentCore:
         that was still on its way when the DELETE came does not bring it back (for `stale_s`)."""
         self.members.discard(agent_id)
         self.table.remove(agent_id, now_s, hold_s=self.cfg.stale_s)
+        self._departed[agent_id] = now_s
+        for gone in [a for a, t in self._departed.items() if now_s - t > MISSION_KEEP_S]:
+            del self._departed[gone]
+            if gone not in self.members:
+                self.last_heard.pop(gone, None)
 
     def handle_command(self, key: str, payload: bytes, now_s: float) -> None:
         """A fleet or own command; a repeated cmd_id is ignored so that senders may retry."""
@@ -192,6 +242,8 @@ class AgentCore:
             return
         self._seen_cmds.append(cmd.cmd_id)
         self.cmd_id = cmd.cmd_id
+        if agent is None and not isinstance(cmd, PushCmd):  # served to late joiners (docs/network.md)
+            self.last_fleet_cmd = (key, payload)
         if isinstance(cmd, TargetCmd):
             if cmd.z_m is not None:
                 self.alt_m = cmd.z_m  # the z ramp in tick() moves the reference there
@@ -300,9 +352,27 @@ class AgentCore:
         ahead_s = np.minimum(view.age_s + self.params.tau_s, MAX_PREDICT_S)[:, None]
         return np.where(same[:, None], nbr, nbr + view.vel_mps * ahead_s), desired, sep
 
+    def _uncertain(self, own_xy: np.ndarray, view: PeerView, nbr: np.ndarray, now_s: float) -> np.ndarray:
+        """Each neighbour planned at the nearest point of where it could be (agents/uncertainty.py); sets `health`."""
+        cfg = self.cfg
+        r = uncertainty_m(view.age_s, cfg.peer_speed_mps, cfg.peer_accel_mps2)
+        guarded = nearest_possible(own_xy, nbr, r)
+        gap = np.hypot(guarded[:, 0] - own_xy[0], guarded[:, 1] - own_xy[1])
+        near = gap < self.params.c_m + self.params.guard_margin_m  # its possible disk reaches the guard
+        r_near = float(r[near].max()) if near.any() else 0.0
+        lost = self.table.lost_near(float(own_xy[0]), float(own_xy[1]), self.params.range_m, now_s, cfg.keep_s)
+        self.health = Health(
+            late=int((view.age_s > cfg.stale_s).sum()),
+            lost=lost,
+            uncertainty_m=float(r.max()) if len(r) else 0.0,
+            speed=speed_factor(r_near, cfg.slow_uncertainty_m, cfg.hold_uncertainty_m),
+        )
+        return guarded
+
     def _plan(self, now_s: float, pos: np.ndarray) -> None:
         x, y = float(pos[0]), float(pos[1])
-        view = self.table.within_goals(x, y, self.params.range_m, now_s, self.cfg.stale_s)
+        # late neighbours are kept (until keep_s), with the uncertainty of their age (docs/network.md)
+        view = self.table.around(x, y, self.params.range_m, now_s, self.cfg.keep_s, self.cfg.peer_speed_mps)
         ids, nbr, goals = view.ids, view.pos_m, view.goal_m
         obs = self.obstacles.sensed_points(x, y, self.params.d_obs_m)
         self.goal_status = self._goal_status(now_s, x, y, nbr, view.landed)
@@ -321,6 +391,7 @@ class AgentCore:
         if len(ids):
             self.closest_m = min(self.closest_m, float(np.hypot(nbr[:, 0] - x, nbr[:, 1] - y).min()))
         nbr, desired, sep = self._neighbour_terms(view, same, math.hypot(goal[0] - x, goal[1] - y) - dd_ip)
+        nbr = self._uncertain(pos[:2], view, nbr, now_s)
         stall_s = now_s - self._best_goal_s if self.goal_status in ("going", "blocked") else 0.0
         gain = self.params.pass_gain * min(STALL_MAX_FACTOR, 1.0 + STALL_GROWTH_PER_S * max(0.0, stall_s - STALL_S))
         t0 = time.perf_counter()
@@ -329,6 +400,7 @@ class AgentCore:
         )
         self.plan_times_us.append((time.perf_counter() - t0) * 1e6)
         self.plans += 1
+        h = h * self.health.speed  # slow, or hold, while the picture is too uncertain
         self.ref_m[0], self.ref_m[1] = x + h[0], y + h[1]  # eq. 8
         self.neighbours = tuple(ids)
         self._last_plan_s = now_s
@@ -365,6 +437,19 @@ class AgentCore:
             rejected=self.rejected,
             deadline_misses=self.deadline_misses,
             goal_status=self.goal_status,
+            health=self.health_msg(),
         )
         self.seq += 1
         return msg
+
+    def health_msg(self) -> HealthMsg:
+        """The health published in the state (``swarm.messages.HealthMsg``)."""
+        h = self.health
+        return HealthMsg.model_construct(
+            late=h.late,
+            lost=h.lost,
+            uncertainty_m=round(h.uncertainty_m, 3),
+            speed=round(h.speed, 3),
+            lateness_ms=round(self.lateness_s * 1e3, 1),
+            impaired=self.impaired,
+        )

@@ -28,7 +28,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from agents.config import AgentConfig
-from agents.core import AgentCore, parse_state, publication_due, warm_up
+from agents.core import AgentCore, RateLimitedLog, parse_state, publication_due, warm_up
+from agents.impair import ImpairedInbox, parse_impairment
 from agents.link import LinkOptions, open_runtime_session  # noqa: F401  (open_runtime_session: re-exported)
 from agents.loop import run_loop, stop_on_signals, tune_interpreter
 from agents.membership import Reconciler
@@ -36,11 +37,22 @@ from agents.stats import RxCounters, build_stats
 from sim.quadrotor import Quadrotor
 from swarm import keys
 from swarm.bus import Entity, Inbox, PendingGet, Publisher, QoS, Query, Sample, Transport
-from swarm.messages import OBSTACLE_ENCODING, STATE_ENCODING, STATS_ENCODING, StateMsg, StatsMsg, encode, encode_stats
+from swarm.messages import (
+    CMD_ENCODING,
+    OBSTACLE_ENCODING,
+    STATE_ENCODING,
+    STATS_ENCODING,
+    StateMsg,
+    StatsMsg,
+    decode_state,
+    encode,
+    encode_stats,
+)
 
 log = logging.getLogger("swarm.agent")
 
 _RING = 1024  # per input inbox; the newest are kept if the loop falls behind
+HEALTH_LOG_S = 5.0  # an unhealthy agent warns at most this often
 StateParser = Callable[[str, bytes, str], StateMsg]  # (key, payload, fleet) -> state, or ValueError
 
 
@@ -65,6 +77,8 @@ class _Inputs:
     members: Inbox[Sample]
     obstacle_qbl: Inbox[Query]
     stats_qbl: Inbox[Query]
+    mission_qbl: Inbox[Query]
+    fleet_cmd_qbl: Inbox[Query]
     token: Entity
 
     def entities(self) -> list[Entity]:
@@ -76,6 +90,8 @@ class _Inputs:
             self.members,
             self.obstacle_qbl,
             self.stats_qbl,
+            self.mission_qbl,
+            self.fleet_cmd_qbl,
         ]
 
 
@@ -98,6 +114,10 @@ class AgentRuntime:
         self.link = link
         self.parse = parse
         self.core = AgentCore(cfg, Quadrotor(dt_s=cfg.sim_dt_s))
+        imp = parse_impairment(cfg.impair)
+        self._impaired = ImpairedInbox(imp, cfg.id) if imp.active else None
+        self.core.impaired = imp.active
+        self._health_log = RateLimitedLog(log, HEALTH_LOG_S)
         self._state_qos = QoS(block=False, priority="data_high", express=cfg.state_express)
         self._bus: Transport | None = None
         self._io: _Inputs | None = None
@@ -186,9 +206,13 @@ class AgentRuntime:
         self._late_join(t)  # before our own queryables exist: a get would wait for them to time out
         obstacle_qbl = t.queryable(keys.obstacle_selector(fleet), 64)
         stats_qbl = t.queryable(keys.stats_key(fleet, cfg.id), 16)
+        mission_qbl = t.queryable(keys.mission_selector(fleet), 64)
+        fleet_cmd_qbl = t.queryable(keys.fleet_cmd_selector(fleet), 64)
         self._declare_state_key(t, core.cell())
         token = t.liveliness_token(keys.alive_key(fleet, cfg.id))
-        self._io = _Inputs(cmds_fleet, cmds_own, obstacles, members, obstacle_qbl, stats_qbl, token)
+        self._io = _Inputs(
+            cmds_fleet, cmds_own, obstacles, members, obstacle_qbl, stats_qbl, mission_qbl, fleet_cmd_qbl, token
+        )
         ln = self.link
         peer = f"listening on {', '.join(ln.listen) if ln.listen else 'the local seed range'}"
         where = f"client of {', '.join(ln.connect or [])}" if ln.mode == "client" else peer
@@ -210,7 +234,13 @@ class AgentRuntime:
         inbox = self._collect(io)
         queries = [
             (kind, q)
-            for kind, qbl in (("state", self._state_qbl), ("obstacle", io.obstacle_qbl), ("stats", io.stats_qbl))
+            for kind, qbl in (
+                ("state", self._state_qbl),
+                ("obstacle", io.obstacle_qbl),
+                ("stats", io.stats_qbl),
+                ("mission", io.mission_qbl),
+                ("fleet_cmd", io.fleet_cmd_qbl),
+            )
             for q in qbl.drain()
         ]
         now = self._now()
@@ -220,7 +250,13 @@ class AgentRuntime:
         # table's own lock (microseconds), not for the vehicle step and the plan.
         self._apply(inbox, now)
         self._apply(self._reconcile(t, now), now)  # after the inbox: its joins and departures are known
+        if self._impaired is not None:
+            for msg in self._impaired.due(now):
+                core.accept_state(msg, now, time.time() - msg.t_s)
         core.tick(now, periods)
+        health = core.health_msg()
+        if not health.ok and core.mode == "flying":
+            self._health_log.warn(now, "%s: health: %s", cfg.id, health.summary())
         self.ticks += periods
         # Answered on the key the queries came in on: before a cell change moves our state key.
         self._answers = [(q, self._answer(kind, q)) for kind, q in queries]
@@ -315,9 +351,39 @@ class AgentRuntime:
             sels = [keys.state_cell_selector(fleet, c) for c in sorted(_cells_around(core.cell()))]
         else:
             sels = [keys.state_selector(fleet)]
+        mission = t.get(keys.mission_key(fleet, self.cfg.id), timeout_s=1.0)
+        fleet_cmd = t.get(keys.fleet_cmd_selector(fleet), timeout_s=1.0)
         for pending in [t.get(sel, timeout_s=1.0) for sel in sels]:
             for r in pending.wait():
                 self._on_state(r)
+        self._adopt(mission.wait(), fleet_cmd.wait())
+
+    def _adopt(self, replies: list[Sample], fleet_cmds: list[Sample]) -> None:
+        """A restarted or late agent takes over its mission (docs/network.md).
+
+        The newest state of its own that a neighbour remembers (a restart), else the fleet command in
+        force that the others answer with (a late join): the one most of them hold, the newest on a tie.
+        """
+        own: list[StateMsg] = []
+        for key, data in replies:
+            try:
+                msg = decode_state(data or b"")
+            except ValueError as exc:
+                self.core.reject(self._now(), key, str(exc))
+                continue
+            if msg.id == self.cfg.id:
+                own.append(msg)
+        if own and self.core.adopt_mission(max(own, key=lambda m: m.t_s), self._now()):
+            return
+        votes: dict[tuple[str, bytes], int] = {}
+        for key, data in fleet_cmds:
+            if data:
+                votes[(key, data)] = votes.get((key, data), 0) + 1
+        if votes:
+            key, data = max(votes, key=lambda kd: votes[kd])
+            self.core.handle_command(key, data, self._now())
+            if self.core.cmd_id is not None:
+                log.info("%s: adopted the fleet command in force (%s)", self.cfg.id, keys.last_chunk(key))
 
     def _now(self) -> float:
         return time.monotonic() - self._t0
@@ -336,9 +402,13 @@ class AgentRuntime:
             log.exception("%s: unexpected error on a state sample", self.cfg.id)
             return
         now = self._now()
+        transit_s = time.time() - msg.t_s  # the sender's clock against ours (docs/network.md)
         if msg.id != self.cfg.id:  # our own id from another session (a stranger) is not counted as heard
-            self.rx.count(len(data), (time.time() - msg.t_s) * 1e3)  # one clock when on one host
-        self.core.accept_state(msg, now)  # the neighbour table's own lock
+            self.rx.count(len(data), transit_s * 1e3)  # one clock when on one host
+        if self._impaired is not None and msg.id != self.cfg.id:
+            self._impaired.offer(msg, now)  # taken by the loop when its emulated arrival is due
+            return
+        self.core.accept_state(msg, now, transit_s)  # the neighbour table's own lock
 
     def _collect(self, io: _Inputs) -> list[tuple[str, str, bytes | None]]:
         """Everything queued since the last tick, as (kind, key, data); no lock held."""
@@ -374,6 +444,14 @@ class AgentRuntime:
                 if keys.intersects(q.key, k):
                     out.append((k, encode(obs), OBSTACLE_ENCODING))
             return out
+        if kind == "fleet_cmd":  # the fleet command in force, for a late joiner
+            last = self.core.last_fleet_cmd
+            return [(last[0], last[1], CMD_ENCODING)] if last is not None and keys.intersects(q.key, last[0]) else []
+        if kind == "mission":  # the last state we heard of the agent asked about, if we remember it
+            agent = q.key.split("/")[-2]
+            msg = self.core.remembered(agent) if keys.NAME_RE.fullmatch(agent) else None
+            key = keys.mission_key(self.cfg.fleet, agent) if msg is not None else ""
+            return [(key, encode(msg), STATE_ENCODING)] if msg is not None else []
         brief = "brief" in q.parameters  # `...stats?brief`: counters only, no sample lists
         return [(keys.stats_key(self.cfg.fleet, self.cfg.id), encode_stats(self.stats_msg(brief)), STATS_ENCODING)]
 

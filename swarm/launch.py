@@ -225,7 +225,7 @@ def launch(
     if agents_per_process < 1:
         raise ValueError("agents_per_process must be at least 1")
     seed = scn.seed if seed is None else seed
-    update = {**(agent_overrides or {}), "auto_takeoff": False}
+    update = {"impair": network_impairment(scn), **(agent_overrides or {}), "auto_takeoff": False}
     cfgs = [AgentConfig.model_validate({**c.model_dump(), **update}) for c in agent_configs(scn, seed, fleet=fleet)]
     logs = out / "agents"
     logs.mkdir(parents=True, exist_ok=True)
@@ -333,6 +333,19 @@ def check_roster(keys_dir: Path, fleet: str, agent_ids: list[str], operator: str
             f"the roster of {keys_dir} has no agent {', '.join(missing[:10])}: add them (`swarm keys add "
             f"{keys_dir} {missing[0]} --role agent`) or use --secure for a throwaway CA"
         )
+
+
+def network_impairment(scn: Scenario) -> str:
+    """The scenario's ``[network]`` delay, jitter and loss as an agent's ``impair`` (agents/impair.py).
+
+    Real processes emulate them on their receive path; the radio range and partitions are lockstep only
+    (a warning says so).
+    """
+    net = scn.net
+    if net.range_m > 0.0 or net.events:
+        log.warning("%s: network.range_m and partition events are modelled in lockstep only", scn.name)
+    parts = [("delay_s", net.delay_s or 0.0), ("jitter_s", net.jitter_s), ("loss", net.loss)]
+    return ",".join(f"{k}={v:g}" for k, v in parts if v)
 
 
 def _exit_on_signal(signum: int, _frame: object) -> None:
