@@ -97,9 +97,11 @@ class RateLimitedLog:
     """Log a rejection at most once per `period_s`, saying how many were suppressed in between."""
 
     def __init__(self, logger: logging.Logger, period_s: float = 1.0) -> None:
+        """Log to `logger`, at most one line per `period_s` (seconds of the caller's `now_s`)."""
         self._log, self._period, self._last, self._suppressed = logger, period_s, -math.inf, 0
 
     def warn(self, now_s: float, msg: str, *args: object) -> None:
+        """Warn `msg % args` at `now_s` (s) unless the last warning is younger than `period_s`; else count it."""
         if now_s - self._last >= self._period:
             extra = f" ({self._suppressed} more suppressed)" if self._suppressed else ""
             self._log.warning(msg + extra, *args)
@@ -112,6 +114,7 @@ class AgentCore:
     """One agent's autonomy: its vehicle, its planner, its view of the fleet and of the world."""
 
     def __init__(self, cfg: AgentConfig, vehicle: Vehicle, planner: PsoPlanner | None = None) -> None:
+        """Put `vehicle` landed at the configured start; `planner` defaults to a PSO seeded from `cfg.seed`."""
         self.cfg = cfg
         self.vehicle = vehicle
         self.params = cfg.params
@@ -186,8 +189,10 @@ class AgentCore:
                 self.last_heard[msg.id] = msg
 
     def remembered(self, agent_id: str) -> StateMsg | None:
-        """The newest state heard of `agent_id` (also after it departed, for MISSION_KEEP_S): what a
-        restarted `agent_id` adopts its mission from."""
+        """The newest state heard of `agent_id`, also after it departed (for MISSION_KEEP_S).
+
+        It is what a restarted `agent_id` adopts its mission from.
+        """
         return self.last_heard.get(agent_id)
 
     def adopt_mission(self, msg: StateMsg, now_s: float) -> bool:
@@ -213,13 +218,17 @@ class AgentCore:
         return True
 
     def peer_joined(self, agent_id: str) -> None:
+        """Liveliness said `agent_id` is alive (our own id is ignored): a member, its states taken at once."""
         if agent_id != self.cfg.id:
             self.members.add(agent_id)
             self.table.readmit(agent_id)
 
     def peer_left(self, agent_id: str, now_s: float) -> None:
-        """Liveliness said `agent_id` is gone: it leaves the neighbourhood at once, and a state of it
-        that was still on its way when the DELETE came does not bring it back (for `stale_s`)."""
+        """Liveliness said `agent_id` is gone: it leaves the neighbourhood at once.
+
+        A state of it that was still on its way when the DELETE came does not bring it back (for
+        `stale_s`).
+        """
         self.members.discard(agent_id)
         self.table.remove(agent_id, now_s, hold_s=self.cfg.stale_s)
         self._departed[agent_id] = now_s
@@ -412,6 +421,7 @@ class AgentCore:
         return float(self._pos[0]), float(self._pos[1])
 
     def cell(self) -> tuple[int, int]:
+        """The (cx, cy) key cell, of side `cell_m` (m), the vehicle is in: its states are published under it."""
         return keys.cell_of(float(self._pos[0]), float(self._pos[1]), self.cfg.cell_m)
 
     def state(self, t_s: float) -> StateMsg:

@@ -39,6 +39,8 @@ HEAR_MARGIN_M = 1.0  # more than any agent moves within stale_s
 
 @dataclass
 class LockstepResult:
+    """A lockstep run: what was recorded, the agents as they ended, their metrics and the seed flown."""
+
     recording: Recording
     cores: list[AgentCore]
     metrics: dict
@@ -104,6 +106,7 @@ def event_messages(scn: Scenario, fleet: str, seed: int | None = None) -> list[t
 
 
 def obstacle_msg(ev: ObstacleEvent) -> CircleObstacleMsg | SegmentObstacleMsg | None:
+    """The obstacle message an operator would put for `ev`; None for a removal (the key is deleted)."""
     if ev.shape == "circle":
         return CircleObstacleMsg(kind="circle", centre_m=ev.centre_m, radius_m=ev.radius_m)
     if ev.shape == "segment":
@@ -112,6 +115,7 @@ def obstacle_msg(ev: ObstacleEvent) -> CircleObstacleMsg | SegmentObstacleMsg | 
 
 
 def obstacle_payload(ev: ObstacleEvent) -> bytes | None:
+    """`obstacle_msg(ev)` encoded as on the wire; None for a removal (a delete of the key)."""
     msg = obstacle_msg(ev)
     return None if msg is None else encode(msg)
 

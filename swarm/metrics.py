@@ -38,15 +38,18 @@ class Recording:
     obstacles: list[tuple[float, str, Obstacle | None]] = field(default_factory=list)
 
     def add_state(self, t_s: float, msg: StateMsg) -> None:
+        """Record `msg` as heard at `t_s` (s, the observer's clock): its position, reference and last state."""
         self.t.setdefault(msg.id, []).append(t_s)
         self.pos.setdefault(msg.id, []).append(msg.pos_m)
         self.ref.setdefault(msg.id, []).append(msg.ref_m)
         self.last[msg.id] = msg
 
     def add_event(self, t_s: float, kind: str, **fields: Any) -> None:
+        """Record an event of `kind` sent at `t_s` (s), with the fields the metrics read of it."""
         self.events.append({"t_s": t_s, "kind": kind, **fields})
 
     def add_obstacle(self, t_s: float, oid: str, obs: Obstacle | None) -> None:
+        """Record that obstacle `oid` became `obs` at `t_s` (s); None: it was removed."""
         self.obstacles.append((t_s, oid, obs))
 
     def grid(self, dt_s: float, duration_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -123,8 +126,11 @@ def _radius(ev: dict[str, Any], n: int) -> float:
 
 
 def own_goals(rec: Recording) -> dict[str, tuple[float, float, float, float]]:
-    """Each agent's last goal as (t_s it was sent, x, y, radius): from fleet and own targets and formation
-    sites; agents that were never given one are absent."""
+    """Each agent's last goal as (t_s it was sent, x_m, y_m, radius_m).
+
+    Goals come from fleet and own targets and from formation sites; agents that were never given one
+    are absent.
+    """
     n = len(rec.agents)
     goals: dict[str, tuple[float, float, float, float]] = {}
     for ev in sorted(rec.events, key=lambda e: e["t_s"]):
@@ -138,9 +144,12 @@ def own_goals(rec: Recording) -> dict[str, tuple[float, float, float, float]]:
 
 
 def _per_agent(rec: Recording, tg: np.ndarray, pos: np.ndarray) -> tuple[list[dict[str, Any]], int, float | None]:
-    """Per agent: its goal, when it first came within ARRIVE_TOL_M of it (seconds after the goal was sent)
-    and where it ended; the number arrived; the makespan (last arrival after the first goal, None unless
-    every agent with a goal arrived)."""
+    """Per-agent arrival rows, the number of agents arrived, and the makespan.
+
+    A row holds the agent's goal, when it first came within ARRIVE_TOL_M of it (s after the goal was
+    sent) and where it ended. The makespan is the last arrival after the first goal (s), None unless
+    every agent with a goal arrived.
+    """
     goals = own_goals(rec)
     rows, arrived, last_t, first_t = [], 0, -math.inf, math.inf
     for j, a in enumerate(rec.agents):

@@ -15,8 +15,11 @@ from swarm.pso import kernels as _k
 
 
 def default_radius_m(n_agents: int) -> float:
-    """dd_ip of a target command that gives none: 0 for an agent alone (fly onto the point), else 1 m
-    (the fleet forms around it, as in the paper's section 4.4). ``n_agents`` counts the agent itself."""
+    """The dd_ip (m) of a target command that gives none.
+
+    0 for an agent alone (fly onto the point), else 1 m (the fleet forms around it, as in the paper's
+    section 4.4). ``n_agents`` counts the agent itself.
+    """
     return 0.0 if n_agents <= 1 else 1.0
 
 

@@ -56,6 +56,8 @@ Num = Annotated[float, Field(allow_inf_nan=False, ge=-10_000, le=10_000)]
 
 
 class AgentSpec(BaseModel):
+    """One agent of a listed placement: its id (a key-safe name) and its start position (m)."""
+
     model_config = _CFG
     id: str
     x0_m: Num
@@ -68,6 +70,8 @@ class AgentSpec(BaseModel):
 
 
 class AgentsSpec(BaseModel):
+    """How the agents are placed: listed one by one, or `count` of them at random, on a grid or on a circle."""
+
     model_config = _CFG
     placement: Literal["list", "random", "grid", "circle"] = "list"
     count: int = Field(1, ge=1, le=100_000)
@@ -98,6 +102,8 @@ class AgentsSpec(BaseModel):
 
 
 class TargetEvent(BaseModel):
+    """At `t_s` (s), send the fleet (or `agent` alone) to (x_m, y_m); z_m and radius_m (m) as in a target command."""
+
     model_config = _CFG
     t_s: float = Field(ge=0.0, allow_inf_nan=False)
     kind: Literal["target"]
@@ -109,6 +115,8 @@ class TargetEvent(BaseModel):
 
 
 class PushEvent(BaseModel):
+    """At `t_s` (s), displace `agent` by `dpos_m` (m) and change its velocity by `dvel_mps` (m/s): a disturbance."""
+
     model_config = _CFG
     t_s: float = Field(ge=0.0, allow_inf_nan=False)
     kind: Literal["push"]
@@ -118,6 +126,8 @@ class PushEvent(BaseModel):
 
 
 class ObstacleEvent(BaseModel):
+    """At `t_s` (s), put obstacle `oid` (a circle, or a wall of half thickness `radius_m`, in m) or remove it."""
+
     model_config = _CFG
     t_s: float = Field(ge=0.0, allow_inf_nan=False)
     kind: Literal["obstacle"]
@@ -139,6 +149,8 @@ class ObstacleEvent(BaseModel):
 
 
 class FormationEvent(BaseModel):
+    """At `t_s` (s), give every agent its own site of a formation of `shape`, at altitude `z_m` (m)."""
+
     model_config = _CFG
     t_s: float = Field(ge=0.0, allow_inf_nan=False)
     kind: Literal["formation"]
@@ -149,6 +161,8 @@ class FormationEvent(BaseModel):
 
 
 class Formation(NamedTuple):
+    """A formation as flown: its shape, centre (m), site spacing (m) and each agent's site (m)."""
+
     shape: Literal["lattice", "ring", "antipodes", "random"]
     centre_m: tuple[float, float]
     pitch_m: float
@@ -171,10 +185,12 @@ def lattice_sites(n: int, pitch_m: float, centre_m: tuple[float, float]) -> np.n
 
 
 def ring_sites(start: np.ndarray, pitch_m: float, centre_m: tuple[float, float]) -> np.ndarray:
-    """(n, 2) sites on a circle around `centre_m`, neighbouring sites `pitch_m` apart (the chord), for
-    agents starting at `start` (n, 2): the agent with the k-th smallest bearing from the centre takes
-    the k-th site counter-clockwise, so that paths rarely cross. The ring is turned to the agents'
-    mean bearing offset, which keeps every agent's turn from its own bearing small."""
+    """(n, 2) sites on a circle around `centre_m`, neighbouring sites `pitch_m` apart along the chord.
+
+    For agents starting at `start` (n, 2): the agent with the k-th smallest bearing from the centre
+    takes the k-th site counter-clockwise, so that paths rarely cross. The ring is turned to the agents'
+    mean bearing offset, which keeps every agent's turn from its own bearing small.
+    """
     n = len(start)
     if n == 1:
         return np.array([centre_m], dtype=np.float64)
@@ -192,6 +208,8 @@ def ring_sites(start: np.ndarray, pitch_m: float, centre_m: tuple[float, float])
 
 
 class LandEvent(BaseModel):
+    """At `t_s` (s), land the fleet, or `agent` alone."""
+
     model_config = _CFG
     t_s: float = Field(ge=0.0, allow_inf_nan=False)
     kind: Literal["land"]
@@ -314,8 +332,10 @@ class Scenario(BaseModel):
         return Scenario.model_validate(data)
 
     def formation(self, ev: FormationEvent, seed: int | None = None) -> Formation:
-        """The formation of `ev` as flown from the starts of `seed` (the file's by default): its shape,
-        centre, pitch and each agent's site."""
+        """The formation of `ev` as flown from the starts of `seed` (the file's by default).
+
+        It gives the shape, centre, pitch and each agent's site.
+        """
         start = self.agents_at(seed)
         ids = [a.id for a in start]
         centre = ev.centre_m or (sum(a.x0_m for a in start) / len(start), sum(a.y0_m for a in start) / len(start))
@@ -334,6 +354,7 @@ class Scenario(BaseModel):
 
     @property
     def cell_size_m(self) -> float:
+        """The side (m) of a state key cell: `cell_m`, or the neighbourhood range `range_m` if unset."""
         return self.cell_m if self.cell_m is not None else self.params.range_m
 
     def agents_at(self, seed: int | None = None) -> list[AgentSpec]:
@@ -354,8 +375,11 @@ class Scenario(BaseModel):
 
 
 def placement_box(a: AgentsSpec) -> tuple[float, float, float, float]:
-    """The box random starts (and random goals) are drawn in: box_m, or with ``area_per_agent_m2`` a
-    square of count x that area centred on box_m's centre (the density stays as ``--agents`` grows)."""
+    """The box (xmin, xmax, ymin, ymax, in m) random starts and random goals are drawn in.
+
+    It is box_m, or with ``area_per_agent_m2`` a square of count x that area centred on box_m's centre
+    (the density stays as ``--agents`` grows).
+    """
     if a.area_per_agent_m2 is None:
         return a.box_m
     cx, cy = 0.5 * (a.box_m[0] + a.box_m[1]), 0.5 * (a.box_m[2] + a.box_m[3])
@@ -377,8 +401,10 @@ def _draw_points(box: tuple[float, float, float, float], n: int, spacing_m: floa
 
 
 def random_sites(a: AgentsSpec, n: int, spacing_m: float, seed: int) -> np.ndarray:
-    """(n, 2) distinct goals at least `spacing_m` apart, uniform in the placement box, from `seed`
-    (a stream of its own: the same seed's starts do not shift the goals)."""
+    """(n, 2) distinct goals (m) at least `spacing_m` apart, uniform in the placement box, from `seed`.
+
+    The goals are drawn from a stream of their own, so the same seed's starts do not shift them.
+    """
     rng = np.random.default_rng([seed, 0x60A15])
     return np.round(np.array(_draw_points(placement_box(a), n, spacing_m, rng), dtype=np.float64), 3)
 
@@ -389,8 +415,10 @@ def _random_placement(a: AgentsSpec, seed: int) -> list[AgentSpec]:
 
 
 def _circle_placement(a: AgentsSpec) -> list[AgentSpec]:
-    """`count` agents evenly on a circle around centre_m, neighbours `spacing_m` apart along the chord
-    (radius spacing / (2 sin(pi / count))), agent i at bearing 2 pi i / count."""
+    """`count` agents evenly on a circle around centre_m, neighbours `spacing_m` apart along the chord.
+
+    The radius is spacing / (2 sin(pi / count)); agent i is at bearing 2 pi i / count.
+    """
     n = a.count
     radius = a.spacing_m / (2.0 * math.sin(math.pi / n)) if n > 1 else 0.0
     out = []

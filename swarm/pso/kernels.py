@@ -293,8 +293,10 @@ def filtered_cost(
     obs: np.ndarray,  # (m, 2)
     p: np.ndarray,  # (N_PARAMS,) float64
 ) -> float:
-    """L_i(h) after the range filtering of Algorithm 1, with the settings packed in ``p`` (every neighbour
-    a formation neighbour: the paper's cost)."""
+    """L_i(h) after the range filtering of Algorithm 1, with the settings packed in ``p``.
+
+    Every neighbour is a formation neighbour: this is the paper's cost.
+    """
     return filtered_cost_mixed(hx, hy, pos, target, nbr, dd, np.zeros(nbr.shape[0]), obs, p)
 
 
