@@ -171,7 +171,9 @@ def test_late_neighbours_are_kept_until_keep_s_and_departed_ones_leave() -> None
     core.handle_state("swarm/demo/state/0/0/uav1", encode(state(pos_m=(1.5, 0.0, 1.0))), t)
     t = fly(core, 0.2, t)
     assert core.neighbours == ("uav1",) and core.health.late == 0
-    t = fly(core, 1.0, t)  # no new state for longer than stale_s = 0.5 s: late, not absent
+    late_s = 0.5 * (core.cfg.stale_s + core.cfg.keep_s)  # older than stale_s, younger than keep_s
+    assert core.cfg.stale_s < late_s - 0.2
+    t = fly(core, late_s - 0.2, t)  # no new state for longer than stale_s: late, not absent
     assert core.neighbours == ("uav1",) and core.health.late == 1 and core.health.uncertainty_m > 0.5
     t = fly(core, core.cfg.keep_s, t)  # older than keep_s: lost, and said so
     assert core.neighbours == () and core.health.lost == 1
