@@ -29,7 +29,7 @@ class AgentConfig(BaseModel):
         0.5, gt=0, description="a neighbour state received longer ago than this is late (counted in health)"
     )
     keep_s: float = Field(
-        1.0,
+        3.0,
         gt=0,
         description="a late neighbour is planned with, with its uncertainty, until its state is this old; "
         "then it counts as lost in health (docs/network.md)",
