@@ -2,20 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
-import pytest
-
 from swarm.messages import CircleObstacleMsg
 from tests.unit.test_seam import Bus
-
-
-@pytest.fixture
-def bus() -> Iterator[Bus]:
-    b = Bus()
-    yield b
-    for a in b.agents:
-        a.close()
 
 
 def test_a_restarted_agent_resumes_its_target_and_the_obstacles(bus: Bus) -> None:

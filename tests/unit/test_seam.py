@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import Iterator
 
 import msgpack
 import pytest
@@ -49,14 +48,6 @@ class Bus:
 
     def fleet(self) -> Fleet:
         return Fleet(self.net.transport(), FLEET)
-
-
-@pytest.fixture
-def bus() -> Iterator[Bus]:
-    b = Bus()
-    yield b
-    for a in b.agents:
-        a.close()
 
 
 def test_fleet_waits_until_every_member_shows_the_commands_id(bus: Bus) -> None:
