@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import tomllib
 from pathlib import Path
 from typing import Any, Literal
@@ -108,6 +109,16 @@ class AgentConfig(BaseModel):
         if self.params.tau_s < control_dt - 1e-12:
             raise ValueError(f"tau_s = {self.params.tau_s:g} s is shorter than the control period {control_dt:g} s")
         return self
+
+    @property
+    def hear_m(self) -> float:
+        """The radius within which this agent hears every peer while the network works [m].
+
+        With the cell filter that is `cell_m` (the 3 x 3 cells around the agent's own cover at least
+        that disk); with every state heard, it is unbounded. A peer that falls silent beyond it has
+        left hearing rather than been lost (``NeighbourTable.around``, docs/network.md).
+        """
+        return self.cell_m if self.state_filter == "cells" else math.inf
 
 
 def load_agent_config(path: str | Path | None, **overrides: Any) -> AgentConfig:

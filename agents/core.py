@@ -380,8 +380,12 @@ class AgentCore:
 
     def _plan(self, now_s: float, pos: np.ndarray) -> None:
         x, y = float(pos[0]), float(pos[1])
-        # late neighbours are kept (until keep_s), with the uncertainty of their age (docs/network.md)
-        view = self.table.around(x, y, self.params.range_m, now_s, self.cfg.keep_s, self.cfg.peer_speed_mps)
+        # late neighbours are kept (until keep_s), with the uncertainty of their age, unless they left
+        # hearing (docs/network.md)
+        cfg = self.cfg
+        view = self.table.around(
+            x, y, self.params.range_m, now_s, cfg.keep_s, cfg.peer_speed_mps, stale_s=cfg.stale_s, hear_m=cfg.hear_m
+        )
         ids, nbr, goals = view.ids, view.pos_m, view.goal_m
         obs = self.obstacles.sensed_points(x, y, self.params.d_obs_m)
         self.goal_status = self._goal_status(now_s, x, y, nbr, view.landed)

@@ -155,10 +155,24 @@ class NeighbourTable:
         with self._lock:
             return self._view(self._within(x_m, y_m, range_m, now_s, stale_s), now_s)
 
-    def around(self, x_m: float, y_m: float, range_m: float, now_s: float, keep_s: float, reach_mps: float) -> PeerView:
+    def around(
+        self,
+        x_m: float,
+        y_m: float,
+        range_m: float,
+        now_s: float,
+        keep_s: float,
+        reach_mps: float,
+        stale_s: float = float("inf"),
+        hear_m: float = float("inf"),
+    ) -> PeerView:
         """Every peer that could be within `range_m` of (x, y) now (late peers are kept, docs/network.md).
 
-        That is: heard within `keep_s`, and its last position within range_m + reach_mps x its age.
+        That is: heard within `keep_s`, and its last position within range_m + reach_mps x its age;
+        except a peer that *left hearing*: silent for longer than `stale_s`, and whose last state,
+        followed along its velocity for `stale_s`, lies farther than `hear_m` from (x, y). Within
+        `hear_m` every peer is heard while the network works, so that silence is explained by distance,
+        not by a failure; a peer that falls silent nearer is kept, with the uncertainty of its age.
         """
         with self._lock:
             n = len(self._ids)
@@ -168,7 +182,13 @@ class NeighbourTable:
             age = now_s - self.seen_s[:n]
             reach = range_m + reach_mps * np.maximum(age, 0.0)
             d2 = (p[:, 0] - x_m) ** 2 + (p[:, 1] - y_m) ** 2
-            return self._view(np.flatnonzero((d2 <= reach * reach) & (now_s - self.rx_s[:n] <= keep_s)), now_s)
+            keep = (d2 <= reach * reach) & (now_s - self.rx_s[:n] <= keep_s)
+            if hear_m < float("inf"):
+                v = self.vel_mps[:n]
+                ex, ey = p[:, 0] + v[:, 0] * stale_s - x_m, p[:, 1] + v[:, 1] * stale_s - y_m
+                left = (now_s - self.rx_s[:n] > stale_s) & (ex * ex + ey * ey > hear_m * hear_m)
+                keep &= ~left
+            return self._view(np.flatnonzero(keep), now_s)
 
     def lost_near(self, x_m: float, y_m: float, range_m: float, now_s: float, keep_s: float) -> int:
         """How many held peers were last heard within `range_m` of (x, y), longer than `keep_s` ago."""

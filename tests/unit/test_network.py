@@ -106,6 +106,25 @@ def test_a_late_close_neighbour_slows_the_agent_and_health_says_so() -> None:
     assert back.health is not None and back.health.speed == 0.0 and not back.health.ok
 
 
+def test_a_neighbour_that_left_hearing_is_no_ghost_but_one_silent_nearby_is() -> None:
+    """Silence beyond hearing is explained by distance; silence nearby is kept, with its uncertainty."""
+    core = AgentCore(AgentConfig(id="uav0", fleet="demo"), Quadrotor())
+    st = decode_state(encode(core.state(0.0)))
+    table = core.table
+    # b: last heard 3.1 m away flying away at 1 m/s (it left the cells this agent hears, cell_m = 3 m);
+    # c: last heard 2 m away at the same speed; d: 2.9 m away, hovering just inside hearing
+    for pid, pos, vel in (("b", 3.1, 1.0), ("c", 2.0, 1.0), ("d", 2.9, 0.0)):
+        table.update(st.model_copy(update={"id": pid, "pos_m": (pos, 0.0, 1.0), "vel_mps": (vel, 0.0, 0.0)}), 0.0)
+    cfg = core.cfg
+    view = table.around(0.0, 0.0, 3.0, 1.5, cfg.keep_s, cfg.peer_speed_mps, stale_s=cfg.stale_s, hear_m=cfg.hear_m)
+    assert view.ids == ["c", "d"]  # c and d could be near and would be heard: their silence is a failure
+    assert table.around(0.0, 0.0, 3.0, 1.5, cfg.keep_s, cfg.peer_speed_mps).ids == ["b", "c", "d"]
+    everything = AgentConfig(id="uav0", fleet="demo", state_filter="all")
+    assert everything.hear_m == float("inf")  # hearing everyone, no silence is explained by distance
+    # before stale_s nobody is judged: a state in flight is not silence
+    assert len(table.around(0.0, 0.0, 3.0, 0.4, cfg.keep_s, cfg.peer_speed_mps, cfg.stale_s, cfg.hear_m).ids) == 3
+
+
 def test_an_old_state_without_health_decodes() -> None:
     core = AgentCore(AgentConfig(id="uav0", fleet="demo"), Quadrotor())
     data = msgpack.unpackb(encode(core.state(0.0)))
