@@ -23,16 +23,22 @@ from agents.config import AgentConfig
 from agents.core import AgentCore, parse_state, publication_due
 from sim.quadrotor import Quadrotor
 from swarm import keys
-from swarm.messages import (
-    CircleObstacleMsg,
-    LandCmd,
-    PushCmd,
-    SegmentObstacleMsg,
-    TargetCmd,
-    encode,
-)
+from swarm.events import event_messages, obstacle_msg, obstacle_payload, record_event
+from swarm.messages import encode
 from swarm.metrics import Recording, score_scenario
-from swarm.scenario import FormationEvent, NetworkSpec, ObstacleEvent, PushEvent, Scenario, TargetEvent
+from swarm.scenario import NetworkSpec, Scenario
+
+__all__ = [
+    "HEAR_MARGIN_M",
+    "LockstepResult",
+    "NetworkBus",
+    "agent_configs",
+    "event_messages",
+    "obstacle_msg",
+    "obstacle_payload",
+    "record_event",
+    "run_lockstep",
+]
 
 HEAR_MARGIN_M = 1.0  # more than any agent moves within stale_s
 
@@ -75,71 +81,6 @@ def _agent_configs(scn: Scenario, seed: int, fleet: str | None) -> list[AgentCon
         )
         for i, a in enumerate(scn.agents_at(seed))
     ]
-
-
-def event_messages(scn: Scenario, fleet: str, seed: int | None = None) -> list[tuple[float, str, bytes | None, object]]:
-    """The scenario's events as (t_s, key, payload, event) an operator would put (payload None: delete).
-
-    A formation becomes one target command per agent; the event rides on the first of them only
-    (the others carry None), so that it is recorded once.
-    """
-    out: list[tuple[float, str, bytes | None, object]] = []
-    for i, ev in enumerate(scn.events):
-        cmd_id = f"{scn.name}-{i}"
-        if isinstance(ev, FormationEvent):
-            for k, (agent, x, y) in enumerate(scn.formation(ev, seed).targets):
-                cmd = TargetCmd(cmd_id=f"{cmd_id}-{agent}", x_m=x, y_m=y, z_m=ev.z_m, radius_m=0.0)
-                out.append((ev.t_s, keys.agent_cmd_key(fleet, agent, "target"), encode(cmd), ev if k == 0 else None))
-        elif isinstance(ev, TargetEvent):
-            cmd = TargetCmd(cmd_id=cmd_id, x_m=ev.x_m, y_m=ev.y_m, z_m=ev.z_m, radius_m=ev.radius_m)
-            key = keys.agent_cmd_key(fleet, ev.agent, "target") if ev.agent else keys.fleet_cmd_key(fleet, "target")
-            out.append((ev.t_s, key, encode(cmd), ev))
-        elif isinstance(ev, PushEvent):
-            cmd = PushCmd(cmd_id=cmd_id, dpos_m=ev.dpos_m, dvel_mps=ev.dvel_mps)
-            out.append((ev.t_s, keys.agent_cmd_key(fleet, ev.agent, "push"), encode(cmd), ev))
-        elif isinstance(ev, ObstacleEvent):
-            out.append((ev.t_s, keys.obstacle_key(fleet, ev.oid), obstacle_payload(ev), ev))
-        else:
-            key = keys.agent_cmd_key(fleet, ev.agent, "land") if ev.agent else keys.fleet_cmd_key(fleet, "land")
-            out.append((ev.t_s, key, encode(LandCmd(cmd_id=cmd_id)), ev))
-    return out
-
-
-def obstacle_msg(ev: ObstacleEvent) -> CircleObstacleMsg | SegmentObstacleMsg | None:
-    """The obstacle message an operator would put for `ev`; None for a removal (the key is deleted)."""
-    if ev.shape == "circle":
-        return CircleObstacleMsg(kind="circle", centre_m=ev.centre_m, radius_m=ev.radius_m)
-    if ev.shape == "segment":
-        return SegmentObstacleMsg(kind="segment", a_m=ev.a_m, b_m=ev.b_m, radius_m=ev.radius_m)
-    return None
-
-
-def obstacle_payload(ev: ObstacleEvent) -> bytes | None:
-    """`obstacle_msg(ev)` encoded as on the wire; None for a removal (a delete of the key)."""
-    msg = obstacle_msg(ev)
-    return None if msg is None else encode(msg)
-
-
-def record_event(rec: Recording, t_s: float, ev: object, scn: Scenario | None = None, seed: int | None = None) -> None:
-    """Log a sent event in the recording (what the metrics need of it); None: nothing to log."""
-    if ev is None:
-        return
-    if isinstance(ev, FormationEvent):
-        assert scn is not None, "a formation is recorded with its scenario (for the sites)"
-        f = scn.formation(ev, seed)
-        sites = {a: [x, y] for a, x, y in f.targets}
-        rec.add_event(
-            t_s, "formation", shape=f.shape, centre_m=[round(v, 4) for v in f.centre_m], pitch_m=f.pitch_m, sites=sites
-        )
-    elif isinstance(ev, TargetEvent):
-        rec.add_event(t_s, "target", x_m=ev.x_m, y_m=ev.y_m, radius_m=ev.radius_m, agent=ev.agent)
-    elif isinstance(ev, PushEvent):
-        rec.add_event(t_s, "push", agent=ev.agent, dpos_m=ev.dpos_m, dvel_mps=ev.dvel_mps)
-    elif isinstance(ev, ObstacleEvent):
-        rec.add_obstacle(t_s, ev.oid, obstacle_msg(ev))
-        rec.add_event(t_s, "obstacle", oid=ev.oid, shape=ev.shape)
-    else:
-        rec.add_event(t_s, "land", agent=getattr(ev, "agent", None))
 
 
 def run_lockstep(

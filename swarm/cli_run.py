@@ -48,7 +48,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         result = _sim(args, scn, err, tap)
         if rec is not None:
             for ev in result.recording.events:
-                rec.event(ev["t_s"], ev)
+                rec.event(ev.t_s, ev)
     finally:
         if rec is not None:
             rec.close()
@@ -237,7 +237,7 @@ def cmd_launch(
             )
             if recorder is not None:
                 for ev in rec.events:
-                    recorder.event(ev["t_s"], ev)
+                    recorder.event(ev.t_s, ev)
         except LaunchError as exc:
             print(f"swarm {args.command}: {exc}", file=sys.stderr)
             return EXIT_FAILED

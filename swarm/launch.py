@@ -25,7 +25,8 @@ from typing import Any
 
 from agents.config import AgentConfig
 from agents.core import warm_up
-from agents.lockstep import agent_configs, event_messages, record_event
+from agents.lockstep import agent_configs
+from swarm.events import event_messages, record_event
 from swarm.fleet import Fleet, FleetError
 from swarm.messages import StateMsg
 from swarm.metrics import Recording, score_scenario

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm.events import EventRecord, FormationRecord, PushRecord, TargetRecord, parse_record
 from swarm.messages import StateMsg
 from swarm.obstacles import Obstacle, edge_distance
 from swarm.params import default_radius_m
@@ -34,7 +35,7 @@ class Recording:
     pos: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)
     ref: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)
     last: dict[str, StateMsg] = field(default_factory=dict)
-    events: list[dict[str, Any]] = field(default_factory=list)  # {"t_s", "kind", ...}
+    events: list[EventRecord] = field(default_factory=list)  # typed records (swarm/events.py)
     obstacles: list[tuple[float, str, Obstacle | None]] = field(default_factory=list)
 
     def add_state(self, t_s: float, msg: StateMsg) -> None:
@@ -44,9 +45,13 @@ class Recording:
         self.ref.setdefault(msg.id, []).append(msg.ref_m)
         self.last[msg.id] = msg
 
+    def add_record(self, ev: EventRecord) -> None:
+        """Record a sent event (`swarm.events`: TargetRecord, PushRecord, ...)."""
+        self.events.append(ev)
+
     def add_event(self, t_s: float, kind: str, **fields: Any) -> None:
-        """Record an event of `kind` sent at `t_s` (s), with the fields the metrics read of it."""
-        self.events.append({"t_s": t_s, "kind": kind, **fields})
+        """Record an event of `kind` sent at `t_s` (s), with its fields; ValueError if they do not fit the kind."""
+        self.events.append(parse_record({"t_s": t_s, "kind": kind, **fields}))
 
     def add_obstacle(self, t_s: float, oid: str, obs: Obstacle | None) -> None:
         """Record that obstacle `oid` became `obs` at `t_s` (s); None: it was removed."""
@@ -100,29 +105,40 @@ def _pair_stats(pos: np.ndarray, dd_ij_m: float, c_m: float) -> tuple[np.ndarray
     return form_err, (min_sep if math.isfinite(min_sep) else None), violations
 
 
-def _phase_errors(ev: dict[str, Any], agents: list[str], pos: np.ndarray, all_pairs_err: np.ndarray) -> tuple:
+def _phase_errors(
+    ev: TargetRecord | FormationRecord, agents: list[str], pos: np.ndarray, all_pairs_err: np.ndarray
+) -> tuple:
     """(target error, formation error) per time step of `pos` (T, N, 3) for a target or formation event."""
     n = len(agents)
-    if ev["kind"] == "formation":  # each agent to its own site; pairs of neighbouring sites at the pitch
-        sites = np.array([ev["sites"][a] for a in agents])
+    if isinstance(ev, FormationRecord):  # each agent to its own site; pairs of neighbouring sites at the pitch
+        sites = np.array([ev.sites[a] for a in agents])
         dxy = pos[..., :2] - sites
         tgt_err = np.hypot(dxy[..., 0], dxy[..., 1]).max(axis=1)
-        if ev.get("shape") in _OWN_GOAL_SHAPES:  # own goals: no pitch to hold between them
+        if ev.shape in _OWN_GOAL_SHAPES:  # own goals: no pitch to hold between them
             return tgt_err, np.zeros(len(pos))
         iu, ju = np.triu_indices(n, 1)
-        near = np.hypot(*(sites[iu] - sites[ju]).T) < 1.01 * ev["pitch_m"]
+        near = np.hypot(*(sites[iu] - sites[ju]).T) < 1.01 * ev.pitch_m
         iu, ju = iu[near], ju[near]
         d = np.hypot(*(pos[:, iu, :2] - pos[:, ju, :2]).transpose(2, 0, 1))
-        form_err = np.abs(d - ev["pitch_m"]).max(axis=1) if len(iu) else np.zeros(len(pos))
+        form_err = np.abs(d - ev.pitch_m).max(axis=1) if len(iu) else np.zeros(len(pos))
         return tgt_err, form_err
-    dxy = pos[..., :2] - np.array([ev["x_m"], ev["y_m"]])
+    dxy = pos[..., :2] - np.array([ev.x_m, ev.y_m])
     return np.abs(np.hypot(dxy[..., 0], dxy[..., 1]) - _radius(ev, n)).max(axis=1), all_pairs_err
 
 
-def _radius(ev: dict[str, Any], n: int) -> float:
+def _radius(ev: TargetRecord, n: int) -> float:
     """A target's dd_ip: as sent, or the agents' own default when the command had none (AgentCore)."""
-    r = ev.get("radius_m")
-    return default_radius_m(n) if r is None else r
+    return default_radius_m(n) if ev.radius_m is None else ev.radius_m
+
+
+def phase_events(rec: Recording) -> list[TargetRecord | FormationRecord]:
+    """The events that start a phase, in the recorded order: fleet targets and formations.
+
+    The per-agent targets of a formation, or to one agent, are not phases.
+    """
+    return [
+        e for e in rec.events if (isinstance(e, TargetRecord) and e.agent is None) or isinstance(e, FormationRecord)
+    ]
 
 
 def own_goals(rec: Recording) -> dict[str, tuple[float, float, float, float]]:
@@ -133,13 +149,13 @@ def own_goals(rec: Recording) -> dict[str, tuple[float, float, float, float]]:
     """
     n = len(rec.agents)
     goals: dict[str, tuple[float, float, float, float]] = {}
-    for ev in sorted(rec.events, key=lambda e: e["t_s"]):
-        if ev["kind"] == "target":
-            for a in rec.agents if ev.get("agent") is None else [ev["agent"]]:
-                goals[a] = (ev["t_s"], ev["x_m"], ev["y_m"], _radius(ev, n))
-        elif ev["kind"] == "formation":
-            for a, (x, y) in ev["sites"].items():
-                goals[a] = (ev["t_s"], x, y, 0.0)
+    for ev in sorted(rec.events, key=lambda e: e.t_s):
+        if isinstance(ev, TargetRecord):
+            for a in rec.agents if ev.agent is None else [ev.agent]:
+                goals[a] = (ev.t_s, ev.x_m, ev.y_m, _radius(ev, n))
+        elif isinstance(ev, FormationRecord):
+            for a, (x, y) in ev.sites.items():
+                goals[a] = (ev.t_s, x, y, 0.0)
     return goals
 
 
@@ -198,12 +214,11 @@ def compute_metrics(
     n = len(rec.agents)
     form_err, min_sep, violations = _pair_stats(pos, dd_ij_m, c_m)
 
-    # Phases start at a fleet target or a formation (per-agent targets of a formation are not phases).
-    targets = [e for e in rec.events if (e["kind"] == "target" and e.get("agent") is None) or e["kind"] == "formation"]
+    targets = phase_events(rec)
     phases = []
     for i, ev in enumerate(targets):
-        t0 = ev["t_s"]
-        t1 = targets[i + 1]["t_s"] if i + 1 < len(targets) else duration_s
+        t0 = ev.t_s
+        t1 = targets[i + 1].t_s if i + 1 < len(targets) else duration_s
         in_phase = (tg >= t0) & (tg < t1 - 1e-9)
         idx = np.flatnonzero(in_phase)
         tgt_err, phase_form = _phase_errors(ev, rec.agents, pos[idx], form_err[idx])
@@ -213,11 +228,11 @@ def compute_metrics(
             settle = None
         else:
             settle = float(tg[idx[bad[-1] + 1]] - t0) if len(bad) else 0.0
-        if ev["kind"] == "formation":
-            where = {"formation": ev.get("shape", "lattice"), "centre_m": ev["centre_m"], "pitch_m": ev["pitch_m"]}
+        if isinstance(ev, FormationRecord):
+            where = {"formation": ev.shape, "centre_m": list(ev.centre_m), "pitch_m": ev.pitch_m}
         else:
-            where = {"target_m": [ev["x_m"], ev["y_m"]], "radius_m": _radius(ev, n)}
-        own = ev["kind"] == "formation" and ev.get("shape") in _OWN_GOAL_SHAPES
+            where = {"target_m": [ev.x_m, ev.y_m], "radius_m": _radius(ev, n)}
+        own = isinstance(ev, FormationRecord) and ev.shape in _OWN_GOAL_SHAPES
         phases.append(
             {
                 **where,
@@ -242,7 +257,7 @@ def compute_metrics(
         "min_separation_m": _r(min_sep),
         "safety_violations": violations,
         "min_obstacle_clearance_m": _r(_min_clearance(rec, tg, pos)),
-        "pushes": _push_metrics(rec, tg, pos, [e for e in targets if e["kind"] == "target"], n),
+        "pushes": _push_metrics(rec, tg, pos, [e for e in targets if isinstance(e, TargetRecord)], n),
         "plan_time_us": _percentiles(plan_times_us),
         "deadline_misses": sum(m.deadline_misses for m in rec.last.values()),
         "rejected": sum(m.rejected for m in rec.last.values()),
@@ -295,21 +310,21 @@ def _min_clearance(rec: Recording, tg: np.ndarray, pos: np.ndarray) -> float | N
 
 
 def _push_metrics(
-    rec: Recording, tg: np.ndarray, pos: np.ndarray, targets: list[dict[str, Any]], n: int
+    rec: Recording, tg: np.ndarray, pos: np.ndarray, targets: list[TargetRecord], n: int
 ) -> list[dict[str, Any]]:
     """Per push: peak excursion from the pre-push position, and time until the target error is < 0.1 m again."""
     out = []
-    events = sorted(rec.events, key=lambda e: e["t_s"])
-    for ev in (e for e in events if e["kind"] == "push"):
-        j = rec.agents.index(ev["agent"])
-        tp = ev["t_s"]
-        goal = next((t for t in reversed(targets) if t["t_s"] <= tp), None)
-        t_end = next((e["t_s"] for e in events if e["t_s"] > tp and e["kind"] in ("push", "target")), tg[-1])
+    events = sorted(rec.events, key=lambda e: e.t_s)
+    for ev in (e for e in events if isinstance(e, PushRecord)):
+        j = rec.agents.index(ev.agent)
+        tp = ev.t_s
+        goal = next((t for t in reversed(targets) if t.t_s <= tp), None)
+        t_end = next((e.t_s for e in events if e.t_s > tp and isinstance(e, PushRecord | TargetRecord)), tg[-1])
         k0 = max(0, int(np.searchsorted(tg, tp)) - 1)
         win = np.flatnonzero((tg > tp) & (tg < t_end - 1e-9))  # the next event starts a new window
         rec_t = None
         if goal is not None and len(win):
-            dxy = pos[win, j, :2] - np.array([goal["x_m"], goal["y_m"]])
+            dxy = pos[win, j, :2] - np.array([goal.x_m, goal.y_m])
             err = np.abs(np.hypot(dxy[:, 0], dxy[:, 1]) - _radius(goal, n))
             bad = np.flatnonzero(~(err < RECOVER_TOL_M))
             if not (len(bad) and bad[-1] == len(win) - 1):
@@ -318,10 +333,10 @@ def _push_metrics(
         exc = np.hypot(*(pos[upto, j, :2] - pos[k0, j, :2]).T) if len(upto) else np.array([0.0])
         out.append(
             {
-                "agent": ev["agent"],
+                "agent": ev.agent,
                 "t_s": _r(tp),
-                "dpos_m": list(ev.get("dpos_m", (0.0, 0.0, 0.0))),
-                "dvel_mps": list(ev.get("dvel_mps", (0.0, 0.0, 0.0))),
+                "dpos_m": list(ev.dpos_m),
+                "dvel_mps": list(ev.dvel_mps),
                 "peak_excursion_m": _r(float(np.nanmax(exc))),
                 "recovery_time_s": _r(rec_t, 3),
             }

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm.events import FormationRecord, PushRecord, TargetRecord
 from swarm.messages import CircleObstacleMsg
 from swarm.metrics import Recording, _pair_distances, own_goals
 
@@ -45,22 +46,22 @@ def plot_run(rec: Recording, path: str | Path, *, title: str, duration_s: float,
             col = colours[j % len(colours)]
             ax.plot([pos[first[0], j, 0], g[1]], [pos[first[0], j, 1], g[2]], "--", color=col, lw=0.5, alpha=0.5)
             ax.plot(g[1], g[2], "x", color=col, ms=6, mew=1.5)
-    targets = [e for e in rec.events if e["kind"] == "target" and e.get("agent") is None]
+    targets = [e for e in rec.events if isinstance(e, TargetRecord) and e.agent is None]
     for i, e in enumerate(targets):
-        ax.plot(e["x_m"], e["y_m"], "kx", ms=9, mew=2)
-        ax.annotate(f"T{i + 1}", (e["x_m"], e["y_m"]), textcoords="offset points", xytext=(6, 6))
+        ax.plot(e.x_m, e.y_m, "kx", ms=9, mew=2)
+        ax.annotate(f"T{i + 1}", (e.x_m, e.y_m), textcoords="offset points", xytext=(6, 6))
         if 1 < n <= 12:  # the formation at the end of the phase (Fig. 11): its polygon, agents as dots
-            t_end = targets[i + 1]["t_s"] if i + 1 < len(targets) else duration_s
+            t_end = targets[i + 1].t_s if i + 1 < len(targets) else duration_s
             k = min(len(tg) - 1, max(0, int(np.searchsorted(tg, t_end)) - 1))
             p = pos[k, :, :2]
             if not np.isnan(p).any():
-                ang = np.arctan2(p[:, 1] - e["y_m"], p[:, 0] - e["x_m"])
+                ang = np.arctan2(p[:, 1] - e.y_m, p[:, 0] - e.x_m)
                 ring = p[np.argsort(ang)]
                 ax.fill(ring[:, 0], ring[:, 1], color="0.5", alpha=0.12, lw=0)
                 ax.plot(*np.vstack([ring, ring[:1]]).T, "-", color="0.35", lw=0.8)
     for e in rec.events:
-        if e["kind"] == "formation" and e.get("shape") not in ("antipodes", "random"):  # each agent's site
-            sites = np.array(list(e["sites"].values()))
+        if isinstance(e, FormationRecord) and e.shape not in ("antipodes", "random"):  # each agent's site
+            sites = np.array(list(e.sites.values()))
             ax.plot(sites[:, 0], sites[:, 1], "k+", ms=6, mew=1, label="formation sites")
     for _t, _oid, obs in rec.obstacles:
         if obs is None:
@@ -90,14 +91,14 @@ def plot_run(rec: Recording, path: str | Path, *, title: str, duration_s: float,
         for k, name, col in ((0, "x", colours[0]), (1, "y", colours[1])):
             bx.plot(tg, pos[:, 0, k], "-", color=col, label=f"{name} real")
             bx.plot(tg, ref[:, 0, k], ":", color=col, label=f"{name} PSO")
-            tt = [0.0] + [e["t_s"] for e in targets] + [duration_s]
-            vals = [np.nan] + [e["x_m" if k == 0 else "y_m"] for e in targets]
+            tt = [0.0] + [e.t_s for e in targets] + [duration_s]
+            vals = [np.nan] + [e.x_m if k == 0 else e.y_m for e in targets]
             bx.step(
                 tt[:-1] + [tt[-1]], vals + [vals[-1]], where="post", color=col, alpha=0.4, lw=3, label=f"{name} target"
             )
         for e in rec.events:
-            if e["kind"] == "push":
-                bx.axvline(e["t_s"], color="r", ls="--", lw=0.8)
+            if isinstance(e, PushRecord):
+                bx.axvline(e.t_s, color="r", ls="--", lw=0.8)
         bx.set_ylabel("position [m]")
         bx.set_title("position per axis (red: pushes)")
     elif n > 12:  # too many pairs to draw: the closest pair at each instant

@@ -21,6 +21,7 @@ from mcap.records import Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 
 from swarm import keys
+from swarm.events import LandRecord, PushRecord, TargetRecord, parse_record
 from swarm.messages import BadMessage, decode_command, decode_obstacle, decode_state
 from swarm.metrics import Recording
 from swarm.recording.topics import (
@@ -208,12 +209,9 @@ def to_recording(rf: RecordingFile) -> tuple[Recording, dict[str, Any]]:
 
         for _topic, m in rf.messages({EVENTS_TOPIC}):
             try:
-                ev = json.loads(m.data)
-            except ValueError:
+                rec.add_record(parse_record(json.loads(m.data)))
+            except ValueError:  # not JSON, or not an event of a known kind
                 rejected += 1
-                continue
-            if isinstance(ev, dict) and "t_s" in ev and "kind" in ev:
-                rec.events.append(ev)
     if rejected:
         rf.warnings.append(f"{rf.path}: {rejected} sample(s) the wire's decoders refuse were skipped")
     md = rf.metadata
@@ -233,10 +231,9 @@ def _add_command_event(rec: Recording, t_s: float, key: str, payload: bytes) -> 
     _fleet, agent, verb = keys.parse_cmd_key(key)
     cmd = decode_command(verb, payload)
     if verb == "target":
-        rec.add_event(t_s, "target", x_m=cmd.x_m, y_m=cmd.y_m, radius_m=cmd.radius_m, agent=agent)
+        rec.add_record(TargetRecord(t_s=t_s, x_m=cmd.x_m, y_m=cmd.y_m, radius_m=cmd.radius_m, agent=agent))
     elif verb == "push" and agent is not None:
-        rec.add_event(
-            t_s, "push", agent=agent, dpos_m=cmd.dpos_m or (0.0, 0.0, 0.0), dvel_mps=cmd.dvel_mps or (0.0, 0.0, 0.0)
-        )
+        zero = (0.0, 0.0, 0.0)
+        rec.add_record(PushRecord(t_s=t_s, agent=agent, dpos_m=cmd.dpos_m or zero, dvel_mps=cmd.dvel_mps or zero))
     elif verb == "land":
-        rec.add_event(t_s, "land", agent=agent)
+        rec.add_record(LandRecord(t_s=t_s, agent=agent))

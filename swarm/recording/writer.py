@@ -23,6 +23,7 @@ from typing import IO, Any, Protocol
 from foxglove.messages import FrameTransforms, Log, SceneUpdate
 from mcap.writer import CompressionType, IndexType, Writer
 
+from swarm.events import RecordedEvent
 from swarm.recording import scene
 from swarm.recording.topics import (
     EVENTS_SCHEMA,
@@ -211,12 +212,16 @@ class Recorder:
                     p = self.periods_s[topic]
                     self._next_s[topic] = (math.floor(t_s / p + 1e-9) + 1) * p
 
-    def event(self, t_s: float, ev: dict[str, Any]) -> None:
-        """A scenario event as the metrics read it (`Recording.events`), on /swarm/events."""
+    def event(self, t_s: float, ev: RecordedEvent | dict[str, Any]) -> None:
+        """A scenario event as the metrics read it (`Recording.events`), on /swarm/events.
+
+        `ev` is a record of `swarm.events` or its JSON object.
+        """
+        obj = ev.to_json() if isinstance(ev, RecordedEvent) else ev
         with self._lock:
             for s in self.sinks:
                 if s.wants(EVENTS_TOPIC):
-                    s.json(EVENTS_TOPIC, self._t_ns(t_s), ev)
+                    s.json(EVENTS_TOPIC, self._t_ns(t_s), obj)
 
     def note(self, t_s: float, text: str, warning: bool = False) -> None:
         """A line on /log (e.g. what the recorder itself did)."""

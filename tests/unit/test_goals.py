@@ -16,6 +16,7 @@ from agents.core import BLOCKED_S, AgentCore
 from agents.lockstep import run_lockstep
 from sim.quadrotor import Quadrotor
 from swarm.cli import main
+from swarm.events import TargetRecord
 from swarm.messages import StateMsg, decode_state, encode
 from swarm.metrics import _radius
 from swarm.params import PlannerParams, default_radius_m
@@ -229,8 +230,9 @@ def test_the_agent_plans_exactly_when_should_plan_says() -> None:
 
 def test_one_default_radius_for_the_agent_and_the_metrics() -> None:
     assert default_radius_m(1) == 0.0 and default_radius_m(2) == 1.0
-    assert _radius({"radius_m": None}, 1) == default_radius_m(1)
-    assert _radius({"radius_m": None}, 3) == default_radius_m(3)
+    no_radius = TargetRecord(t_s=0.0, x_m=0.0, y_m=0.0, radius_m=None)
+    assert _radius(no_radius, 1) == default_radius_m(1)
+    assert _radius(no_radius, 3) == default_radius_m(3)
     alone, pair = core("alone"), core("p")
     pair.peer_joined("q")
     from swarm.keys import agent_cmd_key
