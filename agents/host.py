@@ -28,7 +28,8 @@ from agents.core import parse_state, warm_up
 from agents.footprint import lean_zenoh_runtime
 from agents.link import LinkOptions, open_runtime_session
 from agents.loop import run_loop, stop_on_signals, tune_interpreter
-from agents.runtime import AgentRuntime, shared_state_parser
+from agents.receive import shared_state_parser
+from agents.runtime import AgentRuntime
 from swarm.zenoh_bus import ZenohTransport
 
 log = logging.getLogger("swarm.agent")

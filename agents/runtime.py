@@ -12,59 +12,49 @@ process (`swarm.zenoh_bus`), the in-memory bus in unit tests (`swarm.memory_bus`
   SIGINT, SIGTERM or an unhandled error withdraws the liveliness token and ends the process.
 * States are put with DROP (never stall the loop); commands are only received here.
 
-Membership re-reads (`agents.membership`), the stats reply (`agents.stats`) and the wall-clock loop
-(`agents.loop`) live in their own modules.
+Membership re-reads (`agents.membership`), the stats reply (`agents.stats`), a joiner's handover and
+the answers to queries (`agents.handover`) and the wall-clock loop (`agents.loop`) live in their own
+modules.
 """
 
 from __future__ import annotations
 
-import functools
 import logging
 import os
 import random
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 from agents.config import AgentConfig
 from agents.core import AgentCore, RateLimitedLog, parse_state, publication_due, warm_up
+from agents.handover import Reply, answer, fetch_before_join
 from agents.impair import ImpairedInbox, parse_impairment
-from agents.link import LinkOptions, open_runtime_session  # noqa: F401  (open_runtime_session: re-exported)
+from agents.link import LinkOptions, open_runtime_session
 from agents.loop import run_loop, stop_on_signals, tune_interpreter
 from agents.membership import Reconciler
+from agents.receive import StateParser, StateReceiver, shared_state_parser
 from agents.stats import RxCounters, build_stats
 from sim.quadrotor import Quadrotor
 from swarm import keys
 from swarm.bus import Entity, Inbox, PendingGet, Publisher, QoS, Query, Sample, Transport
-from swarm.messages import (
-    CMD_ENCODING,
-    OBSTACLE_ENCODING,
-    STATE_ENCODING,
-    STATS_ENCODING,
-    StateMsg,
-    StatsMsg,
-    decode_state,
-    encode,
-    encode_stats,
-)
+from swarm.messages import STATE_ENCODING, StatsMsg, encode
+
+__all__ = [
+    "HEALTH_LOG_S",
+    "AgentRuntime",
+    "LinkOptions",
+    "StateParser",
+    "open_runtime_session",
+    "parse_state",
+    "run_agent",
+    "shared_state_parser",
+]
 
 log = logging.getLogger("swarm.agent")
 
 _RING = 1024  # per input inbox; the newest are kept if the loop falls behind
 HEALTH_LOG_S = 5.0  # an unhealthy agent warns at most this often
-StateParser = Callable[[str, bytes, str], StateMsg]  # (key, payload, fleet) -> state, or ValueError
-
-
-def shared_state_parser(maxsize: int = 4096) -> StateParser:
-    """A state parser that decodes each payload once for every agent of the process that uses it.
-
-    The agents of one process (agents per process > 1) hear many of the same states. A decoded
-    state is a frozen message (wire data, not any agent's own state), so they can share it. An
-    error is not cached: every bad sample is refused and counted by each agent that hears it. A
-    lone agent never hears a payload twice, so it keeps the plain `parse_state`.
-    """
-    return functools.lru_cache(maxsize=maxsize)(parse_state)
 
 
 @dataclass
@@ -124,7 +114,7 @@ class AgentRuntime:
         # The state callback shares with the loop only the neighbour table (its own lock), the
         # rejection count (the core's lock) and these receive counters (their own lock).
         self.rx = RxCounters()
-        self._answers: list[tuple[Query, list[tuple[str, bytes, str]]]] = []  # made by `step`, sent by `flush`
+        self._answers: list[tuple[Query, list[Reply]]] = []  # made by `step`, sent by `flush`
         self._last_payload: bytes | None = None  # the newest state put (answers `get` on our key)
         self._outbox: bytes | None = None  # made by `step`, put by `flush`
         self._t0 = time.monotonic()
@@ -134,6 +124,7 @@ class AgentRuntime:
         self._key = ""
         self._state_subs: dict[tuple[int, int] | None, Inbox[Sample]] = {}  # by cell (None: the whole fleet)
         self._fault_at: float | None = None
+        self._receive = StateReceiver(self.core, cfg.fleet, parse, self.rx, self._impaired, self._now)
         self.membership = Reconciler(random.Random(cfg.id))
         self._alive_get: PendingGet | None = None  # the membership re-read in flight
         self.ticks = 0
@@ -280,9 +271,9 @@ class AgentRuntime:
             self._pub.put(self._outbox)
             self._outbox = None
         answers, self._answers = self._answers, []
-        for q, answer in answers:
+        for q, replies in answers:
             try:
-                for key, data, enc in answer:
+                for key, data, enc in replies:
                     q.reply(key, data, enc)
             except ValueError as exc:  # one refused reply must not end the agent (or its process's others)
                 self.core.reject(self._now(), q.key, str(exc))
@@ -338,77 +329,22 @@ class AgentRuntime:
 
     # -- per tick --------------------------------------------------------------------------------
     def _late_join(self, t: Transport) -> None:
-        """Fetch the obstacle map, the members and their states before joining (late joiner)."""
-        core, fleet = self.core, self.cfg.fleet
-        for r in t.get(keys.obstacle_selector(fleet), timeout_s=1.0).wait():
-            core.handle_obstacle(r.key, r.payload, self._now())
-        for r in t.liveliness_get(keys.alive_selector(fleet), timeout_s=1.0).wait():
-            core.peer_joined(keys.last_chunk(r.key))
+        """Fetch the obstacle map, the members and their states before joining (`agents.handover`)."""
         # With the cell filter, only the 3 x 3 cells around ours: the view the subscriptions will give,
         # and replies from the neighbours only (a get of every state costs the fleet N replies per
-        # joining agent, N^2 for a fleet's start). The gets go out together and are drained after.
+        # joining agent, N^2 for a fleet's start).
         if self.cfg.state_filter == "cells":
-            sels = [keys.state_cell_selector(fleet, c) for c in sorted(_cells_around(core.cell()))]
+            sels = [keys.state_cell_selector(self.cfg.fleet, c) for c in sorted(_cells_around(self.core.cell()))]
         else:
-            sels = [keys.state_selector(fleet)]
-        mission = t.get(keys.mission_key(fleet, self.cfg.id), timeout_s=1.0)
-        fleet_cmd = t.get(keys.fleet_cmd_selector(fleet), timeout_s=1.0)
-        for pending in [t.get(sel, timeout_s=1.0) for sel in sels]:
-            for r in pending.wait():
-                self._on_state(r)
-        self._adopt(mission.wait(), fleet_cmd.wait())
-
-    def _adopt(self, replies: list[Sample], fleet_cmds: list[Sample]) -> None:
-        """A restarted or late agent takes over its mission (docs/network.md).
-
-        The newest state of its own that a neighbour remembers (a restart), else the fleet command in
-        force that the others answer with (a late join): the one most of them hold, the newest on a tie.
-        """
-        own: list[StateMsg] = []
-        for key, data in replies:
-            try:
-                msg = decode_state(data or b"")
-            except ValueError as exc:
-                self.core.reject(self._now(), key, str(exc))
-                continue
-            if msg.id == self.cfg.id:
-                own.append(msg)
-        if own and self.core.adopt_mission(max(own, key=lambda m: m.t_s), self._now()):
-            return
-        votes: dict[tuple[str, bytes], int] = {}
-        for key, data in fleet_cmds:
-            if data:
-                votes[(key, data)] = votes.get((key, data), 0) + 1
-        if votes:
-            key, data = max(votes, key=lambda kd: votes[kd])
-            self.core.handle_command(key, data, self._now())
-            if self.core.cmd_id is not None:
-                log.info("%s: adopted the fleet command in force (%s)", self.cfg.id, keys.last_chunk(key))
+            sels = [keys.state_selector(self.cfg.fleet)]
+        fetch_before_join(t, self.core, self.cfg, sels, self._on_state, self._now)
 
     def _now(self) -> float:
         return time.monotonic() - self._t0
 
     def _on_state(self, sample: Sample) -> None:
         """A state sample (on the bus's callback thread, or on the loop's with tick delivery); never raises."""
-        key, data = sample
-        data = data or b""  # a deletion of a state key is refused like any payload that is not a state
-        try:
-            msg = self.parse(key, data, self.cfg.fleet)
-        except ValueError as exc:
-            self.rx.count(len(data))
-            self.core.reject(self._now(), key, str(exc))
-            return
-        except Exception:  # a bug here must not die silently in the bus's thread
-            log.exception("%s: unexpected error on a state sample", self.cfg.id)
-            return
-        now = self._now()
-        transit_s = time.time() - msg.t_s  # the sender's clock against ours (docs/network.md)
-        if msg.id != self.cfg.id:  # our own id from another session (a stranger) is not counted as heard
-            self.rx.count(len(data), transit_s * 1e3)  # one clock when on one host
-        if self._impaired is not None and msg.id != self.cfg.id:
-            self._impaired.offer(msg, now)  # taken by the loop when its emulated arrival is due
-            return
-        self.core.accept_state(msg, now, transit_s)  # the neighbour table's own lock
+        self._receive(sample)
 
     def _collect(self, io: _Inputs) -> list[tuple[str, str, bytes | None]]:
         """Everything queued since the last tick, as (kind, key, data); no lock held."""
@@ -433,27 +369,9 @@ class AgentRuntime:
             else:
                 core.handle_obstacle(key, data, now)
 
-    def _answer(self, kind: str, q: Query) -> list[tuple[str, bytes, str]]:
-        """Replies to a query on our state key, on the obstacles we know, or on our stats."""
-        if kind == "state":  # before the first publication there is no state yet: an empty answer
-            return [(self._key, self._last_payload, STATE_ENCODING)] if self._last_payload else []
-        if kind == "obstacle":
-            out = []
-            for oid, obs in self.core.obstacles.items.items():
-                k = keys.obstacle_key(self.cfg.fleet, oid)
-                if keys.intersects(q.key, k):
-                    out.append((k, encode(obs), OBSTACLE_ENCODING))
-            return out
-        if kind == "fleet_cmd":  # the fleet command in force, for a late joiner
-            last = self.core.last_fleet_cmd
-            return [(last[0], last[1], CMD_ENCODING)] if last is not None and keys.intersects(q.key, last[0]) else []
-        if kind == "mission":  # the last state we heard of the agent asked about, if we remember it
-            agent = q.key.split("/")[-2]
-            msg = self.core.remembered(agent) if keys.NAME_RE.fullmatch(agent) else None
-            key = keys.mission_key(self.cfg.fleet, agent) if msg is not None else ""
-            return [(key, encode(msg), STATE_ENCODING)] if msg is not None else []
-        brief = "brief" in q.parameters  # `...stats?brief`: counters only, no sample lists
-        return [(keys.stats_key(self.cfg.fleet, self.cfg.id), encode_stats(self.stats_msg(brief)), STATS_ENCODING)]
+    def _answer(self, kind: str, q: Query) -> list[Reply]:
+        """Replies to a query on our state key, the obstacles we know, a mission or our stats (`agents.handover`)."""
+        return answer(kind, q, self.core, self.cfg, (self._key, self._last_payload), self.stats_msg)
 
     def stats_msg(self, brief: bool = False) -> StatsMsg:
         """Planner and loop statistics, served on the stats key (`agents.stats.build_stats`)."""

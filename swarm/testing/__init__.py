@@ -6,6 +6,7 @@ How the pieces fit:
   harness   SwarmFleet: agent processes on free loopback ports, each in its own process group, a
             connected `swarm.Fleet` client, waits with deadlines, kill / freeze / restart, cleanup
   agent     one agent process: default start positions, config file, numba warm-up, its record
+  processes every process a fleet started, with its log, and the teardown that stops them all
   wait      wait_until: poll with a deadline, fail naming what was awaited and what was seen
   sim       run_sim: a scenario flown lockstep in-process, as `swarm sim` does
 

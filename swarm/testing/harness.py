@@ -9,41 +9,38 @@ another test's fleet, and a user's fleet never hears the test.
 
 Stopping is by pid and process group only, never by name: `close()` sends SIGTERM to every group at
 once (SIGCONT too, so that a frozen agent can handle it), waits one shared grace period and
-SIGKILLs what is left. The library does not import `agents`: agents are separate processes. What
-concerns one agent process alone (start positions, config file, numba warm-up, its record) is in
-`swarm.testing.agent`.
+SIGKILLs what is left (`swarm.testing.processes` keeps every process and its log). The library
+does not import `agents`: agents are separate processes. What concerns one agent process alone
+(start positions, config file, numba warm-up, its record) is in `swarm.testing.agent`.
 """
 
 from __future__ import annotations
 
-import math
 import signal
 import subprocess
 import sys
 import uuid
-import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
 from swarm.fleet import Fleet, FleetError
 from swarm.messages import StateMsg
-from swarm.processes import signal_group, spawn_group, stop_groups, wait_or_kill
+from swarm.processes import signal_group, wait_or_kill
 from swarm.testing.agent import (
     LOG_TAIL_LINES,
     AgentProcess,
     config_toml,
     log_tail,
-    read_log,
     safe_spread,
     warm_numba_cache,
 )
-from swarm.testing.wait import WaitTimeout, wait_until
+from swarm.testing.processes import ProcessSet
+from swarm.testing.wait import WaitTimeout, arrival_error_m, state_line, wait_until
 from swarm.transport import SEED_HOST, free_port
 
 T = TypeVar("T")
 
-STOP_GRACE_S = 3.0  # SIGTERM to SIGKILL at teardown; an agent leaves cleanly in well under 1 s
 READY_TIMEOUT_S = 60.0  # generous: a busy CI machine (a 3-agent start took over 30 s at load 30 on 2 cores)
 
 
@@ -81,12 +78,11 @@ class SwarmFleet:
         self.router_endpoint: str | None = f"tcp/{SEED_HOST}:{free_port()}" if router else None
         self._router: subprocess.Popen[bytes] | None = None  # started with the first agent
         self._agents: dict[str, AgentProcess] = {}  # the latest process of each id, in start order
-        self._procs: list[tuple[str, subprocess.Popen[bytes], Path]] = []  # every process, for cleanup
+        self._procs = ProcessSet(self.tmp_dir, self.fleet_name)  # every process, for cleanup
         self._seeds: list[str] = []
         self._client: Fleet | None = None
         self._client_endpoint: str | None = None  # the one endpoint the client is attached to
         self._frozen: set[str] = set()
-        self._closed = False
         self._config_path: Path | None = None
         if isinstance(config, Mapping):
             self._config_path = self.tmp_dir / "agent.toml"
@@ -193,7 +189,7 @@ class SwarmFleet:
         (the first two become those seeds); with a router it is a client of the router. With `wait`,
         blocks until it is a member and flying (WaitTimeout, naming it, if not within `timeout_s`).
         """
-        if self._closed:
+        if self._procs.closed:
             raise RuntimeError(f"fleet {self.fleet_name} is closed")
         warm_numba_cache(self.tmp_dir / "warm-up.log")
         cmd = [sys.executable, "-m", "agents", "--id", agent_id, "--fleet", self.fleet_name]
@@ -215,8 +211,8 @@ class SwarmFleet:
             elif len(self._seeds) < 2:
                 self._seeds.append(endpoint)
         cmd += [*self.agent_args, *args]
-        log = self._log_path(agent_id)
-        proc = self._spawn(agent_id, cmd, log, dict(env or {}))
+        log = self._procs.log_path(agent_id)
+        proc = self._procs.spawn(agent_id, cmd, dict(env or {}), log)
         a = AgentProcess(agent_id, endpoint, proc, log, float(x0_m), float(y0_m), tuple(args), dict(env or {}))
         self._agents[agent_id] = a
         self._frozen.discard(agent_id)
@@ -230,52 +226,23 @@ class SwarmFleet:
         It gets its own process group and is stopped with the agents at teardown. A second process
         of the same name logs to `<name>-1.log`, and so on.
         """
-        return self._spawn(name, list(argv), self._log_path(name), dict(env or {}))
-
-    def _log_path(self, name: str) -> Path:
-        """`<name>.log`, then `<name>-1.log`, ... for the next processes of that name."""
-        k = sum(1 for n, _p, _l in self._procs if n == name)
-        return self.tmp_dir / (f"{name}.log" if k == 0 else f"{name}-{k}.log")
-
-    def _spawn(self, name: str, cmd: list[str], log: Path, env: dict[str, str]) -> subprocess.Popen[bytes]:
-        if self._closed:
-            raise RuntimeError(f"fleet {self.fleet_name} is closed")
-        proc = spawn_group(cmd, log, env=env)
-        self._procs.append((name, proc, log))
-        return proc
+        return self._procs.spawn(name, list(argv), dict(env or {}))
 
     def _ensure_router(self) -> None:
-        if self._router is not None or self.router_endpoint is None:
-            return
-        log = self.tmp_dir / "router.log"
-        proc = self.spawn("router", [sys.executable, "-m", "swarm.cli", "router", "--listen", self.router_endpoint])
-        self._router = proc
-
-        def listening() -> bool:
-            if proc.poll() is not None:
-                raise RuntimeError(f"the router exited with code {proc.returncode}:\n{log_tail(log)}")
-            return "listening on" in read_log(log)
-
-        wait_until(listening, READY_TIMEOUT_S, f"the router to listen on {self.router_endpoint}")
+        if self._router is None and self.router_endpoint is not None:
+            self._router = self._procs.start_router(self.router_endpoint, READY_TIMEOUT_S)
 
     def close(self) -> None:
         """Close the client, then stop every process (SIGTERM, one shared grace, SIGKILL). Idempotent."""
-        self._closed = True
+        self._procs.closed = True
         if self._client is not None:
             self._client.close()
             self._client = None
-        killed = set(stop_groups([p for _n, p, _l in self._procs], STOP_GRACE_S, signal.SIGTERM))
-        for name, p, log in self._procs:
-            if p.pid in killed:
-                warnings.warn(
-                    f"{name} (pid {p.pid}, fleet {self.fleet_name}) did not exit within {STOP_GRACE_S:g} s of"
-                    f" SIGTERM and was killed; see {log}",
-                    stacklevel=2,
-                )
+        self._procs.close()
 
     def running(self) -> list[int]:
         """Pids of this fleet's processes that have not exited (empty after `close`)."""
-        return [p.pid for _n, p, _l in self._procs if p.poll() is None]
+        return self._procs.running()
 
     # -- reading the fleet ---------------------------------------------------------------------
     def agent(self, agent_id: str) -> AgentProcess:
@@ -297,11 +264,11 @@ class SwarmFleet:
         """The log of the latest process of `agent_id`; with None, every log of the fleet under headers."""
         if agent_id is not None:
             return self.agent(agent_id).log()
-        return "\n".join(f"----- {log.name}\n{read_log(log)}" for _n, _p, log in self._procs)
+        return self._procs.logs()
 
     def log_tails(self, lines: int = LOG_TAIL_LINES) -> list[tuple[str, str]]:
         """(log file name, its last `lines` lines) for every process started, in start order."""
-        return [(log.name, log_tail(log, lines)) for _n, _p, log in self._procs]
+        return self._procs.log_tails(lines)
 
     def describe(self) -> str:
         """Members, the last states and any process that exited: what a timeout message shows."""
@@ -313,14 +280,10 @@ class SwarmFleet:
                 members, states = self.members(), self.states()
                 lines.append(f"members: {members}")
                 lines.append(f"last states ({len(states)}):" if states else "last states: none answered")
-                lines += ["    " + _state_line(s) for s in states.values()]
+                lines += ["    " + state_line(s) for s in states.values()]
             except Exception as exc:  # a broken session: say so, the timeout is the real error
                 lines.append(f"could not query the fleet: {exc!r}")
-        for name, proc, log in self._procs:
-            if proc.poll() is not None:
-                lines.append(f"{name} (pid {proc.pid}) exited with code {proc.returncode}; {log.name} ends:")
-                lines += ["    " + s for s in log_tail(log, 10).splitlines()]
-        return "\n".join(lines)
+        return "\n".join(lines + self._procs.exited())
 
     # -- waiting -------------------------------------------------------------------------------
     def wait_until(
@@ -386,7 +349,7 @@ class SwarmFleet:
             st = self.states()
             if not want <= set(st):
                 return None
-            return st if all(_arrival_error_m(st[a]) <= tol_m for a in want) else None
+            return st if all(arrival_error_m(st[a]) <= tol_m for a in want) else None
 
         return self.wait_until(arrived, timeout_s, f"{sorted(want)} to arrive within {tol_m:g} m")
 
@@ -438,16 +401,3 @@ class SwarmFleet:
             self.stop(agent_id)
         self.wait_until(lambda: agent_id not in self.members(), timeout_s, f"{agent_id}'s old token to go")
         return self.start(agent_id, old.x0_m, old.y0_m, old.args, env=old.env, wait=True, timeout_s=timeout_s)
-
-
-def _arrival_error_m(s: StateMsg) -> float:
-    if s.target_m is None:
-        return math.inf
-    d = math.hypot(s.pos_m[0] - s.target_m[0], s.pos_m[1] - s.target_m[1])
-    return max(abs(d - s.radius_m), math.hypot(s.vel_mps[0], s.vel_mps[1]))
-
-
-def _state_line(s: StateMsg) -> str:
-    pos = ", ".join(f"{v:.2f}" for v in s.pos_m)
-    tgt = "none" if s.target_m is None else ", ".join(f"{v:.2f}" for v in s.target_m)
-    return f"{s.id}: {s.mode} at ({pos}) target ({tgt}) r {s.radius_m:g} seq {s.seq} neighbours {list(s.neighbours)}"

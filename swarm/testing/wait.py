@@ -7,9 +7,12 @@ what it was waiting for and what it saw last, so that the failure explains itsel
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from typing import TypeVar
+
+from swarm.messages import StateMsg
 
 T = TypeVar("T")
 
@@ -63,3 +66,18 @@ def wait_until(
         except Exception as exc:  # the description must not hide the timeout itself
             msg += f"\n(could not describe the fleet: {exc!r})"
     raise WaitTimeout(msg)
+
+
+def arrival_error_m(s: StateMsg) -> float:
+    """How far `s` is from having arrived (m): off its target's circle, or its speed (m/s); inf without a target."""
+    if s.target_m is None:
+        return math.inf
+    d = math.hypot(s.pos_m[0] - s.target_m[0], s.pos_m[1] - s.target_m[1])
+    return max(abs(d - s.radius_m), math.hypot(s.vel_mps[0], s.vel_mps[1]))
+
+
+def state_line(s: StateMsg) -> str:
+    """One line of what a state says: mode, position, target, radius, sequence number and neighbours."""
+    pos = ", ".join(f"{v:.2f}" for v in s.pos_m)
+    tgt = "none" if s.target_m is None else ", ".join(f"{v:.2f}" for v in s.target_m)
+    return f"{s.id}: {s.mode} at ({pos}) target ({tgt}) r {s.radius_m:g} seq {s.seq} neighbours {list(s.neighbours)}"

@@ -15,7 +15,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 # The operator's side (the command, the launcher, the test kit): may reach into agents/ to run them.
-OPERATOR = {"swarm.cli", "swarm.cli_record", "swarm.cli_run", "swarm.launch", "swarm.testing"}
+OPERATOR = {"swarm.cli", "swarm.cli_record", "swarm.cli_run", "swarm.launch", "swarm.launch_processes", "swarm.testing"}
 TOOLS = {*OPERATOR, "swarm.cli_fleet", "swarm.fleet"}
 
 
