@@ -191,17 +191,16 @@ def open_agent_session(
     ``tls/``). Returns the session and the endpoints it listens on.
     """
     proto = "tls" if security else "tcp"
+    common: dict[str, Any] = {
+        "multicast": multicast,
+        "zenoh_config": zenoh_config,
+        "lease_ms": lease_ms,
+        "security": security,
+    }
     if mode == "client":
         if not connect:
             raise ValueError("--mode client needs --connect ROUTER_ENDPOINT (one or more)")
-        cfg = build_config(
-            mode="client",
-            connect=connect,
-            multicast=multicast,
-            zenoh_config=zenoh_config,
-            lease_ms=lease_ms,
-            security=security,
-        )
+        cfg = build_config(mode="client", connect=connect, **common)
         try:
             return open_session(cfg), []
         except Exception as exc:
@@ -218,30 +217,13 @@ def open_agent_session(
             own = [ep]
             peers = [c for c in (connect or []) if c != ep]
             try:
-                cfg = build_config(
-                    mode="peer",
-                    listen=own,
-                    connect=peers,
-                    multicast=multicast,
-                    zenoh_config=zenoh_config,
-                    lease_ms=lease_ms,
-                    security=security,
-                )
-                return open_session(cfg), own
+                return open_session(build_config(mode="peer", listen=own, connect=peers, **common)), own
             except ValueError:
                 raise
             except Exception as exc:  # the port was taken between the probe and the bind
                 last = exc
         raise RuntimeError(f"could not listen on any seed port or an ephemeral one: {last}")
-    cfg = build_config(
-        mode="peer",
-        listen=listen,
-        connect=connect,
-        multicast=multicast,
-        zenoh_config=zenoh_config,
-        lease_ms=lease_ms,
-        security=security,
-    )
+    cfg = build_config(mode="peer", listen=listen, connect=connect, **common)
     try:
         return open_session(cfg), list(listen)
     except Exception as exc:
