@@ -6,6 +6,7 @@ How the pieces fit:
   neighbourhood         what an agent knows of the others (latest state per peer, staleness)
   obstacles             the obstacle map and what an agent senses of it
   scenario, metrics     scenario files and the scores of a run; plots draws them
+  events, placement     a scenario's events (wire messages, typed records) and its starts and sites
   bus                   the transport seam (zenoh_bus: over Zenoh; memory_bus: in memory, for tests)
   transport, options    Zenoh sessions and their configuration; the shared command-line options
   fleet                 the operator's Python API (`swarm.Fleet`)

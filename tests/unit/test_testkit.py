@@ -206,3 +206,27 @@ def test_the_numba_warm_up_is_skipped_only_when_every_cached_module_has_a_fresh_
     st = kernels.stat()
     os.utime(kernels, (st.st_atime, index.stat().st_mtime + 60))  # the source changed since
     assert not agent.numba_cache_looks_warm()
+
+
+@pytest.mark.timeout(60)
+def test_a_process_set_names_the_logs_shows_who_exited_and_stops_the_rest(tmp_path: Path) -> None:
+    from swarm.testing.processes import ProcessSet
+
+    ps = ProcessSet(tmp_path, "t-probe")
+    quits = ps.spawn("tool", [sys.executable, "-c", "print('bye'); raise SystemExit(3)"], {})
+    stays = ps.spawn("tool", [sys.executable, "-c", "import time; print('ready', flush=True); time.sleep(60)"], {})
+    try:
+        assert (ps.log_path("tool"), ps.log_path("other")) == (tmp_path / "tool-2.log", tmp_path / "other.log")
+        wait_until(lambda: quits.poll() is not None and "ready" in (tmp_path / "tool-1.log").read_text(), 30.0, "both")
+        assert ps.running() == [stays.pid]
+        assert ps.exited() == [f"tool (pid {quits.pid}) exited with code 3; tool.log ends:", "    bye"]
+        assert [name for name, _tail in ps.log_tails()] == ["tool.log", "tool-1.log"]
+        assert "----- tool.log\nbye" in ps.logs() and "----- tool-1.log\nready" in ps.logs()
+        ps.close()
+        assert ps.running() == [] and stays.returncode == -signal.SIGTERM
+        with pytest.raises(RuntimeError, match="t-probe is closed"):
+            ps.spawn("late", [sys.executable, "-c", "pass"], {})
+    finally:
+        if stays.poll() is None:
+            stays.kill()
+            stays.wait()
