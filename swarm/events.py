@@ -1,14 +1,16 @@
 """Scenario events: what a scenario file asks for, what goes on the wire, and what a recording keeps.
 
 Each event kind is one model that knows its two translations: `messages(...)` gives the (key,
-payload) samples an operator would put (docs/contract.md sections 4 and 7), and `record(...)` writes
-into a `Recording` the typed record the metrics and plots read. The lockstep simulator, `swarm
-launch` and the recording reader all go through `event_messages` and `record_event` below, so a new
-kind is one scenario model (with those two methods) and, if it must be scored, one record model.
+payload) samples an operator would put (docs/contract.md sections 4 and 5), and `record(...)` writes
+into a `Recording` the typed record the metrics and plots read. The lockstep simulator and `swarm
+launch` both go through `event_messages` and `record_event` below; the recording reader validates
+what it reads with `parse_record`. A new kind is one scenario model with those two methods, added
+to `Event`, and the record model it writes, added to `EventRecord` (tests/unit/test_events.py checks
+that every kind has both).
 
 A record is a frozen pydantic model whose fields are the JSON object of the /swarm/events channel
-(docs/contract.md section 9): `to_json()` writes it, `parse_record()` validates one read back. It can
-be read like that object as well (`ev["kind"]`, `ev.get("agent")`).
+(docs/contract.md section 11.9): `to_json()` writes it, `parse_record()` validates one read back.
+It can be read like that object as well (`ev["kind"]`, `ev.get("agent")`).
 """
 
 from __future__ import annotations
