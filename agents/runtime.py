@@ -40,16 +40,7 @@ from swarm import keys
 from swarm.bus import Entity, Inbox, PendingGet, Publisher, QoS, Query, Sample, Transport
 from swarm.messages import STATE_ENCODING, StatsMsg, encode
 
-__all__ = [
-    "HEALTH_LOG_S",
-    "AgentRuntime",
-    "LinkOptions",
-    "StateParser",
-    "open_runtime_session",
-    "parse_state",
-    "run_agent",
-    "shared_state_parser",
-]
+__all__ = ["AgentRuntime", "LinkOptions", "StateParser", "open_runtime_session", "run_agent", "shared_state_parser"]
 
 log = logging.getLogger("swarm.agent")
 

@@ -27,14 +27,7 @@ from typing import Any, TypeVar
 from swarm.fleet import Fleet, FleetError
 from swarm.messages import StateMsg
 from swarm.processes import signal_group, wait_or_kill
-from swarm.testing.agent import (
-    LOG_TAIL_LINES,
-    AgentProcess,
-    config_toml,
-    log_tail,
-    safe_spread,
-    warm_numba_cache,
-)
+from swarm.testing.agent import LOG_TAIL_LINES, AgentProcess, config_toml, log_tail, safe_spread, warm_numba_cache
 from swarm.testing.processes import ProcessSet
 from swarm.testing.wait import WaitTimeout, arrival_error_m, state_line, wait_until
 from swarm.transport import SEED_HOST, free_port

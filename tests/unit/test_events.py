@@ -6,12 +6,15 @@ import json
 import typing
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from swarm import keys
 from swarm.events import (
     Event,
     EventRecord,
     FormationRecord,
+    LandRecord,
     ObstacleRecord,
     PushRecord,
     ScenarioEvent,
@@ -23,6 +26,7 @@ from swarm.events import (
 from swarm.messages import decode_command, decode_obstacle
 from swarm.metrics import Recording
 from swarm.scenario import Scenario
+from tests.strategies import coords, finite, names, radii, vec2, vec3, vel3
 
 EVENT_MODELS = typing.get_args(typing.get_args(Event)[0])
 RECORD_MODELS = typing.get_args(typing.get_args(EventRecord)[0])
@@ -50,8 +54,11 @@ def scn() -> Scenario:
             "fleet": "evf",
             "agents": {
                 "placement": "list",
-                "list": [{"id": "a0", "x0_m": -1.0, "y0_m": 0.0}, {"id": "a1", "x0_m": 1.0, "y0_m": 0.0},
-                         {"id": "a2", "x0_m": 0.0, "y0_m": 1.5}],  # fmt: skip
+                "list": [
+                    {"id": "a0", "x0_m": -1.0, "y0_m": 0.0},
+                    {"id": "a1", "x0_m": 1.0, "y0_m": 0.0},
+                    {"id": "a2", "x0_m": 0.0, "y0_m": 1.5},
+                ],  # fmt: skip
             },
             "events": ONE_OF_EACH,
         }
@@ -168,3 +175,26 @@ def test_add_event_builds_the_typed_record_and_refuses_a_bad_one() -> None:
     assert rec.events[1] == TargetRecord(t_s=2.0, x_m=1.0, y_m=2.0) and isinstance(rec.events[1].x_m, float)
     with pytest.raises(ValueError):
         rec.add_event(3.0, "push")  # a push names its agent
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.one_of(
+        st.builds(
+            TargetRecord, t_s=finite, x_m=coords, y_m=coords, radius_m=st.none() | radii, agent=st.none() | names
+        ),
+        st.builds(PushRecord, t_s=finite, agent=names, dpos_m=vec3, dvel_mps=vel3),
+        st.builds(ObstacleRecord, t_s=finite, oid=names, shape=st.sampled_from(["circle", "segment", "remove"])),
+        st.builds(LandRecord, t_s=finite, agent=st.none() | names),
+        st.builds(
+            FormationRecord,
+            t_s=finite,
+            shape=st.sampled_from(["lattice", "ring", "antipodes", "random"]),
+            centre_m=vec2,
+            pitch_m=radii,
+            sites=st.dictionaries(names, vec2, max_size=5),
+        ),
+    )
+)
+def test_any_record_comes_back_from_its_json_the_same(ev: EventRecord) -> None:
+    assert parse_record(json.loads(json.dumps(ev.to_json()))) == ev
