@@ -35,6 +35,12 @@ class AgentConfig(BaseModel):
         description="a late neighbour is planned with, with its uncertainty, until its state is this old; "
         "then it counts as lost in health (docs/network.md)",
     )
+    lost_s: float = Field(
+        10.0,
+        gt=0,
+        description="a neighbour silent for longer than keep_s, or gone from liveliness, while it flew within range "
+        "is still kept clear of, with its growing uncertainty, until it is heard again or this long (docs/network.md)",
+    )
     peer_speed_mps: float = Field(
         1.2, gt=0, le=100, description="bound of a neighbour's speed, for how far a late one could be [m/s]"
     )
@@ -104,6 +110,8 @@ class AgentConfig(BaseModel):
             )
         if self.hold_uncertainty_m <= self.slow_uncertainty_m:
             raise ValueError("hold_uncertainty_m must be above slow_uncertainty_m")
+        if self.lost_s < self.keep_s:
+            raise ValueError(f"lost_s = {self.lost_s:g} s is shorter than keep_s = {self.keep_s:g} s")
         if self.keep_s < self.stale_s:
             raise ValueError(f"keep_s = {self.keep_s:g} s is shorter than stale_s = {self.stale_s:g} s")
         if self.params.tau_s < control_dt - 1e-12:

@@ -154,6 +154,7 @@ class AgentCore:
         self.last_fleet_cmd: tuple[str, bytes] | None = None  # (key, payload) of the fleet command in force
         self.last_heard: dict[str, StateMsg] = {}  # each peer's newest state, kept after it departs
         self._departed: dict[str, float] = {}  # departed peer -> when (its last state is forgotten later)
+        self._lost: dict[str, float] = {}  # peer gone from liveliness while it flew near -> when (docs/network.md)
         self._pos = self.vehicle.pos_w
         if cfg.auto_takeoff:
             self._start_takeoff(cfg.takeoff_z_m)
@@ -187,6 +188,9 @@ class AgentCore:
         if msg.id != self.cfg.id:  # our own publication comes back through Zenoh's local delivery
             if self.table.update(msg, now_s, min(max(transit_s, 0.0), self.cfg.max_transit_s)):
                 self.last_heard[msg.id] = msg
+                lost_at = self._lost.get(msg.id) if self._lost else None
+                if lost_at is not None and now_s - lost_at > self.cfg.stale_s:  # heard again: it is back
+                    self._lost.pop(msg.id, None)
 
     def remembered(self, agent_id: str) -> StateMsg | None:
         """The newest state heard of `agent_id`, also after it departed (for MISSION_KEEP_S).
@@ -222,15 +226,24 @@ class AgentCore:
         if agent_id != self.cfg.id:
             self.members.add(agent_id)
             self.table.readmit(agent_id)
+            self._lost.pop(agent_id, None)
 
     def peer_left(self, agent_id: str, now_s: float) -> None:
         """Liveliness said `agent_id` is gone: it leaves the neighbourhood at once.
 
         A state of it that was still on its way when the DELETE came does not bring it back (for
-        `stale_s`).
+        `stale_s`). But a peer that was flying within range when it went is *lost*, not absent: its
+        process may have stopped or its link broken while the vehicle is still in the air. It is kept
+        clear of, with the uncertainty of its age, until it is heard again or `lost_s` has passed; it is
+        no longer one of `neighbours` (docs/network.md).
         """
         self.members.discard(agent_id)
-        self.table.remove(agent_id, now_s, hold_s=self.cfg.stale_s)
+        cfg = self.cfg
+        x, y = self.position_xy
+        if self.table.flying_near(agent_id, x, y, self.params.range_m, now_s, cfg.keep_s):
+            self._lost[agent_id] = now_s
+        else:
+            self.table.remove(agent_id, now_s, hold_s=cfg.stale_s)
         self._departed[agent_id] = now_s
         for gone in [a for a, t in self._departed.items() if now_s - t > MISSION_KEEP_S]:
             del self._departed[gone]
@@ -383,8 +396,13 @@ class AgentCore:
         # late neighbours are kept (until keep_s), with the uncertainty of their age, unless they left
         # hearing (docs/network.md)
         cfg = self.cfg
+        for gone, t in list(self._lost.items()):  # list(): a state callback may change it meanwhile
+            if now_s - t > cfg.lost_s:
+                self._lost.pop(gone, None)
+                self.table.remove(gone, now_s, hold_s=cfg.stale_s)
         view = self.table.around(
-            x, y, self.params.range_m, now_s, cfg.keep_s, cfg.peer_speed_mps, stale_s=cfg.stale_s, hear_m=cfg.hear_m
+            x, y, self.params.range_m, now_s, cfg.keep_s, cfg.peer_speed_mps,
+            stale_s=cfg.stale_s, hear_m=cfg.hear_m, lost_s=cfg.lost_s,
         )
         ids, nbr, goals = view.ids, view.pos_m, view.goal_m
         obs = self.obstacles.sensed_points(x, y, self.params.d_obs_m)
@@ -415,7 +433,9 @@ class AgentCore:
         self.plans += 1
         h = h * self.health.speed  # slow, or hold, while the picture is too uncertain
         self.ref_m[0], self.ref_m[1] = x + h[0], y + h[1]  # eq. 8
-        self.neighbours = tuple(ids)
+        # the neighbours planned with; lost ones (too old, or gone from liveliness) are only kept clear of
+        lost, keep_s = self._lost, cfg.keep_s
+        self.neighbours = tuple(a for a, age in zip(ids, view.age_s, strict=True) if age <= keep_s and a not in lost)
         self._last_plan_s = now_s
 
     # -- output -------------------------------------------------------------------------------

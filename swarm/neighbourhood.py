@@ -165,6 +165,7 @@ class NeighbourTable:
         reach_mps: float,
         stale_s: float = float("inf"),
         hear_m: float = float("inf"),
+        lost_s: float = 0.0,
     ) -> PeerView:
         """Every peer that could be within `range_m` of (x, y) now (late peers are kept, docs/network.md).
 
@@ -173,6 +174,8 @@ class NeighbourTable:
         followed along its velocity for `stale_s`, lies farther than `hear_m` from (x, y). Within
         `hear_m` every peer is heard while the network works, so that silence is explained by distance,
         not by a failure; a peer that falls silent nearer is kept, with the uncertainty of its age.
+        A peer silent for longer than `keep_s` is still kept while it is *lost*: last heard within
+        `range_m`, not landed, and silent for at most `lost_s`.
         """
         with self._lock:
             n = len(self._ids)
@@ -182,13 +185,25 @@ class NeighbourTable:
             age = now_s - self.seen_s[:n]
             reach = range_m + reach_mps * np.maximum(age, 0.0)
             d2 = (p[:, 0] - x_m) ** 2 + (p[:, 1] - y_m) ** 2
-            keep = (d2 <= reach * reach) & (now_s - self.rx_s[:n] <= keep_s)
+            silent = now_s - self.rx_s[:n]
+            keep = (d2 <= reach * reach) & (silent <= keep_s)
+            if lost_s > keep_s:
+                keep |= (silent > keep_s) & (silent <= lost_s) & (d2 <= range_m * range_m) & ~self.landed[:n]
             if hear_m < float("inf"):
                 v = self.vel_mps[:n]
                 ex, ey = p[:, 0] + v[:, 0] * stale_s - x_m, p[:, 1] + v[:, 1] * stale_s - y_m
-                left = (now_s - self.rx_s[:n] > stale_s) & (ex * ex + ey * ey > hear_m * hear_m)
+                left = (silent > stale_s) & (ex * ex + ey * ey > hear_m * hear_m)
                 keep &= ~left
             return self._view(np.flatnonzero(keep), now_s)
+
+    def flying_near(self, agent_id: str, x_m: float, y_m: float, range_m: float, now_s: float, keep_s: float) -> bool:
+        """Whether `agent_id` was last heard within `keep_s`, within `range_m` of (x, y), and not landed."""
+        with self._lock:
+            i = self._slot.get(agent_id)
+            if i is None:
+                return False
+            d2 = (self.pos_m[i, 0] - x_m) ** 2 + (self.pos_m[i, 1] - y_m) ** 2
+            return bool(d2 <= range_m * range_m and now_s - self.rx_s[i] <= keep_s and not self.landed[i])
 
     def lost_near(self, x_m: float, y_m: float, range_m: float, now_s: float, keep_s: float) -> int:
         """How many held peers were last heard within `range_m` of (x, y), longer than `keep_s` ago."""

@@ -164,7 +164,11 @@ def test_takeoff_fly_land() -> None:
 
 
 def test_late_neighbours_are_kept_until_keep_s_and_departed_ones_leave() -> None:
-    """A late state is planned with (docs/network.md) and counted in health; past keep_s it is lost."""
+    """A late state is planned with (docs/network.md) and counted in health; past keep_s it is lost.
+
+    A lost peer is still kept clear of (its uncertainty holds this agent) until lost_s; one gone from
+    liveliness while it flew near is lost too, and leaves the table after lost_s.
+    """
     core = make_core()
     t = fly(core, 3.0)
     core.peer_joined("uav1")
@@ -175,14 +179,19 @@ def test_late_neighbours_are_kept_until_keep_s_and_departed_ones_leave() -> None
     assert core.cfg.stale_s < late_s - 0.2
     t = fly(core, late_s - 0.2, t)  # no new state for longer than stale_s: late, not absent
     assert core.neighbours == ("uav1",) and core.health.late == 1 and core.health.uncertainty_m > 0.5
-    t = fly(core, core.cfg.keep_s, t)  # older than keep_s: lost, and said so
-    assert core.neighbours == () and core.health.lost == 1
+    t = fly(core, core.cfg.keep_s, t)  # older than keep_s: lost, and said so, but still kept clear of
+    assert core.neighbours == () and core.health.lost == 1 and core.health.speed == 0.0
     core.handle_state("swarm/demo/state/0/0/uav1", encode(state(seq=1, t_s=2.0, pos_m=(1.5, 0.0, 1.0))), t)
     t = fly(core, 0.2, t)
-    assert core.neighbours == ("uav1",)
-    core.peer_left("uav1", t)
+    assert core.neighbours == ("uav1",) and core.health.speed == 1.0
+    core.peer_left("uav1", t)  # gone from liveliness while flying 1.5 m away: lost, not absent
     t = fly(core, 0.2, t)
-    assert core.neighbours == () and "uav1" not in core.table
+    assert core.neighbours == () and "uav1" in core.table
+    t = fly(core, core.cfg.lost_s, t)
+    assert core.neighbours == () and "uav1" not in core.table and core.health.speed == 1.0
+    core.handle_state("swarm/demo/state/0/0/uav2", encode(state(id="uav2", pos_m=(2.9, 0.0, 0.0), mode="landed")), t)
+    core.peer_left("uav2", t)  # a landed peer leaves at once
+    assert "uav2" not in core.table
 
 
 def test_a_state_that_comes_after_its_peers_departure_does_not_bring_it_back() -> None:
@@ -195,7 +204,7 @@ def test_a_state_that_comes_after_its_peers_departure_does_not_bring_it_back() -
     core.peer_left("uav1", t)
     core.handle_state(at, encode(state(seq=2, t_s=1.1, pos_m=(1.5, 0.0, 1.0))), t + 0.01)
     t = fly(core, 0.2, t)
-    assert core.neighbours == () and "uav1" not in core.table
+    assert core.neighbours == ()  # kept clear of while lost, but no neighbour
     core.peer_joined("uav1")  # it came back: heard at once
     core.handle_state(at, encode(state(seq=0, t_s=5.0, pos_m=(1.5, 0.0, 1.0))), t)
     t = fly(core, 0.2, t)
