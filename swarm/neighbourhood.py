@@ -47,6 +47,7 @@ class NeighbourTable:
         self.seq = np.zeros(capacity, dtype=np.int64)  # (cap,)
         self.goal_m = np.full((capacity, 3), np.nan)  # (cap, 3) the peer's target x, y and radius; NaN: none
         self.landed = np.zeros(capacity, dtype=bool)  # (cap,) the peer's mode is "landed"
+        self.left = np.zeros(capacity, dtype=bool)  # (cap,) fell silent out of hearing (``around``), until heard
         self._gone: dict[str, float] = {}  # departed peer id -> until when its late states are refused
         self._lock = threading.Lock()
 
@@ -98,6 +99,7 @@ class NeighbourTable:
         else:
             self.goal_m[i, 0], self.goal_m[i, 1], self.goal_m[i, 2] = tgt[0], tgt[1], msg.radius_m
         self.landed[i] = msg.mode == "landed"
+        self.left[i] = False
         return True
 
     def remove(self, agent_id: str, now_s: float = 0.0, hold_s: float = 0.0) -> None:
@@ -138,6 +140,7 @@ class NeighbourTable:
                 self.seq,
                 self.goal_m,
                 self.landed,
+                self.left,
             ):
                 arr[i] = arr[last]
         self._ids.pop()
@@ -174,8 +177,9 @@ class NeighbourTable:
         followed along its velocity for `stale_s`, lies farther than `hear_m` from (x, y). Within
         `hear_m` every peer is heard while the network works, so that silence is explained by distance,
         not by a failure; a peer that falls silent nearer is kept, with the uncertainty of its age.
-        A peer silent for longer than `keep_s` is still kept while it is *lost*: last heard within
-        `range_m`, not landed, and silent for at most `lost_s`.
+        That judgement is kept until the peer is heard again. A peer silent for longer than `keep_s`
+        is still kept while it is *lost*: last heard within `range_m`, not landed, and silent for at
+        most `lost_s`.
         """
         with self._lock:
             n = len(self._ids)
@@ -190,10 +194,13 @@ class NeighbourTable:
             if lost_s > keep_s:
                 keep |= (silent > keep_s) & (silent <= lost_s) & (d2 <= range_m * range_m) & ~self.landed[:n]
             if hear_m < float("inf"):
+                # judged from where this agent is when the peer's silence passes stale_s, and kept until
+                # the peer is heard again: a peer that left is not a ghost when this agent later flies
+                # to where it was
                 v = self.vel_mps[:n]
                 ex, ey = p[:, 0] + v[:, 0] * stale_s - x_m, p[:, 1] + v[:, 1] * stale_s - y_m
-                left = (silent > stale_s) & (ex * ex + ey * ey > hear_m * hear_m)
-                keep &= ~left
+                self.left[:n] |= (silent > stale_s) & (ex * ex + ey * ey > hear_m * hear_m)
+                keep &= ~self.left[:n]
             return self._view(np.flatnonzero(keep), now_s)
 
     def flying_near(self, agent_id: str, x_m: float, y_m: float, range_m: float, now_s: float, keep_s: float) -> bool:
@@ -240,6 +247,6 @@ class NeighbourTable:
         return np.flatnonzero(near & (now_s - self.rx_s[:n] <= stale_s))
 
     def _grow(self) -> None:
-        for name in ("pos_m", "vel_mps", "rx_s", "sent_s", "seen_s", "seq", "goal_m", "landed"):
+        for name in ("pos_m", "vel_mps", "rx_s", "sent_s", "seen_s", "seq", "goal_m", "landed", "left"):
             arr = getattr(self, name)
             setattr(self, name, np.concatenate([arr, np.zeros_like(arr)]))

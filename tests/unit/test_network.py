@@ -116,13 +116,17 @@ def test_a_neighbour_that_left_hearing_is_no_ghost_but_one_silent_nearby_is() ->
     for pid, pos, vel in (("b", 3.1, 1.0), ("c", 2.0, 1.0), ("d", 2.9, 0.0)):
         table.update(st.model_copy(update={"id": pid, "pos_m": (pos, 0.0, 1.0), "vel_mps": (vel, 0.0, 0.0)}), 0.0)
     cfg = core.cfg
-    view = table.around(0.0, 0.0, 3.0, 1.5, cfg.keep_s, cfg.peer_speed_mps, stale_s=cfg.stale_s, hear_m=cfg.hear_m)
-    assert view.ids == ["c", "d"]  # c and d could be near and would be heard: their silence is a failure
     assert table.around(0.0, 0.0, 3.0, 1.5, cfg.keep_s, cfg.peer_speed_mps).ids == ["b", "c", "d"]
-    everything = AgentConfig(id="uav0", fleet="demo", state_filter="all")
-    assert everything.hear_m == float("inf")  # hearing everyone, no silence is explained by distance
     # before stale_s nobody is judged: a state in flight is not silence
     assert len(table.around(0.0, 0.0, 3.0, 0.4, cfg.keep_s, cfg.peer_speed_mps, cfg.stale_s, cfg.hear_m).ids) == 3
+    view = table.around(0.0, 0.0, 3.0, 1.5, cfg.keep_s, cfg.peer_speed_mps, stale_s=cfg.stale_s, hear_m=cfg.hear_m)
+    assert view.ids == ["c", "d"]  # c and d could be near and would be heard: their silence is a failure
+    # b left: that stays so when this agent flies to where b was, until b is heard again
+    assert table.around(3.6, 0.0, 3.0, 2.0, cfg.keep_s, cfg.peer_speed_mps, cfg.stale_s, cfg.hear_m).ids == ["c", "d"]
+    table.update(st.model_copy(update={"id": "b", "seq": 1, "t_s": 2.0, "pos_m": (3.0, 0.0, 1.0)}), 2.0)
+    assert "b" in table.around(3.6, 0.0, 3.0, 2.0, cfg.keep_s, cfg.peer_speed_mps, cfg.stale_s, cfg.hear_m).ids
+    everything = AgentConfig(id="uav0", fleet="demo", state_filter="all")
+    assert everything.hear_m == float("inf")  # hearing everyone, no silence is explained by distance
 
 
 def test_an_old_state_without_health_decodes() -> None:
