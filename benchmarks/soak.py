@@ -1,16 +1,27 @@
 """Soak: real agent processes for minutes, with random kill -9 + restart and operator commands throughout.
 
 20 agents (`--agents`) behind one `swarm router` on loopback, for `--minutes` (10). Every `--kill-every`
-seconds a random agent is killed with SIGKILL and restarted (it must resume the fleet's mission,
-docs/network.md); every `--cmd-every` seconds the operator sends a fleet target (a new point, the
-default formation radius) and waits up to `--wait` s for every live agent to show its command id.
-The states are sampled at ~5 Hz for the smallest separation of flying agents.
+seconds one of the first `--victims` agents (default half), chosen at random, is killed with SIGKILL
+and restarted (it must resume the fleet's mission, docs/network.md); the others live the whole run,
+so that their memory can be followed over all of it. Every `--cmd-every` seconds the operator sends a
+fleet target (a new point, the default formation radius) and waits up to `--wait` s for every live
+agent to show its command id.
 
-Reports: RSS of the agents that lived the whole run (first sample after warm-up vs last) and of the
-router, commands acknowledged by every live agent, restarted agents that resumed the target in force,
-pair samples below c. Writes benchmarks/results/soak.json.
+A restarted agent's simulated vehicle starts (landed) where its last state was (`--resume last`):
+the simulated vehicle lives in the agent's process, and a real vehicle whose autonomy restarts does
+not go back to its start position. `--resume start` puts it back at its start, where a peer may fly.
 
-    python benchmarks/soak.py [--minutes 10] [--agents 20] [--kill-every 5] [--cmd-every 4]
+Separation: every state the fleet publishes is received (a subscription) and the newest state of
+each flying agent, if at most 0.15 s old, is checked pairwise at 10 Hz throughout, also while the
+soak waits for a restart or a command. Each pair below c is listed with how long ago each of the two
+agents was (re)started.
+
+Memory: the RSS of every agent that lives the whole run, of the router and of this process (the
+operator) is sampled every `--rss-every` s; the growth is from the first sample after `--warmup` s
+(120, at most half the run: imports, JIT caches and Zenoh's buffers fill the first minute) to the
+last, and also from the first sample. Writes benchmarks/results/soak.json.
+
+    python benchmarks/soak.py [--minutes 10] [--agents 20] [--victims 10] [--kill-every 5] [--cmd-every 4]
 """
 
 from __future__ import annotations
@@ -18,8 +29,10 @@ from __future__ import annotations
 import argparse
 import itertools
 import math
+import os
 import random
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -30,58 +43,142 @@ from swarm.params import PlannerParams
 from swarm.testing.harness import SwarmFleet, WaitTimeout
 
 
-def min_separation_m(states: dict) -> float:
-    """Smallest horizontal distance between two flying agents in one set of states."""
-    xy = [s.pos_m[:2] for s in states.values() if s.mode == "flying"]
-    return min((math.dist(a, b) for a, b in itertools.combinations(xy, 2)), default=math.inf)
+class Proximity:
+    """Every state the fleet publishes (a subscription), sampled at `rate_hz` for pairs closer than c.
+
+    At each sample the newest state of each agent is taken if it is at most `fresh_s` old (wall
+    clock: one host) and the agent is flying; a killed agent's last state ages out within `fresh_s`.
+    At 20 Hz per agent and 0.15 s of freshness, a position is at most about 0.2 m from where the agent is.
+    """
+
+    def __init__(self, c_m: float, t0: float, rate_hz: float = 10.0, fresh_s: float = 0.15) -> None:
+        self.c_m, self.t0, self.period_s, self.fresh_s = c_m, t0, 1.0 / rate_hz, fresh_s
+        self.latest: dict[str, tuple[float, float, float, str]] = {}  # id -> (t_s, x, y, mode)
+        self.samples, self.below_c, self.closest = 0, 0, math.inf
+        self.close: list[dict] = []
+        self.started: dict[str, float] = {}  # id -> when its current process was started (monotonic)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="proximity", daemon=True)
+
+    def on_state(self, s: object) -> None:
+        with self._lock:
+            self.latest[s.id] = (s.t_s, s.pos_m[0], s.pos_m[1], s.mode)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period_s):
+            now = time.time()
+            with self._lock:
+                fly = {a: (x, y) for a, (t, x, y, m) in self.latest.items()
+                       if m == "flying" and now - t <= self.fresh_s}
+            self.samples += 1
+            below = False
+            for a, b in itertools.combinations(sorted(fly), 2):
+                d = math.dist(fly[a], fly[b])
+                self.closest = min(self.closest, d)
+                if d < self.c_m:
+                    below = True
+                    t = time.monotonic()
+                    self.close.append({"t_s": round(t - self.t0, 1), "pair": [a, b], "d_m": round(d, 3),
+                                       "since_start_s": [round(t - self.started.get(a, self.t0), 1),
+                                                         round(t - self.started.get(b, self.t0), 1)]})
+            self.below_c += below
+
+
+def latest_xy(prox: Proximity, aid: str) -> tuple[float, float] | None:
+    """The position of the newest state of `aid` heard, if any."""
+    with prox._lock:
+        st = prox.latest.get(aid)
+    return None if st is None else (float(st[1]), float(st[2]))
 
 
 def rss_mib(pid: int) -> float | None:
     return proc_mem_mib(pid)[0]
 
 
+def growth_pct(series: list[tuple[float, float]], from_s: float) -> float | None:
+    """RSS growth in % from the first sample at or after `from_s` to the last sample of a series."""
+    later = [v for t, v in series if t >= from_s]
+    return round(100.0 * (series[-1][1] / later[0] - 1.0), 2) if later and later[0] else None
+
+
+def median(xs: list[float]) -> float | None:
+    xs = sorted(x for x in xs if x is not None)
+    return xs[len(xs) // 2] if xs else None
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--agents", type=int, default=20)
+    ap.add_argument("--victims", type=int, default=None,
+                    help="how many of the agents may be killed (default half); the others live the whole run")
     ap.add_argument("--kill-every", type=float, default=5.0, help="seconds between kill -9 + restart")
     ap.add_argument("--cmd-every", type=float, default=4.0, help="seconds between operator commands")
     ap.add_argument("--wait", type=float, default=5.0, help="seconds a command may take to be acknowledged")
+    ap.add_argument("--rss-every", type=float, default=30.0, help="seconds between RSS samples")
+    ap.add_argument("--warmup", type=float, default=120.0,
+                    help="seconds of warm-up before the RSS growth is measured (at most half the run)")
+    ap.add_argument("--resume", choices=("last", "start"), default="last",
+                    help="where a restarted agent's simulated vehicle resumes: its last state's position, or its start")
     ap.add_argument("--seed", type=int, default=0)
     add_out_option(ap, "soak")
     args = ap.parse_args()
     rng = random.Random(args.seed)
     c_m = PlannerParams().c_m
-    out: dict = {"meta": run_meta(), "agents": args.agents, "minutes": args.minutes}
+    n_victims = args.agents // 2 if args.victims is None else max(1, min(args.agents, args.victims))
+    run_s = 60.0 * args.minutes
+    warmup_s = min(args.warmup, run_s / 2)
+    out: dict = {"meta": run_meta(), "agents": args.agents, "minutes": args.minutes, "victims": n_victims,
+                 "resume": args.resume}
     with tempfile.TemporaryDirectory(prefix="soak-") as tmp, SwarmFleet(Path(tmp), router=True) as fleet:
         ids = fleet.start_fleet(args.agents, timeout_s=120.0)
-        time.sleep(5.0)  # let the heaps settle after warm-up before the first RSS sample
+        victims = ids[:n_victims]
         pids0 = {a: fleet.agent(a).pid for a in ids}
-        rss0 = {a: rss_mib(p) for a, p in pids0.items()}
         router_pid = fleet._router.pid if fleet._router is not None else None
-        router0 = rss_mib(router_pid) if router_pid else None
-        t_end = time.monotonic() + 60.0 * args.minutes
-        next_kill = time.monotonic() + args.kill_every
-        next_cmd = time.monotonic()
+        procs = {**{a: p for a, p in pids0.items()}, "router": router_pid, "operator": os.getpid()}
+        rss: dict[str, list[tuple[float, float]]] = {k: [] for k in procs}
+        t0 = time.monotonic()
+        t_end = t0 + run_s
+        next_kill = t0 + args.kill_every
+        next_cmd = t0
+        next_rss = t0
         commands: list[dict] = []
         restarts: list[dict] = []
-        below_c, samples, closest = 0, 0, math.inf
+        prox = Proximity(c_m, t0)
+        prox.started = {a: t0 for a in ids}
+        fleet.client.subscribe(prox.on_state)
+        prox.start()
         target = None
         while time.monotonic() < t_end:
             now = time.monotonic()
+            if now >= next_rss:
+                for k, pid in procs.items():
+                    if pid is not None and (k not in pids0 or fleet.agent(k).pid == pid):
+                        v = rss_mib(pid)
+                        if v is not None:
+                            rss[k].append((round(now - t0, 1), v))
+                next_rss = now + args.rss_every
             if now >= next_cmd:
                 x, y = rng.uniform(-4, 4), rng.uniform(-4, 4)
                 res = fleet.client.set_target(x, y, wait_s=args.wait)
                 target = (res.cmd_id, x, y)
-                commands.append(
-                    {"t_s": round(now - t_end + 60 * args.minutes, 1), "ok": res.ok, "missing": res.missing}
-                )
+                commands.append({"t_s": round(now - t0, 1), "ok": res.ok, "missing": res.missing})
                 next_cmd = time.monotonic() + args.cmd_every
             if now >= next_kill:
-                victim = rng.choice(ids)
+                victim = rng.choice(victims)
                 fleet.kill(victim)
+                at = latest_xy(prox, victim) if args.resume == "last" else None
                 try:
-                    fleet.restart(victim, timeout_s=60.0)
+                    fleet.restart(victim, timeout_s=60.0, at_m=at)
+                    prox.started[victim] = time.monotonic()
                     st = fleet.wait_until(
                         lambda v=victim: (s := fleet.client.states().get(v)) is not None and s.cmd_id and s,
                         5.0,
@@ -90,36 +187,42 @@ def main() -> None:
                     resumed = target is not None and st.cmd_id == target[0]
                 except WaitTimeout:
                     resumed = False
-                restarts.append({"agent": victim, "resumed": resumed})
+                restarts.append({"t_s": round(now - t0, 1), "agent": victim, "resumed": resumed,
+                                 "at_m": None if at is None else [round(at[0], 3), round(at[1], 3)]})
                 next_kill = time.monotonic() + args.kill_every
-            states = fleet.client.states(timeout_s=0.5)
-            d = min_separation_m(states)
-            samples += 1
-            closest = min(closest, d)
-            below_c += d < c_m
-            time.sleep(0.2)
+            time.sleep(0.1)
+        prox.stop()
         survivors = [a for a in ids if fleet.agent(a).pid == pids0[a]]
-        growth = [
-            (rss_mib(pids0[a]) or 0.0) / rss0[a] - 1.0 for a in survivors if rss0[a] and rss_mib(pids0[a]) is not None
-        ]
-        router1 = rss_mib(router_pid) if router_pid else None
+    growth = {k: growth_pct(v, warmup_s) for k, v in rss.items() if v}
+    growth_all = {k: growth_pct(v, 0.0) for k, v in rss.items() if v}
+    agents_growth = [growth[a] for a in survivors if a in growth]
     out |= {
         "commands": len(commands),
         "commands_acknowledged_by_all": sum(c["ok"] for c in commands),
         "restarts": len(restarts),
         "restarts_resumed": sum(r["resumed"] for r in restarts),
-        "state_samples": samples,
-        "samples_below_c": below_c,
-        "min_separation_m": None if math.isinf(closest) else round(closest, 3),
+        "state_samples": prox.samples,
+        "samples_below_c": prox.below_c,
+        "min_separation_m": None if math.isinf(prox.closest) else round(prox.closest, 3),
         "survivors": len(survivors),
-        "rss_growth_median_pct": round(100 * sorted(growth)[len(growth) // 2], 2) if growth else None,
-        "rss_growth_max_pct": round(100 * max(growth), 2) if growth else None,
-        "router_rss_mib": [router0, router1],
+        "rss_warmup_s": warmup_s,
+        "rss_growth_median_pct": median(agents_growth),
+        "rss_growth_max_pct": max((g for g in agents_growth if g is not None), default=None),
+        "rss_growth_from_start_median_pct": median([growth_all[a] for a in survivors if a in growth_all]),
+        "router_rss_growth_pct": growth.get("router"),
+        "operator_rss_growth_pct": growth.get("operator"),
+        "router_rss_mib": [round(rss["router"][0][1], 1), round(rss["router"][-1][1], 1)] if rss["router"] else None,
         "unacknowledged": [c for c in commands if not c["ok"]],
+        "close_approaches": prox.close,
+        "restart_log": restarts,
+        "rss_mib": {k: [[t, round(v, 2)] for t, v in ser] for k, ser in rss.items()
+                    if k in survivors or k in ("router", "operator")},
     }
     for k, v in out.items():
-        if k not in ("meta", "unacknowledged"):
-            print(f"{k:30} {v}")
+        if k not in ("meta", "unacknowledged", "close_approaches", "restart_log", "rss_mib"):
+            print(f"{k:34} {v}")
+    for c in prox.close:
+        print("below c:", c)
     print(f"wrote {write_json(args.out, out)}")
 
 

@@ -427,17 +427,26 @@ class SwarmFleet:
             )
         return a.proc.returncode
 
-    def restart(self, agent_id: str, timeout_s: float = READY_TIMEOUT_S) -> AgentProcess:
-        """Start the agent again where it started, with the same options; returns the new process.
+    def restart(
+        self, agent_id: str, timeout_s: float = READY_TIMEOUT_S, *, at_m: tuple[float, float] | None = None
+    ) -> AgentProcess:
+        """Start the agent again with the same options; returns the new process.
 
-        Stops it first if it runs (SIGTERM), waits until its token is gone, then waits until the new
-        process is a member and flying (WaitTimeout if not within `timeout_s`).
+        Its simulated vehicle starts landed where the agent first started, or at `at_m` (x, y) [m]:
+        the vehicle of a process that died does not move back to its start, so a test that kills an
+        agent in flight passes where its last state was. Stops it first if it runs (SIGTERM), waits
+        until its token is gone, then waits until the new process is a member and flying
+        (WaitTimeout if not within `timeout_s`).
         """
         old = self.agent(agent_id)
         if old.returncode is None:
             self.stop(agent_id)
         self.wait_until(lambda: agent_id not in self.members(), timeout_s, f"{agent_id}'s old token to go")
-        return self.start(agent_id, old.x0_m, old.y0_m, old.args, env=old.env, wait=True, timeout_s=timeout_s)
+        x0, y0 = at_m if at_m is not None else (old.x0_m, old.y0_m)
+        a = self.start(agent_id, x0, y0, old.args, env=old.env, wait=False)
+        a.x0_m, a.y0_m = old.x0_m, old.y0_m  # where it first started stays its start
+        self.wait_ready([agent_id], timeout_s)
+        return a
 
 
 def _arrival_error_m(s: StateMsg) -> float:
