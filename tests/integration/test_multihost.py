@@ -26,6 +26,7 @@ with the reason.
 
 from __future__ import annotations
 
+import bisect
 import itertools
 import json
 import math
@@ -68,13 +69,23 @@ HOST_OF = {aid: host for host, agents in START.items() for aid in agents}
 ALL = set(HOST_OF)
 
 # The operator inside a namespace: a Fleet client of the local router answering one JSON line per
-# request line on stdin (a process per query would cost a Python start-up each time).
+# request line on stdin (a process per query would cost a Python start-up each time). After "record"
+# it keeps every state it hears (20 Hz per agent); "recorded" hands them over and forgets them.
 OPERATOR = r"""
-import json, sys
+import json, sys, threading
 from swarm.cli import state_row
 from swarm.fleet import Fleet
 
 fleet = Fleet.connect(fleet=sys.argv[1], connect=[sys.argv[2]])
+rows, lock = [], threading.Lock()
+
+
+def on_state(s):  # every state heard on this host: (t_s, id, x, y, mode, late, lost)
+    h = s.health
+    with lock:
+        rows.append((s.t_s, s.id, s.pos_m[0], s.pos_m[1], s.mode, h.late if h else 0, h.lost if h else 0))
+
+
 print(json.dumps("ready"), flush=True)
 try:
     for line in sys.stdin:
@@ -83,6 +94,12 @@ try:
             out = fleet.members(timeout_s=1.0)
         elif op == "states":
             out = {a: state_row(s) for a, s in fleet.states(timeout_s=1.0).items()}
+        elif op == "record":
+            fleet.subscribe(on_state)
+            out = "recording"
+        elif op == "recorded":
+            with lock:
+                out, rows[:] = list(rows), []
         else:
             out = {a: {k: s[k] for k in ("members", "heard")} for a, s in fleet.stats(timeout_s=1.0).items()}
         print(json.dumps(out), flush=True)
@@ -184,6 +201,7 @@ class Cluster:
     hosts: dict[str, Host]
     fleet: SwarmFleet
     procs: list[subprocess.Popen[bytes]] = field(default_factory=list)
+    t0: float = 0.0  # when the first router was started (time.monotonic)
 
     @property
     def tmp(self) -> Path:
@@ -196,9 +214,11 @@ class Cluster:
         self.fleet.spawn(name, self.in_ns(host, sys.executable, *argv))
         return self.tmp / f"{name}.log"
 
-    def router(self, host: str, *connect: str) -> Path:
+    def router(self, host: str, *connect: str, lease_ms: int | None = None) -> Path:
         # --insecure: a router without keys listens only on loopback unless told; the veth is the test's own
         argv = ["-m", "swarm.cli", "router", "--listen", self.hosts[host].router, "--insecure"]
+        if lease_ms is not None:
+            argv += ["--lease-ms", str(lease_ms)]
         for ep in connect:
             argv += ["--connect", ep]
         return self.spawn(host, f"router-{host}", *argv)
@@ -288,14 +308,14 @@ def _veth_bytes(h: Host) -> tuple[int, int]:
     return st["rx"]["bytes"], st["tx"]["bytes"]
 
 
-def _square_errors(states: dict[str, dict[str, Any]]) -> tuple[float, float]:
+def _square_errors(states: dict[str, dict[str, Any]], target: tuple[float, float]) -> tuple[float, float]:
     """(formation error, target error): the worst side/diagonal deviation, the worst |d_ip - dd_ip|."""
     pos = {a: s["pos_m"][:2] for a, s in states.items()}
     form = 0.0
     for i, j in itertools.combinations(sorted(pos), 2):
         want = DD_IJ_M if HOST_OF[i] != HOST_OF[j] else DIAGONAL_M  # sides cross hosts, diagonals do not
         form = max(form, abs(math.dist(pos[i], pos[j]) - want))
-    tgt = max(abs(math.dist(p, TARGET) - RADIUS_M) for p in pos.values())
+    tgt = max(abs(math.dist(p, target) - RADIUS_M) for p in pos.values())
     return form, tgt
 
 
@@ -303,17 +323,17 @@ def _min_separation(states: dict[str, dict[str, Any]]) -> float:
     return min(math.dist(s["pos_m"][:2], t["pos_m"][:2]) for s, t in itertools.combinations(states.values(), 2))
 
 
-@pytest.mark.timeout(120)
-def test_fleet_split_over_two_hosts_forms_its_formation_across_them(cluster: Cluster, tmp_path: Path) -> None:
-    a, b = cluster.hosts["a"], cluster.hosts["b"]
-    # The router config the CLI uses: scouting by multicast stays off, so nothing is sent beyond the veth.
-    assert router_config(listen=[b.router], connect=[a.router])["scouting"]["multicast"]["enabled"] is False
+def _bring_up(cluster: Cluster, tmp_path: Path, lease_ms: int | None = None) -> dict[str, Operator]:
+    """Routers, agents and operators of both hosts up: every member seen from both, all 4 flying.
+
+    `lease_ms`: the routers' lease (how long one waits for the other over the veth before it drops it).
+    """
+    a = cluster.hosts["a"]
     config = tmp_path / "agent.toml"
     config.write_text(f"[params]\ndd_ij_m = {DD_IJ_M!r}\n")
-
-    t0 = time.monotonic()
-    cluster.wait_log(cluster.router("a"), "listening on", "router A to listen")
-    log_b = cluster.router("b", a.router)  # B joins A over the veth
+    cluster.t0 = time.monotonic()
+    cluster.wait_log(cluster.router("a", lease_ms=lease_ms), "listening on", "router A to listen")
+    log_b = cluster.router("b", a.router, lease_ms=lease_ms)  # B joins A over the veth
     for aid, (x, y) in START["a"].items():
         cluster.agent("a", aid, x, y, config)
     cluster.wait_log(log_b, "listening on", "router B to listen")
@@ -326,48 +346,73 @@ def test_fleet_split_over_two_hosts_forms_its_formation_across_them(cluster: Clu
         cluster.fleet.wait_until(
             lambda op=op: set(op.ask("members")) == ALL, 40.0, f"the operator in host {h} to see {sorted(ALL)}"
         )
-    cluster.fleet.wait_until(
-        lambda: (
-            (st := ops["b"].ask("stats")).keys() == ALL and all(set(s["members"]) == ALL - {i} for i, s in st.items())
-        ),
-        20.0,
-        "every agent to know the 3 others",
-    )
+    _wait_whole(cluster, ops["b"], 20.0)
     cluster.fleet.wait_until(
         lambda: (st := ops["a"].ask("states")).keys() == ALL and all(s["mode"] == "flying" for s in st.values()),
         30.0,
         "all 4 agents flying",
     )
-    t_up = time.monotonic() - t0
-    rx0, tx0 = _veth_bytes(a)
+    return ops
 
-    # The command goes out from host B and must be accepted by the agents of both hosts.
-    target = ["target", str(TARGET[0]), str(TARGET[1]), "--radius", str(RADIUS_M), "--wait", "5", "--json"]
+
+def _wait_whole(cluster: Cluster, op: Operator, timeout_s: float) -> None:
+    """Until every agent (asked through `op`) has the 3 others as members."""
+    cluster.fleet.wait_until(
+        lambda: (st := op.ask("stats")).keys() == ALL and all(set(s["members"]) == ALL - {i} for i, s in st.items()),
+        timeout_s,
+        "every agent to know the 3 others",
+    )
+
+
+def _target(cluster: Cluster, host: str, target: tuple[float, float]) -> None:
+    """`swarm target` from inside `host`; every agent of both hosts must accept it."""
+    argv = ["target", str(target[0]), str(target[1]), "--radius", str(RADIUS_M), "--wait", "5", "--json"]
     rc, out, err = cluster.run(
-        "b", "-m", "swarm.cli", *target, "--connect", b.router, "--fleet", cluster.fleet.fleet_name
+        host, "-m", "swarm.cli", *argv, "--connect", cluster.hosts[host].router, "--fleet", cluster.fleet.fleet_name
     )
     assert rc == 0, err
     assert json.loads(out)["accepted"] == sorted(ALL)
 
-    # Poll from host A until the square holds in 3 polls in a row; the separation is checked at every poll
-    # (a few per second: a close pass between two polls could be missed, a collision could not).
-    seen = {"min_sep": math.inf, "streak": 0, "last": {}}
+
+def _wait_square(cluster: Cluster, op: Operator, target: tuple[float, float], timeout_s: float) -> dict[str, Any]:
+    """Poll through `op` until the square around `target` holds in 3 polls in a row.
+
+    The separation is checked at every poll (a few per second: a close pass between two polls could
+    be missed, a collision could not). Returns {"min_sep", "streak", "last" (the last states)}.
+    """
+    seen: dict[str, Any] = {"min_sep": math.inf, "streak": 0, "last": {}}
 
     def formed() -> bool:
-        st = ops["a"].ask("states")
+        st = op.ask("states")
         if st.keys() != ALL:
             seen["streak"] = 0
             return False
         seen["min_sep"] = min(seen["min_sep"], _min_separation(st))
-        ok = max(_square_errors(st)) < TOL_M
+        ok = max(_square_errors(st, target)) < TOL_M
         seen["streak"] = seen["streak"] + 1 if ok else 0
         seen["last"] = st
         return seen["streak"] >= 3
 
+    cluster.fleet.wait_until(formed, timeout_s, f"the square around {target} (errors < {TOL_M} m)")
+    return seen
+
+
+@pytest.mark.timeout(120)
+def test_fleet_split_over_two_hosts_forms_its_formation_across_them(cluster: Cluster, tmp_path: Path) -> None:
+    a, b = cluster.hosts["a"], cluster.hosts["b"]
+    # The router config the CLI uses: scouting by multicast stays off, so nothing is sent beyond the veth.
+    assert router_config(listen=[b.router], connect=[a.router])["scouting"]["multicast"]["enabled"] is False
+    ops = _bring_up(cluster, tmp_path)
+    t_up = time.monotonic() - cluster.t0
+    rx0, tx0 = _veth_bytes(a)
+
+    # The command goes out from host B and must be accepted by the agents of both hosts.
+    _target(cluster, "b", TARGET)
+
     t1 = time.monotonic()
-    cluster.fleet.wait_until(formed, 30.0, f"the square around {TARGET} (errors < {TOL_M} m)")
+    seen = _wait_square(cluster, ops["a"], TARGET, 30.0)
     st = seen["last"]
-    form, tgt = _square_errors(st)
+    form, tgt = _square_errors(st, TARGET)
     print(f"up in {t_up:.1f} s, formed {time.monotonic() - t1:.1f} s after the target: errors {form:.3f} / {tgt:.3f} m")
     assert seen["min_sep"] > C_M, f"two agents came within {seen['min_sep']:.3f} m (c = {C_M} m)"
     # The agents' states went over the veth, both ways (2 agents x 20 Hz x ~250 B is ~10 kB/s each way).
@@ -379,3 +424,124 @@ def test_fleet_split_over_two_hosts_forms_its_formation_across_them(cluster: Clu
         other = {j for j in ALL if HOST_OF[j] != HOST_OF[aid]}
         assert other <= set(s["neighbours"]), f"{aid} plans with {s['neighbours']}, not with {sorted(other)}"
         assert other <= set(stats[aid]["heard"]), f"{aid} hears {stats[aid]['heard']}"
+
+
+# The partition: routers whose lease is the agents' 3 s, a cut longer than that.
+ROUTER_LEASE_MS = 3000
+CUT_S = 5.0  # the veth is down this long: each router drops the other, liveliness of the other host goes
+MAX_GAP_S = 0.25  # a track is interpolated only between states at most this far apart (20 Hz: 0.05 s)
+STEP_S = 0.05
+
+
+def _tracks(rows: list[list[Any]]) -> dict[str, list[tuple[float, float, float]]]:
+    """Each agent's (t_s, x, y), sorted and deduplicated, from the states both operators heard."""
+    out: dict[str, set[tuple[float, float, float]]] = {}
+    for t, aid, x, y, *_ in rows:
+        out.setdefault(aid, set()).add((t, x, y))
+    return {aid: sorted(v) for aid, v in out.items()}
+
+
+def _at(track: list[tuple[float, float, float]], t: float) -> tuple[float, float] | None:
+    """The position at `t`, interpolated between the two states around it (None if they are far apart)."""
+    k = bisect.bisect_left(track, (t, -math.inf, -math.inf))
+    if k == 0 or k == len(track):
+        return None
+    (t0, x0, y0), (t1, x1, y1) = track[k - 1], track[k]
+    if t1 - t0 > MAX_GAP_S:
+        return None
+    f = (t - t0) / (t1 - t0) if t1 > t0 else 0.0
+    return x0 + f * (x1 - x0), y0 + f * (y1 - y0)
+
+
+def _min_separation_over(
+    tracks: dict[str, list[tuple[float, float, float]]], t0: float, t1: float
+) -> tuple[float, float, float, tuple[str, ...]]:
+    """On [t0, t1]: the smallest distance between two agents, when and which pair, and the share of
+    instants at which all 4 positions are known."""
+    closest, when, pair, full, n = math.inf, math.nan, (), 0, 0
+    t = t0
+    while t <= t1:
+        pos = {aid: p for aid, tr in tracks.items() if (p := _at(tr, t)) is not None}
+        full += len(pos) == len(ALL)
+        n += 1
+        for (i, p), (j, q) in itertools.combinations(sorted(pos.items()), 2):
+            if math.dist(p, q) < closest:
+                closest, when, pair = math.dist(p, q), t, (i, j)
+        t += STEP_S
+    return closest, when, pair, full / max(n, 1)
+
+
+def _set_link(h: Host, state: str) -> None:
+    r = subprocess.run(
+        ["ip", "netns", "exec", h.ns, "ip", "link", "set", h.veth, state], capture_output=True, text=True, timeout=10
+    )
+    assert r.returncode == 0, f"ip link set {h.veth} {state} in {h.ns}: {r.stderr}"
+
+
+class CloseApproach(Exception):
+    """Two agents came within c: the one failure the partition test expects today (see its mark)."""
+
+
+@pytest.mark.timeout(180)
+@pytest.mark.xfail(
+    raises=CloseApproach,
+    strict=True,
+    reason="a neighbour whose state is older than keep_s (3 s) is no longer planned with, and one gone from"
+    " liveliness leaves: after 3 s of partition both sides fly as if the other were absent (0.31-0.32 m in"
+    " this test; the same partition in lockstep, 0.34 m in 5 of 5 seeds). Any other failure fails the test,"
+    " and so does a pass: then this mark goes.",
+)
+def test_partition_between_hosts_is_reported_survived_and_healed(cluster: Cluster, tmp_path: Path) -> None:
+    """The link between the hosts' routers goes down for 5 s while the fleet flies to a new target.
+
+    Each side sees its own two agents only: their health reports the others late or lost, and once
+    the routers' 3 s lease is out the other host's agents leave liveliness. The positions of all 4
+    agents come from the states both operators heard (one clock: the namespaces share the kernel's),
+    interpolated on a 50 ms grid: no two agents come within c at any instant, across the cut too.
+    After the link is up the fleet is one again and the square re-forms around the target.
+    """
+    a = cluster.hosts["a"]
+    ops = _bring_up(cluster, tmp_path, lease_ms=ROUTER_LEASE_MS)
+    for op in ops.values():
+        assert op.ask("record") == "recording"
+    t_rec = time.time()
+    # The agents leave their corners for the square around TARGET: they move while partitioned.
+    _target(cluster, "a", TARGET)
+    _set_link(a, "down")
+    t_cut = time.time()
+    split = {h: False for h in ops}
+    whose = {h: {i for i in ALL if HOST_OF[i] == h} for h in ops}
+    while time.time() - t_cut < CUT_S:  # watch each side through the cut
+        for h, op in ops.items():
+            if not split[h] and set(op.ask("members")) == whose[h]:
+                st = op.ask("stats")  # and each agent's own view: its host's other agent only
+                split[h] = st.keys() == whose[h] and all(set(s["members"]) == whose[h] - {i} for i, s in st.items())
+    _set_link(a, "up")
+    t_heal = time.time()
+    assert all(split.values()), f"liveliness split by host during the cut: {split}"
+
+    for h, op in ops.items():
+        cluster.fleet.wait_until(lambda op=op: set(op.ask("members")) == ALL, 30.0, f"host {h} to see all 4 again")
+    _wait_whole(cluster, ops["a"], 20.0)
+    t_whole = time.time()
+    seen = _wait_square(cluster, ops["b"], TARGET, 45.0)
+    t_end = time.time()
+    rows = [r for op in ops.values() for r in op.ask("recorded")]
+    (tmp_path / "states.json").write_text(json.dumps({"cut": [t_cut, t_heal], "rows": rows}))  # for a post-mortem
+
+    # Health during the cut, as each agent's own host heard it: the others late (then lost, or gone).
+    for aid in sorted(ALL):
+        mine = [r for r in rows if r[1] == aid and t_cut + 1.0 <= r[0] <= t_heal]
+        assert mine, f"no state of {aid} heard on its own host during the cut"
+        assert any(r[5] + r[6] > 0 for r in mine), f"{aid}'s health never reported the cut (late, lost)"
+    closest, when, pair, coverage = _min_separation_over(_tracks(rows), t_rec, t_end)
+    form, tgt = _square_errors(seen["last"], TARGET)
+    print(
+        f"cut {t_heal - t_cut:.1f} s; whole again {t_whole - t_heal:.1f} s and formed {t_end - t_heal:.1f} s after"
+        f" the link came up (errors {form:.3f} / {tgt:.3f} m); min separation {closest:.3f} m over"
+        f" {t_end - t_rec:.1f} s ({'-'.join(pair)}, {when - t_cut:+.1f} s from the cut), all 4 known at"
+        f" {100 * coverage:.0f} % of the instants"
+    )
+    assert coverage > 0.9, f"all 4 positions known at only {100 * coverage:.0f} % of the instants"
+    if closest <= C_M:
+        raise CloseApproach(f"two agents came within {closest:.3f} m (c = {C_M} m): {'-'.join(pair)}")
