@@ -1,0 +1,142 @@
+"""Overload: agent processes with default settings behind one `swarm router`, as a user starts them by hand.
+
+The question (docs/network.md, "Health"): on an overloaded host, does an agent ever plan without a
+neighbour that is within range and that it has heard of, while its health says nothing? An agent
+that drops a neighbour whose state has aged past `keep_s` must count it as `lost`; one that plans
+with a neighbour whose state is older than `stale_s` counts it as `late`.
+
+`--agents` (60) agents with the default AgentConfig start at once on the default start grid (2 m
+apart: 4 neighbours at 2 m, within range_m = 3 m) as clients of one router on loopback, and hover
+(or fly to `--target X,Y`). After they are all flying, the fleet's states and stats are polled every
+`--every` s for `--seconds` s. At each poll, for each agent i and each other agent j whose position
+in its own latest state is within range_m - `--margin` of i's (the margin covers the skew between
+the replies of one poll):
+
+  in_range      pair-instants (i, j) of that kind
+  planned       j is among the neighbours i planned with at its last plan
+  missed        j is not: i planned without it
+  flagged       ... and i's health (its state at the same poll) has late or lost > 0
+  silent        ... and it has not: i planned without a neighbour in range and said nothing
+  silent_heard  silent, with j in i's neighbour table (heard of): the criterion, must be 0
+  unheard       missed, and j was never heard by i (discovery, not staleness)
+
+and per agent: its publication rate (state `seq` over the sender's clock between the first and
+the last poll), its worst loop lateness and how often its health was not ok. Do not run this with
+60 agents on a machine that is doing something else: the measurement is of overload by the fleet
+itself. Writes benchmarks/results/overload.json.
+
+    python benchmarks/overload.py [--agents 60] [--seconds 60] [--every 2] [--target X,Y]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from harness import add_out_option, run_meta, write_json
+
+from swarm.params import PlannerParams
+from swarm.testing.harness import SwarmFleet
+
+KEYS = ("in_range", "planned", "missed", "flagged", "silent", "silent_heard", "unheard")
+
+
+def classify(states: dict[str, Any], stats: dict[str, dict[str, Any]], range_m: float) -> dict[str, dict[str, int]]:
+    """Count, per agent, the pair kinds of the module docstring in one poll (states and stats by id)."""
+    out: dict[str, dict[str, int]] = {}
+    for i, si in states.items():
+        row = dict.fromkeys(KEYS, 0)
+        heard = set((stats.get(i) or {}).get("heard") or ())
+        h = si.health
+        flagged = h is not None and (h.late > 0 or h.lost > 0)
+        for j, sj in states.items():
+            if j == i or math.dist(si.pos_m[:2], sj.pos_m[:2]) >= range_m:
+                continue
+            row["in_range"] += 1
+            if j in si.neighbours:
+                row["planned"] += 1
+                continue
+            row["missed"] += 1
+            if j not in heard:
+                row["unheard"] += 1
+            if flagged:
+                row["flagged"] += 1
+            else:
+                row["silent"] += 1
+                row["silent_heard"] += j in heard
+        out[i] = row
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--agents", type=int, default=60)
+    ap.add_argument("--seconds", type=float, default=60.0, help="how long the fleet is watched once all fly")
+    ap.add_argument("--every", type=float, default=2.0, help="seconds between polls")
+    ap.add_argument("--margin", type=float, default=0.3, help="pairs within range_m minus this are counted [m]")
+    ap.add_argument("--target", default=None, help="X,Y: a fleet target sent once all fly (default: hover)")
+    ap.add_argument("--timeout", type=float, default=300.0, help="seconds for all agents to be flying")
+    add_out_option(ap, "overload")
+    args = ap.parse_args()
+    range_m = PlannerParams().range_m - args.margin
+    out: dict[str, Any] = {"meta": run_meta(), "agents": args.agents, "seconds": args.seconds,
+                           "range_counted_m": range_m, "target": args.target}
+    with tempfile.TemporaryDirectory(prefix="overload-") as tmp, SwarmFleet(Path(tmp), router=True) as fleet:
+        t_start = time.monotonic()
+        ids = fleet.start_fleet(args.agents, timeout_s=args.timeout)
+        out["all_flying_s"] = round(time.monotonic() - t_start, 1)
+        if args.target:
+            x, y = (float(v) for v in args.target.split(","))
+            out["target_acknowledged"] = fleet.client.set_target(x, y, wait_s=10.0).ok
+        totals = {a: dict.fromkeys(KEYS, 0) for a in ids}
+        first: dict[str, tuple[float, int]] = {}
+        last: dict[str, tuple[float, int]] = {}
+        lateness = {a: 0.0 for a in ids}
+        not_ok = {a: 0 for a in ids}
+        polls = 0
+        replies: list[int] = []
+        t_end = time.monotonic() + args.seconds
+        while time.monotonic() < t_end:
+            t_poll = time.monotonic()
+            states = fleet.client.states(timeout_s=2.0)
+            stats = fleet.client.stats(timeout_s=2.0)
+            polls += 1
+            replies.append(len(states))
+            for a, row in classify(states, stats, range_m).items():
+                for k, v in row.items():
+                    totals[a][k] += v
+            for a, s in states.items():
+                first.setdefault(a, (s.t_s, s.seq))
+                last[a] = (s.t_s, s.seq)
+                if s.health is not None:
+                    lateness[a] = max(lateness[a], s.health.lateness_ms)
+                    not_ok[a] += not s.health.ok
+            time.sleep(max(0.0, args.every - (time.monotonic() - t_poll)))
+    rate = {a: (last[a][1] - first[a][1]) / (last[a][0] - first[a][0])
+            for a in first if last[a][0] > first[a][0]}
+    sums = {k: sum(t[k] for t in totals.values()) for k in KEYS}
+    out |= {
+        "polls": polls,
+        "states_per_poll_min": min(replies, default=0),
+        **sums,
+        "agents_silent_heard": sorted(a for a, t in totals.items() if t["silent_heard"]),
+        "agents_flagged": sorted(a for a, t in totals.items() if t["flagged"]),
+        "publish_hz_median": round(statistics.median(rate.values()), 2) if rate else None,
+        "publish_hz_min": round(min(rate.values()), 2) if rate else None,
+        "lateness_ms_max": round(max(lateness.values(), default=0.0), 1),
+        "polls_not_ok_by_agent": {a: n for a, n in not_ok.items() if n},
+        "per_agent": totals,
+    }
+    for k, v in out.items():
+        if k not in ("meta", "per_agent", "polls_not_ok_by_agent"):
+            print(f"{k:26} {v}")
+    print(f"wrote {write_json(args.out, out)}")
+
+
+if __name__ == "__main__":
+    main()
