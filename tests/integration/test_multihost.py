@@ -16,6 +16,11 @@ the square joins an agent of host A to one of host B (the two diagonals, 2 m, jo
 same host). With 4 agents every pair cannot be at dd_ij (paper 4.4's all-pairs formation error
 is for 3), so the square is checked side by side, with paper 4.4's 0.1 m tolerance.
 
+The second test cuts the link between the two routers (host A's veth down) for 5 s while the
+agents fly to their target, then brings it up: each host's agents report the cut in their health
+and the other host leaves liveliness; the separation of all 4 agents at every instant is taken from
+every state both operators heard; after the cut the fleet is one again and the square re-forms.
+
 Every router and agent is started through the package's pytest plugin (`swarm_fleet(0)`: an empty
 fleet with a unique name whose `spawn` puts each process in its own group, stops them all by pid at
 the end and attaches their log tails to a failing test's report), run in a namespace by `ip netns exec`.
@@ -487,7 +492,7 @@ class CloseApproach(Exception):
     raises=CloseApproach,
     strict=True,
     reason="a neighbour whose state is older than keep_s (3 s) is no longer planned with, and one gone from"
-    " liveliness leaves: after 3 s of partition both sides fly as if the other were absent (0.31-0.32 m in"
+    " liveliness leaves: after 3 s of partition both sides fly as if the other were absent (0.02-0.32 m in"
     " this test; the same partition in lockstep, 0.34 m in 5 of 5 seeds). Any other failure fails the test,"
     " and so does a pass: then this mark goes.",
 )
