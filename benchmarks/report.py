@@ -35,7 +35,7 @@ from report_headline import (
     soak_row,
     testkit_row,
 )
-from report_missions import render_goals, render_goals_launch, render_network, render_soak
+from report_missions import render_goals, render_goals_launch, render_network, render_overload, render_soak
 from report_sections import (
     render_fleet,
     render_fleet_secure,
@@ -166,11 +166,20 @@ SECTIONS = [
     ),
     Section(
         "Soak", "soak.json", "python benchmarks/soak.py",
-        "Real agent processes behind one `swarm router` on loopback for minutes, with a random agent killed "
-        "(SIGKILL) and restarted every few seconds and operator fleet targets sent throughout: commands "
-        "acknowledged by every live agent, restarted agents that resumed the mission, pair samples closer than "
-        "c, and the memory of the agents that lived the whole run and of the router.",
+        "Real agent processes behind one `swarm router` on loopback for minutes, with a random agent of half of "
+        "them killed (SIGKILL) and restarted every few seconds (its simulated vehicle where its last state was) "
+        "and operator fleet targets sent throughout: commands acknowledged by every live agent, restarted agents "
+        "that resumed the mission, pair samples closer than c (every state received, checked at 10 Hz), and the "
+        "memory of the agents that lived the whole run, of the router and of the operator.",
         render_soak,
+    ),
+    Section(
+        "Overload", "overload.json", "python benchmarks/overload.py",
+        "Agent processes with default settings started at once behind one `swarm router` on one host, as a user "
+        "starts them by hand: per poll, the pairs within range in which an agent planned without the other, and "
+        "whether its health said so (late or lost); an agent that planned without a neighbour it had heard of "
+        "and said nothing is the failure counted.",
+        render_overload,
     ),
 ]
 

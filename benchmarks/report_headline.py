@@ -194,4 +194,5 @@ def soak_row(soak: Any) -> str | None:
             f"{num(soak.get('restarts_resumed'))} of {num(soak.get('restarts'))} kill -9 restarts resumed, "
             f"{num(soak.get('commands_acknowledged_by_all'))} of {num(soak.get('commands'))} commands acknowledged "
             f"by all, {num(soak.get('samples_below_c'))} samples below c, RSS growth median "
-            f"{num(soak.get('rss_growth_median_pct'))} %")
+            f"{num(soak.get('rss_growth_median_pct'))} %"
+            + (f" after the first {num(soak['rss_warmup_s'])} s" if soak.get("rss_warmup_s") is not None else ""))

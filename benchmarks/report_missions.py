@@ -87,8 +87,26 @@ def render_network(data: Any) -> list[str]:
     return out
 
 
+JUST_RESTARTED_S = 5.0
+
+
+def _just_restarted(close: dict[str, Any]) -> bool:
+    """One of the pair was restarted and flies again for less than JUST_RESTARTED_S (or is not yet seen ready)."""
+    flying = close.get("since_restart_flying_s") or [None, None]
+    started = close.get("since_start_s") or [None, None]
+    t = close.get("t_s")
+    for f, st in zip(flying, started, strict=False):
+        if f is not None and f < JUST_RESTARTED_S:
+            return True
+        if f is None and st is not None and t is not None and st < t - 0.05:  # killed, not yet flying again
+            return True
+    return False
+
+
 def render_soak(data: Any) -> list[str]:
     router = dig(data, "router_rss_mib") or []
+    warmup = dig(data, "rss_warmup_s")
+    after = f" after the first {num(warmup)} s" if warmup is not None else ""
     rows = [
         ["agents, minutes", f"{num(dig(data, 'agents'))}, {num(dig(data, 'minutes'))}"],
         ["operator commands acknowledged by every live agent",
@@ -98,12 +116,44 @@ def render_soak(data: Any) -> list[str]:
         ["state samples, pairs below c", f"{num(dig(data, 'state_samples'))}, {num(dig(data, 'samples_below_c'))}"],
         ["min separation m", num(dig(data, "min_separation_m"))],
         ["agents that lived the whole run", num(dig(data, "survivors"))],
-        ["their RSS growth, median / max", f"{num(dig(data, 'rss_growth_median_pct'))} % / "
+        [f"their RSS growth{after}, median / max", f"{num(dig(data, 'rss_growth_median_pct'))} % / "
          f"{num(dig(data, 'rss_growth_max_pct'))} %"],
-        ["router RSS MiB, first / last", " / ".join(num(x) for x in router) if router else "-"],
     ]
+    if dig(data, "rss_growth_from_start_median_pct") is not None:
+        rows.append(["their RSS growth from the first sample, median",
+                     f"{num(dig(data, 'rss_growth_from_start_median_pct'))} %"])
+    rows.append(["router RSS MiB, first / last", " / ".join(num(x) for x in router) if router else "-"])
+    if dig(data, "router_rss_growth_pct") is not None:
+        rows.append([f"router / operator RSS growth{after}", f"{num(dig(data, 'router_rss_growth_pct'))} % / "
+                     f"{num(dig(data, 'operator_rss_growth_pct'))} %"])
     out = table(["", ""], rows)
+    close = dig(data, "close_approaches") or []
+    if close:
+        restarted = sum(_just_restarted(c) for c in close)
+        loads = [c["load_1m"] for c in close if isinstance(c.get("load_1m"), int | float)]
+        load = f"; the host's load average then: {num(min(loads))}-{num(max(loads))}" if loads else ""
+        out += ["", f"Pairs below c: {len(close)} pair-instants, of which {restarted} with one of the two "
+                f"restarted and flying again for less than {num(JUST_RESTARTED_S)} s{load} (soak.json lists "
+                "each, with the pair, its distance and both agents' health)."]
     missed = dig(data, "unacknowledged") or []
     if missed:
         out += ["", f"Commands not acknowledged by every live agent: {len(missed)}."]
     return out
+
+
+def render_overload(data: Any) -> list[str]:
+    rows = [
+        ["agents, seconds watched, polls", f"{num(dig(data, 'agents'))}, {num(dig(data, 'seconds'))}, "
+         f"{num(dig(data, 'polls'))}"],
+        ["pair-instants within range (counted within m)", f"{num(dig(data, 'in_range'))} "
+         f"({num(dig(data, 'range_counted_m'))})"],
+        ["planned with", num(dig(data, "planned"))],
+        ["planned without: health said so / said nothing", f"{num(dig(data, 'flagged'))} / {num(dig(data, 'silent'))}"],
+        ["said nothing, of a neighbour heard of (target 0)", num(dig(data, "silent_heard"))],
+        ["agents that planned without a heard neighbour and said nothing",
+         str(len(dig(data, "agents_silent_heard") or [])) if dig(data, "agents_silent_heard") is not None else "-"],
+        ["publication rate Hz, median / min",
+         f"{num(dig(data, 'publish_hz_median'))} / {num(dig(data, 'publish_hz_min'))}"],
+        ["loop lateness ms, worst", num(dig(data, "lateness_ms_max"))],
+    ]
+    return table(["", ""], rows)

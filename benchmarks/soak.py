@@ -14,7 +14,9 @@ not go back to its start position. `--resume start` puts it back at its start, w
 Separation: every state the fleet publishes is received (a subscription) and the newest state of
 each flying agent, if at most 0.15 s old, is checked pairwise at 10 Hz throughout, also while the
 soak waits for a restart or a command. Each pair below c is listed with how long ago each of the two
-agents was (re)started.
+agents was started (for a restarted one: killed, then started again) and, for a restarted one, since
+it was flying again (its vehicle takes off where its last state was), the health in the newest
+state of each ([late, lost, lateness_ms]) and the host's load average.
 
 Memory: the RSS of every agent that lives the whole run, of the router and of this process (the
 operator) is sampled every `--rss-every` s; the growth is from the first sample after `--warmup` s
@@ -54,16 +56,20 @@ class Proximity:
     def __init__(self, c_m: float, t0: float, rate_hz: float = 10.0, fresh_s: float = 0.15) -> None:
         self.c_m, self.t0, self.period_s, self.fresh_s = c_m, t0, 1.0 / rate_hz, fresh_s
         self.latest: dict[str, tuple[float, float, float, str]] = {}  # id -> (t_s, x, y, mode)
+        self.health: dict[str, list[float]] = {}  # id -> [late, lost, lateness_ms] of its newest state
         self.samples, self.below_c, self.closest = 0, 0, math.inf
         self.close: list[dict] = []
         self.started: dict[str, float] = {}  # id -> when its current process was started (monotonic)
+        self.ready: dict[str, float] = {}  # id -> when its restarted process was flying again (monotonic)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="proximity", daemon=True)
 
     def on_state(self, s: object) -> None:
+        h = s.health
         with self._lock:
             self.latest[s.id] = (s.t_s, s.pos_m[0], s.pos_m[1], s.mode)
+            self.health[s.id] = [h.late, h.lost, round(h.lateness_ms, 1)] if h is not None else []
 
     def start(self) -> None:
         self._thread.start()
@@ -78,6 +84,7 @@ class Proximity:
             with self._lock:
                 fly = {a: (x, y) for a, (t, x, y, m) in self.latest.items()
                        if m == "flying" and now - t <= self.fresh_s}
+                health = dict(self.health)
             self.samples += 1
             below = False
             for a, b in itertools.combinations(sorted(fly), 2):
@@ -88,8 +95,14 @@ class Proximity:
                     t = time.monotonic()
                     self.close.append({"t_s": round(t - self.t0, 1), "pair": [a, b], "d_m": round(d, 3),
                                        "since_start_s": [round(t - self.started.get(a, self.t0), 1),
-                                                         round(t - self.started.get(b, self.t0), 1)]})
+                                                         round(t - self.started.get(b, self.t0), 1)],
+                                       "since_restart_flying_s": [_since(self.ready, a, t), _since(self.ready, b, t)],
+                                       "health": [health.get(a), health.get(b)], "load_1m": os.getloadavg()[0]})
             self.below_c += below
+
+
+def _since(when: dict[str, float], aid: str, t: float) -> float | None:
+    return round(t - when[aid], 1) if aid in when else None
 
 
 def latest_xy(prox: Proximity, aid: str) -> tuple[float, float] | None:
@@ -175,10 +188,12 @@ def main() -> None:
             if now >= next_kill:
                 victim = rng.choice(victims)
                 fleet.kill(victim)
+                prox.started[victim] = time.monotonic()  # its new process is started from now on
+                prox.ready.pop(victim, None)
                 at = latest_xy(prox, victim) if args.resume == "last" else None
                 try:
                     fleet.restart(victim, timeout_s=60.0, at_m=at)
-                    prox.started[victim] = time.monotonic()
+                    prox.ready[victim] = time.monotonic()
                     st = fleet.wait_until(
                         lambda v=victim: (s := fleet.client.states().get(v)) is not None and s.cmd_id and s,
                         5.0,
@@ -187,7 +202,10 @@ def main() -> None:
                     resumed = target is not None and st.cmd_id == target[0]
                 except WaitTimeout:
                     resumed = False
+                up, down = prox.ready.get(victim, 0.0), prox.started[victim]
+                down_s = up - down if up > down else None  # from the kill until flying again
                 restarts.append({"t_s": round(now - t0, 1), "agent": victim, "resumed": resumed,
+                                 "down_s": None if down_s is None else round(down_s, 1),
                                  "at_m": None if at is None else [round(at[0], 3), round(at[1], 3)]})
                 next_kill = time.monotonic() + args.kill_every
             time.sleep(0.1)
@@ -205,6 +223,7 @@ def main() -> None:
         "samples_below_c": prox.below_c,
         "min_separation_m": None if math.isinf(prox.closest) else round(prox.closest, 3),
         "survivors": len(survivors),
+        "load_1m_end": round(os.getloadavg()[0], 2),
         "rss_warmup_s": warmup_s,
         "rss_growth_median_pct": median(agents_growth),
         "rss_growth_max_pct": max((g for g in agents_growth if g is not None), default=None),
