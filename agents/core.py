@@ -232,15 +232,16 @@ class AgentCore:
         """Liveliness said `agent_id` is gone: it leaves the neighbourhood at once.
 
         A state of it that was still on its way when the DELETE came does not bring it back (for
-        `stale_s`). But a peer that was flying within range when it went is *lost*, not absent: its
-        process may have stopped or its link broken while the vehicle is still in the air. It is kept
-        clear of, with the uncertainty of its age, until it is heard again or `lost_s` has passed; it is
-        no longer one of `neighbours` (docs/network.md).
+        `stale_s`). A process that ends (cleanly, or killed: its sessions close) leaves while its
+        state is fresh. But a peer whose state had stopped coming before it left, while it flew within
+        range, went because its lease ran out: a broken link or a frozen host, with its vehicle still in
+        the air. It is *lost*, not absent: kept clear of, with the uncertainty of its age, until it is
+        heard again or `lost_s` has passed, and no longer one of `neighbours` (docs/network.md).
         """
         self.members.discard(agent_id)
         cfg = self.cfg
         x, y = self.position_xy
-        if self.table.flying_near(agent_id, x, y, self.params.range_m, now_s, cfg.keep_s):
+        if self.table.silent_near(agent_id, x, y, self.params.range_m, now_s, cfg.stale_s, cfg.lost_s):
             self._lost[agent_id] = now_s
         else:
             self.table.remove(agent_id, now_s, hold_s=cfg.stale_s)

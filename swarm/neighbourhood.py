@@ -203,14 +203,22 @@ class NeighbourTable:
                 keep &= ~self.left[:n]
             return self._view(np.flatnonzero(keep), now_s)
 
-    def flying_near(self, agent_id: str, x_m: float, y_m: float, range_m: float, now_s: float, keep_s: float) -> bool:
-        """Whether `agent_id` was last heard within `keep_s`, within `range_m` of (x, y), and not landed."""
+    def silent_near(
+        self, agent_id: str, x_m: float, y_m: float, range_m: float, now_s: float, stale_s: float, lost_s: float
+    ) -> bool:
+        """Whether `agent_id` fell silent near (x, y): for more than `stale_s`, at most `lost_s`.
+
+        Last heard flying (not landed) within `range_m`, and not out of hearing (``around``).
+        """
         with self._lock:
             i = self._slot.get(agent_id)
             if i is None:
                 return False
             d2 = (self.pos_m[i, 0] - x_m) ** 2 + (self.pos_m[i, 1] - y_m) ** 2
-            return bool(d2 <= range_m * range_m and now_s - self.rx_s[i] <= keep_s and not self.landed[i])
+            silent = now_s - self.rx_s[i]
+            return bool(
+                d2 <= range_m * range_m and stale_s < silent <= lost_s and not self.landed[i] and not self.left[i]
+            )
 
     def lost_near(self, x_m: float, y_m: float, range_m: float, now_s: float, keep_s: float) -> int:
         """How many held peers were last heard within `range_m` of (x, y), longer than `keep_s` ago."""

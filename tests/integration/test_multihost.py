@@ -484,18 +484,10 @@ def _set_link(h: Host, state: str) -> None:
 
 
 class CloseApproach(Exception):
-    """Two agents came within c: the one failure the partition test expects today (see its mark)."""
+    """Two agents came within c during or after the partition."""
 
 
 @pytest.mark.timeout(180)
-@pytest.mark.xfail(
-    raises=CloseApproach,
-    strict=True,
-    reason="a neighbour whose state is older than keep_s (3 s) is no longer planned with, and one gone from"
-    " liveliness leaves: after 3 s of partition both sides fly as if the other were absent (0.02-0.32 m in"
-    " this test; the same partition in lockstep, 0.34 m in 5 of 5 seeds). Any other failure fails the test,"
-    " and so does a pass: then this mark goes.",
-)
 def test_partition_between_hosts_is_reported_survived_and_healed(cluster: Cluster, tmp_path: Path) -> None:
     """The link between the hosts' routers goes down for 5 s while the fleet flies to a new target.
 

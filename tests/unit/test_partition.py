@@ -2,14 +2,13 @@
 
 Two pairs of agents (ua*, ub*) at the corners of a 2.4 m square fly to the square inscribed in a
 circle of 1 m around (0.5, 0.3); 0.05 s after the target the bus cuts the pairs apart for 5 s
-(docs/network.md, `[[network.events]]`). Without the partition no pair comes within c.
+(docs/network.md, `[[network.events]]`). Without the partition no pair comes within c; with it,
+the lost neighbours are kept clear of until heard again (lost_s), so none does either.
 """
 
 from __future__ import annotations
 
 import math
-
-import pytest
 
 from agents.lockstep import run_lockstep
 from swarm.scenario import Scenario
@@ -43,12 +42,6 @@ def test_without_the_partition_the_square_keeps_apart() -> None:
     assert m["safety_violations"] == 0 and m["min_separation_m"] > 0.8
 
 
-@pytest.mark.xfail(
-    raises=AssertionError,
-    strict=True,
-    reason="a neighbour whose state is older than keep_s (3 s) is no longer planned with: after 3 s of"
-    " partition each pair flies as if the other were absent (0.34 m); a pass means this mark goes",
-)
 def test_a_partition_longer_than_keep_s_keeps_the_square_apart() -> None:
     m = run_lockstep(square(5.0), 0).metrics
     assert m["safety_violations"] == 0, f"min separation {m['min_separation_m']} m"

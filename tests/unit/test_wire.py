@@ -184,11 +184,17 @@ def test_late_neighbours_are_kept_until_keep_s_and_departed_ones_leave() -> None
     core.handle_state("swarm/demo/state/0/0/uav1", encode(state(seq=1, t_s=2.0, pos_m=(1.5, 0.0, 1.0))), t)
     t = fly(core, 0.2, t)
     assert core.neighbours == ("uav1",) and core.health.speed == 1.0
-    core.peer_left("uav1", t)  # gone from liveliness while flying 1.5 m away: lost, not absent
+    t = fly(core, 1.0, t)  # silent 1 s, then gone from liveliness while flying 1.5 m away: a lease ran out
+    core.peer_left("uav1", t)
     t = fly(core, 0.2, t)
-    assert core.neighbours == () and "uav1" in core.table
+    assert core.neighbours == () and "uav1" in core.table and core.health.speed == 0.0
     t = fly(core, core.cfg.lost_s, t)
     assert core.neighbours == () and "uav1" not in core.table and core.health.speed == 1.0
+    core.peer_joined("uav1")
+    core.handle_state("swarm/demo/state/0/0/uav1", encode(state(seq=2, t_s=20.0, pos_m=(1.5, 0.0, 1.0))), t)
+    t = fly(core, 0.2, t)
+    core.peer_left("uav1", t)  # gone while its state is fresh: its process ended, it leaves at once
+    assert "uav1" not in core.table
     core.handle_state("swarm/demo/state/0/0/uav2", encode(state(id="uav2", pos_m=(2.9, 0.0, 0.0), mode="landed")), t)
     core.peer_left("uav2", t)  # a landed peer leaves at once
     assert "uav2" not in core.table
