@@ -88,10 +88,11 @@ class McapSink:
         """Open `out` (a path or a binary file object) and write the header, metadata and channels."""
         self._own = not hasattr(out, "write")
         self._file: IO[bytes] = open(out, "wb") if self._own else out  # type: ignore[arg-type]  # noqa: SIM115
-        # Chunk indexes, no per-message indexes: those are 16 uncompressed bytes per message (a state
-        # is about 100 B); readers seek by chunk and order the messages of a chunk themselves.
-        index = IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA
-        self._w = Writer(self._file, chunk_size=chunk_size_b, compression=CompressionType.ZSTD, index_types=index)
+        # Every index the format has. The message indexes (16 uncompressed bytes per message) are what
+        # the indexed reader of the Foxglove app reads a chunk by: it refuses a chunk without them.
+        self._w = Writer(
+            self._file, chunk_size=chunk_size_b, compression=CompressionType.ZSTD, index_types=IndexType.ALL
+        )
         self._w.start(profile="", library="zenoh-swarm")
         if metadata:
             self._w.add_metadata(RUN_METADATA, {k: str(v) for k, v in metadata.items()})

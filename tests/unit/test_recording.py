@@ -7,7 +7,9 @@ from pathlib import Path
 
 import msgpack
 import pytest
-from mcap.reader import make_reader
+from mcap.reader import breakup_chunk, make_reader
+from mcap.records import Chunk, Message, MessageIndex
+from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
 from agents.lockstep import obstacle_msg, run_lockstep
@@ -122,6 +124,27 @@ def test_channels_schemas_counts_and_order(recorded: tuple[Path, Recorder, objec
         assert times == sorted(times)
         assert first_state[0].startswith("swarm/rectest/state/") and first_state[1]["t_s"] == 0.0
         assert times[0] == 0 and times[-1] == round(4.0 * 1e9)  # log time is simulated time
+
+
+def test_every_chunk_is_followed_by_the_message_indexes_of_its_channels(
+    recorded: tuple[Path, Recorder, object],
+) -> None:
+    """The Foxglove app's indexed reader finds a chunk's messages through its message indexes only."""
+    path, _rec, _res = recorded
+    chunks: list[tuple[dict[int, list[int]], dict[int, list[int]]]] = []
+    with open(path, "rb") as f:
+        for record in StreamReader(f, emit_chunks=True).records:
+            if isinstance(record, Chunk):
+                inside: dict[int, list[int]] = {}
+                for m in breakup_chunk(record):
+                    if isinstance(m, Message):
+                        inside.setdefault(m.channel_id, []).append(m.log_time)
+                chunks.append((inside, {}))
+            elif isinstance(record, MessageIndex):
+                chunks[-1][1][record.channel_id] = [t for t, _offset in record.records]
+    assert len(chunks) >= 1
+    for inside, indexed in chunks:
+        assert {c: sorted(ts) for c, ts in inside.items()} == {c: sorted(ts) for c, ts in indexed.items()}
 
 
 def test_raw_payloads_are_the_wire_bytes(scn: Scenario, recorded: tuple[Path, Recorder, object]) -> None:
