@@ -109,7 +109,7 @@ def live_once(stream: list[tuple[float, str, bytes]], n: int, subscriber: str | 
     if subscriber:
         cmd = [sys.executable, __file__, "--client", f"ws://127.0.0.1:{live.port}", "--topics", subscriber]
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, start_new_session=True)
-        deadline = time.monotonic() + 20.0
+        deadline = time.monotonic() + 60.0
         while not (live.wants("/scene") and live.wants("/tf") and (subscriber == "3d" or live.wants("/swarm/state"))):
             if time.monotonic() > deadline:
                 proc.kill()

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any, NamedTuple
 
+import numpy as np
 from foxglove.messages import (
     Color,
     CubePrimitive,
@@ -37,15 +39,8 @@ from foxglove.messages import (
 )
 
 from swarm import keys
-from swarm.messages import (
-    BadMessage,
-    CircleObstacleMsg,
-    SegmentObstacleMsg,
-    StateMsg,
-    decode_command,
-    decode_obstacle,
-    decode_state,
-)
+from swarm.messages import BadMessage, CircleObstacleMsg, SegmentObstacleMsg, decode_command, decode_obstacle
+from swarm.recording.states import accept_states
 from swarm.recording.topics import WORLD_FRAME, family_of
 
 DRONE_DIAMETER_M = 0.3
@@ -56,14 +51,56 @@ MODE_COLOURS = {  # r, g, b
     "flying": (0.1, 0.55, 1.0),
     "landing": (1.0, 0.4, 0.1),
 }
+# The derived channels draw positions to 1/1024 m and quaternion components to 1/16384 (the raw
+# channels keep every value exactly): far below what a 3D view or a plot shows, and it makes /tf
+# and /scene compress to about half.
+GRID_PER_M = 1024.0
+QUAT_GRID = 16384.0
 _IDENTITY = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+
+
+class Drawn(NamedTuple):
+    """What the scene draws of an agent's latest accepted state, positions on the derived channels' grid."""
+
+    id: str
+    mode: str
+    neighbours: tuple[str, ...]
+    pos_m: tuple[float, float, float]
+    quat_wxyz: tuple[float, float, float, float]
+    ref_m: tuple[float, float, float]
+    target_m: tuple[float, float, float] | None
+
+
+def on_grid(rows: list[Any], per_unit: Any) -> list[Any]:  # noqa: ANN401
+    """Each row of floats rounded to the nearest multiple of 1/per_unit (powers of two: exact in binary).
+
+    `per_unit`: a number, or one per column.
+    """
+    return (np.round(np.asarray(rows, dtype=np.float64) * per_unit) / per_unit).tolist()
+
+
+_NO_TARGET = (0.0, 0.0, 0.0)
+# columns of drawn(): position, reference, target (m), quaternion w, x, y, z
+_PER_UNIT = np.array([GRID_PER_M] * 9 + [QUAT_GRID] * 4)
+
+
+def drawn(states: list[dict[str, Any]]) -> list[Drawn]:
+    """The accepted states' `Drawn`, their positions and quaternions put on the grid all at once."""
+    if not states:
+        return []
+    rows = [s["pos_m"] + s["ref_m"] + (s["target_m"] or _NO_TARGET) + s["quat_wxyz"] for s in states]
+    return [
+        Drawn(s["id"], s["mode"], s["neighbours"], (g[0], g[1], g[2]), (g[9], g[10], g[11], g[12]), (g[3], g[4], g[5]),
+              None if s["target_m"] is None else (g[6], g[7], g[8]))
+        for s, g in zip(states, on_grid(rows, _PER_UNIT), strict=True)
+    ]  # fmt: skip
 
 
 @dataclass
 class FleetView:
     """The latest state per agent, the members, the obstacles; fed with raw samples in time order."""
 
-    states: dict[str, StateMsg] = field(default_factory=dict)
+    states: dict[str, Drawn] = field(default_factory=dict)
     members: set[str] = field(default_factory=set)
     obstacles: dict[str, CircleObstacleMsg | SegmentObstacleMsg] = field(default_factory=dict)
     gone: set[str] = field(default_factory=set)  # entity ids to delete in the next scene
@@ -75,29 +112,35 @@ class FleetView:
 
         States are decoded here, once per agent per derived message, rather than on arrival: a fleet
         at 20 Hz drawn at 10 Hz decodes half of them, and a live view nobody watches decodes none.
+        Each is accepted or refused exactly as the wire's decoder does (`states.accept_states`).
         """
         lines = []
-        for aid, (key, payload) in self.pending.items():
-            try:
-                msg = decode_state(payload)
-                if msg.id != aid:
-                    raise BadMessage(f"id {msg.id!r} differs from the key's {aid!r}")
-                self.states[aid] = msg
-            except BadMessage as exc:
+        verdicts = accept_states([payload for _key, payload in self.pending.values()])
+        accepted = []
+        for (aid, (key, _payload)), st in zip(self.pending.items(), verdicts, strict=True):
+            if not isinstance(st, BadMessage) and st["id"] != aid:
+                st = BadMessage(f"id {st['id']!r} differs from the key's {aid!r}")
+            if isinstance(st, BadMessage):
                 self.rejected += 1
-                lines.append(f"rejected {key}: {exc}")
+                lines.append(f"rejected {key}: {st}")
+            else:
+                accepted.append(st)
+        for d in drawn(accepted):
+            self.states[d.id] = d
         self.pending.clear()
         return lines
 
-    def apply(self, key: str, payload: bytes | None) -> str | None:
-        """Take one sample into the view; returns a log line for joins, leaves, commands and obstacles."""
-        family = family_of(key)
+    def apply(self, key: str, payload: bytes | None, family: str | None = None) -> str | None:
+        """Take one sample into the view; returns a log line for joins, leaves, commands and obstacles.
+
+        `family`: the key's family when the caller has it already (`topics.family_of(key)`).
+        """
+        if family is None:
+            family = family_of(key)
         try:
             if family == "state":
-                if payload is None:
-                    return None
-                _fleet, _cx, _cy, aid = keys.parse_state_key(key)
-                self.pending[aid] = (key, payload)
+                if payload is not None:
+                    self.pending[keys.parse_state_key(key)[3]] = (key, payload)
                 return None
             if family == "alive":
                 aid = keys.last_chunk(key)
@@ -135,7 +178,11 @@ def _stamp(t_ns: int) -> Timestamp:
 
 
 def _v3(p: tuple[float, float, float]) -> Vector3:
-    return Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+    return Vector3(x=p[0], y=p[1], z=p[2])
+
+
+def _p3(p: tuple[float, float, float]) -> Point3:
+    return Point3(x=p[0], y=p[1], z=p[2])
 
 
 def _pose(p: tuple[float, float, float], q: Quaternion = _IDENTITY) -> Pose:
@@ -174,17 +221,18 @@ _LABEL = Pose(position=Vector3(x=0.0, y=0.0, z=0.3), orientation=_IDENTITY)
 _COLOURS = {m: (Color(r=r, g=g, b=b, a=1.0), Color(r=r, g=g, b=b, a=0.45)) for m, (r, g, b) in MODE_COLOURS.items()}
 
 
-def _drone_entities(st: StateMsg, view: FleetView, ts: Timestamp) -> list[SceneEntity]:
+def _drone_entities(st: Drawn, view: FleetView, ts: Timestamp) -> list[SceneEntity]:
     """The two entities of a drone: `drone/<id>` and `plan/<id>`.
 
     `drone/<id>`: a sphere and its label, locked to the drone's frame (they follow /tf between
     scenes); `plan/<id>`: its PSO reference, its target and a line to each neighbour it plans with.
     """
-    solid, faint = _COLOURS.get(st.mode, (_WHITE, _WHITE))
+    aid, mode, target = st.id, st.mode, st.target_m
+    solid, faint = _COLOURS.get(mode, (_WHITE, _WHITE))
     drone = SceneEntity(
         timestamp=ts,
-        frame_id=st.id,
-        id=f"drone/{st.id}",
+        frame_id=aid,
+        id=f"drone/{aid}",
         frame_locked=True,
         spheres=[SpherePrimitive(pose=_ORIGIN, size=_DRONE_SIZE, color=solid)],
         texts=[
@@ -194,19 +242,17 @@ def _drone_entities(st: StateMsg, view: FleetView, ts: Timestamp) -> list[SceneE
                 font_size=14.0,
                 scale_invariant=True,
                 color=_WHITE,
-                text=f"{st.id} {st.mode}",
+                text=f"{aid} {mode}",
             )
         ],
     )
-    cubes = (
-        [] if st.target_m is None else [CubePrimitive(pose=_pose(st.target_m), size=_TARGET_SIZE, color=_TARGET_COLOUR)]
-    )
-    here = Point3(x=st.pos_m[0], y=st.pos_m[1], z=st.pos_m[2])
+    cubes = [] if target is None else [CubePrimitive(pose=_pose(target), size=_TARGET_SIZE, color=_TARGET_COLOUR)]
+    here = _p3(st.pos_m)
     links = []
     for nid in st.neighbours:
         other = view.states.get(nid)
         if other is not None:
-            links += [here, Point3(x=other.pos_m[0], y=other.pos_m[1], z=other.pos_m[2])]
+            links += [here, _p3(other.pos_m)]
     lines = []
     if links:
         lines.append(
@@ -218,7 +264,7 @@ def _drone_entities(st: StateMsg, view: FleetView, ts: Timestamp) -> list[SceneE
     plan = SceneEntity(
         timestamp=ts,
         frame_id=WORLD_FRAME,
-        id=f"plan/{st.id}",
+        id=f"plan/{aid}",
         spheres=[SpherePrimitive(pose=_pose(st.ref_m), size=_REF_SIZE, color=faint)],
         cubes=cubes,
         lines=lines,

@@ -175,6 +175,7 @@ class Recorder:
         self.periods_s = {TF_TOPIC: tf_period_s, SCENE_TOPIC: scene_period_s}
         self.view = scene.FleetView()
         self._next_s = {TF_TOPIC: -math.inf, SCENE_TOPIC: -math.inf}
+        self._next_due_s = -math.inf  # the earliest of _next_s, less the tolerance
         self._lock = threading.Lock()
         self.counts: dict[str, int] = {family: 0 for family in FAMILIES}
         self.skipped = 0  # samples of keys outside the recorded families
@@ -197,20 +198,22 @@ class Recorder:
         with self._lock:
             t_ns = self._t_ns(t_s)
             topic = FAMILIES[family][0]
-            env = pack_envelope(key, payload)
-            for s in self.sinks:
-                if s.wants(topic):
+            wanting = [s for s in self.sinks if s.wants(topic)]
+            if wanting:  # a live view watching only the 3D panel takes no raw envelopes
+                env = pack_envelope(key, payload)
+                for s in wanting:
                     s.raw(topic, t_ns, env)
             self.counts[family] += 1
-            line = self.view.apply(key, payload)
+            line = self.view.apply(key, payload, family)
             if line is not None:
                 self._log(t_ns, line, warning=line.startswith("rejected"))
-            due = [topic for topic, nxt in self._next_s.items() if t_s >= nxt - 1e-9]
-            if due:
+            if t_s >= self._next_due_s:
+                due = [topic for topic, nxt in self._next_s.items() if t_s >= nxt - 1e-9]
                 self._derive(t_ns, due)
                 for topic in due:
                     p = self.periods_s[topic]
                     self._next_s[topic] = (math.floor(t_s / p + 1e-9) + 1) * p
+                self._next_due_s = min(self._next_s.values()) - 1e-9
 
     def event(self, t_s: float, ev: dict[str, Any]) -> None:
         """A scenario event as the metrics read it (`Recording.events`), on /swarm/events."""

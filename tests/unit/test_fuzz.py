@@ -18,9 +18,12 @@ from agents.config import AgentConfig
 from agents.core import AgentCore
 from agents.impair import parse_impairment
 from sim.quadrotor import Quadrotor
-from swarm.messages import BadMessage, decode_command, decode_obstacle, decode_state, decode_stats, encode
+from swarm.messages import BadMessage, StateMsg, decode_command, decode_obstacle, decode_state, decode_stats, encode
+from swarm.recording.states import accept_states
+from tests.strategies import states
 
 FLEET = "demo"
+REQUIRED_WIRE_FIELDS = {"v"} | {n for n, f in StateMsg.model_fields.items() if f.is_required()}
 SETTINGS = settings(
     max_examples=int(os.environ.get("SWARM_FUZZ_EXAMPLES", "60")),
     deadline=None,
@@ -162,6 +165,21 @@ def test_decoders_raise_only_bad_message(data: bytes) -> None:
             decode(data)
         except BadMessage:
             pass
+
+
+@SETTINGS
+@given(st.lists(st.one_of(payloads, states.map(encode)), min_size=1, max_size=4))
+def test_the_recorders_batch_validation_judges_as_decode_state(batch: list[bytes]) -> None:
+    """`recording.states.accept_states` accepts and refuses exactly what decode_state does, with its values."""
+    for data, verdict in zip(batch, accept_states(batch), strict=True):
+        try:
+            msg = decode_state(data)
+        except BadMessage as exc:
+            assert isinstance(verdict, BadMessage) and str(verdict) == str(exc)
+            continue
+        assert not isinstance(verdict, BadMessage), verdict
+        assert REQUIRED_WIRE_FIELDS <= verdict.keys() <= set(StateMsg.model_fields)
+        assert all(verdict[k] == getattr(msg, k) for k in verdict)
 
 
 @SETTINGS
