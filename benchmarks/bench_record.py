@@ -16,12 +16,16 @@ from __future__ import annotations
 import argparse
 import io
 import json
+import lzma
 import math
 import statistics
+import struct
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+import msgpack
 
 from swarm import keys
 from swarm.messages import StateMsg, encode
@@ -74,6 +78,18 @@ def record_once(stream: list[tuple[float, str, bytes]], n: int, derived: bool) -
         "wall_us_per_state": wall / states * 1e6,
         "bytes_per_state": len(buf.getvalue()) / states,
     }
+
+
+def floats_floor(stream: list[tuple[float, str, bytes]]) -> float:
+    """Bytes per state of the states' float fields alone (float64) through xz -9: about the least any
+    lossless compressor without a model of the flight reaches for the raw channel."""
+    fields = ("pos_m", "vel_mps", "quat_wxyz", "ref_m", "target_m")
+    out = bytearray()
+    for _t, _key, payload in stream:
+        d = msgpack.unpackb(payload)
+        vals = [d["t_s"], d["radius_m"], d["cost"], *(v for f in fields for v in (d[f] or ()))]
+        out += struct.pack(f"<{len(vals)}d", *vals)
+    return len(lzma.compress(bytes(out), preset=9)) / len(stream)
 
 
 def client(url: str, topics: str) -> None:
@@ -160,6 +176,7 @@ def main() -> None:
             row[f"{tag}_cpu_us_per_state"] = round(med["cpu_us_per_state"], 2)
             row[f"{tag}_bytes_per_state"] = round(med["bytes_per_state"], 1)
             row[f"{tag}_cpu_fraction_of_one_core"] = round(med["cpu_us_per_state"] * 1e-6 * n * RATE_HZ, 4)
+        row["file_floats_xz_floor_bytes_per_state"] = round(floats_floor(stream), 1)
         for sub in (None, "3d", "all"):
             lv = live_once(stream[: round(10 * RATE_HZ) * n], n, sub)
             tag = {None: "live_no_subscriber", "3d": "live_3d_panel", "all": "live_subscribed"}[sub]

@@ -221,7 +221,7 @@ _LABEL = Pose(position=Vector3(x=0.0, y=0.0, z=0.3), orientation=_IDENTITY)
 _COLOURS = {m: (Color(r=r, g=g, b=b, a=1.0), Color(r=r, g=g, b=b, a=0.45)) for m, (r, g, b) in MODE_COLOURS.items()}
 
 
-def _drone_entities(st: Drawn, view: FleetView, ts: Timestamp) -> list[SceneEntity]:
+def _drone_entities(st: Drawn, points: dict[str, Point3], ts: Timestamp) -> list[SceneEntity]:
     """The two entities of a drone: `drone/<id>` and `plan/<id>`.
 
     `drone/<id>`: a sphere and its label, locked to the drone's frame (they follow /tf between
@@ -247,12 +247,12 @@ def _drone_entities(st: Drawn, view: FleetView, ts: Timestamp) -> list[SceneEnti
         ],
     )
     cubes = [] if target is None else [CubePrimitive(pose=_pose(target), size=_TARGET_SIZE, color=_TARGET_COLOUR)]
-    here = _p3(st.pos_m)
+    here = points[aid]
     links = []
     for nid in st.neighbours:
-        other = view.states.get(nid)
+        other = points.get(nid)
         if other is not None:
-            links += [here, _p3(other.pos_m)]
+            links += [here, other]
     lines = []
     if links:
         lines.append(
@@ -304,7 +304,8 @@ def scene_message(view: FleetView, t_ns: int) -> SceneUpdate:
         SceneEntityDeletion(timestamp=ts, type=SceneEntityDeletionType.MatchingId, id=eid) for eid in sorted(view.gone)
     ]
     view.gone.clear()
-    entities = [e for _aid, st in sorted(view.states.items()) for e in _drone_entities(st, view, ts)]
+    points = {aid: _p3(st.pos_m) for aid, st in view.states.items()}  # one per drone, shared by the links
+    entities = [e for _aid, st in sorted(view.states.items()) for e in _drone_entities(st, points, ts)]
     entities += [_obstacle_entity(oid, obs, ts) for oid, obs in sorted(view.obstacles.items())]
     return SceneUpdate(deletions=deletions, entities=entities)
 
