@@ -51,9 +51,9 @@ MODE_COLOURS = {  # r, g, b
     "flying": (0.1, 0.55, 1.0),
     "landing": (1.0, 0.4, 0.1),
 }
-# The derived channels draw positions to 1/1024 m and quaternion components to 1/16384 (the raw
-# channels keep every value exactly): far below what a 3D view or a plot shows, and it makes /tf
-# and /scene compress to about half.
+# In a file, the derived channels draw positions to 1/1024 m and quaternion components to 1/16384
+# (the raw channels keep every value exactly): far below what a 3D view or a plot shows, and it
+# makes /tf and /scene compress to about half. A live view, which stores nothing, skips the rounding.
 GRID_PER_M = 1024.0
 QUAT_GRID = 16384.0
 _IDENTITY = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
@@ -84,8 +84,13 @@ _NO_TARGET = (0.0, 0.0, 0.0)
 _PER_UNIT = np.array([GRID_PER_M] * 9 + [QUAT_GRID] * 4)
 
 
-def drawn(states: list[dict[str, Any]]) -> list[Drawn]:
-    """The accepted states' `Drawn`, their positions and quaternions put on the grid all at once."""
+def drawn(states: list[dict[str, Any]], grid: bool = True) -> list[Drawn]:
+    """The accepted states' `Drawn`, their positions and quaternions put on the grid all at once (`grid`)."""
+    if not grid:
+        return [
+            Drawn(s["id"], s["mode"], s["neighbours"], s["pos_m"], s["quat_wxyz"], s["ref_m"], s["target_m"])
+            for s in states
+        ]
     if not states:
         return []
     rows = [s["pos_m"] + s["ref_m"] + (s["target_m"] or _NO_TARGET) + s["quat_wxyz"] for s in states]
@@ -107,8 +112,10 @@ class FleetView:
     pending: dict[str, tuple[str, bytes]] = field(default_factory=dict)  # latest undecoded state per agent
     rejected: int = 0
 
-    def refresh(self) -> list[str]:
+    def refresh(self, grid: bool = True) -> list[str]:
         """Decode the latest state of each agent heard since the last refresh; log lines for those refused.
+
+        `grid`: put the positions and quaternions drawn on the grid of a file (see GRID_PER_M).
 
         States are decoded here, once per agent per derived message, rather than on arrival: a fleet
         at 20 Hz drawn at 10 Hz decodes half of them, and a live view nobody watches decodes none.
@@ -125,7 +132,7 @@ class FleetView:
                 lines.append(f"rejected {key}: {st}")
             else:
                 accepted.append(st)
-        for d in drawn(accepted):
+        for d in drawn(accepted, grid):
             self.states[d.id] = d
         self.pending.clear()
         return lines

@@ -69,7 +69,7 @@ class Sink(Protocol):
 
 
 class McapSink:
-    """An MCAP file: zstd chunks, chunk indexes, a summary; `flush_every_s` bounds what a kill -9 loses.
+    """An MCAP file: zstd chunks, every index, a summary; `flush_every_s` bounds what a kill -9 loses.
 
     `derived=False` writes the raw and event channels only (the derived ones can be rebuilt from them).
     With `flush_every_s` (wall clock) the open chunk is closed and written that often, so a file cut
@@ -112,6 +112,7 @@ class McapSink:
         self._closed = False
         self._derived = derived
         self.bytes_raw = 0  # payload bytes handed to the raw channels (before compression)
+        self.stores = True  # what it takes is kept: the derived channels are drawn on the file's grid
 
     def wants(self, topic: str) -> bool:
         """Every topic until closed (the derived ones only with `derived`)."""
@@ -238,7 +239,8 @@ class Recorder:
         t = time.perf_counter()
         if not any(s.wants(topic) for s in self.sinks for topic in due):
             return
-        for line in self.view.refresh():
+        grid = any(getattr(s, "stores", False) for s in self.sinks if any(s.wants(topic) for topic in due))
+        for line in self.view.refresh(grid):
             self._log(t_ns, line, warning=True)
         for topic in due:
             wanting = [s for s in self.sinks if s.wants(topic)]

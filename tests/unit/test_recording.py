@@ -21,6 +21,7 @@ from swarm.recording.scene import FleetView
 from swarm.recording.topics import FAMILIES, pack_envelope, unpack_envelope, with_fleet
 from swarm.recording.writer import run_metadata
 from swarm.scenario import Scenario, load_scenario
+from tests.factories import state_msg
 
 SCENARIO = """
 name = "rec-test"
@@ -247,6 +248,47 @@ def test_view_refuses_what_the_wire_refuses() -> None:
     assert view.rejected == 2 and view.states == {}
     assert view.apply(keys.alive_key("f", "a"), None) == "a left"
     assert "drone/a" in view.gone
+
+
+class _Live:
+    """A sink that stores nothing and wants the 3D panel's topics, as a live server with a 3D panel does."""
+
+    def wants(self, topic: str) -> bool:
+        return topic in ("/tf", "/scene", "/log")
+
+    def raw(self, topic: str, t_ns: int, data: bytes) -> None:
+        raise AssertionError("no raw envelope is built for a sink that does not want it")
+
+    def derived(self, topic: str, t_ns: int, msg: object) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def test_a_file_draws_on_the_grid_and_a_live_view_exactly() -> None:
+    pos, quat = (1.23456789, -2.5, 0.987654321), (0.9, 0.1, 0.2, 0.3)
+    payload = encode(state_msg("a", pos_m=pos, quat_wxyz=quat, ref_m=pos, target_m=(3.0001, 0.0, 1.0)))
+    for sinks, grid in (
+        ([McapSink(io.BytesIO())], True),
+        ([_Live()], False),
+        ([_Live(), McapSink(io.BytesIO())], True),
+    ):
+        rec = Recorder(sinks)
+        rec.wire(0.0, keys.state_key("f", "a", (0, 0)), payload)
+        d = rec.view.states["a"]
+        if grid:
+            assert all(
+                v * 1024 == round(v * 1024) and abs(v - e) <= 1 / 2048 for v, e in zip(d.pos_m, pos, strict=True)
+            )
+            assert all(
+                v * 16384 == round(v * 16384) and abs(v - e) <= 1 / 32768
+                for v, e in zip(d.quat_wxyz, quat, strict=True)
+            )
+            assert d.target_m == (3.0, 0.0, 1.0)
+        else:
+            assert (d.pos_m, d.quat_wxyz, d.target_m) == (pos, quat, (3.0001, 0.0, 1.0))
+        rec.close()
 
 
 def test_envelope_round_trip_and_fleet_rename() -> None:
