@@ -4,7 +4,7 @@ A viewer draws every agent's latest state several times a second, and `decode_st
 model, one call per state) costs more than everything else the recorder does with it. `accept_states`
 validates a batch of payloads against a TypedDict made from `StateMsg`'s own fields (the same
 annotations, constraints and strictness, no extra fields, "v" required as `decode_state` requires
-it) in one pydantic call that builds plain maps instead of models: about half the cost per state.
+it) in one pydantic call that builds plain maps instead of models: about half the validation's cost.
 When the batch holds a payload that fails, each of its payloads goes through `decode_state` for
 its verdict and reason, so what is accepted and refused is exactly what an agent accepts and refuses.
 """

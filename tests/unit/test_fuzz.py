@@ -167,6 +167,12 @@ def test_decoders_raise_only_bad_message(data: bytes) -> None:
             pass
 
 
+def test_state_msg_has_no_validator_the_batch_would_miss() -> None:
+    """accept_states validates StateMsg's field annotations; a model or field validator would escape it."""
+    decorators = StateMsg.__pydantic_decorators__
+    assert not (decorators.model_validators or decorators.field_validators or decorators.validators)
+
+
 @SETTINGS
 @given(st.lists(st.one_of(payloads, states.map(encode)), min_size=1, max_size=4))
 def test_the_recorders_batch_validation_judges_as_decode_state(batch: list[bytes]) -> None:
