@@ -70,7 +70,7 @@ class Sink(Protocol):
 
 
 class McapSink:
-    """An MCAP file: zstd chunks, chunk indexes, a summary; `flush_every_s` bounds what a kill -9 loses.
+    """An MCAP file: zstd chunks, every index, a summary; `flush_every_s` bounds what a kill -9 loses.
 
     `derived=False` writes the raw and event channels only (the derived ones can be rebuilt from them).
     With `flush_every_s` (wall clock) the open chunk is closed and written that often, so a file cut
@@ -89,10 +89,11 @@ class McapSink:
         """Open `out` (a path or a binary file object) and write the header, metadata and channels."""
         self._own = not hasattr(out, "write")
         self._file: IO[bytes] = open(out, "wb") if self._own else out  # type: ignore[arg-type]  # noqa: SIM115
-        # Chunk indexes, no per-message indexes: those are 16 uncompressed bytes per message (a state
-        # is about 100 B); readers seek by chunk and order the messages of a chunk themselves.
-        index = IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA
-        self._w = Writer(self._file, chunk_size=chunk_size_b, compression=CompressionType.ZSTD, index_types=index)
+        # Every index the format has. The message indexes (16 uncompressed bytes per message) are what
+        # the indexed reader of the Foxglove app reads a chunk by: it refuses a chunk without them.
+        self._w = Writer(
+            self._file, chunk_size=chunk_size_b, compression=CompressionType.ZSTD, index_types=IndexType.ALL
+        )
         self._w.start(profile="", library="zenoh-swarm")
         if metadata:
             self._w.add_metadata(RUN_METADATA, {k: str(v) for k, v in metadata.items()})
@@ -112,6 +113,7 @@ class McapSink:
         self._closed = False
         self._derived = derived
         self.bytes_raw = 0  # payload bytes handed to the raw channels (before compression)
+        self.stores = True  # what it takes is kept: the derived channels are drawn on the file's grid
 
     def wants(self, topic: str) -> bool:
         """Every topic until closed (the derived ones only with `derived`)."""
@@ -175,6 +177,7 @@ class Recorder:
         self.periods_s = {TF_TOPIC: tf_period_s, SCENE_TOPIC: scene_period_s}
         self.view = scene.FleetView()
         self._next_s = {TF_TOPIC: -math.inf, SCENE_TOPIC: -math.inf}
+        self._next_due_s = -math.inf  # the earliest of _next_s, less the tolerance
         self._lock = threading.Lock()
         self.counts: dict[str, int] = {family: 0 for family in FAMILIES}
         self.skipped = 0  # samples of keys outside the recorded families
@@ -197,20 +200,22 @@ class Recorder:
         with self._lock:
             t_ns = self._t_ns(t_s)
             topic = FAMILIES[family][0]
-            env = pack_envelope(key, payload)
-            for s in self.sinks:
-                if s.wants(topic):
+            wanting = [s for s in self.sinks if s.wants(topic)]
+            if wanting:  # a live view watching only the 3D panel takes no raw envelopes
+                env = pack_envelope(key, payload)
+                for s in wanting:
                     s.raw(topic, t_ns, env)
             self.counts[family] += 1
-            line = self.view.apply(key, payload)
+            line = self.view.apply(key, payload, family)
             if line is not None:
                 self._log(t_ns, line, warning=line.startswith("rejected"))
-            due = [topic for topic, nxt in self._next_s.items() if t_s >= nxt - 1e-9]
-            if due:
+            if t_s >= self._next_due_s:
+                due = [topic for topic, nxt in self._next_s.items() if t_s >= nxt - 1e-9]
                 self._derive(t_ns, due)
                 for topic in due:
                     p = self.periods_s[topic]
                     self._next_s[topic] = (math.floor(t_s / p + 1e-9) + 1) * p
+                self._next_due_s = min(self._next_s.values()) - 1e-9
 
     def event(self, t_s: float, ev: RecordedEvent | dict[str, Any]) -> None:
         """A scenario event as the metrics read it (`Recording.events`), on /swarm/events.
@@ -239,7 +244,8 @@ class Recorder:
         t = time.perf_counter()
         if not any(s.wants(topic) for s in self.sinks for topic in due):
             return
-        for line in self.view.refresh():
+        grid = any(getattr(s, "stores", False) for s in self.sinks if any(s.wants(topic) for topic in due))
+        for line in self.view.refresh(grid):
             self._log(t_ns, line, warning=True)
         for topic in due:
             wanting = [s for s in self.sinks if s.wants(topic)]

@@ -7,7 +7,9 @@ from pathlib import Path
 
 import msgpack
 import pytest
-from mcap.reader import make_reader
+from mcap.reader import breakup_chunk, make_reader
+from mcap.records import Chunk, Message, MessageIndex
+from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
 from agents.lockstep import obstacle_msg, run_lockstep
@@ -19,6 +21,7 @@ from swarm.recording.scene import FleetView
 from swarm.recording.topics import FAMILIES, pack_envelope, unpack_envelope, with_fleet
 from swarm.recording.writer import run_metadata
 from swarm.scenario import Scenario, load_scenario
+from tests.factories import state_msg
 
 SCENARIO = """
 name = "rec-test"
@@ -124,6 +127,27 @@ def test_channels_schemas_counts_and_order(recorded: tuple[Path, Recorder, objec
         assert times[0] == 0 and times[-1] == round(4.0 * 1e9)  # log time is simulated time
 
 
+def test_every_chunk_is_followed_by_the_message_indexes_of_its_channels(
+    recorded: tuple[Path, Recorder, object],
+) -> None:
+    """The Foxglove app's indexed reader finds a chunk's messages through its message indexes only."""
+    path, _rec, _res = recorded
+    chunks: list[tuple[dict[int, list[int]], dict[int, list[int]]]] = []
+    with open(path, "rb") as f:
+        for record in StreamReader(f, emit_chunks=True).records:
+            if isinstance(record, Chunk):
+                inside: dict[int, list[int]] = {}
+                for m in breakup_chunk(record):
+                    if isinstance(m, Message):
+                        inside.setdefault(m.channel_id, []).append(m.log_time)
+                chunks.append((inside, {}))
+            elif isinstance(record, MessageIndex):
+                chunks[-1][1][record.channel_id] = [t for t, _offset in record.records]
+    assert len(chunks) >= 1
+    for inside, indexed in chunks:
+        assert {c: sorted(ts) for c, ts in inside.items()} == {c: sorted(ts) for c, ts in indexed.items()}
+
+
 def test_raw_payloads_are_the_wire_bytes(scn: Scenario, recorded: tuple[Path, Recorder, object]) -> None:
     path, _rec, _res = recorded
     seen: list[tuple[int, str, bytes | None]] = []
@@ -224,6 +248,47 @@ def test_view_refuses_what_the_wire_refuses() -> None:
     assert view.rejected == 2 and view.states == {}
     assert view.apply(keys.alive_key("f", "a"), None) == "a left"
     assert "drone/a" in view.gone
+
+
+class _Live:
+    """A sink that stores nothing and wants the 3D panel's topics, as a live server with a 3D panel does."""
+
+    def wants(self, topic: str) -> bool:
+        return topic in ("/tf", "/scene", "/log")
+
+    def raw(self, topic: str, t_ns: int, data: bytes) -> None:
+        raise AssertionError("no raw envelope is built for a sink that does not want it")
+
+    def derived(self, topic: str, t_ns: int, msg: object) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def test_a_file_draws_on_the_grid_and_a_live_view_exactly() -> None:
+    pos, quat = (1.23456789, -2.5, 0.987654321), (0.9, 0.1, 0.2, 0.3)
+    payload = encode(state_msg("a", pos_m=pos, quat_wxyz=quat, ref_m=pos, target_m=(3.0001, 0.0, 1.0)))
+    for sinks, grid in (
+        ([McapSink(io.BytesIO())], True),
+        ([_Live()], False),
+        ([_Live(), McapSink(io.BytesIO())], True),
+    ):
+        rec = Recorder(sinks)
+        rec.wire(0.0, keys.state_key("f", "a", (0, 0)), payload)
+        d = rec.view.states["a"]
+        if grid:
+            assert all(
+                v * 1024 == round(v * 1024) and abs(v - e) <= 1 / 2048 for v, e in zip(d.pos_m, pos, strict=True)
+            )
+            assert all(
+                v * 16384 == round(v * 16384) and abs(v - e) <= 1 / 32768
+                for v, e in zip(d.quat_wxyz, quat, strict=True)
+            )
+            assert d.target_m == (3.0, 0.0, 1.0)
+        else:
+            assert (d.pos_m, d.quat_wxyz, d.target_m) == (pos, quat, (3.0001, 0.0, 1.0))
+        rec.close()
 
 
 def test_envelope_round_trip_and_fleet_rename() -> None:
