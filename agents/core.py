@@ -21,6 +21,7 @@ from collections import deque
 import numpy as np
 
 from agents.config import AgentConfig
+from agents.goals import GoalProgress, neighbour_terms, sharing
 from agents.uncertainty import HEALTHY, Health, nearest_possible, speed_factor, uncertainty_m
 from agents.vehicle import Vehicle
 from sim.quadrotor import Quadrotor
@@ -48,17 +49,6 @@ LAND_Z_M = 0.03  # below this in `landing` the motors stop
 TAKEOFF_TOL_M = 0.1  # `takeoff` becomes `flying` within this of the takeoff altitude
 _SEEN_CMDS = 256  # how many recent cmd_ids are remembered for idempotence
 PLAN_TIMES_KEPT = 20_000  # plan durations kept for statistics (a bounded memory)
-SAME_GOAL_TOL_M = 1e-3  # two states with targets and radii this close share a goal (the formation term applies)
-ARRIVE_TOL_M = 0.1  # "arrived": within this of the own target (of the circle of radius dd_ip around it)
-PROGRESS_M = 0.1  # "blocked": the best distance to the target has not shrunk by this ...
-BLOCKED_S = 15.0  # ... for this long
-STALL_S = 2.0  # without progress for this long, the passing preference grows ...
-STALL_GROWTH_PER_S = 1.0  # ... by this many times params.pass_gain per further second ...
-STALL_MAX_FACTOR = 10.0  # ... up to this factor, and falls back as soon as the agent progresses again
-YIELD_MARGIN_M = 1.0  # a neighbour with this much farther to go to its own target has the right of way:
-YIELD_WEIGHT = 5.0  # the one-sided term towards it weighs this much, above the target term's rho,
-YIELD_NEAR_M = 2.0  # when this agent is within this of its own target (far from it, it passes instead)
-MAX_PREDICT_S = 0.5  # a neighbour with another goal is extrapolated along its velocity at most this far
 MISSION_KEEP_S = 300.0  # a departed peer's last state is remembered this long, for its restart (docs/network.md)
 
 
@@ -142,8 +132,7 @@ class AgentCore:
         self.seq = 0
         self._last_plan_s = -math.inf
         self.goal_status = "none"  # messages.GoalStatus, published in every state
-        self._best_goal_m = math.inf  # closest approach to the own target so far ...
-        self._best_goal_s = 0.0  # ... and when it last shrank by PROGRESS_M
+        self.progress = GoalProgress()  # towards the own target (agents/goals.py)
         self._hold_xy: tuple[float, float] | None = None  # where an unreachable target is waited for
         self.plan_times_us: deque[float] = deque(maxlen=PLAN_TIMES_KEPT)  # wall-clock, most recent
         self.plans = 0
@@ -213,7 +202,8 @@ class AgentCore:
         if msg.target_m is not None:
             self.target_m, self.radius_m = tuple(msg.target_m), msg.radius_m  # type: ignore[assignment]
             self.alt_m = msg.target_m[2]
-            self._best_goal_m, self._last_plan_s = math.inf, -math.inf
+            self._last_plan_s = -math.inf
+            self.progress.reset()
         if msg.mode in ("flying", "takeoff") and self.mode in ("landed", "landing"):
             self._start_takeoff(msg.target_m[2] if msg.target_m is not None else max(msg.pos_m[2], LAND_Z_M * 10))
         elif msg.mode in ("landing", "landed") and self.mode != "landed":
@@ -273,7 +263,7 @@ class AgentCore:
             n_agents = 1 + len(self.members | set(self.table.ids))
             self.radius_m = cmd.radius_m if cmd.radius_m is not None else default_radius_m(n_agents)
             self.target_m = (cmd.x_m, cmd.y_m, self.alt_m)
-            self._best_goal_m = math.inf  # progress towards the new target is measured afresh
+            self.progress.reset()  # progress towards the new target is measured afresh
             self._last_plan_s = -math.inf  # plan at the next tick
         elif isinstance(cmd, PushCmd):
             self.vehicle.push(cmd.dpos_m or (0.0, 0.0, 0.0), cmd.dvel_mps or (0.0, 0.0, 0.0))
@@ -337,44 +327,6 @@ class AgentCore:
         too_close = self.table.any_within(float(pos[0]), float(pos[1]), self.params.c_m, now_s, self.cfg.stale_s)
         return should_plan(now_s, last, 0.0 if too_close else math.inf, self.params)
 
-    def _goal_status(self, now_s: float, x: float, y: float, nbr: np.ndarray, landed: np.ndarray) -> str:
-        """Where this agent stands towards its own target (``messages.GoalStatus``), from what it senses."""
-        if self.target_m is None:
-            return "none"
-        tx, ty = self.target_m[0], self.target_m[1]
-        err = abs(math.hypot(tx - x, ty - y) - self.radius_m)
-        if err < ARRIVE_TOL_M:
-            self._best_goal_m, self._best_goal_s = err, now_s
-            return "arrived"
-        if self.radius_m == 0.0:  # a point target: can it be occupied at all?
-            if self.obstacles.min_clearance(tx, ty) < 0.5 * self.params.c_m:
-                return "unreachable"
-            if landed.any() and np.hypot(nbr[landed, 0] - tx, nbr[landed, 1] - ty).min() < self.params.c_m:
-                return "unreachable"
-        if err < self._best_goal_m - PROGRESS_M or self._best_goal_m == math.inf:
-            self._best_goal_m, self._best_goal_s = err, now_s
-        return "blocked" if now_s - self._best_goal_s > BLOCKED_S else "going"
-
-    def _neighbour_terms(
-        self, view: PeerView, same: np.ndarray, left_m: float
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Per neighbour: the position planned against, dd_ij and the kernels' ``sep`` weight (docs/goals.md).
-
-        A neighbour sharing the goal is a formation neighbour (sep 0, dd_ij, where it was heard). Any other
-        is separation only (clear_m), extrapolated along its velocity to when this plan's reference is
-        reached, and weighted YIELD_WEIGHT when this agent is within YIELD_NEAR_M of its goal (``left_m``)
-        and the neighbour has YIELD_MARGIN_M farther to go than that.
-        """
-        nbr, goals = view.pos_m, view.goal_m
-        if same.all():
-            return nbr, np.full(len(same), self.params.dd_ij_m), np.zeros(len(same))
-        left_j = np.abs(np.hypot(goals[:, 0] - nbr[:, 0], goals[:, 1] - nbr[:, 1]) - goals[:, 2])  # NaN: no target
-        yields = (left_j > abs(left_m) + YIELD_MARGIN_M) & (abs(left_m) < YIELD_NEAR_M)
-        sep = np.where(same, 0.0, np.where(yields, YIELD_WEIGHT, 1.0))
-        desired = np.where(same, self.params.dd_ij_m, self.params.clear_m)
-        ahead_s = np.minimum(view.age_s + self.params.tau_s, MAX_PREDICT_S)[:, None]
-        return np.where(same[:, None], nbr, nbr + view.vel_mps * ahead_s), desired, sep
-
     def _uncertain(self, own_xy: np.ndarray, view: PeerView, nbr: np.ndarray, now_s: float) -> np.ndarray:
         """Each neighbour planned at the nearest point of where it could be (agents/uncertainty.py); sets `health`."""
         cfg = self.cfg
@@ -407,12 +359,14 @@ class AgentCore:
         )
         ids, nbr, goals = view.ids, view.pos_m, view.goal_m
         obs = self.obstacles.sensed_points(x, y, self.params.d_obs_m)
-        self.goal_status = self._goal_status(now_s, x, y, nbr, view.landed)
+        self.goal_status = self.progress.status(
+            now_s, (x, y), self.target_m, self.radius_m, self.obstacles, view, self.params.c_m
+        )
         if self.target_m is not None and self.goal_status != "unreachable":
             goal = np.array(self.target_m[:2])
             dd_ip = self.radius_m
             # the formation term only towards the neighbours that share this goal (target and radius)
-            same = np.abs(goals - (goal[0], goal[1], dd_ip)).max(axis=1) <= SAME_GOAL_TOL_M  # NaN rows: False
+            same = sharing(goals, goal, dd_ip)  # NaN rows: False
             self._hold_xy = None
         else:  # no target: hover; an unreachable one: hold where that was found, not push at it
             if self.target_m is not None and self._hold_xy is None:
@@ -422,10 +376,9 @@ class AgentCore:
             same = np.zeros(len(ids), dtype=bool)
         if len(ids):
             self.closest_m = min(self.closest_m, float(np.hypot(nbr[:, 0] - x, nbr[:, 1] - y).min()))
-        nbr, desired, sep = self._neighbour_terms(view, same, math.hypot(goal[0] - x, goal[1] - y) - dd_ip)
+        nbr, desired, sep = neighbour_terms(view, same, math.hypot(goal[0] - x, goal[1] - y) - dd_ip, self.params)
         nbr = self._uncertain(pos[:2], view, nbr, now_s)
-        stall_s = now_s - self._best_goal_s if self.goal_status in ("going", "blocked") else 0.0
-        gain = self.params.pass_gain * min(STALL_MAX_FACTOR, 1.0 + STALL_GROWTH_PER_S * max(0.0, stall_s - STALL_S))
+        gain = self.progress.pass_gain(now_s, self.goal_status, self.params.pass_gain)
         t0 = time.perf_counter()
         h, self.cost = self.planner.solve(
             pos[:2].copy(), goal, nbr, desired, obs, dd_ip_m=dd_ip, sep=sep, pass_gain=gain

@@ -12,13 +12,15 @@ import numpy as np
 import pytest
 
 from agents.config import AgentConfig
-from agents.core import BLOCKED_S, AgentCore
+from agents.core import AgentCore
+from agents.goals import BLOCKED_S, GoalProgress
 from agents.lockstep import run_lockstep
 from sim.quadrotor import Quadrotor
 from swarm.cli import main
 from swarm.events import TargetRecord
 from swarm.messages import StateMsg, decode_state, encode
 from swarm.metrics import _radius
+from swarm.neighbourhood import PeerView
 from swarm.params import PlannerParams, default_radius_m
 from swarm.pso.planner import cost, plan, should_plan
 from swarm.scenario import Scenario, load_scenario
@@ -203,12 +205,20 @@ def test_goal_inside_an_obstacle_or_taken_by_a_landed_agent_is_unreachable_and_h
 
 def test_no_progress_for_long_says_blocked_and_progress_says_going() -> None:
     c = core()
-    c.target_m, c.radius_m = (5.0, 0.0, 1.0), 0.0
-    assert c._goal_status(0.0, 0.0, 0.0, np.empty((0, 2)), np.empty(0, bool)) == "going"
-    assert c._goal_status(BLOCKED_S - 1.0, 0.05, 0.0, np.empty((0, 2)), np.empty(0, bool)) == "going"
-    assert c._goal_status(BLOCKED_S + 1.0, 0.05, 0.0, np.empty((0, 2)), np.empty(0, bool)) == "blocked"
-    assert c._goal_status(BLOCKED_S + 2.0, 1.0, 0.0, np.empty((0, 2)), np.empty(0, bool)) == "going"
-    assert c._goal_status(BLOCKED_S + 3.0, 4.95, 0.0, np.empty((0, 2)), np.empty(0, bool)) == "arrived"
+    target = (5.0, 0.0, 1.0)
+    nobody = PeerView([], np.empty((0, 2)), np.empty((0, 2)), np.empty(0), np.empty((0, 3)), np.empty(0, bool))
+    p = GoalProgress()
+
+    def status(t: float, x: float) -> str:
+        return p.status(t, (x, 0.0), target, 0.0, c.obstacles, nobody, c.params.c_m)
+
+    assert status(0.0, 0.0) == "going"
+    assert status(BLOCKED_S - 1.0, 0.05) == "going"
+    assert status(BLOCKED_S + 1.0, 0.05) == "blocked"
+    assert p.pass_gain(BLOCKED_S + 1.0, "blocked", 1.0) > 1.0  # a stall turns the passing preference harder
+    assert status(BLOCKED_S + 2.0, 1.0) == "going"
+    assert p.pass_gain(BLOCKED_S + 2.0, "going", 1.0) == 1.0  # and it falls back once the agent progresses
+    assert status(BLOCKED_S + 3.0, 4.95) == "arrived"
 
 
 # -- one rule in one place ---------------------------------------------------------------------------
