@@ -49,6 +49,7 @@ LAND_Z_M = 0.03  # below this in `landing` the motors stop
 TAKEOFF_TOL_M = 0.1  # `takeoff` becomes `flying` within this of the takeoff altitude
 _SEEN_CMDS = 256  # how many recent cmd_ids are remembered for idempotence
 PLAN_TIMES_KEPT = 20_000  # plan durations kept for statistics (a bounded memory)
+AIRBORNE_Z_M = 0.2  # a peer at least this high is in the air: no takeoff under it (``_clear_to_climb``)
 MISSION_KEEP_S = 300.0  # a departed peer's last state is remembered this long, for its restart (docs/network.md)
 
 
@@ -140,6 +141,7 @@ class AgentCore:
         self.lateness_s = 0.0  # the loop's lateness at its last late period (the runtime sets it)
         self.impaired = False  # the receive path is emulating a bad network (`swarm agent --impair`)
         self._reject_log = RateLimitedLog(log)
+        self._climb_log = RateLimitedLog(log, period_s=5.0)
         self.last_fleet_cmd: tuple[str, bytes] | None = None  # (key, payload) of the fleet command in force
         self.last_heard: dict[str, StateMsg] = {}  # each peer's newest state, kept after it departs
         self._departed: dict[str, float] = {}  # departed peer -> when (its last state is forgotten later)
@@ -296,7 +298,8 @@ class AgentCore:
     def tick(self, now_s: float, periods: int = 1) -> None:
         """Advance by `periods` control periods: fly towards the reference, then Algorithm 1."""
         dt = self.control_dt_s * periods
-        self._ramp_z(dt)
+        if self.mode != "takeoff" or self.z_ref_m > 0.0 or self._clear_to_climb(now_s):
+            self._ramp_z(dt)
         self.ref_m[2] = self.z_ref_m
         self.vehicle.step(self.ref_m, dt, motors_on=self.mode != "landed")
         self._pos = pos = self.vehicle.pos_w
@@ -307,6 +310,20 @@ class AgentCore:
             self.mode = "landed"
         if self.mode == "flying" and self._should_plan(now_s, pos):
             self._plan(now_s, pos)
+
+    def _clear_to_climb(self, now_s: float) -> bool:
+        """Whether no neighbour flies within c + guard margin above a takeoff from the ground.
+
+        The planner runs once the agent flies; until then it does not move sideways, so an agent whose
+        vehicle is on the ground where a peer now hovers (a restart) waits there. The peer's own guard
+        keeps it clear of a neighbour on the ground, so it moves off, and the agent then climbs.
+        """
+        x, y = self.position_xy
+        p = self.params
+        above = self.table.airborne_within(x, y, p.c_m + p.guard_margin_m, now_s, self.cfg.stale_s, AIRBORNE_Z_M)
+        if above is not None:
+            self._climb_log.warn(now_s, "%s: waits to take off: %s flies above", self.cfg.id, above)
+        return above is None
 
     def _ramp_z(self, dt: float) -> None:
         goal = 0.0 if self.mode in ("landing", "landed") else self.alt_m

@@ -243,6 +243,15 @@ class NeighbourTable:
         with self._lock:
             return len(self._within(x_m, y_m, range_m, now_s, stale_s, strict=True)) > 0
 
+    def airborne_within(
+        self, x_m: float, y_m: float, range_m: float, now_s: float, stale_s: float, min_z_m: float
+    ) -> str | None:
+        """A fresh peer in the air (at least `min_z_m` up, not landed) strictly within `range_m` of (x, y)."""
+        with self._lock:
+            idx = self._within(x_m, y_m, range_m, now_s, stale_s, strict=True)
+            up = [i for i in idx if self.pos_m[i, 2] >= min_z_m and not self.landed[i]]
+            return self._ids[up[0]] if up else None
+
     def _within(
         self, x_m: float, y_m: float, range_m: float, now_s: float, stale_s: float, strict: bool = False
     ) -> np.ndarray:

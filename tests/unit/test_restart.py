@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+from agents.config import AgentConfig
+from agents.core import AgentCore
+from sim.quadrotor import Quadrotor
 from swarm.messages import CircleObstacleMsg
+from tests.factories import state_msg
 from tests.unit.test_seam import Bus
 
 
@@ -37,3 +41,20 @@ def test_a_late_joiner_of_an_idle_fleet_adopts_nothing(bus: Bus) -> None:
     bus.agent("a0")
     fresh = bus.agent("b7", x0_m=2.0)
     assert fresh.core.target_m is None and fresh.core.cmd_id is None
+
+
+def test_a_takeoff_waits_on_the_ground_while_a_peer_flies_above() -> None:
+    """A restarted vehicle on the ground where a peer now hovers climbs only once the peer has moved off."""
+    core = AgentCore(AgentConfig(id="uav0", fleet="demo"), Quadrotor())
+    core.peer_joined("uav1")
+    t = 0.0
+    for k in range(100):  # 2 s: the peer hovers 0.5 m away, 1 m up
+        core.accept_state(state_msg("uav1", 0.5, seq=k, t_s=t), t)
+        core.tick(t)
+        t += core.control_dt_s
+    assert core.mode == "takeoff" and core.vehicle.pos_w[2] < 0.01
+    for k in range(100, 400):  # it moved 2 m off: the agent climbs and flies
+        core.accept_state(state_msg("uav1", 2.0, seq=k, t_s=t), t)
+        core.tick(t)
+        t += core.control_dt_s
+    assert core.mode == "flying"
