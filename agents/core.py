@@ -22,6 +22,7 @@ import numpy as np
 
 from agents.config import AgentConfig
 from agents.goals import GoalProgress, neighbour_terms, sharing
+from agents.ratelog import RateLimitedLog
 from agents.uncertainty import HEALTHY, Health, nearest_possible, speed_factor, uncertainty_m
 from agents.vehicle import Vehicle
 from sim.quadrotor import Quadrotor
@@ -36,7 +37,7 @@ from swarm.messages import (
     TargetCmd,
     decode_command,
     decode_obstacle,
-    decode_state,
+    parse_state,
 )
 from swarm.neighbourhood import NeighbourTable, PeerView
 from swarm.obstacles import ObstacleMap
@@ -71,34 +72,6 @@ def publication_due(tick_before: int, tick_after: int, cfg: AgentConfig) -> bool
         return True
     ratio = cfg.state_rate_hz / cfg.control_rate_hz
     return math.floor(tick_after * ratio + 1e-9) > math.floor(tick_before * ratio + 1e-9)
-
-
-def parse_state(key: str, payload: bytes, fleet: str) -> StateMsg:
-    """Decode a state payload and check it against its key; ValueError (BadMessage) says why not."""
-    key_fleet, _cx, _cy, key_id = keys.parse_state_key(key)
-    if key_fleet != fleet:
-        raise BadMessage(f"key is not of fleet {fleet!r}")
-    msg = decode_state(payload)
-    if msg.id != key_id:
-        raise BadMessage(f"id {msg.id!r} disagrees with its key")
-    return msg
-
-
-class RateLimitedLog:
-    """Log a rejection at most once per `period_s`, saying how many were suppressed in between."""
-
-    def __init__(self, logger: logging.Logger, period_s: float = 1.0) -> None:
-        """Log to `logger`, at most one line per `period_s` (seconds of the caller's `now_s`)."""
-        self._log, self._period, self._last, self._suppressed = logger, period_s, -math.inf, 0
-
-    def warn(self, now_s: float, msg: str, *args: object) -> None:
-        """Warn `msg % args` at `now_s` (s) unless the last warning is younger than `period_s`; else count it."""
-        if now_s - self._last >= self._period:
-            extra = f" ({self._suppressed} more suppressed)" if self._suppressed else ""
-            self._log.warning(msg + extra, *args)
-            self._last, self._suppressed = now_s, 0
-        else:
-            self._suppressed += 1
 
 
 class AgentCore:

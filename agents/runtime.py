@@ -27,12 +27,13 @@ import time
 from dataclasses import dataclass
 
 from agents.config import AgentConfig
-from agents.core import AgentCore, RateLimitedLog, parse_state, publication_due, warm_up
+from agents.core import AgentCore, parse_state, publication_due, warm_up
 from agents.handover import Reply, answer, fetch_before_join
 from agents.impair import ImpairedInbox, parse_impairment
 from agents.link import LinkOptions, open_runtime_session
 from agents.loop import run_loop, stop_on_signals, tune_interpreter
 from agents.membership import Reconciler
+from agents.ratelog import RateLimitedLog
 from agents.receive import StateParser, StateReceiver, shared_state_parser
 from agents.stats import RxCounters, build_stats
 from sim.quadrotor import Quadrotor

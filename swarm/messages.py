@@ -19,7 +19,7 @@ from pydantic import (
     ValidationError,
 )
 
-from swarm.keys import NAME_RE
+from swarm.keys import NAME_RE, parse_state_key
 
 MAX_PAYLOAD_B = 4096
 MAX_COORD_M = 10_000.0
@@ -303,3 +303,14 @@ def decode_obstacle(payload: bytes) -> CircleObstacleMsg | SegmentObstacleMsg:
 def decode_stats(payload: bytes) -> StatsMsg:
     """A stats reply, validated (BadMessage with the reason otherwise)."""
     return _validate(_STATS, payload, MAX_STATS_PAYLOAD_B)
+
+
+def parse_state(key: str, payload: bytes, fleet: str) -> StateMsg:
+    """Decode a state payload and check it against its key; ValueError (BadMessage) says why not."""
+    key_fleet, _cx, _cy, key_id = parse_state_key(key)
+    if key_fleet != fleet:
+        raise BadMessage(f"key is not of fleet {fleet!r}")
+    msg = decode_state(payload)
+    if msg.id != key_id:
+        raise BadMessage(f"id {msg.id!r} disagrees with its key")
+    return msg
