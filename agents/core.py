@@ -23,7 +23,7 @@ import numpy as np
 from agents.config import AgentConfig
 from agents.goals import GoalProgress, neighbour_terms, sharing
 from agents.ratelog import RateLimitedLog
-from agents.uncertainty import HEALTHY, Health, nearest_possible, speed_factor, uncertainty_m
+from agents.uncertainty import HEALTHY, guard_uncertain
 from agents.vehicle import Vehicle
 from sim.quadrotor import Quadrotor
 from swarm import keys
@@ -39,7 +39,7 @@ from swarm.messages import (
     decode_obstacle,
     parse_state,
 )
-from swarm.neighbourhood import NeighbourTable, PeerView
+from swarm.neighbourhood import NeighbourTable
 from swarm.obstacles import ObstacleMap
 from swarm.params import default_radius_m
 from swarm.pso.planner import PsoPlanner, should_plan
@@ -317,23 +317,6 @@ class AgentCore:
         too_close = self.table.any_within(float(pos[0]), float(pos[1]), self.params.c_m, now_s, self.cfg.stale_s)
         return should_plan(now_s, last, 0.0 if too_close else math.inf, self.params)
 
-    def _uncertain(self, own_xy: np.ndarray, view: PeerView, nbr: np.ndarray, now_s: float) -> np.ndarray:
-        """Each neighbour planned at the nearest point of where it could be (agents/uncertainty.py); sets `health`."""
-        cfg = self.cfg
-        r = uncertainty_m(view.age_s, cfg.peer_speed_mps, cfg.peer_accel_mps2)
-        guarded = nearest_possible(own_xy, nbr, r)
-        gap = np.hypot(guarded[:, 0] - own_xy[0], guarded[:, 1] - own_xy[1])
-        near = gap < self.params.c_m + self.params.guard_margin_m  # its possible disk reaches the guard
-        r_near = float(r[near].max()) if near.any() else 0.0
-        lost = self.table.lost_near(float(own_xy[0]), float(own_xy[1]), self.params.range_m, now_s, cfg.keep_s)
-        self.health = Health(
-            late=int((view.age_s > cfg.stale_s).sum()),
-            lost=lost,
-            uncertainty_m=float(r.max()) if len(r) else 0.0,
-            speed=speed_factor(r_near, cfg.slow_uncertainty_m, cfg.hold_uncertainty_m),
-        )
-        return guarded
-
     def _plan(self, now_s: float, pos: np.ndarray) -> None:
         x, y = float(pos[0]), float(pos[1])
         # late neighbours are kept (until keep_s), with the uncertainty of their age, unless they left
@@ -367,7 +350,8 @@ class AgentCore:
         if len(ids):
             self.closest_m = min(self.closest_m, float(np.hypot(nbr[:, 0] - x, nbr[:, 1] - y).min()))
         nbr, desired, sep = neighbour_terms(view, same, math.hypot(goal[0] - x, goal[1] - y) - dd_ip, self.params)
-        nbr = self._uncertain(pos[:2], view, nbr, now_s)
+        lost = self.table.lost_near(x, y, self.params.range_m, now_s, cfg.keep_s)
+        nbr, self.health = guard_uncertain(pos[:2], nbr, view.age_s, lost, cfg)
         gain = self.progress.pass_gain(now_s, self.goal_status, self.params.pass_gain)
         t0 = time.perf_counter()
         h, self.cost = self.planner.solve(

@@ -17,9 +17,12 @@ Pure functions of arrays: no clock, no I/O.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from agents.config import AgentConfig
 
 NEAREST_M = 0.05  # a disk that covers the agent itself is planned this far from it, on the neighbour's side
 
@@ -62,3 +65,26 @@ def speed_factor(r_max_m: float, slow_m: float, hold_m: float) -> float:
     if r_max_m <= slow_m:
         return 1.0
     return max(0.0, (hold_m - r_max_m) / (hold_m - slow_m))
+
+
+def guard_uncertain(
+    own_xy: np.ndarray, nbr_m: np.ndarray, age_s: np.ndarray, lost: int, cfg: AgentConfig
+) -> tuple[np.ndarray, Health]:
+    """Each neighbour moved to the nearest point of where it could be, and the agent's `Health`.
+
+    A neighbour is planned at `nbr_m`, its state `age_s` old. The step factor comes from the
+    neighbours whose disk reaches the guard; `lost` (``NeighbourTable.lost_near``) is reported as is.
+    """
+    p = cfg.params
+    r = uncertainty_m(age_s, cfg.peer_speed_mps, cfg.peer_accel_mps2)
+    guarded = nearest_possible(own_xy, nbr_m, r)
+    gap = np.hypot(guarded[:, 0] - own_xy[0], guarded[:, 1] - own_xy[1])
+    near = gap < p.c_m + p.guard_margin_m  # its possible disk reaches the guard
+    r_near = float(r[near].max()) if near.any() else 0.0
+    health = Health(
+        late=int((age_s > cfg.stale_s).sum()),
+        lost=lost,
+        uncertainty_m=float(r.max()) if len(r) else 0.0,
+        speed=speed_factor(r_near, cfg.slow_uncertainty_m, cfg.hold_uncertainty_m),
+    )
+    return guarded, health
