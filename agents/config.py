@@ -36,10 +36,11 @@ class AgentConfig(BaseModel):
         "then it counts as lost in health (docs/network.md)",
     )
     lost_s: float = Field(
-        10.0,
+        math.inf,
         gt=0,
-        description="a neighbour silent for longer than keep_s, or gone from liveliness, while it flew within range "
-        "is still kept clear of, with its growing uncertainty, until it is heard again or this long (docs/network.md)",
+        description="a neighbour silent for longer than keep_s, or gone from liveliness after its states stopped, "
+        "while it flew within range is still kept clear of, with its growing uncertainty, until it is heard again "
+        "or this long: by default until heard again (docs/network.md)",
     )
     peer_speed_mps: float = Field(
         1.2, gt=0, le=100, description="bound of a neighbour's speed, for how far a late one could be [m/s]"

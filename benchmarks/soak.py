@@ -11,12 +11,14 @@ A restarted agent's simulated vehicle starts (landed) where its last state was (
 the simulated vehicle lives in the agent's process, and a real vehicle whose autonomy restarts does
 not go back to its start position. `--resume start` puts it back at its start, where a peer may fly.
 
-Separation: every state the fleet publishes is received (a subscription) and the newest state of
-each flying agent, if at most 0.15 s old, is checked pairwise at 10 Hz throughout, also while the
-soak waits for a restart or a command. Each pair below c is listed with how long ago each of the two
-agents was started (for a restarted one: killed, then started again) and, for a restarted one, since
-it was flying again (its vehicle takes off where its last state was), the health in the newest
-state of each ([late, lost, lateness_ms]) and the host's load average.
+Separation: every state the fleet publishes is received (a subscription) and at 10 Hz, throughout
+(also while the soak waits for a restart or a command), every flying agent's position 0.3 s ago is
+interpolated between its two states that bracket that instant (their own times, one host's clock) and
+checked pairwise. Each pair below c is listed with whether each agent planned with the other (its
+state's `neighbours`), how long ago each of the two agents was started (for a restarted one: killed,
+then started again) and, for a restarted one, since it was flying again (its vehicle takes off where
+its last state was), the health in each state ([late, lost, lateness_ms]) and the host's load
+average. `--states FILE.jsonl` also keeps every state received, for analysis.
 
 Memory: the RSS of every agent that lives the whole run, of the router and of this process (the
 operator) is sampled every `--rss-every` s; the growth is from the first sample after `--warmup` s
@@ -24,18 +26,21 @@ operator) is sampled every `--rss-every` s; the growth is from the first sample 
 last, and also from the first sample. Writes benchmarks/results/soak.json.
 
     python benchmarks/soak.py [--minutes 10] [--agents 20] [--victims 10] [--kill-every 5] [--cmd-every 4]
+                              [--states FILE.jsonl]
 """
 
 from __future__ import annotations
 
 import argparse
 import itertools
+import json
 import math
 import os
 import random
 import tempfile
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 from harness import add_out_option, run_meta, write_json
@@ -46,30 +51,39 @@ from swarm.testing.harness import SwarmFleet, WaitTimeout
 
 
 class Proximity:
-    """Every state the fleet publishes (a subscription), sampled at `rate_hz` for pairs closer than c.
+    """Every state the fleet publishes (a subscription), checked at `rate_hz` for pairs closer than c.
 
-    At each sample the newest state of each agent is taken if it is at most `fresh_s` old (wall
-    clock: one host) and the agent is flying; a killed agent's last state ages out within `fresh_s`.
-    At 20 Hz per agent and 0.15 s of freshness, a position is at most about 0.2 m from where the agent is.
+    The check is time-aligned: at each sample, every flying agent's position at one instant,
+    `lag_s` before now, is interpolated between the two of its states that bracket that instant
+    (their own ``t_s``, one host's wall clock), if they are at most `gap_s` apart. An agent with no
+    such pair (killed, restarting, or its states late by more than `lag_s`) is left out of that
+    sample and counted in `unplaced`. Comparing newest states instead would mix instants up to a
+    publication period or more apart, about 0.3 m at closing speed.
     """
 
-    def __init__(self, c_m: float, t0: float, rate_hz: float = 10.0, fresh_s: float = 0.15) -> None:
-        self.c_m, self.t0, self.period_s, self.fresh_s = c_m, t0, 1.0 / rate_hz, fresh_s
-        self.latest: dict[str, tuple[float, float, float, str]] = {}  # id -> (t_s, x, y, mode)
-        self.health: dict[str, list[float]] = {}  # id -> [late, lost, lateness_ms] of its newest state
-        self.samples, self.below_c, self.closest = 0, 0, math.inf
+    def __init__(self, c_m: float, t0: float, rate_hz: float = 10.0, lag_s: float = 0.3,
+                 gap_s: float = 0.25, log: Path | None = None) -> None:
+        self.c_m, self.t0, self.period_s, self.lag_s, self.gap_s = c_m, t0, 1.0 / rate_hz, lag_s, gap_s
+        self.history: dict[str, deque] = {}  # id -> (t_s, x, y, flying, neighbours, health) newest last
+        self.samples, self.below_c, self.closest, self.unplaced = 0, 0, math.inf, 0
         self.close: list[dict] = []
         self.started: dict[str, float] = {}  # id -> when its current process was started (monotonic)
         self.ready: dict[str, float] = {}  # id -> when its restarted process was flying again (monotonic)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="proximity", daemon=True)
+        self._log = None if log is None else open(log, "w")  # noqa: SIM115 (closed in stop)
 
     def on_state(self, s: object) -> None:
         h = s.health
+        health = [h.late, h.lost, round(h.lateness_ms, 1)] if h is not None else []
+        row = (s.t_s, s.pos_m[0], s.pos_m[1], s.mode == "flying", s.neighbours, health)
         with self._lock:
-            self.latest[s.id] = (s.t_s, s.pos_m[0], s.pos_m[1], s.mode)
-            self.health[s.id] = [h.late, h.lost, round(h.lateness_ms, 1)] if h is not None else []
+            self.history.setdefault(s.id, deque(maxlen=64)).append(row)
+            if self._log is not None:
+                self._log.write(json.dumps({"id": s.id, "t_s": s.t_s, "pos_m": s.pos_m, "vel_mps": s.vel_mps,
+                                            "ref_m": s.ref_m, "mode": s.mode, "nb": s.neighbours,
+                                            "health": health, "cmd": s.cmd_id}) + "\n")
 
     def start(self) -> None:
         self._thread.start()
@@ -77,39 +91,59 @@ class Proximity:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join()
+        if self._log is not None:
+            self._log.close()
+
+    def latest_xy(self, aid: str) -> tuple[float, float] | None:
+        """The position of the newest state of `aid` heard, if any."""
+        with self._lock:
+            h = self.history.get(aid)
+            return None if not h else (float(h[-1][1]), float(h[-1][2]))
+
+    def _placed(self, at_s: float) -> dict[str, tuple]:
+        """Each agent's interpolated (x, y), neighbours and health at `at_s`, where its states allow it."""
+        out, unplaced = {}, 0
+        with self._lock:
+            for a, h in self.history.items():
+                if not h or not h[-1][3] or h[-1][0] < at_s - 1.0:
+                    continue  # landed, or gone: its newest state is old
+                if h[-1][0] < at_s:
+                    unplaced += 1  # flying, but nothing heard since that instant
+                    continue
+                for k in range(len(h) - 1, 0, -1):
+                    s0, s1 = h[k - 1], h[k]
+                    if s0[0] <= at_s <= s1[0]:
+                        if s1[0] - s0[0] <= self.gap_s and s0[3] and s1[3]:
+                            w = 0.0 if s1[0] == s0[0] else (at_s - s0[0]) / (s1[0] - s0[0])
+                            out[a] = (s0[1] + w * (s1[1] - s0[1]), s0[2] + w * (s1[2] - s0[2]), s1[4], s1[5])
+                        break
+        self.unplaced += unplaced
+        return out
 
     def _run(self) -> None:
         while not self._stop.wait(self.period_s):
-            now = time.time()
-            with self._lock:
-                fly = {a: (x, y) for a, (t, x, y, m) in self.latest.items()
-                       if m == "flying" and now - t <= self.fresh_s}
-                health = dict(self.health)
+            at_s = time.time() - self.lag_s
+            fly = self._placed(at_s)
             self.samples += 1
             below = False
             for a, b in itertools.combinations(sorted(fly), 2):
-                d = math.dist(fly[a], fly[b])
+                d = math.dist(fly[a][:2], fly[b][:2])
                 self.closest = min(self.closest, d)
                 if d < self.c_m:
                     below = True
                     t = time.monotonic()
-                    self.close.append({"t_s": round(t - self.t0, 1), "pair": [a, b], "d_m": round(d, 3),
+                    self.close.append({"t_s": round(t - self.t0, 1), "wall_s": round(at_s, 2), "pair": [a, b],
+                                       "d_m": round(d, 3),
+                                       "planned_with": [b in fly[a][2], a in fly[b][2]],
                                        "since_start_s": [round(t - self.started.get(a, self.t0), 1),
                                                          round(t - self.started.get(b, self.t0), 1)],
                                        "since_restart_flying_s": [_since(self.ready, a, t), _since(self.ready, b, t)],
-                                       "health": [health.get(a), health.get(b)], "load_1m": os.getloadavg()[0]})
+                                       "health": [fly[a][3], fly[b][3]], "load_1m": os.getloadavg()[0]})
             self.below_c += below
 
 
 def _since(when: dict[str, float], aid: str, t: float) -> float | None:
     return round(t - when[aid], 1) if aid in when else None
-
-
-def latest_xy(prox: Proximity, aid: str) -> tuple[float, float] | None:
-    """The position of the newest state of `aid` heard, if any."""
-    with prox._lock:
-        st = prox.latest.get(aid)
-    return None if st is None else (float(st[1]), float(st[2]))
 
 
 def rss_mib(pid: int) -> float | None:
@@ -142,6 +176,8 @@ def main() -> None:
     ap.add_argument("--resume", choices=("last", "start"), default="last",
                     help="where a restarted agent's simulated vehicle resumes: its last state's position, or its start")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--states", type=Path, default=None, metavar="FILE.jsonl",
+                    help="also write every state received, one JSON object per line, for analysis")
     add_out_option(ap, "soak")
     args = ap.parse_args()
     rng = random.Random(args.seed)
@@ -152,7 +188,7 @@ def main() -> None:
     out: dict = {"meta": run_meta(), "agents": args.agents, "minutes": args.minutes, "victims": n_victims,
                  "resume": args.resume}
     with tempfile.TemporaryDirectory(prefix="soak-") as tmp, SwarmFleet(Path(tmp), router=True) as fleet:
-        ids = fleet.start_fleet(args.agents, timeout_s=120.0)
+        ids = fleet.start_fleet(args.agents, timeout_s=300.0)  # 20 processes importing numba on 2 cores
         victims = ids[:n_victims]
         pids0 = {a: fleet.agent(a).pid for a in ids}
         router_pid = fleet._router.pid if fleet._router is not None else None
@@ -165,7 +201,7 @@ def main() -> None:
         next_rss = t0
         commands: list[dict] = []
         restarts: list[dict] = []
-        prox = Proximity(c_m, t0)
+        prox = Proximity(c_m, t0, log=args.states)
         prox.started = {a: t0 for a in ids}
         fleet.client.subscribe(prox.on_state)
         prox.start()
@@ -190,7 +226,7 @@ def main() -> None:
                 fleet.kill(victim)
                 prox.started[victim] = time.monotonic()  # its new process is started from now on
                 prox.ready.pop(victim, None)
-                at = latest_xy(prox, victim) if args.resume == "last" else None
+                at = prox.latest_xy(victim) if args.resume == "last" else None
                 try:
                     fleet.restart(victim, timeout_s=60.0, at_m=at)
                     prox.ready[victim] = time.monotonic()
@@ -220,6 +256,7 @@ def main() -> None:
         "restarts": len(restarts),
         "restarts_resumed": sum(r["resumed"] for r in restarts),
         "state_samples": prox.samples,
+        "unplaced_agent_samples": prox.unplaced,
         "samples_below_c": prox.below_c,
         "min_separation_m": None if math.isinf(prox.closest) else round(prox.closest, 3),
         "survivors": len(survivors),

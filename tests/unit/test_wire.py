@@ -166,10 +166,10 @@ def test_takeoff_fly_land() -> None:
 def test_late_neighbours_are_kept_until_keep_s_and_departed_ones_leave() -> None:
     """A late state is planned with (docs/network.md) and counted in health; past keep_s it is lost.
 
-    A lost peer is still kept clear of (its uncertainty holds this agent) until lost_s; one gone from
-    liveliness while it flew near is lost too, and leaves the table after lost_s.
+    A lost peer is still kept clear of (its uncertainty holds this agent) until heard again; one gone
+    from liveliness while it flew near is lost too. With a finite lost_s it leaves the table after it.
     """
-    core = make_core()
+    core = make_core(lost_s=10.0)
     t = fly(core, 3.0)
     core.peer_joined("uav1")
     core.handle_state("swarm/demo/state/0/0/uav1", encode(state(pos_m=(1.5, 0.0, 1.0))), t)
@@ -198,6 +198,41 @@ def test_late_neighbours_are_kept_until_keep_s_and_departed_ones_leave() -> None
     core.handle_state("swarm/demo/state/0/0/uav2", encode(state(id="uav2", pos_m=(2.9, 0.0, 0.0), mode="landed")), t)
     core.peer_left("uav2", t)  # a landed peer leaves at once
     assert "uav2" not in core.table
+
+
+def test_by_default_a_lost_peer_is_kept_clear_of_until_heard_again() -> None:
+    """A frozen host or a long partition: silent for a minute, gone from liveliness, still held for.
+
+    Its vehicle still flies (a frozen agent's vehicle holds its last reference; a cut-off one holds
+    too, docs/network.md): dropping it after any fixed time would let this agent fly into it.
+    """
+    core = make_core()
+    assert core.cfg.lost_s == float("inf")
+    t = fly(core, 3.0)
+    at = "swarm/demo/state/0/0/uav1"
+    core.peer_joined("uav1")
+    core.handle_state(at, encode(state(pos_m=(1.5, 0.0, 1.0))), t)
+    t = fly(core, 1.0, t)
+    core.peer_left("uav1", t)  # its states stopped before it left: a lease ran out
+    t = fly(core, 60.0, t)
+    assert "uav1" in core.table and core.health.lost == 1 and core.health.speed == 0.0
+    assert core.neighbours == ()
+    core.peer_joined("uav1")  # heard again: a neighbour as before, and the agent flies on
+    core.handle_state(at, encode(state(seq=1, t_s=70.0, pos_m=(1.5, 0.0, 1.0))), t)
+    t = fly(core, 0.2, t)
+    assert core.neighbours == ("uav1",) and core.health.lost == 0 and core.health.speed == 1.0
+
+
+def test_an_agent_held_by_a_lost_peer_still_lands_when_told() -> None:
+    core = make_core()
+    t = fly(core, 3.0)
+    core.peer_joined("uav1")
+    core.handle_state("swarm/demo/state/0/0/uav1", encode(state(pos_m=(1.5, 0.0, 1.0))), t)
+    t = fly(core, 20.0, t)  # silent for 20 s: held
+    assert core.health.lost == 1 and core.health.speed == 0.0
+    core.handle_command("swarm/demo/cmd/land", msgpack.packb({"v": 1, "cmd_id": "l1"}), t)
+    fly(core, 5.0, t)
+    assert core.mode == "landed" and core.vehicle.pos_w[2] < 0.05
 
 
 def test_a_state_that_comes_after_its_peers_departure_does_not_bring_it_back() -> None:
