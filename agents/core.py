@@ -23,7 +23,7 @@ import numpy as np
 from agents.config import AgentConfig
 from agents.goals import GoalProgress, neighbour_terms, sharing
 from agents.ratelog import RateLimitedLog
-from agents.uncertainty import HEALTHY, guard_uncertain
+from agents.uncertainty import HEALTHY, guard_uncertain, lateness_factor, peer_lag_s
 from agents.vehicle import Vehicle
 from sim.quadrotor import Quadrotor
 from swarm import keys
@@ -147,10 +147,12 @@ class AgentCore:
         """A state already validated by `parse_state` (the lockstep bus decodes each publication once).
 
         `transit_s`: how long it was on its way (the receiver's wall clock minus the sender's t_s),
-        bounded to [0, max_transit_s]; it adds to the state's age (docs/network.md).
+        bounded to [0, max_transit_s]; it adds to the state's age (docs/network.md), and so does the
+        lateness the peer reports of its own loop (``agents.uncertainty.peer_lag_s``).
         """
         if msg.id != self.cfg.id:  # our own publication comes back through Zenoh's local delivery
-            if self.table.update(msg, now_s, min(max(transit_s, 0.0), self.cfg.max_transit_s)):
+            transit_s = min(max(transit_s, 0.0), self.cfg.max_transit_s)
+            if self.table.update(msg, now_s, transit_s, peer_lag_s(msg.health, self.cfg.keep_s)):
                 self.last_heard[msg.id] = msg
                 lost_at = self._lost.get(msg.id) if self._lost else None
                 if lost_at is not None and now_s - lost_at > self.cfg.stale_s:  # heard again: it is back
@@ -352,6 +354,9 @@ class AgentCore:
         nbr, desired, sep = neighbour_terms(view, same, math.hypot(goal[0] - x, goal[1] - y) - dd_ip, self.params)
         lost = self.table.lost_near(x, y, self.params.range_m, now_s, cfg.keep_s)
         nbr, self.health = guard_uncertain(pos[:2], nbr, view.age_s, lost, cfg)
+        late_loop = lateness_factor(self.lateness_s, self.params.tau_s)
+        if late_loop < self.health.speed:  # a loop that runs late reacts late: it steps less
+            self.health = self.health._replace(speed=late_loop)
         gain = self.progress.pass_gain(now_s, self.goal_status, self.params.pass_gain)
         t0 = time.perf_counter()
         h, self.cost = self.planner.solve(

@@ -10,7 +10,9 @@ velocity; since that state the neighbour may have turned, braked or sped up, wit
 (the acceleration bound, and the two displacements of at most v_max age each). The planner keeps clear
 of that whole disk: the neighbour is planned at the disk's point nearest to the agent, which enlarges its
 separation guard by r. When some neighbour in range is more uncertain than ``slow_uncertainty_m``, the
-step is shortened, down to a hold at ``hold_uncertainty_m`` (docs/network.md).
+step is shortened, down to a hold at ``hold_uncertainty_m`` (docs/network.md). Loop lateness counts
+too: a neighbour's reported lateness adds to its state's age (``peer_lag_s``), and the agent's own
+shortens its step (``lateness_factor``).
 
 Pure functions of arrays: no clock, no I/O.
 """
@@ -23,6 +25,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from agents.config import AgentConfig
+    from swarm.messages import HealthMsg
 
 NEAREST_M = 0.05  # a disk that covers the agent itself is planned this far from it, on the neighbour's side
 
@@ -65,6 +68,28 @@ def speed_factor(r_max_m: float, slow_m: float, hold_m: float) -> float:
     if r_max_m <= slow_m:
         return 1.0
     return max(0.0, (hold_m - r_max_m) / (hold_m - slow_m))
+
+
+def lateness_factor(lateness_s: float, tau_s: float) -> float:
+    """The step factor of an agent whose own loop ran `lateness_s` late recently (it fades, ``agents.loop``).
+
+    A plan is a step for the next tau; a loop that runs late flies it for longer before it can react
+    again. So the step is shortened to what a punctual agent covers in tau: tau / lateness once the
+    lateness exceeds tau (1 below: one planning period of jitter is within the guard margin).
+    """
+    return 1.0 if lateness_s <= tau_s else tau_s / lateness_s
+
+
+def peer_lag_s(health: HealthMsg | None, keep_s: float) -> float:
+    """How much older than its transit a neighbour's state is to be taken: the lateness it reports.
+
+    A neighbour whose loop runs late flies on a plan that old before it reacts again, so its state
+    is as uncertain as one that much older (at most `keep_s`: a wild value does not hold its
+    neighbours for longer than a silent peer would before it counts as lost).
+    """
+    if health is None:
+        return 0.0
+    return min(health.lateness_ms * 1e-3, keep_s)
 
 
 def guard_uncertain(

@@ -91,8 +91,10 @@ class Proximity:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join()
-        if self._log is not None:
-            self._log.close()
+        with self._lock:  # the subscription may still deliver a state meanwhile
+            log, self._log = self._log, None
+        if log is not None:
+            log.close()
 
     def latest_xy(self, aid: str) -> tuple[float, float] | None:
         """The position of the newest state of `aid` heard, if any."""

@@ -62,16 +62,17 @@ class NeighbourTable:
         """The peers held, in slot order."""
         return list(self._ids)
 
-    def update(self, msg: StateMsg, now_s: float, transit_s: float = 0.0) -> bool:
+    def update(self, msg: StateMsg, now_s: float, transit_s: float = 0.0, lag_s: float = 0.0) -> bool:
         """Store `msg` as the peer's latest state; False if it is older than what the table holds.
 
         A restarted peer starts its `seq` again from 0, so an older seq is accepted when the
-        sender's clock moved forward. `transit_s` (>= 0) is how long the state was on its way.
+        sender's clock moved forward. `transit_s` (>= 0) is how long the state was on its way;
+        `lag_s` (>= 0) how far behind its own loop says it runs: both add to the state's age.
         """
         with self._lock:
-            return self._update(msg, now_s, transit_s)
+            return self._update(msg, now_s, transit_s, lag_s)
 
-    def _update(self, msg: StateMsg, now_s: float, transit_s: float = 0.0) -> bool:
+    def _update(self, msg: StateMsg, now_s: float, transit_s: float = 0.0, lag_s: float = 0.0) -> bool:
         if self._gone:
             until = self._gone.get(msg.id)
             if until is not None:
@@ -91,7 +92,7 @@ class NeighbourTable:
         self.vel_mps[i] = msg.vel_mps
         self.rx_s[i] = now_s
         self.sent_s[i] = msg.t_s
-        self.seen_s[i] = now_s - max(0.0, transit_s)
+        self.seen_s[i] = now_s - max(0.0, transit_s) - max(0.0, lag_s)
         self.seq[i] = msg.seq
         tgt = msg.target_m
         if tgt is None:

@@ -11,10 +11,10 @@ from agents.config import AgentConfig
 from agents.core import AgentCore
 from agents.impair import ImpairedInbox, Impairment, parse_impairment
 from agents.lockstep import NetworkBus, run_lockstep
-from agents.uncertainty import nearest_possible, speed_factor, uncertainty_m
+from agents.uncertainty import lateness_factor, nearest_possible, peer_lag_s, speed_factor, uncertainty_m
 from sim.quadrotor import Quadrotor
 from swarm.launch import network_impairment
-from swarm.messages import decode_state, encode
+from swarm.messages import HealthMsg, decode_state, encode
 from swarm.scenario import Scenario
 
 TWO = {
@@ -104,6 +104,56 @@ def test_a_late_close_neighbour_slows_the_agent_and_health_says_so() -> None:
     assert core.health.late == 1 and core.health.speed == 0.0
     back = decode_state(encode(core.state(t)))
     assert back.health is not None and back.health.speed == 0.0 and not back.health.ok
+
+
+def flying_core() -> tuple[AgentCore, float]:
+    core = AgentCore(AgentConfig(id="uav0", fleet="demo"), Quadrotor())
+    t = 0.0
+    for _ in range(150):  # take off
+        core.tick(t)
+        t += core.control_dt_s
+    assert core.mode == "flying"
+    return core, t
+
+
+def plan_a_while(core: AgentCore, t: float, ticks: int = 10) -> float:
+    for _ in range(ticks):
+        core.tick(t)
+        t += core.control_dt_s
+    return t
+
+
+def test_lateness_shortens_the_step_and_ages_what_a_late_peer_says() -> None:
+    assert lateness_factor(0.0, 0.1) == 1.0 and lateness_factor(0.1, 0.1) == 1.0
+    assert lateness_factor(0.5, 0.1) == pytest.approx(0.2)
+    assert peer_lag_s(None, 3.0) == 0.0 and peer_lag_s(HealthMsg(lateness_ms=400.0), 3.0) == pytest.approx(0.4)
+    assert peer_lag_s(HealthMsg(lateness_ms=25_000.0), 3.0) == 3.0  # bounded: at most what keep_s allows
+
+
+def test_a_neighbour_whose_loop_runs_late_is_as_uncertain_as_an_old_state() -> None:
+    """Fresh, 1.2 m away, but its loop reports 0.9 s of lateness: it may fly on an old plan that long."""
+    for lateness_ms, held in ((0.0, False), (900.0, True)):
+        core, t = flying_core()
+        core.peer_joined("uav1")
+        st = decode_state(encode(core.state(t)))
+        health = HealthMsg(lateness_ms=lateness_ms)
+        msg = st.model_copy(update={"id": "uav1", "pos_m": (1.2, 0.0, 1.0), "health": health})
+        core.accept_state(msg, t)
+        plan_a_while(core, t)
+        assert (core.health.speed == 0.0) == held and (core.health.late == 1) == held
+
+
+def test_an_agent_whose_own_loop_runs_late_steps_less_and_says_so() -> None:
+    core, t = flying_core()
+    core.handle_command("swarm/demo/cmd/target", msgpack.packb({"v": 1, "cmd_id": "c1", "x_m": 5.0, "y_m": 0.0}), t)
+    t = plan_a_while(core, t)
+    assert core.health.speed == 1.0
+    step = np.hypot(*(core.ref_m[:2] - core.vehicle.pos_w[:2]))
+    core.lateness_s = 0.5  # as agents.loop sets it after a period 0.5 s late
+    t = plan_a_while(core, t, 5)
+    late_step = np.hypot(*(core.ref_m[:2] - core.vehicle.pos_w[:2]))
+    assert core.health.speed == pytest.approx(0.2) and late_step < 0.5 * step
+    assert decode_state(encode(core.state(t))).health.speed == pytest.approx(0.2)
 
 
 def test_a_neighbour_that_left_hearing_is_no_ghost_but_one_silent_nearby_is() -> None:
