@@ -92,6 +92,29 @@ def floats_floor(stream: list[tuple[float, str, bytes]]) -> float:
     return len(lzma.compress(bytes(out), preset=9)) / len(stream)
 
 
+KINEMATIC = ("pos_m", "vel_mps", "quat_wxyz", "ref_m", "target_m", "radius_m", "cost")  # NOT t_s
+
+
+def as_float32_payload(payload: bytes) -> bytes:
+    """WHAT-IF re-encoding (not a wire format): the state's map with its kinematic floats as msgpack
+    float32 and every other field (t_s among them) packed as the wire packs it."""
+    d = msgpack.unpackb(payload)
+    out = bytearray()
+    n = len(d)
+    out += bytes((0x80 | n,)) if n < 16 else b"\xde" + n.to_bytes(2, "big")
+    for k, v in d.items():
+        out += msgpack.packb(k)
+        out += msgpack.packb(v, use_single_float=k in KINEMATIC)
+    return bytes(out)
+
+
+def float32_what_if(stream: list[tuple[float, str, bytes]], n: int) -> float:
+    """WHAT-IF: bytes per state of the raw channel alone (same chunks, zstd, indexes) if the kinematic
+    floats crossed the wire as IEEE single precision. A figure for a wire decision, not what is written."""
+    stream32 = [(t, key, as_float32_payload(p)) for t, key, p in stream]
+    return record_once(stream32, n, derived=False)["bytes_per_state"]
+
+
 def client(url: str, topics: str) -> None:
     """A Foxglove WebSocket client of its own process: subscribes to `topics` ("all" or "3d"), counts frames."""
     from websockets.sync.client import connect
@@ -177,6 +200,7 @@ def main() -> None:
             row[f"{tag}_bytes_per_state"] = round(med["bytes_per_state"], 1)
             row[f"{tag}_cpu_fraction_of_one_core"] = round(med["cpu_us_per_state"] * 1e-6 * n * RATE_HZ, 4)
         row["file_floats_xz_floor_bytes_per_state"] = round(floats_floor(stream), 1)
+        row["what_if_file_raw_only_float32_bytes_per_state"] = round(float32_what_if(stream, n), 1)
         for sub in (None, "3d", "all"):
             lv = live_once(stream[: round(10 * RATE_HZ) * n], n, sub)
             tag = {None: "live_no_subscriber", "3d": "live_3d_panel", "all": "live_subscribed"}[sub]
