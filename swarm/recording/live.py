@@ -11,7 +11,8 @@ import json
 from typing import Any
 
 import foxglove
-from foxglove.channels import FrameTransformsChannel, LogChannel, SceneUpdateChannel
+from foxglove.channels import FrameTransformsChannel, LogChannel
+from foxglove.messages import SceneUpdate
 
 from swarm.recording.topics import (
     EVENTS_SCHEMA,
@@ -70,7 +71,10 @@ class LiveSink:
             for family, (topic, _enc) in FAMILIES.items()
         }
         self._ch[TF_TOPIC] = FrameTransformsChannel(TF_TOPIC, context=self.ctx)
-        self._ch[SCENE_TOPIC] = SceneUpdateChannel(SCENE_TOPIC, context=self.ctx)
+        # the Recorder encodes the scene itself (`pb`): a channel of foxglove.SceneUpdate taking its bytes
+        self._ch[SCENE_TOPIC] = foxglove.Channel(
+            SCENE_TOPIC, schema=SceneUpdate.get_schema(), message_encoding="protobuf", context=self.ctx
+        )
         self._ch[LOG_TOPIC] = LogChannel(LOG_TOPIC, context=self.ctx)
         self._ch[EVENTS_TOPIC] = foxglove.Channel(
             EVENTS_TOPIC,
@@ -103,7 +107,7 @@ class LiveSink:
         self._ch[topic].log(data, log_time=t_ns)
 
     def derived(self, topic: str, t_ns: int, msg: Any) -> None:
-        """Send a foxglove-sdk message to the subscribers of `topic`."""
+        """Send a foxglove-sdk message (or its protobuf encoding) to the subscribers of `topic`."""
         self._ch[topic].log(msg, log_time=t_ns)
 
     def json(self, topic: str, t_ns: int, obj: dict[str, Any]) -> None:

@@ -228,15 +228,13 @@ _LABEL = Pose(position=Vector3(x=0.0, y=0.0, z=0.3), orientation=_IDENTITY)
 _COLOURS = {m: (Color(r=r, g=g, b=b, a=1.0), Color(r=r, g=g, b=b, a=0.45)) for m, (r, g, b) in MODE_COLOURS.items()}
 
 
-def _drone_entities(st: Drawn, points: dict[str, Point3], ts: Timestamp) -> list[SceneEntity]:
-    """The two entities of a drone: `drone/<id>` and `plan/<id>`.
+def drone_entity(aid: str, mode: str, ts: Timestamp | None) -> SceneEntity:
+    """`drone/<id>`: a sphere coloured by mode and the label `<id> <mode>`, locked to the drone's frame.
 
-    `drone/<id>`: a sphere and its label, locked to the drone's frame (they follow /tf between
-    scenes); `plan/<id>`: its PSO reference, its target and a line to each neighbour it plans with.
+    Locked to the frame, they follow /tf between scenes. `ts` None: no timestamp (`pb` adds it).
     """
-    aid, mode, target = st.id, st.mode, st.target_m
-    solid, faint = _COLOURS.get(mode, (_WHITE, _WHITE))
-    drone = SceneEntity(
+    solid, _faint = _COLOURS.get(mode, (_WHITE, _WHITE))
+    return SceneEntity(
         timestamp=ts,
         frame_id=aid,
         id=f"drone/{aid}",
@@ -253,8 +251,14 @@ def _drone_entities(st: Drawn, points: dict[str, Point3], ts: Timestamp) -> list
             )
         ],
     )
+
+
+def _plan_entity(st: Drawn, points: dict[str, Point3], ts: Timestamp) -> SceneEntity:
+    """`plan/<id>`: its PSO reference, its target and a line to each neighbour it plans with."""
+    _solid, faint = _COLOURS.get(st.mode, (_WHITE, _WHITE))
+    target = st.target_m
     cubes = [] if target is None else [CubePrimitive(pose=_pose(target), size=_TARGET_SIZE, color=_TARGET_COLOUR)]
-    here = points[aid]
+    here = points[st.id]
     links = []
     for nid in st.neighbours:
         other = points.get(nid)
@@ -268,18 +272,18 @@ def _drone_entities(st: Drawn, points: dict[str, Point3], ts: Timestamp) -> list
                 color=faint,
             )
         )  # fmt: skip
-    plan = SceneEntity(
+    return SceneEntity(
         timestamp=ts,
         frame_id=WORLD_FRAME,
-        id=f"plan/{aid}",
+        id=f"plan/{st.id}",
         spheres=[SpherePrimitive(pose=_pose(st.ref_m), size=_REF_SIZE, color=faint)],
         cubes=cubes,
         lines=lines,
     )
-    return [drone, plan]
 
 
-def _obstacle_entity(oid: str, obs: CircleObstacleMsg | SegmentObstacleMsg, ts: Timestamp) -> SceneEntity:
+def obstacle_entity(oid: str, obs: CircleObstacleMsg | SegmentObstacleMsg, ts: Timestamp | None) -> SceneEntity:
+    """`obstacle/<oid>`: a cylinder for a circle, a box for a segment (`ts` None: no timestamp)."""
     grey = Color(r=0.45, g=0.45, b=0.45, a=0.7)
     h = OBSTACLE_HEIGHT_M
     if isinstance(obs, CircleObstacleMsg):
@@ -305,15 +309,20 @@ def _obstacle_entity(oid: str, obs: CircleObstacleMsg | SegmentObstacleMsg, ts: 
 
 
 def scene_message(view: FleetView, t_ns: int) -> SceneUpdate:
-    """Every drone and obstacle of the view as scene entities; deletions for those gone since the last one."""
+    """Every drone and obstacle of the view as scene entities; deletions for those gone since the last one.
+
+    The recorder sends `pb.SceneEncoder`'s encoding of it, the same bytes built from kept pieces.
+    """
     ts = _stamp(t_ns)
     deletions = [
         SceneEntityDeletion(timestamp=ts, type=SceneEntityDeletionType.MatchingId, id=eid) for eid in sorted(view.gone)
     ]
     view.gone.clear()
     points = {aid: _p3(st.pos_m) for aid, st in view.states.items()}  # one per drone, shared by the links
-    entities = [e for _aid, st in sorted(view.states.items()) for e in _drone_entities(st, points, ts)]
-    entities += [_obstacle_entity(oid, obs, ts) for oid, obs in sorted(view.obstacles.items())]
+    entities = []
+    for _aid, st in sorted(view.states.items()):
+        entities += [drone_entity(st.id, st.mode, ts), _plan_entity(st, points, ts)]
+    entities += [obstacle_entity(oid, obs, ts) for oid, obs in sorted(view.obstacles.items())]
     return SceneUpdate(deletions=deletions, entities=entities)
 
 

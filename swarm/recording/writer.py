@@ -24,7 +24,7 @@ from foxglove.messages import FrameTransforms, Log, SceneUpdate
 from mcap.writer import CompressionType, IndexType, Writer
 
 from swarm.events import RecordedEvent
-from swarm.recording import scene
+from swarm.recording import pb, scene
 from swarm.recording.topics import (
     EVENTS_SCHEMA,
     EVENTS_TOPIC,
@@ -41,7 +41,6 @@ from swarm.recording.topics import (
 
 log = logging.getLogger("swarm.recording")
 DERIVED_TYPES = {TF_TOPIC: FrameTransforms, SCENE_TOPIC: SceneUpdate, LOG_TOPIC: Log}
-_BUILD = {TF_TOPIC: scene.transforms_message, SCENE_TOPIC: scene.scene_message}
 EVENT_JSON_SCHEMA = {"type": "object", "properties": {"t_s": {"type": "number"}, "kind": {"type": "string"}}}
 
 
@@ -57,7 +56,7 @@ class Sink(Protocol):
         ...
 
     def derived(self, topic: str, t_ns: int, msg: Any) -> None:
-        """A foxglove-sdk message (/tf, /scene, /log) at log time `t_ns`."""
+        """A foxglove-sdk message (/tf, /log) or its protobuf encoding (/scene) at log time `t_ns`."""
         ...
 
     def json(self, topic: str, t_ns: int, obj: dict[str, Any]) -> None:
@@ -133,8 +132,8 @@ class McapSink:
         self._add(topic, t_ns, data)
 
     def derived(self, topic: str, t_ns: int, msg: Any) -> None:
-        """Write a foxglove-sdk message, protobuf-encoded."""
-        self._add(topic, t_ns, msg.encode())
+        """Write a foxglove-sdk message protobuf-encoded (or its encoding as it is)."""
+        self._add(topic, t_ns, msg if isinstance(msg, bytes) else msg.encode())
 
     def json(self, topic: str, t_ns: int, obj: dict[str, Any]) -> None:
         """Write a JSON object (sorted keys, compact)."""
@@ -176,6 +175,7 @@ class Recorder:
         self.t0_ns = t0_ns
         self.periods_s = {TF_TOPIC: tf_period_s, SCENE_TOPIC: scene_period_s}
         self.view = scene.FleetView()
+        self._scene = pb.SceneEncoder()
         self._next_s = {TF_TOPIC: -math.inf, SCENE_TOPIC: -math.inf}
         self._next_due_s = -math.inf  # the earliest of _next_s, less the tolerance
         self._lock = threading.Lock()
@@ -250,7 +250,11 @@ class Recorder:
         for topic in due:
             wanting = [s for s in self.sinks if s.wants(topic)]
             if wanting:
-                msg = _BUILD[topic](self.view, t_ns)
+                msg = (
+                    self._scene.encode(self.view, t_ns)
+                    if topic == SCENE_TOPIC
+                    else scene.transforms_message(self.view, t_ns)
+                )
                 for s in wanting:
                     s.derived(topic, t_ns, msg)
         self.derive_s += time.perf_counter() - t

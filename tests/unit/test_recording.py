@@ -15,9 +15,10 @@ from mcap.writer import Writer
 from agents.lockstep import obstacle_msg, run_lockstep
 from agents.whatif import WhatIfError, what_if
 from swarm import keys
-from swarm.messages import encode
+from swarm.messages import CircleObstacleMsg, SegmentObstacleMsg, encode
 from swarm.recording import McapSink, Recorder, RecordingError, open_recording, to_recording
-from swarm.recording.scene import FleetView
+from swarm.recording.pb import SceneEncoder
+from swarm.recording.scene import MODE_COLOURS, Drawn, FleetView, scene_message
 from swarm.recording.topics import FAMILIES, pack_envelope, unpack_envelope, with_fleet
 from swarm.recording.writer import run_metadata
 from swarm.scenario import Scenario, load_scenario
@@ -289,6 +290,31 @@ def test_a_file_draws_on_the_grid_and_a_live_view_exactly() -> None:
         else:
             assert (d.pos_m, d.quat_wxyz, d.target_m) == (pos, quat, (3.0001, 0.0, 1.0))
         rec.close()
+
+
+def _scene_view(step: int) -> FleetView:
+    """A view with every kind of entity, zero and -0.0 components (left out by protobuf), long link lists."""
+    view = FleetView()
+    ids = [f"d{i}" for i in range(12)]
+    modes = [*MODE_COLOURS, "unknown-mode"]
+    for i, aid in enumerate(ids):
+        x = 0.0 if i == 0 else -0.0 if i == 1 else 1e4 * (i - 6) + 0.125 * step
+        view.states[aid] = Drawn(
+            aid, modes[(i + step) % len(modes)], tuple(ids[: i % 12]) + ("absent",), (x, 0.5 * i, 1.0 + i % 2 - 1.0),
+            (1.0, 0.0, 0.0, 0.0), (x, -1.0, 0.0 if i % 3 else 2.0), None if i % 4 == 1 else (x, 0.0, 1.0 * step),
+        )  # fmt: skip
+    view.obstacles["c"] = CircleObstacleMsg(kind="circle", centre_m=(1.0, 0.0), radius_m=0.25 * (step + 1))
+    view.obstacles["s"] = SegmentObstacleMsg(kind="segment", a_m=(0.0, 0.0), b_m=(3.0, -4.0), radius_m=0.1)
+    view.gone.update({"drone/gone", "plan/gone", f"obstacle/o{step}"})
+    return view
+
+
+def test_scene_encoder_writes_the_sdk_bytes() -> None:
+    enc = SceneEncoder()  # one encoder over several scenes: what it keeps must follow modes and obstacles
+    for step, t_ns in enumerate((0, 1_000_000_000, 999_999_999, 1_765_000_000_123_456_789)):
+        view, ref = _scene_view(step), _scene_view(step)
+        assert enc.encode(view, t_ns) == scene_message(ref, t_ns).encode()
+        assert view.gone == set() == ref.gone
 
 
 def test_envelope_round_trip_and_fleet_rename() -> None:
