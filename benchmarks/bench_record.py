@@ -18,6 +18,7 @@ import io
 import json
 import lzma
 import math
+import select
 import statistics
 import struct
 import subprocess
@@ -116,14 +117,23 @@ def float32_what_if(stream: list[tuple[float, str, bytes]], n: int) -> float:
 
 
 def client(url: str, topics: str) -> None:
-    """A Foxglove WebSocket client of its own process: subscribes to `topics` ("all" or "3d"), counts frames."""
+    """A Foxglove WebSocket client of its own process: subscribes to `topics` ("all" or "3d"), counts frames.
+
+    Prints the count so far every 0.2 s while it grows, and the final count when the server stops.
+    """
     from websockets.sync.client import connect
 
-    frames = 0
+    frames, shown = 0, 0
     with connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=10) as ws:
         try:
             while True:
-                msg = ws.recv()
+                try:
+                    msg = ws.recv(timeout=0.2)
+                except TimeoutError:
+                    if frames != shown:
+                        print(frames, flush=True)
+                        shown = frames
+                    continue
                 if isinstance(msg, bytes):
                     frames += 1
                     continue
@@ -135,6 +145,16 @@ def client(url: str, topics: str) -> None:
         except Exception:  # the server stopped: done
             pass
     print(frames, flush=True)
+
+
+def _drained(proc: subprocess.Popen[str], quiet_s: float = 1.0, timeout_s: float = 30.0) -> None:
+    """Wait until the client's frame count has not grown for `quiet_s` (it received what was sent)."""
+    assert proc.stdout is not None
+    deadline, last = time.monotonic() + timeout_s, time.monotonic()
+    while time.monotonic() < deadline and time.monotonic() - last < quiet_s:
+        ready, _, _ = select.select([proc.stdout], [], [], 0.1)
+        if ready and proc.stdout.readline():
+            last = time.monotonic()
 
 
 def live_once(stream: list[tuple[float, str, bytes]], n: int, subscriber: str | None) -> dict[str, float]:
@@ -161,12 +181,14 @@ def live_once(stream: list[tuple[float, str, bytes]], n: int, subscriber: str | 
         for t, key, payload in stream[k : k + n]:
             rec.wire(t, key, payload)
         ticks.append(time.perf_counter() - t0)
+    if proc is not None:
+        _drained(proc)  # the server sends what it queued (counted in `cpu`); stop it once the client has it all
     cpu = time.process_time() - c0
     rec.close()
     frames = 0
     if proc is not None:
         out, _ = proc.communicate(timeout=20)
-        frames = int(out.strip() or 0)
+        frames = int(out.split()[-1]) if out.split() else 0
     p90 = sorted(ticks)[int(0.9 * len(ticks))]
     return {
         "ms_per_tick_median": statistics.median(ticks) * 1e3,

@@ -82,6 +82,10 @@ class LiveSink:
             message_encoding="json",
             context=self.ctx,
         )
+        # the SDK's own calls, without its Python wrapper's checks: they run for every sample
+        base = {topic: getattr(ch, "base", ch) for topic, ch in self._ch.items()}
+        self._has_sinks = {topic: b.has_sinks for topic, b in base.items()}
+        self._log_bytes = {topic: b.log for topic, b in base.items() if b is not self._ch[topic]}
         try:
             self.server = foxglove.start_server(name=name, host=host, port=port, context=self.ctx, **playback)
         except Exception as exc:  # the SDK raises its own error type for a port in use
@@ -100,15 +104,18 @@ class LiveSink:
 
     def wants(self, topic: str) -> bool:
         """True while a client is subscribed to `topic`."""
-        return self._ch[topic].has_sinks()
+        return self._has_sinks[topic]()
 
     def raw(self, topic: str, t_ns: int, data: bytes) -> None:
         """Send a raw envelope to the subscribers of `topic`."""
-        self._ch[topic].log(data, log_time=t_ns)
+        self._log_bytes[topic](data, t_ns, None)
 
     def derived(self, topic: str, t_ns: int, msg: Any) -> None:
         """Send a foxglove-sdk message (or its protobuf encoding) to the subscribers of `topic`."""
-        self._ch[topic].log(msg, log_time=t_ns)
+        if isinstance(msg, bytes):
+            self._log_bytes[topic](msg, t_ns, None)
+        else:
+            self._ch[topic].log(msg, log_time=t_ns)
 
     def json(self, topic: str, t_ns: int, obj: dict[str, Any]) -> None:
         """Send a JSON object to the subscribers of `topic`."""

@@ -69,8 +69,13 @@ def vector(tag: int, p: tuple[float, float, float]) -> bytes:
 
 
 def _placed(tag: int, p: tuple[float, float, float], look: bytes) -> bytes:
-    """A SpherePrimitive or CubePrimitive field at `p`, unrotated; `look`: its size and colour fields."""
-    return field(tag, field(0x0A, vector(0x0A, p) + _IDENTITY) + look)
+    """A SpherePrimitive or CubePrimitive field at `p`, unrotated; `look`: its size and colour fields.
+
+    Every length is below 128 (a pose of at most 40 bytes, a look of at most 76): one byte each.
+    """
+    v = vector(0x0A, p)
+    n = len(v) + len(_IDENTITY)
+    return b"".join((bytes((tag, 2 + n + len(look), 0x0A, n)), v, _IDENTITY, look))
 
 
 _WORLD = field(0x12, WORLD_FRAME.encode())  # SceneEntity.frame_id
@@ -120,17 +125,18 @@ class SceneEncoder:
         view.gone.clear()
         # each drone's position as a LinePrimitive point (field 5), shared by the links to it
         points = {aid: vector(0x2A, st.pos_m) for aid, st in view.states.items()}
+        kept = self._kept
         for aid, st in sorted(view.states.items()):
-            k = self._pieces(aid, st.mode)
+            k = kept.get((aid, st.mode)) or self._pieces(aid, st.mode)
             out.append(field(0x12, ts + k.drone))
-            body = ts + k.plan_head
+            body = [ts, k.plan_head]
             if st.target_m is not None:
-                body += _placed(0x42, st.target_m, _TARGET_LOOK)
-            body += _placed(0x4A, st.ref_m, k.ref_look)
-            here = points[aid]
-            links = [here + other for nid in st.neighbours if (other := points.get(nid)) is not None]
-            if links:
-                body += field(0x5A, _LINE_HEAD + b"".join(links) + k.line_colour)
-            out.append(field(0x12, body))
+                body.append(_placed(0x42, st.target_m, _TARGET_LOOK))
+            body.append(_placed(0x4A, st.ref_m, k.ref_look))
+            others = [other for nid in st.neighbours if (other := points.get(nid)) is not None]
+            if others:
+                here = points[aid]  # LineList: here, other, here, other, ...
+                body.append(field(0x5A, b"".join((_LINE_HEAD, here, here.join(others), k.line_colour))))
+            out.append(field(0x12, b"".join(body)))
         out += [field(0x12, ts + self._obstacle(oid, obs)) for oid, obs in sorted(view.obstacles.items())]
         return b"".join(out)

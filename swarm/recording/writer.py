@@ -156,23 +156,45 @@ class McapSink:
             self._file.flush()
 
 
+# Rates of the derived channels (docs/recording.md): in a file, and to a live view that nothing stores.
+# Live, each /scene comes with a /tf, so that the states validated for one serve both.
+FILE_TF_PERIOD_S = 0.1  # 10 Hz, the agents' usual state rate
+FILE_SCENE_PERIOD_S = 0.5  # 2 Hz: the drones' spheres follow /tf in between
+LIVE_TF_PERIOD_S = 0.2  # 5 Hz
+LIVE_SCENE_PERIOD_S = 0.4  # 2.5 Hz
+
+
 class Recorder:
     """Feeds every sink with raw samples and the derived channels; thread-safe.
 
     Args:
         sinks: where to write (McapSink, recording.live.LiveSink).
         t0_ns: log time of t_s = 0.
-        tf_period_s: at most one /tf message per this much log time.
+        tf_period_s: at most one /tf message per this much log time. Default: FILE_TF_PERIOD_S when
+            a sink stores what it takes (a file), else LIVE_TF_PERIOD_S: each /tf validates every
+            agent's latest state, the live view's largest cost, and a viewer that keeps nothing
+            draws the same poses, each at most 0.2 s old.
         scene_period_s: at most one /scene message per this much log time (the drones' spheres are
-            locked to their /tf frames, so they move smoothly in between).
+            locked to their /tf frames, so they move smoothly in between). Default: FILE_SCENE_PERIOD_S
+            or LIVE_SCENE_PERIOD_S, as for `tf_period_s`.
     """
 
     def __init__(
-        self, sinks: list[Sink], *, t0_ns: int = 0, tf_period_s: float = 0.1, scene_period_s: float = 0.5
+        self,
+        sinks: list[Sink],
+        *,
+        t0_ns: int = 0,
+        tf_period_s: float | None = None,
+        scene_period_s: float | None = None,
     ) -> None:
         """Record into `sinks` (see the class docstring for the arguments)."""
         self.sinks = sinks
         self.t0_ns = t0_ns
+        stored = any(getattr(s, "stores", False) for s in sinks)
+        if tf_period_s is None:
+            tf_period_s = FILE_TF_PERIOD_S if stored else LIVE_TF_PERIOD_S
+        if scene_period_s is None:
+            scene_period_s = FILE_SCENE_PERIOD_S if stored else LIVE_SCENE_PERIOD_S
         self.periods_s = {TF_TOPIC: tf_period_s, SCENE_TOPIC: scene_period_s}
         self.view = scene.FleetView()
         self._scene = pb.SceneEncoder()
@@ -198,7 +220,7 @@ class Recorder:
             self.skipped += 1
             return
         with self._lock:
-            t_ns = self._t_ns(t_s)
+            t_ns = self.t0_ns + round(t_s * 1e9)
             topic = FAMILIES[family][0]
             wanting = [s for s in self.sinks if s.wants(topic)]
             if wanting:  # a live view watching only the 3D panel takes no raw envelopes
