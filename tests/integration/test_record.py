@@ -24,7 +24,7 @@ from swarm.messages import CircleObstacleMsg, StateMsg, encode
 from swarm.processes import signal_group, spawn_group, stop_group
 from swarm.recording import McapSink, Recorder, open_recording
 from swarm.recording.live import LiveSink
-from swarm.recording.scene import FleetView, scene_message
+from swarm.recording.scene import FleetView, scene_message, transforms_message
 from swarm.recording.topics import unpack_envelope
 from swarm.testing import SwarmFleet, wait_until
 from swarm.transport import free_port
@@ -156,44 +156,83 @@ def test_replay_over_zenoh_seen_by_a_plain_subscriber(tmp_path: Path) -> None:
     assert "10 refused and skipped" in (tmp_path / "replay.log").read_text()
 
 
+class _Sent:
+    """Takes what a Recorder hands the live server, on the topics the server wants: what it must send."""
+
+    def __init__(self, live: LiveSink) -> None:
+        self.live = live
+        self.got: dict[str, list[tuple[int, bytes]]] = {}
+
+    def wants(self, topic: str) -> bool:
+        return self.live.wants(topic)
+
+    def raw(self, topic: str, t_ns: int, data: bytes) -> None:
+        self.got.setdefault(topic, []).append((t_ns, data))
+
+    def derived(self, topic: str, t_ns: int, msg: object) -> None:
+        self.got.setdefault(topic, []).append((t_ns, msg if isinstance(msg, bytes) else msg.encode()))  # type: ignore[attr-defined]
+
+    def close(self) -> None:
+        pass
+
+
 @pytest.mark.timeout(60)
 def test_live_foxglove_client_subscribes_and_decodes_a_scene() -> None:
     live = LiveSink("test", port=0)
-    rec = Recorder([live], scene_period_s=0.05)
+    sent = _Sent(live)
+    rec = Recorder([live, sent])  # nothing stores: the live rates, /tf at 5 Hz and /scene at 2.5 Hz
+    topics = {1: "/tf", 2: "/scene", 3: "/swarm/state"}
+    expected: dict[str, dict[int, bytes]] = {"/tf": {}, "/scene": {}}  # drawn here from a view of our own
     try:
         assert not live.wants("/scene")
         rec.wire(0.0, keys.state_key("lv", "a0", (0, 0)), encode(_state("a0", 0)))
         assert rec.derive_count == 0  # nobody subscribed: nothing derived
         with ws_connect(f"ws://127.0.0.1:{live.port}", subprotocols=["foxglove.sdk.v1"], open_timeout=10) as ws:
-            channels: dict[str, int] = {}
-            while "/scene" not in channels:
+            channels: dict[str, dict[str, object]] = {}
+            while not set(topics.values()) <= channels.keys():
                 msg = json.loads(ws.recv(timeout=10))
                 if msg["op"] == "advertise":
-                    channels.update({c["topic"]: c["id"] for c in msg["channels"]})
-            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels["/scene"]}]}))
-            wait_until(lambda: live.wants("/scene"), 10.0, "the server to see the subscription")
+                    channels.update({c["topic"]: c for c in msg["channels"]})
+            for topic, schema in (("/tf", "foxglove.FrameTransforms"), ("/scene", "foxglove.SceneUpdate")):
+                assert (channels[topic]["encoding"], channels[topic]["schemaName"]) == ("protobuf", schema)
+            subs = [{"id": sid, "channelId": channels[topic]["id"]} for sid, topic in topics.items()]
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            wait_until(lambda: all(live.wants(t) for t in topics.values()), 10.0, "the server to see the subscriptions")
             view = FleetView()
-            t = 0.1
-            for i in range(1, 4):
-                t = i * 0.1
-                for aid, x in (("a0", 0.0), ("a1", 1.0)):
-                    key, payload = (
-                        keys.state_key("lv", aid, (0, 0)),
-                        encode(_state(aid, i, x=x, neighbours=("a0", "a1"))),
-                    )
-                    rec.wire(t, key, payload)
+            build = {"/tf": transforms_message, "/scene": scene_message}
+            for i in range(1, 13):
+                for aid, x in (("a0", 0.1 * i), ("a1", 1.0 - 0.05 * i)):
+                    key = keys.state_key("lv", aid, (0, 0))
+                    payload = encode(_state(aid, i, x=x, neighbours=("a0", "a1")))
+                    before = {t: len(sent.got.get(t, [])) for t in build}
+                    rec.wire(i * 0.1, key, payload)
                     view.apply(key, payload)
-            while True:
+                    new = [t for t in build if len(sent.got.get(t, [])) > before[t]]
+                    if new:
+                        view.refresh(grid=False)
+                    for t in new:  # what the SDK encodes of the same view at the same instant
+                        t_ns = sent.got[t][-1][0]
+                        expected[t][t_ns] = build[t](view, t_ns).encode()  # type: ignore[operator]
+            want = sum(len(sent.got.get(t, [])) for t in topics.values())
+            frames: dict[str, list[tuple[int, bytes]]] = {t: [] for t in topics.values()}
+            while sum(map(len, frames.values())) < want:
                 frame = ws.recv(timeout=10)
                 if isinstance(frame, bytes):
                     op, sub, log_time = struct.unpack_from("<BIQ", frame)
-                    if log_time == round(t * 1e9):
-                        break
-        assert op == 0x01 and sub == 7
-        view.refresh()
-        assert frame[13:] == scene_message(view, log_time).encode()  # the scene of both drones, as drawn
+                    assert op == 0x01
+                    frames[topics[sub]].append((log_time, frame[13:]))
     finally:
         rec.close()
+    tenth = 100_000_000
+    assert [t for t, _ in frames["/tf"]] == [k * 2 * tenth for k in range(1, 7)]  # 5 Hz: 0.2 s ... 1.2 s
+    assert [t for t, _ in frames["/scene"]] == [k * 4 * tenth for k in range(1, 4)]  # 2.5 Hz, each with a /tf
+    for topic in ("/tf", "/scene"):  # the bytes the SDK encodes for the same view (/scene comes from pb)
+        assert frames[topic] == sent.got[topic] == sorted(expected[topic].items())
+    assert [unpack_envelope(d) for _t, d in frames["/swarm/state"]] == [
+        (keys.state_key("lv", aid, (0, 0)), encode(_state(aid, i, x=x, neighbours=("a0", "a1"))))
+        for i in range(1, 13)
+        for aid, x in (("a0", 0.1 * i), ("a1", 1.0 - 0.05 * i))
+    ]
 
 
 def test_envelopes_of_the_replay_file_are_wire_payloads(tmp_path: Path) -> None:
