@@ -84,14 +84,25 @@ _KEY_TAG = b"\x82\xa3key"
 _PAYLOAD_TAG = b"\xa7payload"
 
 
+_HEADS: dict[str, bytes] = {}  # key -> the envelope's bytes up to its payload (keys repeat: one per agent and cell)
+_MAX_HEADS = 4096
+
+
 def pack_envelope(key: str, payload: bytes | None) -> bytes:
     """The msgpack map ``{"key": key, "payload": payload}``, byte for byte as msgpack.packb writes it.
 
     Built by hand: it is the recorder's per-sample cost, and a Packer shared between threads is not safe.
     """
-    k = key.encode()
-    body = b"\xc0" if payload is None else _header(len(payload), 0, (0xC4, 0xC5, 0xC6)) + payload
-    return b"".join((_KEY_TAG, _header(len(k), 32, (0xD9, 0xDA, 0xDB)), k, _PAYLOAD_TAG, body))
+    head = _HEADS.get(key)
+    if head is None:
+        if len(_HEADS) >= _MAX_HEADS:  # keys the fleet no longer uses (agents gone, cells left)
+            _HEADS.clear()
+        k = key.encode()
+        head = _HEADS[key] = b"".join((_KEY_TAG, _header(len(k), 32, (0xD9, 0xDA, 0xDB)), k, _PAYLOAD_TAG))
+    if payload is None:
+        return head + b"\xc0"
+    n = len(payload)
+    return b"".join((head, bytes((0xC4, n)) if n < 256 else _header(n, 0, (0xC4, 0xC5, 0xC6)), payload))
 
 
 def unpack_envelope(data: bytes) -> tuple[str, bytes | None]:
