@@ -321,6 +321,9 @@ def test_envelope_round_trip_and_fleet_rename() -> None:
     key = keys.agent_cmd_key("f", "a", "land")
     assert unpack_envelope(pack_envelope(key, b"\x01\x02")) == (key, b"\x01\x02")
     assert unpack_envelope(pack_envelope(key, None)) == (key, None)
+    for k in (key, "k" * 31, "k" * 300, "k" * 70_000):  # every msgpack str and bin header, twice (kept heads)
+        for payload in (None, b"", b"p" * 255, b"p" * 256, b"p" * 70_000, None, b"\x00"):
+            assert pack_envelope(k, payload) == msgpack.packb({"key": k, "payload": payload})
     assert with_fleet(key, "g") == keys.agent_cmd_key("g", "a", "land")
     with pytest.raises(ValueError):
         unpack_envelope(encode_list())
