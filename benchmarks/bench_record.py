@@ -3,9 +3,11 @@
 A synthetic fleet of N agents publishing at 10 Hz (smooth circles, full float64 states with 4
 neighbours each, as the agents put them) is fed to `swarm.recording.Recorder` as fast as it takes
 it, so the CPU figure is the recorder's own work per state (envelope, MCAP chunking and zstd, the
-derived /tf and /scene at 10 Hz), without Zenoh. Bytes per state = file size / states. The live
-row serves the same stream through a `LiveSink` with a WebSocket client subscribed to every channel
-and reports the time per 0.1 s tick (N states + one derived scene) spent in the serving process.
+derived /tf at 10 Hz and /scene at 2 Hz), without Zenoh. Bytes per state = file size / states. The
+live rows serve the same stream through a `LiveSink` (the live rates: /tf 5 Hz, /scene 2.5 Hz) to a
+WebSocket client of another process, unsubscribed, subscribed to the 3D and Log panels' channels,
+and to every channel, and report the time per 0.1 s tick spent in the serving process (medians
+over the repeats, interleaved).
 
     python benchmarks/bench_record.py            # table + benchmarks/results/bench_record.json
     python benchmarks/bench_record.py --quick    # shorter streams
@@ -223,21 +225,27 @@ def main() -> None:
             row[f"{tag}_cpu_fraction_of_one_core"] = round(med["cpu_us_per_state"] * 1e-6 * n * RATE_HZ, 4)
         row["file_floats_xz_floor_bytes_per_state"] = round(floats_floor(stream), 1)
         row["what_if_file_raw_only_float32_bytes_per_state"] = round(float32_what_if(stream, n), 1)
-        for sub in (None, "3d", "all"):
-            lv = live_once(stream[: round(10 * RATE_HZ) * n], n, sub)
+        subs = (None, "3d", "all")
+        live_runs: dict[str | None, list[dict[str, float]]] = {sub: [] for sub in subs}
+        for _ in range(args.repeats):  # interleaved, so that the machine's load falls on each alike
+            for sub in subs:
+                live_runs[sub].append(live_once(stream[: round(10 * RATE_HZ) * n], n, sub))
+        for sub in subs:
+            lv = {k: statistics.median(r[k] for r in live_runs[sub]) for k in live_runs[sub][0]}
             tag = {None: "live_no_subscriber", "3d": "live_3d_panel", "all": "live_subscribed"}[sub]
             row[f"{tag}_ms_per_tick"] = round(lv["ms_per_tick_median"], 3)
             row[f"{tag}_ms_per_tick_mean"] = round(lv["ms_per_tick_mean"], 3)
             row[f"{tag}_ms_per_tick_p90"] = round(lv["ms_per_tick_p90"], 3)
             row[f"{tag}_cpu_ms_per_tick"] = round(lv["cpu_ms_per_tick"], 3)
             if sub:
-                row[f"{tag}_frames_received"] = lv["frames_received"]
+                row[f"{tag}_frames_received"] = round(lv["frames_received"])
         rows.append(row)
         print(
             f"N = {n:3d}: file {row['file_cpu_us_per_state']:6.1f} us/state = "
             f"{100 * row['file_cpu_fraction_of_one_core']:5.2f} % of a core at 10 Hz, "
             f"{row['file_bytes_per_state']:5.1f} B/state (raw only: {row['file_raw_only_bytes_per_state']:5.1f} B, "
-            f"{100 * row['file_raw_only_cpu_fraction_of_one_core']:5.2f} %); live per 0.1 s tick: "
+            f"{100 * row['file_raw_only_cpu_fraction_of_one_core']:5.2f} %; what-if float32 kinematics: "
+            f"{row['what_if_file_raw_only_float32_bytes_per_state']:5.1f} B); live per 0.1 s tick: "
             f"{row['live_no_subscriber_ms_per_tick']:.3f} ms unwatched, "
             f"{row['live_3d_panel_ms_per_tick']:.3f} ms with the 3D panel "
             f"(CPU {row['live_3d_panel_cpu_ms_per_tick']:.3f}), {row['live_subscribed_ms_per_tick']:.3f} ms "

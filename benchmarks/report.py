@@ -120,11 +120,15 @@ SECTIONS = [
         "`swarm.recording.Recorder` fed a synthetic fleet of N agents at 10 Hz (full states with 4 neighbours "
         "each) as fast as it takes them, without Zenoh: its own CPU per state (envelope, MCAP chunks, zstd, "
         "the derived /tf and /scene) and the file's bytes per state, with the derived channels and without "
-        "(raw only); the share of one core is that CPU at N states x 10 Hz. The last column is the states' "
-        "float fields alone (float64) through xz -9: about the least a lossless compressor without a model "
-        "of the flight makes of the raw channel. The live rows serve the same "
-        "stream through a `LiveSink` to a Foxglove WebSocket client, unwatched, with the 3D and Log panels' "
-        "channels, and with every channel, as the serving process's time per 0.1 s tick.",
+        "(raw only); the share of one core is that CPU at N states x 10 Hz. The column \"float fields alone\" "
+        "is the states' float fields (float64) through xz -9: about the least a lossless compressor without a "
+        "model of the flight makes of the raw channel. The last column is a what-if, not what is written: the "
+        "raw channel alone if the kinematic floats (pos, vel, quat, ref, target, radius, cost; not t_s) "
+        "crossed the wire as float32, the same states re-encoded, the same chunks and zstd. The live rows "
+        "serve the same stream through a `LiveSink` to a Foxglove WebSocket client of another process, "
+        "unwatched, with the 3D and Log panels' channels, and with every channel, as the serving process's "
+        "time per 0.1 s tick (CPU: until the client has every frame), at the live view's rates (/tf 5 Hz, "
+        "/scene 2.5 Hz).",
         render_record,
     ),
     Section(

@@ -172,13 +172,15 @@ def render_record(data: Any) -> list[str]:
          num(r.get("file_cpu_us_per_state")), pct(r.get("file_cpu_fraction_of_one_core")),
          num(r.get("file_bytes_per_state")), num(r.get("file_raw_only_cpu_us_per_state")),
          pct(r.get("file_raw_only_cpu_fraction_of_one_core")), num(r.get("file_raw_only_bytes_per_state")),
-         num(r.get("file_floats_xz_floor_bytes_per_state"))]
+         num(r.get("file_floats_xz_floor_bytes_per_state")),
+         num(r.get("what_if_file_raw_only_float32_bytes_per_state"))]
         for r in rows
     ]
     out = ["To an MCAP file (medians over the repeats):", ""]
     out += table(["agents", "Hz", "states", "CPU us per state", "share of one core", "bytes per state",
                   "raw only: CPU us per state", "raw only: share of one core", "raw only: bytes per state",
-                  "float fields alone, xz -9: bytes per state"],
+                  "float fields alone, xz -9: bytes per state",
+                  "what-if, kinematic floats as float32: raw only, bytes per state"],
                  file_rows)
     live_rows = []
     for r in rows:

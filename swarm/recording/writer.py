@@ -5,9 +5,11 @@
     rec.close()                        # an indexed, finished file
 
 Raw channels (one per key family) keep the Zenoh key and the exact payload; the derived channels
-(`/tf`, `/scene`, `/log`) are built at most every `derive_period_s` of log time, and only when a sink
-wants them (a file always does; a live server only while a client subscribes). Log times are
-``t0_ns + t_s * 1e9``: with simulated time and t0_ns = 0, the same run gives the same bytes.
+(`/tf`, `/scene`, `/log`) are built at most once per their period of log time (a file's, or a
+live view's when nothing stores: see `Recorder`), and only when a sink wants them (a file always
+does; a live server only while a client subscribes). `/scene` is encoded by `pb.SceneEncoder`.
+Log times are ``t0_ns + t_s * 1e9``: with simulated time and t0_ns = 0, the same run gives the
+same bytes.
 """
 
 from __future__ import annotations
