@@ -101,6 +101,9 @@ def drawn(states: list[dict[str, Any]], grid: bool = True) -> list[Drawn]:
     ]  # fmt: skip
 
 
+MAX_KEYS_KEPT = 4096  # state keys remembered with their agent id (a fleet's repeat: one per agent and cell)
+
+
 @dataclass
 class FleetView:
     """The latest state per agent, the members, the obstacles; fed with raw samples in time order."""
@@ -110,6 +113,7 @@ class FleetView:
     obstacles: dict[str, CircleObstacleMsg | SegmentObstacleMsg] = field(default_factory=dict)
     gone: set[str] = field(default_factory=set)  # entity ids to delete in the next scene
     pending: dict[str, tuple[str, bytes]] = field(default_factory=dict)  # latest undecoded state per agent
+    state_ids: dict[str, str] = field(default_factory=dict)  # state key -> agent id, for the keys seen
     rejected: int = 0
 
     def refresh(self, grid: bool = True) -> list[str]:
@@ -147,7 +151,13 @@ class FleetView:
         try:
             if family == "state":
                 if payload is not None:
-                    self.pending[keys.parse_state_key(key)[3]] = (key, payload)
+                    aid = self.state_ids.get(key)
+                    if aid is None:
+                        aid = keys.parse_state_key(key)[3]
+                        if len(self.state_ids) >= MAX_KEYS_KEPT:  # keys no longer used (agents gone, cells left)
+                            self.state_ids.clear()
+                        self.state_ids[key] = aid
+                    self.pending[aid] = (key, payload)
                 return None
             if family == "alive":
                 aid = keys.last_chunk(key)

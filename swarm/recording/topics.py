@@ -43,19 +43,31 @@ class NotFleetKey(ValueError):
     """A key that is not one of the fleet's recorded key families."""
 
 
+_MAX_KEPT = 4096  # keys kept per table below (a fleet's keys repeat: one per agent and cell)
+_FAMILY: dict[str, str] = {}  # key -> its family, for the keys seen
+
+
 def family_of(key: str) -> str:
     """The key family of a fleet key: state, alive, cmd or obstacle; NotFleetKey otherwise."""
+    family = _FAMILY.get(key)
+    if family is not None:
+        return family
     parts = key.split("/")
     if len(parts) < 4 or parts[0] != keys.ROOT:
         raise NotFleetKey(f"not a fleet key: {key!r}")
     kind = parts[2]
     if kind == "state" and len(parts) == 6:
-        return "state"
-    if kind in ("alive", "obstacle") and len(parts) == 4:
-        return kind
-    if (kind == "cmd" and len(parts) == 4) or (kind == "agent" and len(parts) == 6 and parts[4] == "cmd"):
-        return "cmd"
-    raise NotFleetKey(f"not a recorded key family: {key!r}")
+        family = "state"
+    elif kind in ("alive", "obstacle") and len(parts) == 4:
+        family = kind
+    elif (kind == "cmd" and len(parts) == 4) or (kind == "agent" and len(parts) == 6 and parts[4] == "cmd"):
+        family = "cmd"
+    else:
+        raise NotFleetKey(f"not a recorded key family: {key!r}")
+    if len(_FAMILY) >= _MAX_KEPT:  # keys the fleet no longer uses (agents gone, cells left)
+        _FAMILY.clear()
+    _FAMILY[key] = family
+    return family
 
 
 def fleet_of(key: str) -> str:
@@ -84,8 +96,7 @@ _KEY_TAG = b"\x82\xa3key"
 _PAYLOAD_TAG = b"\xa7payload"
 
 
-_HEADS: dict[str, bytes] = {}  # key -> the envelope's bytes up to its payload (keys repeat: one per agent and cell)
-_MAX_HEADS = 4096
+_HEADS: dict[str, bytes] = {}  # key -> the envelope's bytes up to its payload
 
 
 def pack_envelope(key: str, payload: bytes | None) -> bytes:
@@ -95,7 +106,7 @@ def pack_envelope(key: str, payload: bytes | None) -> bytes:
     """
     head = _HEADS.get(key)
     if head is None:
-        if len(_HEADS) >= _MAX_HEADS:  # keys the fleet no longer uses (agents gone, cells left)
+        if len(_HEADS) >= _MAX_KEPT:
             _HEADS.clear()
         k = key.encode()
         head = _HEADS[key] = b"".join((_KEY_TAG, _header(len(k), 32, (0xD9, 0xDA, 0xDB)), k, _PAYLOAD_TAG))

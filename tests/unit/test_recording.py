@@ -247,6 +247,10 @@ def test_view_refuses_what_the_wire_refuses() -> None:
     assert view.refresh()[0].startswith("rejected swarm/f/state/0/0/a")
     assert view.apply(keys.fleet_cmd_key("f", "target"), b"\x81\xa1v\x02").startswith("rejected")
     assert view.rejected == 2 and view.states == {}
+    for _ in range(2):  # a key is judged each time it comes, whatever the view keeps of the keys seen
+        assert view.apply("swarm/f/state/x/0/a", b"\x80", "state").startswith("rejected swarm/f/state/x/0/a")
+        assert view.apply("swarm/f/state/1/0/a", b"\x80", "state") is None and view.pending["a"][0].endswith("1/0/a")
+    assert view.rejected == 4
     assert view.apply(keys.alive_key("f", "a"), None) == "a left"
     assert "drone/a" in view.gone
 
