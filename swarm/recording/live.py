@@ -82,10 +82,14 @@ class LiveSink:
             message_encoding="json",
             context=self.ctx,
         )
-        # the SDK's own calls, without its Python wrapper's checks: they run for every sample
+        # foxglove.Channel's own channel (`base`, in foxglove-sdk 0.30), called without the wrapper's
+        # checks: they run for every sample. Typed channels, or an SDK without `base`, are called as they are.
         base = {topic: getattr(ch, "base", ch) for topic, ch in self._ch.items()}
         self._has_sinks = {topic: b.has_sinks for topic, b in base.items()}
-        self._log_bytes = {topic: b.log for topic, b in base.items() if b is not self._ch[topic]}
+        self._log_bytes = {
+            topic: b.log if b is not ch else (lambda data, t_ns, _sink, ch=ch: ch.log(data, log_time=t_ns))
+            for (topic, ch), b in zip(self._ch.items(), base.values(), strict=True)
+        }
         try:
             self.server = foxglove.start_server(name=name, host=host, port=port, context=self.ctx, **playback)
         except Exception as exc:  # the SDK raises its own error type for a port in use
