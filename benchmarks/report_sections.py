@@ -191,7 +191,8 @@ def render_record(data: Any) -> list[str]:
                 num(r.get(f"{tag}_ms_per_tick_mean")), num(r.get(f"{tag}_cpu_ms_per_tick")),
                 num(r.get(f"{tag}_frames_received")),
             ])
-    out += ["", "Live to Foxglove, per 0.1 s tick (N states and one derived scene) in the serving process:", ""]
+    out += ["", "Live to Foxglove, per 0.1 s tick (N states, the derived messages then due) in the serving "
+            "process:", ""]
     out += table(["agents", "subscriber", "ms per tick (median)", "p90", "mean", "CPU ms per tick",
                   "frames received"], live_rows)
     if dig(data, "duration_s") is not None:
