@@ -27,8 +27,11 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import msgpack
+import zstandard
+from mcap import writer as mcap_writer
 
 from swarm import keys
 from swarm.messages import StateMsg, encode
@@ -65,22 +68,50 @@ def fleet_stream(n: int, duration_s: float) -> list[tuple[float, str, bytes]]:
     return out
 
 
-def record_once(stream: list[tuple[float, str, bytes]], n: int, derived: bool) -> dict[str, float]:
+def record_once(
+    stream: list[tuple[float, str, bytes]],
+    n: int,
+    derived: bool,
+    sink_kw: dict[str, Any] | None = None,
+    rec_kw: dict[str, Any] | None = None,
+    zstd_level: int | None = None,
+) -> dict[str, float]:
+    """One recording of `stream` to memory. `zstd_level`: compress the chunks at that level instead of
+    the `mcap` writer's (zstandard's default, 3), by replacing its compress function for this run."""
     buf = io.BytesIO()
-    rec = Recorder([McapSink(buf, derived=derived)])
-    for a in range(n):
-        rec.wire(0.0, keys.alive_key(FLEET, f"a{a}"), b"")
-    c0, w0 = time.process_time(), time.perf_counter()
-    for t, key, payload in stream:
-        rec.wire(t, key, payload)
-    rec.close()
-    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    default_compress = mcap_writer.zstandard.compress
+    if zstd_level is not None:
+        mcap_writer.zstandard.compress = zstandard.ZstdCompressor(level=zstd_level).compress
+    try:
+        rec = Recorder([McapSink(buf, derived=derived, **(sink_kw or {}))], **(rec_kw or {}))
+        for a in range(n):
+            rec.wire(0.0, keys.alive_key(FLEET, f"a{a}"), b"")
+        c0, w0 = time.process_time(), time.perf_counter()
+        for t, key, payload in stream:
+            rec.wire(t, key, payload)
+        rec.close()
+        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    finally:
+        mcap_writer.zstandard.compress = default_compress
     states = len(stream)
     return {
         "cpu_us_per_state": cpu / states * 1e6,
         "wall_us_per_state": wall / states * 1e6,
         "bytes_per_state": len(buf.getvalue()) / states,
     }
+
+
+# Other file settings, measured at 100 agents against the defaults in the same run:
+# name -> (McapSink arguments, Recorder arguments, zstd level)
+FILE_SETTINGS: dict[str, tuple[dict[str, Any], dict[str, Any], int | None]] = {
+    "defaults": ({}, {}, None),
+    "chunks_4mib": ({"chunk_size_b": 4 << 20}, {}, None),
+    "chunks_256kib": ({"chunk_size_b": 256 << 10}, {}, None),
+    "zstd_level_9": ({}, {}, 9),
+    "zstd_level_19": ({}, {}, 19),
+    "tf_5hz": ({}, {"tf_period_s": 0.2}, None),
+    "tf_5hz_scene_1hz": ({}, {"tf_period_s": 0.2, "scene_period_s": 1.0}, None),
+}
 
 
 def floats_floor(stream: list[tuple[float, str, bytes]]) -> float:
@@ -225,6 +256,11 @@ def main() -> None:
             row[f"{tag}_cpu_fraction_of_one_core"] = round(med["cpu_us_per_state"] * 1e-6 * n * RATE_HZ, 4)
         row["file_floats_xz_floor_bytes_per_state"] = round(floats_floor(stream), 1)
         row["what_if_file_raw_only_float32_bytes_per_state"] = round(float32_what_if(stream, n), 1)
+        if n == 100:  # one run each, one after the other
+            for name, (sink_kw, rec_kw, level) in FILE_SETTINGS.items():
+                r = record_once(stream, n, True, sink_kw, rec_kw, level)
+                row[f"file_setting_{name}_bytes_per_state"] = round(r["bytes_per_state"], 1)
+                row[f"file_setting_{name}_cpu_us_per_state"] = round(r["cpu_us_per_state"], 1)
         subs = (None, "3d", "all")
         live_runs: dict[str | None, list[dict[str, float]]] = {sub: [] for sub in subs}
         for _ in range(args.repeats):  # interleaved, so that the machine's load falls on each alike

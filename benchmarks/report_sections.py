@@ -195,6 +195,19 @@ def render_record(data: Any) -> list[str]:
             "process:", ""]
     out += table(["agents", "subscriber", "ms per tick (median)", "p90", "mean", "CPU ms per tick",
                   "frames received"], live_rows)
+    labels = {
+        "defaults": "defaults (1 MiB chunks, zstd level 3, /tf 10 Hz, /scene 2 Hz)", "chunks_4mib": "4 MiB chunks",
+        "chunks_256kib": "256 KiB chunks", "zstd_level_9": "zstd level 9", "zstd_level_19": "zstd level 19",
+        "tf_5hz": "/tf 5 Hz", "tf_5hz_scene_1hz": "/tf 5 Hz, /scene 1 Hz",
+    }
+    setting_rows = [
+        [num(r.get("agents")), label, num(r.get(f"file_setting_{key}_bytes_per_state")),
+         num(r.get(f"file_setting_{key}_cpu_us_per_state"))]
+        for r in rows for key, label in labels.items() if r.get(f"file_setting_{key}_bytes_per_state") is not None
+    ]
+    if setting_rows:
+        out += ["", "Other settings of the file, one run each after the other:", ""]
+        out += table(["agents", "setting", "bytes per state", "CPU us per state"], setting_rows)
     if dig(data, "duration_s") is not None:
         out += ["", f"Streams of {num(dig(data, 'duration_s'))} s, {num(dig(data, 'repeats'))} repeats."]
     return out
