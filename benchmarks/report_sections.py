@@ -172,13 +172,15 @@ def render_record(data: Any) -> list[str]:
          num(r.get("file_cpu_us_per_state")), pct(r.get("file_cpu_fraction_of_one_core")),
          num(r.get("file_bytes_per_state")), num(r.get("file_raw_only_cpu_us_per_state")),
          pct(r.get("file_raw_only_cpu_fraction_of_one_core")), num(r.get("file_raw_only_bytes_per_state")),
-         num(r.get("file_floats_xz_floor_bytes_per_state"))]
+         num(r.get("file_floats_xz_floor_bytes_per_state")),
+         num(r.get("what_if_file_raw_only_float32_bytes_per_state"))]
         for r in rows
     ]
     out = ["To an MCAP file (medians over the repeats):", ""]
     out += table(["agents", "Hz", "states", "CPU us per state", "share of one core", "bytes per state",
                   "raw only: CPU us per state", "raw only: share of one core", "raw only: bytes per state",
-                  "float fields alone, xz -9: bytes per state"],
+                  "float fields alone, xz -9: bytes per state",
+                  "what-if, kinematic floats as float32: raw only, bytes per state"],
                  file_rows)
     live_rows = []
     for r in rows:
@@ -189,9 +191,23 @@ def render_record(data: Any) -> list[str]:
                 num(r.get(f"{tag}_ms_per_tick_mean")), num(r.get(f"{tag}_cpu_ms_per_tick")),
                 num(r.get(f"{tag}_frames_received")),
             ])
-    out += ["", "Live to Foxglove, per 0.1 s tick (N states and one derived scene) in the serving process:", ""]
+    out += ["", "Live to Foxglove, per 0.1 s tick (N states, the derived messages then due) in the serving "
+            "process:", ""]
     out += table(["agents", "subscriber", "ms per tick (median)", "p90", "mean", "CPU ms per tick",
                   "frames received"], live_rows)
+    labels = {
+        "defaults": "defaults (1 MiB chunks, zstd level 3, /tf 10 Hz, /scene 2 Hz)", "chunks_4mib": "4 MiB chunks",
+        "chunks_256kib": "256 KiB chunks", "zstd_level_9": "zstd level 9", "zstd_level_19": "zstd level 19",
+        "tf_5hz": "/tf 5 Hz", "tf_5hz_scene_1hz": "/tf 5 Hz, /scene 1 Hz",
+    }
+    setting_rows = [
+        [num(r.get("agents")), label, num(r.get(f"file_setting_{key}_bytes_per_state")),
+         num(r.get(f"file_setting_{key}_cpu_us_per_state"))]
+        for r in rows for key, label in labels.items() if r.get(f"file_setting_{key}_bytes_per_state") is not None
+    ]
+    if setting_rows:
+        out += ["", "Other settings of the file, one run each after the other:", ""]
+        out += table(["agents", "setting", "bytes per state", "CPU us per state"], setting_rows)
     if dig(data, "duration_s") is not None:
         out += ["", f"Streams of {num(dig(data, 'duration_s'))} s, {num(dig(data, 'repeats'))} repeats."]
     return out

@@ -11,7 +11,8 @@ import json
 from typing import Any
 
 import foxglove
-from foxglove.channels import FrameTransformsChannel, LogChannel, SceneUpdateChannel
+from foxglove.channels import FrameTransformsChannel, LogChannel
+from foxglove.messages import SceneUpdate
 
 from swarm.recording.topics import (
     EVENTS_SCHEMA,
@@ -70,7 +71,10 @@ class LiveSink:
             for family, (topic, _enc) in FAMILIES.items()
         }
         self._ch[TF_TOPIC] = FrameTransformsChannel(TF_TOPIC, context=self.ctx)
-        self._ch[SCENE_TOPIC] = SceneUpdateChannel(SCENE_TOPIC, context=self.ctx)
+        # the Recorder encodes the scene itself (`pb`): a channel of foxglove.SceneUpdate taking its bytes
+        self._ch[SCENE_TOPIC] = foxglove.Channel(
+            SCENE_TOPIC, schema=SceneUpdate.get_schema(), message_encoding="protobuf", context=self.ctx
+        )
         self._ch[LOG_TOPIC] = LogChannel(LOG_TOPIC, context=self.ctx)
         self._ch[EVENTS_TOPIC] = foxglove.Channel(
             EVENTS_TOPIC,
@@ -78,6 +82,14 @@ class LiveSink:
             message_encoding="json",
             context=self.ctx,
         )
+        # foxglove.Channel's own channel (`base`, in foxglove-sdk 0.30), called without the wrapper's
+        # checks: they run for every sample. Typed channels, or an SDK without `base`, are called as they are.
+        base = {topic: getattr(ch, "base", ch) for topic, ch in self._ch.items()}
+        self._has_sinks = {topic: b.has_sinks for topic, b in base.items()}
+        self._log_bytes = {
+            topic: b.log if b is not ch else (lambda data, t_ns, _sink, ch=ch: ch.log(data, log_time=t_ns))
+            for (topic, ch), b in zip(self._ch.items(), base.values(), strict=True)
+        }
         try:
             self.server = foxglove.start_server(name=name, host=host, port=port, context=self.ctx, **playback)
         except Exception as exc:  # the SDK raises its own error type for a port in use
@@ -96,15 +108,18 @@ class LiveSink:
 
     def wants(self, topic: str) -> bool:
         """True while a client is subscribed to `topic`."""
-        return self._ch[topic].has_sinks()
+        return self._has_sinks[topic]()
 
     def raw(self, topic: str, t_ns: int, data: bytes) -> None:
         """Send a raw envelope to the subscribers of `topic`."""
-        self._ch[topic].log(data, log_time=t_ns)
+        self._log_bytes[topic](data, t_ns, None)
 
     def derived(self, topic: str, t_ns: int, msg: Any) -> None:
-        """Send a foxglove-sdk message to the subscribers of `topic`."""
-        self._ch[topic].log(msg, log_time=t_ns)
+        """Send a foxglove-sdk message (or its protobuf encoding) to the subscribers of `topic`."""
+        if isinstance(msg, bytes):
+            self._log_bytes[topic](msg, t_ns, None)
+        else:
+            self._ch[topic].log(msg, log_time=t_ns)
 
     def json(self, topic: str, t_ns: int, obj: dict[str, Any]) -> None:
         """Send a JSON object to the subscribers of `topic`."""

@@ -5,9 +5,11 @@
     rec.close()                        # an indexed, finished file
 
 Raw channels (one per key family) keep the Zenoh key and the exact payload; the derived channels
-(`/tf`, `/scene`, `/log`) are built at most every `derive_period_s` of log time, and only when a sink
-wants them (a file always does; a live server only while a client subscribes). Log times are
-``t0_ns + t_s * 1e9``: with simulated time and t0_ns = 0, the same run gives the same bytes.
+(`/tf`, `/scene`, `/log`) are built at most once per their period of log time (a file's, or a
+live view's when nothing stores: see `Recorder`), and only when a sink wants them (a file always
+does; a live server only while a client subscribes). `/scene` is encoded by `pb.SceneEncoder`.
+Log times are ``t0_ns + t_s * 1e9``: with simulated time and t0_ns = 0, the same run gives the
+same bytes.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from foxglove.messages import FrameTransforms, Log, SceneUpdate
 from mcap.writer import CompressionType, IndexType, Writer
 
 from swarm.events import RecordedEvent
-from swarm.recording import scene
+from swarm.recording import pb, scene
 from swarm.recording.topics import (
     EVENTS_SCHEMA,
     EVENTS_TOPIC,
@@ -41,7 +43,6 @@ from swarm.recording.topics import (
 
 log = logging.getLogger("swarm.recording")
 DERIVED_TYPES = {TF_TOPIC: FrameTransforms, SCENE_TOPIC: SceneUpdate, LOG_TOPIC: Log}
-_BUILD = {TF_TOPIC: scene.transforms_message, SCENE_TOPIC: scene.scene_message}
 EVENT_JSON_SCHEMA = {"type": "object", "properties": {"t_s": {"type": "number"}, "kind": {"type": "string"}}}
 
 
@@ -57,7 +58,7 @@ class Sink(Protocol):
         ...
 
     def derived(self, topic: str, t_ns: int, msg: Any) -> None:
-        """A foxglove-sdk message (/tf, /scene, /log) at log time `t_ns`."""
+        """A foxglove-sdk message (/tf, /log) or its protobuf encoding (/scene) at log time `t_ns`."""
         ...
 
     def json(self, topic: str, t_ns: int, obj: dict[str, Any]) -> None:
@@ -133,8 +134,8 @@ class McapSink:
         self._add(topic, t_ns, data)
 
     def derived(self, topic: str, t_ns: int, msg: Any) -> None:
-        """Write a foxglove-sdk message, protobuf-encoded."""
-        self._add(topic, t_ns, msg.encode())
+        """Write a foxglove-sdk message protobuf-encoded (or its encoding as it is)."""
+        self._add(topic, t_ns, msg if isinstance(msg, bytes) else msg.encode())
 
     def json(self, topic: str, t_ns: int, obj: dict[str, Any]) -> None:
         """Write a JSON object (sorted keys, compact)."""
@@ -157,25 +158,48 @@ class McapSink:
             self._file.flush()
 
 
+# Rates of the derived channels (docs/recording.md): in a file, and to a live view that nothing stores.
+# Live, each /scene comes with a /tf, so that the states validated for one serve both.
+FILE_TF_PERIOD_S = 0.1  # 10 Hz, the agents' usual state rate
+FILE_SCENE_PERIOD_S = 0.5  # 2 Hz: the drones' spheres follow /tf in between
+LIVE_TF_PERIOD_S = 0.2  # 5 Hz
+LIVE_SCENE_PERIOD_S = 0.4  # 2.5 Hz
+
+
 class Recorder:
     """Feeds every sink with raw samples and the derived channels; thread-safe.
 
     Args:
         sinks: where to write (McapSink, recording.live.LiveSink).
         t0_ns: log time of t_s = 0.
-        tf_period_s: at most one /tf message per this much log time.
+        tf_period_s: at most one /tf message per this much log time. Default: FILE_TF_PERIOD_S when
+            a sink stores what it takes (a file), else LIVE_TF_PERIOD_S: each /tf validates every
+            agent's latest state, the live view's largest cost, and a viewer that keeps nothing
+            draws the same poses, each at most 0.2 s old.
         scene_period_s: at most one /scene message per this much log time (the drones' spheres are
-            locked to their /tf frames, so they move smoothly in between).
+            locked to their /tf frames, so they move smoothly in between). Default: FILE_SCENE_PERIOD_S
+            or LIVE_SCENE_PERIOD_S, as for `tf_period_s`.
     """
 
     def __init__(
-        self, sinks: list[Sink], *, t0_ns: int = 0, tf_period_s: float = 0.1, scene_period_s: float = 0.5
+        self,
+        sinks: list[Sink],
+        *,
+        t0_ns: int = 0,
+        tf_period_s: float | None = None,
+        scene_period_s: float | None = None,
     ) -> None:
         """Record into `sinks` (see the class docstring for the arguments)."""
         self.sinks = sinks
         self.t0_ns = t0_ns
+        stored = any(getattr(s, "stores", False) for s in sinks)
+        if tf_period_s is None:
+            tf_period_s = FILE_TF_PERIOD_S if stored else LIVE_TF_PERIOD_S
+        if scene_period_s is None:
+            scene_period_s = FILE_SCENE_PERIOD_S if stored else LIVE_SCENE_PERIOD_S
         self.periods_s = {TF_TOPIC: tf_period_s, SCENE_TOPIC: scene_period_s}
         self.view = scene.FleetView()
+        self._scene = pb.SceneEncoder()
         self._next_s = {TF_TOPIC: -math.inf, SCENE_TOPIC: -math.inf}
         self._next_due_s = -math.inf  # the earliest of _next_s, less the tolerance
         self._lock = threading.Lock()
@@ -198,7 +222,7 @@ class Recorder:
             self.skipped += 1
             return
         with self._lock:
-            t_ns = self._t_ns(t_s)
+            t_ns = self.t0_ns + round(t_s * 1e9)
             topic = FAMILIES[family][0]
             wanting = [s for s in self.sinks if s.wants(topic)]
             if wanting:  # a live view watching only the 3D panel takes no raw envelopes
@@ -250,7 +274,11 @@ class Recorder:
         for topic in due:
             wanting = [s for s in self.sinks if s.wants(topic)]
             if wanting:
-                msg = _BUILD[topic](self.view, t_ns)
+                msg = (
+                    self._scene.encode(self.view, t_ns)
+                    if topic == SCENE_TOPIC
+                    else scene.transforms_message(self.view, t_ns)
+                )
                 for s in wanting:
                     s.derived(topic, t_ns, msg)
         self.derive_s += time.perf_counter() - t
