@@ -21,31 +21,13 @@ import pytest
 import zenoh
 
 from swarm.messages import CircleObstacleMsg
-from swarm.processes import stop_group
 from swarm.testing import SwarmFleet, wait_until
+from tests.early_start import EarlyLaunch
+from tests.scenario_toml import scenario_variant
 
 pytestmark = [pytest.mark.integration]
 REPO = Path(__file__).resolve().parents[2]
 THREE = {"uav0": (-1.5, 0.0), "uav1": (1.5, 0.0), "uav2": (0.0, 2.0)}
-
-
-def launch_cli(scenario: str, out: Path, *args: str, timeout_s: float) -> subprocess.CompletedProcess[str]:
-    """`swarm launch scenarios/<scenario>.toml --out OUT --json ARGS...` as a subprocess.
-
-    On timeout the launcher gets SIGTERM first, so that it stops every agent it started (a SIGKILL
-    would orphan them), and only then SIGKILL.
-    """
-    cmd = [sys.executable, "-m", "swarm.cli", "launch", str(REPO / f"scenarios/{scenario}.toml"), "--out", str(out)]
-    proc = subprocess.Popen(
-        [*cmd, "--json", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
-    )
-    try:
-        stdout, stderr = proc.communicate(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        stop_group(proc, 15.0, signal.SIGTERM)
-        proc.communicate()
-        raise
-    return subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
 
 
 def start_three(swarm_fleet: Callable[..., SwarmFleet], **kw: Any) -> SwarmFleet:
@@ -55,11 +37,28 @@ def start_three(swarm_fleet: Callable[..., SwarmFleet], **kw: Any) -> SwarmFleet
     return fleet
 
 
+# The launch tests fly for tens of seconds of wall clock: their runs start with the session
+# (tests/early_start.py) and each test checks its own run once it has ended.
+PAPER_4_4 = EarlyLaunch("paper-4.4", (str(REPO / "scenarios/paper-4.4.toml"), "--fleet", f"t-launch-{os.getpid()}"))
+
+
+def _lattice_args(tmp: Path) -> list[str]:
+    """scale-lattice with 6 agents: formed 1.5 s after its t = 3 s formation event in lockstep; 12 s of flight."""
+    scn = scenario_variant("scale-lattice", tmp / "lattice.toml", lambda d: d.update(duration_s=12.0))
+    fleet = f"t-app-{os.getpid()}"
+    return [str(scn), "--agents", "6", "--agents-per-process", "3", "--router", "--secure", "--fleet", fleet]
+
+
+LATTICE = EarlyLaunch("lattice", make_args=_lattice_args, timeout_s=140.0)
+
+
 @pytest.mark.timeout(180)
-def test_launch_paper_4_4_over_three_processes(tmp_path: Path) -> None:
-    out = tmp_path / "run"
-    res = launch_cli("paper-4.4", out, "--fleet", f"t-launch-{os.getpid()}", timeout_s=170)
+@pytest.mark.early_start(PAPER_4_4)
+def test_launch_paper_4_4_over_three_processes() -> None:
+    res = PAPER_4_4.result()
     assert res.returncode == 0, res.stderr[-4000:]
+    out = PAPER_4_4.out
+    assert out is not None
     m = json.loads(res.stdout)
     assert m == json.loads((out / "metrics.json").read_text())
     assert m["agents"] == 3 and m["processes"] == 3 and len(m["phases"]) == 4
@@ -72,14 +71,14 @@ def test_launch_paper_4_4_over_three_processes(tmp_path: Path) -> None:
 
 
 @pytest.mark.timeout(150)
-def test_launch_several_agents_per_process_forms_the_lattice(tmp_path: Path) -> None:
+@pytest.mark.early_start(LATTICE)
+def test_launch_several_agents_per_process_forms_the_lattice() -> None:
     """--agents-per-process 3: 6 agents in 2 processes, each agent its own session, token and planner;
     --secure: the router, every agent and the launcher over mutual TLS with a throwaway CA."""
-    out = tmp_path / "run"
-    fleet = f"t-app-{os.getpid()}"
-    args = ("--agents", "6", "--agents-per-process", "3", "--router", "--secure", "--fleet", fleet)
-    res = launch_cli("scale-lattice", out, *args, timeout_s=140)
+    res = LATTICE.result()
     assert res.returncode == 0, res.stderr[-4000:]
+    out = LATTICE.out
+    assert out is not None
     m = json.loads(res.stdout)
     assert m["agents"] == 6 and m["processes"] == 2 and m["agents_per_process"] == 3 and m["secure"]
     assert "listening on tls/127.0.0.1:" in (out / "agents" / "router.log").read_text()
@@ -493,12 +492,18 @@ def test_an_agent_joins_a_fleet_of_more_than_256_members(swarm_fleet: Callable[.
     assert stats["n_members"] == 300  # every ghost, from its late-join get and its subscriber
 
 
+ROUTER_4_3 = EarlyLaunch(
+    "router-4.3", (str(REPO / "scenarios/paper-4.3.toml"), "--router", "--fleet", f"t-router-{os.getpid()}"), 110.0
+)
+
+
 @pytest.mark.timeout(120)
-def test_launch_behind_a_router(tmp_path: Path) -> None:
-    out = tmp_path / "run"
-    res = launch_cli("paper-4.3", out, "--router", "--fleet", f"t-router-{os.getpid()}", timeout_s=110)
+@pytest.mark.early_start(ROUTER_4_3)
+def test_launch_behind_a_router() -> None:
+    res = ROUTER_4_3.result()
     assert res.returncode == 0, res.stderr[-3000:]
+    assert ROUTER_4_3.out is not None
     m = json.loads(res.stdout)
     assert m["topology"] == "router" and m["phases"][0]["target_error_m"] < 0.1
     assert m["min_obstacle_clearance_m"] >= 0.3
-    assert "listening on" in (out / "agents" / "router.log").read_text()
+    assert "listening on" in (ROUTER_4_3.out / "agents" / "router.log").read_text()
