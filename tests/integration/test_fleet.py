@@ -20,6 +20,7 @@ import msgpack
 import pytest
 import zenoh
 
+from swarm.cli import main as cli_main
 from swarm.messages import CircleObstacleMsg
 from swarm.testing import SwarmFleet, wait_until
 from tests.early_start import EarlyLaunch
@@ -293,30 +294,39 @@ def test_unhandled_error_ends_the_process_and_withdraws_its_token(swarm_fleet: C
 
 
 @pytest.mark.timeout(60)
-def test_operator_cli_target_push_land(swarm_fleet: Callable[..., SwarmFleet]) -> None:
+def test_operator_cli_target_push_land(
+    swarm_fleet: Callable[..., SwarmFleet], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The operator verbs against a real agent. They run as `swarm.cli.main` in this process (what
+    `python -m swarm.cli` runs: an interpreter start each would dominate the test), the final
+    `land` as a `python -m swarm.cli` process of its own."""
     fleet = swarm_fleet(1)
     assert fleet.ids == ["uav0"]
     base = ["--fleet", fleet.fleet_name, "--connect", fleet.endpoints[0]]
 
-    def cli(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(
-            [sys.executable, "-m", "swarm.cli", *args, *base], capture_output=True, text=True, timeout=30
-        )
+    def cli(*args: str) -> tuple[int, str, str]:
+        capsys.readouterr()  # drop what came before
+        try:
+            code = cli_main([*args, *base])
+        except SystemExit as exc:  # argparse refusing the command line
+            code = exc.code if isinstance(exc.code, int) else 2
+        out = capsys.readouterr()
+        return code, out.out, out.err
 
-    r = cli("target", "1", "0.5")
-    assert r.returncode == 0 and "accepted by uav0" in r.stdout, r.stderr
-    r = cli("target", "1", "0.5", "--agent", "nobody")
-    assert r.returncode == 1 and "nobody" in r.stderr
-    r = cli("target", "1", "0.5", "--agent", "BAD*")
-    assert r.returncode == 2
-    r = cli("target", "1", "0.5", "--wait", "0")
-    assert r.returncode == 0 and "sent" in r.stdout, r.stderr
-    r = cli("push", "uav0", "--dx", "0.5")
-    assert r.returncode == 0, r.stderr
-    r = cli("obstacle", "add", "circle", "4", "4", "0.5", "--oid", "rock")
-    assert r.returncode == 0 and r.stdout.strip() == "rock"
-    fleet.wait_until(lambda: "rock" in json.loads(cli("obstacle", "list").stdout), 10.0, "the rock in obstacle list")
-    r = cli("land")
+    code, out, err = cli("target", "1", "0.5")
+    assert code == 0 and "accepted by uav0" in out, err
+    code, out, err = cli("target", "1", "0.5", "--agent", "nobody")
+    assert code == 1 and "nobody" in err
+    code, out, err = cli("target", "1", "0.5", "--agent", "BAD*")
+    assert code == 2
+    code, out, err = cli("target", "1", "0.5", "--wait", "0")
+    assert code == 0 and "sent" in out, err
+    code, out, err = cli("push", "uav0", "--dx", "0.5")
+    assert code == 0, err
+    code, out, err = cli("obstacle", "add", "circle", "4", "4", "0.5", "--oid", "rock")
+    assert code == 0 and out.strip() == "rock"
+    fleet.wait_until(lambda: "rock" in json.loads(cli("obstacle", "list")[1]), 10.0, "the rock in obstacle list")
+    r = subprocess.run([sys.executable, "-m", "swarm.cli", "land", *base], capture_output=True, text=True, timeout=30)
     assert r.returncode == 0, r.stderr
     fleet.wait_until(lambda: fleet.states()["uav0"].mode == "landed", 15.0, "uav0 landed")
 
@@ -362,10 +372,13 @@ def test_ten_agents_all_answer_and_all_see_each_other(swarm_fleet: Callable[...,
 def test_cell_filter_hears_only_the_3_by_3_cells_around_and_follows_the_agent(
     swarm_fleet: Callable[..., SwarmFleet],
 ) -> None:
-    """cell_m = 3: uav0 at (0, 0) and uav1 at (1.5, 0) share cell (0, 0); uav2 at (12, 0) is in cell (4, 0)."""
-    fleet = swarm_fleet(3, positions=[(0.0, 0.0), (1.5, 0.0), (12.0, 0.0)])
-    fleet.start("uavall", 0.0, 12.0, ["--all-states"])  # waits until it is a member and flying too
-    fleet.wait_ready(["uav0", "uav1", "uav2", "uavall"])
+    """cell_m = 3: uav0 at (0, 0) and uav1 at (1.5, 0) share cell (0, 0); uav2 at (8.5, 0) is in cell (2, 0),
+    whose 3 x 3 cells (x from 3 to 12 m) hold neither of them, as theirs (x from -3 to 6 m) do not hold it."""
+    fleet = swarm_fleet(0)
+    for aid, x, y, args in (("uav0", 0.0, 0.0, ()), ("uav1", 1.5, 0.0, ()), ("uav2", 8.5, 0.0, ())):
+        fleet.start(aid, x, y, args, wait=False)
+    fleet.start("uavall", 0.0, 12.0, ["--all-states"], wait=False)
+    fleet.wait_ready(["uav0", "uav1", "uav2", "uavall"])  # all four start at once
     fl = fleet.client
 
     def heard() -> dict[str, list[str]]:
@@ -376,7 +389,7 @@ def test_cell_filter_hears_only_the_3_by_3_cells_around_and_follows_the_agent(
     assert h["uav2"] == []  # alone in its cells: hears nobody
     assert h["uavall"] == ["uav0", "uav1", "uav2"]  # the unfiltered mode hears the whole fleet
     assert fl.stats()["uav0"]["state_subscriptions"] == 9
-    # uav2 flies to uav0's cells: it must start hearing them (and they it) on the way, without gaps
+    # uav2 flies to uav0's cells: it must start hearing them (and they it) once it crosses x = 6 m into cell (1, 0)
     fl.set_target(3.0, 0.0, agent="uav2", radius_m=0.0)
     fleet.wait_until(lambda: set(heard().get("uav2", [])) == {"uav0", "uav1"}, 40.0, "uav2 to hear uav0 and uav1")
     fleet.wait_until(lambda: "uav2" in heard().get("uav0", []), 10.0, "uav0 to hear uav2")
