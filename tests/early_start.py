@@ -12,6 +12,9 @@ sessions and the checks are the same, only the start is earlier.
 Each launcher runs in its own process group. At its deadline it gets SIGTERM (it stops every agent
 it started; a SIGKILL would orphan them), then SIGKILL after a grace period; at the end of the
 session every run still going is stopped the same way, and runs not started yet never start.
+In a session with early runs, a SIGTERM to pytest (a cancelled CI job) becomes KeyboardInterrupt
+until the session ends, as the test kit does while a fleet flies (swarm.testing.plugin), so that
+the session's teardown stops them.
 """
 
 from __future__ import annotations
@@ -123,6 +126,7 @@ class EarlyLanes:
         self._next = 0
         self._lock = threading.Lock()
         self._stopping = False
+        self._watching = False
         self._threads = [
             threading.Thread(target=self._lane, name=f"early-start-{k}", daemon=True) for k in range(lanes)
         ]
@@ -130,8 +134,16 @@ class EarlyLanes:
     def start(self) -> None:
         """Start the lanes (each takes the next run not yet taken, until none is left)."""
         _queue.extend(self.runs)
+        if self.runs:
+            self._watch_sigterm()
         for t in self._threads:
             t.start()
+
+    def _watch_sigterm(self) -> None:
+        """SIGTERM -> KeyboardInterrupt until `stop`, unless someone else handles SIGTERM already."""
+        if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+            signal.signal(signal.SIGTERM, _interrupt)
+            self._watching = True
 
     def _take(self) -> EarlyLaunch | None:
         with self._lock:
@@ -160,3 +172,10 @@ class EarlyLanes:
         for run in self.runs:
             if run in _queue:
                 _queue.remove(run)
+        if self._watching and signal.getsignal(signal.SIGTERM) is _interrupt:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        self._watching = False
+
+
+def _interrupt(_signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt("SIGTERM while early launches were running")
