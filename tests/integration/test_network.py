@@ -50,7 +50,8 @@ def test_launch_at_0_3_s_and_20_percent_loss_keeps_separation() -> None:
 def test_kill_9_mid_mission_and_the_restarted_agent_resumes_its_target(swarm_fleet: Callable[..., SwarmFleet]) -> None:
     fleet = swarm_fleet(3, positions=list(THREE.values()))
     fl = fleet.client
-    res = fl.set_target(0.0, -2.0, radius_m=0.0, agent="uav2", wait_s=10.0)  # its own target
+    # its own target, 2 m away from its start and from the others: what matters is that it resumes it
+    res = fl.set_target(0.0, 4.0, radius_m=0.0, agent="uav2", wait_s=10.0)
     assert res.ok
     fleet.wait_until(lambda: fl.states()["uav2"].goal_status == "going", 10.0, "uav2 on its way")
     first = fleet.agent("uav2").pid
@@ -62,5 +63,5 @@ def test_kill_9_mid_mission_and_the_restarted_agent_resumes_its_target(swarm_fle
         5.0,
         "the restarted uav2 to carry a target",
     )
-    assert st.target_m[:2] == (0.0, -2.0) and st.cmd_id == res.cmd_id
+    assert st.target_m[:2] == (0.0, 4.0) and st.cmd_id == res.cmd_id
     fleet.wait_arrived(["uav2"], timeout_s=40.0)
