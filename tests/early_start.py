@@ -39,7 +39,7 @@ class EarlyLaunch:
     """One `python -m swarm.cli launch ...` run, started early, awaited by its test.
 
     Attributes:
-        name: names its output directory (`<tmp>/<name>/run`).
+        name: names its directory, `<basetemp>/early-<name><k>/`, whose `run/` is the launch's --out.
         args: the launch arguments after `launch`; `make_args(tmp_dir)` is called instead when
             given (to write a scenario file into the run's own directory first).
         timeout_s: the run's own deadline, from its start.
