@@ -10,7 +10,9 @@ import argparse
 import json
 import logging
 import os
+import signal
 import sys
+import threading
 
 from swarm.cli_fleet import (  # noqa: F401  (state_row and FleetFailure: part of this module's API)
     EXIT_FAILED,
@@ -290,6 +292,11 @@ def _mcap_options(p: argparse.ArgumentParser) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Run the `swarm` command on `argv` (default: the process's arguments); the exit code."""
     from pydantic import ValidationError
+
+    if argv is None and threading.current_thread() is threading.main_thread():
+        # a process started from a non-interactive shell inherits SIGINT ignored: Ctrl-C (and a
+        # launcher's SIGINT) must still end `swarm record`, `watch`, `launch` cleanly
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
     parser = build_parser()
     args = parser.parse_args(argv)

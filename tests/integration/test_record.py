@@ -49,7 +49,9 @@ def _record_cmd(fleet: SwarmFleet, out: Path, *extra: str) -> list[str]:
 def test_record_a_live_fleet_ctrl_c_and_kill_9(swarm_fleet: Callable[..., SwarmFleet], tmp_path: Path) -> None:
     swarm = swarm_fleet(n=2, positions=[(-1.0, 0.0), (1.0, 0.0)])
     clean, killed = tmp_path / "clean.mcap", tmp_path / "killed.mcap"
-    procs = [swarm.spawn(p.stem, _record_cmd(swarm, p)) for p in (clean, killed)]
+    # the clean one starts with SIGINT ignored, as from a non-interactive shell: Ctrl-C must still stop it
+    ignoring = ["sh", "-c", 'trap "" INT; exec "$@"', "sh", *_record_cmd(swarm, clean)]
+    procs = [swarm.spawn("clean", ignoring), swarm.spawn("killed", _record_cmd(swarm, killed))]
     try:
         log = swarm.tmp_dir / "clean.log"
         wait_until(lambda: "members   2" in log.read_text(), 30.0, "the recorder to see both members")
