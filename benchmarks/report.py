@@ -175,8 +175,9 @@ SECTIONS = [
         "Real agent processes behind one `swarm router` on loopback for minutes, with a random agent of half of "
         "them killed (SIGKILL) and restarted every few seconds (its simulated vehicle where its last state was) "
         "and operator fleet targets sent throughout: commands acknowledged by every live agent, restarted agents "
-        "that resumed the mission, pair samples closer than c (every state received, checked at 10 Hz), and the "
-        "memory of the agents that lived the whole run, of the router and of the operator.",
+        "that resumed the mission, pair samples closer than c (every state received; at 10 Hz all positions "
+        "of one instant, interpolated), and the memory of the agents that lived the whole run, of the router and "
+        "of the operator.",
         render_soak,
     ),
     Section(

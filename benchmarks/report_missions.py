@@ -132,9 +132,11 @@ def render_soak(data: Any) -> list[str]:
         restarted = sum(_just_restarted(c) for c in close)
         loads = [c["load_1m"] for c in close if isinstance(c.get("load_1m"), int | float)]
         load = f"; the host's load average then: {num(min(loads))}-{num(max(loads))}" if loads else ""
-        out += ["", f"Pairs below c: {len(close)} pair-instants, of which {restarted} with one of the two "
-                f"restarted and flying again for less than {num(JUST_RESTARTED_S)} s{load} (soak.json lists "
-                "each, with the pair, its distance and both agents' health)."]
+        both = sum(c.get("planned_with") == [True, True] for c in close)
+        out += ["", f"Pairs below c (positions of one instant, interpolated): {len(close)} pair-instants, of which "
+                f"{restarted} with one of the two restarted and flying again for less than "
+                f"{num(JUST_RESTARTED_S)} s, and {both} in which each agent planned with the other{load} "
+                "(soak.json lists each, with the pair, its distance and both agents' health)."]
     missed = dig(data, "unacknowledged") or []
     if missed:
         out += ["", f"Commands not acknowledged by every live agent: {len(missed)}."]
