@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
+import subprocess
 import sys
 
-import numpy as np
 import pytest
 
-from agents.footprint import _clean_mappings, release_compiler_pages
-from sim.quadrotor import Quadrotor
+from agents.footprint import _clean_mappings
 
 SMAPS = """\
 7f0000000000-7f0000100000 r--p 00000000 08:01 11 /venv/llvmlite/binding/libllvmlite.so
@@ -39,19 +38,31 @@ def test_only_clean_read_only_mappings_of_the_compiler_are_chosen() -> None:
     ]
 
 
+_DROP_THEN_RUN = """
+import numpy as np
+from numba import njit
+from agents.footprint import release_compiler_pages
+from sim.quadrotor import Quadrotor
+q = Quadrotor(dt_s=0.002)
+q.step(np.array([0.0, 0.0, 1.0]), 0.02)  # numba initialised, kernels loaded
+before = q.state.copy()
+released = release_compiler_pages()
+q.step(np.array([0.0, 0.0, 1.0]), 0.02)
+moved = not np.array_equal(q.state, before)
+@njit(cache=False)
+def twice(x):
+    return 2.0 * x
+print(released, moved, twice(1.5))
+"""
+
+
+@pytest.mark.timeout(120)
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc/self/smaps is Linux only")
 def test_kernels_still_run_and_compile_after_the_pages_are_dropped() -> None:
-    q = Quadrotor(dt_s=0.002)
-    q.step(np.array([0.0, 0.0, 1.0]), 0.02)  # numba initialised, kernels loaded
-    before = q.state.copy()
-    assert release_compiler_pages() > 0
-    q.step(np.array([0.0, 0.0, 1.0]), 0.02)
-    assert not np.array_equal(q.state, before)
-
-    from numba import njit
-
-    @njit(cache=False)
-    def twice(x: float) -> float:
-        return 2.0 * x
-
-    assert twice(1.5) == 3.0  # the compiler faults its pages back in
+    # in a fresh process, as an agent calls it: what this test process mapped and touched before
+    # (other tests, their threads and children) is no measure of what an agent can drop
+    out = subprocess.run([sys.executable, "-c", _DROP_THEN_RUN], capture_output=True, text=True, timeout=110)
+    assert out.returncode == 0, out.stderr
+    released, moved, twice = out.stdout.split()
+    assert int(released) > 0 and moved == "True"
+    assert float(twice) == 3.0  # the compiler faults its pages back in
