@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -59,8 +60,10 @@ print(released, moved, twice(1.5))
 @pytest.mark.timeout(120)
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc/self/smaps is Linux only")
 def test_kernels_still_run_and_compile_after_the_pages_are_dropped() -> None:
-    # in a fresh process, as an agent calls it: what this test process mapped and touched before
-    # (other tests, their threads and children) is no measure of what an agent can drop
+    # in a fresh process, as an agent calls it. Right after `pip install` the compiler library's pages
+    # are still dirty in the page cache (Shared_Dirty, written back within about 30 s) and none may
+    # be dropped yet: write them back first, as any later start finds them
+    os.sync()
     out = subprocess.run([sys.executable, "-c", _DROP_THEN_RUN], capture_output=True, text=True, timeout=110)
     assert out.returncode == 0, out.stderr
     released, moved, twice = out.stdout.split()
