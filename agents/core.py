@@ -23,7 +23,7 @@ import numpy as np
 from agents.config import AgentConfig
 from agents.goals import GoalProgress, neighbour_terms, sharing
 from agents.ratelog import RateLimitedLog
-from agents.uncertainty import HEALTHY, guard_uncertain, lateness_factor, peer_lag_s
+from agents.uncertainty import HEALTHY, guard_uncertain, keep_apart, lateness_factor, peer_lag_s
 from agents.vehicle import Vehicle
 from sim.quadrotor import Quadrotor
 from swarm import keys
@@ -110,6 +110,7 @@ class AgentCore:
         self._hold_xy: tuple[float, float] | None = None  # where an unreachable target is waited for
         self.plan_times_us: deque[float] = deque(maxlen=PLAN_TIMES_KEPT)  # wall-clock, most recent
         self.plans = 0
+        self.kept_apart = 0  # plans whose step keep_apart changed
         self.health = HEALTHY  # agents.uncertainty.Health at the last plan
         self.lateness_s = 0.0  # the loop's lateness at its last late period (the runtime sets it)
         self.impaired = False  # the receive path is emulating a bad network (`swarm agent --impair`)
@@ -365,6 +366,8 @@ class AgentCore:
         self.plan_times_us.append((time.perf_counter() - t0) * 1e6)
         self.plans += 1
         h = h * self.health.speed  # slow, or hold, while the picture is too uncertain
+        if keep_apart(pos[:2], h, view, cfg):  # never into the guard of where a neighbour will be
+            self.kept_apart += 1
         self.ref_m[0], self.ref_m[1] = x + h[0], y + h[1]  # eq. 8
         # the neighbours planned with; lost ones (too old, or gone from liveliness) are only kept clear of
         lost, keep_s = self._lost, cfg.keep_s

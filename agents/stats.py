@@ -70,6 +70,7 @@ def build_stats(
         "closest_m": None if math.isinf(core.closest_m) else round(core.closest_m, 4),
         "n_members": len(core.members),
         "n_heard": len(core.table),
+        "kept_apart": core.kept_apart,
     }
     if not brief:
         fields |= {

@@ -14,6 +14,11 @@ step is shortened, down to a hold at ``hold_uncertainty_m`` (docs/network.md). L
 too: a neighbour's reported lateness adds to its state's age (``peer_lag_s``), and the agent's own
 shortens its step (``lateness_factor``).
 
+The guard in the planner's cost is steep but summed: squeezed from several sides, the cheapest plan
+may trade a little intrusion on one neighbour for less on others. So the planned step is then kept
+apart (``keep_apart``): it never ends within the guard of where a neighbour could be at that time, and
+a step that starts within it does not get closer.
+
 Pure functions of arrays: no clock, no I/O.
 """
 
@@ -23,8 +28,12 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
+from agents.goals import MAX_PREDICT_S
+from swarm.pso.kernels import keep_apart as _keep_apart
+
 if TYPE_CHECKING:
     from agents.config import AgentConfig
+    from swarm.neighbourhood import PeerView
     from swarm.messages import HealthMsg
 
 NEAREST_M = 0.05  # a disk that covers the agent itself is planned this far from it, on the neighbour's side
@@ -113,3 +122,22 @@ def guard_uncertain(
         speed=speed_factor(r_near, cfg.slow_uncertainty_m, cfg.hold_uncertainty_m),
     )
     return guarded, health
+
+
+def keep_apart(own_xy: np.ndarray, h: np.ndarray, view: PeerView, cfg: AgentConfig) -> bool:
+    """Change the step `h` (2,) in place so that it ends no nearer than the guard to any neighbour in `view`.
+
+    Each neighbour is taken where it could be nearest to the agent when the step ends: its heard
+    position followed along its velocity for its age plus tau (at most ``MAX_PREDICT_S``), then the
+    point of its uncertainty disk nearest to the agent. ``swarm.pso.kernels.keep_apart`` moves h to
+    the nearest step that stays the guard distance (c + guard margin) from each of those points, or
+    no closer to one it is already within. Returns True when h had to change. Off with the guard
+    (``PlannerParams.guard``) or with ``PlannerParams.keep_apart``.
+    """
+    p = cfg.params
+    if not (p.guard and p.keep_apart) or len(view.ids) == 0:
+        return False
+    ahead_s = np.minimum(view.age_s + p.tau_s, MAX_PREDICT_S)[:, None]
+    r = uncertainty_m(view.age_s, cfg.peer_speed_mps, cfg.peer_accel_mps2)
+    points = np.ascontiguousarray(nearest_possible(own_xy, view.pos_m + view.vel_mps * ahead_s, r))
+    return _keep_apart(own_xy, h, points, len(points), p.c_m + p.guard_margin_m, p.h_max_m) > 0

@@ -201,6 +201,7 @@ class StatsMsg(BaseModel):
     closest_m: FiniteFloat | None
     n_members: Count
     n_heard: Count
+    kept_apart: Count = 0  # plans whose step was kept out of a neighbour's guard (agents.uncertainty.keep_apart)
 
     def wire(self) -> dict[str, Any]:
         """The reply as the agent sends it: a plain map, lists as lists, the absent fields left out."""

@@ -64,6 +64,8 @@ class PlannerParams(BaseModel):
     guard: bool = Field(True, description="add the separation and obstacle guards to the paper's cost")
     guard_margin_m: float = Field(0.25, ge=0.0, allow_inf_nan=False,
                                   description="neighbour guard at c_m + this from a neighbour's position [m]")
+    keep_apart: bool = Field(True, description="with the guard: the planned step never ends within c_m + "
+                             "guard_margin_m of where a neighbour will be, nor closer once within (agents)")
     obstacle_guard_m: float = Field(0.45, ge=0.0, allow_inf_nan=False,
                                     description="obstacle guard: distance to an obstacle's surface point [m]")
     clear_m: float = Field(1.2, ge=0.0, allow_inf_nan=False,

@@ -645,3 +645,83 @@ def pso_solve_many(
     for b in range(pos.shape[0]):
         cost_out[b] = pso_solve_buffers(pos[b], target[b], nbr[b], dd[b], nq[b], obs[b], nm[b], p, n_particles,
                              n_iters, n_polish, seeds[b], warm[b], use_warm, nb, ob, sw, h_out[b])
+
+
+
+@njit(cache=True)
+def keep_apart(
+    pos: np.ndarray,  # (2,) x_i, world [m]
+    h: np.ndarray,  # (2,) in: the planned step; out: the step kept apart
+    nbr: np.ndarray,  # (>=nq, 2) where each neighbour will be when the step ends, world [m]
+    nq: int,
+    gap_m: float,
+    hmax: float,
+) -> int:
+    """Move h to the nearest step that keeps the agent `gap_m` from every neighbour, or no closer.
+
+    For a neighbour at distance d in direction -u (u: unit vector from it to x_i) the step must satisfy
+    u . h >= min(0, gap_m - d): it may close the excess of d over gap_m, and once within gap_m it does
+    not get closer. With the box |h_x|, |h_y| <= hmax this is a convex polygon that contains h = 0, so
+    a nearest feasible step always exists: h itself, its projection onto one constraint's line, or a
+    vertex where two lines cross; all are tried. Returns how many constraints h violated (0: h kept).
+    """
+    k_max = nq + 4
+    nx = np.empty(k_max)
+    ny = np.empty(k_max)
+    b = np.empty(k_max)
+    k = 0
+    px = pos[0]
+    py = pos[1]
+    for j in range(nq):
+        ux = px - nbr[j, 0]
+        uy = py - nbr[j, 1]
+        d = np.sqrt(ux * ux + uy * uy)
+        if d < 1e-9:  # no direction to keep: the guard's cost pushes the agent out
+            continue
+        nx[k] = ux / d
+        ny[k] = uy / d
+        b[k] = min(0.0, gap_m - d)
+        k += 1
+    for sx, sy in ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)):
+        nx[k] = sx
+        ny[k] = sy
+        b[k] = -hmax
+        k += 1
+    hx = h[0]
+    hy = h[1]
+    bad = 0
+    for i in range(k):
+        if nx[i] * hx + ny[i] * hy < b[i] - 1e-12:
+            bad += 1
+    if bad == 0:
+        return 0
+    best = np.inf
+    bx = 0.0
+    by = 0.0
+    for i in range(k):
+        for jj in range(i, k):
+            if jj == i:  # h projected onto line i
+                s = nx[i] * hx + ny[i] * hy - b[i]
+                cx = hx - s * nx[i]
+                cy = hy - s * ny[i]
+            else:  # the vertex of lines i and jj
+                det = nx[i] * ny[jj] - ny[i] * nx[jj]
+                if abs(det) < 1e-12:
+                    continue
+                cx = (b[i] * ny[jj] - ny[i] * b[jj]) / det
+                cy = (nx[i] * b[jj] - b[i] * nx[jj]) / det
+            dist = (cx - hx) * (cx - hx) + (cy - hy) * (cy - hy)
+            if dist >= best:
+                continue
+            ok = True
+            for m in range(k):
+                if nx[m] * cx + ny[m] * cy < b[m] - 1e-9:
+                    ok = False
+                    break
+            if ok:
+                best = dist
+                bx = cx
+                by = cy
+    h[0] = bx  # h = 0 is feasible, so some candidate was; (0, 0) stays if rounding rejected them all
+    h[1] = by
+    return bad

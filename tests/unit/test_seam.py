@@ -144,6 +144,7 @@ def test_stats_wire_fields_are_the_agents_map() -> None:
         "closest_m",
         "n_members",
         "n_heard",
+        "kept_apart",
     ]
     assert msgpack.unpackb(encode_stats(a.stats_msg())) == wire
 
