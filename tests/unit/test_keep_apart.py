@@ -1,0 +1,84 @@
+"""The step kept out of the guard (``agents.uncertainty.keep_apart``, ``swarm.pso.kernels.keep_apart``).
+
+The guard in the cost is summed over neighbours; squeezed from several sides a plan may trade some
+intrusion on one for less on others. The planned step is then moved to the nearest step that ends no
+nearer than the guard to where each neighbour will be, and no closer to one it is already within.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agents.lockstep import run_lockstep
+from swarm.pso.kernels import keep_apart
+from swarm.scenario import Scenario
+from swarm.testing.harness import safe_spread
+
+GAP = 1.05
+HMAX = 0.4
+
+
+def feasible_rows(h: np.ndarray, pos: np.ndarray, nbr: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """(k,) for steps `h` (k, 2): inside the box, and u . h >= min(0, GAP - d) for every neighbour."""
+    u = pos - nbr  # (q, 2)
+    d = np.hypot(u[:, 0], u[:, 1])
+    lhs = h @ (u / d[:, None]).T  # (k, q)
+    return (np.abs(h).max(axis=1) <= HMAX + tol) & (lhs >= np.minimum(0.0, GAP - d) - tol).all(axis=1)
+
+
+def feasible(h: np.ndarray, pos: np.ndarray, nbr: np.ndarray) -> bool:
+    return bool(feasible_rows(h[None, :], pos, nbr)[0])
+
+
+def test_the_kept_step_is_the_nearest_feasible_one_and_a_feasible_step_is_untouched() -> None:
+    rng = np.random.default_rng(7)
+    grid = np.stack(np.meshgrid(np.linspace(-HMAX, HMAX, 81), np.linspace(-HMAX, HMAX, 81)), -1).reshape(-1, 2)
+    changed = 0
+    for _ in range(300):
+        pos = rng.uniform(-1, 1, 2)
+        nbr = pos + rng.uniform(-1.6, 1.6, (int(rng.integers(1, 7)), 2))
+        h0 = rng.uniform(-HMAX, HMAX, 2)
+        h = h0.copy()
+        bad = keep_apart(pos, h, nbr, len(nbr), GAP, HMAX)
+        assert feasible(h, pos, nbr)
+        if bad == 0:
+            assert feasible(h0, pos, nbr) and np.array_equal(h, h0)
+            continue
+        changed += 1
+        assert not feasible(h0, pos, nbr)
+        # no grid step that is feasible lies nearer to the plan than the kept step (up to the grid's pitch)
+        ok = feasible_rows(grid, pos, nbr)
+        nearest = np.hypot(*(grid[ok] - h0).T).min()
+        assert np.hypot(*(h - h0)) <= nearest + 1e-12
+    assert changed > 50  # the cases exercise the projection, not only untouched steps
+
+
+def test_a_step_that_starts_inside_the_guard_gets_no_closer_and_rows_past_nq_are_ignored() -> None:
+    pos = np.zeros(2)
+    nbr = np.array([[0.6, 0.0], [0.0, 0.9], [50.0, 50.0]])  # the third row is beyond nq
+    h = np.array([0.3, 0.3])  # towards both
+    assert keep_apart(pos, h, nbr, 2, GAP, HMAX) == 2
+    assert h[0] <= 1e-12 and h[1] <= 1e-12  # no closer to either (u . h >= 0 for both)
+
+
+def crowd(n: int, keep: bool) -> Scenario:
+    """`n` agents sent to one target with the default 1 m radius, which has room for 3 of them."""
+    spread = safe_spread(n)
+    return Scenario.model_validate({
+        "name": "crowd",
+        "duration_s": 15.0,
+        "seed": 0,
+        "agents": {"placement": "list",
+                   "list": [{"id": f"u{i}", "x0_m": x, "y0_m": y} for i, (x, y) in enumerate(spread)]},
+        "events": [{"t_s": 1.0, "kind": "target", "x_m": 0.0, "y_m": 0.0, "radius_m": 1.0}],
+        "params": {"keep_apart": keep},
+    })
+
+
+def test_a_crowd_squeezed_around_one_target_keeps_its_guard() -> None:
+    kept = run_lockstep(crowd(8, True), 0)
+    summed = run_lockstep(crowd(8, False), 0)
+    # the summed guard alone lets the squeeze push pairs well into it; kept apart they stay at it
+    assert summed.metrics["min_separation_m"] < 0.9
+    assert kept.metrics["min_separation_m"] > 0.95
+    assert sum(c.kept_apart for c in kept.cores) > 0 and sum(c.kept_apart for c in summed.cores) == 0
