@@ -16,9 +16,11 @@ does not import `agents`: agents are separate processes. What concerns one agent
 
 from __future__ import annotations
 
+import logging
 import signal
 import subprocess
 import sys
+import time
 import uuid
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
@@ -34,6 +36,11 @@ from swarm.transport import SEED_HOST, free_port
 
 T = TypeVar("T")
 
+log = logging.getLogger(__name__)
+
+# A client that sees no member for this long while it waits for agents opens a new session: at a mass
+# start behind a router a client session may miss every token for good (Zenoh "Unknown interest").
+REATTACH_S = 20.0
 READY_TIMEOUT_S = 60.0  # generous: a busy CI machine (a 3-agent start took over 30 s at load 30 on 2 cores)
 
 
@@ -75,6 +82,7 @@ class SwarmFleet:
         self._seeds: list[str] = []
         self._client: Fleet | None = None
         self._client_endpoint: str | None = None  # the one endpoint the client is attached to
+        self.reattached = 0  # client sessions re-opened because they saw no member (REATTACH_S)
         self._frozen: set[str] = set()
         self._config_path: Path | None = None
         if isinstance(config, Mapping):
@@ -126,6 +134,15 @@ class SwarmFleet:
         old, self._client, self._client_endpoint = self._client, client, endpoint
         if old is not None:
             old.close()
+
+    def _reattach(self) -> None:
+        """A new client session on the same endpoint: the old one has seen no member for REATTACH_S."""
+        endpoint = self._client_endpoint
+        if endpoint is None:
+            return
+        log.warning("the client on %s has seen no member for %.0f s: opening a new session", endpoint, REATTACH_S)
+        self.reattached += 1
+        self._attach(endpoint)
 
     def _losing(self, agent_id: str) -> None:
         """`agent_id` is about to stop answering: move the client off it, if it is attached there."""
@@ -310,8 +327,10 @@ class SwarmFleet:
         Fails at once (WaitTimeout with its log) if one of their processes exits meanwhile.
         """
         want = set(self.ids if ids is None else ids)
+        blind_since = time.monotonic()
 
         def ready() -> dict[str, StateMsg] | None:
+            nonlocal blind_since
             for aid in sorted(want):
                 a = self.agent(aid)
                 if a.returncode is not None:
@@ -319,7 +338,13 @@ class SwarmFleet:
                         f"{aid} (pid {a.pid}) exited with code {a.returncode} before it was ready;"
                         f" {a.log_path.name} ends:\n{log_tail(a.log_path)}"
                     )
-            if not want <= set(self.members()):
+            members = self.members()
+            if members:
+                blind_since = time.monotonic()
+            elif time.monotonic() - blind_since > REATTACH_S:
+                self._reattach()
+                blind_since = time.monotonic()
+            if not want <= set(members):
                 return None
             st = self.states()
             return st if want <= set(st) and all(st[i].mode == "flying" for i in want) else None

@@ -520,3 +520,22 @@ def test_launch_behind_a_router() -> None:
     assert m["topology"] == "router" and m["phases"][0]["target_error_m"] < 0.1
     assert m["min_obstacle_clearance_m"] >= 0.3
     assert "listening on" in (ROUTER_4_3.out / "agents" / "router.log").read_text()
+
+
+@pytest.mark.timeout(90)
+def test_a_client_that_sees_no_member_while_agents_start_opens_a_new_session(
+    swarm_fleet: Callable[..., SwarmFleet], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """At a mass start behind a router a client session can miss every token for good (Zenoh
+    "Unknown interest"); that race cannot be provoked on demand, so the client here is made blind
+    (its `members` answers nothing), and the wait must recover by re-opening the session."""
+    from swarm.testing import harness
+
+    monkeypatch.setattr(harness, "REATTACH_S", 2.0)
+    fleet = swarm_fleet(0, router=True)
+    blind = fleet.client
+    monkeypatch.setattr(blind, "members", lambda timeout_s=1.0: [])
+    fleet.start("uav0", wait=False)
+    states = fleet.wait_ready(["uav0"], timeout_s=60)
+    assert fleet.reattached >= 1 and fleet.client is not blind
+    assert states["uav0"].mode == "flying"
