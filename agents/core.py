@@ -23,7 +23,7 @@ import numpy as np
 from agents.config import AgentConfig
 from agents.goals import GoalProgress, neighbour_terms, sharing
 from agents.ratelog import RateLimitedLog
-from agents.uncertainty import HEALTHY, guard_uncertain, keep_apart, lateness_factor, peer_lag_s
+from agents.uncertainty import AIRBORNE_Z_M, HEALTHY, guard_uncertain, keep_apart, lateness_factor, peer_lag_s
 from agents.vehicle import Vehicle
 from sim.quadrotor import Quadrotor
 from swarm import keys
@@ -50,7 +50,6 @@ LAND_Z_M = 0.03  # below this in `landing` the motors stop
 TAKEOFF_TOL_M = 0.1  # `takeoff` becomes `flying` within this of the takeoff altitude
 _SEEN_CMDS = 256  # how many recent cmd_ids are remembered for idempotence
 PLAN_TIMES_KEPT = 20_000  # plan durations kept for statistics (a bounded memory)
-AIRBORNE_Z_M = 0.2  # a peer at least this high is in the air: no takeoff under it (``_clear_to_climb``)
 MISSION_KEEP_S = 300.0  # a departed peer's last state is remembered this long, for its restart (docs/network.md)
 
 
@@ -296,7 +295,7 @@ class AgentCore:
         """
         x, y = self.position_xy
         p = self.params
-        above = self.table.airborne_within(x, y, p.c_m + p.guard_margin_m, now_s, self.cfg.stale_s, AIRBORNE_Z_M)
+        above = self.table.airborne_within(x, y, p.c_m, now_s, self.cfg.stale_s, AIRBORNE_Z_M)
         if above is not None:
             self._climb_log.warn(now_s, "%s: waits to take off: %s flies above", self.cfg.id, above)
         return above is None

@@ -36,6 +36,7 @@ if TYPE_CHECKING:
     from swarm.neighbourhood import PeerView
     from swarm.messages import HealthMsg
 
+AIRBORNE_Z_M = 0.2  # a peer at least this high is in the air: no takeoff under it (``AgentCore._clear_to_climb``)
 NEAREST_M = 0.05  # a disk that covers the agent itself is planned this far from it, on the neighbour's side
 
 
@@ -137,6 +138,12 @@ def keep_apart(own_xy: np.ndarray, h: np.ndarray, view: PeerView, cfg: AgentConf
     p = cfg.params
     if not (p.guard and p.keep_apart) or len(view.ids) == 0:
         return False
+    if view.z_m is not None:
+        d = np.hypot(view.pos_m[:, 0] - own_xy[0], view.pos_m[:, 1] - own_xy[1])
+        if ((d < p.c_m) & (view.z_m < AIRBORNE_Z_M)).any():
+            # above a peer on the ground (one restarted under it waits to take off): it must get out,
+            # so it may press into the guards around it, as the guard's cost alone allows
+            return False
     ahead_s = np.minimum(view.age_s + p.tau_s, MAX_PREDICT_S)[:, None]
     r = uncertainty_m(view.age_s, cfg.peer_speed_mps, cfg.peer_accel_mps2)
     points = np.ascontiguousarray(nearest_possible(own_xy, view.pos_m + view.vel_mps * ahead_s, r))

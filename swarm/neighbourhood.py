@@ -30,6 +30,7 @@ class PeerView(NamedTuple):
     age_s: np.ndarray  # (q,) age of each state: receiver time since it arrived, plus its transit time
     goal_m: np.ndarray  # (q, 3) target x, y and radius; NaN rows: no target
     landed: np.ndarray  # (q,) bool, mode "landed"
+    z_m: np.ndarray | None = None  # (q,) last known altitudes (None from callers that build a view themselves)
 
 
 class NeighbourTable:
@@ -237,6 +238,7 @@ class NeighbourTable:
             np.maximum(now_s - self.seen_s[idx], 0.0),
             self.goal_m[idx],
             self.landed[idx],
+            self.pos_m[idx, 2],
         )
 
     def any_within(self, x_m: float, y_m: float, range_m: float, now_s: float, stale_s: float) -> bool:
