@@ -37,6 +37,11 @@ if TYPE_CHECKING:
     from swarm.messages import HealthMsg
 
 AIRBORNE_Z_M = 0.2  # a peer at least this high is in the air: no takeoff under it (``AgentCore._clear_to_climb``)
+# An agent above a peer on the ground steps away from it by this fraction of h_max per plan, down to
+# c + EVICT_MARGIN_M from the others (``keep_apart``): a 10-20-agent crowd let it out within 6.3 s
+# in simulated time, the closest pair at 0.83 m (tests/unit/test_restart.py).
+EVICT_STEP = 0.5
+EVICT_MARGIN_M = 0.05
 NEAREST_M = 0.05  # a disk that covers the agent itself is planned this far from it, on the neighbour's side
 
 
@@ -134,17 +139,26 @@ def keep_apart(own_xy: np.ndarray, h: np.ndarray, view: PeerView, cfg: AgentConf
     the nearest step that stays the guard distance (c + guard margin) from each of those points, or
     no closer to one it is already within. Returns True when h had to change. Off with the guard
     (``PlannerParams.guard``) or with ``PlannerParams.keep_apart``.
+
+    An agent that hovers within c of a peer on the ground (one restarted beneath it waits to take
+    off, ``AgentCore._clear_to_climb``) steps straight away from it instead, as far as c +
+    EVICT_MARGIN_M from the others allows: the guard's cost, balanced between that peer and a crowd
+    around, can hold it there.
     """
     p = cfg.params
     if not (p.guard and p.keep_apart) or len(view.ids) == 0:
         return False
+    gap = p.c_m + p.guard_margin_m
+    evict = False
     if view.z_m is not None:
         d = np.hypot(view.pos_m[:, 0] - own_xy[0], view.pos_m[:, 1] - own_xy[1])
-        if ((d < p.c_m) & (view.z_m < AIRBORNE_Z_M)).any():
-            # above a peer on the ground (one restarted under it waits to take off): it must get out,
-            # so it may press into the guards around it, as the guard's cost alone allows
-            return False
+        below = (d < p.c_m) & (view.z_m < AIRBORNE_Z_M)
+        if below.any():
+            away = own_xy - view.pos_m[below].mean(axis=0)
+            n = float(np.hypot(away[0], away[1]))
+            h[:] = EVICT_STEP * p.h_max_m * (away / n if n > 1e-9 else np.array([1.0, 0.0]))
+            gap, evict = p.c_m + EVICT_MARGIN_M, True
     ahead_s = np.minimum(view.age_s + p.tau_s, MAX_PREDICT_S)[:, None]
     r = uncertainty_m(view.age_s, cfg.peer_speed_mps, cfg.peer_accel_mps2)
     points = np.ascontiguousarray(nearest_possible(own_xy, view.pos_m + view.vel_mps * ahead_s, r))
-    return _keep_apart(own_xy, h, points, len(points), p.c_m + p.guard_margin_m, p.h_max_m) > 0
+    return _keep_apart(own_xy, h, points, len(points), gap, p.h_max_m) > 0 or evict

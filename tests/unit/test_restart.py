@@ -58,3 +58,68 @@ def test_a_takeoff_waits_on_the_ground_while_a_peer_flies_above() -> None:
         core.tick(t)
         t += core.control_dt_s
     assert core.mode == "flying"
+
+
+
+def test_an_agent_restarted_under_a_crowd_takes_off_once_the_one_above_steps_away() -> None:
+    """Ten agents settle around one target (room for 3), then an agent starts on the ground beneath
+    the third nearest the middle: that one steps away from it (``agents.uncertainty.keep_apart``)
+    although the crowd packs it in, and the newcomer climbs; no two airborne agents come within c.
+    Simulated time, every state heard at once, as in lockstep."""
+    import math
+
+    from swarm import keys
+    from swarm.messages import TargetCmd, encode
+    from swarm.testing.harness import safe_spread
+
+    cores = [
+        AgentCore(AgentConfig(id=f"u{i}", fleet="demo", x0_m=1.3 * x, y0_m=1.3 * y, seed=i), Quadrotor())
+        for i, (x, y) in enumerate(safe_spread(10))
+    ]
+    dt = cores[0].control_dt_s
+    t = 0.0
+    closest = math.inf
+
+    def run(seconds: float, until: AgentCore | None = None) -> None:
+        nonlocal t, closest
+        for _ in range(round(seconds / dt)):
+            states = [c.state(t) for c in cores]
+            for c in cores:
+                for s in states:
+                    if s.id != c.cfg.id:
+                        c.accept_state(s, t)
+            for c in cores:
+                c.tick(t)
+            t += dt
+            up = [c.vehicle.pos_w for c in cores if c.vehicle.pos_w[2] > 0.2]
+            for i, p in enumerate(up):
+                for q in up[i + 1:]:
+                    closest = min(closest, math.hypot(p[0] - q[0], p[1] - q[1]))
+            if until is not None and until.mode == "flying":
+                return
+
+    def join(core: AgentCore) -> None:
+        for c in cores:
+            core.peer_joined(c.cfg.id)
+            c.peer_joined(core.cfg.id)
+        cores.append(core)
+
+    for c in list(cores):
+        cores.remove(c)
+        join(c)
+    run(3.0)
+    cmd = encode(TargetCmd(cmd_id="t1", x_m=0.0, y_m=0.0))
+    for c in cores:
+        c.handle_command(keys.fleet_cmd_key("demo", "target"), cmd, t)
+    run(20.0)
+    before = closest
+    mid = sorted(cores, key=lambda c: math.hypot(*c.position_xy))[2]  # boxed in: the guard's cost alone holds it
+    x, y = mid.position_xy
+    newcomer = AgentCore(AgentConfig(id="g", fleet="demo", x0_m=x + 0.05, y0_m=y, seed=99), Quadrotor())
+    join(newcomer)
+    t0 = t
+    run(15.0, until=newcomer)
+    print(f"flying after {t - t0:.1f} s; closest airborne pair {before:.3f} m before it, {closest:.3f} m in all")
+    assert newcomer.mode == "flying", f"still {newcomer.mode} after 15 s"
+    assert mid.kept_apart > 0
+    assert closest >= mid.params.c_m
