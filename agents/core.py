@@ -287,7 +287,7 @@ class AgentCore:
             self._plan(now_s, pos)
 
     def _clear_to_climb(self, now_s: float) -> bool:
-        """Whether no neighbour flies within c + guard margin above a takeoff from the ground.
+        """Whether no neighbour flies within c above a takeoff from the ground.
 
         The planner runs once the agent flies; until then it does not move sideways, so an agent whose
         vehicle is on the ground where a peer now hovers (a restart) waits there. The peer's own guard
