@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from agents.goals import MAX_PREDICT_S
+from swarm.pso.kernels import apart_points as _apart_points
 from swarm.pso.kernels import keep_apart as _keep_apart
 
 if TYPE_CHECKING:
@@ -150,15 +151,17 @@ def keep_apart(own_xy: np.ndarray, h: np.ndarray, view: PeerView, cfg: AgentConf
         return False
     gap = p.c_m + p.guard_margin_m
     evict = False
-    if view.z_m is not None:
+    z = view.z_m
+    if z is not None and z.min() < AIRBORNE_Z_M:
         d = np.hypot(view.pos_m[:, 0] - own_xy[0], view.pos_m[:, 1] - own_xy[1])
-        below = (d < p.c_m) & (view.z_m < AIRBORNE_Z_M)
+        below = (d < p.c_m) & (z < AIRBORNE_Z_M)
         if below.any():
             away = own_xy - view.pos_m[below].mean(axis=0)
             n = float(np.hypot(away[0], away[1]))
             h[:] = EVICT_STEP * p.h_max_m * (away / n if n > 1e-9 else np.array([1.0, 0.0]))
             gap, evict = p.c_m + EVICT_MARGIN_M, True
-    ahead_s = np.minimum(view.age_s + p.tau_s, MAX_PREDICT_S)[:, None]
-    r = uncertainty_m(view.age_s, cfg.peer_speed_mps, cfg.peer_accel_mps2)
-    points = np.ascontiguousarray(nearest_possible(own_xy, view.pos_m + view.vel_mps * ahead_s, r))
-    return _keep_apart(own_xy, h, points, len(points), gap, p.h_max_m) > 0 or evict
+    q = len(view.ids)
+    points = np.empty((q, 2))
+    _apart_points(own_xy, view.pos_m, view.vel_mps, view.age_s, q, p.tau_s, MAX_PREDICT_S,
+                  cfg.peer_speed_mps, cfg.peer_accel_mps2, NEAREST_M, points)
+    return _keep_apart(own_xy, h, points, q, gap, p.h_max_m) > 0 or evict

@@ -725,3 +725,50 @@ def keep_apart(
     h[0] = bx  # h = 0 is feasible, so some candidate was; (0, 0) stays if rounding rejected them all
     h[1] = by
     return bad
+
+
+@njit(cache=True)
+def apart_points(
+    own: np.ndarray,  # (2,) the agent, world [m]
+    pos: np.ndarray,  # (>=nq, 2) each neighbour where it was heard, world [m]
+    vel: np.ndarray,  # (>=nq, 2) its velocity [m/s]
+    age: np.ndarray,  # (>=nq,) its state's age [s]
+    nq: int,
+    tau_s: float,
+    ahead_max_s: float,
+    speed_mps: float,
+    accel_mps2: float,
+    nearest_m: float,
+    out: np.ndarray,  # (>=nq, 2) out: where each could be nearest to the agent when the step ends
+) -> None:
+    """``keep_apart``'s points: each neighbour followed along its velocity for min(age + tau, ahead_max_s),
+    then the point of its uncertainty disk nearest to the agent.
+
+    The same arithmetic as ``agents.uncertainty.uncertainty_m`` and ``nearest_possible`` in one pass (no
+    fastmath: the same bits), without their arrays of intermediates.
+    """
+    ox = own[0]
+    oy = own[1]
+    for j in range(nq):
+        a = max(age[j], 0.0)
+        r = min(0.5 * accel_mps2 * a * a, 2.0 * speed_mps * a)
+        ahead = min(age[j] + tau_s, ahead_max_s)
+        cx = pos[j, 0] + vel[j, 0] * ahead
+        cy = pos[j, 1] + vel[j, 1] * ahead
+        if not r > 0.0:
+            out[j, 0] = cx
+            out[j, 1] = cy
+            continue
+        rx = cx - ox
+        ry = cy - oy
+        d = np.hypot(rx, ry)
+        if d > 1e-9:
+            dm = max(d, 1e-9)
+            ux = rx / dm
+            uy = ry / dm
+        else:
+            ux = 1.0
+            uy = 0.0
+        keep = min(max(d - r, nearest_m), d)
+        out[j, 0] = ox + ux * keep
+        out[j, 1] = oy + uy * keep

@@ -82,3 +82,27 @@ def test_a_crowd_squeezed_around_one_target_keeps_its_guard() -> None:
     assert summed.metrics["min_separation_m"] < 0.9
     assert kept.metrics["min_separation_m"] > 0.95
     assert sum(c.kept_apart for c in kept.cores) > 0 and sum(c.kept_apart for c in summed.cores) == 0
+
+
+def test_the_points_kernel_is_the_uncertainty_functions_bit_for_bit() -> None:
+    """``apart_points`` does in one compiled pass what ``uncertainty_m`` and ``nearest_possible`` do."""
+    from agents.config import AgentConfig
+    from agents.goals import MAX_PREDICT_S
+    from agents.uncertainty import NEAREST_M, nearest_possible, uncertainty_m
+    from swarm.pso.kernels import apart_points
+
+    cfg = AgentConfig(id="a", fleet="f")
+    rng = np.random.default_rng(1)
+    for trial in range(500):
+        q = int(rng.integers(1, 12))
+        own = rng.uniform(-2, 2, 2)
+        pos, vel = own + rng.uniform(-3, 3, (q, 2)), rng.uniform(-1.5, 1.5, (q, 2))
+        age = np.where(rng.random(q) < 0.3, 0.0, rng.exponential(0.5, q))
+        if trial % 7 == 0:
+            pos[0] = own  # a disk centred on the agent itself
+        ahead = np.minimum(age + cfg.params.tau_s, MAX_PREDICT_S)[:, None]
+        want = nearest_possible(own, pos + vel * ahead, uncertainty_m(age, cfg.peer_speed_mps, cfg.peer_accel_mps2))
+        got = np.empty((q, 2))
+        apart_points(own, pos, vel, age, q, cfg.params.tau_s, MAX_PREDICT_S, cfg.peer_speed_mps,
+                     cfg.peer_accel_mps2, NEAREST_M, got)
+        assert np.array_equal(got, want)
