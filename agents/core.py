@@ -42,6 +42,8 @@ from swarm.messages import (
 from swarm.neighbourhood import NeighbourTable
 from swarm.obstacles import ObstacleMap
 from swarm.params import default_radius_m
+from swarm.pso.kernels import apart_points
+from swarm.pso.kernels import keep_apart as keep_apart_kernel
 from swarm.pso.planner import PsoPlanner, should_plan
 
 log = logging.getLogger("swarm.agent")
@@ -59,6 +61,9 @@ def warm_up(cfg: AgentConfig) -> None:
     PsoPlanner(cfg.params, seed=0).solve(
         np.zeros(2), np.ones(2), np.full((1, 2), 2.0), np.ones(1), np.full((1, 2), 1.5), dd_ip_m=cfg.params.dd_ip_m
     )
+    apart = np.empty((1, 2))
+    apart_points(np.zeros(2), np.ones((1, 2)), np.zeros((1, 2)), np.ones(1), 1, 0.1, 0.5, 1.0, 1.0, 0.05, apart)
+    keep_apart_kernel(np.zeros(2), np.full(2, 0.4), apart, 1, 1.05, np.full((1, 2), 1.5), 1, 0.45, 0.4)
 
 
 def publication_due(tick_before: int, tick_after: int, cfg: AgentConfig) -> bool:
@@ -110,6 +115,7 @@ class AgentCore:
         self.plan_times_us: deque[float] = deque(maxlen=PLAN_TIMES_KEPT)  # wall-clock, most recent
         self.plans = 0
         self.kept_apart = 0  # plans whose step keep_apart changed
+        self.evictions = 0  # ... of which it stepped away from a peer on the ground
         self.health = HEALTHY  # agents.uncertainty.Health at the last plan
         self.lateness_s = 0.0  # the loop's lateness at its last late period (the runtime sets it)
         self.impaired = False  # the receive path is emulating a bad network (`swarm agent --impair`)
@@ -365,8 +371,10 @@ class AgentCore:
         self.plan_times_us.append((time.perf_counter() - t0) * 1e6)
         self.plans += 1
         h = h * self.health.speed  # slow, or hold, while the picture is too uncertain
-        if keep_apart(pos[:2], h, view, cfg):  # never into the guard of where a neighbour will be
+        kept = keep_apart(pos[:2], h, view, obs, self.health.speed, cfg)  # never into a neighbour's guard
+        if kept:
             self.kept_apart += 1
+            self.evictions += kept == 2
         self.ref_m[0], self.ref_m[1] = x + h[0], y + h[1]  # eq. 8
         # the neighbours planned with; lost ones (too old, or gone from liveliness) are only kept clear of
         lost, keep_s = self._lost, cfg.keep_s

@@ -39,8 +39,7 @@ if TYPE_CHECKING:
 
 AIRBORNE_Z_M = 0.2  # a peer at least this high is in the air: no takeoff under it (``AgentCore._clear_to_climb``)
 # An agent above a peer on the ground steps away from it by this fraction of h_max per plan, down to
-# c + EVICT_MARGIN_M from the others (``keep_apart``): a 10-20-agent crowd let it out within 6.3 s
-# in simulated time, the closest pair at 0.83 m (tests/unit/test_restart.py).
+# c + EVICT_MARGIN_M from the others (``keep_apart``; docs/network.md, "Nothing lost on restart").
 EVICT_STEP = 0.5
 EVICT_MARGIN_M = 0.05
 NEAREST_M = 0.05  # a disk that covers the agent itself is planned this far from it, on the neighbour's side
@@ -131,37 +130,42 @@ def guard_uncertain(
     return guarded, health
 
 
-def keep_apart(own_xy: np.ndarray, h: np.ndarray, view: PeerView, cfg: AgentConfig) -> bool:
+def keep_apart(
+    own_xy: np.ndarray, h: np.ndarray, view: PeerView, obs: np.ndarray, speed: float, cfg: AgentConfig
+) -> int:
     """Change the step `h` (2,) in place so that it ends no nearer than the guard to any neighbour in `view`.
 
     Each neighbour is taken where it could be nearest to the agent when the step ends: its heard
     position followed along its velocity for its age plus tau (at most ``MAX_PREDICT_S``), then the
     point of its uncertainty disk nearest to the agent. ``swarm.pso.kernels.keep_apart`` moves h to
     the nearest step that stays the guard distance (c + guard margin) from each of those points, or
-    no closer to one it is already within. Returns True when h had to change. Off with the guard
-    (``PlannerParams.guard``) or with ``PlannerParams.keep_apart``.
+    no closer to one it is already within, and as far from the sensed obstacle points `obs` (m, 2)
+    as the obstacle guard. Off with the guard (``PlannerParams.guard``) or with
+    ``PlannerParams.keep_apart``. Returns 0 when h was kept, 1 when it was moved, 2 when the agent
+    steps away from a peer on the ground (below).
 
-    An agent that hovers within c of a peer on the ground (one restarted beneath it waits to take
-    off, ``AgentCore._clear_to_climb``) steps straight away from it instead, as far as c +
-    EVICT_MARGIN_M from the others allows: the guard's cost, balanced between that peer and a crowd
-    around, can hold it there.
+    An agent that hovers within c of a peer on the ground that is not landed (one restarted beneath
+    it waits to take off, ``AgentCore._clear_to_climb``) steps straight away from it instead, by
+    EVICT_STEP x h_max x `speed` (the step factor in force), as far as c + EVICT_MARGIN_M from the
+    others allows: the guard's cost, balanced between that peer and a crowd around, can hold it
+    there. Surrounded within the guard on every side, the kept step is 0: the agent holds.
     """
     p = cfg.params
-    if not (p.guard and p.keep_apart) or len(view.ids) == 0:
-        return False
-    gap = p.c_m + p.guard_margin_m
-    evict = False
+    q = len(view.ids)
+    if not (p.guard and p.keep_apart) or q == 0:
+        return 0
+    gap, evict = p.c_m + p.guard_margin_m, False
     z = view.z_m
     if z is not None and z.min() < AIRBORNE_Z_M:
         d = np.hypot(view.pos_m[:, 0] - own_xy[0], view.pos_m[:, 1] - own_xy[1])
-        below = (d < p.c_m) & (z < AIRBORNE_Z_M)
+        below = (d < p.c_m) & (z < AIRBORNE_Z_M) & ~view.landed
         if below.any():
             away = own_xy - view.pos_m[below].mean(axis=0)
             n = float(np.hypot(away[0], away[1]))
-            h[:] = EVICT_STEP * p.h_max_m * (away / n if n > 1e-9 else np.array([1.0, 0.0]))
+            h[:] = EVICT_STEP * p.h_max_m * speed * (away / n if n > 1e-9 else np.array([1.0, 0.0]))
             gap, evict = p.c_m + EVICT_MARGIN_M, True
-    q = len(view.ids)
     points = np.empty((q, 2))
     _apart_points(own_xy, view.pos_m, view.vel_mps, view.age_s, q, p.tau_s, MAX_PREDICT_S,
                   cfg.peer_speed_mps, cfg.peer_accel_mps2, NEAREST_M, points)
-    return _keep_apart(own_xy, h, points, q, gap, p.h_max_m) > 0 or evict
+    moved = _keep_apart(own_xy, h, points, q, gap, obs, len(obs), p.obstacle_guard_m, p.h_max_m) > 0
+    return 2 if evict else int(moved)

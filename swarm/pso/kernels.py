@@ -655,32 +655,43 @@ def keep_apart(
     nbr: np.ndarray,  # (>=nq, 2) where each neighbour will be when the step ends, world [m]
     nq: int,
     gap_m: float,
+    obs: np.ndarray,  # (>=nm, 2) sensed obstacle surface points, world [m]
+    nm: int,
+    gap_obs_m: float,
     hmax: float,
 ) -> int:
     """Move h to the nearest step that keeps the agent `gap_m` from every neighbour, or no closer.
 
     For a neighbour at distance d in direction -u (u: unit vector from it to x_i) the step must satisfy
     u . h >= min(0, gap_m - d): it may close the excess of d over gap_m, and once within gap_m it does
-    not get closer. With the box |h_x|, |h_y| <= hmax this is a convex polygon that contains h = 0, so
-    a nearest feasible step always exists: h itself, its projection onto one constraint's line, or a
-    vertex where two lines cross; all are tried. Returns how many constraints h violated (0: h kept).
+    not get closer (d + u . h is a lower bound of the distance after the step). Obstacle points give
+    the same constraint with `gap_obs_m`, so that the moved step never turns into a wall. With the box
+    |h_x|, |h_y| <= hmax this is a convex polygon that contains h = 0, so a nearest feasible step
+    always exists: h itself, its projection onto one constraint's line, or a vertex where two lines
+    cross; all are tried. Returns how many constraints h violated (0: h kept).
     """
-    k_max = nq + 4
+    k_max = nq + nm + 4
     nx = np.empty(k_max)
     ny = np.empty(k_max)
     b = np.empty(k_max)
     k = 0
     px = pos[0]
     py = pos[1]
-    for j in range(nq):
-        ux = px - nbr[j, 0]
-        uy = py - nbr[j, 1]
+    for j in range(nq + nm):
+        if j < nq:
+            ux = px - nbr[j, 0]
+            uy = py - nbr[j, 1]
+            gap = gap_m
+        else:
+            ux = px - obs[j - nq, 0]
+            uy = py - obs[j - nq, 1]
+            gap = gap_obs_m
         d = np.sqrt(ux * ux + uy * uy)
         if d < 1e-9:  # no direction to keep: the guard's cost pushes the agent out
             continue
         nx[k] = ux / d
         ny[k] = uy / d
-        b[k] = min(0.0, gap_m - d)
+        b[k] = min(0.0, gap - d)
         k += 1
     for sx, sy in ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)):
         nx[k] = sx

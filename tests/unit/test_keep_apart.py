@@ -16,6 +16,7 @@ from swarm.testing.harness import safe_spread
 
 GAP = 1.05
 HMAX = 0.4
+NO_OBS = np.empty((0, 2))
 
 
 def feasible_rows(h: np.ndarray, pos: np.ndarray, nbr: np.ndarray, tol: float = 1e-9) -> np.ndarray:
@@ -39,7 +40,7 @@ def test_the_kept_step_is_the_nearest_feasible_one_and_a_feasible_step_is_untouc
         nbr = pos + rng.uniform(-1.6, 1.6, (int(rng.integers(1, 7)), 2))
         h0 = rng.uniform(-HMAX, HMAX, 2)
         h = h0.copy()
-        bad = keep_apart(pos, h, nbr, len(nbr), GAP, HMAX)
+        bad = keep_apart(pos, h, nbr, len(nbr), GAP, NO_OBS, 0, 0.45, HMAX)
         assert feasible(h, pos, nbr)
         if bad == 0:
             assert feasible(h0, pos, nbr) and np.array_equal(h, h0)
@@ -55,10 +56,28 @@ def test_the_kept_step_is_the_nearest_feasible_one_and_a_feasible_step_is_untouc
 
 def test_a_step_that_starts_inside_the_guard_gets_no_closer_and_rows_past_nq_are_ignored() -> None:
     pos = np.zeros(2)
-    nbr = np.array([[0.6, 0.0], [0.0, 0.9], [50.0, 50.0]])  # the third row is beyond nq
+    nbr = np.array([[0.6, 0.0], [0.0, 0.9], [-0.5, -0.5]])  # the third row, beyond nq, would bind
+    h = np.array([-0.3, -0.3])  # away from both, towards the third
+    assert keep_apart(pos, h, nbr, 2, GAP, NO_OBS, 0, 0.45, HMAX) == 0
+    assert np.array_equal(h, [-0.3, -0.3])
     h = np.array([0.3, 0.3])  # towards both
-    assert keep_apart(pos, h, nbr, 2, GAP, HMAX) == 2
+    assert keep_apart(pos, h, nbr, 2, GAP, NO_OBS, 0, 0.45, HMAX) == 2
     assert h[0] <= 1e-12 and h[1] <= 1e-12  # no closer to either (u . h >= 0 for both)
+
+
+def test_the_moved_step_does_not_turn_into_an_obstacle() -> None:
+    """A neighbour ahead pushes the step sideways; an obstacle point on that side bounds it too."""
+    pos = np.zeros(2)
+    nbr = np.array([[1.2, 0.0]])
+    wall = np.array([[0.0, 0.6]])  # a surface point 0.6 m to the left (guard 0.45)
+    h = np.array([0.4, 0.3])
+    assert keep_apart(pos, h.copy(), nbr, 1, GAP, NO_OBS, 0, 0.45, HMAX) > 0
+    free = h.copy()
+    keep_apart(pos, free, nbr, 1, GAP, NO_OBS, 0, 0.45, HMAX)
+    kept = h.copy()
+    keep_apart(pos, kept, nbr, 1, GAP, wall, 1, 0.45, HMAX)
+    assert free[1] > 0.15  # alone, the neighbour's constraint leaves the step 0.3 m to the left
+    assert kept[1] <= 0.6 - 0.45 + 1e-12 and kept[0] <= 1.2 - GAP + 1e-12
 
 
 def crowd(n: int, keep: bool) -> Scenario:

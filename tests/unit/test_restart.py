@@ -68,6 +68,7 @@ def test_an_agent_restarted_under_a_crowd_takes_off_once_the_one_above_steps_awa
     Simulated time, every state heard at once, as in lockstep."""
     import math
 
+    from agents.uncertainty import EVICT_MARGIN_M
     from swarm import keys
     from swarm.messages import TargetCmd, encode
     from swarm.testing.harness import safe_spread
@@ -121,5 +122,5 @@ def test_an_agent_restarted_under_a_crowd_takes_off_once_the_one_above_steps_awa
     run(15.0, until=newcomer)
     print(f"flying after {t - t0:.1f} s; closest airborne pair {before:.3f} m before it, {closest:.3f} m in all")
     assert newcomer.mode == "flying", f"still {newcomer.mode} after 15 s"
-    assert mid.kept_apart > 0
-    assert closest >= mid.params.c_m
+    assert mid.evictions > 0
+    assert closest >= mid.params.c_m + EVICT_MARGIN_M  # 0.874 m
