@@ -212,6 +212,19 @@ def cost(
     return float(_k.filtered_cost(hx, hy, pos, target, nbr, dd, obs, p))
 
 
+def _with(p: np.ndarray, index: int, value: float) -> np.ndarray:
+    """A read-only copy of the kernel vector `p` with `p[index] = value`.
+
+    Read-only like ``PlannerParams.as_array()``: numba compiles a kernel per argument type, and a
+    writable array is another type, so a writable copy made the first plan after a target with its
+    own radius load (or compile) the planner kernel inside the control loop, after ``warm_up``.
+    """
+    out = p.copy()
+    out[index] = value
+    out.flags.writeable = False
+    return out
+
+
 def _separation_weights(same_goal: object, q: int) -> np.ndarray:
     """The kernels' per-neighbour ``sep`` (0.0: formation neighbour, 1.0: separation only) from bools."""
     try:
@@ -271,11 +284,9 @@ class PsoPlanner:
         progress).
         """
         if dd_ip_m is not None and dd_ip_m != self._p[_k.P_DD_IP]:
-            self._p = self._p.copy()
-            self._p[_k.P_DD_IP] = dd_ip_m
+            self._p = _with(self._p, _k.P_DD_IP, dd_ip_m)
         if pass_gain is not None and pass_gain != self._p[_k.P_PASS_GAIN]:
-            self._p = self._p.copy()
-            self._p[_k.P_PASS_GAIN] = pass_gain
+            self._p = _with(self._p, _k.P_PASS_GAIN, pass_gain)
         q = nbr.shape[0]
         m = obs.shape[0]
         if self._nb.shape[0] < q:

@@ -69,3 +69,36 @@ def test_kernels_still_run_and_compile_after_the_pages_are_dropped() -> None:
     released, moved, twice = out.stdout.split()
     assert int(released) > 0 and moved == "True"
     assert float(twice) == 3.0  # the compiler faults its pages back in
+
+
+_WARM_THEN_FLY = """
+import importlib, pkgutil
+from numba.core.registry import CPUDispatcher
+kernels = {}
+for pkg in ("swarm", "agents", "sim"):
+    for m in pkgutil.walk_packages(importlib.import_module(pkg).__path__, pkg + "."):
+        if m.name.startswith("swarm.testing") or m.name.startswith("swarm.recording"):
+            continue
+        for name, v in vars(importlib.import_module(m.name)).items():
+            if isinstance(v, CPUDispatcher):
+                kernels[v.py_func.__module__ + "." + name] = v
+from agents.config import AgentConfig
+from agents.core import warm_up
+from agents.lockstep import run_lockstep
+from swarm.scenario import load_scenario, shipped_scenario
+warm_up(AgentConfig(id="a", fleet="f"))
+warm = {k: len(v.signatures) for k, v in kernels.items()}
+for name in ("paper-4.2a", "paper-4.4", "swap-circle"):  # obstacles, a formation, a crowd kept apart
+    run_lockstep(load_scenario(shipped_scenario(name)).with_agents(8) if name == "swap-circle"
+                 else load_scenario(shipped_scenario(name)), 0)
+print(len(kernels), sorted(k for k, v in kernels.items() if len(v.signatures) != warm[k]))
+"""
+
+
+def test_warm_up_compiles_every_kernel_an_agent_flies_with() -> None:
+    """A kernel first met in the control loop loads (or compiles) there: with the compiler's pages
+    dropped and 20 agents starting on 2 cores, every agent's loop stalled for about 22 s."""
+    out = subprocess.run([sys.executable, "-c", _WARM_THEN_FLY], capture_output=True, text=True, timeout=110)
+    assert out.returncode == 0, out.stderr[-2000:]
+    n, late = out.stdout.strip().split(" ", 1)
+    assert int(n) >= 20 and late == "[]", out.stdout
