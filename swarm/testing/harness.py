@@ -293,6 +293,8 @@ class SwarmFleet:
                 lines += ["    " + state_line(s) for s in states.values()]
             except Exception as exc:  # a broken session: say so, the timeout is the real error
                 lines.append(f"could not query the fleet: {exc!r}")
+        if self.reattached:
+            lines.append(f"client sessions re-opened after seeing no member for {REATTACH_S:.0f} s: {self.reattached}")
         return "\n".join(lines + self._procs.exited())
 
     # -- waiting -------------------------------------------------------------------------------
