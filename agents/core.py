@@ -23,7 +23,15 @@ import numpy as np
 from agents.config import AgentConfig
 from agents.goals import GoalProgress, neighbour_terms, sharing
 from agents.ratelog import RateLimitedLog
-from agents.uncertainty import AIRBORNE_Z_M, HEALTHY, guard_uncertain, keep_apart, lateness_factor, peer_lag_s
+from agents.uncertainty import (
+    AIRBORNE_Z_M,
+    HEALTHY,
+    guard_uncertain,
+    keep_apart,
+    lateness_factor,
+    peer_lag_s,
+    takeoff_clearance_m,
+)
 from agents.vehicle import Vehicle
 from sim.quadrotor import Quadrotor
 from swarm import keys
@@ -293,7 +301,7 @@ class AgentCore:
             self._plan(now_s, pos)
 
     def _clear_to_climb(self, now_s: float) -> bool:
-        """Whether no neighbour flies within c above a takeoff from the ground.
+        """Whether no neighbour flies within ``takeoff_clearance_m`` above a takeoff from the ground.
 
         The planner runs once the agent flies; until then it does not move sideways, so an agent whose
         vehicle is on the ground where a peer now hovers (a restart) waits there. The peer's own guard
@@ -301,7 +309,7 @@ class AgentCore:
         """
         x, y = self.position_xy
         p = self.params
-        above = self.table.airborne_within(x, y, p.c_m, now_s, self.cfg.stale_s, AIRBORNE_Z_M)
+        above = self.table.airborne_within(x, y, takeoff_clearance_m(p), now_s, self.cfg.stale_s, AIRBORNE_Z_M)
         if above is not None:
             self._climb_log.warn(now_s, "%s: waits to take off: %s flies above", self.cfg.id, above)
         return above is None

@@ -34,6 +34,7 @@ from swarm.pso.kernels import keep_apart as _keep_apart
 
 if TYPE_CHECKING:
     from agents.config import AgentConfig
+    from swarm.params import PlannerParams
     from swarm.neighbourhood import PeerView
     from swarm.messages import HealthMsg
 
@@ -42,6 +43,15 @@ AIRBORNE_Z_M = 0.2  # a peer at least this high is in the air: no takeoff under 
 # c + EVICT_MARGIN_M from the others (``keep_apart``; docs/network.md, "Nothing lost on restart").
 EVICT_STEP = 0.5
 EVICT_MARGIN_M = 0.05
+
+
+def takeoff_clearance_m(params: PlannerParams) -> float:
+    """A takeoff from the ground waits while a peer flies nearer than this; such a peer steps away.
+
+    Half the guard margin beyond c: a crowd's members settle at the guard distance, which must not
+    hold a takeoff back, and a takeoff next to a peer just beyond c would start a pass at c.
+    """
+    return params.c_m + 0.5 * params.guard_margin_m
 NEAREST_M = 0.05  # a disk that covers the agent itself is planned this far from it, on the neighbour's side
 
 
@@ -144,7 +154,7 @@ def keep_apart(
     ``PlannerParams.keep_apart``. Returns 0 when h was kept, 1 when it was moved, 2 when the agent
     steps away from a peer on the ground (below).
 
-    An agent that hovers within c of a peer on the ground that is not landed (one restarted beneath
+    An agent that hovers within ``takeoff_clearance_m`` of a peer on the ground that is not landed (one restarted beneath
     it waits to take off, ``AgentCore._clear_to_climb``) steps straight away from it instead, by
     EVICT_STEP x h_max x `speed` (the step factor in force), as far as c + EVICT_MARGIN_M from the
     others allows: the guard's cost, balanced between that peer and a crowd around, can hold it
@@ -158,7 +168,7 @@ def keep_apart(
     z = view.z_m
     if z is not None and z.min() < AIRBORNE_Z_M:
         d = np.hypot(view.pos_m[:, 0] - own_xy[0], view.pos_m[:, 1] - own_xy[1])
-        below = (d < p.c_m) & (z < AIRBORNE_Z_M) & ~view.landed
+        below = (d < takeoff_clearance_m(p)) & (z < AIRBORNE_Z_M) & ~view.landed
         if below.any():
             away = own_xy - view.pos_m[below].mean(axis=0)
             n = float(np.hypot(away[0], away[1]))
