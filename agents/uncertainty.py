@@ -34,9 +34,9 @@ from swarm.pso.kernels import keep_apart as _keep_apart
 
 if TYPE_CHECKING:
     from agents.config import AgentConfig
-    from swarm.params import PlannerParams
-    from swarm.neighbourhood import PeerView
     from swarm.messages import HealthMsg
+    from swarm.neighbourhood import PeerView
+    from swarm.params import PlannerParams
 
 AIRBORNE_Z_M = 0.2  # a peer at least this high is in the air: no takeoff under it (``AgentCore._clear_to_climb``)
 # An agent above a peer on the ground steps away from it by this fraction of h_max per plan, down to
@@ -154,8 +154,9 @@ def keep_apart(
     ``PlannerParams.keep_apart``. Returns 0 when h was kept, 1 when it was moved, 2 when the agent
     steps away from a peer on the ground (below).
 
-    An agent that hovers within ``takeoff_clearance_m`` of a peer on the ground that is not landed (one restarted beneath
-    it waits to take off, ``AgentCore._clear_to_climb``) steps straight away from it instead, by
+    An agent that hovers within ``takeoff_clearance_m`` of a peer on the ground that is not landed
+    (one restarted beneath it waits to take off, ``AgentCore._clear_to_climb``) steps straight away
+    from it instead, by
     EVICT_STEP x h_max x `speed` (the step factor in force), as far as c + EVICT_MARGIN_M from the
     others allows: the guard's cost, balanced between that peer and a crowd around, can hold it
     there. Surrounded within the guard on every side, the kept step is 0: the agent holds.

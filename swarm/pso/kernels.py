@@ -752,8 +752,10 @@ def apart_points(
     nearest_m: float,
     out: np.ndarray,  # (>=nq, 2) out: where each could be nearest to the agent when the step ends
 ) -> None:
-    """``keep_apart``'s points: each neighbour followed along its velocity for min(age + tau, ahead_max_s),
-    then the point of its uncertainty disk nearest to the agent.
+    """``keep_apart``'s points, where each neighbour could be nearest to the agent when the step ends.
+
+    Each neighbour followed along its velocity for min(age + tau, ahead_max_s), then the point of its
+    uncertainty disk nearest to the agent.
 
     The same arithmetic as ``agents.uncertainty.uncertainty_m`` and ``nearest_possible`` in one pass (no
     fastmath: the same bits), without their arrays of intermediates.
