@@ -156,10 +156,9 @@ def keep_apart(
 
     An agent that hovers within ``takeoff_clearance_m`` of a peer on the ground that is not landed
     (one restarted beneath it waits to take off, ``AgentCore._clear_to_climb``) steps straight away
-    from it instead, by
-    EVICT_STEP x h_max x `speed` (the step factor in force), as far as c + EVICT_MARGIN_M from the
-    others allows: the guard's cost, balanced between that peer and a crowd around, can hold it
-    there. Surrounded within the guard on every side, the kept step is 0: the agent holds.
+    from it instead, by EVICT_STEP x h_max x `speed` (the step factor in force), as far as c +
+    EVICT_MARGIN_M from the others allows: the guard's cost, balanced between that peer and a crowd
+    around, can hold it there. Surrounded within the guard on every side, the kept step is 0: the agent holds.
     """
     p = cfg.params
     q = len(view.ids)
