@@ -43,6 +43,7 @@ AIRBORNE_Z_M = 0.2  # a peer at least this high is in the air: no takeoff under 
 # c + EVICT_MARGIN_M from the others (``keep_apart``; docs/network.md, "Nothing lost on restart").
 EVICT_STEP = 0.5
 EVICT_MARGIN_M = 0.05
+NEAREST_M = 0.05  # a disk that covers the agent itself is planned this far from it, on the neighbour's side
 
 
 def takeoff_clearance_m(params: PlannerParams) -> float:
@@ -52,7 +53,6 @@ def takeoff_clearance_m(params: PlannerParams) -> float:
     hold a takeoff back, and a takeoff next to a peer just beyond c would start a pass at c.
     """
     return params.c_m + 0.5 * params.guard_margin_m
-NEAREST_M = 0.05  # a disk that covers the agent itself is planned this far from it, on the neighbour's side
 
 
 class Health(NamedTuple):
