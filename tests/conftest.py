@@ -45,7 +45,10 @@ def _early_starts(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempP
                 raise TypeError(f"{item.nodeid}: early_start takes an EarlyLaunch, not {run!r}")
             if run not in runs:
                 runs.append(run)
-    lanes = EarlyLanes(runs, lambda name: tmp_path_factory.mktemp(f"early-{name}"))
+    # Made here, on the main thread: pytest's temp factory is not thread-safe (two threads creating its
+    # base directory at once end with one of them refused as "not a normalized and relative path").
+    dirs = {run.name: tmp_path_factory.mktemp(f"early-{run.name}") for run in runs}
+    lanes = EarlyLanes(runs, dirs.__getitem__)
     lanes.start()
     try:
         yield

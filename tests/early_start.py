@@ -155,7 +155,13 @@ class EarlyLanes:
 
     def _lane(self) -> None:
         while (run := self._take()) is not None:
-            run.run(self._tmp_dir(run.name))
+            try:
+                tmp_dir = self._tmp_dir(run.name)
+            except BaseException as exc:  # the run's test raises it at once, not after its whole deadline
+                run._error = exc
+                run._done.set()
+                continue
+            run.run(tmp_dir)
 
     def stop(self) -> None:
         """No more starts; stop every run still going; runs never started are marked done (not run)."""
