@@ -359,7 +359,12 @@ def test_ten_agents_all_answer_and_all_see_each_other(swarm_fleet: Callable[...,
         30.0,
         "every agent to know the 9 others",
     )
-    first = {a: st.seq for a, st in fl.states(timeout_s=1.0).items()}
+
+    def seqs_of_all() -> dict[str, int] | None:  # one reply may miss an agent: wait for one with all 10
+        now = fl.states(timeout_s=1.0)
+        return {a: st.seq for a, st in now.items()} if set(now) == ids else None
+
+    first = fleet.wait_until(seqs_of_all, 30.0, "a state reply from all 10")
 
     def flew_on() -> bool:  # 3 s more of flight across borders, every agent still publishing and answering
         now = fl.states(timeout_s=1.0)
