@@ -74,6 +74,11 @@ class AgentConfig(BaseModel):
         description="tick on multiples of the period of the wall clock, so the agents of a host publish together "
         "and a receiver takes its neighbours' states in one wake-up",
     )
+    adaptive_pace: bool = Field(
+        True,
+        description="while the host cannot keep up (a fifth of the loop's wake-ups late), wake up less often: "
+        "down to once per tau, with states at most as often (agents.loop.Pace, docs/network.md)",
+    )
     takeoff_z_m: float = Field(1.0, gt=0, le=100, description="altitude after takeoff [m]")
     auto_takeoff: bool = Field(True, description="take off at start (else wait for a takeoff command)")
     climb_rate_mps: float = Field(0.8, gt=0, le=5, description="vertical speed of the z reference")

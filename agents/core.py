@@ -126,6 +126,7 @@ class AgentCore:
         self.evictions = 0  # ... of which it stepped away from a peer on the ground
         self.health = HEALTHY  # agents.uncertainty.Health at the last plan
         self.lateness_s = 0.0  # the loop's lateness at its last late period (the runtime sets it)
+        self.pace = 1  # control periods per wake-up of the loop (agents.loop.Pace; the loop sets it)
         self.impaired = False  # the receive path is emulating a bad network (`swarm agent --impair`)
         self._reject_log = RateLimitedLog(log)
         self._climb_log = RateLimitedLog(log, period_s=5.0)
@@ -437,4 +438,5 @@ class AgentCore:
             speed=round(h.speed, 3),
             lateness_ms=round(self.lateness_s * 1e3, 1),
             impaired=self.impaired,
+            pace=self.pace,
         )

@@ -27,7 +27,7 @@ from agents.config import AgentConfig
 from agents.core import parse_state, warm_up
 from agents.footprint import lean_zenoh_runtime
 from agents.link import LinkOptions, open_runtime_session
-from agents.loop import run_loop, stop_on_signals, tune_interpreter
+from agents.loop import loop_pace, run_loop, stop_on_signals, tune_interpreter
 from agents.receive import shared_state_parser
 from agents.runtime import AgentRuntime
 from swarm.zenoh_bus import ZenohTransport
@@ -75,7 +75,7 @@ def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threadin
             if not all(ok):
                 return 1
             log.info("%d agents in this process: %s", len(agents), ", ".join(c.id for c in cfgs))
-            run_loop(stop, agents[0].core.control_dt_s, agents)
+            run_loop(stop, agents[0].core.control_dt_s, agents, loop_pace(cfgs[0]))
         finally:
             for a in agents:  # started or not: close() undeclares what exists
                 a.close()  # before the sessions close (the ExitStack closes them in reverse order)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import math
 import signal
 import sys
 import threading
@@ -25,11 +26,28 @@ LATENESS_FADE = 0.95  # per punctual period: a late period's lateness fades to a
 class _Core(Protocol):
     deadline_misses: int
     lateness_s: float
+    pace: int
 
 
 class _Config(Protocol):
     @property
+    def id(self) -> str: ...
+    @property
     def align_ticks(self) -> bool: ...
+
+
+class _Params(Protocol):
+    @property
+    def tau_s(self) -> float: ...
+
+
+class _PacedConfig(Protocol):
+    @property
+    def control_rate_hz(self) -> float: ...
+    @property
+    def adaptive_pace(self) -> bool: ...
+    @property
+    def params(self) -> _Params: ...
 
 
 class Stepped(Protocol):
@@ -52,39 +70,143 @@ class Stepped(Protocol):
         """Send what `step` made."""
 
 
-def run_loop(stop: threading.Event, period_s: float, agents: Sequence[Stepped]) -> None:
-    """Step `agents` every `period_s` against the wall clock until `stop`.
+class Pace:
+    """How many control periods each wake-up of the loop steps: 1, or more while the host cannot keep up.
 
-    A late period counts one deadline miss per agent and the next step catches the vehicles up by the
-    periods missed, so simulated time stays real time.
+    An agent process on an overloaded host (dozens of agents on a few cores) wakes up late: its
+    vehicle and its plans still keep to simulated time (the step catches up), but the wake-ups it
+    cannot afford go on costing the CPU the others need. So when more than `late_fraction` of the
+    wake-ups of a `window_s` window were late, the pace goes up one rung of `ladder` (divisors of the
+    control periods per tau, so a wake-up still falls on every plan: at 50 Hz and tau = 0.1 s, 1 or 5,
+    the large-fleet profile's 10 Hz loop). States follow the pace (one per wake-up at most), so the
+    neighbours' receive load falls with it. After `calm_s` of punctual wake-ups the pace comes down a
+    rung; a pace that has to go back up doubles `calm_s` (up to `calm_max_s`), so a host at the edge
+    does not flap.
+    """
+
+    def __init__(
+        self,
+        ladder: Sequence[int],
+        *,
+        window_s: float = 2.0,
+        late_fraction: float = 0.2,
+        calm_s: float = 10.0,
+        calm_max_s: float = 160.0,
+    ) -> None:
+        """`ladder`: the paces allowed, the first 1 (an adaptive loop) or only (1,) (a fixed one)."""
+        if not ladder or ladder[0] != 1 or list(ladder) != sorted(set(ladder)):
+            raise ValueError(f"a pace ladder rises from 1, not {list(ladder)}")
+        self.ladder = tuple(ladder)
+        self.window_s, self.late_fraction = window_s, late_fraction
+        self.calm_s, self.calm_max_s = calm_s, calm_max_s
+        self._rung = 0
+        self._came_down = False  # the last change was down: going up again doubles calm_s
+        self._t0: float | None = None  # start of the current window
+        self._wakeups = self._late = 0
+        self._calm_since: float | None = None  # start of the punctual run at this pace (None: late since)
+        self.changes = 0
+
+    @property
+    def pace(self) -> int:
+        """Control periods per wake-up now."""
+        return self.ladder[self._rung]
+
+    def after(self, now_s: float, late: bool) -> int:
+        """Count one wake-up (`late` or not) that ended at `now_s`; the pace for the next ones."""
+        if self._t0 is None:
+            self._t0 = self._calm_since = now_s
+        self._wakeups += 1
+        self._late += late
+        if late:
+            self._calm_since = None
+        elif self._calm_since is None:
+            self._calm_since = now_s
+        if now_s - self._t0 >= self.window_s:
+            overloaded = self._late > self.late_fraction * self._wakeups
+            self._t0, self._wakeups, self._late = now_s, 0, 0
+            if overloaded and self._rung + 1 < len(self.ladder):
+                if self._came_down:
+                    self.calm_s = min(self.calm_max_s, 2.0 * self.calm_s)
+                self._rung += 1
+                self._came_down = False
+                self._calm_since = None
+                self.changes += 1
+        if self._rung > 0 and self._calm_since is not None and now_s - self._calm_since >= self.calm_s:
+            self._rung -= 1
+            self._came_down = True
+            self._calm_since = now_s
+            self._t0, self._wakeups, self._late = now_s, 0, 0
+            self.changes += 1
+        return self.pace
+
+
+def pace_ladder(control_rate_hz: float, tau_s: float, adaptive: bool) -> tuple[int, ...]:
+    """The paces a loop at `control_rate_hz` may take: the divisors of its control periods per tau."""
+    per_tau = round(control_rate_hz * tau_s)
+    if not adaptive or per_tau < 2 or not math.isclose(per_tau, control_rate_hz * tau_s, rel_tol=1e-6):
+        return (1,)
+    return tuple(k for k in range(1, per_tau + 1) if per_tau % k == 0)
+
+
+def loop_pace(cfg: _PacedConfig) -> Pace:
+    """The pace policy of an agent's loop: `Pace` over `pace_ladder` (fixed at 1 without `adaptive_pace`)."""
+    return Pace(pace_ladder(cfg.control_rate_hz, cfg.params.tau_s, cfg.adaptive_pace))
+
+
+def run_loop(stop: threading.Event, period_s: float, agents: Sequence[Stepped], pace: Pace | None = None) -> None:
+    """Step `agents` every `period_s` (times `pace.pace`) against the wall clock until `stop`.
+
+    A late wake-up counts one deadline miss per agent and the next step catches the vehicles up by the
+    periods missed, so simulated time stays real time. With `pace`, a loop that is often late wakes
+    up less often and steps several periods each time (`Pace`); the agents' `pace` says which.
     """
     # Everything made so far (numba's, pydantic's and Zenoh's objects: most of the heap) lives as long
     # as the process; frozen, the cyclic GC stops walking it in every full collection, a visible share
     # of an agent's CPU otherwise.
     gc.freeze()
-    next_t = time.monotonic()
+    pace = pace or Pace((1,))
+    k = pace.pace  # control periods per wake-up
+    next_t = time.monotonic()  # when the next wake-up is due: each step covers the periods from then
     if agents[0].cfg.align_ticks:  # tick on the wall clock's multiples of the period, like every agent here
         next_t += (-time.time()) % period_s
         time.sleep(max(0.0, next_t - time.monotonic()))
-    periods = 1
+    periods = k
     while not stop.is_set():
         for a in agents:
             a.step(periods)
         for a in agents:
             a.flush()
         next_t += periods * period_s
-        lateness = time.monotonic() - next_t
-        if lateness > 0:
-            missed = 1 + int(lateness // period_s)
+        now = time.monotonic()
+        lateness = now - next_t
+        late = lateness > 0
+        if late:  # catch up at once: the next step covers the wake-ups missed, up to the one due next
+            missed = 1 + int(lateness // (k * period_s))
             for a in agents:
                 a.core.deadline_misses += 1
                 a.core.lateness_s = max(lateness, a.core.lateness_s)
-            next_t += (missed - 1) * period_s
-            periods = missed
+            periods = missed * k
         else:
-            periods = 1
+            periods = k
             for a in agents:  # the health's lateness fades within about a second of punctual periods
-                a.core.lateness_s *= LATENESS_FADE
+                a.core.lateness_s *= LATENESS_FADE**k
+        new_k = pace.after(now, late)
+        if new_k != k:
+            log.info(
+                "%s: loop at %.0f Hz, states at most as often: %s",
+                ", ".join(a.cfg.id for a in agents),
+                1.0 / (new_k * period_s),
+                "the host cannot keep up" if new_k > k else "the host keeps up again",
+            )
+            for a in agents:
+                a.core.pace = new_k
+            k = new_k
+            if not late:
+                periods = k
+                if agents[0].cfg.align_ticks:  # the first step at the new pace ends on the wall clock's multiple
+                    r = round(((-(time.time() + next_t - now)) % (k * period_s)) / period_s)
+                    periods = r or k
+        if not late:
             # Not stop.wait: a Condition wait costs more CPU per period than a sleep; a signal handler
             # setting `stop` still ends the loop within one period.
             time.sleep(-lateness)

@@ -31,7 +31,7 @@ from agents.core import AgentCore, parse_state, publication_due, warm_up
 from agents.handover import Reply, answer, fetch_before_join
 from agents.impair import ImpairedInbox, parse_impairment
 from agents.link import LinkOptions, open_runtime_session
-from agents.loop import run_loop, stop_on_signals, tune_interpreter
+from agents.loop import loop_pace, run_loop, stop_on_signals, tune_interpreter
 from agents.membership import Reconciler
 from agents.ratelog import RateLimitedLog
 from agents.receive import StateParser, StateReceiver, shared_state_parser
@@ -164,7 +164,7 @@ class AgentRuntime:
             try:
                 if not self.start(t):
                     return 1
-                run_loop(self.stop, self.core.control_dt_s, [self])
+                run_loop(self.stop, self.core.control_dt_s, [self], loop_pace(self.cfg))
             finally:
                 self.close()
         self.log_summary()

@@ -14,9 +14,11 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    SerializerFunctionWrapHandler,
     StringConstraints,
     TypeAdapter,
     ValidationError,
+    model_serializer,
 )
 
 from swarm.keys import NAME_RE, parse_state_key
@@ -51,7 +53,9 @@ class HealthMsg(BaseModel):
     heard within range whose state is older than keep_s (no longer planned with); `uncertainty_m`:
     the largest radius of where a neighbour planned with could be; `speed`: the step factor in force
     (1: flying, 0: holding); `lateness_ms`: the control loop's recent lateness (it fades within about
-    a second); `impaired`: the receive path emulates a bad network (`swarm agent --impair`).
+    a second); `impaired`: the receive path emulates a bad network (`swarm agent --impair`); `pace`:
+    control periods per wake-up of the loop (1; more while the host cannot keep up and the agent
+    slowed its loop and its states, ``agents.loop.Pace``). `pace` is on the wire only when above 1.
     """
 
     model_config = _STRICT
@@ -61,6 +65,14 @@ class HealthMsg(BaseModel):
     speed: Annotated[FiniteFloat, Field(ge=0.0, le=1.0)] = 1.0
     lateness_ms: Annotated[FiniteFloat, Field(ge=0.0)] = 0.0
     impaired: bool = False
+    pace: Annotated[int, Field(ge=1, le=500)] = 1
+
+    @model_serializer(mode="wrap")
+    def _drop_default_pace(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        out: dict[str, Any] = handler(self)
+        if out.get("pace") == 1:
+            del out["pace"]
+        return out
 
     @property
     def ok(self) -> bool:
@@ -70,10 +82,11 @@ class HealthMsg(BaseModel):
     def summary(self) -> str:
         """A short text for tables and logs: "ok", or what is wrong."""
         if self.ok:
-            return "ok"
+            return "ok" if self.pace == 1 else f"ok, paced 1/{self.pace}"
         parts = [f"{self.late} late" if self.late else "", f"{self.lost} lost" if self.lost else ""]
         parts += [f"speed {self.speed:.2f}" if self.speed < 1.0 else "", "impaired" if self.impaired else ""]
         parts += [f"loop +{self.lateness_ms:.0f} ms" if self.lateness_ms > 20.0 else ""]
+        parts += [f"paced 1/{self.pace}" if self.pace > 1 else ""]
         return ", ".join(p for p in parts if p)
 
 

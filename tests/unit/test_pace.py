@@ -1,0 +1,147 @@
+"""The loop's pace (agents.loop.Pace, run_loop): an overloaded agent wakes up less often, keeps time, and comes back."""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+
+import pytest
+
+from agents import loop
+from agents.config import AgentConfig
+from agents.loop import Pace, loop_pace, pace_ladder, run_loop
+
+PERIOD_S = 0.02  # 50 Hz, the default control rate
+
+
+def feed(pace: Pace, t0: float, seconds: float, dt: float, late_every: int = 0) -> float:
+    """Wake-ups every `dt` from `t0` for `seconds`, every `late_every`-th one late; the last time."""
+    n = round(seconds / dt)
+    for i in range(1, n + 1):
+        pace.after(t0 + i * dt, bool(late_every) and i % late_every == 0)
+    return t0 + n * dt
+
+
+def test_the_ladder_is_the_divisors_of_the_periods_per_tau() -> None:
+    assert pace_ladder(50.0, 0.1, True) == (1, 5)
+    assert pace_ladder(20.0, 0.1, True) == (1, 2)
+    assert pace_ladder(100.0, 0.1, True) == (1, 2, 5, 10)
+    assert pace_ladder(10.0, 0.1, True) == (1,)  # already once per tau
+    assert pace_ladder(33.0, 0.1, True) == (1,)  # no whole number of periods per tau: fixed
+    assert pace_ladder(50.0, 0.1, False) == (1,)
+    assert loop_pace(AgentConfig(id="a")).ladder == (1, 5)
+    assert loop_pace(AgentConfig(id="a", adaptive_pace=False)).ladder == (1,)
+    with pytest.raises(ValueError, match="rises from 1"):
+        Pace((2, 5))
+
+
+def test_a_punctual_loop_keeps_its_pace_and_a_few_late_wakeups_do_not_move_it() -> None:
+    p = Pace((1, 5))
+    feed(p, 0.0, 30.0, PERIOD_S)
+    assert p.pace == 1
+    feed(p, 30.0, 30.0, PERIOD_S, late_every=10)  # 10 % late: below the fifth
+    assert (p.pace, p.changes) == (1, 0)
+
+
+def test_an_overloaded_loop_slows_then_comes_back_and_a_flapping_host_waits_longer() -> None:
+    p = Pace((1, 5), window_s=2.0, calm_s=10.0)
+    t = feed(p, 0.0, 2.1, PERIOD_S, late_every=3)  # a third late: one window is enough
+    assert p.pace == 5
+    t = feed(p, t, 9.0, 5 * PERIOD_S)  # punctual at the slow pace, but not yet for calm_s
+    assert p.pace == 5
+    t = feed(p, t, 1.5, 5 * PERIOD_S)
+    assert p.pace == 1 and p.changes == 2
+    t = feed(p, t, 2.1, PERIOD_S, late_every=2)  # the host still cannot keep up: back, and wait longer
+    assert p.pace == 5 and p.calm_s == 20.0
+    t = feed(p, t, 15.0, 5 * PERIOD_S)
+    assert p.pace == 5
+    feed(p, t, 6.0, 5 * PERIOD_S)
+    assert p.pace == 1
+
+
+class FakeClock:
+    """time.monotonic / time.time / time.sleep of agents.loop, in simulated seconds."""
+
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def monotonic(self) -> float:
+        return self.t
+
+    def time(self) -> float:
+        return self.t
+
+    def sleep(self, dt: float) -> None:
+        self.t += max(0.0, dt)
+
+
+@dataclass
+class Agent:
+    """A stepped agent whose step costs `cost(periods)` seconds of the fake clock; stops at `until`."""
+
+    clock: FakeClock
+    stop: threading.Event
+    until: float
+    cost_s: float
+    cfg: SimpleNamespace = field(default_factory=lambda: SimpleNamespace(id="uav0", align_ticks=False))
+    core: SimpleNamespace = field(default_factory=lambda: SimpleNamespace(deadline_misses=0, lateness_s=0.0, pace=1))
+    periods: int = 0
+    wakeups: int = 0
+
+    def step(self, periods: int) -> None:
+        self.periods += periods
+        self.wakeups += 1
+        self.clock.t += self.cost_s
+        if self.clock.t >= self.until:
+            self.stop.set()
+
+    def flush(self) -> None:
+        pass
+
+
+def fly(monkeypatch: pytest.MonkeyPatch, cost_s: float, seconds: float, adaptive: bool) -> Agent:
+    clock = FakeClock()
+    monkeypatch.setattr(loop, "time", clock)
+    monkeypatch.setattr(loop.gc, "freeze", lambda: None)
+    stop = threading.Event()
+    agent = Agent(clock, stop, clock.t + seconds, cost_s)
+    run_loop(stop, PERIOD_S, [agent], Pace(pace_ladder(50.0, 0.1, adaptive)))
+    return agent
+
+
+def test_a_loop_whose_step_costs_more_than_its_period_slows_to_once_per_tau_and_keeps_time(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # Each wake-up costs 25 ms of a 20 ms period (other processes take the CPU): the fixed loop is
+    # late at every wake-up; the paced one goes to 10 Hz and is punctual there.
+    fixed = fly(monkeypatch, 0.025, 30.0, adaptive=False)
+    paced = fly(monkeypatch, 0.025, 30.0, adaptive=True)
+    assert fixed.core.pace == 1 and fixed.core.deadline_misses > 0.9 * fixed.wakeups
+    assert paced.core.pace == 5
+    # late only while it tries the full rate again (after 10 s, then 20 s, of punctual wake-ups)
+    assert paced.core.deadline_misses < 0.3 * fixed.core.deadline_misses
+    assert paced.wakeups < 0.6 * fixed.wakeups
+    for a in (fixed, paced):  # simulated time stays real time: the periods stepped cover the 30 s
+        assert a.periods * PERIOD_S == pytest.approx(30.0, abs=0.2)
+
+
+def test_a_loop_that_keeps_up_never_changes_pace(monkeypatch: pytest.MonkeyPatch) -> None:
+    a = fly(monkeypatch, 0.002, 20.0, adaptive=True)
+    assert (a.core.pace, a.core.deadline_misses) == (1, 0)
+    assert a.periods * PERIOD_S == pytest.approx(20.0, abs=0.05)
+
+
+def test_the_pace_is_on_the_wire_only_when_the_loop_is_slowed_and_shows_in_the_health() -> None:
+    import msgpack
+
+    from swarm.messages import HealthMsg, decode_state, encode
+    from tests.factories import state_msg
+
+    plain = encode(state_msg(health=HealthMsg()))
+    assert "pace" not in msgpack.unpackb(plain)["health"]  # a punctual agent's state is as before
+    assert decode_state(plain).health == HealthMsg()
+    slowed = decode_state(encode(state_msg(health=HealthMsg(pace=5))))
+    assert slowed.health is not None and slowed.health.pace == 5
+    assert slowed.health.ok and slowed.health.summary() == "ok, paced 1/5"
+    assert HealthMsg(late=2, pace=5).summary() == "2 late, paced 1/5"
