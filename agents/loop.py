@@ -69,6 +69,9 @@ class Stepped(Protocol):
     def flush(self) -> None:
         """Send what `step` made."""
 
+    def paced(self, pace: int) -> None:
+        """The loop steps `pace` control periods per wake-up from now on."""
+
 
 class Pace:
     """How many control periods each wake-up of the loop steps: 1, or more while the host cannot keep up.
@@ -158,7 +161,7 @@ def run_loop(stop: threading.Event, period_s: float, agents: Sequence[Stepped], 
 
     A late wake-up counts one deadline miss per agent and the next step catches the vehicles up by the
     periods missed, so simulated time stays real time. With `pace`, a loop that is often late wakes
-    up less often and steps several periods each time (`Pace`); the agents' `pace` says which.
+    up less often and steps several periods each time (`Pace`), and tells the agents (`paced`).
     """
     # Everything made so far (numba's, pydantic's and Zenoh's objects: most of the heap) lives as long
     # as the process; frozen, the cyclic GC stops walking it in every full collection, a visible share
@@ -199,11 +202,11 @@ def run_loop(stop: threading.Event, period_s: float, agents: Sequence[Stepped], 
                 "the host cannot keep up" if new_k > k else "the host keeps up again",
             )
             for a in agents:
-                a.core.pace = new_k
+                a.paced(new_k)
             k = new_k
             if not late:
                 periods = k
-                if agents[0].cfg.align_ticks:  # the first step at the new pace ends on the wall clock's multiple
+                if agents[0].cfg.align_ticks or k > 1:  # the first step at the new pace ends on a wall multiple
                     r = round(((-(time.time() + next_t - now)) % (k * period_s)) / period_s)
                     periods = r or k
         if not late:

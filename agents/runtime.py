@@ -116,6 +116,7 @@ class AgentRuntime:
         self._key = ""
         self._state_subs: dict[tuple[int, int] | None, Inbox[Sample]] = {}  # by cell (None: the whole fleet)
         self._fault_at: float | None = None
+        self._busy: tuple[float, float] | None = None  # SWARM_AGENT_BUSY: (seconds per step, until when)
         self._receive = StateReceiver(self.core, cfg.fleet, parse, self.rx, self._impaired, self._now)
         self.membership = Reconciler(random.Random(cfg.id))
         self._alive_get: PendingGet | None = None  # the membership re-read in flight
@@ -135,14 +136,49 @@ class AgentRuntime:
         """
         wanted = _cells_around(cell)
         for c in wanted - self._state_subs.keys():
-            self._state_subs[c] = self._subscribe_states(t, keys.state_cell_selector(self.cfg.fleet, c))
+            self._state_subs[c] = self._subscribe_states(t, self._state_selector(c))
         for c in [c for c in self._state_subs if c not in wanted]:
             self._state_subs.pop(c).undeclare()
 
+    @property
+    def _by_tick(self) -> bool:
+        """States are drained once per tick: configured so, or while the loop is paced (`paced`)."""
+        return self.cfg.state_delivery == "tick" or self.core.pace > 1
+
     def _subscribe_states(self, t: Transport, selector: str) -> Inbox[Sample]:
         # Other sessions' publications only: our own would come back once a tick, to be decoded and dropped.
-        on_state = None if self.cfg.state_delivery == "tick" else self._on_state
+        on_state = None if self._by_tick else self._on_state
         return t.subscribe(selector, on_state, capacity=_RING, remote_only=True)
+
+    def _state_selector(self, cell: tuple[int, int] | None) -> str:
+        fleet = self.cfg.fleet
+        return keys.state_selector(fleet) if cell is None else keys.state_cell_selector(fleet, cell)
+
+    def paced(self, pace: int) -> None:
+        """The loop now steps `pace` control periods per wake-up (agents.loop.Pace).
+
+        While paced (above 1), the agent is the large-fleet profile where it needs to be: neighbour
+        states are drained once per tick instead of waking a callback thread per sample, and its own
+        are not express, so Zenoh may batch what shares a link. Back at 1, the configuration holds
+        again. The subscriptions and the publisher are declared anew (new first, then the old go).
+        """
+        was_tick, was_express = self._by_tick, self._state_qos.express
+        self.core.pace = pace
+        express = self.cfg.state_express and pace == 1
+        t = self._bus
+        if t is None:
+            return
+        if self._by_tick != was_tick:
+            for c, old in list(self._state_subs.items()):
+                self._state_subs[c] = self._subscribe_states(t, self._state_selector(c))
+                if was_tick:  # what the old inbox still holds is not lost
+                    for smp in old.drain():
+                        self._on_state(smp)
+                old.undeclare()
+        if express != was_express:
+            self._state_qos = QoS(block=False, priority="data_high", express=express)
+            if self._cell is not None:
+                self._declare_state_key(t, self._cell)
 
     def _declare_state_key(self, t: Transport, cell: tuple[int, int]) -> None:
         """Publisher and queryable on the state key of `cell` (new ones first, then the old go)."""
@@ -179,7 +215,7 @@ class AgentRuntime:
             return False
         self._t0 = time.monotonic()
         if cfg.state_filter == "all":  # one subscription on every state of the fleet (for comparison)
-            self._state_subs[None] = self._subscribe_states(t, keys.state_selector(fleet))
+            self._state_subs[None] = self._subscribe_states(t, self._state_selector(None))
         else:
             self._follow_cells(t, core.cell())
         cmds_fleet = t.subscribe(keys.fleet_cmd_selector(fleet), capacity=64)
@@ -203,6 +239,11 @@ class AgentRuntime:
         # Fault injection for the tests: an unhandled error must end the process and withdraw its token.
         if "SWARM_AGENT_FAULT_AFTER_S" in os.environ:
             self._fault_at = float(os.environ["SWARM_AGENT_FAULT_AFTER_S"])
+        # Overload injection for the tests: "COST_S:UNTIL_S" spends COST_S of CPU in every step until
+        # UNTIL_S after the start, as a host that cannot keep up would.
+        if busy := os.environ.get("SWARM_AGENT_BUSY"):
+            cost, until = (float(v) for v in busy.split(":"))
+            self._busy = (cost, until)
         self.membership.joined(self._now())
         return True
 
@@ -210,7 +251,7 @@ class AgentRuntime:
         """One control period (or `periods` of them, to catch up): inputs, the core's tick, publication, answers."""
         t, io, cfg, core = self._bus, self._io, self.cfg, self.core
         assert t is not None and io is not None and self._state_qbl is not None, "step before start"
-        if cfg.state_delivery == "tick":
+        if self._by_tick:
             for sub in self._state_subs.values():
                 for smp in sub.drain():
                     self._on_state(smp)
@@ -229,6 +270,10 @@ class AgentRuntime:
         now = self._now()
         if self._fault_at is not None and now > self._fault_at:
             raise RuntimeError("injected fault (SWARM_AGENT_FAULT_AFTER_S)")
+        if self._busy is not None and now < self._busy[1]:
+            spin_until = time.perf_counter() + self._busy[0]
+            while time.perf_counter() < spin_until:
+                pass
         # No lock is held across the tick: a state callback meanwhile waits only for the neighbour
         # table's own lock (microseconds), not for the vehicle step and the plan.
         self._apply(inbox, now)

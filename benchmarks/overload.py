@@ -21,7 +21,9 @@ the replies of one poll):
   unheard       missed, and j was never heard by i (discovery, not staleness)
 
 and per agent: its publication rate (state `seq` over the sender's clock between the first and
-the last poll), its worst loop lateness and how often its health was not ok. Do not run this with
+the last poll), its worst loop lateness, how often its health was not ok and its pace (control periods
+per wake-up: 5 when its loop slowed because the host could not keep up), and the CPU of the agents
+and of the router over the watch window (% of one core). Do not run this with
 60 agents on a machine that is doing something else: the measurement is of overload by the fleet
 itself. Writes benchmarks/results/overload.json.
 
@@ -31,6 +33,7 @@ itself. Writes benchmarks/results/overload.json.
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import statistics
 import tempfile
@@ -39,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from harness import add_out_option, run_meta, write_json
+from procstat import proc_cpu_s
 
 from swarm.params import PlannerParams
 from swarm.testing.harness import SwarmFleet
@@ -97,6 +101,11 @@ def main() -> None:
         first: dict[str, tuple[float, int]] = {}
         last: dict[str, tuple[float, int]] = {}
         lateness = {a: 0.0 for a in ids}
+        paces: dict[str, list[int]] = {a: [] for a in ids}
+        agent_pids = {a: fleet.agent(a).pid for a in ids}
+        router_pids = [pid for pid in fleet.running() if pid not in agent_pids.values()]
+        cpu0 = {pid: proc_cpu_s(pid) for pid in [*agent_pids.values(), *router_pids]}
+        t_cpu0 = time.monotonic()
         not_ok = {a: 0 for a in ids}
         polls = 0
         replies: list[int] = []
@@ -116,7 +125,16 @@ def main() -> None:
                 if s.health is not None:
                     lateness[a] = max(lateness[a], s.health.lateness_ms)
                     not_ok[a] += not s.health.ok
+                    paces[a].append(s.health.pace)
             time.sleep(max(0.0, args.every - (time.monotonic() - t_poll)))
+        dt_cpu = time.monotonic() - t_cpu0
+
+        def cpu_pct(pid: int) -> float | None:
+            t0, t1 = cpu0.get(pid), proc_cpu_s(pid)
+            return None if t0 is None or t1 is None else 100.0 * (t1 - t0) / dt_cpu
+
+        agent_cpu = [c for c in (cpu_pct(p) for p in agent_pids.values()) if c is not None]
+        router_cpu = [c for c in (cpu_pct(p) for p in router_pids) if c is not None]
     rate = {a: (last[a][1] - first[a][1]) / (last[a][0] - first[a][0])
             for a in first if last[a][0] > first[a][0]}
     sums = {k: sum(t[k] for t in totals.values()) for k in KEYS}
@@ -129,7 +147,13 @@ def main() -> None:
         "publish_hz_median": round(statistics.median(rate.values()), 2) if rate else None,
         "publish_hz_min": round(min(rate.values()), 2) if rate else None,
         "lateness_ms_max": round(max(lateness.values(), default=0.0), 1),
+        "polls_not_ok": sum(not_ok.values()),
         "polls_not_ok_by_agent": {a: n for a, n in not_ok.items() if n},
+        "agents_paced_at_end": sum(1 for v in paces.values() if v and v[-1] > 1),
+        "pace_changes_seen": sum(sum(1 for x, y in itertools.pairwise(v) if x != y) for v in paces.values()),
+        "agent_cpu_pct_median": round(statistics.median(agent_cpu), 2) if agent_cpu else None,
+        "agent_cpu_pct_total": round(sum(agent_cpu), 1),
+        "router_cpu_pct": round(sum(router_cpu), 1),
         "per_agent": totals,
     }
     for k, v in out.items():

@@ -65,3 +65,39 @@ def test_kill_9_mid_mission_and_the_restarted_agent_resumes_its_target(swarm_fle
     )
     assert st.target_m[:2] == (0.0, 4.0) and st.cmd_id == res.cmd_id
     fleet.wait_arrived(["uav2"], timeout_s=40.0)
+
+
+@pytest.mark.timeout(120)
+def test_an_agent_whose_host_cannot_keep_up_paces_its_loop_stays_heard_and_comes_back(
+    swarm_fleet: Callable[..., SwarmFleet],
+) -> None:
+    """uav1's steps cost 30 ms of a 20 ms period for its first 12 s (SWARM_AGENT_BUSY): it slows to once
+    per tau, taking states by tick and publishing them non-express; both agents keep planning with
+    each other meanwhile; once it keeps up again it goes back to the full rate."""
+    fleet = swarm_fleet(1, positions=[(-0.75, 0.0)])
+    fleet.start("uav1", 0.75, 0.0, env={"SWARM_AGENT_BUSY": "0.03:12"})
+    fl = fleet.client
+
+    def pace_of_uav1(pace: int) -> Callable[[], object]:
+        def check() -> object:
+            st = fl.states(timeout_s=1.0).get("uav1")
+            return st if st is not None and st.health is not None and st.health.pace == pace else None
+
+        return check
+
+    paced = fleet.wait_until(pace_of_uav1(5), 20.0, "uav1's health to say paced 1/5")
+    assert paced.health.summary().endswith("paced 1/5")
+
+    def both_plan_with_each_other_while_paced() -> bool:
+        st = fl.states(timeout_s=1.0)
+        if {"uav0", "uav1"} - st.keys() or st["uav1"].health.pace != 5:
+            return False
+        return st["uav1"].seq >= paced.seq + 5 and "uav0" in st["uav1"].neighbours and "uav1" in st["uav0"].neighbours
+
+    fleet.wait_until(both_plan_with_each_other_while_paced, 10.0, "both to plan with each other while uav1 is paced")
+    fleet.wait_until(pace_of_uav1(1), 40.0, "uav1 back at the full rate (10 s of punctual wake-ups after 12 s)")
+    log = fleet.logs("uav1")
+    assert "loop at 10 Hz, states at most as often: the host cannot keep up" in log
+    assert "loop at 50 Hz, states at most as often: the host keeps up again" in log
+    st = fl.states(timeout_s=1.0)
+    assert "uav1" in st["uav0"].neighbours and "uav0" in st["uav1"].neighbours  # the callback path is back

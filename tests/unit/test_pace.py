@@ -99,6 +99,9 @@ class Agent:
     def flush(self) -> None:
         pass
 
+    def paced(self, pace: int) -> None:
+        self.core.pace = pace
+
 
 def fly(monkeypatch: pytest.MonkeyPatch, cost_s: float, seconds: float, adaptive: bool) -> Agent:
     clock = FakeClock()
