@@ -78,21 +78,28 @@ class Pace:
 
     An agent process on an overloaded host (dozens of agents on a few cores) wakes up late: its
     vehicle and its plans still keep to simulated time (the step catches up), but the wake-ups it
-    cannot afford go on costing the CPU the others need. So when more than `late_fraction` of the
-    wake-ups of a `window_s` window were late, the pace goes up one rung of `ladder` (divisors of the
-    control periods per tau, so a wake-up still falls on every plan: at 50 Hz and tau = 0.1 s, 1 or 5,
-    the large-fleet profile's 10 Hz loop). States follow the pace (one per wake-up at most), so the
-    neighbours' receive load falls with it. After `calm_s` of punctual wake-ups the pace comes down a
-    rung; a pace that has to go back up doubles `calm_s` (up to `calm_max_s`), so a host at the edge
-    does not flap.
+    cannot afford go on costing the CPU the others need. So the wake-ups are counted in windows of
+    `window_s`: when more than `late_fraction` of a window's were late, the pace goes up one rung of
+    `ladder` (divisors of the control periods per tau, so a wake-up still falls on every plan: at
+    50 Hz and tau = 0.1 s, 1 or 5, the large-fleet profile's 10 Hz loop). States follow the pace (one
+    per wake-up at most), so the neighbours' receive load falls with it.
+
+    A paced loop is rarely late (its period is longer), so coming back is judged by headroom: a
+    window is calm when at most `calm_fraction` of its wake-ups took (from when they were due to the
+    end of their step) more than `headroom` of the lower rung's period. After `calm_s` of calm
+    windows in a row the pace comes down a rung; a pace that then has to go back up doubles `calm_s`
+    (up to `calm_max_s`), so a host at the edge does not flap.
     """
 
     def __init__(
         self,
         ladder: Sequence[int],
+        period_s: float = 0.02,
         *,
         window_s: float = 2.0,
         late_fraction: float = 0.2,
+        headroom: float = 0.5,
+        calm_fraction: float = 0.05,
         calm_s: float = 10.0,
         calm_max_s: float = 160.0,
     ) -> None:
@@ -100,13 +107,15 @@ class Pace:
         if not ladder or ladder[0] != 1 or list(ladder) != sorted(set(ladder)):
             raise ValueError(f"a pace ladder rises from 1, not {list(ladder)}")
         self.ladder = tuple(ladder)
+        self.period_s = period_s
         self.window_s, self.late_fraction = window_s, late_fraction
+        self.headroom, self.calm_fraction = headroom, calm_fraction
         self.calm_s, self.calm_max_s = calm_s, calm_max_s
         self._rung = 0
         self._came_down = False  # the last change was down: going up again doubles calm_s
         self._t0: float | None = None  # start of the current window
-        self._wakeups = self._late = 0
-        self._calm_since: float | None = None  # start of the punctual run at this pace (None: late since)
+        self._wakeups = self._late = self._tight = 0
+        self._calm_windows = 0  # calm windows in a row at this pace
         self.changes = 0
 
     @property
@@ -114,32 +123,33 @@ class Pace:
         """Control periods per wake-up now."""
         return self.ladder[self._rung]
 
-    def after(self, now_s: float, late: bool) -> int:
-        """Count one wake-up (`late` or not) that ended at `now_s`; the pace for the next ones."""
+    def after(self, now_s: float, late: bool, elapsed_s: float = 0.0) -> int:
+        """Count one wake-up ending at `now_s`, `late` or not, `elapsed_s` after it was due; the next pace."""
         if self._t0 is None:
-            self._t0 = self._calm_since = now_s
+            self._t0 = now_s
         self._wakeups += 1
         self._late += late
-        if late:
-            self._calm_since = None
-        elif self._calm_since is None:
-            self._calm_since = now_s
-        if now_s - self._t0 >= self.window_s:
-            overloaded = self._late > self.late_fraction * self._wakeups
-            self._t0, self._wakeups, self._late = now_s, 0, 0
-            if overloaded and self._rung + 1 < len(self.ladder):
-                if self._came_down:
-                    self.calm_s = min(self.calm_max_s, 2.0 * self.calm_s)
-                self._rung += 1
-                self._came_down = False
-                self._calm_since = None
-                self.changes += 1
-        if self._rung > 0 and self._calm_since is not None and now_s - self._calm_since >= self.calm_s:
-            self._rung -= 1
-            self._came_down = True
-            self._calm_since = now_s
-            self._t0, self._wakeups, self._late = now_s, 0, 0
+        if self._rung > 0:
+            self._tight += elapsed_s > self.headroom * self.ladder[self._rung - 1] * self.period_s
+        if now_s - self._t0 < self.window_s:
+            return self.pace
+        n, overloaded = self._wakeups, self._late > self.late_fraction * self._wakeups
+        calm = self._rung > 0 and self._tight <= self.calm_fraction * n
+        self._t0, self._wakeups, self._late, self._tight = now_s, 0, 0, 0
+        if overloaded and self._rung + 1 < len(self.ladder):
+            if self._came_down:
+                self.calm_s = min(self.calm_max_s, 2.0 * self.calm_s)
+            self._rung += 1
+            self._came_down, self._calm_windows = False, 0
             self.changes += 1
+        elif calm:
+            self._calm_windows += 1
+            if self._calm_windows * self.window_s >= self.calm_s - 1e-9:
+                self._rung -= 1
+                self._came_down, self._calm_windows = True, 0
+                self.changes += 1
+        else:
+            self._calm_windows = 0
         return self.pace
 
 
@@ -153,7 +163,7 @@ def pace_ladder(control_rate_hz: float, tau_s: float, adaptive: bool) -> tuple[i
 
 def loop_pace(cfg: _PacedConfig) -> Pace:
     """The pace policy of an agent's loop: `Pace` over `pace_ladder` (fixed at 1 without `adaptive_pace`)."""
-    return Pace(pace_ladder(cfg.control_rate_hz, cfg.params.tau_s, cfg.adaptive_pace))
+    return Pace(pace_ladder(cfg.control_rate_hz, cfg.params.tau_s, cfg.adaptive_pace), 1.0 / cfg.control_rate_hz)
 
 
 def run_loop(stop: threading.Event, period_s: float, agents: Sequence[Stepped], pace: Pace | None = None) -> None:
@@ -179,6 +189,7 @@ def run_loop(stop: threading.Event, period_s: float, agents: Sequence[Stepped], 
             a.step(periods)
         for a in agents:
             a.flush()
+        due = next_t
         next_t += periods * period_s
         now = time.monotonic()
         lateness = now - next_t
@@ -193,7 +204,7 @@ def run_loop(stop: threading.Event, period_s: float, agents: Sequence[Stepped], 
             periods = k
             for a in agents:  # the health's lateness fades within about a second of punctual periods
                 a.core.lateness_s *= LATENESS_FADE**k
-        new_k = pace.after(now, late)
+        new_k = pace.after(now, late, now - due)
         if new_k != k:
             log.info(
                 "%s: loop at %.0f Hz, states at most as often: %s",

@@ -15,11 +15,12 @@ from agents.loop import Pace, loop_pace, pace_ladder, run_loop
 PERIOD_S = 0.02  # 50 Hz, the default control rate
 
 
-def feed(pace: Pace, t0: float, seconds: float, dt: float, late_every: int = 0) -> float:
-    """Wake-ups every `dt` from `t0` for `seconds`, every `late_every`-th one late; the last time."""
+def feed(pace: Pace, t0: float, seconds: float, dt: float, late_every: int = 0, elapsed_s: float = 0.001) -> float:
+    """Wake-ups every `dt` from `t0` for `seconds`, every `late_every`-th one late, each taking
+    `elapsed_s` from when it was due; the last time."""
     n = round(seconds / dt)
     for i in range(1, n + 1):
-        pace.after(t0 + i * dt, bool(late_every) and i % late_every == 0)
+        pace.after(t0 + i * dt, bool(late_every) and i % late_every == 0, elapsed_s)
     return t0 + n * dt
 
 
@@ -57,6 +58,18 @@ def test_an_overloaded_loop_slows_then_comes_back_and_a_flapping_host_waits_long
     t = feed(p, t, 15.0, 5 * PERIOD_S)
     assert p.pace == 5
     feed(p, t, 6.0, 5 * PERIOD_S)
+    assert p.pace == 1
+
+
+def test_a_paced_loop_without_headroom_stays_paced() -> None:
+    # Punctual at 10 Hz, but each wake-up takes 12 ms from when it was due (a long run queue): more
+    # than half the 20 ms period it would have at full rate, so it does not come back.
+    p = Pace((1, 5), PERIOD_S)
+    t = feed(p, 0.0, 2.1, PERIOD_S, late_every=2)
+    assert p.pace == 5
+    t = feed(p, t, 60.0, 5 * PERIOD_S, elapsed_s=0.012)
+    assert (p.pace, p.changes) == (5, 1)
+    feed(p, t, 12.0, 5 * PERIOD_S, elapsed_s=0.004)  # the host freed up
     assert p.pace == 1
 
 
@@ -109,7 +122,7 @@ def fly(monkeypatch: pytest.MonkeyPatch, cost_s: float, seconds: float, adaptive
     monkeypatch.setattr(loop.gc, "freeze", lambda: None)
     stop = threading.Event()
     agent = Agent(clock, stop, clock.t + seconds, cost_s)
-    run_loop(stop, PERIOD_S, [agent], Pace(pace_ladder(50.0, 0.1, adaptive)))
+    run_loop(stop, PERIOD_S, [agent], Pace(pace_ladder(50.0, 0.1, adaptive), PERIOD_S))
     return agent
 
 
@@ -122,8 +135,8 @@ def test_a_loop_whose_step_costs_more_than_its_period_slows_to_once_per_tau_and_
     paced = fly(monkeypatch, 0.025, 30.0, adaptive=True)
     assert fixed.core.pace == 1 and fixed.core.deadline_misses > 0.9 * fixed.wakeups
     assert paced.core.pace == 5
-    # late only while it tries the full rate again (after 10 s, then 20 s, of punctual wake-ups)
-    assert paced.core.deadline_misses < 0.3 * fixed.core.deadline_misses
+    # late only until it paced itself: 25 ms per wake-up leaves no headroom for the full rate
+    assert paced.core.deadline_misses < 0.1 * fixed.core.deadline_misses
     assert paced.wakeups < 0.6 * fixed.wakeups
     for a in (fixed, paced):  # simulated time stays real time: the periods stepped cover the 30 s
         assert a.periods * PERIOD_S == pytest.approx(30.0, abs=0.2)
