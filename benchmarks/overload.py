@@ -102,6 +102,7 @@ def main() -> None:
         last: dict[str, tuple[float, int]] = {}
         lateness = {a: 0.0 for a in ids}
         paces: dict[str, list[int]] = {a: [] for a in ids}
+        reasons = dict.fromkeys(("late", "lost", "slowed", "loop_late"), 0)  # agent-polls not ok, by cause
         agent_pids = {a: fleet.agent(a).pid for a in ids}
         router_pids = [pid for pid in fleet.running() if pid not in agent_pids.values()]
         cpu0 = {pid: proc_cpu_s(pid) for pid in [*agent_pids.values(), *router_pids]}
@@ -125,6 +126,10 @@ def main() -> None:
                 if s.health is not None:
                     lateness[a] = max(lateness[a], s.health.lateness_ms)
                     not_ok[a] += not s.health.ok
+                    h = s.health
+                    for why, bad in (("late", h.late > 0), ("lost", h.lost > 0), ("slowed", h.speed < 1.0),
+                                     ("loop_late", h.lateness_ms > 20.0)):
+                        reasons[why] += bad
                     paces[a].append(s.health.pace)
             time.sleep(max(0.0, args.every - (time.monotonic() - t_poll)))
         dt_cpu = time.monotonic() - t_cpu0
@@ -133,7 +138,10 @@ def main() -> None:
             t0, t1 = cpu0.get(pid), proc_cpu_s(pid)
             return None if t0 is None or t1 is None else 100.0 * (t1 - t0) / dt_cpu
 
-        agent_cpu = [c for c in (cpu_pct(p) for p in agent_pids.values()) if c is not None]
+        cpu_by_agent = {a: cpu_pct(p) for a, p in agent_pids.items()}
+        agent_cpu = [c for c in cpu_by_agent.values() if c is not None]
+        paced_cpu = [c for a, c in cpu_by_agent.items() if c is not None and paces[a] and paces[a][-1] > 1]
+        full_cpu = [c for a, c in cpu_by_agent.items() if c is not None and paces[a] and paces[a][-1] == 1]
         router_cpu = [c for c in (cpu_pct(p) for p in router_pids) if c is not None]
     rate = {a: (last[a][1] - first[a][1]) / (last[a][0] - first[a][0])
             for a in first if last[a][0] > first[a][0]}
@@ -149,10 +157,13 @@ def main() -> None:
         "lateness_ms_max": round(max(lateness.values(), default=0.0), 1),
         "polls_not_ok": sum(not_ok.values()),
         "polls_not_ok_by_agent": {a: n for a, n in not_ok.items() if n},
+        "polls_not_ok_because": reasons,
         "agents_paced_at_end": sum(1 for v in paces.values() if v and v[-1] > 1),
         "pace_changes_seen": sum(sum(1 for x, y in itertools.pairwise(v) if x != y) for v in paces.values()),
         "agent_cpu_pct_median": round(statistics.median(agent_cpu), 2) if agent_cpu else None,
         "agent_cpu_pct_total": round(sum(agent_cpu), 1),
+        "agent_cpu_pct_median_paced": round(statistics.median(paced_cpu), 2) if paced_cpu else None,
+        "agent_cpu_pct_median_full_rate": round(statistics.median(full_cpu), 2) if full_cpu else None,
         "router_cpu_pct": round(sum(router_cpu), 1),
         "per_agent": totals,
     }
