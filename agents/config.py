@@ -79,6 +79,12 @@ class AgentConfig(BaseModel):
         description="while the host cannot keep up (a fifth of the loop's wake-ups late), wake up less often: "
         "down to once per tau, with states at most as often (agents.loop.Pace, docs/network.md)",
     )
+    pace_load: float = Field(
+        1.0,
+        gt=0,
+        description="with adaptive_pace, the host's load per core at which every agent of it paces (it comes "
+        "back below 0.7 of it, with headroom); inf: by the loop's own lateness alone",
+    )
     takeoff_z_m: float = Field(1.0, gt=0, le=100, description="altitude after takeoff [m]")
     auto_takeoff: bool = Field(True, description="take off at start (else wait for a takeoff command)")
     climb_rate_mps: float = Field(0.8, gt=0, le=5, description="vertical speed of the z reference")

@@ -9,17 +9,19 @@ from __future__ import annotations
 import gc
 import logging
 import math
+import os
 import signal
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Protocol
 
 from agents.footprint import release_compiler_pages
 
 log = logging.getLogger("swarm.agent")
 
+LOAD_LOW = 0.7  # a paced loop comes back only below this share of AgentConfig.pace_load
 LATENESS_FADE = 0.95  # per punctual period: a late period's lateness fades to a tenth in ~45 periods
 
 
@@ -46,6 +48,8 @@ class _PacedConfig(Protocol):
     def control_rate_hz(self) -> float: ...
     @property
     def adaptive_pace(self) -> bool: ...
+    @property
+    def pace_load(self) -> float: ...
     @property
     def params(self) -> _Params: ...
 
@@ -84,11 +88,18 @@ class Pace:
     50 Hz and tau = 0.1 s, 1 or 5, the large-fleet profile's 10 Hz loop). States follow the pace (one
     per wake-up at most), so the neighbours' receive load falls with it.
 
+    A loop can keep up on a host that cannot: the scheduler favours processes that sleep, so on a
+    host whose run queue is longer than its cores some agents stay punctual at the full rate while
+    their CPU makes every other agent late. So with `load` (the host's load per core, `host_load`),
+    a window also goes up when the load is at least `load_high`: every agent of the host then paces,
+    at once. (60 agents on 2 cores: paced by lateness alone, 21 stayed at the full rate and the
+    host stayed saturated; all paced, the fleet used 1.15 of its 2 cores.)
+
     A paced loop is rarely late (its period is longer), so coming back is judged by headroom: a
     window is calm when at most `calm_fraction` of its wake-ups took (from when they were due to the
-    end of their step) more than `headroom` of the lower rung's period. After `calm_s` of calm
-    windows in a row the pace comes down a rung; a pace that then has to go back up doubles `calm_s`
-    (up to `calm_max_s`), so a host at the edge does not flap.
+    end of their step) more than `headroom` of the lower rung's period, and the load is below
+    `load_low`. After `calm_s` of calm windows in a row the pace comes down a rung; a pace that then
+    has to go back up doubles `calm_s` (up to `calm_max_s`), so a host at the edge does not flap.
     """
 
     def __init__(
@@ -102,6 +113,9 @@ class Pace:
         calm_fraction: float = 0.05,
         calm_s: float = 10.0,
         calm_max_s: float = 160.0,
+        load: Callable[[], float] | None = None,
+        load_high: float = 1.0,
+        load_low: float = 0.7,
     ) -> None:
         """`ladder`: the paces allowed, the first 1 (an adaptive loop) or only (1,) (a fixed one)."""
         if not ladder or ladder[0] != 1 or list(ladder) != sorted(set(ladder)):
@@ -111,12 +125,14 @@ class Pace:
         self.window_s, self.late_fraction = window_s, late_fraction
         self.headroom, self.calm_fraction = headroom, calm_fraction
         self.calm_s, self.calm_max_s = calm_s, calm_max_s
+        self.load, self.load_high, self.load_low = load, load_high, load_low
         self._rung = 0
         self._came_down = False  # the last change was down: going up again doubles calm_s
         self._t0: float | None = None  # start of the current window
         self._wakeups = self._late = self._tight = 0
         self._calm_windows = 0  # calm windows in a row at this pace
         self.changes = 0
+        self.why = ""  # what the last window saw (for the log of a change)
 
     @property
     def pace(self) -> int:
@@ -133,9 +149,17 @@ class Pace:
             self._tight += elapsed_s > self.headroom * self.ladder[self._rung - 1] * self.period_s
         if now_s - self._t0 < self.window_s:
             return self.pace
-        n, overloaded = self._wakeups, self._late > self.late_fraction * self._wakeups
+        n, late = self._wakeups, self._late
+        overloaded = late > self.late_fraction * n
         calm = self._rung > 0 and self._tight <= self.calm_fraction * n
+        load = self.load() if self.load is not None else None
+        if load is not None:
+            overloaded = overloaded or load >= self.load_high
+            calm = calm and load < self.load_low
         self._t0, self._wakeups, self._late, self._tight = now_s, 0, 0, 0
+        self.why = f"{late} of {n} wake-ups late in {self.window_s:g} s" + (
+            "" if load is None else f", host load {load:.2f} per core"
+        )
         if overloaded and self._rung + 1 < len(self.ladder):
             if self._came_down:
                 self.calm_s = min(self.calm_max_s, 2.0 * self.calm_s)
@@ -161,9 +185,25 @@ def pace_ladder(control_rate_hz: float, tau_s: float, adaptive: bool) -> tuple[i
     return tuple(k for k in range(1, per_tau + 1) if per_tau % k == 0)
 
 
+def host_load() -> float:
+    """The host's 1-minute load average per core this process may run on (0 where it cannot be read)."""
+    try:
+        return os.getloadavg()[0] / max(1, len(os.sched_getaffinity(0)))
+    except (OSError, AttributeError):
+        return 0.0
+
+
 def loop_pace(cfg: _PacedConfig) -> Pace:
     """The pace policy of an agent's loop: `Pace` over `pace_ladder` (fixed at 1 without `adaptive_pace`)."""
-    return Pace(pace_ladder(cfg.control_rate_hz, cfg.params.tau_s, cfg.adaptive_pace), 1.0 / cfg.control_rate_hz)
+    ladder = pace_ladder(cfg.control_rate_hz, cfg.params.tau_s, cfg.adaptive_pace)
+    by_load = math.isfinite(cfg.pace_load)
+    return Pace(
+        ladder,
+        1.0 / cfg.control_rate_hz,
+        load=host_load if by_load else None,
+        load_high=cfg.pace_load,
+        load_low=LOAD_LOW * cfg.pace_load,
+    )
 
 
 def run_loop(stop: threading.Event, period_s: float, agents: Sequence[Stepped], pace: Pace | None = None) -> None:
@@ -207,10 +247,11 @@ def run_loop(stop: threading.Event, period_s: float, agents: Sequence[Stepped], 
         new_k = pace.after(now, late, now - due)
         if new_k != k:
             log.info(
-                "%s: loop at %.0f Hz, states at most as often: %s",
+                "%s: loop at %.0f Hz, states at most as often: %s (%s)",
                 ", ".join(a.cfg.id for a in agents),
                 1.0 / (new_k * period_s),
                 "the host cannot keep up" if new_k > k else "the host keeps up again",
+                pace.why,
             )
             for a in agents:
                 a.paced(new_k)

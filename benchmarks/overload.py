@@ -27,7 +27,7 @@ and of the router over the watch window (% of one core). Do not run this with
 60 agents on a machine that is doing something else: the measurement is of overload by the fleet
 itself. Writes benchmarks/results/overload.json.
 
-    python benchmarks/overload.py [--agents 60] [--seconds 60] [--every 2] [--target X,Y]
+    python benchmarks/overload.py [--agents 60] [--seconds 60] [--every 2] [--target X,Y] [--set FIELD=VALUE]
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ import math
 import statistics
 import tempfile
 import time
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -85,12 +86,19 @@ def main() -> None:
     ap.add_argument("--margin", type=float, default=0.3, help="pairs within range_m minus this are counted [m]")
     ap.add_argument("--target", default=None, help="X,Y: a fleet target sent once all fly (default: hover)")
     ap.add_argument("--timeout", type=float, default=300.0, help="seconds for all agents to be flying")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="an AgentConfig field for every agent, as TOML (e.g. adaptive_pace=false); repeatable")
     add_out_option(ap, "overload")
     args = ap.parse_args()
     range_m = PlannerParams().range_m - args.margin
     out: dict[str, Any] = {"meta": run_meta(), "agents": args.agents, "seconds": args.seconds,
                            "range_counted_m": range_m, "target": args.target}
-    with tempfile.TemporaryDirectory(prefix="overload-") as tmp, SwarmFleet(Path(tmp), router=True) as fleet:
+    config = {k.strip(): tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in args.set)}
+    out["agent_config"] = config
+    with (
+        tempfile.TemporaryDirectory(prefix="overload-") as tmp,
+        SwarmFleet(Path(tmp), router=True, config=config or None) as fleet,
+    ):
         t_start = time.monotonic()
         ids = fleet.start_fleet(args.agents, timeout_s=args.timeout)
         out["all_flying_s"] = round(time.monotonic() - t_start, 1)

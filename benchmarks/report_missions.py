@@ -158,4 +158,22 @@ def render_overload(data: Any) -> list[str]:
          f"{num(dig(data, 'publish_hz_median'))} / {num(dig(data, 'publish_hz_min'))}"],
         ["loop lateness ms, worst", num(dig(data, "lateness_ms_max"))],
     ]
+    if dig(data, "polls_not_ok") is not None:  # figures of the paced loop
+        why = dig(data, "polls_not_ok_because") or {}
+        n_polls = (dig(data, "polls") or 0) * (dig(data, "agents") or 0)
+        rows[1:1] = [
+            ["seconds until all flew", num(dig(data, "all_flying_s"))],
+            ["states in a poll's reply, fewest", num(dig(data, "states_per_poll_min"))],
+        ]
+        rows += [
+            ["agent-polls whose health was not ok, of all", f"{num(dig(data, 'polls_not_ok'))} of {num(n_polls)}"],
+            ["... because: late neighbour / lost / slowed / loop late",
+             " / ".join(num(why.get(k)) for k in ("late", "lost", "slowed", "loop_late"))],
+            ["agents paced (loop once per tau) at the end", num(dig(data, "agents_paced_at_end"))],
+            ["CPU % of one core per agent, median: all / paced / full rate",
+             f"{num(dig(data, 'agent_cpu_pct_median'))} / {num(dig(data, 'agent_cpu_pct_median_paced'))} / "
+             f"{num(dig(data, 'agent_cpu_pct_median_full_rate'))}"],
+            ["CPU % of one core: all agents / router",
+             f"{num(dig(data, 'agent_cpu_pct_total'))} / {num(dig(data, 'router_cpu_pct'))}"],
+        ]
     return table(["", ""], rows)

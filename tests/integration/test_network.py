@@ -7,6 +7,7 @@ Every fleet comes from the package's own pytest plugin (`swarm_fleet`, swarm/tes
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -73,8 +74,9 @@ def test_an_agent_whose_host_cannot_keep_up_paces_its_loop_stays_heard_and_comes
 ) -> None:
     """uav1's steps cost 30 ms of a 20 ms period for its first 12 s (SWARM_AGENT_BUSY): it slows to once
     per tau, taking states by tick and publishing them non-express; both agents keep planning with
-    each other meanwhile; once it keeps up again it goes back to the full rate."""
-    fleet = swarm_fleet(1, positions=[(-0.75, 0.0)])
+    each other meanwhile; once it keeps up again it goes back to the full rate. The pace follows the
+    loop's own lateness here (pace_load = inf): the host's load is another test's business."""
+    fleet = swarm_fleet(1, positions=[(-0.75, 0.0)], config={"pace_load": math.inf})
     fleet.start("uav1", 0.75, 0.0, env={"SWARM_AGENT_BUSY": "0.03:12"})
     fl = fleet.client
 
@@ -95,9 +97,9 @@ def test_an_agent_whose_host_cannot_keep_up_paces_its_loop_stays_heard_and_comes
         return st["uav1"].seq >= paced.seq + 5 and "uav0" in st["uav1"].neighbours and "uav1" in st["uav0"].neighbours
 
     fleet.wait_until(both_plan_with_each_other_while_paced, 10.0, "both to plan with each other while uav1 is paced")
-    fleet.wait_until(pace_of_uav1(1), 40.0, "uav1 back at the full rate (10 s of punctual wake-ups after 12 s)")
+    fleet.wait_until(pace_of_uav1(1), 60.0, "uav1 back at the full rate (10 s with headroom after its first 12 s)")
     log = fleet.logs("uav1")
-    assert "loop at 10 Hz, states at most as often: the host cannot keep up" in log
-    assert "loop at 50 Hz, states at most as often: the host keeps up again" in log
+    assert "loop at 10 Hz, states at most as often: the host cannot keep up (" in log
+    assert "loop at 50 Hz, states at most as often: the host keeps up again (" in log
     st = fl.states(timeout_s=1.0)
     assert "uav1" in st["uav0"].neighbours and "uav0" in st["uav1"].neighbours  # the callback path is back

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import threading
 from dataclasses import dataclass, field
 from types import SimpleNamespace
@@ -33,6 +34,8 @@ def test_the_ladder_is_the_divisors_of_the_periods_per_tau() -> None:
     assert pace_ladder(50.0, 0.1, False) == (1,)
     assert loop_pace(AgentConfig(id="a")).ladder == (1, 5)
     assert loop_pace(AgentConfig(id="a", adaptive_pace=False)).ladder == (1,)
+    assert loop_pace(AgentConfig(id="a")).load is not None
+    assert loop_pace(AgentConfig(id="a", pace_load=math.inf)).load is None
     with pytest.raises(ValueError, match="rises from 1"):
         Pace((2, 5))
 
@@ -70,6 +73,19 @@ def test_a_paced_loop_without_headroom_stays_paced() -> None:
     t = feed(p, t, 60.0, 5 * PERIOD_S, elapsed_s=0.012)
     assert (p.pace, p.changes) == (5, 1)
     feed(p, t, 12.0, 5 * PERIOD_S, elapsed_s=0.004)  # the host freed up
+    assert p.pace == 1
+
+
+def test_a_host_whose_run_queue_is_longer_than_its_cores_paces_every_punctual_loop_until_it_frees_up() -> None:
+    load = [1.6]
+    p = Pace((1, 5), PERIOD_S, load=lambda: load[0], load_high=1.0, load_low=0.7)
+    t = feed(p, 0.0, 2.1, PERIOD_S)  # punctual, yet the host has 1.6 runnable per core
+    assert p.pace == 5 and "host load 1.60 per core" in p.why
+    load[0] = 0.9  # headroom, but the load is not below 0.7: stays
+    t = feed(p, t, 30.0, 5 * PERIOD_S)
+    assert p.pace == 5
+    load[0] = 0.5
+    feed(p, t, 10.5, 5 * PERIOD_S)
     assert p.pace == 1
 
 
