@@ -25,9 +25,11 @@ the last poll), its worst loop lateness, how often its health was not ok and its
 per wake-up: 5 when its loop slowed because the host could not keep up), and the CPU of the agents
 and of the router over the watch window (% of one core). Do not run this with
 60 agents on a machine that is doing something else: the measurement is of overload by the fleet
-itself. Writes benchmarks/results/overload.json.
+itself. `--compare adaptive_pace=false` runs the same fleet again with those fields after the first
+run (one fleet at a time), for a side-by-side in one JSON. Writes benchmarks/results/overload.json.
 
     python benchmarks/overload.py [--agents 60] [--seconds 60] [--every 2] [--target X,Y] [--set FIELD=VALUE]
+                                  [--compare FIELD=VALUE]
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ from harness import add_out_option, run_meta, write_json
 from procstat import proc_cpu_s
 
 from swarm.params import PlannerParams
+from swarm.testing import WaitTimeout
 from swarm.testing.harness import SwarmFleet
 
 KEYS = ("in_range", "planned", "missed", "flagged", "silent", "silent_heard", "unheard")
@@ -78,6 +81,17 @@ def classify(states: dict[str, Any], stats: dict[str, dict[str, Any]], range_m: 
     return out
 
 
+def parse_settings(items: list[str]) -> dict[str, Any]:
+    """`FIELD=VALUE` items (VALUE in TOML) as a dict of AgentConfig fields."""
+    out = {}
+    for kv in items:
+        field, sep, value = kv.partition("=")
+        if not sep:
+            raise SystemExit(f"overload.py: {kv!r} is not FIELD=VALUE")
+        out[field.strip()] = tomllib.loads(f"v = {value}")["v"]
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--agents", type=int, default=60)
@@ -88,20 +102,44 @@ def main() -> None:
     ap.add_argument("--timeout", type=float, default=300.0, help="seconds for all agents to be flying")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="an AgentConfig field for every agent, as TOML (e.g. adaptive_pace=false); repeatable")
+    ap.add_argument("--compare", action="append", default=[], metavar="FIELD=VALUE",
+                    help="then the same run with these fields too (e.g. adaptive_pace=false), side by side; "
+                         "repeatable")
     add_out_option(ap, "overload")
     args = ap.parse_args()
+    config = parse_settings(args.set)
+    out: dict[str, Any] = {"meta": run_meta(), **measure(args, config)}
+    if args.compare:
+        out["compared"] = measure(args, config | parse_settings(args.compare))
+    for k, v in out.items():
+        if k not in ("meta", "per_agent", "polls_not_ok_by_agent", "compared"):
+            print(f"{k:30} {v}")
+    for k, v in out.get("compared", {}).items():
+        if k not in ("per_agent", "polls_not_ok_by_agent"):
+            print(f"compared {k:21} {v}")
+    print(f"wrote {write_json(args.out, out)}")
+
+
+def measure(args: argparse.Namespace, config: dict[str, Any]) -> dict[str, Any]:
+    """One run: the fleet of `args.agents` with the AgentConfig fields `config`, watched for `args.seconds`."""
     range_m = PlannerParams().range_m - args.margin
-    out: dict[str, Any] = {"meta": run_meta(), "agents": args.agents, "seconds": args.seconds,
-                           "range_counted_m": range_m, "target": args.target}
-    config = {k.strip(): tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in args.set)}
-    out["agent_config"] = config
+    out: dict[str, Any] = {"agents": args.agents, "seconds": args.seconds, "range_counted_m": range_m,
+                           "target": args.target, "agent_config": config}
+    print(f"{args.agents} agents, agent config {config or 'default'}: starting", flush=True)
     with (
         tempfile.TemporaryDirectory(prefix="overload-") as tmp,
         SwarmFleet(Path(tmp), router=True, config=config or None) as fleet,
     ):
         t_start = time.monotonic()
-        ids = fleet.start_fleet(args.agents, timeout_s=args.timeout)
+        try:
+            ids = fleet.start_fleet(args.agents, timeout_s=args.timeout)
+        except WaitTimeout as exc:  # recorded as the run's outcome: a fleet the operator cannot see start
+            seen = fleet.client.members(timeout_s=2.0)
+            out["error"] = f"not all {args.agents} flying within {args.timeout:g} s ({len(seen)} members seen)"
+            print(f"{out['error']}\n{str(exc)[:2000]}", flush=True)
+            return out
         out["all_flying_s"] = round(time.monotonic() - t_start, 1)
+        print(f"all {len(ids)} flying after {out['all_flying_s']} s; watching for {args.seconds:g} s", flush=True)
         if args.target:
             x, y = (float(v) for v in args.target.split(","))
             out["target_acknowledged"] = fleet.client.set_target(x, y, wait_s=10.0).ok
@@ -175,10 +213,7 @@ def main() -> None:
         "router_cpu_pct": round(sum(router_cpu), 1),
         "per_agent": totals,
     }
-    for k, v in out.items():
-        if k not in ("meta", "per_agent", "polls_not_ok_by_agent"):
-            print(f"{k:26} {v}")
-    print(f"wrote {write_json(args.out, out)}")
+    return out
 
 
 if __name__ == "__main__":

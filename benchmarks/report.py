@@ -27,6 +27,7 @@ from report_headline import (
     goals_row,
     lockstep_row,
     network_row,
+    overload_row,
     paper_rows,
     planner_row,
     record_row,
@@ -250,6 +251,8 @@ def headline_rows(results_dir: Path = RESULTS_DIR) -> list[tuple[str, str, str]]
         ("bad network: paper-4.4 and a 16-agent circle swap", network_row(load(results_dir, "bench_network.json")),
          "bench_network.json"),
         ("soak: kill -9, restarts and commands", soak_row(load(results_dir, "soak.json")), "soak.json"),
+        ("overload: 60 agents started by hand on one host", overload_row(load(results_dir, "overload.json")),
+         "overload.json"),
     ]
     return [(what, NOT_RUN if result is None else result, anchors[name]) for what, result, name in rows]
 

@@ -187,6 +187,25 @@ def network_row(net: Any) -> str | None:
     return out
 
 
+def overload_row(ov: Any) -> str | None:
+    if not isinstance(ov, dict) or ov.get("polls_not_ok") is None:
+        return None
+    n = (ov.get("polls") or 0) * (ov.get("agents") or 0)
+    row = (f"{num(ov.get('agents'))} agent processes, default settings, one router, 2 cores: "
+           f"{num(ov.get('agents_paced_at_end'))} paced to 10 Hz, {num(ov.get('polls_not_ok'))} of {num(n)} "
+           f"agent-polls not ok, fewest states in a poll {num(ov.get('states_per_poll_min'))}, "
+           f"{num(ov.get('agent_cpu_pct_median'))} % of a core per agent")
+    cmp = ov.get("compared")
+    if isinstance(cmp, dict):
+        if cmp.get("error"):
+            row += f"; with {cmp.get('agent_config')}: {cmp['error']}"
+        else:
+            m = (cmp.get("polls") or 0) * (cmp.get("agents") or 0)
+            row += (f"; with {cmp.get('agent_config')}: {num(cmp.get('polls_not_ok'))} of {num(m)} not ok, "
+                    f"fewest states {num(cmp.get('states_per_poll_min'))}")
+    return row
+
+
 def soak_row(soak: Any) -> str | None:
     if not isinstance(soak, dict) or soak.get("agents") is None:
         return None
