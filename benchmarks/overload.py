@@ -195,6 +195,7 @@ def measure(args: argparse.Namespace, config: dict[str, Any]) -> dict[str, Any]:
     out |= {
         "polls": polls,
         "states_per_poll_min": min(replies, default=0),
+        "states_per_poll_median": statistics.median(replies) if replies else None,
         **sums,
         "agents_silent_heard": sorted(a for a, t in totals.items() if t["silent_heard"]),
         "agents_flagged": sorted(a for a, t in totals.items() if t["flagged"]),

@@ -186,7 +186,9 @@ SECTIONS = [
         "Agent processes with default settings started at once behind one `swarm router` on one host, as a user "
         "starts them by hand: per poll, the pairs within range in which an agent planned without the other, and "
         "whether its health said so (late or lost); an agent that planned without a neighbour it had heard of "
-        "and said nothing is the failure counted.",
+        "and said nothing is the failure counted. The loops pace themselves on such a host (once per tau, "
+        "`docs/network.md`); `--compare adaptive_pace=false` runs the same fleet at the fixed 50 Hz right after, "
+        "side by side.",
         render_overload,
     ),
 ]

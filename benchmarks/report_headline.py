@@ -187,6 +187,14 @@ def network_row(net: Any) -> str | None:
     return out
 
 
+def config_text(cfg: Any) -> str:
+    """AgentConfig fields as TOML would write them: `adaptive_pace = false`."""
+    def val(v: Any) -> str:
+        return ("true" if v else "false") if isinstance(v, bool) else repr(v)
+
+    return ", ".join(f"{k} = {val(v)}" for k, v in (cfg or {}).items()) or "the defaults"
+
+
 def overload_row(ov: Any) -> str | None:
     if not isinstance(ov, dict) or ov.get("polls_not_ok") is None:
         return None
@@ -198,11 +206,12 @@ def overload_row(ov: Any) -> str | None:
     cmp = ov.get("compared")
     if isinstance(cmp, dict):
         if cmp.get("error"):
-            row += f"; with {cmp.get('agent_config')}: {cmp['error']}"
+            row += f"; with {config_text(cmp.get('agent_config'))}: {cmp['error']}"
         else:
-            m = (cmp.get("polls") or 0) * (cmp.get("agents") or 0)
-            row += (f"; with {cmp.get('agent_config')}: {num(cmp.get('polls_not_ok'))} of {num(m)} not ok, "
-                    f"fewest states {num(cmp.get('states_per_poll_min'))}")
+            row += (f"; with {config_text(cmp.get('agent_config'))}: all flying after {num(cmp.get('all_flying_s'))} s "
+                    f"(paced: {num(ov.get('all_flying_s'))} s), states in a poll median "
+                    f"{num(cmp.get('states_per_poll_median'))}, fewest {num(cmp.get('states_per_poll_min'))}, "
+                    f"{num(cmp.get('polls_not_ok'))} of the states seen not ok")
     return row
 
 

@@ -8,6 +8,7 @@ from collections import Counter
 from typing import Any
 
 from report_format import dig, num, pct, rows_of, table
+from report_headline import config_text
 
 
 def _commands(data: Any) -> list[str]:
@@ -143,7 +144,9 @@ def render_soak(data: Any) -> list[str]:
     return out
 
 
-def render_overload(data: Any) -> list[str]:
+def _overload_rows(data: Any) -> list[list[str]]:
+    if dig(data, "error"):
+        return [["outcome", str(dig(data, "error"))]]
     rows = [
         ["agents, seconds watched, polls", f"{num(dig(data, 'agents'))}, {num(dig(data, 'seconds'))}, "
          f"{num(dig(data, 'polls'))}"],
@@ -160,20 +163,28 @@ def render_overload(data: Any) -> list[str]:
     ]
     if dig(data, "polls_not_ok") is not None:  # figures of the paced loop
         why = dig(data, "polls_not_ok_because") or {}
-        n_polls = (dig(data, "polls") or 0) * (dig(data, "agents") or 0)
         rows[1:1] = [
             ["seconds until all flew", num(dig(data, "all_flying_s"))],
-            ["states in a poll's reply, fewest", num(dig(data, "states_per_poll_min"))],
+            ["states in a poll's reply, median / fewest",
+             f"{num(dig(data, 'states_per_poll_median'))} / {num(dig(data, 'states_per_poll_min'))}"],
         ]
         rows += [
-            ["agent-polls whose health was not ok, of all", f"{num(dig(data, 'polls_not_ok'))} of {num(n_polls)}"],
+            ["states seen whose health was not ok", num(dig(data, "polls_not_ok"))],
             ["... because: late neighbour / lost / slowed / loop late",
              " / ".join(num(why.get(k)) for k in ("late", "lost", "slowed", "loop_late"))],
             ["agents paced (loop once per tau) at the end", num(dig(data, "agents_paced_at_end"))],
-            ["CPU % of one core per agent, median: all / paced / full rate",
-             f"{num(dig(data, 'agent_cpu_pct_median'))} / {num(dig(data, 'agent_cpu_pct_median_paced'))} / "
-             f"{num(dig(data, 'agent_cpu_pct_median_full_rate'))}"],
+            ["CPU % of one core per agent, median", num(dig(data, "agent_cpu_pct_median"))],
             ["CPU % of one core: all agents / router",
              f"{num(dig(data, 'agent_cpu_pct_total'))} / {num(dig(data, 'router_cpu_pct'))}"],
         ]
-    return table(["", ""], rows)
+    return rows
+
+
+def render_overload(data: Any) -> list[str]:
+    rows = _overload_rows(data)
+    cmp = dig(data, "compared")
+    if not isinstance(cmp, dict):
+        return table(["", ""], rows)
+    other = dict((r[0], r[1]) for r in _overload_rows(cmp))
+    head = ["", "default (paced)", config_text(cmp.get("agent_config"))]
+    return table(head, [[r[0], r[1], other.get(r[0], "-")] for r in rows])
