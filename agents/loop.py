@@ -93,7 +93,7 @@ class Pace:
     their CPU makes every other agent late. So with `load` (the host's load per core, `host_load`),
     a window also goes up when the load is at least `load_high`: every agent of the host then paces,
     at once. (60 agents on 2 cores: paced by lateness alone, 21 stayed at the full rate and the
-    host stayed saturated; all paced, the fleet used 1.15 of its 2 cores.)
+    host stayed saturated; all paced, the fleet used 1.33 of its 2 cores, benchmarks/overload.py.)
 
     A paced loop is rarely late (its period is longer), so coming back is judged by headroom: a
     window is calm when at most `calm_fraction` of its wake-ups took (from when they were due to the
