@@ -11,6 +11,7 @@ drained after, so that they cost one round trip between them.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable
 
 from agents.config import AgentConfig
@@ -86,6 +87,7 @@ def adopt_mission(
     if votes:
         key, data = max(votes, key=lambda kd: votes[kd])
         core.handle_command(key, data, now())
+        core.last_fleet_cmd_s = -math.inf  # taken at the join, issued earlier: the states we hear show what followed
         if core.cmd_id is not None:
             log.info("%s: adopted the fleet command in force (%s)", agent_id, keys.last_chunk(key))
 
@@ -117,9 +119,9 @@ def answer(
     if kind == "fleet_cmd":  # the fleet command in force, for a late joiner
         last = core.last_fleet_cmd
         return [(last[0], last[1], CMD_ENCODING)] if last is not None and keys.intersects(q.key, last[0]) else []
-    if kind == "mission":  # the last state we heard of the agent asked about, if we remember it
+    if kind == "mission":  # the last state we heard of the agent asked about, unless older than the fleet command
         agent = q.key.split("/")[-2]
-        msg = core.remembered(agent) if keys.NAME_RE.fullmatch(agent) else None
+        msg = core.mission_of(agent) if keys.NAME_RE.fullmatch(agent) else None
         key = keys.mission_key(fleet, agent) if msg is not None else ""
         return [(key, encode(msg), STATE_ENCODING)] if msg is not None else []
     brief = "brief" in q.parameters  # `...stats?brief`: counters only, no sample lists
