@@ -61,8 +61,8 @@ TAKEOFF_TOL_M = 0.1  # `takeoff` becomes `flying` within this of the takeoff alt
 _SEEN_CMDS = 256  # how many recent cmd_ids are remembered for idempotence
 PLAN_TIMES_KEPT = 20_000  # plan durations kept for statistics (a bounded memory)
 MISSION_KEEP_S = 300.0  # a departed peer's last state is remembered this long, for its restart (docs/network.md)
-# A state received this long after a fleet command shows it if its sender took it: 5 periods of a
-# paced loop's states, and the transit.
+# A state sent this long after a fleet command reached us shows it if its sender took it: the sender
+# takes it at its next tick (0.1 s apart when paced), and may run late.
 CMD_SHOWN_S = 0.5
 
 
@@ -137,7 +137,8 @@ class AgentCore:
         self.last_fleet_cmd_s = -math.inf  # when it reached us (our clock)
         self._last_fleet_cmd_id: str | None = None
         self.last_heard: dict[str, StateMsg] = {}  # each peer's newest state, kept after it departs
-        self.last_heard_s: dict[str, float] = {}  # when we received it (our clock)
+        self.last_heard_sent_s: dict[str, float] = {}  # when it was sent, on our clock (received - transit)
+        self._showed_fleet_cmd: set[str] = set()  # peers a state of which showed the fleet command in force
         self._departed: dict[str, float] = {}  # departed peer -> when (its last state is forgotten later)
         self._lost: dict[str, float] = {}  # peer gone from liveliness while it flew near -> when (docs/network.md)
         self._pos = self.vehicle.pos_w
@@ -175,7 +176,9 @@ class AgentCore:
             transit_s = min(max(transit_s, 0.0), self.cfg.max_transit_s)
             if self.table.update(msg, now_s, transit_s, peer_lag_s(msg.health, self.cfg.keep_s)):
                 self.last_heard[msg.id] = msg
-                self.last_heard_s[msg.id] = now_s
+                self.last_heard_sent_s[msg.id] = now_s - transit_s
+                if msg.cmd_id is not None and msg.cmd_id == self._last_fleet_cmd_id:
+                    self._showed_fleet_cmd.add(msg.id)
                 lost_at = self._lost.get(msg.id) if self._lost else None
                 if lost_at is not None and now_s - lost_at > self.cfg.stale_s:  # heard again: it is back
                     self._lost.pop(msg.id, None)
@@ -191,18 +194,20 @@ class AgentCore:
         """The state a restarted `agent_id` takes its mission from: its newest, unless it may predate the command.
 
         None when the state we remember may predate the fleet command in force: the restarted agent
-        then takes that command, which every agent answers with.
-        An agent killed just after a fleet command has acknowledged it, but its states showing the
-        command may not have reached us yet; handing back the older state would send it to the
-        previous target. So a state that shows another command and reached us less than
-        `CMD_SHOWN_S` after the fleet command did is not handed back. A state received later than
-        that and showing another command had the fleet command behind it: a command to that agent
-        alone came after, and the state is handed back.
+        then takes that command, which every agent answers with. An agent killed just after a fleet
+        command has acknowledged it, but the states showing it may not have gone out; handing back
+        the older state would send it to the previous target. So a state that shows another command
+        is handed back only if it was sent at least `CMD_SHOWN_S` after the fleet command reached
+        us (its send time on our clock: receipt minus the measured transit), or if an earlier state
+        of that agent already showed the fleet command: then a command to it alone came after.
         """
         msg = self.last_heard.get(agent_id)
         if msg is None or self._last_fleet_cmd_id is None or msg.cmd_id == self._last_fleet_cmd_id:
             return msg
-        return msg if self.last_heard_s.get(agent_id, -math.inf) >= self.last_fleet_cmd_s + CMD_SHOWN_S else None
+        if agent_id in self._showed_fleet_cmd:
+            return msg
+        sent_s = self.last_heard_sent_s.get(agent_id, -math.inf)
+        return msg if sent_s >= self.last_fleet_cmd_s + CMD_SHOWN_S else None
 
     def adopt_mission(self, msg: StateMsg, now_s: float) -> bool:
         """Take over the mission of our own last state, as a neighbour remembered it (restart, late join).
@@ -256,7 +261,8 @@ class AgentCore:
             del self._departed[gone]
             if gone not in self.members:
                 self.last_heard.pop(gone, None)
-                self.last_heard_s.pop(gone, None)
+                self.last_heard_sent_s.pop(gone, None)
+                self._showed_fleet_cmd.discard(gone)
 
     def handle_command(self, key: str, payload: bytes, now_s: float) -> None:
         """A fleet or own command; a repeated cmd_id is ignored so that senders may retry."""
@@ -275,6 +281,7 @@ class AgentCore:
         if agent is None and not isinstance(cmd, PushCmd):  # served to late joiners (docs/network.md)
             self.last_fleet_cmd = (key, payload)
             self.last_fleet_cmd_s, self._last_fleet_cmd_id = now_s, cmd.cmd_id
+            self._showed_fleet_cmd.clear()
         if isinstance(cmd, TargetCmd):
             if cmd.z_m is not None:
                 self.alt_m = cmd.z_m  # the z ramp in tick() moves the reference there

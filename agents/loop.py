@@ -21,6 +21,7 @@ from agents.footprint import release_compiler_pages
 
 log = logging.getLogger("swarm.agent")
 
+MAX_PACE = 500  # HealthMsg.pace's bound
 LOAD_LOW = 0.7  # a paced loop comes back only below this share of AgentConfig.pace_load
 LATENESS_FADE = 0.95  # per punctual period: a late period's lateness fades to a tenth in ~45 periods
 
@@ -178,11 +179,11 @@ class Pace:
 
 
 def pace_ladder(control_rate_hz: float, tau_s: float, adaptive: bool) -> tuple[int, ...]:
-    """The paces a loop at `control_rate_hz` may take: the divisors of its control periods per tau."""
+    """The paces a loop at `control_rate_hz` may take: the divisors of its control periods per tau (up to MAX_PACE)."""
     per_tau = round(control_rate_hz * tau_s)
     if not adaptive or per_tau < 2 or not math.isclose(per_tau, control_rate_hz * tau_s, rel_tol=1e-6):
         return (1,)
-    return tuple(k for k in range(1, per_tau + 1) if per_tau % k == 0)
+    return tuple(k for k in range(1, min(per_tau, MAX_PACE) + 1) if per_tau % k == 0)
 
 
 def host_load() -> float:
@@ -244,6 +245,7 @@ def run_loop(stop: threading.Event, period_s: float, agents: Sequence[Stepped], 
             periods = k
             for a in agents:  # the health's lateness fades within about a second of punctual periods
                 a.core.lateness_s *= LATENESS_FADE**k
+        pace_before = k
         new_k = pace.after(now, late, now - due)
         if new_k != k:
             log.info(
@@ -258,13 +260,15 @@ def run_loop(stop: threading.Event, period_s: float, agents: Sequence[Stepped], 
             k = new_k
             if not late:
                 periods = k
-                if agents[0].cfg.align_ticks or k > 1:  # the first step at the new pace ends on a wall multiple
-                    r = round(((-(time.time() + next_t - now)) % (k * period_s)) / period_s)
-                    periods = r or k
+            if agents[0].cfg.align_ticks:  # on the wall clock's periods: the next step ends on a multiple of the pace
+                mono = time.monotonic()
+                end_wall = time.time() + (next_t + periods * period_s - mono)
+                periods += round(((-end_wall) % (k * period_s)) / period_s) % k
         if not late:
             # Not stop.wait: a Condition wait costs more CPU per period than a sleep; a signal handler
-            # setting `stop` still ends the loop within one period.
-            time.sleep(-lateness)
+            # setting `stop` still ends the loop within one period. Read the clock again: a pace
+            # change re-declares the agents' subscriptions, which takes time on a loaded host.
+            time.sleep(max(0.0, next_t - time.monotonic()) if new_k != pace_before else -lateness)
 
 
 def stop_on_signals(stop: threading.Event) -> None:

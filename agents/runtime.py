@@ -177,8 +177,9 @@ class AgentRuntime:
                 old.undeclare()
         if express != was_express:
             self._state_qos = QoS(block=False, priority="data_high", express=express)
-            if self._cell is not None:
-                self._declare_state_key(t, self._cell)
+            if self._pub is not None:  # the queryable on the same key stays: no query is dropped
+                old_pub, self._pub = self._pub, t.publisher(self._key, STATE_ENCODING, self._state_qos)
+                old_pub.undeclare()
 
     def _declare_state_key(self, t: Transport, cell: tuple[int, int]) -> None:
         """Publisher and queryable on the state key of `cell` (new ones first, then the old go)."""

@@ -347,7 +347,9 @@ def test_ten_agents_all_answer_and_all_see_each_other(swarm_fleet: Callable[...,
     """A grid with agents on cell borders (x, y = 0, 3, 6 m with cell_m = 3): they re-declare their
     state keys as they move, which once deadlocked agents against their own state callback."""
     ids = {f"uav{i}" for i in range(10)}
-    fleet = swarm_fleet(10, positions=[((i % 4) * 3.0, (i // 4) * 3.0) for i in range(10)], ready_timeout_s=60.0)
+    # The callback path at any host load: a loaded machine would have them pace, and take states by tick.
+    positions = [((i % 4) * 3.0, (i // 4) * 3.0) for i in range(10)]
+    fleet = swarm_fleet(10, positions=positions, config={"adaptive_pace": False}, ready_timeout_s=60.0)
     assert set(fleet.ids) == ids
     fl = fleet.client
     fl.set_target(4.5, 3.0, wait_s=0)  # everyone moves, across cell borders

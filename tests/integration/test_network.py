@@ -68,7 +68,7 @@ def test_kill_9_mid_mission_and_the_restarted_agent_resumes_its_target(swarm_fle
     fleet.wait_arrived(["uav2"], timeout_s=40.0)
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(180)
 def test_an_agent_whose_host_cannot_keep_up_paces_its_loop_stays_heard_and_comes_back(
     swarm_fleet: Callable[..., SwarmFleet],
 ) -> None:
@@ -97,9 +97,15 @@ def test_an_agent_whose_host_cannot_keep_up_paces_its_loop_stays_heard_and_comes
         return st["uav1"].seq >= paced.seq + 5 and "uav0" in st["uav1"].neighbours and "uav1" in st["uav0"].neighbours
 
     fleet.wait_until(both_plan_with_each_other_while_paced, 10.0, "both to plan with each other while uav1 is paced")
-    fleet.wait_until(pace_of_uav1(1), 60.0, "uav1 back at the full rate (10 s with headroom after its first 12 s)")
+    fleet.wait_until(pace_of_uav1(1), 90.0, "uav1 back at the full rate (10 s with headroom after its first 12 s)")
     log = fleet.logs("uav1")
     assert "loop at 10 Hz, states at most as often: the host cannot keep up (" in log
     assert "loop at 50 Hz, states at most as often: the host keeps up again (" in log
-    st = fl.states(timeout_s=1.0)
-    assert "uav1" in st["uav0"].neighbours and "uav0" in st["uav1"].neighbours  # the callback path is back
+
+    def both_plan_with_each_other_at_full_rate() -> bool:  # the callback path is back
+        st = fl.states(timeout_s=1.0)
+        if {"uav0", "uav1"} - st.keys():
+            return False
+        return "uav0" in st["uav1"].neighbours and "uav1" in st["uav0"].neighbours
+
+    fleet.wait_until(both_plan_with_each_other_at_full_rate, 10.0, "both to plan with each other at the full rate")

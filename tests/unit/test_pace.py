@@ -32,6 +32,7 @@ def test_the_ladder_is_the_divisors_of_the_periods_per_tau() -> None:
     assert pace_ladder(10.0, 0.1, True) == (1,)  # already once per tau
     assert pace_ladder(33.0, 0.1, True) == (1,)  # no whole number of periods per tau: fixed
     assert pace_ladder(50.0, 0.1, False) == (1,)
+    assert max(pace_ladder(50.0, 20.0, True)) <= 500  # HealthMsg.pace's bound
     assert loop_pace(AgentConfig(id="a")).ladder == (1, 5)
     assert loop_pace(AgentConfig(id="a", adaptive_pace=False)).ladder == (1,)
     assert loop_pace(AgentConfig(id="a")).load is not None
@@ -156,6 +157,37 @@ def test_a_loop_whose_step_costs_more_than_its_period_slows_to_once_per_tau_and_
     assert paced.wakeups < 0.6 * fixed.wakeups
     for a in (fixed, paced):  # simulated time stays real time: the periods stepped cover the 30 s
         assert a.periods * PERIOD_S == pytest.approx(30.0, abs=0.2)
+
+
+def test_a_paced_loop_comes_back_when_its_host_frees_up_and_its_wakeups_sit_on_the_wall_clock_meanwhile(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    clock = FakeClock()
+    monkeypatch.setattr(loop, "time", clock)
+    monkeypatch.setattr(loop.gc, "freeze", lambda: None)
+    clock.t += 0.013  # start off the wall clock's grid
+    stop = threading.Event()
+    agent = Agent(clock, stop, clock.t + 40.0, 0.025)  # 25 ms per step for the first 10 s, then 1 ms
+    agent.cfg.align_ticks = True
+    wakeups: list[tuple[float, int]] = []
+    step = agent.step
+
+    def step_and_log(periods: int) -> None:
+        wakeups.append((clock.t, agent.core.pace))
+        if clock.t > agent.until - 30.0:
+            agent.cost_s = 0.001
+        step(periods)
+
+    monkeypatch.setattr(agent, "step", step_and_log)
+    run_loop(stop, PERIOD_S, [agent], Pace(pace_ladder(50.0, 0.1, True), PERIOD_S))
+    paces = [k for _, k in wakeups]
+    assert 5 in paces and agent.core.pace == 1  # paced, then back
+    # align_ticks: once the host kept up, each paced wake-up falls on a multiple of 100 ms (while the
+    # steps still overran, the late ones ran at once, off it)
+    t_paced = [t for t, k in wakeups if k == 5 and t > agent.until - 29.0]
+    on_grid = [abs(t / 0.1 - round(t / 0.1)) < 1e-6 for t in t_paced]
+    assert len(on_grid) > 50 and all(on_grid)
+    assert agent.periods * PERIOD_S == pytest.approx(40.0, abs=0.05)  # and simulated time kept real time
 
 
 def test_a_loop_that_keeps_up_never_changes_pace(monkeypatch: pytest.MonkeyPatch) -> None:
