@@ -243,7 +243,10 @@ class AgentRuntime:
         # Overload injection for the tests: "COST_S:UNTIL_S" spends COST_S of CPU in every step until
         # UNTIL_S after the start, as a host that cannot keep up would.
         if busy := os.environ.get("SWARM_AGENT_BUSY"):
-            cost, until = (float(v) for v in busy.split(":"))
+            try:
+                cost, until = (float(v) for v in busy.split(":"))
+            except ValueError:
+                raise ValueError(f"SWARM_AGENT_BUSY must be COST_S:UNTIL_S (seconds), not {busy!r}") from None
             self._busy = (cost, until)
         self.membership.joined(self._now())
         return True
