@@ -183,17 +183,11 @@ class AgentCore:
                 if lost_at is not None and now_s - lost_at > self.cfg.stale_s:  # heard again: it is back
                     self._lost.pop(msg.id, None)
 
-    def remembered(self, agent_id: str) -> StateMsg | None:
-        """The newest state heard of `agent_id`, also after it departed (for MISSION_KEEP_S).
-
-        It is what a restarted `agent_id` adopts its mission from.
-        """
-        return self.last_heard.get(agent_id)
-
     def mission_of(self, agent_id: str) -> StateMsg | None:
         """The state a restarted `agent_id` takes its mission from: its newest, unless it may predate the command.
 
-        None when the state we remember may predate the fleet command in force: the restarted agent
+        We remember each peer's newest state also after it departs (for MISSION_KEEP_S). None when
+        that state may predate the fleet command in force: the restarted agent
         then takes that command, which every agent answers with. An agent killed just after a fleet
         command has acknowledged it, but the states showing it may not have gone out; handing back
         the older state would send it to the previous target. So a state that shows another command
