@@ -116,7 +116,7 @@ class Pace:
         calm_max_s: float = 160.0,
         load: Callable[[], float] | None = None,
         load_high: float = 1.0,
-        load_low: float = 0.7,
+        load_low: float = LOAD_LOW,
     ) -> None:
         """`ladder`: the paces allowed, the first 1 (an adaptive loop) or only (1,) (a fixed one)."""
         if not ladder or ladder[0] != 1 or list(ladder) != sorted(set(ladder)):
@@ -142,6 +142,8 @@ class Pace:
 
     def after(self, now_s: float, late: bool, elapsed_s: float = 0.0) -> int:
         """Count one wake-up ending at `now_s`, `late` or not, `elapsed_s` after it was due; the next pace."""
+        if len(self.ladder) == 1:  # a fixed loop: nothing to count, no load to read
+            return 1
         if self._t0 is None:
             self._t0 = now_s
         self._wakeups += 1
@@ -245,9 +247,9 @@ def run_loop(stop: threading.Event, period_s: float, agents: Sequence[Stepped], 
             periods = k
             for a in agents:  # the health's lateness fades within about a second of punctual periods
                 a.core.lateness_s *= LATENESS_FADE**k
-        pace_before = k
         new_k = pace.after(now, late, now - due)
-        if new_k != k:
+        changed = new_k != k
+        if changed:
             log.info(
                 "%s: loop at %.0f Hz, states at most as often: %s (%s)",
                 ", ".join(a.cfg.id for a in agents),
@@ -261,14 +263,13 @@ def run_loop(stop: threading.Event, period_s: float, agents: Sequence[Stepped], 
             if not late:
                 periods = k
             if agents[0].cfg.align_ticks:  # on the wall clock's periods: the next step ends on a multiple of the pace
-                mono = time.monotonic()
-                end_wall = time.time() + (next_t + periods * period_s - mono)
+                end_wall = time.time() + (next_t + periods * period_s - time.monotonic())
                 periods += round(((-end_wall) % (k * period_s)) / period_s) % k
         if not late:
             # Not stop.wait: a Condition wait costs more CPU per period than a sleep; a signal handler
             # setting `stop` still ends the loop within one period. Read the clock again: a pace
             # change re-declares the agents' subscriptions, which takes time on a loaded host.
-            time.sleep(max(0.0, next_t - time.monotonic()) if new_k != pace_before else -lateness)
+            time.sleep(max(0.0, next_t - time.monotonic()) if changed else -lateness)
 
 
 def stop_on_signals(stop: threading.Event) -> None:
