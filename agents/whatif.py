@@ -25,7 +25,7 @@ from agents.core import AgentCore, publication_due
 from agents.lockstep import agent_configs
 from sim.quadrotor import Quadrotor
 from swarm import keys
-from swarm.messages import StateMsg, decode_state, encode
+from swarm.messages import StateMsg, decode_state, encode, state_on_wire
 from swarm.metrics import Recording
 from swarm.params import PlannerParams
 from swarm.recording import McapSink, Recorder
@@ -190,7 +190,7 @@ def what_if(rf: RecordingFile, agent: str, settings: list[str] | dict[str, Any],
             _deliver(core, s, now, agent)
         core.tick(now)
         if publication_due(k - 1, k, cfg):
-            replayed.append((now, core.state(now)))
+            replayed.append((now, state_on_wire(core.state(now))))  # as it would have crossed the wire
     result = WhatIfResult(agent, f"{agent[:25]}-whatif", sets, [((s.t_ns - t0) / 1e9, m) for s, m in own], replayed)
     result.cell_m = cfg.cell_m
     result.stats = _compare(rf, result)

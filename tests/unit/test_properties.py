@@ -1,13 +1,15 @@
 """Property tests (hypothesis): every wire decoder and key parser, and the obstacle geometry.
 
 A decoder, given any bytes, returns a message or raises BadMessage (a ValueError), nothing else;
-decode(encode(m)) == m for every valid message. A key parser, given any text, returns its parts or
+decode(encode(m)) == m for every valid message (a state:
+with its kinematics on the wire's grid). A key parser, given any text, returns its parts or
 raises ValueError. The obstacle geometry agrees with a brute-force search over the obstacle.
 """
 
 from __future__ import annotations
 
 import math
+import struct
 
 import msgpack
 import pytest
@@ -18,6 +20,8 @@ from agents.core import parse_state
 from swarm import keys
 from swarm.messages import (
     COMMANDS,
+    F32_MAX,
+    STATE_GRID,
     BadMessage,
     CircleObstacleMsg,
     SegmentObstacleMsg,
@@ -29,6 +33,8 @@ from swarm.messages import (
     decode_stats,
     encode,
     encode_stats,
+    in_single_range,
+    on_state_grid,
 )
 from swarm.obstacles import edge_distance, surface_point
 from tests import strategies as strat
@@ -61,10 +67,32 @@ def test_decoders_refuse_anything_with_bad_message_only(name: str, decode, field
     _only_bad_message(decode, payload)
 
 
+def _single(x: float) -> float:
+    return struct.unpack(">f", struct.pack(">f", x))[0]
+
+
 @FAST
 @given(strat.states)
-def test_state_round_trip(msg: StateMsg) -> None:
-    assert decode_state(encode(msg)) == msg
+def test_state_round_trip_puts_the_kinematics_on_the_wire_grid(msg: StateMsg) -> None:
+    payload = encode(msg)
+    back = decode_state(payload)
+    assert encode(back) == payload  # a state heard and handed on crosses the wire unchanged
+    for name, per_unit in STATE_GRID.items():
+        sent, got = getattr(msg, name), getattr(back, name)
+        if sent is None:
+            assert got is None
+            continue
+        one = isinstance(sent, float)
+        for x, y in zip((sent,) if one else sent, (got,) if one else got, strict=True):
+            assert y == _single(on_state_grid(x, per_unit)), name
+            if abs(x) * per_unit < 2**24:  # on the grid: half a step at most (all of the wire's ranges)
+                assert abs(y - x) <= 0.5 / per_unit, name
+            elif abs(x) <= F32_MAX:  # beyond: single precision's rounding
+                assert abs(y - x) <= 2.0**-24 * abs(x), name
+    assert back.cost == _single(in_single_range(msg.cost))
+    assert abs(back.cost - msg.cost) <= max(2.0**-24 * abs(msg.cost), 2.0**-150) or abs(msg.cost) > F32_MAX
+    unchanged = {name: getattr(msg, name) for name in (*STATE_GRID, "cost")}
+    assert back.model_copy(update=unchanged) == msg  # every other field exactly as sent
 
 
 @FAST

@@ -15,7 +15,7 @@ from mcap.writer import Writer
 from agents.lockstep import obstacle_msg, run_lockstep
 from agents.whatif import WhatIfError, what_if
 from swarm import keys
-from swarm.messages import CircleObstacleMsg, SegmentObstacleMsg, encode
+from swarm.messages import STATE_GRID, CircleObstacleMsg, SegmentObstacleMsg, decode_state, encode, on_state_grid
 from swarm.recording import McapSink, Recorder, RecordingError, open_recording, to_recording
 from swarm.recording.pb import SceneEncoder
 from swarm.recording.scene import MODE_COLOURS, Drawn, FleetView, scene_message
@@ -168,11 +168,17 @@ def test_same_seed_gives_the_same_bytes(scn: Scenario, recorded: tuple[Path, Rec
     assert other.getvalue() != path.read_bytes()
 
 
+def _on_wire_grid(paths: dict[str, list[tuple[float, float, float]]]) -> dict[str, list[tuple[float, ...]]]:
+    return {a: [tuple(on_state_grid(x, STATE_GRID["pos_m"]) for x in p) for p in ps] for a, ps in paths.items()}
+
+
 def test_recording_rebuilt_from_the_file(recorded: tuple[Path, Recorder, object]) -> None:
     path, _rec, res = recorded
     rec, info = to_recording(open_recording(path))
     assert rec.agents == res.recording.agents
-    assert rec.pos == res.recording.pos and rec.ref == res.recording.ref
+    # The file holds the states as they crossed the wire (their kinematics on its grid); the lockstep
+    # recording what the vehicles did.
+    assert rec.pos == _on_wire_grid(res.recording.pos) and rec.ref == _on_wire_grid(res.recording.ref)
     for a, ts in res.recording.t.items():  # log times are whole nanoseconds
         assert rec.t[a] == pytest.approx(ts, abs=1e-9)
     assert [e["kind"] for e in rec.events] == [e["kind"] for e in res.recording.events]
@@ -291,8 +297,9 @@ def test_a_file_draws_on_the_grid_and_a_live_view_exactly() -> None:
                 for v, e in zip(d.quat_wxyz, quat, strict=True)
             )
             assert d.target_m == (3.0, 0.0, 1.0)
-        else:
-            assert (d.pos_m, d.quat_wxyz, d.target_m) == (pos, quat, (3.0001, 0.0, 1.0))
+        else:  # exactly what crossed the wire
+            sent = decode_state(payload)
+            assert (d.pos_m, d.quat_wxyz, d.target_m) == (sent.pos_m, sent.quat_wxyz, sent.target_m)
         rec.close()
 
 
