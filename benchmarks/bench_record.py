@@ -1,13 +1,17 @@
 """Recorder cost: CPU per state, bytes per state on disk, and what a live Foxglove subscriber adds.
 
-A synthetic fleet of N agents publishing at 10 Hz (smooth circles, full float64 states with 4
-neighbours each, as the agents put them) is fed to `swarm.recording.Recorder` as fast as it takes
-it, so the CPU figure is the recorder's own work per state (envelope, MCAP chunking and zstd, the
-derived /tf at 10 Hz and /scene at 2 Hz), without Zenoh. Bytes per state = file size / states. The
-live rows serve the same stream through a `LiveSink` (the live rates: /tf 5 Hz, /scene 2.5 Hz) to a
-WebSocket client of another process, unsubscribed, subscribed to the 3D and Log panels' channels,
-and to every channel, and report the time per 0.1 s tick spent in the serving process (medians
-over the repeats, interleaved).
+A synthetic fleet of N agents publishing at 10 Hz (smooth circles, states with 4 neighbours each,
+encoded as the agents encode them) is fed to `swarm.recording.Recorder` as fast as it takes it, so
+the CPU figure is the recorder's own work per state (envelope, batches, MCAP chunking and zstd, the
+derived /tf at 5 Hz and /scene at 2 Hz), without Zenoh. As a live fleet's, each agent publishes on
+its own phase of the 0.1 s period, its wake-up a little late (0.3 ms on average) and its state
+delivered 0.2-0.6 ms later, so the states arrive in an order and at times that vary; `t_s` is Unix
+time; the file is flushed every second of log time, as `swarm record` flushes it. Bytes per state =
+file size / states. Side by side on the same stream: the raw channels alone, one message per state,
+the states encoded with float64 kinematics, other file settings. The live rows serve the stream
+through a `LiveSink` (the live rates: /tf 5 Hz, /scene 2.5 Hz) to a WebSocket client of another
+process, unsubscribed, subscribed to the 3D and Log panels' channels, and to every channel, and
+report the time per 0.1 s tick spent in the serving process (medians over the repeats, interleaved).
 
     python benchmarks/bench_record.py            # table + benchmarks/results/bench_record.json
     python benchmarks/bench_record.py --quick    # shorter streams
@@ -18,11 +22,10 @@ from __future__ import annotations
 import argparse
 import io
 import json
-import lzma
 import math
+import random
 import select
 import statistics
-import struct
 import subprocess
 import sys
 import time
@@ -30,12 +33,11 @@ from pathlib import Path
 from typing import Any
 
 import msgpack
-import zstandard
-from mcap import writer as mcap_writer
 
 from swarm import keys
 from swarm.messages import StateMsg, encode
 from swarm.recording import McapSink, Recorder
+from swarm.recording import writer as recording_writer
 from swarm.recording.live import LiveSink
 
 RATE_HZ = 10.0
@@ -43,14 +45,22 @@ THREE_D = ("/tf", "/scene", "/log")  # what Foxglove's 3D and Log panels subscri
 FLEET = "bench"
 
 
-def fleet_stream(n: int, duration_s: float) -> list[tuple[float, str, bytes]]:
-    """(t_s, key, payload) of n agents at 10 Hz: each on its own circle, ids a0..a<n-1>."""
+EPOCH_S = 1_781_600_000.0  # the streams' Unix time at t = 0
+
+
+def fleet_stream(n: int, duration_s: float, *, float64: bool = False, seed: int = 1) -> list[tuple[float, str, bytes]]:
+    """(arrival t_s, key, payload) of n agents at 10 Hz, in arrival order: each on its own circle, ids a0..a<n-1>.
+
+    `float64`: the kinematics packed as float64 at full precision, as a plain msgpack map of the model.
+    """
+    rnd = random.Random(seed)
     out = []
     ids = [f"a{i}" for i in range(n)]
     side = math.ceil(math.sqrt(n))
+    phase = [rnd.random() / RATE_HZ for _ in ids]  # each agent's own phase of the period
     for k in range(round(duration_s * RATE_HZ)):
-        t = k / RATE_HZ
         for i, aid in enumerate(ids):
+            t = k / RATE_HZ + phase[i] + rnd.expovariate(1 / 0.0003)  # its wake-up, a little late
             cx, cy = 2.0 * (i % side), 2.0 * (i // side)
             w, ph = 0.3 + 0.01 * (i % 7), 0.37 * i
             x, y = cx + 0.8 * math.cos(w * t + ph), cy + 0.8 * math.sin(w * t + ph)
@@ -58,13 +68,16 @@ def fleet_stream(n: int, duration_s: float) -> list[tuple[float, str, bytes]]:
             z = 1.0 + 0.01 * math.sin(3.1 * t + i)
             yaw = w * t + ph
             msg = StateMsg(
-                id=aid, seq=k, t_s=t, pos_m=(x, y, z), vel_mps=(vx, vy, 0.031 * math.cos(3.1 * t + i)),
+                id=aid, seq=k, t_s=EPOCH_S + t, pos_m=(x, y, z), vel_mps=(vx, vy, 0.031 * math.cos(3.1 * t + i)),
                 quat_wxyz=(math.cos(yaw / 2), 0.001 * math.sin(t), 0.001 * math.cos(t), math.sin(yaw / 2)),
                 ref_m=(x + 0.1 * vx, y + 0.1 * vy, 1.0), target_m=(cx, cy, 1.0), radius_m=0.8, mode="flying",
                 neighbours=tuple(ids[(i + d) % n] for d in (1, 2, 3, 4) if n > d), cost=0.5 + 0.1 * math.sin(t + i),
                 cmd_id="a1b2c3d4e5f60718", rejected=0, deadline_misses=0,
             )  # fmt: skip
-            out.append((t, keys.state_key(FLEET, aid, keys.cell_of(x, y, 3.0)), encode(msg)))
+            payload = msgpack.packb(msg.model_dump()) if float64 else encode(msg)
+            delivered = t + 0.0002 + rnd.expovariate(1 / 0.0002)
+            out.append((delivered, keys.state_key(FLEET, aid, keys.cell_of(x, y, 3.0)), payload))
+    out.sort(key=lambda r: r[0])
     return out
 
 
@@ -75,24 +88,32 @@ def record_once(
     sink_kw: dict[str, Any] | None = None,
     rec_kw: dict[str, Any] | None = None,
     zstd_level: int | None = None,
+    flush_every_s: float | None = 1.0,
 ) -> dict[str, float]:
-    """One recording of `stream` to memory. `zstd_level`: compress the chunks at that level instead of
-    the `mcap` writer's (zstandard's default, 3), by replacing its compress function for this run."""
+    """One recording of `stream` to memory, flushed every `flush_every_s` of log time (None: never).
+
+    `zstd_level`: compress the chunks at that level instead of `swarm.recording.writer.ZSTD_LEVEL`.
+    """
     buf = io.BytesIO()
-    default_compress = mcap_writer.zstandard.compress
+    default_level = recording_writer.ZSTD_LEVEL
     if zstd_level is not None:
-        mcap_writer.zstandard.compress = zstandard.ZstdCompressor(level=zstd_level).compress
+        recording_writer.ZSTD_LEVEL = zstd_level
     try:
-        rec = Recorder([McapSink(buf, derived=derived, **(sink_kw or {}))], **(rec_kw or {}))
+        sink = McapSink(buf, derived=derived, **(sink_kw or {}))
+        rec = Recorder([sink], **(rec_kw or {}))
         for a in range(n):
             rec.wire(0.0, keys.alive_key(FLEET, f"a{a}"), b"")
+        next_flush = math.inf if flush_every_s is None else flush_every_s
         c0, w0 = time.process_time(), time.perf_counter()
         for t, key, payload in stream:
+            if t >= next_flush:
+                sink.flush()
+                next_flush += flush_every_s  # type: ignore[operator]
             rec.wire(t, key, payload)
         rec.close()
         cpu, wall = time.process_time() - c0, time.perf_counter() - w0
     finally:
-        mcap_writer.zstandard.compress = default_compress
+        recording_writer.ZSTD_LEVEL = default_level
     states = len(stream)
     return {
         "cpu_us_per_state": cpu / states * 1e6,
@@ -102,51 +123,15 @@ def record_once(
 
 
 # Other file settings, measured at 100 agents against the defaults in the same run:
-# name -> (McapSink arguments, Recorder arguments, zstd level)
-FILE_SETTINGS: dict[str, tuple[dict[str, Any], dict[str, Any], int | None]] = {
-    "defaults": ({}, {}, None),
-    "chunks_4mib": ({"chunk_size_b": 4 << 20}, {}, None),
-    "chunks_256kib": ({"chunk_size_b": 256 << 10}, {}, None),
-    "zstd_level_9": ({}, {}, 9),
-    "zstd_level_19": ({}, {}, 19),
-    "tf_5hz": ({}, {"tf_period_s": 0.2}, None),
-    "tf_5hz_scene_1hz": ({}, {"tf_period_s": 0.2, "scene_period_s": 1.0}, None),
+# name -> (McapSink arguments, Recorder arguments, zstd level, flush every s of log time)
+FILE_SETTINGS: dict[str, tuple[dict[str, Any], dict[str, Any], int | None, float | None]] = {
+    "defaults": ({}, {}, None, 1.0),
+    "one_message_per_state": ({"state_batch_s": 0.0}, {}, None, 1.0),
+    "never_flushed": ({}, {}, None, None),
+    "tf_10hz": ({}, {"tf_period_s": 0.1}, None, 1.0),
+    "chunks_4mib": ({"chunk_size_b": 4 << 20}, {}, None, 1.0),
+    "zstd_level_3": ({}, {}, 3, 1.0),  # zstandard's default, the mcap writer's own
 }
-
-
-def floats_floor(stream: list[tuple[float, str, bytes]]) -> float:
-    """Bytes per state of the states' float fields alone (float64) through xz -9: about the least any
-    lossless compressor without a model of the flight reaches for the raw channel."""
-    fields = ("pos_m", "vel_mps", "quat_wxyz", "ref_m", "target_m")
-    out = bytearray()
-    for _t, _key, payload in stream:
-        d = msgpack.unpackb(payload)
-        vals = [d["t_s"], d["radius_m"], d["cost"], *(v for f in fields for v in (d[f] or ()))]
-        out += struct.pack(f"<{len(vals)}d", *vals)
-    return len(lzma.compress(bytes(out), preset=9)) / len(stream)
-
-
-KINEMATIC = ("pos_m", "vel_mps", "quat_wxyz", "ref_m", "target_m", "radius_m", "cost")  # NOT t_s
-
-
-def as_float32_payload(payload: bytes) -> bytes:
-    """WHAT-IF re-encoding (not a wire format): the state's map with its kinematic floats as msgpack
-    float32 and every other field (t_s among them) packed as the wire packs it."""
-    d = msgpack.unpackb(payload)
-    out = bytearray()
-    n = len(d)
-    out += bytes((0x80 | n,)) if n < 16 else b"\xde" + n.to_bytes(2, "big")
-    for k, v in d.items():
-        out += msgpack.packb(k)
-        out += msgpack.packb(v, use_single_float=k in KINEMATIC)
-    return bytes(out)
-
-
-def float32_what_if(stream: list[tuple[float, str, bytes]], n: int) -> float:
-    """WHAT-IF: bytes per state of the raw channel alone (same chunks, zstd, indexes) if the kinematic
-    floats crossed the wire as IEEE single precision. A figure for a wire decision, not what is written."""
-    stream32 = [(t, key, as_float32_payload(p)) for t, key, p in stream]
-    return record_once(stream32, n, derived=False)["bytes_per_state"]
 
 
 def client(url: str, topics: str) -> None:
@@ -254,11 +239,16 @@ def main() -> None:
             row[f"{tag}_cpu_us_per_state"] = round(med["cpu_us_per_state"], 2)
             row[f"{tag}_bytes_per_state"] = round(med["bytes_per_state"], 1)
             row[f"{tag}_cpu_fraction_of_one_core"] = round(med["cpu_us_per_state"] * 1e-6 * n * RATE_HZ, 4)
-        row["file_floats_xz_floor_bytes_per_state"] = round(floats_floor(stream), 1)
-        row["what_if_file_raw_only_float32_bytes_per_state"] = round(float32_what_if(stream, n), 1)
+        stream64 = fleet_stream(n, duration, float64=True)  # the same states, float64 kinematics
+        row["payload_bytes_per_state"] = round(statistics.fmean(len(p) for _t, _k, p in stream), 1)
+        row["float64_payload_bytes_per_state"] = round(statistics.fmean(len(p) for _t, _k, p in stream64), 1)
+        row["float64_file_bytes_per_state"] = round(record_once(stream64, n, True)["bytes_per_state"], 1)
+        row["float64_one_message_per_state_10hz_tf_bytes_per_state"] = round(
+            record_once(stream64, n, True, {"state_batch_s": 0.0}, {"tf_period_s": 0.1})["bytes_per_state"], 1
+        )
         if n == 100:  # one run each, one after the other
-            for name, (sink_kw, rec_kw, level) in FILE_SETTINGS.items():
-                r = record_once(stream, n, True, sink_kw, rec_kw, level)
+            for name, (sink_kw, rec_kw, level, flush_s) in FILE_SETTINGS.items():
+                r = record_once(stream, n, True, sink_kw, rec_kw, level, flush_s)
                 row[f"file_setting_{name}_bytes_per_state"] = round(r["bytes_per_state"], 1)
                 row[f"file_setting_{name}_cpu_us_per_state"] = round(r["cpu_us_per_state"], 1)
         subs = (None, "3d", "all")
@@ -280,8 +270,8 @@ def main() -> None:
             f"N = {n:3d}: file {row['file_cpu_us_per_state']:6.1f} us/state = "
             f"{100 * row['file_cpu_fraction_of_one_core']:5.2f} % of a core at 10 Hz, "
             f"{row['file_bytes_per_state']:5.1f} B/state (raw only: {row['file_raw_only_bytes_per_state']:5.1f} B, "
-            f"{100 * row['file_raw_only_cpu_fraction_of_one_core']:5.2f} %; what-if float32 kinematics: "
-            f"{row['what_if_file_raw_only_float32_bytes_per_state']:5.1f} B); live per 0.1 s tick: "
+            f"{100 * row['file_raw_only_cpu_fraction_of_one_core']:5.2f} %; float64 kinematics: "
+            f"{row['float64_file_bytes_per_state']:5.1f} B); live per 0.1 s tick: "
             f"{row['live_no_subscriber_ms_per_tick']:.3f} ms unwatched, "
             f"{row['live_3d_panel_ms_per_tick']:.3f} ms with the 3D panel "
             f"(CPU {row['live_3d_panel_cpu_ms_per_tick']:.3f}), {row['live_subscribed_ms_per_tick']:.3f} ms "

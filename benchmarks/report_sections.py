@@ -168,19 +168,19 @@ def render_scale(data: Any) -> list[str]:
 def render_record(data: Any) -> list[str]:
     rows = rows_of(data)
     file_rows = [
-        [num(r.get("agents")), num(r.get("rate_hz")), num(r.get("states")),
+        [num(r.get("agents")), num(r.get("rate_hz")), num(r.get("states")), num(r.get("payload_bytes_per_state")),
          num(r.get("file_cpu_us_per_state")), pct(r.get("file_cpu_fraction_of_one_core")),
          num(r.get("file_bytes_per_state")), num(r.get("file_raw_only_cpu_us_per_state")),
          pct(r.get("file_raw_only_cpu_fraction_of_one_core")), num(r.get("file_raw_only_bytes_per_state")),
-         num(r.get("file_floats_xz_floor_bytes_per_state")),
-         num(r.get("what_if_file_raw_only_float32_bytes_per_state"))]
+         num(r.get("float64_payload_bytes_per_state")), num(r.get("float64_file_bytes_per_state")),
+         num(r.get("float64_one_message_per_state_10hz_tf_bytes_per_state"))]
         for r in rows
     ]
     out = ["To an MCAP file (medians over the repeats):", ""]
-    out += table(["agents", "Hz", "states", "CPU us per state", "share of one core", "bytes per state",
+    out += table(["agents", "Hz", "states", "payload B", "CPU us per state", "share of one core", "bytes per state",
                   "raw only: CPU us per state", "raw only: share of one core", "raw only: bytes per state",
-                  "float fields alone, xz -9: bytes per state",
-                  "what-if, kinematic floats as float32: raw only, bytes per state"],
+                  "float64 kinematics: payload B", "float64 kinematics: bytes per state",
+                  "float64 kinematics, one message per state, /tf 10 Hz: bytes per state"],
                  file_rows)
     live_rows = []
     for r in rows:
@@ -196,9 +196,10 @@ def render_record(data: Any) -> list[str]:
     out += table(["agents", "subscriber", "ms per tick (median)", "p90", "mean", "CPU ms per tick",
                   "frames received"], live_rows)
     labels = {
-        "defaults": "defaults (1 MiB chunks, zstd level 3, /tf 10 Hz, /scene 2 Hz)", "chunks_4mib": "4 MiB chunks",
-        "chunks_256kib": "256 KiB chunks", "zstd_level_9": "zstd level 9", "zstd_level_19": "zstd level 19",
-        "tf_5hz": "/tf 5 Hz", "tf_5hz_scene_1hz": "/tf 5 Hz, /scene 1 Hz",
+        "defaults": "defaults (states in batches of 1 s, 1 MiB chunks, zstd level 9, /tf 5 Hz, /scene 2 Hz, "
+                    "flushed every second)",
+        "one_message_per_state": "one message per state", "never_flushed": "never flushed (as `swarm sim` writes)",
+        "tf_10hz": "/tf 10 Hz", "chunks_4mib": "4 MiB chunks", "zstd_level_3": "zstd level 3",
     }
     setting_rows = [
         [num(r.get("agents")), label, num(r.get(f"file_setting_{key}_bytes_per_state")),

@@ -260,15 +260,16 @@ class BadMessage(ValueError):
 
 # A state's kinematic values cross the wire on binary grids, as IEEE single precision (docs/contract.md
 # 11.15): positions, references, targets and the radius to 1/1024 m, velocities to 1/1024 m/s, the
-# quaternion to 1/32768; the cost rounded to single precision; t_s stays double (Unix seconds need it).
-# The error is at most half a grid step (0.49 mm, 0.49 mm/s, 1.5e-5) and 2^-24 of the cost.
+# quaternion to 1/4096 (receivers draw it, none plans with it); the cost rounded to single precision;
+# t_s stays double (Unix seconds need it). The error is at most half a grid step (0.49 mm, 0.49 mm/s,
+# 1.2e-4, about 0.014 degrees of attitude) and 2^-24 of the cost.
 # On the wire's ranges every grid value is exact in single precision, so decoding gives the grid value
 # and encoding a decoded state again gives the same bytes. Out-of-range or non-finite values (an agent's
 # own output is not validated) are packed as they are, and receivers refuse them as before.
 STATE_GRID: dict[str, float] = {
     "pos_m": 1024.0,
     "vel_mps": 1024.0,
-    "quat_wxyz": 32768.0,
+    "quat_wxyz": 4096.0,
     "ref_m": 1024.0,
     "target_m": 1024.0,
     "radius_m": 1024.0,

@@ -8,9 +8,10 @@ skipped with a warning naming them; raw samples that the wire's decoders refuse 
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,7 @@ from swarm.recording.topics import (
     RAW_TOPICS,
     RUN_METADATA,
     family_of,
+    unpack_batch,
     unpack_envelope,
 )
 
@@ -50,13 +52,18 @@ class Sample:
     payload: bytes | None
 
 
+def _sample(row: tuple[int, int, str, str, bytes | None]) -> Sample:
+    return Sample(row[0], row[2], row[3], row[4])
+
+
 @dataclass
 class RecordingFile:
     """An opened recording; `warnings` lists what was skipped or cut (for the user, never fatal)."""
 
     path: Path
     metadata: dict[str, str] = field(default_factory=dict)
-    topics: dict[str, int] = field(default_factory=dict)  # message count per channel topic
+    topics: dict[str, int] = field(default_factory=dict)  # message count per channel topic (a batch is one)
+    batch_ns: dict[str, int] = field(default_factory=dict)  # batched raw channels: the longest span of a batch
     indexed: bool = True
     warnings: list[str] = field(default_factory=list)
     _stream: list[tuple[str, Message]] | None = None  # unindexed files: every message, sorted
@@ -88,18 +95,41 @@ class RecordingFile:
                 self.warnings.append(f"{self.path}: read stopped early: {exc}")
 
     def samples(self, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[Sample]:
-        """The raw wire samples in log-time order; malformed envelopes are skipped with one warning."""
+        """The raw wire samples in log-time order (those of one instant in the order they came).
+
+        A batched state channel's messages are unpacked and merged with the other channels' samples.
+        Malformed envelopes and batches are skipped, with one warning.
+        """
         bad = 0
-        for topic, m in self.messages(set(RAW_TOPICS), start_ns, end_ns):
-            try:
-                key, payload = unpack_envelope(m.data)
-                family = family_of(key)
-                if family != RAW_TOPICS[topic]:
-                    raise ValueError(f"key {key!r} on channel {topic}")
-            except ValueError:
-                bad += 1
-                continue
-            yield Sample(m.log_time, family, key, payload)
+        lead = max(self.batch_ns.values(), default=0)  # a batch's states come up to this much after its log time
+        first = None if start_ns is None else start_ns - lead
+        pending: list[tuple[int, int, str, str, bytes | None]] = []  # heap: (t_ns, order, family, key, payload)
+        order = 0
+        for topic, m in self.messages(set(RAW_TOPICS), first, end_ns):
+            while pending and pending[0][0] < m.log_time:  # every later message's samples come at or after it
+                yield _sample(heapq.heappop(pending))
+            rows = [(0, m.data)]
+            if topic in self.batch_ns:
+                try:
+                    rows = unpack_batch(m.data)
+                except ValueError:
+                    bad += 1
+                    continue
+            for dt, data in rows:
+                try:
+                    key, payload = unpack_envelope(data)
+                    family = family_of(key)
+                    if family != RAW_TOPICS[topic]:
+                        raise ValueError(f"key {key!r} on channel {topic}")
+                except ValueError:
+                    bad += 1
+                    continue
+                t = m.log_time + dt
+                if (start_ns is None or t >= start_ns) and (end_ns is None or t < end_ns):
+                    heapq.heappush(pending, (t, order, family, key, payload))
+                    order += 1
+        while pending:
+            yield _sample(heapq.heappop(pending))
         if bad:
             self.warnings.append(f"{self.path}: skipped {bad} raw message(s) that are not swarm wire envelopes")
 
@@ -133,6 +163,7 @@ def open_recording(path: str | Path) -> RecordingFile:
                 ch.topic: summary.statistics.channel_message_counts.get(cid, 0) if summary.statistics else 0
                 for cid, ch in summary.channels.items()
             }
+            rf.batch_ns = _batched(summary.channels.values())
             for md in reader.iter_metadata():
                 if md.name == RUN_METADATA:
                     rf.metadata = dict(md.metadata)
@@ -149,6 +180,16 @@ def open_recording(path: str | Path) -> RecordingFile:
     return rf
 
 
+def _batched(channels: Iterable[Channel]) -> dict[str, int]:
+    """The raw channels whose messages are batches, with their batch_ns (docs/recording.md)."""
+    out = {}
+    for ch in channels:
+        span = ch.metadata.get("batch_ns", "")
+        if ch.topic in RAW_TOPICS and span.isdigit():
+            out[ch.topic] = int(span)
+    return out
+
+
 def _read_unindexed(rf: RecordingFile, why: Exception) -> None:
     """Read a file without a usable index record by record, up to where it is cut."""
     channels: dict[int, Channel] = {}
@@ -160,6 +201,7 @@ def _read_unindexed(rf: RecordingFile, why: Exception) -> None:
                 if isinstance(rec, Channel):
                     channels[rec.id] = rec
                     counts.setdefault(rec.topic, 0)
+                    rf.batch_ns.update(_batched([rec]))
                 elif isinstance(rec, Message) and rec.channel_id in channels:
                     topic = channels[rec.channel_id].topic
                     counts[topic] += 1

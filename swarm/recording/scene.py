@@ -51,11 +51,12 @@ MODE_COLOURS = {  # r, g, b
     "flying": (0.1, 0.55, 1.0),
     "landing": (1.0, 0.4, 0.1),
 }
-# In a file, the derived channels draw positions to 1/1024 m and quaternion components to 1/16384
-# (the raw channels keep every value exactly): far below what a 3D view or a plot shows, and it
-# makes /tf and /scene compress to about half. A live view, which stores nothing, skips the rounding.
-GRID_PER_M = 1024.0
-QUAT_GRID = 16384.0
+# In a file, the derived channels draw positions to 1/256 m (within 2 mm) and quaternion components
+# to 1/1024 (within 0.06 degrees); the raw channels keep every value as it crossed the wire. That is
+# far below what a 3D view shows, and it makes /tf and /scene compress to less than half. A live
+# view, which stores nothing, skips the rounding.
+GRID_PER_M = 256.0
+QUAT_GRID = 1024.0
 _IDENTITY = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
 
 

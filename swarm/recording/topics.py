@@ -26,6 +26,7 @@ FAMILIES: dict[str, tuple[str, str]] = {
     "obstacle": ("/swarm/obstacle", OBSTACLE_ENCODING),
 }
 RAW_TOPICS = {topic: family for family, (topic, _enc) in FAMILIES.items()}
+STATE_TOPIC = FAMILIES["state"][0]
 
 TF_TOPIC = "/tf"  # foxglove.FrameTransforms: world -> each drone
 SCENE_TOPIC = "/scene"  # foxglove.SceneUpdate: drones, references, targets, links, obstacles
@@ -114,6 +115,74 @@ def pack_envelope(key: str, payload: bytes | None) -> bytes:
         return head + b"\xc0"
     n = len(payload)
     return b"".join((head, bytes((0xC4, n)) if n < 256 else _header(n, 0, (0xC4, 0xC5, 0xC6)), payload))
+
+
+def envelope_key(data: bytes) -> str:
+    """The key of an envelope `pack_envelope` wrote (read from its head); ValueError if it is not one."""
+    if data[:5] == _KEY_TAG:
+        n, at = (data[5] & 0x1F, 6) if 0xA0 <= data[5] <= 0xBF else (data[6], 7) if data[5] == 0xD9 else (-1, 0)
+        if n >= 0:
+            return data[at : at + n].decode()
+    return unpack_envelope(data)[0]
+
+
+# A file's state channel holds batches (docs/recording.md): one MCAP message per up to a second of
+# log time, ``{"dt_us": [int], "base": [int], "envelopes": [bin]}``. Row i is a state: its log time
+# less the message's (the earliest of the batch, exact), in microseconds; and its envelope, as is
+# (base -1) or XORed with the envelope of row base (the last earlier row of the same key and length:
+# the agent's previous state, so that what did not change is zeros). The rows are in the order of each
+# agent's first state in the file, each agent's in time order; reading them back by (time, row)
+# gives the samples in the order they came. The channel's metadata "batch_ns" is a batch's longest span.
+BATCH_DT = "dt_us"
+BATCH_BASE = "base"
+BATCH_ENVELOPES = "envelopes"
+
+
+def _xor(a: bytes, b: bytes) -> bytes:
+    return (int.from_bytes(a, "little") ^ int.from_bytes(b, "little")).to_bytes(len(a), "little")
+
+
+def pack_batch(t0_ns: int, rows: list[tuple[int, bytes]]) -> bytes:
+    """A batch message of (log time >= t0_ns, envelope) rows, in their order (`t0_ns`: its log time)."""
+    last: dict[tuple[str, int], tuple[int, bytes]] = {}  # (key, length) -> (its last row, that row's envelope)
+    dts, bases, datas = [], [], []
+    for i, (t_ns, env) in enumerate(rows):
+        kl = (envelope_key(env), len(env))
+        prev = last.get(kl)
+        if prev is not None:
+            bases.append(prev[0])
+            datas.append(_xor(env, prev[1]))
+        else:
+            bases.append(-1)
+            datas.append(env)
+        last[kl] = (i, env)
+        dts.append((t_ns - t0_ns + 500) // 1000)
+    return msgpack.packb({BATCH_DT: dts, BATCH_BASE: bases, BATCH_ENVELOPES: datas})
+
+
+def unpack_batch(data: bytes) -> list[tuple[int, bytes]]:
+    """(log time offset in ns, envelope) rows of a batch message; ValueError if it is not one."""
+    try:
+        batch: Any = msgpack.unpackb(data, raw=False)
+    except Exception as exc:  # msgpack raises several unrelated types on garbage
+        raise ValueError(f"not a msgpack batch: {type(exc).__name__}") from None
+    if not isinstance(batch, dict):
+        raise ValueError("batch is not a map")
+    dts, bases, datas = batch.get(BATCH_DT), batch.get(BATCH_BASE), batch.get(BATCH_ENVELOPES)
+    if not (isinstance(dts, list) and isinstance(bases, list) and isinstance(datas, list)) or not (
+        len(dts) == len(bases) == len(datas)
+    ):
+        raise ValueError(f"batch without {BATCH_DT}, {BATCH_BASE} and {BATCH_ENVELOPES} lists of one length")
+    out: list[tuple[int, bytes]] = []
+    for i, (dt, base, d) in enumerate(zip(dts, bases, datas, strict=True)):
+        if type(dt) is not int or dt < 0 or type(base) is not int or not isinstance(d, bytes):
+            raise ValueError(f"batch row {i} is not (offset >= 0, base, envelope bytes)")
+        if base != -1:
+            if not 0 <= base < i or len(out[base][1]) != len(d):
+                raise ValueError(f"batch row {i}: base {base} is no earlier row of its length")
+            d = _xor(d, out[base][1])
+        out.append((dt * 1000, d))
+    return out
 
 
 def unpack_envelope(data: bytes) -> tuple[str, bytes | None]:

@@ -22,12 +22,18 @@ import time
 from pathlib import Path
 from typing import IO, Any, Protocol
 
+import zstandard
 from foxglove.messages import FrameTransforms, Log, SceneUpdate
+from mcap import writer as mcap_writer
 from mcap.writer import CompressionType, IndexType, Writer
 
+from swarm import keys
 from swarm.events import RecordedEvent
 from swarm.recording import pb, scene
 from swarm.recording.topics import (
+    BATCH_BASE,
+    BATCH_DT,
+    BATCH_ENVELOPES,
     EVENTS_SCHEMA,
     EVENTS_TOPIC,
     FAMILIES,
@@ -35,14 +41,43 @@ from swarm.recording.topics import (
     RAW_ENCODING,
     RUN_METADATA,
     SCENE_TOPIC,
+    STATE_TOPIC,
     TF_TOPIC,
     NotFleetKey,
+    envelope_key,
     family_of,
+    pack_batch,
     pack_envelope,
 )
 
 log = logging.getLogger("swarm.recording")
 DERIVED_TYPES = {TF_TOPIC: FrameTransforms, SCENE_TOPIC: SceneUpdate, LOG_TOPIC: Log}
+ZSTD_LEVEL = 9  # the chunks': 7 % smaller than zstandard's default (3) for 15 % more CPU (bench_record)
+
+
+class _ChunkZstd:
+    """What the mcap writer calls `zstandard` for: each chunk compressed at ZSTD_LEVEL, the rest the module's.
+
+    The writer compresses a chunk with ``zstandard.compress(data)`` (the default level) and has no
+    setting for the level; `McapSink` puts this in its place once.
+    """
+
+    def compress(self, data: bytes) -> bytes:
+        """`data` compressed at ZSTD_LEVEL (one compressor per call: safe from any thread)."""
+        return zstandard.compress(data, ZSTD_LEVEL)
+
+    def __getattr__(self, name: str) -> Any:  # noqa: ANN401
+        return getattr(zstandard, name)
+
+
+def _chunks_at_our_level() -> None:
+    if getattr(mcap_writer, "zstandard", None) is zstandard:
+        mcap_writer.zstandard = _ChunkZstd()  # type: ignore[assignment]
+
+
+STATE_BATCH_S = 1.0  # a file's state messages: each holds the states of up to 1 s of log time
+MAX_BATCH_B = 1 << 19  # ... and of at most 512 KiB of envelopes
+MAX_RANKED = 1 << 16  # agent ids ranked by their first state
 EVENT_JSON_SCHEMA = {"type": "object", "properties": {"t_s": {"type": "number"}, "kind": {"type": "string"}}}
 
 
@@ -71,11 +106,14 @@ class Sink(Protocol):
 
 
 class McapSink:
-    """An MCAP file: zstd chunks, every index, a summary; `flush_every_s` bounds what a kill -9 loses.
+    """An MCAP file: zstd chunks (level 9), every index, a summary; `flush_every_s` bounds what a kill -9 loses.
 
     `derived=False` writes the raw and event channels only (the derived ones can be rebuilt from them).
     With `flush_every_s` (wall clock) the open chunk is closed and written that often, so a file cut
     by a crash is readable up to the last flush. Leave it None for a deterministic file (simulation).
+    `state_batch_s`: the state channel's messages are batches of up to this much log time
+    (`topics.pack_batch`), which spares each state its 16 B message index and lets zstd see each
+    agent's states side by side; 0 writes one message per state (the envelope alone).
     """
 
     def __init__(
@@ -86,8 +124,10 @@ class McapSink:
         flush_every_s: float | None = None,
         chunk_size_b: int = 1 << 20,
         derived: bool = True,
+        state_batch_s: float = STATE_BATCH_S,
     ) -> None:
         """Open `out` (a path or a binary file object) and write the header, metadata and channels."""
+        _chunks_at_our_level()
         self._own = not hasattr(out, "write")
         self._file: IO[bytes] = open(out, "wb") if self._own else out  # type: ignore[arg-type]  # noqa: SIM115
         # Every index the format has. The message indexes (16 uncompressed bytes per message) are what
@@ -100,8 +140,16 @@ class McapSink:
             self._w.add_metadata(RUN_METADATA, {k: str(v) for k, v in metadata.items()})
         self._channels: dict[str, int] = {}
         self._seq: dict[int, int] = {}
+        self._batch_ns = round(state_batch_s * 1e9)
+        self._batch: list[tuple[int, int, bytes]] = []  # (agent's rank, log time, envelope) of the open batch
+        self._batch_bytes = 0
+        self._batch_t0 = 0
+        self._rank: dict[str, int] = {}  # agent id -> the order of its first state in the file
         for family, (topic, enc) in FAMILIES.items():
             meta = {"family": family, "wire_encoding": enc, "envelope": "msgpack {key: str, payload: bin | nil}"}
+            if topic == STATE_TOPIC and self._batch_ns > 0:
+                meta["batch_ns"] = str(self._batch_ns)
+                meta["batch"] = f"msgpack {{{BATCH_DT}: [int], {BATCH_BASE}: [int], {BATCH_ENVELOPES}: [bin]}}"
             self._channels[topic] = self._w.register_channel(topic, RAW_ENCODING, 0, meta)
         for topic, typ in DERIVED_TYPES.items():
             s = typ.get_schema()
@@ -125,31 +173,63 @@ class McapSink:
         seq = self._seq.get(cid, 0)
         self._seq[cid] = seq + 1
         self._w.add_message(cid, log_time=t_ns, data=data, publish_time=t_ns, sequence=seq)
+
+    def _maybe_flush(self) -> None:
         if self._flush_every_s is not None and time.monotonic() - self._last_flush >= self._flush_every_s:
             self.flush()
 
     def raw(self, topic: str, t_ns: int, data: bytes) -> None:
-        """Write a raw envelope."""
+        """Write a raw envelope (a state into the open batch)."""
         self.bytes_raw += len(data)
-        self._add(topic, t_ns, data)
+        if topic != STATE_TOPIC or self._batch_ns <= 0:
+            self._write_batch()  # the samples before it go first: a file keeps the order they came in
+            self._add(topic, t_ns, data)
+            self._maybe_flush()
+            return
+        if self._batch and (t_ns - self._batch_t0 >= self._batch_ns or self._batch_bytes >= MAX_BATCH_B):
+            self._write_batch()
+        aid = keys.last_chunk(envelope_key(data))
+        rank = self._rank.get(aid)
+        if rank is None:
+            if len(self._rank) >= MAX_RANKED:  # a fleet's ids repeat; this bounds a file of many short-lived ids
+                self._rank.clear()
+            rank = self._rank[aid] = len(self._rank)
+        if not self._batch:
+            self._batch_t0 = t_ns
+        self._batch.append((rank, t_ns, data))
+        self._batch_bytes += len(data)
+        self._maybe_flush()
+
+    def _write_batch(self) -> None:
+        if not self._batch:
+            return
+        rows = sorted(self._batch, key=lambda r: r[0])  # stable: each agent's states in the order they came
+        t0 = min(t for _r, t, _d in rows)
+        self._batch = []
+        self._batch_bytes = 0
+        self._add(STATE_TOPIC, t0, pack_batch(t0, [(t, d) for _r, t, d in rows]))
 
     def derived(self, topic: str, t_ns: int, msg: Any) -> None:
         """Write a foxglove-sdk message protobuf-encoded (or its encoding as it is)."""
         self._add(topic, t_ns, msg if isinstance(msg, bytes) else msg.encode())
+        self._maybe_flush()
 
     def json(self, topic: str, t_ns: int, obj: dict[str, Any]) -> None:
         """Write a JSON object (sorted keys, compact)."""
         self._add(topic, t_ns, json.dumps(obj, sort_keys=True, separators=(",", ":")).encode())
+        self._maybe_flush()
 
     def flush(self) -> None:
-        """Write the open chunk and flush the file (readable up to here even if the process dies)."""
-        self._w.flush()
+        """Write the open batch and chunk and flush the file (readable up to here even if the process dies)."""
         self._last_flush = time.monotonic()
+        self._write_batch()
+        self._w.flush()
 
     def close(self) -> None:
         """Finish the file: the last chunk, the indexes, the summary and the footer."""
         if self._closed:
             return
+        self._write_batch()
         self._closed = True
         self._w.finish()
         if self._own:
@@ -160,7 +240,7 @@ class McapSink:
 
 # Rates of the derived channels (docs/recording.md): in a file, and to a live view that nothing stores.
 # Live, each /scene comes with a /tf, so that the states validated for one serve both.
-FILE_TF_PERIOD_S = 0.1  # 10 Hz, the agents' usual state rate
+FILE_TF_PERIOD_S = 0.2  # 5 Hz: the 3D panel interpolates a frame's pose between its transforms
 FILE_SCENE_PERIOD_S = 0.5  # 2 Hz: the drones' spheres follow /tf in between
 LIVE_TF_PERIOD_S = 0.2  # 5 Hz
 LIVE_SCENE_PERIOD_S = 0.4  # 2.5 Hz

@@ -25,7 +25,7 @@ from swarm.processes import signal_group, spawn_group, stop_group
 from swarm.recording import McapSink, Recorder, open_recording
 from swarm.recording.live import LiveSink
 from swarm.recording.scene import FleetView, scene_message, transforms_message
-from swarm.recording.topics import unpack_envelope
+from swarm.recording.topics import unpack_batch, unpack_envelope
 from swarm.testing import SwarmFleet, wait_until
 from swarm.transport import free_port
 
@@ -74,11 +74,12 @@ def test_record_a_live_fleet_ctrl_c_and_kill_9(swarm_fleet: Callable[..., SwarmF
         counts = {
             ch.topic: summary.statistics.channel_message_counts.get(cid, 0) for cid, ch in summary.channels.items()
         }
-    assert counts["/swarm/state"] > 10 and counts["/swarm/cmd"] == 1 and counts["/swarm/obstacle"] == 1
+    assert counts["/swarm/state"] >= 1 and counts["/swarm/cmd"] == 1 and counts["/swarm/obstacle"] == 1  # batches
     assert counts["/swarm/alive"] >= 2 and counts["/scene"] > 0 and counts["/tf"] > 0
     rf = open_recording(clean)
     assert rf.indexed and rf.metadata["fleet"] == swarm.fleet_name
     samples = list(rf.samples())
+    assert sum(s.family == "state" for s in samples) > 10
     assert {keys.last_chunk(s.key) for s in samples if s.family == "alive"} == {"uav0", "uav1"}
     cmd = next(s for s in samples if s.family == "cmd")
     assert cmd.key == keys.fleet_cmd_key(swarm.fleet_name, "target") and msgpack.unpackb(cmd.payload)["x_m"] == 0.0
@@ -240,8 +241,16 @@ def test_live_foxglove_client_subscribes_and_decodes_a_scene() -> None:
 def test_envelopes_of_the_replay_file_are_wire_payloads(tmp_path: Path) -> None:
     good = _file_with_bad_samples(tmp_path / "x.mcap", "recd")
     with open(tmp_path / "x.mcap", "rb") as f:
-        raw = [unpack_envelope(m.data) for _s, ch, m in make_reader(f).iter_messages() if ch.topic == "/swarm/state"]
-    assert [r for r in raw if r[1] != b"\x81\xa1v\x07"] == good
+        raw = [
+            unpack_envelope(env)
+            for _s, ch, m in make_reader(f).iter_messages()
+            if ch.topic == "/swarm/state"
+            for _dt, env in unpack_batch(m.data)
+        ]
+    bad = b"\x81\xa1v\x07"
+    assert sorted(r for r in raw if r[1] != bad) == sorted(good)  # the mcap package alone finds every one
+    in_order = [(s.key, s.payload) for s in open_recording(tmp_path / "x.mcap").samples() if s.family == "state"]
+    assert [r for r in in_order if r[1] != bad] == good  # and the reader gives them in the order they came
 
 
 @pytest.mark.timeout(60)

@@ -55,7 +55,21 @@ def test_sim_mcap_is_byte_identical_and_plots_like_the_run(scenario: Path, tmp_p
     assert (tmp_path / "p" / "cli-rec.png").stat().st_size > 10_000
     from_file = json.loads((tmp_path / "p" / "metrics.json").read_text())
     from_run = json.loads((tmp_path / "sa" / "metrics.json").read_text())
-    assert {**from_file, "plan_time_us": None} == from_run  # the same states and events, the same metrics
+    # The same states (as they crossed the wire: positions on its 1/1024 m grid) and events: the same
+    # metrics, to within the grid (separations to 1 mm, the metrics' rounding to 0.1 mm beside).
+    assert _close({**from_file, "plan_time_us": None}, from_run, 1.2e-3)
+    assert from_file["safety_violations"] == from_run["safety_violations"]
+
+
+def _close(a: object, b: object, tol: float) -> bool:
+    """Equal, numbers within `tol` (nested dicts and lists)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_close(a[k], b[k], tol) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_close(x, y, tol) for x, y in zip(a, b, strict=True))
+    if isinstance(a, float | int) and isinstance(b, float | int) and not isinstance(a, bool):
+        return abs(a - b) <= tol
+    return a == b
 
 
 def test_bad_files_exit_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

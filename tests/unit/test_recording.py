@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import math
 from pathlib import Path
 
 import msgpack
@@ -19,7 +20,7 @@ from swarm.messages import STATE_GRID, CircleObstacleMsg, SegmentObstacleMsg, de
 from swarm.recording import McapSink, Recorder, RecordingError, open_recording, to_recording
 from swarm.recording.pb import SceneEncoder
 from swarm.recording.scene import MODE_COLOURS, Drawn, FleetView, scene_message
-from swarm.recording.topics import FAMILIES, pack_envelope, unpack_envelope, with_fleet
+from swarm.recording.topics import FAMILIES, pack_batch, pack_envelope, unpack_batch, unpack_envelope, with_fleet
 from swarm.recording.writer import run_metadata
 from swarm.scenario import Scenario, load_scenario
 from tests.factories import state_msg
@@ -110,22 +111,26 @@ def test_channels_schemas_counts_and_order(recorded: tuple[Path, Recorder, objec
             for cid, topics_by_id in summary.channels.items()
         }
         n_states = sum(len(v) for v in res.recording.t.values())
-        assert counts["/swarm/state"] == n_states == rec.counts["state"]
+        assert topics["/swarm/state"].metadata["batch_ns"] == "1000000000"
+        assert counts["/swarm/state"] == 5  # 4 s of states, one batch a second from t = 0
         assert counts["/swarm/alive"] == 3
         assert counts["/swarm/cmd"] == 2  # the fleet target, the push
         assert counts["/swarm/obstacle"] == 1
         assert counts["/swarm/events"] == len(res.recording.events) == 3
-        assert counts["/tf"] == 41 and counts["/scene"] == 9  # 4 s at 10 Hz and at 2 Hz, from t = 0
-        times = []
-        first_state = None
+        assert counts["/tf"] == 21 and counts["/scene"] == 9  # 4 s at 5 Hz and at 2 Hz, from t = 0
+        times, first_state = [], None
         for _schema, _ch, m in reader.iter_messages(topics=["/swarm/state"], log_time_order=True):
-            times.append(m.log_time)
-            key, payload = unpack_envelope(m.data)
+            rows = unpack_batch(m.data)
+            times += [m.log_time + dt for dt, _env in rows]
+            assert m.log_time == min(times[-len(rows) :]) and max(dt for dt, _env in rows) < 1e9
+            key, payload = unpack_envelope(rows[0][1])
             if first_state is None:
                 first_state = (key, msgpack.unpackb(payload))
-        assert times == sorted(times)
+            ids = [keys.last_chunk(unpack_envelope(env)[0]) for _dt, env in rows]
+            assert ids == sorted(ids, key=["a0", "a1", "a2"].index)  # each agent's states side by side
+        assert len(times) == n_states == rec.counts["state"]
         assert first_state[0].startswith("swarm/rectest/state/") and first_state[1]["t_s"] == 0.0
-        assert times[0] == 0 and times[-1] == round(4.0 * 1e9)  # log time is simulated time
+        assert min(times) == 0 and max(times) == round(4.0 * 1e9)  # log time is simulated time
 
 
 def test_every_chunk_is_followed_by_the_message_indexes_of_its_channels(
@@ -214,6 +219,82 @@ def test_truncated_file_reads_up_to_the_cut(tmp_path: Path) -> None:
     assert open_recording(path).indexed
 
 
+def _mixed_samples(fleet: str = "b") -> list[tuple[float, str, bytes | None]]:
+    """States of three agents at 10 Hz for 3 s (one changes cell, one joins late), commands and tokens between."""
+    out: list[tuple[float, str, bytes | None]] = [(0.0, keys.alive_key(fleet, a), b"") for a in ("a2", "a0")]
+    for i in range(30):
+        t = 0.1 * i
+        for k, aid in enumerate(("a2", "a0", "a1") if i >= 12 else ("a2", "a0")):
+            cell = (1, 0) if aid == "a0" and i > 15 else (0, 0)
+            out.append((t + 0.001 * k, keys.state_key(fleet, aid, cell), encode(state_msg(aid, seq=i, x_m=0.1 * i))))
+        if i in (7, 21):
+            out.append((t + 0.0015, keys.fleet_cmd_key(fleet, "target"), b"\x80"))
+        if i == 12:
+            out.append((t + 0.0025, keys.alive_key(fleet, "a1"), b""))
+    return sorted(out, key=lambda s: s[0])  # in time order, as a recorder takes them
+
+
+@pytest.mark.parametrize("batch_s", [1.0, 0.25, 0.0])
+def test_batched_states_come_back_in_the_order_they_came(tmp_path: Path, batch_s: float) -> None:
+    sent = _mixed_samples()
+    path = tmp_path / "b.mcap"
+    rec = Recorder([McapSink(path, state_batch_s=batch_s)])
+    for t, key, payload in sent:
+        rec.wire(t, key, payload)
+    rec.close()
+    rf = open_recording(path)
+    want = [(round(t * 1e9), key, payload) for t, key, payload in sent]
+    assert [(s.t_ns, s.key, s.payload) for s in rf.samples()] == want
+    assert rf.warnings == []
+    lo, hi = round(0.95e9), round(2.05e9)  # a window that starts and ends inside batches
+    assert [(s.t_ns, s.key) for s in rf.samples(lo, hi)] == [(t, k) for t, k, _p in want if lo <= t < hi]
+    assert rf.batch_ns == ({"/swarm/state": round(batch_s * 1e9)} if batch_s else {})
+    n_states = sum("/state/" in k for _t, k, _p in sent)
+    if batch_s == 0:  # one message per state, as files without batches have it
+        assert rf.topics["/swarm/state"] == n_states
+    else:  # a batch per batch_s at most, and one more at each command (it closes the open batch)
+        assert 3.0 / (batch_s + 0.1) <= rf.topics["/swarm/state"] <= math.ceil(3.0 / batch_s) + 2  # 0.1 s apart
+
+
+def test_a_batch_round_trip_xors_each_state_with_the_last_of_its_key() -> None:
+    a, b = keys.state_key("f", "a", (0, 0)), keys.state_key("f", "b", (0, 0))
+    rows = [
+        (1_000, pack_envelope(a, encode(state_msg("a", seq=1)))),
+        (2_000, pack_envelope(a, encode(state_msg("a", seq=2)))),  # same length: XORed with row 0
+        (2_400, pack_envelope(b, encode(state_msg("b", seq=1)))),  # another key: as is
+        (3_000, pack_envelope(a, None)),  # another length: as is
+        (3_600, pack_envelope(a, encode(state_msg("a", seq=3)))),  # XORed with row 1, its length
+    ]
+    data = pack_batch(1_000, rows)
+    stored = msgpack.unpackb(data)
+    assert stored["base"] == [-1, 0, -1, -1, 1] and stored["dt_us"] == [0, 1, 1, 2, 3]  # 400 ns: 0.4 us, 0
+    assert stored["envelopes"][1].count(0) > 0.9 * len(rows[1][1])  # what did not change: zeros
+    assert unpack_batch(data) == [(round((t - 1_000) / 1000) * 1000, env) for t, env in rows]
+
+
+def test_a_bad_batch_is_skipped_and_counted(tmp_path: Path) -> None:
+    path = tmp_path / "bad-batch.mcap"
+    key = "swarm/f/state/0/0/a"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        cid = w.register_channel("/swarm/state", "msgpack", 0, {"family": "state", "batch_ns": "1000000000"})
+        good = pack_batch(5, [(5, pack_envelope(key, b"xx"))])
+        w.add_message(cid, log_time=5, data=good, publish_time=5)
+        for rows in (
+            {"dt_us": [0, 1], "base": [-1, -1], "envelopes": [b"junk", b"junk"]},  # no envelopes: 2 rows
+            {"dt_us": [1, 2], "base": [-1], "envelopes": [b""]},  # lists of different lengths
+            {"dt_us": [0, 1], "base": [-1, 5], "envelopes": [pack_envelope(key, b"x")] * 2},  # a base after it
+        ):
+            w.add_message(cid, log_time=9, data=msgpack.packb(rows), publish_time=9)
+        for data in (b"\x01garbage", pack_envelope(key, b"x")):  # not a batch
+            w.add_message(cid, log_time=9, data=data, publish_time=9)
+        w.finish()
+    rf = open_recording(path)
+    assert [(s.t_ns, s.key, s.payload) for s in rf.samples()] == [(5, key, b"xx")]
+    assert any("skipped 6 raw message(s)" in w for w in rf.warnings)
+
+
 def test_unknown_channels_are_named_and_skipped(tmp_path: Path) -> None:
     path = tmp_path / "mixed.mcap"
     with open(path, "wb") as f:
@@ -288,17 +369,17 @@ def test_a_file_draws_on_the_grid_and_a_live_view_exactly() -> None:
         rec = Recorder(sinks)
         rec.wire(0.0, keys.state_key("f", "a", (0, 0)), payload)
         d = rec.view.states["a"]
-        if grid:
+        sent = decode_state(payload)  # what crossed the wire
+        if grid:  # a file's display grid: 1/256 m, quaternion components 1/1024
             assert all(
-                v * 1024 == round(v * 1024) and abs(v - e) <= 1 / 2048 for v, e in zip(d.pos_m, pos, strict=True)
+                v * 256 == round(v * 256) and abs(v - e) <= 1 / 512 for v, e in zip(d.pos_m, sent.pos_m, strict=True)
             )
             assert all(
-                v * 16384 == round(v * 16384) and abs(v - e) <= 1 / 32768
-                for v, e in zip(d.quat_wxyz, quat, strict=True)
+                v * 1024 == round(v * 1024) and abs(v - e) <= 1 / 2048
+                for v, e in zip(d.quat_wxyz, sent.quat_wxyz, strict=True)
             )
             assert d.target_m == (3.0, 0.0, 1.0)
-        else:  # exactly what crossed the wire
-            sent = decode_state(payload)
+        else:  # a live view draws exactly what crossed the wire
             assert (d.pos_m, d.quat_wxyz, d.target_m) == (sent.pos_m, sent.quat_wxyz, sent.target_m)
         rec.close()
 
