@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import signal
 import sys
@@ -116,6 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
     p.add_argument("--agents", type=int, default=None, metavar="N", help="override the scenario's agent count")
     p.add_argument("--mcap", metavar="FILE", help="also record the run to FILE (MCAP, log time = sim time)")
+    _state_batch_option(p)
     _foxglove_option(p, "serve the run live to Foxglove (the simulation is then paced to real time)")
     p.set_defaults(func=cmd_sim)
 
@@ -179,6 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", default=None, metavar="FILE", help="default ./swarm-<fleet>-<date>.mcap")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    _state_batch_option(p)
     _foxglove_option(p, "also serve the fleet live to Foxglove")
     p.set_defaults(func=cmd_record)
 
@@ -286,7 +289,25 @@ def _foxglove_option(p: argparse.ArgumentParser, what: str) -> None:
 def _mcap_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mcap", default=None, metavar="FILE", help="record the run here (default <out>/<scenario>.mcap)")
     p.add_argument("--no-mcap", action="store_true", help="do not record the run to MCAP")
+    _state_batch_option(p)
     _foxglove_option(p, "serve the run live to Foxglove")
+
+
+def _state_batch_s(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not 0.0 <= v <= 60.0:
+        raise argparse.ArgumentTypeError(f"expected seconds from 0 to 60, got {text!r}")
+    return v
+
+
+def _state_batch_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--state-batch", type=_state_batch_s, default=1.0, metavar="S",
+        help="the file's states in batches of up to S s of log time (default 1; 0: one MCAP message per state)",
+    )  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:

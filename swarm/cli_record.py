@@ -61,7 +61,8 @@ def _recorder(
     if path:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         try:
-            sinks.append(McapSink(path, metadata=metadata, flush_every_s=flush_every_s))
+            batch_s = getattr(args, "state_batch", 1.0)
+            sinks.append(McapSink(path, metadata=metadata, flush_every_s=flush_every_s, state_batch_s=batch_s))
         except OSError as exc:
             for sink in sinks:
                 sink.close()

@@ -61,6 +61,19 @@ def test_sim_mcap_is_byte_identical_and_plots_like_the_run(scenario: Path, tmp_p
     assert from_file["safety_violations"] == from_run["safety_violations"]
 
 
+@pytest.mark.timeout(120)
+def test_sim_state_batch_0_writes_one_message_per_state(scenario: Path, tmp_path: Path) -> None:
+    batched, single = tmp_path / "b.mcap", tmp_path / "s.mcap"
+    assert main(["sim", str(scenario), "--out", str(tmp_path / "b"), "--mcap", str(batched)]) == 0
+    assert main(["sim", str(scenario), "--out", str(tmp_path / "s"), "--mcap", str(single), "--state-batch", "0"]) == 0
+    rb, rs = open_recording(batched), open_recording(single)
+    assert [(s.t_ns, s.key, s.payload) for s in rb.samples()] == [(s.t_ns, s.key, s.payload) for s in rs.samples()]
+    states = sum(s.family == "state" for s in rs.samples())
+    assert rs.topics["/swarm/state"] == states and rb.topics["/swarm/state"] == 4  # a batch a second, t = 0 .. 3 s
+    assert rs.batch_ns == {} and rb.batch_ns == {"/swarm/state": 1_000_000_000}
+    assert batched.stat().st_size < single.stat().st_size
+
+
 def _close(a: object, b: object, tol: float) -> bool:
     """Equal, numbers within `tol` (nested dicts and lists)."""
     if isinstance(a, dict) and isinstance(b, dict):
