@@ -264,8 +264,9 @@ class BadMessage(ValueError):
 # t_s stays double (Unix seconds need it). The error is at most half a grid step (0.49 mm, 0.49 mm/s,
 # 1.2e-4, about 0.014 degrees of attitude) and 2^-24 of the cost.
 # On the wire's ranges every grid value is exact in single precision, so decoding gives the grid value
-# and encoding a decoded state again gives the same bytes. Out-of-range or non-finite values (an agent's
-# own output is not validated) are packed as they are, and receivers refuse them as before.
+# and encoding a decoded state again gives the same bytes. Beyond the grids (an agent's own output is
+# not validated): a non-finite value is packed as it is, a finite one beyond single precision's range
+# as its largest value (never infinity); receivers refuse what lies outside a field's range, as before.
 STATE_GRID: dict[str, float] = {
     "pos_m": 1024.0,
     "vel_mps": 1024.0,

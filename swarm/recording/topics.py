@@ -119,20 +119,21 @@ def pack_envelope(key: str, payload: bytes | None) -> bytes:
 
 def envelope_key(data: bytes) -> str:
     """The key of an envelope `pack_envelope` wrote (read from its head); ValueError if it is not one."""
-    if data[:5] == _KEY_TAG:
+    if data[:5] == _KEY_TAG and len(data) > 7:
         n, at = (data[5] & 0x1F, 6) if 0xA0 <= data[5] <= 0xBF else (data[6], 7) if data[5] == 0xD9 else (-1, 0)
-        if n >= 0:
+        if n >= 0 and data[at + n : at + n + len(_PAYLOAD_TAG)] == _PAYLOAD_TAG:
             return data[at : at + n].decode()
-    return unpack_envelope(data)[0]
+    return unpack_envelope(data)[0]  # another header (a key of 256 B or more), or not an envelope: ValueError
 
 
-# A file's state channel holds batches (docs/recording.md): one MCAP message per up to a second of
-# log time, ``{"dt_us": [int], "base": [int], "envelopes": [bin]}``. Row i is a state: its log time
-# less the message's (the earliest of the batch, exact), in microseconds; and its envelope, as is
-# (base -1) or XORed with the envelope of row base (the last earlier row of the same key and length:
-# the agent's previous state, so that what did not change is zeros). The rows are in the order of each
-# agent's first state in the file, each agent's in time order; reading them back by (time, row)
-# gives the samples in the order they came. The channel's metadata "batch_ns" is a batch's longest span.
+# A file's state channel holds batches (docs/recording.md): one MCAP message per less than batch_ns
+# of log time (the channel's metadata; 1 s by default), ``{"dt_us": [int], "base": [int], "envelopes":
+# [bin]}``. Row i is a state: its log time less the message's (the earliest of the batch, exact), in
+# whole microseconds (rounded down); and its envelope, as is (base -1) or XORed with the envelope of
+# row base (the last earlier row of the same key and length: the agent's previous state, so that
+# what did not change is zeros). The rows go agent by agent, in the order of each agent's first state
+# in the file, each agent's in the order they came; read back by (time, row), the states of different
+# instants come in time order and those of one microsecond agent by agent.
 BATCH_DT = "dt_us"
 BATCH_BASE = "base"
 BATCH_ENVELOPES = "envelopes"
@@ -156,7 +157,7 @@ def pack_batch(t0_ns: int, rows: list[tuple[int, bytes]]) -> bytes:
             bases.append(-1)
             datas.append(env)
         last[kl] = (i, env)
-        dts.append((t_ns - t0_ns + 500) // 1000)
+        dts.append((t_ns - t0_ns) // 1000)  # down: a row never moves past a sample logged after it
     return msgpack.packb({BATCH_DT: dts, BATCH_BASE: bases, BATCH_ENVELOPES: datas})
 
 

@@ -143,7 +143,7 @@ class McapSink:
         self._batch_ns = round(state_batch_s * 1e9)
         self._batch: list[tuple[int, int, bytes]] = []  # (agent's rank, log time, envelope) of the open batch
         self._batch_bytes = 0
-        self._batch_t0 = 0
+        self._batch_lo = self._batch_hi = 0  # the open batch's earliest and latest log times
         self._rank: dict[str, int] = {}  # agent id -> the order of its first state in the file
         for family, (topic, enc) in FAMILIES.items():
             meta = {"family": family, "wire_encoding": enc, "envelope": "msgpack {key: str, payload: bin | nil}"}
@@ -186,16 +186,21 @@ class McapSink:
             self._add(topic, t_ns, data)
             self._maybe_flush()
             return
-        if self._batch and (t_ns - self._batch_t0 >= self._batch_ns or self._batch_bytes >= MAX_BATCH_B):
+        # a batch spans less than batch_ns from its earliest state to its latest (states may come a little
+        # out of order: the reader looks back batch_ns from where it starts)
+        if self._batch and (
+            max(self._batch_hi, t_ns) - min(self._batch_lo, t_ns) >= self._batch_ns or self._batch_bytes >= MAX_BATCH_B
+        ):
             self._write_batch()
+        if not self._batch:
+            self._batch_lo = self._batch_hi = t_ns
+            if len(self._rank) >= MAX_RANKED:  # a fleet's ids repeat; this bounds a file of many short-lived ids
+                self._rank.clear()
+        self._batch_lo, self._batch_hi = min(self._batch_lo, t_ns), max(self._batch_hi, t_ns)
         aid = keys.last_chunk(envelope_key(data))
         rank = self._rank.get(aid)
         if rank is None:
-            if len(self._rank) >= MAX_RANKED:  # a fleet's ids repeat; this bounds a file of many short-lived ids
-                self._rank.clear()
             rank = self._rank[aid] = len(self._rank)
-        if not self._batch:
-            self._batch_t0 = t_ns
         self._batch.append((rank, t_ns, data))
         self._batch_bytes += len(data)
         self._maybe_flush()
@@ -204,7 +209,7 @@ class McapSink:
         if not self._batch:
             return
         rows = sorted(self._batch, key=lambda r: r[0])  # stable: each agent's states in the order they came
-        t0 = min(t for _r, t, _d in rows)
+        t0 = self._batch_lo
         self._batch = []
         self._batch_bytes = 0
         self._add(STATE_TOPIC, t0, pack_batch(t0, [(t, d) for _r, t, d in rows]))

@@ -95,6 +95,37 @@ def test_state_round_trip_puts_the_kinematics_on_the_wire_grid(msg: StateMsg) ->
     assert back.model_copy(update=unchanged) == msg  # every other field exactly as sent
 
 
+@pytest.mark.parametrize("field", [*STATE_GRID, "cost"])
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, 1e300, -1e39, 3e4])
+def test_an_agents_own_wild_state_encodes_and_never_turns_finite_into_inf(field: str, bad: float) -> None:
+    base = decode_state(encode(StateMsg(
+        id="a", seq=0, t_s=1.0, pos_m=(0.0, 0.0, 1.0), vel_mps=(0.0, 0.0, 0.0), quat_wxyz=(1.0, 0.0, 0.0, 0.0),
+        ref_m=(0.0, 0.0, 1.0), target_m=(1.0, 1.0, 1.0), radius_m=0.5, mode="flying", neighbours=(), cost=0.0,
+        cmd_id=None, rejected=0, deadline_misses=0,
+    )))  # fmt: skip
+    value = bad if field in ("radius_m", "cost") else (bad, *getattr(base, field)[1:])
+    wild = StateMsg.model_construct(**{**dict(base), field: value})  # an agent's output is not validated
+    got = msgpack.unpackb(encode(wild))[field]  # never raises
+    first = got if isinstance(got, float) else got[0]
+    if math.isnan(bad):
+        assert math.isnan(first)
+    elif math.isinf(bad):
+        assert first == bad
+    else:
+        assert math.isfinite(first) and abs(first) <= max(abs(bad), F32_MAX) and (first > 0) == (bad > 0)
+    try:
+        StateMsg.model_validate(dict(wild))
+        valid = True
+    except ValueError:
+        valid = False
+    try:
+        decode_state(encode(wild))
+        heard = True
+    except BadMessage:
+        heard = False
+    assert heard == valid  # receivers refuse what they refused before the grids, and only that
+
+
 @FAST
 @given(strat.commands)
 def test_command_round_trip(verb_msg) -> None:  # noqa: ANN001

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 import math
 from pathlib import Path
 
@@ -20,7 +21,15 @@ from swarm.messages import STATE_GRID, CircleObstacleMsg, SegmentObstacleMsg, de
 from swarm.recording import McapSink, Recorder, RecordingError, open_recording, to_recording
 from swarm.recording.pb import SceneEncoder
 from swarm.recording.scene import MODE_COLOURS, Drawn, FleetView, scene_message
-from swarm.recording.topics import FAMILIES, pack_batch, pack_envelope, unpack_batch, unpack_envelope, with_fleet
+from swarm.recording.topics import (
+    FAMILIES,
+    envelope_key,
+    pack_batch,
+    pack_envelope,
+    unpack_batch,
+    unpack_envelope,
+    with_fleet,
+)
 from swarm.recording.writer import run_metadata
 from swarm.scenario import Scenario, load_scenario
 from tests.factories import state_msg
@@ -267,9 +276,45 @@ def test_a_batch_round_trip_xors_each_state_with_the_last_of_its_key() -> None:
     ]
     data = pack_batch(1_000, rows)
     stored = msgpack.unpackb(data)
-    assert stored["base"] == [-1, 0, -1, -1, 1] and stored["dt_us"] == [0, 1, 1, 2, 3]  # 400 ns: 0.4 us, 0
+    assert stored["base"] == [-1, 0, -1, -1, 1] and stored["dt_us"] == [0, 1, 1, 2, 2]  # rounded down
     assert stored["envelopes"][1].count(0) > 0.9 * len(rows[1][1])  # what did not change: zeros
-    assert unpack_batch(data) == [(round((t - 1_000) / 1000) * 1000, env) for t, env in rows]
+    assert unpack_batch(data) == [((t - 1_000) // 1000 * 1000, env) for t, env in rows]
+
+
+def test_a_batch_spans_less_than_batch_ns_even_when_states_come_out_of_order(tmp_path: Path) -> None:
+    path = tmp_path / "ooo.mcap"
+    key, later = keys.state_key("f", "a", (0, 0)), keys.fleet_cmd_key("f", "target")
+    rec = Recorder([McapSink(path, derived=False)])
+    for t_s, k in ((0.5, key), (0.3, key), (1.49, key), (1.4900016, key), (1.4900017, later), (1.4900018, key)):
+        rec.wire(t_s, k, b"\x80")
+    rec.close()
+    rf = open_recording(path)
+    got = [(s.t_ns, s.family) for s in rf.samples()]
+    # in time order; a batch's times to the microsecond, rounded down, so none passes the command after it
+    assert got == [(300_000_000, "state"), (500_000_000, "state"), (1_490_000_000, "state"),
+                   (1_490_001_000, "state"), (1_490_001_700, "cmd"), (1_490_001_800, "state")]  # fmt: skip
+    assert [t for t, _f in got if t >= 1_400_000_000] == [s.t_ns for s in rf.samples(1_400_000_000)]  # none lost
+    assert rf.topics["/swarm/state"] == 3  # [0.3, 0.5], [1.49, 1.4900016], [1.4900018]: each spans < 1 s
+
+
+def test_envelope_key_reads_the_head_or_refuses() -> None:
+    assert envelope_key(pack_envelope("swarm/f/state/0/0/a", b"x")) == "swarm/f/state/0/0/a"
+    long_key = "swarm/f/state/0/0/" + "a" * 300  # a str16 header: read by msgpack
+    assert envelope_key(pack_envelope(long_key, None)) == long_key
+    for bad in (b"\x82\xa3key", pack_envelope("swarm/f/alive/a", b"")[:9], b"\x80", b""):
+        with pytest.raises(ValueError):
+            envelope_key(bad)
+
+
+def test_chunks_are_compressed_at_our_zstd_level() -> None:
+    import zstandard
+    from mcap import writer as mcap_writer
+
+    from swarm.recording.writer import ZSTD_LEVEL
+
+    McapSink(io.BytesIO()).close()
+    data = json.dumps([i * i % 1009 for i in range(20_000)]).encode()
+    assert mcap_writer.zstandard.compress(data) == zstandard.compress(data, ZSTD_LEVEL) != zstandard.compress(data)
 
 
 def test_a_bad_batch_is_skipped_and_counted(tmp_path: Path) -> None:
