@@ -118,14 +118,15 @@ SECTIONS = [
     ),
     Section(
         "Recorder", "bench_record.json", "python benchmarks/bench_record.py",
-        "`swarm.recording.Recorder` fed a synthetic fleet of N agents at 10 Hz (full states with 4 neighbours "
-        "each) as fast as it takes them, without Zenoh: its own CPU per state (envelope, MCAP chunks, zstd, "
-        "the derived /tf and /scene) and the file's bytes per state, with the derived channels and without "
-        "(raw only); the share of one core is that CPU at N states x 10 Hz. The column \"float fields alone\" "
-        "is the states' float fields (float64) through xz -9: about the least a lossless compressor without a "
-        "model of the flight makes of the raw channel. The last column is a what-if, not what is written: the "
-        "raw channel alone if the kinematic floats (pos, vel, quat, ref, target, radius, cost; not t_s) "
-        "crossed the wire as float32, the same states re-encoded, the same chunks and zstd. The live rows "
+        "`swarm.recording.Recorder` fed a synthetic fleet of N agents at 10 Hz (states with 4 neighbours each, "
+        "encoded as the agents encode them) as fast as it takes them, without Zenoh: its own CPU per state "
+        "(envelope, state batches, MCAP chunks, zstd, the derived /tf and /scene) and the file's bytes per state, "
+        "with the derived channels and without (raw only); the share of one core is that CPU at N states x 10 Hz. "
+        "As a live fleet's, each agent publishes on its own phase of the period, a little late, and its state "
+        "arrives 0.2-0.6 ms later; t_s is Unix time; the file is flushed every second of log time, as `swarm "
+        "record` flushes it. \"payload B\" is a state's size on the wire. The float64 columns are the same "
+        "states with their kinematics packed as float64 at full precision: written the same way, and written "
+        "one message per state with /tf at 10 Hz. The live rows "
         "serve the same stream through a `LiveSink` to a Foxglove WebSocket client of another process, "
         "unwatched, with the 3D and Log panels' channels, and with every channel, as the serving process's "
         "time per 0.1 s tick (CPU: until the client has every frame), at the live view's rates (/tf 5 Hz, "

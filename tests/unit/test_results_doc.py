@@ -158,8 +158,9 @@ def test_an_unfinished_goals_sweep_says_so(report: ModuleType, tmp_path: Path) -
 
 def test_recorder_security_and_testkit_rows_come_from_their_json(report: ModuleType, tmp_path: Path) -> None:
     record = {"duration_s": 60.0, "repeats": 3, "rows": [
-        {"agents": 100, "rate_hz": 10.0, "states": 60000, "file_cpu_us_per_state": 25.25,
-         "file_bytes_per_state": 157.7, "file_cpu_fraction_of_one_core": 0.0253, "live_3d_panel_ms_per_tick": 9.282,
+        {"agents": 100, "rate_hz": 10.0, "states": 60000, "payload_bytes_per_state": 295.9,
+         "file_cpu_us_per_state": 25.25, "file_bytes_per_state": 157.7, "file_cpu_fraction_of_one_core": 0.0253,
+         "live_3d_panel_ms_per_tick": 9.282,
          "live_3d_panel_ms_per_tick_p90": 21.809, "live_3d_panel_frames_received": 120}]}
     secure = {"security": {
         "fleets": {"10": {"runs": [{"run": 1, "cpu_pct_plain": 4.97, "cpu_pct_secure": 5.28, "cpu_ratio": 1.06,
@@ -176,7 +177,7 @@ def test_recorder_security_and_testkit_rows_come_from_their_json(report: ModuleT
     for name, data in (("bench_record.json", record), ("bench_fleet_secure.json", secure), ("bench_testkit.json", kit)):
         (tmp_path / name).write_text(json.dumps(data))
     text = report.render_results(tmp_path)
-    for figure in ("| 100 | 10 | 60,000 | 25.2 | 2.53 % | 158 |", "| 100 | 3D and Log panels | 9.28 | 21.8 |",
+    for figure in ("| 100 | 10 | 60,000 | 296 | 25.2 | 2.53 % | 158 |", "| 100 | 3D and Log panels | 9.28 | 21.8 |",
                    "| 10 | 1 | 4.97 | 5.28 | 1.06x | 4.71 | 5.85 | 1.24x |", "| token | 1.91 | 2.07 | 0.157 |",
                    "| 6.88 | 5.77 | 7.31 | 3 |", "| SIGINT | 2 | no tests ran in 9.95s |"):
         assert figure in text
