@@ -95,9 +95,10 @@ class RecordingFile:
                 self.warnings.append(f"{self.path}: read stopped early: {exc}")
 
     def samples(self, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[Sample]:
-        """The raw wire samples in log-time order (those of one instant in the order they came).
+        """The raw wire samples in log-time order, those of one instant in the order they came.
 
-        A batched state channel's messages are unpacked and merged with the other channels' samples.
+        A batched state channel's messages are unpacked and merged with the other channels' samples
+        (a batch's states of one microsecond come agent by agent: `topics.pack_batch`).
         Malformed envelopes and batches are skipped, with one warning.
         """
         bad = 0

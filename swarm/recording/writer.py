@@ -52,7 +52,7 @@ from swarm.recording.topics import (
 
 log = logging.getLogger("swarm.recording")
 DERIVED_TYPES = {TF_TOPIC: FrameTransforms, SCENE_TOPIC: SceneUpdate, LOG_TOPIC: Log}
-ZSTD_LEVEL = 9  # the chunks': 7 % smaller than zstandard's default (3) for 15 % more CPU (bench_record)
+ZSTD_LEVEL = 9  # the chunks': files 8 % smaller than at zstandard's default (3), for a third more CPU (bench_record)
 
 
 class _ChunkZstd:
@@ -75,7 +75,7 @@ def _chunks_at_our_level() -> None:
         mcap_writer.zstandard = _ChunkZstd()  # type: ignore[assignment]
 
 
-STATE_BATCH_S = 1.0  # a file's state messages: each holds the states of up to 1 s of log time
+STATE_BATCH_S = 1.0  # a file's state messages: each holds the states of less than 1 s of log time
 MAX_BATCH_B = 1 << 19  # ... and of at most 512 KiB of envelopes
 MAX_RANKED = 1 << 16  # agent ids ranked by their first state
 EVENT_JSON_SCHEMA = {"type": "object", "properties": {"t_s": {"type": "number"}, "kind": {"type": "string"}}}
@@ -106,12 +106,12 @@ class Sink(Protocol):
 
 
 class McapSink:
-    """An MCAP file: zstd chunks (level 9), every index, a summary; `flush_every_s` bounds what a kill -9 loses.
+    """An MCAP file: zstd chunks (ZSTD_LEVEL), every index, a summary; `flush_every_s` bounds what a kill -9 loses.
 
     `derived=False` writes the raw and event channels only (the derived ones can be rebuilt from them).
     With `flush_every_s` (wall clock) the open chunk is closed and written that often, so a file cut
     by a crash is readable up to the last flush. Leave it None for a deterministic file (simulation).
-    `state_batch_s`: the state channel's messages are batches of up to this much log time
+    `state_batch_s`: the state channel's messages are batches of less than this much log time
     (`topics.pack_batch`), which spares each state its 16 B message index and lets zstd see each
     agent's states side by side; 0 writes one message per state (the envelope alone).
     """
