@@ -52,7 +52,7 @@ from swarm.recording.topics import (
 
 log = logging.getLogger("swarm.recording")
 DERIVED_TYPES = {TF_TOPIC: FrameTransforms, SCENE_TOPIC: SceneUpdate, LOG_TOPIC: Log}
-ZSTD_LEVEL = 9  # the chunks': files 8 % smaller than at zstandard's default (3), for a third more CPU (bench_record)
+ZSTD_LEVEL = 9  # the chunks': files 8 % smaller than at zstandard's default (3), for 40 % more CPU (bench_record)
 
 
 class _ChunkZstd:
