@@ -143,12 +143,15 @@ def _xor(a: bytes, b: bytes) -> bytes:
     return (int.from_bytes(a, "little") ^ int.from_bytes(b, "little")).to_bytes(len(a), "little")
 
 
-def pack_batch(t0_ns: int, rows: list[tuple[int, bytes]]) -> bytes:
-    """A batch message of (log time >= t0_ns, envelope) rows, in their order (`t0_ns`: its log time)."""
+def pack_batch(t0_ns: int, rows: list[tuple[int, bytes]], row_keys: list[str] | None = None) -> bytes:
+    """A batch message of (log time >= t0_ns, envelope) rows, in their order (`t0_ns`: its log time).
+
+    `row_keys`: each row's key when the caller has read it already (else `envelope_key` reads it).
+    """
     last: dict[tuple[str, int], tuple[int, bytes]] = {}  # (key, length) -> (its last row, that row's envelope)
     dts, bases, datas = [], [], []
     for i, (t_ns, env) in enumerate(rows):
-        kl = (envelope_key(env), len(env))
+        kl = (envelope_key(env) if row_keys is None else row_keys[i], len(env))
         prev = last.get(kl)
         if prev is not None:
             bases.append(prev[0])

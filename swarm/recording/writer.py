@@ -141,7 +141,7 @@ class McapSink:
         self._channels: dict[str, int] = {}
         self._seq: dict[int, int] = {}
         self._batch_ns = round(state_batch_s * 1e9)
-        self._batch: list[tuple[int, int, bytes]] = []  # (agent's rank, log time, envelope) of the open batch
+        self._batch: list[tuple[int, int, bytes, str]] = []  # (agent's rank, log time, envelope, key), open batch
         self._batch_bytes = 0
         self._batch_lo = self._batch_hi = 0  # the open batch's earliest and latest log times
         self._rank: dict[str, int] = {}  # agent id -> the order of its first state in the file
@@ -197,11 +197,12 @@ class McapSink:
             if len(self._rank) >= MAX_RANKED:  # a fleet's ids repeat; this bounds a file of many short-lived ids
                 self._rank.clear()
         self._batch_lo, self._batch_hi = min(self._batch_lo, t_ns), max(self._batch_hi, t_ns)
-        aid = keys.last_chunk(envelope_key(data))
+        key = envelope_key(data)
+        aid = keys.last_chunk(key)
         rank = self._rank.get(aid)
         if rank is None:
             rank = self._rank[aid] = len(self._rank)
-        self._batch.append((rank, t_ns, data))
+        self._batch.append((rank, t_ns, data, key))
         self._batch_bytes += len(data)
         self._maybe_flush()
 
@@ -212,7 +213,7 @@ class McapSink:
         t0 = self._batch_lo
         self._batch = []
         self._batch_bytes = 0
-        self._add(STATE_TOPIC, t0, pack_batch(t0, [(t, d) for _r, t, d in rows]))
+        self._add(STATE_TOPIC, t0, pack_batch(t0, [(t, d) for _r, t, d, _k in rows], [k for *_rtd, k in rows]))
 
     def derived(self, topic: str, t_ns: int, msg: Any) -> None:
         """Write a foxglove-sdk message protobuf-encoded (or its encoding as it is)."""
