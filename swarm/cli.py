@@ -97,6 +97,12 @@ def cmd_keys(args: argparse.Namespace) -> int:
 
 
 # -- parser ------------------------------------------------------------------------------------
+def _version() -> str:
+    from swarm import __version__
+
+    return __version__
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The `swarm` command's parser: one sub-command per operation."""
     from agents.entry import add_agent_options
@@ -107,6 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="zenoh-swarm: a decentralised quadrotor fleet over Eclipse Zenoh (Belkadi et al. 2017).",
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging on stderr")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     common = verbosity_parent()
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
