@@ -1,4 +1,4 @@
-"""`python -m agents --id uav0 ...`: one agent process, the same as `swarm agent` (`agents.entry`)."""
+"""`python -m agents --id uav0 ...`: one agent process, the same as `swarm agent` (`agents.live.entry`)."""
 
 import signal
 import sys
@@ -8,7 +8,7 @@ import sys
 # launcher's SIGINT would be lost. Restore the default at once so that an early SIGINT ends it.
 signal.signal(signal.SIGINT, signal.default_int_handler)
 
-from agents.entry import main  # noqa: E402
+from agents.live.entry import main  # noqa: E402
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -9,8 +9,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from swarm.keys import check_name
-from swarm.params import PlannerParams
+from swarm.pso.params import PlannerParams
+from swarm.wire.keys import check_name
 
 
 class AgentConfig(BaseModel):
@@ -77,7 +77,7 @@ class AgentConfig(BaseModel):
     adaptive_pace: bool = Field(
         True,
         description="while the host cannot keep up (a fifth of the loop's wake-ups late), wake up less often: "
-        "down to once per tau, with states at most as often (agents.loop.Pace, docs/network.md)",
+        "down to once per tau, with states at most as often (agents.live.loop.Pace, docs/network.md)",
     )
     pace_load: float = Field(
         1.0,

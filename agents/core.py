@@ -34,8 +34,12 @@ from agents.uncertainty import (
 )
 from agents.vehicle import Vehicle
 from sim.quadrotor import Quadrotor
-from swarm import keys
-from swarm.messages import (
+from swarm.pso.kernels import apart_points
+from swarm.pso.kernels import keep_apart as keep_apart_kernel
+from swarm.pso.params import default_radius_m
+from swarm.pso.planner import PsoPlanner, should_plan
+from swarm.wire import keys
+from swarm.wire.messages import (
     BadMessage,
     HealthMsg,
     LandCmd,
@@ -47,12 +51,8 @@ from swarm.messages import (
     decode_obstacle,
     parse_state,
 )
-from swarm.neighbourhood import NeighbourTable
-from swarm.obstacles import ObstacleMap
-from swarm.params import default_radius_m
-from swarm.pso.kernels import apart_points
-from swarm.pso.kernels import keep_apart as keep_apart_kernel
-from swarm.pso.planner import PsoPlanner, should_plan
+from swarm.world.neighbourhood import NeighbourTable
+from swarm.world.obstacles import ObstacleMap
 
 log = logging.getLogger("swarm.agent")
 
@@ -129,7 +129,7 @@ class AgentCore:
         self.evictions = 0  # ... of which it stepped away from a peer on the ground
         self.health = HEALTHY  # agents.uncertainty.Health at the last plan
         self.lateness_s = 0.0  # the loop's lateness at its last late period (the runtime sets it)
-        self.pace = 1  # control periods per wake-up of the loop (agents.loop.Pace; the loop sets it)
+        self.pace = 1  # control periods per wake-up of the loop (agents.live.loop.Pace; the loop sets it)
         self.impaired = False  # the receive path is emulating a bad network (`swarm agent --impair`)
         self._reject_log = RateLimitedLog(log)
         self._climb_log = RateLimitedLog(log, period_s=5.0)
@@ -456,7 +456,7 @@ class AgentCore:
         return msg
 
     def health_msg(self) -> HealthMsg:
-        """The health published in the state (``swarm.messages.HealthMsg``)."""
+        """The health published in the state (``swarm.wire.messages.HealthMsg``)."""
         h = self.health
         return HealthMsg.model_construct(
             late=h.late,

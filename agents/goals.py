@@ -16,9 +16,9 @@ import math
 
 import numpy as np
 
-from swarm.neighbourhood import PeerView
-from swarm.obstacles import ObstacleMap
-from swarm.params import PlannerParams
+from swarm.pso.params import PlannerParams
+from swarm.world.neighbourhood import PeerView
+from swarm.world.obstacles import ObstacleMap
 
 SAME_GOAL_TOL_M = 1e-3  # two states with targets and radii this close share a goal (the formation term applies)
 ARRIVE_TOL_M = 0.1  # "arrived": within this of the own target (of the circle of radius dd_ip around it)

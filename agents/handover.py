@@ -16,9 +16,9 @@ from collections.abc import Callable
 
 from agents.config import AgentConfig
 from agents.core import AgentCore
-from swarm import keys
 from swarm.bus import Query, Sample, Transport
-from swarm.messages import (
+from swarm.wire import keys
+from swarm.wire.messages import (
     CMD_ENCODING,
     OBSTACLE_ENCODING,
     STATE_ENCODING,

@@ -16,7 +16,7 @@ import random
 import threading
 from typing import NamedTuple
 
-from swarm.messages import StateMsg
+from swarm.wire.messages import StateMsg
 
 _KEYS = ("delay_s", "jitter_s", "loss")
 MAX_HELD = 4096  # states held back at most; beyond it the one due first is dropped (and counted)

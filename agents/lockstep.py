@@ -22,11 +22,11 @@ from pydantic import ValidationError
 from agents.config import AgentConfig
 from agents.core import AgentCore, parse_state, publication_due
 from sim.quadrotor import Quadrotor
-from swarm import keys
-from swarm.events import event_messages, obstacle_msg, obstacle_payload, record_event
-from swarm.messages import encode
-from swarm.metrics import Recording, score_scenario
 from swarm.scenario import NetworkSpec, Scenario
+from swarm.scenario.events import event_messages, obstacle_msg, obstacle_payload, record_event
+from swarm.scoring.metrics import Recording, score_scenario
+from swarm.wire import keys
+from swarm.wire.messages import encode
 
 __all__ = [
     "HEAR_MARGIN_M",

@@ -1,7 +1,7 @@
 """How far a neighbour could be from where the agent plans it, and what the agent does about it.
 
 A neighbour's state is `age_s` old when the agent plans (its transit time plus the time since it
-arrived, ``swarm.neighbourhood``). The agent plans against the neighbour extrapolated along its last
+arrived, ``swarm.world.neighbourhood``). The agent plans against the neighbour extrapolated along its last
 velocity; since that state the neighbour may have turned, braked or sped up, within its bounds
 (``AgentConfig.peer_speed_mps``, ``peer_accel_mps2``). Its deviation from the extrapolation is then at most
 
@@ -34,9 +34,9 @@ from swarm.pso.kernels import keep_apart as _keep_apart
 
 if TYPE_CHECKING:
     from agents.config import AgentConfig
-    from swarm.messages import HealthMsg
-    from swarm.neighbourhood import PeerView
-    from swarm.params import PlannerParams
+    from swarm.pso.params import PlannerParams
+    from swarm.wire.messages import HealthMsg
+    from swarm.world.neighbourhood import PeerView
 
 AIRBORNE_Z_M = 0.2  # a peer at least this high is in the air: no takeoff under it (``AgentCore._clear_to_climb``)
 # An agent above a peer on the ground steps away from it by this fraction of h_max per plan, down to
@@ -96,7 +96,7 @@ def speed_factor(r_max_m: float, slow_m: float, hold_m: float) -> float:
 
 
 def lateness_factor(lateness_s: float, tau_s: float) -> float:
-    """The step factor of an agent whose own loop ran `lateness_s` late recently (it fades, ``agents.loop``).
+    """The step factor of an agent whose own loop ran `lateness_s` late recently (it fades, ``agents.live.loop``).
 
     A plan is a step for the next tau; a loop that runs late flies it for longer before it can react
     again. So the step is shortened to what a punctual agent covers in tau: tau / lateness once the

@@ -2,7 +2,7 @@
 
 Sections (all in one invocation, same machine):
   1. state latency, ours vs raw zenoh-python. "Ours" is measured *inside a real agent loop*: one of
-     the N agents is a probe, i.e. `agents.runtime.AgentRuntime` unchanged except that its
+     the N agents is a probe, i.e. `agents.live.runtime.AgentRuntime` unchanged except that its
      `NeighbourTable.update` is wrapped to record time.time() - t_s when a neighbour's state enters
      the planner view (so the state callback, the lock, late ticks and the pydantic decode are all
      in it); "at cb" is the same up to the state callback's first line, before any code of ours

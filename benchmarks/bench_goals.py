@@ -33,8 +33,8 @@ from pathlib import Path
 import numpy as np
 
 from agents.lockstep import run_lockstep
-from swarm.metrics import own_goals
 from swarm.scenario import Scenario, load_scenario, shipped_scenario
+from swarm.scoring.metrics import own_goals
 
 CASES = [("swap-circle", 8), ("swap-circle", 16), ("swap-circle", 32), ("random-goals", 20),
          ("swap-circle", 64), ("random-goals", 50)]
@@ -214,7 +214,7 @@ def launch_swap(n: int, out: Path) -> None:
     import os
     import tempfile
 
-    from swarm.launch import launch
+    from swarm.run.launch import launch
 
     scn = _scenario("swap-circle", n)
     start, goal = _goals(scn, scn.seed)

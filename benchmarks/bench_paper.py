@@ -14,7 +14,7 @@ import statistics
 from harness import add_out_option, write_json
 
 from agents.lockstep import run_lockstep
-from swarm.params import PlannerParams
+from swarm.pso.params import PlannerParams
 from swarm.scenario import load_scenario, shipped_scenario
 
 

@@ -16,7 +16,7 @@ within 1 % of the achievable improvement f(0) - f* (the stricter measure).
 
 ``--sweep`` times the bare kernel (warm, not interleaved) at several budgets (n_particles x n_iters +
 n_polish) and scores them the same way: the measurement behind PlannerParams' defaults, summarised in
-the docstring of ``swarm.params.PlannerParams``. The timed ``swarm.plan`` includes validation, seeding
+the docstring of ``swarm.pso.params.PlannerParams``. The timed ``swarm.plan`` includes validation, seeding
 and the kernel dispatch; interleaving with pyswarms and the NumPy PSO leaves its caches cold, so it is
 slower here than in a warm loop (the sweep's kernel figures are warm).
 
@@ -34,14 +34,14 @@ from pathlib import Path
 import numpy as np
 from harness import result_path, run_meta, write_json
 
-from swarm.params import PlannerParams
 from swarm.pso import kernels
+from swarm.pso.params import PlannerParams
 from swarm.pso.planner import plan
 
 H_MAX = 0.4
 W, C1, C2 = 0.7298, 1.49618, 1.49618
 # Every solver minimises the same function, the paper's cost (eq. 6), and quality is measured on it:
-# our guard (a wall inside c + margin, swarm.params) is off here, or it would be a different problem.
+# our guard (a wall inside c + margin, swarm.pso.params) is off here, or it would be a different problem.
 PARAMS = PlannerParams(dd_ip_m=1.0, guard=False)
 PARAM_ARRAY = PARAMS.as_array()
 CELLS = [(fam, q, m) for fam in ("transit", "hover") for q in (2, 10, 50) for m in (0, 5)]

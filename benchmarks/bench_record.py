@@ -34,11 +34,11 @@ from typing import Any
 
 import msgpack
 
-from swarm import keys
-from swarm.messages import StateMsg, encode
 from swarm.recording import McapSink, Recorder
 from swarm.recording import writer as recording_writer
 from swarm.recording.live import LiveSink
+from swarm.wire import keys
+from swarm.wire.messages import StateMsg, encode
 
 RATE_HZ = 10.0
 THREE_D = ("/tf", "/scene", "/log")  # what Foxglove's 3D and Log panels subscribe to

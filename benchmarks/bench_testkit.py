@@ -36,7 +36,7 @@ from typing import Any
 
 from harness import add_out_option, invocation, machine, wait_for, write_json
 
-from agents.processes import signal_group
+from swarm.run.process_groups import signal_group
 from swarm.testing.harness import SwarmFleet, warm_numba_cache
 
 # The user project: every test writes its fleet's name to a file first; `ready` tells the benchmark

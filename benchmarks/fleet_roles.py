@@ -4,7 +4,7 @@ Run by `bench_fleet.py` as `python benchmarks/fleet_roles.py ROLE ...` (the comm
 `role_cmd`, `probe_cmd` and `agent_cmd` here); each role runs until SIGINT or SIGTERM and then
 writes what it measured to the JSON file `--out` (atomically: the parent polls for it).
 
-- probe: a real agent (`agents.runtime.AgentRuntime`) with timestamps around its start-up phases
+- probe: a real agent (`agents.live.runtime.AgentRuntime`) with timestamps around its start-up phases
   and at the moment a neighbour's state enters its planner view (`NeighbourTable.update`), and at
   the first line of its state callback, before any code of ours runs on the sample.
 - rawpub / rawsub: one plain zenoh-python publisher and subscriber of a msgpack dict of the size
@@ -50,9 +50,9 @@ def role_probe(a: argparse.Namespace) -> int:
     stop = _stop_event()
     phases: dict[str, float] = {"main": T_MAIN}
     from agents.config import load_agent_config
-    from agents.footprint import lean_zenoh_runtime
-    from agents.link import LinkOptions
-    from agents.runtime import AgentRuntime
+    from agents.live.footprint import lean_zenoh_runtime
+    from agents.live.link import LinkOptions
+    from agents.live.runtime import AgentRuntime
 
     lean_zenoh_runtime()  # as `swarm agent` does
 

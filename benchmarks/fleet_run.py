@@ -45,7 +45,7 @@ def _start(procs: Procs, fleet: str, n: int, tmp: Path, stagger_s: float, keys: 
     With `keys` (a keys directory holding `uav0` ... `uav<n-1>`) the agents fly over mutual TLS with
     access control; the raw pair stays plain (it is the baseline).
     """
-    from swarm.transport import free_port
+    from swarm.bus.zenoh_config import free_port
 
     sec = ["--keys", str(keys)] if keys else []
     proto = "tls" if keys else "tcp"
@@ -74,7 +74,7 @@ def _start(procs: Procs, fleet: str, n: int, tmp: Path, stagger_s: float, keys: 
 
 
 def _connect(fleet: str, seeds: list[str], keys: Path | None = None) -> Any:
-    from swarm.fleet import Fleet
+    from swarm.client.fleet import Fleet
 
     try:
         return Fleet.connect(fleet=fleet, connect=seeds[:1], keys_dir=keys)
@@ -205,7 +205,7 @@ def run_raw_fleet(n: int, seconds: float, chunks: int, tmp: Path, stagger_s: flo
     Returns:
         `window_stats` of the last peer's samples, `inbound_per_s` and the `window` (wall clock).
     """
-    from swarm.transport import free_port
+    from swarm.bus.zenoh_config import free_port
 
     tag = uuid.uuid4().hex[:8]
     procs = Procs(tmp)

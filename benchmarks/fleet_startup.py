@@ -50,7 +50,7 @@ def startup_once(
     import msgpack
     import zenoh
 
-    from swarm.transport import free_port
+    from swarm.bus.zenoh_config import free_port
 
     fleet = f"bench-{uuid.uuid4().hex[:8]}"
     proto = "tls" if secure else "tcp"

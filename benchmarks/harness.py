@@ -3,9 +3,9 @@
 A benchmark here is a script run as `python benchmarks/<name>.py` from the repository root with the
 package installed; Python puts the script's own folder first on `sys.path`, so the scripts import
 this module as `harness` and nothing edits `sys.path`. It imports only the standard library and
-`agents.processes`, so `benchmarks.harness` also imports from the unit tests.
+`swarm.run.process_groups`, so `benchmarks.harness` also imports from the unit tests.
 
-- Processes: `Procs` starts and stops children with `agents.processes` (each in its own process
+- Processes: `Procs` starts and stops children with `swarm.run.process_groups` (each in its own process
   group, logged to a file), every one by pid, SIGINT first and SIGKILL after a grace period.
 - Waiting: `wait_for` polls a predicate until a deadline and raises `TimeoutError` naming what it
   waited for; a `Procs` given to it makes a child that died end the wait at once.
@@ -33,7 +33,7 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
-from agents.processes import spawn_group, stop_groups
+from swarm.run.process_groups import spawn_group, stop_groups
 
 T = TypeVar("T")
 
@@ -70,7 +70,7 @@ class Procs:
                 raise RuntimeError(f"{name} exited with {p.returncode}; see {self.log(k, name)}")
 
     def close(self, grace_s: float = 15.0) -> None:
-        """Stop every child with `agents.processes.stop_groups`: SIGINT to every group at once (and
+        """Stop every child with `swarm.run.process_groups.stop_groups`: SIGINT to every group at once (and
         SIGCONT, so that a stopped child can handle it), one shared `grace_s`, then SIGKILL for the
         groups still running, which are named on stderr. The grace is generous: a probe writes its
         samples when it stops, and on a loaded machine a whole fleet takes seconds to stop."""

@@ -47,7 +47,7 @@ from typing import Any
 from harness import add_out_option, run_meta, write_json
 from procstat import proc_cpu_s
 
-from swarm.params import PlannerParams
+from swarm.pso.params import PlannerParams
 from swarm.testing import WaitTimeout
 from swarm.testing.harness import SwarmFleet
 

@@ -56,8 +56,8 @@ from harness import RESULTS_DIR, ROOT, invocation, machine, pct, write_json
 from procstat import cpu_split, proc_cpu_s, proc_mem_mib, threads_cpu_s
 from scale_report import plot, print_table
 
-from swarm.fleet import Fleet
-from swarm.launch import Launch, LaunchError, LaunchProbe, launch
+from swarm.client.fleet import Fleet
+from swarm.run.launch import Launch, LaunchError, LaunchProbe, launch
 from swarm.scenario import load_scenario, shipped_scenario
 
 SCENARIO = shipped_scenario("scale-lattice")

@@ -46,7 +46,7 @@ from pathlib import Path
 from harness import add_out_option, run_meta, write_json
 from procstat import proc_mem_mib
 
-from swarm.params import PlannerParams
+from swarm.pso.params import PlannerParams
 from swarm.testing.harness import SwarmFleet, WaitTimeout
 
 

@@ -1,19 +1,17 @@
 """zenoh-swarm: a decentralised quadrotor fleet over Eclipse Zenoh (Belkadi et al., IFAC 2017).
 
-How the pieces fit:
-  keys, messages        the wire: key expressions and msgpack/pydantic messages (docs/contract.md)
-  params, pso/          the planner: Table 1 parameters, the paper's cost and its numba PSO
-  neighbourhood         what an agent knows of the others (latest state per peer, staleness)
-  obstacles             the obstacle map and what an agent senses of it
-  scenario, metrics     scenario files and the scores of a run; plots draws them
-  events, placement     a scenario's events (wire messages, typed records) and its starts and sites
-  bus                   the transport seam (zenoh_bus: over Zenoh; memory_bus: in memory, for tests)
-  transport, options    Zenoh sessions and their configuration; the shared command-line options
-  fleet                 the operator's Python API (`swarm.Fleet`)
-  cli, launch           the `swarm` command and `swarm launch` (they reach into agents/ to run them)
-  testing               the test kit: real fleets and lockstep runs inside a user's tests
-The agent itself (agents/) and the vehicle (sim/) build on these; this package never imports them,
-except the operator's side (cli, launch, testing). tests/unit/test_layers.py checks every arrow.
+How the pieces fit (docs/design.md has the table of layers; tests/unit/test_layers.py checks it):
+  wire/        key expressions and messages: what crosses Zenoh, validated once where it arrives
+  pso/         the planner: Table 1 parameters, the paper's cost and its numba PSO
+  world/       what an agent knows: the neighbours it heard, the obstacles it senses
+  bus/         the transport seam, over Zenoh or in memory; Zenoh's configuration; connection options
+  security/    the fleet's CA, identities and roster; mutual TLS and access rules
+  scenario/    scenario files, their events and placements
+  scoring/     a run as an observer saw it, its metrics and its figure
+  recording/   MCAP files of the wire, their reader, the live Foxglove view, replay
+The agent (agents/) and the vehicle (sim/) build on these. The operator's side sits on top and may
+run agents: client/ (`swarm.Fleet`), cli/ (the `swarm` command), run/ (`swarm launch`, what-if)
+and testing/ (the pytest plugin). Old module paths keep importing (swarm/_moved.py).
 """
 
 from __future__ import annotations
@@ -21,24 +19,27 @@ from __future__ import annotations
 from importlib import import_module
 from typing import TYPE_CHECKING, Any
 
+from swarm import _moved
+
 if TYPE_CHECKING:
-    from swarm.fleet import CommandResult, Fleet, FleetError
-    from swarm.params import PlannerParams
+    from swarm.client.fleet import CommandResult, Fleet, FleetError
+    from swarm.pso.params import PlannerParams
     from swarm.pso.planner import PsoPlanner, cost, plan
 
 __all__ = ["CommandResult", "Fleet", "FleetError", "PlannerParams", "PsoPlanner", "cost", "plan"]
 __version__ = "0.1.0"
+_moved.install()
 
 # Imported on first use: operator commands (`swarm status`, ...) then start without loading numba,
 # and an agent process can keep SciPy out before numba is imported (swarm.cli.cmd_agent).
 _LAZY = {
-    "PlannerParams": "swarm.params",
+    "PlannerParams": "swarm.pso.params",
     "PsoPlanner": "swarm.pso.planner",
     "cost": "swarm.pso.planner",
     "plan": "swarm.pso.planner",
-    "Fleet": "swarm.fleet",
-    "FleetError": "swarm.fleet",
-    "CommandResult": "swarm.fleet",
+    "Fleet": "swarm.client.fleet",
+    "FleetError": "swarm.client.fleet",
+    "CommandResult": "swarm.client.fleet",
 }
 
 

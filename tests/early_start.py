@@ -28,7 +28,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from swarm.processes import stop_group
+from swarm.run.process_groups import stop_group
 
 LANES = 2  # runs at once: each is a launcher and its agents, mostly idle between their control ticks
 STOP_GRACE_S = 15.0  # after SIGTERM, for the launcher to stop its agents

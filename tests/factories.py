@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from swarm.messages import StateMsg
+from swarm.wire.messages import StateMsg
 
 
 def state_msg(aid: str = "a1", x_m: float = 1.0, **over: Any) -> StateMsg:  # noqa: ANN401

@@ -5,8 +5,8 @@ from __future__ import annotations
 import msgpack
 from hypothesis import strategies as st
 
-from swarm import keys
-from swarm.messages import (
+from swarm.wire import keys
+from swarm.wire.messages import (
     MAX_COORD_M,
     MAX_SPEED_MPS,
     CircleObstacleMsg,

@@ -19,8 +19,8 @@ import os
 
 import numpy as np
 
-from swarm.params import PlannerParams
 from swarm.pso import kernels as _k
+from swarm.pso.params import PlannerParams
 
 __all__ = ["PsoPlanner", "cost", "plan", "should_plan"]
 

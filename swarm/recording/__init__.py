@@ -2,7 +2,7 @@
 
 `Recorder` takes every wire sample (state, liveliness, command, obstacle) and writes it to its sinks:
 `McapSink` (a file) and `live.LiveSink` (a Foxglove WebSocket server). `open_recording` reads a
-file back; `to_recording` rebuilds the `swarm.metrics.Recording` that plots and metrics use.
+file back; `to_recording` rebuilds the `swarm.scoring.metrics.Recording` that plots and metrics use.
 """
 
 from swarm.recording.reader import RecordingError, RecordingFile, Sample, open_recording, to_recording

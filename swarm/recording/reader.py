@@ -21,10 +21,6 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 
-from swarm import keys
-from swarm.events import LandRecord, PushRecord, TargetRecord, parse_record
-from swarm.messages import BadMessage, decode_command, decode_obstacle, decode_state
-from swarm.metrics import Recording
 from swarm.recording.topics import (
     EVENTS_TOPIC,
     KNOWN_TOPICS,
@@ -34,6 +30,10 @@ from swarm.recording.topics import (
     unpack_batch,
     unpack_envelope,
 )
+from swarm.scenario.events import LandRecord, PushRecord, TargetRecord, parse_record
+from swarm.scoring.metrics import Recording
+from swarm.wire import keys
+from swarm.wire.messages import BadMessage, decode_command, decode_obstacle, decode_state
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 

@@ -17,8 +17,11 @@ from typing import Any
 import zenoh
 from foxglove.websocket import PlaybackCommand, PlaybackState, PlaybackStatus, ServerListener
 
-from swarm import keys
-from swarm.messages import (
+from swarm.recording.reader import RecordingFile, Sample
+from swarm.recording.topics import fleet_of, with_fleet
+from swarm.recording.writer import Recorder
+from swarm.wire import keys
+from swarm.wire.messages import (
     CMD_ENCODING,
     OBSTACLE_ENCODING,
     STATE_ENCODING,
@@ -27,9 +30,6 @@ from swarm.messages import (
     decode_obstacle,
     decode_state,
 )
-from swarm.recording.reader import RecordingFile, Sample
-from swarm.recording.topics import fleet_of, with_fleet
-from swarm.recording.writer import Recorder
 
 _ENCODING = {"state": STATE_ENCODING, "cmd": CMD_ENCODING, "obstacle": OBSTACLE_ENCODING}
 

@@ -38,10 +38,10 @@ from foxglove.messages import (
     Vector3,
 )
 
-from swarm import keys
-from swarm.messages import BadMessage, CircleObstacleMsg, SegmentObstacleMsg, decode_command, decode_obstacle
 from swarm.recording.states import accept_states
 from swarm.recording.topics import WORLD_FRAME, family_of
+from swarm.wire import keys
+from swarm.wire.messages import BadMessage, CircleObstacleMsg, SegmentObstacleMsg, decode_command, decode_obstacle
 
 DRONE_DIAMETER_M = 0.3
 OBSTACLE_HEIGHT_M = 2.0

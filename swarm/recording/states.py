@@ -17,7 +17,7 @@ import msgpack
 from pydantic import ConfigDict, TypeAdapter, ValidationError
 from typing_extensions import TypedDict  # pydantic needs this one below Python 3.12
 
-from swarm.messages import MAX_PAYLOAD_B, BadMessage, StateMsg, decode_state
+from swarm.wire.messages import MAX_PAYLOAD_B, BadMessage, StateMsg, decode_state
 
 
 def _wire_typeddict() -> Any:  # noqa: ANN401
@@ -53,7 +53,7 @@ def accept_states(payloads: list[bytes]) -> list[dict[str, Any] | BadMessage]:
     """For each payload, the validated state as a plain map (field: value) or the BadMessage refusing it.
 
     A map holds the fields present on the wire (`goal_status` and `health` may be absent); `health`,
-    when present, is a `swarm.messages.HealthMsg`.
+    when present, is a `swarm.wire.messages.HealthMsg`.
     """
     maps = [_unpack(p) for p in payloads]
     if None not in maps:

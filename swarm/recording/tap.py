@@ -13,8 +13,8 @@ from typing import Any
 
 import zenoh
 
-from swarm import keys
-from swarm.transport import replies
+from swarm.bus.zenoh_config import replies
+from swarm.wire import keys
 
 log = logging.getLogger("swarm.recording")
 WireCallback = Callable[[str, bytes | None], None]

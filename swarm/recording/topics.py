@@ -12,8 +12,8 @@ from typing import Any
 
 import msgpack
 
-from swarm import keys
-from swarm.messages import CMD_ENCODING, OBSTACLE_ENCODING, STATE_ENCODING
+from swarm.wire import keys
+from swarm.wire.messages import CMD_ENCODING, OBSTACLE_ENCODING, STATE_ENCODING
 
 RAW_ENCODING = "msgpack"  # MCAP message encoding of the raw channels (the envelope)
 RAW_SCHEMA = "swarm.wire.v1"  # schema name of the envelope

@@ -27,8 +27,6 @@ from foxglove.messages import FrameTransforms, Log, SceneUpdate
 from mcap import writer as mcap_writer
 from mcap.writer import CompressionType, IndexType, Writer
 
-from swarm import keys
-from swarm.events import RecordedEvent
 from swarm.recording import pb, scene
 from swarm.recording.topics import (
     BATCH_BASE,
@@ -49,6 +47,8 @@ from swarm.recording.topics import (
     pack_batch,
     pack_envelope,
 )
+from swarm.scenario.events import RecordedEvent
+from swarm.wire import keys
 
 log = logging.getLogger("swarm.recording")
 DERIVED_TYPES = {TF_TOPIC: FrameTransforms, SCENE_TOPIC: SceneUpdate, LOG_TOPIC: Log}
@@ -330,7 +330,7 @@ class Recorder:
     def event(self, t_s: float, ev: RecordedEvent | dict[str, Any]) -> None:
         """A scenario event as the metrics read it (`Recording.events`), on /swarm/events.
 
-        `ev` is a record of `swarm.events` or its JSON object.
+        `ev` is a record of `swarm.scenario.events` or its JSON object.
         """
         obj = ev.to_json() if isinstance(ev, RecordedEvent) else ev
         with self._lock:

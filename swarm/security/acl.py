@@ -21,8 +21,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from swarm import keys
 from swarm.security.keystore import Identity, Roster
+from swarm.wire import keys
 
 READ_IN = ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"]
 DECLARE_OUT = [

@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from swarm.keys import check_name
 from swarm.security.pki import (
     Credentials,
     KeysError,
@@ -31,6 +30,7 @@ from swarm.security.pki import (
     read_file,
     write_credentials,
 )
+from swarm.wire.keys import check_name
 
 ROLES = ("agent", "operator", "observer", "router")
 ROSTER_FILE = "roster.json"

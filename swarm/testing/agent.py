@@ -19,7 +19,7 @@ from importlib.util import find_spec
 from pathlib import Path
 from typing import Any
 
-from swarm.processes import spawn_group, wait_or_kill
+from swarm.run.process_groups import spawn_group, wait_or_kill
 
 SPREAD_PITCH_M = 2.0  # default start grid: farther apart than c + guard, within range_m of a neighbour
 LOG_TAIL_LINES = 40

@@ -9,7 +9,7 @@ another test's fleet, and a user's fleet never hears the test.
 
 Stopping is by pid and process group only, never by name: `close()` sends SIGTERM to every group at
 once (SIGCONT too, so that a frozen agent can handle it), waits one shared grace period and
-SIGKILLs what is left (`swarm.testing.processes` keeps every process and its log). The library
+SIGKILLs what is left (`swarm.testing.process_set` keeps every process and its log). The library
 does not import `agents`: agents are separate processes. What concerns one agent process alone
 (start positions, config file, numba warm-up, its record) is in `swarm.testing.agent`.
 """
@@ -26,13 +26,13 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
-from swarm.fleet import Fleet, FleetError
-from swarm.messages import StateMsg
-from swarm.processes import signal_group, wait_or_kill
+from swarm.bus.zenoh_config import SEED_HOST, free_port
+from swarm.client.fleet import Fleet, FleetError
+from swarm.run.process_groups import signal_group, wait_or_kill
 from swarm.testing.agent import LOG_TAIL_LINES, AgentProcess, config_toml, log_tail, safe_spread, warm_numba_cache
-from swarm.testing.processes import ProcessSet
+from swarm.testing.process_set import ProcessSet
 from swarm.testing.wait import WaitTimeout, arrival_error_m, state_line, wait_until
-from swarm.transport import SEED_HOST, free_port
+from swarm.wire.messages import StateMsg
 
 T = TypeVar("T")
 

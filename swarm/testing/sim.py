@@ -10,8 +10,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from swarm.metrics import Recording
 from swarm.scenario import Scenario, load_scenario
+from swarm.scoring.metrics import Recording
 
 
 @dataclass
@@ -86,7 +86,7 @@ def run_sim(
     result = run_lockstep(scn, seed=seed)
     out_path = None
     if out is not None:
-        from swarm.cli import write_outputs
+        from swarm.run.outputs import write_outputs
 
         out_path = Path(str(out).replace("{name}", scn.name))
         metrics = result.metrics

@@ -12,7 +12,7 @@ import time
 from collections.abc import Callable
 from typing import TypeVar
 
-from swarm.messages import StateMsg
+from swarm.wire.messages import StateMsg
 
 T = TypeVar("T")
 

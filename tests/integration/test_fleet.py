@@ -21,8 +21,8 @@ import pytest
 import zenoh
 
 from swarm.cli import main as cli_main
-from swarm.messages import CircleObstacleMsg
 from swarm.testing import SwarmFleet, wait_until
+from swarm.wire.messages import CircleObstacleMsg
 from tests.early_start import EarlyLaunch
 from tests.scenario_toml import scenario_variant
 
@@ -474,7 +474,7 @@ def test_agents_as_clients_behind_a_router(swarm_fleet: Callable[..., SwarmFleet
 # that publish nothing, enough of them to overflow Zenoh's default reply queue (256).
 _CROWD = """
 import signal, sys
-from swarm.transport import build_config, open_session
+from swarm.bus.zenoh_config import build_config, open_session
 signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
 router, fleet, count = sys.argv[1], sys.argv[2], int(sys.argv[3])
 s = open_session(build_config(mode="client", connect=[router]))
@@ -492,7 +492,7 @@ def test_an_agent_joins_a_fleet_of_more_than_256_members(swarm_fleet: Callable[.
     """300 members: the liveliness gets of a joining agent and of the operator return all of them.
 
     With Zenoh's default reply handler, a session that already knows more than 256 tokens blocks
-    for good inside `liveliness().get()` (swarm/transport.py `replies`): the agent never joined.
+    for good inside `liveliness().get()` (swarm/bus/zenoh_config.py `replies`): the agent never joined.
     """
     fleet = swarm_fleet(0, router=True)  # the router only; its processes all stop with the fleet
     assert fleet.router_endpoint is not None

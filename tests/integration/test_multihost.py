@@ -51,9 +51,9 @@ from typing import Any
 
 import pytest
 
-from swarm.processes import signal_group, stop_groups
+from swarm.bus.zenoh_config import router_config
+from swarm.run.process_groups import signal_group, stop_groups
 from swarm.testing import SwarmFleet
-from swarm.transport import router_config
 
 pytestmark = [pytest.mark.integration]
 
@@ -79,7 +79,7 @@ ALL = set(HOST_OF)
 OPERATOR = r"""
 import json, sys, threading
 from swarm.cli import state_row
-from swarm.fleet import Fleet
+from swarm.client.fleet import Fleet
 
 fleet = Fleet.connect(fleet=sys.argv[1], connect=[sys.argv[2]])
 rows, lock = [], threading.Lock()

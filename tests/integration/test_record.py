@@ -19,15 +19,15 @@ from mcap.records import Message
 from mcap.stream_reader import StreamReader
 from websockets.sync.client import connect as ws_connect
 
-from swarm import keys
-from swarm.messages import CircleObstacleMsg, StateMsg, encode
-from swarm.processes import signal_group, spawn_group, stop_group
+from swarm.bus.zenoh_config import free_port
 from swarm.recording import McapSink, Recorder, open_recording
 from swarm.recording.live import LiveSink
 from swarm.recording.scene import FleetView, scene_message, transforms_message
 from swarm.recording.topics import unpack_batch, unpack_envelope
+from swarm.run.process_groups import signal_group, spawn_group, stop_group
 from swarm.testing import SwarmFleet, wait_until
-from swarm.transport import free_port
+from swarm.wire import keys
+from swarm.wire.messages import CircleObstacleMsg, StateMsg, encode
 
 pytestmark = [pytest.mark.integration]
 

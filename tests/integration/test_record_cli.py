@@ -10,11 +10,11 @@ from pathlib import Path
 import pytest
 from websockets.sync.client import connect as ws_connect
 
+from swarm.bus.zenoh_config import free_port
 from swarm.cli import main
-from swarm.processes import spawn_group, stop_group
 from swarm.recording import open_recording
+from swarm.run.process_groups import spawn_group, stop_group
 from swarm.testing import wait_until
-from swarm.transport import free_port
 
 pytestmark = [pytest.mark.integration]
 

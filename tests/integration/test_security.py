@@ -31,13 +31,13 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
-from agents.processes import spawn_group, stop_group
-from swarm import keys
-from swarm.fleet import Fleet
-from swarm.messages import CMD_ENCODING, CircleObstacleMsg, LandCmd, StateMsg, TargetCmd, encode
+from swarm.bus.zenoh_config import build_config, free_port, open_session
+from swarm.client.fleet import Fleet
+from swarm.run.process_groups import spawn_group, stop_group
 from swarm.security import init_keys, node_security
 from swarm.testing.wait import wait_until
-from swarm.transport import build_config, free_port, open_session
+from swarm.wire import keys
+from swarm.wire.messages import CMD_ENCODING, CircleObstacleMsg, LandCmd, StateMsg, TargetCmd, encode
 
 pytestmark = [pytest.mark.integration]
 AGENTS = {"a1": (0.0, 0.0), "a2": (2.0, 0.0)}

@@ -1,4 +1,4 @@
-"""Scenario events (swarm/events.py): every kind goes to the wire and into a recording, typed, and back."""
+"""Scenario events (swarm/scenario/events.py): every kind goes to the wire and into a recording, typed, and back."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarm import keys
-from swarm.events import (
+from swarm.scenario import Scenario
+from swarm.scenario.events import (
     Event,
     EventRecord,
     FormationRecord,
@@ -23,9 +23,9 @@ from swarm.events import (
     parse_record,
     record_event,
 )
-from swarm.messages import decode_command, decode_obstacle
-from swarm.metrics import Recording
-from swarm.scenario import Scenario
+from swarm.scoring.metrics import Recording
+from swarm.wire import keys
+from swarm.wire.messages import decode_command, decode_obstacle
 from tests.strategies import coords, finite, names, radii, vec2, vec3, vel3
 
 EVENT_MODELS = typing.get_args(typing.get_args(Event)[0])

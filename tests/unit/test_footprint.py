@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from agents.footprint import _clean_mappings
+from agents.live.footprint import _clean_mappings
 
 SMAPS = """\
 7f0000000000-7f0000100000 r--p 00000000 08:01 11 /venv/llvmlite/binding/libllvmlite.so
@@ -42,7 +42,7 @@ def test_only_clean_read_only_mappings_of_the_compiler_are_chosen() -> None:
 _DROP_THEN_RUN = """
 import numpy as np
 from numba import njit
-from agents.footprint import release_compiler_pages
+from agents.live.footprint import release_compiler_pages
 from sim.quadrotor import Quadrotor
 q = Quadrotor(dt_s=0.002)
 q.step(np.array([0.0, 0.0, 1.0]), 0.02)  # numba initialised, kernels loaded
@@ -77,7 +77,7 @@ from numba.core.registry import CPUDispatcher
 kernels = {}
 for pkg in ("swarm", "agents", "sim"):
     for m in pkgutil.walk_packages(importlib.import_module(pkg).__path__, pkg + "."):
-        if m.name.startswith("swarm.testing") or m.name.startswith("swarm.recording"):
+        if m.name.startswith(("swarm.testing", "swarm.recording")) or m.name.endswith("__main__"):
             continue
         for name, v in vars(importlib.import_module(m.name)).items():
             if isinstance(v, CPUDispatcher):

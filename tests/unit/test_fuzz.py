@@ -18,8 +18,16 @@ from agents.config import AgentConfig
 from agents.core import AgentCore
 from agents.impair import parse_impairment
 from sim.quadrotor import Quadrotor
-from swarm.messages import BadMessage, StateMsg, decode_command, decode_obstacle, decode_state, decode_stats, encode
 from swarm.recording.states import accept_states
+from swarm.wire.messages import (
+    BadMessage,
+    StateMsg,
+    decode_command,
+    decode_obstacle,
+    decode_state,
+    decode_stats,
+    encode,
+)
 from tests.strategies import states
 
 FLEET = "demo"

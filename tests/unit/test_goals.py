@@ -17,13 +17,13 @@ from agents.goals import BLOCKED_S, GoalProgress
 from agents.lockstep import run_lockstep
 from sim.quadrotor import Quadrotor
 from swarm.cli import main
-from swarm.events import TargetRecord
-from swarm.messages import StateMsg, decode_state, encode
-from swarm.metrics import _radius
-from swarm.neighbourhood import PeerView
-from swarm.params import PlannerParams, default_radius_m
+from swarm.pso.params import PlannerParams, default_radius_m
 from swarm.pso.planner import cost, plan, should_plan
 from swarm.scenario import Scenario, load_scenario
+from swarm.scenario.events import TargetRecord
+from swarm.scoring.metrics import _radius
+from swarm.wire.messages import StateMsg, decode_state, encode
+from swarm.world.neighbourhood import PeerView
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 C_M = PlannerParams().c_m
@@ -183,7 +183,7 @@ def test_agent_applies_formation_only_to_neighbours_with_its_target_and_radius(m
 
 
 def test_goal_inside_an_obstacle_or_taken_by_a_landed_agent_is_unreachable_and_held_off() -> None:
-    from swarm.messages import CircleObstacleMsg
+    from swarm.wire.messages import CircleObstacleMsg
 
     c = core()
     c.target_m, c.radius_m = (3.0, 0.0, 1.0), 0.0
@@ -245,8 +245,8 @@ def test_one_default_radius_for_the_agent_and_the_metrics() -> None:
     assert _radius(no_radius, 3) == default_radius_m(3)
     alone, pair = core("alone"), core("p")
     pair.peer_joined("q")
-    from swarm.keys import agent_cmd_key
-    from swarm.messages import TargetCmd
+    from swarm.wire.keys import agent_cmd_key
+    from swarm.wire.messages import TargetCmd
 
     for c in (alone, pair):
         c.handle_command(agent_cmd_key("t", c.cfg.id, "target"), encode(TargetCmd(cmd_id="x", x_m=1.0, y_m=1.0)), 0.0)

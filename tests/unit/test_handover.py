@@ -8,8 +8,8 @@ from agents.config import AgentConfig
 from agents.core import CMD_SHOWN_S, AgentCore
 from agents.handover import adopt_mission, answer
 from sim.quadrotor import Quadrotor
-from swarm import keys
-from swarm.messages import TargetCmd, encode
+from swarm.wire import keys
+from swarm.wire.messages import TargetCmd, encode
 
 FLEET = "f"
 

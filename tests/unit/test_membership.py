@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import random
 
-from agents.membership import RECONCILE_MAX_S, RECONCILE_S, Reconciler
+from agents.live.membership import RECONCILE_MAX_S, RECONCILE_S, Reconciler
 
 
 def test_nothing_is_due_before_joining_and_the_first_reread_comes_after_about_reconcile_s() -> None:

@@ -6,8 +6,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarm.messages import StateMsg
-from swarm.neighbourhood import NeighbourTable
+from swarm.wire.messages import StateMsg
+from swarm.world.neighbourhood import NeighbourTable
 from tests.factories import state_msg
 
 

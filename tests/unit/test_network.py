@@ -13,9 +13,9 @@ from agents.impair import ImpairedInbox, Impairment, parse_impairment
 from agents.lockstep import NetworkBus, run_lockstep
 from agents.uncertainty import lateness_factor, nearest_possible, peer_lag_s, speed_factor, uncertainty_m
 from sim.quadrotor import Quadrotor
-from swarm.launch import network_impairment
-from swarm.messages import HealthMsg, decode_state, encode
+from swarm.run.launch import network_impairment
 from swarm.scenario import Scenario
+from swarm.wire.messages import HealthMsg, decode_state, encode
 
 TWO = {
     "name": "two",
@@ -149,7 +149,7 @@ def test_an_agent_whose_own_loop_runs_late_steps_less_and_says_so() -> None:
     t = plan_a_while(core, t)
     assert core.health.speed == 1.0
     step = np.hypot(*(core.ref_m[:2] - core.vehicle.pos_w[:2]))
-    core.lateness_s = 0.5  # as agents.loop sets it after a period 0.5 s late
+    core.lateness_s = 0.5  # as agents.live.loop sets it after a period 0.5 s late
     t = plan_a_while(core, t, 5)
     late_step = np.hypot(*(core.ref_m[:2] - core.vehicle.pos_w[:2]))
     assert core.health.speed == pytest.approx(0.2) and late_step < 0.5 * step

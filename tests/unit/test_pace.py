@@ -1,4 +1,4 @@
-"""The loop's pace (agents.loop.Pace, run_loop): an overloaded agent wakes up less often, keeps time, and comes back."""
+"""The loop's pace (agents.live.loop.Pace, run_loop): an overloaded agent wakes up less often, keeps time, returns."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ from types import SimpleNamespace
 
 import pytest
 
-from agents import loop
 from agents.config import AgentConfig
-from agents.loop import Pace, loop_pace, pace_ladder, run_loop
+from agents.live import loop
+from agents.live.loop import Pace, loop_pace, pace_ladder, run_loop
 
 PERIOD_S = 0.02  # 50 Hz, the default control rate
 
@@ -91,7 +91,7 @@ def test_a_host_whose_run_queue_is_longer_than_its_cores_paces_every_punctual_lo
 
 
 class FakeClock:
-    """time.monotonic / time.time / time.sleep of agents.loop, in simulated seconds."""
+    """time.monotonic / time.time / time.sleep of agents.live.loop, in simulated seconds."""
 
     def __init__(self) -> None:
         self.t = 1000.0
@@ -199,7 +199,7 @@ def test_a_loop_that_keeps_up_never_changes_pace(monkeypatch: pytest.MonkeyPatch
 def test_the_pace_is_on_the_wire_only_when_the_loop_is_slowed_and_shows_in_the_health() -> None:
     import msgpack
 
-    from swarm.messages import HealthMsg, decode_state, encode
+    from swarm.wire.messages import HealthMsg, decode_state, encode
     from tests.factories import state_msg
 
     plain = encode(state_msg(health=HealthMsg()))

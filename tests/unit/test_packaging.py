@@ -39,7 +39,7 @@ def test_the_wheel_carries_the_scenarios_and_the_type_markers(wheel: zipfile.Zip
     inside = set(wheel.namelist())
     scenarios = [Path(f).name for f in _tracked("scenarios/*.toml")]
     assert "paper-4.4.toml" in scenarios
-    missing = [s for s in scenarios if f"swarm/scenarios/{s}" not in inside]
+    missing = [s for s in scenarios if f"swarm/scenario/files/{s}" not in inside]
     assert not missing, f"the wheel lacks the scenarios {missing}"
     assert {"swarm/py.typed", "agents/py.typed", "sim/py.typed"} <= inside
 

@@ -9,8 +9,8 @@ import numpy as np
 import pydantic
 import pytest
 
-from swarm.params import PlannerParams
 from swarm.pso import kernels
+from swarm.pso.params import PlannerParams
 from swarm.pso.planner import PsoPlanner, cost, plan, should_plan
 
 FLEET = PlannerParams(dd_ip_m=1.0)  # Table 1: dd_ip = 1 m in the fleet

@@ -17,8 +17,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from agents.core import parse_state
-from swarm import keys
-from swarm.messages import (
+from swarm.wire import keys
+from swarm.wire.messages import (
     COMMANDS,
     F32_MAX,
     STATE_GRID,
@@ -36,7 +36,7 @@ from swarm.messages import (
     in_single_range,
     on_state_grid,
 )
-from swarm.obstacles import edge_distance, surface_point
+from swarm.world.obstacles import edge_distance, surface_point
 from tests import strategies as strat
 
 FAST = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])

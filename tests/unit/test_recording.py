@@ -15,9 +15,6 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
 from agents.lockstep import obstacle_msg, run_lockstep
-from agents.whatif import WhatIfError, what_if
-from swarm import keys
-from swarm.messages import STATE_GRID, CircleObstacleMsg, SegmentObstacleMsg, decode_state, encode, on_state_grid
 from swarm.recording import McapSink, Recorder, RecordingError, open_recording, to_recording
 from swarm.recording.pb import SceneEncoder
 from swarm.recording.scene import MODE_COLOURS, Drawn, FleetView, scene_message
@@ -31,7 +28,10 @@ from swarm.recording.topics import (
     with_fleet,
 )
 from swarm.recording.writer import run_metadata
+from swarm.run.whatif import WhatIfError, what_if
 from swarm.scenario import Scenario, load_scenario
+from swarm.wire import keys
+from swarm.wire.messages import STATE_GRID, CircleObstacleMsg, SegmentObstacleMsg, decode_state, encode, on_state_grid
 from tests.factories import state_msg
 
 SCENARIO = """

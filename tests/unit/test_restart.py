@@ -5,7 +5,7 @@ from __future__ import annotations
 from agents.config import AgentConfig
 from agents.core import AgentCore
 from sim.quadrotor import Quadrotor
-from swarm.messages import CircleObstacleMsg
+from swarm.wire.messages import CircleObstacleMsg
 from tests.factories import state_msg
 from tests.unit.test_seam import Bus
 
@@ -69,9 +69,9 @@ def test_an_agent_restarted_under_a_crowd_takes_off_once_the_one_above_steps_awa
     import math
 
     from agents.uncertainty import EVICT_MARGIN_M
-    from swarm import keys
-    from swarm.messages import TargetCmd, encode
     from swarm.testing.harness import safe_spread
+    from swarm.wire import keys
+    from swarm.wire.messages import TargetCmd, encode
 
     cores = [
         AgentCore(AgentConfig(id=f"u{i}", fleet="demo", x0_m=1.3 * x, y0_m=1.3 * y, seed=i), Quadrotor())

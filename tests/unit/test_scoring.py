@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from swarm.messages import StateMsg
-from swarm.metrics import Recording, compute_metrics
+from swarm.scoring.metrics import Recording, compute_metrics
+from swarm.wire.messages import StateMsg
 from tests.factories import state_msg
 
 DT = 0.05

@@ -14,12 +14,12 @@ import msgpack
 import pytest
 
 from agents.config import AgentConfig
-from agents.runtime import AgentRuntime, LinkOptions
-from swarm import keys
+from agents.live.runtime import AgentRuntime, LinkOptions
 from swarm.bus import CONTROL_QOS, Sample
-from swarm.fleet import Fleet
-from swarm.memory_bus import MemoryNetwork
-from swarm.messages import STATS_ENCODING, CircleObstacleMsg, decode_stats, encode_stats
+from swarm.bus.memory_bus import MemoryNetwork
+from swarm.client.fleet import Fleet
+from swarm.wire import keys
+from swarm.wire.messages import STATS_ENCODING, CircleObstacleMsg, decode_stats, encode_stats
 
 FLEET = "mem"
 

@@ -167,7 +167,7 @@ def test_the_acl_is_default_deny_and_gives_each_agent_its_own_keys_only(keys_dir
 def test_the_security_block_is_a_config_zenoh_accepts(keys_dir: Path) -> None:
     import zenoh
 
-    from swarm.transport import build_config, router_config
+    from swarm.bus.zenoh_config import build_config, router_config
 
     sec = node_security(keys_dir, "a1", "f")
     cfg = build_config(mode="peer", listen=["tls/127.0.0.1:7450"], connect=[], security=sec)

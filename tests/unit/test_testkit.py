@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from agents.config import load_agent_config
-from swarm.processes import spawn_group, stop_groups
+from swarm.run.process_groups import spawn_group, stop_groups
 from swarm.scenario import load_scenario, shipped_scenario
 from swarm.testing import SimResult, SwarmFleet, WaitTimeout, safe_spread, wait_until
 from swarm.testing.agent import config_toml
@@ -43,7 +43,7 @@ def test_loading_the_plugin_imports_neither_zenoh_nor_numpy_nor_agents() -> None
     loaded = json.loads(out.stdout.replace("'", '"'))
     heavy = [m for m in loaded if m.split(".")[0] in ("zenoh", "numpy", "numba", "pydantic", "msgpack", "agents")]
     assert heavy == [], heavy
-    assert set(loaded) <= {"swarm", "swarm.testing", "swarm.testing.plugin", "atexit"}, loaded
+    assert set(loaded) <= {"swarm", "swarm._moved", "swarm.testing", "swarm.testing.plugin", "atexit"}, loaded
 
 
 def test_the_entry_point_names_the_plugin_module() -> None:
@@ -210,7 +210,7 @@ def test_the_numba_warm_up_is_skipped_only_when_every_cached_module_has_a_fresh_
 
 @pytest.mark.timeout(60)
 def test_a_process_set_names_the_logs_shows_who_exited_and_stops_the_rest(tmp_path: Path) -> None:
-    from swarm.testing.processes import ProcessSet
+    from swarm.testing.process_set import ProcessSet
 
     ps = ProcessSet(tmp_path, "t-probe")
     quits = ps.spawn("tool", [sys.executable, "-c", "print('bye'); raise SystemExit(3)"], {})

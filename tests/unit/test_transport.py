@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import socket
 
-from swarm.transport import _ephemeral_range, free_ports
+from swarm.bus.zenoh_config import _ephemeral_range, free_ports
 
 
 def test_free_ports_are_distinct_bindable_and_below_the_ephemeral_range() -> None:
@@ -22,23 +22,23 @@ def test_a_router_takes_more_than_zenohs_default_1000_sessions() -> None:
 
     import zenoh
 
-    from swarm.transport import ROUTER_MAX_SESSIONS, router_config
+    from swarm.bus.zenoh_config import ROUTER_MAX_SESSIONS, router_config
 
     cfg = zenoh.Config.from_json5(json.dumps(router_config(listen=["tcp/127.0.0.1:7447"])))
     assert json.loads(cfg.get_json("transport/unicast/max_sessions")) == ROUTER_MAX_SESSIONS > 1000
 
 
 def test_a_host_waits_for_a_router_that_is_late_or_busy_instead_of_ending() -> None:
-    """`agents.host` retries a client's session open (a router starting hundreds of clients at once
+    """`agents.live.host` retries a client's session open (a router starting hundreds of clients at once
     lets handshakes time out), and still gives up with the clear error once its patience is spent."""
     import threading
     import time
 
     import pytest
 
-    from agents.host import open_patiently
-    from agents.runtime import LinkOptions
-    from swarm.transport import build_router_session, free_port, router_config
+    from agents.live.host import open_patiently
+    from agents.live.runtime import LinkOptions
+    from swarm.bus.zenoh_config import build_router_session, free_port, router_config
 
     ep = f"tcp/127.0.0.1:{free_port()}"
     link = LinkOptions(connect=[ep], mode="client")

@@ -10,8 +10,8 @@ import pytest
 from agents.config import AgentConfig
 from agents.core import AgentCore
 from sim.quadrotor import Quadrotor
-from swarm import keys
-from swarm.messages import BadMessage, StateMsg, TargetCmd, decode_command, decode_obstacle, decode_state, encode
+from swarm.wire import keys
+from swarm.wire.messages import BadMessage, StateMsg, TargetCmd, decode_command, decode_obstacle, decode_state, encode
 from tests.factories import state_msg
 
 
@@ -257,7 +257,7 @@ def test_a_state_that_comes_after_its_peers_departure_does_not_bring_it_back() -
 
 
 def test_shared_decoding_returns_one_message_per_payload_and_still_refuses_bad_ones() -> None:
-    import agents.runtime as rt
+    import agents.live.runtime as rt
 
     core = AgentCore(AgentConfig(id="a1", fleet="f"), Quadrotor())
     payload = encode(core.state(1.0))
@@ -271,7 +271,7 @@ def test_shared_decoding_returns_one_message_per_payload_and_still_refuses_bad_o
 
 
 def test_membership_rereads_back_off_while_they_find_nothing() -> None:
-    from agents.membership import RECONCILE_MAX_S, RECONCILE_S, reconcile_gap_s
+    from agents.live.membership import RECONCILE_MAX_S, RECONCILE_S, reconcile_gap_s
 
     gap, gaps = RECONCILE_S, []
     for _ in range(6):
@@ -289,8 +289,8 @@ def test_the_state_callback_and_the_loop_share_an_agent_without_a_lock_across_th
     import sys
     import threading
 
-    import agents.runtime as rt
-    from agents.stats import LATENCY_KEPT
+    import agents.live.runtime as rt
+    from agents.live.stats import LATENCY_KEPT
     from swarm.bus import Sample
 
     agent = rt.AgentRuntime(AgentConfig(id="a0", fleet="f"), threading.Event(), rt.LinkOptions())

@@ -1,0 +1,114 @@
+"""K independent agents in one OS process (`swarm launch --agents-per-process K`).
+
+Each agent keeps everything an agent process has: its own Zenoh session, liveliness token,
+subscriptions, planner and vehicle. They share only the interpreter and one wall-clock loop that
+steps them one after the other every control period, so a process wakes once per period instead of
+K times. Nothing of one agent's state is visible to another; they hear each other over Zenoh like
+agents in different processes do.
+
+    python -m agents.live.host SPEC.json
+
+SPEC.json is what `swarm launch` writes: {"agents": [{"config": {AgentConfig fields}, "link":
+{LinkOptions fields}}, ...]}.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+from agents.config import AgentConfig
+from agents.core import parse_state, warm_up
+from agents.live.footprint import lean_zenoh_runtime
+from agents.live.link import LinkOptions, open_runtime_session
+from agents.live.loop import loop_pace, run_loop, stop_on_signals, tune_interpreter
+from agents.live.receive import shared_state_parser
+from agents.live.runtime import AgentRuntime
+from swarm.bus.zenoh_bus import ZenohTransport
+
+log = logging.getLogger("swarm.agent")
+OPEN_PATIENCE_S = 60.0  # how long a host keeps trying to reach a busy router before it gives up
+
+
+def open_patiently(link: LinkOptions, stop: threading.Event, patience_s: float = OPEN_PATIENCE_S) -> ZenohTransport:
+    """A session for one agent of this host, tried again while a router is late or busy.
+
+    A router taking hundreds of clients at once can let a handshake time out; a client then tries
+    again (1, 2, 4, 5, 5 ... s apart) until `patience_s` has passed, instead of ending the whole
+    host. A peer session, or a stop, fails at once.
+    """
+    deadline, gap = time.monotonic() + patience_s, 1.0
+    while True:
+        try:
+            return open_runtime_session(link)
+        except RuntimeError as exc:
+            if link.mode != "client" or stop.is_set() or time.monotonic() + gap > deadline:
+                raise
+            log.warning("%s; trying again in %.0f s", exc, gap)
+            if stop.wait(gap):
+                raise
+            gap = min(2 * gap, 5.0)
+
+
+def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threading.Event) -> int:
+    """Run the agents until `stop`; 1 if one of them could not start (its id was taken)."""
+    if not cfgs or len(cfgs) != len(links):
+        raise ValueError("run_agents needs one link per agent, and at least one agent")
+    if len({c.control_rate_hz for c in cfgs}) != 1:
+        raise ValueError("agents sharing a process share its loop: give them one control_rate_hz")
+    warm_up(cfgs[0])  # one cache load for the whole process
+    tune_interpreter()
+    parse = shared_state_parser() if len(cfgs) > 1 else parse_state
+    agents = [AgentRuntime(c, stop, ln, parse) for c, ln in zip(cfgs, links, strict=True)]
+    with contextlib.ExitStack() as stack:
+        try:
+            sessions = [stack.enter_context(open_patiently(a.link, stop)) for a in agents]
+            # Each start waits on a few gets (late join); the agents of a host start side by side.
+            with ThreadPoolExecutor(max_workers=min(16, len(agents))) as pool:
+                ok = list(pool.map(lambda pair: pair[0].start(pair[1]), zip(agents, sessions, strict=True)))
+            if not all(ok):
+                return 1
+            log.info("%d agents in this process: %s", len(agents), ", ".join(c.id for c in cfgs))
+            run_loop(stop, agents[0].core.control_dt_s, agents, loop_pace(cfgs[0]))
+        finally:
+            for a in agents:  # started or not: close() undeclares what exists
+                a.close()  # before the sessions close (the ExitStack closes them in reverse order)
+    for a in agents:
+        a.log_summary()
+    return 0
+
+
+def load_spec(path: str | Path) -> tuple[list[AgentConfig], list[LinkOptions]]:
+    """Read a host spec (what `swarm launch` writes): one AgentConfig and one LinkOptions per agent."""
+    data = json.loads(Path(path).read_text())
+    entries = data["agents"]
+    return [AgentConfig.model_validate(e["config"]) for e in entries], [LinkOptions(**e["link"]) for e in entries]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m agents.live.host SPEC.json`: run the spec's agents in this process until SIGINT / SIGTERM."""
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 1:
+        print("usage: python -m agents.live.host SPEC.json", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    sys.modules.setdefault("scipy", None)  # type: ignore[arg-type]  # as `swarm agent` (RSS)
+    lean_zenoh_runtime()
+    try:
+        cfgs, links = load_spec(args[0])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        print(f"agents.live.host: bad spec {args[0]}: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    stop_on_signals(stop)
+    return run_agents(cfgs, links, stop)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,48 @@
+"""How an agent reaches the fleet: its link options, and the Zenoh session they open."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from swarm.bus.zenoh_bus import ZenohTransport
+from swarm.bus.zenoh_config import DEFAULT_LEASE_MS, open_agent_session
+
+
+@dataclass(frozen=True)
+class LinkOptions:
+    """How the agent reaches the fleet: None for `listen` and `connect` means the local seed range."""
+
+    listen: list[str] | None = None
+    connect: list[str] | None = None
+    multicast: bool = False
+    zenoh_config: str | None = None
+    lease_ms: int = DEFAULT_LEASE_MS
+    mode: str = "peer"  # or "client": behind one or more routers (`swarm router`)
+    keys: str | None = None  # a fleet's keys directory (swarm/security): mutual TLS and access control
+    identity: str | None = None  # the agent's name in `keys` (its id)
+
+
+def open_runtime_session(link: LinkOptions) -> ZenohTransport:
+    """Open the Zenoh session `link` describes, as a transport (RuntimeError or ValueError saying why not).
+
+    With keys, a peer holds the fleet's access rules (every peer of a mesh must); a client leaves
+    them to its router, the only node it talks to.
+    """
+    security = None
+    if link.keys is not None:
+        from swarm.security import KeysError, node_security
+
+        try:
+            security = node_security(link.keys, link.identity or "", enforce=link.mode != "client")
+        except KeysError as exc:
+            raise RuntimeError(str(exc)) from None
+    session, _listen = open_agent_session(
+        listen=link.listen,
+        connect=link.connect,
+        multicast=link.multicast,
+        zenoh_config=link.zenoh_config,
+        lease_ms=link.lease_ms,
+        mode=link.mode,
+        security=security,
+    )
+    return ZenohTransport(session)

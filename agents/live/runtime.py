@@ -1,0 +1,443 @@
+"""One agent in real time on the fleet's bus: the I/O shell around `AgentCore`.
+
+The shell speaks to the bus through the transport seam (`swarm.bus.Transport`): Zenoh in an agent
+process (`swarm.bus.zenoh_bus`), the in-memory bus in unit tests (`swarm.bus.memory_bus`).
+
+* One callback subscription per followed cell, for states: it validates a sample and stores it in
+  the neighbour table (which has its own lock; nothing holds a lock across the loop's tick), so a
+  neighbour's state reaches the planner's view as fast as the bus delivers it. Every other input
+  (commands, obstacles, liveliness, queries) arrives in an inbox drained once per tick: a slow loop
+  never blocks the bus's receive path, and a callback never runs long.
+* The session is opened in a `with` block and every entity is undeclared before it closes, so
+  SIGINT, SIGTERM or an unhandled error withdraws the liveliness token and ends the process.
+* States are put with DROP (never stall the loop); commands are only received here.
+
+Membership re-reads (`agents.live.membership`), the stats reply (`agents.live.stats`), a joiner's handover and
+the answers to queries (`agents.handover`) and the wall-clock loop (`agents.live.loop`) live in their own
+modules.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import random
+import threading
+import time
+from dataclasses import dataclass
+
+from agents.config import AgentConfig
+from agents.core import AgentCore, parse_state, publication_due, warm_up
+from agents.handover import Reply, answer, fetch_before_join
+from agents.impair import ImpairedInbox, parse_impairment
+from agents.live.link import LinkOptions, open_runtime_session
+from agents.live.loop import loop_pace, run_loop, stop_on_signals, tune_interpreter
+from agents.live.membership import Reconciler
+from agents.live.receive import StateParser, StateReceiver, shared_state_parser
+from agents.live.stats import RxCounters, build_stats
+from agents.ratelog import RateLimitedLog
+from sim.quadrotor import Quadrotor
+from swarm.bus import Entity, Inbox, PendingGet, Publisher, QoS, Query, Sample, Transport
+from swarm.wire import keys
+from swarm.wire.messages import STATE_ENCODING, StatsMsg, encode
+
+__all__ = ["AgentRuntime", "LinkOptions", "StateParser", "open_runtime_session", "run_agent", "shared_state_parser"]
+
+log = logging.getLogger("swarm.agent")
+
+_RING = 1024  # per input inbox; the newest are kept if the loop falls behind
+HEALTH_LOG_S = 5.0  # an unhealthy agent warns at most this often
+
+
+@dataclass
+class _Inputs:
+    """What `start` declares besides the state key and the state subscriptions."""
+
+    cmds_fleet: Inbox[Sample]
+    cmds_own: Inbox[Sample]
+    obstacles: Inbox[Sample]
+    members: Inbox[Sample]
+    obstacle_qbl: Inbox[Query]
+    stats_qbl: Inbox[Query]
+    mission_qbl: Inbox[Query]
+    fleet_cmd_qbl: Inbox[Query]
+    token: Entity
+
+    def entities(self) -> list[Entity]:
+        return [
+            self.token,
+            self.cmds_fleet,
+            self.cmds_own,
+            self.obstacles,
+            self.members,
+            self.obstacle_qbl,
+            self.stats_qbl,
+            self.mission_qbl,
+            self.fleet_cmd_qbl,
+        ]
+
+
+class AgentRuntime:
+    """Runs `AgentCore` at `control_rate_hz` against the wall clock, with the bus's I/O each tick."""
+
+    def __init__(
+        self, cfg: AgentConfig, stop: threading.Event, link: LinkOptions, parse: StateParser = parse_state
+    ) -> None:
+        """Build the agent; nothing is declared until `start`.
+
+        Args:
+            cfg: the agent's configuration.
+            stop: set to end `run` (signals set it).
+            link: how `run` opens its Zenoh session.
+            parse: the state decoder (`shared_state_parser()` for the agents of one process).
+        """
+        self.cfg = cfg
+        self.stop = stop
+        self.link = link
+        self.parse = parse
+        self.core = AgentCore(cfg, Quadrotor(dt_s=cfg.sim_dt_s))
+        imp = parse_impairment(cfg.impair)
+        self._impaired = ImpairedInbox(imp, cfg.id) if imp.active else None
+        self.core.impaired = imp.active
+        self._health_log = RateLimitedLog(log, HEALTH_LOG_S)
+        self._state_qos = QoS(block=False, priority="data_high", express=cfg.state_express)
+        self._bus: Transport | None = None
+        self._io: _Inputs | None = None
+        # The state callback shares with the loop only the neighbour table (its own lock), the
+        # rejection count (the core's lock) and these receive counters (their own lock).
+        self.rx = RxCounters()
+        self._answers: list[tuple[Query, list[Reply]]] = []  # made by `step`, sent by `flush`
+        self._last_payload: bytes | None = None  # the newest state put (answers `get` on our key)
+        self._outbox: bytes | None = None  # made by `step`, put by `flush`
+        self._t0 = time.monotonic()
+        self._pub: Publisher | None = None
+        self._state_qbl: Inbox[Query] | None = None
+        self._cell: tuple[int, int] | None = None
+        self._key = ""
+        self._state_subs: dict[tuple[int, int] | None, Inbox[Sample]] = {}  # by cell (None: the whole fleet)
+        self._fault_at: float | None = None
+        self._busy: tuple[float, float] | None = None  # SWARM_AGENT_BUSY: (seconds per step, until when)
+        self._receive = StateReceiver(self.core, cfg.fleet, parse, self.rx, self._impaired, self._now)
+        self.membership = Reconciler(random.Random(cfg.id))
+        self._alive_get: PendingGet | None = None  # the membership re-read in flight
+        self.ticks = 0
+
+    @property
+    def reconciled(self) -> int:
+        """Members found by re-reads that the liveliness subscriber had missed."""
+        return self.membership.found
+
+    # -- entities ------------------------------------------------------------------------------
+    def _follow_cells(self, t: Transport, cell: tuple[int, int]) -> None:
+        """Subscribe to the states of the 3 x 3 cells around `cell` (new cells first, then drop the old).
+
+        With cell_m >= range_m every neighbour within range is in one of them, so the inbound rate
+        follows the local density, not the fleet's size (docs/contract.md section 2).
+        """
+        wanted = _cells_around(cell)
+        for c in wanted - self._state_subs.keys():
+            self._state_subs[c] = self._subscribe_states(t, self._state_selector(c))
+        for c in [c for c in self._state_subs if c not in wanted]:
+            self._state_subs.pop(c).undeclare()
+
+    @property
+    def _by_tick(self) -> bool:
+        """States are drained once per tick: configured so, or while the loop is paced (`paced`)."""
+        return self.cfg.state_delivery == "tick" or self.core.pace > 1
+
+    def _subscribe_states(self, t: Transport, selector: str) -> Inbox[Sample]:
+        # Other sessions' publications only: our own would come back once a tick, to be decoded and dropped.
+        on_state = None if self._by_tick else self._on_state
+        return t.subscribe(selector, on_state, capacity=_RING, remote_only=True)
+
+    def _state_selector(self, cell: tuple[int, int] | None) -> str:
+        fleet = self.cfg.fleet
+        return keys.state_selector(fleet) if cell is None else keys.state_cell_selector(fleet, cell)
+
+    def paced(self, pace: int) -> None:
+        """The loop now steps `pace` control periods per wake-up (agents.live.loop.Pace).
+
+        While paced (above 1), the agent is the large-fleet profile where it needs to be: neighbour
+        states are drained once per tick instead of waking a callback thread per sample, and its own
+        are not express, so Zenoh may batch what shares a link. Back at 1, the configuration holds
+        again. The subscriptions and the publisher are declared anew (new first, then the old go).
+        """
+        was_tick, was_express = self._by_tick, self._state_qos.express
+        self.core.pace = pace
+        express = self.cfg.state_express and pace == 1
+        t = self._bus
+        if t is None:
+            return
+        if self._by_tick != was_tick:
+            for c, old in list(self._state_subs.items()):
+                self._state_subs[c] = self._subscribe_states(t, self._state_selector(c))
+                if was_tick:  # what the old inbox still holds is not lost
+                    for smp in old.drain():
+                        self._on_state(smp)
+                old.undeclare()
+        if express != was_express:
+            self._state_qos = QoS(block=False, priority="data_high", express=express)
+            if self._pub is not None:  # the queryable on the same key stays: no query is dropped
+                old_pub, self._pub = self._pub, t.publisher(self._key, STATE_ENCODING, self._state_qos)
+                old_pub.undeclare()
+
+    def _declare_state_key(self, t: Transport, cell: tuple[int, int]) -> None:
+        """Publisher and queryable on the state key of `cell` (new ones first, then the old go)."""
+        key = keys.state_key(self.cfg.fleet, self.cfg.id, cell)
+        pub = t.publisher(key, STATE_ENCODING, self._state_qos)
+        qbl = t.queryable(key, 64)
+        for old in (self._pub, self._state_qbl):
+            if old is not None:
+                old.undeclare()
+        self._pub, self._state_qbl, self._cell, self._key = pub, qbl, cell, key
+
+    def run(self) -> int:
+        """Warm up, open a Zenoh session, join and fly until `stop`; the process exit code."""
+        warm_up(self.cfg)  # before the agent announces itself: a member that answers is ready to fly
+        tune_interpreter()
+        if self.stop.is_set():  # stopped while warming up: never join
+            return 0
+        with open_runtime_session(self.link) as t:
+            try:
+                if not self.start(t):
+                    return 1
+                run_loop(self.stop, self.core.control_dt_s, [self], loop_pace(self.cfg))
+            finally:
+                self.close()
+        self.log_summary()
+        return 0
+
+    def start(self, t: Transport) -> bool:
+        """Declare everything, fetch what a late joiner needs, then announce the agent; False if its id is taken."""
+        cfg, core, fleet = self.cfg, self.core, self.cfg.fleet
+        self._bus = t
+        if t.liveliness_get(keys.alive_key(fleet, cfg.id), timeout_s=0.5).wait():
+            log.error("agent id %r is already alive in fleet %r: pick another --id", cfg.id, fleet)
+            return False
+        self._t0 = time.monotonic()
+        if cfg.state_filter == "all":  # one subscription on every state of the fleet (for comparison)
+            self._state_subs[None] = self._subscribe_states(t, self._state_selector(None))
+        else:
+            self._follow_cells(t, core.cell())
+        cmds_fleet = t.subscribe(keys.fleet_cmd_selector(fleet), capacity=64)
+        cmds_own = t.subscribe(keys.agent_cmd_selector(fleet, cfg.id), capacity=64)
+        obstacles = t.subscribe(keys.obstacle_selector(fleet), capacity=256)
+        members = t.liveliness_subscribe(keys.alive_selector(fleet), capacity=_RING, history=True)
+        self._late_join(t)  # before our own queryables exist: a get would wait for them to time out
+        obstacle_qbl = t.queryable(keys.obstacle_selector(fleet), 64)
+        stats_qbl = t.queryable(keys.stats_key(fleet, cfg.id), 16)
+        mission_qbl = t.queryable(keys.mission_selector(fleet), 64)
+        fleet_cmd_qbl = t.queryable(keys.fleet_cmd_selector(fleet), 64)
+        self._declare_state_key(t, core.cell())
+        token = t.liveliness_token(keys.alive_key(fleet, cfg.id))
+        self._io = _Inputs(
+            cmds_fleet, cmds_own, obstacles, members, obstacle_qbl, stats_qbl, mission_qbl, fleet_cmd_qbl, token
+        )
+        ln = self.link
+        peer = f"listening on {', '.join(ln.listen) if ln.listen else 'the local seed range'}"
+        where = f"client of {', '.join(ln.connect or [])}" if ln.mode == "client" else peer
+        log.info("%s: fleet %r, %s, first plan pending", cfg.id, fleet, where)
+        # Fault injection for the tests: an unhandled error must end the process and withdraw its token.
+        if "SWARM_AGENT_FAULT_AFTER_S" in os.environ:
+            self._fault_at = float(os.environ["SWARM_AGENT_FAULT_AFTER_S"])
+        # Overload injection for the tests: "COST_S:UNTIL_S" spends COST_S of CPU in every step until
+        # UNTIL_S after the start, as a host that cannot keep up would.
+        if busy := os.environ.get("SWARM_AGENT_BUSY"):
+            try:
+                cost, until = (float(v) for v in busy.split(":"))
+            except ValueError:
+                raise ValueError(f"SWARM_AGENT_BUSY must be COST_S:UNTIL_S (seconds), not {busy!r}") from None
+            self._busy = (cost, until)
+        self.membership.joined(self._now())
+        return True
+
+    def step(self, periods: int) -> None:
+        """One control period (or `periods` of them, to catch up): inputs, the core's tick, publication, answers."""
+        t, io, cfg, core = self._bus, self._io, self.cfg, self.core
+        assert t is not None and io is not None and self._state_qbl is not None, "step before start"
+        if self._by_tick:
+            for sub in self._state_subs.values():
+                for smp in sub.drain():
+                    self._on_state(smp)
+        inbox = self._collect(io)
+        queries = [
+            (kind, q)
+            for kind, qbl in (
+                ("state", self._state_qbl),
+                ("obstacle", io.obstacle_qbl),
+                ("stats", io.stats_qbl),
+                ("mission", io.mission_qbl),
+                ("fleet_cmd", io.fleet_cmd_qbl),
+            )
+            for q in qbl.drain()
+        ]
+        now = self._now()
+        if self._fault_at is not None and now > self._fault_at:
+            raise RuntimeError("injected fault (SWARM_AGENT_FAULT_AFTER_S)")
+        if self._busy is not None and now < self._busy[1]:
+            spin_until = time.perf_counter() + self._busy[0]
+            while time.perf_counter() < spin_until:
+                pass
+        # No lock is held across the tick: a state callback meanwhile waits only for the neighbour
+        # table's own lock (microseconds), not for the vehicle step and the plan.
+        self._apply(inbox, now)
+        self._apply(self._reconcile(t, now), now)  # after the inbox: its joins and departures are known
+        if self._impaired is not None:
+            for msg in self._impaired.due(now):
+                core.accept_state(msg, now, time.time() - msg.t_s)
+        core.tick(now, periods)
+        health = core.health_msg()
+        if not health.ok and core.mode == "flying":
+            self._health_log.warn(now, "%s: health: %s", cfg.id, health.summary())
+        self.ticks += periods
+        # Answered on the key the queries came in on: before a cell change moves our state key.
+        self._answers = [(q, self._answer(kind, q)) for kind, q in queries]
+        if publication_due(self.ticks - periods, self.ticks, cfg):
+            cell = core.cell()
+            payload = encode(core.state(time.time()))
+            if cell != self._cell:
+                self._declare_state_key(t, cell)
+                if cfg.state_filter == "cells":
+                    self._follow_cells(t, cell)
+            self._last_payload = self._outbox = payload
+
+    def flush(self) -> None:
+        """Put the state `step` made, then answer the queries it took.
+
+        The loop calls this for every agent of the process after stepping them all: the puts go out
+        in one burst, so the bus's threads (ours and the router's) wake once for all of them instead
+        of once per agent, and batch what shares a link.
+        """
+        if self._outbox is not None and self._pub is not None:
+            self._pub.put(self._outbox)
+            self._outbox = None
+        answers, self._answers = self._answers, []
+        for q, replies in answers:
+            try:
+                for key, data, enc in replies:
+                    q.reply(key, data, enc)
+            except ValueError as exc:  # one refused reply must not end the agent (or its process's others)
+                self.core.reject(self._now(), q.key, str(exc))
+            finally:
+                q.finish()
+
+    def _reconcile(self, t: Transport, now: float) -> list[tuple[str, str, bytes | None]]:
+        """Membership re-read from liveliness (`agents.live.membership`): the joins the subscriber missed."""
+        fixes: list[tuple[str, str, bytes | None]] = []
+        m = self.membership
+        if self._alive_get is not None:
+            replies, done = self._alive_get.poll()
+            m.heard(keys.last_chunk(r.key) for r in replies)
+            if done:
+                self._alive_get = None
+                missed = m.finish(now, self.core.members, self.cfg.id)
+                fixes += [("joined", keys.alive_key(self.cfg.fleet, a), None) for a in missed]
+                if missed:
+                    log.info(
+                        "%s: reconciliation found %d member(s) the subscriber had missed", self.cfg.id, len(missed)
+                    )
+        if m.due(now):
+            m.started()
+            try:  # the replies queue up in the bus; the next ticks take them (no thread, no callback)
+                self._alive_get = t.liveliness_get(keys.alive_selector(self.cfg.fleet), timeout_s=1.0)
+            except Exception as exc:  # a failed get must not end the agent; the subscriber still runs
+                log.warning("%s: liveliness reconciliation failed: %s", self.cfg.id, exc)
+                m.failed(now)
+        return fixes
+
+    def close(self) -> None:
+        """Undeclare every entity (before the session closes, so that nothing is left dangling)."""
+        io = self._io.entities() if self._io is not None else []
+        for e in [*self._state_subs.values(), *io, self._pub, self._state_qbl]:
+            if e is not None:
+                try:
+                    e.undeclare()
+                except Exception:  # already gone with the session; nothing to withdraw
+                    pass
+        self._state_subs.clear()
+        self._io = None
+        self._pub = self._state_qbl = None
+
+    def log_summary(self) -> None:
+        """Log the run's tick, deadline-miss and rejection counts."""
+        log.info(
+            "%s: stopping after %d ticks (%d deadline misses, %d rejected)",
+            self.cfg.id,
+            self.ticks,
+            self.core.deadline_misses,
+            self.core.rejected,
+        )
+
+    # -- per tick --------------------------------------------------------------------------------
+    def _late_join(self, t: Transport) -> None:
+        """Fetch the obstacle map, the members and their states before joining (`agents.handover`)."""
+        # With the cell filter, only the 3 x 3 cells around ours: the view the subscriptions will give,
+        # and replies from the neighbours only (a get of every state costs the fleet N replies per
+        # joining agent, N^2 for a fleet's start).
+        if self.cfg.state_filter == "cells":
+            sels = [keys.state_cell_selector(self.cfg.fleet, c) for c in sorted(_cells_around(self.core.cell()))]
+        else:
+            sels = [keys.state_selector(self.cfg.fleet)]
+        fetch_before_join(t, self.core, self.cfg, sels, self._on_state, self._now)
+
+    def _now(self) -> float:
+        return time.monotonic() - self._t0
+
+    def _on_state(self, sample: Sample) -> None:
+        """A state sample (on the bus's callback thread, or on the loop's with tick delivery); never raises."""
+        self._receive(sample)
+
+    def _collect(self, io: _Inputs) -> list[tuple[str, str, bytes | None]]:
+        """Everything queued since the last tick, as (kind, key, data); no lock held."""
+        inbox: list[tuple[str, str, bytes | None]] = []
+        for key, payload in io.members.drain():
+            inbox.append(("left" if payload is None else "joined", key, None))
+        for sub in (io.cmds_fleet, io.cmds_own):
+            inbox.extend(("cmd", key, payload or b"") for key, payload in sub.drain())
+        inbox.extend(("obstacle", key, payload) for key, payload in io.obstacles.drain())
+        return inbox
+
+    def _apply(self, inbox: list[tuple[str, str, bytes | None]], now: float) -> None:
+        core = self.core
+        for kind, key, data in inbox:
+            if kind == "joined":
+                core.peer_joined(keys.last_chunk(key))
+            elif kind == "left":
+                core.peer_left(keys.last_chunk(key), now)
+                self.membership.left(keys.last_chunk(key))
+            elif kind == "cmd":
+                core.handle_command(key, data or b"", now)
+            else:
+                core.handle_obstacle(key, data, now)
+
+    def _answer(self, kind: str, q: Query) -> list[Reply]:
+        """Replies to a query on our state key, the obstacles we know, a mission or our stats (`agents.handover`)."""
+        return answer(kind, q, self.core, self.cfg, (self._key, self._last_payload), self.stats_msg)
+
+    def stats_msg(self, brief: bool = False) -> StatsMsg:
+        """Planner and loop statistics, served on the stats key (`agents.live.stats.build_stats`)."""
+        return build_stats(
+            self.core,
+            self.rx,
+            ticks=self.ticks,
+            state_subscriptions=len(self._state_subs),
+            reconciled=self.reconciled,
+            brief=brief,
+        )
+
+    def stats(self, brief: bool = False) -> dict[str, object]:
+        """`stats_msg` as the plain map the wire carries."""
+        return self.stats_msg(brief).wire()
+
+
+def _cells_around(cell: tuple[int, int]) -> set[tuple[int, int]]:
+    """The 3 x 3 cells centred on `cell`: where every neighbour within range_m <= cell_m is."""
+    cx, cy = cell
+    return {(cx + dx, cy + dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)}
+
+
+def run_agent(cfg: AgentConfig, link: LinkOptions | None = None) -> int:
+    """Run one agent until SIGINT or SIGTERM; returns the process exit code."""
+    stop = threading.Event()
+    stop_on_signals(stop)
+    return AgentRuntime(cfg, stop, link or LinkOptions()).run()

@@ -1,0 +1,83 @@
+"""An agent's receive counters and its stats reply (`swarm.wire.messages.StatsMsg`, served on its stats key).
+
+The counters are written by the state callback (Zenoh's thread) and read by the loop when a stats
+query comes in, so they have their own lock, held for a few operations at a time.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+
+from agents.core import AgentCore
+from swarm.wire.messages import PlanTimes, StatsMsg
+
+LATENCY_KEPT = 1000  # state latencies kept for statistics (the most recent)
+PLAN_TIMES_SENT = 2000  # the most recent plan times in a full reply
+
+
+class RxCounters:
+    """State samples received (valid or not), their bytes, and the latencies of the valid ones."""
+
+    def __init__(self) -> None:
+        """Start at zero."""
+        self._lock = threading.Lock()
+        self.states = 0
+        self.bytes = 0
+        self.latency_ms: deque[float] = deque(maxlen=LATENCY_KEPT)  # publication to planner view
+
+    def count(self, n_bytes: int, latency_ms: float | None = None) -> None:
+        """One sample of `n_bytes`; with its latency when it was a valid state of another agent."""
+        with self._lock:
+            self.states += 1
+            self.bytes += n_bytes
+            if latency_ms is not None:
+                self.latency_ms.append(latency_ms)
+
+    def snapshot(self) -> tuple[int, int, list[float]]:
+        """(states, bytes, latencies) at one instant."""
+        with self._lock:
+            return self.states, self.bytes, list(self.latency_ms)
+
+
+def _percentile(ordered: list[float], q: float) -> float | None:
+    return round(ordered[min(len(ordered) - 1, math.floor(q * len(ordered)))], 1) if ordered else None
+
+
+def build_stats(
+    core: AgentCore, rx: RxCounters, *, ticks: int, state_subscriptions: int, reconciled: int, brief: bool = False
+) -> StatsMsg:
+    """The stats reply of the agent around `core`.
+
+    `brief` leaves out the lists (recent plan times and latencies, members, heard, obstacles) but
+    keeps their sizes, so that polling a large fleet while it starts stays cheap.
+    """
+    rx_states, rx_bytes, latencies = rx.snapshot()
+    recent = list(core.plan_times_us)  # the last PLAN_TIMES_KEPT plans
+    ordered = sorted(recent)
+    fields: dict[str, object] = {
+        "id": core.cfg.id,
+        "ticks": ticks,
+        "plans": core.plans,
+        "plan_time_us": PlanTimes(p50=_percentile(ordered, 0.5), p99=_percentile(ordered, 0.99)),
+        "deadline_misses": core.deadline_misses,
+        "rejected": core.rejected,
+        "state_subscriptions": state_subscriptions,
+        "reconciled": reconciled,
+        "rx_states": rx_states,
+        "rx_bytes": rx_bytes,
+        "closest_m": None if math.isinf(core.closest_m) else round(core.closest_m, 4),
+        "n_members": len(core.members),
+        "n_heard": len(core.table),
+        "kept_apart": core.kept_apart,
+    }
+    if not brief:
+        fields |= {
+            "plan_times_us": tuple(float(t) for t in recent[-PLAN_TIMES_SENT:]),
+            "obstacles": tuple(sorted(core.obstacles.items)),
+            "members": tuple(sorted(core.members)),
+            "heard": tuple(sorted(core.table.ids)),
+            "latency_ms": tuple(round(x, 3) for x in latencies),
+        }
+    return StatsMsg.model_validate(fields)

@@ -1,0 +1,304 @@
+"""`swarm launch`: one OS process per agent of a scenario, driven over Zenoh like an operator would.
+
+The launcher is only an operator: it starts `python -m agents` processes (each in its own process
+group, with its own log file), waits until liveliness shows them all, sends the takeoff and then the
+scenario's events as the very payloads `swarm sim` delivers, records every state it hears, and
+scores the run with the same metrics. Whatever happens (success, failure, Ctrl-C) every process it
+started is stopped: SIGINT to its group, then SIGKILL after a grace period. The processes, their
+command lines and their stop are `swarm.run.launched`; this module is the flight.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import signal
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from agents.config import AgentConfig
+from agents.core import warm_up
+from agents.lockstep import agent_configs
+from swarm.bus.zenoh_config import SEED_HOST, free_ports
+from swarm.client.fleet import Fleet, FleetError
+from swarm.run.launched import STOP_GRACE_S, AgentProcess, Launch, LaunchError, dump_toml
+from swarm.scenario import Scenario
+from swarm.scenario.events import event_messages, record_event
+from swarm.scoring.metrics import Recording, score_scenario
+from swarm.wire.messages import StateMsg
+
+__all__ = [
+    "MESH_MAX_PROCESSES",
+    "STOP_GRACE_S",
+    "AgentProcess",
+    "Launch",
+    "LaunchError",
+    "LaunchProbe",
+    "check_roster",
+    "dump_toml",
+    "launch",
+    "network_impairment",
+    "throwaway_keys",
+]
+
+log = logging.getLogger("swarm.launch")
+MESH_MAX_PROCESSES = 50  # beyond this a peer mesh on one 2-core host is not real time (docs/results.md)
+
+
+class LaunchProbe:
+    """Hooks into a launch's stages; the default does nothing (benchmarks/scale.py measures here)."""
+
+    def started(self, run: Launch) -> None:
+        """Every process has been spawned."""
+
+    def joined(self, fl: Fleet, run: Launch) -> None:
+        """The operator's client sees every agent's token."""
+
+    def flying(self, fl: Fleet, run: Launch) -> None:
+        """Every agent accepted the takeoff; the scenario's events start now."""
+
+    def finished(self, fl: Fleet, run: Launch) -> None:
+        """The scenario's duration is over; the agents still run."""
+
+
+def launch(
+    scn: Scenario,
+    out: Path,
+    *,
+    fleet: str,
+    seed: int | None = None,
+    progress: Callable[[str, float, float], None] | None = None,
+    startup_timeout_s: float = 60.0,
+    router: bool = False,
+    agents_per_process: int = 1,
+    start_gap_s: float | None = None,
+    agent_overrides: dict[str, Any] | None = None,
+    probe: LaunchProbe | None = None,
+    record: bool = True,
+    max_starting: int = 4,
+    tap: Callable[[float, str, bytes | None], None] | None = None,
+    keys_dir: Path | str | None = None,
+    secure: bool = False,
+    operator: str = "operator",
+) -> tuple[dict[str, Any], Recording]:
+    """Fly `scn` with one process per agent (or per `agents_per_process`); returns (metrics, recording).
+
+    `start_gap_s` spaces the process starts (default: 20 ms per process in a mesh of more than 20,
+    none behind a router). `agent_overrides` are AgentConfig fields for every agent (e.g.
+    state_filter). `probe` is called at each stage (benchmarks measure there). With `record=False`
+    the launcher does not subscribe to the states (at a thousand agents it would be the busiest
+    process); the metrics then have no trajectories. At most `max_starting` processes are starting
+    (spawned, not yet in liveliness) at any time. `tap(t_s, key, payload)` hears every sample of the
+    fleet from the takeoff on (swarm.recording.tap), on the launcher's time base. `keys_dir`: fly over
+    mutual TLS with access control as the identities of that keys directory (the launcher as
+    `operator`); `secure`: the same with a throwaway CA made in `out`/keys for this run. Raises
+    LaunchError.
+    """
+    if agents_per_process < 1:
+        raise ValueError("agents_per_process must be at least 1")
+    seed = scn.seed if seed is None else seed
+    update = {"impair": network_impairment(scn), **(agent_overrides or {}), "auto_takeoff": False}
+    cfgs = [AgentConfig.model_validate({**c.model_dump(), **update}) for c in agent_configs(scn, seed, fleet=fleet)]
+    logs = out / "agents"
+    logs.mkdir(parents=True, exist_ok=True)
+    if secure:
+        keys_dir = throwaway_keys(out / "keys", fleet, [c.id for c in cfgs])
+    if keys_dir is not None:
+        check_roster(Path(keys_dir), fleet, [c.id for c in cfgs], operator)
+    ports = free_ports(len(cfgs) + 1)  # distinct; the last one for the router
+    eps = [f"{'tls' if keys_dir else 'tcp'}/{SEED_HOST}:{p}" for p in ports]
+    run = Launch([AgentProcess(c, ep, logs / f"{c.id}.log") for c, ep in zip(cfgs, eps[:-1], strict=True)])
+    run.keys_dir, run.operator = (Path(keys_dir), operator) if keys_dir else (None, operator)
+    run.agents_per_process = agents_per_process
+    n_procs = -(-len(cfgs) // agents_per_process)
+    run.start_gap_s = start_gap_s if start_gap_s is not None else (0.02 if not router and n_procs > 20 else 0.0)
+    if router:
+        run.router, run.router_log = eps[-1], logs / "router.log"
+    elif n_procs > MESH_MAX_PROCESSES:
+        log.warning(
+            "%d processes in a peer mesh: on a 2-core machine 100 peers saturated it and collided"
+            " (benchmarks/scale.py); use --router beyond ~%d",
+            n_procs,
+            MESH_MAX_PROCESSES,
+        )
+    note = progress or (lambda _what, _done, _total: None)
+    # SIGTERM or SIGHUP (a cancelled job, a closed terminal) must stop the agents too, not only
+    # Ctrl-C: turn them into SystemExit so that the `finally` below runs.
+    previous = {sig: signal.signal(sig, _exit_on_signal) for sig in (signal.SIGTERM, signal.SIGHUP)}
+    note("compiling", 0, len(cfgs))
+    warm_up(cfgs[0])  # fills the numba cache once, instead of every agent compiling it at the same time
+    try:
+        run.start_router()
+        # The seeds (or one process behind the router) first, then the others in waves of at most
+        # `max_starting` processes not yet in liveliness: a hundred interpreters importing numba at
+        # once would take the machine for a minute and starve the agents already flying.
+        run.spawn(1 if router else -(-3 // agents_per_process))
+        deadline = time.monotonic() + startup_timeout_s
+        with _connect_when_up(run, fleet, deadline) as fl:
+            _start_in_waves(fl, run, max_starting, deadline, note)
+            if probe:
+                probe.started(run)
+            _wait_members(fl, run, len(cfgs), deadline, startup_timeout_s, note)
+            if probe:
+                probe.joined(fl, run)
+            rec = Recording(agents=[c.id for c in cfgs])
+            lock = threading.Lock()
+            t0 = [time.monotonic()]
+
+            def on_state(msg: StateMsg) -> None:
+                with lock:
+                    rec.add_state(time.monotonic() - t0[0], msg)
+
+            if record:
+                fl.subscribe(on_state)
+            t0[0] = time.monotonic()
+            if tap is not None:
+                from swarm.recording.tap import tap_fleet
+
+                tap_fleet(fl.session, fleet, lambda key, payload: tap(time.monotonic() - t0[0], key, payload))
+            res = fl.takeoff(z_m=scn.takeoff_z_m, wait_s=5.0)
+            if res.missing:
+                raise LaunchError(f"takeoff not accepted by {', '.join(res.missing)}")
+            if probe:
+                probe.flying(fl, run)
+            _drive(fl, scn, seed, fleet, rec, lock, t0[0], run, note)
+            if probe:
+                probe.finished(fl, run)
+            stats = fl.stats(timeout_s=2.0)
+            fl.close()
+        with lock:
+            plan_times = [t for s in stats.values() for t in s.get("plan_times_us", [])]
+            metrics = score_scenario(rec, scn, seed, plan_times)
+        metrics["processes"] = n_procs
+        metrics["agents_per_process"] = agents_per_process
+        metrics["topology"] = "router" if router else "mesh"
+        metrics["secure"] = keys_dir is not None
+        return metrics, rec
+    finally:
+        run.stop()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def throwaway_keys(keys_dir: Path, fleet: str, agent_ids: list[str]) -> Path:
+    """A fresh CA and identities for one run (`--secure`), replacing the previous run's."""
+    from swarm.security import init_keys
+
+    if (keys_dir / "roster.json").exists():  # only ever a directory this function made
+        shutil.rmtree(keys_dir)
+    init_keys(keys_dir, fleet, agent_ids)
+    return keys_dir
+
+
+def check_roster(keys_dir: Path, fleet: str, agent_ids: list[str], operator: str) -> None:
+    """LaunchError unless `keys_dir` is `fleet`'s and holds the operator and every agent as agents."""
+    from swarm.security import KeysError, load_identity, load_roster
+
+    try:
+        load_identity(keys_dir, operator, fleet)
+        roster = load_roster(keys_dir)
+    except KeysError as exc:
+        raise LaunchError(str(exc)) from None
+    missing = [a for a in agent_ids if roster.role_of(a) != "agent"]
+    if missing:
+        raise LaunchError(
+            f"the roster of {keys_dir} has no agent {', '.join(missing[:10])}: add them (`swarm keys add "
+            f"{keys_dir} {missing[0]} --role agent`) or use --secure for a throwaway CA"
+        )
+
+
+def network_impairment(scn: Scenario) -> str:
+    """The scenario's ``[network]`` delay, jitter and loss as an agent's ``impair`` (agents/impair.py).
+
+    Real processes emulate them on their receive path; the radio range and partitions are lockstep only
+    (a warning says so).
+    """
+    net = scn.net
+    if net.range_m > 0.0 or net.events:
+        log.warning("%s: network.range_m and partition events are modelled in lockstep only", scn.name)
+    parts = [("delay_s", net.delay_s or 0.0), ("jitter_s", net.jitter_s), ("loss", net.loss)]
+    return ",".join(f"{k}={v:g}" for k, v in parts if v)
+
+
+def _exit_on_signal(signum: int, _frame: object) -> None:
+    raise SystemExit(128 + signum)
+
+
+def _connect_when_up(run: Launch, fleet: str, deadline: float) -> Fleet:
+    """A client session to the first agents, retried while they start (a client open fails at once)."""
+    seeds = run.entry_points
+    while True:
+        run.check_alive("during start-up")
+        try:
+            return Fleet.connect(fleet=fleet, connect=seeds, keys_dir=run.keys_dir, identity=run.operator)
+        except FleetError:
+            if time.monotonic() > deadline:
+                raise LaunchError(f"no agent listening at {', '.join(seeds)} after the start-up timeout") from None
+            time.sleep(0.1)
+
+
+def _start_in_waves(
+    fl: Fleet, run: Launch, max_starting: int, deadline: float, note: Callable[[str, float, float], None]
+) -> None:
+    n, k = len(run.agents), run.agents_per_process
+    started = run.started
+    while started < n:
+        run.check_alive("during start-up")
+        up = len(fl.members(timeout_s=0.5))
+        note("starting", up, n)
+        starting = -(-(started - up) // k)  # processes spawned whose agents are not all up yet
+        if starting < max_starting:
+            started = run.spawn(max_starting - starting)
+            continue
+        if time.monotonic() > deadline:
+            raise LaunchError(f"only {up} of {n} agents up within the start-up timeout")
+        time.sleep(0.1)
+
+
+def _wait_members(
+    fl: Fleet, run: Launch, n: int, deadline: float, timeout_s: float, note: Callable[[str, float, float], None]
+) -> None:
+    while True:
+        run.check_alive("during start-up")
+        members = fl.members(timeout_s=0.5)
+        note("joining", len(members), n)
+        if len(members) >= n:
+            return
+        if time.monotonic() > deadline:
+            missing = sorted(set(a.cfg.id for a in run.agents) - set(members))
+            more = f" and {len(missing) - 10} more" if len(missing) > 10 else ""
+            raise LaunchError(
+                f"only {len(members)} of {n} agents joined within {timeout_s:.0f} s;"
+                f" missing: {', '.join(missing[:10])}{more}"
+            )
+        time.sleep(0.1)
+
+
+def _drive(
+    fl: Fleet,
+    scn: Scenario,
+    seed: int,
+    fleet: str,
+    rec: Recording,
+    lock: threading.Lock,
+    t0: float,
+    run: Launch,
+    note: Callable[[str, float, float], None],
+) -> None:
+    """Send each event at its time (relative to the takeoff command) until the scenario's end."""
+    pending = list(event_messages(scn, fleet, seed))  # a formation's sites follow the seed's starts
+    while True:
+        now = time.monotonic() - t0
+        while pending and pending[0][0] <= now:
+            _t, key, payload, ev = pending.pop(0)
+            fl.put_raw(key, payload)
+            with lock:
+                record_event(rec, now, ev, scn, seed)
+        run.check_alive(f"at t = {now:.1f} s")
+        note("flying", min(now, scn.duration_s), scn.duration_s)
+        if now >= scn.duration_s:
+            return
+        time.sleep(0.02)

@@ -1,0 +1,433 @@
+"""Wire types of the fleet (docs/contract.md sections 3-6) and their msgpack encoding.
+
+Validation happens once, where bytes arrive from the network: `decode_*` turns a payload into a
+frozen pydantic model or raises `BadMessage` with a short reason. Everything downstream (the
+neighbour table, the planner) works on plain floats and arrays and never sees a model.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from typing import Annotated, Any, Literal
+
+import msgpack
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SerializerFunctionWrapHandler,
+    StringConstraints,
+    TypeAdapter,
+    ValidationError,
+    model_serializer,
+)
+
+from swarm.wire.keys import NAME_RE, parse_state_key
+
+MAX_PAYLOAD_B = 4096
+MAX_COORD_M = 10_000.0
+MAX_SPEED_MPS = 100.0
+MAX_SEQ = 2**63 - 1  # a state's seq fits a signed 64-bit integer (the neighbour table stores it so)
+
+
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]  # checked in pydantic-core, not Python
+Coord = Annotated[FiniteFloat, Field(ge=-MAX_COORD_M, le=MAX_COORD_M)]
+Speed = Annotated[FiniteFloat, Field(ge=-MAX_SPEED_MPS, le=MAX_SPEED_MPS)]
+Radius = Annotated[FiniteFloat, Field(ge=0.0, le=MAX_COORD_M)]
+AgentId = Annotated[str, StringConstraints(pattern=f"^{NAME_RE.pattern}$")]
+CmdId = Annotated[str, StringConstraints(min_length=1, max_length=64)]
+Vec2 = tuple[Coord, Coord]
+Vec3 = tuple[Coord, Coord, Coord]
+Mode = Literal["landed", "takeoff", "flying", "landing"]
+# How an agent stands towards its own target (docs/goals.md): "none" (no target), "going", "arrived"
+# (within 0.1 m of it), "blocked" (no progress for a while; it keeps trying) or "unreachable" (the target
+# is inside an obstacle or taken by a landed agent; it holds its position until that changes).
+GoalStatus = Literal["none", "going", "arrived", "blocked", "unreachable"]
+
+_STRICT = ConfigDict(frozen=True, extra="forbid", strict=True)  # no "1" -> 1 coercion
+
+
+class HealthMsg(BaseModel):
+    """How an agent stands towards its own picture of the fleet (docs/network.md), in its state.
+
+    `late`: neighbours planned with whose state arrived longer ago than stale_s; `lost`: peers last
+    heard within range whose state is older than keep_s (no longer planned with); `uncertainty_m`:
+    the largest radius of where a neighbour planned with could be; `speed`: the step factor in force
+    (1: flying, 0: holding); `lateness_ms`: the control loop's recent lateness (it fades within about
+    a second); `impaired`: the receive path emulates a bad network (`swarm agent --impair`); `pace`:
+    control periods per wake-up of the loop (1; more while the host cannot keep up and the agent
+    slowed its loop and its states, ``agents.live.loop.Pace``). `pace` is on the wire only when above 1.
+    """
+
+    model_config = _STRICT
+    late: Annotated[int, Field(ge=0)] = 0
+    lost: Annotated[int, Field(ge=0)] = 0
+    uncertainty_m: Annotated[FiniteFloat, Field(ge=0.0)] = 0.0
+    speed: Annotated[FiniteFloat, Field(ge=0.0, le=1.0)] = 1.0
+    lateness_ms: Annotated[FiniteFloat, Field(ge=0.0)] = 0.0
+    impaired: bool = False
+    pace: Annotated[int, Field(ge=1, le=500)] = 1
+
+    @model_serializer(mode="wrap")
+    def _drop_default_pace(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        out: dict[str, Any] = handler(self)
+        if out.get("pace") == 1:
+            del out["pace"]
+        return out
+
+    @property
+    def ok(self) -> bool:
+        """Nothing late, lost or slowed, and the loop on time (within one 50 Hz period)."""
+        return not (self.late or self.lost or self.speed < 1.0 or self.lateness_ms > 20.0 or self.impaired)
+
+    def summary(self) -> str:
+        """A short text for tables and logs: "ok", or what is wrong."""
+        if self.ok:
+            return "ok" if self.pace == 1 else f"ok, paced 1/{self.pace}"
+        parts = [f"{self.late} late" if self.late else "", f"{self.lost} lost" if self.lost else ""]
+        parts += [f"speed {self.speed:.2f}" if self.speed < 1.0 else "", "impaired" if self.impaired else ""]
+        parts += [f"loop +{self.lateness_ms:.0f} ms" if self.lateness_ms > 20.0 else ""]
+        parts += [f"paced 1/{self.pace}" if self.pace > 1 else ""]
+        return ", ".join(p for p in parts if p)
+
+
+class StateMsg(BaseModel):
+    """One agent's state, put at ``state_rate_hz`` on ``swarm/<fleet>/state/<cx>/<cy>/<id>``."""
+
+    model_config = _STRICT
+    v: Literal[1] = 1
+    id: AgentId
+    seq: Annotated[int, Field(ge=0, le=MAX_SEQ)]
+    t_s: FiniteFloat
+    pos_m: Vec3
+    vel_mps: tuple[Speed, Speed, Speed]
+    quat_wxyz: tuple[FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat]
+    ref_m: Vec3
+    target_m: Vec3 | None
+    radius_m: Radius
+    mode: Mode
+    neighbours: tuple[AgentId, ...]
+    cost: FiniteFloat
+    cmd_id: CmdId | None
+    rejected: Annotated[int, Field(ge=0)]
+    deadline_misses: Annotated[int, Field(ge=0)]
+    goal_status: GoalStatus = "none"  # optional on the wire: a state without it decodes as "none"
+    health: HealthMsg | None = None  # optional on the wire: a state without it decodes as None
+
+
+class TargetCmd(BaseModel):
+    """Fly to (x_m, y_m) at z_m (default: the altitude in force), radius_m = dd_ip."""
+
+    model_config = _STRICT
+    v: Literal[1] = 1
+    cmd_id: CmdId
+    x_m: Coord
+    y_m: Coord
+    z_m: Annotated[FiniteFloat, Field(gt=0.0, le=MAX_COORD_M)] | None = None
+    radius_m: Radius | None = None
+
+
+class PushCmd(BaseModel):
+    """A simulated disturbance (paper 4.2): added to position and velocity at once."""
+
+    model_config = _STRICT
+    v: Literal[1] = 1
+    cmd_id: CmdId
+    dpos_m: Vec3 | None = None
+    dvel_mps: tuple[Speed, Speed, Speed] | None = None
+
+
+class TakeoffCmd(BaseModel):
+    """Take off to z_m."""
+
+    model_config = _STRICT
+    v: Literal[1] = 1
+    cmd_id: CmdId
+    z_m: Annotated[FiniteFloat, Field(gt=0.0, le=MAX_COORD_M)] = 1.0
+
+
+class LandCmd(BaseModel):
+    """Land where the agent is."""
+
+    model_config = _STRICT
+    v: Literal[1] = 1
+    cmd_id: CmdId
+
+
+class CircleObstacleMsg(BaseModel):
+    """A round obstacle (a pillar) of radius_m around centre_m."""
+
+    model_config = _STRICT
+    v: Literal[1] = 1
+    kind: Literal["circle"]
+    centre_m: Vec2
+    radius_m: Radius
+
+
+class SegmentObstacleMsg(BaseModel):
+    """A wall from a_m to b_m; radius_m is its half thickness."""
+
+    model_config = _STRICT
+    v: Literal[1] = 1
+    kind: Literal["segment"]
+    a_m: Vec2
+    b_m: Vec2
+    radius_m: Radius = 0.0
+
+
+class PlanTimes(BaseModel):
+    """Percentiles of an agent's recent plan times [us]; None before its first plan."""
+
+    model_config = _STRICT
+    p50: FiniteFloat | None
+    p99: FiniteFloat | None
+
+
+Count = Annotated[int, Field(ge=0)]
+
+
+class StatsMsg(BaseModel):
+    """An agent's planner and loop statistics, the reply on ``swarm/<fleet>/agent/<id>/stats``.
+
+    A query with the parameter ``brief`` gets the counters only: the five list fields
+    (`plan_times_us`, `latency_ms`, `members`, `heard`, `obstacles`) are then absent from the
+    wire, and None here. Fields an agent of a later version adds are kept (``extra="allow"``), so a
+    tool reads what it knows from a newer fleet.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="allow", strict=True)
+    v: Literal[1] = 1
+    id: AgentId
+    ticks: Count
+    plans: Count
+    plan_time_us: PlanTimes
+    plan_times_us: tuple[FiniteFloat, ...] | None = None
+    deadline_misses: Count
+    rejected: Count
+    obstacles: tuple[str, ...] | None = None
+    members: tuple[AgentId, ...] | None = None
+    heard: tuple[AgentId, ...] | None = None
+    state_subscriptions: Count
+    reconciled: Count
+    rx_states: Count
+    rx_bytes: Count
+    latency_ms: tuple[FiniteFloat, ...] | None = None
+    closest_m: FiniteFloat | None
+    n_members: Count
+    n_heard: Count
+    kept_apart: Count = 0  # plans whose step was kept out of a neighbour's guard (agents.uncertainty.keep_apart)
+
+    def wire(self) -> dict[str, Any]:
+        """The reply as the agent sends it: a plain map, lists as lists, the absent fields left out."""
+        return _plain({"v": self.v, **self.model_dump(exclude_unset=True)})
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, tuple | list):
+        return [_plain(v) for v in x]
+    return x
+
+
+Command = TargetCmd | PushCmd | TakeoffCmd | LandCmd
+ObstacleMsg = Annotated[CircleObstacleMsg | SegmentObstacleMsg, Field(discriminator="kind")]
+
+COMMANDS: dict[str, type[BaseModel]] = {
+    "target": TargetCmd,
+    "push": PushCmd,
+    "takeoff": TakeoffCmd,
+    "land": LandCmd,
+}
+_STATE = TypeAdapter(StateMsg)
+_OBSTACLE: TypeAdapter[CircleObstacleMsg | SegmentObstacleMsg] = TypeAdapter(ObstacleMsg)
+_COMMAND = {verb: TypeAdapter(model) for verb, model in COMMANDS.items()}
+_STATS = TypeAdapter(StatsMsg)
+
+STATE_ENCODING = "application/msgpack;swarm.state.v1"
+CMD_ENCODING = "application/msgpack;swarm.cmd.v1"
+OBSTACLE_ENCODING = "application/msgpack;swarm.obstacle.v1"
+STATS_ENCODING = "application/msgpack;swarm.stats.v1"
+# A full stats reply carries up to 2,000 plan times, 1,000 latencies and the member lists of a
+# thousand-agent fleet: tens of kB, far above a state's limit.
+MAX_STATS_PAYLOAD_B = 1 << 20
+
+
+class BadMessage(ValueError):
+    """A payload the contract refuses (section 6). The message is short and safe to log."""
+
+
+# A state's kinematic values cross the wire on binary grids, as IEEE single precision (docs/contract.md
+# 11.15): positions, references, targets and the radius to 1/1024 m, velocities to 1/1024 m/s, the
+# quaternion to 1/4096 (receivers draw it, none plans with it); the cost rounded to single precision;
+# t_s stays double (Unix seconds need it). The error is at most half a grid step (0.49 mm, 0.49 mm/s,
+# 1.2e-4, about 0.014 degrees of attitude) and 2^-24 of the cost.
+# On the wire's ranges every grid value is exact in single precision, so decoding gives the grid value
+# and encoding a decoded state again gives the same bytes. Beyond the grids (an agent's own output is
+# not validated): a non-finite value is packed as it is, a finite one beyond single precision's range
+# as its largest value (never infinity); receivers refuse what lies outside a field's range, as before.
+STATE_GRID: dict[str, float] = {
+    "pos_m": 1024.0,
+    "vel_mps": 1024.0,
+    "quat_wxyz": 4096.0,
+    "ref_m": 1024.0,
+    "target_m": 1024.0,
+    "radius_m": 1024.0,
+}
+_SINGLE_EXACT = float(1 << 24)  # integers below this are exact in single precision
+
+
+F32_MAX = 3.4028234663852886e38  # the largest finite IEEE single
+
+
+def in_single_range(x: float) -> float:
+    """`x`, a finite value beyond single precision's range moved to its end (never inf: receivers would refuse it)."""
+    return math.copysign(F32_MAX, x) if (x > F32_MAX or x < -F32_MAX) and not math.isinf(x) else x
+
+
+def on_state_grid(x: float, per_unit: float) -> float:
+    """`x` to the nearest multiple of 1/per_unit (half to even), where single precision holds that exactly.
+
+    That is while |x| * per_unit < 2^24; beyond, or not finite: `in_single_range(x)`.
+    """
+    y = x * per_unit
+    return round(y) / per_unit if -_SINGLE_EXACT < y < _SINGLE_EXACT else in_single_range(x)
+
+
+def _map_header(n: int) -> bytes:
+    return bytes((0x80 | n,)) if n < 16 else b"\xde" + n.to_bytes(2, "big")
+
+
+def _grid3(v: tuple[float, ...] | None, per_unit: float) -> list[float] | None:
+    return None if v is None else [on_state_grid(x, per_unit) for x in v]
+
+
+def encode_state(msg: StateMsg) -> bytes:
+    """Pack a state: the contract's map in field order, pos_m .. cost as float32 (`STATE_GRID`), the rest as ever.
+
+    Three maps are packed (msgpack's single-float switch is for a whole call) and their one-byte
+    headers merged into one map's (18 fields).
+    """
+    g = STATE_GRID
+    head = {"v": msg.v, "id": msg.id, "seq": msg.seq, "t_s": msg.t_s}
+    single = {
+        "pos_m": _grid3(msg.pos_m, g["pos_m"]),
+        "vel_mps": _grid3(msg.vel_mps, g["vel_mps"]),
+        "quat_wxyz": _grid3(msg.quat_wxyz, g["quat_wxyz"]),
+        "ref_m": _grid3(msg.ref_m, g["ref_m"]),
+        "target_m": _grid3(msg.target_m, g["target_m"]),
+        "radius_m": on_state_grid(msg.radius_m, g["radius_m"]),
+        "mode": msg.mode,
+        "neighbours": msg.neighbours,
+        "cost": in_single_range(msg.cost),
+    }
+    tail = {
+        "cmd_id": msg.cmd_id,
+        "rejected": msg.rejected,
+        "deadline_misses": msg.deadline_misses,
+        "goal_status": msg.goal_status,
+        "health": None if msg.health is None else msg.health.model_dump(),
+    }
+    packers = _packers()
+    return b"".join((
+        _map_header(len(head) + len(single) + len(tail)),
+        packers[0].pack(head)[1:],
+        packers[1].pack(single)[1:],
+        packers[0].pack(tail)[1:],
+    ))  # fmt: skip
+
+
+_LOCAL = threading.local()  # a msgpack Packer is not safe to share between threads
+
+
+def _packers() -> tuple[msgpack.Packer, msgpack.Packer]:
+    got: tuple[msgpack.Packer, msgpack.Packer] | None = getattr(_LOCAL, "packers", None)
+    if got is None:
+        single = msgpack.Packer(use_bin_type=True, use_single_float=True)
+        got = _LOCAL.packers = (msgpack.Packer(use_bin_type=True), single)
+    return got
+
+
+def state_on_wire(msg: StateMsg) -> StateMsg:
+    """`msg` as a receiver decodes it (kinematics on `STATE_GRID`); as it is if receivers would refuse it."""
+    try:
+        return decode_state(encode_state(msg))
+    except BadMessage:
+        return msg
+
+
+def encode(msg: BaseModel) -> bytes:
+    """Pack a wire model as a msgpack map with the contract's field names (a state by `encode_state`)."""
+    if isinstance(msg, StateMsg):
+        return encode_state(msg)
+    return msgpack.packb(msg.model_dump(), use_bin_type=True)
+
+
+def encode_stats(msg: StatsMsg) -> bytes:
+    """Pack a stats reply: the fields it was built with (a brief reply leaves out the lists)."""
+    return msgpack.packb(msg.wire(), use_bin_type=True)
+
+
+def _unpack(payload: bytes, limit_b: int = MAX_PAYLOAD_B) -> Any:
+    if not isinstance(payload, bytes | bytearray | memoryview):
+        raise BadMessage(f"payload must be bytes, got {type(payload).__name__}")
+    if len(payload) > limit_b:
+        raise BadMessage(f"payload of {len(payload)} B exceeds {limit_b} B")
+    try:
+        return msgpack.unpackb(payload, raw=False, use_list=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types on garbage
+        raise BadMessage(f"not msgpack: {type(exc).__name__}") from None
+
+
+def _reason(exc: ValidationError) -> str:
+    err = exc.errors(include_url=False)[0]
+    where = ".".join(str(p) for p in err["loc"]) or "payload"
+    more = f" (+{exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+    return f"{where}: {err['msg']}{more}"
+
+
+def _validate(adapter: TypeAdapter[Any], payload: bytes, limit_b: int = MAX_PAYLOAD_B) -> Any:
+    data = _unpack(payload, limit_b)
+    if not isinstance(data, dict):
+        raise BadMessage(f"expected a msgpack map, got {type(data).__name__}")
+    if type(data.get("v")) is not int or data["v"] != 1:  # required on the wire, though the models default it
+        raise BadMessage(f"v: must be the integer 1, got {data.get('v')!r}")
+    try:
+        return adapter.validate_python(data)
+    except ValidationError as exc:
+        raise BadMessage(_reason(exc)) from None
+
+
+def decode_state(payload: bytes) -> StateMsg:
+    """A state payload, validated (BadMessage with the reason otherwise)."""
+    return _validate(_STATE, payload)
+
+
+def decode_command(verb: str, payload: bytes) -> Command:
+    """A command payload of `verb`, validated (BadMessage with the reason otherwise)."""
+    adapter = _COMMAND.get(verb)
+    if adapter is None:
+        raise BadMessage(f"unknown command verb {verb!r}")
+    return _validate(adapter, payload)
+
+
+def decode_obstacle(payload: bytes) -> CircleObstacleMsg | SegmentObstacleMsg:
+    """An obstacle payload (circle or segment), validated (BadMessage with the reason otherwise)."""
+    return _validate(_OBSTACLE, payload)
+
+
+def decode_stats(payload: bytes) -> StatsMsg:
+    """A stats reply, validated (BadMessage with the reason otherwise)."""
+    return _validate(_STATS, payload, MAX_STATS_PAYLOAD_B)
+
+
+def parse_state(key: str, payload: bytes, fleet: str) -> StateMsg:
+    """Decode a state payload and check it against its key; ValueError (BadMessage) says why not."""
+    key_fleet, _cx, _cy, key_id = parse_state_key(key)
+    if key_fleet != fleet:
+        raise BadMessage(f"key is not of fleet {fleet!r}")
+    msg = decode_state(payload)
+    if msg.id != key_id:
+        raise BadMessage(f"id {msg.id!r} disagrees with its key")
+    return msg
