@@ -34,8 +34,7 @@ from agents.uncertainty import (
 )
 from agents.vehicle import Vehicle
 from sim.quadrotor import Quadrotor
-from swarm.pso.kernels import apart_points
-from swarm.pso.kernels import keep_apart as keep_apart_kernel
+from swarm.pso.kernels import apart_points, apart_step
 from swarm.pso.params import default_radius_m
 from swarm.pso.planner import PsoPlanner, should_plan
 from swarm.wire import keys
@@ -74,7 +73,7 @@ def warm_up(cfg: AgentConfig) -> None:
     )
     apart = np.empty((1, 2))
     apart_points(np.zeros(2), np.ones((1, 2)), np.zeros((1, 2)), np.ones(1), 1, 0.1, 0.5, 1.0, 1.0, 0.05, apart)
-    keep_apart_kernel(np.zeros(2), np.full(2, 0.4), apart, 1, 1.05, np.full((1, 2), 1.5), 1, 0.45, 0.4)
+    apart_step(np.zeros(2), np.full(2, 0.4), apart, 1, 1.05, np.full((1, 2), 1.5), 1, 0.45, 0.4)
 
 
 def publication_due(tick_before: int, tick_after: int, cfg: AgentConfig) -> bool:

@@ -23,8 +23,9 @@ from agents.config import AgentConfig
 from agents.core import AgentCore, parse_state, publication_due
 from sim.quadrotor import Quadrotor
 from swarm.scenario import NetworkSpec, Scenario
-from swarm.scenario.events import event_messages, obstacle_msg, obstacle_payload, record_event
-from swarm.scoring.metrics import Recording, score_scenario
+from swarm.scenario.events import event_messages, obstacle_msg, obstacle_payload
+from swarm.scoring.metrics import score_scenario
+from swarm.scoring.runlog import RunLog
 from swarm.wire import keys
 from swarm.wire.messages import encode
 
@@ -36,7 +37,6 @@ __all__ = [
     "event_messages",
     "obstacle_msg",
     "obstacle_payload",
-    "record_event",
     "run_lockstep",
 ]
 
@@ -47,7 +47,7 @@ HEAR_MARGIN_M = 1.0  # more than any agent moves within stale_s
 class LockstepResult:
     """A lockstep run: what was recorded, the agents as they ended, their metrics and the seed flown."""
 
-    recording: Recording
+    runlog: RunLog
     cores: list[AgentCore]
     metrics: dict
     seed: int
@@ -110,7 +110,7 @@ def run_lockstep(
     fleet = scn.fleet
     dt = cores[0].control_dt_s
     n_ticks = round(scn.duration_s / dt)
-    rec = Recording(agents=[c.id for c in cfgs])
+    rec = RunLog(agents=[c.id for c in cfgs])
     pending = deque(
         sorted(((round(t / dt), k, p, ev) for t, k, p, ev in event_messages(scn, fleet, seed)), key=lambda e: e[0])
     )
@@ -125,7 +125,7 @@ def run_lockstep(
         now = k * dt
         while pending and pending[0][0] <= k:
             _, key, payload, ev = pending.popleft()
-            record_event(rec, now, ev, scn, seed)
+            rec.add_scenario_event(now, ev, scn, seed)
             if tap is not None:
                 tap(now, key, payload)
             if keys.is_obstacle_key(key):
@@ -182,7 +182,7 @@ class NetworkBus:
         """Model `net` for the agents `ids` (in the order of the cores), at a control period of `dt_s`."""
         self.net, self.dt_s, self.n = net, dt_s, len(ids)
         self.delay_ticks = max(1, round((net.delay_s or 0.0) / dt_s))
-        self.radio_m2 = net.range_m**2 if net.range_m > 0.0 else float("inf")
+        self.radio_m2 = net.radio_range_m**2 if net.radio_range_m > 0.0 else float("inf")
         self._rng = np.random.default_rng([seed, 0x4E7])
         self._heap: list[tuple[int, int, str, bytes, np.ndarray, np.ndarray]] = []
         self._count = 0

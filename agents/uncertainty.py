@@ -30,7 +30,7 @@ import numpy as np
 
 from agents.goals import MAX_PREDICT_S
 from swarm.pso.kernels import apart_points as _apart_points
-from swarm.pso.kernels import keep_apart as _keep_apart
+from swarm.pso.kernels import apart_step as _apart_step
 
 if TYPE_CHECKING:
     from agents.config import AgentConfig
@@ -147,7 +147,7 @@ def keep_apart(
 
     Each neighbour is taken where it could be nearest to the agent when the step ends: its heard
     position followed along its velocity for its age plus tau (at most ``MAX_PREDICT_S``), then the
-    point of its uncertainty disk nearest to the agent. ``swarm.pso.kernels.keep_apart`` moves h to
+    point of its uncertainty disk nearest to the agent. ``swarm.pso.kernels.apart_step`` moves h to
     the nearest step that stays the guard distance (c + guard margin) from each of those points, or
     no closer to one it is already within, and as far from the sensed obstacle points `obs` (m, 2)
     as the obstacle guard. Off with the guard (``PlannerParams.guard``) or with
@@ -177,5 +177,5 @@ def keep_apart(
     points = np.empty((q, 2))
     _apart_points(own_xy, view.pos_m, view.vel_mps, view.age_s, q, p.tau_s, MAX_PREDICT_S,
                   cfg.peer_speed_mps, cfg.peer_accel_mps2, NEAREST_M, points)
-    moved = _keep_apart(own_xy, h, points, q, gap, obs, len(obs), p.obstacle_guard_m, p.h_max_m) > 0
+    moved = _apart_step(own_xy, h, points, q, gap, obs, len(obs), p.obstacle_guard_m, p.h_max_m) > 0
     return 2 if evict else int(moved)

@@ -88,7 +88,7 @@ def _lone_flight(dist_m: float, bearing_rad: float, params: object) -> float:
         "events": [{"t_s": GOAL_T_S, "kind": "target", "x_m": gx, "y_m": gy, "radius_m": 0.0}],
     })
     res = run_lockstep(scn, seed=0, until=AllArrived())
-    tg, pos, _ = res.recording.grid(0.05, horizon)
+    tg, pos, _ = res.runlog.grid(0.05, horizon)
     with np.errstate(invalid="ignore"):
         hit = np.flatnonzero((tg >= GOAL_T_S) & (np.hypot(pos[:, 0, 0] - gx, pos[:, 0, 1] - gy) < ARRIVE_TOL_M))
     if not len(hit):
@@ -138,7 +138,7 @@ def run_one(task: tuple[str, int, int]) -> dict:
     res = run_lockstep(scn, seed=seed, until=AllArrived())
     wall_s = time.perf_counter() - t0
     m = res.metrics
-    rec = res.recording
+    rec = res.runlog
     tg, pos, _ = rec.grid(0.05, scn.duration_s)
     goals = own_goals(rec)
     ratios = []

@@ -79,12 +79,12 @@ def _warn(args: argparse.Namespace, rf: Any) -> None:
 
 def cmd_plot(args: argparse.Namespace) -> int:
     """The paper-style figure (trajectories, distances) and metrics of a recording."""
-    from swarm.recording import to_recording
+    from swarm.recording import to_runlog
     from swarm.scoring.metrics import compute_metrics
     from swarm.scoring.plots import plot_run
 
     rf = _open_recording(args)
-    rec, info = to_recording(rf)
+    rec, info = to_runlog(rf)
     _warn(args, rf)
     if not rec.t:
         raise UsageError(f"{args.file} holds no state the wire's decoder accepts: nothing to plot")

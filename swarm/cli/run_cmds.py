@@ -57,7 +57,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     try:
         result = _sim(args, scn, err, tap)
         if rec is not None:
-            for ev in result.recording.events:
+            for ev in result.runlog.events:
                 rec.event(ev.t_s, ev)
     finally:
         if rec is not None:
@@ -68,7 +68,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     timing = {"plan_time_us": metrics["plan_time_us"]}
     # metrics.json is byte-identical for a given seed: wall-clock timing goes in timing.json.
     deterministic = {**metrics, "plan_time_us": None}
-    write_outputs(out, deterministic, result.recording, scn, extra={"timing.json": timing})
+    write_outputs(out, deterministic, result.runlog, scn, extra={"timing.json": timing})
     if args.json:
         print(json.dumps(metrics, indent=2))
     else:

@@ -649,7 +649,7 @@ def pso_solve_many(
 
 
 @njit(cache=True)
-def keep_apart(
+def apart_step(
     pos: np.ndarray,  # (2,) x_i, world [m]
     h: np.ndarray,  # (2,) in: the planned step; out: the step kept apart
     nbr: np.ndarray,  # (>=nq, 2) where each neighbour will be when the step ends, world [m]
@@ -752,7 +752,7 @@ def apart_points(
     nearest_m: float,
     out: np.ndarray,  # (>=nq, 2) out: where each could be nearest to the agent when the step ends
 ) -> None:
-    """``keep_apart``'s points, where each neighbour could be nearest to the agent when the step ends.
+    """``apart_step``'s points: where each neighbour could be nearest to the agent when the step ends.
 
     Each neighbour followed along its velocity for min(age + tau, ahead_max_s), then the point of its
     uncertainty disk nearest to the agent.

@@ -2,10 +2,28 @@
 
 `Recorder` takes every wire sample (state, liveliness, command, obstacle) and writes it to its sinks:
 `McapSink` (a file) and `live.LiveSink` (a Foxglove WebSocket server). `open_recording` reads a
-file back; `to_recording` rebuilds the `swarm.scoring.metrics.Recording` that plots and metrics use.
+file back; `to_runlog` rebuilds the `swarm.scoring.runlog.RunLog` that plots and metrics use.
 """
 
-from swarm.recording.reader import RecordingError, RecordingFile, Sample, open_recording, to_recording
+from swarm.recording.reader import (
+    RecordedSample,
+    RecordingError,
+    RecordingFile,
+    Sample,
+    open_recording,
+    to_recording,
+    to_runlog,
+)
 from swarm.recording.writer import McapSink, Recorder
 
-__all__ = ["McapSink", "Recorder", "RecordingError", "RecordingFile", "Sample", "open_recording", "to_recording"]
+__all__ = [
+    "McapSink",
+    "RecordedSample",
+    "Recorder",
+    "RecordingError",
+    "RecordingFile",
+    "Sample",
+    "open_recording",
+    "to_recording",
+    "to_runlog",
+]

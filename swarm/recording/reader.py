@@ -1,4 +1,4 @@
-"""Read a fleet recording back: its metadata, its raw samples, its Recording for plots and metrics.
+"""Read a fleet recording back: its metadata, its raw samples, its RunLog for plots and metrics.
 
 A finished file is read through its index; a file without one (the recorder was killed) is read
 record by record up to where it stops, with a warning. A file that is not MCAP, or has nothing we
@@ -31,7 +31,7 @@ from swarm.recording.topics import (
     unpack_envelope,
 )
 from swarm.scenario.events import LandRecord, PushRecord, TargetRecord, parse_record
-from swarm.scoring.metrics import Recording
+from swarm.scoring.runlog import RunLog
 from swarm.wire import keys
 from swarm.wire.messages import BadMessage, decode_command, decode_obstacle, decode_state
 
@@ -43,7 +43,7 @@ class RecordingError(ValueError):
 
 
 @dataclass(frozen=True)
-class Sample:
+class RecordedSample:
     """One raw wire sample of a recording."""
 
     t_ns: int
@@ -52,8 +52,8 @@ class Sample:
     payload: bytes | None
 
 
-def _sample(row: tuple[int, int, str, str, bytes | None]) -> Sample:
-    return Sample(row[0], row[2], row[3], row[4])
+def _sample(row: tuple[int, int, str, str, bytes | None]) -> RecordedSample:
+    return RecordedSample(row[0], row[2], row[3], row[4])
 
 
 @dataclass
@@ -94,7 +94,7 @@ class RecordingFile:
             except (McapError, ValueError, EOFError) as exc:
                 self.warnings.append(f"{self.path}: read stopped early: {exc}")
 
-    def samples(self, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[Sample]:
+    def samples(self, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[RecordedSample]:
         """The raw wire samples in log-time order, those of one instant in the order they came.
 
         A batched state channel's messages are unpacked and merged with the other channels' samples
@@ -220,15 +220,15 @@ def _read_unindexed(rf: RecordingFile, why: Exception) -> None:
     rf.topics = dict(counts)
 
 
-def to_recording(rf: RecordingFile) -> tuple[Recording, dict[str, Any]]:
-    """The Recording (states, events, obstacles; t in s from t0_ns) and the run's figure parameters.
+def to_runlog(rf: RecordingFile) -> tuple[RunLog, dict[str, Any]]:
+    """The RunLog (states, events, obstacles; t in s from t0_ns) and the run's figure parameters.
 
     Events come from /swarm/events when the file has it (sim, launch); otherwise they are rebuilt from
     the commands sent (a live recording).
     """
     t0 = rf.t0_ns
     agents_md = [a for a in rf.metadata.get("agents", "").split(",") if a]
-    rec = Recording(agents=list(agents_md))
+    rec = RunLog(agents=list(agents_md))
     has_events = rf.topics.get(EVENTS_TOPIC, 0) > 0
     rejected = 0
     last_t = 0.0
@@ -269,7 +269,7 @@ def to_recording(rf: RecordingFile) -> tuple[Recording, dict[str, Any]]:
     return rec, info
 
 
-def _add_command_event(rec: Recording, t_s: float, key: str, payload: bytes) -> None:
+def _add_command_event(rec: RunLog, t_s: float, key: str, payload: bytes) -> None:
     """A command seen on the wire as the event the metrics and plots read (target, push, land)."""
     _fleet, agent, verb = keys.parse_cmd_key(key)
     cmd = decode_command(verb, payload)
@@ -280,3 +280,9 @@ def _add_command_event(rec: Recording, t_s: float, key: str, payload: bytes) -> 
         rec.add_record(PushRecord(t_s=t_s, agent=agent, dpos_m=cmd.dpos_m or zero, dvel_mps=cmd.dvel_mps or zero))
     elif verb == "land":
         rec.add_record(LandRecord(t_s=t_s, agent=agent))
+
+
+# Old names, still importing (docs/contract.md, "Python API"): a run in memory is a RunLog now, and a
+# sample of a file a RecordedSample, apart from the bus's Sample.
+to_recording = to_runlog
+Sample = RecordedSample

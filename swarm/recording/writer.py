@@ -328,7 +328,7 @@ class Recorder:
                 self._next_due_s = min(self._next_s.values()) - 1e-9
 
     def event(self, t_s: float, ev: RecordedEvent | dict[str, Any]) -> None:
-        """A scenario event as the metrics read it (`Recording.events`), on /swarm/events.
+        """A scenario event as the metrics read it (`RunLog.events`), on /swarm/events.
 
         `ev` is a record of `swarm.scenario.events` or its JSON object.
         """

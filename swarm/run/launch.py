@@ -24,16 +24,17 @@ from agents.core import warm_up
 from agents.lockstep import agent_configs
 from swarm.bus.zenoh_config import SEED_HOST, free_ports
 from swarm.client.fleet import Fleet, FleetError
-from swarm.run.launched import STOP_GRACE_S, AgentProcess, Launch, LaunchError, dump_toml
+from swarm.run.launched import STOP_GRACE_S, Launch, LaunchedAgent, LaunchError, dump_toml
 from swarm.scenario import Scenario
-from swarm.scenario.events import event_messages, record_event
-from swarm.scoring.metrics import Recording, score_scenario
+from swarm.scenario.events import event_messages
+from swarm.scoring.metrics import score_scenario
+from swarm.scoring.runlog import RunLog
 from swarm.wire.messages import StateMsg
 
 __all__ = [
     "MESH_MAX_PROCESSES",
     "STOP_GRACE_S",
-    "AgentProcess",
+    "LaunchedAgent",
     "Launch",
     "LaunchError",
     "LaunchProbe",
@@ -83,7 +84,7 @@ def launch(
     keys_dir: Path | str | None = None,
     secure: bool = False,
     operator: str = "operator",
-) -> tuple[dict[str, Any], Recording]:
+) -> tuple[dict[str, Any], RunLog]:
     """Fly `scn` with one process per agent (or per `agents_per_process`); returns (metrics, recording).
 
     `start_gap_s` spaces the process starts (default: 20 ms per process in a mesh of more than 20,
@@ -110,7 +111,7 @@ def launch(
         check_roster(Path(keys_dir), fleet, [c.id for c in cfgs], operator)
     ports = free_ports(len(cfgs) + 1)  # distinct; the last one for the router
     eps = [f"{'tls' if keys_dir else 'tcp'}/{SEED_HOST}:{p}" for p in ports]
-    run = Launch([AgentProcess(c, ep, logs / f"{c.id}.log") for c, ep in zip(cfgs, eps[:-1], strict=True)])
+    run = Launch([LaunchedAgent(c, ep, logs / f"{c.id}.log") for c, ep in zip(cfgs, eps[:-1], strict=True)])
     run.keys_dir, run.operator = (Path(keys_dir), operator) if keys_dir else (None, operator)
     run.agents_per_process = agents_per_process
     n_procs = -(-len(cfgs) // agents_per_process)
@@ -144,7 +145,7 @@ def launch(
             _wait_members(fl, run, len(cfgs), deadline, startup_timeout_s, note)
             if probe:
                 probe.joined(fl, run)
-            rec = Recording(agents=[c.id for c in cfgs])
+            rec = RunLog(agents=[c.id for c in cfgs])
             lock = threading.Lock()
             t0 = [time.monotonic()]
 
@@ -217,8 +218,8 @@ def network_impairment(scn: Scenario) -> str:
     (a warning says so).
     """
     net = scn.net
-    if net.range_m > 0.0 or net.events:
-        log.warning("%s: network.range_m and partition events are modelled in lockstep only", scn.name)
+    if net.radio_range_m > 0.0 or net.events:
+        log.warning("%s: network.radio_range_m and partition events are modelled in lockstep only", scn.name)
     parts = [("delay_s", net.delay_s or 0.0), ("jitter_s", net.jitter_s), ("loss", net.loss)]
     return ",".join(f"{k}={v:g}" for k, v in parts if v)
 
@@ -282,7 +283,7 @@ def _drive(
     scn: Scenario,
     seed: int,
     fleet: str,
-    rec: Recording,
+    rec: RunLog,
     lock: threading.Lock,
     t0: float,
     run: Launch,
@@ -296,7 +297,7 @@ def _drive(
             _t, key, payload, ev = pending.pop(0)
             fl.put_raw(key, payload)
             with lock:
-                record_event(rec, now, ev, scn, seed)
+                rec.add_scenario_event(now, ev, scn, seed)
         run.check_alive(f"at t = {now:.1f} s")
         note("flying", min(now, scn.duration_s), scn.duration_s)
         if now >= scn.duration_s:

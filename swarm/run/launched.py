@@ -48,7 +48,7 @@ def dump_toml(cfg: AgentConfig) -> str:
 
 
 @dataclass
-class AgentProcess:
+class LaunchedAgent:
     """One agent of a launch: its configuration, endpoint, log file and the process that runs it."""
 
     cfg: AgentConfig
@@ -68,7 +68,7 @@ class AgentProcess:
 class Launch:
     """Processes of one launch; `stop()` is idempotent and always safe to call."""
 
-    agents: list[AgentProcess] = field(default_factory=list)
+    agents: list[LaunchedAgent] = field(default_factory=list)
     router: str | None = None  # endpoint of a router to start, with the agents as its clients
     router_log: Path | None = None
     router_proc: subprocess.Popen[bytes] | None = None
@@ -108,14 +108,14 @@ class Launch:
     def _keys_args(self) -> list[str]:
         return ["--keys", str(self.keys_dir)] if self.keys_dir else []
 
-    def _link(self, a: AgentProcess) -> dict[str, Any]:
+    def _link(self, a: LaunchedAgent) -> dict[str, Any]:
         """LinkOptions fields of agent `a`: a client of the router, or a peer listening on its endpoint."""
         sec = {"keys": str(self.keys_dir), "identity": a.cfg.id} if self.keys_dir else {}
         if self.router:
             return {"mode": "client", "connect": [self.router], **sec}
         return {"listen": [a.endpoint], "connect": [s for s in self.entry_points if s != a.endpoint], **sec}
 
-    def _agent_cmd(self, a: AgentProcess) -> list[str]:
+    def _agent_cmd(self, a: LaunchedAgent) -> list[str]:
         """`python -m agents` for one agent, with the link of `_link` as command-line options."""
         cfg_path = a.log_path.with_suffix(".toml")
         cfg_path.write_text(dump_toml(a.cfg))
@@ -130,21 +130,21 @@ class Launch:
             cmd += ["--connect", ep]
         return cmd
 
-    def _host_cmd(self, group: list[AgentProcess]) -> list[str]:
+    def _host_cmd(self, group: list[LaunchedAgent]) -> list[str]:
         spec = {"agents": [{"config": a.cfg.model_dump(), "link": self._link(a)} for a in group]}
         spec_path = group[0].log_path.with_suffix(".host.json")
         spec_path.write_text(json.dumps(spec, indent=1))
         return [sys.executable, "-m", "agents.live.host", str(spec_path)]
 
-    def processes(self) -> list[tuple[AgentProcess, subprocess.Popen[bytes]]]:
+    def processes(self) -> list[tuple[LaunchedAgent, subprocess.Popen[bytes]]]:
         """Each started process once, with the first agent it runs."""
-        seen: dict[int, tuple[AgentProcess, subprocess.Popen[bytes]]] = {}
+        seen: dict[int, tuple[LaunchedAgent, subprocess.Popen[bytes]]] = {}
         for a in self.agents:
             if a.proc is not None:
                 seen.setdefault(a.proc.pid, (a, a.proc))
         return list(seen.values())
 
-    def dead(self) -> list[AgentProcess]:
+    def dead(self) -> list[LaunchedAgent]:
         """The agents whose process has exited."""
         return [a for a, p in self.processes() if p.poll() is not None]
 

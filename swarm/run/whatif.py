@@ -26,10 +26,10 @@ from agents.lockstep import agent_configs
 from sim.quadrotor import Quadrotor
 from swarm.pso.params import PlannerParams
 from swarm.recording import McapSink, Recorder
-from swarm.recording.reader import RecordingFile, Sample, to_recording
+from swarm.recording.reader import RecordingFile, Sample, to_runlog
 from swarm.recording.replay import checked
 from swarm.scenario import Scenario
-from swarm.scoring.metrics import Recording
+from swarm.scoring.runlog import RunLog
 from swarm.wire import keys
 from swarm.wire.messages import StateMsg, decode_state, encode, state_on_wire
 
@@ -217,7 +217,7 @@ def _deliver(core: AgentCore, s: Sample, now: float, agent: str) -> None:
 
 
 def _compare(rf: RecordingFile, res: WhatIfResult) -> dict[str, Any]:
-    rec, _info = to_recording(rf)
+    rec, _info = to_runlog(rf)
     others = [a for a in rec.agents if a != res.agent]
 
     def min_sep(path: list[tuple[float, StateMsg]]) -> float | None:
@@ -277,8 +277,8 @@ def _write(rf: RecordingFile, res: WhatIfResult, out: Path) -> None:
         ev = json.loads(m.data)
         rec.event(ev["t_s"], ev)
     rec.close()
-    recording, info = to_recording(rf)
-    both = Recording(agents=[*recording.agents, res.new_id], t=recording.t, pos=recording.pos, ref=recording.ref,
+    recording, info = to_runlog(rf)
+    both = RunLog(agents=[*recording.agents, res.new_id], t=recording.t, pos=recording.pos, ref=recording.ref,
                      events=recording.events, obstacles=recording.obstacles)  # fmt: skip
     for t, st in res.replayed:
         both.add_state(t, st.model_copy(update={"id": res.new_id}))

@@ -1,12 +1,12 @@
 """Scenario events: what a scenario file asks for, what goes on the wire, and what a recording keeps.
 
 Each event kind is one model that knows its two translations: `messages(...)` gives the (key,
-payload) samples an operator would put (docs/contract.md sections 4 and 5), and `record(...)` writes
-into a `Recording` the typed record the metrics and plots read. The lockstep simulator and `swarm
-launch` both go through `event_messages` and `record_event` below; the recording reader validates
-what it reads with `parse_record`. A new kind is one scenario model with those two methods, added
-to `Event`, and the record model it writes, added to `EventRecord` (tests/unit/test_events.py checks
-that every kind has both).
+payload) puts an operator would make (docs/contract.md, "Commands" and "Obstacles"), and
+`record(...)` the typed record the metrics and plots read (a `swarm.scoring.runlog.RunLog` keeps
+it). The lockstep simulator and `swarm launch` both go through `event_messages` below and
+`RunLog.add_scenario_event`; the recording reader validates what it reads with `parse_record`.
+A new kind is one scenario model with those two methods, added to `Event`, and the record model it
+writes, added to `EventRecord` (tests/unit/test_events.py checks that every kind has both).
 
 A record is a frozen pydantic model whose fields are the JSON object of the /swarm/events channel
 (docs/contract.md section 11.9): `to_json()` writes it, `parse_record()` validates one read back.
@@ -26,10 +26,9 @@ from swarm.wire.messages import CircleObstacleMsg, LandCmd, PushCmd, SegmentObst
 
 if TYPE_CHECKING:
     from swarm.scenario import Scenario
-    from swarm.scoring.metrics import Recording
 
 _CFG = ConfigDict(frozen=True, extra="forbid")
-Sample = tuple[str, bytes | None]  # (key, payload) as an operator would put it; payload None: a delete
+Put = tuple[str, bytes | None]  # (key, payload) as an operator would put it; payload None: a delete
 
 
 # -- what a recording keeps -----------------------------------------------------------------------
@@ -76,7 +75,7 @@ class PushRecord(RecordedEvent):
 
 
 class ObstacleRecord(RecordedEvent):
-    """Obstacle `oid` put (a circle or a segment) or removed; its geometry is in `Recording.obstacles`."""
+    """Obstacle `oid` put (a circle or a segment) or removed; its geometry is in `RunLog.obstacles`."""
 
     kind: Literal["obstacle"] = "obstacle"
     oid: str
@@ -123,12 +122,12 @@ class ScenarioEvent(BaseModel):
     model_config = _CFG
     t_s: float = Field(ge=0.0, allow_inf_nan=False)
 
-    def messages(self, cmd_id: str, fleet: str, scn: Scenario | None, seed: int | None) -> list[Sample]:
+    def messages(self, cmd_id: str, fleet: str, scn: Scenario | None, seed: int | None) -> list[Put]:
         """The samples an operator puts for this event, in order; `cmd_id` names its commands."""
         raise NotImplementedError(f"{type(self).__name__} has no wire messages")
 
-    def record(self, rec: Recording, t_s: float, scn: Scenario | None, seed: int | None) -> None:
-        """Log this event, sent at `t_s` (s), in `rec` as the metrics read it."""
+    def record(self, t_s: float, scn: Scenario | None, seed: int | None) -> EventRecord:
+        """This event, sent at `t_s` (s), as the metrics read it."""
         raise NotImplementedError(f"{type(self).__name__} has no recorded form")
 
 
@@ -146,14 +145,14 @@ class TargetEvent(ScenarioEvent):
     radius_m: float | None = Field(None, ge=0.0, le=1000.0)
     agent: str | None = None
 
-    def messages(self, cmd_id: str, fleet: str, scn: Scenario | None, seed: int | None) -> list[Sample]:
+    def messages(self, cmd_id: str, fleet: str, scn: Scenario | None, seed: int | None) -> list[Put]:
         """One target command, to the fleet or to `agent`."""
         cmd = TargetCmd(cmd_id=cmd_id, x_m=self.x_m, y_m=self.y_m, z_m=self.z_m, radius_m=self.radius_m)
         return [(_cmd_key(fleet, self.agent, "target"), encode(cmd))]
 
-    def record(self, rec: Recording, t_s: float, scn: Scenario | None, seed: int | None) -> None:
+    def record(self, t_s: float, scn: Scenario | None, seed: int | None) -> EventRecord:
         """A `TargetRecord` (z_m is not scored)."""
-        rec.add_record(TargetRecord(t_s=t_s, x_m=self.x_m, y_m=self.y_m, radius_m=self.radius_m, agent=self.agent))
+        return TargetRecord(t_s=t_s, x_m=self.x_m, y_m=self.y_m, radius_m=self.radius_m, agent=self.agent)
 
 
 class PushEvent(ScenarioEvent):
@@ -164,14 +163,14 @@ class PushEvent(ScenarioEvent):
     dpos_m: tuple[Num, Num, Num] = (0.0, 0.0, 0.0)
     dvel_mps: tuple[Num, Num, Num] = (0.0, 0.0, 0.0)
 
-    def messages(self, cmd_id: str, fleet: str, scn: Scenario | None, seed: int | None) -> list[Sample]:
+    def messages(self, cmd_id: str, fleet: str, scn: Scenario | None, seed: int | None) -> list[Put]:
         """One push command to `agent`."""
         cmd = PushCmd(cmd_id=cmd_id, dpos_m=self.dpos_m, dvel_mps=self.dvel_mps)
         return [(keys.agent_cmd_key(fleet, self.agent, "push"), encode(cmd))]
 
-    def record(self, rec: Recording, t_s: float, scn: Scenario | None, seed: int | None) -> None:
+    def record(self, t_s: float, scn: Scenario | None, seed: int | None) -> EventRecord:
         """A `PushRecord`."""
-        rec.add_record(PushRecord(t_s=t_s, agent=self.agent, dpos_m=self.dpos_m, dvel_mps=self.dvel_mps))
+        return PushRecord(t_s=t_s, agent=self.agent, dpos_m=self.dpos_m, dvel_mps=self.dvel_mps)
 
 
 class ObstacleEvent(ScenarioEvent):
@@ -202,15 +201,14 @@ class ObstacleEvent(ScenarioEvent):
             return SegmentObstacleMsg(kind="segment", a_m=self.a_m, b_m=self.b_m, radius_m=self.radius_m)
         return None
 
-    def messages(self, cmd_id: str, fleet: str, scn: Scenario | None, seed: int | None) -> list[Sample]:
+    def messages(self, cmd_id: str, fleet: str, scn: Scenario | None, seed: int | None) -> list[Put]:
         """A put of the obstacle's key, or its delete (payload None) for a removal."""
         msg = self.obstacle()
         return [(keys.obstacle_key(fleet, self.oid), None if msg is None else encode(msg))]
 
-    def record(self, rec: Recording, t_s: float, scn: Scenario | None, seed: int | None) -> None:
-        """The obstacle's geometry in `rec.obstacles`, and an `ObstacleRecord`."""
-        rec.add_obstacle(t_s, self.oid, self.obstacle())
-        rec.add_record(ObstacleRecord(t_s=t_s, oid=self.oid, shape=self.shape))
+    def record(self, t_s: float, scn: Scenario | None, seed: int | None) -> EventRecord:
+        """An `ObstacleRecord` (its geometry is `obstacle()`)."""
+        return ObstacleRecord(t_s=t_s, oid=self.oid, shape=self.shape)
 
 
 class LandEvent(ScenarioEvent):
@@ -219,13 +217,13 @@ class LandEvent(ScenarioEvent):
     kind: Literal["land"]
     agent: str | None = None
 
-    def messages(self, cmd_id: str, fleet: str, scn: Scenario | None, seed: int | None) -> list[Sample]:
+    def messages(self, cmd_id: str, fleet: str, scn: Scenario | None, seed: int | None) -> list[Put]:
         """One land command, to the fleet or to `agent`."""
         return [(_cmd_key(fleet, self.agent, "land"), encode(LandCmd(cmd_id=cmd_id)))]
 
-    def record(self, rec: Recording, t_s: float, scn: Scenario | None, seed: int | None) -> None:
+    def record(self, t_s: float, scn: Scenario | None, seed: int | None) -> EventRecord:
         """A `LandRecord`."""
-        rec.add_record(LandRecord(t_s=t_s, agent=self.agent))
+        return LandRecord(t_s=t_s, agent=self.agent)
 
 
 class FormationEvent(ScenarioEvent):
@@ -237,7 +235,7 @@ class FormationEvent(ScenarioEvent):
     pitch_m: float | None = Field(None, gt=0.0, le=1000.0, description="site spacing (default dd_ij_m)")
     z_m: float | None = Field(None, gt=0.0, le=100.0)
 
-    def messages(self, cmd_id: str, fleet: str, scn: Scenario | None, seed: int | None) -> list[Sample]:
+    def messages(self, cmd_id: str, fleet: str, scn: Scenario | None, seed: int | None) -> list[Put]:
         """One target command per agent, to its own site (the sites follow the starts of `seed`)."""
         assert scn is not None, "a formation's sites come from its scenario"
         out = []
@@ -246,13 +244,13 @@ class FormationEvent(ScenarioEvent):
             out.append((keys.agent_cmd_key(fleet, agent, "target"), encode(cmd)))
         return out
 
-    def record(self, rec: Recording, t_s: float, scn: Scenario | None, seed: int | None) -> None:
+    def record(self, t_s: float, scn: Scenario | None, seed: int | None) -> EventRecord:
         """A `FormationRecord` with every agent's site."""
         assert scn is not None, "a formation is recorded with its scenario (for the sites)"
         f = scn.formation(self, seed)
         sites = {a: (x, y) for a, x, y in f.targets}
         centre = (round(f.centre_m[0], 4), round(f.centre_m[1], 4))
-        rec.add_record(FormationRecord(t_s=t_s, shape=f.shape, centre_m=centre, pitch_m=f.pitch_m, sites=sites))
+        return FormationRecord(t_s=t_s, shape=f.shape, centre_m=centre, pitch_m=f.pitch_m, sites=sites)
 
 
 Event = Annotated[TargetEvent | PushEvent | ObstacleEvent | LandEvent | FormationEvent, Field(discriminator="kind")]
@@ -271,14 +269,6 @@ def event_messages(
         for k, (key, payload) in enumerate(ev.messages(f"{scn.name}-{i}", fleet, scn, seed)):
             out.append((ev.t_s, key, payload, ev if k == 0 else None))
     return out
-
-
-def record_event(
-    rec: Recording, t_s: float, ev: ScenarioEvent | None, scn: Scenario | None = None, seed: int | None = None
-) -> None:
-    """Log a sent event in the recording (what the metrics need of it); None: nothing to log."""
-    if ev is not None:
-        ev.record(rec, t_s, scn, seed)
 
 
 def obstacle_msg(ev: ObstacleEvent) -> CircleObstacleMsg | SegmentObstacleMsg | None:

@@ -40,6 +40,7 @@ large one's (a lattice of 10 is all edge).
 
 from __future__ import annotations
 
+import logging
 import tomllib
 from pathlib import Path
 from typing import Literal
@@ -90,6 +91,7 @@ __all__ = [
 ]
 
 _CFG = ConfigDict(frozen=True, extra="forbid")
+log = logging.getLogger("swarm.scenario")
 
 
 class PartitionEvent(BaseModel):
@@ -116,21 +118,33 @@ class NetworkSpec(BaseModel):
     """The seeded network model of the lockstep bus, and what `swarm launch` emulates (docs/network.md).
 
     Per state and per receiver: a delay of ``delay_s`` plus a uniform jitter in [-jitter_s, jitter_s]
-    (at least one control period), lost with probability ``loss``, and heard only within ``range_m``
-    of the sender (0: no radio limit). Partition events cut the fleet into groups for a while.
+    (at least one control period), lost with probability ``loss``, and heard only within
+    ``radio_range_m`` of the sender (0: no radio limit). Partition events cut the fleet into groups
+    for a while. The radio range was once the table's ``range_m``, a name it shared with the
+    planner's range l: the old key is still read, with a warning that names its replacement.
     """
 
     model_config = _CFG
     delay_s: float | None = Field(None, ge=0.0, le=10.0, description="mean state delivery delay [s]")
     jitter_s: float = Field(0.0, ge=0.0, le=10.0, description="uniform delay jitter, +- this [s]")
     loss: float = Field(0.0, ge=0.0, le=1.0, description="probability that one state is lost for one receiver")
-    range_m: float = Field(0.0, ge=0.0, le=10_000.0, description="radio range [m]; 0 = no limit")
+    radio_range_m: float = Field(0.0, ge=0.0, le=10_000.0, description="radio range [m]; 0 = no limit")
     events: tuple[PartitionEvent, ...] = ()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _old_range_key(cls, data: object) -> object:
+        if isinstance(data, dict) and "range_m" in data:
+            if "radio_range_m" in data:
+                raise ValueError("give radio_range_m only: range_m is its old name")
+            data = {("radio_range_m" if k == "range_m" else k): v for k, v in data.items()}
+            log.warning("[network] range_m is now radio_range_m (the radio range; range_m is the planner's range l)")
+        return data
 
     @property
     def impaired(self) -> bool:
         """Whether anything besides a fixed delay is modelled (loss, jitter, range or partitions)."""
-        return self.loss > 0.0 or self.jitter_s > 0.0 or self.range_m > 0.0 or bool(self.events)
+        return self.loss > 0.0 or self.jitter_s > 0.0 or self.radio_range_m > 0.0 or bool(self.events)
 
 
 class Scenario(BaseModel):
@@ -187,7 +201,7 @@ class Scenario(BaseModel):
         return self.network.model_copy(update={"delay_s": self.delay_s})
 
     def with_network(self, **fields: object) -> Scenario:
-        """The same scenario with these ``[network]`` fields replaced (delay_s, jitter_s, loss, range_m, events)."""
+        """The same scenario with these ``[network]`` fields replaced (delay_s, jitter_s, loss, radio_range_m ...)."""
         data = self.model_dump()
         data["delay_s"] = 0.0
         data["network"] = {**self.net.model_dump(), **fields}

@@ -1,6 +1,6 @@
 """Metrics of a run (docs/contract.md section 9), computed from the states the fleet published.
 
-`swarm sim` and `swarm launch` both fill a `Recording` with the state messages they heard and the
+`swarm sim` and `swarm launch` both fill a `RunLog` with the state messages they heard and the
 events they sent, so one function scores both. States of different agents arrive at different
 instants; they are resampled on a common grid at the state rate (linear interpolation) before
 pairwise distances are taken.
@@ -9,69 +9,20 @@ pairwise distances are taken.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from swarm.pso.params import default_radius_m
 from swarm.scenario import Scenario
-from swarm.scenario.events import EventRecord, FormationRecord, PushRecord, TargetRecord, parse_record
-from swarm.wire.messages import StateMsg
+from swarm.scenario.events import FormationRecord, PushRecord, TargetRecord
+from swarm.scoring.runlog import RunLog
 from swarm.world.obstacles import Obstacle, edge_distance
 
 SETTLE_TOL_M = 0.15
 RECOVER_TOL_M = 0.1
 ARRIVE_TOL_M = 0.1  # an agent has arrived when it first comes within this of its own goal
 _OWN_GOAL_SHAPES = ("antipodes", "random")  # formations whose sites are goals only, not a formation
-
-
-@dataclass
-class Recording:
-    """What an observer of the fleet saw: states per agent and the events sent, on one time base."""
-
-    agents: list[str]
-    t: dict[str, list[float]] = field(default_factory=dict)
-    pos: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)
-    ref: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)
-    last: dict[str, StateMsg] = field(default_factory=dict)
-    events: list[EventRecord] = field(default_factory=list)  # typed records (swarm/scenario/events.py)
-    obstacles: list[tuple[float, str, Obstacle | None]] = field(default_factory=list)
-
-    def add_state(self, t_s: float, msg: StateMsg) -> None:
-        """Record `msg` as heard at `t_s` (s, the observer's clock): its position, reference and last state."""
-        self.t.setdefault(msg.id, []).append(t_s)
-        self.pos.setdefault(msg.id, []).append(msg.pos_m)
-        self.ref.setdefault(msg.id, []).append(msg.ref_m)
-        self.last[msg.id] = msg
-
-    def add_record(self, ev: EventRecord) -> None:
-        """Record a sent event (`swarm.scenario.events`: TargetRecord, PushRecord, ...)."""
-        self.events.append(ev)
-
-    def add_event(self, t_s: float, kind: str, **fields: Any) -> None:
-        """Record an event of `kind` sent at `t_s` (s), with its fields; ValueError if they do not fit the kind."""
-        self.events.append(parse_record({"t_s": t_s, "kind": kind, **fields}))
-
-    def add_obstacle(self, t_s: float, oid: str, obs: Obstacle | None) -> None:
-        """Record that obstacle `oid` became `obs` at `t_s` (s); None: it was removed."""
-        self.obstacles.append((t_s, oid, obs))
-
-    def grid(self, dt_s: float, duration_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(T,) times, (T, N, 3) positions and (T, N, 3) references on a common grid (NaN before a first state)."""
-        tg = np.arange(0.0, duration_s + 1e-9, dt_s)
-        pos = np.full((len(tg), len(self.agents), 3), np.nan)
-        ref = np.full_like(pos, np.nan)
-        for j, a in enumerate(self.agents):
-            if not self.t.get(a):
-                continue
-            ta = np.asarray(self.t[a])
-            pa, ra = np.asarray(self.pos[a]), np.asarray(self.ref[a])
-            inside = (tg >= ta[0]) & (tg <= ta[-1])
-            for k in range(3):
-                pos[inside, j, k] = np.interp(tg[inside], ta, pa[:, k])
-                ref[inside, j, k] = np.interp(tg[inside], ta, ra[:, k])
-        return tg, pos, ref
 
 
 def _pair_distances(pos: np.ndarray) -> np.ndarray:  # (T, N, 3) -> (T, P) horizontal distances
@@ -131,7 +82,7 @@ def _radius(ev: TargetRecord, n: int) -> float:
     return default_radius_m(n) if ev.radius_m is None else ev.radius_m
 
 
-def phase_events(rec: Recording) -> list[TargetRecord | FormationRecord]:
+def phase_events(rec: RunLog) -> list[TargetRecord | FormationRecord]:
     """The events that start a phase, in the recorded order: fleet targets and formations.
 
     The per-agent targets of a formation, or to one agent, are not phases.
@@ -141,7 +92,7 @@ def phase_events(rec: Recording) -> list[TargetRecord | FormationRecord]:
     ]
 
 
-def own_goals(rec: Recording) -> dict[str, tuple[float, float, float, float]]:
+def own_goals(rec: RunLog) -> dict[str, tuple[float, float, float, float]]:
     """Each agent's last goal as (t_s it was sent, x_m, y_m, radius_m).
 
     Goals come from fleet and own targets and from formation sites; agents that were never given one
@@ -159,7 +110,7 @@ def own_goals(rec: Recording) -> dict[str, tuple[float, float, float, float]]:
     return goals
 
 
-def _per_agent(rec: Recording, tg: np.ndarray, pos: np.ndarray) -> tuple[list[dict[str, Any]], int, float | None]:
+def _per_agent(rec: RunLog, tg: np.ndarray, pos: np.ndarray) -> tuple[list[dict[str, Any]], int, float | None]:
     """Per-agent arrival rows, the number of agents arrived, and the makespan.
 
     A row holds the agent's goal, when it first came within ARRIVE_TOL_M of it (s after the goal was
@@ -199,7 +150,7 @@ def _r(x: float | None, nd: int = 4) -> float | None:
 
 
 def compute_metrics(
-    rec: Recording,
+    rec: RunLog,
     *,
     scenario: str,
     seed: int | None,
@@ -265,7 +216,7 @@ def compute_metrics(
     return out
 
 
-def score_scenario(rec: Recording, scn: Scenario, seed: int, plan_times_us: list[float] | None) -> dict[str, Any]:
+def score_scenario(rec: RunLog, scn: Scenario, seed: int, plan_times_us: list[float] | None) -> dict[str, Any]:
     """`compute_metrics` with the scenario's own parameters (what `swarm sim` and `swarm launch` report)."""
     return compute_metrics(
         rec,
@@ -286,7 +237,7 @@ def _percentiles(xs: list[float] | None) -> dict[str, float] | None:
     return {"p50": round(float(np.percentile(a, 50)), 1), "p99": round(float(np.percentile(a, 99)), 1)}
 
 
-def _min_clearance(rec: Recording, tg: np.ndarray, pos: np.ndarray) -> float | None:
+def _min_clearance(rec: RunLog, tg: np.ndarray, pos: np.ndarray) -> float | None:
     if not rec.obstacles:
         return None
     best = math.inf
@@ -310,7 +261,7 @@ def _min_clearance(rec: Recording, tg: np.ndarray, pos: np.ndarray) -> float | N
 
 
 def _push_metrics(
-    rec: Recording, tg: np.ndarray, pos: np.ndarray, targets: list[TargetRecord], n: int
+    rec: RunLog, tg: np.ndarray, pos: np.ndarray, targets: list[TargetRecord], n: int
 ) -> list[dict[str, Any]]:
     """Per push: peak excursion from the pre-push position, and time until the target error is < 0.1 m again."""
     out = []
@@ -342,3 +293,6 @@ def _push_metrics(
             }
         )
     return out
+
+
+Recording = RunLog  # the old name of RunLog, still importing (docs/contract.md, "Python API")

@@ -14,11 +14,12 @@ from pathlib import Path
 import numpy as np
 
 from swarm.scenario.events import FormationRecord, PushRecord, TargetRecord
-from swarm.scoring.metrics import Recording, _pair_distances, own_goals
+from swarm.scoring.metrics import _pair_distances, own_goals
+from swarm.scoring.runlog import RunLog
 from swarm.wire.messages import CircleObstacleMsg
 
 
-def plot_run(rec: Recording, path: str | Path, *, title: str, duration_s: float, dd_ij_m: float, c_m: float) -> Path:
+def plot_run(rec: RunLog, path: str | Path, *, title: str, duration_s: float, dd_ij_m: float, c_m: float) -> Path:
     """Write the run's figure to `path` and return it."""
     import matplotlib
 

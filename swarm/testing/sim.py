@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from swarm.scenario import Scenario, load_scenario
-from swarm.scoring.metrics import Recording
+from swarm.scoring.runlog import RunLog
 
 
 @dataclass
@@ -20,17 +20,23 @@ class SimResult:
 
     Attributes:
         metrics: the run's metrics, as `swarm sim --json` prints them (docs/contract.md section 9).
-        recording: every state the agents published and every event sent, on the simulated clock.
+        runlog: every state the agents published and every event sent, on the simulated clock
+            (`recording` is its old name, still read).
         scenario: the scenario flown (after `agents` was applied).
         seed: the seed flown.
         out: where `swarm sim`'s files were written, or None.
     """
 
     metrics: dict[str, Any]
-    recording: Recording
+    runlog: RunLog
     scenario: Scenario
     seed: int
     out: Path | None = None
+
+    @property
+    def recording(self) -> RunLog:
+        """The old name of `runlog`."""
+        return self.runlog
 
 
 def as_scenario(scenario: Scenario | str | Path | dict[str, Any]) -> Scenario:
@@ -93,8 +99,8 @@ def run_sim(
         write_outputs(
             out_path,
             {**metrics, "plan_time_us": None},
-            result.recording,
+            result.runlog,
             scn,
             extra={"timing.json": {"plan_time_us": metrics["plan_time_us"]}},
         )
-    return SimResult(result.metrics, result.recording, scn, seed, out_path)
+    return SimResult(result.metrics, result.runlog, scn, seed, out_path)

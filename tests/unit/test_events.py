@@ -21,9 +21,8 @@ from swarm.scenario.events import (
     TargetRecord,
     event_messages,
     parse_record,
-    record_event,
 )
-from swarm.scoring.metrics import Recording
+from swarm.scoring.runlog import RunLog
 from swarm.wire import keys
 from swarm.wire.messages import decode_command, decode_obstacle
 from tests.strategies import coords, finite, names, radii, vec2, vec3, vel3
@@ -65,10 +64,10 @@ def scn() -> Scenario:
     )
 
 
-def recorded(scn: Scenario) -> Recording:
-    rec = Recording(agents=[a.id for a in scn.agents_at()])
+def recorded(scn: Scenario) -> RunLog:
+    rec = RunLog(agents=[a.id for a in scn.agents_at()])
     for t_s, _key, _payload, ev in event_messages(scn, scn.fleet):
-        record_event(rec, t_s, ev, scn)
+        rec.add_scenario_event(t_s, ev, scn, None)
     return rec
 
 
@@ -168,7 +167,7 @@ def test_parse_record_refuses_what_is_not_a_recorded_event(obj: object) -> None:
 
 
 def test_add_event_builds_the_typed_record_and_refuses_a_bad_one() -> None:
-    rec = Recording(agents=["a0"])
+    rec = RunLog(agents=["a0"])
     rec.add_event(1.0, "obstacle", oid="o", shape="remove")
     assert rec.events == [ObstacleRecord(t_s=1.0, oid="o", shape="remove")]
     rec.add_event(2.0, "target", x_m=1, y_m=2)

@@ -1,4 +1,4 @@
-"""The step kept out of the guard (``agents.uncertainty.keep_apart``, ``swarm.pso.kernels.keep_apart``).
+"""The step kept out of the guard (``agents.uncertainty.keep_apart``, ``swarm.pso.kernels.apart_step``).
 
 The guard in the cost is summed over neighbours; squeezed from several sides a plan may trade some
 intrusion on one for less on others. The planned step is then moved to the nearest step that ends no
@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from agents.lockstep import run_lockstep
-from swarm.pso.kernels import keep_apart
+from swarm.pso.kernels import apart_step
 from swarm.scenario import Scenario
 from swarm.testing.harness import safe_spread
 
@@ -40,7 +40,7 @@ def test_the_kept_step_is_the_nearest_feasible_one_and_a_feasible_step_is_untouc
         nbr = pos + rng.uniform(-1.6, 1.6, (int(rng.integers(1, 7)), 2))
         h0 = rng.uniform(-HMAX, HMAX, 2)
         h = h0.copy()
-        bad = keep_apart(pos, h, nbr, len(nbr), GAP, NO_OBS, 0, 0.45, HMAX)
+        bad = apart_step(pos, h, nbr, len(nbr), GAP, NO_OBS, 0, 0.45, HMAX)
         assert feasible(h, pos, nbr)
         if bad == 0:
             assert feasible(h0, pos, nbr) and np.array_equal(h, h0)
@@ -58,10 +58,10 @@ def test_a_step_that_starts_inside_the_guard_gets_no_closer_and_rows_past_nq_are
     pos = np.zeros(2)
     nbr = np.array([[0.6, 0.0], [0.0, 0.9], [-0.5, -0.5]])  # the third row, beyond nq, would bind
     h = np.array([-0.3, -0.3])  # away from both, towards the third
-    assert keep_apart(pos, h, nbr, 2, GAP, NO_OBS, 0, 0.45, HMAX) == 0
+    assert apart_step(pos, h, nbr, 2, GAP, NO_OBS, 0, 0.45, HMAX) == 0
     assert np.array_equal(h, [-0.3, -0.3])
     h = np.array([0.3, 0.3])  # towards both
-    assert keep_apart(pos, h, nbr, 2, GAP, NO_OBS, 0, 0.45, HMAX) == 2
+    assert apart_step(pos, h, nbr, 2, GAP, NO_OBS, 0, 0.45, HMAX) == 2
     assert h[0] <= 1e-12 and h[1] <= 1e-12  # no closer to either (u . h >= 0 for both)
 
 
@@ -71,11 +71,11 @@ def test_the_moved_step_does_not_turn_into_an_obstacle() -> None:
     nbr = np.array([[1.2, 0.0]])
     wall = np.array([[0.0, 0.6]])  # a surface point 0.6 m to the left (guard 0.45)
     h = np.array([0.4, 0.3])
-    assert keep_apart(pos, h.copy(), nbr, 1, GAP, NO_OBS, 0, 0.45, HMAX) > 0
+    assert apart_step(pos, h.copy(), nbr, 1, GAP, NO_OBS, 0, 0.45, HMAX) > 0
     free = h.copy()
-    keep_apart(pos, free, nbr, 1, GAP, NO_OBS, 0, 0.45, HMAX)
+    apart_step(pos, free, nbr, 1, GAP, NO_OBS, 0, 0.45, HMAX)
     kept = h.copy()
-    keep_apart(pos, kept, nbr, 1, GAP, wall, 1, 0.45, HMAX)
+    apart_step(pos, kept, nbr, 1, GAP, wall, 1, 0.45, HMAX)
     assert free[1] > 0.15  # alone, the neighbour's constraint leaves the step 0.3 m to the left
     assert kept[1] <= 0.6 - 0.45 + 1e-12 and kept[0] <= 1.2 - GAP + 1e-12
 

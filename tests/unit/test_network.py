@@ -45,18 +45,28 @@ def test_the_network_table_and_the_old_top_level_delay() -> None:
         scenario(loss=1.5)
 
 
+def test_the_radio_range_is_radio_range_m_and_its_old_key_still_reads(caplog: pytest.LogCaptureFixture) -> None:
+    assert scenario(radio_range_m=4.0).net.radio_range_m == 4.0
+    with caplog.at_level("WARNING", logger="swarm.scenario"):
+        old = scenario(range_m=4.0)
+    assert old.net.radio_range_m == 4.0
+    assert "range_m is now radio_range_m" in caplog.text
+    with pytest.raises(ValueError, match="radio_range_m only"):
+        scenario(range_m=4.0, radio_range_m=5.0)
+
+
 def test_same_seed_same_bytes_and_loss_changes_them() -> None:
     scn = scenario(delay_s=0.1, jitter_s=0.05, loss=0.3)
     r1, r2 = run_lockstep(scn, 5), run_lockstep(scn, 5)
-    assert r1.recording.pos == r2.recording.pos
+    assert r1.runlog.pos == r2.runlog.pos
     clean = run_lockstep(scenario(delay_s=0.1), 5)
-    assert clean.recording.pos != r1.recording.pos
+    assert clean.runlog.pos != r1.runlog.pos
 
 
 def test_a_lossless_fixed_delay_is_the_old_delay_s() -> None:
     a = run_lockstep(Scenario.model_validate({**TWO, "delay_s": 0.2}), 1)
     b = run_lockstep(scenario(delay_s=0.2), 1)
-    assert a.recording.pos == b.recording.pos
+    assert a.runlog.pos == b.runlog.pos
 
 
 def test_the_bus_loses_per_receiver_and_partitions_cut_groups() -> None:

@@ -15,7 +15,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
 from agents.lockstep import obstacle_msg, run_lockstep
-from swarm.recording import McapSink, Recorder, RecordingError, open_recording, to_recording
+from swarm.recording import McapSink, Recorder, RecordingError, open_recording, to_runlog
 from swarm.recording.pb import SceneEncoder
 from swarm.recording.scene import MODE_COLOURS, Drawn, FleetView, scene_message
 from swarm.recording.topics import (
@@ -83,7 +83,7 @@ def record_sim(scn: Scenario, out: Path | io.BytesIO) -> tuple[Recorder, object]
     md["agents"] = ",".join(a.id for a in scn.agents_at(scn.seed))
     rec = Recorder([McapSink(out, metadata=md)])
     res = run_lockstep(scn, tap=rec.wire)
-    for ev in res.recording.events:
+    for ev in res.runlog.events:
         rec.event(ev["t_s"], ev)
     rec.close()
     return rec, res
@@ -119,13 +119,13 @@ def test_channels_schemas_counts_and_order(recorded: tuple[Path, Recorder, objec
             topics_by_id.topic: summary.statistics.channel_message_counts[cid]
             for cid, topics_by_id in summary.channels.items()
         }
-        n_states = sum(len(v) for v in res.recording.t.values())
+        n_states = sum(len(v) for v in res.runlog.t.values())
         assert topics["/swarm/state"].metadata["batch_ns"] == "1000000000"
         assert counts["/swarm/state"] == 5  # 4 s of states, one batch a second from t = 0
         assert counts["/swarm/alive"] == 3
         assert counts["/swarm/cmd"] == 2  # the fleet target, the push
         assert counts["/swarm/obstacle"] == 1
-        assert counts["/swarm/events"] == len(res.recording.events) == 3
+        assert counts["/swarm/events"] == len(res.runlog.events) == 3
         assert counts["/tf"] == 21 and counts["/scene"] == 9  # 4 s at 5 Hz and at 2 Hz, from t = 0
         times, first_state = [], None
         for _schema, _ch, m in reader.iter_messages(topics=["/swarm/state"], log_time_order=True):
@@ -188,14 +188,14 @@ def _on_wire_grid(paths: dict[str, list[tuple[float, float, float]]]) -> dict[st
 
 def test_recording_rebuilt_from_the_file(recorded: tuple[Path, Recorder, object]) -> None:
     path, _rec, res = recorded
-    rec, info = to_recording(open_recording(path))
-    assert rec.agents == res.recording.agents
+    rec, info = to_runlog(open_recording(path))
+    assert rec.agents == res.runlog.agents
     # The file holds the states as they crossed the wire (their kinematics on its grid); the lockstep
     # recording what the vehicles did.
-    assert rec.pos == _on_wire_grid(res.recording.pos) and rec.ref == _on_wire_grid(res.recording.ref)
-    for a, ts in res.recording.t.items():  # log times are whole nanoseconds
+    assert rec.pos == _on_wire_grid(res.runlog.pos) and rec.ref == _on_wire_grid(res.runlog.ref)
+    for a, ts in res.runlog.t.items():  # log times are whole nanoseconds
         assert rec.t[a] == pytest.approx(ts, abs=1e-9)
-    assert [e["kind"] for e in rec.events] == [e["kind"] for e in res.recording.events]
+    assert [e["kind"] for e in rec.events] == [e["kind"] for e in res.runlog.events]
     assert [o[1] for o in rec.obstacles] == ["post"]
     assert info == {"title": "rec-test", "duration_s": 4.0, "dd_ij_m": 1.732, "c_m": 0.8, "seed": 3, "dt_s": 0.1}
 
@@ -357,7 +357,7 @@ def test_unknown_channels_are_named_and_skipped(tmp_path: Path) -> None:
     assert [s.key for s in samples] == [key]
     assert any("/camera/image" in w for w in rf.warnings)
     assert any("not swarm wire envelopes" in w for w in rf.warnings)
-    rec, _info = to_recording(rf)  # b"xx" is no state: skipped, not raised
+    rec, _info = to_runlog(rf)  # b"xx" is no state: skipped, not raised
     assert rec.t == {} and any("refuse" in w for w in rf.warnings)
 
 
@@ -505,7 +505,7 @@ def test_what_if_with_a_change_is_deterministic_and_written(
     assert [m.pos_m for _t, m in a.replayed] == [m.pos_m for _t, m in b.replayed]
     assert a.stats["max_path_gap_m"] > 0.05  # the planner now keeps 2.6 m from its neighbours
     assert a.png.stat().st_size > 10_000
-    rec, _info = to_recording(open_recording(a.mcap))  # the new path next to the recorded one
+    rec, _info = to_runlog(open_recording(a.mcap))  # the new path next to the recorded one
     assert set(rec.agents) == {"a0", "a1", "a2", "a1-whatif"}
     assert rec.pos["a1-whatif"] == [m.pos_m for _t, m in a.replayed]
 

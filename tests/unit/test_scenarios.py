@@ -57,7 +57,7 @@ def test_4_3_reference_bends_mainly_in_y_and_keeps_clear() -> None:
     m = res.metrics
     assert m["phases"][0]["target_error_m"] < 0.1
     assert m["min_obstacle_clearance_m"] >= 0.3
-    _, _, ref = res.recording.grid(0.05, 16.0)
+    _, _, ref = res.runlog.grid(0.05, 16.0)
     ref = ref[:, 0, :2]
     # straight line from start (-2.5, 1) to target (2.5, 1): deviation of the reference
     dev_y = np.nanmax(np.abs(ref[:, 1] - 1.0))

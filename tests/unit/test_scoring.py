@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from swarm.scoring.metrics import Recording, compute_metrics
+from swarm.scoring.metrics import compute_metrics
+from swarm.scoring.runlog import RunLog
 from swarm.wire.messages import StateMsg
 from tests.factories import state_msg
 
@@ -15,15 +16,15 @@ def at(x_m: float, t_s: float) -> StateMsg:
     return state_msg("a0", x_m, seq=round(t_s / DT), t_s=t_s, target_m=(0.0, 0.0, 1.0))
 
 
-def flight(x_of_t, duration_s: float) -> Recording:  # noqa: ANN001
-    rec = Recording(agents=["a0"])
+def flight(x_of_t, duration_s: float) -> RunLog:  # noqa: ANN001
+    rec = RunLog(agents=["a0"])
     for k in range(round(duration_s / DT) + 1):
         rec.add_state(k * DT, at(x_of_t(k * DT), k * DT))
     rec.add_event(0.0, "target", x_m=0.0, y_m=0.0, radius_m=0.0, agent=None)
     return rec
 
 
-def score(rec: Recording, duration_s: float) -> dict:
+def score(rec: RunLog, duration_s: float) -> dict:
     return compute_metrics(rec, scenario="t", seed=0, duration_s=duration_s, dd_ij_m=1.0, c_m=0.3, dt_s=DT)
 
 
