@@ -92,6 +92,17 @@ class AgentConfig(BaseModel):
     impair: str = Field(
         "", description="test tool: emulate delay_s, jitter_s and loss on the state receive path (agents/impair.py)"
     )
+    inject_fault_after_s: float | None = Field(
+        None,
+        gt=0,
+        description="test tool: raise an unhandled error in the loop this long after the start (the process must "
+        "end and withdraw its token)",
+    )
+    inject_busy: tuple[float, float] | None = Field(
+        None,
+        description="test tool: (cost_s, until_s): spend cost_s of CPU in every step until until_s after the start, "
+        "as on a host that cannot keep up",
+    )
 
     @field_validator("id")
     @classmethod
@@ -122,6 +133,8 @@ class AgentConfig(BaseModel):
             )
         if self.hold_uncertainty_m <= self.slow_uncertainty_m:
             raise ValueError("hold_uncertainty_m must be above slow_uncertainty_m")
+        if self.inject_busy is not None and not (self.inject_busy[0] >= 0 and self.inject_busy[1] >= 0):
+            raise ValueError(f"inject_busy = {self.inject_busy} must be (cost_s, until_s), both >= 0")
         if self.lost_s < self.keep_s:
             raise ValueError(f"lost_s = {self.lost_s:g} s is shorter than keep_s = {self.keep_s:g} s")
         if self.keep_s < self.stale_s:

@@ -20,14 +20,14 @@ import numpy as np
 from pydantic import ValidationError
 
 from agents.config import AgentConfig
-from agents.core import AgentCore, parse_state, publication_due
+from agents.core import AgentCore, publication_due
 from sim.quadrotor import Quadrotor
 from swarm.scenario import NetworkSpec, Scenario
 from swarm.scenario.events import event_messages, obstacle_msg, obstacle_payload
 from swarm.scoring.metrics import score_scenario
 from swarm.scoring.runlog import RunLog
 from swarm.wire import keys
-from swarm.wire.messages import encode
+from swarm.wire.messages import encode, parse_state
 
 __all__ = [
     "HEAR_MARGIN_M",
@@ -165,7 +165,7 @@ def run_lockstep(
             if until is not None and until(cores):
                 break
 
-    plan_times = [t for c in cores for t in c.plan_times_us]
+    plan_times = [t for c in cores for t in c.counters.plan_times_us]
     metrics = score_scenario(rec, scn, seed, plan_times)
     return LockstepResult(rec, cores, metrics, seed)
 

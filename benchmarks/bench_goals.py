@@ -120,7 +120,7 @@ class AllArrived:
         self.streak = 0
 
     def __call__(self, cores: list) -> bool:
-        self.streak = self.streak + 1 if all(c.goal_status == "arrived" for c in cores) else 0
+        self.streak = self.streak + 1 if all(c.mission.goal_status == "arrived" for c in cores) else 0
         return self.streak >= 2
 
 

@@ -65,7 +65,7 @@ def role_probe(a: argparse.Namespace) -> int:
         def __init__(self, *args: Any) -> None:
             super().__init__(*args)
             phases["core_built"] = time.time()
-            table = self.core.table
+            table = self.core.picture.table
             orig_update = table.update
 
             def update(msg: Any, now_s: float) -> bool:
@@ -112,7 +112,9 @@ def role_probe(a: argparse.Namespace) -> int:
     try:
         code = rt.run()
     finally:
-        write_json(a.out, {"phases": phases, "rx": rx, "ticks": rt.ticks, "misses": rt.core.deadline_misses}, None)
+        write_json(
+            a.out, {"phases": phases, "rx": rx, "ticks": rt.ticks, "misses": rt.core.counters.deadline_misses}, None
+        )
     return code
 
 

@@ -43,11 +43,37 @@ def add_agent_options(p: argparse.ArgumentParser) -> None:
         help="test tool: emulate a bad network on the receive path of states, e.g. delay_s=0.3,jitter_s=0.05,loss=0.2",
     )
     p.add_argument(
+        "--inject",
+        action="append",
+        default=None,
+        metavar="WHAT",
+        help="test tool: fault_after_s=S (an unhandled error S s after the start) or busy=COST_S:UNTIL_S "
+        "(COST_S of CPU in every step until UNTIL_S); repeatable",
+    )
+    p.add_argument(
         "--mode",
         choices=("peer", "client"),
         default="peer",
         help="peer (default: a mesh with the others) or client of the routers given with --connect",
     )
+
+
+def parse_injections(items: list[str]) -> dict[str, object]:
+    """`--inject` options as AgentConfig fields; ValueError (a usage error) naming what is wrong."""
+    out: dict[str, object] = {}
+    for item in items:
+        name, _, value = item.partition("=")
+        try:
+            if name == "fault_after_s":
+                out["inject_fault_after_s"] = float(value)
+            elif name == "busy":
+                cost, until = value.split(":")
+                out["inject_busy"] = (float(cost), float(until))
+            else:
+                raise ValueError
+        except ValueError:
+            raise ValueError(f"--inject {item!r}: expected fault_after_s=S or busy=COST_S:UNTIL_S") from None
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -87,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
         auto_takeoff=False if args.no_takeoff else None,
         state_filter="all" if args.all_states else None,
         impair=args.impair,
+        **parse_injections(args.inject or []),
     )
     if args.mode == "client" and args.listen:
         raise ValueError("--listen makes no sense with --mode client (a client listens on nothing)")

@@ -24,13 +24,14 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from agents.config import AgentConfig
-from agents.core import parse_state, warm_up
 from agents.live.footprint import lean_zenoh_runtime
 from agents.live.link import LinkOptions, open_runtime_session
 from agents.live.loop import loop_pace, run_loop, stop_on_signals, tune_interpreter
 from agents.live.receive import shared_state_parser
 from agents.live.runtime import AgentRuntime
+from agents.warmup import warm_up
 from swarm.bus.zenoh_bus import ZenohTransport
+from swarm.wire.messages import parse_state
 
 log = logging.getLogger("swarm.agent")
 OPEN_PATIENCE_S = 60.0  # how long a host keeps trying to reach a busy router before it gives up

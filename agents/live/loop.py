@@ -27,9 +27,8 @@ LATENESS_FADE = 0.95  # per punctual period: a late period's lateness fades to a
 
 
 class _Core(Protocol):
-    deadline_misses: int
-    lateness_s: float
-    pace: int
+    def late_period(self, lateness_s: float) -> None: ...
+    def punctual_period(self, fade: float) -> None: ...
 
 
 class _Config(Protocol):
@@ -240,13 +239,12 @@ def run_loop(stop: threading.Event, period_s: float, agents: Sequence[Stepped], 
         if late:  # catch up at once: the next step covers the wake-ups missed, up to the one due next
             missed = 1 + int(lateness // (k * period_s))
             for a in agents:
-                a.core.deadline_misses += 1
-                a.core.lateness_s = max(lateness, a.core.lateness_s)
+                a.core.late_period(lateness)
             periods = missed * k
         else:
             periods = k
             for a in agents:  # the health's lateness fades within about a second of punctual periods
-                a.core.lateness_s *= LATENESS_FADE**k
+                a.core.punctual_period(LATENESS_FADE**k)
         new_k = pace.after(now, late, now - due)
         changed = new_k != k
         if changed:

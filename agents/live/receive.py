@@ -15,11 +15,11 @@ import logging
 import time
 from collections.abc import Callable
 
-from agents.core import AgentCore, parse_state
+from agents.core import AgentCore
 from agents.impair import ImpairedInbox
 from agents.live.stats import RxCounters
 from swarm.bus import Sample
-from swarm.wire.messages import StateMsg
+from swarm.wire.messages import StateMsg, parse_state
 
 log = logging.getLogger("swarm.agent")
 StateParser = Callable[[str, bytes, str], StateMsg]  # (key, payload, fleet) -> state, or ValueError

@@ -20,14 +20,13 @@ modules.
 from __future__ import annotations
 
 import logging
-import os
 import random
 import threading
 import time
 from dataclasses import dataclass
 
 from agents.config import AgentConfig
-from agents.core import AgentCore, parse_state, publication_due, warm_up
+from agents.core import AgentCore, publication_due
 from agents.handover import Reply, answer, fetch_before_join
 from agents.impair import ImpairedInbox, parse_impairment
 from agents.live.link import LinkOptions, open_runtime_session
@@ -36,10 +35,11 @@ from agents.live.membership import Reconciler
 from agents.live.receive import StateParser, StateReceiver, shared_state_parser
 from agents.live.stats import RxCounters, build_stats
 from agents.ratelog import RateLimitedLog
+from agents.warmup import warm_up
 from sim.quadrotor import Quadrotor
 from swarm.bus import Entity, Inbox, PendingGet, Publisher, QoS, Query, Sample, Transport
 from swarm.wire import keys
-from swarm.wire.messages import STATE_ENCODING, StatsMsg, encode
+from swarm.wire.messages import STATE_ENCODING, StatsMsg, encode, parse_state
 
 __all__ = ["AgentRuntime", "LinkOptions", "StateParser", "open_runtime_session", "run_agent", "shared_state_parser"]
 
@@ -98,7 +98,7 @@ class AgentRuntime:
         self.core = AgentCore(cfg, Quadrotor(dt_s=cfg.sim_dt_s))
         imp = parse_impairment(cfg.impair)
         self._impaired = ImpairedInbox(imp, cfg.id) if imp.active else None
-        self.core.impaired = imp.active
+        self.core.set_impaired(imp.active)
         self._health_log = RateLimitedLog(log, HEALTH_LOG_S)
         self._state_qos = QoS(block=False, priority="data_high", express=cfg.state_express)
         self._bus: Transport | None = None
@@ -115,8 +115,10 @@ class AgentRuntime:
         self._cell: tuple[int, int] | None = None
         self._key = ""
         self._state_subs: dict[tuple[int, int] | None, Inbox[Sample]] = {}  # by cell (None: the whole fleet)
-        self._fault_at: float | None = None
-        self._busy: tuple[float, float] | None = None  # SWARM_AGENT_BUSY: (seconds per step, until when)
+        # Test tools (AgentConfig.inject_*): an unhandled error must end the process and withdraw its
+        # token; a step that costs more than its period makes a host that cannot keep up.
+        self._fault_at = cfg.inject_fault_after_s
+        self._busy = cfg.inject_busy  # (seconds of CPU per step, until when)
         self._receive = StateReceiver(self.core, cfg.fleet, parse, self.rx, self._impaired, self._now)
         self.membership = Reconciler(random.Random(cfg.id))
         self._alive_get: PendingGet | None = None  # the membership re-read in flight
@@ -143,7 +145,7 @@ class AgentRuntime:
     @property
     def _by_tick(self) -> bool:
         """States are drained once per tick: configured so, or while the loop is paced (`paced`)."""
-        return self.cfg.state_delivery == "tick" or self.core.pace > 1
+        return self.cfg.state_delivery == "tick" or self.core.loop.pace > 1
 
     def _subscribe_states(self, t: Transport, selector: str) -> Inbox[Sample]:
         # Other sessions' publications only: our own would come back once a tick, to be decoded and dropped.
@@ -163,7 +165,7 @@ class AgentRuntime:
         again. The subscriptions and the publisher are declared anew (new first, then the old go).
         """
         was_tick, was_express = self._by_tick, self._state_qos.express
-        self.core.pace = pace
+        self.core.set_pace(pace)
         express = self.cfg.state_express and pace == 1
         t = self._bus
         if t is None:
@@ -237,17 +239,6 @@ class AgentRuntime:
         peer = f"listening on {', '.join(ln.listen) if ln.listen else 'the local seed range'}"
         where = f"client of {', '.join(ln.connect or [])}" if ln.mode == "client" else peer
         log.info("%s: fleet %r, %s, first plan pending", cfg.id, fleet, where)
-        # Fault injection for the tests: an unhandled error must end the process and withdraw its token.
-        if "SWARM_AGENT_FAULT_AFTER_S" in os.environ:
-            self._fault_at = float(os.environ["SWARM_AGENT_FAULT_AFTER_S"])
-        # Overload injection for the tests: "COST_S:UNTIL_S" spends COST_S of CPU in every step until
-        # UNTIL_S after the start, as a host that cannot keep up would.
-        if busy := os.environ.get("SWARM_AGENT_BUSY"):
-            try:
-                cost, until = (float(v) for v in busy.split(":"))
-            except ValueError:
-                raise ValueError(f"SWARM_AGENT_BUSY must be COST_S:UNTIL_S (seconds), not {busy!r}") from None
-            self._busy = (cost, until)
         self.membership.joined(self._now())
         return True
 
@@ -273,7 +264,7 @@ class AgentRuntime:
         ]
         now = self._now()
         if self._fault_at is not None and now > self._fault_at:
-            raise RuntimeError("injected fault (SWARM_AGENT_FAULT_AFTER_S)")
+            raise RuntimeError("injected fault (inject_fault_after_s)")
         if self._busy is not None and now < self._busy[1]:
             spin_until = time.perf_counter() + self._busy[0]
             while time.perf_counter() < spin_until:
@@ -287,7 +278,7 @@ class AgentRuntime:
                 core.accept_state(msg, now, time.time() - msg.t_s)
         core.tick(now, periods)
         health = core.health_msg()
-        if not health.ok and core.mode == "flying":
+        if not health.ok and core.flight.mode == "flying":
             self._health_log.warn(now, "%s: health: %s", cfg.id, health.summary())
         self.ticks += periods
         # Answered on the key the queries came in on: before a cell change moves our state key.
@@ -330,7 +321,7 @@ class AgentRuntime:
             m.heard(keys.last_chunk(r.key) for r in replies)
             if done:
                 self._alive_get = None
-                missed = m.finish(now, self.core.members, self.cfg.id)
+                missed = m.finish(now, self.core.picture.members, self.cfg.id)
                 fixes += [("joined", keys.alive_key(self.cfg.fleet, a), None) for a in missed]
                 if missed:
                     log.info(
@@ -364,8 +355,8 @@ class AgentRuntime:
             "%s: stopping after %d ticks (%d deadline misses, %d rejected)",
             self.cfg.id,
             self.ticks,
-            self.core.deadline_misses,
-            self.core.rejected,
+            self.core.counters.deadline_misses,
+            self.core.counters.rejected,
         )
 
     # -- per tick --------------------------------------------------------------------------------

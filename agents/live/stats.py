@@ -54,30 +54,30 @@ def build_stats(
     keeps their sizes, so that polling a large fleet while it starts stays cheap.
     """
     rx_states, rx_bytes, latencies = rx.snapshot()
-    recent = list(core.plan_times_us)  # the last PLAN_TIMES_KEPT plans
+    recent = list(core.counters.plan_times_us)  # the last PLAN_TIMES_KEPT plans
     ordered = sorted(recent)
     fields: dict[str, object] = {
         "id": core.cfg.id,
         "ticks": ticks,
-        "plans": core.plans,
+        "plans": core.counters.plans,
         "plan_time_us": PlanTimes(p50=_percentile(ordered, 0.5), p99=_percentile(ordered, 0.99)),
-        "deadline_misses": core.deadline_misses,
-        "rejected": core.rejected,
+        "deadline_misses": core.counters.deadline_misses,
+        "rejected": core.counters.rejected,
         "state_subscriptions": state_subscriptions,
         "reconciled": reconciled,
         "rx_states": rx_states,
         "rx_bytes": rx_bytes,
-        "closest_m": None if math.isinf(core.closest_m) else round(core.closest_m, 4),
-        "n_members": len(core.members),
-        "n_heard": len(core.table),
-        "kept_apart": core.kept_apart,
+        "closest_m": None if math.isinf(core.picture.closest_m) else round(core.picture.closest_m, 4),
+        "n_members": len(core.picture.members),
+        "n_heard": len(core.picture.table),
+        "kept_apart": core.counters.kept_apart,
     }
     if not brief:
         fields |= {
             "plan_times_us": tuple(float(t) for t in recent[-PLAN_TIMES_SENT:]),
-            "obstacles": tuple(sorted(core.obstacles.items)),
-            "members": tuple(sorted(core.members)),
-            "heard": tuple(sorted(core.table.ids)),
+            "obstacles": tuple(sorted(core.picture.obstacles.items)),
+            "members": tuple(sorted(core.picture.members)),
+            "heard": tuple(sorted(core.picture.table.ids)),
             "latency_ms": tuple(round(x, 3) for x in latencies),
         }
     return StatsMsg.model_validate(fields)

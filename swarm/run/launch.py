@@ -20,8 +20,8 @@ from pathlib import Path
 from typing import Any
 
 from agents.config import AgentConfig
-from agents.core import warm_up
 from agents.lockstep import agent_configs
+from agents.warmup import warm_up
 from swarm.bus.zenoh_config import SEED_HOST, free_ports
 from swarm.client.fleet import Fleet, FleetError
 from swarm.run.launched import STOP_GRACE_S, Launch, LaunchedAgent, LaunchError, dump_toml

@@ -126,17 +126,6 @@ def _config(rf: RecordingFile, agent: str, first: StateMsg) -> tuple[AgentConfig
     return cfg, True
 
 
-def _start_mid_air(core: AgentCore, st: StateMsg) -> None:
-    """Put a core in the recorded state `st` (a live recording starts with the fleet in the air)."""
-    core.vehicle.reset(st.pos_m, st.vel_mps)
-    core.mode = st.mode if st.mode in ("flying", "landed") else "flying"
-    core.alt_m = core.z_ref_m = st.pos_m[2] if st.mode != "landed" else 0.0
-    core.ref_m = np.array(st.ref_m, dtype=float)
-    core.target_m, core.radius_m = st.target_m, st.radius_m
-    core.hover_xy = (st.pos_m[0], st.pos_m[1])
-    core._pos = core.vehicle.pos_w
-
-
 def what_if(rf: RecordingFile, agent: str, settings: list[str] | dict[str, Any], out: Path | None) -> WhatIfResult:
     """Re-fly `agent` of `rf` with `settings` (PARAM=VALUE); writes PNG and MCAP into `out` unless None."""
     keys.check_name(agent, "agent id")
@@ -156,7 +145,7 @@ def what_if(rf: RecordingFile, agent: str, settings: list[str] | dict[str, Any],
     dt = core.control_dt_s
     start_s = (own[0][0].t_ns - t0) / 1e9 if mid_air else 0.0
     if mid_air:
-        _start_mid_air(core, own[0][1])
+        core.resume(own[0][1])  # a live recording starts with the fleet in the air
     sim = rf.metadata.get("source") == "sim"
     delay = 0
     if sim and "scenario_json" in rf.metadata:

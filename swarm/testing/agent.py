@@ -30,7 +30,9 @@ WARM_UP_TIMEOUT_S = 120.0
 # (a fresh CI runner) the kernels are compiled once instead of by every agent at the same time, each
 # slowing the others down. Skipped when the cache already holds an index for every cached kernel
 # module that is newer than its source (a warm-up would then only cost an interpreter start).
-_WARM_UP = "from agents.config import AgentConfig; from agents.core import warm_up; warm_up(AgentConfig(id='warm-up'))"
+_WARM_UP = (
+    "from agents.config import AgentConfig; from agents.warmup import warm_up; warm_up(AgentConfig(id='warm-up'))"
+)
 _warmed = False
 _CACHED_KERNEL = re.compile(r"^\s*@(numba\.)?n?jit\(.*\bcache=True", re.M)  # a decorator, not a mention
 

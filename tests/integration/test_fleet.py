@@ -285,7 +285,7 @@ def test_signal_ends_the_agent_cleanly_and_withdraws_its_token(
 @pytest.mark.timeout(60)
 def test_unhandled_error_ends_the_process_and_withdraws_its_token(swarm_fleet: Callable[..., SwarmFleet]) -> None:
     fleet = swarm_fleet(0)
-    a = fleet.start("uav0", env={"SWARM_AGENT_FAULT_AFTER_S": "2.0"}, wait=False)
+    a = fleet.start("uav0", args=["--inject", "fault_after_s=2.0"], wait=False)
     fleet.wait_members(["uav0"])
     a.proc.wait(timeout=20)
     assert a.proc.returncode == 1

@@ -72,12 +72,12 @@ def test_kill_9_mid_mission_and_the_restarted_agent_resumes_its_target(swarm_fle
 def test_an_agent_whose_host_cannot_keep_up_paces_its_loop_stays_heard_and_comes_back(
     swarm_fleet: Callable[..., SwarmFleet],
 ) -> None:
-    """uav1's steps cost 30 ms of a 20 ms period for its first 12 s (SWARM_AGENT_BUSY): it slows to once
+    """uav1's steps cost 30 ms of a 20 ms period for its first 12 s (--inject busy=0.03:12): it slows to once
     per tau, taking states by tick and publishing them non-express; both agents keep planning with
     each other meanwhile; once it keeps up again it goes back to the full rate. The pace follows the
     loop's own lateness here (pace_load = inf): the host's load is another test's business."""
     fleet = swarm_fleet(1, positions=[(-0.75, 0.0)], config={"pace_load": math.inf})
-    fleet.start("uav1", 0.75, 0.0, env={"SWARM_AGENT_BUSY": "0.03:12"})
+    fleet.start("uav1", 0.75, 0.0, args=["--inject", "busy=0.03:12"])
     fl = fleet.client
 
     def pace_of_uav1(pace: int) -> Callable[[], object]:

@@ -83,7 +83,7 @@ for pkg in ("swarm", "agents", "sim"):
             if isinstance(v, CPUDispatcher):
                 kernels[v.py_func.__module__ + "." + name] = v
 from agents.config import AgentConfig
-from agents.core import warm_up
+from agents.warmup import warm_up
 from agents.lockstep import run_lockstep
 from swarm.scenario import load_scenario, shipped_scenario
 warm_up(AgentConfig(id="a", fleet="f"))

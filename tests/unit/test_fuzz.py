@@ -128,8 +128,8 @@ def _core() -> AgentCore:
 
 def _valid(core: AgentCore, now_s: float) -> None:
     core.tick(now_s)
-    assert core.mode in ("landed", "takeoff", "flying", "landing")
-    assert all(math.isfinite(v) for v in core.ref_m)
+    assert core.flight.mode in ("landed", "takeoff", "flying", "landing")
+    assert all(math.isfinite(v) for v in core.flight.ref_m)
     msg = core.state(now_s)
     if max(abs(v) for v in msg.vel_mps) < 100 and max(abs(v) for v in msg.pos_m) < 10_000:
         decode_state(encode(msg))  # the state its peers get still decodes
@@ -144,7 +144,7 @@ def test_handlers_never_raise_and_the_state_stays_valid(inputs: list[tuple[str, 
     core = _core()
     now = 0.0
     for kind, key, data in inputs:
-        before = core.rejected
+        before = core.counters.rejected
         if kind == "state":
             core.handle_state(key, data, now)
         elif kind == "cmd":
@@ -153,7 +153,7 @@ def test_handlers_never_raise_and_the_state_stays_valid(inputs: list[tuple[str, 
             core.handle_obstacle(key, data, now)
         else:
             core.handle_obstacle(key, None, now)
-        assert core.rejected >= before
+        assert core.counters.rejected >= before
         now += core.control_dt_s
         _valid(core, now)
 

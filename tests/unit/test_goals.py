@@ -136,7 +136,7 @@ def test_same_goal_is_validated() -> None:
 def core(agent_id: str = "a", x: float = 0.0, y: float = 0.0) -> AgentCore:
     cfg = AgentConfig(id=agent_id, fleet="t", x0_m=x, y0_m=y, auto_takeoff=False)
     c = AgentCore(cfg, Quadrotor(dt_s=cfg.sim_dt_s))
-    c.mode = "flying"
+    c.flight.mode = "flying"
     return c
 
 
@@ -159,7 +159,7 @@ def test_a_state_without_goal_status_still_decodes() -> None:
 
 def test_agent_applies_formation_only_to_neighbours_with_its_target_and_radius(monkeypatch) -> None:
     c = core()
-    c.target_m, c.radius_m = (4.0, 0.0, 1.0), 1.0
+    c.mission.target_m, c.mission.radius_m = (4.0, 0.0, 1.0), 1.0
     for (peer, tgt, r), (x, y) in zip(
         (("same", (4.0, 0.0, 1.0), 1.0), ("other", (-4.0, 0.0, 1.0), 1.0), ("radius", (4.0, 0.0, 1.0), 0.0),
          ("none", None, 0.0)),
@@ -175,10 +175,10 @@ def test_agent_applies_formation_only_to_neighbours_with_its_target_and_radius(m
 
     monkeypatch.setattr(c.planner, "solve", solve)
     c._plan(0.0, np.array([0.0, 0.0, 1.0]))
-    by_id = dict(zip(c.neighbours, seen["sep"], strict=True))
+    by_id = dict(zip(c.picture.neighbours, seen["sep"], strict=True))
     assert by_id["same"] == 0.0  # the paper's formation term
     assert by_id["other"] > 0 and by_id["radius"] > 0 and by_id["none"] > 0  # separation only
-    dd = dict(zip(c.neighbours, seen["dd"], strict=True))
+    dd = dict(zip(c.picture.neighbours, seen["dd"], strict=True))
     assert dd["same"] == c.params.dd_ij_m and dd["other"] == c.params.clear_m
 
 
@@ -186,21 +186,21 @@ def test_goal_inside_an_obstacle_or_taken_by_a_landed_agent_is_unreachable_and_h
     from swarm.wire.messages import CircleObstacleMsg
 
     c = core()
-    c.target_m, c.radius_m = (3.0, 0.0, 1.0), 0.0
-    c.obstacles.put("rock", CircleObstacleMsg(kind="circle", centre_m=(3.0, 0.2), radius_m=0.5))
+    c.mission.target_m, c.mission.radius_m = (3.0, 0.0, 1.0), 0.0
+    c.picture.obstacles.put("rock", CircleObstacleMsg(kind="circle", centre_m=(3.0, 0.2), radius_m=0.5))
     c._plan(0.0, np.array([0.0, 0.0, 1.0]))
-    assert c.goal_status == "unreachable"
-    assert math.hypot(c.ref_m[0], c.ref_m[1]) < 0.05  # holds where it found out, does not push at it
+    assert c.mission.goal_status == "unreachable"
+    assert math.hypot(c.flight.ref_m[0], c.flight.ref_m[1]) < 0.05  # holds where it found out, does not push at it
     assert c.state(0.0).goal_status == "unreachable"
-    c.obstacles.delete("rock")
+    c.picture.obstacles.delete("rock")
     c._plan(0.1, np.array([0.0, 0.0, 1.0]))
-    assert c.goal_status == "going" and c.ref_m[0] > 0.3  # the obstacle went: it goes
+    assert c.mission.goal_status == "going" and c.flight.ref_m[0] > 0.3  # the obstacle went: it goes
 
     d = core("d")
-    d.target_m, d.radius_m = (1.5, 0.0, 1.0), 0.0
+    d.mission.target_m, d.mission.radius_m = (1.5, 0.0, 1.0), 0.0
     d.accept_state(peer_state("parked", 1.6, 0.1, None, 0.0, mode="landed"), 0.0)
     d._plan(0.0, np.array([0.0, 0.0, 1.0]))
-    assert d.goal_status == "unreachable"
+    assert d.mission.goal_status == "unreachable"
 
 
 def test_no_progress_for_long_says_blocked_and_progress_says_going() -> None:
@@ -210,7 +210,7 @@ def test_no_progress_for_long_says_blocked_and_progress_says_going() -> None:
     p = GoalProgress()
 
     def status(t: float, x: float) -> str:
-        return p.status(t, (x, 0.0), target, 0.0, c.obstacles, nobody, c.params.c_m)
+        return p.status(t, (x, 0.0), target, 0.0, c.picture.obstacles, nobody, c.params.c_m)
 
     assert status(0.0, 0.0) == "going"
     assert status(BLOCKED_S - 1.0, 0.05) == "going"
@@ -224,7 +224,7 @@ def test_no_progress_for_long_says_blocked_and_progress_says_going() -> None:
 # -- one rule in one place ---------------------------------------------------------------------------
 def test_the_agent_plans_exactly_when_should_plan_says() -> None:
     c = core()
-    c.target_m, c.radius_m = (3.0, 0.0, 1.0), 0.0
+    c.mission.target_m, c.mission.radius_m = (3.0, 0.0, 1.0), 0.0
     last, expected, got = None, [], []
     for k in range(1, 60):
         t = k * c.control_dt_s
@@ -232,9 +232,9 @@ def test_the_agent_plans_exactly_when_should_plan_says() -> None:
         if due:
             last = t
         expected.append(due)
-        before = c.plans
+        before = c.counters.plans
         c.tick(t)
-        got.append(c.plans > before)
+        got.append(c.counters.plans > before)
     assert got == expected and sum(got) >= 10
 
 
@@ -250,4 +250,4 @@ def test_one_default_radius_for_the_agent_and_the_metrics() -> None:
 
     for c in (alone, pair):
         c.handle_command(agent_cmd_key("t", c.cfg.id, "target"), encode(TargetCmd(cmd_id="x", x_m=1.0, y_m=1.0)), 0.0)
-    assert alone.radius_m == default_radius_m(1) and pair.radius_m == default_radius_m(2)
+    assert alone.mission.radius_m == default_radius_m(1) and pair.mission.radius_m == default_radius_m(2)

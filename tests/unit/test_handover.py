@@ -5,8 +5,8 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 from agents.config import AgentConfig
-from agents.core import CMD_SHOWN_S, AgentCore
-from agents.handover import adopt_mission, answer
+from agents.core import AgentCore
+from agents.handover import CMD_SHOWN_S, adopt_mission, answer
 from sim.quadrotor import Quadrotor
 from swarm.wire import keys
 from swarm.wire.messages import TargetCmd, encode
@@ -41,7 +41,7 @@ def restart(aid: str, neighbours: list[AgentCore], now_s: float) -> AgentCore:
     """`aid` restarted: it asks each neighbour for its mission and the fleet command, as at a join."""
     joiner = core_of(aid)
     mission = [r for n in neighbours for r in mission_replies(n, aid)]
-    fleet_cmds = [n.last_fleet_cmd for n in neighbours if n.last_fleet_cmd is not None]
+    fleet_cmds = [n.memory.fleet_cmd for n in neighbours if n.memory.fleet_cmd is not None]
     adopt_mission(joiner, aid, mission, fleet_cmds, lambda: now_s)
     return joiner
 
@@ -55,7 +55,7 @@ def test_a_victim_killed_before_its_state_showed_the_new_fleet_target_takes_that
     hear(nbr, "uav1", old, 9.98, 10.6)  # sent before c2, delivered late: its send time says so
     assert mission_replies(nbr, "uav1") == []
     again = restart("uav1", [nbr], 12.0)
-    assert again.cmd_id == "c2" and again.target_m is not None and again.target_m[0] == 5.0
+    assert again.mission.cmd_id == "c2" and again.mission.target_m is not None and again.mission.target_m[0] == 5.0
 
 
 def test_a_command_to_the_victim_alone_after_the_fleet_target_is_kept() -> None:
@@ -65,7 +65,7 @@ def test_a_command_to_the_victim_alone_after_the_fleet_target_is_kept() -> None:
     t = 1.0 + CMD_SHOWN_S + 2.0
     hear(nbr, "uav1", own, t, t + 0.01)  # sent well after c1: c9 came after it
     again = restart("uav1", [nbr], t + 1.0)
-    assert again.cmd_id == "c9" and again.target_m is not None and again.target_m[0] == -3.0
+    assert again.mission.cmd_id == "c9" and again.mission.target_m is not None and again.mission.target_m[0] == -3.0
 
 
 def test_a_command_to_the_victim_alone_right_after_a_state_that_showed_the_fleet_target_is_kept() -> None:
@@ -75,7 +75,7 @@ def test_a_command_to_the_victim_alone_right_after_a_state_that_showed_the_fleet
     hear(nbr, "uav1", fleet_cmd, 1.1, 1.11)  # uav1 showed c1 ...
     hear(nbr, "uav1", own, 1.2, 1.21)  # ... so c9, within CMD_SHOWN_S of c1, came after it
     again = restart("uav1", [nbr], 2.0)
-    assert again.cmd_id == "c9"
+    assert again.mission.cmd_id == "c9"
 
 
 def test_a_state_that_shows_the_fleet_command_is_handed_back_at_once() -> None:
@@ -84,7 +84,7 @@ def test_a_state_that_shows_the_fleet_command_is_handed_back_at_once() -> None:
     nbr.handle_command(*cmd, 1.0)
     hear(nbr, "uav1", cmd, 1.05, 1.06)
     assert len(mission_replies(nbr, "uav1")) == 1
-    assert restart("uav1", [nbr], 2.0).cmd_id == "c1"
+    assert restart("uav1", [nbr], 2.0).mission.cmd_id == "c1"
 
 
 def test_a_neighbour_that_took_the_fleet_command_at_its_own_join_hands_back_what_it_hears() -> None:
@@ -92,4 +92,4 @@ def test_a_neighbour_that_took_the_fleet_command_at_its_own_join_hands_back_what
     late = core_of("uav0")
     adopt_mission(late, "uav0", [], [fleet_cmd], lambda: 50.0)  # joined long after c1 was issued
     hear(late, "uav1", own, 50.1, 50.11)
-    assert late.cmd_id == "c1" and len(mission_replies(late, "uav1")) == 1
+    assert late.mission.cmd_id == "c1" and len(mission_replies(late, "uav1")) == 1

@@ -100,7 +100,7 @@ def test_a_crowd_squeezed_around_one_target_keeps_its_guard() -> None:
     # the summed guard alone lets the squeeze push pairs well into it; kept apart they stay at it
     assert summed.metrics["min_separation_m"] < 0.9
     assert kept.metrics["min_separation_m"] > 0.95
-    assert sum(c.kept_apart for c in kept.cores) > 0 and sum(c.kept_apart for c in summed.cores) == 0
+    assert sum(c.counters.kept_apart for c in kept.cores) > 0 and sum(c.counters.kept_apart for c in summed.cores) == 0
 
 
 def test_the_points_kernel_is_the_uncertainty_functions_bit_for_bit() -> None:

@@ -111,7 +111,7 @@ def test_a_late_close_neighbour_slows_the_agent_and_health_says_so() -> None:
     for _ in range(10):
         core.tick(t)
         t += core.control_dt_s
-    assert core.health.late == 1 and core.health.speed == 0.0
+    assert core.picture.health.late == 1 and core.picture.health.speed == 0.0
     back = decode_state(encode(core.state(t)))
     assert back.health is not None and back.health.speed == 0.0 and not back.health.ok
 
@@ -122,7 +122,7 @@ def flying_core() -> tuple[AgentCore, float]:
     for _ in range(150):  # take off
         core.tick(t)
         t += core.control_dt_s
-    assert core.mode == "flying"
+    assert core.flight.mode == "flying"
     return core, t
 
 
@@ -150,19 +150,19 @@ def test_a_neighbour_whose_loop_runs_late_is_as_uncertain_as_an_old_state() -> N
         msg = st.model_copy(update={"id": "uav1", "pos_m": (1.2, 0.0, 1.0), "health": health})
         core.accept_state(msg, t)
         plan_a_while(core, t)
-        assert (core.health.speed == 0.0) == held and (core.health.late == 1) == held
+        assert (core.picture.health.speed == 0.0) == held and (core.picture.health.late == 1) == held
 
 
 def test_an_agent_whose_own_loop_runs_late_steps_less_and_says_so() -> None:
     core, t = flying_core()
     core.handle_command("swarm/demo/cmd/target", msgpack.packb({"v": 1, "cmd_id": "c1", "x_m": 5.0, "y_m": 0.0}), t)
     t = plan_a_while(core, t)
-    assert core.health.speed == 1.0
-    step = np.hypot(*(core.ref_m[:2] - core.vehicle.pos_w[:2]))
-    core.lateness_s = 0.5  # as agents.live.loop sets it after a period 0.5 s late
+    assert core.picture.health.speed == 1.0
+    step = np.hypot(*(core.flight.ref_m[:2] - core.vehicle.pos_w[:2]))
+    core.loop.lateness_s = 0.5  # as agents.live.loop sets it after a period 0.5 s late
     t = plan_a_while(core, t, 5)
-    late_step = np.hypot(*(core.ref_m[:2] - core.vehicle.pos_w[:2]))
-    assert core.health.speed == pytest.approx(0.2) and late_step < 0.5 * step
+    late_step = np.hypot(*(core.flight.ref_m[:2] - core.vehicle.pos_w[:2]))
+    assert core.picture.health.speed == pytest.approx(0.2) and late_step < 0.5 * step
     assert decode_state(encode(core.state(t))).health.speed == pytest.approx(0.2)
 
 
@@ -170,7 +170,7 @@ def test_a_neighbour_that_left_hearing_is_no_ghost_but_one_silent_nearby_is() ->
     """Silence beyond hearing is explained by distance; silence nearby is kept, with its uncertainty."""
     core = AgentCore(AgentConfig(id="uav0", fleet="demo"), Quadrotor())
     st = decode_state(encode(core.state(0.0)))
-    table = core.table
+    table = core.picture.table
     # b: last heard 3.1 m away flying away at 1 m/s (it left the cells this agent hears, cell_m = 3 m);
     # c: last heard 2 m away at the same speed; d: 2.9 m away, hovering just inside hearing
     for pid, pos, vel in (("b", 3.1, 1.0), ("c", 2.0, 1.0), ("d", 2.9, 0.0)):

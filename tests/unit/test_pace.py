@@ -106,6 +106,24 @@ class FakeClock:
         self.t += max(0.0, dt)
 
 
+class FakeCore:
+    """What the loop reports to an agent's core (AgentCore's methods of the same names)."""
+
+    def __init__(self) -> None:
+        self.counters = SimpleNamespace(deadline_misses=0)
+        self.loop = SimpleNamespace(lateness_s=0.0, pace=1)
+
+    def late_period(self, lateness_s: float) -> None:
+        self.counters.deadline_misses += 1
+        self.loop.lateness_s = max(lateness_s, self.loop.lateness_s)
+
+    def punctual_period(self, fade: float) -> None:
+        self.loop.lateness_s *= fade
+
+    def set_pace(self, pace: int) -> None:
+        self.loop.pace = pace
+
+
 @dataclass
 class Agent:
     """A stepped agent whose step costs `cost(periods)` seconds of the fake clock; stops at `until`."""
@@ -115,7 +133,7 @@ class Agent:
     until: float
     cost_s: float
     cfg: SimpleNamespace = field(default_factory=lambda: SimpleNamespace(id="uav0", align_ticks=False))
-    core: SimpleNamespace = field(default_factory=lambda: SimpleNamespace(deadline_misses=0, lateness_s=0.0, pace=1))
+    core: FakeCore = field(default_factory=lambda: FakeCore())
     periods: int = 0
     wakeups: int = 0
 
@@ -130,7 +148,7 @@ class Agent:
         pass
 
     def paced(self, pace: int) -> None:
-        self.core.pace = pace
+        self.core.set_pace(pace)
 
 
 def fly(monkeypatch: pytest.MonkeyPatch, cost_s: float, seconds: float, adaptive: bool) -> Agent:
@@ -150,10 +168,10 @@ def test_a_loop_whose_step_costs_more_than_its_period_slows_to_once_per_tau_and_
     # late at every wake-up; the paced one goes to 10 Hz and is punctual there.
     fixed = fly(monkeypatch, 0.025, 30.0, adaptive=False)
     paced = fly(monkeypatch, 0.025, 30.0, adaptive=True)
-    assert fixed.core.pace == 1 and fixed.core.deadline_misses > 0.9 * fixed.wakeups
-    assert paced.core.pace == 5
+    assert fixed.core.loop.pace == 1 and fixed.core.counters.deadline_misses > 0.9 * fixed.wakeups
+    assert paced.core.loop.pace == 5
     # late only until it paced itself: 25 ms per wake-up leaves no headroom for the full rate
-    assert paced.core.deadline_misses < 0.1 * fixed.core.deadline_misses
+    assert paced.core.counters.deadline_misses < 0.1 * fixed.core.counters.deadline_misses
     assert paced.wakeups < 0.6 * fixed.wakeups
     for a in (fixed, paced):  # simulated time stays real time: the periods stepped cover the 30 s
         assert a.periods * PERIOD_S == pytest.approx(30.0, abs=0.2)
@@ -173,7 +191,7 @@ def test_a_paced_loop_comes_back_when_its_host_frees_up_and_its_wakeups_sit_on_t
     step = agent.step
 
     def step_and_log(periods: int) -> None:
-        wakeups.append((clock.t, agent.core.pace))
+        wakeups.append((clock.t, agent.core.loop.pace))
         if clock.t > agent.until - 30.0:
             agent.cost_s = 0.001
         step(periods)
@@ -181,7 +199,7 @@ def test_a_paced_loop_comes_back_when_its_host_frees_up_and_its_wakeups_sit_on_t
     monkeypatch.setattr(agent, "step", step_and_log)
     run_loop(stop, PERIOD_S, [agent], Pace(pace_ladder(50.0, 0.1, True), PERIOD_S))
     paces = [k for _, k in wakeups]
-    assert 5 in paces and agent.core.pace == 1  # paced, then back
+    assert 5 in paces and agent.core.loop.pace == 1  # paced, then back
     # align_ticks: once the host kept up, each paced wake-up falls on a multiple of 100 ms (while the
     # steps still overran, the late ones ran at once, off it)
     t_paced = [t for t, k in wakeups if k == 5 and t > agent.until - 29.0]
@@ -192,7 +210,7 @@ def test_a_paced_loop_comes_back_when_its_host_frees_up_and_its_wakeups_sit_on_t
 
 def test_a_loop_that_keeps_up_never_changes_pace(monkeypatch: pytest.MonkeyPatch) -> None:
     a = fly(monkeypatch, 0.002, 20.0, adaptive=True)
-    assert (a.core.pace, a.core.deadline_misses) == (1, 0)
+    assert (a.core.loop.pace, a.core.counters.deadline_misses) == (1, 0)
     assert a.periods * PERIOD_S == pytest.approx(20.0, abs=0.05)
 
 

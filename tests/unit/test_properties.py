@@ -16,7 +16,6 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agents.core import parse_state
 from swarm.wire import keys
 from swarm.wire.messages import (
     COMMANDS,
@@ -35,6 +34,7 @@ from swarm.wire.messages import (
     encode_stats,
     in_single_range,
     on_state_grid,
+    parse_state,
 )
 from swarm.world.obstacles import edge_distance, surface_point
 from tests import strategies as strat
@@ -259,7 +259,7 @@ def test_an_agent_refuses_any_input_without_raising(core, key: str, payload: byt
         valid = True
     except BadMessage:
         valid = False
-    before = core.rejected
+    before = core.counters.rejected
     core.handle_state(key, payload, 1.0)
     if not valid:  # a payload that is no state is refused and counted once, whatever its key
-        assert core.rejected == before + 1
+        assert core.counters.rejected == before + 1

@@ -23,9 +23,11 @@ def test_a_restarted_agent_resumes_its_target_and_the_obstacles(bus: Bus) -> Non
     bus.step(5)
     again = bus.agent("a1", x0_m=2.0)  # a new process: no target of its own
     core = again.core
-    assert core.target_m is not None and core.target_m[:2] == (1.0, 3.0) and core.radius_m == 1.0
-    assert core.cmd_id == res.cmd_id and "p1" in core.obstacles.items
-    assert core.mode in ("takeoff", "flying")
+    assert (
+        core.mission.target_m is not None and core.mission.target_m[:2] == (1.0, 3.0) and core.mission.radius_m == 1.0
+    )
+    assert core.mission.cmd_id == res.cmd_id and "p1" in core.picture.obstacles.items
+    assert core.flight.mode in ("takeoff", "flying")
 
 
 def test_a_late_joiner_adopts_the_fleet_command_in_force(bus: Bus) -> None:
@@ -34,13 +36,17 @@ def test_a_late_joiner_adopts_the_fleet_command_in_force(bus: Bus) -> None:
     res = fl.set_target(1.0, 3.0, wait_s=10.0)
     assert res.ok
     late = bus.agent("b7", x0_m=2.0)
-    assert late.core.target_m is not None and late.core.target_m[:2] == (1.0, 3.0) and late.core.cmd_id == res.cmd_id
+    assert (
+        late.core.mission.target_m is not None
+        and late.core.mission.target_m[:2] == (1.0, 3.0)
+        and late.core.mission.cmd_id == res.cmd_id
+    )
 
 
 def test_a_late_joiner_of_an_idle_fleet_adopts_nothing(bus: Bus) -> None:
     bus.agent("a0")
     fresh = bus.agent("b7", x0_m=2.0)
-    assert fresh.core.target_m is None and fresh.core.cmd_id is None
+    assert fresh.core.mission.target_m is None and fresh.core.mission.cmd_id is None
 
 
 def test_a_takeoff_waits_on_the_ground_while_a_peer_flies_above() -> None:
@@ -52,13 +58,12 @@ def test_a_takeoff_waits_on_the_ground_while_a_peer_flies_above() -> None:
         core.accept_state(state_msg("uav1", 0.5, seq=k, t_s=t), t)
         core.tick(t)
         t += core.control_dt_s
-    assert core.mode == "takeoff" and core.vehicle.pos_w[2] < 0.01
+    assert core.flight.mode == "takeoff" and core.vehicle.pos_w[2] < 0.01
     for k in range(100, 400):  # it moved 2 m off: the agent climbs and flies
         core.accept_state(state_msg("uav1", 2.0, seq=k, t_s=t), t)
         core.tick(t)
         t += core.control_dt_s
-    assert core.mode == "flying"
-
+    assert core.flight.mode == "flying"
 
 
 def test_an_agent_restarted_under_a_crowd_takes_off_once_the_one_above_steps_away() -> None:
@@ -94,9 +99,9 @@ def test_an_agent_restarted_under_a_crowd_takes_off_once_the_one_above_steps_awa
             t += dt
             up = [c.vehicle.pos_w for c in cores if c.vehicle.pos_w[2] > 0.2]
             for i, p in enumerate(up):
-                for q in up[i + 1:]:
+                for q in up[i + 1 :]:
                     closest = min(closest, math.hypot(p[0] - q[0], p[1] - q[1]))
-            if until is not None and until.mode == "flying":
+            if until is not None and until.flight.mode == "flying":
                 return
 
     def join(core: AgentCore) -> None:
@@ -121,6 +126,6 @@ def test_an_agent_restarted_under_a_crowd_takes_off_once_the_one_above_steps_awa
     t0 = t
     run(15.0, until=newcomer)
     print(f"flying after {t - t0:.1f} s; closest airborne pair {before:.3f} m before it, {closest:.3f} m in all")
-    assert newcomer.mode == "flying", f"still {newcomer.mode} after 15 s"
-    assert mid.evictions > 0
+    assert newcomer.flight.mode == "flying", f"still {newcomer.flight.mode} after 15 s"
+    assert mid.counters.evictions > 0
     assert closest >= mid.params.c_m + EVICT_MARGIN_M  # 0.874 m

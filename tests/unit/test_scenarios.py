@@ -147,7 +147,7 @@ def test_scale_lattice_forms_without_a_violation_and_hears_only_locally(n: int) 
     res = _fly_formation("scale-lattice", n, "lattice")
     assert res.metrics["rejected"] == 0  # an agent's own target reaches that agent only
     # In the lattice nobody plans with more than its 6 nearest sites (range 2.5 m < 2 sqrt(3) m).
-    assert max(len(c.neighbours) for c in res.cores) <= 6
+    assert max(len(c.picture.neighbours) for c in res.cores) <= 6
 
 
 def test_ring_sites_are_a_pitch_apart_around_the_centre_in_the_agents_bearing_order() -> None:
@@ -191,7 +191,7 @@ def test_a_formation_follows_the_starts_of_the_runs_seed(tmp_path: Path) -> None
 
 def test_scale_ring_forms_without_a_violation_and_ends_with_two_neighbours_each() -> None:
     res = _fly_formation("scale-ring", 12, "ring")
-    assert sorted({len(c.neighbours) for c in res.cores}) == [2]
+    assert sorted({len(c.picture.neighbours) for c in res.cores}) == [2]
 
 
 def test_agents_override_refused_for_listed_agents_and_bad_counts(tmp_path: Path) -> None:

@@ -85,11 +85,11 @@ def test_obstacles_reach_the_agents_and_are_served_back(bus: Bus) -> None:
     fl = bus.fleet()
     fl.add_obstacle("o1", CircleObstacleMsg(kind="circle", centre_m=(3.0, 0.0), radius_m=0.5))
     bus.step()
-    assert set(a.core.obstacles.items) == {"o1"}
+    assert set(a.core.picture.obstacles.items) == {"o1"}
     assert set(fl.obstacles()) == {"o1"}
     fl.remove_obstacle("o1")
     bus.step()
-    assert a.core.obstacles.items == {} and fl.obstacles() == {}
+    assert a.core.picture.obstacles.items == {} and fl.obstacles() == {}
 
 
 def test_stats_are_typed_brief_leaves_out_the_lists_and_bad_replies_are_skipped(
@@ -153,14 +153,14 @@ def test_neighbours_states_reach_the_planner_view_and_bad_ones_are_counted(bus: 
     a0 = bus.agent("a0")
     bus.agent("a1", x0_m=1.5)
     bus.step(10)
-    assert a0.core.table.ids == ["a1"] and a0.rx.states > 0
+    assert a0.core.picture.table.ids == ["a1"] and a0.rx.states > 0
     stranger = bus.net.transport()
-    before = a0.core.rejected
+    before = a0.core.counters.rejected
     stranger.put(keys.state_key(FLEET, "a9", (0, 0)), b"\xc1", "x", CONTROL_QOS)  # garbage on a followed cell
     stranger.delete(keys.state_key(FLEET, "a9", (0, 0)), CONTROL_QOS)
     stranger.put(keys.fleet_cmd_key(FLEET, "target"), b"\x00", "x", CONTROL_QOS)
     bus.step()
-    assert a0.core.rejected == before + 3
+    assert a0.core.counters.rejected == before + 3
 
 
 def test_reconciliation_adds_a_member_whose_join_the_subscriber_missed(bus: Bus) -> None:
@@ -170,10 +170,10 @@ def test_reconciliation_adds_a_member_whose_join_the_subscriber_missed(bus: Bus)
     assert a0._io is not None
     assert Sample(keys.alive_key(FLEET, "b1"), b"") in a0._io.members.drain()  # the join is lost
     bus.step()
-    assert "b1" not in a0.core.members
+    assert "b1" not in a0.core.picture.members
     a0.membership.next_s = 0.0  # the re-read is due now
     bus.step(2)  # one tick sends the get, the next takes its answer
-    assert "b1" in a0.core.members and a0.reconciled == 1
+    assert "b1" in a0.core.picture.members and a0.reconciled == 1
     late.close()
     bus.step()
-    assert "b1" not in a0.core.members  # the DELETE still removes it
+    assert "b1" not in a0.core.picture.members  # the DELETE still removes it

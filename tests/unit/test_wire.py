@@ -98,10 +98,16 @@ def fly(core: AgentCore, seconds: float, t0: float = 0.0) -> float:
 def test_bad_input_on_every_key_is_counted_and_changes_nothing() -> None:
     core = make_core()
     t = fly(core, 3.0)
-    assert core.mode == "flying"
+    assert core.flight.mode == "flying"
     core.handle_state("swarm/demo/state/0/0/uav1", GOOD, t)
     core.handle_command("swarm/demo/cmd/target", encode(TargetCmd(cmd_id="ok", x_m=1.0, y_m=1.0)), t)
-    before = (core.target_m, core.cmd_id, core.table.ids, core.mode, dict(core.obstacles.items))
+    before = (
+        core.mission.target_m,
+        core.mission.cmd_id,
+        core.picture.table.ids,
+        core.flight.mode,
+        dict(core.picture.obstacles.items),
+    )
     bad = list(BAD_STATES.values())
     for p in bad:
         core.handle_state("swarm/demo/state/0/0/uav1", p, t)
@@ -112,11 +118,17 @@ def test_bad_input_on_every_key_is_counted_and_changes_nothing() -> None:
     core.handle_command("swarm/demo/agent/uav7/cmd/target", encode(TargetCmd(cmd_id="x", x_m=0, y_m=0)), t)
     core.handle_command("swarm/demo/cmd/fly", GOOD, t)
     core.handle_obstacle("swarm/demo/obstacle/BAD*", GOOD, t)
-    assert core.rejected == 3 * len(bad) + 5
-    assert (core.target_m, core.cmd_id, core.table.ids, core.mode, dict(core.obstacles.items)) == before
+    assert core.counters.rejected == 3 * len(bad) + 5
+    assert (
+        core.mission.target_m,
+        core.mission.cmd_id,
+        core.picture.table.ids,
+        core.flight.mode,
+        dict(core.picture.obstacles.items),
+    ) == before
     fly(core, 1.0, t)  # keeps flying
-    assert core.mode == "flying"
-    assert core.state(t).rejected == core.rejected
+    assert core.flight.mode == "flying"
+    assert core.state(t).rejected == core.counters.rejected
 
 
 def test_commands_need_their_version() -> None:
@@ -144,23 +156,23 @@ def test_repeated_cmd_id_is_ignored() -> None:
     core.handle_command("swarm/demo/cmd/target", encode(TargetCmd(cmd_id="c1", x_m=1.0, y_m=1.0)), t)
     core.handle_command("swarm/demo/cmd/target", encode(TargetCmd(cmd_id="c2", x_m=2.0, y_m=2.0)), t)
     core.handle_command("swarm/demo/cmd/target", encode(TargetCmd(cmd_id="c1", x_m=1.0, y_m=1.0)), t)
-    assert core.target_m[:2] == (2.0, 2.0) and core.cmd_id == "c2"
+    assert core.mission.target_m[:2] == (2.0, 2.0) and core.mission.cmd_id == "c2"
 
 
 def test_takeoff_fly_land() -> None:
     core = make_core(auto_takeoff=False)
     t = fly(core, 1.0)
-    assert core.mode == "landed" and core.vehicle.pos_w[2] == 0.0
+    assert core.flight.mode == "landed" and core.vehicle.pos_w[2] == 0.0
     core.handle_command(
         "swarm/demo/cmd/takeoff",
         encode(decode_command("takeoff", msgpack.packb({"v": 1, "cmd_id": "t1", "z_m": 1.5}))),
         t,
     )
     t = fly(core, 4.0, t)
-    assert core.mode == "flying" and abs(core.vehicle.pos_w[2] - 1.5) < 0.1
+    assert core.flight.mode == "flying" and abs(core.vehicle.pos_w[2] - 1.5) < 0.1
     core.handle_command("swarm/demo/cmd/land", msgpack.packb({"v": 1, "cmd_id": "l1"}), t)
     fly(core, 5.0, t)
-    assert core.mode == "landed" and core.vehicle.pos_w[2] < 0.05
+    assert core.flight.mode == "landed" and core.vehicle.pos_w[2] < 0.05
 
 
 def test_late_neighbours_are_kept_until_keep_s_and_departed_ones_leave() -> None:
@@ -174,30 +186,34 @@ def test_late_neighbours_are_kept_until_keep_s_and_departed_ones_leave() -> None
     core.peer_joined("uav1")
     core.handle_state("swarm/demo/state/0/0/uav1", encode(state(pos_m=(1.5, 0.0, 1.0))), t)
     t = fly(core, 0.2, t)
-    assert core.neighbours == ("uav1",) and core.health.late == 0
+    assert core.picture.neighbours == ("uav1",) and core.picture.health.late == 0
     late_s = 0.5 * (core.cfg.stale_s + core.cfg.keep_s)  # older than stale_s, younger than keep_s
     assert core.cfg.stale_s < late_s - 0.2
     t = fly(core, late_s - 0.2, t)  # no new state for longer than stale_s: late, not absent
-    assert core.neighbours == ("uav1",) and core.health.late == 1 and core.health.uncertainty_m > 0.5
+    assert (
+        core.picture.neighbours == ("uav1",)
+        and core.picture.health.late == 1
+        and core.picture.health.uncertainty_m > 0.5
+    )
     t = fly(core, core.cfg.keep_s, t)  # older than keep_s: lost, and said so, but still kept clear of
-    assert core.neighbours == () and core.health.lost == 1 and core.health.speed == 0.0
+    assert core.picture.neighbours == () and core.picture.health.lost == 1 and core.picture.health.speed == 0.0
     core.handle_state("swarm/demo/state/0/0/uav1", encode(state(seq=1, t_s=2.0, pos_m=(1.5, 0.0, 1.0))), t)
     t = fly(core, 0.2, t)
-    assert core.neighbours == ("uav1",) and core.health.speed == 1.0
+    assert core.picture.neighbours == ("uav1",) and core.picture.health.speed == 1.0
     t = fly(core, 1.0, t)  # silent 1 s, then gone from liveliness while flying 1.5 m away: a lease ran out
     core.peer_left("uav1", t)
     t = fly(core, 0.2, t)
-    assert core.neighbours == () and "uav1" in core.table and core.health.speed == 0.0
+    assert core.picture.neighbours == () and "uav1" in core.picture.table and core.picture.health.speed == 0.0
     t = fly(core, core.cfg.lost_s, t)
-    assert core.neighbours == () and "uav1" not in core.table and core.health.speed == 1.0
+    assert core.picture.neighbours == () and "uav1" not in core.picture.table and core.picture.health.speed == 1.0
     core.peer_joined("uav1")
     core.handle_state("swarm/demo/state/0/0/uav1", encode(state(seq=2, t_s=20.0, pos_m=(1.5, 0.0, 1.0))), t)
     t = fly(core, 0.2, t)
     core.peer_left("uav1", t)  # gone while its state is fresh: its process ended, it leaves at once
-    assert "uav1" not in core.table
+    assert "uav1" not in core.picture.table
     core.handle_state("swarm/demo/state/0/0/uav2", encode(state(id="uav2", pos_m=(2.9, 0.0, 0.0), mode="landed")), t)
     core.peer_left("uav2", t)  # a landed peer leaves at once
-    assert "uav2" not in core.table
+    assert "uav2" not in core.picture.table
 
 
 def test_by_default_a_lost_peer_is_kept_clear_of_until_heard_again() -> None:
@@ -215,12 +231,12 @@ def test_by_default_a_lost_peer_is_kept_clear_of_until_heard_again() -> None:
     t = fly(core, 1.0, t)
     core.peer_left("uav1", t)  # its states stopped before it left: a lease ran out
     t = fly(core, 60.0, t)
-    assert "uav1" in core.table and core.health.lost == 1 and core.health.speed == 0.0
-    assert core.neighbours == ()
+    assert "uav1" in core.picture.table and core.picture.health.lost == 1 and core.picture.health.speed == 0.0
+    assert core.picture.neighbours == ()
     core.peer_joined("uav1")  # heard again: a neighbour as before, and the agent flies on
     core.handle_state(at, encode(state(seq=1, t_s=70.0, pos_m=(1.5, 0.0, 1.0))), t)
     t = fly(core, 0.2, t)
-    assert core.neighbours == ("uav1",) and core.health.lost == 0 and core.health.speed == 1.0
+    assert core.picture.neighbours == ("uav1",) and core.picture.health.lost == 0 and core.picture.health.speed == 1.0
 
 
 def test_an_agent_held_by_a_lost_peer_still_lands_when_told() -> None:
@@ -229,10 +245,10 @@ def test_an_agent_held_by_a_lost_peer_still_lands_when_told() -> None:
     core.peer_joined("uav1")
     core.handle_state("swarm/demo/state/0/0/uav1", encode(state(pos_m=(1.5, 0.0, 1.0))), t)
     t = fly(core, 20.0, t)  # silent for 20 s: held
-    assert core.health.lost == 1 and core.health.speed == 0.0
+    assert core.picture.health.lost == 1 and core.picture.health.speed == 0.0
     core.handle_command("swarm/demo/cmd/land", msgpack.packb({"v": 1, "cmd_id": "l1"}), t)
     fly(core, 5.0, t)
-    assert core.mode == "landed" and core.vehicle.pos_w[2] < 0.05
+    assert core.flight.mode == "landed" and core.vehicle.pos_w[2] < 0.05
 
 
 def test_a_state_that_comes_after_its_peers_departure_does_not_bring_it_back() -> None:
@@ -245,15 +261,15 @@ def test_a_state_that_comes_after_its_peers_departure_does_not_bring_it_back() -
     core.peer_left("uav1", t)
     core.handle_state(at, encode(state(seq=2, t_s=1.1, pos_m=(1.5, 0.0, 1.0))), t + 0.01)
     t = fly(core, 0.2, t)
-    assert core.neighbours == ()  # kept clear of while lost, but no neighbour
+    assert core.picture.neighbours == ()  # kept clear of while lost, but no neighbour
     core.peer_joined("uav1")  # it came back: heard at once
     core.handle_state(at, encode(state(seq=0, t_s=5.0, pos_m=(1.5, 0.0, 1.0))), t)
     t = fly(core, 0.2, t)
-    assert core.neighbours == ("uav1",)
+    assert core.picture.neighbours == ("uav1",)
     core.peer_left("uav1", t)  # gone again, and its join is missed: heard again once stale_s has passed
     core.handle_state(at, encode(state(seq=1, t_s=6.0, pos_m=(1.5, 0.0, 1.0))), t + core.cfg.stale_s + 0.01)
     fly(core, 0.2, t + core.cfg.stale_s + 0.01)
-    assert core.neighbours == ("uav1",)
+    assert core.picture.neighbours == ("uav1",)
 
 
 def test_shared_decoding_returns_one_message_per_payload_and_still_refuses_bad_ones() -> None:
@@ -294,7 +310,7 @@ def test_the_state_callback_and_the_loop_share_an_agent_without_a_lock_across_th
     from swarm.bus import Sample
 
     agent = rt.AgentRuntime(AgentConfig(id="a0", fleet="f"), threading.Event(), rt.LinkOptions())
-    agent.core.mode = "flying"
+    agent.core.flight.mode = "flying"
     peers = [AgentCore(AgentConfig(id=f"p{i}", fleet="f", x0_m=1.0 + i, y0_m=0.5), Quadrotor()) for i in range(5)]
     samples = []
     for seq in range(400):
