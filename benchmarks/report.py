@@ -209,6 +209,8 @@ def render_results(results_dir: Path = RESULTS_DIR) -> str:
     note = dig(load(results_dir, "conditions.json"), "note")
     if note:
         lines += [textwrap.fill(f"Conditions of these runs (`benchmarks/results/conditions.json`): {note}", 100), ""]
+    glance = [[what, result, f"[details](#{anchor})"] for what, result, anchor in headline_rows(results_dir)]
+    lines += ["## At a glance", "", *table(["what", "result", ""], glance), ""]
     lines += [f"* [{s.title}](#{s.anchor})" for s in SECTIONS]
     for s in SECTIONS:
         data = load(results_dir, s.json_name)
@@ -260,10 +262,25 @@ def headline_rows(results_dir: Path = RESULTS_DIR) -> list[tuple[str, str, str]]
     return [(what, NOT_RUN if result is None else result, anchors[name]) for what, result, name in rows]
 
 
+# README keeps the headline rows; docs/results.md has every row ("At a glance") and every section.
+HEADLINE = (
+    "paper 4.4: 3 agents, 4 targets, in a triangle",
+    "lockstep, one process",
+    "fleet over Zenoh: state latency p99, ours over raw zenoh-python",
+    "own goals: circle swaps and random goals, lockstep",
+    "bad network: paper-4.4 and a 16-agent circle swap",
+    "security: secure over plain, side by side",
+)
+
+
 def render_headline(results_dir: Path = RESULTS_DIR) -> str:
-    """README's results block, markers included."""
-    rows = [[what, result, f"[details](docs/results.md#{anchor})"] for what, result, anchor in
-            headline_rows(results_dir)]
+    """README's results block, markers included: the HEADLINE rows and a pointer to the rest."""
+    every = headline_rows(results_dir)
+    rows = [[what, result, f"[details](docs/results.md#{anchor})"] for what, result, anchor in every
+            if what in HEADLINE]
+    rest = len(every) - len(rows)
+    rows.append([f"{rest} more", "planner, vehicle, scale, recorder, test kit, soak, overload, ...",
+                 "[at a glance](docs/results.md#at-a-glance)"])
     return "\n".join([BEGIN, *table(["what", "result", ""], rows), END])
 
 

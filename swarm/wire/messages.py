@@ -1,14 +1,17 @@
-"""Wire types of the fleet (docs/contract.md sections 3-6) and their msgpack encoding.
+"""Wire types of the fleet (docs/contract.md, "Messages") and their msgpack encoding.
 
 Validation happens once, where bytes arrive from the network: `decode_*` turns a payload into a
 frozen pydantic model or raises `BadMessage` with a short reason. Everything downstream (the
 neighbour table, the planner) works on plain floats and arrays and never sees a model.
+
+The wire grows by optional fields: a receiver ignores a field it does not know (a newer sender's)
+and refuses one it knows with a value out of its range, a missing required field, or another `v`
+(docs/contract.md, "How the wire grows"). A state's kinematics cross on binary grids
+(`swarm.wire.grid`).
 """
 
 from __future__ import annotations
 
-import math
-import threading
 from typing import Annotated, Any, Literal
 
 import msgpack
@@ -23,6 +26,7 @@ from pydantic import (
     model_serializer,
 )
 
+from swarm.wire.grid import STATE_GRID, grid3, in_single_range, map_header, on_state_grid, packers
 from swarm.wire.keys import NAME_RE, parse_state_key
 
 MAX_PAYLOAD_B = 4096
@@ -45,7 +49,8 @@ Mode = Literal["landed", "takeoff", "flying", "landing"]
 # is inside an obstacle or taken by a landed agent; it holds its position until that changes).
 GoalStatus = Literal["none", "going", "arrived", "blocked", "unreachable"]
 
-_STRICT = ConfigDict(frozen=True, extra="forbid", strict=True)  # no "1" -> 1 coercion
+# strict: no "1" -> 1 coercion; a field this version does not know is a newer sender's, and ignored
+_STRICT = ConfigDict(frozen=True, extra="ignore", strict=True)
 
 
 class HealthMsg(BaseModel):
@@ -258,51 +263,6 @@ class BadMessage(ValueError):
     """A payload the contract refuses (section 6). The message is short and safe to log."""
 
 
-# A state's kinematic values cross the wire on binary grids, as IEEE single precision (docs/contract.md
-# 11.15): positions, references, targets and the radius to 1/1024 m, velocities to 1/1024 m/s, the
-# quaternion to 1/4096 (receivers draw it, none plans with it); the cost rounded to single precision;
-# t_s stays double (Unix seconds need it). The error is at most half a grid step (0.49 mm, 0.49 mm/s,
-# 1.2e-4, about 0.014 degrees of attitude) and 2^-24 of the cost.
-# On the wire's ranges every grid value is exact in single precision, so decoding gives the grid value
-# and encoding a decoded state again gives the same bytes. Beyond the grids (an agent's own output is
-# not validated): a non-finite value is packed as it is, a finite one beyond single precision's range
-# as its largest value (never infinity); receivers refuse what lies outside a field's range, as before.
-STATE_GRID: dict[str, float] = {
-    "pos_m": 1024.0,
-    "vel_mps": 1024.0,
-    "quat_wxyz": 4096.0,
-    "ref_m": 1024.0,
-    "target_m": 1024.0,
-    "radius_m": 1024.0,
-}
-_SINGLE_EXACT = float(1 << 24)  # integers below this are exact in single precision
-
-
-F32_MAX = 3.4028234663852886e38  # the largest finite IEEE single
-
-
-def in_single_range(x: float) -> float:
-    """`x`, a finite value beyond single precision's range moved to its end (never inf: receivers would refuse it)."""
-    return math.copysign(F32_MAX, x) if (x > F32_MAX or x < -F32_MAX) and not math.isinf(x) else x
-
-
-def on_state_grid(x: float, per_unit: float) -> float:
-    """`x` to the nearest multiple of 1/per_unit (half to even), where single precision holds that exactly.
-
-    That is while |x| * per_unit < 2^24; beyond, or not finite: `in_single_range(x)`.
-    """
-    y = x * per_unit
-    return round(y) / per_unit if -_SINGLE_EXACT < y < _SINGLE_EXACT else in_single_range(x)
-
-
-def _map_header(n: int) -> bytes:
-    return bytes((0x80 | n,)) if n < 16 else b"\xde" + n.to_bytes(2, "big")
-
-
-def _grid3(v: tuple[float, ...] | None, per_unit: float) -> list[float] | None:
-    return None if v is None else [on_state_grid(x, per_unit) for x in v]
-
-
 def encode_state(msg: StateMsg) -> bytes:
     """Pack a state: the contract's map in field order, pos_m .. cost as float32 (`STATE_GRID`), the rest as ever.
 
@@ -312,11 +272,11 @@ def encode_state(msg: StateMsg) -> bytes:
     g = STATE_GRID
     head = {"v": msg.v, "id": msg.id, "seq": msg.seq, "t_s": msg.t_s}
     single = {
-        "pos_m": _grid3(msg.pos_m, g["pos_m"]),
-        "vel_mps": _grid3(msg.vel_mps, g["vel_mps"]),
-        "quat_wxyz": _grid3(msg.quat_wxyz, g["quat_wxyz"]),
-        "ref_m": _grid3(msg.ref_m, g["ref_m"]),
-        "target_m": _grid3(msg.target_m, g["target_m"]),
+        "pos_m": grid3(msg.pos_m, g["pos_m"]),
+        "vel_mps": grid3(msg.vel_mps, g["vel_mps"]),
+        "quat_wxyz": grid3(msg.quat_wxyz, g["quat_wxyz"]),
+        "ref_m": grid3(msg.ref_m, g["ref_m"]),
+        "target_m": grid3(msg.target_m, g["target_m"]),
         "radius_m": on_state_grid(msg.radius_m, g["radius_m"]),
         "mode": msg.mode,
         "neighbours": msg.neighbours,
@@ -329,24 +289,13 @@ def encode_state(msg: StateMsg) -> bytes:
         "goal_status": msg.goal_status,
         "health": None if msg.health is None else msg.health.model_dump(),
     }
-    packers = _packers()
+    pk = packers()
     return b"".join((
-        _map_header(len(head) + len(single) + len(tail)),
-        packers[0].pack(head)[1:],
-        packers[1].pack(single)[1:],
-        packers[0].pack(tail)[1:],
+        map_header(len(head) + len(single) + len(tail)),
+        pk[0].pack(head)[1:],
+        pk[1].pack(single)[1:],
+        pk[0].pack(tail)[1:],
     ))  # fmt: skip
-
-
-_LOCAL = threading.local()  # a msgpack Packer is not safe to share between threads
-
-
-def _packers() -> tuple[msgpack.Packer, msgpack.Packer]:
-    got: tuple[msgpack.Packer, msgpack.Packer] | None = getattr(_LOCAL, "packers", None)
-    if got is None:
-        single = msgpack.Packer(use_bin_type=True, use_single_float=True)
-        got = _LOCAL.packers = (msgpack.Packer(use_bin_type=True), single)
-    return got
 
 
 def state_on_wire(msg: StateMsg) -> StateMsg:

@@ -138,6 +138,19 @@ def test_the_scan_sees_imports_inside_functions_and_relative_ones_but_not_type_c
     assert "agents.lockstep" not in got
 
 
+def test_the_design_document_shows_this_table() -> None:
+    """docs/design.md's table of layers says what PARTS says: each part's folder and what it may import."""
+    text = (ROOT / "docs" / "design.md").read_text()
+    rows = {}
+    for line in text.split("## Layers", 1)[1].split("\n## ", 1)[0].splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 4 and cells[0] in PARTS:
+            rows[cells[0]] = {x.strip() for x in cells[3].split(",") if x.strip() not in ("", "-")}
+    assert set(rows) == set(PARTS), f"parts in docs/design.md {sorted(rows)} vs the test's {sorted(PARTS)}"
+    for name, (_, may) in PARTS.items():
+        assert rows[name] == may, f"{name}: docs/design.md says {sorted(rows[name])}, the test {sorted(may)}"
+
+
 def test_every_module_belongs_to_a_part() -> None:
     orphans = [m for m, _ in all_modules() if part_of(m) is None]
     assert not orphans, f"modules in no part of the layer table (docs/design.md): {orphans}"

@@ -17,10 +17,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from swarm.wire import keys
+from swarm.wire.grid import F32_MAX, STATE_GRID, in_single_range, on_state_grid
 from swarm.wire.messages import (
     COMMANDS,
-    F32_MAX,
-    STATE_GRID,
     BadMessage,
     CircleObstacleMsg,
     SegmentObstacleMsg,
@@ -32,8 +31,6 @@ from swarm.wire.messages import (
     decode_stats,
     encode,
     encode_stats,
-    in_single_range,
-    on_state_grid,
     parse_state,
 )
 from swarm.world.obstacles import edge_distance, surface_point

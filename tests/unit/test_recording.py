@@ -31,7 +31,8 @@ from swarm.recording.writer import run_metadata
 from swarm.run.whatif import WhatIfError, what_if
 from swarm.scenario import Scenario, load_scenario
 from swarm.wire import keys
-from swarm.wire.messages import STATE_GRID, CircleObstacleMsg, SegmentObstacleMsg, decode_state, encode, on_state_grid
+from swarm.wire.grid import STATE_GRID, on_state_grid
+from swarm.wire.messages import CircleObstacleMsg, SegmentObstacleMsg, decode_state, encode
 from tests.factories import state_msg
 
 SCENARIO = """

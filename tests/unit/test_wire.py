@@ -11,7 +11,16 @@ from agents.config import AgentConfig
 from agents.core import AgentCore
 from sim.quadrotor import Quadrotor
 from swarm.wire import keys
-from swarm.wire.messages import BadMessage, StateMsg, TargetCmd, decode_command, decode_obstacle, decode_state, encode
+from swarm.wire.messages import (
+    BadMessage,
+    HealthMsg,
+    StateMsg,
+    TargetCmd,
+    decode_command,
+    decode_obstacle,
+    decode_state,
+    encode,
+)
 from tests.factories import state_msg
 
 
@@ -49,7 +58,6 @@ GOOD = encode(state())
 BAD_STATES = {
     "garbage": b"\xc1\xc1\xc1",
     "not a map": msgpack.packb([1, 2, 3]),
-    "unknown field": msgpack.packb({**state().model_dump(), "extra": 1}),
     "missing field": msgpack.packb({k: v for k, v in state().model_dump().items() if k != "seq"}),
     "wrong type": msgpack.packb({**state().model_dump(), "seq": "7"}),
     "nan": msgpack.packb({**state().model_dump(), "pos_m": [math.nan, 0.0, 1.0]}),
@@ -62,6 +70,20 @@ BAD_STATES = {
     "no version": msgpack.packb({k: v for k, v in state().model_dump().items() if k != "v"}),
     "bool version": msgpack.packb({**state().model_dump(), "v": True}),
 }
+
+
+def test_the_wire_grows_by_optional_fields_that_older_receivers_ignore() -> None:
+    """A newer sender's fields, at the top level and in the health, are ignored; what is known still checks."""
+    s = state(health=HealthMsg(late=1))
+    newer = {**s.model_dump(), "battery": {"fraction": 0.5}, "since_v9": [1, 2]}
+    newer["health"] = {**newer["health"], "vehicle_link": "ok"}
+    assert decode_state(msgpack.packb(newer)) == s
+    cmd = {"v": 1, "cmd_id": "c", "x_m": 1.0, "y_m": 2.0, "speed_mps": 3.0}
+    assert decode_command("target", msgpack.packb(cmd)).x_m == 1.0
+    with pytest.raises(BadMessage, match="pos_m"):  # a known field out of its range is still refused
+        decode_state(msgpack.packb({**newer, "pos_m": [20_000.0, 0.0, 1.0]}))
+    with pytest.raises(BadMessage):  # and a key that is not a string is no field at all
+        decode_state(msgpack.packb({**newer, 7: 1}))
 
 
 @pytest.mark.parametrize("payload", BAD_STATES.values(), ids=BAD_STATES.keys())
