@@ -101,30 +101,15 @@ def launch(
     if agents_per_process < 1:
         raise ValueError("agents_per_process must be at least 1")
     seed = scn.seed if seed is None else seed
-    update = {"impair": network_impairment(scn), **(agent_overrides or {}), "auto_takeoff": False}
-    cfgs = [AgentConfig.model_validate({**c.model_dump(), **update}) for c in agent_configs(scn, seed, fleet=fleet)]
+    cfgs = _agent_configs(scn, seed, fleet, agent_overrides)
     logs = out / "agents"
     logs.mkdir(parents=True, exist_ok=True)
     if secure:
         keys_dir = throwaway_keys(out / "keys", fleet, [c.id for c in cfgs])
     if keys_dir is not None:
         check_roster(Path(keys_dir), fleet, [c.id for c in cfgs], operator)
-    ports = free_ports(len(cfgs) + 1)  # distinct; the last one for the router
-    eps = [f"{'tls' if keys_dir else 'tcp'}/{SEED_HOST}:{p}" for p in ports]
-    run = Launch([LaunchedAgent(c, ep, logs / f"{c.id}.log") for c, ep in zip(cfgs, eps[:-1], strict=True)])
-    run.keys_dir, run.operator = (Path(keys_dir), operator) if keys_dir else (None, operator)
-    run.agents_per_process = agents_per_process
     n_procs = -(-len(cfgs) // agents_per_process)
-    run.start_gap_s = start_gap_s if start_gap_s is not None else (0.02 if not router and n_procs > 20 else 0.0)
-    if router:
-        run.router, run.router_log = eps[-1], logs / "router.log"
-    elif n_procs > MESH_MAX_PROCESSES:
-        log.warning(
-            "%d processes in a peer mesh: on a 2-core machine 100 peers saturated it and collided"
-            " (benchmarks/scale.py); use --router beyond ~%d",
-            n_procs,
-            MESH_MAX_PROCESSES,
-        )
+    run = _plan_processes(cfgs, logs, keys_dir, operator, agents_per_process, n_procs, start_gap_s, router)
     note = progress or (lambda _what, _done, _total: None)
     # SIGTERM or SIGHUP (a cancelled job, a closed terminal) must stop the agents too, not only
     # Ctrl-C: turn them into SystemExit so that the `finally` below runs.
@@ -139,40 +124,9 @@ def launch(
         run.spawn(1 if router else -(-3 // agents_per_process))
         deadline = time.monotonic() + startup_timeout_s
         with _connect_when_up(run, fleet, deadline) as fl:
-            _start_in_waves(fl, run, max_starting, deadline, note)
-            if probe:
-                probe.started(run)
-            _wait_members(fl, run, len(cfgs), deadline, startup_timeout_s, note)
-            if probe:
-                probe.joined(fl, run)
-            rec = RunLog(agents=[c.id for c in cfgs])
-            lock = threading.Lock()
-            t0 = [time.monotonic()]
-
-            def on_state(msg: StateMsg) -> None:
-                with lock:
-                    rec.add_state(time.monotonic() - t0[0], msg)
-
-            if record:
-                fl.subscribe(on_state)
-            t0[0] = time.monotonic()
-            if tap is not None:
-                from swarm.recording.tap import tap_fleet
-
-                tap_fleet(fl.session, fleet, lambda key, payload: tap(time.monotonic() - t0[0], key, payload))
-            res = fl.takeoff(z_m=scn.takeoff_z_m, wait_s=5.0)
-            if res.missing:
-                raise LaunchError(f"takeoff not accepted by {', '.join(res.missing)}")
-            if probe:
-                probe.flying(fl, run)
-            _drive(fl, scn, seed, fleet, rec, lock, t0[0], run, note)
-            if probe:
-                probe.finished(fl, run)
-            stats = fl.stats(timeout_s=2.0)
-            fl.close()
-        with lock:
-            plan_times = [t for s in stats.values() for t in s.get("plan_times_us", [])]
-            metrics = score_scenario(rec, scn, seed, plan_times)
+            _start_all(fl, run, max_starting, deadline, startup_timeout_s, probe, note)
+            rec, lock, stats = _fly(fl, run, scn, seed, fleet, probe=probe, record=record, tap=tap, note=note)
+        metrics = _score(rec, lock, stats, scn, seed)
         metrics["processes"] = n_procs
         metrics["agents_per_process"] = agents_per_process
         metrics["topology"] = "router" if router else "mesh"
@@ -182,6 +136,118 @@ def launch(
         run.stop()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def _agent_configs(scn: Scenario, seed: int, fleet: str, agent_overrides: dict[str, Any] | None) -> list[AgentConfig]:
+    """Every agent's config for a launch: the scenario's, its network impairment, the overrides, no auto-takeoff."""
+    update = {"impair": network_impairment(scn), **(agent_overrides or {}), "auto_takeoff": False}
+    return [AgentConfig.model_validate({**c.model_dump(), **update}) for c in agent_configs(scn, seed, fleet=fleet)]
+
+
+def _plan_processes(
+    cfgs: list[AgentConfig],
+    logs: Path,
+    keys_dir: Path | str | None,
+    operator: str,
+    agents_per_process: int,
+    n_procs: int,
+    start_gap_s: float | None,
+    router: bool,
+) -> Launch:
+    """The launch's processes, none started yet: a free port each (and one for the router), logs in `logs`.
+
+    Plain TCP, or TLS with `keys_dir`; the start gap defaults to 20 ms per process in a mesh of more
+    than 20, none behind a router. Warns when a mesh has more than MESH_MAX_PROCESSES processes.
+    """
+    ports = free_ports(len(cfgs) + 1)  # distinct; the last one for the router
+    eps = [f"{'tls' if keys_dir else 'tcp'}/{SEED_HOST}:{p}" for p in ports]
+    run = Launch([LaunchedAgent(c, ep, logs / f"{c.id}.log") for c, ep in zip(cfgs, eps[:-1], strict=True)])
+    run.keys_dir, run.operator = (Path(keys_dir), operator) if keys_dir else (None, operator)
+    run.agents_per_process = agents_per_process
+    run.start_gap_s = start_gap_s if start_gap_s is not None else (0.02 if not router and n_procs > 20 else 0.0)
+    if router:
+        run.router, run.router_log = eps[-1], logs / "router.log"
+    elif n_procs > MESH_MAX_PROCESSES:
+        log.warning(
+            "%d processes in a peer mesh: on a 2-core machine 100 peers saturated it and collided"
+            " (benchmarks/scale.py); use --router beyond ~%d",
+            n_procs,
+            MESH_MAX_PROCESSES,
+        )
+    return run
+
+
+def _start_all(
+    fl: Fleet,
+    run: Launch,
+    max_starting: int,
+    deadline: float,
+    timeout_s: float,
+    probe: LaunchProbe | None,
+    note: Callable[[str, float, float], None],
+) -> None:
+    """Spawn the remaining processes in waves, then wait until every agent is a member, telling `probe` each stage."""
+    _start_in_waves(fl, run, max_starting, deadline, note)
+    if probe:
+        probe.started(run)
+    _wait_members(fl, run, len(run.agents), deadline, timeout_s, note)
+    if probe:
+        probe.joined(fl, run)
+
+
+def _fly(
+    fl: Fleet,
+    run: Launch,
+    scn: Scenario,
+    seed: int,
+    fleet: str,
+    *,
+    probe: LaunchProbe | None,
+    record: bool,
+    tap: Callable[[float, str, bytes | None], None] | None,
+    note: Callable[[str, float, float], None],
+) -> tuple[RunLog, threading.Lock, dict[str, dict[str, Any]]]:
+    """Take off every agent that joined, fly the scenario's events, then read the stats and close `fl`.
+
+    Returns the recording (its states only with `record`), the lock that guards it and every agent's
+    stats. The takeoff's time is the time base of the recording and of `tap`. Raises LaunchError when an
+    agent does not accept the takeoff.
+    """
+    rec = RunLog(agents=[a.cfg.id for a in run.agents])
+    lock = threading.Lock()
+    t0 = [time.monotonic()]
+
+    def on_state(msg: StateMsg) -> None:
+        with lock:
+            rec.add_state(time.monotonic() - t0[0], msg)
+
+    if record:
+        fl.subscribe(on_state)
+    t0[0] = time.monotonic()
+    if tap is not None:
+        from swarm.recording.tap import tap_fleet
+
+        tap_fleet(fl.session, fleet, lambda key, payload: tap(time.monotonic() - t0[0], key, payload))
+    res = fl.takeoff(z_m=scn.takeoff_z_m, wait_s=5.0)
+    if res.missing:
+        raise LaunchError(f"takeoff not accepted by {', '.join(res.missing)}")
+    if probe:
+        probe.flying(fl, run)
+    _drive(fl, scn, seed, fleet, rec, lock, t0[0], run, note)
+    if probe:
+        probe.finished(fl, run)
+    stats = fl.stats(timeout_s=2.0)
+    fl.close()
+    return rec, lock, stats
+
+
+def _score(
+    rec: RunLog, lock: threading.Lock, stats: dict[str, dict[str, Any]], scn: Scenario, seed: int
+) -> dict[str, Any]:
+    """The scenario's metrics of the recording, with every agent's planning times from its stats."""
+    with lock:
+        plan_times = [t for s in stats.values() for t in s.get("plan_times_us", [])]
+        return score_scenario(rec, scn, seed, plan_times)
 
 
 def throwaway_keys(keys_dir: Path, fleet: str, agent_ids: list[str]) -> Path:
@@ -225,6 +291,7 @@ def network_impairment(scn: Scenario) -> str:
 
 
 def _exit_on_signal(signum: int, _frame: object) -> None:
+    """A signal handler: exit with 128 + the signal's number (so that `finally` blocks run)."""
     raise SystemExit(128 + signum)
 
 
@@ -244,6 +311,7 @@ def _connect_when_up(run: Launch, fleet: str, deadline: float) -> Fleet:
 def _start_in_waves(
     fl: Fleet, run: Launch, max_starting: int, deadline: float, note: Callable[[str, float, float], None]
 ) -> None:
+    """Spawn processes while fewer than `max_starting` are starting, until every agent's process is spawned."""
     n, k = len(run.agents), run.agents_per_process
     started = run.started
     while started < n:
@@ -262,6 +330,7 @@ def _start_in_waves(
 def _wait_members(
     fl: Fleet, run: Launch, n: int, deadline: float, timeout_s: float, note: Callable[[str, float, float], None]
 ) -> None:
+    """Wait until `n` agents are members; LaunchError naming the missing ones at the deadline."""
     while True:
         run.check_alive("during start-up")
         members = fl.members(timeout_s=0.5)

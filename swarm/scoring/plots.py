@@ -10,6 +10,7 @@ and c marked (Fig. 13).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -17,6 +18,9 @@ from swarm.scenario.events import FormationRecord, PushRecord, TargetRecord
 from swarm.scoring.metrics import _pair_distances, own_goals
 from swarm.scoring.runlog import RunLog
 from swarm.wire.messages import CircleObstacleMsg
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
 
 
 def plot_run(rec: RunLog, path: str | Path, *, title: str, duration_s: float, dd_ij_m: float, c_m: float) -> Path:
@@ -30,6 +34,39 @@ def plot_run(rec: RunLog, path: str | Path, *, title: str, duration_s: float, dd
     n = len(rec.agents)
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 5.5), constrained_layout=True)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    targets = [e for e in rec.events if isinstance(e, TargetRecord) and e.agent is None]
+    _plot_trajectories(ax, rec, pos, ref, colours)
+    _plot_own_goals(ax, rec, pos, colours)
+    _plot_targets(ax, targets, tg, pos, duration_s)
+    _plot_formation_sites(ax, rec)
+    _plot_obstacles(ax, rec)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(alpha=0.3)
+    if ax.get_legend_handles_labels()[1]:
+        ax.legend(fontsize=7, loc="best")
+    ax.set_title(f"{title}: trajectories (x = targets)")
+
+    if n == 1:
+        _plot_axes_of_one(bx, rec, tg, pos, ref, targets, duration_s, colours)
+    elif n > 12:  # too many pairs to draw: the closest pair at each instant
+        _plot_closest_pair(bx, tg, pos, n, dd_ij_m, c_m)
+    else:
+        _plot_pair_distances(bx, rec, tg, pos, targets, dd_ij_m, c_m)
+    bx.set_xlabel("time [s]")
+    bx.grid(alpha=0.3)
+    bx.legend(fontsize=7, loc="best")
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def _plot_trajectories(ax: Axes, rec: RunLog, pos: np.ndarray, ref: np.ndarray, colours: list[str]) -> None:
+    """Each agent's path (solid), its PSO reference (dotted) and its first position (a dot), in its colour."""
+    n = len(rec.agents)
     for j, a in enumerate(rec.agents):
         col = colours[j % len(colours)]
         ax.plot(pos[:, j, 0], pos[:, j, 1], "-", color=col, lw=1.6, label=f"{a} real" if n <= 6 else None)
@@ -37,6 +74,10 @@ def plot_run(rec: RunLog, path: str | Path, *, title: str, duration_s: float, dd
         first = np.flatnonzero(~np.isnan(pos[:, j, 0]))
         if len(first):
             ax.plot(pos[first[0], j, 0], pos[first[0], j, 1], "o", color=col, ms=5)
+
+
+def _plot_own_goals(ax: Axes, rec: RunLog, pos: np.ndarray, colours: list[str]) -> None:
+    """With own goals (more than one distinct goal), each agent's goal (x) and the dashed line to it from its start."""
     goals = own_goals(rec)
     if len({(g[1], g[2]) for g in goals.values()}) > 1:  # own goals: each agent's, in its colour, and its line
         for j, a in enumerate(rec.agents):
@@ -47,7 +88,11 @@ def plot_run(rec: RunLog, path: str | Path, *, title: str, duration_s: float, dd
             col = colours[j % len(colours)]
             ax.plot([pos[first[0], j, 0], g[1]], [pos[first[0], j, 1], g[2]], "--", color=col, lw=0.5, alpha=0.5)
             ax.plot(g[1], g[2], "x", color=col, ms=6, mew=1.5)
-    targets = [e for e in rec.events if isinstance(e, TargetRecord) and e.agent is None]
+
+
+def _plot_targets(ax: Axes, targets: list[TargetRecord], tg: np.ndarray, pos: np.ndarray, duration_s: float) -> None:
+    """The fleet's targets (x, labelled T1, T2, ...) and, for 2 to 12 agents, the formation at the end of each phase."""
+    n = pos.shape[1]
     for i, e in enumerate(targets):
         ax.plot(e.x_m, e.y_m, "kx", ms=9, mew=2)
         ax.annotate(f"T{i + 1}", (e.x_m, e.y_m), textcoords="offset points", xytext=(6, 6))
@@ -60,10 +105,20 @@ def plot_run(rec: RunLog, path: str | Path, *, title: str, duration_s: float, dd
                 ring = p[np.argsort(ang)]
                 ax.fill(ring[:, 0], ring[:, 1], color="0.5", alpha=0.12, lw=0)
                 ax.plot(*np.vstack([ring, ring[:1]]).T, "-", color="0.35", lw=0.8)
+
+
+def _plot_formation_sites(ax: Axes, rec: RunLog) -> None:
+    """Each agent's site (+) of every formation event, except antipodes and random goals."""
     for e in rec.events:
         if isinstance(e, FormationRecord) and e.shape not in ("antipodes", "random"):  # each agent's site
             sites = np.array(list(e.sites.values()))
             ax.plot(sites[:, 0], sites[:, 1], "k+", ms=6, mew=1, label="formation sites")
+
+
+def _plot_obstacles(ax: Axes, rec: RunLog) -> None:
+    """Every obstacle ever added: a filled circle, or a wall as a thick line with round caps."""
+    import matplotlib.pyplot as plt
+
     for _t, _oid, obs in rec.obstacles:
         if obs is None:
             continue
@@ -80,54 +135,63 @@ def plot_run(rec: RunLog, path: str | Path, *, title: str, duration_s: float, dd
                 alpha=0.7,
                 solid_capstyle="round",
             )
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.grid(alpha=0.3)
-    if ax.get_legend_handles_labels()[1]:
-        ax.legend(fontsize=7, loc="best")
-    ax.set_title(f"{title}: trajectories (x = targets)")
 
-    if n == 1:
-        for k, name, col in ((0, "x", colours[0]), (1, "y", colours[1])):
-            bx.plot(tg, pos[:, 0, k], "-", color=col, label=f"{name} real")
-            bx.plot(tg, ref[:, 0, k], ":", color=col, label=f"{name} PSO")
-            tt = [0.0] + [e.t_s for e in targets] + [duration_s]
-            vals = [np.nan] + [e.x_m if k == 0 else e.y_m for e in targets]
-            bx.step(
-                tt[:-1] + [tt[-1]], vals + [vals[-1]], where="post", color=col, alpha=0.4, lw=3, label=f"{name} target"
-            )
-        for e in rec.events:
-            if isinstance(e, PushRecord):
-                bx.axvline(e.t_s, color="r", ls="--", lw=0.8)
-        bx.set_ylabel("position [m]")
-        bx.set_title("position per axis (red: pushes)")
-    elif n > 12:  # too many pairs to draw: the closest pair at each instant
-        d_k = (_pair_distances(pos[k : k + 1]) for k in range(len(tg)))
-        closest = np.array([np.nan if np.isnan(d).all() else np.nanmin(d) for d in d_k])
-        bx.plot(tg, closest, lw=1.2, label="closest pair")
-        bx.axhline(dd_ij_m, color="g", ls="--", label=f"dd_ij = {dd_ij_m:g} m")
-        bx.axhline(c_m, color="r", ls="--", label=f"c = {c_m:g} m")
-        bx.set_ylim(0, max(3.0, dd_ij_m * 1.5))
-        bx.set_ylabel("min pairwise distance [m]")
-        bx.set_title(f"closest pair among {n} agents")
-    else:
-        d = _pair_distances(pos)
-        iu, ju = np.triu_indices(n, 1)
-        for p in range(d.shape[1]):
-            bx.plot(tg, d[:, p], lw=1.0, label=f"{rec.agents[iu[p]]}-{rec.agents[ju[p]]}" if n <= 4 else None)
-        bx.axhline(dd_ij_m, color="g", ls="--", label=f"dd_ij = {dd_ij_m:g} m")
-        bx.axhline(c_m, color="r", ls="--", label=f"c = {c_m:g} m")
-        bx.set_ylim(0, max(6.0, dd_ij_m * 2))
-        bx.set_ylabel("pairwise distance [m]")
-        bx.set_title("distances between agents")
-        for e in targets:
-            bx.axvline(e["t_s"], color="k", ls=":", lw=0.8)
-    bx.set_xlabel("time [s]")
-    bx.grid(alpha=0.3)
-    bx.legend(fontsize=7, loc="best")
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+
+def _plot_axes_of_one(
+    bx: Axes,
+    rec: RunLog,
+    tg: np.ndarray,
+    pos: np.ndarray,
+    ref: np.ndarray,
+    targets: list[TargetRecord],
+    duration_s: float,
+    colours: list[str],
+) -> None:
+    """One agent: x and y against time, real, PSO reference and target (a step), pushes as red lines."""
+    for k, name, col in ((0, "x", colours[0]), (1, "y", colours[1])):
+        bx.plot(tg, pos[:, 0, k], "-", color=col, label=f"{name} real")
+        bx.plot(tg, ref[:, 0, k], ":", color=col, label=f"{name} PSO")
+        tt = [0.0] + [e.t_s for e in targets] + [duration_s]
+        vals = [np.nan] + [e.x_m if k == 0 else e.y_m for e in targets]
+        bx.step(tt[:-1] + [tt[-1]], vals + [vals[-1]], where="post", color=col, alpha=0.4, lw=3, label=f"{name} target")
+    for e in rec.events:
+        if isinstance(e, PushRecord):
+            bx.axvline(e.t_s, color="r", ls="--", lw=0.8)
+    bx.set_ylabel("position [m]")
+    bx.set_title("position per axis (red: pushes)")
+
+
+def _plot_closest_pair(bx: Axes, tg: np.ndarray, pos: np.ndarray, n: int, dd_ij_m: float, c_m: float) -> None:
+    """More than 12 agents: the distance of the closest pair against time, with dd_ij and c marked."""
+    d_k = (_pair_distances(pos[k : k + 1]) for k in range(len(tg)))
+    closest = np.array([np.nan if np.isnan(d).all() else np.nanmin(d) for d in d_k])
+    bx.plot(tg, closest, lw=1.2, label="closest pair")
+    bx.axhline(dd_ij_m, color="g", ls="--", label=f"dd_ij = {dd_ij_m:g} m")
+    bx.axhline(c_m, color="r", ls="--", label=f"c = {c_m:g} m")
+    bx.set_ylim(0, max(3.0, dd_ij_m * 1.5))
+    bx.set_ylabel("min pairwise distance [m]")
+    bx.set_title(f"closest pair among {n} agents")
+
+
+def _plot_pair_distances(
+    bx: Axes,
+    rec: RunLog,
+    tg: np.ndarray,
+    pos: np.ndarray,
+    targets: list[TargetRecord],
+    dd_ij_m: float,
+    c_m: float,
+) -> None:
+    """2 to 12 agents: every pairwise distance against time, dd_ij and c marked, each target's time dotted."""
+    n = len(rec.agents)
+    d = _pair_distances(pos)
+    iu, ju = np.triu_indices(n, 1)
+    for p in range(d.shape[1]):
+        bx.plot(tg, d[:, p], lw=1.0, label=f"{rec.agents[iu[p]]}-{rec.agents[ju[p]]}" if n <= 4 else None)
+    bx.axhline(dd_ij_m, color="g", ls="--", label=f"dd_ij = {dd_ij_m:g} m")
+    bx.axhline(c_m, color="r", ls="--", label=f"c = {c_m:g} m")
+    bx.set_ylim(0, max(6.0, dd_ij_m * 2))
+    bx.set_ylabel("pairwise distance [m]")
+    bx.set_title("distances between agents")
+    for e in targets:
+        bx.axvline(e["t_s"], color="k", ls=":", lw=0.8)

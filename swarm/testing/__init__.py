@@ -4,9 +4,10 @@ How the pieces fit:
   plugin    the pytest plugin (entry point `swarm`): fixtures `swarm_fleet` and `swarm_sim`, the log
             tails of a failing test's agents attached to its report
   harness   SwarmFleet: agent processes on free loopback ports, each in its own process group, a
-            connected `swarm.Fleet` client, waits with deadlines, kill / freeze / restart, cleanup
+            connected `swarm.Fleet` client, waits with deadlines, cleanup
+  control   kill / freeze / thaw / stop / restart one agent (AgentControl, a base of SwarmFleet)
   agent     one agent process: default start positions, config file, numba warm-up, its record
-  processes every process a fleet started, with its log, and the teardown that stops them all
+  process_set every process a fleet started, with its log, and the teardown that stops them all
   wait      wait_until: poll with a deadline, fail naming what was awaited and what was seen
   sim       run_sim: a scenario flown lockstep in-process, as `swarm sim` does
 

@@ -11,13 +11,13 @@ Stopping is by pid and process group only, never by name: `close()` sends SIGTER
 once (SIGCONT too, so that a frozen agent can handle it), waits one shared grace period and
 SIGKILLs what is left (`swarm.testing.process_set` keeps every process and its log). The library
 does not import `agents`: agents are separate processes. What concerns one agent process alone
-(start positions, config file, numba warm-up, its record) is in `swarm.testing.agent`.
+(start positions, config file, numba warm-up, its record) is in `swarm.testing.agent`; what a test does
+to one agent (kill, freeze, thaw, stop, restart) is `swarm.testing.control`, a base class of `SwarmFleet`.
 """
 
 from __future__ import annotations
 
 import logging
-import signal
 import subprocess
 import sys
 import time
@@ -28,8 +28,9 @@ from typing import Any, TypeVar
 
 from swarm.bus.zenoh_config import SEED_HOST, free_port
 from swarm.client.fleet import Fleet, FleetError
-from swarm.run.process_groups import signal_group, wait_or_kill
+from swarm.run.process_groups import signal_group, wait_or_kill  # noqa: F401 (importable from here, as before)
 from swarm.testing.agent import LOG_TAIL_LINES, AgentProcess, config_toml, log_tail, safe_spread, warm_numba_cache
+from swarm.testing.control import READY_TIMEOUT_S, AgentControl
 from swarm.testing.process_set import ProcessSet
 from swarm.testing.wait import WaitTimeout, arrival_error_m, state_line, wait_until
 from swarm.wire.messages import StateMsg
@@ -41,10 +42,9 @@ log = logging.getLogger(__name__)
 # A client that sees no member for this long while it waits for agents opens a new session: at a mass
 # start behind a router a client session may miss every token for good (Zenoh "Unknown interest").
 REATTACH_S = 20.0
-READY_TIMEOUT_S = 60.0  # generous: a busy CI machine (a 3-agent start took over 30 s at load 30 on 2 cores)
 
 
-class SwarmFleet:
+class SwarmFleet(AgentControl):
     """Agent processes of one test fleet, a connected client, and the waits a test needs.
 
     Attributes:
@@ -372,62 +372,3 @@ class SwarmFleet:
             return st if all(arrival_error_m(st[a]) <= tol_m for a in want) else None
 
         return self.wait_until(arrived, timeout_s, f"{sorted(want)} to arrive within {tol_m:g} m")
-
-    # -- one agent -----------------------------------------------------------------------------
-    def kill(self, agent_id: str) -> None:
-        """SIGKILL the agent's process group and reap it: no goodbye, its token expires with its lease."""
-        self._losing(agent_id)
-        a = self.agent(agent_id)
-        signal_group(a.proc, signal.SIGKILL)
-        a.proc.wait()
-
-    def freeze(self, agent_id: str) -> None:
-        """SIGSTOP the agent's process group: it stops publishing and answering, its sockets stay open."""
-        self._losing(agent_id)
-        signal_group(self.agent(agent_id).proc, signal.SIGSTOP)
-        self._frozen.add(agent_id)
-
-    def thaw(self, agent_id: str) -> None:
-        """SIGCONT a frozen agent."""
-        signal_group(self.agent(agent_id).proc, signal.SIGCONT)
-        self._frozen.discard(agent_id)
-
-    def stop(self, agent_id: str, timeout_s: float = 5.0) -> int:
-        """SIGTERM the agent and wait for its clean exit; returns its exit code.
-
-        Raises WaitTimeout (with its log) if it did not exit within `timeout_s` (it is then SIGKILLed).
-        """
-        a = self.agent(agent_id)
-        if a.returncode is not None:
-            return a.returncode
-        self._losing(agent_id)
-        signal_group(a.proc, signal.SIGTERM)
-        signal_group(a.proc, signal.SIGCONT)  # a frozen agent must run to handle it
-        self._frozen.discard(agent_id)
-        if wait_or_kill(a.proc, timeout_s):
-            raise WaitTimeout(
-                f"{agent_id} did not exit within {timeout_s:g} s of SIGTERM (killed):\n{log_tail(a.log_path)}"
-            )
-        return a.proc.returncode
-
-    def restart(
-        self, agent_id: str, timeout_s: float = READY_TIMEOUT_S, *, at_m: tuple[float, float] | None = None
-    ) -> AgentProcess:
-        """Start the agent again with the same options; returns the new process.
-
-        Its simulated vehicle starts landed where the agent first started, or at `at_m` (x, y) [m]:
-        the vehicle of a process that died does not move back to its start, so a test that kills an
-        agent in flight passes where its last state was. Stops it first if it runs (SIGTERM), waits
-        until its token is gone, then waits until the new process is a member and flying
-        (WaitTimeout if not within `timeout_s`).
-        """
-        old = self.agent(agent_id)
-        if old.returncode is None:
-            self.stop(agent_id)
-        self.wait_until(lambda: agent_id not in self.members(), timeout_s, f"{agent_id}'s old token to go")
-        x0, y0 = at_m if at_m is not None else (old.x0_m, old.y0_m)
-        a = self.start(agent_id, x0, y0, old.args, env=old.env, wait=False)
-        a.x0_m, a.y0_m = old.x0_m, old.y0_m  # where it first started stays its start
-        self.wait_ready([agent_id], timeout_s)
-        return a
-

@@ -224,7 +224,7 @@ def test_bad_payloads_on_every_key_are_counted_and_the_fleet_keeps_flying(
     bad = [
         b"\xc1garbage",
         msgpack.packb({**good, "x_m": float("nan")}),
-        msgpack.packb({**good, "zz": 1}),
+        msgpack.packb({**good, "radius_m": "1"}),  # a known field of the wrong type (an unknown one is ignored)
         msgpack.packb({**good, "x_m": 1e9}),
         b"\x00" * 5000,
         msgpack.packb([1, 2]),
