@@ -28,7 +28,7 @@ _DEFAULT_GAINS = ControlGains()
 
 
 @njit(cache=True)
-def _advance(
+def advance(
     x: np.ndarray,  # (13,) in place
     ref_pos_w: np.ndarray,  # (3,)
     yaw_ref: float,
@@ -67,7 +67,7 @@ def simulate(
     u_out: np.ndarray,  # (4,) float64, receives the input of the last step
 ) -> None:
     """Advance one vehicle ``n_steps`` control + RK4 + ground steps of ``dt_s``, in place. No checks."""
-    _advance(x, ref_pos_w, yaw_ref, motors_on, n_steps, gains_arr, params_arr, dt_s, u_out)
+    advance(x, ref_pos_w, yaw_ref, motors_on, n_steps, gains_arr, params_arr, dt_s, u_out)
 
 
 @njit(cache=True)
@@ -107,7 +107,7 @@ def step_many(
             raise ValueError("yaw_refs must be finite")
     u = np.empty(4)
     for i in range(n):
-        _advance(X[i], refs[i], yaw[i], motors_on[i], n_steps, gains_arr, params_arr, dt_s, u)
+        advance(X[i], refs[i], yaw[i], motors_on[i], n_steps, gains_arr, params_arr, dt_s, u)
 
 
 def _vec3(value: Vec3, name: str) -> np.ndarray:
@@ -152,15 +152,26 @@ class Quadrotor:
         self._g = gains.as_array()  # (N_GAINS,)
         self._u = np.zeros(4)  # (4,) input of the last step
         self._x = make_state()  # (13,)
-        self._yaw_ref = 0.0
+        self._yaw = np.zeros(1)  # (1,) the held heading reference, rad
         self._t_s = 0.0
+
+    def attach(self, state: np.ndarray, yaw: np.ndarray, last_input: np.ndarray) -> None:
+        """Keep the vehicle's state in `state` (13,), its heading in `yaw` (1,) and its input in `last_input` (4,).
+
+        The arrays are rows of a batch's (agents.batch.CoreBatch steps them in one compiled call); what
+        the vehicle holds now is copied in, and from then on the vehicle and the batch see one state.
+        """
+        state[:] = self._x
+        yaw[:] = self._yaw
+        last_input[:] = self._u
+        self._x, self._yaw, self._u = state, yaw, last_input
 
     def reset(self, pos_w: Vec3 = (0.0, 0.0, 0.0), vel_w: Vec3 = (0.0, 0.0, 0.0), yaw_rad: float = 0.0) -> None:
         """Put the vehicle at ``pos_w`` (m) with ``vel_w`` (m/s), level, heading ``yaw_rad`` (held); t = 0."""
         if not np.isfinite(yaw_rad):
             raise ValueError(f"yaw_rad must be finite, got {yaw_rad!r}")
-        self._x = make_state(_vec3(pos_w, "pos_w"), _vec3(vel_w, "vel_w"), float(yaw_rad))
-        self._yaw_ref = float(yaw_rad)
+        self._x[:] = make_state(_vec3(pos_w, "pos_w"), _vec3(vel_w, "vel_w"), float(yaw_rad))
+        self._yaw[0] = float(yaw_rad)
         self._u[:] = 0.0
         self._t_s = 0.0
 
@@ -172,7 +183,7 @@ class Quadrotor:
         """
         ref = _vec3(ref_pos_w, "ref_pos_w")
         n = _n_steps(duration_s, self.dt_s)
-        simulate(self._x, ref, self._yaw_ref, bool(motors_on), n, self._g, self._p, self.dt_s, self._u)
+        simulate(self._x, ref, float(self._yaw[0]), bool(motors_on), n, self._g, self._p, self.dt_s, self._u)
         self._t_s += n * self.dt_s
 
     def push(self, dpos_m: Vec3 = (0.0, 0.0, 0.0), dvel_mps: Vec3 = (0.0, 0.0, 0.0)) -> None:
@@ -215,7 +226,7 @@ class Quadrotor:
     @property
     def yaw_ref_rad(self) -> float:
         """Held heading reference, rad."""
-        return self._yaw_ref
+        return float(self._yaw[0])
 
     @property
     def t_s(self) -> float:
