@@ -67,7 +67,7 @@ class AgentConfig(BaseModel):
         "(lowest latency), or drained once per tick (fewest wake-ups)",
     )
     state_express: bool = Field(
-        True, description="publish states express (lowest latency, docs/contract.md 2); false lets Zenoh batch"
+        True, description="publish states express (lowest latency, docs/contract.md, \"Keys\"); false lets Zenoh batch"
     )
     align_ticks: bool = Field(
         False,

@@ -1,9 +1,9 @@
 """A fleet client with plain zenoh-python and msgpack, no `swarm` import: the wire contract is all it needs.
 
-It uses the key space of docs/contract.md: a liveliness get on `swarm/<fleet>/alive/*` (the members),
-a get on `swarm/<fleet>/state/**` (each agent's state, a msgpack map: section 3), and a target command
-map put on `swarm/<fleet>/cmd/target` with the command QoS (section 4), from a client session with
-multicast scouting off. Start a fleet first (as below, or `swarm launch`: examples/README.md), then run it:
+It uses the keys and QoS of docs/contract.md, "Keys": a liveliness get on `swarm/<fleet>/alive/*` (the
+members), a get on `swarm/<fleet>/state/**` (each agent's state, a msgpack map: "State"), and a target
+command map ("Commands") put on `swarm/<fleet>/cmd/target` with the command QoS, from a client session
+with multicast scouting off. Start a fleet first (as below, or `swarm launch`), then run it:
 
     swarm agent --id uav0 --x0 -1.5 & swarm agent --id uav1 --x0 1.5 & swarm agent --id uav2 --y0 2 &
     python examples/raw_zenoh_client.py --x 0.5 --y -0.5 [--fleet demo] [--connect tcp/127.0.0.1:7450]
@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--y", type=float, default=0.0, help="target y [m]")
     ap.add_argument("--radius", type=float, default=None, help="dd_ip [m] (default: the agents' own)")
     args = ap.parse_args(argv)
-    if not re.fullmatch(r"[a-z0-9][a-z0-9_-]{0,31}", args.fleet):  # contract section 1: no key characters
+    if not re.fullmatch(r"[a-z0-9][a-z0-9_-]{0,31}", args.fleet):  # docs/contract.md, "Names": no key characters
         ap.error(f"bad fleet name {args.fleet!r}")
     prefix = f"swarm/{args.fleet}"
     endpoints = args.connect or SEEDS

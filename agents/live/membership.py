@@ -1,7 +1,7 @@
 """Membership reconciliation: when to re-read liveliness, and which members that re-read adds.
 
 A liveliness subscriber can miss tokens after a mass start, so an agent re-reads the members now
-and then with a liveliness get (docs/contract.md section 2). This module is the pure part of it:
+and then with a liveliness get (docs/contract.md, "Keys"). This module is the pure part of it:
 no I/O and no clock of its own. The runtime tells it the time, the names a get returned and the
 departures it saw, and it says when the next get is due and which members the subscriber missed.
 

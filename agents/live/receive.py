@@ -1,7 +1,7 @@
 """The receive path of states: decode once, count, refuse what is bad, hand the rest to the core.
 
 A state sample arrives on the bus's callback thread (or, with tick delivery, on the loop's). It is
-validated where it arrives (docs/contract.md section 3); a bad one is counted and refused, never
+validated where it arrives (docs/contract.md, "State" and "Bad input"); a bad one is counted and refused, never
 raised into the bus's thread. A good one goes to the neighbour table, which has its own lock, or,
 when the agent emulates a bad network (`agents.impair`), to the impairment queue the loop drains
 when its emulated arrival is due. Our own id heard from another session (a stranger) is not

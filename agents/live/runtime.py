@@ -134,7 +134,7 @@ class AgentRuntime:
         """Subscribe to the states of the 3 x 3 cells around `cell` (new cells first, then drop the old).
 
         With cell_m >= range_m every neighbour within range is in one of them, so the inbound rate
-        follows the local density, not the fleet's size (docs/contract.md section 2).
+        follows the local density, not the fleet's size (docs/contract.md, "Keys").
         """
         wanted = _cells_around(cell)
         for c in wanted - self._state_subs.keys():

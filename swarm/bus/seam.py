@@ -31,7 +31,7 @@ OnSample = Callable[[Sample], None]  # a subscription's callback
 
 @dataclass(frozen=True)
 class QoS:
-    """How a put travels (the contract's QoS, section 2).
+    """How a put travels (the QoS table of docs/contract.md, "Keys").
 
     Attributes:
         block: wait for room when congested (commands) instead of dropping (states).

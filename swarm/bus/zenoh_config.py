@@ -1,6 +1,6 @@
 """Zenoh sessions for agents and operator tools: configuration, opening, and the default discovery.
 
-Default discovery on one host sends nothing off the machine (docs/contract.md section 7): agents listen on
+Default discovery on one host sends nothing off the machine (docs/contract.md, "Command line"): agents listen on
 ``tcp/127.0.0.1`` ports of a fixed seed range and connect to that range; gossip spreads the other
 locators; multicast scouting stays off unless asked for (`multicast=True`, LAN use). Operator tools
 open a *client* session to the given endpoints (or the seed range): a client attached to any one

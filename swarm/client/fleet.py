@@ -5,7 +5,7 @@
         result = fleet.set_target(1.0, 2.0)        # blocks until every member accepted, or wait_s
         if result.missing: print("did not accept:", result.missing)
 
-Commands are put with BLOCK and INTERACTIVE_HIGH (docs/contract.md section 2) and a fresh `cmd_id`, so a
+Commands are put with BLOCK and INTERACTIVE_HIGH (docs/contract.md, "Keys") and a fresh `cmd_id`, so a
 retry is harmless. Acceptance is read from the agents' states (`cmd_id`), as every tool must.
 """
 

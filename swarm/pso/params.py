@@ -1,9 +1,9 @@
 """Planner parameters: Table 1 of Belkadi et al. (2017) plus the PSO's own settings.
 
 A frozen, validated pydantic model, because the values come from scenario files and the command line
-(docs/contract.md section 8) and a bad one must fail loudly where it is read, not deep in a kernel. The
-kernels never see the model: ``as_array()`` packs the scalars, once, into the float64 vector whose
-layout ``swarm.pso.kernels`` defines (``P_*`` constants).
+(docs/contract.md, "Scenarios" and "Command line") and a bad one must fail loudly where it is read,
+not deep in a kernel. The kernels never see the model: ``as_array()`` packs the scalars, once, into
+the float64 vector whose layout ``swarm.pso.kernels`` defines (``P_*`` constants).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ def default_radius_m(n_agents: int) -> float:
 
 
 class PlannerParams(BaseModel):
-    """Settings of one agent's planner; fields named as the Table 1 keys (docs/contract.md section 8).
+    """Settings of one agent's planner; fields named as the Table 1 keys (docs/contract.md, "PlannerParams").
 
     PSO settings: Clerc-Kennedy constriction (chi = 0.7298 with phi = 4.1, i.e. w = 0.7298 and
     c1 = c2 = chi * 2.05 = 1.49618), global-best topology, positions clipped to the box.

@@ -1,7 +1,7 @@
 """Python face of the PSO planner: the public ``plan``/``cost`` calls and the agent's ``PsoPlanner``.
 
 Two entry points because they have two kinds of caller. ``plan`` and ``cost`` are the public API
-(docs/contract.md section 10): they accept lists or arrays, validate everything and raise ``ValueError``
+(docs/contract.md, "Planning"): they accept lists or arrays, validate everything and raise ``ValueError``
 naming the argument, and are stateless. ``PsoPlanner`` is the agent's hot path: its inputs were
 validated where they arrived from the network (validate once, at the wire: docs/design.md), so it skips validation, owns
 its random stream, its warm start and its scratch buffers, and calls the kernel directly.
@@ -277,7 +277,7 @@ class PsoPlanner:
         """h* (2,) and L_i(h*); filters by range as ``plan`` does; warm-started when ``params.warm_start``.
 
         ``dd_ip_m`` overrides ``params.dd_ip_m`` for this and later calls (a target command may carry
-        its own radius, docs/contract.md section 4). ``sep`` says, per neighbour, whether it shares this
+        its own radius, docs/contract.md, "Commands"). ``sep`` says, per neighbour, whether it shares this
         agent's goal (0.0: the paper's formation term) or not (> 0: only a one-sided separation term of
         that weight, and the passing-side preference); None: every neighbour shares it. ``pass_gain``
         overrides ``params.pass_gain`` for this and later calls (the agent raises it while it makes no

@@ -282,7 +282,7 @@ def _add_command_event(rec: RunLog, t_s: float, key: str, payload: bytes) -> Non
         rec.add_record(LandRecord(t_s=t_s, agent=agent))
 
 
-# Old names, still importing (docs/contract.md, "Python API"): a run in memory is a RunLog now, and a
+# Old names, still importing (docs/contract.md, "Python API"): a run in memory is a RunLog, and a
 # sample of a file a RecordedSample, apart from the bus's Sample.
 to_recording = to_runlog
 Sample = RecordedSample

@@ -9,7 +9,7 @@ A new kind is one scenario model with those two methods, added to `Event`, and t
 writes, added to `EventRecord` (tests/unit/test_events.py checks that every kind has both).
 
 A record is a frozen pydantic model whose fields are the JSON object of the /swarm/events channel
-(docs/contract.md section 11.9): `to_json()` writes it, `parse_record()` validates one read back.
+(docs/contract.md, "Recordings"): `to_json()` writes it, `parse_record()` validates one read back.
 It can be read like that object as well (`ev["kind"]`, `ev.get("agent")`).
 """
 

@@ -1,4 +1,4 @@
-"""Where a scenario's agents start, and where a formation puts them (docs/contract.md section 8).
+"""Where a scenario's agents start, and where a formation puts them (docs/contract.md, "Scenarios").
 
 A scenario lists its agents one by one or places `count` of them on a grid, on a circle or at random
 (seeded, at least `min_spacing_m` apart). A formation event gives each agent a site: a hexagonal

@@ -1,4 +1,4 @@
-"""Scenario files (docs/contract.md section 8): fleet parameters, agents, timed events, duration.
+"""Scenario files (docs/contract.md, "Scenarios"): fleet parameters, agents, timed events, duration.
 
 A scenario is read whole and validated before anything runs; an error names the file, the field
 and the reason. The same file drives `swarm sim` (lockstep, one process) and `swarm launch` (one
@@ -24,12 +24,12 @@ process per agent), so both produce comparable metrics.
     x_m = 1.0
     y_m = 2.0
 
-A `formation` event (an extension of the contract, for large fleets) gives every agent its own target:
-the sites of a hexagonal lattice of pitch `pitch_m` (default dd_ij_m) centred on `centre_m` (default
-the centroid of the start positions, so that the flight stays local as the fleet grows), agent i
-taking site i (row-major, as many columns as the start grid). With range_m < pitch * sqrt(3) every
-neighbour in range sits at exactly dd_ij in the formation, so it is a zero of the paper's cost, and
-the neighbourhood stays local whatever the fleet's size.
+A `formation` event (for large fleets) gives every agent its own target: the sites of a hexagonal
+lattice of pitch `pitch_m` (default dd_ij_m) centred on `centre_m` (default the centroid of the
+start positions, so that the flight stays local as the fleet grows), agent i taking site i
+(row-major, as many columns as the start grid). With range_m < pitch * sqrt(3) every neighbour in
+range sits at exactly dd_ij in the formation, so it is a zero of the paper's cost, and the
+neighbourhood stays local whatever the fleet's size.
 
 `shape = "ring"` puts the sites on a circle instead, `pitch_m` apart along their chords (radius
 pitch / (2 sin(pi / N))), the agents taking them in the order of their bearings from the centre.

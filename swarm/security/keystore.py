@@ -1,6 +1,6 @@
 """A fleet's keys directory: its CA, one certificate per identity and the roster of names and roles.
 
-Layout (part of the contract: any Zenoh client can use a certificate from it)::
+Layout (part of the contract, docs/contract.md, "Security"; any Zenoh client can use a certificate from it)::
 
     DIR/ca.pem          the fleet CA's certificate (every node trusts it, and only it)
     DIR/ca.key          the CA's private key (mode 0600; needed only to add identities)

@@ -19,7 +19,7 @@ class SimResult:
     """What a lockstep run produced.
 
     Attributes:
-        metrics: the run's metrics, as `swarm sim --json` prints them (docs/contract.md section 9).
+        metrics: the run's metrics, as `swarm sim --json` prints them (docs/contract.md, "Metrics").
         runlog: every state the agents published and every event sent, on the simulated clock
             (`recording` is its old name, still read).
         scenario: the scenario flown (after `agents` was applied).
@@ -73,7 +73,7 @@ def run_sim(
             is replaced by the scenario's name. None writes nothing.
 
     Returns:
-        The metrics (with the wall-clock plan times, as `swarm sim --json` prints them) and the recording.
+        The metrics (with the wall-clock plan times, as `swarm sim --json` prints them) and the run log.
 
     Raises:
         ValueError: a bad scenario, naming the field.

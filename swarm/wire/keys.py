@@ -1,4 +1,4 @@
-"""The only place where key expressions of the fleet are built and parsed (docs/contract.md sections 1-2).
+"""The only place where key expressions of the fleet are built and parsed (docs/contract.md, "Names" and "Keys").
 
 Every key lives under ``swarm/<fleet>/`` so that one ACL rule and one subscription cover a fleet.
 Names are validated here, before they can reach a key: the Zenoh key-expression characters
@@ -95,7 +95,7 @@ def obstacle_selector(fleet: str) -> str:
 
 
 def stats_key(fleet: str, agent_id: str) -> str:
-    """An agent's planner and loop statistics (a queryable; an extension of the contract, section 2)."""
+    """An agent's planner and loop statistics (a queryable: docs/contract.md, "Keys" and "Stats reply")."""
     return f"{fleet_prefix(fleet)}/agent/{check_name(agent_id, 'agent id')}/stats"
 
 

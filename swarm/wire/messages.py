@@ -260,7 +260,7 @@ MAX_STATS_PAYLOAD_B = 1 << 20
 
 
 class BadMessage(ValueError):
-    """A payload the contract refuses (section 6). The message is short and safe to log."""
+    """A payload the contract refuses (docs/contract.md, "Bad input"). The message is short and safe to log."""
 
 
 def encode_state(msg: StateMsg) -> bytes:

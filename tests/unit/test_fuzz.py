@@ -1,7 +1,7 @@
 """Property tests: every decoder and every agent input handler, with arbitrary keys, bytes and values.
 
 No exception escapes a handler, a refused input is counted, and the agent's own state stays valid
-(it still encodes into a state its peers decode). docs/contract.md section 6.
+(it still encodes into a state its peers decode). docs/contract.md, "Bad input".
 """
 
 from __future__ import annotations

@@ -1,4 +1,7 @@
-"""Keys, messages and the agent's handling of bad input (docs/contract.md sections 1-6), without a network."""
+"""Keys, messages and the agent's handling of bad input, without a network.
+
+docs/contract.md, "Names", "Keys", "Messages", "Commands", "Obstacles" and "Bad input".
+"""
 
 from __future__ import annotations
 
