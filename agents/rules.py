@@ -12,22 +12,26 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from agents.goals import (
-    ARRIVE_TOL_M,
-    BLOCKED_S,
-    MAX_PREDICT_S,
-    PROGRESS_M,
-    SAME_GOAL_TOL_M,
-    STALL_GROWTH_PER_S,
-    STALL_MAX_FACTOR,
-    STALL_S,
-    YIELD_MARGIN_M,
-    YIELD_NEAR_M,
-    YIELD_WEIGHT,
-)
-from agents.uncertainty import AIRBORNE_Z_M, EVICT_MARGIN_M, EVICT_STEP, NEAREST_M
 from swarm.pso.kernels import apart_points, apart_step
 from swarm.world.obstacle_kernels import min_clearance
+
+# own goals among others (agents.goals)
+SAME_GOAL_TOL_M = 1e-3  # two states with targets and radii this close share a goal (the formation term applies)
+ARRIVE_TOL_M = 0.1  # "arrived": within this of the own target (of the circle of radius dd_ip around it)
+PROGRESS_M = 0.1  # "blocked": the best distance to the target has not shrunk by this ...
+BLOCKED_S = 15.0  # ... for this long
+STALL_S = 2.0  # without progress for this long, the passing preference grows ...
+STALL_GROWTH_PER_S = 1.0  # ... by this many times params.pass_gain per further second ...
+STALL_MAX_FACTOR = 10.0  # ... up to this factor, and falls back as soon as the agent progresses again
+YIELD_MARGIN_M = 1.0  # a neighbour with this much farther to go to its own target has the right of way:
+YIELD_WEIGHT = 5.0  # the one-sided term towards it weighs this much, above the target term's rho,
+YIELD_NEAR_M = 2.0  # when this agent is within this of its own target (far from it, it passes instead)
+MAX_PREDICT_S = 0.5  # a neighbour with another goal is extrapolated along its velocity at most this far
+# uncertain neighbours and the guard (agents.uncertainty)
+AIRBORNE_Z_M = 0.2  # a peer at least this high is in the air: no takeoff under it
+EVICT_STEP = 0.5  # an agent above a peer on the ground steps away by this fraction of h_max per plan,
+EVICT_MARGIN_M = 0.05  # ... down to c + this from the others
+NEAREST_M = 0.05  # a disk that covers the agent itself is planned this far from it, on the neighbour's side
 
 # goal status codes (messages.GoalStatus, in this order)
 G_NONE, G_GOING, G_ARRIVED, G_BLOCKED, G_UNREACHABLE = 0, 1, 2, 3, 4
@@ -134,6 +138,27 @@ def uncertainty_m(age_s: float, speed_mps: float, accel_mps2: float) -> float:
 
 
 @njit(cache=True, nogil=True)
+def nearest_possible(ox: float, oy: float, nx: float, ny: float, r_m: float) -> tuple[float, float]:
+    """The point of the disk (centre (nx, ny), radius r_m > 0) nearest to (ox, oy) (``uncertainty.nearest_possible``).
+
+    A disk that covers (ox, oy) gives the point NEAREST_M from it towards the centre (or along +x when
+    the centre is the agent's own position).
+    """
+    rx = nx - ox
+    ry = ny - oy
+    d = np.hypot(rx, ry)
+    if d > 1e-9:
+        dm = max(d, 1e-9)
+        ux = rx / dm
+        uy = ry / dm
+    else:
+        ux = 1.0
+        uy = 0.0
+    keep = min(max(d - r_m, NEAREST_M), d)
+    return ox + ux * keep, oy + uy * keep
+
+
+@njit(cache=True, nogil=True)
 def speed_factor(r_max_m: float, slow_m: float, hold_m: float) -> float:
     """The step factor for the largest uncertainty in range: 1 up to `slow_m`, 0 from `hold_m`, linear between."""
     if r_max_m <= slow_m:
@@ -171,20 +196,8 @@ def guard_uncertain(
     r_near = 0.0
     for j in range(q):
         r = uncertainty_m(age[j], speed_mps, accel_mps2)
-        if r > 0.0:  # nearest_possible: the disk's point nearest to the agent
-            rx = nbr[j, 0] - ox
-            ry = nbr[j, 1] - oy
-            d = np.hypot(rx, ry)
-            if d > 1e-9:
-                dm = max(d, 1e-9)
-                ux = rx / dm
-                uy = ry / dm
-            else:
-                ux = 1.0
-                uy = 0.0
-            keep = min(max(d - r, NEAREST_M), d)
-            nbr[j, 0] = ox + ux * keep
-            nbr[j, 1] = oy + uy * keep
+        if r > 0.0:
+            nbr[j, 0], nbr[j, 1] = nearest_possible(ox, oy, nbr[j, 0], nbr[j, 1], r)
         if np.hypot(nbr[j, 0] - ox, nbr[j, 1] - oy) < guard_m:
             r_near = max(r_near, r)
         r_all = max(r_all, r)

@@ -426,7 +426,7 @@ def tick_agent(
         ref = fs[i, F_REF : F_REF + 3]
         if not (math.isfinite(ref[0]) and math.isfinite(ref[1]) and math.isfinite(ref[2])):
             return E_REF
-        advance(xs[i], ref, yaw[i], mode != M_LANDED, n_steps, gains, qp, sim_dt_s, u[i])
+        advance(xs[i], ref, yaw[i, 0], mode != M_LANDED, n_steps, gains, qp, sim_dt_s, u[i])
     x, y, z = xs[i, 0], xs[i, 1], xs[i, 2]
     fs[i, F_POS] = x
     fs[i, F_POS + 1] = y

@@ -19,7 +19,8 @@ may trade a little intrusion on one neighbour for less on others. So the planned
 apart (``keep_apart``): it never ends within the guard of where a neighbour could be at that time, and
 a step that starts within it does not get closer.
 
-Pure functions of arrays: no clock, no I/O.
+Pure functions of arrays: no clock, no I/O. Their one implementation is the compiled kernels of
+`agents.rules` (which the batch of agents runs); these are their NumPy face.
 """
 
 from __future__ import annotations
@@ -28,22 +29,14 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from agents.goals import MAX_PREDICT_S
-from swarm.pso.kernels import apart_points as _apart_points
-from swarm.pso.kernels import apart_step as _apart_step
+from agents import rules
+from agents.rules import AIRBORNE_Z_M, EVICT_MARGIN_M, EVICT_STEP, NEAREST_M  # noqa: F401  (the rules' constants)
 
 if TYPE_CHECKING:
     from agents.config import AgentConfig
     from swarm.pso.params import PlannerParams
     from swarm.wire.messages import HealthMsg
     from swarm.world.neighbourhood import PeerView
-
-AIRBORNE_Z_M = 0.2  # a peer at least this high is in the air: no takeoff under it (``AgentCore._clear_to_climb``)
-# An agent above a peer on the ground steps away from it by this fraction of h_max per plan, down to
-# c + EVICT_MARGIN_M from the others (``keep_apart``; docs/network.md, "Nothing lost on restart").
-EVICT_STEP = 0.5
-EVICT_MARGIN_M = 0.05
-NEAREST_M = 0.05  # a disk that covers the agent itself is planned this far from it, on the neighbour's side
 
 
 def takeoff_clearance_m(params: PlannerParams) -> float:
@@ -69,8 +62,7 @@ HEALTHY = Health(0, 0, 0.0, 1.0)
 
 def uncertainty_m(age_s: np.ndarray, speed_mps: float, accel_mps2: float) -> np.ndarray:
     """(q,) the radius r(age) around each extrapolated position within which the neighbour is now."""
-    age = np.maximum(age_s, 0.0)
-    return np.minimum(0.5 * accel_mps2 * age * age, 2.0 * speed_mps * age)
+    return np.array([rules.uncertainty_m(a, speed_mps, accel_mps2) for a in np.asarray(age_s, dtype=float)])
 
 
 def nearest_possible(own_xy: np.ndarray, nbr_m: np.ndarray, r_m: np.ndarray) -> np.ndarray:
@@ -79,20 +71,17 @@ def nearest_possible(own_xy: np.ndarray, nbr_m: np.ndarray, r_m: np.ndarray) -> 
     A disk that covers `own_xy` gives the point NEAREST_M from it towards the centre (or along +x when
     the centre is the agent's own position), so the guard pushes the agent away from the neighbour.
     """
-    if len(nbr_m) == 0:
-        return nbr_m
-    rel = nbr_m - own_xy
-    d = np.hypot(rel[:, 0], rel[:, 1])
-    unit = np.where(d[:, None] > 1e-9, rel / np.maximum(d, 1e-9)[:, None], np.array([1.0, 0.0]))
-    keep = np.maximum(d - r_m, NEAREST_M)
-    return np.where((r_m > 0.0)[:, None], own_xy + unit * np.minimum(keep, d)[:, None], nbr_m)
+    out = np.array(nbr_m, dtype=float).reshape(-1, 2)
+    ox, oy = float(own_xy[0]), float(own_xy[1])
+    for j, r in enumerate(np.asarray(r_m, dtype=float)):
+        if r > 0.0:
+            out[j] = rules.nearest_possible(ox, oy, out[j, 0], out[j, 1], r)
+    return out
 
 
 def speed_factor(r_max_m: float, slow_m: float, hold_m: float) -> float:
     """The step factor for the largest uncertainty in range: 1 up to `slow_m`, 0 from `hold_m`, linear between."""
-    if r_max_m <= slow_m:
-        return 1.0
-    return max(0.0, (hold_m - r_max_m) / (hold_m - slow_m))
+    return float(rules.speed_factor(r_max_m, slow_m, hold_m))
 
 
 def lateness_factor(lateness_s: float, tau_s: float) -> float:
@@ -102,7 +91,7 @@ def lateness_factor(lateness_s: float, tau_s: float) -> float:
     again. So the step is shortened to what a punctual agent covers in tau: tau / lateness once the
     lateness exceeds tau (1 below: one planning period of jitter is within the guard margin).
     """
-    return 1.0 if lateness_s <= tau_s else tau_s / lateness_s
+    return float(rules.lateness_factor(lateness_s, tau_s))
 
 
 def peer_lag_s(health: HealthMsg | None, keep_s: float) -> float:
@@ -126,18 +115,13 @@ def guard_uncertain(
     neighbours whose disk reaches the guard; `lost` (``NeighbourTable.lost_near``) is reported as is.
     """
     p = cfg.params
-    r = uncertainty_m(age_s, cfg.peer_speed_mps, cfg.peer_accel_mps2)
-    guarded = nearest_possible(own_xy, nbr_m, r)
-    gap = np.hypot(guarded[:, 0] - own_xy[0], guarded[:, 1] - own_xy[1])
-    near = gap < p.c_m + p.guard_margin_m  # its possible disk reaches the guard
-    r_near = float(r[near].max()) if near.any() else 0.0
-    health = Health(
-        late=int((age_s > cfg.stale_s).sum()),
-        lost=lost,
-        uncertainty_m=float(r.max()) if len(r) else 0.0,
-        speed=speed_factor(r_near, cfg.slow_uncertainty_m, cfg.hold_uncertainty_m),
-    )
-    return guarded, health
+    nbr = np.array(nbr_m, dtype=float).reshape(-1, 2)
+    health = np.empty(3)
+    age = np.ascontiguousarray(age_s, dtype=float)
+    rules.guard_uncertain(float(own_xy[0]), float(own_xy[1]), nbr, age, len(age), cfg.peer_speed_mps,
+                          cfg.peer_accel_mps2, p.c_m + p.guard_margin_m, cfg.stale_s, cfg.slow_uncertainty_m,
+                          cfg.hold_uncertainty_m, health)  # fmt: skip
+    return nbr, Health(int(health[0]), lost, float(health[1]), float(health[2]))
 
 
 def keep_apart(
@@ -155,27 +139,21 @@ def keep_apart(
     steps away from a peer on the ground (below).
 
     An agent that hovers within ``takeoff_clearance_m`` of a peer on the ground that is not landed
-    (one restarted beneath it waits to take off, ``AgentCore._clear_to_climb``) steps straight away
-    from it instead, by EVICT_STEP x h_max x `speed` (the step factor in force), as far as c +
-    EVICT_MARGIN_M from the others allows: the guard's cost, balanced between that peer and a crowd
-    around, can hold it there. Surrounded within the guard on every side, the kept step is 0: the agent holds.
+    (one restarted beneath it waits to take off) steps straight away from it instead, by
+    EVICT_STEP x h_max x `speed` (the step factor in force), as far as c + EVICT_MARGIN_M from the
+    others allows: the guard's cost, balanced between that peer and a crowd around, can hold it
+    there. Surrounded within the guard on every side, the kept step is 0: the agent holds.
     """
     p = cfg.params
     q = len(view.ids)
     if not (p.guard and p.keep_apart) or q == 0:
         return 0
-    gap, evict = p.c_m + p.guard_margin_m, False
-    z = view.z_m
-    if z is not None and z.min() < AIRBORNE_Z_M:
-        d = np.hypot(view.pos_m[:, 0] - own_xy[0], view.pos_m[:, 1] - own_xy[1])
-        below = (d < takeoff_clearance_m(p)) & (z < AIRBORNE_Z_M) & ~view.landed
-        if below.any():
-            away = own_xy - view.pos_m[below].mean(axis=0)
-            n = float(np.hypot(away[0], away[1]))
-            h[:] = EVICT_STEP * p.h_max_m * speed * (away / n if n > 1e-9 else np.array([1.0, 0.0]))
-            gap, evict = p.c_m + EVICT_MARGIN_M, True
-    points = np.empty((q, 2))
-    _apart_points(own_xy, view.pos_m, view.vel_mps, view.age_s, q, p.tau_s, MAX_PREDICT_S,
-                  cfg.peer_speed_mps, cfg.peer_accel_mps2, NEAREST_M, points)
-    moved = _apart_step(own_xy, h, points, q, gap, obs, len(obs), p.obstacle_guard_m, p.h_max_m) > 0
-    return 2 if evict else int(moved)
+    c = np.ascontiguousarray
+    z = view.z_m if view.z_m is not None else np.full(q, np.inf)
+    obs = c(obs, dtype=float).reshape(-1, 2)
+    return int(rules.keep_apart(
+        float(own_xy[0]), float(own_xy[1]), h, c(view.pos_m, dtype=float), c(view.vel_mps, dtype=float),
+        c(view.age_s, dtype=float), c(z, dtype=float), np.asarray(view.landed, dtype=bool), q, obs, len(obs), speed,
+        p.c_m, p.guard_margin_m, takeoff_clearance_m(p), p.obstacle_guard_m, p.h_max_m, p.tau_s, cfg.peer_speed_mps,
+        cfg.peer_accel_mps2, np.empty((q, 2)),
+    ))  # fmt: skip

@@ -1,47 +1,73 @@
 """Loading the compiled kernels before an agent joins: a member that answers is ready to fly.
 
-The vehicle's and the planner's numba kernels compile on a cold cache (about 7 s) or load from it
-(about 0.3 s). An agent process calls `warm_up` before it declares anything, so that no kernel is
-first met inside the control loop, where loading it would stall every period for that long
-(tests/unit/test_footprint.py checks that flying meets no kernel the warm-up missed).
+The vehicle's, the planner's and the agents' numba kernels compile on a cold cache (tens of
+seconds) or load from it (about a second). An agent process calls `warm_up` before it declares
+anything, so that no kernel is first met inside the control loop, where loading it would stall
+every period for that long (tests/unit/test_footprint.py checks that flying meets no kernel the
+warm-up missed). It flies two agents of a batch of its own for a few ticks, next to a neighbour and
+an obstacle, through a departure and a return: every path of the tick, the plan and the tables.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from agents.batch import PARALLEL_MIN, CoreBatch
 from agents.config import AgentConfig
-from sim.quadrotor import Quadrotor
-from swarm.pso.kernels import apart_points, apart_step
 from swarm.pso.planner import PsoPlanner
-from swarm.wire.messages import StateMsg
+from swarm.wire.messages import CircleObstacleMsg, SegmentObstacleMsg, StateMsg, encode
 from swarm.world.neighbourhood import NeighbourTable
 
 
-def warm_up(cfg: AgentConfig) -> None:
-    """Compile (cold numba cache) or load (warm) every kernel an agent of `cfg` flies with."""
-    Quadrotor(dt_s=cfg.sim_dt_s).step(np.array([0.0, 0.0, 1.0]), 1.0 / cfg.control_rate_hz)
+def _peer_state(x: float, landed: bool = False) -> StateMsg:
+    return StateMsg.model_construct(
+        id="warm-up-peer", seq=1, t_s=0.0, pos_m=(x, 0.0, 0.1 if landed else 1.0), vel_mps=(0.0, 0.0, 0.0),
+        target_m=(3.0, 0.0, 1.0), radius_m=0.0, mode="landed" if landed else "flying", health=None, cmd_id=None,
+    )  # fmt: skip
+
+
+def warm_up(cfg: AgentConfig, agents: int = 1) -> None:
+    """Compile (cold numba cache) or load (warm) every kernel an agent of `cfg` flies with.
+
+    `agents`: how many agents the process runs in one batch (from PARALLEL_MIN on, its tick runs on
+    every core, a kernel of its own).
+    """
+    fleet = cfg.fleet
+    cfgs = [cfg.model_copy(update={"id": f"warm-up-{k}", "x0_m": 3.0 * k, "y0_m": 0.0}) for k in range(2)]
+    batch = CoreBatch(cfgs)
+    batch.collect_plan_times = False
+    batch.handle_obstacle(
+        f"swarm/{fleet}/obstacle/w0", encode(CircleObstacleMsg(kind="circle", centre_m=(1.5, 2.0), radius_m=0.3)), 0.0
+    )
+    batch.handle_obstacle(f"swarm/{fleet}/obstacle/w1", encode(SegmentObstacleMsg(
+        kind="segment", a_m=(-2.0, -2.0), b_m=(2.0, -2.0), radius_m=0.1)), 0.0)  # fmt: skip
+    target = encode_target(fleet)
+    for i in range(2):
+        batch.accept_state(i, _peer_state(0.5), 0.0)
+        batch.handle_command(i, f"swarm/{fleet}/cmd/target", target, 0.0)
+    dt = batch.control_dt_s
+    t = 0.0
+    for k in range(40):
+        t = k * dt
+        batch.accept_state(0, _peer_state(0.5, landed=k < 20).model_copy(update={"seq": 2 + k, "t_s": t}), t)
+        batch.tick(t)
+    batch.peer_left(0, "warm-up-peer", t)
+    batch.peer_joined(0, "warm-up-peer")
+    batch.plan_now(1, t, np.array([1.0, 0.0, 1.0]))
+    if agents >= PARALLEL_MIN:
+        big = CoreBatch([cfg.model_copy(update={"id": f"warm-up-{k}", "x0_m": 2.0 * k}) for k in range(PARALLEL_MIN)])
+        big.tick(0.0)
+    # the public planner, and a table of its own (the Fleet's tools and the tests use them)
     PsoPlanner(cfg.params, seed=0).solve(
         np.zeros(2), np.ones(2), np.full((1, 2), 2.0), np.ones(1), np.full((1, 2), 1.5), dd_ip_m=cfg.params.dd_ip_m
     )
     table = NeighbourTable()
-    table.update(
-        StateMsg.model_construct(
-            id="warm-up",
-            seq=0,
-            t_s=0.0,
-            pos_m=(1.0, 0.0, 1.0),
-            vel_mps=(0.0, 0.0, 0.0),
-            target_m=None,
-            radius_m=0.0,
-            mode="flying",
-        ),
-        0.0,
-    )
+    table.update(_peer_state(1.0), 0.0)
     table.around(0.0, 0.0, 3.0, 0.0, 3.0, 1.2, stale_s=0.5, hear_m=3.0, lost_s=np.inf)
-    table.any_within(0.0, 0.0, 0.8, 0.0, 0.5)
-    table.airborne_within(0.0, 0.0, 0.9, 0.0, 0.5, 0.2)
-    table.lost_near(0.0, 0.0, 3.0, 0.0, 3.0)
-    apart = np.empty((1, 2))
-    apart_points(np.zeros(2), np.ones((1, 2)), np.zeros((1, 2)), np.ones(1), 1, 0.1, 0.5, 1.0, 1.0, 0.05, apart)
-    apart_step(np.zeros(2), np.full(2, 0.4), apart, 1, 1.05, np.full((1, 2), 1.5), 1, 0.45, 0.4)
+
+
+def encode_target(fleet: str) -> bytes:
+    """A target command (warm-up traffic)."""
+    import msgpack
+
+    return msgpack.packb({"v": 1, "cmd_id": f"warm-up-{fleet}", "x_m": 3.0, "y_m": 1.0, "radius_m": 0.0})

@@ -377,11 +377,13 @@ def state_fields(msg: StateMsg) -> tuple[float, ...]:
 class NeighbourTable:
     """One receiver's latest state per peer id: a row of a `Tables` (its own, of one row, when built alone)."""
 
-    def __init__(self, capacity: int = 64, tables: Tables | None = None, row: int = 0) -> None:
-        """Row `row` of `tables`, or a table of its own with room for `capacity` peers at first."""
+    def __init__(
+        self, capacity: int = 64, tables: Tables | None = None, row: int = 0, lock: threading.Lock | None = None
+    ) -> None:
+        """Row `row` of `tables` (guarded by `lock`), or a table of its own with room for `capacity` peers."""
         self.tables = tables if tables is not None else Tables(1, capacity)
         self.row = row
-        self._lock = threading.Lock()
+        self._lock = lock if lock is not None else threading.Lock()
 
     def __len__(self) -> int:
         return int(self.tables.count[self.row])

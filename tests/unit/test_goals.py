@@ -13,7 +13,7 @@ import pytest
 
 from agents.config import AgentConfig
 from agents.core import AgentCore
-from agents.goals import BLOCKED_S, GoalProgress
+from agents.goals import BLOCKED_S, GoalProgress, neighbour_terms, sharing
 from agents.lockstep import run_lockstep
 from sim.quadrotor import Quadrotor
 from swarm.cli import main
@@ -157,7 +157,7 @@ def test_a_state_without_goal_status_still_decodes() -> None:
     assert decode_state(msgpack.packb(old)).goal_status == "none"
 
 
-def test_agent_applies_formation_only_to_neighbours_with_its_target_and_radius(monkeypatch) -> None:
+def test_agent_applies_formation_only_to_neighbours_with_its_target_and_radius() -> None:
     c = core()
     c.mission.target_m, c.mission.radius_m = (4.0, 0.0, 1.0), 1.0
     for (peer, tgt, r), (x, y) in zip(
@@ -167,18 +167,16 @@ def test_agent_applies_formation_only_to_neighbours_with_its_target_and_radius(m
         strict=True,
     ):
         c.accept_state(peer_state(peer, x, y, tgt, r), 0.0)
-    seen = {}
-
-    def solve(pos, goal, nbr, dd, obs, dd_ip_m=None, sep=None, pass_gain=None):
-        seen.update(sep=sep, dd=dd)
-        return np.zeros(2), 0.0
-
-    monkeypatch.setattr(c.planner, "solve", solve)
     c._plan(0.0, np.array([0.0, 0.0, 1.0]))
-    by_id = dict(zip(c.picture.neighbours, seen["sep"], strict=True))
+    assert sorted(c.picture.neighbours) == ["none", "other", "radius", "same"]
+    # what the plan weighs each neighbour with: its view, and the agent's own target and radius
+    view = c.picture.table.around(0.0, 0.0, c.params.range_m, 0.0, c.cfg.keep_s, c.cfg.peer_speed_mps)
+    same = sharing(view.goal_m, np.array(c.mission.target_m[:2]), c.mission.radius_m)
+    _, dd, sep = neighbour_terms(view, same, 3.0, c.params)
+    by_id = dict(zip(view.ids, sep, strict=True))
     assert by_id["same"] == 0.0  # the paper's formation term
     assert by_id["other"] > 0 and by_id["radius"] > 0 and by_id["none"] > 0  # separation only
-    dd = dict(zip(c.picture.neighbours, seen["dd"], strict=True))
+    dd = dict(zip(view.ids, dd, strict=True))
     assert dd["same"] == c.params.dd_ij_m and dd["other"] == c.params.clear_m
 
 

@@ -159,7 +159,7 @@ def test_an_agent_whose_own_loop_runs_late_steps_less_and_says_so() -> None:
     t = plan_a_while(core, t)
     assert core.picture.health.speed == 1.0
     step = np.hypot(*(core.flight.ref_m[:2] - core.vehicle.pos_w[:2]))
-    core.loop.lateness_s = 0.5  # as agents.live.loop sets it after a period 0.5 s late
+    core.late_period(0.5)  # what agents.live.loop reports after a period 0.5 s late
     t = plan_a_while(core, t, 5)
     late_step = np.hypot(*(core.flight.ref_m[:2] - core.vehicle.pos_w[:2]))
     assert core.picture.health.speed == pytest.approx(0.2) and late_step < 0.5 * step

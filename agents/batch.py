@@ -1,0 +1,469 @@
+"""The agents of one process in arrays: `CoreBatch` holds N agents' state and ticks them in one compiled call.
+
+A lockstep run (every agent of a scenario) and a host process (`swarm launch --agents-per-process`)
+keep their agents in one batch; a lone agent is a batch of one. The per-agent state lives in a few
+arrays (`agents.tick`'s columns), the neighbour tables in a `swarm.world.neighbourhood.Tables` of N
+receivers, the vehicles in rows of `xs`. The tick (vehicle, modes and Algorithm 1 for every agent)
+is one numba call (`agents.tick.tick_all`); only what is rare stays in Python, per agent: commands,
+obstacles, membership, a restart's handover, and the states the runtime publishes.
+
+`AgentCore` is one agent's face on a batch (agents/core.py). The rules themselves are documented in
+`AgentCore`, `agents.goals` and `agents.uncertainty`; this module only holds them in arrays.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+from agents import tick as tk
+from agents.config import AgentConfig
+from agents.handover import MissionMemory
+from agents.ratelog import RateLimitedLog
+from agents.rules import GOAL_NAMES
+from agents.uncertainty import peer_lag_s
+from agents.vehicle import Vehicle
+from sim.quadrotor import Quadrotor
+from sim.state import N_STATE, make_state
+from swarm.pso.params import default_radius_m
+from swarm.wire import keys
+from swarm.wire.messages import (
+    BadMessage,
+    HealthMsg,
+    LandCmd,
+    PushCmd,
+    StateMsg,
+    TakeoffCmd,
+    TargetCmd,
+    decode_command,
+    decode_obstacle,
+)
+from swarm.world.neighbourhood import T_LOST, Tables, find_slot, hold_out, readmit_peer, remove_slot, update_slot
+from swarm.world.obstacles import ObstacleMap
+
+log = logging.getLogger("swarm.agent")
+
+SEEN_CMDS = 256  # how many recent cmd_ids are remembered for idempotence
+PLAN_TIMES_KEPT = 20_000  # plan durations kept for statistics (a bounded memory)
+PARALLEL_MIN = 16  # from this many agents a tick runs on every core
+_MODE = {name: k for k, name in enumerate(tk.MODE_NAMES)}
+
+
+def _config_row(cfg: AgentConfig) -> list[float]:
+    """The configuration's scalars, in `agents.tick`'s C_* order."""
+    p = cfg.params
+    row = [0.0] * tk.NC
+    row[tk.C_STALE], row[tk.C_KEEP], row[tk.C_LOST] = cfg.stale_s, cfg.keep_s, cfg.lost_s
+    row[tk.C_PEER_SPEED], row[tk.C_PEER_ACCEL] = cfg.peer_speed_mps, cfg.peer_accel_mps2
+    row[tk.C_SLOW_UNC], row[tk.C_HOLD_UNC] = cfg.slow_uncertainty_m, cfg.hold_uncertainty_m
+    row[tk.C_HEAR], row[tk.C_CLIMB] = cfg.hear_m, cfg.climb_rate_mps
+    row[tk.C_C], row[tk.C_RANGE], row[tk.C_TAU], row[tk.C_DOBS] = p.c_m, p.range_m, p.tau_s, p.d_obs_m
+    row[tk.C_DDIJ], row[tk.C_CLEAR], row[tk.C_MARGIN] = p.dd_ij_m, p.clear_m, p.guard_margin_m
+    row[tk.C_OBS_GUARD], row[tk.C_HMAX], row[tk.C_GAIN] = p.obstacle_guard_m, p.h_max_m, p.pass_gain
+    row[tk.C_GUARD], row[tk.C_KEEP_APART], row[tk.C_WARM] = float(p.guard), float(p.keep_apart), float(p.warm_start)
+    row[tk.C_NP], row[tk.C_NI], row[tk.C_NPOL] = p.n_particles, p.n_iters, p.n_polish
+    return row
+
+
+class CoreBatch:
+    """N agents' cores: their state in arrays, their tick in one compiled call."""
+
+    def __init__(
+        self, cfgs: Sequence[AgentConfig], vehicles: Sequence[Vehicle] | None = None, capacity: int = 32
+    ) -> None:
+        """Agents of `cfgs`, each landed at its start with its vehicle (a simulated `Quadrotor` by default).
+
+        The agents share one control period and one vehicle step; a `Quadrotor` keeps its state in the
+        batch's row (`Quadrotor.attach`), any other vehicle is read and commanded around the tick.
+        """
+        if not cfgs:
+            raise ValueError("a batch needs at least one agent")
+        if len({c.control_rate_hz for c in cfgs}) != 1 or len({c.sim_dt_s for c in cfgs}) != 1:
+            raise ValueError("the agents of a batch share one control_rate_hz and one sim_dt_s")
+        n = len(cfgs)
+        self.cfgs = list(cfgs)
+        self.ids = [c.id for c in cfgs]
+        self.index = {a: i for i, a in enumerate(self.ids)}
+        self.control_dt_s = 1.0 / cfgs[0].control_rate_hz
+        self.sim_dt_s = cfgs[0].sim_dt_s
+        self.tables = Tables(n, capacity)
+        self.lock = threading.Lock()  # the tables: a state callback writes while the loop ticks
+        self.xs = np.zeros((n, N_STATE))  # (N, 13) vehicles
+        self.yaw = np.zeros((n, 1))  # (N, 1) held headings
+        self.u = np.zeros((n, 4))  # (N, 4) last inputs
+        self.fs = np.zeros((n, tk.NF))
+        self.ist = np.zeros((n, tk.NI), dtype=np.int64)
+        self.rng = np.array([tk.pcg_state(c.seed) for c in cfgs], dtype=np.uint64)  # (N, 4)
+        self.pp = np.array([c.params.as_array() for c in cfgs])  # (N, N_PARAMS) planner vectors
+        self.cf = np.array([_config_row(c) for c in cfgs])
+        self.nbrs = np.full((n, capacity), -1, dtype=np.int64)  # the peers each planned with
+        self.err = np.zeros(n, dtype=np.int64)
+        self.obstacles = ObstacleMap()
+        self.vehicles = list(vehicles) if vehicles is not None else [Quadrotor(dt_s=self.sim_dt_s) for _ in cfgs]
+        sim = [v for v in self.vehicles if isinstance(v, Quadrotor)]
+        self.qp = (sim[0]._p if sim else Quadrotor()._p).copy()
+        self.gains = (sim[0]._g if sim else Quadrotor()._g).copy()
+        # per agent, in Python: what is rare
+        self.cmd_id: list[str | None] = [None] * n
+        self.seen: list[deque[str]] = [deque(maxlen=SEEN_CMDS) for _ in cfgs]
+        self.members: list[set[str] | None] = [set() for _ in cfgs]  # None: everyone of `everyone` but itself
+        self.everyone: frozenset[str] = frozenset()
+        self.memory = [MissionMemory() for _ in cfgs]
+        self.rejected = [0] * n
+        self.deadline_misses = [0] * n
+        self.seq = np.zeros(n, dtype=np.int64)  # the next state's seq of each agent
+        self.pace = [1] * n
+        self.impaired = [False] * n
+        self.plan_times_us: list[deque[float]] = [deque(maxlen=PLAN_TIMES_KEPT) for _ in cfgs]
+        self.collect_plan_times = True
+        self._reject_lock = threading.Lock()
+        self._reject_log = [RateLimitedLog(log) for _ in cfgs]
+        self._climb_log = [RateLimitedLog(log, period_s=5.0) for _ in cfgs]
+        self._all = np.arange(n, dtype=np.int64)
+        for i, (cfg, v) in enumerate(zip(cfgs, self.vehicles, strict=True)):
+            self._start(i, cfg, v)
+
+    def _start(self, i: int, cfg: AgentConfig, v: Vehicle) -> None:
+        fs = self.fs[i]
+        if isinstance(v, Quadrotor):
+            if v._p.shape != self.qp.shape or not (np.array_equal(v._p, self.qp) and np.array_equal(v._g, self.gains)):
+                raise ValueError("the simulated vehicles of a batch share one model and one controller")
+            v.attach(self.xs[i], self.yaw[i], self.u[i])
+            self.ist[i, tk.I_SIM] = 1
+        v.reset((cfg.x0_m, cfg.y0_m, 0.0))
+        if not isinstance(v, Quadrotor):
+            self.xs[i] = make_state(v.pos_w, v.vel_w)
+        fs[tk.F_REF : tk.F_REF + 3] = (cfg.x0_m, cfg.y0_m, 0.0)
+        fs[tk.F_ALT] = cfg.takeoff_z_m
+        fs[tk.F_HOVER : tk.F_HOVER + 2] = (cfg.x0_m, cfg.y0_m)
+        fs[tk.F_LAST_PLAN] = -math.inf
+        fs[tk.F_TGT : tk.F_TGT + 3] = math.nan
+        fs[tk.F_RADIUS] = cfg.params.dd_ip_m
+        fs[tk.F_HOLD : tk.F_HOLD + 2] = math.nan
+        fs[tk.F_BEST_M] = math.inf
+        fs[tk.F_CLOSEST] = math.inf
+        fs[tk.F_SPEED] = 1.0
+        fs[tk.F_POS : tk.F_POS + 3] = self.xs[i, :3]
+        self.ist[i, tk.I_WAIT] = -1
+        if cfg.auto_takeoff:
+            self.start_takeoff(i, cfg.takeoff_z_m)
+
+    # -- inputs ---------------------------------------------------------------------------------------
+    def reject(self, i: int, now_s: float, key: str, reason: str) -> None:
+        """Count and (rate-limited) log a bad message for agent i; nothing else changes."""
+        with self._reject_lock:
+            self.rejected[i] += 1
+            self._reject_log[i].warn(now_s, "%s: rejected message on %s: %s", self.ids[i], key, reason)
+
+    def accept_state(self, i: int, msg: StateMsg, now_s: float, transit_s: float = 0.0) -> None:
+        """A validated peer state for agent i (`AgentCore.accept_state`)."""
+        cfg = self.cfgs[i]
+        if msg.id == cfg.id:
+            return
+        transit_s = min(max(transit_s, 0.0), cfg.max_transit_s)
+        lag_s = peer_lag_s(msg.health, cfg.keep_s)
+        p, v, tgt = msg.pos_m, msg.vel_mps, msg.target_m
+        gx, gy, gr = (math.nan, math.nan, math.nan) if tgt is None else (tgt[0], tgt[1], msg.radius_m)
+        t = self.tables
+        with self.lock:
+            k = t.peer_index(msg.id)
+            while True:
+                got = update_slot(t.count, t.peer, t.tf, t.seq, t.flags, t.gone, t.n_gone, i, k, now_s,
+                                  p[0], p[1], p[2], v[0], v[1], v[2], msg.t_s, msg.seq, gx, gy, gr,
+                                  msg.mode == "landed", transit_s, lag_s)  # fmt: skip
+                if got >= 0:
+                    break
+                self._reserve(t.capacity + 1)
+            if not got:
+                return
+            j = find_slot(t.count, t.peer, i, k)
+            lost_at = t.tf[i, j, T_LOST]
+            if lost_at == lost_at and now_s - lost_at > cfg.stale_s:  # heard again: it is back
+                t.tf[i, j, T_LOST] = math.nan
+        self.memory[i].heard(msg, now_s - transit_s)
+
+    def _reserve(self, needed: int) -> None:
+        """Room for `needed` peers per agent (the tables and what each planned with)."""
+        self.tables.reserve(needed)
+        cap = self.tables.capacity
+        if self.nbrs.shape[1] < cap:
+            grow = np.full((self.nbrs.shape[0], cap - self.nbrs.shape[1]), -1, dtype=np.int64)
+            self.nbrs = np.concatenate([self.nbrs, grow], axis=1)
+
+    def peer_joined(self, i: int, agent_id: str) -> None:
+        """Liveliness said `agent_id` is alive (agent i's own id is ignored)."""
+        if agent_id == self.ids[i]:
+            return
+        self.member_set(i).add(agent_id)
+        t = self.tables
+        with self.lock:
+            k = t.known(agent_id)
+            if k >= 0:
+                readmit_peer(t.gone, t.n_gone, i, k)
+                j = find_slot(t.count, t.peer, i, k)
+                if j >= 0:
+                    t.tf[i, j, T_LOST] = math.nan
+
+    def join_everyone(self) -> None:
+        """Every agent of the batch is alive to every other (a lockstep run's start: `peer_joined` for each pair).
+
+        The members are kept as one shared set until an agent's own changes (no N x N sets).
+        """
+        self.everyone = frozenset(self.ids)
+        self.members = [None] * len(self.ids)
+
+    def member_set(self, i: int) -> set[str]:
+        """The peers liveliness says are alive, as agent i heard (its own set from now on)."""
+        got = self.members[i]
+        if got is None:
+            got = self.members[i] = set(self.everyone - {self.ids[i]})
+        return got
+
+    def fleet_size(self, i: int) -> int:
+        """How many agents agent i knows of: itself, the members and any other peer in its table."""
+        got = self.members[i]
+        members = got if got is not None else self.everyone
+        extra = sum(1 for p in self.peer_ids(i) if p not in members and p != self.ids[i])
+        return 1 + len(members) - (got is None) + extra
+
+    def peer_left(self, i: int, agent_id: str, now_s: float) -> None:
+        """Liveliness said `agent_id` is gone (`AgentCore.peer_left`)."""
+        cfg, t = self.cfgs[i], self.tables
+        self.member_set(i).discard(agent_id)
+        x, y = self.fs[i, tk.F_POS], self.fs[i, tk.F_POS + 1]
+        with self.lock:
+            k = t.peer_index(agent_id)
+            j = find_slot(t.count, t.peer, i, k)
+            silent_near = False
+            if j >= 0:
+                f = t.tf[i, j]
+                d2 = (f[0] - x) ** 2 + (f[1] - y) ** 2
+                silent = now_s - f[6]
+                range_m = self.cfgs[i].params.range_m
+                silent_near = bool(
+                    d2 <= range_m * range_m and cfg.stale_s < silent <= cfg.lost_s and not t.flags[i, j]
+                )
+            if silent_near:
+                t.tf[i, j, T_LOST] = now_s
+            else:
+                remove_slot(t.count, t.peer, t.tf, t.seq, t.flags, i, k)
+                t.reserve_gone()
+                hold_out(t.gone, t.n_gone, i, k, now_s, cfg.stale_s)
+        self.memory[i].departed(agent_id, now_s, self.member_set(i))
+
+    def handle_command(self, i: int, key: str, payload: bytes, now_s: float) -> None:
+        """A fleet or own command for agent i; a repeated cmd_id is ignored so that senders may retry."""
+        cfg = self.cfgs[i]
+        try:
+            fleet, agent, verb = keys.parse_cmd_key(key)
+            if fleet != cfg.fleet or agent not in (None, cfg.id):
+                raise BadMessage("command key is not for this agent")
+            cmd = decode_command(verb, payload)
+        except ValueError as exc:
+            self.reject(i, now_s, key, str(exc))
+            return
+        if cmd.cmd_id in self.seen[i]:
+            return
+        self.seen[i].append(cmd.cmd_id)
+        self.cmd_id[i] = cmd.cmd_id
+        if agent is None and not isinstance(cmd, PushCmd):  # served to late joiners (docs/network.md)
+            self.memory[i].fleet_command(key, payload, cmd.cmd_id, now_s)
+        self.apply_command(i, cmd)
+
+    def apply_command(self, i: int, cmd: TargetCmd | PushCmd | TakeoffCmd | LandCmd) -> None:
+        """What a validated command does to agent i."""
+        fs = self.fs[i]
+        mode = self.ist[i, tk.I_MODE]
+        if isinstance(cmd, TargetCmd):
+            if cmd.z_m is not None:
+                fs[tk.F_ALT] = cmd.z_m  # the z ramp of the tick moves the reference there
+            n_agents = self.fleet_size(i)
+            fs[tk.F_RADIUS] = cmd.radius_m if cmd.radius_m is not None else default_radius_m(n_agents)
+            fs[tk.F_TGT : tk.F_TGT + 3] = (cmd.x_m, cmd.y_m, fs[tk.F_ALT])
+            fs[tk.F_BEST_M] = math.inf  # progress towards the new target is measured afresh
+            fs[tk.F_LAST_PLAN] = -math.inf  # plan at the next tick
+        elif isinstance(cmd, PushCmd):
+            self.vehicles[i].push(cmd.dpos_m or (0.0, 0.0, 0.0), cmd.dvel_mps or (0.0, 0.0, 0.0))
+            fs[tk.F_LAST_PLAN] = -math.inf
+        elif isinstance(cmd, TakeoffCmd):
+            fs[tk.F_ALT] = cmd.z_m
+            if mode in (tk.M_LANDED, tk.M_LANDING):
+                self.start_takeoff(i, cmd.z_m)
+        elif isinstance(cmd, LandCmd) and mode != tk.M_LANDED:
+            self.ist[i, tk.I_MODE] = tk.M_LANDING
+            pos = self.vehicles[i].pos_w
+            fs[tk.F_HOVER], fs[tk.F_HOVER + 1] = float(pos[0]), float(pos[1])
+            fs[tk.F_REF : tk.F_REF + 2] = fs[tk.F_HOVER : tk.F_HOVER + 2]
+
+    def start_takeoff(self, i: int, z_m: float) -> None:
+        """Agent i takes off to `z_m` from where its vehicle is."""
+        fs = self.fs[i]
+        self.ist[i, tk.I_MODE] = tk.M_TAKEOFF
+        fs[tk.F_ALT] = z_m
+        pos = self.vehicles[i].pos_w
+        fs[tk.F_HOVER], fs[tk.F_HOVER + 1] = float(pos[0]), float(pos[1])
+        fs[tk.F_REF : tk.F_REF + 2] = fs[tk.F_HOVER : tk.F_HOVER + 2]
+
+    def handle_obstacle(self, key: str, payload: bytes | None, now_s: float, agents: Sequence[int] = ()) -> None:
+        """An obstacle put (payload) or delete (None), for the whole batch; a bad one is refused by `agents`."""
+        try:
+            oid = keys.parse_obstacle_key(key, self.cfgs[0].fleet)
+            if payload is None:
+                self.obstacles.delete(oid)
+            else:
+                self.obstacles.put(oid, decode_obstacle(payload))
+        except ValueError as exc:
+            for i in agents or range(len(self.ids)):
+                self.reject(i, now_s, key, str(exc))
+            return
+        if payload is not None:
+            self.fs[:, tk.F_LAST_PLAN] = -math.inf
+
+    # -- time -----------------------------------------------------------------------------------------
+    def tick(self, now_s: float, periods: int = 1, agents: np.ndarray | None = None) -> None:
+        """Advance `agents` (default: all) by `periods` control periods: fly towards the reference, then plan."""
+        rows = self._all if agents is None else agents
+        dt = self.control_dt_s * periods
+        n_steps = round(dt / self.sim_dt_s)
+        for i in rows[self.ist[rows, tk.I_SIM] == 0]:  # a vehicle of its own: read what it reports
+            v = self.vehicles[i]
+            self.xs[i, :3], self.xs[i, 3:6], self.xs[i, 6:10] = v.pos_w, v.vel_w, v.quat_wxyz
+        t = self.tables
+        if int(t.n_gone.max(initial=0)) + 1 >= t.gone.shape[1]:
+            t.reserve_gone()
+        kernel = tk.tick_all if len(rows) >= PARALLEL_MIN else tk.tick_each
+        obs, n_obs = self.obstacles.arrays()
+        t0 = time.perf_counter()
+        with self.lock:
+            kernel(rows, now_s, dt, n_steps, self.xs, self.yaw, self.u, self.fs, self.ist, self.rng, self.pp,
+                   self.cf, self.nbrs, t.count, t.peer, t.tf, t.seq, t.flags, t.gone, t.n_gone, obs, n_obs,
+                   self.qp, self.gains, self.sim_dt_s, self.err)  # fmt: skip
+        elapsed_us = (time.perf_counter() - t0) * 1e6
+        self._after_tick(rows, now_s, dt, elapsed_us)
+
+    def plan_now(self, i: int, now_s: float, pos: np.ndarray) -> None:
+        """Agent i plans at once from its vehicle at `pos` (3,), whatever Algorithm 1's trigger says."""
+        self.fs[i, tk.F_POS : tk.F_POS + 3] = pos
+        t = self.tables
+        obs, n_obs = self.obstacles.arrays()
+        with self.lock:
+            tk.plan_agent(i, now_s, self.fs, self.ist, self.rng, self.pp, self.cf, self.nbrs, t.count, t.peer, t.tf,
+                          t.seq, t.flags, t.gone, t.n_gone, obs, n_obs)  # fmt: skip
+
+    def _after_tick(self, rows: np.ndarray, now_s: float, dt: float, elapsed_us: float) -> None:
+        ist = self.ist
+        bad = rows[self.err[rows] != 0]
+        if len(bad):
+            i = int(bad[0])
+            raise ValueError(f"{self.ids[i]}: ref_pos_w must be 3 finite numbers, got {self.fs[i, :3]!r}")
+        if self.collect_plan_times:
+            planned = rows[ist[rows, tk.I_PLANNED] == 1]
+            for i in planned:
+                self.plan_times_us[i].append(elapsed_us / len(planned))
+        waiting = rows[ist[rows, tk.I_WAIT] >= 0]
+        for i in waiting:
+            above = self.tables.names[self.tables.peer[i, ist[i, tk.I_WAIT]]]
+            self._climb_log[i].warn(now_s, "%s: waits to take off: %s flies above", self.ids[i], above)
+        for i in rows[ist[rows, tk.I_SIM] == 0]:  # a vehicle of its own: command it
+            self.vehicles[i].step(self.fs[i, tk.F_REF : tk.F_REF + 3].copy(), dt, ist[i, tk.I_MODE] != tk.M_LANDED)
+
+    # -- reading ---------------------------------------------------------------------------------------
+    def peer_ids(self, i: int) -> list[str]:
+        """The peers agent i's table holds, in slot order."""
+        t = self.tables
+        return [t.names[k] for k in t.peer[i, : t.count[i]]]
+
+    def neighbours(self, i: int) -> tuple[str, ...]:
+        """The peers agent i planned with at its last plan."""
+        names = self.tables.names
+        return tuple(names[k] for k in self.nbrs[i, : self.ist[i, tk.I_NNB]])
+
+    def mode(self, i: int) -> str:
+        """Agent i's mode (messages.Mode)."""
+        return tk.MODE_NAMES[self.ist[i, tk.I_MODE]]
+
+    def goal_status(self, i: int) -> str:
+        """Agent i's goal status (messages.GoalStatus)."""
+        return GOAL_NAMES[self.ist[i, tk.I_GOAL]]
+
+    def target(self, i: int) -> tuple[float, float, float] | None:
+        """Agent i's own target, or None."""
+        t = self.fs[i, tk.F_TGT : tk.F_TGT + 3]
+        return None if math.isnan(t[0]) else (float(t[0]), float(t[1]), float(t[2]))
+
+    def health_msg(self, i: int, at: BatchSnapshot | None = None) -> HealthMsg:
+        """The health agent i publishes (``swarm.wire.messages.HealthMsg``), now or at a `snapshot`."""
+        v = at or self
+        fs, ist = v.fs[i], v.ist[i]
+        return HealthMsg.model_construct(
+            late=int(ist[tk.I_LATE]),
+            lost=int(ist[tk.I_LOST]),
+            uncertainty_m=round(float(fs[tk.F_UNC]), 3),
+            speed=round(float(fs[tk.F_SPEED]), 3),
+            lateness_ms=round(float(fs[tk.F_LATENESS]) * 1e3, 1),
+            impaired=v.impaired[i],
+            pace=v.pace[i],
+        )
+
+    def state(self, i: int, t_s: float) -> StateMsg:
+        """Agent i's state to publish now (`t_s`: the sender's clock); increments its `seq`.
+
+        Not validated: a vehicle pushed out of the wire's ranges must not crash its agent; receivers
+        refuse such a state and count it.
+        """
+        seq = int(self.seq[i])
+        self.seq[i] = seq + 1
+        return self.state_msg(i, t_s, seq)
+
+    def snapshot(self) -> BatchSnapshot:
+        """What the agents' states are built from, as it is now (`state_msg(..., at=)` builds them later)."""
+        return BatchSnapshot(self.fs.copy(), self.xs.copy(), self.ist.copy(), self.nbrs.copy(), list(self.cmd_id),
+                             list(self.rejected), list(self.deadline_misses), list(self.impaired), list(self.pace))  # fmt: skip
+
+    def state_msg(self, i: int, t_s: float, seq: int, at: BatchSnapshot | None = None) -> StateMsg:
+        """Agent i's state with `seq` (nothing counted), as it is now or as it was at a `snapshot`."""
+        v = at or self
+        fs, x, ist = v.fs[i], v.xs[i], v.ist[i]
+        tgt = fs[tk.F_TGT : tk.F_TGT + 3]
+        names = self.tables.names
+        return StateMsg.model_construct(
+            v=1,
+            id=self.ids[i],
+            seq=seq,
+            t_s=t_s,
+            pos_m=tuple(x[0:3].tolist()),
+            vel_mps=tuple(x[3:6].tolist()),
+            quat_wxyz=tuple(x[6:10].tolist()),
+            ref_m=tuple(fs[tk.F_REF : tk.F_REF + 3].tolist()),
+            target_m=None if math.isnan(tgt[0]) else (float(tgt[0]), float(tgt[1]), float(tgt[2])),
+            radius_m=float(fs[tk.F_RADIUS]),
+            mode=tk.MODE_NAMES[ist[tk.I_MODE]],
+            neighbours=tuple(names[k] for k in v.nbrs[i, : ist[tk.I_NNB]]),
+            cost=float(fs[tk.F_COST]),
+            cmd_id=v.cmd_id[i],
+            rejected=v.rejected[i],
+            deadline_misses=v.deadline_misses[i],
+            goal_status=GOAL_NAMES[ist[tk.I_GOAL]],
+            health=self.health_msg(i, at),
+        )
+
+
+class BatchSnapshot(NamedTuple):
+    """A batch's arrays and counters at one instant, from which its agents' states can be built later."""
+
+    fs: np.ndarray
+    xs: np.ndarray
+    ist: np.ndarray
+    nbrs: np.ndarray
+    cmd_id: list[str | None]
+    rejected: list[int]
+    deadline_misses: list[int]
+    impaired: list[bool]
+    pace: list[int]
