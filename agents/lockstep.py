@@ -12,6 +12,7 @@ would put. Same seed, same bytes.
 from __future__ import annotations
 
 import heapq
+import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -19,15 +20,18 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import ValidationError
 
+from agents import tick as tk
+from agents.batch import BatchSnapshot, CoreBatch
 from agents.config import AgentConfig
 from agents.core import AgentCore, publication_due
+from agents.inbox import R_X, R_Y, publication_rows, take_listed, take_round
 from sim.quadrotor import Quadrotor
 from swarm.scenario import NetworkSpec, Scenario
 from swarm.scenario.events import event_messages, obstacle_msg, obstacle_payload
 from swarm.scoring.metrics import score_scenario
 from swarm.scoring.runlog import RunLog
 from swarm.wire import keys
-from swarm.wire.messages import encode, parse_state
+from swarm.wire.messages import StateMsg, encode, parse_state
 
 __all__ = [
     "HEAR_MARGIN_M",
@@ -89,6 +93,8 @@ def run_lockstep(
     progress: Callable[[float, float], None] | None = None,
     tap: Callable[[float, str, bytes | None], None] | None = None,
     until: Callable[[list[AgentCore]], bool] | None = None,
+    *,
+    through_wire: bool = False,
 ) -> LockstepResult:
     """Fly the whole scenario in simulated time and score it; `progress(t_s, duration_s)` each second.
 
@@ -96,78 +102,173 @@ def run_lockstep(
     liveliness of each agent at t = 0 (payload b""), each event (None: a delete) and each state.
     `until(cores)`, asked each simulated second, ends the flight early when it returns True (a benchmark
     stops once every agent has arrived); the metrics then see no states after that instant.
+    `through_wire`: every state is encoded, decoded and taken by each receiver one by one, as
+    `AgentCore.accept_state` takes a state from the wire (the reference the batched rounds are tested
+    against: both give the same flight bit for bit).
     """
-    seed = scn.seed if seed is None else seed
-    cfgs = agent_configs(scn, seed)
-    cores = [AgentCore(c, Quadrotor(dt_s=c.sim_dt_s)) for c in cfgs]
-    by_id = {core.cfg.id: core for core in cores}
-    for core in cores:  # membership, as liveliness would report it
-        for other in cfgs:
-            core.peer_joined(other.id)
-    if tap is not None:
-        for c in cfgs:
-            tap(0.0, keys.alive_key(scn.fleet, c.id), b"")
-    fleet = scn.fleet
-    dt = cores[0].control_dt_s
+    run = _Lockstep(scn, scn.seed if seed is None else seed, tap, through_wire)
+    dt = run.batch.control_dt_s
     n_ticks = round(scn.duration_s / dt)
-    rec = RunLog(agents=[c.id for c in cfgs])
-    pending = deque(
-        sorted(((round(t / dt), k, p, ev) for t, k, p, ev in event_messages(scn, fleet, seed)), key=lambda e: e[0])
-    )
-    net = NetworkBus(scn.net, [c.id for c in cfgs], dt, seed)
-    # Who hears a publication: everyone within range_m plus HEAR_MARGIN_M. An agent plans only with
-    # peers within range_m (eq. 2), so this is the same view as the 3 x 3 cell subscription of a real
-    # agent, without decoding states it would drop.
-    hear_m2 = (scn.params.range_m + HEAR_MARGIN_M) ** 2
     ticks_per_s = round(1.0 / dt)
-
     for k in range(n_ticks + 1):
         now = k * dt
-        while pending and pending[0][0] <= k:
-            _, key, payload, ev = pending.popleft()
-            rec.add_scenario_event(now, ev, scn, seed)
-            if tap is not None:
-                tap(now, key, payload)
-            if keys.is_obstacle_key(key):
-                for core in cores:
-                    core.handle_obstacle(key, payload, now)
-                continue
-            _, agent, _ = keys.parse_cmd_key(key)  # an agent's own command reaches that agent only
-            for core in cores if agent is None else [by_id[agent]]:
-                core.handle_command(key, payload, now)
-        arrivals = net.due(k)
-        if arrivals:
-            pos = np.array([core.position_xy for core in cores])  # (N, 2) receivers, now
-            for key, payload, sender_xy, receivers in arrivals:
-                try:
-                    msg = parse_state(key, payload, fleet)  # once per publication, as each receiver would
-                except ValueError as exc:
-                    for i in receivers:
-                        cores[i].reject(now, key, str(exc))
-                    continue
-                d2 = ((pos[receivers] - sender_xy) ** 2).sum(axis=1)
-                for i in receivers[d2 <= min(hear_m2, net.radio_m2)]:
-                    cores[i].accept_state(msg, now, transit_s=now - msg.t_s)  # one simulated clock
-        for core in cores:
-            core.tick(now)
-        if publication_due(k - 1, k, cfgs[0]):
-            for j, core in enumerate(cores):
-                msg = core.state(now)
-                payload = encode(msg)
-                key = keys.state_key(fleet, msg.id, core.cell())
-                net.send(k, j, key, payload, np.array(msg.pos_m[:2]))
-                if tap is not None:
-                    tap(now, key, payload)
-                rec.add_state(now, msg)
+        run.events(k, now)
+        run.deliver(k, now)
+        run.batch.tick(now)
+        if publication_due(k - 1, k, run.cfgs[0]):
+            run.publish(k, now)
         if k % ticks_per_s == 0:
             if progress is not None:
                 progress(now, scn.duration_s)
-            if until is not None and until(cores):
+            if until is not None and until(run.cores):
                 break
+    rec = run.finish()
+    plan_times = [t for q in run.batch.plan_times_us for t in q]
+    return LockstepResult(rec, run.cores, score_scenario(rec, scn, run.seed, plan_times), run.seed)
 
-    plan_times = [t for c in cores for t in c.counters.plan_times_us]
-    metrics = score_scenario(rec, scn, seed, plan_times)
-    return LockstepResult(rec, cores, metrics, seed)
+
+class _Lockstep:
+    """A lockstep run's parts: the agents in one `CoreBatch`, the network, the log and the events to come."""
+
+    def __init__(self, scn: Scenario, seed: int, tap: Callable | None, through_wire: bool) -> None:
+        self.scn, self.seed, self.tap, self.through_wire = scn, seed, tap, through_wire
+        self.cfgs = cfgs = agent_configs(scn, seed)
+        self.fleet = scn.fleet
+        self.batch = b = CoreBatch(cfgs, [Quadrotor(dt_s=c.sim_dt_s) for c in cfgs])
+        self.cores = [AgentCore(c, b.vehicles[i], batch=b, row=i) for i, c in enumerate(cfgs)]
+        b.join_everyone()  # membership, as liveliness would report it
+        self.kof = np.array([b.tables.peer_index(c.id) for c in cfgs], dtype=np.int64)
+        self.max_transit = np.array([c.max_transit_s for c in cfgs])
+        if tap is not None:
+            for c in cfgs:
+                tap(0.0, keys.alive_key(scn.fleet, c.id), b"")
+        dt = b.control_dt_s
+        self.rec = RunLog(agents=[c.id for c in cfgs])
+        self.pending = deque(
+            sorted(((round(t / dt), k, p, ev) for t, k, p, ev in event_messages(scn, self.fleet, seed)), key=lambda e: e[0])
+        )
+        self.net = NetworkBus(scn.net, [c.id for c in cfgs], dt, seed)
+        # Who hears a publication: everyone within range_m plus HEAR_MARGIN_M. An agent plans only with
+        # peers within range_m (eq. 2), so this is the same view as the 3 x 3 cell subscription of a real
+        # agent, without taking states it would drop.
+        self.hear_m2 = min((scn.params.range_m + HEAR_MARGIN_M) ** 2, self.net.radio_m2)
+        self.rounds: dict[int, _Round] = {}  # publications by tick, until delivered
+        self.last: tuple[float, np.ndarray, BatchSnapshot] | None = None
+
+    def events(self, k: int, now: float) -> None:
+        """The scenario's commands and obstacles due by tick k, as an operator's puts."""
+        b = self.batch
+        while self.pending and self.pending[0][0] <= k:
+            _, key, payload, ev = self.pending.popleft()
+            self.rec.add_scenario_event(now, ev, self.scn, self.seed)
+            if self.tap is not None:
+                self.tap(now, key, payload)
+            if keys.is_obstacle_key(key):
+                b.handle_obstacle(key, payload, now)
+                continue
+            _, agent, _ = keys.parse_cmd_key(key)  # an agent's own command reaches that agent only
+            for i in range(len(self.cfgs)) if agent is None else [b.index[agent]]:
+                b.handle_command(i, key, payload, now)
+
+    def publish(self, k: int, now: float) -> None:
+        """Every agent's state at tick k: to the network, the tap and the log."""
+        b = self.batch
+        rows, ok = publication_rows(b.fs, b.xs, b.ist, now)
+        seqs = b.seq.copy()
+        b.seq += 1
+        rnd = _Round(rows, ok, seqs, {}, {})
+        slow = np.flatnonzero(~ok) if self.tap is None and not self.through_wire else range(len(self.cfgs))
+        for j in slow:  # a state to encode: one the wire refuses (to know why), or all, for the tap
+            msg = b.state_msg(j, now, int(seqs[j]))
+            key = keys.state_key(self.fleet, msg.id, keys.cell_of(msg.pos_m[0], msg.pos_m[1], self.cfgs[j].cell_m))
+            payload = encode(msg)
+            if self.tap is not None:
+                self.tap(now, key, payload)
+            try:
+                rnd.decoded[j] = parse_state(key, payload, self.fleet)
+            except ValueError as exc:
+                rnd.refused[j] = (key, str(exc))
+        self.rounds[k] = rnd
+        self.net.send_round(k, len(self.cfgs))
+        self.rec.add_round(now, self.rec.agents, b.xs[:, 0:3], b.fs[:, tk.F_REF : tk.F_REF + 3])
+        self.last = (now, seqs, b.snapshot())
+
+    def deliver(self, k: int, now: float) -> None:
+        """The publications due by tick k, to the receivers that hear them."""
+        for tick, senders, receivers in self.net.due(k):
+            rnd = self.rounds[tick]
+            if receivers is None:  # every other agent: a round at once
+                self._take_round(rnd, senders, now)
+            else:
+                self._take_listed(rnd, int(senders[0]), receivers, now)
+        for tick in [t for t in self.rounds if t < k - self.net.max_delay_ticks]:
+            del self.rounds[tick]
+
+    def _take_round(self, rnd: _Round, senders: np.ndarray, now: float) -> None:
+        b = self.batch
+        if self.through_wire:
+            for j in senders:
+                self._take_listed(rnd, int(j), np.arange(len(self.cfgs)), now)
+            return
+        for j in (int(j) for j in senders if int(j) in rnd.refused):
+            self._refuse(rnd, j, np.arange(len(self.cfgs)), now)
+        good = senders[rnd.ok[senders]]
+        t = b.tables
+        while True:
+            full = np.zeros(len(self.cfgs), dtype=np.int8)
+            with b.lock:
+                take_round(good, rnd.rows, rnd.seqs, self.kof, math.sqrt(self.hear_m2), self.hear_m2, now, b.fs, b.cf,
+                           self.max_transit, t.count, t.peer, t.tf, t.seq, t.flags, t.gone, t.n_gone, full)  # fmt: skip
+            if not full.any():
+                return
+            b._reserve(t.capacity * 2)  # and again: what was taken is refused the second time
+
+    def _take_listed(self, rnd: _Round, j: int, receivers: np.ndarray, now: float) -> None:
+        b = self.batch
+        if j in rnd.refused:
+            self._refuse(rnd, j, receivers, now)
+            return
+        if self.through_wire:
+            msg = rnd.decoded[j]
+            d2 = ((b.fs[receivers, tk.F_POS : tk.F_POS + 2] - rnd.rows[j, R_X : R_Y + 1]) ** 2).sum(axis=1)
+            for i in receivers[d2 <= self.hear_m2]:
+                if i != j:
+                    b.accept_state(int(i), msg, now, transit_s=now - msg.t_s)  # one simulated clock
+            return
+        t = b.tables
+        while True:
+            with b.lock:
+                got = take_listed(j, receivers, rnd.rows, rnd.seqs, self.kof, self.hear_m2, now, b.fs, b.cf,
+                                  self.max_transit, t.count, t.peer, t.tf, t.seq, t.flags, t.gone, t.n_gone)  # fmt: skip
+            if got >= 0:
+                return
+            b._reserve(t.capacity * 2)
+
+    def _refuse(self, rnd: _Round, j: int, receivers: np.ndarray, now: float) -> None:
+        key, why = rnd.refused[j]
+        for i in receivers:
+            if i != j:
+                self.batch.reject(int(i), now, key, why)
+
+    def finish(self) -> RunLog:
+        """The log, with each agent's last published state."""
+        if self.last is not None:
+            now, seqs, snap = self.last
+            for j, a in enumerate(self.rec.agents):
+                self.rec.last[a] = self.batch.state_msg(j, now, int(seqs[j]), at=snap)
+        return self.rec
+
+
+@dataclass
+class _Round:
+    """One tick's publications: their rows (`agents.inbox`), which the wire takes, their seqs, and per sender
+    the decoded state (when it was encoded) or why receivers refuse it."""
+
+    rows: np.ndarray
+    ok: np.ndarray
+    seqs: np.ndarray
+    decoded: dict[int, StateMsg]
+    refused: dict[int, tuple[str, str]]
 
 
 class NetworkBus:
@@ -184,7 +285,7 @@ class NetworkBus:
         self.delay_ticks = max(1, round((net.delay_s or 0.0) / dt_s))
         self.radio_m2 = net.radio_range_m**2 if net.radio_range_m > 0.0 else float("inf")
         self._rng = np.random.default_rng([seed, 0x4E7])
-        self._heap: list[tuple[int, int, str, bytes, np.ndarray, np.ndarray]] = []
+        self._heap: list[tuple[int, int, int, np.ndarray, np.ndarray | None]] = []
         self._count = 0
         self._everyone = np.arange(self.n)
         index = {a: i for i, a in enumerate(ids)}
@@ -196,8 +297,27 @@ class NetworkBus:
                 group[[index[a] for a in members]] = g
             self._cuts.append((round(ev.t_s / dt_s), round((ev.t_s + ev.duration_s) / dt_s), group))
 
-    def send(self, tick: int, sender: int, key: str, payload: bytes, sender_xy: np.ndarray) -> None:
-        """A publication of agent `sender` at `tick`: queue its deliveries."""
+    @property
+    def plain(self) -> bool:
+        """No loss, no jitter, no partition: every publication reaches every other agent after the one delay."""
+        return self.net.loss == 0.0 and self.net.jitter_s == 0.0 and not self._cuts
+
+    @property
+    def max_delay_ticks(self) -> int:
+        """The longest a publication can take, in ticks."""
+        return max(1, round(((self.net.delay_s or 0.0) + self.net.jitter_s) / self.dt_s)) + 1
+
+    def send_round(self, tick: int, n: int) -> None:
+        """The publications of agents 0..n-1 at `tick`: one delivery of them all, or per sender as modelled."""
+        if self.plain:
+            self._count += 1
+            heapq.heappush(self._heap, (tick + self.delay_ticks, self._count, tick, np.arange(n), None))
+            return
+        for j in range(n):
+            self.send(tick, j)
+
+    def send(self, tick: int, sender: int) -> None:
+        """A publication of agent `sender` at `tick`: queue its deliveries (per group of equal delay)."""
         receivers = self._everyone
         keep = np.ones(self.n, dtype=bool)
         keep[sender] = False
@@ -213,14 +333,18 @@ class NetworkBus:
             ticks = np.full(self.n, self.delay_ticks)
         receivers = receivers[keep]
         ticks = ticks[keep]
+        senders = np.array([sender])
         for d in np.unique(ticks):
             self._count += 1
-            heapq.heappush(self._heap, (tick + int(d), self._count, key, payload, sender_xy, receivers[ticks == d]))
+            heapq.heappush(self._heap, (tick + int(d), self._count, tick, senders, receivers[ticks == d]))
 
-    def due(self, tick: int) -> list[tuple[str, bytes, np.ndarray, np.ndarray]]:
-        """The deliveries due by `tick`, in the order they were sent: (key, payload, sender_xy, receivers)."""
+    def due(self, tick: int) -> list[tuple[int, np.ndarray, np.ndarray | None]]:
+        """The deliveries due by `tick`, in the order they were sent: (tick sent, senders, receivers).
+
+        Receivers None: every agent but the sender (a plain network's round).
+        """
         out = []
         while self._heap and self._heap[0][0] <= tick:
-            _, _, key, payload, xy, receivers = heapq.heappop(self._heap)
-            out.append((key, payload, xy, receivers))
+            _, _, sent, senders, receivers = heapq.heappop(self._heap)
+            out.append((sent, senders, receivers))
         return out

@@ -39,6 +39,16 @@ class RunLog:
         self.ref.setdefault(msg.id, []).append(msg.ref_m)
         self.last[msg.id] = msg
 
+    def add_round(self, t_s: float, ids: list[str], pos_m: np.ndarray, ref_m: np.ndarray) -> None:
+        """Record the states of `ids` heard at `t_s`: their (n, 3) positions and references (`last` is the caller's)."""
+        t, pos, ref = self.t, self.pos, self.ref
+        for a, p, r in zip(ids, pos_m.tolist(), ref_m.tolist(), strict=True):
+            if a not in t:
+                t[a], pos[a], ref[a] = [], [], []
+            t[a].append(t_s)
+            pos[a].append(tuple(p))
+            ref[a].append(tuple(r))
+
     def add_record(self, ev: EventRecord) -> None:
         """Record a sent event (`swarm.scenario.events`: TargetRecord, PushRecord, ...)."""
         self.events.append(ev)

@@ -76,14 +76,14 @@ def test_the_bus_loses_per_receiver_and_partitions_cut_groups() -> None:
     bus = NetworkBus(spec, ["a", "b", "c"], 0.02, seed=0)
     heard = np.zeros(3)
     for k in range(40):  # before the partition: about half of the states reach each receiver
-        bus.send(k, 0, "k", b"", np.zeros(2))
-        for _key, _p, _xy, receivers in bus.due(k + 1):
+        bus.send(k, 0)
+        for _sent, _senders, receivers in bus.due(k + 1):
             heard[receivers] += 1
     assert heard[0] == 0 and 8 < heard[1] < 32 and 8 < heard[2] < 32
     got: list[int] = []
     for k in range(50, 100):  # t = 1.0 .. 2.0 s: a hears nothing of b, c (in no group) hears both
-        bus.send(k, 1, "k", b"", np.zeros(2))
-        for _key, _p, _xy, receivers in bus.due(k + 1):
+        bus.send(k, 1)
+        for _sent, _senders, receivers in bus.due(k + 1):
             got += receivers.tolist()
     assert 0 not in got and 2 in got
 

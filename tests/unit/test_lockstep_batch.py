@@ -1,0 +1,122 @@
+"""Lockstep's batched rounds against the reference: every state encoded, decoded and taken one by one.
+
+`run_lockstep` gives each round of publications to every receiver in one compiled call
+(`agents.inbox`); `through_wire=True` takes the path of a state from the wire instead (msgpack,
+validation, `CoreBatch.accept_state` per receiver). Both must fly the same flight bit for bit: the
+same positions at every state, the same metrics, the same last states; on a plain network, under
+delay, jitter, loss, a radio range and a partition, with obstacles and pushes; and at any number of
+threads. The rows a round is made of are what a receiver decodes from the wire.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+import pytest
+
+from agents import tick as tk
+from agents.batch import CoreBatch
+from agents.config import AgentConfig
+from agents.inbox import NR, R_GR, R_GX, R_GY, R_LANDED, R_LAT, R_PX, R_T, R_VX, publication_rows
+from agents.lockstep import run_lockstep
+from swarm.scenario import load_scenario
+from swarm.scenario.spec import NetworkSpec, PartitionEvent, shipped_scenario
+from swarm.wire import keys
+from swarm.wire.messages import encode, parse_state
+
+
+def _short(name: str, seconds: float, **update: object):
+    scn = load_scenario(shipped_scenario(name))
+    return scn.model_copy(update={"duration_s": seconds, **update})
+
+
+def _flights(scn) -> tuple:
+    ref = run_lockstep(scn, through_wire=True)
+    got = run_lockstep(scn)
+    return ref, got
+
+
+def _same(ref, got) -> None:
+    for a in ref.runlog.agents:
+        assert got.runlog.t[a] == ref.runlog.t[a], a
+        assert got.runlog.pos[a] == ref.runlog.pos[a], a  # bit for bit
+        assert got.runlog.ref[a] == ref.runlog.ref[a], a
+        assert got.runlog.last[a] == ref.runlog.last[a], a
+    drop = {"plan_time_us"}  # timings
+    assert {k: v for k, v in got.metrics.items() if k not in drop} == {
+        k: v for k, v in ref.metrics.items() if k not in drop
+    }
+
+
+@pytest.mark.parametrize("name", ["paper-4.3", "paper-4.4", "random-goals", "swap-circle"])
+def test_a_batched_round_flies_as_states_taken_one_by_one(name: str) -> None:
+    ref, got = _flights(_short(name, 12.0))
+    _same(ref, got)
+    assert all(ref.runlog.t[a] for a in ref.runlog.agents)
+    assert len(ref.runlog.agents) == 1 or ref.metrics["min_separation_m"] is not None
+
+
+def test_the_same_under_delay_jitter_loss_radio_range_and_a_partition() -> None:
+    scn = _short("swap-circle", 12.0)
+    ids = [a.id for a in scn.agents_at(scn.seed)]
+    half = len(ids) // 2
+    net = NetworkSpec(
+        delay_s=0.15, jitter_s=0.1, loss=0.3, radio_range_m=6.0,
+        events=(PartitionEvent(t_s=3.0, kind="partition", groups=(tuple(ids[:half]), tuple(ids[half:])), duration_s=4.0),),
+    )  # fmt: skip
+    ref, got = _flights(scn.model_copy(update={"net": net}))
+    _same(ref, got)
+
+
+def test_lockstep_gives_the_same_bytes_at_any_thread_count() -> None:
+    scn = _short("swap-circle", 8.0)
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = run_lockstep(scn)
+        numba.set_num_threads(max(2, before))
+        many = run_lockstep(scn)
+    finally:
+        numba.set_num_threads(before)
+    _same(one, many)
+
+
+def test_a_round_holds_what_a_receiver_decodes_and_marks_what_it_refuses() -> None:
+    rng = np.random.default_rng(7)
+    n = 40
+    b = CoreBatch([AgentConfig(id=f"a{i}", x0_m=float(i)) for i in range(n)])
+    b.xs[:, 0:6] = rng.uniform(-50.0, 50.0, (n, 6))
+    b.xs[:, 6:10] = rng.uniform(-1.0, 1.0, (n, 4))
+    b.fs[:, tk.F_REF : tk.F_REF + 3] = rng.uniform(-50.0, 50.0, (n, 3))
+    b.fs[::3, tk.F_TGT : tk.F_TGT + 3] = rng.uniform(-20.0, 20.0, (len(range(0, n, 3)), 3))
+    b.fs[:, tk.F_RADIUS] = rng.uniform(0.0, 4.0, n)
+    b.fs[::5, tk.F_LATENESS] = rng.uniform(0.0, 0.3, len(range(0, n, 5)))
+    b.ist[::4, tk.I_MODE] = tk.M_LANDED
+    b.xs[1, 0] = 2e4  # beyond the wire's coordinates
+    b.xs[2, 4] = 150.0  # beyond its speeds
+    b.fs[3, tk.F_REF] = math.nan
+    b.fs[6, tk.F_TGT] = 1e5
+    rows, ok = publication_rows(b.fs, b.xs, b.ist, 1234.5)
+    assert rows.shape == (n, NR)
+    for j in range(n):
+        msg = b.state_msg(j, 1234.5, j)
+        key = keys.state_key(b.cfgs[j].fleet, msg.id, (0, 0))
+        try:
+            dec = parse_state(key, encode(msg), b.cfgs[j].fleet)
+        except ValueError:
+            assert not ok[j], j
+            continue
+        assert ok[j], j
+        assert list(rows[j, R_PX : R_PX + 3]) == list(dec.pos_m)
+        assert list(rows[j, R_VX : R_VX + 3]) == list(dec.vel_mps)
+        assert rows[j, R_T] == dec.t_s
+        goal = [rows[j, R_GX], rows[j, R_GY], rows[j, R_GR]]
+        if dec.target_m is None:
+            assert all(math.isnan(g) for g in goal)
+        else:
+            assert goal == [dec.target_m[0], dec.target_m[1], dec.radius_m]
+        assert (rows[j, R_LANDED] == 1.0) == (dec.mode == "landed")
+        assert rows[j, R_LAT] == dec.health.lateness_ms
+    assert not ok[[1, 2, 3, 6]].any()
