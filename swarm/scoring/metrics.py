@@ -1,4 +1,4 @@
-"""Metrics of a run (docs/contract.md section 9), computed from the states the fleet published.
+"""Metrics of a run (docs/contract.md, "Metrics"), computed from the states the fleet published.
 
 `swarm sim` and `swarm launch` both fill a `RunLog` with the state messages they heard and the
 events they sent, so one function scores both. States of different agents arrive at different
@@ -16,6 +16,7 @@ import numpy as np
 from swarm.pso.params import default_radius_m
 from swarm.scenario import Scenario
 from swarm.scenario.events import FormationRecord, PushRecord, TargetRecord
+from swarm.scoring.pairs import close_pair_stats, pairs_within
 from swarm.scoring.runlog import RunLog
 from swarm.world.obstacles import Obstacle, edge_distance
 
@@ -35,22 +36,31 @@ def _pair_distances(pos: np.ndarray) -> np.ndarray:  # (T, N, 3) -> (T, P) horiz
 _PAIR_CHUNK = 4_000_000  # pair distances held at once: 1,000 agents stay within ~100 MB
 
 
-def _pair_stats(pos: np.ndarray, dd_ij_m: float, c_m: float) -> tuple[np.ndarray, float | None, int]:
-    """Per time step the worst |d_ij - dd_ij| over all pairs; min separation; samples below c.
+def _pair_stats(pos: np.ndarray, dd_ij_m: float, c_m: float, all_pairs: bool) -> tuple[np.ndarray, float | None, int]:
+    """Per time step the worst |d_ij - dd_ij| over all pairs (only if `all_pairs`, else zeros); min separation;
+    samples below c.
 
-    Computed a few time steps at a time, so that memory stays bounded for a thousand agents.
+    The closest pair and the pairs below c come from a grid of cells (`swarm.scoring.pairs`): only
+    pairs within a few metres are looked at, unless no pair ever came that close, when every pair is.
+    The worst |d_ij - dd_ij| needs every pair; it is computed a few time steps at a time, so that
+    memory stays bounded for a thousand agents.
     """
     t, n = pos.shape[:2]
     form_err = np.zeros(t)
     if n < 2:
         return form_err, None, 0
+    cutoff = max(3.0 * c_m, 1.5 * dd_ij_m, 3.0)
+    best, below = close_pair_stats(pos, cutoff, c_m)
+    min_sep = float(best.min()) if t else math.inf
+    violations = int(below.sum())
+    if not all_pairs and math.isfinite(min_sep):
+        return form_err, min_sep, violations
+    min_sep = math.inf
     step = max(1, _PAIR_CHUNK // (n * (n - 1) // 2))
-    min_sep, violations = math.inf, 0
     for k in range(0, t, step):
         d = _pair_distances(pos[k : k + step])
         with np.errstate(invalid="ignore"):
             form_err[k : k + step] = np.abs(d - dd_ij_m).max(axis=1)
-            violations += int(np.sum(d < c_m))
         if not np.all(np.isnan(d)):
             min_sep = min(min_sep, float(np.nanmin(d)))
     return form_err, (min_sep if math.isfinite(min_sep) else None), violations
@@ -67,9 +77,7 @@ def _phase_errors(
         tgt_err = np.hypot(dxy[..., 0], dxy[..., 1]).max(axis=1)
         if ev.shape in _OWN_GOAL_SHAPES:  # own goals: no pitch to hold between them
             return tgt_err, np.zeros(len(pos))
-        iu, ju = np.triu_indices(n, 1)
-        near = np.hypot(*(sites[iu] - sites[ju]).T) < 1.01 * ev.pitch_m
-        iu, ju = iu[near], ju[near]
+        iu, ju = pairs_within(np.ascontiguousarray(sites, dtype=np.float64), 1.01 * ev.pitch_m)
         d = np.hypot(*(pos[:, iu, :2] - pos[:, ju, :2]).transpose(2, 0, 1))
         form_err = np.abs(d - ev.pitch_m).max(axis=1) if len(iu) else np.zeros(len(pos))
         return tgt_err, form_err
@@ -160,12 +168,11 @@ def compute_metrics(
     dt_s: float = 0.05,
     plan_times_us: list[float] | None = None,
 ) -> dict[str, Any]:
-    """Score a run: per target phase, and over the run (docs/contract.md section 9)."""
+    """Score a run: per target phase, and over the run (docs/contract.md, "Metrics")."""
     tg, pos, ref = rec.grid(dt_s, duration_s)
     n = len(rec.agents)
-    form_err, min_sep, violations = _pair_stats(pos, dd_ij_m, c_m)
-
     targets = phase_events(rec)
+    form_err, min_sep, violations = _pair_stats(pos, dd_ij_m, c_m, any(isinstance(e, TargetRecord) for e in targets))
     phases = []
     for i, ev in enumerate(targets):
         t0 = ev.t_s

@@ -1,7 +1,8 @@
-"""The metrics' settle and recovery logic, on trajectories whose answers are known in closed form."""
+"""The metrics: settle and recovery on trajectories whose answers are known in closed form; the close pairs by grid."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from swarm.scoring.metrics import compute_metrics
@@ -62,3 +63,32 @@ def test_a_push_that_never_recovers_has_no_recovery_time() -> None:
     rec.add_event(5.0, "push", agent="a0", dpos_m=(0.5, 0.0, 0.0), dvel_mps=(0.0, 0.0, 0.0))
     (push,) = score(rec, 8.0)["pushes"]
     assert push["recovery_time_s"] is None and push["peak_excursion_m"] == pytest.approx(0.5)
+
+
+def test_the_close_pairs_of_the_grid_are_those_of_every_pair() -> None:
+    from swarm.scoring.pairs import close_pair_stats, pairs_within
+
+    rng = np.random.default_rng(3)
+    pos = rng.uniform(-6.0, 6.0, (30, 80, 3))
+    pos[:, :5] = np.nan  # agents not started yet
+    pos[4, 10:12, :2] = [[1.0, 1.0], [1.0, 1.0 + 1e-6]]  # a pair a micrometre apart
+    iu, ju = np.triu_indices(80, 1)
+    d = np.hypot(pos[:, iu, 0] - pos[:, ju, 0], pos[:, iu, 1] - pos[:, ju, 1])
+    best, below = close_pair_stats(pos, 3.0, 0.5)
+    with np.errstate(invalid="ignore"):
+        want_best = np.where(np.nanmin(d, axis=1) < 3.0, np.nanmin(d, axis=1), np.inf)
+        assert np.array_equal(below, (d < 0.5).sum(axis=1))
+    assert np.array_equal(best, want_best)  # to the bit
+    xy = np.ascontiguousarray(pos[0, :, :2])
+    gi, gj = pairs_within(xy, 2.0)
+    near = np.hypot(xy[iu, 0] - xy[ju, 0], xy[iu, 1] - xy[ju, 1]) < 2.0
+    assert sorted(zip(gi.tolist(), gj.tolist(), strict=True)) == sorted(zip(iu[near].tolist(), ju[near].tolist(), strict=True))
+
+
+def test_metrics_of_a_sparse_fleet_fall_back_to_every_pair() -> None:
+    rec = RunLog(agents=["a", "b"])
+    for k in range(20):
+        for a, x in (("a", 0.0), ("b", 40.0)):  # never within the grid's few metres
+            rec.add_round(k * DT, [a], np.array([[x, 0.0, 1.0]]), np.array([[x, 0.0, 1.0]]))
+    m = compute_metrics(rec, scenario="s", seed=0, duration_s=19 * DT, dd_ij_m=2.0, c_m=0.5, dt_s=DT)
+    assert m["min_separation_m"] == 40.0 and m["safety_violations"] == 0
