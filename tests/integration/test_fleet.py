@@ -1,4 +1,7 @@
-"""The fleet over real Zenoh: real `swarm agent` processes on loopback (docs/contract.md sections 2-7).
+"""The fleet over real Zenoh: real `swarm agent` processes on loopback.
+
+What it checks is docs/contract.md, "Keys", "Messages", "Commands", "Obstacles", "Bad input" and
+"Command line".
 
 Every fleet comes from the package's own pytest plugin (`swarm_fleet`, swarm/testing/plugin.py).
 """
@@ -221,14 +224,15 @@ def test_bad_payloads_on_every_key_are_counted_and_the_fleet_keeps_flying(
     fl = fleet.client
     f = fleet.fleet_name
     good = {"v": 1, "cmd_id": "x", "x_m": 1.0, "y_m": 1.0}
-    bad = [
+    bad = [  # bad on every key (a field a message does not know is ignored, so each breaks a shared one)
         b"\xc1garbage",
-        msgpack.packb({**good, "x_m": float("nan")}),
-        msgpack.packb({**good, "radius_m": "1"}),  # a known field of the wrong type (an unknown one is ignored)
-        msgpack.packb({**good, "x_m": 1e9}),
+        msgpack.packb({**good, "v": 2}),
+        msgpack.packb({**good, "cmd_id": ""}),
+        msgpack.packb({**good, "cmd_id": 7}),  # a known field of the wrong type
         b"\x00" * 5000,
         msgpack.packb([1, 2]),
     ]
+    bad_target = [msgpack.packb({**good, "x_m": float("nan")}), msgpack.packb({**good, "x_m": 1e9})]
     keys = [
         f"swarm/{f}/cmd/target",
         f"swarm/{f}/agent/uav0/cmd/push",
@@ -239,11 +243,14 @@ def test_bad_payloads_on_every_key_are_counted_and_the_fleet_keeps_flying(
     for key in keys:
         for p in bad:
             s.put(key, p, congestion_control=zenoh.CongestionControl.BLOCK)
+    for p in bad_target:
+        s.put(keys[0], p, congestion_control=zenoh.CongestionControl.BLOCK)
     # a well-formed state whose key disagrees with its id
     st = fl.states()["uav1"].model_dump()
     s.put(f"swarm/{f}/state/0/0/uav7", msgpack.packb(st), congestion_control=zenoh.CongestionControl.BLOCK)
     n = len(bad)
-    expected = {"uav0": 4 * n + 1, "uav1": 3 * n + 1, "uav2": 3 * n + 1}  # only uav0 hears its own cmd key
+    extra = len(bad_target) + 1  # the out-of-range targets, and the state under another's key
+    expected = {"uav0": 4 * n + extra, "uav1": 3 * n + extra, "uav2": 3 * n + extra}  # only uav0 hears its own cmd key
 
     def counted() -> bool:
         got = {a: x.rejected for a, x in fl.states().items()}
