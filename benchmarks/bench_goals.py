@@ -16,7 +16,9 @@ A run gets the goals at t = 3 s and lasts until 3 s + TIME_LIMIT x the lone-agen
 than that counts as a failure), or ends a second after every agent has said it arrived. Writes
 benchmarks/results/bench_goals.json.
 
-    nice -n 10 python benchmarks/bench_goals.py [--seeds 20] [--jobs 2] [--quick]
+    nice -n 10 python benchmarks/bench_goals.py [--seeds 20] [--jobs 2] [--quick] [--out FILE]
+
+`--quick`: the circle swap of 8 agents, one seed (seconds); its JSON says `"quick": true`.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ from swarm.scoring.metrics import own_goals
 
 CASES = [("swap-circle", 8), ("swap-circle", 16), ("swap-circle", 32), ("random-goals", 20),
          ("swap-circle", 64), ("random-goals", 50)]
-QUICK = [("swap-circle", 8), ("swap-circle", 16), ("random-goals", 20)]
+QUICK = [("swap-circle", 8)]
 TIME_LIMIT = 2.5  # a run lasts until the goals' time + this many lone-agent times
 GOAL_T_S = 3.0
 MIN_DURATION_S = 20.0
@@ -252,7 +254,7 @@ def _exit(signum: int, _frame: object) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20, help="seeds per case")
-    ap.add_argument("--quick", action="store_true", help="circle 8 and 16, random 20, 3 seeds")
+    ap.add_argument("--quick", action="store_true", help="a scaled-down run in seconds: circle 8, 1 seed")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes over the runs (spawn)")
     ap.add_argument("--cases", default=None, help="comma-separated subset, e.g. swap-circle:64,random-goals:50")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "bench_goals.json"))
@@ -265,7 +267,7 @@ def main() -> None:
     cases = QUICK if args.quick else CASES
     if args.cases:
         cases = [(c.split(":")[0], int(c.split(":")[1])) for c in args.cases.split(",")]
-    seeds = 3 if args.quick and args.seeds == 20 else args.seeds
+    seeds = 1 if args.quick and args.seeds == 20 else args.seeds
     tasks = [(name, n, s) for name, n in cases for s in range(seeds)]
     t0 = time.perf_counter()
     out = Path(args.out)
@@ -279,7 +281,7 @@ def main() -> None:
         groups = [[r for r in runs if (r["scenario"], r["agents"]) == c] for c in cases]
         rows = [summarise(g) for g in groups if len(g) == seeds]
         out.write_text(json.dumps({
-            "command": command, "complete": done, "time_limit_lone_times": TIME_LIMIT,
+            "command": command, "quick": args.quick, "complete": done, "time_limit_lone_times": TIME_LIMIT,
             "wall_s": round(time.perf_counter() - t0, 1), "summary": rows, "runs": runs,
         }, indent=2) + "\n")
         return rows

@@ -6,6 +6,9 @@ grid 2 m apart (>= 2 c) flying to a common target with dd_ip = 1 m (paper-4.4 pa
 3-agent row is paper-4.4 itself.
 
     python benchmarks/bench_lockstep.py [--quick] [--out FILE]   # table + benchmarks/results/bench_lockstep.json
+
+`--quick`: one run of paper-4.4, 30 agents for 5 s and 100 agents for 3 s (seconds in all).
+The JSON is {"meta", "quick", "rows"}, one row per case.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import argparse
 import statistics
 import time
 
-from harness import add_out_option, write_json
+from harness import add_out_option, add_quick_option, run_meta, write_json
 
 from agents.lockstep import run_lockstep
 from swarm.scenario import Scenario, load_scenario, shipped_scenario
@@ -37,13 +40,15 @@ def grid_scenario(n: int, duration_s: float) -> Scenario:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--quick", action="store_true")
+    add_quick_option(ap, "one run each of paper-4.4, 30 agents for 5 s and 100 agents for 3 s")
     add_out_option(ap, "bench_lockstep")
     args = ap.parse_args()
     rows = []
     paper = load_scenario(shipped_scenario("paper-4.4"))
     run_lockstep(paper)  # compile / load the numba caches before timing
     cases = [("paper-4.4", paper), ("grid-30", grid_scenario(30, 20.0)), ("grid-300", grid_scenario(300, 10.0))]
+    if args.quick:
+        cases = [("paper-4.4", paper), ("grid-30", grid_scenario(30, 5.0)), ("grid-100", grid_scenario(100, 3.0))]
     for name, scn in cases:
         walls = []
         for _ in range(1 if args.quick else args.repeats):
@@ -70,7 +75,7 @@ def main() -> None:
             f"{r['case']:<10} {r['agents']:>6} {r['sim_s']:>6g} {r['wall_s']:>7.2f} {r['real_time_factor']:>11.2f} "
             f"{r['min_separation_m']!s:>9} {r['safety_violations']:>5}"
         )
-    print(f"wrote {write_json(args.out, rows)}")
+    print(f"wrote {write_json(args.out, {'meta': run_meta(), 'quick': args.quick, 'rows': rows})}")
 
 
 if __name__ == "__main__":

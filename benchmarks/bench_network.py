@@ -5,10 +5,11 @@ runs with a separation below c, the smallest separation, the agents that arrived
 (median, and its ratio to the same seeds' undelayed, lossless run). Jitter is ``--jitter`` (0.05 s)
 whenever the delay is not 0.
 
-    python benchmarks/bench_network.py [--seeds 5] [--swap-seeds N] [--jobs 2] [--out FILE]
+    python benchmarks/bench_network.py [--seeds 5] [--swap-seeds N] [--jobs 2] [--quick] [--out FILE]
 
 Writes benchmarks/results/bench_network.json. A swap-circle run takes about 10 s of one core, a
-paper-4.4 run about 1 s; ``--jobs`` runs cells in parallel processes.
+paper-4.4 run about 1 s; ``--jobs`` runs cells in parallel processes. ``--quick``: paper-4.4 alone, one
+seed, delays 0 and 0.3 s by losses 0 and 20 % (four runs; its JSON says ``"quick": true``).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import statistics
 import time
 from concurrent.futures import ProcessPoolExecutor
 
-from harness import add_out_option, run_meta, write_json
+from harness import add_out_option, add_quick_option, run_meta, write_json
 
 from agents.lockstep import run_lockstep
 from swarm.scenario import Scenario, load_scenario, shipped_scenario
@@ -81,14 +82,18 @@ def main() -> None:
     ap.add_argument("--swap-seeds", type=int, default=None, help="seeds per cell of the swap (default: --seeds)")
     ap.add_argument("--jitter", type=float, default=0.05, help="delay jitter when the delay is not 0 [s]")
     ap.add_argument("--jobs", type=int, default=2, help="parallel processes")
+    add_quick_option(ap, "paper-4.4, 1 seed, delays 0 and 0.3 s, losses 0 and 20 %")
     add_out_option(ap, "bench_network")
     args = ap.parse_args()
     seeds = {"paper-4.4": args.seeds, "swap-circle": args.swap_seeds if args.swap_seeds is not None else args.seeds}
+    delays, losses = DELAYS_S, LOSSES
+    if args.quick:
+        seeds, delays, losses = {"paper-4.4": 1, "swap-circle": 0}, (0.0, 0.3), (0.0, 0.2)
     jobs = [
         (name, d, args.jitter if d > 0 else 0.0, loss, seed)
         for name, n in seeds.items()
-        for d in DELAYS_S
-        for loss in LOSSES
+        for d in delays
+        for loss in losses
         for seed in range(n)
     ]
     t0 = time.perf_counter()
@@ -97,8 +102,8 @@ def main() -> None:
     cells = []
     for name in seeds:
         base = {r["seed"]: r for r in runs if r["scenario"] == name and r["delay_s"] == 0 and r["loss"] == 0}
-        for d in DELAYS_S:
-            for loss in LOSSES:
+        for d in delays:
+            for loss in losses:
                 rs = [r for r in runs if r["scenario"] == name and r["delay_s"] == d and r["loss"] == loss]
                 if rs:
                     cells.append(cell(rs, base))
@@ -118,6 +123,7 @@ def main() -> None:
         args.out,
         {
             "meta": run_meta(),
+            "quick": args.quick,
             "jitter_s": args.jitter,
             "wall_s": round(time.perf_counter() - t0, 1),
             "cells": cells,

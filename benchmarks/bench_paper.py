@@ -3,7 +3,10 @@
 For each scenario and seed, `swarm sim`'s metrics; for paper-4.4 also with `guard = false` (the
 paper's cost exactly, without our separation guard), to show what the guard buys.
 
-    python benchmarks/bench_paper.py [--seeds 20] [--out FILE]   # table + benchmarks/results/bench_paper.json
+    python benchmarks/bench_paper.py [--seeds 20] [--quick] [--out FILE]   # table + benchmarks/results/bench_paper.json
+
+`--quick`: paper-4.4 over 2 seeds (the one-agent experiments as ever, a fraction of a second each).
+The JSON is {"meta", "quick", "rows"}, one row per case.
 """
 
 from __future__ import annotations
@@ -11,7 +14,7 @@ from __future__ import annotations
 import argparse
 import statistics
 
-from harness import add_out_option, write_json
+from harness import add_out_option, add_quick_option, run_meta, write_json
 
 from agents.lockstep import run_lockstep
 from swarm.pso.params import PlannerParams
@@ -45,8 +48,11 @@ def summarise(name: str, runs: list[dict]) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20, help="seeds for paper-4.4 (the others are seed-independent)")
+    add_quick_option(ap, "paper-4.4 over 2 seeds")
     add_out_option(ap, "bench_paper")
     args = ap.parse_args()
+    if args.quick:
+        args.seeds = min(args.seeds, 2)
     rows = []
     for name in ("paper-4.1", "paper-4.2a", "paper-4.2b", "paper-4.3"):
         rows.append(summarise(name, [run_lockstep(load_scenario(shipped_scenario(name))).metrics]))
@@ -75,7 +81,7 @@ def main() -> None:
     print(" | ".join(cols))
     for r in rows:
         print(" | ".join(str(r[c]) for c in cols))
-    print(f"wrote {write_json(args.out, rows)}")
+    print(f"wrote {write_json(args.out, {'meta': run_meta(), 'quick': args.quick, 'rows': rows})}")
 
 
 if __name__ == "__main__":

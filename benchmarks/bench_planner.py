@@ -21,6 +21,9 @@ and the kernel dispatch; interleaving with pyswarms and the NumPy PSO leaves its
 slower here than in a warm loop (the sweep's kernel figures are warm).
 
     python benchmarks/bench_planner.py [--quick | --scenes N] [--sweep] [--out FILE]
+
+`--quick`: 3 scenes per cell (with `--sweep`, per cell and budget), in seconds; the JSON's meta says
+`"quick": true` (the sweep's JSON is a plain list of rows).
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from harness import result_path, run_meta, write_json
+from harness import add_quick_option, result_path, run_meta, write_json
 
 from swarm.pso import kernels
 from swarm.pso.params import PlannerParams
@@ -274,13 +277,13 @@ def _print_table(cells: list[dict]) -> None:
 def main(argv: list[str] | None = None) -> None:
     """Run the benchmark, print the table and write benchmarks/results/bench_planner.json."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="40 scenes per cell instead of 300")
+    add_quick_option(ap, "3 scenes per cell instead of 300")
     ap.add_argument("--scenes", type=int, default=None, help="scenes per cell")
     ap.add_argument("--seed", type=int, default=2017)
     ap.add_argument("--sweep", action="store_true", help="sweep the kernel's budget instead")
     ap.add_argument("--out", type=Path, default=None, help="the JSON file (default bench_planner[_sweep].json)")
     args = ap.parse_args(argv)
-    n_scenes = args.scenes or (40 if args.quick else 300)
+    n_scenes = args.scenes or (3 if args.quick else 300)
     logging.getLogger("pyswarms").setLevel(logging.ERROR)
     _warm_up()
     if args.sweep:
@@ -291,7 +294,7 @@ def main(argv: list[str] | None = None) -> None:
         return
     cells = [run_cell(fam, q, m, n_scenes, args.seed) for fam, q, m in CELLS]
     _print_table(cells)
-    meta = {"params": PARAMS.model_dump(), "scenes_per_cell": n_scenes, "seed": args.seed,
+    meta = {"params": PARAMS.model_dump(), "scenes_per_cell": n_scenes, "seed": args.seed, "quick": args.quick,
             "numpy": np.__version__, **run_meta()}
     out = write_json(args.out or result_path("bench_planner"), {"meta": meta, "cells": cells})
     print(f"wrote {out}")

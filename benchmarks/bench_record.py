@@ -13,8 +13,8 @@ through a `LiveSink` (the live rates: /tf 5 Hz, /scene 2.5 Hz) to a WebSocket cl
 process, unsubscribed, subscribed to the 3D and Log panels' channels, and to every channel, and
 report the time per 0.1 s tick spent in the serving process (medians over the repeats, interleaved).
 
-    python benchmarks/bench_record.py            # table + benchmarks/results/bench_record.json
-    python benchmarks/bench_record.py --quick    # shorter streams
+    python benchmarks/bench_record.py [--out FILE]   # table + benchmarks/results/bench_record.json
+    python benchmarks/bench_record.py --quick        # 100 agents, 2 s streams, one repeat (JSON: "quick": true)
 """
 
 from __future__ import annotations
@@ -29,10 +29,10 @@ import statistics
 import subprocess
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import msgpack
+from harness import add_out_option, add_quick_option, run_meta, write_json
 
 from swarm.recording import McapSink, Recorder
 from swarm.recording import writer as recording_writer
@@ -175,7 +175,9 @@ def _drained(proc: subprocess.Popen[str], quiet_s: float = 1.0, timeout_s: float
             last = time.monotonic()
 
 
-def live_once(stream: list[tuple[float, str, bytes]], n: int, subscriber: str | None) -> dict[str, float]:
+def live_once(
+    stream: list[tuple[float, str, bytes]], n: int, subscriber: str | None, quiet_s: float = 1.0
+) -> dict[str, float]:
     """Time per 0.1 s tick (n states + the derived messages) in a process serving Foxglove.
 
     The subscriber is another process, as the Foxglove app would be: its own CPU is not counted.
@@ -200,7 +202,7 @@ def live_once(stream: list[tuple[float, str, bytes]], n: int, subscriber: str | 
             rec.wire(t, key, payload)
         ticks.append(time.perf_counter() - t0)
     if proc is not None:
-        _drained(proc)  # the server sends what it queued (counted in `cpu`); stop it once the client has it all
+        _drained(proc, quiet_s)  # the server sends what it queued (counted in `cpu`); stop once the client has it
     cpu = time.process_time() - c0
     rec.close()
     frames = 0
@@ -219,17 +221,22 @@ def live_once(stream: list[tuple[float, str, bytes]], n: int, subscriber: str | 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="20 s streams instead of 60 s")
+    add_quick_option(ap, "100 agents only, 2 s streams instead of 60 s, one repeat")
     ap.add_argument("--repeats", type=int, default=3)
+    add_out_option(ap, "bench_record")
     ap.add_argument("--client", metavar="URL", help=argparse.SUPPRESS)  # the live row's subscriber process
     ap.add_argument("--topics", default="all", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.client:
         client(args.client, args.topics)
         return
-    duration = 20.0 if args.quick else 60.0
+    duration = 2.0 if args.quick else 60.0
+    if args.quick:
+        args.repeats = 1
+    live_s = min(10.0, duration)  # the live rows serve the stream's first seconds
+    quiet_s = 0.5 if args.quick else 1.0  # a live client has all it will get once its count stops for this
     rows = []
-    for n in (10, 100):
+    for n in (100,) if args.quick else (10, 100):
         stream = fleet_stream(n, duration)
         row: dict[str, object] = {"agents": n, "rate_hz": RATE_HZ, "states": len(stream)}
         for derived in (True, False):
@@ -255,7 +262,7 @@ def main() -> None:
         live_runs: dict[str | None, list[dict[str, float]]] = {sub: [] for sub in subs}
         for _ in range(args.repeats):  # interleaved, so that the machine's load falls on each alike
             for sub in subs:
-                live_runs[sub].append(live_once(stream[: round(10 * RATE_HZ) * n], n, sub))
+                live_runs[sub].append(live_once(stream[: round(live_s * RATE_HZ) * n], n, sub, quiet_s))
         for sub in subs:
             lv = {k: statistics.median(r[k] for r in live_runs[sub]) for k in live_runs[sub][0]}
             tag = {None: "live_no_subscriber", "3d": "live_3d_panel", "all": "live_subscribed"}[sub]
@@ -277,10 +284,8 @@ def main() -> None:
             f"(CPU {row['live_3d_panel_cpu_ms_per_tick']:.3f}), {row['live_subscribed_ms_per_tick']:.3f} ms "
             f"with every channel (CPU {row['live_subscribed_cpu_ms_per_tick']:.3f})"
         )
-    out = Path(__file__).resolve().parent / "results" / "bench_record.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"duration_s": duration, "repeats": args.repeats, "rows": rows}, indent=2) + "\n")
-    print(f"wrote {out}")
+    res = {"meta": run_meta(), "quick": args.quick, "duration_s": duration, "repeats": args.repeats, "rows": rows}
+    print(f"wrote {write_json(args.out, res, indent=2)}")
 
 
 if __name__ == "__main__":

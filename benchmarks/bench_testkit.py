@@ -12,7 +12,8 @@ Two parts, in one invocation on one machine:
      processes carrying the marker are counted (and then killed by pid, so that a leftover
      cannot spoil the next run).
 
-Run: python benchmarks/bench_testkit.py [--rounds 5] [--uses 20] [--out FILE]
+Run: python benchmarks/bench_testkit.py [--rounds 5] [--uses 20] [--quick] [--out FILE]
+`--quick`: one round and one fixture use (a passing test), in seconds; its JSON says `"quick": true`.
 Prints the figures and writes benchmarks/results/bench_testkit.json. Timing on a shared machine is
 noisy: medians are reported, with the load average at the start and the end.
 """
@@ -34,7 +35,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from harness import add_out_option, invocation, machine, wait_for, write_json
+from harness import add_out_option, add_quick_option, invocation, machine, wait_for, write_json
 
 from swarm.run.process_groups import signal_group
 from swarm.testing.harness import SwarmFleet, warm_numba_cache
@@ -242,12 +243,16 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rounds", type=int, default=5, help="fleets of 3 started and stopped for the timings")
     ap.add_argument("--uses", type=int, default=20, help="fixture uses by pytest runs of the user project")
+    add_quick_option(ap, "one round, one fixture use")
     add_out_option(ap, "bench_testkit")
     args = ap.parse_args()
+    if args.quick:
+        args.rounds, args.uses = 1, 1
     # A process started in the background inherits SIGINT ignored, and so would the pytest runs: with
     # a handler of our own here they start with the default, as from a terminal, and Ctrl-C works.
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    out: dict[str, Any] = {"meta": invocation(), "machine": {**machine(), "loadavg_start": loadavg()}}
+    out: dict[str, Any] = {"meta": invocation(), "quick": args.quick}
+    out["machine"] = {**machine(), "loadavg_start": loadavg()}
     with tempfile.TemporaryDirectory(prefix="bench-testkit-") as tmp:
         base = Path(tmp)
         parts: list[tuple[str, str, Callable[[], dict[str, Any]], str]] = [

@@ -13,7 +13,7 @@ from harness import median
 
 MEDIAN_KEYS = {  # what the summary over runs reports: a path into a fleet's result
     "ours_p99_ms": ("latency", "ours", "p99_ms"),
-    "at_callback_p99_ms": ("latency", "ours_at_callback", "p99_ms"),
+    "at_agents_p99_ms": ("latency", "ours_at_agents", "p99_ms"),
     "raw_pair_p99_ms": ("latency", "raw_callback", "p99_ms"),
     "ratio_p99_vs_raw_pair": ("latency", "ratio_p99"),
     "ours_p99_next_to_raw_fleet_ms": ("latency", "ours_next_to_raw_fleet", "p99_ms"),
@@ -68,8 +68,8 @@ LATENCY_COLS = [
     ("run", ("run",)),
     ("ours p50", ("latency", "ours", "p50_ms")),
     ("ours p99", ("latency", "ours", "p99_ms")),
-    ("at cb p50", ("latency", "ours_at_callback", "p50_ms")),
-    ("at cb p99", ("latency", "ours_at_callback", "p99_ms")),
+    ("agents p50", ("latency", "ours_at_agents", "p50_ms")),
+    ("agents p99", ("latency", "ours_at_agents", "p99_ms")),
     ("raw-cb p50", ("latency", "raw_callback", "p50_ms")),
     ("raw-cb p99", ("latency", "raw_callback", "p99_ms")),
     ("ring10 p50", ("latency", "raw_ring10ms", "p50_ms")),
@@ -101,6 +101,7 @@ PROCESS_COLS = [
     ("pss MiB", ("pss_mib_mean",)),
     ("thr", ("threads",)),
     ("misses", ("deadline_misses",)),
+    ("st miss", ("deadline_misses_in_states",)),
     ("ticks", ("ticks",)),
     ("miss %", ("miss_ratio",)),
     ("worst %", ("miss_ratio_worst_agent",)),
@@ -123,16 +124,18 @@ def _cells(f: dict[str, Any], cols: list[tuple[str, tuple[str, ...]]]) -> list[A
 
 
 LATENCY_NOTES = """\
-at cb: ours up to the first line of the agent's state callback (Zenoh, the OS and the GIL)
+ours: every agent's states at the fleet's observer (a raw zenoh-python session of its own process):
+its callback's time.time() minus the state's t_s; agents: the agents' own stats replies at the
+window's end (their last 1,000 states of others, t_s to their planner view; no chunks)
 raw-cb, ring10: one raw publisher and subscriber in our window; rawfleet: N raw peers all-to-all
 (the fleet's traffic) in a second window, next to ours, where ours is 'ours p99 (2)'; p99/rawfleet
 is ours (2) over rawfleet, the other ratios are ours over raw in the first window"""
 
 PROCESS_NOTES = """\
 * machine: /proc/stat busy time over the window (tick-sampled; % of one core, 2 cores = 200)
-cpu sched: from /proc/<pid>/task/*/schedstat (ns); in/s, lost: states entering the probe's table
-raw in/s: states the raw fleet's last peer took (all-to-all; ours are filtered by cell, so from
-20 agents on the raw fleet carries more than ours)"""
+cpu sched: from /proc/<pid>/task/*/schedstat (ns); in/s, lost: states the observer took (all agents')
+raw in/s: states the raw fleet's last peer took (all-to-all, N - 1 senders); misses: the agents'
+stats counters (st miss: the same from their states, as the observer heard them)"""
 
 
 def fleet_table(title: str, cols: list[tuple[str, tuple[str, ...]]], fleets: list[dict[str, Any]], notes: str) -> None:
@@ -143,7 +146,7 @@ def fleet_table(title: str, cols: list[tuple[str, tuple[str, ...]]], fleets: lis
 
 def print_latency(res: dict[str, Any]) -> None:
     """Section 1 (and 1b, the medians over runs, when a size ran more than once)."""
-    title = "1. state latency [ms], medians over chunks: ours (probe agent's planner view) vs raw zenoh-python"
+    title = "1. state latency [ms], medians over chunks: ours (at the fleet's observer) vs raw zenoh-python"
     fleet_table(title, LATENCY_COLS, res["fleets"], LATENCY_NOTES)
     med = res.get("medians", {})
     if med and max(m["runs"] for m in med.values()) > 1:
@@ -163,21 +166,22 @@ def print_processes(res: dict[str, Any]) -> None:
 
 
 def print_startup(su: dict[str, Any]) -> None:
-    """Section 3: start-up times from spawn, and the phases inside a probe agent."""
+    """Section 3: start-up times from spawn (and, in a result of the older probe, its phases)."""
     wm = su["warm_median"]
     keys = ("token", "first_state", "first_flying_state")
-    rows = [["cold (no-climb, probe)", *(su["cold"].get(k) for k in keys)]]
-    rows += [[f"warm {v} (median)", *(wm[v].get(k) for k in keys)] for v in ("default", "no-climb", "no-climb-probe")]
+    rows = [["cold (no-climb)", *(su["cold"].get(k) for k in keys)]] if su.get("cold") else []
+    rows += [[f"warm {v} (median)", *(wm[v].get(k) for k in keys)] for v in wm]
     table("3. start-up [s from spawn]", ["run", "token", "first state", "first plan*"], rows)
     print("   * first state with mode 'flying'; 'default' includes the simulated 1 m climb")
-    ph_c = su["cold"].get("phases") or {}
-    ph_w = wm["no-climb-probe"].get("phases", {})
-    names = sorted(set(ph_c) | set(ph_w), key=lambda k: ph_w.get(k, ph_c.get(k, 0)))
-    table(
-        "3b. start-up phases inside a probe agent [s from spawn]",
-        ["phase", "cold", "warm (median)"],
-        [[k, ph_c.get(k), ph_w.get(k)] for k in names],
-    )
+    ph_c = (su.get("cold") or {}).get("phases") or {}
+    ph_w = (wm.get("no-climb-probe") or {}).get("phases") or {}
+    if ph_c or ph_w:
+        names = sorted(set(ph_c) | set(ph_w), key=lambda k: ph_w.get(k, ph_c.get(k, 0)))
+        table(
+            "3b. start-up phases inside a probe agent [s from spawn]",
+            ["phase", "cold", "warm (median)"],
+            [[k, ph_c.get(k), ph_w.get(k)] for k in names],
+        )
 
 
 def print_report(res: dict[str, Any]) -> None:

@@ -1,18 +1,21 @@
-"""The processes a fleet benchmark starts besides plain agents: a probe agent and raw Zenoh peers.
+"""The processes a fleet benchmark starts: plain agents, the fleet's observer, and raw Zenoh peers.
 
-Run by `bench_fleet.py` as `python benchmarks/fleet_roles.py ROLE ...` (the commands come from
-`role_cmd`, `probe_cmd` and `agent_cmd` here); each role runs until SIGINT or SIGTERM and then
-writes what it measured to the JSON file `--out` (atomically: the parent polls for it).
+The agents are plain `python -m agents` processes (`agent_cmd`), unchanged: nothing of the code under
+test is wrapped or replaced, everything is measured from outside (the observer, /proc, the agents'
+stats replies). The observer is `fleet_observer.py` (`observer_cmd`). The raw roles are run by
+`bench_fleet.py` as `python benchmarks/fleet_roles.py ROLE ...` (`role_cmd`); each runs until SIGINT
+or SIGTERM and then writes what it measured to the JSON file `--out` (atomically: the parent polls
+for it).
 
-- probe: a real agent (`agents.live.runtime.AgentRuntime`) with timestamps around its start-up phases
-  and at the moment a neighbour's state enters its planner view (`NeighbourTable.update`), and at
-  the first line of its state callback, before any code of ours runs on the sample.
 - rawpub / rawsub: one plain zenoh-python publisher and subscriber of a msgpack dict of the size
   of a state, at 20 Hz with the agents' state QoS; the subscriber takes it with a plain callback
   and through a RingChannel drained every 10.02 ms.
 - rawpeer: one of N plain zenoh-python peers all-to-all: the fleet's traffic with nothing of ours.
 
 Every session listens and connects on 127.0.0.1 only, with multicast and gossip scouting off.
+`tree` (a checkout of this repository, `compare.py`) makes an agent run that checkout's code:
+`python -P -m agents` with PYTHONPATH set to it, so neither the working directory nor the installed
+package comes first (`tree_env`).
 """
 
 from __future__ import annotations
@@ -29,7 +32,6 @@ from typing import Any
 
 from harness import write_json
 
-T_MAIN = time.time()  # the probe's first phase: the interpreter reached this script
 RING_PERIOD_S = 0.01002  # raw ring-drain loop period (see role_rawsub)
 
 
@@ -45,81 +47,8 @@ def _stop_event() -> threading.Event:
     return stop
 
 
-def role_probe(a: argparse.Namespace) -> int:
-    """A real agent (AgentRuntime) with timestamps around start-up phases and the planner view."""
-    stop = _stop_event()
-    phases: dict[str, float] = {"main": T_MAIN}
-    from agents.config import load_agent_config
-    from agents.live.footprint import lean_zenoh_runtime
-    from agents.live.link import LinkOptions
-    from agents.live.runtime import AgentRuntime
-
-    lean_zenoh_runtime()  # as `swarm agent` does
-
-    phases["imports"] = time.time()
-    # (wall at planner view, latency s, sender, seq, latency s at the state callback's first line)
-    rx: list[tuple[float, float, str, int, float]] = []
-    entry = threading.local()  # when the callback began, on the thread that runs it
-
-    class ProbeRuntime(AgentRuntime):
-        def __init__(self, *args: Any) -> None:
-            super().__init__(*args)
-            phases["core_built"] = time.time()
-            table = self.core.picture.table
-            orig_update = table.update
-
-            def update(msg: Any, now_s: float) -> bool:
-                t = time.time()
-                rx.append((t, t - msg.t_s, msg.id, msg.seq, getattr(entry, "t", t) - msg.t_s))
-                return orig_update(msg, now_s)
-
-            table.update = update  # type: ignore[method-assign]
-            orig_plan = self.core._plan
-
-            def plan(now_s: float, pos: Any) -> None:
-                phases.setdefault("first_plan_start", time.time())
-                orig_plan(now_s, pos)
-                phases.setdefault("first_plan", time.time())
-
-            self.core._plan = plan  # type: ignore[method-assign]
-
-        def _on_state(self, sample: Any) -> None:
-            entry.t = time.time()  # Zenoh's part (and the GIL's) ends here; decode and checks follow
-            super()._on_state(sample)
-
-        def start(self, s: Any) -> bool:
-            phases["session_open"] = time.time()
-            return super().start(s)
-
-        def _late_join(self, s: Any) -> None:
-            phases["late_join_start"] = time.time()
-            super()._late_join(s)
-            phases["late_join_end"] = time.time()
-
-        def _declare_state_key(self, s: Any, cell: Any) -> None:
-            super()._declare_state_key(s, cell)
-            put = self._pub.put
-
-            def first_put(payload: bytes) -> None:
-                phases.setdefault("first_publish", time.time())
-                put(payload)
-
-            self._pub = type("Pub", (), {"put": staticmethod(first_put), "undeclare": self._pub.undeclare})()
-
-    cfg = load_agent_config(a.config, id=a.id, fleet=a.fleet, x0_m=a.x0, y0_m=a.y0)
-    link = LinkOptions(listen=[a.listen], connect=a.connect or None, keys=a.keys, identity=a.id if a.keys else None)
-    rt = ProbeRuntime(cfg, stop, link)
-    try:
-        code = rt.run()
-    finally:
-        write_json(
-            a.out, {"phases": phases, "rx": rx, "ticks": rt.ticks, "misses": rt.core.counters.deadline_misses}, None
-        )
-    return code
-
-
 def raw_config(listen: str | None, connect: list[str]) -> Any:
-    """A plain peer's Zenoh config: loopback endpoints given, multicast and gossip scouting off."""
+    """A plain peer's Zenoh config: the loopback endpoints given (no listener without one), scouting off."""
     import zenoh
 
     cfg: dict[str, Any] = {
@@ -127,8 +56,8 @@ def raw_config(listen: str | None, connect: list[str]) -> Any:
         "connect": {"endpoints": connect},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
     }
-    if listen:
-        cfg["listen"] = {"endpoints": [listen]}
+    # No listen endpoint given: none at all (a peer's default is tcp/[::]:0, every interface).
+    cfg["listen"] = {"endpoints": [listen] if listen else []}
     return zenoh.Config.from_json5(json.dumps(cfg))
 
 
@@ -155,7 +84,7 @@ def _raw_state(seq: int, sender: str = "raw0") -> dict[str, Any]:
 
 
 def _raw_publisher(s: Any, key: str) -> Any:
-    """A publisher with the agents' state QoS (docs/contract.md): DROP, DATA_HIGH, express."""
+    """A publisher with the agents' state QoS (docs/contract.md, "Keys"): DROP, DATA_HIGH, express."""
     import zenoh
 
     return s.declare_publisher(
@@ -283,35 +212,40 @@ def role_cmd(role: str, *args: str) -> list[str]:
     return [sys.executable, str(Path(__file__).resolve()), role, *args]
 
 
-def _place(fleet: str, aid: str, x: float, y: float, listen: str, connect: list[str]) -> list[str]:
-    args = ["--id", aid, "--fleet", fleet, "--x0", f"{x:.3f}", "--y0", f"{y:.3f}", "--listen", listen]
-    for c in connect:
-        args += ["--connect", c]
-    return args
+def tree_env(tree: Path | None) -> dict[str, str]:
+    """What an agent's environment adds to ours: PYTHONPATH = `tree` (None: the installed package)."""
+    return {} if tree is None else {"PYTHONPATH": str(tree)}
 
 
 def agent_cmd(fleet: str, aid: str, x: float, y: float, listen: str, connect: list[str], *extra: str) -> list[str]:
-    """A plain agent, `python -m agents`, at (x, y) listening on `listen` and connecting to `connect`."""
-    return [sys.executable, "-m", "agents", *_place(fleet, aid, x, y, listen, connect), *extra]
+    """A plain agent, `python -P -m agents`, at (x, y) listening on `listen` and connecting to `connect`.
+
+    `-P`: the working directory is not put first on sys.path, so the code is the installed package's,
+    or that of the tree on PYTHONPATH (`tree_env`).
+    """
+    args = ["--id", aid, "--fleet", fleet, "--x0", f"{x:.3f}", "--y0", f"{y:.3f}", "--listen", listen]
+    for c in connect:
+        args += ["--connect", c]
+    return [sys.executable, "-P", "-m", "agents", *args, *extra]
 
 
-def probe_cmd(
-    fleet: str, aid: str, x: float, y: float, listen: str, connect: list[str], out: Path, *extra: str
-) -> list[str]:
-    """The probe agent (`role_probe`), as `agent_cmd` with its figures written to `out` when it stops."""
-    return role_cmd("probe", *_place(fleet, aid, x, y, listen, connect), "--out", str(out), *extra)
+def observer_cmd(fleet: str, connect: list[str], out: Path, link_json: Path | None = None) -> list[str]:
+    """The fleet's observer (`fleet_observer.py`), connecting to `connect`, writing to `out` when it stops."""
+    cmd = [sys.executable, str(Path(__file__).resolve().with_name("fleet_observer.py")), "--fleet", fleet]
+    for c in connect:
+        cmd += ["--connect", c]
+    cmd += ["--out", str(out), "--status-every", "0.1"]
+    return cmd + (["--link-json", str(link_json)] if link_json else [])
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the role named first on the command line until SIGINT or SIGTERM."""
-    roles = {"probe": role_probe, "rawpub": role_rawpub, "rawsub": role_rawsub, "rawpeer": role_rawpeer}
+    roles = {"rawpub": role_rawpub, "rawsub": role_rawsub, "rawpeer": role_rawpeer}
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("role", choices=sorted(roles))
-    for f in ("--id", "--fleet", "--listen", "--key", "--config", "--out", "--keys"):
+    for f in ("--id", "--listen", "--key", "--out"):
         ap.add_argument(f)
     ap.add_argument("--connect", action="append", default=[])
-    ap.add_argument("--x0", type=float, default=0.0)
-    ap.add_argument("--y0", type=float, default=0.0)
     ap.add_argument("--hz", type=float, default=20.0)
     a = ap.parse_args(argv)
     return roles[a.role](a)

@@ -2,14 +2,15 @@
 
 For every size and run, a plain fleet and a secure one (mutual TLS and access control, a throwaway
 CA) of N agents each fly *at the same time* on the same machine and are measured over the same
-window (`run_fleet_pair`): on a shared, noisy machine two windows one after the other differ more
-than security does (the raw Zenoh pair's own p99 moved 0.5 to 40 ms between such windows). The
-ratios are taken pair by pair (secure over plain), then their medians over the runs. Start-up:
+window (`run_fleet_pair`), each watched by its own observer: on a shared, noisy machine two windows
+one after the other differ more than security does (the raw Zenoh pair's own p99 moved 0.5 to 40 ms
+between such windows). The ratios are taken pair by pair (secure over plain), then their medians over
+the runs. Start-up:
 warm no-climb start-ups (`fleet_startup.startup_once`), plain and secure interleaved, on numba's
 own cache after one unmeasured run fills it; the extra time is the difference of their medians.
 
 Figures: CPU per agent (`cpu_pct_mean`, the plain agents of the fleet, % of one core over the
-window), state latency p99 at the probe agent (`latency.ours.p99_ms`, median over chunks), and
+window), state latency p99 at the fleet's observer (`latency.ours.p99_ms`, median over chunks), and
 start-up from spawn to the liveliness token, the first state and the first flying state.
 """
 
@@ -22,7 +23,17 @@ from pathlib import Path
 from typing import Any
 
 from fleet_report import table
-from fleet_run import _connect, _measure, _start, _wait_ready, figures, fleet_keys, run_raw_fleet
+from fleet_run import (
+    SETTLE_S,
+    connect_client,
+    figures,
+    fleet_keys,
+    measure,
+    run_raw_fleet,
+    start_fleet,
+    wait_observed,
+    wait_stats,
+)
 from fleet_startup import startup_once
 from harness import Procs, median_fields, ratio, wait_for
 
@@ -31,12 +42,13 @@ STARTUP_KEYS = ("token", "first_state", "first_flying_state")
 
 
 def run_fleet_pair(
-    n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float
+    n: int, seconds: float, chunks: int, tmp: Path, stagger_s: float, settle_s: float = SETTLE_S
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """A plain and a secure fleet of `n` agents, flying together, measured over one window.
 
-    Each has its own probe agent, raw pair and client (the secure one's with the operator's keys);
-    both windows start together (one thread each), then one raw fleet window follows next to both.
+    Each has its own observer (the secure one's as the `observer` identity), raw pair and client (the
+    secure one's with the operator's keys); both windows start together (one thread each), then one
+    raw fleet window follows next to both.
 
     Returns:
         The plain fleet's figures and the secure one's (`fleet_run.figures`), each with `n`, `fleet`
@@ -49,20 +61,21 @@ def run_fleet_pair(
     clients: dict[str, Any] = {}
     wins: dict[str, Any] = {}
     try:
-        lays = {k: _start(procs, names[k], n, tmp, stagger_s, keys[k]) for k in kinds}
-        t_spawned = time.monotonic()
-        t_members = {}
+        lays = {k: start_fleet(procs, names[k], n, tmp, stagger_s, keys[k]) for k in kinds}
+        t_spawned = time.time()
+        t_members = {k: wait_observed(procs, lays[k], t_spawned) for k in kinds}
         for k in kinds:
             clients[k] = wait_for(
-                lambda k=k: _connect(names[k], lays[k].seeds, keys[k]), 30.0, f"a {k} client", procs=procs
+                lambda k=k: connect_client(names[k], lays[k].seeds, keys[k]), 30.0, f"a {k} client", procs=procs
             )
-            t_members[k] = _wait_ready(procs, clients[k], n, set(lays[k].ids), t_spawned)
+            wait_stats(procs, clients[k], n, 0.0)
+        time.sleep(settle_s)
         pids = {k: {name: p.pid for name, p in {**lays[k].agents, **lays[k].raw}.items()} for k in kinds}
 
-        def measure(k: str) -> None:
-            wins[k] = _measure(clients[k], pids[k], seconds)
+        def window(k: str) -> None:
+            wins[k] = measure(pids[k], seconds, clients[k])
 
-        threads = [threading.Thread(target=measure, args=(k,)) for k in kinds]
+        threads = [threading.Thread(target=window, args=(k,)) for k in kinds]
         for t in threads:
             t.start()
         for t in threads:
@@ -70,14 +83,14 @@ def run_fleet_pair(
         if set(wins) != set(kinds):
             raise RuntimeError("a measurement window failed (see the traceback above)")
         print(f"raw fleet of {n} next to both ...", flush=True)
-        raw_fleet = run_raw_fleet(n, seconds, chunks, tmp, 0.02)
+        raw_fleet = run_raw_fleet(n, seconds, chunks, tmp, 0.02, settle_s)
     finally:
         for c in clients.values():
             c.close()
         procs.close()
     out = {
         k: {"n": n, "fleet": names[k], "secure": k == "secure"}
-        | figures(tmp, names[k], lays[k], wins[k], dict(raw_fleet), chunks, t_members[k])  # summarise pops from it
+        | figures(tmp, lays[k], wins[k], dict(raw_fleet), chunks, t_members[k])  # summarise pops from it
         for k in kinds
     }
     return out["plain"], out["secure"]

@@ -1,10 +1,10 @@
 """Section 3 of the fleet benchmark: an agent's start-up, from spawn to its first plan.
 
-One agent at a time joins an empty fleet watched by a raw Zenoh peer session here, and the times
-from just before `Popen` are taken from what that session receives: the liveliness token, the
+One plain agent at a time joins an empty fleet watched by a raw Zenoh peer session here, and the
+times from just before `Popen` are taken from what that session receives: the liveliness token, the
 first state and the first state with mode 'flying' (`STARTUP_DEFS` defines each). The numba cache
 is cold for the first run (a fresh `NUMBA_CACHE_DIR`) and warm for the others (the same folder
-again); a probe agent (`fleet_roles.role_probe`) adds the phases inside the process.
+again). Nothing is measured inside the agent.
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-from fleet_roles import agent_cmd, probe_cmd, raw_config
+from fleet_roles import agent_cmd, raw_config
 from fleet_run import fleet_keys
-from harness import HOST, Procs, median_fields, wait_file, wait_for
+from harness import HOST, Procs, median_fields, wait_for
 
 STARTUP_DEFS = {
     "t0": "time.time() in the benchmark just before subprocess.Popen of the agent",
@@ -28,22 +28,17 @@ STARTUP_DEFS = {
     "first_plan": "'no-climb': t_s of the first state with mode 'flying' (takeoff_z_m = 0.05 so the agent "
     "is flying at tick 1 and plans in that tick; the state is put up to 50 ms later). 'default': the "
     "same with the default 1 m takeoff, so it includes the simulated climb",
-    "phases": "inside a probe agent (AgentRuntime + timestamps): main = interpreter reached the script, "
-    "imports, core_built (AgentCore + PSO planner), session_open, late_join_start/end, first_publish, first_plan",
     "cold": "NUMBA_CACHE_DIR = a fresh empty dir (numba compiles); warm = that dir again",
 }
 
 
-def startup_once(
-    tmp: Path, numba_dir: Path | None, variant: str, probe: bool = False, secure: bool = False
-) -> dict[str, Any]:
+def startup_once(tmp: Path, numba_dir: Path | None, variant: str, secure: bool = False) -> dict[str, Any]:
     """One agent into an empty fleet watched by a peer session here; times from just before Popen.
 
     Args:
-        tmp: logs and the probe's output go here.
+        tmp: the logs go here.
         numba_dir: the agent's NUMBA_CACHE_DIR (None: numba's default cache, as the fleets use).
         variant: "default" (the 1 m take-off) or "no-climb" (flying from tick 1).
-        probe: run the probe agent, which adds its phases.
         secure: the agent with keys (a throwaway CA; it checks its identity and holds the access
             rules), over mutual TLS to the watching session (the fleet's observer).
     """
@@ -89,7 +84,6 @@ def startup_once(
         cfg.write_text("takeoff_z_m = 0.05\n")  # within TAKEOFF_TOL of z=0: flying, and planning, from tick 1
         extra = ["--config", str(cfg)]
     procs = Procs(tmp)
-    out = tmp / f"startup-probe-{fleet}.json"
     with zenoh.open(watch_cfg) as s:
         subs = [
             s.liveliness().declare_subscriber(f"swarm/{fleet}/alive/*", on_alive, history=True),
@@ -97,10 +91,7 @@ def startup_once(
         ]
         try:
             env = {"NUMBA_CACHE_DIR": str(numba_dir)} if numba_dir else {}  # None: numba's own cache
-            if probe:
-                cmd = probe_cmd(fleet, "uav0", 0.0, 0.0, ep, [watch_ep], out, *extra, *extra_keys)
-            else:
-                cmd = agent_cmd(fleet, "uav0", 0.0, 0.0, ep, [watch_ep], *extra, *extra_keys)
+            cmd = agent_cmd(fleet, "uav0", 0.0, 0.0, ep, [watch_ep], *extra, *extra_keys)
             t_spawn = time.time()
             procs.spawn(cmd, "startup", env=env)
             wait_for(lambda: "first_flying_state" in ev, 120.0, "first flying state", period_s=0.005, procs=procs)
@@ -108,31 +99,29 @@ def startup_once(
             procs.close()
             for sub in subs:
                 sub.undeclare()
-    res = {k: round(v - t_spawn, 4) for k, v in ev.items()}
-    if probe:
-        try:
-            ph = wait_file(out, 10.0)["phases"]
-        except TimeoutError:  # the probe was killed before it wrote its phases: report the gap, go on
-            res["phases"] = None
-            return res
-        res["phases"] = {k: round(v - t_spawn, 4) for k, v in sorted(ph.items(), key=lambda kv: kv[1])}
-    return res
+    return {k: round(v - t_spawn, 4) for k, v in ev.items()}
 
 
-def run_startup(tmp: Path, warm_runs: int) -> dict[str, Any]:
-    """One cold start-up, then `warm_runs` of each variant interleaved, and the warm medians.
+def run_startup(
+    tmp: Path, warm_runs: int, cold: bool = True, variants: tuple[str, ...] = ("default", "no-climb")
+) -> dict[str, Any]:
+    """One cold start-up (unless not `cold`), then `warm_runs` of each of `variants` interleaved, and the medians.
+
+    Without the cold run the warm ones use numba's own cache, which the fleets flown before have filled.
 
     Returns:
         The `startup` record of bench_fleet.json: `definitions`, `cold`, `warm_runs`, `warm_median`.
     """
-    numba_dir = Path(tempfile.mkdtemp(prefix="numba-bench-", dir=tmp))
     out: dict[str, Any] = {"definitions": STARTUP_DEFS}
-    out["cold"] = startup_once(tmp, numba_dir, "no-climb", probe=True)  # fills numba_dir
-    warm: dict[str, list[dict[str, Any]]] = {"default": [], "no-climb": [], "no-climb-probe": []}
+    if cold:
+        numba_dir: Path | None = Path(tempfile.mkdtemp(prefix="numba-bench-", dir=tmp))
+        out["cold"] = startup_once(tmp, numba_dir, "no-climb")  # fills numba_dir
+    else:
+        numba_dir = None
+    warm: dict[str, list[dict[str, Any]]] = {v: [] for v in variants}
     for _ in range(warm_runs):  # interleaved
-        warm["default"].append(startup_once(tmp, numba_dir, "default"))
-        warm["no-climb"].append(startup_once(tmp, numba_dir, "no-climb"))
-        warm["no-climb-probe"].append(startup_once(tmp, numba_dir, "no-climb", probe=True))
+        for v in variants:
+            warm[v].append(startup_once(tmp, numba_dir, v))
     out["warm_runs"] = warm
     out["warm_median"] = {v: median_fields(rs) for v, rs in warm.items()}
     return out

@@ -1,11 +1,15 @@
 """The figures of one fleet run, from its measurement windows and what its children wrote.
 
 Pure functions of data (no processes, no clocks): `summarise` gives the per-fleet record of
-bench_fleet.json: latency (ours at the probe's planner view and at its state callback, the raw pair
-in the same window, ours again next to the raw fleet), inbound states at the probe, and per agent
-CPU (psutil and schedstat), memory, deadline misses and plans from the stats counters' deltas.
-Aggregates over agents leave the probe out (it records every sample, which costs it CPU); the miss
-ratio and tick counts include it.
+bench_fleet.json: latency (ours at the fleet's observer, the raw pair in the same window, ours again
+next to the raw fleet; and what the agents' own stats replies say of their receive path), the
+states the observer took (`inbound_at_probe`, by its old name), and per agent CPU (psutil and
+schedstat), memory, deadline misses and plans from the stats counters' deltas.
+
+The observer's record is `children["observer"]`: rows `(t_rx, latency_s, sender, seq)`. A record of
+the older probe agent (`children["probe"]`, rows with a fifth field, the latency at its state
+callback) still reads, and a `probe_id` agent is then left out of the aggregates (it recorded every
+sample, which cost it CPU); the miss ratio and tick counts include every agent.
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from harness import ratio, rnd, window_stats
+from harness import pct, ratio, rnd, window_stats
 
 LOOP_HZ = 50  # the agents' default control rate: ticks expected per second
 STATE_HZ = 20  # the agents' default state rate
@@ -44,7 +48,7 @@ def _cpu_pct(c0: Any, c1: Any, elapsed_s: float) -> float:
     return round(100 * ((c1.user + c1.system) - (c0.user + c0.system)) / elapsed_s, 2)
 
 
-def per_agent(ids: list[str], probe_id: str, win: Window) -> dict[str, dict[str, Any]]:
+def per_agent(ids: list[str], probe_id: str | None, win: Window) -> dict[str, dict[str, Any]]:
     """Each agent's CPU, memory, threads, ticks, misses and plans over the window."""
     out: dict[str, dict[str, Any]] = {}
     dt = win.elapsed_s
@@ -75,17 +79,43 @@ def per_agent(ids: list[str], probe_id: str, win: Window) -> dict[str, dict[str,
     return out
 
 
+def agents_latency(win: Window) -> dict[str, Any] | None:
+    """Latency p50 / p99 [ms] pooled over the agents' own stats replies at the window's end (each agent's
+    most recent 1,000 states of others, publication to its planner view), None without them."""
+    lat = [x for s in win.stats1.values() for x in (s.get("latency_ms") or ())]
+    if not lat:
+        return None
+    return {"p50_ms": rnd(pct(lat, 0.5), 3), "p99_ms": rnd(pct(lat, 0.99), 3), "n": len(lat)}
+
+
+def states_misses(observed: dict[str, Any], w0: float, w1: float) -> int | None:
+    """Deadline misses over [w0, w1) by the agents' states as the observer heard them (None: no record)."""
+    if "misses" not in observed:
+        return None
+
+    def at(changes: list[list[float]], t: float) -> float | None:
+        before = [dm for t_rx, dm in changes if t_rx <= t]
+        return before[-1] if before else None
+
+    total = 0
+    for changes in observed["misses"].values():
+        a, b = at(changes, w0), at(changes, w1)
+        total += int(b - a) if a is not None and b is not None else 0
+    return total
+
+
 def latency(
     n: int, win: Window, children: dict[str, Any], raw_fleet: dict[str, Any], chunks: int
 ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The `latency` record and the probe's `inbound_at_probe` record (states per second, loss by seq gaps).
+    """The `latency` record and the `inbound_at_probe` record (states per second, loss by seq gaps).
 
-    `n` is the fleet's size: the probe expects `STATE_HZ` states a second from each of the others.
+    `n` is how many agents the observer (or the probe) hears: `STATE_HZ` states a second from each.
     """
-    probe, raw = children["probe"], children["rawsub"]
+    probe, raw = children.get("observer") or children["probe"], children["rawsub"]
     ours = window_stats(probe["rx"], win.w0, win.w1, chunks)
     ours_next_to_raw_fleet = window_stats(probe["rx"], *raw_fleet.pop("window"), chunks)
-    ours_at_callback = window_stats([(r[0], r[4]) for r in probe["rx"]], win.w0, win.w1, chunks)
+    legacy = bool(probe["rx"]) and len(probe["rx"][0]) > 4  # the old probe's rows: the latency at its callback
+    ours_at_callback = window_stats([(r[0], r[4]) for r in probe["rx"]], win.w0, win.w1, chunks) if legacy else None
     raw_cb = window_stats(raw["callback"], win.w0, win.w1, chunks)
     raw_ring = window_stats(raw["ring10ms"], win.w0, win.w1, chunks)
     # inbound at the probe: per sender, count and seq span (loss = span - count)
@@ -102,6 +132,7 @@ def latency(
     lat = {
         "ours": ours,
         "ours_at_callback": ours_at_callback,
+        "ours_at_agents": agents_latency(win),
         "raw_callback": raw_cb,
         "raw_ring10ms": raw_ring,
         "ratio_p50": ratio(ours["p50_ms"], raw_cb["p50_ms"]),
@@ -115,7 +146,7 @@ def latency(
     }
     inbound = {
         "per_s": round(len(inside) / win.elapsed_s, 1),
-        "expected_per_s": (n - 1) * STATE_HZ,
+        "expected_per_s": n * STATE_HZ,
         "senders": len(by_sender),
         "lost": expected_span - len(inside),
     }
@@ -124,7 +155,7 @@ def latency(
 
 def summarise(
     ids: list[str],
-    probe_id: str,
+    probe_id: str | None,
     win: Window,
     children: dict[str, Any],
     raw_fleet: dict[str, Any],
@@ -135,15 +166,15 @@ def summarise(
 
     Args:
         ids: the agents' ids.
-        probe_id: the probe agent's id.
+        probe_id: the old probe agent's id, left out of the aggregates; None (the observer's runs): none is.
         win: the counters at both ends of the window.
-        children: what the probe, the raw subscriber and the raw publisher wrote, by role.
+        children: what the observer (or the old probe), the raw subscriber and publisher wrote, by role.
         raw_fleet: `fleet_run.run_raw_fleet`'s result (its `window` is taken out).
         chunks: latency chunks per window.
         membership_s: from the last spawn until every agent was a member.
     """
     agents = per_agent(ids, probe_id, win)
-    lat, inbound = latency(len(ids), win, children, raw_fleet, chunks)
+    lat, inbound = latency(len(ids) - (probe_id in ids), win, children, raw_fleet, chunks)
     plain = [v for v in agents.values() if not v["probe"]]
 
     def agg(key: str, f: Callable[[list[float]], float]) -> float | None:
@@ -176,6 +207,7 @@ def summarise(
         "plan_p50_us_median": rnd(agg("plan_p50_us", statistics.median)),
         "plan_p99_us_max": rnd(agg("plan_p99_us", max)),
         "raw_cpu_pct": {k: _cpu_pct(win.cpu0[k], win.cpu1[k], win.elapsed_s) for k in raw_names},
-        "probe_ticks_total": children["probe"]["ticks"],
+        "deadline_misses_in_states": states_misses(children.get("observer") or {}, win.w0, win.w1),
+        "probe_ticks_total": (children.get("probe") or {}).get("ticks"),
         "agents": agents,
     }

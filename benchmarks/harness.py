@@ -14,7 +14,8 @@ this module as `harness` and nothing edits `sys.path`. It imports only the stand
   of a shared machine.
 - Results: `write_json` writes atomically (a polling reader never sees half a file);
   `result_path(name)` is `benchmarks/results/<name>.json` (`add_out_option` makes it `--out`'s
-  default); `run_meta()` says when, how (`argv`) and on which host (`machine()`) a figure was taken.
+  default); `run_meta()` says when, how (`argv`) and on which host (`machine()`) a figure was taken;
+  `add_quick_option` is every benchmark's `--quick` (seconds, `"quick": true` in its JSON).
 """
 
 from __future__ import annotations
@@ -205,6 +206,15 @@ def add_out_option(ap: argparse.ArgumentParser, name: str) -> None:
     A trial run can write elsewhere and leave the committed results as they are.
     """
     ap.add_argument("--out", type=Path, default=result_path(name), help=f"the JSON file (default {name}.json)")
+
+
+def add_quick_option(ap: argparse.ArgumentParser, what: str) -> None:
+    """The `--quick` option every benchmark has: a scaled-down run of a few seconds, `what` it runs.
+
+    It exercises the same code as a full run (so that `benchmarks/run_quick.py` keeps every benchmark
+    running), and its JSON says `"quick": true`: its figures are not the benchmark's.
+    """
+    ap.add_argument("--quick", action="store_true", help=f"a scaled-down run in seconds: {what}")
 
 
 def write_json(path: Path | str, data: Any, indent: int | None = 1) -> Path:

@@ -29,7 +29,10 @@ itself. `--compare adaptive_pace=false` runs the same fleet again with those fie
 run (one fleet at a time), for a side-by-side in one JSON. Writes benchmarks/results/overload.json.
 
     python benchmarks/overload.py [--agents 60] [--seconds 60] [--every 2] [--target X,Y] [--set FIELD=VALUE]
-                                  [--compare FIELD=VALUE]
+                                  [--compare FIELD=VALUE] [--quick] [--out FILE]
+
+`--quick`: 3 agents watched for 3 s, a poll a second (seconds: no overload, the code path only; its
+JSON says `"quick": true`).
 """
 
 from __future__ import annotations
@@ -44,7 +47,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from harness import add_out_option, run_meta, write_json
+from harness import add_out_option, add_quick_option, run_meta, write_json
 from procstat import proc_cpu_s
 
 from swarm.pso.params import PlannerParams
@@ -105,10 +108,13 @@ def main() -> None:
     ap.add_argument("--compare", action="append", default=[], metavar="FIELD=VALUE",
                     help="then the same run with these fields too (e.g. adaptive_pace=false), side by side; "
                          "repeatable")
+    add_quick_option(ap, "3 agents watched for 3 s")
     add_out_option(ap, "overload")
     args = ap.parse_args()
+    if args.quick:
+        args.agents, args.seconds, args.every = 3, 3.0, 1.0
     config = parse_settings(args.set)
-    out: dict[str, Any] = {"meta": run_meta(), **measure(args, config)}
+    out: dict[str, Any] = {"meta": run_meta(), "quick": args.quick, **measure(args, config)}
     if args.compare:
         out["compared"] = measure(args, config | parse_settings(args.compare))
     for k, v in out.items():

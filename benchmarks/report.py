@@ -93,8 +93,8 @@ SECTIONS = [
         "to the moment its state enters the planner's table, and to the first line of the state callback "
         "(before any code of ours). Two raw zenoh-python baselines in the same invocation: a raw pair (one "
         "publisher, one subscriber, the same payload at 20 Hz with the same QoS, in the same window) and a "
-        "raw fleet (N plain peers all-to-all, in a second window next to ours). `--quick`: 3 and 10 agents "
-        "and short windows.",
+        "raw fleet (N plain peers all-to-all, in a second window next to ours). `--quick` (seconds: one fleet "
+        "of 3, 2 s windows) only checks that the benchmark runs.",
         render_fleet,
     ),
     Section(
@@ -106,7 +106,7 @@ SECTIONS = [
         "process started until every agent lists all N - 1 others; misses are late control periods; latency "
         "runs from a state's `t_s` to the receiver taking it (up to one period by design in this profile); "
         "CPU is utime + stime of the agent processes over the flight, per agent; min separation is from the "
-        "launcher's recording (N <= 100), closest from the agents' own view. `--quick`: N = 10, 20, filtered.",
+        "launcher's recording (N <= 100), closest from the agents' own view. `--quick` (4 agents, a 6 s flight) only checks that it runs.",
         render_scale,
     ),
     Section(

@@ -34,9 +34,12 @@ is stopped by pid (launch's own cleanup), whatever happens.
 
 Run: python benchmarks/scale.py [--quick] [--scenario scale-lattice|scale-ring|FILE]
        [--sizes 10,20,50,100] [--topologies mesh,router] [--filters cells,all]
-       [--large 200x10,500x25,1000x50]
+       [--large 200x10,500x25,1000x50] [--out DIR | --out FILE.json]
 Writes benchmarks/results/scale.json and scale-*.png (one figure per metric against N); with
-another scenario than scale-lattice, <scenario>.json and <scenario>-*.png.
+another scenario than scale-lattice, <scenario>.json and <scenario>-*.png. `--out` a directory
+puts them there; `--out FILE.json` writes that file, its figures beside it as <FILE>-*.png.
+`--quick`: one launch, 4 agents in 2 processes behind a router, the flight cut to 6 s (seconds;
+its JSON says "quick": true).
 """
 
 from __future__ import annotations
@@ -52,16 +55,17 @@ import uuid
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from harness import RESULTS_DIR, ROOT, invocation, machine, pct, write_json
+from harness import RESULTS_DIR, ROOT, add_quick_option, invocation, machine, pct, write_json
 from procstat import cpu_split, proc_cpu_s, proc_mem_mib, threads_cpu_s
 from scale_report import plot, print_table
 
 from swarm.client.fleet import Fleet
 from swarm.run.launch import Launch, LaunchError, LaunchProbe, launch
-from swarm.scenario import load_scenario, shipped_scenario
+from swarm.scenario import Scenario, load_scenario, shipped_scenario
 
 SCENARIO = shipped_scenario("scale-lattice")
 STEADY_S = 15.0  # the window at the end of the flight for the steady inbound rate
+QUICK_DURATION_S, QUICK_STEADY_S = 6.0, 2.0  # --quick: the flight and its steady window
 
 
 class Snapshot(NamedTuple):
@@ -219,8 +223,12 @@ def run_one(
     overrides: dict[str, Any] | None = None,
     scenario: Path = SCENARIO,
     steady_s: float = STEADY_S,
+    duration_s: float | None = None,
 ) -> dict[str, Any]:
+    """One launch of `scenario` with `n` agents (its flight cut to `duration_s` if given) and its row."""
     scn = load_scenario(scenario).with_agents(n)
+    if duration_s is not None:
+        scn = Scenario.model_validate({**scn.model_dump(), "duration_s": duration_s})
     probe = ScaleProbe(n, membership_timeout_s=timeout_s, steady_from_s=scn.duration_s - steady_s)
     row: dict[str, Any] = {
         "n": n,
@@ -267,7 +275,7 @@ def run_one(
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="N = 10, 20 only, router and mesh, filtered")
+    add_quick_option(ap, "4 agents in 2 processes behind a router, a 6 s flight")
     ap.add_argument(
         "--scenario", default="scale-lattice", help="a shipped scenario's name (scale-lattice, scale-ring) or a file"
     )
@@ -293,13 +301,15 @@ def main(argv: list[str] | None = None) -> int:
         metavar="FIELD=VALUE",
         help="AgentConfig override, e.g. control_rate_hz=25",
     )
-    ap.add_argument("--out", default=str(RESULTS_DIR))
+    ap.add_argument("--out", default=str(RESULTS_DIR), help="a directory, or the JSON file (FILE.json)")
     a = ap.parse_args(argv)
     try:
         scenario = Path(a.scenario) if a.scenario.endswith(".toml") else shipped_scenario(a.scenario)
-        duration_s = load_scenario(scenario).duration_s
+        duration_s = QUICK_DURATION_S if a.quick else load_scenario(scenario).duration_s
     except ValueError as exc:
         ap.error(str(exc))
+    if a.quick:
+        a.steady_s = min(a.steady_s, QUICK_STEADY_S)
     if not 0 < a.steady_s < duration_s:
         ap.error(f"--steady-s must be between 0 and the flight's {duration_s:g} s")
     lattice = scenario.stem == "scale-lattice"
@@ -307,13 +317,16 @@ def main(argv: list[str] | None = None) -> int:
         a.large = "200x10,500x25,1000x50" if lattice else ""
     stem = "scale" if lattice else scenario.stem  # scale.json is the lattice's; another scenario has its own
     results = Path(a.out) / f"{stem}.json"
+    if a.out.endswith(".json"):
+        results = Path(a.out)
+        stem = results.stem
     overrides = {
         k: json.loads(v) if v[:1].isdigit() or v in ("true", "false") else v
         for k, v in (kv.split("=", 1) for kv in a.set)
     }
     if a.quick:
-        a.sizes, a.filters, a.large = "10,20", "cells", ""
-    out_dir = Path(a.out)
+        a.sizes, a.filters, a.large = "", "cells", "4x2"
+    out_dir = results.parent
     out_dir.mkdir(parents=True, exist_ok=True)
     plan = [
         (n, topo, flt, 1)
@@ -328,7 +341,8 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="swarm-scale-") as td:
         for i, (n, topo, flt, k) in enumerate(plan, 1):
             print(f"[{i}/{len(plan)}] N={n} {topo} {flt} K={k} ...", file=sys.stderr, flush=True)
-            row = run_one(n, topo, flt, k, a.record_max, Path(td), a.timeout, overrides, scenario, a.steady_s)
+            row = run_one(n, topo, flt, k, a.record_max, Path(td), a.timeout, overrides, scenario, a.steady_s,
+                          QUICK_DURATION_S if a.quick else None)
             print(f"    {json.dumps(row)}", file=sys.stderr, flush=True)
             rows.append(row)
     if a.merge and results.exists():
@@ -345,6 +359,7 @@ def main(argv: list[str] | None = None) -> int:
     print_table(rows)
     res = {
         "meta": invocation(),
+        "quick": a.quick,
         "machine": machine(),
         "scenario": str(scenario.resolve().relative_to(ROOT))
         if scenario.resolve().is_relative_to(ROOT)

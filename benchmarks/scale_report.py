@@ -1,11 +1,22 @@
 """The scale benchmark's table (printed) and figures (one PNG per metric against N, a line per series).
 
 A series is one topology, state filter and number of agents per process; the rows are
-scale.json's `rows`, so both can be drawn again from a saved file.
+scale.json's `rows`, so both can be drawn again from a saved file:
+
+    python benchmarks/scale_report.py benchmarks/results/scale.json [--out FILE.json] [--quick]
+
+prints the table, draws the figures beside `--out` (as <FILE>-*.png) and writes to `--out` what it
+drew: the input, its rows' count and the figures (default /tmp/scale_report.json, so that the
+committed figures stay as they are). `--quick` changes nothing but the JSON's `"quick"` (the report of
+a file takes a second or two anyway); `benchmarks/run_quick.py` gives it the JSON of `scale.py --quick`.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
+import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -93,3 +104,27 @@ def plot(rows: list[dict[str, Any]], out_dir: Path, stem: str = "scale") -> list
         plt.close(fig)
         paths.append(p)
     return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print the table of a scale JSON and draw its figures (see the module docstring)."""
+    from harness import add_quick_option, run_meta, write_json
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("input", type=Path, help="a JSON file written by scale.py")
+    add_quick_option(ap, "the same report (it takes seconds anyway)")
+    default = Path(tempfile.gettempdir()) / "scale_report.json"
+    ap.add_argument("--out", type=Path, default=default, help=f"the JSON file (default {default})")
+    a = ap.parse_args(argv)
+    rows = json.loads(a.input.read_text())["rows"]
+    print_table(rows)
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    pngs = plot(rows, a.out.parent, a.out.stem)
+    res = {"meta": run_meta(), "quick": a.quick, "input": str(a.input), "rows": len(rows),
+           "errors": sum("error" in r for r in rows), "figures": [str(p) for p in pngs]}
+    print(f"wrote {write_json(a.out, res)} and {len(pngs)} figures ({a.out.parent}/{a.out.stem}-*.png)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

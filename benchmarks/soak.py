@@ -26,7 +26,10 @@ operator) is sampled every `--rss-every` s; the growth is from the first sample 
 last, and also from the first sample. Writes benchmarks/results/soak.json.
 
     python benchmarks/soak.py [--minutes 10] [--agents 20] [--victims 10] [--kill-every 5] [--cmd-every 4]
-                              [--states FILE.jsonl]
+                              [--states FILE.jsonl] [--quick] [--out FILE]
+
+`--quick`: 3 agents for 8 s, one of them killed and restarted once, a command every 3 s, RSS every 2 s
+(seconds; its JSON says `"quick": true`).
 """
 
 from __future__ import annotations
@@ -43,7 +46,7 @@ import time
 from collections import deque
 from pathlib import Path
 
-from harness import add_out_option, run_meta, write_json
+from harness import add_out_option, add_quick_option, run_meta, write_json
 from procstat import proc_mem_mib
 
 from swarm.pso.params import PlannerParams
@@ -180,15 +183,19 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--states", type=Path, default=None, metavar="FILE.jsonl",
                     help="also write every state received, one JSON object per line, for analysis")
+    add_quick_option(ap, "3 agents for 8 s, one kill -9 and restart")
     add_out_option(ap, "soak")
     args = ap.parse_args()
+    if args.quick:
+        args.minutes, args.agents, args.victims = 8 / 60, 3, 1
+        args.kill_every, args.cmd_every, args.wait, args.rss_every, args.warmup = 2.0, 3.0, 3.0, 2.0, 2.0
     rng = random.Random(args.seed)
     c_m = PlannerParams().c_m
     n_victims = args.agents // 2 if args.victims is None else max(1, min(args.agents, args.victims))
     run_s = 60.0 * args.minutes
     warmup_s = min(args.warmup, run_s / 2)
-    out: dict = {"meta": run_meta(), "agents": args.agents, "minutes": args.minutes, "victims": n_victims,
-                 "resume": args.resume}
+    out: dict = {"meta": run_meta(), "quick": args.quick, "agents": args.agents, "minutes": args.minutes,
+                 "victims": n_victims, "resume": args.resume}
     with tempfile.TemporaryDirectory(prefix="soak-") as tmp, SwarmFleet(Path(tmp), router=True) as fleet:
         ids = fleet.start_fleet(args.agents, timeout_s=300.0)  # 20 processes importing numba on 2 cores
         victims = ids[:n_victims]
