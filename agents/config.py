@@ -79,11 +79,19 @@ class AgentConfig(BaseModel):
         description="while the host cannot keep up (a fifth of the loop's wake-ups late), wake up less often: "
         "down to once per tau, with states at most as often (agents.live.loop.Pace, docs/network.md)",
     )
-    pace_load: float = Field(
-        1.0,
+    pace_wait: float = Field(
+        0.25,
         gt=0,
-        description="with adaptive_pace, the host's load per core at which every agent of it paces (it comes "
-        "back below 0.7 of it, with headroom); inf: by the loop's own lateness alone",
+        description="with adaptive_pace, the share of the wall time this process's threads waited for a core "
+        "(ready to run, not running) at which its loop paces (it comes back below 0.7 of it, with headroom); "
+        "inf: by the loop's own lateness alone",
+    )
+    pace_load: float = Field(
+        math.inf,
+        gt=0,
+        description="with adaptive_pace, also pace at this 1-minute load average per core of the whole host "
+        "(comes back below 0.7 of it); inf (the default): the host's load is not read, other processes "
+        "do not slow the fleet",
     )
     takeoff_z_m: float = Field(1.0, gt=0, le=100, description="altitude after takeoff [m]")
     auto_takeoff: bool = Field(True, description="take off at start (else wait for a takeoff command)")

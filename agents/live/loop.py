@@ -22,7 +22,7 @@ from agents.live.footprint import release_compiler_pages
 log = logging.getLogger("swarm.agent")
 
 MAX_PACE = 500  # HealthMsg.pace's bound
-LOAD_LOW = 0.7  # a paced loop comes back only below this share of AgentConfig.pace_load
+LOAD_LOW = 0.7  # a paced loop comes back only below this share of its load threshold (pace_wait, pace_load)
 LATENESS_FADE = 0.95  # per punctual period: a late period's lateness fades to a tenth in ~45 periods
 
 
@@ -50,6 +50,8 @@ class _PacedConfig(Protocol):
     def adaptive_pace(self) -> bool: ...
     @property
     def pace_load(self) -> float: ...
+    @property
+    def pace_wait(self) -> float: ...
     @property
     def params(self) -> _Params: ...
 
@@ -90,10 +92,14 @@ class Pace:
 
     A loop can keep up on a host that cannot: the scheduler favours processes that sleep, so on a
     host whose run queue is longer than its cores some agents stay punctual at the full rate while
-    their CPU makes every other agent late. So with `load` (the host's load per core, `host_load`),
-    a window also goes up when the load is at least `load_high`: every agent of the host then paces,
-    at once. (60 agents on 2 cores: paced by lateness alone, 21 stayed at the full rate and the
-    host stayed saturated; all paced, the fleet used 1.33 of its 2 cores, benchmarks/overload.py.)
+    their CPU makes every other agent late. So with `load` (by default `RunQueueWait`: the share of
+    the window this process's threads waited for a core), a window also goes up when the load is at
+    least `load_high`. That is the process's own evidence: agents that crowd two cores each wait
+    most of the time (60 on 2 cores: 0.9 to 1.0 of the wall time, each), while an agent beside
+    processes that are not the fleet's (busy loops on every core) waits about 0.06: the scheduler
+    runs a sleeper that wakes up before a process that never sleeps, so such load does not slow the
+    fleet. (60 agents on 2 cores: paced by lateness alone, 21 stayed at the full rate and the host
+    stayed saturated; all paced, the fleet used 1.33 of its 2 cores, benchmarks/overload.py.)
 
     A paced loop is rarely late (its period is longer), so coming back is judged by headroom: a
     window is calm when at most `calm_fraction` of its wake-ups took (from when they were due to the
@@ -160,7 +166,7 @@ class Pace:
             calm = calm and load < self.load_low
         self._t0, self._wakeups, self._late, self._tight = now_s, 0, 0, 0
         self.why = f"{late} of {n} wake-ups late in {self.window_s:g} s" + (
-            "" if load is None else f", host load {load:.2f} per core"
+            "" if load is None else f", {getattr(self.load, 'label', 'load')} {load:.2f}"
         )
         if overloaded and self._rung + 1 < len(self.ladder):
             if self._came_down:
@@ -195,17 +201,73 @@ def host_load() -> float:
         return 0.0
 
 
+host_load.label = "host load per core"  # type: ignore[attr-defined]
+
+
+class RunQueueWait:
+    """The share of the wall time since the last call that this process's threads spent waiting for a core.
+
+    Read from Linux's schedstat of each thread (its second field: nanoseconds runnable but not
+    running); summed over the threads, so it can pass 1. 0 where it cannot be read (the first call,
+    another system): the loop's lateness alone then decides.
+    """
+
+    label = "run-queue wait per wall second"
+
+    def __init__(self, root: str = "/proc/self/task") -> None:
+        """Threads of the process under `root`."""
+        self.root = root
+        self._last: tuple[float, int] | None = None
+
+    def waited_ns(self) -> int | None:
+        """Nanoseconds the live threads have waited in all (None if schedstat cannot be read)."""
+        try:
+            tasks = os.listdir(self.root)
+        except OSError:
+            return None
+        total = 0
+        for t in tasks:
+            try:
+                with open(f"{self.root}/{t}/schedstat", "rb") as f:
+                    total += int(f.read().split()[1])
+            except (OSError, ValueError, IndexError):  # a thread that ended meanwhile
+                continue
+        return total
+
+    def __call__(self) -> float:
+        """The share of wall time waited since the last call."""
+        now, waited = time.monotonic(), self.waited_ns()
+        if waited is None:
+            return 0.0
+        last, self._last = self._last, (now, waited)
+        if last is None or now <= last[0]:
+            return 0.0
+        return max(0, waited - last[1]) * 1e-9 / (now - last[0])
+
+
 def loop_pace(cfg: _PacedConfig) -> Pace:
-    """The pace policy of an agent's loop: `Pace` over `pace_ladder` (fixed at 1 without `adaptive_pace`)."""
+    """The pace policy of an agent's loop: `Pace` over `pace_ladder` (fixed at 1 without `adaptive_pace`).
+
+    The load it reads is the process's own wait for a core (`RunQueueWait`, at `pace_wait`), or, if
+    `pace_load` is set, the host's load average as well: the larger share of its threshold decides.
+    """
     ladder = pace_ladder(cfg.control_rate_hz, cfg.params.tau_s, cfg.adaptive_pace)
-    by_load = math.isfinite(cfg.pace_load)
-    return Pace(
-        ladder,
-        1.0 / cfg.control_rate_hz,
-        load=host_load if by_load else None,
-        load_high=cfg.pace_load,
-        load_low=LOAD_LOW * cfg.pace_load,
-    )
+    wait = RunQueueWait() if math.isfinite(cfg.pace_wait) else None
+    by_host = math.isfinite(cfg.pace_load)
+    if wait is None and not by_host:
+        return Pace(ladder, 1.0 / cfg.control_rate_hz)
+    if not by_host:
+        load: Callable[[], float] = wait  # type: ignore[assignment]
+        high = cfg.pace_wait
+    else:
+        high = 1.0
+
+        def load() -> float:  # each as a share of its threshold
+            own = wait() / cfg.pace_wait if wait is not None else 0.0
+            return max(own, host_load() / cfg.pace_load)
+
+        load.label = "load (share of its threshold)"  # type: ignore[attr-defined]
+    return Pace(ladder, 1.0 / cfg.control_rate_hz, load=load, load_high=high, load_low=LOAD_LOW * high)
 
 
 def run_loop(stop: threading.Event, period_s: float, agents: Sequence[Stepped], pace: Pace | None = None) -> None:

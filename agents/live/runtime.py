@@ -159,14 +159,15 @@ class AgentRuntime:
     def paced(self, pace: int) -> None:
         """The loop now steps `pace` control periods per wake-up (agents.live.loop.Pace).
 
-        While paced (above 1), the agent is the large-fleet profile where it needs to be: neighbour
-        states are drained once per tick instead of waking a callback thread per sample, and its own
-        are not express, so Zenoh may batch what shares a link. Back at 1, the configuration holds
-        again. The subscriptions and the publisher are declared anew (new first, then the old go).
+        While paced (above 1), neighbour states are drained once per tick instead of waking a callback
+        thread per sample. Its own states stay express as configured (`state_express`): batching
+        them saved no CPU that a paced loop needs, and cost their receivers up to a batch's wait.
+        Back at 1, the configuration holds again. The subscriptions and the publisher are declared
+        anew (new first, then the old go).
         """
         was_tick, was_express = self._by_tick, self._state_qos.express
         self.core.set_pace(pace)
-        express = self.cfg.state_express and pace == 1
+        express = self.cfg.state_express
         t = self._bus
         if t is None:
             return

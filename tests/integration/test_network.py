@@ -73,10 +73,10 @@ def test_an_agent_whose_host_cannot_keep_up_paces_its_loop_stays_heard_and_comes
     swarm_fleet: Callable[..., SwarmFleet],
 ) -> None:
     """uav1's steps cost 30 ms of a 20 ms period for its first 12 s (--inject busy=0.03:12): it slows to once
-    per tau, taking states by tick and publishing them non-express; both agents keep planning with
-    each other meanwhile; once it keeps up again it goes back to the full rate. The pace follows the
-    loop's own lateness here (pace_load = inf): the host's load is another test's business."""
-    fleet = swarm_fleet(1, positions=[(-0.75, 0.0)], config={"pace_load": math.inf})
+    per tau, taking states by tick (still express); both agents keep planning with each other
+    meanwhile; once it keeps up again it goes back to the full rate. The pace follows the loop's own
+    lateness here (pace_wait = inf): the wait for a core is another test's business."""
+    fleet = swarm_fleet(1, positions=[(-0.75, 0.0)], config={"pace_wait": math.inf})
     fleet.start("uav1", 0.75, 0.0, args=["--inject", "busy=0.03:12"])
     fl = fleet.client
 

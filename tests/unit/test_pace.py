@@ -35,8 +35,8 @@ def test_the_ladder_is_the_divisors_of_the_periods_per_tau() -> None:
     assert max(pace_ladder(50.0, 20.0, True)) <= 500  # HealthMsg.pace's bound
     assert loop_pace(AgentConfig(id="a")).ladder == (1, 5)
     assert loop_pace(AgentConfig(id="a", adaptive_pace=False)).ladder == (1,)
-    assert loop_pace(AgentConfig(id="a")).load is not None
-    assert loop_pace(AgentConfig(id="a", pace_load=math.inf)).load is None
+    assert isinstance(loop_pace(AgentConfig(id="a")).load, loop.RunQueueWait)  # its own evidence, by default
+    assert loop_pace(AgentConfig(id="a", pace_wait=math.inf)).load is None
     with pytest.raises(ValueError, match="rises from 1"):
         Pace((2, 5))
 
@@ -81,13 +81,50 @@ def test_a_host_whose_run_queue_is_longer_than_its_cores_paces_every_punctual_lo
     load = [1.6]
     p = Pace((1, 5), PERIOD_S, load=lambda: load[0], load_high=1.0, load_low=0.7)
     t = feed(p, 0.0, 2.1, PERIOD_S)  # punctual, yet the host has 1.6 runnable per core
-    assert p.pace == 5 and "host load 1.60 per core" in p.why
+    assert p.pace == 5 and "load 1.60" in p.why
     load[0] = 0.9  # headroom, but the load is not below 0.7: stays
     t = feed(p, t, 30.0, 5 * PERIOD_S)
     assert p.pace == 5
     load[0] = 0.5
     feed(p, t, 10.5, 5 * PERIOD_S)
     assert p.pace == 1
+
+
+def test_the_wait_for_a_core_is_read_from_each_thread_of_the_process(tmp_path, monkeypatch) -> None:  # noqa: ANN001
+    def threads(*waited_ns: int) -> None:
+        for k, w in enumerate(waited_ns):
+            (tmp_path / str(k)).mkdir(exist_ok=True)
+            (tmp_path / str(k) / "schedstat").write_text(f"123456 {w} 42\n")
+
+    clock = [100.0]
+    monkeypatch.setattr(loop.time, "monotonic", lambda: clock[0])
+    wait = loop.RunQueueWait(str(tmp_path))
+    threads(1_000_000_000, 500_000_000)
+    assert wait() == 0.0  # the first call only starts the count
+    clock[0] += 2.0
+    threads(2_000_000_000, 1_100_000_000)  # 1.0 s and 0.6 s more in 2 s of wall time
+    assert wait() == pytest.approx(0.8)
+    (tmp_path / "2").mkdir()  # a thread whose file vanished or is garbled is skipped
+    (tmp_path / "2" / "schedstat").write_text("junk")
+    clock[0] += 1.0
+    assert wait() == pytest.approx(0.0)
+    assert loop.RunQueueWait(str(tmp_path / "none"))() == 0.0  # no schedstat: lateness alone decides
+
+
+def test_the_real_process_wait_is_a_share_of_the_wall_time() -> None:
+    wait = loop.RunQueueWait()
+    wait()
+    sum(i * i for i in range(200_000))  # a little work
+    got = wait()
+    assert 0.0 <= got < 50.0  # a share per thread, summed over a few threads
+
+
+def test_the_host_load_is_read_only_when_asked_and_then_the_larger_share_decides(monkeypatch) -> None:  # noqa: ANN001
+    monkeypatch.setattr(loop, "host_load", lambda: 3.0)
+    cfg = AgentConfig(id="a", pace_load=2.0)
+    p = loop_pace(cfg)
+    assert p.load() == pytest.approx(1.5) and p.load_high == 1.0  # 3.0 of 2.0: the host's share is larger
+    assert loop_pace(AgentConfig(id="a")).load is not loop.host_load
 
 
 class FakeClock:
