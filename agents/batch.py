@@ -424,8 +424,9 @@ class CoreBatch:
 
     def snapshot(self) -> BatchSnapshot:
         """What the agents' states are built from, as it is now (`state_msg(..., at=)` builds them later)."""
-        return BatchSnapshot(self.fs.copy(), self.xs.copy(), self.ist.copy(), self.nbrs.copy(), list(self.cmd_id),
-                             list(self.rejected), list(self.deadline_misses), list(self.impaired), list(self.pace))  # fmt: skip
+        arrays = (self.fs.copy(), self.xs.copy(), self.ist.copy(), self.nbrs.copy())
+        lists = (self.cmd_id, self.rejected, self.deadline_misses, self.impaired, self.pace)
+        return BatchSnapshot(*arrays, *(list(x) for x in lists))
 
     def state_msg(self, i: int, t_s: float, seq: int, at: BatchSnapshot | None = None) -> StateMsg:
         """Agent i's state with `seq` (nothing counted), as it is now or as it was at a `snapshot`."""

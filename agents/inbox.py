@@ -82,7 +82,8 @@ def publication_rows(fs: np.ndarray, xs: np.ndarray, ist: np.ndarray, t_s: float
     quat = on_grid(xs[:, 6:10], g["quat_wxyz"])
     ok = _coords_ok(pos) & _coords_ok(ref) & (~has | _coords_ok(tq)) & _speeds_ok(vel)
     ok &= np.isfinite(quat).all(axis=1) & np.isfinite(rq) & (rq >= 0.0) & (rq <= MAX_COORD_M)
-    ok &= np.isfinite(np.clip(fs[:, tk.F_COST], -F32_MAX, F32_MAX)) & np.isfinite(fs[:, tk.F_UNC]) & (fs[:, tk.F_UNC] >= 0.0)
+    unc = fs[:, tk.F_UNC]
+    ok &= np.isfinite(np.clip(fs[:, tk.F_COST], -F32_MAX, F32_MAX)) & np.isfinite(unc) & (unc >= 0.0)
     ok &= (fs[:, tk.F_SPEED] >= 0.0) & (fs[:, tk.F_SPEED] <= 1.0) & np.isfinite(lat) & (lat >= 0.0)
     return rows, ok
 
@@ -154,7 +155,8 @@ def _cells(rows: np.ndarray, senders: np.ndarray, cell_m: float) -> tuple:
 
 @njit(cache=True, nogil=True, parallel=True)
 def take_round(
-    senders: np.ndarray, rows: np.ndarray, seqs: np.ndarray, kof: np.ndarray, hear_m: float, hear_m2: float, now_s: float,
+    senders: np.ndarray, rows: np.ndarray, seqs: np.ndarray, kof: np.ndarray, hear_m: float, hear_m2: float,
+    now_s: float,
     fs: np.ndarray, cf: np.ndarray, max_transit: np.ndarray, count: np.ndarray, peer: np.ndarray, tf: np.ndarray,
     tseq: np.ndarray, flags: np.ndarray, gone: np.ndarray, n_gone: np.ndarray, full: np.ndarray,
 ) -> None:  # fmt: skip
@@ -199,6 +201,7 @@ def take_round(
             dx = x - row[R_X]
             dy = y - row[R_Y]
             if dx * dx + dy * dy <= hear_m2:
-                if _take(i, kof[j], row, seqs[j], now_s, cf, max_transit, count, peer, tf, tseq, flags, gone, n_gone) < 0:
+                got = _take(i, kof[j], row, seqs[j], now_s, cf, max_transit, count, peer, tf, tseq, flags, gone, n_gone)
+                if got < 0:
                     full[i] = 1
                     break

@@ -144,9 +144,8 @@ class _Lockstep:
                 tap(0.0, keys.alive_key(scn.fleet, c.id), b"")
         dt = b.control_dt_s
         self.rec = RunLog(agents=[c.id for c in cfgs])
-        self.pending = deque(
-            sorted(((round(t / dt), k, p, ev) for t, k, p, ev in event_messages(scn, self.fleet, seed)), key=lambda e: e[0])
-        )
+        due = [(round(t / dt), k, p, ev) for t, k, p, ev in event_messages(scn, self.fleet, seed)]
+        self.pending = deque(sorted(due, key=lambda e: e[0]))
         self.net = NetworkBus(scn.net, [c.id for c in cfgs], dt, seed)
         # Who hears a publication: everyone within range_m plus HEAR_MARGIN_M. An agent plans only with
         # peers within range_m (eq. 2), so this is the same view as the 3 x 3 cell subscription of a real
@@ -239,7 +238,8 @@ class _Lockstep:
         while True:
             with b.lock:
                 got = take_listed(j, receivers, rnd.rows, rnd.seqs, self.kof, self.hear_m2, now, b.fs, b.cf,
-                                  self.max_transit, t.count, t.peer, t.tf, t.seq, t.flags, t.gone, t.n_gone)  # fmt: skip
+                                  self.max_transit, t.count, t.peer, t.tf, t.seq, t.flags, t.gone,
+                                  t.n_gone)  # fmt: skip
             if got >= 0:
                 return
             b._reserve(t.capacity * 2)
@@ -261,8 +261,11 @@ class _Lockstep:
 
 @dataclass
 class _Round:
-    """One tick's publications: their rows (`agents.inbox`), which the wire takes, their seqs, and per sender
-    the decoded state (when it was encoded) or why receivers refuse it."""
+    """One tick's publications: their rows, which the wire takes, their seqs, what was decoded or refused.
+
+    Rows as `agents.inbox` lays them out; per sender, the decoded state (when it was encoded) or the
+    key and the reason its receivers refuse it.
+    """
 
     rows: np.ndarray
     ok: np.ndarray

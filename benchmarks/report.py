@@ -106,7 +106,8 @@ SECTIONS = [
         "process started until every agent lists all N - 1 others; misses are late control periods; latency "
         "runs from a state's `t_s` to the receiver taking it (up to one period by design in this profile); "
         "CPU is utime + stime of the agent processes over the flight, per agent; min separation is from the "
-        "launcher's recording (N <= 100), closest from the agents' own view. `--quick` (4 agents, a 6 s flight) only checks that it runs.",
+        "launcher's recording (N <= 100), closest from the agents' own view. `--quick` (4 agents, a 6 s flight) "
+        "only checks that it runs.",
         render_scale,
     ),
     Section(

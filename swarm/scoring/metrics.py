@@ -37,8 +37,7 @@ _PAIR_CHUNK = 4_000_000  # pair distances held at once: 1,000 agents stay within
 
 
 def _pair_stats(pos: np.ndarray, dd_ij_m: float, c_m: float, all_pairs: bool) -> tuple[np.ndarray, float | None, int]:
-    """Per time step the worst |d_ij - dd_ij| over all pairs (only if `all_pairs`, else zeros); min separation;
-    samples below c.
+    """Per time step the worst |d_ij - dd_ij| (if `all_pairs`, else zeros); min separation; samples below c.
 
     The closest pair and the pairs below c come from a grid of cells (`swarm.scoring.pairs`): only
     pairs within a few metres are looked at, unless no pair ever came that close, when every pair is.

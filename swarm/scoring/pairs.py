@@ -68,8 +68,10 @@ def _close_pairs(xy: np.ndarray, cutoff_m: float, c_m: float) -> tuple:
 
 @njit(cache=True, parallel=True)
 def close_pair_stats(pos: np.ndarray, cutoff_m: float, c_m: float) -> tuple:
-    """Per time step of `pos` (T, N, >=2): the closest pair's distance if below `cutoff_m` (else inf), and
-    the number of pairs closer than `c_m` (<= cutoff_m). Agents at NaN are absent."""
+    """Per time step of `pos` (T, N, >=2): the closest pair's distance and the pairs closer than `c_m`.
+
+    The distance is inf when no pair is closer than `cutoff_m` (>= c_m); agents at NaN are absent.
+    """
     t = pos.shape[0]
     best = np.empty(t)
     below = np.empty(t, dtype=np.int64)

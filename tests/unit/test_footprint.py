@@ -78,7 +78,8 @@ kernels = {}
 for pkg in ("swarm", "agents", "sim"):
     for m in pkgutil.walk_packages(importlib.import_module(pkg).__path__, pkg + "."):
         # not in an agent process: the test kit, recordings, scoring, and lockstep's rounds of states
-        if m.name.startswith(("swarm.testing", "swarm.recording", "swarm.scoring", "agents.inbox", "agents.lockstep")) or m.name.endswith("__main__"):
+        skip = ("swarm.testing", "swarm.recording", "swarm.scoring", "agents.inbox", "agents.lockstep")
+        if m.name.startswith(skip) or m.name.endswith("__main__"):
             continue
         for name, v in vars(importlib.import_module(m.name)).items():
             if isinstance(v, CPUDispatcher):

@@ -62,10 +62,8 @@ def test_the_same_under_delay_jitter_loss_radio_range_and_a_partition() -> None:
     scn = _short("swap-circle", 12.0)
     ids = [a.id for a in scn.agents_at(scn.seed)]
     half = len(ids) // 2
-    net = NetworkSpec(
-        delay_s=0.15, jitter_s=0.1, loss=0.3, radio_range_m=6.0,
-        events=(PartitionEvent(t_s=3.0, kind="partition", groups=(tuple(ids[:half]), tuple(ids[half:])), duration_s=4.0),),
-    )  # fmt: skip
+    cut = PartitionEvent(t_s=3.0, kind="partition", groups=(tuple(ids[:half]), tuple(ids[half:])), duration_s=4.0)
+    net = NetworkSpec(delay_s=0.15, jitter_s=0.1, loss=0.3, radio_range_m=6.0, events=(cut,))
     ref, got = _flights(scn.model_copy(update={"net": net}))
     _same(ref, got)
 

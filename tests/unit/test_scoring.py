@@ -82,7 +82,8 @@ def test_the_close_pairs_of_the_grid_are_those_of_every_pair() -> None:
     xy = np.ascontiguousarray(pos[0, :, :2])
     gi, gj = pairs_within(xy, 2.0)
     near = np.hypot(xy[iu, 0] - xy[ju, 0], xy[iu, 1] - xy[ju, 1]) < 2.0
-    assert sorted(zip(gi.tolist(), gj.tolist(), strict=True)) == sorted(zip(iu[near].tolist(), ju[near].tolist(), strict=True))
+    want = zip(iu[near].tolist(), ju[near].tolist(), strict=True)
+    assert sorted(zip(gi.tolist(), gj.tolist(), strict=True)) == sorted(want)
 
 
 def test_metrics_of_a_sparse_fleet_fall_back_to_every_pair() -> None:
