@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from swarm.pso.kernels import apart_points, apart_step
+from swarm.pso.kernels import apart_points, apart_step, nearest_of_disk
 from swarm.world.obstacle_kernels import min_clearance
 
 # own goals among others (agents.goals)
@@ -144,18 +144,7 @@ def nearest_possible(ox: float, oy: float, nx: float, ny: float, r_m: float) -> 
     A disk that covers (ox, oy) gives the point NEAREST_M from it towards the centre (or along +x when
     the centre is the agent's own position).
     """
-    rx = nx - ox
-    ry = ny - oy
-    d = np.hypot(rx, ry)
-    if d > 1e-9:
-        dm = max(d, 1e-9)
-        ux = rx / dm
-        uy = ry / dm
-    else:
-        ux = 1.0
-        uy = 0.0
-    keep = min(max(d - r_m, NEAREST_M), d)
-    return ox + ux * keep, oy + uy * keep
+    return nearest_of_disk(ox, oy, nx, ny, r_m, NEAREST_M)
 
 
 @njit(cache=True, nogil=True)

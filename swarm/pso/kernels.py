@@ -738,6 +738,27 @@ def apart_step(
     return bad
 
 
+@njit(cache=True, nogil=True)
+def nearest_of_disk(ox: float, oy: float, cx: float, cy: float, r_m: float, nearest_m: float) -> tuple[float, float]:
+    """The point of the disk (centre (cx, cy), radius r_m > 0) nearest to (ox, oy).
+
+    A disk that covers (ox, oy) gives the point `nearest_m` from it towards the centre (or along +x
+    when the centre is (ox, oy) itself).
+    """
+    rx = cx - ox
+    ry = cy - oy
+    d = np.hypot(rx, ry)
+    if d > 1e-9:
+        dm = max(d, 1e-9)
+        ux = rx / dm
+        uy = ry / dm
+    else:
+        ux = 1.0
+        uy = 0.0
+    keep = min(max(d - r_m, nearest_m), d)
+    return ox + ux * keep, oy + uy * keep
+
+
 @njit(cache=True)
 def apart_points(
     own: np.ndarray,  # (2,) the agent, world [m]
@@ -772,16 +793,4 @@ def apart_points(
             out[j, 0] = cx
             out[j, 1] = cy
             continue
-        rx = cx - ox
-        ry = cy - oy
-        d = np.hypot(rx, ry)
-        if d > 1e-9:
-            dm = max(d, 1e-9)
-            ux = rx / dm
-            uy = ry / dm
-        else:
-            ux = 1.0
-            uy = 0.0
-        keep = min(max(d - r, nearest_m), d)
-        out[j, 0] = ox + ux * keep
-        out[j, 1] = oy + uy * keep
+        out[j, 0], out[j, 1] = nearest_of_disk(ox, oy, cx, cy, r, nearest_m)
