@@ -1,10 +1,12 @@
 """K independent agents in one OS process (`swarm launch --agents-per-process K`).
 
-Each agent keeps everything an agent process has: its own Zenoh session, liveliness token,
-subscriptions, planner and vehicle. They share only the interpreter and one wall-clock loop that
-steps them one after the other every control period, so a process wakes once per period instead of
-K times. Nothing of one agent's state is visible to another; they hear each other over Zenoh like
-agents in different processes do.
+Each agent keeps everything an agent process has: its own liveliness token, subscriptions, planner
+and vehicle. They share the interpreter and one wall-clock loop that steps them one after the other
+every control period, so a process wakes once per period instead of K times. Behind routers without
+keys they also share one Zenoh session (`shared_link`): the router then holds one session per host,
+not per agent, and a sample for the host crosses the link once. With keys each agent keeps a
+session of its own, since a session speaks with one identity. Nothing of one agent's state is
+visible to another; they hear each other over Zenoh like agents in different processes do.
 
     python -m agents.live.host SPEC.json
 
@@ -57,6 +59,17 @@ def open_patiently(link: LinkOptions, stop: threading.Event, patience_s: float =
             gap = min(2 * gap, 5.0)
 
 
+def shared_link(links: list[LinkOptions]) -> bool:
+    """Whether the agents of a host can share one session: several clients of the same routers, without keys.
+
+    A peer listens on an endpoint of its own that others connect to, and a session speaks with one
+    identity; clients that only connect, with one configuration, can share.
+    """
+    if len(links) < 2 or any(ln.mode != "client" or ln.keys is not None or ln.listen for ln in links):
+        return False
+    return len({(tuple(ln.connect or ()), ln.multicast, ln.zenoh_config, ln.lease_ms) for ln in links}) == 1
+
+
 def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threading.Event) -> int:
     """Run the agents until `stop`; 1 if one of them could not start (its id was taken)."""
     if not cfgs or len(cfgs) != len(links):
@@ -69,13 +82,19 @@ def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threadin
     agents = [AgentRuntime(c, stop, ln, parse) for c, ln in zip(cfgs, links, strict=True)]
     with contextlib.ExitStack() as stack:
         try:
-            sessions = [stack.enter_context(open_patiently(a.link, stop)) for a in agents]
+            shared = shared_link(links)
+            if shared:
+                one = stack.enter_context(open_patiently(links[0], stop))
+                sessions = [one] * len(agents)
+            else:
+                sessions = [stack.enter_context(open_patiently(a.link, stop)) for a in agents]
             # Each start waits on a few gets (late join); the agents of a host start side by side.
             with ThreadPoolExecutor(max_workers=min(16, len(agents))) as pool:
-                ok = list(pool.map(lambda pair: pair[0].start(pair[1]), zip(agents, sessions, strict=True)))
+                ok = list(pool.map(lambda pair: pair[0].start(pair[1], shared), zip(agents, sessions, strict=True)))
             if not all(ok):
                 return 1
-            log.info("%d agents in this process: %s", len(agents), ", ".join(c.id for c in cfgs))
+            how = "one Zenoh session" if shared else "a Zenoh session each"
+            log.info("%d agents in this process, %s: %s", len(agents), how, ", ".join(c.id for c in cfgs))
             run_loop(stop, agents[0].core.control_dt_s, agents, loop_pace(cfgs[0]))
         finally:
             for a in agents:  # started or not: close() undeclares what exists

@@ -102,6 +102,7 @@ class AgentRuntime:
         self._health_log = RateLimitedLog(log, HEALTH_LOG_S)
         self._state_qos = QoS(block=False, priority="data_high", express=cfg.state_express)
         self._bus: Transport | None = None
+        self.shared_session = False  # the session carries other local agents' states too (`start`)
         self._io: _Inputs | None = None
         # The state callback shares with the loop only the neighbour table (its own lock), the
         # rejection count (the core's lock) and these receive counters (their own lock).
@@ -149,8 +150,9 @@ class AgentRuntime:
 
     def _subscribe_states(self, t: Transport, selector: str) -> Inbox[Sample]:
         # Other sessions' publications only: our own would come back once a tick, to be decoded and dropped.
+        # A session shared with the other agents of a host (`shared_session`) carries theirs too.
         on_state = None if self._by_tick else self._on_state
-        return t.subscribe(selector, on_state, capacity=_RING, remote_only=True)
+        return t.subscribe(selector, on_state, capacity=_RING, remote_only=not self.shared_session)
 
     def _state_selector(self, cell: tuple[int, int] | None) -> str:
         fleet = self.cfg.fleet
@@ -210,10 +212,14 @@ class AgentRuntime:
         self.log_summary()
         return 0
 
-    def start(self, t: Transport) -> bool:
-        """Declare everything, fetch what a late joiner needs, then announce the agent; False if its id is taken."""
+    def start(self, t: Transport, shared_session: bool = False) -> bool:
+        """Declare everything, fetch what a late joiner needs, then announce the agent; False if its id is taken.
+
+        `shared_session`: the other agents of this process publish on `t` too (`agents.live.host`).
+        """
         cfg, core, fleet = self.cfg, self.core, self.cfg.fleet
         self._bus = t
+        self.shared_session = shared_session
         if t.liveliness_get(keys.alive_key(fleet, cfg.id), timeout_s=0.5).wait():
             log.error("agent id %r is already alive in fleet %r: pick another --id", cfg.id, fleet)
             return False

@@ -24,6 +24,7 @@ import pytest
 import zenoh
 
 from swarm.cli import main as cli_main
+from swarm.recording.reader import open_recording, to_runlog
 from swarm.testing import SwarmFleet, wait_until
 from swarm.wire.messages import CircleObstacleMsg
 from tests.early_start import EarlyLaunch
@@ -54,6 +55,15 @@ def _lattice_args(tmp: Path) -> list[str]:
 
 
 LATTICE = EarlyLaunch("lattice", make_args=_lattice_args, timeout_s=140.0)
+
+
+def _shared_args(tmp: Path) -> list[str]:
+    """The same lattice without keys: the agents of a host share one session behind the router."""
+    scn = scenario_variant("scale-lattice", tmp / "lattice.toml", lambda d: d.update(duration_s=12.0))
+    return [str(scn), "--agents", "6", "--agents-per-process", "3", "--router", "--fleet", f"t-shared-{os.getpid()}"]
+
+
+SHARED = EarlyLaunch("lattice-shared", make_args=_shared_args, timeout_s=140.0)
 
 
 @pytest.mark.timeout(180)
@@ -92,9 +102,37 @@ def test_launch_several_agents_per_process_forms_the_lattice() -> None:
     assert m["min_separation_m"] > 0.8 and m["safety_violations"] == 0
     hosts = sorted((out / "agents").glob("*.host.json"))
     assert len(hosts) == 2
-    for h in hosts:  # the log of each host process names its three agents
+    for h in hosts:  # the log of each host process names its three agents, each with its own identity
         log = h.with_name(h.name.replace(".host.json", ".log")).read_text()
-        assert "3 agents in this process" in log, log[-2000:]
+        assert "3 agents in this process, a Zenoh session each" in log, log[-2000:]
+
+
+@pytest.mark.timeout(150)
+@pytest.mark.early_start(SHARED)
+def test_the_agents_of_a_host_behind_a_router_share_one_session_and_hear_each_other() -> None:
+    """Without keys, the 3 agents of each host share one Zenoh session: they hear each other through it
+    (local publications are not filtered out) as they hear the other host's agents through the router."""
+    res = SHARED.result()
+    assert res.returncode == 0, res.stderr[-4000:]
+    out = SHARED.out
+    assert out is not None
+    m = json.loads(res.stdout)
+    assert m["agents"] == 6 and m["processes"] == 2 and not m["secure"]
+    (phase,) = m["phases"]
+    assert phase["formation_error_m"] < 0.1 and phase["target_error_m"] < 0.1, phase
+    assert m["min_separation_m"] > 0.8 and m["safety_violations"] == 0
+    hosts = sorted((out / "agents").glob("*.host.json"))
+    assert len(hosts) == 2
+    host_of = {}
+    for h in hosts:
+        log = h.with_name(h.name.replace(".host.json", ".log")).read_text()
+        assert "3 agents in this process, one Zenoh session" in log, log[-2000:]
+        for a in json.loads(h.read_text())["agents"]:
+            host_of[a["config"]["id"]] = h.name
+    # the agents planned with neighbours of their own host: heard through the shared session
+    rec, _ = to_runlog(open_recording(next(out.glob("*.mcap"))))
+    same_host = {(a, b) for a, msg in rec.last.items() for b in msg.neighbours if host_of[a] == host_of[b]}
+    assert same_host, {a: msg.neighbours for a, msg in rec.last.items()}
 
 
 @pytest.mark.timeout(90)
