@@ -45,7 +45,18 @@ from swarm.wire.messages import (
     decode_command,
     decode_obstacle,
 )
-from swarm.world.neighbourhood import T_LOST, Tables, find_slot, hold_out, readmit_peer, remove_slot, update_slot
+from swarm.world.neighbourhood import (
+    AHEAD,
+    FULL,
+    T_LOST,
+    TAKEN,
+    Tables,
+    find_slot,
+    hold_out,
+    readmit_peer,
+    remove_slot,
+    update_slot,
+)
 from swarm.world.obstacles import ObstacleMap
 
 log = logging.getLogger("swarm.agent")
@@ -177,11 +188,15 @@ class CoreBatch:
             while True:
                 got = update_slot(t.count, t.peer, t.tf, t.seq, t.flags, t.gone, t.n_gone, i, k, now_s,
                                   p[0], p[1], p[2], v[0], v[1], v[2], msg.t_s, msg.seq, gx, gy, gr,
-                                  msg.mode == "landed", transit_s, lag_s)  # fmt: skip
-                if got >= 0:
+                                  msg.mode == "landed", transit_s, lag_s, cfg.max_transit_s, cfg.keep_s)  # fmt: skip
+                if got != FULL:
                     break
                 self._reserve(t.capacity + 1)
-            if not got:
+            if got == AHEAD:
+                self.reject(i, now_s, f"state of {msg.id}", f"seq {msg.seq} or t_s {msg.t_s:.3f} runs further ahead "
+                            "of its last state than the time since explains")  # fmt: skip
+                return
+            if got != TAKEN:
                 return
             j = find_slot(t.count, t.peer, i, k)
             lost_at = t.tf[i, j, T_LOST]

@@ -26,7 +26,7 @@ from numba import njit, prange
 from agents import tick as tk
 from swarm.wire.grid import F32_MAX, STATE_GRID
 from swarm.wire.messages import MAX_COORD_M, MAX_SPEED_MPS
-from swarm.world.neighbourhood import T_LOST, find_slot, update_slot
+from swarm.world.neighbourhood import FULL, T_LOST, TAKEN, find_slot, update_slot
 
 # a publication row (float64)
 R_PX, R_PY, R_PZ = 0, 1, 2  # position on the wire's grid
@@ -102,13 +102,13 @@ def _take(
     count: np.ndarray, peer: np.ndarray, tf: np.ndarray, tseq: np.ndarray, flags: np.ndarray,
     gone: np.ndarray, n_gone: np.ndarray,
 ) -> int:  # fmt: skip
-    """Receiver i takes a row of peer index k (`CoreBatch.accept_state`): 1 taken, 0 refused, -1 no room."""
+    """Receiver i takes a row of peer index k (`CoreBatch.accept_state`): update_slot's result."""
     transit = min(max(now_s - row[R_T], 0.0), max_transit[i])
     lag = min(row[R_LAT] * 1e-3, cf[i, tk.C_KEEP])
     got = update_slot(count, peer, tf, tseq, flags, gone, n_gone, i, k, now_s, row[R_PX], row[R_PY], row[R_PZ],
                       row[R_VX], row[R_VY], row[R_VZ], row[R_T], seq, row[R_GX], row[R_GY], row[R_GR],
-                      row[R_LANDED] == 1.0, transit, lag)  # fmt: skip
-    if got == 1:
+                      row[R_LANDED] == 1.0, transit, lag, max_transit[i], cf[i, tk.C_KEEP])  # fmt: skip
+    if got == TAKEN:
         j = find_slot(count, peer, i, k)
         lost_at = tf[i, j, T_LOST]
         if lost_at == lost_at and now_s - lost_at > cf[i, tk.C_STALE]:  # heard again: it is back
@@ -128,7 +128,8 @@ def take_listed(
         dx = fs[i, tk.F_POS] - row[R_X]
         dy = fs[i, tk.F_POS + 1] - row[R_Y]
         if dx * dx + dy * dy <= hear_m2 and i != j:
-            if _take(i, kof[j], row, seqs[j], now_s, cf, max_transit, count, peer, tf, tseq, flags, gone, n_gone) < 0:
+            got = _take(i, kof[j], row, seqs[j], now_s, cf, max_transit, count, peer, tf, tseq, flags, gone, n_gone)
+            if got == FULL:
                 return -1
     return 0
 
@@ -202,6 +203,6 @@ def take_round(
             dy = y - row[R_Y]
             if dx * dx + dy * dy <= hear_m2:
                 got = _take(i, kof[j], row, seqs[j], now_s, cf, max_transit, count, peer, tf, tseq, flags, gone, n_gone)
-                if got < 0:
+                if got == FULL:
                     full[i] = 1
                     break

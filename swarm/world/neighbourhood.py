@@ -37,6 +37,11 @@ T_SEEN = 8  # receiver clock of the instant the state describes: receipt - trans
 T_GX, T_GY, T_GR = 9, 10, 11  # the peer's target x, y and radius (NaN: none)
 T_LOST = 12  # when the peer went from liveliness while it flew near (agents.core; NaN: not lost)
 TF = 13
+# freshness (update_slot): how far a peer's clock and seq may run ahead of the receiver's time since
+# its last accepted state, beyond the transit the receiver allows (docs/contract.md, "Bad input")
+AHEAD_MARGIN_S = 2.0
+MAX_SEQ_RATE_HZ = 1000.0  # states per second a peer can publish at the most (state_rate_hz <= 500)
+TAKEN, REFUSED, FULL, AHEAD = 1, 0, -1, -2  # update_slot's results
 # tflags: (R, K) uint8 bits
 LANDED = 1  # its mode is "landed"
 LEFT = 2  # fell silent out of hearing (`around`), until heard again
@@ -145,13 +150,23 @@ def update_slot(
     landed: bool,
     transit_s: float,
     lag_s: float,
+    max_transit_s: float = 1.0,
+    quiet_s: float = 3.0,
 ) -> int:
-    """Store a state of peer `k` as receiver `r`'s latest of it: 1 if taken, 0 if refused, -1 if the row is full.
+    """Store a state of peer `k` as receiver `r`'s latest of it: TAKEN (1), REFUSED (0), FULL (-1) or AHEAD (-2).
 
-    Refused: the peer is held out (it left, and `now_s` is before the hold's end), or the state is
+    REFUSED: the peer is held out (it left, and `now_s` is before the hold's end), or the state is
     older than the one held in both its seq and its sender clock (a restarted peer starts its seq
-    again from 0, so an older seq is taken when the sender's clock moved forward). A held-out peer
-    whose hold is over is taken again and the hold dropped.
+    again from 0, so an older seq is taken when the sender's clock moved forward) while the held one
+    arrived within `quiet_s`: a held state that nothing newer followed for `quiet_s` gives way to
+    one that looks older (a restart whose clock went back, or a held state that was forged). A
+    held-out peer whose hold is over is taken again and the hold dropped.
+
+    AHEAD: the state's clock or seq ran further ahead of the held one than the receiver's own time
+    since it took that one can explain: more than that time plus `max_transit_s` plus
+    AHEAD_MARGIN_S in seconds, or MAX_SEQ_RATE_HZ states a second of it in seq. No clock is
+    compared with the receiver's: only differences of the peer's own clock. So one forged state
+    with a seq or a time far ahead cannot make the genuine ones that follow look old.
     """
     for g in range(n_gone[r]):
         if gone[r, g, 0] == k:
@@ -170,8 +185,15 @@ def update_slot(
         count[r] = i + 1
         peer[r, i] = k
         tf[r, i, T_LOST] = np.nan
-    elif msg_seq <= seq[r, i] and sent_s <= tf[r, i, T_SENT]:
-        return 0
+    else:
+        since = now_s - tf[r, i, T_RX]
+        if msg_seq <= seq[r, i] and sent_s <= tf[r, i, T_SENT]:
+            if since <= quiet_s:
+                return REFUSED
+        else:
+            room = max(since, 0.0) + max_transit_s + AHEAD_MARGIN_S
+            if sent_s - tf[r, i, T_SENT] > room or (msg_seq - seq[r, i]) > room * MAX_SEQ_RATE_HZ:
+                return AHEAD
     tf[r, i, T_PX] = px
     tf[r, i, T_PY] = py
     tf[r, i, T_PZ] = pz
@@ -428,8 +450,8 @@ class NeighbourTable:
             while True:
                 got = update_slot(t.count, t.peer, t.tf, t.seq, t.flags, t.gone, t.n_gone, self.row, k, now_s,
                                   *f[:6], f[6], f[7], f[8], f[9], f[10], f[11], transit_s, lag_s)  # fmt: skip
-                if got >= 0:
-                    return bool(got)
+                if got != FULL:
+                    return got == TAKEN
                 t.reserve(t.capacity + 1)
 
     def remove(self, agent_id: str, now_s: float = 0.0, hold_s: float = 0.0) -> None:

@@ -591,3 +591,41 @@ def test_a_client_that_sees_no_member_while_agents_start_opens_a_new_session(
     states = fleet.wait_ready(["uav0"], timeout_s=60)
     assert fleet.reattached >= 1 and fleet.client is not blind
     assert states["uav0"].mode == "flying"
+
+
+@pytest.mark.timeout(90)
+def test_one_state_with_seq_and_t_s_far_ahead_does_not_freeze_a_neighbour(
+    swarm_fleet: Callable[..., SwarmFleet],
+) -> None:
+    """From the attacker's side: a process on the host puts one state on uav0's own key with the seq
+    2^62 and a t_s a million seconds ahead. uav1 refuses and counts it, and goes on taking uav0's
+    genuine states: uav0 stays its neighbour, neither late nor lost (before, uav1 refused every
+    genuine state after it and counted uav0 as lost while it flew 3 m away)."""
+    fleet = swarm_fleet(2, positions=[(-1.5, 0.0), (1.5, 0.0)])
+    fl = fleet.client
+
+    def both_neighbours() -> dict[str, Any] | None:
+        st = fl.states()
+        ok = {"uav0", "uav1"} <= st.keys() and "uav0" in st["uav1"].neighbours and "uav1" in st["uav0"].neighbours
+        return st if ok else None
+
+    st = fleet.wait_until(both_neighbours, 20.0, "uav0 and uav1 to plan with each other")
+    forged = st["uav0"].model_dump()
+    forged.update(seq=2**62, t_s=forged["t_s"] + 1e6, pos_m=(1.0, 0.0, 1.0))
+    rejected_before = st["uav1"].rejected
+    fl.session.put(f"swarm/{fleet.fleet_name}/state/0/0/uav0", msgpack.packb(forged),
+                   congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
+
+    def counted() -> dict[str, Any] | None:
+        s = fl.states()
+        return s if "uav1" in s and s["uav1"].rejected > rejected_before else None
+
+    seq0 = fleet.wait_until(counted, 10.0, "uav1 to count the forged state")["uav1"].seq
+
+    def two_seconds_on() -> Any:  # 40 states of uav1 later (20 Hz): longer than stale_s, a frozen entry is late
+        s = fl.states().get("uav1")
+        return s if s is not None and s.seq >= seq0 + 40 else None
+
+    after = fleet.wait_until(two_seconds_on, 10.0, "uav1 to publish 2 s more")
+    assert "uav0" in after.neighbours, after
+    assert after.health is not None and after.health.late == 0 and after.health.lost == 0, after.health

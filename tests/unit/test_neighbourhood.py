@@ -77,9 +77,30 @@ def test_any_sequence_of_updates_and_removals_matches_a_dict(ops: list[tuple[boo
     for seq, (add, k) in enumerate(ops):
         aid = f"p{k}"
         if add:
-            t.update(state(aid, float(seq), seq=seq, t_s=float(seq)), 0.0)
+            t.update(state(aid, float(seq), seq=seq, t_s=float(seq)), float(seq))  # received as sent
             model[aid] = (float(seq), seq)
         else:
             t.remove(aid)
             model.pop(aid, None)
     assert held(t) == model and sorted(t.ids) == sorted(model) and len(t) == len(model)
+
+
+def test_a_forged_state_far_ahead_is_refused_and_the_genuine_ones_go_on() -> None:
+    t = NeighbourTable()
+    for k in range(5):  # genuine: 10 Hz, on the sender's own clock (1,000 s off the receiver's)
+        assert t.update(state("p1", float(k), seq=k, t_s=1000.0 + 0.1 * k), 0.1 * k)
+    assert not t.update(state("p1", 9.0, seq=2**62, t_s=1000.5), 0.5)  # seq far ahead
+    assert not t.update(state("p1", 9.0, seq=5, t_s=1000.5 + 1e6), 0.5)  # clock far ahead
+    assert t.update(state("p1", 5.0, seq=5, t_s=1000.5), 0.5)  # the next genuine one is taken
+    assert held(t)["p1"] == (5.0, 5)
+    # within what the time since explains (plus the transit allowed and the margin): taken
+    assert t.update(state("p1", 6.0, seq=60, t_s=1000.5 + 2.9), 0.6)
+
+
+def test_a_forged_first_state_holds_a_peer_back_for_quiet_s_at_most() -> None:
+    t = NeighbourTable()
+    assert t.update(state("p1", 9.0, seq=2**62, t_s=1e9), 0.0)  # nothing to compare with yet
+    assert not t.update(state("p1", 1.0, seq=0, t_s=10.0), 1.0)  # looks older: refused for now
+    assert t.update(state("p1", 1.5, seq=30, t_s=13.1), 3.1)  # nothing newer came for 3 s: taken
+    assert held(t)["p1"] == (1.5, 30)
+    assert t.update(state("p1", 1.6, seq=31, t_s=13.2), 3.2)

@@ -252,14 +252,14 @@ def test_by_default_a_lost_peer_is_kept_clear_of_until_heard_again() -> None:
     t = fly(core, 3.0)
     at = "swarm/demo/state/0/0/uav1"
     core.peer_joined("uav1")
-    core.handle_state(at, encode(state(pos_m=(1.5, 0.0, 1.0))), t)
+    core.handle_state(at, encode(state(t_s=t, pos_m=(1.5, 0.0, 1.0))), t)  # one host: one clock
     t = fly(core, 1.0, t)
     core.peer_left("uav1", t)  # its states stopped before it left: a lease ran out
     t = fly(core, 60.0, t)
     assert "uav1" in core.picture.table and core.picture.health.lost == 1 and core.picture.health.speed == 0.0
     assert core.picture.neighbours == ()
     core.peer_joined("uav1")  # heard again: a neighbour as before, and the agent flies on
-    core.handle_state(at, encode(state(seq=1, t_s=70.0, pos_m=(1.5, 0.0, 1.0))), t)
+    core.handle_state(at, encode(state(seq=1, t_s=t, pos_m=(1.5, 0.0, 1.0))), t)
     t = fly(core, 0.2, t)
     assert core.picture.neighbours == ("uav1",) and core.picture.health.lost == 0 and core.picture.health.speed == 1.0
 
