@@ -56,6 +56,7 @@ BENCHMARKS = [  # in lockstep first, then real processes; a report after the run
     Bench("busy_host", "busy_host.py"),
     Bench("soak", "soak.py"),
     Bench("bench_testkit", "bench_testkit.py"),
+    Bench("compare", "compare.py", ("HEAD",)),
 ]
 
 
