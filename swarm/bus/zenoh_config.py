@@ -20,6 +20,8 @@ from typing import Any
 
 import zenoh
 
+from swarm.wire.messages import MAX_STATS_PAYLOAD_B
+
 SEED_HOST = "127.0.0.1"
 SEED_BASE_PORT = 7450
 SEED_COUNT = 8
@@ -131,7 +133,12 @@ def _load_user_config(path: str | Path | None) -> dict[str, Any]:
 # Defaults a user's --zenoh-config may override. Shared memory off: Zenoh 1.x sends any message over
 # 3 KiB (a stats reply) through a 16 MiB segment per process, which every peer routing it then maps;
 # a seed agent measured 308 MiB RSS, 177 MiB of it others' segments. States are ~400 B.
-_DEFAULTS: dict[str, Any] = {"transport": {"shared_memory": {"enabled": False}}}
+# The largest message a session reassembles before anything judges it (Zenoh's default is 1 GiB):
+# twice the largest legitimate payload, a stats reply of at most MAX_STATS_PAYLOAD_B (1 MiB).
+MAX_MESSAGE_B = 2 * MAX_STATS_PAYLOAD_B
+_DEFAULTS: dict[str, Any] = {
+    "transport": {"shared_memory": {"enabled": False}, "link": {"rx": {"max_message_size": MAX_MESSAGE_B}}}
+}
 
 
 def build_config(
@@ -307,7 +314,7 @@ def router_config(
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
         "transport": {
             "unicast": {"max_sessions": ROUTER_MAX_SESSIONS},
-            "link": {"tx": {"lease": lease_ms, "keep_alive": 4}},
+            "link": {"tx": {"lease": lease_ms, "keep_alive": 4}, "rx": {"max_message_size": MAX_MESSAGE_B}},
             "shared_memory": {"enabled": False},
         },
     }

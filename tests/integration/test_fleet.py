@@ -629,3 +629,32 @@ def test_one_state_with_seq_and_t_s_far_ahead_does_not_freeze_a_neighbour(
     after = fleet.wait_until(two_seconds_on, 10.0, "uav1 to publish 2 s more")
     assert "uav0" in after.neighbours, after
     assert after.health is not None and after.health.late == 0 and after.health.lost == 0, after.health
+
+
+@pytest.mark.timeout(90)
+def test_a_huge_put_on_a_command_key_is_dropped_before_it_is_reassembled(
+    swarm_fleet: Callable[..., SwarmFleet],
+) -> None:
+    """From the attacker's side: a plain Zenoh session (its own limit at Zenoh's 1 GiB default) puts
+    four 50 MB payloads on the fleet's command key. The agent's session reassembles nothing larger
+    than its bound (swarm.bus.zenoh_config.MAX_MESSAGE_B, 2 MiB): its memory grows by less than
+    20 MiB (without the bound, by the 50 MB a message), and it keeps flying and answering."""
+    import psutil
+
+    fleet = swarm_fleet(1)
+    agent = fleet.agent(fleet.ids[0])
+    aid = fleet.ids[0]
+    cfg = zenoh.Config.from_json5(json.dumps({
+        "mode": "client", "connect": {"endpoints": fleet.endpoints[:1]}, "scouting": {"multicast": {"enabled": False}},
+    }))  # fmt: skip
+    rss0 = psutil.Process(agent.pid).memory_info().rss
+    with zenoh.open(cfg) as s:
+        for _ in range(4):
+            s.put(f"swarm/{fleet.fleet_name}/cmd/target", b"x" * (50 << 20),
+                  congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
+        seq0 = fleet.client.states()[aid].seq
+        st = fleet.wait_until(lambda: (x := fleet.client.states().get(aid)) and x.seq > seq0 + 20 and x, 10.0,
+                              "the agent to go on publishing")  # fmt: skip
+    grown_mib = (psutil.Process(agent.pid).memory_info().rss - rss0) / 2**20
+    assert grown_mib < 20.0, grown_mib
+    assert st.mode == "flying"

@@ -57,3 +57,16 @@ def test_a_host_waits_for_a_router_that_is_late_or_busy_instead_of_ending() -> N
         late.join()
         for r in router:
             r.close()  # type: ignore[attr-defined]
+
+
+def test_every_session_the_project_opens_bounds_the_messages_it_reassembles() -> None:
+    import json
+
+    from swarm.bus.zenoh_config import MAX_MESSAGE_B, build_config, router_config
+    from swarm.wire.messages import MAX_STATS_PAYLOAD_B
+
+    assert MAX_STATS_PAYLOAD_B < MAX_MESSAGE_B <= 4 * MAX_STATS_PAYLOAD_B  # the largest reply fits, 1 GiB does not
+    for mode in ("peer", "client"):
+        rx = json.loads(build_config(mode=mode).get_json("transport/link/rx"))
+        assert rx["max_message_size"] == MAX_MESSAGE_B, mode
+    assert router_config(listen=["tcp/127.0.0.1:7447"])["transport"]["link"]["rx"]["max_message_size"] == MAX_MESSAGE_B
