@@ -38,9 +38,9 @@ from swarm.wire.messages import (
     TakeoffCmd,
     TargetCmd,
     decode_obstacle,
-    decode_state,
     decode_stats,
     encode,
+    parse_state,
 )
 
 log = logging.getLogger("swarm.fleet")
@@ -165,12 +165,16 @@ class Fleet:
         return sorted(out)
 
     def states(self, timeout_s: float = 1.0, cell: tuple[int, int] | None = None) -> dict[str, StateMsg]:
-        """The current state of every agent (or of the agents in `cell`), by id; bad replies skipped."""
+        """The current state of every agent (or of the agents in `cell`), by id; bad replies skipped.
+
+        An agent's id is the one of the key its state came on: a reply whose payload names another
+        agent (a forgery, or a bug) is skipped, counted in `bad_replies` and logged, like any bad one.
+        """
         sel = keys.state_selector(self.fleet) if cell is None else keys.state_cell_selector(self.fleet, cell)
         out: dict[str, StateMsg] = {}
         for r in self.bus.get(sel, timeout_s=timeout_s).wait():
             try:
-                msg = decode_state(r.payload or b"")
+                msg = parse_state(r.key, r.payload or b"", self.fleet)
             except BadMessage as exc:
                 self._skip("state", r.key, exc)
                 continue
@@ -213,13 +217,18 @@ class Fleet:
         return dict(sorted(out.items()))
 
     def subscribe(self, callback: Callable[[StateMsg], None]) -> None:
-        """Call `callback(state)` for every valid state the fleet publishes (until `close`)."""
+        """Call `callback(state)` for every valid state the fleet publishes (until `close`).
+
+        As in `states`, a state whose payload names another agent than its key is skipped and counted.
+        """
 
         def _on(sample: Sample) -> None:
             try:
-                callback(decode_state(sample.payload or b""))
-            except BadMessage:
-                pass
+                msg = parse_state(sample.key, sample.payload or b"", self.fleet)
+            except BadMessage as exc:
+                self._skip("state", sample.key, exc)
+                return
+            callback(msg)
 
         self._subs.append(self.bus.subscribe(keys.state_selector(self.fleet), _on))
 

@@ -238,6 +238,8 @@ def to_runlog(rf: RecordingFile) -> tuple[RunLog, dict[str, Any]]:
         try:
             if s.family == "state" and s.payload is not None:
                 msg = decode_state(s.payload)
+                if msg.id != keys.last_chunk(s.key):  # the id is the key's: a payload naming another is refused
+                    raise BadMessage(f"id {msg.id!r} disagrees with its key {s.key}")
                 if msg.id not in rec.agents:
                     rec.agents.append(msg.id)
                 rec.add_state(t_s, msg)

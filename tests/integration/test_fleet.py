@@ -658,3 +658,32 @@ def test_a_huge_put_on_a_command_key_is_dropped_before_it_is_reassembled(
     grown_mib = (psutil.Process(agent.pid).memory_info().rss - rss0) / 2**20
     assert grown_mib < 20.0, grown_mib
     assert st.mode == "flying"
+
+
+@pytest.mark.timeout(90)
+def test_a_state_that_names_another_agent_than_its_key_never_shows(swarm_fleet: Callable[..., SwarmFleet]) -> None:
+    """From the attacker's side: a session answers gets on uav0's state key, and puts on it, with a
+    state that says it is uav1 at (9, 9). The operator's client takes an agent's id from the key: the
+    forgery is skipped and counted, uav1 shows where it flies, in `states` and to a subscriber."""
+    fleet = start_three(swarm_fleet)
+    fl, f = fleet.client, fleet.fleet_name
+    st = fleet.wait_ready()
+    forged = st["uav1"].model_dump()
+    forged.update(pos_m=(9.0, 9.0, 1.0), seq=st["uav1"].seq + 1000)
+    payload = msgpack.packb(forged)
+    key = f"swarm/{f}/state/0/0/uav0"
+    cfg = zenoh.Config.from_json5(json.dumps({
+        "mode": "client", "connect": {"endpoints": fleet.endpoints[:1]}, "scouting": {"multicast": {"enabled": False}},
+    }))  # fmt: skip
+    seen: list[Any] = []
+    fl.subscribe(lambda m: seen.append(m) if m.id == "uav1" else None)
+    with zenoh.open(cfg) as s:
+        s.declare_queryable(key, lambda q: q.reply(key, payload))
+        bad0 = fl.bad_replies
+        for _ in range(5):
+            s.put(key, payload)
+        got = fl.states()
+        assert fl.bad_replies > bad0  # the forged answer was counted
+        assert got["uav1"].pos_m[0] < 5.0 and got["uav0"].id == "uav0", got["uav1"]
+        fleet.wait_until(lambda: len(seen) > 5, 5.0, "uav1's own states to reach the subscriber")
+    assert all(m.pos_m[0] < 5.0 for m in seen), [m.pos_m for m in seen if m.pos_m[0] >= 5.0]

@@ -525,3 +525,15 @@ def test_what_if_refuses_bad_requests(
 ) -> None:
     with pytest.raises(WhatIfError, match=match):
         what_if(open_recording(recorded[0]), agent, sets, None)
+
+
+def test_a_recorded_state_whose_payload_names_another_agent_than_its_key_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "forged.mcap"
+    rec = Recorder([McapSink(path, derived=False)])
+    rec.wire(0.1, keys.state_key("f", "a1", (0, 0)), encode(state_msg("a1", 1.0)))
+    rec.wire(0.2, keys.state_key("f", "a1", (0, 0)), encode(state_msg("a2", 9.0)))  # a1's key, a2's name
+    rec.close()
+    rf = open_recording(path)
+    run, _info = to_runlog(rf)
+    assert "a2" not in run.t and run.pos["a1"] == [(1.0, 0.0, 1.0)]
+    assert any("1 sample(s) the wire's decoders refuse were skipped" in w for w in rf.warnings), rf.warnings
