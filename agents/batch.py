@@ -26,6 +26,7 @@ import numpy as np
 from agents import tick as tk
 from agents.config import AgentConfig
 from agents.handover import MissionMemory
+from agents.inbox import state_row, take_pairs
 from agents.ratelog import RateLimitedLog
 from agents.rules import GOAL_NAMES
 from agents.uncertainty import peer_lag_s
@@ -48,6 +49,7 @@ from swarm.wire.messages import (
 from swarm.world.neighbourhood import (
     AHEAD,
     FULL,
+    REFUSED,
     T_LOST,
     TAKEN,
     Tables,
@@ -87,12 +89,18 @@ class CoreBatch:
     """N agents' cores: their state in arrays, their tick in one compiled call."""
 
     def __init__(
-        self, cfgs: Sequence[AgentConfig], vehicles: Sequence[Vehicle] | None = None, capacity: int = 32
+        self,
+        cfgs: Sequence[AgentConfig],
+        vehicles: Sequence[Vehicle] | None = None,
+        capacity: int = 32,
+        parallel: bool = True,
     ) -> None:
         """Agents of `cfgs`, each landed at its start with its vehicle (a simulated `Quadrotor` by default).
 
         The agents share one control period and one vehicle step; a `Quadrotor` keeps its state in the
         batch's row (`Quadrotor.attach`), any other vehicle is read and commanded around the tick.
+        `parallel`: from PARALLEL_MIN agents a tick runs on every core (a host process among others,
+        which each have their own cores to share, ticks on one thread).
         """
         if not cfgs:
             raise ValueError("a batch needs at least one agent")
@@ -103,6 +111,7 @@ class CoreBatch:
         self.ids = [c.id for c in cfgs]
         self.index = {a: i for i, a in enumerate(self.ids)}
         self.control_dt_s = 1.0 / cfgs[0].control_rate_hz
+        self.parallel = parallel
         self.sim_dt_s = cfgs[0].sim_dt_s
         self.tables = Tables(n, capacity)
         self.lock = threading.Lock()  # the tables: a state callback writes while the loop ticks
@@ -116,6 +125,10 @@ class CoreBatch:
         self.cf = np.array([_config_row(c) for c in cfgs])
         self.nbrs = np.full((n, capacity), -1, dtype=np.int64)  # the peers each planned with
         self.err = np.zeros(n, dtype=np.int64)
+        self.max_transit = np.array([c.max_transit_s for c in cfgs])
+        self._deferred: list[tuple[int, StateMsg, float, float]] = []  # `defer_state`, taken by `take_deferred`
+        self._deferred_lock = threading.Lock()
+        self.deferring = False  # states go through `defer_state` (a host's batch, agents.live.host)
         self.obstacles = ObstacleMap()
         self.vehicles = list(vehicles) if vehicles is not None else [Quadrotor(dt_s=self.sim_dt_s) for _ in cfgs]
         sim = [v for v in self.vehicles if isinstance(v, Quadrotor)]
@@ -203,6 +216,58 @@ class CoreBatch:
             if lost_at == lost_at and now_s - lost_at > cfg.stale_s:  # heard again: it is back
                 t.tf[i, j, T_LOST] = math.nan
         self.memory[i].heard(msg, now_s - transit_s)
+
+    def defer_state(self, i: int, msg: StateMsg, now_s: float, transit_s: float = 0.0) -> None:
+        """`accept_state` later, at the next `take_deferred` (before a batch's tick): from any thread.
+
+        The table is read only by the tick, so a state taken at the tick with the time it arrived is
+        what the planner would have seen; the states of all the batch's agents go in one compiled call.
+        """
+        if msg.id == self.ids[i]:
+            return
+        with self._deferred_lock:
+            self._deferred.append((i, msg, now_s, transit_s))
+
+    def take_deferred(self) -> None:
+        """Every deferred state into the tables, in the order they came (`accept_state`'s rules)."""
+        with self._deferred_lock:
+            pend, self._deferred = self._deferred, []
+        if not pend:
+            return
+        t = self.tables
+        index: dict[int, int] = {}  # a state heard by several agents of the batch is one row
+        rows: list[list[float]] = []
+        seqs: list[int] = []
+        which = np.empty(len(pend), dtype=np.int64)
+        for p, (_i, msg, _now, _tr) in enumerate(pend):
+            j = index.get(id(msg))
+            if j is None:
+                j = index[id(msg)] = len(rows)
+                rows.append(state_row(msg))
+                seqs.append(msg.seq)
+            which[p] = j
+        recv = np.array([e[0] for e in pend], dtype=np.int64)
+        kof = np.array([t.peer_index(e[1].id) for e in pend], dtype=np.int64)
+        now = np.array([e[2] for e in pend])
+        transit = np.array([e[3] for e in pend])
+        got = np.zeros(len(pend), dtype=np.int64)
+        rows_a, seqs_a = np.array(rows), np.array(seqs, dtype=np.int64)
+        with self.lock:
+            p = 0
+            while True:
+                p = take_pairs(recv, which, kof, rows_a, seqs_a, now, transit, self.cf, self.max_transit, t.count,
+                               t.peer, t.tf, t.seq, t.flags, t.gone, t.n_gone, got, p)  # fmt: skip
+                if p == len(pend):
+                    break
+                self._reserve(t.capacity * 2)
+        for p in np.flatnonzero(got != REFUSED):
+            i, msg, now_s, transit_s = pend[p]
+            if got[p] == AHEAD:
+                self.reject(i, now_s, f"state of {msg.id}", f"seq {msg.seq} or t_s {msg.t_s:.3f} runs further ahead "
+                            "of its last state than the time since explains")  # fmt: skip
+            else:
+                bounded = min(max(transit_s, 0.0), self.cfgs[i].max_transit_s)
+                self.memory[i].heard(msg, now_s - bounded)
 
     def _reserve(self, needed: int) -> None:
         """Room for `needed` peers per agent (the tables and what each planned with)."""
@@ -353,14 +418,20 @@ class CoreBatch:
         t = self.tables
         if int(t.n_gone.max(initial=0)) + 1 >= t.gone.shape[1]:
             t.reserve_gone()
-        kernel = tk.tick_all if len(rows) >= PARALLEL_MIN else tk.tick_each
+        parallel = self.parallel and len(rows) >= PARALLEL_MIN
+        kernel = tk.tick_all if parallel else tk.tick_each
         obs, n_obs = self.obstacles.arrays()
-        t0 = time.perf_counter()
         with self.lock:
+            # the vehicles and modes of all, then the plans due, so that the plans are timed on their own
             kernel(rows, now_s, dt, n_steps, self.xs, self.yaw, self.u, self.fs, self.ist, self.rng, self.pp,
                    self.cf, self.nbrs, t.count, t.peer, t.tf, t.seq, t.flags, t.gone, t.n_gone, obs, n_obs,
-                   self.qp, self.gains, self.sim_dt_s, self.err)  # fmt: skip
-        elapsed_us = (time.perf_counter() - t0) * 1e6
+                   self.qp, self.gains, self.sim_dt_s, self.err, False)  # fmt: skip
+            t0 = time.perf_counter()
+            if (self.ist[rows, tk.I_PLANNED] == tk.P_DUE).any():
+                plan = tk.plan_due if parallel else tk.plan_due_each
+                plan(rows, now_s, self.fs, self.ist, self.rng, self.pp, self.cf, self.nbrs, t.count, t.peer, t.tf,
+                     t.seq, t.flags, t.gone, t.n_gone, obs, n_obs)  # fmt: skip
+            elapsed_us = (time.perf_counter() - t0) * 1e6
         self._after_tick(rows, now_s, dt, elapsed_us)
 
     def plan_now(self, i: int, now_s: float, pos: np.ndarray) -> None:

@@ -25,7 +25,7 @@ from numba import njit, prange
 
 from agents import tick as tk
 from swarm.wire.grid import F32_MAX, STATE_GRID
-from swarm.wire.messages import MAX_COORD_M, MAX_SPEED_MPS
+from swarm.wire.messages import MAX_COORD_M, MAX_SPEED_MPS, StateMsg
 from swarm.world.neighbourhood import FULL, T_LOST, TAKEN, find_slot, update_slot
 
 # a publication row (float64)
@@ -98,12 +98,15 @@ def _speeds_ok(a: np.ndarray) -> np.ndarray:
 
 @njit(cache=True, nogil=True)
 def _take(
-    i: int, k: int, row: np.ndarray, seq: int, now_s: float, cf: np.ndarray, max_transit: np.ndarray,
-    count: np.ndarray, peer: np.ndarray, tf: np.ndarray, tseq: np.ndarray, flags: np.ndarray,
-    gone: np.ndarray, n_gone: np.ndarray,
+    i: int, k: int, row: np.ndarray, seq: int, now_s: float, transit_s: float, cf: np.ndarray,
+    max_transit: np.ndarray, count: np.ndarray, peer: np.ndarray, tf: np.ndarray, tseq: np.ndarray,
+    flags: np.ndarray, gone: np.ndarray, n_gone: np.ndarray,
 ) -> int:  # fmt: skip
-    """Receiver i takes a row of peer index k (`CoreBatch.accept_state`): update_slot's result."""
-    transit = min(max(now_s - row[R_T], 0.0), max_transit[i])
+    """Receiver i takes a row of peer index k (`CoreBatch.accept_state`): update_slot's result.
+
+    `transit_s`: how long it was on its way as the receiver measured it (bounded here to max_transit).
+    """
+    transit = min(max(transit_s, 0.0), max_transit[i])
     lag = min(row[R_LAT] * 1e-3, cf[i, tk.C_KEEP])
     got = update_slot(count, peer, tf, tseq, flags, gone, n_gone, i, k, now_s, row[R_PX], row[R_PY], row[R_PZ],
                       row[R_VX], row[R_VY], row[R_VZ], row[R_T], seq, row[R_GX], row[R_GY], row[R_GR],
@@ -128,7 +131,8 @@ def take_listed(
         dx = fs[i, tk.F_POS] - row[R_X]
         dy = fs[i, tk.F_POS + 1] - row[R_Y]
         if dx * dx + dy * dy <= hear_m2 and i != j:
-            got = _take(i, kof[j], row, seqs[j], now_s, cf, max_transit, count, peer, tf, tseq, flags, gone, n_gone)
+            got = _take(i, kof[j], row, seqs[j], now_s, now_s - row[R_T], cf, max_transit, count, peer, tf, tseq,
+                        flags, gone, n_gone)  # fmt: skip
             if got == FULL:
                 return -1
     return 0
@@ -202,7 +206,38 @@ def take_round(
             dx = x - row[R_X]
             dy = y - row[R_Y]
             if dx * dx + dy * dy <= hear_m2:
-                got = _take(i, kof[j], row, seqs[j], now_s, cf, max_transit, count, peer, tf, tseq, flags, gone, n_gone)
+                got = _take(i, kof[j], row, seqs[j], now_s, now_s - row[R_T], cf, max_transit, count, peer, tf,
+                            tseq, flags, gone, n_gone)  # fmt: skip
                 if got == FULL:
                     full[i] = 1
                     break
+
+
+def state_row(msg: StateMsg) -> list[float]:
+    """The row (`R_*`) of a state decoded from the wire: what `CoreBatch.accept_state` takes of it."""
+    p, v, tgt = msg.pos_m, msg.vel_mps, msg.target_m
+    g = (math.nan, math.nan, math.nan) if tgt is None else (tgt[0], tgt[1], msg.radius_m)
+    lat = 0.0 if msg.health is None else msg.health.lateness_ms
+    return [p[0], p[1], p[2], v[0], v[1], v[2], msg.t_s, *g, float(msg.mode == "landed"), lat, p[0], p[1]]
+
+
+@njit(cache=True, nogil=True)
+def take_pairs(
+    recv: np.ndarray, which: np.ndarray, kof: np.ndarray, rows: np.ndarray, seqs: np.ndarray, now_s: np.ndarray,
+    transit_s: np.ndarray, cf: np.ndarray, max_transit: np.ndarray, count: np.ndarray, peer: np.ndarray,
+    tf: np.ndarray, tseq: np.ndarray, flags: np.ndarray, gone: np.ndarray, n_gone: np.ndarray, got: np.ndarray,
+    start: int,
+) -> int:  # fmt: skip
+    """Pair p: receiver recv[p] takes row which[p] (peer index kof[p]) received at now_s[p] after transit_s[p].
+
+    From pair `start` on, in pair order; got[p] is update_slot's result. Returns the number of pairs,
+    or the pair whose table was full (make room, then go on from it).
+    """
+    for p in range(start, len(recv)):
+        j = which[p]
+        r = _take(recv[p], kof[p], rows[j], seqs[j], now_s[p], transit_s[p], cf, max_transit, count, peer, tf, tseq,
+                  flags, gone, n_gone)  # fmt: skip
+        got[p] = r
+        if r == FULL:
+            return p
+    return len(recv)

@@ -91,7 +91,8 @@ I_LATE = 5  # health: neighbours planned with whose state is older than stale_s
 I_LOST = 6  # health: peers last heard within range, older than keep_s
 I_HAS_WARM = 7
 I_WAIT = 8  # out: the slot of a peer that flies above a takeoff (-1: none)
-I_PLANNED = 9  # out: 1 if the agent planned at its last tick
+I_PLANNED = 9  # out: 1 if the agent planned at its last tick (P_DUE: it is to plan, `plan_due`)
+P_DUE = 2
 I_NNB = 10  # how many neighbours it planned with (their peer indices in `nbrs`)
 I_SIM = 11  # 1: the batch steps its simulated vehicle; 0: the vehicle is outside (its state is written in)
 NI = 12
@@ -395,8 +396,14 @@ def tick_agent(
     qp: np.ndarray,
     gains: np.ndarray,
     sim_dt_s: float,
+    plan: bool = True,
 ) -> int:
-    """Agent i's tick of `dt_s` (`n_steps` vehicle steps of `sim_dt_s`): 0, or E_REF if it cannot fly."""
+    """Agent i's tick of `dt_s` (`n_steps` vehicle steps of `sim_dt_s`): 0, or E_REF if it cannot fly.
+
+    `plan`: plan at once when Algorithm 1 says so; else mark the agent (I_PLANNED = P_DUE) for
+    `plan_due`, which plans it after every agent's vehicle has stepped (the same plan: an agent's
+    plan reads only its own row, its table and the obstacles), so that the plans can be timed apart.
+    """
     mode = ist[i, I_MODE]
     ist[i, I_WAIT] = -1
     ist[i, I_PLANNED] = 0
@@ -438,9 +445,42 @@ def tick_agent(
         mode = M_LANDED
     ist[i, I_MODE] = mode
     if mode == M_FLYING and _should_plan(i, now_s, x, y, fs, cf, tcount, ttf):
+        if not plan:
+            ist[i, I_PLANNED] = P_DUE
+            return 0
         plan_agent(i, now_s, fs, ist, rng, pp, cf, nbrs, tcount, tpeer, ttf, tseq, tflags, tgone, tngone, obs, n_obs)
         ist[i, I_PLANNED] = 1
     return 0
+
+
+@njit(cache=True, nogil=True)
+def plan_due_each(
+    agents: np.ndarray, now_s: float, fs: np.ndarray, ist: np.ndarray, rng: np.ndarray, pp: np.ndarray,
+    cf: np.ndarray, nbrs: np.ndarray, tcount: np.ndarray, tpeer: np.ndarray, ttf: np.ndarray, tseq: np.ndarray,
+    tflags: np.ndarray, tgone: np.ndarray, tngone: np.ndarray, obs: np.ndarray, n_obs: int,
+) -> None:  # fmt: skip
+    """`plan_due` on one thread."""
+    for k in range(agents.shape[0]):
+        i = agents[k]
+        if ist[i, I_PLANNED] == P_DUE:
+            plan_agent(i, now_s, fs, ist, rng, pp, cf, nbrs, tcount, tpeer, ttf, tseq, tflags, tgone, tngone, obs,
+                       n_obs)  # fmt: skip
+            ist[i, I_PLANNED] = 1
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def plan_due(
+    agents: np.ndarray, now_s: float, fs: np.ndarray, ist: np.ndarray, rng: np.ndarray, pp: np.ndarray,
+    cf: np.ndarray, nbrs: np.ndarray, tcount: np.ndarray, tpeer: np.ndarray, ttf: np.ndarray, tseq: np.ndarray,
+    tflags: np.ndarray, tgone: np.ndarray, tngone: np.ndarray, obs: np.ndarray, n_obs: int,
+) -> None:  # fmt: skip
+    """Plan every agent of `agents` a tick marked P_DUE, on every core (then I_PLANNED = 1)."""
+    for k in prange(agents.shape[0]):
+        i = agents[k]
+        if ist[i, I_PLANNED] == P_DUE:
+            plan_agent(i, now_s, fs, ist, rng, pp, cf, nbrs, tcount, tpeer, ttf, tseq, tflags, tgone, tngone, obs,
+                       n_obs)  # fmt: skip
+            ist[i, I_PLANNED] = 1
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -471,6 +511,7 @@ def tick_all(
     gains: np.ndarray,
     sim_dt_s: float,
     err: np.ndarray,
+    plan: bool = True,
 ) -> None:
     """`tick_agent` for every agent index of `agents`, on every core; err[i] its result."""
     for k in prange(agents.shape[0]):
@@ -501,6 +542,7 @@ def tick_all(
             qp,
             gains,
             sim_dt_s,
+            plan,
         )
 
 
@@ -532,6 +574,7 @@ def tick_each(
     gains: np.ndarray,
     sim_dt_s: float,
     err: np.ndarray,
+    plan: bool = True,
 ) -> None:
     """`tick_all` on one thread."""
     for k in range(agents.shape[0]):
@@ -562,6 +605,7 @@ def tick_each(
             qp,
             gains,
             sim_dt_s,
+            plan,
         )
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agents import tick as tk
 from agents.batch import PARALLEL_MIN, CoreBatch
 from agents.config import AgentConfig
 from swarm.pso.planner import PsoPlanner
@@ -26,11 +27,12 @@ def _peer_state(x: float, landed: bool = False) -> StateMsg:
     )  # fmt: skip
 
 
-def warm_up(cfg: AgentConfig, agents: int = 1) -> None:
+def warm_up(cfg: AgentConfig, agents: int = 1, host: bool = False) -> None:
     """Compile (cold numba cache) or load (warm) every kernel an agent of `cfg` flies with.
 
     `agents`: how many agents the process runs in one batch (from PARALLEL_MIN on, its tick runs on
-    every core, a kernel of its own).
+    every core, a kernel of its own). `host`: the process is a host, whose batch takes the states
+    its agents heard at the tick (`CoreBatch.take_deferred`) and ticks on one thread.
     """
     fleet = cfg.fleet
     cfgs = [cfg.model_copy(update={"id": f"warm-up-{k}", "x0_m": 3.0 * k, "y0_m": 0.0}) for k in range(2)]
@@ -51,12 +53,23 @@ def warm_up(cfg: AgentConfig, agents: int = 1) -> None:
         t = k * dt
         batch.accept_state(0, _peer_state(0.5, landed=k < 20).model_copy(update={"seq": 2 + k, "t_s": t}), t)
         batch.tick(t)
+    if host:
+        batch.defer_state(1, _peer_state(0.6).model_copy(update={"seq": 99, "t_s": t}), t, 0.01)
+        batch.take_deferred()
     batch.peer_left(0, "warm-up-peer", t)
     batch.peer_joined(0, "warm-up-peer")
     batch.plan_now(1, t, np.array([1.0, 0.0, 1.0]))
+    batch.ist[1, tk.I_PLANNED] = tk.P_DUE  # a tick's plans, after its vehicles (CoreBatch.tick)
+    tb, (obs, n_obs) = batch.tables, batch.obstacles.arrays()
+    tk.plan_due_each(batch._all, t, batch.fs, batch.ist, batch.rng, batch.pp, batch.cf, batch.nbrs, tb.count, tb.peer,
+                     tb.tf, tb.seq, tb.flags, tb.gone, tb.n_gone, obs, n_obs)  # fmt: skip
     if agents >= PARALLEL_MIN:
         big = CoreBatch([cfg.model_copy(update={"id": f"warm-up-{k}", "x0_m": 2.0 * k}) for k in range(PARALLEL_MIN)])
         big.tick(0.0)
+        big.ist[:, tk.I_PLANNED] = tk.P_DUE
+        tb, (obs, n_obs) = big.tables, big.obstacles.arrays()
+        tk.plan_due(big._all, 0.0, big.fs, big.ist, big.rng, big.pp, big.cf, big.nbrs, tb.count, tb.peer, tb.tf,
+                    tb.seq, tb.flags, tb.gone, tb.n_gone, obs, n_obs)  # fmt: skip
     # the public planner, and a table of its own (the Fleet's tools and the tests use them)
     PsoPlanner(cfg.params, seed=0).solve(
         np.zeros(2), np.ones(2), np.full((1, 2), 2.0), np.ones(1), np.full((1, 2), 1.5), dd_ip_m=cfg.params.dd_ip_m

@@ -1,8 +1,9 @@
 """K independent agents in one OS process (`swarm launch --agents-per-process K`).
 
 Each agent keeps everything an agent process has: its own liveliness token, subscriptions, planner
-and vehicle. They share the interpreter and one wall-clock loop that steps them one after the other
-every control period, so a process wakes once per period instead of K times. Behind routers without
+and vehicle. They share the interpreter, one wall-clock loop (a process wakes once per period
+instead of K times) and one `CoreBatch`: each agent takes its inputs, then one compiled call ticks
+them all (vehicles, modes, plans), then each answers and publishes (`BatchStep`). Behind routers without
 keys they also share one Zenoh session (`shared_link`): the router then holds one session per host,
 not per agent, and a sample for the host crosses the link once. With keys each agent keeps a
 session of its own, since a session speaks with one identity. Nothing of one agent's state is
@@ -25,6 +26,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from agents.batch import CoreBatch
 from agents.config import AgentConfig
 from agents.live.footprint import lean_zenoh_runtime
 from agents.live.link import LinkOptions, open_runtime_session
@@ -76,10 +78,11 @@ def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threadin
         raise ValueError("run_agents needs one link per agent, and at least one agent")
     if len({c.control_rate_hz for c in cfgs}) != 1:
         raise ValueError("agents sharing a process share its loop: give them one control_rate_hz")
-    warm_up(cfgs[0])  # one cache load for the whole process
+    warm_up(cfgs[0], host=len(cfgs) > 1)  # one cache load for the whole process
     tune_interpreter()
     parse = shared_state_parser() if len(cfgs) > 1 else parse_state
-    agents = [AgentRuntime(c, stop, ln, parse) for c, ln in zip(cfgs, links, strict=True)]
+    batch = CoreBatch(cfgs, parallel=False) if len(cfgs) > 1 else None
+    agents = [AgentRuntime(c, stop, ln, parse, batch, i) for i, (c, ln) in enumerate(zip(cfgs, links, strict=True))]
     with contextlib.ExitStack() as stack:
         try:
             shared = shared_link(links)
@@ -89,19 +92,40 @@ def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threadin
             else:
                 sessions = [stack.enter_context(open_patiently(a.link, stop)) for a in agents]
             # Each start waits on a few gets (late join); the agents of a host start side by side.
+            t0 = time.monotonic()  # one clock for the agents of the batch
             with ThreadPoolExecutor(max_workers=min(16, len(agents))) as pool:
-                ok = list(pool.map(lambda pair: pair[0].start(pair[1], shared), zip(agents, sessions, strict=True)))
+                ok = list(pool.map(lambda pair: pair[0].start(pair[1], shared, t0), zip(agents, sessions, strict=True)))
             if not all(ok):
                 return 1
             how = "one Zenoh session" if shared else "a Zenoh session each"
             log.info("%d agents in this process, %s: %s", len(agents), how, ", ".join(c.id for c in cfgs))
-            run_loop(stop, agents[0].core.control_dt_s, agents, loop_pace(cfgs[0]))
+            step_all = None if batch is None else BatchStep(batch, agents)
+            run_loop(stop, agents[0].core.control_dt_s, agents, loop_pace(cfgs[0]), step_all)
         finally:
             for a in agents:  # started or not: close() undeclares what exists
                 a.close()  # before the sessions close (the ExitStack closes them in reverse order)
     for a in agents:
         a.log_summary()
     return 0
+
+
+class BatchStep:
+    """One wake-up of a host's agents: each takes its inputs, one tick of their batch, each publishes."""
+
+    def __init__(self, batch: CoreBatch, agents: list[AgentRuntime]) -> None:
+        """The agents, rows 0..K-1 of `batch` in that order; their states are taken at the tick from now on."""
+        self.batch, self.agents = batch, agents
+        batch.deferring = True
+
+    def __call__(self, periods: int) -> None:
+        """`periods` control periods for every agent (`AgentRuntime.step`, with the tick done once)."""
+        now = 0.0
+        for a in self.agents:
+            now = a.prepare(periods)
+        self.batch.take_deferred()  # the neighbours' states every agent heard, in one compiled call
+        self.batch.tick(now, periods)  # one compiled call for the vehicles, the modes and the plans
+        for a in self.agents:
+            a.finish(periods, now)
 
 
 def load_spec(path: str | Path) -> tuple[list[AgentConfig], list[LinkOptions]]:

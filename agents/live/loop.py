@@ -270,8 +270,16 @@ def loop_pace(cfg: _PacedConfig) -> Pace:
     return Pace(ladder, 1.0 / cfg.control_rate_hz, load=load, load_high=high, load_low=LOAD_LOW * high)
 
 
-def run_loop(stop: threading.Event, period_s: float, agents: Sequence[Stepped], pace: Pace | None = None) -> None:
+def run_loop(
+    stop: threading.Event,
+    period_s: float,
+    agents: Sequence[Stepped],
+    pace: Pace | None = None,
+    step_all: Callable[[int], None] | None = None,
+) -> None:
     """Step `agents` every `period_s` (times `pace.pace`) against the wall clock until `stop`.
+
+    `step_all(periods)`, if given, steps them all at once instead of each `step` (a host's batch).
 
     A late wake-up counts one deadline miss per agent and the next step catches the vehicles up by the
     periods missed, so simulated time stays real time. With `pace`, a loop that is often late wakes
@@ -289,8 +297,11 @@ def run_loop(stop: threading.Event, period_s: float, agents: Sequence[Stepped], 
         time.sleep(max(0.0, next_t - time.monotonic()))
     periods = k
     while not stop.is_set():
-        for a in agents:
-            a.step(periods)
+        if step_all is not None:
+            step_all(periods)
+        else:
+            for a in agents:
+                a.step(periods)
         for a in agents:
             a.flush()
         due = next_t

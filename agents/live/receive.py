@@ -75,4 +75,8 @@ class StateReceiver:
         if self.impaired is not None and msg.id != self.agent_id:
             self.impaired.offer(msg, now)  # taken by the loop when its emulated arrival is due
             return
-        self.core.accept_state(msg, now, transit_s)  # the neighbour table's own lock
+        b = self.core.batch
+        if b.deferring:  # a host's batch: taken with the others' at its next tick, in one compiled call
+            b.defer_state(self.core.row, msg, now, transit_s)
+        else:
+            self.core.accept_state(msg, now, transit_s)  # the neighbour table's own lock

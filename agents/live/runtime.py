@@ -25,6 +25,7 @@ import threading
 import time
 from dataclasses import dataclass
 
+from agents.batch import CoreBatch
 from agents.config import AgentConfig
 from agents.core import AgentCore, publication_due
 from agents.handover import Reply, answer, fetch_before_join
@@ -81,7 +82,13 @@ class AgentRuntime:
     """Runs `AgentCore` at `control_rate_hz` against the wall clock, with the bus's I/O each tick."""
 
     def __init__(
-        self, cfg: AgentConfig, stop: threading.Event, link: LinkOptions, parse: StateParser = parse_state
+        self,
+        cfg: AgentConfig,
+        stop: threading.Event,
+        link: LinkOptions,
+        parse: StateParser = parse_state,
+        batch: CoreBatch | None = None,
+        row: int = 0,
     ) -> None:
         """Build the agent; nothing is declared until `start`.
 
@@ -90,12 +97,18 @@ class AgentRuntime:
             stop: set to end `run` (signals set it).
             link: how `run` opens its Zenoh session.
             parse: the state decoder (`shared_state_parser()` for the agents of one process).
+            batch: the batch of the host's agents (`agents.live.host`), whose tick the host runs for
+                all of them; None: a batch of its own.
+            row: the agent's row in `batch`.
         """
         self.cfg = cfg
         self.stop = stop
         self.link = link
         self.parse = parse
-        self.core = AgentCore(cfg, Quadrotor(dt_s=cfg.sim_dt_s))
+        if batch is None:
+            self.core = AgentCore(cfg, Quadrotor(dt_s=cfg.sim_dt_s))
+        else:
+            self.core = AgentCore(cfg, batch.vehicles[row], batch=batch, row=row)
         imp = parse_impairment(cfg.impair)
         self._impaired = ImpairedInbox(imp, cfg.id) if imp.active else None
         self.core.set_impaired(imp.active)
@@ -108,6 +121,7 @@ class AgentRuntime:
         # rejection count (the core's lock) and these receive counters (their own lock).
         self.rx = RxCounters()
         self._answers: list[tuple[Query, list[Reply]]] = []  # made by `step`, sent by `flush`
+        self._queries: list[tuple[str, Query]] = []  # taken by `prepare`, answered by `finish`
         self._last_payload: bytes | None = None  # the newest state put (answers `get` on our key)
         self._outbox: bytes | None = None  # made by `step`, put by `flush`
         self._t0 = time.monotonic()
@@ -212,10 +226,11 @@ class AgentRuntime:
         self.log_summary()
         return 0
 
-    def start(self, t: Transport, shared_session: bool = False) -> bool:
+    def start(self, t: Transport, shared_session: bool = False, t0: float | None = None) -> bool:
         """Declare everything, fetch what a late joiner needs, then announce the agent; False if its id is taken.
 
         `shared_session`: the other agents of this process publish on `t` too (`agents.live.host`).
+        `t0`: the monotonic instant its clock counts from (the agents of one batch share one).
         """
         cfg, core, fleet = self.cfg, self.core, self.cfg.fleet
         self._bus = t
@@ -223,7 +238,7 @@ class AgentRuntime:
         if t.liveliness_get(keys.alive_key(fleet, cfg.id), timeout_s=0.5).wait():
             log.error("agent id %r is already alive in fleet %r: pick another --id", cfg.id, fleet)
             return False
-        self._t0 = time.monotonic()
+        self._t0 = time.monotonic() if t0 is None else t0
         if cfg.state_filter == "all":  # one subscription on every state of the fleet (for comparison)
             self._state_subs[None] = self._subscribe_states(t, self._state_selector(None))
         else:
@@ -251,7 +266,13 @@ class AgentRuntime:
 
     def step(self, periods: int) -> None:
         """One control period (or `periods` of them, to catch up): inputs, the core's tick, publication, answers."""
-        t, io, cfg, core = self._bus, self._io, self.cfg, self.core
+        now = self.prepare(periods)
+        self.core.tick(now, periods)
+        self.finish(periods, now)
+
+    def prepare(self, periods: int) -> float:
+        """What comes before the tick: the inputs taken and applied; returns the agent's time now."""
+        t, io, core = self._bus, self._io, self.core
         assert t is not None and io is not None and self._state_qbl is not None, "step before start"
         if self._by_tick:
             for sub in self._state_subs.values():
@@ -283,13 +304,20 @@ class AgentRuntime:
         if self._impaired is not None:
             for msg in self._impaired.due(now):
                 core.accept_state(msg, now, time.time() - msg.t_s)
-        core.tick(now, periods)
+        self._queries = queries
+        return now
+
+    def finish(self, periods: int, now: float) -> None:
+        """What comes after the tick (at the agent's time `now`): health, the answers and the state to put."""
+        t, cfg, core, queries = self._bus, self.cfg, self.core, self._queries
+        assert t is not None
         health = core.health_msg()
         if not health.ok and core.flight.mode == "flying":
             self._health_log.warn(now, "%s: health: %s", cfg.id, health.summary())
         self.ticks += periods
         # Answered on the key the queries came in on: before a cell change moves our state key.
         self._answers = [(q, self._answer(kind, q)) for kind, q in queries]
+        self._queries = []
         if publication_due(self.ticks - periods, self.ticks, cfg):
             cell = core.cell()
             payload = encode(core.state(time.time()))

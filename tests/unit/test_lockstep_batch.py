@@ -118,3 +118,34 @@ def test_a_round_holds_what_a_receiver_decodes_and_marks_what_it_refuses() -> No
         assert (rows[j, R_LANDED] == 1.0) == (dec.mode == "landed")
         assert rows[j, R_LAT] == dec.health.lateness_ms
     assert not ok[[1, 2, 3, 6]].any()
+
+
+def test_states_deferred_to_the_tick_leave_the_tables_as_taken_one_by_one() -> None:
+    """A host's batch takes what its agents heard at the tick (`take_deferred`): the same tables,
+    refusals and restart memory as `accept_state` per state, also past the tables' first capacity."""
+    from tests.factories import state_msg
+
+    rng = np.random.default_rng(11)
+    cfgs = [AgentConfig(id=f"a{i}", x0_m=float(i)) for i in range(3)]
+    one, deferred = CoreBatch(cfgs, capacity=2), CoreBatch(cfgs, capacity=2)
+    heard = []
+    for k in range(300):
+        sender = f"p{rng.integers(0, 9)}"
+        seq = int(rng.integers(0, 40)) if k % 50 else 2**62  # out of order, repeats, one far ahead
+        msg = state_msg(sender, float(rng.uniform(-5, 5)), seq=seq, t_s=0.05 * seq)
+        for i in rng.choice(3, size=int(rng.integers(1, 4)), replace=False):
+            heard.append((int(i), msg, 0.01 * k, float(rng.uniform(0.0, 0.2))))
+    for i, msg, now, transit in heard:
+        one.accept_state(i, msg, now, transit)
+        deferred.defer_state(i, msg, now, transit)
+    deferred.take_deferred()
+    a, b = one.tables, deferred.tables
+    assert np.array_equal(a.count, b.count)
+    for i in range(3):
+        ids_a = [a.names[k] for k in a.peer[i, : a.count[i]]]
+        ids_b = [b.names[k] for k in b.peer[i, : b.count[i]]]
+        assert ids_a == ids_b
+        assert np.array_equal(a.tf[i, : a.count[i]], b.tf[i, : b.count[i]], equal_nan=True)
+        assert np.array_equal(a.seq[i, : a.count[i]], b.seq[i, : b.count[i]])
+        assert one.memory[i].last_heard_sent_s == deferred.memory[i].last_heard_sent_s
+    assert one.rejected == deferred.rejected and sum(one.rejected) > 0
