@@ -19,16 +19,15 @@ import threading
 import time
 from collections import deque
 from collections.abc import Sequence
-from typing import NamedTuple
 
 import numpy as np
 
 from agents import tick as tk
+from agents.batch_states import BatchStates
 from agents.config import AgentConfig
 from agents.handover import MissionMemory
 from agents.inbox import state_row, take_pairs
 from agents.ratelog import RateLimitedLog
-from agents.rules import GOAL_NAMES
 from agents.uncertainty import peer_lag_s
 from agents.vehicle import Vehicle
 from sim.quadrotor import Quadrotor
@@ -37,7 +36,6 @@ from swarm.pso.params import default_radius_m
 from swarm.wire import keys
 from swarm.wire.messages import (
     BadMessage,
-    HealthMsg,
     LandCmd,
     PushCmd,
     StateMsg,
@@ -85,7 +83,7 @@ def _config_row(cfg: AgentConfig) -> list[float]:
     return row
 
 
-class CoreBatch:
+class CoreBatch(BatchStates):
     """N agents' cores: their state in arrays, their tick in one compiled call."""
 
     def __init__(
@@ -459,98 +457,3 @@ class CoreBatch:
             self._climb_log[i].warn(now_s, "%s: waits to take off: %s flies above", self.ids[i], above)
         for i in rows[ist[rows, tk.I_SIM] == 0]:  # a vehicle of its own: command it
             self.vehicles[i].step(self.fs[i, tk.F_REF : tk.F_REF + 3].copy(), dt, ist[i, tk.I_MODE] != tk.M_LANDED)
-
-    # -- reading ---------------------------------------------------------------------------------------
-    def peer_ids(self, i: int) -> list[str]:
-        """The peers agent i's table holds, in slot order."""
-        t = self.tables
-        return [t.names[k] for k in t.peer[i, : t.count[i]]]
-
-    def neighbours(self, i: int) -> tuple[str, ...]:
-        """The peers agent i planned with at its last plan."""
-        names = self.tables.names
-        return tuple(names[k] for k in self.nbrs[i, : self.ist[i, tk.I_NNB]])
-
-    def mode(self, i: int) -> str:
-        """Agent i's mode (messages.Mode)."""
-        return tk.MODE_NAMES[self.ist[i, tk.I_MODE]]
-
-    def goal_status(self, i: int) -> str:
-        """Agent i's goal status (messages.GoalStatus)."""
-        return GOAL_NAMES[self.ist[i, tk.I_GOAL]]
-
-    def target(self, i: int) -> tuple[float, float, float] | None:
-        """Agent i's own target, or None."""
-        t = self.fs[i, tk.F_TGT : tk.F_TGT + 3]
-        return None if math.isnan(t[0]) else (float(t[0]), float(t[1]), float(t[2]))
-
-    def health_msg(self, i: int, at: BatchSnapshot | None = None) -> HealthMsg:
-        """The health agent i publishes (``swarm.wire.messages.HealthMsg``), now or at a `snapshot`."""
-        v = at or self
-        fs, ist = v.fs[i], v.ist[i]
-        return HealthMsg.model_construct(
-            late=int(ist[tk.I_LATE]),
-            lost=int(ist[tk.I_LOST]),
-            uncertainty_m=round(float(fs[tk.F_UNC]), 3),
-            speed=round(float(fs[tk.F_SPEED]), 3),
-            lateness_ms=round(float(fs[tk.F_LATENESS]) * 1e3, 1),
-            impaired=v.impaired[i],
-            pace=v.pace[i],
-        )
-
-    def state(self, i: int, t_s: float) -> StateMsg:
-        """Agent i's state to publish now (`t_s`: the sender's clock); increments its `seq`.
-
-        Not validated: a vehicle pushed out of the wire's ranges must not crash its agent; receivers
-        refuse such a state and count it.
-        """
-        seq = int(self.seq[i])
-        self.seq[i] = seq + 1
-        return self.state_msg(i, t_s, seq)
-
-    def snapshot(self) -> BatchSnapshot:
-        """What the agents' states are built from, as it is now (`state_msg(..., at=)` builds them later)."""
-        arrays = (self.fs.copy(), self.xs.copy(), self.ist.copy(), self.nbrs.copy())
-        lists = (self.cmd_id, self.rejected, self.deadline_misses, self.impaired, self.pace)
-        return BatchSnapshot(*arrays, *(list(x) for x in lists))
-
-    def state_msg(self, i: int, t_s: float, seq: int, at: BatchSnapshot | None = None) -> StateMsg:
-        """Agent i's state with `seq` (nothing counted), as it is now or as it was at a `snapshot`."""
-        v = at or self
-        fs, x, ist = v.fs[i], v.xs[i], v.ist[i]
-        tgt = fs[tk.F_TGT : tk.F_TGT + 3]
-        names = self.tables.names
-        return StateMsg.model_construct(
-            v=1,
-            id=self.ids[i],
-            seq=seq,
-            t_s=t_s,
-            pos_m=tuple(x[0:3].tolist()),
-            vel_mps=tuple(x[3:6].tolist()),
-            quat_wxyz=tuple(x[6:10].tolist()),
-            ref_m=tuple(fs[tk.F_REF : tk.F_REF + 3].tolist()),
-            target_m=None if math.isnan(tgt[0]) else (float(tgt[0]), float(tgt[1]), float(tgt[2])),
-            radius_m=float(fs[tk.F_RADIUS]),
-            mode=tk.MODE_NAMES[ist[tk.I_MODE]],
-            neighbours=tuple(names[k] for k in v.nbrs[i, : ist[tk.I_NNB]]),
-            cost=float(fs[tk.F_COST]),
-            cmd_id=v.cmd_id[i],
-            rejected=v.rejected[i],
-            deadline_misses=v.deadline_misses[i],
-            goal_status=GOAL_NAMES[ist[tk.I_GOAL]],
-            health=self.health_msg(i, at),
-        )
-
-
-class BatchSnapshot(NamedTuple):
-    """A batch's arrays and counters at one instant, from which its agents' states can be built later."""
-
-    fs: np.ndarray
-    xs: np.ndarray
-    ist: np.ndarray
-    nbrs: np.ndarray
-    cmd_id: list[str | None]
-    rejected: list[int]
-    deadline_misses: list[int]
-    impaired: list[bool]
-    pace: list[int]

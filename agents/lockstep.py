@@ -21,7 +21,8 @@ import numpy as np
 from pydantic import ValidationError
 
 from agents import tick as tk
-from agents.batch import BatchSnapshot, CoreBatch
+from agents.batch import CoreBatch
+from agents.batch_states import BatchSnapshot
 from agents.config import AgentConfig
 from agents.core import AgentCore, publication_due
 from agents.inbox import R_X, R_Y, publication_rows, take_listed, take_round
