@@ -1,14 +1,16 @@
-"""Lockstep real-time factor: simulated seconds per wall second for 3, 30 and 300 agents.
+"""Lockstep real-time factor: simulated seconds per wall second from 3 to 10,000 agents.
 
-Every agent runs the whole agent logic (wire-encoded states decoded by each receiver in the 3 x 3
-cells around it, Algorithm 1, PSO, vehicle at 2 ms) in one process on one core. Scenes: agents on a
-grid 2 m apart (>= 2 c) flying to a common target with dd_ip = 1 m (paper-4.4 parameters); the
-3-agent row is paper-4.4 itself.
+Every agent runs the whole agent logic (the states a receiver decodes from the wire, taken by every
+receiver within hearing, Algorithm 1, PSO, vehicle at 2 ms) in one process, on every core numba
+may use (`agents.batch.CoreBatch`). Scenes: paper-4.4 itself (3 agents); agents on a grid 2 m apart
+(>= 2 c) flying to a common target with dd_ip = 1 m (paper-4.4 parameters); and
+`scenarios/scale-lattice.toml` (25 s of flight) with 1,000 and 10,000 agents.
 
     python benchmarks/bench_lockstep.py [--quick] [--out FILE]   # table + benchmarks/results/bench_lockstep.json
 
-`--quick`: one run of paper-4.4, 30 agents for 5 s and 100 agents for 3 s (seconds in all).
-The JSON is {"meta", "quick", "rows"}, one row per case.
+The 10,000-agent lattice runs once (about a minute). `--quick`: one run of paper-4.4, 30 agents for
+5 s, 100 agents for 3 s and a 100-agent lattice (seconds in all). The JSON is {"meta", "quick",
+"rows"}, one row per case.
 """
 
 from __future__ import annotations
@@ -46,12 +48,15 @@ def main() -> None:
     rows = []
     paper = load_scenario(shipped_scenario("paper-4.4"))
     run_lockstep(paper)  # compile / load the numba caches before timing
-    cases = [("paper-4.4", paper), ("grid-30", grid_scenario(30, 20.0)), ("grid-300", grid_scenario(300, 10.0))]
+    lattice = load_scenario(shipped_scenario("scale-lattice"))
+    cases = [("paper-4.4", paper), ("grid-30", grid_scenario(30, 20.0)), ("grid-300", grid_scenario(300, 10.0)),
+             ("lattice-1000", lattice.with_agents(1000)), ("lattice-10000", lattice.with_agents(10_000))]  # fmt: skip
     if args.quick:
-        cases = [("paper-4.4", paper), ("grid-30", grid_scenario(30, 5.0)), ("grid-100", grid_scenario(100, 3.0))]
+        cases = [("paper-4.4", paper), ("grid-30", grid_scenario(30, 5.0)), ("grid-100", grid_scenario(100, 3.0)),
+                 ("lattice-100", lattice.with_agents(100))]  # fmt: skip
     for name, scn in cases:
         walls = []
-        for _ in range(1 if args.quick else args.repeats):
+        for _ in range(1 if args.quick or name == "lattice-10000" else args.repeats):
             t0 = time.perf_counter()
             res = run_lockstep(scn)
             walls.append(time.perf_counter() - t0)
@@ -69,10 +74,10 @@ def main() -> None:
                 "plan_time_us": m["plan_time_us"],
             }
         )
-    print(f"{'case':<10} {'agents':>6} {'sim s':>6} {'wall s':>7} {'x real time':>11} {'min sep m':>9} {'viol':>5}")
+    print(f"{'case':<13} {'agents':>6} {'sim s':>6} {'wall s':>7} {'x real time':>11} {'min sep m':>9} {'viol':>5}")
     for r in rows:
         print(
-            f"{r['case']:<10} {r['agents']:>6} {r['sim_s']:>6g} {r['wall_s']:>7.2f} {r['real_time_factor']:>11.2f} "
+            f"{r['case']:<13} {r['agents']:>6} {r['sim_s']:>6g} {r['wall_s']:>7.2f} {r['real_time_factor']:>11.2f} "
             f"{r['min_separation_m']!s:>9} {r['safety_violations']:>5}"
         )
     print(f"wrote {write_json(args.out, {'meta': run_meta(), 'quick': args.quick, 'rows': rows})}")

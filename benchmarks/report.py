@@ -36,7 +36,14 @@ from report_headline import (
     soak_row,
     testkit_row,
 )
-from report_missions import render_goals, render_goals_launch, render_network, render_overload, render_soak
+from report_missions import (
+    render_busy_host,
+    render_goals,
+    render_goals_launch,
+    render_network,
+    render_overload,
+    render_soak,
+)
 from report_sections import (
     render_fleet,
     render_fleet_secure,
@@ -82,16 +89,20 @@ SECTIONS = [
     ),
     Section(
         "Lockstep", "bench_lockstep.json", "python benchmarks/bench_lockstep.py",
-        "Every agent of a scenario in one process on one core (`swarm sim`'s engine): wire-encoded states, "
-        "Algorithm 1, the PSO and the vehicle, as simulated seconds per wall second. paper-4.4, then 30 and "
-        "300 agents on a grid flying to one target.",
+        "Every agent of a scenario in one process, on both cores (`swarm sim`'s engine, one `CoreBatch`): the "
+        "states a receiver decodes from the wire, Algorithm 1, the PSO and the vehicle, as simulated seconds per "
+        "wall second. paper-4.4, 30 and 300 agents on a grid flying to one target, and `scale-lattice` (25 s "
+        "of flight) with 1,000 and 10,000 agents.",
         render_lockstep,
     ),
     Section(
         "Fleet over Zenoh", "bench_fleet.json", "python benchmarks/bench_fleet.py --repeats 3",
-        "Real agent processes on loopback. Latency is measured inside a real agent, from a neighbour's `t_s` "
-        "to the moment its state enters the planner's table, and to the first line of the state callback "
-        "(before any code of ours). Two raw zenoh-python baselines in the same invocation: a raw pair (one "
+        "Real agent processes on loopback. The benchmark measures latency from outside, by the fleet's observer "
+        "(a plain zenoh-python session of its own process subscribed to every state), from a state's `t_s` to "
+        "its callback's first line, with the agents' own stats replies beside it; the figures below are of an "
+        "earlier run that measured inside a probe agent, from a neighbour's `t_s` to its state entering the "
+        "planner's table, and are to be taken again with the observer. Two raw zenoh-python baselines in the "
+        "same invocation: a raw pair (one "
         "publisher, one subscriber, the same payload at 20 Hz with the same QoS, in the same window) and a "
         "raw fleet (N plain peers all-to-all, in a second window next to ours). `--quick` (seconds: one fleet "
         "of 3, 2 s windows) only checks that the benchmark runs.",
@@ -192,6 +203,16 @@ SECTIONS = [
         "`docs/network.md`); `--compare adaptive_pace=false` runs the same fleet at the fixed 50 Hz right after, "
         "side by side.",
         render_overload,
+    ),
+    Section(
+        "Busy host", "busy_host.json", "python benchmarks/busy_host.py",
+        "Three agent processes with default settings beside one busy loop per core (processes that are not the "
+        "fleet's), and on the host as it is, paced by each rule side by side: `own wait` (the default: the share "
+        "of the wall time the agent's own threads waited for a core, `pace_wait`) and `host load` (`pace_load = "
+        "1.0`: the host's 1-minute load average per core). The busy rows start once the load average reached the "
+        "old rule's threshold. Rates and latencies are what a raw Zenoh observer of its own process received; "
+        "paced: agents whose log reported a slower loop during the window.",
+        render_busy_host,
     ),
 ]
 

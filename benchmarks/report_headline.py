@@ -67,9 +67,14 @@ def lockstep_row(lock: Any) -> str | None:
     rows = rows_of(lock)
     if not rows:
         return None
-    big = max(rows, key=lambda x: x.get("agents") or 0)
     small = _by_case(lock, "paper-4.4")
     first = f"paper-4.4 at {num(small.get('real_time_factor'))}x real time; " if small else ""
+    lattice = [r for r in rows if str(r.get("case", "")).startswith("lattice-")]
+    if lattice:  # the lattices, largest last, with their safety
+        parts = [f"{num(r.get('agents'))} agents at {num(r.get('real_time_factor'))}x" for r in lattice]
+        viol = sum(r.get("safety_violations") or 0 for r in lattice)
+        return first + "scale-lattice: " + ", ".join(parts) + f" real time, {num(viol)} violations"
+    big = max(rows, key=lambda x: x.get("agents") or 0)
     return first + f"{num(big.get('agents'))} agents at {num(big.get('real_time_factor'))}x real time"
 
 

@@ -188,3 +188,15 @@ def render_overload(data: Any) -> list[str]:
     other = dict((r[0], r[1]) for r in _overload_rows(cmp))
     head = ["", "default (paced)", config_text(cmp.get("agent_config"))]
     return table(head, [[r[0], r[1], other.get(r[0], "-")] for r in rows])
+
+
+def render_busy_host(data: Any) -> list[str]:
+    """busy_host.json: each pacing rule, quiet and beside a busy loop per core."""
+    rows = []
+    for r in dig(data, "runs") or []:
+        load = f"{r.get('load_per_core_start')}-{r.get('load_per_core_end')}"
+        paced = f"{r.get('paced_by_log')} of {len(r.get('per_agent', {}))}"
+        rows.append([str(r.get("variant")), str(r.get("condition")), load, f"{r.get('share_min', 0):.2f}",
+                     f"{r.get('p50_ms')}", f"{r.get('p99_ms')}", paced, f"{r.get('wait_share_max')}"])  # fmt: skip
+    head = ["rule", "host", "load per core", "share of 20 Hz (min)", "p50 ms", "p99 ms", "paced", "wait share (max)"]
+    return table(head, rows)
