@@ -34,6 +34,12 @@ def scenario(name: str) -> Scenario:
     return scn.with_agents(16) if name == "swap-circle" else scn
 
 
+def _one_thread() -> None:
+    import numba
+
+    numba.set_num_threads(1)
+
+
 def fly(job: tuple[str, float, float, float, int]) -> dict:
     """One run: (scenario, delay, jitter, loss, seed) -> its figures."""
     name, delay, jitter, loss, seed = job
@@ -97,7 +103,9 @@ def main() -> None:
         for seed in range(n)
     ]
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+    # one thread per worker: the lockstep batch's parallel kernels in --jobs processes at once would
+    # put more threads than cores behind numba's barriers, which then spin (a sweep ran many times slower)
+    with ProcessPoolExecutor(max_workers=args.jobs, initializer=_one_thread) as pool:
         runs = list(pool.map(fly, jobs, chunksize=1))
     cells = []
     for name in seeds:
