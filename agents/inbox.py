@@ -176,7 +176,8 @@ def take_round(
         return
     cell_m = max(hear_m, 1e-3) * (1.0 + 1e-9) + 1e-9  # a pair within hear_m is never two cells apart
     x0, y0, ny, keys, order = _cells(rows, senders, cell_m)
-    for i in prange(fs.shape[0]):
+    for row_i in prange(fs.shape[0]):
+        i = np.int64(row_i)  # prange counts in uint64: the kernels it calls are typed (and cached) for int64
         x, y = fs[i, tk.F_POS], fs[i, tk.F_POS + 1]
         if not (abs(x) < 1e15 and abs(y) < 1e15):
             continue  # not finite, or far beyond the wire's ranges, where no sender can be
