@@ -69,9 +69,7 @@ class EarlyLaunch:
                 if self._stopped:
                     raise RuntimeError("the session ended before this run started")
                 self.started_s = time.monotonic()
-                self._proc = subprocess.Popen(
-                    cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
-                )
+                self._proc = _spawn(cmd)
             try:
                 stdout, stderr = self._proc.communicate(timeout=self.timeout_s)
             except subprocess.TimeoutExpired:
@@ -111,6 +109,30 @@ class EarlyLaunch:
             proc = self._proc
         if proc is not None and proc.poll() is None:
             stop_group(proc, STOP_GRACE_S, signal.SIGTERM)
+
+
+SPAWN_TRIES = 3  # a spawn that fails in the kernel (EFAULT, EAGAIN from a lane's thread) started nothing
+
+
+def _spawn(cmd: list[str]) -> subprocess.Popen[str]:
+    """Start `cmd` in its own session with piped output, trying again when the spawn itself fails.
+
+    A launcher is started from a lane's thread while the session's main thread runs other tests; a
+    spawn from such a thread has been seen to fail once in hundreds with OSError (errno 14, Bad address)
+    before any child ran. Such a failure starts nothing, so trying again cannot hide a failure of the
+    launch; a launch that fails after it started is reported as it is.
+    """
+    for attempt in range(SPAWN_TRIES):
+        try:
+            return subprocess.Popen(
+                cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+            )
+        except OSError as exc:
+            if attempt + 1 == SPAWN_TRIES or isinstance(exc, FileNotFoundError | PermissionError):
+                raise
+            print(f"[early_start] spawn failed ({exc!r}); trying again", file=sys.stderr)
+            time.sleep(0.2 * (attempt + 1))
+    raise AssertionError("unreachable")
 
 
 _queue: list[EarlyLaunch] = []  # every run scheduled in this session, in start order
