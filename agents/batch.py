@@ -80,6 +80,7 @@ def _config_row(cfg: AgentConfig) -> list[float]:
     row[tk.C_OBS_GUARD], row[tk.C_HMAX], row[tk.C_GAIN] = p.obstacle_guard_m, p.h_max_m, p.pass_gain
     row[tk.C_GUARD], row[tk.C_KEEP_APART], row[tk.C_WARM] = float(p.guard), float(p.keep_apart), float(p.warm_start)
     row[tk.C_NP], row[tk.C_NI], row[tk.C_NPOL] = p.n_particles, p.n_iters, p.n_polish
+    row[tk.C_ROUTE] = cfg.route_clear_m
     return row
 
 

@@ -93,6 +93,11 @@ class AgentConfig(BaseModel):
         "(comes back below 0.7 of it); inf (the default): the host's load is not read, other processes "
         "do not slow the fleet",
     )
+    route_clear_m: float = Field(
+        0.6, ge=0, le=10, allow_inf_nan=False,
+        description="a route to the goal keeps this far from every obstacle's surface [m]; 0: no route (the paper's "
+        "planner alone, which a wall met face-on traps)",
+    )
     takeoff_z_m: float = Field(1.0, gt=0, le=100, description="altitude after takeoff [m]")
     auto_takeoff: bool = Field(True, description="take off at start (else wait for a takeoff command)")
     climb_rate_mps: float = Field(0.8, gt=0, le=5, description="vertical speed of the z reference")

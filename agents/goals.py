@@ -104,7 +104,7 @@ class GoalProgress:
         code = rules.goal_status(
             now_s, xy[0], xy[1], target is not None, tx, ty, radius_m, rows, n,
             np.ascontiguousarray(view.pos_m, dtype=float), np.asarray(view.landed, dtype=bool), len(view.ids), c_m,
-            self.best,
+            self.best, math.hypot(tx - xy[0], ty - xy[1]),
         )  # fmt: skip
         return rules.GOAL_NAMES[code]
 

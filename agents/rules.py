@@ -54,8 +54,13 @@ def goal_status(
     q: int,
     c_m: float,
     progress: np.ndarray,
+    togo_m: float,
 ) -> int:
-    """Where the agent stands towards its target (``GoalProgress.status``); `progress` is (best_m, best_s), updated."""
+    """Where the agent stands towards its target (``GoalProgress.status``); `progress` is (best_m, best_s), updated.
+
+    Progress is measured along the way to go, `togo_m` (the route's length, the straight distance
+    when nothing is in the way), so that going round a wall counts as progress.
+    """
     if not has_target:
         return G_NONE
     err = abs(np.hypot(tx - x, ty - y) - radius_m)
@@ -72,6 +77,7 @@ def goal_status(
                 best = min(best, np.hypot(npos[j, 0] - tx, npos[j, 1] - ty))
         if best < c_m:
             return G_UNREACHABLE
+    err = abs(togo_m - radius_m)
     if err < progress[0] - PROGRESS_M or progress[0] == np.inf:
         progress[0] = err
         progress[1] = now_s

@@ -34,6 +34,7 @@ from agents.rules import (
 from agents.uncertainty import AIRBORNE_Z_M
 from sim.quadrotor import advance
 from swarm.pso import kernels as pk
+from swarm.world import route
 from swarm.world.neighbourhood import (
     LANDED,
     T_GR,
@@ -80,7 +81,9 @@ F_UNC = 19  # health: the largest uncertainty of a neighbour planned with (m)
 F_SPEED = 20  # health: the step factor in force
 F_WARM = 21  # 21, 22: the last h* (the PSO's warm start)
 F_POS = 23  # 23, 24, 25: the vehicle's position at the last tick
-NF = 26
+F_ROUTE = 26  # the route to the target: a row of swarm.world.route (R_*), kept between plans
+F_WAY = F_ROUTE + route.R_COLS  # F_WAY, +1: the point the last plan headed for (the target, or a route's point)
+NF = F_WAY + 2
 # ist: (N, NI) int64
 I_MODE = 0
 I_GOAL = 1  # rules.G_*
@@ -112,7 +115,8 @@ C_C, C_RANGE, C_TAU, C_DOBS, C_DDIJ, C_CLEAR, C_MARGIN, C_OBS_GUARD, C_HMAX, C_G
     18,
 )
 C_GUARD, C_KEEP_APART, C_WARM, C_NP, C_NI, C_NPOL = 19, 20, 21, 22, 23, 24
-NC = 25
+C_ROUTE = 25  # the route's clearance (0: no route)
+NC = 26
 E_REF = 1  # tick_agent's error: the reference is not finite (the vehicle cannot step)
 
 
@@ -217,6 +221,12 @@ def plan_agent(
     m = sensed_points(obs, n_obs, x, y, cf[i, C_DOBS], obs_pts)
     has_target = fs[i, F_TGT] == fs[i, F_TGT]
     radius = fs[i, F_RADIUS]
+    way = np.empty(3)  # where to head (the target, or the farthest point of the route seen) and the way to go
+    if has_target:
+        route.next_waypoint(fs[i, F_ROUTE:F_WAY], obs, n_obs, x, y, fs[i, F_TGT], fs[i, F_TGT + 1],
+                            cf[i, C_ROUTE], now_s, fs[i, F_BEST_S], way)  # fmt: skip
+    else:
+        way[2] = 0.0
     status = goal_status(
         now_s,
         x,
@@ -232,20 +242,28 @@ def plan_agent(
         q,
         cf[i, C_C],
         fs[i, F_BEST_M : F_BEST_S + 1],
+        way[2],
     )
     ist[i, I_GOAL] = status
     same = np.zeros(q, dtype=np.bool_)
+    togo = np.hypot(fs[i, F_TGT] - x, fs[i, F_TGT + 1] - y) - radius
     if has_target and status != G_UNREACHABLE:
         goal_x, goal_y, dd_ip = fs[i, F_TGT], fs[i, F_TGT + 1], radius
         fs[i, F_HOLD] = np.nan
         for j in range(q):
             same[j] = shares_goal(ngoal[j, 0], ngoal[j, 1], ngoal[j, 2], goal_x, goal_y, dd_ip)
+        if way[0] != goal_x or way[1] != goal_y:  # a point of the route: reached, not circled
+            goal_x, goal_y, dd_ip = way[0], way[1], 0.0
+            togo = way[2] - radius
     else:  # no target: hover; an unreachable one: hold where that was found, not push at it
         if has_target and fs[i, F_HOLD] != fs[i, F_HOLD]:
             fs[i, F_HOLD] = x
             fs[i, F_HOLD + 1] = y
         at = F_HOVER if not has_target else F_HOLD
         goal_x, goal_y, dd_ip = fs[i, at], fs[i, at + 1], 0.0
+        togo = np.hypot(goal_x - x, goal_y - y)
+    fs[i, F_WAY] = goal_x
+    fs[i, F_WAY + 1] = goal_y
     for j in range(q):
         fs[i, F_CLOSEST] = min(fs[i, F_CLOSEST], np.hypot(npos[j, 0] - x, npos[j, 1] - y))
     nbr = np.empty((q, 2))
@@ -258,7 +276,7 @@ def plan_agent(
         age,
         same,
         q,
-        np.hypot(goal_x - x, goal_y - y) - dd_ip,
+        togo,
         cf[i, C_DDIJ],
         cf[i, C_CLEAR],
         cf[i, C_TAU],

@@ -43,6 +43,8 @@ from report_missions import (
     render_network,
     render_overload,
     render_soak,
+    render_world,
+    world_row,
 )
 from report_sections import (
     render_fleet,
@@ -172,6 +174,16 @@ SECTIONS = [
         render_goals,
     ),
     Section(
+        "Walls", "bench_world.json", "nice -n 10 python benchmarks/bench_world.py",
+        "`scenarios/wall.toml` (24 agents round a 12 m wall), `u-trap.toml` (12 agents out of a U open away from "
+        "their goals) and `corridor.toml` (16 agents through a 3 m gap) in lockstep over seeds, each agent with its "
+        "route round the walls (`route_clear_m`, docs/design.md). A run succeeds when every agent comes within "
+        "0.1 m of its goal and no pair comes closer than c. The lone time is the longest route of the case flown "
+        "by its agent alone with the same planner. Each case is flown once more without routes (the paper's "
+        "planner alone).",
+        render_world,
+    ),
+    Section(
         "Own goals over Zenoh", "bench_goals_launch.json", "python benchmarks/bench_goals.py --launch 16",
         "The circle swap of 16 agents flown by `swarm launch`, one agent process each, over Zenoh on loopback, "
         "scored as in lockstep.",
@@ -273,6 +285,8 @@ def headline_rows(results_dir: Path = RESULTS_DIR) -> list[tuple[str, str, str]]
         ("test kit: `swarm_fleet(3)`", testkit_row(load(results_dir, "bench_testkit.json")), "bench_testkit.json"),
         ("own goals: circle swaps and random goals, lockstep", goals_row(load(results_dir, "bench_goals.json")),
          "bench_goals.json"),
+        ("walls: a wall, a U and a gap, lockstep", world_row(load(results_dir, "bench_world.json")),
+         "bench_world.json"),
         ("own goals: circle swap of 16 processes over Zenoh",
          goals_launch_row(load(results_dir, "bench_goals_launch.json")), "bench_goals_launch.json"),
         ("bad network: paper-4.4 and a 16-agent circle swap", network_row(load(results_dir, "bench_network.json")),
@@ -290,6 +304,7 @@ HEADLINE = (
     "lockstep, one process",
     "fleet over Zenoh: state latency p99, ours over raw zenoh-python",
     "own goals: circle swaps and random goals, lockstep",
+    "walls: a wall, a U and a gap, lockstep",
     "bad network: paper-4.4 and a 16-agent circle swap",
     "security: secure over plain, side by side",
 )

@@ -200,3 +200,36 @@ def render_busy_host(data: Any) -> list[str]:
                      f"{r.get('p50_ms')}", f"{r.get('p99_ms')}", paced, f"{r.get('wait_share_max')}"])  # fmt: skip
     head = ["rule", "host", "load per core", "share of 20 Hz (min)", "p50 ms", "p99 ms", "paced", "wait share (max)"]
     return table(head, rows)
+
+
+def render_world(data: Any) -> list[str]:
+    """Walls in lockstep: per case its success, makespan over the lone route time, separation, clearance."""
+    rows = [
+        [str(r.get("case")), num(r.get("runs")), pct(r.get("success_rate"), 0),
+         f"{num(r.get('makespan_s_p50'))} / {num(r.get('makespan_s_p95'))}",
+         f"{num(r.get('lone_s'))} ({num(r.get('lone_route_m'))} m)", f"{num(r.get('makespan_p95_over_lone'))}x",
+         num(r.get("min_separation_m")), num(r.get("runs_with_violations")), num(r.get("min_obstacle_clearance_m")),
+         str(r.get("without_routes_arrived"))]
+        for r in dig(data, "cases") or []
+    ]  # fmt: skip
+    out = table(["case", "seeds", "success", "makespan p50 / p95 s", "lone agent's longest route s (m)",
+                 "makespan p95 / lone", "min separation m", "runs with violations", "min wall clearance m",
+                 "without routes: arrived"], rows)  # fmt: skip
+    cost = dig(data, "route_cost")
+    if cost:
+        out += ["", f"A route (`plan_route`) over {num(cost.get('obstacles'))} obstacles in a 100 m x 100 m area, "
+                f"{num(cost.get('maps'))} random maps: {num(cost.get('ms_p50'))} ms at the median, "
+                f"{num(cost.get('ms_p95'))} ms p95, {num(cost.get('ms_max'))} ms at most; "
+                f"{num(cost.get('found'))} found."]  # fmt: skip
+    return out
+
+
+def world_row(data: Any) -> str | None:
+    """README's row: cases all arrived over seeds, and what the walls trap without routes."""
+    cases = dig(data, "cases") or []
+    if not cases:
+        return None
+    parts = [f"{r['case']}: {pct(r.get('success_rate'), 0)} of {num(r.get('runs'))} seeds, makespan p95 "
+             f"{num(r.get('makespan_p95_over_lone'))}x lone (without routes {r.get('without_routes_arrived')})"
+             for r in cases]  # fmt: skip
+    return "; ".join(parts)

@@ -27,7 +27,7 @@ if TYPE_CHECKING:
     from swarm.pso.planner import PsoPlanner, cost, plan
 
 __all__ = ["CommandResult", "Fleet", "FleetError", "PlannerParams", "PsoPlanner", "cost", "plan"]
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 _moved.install()
 
 # Imported on first use: operator commands (`swarm status`, ...) then start without loading numba,

@@ -18,7 +18,7 @@ from swarm.wire.keys import check_name
 
 _CFG = ConfigDict(frozen=True, extra="forbid")
 Num = Annotated[float, Field(allow_inf_nan=False, ge=-10_000, le=10_000)]  # a coordinate of a scenario file (m)
-FormationShape = Literal["lattice", "ring", "antipodes", "random"]
+FormationShape = Literal["lattice", "ring", "antipodes", "random", "mirror"]
 
 
 class AgentSpec(BaseModel):
@@ -200,6 +200,8 @@ def formation_sites(
         return ring_sites(start, pitch_m, centre_m)
     if shape == "antipodes":
         return np.round(2.0 * np.asarray(centre_m) - start, 4)
+    if shape == "mirror":  # across the line x = centre's x: from one side of a wall to the other
+        return np.round(np.stack([2.0 * centre_m[0] - start[:, 0], start[:, 1]], axis=1), 4)
     if shape == "random":
         spec, spacing_m, seed = goals
         return random_sites(spec, len(start), spacing_m, seed)

@@ -23,7 +23,7 @@ from swarm.world.obstacles import Obstacle, edge_distance
 SETTLE_TOL_M = 0.15
 RECOVER_TOL_M = 0.1
 ARRIVE_TOL_M = 0.1  # an agent has arrived when it first comes within this of its own goal
-_OWN_GOAL_SHAPES = ("antipodes", "random")  # formations whose sites are goals only, not a formation
+_OWN_GOAL_SHAPES = ("antipodes", "random", "mirror")  # formations whose sites are goals only, not a formation
 
 
 def _pair_distances(pos: np.ndarray) -> np.ndarray:  # (T, N, 3) -> (T, P) horizontal distances

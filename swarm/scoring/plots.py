@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from swarm.scenario.events import FormationRecord, PushRecord, TargetRecord
-from swarm.scoring.metrics import _pair_distances, own_goals
+from swarm.scoring.metrics import _OWN_GOAL_SHAPES, _pair_distances, own_goals
 from swarm.scoring.runlog import RunLog
 from swarm.wire.messages import CircleObstacleMsg
 
@@ -110,7 +110,7 @@ def _plot_targets(ax: Axes, targets: list[TargetRecord], tg: np.ndarray, pos: np
 def _plot_formation_sites(ax: Axes, rec: RunLog) -> None:
     """Each agent's site (+) of every formation event, except antipodes and random goals."""
     for e in rec.events:
-        if isinstance(e, FormationRecord) and e.shape not in ("antipodes", "random"):  # each agent's site
+        if isinstance(e, FormationRecord) and e.shape not in _OWN_GOAL_SHAPES:  # each agent's site
             sites = np.array(list(e.sites.values()))
             ax.plot(sites[:, 0], sites[:, 1], "k+", ms=6, mew=1, label="formation sites")
 
