@@ -4,7 +4,8 @@ An identity's certificate has ``CN = <name>``, the CA as issuer, ``basicConstrai
 ``keyUsage digitalSignature``, ``extendedKeyUsage serverAuth, clientAuth`` (one certificate serves
 both the listening and the connecting side of a link) and subject alternative names for the hosts the
 identity listens on or is reached at: Zenoh checks the name of the endpoint against the SANs, not the
-CN. Private keys are unencrypted PKCS#8 PEM files of mode 0600.
+CN. Private keys are unencrypted PKCS#8 PEM files of mode 0600, and a key file that the group or
+others may read is refused when it is loaded, as ssh refuses one: whoever can read it is the identity.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import datetime as dt
 import ipaddress
 import os
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -144,6 +146,26 @@ def read_file(path: Path, what: str) -> bytes:
         raise KeysError(f"{what} {path} cannot be read: {exc.strerror}") from None
 
 
+def check_key_mode(path: Path, what: str) -> None:
+    """Refuse a private key file the group or others may read (mode & 0o077), naming the file and the fix.
+
+    Another user of the machine who can read the file is the identity, so a node must not use it
+    until its owner has made it theirs alone; a missing file is left to the reader to report.
+    """
+    try:
+        mode = stat.S_IMODE(path.stat().st_mode)
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise KeysError(f"{what} {path} cannot be read: {exc.strerror}") from None
+    if mode & 0o077:
+        raise KeysError(
+            f"{what} {path} has mode {mode:04o}: it is readable by others than its owner, and whoever reads "
+            f"it is that identity. Refusing to use it; fix it with `chmod 600 {path}` (and make a new "
+            "identity if others may have copied it)"
+        )
+
+
 def load_cert(path: Path, what: str) -> x509.Certificate:
     """The PEM certificate at `path`; KeysError naming `what` and the file if it cannot be had."""
     pem = read_file(path, what)
@@ -163,10 +185,12 @@ def check_identity(ca_path: Path, cert_path: Path, key_path: Path, name: str) ->
     """Refuse, naming the file and the reason, a certificate that would not make `name` a member.
 
     Checks: every file exists and reads; the certificate is signed by the CA at `ca_path` and valid
-    now; its CN is `name`; it is not a CA itself; the private key is the certificate's.
+    now; its CN is `name`; it is not a CA itself; the private key is the certificate's and only its
+    owner may read it (`check_key_mode`).
     """
     ca = load_cert(ca_path, "the fleet CA certificate")
     cert = load_cert(cert_path, f"the certificate of {name!r}")
+    check_key_mode(key_path, f"the private key of {name!r}")
     key_pem = read_file(key_path, f"the private key of {name!r}")
     try:
         key = serialization.load_pem_private_key(key_pem, password=None)
