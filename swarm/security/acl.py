@@ -15,6 +15,9 @@ Every member of the roster may subscribe to, query and hear the fleet's keys. On
 * an observer has nothing more: it can read and never put, declare a token or answer a query;
 * a router may send and receive anything of the fleet: it relays its clients, and the rules it holds
   judge those clients.
+
+A role's rules exist only when the roster holds an identity of it: a roster without a router (a peer
+mesh) gives no certificate the right to relay, so no node of that fleet trusts one.
 """
 
 from __future__ import annotations
@@ -37,6 +40,13 @@ DATA = ["put", "delete", "reply"]
 ALL_MESSAGES = sorted({*READ_IN, *DECLARE_OUT, *DATA})
 
 
+# role -> its rules beyond the members' (id, flow, messages, key expressions under the fleet's prefix)
+_ROLE_RULES: dict[str, list[tuple[str, str, list[str], list[str]]]] = {
+    "operator": [("command-in", "ingress", ["put", "delete"], ["cmd/*", "agent/*/cmd/*", "obstacle/*"])],
+    "router": [("router-in", "ingress", ALL_MESSAGES, ["**"]), ("router-out", "egress", ALL_MESSAGES, ["**"])],
+}
+
+
 def _rule(rid: str, flow: str, messages: list[str], key_exprs: list[str]) -> dict[str, Any]:
     return {"id": rid, "permission": "allow", "flows": [flow], "messages": messages, "key_exprs": key_exprs}
 
@@ -54,17 +64,15 @@ def access_control(roster: Roster) -> dict[str, Any]:
             DATA,
             [f"{p}/state/**", f"{p}/alive/*", f"{p}/obstacle/*", f"{p}/cmd/*", f"{p}/agent/*/stats"],
         ),
-        _rule("command-in", "ingress", ["put", "delete"], [f"{p}/cmd/*", f"{p}/agent/*/cmd/*", f"{p}/obstacle/*"]),
-        _rule("router-in", "ingress", ALL_MESSAGES, [f"{p}/**"]),
-        _rule("router-out", "egress", ALL_MESSAGES, [f"{p}/**"]),
     ]
     subjects: list[dict[str, Any]] = [{"id": "members", "cert_common_names": everyone}]
     policies: list[dict[str, Any]] = [{"rules": ["read-in", "declare-out", "data-out"], "subjects": ["members"]}]
-    for role, rule_ids in (("operator", ["command-in"]), ("router", ["router-in", "router-out"])):
+    for role, role_rules in _ROLE_RULES.items():
         names = roster.named(role)
-        if names:
+        if names:  # no identity of the role, no rule of it: a mesh without a router trusts no relay
+            rules += [_rule(rid, flow, msgs, [f"{p}/{k}" for k in kx]) for rid, flow, msgs, kx in role_rules]
             subjects.append({"id": f"{role}s", "cert_common_names": names})
-            policies.append({"rules": rule_ids, "subjects": [f"{role}s"]})
+            policies.append({"rules": [r[0] for r in role_rules], "subjects": [f"{role}s"]})
     for i, a in enumerate(roster.named("agent")):
         own = f"own-{i}"
         rules += [
