@@ -11,7 +11,6 @@ command lines and their stop are `swarm.run.launched`; this module is the flight
 from __future__ import annotations
 
 import logging
-import shutil
 import signal
 import threading
 import time
@@ -24,7 +23,7 @@ from agents.lockstep import agent_configs
 from agents.warmup import warm_up
 from swarm.bus.zenoh_config import SEED_HOST, free_ports
 from swarm.client.fleet import Fleet, FleetError
-from swarm.run.launched import STOP_GRACE_S, Launch, LaunchedAgent, LaunchError, dump_toml
+from swarm.run.launched import ROUTER_IDENTITY, STOP_GRACE_S, Launch, LaunchedAgent, LaunchError, dump_toml
 from swarm.scenario import Scenario
 from swarm.scenario.events import event_messages
 from swarm.scoring.metrics import score_scenario
@@ -33,6 +32,7 @@ from swarm.wire.messages import StateMsg
 
 __all__ = [
     "MESH_MAX_PROCESSES",
+    "ROUTER_IDENTITY",
     "STOP_GRACE_S",
     "LaunchedAgent",
     "Launch",
@@ -95,8 +95,8 @@ def launch(
     (spawned, not yet in liveliness) at any time. `tap(t_s, key, payload)` hears every sample of the
     fleet from the takeoff on (swarm.recording.tap), on the launcher's time base. `keys_dir`: fly over
     mutual TLS with access control as the identities of that keys directory (the launcher as
-    `operator`); `secure`: the same with a throwaway CA made in `out`/keys for this run. Raises
-    LaunchError.
+    `operator`, the router, with `router`, as ROUTER_IDENTITY); `secure`: the same with a throwaway CA
+    made in `out`/keys for this run (a folder it made before, never another). Raises LaunchError.
     """
     if agents_per_process < 1:
         raise ValueError("agents_per_process must be at least 1")
@@ -105,9 +105,9 @@ def launch(
     logs = out / "agents"
     logs.mkdir(parents=True, exist_ok=True)
     if secure:
-        keys_dir = throwaway_keys(out / "keys", fleet, [c.id for c in cfgs])
+        keys_dir = throwaway_keys(out / "keys", fleet, [c.id for c in cfgs], router=ROUTER_IDENTITY if router else None)
     if keys_dir is not None:
-        check_roster(Path(keys_dir), fleet, [c.id for c in cfgs], operator)
+        check_roster(Path(keys_dir), fleet, [c.id for c in cfgs], operator, ROUTER_IDENTITY if router else None)
     n_procs = -(-len(cfgs) // agents_per_process)
     run = _plan_processes(cfgs, logs, keys_dir, operator, agents_per_process, n_procs, start_gap_s, router)
     note = progress or (lambda _what, _done, _total: None)
@@ -250,18 +250,25 @@ def _score(
         return score_scenario(rec, scn, seed, plan_times)
 
 
-def throwaway_keys(keys_dir: Path, fleet: str, agent_ids: list[str]) -> Path:
-    """A fresh CA and identities for one run (`--secure`), replacing the previous run's."""
-    from swarm.security import init_keys
+def throwaway_keys(keys_dir: Path, fleet: str, agent_ids: list[str], router: str | None = None) -> Path:
+    """A fresh CA and identities for one run (`--secure`), replacing only a previous run's folder.
 
-    if (keys_dir / "roster.json").exists():  # only ever a directory this function made
-        shutil.rmtree(keys_dir)
-    init_keys(keys_dir, fleet, agent_ids)
-    return keys_dir
+    swarm.security.throwaway_keys: a folder without its marker is refused (LaunchError), never deleted.
+    """
+    from swarm.security import KeysError
+    from swarm.security import throwaway_keys as make
+
+    try:
+        return make(keys_dir, fleet, agent_ids, router=router)
+    except KeysError as exc:
+        raise LaunchError(str(exc)) from None
 
 
-def check_roster(keys_dir: Path, fleet: str, agent_ids: list[str], operator: str) -> None:
-    """LaunchError unless `keys_dir` is `fleet`'s and holds the operator and every agent as agents."""
+def check_roster(keys_dir: Path, fleet: str, agent_ids: list[str], operator: str, router: str | None = None) -> None:
+    """LaunchError unless `keys_dir` is `fleet`'s and holds the operator, every agent as agents and the router.
+
+    `router`: the identity the launch's router runs as (None: no router), which must be one of the roster.
+    """
     from swarm.security import KeysError, load_identity, load_roster
 
     try:
@@ -274,6 +281,11 @@ def check_roster(keys_dir: Path, fleet: str, agent_ids: list[str], operator: str
         raise LaunchError(
             f"the roster of {keys_dir} has no agent {', '.join(missing[:10])}: add them (`swarm keys add "
             f"{keys_dir} {missing[0]} --role agent`) or use --secure for a throwaway CA"
+        )
+    if router is not None and roster.role_of(router) != "router":
+        raise LaunchError(
+            f"--router needs a router identity {router!r} in the roster of {keys_dir}, which has none: add it "
+            f"(`swarm keys add {keys_dir} {router} --role router`, or `swarm keys init --router {router}`)"
         )
 
 

@@ -24,6 +24,7 @@ from swarm.run.process_groups import signal_group, spawn_group, stop_group, wait
 
 log = logging.getLogger("swarm.launch")
 STOP_GRACE_S = 3.0
+ROUTER_IDENTITY = "router"  # the identity a launch's router runs as, in a keys folder that has one
 
 
 class LaunchError(RuntimeError):
@@ -87,6 +88,7 @@ class Launch:
         """Start the router the agents are clients of (when the launch has one)."""
         if self.router:
             cmd = [sys.executable, "-m", "swarm.cli", "router", "--listen", self.router, *self._keys_args()]
+            cmd += ["--as", ROUTER_IDENTITY] if self.keys_dir else []  # asked for by name, never a default
             self.router_proc = spawn_group(cmd, self.router_log)
 
     def spawn(self, processes: int) -> int:

@@ -1,14 +1,13 @@
-"""Mutual TLS and access control for a fleet: keys (`keystore`, `pki`) and Zenoh's blocks (`acl`)."""
+"""Mutual TLS and access control for a fleet: keys (`keystore` loads, `issuing` makes, `pki`) and Zenoh's `acl`."""
 
 from swarm.security.acl import access_control, security_config, tls_block
+from swarm.security.issuing import THROWAWAY_MARKER, add_identity, export_identity, init_keys, throwaway_keys
 from swarm.security.keystore import (
     DEFAULT_HOSTS,
     ROLES,
     Identity,
     Member,
     Roster,
-    add_identity,
-    init_keys,
     list_identities,
     load_identity,
     load_roster,
@@ -19,6 +18,7 @@ from swarm.security.pki import KeysError
 __all__ = [
     "DEFAULT_HOSTS",
     "ROLES",
+    "THROWAWAY_MARKER",
     "Identity",
     "KeysError",
     "LinkPolicyError",
@@ -28,11 +28,13 @@ __all__ = [
     "add_identity",
     "check_links",
     "checked_keys",
+    "export_identity",
     "init_keys",
     "list_identities",
     "load_identity",
     "load_roster",
     "node_security",
     "security_config",
+    "throwaway_keys",
     "tls_block",
 ]

@@ -1,43 +1,44 @@
-"""A fleet's keys directory: its CA, one certificate per identity and the roster of names and roles.
+"""A fleet's keys directory as a node reads it: the CA certificate, its identities and the roster.
 
 Layout (part of the contract, docs/contract.md, "Security"; any Zenoh client can use a certificate from it)::
 
     DIR/ca.pem          the fleet CA's certificate (every node trusts it, and only it)
-    DIR/ca.key          the CA's private key (mode 0600; needed only to add identities)
     DIR/<name>.pem      the certificate of identity <name>: CN = <name>, signed by the CA
-    DIR/<name>.key      its private key (mode 0600)
+    DIR/<name>.key      its private key (mode 0600: a key others may read is refused)
     DIR/roster.json     {"v": 1, "fleet": F, "hosts": [...], "identities": [{"name": N, "role": R}, ...]}
+    DIR/ca/ca.key       the CA's private key, apart (mode 0600, folder 0700; or `keys init --ca-dir`
+                        elsewhere): needed only to issue identities (swarm.security.issuing), never by a node
+
+A node loads ``ca.pem``, its own ``<name>.pem`` and ``<name>.key`` and ``roster.json``, nothing else
+(`swarm keys export` writes exactly those). A folder of the earlier layout, ``DIR/ca.key`` beside the
+identities, still loads; a node warns, once, when it finds the CA's key in its keys folder at all.
 
 Roles: ``agent`` (one per drone, name = its ``--id``), ``operator`` (commands the fleet, puts
-obstacles), ``observer`` (reads only) and ``router`` (a fleet router, trusted to relay its clients).
-The roster is what the access-control rules are generated from: a name not in it gets nothing.
+obstacles), ``observer`` (reads only) and ``router`` (a fleet router, trusted to relay its clients;
+made only when asked). The roster is what the access-control rules are generated from: a name not in
+it gets nothing.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from swarm.security.pki import (
-    Credentials,
-    KeysError,
-    check_identity,
-    make_ca,
-    make_identity,
-    read_file,
-    write_credentials,
-)
+from swarm.security.pki import KeysError, check_identity, read_file
 from swarm.wire.keys import check_name
 
 ROLES = ("agent", "operator", "observer", "router")
 ROSTER_FILE = "roster.json"
 ROSTER_VERSION = 1
 CA_CERT, CA_KEY = "ca.pem", "ca.key"
+CA_DIR = "ca"  # DIR/ca/: the CA's own folder (its key and a copy of its certificate)
 DEFAULT_HOSTS = ("127.0.0.1", "localhost")
-STANDARD = (("operator", "operator"), ("observer", "observer"), ("router", "router"))
+log = logging.getLogger("swarm.security")
+_warned_ca_key: set[Path] = set()  # keys folders whose CA key this process has warned of already
 
 
 @dataclass(frozen=True)
@@ -121,53 +122,45 @@ def load_roster(keys_dir: str | Path) -> Roster:
     return Roster.from_json(data, str(path))
 
 
-def _write_roster(keys_dir: Path, roster: Roster) -> None:
+def write_roster(keys_dir: Path, roster: Roster) -> None:
+    """Write `roster` as `keys_dir`/roster.json, whole or not at all (through a temporary file)."""
     tmp = keys_dir / (ROSTER_FILE + ".tmp")
     tmp.write_text(json.dumps(roster.to_json(), indent=2) + "\n")
     os.replace(tmp, keys_dir / ROSTER_FILE)
 
 
-def init_keys(keys_dir: str | Path, fleet: str, agents: list[str], hosts: list[str] | None = None) -> Roster:
-    """Make a fleet CA and the identities of `agents`, `operator`, `observer` and `router` in `keys_dir`.
+def ca_keys_in(keys_dir: Path) -> list[Path]:
+    """The CA private keys found in `keys_dir`: the earlier layout's DIR/ca.key and the CA folder's DIR/ca/ca.key."""
+    return [p for p in (keys_dir / CA_KEY, keys_dir / CA_DIR / CA_KEY) if p.exists()]
 
-    Refuses a directory that already holds a roster or a CA (never overwrites a key).
+
+def _warn_ca_key(keys_dir: Path) -> None:
+    """Warn, once per folder and process, that a node's keys folder holds the CA's private key.
+
+    A node never needs it, and whoever takes it from a drone can make identities of any role.
     """
-    d = Path(keys_dir)
-    hosts = list(hosts or DEFAULT_HOSTS)
-    members = tuple(Member(check_name(a, "agent id"), "agent") for a in agents) + tuple(
-        Member(n, r) for n, r in STANDARD
+    found = ca_keys_in(keys_dir)
+    where = keys_dir.resolve()
+    if not found or where in _warned_ca_key:
+        return
+    _warned_ca_key.add(where)
+    old, apart = keys_dir / CA_KEY, keys_dir / CA_DIR
+    hint = f" (the earlier layout: move it apart with `mkdir -m 700 {apart} && mv {old} {apart}/`)"
+    log.warning(
+        "the keys folder %s holds the fleet CA's private key (%s), which a node never needs: whoever takes it "
+        "can make identities of any role. Give nodes a folder of `swarm keys export %s NAME OUT` instead%s",
+        keys_dir,
+        ", ".join(map(str, found)),
+        keys_dir,
+        hint if old in found else "",
     )
-    roster = Roster(check_name(fleet, "fleet"), members, tuple(hosts))  # validates before anything is written
-    if (d / ROSTER_FILE).exists() or (d / CA_KEY).exists():
-        raise KeysError(f"{d} already holds a fleet's keys: use `swarm keys add` or another directory")
-    d.mkdir(parents=True, exist_ok=True)
-    ca = make_ca(fleet)
-    write_credentials(ca, d / CA_CERT, d / CA_KEY)
-    for m in members:
-        write_credentials(make_identity(ca, m.name, hosts), d / f"{m.name}.pem", d / f"{m.name}.key")
-    _write_roster(d, roster)
-    return roster
-
-
-def add_identity(keys_dir: str | Path, name: str, role: str, hosts: list[str] | None = None) -> Member:
-    """Sign one more identity with the directory's CA and add it to the roster."""
-    d = Path(keys_dir)
-    roster = load_roster(d)
-    check_name(name, "identity name")
-    if roster.role_of(name) is not None:
-        raise KeysError(f"identity {name!r} is already in the roster of {d} (role {roster.role_of(name)})")
-    member = Member(name, role)
-    new = Roster(roster.fleet, (*roster.members, member), roster.hosts)  # validates the role
-    ca = Credentials(read_file(d / CA_CERT, "the fleet CA certificate"), read_file(d / CA_KEY, "the fleet CA key"))
-    write_credentials(make_identity(ca, name, list(hosts or roster.hosts)), d / f"{name}.pem", d / f"{name}.key")
-    _write_roster(d, new)
-    return member
 
 
 def load_identity(keys_dir: str | Path, name: str, fleet: str | None = None) -> Identity:
     """The identity `name` of `keys_dir`, checked (see `check_identity`); KeysError naming what is wrong.
 
-    `fleet`, if given, must be the roster's fleet: one fleet's keys never serve another.
+    `fleet`, if given, must be the roster's fleet: one fleet's keys never serve another. The key
+    file must be its owner's alone (mode 0600); a CA key in the folder is warned of, once.
     """
     d = Path(keys_dir)
     if not d.is_dir():
@@ -177,9 +170,12 @@ def load_identity(keys_dir: str | Path, name: str, fleet: str | None = None) -> 
         raise KeysError(f"the keys in {d} are for fleet {roster.fleet!r}, not {fleet!r}")
     role = roster.role_of(name)
     if role is None:
-        raise KeysError(f"identity {name!r} is not in the roster of {d} (add it with `swarm keys add`)")
+        raise KeysError(
+            f"identity {name!r} is not in the roster of {d} (add it with `swarm keys add {d} {name} --role ROLE`)"
+        )
     ca, cert, key = d / CA_CERT, d / f"{name}.pem", d / f"{name}.key"
     check_identity(ca, cert, key, name)
+    _warn_ca_key(d)
     return Identity(name, role, ca.resolve(), cert.resolve(), key.resolve(), roster)
 
 

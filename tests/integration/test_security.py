@@ -1,13 +1,14 @@
 """Mutual TLS and access control, from the attacker's side, against real agent processes.
 
 Each topology gets one fleet of two agents (a1, a2) with keys: a peer mesh where every agent holds
-the rules, and clients of a router that holds them. The test process plays the attackers with real
-Zenoh sessions: no certificate, a self-signed one, another fleet's, the observer's and a stolen
-agent certificate (a1's). An attacker's session holds no rules of its own (it would only filter
-what it sends). Zenoh drops a denied message silently, so every check looks at what the fleet did:
-the agents' states never show an attacker's command while they show the operator's, and a witness
-subscribed with the operator's identity saw 0 spoofed samples in a window where it saw the genuine
-ones.
+the rules, and clients of a router that holds them (the mesh's keys have no router identity). a2
+and the router run from folders of `swarm keys export`, what one node loads and nothing more; a1
+from the fleet's folder. The test process plays the attackers with real Zenoh sessions: no
+certificate, a self-signed one, another fleet's, the observer's and a stolen agent certificate
+(a1's). An attacker's session holds no rules of its own (it would only filter what it sends).
+Zenoh drops a denied message silently, so every check looks at what the fleet did: the agents'
+states never show an attacker's command while they show the operator's, and a witness subscribed
+with the operator's identity saw 0 spoofed samples in a window where it saw the genuine ones.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from cryptography.x509.oid import NameOID
 from swarm.bus.zenoh_config import build_config, free_port, open_session
 from swarm.client.fleet import Fleet
 from swarm.run.process_groups import spawn_group, stop_group
-from swarm.security import init_keys, node_security
+from swarm.security import export_identity, init_keys, node_security
 from swarm.testing.wait import wait_until
 from swarm.wire import keys
 from swarm.wire.messages import CMD_ENCODING, CircleObstacleMsg, LandCmd, StateMsg, TargetCmd, encode
@@ -83,18 +84,21 @@ def secure_fleet(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPa
     tmp = tmp_path_factory.mktemp(f"sec-{topology}")
     fleet = f"t-{uuid.uuid4().hex[:10]}"
     keys_dir = tmp / "keys"
-    init_keys(keys_dir, fleet, list(AGENTS))
+    init_keys(keys_dir, fleet, list(AGENTS), router="router" if topology == "router" else None)
+    node_keys = {n: tmp / f"keys-{n}" for n in ("a2", "router")[: 2 if topology == "router" else 1]}
+    for name, folder in node_keys.items():  # a2 and the router run from `swarm keys export`: all a node loads
+        export_identity(keys_dir, name, folder)
     sf = SecureFleet(topology, keys_dir, fleet, [], tmp)
     try:
         eps = {a: f"tls/127.0.0.1:{free_port()}" for a in AGENTS}
         if topology == "router":
             router = f"tls/127.0.0.1:{free_port()}"
             sf.entry = [router]
-            _spawn(sf, "router", "-m", "swarm.cli", "router", "--keys", str(keys_dir), "--listen", router)
+            _spawn(sf, "router", "-m", "swarm.cli", "router", "--keys", str(node_keys["router"]), "--listen", router)
         else:
             sf.entry = [eps["a1"]]
         for aid, (x, y) in AGENTS.items():
-            argv = ["-m", "agents", "--id", aid, "--fleet", fleet, "--keys", str(keys_dir), "-v"]
+            argv = ["-m", "agents", "--id", aid, "--fleet", fleet, "--keys", str(node_keys.get(aid, keys_dir)), "-v"]
             argv += ["--x0", str(x), "--y0", str(y)]
             if topology == "router":
                 argv += ["--mode", "client", "--connect", sf.entry[0]]
@@ -190,7 +194,7 @@ def _stranger(keys_dir: Path, tmp: Path) -> dict[str, Any]:
     """The TLS block of `stranger`: signed by the fleet's CA, yet in no roster."""
     from swarm.security.pki import Credentials, make_identity
 
-    ca = Credentials((keys_dir / "ca.pem").read_bytes(), (keys_dir / "ca.key").read_bytes())
+    ca = Credentials((keys_dir / "ca.pem").read_bytes(), (keys_dir / "ca" / "ca.key").read_bytes())
     creds = make_identity(ca, "stranger", ["127.0.0.1", "localhost"])
     cert, key = tmp / "stranger.pem", tmp / "stranger.key"
     cert.write_bytes(creds.cert_pem)

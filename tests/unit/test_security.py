@@ -28,7 +28,7 @@ from swarm.security import (
 @pytest.fixture(scope="module")
 def keys_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     d = tmp_path_factory.mktemp("keys") / "f"
-    init_keys(d, "f", ["a1", "a2"], hosts=["127.0.0.1", "localhost", "drone.lab"])
+    init_keys(d, "f", ["a1", "a2"], hosts=["127.0.0.1", "localhost", "drone.lab"], router="router")
     return d
 
 
@@ -38,7 +38,7 @@ def _copy(keys_dir: Path, tmp_path: Path) -> Path:
     return d
 
 
-def test_init_makes_a_ca_and_one_identity_per_agent_operator_observer_and_router(keys_dir: Path) -> None:
+def test_init_makes_a_ca_and_one_identity_per_agent_operator_observer_and_the_router_asked_for(keys_dir: Path) -> None:
     roster = load_roster(keys_dir)
     assert roster.fleet == "f"
     assert [(m.name, m.role) for m in roster.members] == [
@@ -48,9 +48,11 @@ def test_init_makes_a_ca_and_one_identity_per_agent_operator_observer_and_router
         ("observer", "observer"),
         ("router", "router"),
     ]
-    for name in ("ca", "a1", "a2", "operator", "observer", "router"):
+    for name in ("a1", "a2", "operator", "observer", "router"):
         assert (keys_dir / f"{name}.pem").is_file()
         assert stat.S_IMODE((keys_dir / f"{name}.key").stat().st_mode) == 0o600
+    assert (keys_dir / "ca.pem").is_file() and not (keys_dir / "ca.key").exists()  # the CA's key is kept apart
+    assert stat.S_IMODE((keys_dir / "ca" / "ca.key").stat().st_mode) == 0o600
     cert = x509.load_pem_x509_certificate((keys_dir / "a1.pem").read_bytes())
     assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == "a1"
     san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
