@@ -10,14 +10,13 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import os
 import signal
 import sys
 import threading
 from typing import Any
 
 from swarm.cli._common import EXIT_FAILED, EXIT_USAGE, FleetFailure, UsageError
-from swarm.cli.agent_keys import cmd_agent, cmd_keys
+from swarm.cli.agent_keys import cmd_agent, keys_verb
 from swarm.cli.fleet_cmds import (
     cmd_land,
     cmd_obstacle,
@@ -120,22 +119,7 @@ def _node_verbs(sub: Any, common: argparse.ArgumentParser, conn: argparse.Argume
     )
     p.add_argument("--print-config", action="store_true", help="print the JSON config (also for zenohd -c) and exit")
     p.set_defaults(func=cmd_router)
-    p = sub.add_parser("keys", parents=[common], help="a fleet's CA, identities and roster: init, add, list")
-    ks = p.add_subparsers(dest="action", metavar="ACTION", required=True)
-    k = ks.add_parser("init", help="a CA and identities for the agents, operator, observer and router")
-    k.add_argument("dir", help="keys directory to create (private keys mode 0600)")
-    k.add_argument("--fleet", default=os.environ.get("SWARM_FLEET", "demo"), help="fleet name (env SWARM_FLEET)")
-    k.add_argument("--agents", required=True, help="agent ids, comma-separated, e.g. a1,a2,a3")
-    k.add_argument("--hosts", default=None, help="SANs of the certificates (default 127.0.0.1,localhost)")
-    k = ks.add_parser("add", help="sign one more identity with the directory's CA")
-    k.add_argument("dir")
-    k.add_argument("name", help="identity name (an agent's is its --id)")
-    k.add_argument("--role", required=True, choices=("agent", "operator", "observer", "router"))
-    k.add_argument("--hosts", default=None, help="SANs (default: the roster's hosts)")
-    k = ks.add_parser("list", help="the identities, their roles and whether their files check out")
-    k.add_argument("dir")
-    k.add_argument("--json", action="store_true")
-    p.set_defaults(func=cmd_keys)
+    keys_verb(sub, common)
 
 
 def _waiting(p: argparse.ArgumentParser) -> None:
