@@ -25,8 +25,8 @@ from swarm.security.keystore import (
     Member,
     Roster,
     ca_keys_in,
-    load_identity,
     load_roster,
+    read_identity,
     write_roster,
 )
 from swarm.security.pki import (
@@ -168,7 +168,7 @@ def export_identity(keys_dir: str | Path, name: str, out: str | Path, *, force: 
     export's files are replaced. Returns the files written.
     """
     d, o = Path(keys_dir), Path(out)
-    ident = load_identity(d, name)
+    ident = read_identity(d, name)  # not a node: no warning of the CA key it sits beside
     _clear_for_export(o, d, force)
     _private_dir(o)
     own = Credentials(ident.cert.read_bytes(), ident.key.read_bytes())

@@ -157,10 +157,17 @@ def _warn_ca_key(keys_dir: Path) -> None:
 
 
 def load_identity(keys_dir: str | Path, name: str, fleet: str | None = None) -> Identity:
+    """The identity `name` of `keys_dir` as a node loads it: checked (`read_identity`), warned of a CA key beside it."""
+    identity = read_identity(keys_dir, name, fleet)
+    _warn_ca_key(Path(keys_dir))
+    return identity
+
+
+def read_identity(keys_dir: str | Path, name: str, fleet: str | None = None) -> Identity:
     """The identity `name` of `keys_dir`, checked (see `check_identity`); KeysError naming what is wrong.
 
     `fleet`, if given, must be the roster's fleet: one fleet's keys never serve another. The key
-    file must be its owner's alone (mode 0600); a CA key in the folder is warned of, once.
+    file must be its owner's alone (mode 0600).
     """
     d = Path(keys_dir)
     if not d.is_dir():
@@ -175,7 +182,6 @@ def load_identity(keys_dir: str | Path, name: str, fleet: str | None = None) -> 
         )
     ca, cert, key = d / CA_CERT, d / f"{name}.pem", d / f"{name}.key"
     check_identity(ca, cert, key, name)
-    _warn_ca_key(d)
     return Identity(name, role, ca.resolve(), cert.resolve(), key.resolve(), roster)
 
 
