@@ -44,7 +44,7 @@ def keys_verb(sub: Any, common: argparse.ArgumentParser) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     ks = p.add_subparsers(dest="action", metavar="ACTION", required=True)
-    k = ks.add_parser("init", help="a CA (kept apart) and identities for the agents, operator and observer")
+    k = ks.add_parser("init", help="a CA (its key apart) and identities: the agents, operator, observer (--router)")
     k.add_argument("dir", help="keys directory to create (mode 0700, private keys 0600)")
     k.add_argument("--fleet", default=os.environ.get("SWARM_FLEET", "demo"), help="fleet name (env SWARM_FLEET)")
     k.add_argument("--agents", required=True, help="agent ids, comma-separated, e.g. a1,a2,a3")

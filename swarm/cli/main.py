@@ -206,7 +206,8 @@ def secure_option(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--secure",
         action="store_true",
-        help="make a throwaway CA in the output directory and fly the fleet over mutual TLS with access control",
+        help="make a throwaway CA in OUT/keys and fly the fleet over mutual TLS with access control (a later run "
+        "replaces only a folder an earlier --secure made)",
     )
 
 
