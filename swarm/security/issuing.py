@@ -77,6 +77,8 @@ def init_keys(
     if router is not None:
         members += (Member(check_name(router, "router name"), "router"),)
     roster = Roster(check_name(fleet, "fleet"), members, tuple(hosts))  # validates before anything is written
+    if ca_home.resolve() == d.resolve():
+        raise KeysError(f"--ca-dir {ca_home} is the keys directory itself: the CA's key is kept apart from identities")
     if (d / ROSTER_FILE).exists() or ca_keys_in(d) or (ca_home / CA_KEY).exists():
         raise KeysError(f"{d} already holds a fleet's keys: use `swarm keys add` or another directory")
     _private_dir(d)

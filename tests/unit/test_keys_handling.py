@@ -90,6 +90,9 @@ def test_a_ca_dir_elsewhere_holds_the_key_and_add_needs_it(tmp_path: Path) -> No
         add_identity(d, "a2", "agent")
     add_identity(d, "a2", "agent", ca_dir=ca)
     assert load_identity(d, "a2").role == "agent"
+    with pytest.raises(KeysError, match="is the keys directory itself"):
+        init_keys(tmp_path / "same", "f", ["a1"], ca_dir=tmp_path / "same")  # that is the earlier layout again
+    assert not (tmp_path / "same").exists()
 
 
 def test_add_refuses_another_fleets_ca_key_and_a_ca_key_others_can_read(keys: Path, tmp_path: Path) -> None:
