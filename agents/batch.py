@@ -36,6 +36,7 @@ from swarm.pso.params import default_radius_m
 from swarm.wire import keys
 from swarm.wire.messages import (
     BadMessage,
+    EstopCmd,
     LandCmd,
     PushCmd,
     StateMsg,
@@ -81,6 +82,7 @@ def _config_row(cfg: AgentConfig) -> list[float]:
     row[tk.C_GUARD], row[tk.C_KEEP_APART], row[tk.C_WARM] = float(p.guard), float(p.keep_apart), float(p.warm_start)
     row[tk.C_NP], row[tk.C_NI], row[tk.C_NPOL] = p.n_particles, p.n_iters, p.n_polish
     row[tk.C_ROUTE] = cfg.route_clear_m
+    row[tk.C_ESTOP] = cfg.estop_descent_mps
     return row
 
 
@@ -356,11 +358,13 @@ class CoreBatch(BatchStates):
             self.memory[i].fleet_command(key, payload, cmd.cmd_id, now_s)
         self.apply_command(i, cmd)
 
-    def apply_command(self, i: int, cmd: TargetCmd | PushCmd | TakeoffCmd | LandCmd) -> None:
+    def apply_command(self, i: int, cmd: TargetCmd | PushCmd | TakeoffCmd | LandCmd | EstopCmd) -> None:
         """What a validated command does to agent i."""
         fs = self.fs[i]
         mode = self.ist[i, tk.I_MODE]
-        if isinstance(cmd, TargetCmd):
+        if isinstance(cmd, EstopCmd):
+            self.estop(i)
+        elif isinstance(cmd, TargetCmd):
             if cmd.z_m is not None:
                 fs[tk.F_ALT] = cmd.z_m  # the z ramp of the tick moves the reference there
             n_agents = self.fleet_size(i)
@@ -373,16 +377,33 @@ class CoreBatch(BatchStates):
             fs[tk.F_LAST_PLAN] = -math.inf
         elif isinstance(cmd, TakeoffCmd):
             fs[tk.F_ALT] = cmd.z_m
+            self.ist[i, tk.I_ESTOP] = 0  # the one way out of an emergency stop
             if mode in (tk.M_LANDED, tk.M_LANDING):
                 self.start_takeoff(i, cmd.z_m)
         elif isinstance(cmd, LandCmd) and mode != tk.M_LANDED:
-            self.ist[i, tk.I_MODE] = tk.M_LANDING
-            pos = self.vehicles[i].pos_w
-            fs[tk.F_HOVER], fs[tk.F_HOVER + 1] = float(pos[0]), float(pos[1])
-            fs[tk.F_REF : tk.F_REF + 2] = fs[tk.F_HOVER : tk.F_HOVER + 2]
+            self.land_here(i)
+
+    def land_here(self, i: int) -> None:
+        """Agent i descends where its vehicle is (its horizontal reference held there)."""
+        fs = self.fs[i]
+        self.ist[i, tk.I_MODE] = tk.M_LANDING
+        pos = self.vehicles[i].pos_w
+        fs[tk.F_HOVER], fs[tk.F_HOVER + 1] = float(pos[0]), float(pos[1])
+        fs[tk.F_REF : tk.F_REF + 2] = fs[tk.F_HOVER : tk.F_HOVER + 2]
+
+    def estop(self, i: int) -> None:
+        """Emergency stop of agent i: no more plans, descend at once at `estop_descent_mps`, motors off on the ground.
+
+        It stays down, whatever target comes, until a takeoff command; its health says "estop".
+        """
+        self.ist[i, tk.I_ESTOP] = 1
+        if self.ist[i, tk.I_MODE] != tk.M_LANDED:
+            self.land_here(i)
 
     def start_takeoff(self, i: int, z_m: float) -> None:
-        """Agent i takes off to `z_m` from where its vehicle is."""
+        """Agent i takes off to `z_m` from where its vehicle is (not under an emergency stop)."""
+        if self.ist[i, tk.I_ESTOP] == 1:
+            return
         fs = self.fs[i]
         self.ist[i, tk.I_MODE] = tk.M_TAKEOFF
         fs[tk.F_ALT] = z_m

@@ -98,6 +98,9 @@ class AgentConfig(BaseModel):
         description="a route to the goal keeps this far from every obstacle's surface [m]; 0: no route (the paper's "
         "planner alone, which a wall met face-on traps)",
     )
+    estop_descent_mps: float = Field(
+        1.5, gt=0, le=5, allow_inf_nan=False, description="descent rate after an emergency stop [m/s]"
+    )
     takeoff_z_m: float = Field(1.0, gt=0, le=100, description="altitude after takeoff [m]")
     auto_takeoff: bool = Field(True, description="take off at start (else wait for a takeoff command)")
     climb_rate_mps: float = Field(0.8, gt=0, le=5, description="vertical speed of the z reference")

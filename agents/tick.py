@@ -98,7 +98,8 @@ I_PLANNED = 9  # out: 1 if the agent planned at its last tick (P_DUE: it is to p
 P_DUE = 2
 I_NNB = 10  # how many neighbours it planned with (their peer indices in `nbrs`)
 I_SIM = 11  # 1: the batch steps its simulated vehicle; 0: the vehicle is outside (its state is written in)
-NI = 12
+I_ESTOP = 12  # 1: an emergency stop is in force (descend at C_ESTOP, stay down until a takeoff)
+NI = 13
 # cf: (N, NC) float64, from AgentConfig and PlannerParams
 C_STALE, C_KEEP, C_LOST, C_PEER_SPEED, C_PEER_ACCEL = 0, 1, 2, 3, 4
 C_SLOW_UNC, C_HOLD_UNC, C_HEAR, C_CLIMB = 5, 6, 7, 8
@@ -116,7 +117,8 @@ C_C, C_RANGE, C_TAU, C_DOBS, C_DDIJ, C_CLEAR, C_MARGIN, C_OBS_GUARD, C_HMAX, C_G
 )
 C_GUARD, C_KEEP_APART, C_WARM, C_NP, C_NI, C_NPOL = 19, 20, 21, 22, 23, 24
 C_ROUTE = 25  # the route's clearance (0: no route)
-NC = 26
+C_ESTOP = 26  # the emergency stop's descent rate (m/s)
+NC = 27
 E_REF = 1  # tick_agent's error: the reference is not finite (the vehicle cannot step)
 
 
@@ -443,7 +445,7 @@ def tick_agent(
         climb = w < 0
     if climb:
         goal = 0.0 if mode == M_LANDING or mode == M_LANDED else fs[i, F_ALT]
-        step = cf[i, C_CLIMB] * dt_s
+        step = (cf[i, C_ESTOP] if ist[i, I_ESTOP] == 1 else cf[i, C_CLIMB]) * dt_s
         z = fs[i, F_ZREF]
         fs[i, F_ZREF] = min(goal, z + step) if goal > z else max(goal, z - step)
     fs[i, F_REF + 2] = fs[i, F_ZREF]

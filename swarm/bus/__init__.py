@@ -9,6 +9,7 @@ The seam's names are importable from here (`from swarm.bus import Transport, Sam
 
 from swarm.bus.seam import (
     CONTROL_QOS,
+    ESTOP_QOS,
     STATE_QOS,
     Entity,
     Inbox,
@@ -23,6 +24,7 @@ from swarm.bus.seam import (
 
 __all__ = [
     "CONTROL_QOS",
+    "ESTOP_QOS",
     "STATE_QOS",
     "Entity",
     "Inbox",

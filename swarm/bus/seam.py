@@ -35,7 +35,8 @@ class QoS:
 
     Attributes:
         block: wait for room when congested (commands) instead of dropping (states).
-        priority: ``"data_high"`` (states) or ``"interactive_high"`` (commands, obstacles).
+        priority: ``"data_high"`` (states), ``"interactive_high"`` (commands, obstacles) or
+            ``"real_time"`` (the emergency stop).
         express: send at once instead of batching with other messages.
     """
 
@@ -46,6 +47,7 @@ class QoS:
 
 STATE_QOS = QoS(block=False, priority="data_high", express=True)
 CONTROL_QOS = QoS(block=True, priority="interactive_high")
+ESTOP_QOS = QoS(block=True, priority="real_time", express=True)  # the emergency stop overtakes everything
 
 
 class Entity(Protocol):

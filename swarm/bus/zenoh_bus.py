@@ -16,7 +16,11 @@ from zenoh import handlers
 from swarm.bus import OnSample, PendingGet, QoS, Sample
 from swarm.bus.zenoh_config import replies
 
-_PRIORITY = {"data_high": zenoh.Priority.DATA_HIGH, "interactive_high": zenoh.Priority.INTERACTIVE_HIGH}
+_PRIORITY = {
+    "data_high": zenoh.Priority.DATA_HIGH,
+    "interactive_high": zenoh.Priority.INTERACTIVE_HIGH,
+    "real_time": zenoh.Priority.REAL_TIME,
+}
 _DELETE = zenoh.SampleKind.DELETE
 T = TypeVar("T")
 

@@ -191,6 +191,14 @@ def cmd_land(args: argparse.Namespace) -> int:
     return _report(res, "land", args.json, waited=args.wait > 0)
 
 
+def cmd_estop(args: argparse.Namespace) -> int:
+    """`swarm estop [ID]`: emergency stop, and wait for acceptance."""
+    checked(args, "agent")
+    with open_fleet(args) as fleet:
+        res = fleet.estop(agent=args.agent, wait_s=args.wait)
+    return _report(res, "estop", args.json, waited=args.wait > 0)
+
+
 def cmd_obstacle(args: argparse.Namespace) -> int:
     """`swarm obstacle add|rm|list`: put, delete or list the world's obstacles."""
     from swarm.wire.keys import check_name

@@ -21,7 +21,7 @@ from typing import Any
 
 import zenoh
 
-from swarm.bus import CONTROL_QOS, Entity, Sample, Transport
+from swarm.bus import CONTROL_QOS, ESTOP_QOS, Entity, Sample, Transport
 from swarm.bus.zenoh_bus import ZenohTransport
 from swarm.bus.zenoh_config import open_client_session
 from swarm.wire import keys
@@ -30,6 +30,7 @@ from swarm.wire.messages import (
     OBSTACLE_ENCODING,
     BadMessage,
     CircleObstacleMsg,
+    EstopCmd,
     LandCmd,
     PushCmd,
     SegmentObstacleMsg,
@@ -235,7 +236,7 @@ class Fleet:
     # -- commands ----------------------------------------------------------------------------------
     def _send(self, verb: str, cmd: Any, agent: str | None) -> None:
         key = keys.agent_cmd_key(self.fleet, agent, verb) if agent else keys.fleet_cmd_key(self.fleet, verb)
-        self.bus.put(key, encode(cmd), CMD_ENCODING, CONTROL_QOS)
+        self.bus.put(key, encode(cmd), CMD_ENCODING, ESTOP_QOS if verb == "estop" else CONTROL_QOS)
 
     def _command(self, verb: str, cmd: Any, agent: str | None, wait_s: float) -> CommandResult:
         expected = [agent] if agent else self.members()
@@ -305,6 +306,13 @@ class Fleet:
     def land(self, agent: str | None = None, wait_s: float = 3.0) -> CommandResult:
         """Land (the fleet, or one agent); blocks up to `wait_s` for acceptance."""
         return self._command("land", LandCmd(cmd_id=self.new_cmd_id()), agent, wait_s)
+
+    def estop(self, agent: str | None = None, wait_s: float = 3.0) -> CommandResult:
+        """Emergency stop (the fleet, or one agent): each descends at once and stays down until `takeoff`.
+
+        Sent on its own key at Zenoh's real-time priority, express; blocks up to `wait_s` for acceptance.
+        """
+        return self._command("estop", EstopCmd(cmd_id=self.new_cmd_id()), agent, wait_s)
 
     def put_raw(self, key: str, payload: bytes | None) -> None:
         """Put an already encoded command or obstacle on `key` (None: delete), with the contract's QoS.

@@ -30,7 +30,7 @@ from swarm.recording.topics import (
     unpack_batch,
     unpack_envelope,
 )
-from swarm.scenario.events import LandRecord, PushRecord, TargetRecord, parse_record
+from swarm.scenario.events import EstopRecord, LandRecord, PushRecord, TargetRecord, parse_record
 from swarm.scoring.runlog import RunLog
 from swarm.wire import keys
 from swarm.wire.messages import BadMessage, decode_command, decode_obstacle, decode_state
@@ -272,7 +272,7 @@ def to_runlog(rf: RecordingFile) -> tuple[RunLog, dict[str, Any]]:
 
 
 def _add_command_event(rec: RunLog, t_s: float, key: str, payload: bytes) -> None:
-    """A command seen on the wire as the event the metrics and plots read (target, push, land)."""
+    """A command seen on the wire as the event the metrics and plots read (target, push, land, estop)."""
     _fleet, agent, verb = keys.parse_cmd_key(key)
     cmd = decode_command(verb, payload)
     if verb == "target":
@@ -282,6 +282,8 @@ def _add_command_event(rec: RunLog, t_s: float, key: str, payload: bytes) -> Non
         rec.add_record(PushRecord(t_s=t_s, agent=agent, dpos_m=cmd.dpos_m or zero, dvel_mps=cmd.dvel_mps or zero))
     elif verb == "land":
         rec.add_record(LandRecord(t_s=t_s, agent=agent))
+    elif verb == "estop":
+        rec.add_record(EstopRecord(t_s=t_s, agent=agent))
 
 
 # Old names, still importing (docs/contract.md, "Python API"): a run in memory is a RunLog, and a

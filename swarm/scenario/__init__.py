@@ -11,6 +11,7 @@ The names of `spec` are importable from here (`from swarm.scenario import Scenar
 from swarm.scenario.spec import (
     AgentSpec,
     AgentsSpec,
+    EstopEvent,
     Event,
     Formation,
     FormationEvent,
@@ -35,6 +36,7 @@ __all__ = [
     "Event",
     "Formation",
     "FormationEvent",
+    "EstopEvent",
     "LandEvent",
     "NetworkSpec",
     "ObstacleEvent",

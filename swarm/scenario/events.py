@@ -22,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError,
 from swarm.scenario.placement import FormationShape, Num
 from swarm.wire import keys
 from swarm.wire.keys import check_name
-from swarm.wire.messages import CircleObstacleMsg, LandCmd, PushCmd, SegmentObstacleMsg, TargetCmd, encode
+from swarm.wire.messages import CircleObstacleMsg, EstopCmd, LandCmd, PushCmd, SegmentObstacleMsg, TargetCmd, encode
 
 if TYPE_CHECKING:
     from swarm.scenario import Scenario
@@ -89,6 +89,13 @@ class LandRecord(RecordedEvent):
     agent: str | None = None
 
 
+class EstopRecord(RecordedEvent):
+    """An emergency stop of the fleet (`agent` None) or of one agent."""
+
+    kind: Literal["estop"] = "estop"
+    agent: str | None = None
+
+
 class FormationRecord(RecordedEvent):
     """A formation as flown: its shape, centre (m), site spacing (m) and each agent's site (m)."""
 
@@ -100,7 +107,8 @@ class FormationRecord(RecordedEvent):
 
 
 EventRecord = Annotated[
-    TargetRecord | PushRecord | ObstacleRecord | LandRecord | FormationRecord, Field(discriminator="kind")
+    TargetRecord | PushRecord | ObstacleRecord | LandRecord | EstopRecord | FormationRecord,
+    Field(discriminator="kind"),
 ]
 _RECORD: TypeAdapter[EventRecord] = TypeAdapter(EventRecord)
 
@@ -253,7 +261,24 @@ class FormationEvent(ScenarioEvent):
         return FormationRecord(t_s=t_s, shape=f.shape, centre_m=centre, pitch_m=f.pitch_m, sites=sites)
 
 
-Event = Annotated[TargetEvent | PushEvent | ObstacleEvent | LandEvent | FormationEvent, Field(discriminator="kind")]
+class EstopEvent(ScenarioEvent):
+    """At `t_s` (s), an emergency stop of the fleet, or of `agent` alone (`swarm estop`)."""
+
+    kind: Literal["estop"]
+    agent: str | None = None
+
+    def messages(self, cmd_id: str, fleet: str, scn: Scenario | None, seed: int | None) -> list[Put]:
+        """One estop command, to the fleet or to `agent`."""
+        return [(_cmd_key(fleet, self.agent, "estop"), encode(EstopCmd(cmd_id=cmd_id)))]
+
+    def record(self, t_s: float, scn: Scenario | None, seed: int | None) -> EventRecord:
+        """An `EstopRecord`."""
+        return EstopRecord(t_s=t_s, agent=self.agent)
+
+
+Event = Annotated[
+    TargetEvent | PushEvent | ObstacleEvent | LandEvent | EstopEvent | FormationEvent, Field(discriminator="kind")
+]
 
 
 def event_messages(

@@ -50,6 +50,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from swarm.pso.params import PlannerParams
 from swarm.scenario.events import (
+    EstopEvent,
     Event,
     FormationEvent,
     LandEvent,
@@ -75,6 +76,7 @@ __all__ = [
     "Event",
     "Formation",
     "FormationEvent",
+    "EstopEvent",
     "LandEvent",
     "NetworkSpec",
     "ObstacleEvent",

@@ -12,7 +12,7 @@ import re
 
 NAME_RE = re.compile(r"[a-z0-9][a-z0-9_-]{0,31}")
 ROOT = "swarm"
-VERBS = ("target", "push", "takeoff", "land")
+VERBS = ("target", "push", "takeoff", "land", "estop")
 
 
 class InvalidNameError(ValueError):

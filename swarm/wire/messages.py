@@ -48,6 +48,8 @@ Mode = Literal["landed", "takeoff", "flying", "landing"]
 # (within 0.1 m of it), "blocked" (no progress for a while; it keeps trying) or "unreachable" (the target
 # is inside an obstacle or taken by a landed agent; it holds its position until that changes).
 GoalStatus = Literal["none", "going", "arrived", "blocked", "unreachable"]
+# The failsafe in force (HealthMsg.failsafe): "estop", an emergency stop (`swarm estop`).
+Failsafe = Literal["estop"]
 
 # strict: no "1" -> 1 coercion; a field this version does not know is a newer sender's, and ignored
 _STRICT = ConfigDict(frozen=True, extra="ignore", strict=True)
@@ -63,6 +65,9 @@ class HealthMsg(BaseModel):
     a second); `impaired`: the receive path emulates a bad network (`swarm agent --impair`); `pace`:
     control periods per wake-up of the loop (1; more while the host cannot keep up and the agent
     slowed its loop and its states, ``agents.live.loop.Pace``). `pace` is on the wire only when above 1.
+    `failsafe` (since 0.3.0, on the wire only when set): the failsafe in force, "estop" after an
+    emergency stop (the agent descends at once and stays down until a takeoff); receivers that do
+    not know it ignore it, and see the mode it flies in ("landing", then "landed").
     """
 
     model_config = _STRICT
@@ -73,18 +78,22 @@ class HealthMsg(BaseModel):
     lateness_ms: Annotated[FiniteFloat, Field(ge=0.0)] = 0.0
     impaired: bool = False
     pace: Annotated[int, Field(ge=1, le=500)] = 1
+    failsafe: Failsafe | None = None
 
     @model_serializer(mode="wrap")
-    def _drop_default_pace(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+    def _drop_defaults(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
         out: dict[str, Any] = handler(self)
         if out.get("pace") == 1:
             del out["pace"]
+        if out.get("failsafe", 0) is None:
+            del out["failsafe"]
         return out
 
     @property
     def ok(self) -> bool:
-        """Nothing late, lost or slowed, and the loop on time (within one 50 Hz period)."""
-        return not (self.late or self.lost or self.speed < 1.0 or self.lateness_ms > 20.0 or self.impaired)
+        """Nothing late, lost or slowed, the loop on time (within one 50 Hz period), and no failsafe in force."""
+        bad = self.late or self.lost or self.speed < 1.0 or self.lateness_ms > 20.0 or self.impaired
+        return not (bad or self.failsafe is not None)
 
     def summary(self) -> str:
         """A short text for tables and logs: "ok", or what is wrong."""
@@ -93,7 +102,7 @@ class HealthMsg(BaseModel):
         parts = [f"{self.late} late" if self.late else "", f"{self.lost} lost" if self.lost else ""]
         parts += [f"speed {self.speed:.2f}" if self.speed < 1.0 else "", "impaired" if self.impaired else ""]
         parts += [f"loop +{self.lateness_ms:.0f} ms" if self.lateness_ms > 20.0 else ""]
-        parts += [f"paced 1/{self.pace}" if self.pace > 1 else ""]
+        parts += [f"paced 1/{self.pace}" if self.pace > 1 else "", self.failsafe or ""]
         return ", ".join(p for p in parts if p)
 
 
@@ -154,6 +163,18 @@ class TakeoffCmd(BaseModel):
 
 class LandCmd(BaseModel):
     """Land where the agent is."""
+
+    model_config = _STRICT
+    v: Literal[1] = 1
+    cmd_id: CmdId
+
+
+class EstopCmd(BaseModel):
+    """Emergency stop: descend at once where the agent is, motors off on the ground, until a takeoff.
+
+    It overtakes every other command (its own key, ``cmd/estop``, sent at Zenoh's real-time priority
+    and express) and is never refused as stale: only a repeated `cmd_id` is ignored.
+    """
 
     model_config = _STRICT
     v: Literal[1] = 1
@@ -236,7 +257,7 @@ def _plain(x: Any) -> Any:
     return x
 
 
-Command = TargetCmd | PushCmd | TakeoffCmd | LandCmd
+Command = TargetCmd | PushCmd | TakeoffCmd | LandCmd | EstopCmd
 ObstacleMsg = Annotated[CircleObstacleMsg | SegmentObstacleMsg, Field(discriminator="kind")]
 
 COMMANDS: dict[str, type[BaseModel]] = {
@@ -244,6 +265,7 @@ COMMANDS: dict[str, type[BaseModel]] = {
     "push": PushCmd,
     "takeoff": TakeoffCmd,
     "land": LandCmd,
+    "estop": EstopCmd,
 }
 _STATE = TypeAdapter(StateMsg)
 _OBSTACLE: TypeAdapter[CircleObstacleMsg | SegmentObstacleMsg] = TypeAdapter(ObstacleMsg)

@@ -41,6 +41,7 @@ ONE_OF_EACH = [
     {"t_s": 4.0, "kind": "obstacle", "oid": "post", "shape": "remove"},
     {"t_s": 5.0, "kind": "land", "agent": "a0"},
     {"t_s": 6.0, "kind": "land"},
+    {"t_s": 7.0, "kind": "estop", "agent": "a1"},
 ]
 
 
@@ -105,7 +106,9 @@ def test_each_event_goes_on_the_wire_as_the_commands_it_names(scn: Scenario) -> 
     assert by_key[8][1:] == (keys.obstacle_key("evf", "post"), None)  # a removal is a delete
     assert by_key[9][1] == keys.agent_cmd_key("evf", "a0", "land")
     assert by_key[10][1] == keys.fleet_cmd_key("evf", "land")
-    assert [t for t, *_x in by_key] == [0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 3.0, 3.0, 4.0, 5.0, 6.0]
+    assert by_key[11][1] == keys.agent_cmd_key("evf", "a1", "estop")
+    assert decode_command("estop", by_key[11][2]).cmd_id == "ev-9"
+    assert [t for t, *_x in by_key] == [0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 3.0, 3.0, 4.0, 5.0, 6.0, 7.0]
 
 
 def test_each_event_is_recorded_once_typed_and_round_trips_through_json(scn: Scenario) -> None:
@@ -131,6 +134,7 @@ def test_recorded_events_keep_the_json_shape_of_the_events_channel(scn: Scenario
         "push": ["agent", "dpos_m", "dvel_mps", "kind", "t_s"],
         "formation": ["centre_m", "kind", "pitch_m", "shape", "sites", "t_s"],
         "land": ["agent", "kind", "t_s"],
+        "estop": ["agent", "kind", "t_s"],
     }
     (form,) = [ev for ev in rec.events if isinstance(ev, FormationRecord)]
     assert form.to_json()["sites"] == {a: [x, y] for a, x, y in scn.formation(scn.events[5]).targets}
