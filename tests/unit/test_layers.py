@@ -25,6 +25,7 @@ PACKAGES = ("swarm", "agents", "sim")
 # part -> (its module prefixes, the parts it may import). Read bottom-up: each row builds on rows above it.
 PARTS: dict[str, tuple[set[str], set[str]]] = {
     "vehicle": ({"sim"}, set()),
+    "stand-in": ({"sim.mavlink"}, {"vehicle"}),
     "wire": ({"swarm.wire"}, set()),
     "planner": ({"swarm.pso"}, set()),
     "world": ({"swarm.world"}, {"wire", "planner"}),
@@ -50,7 +51,7 @@ PARTS: dict[str, tuple[set[str], set[str]]] = {
     "command line": (
         {"swarm.cli"},
         {"wire", "planner", "world", "bus", "security", "scenario", "scoring", "recording", "agent", "client", "run"}
-        | {"front"},
+        | {"stand-in", "front"},
     ),
     # the package's face: its public names (imported lazily), and the table of old module paths
     "old paths": ({"swarm._moved"}, set()),
