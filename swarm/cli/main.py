@@ -2,7 +2,7 @@
 
 Exit codes: 0 success, 1 the fleet (or run) did not do what was asked, with the reason; 2 bad usage.
 Logs go to stderr, data to stdout; `--json` prints machine-readable output; NO_COLOR is respected.
-The verbs live by what they act on (`run_cmds`, `agent_keys`, `fleet_cmds`, `record_cmds`).
+The verbs live by what they act on (`run_cmds`, `agent_keys`, `fleet_cmds`, `record_cmds`, `sitl_cmds`).
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from swarm.cli.fleet_cmds import (
 )
 from swarm.cli.record_cmds import cmd_plot, cmd_record, cmd_replay
 from swarm.cli.run_cmds import cmd_demo, cmd_launch, cmd_sim
+from swarm.cli.sitl_cmds import add_sitl_parser
 
 
 # -- parser ------------------------------------------------------------------------------------
@@ -56,6 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     _node_verbs(sub, common, conn)
     _fleet_verbs(sub, conn)
     _record_verbs(sub, common, conn)
+    add_sitl_parser(sub, common)
     return parser
 
 
