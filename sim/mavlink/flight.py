@@ -126,6 +126,8 @@ class Flight:
             return DENIED
         p = self.quad.pos_w
         self.hold_at = np.array([p[0], p[1], alt])
+        if self.autopilot == "ardupilot":
+            self.stream = gd.SetpointStream()  # GUIDED flies the targets that come from now on, after the climb
         self._enter(Phase.TAKEOFF)
         return ACCEPTED
 
@@ -184,7 +186,6 @@ class Flight:
         if self.phase is Phase.TAKEOFF and abs(pos[2] - self.hold_at[2]) < TAKEOFF_DONE_M:
             self.notice(SEVERITY_INFO, "Takeoff complete")
             self._enter(Phase.HOLD if self.autopilot == "px4" else Phase.OFFBOARD)
-            self.stream = gd.SetpointStream() if self.autopilot == "ardupilot" else self.stream
         if self.phase is Phase.OFFBOARD:
             return self._offboard_reference(now_s, pos, speed)
         if self.phase is Phase.RETURN:
