@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -141,3 +143,13 @@ def test_arming_is_refused_with_the_reason_when_not_ready() -> None:
     assert g.arm(0.0, True) == modes.TEMPORARILY_REJECTED
     g.params.find("SIM_NOT_READY").value = 0
     assert g.arm(0.0, True) == modes.ACCEPTED
+
+
+def test_without_pymavlink_the_stand_in_names_the_extra_to_install() -> None:
+    code = (
+        "import sys\nsys.modules['pymavlink'] = None  # as if it were not installed\n"
+        "from swarm.cli import main\nsys.exit(main(['sitl', '--port', '0']))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert "pip install 'zenoh-swarm[mavlink]'" in done.stderr
