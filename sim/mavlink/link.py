@@ -21,6 +21,7 @@ except ImportError as exc:  # an optional extra: say which
 
 LOOPBACK = "127.0.0.1"
 PEER_TTL_S = 10.0
+MAX_DATAGRAMS = 256  # read per call at most, so a flood cannot starve the step
 MAV_COMP_ID_AUTOPILOT1 = 1
 
 
@@ -77,13 +78,13 @@ class Link:
         return self.targets + recent
 
     def receive(self) -> list[Any]:
-        """Every message waiting on the socket (none if nothing is), remembering who sent it."""
+        """The messages waiting on the socket (up to MAX_DATAGRAMS datagrams), remembering who sent them."""
         out: list[Any] = []
-        while True:
+        for _ in range(MAX_DATAGRAMS):
             try:
                 data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
-                return out
+                break
             except OSError:  # e.g. ICMP port unreachable reported on a later read
                 continue
             if addr[0] != LOOPBACK:
@@ -92,6 +93,7 @@ class Link:
             for msg in self._parser.parse_buffer(data) or ():
                 if msg.get_type() != "BAD_DATA":
                     out.append(msg)
+        return out
 
     def close(self) -> None:
         """Close the socket."""

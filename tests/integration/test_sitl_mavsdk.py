@@ -24,6 +24,7 @@ import pytest
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.plugins.action import ActionError, ActionResult
 from mavsdk.plugins.offboard import OffboardError, OffboardResult, PositionNedYaw
@@ -167,6 +168,11 @@ def test_px4_flies_a_whole_mission_through_mavsdk(sitl: Any) -> None:
         assert pos.absolute_altitude_m == pytest.approx(HOME[2], abs=0.01) and abs(pos.relative_altitude_m) < 0.01
         battery = await g.tel.battery()
         assert battery.remaining_percent == pytest.approx(100.0, abs=1.0) and 12.0 < battery.voltage_v < 12.7
+        param = ParamAsync(g.system)
+        assert await param.get_param_float("COM_OF_LOSS_T") == pytest.approx(1.0)
+        await param.set_param_float("MPC_LAND_SPEED", 1.5)  # a quicker landing, through PARAM_SET
+        assert await param.get_param_float("MPC_LAND_SPEED") == pytest.approx(1.5)
+        assert await param.get_param_int("COM_OBL_RC_ACT") == 5  # an integer, bytewise as PX4 sends it
         await arm_and_take_off(g)
         await g.off.set_position_ned(PositionNedYaw(5.0, -3.0, -4.0, 0.0))  # MAVSDK streams it at 20 Hz
         await asyncio.sleep(1.2)  # PX4's rule: the stream must have run for over a second
