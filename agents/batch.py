@@ -23,6 +23,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from agents import tick as tk
+from agents.batch_fence import BatchFence
 from agents.batch_states import BatchStates
 from agents.config import AgentConfig
 from agents.handover import MissionMemory
@@ -39,12 +40,14 @@ from swarm.wire.messages import (
     EstopCmd,
     LandCmd,
     PushCmd,
+    Refusal,
     StateMsg,
     TakeoffCmd,
     TargetCmd,
     decode_command,
     decode_obstacle,
 )
+from swarm.world.fence import Fence
 from swarm.world.neighbourhood import (
     AHEAD,
     FULL,
@@ -86,7 +89,7 @@ def _config_row(cfg: AgentConfig) -> list[float]:
     return row
 
 
-class CoreBatch(BatchStates):
+class CoreBatch(BatchStates, BatchFence):
     """N agents' cores: their state in arrays, their tick in one compiled call."""
 
     def __init__(
@@ -137,6 +140,8 @@ class CoreBatch(BatchStates):
         self.gains = (sim[0]._g if sim else Quadrotor()._g).copy()
         # per agent, in Python: what is rare
         self.cmd_id: list[str | None] = [None] * n
+        self.refusal: list[Refusal | None] = [None] * n  # the last command each refused, and why
+        self.fence = Fence()  # the geofence in force for every agent of the batch (agents.batch_fence)
         self.seen: list[deque[str]] = [deque(maxlen=SEEN_CMDS) for _ in cfgs]
         self.members: list[set[str] | None] = [set() for _ in cfgs]  # None: everyone of `everyone` but itself
         self.everyone: frozenset[str] = frozenset()
@@ -353,9 +358,13 @@ class CoreBatch(BatchStates):
         if cmd.cmd_id in self.seen[i]:
             return
         self.seen[i].append(cmd.cmd_id)
-        self.cmd_id[i] = cmd.cmd_id
         if agent is None and not isinstance(cmd, PushCmd):  # served to late joiners (docs/network.md)
             self.memory[i].fleet_command(key, payload, cmd.cmd_id, now_s)
+        why = self.refuses(i, cmd)
+        if why is not None:  # not taken: its cmd_id never shows as accepted, the refusal says why
+            self.refuse(i, cmd.cmd_id, why)
+            return
+        self.cmd_id[i] = cmd.cmd_id
         self.apply_command(i, cmd)
 
     def apply_command(self, i: int, cmd: TargetCmd | PushCmd | TakeoffCmd | LandCmd | EstopCmd) -> None:
@@ -373,6 +382,7 @@ class CoreBatch(BatchStates):
             fs[tk.F_BEST_M] = math.inf  # progress towards the new target is measured afresh
             fs[tk.F_LAST_PLAN] = -math.inf  # plan at the next tick
         elif isinstance(cmd, PushCmd):
+            cmd = self.push_inside(i, cmd)  # a push that would carry it out of the fence ends at its margin
             self.vehicles[i].push(cmd.dpos_m or (0.0, 0.0, 0.0), cmd.dvel_mps or (0.0, 0.0, 0.0))
             fs[tk.F_LAST_PLAN] = -math.inf
         elif isinstance(cmd, TakeoffCmd):
@@ -445,12 +455,12 @@ class CoreBatch(BatchStates):
             # the vehicles and modes of all, then the plans due, so that the plans are timed on their own
             kernel(rows, now_s, dt, n_steps, self.xs, self.yaw, self.u, self.fs, self.ist, self.rng, self.pp,
                    self.cf, self.nbrs, t.count, t.peer, t.tf, t.seq, t.flags, t.gone, t.n_gone, obs, n_obs,
-                   self.qp, self.gains, self.sim_dt_s, self.err, False)  # fmt: skip
+                   self.fence.rows, self.qp, self.gains, self.sim_dt_s, self.err, False)  # fmt: skip
             t0 = time.perf_counter()
             if (self.ist[rows, tk.I_PLANNED] == tk.P_DUE).any():
                 plan = tk.plan_due if parallel else tk.plan_due_each
                 plan(rows, now_s, self.fs, self.ist, self.rng, self.pp, self.cf, self.nbrs, t.count, t.peer, t.tf,
-                     t.seq, t.flags, t.gone, t.n_gone, obs, n_obs)  # fmt: skip
+                     t.seq, t.flags, t.gone, t.n_gone, obs, n_obs, self.fence.rows)  # fmt: skip
             elapsed_us = (time.perf_counter() - t0) * 1e6
         self._after_tick(rows, now_s, dt, elapsed_us)
 
@@ -461,7 +471,7 @@ class CoreBatch(BatchStates):
         obs, n_obs = self.obstacles.arrays()
         with self.lock:
             tk.plan_agent(i, now_s, self.fs, self.ist, self.rng, self.pp, self.cf, self.nbrs, t.count, t.peer, t.tf,
-                          t.seq, t.flags, t.gone, t.n_gone, obs, n_obs)  # fmt: skip
+                          t.seq, t.flags, t.gone, t.n_gone, obs, n_obs, self.fence.rows)  # fmt: skip
 
     def _after_tick(self, rows: np.ndarray, now_s: float, dt: float, elapsed_us: float) -> None:
         ist = self.ist

@@ -15,7 +15,7 @@ import numpy as np
 
 from agents import tick as tk
 from agents.rules import GOAL_NAMES
-from swarm.wire.messages import HealthMsg, StateMsg
+from swarm.wire.messages import HealthMsg, Refusal, StateMsg
 
 if TYPE_CHECKING:
     from swarm.world.neighbourhood import Tables
@@ -32,6 +32,7 @@ class BatchStates:
     nbrs: np.ndarray
     seq: np.ndarray
     cmd_id: list[str | None]
+    refusal: list[Refusal | None]
     rejected: list[int]
     deadline_misses: list[int]
     impaired: list[bool]
@@ -117,6 +118,7 @@ class BatchStates:
             deadline_misses=v.deadline_misses[i],
             goal_status=GOAL_NAMES[ist[tk.I_GOAL]],
             health=self.health_msg(i, at),
+            refusal=self.refusal[i],
         )
 
 

@@ -168,6 +168,10 @@ class AgentCore:
         """An obstacle put (payload) or delete (None) on ``swarm/<fleet>/obstacle/<oid>``."""
         self.batch.handle_obstacle(key, payload, now_s, (self.row,))
 
+    def handle_fence(self, key: str, payload: bytes | None, now_s: float) -> None:
+        """A fence put (payload) or delete (None: no fence) on ``swarm/<fleet>/fence``."""
+        self.batch.handle_fence(key, payload, now_s, (self.row,))
+
     # -- what the loop reports ----------------------------------------------------------------------
     def late_period(self, lateness_s: float) -> None:
         """The loop woke `lateness_s` late: a deadline miss, and the lateness the health shows."""

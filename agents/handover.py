@@ -20,6 +20,7 @@ from swarm.bus import Query, Sample, Transport
 from swarm.wire import keys
 from swarm.wire.messages import (
     CMD_ENCODING,
+    FENCE_ENCODING,
     OBSTACLE_ENCODING,
     STATE_ENCODING,
     STATS_ENCODING,
@@ -110,13 +111,15 @@ def fetch_before_join(
     on_state: Callable[[Sample], None],
     now: Callable[[], float],
 ) -> None:
-    """Fetch the obstacle map, the members, the states on `state_selectors`, then take over a mission.
+    """Fetch the obstacle map, the fence, the members, the states on `state_selectors`, then take over a mission.
 
     `on_state` takes each state reply as the subscription would; `now()` is the agent's clock (s).
     """
     fleet = cfg.fleet
     for r in t.get(keys.obstacle_selector(fleet), timeout_s=GET_TIMEOUT_S).wait():
         core.handle_obstacle(r.key, r.payload, now())
+    for r in t.get(keys.fence_key(fleet), timeout_s=GET_TIMEOUT_S).wait():
+        core.handle_fence(r.key, r.payload, now())
     for r in t.liveliness_get(keys.alive_selector(fleet), timeout_s=GET_TIMEOUT_S).wait():
         core.peer_joined(keys.last_chunk(r.key))
     mission = t.get(keys.mission_key(fleet, cfg.id), timeout_s=GET_TIMEOUT_S)
@@ -181,6 +184,9 @@ def answer(
             if keys.intersects(q.key, k):
                 out.append((k, encode(obs), OBSTACLE_ENCODING))
         return out
+    if kind == "fence":  # the fence in force, for a late joiner
+        fence = core.batch.fence.msg
+        return [] if fence is None else [(keys.fence_key(fleet), encode(fence), FENCE_ENCODING)]
     if kind == "fleet_cmd":  # the fleet command in force, for a late joiner
         last = core.memory.fleet_cmd
         return [(last[0], last[1], CMD_ENCODING)] if last is not None and keys.intersects(q.key, last[0]) else []

@@ -156,7 +156,7 @@ class _Lockstep:
         self.last: tuple[float, np.ndarray, BatchSnapshot] | None = None
 
     def events(self, k: int, now: float) -> None:
-        """The scenario's commands and obstacles due by tick k, as an operator's puts."""
+        """The scenario's commands, obstacles and fences due by tick k, as an operator's puts."""
         b = self.batch
         while self.pending and self.pending[0][0] <= k:
             _, key, payload, ev = self.pending.popleft()
@@ -165,6 +165,9 @@ class _Lockstep:
                 self.tap(now, key, payload)
             if keys.is_obstacle_key(key):
                 b.handle_obstacle(key, payload, now)
+                continue
+            if keys.is_fence_key(key):
+                b.handle_fence(key, payload, now)
                 continue
             _, agent, _ = keys.parse_cmd_key(key)  # an agent's own command reaches that agent only
             for i in range(len(self.cfgs)) if agent is None else [b.index[agent]]:

@@ -35,6 +35,9 @@ from agents.uncertainty import AIRBORNE_Z_M
 from sim.quadrotor import advance
 from swarm.pso import kernels as pk
 from swarm.world import route
+from swarm.world.fence import MARGIN_M as FENCE_MARGIN_M
+from swarm.world.fence import as_walls, clip_step, nearest_inside
+from swarm.world.fence import signed_distance as fence_distance
 from swarm.world.neighbourhood import (
     LANDED,
     T_GR,
@@ -179,6 +182,7 @@ def plan_agent(
     tngone: np.ndarray,
     obs: np.ndarray,
     n_obs: int,
+    fence: np.ndarray,
 ) -> None:
     """Algorithm 1's plan for agent i at its position of this tick (``AgentCore``'s docstring)."""
     x = fs[i, F_POS]
@@ -224,8 +228,14 @@ def plan_agent(
     has_target = fs[i, F_TGT] == fs[i, F_TGT]
     radius = fs[i, F_RADIUS]
     way = np.empty(3)  # where to head (the target, or the farthest point of the route seen) and the way to go
+    fenced = fence.shape[0] > 3
+    fd = fence_distance(fence, x, y) if fenced else np.inf
     if has_target:
-        route.next_waypoint(fs[i, F_ROUTE:F_WAY], obs, n_obs, x, y, fs[i, F_TGT], fs[i, F_TGT + 1],
+        walls, n_walls = obs, n_obs
+        if fenced and fd >= 0.0:  # a route inside the fence: its edges are walls to it
+            walls = as_walls(fence, obs, n_obs)
+            n_walls = walls.shape[0]
+        route.next_waypoint(fs[i, F_ROUTE:F_WAY], walls, n_walls, x, y, fs[i, F_TGT], fs[i, F_TGT + 1],
                             cf[i, C_ROUTE], now_s, fs[i, F_BEST_S], way)  # fmt: skip
     else:
         way[2] = 0.0
@@ -264,6 +274,15 @@ def plan_agent(
         at = F_HOVER if not has_target else F_HOLD
         goal_x, goal_y, dd_ip = fs[i, at], fs[i, at + 1], 0.0
         togo = np.hypot(goal_x - x, goal_y - y)
+    if fenced:
+        back = np.empty(2)
+        if fd < 0.0:  # outside the fence (it moved under the agent): back inside by the shortest way first
+            nearest_inside(fence, x, y, FENCE_MARGIN_M, back)
+        else:  # a point to hold or head for that the fence leaves outside its margin: the nearest inside instead
+            nearest_inside(fence, goal_x, goal_y, FENCE_MARGIN_M, back)
+        if back[0] != goal_x or back[1] != goal_y:
+            goal_x, goal_y, dd_ip = back[0], back[1], 0.0
+            togo = np.hypot(goal_x - x, goal_y - y)
     fs[i, F_WAY] = goal_x
     fs[i, F_WAY + 1] = goal_y
     for j in range(q):
@@ -376,6 +395,8 @@ def plan_agent(
             ist[i, I_KEPT] += 1
             if kept == 2:
                 ist[i, I_EVICT] += 1
+    if fenced:  # never out of the fence under the neighbours' pressure: the step ends inside its margin
+        clip_step(fence, x, y, h, FENCE_MARGIN_M)
     fs[i, F_REF] = x + h[0]  # eq. 8
     fs[i, F_REF + 1] = y + h[1]
     nn = 0  # the neighbours planned with; lost ones (too old, or gone from liveliness) are only kept clear of
@@ -413,6 +434,7 @@ def tick_agent(
     tngone: np.ndarray,
     obs: np.ndarray,
     n_obs: int,
+    fence: np.ndarray,
     qp: np.ndarray,
     gains: np.ndarray,
     sim_dt_s: float,
@@ -468,7 +490,8 @@ def tick_agent(
         if not plan:
             ist[i, I_PLANNED] = P_DUE
             return 0
-        plan_agent(i, now_s, fs, ist, rng, pp, cf, nbrs, tcount, tpeer, ttf, tseq, tflags, tgone, tngone, obs, n_obs)
+        plan_agent(i, now_s, fs, ist, rng, pp, cf, nbrs, tcount, tpeer, ttf, tseq, tflags, tgone, tngone, obs, n_obs,
+                   fence)  # fmt: skip
         ist[i, I_PLANNED] = 1
     return 0
 
@@ -477,14 +500,14 @@ def tick_agent(
 def plan_due_each(
     agents: np.ndarray, now_s: float, fs: np.ndarray, ist: np.ndarray, rng: np.ndarray, pp: np.ndarray,
     cf: np.ndarray, nbrs: np.ndarray, tcount: np.ndarray, tpeer: np.ndarray, ttf: np.ndarray, tseq: np.ndarray,
-    tflags: np.ndarray, tgone: np.ndarray, tngone: np.ndarray, obs: np.ndarray, n_obs: int,
+    tflags: np.ndarray, tgone: np.ndarray, tngone: np.ndarray, obs: np.ndarray, n_obs: int, fence: np.ndarray,
 ) -> None:  # fmt: skip
     """`plan_due` on one thread."""
     for k in range(agents.shape[0]):
         i = agents[k]
         if ist[i, I_PLANNED] == P_DUE:
             plan_agent(i, now_s, fs, ist, rng, pp, cf, nbrs, tcount, tpeer, ttf, tseq, tflags, tgone, tngone, obs,
-                       n_obs)  # fmt: skip
+                       n_obs, fence)  # fmt: skip
             ist[i, I_PLANNED] = 1
 
 
@@ -492,14 +515,14 @@ def plan_due_each(
 def plan_due(
     agents: np.ndarray, now_s: float, fs: np.ndarray, ist: np.ndarray, rng: np.ndarray, pp: np.ndarray,
     cf: np.ndarray, nbrs: np.ndarray, tcount: np.ndarray, tpeer: np.ndarray, ttf: np.ndarray, tseq: np.ndarray,
-    tflags: np.ndarray, tgone: np.ndarray, tngone: np.ndarray, obs: np.ndarray, n_obs: int,
+    tflags: np.ndarray, tgone: np.ndarray, tngone: np.ndarray, obs: np.ndarray, n_obs: int, fence: np.ndarray,
 ) -> None:  # fmt: skip
     """Plan every agent of `agents` a tick marked P_DUE, on every core (then I_PLANNED = 1)."""
     for k in prange(agents.shape[0]):
         i = agents[k]
         if ist[i, I_PLANNED] == P_DUE:
             plan_agent(i, now_s, fs, ist, rng, pp, cf, nbrs, tcount, tpeer, ttf, tseq, tflags, tgone, tngone, obs,
-                       n_obs)  # fmt: skip
+                       n_obs, fence)  # fmt: skip
             ist[i, I_PLANNED] = 1
 
 
@@ -527,6 +550,7 @@ def tick_all(
     tngone: np.ndarray,
     obs: np.ndarray,
     n_obs: int,
+    fence: np.ndarray,
     qp: np.ndarray,
     gains: np.ndarray,
     sim_dt_s: float,
@@ -559,6 +583,7 @@ def tick_all(
             tngone,
             obs,
             n_obs,
+            fence,
             qp,
             gains,
             sim_dt_s,
@@ -590,6 +615,7 @@ def tick_each(
     tngone: np.ndarray,
     obs: np.ndarray,
     n_obs: int,
+    fence: np.ndarray,
     qp: np.ndarray,
     gains: np.ndarray,
     sim_dt_s: float,
@@ -622,6 +648,7 @@ def tick_each(
             tngone,
             obs,
             n_obs,
+            fence,
             qp,
             gains,
             sim_dt_s,

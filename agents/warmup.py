@@ -62,14 +62,14 @@ def warm_up(cfg: AgentConfig, agents: int = 1, host: bool = False) -> None:
     batch.ist[1, tk.I_PLANNED] = tk.P_DUE  # a tick's plans, after its vehicles (CoreBatch.tick)
     tb, (obs, n_obs) = batch.tables, batch.obstacles.arrays()
     tk.plan_due_each(batch._all, t, batch.fs, batch.ist, batch.rng, batch.pp, batch.cf, batch.nbrs, tb.count, tb.peer,
-                     tb.tf, tb.seq, tb.flags, tb.gone, tb.n_gone, obs, n_obs)  # fmt: skip
+                     tb.tf, tb.seq, tb.flags, tb.gone, tb.n_gone, obs, n_obs, batch.fence.rows)  # fmt: skip
     if agents >= PARALLEL_MIN:
         big = CoreBatch([cfg.model_copy(update={"id": f"warm-up-{k}", "x0_m": 2.0 * k}) for k in range(PARALLEL_MIN)])
         big.tick(0.0)
         big.ist[:, tk.I_PLANNED] = tk.P_DUE
         tb, (obs, n_obs) = big.tables, big.obstacles.arrays()
         tk.plan_due(big._all, 0.0, big.fs, big.ist, big.rng, big.pp, big.cf, big.nbrs, tb.count, tb.peer, tb.tf,
-                    tb.seq, tb.flags, tb.gone, tb.n_gone, obs, n_obs)  # fmt: skip
+                    tb.seq, tb.flags, tb.gone, tb.n_gone, obs, n_obs, big.fence.rows)  # fmt: skip
     # the public planner, and a table of its own (the Fleet's tools and the tests use them)
     PsoPlanner(cfg.params, seed=0).solve(
         np.zeros(2), np.ones(2), np.full((1, 2), 2.0), np.ones(1), np.full((1, 2), 1.5), dd_ip_m=cfg.params.dd_ip_m

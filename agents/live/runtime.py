@@ -63,6 +63,8 @@ class _Inputs:
     mission_qbl: Inbox[Query]
     fleet_cmd_qbl: Inbox[Query]
     token: Entity
+    fence: Inbox[Sample]
+    fence_qbl: Inbox[Query]
 
     def entities(self) -> list[Entity]:
         return [
@@ -75,6 +77,8 @@ class _Inputs:
             self.stats_qbl,
             self.mission_qbl,
             self.fleet_cmd_qbl,
+            self.fence,
+            self.fence_qbl,
         ]
 
 
@@ -246,17 +250,20 @@ class AgentRuntime:
         cmds_fleet = t.subscribe(keys.fleet_cmd_selector(fleet), capacity=64)
         cmds_own = t.subscribe(keys.agent_cmd_selector(fleet, cfg.id), capacity=64)
         obstacles = t.subscribe(keys.obstacle_selector(fleet), capacity=256)
+        fence = t.subscribe(keys.fence_key(fleet), capacity=16)
         members = t.liveliness_subscribe(keys.alive_selector(fleet), capacity=_RING, history=True)
         self._late_join(t)  # before our own queryables exist: a get would wait for them to time out
         obstacle_qbl = t.queryable(keys.obstacle_selector(fleet), 64)
         stats_qbl = t.queryable(keys.stats_key(fleet, cfg.id), 16)
         mission_qbl = t.queryable(keys.mission_selector(fleet), 64)
         fleet_cmd_qbl = t.queryable(keys.fleet_cmd_selector(fleet), 64)
+        fence_qbl = t.queryable(keys.fence_key(fleet), 16)
         self._declare_state_key(t, core.cell())
         token = t.liveliness_token(keys.alive_key(fleet, cfg.id))
         self._io = _Inputs(
-            cmds_fleet, cmds_own, obstacles, members, obstacle_qbl, stats_qbl, mission_qbl, fleet_cmd_qbl, token
-        )
+            cmds_fleet, cmds_own, obstacles, members, obstacle_qbl, stats_qbl, mission_qbl, fleet_cmd_qbl, token,
+            fence, fence_qbl,
+        )  # fmt: skip
         ln = self.link
         peer = f"listening on {', '.join(ln.listen) if ln.listen else 'the local seed range'}"
         where = f"client of {', '.join(ln.connect or [])}" if ln.mode == "client" else peer
@@ -287,6 +294,7 @@ class AgentRuntime:
                 ("stats", io.stats_qbl),
                 ("mission", io.mission_qbl),
                 ("fleet_cmd", io.fleet_cmd_qbl),
+                ("fence", io.fence_qbl),
             )
             for q in qbl.drain()
         ]
@@ -421,6 +429,7 @@ class AgentRuntime:
         for sub in (io.cmds_fleet, io.cmds_own):
             inbox.extend(("cmd", key, payload or b"") for key, payload in sub.drain())
         inbox.extend(("obstacle", key, payload) for key, payload in io.obstacles.drain())
+        inbox.extend(("fence", key, payload) for key, payload in io.fence.drain())
         return inbox
 
     def _apply(self, inbox: list[tuple[str, str, bytes | None]], now: float) -> None:
@@ -433,6 +442,8 @@ class AgentRuntime:
                 self.membership.left(keys.last_chunk(key))
             elif kind == "cmd":
                 core.handle_command(key, data or b"", now)
+            elif kind == "fence":
+                core.handle_fence(key, data, now)
             else:
                 core.handle_obstacle(key, data, now)
 

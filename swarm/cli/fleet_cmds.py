@@ -124,13 +124,17 @@ def _report(result: Any, what: str, as_json: bool, waited: bool = True) -> int:
     if not waited:  # --wait 0: sent, acceptance not checked
         print(json.dumps({"cmd_id": result.cmd_id, "sent": True}) if as_json else f"{what}: sent ({result.cmd_id})")
         return EXIT_OK
+    refused = getattr(result, "refused", {})
     if as_json:
-        print(json.dumps({"cmd_id": result.cmd_id, "accepted": result.accepted, "missing": result.missing}))
-    elif result.ok and result.accepted:
+        print(json.dumps({"cmd_id": result.cmd_id, "accepted": result.accepted, "missing": result.missing,
+                          "refused": refused}))  # fmt: skip
+    elif result.accepted and not result.missing:
         print(f"{what}: accepted by {', '.join(result.accepted)}")
-    if not result.accepted and not result.missing:
+    if not result.accepted and not result.missing and not refused:
         print(f"{what}: no agent alive in the fleet", file=sys.stderr)
         return EXIT_FAILED
+    for aid, why in refused.items():
+        print(f"{what}: refused by {aid}: {why}", file=sys.stderr)
     if result.missing:
         print(
             f"{what}: not accepted by {', '.join(result.missing)} (no state with cmd_id {result.cmd_id} "
@@ -138,7 +142,7 @@ def _report(result: Any, what: str, as_json: bool, waited: bool = True) -> int:
             file=sys.stderr,
         )
         return EXIT_FAILED
-    return EXIT_OK
+    return EXIT_FAILED if refused else EXIT_OK
 
 
 def _target_where(args: argparse.Namespace) -> None:

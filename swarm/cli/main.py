@@ -17,6 +17,7 @@ from typing import Any
 
 from swarm.cli._common import EXIT_FAILED, EXIT_USAGE, FleetFailure, UsageError
 from swarm.cli.agent_keys import cmd_agent, keys_verb
+from swarm.cli.fence_cmds import add_fence_parser
 from swarm.cli.fleet_cmds import (
     cmd_estop,
     cmd_land,
@@ -167,6 +168,7 @@ def _fleet_verbs(sub: Any, conn: argparse.ArgumentParser) -> None:
     p.add_argument("agent", nargs="?", default=None, metavar="ID", help="one agent (default: the whole fleet)")
     _waiting(p)
     p.set_defaults(func=cmd_estop)
+    add_fence_parser(sub, conn)
     p = sub.add_parser("obstacle", parents=[conn], help="the world's obstacles: add circle|segment, rm, list")
     p.add_argument("action", choices=("add", "rm", "list"))
     p.add_argument("shape", nargs="?", help="add: circle X Y R | segment X1 Y1 X2 Y2 [R]; rm: OID")

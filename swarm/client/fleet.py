@@ -14,7 +14,7 @@ from __future__ import annotations
 import logging
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,10 +27,12 @@ from swarm.bus.zenoh_config import open_client_session
 from swarm.wire import keys
 from swarm.wire.messages import (
     CMD_ENCODING,
+    FENCE_ENCODING,
     OBSTACLE_ENCODING,
     BadMessage,
     CircleObstacleMsg,
     EstopCmd,
+    FenceMsg,
     LandCmd,
     PushCmd,
     SegmentObstacleMsg,
@@ -38,6 +40,7 @@ from swarm.wire.messages import (
     StatsMsg,
     TakeoffCmd,
     TargetCmd,
+    decode_fence,
     decode_obstacle,
     decode_stats,
     encode,
@@ -56,11 +59,12 @@ class CommandResult:
     cmd_id: str
     accepted: list[str] = field(default_factory=list)
     missing: list[str] = field(default_factory=list)
+    refused: dict[str, str] = field(default_factory=dict)  # agent -> why (since 0.3.0: e.g. outside the fence)
 
     @property
     def ok(self) -> bool:
-        """Whether every expected member accepted."""
-        return not self.missing
+        """Whether every expected member accepted (none refused, none silent)."""
+        return not self.missing and not self.refused
 
 
 class FleetError(RuntimeError):
@@ -248,15 +252,19 @@ class Fleet:
             return result
         deadline = time.monotonic() + wait_s
         accepted: set[str] = set()
+        refused: dict[str, str] = {}
         while True:
             for aid, st in self.states(timeout_s=min(1.0, max(0.1, deadline - time.monotonic()))).items():
                 if st.cmd_id == cmd.cmd_id:
                     accepted.add(aid)
-            if accepted >= set(expected) or time.monotonic() >= deadline:
+                elif st.refusal is not None and st.refusal.cmd_id == cmd.cmd_id:
+                    refused[aid] = st.refusal.reason  # an answer too: no need to wait for it any longer
+            if accepted | set(refused) >= set(expected) or time.monotonic() >= deadline:
                 break
             time.sleep(0.05)
         result.accepted = sorted(accepted)
-        result.missing = sorted(set(expected) - accepted)
+        result.refused = dict(sorted(refused.items()))
+        result.missing = sorted(set(expected) - accepted - set(refused))
         return result
 
     @staticmethod
@@ -334,3 +342,23 @@ class Fleet:
     def remove_obstacle(self, oid: str) -> None:
         """Delete an obstacle: every agent forgets it."""
         self.bus.delete(keys.obstacle_key(self.fleet, oid), CONTROL_QOS)
+
+    def set_fence(self, polygon_m: Sequence[tuple[float, float]], z_min_m: float = 0.0,
+                  z_max_m: float | None = None) -> FenceMsg:  # fmt: skip
+        """Put the geofence (validated first: ValueError says why not); every agent keeps inside it."""
+        msg = FenceMsg(polygon_m=tuple((float(x), float(y)) for x, y in polygon_m), z_min_m=z_min_m, z_max_m=z_max_m)
+        self.bus.put(keys.fence_key(self.fleet), encode(msg), FENCE_ENCODING, CONTROL_QOS)
+        return msg
+
+    def clear_fence(self) -> None:
+        """Delete the geofence: the agents fly without one."""
+        self.bus.delete(keys.fence_key(self.fleet), CONTROL_QOS)
+
+    def fence(self, timeout_s: float = 1.0) -> FenceMsg | None:
+        """The fence the agents hold (the first valid answer), or None when they hold none."""
+        for r in self.bus.get(keys.fence_key(self.fleet), timeout_s=timeout_s).wait():
+            try:
+                return decode_fence(r.payload or b"")
+            except ValueError as exc:
+                self._skip("fence", r.key, exc)
+        return None

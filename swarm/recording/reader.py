@@ -30,10 +30,10 @@ from swarm.recording.topics import (
     unpack_batch,
     unpack_envelope,
 )
-from swarm.scenario.events import EstopRecord, LandRecord, PushRecord, TargetRecord, parse_record
+from swarm.scenario.events import EstopRecord, FenceRecord, LandRecord, PushRecord, TargetRecord, parse_record
 from swarm.scoring.runlog import RunLog
 from swarm.wire import keys
-from swarm.wire.messages import BadMessage, decode_command, decode_obstacle, decode_state
+from swarm.wire.messages import BadMessage, decode_command, decode_fence, decode_obstacle, decode_state
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -245,6 +245,8 @@ def to_runlog(rf: RecordingFile) -> tuple[RunLog, dict[str, Any]]:
                 rec.add_state(t_s, msg)
             elif s.family == "obstacle":
                 rec.add_obstacle(t_s, keys.last_chunk(s.key), None if s.payload is None else decode_obstacle(s.payload))
+            elif s.family == "fence" and not has_events:
+                rec.add_record(_fence_record(t_s, s.payload))
             elif s.family == "cmd" and not has_events and s.payload is not None:
                 _add_command_event(rec, t_s, s.key, s.payload)
         except (BadMessage, ValueError):
@@ -284,6 +286,14 @@ def _add_command_event(rec: RunLog, t_s: float, key: str, payload: bytes) -> Non
         rec.add_record(LandRecord(t_s=t_s, agent=agent))
     elif verb == "estop":
         rec.add_record(EstopRecord(t_s=t_s, agent=agent))
+
+
+def _fence_record(t_s: float, payload: bytes | None) -> FenceRecord:
+    """A fence put (or cleared: None) seen on the wire, as the event the metrics and plots read."""
+    if payload is None:
+        return FenceRecord(t_s=t_s)
+    msg = decode_fence(payload)
+    return FenceRecord(t_s=t_s, polygon_m=msg.polygon_m, z_min_m=msg.z_min_m, z_max_m=msg.z_max_m)
 
 
 # Old names, still importing (docs/contract.md, "Python API"): a run in memory is a RunLog, and a

@@ -23,15 +23,17 @@ from swarm.recording.writer import Recorder
 from swarm.wire import keys
 from swarm.wire.messages import (
     CMD_ENCODING,
+    FENCE_ENCODING,
     OBSTACLE_ENCODING,
     STATE_ENCODING,
     BadMessage,
     decode_command,
+    decode_fence,
     decode_obstacle,
     decode_state,
 )
 
-_ENCODING = {"state": STATE_ENCODING, "cmd": CMD_ENCODING, "obstacle": OBSTACLE_ENCODING}
+_ENCODING = {"state": STATE_ENCODING, "cmd": CMD_ENCODING, "obstacle": OBSTACLE_ENCODING, "fence": FENCE_ENCODING}
 
 
 @dataclass(frozen=True)
@@ -81,6 +83,9 @@ def checked(s: Sample) -> bool:
             keys.check_name(keys.last_chunk(s.key), "obstacle id")
             if s.payload is not None:
                 decode_obstacle(s.payload)
+        elif s.family == "fence":
+            if s.payload is not None:
+                decode_fence(s.payload)
         else:
             keys.check_name(keys.last_chunk(s.key), "agent id")
         return True

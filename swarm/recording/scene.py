@@ -41,7 +41,14 @@ from foxglove.messages import (
 from swarm.recording.states import accept_states
 from swarm.recording.topics import WORLD_FRAME, family_of
 from swarm.wire import keys
-from swarm.wire.messages import BadMessage, CircleObstacleMsg, SegmentObstacleMsg, decode_command, decode_obstacle
+from swarm.wire.messages import (
+    BadMessage,
+    CircleObstacleMsg,
+    SegmentObstacleMsg,
+    decode_command,
+    decode_fence,
+    decode_obstacle,
+)
 
 DRONE_DIAMETER_M = 0.3
 OBSTACLE_HEIGHT_M = 2.0
@@ -181,6 +188,11 @@ class FleetView:
                 self.obstacles[oid] = obs
                 self.gone.discard(f"obstacle/{oid}")
                 return f"obstacle {oid} {obs.model_dump(exclude={'v'})}"
+            if family == "fence":
+                if payload is None:
+                    return "fence cleared"
+                fence = decode_fence(payload)
+                return f"fence set: {len(fence.polygon_m)} vertices, floor {fence.z_min_m:g} m, ceiling {fence.z_max_m}"
             _fleet, agent, verb = keys.parse_cmd_key(key)
             if payload is None:
                 return None

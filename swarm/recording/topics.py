@@ -13,7 +13,7 @@ from typing import Any
 import msgpack
 
 from swarm.wire import keys
-from swarm.wire.messages import CMD_ENCODING, OBSTACLE_ENCODING, STATE_ENCODING
+from swarm.wire.messages import CMD_ENCODING, FENCE_ENCODING, OBSTACLE_ENCODING, STATE_ENCODING
 
 RAW_ENCODING = "msgpack"  # MCAP message encoding of the raw channels (the envelope)
 RAW_SCHEMA = "swarm.wire.v1"  # schema name of the envelope
@@ -24,6 +24,7 @@ FAMILIES: dict[str, tuple[str, str]] = {
     "alive": ("/swarm/alive", ""),
     "cmd": ("/swarm/cmd", CMD_ENCODING),
     "obstacle": ("/swarm/obstacle", OBSTACLE_ENCODING),
+    "fence": ("/swarm/fence", FENCE_ENCODING),  # since 0.3.0
 }
 RAW_TOPICS = {topic: family for family, (topic, _enc) in FAMILIES.items()}
 STATE_TOPIC = FAMILIES["state"][0]
@@ -49,10 +50,12 @@ _FAMILY: dict[str, str] = {}  # key -> its family, for the keys seen
 
 
 def family_of(key: str) -> str:
-    """The key family of a fleet key: state, alive, cmd or obstacle; NotFleetKey otherwise."""
+    """The key family of a fleet key: state, alive, cmd, obstacle or fence; NotFleetKey otherwise."""
     family = _FAMILY.get(key)
     if family is not None:
         return family
+    if keys.is_fence_key(key):
+        return "fence"
     parts = key.split("/")
     if len(parts) < 4 or parts[0] != keys.ROOT:
         raise NotFleetKey(f"not a fleet key: {key!r}")

@@ -22,7 +22,16 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError,
 from swarm.scenario.placement import FormationShape, Num
 from swarm.wire import keys
 from swarm.wire.keys import check_name
-from swarm.wire.messages import CircleObstacleMsg, EstopCmd, LandCmd, PushCmd, SegmentObstacleMsg, TargetCmd, encode
+from swarm.wire.messages import (
+    CircleObstacleMsg,
+    EstopCmd,
+    FenceMsg,
+    LandCmd,
+    PushCmd,
+    SegmentObstacleMsg,
+    TargetCmd,
+    encode,
+)
 
 if TYPE_CHECKING:
     from swarm.scenario import Scenario
@@ -96,6 +105,15 @@ class EstopRecord(RecordedEvent):
     agent: str | None = None
 
 
+class FenceRecord(RecordedEvent):
+    """The geofence put (its polygon, floor and ceiling) or cleared (`polygon_m` None)."""
+
+    kind: Literal["fence"] = "fence"
+    polygon_m: tuple[tuple[float, float], ...] | None = None
+    z_min_m: float = 0.0
+    z_max_m: float | None = None
+
+
 class FormationRecord(RecordedEvent):
     """A formation as flown: its shape, centre (m), site spacing (m) and each agent's site (m)."""
 
@@ -107,7 +125,7 @@ class FormationRecord(RecordedEvent):
 
 
 EventRecord = Annotated[
-    TargetRecord | PushRecord | ObstacleRecord | LandRecord | EstopRecord | FormationRecord,
+    TargetRecord | PushRecord | ObstacleRecord | LandRecord | EstopRecord | FenceRecord | FormationRecord,
     Field(discriminator="kind"),
 ]
 _RECORD: TypeAdapter[EventRecord] = TypeAdapter(EventRecord)
@@ -276,8 +294,41 @@ class EstopEvent(ScenarioEvent):
         return EstopRecord(t_s=t_s, agent=self.agent)
 
 
+class FenceEvent(ScenarioEvent):
+    """At `t_s` (s), put the geofence (`polygon_m`, `z_min_m`, `z_max_m`) or clear it (`clear = true`)."""
+
+    kind: Literal["fence"]
+    polygon_m: tuple[tuple[Num, Num], ...] | None = None
+    z_min_m: float = Field(0.0, ge=0.0, le=10_000.0)
+    z_max_m: float | None = Field(None, gt=0.0, le=10_000.0)
+    clear: bool = False
+
+    @model_validator(mode="after")
+    def _check(self) -> FenceEvent:
+        if self.clear == (self.polygon_m is not None):
+            raise ValueError("a fence event needs polygon_m = [[x, y], ...] or clear = true (not both)")
+        self.fence()  # the message's own checks (vertices, area, a simple polygon, z_max above z_min)
+        return self
+
+    def fence(self) -> FenceMsg | None:
+        """The fence message an operator would put; None for a clear (the key is deleted)."""
+        if self.polygon_m is None:
+            return None
+        return FenceMsg(polygon_m=self.polygon_m, z_min_m=self.z_min_m, z_max_m=self.z_max_m)
+
+    def messages(self, cmd_id: str, fleet: str, scn: Scenario | None, seed: int | None) -> list[Put]:
+        """A put of the fleet's fence key, or its delete (payload None) for a clear."""
+        msg = self.fence()
+        return [(keys.fence_key(fleet), None if msg is None else encode(msg))]
+
+    def record(self, t_s: float, scn: Scenario | None, seed: int | None) -> EventRecord:
+        """A `FenceRecord` (polygon None: cleared)."""
+        return FenceRecord(t_s=t_s, polygon_m=self.polygon_m, z_min_m=self.z_min_m, z_max_m=self.z_max_m)
+
+
 Event = Annotated[
-    TargetEvent | PushEvent | ObstacleEvent | LandEvent | EstopEvent | FormationEvent, Field(discriminator="kind")
+    TargetEvent | PushEvent | ObstacleEvent | LandEvent | EstopEvent | FenceEvent | FormationEvent,
+    Field(discriminator="kind"),
 ]
 
 

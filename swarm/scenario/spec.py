@@ -52,6 +52,7 @@ from swarm.pso.params import PlannerParams
 from swarm.scenario.events import (
     EstopEvent,
     Event,
+    FenceEvent,
     FormationEvent,
     LandEvent,
     ObstacleEvent,
@@ -77,6 +78,7 @@ __all__ = [
     "Formation",
     "FormationEvent",
     "EstopEvent",
+    "FenceEvent",
     "LandEvent",
     "NetworkSpec",
     "ObstacleEvent",
@@ -170,6 +172,18 @@ class Scenario(BaseModel):
     )
     agents: AgentsSpec
     events: tuple[Event, ...] = ()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _fence_table(cls, data: object) -> object:
+        """A `[fence]` table (polygon_m, z_min_m, z_max_m) is the fence put at t = 0, the first event."""
+        if isinstance(data, dict) and "fence" in data:
+            data = dict(data)
+            table = data.pop("fence")
+            if not isinstance(table, dict):
+                raise ValueError("[fence] must be a table: polygon_m = [[x, y], ...], z_min_m, z_max_m")
+            data["events"] = [{"t_s": 0.0, "kind": "fence", **table}, *data.get("events", ())]
+        return data
 
     @model_validator(mode="after")
     def _check(self) -> Scenario:

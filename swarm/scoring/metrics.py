@@ -16,6 +16,7 @@ import numpy as np
 from swarm.pso.params import default_radius_m
 from swarm.scenario import Scenario
 from swarm.scenario.events import FormationRecord, PushRecord, TargetRecord
+from swarm.scoring.fence import fence_excursion
 from swarm.scoring.pairs import close_pair_stats, pairs_within
 from swarm.scoring.runlog import RunLog
 from swarm.world.obstacles import Obstacle, edge_distance
@@ -214,6 +215,7 @@ def compute_metrics(
         "min_separation_m": _r(min_sep),
         "safety_violations": violations,
         "min_obstacle_clearance_m": _r(_min_clearance(rec, tg, pos)),
+        "fence_excursion_m": fence_excursion(rec, tg, pos),
         "pushes": _push_metrics(rec, tg, pos, [e for e in targets if isinstance(e, TargetRecord)], n),
         "plan_time_us": _percentiles(plan_times_us),
         "deadline_misses": sum(m.deadline_misses for m in rec.last.values()),

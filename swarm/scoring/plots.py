@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from swarm.scenario.events import FormationRecord, PushRecord, TargetRecord
+from swarm.scenario.events import FenceRecord, FormationRecord, PushRecord, TargetRecord
 from swarm.scoring.metrics import _OWN_GOAL_SHAPES, _pair_distances, own_goals
 from swarm.scoring.runlog import RunLog
 from swarm.wire.messages import CircleObstacleMsg
@@ -116,8 +116,13 @@ def _plot_formation_sites(ax: Axes, rec: RunLog) -> None:
 
 
 def _plot_obstacles(ax: Axes, rec: RunLog) -> None:
-    """Every obstacle ever added: a filled circle, or a wall as a thick line with round caps."""
+    """Every obstacle ever added: a filled circle, or a wall as a thick line with round caps; every fence, dashed."""
     import matplotlib.pyplot as plt
+
+    for e in rec.events:
+        if isinstance(e, FenceRecord) and e.polygon_m is not None:
+            xs, ys = zip(*[*e.polygon_m, e.polygon_m[0]], strict=True)
+            ax.plot(xs, ys, "--", color="tab:red", lw=1.2, alpha=0.8, label="fence")
 
     for _t, _oid, obs in rec.obstacles:
         if obs is None:

@@ -9,9 +9,9 @@ Everything not allowed is denied; a denied message vanishes silently.
 Every member of the roster may subscribe to, query and hear the fleet's keys. On top of that:
 
 * agent ``a`` may put its own state (``swarm/<f>/state/*/*/a``), hold its own liveliness token
-  (``swarm/<f>/alive/a``), answer queries on its state, its stats key and the obstacle map, and is
+  (``swarm/<f>/alive/a``), answer queries on its state, its stats key, the obstacle map and the fence, and is
   sent the commands addressed to it (``swarm/<f>/agent/a/cmd/*``) besides the fleet's;
-* an operator may put commands to the fleet and to any agent, and put or delete obstacles;
+* an operator may put commands to the fleet and to any agent, and put or delete obstacles and the fence;
 * an observer has nothing more: it can read and never put, declare a token or answer a query;
 * a router may send and receive anything of the fleet: it relays its clients, and the rules it holds
   judge those clients.
@@ -42,7 +42,7 @@ ALL_MESSAGES = sorted({*READ_IN, *DECLARE_OUT, *DATA})
 
 # role -> its rules beyond the members' (id, flow, messages, key expressions under the fleet's prefix)
 _ROLE_RULES: dict[str, list[tuple[str, str, list[str], list[str]]]] = {
-    "operator": [("command-in", "ingress", ["put", "delete"], ["cmd/*", "agent/*/cmd/*", "obstacle/*"])],
+    "operator": [("command-in", "ingress", ["put", "delete"], ["cmd/*", "agent/*/cmd/*", "obstacle/*", "fence"])],
     "router": [("router-in", "ingress", ALL_MESSAGES, ["**"]), ("router-out", "egress", ALL_MESSAGES, ["**"])],
 }
 
@@ -62,7 +62,7 @@ def access_control(roster: Roster) -> dict[str, Any]:
             "data-out",
             "egress",
             DATA,
-            [f"{p}/state/**", f"{p}/alive/*", f"{p}/obstacle/*", f"{p}/cmd/*", f"{p}/agent/*/stats"],
+            [f"{p}/state/**", f"{p}/alive/*", f"{p}/obstacle/*", f"{p}/fence", f"{p}/cmd/*", f"{p}/agent/*/stats"],
         ),
     ]
     subjects: list[dict[str, Any]] = [{"id": "members", "cert_common_names": everyone}]
@@ -82,7 +82,7 @@ def access_control(roster: Roster) -> dict[str, Any]:
                 ["put", "delete", "declare_queryable", "reply"],
                 [f"{p}/state/*/*/{a}", f"{p}/agent/{a}/stats"],
             ),
-            _rule(f"{own}-obstacles-in", "ingress", ["declare_queryable", "reply"], [f"{p}/obstacle/*"]),
+            _rule(f"{own}-obstacles-in", "ingress", ["declare_queryable", "reply"], [f"{p}/obstacle/*", f"{p}/fence"]),
             _rule(f"{own}-token-in", "ingress", ["liveliness_token"], [f"{p}/alive/{a}"]),
             _rule(f"{own}-cmd-out", "egress", ["put"], [f"{p}/agent/{a}/cmd/*"]),
         ]

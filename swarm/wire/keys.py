@@ -89,6 +89,17 @@ def obstacle_key(fleet: str, oid: str) -> str:
     return f"{fleet_prefix(fleet)}/obstacle/{check_name(oid, 'obstacle id')}"
 
 
+def fence_key(fleet: str) -> str:
+    """The fleet's geofence (since 0.3.0): ``swarm/<fleet>/fence``."""
+    return f"{fleet_prefix(fleet)}/fence"
+
+
+def is_fence_key(key: str) -> bool:
+    """Whether `key` is some fleet's fence key."""
+    parts = key.split("/")
+    return len(parts) == 3 and parts[0] == ROOT and parts[2] == "fence"
+
+
 def obstacle_selector(fleet: str) -> str:
     """Every obstacle of the fleet."""
     return f"{fleet_prefix(fleet)}/obstacle/*"

@@ -24,6 +24,7 @@ from pydantic import (
     TypeAdapter,
     ValidationError,
     model_serializer,
+    model_validator,
 )
 
 from swarm.wire.grid import STATE_GRID, grid3, in_single_range, map_header, on_state_grid, packers
@@ -106,6 +107,14 @@ class HealthMsg(BaseModel):
         return ", ".join(p for p in parts if p)
 
 
+class Refusal(BaseModel):
+    """A command the agent refused (since 0.3.0): its `cmd_id` and why, e.g. a target outside the fence."""
+
+    model_config = _STRICT
+    cmd_id: CmdId
+    reason: Annotated[str, StringConstraints(min_length=1, max_length=200)]
+
+
 class StateMsg(BaseModel):
     """One agent's state, put at ``state_rate_hz`` on ``swarm/<fleet>/state/<cx>/<cy>/<id>``."""
 
@@ -128,6 +137,7 @@ class StateMsg(BaseModel):
     deadline_misses: Annotated[int, Field(ge=0)]
     goal_status: GoalStatus = "none"  # optional on the wire: a state without it decodes as "none"
     health: HealthMsg | None = None  # optional on the wire: a state without it decodes as None
+    refusal: Refusal | None = None  # since 0.3.0, on the wire only when set: the last command refused
 
 
 class TargetCmd(BaseModel):
@@ -179,6 +189,50 @@ class EstopCmd(BaseModel):
     model_config = _STRICT
     v: Literal[1] = 1
     cmd_id: CmdId
+
+
+MAX_FENCE_VERTICES = 64
+
+
+class FenceMsg(BaseModel):
+    """The geofence on ``swarm/<fleet>/fence`` (since 0.3.0): a keep-in polygon, a floor and a ceiling.
+
+    `polygon_m`: 3 to 64 vertices in order (either winding), a simple polygon of at least 1 m^2;
+    `z_min_m` (default 0) and `z_max_m` (default none: no ceiling) bound the altitude.
+    """
+
+    model_config = _STRICT
+    v: Literal[1] = 1
+    polygon_m: Annotated[tuple[Vec2, ...], Field(min_length=3, max_length=MAX_FENCE_VERTICES)]
+    z_min_m: Annotated[FiniteFloat, Field(ge=0.0, le=MAX_COORD_M)] = 0.0
+    z_max_m: Annotated[FiniteFloat, Field(gt=0.0, le=MAX_COORD_M)] | None = None
+
+    @model_validator(mode="after")
+    def _simple(self) -> FenceMsg:
+        if self.z_max_m is not None and self.z_max_m <= self.z_min_m:
+            raise ValueError(f"z_max_m {self.z_max_m} must be above z_min_m {self.z_min_m}")
+        p = self.polygon_m
+        area = 0.5 * abs(sum(p[i][0] * p[i - 1][1] - p[i - 1][0] * p[i][1] for i in range(len(p))))
+        if area < 1.0:
+            raise ValueError(f"the polygon's area is {area:.3g} m^2, below 1 m^2")
+        k = len(p)
+        for i in range(k):
+            for j in range(i + 2, k):
+                if i == 0 and j == k - 1:
+                    continue  # neighbouring edges share a vertex
+                if _edges_cross(p[i], p[(i + 1) % k], p[j], p[(j + 1) % k]):
+                    raise ValueError(f"the polygon's edges {i} and {j} cross: it must be simple")
+        return self
+
+
+Pt = tuple[float, float]
+
+
+def _edges_cross(a: Pt, b: Pt, c: Pt, d: Pt) -> bool:
+    def side(p: Pt, q: Pt, r: Pt) -> float:
+        return (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
+
+    return side(a, b, c) * side(a, b, d) < 0.0 and side(c, d, a) * side(c, d, b) < 0.0
 
 
 class CircleObstacleMsg(BaseModel):
@@ -271,11 +325,13 @@ _STATE = TypeAdapter(StateMsg)
 _OBSTACLE: TypeAdapter[CircleObstacleMsg | SegmentObstacleMsg] = TypeAdapter(ObstacleMsg)
 _COMMAND = {verb: TypeAdapter(model) for verb, model in COMMANDS.items()}
 _STATS = TypeAdapter(StatsMsg)
+_FENCE = TypeAdapter(FenceMsg)
 
 STATE_ENCODING = "application/msgpack;swarm.state.v1"
 CMD_ENCODING = "application/msgpack;swarm.cmd.v1"
 OBSTACLE_ENCODING = "application/msgpack;swarm.obstacle.v1"
 STATS_ENCODING = "application/msgpack;swarm.stats.v1"
+FENCE_ENCODING = "application/msgpack;swarm.fence.v1"
 # A full stats reply carries up to 2,000 plan times, 1,000 latencies and the member lists of a
 # thousand-agent fleet: tens of kB, far above a state's limit.
 MAX_STATS_PAYLOAD_B = 1 << 20
@@ -289,7 +345,7 @@ def encode_state(msg: StateMsg) -> bytes:
     """Pack a state: the contract's map in field order, pos_m .. cost as float32 (`STATE_GRID`), the rest as ever.
 
     Three maps are packed (msgpack's single-float switch is for a whole call) and their one-byte
-    headers merged into one map's (18 fields).
+    headers merged into one map's (18 fields, 19 with a refusal).
     """
     g = STATE_GRID
     head = {"v": msg.v, "id": msg.id, "seq": msg.seq, "t_s": msg.t_s}
@@ -311,6 +367,8 @@ def encode_state(msg: StateMsg) -> bytes:
         "goal_status": msg.goal_status,
         "health": None if msg.health is None else msg.health.model_dump(),
     }
+    if msg.refusal is not None:  # since 0.3.0, only when set: older receivers ignore it
+        tail["refusal"] = msg.refusal.model_dump()
     pk = packers()
     return b"".join((
         map_header(len(head) + len(single) + len(tail)),
@@ -386,6 +444,11 @@ def decode_command(verb: str, payload: bytes) -> Command:
 def decode_obstacle(payload: bytes) -> CircleObstacleMsg | SegmentObstacleMsg:
     """An obstacle payload (circle or segment), validated (BadMessage with the reason otherwise)."""
     return _validate(_OBSTACLE, payload)
+
+
+def decode_fence(payload: bytes) -> FenceMsg:
+    """A fence payload, validated (BadMessage with the reason otherwise)."""
+    return _validate(_FENCE, payload)
 
 
 def decode_stats(payload: bytes) -> StatsMsg:

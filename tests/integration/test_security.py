@@ -38,7 +38,16 @@ from swarm.run.process_groups import spawn_group, stop_group
 from swarm.security import export_identity, init_keys, node_security
 from swarm.testing.wait import wait_until
 from swarm.wire import keys
-from swarm.wire.messages import CMD_ENCODING, CircleObstacleMsg, LandCmd, StateMsg, TargetCmd, encode
+from swarm.wire.messages import (
+    CMD_ENCODING,
+    CircleObstacleMsg,
+    EstopCmd,
+    FenceMsg,
+    LandCmd,
+    StateMsg,
+    TargetCmd,
+    encode,
+)
 
 pytestmark = [pytest.mark.integration]
 AGENTS = {"a1": (0.0, 0.0), "a2": (2.0, 0.0)}
@@ -256,16 +265,18 @@ def test_no_certificate_a_self_signed_or_another_fleets_cannot_connect(secure_fl
 
 
 def _attack_commands(s: zenoh.Session, fleet: str, tag: str) -> set[str]:
-    """Put a target and a land to the whole fleet and to a2, and an obstacle; returns their cmd_ids."""
+    """Put a target, a land and an estop to the fleet and to a2, an obstacle and a fence; returns the cmd_ids."""
     ids = set()
     for key_of in (lambda v: keys.fleet_cmd_key(fleet, v), lambda v: keys.agent_cmd_key(fleet, "a2", v)):
         t = TargetCmd(cmd_id=f"{tag}{uuid.uuid4().hex[:8]}", x_m=7.0, y_m=7.0)
         land = LandCmd(cmd_id=f"{tag}{uuid.uuid4().hex[:8]}")
-        for verb, cmd in (("target", t), ("land", land)):
+        stop = EstopCmd(cmd_id=f"{tag}{uuid.uuid4().hex[:8]}")
+        for verb, cmd in (("target", t), ("land", land), ("estop", stop)):
             s.put(key_of(verb), encode(cmd), encoding=zenoh.Encoding(CMD_ENCODING))
             ids.add(cmd.cmd_id)
     obstacle = CircleObstacleMsg(kind="circle", centre_m=(1.0, 1.0), radius_m=0.5)
     s.put(keys.obstacle_key(fleet, f"{tag}-obs"), encode(obstacle))
+    s.put(keys.fence_key(fleet), encode(FenceMsg(polygon_m=((20.0, 20.0), (22.0, 20.0), (22.0, 22.0)))))
     return ids
 
 
@@ -288,6 +299,8 @@ def test_the_observers_and_an_agents_commands_have_no_effect_the_operators_do(se
             after = witness.since(mark)
             assert not [s for s in after if s.cmd_id in spoofed], f"{who}'s command was accepted"
             assert all(s.mode == "flying" and s.target_m != (7.0, 7.0, s.target_m[2]) for s in after if s.target_m)
+            assert not [s for s in after if s.health and s.health.failsafe], f"{who}'s emergency stop was obeyed"
+        assert op.fence() is None, "an attacker's fence is held"
         # the operator's commands work, in the same fleet, seconds later
         res = op.set_target(-1.0, 1.0, wait_s=10.0)
         assert res.accepted == sorted(AGENTS) and not res.missing
@@ -295,6 +308,8 @@ def test_the_observers_and_an_agents_commands_have_no_effect_the_operators_do(se
         assert not [o for o in obstacles if o.startswith("x")], f"an attacker's obstacle is known: {obstacles}"
         op.add_obstacle("genuine", CircleObstacleMsg(kind="circle", centre_m=(-5.0, -5.0), radius_m=0.2))
         wait_until(lambda: "genuine" in op.obstacles(), 10.0, "the operator's obstacle in the agents' map")
+        op.set_fence([(-9.0, -9.0), (9.0, -9.0), (9.0, 9.0), (-9.0, 9.0)])
+        wait_until(lambda: op.fence() is not None, 10.0, "the operator's fence held by the agents")
         assert not [s for s in witness.since(0) if s.cmd_id in spoofed]
 
 

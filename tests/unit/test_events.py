@@ -24,7 +24,7 @@ from swarm.scenario.events import (
 )
 from swarm.scoring.runlog import RunLog
 from swarm.wire import keys
-from swarm.wire.messages import decode_command, decode_obstacle
+from swarm.wire.messages import decode_command, decode_fence, decode_obstacle
 from tests.strategies import coords, finite, names, radii, vec2, vec3, vel3
 
 EVENT_MODELS = typing.get_args(typing.get_args(Event)[0])
@@ -42,6 +42,8 @@ ONE_OF_EACH = [
     {"t_s": 5.0, "kind": "land", "agent": "a0"},
     {"t_s": 6.0, "kind": "land"},
     {"t_s": 7.0, "kind": "estop", "agent": "a1"},
+    {"t_s": 7.5, "kind": "fence", "polygon_m": [[-5, -5], [5, -5], [5, 5]], "z_max_m": 4.0},
+    {"t_s": 7.8, "kind": "fence", "clear": True},
 ]
 
 
@@ -108,7 +110,9 @@ def test_each_event_goes_on_the_wire_as_the_commands_it_names(scn: Scenario) -> 
     assert by_key[10][1] == keys.fleet_cmd_key("evf", "land")
     assert by_key[11][1] == keys.agent_cmd_key("evf", "a1", "estop")
     assert decode_command("estop", by_key[11][2]).cmd_id == "ev-9"
-    assert [t for t, *_x in by_key] == [0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 3.0, 3.0, 4.0, 5.0, 6.0, 7.0]
+    assert by_key[12][1] == keys.fence_key("evf") and decode_fence(by_key[12][2]).z_max_m == 4.0
+    assert by_key[13][1:] == (keys.fence_key("evf"), None)  # a clear is a delete
+    assert [t for t, *_x in by_key] == [0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 3.0, 3.0, 4.0, 5.0, 6.0, 7.0, 7.5, 7.8]
 
 
 def test_each_event_is_recorded_once_typed_and_round_trips_through_json(scn: Scenario) -> None:
@@ -135,6 +139,7 @@ def test_recorded_events_keep_the_json_shape_of_the_events_channel(scn: Scenario
         "formation": ["centre_m", "kind", "pitch_m", "shape", "sites", "t_s"],
         "land": ["agent", "kind", "t_s"],
         "estop": ["agent", "kind", "t_s"],
+        "fence": ["kind", "polygon_m", "t_s", "z_max_m", "z_min_m"],
     }
     (form,) = [ev for ev in rec.events if isinstance(ev, FormationRecord)]
     assert form.to_json()["sites"] == {a: [x, y] for a, x, y in scn.formation(scn.events[5]).targets}

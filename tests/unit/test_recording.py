@@ -108,6 +108,7 @@ def test_channels_schemas_counts_and_order(recorded: tuple[Path, Recorder, objec
             "/swarm/alive",
             "/swarm/cmd",
             "/swarm/obstacle",
+            "/swarm/fence",
             "/tf",
             "/scene",
             "/log",
@@ -117,7 +118,7 @@ def test_channels_schemas_counts_and_order(recorded: tuple[Path, Recorder, objec
         assert schemas == {"/tf": "foxglove.FrameTransforms", "/scene": "foxglove.SceneUpdate", "/log": "foxglove.Log"}
         assert topics["/swarm/state"].metadata["family"] == "state"
         counts = {
-            topics_by_id.topic: summary.statistics.channel_message_counts[cid]
+            topics_by_id.topic: summary.statistics.channel_message_counts.get(cid, 0)
             for cid, topics_by_id in summary.channels.items()
         }
         n_states = sum(len(v) for v in res.runlog.t.values())
@@ -125,7 +126,7 @@ def test_channels_schemas_counts_and_order(recorded: tuple[Path, Recorder, objec
         assert counts["/swarm/state"] == 5  # 4 s of states, one batch a second from t = 0
         assert counts["/swarm/alive"] == 3
         assert counts["/swarm/cmd"] == 2  # the fleet target, the push
-        assert counts["/swarm/obstacle"] == 1
+        assert counts["/swarm/obstacle"] == 1 and counts["/swarm/fence"] == 0
         assert counts["/swarm/events"] == len(res.runlog.events) == 3
         assert counts["/tf"] == 21 and counts["/scene"] == 9  # 4 s at 5 Hz and at 2 Hz, from t = 0
         times, first_state = [], None
@@ -465,7 +466,7 @@ def test_envelope_round_trip_and_fleet_rename() -> None:
     assert with_fleet(key, "g") == keys.agent_cmd_key("g", "a", "land")
     with pytest.raises(ValueError):
         unpack_envelope(encode_list())
-    assert set(FAMILIES) == {"state", "alive", "cmd", "obstacle"}
+    assert set(FAMILIES) == {"state", "alive", "cmd", "obstacle", "fence"}
 
 
 def encode_list() -> bytes:
