@@ -86,6 +86,8 @@ def _config_row(cfg: AgentConfig) -> list[float]:
     row[tk.C_NP], row[tk.C_NI], row[tk.C_NPOL] = p.n_particles, p.n_iters, p.n_polish
     row[tk.C_ROUTE] = cfg.route_clear_m
     row[tk.C_ESTOP] = cfg.estop_descent_mps
+    row[tk.C_LOSS], row[tk.C_LOSS_LAND] = cfg.link_loss_s, cfg.link_loss_land_s
+    row[tk.C_LOSS_ACT] = ("hold", "land", "return").index(cfg.link_loss_action)
     return row
 
 
@@ -181,6 +183,8 @@ class CoreBatch(BatchStates, BatchFence):
         fs[tk.F_CLOSEST] = math.inf
         fs[tk.F_SPEED] = 1.0
         fs[tk.F_POS : tk.F_POS + 3] = self.xs[i, :3]
+        fs[tk.F_HEARD] = -math.inf  # alone until it hears a peer or the operator (no link to lose yet)
+        fs[tk.F_HOME : tk.F_HOME + 2] = (cfg.x0_m, cfg.y0_m)
         self.ist[i, tk.I_WAIT] = -1
         if cfg.auto_takeoff:
             self.start_takeoff(i, cfg.takeoff_z_m)
@@ -288,6 +292,7 @@ class CoreBatch(BatchStates, BatchFence):
         if agent_id == self.ids[i]:
             return
         self.member_set(i).add(agent_id)
+        self.ist[i, tk.I_MEMBERS] = len(self.members[i] or ())
         t = self.tables
         with self.lock:
             k = t.known(agent_id)
@@ -304,6 +309,7 @@ class CoreBatch(BatchStates, BatchFence):
         """
         self.everyone = frozenset(self.ids)
         self.members = [None] * len(self.ids)
+        self.ist[:, tk.I_MEMBERS] = len(self.ids) - 1
 
     def member_set(self, i: int) -> set[str]:
         """The peers liveliness says are alive, as agent i heard (its own set from now on)."""
@@ -323,6 +329,7 @@ class CoreBatch(BatchStates, BatchFence):
         """Liveliness said `agent_id` is gone (`AgentCore.peer_left`)."""
         cfg, t = self.cfgs[i], self.tables
         self.member_set(i).discard(agent_id)
+        self.ist[i, tk.I_MEMBERS] = len(self.members[i] or ())
         x, y = self.fs[i, tk.F_POS], self.fs[i, tk.F_POS + 1]
         with self.lock:
             k = t.peer_index(agent_id)
@@ -393,6 +400,18 @@ class CoreBatch(BatchStates, BatchFence):
         elif isinstance(cmd, LandCmd) and mode != tk.M_LANDED:
             self.land_here(i)
 
+    def heard_operator(self, i: int, now_s: float, gone: bool = False) -> None:
+        """The operator's heartbeat reached agent i (`gone`: its tool closed and said goodbye).
+
+        A heartbeat counts as hearing someone for the link-loss failsafe. A goodbye with no peer in the
+        table makes the agent alone again (not cut off): an operator who closes their tool is no link loss.
+        """
+        fs = self.fs[i]
+        if not gone:
+            fs[tk.F_HEARD] = max(fs[tk.F_HEARD], now_s)
+        elif self.tables.count[i] == 0:
+            fs[tk.F_HEARD] = -math.inf
+
     def land_here(self, i: int) -> None:
         """Agent i descends where its vehicle is (its horizontal reference held there)."""
         fs = self.fs[i]
@@ -418,6 +437,7 @@ class CoreBatch(BatchStates, BatchFence):
         self.ist[i, tk.I_MODE] = tk.M_TAKEOFF
         fs[tk.F_ALT] = z_m
         pos = self.vehicles[i].pos_w
+        fs[tk.F_HOME], fs[tk.F_HOME + 1] = float(pos[0]), float(pos[1])
         fs[tk.F_HOVER], fs[tk.F_HOVER + 1] = float(pos[0]), float(pos[1])
         fs[tk.F_REF : tk.F_REF + 2] = fs[tk.F_HOVER : tk.F_HOVER + 2]
 

@@ -74,7 +74,7 @@ class BatchStates:
             lateness_ms=round(float(fs[tk.F_LATENESS]) * 1e3, 1),
             impaired=v.impaired[i],
             pace=v.pace[i],
-            failsafe="estop" if ist[tk.I_ESTOP] == 1 else None,
+            failsafe="estop" if ist[tk.I_ESTOP] == 1 else ("link_loss" if ist[tk.I_LOSS] != tk.L_NONE else None),
         )
 
     def state(self, i: int, t_s: float) -> StateMsg:

@@ -101,6 +101,16 @@ class AgentConfig(BaseModel):
     estop_descent_mps: float = Field(
         1.5, gt=0, le=5, allow_inf_nan=False, description="descent rate after an emergency stop [m/s]"
     )
+    link_loss_s: float = Field(
+        10.0, ge=0, le=3600, allow_inf_nan=False,
+        description="after hearing peers or the operator, this long without a word: the link-loss failsafe (0: off)",
+    )
+    link_loss_land_s: float = Field(
+        20.0, ge=0, le=3600, allow_inf_nan=False, description="link loss: land this long after it began (hold first)"
+    )
+    link_loss_action: Literal["hold", "land", "return"] = Field(
+        "hold", description="link loss: hold where it is, land at once, or head back to where it took off"
+    )
     takeoff_z_m: float = Field(1.0, gt=0, le=100, description="altitude after takeoff [m]")
     auto_takeoff: bool = Field(True, description="take off at start (else wait for a takeoff command)")
     climb_rate_mps: float = Field(0.8, gt=0, le=5, description="vertical speed of the z reference")

@@ -168,6 +168,10 @@ class AgentCore:
         """An obstacle put (payload) or delete (None) on ``swarm/<fleet>/obstacle/<oid>``."""
         self.batch.handle_obstacle(key, payload, now_s, (self.row,))
 
+    def heard_operator(self, now_s: float, gone: bool = False) -> None:
+        """An operator's heartbeat (or, `gone`, its goodbye) on ``swarm/<fleet>/operator/*``."""
+        self.batch.heard_operator(self.row, now_s, gone)
+
     def handle_fence(self, key: str, payload: bytes | None, now_s: float) -> None:
         """A fence put (payload) or delete (None: no fence) on ``swarm/<fleet>/fence``."""
         self.batch.handle_fence(key, payload, now_s, (self.row,))

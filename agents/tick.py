@@ -86,7 +86,10 @@ F_WARM = 21  # 21, 22: the last h* (the PSO's warm start)
 F_POS = 23  # 23, 24, 25: the vehicle's position at the last tick
 F_ROUTE = 26  # the route to the target: a row of swarm.world.route (R_*), kept between plans
 F_WAY = F_ROUTE + route.R_COLS  # F_WAY, +1: the point the last plan headed for (the target, or a route's point)
-NF = F_WAY + 2
+F_HEARD = F_WAY + 2  # the last time it heard a peer's state or the operator (-inf: never: a lone agent)
+F_LOSS_AT = F_WAY + 3  # when its link loss began
+F_HOME = F_WAY + 4  # F_HOME, +1: where it last took off
+NF = F_WAY + 6
 # ist: (N, NI) int64
 I_MODE = 0
 I_GOAL = 1  # rules.G_*
@@ -102,7 +105,11 @@ P_DUE = 2
 I_NNB = 10  # how many neighbours it planned with (their peer indices in `nbrs`)
 I_SIM = 11  # 1: the batch steps its simulated vehicle; 0: the vehicle is outside (its state is written in)
 I_ESTOP = 12  # 1: an emergency stop is in force (descend at C_ESTOP, stay down until a takeoff)
-NI = 13
+I_LOSS = 13  # link loss: L_NONE, L_HOLD (holding, or returning home) or L_LANDING (its failsafe landed it)
+I_MEMBERS = 14  # how many live peers liveliness shows it (set by the batch): a live member is a working link
+NI = 15
+L_NONE, L_HOLD, L_LANDING = 0, 1, 2
+A_HOLD, A_LAND, A_RETURN = 0, 1, 2  # link_loss_action
 # cf: (N, NC) float64, from AgentConfig and PlannerParams
 C_STALE, C_KEEP, C_LOST, C_PEER_SPEED, C_PEER_ACCEL = 0, 1, 2, 3, 4
 C_SLOW_UNC, C_HOLD_UNC, C_HEAR, C_CLIMB = 5, 6, 7, 8
@@ -121,7 +128,8 @@ C_C, C_RANGE, C_TAU, C_DOBS, C_DDIJ, C_CLEAR, C_MARGIN, C_OBS_GUARD, C_HMAX, C_G
 C_GUARD, C_KEEP_APART, C_WARM, C_NP, C_NI, C_NPOL = 19, 20, 21, 22, 23, 24
 C_ROUTE = 25  # the route's clearance (0: no route)
 C_ESTOP = 26  # the emergency stop's descent rate (m/s)
-NC = 27
+C_LOSS, C_LOSS_LAND, C_LOSS_ACT = 27, 28, 29  # link_loss_s (0: off), link_loss_land_s, link_loss_action (A_*)
+NC = 30
 E_REF = 1  # tick_agent's error: the reference is not finite (the vehicle cannot step)
 
 
@@ -161,6 +169,47 @@ def _expire_lost(
                 hold_out(tgone, tngone, i, k, now_s, cf[i, C_STALE])
         else:
             j += 1
+
+
+@njit(cache=True, nogil=True)
+def _link_loss(i: int, now_s: float, fs: np.ndarray, ist: np.ndarray, cf: np.ndarray, tcount: np.ndarray,
+               ttf: np.ndarray) -> None:  # fmt: skip
+    """The link-loss failsafe: hold (or head home) after link_loss_s without a word, land after link_loss_land_s more.
+
+    Heard is a live peer (liveliness: wherever it flies, even out of hearing of its states), a peer's
+    state (its table's receipt times) or the operator's heartbeat (F_HEARD, set by the runtime); an
+    agent that never heard anyone is alone, not cut off. A word heard again ends it, and an agent its
+    failsafe was landing climbs back; one already down stays down.
+    """
+    heard = now_s if ist[i, I_MEMBERS] > 0 else fs[i, F_HEARD]
+    for j in range(tcount[i]):
+        heard = max(heard, ttf[i, j, T_SEEN])
+    fs[i, F_HEARD] = heard
+    state, mode = ist[i, I_LOSS], ist[i, I_MODE]
+    silent = cf[i, C_LOSS] > 0.0 and heard > -np.inf and now_s - heard > cf[i, C_LOSS] and ist[i, I_ESTOP] == 0
+    if not silent:
+        if state == L_LANDING and mode == M_LANDING:  # back before it landed: fly on
+            ist[i, I_MODE] = M_TAKEOFF
+            fs[i, F_LAST_PLAN] = -np.inf
+        ist[i, I_LOSS] = L_NONE
+        return
+    if state == L_NONE and (mode == M_FLYING or mode == M_TAKEOFF):
+        fs[i, F_LOSS_AT] = now_s
+        ist[i, I_LOSS] = L_HOLD
+        at = F_HOME if cf[i, C_LOSS_ACT] == A_RETURN else F_POS
+        fs[i, F_HOVER] = fs[i, at]
+        fs[i, F_HOVER + 1] = fs[i, at + 1]
+        fs[i, F_LAST_PLAN] = -np.inf
+        if cf[i, C_LOSS_ACT] != A_LAND:
+            return
+    elif not (state == L_HOLD and now_s - fs[i, F_LOSS_AT] > cf[i, C_LOSS_LAND] and mode == M_FLYING):
+        return
+    ist[i, I_LOSS] = L_LANDING  # land where it is
+    ist[i, I_MODE] = M_LANDING
+    fs[i, F_HOVER] = fs[i, F_POS]
+    fs[i, F_HOVER + 1] = fs[i, F_POS + 1]
+    fs[i, F_REF] = fs[i, F_POS]
+    fs[i, F_REF + 1] = fs[i, F_POS + 1]
 
 
 @njit(cache=True, nogil=True)
@@ -225,7 +274,7 @@ def plan_agent(
         landed[j] = (tflags[i, s] & LANDED) != 0
     obs_pts = np.empty((max(n_obs, 1), 2))
     m = sensed_points(obs, n_obs, x, y, cf[i, C_DOBS], obs_pts)
-    has_target = fs[i, F_TGT] == fs[i, F_TGT]
+    has_target = fs[i, F_TGT] == fs[i, F_TGT] and ist[i, I_LOSS] == L_NONE  # cut off: hold, or head home
     radius = fs[i, F_RADIUS]
     way = np.empty(3)  # where to head (the target, or the farthest point of the route seen) and the way to go
     fenced = fence.shape[0] > 3
@@ -446,6 +495,7 @@ def tick_agent(
     `plan_due`, which plans it after every agent's vehicle has stepped (the same plan: an agent's
     plan reads only its own row, its table and the obstacles), so that the plans can be timed apart.
     """
+    _link_loss(i, now_s, fs, ist, cf, tcount, ttf)
     mode = ist[i, I_MODE]
     ist[i, I_WAIT] = -1
     ist[i, I_PLANNED] = 0

@@ -65,6 +65,7 @@ class _Inputs:
     token: Entity
     fence: Inbox[Sample]
     fence_qbl: Inbox[Query]
+    operators: Inbox[Sample]
 
     def entities(self) -> list[Entity]:
         return [
@@ -79,6 +80,7 @@ class _Inputs:
             self.fleet_cmd_qbl,
             self.fence,
             self.fence_qbl,
+            self.operators,
         ]
 
 
@@ -251,6 +253,7 @@ class AgentRuntime:
         cmds_own = t.subscribe(keys.agent_cmd_selector(fleet, cfg.id), capacity=64)
         obstacles = t.subscribe(keys.obstacle_selector(fleet), capacity=256)
         fence = t.subscribe(keys.fence_key(fleet), capacity=16)
+        operators = t.subscribe(keys.operator_selector(fleet), capacity=16)
         members = t.liveliness_subscribe(keys.alive_selector(fleet), capacity=_RING, history=True)
         self._late_join(t)  # before our own queryables exist: a get would wait for them to time out
         obstacle_qbl = t.queryable(keys.obstacle_selector(fleet), 64)
@@ -262,7 +265,7 @@ class AgentRuntime:
         token = t.liveliness_token(keys.alive_key(fleet, cfg.id))
         self._io = _Inputs(
             cmds_fleet, cmds_own, obstacles, members, obstacle_qbl, stats_qbl, mission_qbl, fleet_cmd_qbl, token,
-            fence, fence_qbl,
+            fence, fence_qbl, operators,
         )  # fmt: skip
         ln = self.link
         peer = f"listening on {', '.join(ln.listen) if ln.listen else 'the local seed range'}"
@@ -430,6 +433,7 @@ class AgentRuntime:
             inbox.extend(("cmd", key, payload or b"") for key, payload in sub.drain())
         inbox.extend(("obstacle", key, payload) for key, payload in io.obstacles.drain())
         inbox.extend(("fence", key, payload) for key, payload in io.fence.drain())
+        inbox.extend(("operator", key, payload) for key, payload in io.operators.drain())
         return inbox
 
     def _apply(self, inbox: list[tuple[str, str, bytes | None]], now: float) -> None:
@@ -444,6 +448,8 @@ class AgentRuntime:
                 core.handle_command(key, data or b"", now)
             elif kind == "fence":
                 core.handle_fence(key, data, now)
+            elif kind == "operator":
+                core.heard_operator(now, gone=data is None)
             else:
                 core.handle_obstacle(key, data, now)
 

@@ -12,6 +12,7 @@ retry is harmless. Acceptance is read from the agents' states (`cmd_id`), as eve
 from __future__ import annotations
 
 import logging
+import threading
 import time
 import uuid
 from collections.abc import Callable, Sequence
@@ -28,6 +29,7 @@ from swarm.wire import keys
 from swarm.wire.messages import (
     CMD_ENCODING,
     FENCE_ENCODING,
+    HEARTBEAT_ENCODING,
     OBSTACLE_ENCODING,
     BadMessage,
     CircleObstacleMsg,
@@ -44,12 +46,14 @@ from swarm.wire.messages import (
     decode_obstacle,
     decode_stats,
     encode,
+    encode_heartbeat,
     parse_state,
 )
 
 log = logging.getLogger("swarm.fleet")
 Obstacle = CircleObstacleMsg | SegmentObstacleMsg
 SETTLE_S = 3.0  # a secure tool's longest wait for its direct links to the whole mesh
+HEARTBEAT_S = 1.0  # an operator tool's heartbeat period (the agents' link_loss_s is 10 s by default)
 
 
 @dataclass
@@ -80,6 +84,7 @@ class Fleet:
         self.fleet = keys.check_name(fleet, "fleet")
         self.bad_replies = 0  # replies skipped because they did not validate (each one logged)
         self._subs: list[Entity] = []
+        self._beat: tuple[threading.Event, threading.Thread, str] | None = None
 
     @property
     def session(self) -> zenoh.Session:
@@ -97,13 +102,14 @@ class Fleet:
         multicast: bool = False,
         keys_dir: str | Path | None = None,
         identity: str = "operator",
+        heartbeat: bool = True,
     ) -> Fleet:
         """Open a session to `connect` endpoints (default: the local seed range). Raises FleetError.
 
         With `keys_dir` (swarm/security) the session is mutual TLS as `identity` of that directory,
         holds the fleet's access rules, and links to every member directly (a secure mesh takes
         commands from no relay): it returns once it is linked to as many agents as they report, or
-        after `SETTLE_S`.
+        after `SETTLE_S`. `heartbeat` (as the operator): `start_heartbeat()`.
         """
         keys.check_name(fleet, "fleet")
         security = None
@@ -123,7 +129,33 @@ class Fleet:
         out = cls(session, fleet)
         if security is not None:
             out._settle(SETTLE_S)
+        if heartbeat and identity == "operator":
+            out.start_heartbeat()
         return out
+
+    def start_heartbeat(self, period_s: float = HEARTBEAT_S) -> None:
+        """Put an operator heartbeat every `period_s` until `close()` (which says goodbye: a delete).
+
+        An agent that heard the operator (or any peer) and then hears no one for `link_loss_s` takes
+        its link-loss failsafe; an operator who closes the tool is no link loss (docs/contract.md, "Operator").
+        """
+        if self._beat is not None:
+            return
+        stop = threading.Event()
+        key = keys.operator_key(self.fleet, uuid.uuid4().hex[:12])
+        payload = encode_heartbeat()
+
+        def beat() -> None:
+            while not stop.is_set():
+                try:
+                    self.bus.put(key, payload, HEARTBEAT_ENCODING, CONTROL_QOS)
+                except Exception:  # the session closing under it
+                    return
+                stop.wait(period_s)
+
+        thread = threading.Thread(target=beat, name="swarm-operator-heartbeat", daemon=True)
+        self._beat = (stop, thread, key)
+        thread.start()
 
     def _settle(self, timeout_s: float) -> None:
         """Wait until this peer sees as many members as any agent it reaches does (or `timeout_s`)."""
@@ -142,7 +174,16 @@ class Fleet:
         self.close()
 
     def close(self) -> None:
-        """Undeclare subscriptions, then close the session (never hangs the interpreter at exit)."""
+        """Say goodbye (heartbeat), undeclare subscriptions, then close the session (never hangs at exit)."""
+        if self._beat is not None:
+            stop, thread, key = self._beat
+            stop.set()
+            thread.join(timeout=2.0)
+            try:
+                self.bus.delete(key, CONTROL_QOS)
+            except Exception:  # the session may already be closed
+                pass
+            self._beat = None
         for s in self._subs:
             try:
                 s.undeclare()

@@ -42,7 +42,9 @@ ALL_MESSAGES = sorted({*READ_IN, *DECLARE_OUT, *DATA})
 
 # role -> its rules beyond the members' (id, flow, messages, key expressions under the fleet's prefix)
 _ROLE_RULES: dict[str, list[tuple[str, str, list[str], list[str]]]] = {
-    "operator": [("command-in", "ingress", ["put", "delete"], ["cmd/*", "agent/*/cmd/*", "obstacle/*", "fence"])],
+    "operator": [
+        ("command-in", "ingress", ["put", "delete"], ["cmd/*", "agent/*/cmd/*", "obstacle/*", "fence", "operator/*"])
+    ],
     "router": [("router-in", "ingress", ALL_MESSAGES, ["**"]), ("router-out", "egress", ALL_MESSAGES, ["**"])],
 }
 

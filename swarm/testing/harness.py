@@ -126,7 +126,7 @@ class SwarmFleet(AgentControl):
     def _attach(self, endpoint: str) -> None:
         def connect() -> Fleet | None:
             try:
-                return Fleet.connect(fleet=self.fleet_name, connect=[endpoint])
+                return Fleet.connect(fleet=self.fleet_name, connect=[endpoint], heartbeat=False)  # a witness
             except FleetError:  # not listening yet: a client open fails at once
                 return None
 

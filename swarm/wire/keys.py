@@ -94,6 +94,16 @@ def fence_key(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/fence"
 
 
+def operator_key(fleet: str, session: str) -> str:
+    """An operator tool's heartbeat (since 0.3.0): ``swarm/<fleet>/operator/<session>``."""
+    return f"{fleet_prefix(fleet)}/operator/{check_name(session, 'operator session')}"
+
+
+def operator_selector(fleet: str) -> str:
+    """Every operator tool's heartbeat."""
+    return f"{fleet_prefix(fleet)}/operator/*"
+
+
 def is_fence_key(key: str) -> bool:
     """Whether `key` is some fleet's fence key."""
     parts = key.split("/")

@@ -49,8 +49,10 @@ Mode = Literal["landed", "takeoff", "flying", "landing"]
 # (within 0.1 m of it), "blocked" (no progress for a while; it keeps trying) or "unreachable" (the target
 # is inside an obstacle or taken by a landed agent; it holds its position until that changes).
 GoalStatus = Literal["none", "going", "arrived", "blocked", "unreachable"]
-# The failsafe in force (HealthMsg.failsafe): "estop", an emergency stop (`swarm estop`).
-Failsafe = Literal["estop"]
+# The failsafe in force (HealthMsg.failsafe): "estop", an emergency stop (`swarm estop`); "link_loss", it has
+# heard neither a peer nor the operator for link_loss_s (it holds, then lands).
+# A later version may add others: any short lower-case name is taken, so that a newer agent's state is not refused.
+Failsafe = Annotated[str, StringConstraints(pattern=r"^[a-z_]{1,32}$")]
 
 # strict: no "1" -> 1 coercion; a field this version does not know is a newer sender's, and ignored
 _STRICT = ConfigDict(frozen=True, extra="ignore", strict=True)
@@ -67,8 +69,9 @@ class HealthMsg(BaseModel):
     control periods per wake-up of the loop (1; more while the host cannot keep up and the agent
     slowed its loop and its states, ``agents.live.loop.Pace``). `pace` is on the wire only when above 1.
     `failsafe` (since 0.3.0, on the wire only when set): the failsafe in force, "estop" after an
-    emergency stop (the agent descends at once and stays down until a takeoff); receivers that do
-    not know it ignore it, and see the mode it flies in ("landing", then "landed").
+    emergency stop (the agent descends at once and stays down until a takeoff), "link_loss" while it
+    hears no one (it holds, then lands); receivers that do not know it ignore it, and see the mode it
+    flies in.
     """
 
     model_config = _STRICT
@@ -332,6 +335,12 @@ CMD_ENCODING = "application/msgpack;swarm.cmd.v1"
 OBSTACLE_ENCODING = "application/msgpack;swarm.obstacle.v1"
 STATS_ENCODING = "application/msgpack;swarm.stats.v1"
 FENCE_ENCODING = "application/msgpack;swarm.fence.v1"
+HEARTBEAT_ENCODING = "application/msgpack;swarm.heartbeat.v1"
+
+
+def encode_heartbeat() -> bytes:
+    """An operator heartbeat's payload (since 0.3.0): ``{"v": 1}``; an agent reads only that it came."""
+    return msgpack.packb({"v": 1})
 # A full stats reply carries up to 2,000 plan times, 1,000 latencies and the member lists of a
 # thousand-agent fleet: tens of kB, far above a state's limit.
 MAX_STATS_PAYLOAD_B = 1 << 20

@@ -245,9 +245,10 @@ def test_by_default_a_lost_peer_is_kept_clear_of_until_heard_again() -> None:
     """A frozen host or a long partition: silent for a minute, gone from liveliness, still held for.
 
     Its vehicle still flies (a frozen agent's vehicle holds its last reference; a cut-off one holds
-    too, docs/network.md): dropping it after any fixed time would let this agent fly into it.
+    too, docs/network.md): dropping it after any fixed time would let this agent fly into it. (Alone
+    for a minute, this agent's own link-loss failsafe would land it: off here, tested on its own.)
     """
-    core = make_core()
+    core = make_core(link_loss_s=0.0)
     assert core.cfg.lost_s == float("inf")
     t = fly(core, 3.0)
     at = "swarm/demo/state/0/0/uav1"
