@@ -50,6 +50,7 @@ from swarm.world.neighbourhood import (
     FULL,
     REFUSED,
     T_LOST,
+    T_RX,
     TAKEN,
     Tables,
     find_slot,
@@ -64,6 +65,7 @@ log = logging.getLogger("swarm.agent")
 
 SEEN_CMDS = 256  # how many recent cmd_ids are remembered for idempotence
 PLAN_TIMES_KEPT = 20_000  # plan durations kept for statistics (a bounded memory)
+LIMIT_LOG_S = 5.0  # a bound that refuses input says so at most this often per agent
 PARALLEL_MIN = 16  # from this many agents a tick runs on every core
 _MODE = {name: k for k, name in enumerate(tk.MODE_NAMES)}
 
@@ -130,7 +132,8 @@ class CoreBatch(BatchStates):
         self._deferred: list[tuple[int, StateMsg, float, float]] = []  # `defer_state`, taken by `take_deferred`
         self._deferred_lock = threading.Lock()
         self.deferring = False  # states go through `defer_state` (a host's batch, agents.live.host)
-        self.obstacles = ObstacleMap()
+        self.obstacles = ObstacleMap(limit=min(c.max_obstacles for c in cfgs))
+        self.max_peers = [c.max_peers for c in cfgs]
         self.vehicles = list(vehicles) if vehicles is not None else [Quadrotor(dt_s=self.sim_dt_s) for _ in cfgs]
         sim = [v for v in self.vehicles if isinstance(v, Quadrotor)]
         self.qp = (sim[0]._p if sim else Quadrotor()._p).copy()
@@ -140,7 +143,7 @@ class CoreBatch(BatchStates):
         self.seen: list[deque[str]] = [deque(maxlen=SEEN_CMDS) for _ in cfgs]
         self.members: list[set[str] | None] = [set() for _ in cfgs]  # None: everyone of `everyone` but itself
         self.everyone: frozenset[str] = frozenset()
-        self.memory = [MissionMemory() for _ in cfgs]
+        self.memory = [MissionMemory(c.max_peers) for c in cfgs]
         self.rejected = [0] * n
         self.deadline_misses = [0] * n
         self.seq = np.zeros(n, dtype=np.int64)  # the next state's seq of each agent
@@ -150,6 +153,10 @@ class CoreBatch(BatchStates):
         self.collect_plan_times = True
         self._reject_lock = threading.Lock()
         self._reject_log = [RateLimitedLog(log) for _ in cfgs]
+        # what a bound refused (docs/contract.md, "Limits"): counted in `rejected` too, logged apart
+        self.refused_obstacles = [0] * n
+        self.refused_peers = [0] * n
+        self._limit_log = [RateLimitedLog(log, period_s=LIMIT_LOG_S) for _ in cfgs]
         self._climb_log = [RateLimitedLog(log, period_s=5.0) for _ in cfgs]
         self._all = np.arange(n, dtype=np.int64)
         for i, (cfg, v) in enumerate(zip(cfgs, self.vehicles, strict=True)):
@@ -187,6 +194,57 @@ class CoreBatch(BatchStates):
             self.rejected[i] += 1
             self._reject_log[i].warn(now_s, "%s: rejected message on %s: %s", self.ids[i], key, reason)
 
+    def refuse_over_limit(self, i: int, now_s: float, what: str, detail: str) -> None:
+        """Agent i refused an input because a bound is reached (`what`: "obstacles" or "peers").
+
+        Counted in `rejected` and in the bound's own counter; logged at most once per LIMIT_LOG_S
+        with the count suppressed, so a flood costs one line per interval, not one per message.
+        """
+        with self._reject_lock:
+            self.rejected[i] += 1
+            if what == "obstacles":
+                self.refused_obstacles[i] += 1
+            else:
+                self.refused_peers[i] += 1
+            self._limit_log[i].warn(now_s, "%s: %s limit reached: %s", self.ids[i], what, detail)
+
+    def _admit(self, i: int, agent_id: str, now_s: float, admitted: int = 0) -> bool:
+        """Whether agent i's table may take a state of `agent_id` (the caller holds `lock`).
+
+        A peer already in the table always may. A new one may while the table holds fewer than
+        `max_peers` (`admitted`: new peers already let in for the same call, not yet stored); when
+        it is full, the longest silent peer that is not a member (no liveliness token: a stranger)
+        and has been silent for longer than `keep_s` gives way, so that ids heard once cannot keep
+        out the genuine neighbours that come later. Else the state is refused and counted, and the
+        id is not interned: a flood of new ids costs no memory.
+        """
+        t = self.tables
+        k = t.known(agent_id)
+        if k >= 0 and find_slot(t.count, t.peer, i, k) >= 0:
+            return True
+        if int(t.count[i]) + admitted < self.max_peers[i] or self._evict_silent_stranger(i, now_s):
+            return True
+        self.refuse_over_limit(i, now_s, "peers", f"{self.max_peers[i]} peers in the neighbour table; "
+                               f"the state of {agent_id} is refused")  # fmt: skip
+        return False
+
+    def _evict_silent_stranger(self, i: int, now_s: float) -> bool:
+        """Forget the longest silent non-member of agent i's table if silent for `keep_s` (the caller holds `lock`)."""
+        t, cfg = self.tables, self.cfgs[i]
+        n = int(t.count[i])
+        rx = t.tf[i, :n, T_RX]
+        silent = np.flatnonzero(now_s - rx > cfg.keep_s)
+        members = self.member_set(i)
+        for s in silent[np.argsort(rx[silent])]:
+            k = int(t.peer[i, s])
+            if t.names[k] not in members and t.tf[i, s, T_LOST] != t.tf[i, s, T_LOST]:  # not a lost neighbour
+                remove_slot(t.count, t.peer, t.tf, t.seq, t.flags, i, k)
+                self.memory[i].forget(t.names[k])
+                planned = np.arange(self.nbrs.shape[1])[None, :] < self.ist[:, tk.I_NNB][:, None]
+                t.release(k, self.nbrs[planned])
+                return True
+        return False
+
     def accept_state(self, i: int, msg: StateMsg, now_s: float, transit_s: float = 0.0) -> None:
         """A validated peer state for agent i (`AgentCore.accept_state`)."""
         cfg = self.cfgs[i]
@@ -198,6 +256,8 @@ class CoreBatch(BatchStates):
         gx, gy, gr = (math.nan, math.nan, math.nan) if tgt is None else (tgt[0], tgt[1], msg.radius_m)
         t = self.tables
         with self.lock:
+            if not self._admit(i, msg.id, now_s):
+                return
             k = t.peer_index(msg.id)
             while True:
                 got = update_slot(t.count, t.peer, t.tf, t.seq, t.flags, t.gone, t.n_gone, i, k, now_s,
@@ -236,6 +296,11 @@ class CoreBatch(BatchStates):
         if not pend:
             return
         t = self.tables
+        if int(t.count.max()) + len(pend) >= min(self.max_peers):  # near a bound: admit one by one
+            with self.lock:
+                pend = self._admit_pending(pend)
+            if not pend:
+                return
         index: dict[int, int] = {}  # a state heard by several agents of the batch is one row
         rows: list[list[float]] = []
         seqs: list[int] = []
@@ -269,6 +334,23 @@ class CoreBatch(BatchStates):
             else:
                 bounded = min(max(transit_s, 0.0), self.cfgs[i].max_transit_s)
                 self.memory[i].heard(msg, now_s - bounded)
+
+    def _admit_pending(
+        self, pend: list[tuple[int, StateMsg, float, float]]
+    ) -> list[tuple[int, StateMsg, float, float]]:
+        """The deferred states whose peers `_admit` lets into their receivers' tables (the caller holds `lock`)."""
+        new: dict[int, set[str]] = {}  # receiver -> the new peers let in by this call
+        out = []
+        for e in pend:
+            i, msg, now_s, _ = e
+            fresh = new.setdefault(i, set())
+            if msg.id in fresh or self._admit(i, msg.id, now_s, len(fresh)):
+                t = self.tables
+                k = t.known(msg.id)
+                if k < 0 or find_slot(t.count, t.peer, i, k) < 0:
+                    fresh.add(msg.id)
+                out.append(e)
+        return out
 
     def _reserve(self, needed: int) -> None:
         """Room for `needed` peers per agent (the tables and what each planned with)."""
@@ -418,7 +500,12 @@ class CoreBatch(BatchStates):
             if payload is None:
                 self.obstacles.delete(oid)
             else:
-                self.obstacles.put(oid, decode_obstacle(payload))
+                obs = decode_obstacle(payload)
+                if not self.obstacles.put(oid, obs):
+                    for i in agents or range(len(self.ids)):
+                        self.refuse_over_limit(i, now_s, "obstacles", f"{self.obstacles.limit} obstacles known; "
+                                               f"obstacle {oid} is refused")  # fmt: skip
+                    return
         except ValueError as exc:
             for i in agents or range(len(self.ids)):
                 self.reject(i, now_s, key, str(exc))

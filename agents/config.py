@@ -101,6 +101,27 @@ class AgentConfig(BaseModel):
     estop_descent_mps: float = Field(
         1.5, gt=0, le=5, allow_inf_nan=False, description="descent rate after an emergency stop [m/s]"
     )
+    stats_replies_per_s: float = Field(
+        20.0,
+        gt=0,
+        description="stats queries answered per second at most, in bursts of up to twice as many; the rest get no "
+        "reply and are counted (docs/contract.md, \"Limits\"); inf: no bound",
+    )
+    mission_replies_per_s: float = Field(
+        200.0,
+        gt=0,
+        description="mission queries answered per second at most, in bursts of up to twice as many; the rest get no "
+        "reply and are counted (docs/contract.md, \"Limits\"); inf: no bound",
+    )
+    max_obstacles: int = Field(
+        1000, ge=1, description="obstacles the agent keeps at most; a put of one more is refused and counted"
+    )
+    max_peers: int = Field(
+        1000,
+        ge=1,
+        description="peers in the neighbour table (and states remembered for restarts) at most; a state of one more "
+        "is refused and counted, unless a peer that is not a member and has been silent for keep_s gives way",
+    )
     takeoff_z_m: float = Field(1.0, gt=0, le=100, description="altitude after takeoff [m]")
     auto_takeoff: bool = Field(True, description="take off at start (else wait for a takeoff command)")
     climb_rate_mps: float = Field(0.8, gt=0, le=5, description="vertical speed of the z reference")

@@ -44,10 +44,16 @@ CMD_SHOWN_S = 0.5
 
 
 class MissionMemory:
-    """What an agent remembers for its peers' restarts: their newest states and the fleet command in force."""
+    """What an agent remembers for its peers' restarts: their newest states and the fleet command in force.
 
-    def __init__(self) -> None:
-        """Nothing heard, no fleet command yet."""
+    It remembers at most `limit` peers: when a new one comes to a full memory, the one heard
+    longest ago is forgotten. Without the bound, every id ever heard on a state key (anyone's, on
+    a fleet without keys) would be kept for good, since only a departure from liveliness forgets one.
+    """
+
+    def __init__(self, limit: int = 1000) -> None:
+        """Nothing heard, no fleet command yet; `limit` peers remembered at most."""
+        self.limit = limit
         self.last_heard: dict[str, StateMsg] = {}  # each peer's newest state, kept after it departs
         self.last_heard_sent_s: dict[str, float] = {}  # when it was sent, on our clock (received - transit)
         self.fleet_cmd: tuple[str, bytes] | None = None  # (key, payload) of the fleet command in force
@@ -58,10 +64,18 @@ class MissionMemory:
 
     def heard(self, msg: StateMsg, sent_s: float) -> None:
         """A peer's state was accepted; it was sent at `sent_s` (s, our clock)."""
+        if self.last_heard.pop(msg.id, None) is None and len(self.last_heard) >= self.limit:
+            self.forget(next(iter(self.last_heard)))  # the dict is in the order heard: the oldest first
         self.last_heard[msg.id] = msg
         self.last_heard_sent_s[msg.id] = sent_s
         if msg.cmd_id is not None and msg.cmd_id == self._fleet_cmd_id:
             self._showed.add(msg.id)
+
+    def forget(self, agent_id: str) -> None:
+        """Forget what was heard of `agent_id` (a full memory, or a stranger the neighbour table let go)."""
+        self.last_heard.pop(agent_id, None)
+        self.last_heard_sent_s.pop(agent_id, None)
+        self._showed.discard(agent_id)
 
     def fleet_command(self, key: str, payload: bytes, cmd_id: str, now_s: float) -> None:
         """A fleet command (not a push) was taken at `now_s`: it is the one in force, served to joiners."""

@@ -21,3 +21,30 @@ class RateLimitedLog:
             self._last, self._suppressed = now_s, 0
         else:
             self._suppressed += 1
+
+
+class TokenBucket:
+    """At most `rate_hz` events per second on average, in bursts of up to `burst` (twice the rate by default).
+
+    Starts full, so a quiet agent answers a burst at once; each event takes one token, and tokens
+    come back at `rate_hz`. An infinite rate lets everything through.
+    """
+
+    def __init__(self, rate_hz: float, burst: float | None = None) -> None:
+        """A full bucket of `burst` tokens (default `2 * rate_hz`, at least 1) refilled at `rate_hz`."""
+        self.rate_hz = rate_hz
+        self.burst = max(1.0, 2.0 * rate_hz if burst is None else burst)
+        self._tokens = self.burst
+        self._last = -math.inf
+
+    def take(self, now_s: float) -> bool:
+        """Take a token at `now_s` (s, any monotonic clock): True if there was one."""
+        if math.isinf(self.rate_hz):
+            return True
+        if self._last > -math.inf:
+            self._tokens = min(self.burst, self._tokens + (now_s - self._last) * self.rate_hz)
+        self._last = now_s
+        if self._tokens >= 1.0:
+            self._tokens -= 1.0
+            return True
+        return False

@@ -35,7 +35,7 @@ from agents.live.loop import loop_pace, run_loop, stop_on_signals, tune_interpre
 from agents.live.membership import Reconciler
 from agents.live.receive import StateParser, StateReceiver, shared_state_parser
 from agents.live.stats import RxCounters, build_stats
-from agents.ratelog import RateLimitedLog
+from agents.ratelog import RateLimitedLog, TokenBucket
 from agents.warmup import warm_up
 from sim.quadrotor import Quadrotor
 from swarm.bus import Entity, Inbox, PendingGet, Publisher, QoS, Query, Sample, Transport
@@ -48,6 +48,7 @@ log = logging.getLogger("swarm.agent")
 
 _RING = 1024  # per input inbox; the newest are kept if the loop falls behind
 HEALTH_LOG_S = 5.0  # an unhealthy agent warns at most this often
+QUERY_LOG_S = 5.0  # queries refused by their rate bound are logged at most this often
 
 
 @dataclass
@@ -113,6 +114,15 @@ class AgentRuntime:
         self._impaired = ImpairedInbox(imp, cfg.id) if imp.active else None
         self.core.set_impaired(imp.active)
         self._health_log = RateLimitedLog(log, HEALTH_LOG_S)
+        # Stats and mission replies cost the loop's time (a full stats reply is tens of kB), and a
+        # query does not say who asks (zenoh's source_info is the querier's to set, or to forge), so
+        # each kind has one bound for all askers (docs/contract.md, "Limits").
+        self._query_buckets = {
+            "stats": TokenBucket(cfg.stats_replies_per_s),
+            "mission": TokenBucket(cfg.mission_replies_per_s),
+        }
+        self.queries_refused = 0
+        self._query_log = RateLimitedLog(log, QUERY_LOG_S)
         self._state_qos = QoS(block=False, priority="data_high", express=cfg.state_express)
         self._bus: Transport | None = None
         self.shared_session = False  # the session carries other local agents' states too (`start`)
@@ -316,7 +326,7 @@ class AgentRuntime:
             self._health_log.warn(now, "%s: health: %s", cfg.id, health.summary())
         self.ticks += periods
         # Answered on the key the queries came in on: before a cell change moves our state key.
-        self._answers = [(q, self._answer(kind, q)) for kind, q in queries]
+        self._answers = [(q, self._answer(kind, q) if self._may_answer(kind, now) else []) for kind, q in queries]
         self._queries = []
         if publication_due(self.ticks - periods, self.ticks, cfg):
             cell = core.cell()
@@ -436,6 +446,18 @@ class AgentRuntime:
             else:
                 core.handle_obstacle(key, data, now)
 
+    def _may_answer(self, kind: str, now: float) -> bool:
+        """Whether a query of `kind` is answered now; a refused one is counted, and finished with no reply."""
+        bucket = self._query_buckets.get(kind)
+        if bucket is None or bucket.take(now):
+            return True
+        self.queries_refused += 1
+        self._query_log.warn(
+            now, "%s: %s queries beyond %g a second: refused (%d in all)", self.cfg.id, kind, bucket.rate_hz,
+            self.queries_refused,
+        )  # fmt: skip
+        return False
+
     def _answer(self, kind: str, q: Query) -> list[Reply]:
         """Replies to a query on our state key, the obstacles we know, a mission or our stats (`agents.handover`)."""
         return answer(kind, q, self.core, self.cfg, (self._key, self._last_payload), self.stats_msg)
@@ -448,6 +470,7 @@ class AgentRuntime:
             ticks=self.ticks,
             state_subscriptions=len(self._state_subs),
             reconciled=self.reconciled,
+            queries_refused=self.queries_refused,
             brief=brief,
         )
 

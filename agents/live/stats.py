@@ -46,7 +46,14 @@ def _percentile(ordered: list[float], q: float) -> float | None:
 
 
 def build_stats(
-    core: AgentCore, rx: RxCounters, *, ticks: int, state_subscriptions: int, reconciled: int, brief: bool = False
+    core: AgentCore,
+    rx: RxCounters,
+    *,
+    ticks: int,
+    state_subscriptions: int,
+    reconciled: int,
+    queries_refused: int = 0,
+    brief: bool = False,
 ) -> StatsMsg:
     """The stats reply of the agent around `core`.
 
@@ -71,6 +78,9 @@ def build_stats(
         "n_members": len(core.picture.members),
         "n_heard": len(core.picture.table),
         "kept_apart": core.counters.kept_apart,
+        "queries_refused": queries_refused,
+        "obstacles_refused": core.batch.refused_obstacles[core.row],
+        "peers_refused": core.batch.refused_peers[core.row],
     }
     if not brief:
         fields |= {

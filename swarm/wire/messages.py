@@ -243,6 +243,10 @@ class StatsMsg(BaseModel):
     n_members: Count
     n_heard: Count
     kept_apart: Count = 0  # plans whose step was kept out of a neighbour's guard (agents.uncertainty.keep_apart)
+    # since 0.3.0: inputs a bound refused (docs/contract.md, "Limits"); absent from older agents
+    queries_refused: Count = 0  # stats and mission queries beyond their rate, left unanswered
+    obstacles_refused: Count = 0  # obstacle puts beyond max_obstacles
+    peers_refused: Count = 0  # states of new peers beyond max_peers
 
     def wire(self) -> dict[str, Any]:
         """The reply as the agent sends it: a plain map, lists as lists, the absent fields left out."""

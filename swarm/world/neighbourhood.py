@@ -63,6 +63,8 @@ class Tables:
     """The neighbour tables of `receivers` receivers, `capacity` slots each at first (doubling as needed).
 
     Peers are named by an integer index (`peer_index`), interned per `Tables`; `names[k]` is peer k's id.
+    An index no slot, hold or plan refers to any more can be given back (`release`) and is then
+    reused, so that the names of peers forgotten (strangers a full table let go) do not pile up.
     """
 
     def __init__(self, receivers: int, capacity: int = 64) -> None:
@@ -76,6 +78,7 @@ class Tables:
         self.n_gone = np.zeros(receivers, dtype=np.int64)  # (R,)
         self.names: list[str] = []
         self._index: dict[str, int] = {}
+        self._free: list[int] = []  # released indices, reused first
 
     @property
     def capacity(self) -> int:
@@ -86,9 +89,31 @@ class Tables:
         """The index of `agent_id` (a new one is interned)."""
         k = self._index.get(agent_id)
         if k is None:
-            k = self._index[agent_id] = len(self.names)
-            self.names.append(agent_id)
+            if self._free:
+                k = self._free.pop()
+                self.names[k] = agent_id
+            else:
+                k = len(self.names)
+                self.names.append(agent_id)
+            self._index[agent_id] = k
         return k
+
+    def release(self, k: int, *also: np.ndarray) -> bool:
+        """Give index `k` back for reuse if nothing refers to it; True if it was released.
+
+        Referring to it: a slot of any receiver, a hold (`gone`), or a row of one of the `also`
+        arrays of peer indices (what each agent planned with). The caller holds the tables' lock.
+        """
+        if not 0 <= k < len(self.names) or self._index.get(self.names[k]) != k:
+            return False
+        slots = np.arange(self.capacity)[None, :] < self.count[:, None]
+        held = np.arange(self.gone.shape[1])[None, :] < self.n_gone[:, None]
+        if (self.peer[slots] == k).any() or (self.gone[:, :, 0][held] == k).any() or any((a == k).any() for a in also):
+            return False
+        del self._index[self.names[k]]
+        self.names[k] = ""
+        self._free.append(k)
+        return True
 
     def known(self, agent_id: str) -> int:
         """The index of `agent_id`, or -1 if it was never interned."""

@@ -37,17 +37,30 @@ def obstacle_row(obs: Obstacle) -> list[float]:
     return [SEGMENT, obs.a_m[0], obs.a_m[1], obs.b_m[0], obs.b_m[1], obs.radius_m]
 
 
+MAX_OBSTACLES = 1000  # the default bound of a map (AgentConfig.max_obstacles): real worlds hold hundreds
+
+
 @dataclass
 class ObstacleMap:
-    """Obstacles heard on ``swarm/<fleet>/obstacle/<oid>``; a put replaces, a delete removes."""
+    """Obstacles heard on ``swarm/<fleet>/obstacle/<oid>``; a put replaces, a delete removes.
+
+    The map holds at most `limit` obstacles: each costs memory and, at every plan, a row the
+    kernels read, so whoever may put obstacles (anyone, on a fleet without keys) must not be able
+    to grow it without bound. A put of a new id into a full map is refused (`put` returns False);
+    a put that replaces a known id always passes.
+    """
 
     items: dict[str, Obstacle] = field(default_factory=dict)
+    limit: int = MAX_OBSTACLES
     _rows: np.ndarray | None = field(default=None, repr=False)
 
-    def put(self, oid: str, obs: Obstacle) -> None:
-        """Keep `obs` as obstacle `oid` (replacing what it was)."""
+    def put(self, oid: str, obs: Obstacle) -> bool:
+        """Keep `obs` as obstacle `oid` (replacing what it was); False, and nothing kept, if the map is full."""
+        if oid not in self.items and len(self.items) >= self.limit:
+            return False
         self.items[oid] = obs
         self._rows = None
+        return True
 
     def delete(self, oid: str) -> None:
         """Forget obstacle `oid` (nothing if unknown)."""
