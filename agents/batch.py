@@ -219,10 +219,10 @@ class CoreBatch(BatchStates):
         id is not interned: a flood of new ids costs no memory.
         """
         t = self.tables
-        k = t.known(agent_id)
-        if k >= 0 and find_slot(t.count, t.peer, i, k) >= 0:
+        if int(t.count[i]) + admitted < self.max_peers[i]:  # room: the common case, one comparison
             return True
-        if int(t.count[i]) + admitted < self.max_peers[i] or self._evict_silent_stranger(i, now_s):
+        k = t.known(agent_id)
+        if (k >= 0 and find_slot(t.count, t.peer, i, k) >= 0) or self._evict_silent_stranger(i, now_s):
             return True
         self.refuse_over_limit(i, now_s, "peers", f"{self.max_peers[i]} peers in the neighbour table; "
                                f"the state of {agent_id} is refused")  # fmt: skip

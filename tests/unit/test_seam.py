@@ -145,6 +145,9 @@ def test_stats_wire_fields_are_the_agents_map() -> None:
         "n_members",
         "n_heard",
         "kept_apart",
+        "queries_refused",  # since 0.3.0: what the bounds refused (docs/contract.md, "Limits")
+        "obstacles_refused",
+        "peers_refused",
     ]
     assert msgpack.unpackb(encode_stats(a.stats_msg())) == wire
 
