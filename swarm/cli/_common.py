@@ -64,7 +64,12 @@ def secure_links(
         raise UsageError(str(exc)) from None
 
 
-def open_fleet(args: argparse.Namespace) -> Any:
+def open_fleet(args: argparse.Namespace, heartbeat: bool = False) -> Any:
+    """A `Fleet` for the command line's options; `heartbeat`: put the operator's heartbeat while open (`watch`).
+
+    The one-shot commands, the recorder and the replay send none: they are no console an agent
+    should count as its operator's presence (docs/contract.md, "Failsafes").
+    """
     from swarm.client.fleet import Fleet, FleetError
 
     identity = args.as_ or "operator"
@@ -77,6 +82,7 @@ def open_fleet(args: argparse.Namespace) -> Any:
             multicast=args.multicast,
             keys_dir=keys_dir,
             identity=identity,
+            heartbeat=heartbeat,
         )
     except FleetError as exc:
         raise FleetFailure(str(exc)) from None

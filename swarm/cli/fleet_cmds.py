@@ -103,7 +103,7 @@ def cmd_watch(args: argparse.Namespace) -> int:
 
 
     rec = recorder(args, None, {}, name=f"swarm watch {args.fleet}", t0_ns=time.time_ns())
-    with open_fleet(args) as fleet, Live(console=console(), refresh_per_second=4) as live:
+    with open_fleet(args, heartbeat=True) as fleet, Live(console=console(), refresh_per_second=4) as live:
         if rec is not None:
             from swarm.recording.tap import tap_fleet
 
