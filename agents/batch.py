@@ -28,9 +28,11 @@ from agents.config import AgentConfig
 from agents.handover import MissionMemory
 from agents.inbox import state_row, take_pairs
 from agents.ratelog import RateLimitedLog
+from agents.rules import AIRBORNE_Z_M
 from agents.uncertainty import peer_lag_s
-from agents.vehicle import Vehicle
+from agents.vehicle import Vehicle, VehicleRefused
 from sim.quadrotor import Quadrotor
+from sim.ready import VehicleHealth
 from sim.state import N_STATE, make_state
 from swarm.pso.params import default_radius_m
 from swarm.wire import keys
@@ -146,6 +148,7 @@ class CoreBatch(BatchStates):
         self.seq = np.zeros(n, dtype=np.int64)  # the next state's seq of each agent
         self.pace = [1] * n
         self.impaired = [False] * n
+        self.vehicle_health: list[VehicleHealth | None] = [None] * n  # set at each tick for a vehicle of its own
         self.plan_times_us: list[deque[float]] = [deque(maxlen=PLAN_TIMES_KEPT) for _ in cfgs]
         self.collect_plan_times = True
         self._reject_lock = threading.Lock()
@@ -177,8 +180,21 @@ class CoreBatch(BatchStates):
         fs[tk.F_SPEED] = 1.0
         fs[tk.F_POS : tk.F_POS + 3] = self.xs[i, :3]
         self.ist[i, tk.I_WAIT] = -1
+        if not isinstance(v, Quadrotor):
+            self._start_outside(i, v)
         if cfg.auto_takeoff:
             self.start_takeoff(i, cfg.takeoff_z_m)
+
+    def _start_outside(self, i: int, v: Vehicle) -> None:
+        """A vehicle of its own starts where it is, and keeps its altitude as the z reference if it is in the air.
+
+        An agent restarted over a flying vehicle so takes it over without pulling it down first.
+        """
+        fs, pos = self.fs[i], v.pos_w
+        fs[tk.F_REF : tk.F_REF + 2] = fs[tk.F_HOVER : tk.F_HOVER + 2] = pos[:2]
+        if pos[2] > AIRBORNE_Z_M:
+            fs[tk.F_ZREF] = fs[tk.F_REF + 2] = pos[2]
+        self.vehicle_health[i] = v.health()
 
     # -- inputs ---------------------------------------------------------------------------------------
     def reject(self, i: int, now_s: float, key: str, reason: str) -> None:
@@ -353,10 +369,14 @@ class CoreBatch(BatchStates):
         if cmd.cmd_id in self.seen[i]:
             return
         self.seen[i].append(cmd.cmd_id)
+        try:
+            self.apply_command(i, cmd)
+        except VehicleRefused as exc:  # e.g. a push to a vehicle behind an autopilot: counted, not taken
+            self.reject(i, now_s, key, str(exc))
+            return
         self.cmd_id[i] = cmd.cmd_id
         if agent is None and not isinstance(cmd, PushCmd):  # served to late joiners (docs/network.md)
             self.memory[i].fleet_command(key, payload, cmd.cmd_id, now_s)
-        self.apply_command(i, cmd)
 
     def apply_command(self, i: int, cmd: TargetCmd | PushCmd | TakeoffCmd | LandCmd | EstopCmd) -> None:
         """What a validated command does to agent i."""
@@ -394,9 +414,11 @@ class CoreBatch(BatchStates):
     def estop(self, i: int) -> None:
         """Emergency stop of agent i: no more plans, descend at once at `estop_descent_mps`, motors off on the ground.
 
-        It stays down, whatever target comes, until a takeoff command; its health says "estop".
+        It stays down, whatever target comes, until a takeoff command; its health says "estop". A vehicle
+        behind an autopilot is also stopped by the autopilot's own means at once (`Vehicle.emergency_stop`).
         """
         self.ist[i, tk.I_ESTOP] = 1
+        self.vehicles[i].emergency_stop()
         if self.ist[i, tk.I_MODE] != tk.M_LANDED:
             self.land_here(i)
 
@@ -435,6 +457,7 @@ class CoreBatch(BatchStates):
         for i in rows[self.ist[rows, tk.I_SIM] == 0]:  # a vehicle of its own: read what it reports
             v = self.vehicles[i]
             self.xs[i, :3], self.xs[i, 3:6], self.xs[i, 6:10] = v.pos_w, v.vel_w, v.quat_wxyz
+            self.vehicle_health[i] = v.health()
         t = self.tables
         if int(t.n_gone.max(initial=0)) + 1 >= t.gone.shape[1]:
             t.reserve_gone()

@@ -15,6 +15,7 @@ import numpy as np
 
 from agents import tick as tk
 from agents.rules import GOAL_NAMES
+from sim.ready import VehicleHealth
 from swarm.wire.messages import HealthMsg, StateMsg
 
 if TYPE_CHECKING:
@@ -36,6 +37,8 @@ class BatchStates:
     deadline_misses: list[int]
     impaired: list[bool]
     pace: list[int]
+    vehicle_health: list[VehicleHealth | None]
+    vehicle_health: list[VehicleHealth | None]  # a vehicle of its own: what it said at the last tick
 
     # -- reading ---------------------------------------------------------------------------------------
     def peer_ids(self, i: int) -> list[str]:
@@ -74,6 +77,7 @@ class BatchStates:
             impaired=v.impaired[i],
             pace=v.pace[i],
             failsafe="estop" if ist[tk.I_ESTOP] == 1 else None,
+            **_vehicle_fields(v.vehicle_health[i]),
         )
 
     def state(self, i: int, t_s: float) -> StateMsg:
@@ -89,7 +93,7 @@ class BatchStates:
     def snapshot(self) -> BatchSnapshot:
         """What the agents' states are built from, as it is now (`state_msg(..., at=)` builds them later)."""
         arrays = (self.fs.copy(), self.xs.copy(), self.ist.copy(), self.nbrs.copy())
-        lists = (self.cmd_id, self.rejected, self.deadline_misses, self.impaired, self.pace)
+        lists = (self.cmd_id, self.rejected, self.deadline_misses, self.impaired, self.pace, self.vehicle_health)
         return BatchSnapshot(*arrays, *(list(x) for x in lists))
 
     def state_msg(self, i: int, t_s: float, seq: int, at: BatchSnapshot | None = None) -> StateMsg:
@@ -132,3 +136,17 @@ class BatchSnapshot(NamedTuple):
     deadline_misses: list[int]
     impaired: list[bool]
     pace: list[int]
+    vehicle_health: list[VehicleHealth | None]
+
+
+def _vehicle_fields(h: VehicleHealth | None) -> dict[str, object]:
+    """The health's vehicle fields of a vehicle of its own (none for the simulated one: off the wire)."""
+    if h is None:
+        return {}
+    age_ms = h.telemetry_age_s * 1e3
+    return {
+        "vehicle_link": "ok" if h.link_ok else "lost",
+        "telemetry_age_ms": round(min(age_ms, 3.6e6), 1) if math.isfinite(age_ms) else 3.6e6,
+        "battery": None if h.battery is None else round(min(max(h.battery, 0.0), 1.0), 3),
+        "vehicle_error": None if h.error is None else h.error[:120],
+    }

@@ -20,6 +20,7 @@ from sim.controller import control_t
 from sim.dynamics import as_tuple, ground_t, store
 from sim.integrators import rk4_t
 from sim.params import ControlGains, QuadParams
+from sim.ready import AlwaysReady
 from sim.state import N_STATE, OMEGA, POS, QUAT, VEL, make_state
 
 Vec3 = Sequence[float] | np.ndarray
@@ -138,7 +139,7 @@ def _check_dt(dt_s: float) -> float:
     return float(dt_s)
 
 
-class Quadrotor:
+class Quadrotor(AlwaysReady):
     """One simulated quadrotor: eq. 10 model, eq. 11-13 controller, RK4 at ``dt_s``, ground at z = 0."""
 
     def __init__(

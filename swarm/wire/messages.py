@@ -55,6 +55,9 @@ Failsafe = Literal["estop"]
 _STRICT = ConfigDict(frozen=True, extra="ignore", strict=True)
 
 
+_OPTIONAL = ("failsafe", "vehicle_link", "telemetry_age_ms", "battery", "vehicle_error")  # off the wire when None
+
+
 class HealthMsg(BaseModel):
     """How an agent stands towards its own picture of the fleet (docs/network.md), in its state.
 
@@ -68,6 +71,11 @@ class HealthMsg(BaseModel):
     `failsafe` (since 0.3.0, on the wire only when set): the failsafe in force, "estop" after an
     emergency stop (the agent descends at once and stays down until a takeoff); receivers that do
     not know it ignore it, and see the mode it flies in ("landing", then "landed").
+    An agent that flies a vehicle behind an autopilot (since 0.3.0; absent for the simulated one):
+    `vehicle_link` "ok" or "lost" (nothing heard from the autopilot for a second), `telemetry_age_ms`
+    the age of the position it reports (receivers add it to the state's age, as `lateness_ms`),
+    `battery` the remaining charge (0 to 1, when the autopilot reports it) and `vehicle_error` the
+    autopilot's refusal in force, with its reason.
     """
 
     model_config = _STRICT
@@ -79,21 +87,27 @@ class HealthMsg(BaseModel):
     impaired: bool = False
     pace: Annotated[int, Field(ge=1, le=500)] = 1
     failsafe: Failsafe | None = None
+    vehicle_link: Literal["ok", "lost"] | None = None
+    telemetry_age_ms: Annotated[FiniteFloat, Field(ge=0.0)] | None = None
+    battery: Annotated[FiniteFloat, Field(ge=0.0, le=1.0)] | None = None
+    vehicle_error: Annotated[str, Field(max_length=120)] | None = None
 
     @model_serializer(mode="wrap")
     def _drop_defaults(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
         out: dict[str, Any] = handler(self)
         if out.get("pace") == 1:
             del out["pace"]
-        if out.get("failsafe", 0) is None:
-            del out["failsafe"]
+        for name in _OPTIONAL:
+            if out.get(name, 0) is None:
+                del out[name]
         return out
 
     @property
     def ok(self) -> bool:
-        """Nothing late, lost or slowed, the loop on time (within one 50 Hz period), and no failsafe in force."""
+        """Nothing late, lost or slowed, the loop on time (one 50 Hz period), no failsafe, the vehicle's link up."""
         bad = self.late or self.lost or self.speed < 1.0 or self.lateness_ms > 20.0 or self.impaired
-        return not (bad or self.failsafe is not None)
+        vehicle_bad = self.vehicle_link == "lost" or self.vehicle_error is not None
+        return not (bad or vehicle_bad or self.failsafe is not None)
 
     def summary(self) -> str:
         """A short text for tables and logs: "ok", or what is wrong."""
@@ -103,6 +117,7 @@ class HealthMsg(BaseModel):
         parts += [f"speed {self.speed:.2f}" if self.speed < 1.0 else "", "impaired" if self.impaired else ""]
         parts += [f"loop +{self.lateness_ms:.0f} ms" if self.lateness_ms > 20.0 else ""]
         parts += [f"paced 1/{self.pace}" if self.pace > 1 else "", self.failsafe or ""]
+        parts += ["vehicle link lost" if self.vehicle_link == "lost" else "", self.vehicle_error or ""]
         return ", ".join(p for p in parts if p)
 
 

@@ -79,7 +79,7 @@ def test_the_wire_grows_by_optional_fields_that_older_receivers_ignore() -> None
     """A newer sender's fields, at the top level and in the health, are ignored; what is known still checks."""
     s = state(health=HealthMsg(late=1))
     newer = {**s.model_dump(), "battery": {"fraction": 0.5}, "since_v9": [1, 2]}
-    newer["health"] = {**newer["health"], "vehicle_link": "ok"}
+    newer["health"] = {**newer["health"], "wind_mps": 3.0}
     assert decode_state(msgpack.packb(newer)) == s
     cmd = {"v": 1, "cmd_id": "c", "x_m": 1.0, "y_m": 2.0, "speed_mps": 3.0}
     assert decode_command("target", msgpack.packb(cmd)).x_m == 1.0
@@ -87,6 +87,19 @@ def test_the_wire_grows_by_optional_fields_that_older_receivers_ignore() -> None
         decode_state(msgpack.packb({**newer, "pos_m": [20_000.0, 0.0, 1.0]}))
     with pytest.raises(BadMessage):  # and a key that is not a string is no field at all
         decode_state(msgpack.packb({**newer, 7: 1}))
+
+
+def test_the_vehicle_fields_of_health_are_on_the_wire_only_for_a_vehicle_of_its_own() -> None:
+    """A simulated agent's health is as before 0.3.0; an autopilot's link, battery and refusal travel and decode."""
+    plain = HealthMsg(late=1)
+    assert set(plain.model_dump()) == {"late", "lost", "uncertainty_m", "speed", "lateness_ms", "impaired"}
+    h = HealthMsg(vehicle_link="lost", telemetry_age_ms=1500.0, battery=0.42, vehicle_error="arm refused: GPS")
+    s = state(health=h)
+    back = decode_state(encode(s)).health
+    assert back == h and not back.ok
+    assert "vehicle link lost" in back.summary() and "arm refused: GPS" in back.summary()
+    with pytest.raises(BadMessage):
+        decode_state(msgpack.packb({**s.model_dump(), "health": {**h.model_dump(), "battery": 1.5}}))
 
 
 @pytest.mark.parametrize("payload", BAD_STATES.values(), ids=BAD_STATES.keys())
