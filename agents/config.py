@@ -101,6 +101,26 @@ class AgentConfig(BaseModel):
     estop_descent_mps: float = Field(
         1.5, gt=0, le=5, allow_inf_nan=False, description="descent rate after an emergency stop [m/s]"
     )
+    vehicle: str = Field(
+        "sim",
+        description="what the agent flies: sim (the simulated quadrotor) or a MAVLink autopilot, "
+        "mavlink:udp://HOST:PORT, mavlink:udpout://HOST:PORT or mavlink:serial:///dev/DEVICE:BAUD (docs/vehicles.md)",
+    )
+    vehicle_sysid: int = Field(1, ge=1, le=255, description="the MAVLink system id of the agent's autopilot")
+    vehicle_origin_m: tuple[float, float, float] = Field(
+        (0.0, 0.0, 0.0),
+        description="where the autopilot's local NED origin (its home) is in the fleet's world frame, x, y, z [m]",
+    )
+    vehicle_heading_deg: float = Field(
+        0.0, ge=-360, le=360, allow_inf_nan=False,
+        description="the bearing of the fleet's +y axis in the autopilot's local frame, clockwise from its north "
+        "[deg]; 0: the fleet's x is east and its y north",
+    )
+    vehicle_estop: Literal["land", "terminate"] = Field(
+        "land",
+        description="what an emergency stop asks of a MAVLink autopilot: land at once (MAV_CMD_NAV_LAND) or "
+        "terminate the flight (MAV_CMD_DO_FLIGHTTERMINATION: the motors stop, the vehicle falls)",
+    )
     takeoff_z_m: float = Field(1.0, gt=0, le=100, description="altitude after takeoff [m]")
     auto_takeoff: bool = Field(True, description="take off at start (else wait for a takeoff command)")
     climb_rate_mps: float = Field(0.8, gt=0, le=5, description="vertical speed of the z reference")
@@ -131,6 +151,20 @@ class AgentConfig(BaseModel):
         from agents.impair import parse_impairment
 
         return parse_impairment(v).spec()
+
+    @field_validator("vehicle")
+    @classmethod
+    def _vehicle(cls, v: str) -> str:
+        from agents.vehicles.spec import parse_vehicle
+
+        return parse_vehicle(v).text
+
+    @field_validator("vehicle_origin_m")
+    @classmethod
+    def _origin(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if not all(math.isfinite(c) and abs(c) <= 100_000 for c in v):
+            raise ValueError(f"vehicle_origin_m = {v} must be 3 finite numbers within 100 km")
+        return v
 
     @field_validator("fleet")
     @classmethod

@@ -218,7 +218,8 @@ def state_row(msg: StateMsg) -> list[float]:
     """The row (`R_*`) of a state decoded from the wire: what `CoreBatch.accept_state` takes of it."""
     p, v, tgt = msg.pos_m, msg.vel_mps, msg.target_m
     g = (math.nan, math.nan, math.nan) if tgt is None else (tgt[0], tgt[1], msg.radius_m)
-    lat = 0.0 if msg.health is None else msg.health.lateness_ms
+    h = msg.health
+    lat = 0.0 if h is None else h.lateness_ms + (h.telemetry_age_ms or 0.0)  # as peer_lag_s
     return [p[0], p[1], p[2], v[0], v[1], v[2], msg.t_s, *g, float(msg.mode == "landed"), lat, p[0], p[1]]
 
 

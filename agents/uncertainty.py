@@ -99,11 +99,14 @@ def peer_lag_s(health: HealthMsg | None, keep_s: float) -> float:
 
     A neighbour whose loop runs late flies on a plan that old before it reacts again, so its state
     is as uncertain as one that much older (at most `keep_s`: a wild value does not hold its
-    neighbours for longer than a silent peer would before it counts as lost).
+    neighbours for longer than a silent peer would before it counts as lost). A neighbour that flies a
+    vehicle behind an autopilot also reports how old its vehicle's position is (`telemetry_age_ms`):
+    its state is that much older too, so a neighbour whose autopilot link is lost grows uncertain as
+    a silent one would, though its states keep coming.
     """
     if health is None:
         return 0.0
-    return min(health.lateness_ms * 1e-3, keep_s)
+    return min((health.lateness_ms + (health.telemetry_age_ms or 0.0)) * 1e-3, keep_s)
 
 
 def guard_uncertain(

@@ -51,6 +51,33 @@ def add_agent_options(p: argparse.ArgumentParser) -> None:
         "(COST_S of CPU in every step until UNTIL_S); repeatable",
     )
     p.add_argument(
+        "--vehicle",
+        default=None,
+        metavar="SPEC",
+        help="what it flies: sim (default), mavlink:udp://127.0.0.1:14540 (listen, as MAVSDK's udp://), "
+        "mavlink:udpout://HOST:PORT or mavlink:serial:///dev/ttyX:BAUD (docs/vehicles.md)",
+    )
+    p.add_argument("--vehicle-sysid", type=int, default=None, metavar="N", help="the autopilot's system id (1)")
+    p.add_argument(
+        "--vehicle-origin",
+        default=None,
+        metavar="X,Y,Z",
+        help="where the autopilot's local origin (home) is in the fleet's frame [m] (0,0,0)",
+    )
+    p.add_argument(
+        "--vehicle-heading",
+        type=float,
+        default=None,
+        metavar="DEG",
+        help="bearing of the fleet's +y axis clockwise from the autopilot's north [deg] (0)",
+    )
+    p.add_argument(
+        "--vehicle-estop",
+        choices=("land", "terminate"),
+        default=None,
+        help="what an emergency stop asks of the autopilot: land (default) or terminate the flight",
+    )
+    p.add_argument(
         "--mode",
         choices=("peer", "client"),
         default="peer",
@@ -74,6 +101,17 @@ def parse_injections(items: list[str]) -> dict[str, object]:
         except ValueError:
             raise ValueError(f"--inject {item!r}: expected fault_after_s=S or busy=COST_S:UNTIL_S") from None
     return out
+
+
+def parse_origin(text: str | None) -> tuple[float, float, float] | None:
+    """`--vehicle-origin X,Y,Z` as three floats; ValueError (a usage error) naming the form."""
+    if text is None:
+        return None
+    try:
+        x, y, z = (float(c) for c in text.split(","))
+    except ValueError:
+        raise ValueError(f"--vehicle-origin {text!r}: expected X,Y,Z in metres, e.g. 5,-3,0") from None
+    return x, y, z
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -113,6 +151,11 @@ def run(args: argparse.Namespace) -> int:
         auto_takeoff=False if args.no_takeoff else None,
         state_filter="all" if args.all_states else None,
         impair=args.impair,
+        vehicle=args.vehicle,
+        vehicle_sysid=args.vehicle_sysid,
+        vehicle_origin_m=parse_origin(args.vehicle_origin),
+        vehicle_heading_deg=args.vehicle_heading,
+        vehicle_estop=args.vehicle_estop,
         **parse_injections(args.inject or []),
     )
     if args.mode == "client" and args.listen:

@@ -36,8 +36,8 @@ from agents.live.membership import Reconciler
 from agents.live.receive import StateParser, StateReceiver, shared_state_parser
 from agents.live.stats import RxCounters, build_stats
 from agents.ratelog import RateLimitedLog
+from agents.vehicles import make_vehicle
 from agents.warmup import warm_up
-from sim.quadrotor import Quadrotor
 from swarm.bus import Entity, Inbox, PendingGet, Publisher, QoS, Query, Sample, Transport
 from swarm.wire import keys
 from swarm.wire.messages import STATE_ENCODING, StatsMsg, encode, parse_state
@@ -105,8 +105,8 @@ class AgentRuntime:
         self.stop = stop
         self.link = link
         self.parse = parse
-        if batch is None:
-            self.core = AgentCore(cfg, Quadrotor(dt_s=cfg.sim_dt_s))
+        if batch is None:  # its own vehicle: a MAVLink one is connected here (RuntimeError without telemetry)
+            self.core = AgentCore(cfg, make_vehicle(cfg))
         else:
             self.core = AgentCore(cfg, batch.vehicles[row], batch=batch, row=row)
         imp = parse_impairment(cfg.impair)
@@ -212,17 +212,20 @@ class AgentRuntime:
 
     def run(self) -> int:
         """Warm up, open a Zenoh session, join and fly until `stop`; the process exit code."""
-        warm_up(self.cfg)  # before the agent announces itself: a member that answers is ready to fly
-        tune_interpreter()
-        if self.stop.is_set():  # stopped while warming up: never join
-            return 0
-        with open_runtime_session(self.link) as t:
-            try:
-                if not self.start(t):
-                    return 1
-                run_loop(self.stop, self.core.control_dt_s, [self], loop_pace(self.cfg))
-            finally:
-                self.close()
+        try:
+            warm_up(self.cfg)  # before the agent announces itself: a member that answers is ready to fly
+            tune_interpreter()
+            if self.stop.is_set():  # stopped while warming up: never join
+                return 0
+            with open_runtime_session(self.link) as t:
+                try:
+                    if not self.start(t):
+                        return 1
+                    run_loop(self.stop, self.core.control_dt_s, [self], loop_pace(self.cfg))
+                finally:
+                    self.close()
+        finally:
+            self.core.vehicle.close()  # a vehicle behind an autopilot is left holding, its link closed
         self.log_summary()
         return 0
 

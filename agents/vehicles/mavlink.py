@@ -1,0 +1,320 @@
+"""`MavlinkVehicle`: the `Vehicle` seam over a PX4 or ArduPilot autopilot, as the onboard computer beside it.
+
+The agent's loop stays as it is: before a tick it reads the newest telemetry (turned into the
+fleet's frame by `VehicleFrame`), after it `step` hands over the reference, which only replaces the
+latest one. The vehicle's own sending thread keeps the autopilot fed whatever the agent's pace:
+SET_POSITION_TARGET_LOCAL_NED (position and velocity feed-forward) at SETPOINT_HZ, our HEARTBEAT
+(an onboard controller) at 1 Hz, and the commands' resends (`MavlinkLink.service`).
+
+Taking control (a thread of its own, started when the agent first turns its motors on):
+
+* PX4: setpoints stream before anything else, and once they have for PROOF_S (PX4 takes Offboard
+  only after a second of them), arm, then Offboard; the agent's takeoff ramp climbs it in Offboard.
+* ArduPilot: GUIDED, arm, and on the ground MAV_CMD_NAV_TAKEOFF to the agent's takeoff altitude
+  (GUIDED flies setpoints only once in the air); the setpoints then steer it.
+
+A refusal (an ack other than ACCEPTED, or none) ends the attempt with a `VehicleRefused` naming the
+autopilot's reason; it is logged, counted in `refusals`, shown in `health().error`, and tried again
+after RETRY_S while the agent still wants to fly. When the agent lands (motors off), the autopilot
+is asked to land, and it disarms on the ground as it does. If the autopilot leaves Offboard or
+GUIDED by itself (a failsafe, the pilot), the vehicle does not take it back: that needs a new
+takeoff after landing, or a restarted agent. An emergency stop lands at once, or terminates the
+flight (`AgentConfig.vehicle_estop`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from concurrent.futures import Future
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from agents.vehicle import VehicleHealth, VehicleRefused
+from agents.vehicles.frames import VehicleFrame
+from agents.vehicles.mavlink_link import MavlinkLink, ml
+from agents.vehicles.modes import autopilot_name, mode_name, mode_request
+
+if TYPE_CHECKING:
+    from agents.config import AgentConfig
+    from agents.vehicles.spec import VehicleSpec
+
+log = logging.getLogger("swarm.agent.mavlink")
+
+SETPOINT_HZ = 30.0  # PX4 wants more than 2 Hz; 30 Hz leaves room for a busy host
+HEARTBEAT_S = 1.0
+LINK_LOST_S = 1.0  # nothing from the autopilot for this long: the link is lost
+PROOF_S = 1.2  # setpoints streamed this long before PX4 is asked for Offboard
+CONNECT_TIMEOUT_S = 30.0
+RETRY_S = 5.0  # a refused attempt to take control is tried again after this
+OUTCOME_S = 5.0  # a request's outcome is waited for this long (its acks' tries and grace are shorter)
+MAX_FEED_FORWARD_MPS = 5.0
+ONBOARD_COMPUTER = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+# position and velocity; acceleration, yaw and yaw rate ignored
+TYPE_MASK = 64 | 128 | 256 | 1024 | 2048
+
+
+class MavlinkVehicle:
+    """A vehicle behind a MAVLink autopilot (module docstring): the seam's properties, steps and requests."""
+
+    def __init__(self, link: MavlinkLink, frame: VehicleFrame, estop: str = "land", takeoff_z_m: float = 1.0) -> None:
+        """Fly through `link`, in `frame`; `estop`: "land" or "terminate"; `takeoff_z_m`: ArduPilot's climb [m]."""
+        self.link, self.frame, self.estop_action, self.takeoff_z_m = link, frame, estop, takeoff_z_m
+        self.px4 = link.tel.autopilot != ml.MAV_AUTOPILOT_ARDUPILOTMEGA
+        self.refusals = 0
+        self.setpoints_sent = 0
+        self._lock = threading.Lock()
+        self._ref_w: np.ndarray | None = None
+        self._ff_w = np.zeros(3)
+        self._want = False  # the agent's motors_on at its last step
+        self._engaged = False  # the autopilot follows our setpoints
+        self._stopped = False  # an emergency stop or a landing: no taking control until the next takeoff
+        self._error: str | None = None
+        self._flow: threading.Thread | None = None
+        self._next_try = 0.0
+        self._stream_since = math.nan
+        self._link_was_ok = True
+        self._seen_ours = False  # a HEARTBEAT in our mode came since control was taken
+        self._t0 = time.monotonic()
+        self._stop = threading.Event()
+        self._tx = threading.Thread(target=self._send_loop, name=f"mavlink-tx-{link.sysid}", daemon=True)
+        self._tx.start()
+
+    @classmethod
+    def connect(cls, spec: VehicleSpec, cfg: AgentConfig, timeout_s: float = CONNECT_TIMEOUT_S) -> MavlinkVehicle:
+        """Open the link `spec` names and wait for the autopilot's HEARTBEAT and position (RuntimeError if none)."""
+        link = MavlinkLink(spec.device, spec.baud, cfg.vehicle_sysid, ONBOARD_COMPUTER)
+        if spec.device.startswith("udpout:"):  # the autopilot answers whoever sent first
+            link.send("heartbeat", ml.MAV_TYPE_ONBOARD_CONTROLLER, ml.MAV_AUTOPILOT_INVALID, 0, 0, ml.MAV_STATE_ACTIVE)
+        deadline = time.monotonic() + timeout_s
+        with link.heard:
+            while (link.tel.autopilot < 0 or math.isnan(link.tel.pos_at)) and time.monotonic() < deadline:
+                link.heard.wait(min(0.5, max(0.0, deadline - time.monotonic())))
+            ready = link.tel.autopilot >= 0 and not math.isnan(link.tel.pos_at)
+        if not ready:
+            link.close()
+            raise RuntimeError(f"no HEARTBEAT and LOCAL_POSITION_NED from system {cfg.vehicle_sysid} on {spec.text} "
+                               f"within {timeout_s:g} s")  # fmt: skip
+        frame = VehicleFrame(cfg.vehicle_origin_m, cfg.vehicle_heading_deg)
+        v = cls(link, frame, cfg.vehicle_estop, cfg.takeoff_z_m)
+        p = v.pos_w
+        log.info("%s: vehicle: %s system %d on %s, at (%.2f, %.2f, %.2f) m in the fleet's frame", cfg.id,
+                 autopilot_name(link.tel.autopilot), cfg.vehicle_sysid, spec.text, *p)  # fmt: skip
+        return v
+
+    # -- what it reports -----------------------------------------------------------------------------
+    @property
+    def pos_w(self) -> np.ndarray:
+        """The latest LOCAL_POSITION_NED in the fleet's world frame [m]."""
+        with self.link.lock:
+            return self.frame.world_point(self.link.tel.pos_ned)
+
+    @property
+    def vel_w(self) -> np.ndarray:
+        """The latest velocity in the fleet's world frame [m/s]."""
+        with self.link.lock:
+            return self.frame.world_vector(self.link.tel.vel_ned)
+
+    @property
+    def quat_wxyz(self) -> np.ndarray:
+        """The latest ATTITUDE_QUATERNION as the fleet's attitude (FLU body to world)."""
+        with self.link.lock:
+            return self.frame.world_attitude(self.link.tel.quat_ned)
+
+    def health(self) -> VehicleHealth:
+        """Link up (heard within LINK_LOST_S), the telemetry's age, the battery, armed, mode and refusal."""
+        now = time.monotonic()
+        with self.link.lock:
+            t = self.link.tel
+            link_ok = now - t.heard_at <= LINK_LOST_S
+            mode = mode_name(t.autopilot, t.custom_mode)
+            return VehicleHealth(link_ok, now - t.pos_at, t.battery, t.armed, mode, self._error)
+
+    # -- the agent's loop ----------------------------------------------------------------------------
+    def reset(self, pos_w: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+        """Nothing: a real vehicle is where it is."""
+
+    def step(self, ref_pos_w: np.ndarray, duration_s: float, motors_on: bool = True) -> None:
+        """Take `ref_pos_w` as the latest reference (its change over `duration_s` as the feed-forward); never blocks.
+
+        The first step with the motors on takes control; the first with them off after that lands.
+        """
+        ref = np.asarray(ref_pos_w, dtype=np.float64).copy()
+        with self._lock:
+            if self._ref_w is not None and duration_s > 0:
+                self._ff_w = np.clip((ref - self._ref_w) / duration_s, -MAX_FEED_FORWARD_MPS, MAX_FEED_FORWARD_MPS)
+            self._ref_w = ref
+            rising, falling = motors_on and not self._want, self._want and not motors_on
+            self._want = motors_on
+            if rising:
+                self._stopped, self._next_try = False, 0.0
+            if falling and not self._stopped:
+                self._stopped, self._engaged = True, False
+                self._outcome(self.land())
+            start = motors_on and not (self._engaged or self._stopped) and self._flow is None
+            start = start and time.monotonic() >= self._next_try
+            if start:
+                self._flow = threading.Thread(target=self._take_control, name="mavlink-flow", daemon=True)
+                self._flow.start()
+
+    def push(self, dpos_m: tuple[float, ...] = (0.0, 0.0, 0.0), dvel_mps: tuple[float, ...] = (0.0, 0.0, 0.0)) -> None:
+        """Refused: a command cannot displace a real vehicle (the simulated one's test tool)."""
+        raise VehicleRefused("push", "it applies to the simulated vehicle only, not to one behind an autopilot")
+
+    def emergency_stop(self) -> None:
+        """Land at once (MAV_CMD_NAV_LAND), or terminate the flight where configured; control is not taken back."""
+        with self._lock:
+            self._stopped, self._engaged = True, False
+        if self.estop_action == "terminate":
+            log.warning("system %d: emergency stop: flight termination", self.link.sysid)
+            self._outcome(self.link.command("terminate", ml.MAV_CMD_DO_FLIGHTTERMINATION, 1))
+        else:
+            log.warning("system %d: emergency stop: land now", self.link.sysid)
+            self._outcome(self.land())
+
+    # -- requests ------------------------------------------------------------------------------------
+    def arm(self) -> Future[None]:
+        """MAV_CMD_COMPONENT_ARM_DISARM, arm."""
+        return self.link.command("arm", ml.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+
+    def disarm(self) -> Future[None]:
+        """MAV_CMD_COMPONENT_ARM_DISARM, disarm (refused in the air)."""
+        return self.link.command("disarm", ml.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+
+    def set_mode(self, mode: str) -> Future[None]:
+        """MAV_CMD_DO_SET_MODE to "offboard" (ArduPilot: GUIDED), "hold" (LOITER) or "land"."""
+        try:
+            params = mode_request(self.px4, mode)
+        except ValueError as exc:
+            failed: Future[None] = Future()
+            failed.set_exception(VehicleRefused(mode, str(exc)))
+            return failed
+        return self.link.command(mode, ml.MAV_CMD_DO_SET_MODE, *params)
+
+    def takeoff(self, z_m: float) -> Future[None]:
+        """MAV_CMD_NAV_TAKEOFF to `z_m` in the fleet's frame (PX4: AMSL from home's; ArduPilot: above home)."""
+        above_home = z_m - self.frame.origin_m[2]
+        with self.link.lock:
+            home = self.link.tel.home_amsl_m
+        alt = (home + above_home if math.isfinite(home) else math.nan) if self.px4 else above_home
+        return self.link.command("takeoff", ml.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, alt)
+
+    def land(self) -> Future[None]:
+        """PX4: MAV_CMD_NAV_LAND where it is; ArduPilot: its LAND mode."""
+        if not self.px4:
+            return self.set_mode("land")
+        return self.link.command("land", ml.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+
+    def hold(self) -> Future[None]:
+        """PX4's Hold, ArduPilot's LOITER."""
+        return self.set_mode("hold")
+
+    # -- taking control --------------------------------------------------------------------------------
+    def _take_control(self) -> None:
+        """The PX4 or ArduPilot flow of the module docstring; a refusal is kept, logged and tried again later."""
+        try:
+            if self.px4:
+                self._wait_for_stream()
+                if not self.health().armed:
+                    self.arm().result(OUTCOME_S)
+                self.set_mode("offboard").result(OUTCOME_S)
+            else:
+                self.set_mode("offboard").result(OUTCOME_S)
+                if not self.health().armed:
+                    self.arm().result(OUTCOME_S)
+                with self.link.lock:
+                    on_ground = self.link.tel.landed_state in (0, 1)
+                if on_ground:
+                    self.takeoff(max(self.takeoff_z_m, self.frame.origin_m[2] + 0.5)).result(OUTCOME_S)
+            with self._lock:
+                self._engaged, self._seen_ours = not self._stopped, False
+                self._error = None
+            log.info("system %d: in control (%s)", self.link.sysid, "Offboard" if self.px4 else "GUIDED")
+        except Exception as exc:  # VehicleRefused, or an outcome that never came
+            refused = exc if isinstance(exc, VehicleRefused) else VehicleRefused("take control", repr(exc))
+            self._refused(refused)
+            with self._lock:
+                self._next_try = time.monotonic() + RETRY_S
+        finally:
+            with self._lock:
+                self._flow = None
+
+    def _wait_for_stream(self) -> None:
+        deadline = time.monotonic() + PROOF_S + OUTCOME_S
+        while not (time.monotonic() - self._stream_since >= PROOF_S):  # NaN until the first setpoint
+            if time.monotonic() > deadline or self._stop.wait(0.05):
+                raise VehicleRefused("offboard", "the setpoint stream did not start")
+
+    def _refused(self, exc: VehicleRefused) -> None:
+        with self._lock:
+            self.refusals += 1
+            self._error = str(exc)[:120]
+        log.error("system %d: %s", self.link.sysid, exc)
+
+    def _outcome(self, fut: Future[None]) -> None:
+        """Log a request's refusal when it comes (a request nobody waits for)."""
+
+        def done(f: Future[None]) -> None:
+            exc = f.exception()
+            if isinstance(exc, VehicleRefused):
+                self._refused(exc)
+
+        fut.add_done_callback(done)
+
+    # -- the sending thread ----------------------------------------------------------------------------
+    def _send_loop(self) -> None:
+        period = 1.0 / SETPOINT_HZ
+        due = next_beat = time.monotonic()
+        while not self._stop.is_set():
+            now = time.monotonic()
+            self._send_setpoint(now)
+            if now >= next_beat:
+                self.link.send("heartbeat", ml.MAV_TYPE_ONBOARD_CONTROLLER, ml.MAV_AUTOPILOT_INVALID, 0, 0,
+                               ml.MAV_STATE_ACTIVE)  # fmt: skip
+                next_beat = now + HEARTBEAT_S
+            self.link.service(now)
+            self._watch()
+            due = due + period if now - due < 5 * period else now + period  # far behind: restart the schedule
+            self._stop.wait(max(0.0, due - time.monotonic()))
+
+    def _send_setpoint(self, now: float) -> None:
+        with self._lock:
+            ref, ff = self._ref_w, self._ff_w
+        if ref is None:
+            return
+        p, v = self.frame.ned_point(ref), self.frame.ned_vector(ff)
+        boot_ms = int((now - self._t0) * 1000) & 0xFFFFFFFF
+        self.link.send("set_position_target_local_ned", boot_ms, self.link.sysid, 1, ml.MAV_FRAME_LOCAL_NED,
+                       TYPE_MASK, *p, *v, 0.0, 0.0, 0.0, 0.0, 0.0)  # fmt: skip
+        self.setpoints_sent += 1
+        if math.isnan(self._stream_since):
+            self._stream_since = now
+
+    def _watch(self) -> None:
+        """Log the link's loss and return, and a mode change away from ours while in control."""
+        h = self.health()
+        if h.link_ok != self._link_was_ok:
+            self._link_was_ok = h.link_ok
+            if h.link_ok:
+                log.warning("system %d: link back", self.link.sysid)
+            else:
+                log.warning("system %d: link lost: nothing heard for %.1f s", self.link.sysid, LINK_LOST_S)
+        ours = h.mode in ("offboard", "guided")
+        if self._engaged and ours:
+            self._seen_ours = True
+        if h.link_ok and self._engaged and self._seen_ours and not ours:
+            with self._lock:
+                self._engaged, self._stopped = False, True
+                self._error = f"the autopilot left {'Offboard' if self.px4 else 'GUIDED'} for {h.mode}"
+            log.warning("system %d: %s; control is not taken back until a new takeoff", self.link.sysid, self._error)
+
+    def close(self) -> None:
+        """Stop streaming; ask the autopilot to hold if it was following us; close the link."""
+        self._stop.set()
+        self._tx.join(1.0)
+        if self._engaged:
+            self.hold()
+        self.link.close()

@@ -1,0 +1,204 @@
+"""One MAVLink link to one autopilot: its own receive thread, the latest telemetry, commands and their acks.
+
+The receive thread keeps only the newest of each telemetry message from the target system's
+autopilot (component 1), so a reader takes the latest at any time and never waits for the wire.
+A command is a COMMAND_LONG with a `Future`: resent (confirmation + 1) when no COMMAND_ACK comes
+within ACK_TIMEOUT_S, up to ACK_TRIES; an ack other than ACCEPTED resolves it, after STATUSTEXT_GRACE_S,
+with a `VehicleRefused` that carries the ack's result and the STATUSTEXT lines the autopilot said
+meanwhile (PX4 gives its reason there, just after the ack). `service` does the resending and the
+resolving; the vehicle's sending thread calls it. Every ack is logged and counted.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import time
+from collections import Counter, deque
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from agents.vehicle import VehicleRefused
+
+MISSING = "a MAVLink vehicle needs pymavlink: pip install 'zenoh-swarm[mavlink]'"
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink picks its protocol: MAVLink 2, as PX4 and ArduPilot speak
+try:
+    from pymavlink import mavutil
+    from pymavlink.dialects.v20 import ardupilotmega as ml
+except ImportError as exc:  # an optional extra: say which
+    raise ImportError(MISSING) from exc
+
+log = logging.getLogger("swarm.agent.mavlink")
+
+ACK_TIMEOUT_S, ACK_TRIES = 1.0, 3
+STATUSTEXT_GRACE_S = 0.25  # a refusal waits this long for the autopilot's reason in a STATUSTEXT
+TEXTS_KEPT = 16
+AUTOPILOT_COMPONENT = 1
+RESULTS = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED", 5: "IN_PROGRESS",
+           6: "CANCELLED"}  # fmt: skip
+
+
+@dataclass
+class Telemetry:
+    """The newest of what the autopilot reports, each with the monotonic time it arrived (NaN: never)."""
+
+    pos_ned: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    vel_ned: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    pos_at: float = float("nan")
+    quat_ned: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    heard_at: float = float("nan")  # anything from the autopilot
+    autopilot: int = -1  # HEARTBEAT.autopilot: MAV_AUTOPILOT_PX4 (12), MAV_AUTOPILOT_ARDUPILOTMEGA (3)
+    custom_mode: int = 0
+    armed: bool = False
+    battery: float | None = None
+    home_amsl_m: float = float("nan")  # from GLOBAL_POSITION_INT: altitude AMSL less altitude above home
+    landed_state: int = 0  # EXTENDED_SYS_STATE: 1 on the ground, 2 in the air, 3 taking off, 4 landing
+    texts: deque[tuple[float, int, str]] = field(default_factory=lambda: deque(maxlen=TEXTS_KEPT))
+
+
+@dataclass
+class _Pending:
+    name: str
+    params: tuple[float, ...]
+    future: Future[None]
+    sent_at: float
+    tries: int = 1
+    refused: tuple[int, float] | None = None  # (result, when) of a refusing ack, resolved after the grace
+
+
+class MavlinkLink:
+    """The connection (pymavlink's), the receive thread, the telemetry and the commands in flight."""
+
+    def __init__(self, device: str, baud: int, sysid: int, component: int) -> None:
+        """Open `device` (pymavlink's form) as (`sysid`, `component`), talking to system `sysid`'s autopilot."""
+        self.sysid = sysid
+        self.conn: Any = mavutil.mavlink_connection(device, baud=baud, source_system=sysid, source_component=component)
+        self.tel = Telemetry()
+        self.lock = threading.Lock()  # the telemetry, the pending commands and the sends
+        self.heard = threading.Condition(self.lock)  # notified at every message from the autopilot
+        self.acks: Counter[tuple[str, str]] = Counter()
+        self._pending: dict[int, _Pending] = {}
+        self._stop = threading.Event()
+        self._rx = threading.Thread(target=self._receive, name=f"mavlink-rx-{sysid}", daemon=True)
+        self._rx.start()
+
+    # -- sending -----------------------------------------------------------------------------------
+    def send(self, name: str, *args: Any) -> None:
+        """Send one message by pymavlink's `<name>_send` (under the lock: three threads send)."""
+        with self.lock:
+            getattr(self.conn.mav, f"{name}_send")(*args)
+
+    def command(self, name: str, command: int, *params: float) -> Future[None]:
+        """Send a COMMAND_LONG to the autopilot; the outcome arrives with its COMMAND_ACK (see the module)."""
+        p = tuple(float(x) for x in params) + (0.0,) * (7 - len(params))
+        fut: Future[None] = Future()
+        with self.lock:
+            old = self._pending.pop(command, None)
+            if old is not None:  # the same command again: the newer request is the one answered
+                old.future.set_exception(VehicleRefused(old.name, "superseded by a newer request"))
+            self._pending[command] = _Pending(name, p, fut, time.monotonic())
+            self.conn.mav.command_long_send(self.sysid, AUTOPILOT_COMPONENT, command, 0, *p)
+        return fut
+
+    def service(self, now: float) -> None:
+        """Resend the commands whose ack is late, fail those out of tries, resolve the refusals past their grace."""
+        done: list[tuple[Future[None], BaseException]] = []
+        with self.lock:
+            for command, pend in list(self._pending.items()):
+                if pend.refused is not None:
+                    result, at = pend.refused
+                    if now - at >= STATUSTEXT_GRACE_S:
+                        del self._pending[command]
+                        done.append((pend.future, VehicleRefused(pend.name, self._reason(result, pend.sent_at))))
+                elif now - pend.sent_at >= ACK_TIMEOUT_S * pend.tries:
+                    if pend.tries >= ACK_TRIES:
+                        del self._pending[command]
+                        why = f"no COMMAND_ACK in {ACK_TIMEOUT_S * ACK_TRIES:g} s"
+                        done.append((pend.future, VehicleRefused(pend.name, why)))
+                    else:
+                        mav = self.conn.mav
+                        mav.command_long_send(self.sysid, AUTOPILOT_COMPONENT, command, pend.tries, *pend.params)
+                        pend.tries += 1
+        for fut, exc in done:
+            fut.set_exception(exc)
+
+    def _reason(self, result: int, since: float) -> str:
+        said = [text for at, _sev, text in self.tel.texts if at >= since - 0.05]
+        return ": ".join([RESULTS.get(result, f"result {result}"), *said[-3:]])
+
+    # -- receiving -----------------------------------------------------------------------------------
+    def _receive(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self.conn.recv_match(blocking=True, timeout=0.05)
+            except (OSError, ValueError):  # a closed socket at the end, or a serial port gone
+                if self._stop.is_set():
+                    return
+                time.sleep(0.05)  # a port that fails at once would otherwise spin
+                continue
+            if msg is None or msg.get_type() == "BAD_DATA":
+                continue
+            if msg.get_srcSystem() != self.sysid or msg.get_srcComponent() != AUTOPILOT_COMPONENT:
+                continue
+            try:
+                self._take(msg)
+            except Exception:  # one odd message must not end the link
+                log.exception("system %d: message %s not taken", self.sysid, msg.get_type())
+
+    def _take(self, msg: Any) -> None:
+        kind, now, t = msg.get_type(), time.monotonic(), self.tel
+        ack = None
+        with self.lock:
+            t.heard_at = now
+            if kind == "LOCAL_POSITION_NED":
+                t.pos_ned = np.array([msg.x, msg.y, msg.z])
+                t.vel_ned = np.array([msg.vx, msg.vy, msg.vz])
+                t.pos_at = now
+            elif kind == "ATTITUDE_QUATERNION":
+                t.quat_ned = np.array([msg.q1, msg.q2, msg.q3, msg.q4])
+            elif kind == "HEARTBEAT":
+                t.autopilot, t.custom_mode = msg.autopilot, msg.custom_mode
+                t.armed = bool(msg.base_mode & ml.MAV_MODE_FLAG_SAFETY_ARMED)
+            elif kind == "GLOBAL_POSITION_INT":
+                t.home_amsl_m = (msg.alt - msg.relative_alt) / 1000.0
+            elif kind == "BATTERY_STATUS":
+                t.battery = None if msg.battery_remaining < 0 else msg.battery_remaining / 100.0
+            elif kind == "EXTENDED_SYS_STATE":
+                t.landed_state = msg.landed_state
+            elif kind == "STATUSTEXT":
+                text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode(errors="replace")
+                t.texts.append((now, msg.severity, text.rstrip("\x00")))
+                log.info("system %d says: %s", self.sysid, text.rstrip("\x00"))
+            elif kind == "COMMAND_ACK":
+                ack = self._ack(msg, now)
+            self.heard.notify_all()
+        if ack is not None:
+            ack.set_result(None)
+
+    def _ack(self, msg: Any, now: float) -> Future[None] | None:
+        """Count and log an ack; returns the future it grants (resolved outside the lock)."""
+        pend = self._pending.get(msg.command)
+        name = pend.name if pend is not None else f"command {msg.command}"
+        result = RESULTS.get(msg.result, str(msg.result))
+        self.acks[(name, result)] += 1
+        log.info("system %d: %s: %s", self.sysid, name, result)
+        if pend is None or msg.result == 5:  # not ours, or IN_PROGRESS: the final ack is still to come
+            return None
+        if msg.result == 0:
+            del self._pending[msg.command]
+            return pend.future
+        pend.refused = (msg.result, now)
+        return None
+
+    def close(self) -> None:
+        """End the receive thread and close the connection."""
+        self._stop.set()
+        self._rx.join(1.0)
+        try:
+            self.conn.close()
+        except OSError:
+            pass
