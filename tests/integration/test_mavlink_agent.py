@@ -1,0 +1,166 @@
+"""An agent flies `swarm sitl` through `--vehicle mavlink:...`: real processes, pymavlink watching the autopilot.
+
+Each test starts `swarm sitl` and agents (`python -m agents`) as processes of a test fleet
+(`swarm.testing.SwarmFleet`: each in its own process group, on free loopback ports, stopped at the
+end by process group). The agent listens where the stand-in sends (MAVSDK's `udp://`, PX4 SITL's
+way); a pymavlink ground station (`Watch`) sends to the stand-in's own port and reads its
+HEARTBEAT and LOCAL_POSITION_NED, so what the autopilot does is measured on the autopilot's side.
+Every wait is a condition with a deadline.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import socket
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from agents.vehicles.frames import VehicleFrame
+from agents.vehicles.modes import mode_name
+from swarm.bus.zenoh_config import free_port
+from swarm.run.process_groups import signal_group
+from swarm.testing import SwarmFleet
+
+pytestmark = [pytest.mark.integration]
+ORIGIN, HEADING = (5.0, -3.0, 0.0), 30.0
+LOSS_S = 1.0  # the stand-in's COM_OF_LOSS_T
+
+
+def free_udp_port() -> int:
+    """A port free for UDP on 127.0.0.1 (free_port picks it for TCP)."""
+    for _ in range(50):
+        port = free_port()
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+        return port
+    raise RuntimeError("no free UDP port on 127.0.0.1")
+
+
+class Watch:
+    """A pymavlink ground station on a stand-in's own port: its modes and positions, with their arrival times."""
+
+    def __init__(self, port: int) -> None:
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=250, source_component=190)
+        self.modes: list[tuple[float, str]] = []
+        self.pos_ned: np.ndarray | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        beat = 0.0
+        while not self._stop.is_set():
+            if time.monotonic() - beat > 0.5:  # stay one of the stand-in's peers
+                self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, active
+                beat = time.monotonic()
+            msg = self.conn.recv_match(blocking=True, timeout=0.05)
+            if msg is None or msg.get_srcComponent() != 1:
+                continue
+            if msg.get_type() == "HEARTBEAT":
+                self.modes.append((time.monotonic(), mode_name(msg.autopilot, msg.custom_mode)))
+            elif msg.get_type() == "LOCAL_POSITION_NED":
+                self.pos_ned = np.array([msg.x, msg.y, msg.z])
+
+    @property
+    def mode(self) -> str | None:
+        return self.modes[-1][1] if self.modes else None
+
+    def first(self, mode: str, after: float) -> float | None:
+        """When a HEARTBEAT first said `mode` after the monotonic instant `after`."""
+        return next((t for t, m in self.modes if t > after and m == mode), None)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+        self.conn.close()
+
+
+class Rig:
+    """A test fleet with stand-ins: `sitl()` starts one and watches it; `agent()` flies it."""
+
+    def __init__(self, fleet: SwarmFleet) -> None:
+        self.fleet = fleet
+        self.watches: list[Watch] = []
+        self.sitls: dict[int, tuple[int, int, object]] = {}  # sysid -> (gcs port, own port, process)
+
+    def sitl(self, sysid: int = 1, *options: str) -> Watch:
+        gcs, own = free_udp_port(), free_udp_port()
+        argv = [sys.executable, "-m", "swarm.cli", "sitl", "--sysid", str(sysid), "--port", str(gcs)]
+        proc = self.fleet.spawn(f"sitl-{sysid}", [*argv, "--listen-port", str(own), *options])
+        self.sitls[sysid] = (gcs, own, proc)
+        w = Watch(own)
+        self.watches.append(w)
+        self.fleet.wait_until(lambda: w.mode is not None, 20.0, f"stand-in {sysid}'s first HEARTBEAT")
+        return w
+
+    def vehicle_args(self, sysid: int = 1) -> list[str]:
+        gcs = self.sitls[sysid][0]
+        return ["--vehicle", f"mavlink:udp://127.0.0.1:{gcs}", "--vehicle-sysid", str(sysid),
+                "--vehicle-origin", ",".join(map(str, ORIGIN)), "--vehicle-heading", str(HEADING)]  # fmt: skip
+
+    def agent(self, aid: str, sysid: int = 1, wait: bool = True) -> None:
+        self.fleet.start(aid, ORIGIN[0], ORIGIN[1], self.vehicle_args(sysid), wait=wait)
+
+    def close(self) -> None:
+        for w in self.watches:
+            w.close()
+
+
+@pytest.fixture
+def rig(swarm_fleet: Callable[..., SwarmFleet]) -> Iterator[Rig]:
+    r = Rig(swarm_fleet(0))
+    try:
+        yield r
+    finally:
+        for _gcs, _own, proc in r.sitls.values():  # a stopped stand-in must take its SIGTERM at teardown
+            if proc.poll() is None:  # type: ignore[attr-defined]
+                signal_group(proc, signal.SIGCONT)  # type: ignore[arg-type]
+        r.close()
+
+
+def cpu_s(pid: int) -> float:
+    """User and system CPU seconds of a process so far (Linux /proc)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / 100.0
+
+
+@pytest.mark.timeout(120)
+def test_an_agent_flies_the_stand_in_to_a_fleet_target_in_the_fleets_frame(rig: Rig) -> None:
+    w = rig.sitl(1)
+    rig.agent("uav0")
+    fleet = rig.fleet
+    fleet.start("uav1", -20.0, 0.0)  # a simulated agent far away: the CPU of the built-in model, for comparison
+    st = fleet.states()["uav0"]
+    assert math.dist(st.pos_m[:2], ORIGIN[:2]) < 0.1 and w.mode == "offboard"
+    assert st.health.vehicle_link == "ok" and 0.5 < st.health.battery <= 1.0
+    target = (7.0, -1.0)
+    fleet.client.set_target(*target, radius_m=0.0, agent="uav0")
+    fleet.wait_arrived(["uav0"], tol_m=0.1, timeout_s=30.0)
+    st = fleet.states()["uav0"]
+    assert math.dist(st.pos_m, (*target, 1.0)) <= 0.1, st.pos_m
+    want_ned = VehicleFrame(ORIGIN, HEADING).ned_point(np.array([*target, 1.0]))
+    assert w.pos_ned is not None and np.linalg.norm(w.pos_ned - want_ned) <= 0.1, (w.pos_ned, want_ned)
+    pids = {a: fleet.agent(a).proc.pid for a in ("uav0", "uav1")}
+    before, t0 = {a: cpu_s(p) for a, p in pids.items()}, time.monotonic()
+    fleet.wait_until(lambda: time.monotonic() - t0 >= 10.0, 15.0, "10 s of hovering")
+    share = {a: (cpu_s(p) - before[a]) / (time.monotonic() - t0) for a, p in pids.items()}
+    print(f"CPU while hovering: MAVLink agent {share['uav0']:.1%} of a core, simulated agent {share['uav1']:.1%}")
+    res = fleet.client.push("uav0", dpos_m=(1.0, 0.0, 0.0), wait_s=0.5)  # does not apply: refused, counted
+    fleet.wait_until(lambda: fleet.states()["uav0"].rejected >= 1, 5.0, "the push counted in rejected")
+    assert fleet.agent("uav0").returncode is None, res
+    t_stop = time.monotonic()
+    fleet.client.estop(agent="uav0")
+    fleet.wait_until(lambda: w.first("land", t_stop), 2.0, "the autopilot landing at the estop")
+    print(f"estop: the autopilot in Land {w.first('land', t_stop) - t_stop:.2f} s after it was sent")
+    fleet.wait_until(lambda: fleet.states()["uav0"].mode == "landed", 20.0, "uav0 landed")
