@@ -164,3 +164,107 @@ def test_an_agent_flies_the_stand_in_to_a_fleet_target_in_the_fleets_frame(rig: 
     fleet.wait_until(lambda: w.first("land", t_stop), 2.0, "the autopilot landing at the estop")
     print(f"estop: the autopilot in Land {w.first('land', t_stop) - t_stop:.2f} s after it was sent")
     fleet.wait_until(lambda: fleet.states()["uav0"].mode == "landed", 20.0, "uav0 landed")
+
+
+@pytest.mark.timeout(150)
+def test_a_killed_agent_leaves_its_autopilot_holding_and_a_restarted_one_takes_it_over(rig: Rig) -> None:
+    w = rig.sitl(1)
+    rig.agent("uav0")
+    fleet = rig.fleet
+    fleet.start("uav1", 3.0, -3.0)  # a simulated neighbour: it remembers the fleet's target for a restart
+    fleet.client.set_target(6.0, 0.0)
+    fleet.wait_arrived(["uav0", "uav1"], tol_m=0.15, timeout_s=40.0)
+    assert w.mode == "offboard"
+    t_kill = time.monotonic()
+    fleet.kill("uav0")
+    fleet.wait_until(lambda: w.first("hold", t_kill), LOSS_S + 2.0, "the autopilot in Hold after its agent was killed")
+    took = w.first("hold", t_kill) - t_kill
+    print(f"killed agent: the autopilot left Offboard for Hold {took:.3f} s after the SIGKILL")
+    assert 0.8 <= took <= LOSS_S + 0.1
+    t_back = time.monotonic()
+    fleet.restart("uav0")
+    fleet.wait_until(lambda: w.first("offboard", t_back), 10.0, "the restarted agent back in control (Offboard)")
+    st = fleet.wait_arrived(["uav0"], tol_m=0.15, timeout_s=30.0)["uav0"]
+    assert st.target_m is not None and st.target_m[:2] == (6.0, 0.0) and st.mode == "flying"  # the fleet's target
+
+
+@pytest.mark.timeout(120)
+def test_a_lost_autopilot_link_shows_in_health_and_the_neighbour_grows_uncertain(rig: Rig) -> None:
+    rig.sitl(1)
+    rig.agent("uav0")
+    fleet = rig.fleet
+    fleet.start("uav1", 3.0, -3.0)
+    sitl = rig.sitls[1][2]
+
+    def health(aid: str) -> object:
+        s = fleet.states().get(aid)
+        return s.health if s is not None else None
+
+    signal_group(sitl, signal.SIGSTOP)  # type: ignore[arg-type]
+    t_stop = time.monotonic()
+    try:
+        fleet.wait_until(lambda: health("uav0").vehicle_link == "lost", 5.0, "uav0's health: vehicle link lost")
+        lost_s = time.monotonic() - t_stop
+        fleet.wait_until(lambda: health("uav1").uncertainty_m > 0.3, 10.0, "uav1 planning with uav0 uncertain")
+        h0, h1 = health("uav0"), health("uav1")
+        assert h0.telemetry_age_ms > 1000.0 and not h0.ok and fleet.agent("uav0").returncode is None
+        print(f"link lost: in uav0's health {lost_s:.2f} s after the SIGSTOP; uav1's uncertainty {h1.uncertainty_m} m")
+    finally:
+        signal_group(sitl, signal.SIGCONT)  # type: ignore[arg-type]
+    fleet.wait_until(lambda: health("uav0").vehicle_link == "ok", 5.0, "uav0's vehicle link back")
+    fleet.wait_until(lambda: health("uav1").uncertainty_m < 0.1, 10.0, "uav1 certain of uav0 again")
+
+
+@pytest.mark.timeout(90)
+def test_an_autopilot_that_refuses_to_arm_gives_a_clear_error_and_the_agent_keeps_running(rig: Rig) -> None:
+    w = rig.sitl(1, "--not-ready", "no GPS fix")
+    rig.agent("uav0", wait=False)
+    fleet = rig.fleet
+
+    def refused() -> object:
+        s = fleet.states().get("uav0")
+        err = s.health.vehicle_error if s is not None and s.health is not None else None
+        return s if err and "no GPS fix" in err else None
+
+    st = fleet.wait_until(refused, 30.0, "uav0's health naming the autopilot's reason")
+    assert st.health.vehicle_error.startswith("arm refused: TEMPORARILY_REJECTED") and st.pos_m[2] < 0.05
+    assert w.mode == "hold" and fleet.agent("uav0").returncode is None
+    fleet.wait_until(lambda: fleet.logs("uav0").count("arm refused") >= 2, 15.0, "a second attempt, refused again")
+    assert "Preflight Fail: no GPS fix" in fleet.logs("uav0") and "Traceback" not in fleet.logs("uav0")
+
+
+@pytest.mark.timeout(120)
+def test_setpoints_reach_the_autopilot_at_a_steady_rate_while_the_agents_loop_is_slow(rig: Rig) -> None:
+    """A stand-in in this process counts the setpoints it takes; the agent spends 30 ms of CPU in every step."""
+    from sim.mavlink.standin import StandIn, StandInConfig
+
+    gcs, own = free_udp_port(), free_udp_port()
+    standin = StandIn(StandInConfig(sysid=1, gcs_port=gcs, listen_port=own))
+    arrivals: list[float] = []
+    handle = standin.dispatch.handle
+
+    def counting(msg: object, now_s: float) -> None:
+        if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":  # type: ignore[attr-defined]
+            arrivals.append(time.monotonic())
+        handle(msg, now_s)
+
+    standin.dispatch.handle = counting  # type: ignore[method-assign]
+    standin.start()
+    fleet = rig.fleet
+    try:
+        rig.sitls[1] = (gcs, own, None)
+        args = [*rig.vehicle_args(1), "--inject", "busy=0.03:25"]
+        fleet.start("uav0", ORIGIN[0], ORIGIN[1], args)
+        fleet.client.set_target(9.0, -3.0, radius_m=0.0, agent="uav0")
+        t0 = time.monotonic()
+        fleet.wait_until(lambda: time.monotonic() - t0 >= 8.0, 12.0, "8 s of flight")
+        st = fleet.states()["uav0"]
+        window = np.array([t for t in arrivals if t >= t0])
+    finally:
+        del rig.sitls[1]
+        standin.stop()
+    gaps = np.diff(window)
+    p5_hz = 1.0 / np.percentile(gaps, 95)
+    print(f"setpoints at the autopilot: {len(window) / 8.0:.1f} Hz on average, {p5_hz:.1f} Hz at p5 "
+          f"(longest gap {gaps.max() * 1e3:.0f} ms), the agent's loop paced 1/{st.health.pace}")  # fmt: skip
+    assert p5_hz >= 20.0 and standin.flight.phase.value == "offboard"
