@@ -82,7 +82,8 @@ def _run_verbs(sub: Any, common: argparse.ArgumentParser, conn: argparse.Argumen
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
     secure_option(p)
     _mcap_options(p)
-    p.set_defaults(func=cmd_demo, router=False, agents=None, agents_per_process=1)  # launch's options, fixed
+    # launch's options, fixed
+    p.set_defaults(func=cmd_demo, router=False, agents=None, agents_per_process=1, vehicle="sim")
     p = sub.add_parser("launch", parents=[conn], help="one process per agent of a scenario; metrics + plot")
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--out", default=None, help="output directory (default ./swarm-launch/<scenario>)")
@@ -96,6 +97,12 @@ def _run_verbs(sub: Any, common: argparse.ArgumentParser, conn: argparse.Argumen
         default=1,
         metavar="K",
         help="run K agents in each OS process (each its own session, token, planner, vehicle; default 1)",
+    )
+    p.add_argument(
+        "--vehicle",
+        choices=("sim", "mavlink"),
+        default="sim",
+        help="sim (default): the simulated quadrotor; mavlink: each agent flies a swarm sitl stand-in of its own",
     )
     secure_option(p)
     _mcap_options(p)

@@ -169,6 +169,8 @@ def cmd_launch(
     scn = _scenario(args, scenario_path or args.scenario)
     if args.agents_per_process < 1:
         raise UsageError("--agents-per-process must be at least 1")
+    if args.vehicle == "mavlink" and args.agents_per_process != 1:
+        raise UsageError("--vehicle mavlink needs one agent per process (--agents-per-process 1)")
     if args.secure and args.keys:
         raise UsageError("--secure makes a throwaway CA: give it or --keys DIR, not both")
     keys_dir = secure_links(args, args.as_ or "operator", None, args.connect)
@@ -221,6 +223,7 @@ def cmd_launch(
                 secure=args.secure,
                 operator=args.as_ or "operator",
                 tap=None if rec_sink is None else rec_sink.wire,
+                vehicle=args.vehicle,
             )
             if rec_sink is not None:
                 for ev in rec.events:

@@ -24,6 +24,7 @@ from agents.warmup import warm_up
 from swarm.bus.zenoh_config import SEED_HOST, free_ports
 from swarm.client.fleet import Fleet, FleetError
 from swarm.run.launched import ROUTER_IDENTITY, STOP_GRACE_S, Launch, LaunchedAgent, LaunchError, dump_toml
+from swarm.run.standins import StandIns
 from swarm.scenario import Scenario
 from swarm.scenario.events import event_messages
 from swarm.scoring.metrics import score_scenario
@@ -84,6 +85,7 @@ def launch(
     keys_dir: Path | str | None = None,
     secure: bool = False,
     operator: str = "operator",
+    vehicle: str = "sim",
 ) -> tuple[dict[str, Any], RunLog]:
     """Fly `scn` with one process per agent (or per `agents_per_process`); returns (metrics, recording).
 
@@ -96,14 +98,19 @@ def launch(
     fleet from the takeoff on (swarm.recording.tap), on the launcher's time base. `keys_dir`: fly over
     mutual TLS with access control as the identities of that keys directory (the launcher as
     `operator`, the router, with `router`, as ROUTER_IDENTITY); `secure`: the same with a throwaway CA
-    made in `out`/keys for this run (a folder it made before, never another). Raises LaunchError.
+    made in `out`/keys for this run (a folder it made before, never another). `vehicle`: "sim", or
+    "mavlink": each agent flies a `swarm sitl` stand-in of its own over MAVLink (`swarm.run.standins`).
+    Raises LaunchError.
     """
     if agents_per_process < 1:
         raise ValueError("agents_per_process must be at least 1")
+    if vehicle not in ("sim", "mavlink") or (vehicle == "mavlink" and agents_per_process != 1):
+        raise ValueError("vehicle is sim or mavlink, and a MAVLink vehicle needs one agent per process")
     seed = scn.seed if seed is None else seed
     cfgs = _agent_configs(scn, seed, fleet, agent_overrides)
     logs = out / "agents"
     logs.mkdir(parents=True, exist_ok=True)
+    standins, cfgs = StandIns.plan(cfgs, logs) if vehicle == "mavlink" else (StandIns([], []), cfgs)
     if secure:
         keys_dir = throwaway_keys(out / "keys", fleet, [c.id for c in cfgs], router=ROUTER_IDENTITY if router else None)
     if keys_dir is not None:
@@ -117,6 +124,7 @@ def launch(
     note("compiling", 0, len(cfgs))
     warm_up(cfgs[0])  # fills the numba cache once, instead of every agent compiling it at the same time
     try:
+        standins.start()  # before the agents: each waits for its autopilot's telemetry
         run.start_router()
         # The seeds (or one process behind the router) first, then the others in waves of at most
         # `max_starting` processes not yet in liveliness: a hundred interpreters importing numba at
@@ -134,6 +142,7 @@ def launch(
         return metrics, rec
     finally:
         run.stop()
+        standins.stop()  # after the agents, whose last request (Hold) they still take
         for sig, handler in previous.items():
             signal.signal(sig, handler)
 

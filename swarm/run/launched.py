@@ -39,6 +39,8 @@ def dump_toml(cfg: AgentConfig) -> str:
             return "true" if v else "false"
         if isinstance(v, str):
             return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        if isinstance(v, (tuple, list)):
+            return "[" + ", ".join(val(x) for x in v) + "]"
         return repr(v)
 
     data = cfg.model_dump(exclude_none=True)

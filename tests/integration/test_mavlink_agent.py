@@ -268,3 +268,66 @@ def test_setpoints_reach_the_autopilot_at_a_steady_rate_while_the_agents_loop_is
     print(f"setpoints at the autopilot: {len(window) / 8.0:.1f} Hz on average, {p5_hz:.1f} Hz at p5 "
           f"(longest gap {gaps.max() * 1e3:.0f} ms), the agent's loop paced 1/{st.health.pace}")  # fmt: skip
     assert p5_hz >= 20.0 and standin.flight.phase.value == "offboard"
+
+
+@pytest.mark.timeout(90)
+def test_an_agent_flies_the_ardupilot_stand_in_in_guided(rig: Rig) -> None:
+    w = rig.sitl(1, "--autopilot", "ardupilot")
+    rig.agent("uav0")
+    fleet = rig.fleet
+    assert w.mode == "guided"
+    fleet.client.set_target(4.0, -4.0, radius_m=0.0, agent="uav0")
+    st = fleet.wait_arrived(["uav0"], tol_m=0.1, timeout_s=30.0)["uav0"]
+    assert math.dist(st.pos_m, (4.0, -4.0, 1.0)) <= 0.1 and st.health.vehicle_error is None
+    assert "takeoff: ACCEPTED" in fleet.logs("uav0")
+    fleet.client.land(agent="uav0")
+    fleet.wait_until(lambda: fleet.states()["uav0"].mode == "landed", 20.0, "uav0 landed")
+    fleet.wait_until(lambda: w.mode == "land", 5.0, "the autopilot asked to land once the agent is down")
+
+
+def _pids_with(text: str) -> list[int]:
+    """Pids of this user's processes whose command line holds `text` (a run's unique port or fleet)."""
+    import os
+    from pathlib import Path
+
+    found = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if text.encode() in (d / "cmdline").read_bytes().replace(b"\0", b" "):
+                    found.append(int(d.name))
+            except OSError:
+                continue
+    return [p for p in found if p != os.getpid()]
+
+
+@pytest.mark.timeout(150)
+def test_swarm_launch_flies_a_scenario_with_a_stand_in_per_agent(tmp_path: object) -> None:
+    import json
+    import os
+    import subprocess
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[2]
+    out = Path(str(tmp_path)) / "run"
+    fleet = f"t-mav-{os.getpid()}"
+    argv = [sys.executable, "-m", "swarm.cli", "launch", str(repo / "scenarios/paper-4.3.toml"), "--fleet", fleet,
+            "--out", str(out), "--json", "--vehicle", "mavlink"]  # fmt: skip
+    launcher = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    port = ""
+    try:
+        stdout, stderr = launcher.communicate(timeout=120)
+        assert launcher.returncode == 0, stderr.decode()[-2000:]
+        m = json.loads(stdout)
+        assert m["arrived"] == 1 and m["safety_violations"] == 0 and m["rejected"] == 0
+        cfg = (out / "agents" / "uav0.toml").read_text()
+        port = cfg.split('vehicle = "mavlink:udp://127.0.0.1:')[1].split('"')[0]
+        assert "in control (Offboard)" in (out / "agents" / "uav0.log").read_text()
+        assert "px4 stand-in, system 1" in (out / "agents" / "uav0.sitl.log").read_text()
+        assert _pids_with(f"--port {port} ") == [] and _pids_with(fleet) == []  # every process it started is gone
+    finally:
+        for pid in [launcher.pid, *(_pids_with(f"--port {port} ") if port else []), *_pids_with(fleet)]:
+            try:
+                os.killpg(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass

@@ -161,3 +161,27 @@ def test_a_neighbour_whose_vehicle_telemetry_is_old_is_as_uncertain_as_an_old_st
     core.tick(0.02)
     st = core.state(0.0).model_copy(update={"health": h})
     assert state_row(st)[R_LAT] == pytest.approx(1520.0)
+
+
+def test_launch_with_mavlink_vehicles_gives_each_agent_its_stand_in_and_the_toml_keeps_the_fields(tmp_path) -> None:
+    import tomllib
+
+    from agents.config import load_agent_config
+    from swarm.run.launched import dump_toml
+    from swarm.run.standins import StandIns
+
+    cfgs = [AgentConfig(id=f"uav{i}", x0_m=float(i), y0_m=-1.0) for i in range(3)]
+    standins, flying = StandIns.plan(cfgs, tmp_path)
+    assert [c.vehicle_sysid for c in flying] == [1, 2, 3]
+    assert [c.vehicle_origin_m for c in flying] == [(0.0, -1.0, 0.0), (1.0, -1.0, 0.0), (2.0, -1.0, 0.0)]
+    for cmd, cfg in zip(standins.cmds, flying, strict=True):
+        gcs = cmd[cmd.index("--port") + 1]
+        assert cfg.vehicle == f"mavlink:udp://127.0.0.1:{gcs}"
+        assert cmd[cmd.index("--sysid") + 1] == str(cfg.vehicle_sysid)
+    ports = [int(c[c.index(o) + 1]) for c in standins.cmds for o in ("--port", "--listen-port")]
+    assert len(set(ports)) == 6
+    path = tmp_path / "a.toml"
+    path.write_text(dump_toml(flying[2]))
+    tomllib.loads(path.read_text())
+    back = load_agent_config(path)
+    assert dump_toml(back) == dump_toml(flying[2]) and back.vehicle_origin_m == (2.0, -1.0, 0.0)
