@@ -36,7 +36,8 @@ import numpy as np
 from agents.vehicle import VehicleHealth, VehicleRefused
 from agents.vehicles.frames import VehicleFrame
 from agents.vehicles.mavlink_link import MavlinkLink, ml
-from agents.vehicles.modes import autopilot_name, mode_name, mode_request
+from agents.vehicles.modes import autopilot_name, mode_name
+from agents.vehicles.requests import MavlinkRequests
 
 if TYPE_CHECKING:
     from agents.config import AgentConfig
@@ -57,7 +58,7 @@ ONBOARD_COMPUTER = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 TYPE_MASK = 64 | 128 | 256 | 1024 | 2048
 
 
-class MavlinkVehicle:
+class MavlinkVehicle(MavlinkRequests):
     """A vehicle behind a MAVLink autopilot (module docstring): the seam's properties, steps and requests."""
 
     def __init__(self, link: MavlinkLink, frame: VehicleFrame, estop: str = "land", takeoff_z_m: float = 1.0) -> None:
@@ -151,14 +152,17 @@ class MavlinkVehicle:
             self._want = motors_on
             if rising:
                 self._stopped, self._next_try = False, 0.0
-            if falling and not self._stopped:
+            land = falling and not self._stopped
+            if land:
                 self._stopped, self._engaged = True, False
-                self._outcome(self.land())
             start = motors_on and not (self._engaged or self._stopped) and self._flow is None
-            start = start and time.monotonic() >= self._next_try
-            if start:
-                self._flow = threading.Thread(target=self._take_control, name="mavlink-flow", daemon=True)
-                self._flow.start()
+            flow = None
+            if start and time.monotonic() >= self._next_try:
+                flow = self._flow = threading.Thread(target=self._take_control, name="mavlink-flow", daemon=True)
+        if land:  # the requests outside our lock: a refusal's callback takes it
+            self._outcome(self.land())
+        if flow is not None:
+            flow.start()
 
     def push(self, dpos_m: tuple[float, ...] = (0.0, 0.0, 0.0), dvel_mps: tuple[float, ...] = (0.0, 0.0, 0.0)) -> None:
         """Refused: a command cannot displace a real vehicle (the simulated one's test tool)."""
@@ -174,43 +178,6 @@ class MavlinkVehicle:
         else:
             log.warning("system %d: emergency stop: land now", self.link.sysid)
             self._outcome(self.land())
-
-    # -- requests ------------------------------------------------------------------------------------
-    def arm(self) -> Future[None]:
-        """MAV_CMD_COMPONENT_ARM_DISARM, arm."""
-        return self.link.command("arm", ml.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-
-    def disarm(self) -> Future[None]:
-        """MAV_CMD_COMPONENT_ARM_DISARM, disarm (refused in the air)."""
-        return self.link.command("disarm", ml.MAV_CMD_COMPONENT_ARM_DISARM, 0)
-
-    def set_mode(self, mode: str) -> Future[None]:
-        """MAV_CMD_DO_SET_MODE to "offboard" (ArduPilot: GUIDED), "hold" (LOITER) or "land"."""
-        try:
-            params = mode_request(self.px4, mode)
-        except ValueError as exc:
-            failed: Future[None] = Future()
-            failed.set_exception(VehicleRefused(mode, str(exc)))
-            return failed
-        return self.link.command(mode, ml.MAV_CMD_DO_SET_MODE, *params)
-
-    def takeoff(self, z_m: float) -> Future[None]:
-        """MAV_CMD_NAV_TAKEOFF to `z_m` in the fleet's frame (PX4: AMSL from home's; ArduPilot: above home)."""
-        above_home = z_m - self.frame.origin_m[2]
-        with self.link.lock:
-            home = self.link.tel.home_amsl_m
-        alt = (home + above_home if math.isfinite(home) else math.nan) if self.px4 else above_home
-        return self.link.command("takeoff", ml.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, alt)
-
-    def land(self) -> Future[None]:
-        """PX4: MAV_CMD_NAV_LAND where it is; ArduPilot: its LAND mode."""
-        if not self.px4:
-            return self.set_mode("land")
-        return self.link.command("land", ml.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
-
-    def hold(self) -> Future[None]:
-        """PX4's Hold, ArduPilot's LOITER."""
-        return self.set_mode("hold")
 
     # -- taking control --------------------------------------------------------------------------------
     def _take_control(self) -> None:

@@ -331,3 +331,45 @@ def test_swarm_launch_flies_a_scenario_with_a_stand_in_per_agent(tmp_path: objec
                 os.killpg(pid, signal.SIGKILL)
             except (ProcessLookupError, PermissionError):
                 pass
+
+
+@pytest.mark.timeout(60)
+def test_the_vehicles_requests_have_outcomes_and_a_refusal_names_the_autopilots_reason() -> None:
+    """MavlinkVehicle against a stand-in in this process: its HEARTBEAT, and each request's outcome."""
+    from agents.config import AgentConfig
+    from agents.vehicle import VehicleRefused
+    from agents.vehicles import make_vehicle
+    from sim.mavlink.standin import StandIn, StandInConfig
+
+    gcs, own = free_udp_port(), free_udp_port()
+    standin = StandIn(StandInConfig(sysid=3, gcs_port=gcs, listen_port=own, not_ready="compass not calibrated"))
+    heard: list[tuple[int, int, int]] = []
+    handle = standin.dispatch.handle
+
+    def listening(msg: object, now_s: float) -> None:
+        if msg.get_type() == "HEARTBEAT":  # type: ignore[attr-defined]
+            heard.append((msg.get_srcSystem(), msg.get_srcComponent(), msg.type))  # type: ignore[attr-defined]
+        handle(msg, now_s)
+
+    standin.dispatch.handle = listening  # type: ignore[method-assign]
+    standin.start()
+    link = f"mavlink:udp://127.0.0.1:{gcs}"
+    cfg = AgentConfig(id="a", vehicle=link, vehicle_sysid=3, vehicle_origin_m=(1.0, 2.0, 0.0))
+    v = make_vehicle(cfg)
+    try:
+        assert np.allclose(v.pos_w, (1.0, 2.0, 0.0), atol=0.01) and v.health().link_ok and not v.health().armed
+        with pytest.raises(VehicleRefused, match="Preflight Fail: compass not calibrated") as got:
+            v.arm().result(5.0)
+        assert got.value.request == "arm" and "TEMPORARILY_REJECTED" in got.value.reason
+        with pytest.raises(VehicleRefused, match="Offboard denied: no setpoint stream"):
+            v.set_mode("offboard").result(5.0)  # no reference yet: nothing streams
+        assert v.hold().result(5.0) is None and v.disarm().result(5.0) is None
+        with pytest.raises(VehicleRefused, match="unknown mode"):
+            v.set_mode("acro").result(1.0)
+        with pytest.raises(VehicleRefused, match="simulated vehicle only"):
+            v.push((1.0, 0.0, 0.0))
+        assert (3, 191, 18) in heard  # its own HEARTBEAT: MAV_COMP_ID_ONBOARD_COMPUTER, MAV_TYPE_ONBOARD_CONTROLLER
+        assert v.link.acks[("arm", "TEMPORARILY_REJECTED")] == 1 and v.link.acks[("hold", "ACCEPTED")] == 1
+    finally:
+        v.close()
+        standin.stop()

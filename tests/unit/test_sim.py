@@ -388,7 +388,7 @@ def test_bad_input_raises(call: Callable[[], object], name: str) -> None:
 
 def test_sim_imports_only_numpy_and_numba() -> None:
     """sim/ never imports zenoh, pydantic, scipy, swarm or agents (docs/design.md, packages)."""
-    allowed = {"numpy", "numba", "sim", "math", "dataclasses", "collections", "__future__"}
+    allowed = {"numpy", "numba", "sim", "math", "dataclasses", "collections", "concurrent", "typing", "__future__"}
     for path in (_ROOT / "sim").glob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.Import):
