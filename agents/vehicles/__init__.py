@@ -18,12 +18,17 @@ __all__ = ["VehicleSpec", "make_vehicle", "parse_vehicle"]
 
 
 def make_vehicle(cfg: AgentConfig) -> Vehicle:
-    """The vehicle `cfg.vehicle` names; a MAVLink one connected, its first telemetry in (RuntimeError if none)."""
+    """The vehicle `cfg.vehicle` names; a MAVLink one connected, its first telemetry in.
+
+    RuntimeError when there is no telemetry, or no pymavlink (naming the extra to install).
+    """
     spec = parse_vehicle(cfg.vehicle)
     if spec.kind == "sim":
         from sim.quadrotor import Quadrotor
 
         return Quadrotor(dt_s=cfg.sim_dt_s)
-    from agents.vehicles.mavlink import MavlinkVehicle
-
+    try:
+        from agents.vehicles.mavlink import MavlinkVehicle
+    except ImportError as exc:  # pymavlink is an extra: the agent says which, and exits 1
+        raise RuntimeError(str(exc)) from None
     return MavlinkVehicle.connect(spec, cfg)

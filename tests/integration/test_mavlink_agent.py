@@ -354,7 +354,8 @@ def test_the_vehicles_requests_have_outcomes_and_a_refusal_names_the_autopilots_
     standin.dispatch.handle = listening  # type: ignore[method-assign]
     standin.start()
     link = f"mavlink:udp://127.0.0.1:{gcs}"
-    cfg = AgentConfig(id="a", vehicle=link, vehicle_sysid=3, vehicle_origin_m=(1.0, 2.0, 0.0))
+    origin = (1.0, 2.0, 0.0)
+    cfg = AgentConfig(id="a", vehicle=link, vehicle_sysid=3, vehicle_origin_m=origin, vehicle_estop="terminate")
     v = make_vehicle(cfg)
     try:
         assert np.allclose(v.pos_w, (1.0, 2.0, 0.0), atol=0.01) and v.health().link_ok and not v.health().armed
@@ -370,6 +371,11 @@ def test_the_vehicles_requests_have_outcomes_and_a_refusal_names_the_autopilots_
             v.push((1.0, 0.0, 0.0))
         assert (3, 191, 18) in heard  # its own HEARTBEAT: MAV_COMP_ID_ONBOARD_COMPUTER, MAV_TYPE_ONBOARD_CONTROLLER
         assert v.link.acks[("arm", "TEMPORARILY_REJECTED")] == 1 and v.link.acks[("hold", "ACCEPTED")] == 1
+        v.emergency_stop()  # configured to terminate the flight
+        deadline = time.monotonic() + 5.0
+        while not v.link.acks[("terminate", "ACCEPTED")] and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert standin.flight.terminated and v.link.acks[("terminate", "ACCEPTED")] == 1
     finally:
         v.close()
         standin.stop()

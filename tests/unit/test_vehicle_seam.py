@@ -185,3 +185,17 @@ def test_launch_with_mavlink_vehicles_gives_each_agent_its_stand_in_and_the_toml
     tomllib.loads(path.read_text())
     back = load_agent_config(path)
     assert dump_toml(back) == dump_toml(flying[2]) and back.vehicle_origin_m == (2.0, -1.0, 0.0)
+
+
+def test_without_pymavlink_an_agent_with_a_mavlink_vehicle_names_the_extra_and_exits_1() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\nsys.modules['pymavlink'] = None  # as if it were not installed\n"
+        "from agents.live.entry import main\n"
+        "sys.exit(main(['--id', 'a', '--vehicle', 'mavlink:udp://127.0.0.1:9', '--listen', 'tcp/127.0.0.1:9']))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 1, done.stderr
+    assert "pip install 'zenoh-swarm[mavlink]'" in done.stderr
