@@ -8,6 +8,8 @@ How the pieces fit:
   integrators.py rk4_step (zero-order hold on the input)                     @njit
   quadrotor.py   Quadrotor, QuadrotorBatch: stateful shells; simulate / step_many run many
                  control + RK4 + ground sub-steps in one njit call
+  ready.py       what the quadrotor answers to an autopilot's requests (agents.vehicle.Vehicle):
+                 always granted, link up, battery full
 """
 
 from sim.controller import control
