@@ -234,8 +234,9 @@ def test_an_autopilot_that_refuses_to_arm_gives_a_clear_error_and_the_agent_keep
 
 
 @pytest.mark.timeout(120)
-def test_setpoints_reach_the_autopilot_at_a_steady_rate_while_the_agents_loop_is_slow(rig: Rig) -> None:
-    """A stand-in in this process counts the setpoints it takes; the agent spends 30 ms of CPU in every step."""
+@pytest.mark.parametrize("busy", [None, "busy=0.03:25"], ids=["idle", "busy"])
+def test_setpoints_reach_the_autopilot_at_a_steady_rate_whatever_the_agents_pace(rig: Rig, busy: str | None) -> None:
+    """A stand-in in this process counts the setpoints it takes; busy, the agent spends 30 ms of CPU in every step."""
     from sim.mavlink.standin import StandIn, StandInConfig
 
     gcs, own = free_udp_port(), free_udp_port()
@@ -253,7 +254,7 @@ def test_setpoints_reach_the_autopilot_at_a_steady_rate_while_the_agents_loop_is
     fleet = rig.fleet
     try:
         rig.sitls[1] = (gcs, own, None)
-        args = [*rig.vehicle_args(1), "--inject", "busy=0.03:25"]
+        args = [*rig.vehicle_args(1), *(["--inject", busy] if busy else [])]
         fleet.start("uav0", ORIGIN[0], ORIGIN[1], args)
         fleet.client.set_target(9.0, -3.0, radius_m=0.0, agent="uav0")
         t0 = time.monotonic()
@@ -335,14 +336,14 @@ def test_swarm_launch_flies_a_scenario_with_a_stand_in_per_agent(tmp_path: objec
 
 @pytest.mark.timeout(60)
 def test_the_vehicles_requests_have_outcomes_and_a_refusal_names_the_autopilots_reason() -> None:
-    """MavlinkVehicle against a stand-in in this process: its HEARTBEAT, and each request's outcome."""
+    """MavlinkVehicle against a stand-in in this process, over udpout: its HEARTBEAT, and each request's outcome."""
     from agents.config import AgentConfig
     from agents.vehicle import VehicleRefused
     from agents.vehicles import make_vehicle
     from sim.mavlink.standin import StandIn, StandInConfig
 
-    gcs, own = free_udp_port(), free_udp_port()
-    standin = StandIn(StandInConfig(sysid=3, gcs_port=gcs, listen_port=own, not_ready="compass not calibrated"))
+    own = free_udp_port()  # the stand-in sends to no fixed port: the vehicle sends first (udpout) and is answered
+    standin = StandIn(StandInConfig(sysid=3, gcs_port=None, listen_port=own, not_ready="compass not calibrated"))
     heard: list[tuple[int, int, int]] = []
     handle = standin.dispatch.handle
 
@@ -353,7 +354,7 @@ def test_the_vehicles_requests_have_outcomes_and_a_refusal_names_the_autopilots_
 
     standin.dispatch.handle = listening  # type: ignore[method-assign]
     standin.start()
-    link = f"mavlink:udp://127.0.0.1:{gcs}"
+    link = f"mavlink:udpout://127.0.0.1:{own}"
     origin = (1.0, 2.0, 0.0)
     cfg = AgentConfig(id="a", vehicle=link, vehicle_sysid=3, vehicle_origin_m=origin, vehicle_estop="terminate")
     v = make_vehicle(cfg)
