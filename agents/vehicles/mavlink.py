@@ -53,6 +53,7 @@ CONNECT_TIMEOUT_S = 30.0
 RETRY_S = 5.0  # a refused attempt to take control is tried again after this
 OUTCOME_S = 5.0  # a request's outcome is waited for this long (its acks' tries and grace are shorter)
 MAX_FEED_FORWARD_MPS = 5.0
+GROUND_M = 0.2  # below this above home, with no landed state reported, the vehicle is on the ground
 ONBOARD_COMPUTER = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 # position and velocity; acceleration, yaw and yaw rate ignored
 TYPE_MASK = 64 | 128 | 256 | 1024 | 2048
@@ -86,8 +87,16 @@ class MavlinkVehicle(MavlinkRequests):
 
     @classmethod
     def connect(cls, spec: VehicleSpec, cfg: AgentConfig, timeout_s: float = CONNECT_TIMEOUT_S) -> MavlinkVehicle:
-        """Open the link `spec` names and wait for the autopilot's HEARTBEAT and position (RuntimeError if none)."""
-        link = MavlinkLink(spec.device, spec.baud, cfg.vehicle_sysid, ONBOARD_COMPUTER)
+        """Open the link `spec` names and wait for the autopilot's HEARTBEAT and position.
+
+        RuntimeError when the link cannot be opened or nothing comes within `timeout_s`.
+        """
+        try:
+            link = MavlinkLink(spec.device, spec.baud, cfg.vehicle_sysid, ONBOARD_COMPUTER)
+        except OSError as exc:  # a port in use, a serial device that is not there
+            raise RuntimeError(f"cannot open {spec.text}: {exc}") from None
+        except ImportError:  # pymavlink opens a serial port with pyserial, which the extra does not bring
+            raise RuntimeError(f"{spec.text}: a serial link needs pyserial: pip install pyserial") from None
         if spec.device.startswith("udpout:"):  # the autopilot answers whoever sent first
             link.send("heartbeat", ml.MAV_TYPE_ONBOARD_CONTROLLER, ml.MAV_AUTOPILOT_INVALID, 0, 0, ml.MAV_STATE_ACTIVE)
         deadline = time.monotonic() + timeout_s
@@ -192,8 +201,9 @@ class MavlinkVehicle(MavlinkRequests):
                 self.set_mode("offboard").result(OUTCOME_S)
                 if not self.health().armed:
                     self.arm().result(OUTCOME_S)
-                with self.link.lock:
-                    on_ground = self.link.tel.landed_state in (0, 1)
+                with self.link.lock:  # EXTENDED_SYS_STATE says, or else the height above home does
+                    t = self.link.tel
+                    on_ground = t.landed_state == 1 if t.landed_state else -t.pos_ned[2] < GROUND_M
                 if on_ground:
                     self.takeoff(max(self.takeoff_z_m, self.frame.origin_m[2] + 0.5)).result(OUTCOME_S)
             with self._lock:

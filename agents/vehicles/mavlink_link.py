@@ -135,9 +135,10 @@ class MavlinkLink:
         while not self._stop.is_set():
             try:
                 msg = self.conn.recv_match(blocking=True, timeout=0.05)
-            except (OSError, ValueError):  # a closed socket at the end, or a serial port gone
+            except Exception as exc:  # a closed socket at the end, a serial port gone, bytes pymavlink chokes on
                 if self._stop.is_set():
                     return
+                log.debug("system %d: receive failed: %s", self.sysid, exc)
                 time.sleep(0.05)  # a port that fails at once would otherwise spin
                 continue
             if msg is None or msg.get_type() == "BAD_DATA":

@@ -199,3 +199,17 @@ def test_without_pymavlink_an_agent_with_a_mavlink_vehicle_names_the_extra_and_e
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert done.returncode == 1, done.stderr
     assert "pip install 'zenoh-swarm[mavlink]'" in done.stderr
+
+
+def test_a_link_that_cannot_open_is_a_clear_error_not_a_crash() -> None:
+    import socket
+
+    from agents.vehicles import make_vehicle
+
+    with pytest.raises(RuntimeError, match="pyserial|cannot open"):
+        make_vehicle(AgentConfig(id="a", vehicle="mavlink:serial:///dev/nonexistent-tty:57600"))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+        with pytest.raises(RuntimeError, match="cannot open"):
+            make_vehicle(AgentConfig(id="a", vehicle=f"mavlink:udp://127.0.0.1:{port}"))
