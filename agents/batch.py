@@ -23,6 +23,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from agents import tick as tk
+from agents.batch_fence import BatchFence
 from agents.batch_states import BatchStates
 from agents.config import AgentConfig
 from agents.handover import MissionMemory
@@ -41,12 +42,14 @@ from swarm.wire.messages import (
     EstopCmd,
     LandCmd,
     PushCmd,
+    Refusal,
     StateMsg,
     TakeoffCmd,
     TargetCmd,
     decode_command,
     decode_obstacle,
 )
+from swarm.world.fence import Fence
 from swarm.world.neighbourhood import (
     AHEAD,
     FULL,
@@ -85,10 +88,12 @@ def _config_row(cfg: AgentConfig) -> list[float]:
     row[tk.C_NP], row[tk.C_NI], row[tk.C_NPOL] = p.n_particles, p.n_iters, p.n_polish
     row[tk.C_ROUTE] = cfg.route_clear_m
     row[tk.C_ESTOP] = cfg.estop_descent_mps
+    row[tk.C_LOSS], row[tk.C_LOSS_LAND] = cfg.link_loss_s, cfg.link_loss_land_s
+    row[tk.C_LOSS_ACT] = ("hold", "land", "return").index(cfg.link_loss_action)
     return row
 
 
-class CoreBatch(BatchStates):
+class CoreBatch(BatchStates, BatchFence):
     """N agents' cores: their state in arrays, their tick in one compiled call."""
 
     def __init__(
@@ -139,6 +144,8 @@ class CoreBatch(BatchStates):
         self.gains = (sim[0]._g if sim else Quadrotor()._g).copy()
         # per agent, in Python: what is rare
         self.cmd_id: list[str | None] = [None] * n
+        self.refusal: list[Refusal | None] = [None] * n  # the last command each refused, and why
+        self.fence = Fence()  # the geofence in force for every agent of the batch (agents.batch_fence)
         self.seen: list[deque[str]] = [deque(maxlen=SEEN_CMDS) for _ in cfgs]
         self.members: list[set[str] | None] = [set() for _ in cfgs]  # None: everyone of `everyone` but itself
         self.everyone: frozenset[str] = frozenset()
@@ -179,6 +186,8 @@ class CoreBatch(BatchStates):
         fs[tk.F_CLOSEST] = math.inf
         fs[tk.F_SPEED] = 1.0
         fs[tk.F_POS : tk.F_POS + 3] = self.xs[i, :3]
+        fs[tk.F_HEARD] = -math.inf  # alone until it hears a peer or the operator (no link to lose yet)
+        fs[tk.F_HOME : tk.F_HOME + 2] = (cfg.x0_m, cfg.y0_m)
         self.ist[i, tk.I_WAIT] = -1
         if not isinstance(v, Quadrotor):
             self._start_outside(i, v)
@@ -299,6 +308,7 @@ class CoreBatch(BatchStates):
         if agent_id == self.ids[i]:
             return
         self.member_set(i).add(agent_id)
+        self.ist[i, tk.I_MEMBERS] = len(self.members[i] or ())
         t = self.tables
         with self.lock:
             k = t.known(agent_id)
@@ -315,6 +325,7 @@ class CoreBatch(BatchStates):
         """
         self.everyone = frozenset(self.ids)
         self.members = [None] * len(self.ids)
+        self.ist[:, tk.I_MEMBERS] = len(self.ids) - 1
 
     def member_set(self, i: int) -> set[str]:
         """The peers liveliness says are alive, as agent i heard (its own set from now on)."""
@@ -334,6 +345,7 @@ class CoreBatch(BatchStates):
         """Liveliness said `agent_id` is gone (`AgentCore.peer_left`)."""
         cfg, t = self.cfgs[i], self.tables
         self.member_set(i).discard(agent_id)
+        self.ist[i, tk.I_MEMBERS] = len(self.members[i] or ())
         x, y = self.fs[i, tk.F_POS], self.fs[i, tk.F_POS + 1]
         with self.lock:
             k = t.peer_index(agent_id)
@@ -369,14 +381,19 @@ class CoreBatch(BatchStates):
         if cmd.cmd_id in self.seen[i]:
             return
         self.seen[i].append(cmd.cmd_id)
-        try:
-            self.apply_command(i, cmd)
-        except VehicleRefused as exc:  # e.g. a push to a vehicle behind an autopilot: counted, not taken
-            self.reject(i, now_s, key, str(exc))
-            return
-        self.cmd_id[i] = cmd.cmd_id
         if agent is None and not isinstance(cmd, PushCmd):  # served to late joiners (docs/network.md)
             self.memory[i].fleet_command(key, payload, cmd.cmd_id, now_s)
+        why = self.refuses(i, cmd)
+        if why is not None:  # not taken: its cmd_id never shows as accepted, the refusal says why
+            self.refuse(i, cmd.cmd_id, why)
+            return
+        taken, self.cmd_id[i] = self.cmd_id[i], cmd.cmd_id
+        try:
+            self.apply_command(i, cmd)
+        except VehicleRefused as exc:  # e.g. a push to a vehicle behind an autopilot: counted, and said why
+            self.cmd_id[i] = taken
+            self.reject(i, now_s, key, str(exc))
+            self.refuse(i, cmd.cmd_id, str(exc))
 
     def apply_command(self, i: int, cmd: TargetCmd | PushCmd | TakeoffCmd | LandCmd | EstopCmd) -> None:
         """What a validated command does to agent i."""
@@ -393,6 +410,7 @@ class CoreBatch(BatchStates):
             fs[tk.F_BEST_M] = math.inf  # progress towards the new target is measured afresh
             fs[tk.F_LAST_PLAN] = -math.inf  # plan at the next tick
         elif isinstance(cmd, PushCmd):
+            cmd = self.push_inside(i, cmd)  # a push that would carry it out of the fence ends at its margin
             self.vehicles[i].push(cmd.dpos_m or (0.0, 0.0, 0.0), cmd.dvel_mps or (0.0, 0.0, 0.0))
             fs[tk.F_LAST_PLAN] = -math.inf
         elif isinstance(cmd, TakeoffCmd):
@@ -402,6 +420,18 @@ class CoreBatch(BatchStates):
                 self.start_takeoff(i, cmd.z_m)
         elif isinstance(cmd, LandCmd) and mode != tk.M_LANDED:
             self.land_here(i)
+
+    def heard_operator(self, i: int, now_s: float, gone: bool = False) -> None:
+        """The operator's heartbeat reached agent i (`gone`: its tool closed and said goodbye).
+
+        A heartbeat counts as hearing someone for the link-loss failsafe. A goodbye with no peer in the
+        table makes the agent alone again (not cut off): an operator who closes their tool is no link loss.
+        """
+        fs = self.fs[i]
+        if not gone:
+            fs[tk.F_HEARD] = max(fs[tk.F_HEARD], now_s)
+        elif self.tables.count[i] == 0:
+            fs[tk.F_HEARD] = -math.inf
 
     def land_here(self, i: int) -> None:
         """Agent i descends where its vehicle is (its horizontal reference held there)."""
@@ -430,6 +460,7 @@ class CoreBatch(BatchStates):
         self.ist[i, tk.I_MODE] = tk.M_TAKEOFF
         fs[tk.F_ALT] = z_m
         pos = self.vehicles[i].pos_w
+        fs[tk.F_HOME], fs[tk.F_HOME + 1] = float(pos[0]), float(pos[1])
         fs[tk.F_HOVER], fs[tk.F_HOVER + 1] = float(pos[0]), float(pos[1])
         fs[tk.F_REF : tk.F_REF + 2] = fs[tk.F_HOVER : tk.F_HOVER + 2]
 
@@ -468,12 +499,12 @@ class CoreBatch(BatchStates):
             # the vehicles and modes of all, then the plans due, so that the plans are timed on their own
             kernel(rows, now_s, dt, n_steps, self.xs, self.yaw, self.u, self.fs, self.ist, self.rng, self.pp,
                    self.cf, self.nbrs, t.count, t.peer, t.tf, t.seq, t.flags, t.gone, t.n_gone, obs, n_obs,
-                   self.qp, self.gains, self.sim_dt_s, self.err, False)  # fmt: skip
+                   self.fence.rows, self.qp, self.gains, self.sim_dt_s, self.err, False)  # fmt: skip
             t0 = time.perf_counter()
             if (self.ist[rows, tk.I_PLANNED] == tk.P_DUE).any():
                 plan = tk.plan_due if parallel else tk.plan_due_each
                 plan(rows, now_s, self.fs, self.ist, self.rng, self.pp, self.cf, self.nbrs, t.count, t.peer, t.tf,
-                     t.seq, t.flags, t.gone, t.n_gone, obs, n_obs)  # fmt: skip
+                     t.seq, t.flags, t.gone, t.n_gone, obs, n_obs, self.fence.rows)  # fmt: skip
             elapsed_us = (time.perf_counter() - t0) * 1e6
         self._after_tick(rows, now_s, dt, elapsed_us)
 
@@ -484,7 +515,7 @@ class CoreBatch(BatchStates):
         obs, n_obs = self.obstacles.arrays()
         with self.lock:
             tk.plan_agent(i, now_s, self.fs, self.ist, self.rng, self.pp, self.cf, self.nbrs, t.count, t.peer, t.tf,
-                          t.seq, t.flags, t.gone, t.n_gone, obs, n_obs)  # fmt: skip
+                          t.seq, t.flags, t.gone, t.n_gone, obs, n_obs, self.fence.rows)  # fmt: skip
 
     def _after_tick(self, rows: np.ndarray, now_s: float, dt: float, elapsed_us: float) -> None:
         ist = self.ist

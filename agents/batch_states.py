@@ -16,7 +16,7 @@ import numpy as np
 from agents import tick as tk
 from agents.rules import GOAL_NAMES
 from sim.ready import VehicleHealth
-from swarm.wire.messages import HealthMsg, StateMsg
+from swarm.wire.messages import HealthMsg, Refusal, StateMsg
 
 if TYPE_CHECKING:
     from swarm.world.neighbourhood import Tables
@@ -33,6 +33,7 @@ class BatchStates:
     nbrs: np.ndarray
     seq: np.ndarray
     cmd_id: list[str | None]
+    refusal: list[Refusal | None]
     rejected: list[int]
     deadline_misses: list[int]
     impaired: list[bool]
@@ -76,7 +77,7 @@ class BatchStates:
             lateness_ms=round(float(fs[tk.F_LATENESS]) * 1e3, 1),
             impaired=v.impaired[i],
             pace=v.pace[i],
-            failsafe="estop" if ist[tk.I_ESTOP] == 1 else None,
+            failsafe="estop" if ist[tk.I_ESTOP] == 1 else ("link_loss" if ist[tk.I_LOSS] != tk.L_NONE else None),
             **_vehicle_fields(v.vehicle_health[i]),
         )
 
@@ -121,6 +122,7 @@ class BatchStates:
             deadline_misses=v.deadline_misses[i],
             goal_status=GOAL_NAMES[ist[tk.I_GOAL]],
             health=self.health_msg(i, at),
+            refusal=self.refusal[i],
         )
 
 

@@ -12,9 +12,10 @@ retry is harmless. Acceptance is read from the agents' states (`cmd_id`), as eve
 from __future__ import annotations
 
 import logging
+import threading
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,10 +28,13 @@ from swarm.bus.zenoh_config import open_client_session
 from swarm.wire import keys
 from swarm.wire.messages import (
     CMD_ENCODING,
+    FENCE_ENCODING,
+    HEARTBEAT_ENCODING,
     OBSTACLE_ENCODING,
     BadMessage,
     CircleObstacleMsg,
     EstopCmd,
+    FenceMsg,
     LandCmd,
     PushCmd,
     SegmentObstacleMsg,
@@ -38,15 +42,18 @@ from swarm.wire.messages import (
     StatsMsg,
     TakeoffCmd,
     TargetCmd,
+    decode_fence,
     decode_obstacle,
     decode_stats,
     encode,
+    encode_heartbeat,
     parse_state,
 )
 
 log = logging.getLogger("swarm.fleet")
 Obstacle = CircleObstacleMsg | SegmentObstacleMsg
 SETTLE_S = 3.0  # a secure tool's longest wait for its direct links to the whole mesh
+HEARTBEAT_S = 1.0  # an operator tool's heartbeat period (the agents' link_loss_s is 10 s by default)
 
 
 @dataclass
@@ -56,11 +63,12 @@ class CommandResult:
     cmd_id: str
     accepted: list[str] = field(default_factory=list)
     missing: list[str] = field(default_factory=list)
+    refused: dict[str, str] = field(default_factory=dict)  # agent -> why (since 0.3.0: e.g. outside the fence)
 
     @property
     def ok(self) -> bool:
-        """Whether every expected member accepted."""
-        return not self.missing
+        """Whether every expected member accepted (none refused, none silent)."""
+        return not self.missing and not self.refused
 
 
 class FleetError(RuntimeError):
@@ -76,6 +84,7 @@ class Fleet:
         self.fleet = keys.check_name(fleet, "fleet")
         self.bad_replies = 0  # replies skipped because they did not validate (each one logged)
         self._subs: list[Entity] = []
+        self._beat: tuple[threading.Event, threading.Thread, str] | None = None
 
     @property
     def session(self) -> zenoh.Session:
@@ -93,13 +102,14 @@ class Fleet:
         multicast: bool = False,
         keys_dir: str | Path | None = None,
         identity: str = "operator",
+        heartbeat: bool = True,
     ) -> Fleet:
         """Open a session to `connect` endpoints (default: the local seed range). Raises FleetError.
 
         With `keys_dir` (swarm/security) the session is mutual TLS as `identity` of that directory,
         holds the fleet's access rules, and links to every member directly (a secure mesh takes
         commands from no relay): it returns once it is linked to as many agents as they report, or
-        after `SETTLE_S`.
+        after `SETTLE_S`. `heartbeat` (as the operator): `start_heartbeat()`.
         """
         keys.check_name(fleet, "fleet")
         security = None
@@ -119,7 +129,33 @@ class Fleet:
         out = cls(session, fleet)
         if security is not None:
             out._settle(SETTLE_S)
+        if heartbeat and identity == "operator":
+            out.start_heartbeat()
         return out
+
+    def start_heartbeat(self, period_s: float = HEARTBEAT_S) -> None:
+        """Put an operator heartbeat every `period_s` until `close()` (which says goodbye: a delete).
+
+        An agent that heard the operator (or any peer) and then hears no one for `link_loss_s` takes
+        its link-loss failsafe; an operator who closes the tool is no link loss (docs/contract.md, "Operator").
+        """
+        if self._beat is not None:
+            return
+        stop = threading.Event()
+        key = keys.operator_key(self.fleet, uuid.uuid4().hex[:12])
+        payload = encode_heartbeat()
+
+        def beat() -> None:
+            while not stop.is_set():
+                try:
+                    self.bus.put(key, payload, HEARTBEAT_ENCODING, CONTROL_QOS)
+                except Exception:  # the session closing under it
+                    return
+                stop.wait(period_s)
+
+        thread = threading.Thread(target=beat, name="swarm-operator-heartbeat", daemon=True)
+        self._beat = (stop, thread, key)
+        thread.start()
 
     def _settle(self, timeout_s: float) -> None:
         """Wait until this peer sees as many members as any agent it reaches does (or `timeout_s`)."""
@@ -138,7 +174,16 @@ class Fleet:
         self.close()
 
     def close(self) -> None:
-        """Undeclare subscriptions, then close the session (never hangs the interpreter at exit)."""
+        """Say goodbye (heartbeat), undeclare subscriptions, then close the session (never hangs at exit)."""
+        if self._beat is not None:
+            stop, thread, key = self._beat
+            stop.set()
+            thread.join(timeout=2.0)
+            try:
+                self.bus.delete(key, CONTROL_QOS)
+            except Exception:  # the session may already be closed
+                pass
+            self._beat = None
         for s in self._subs:
             try:
                 s.undeclare()
@@ -248,15 +293,19 @@ class Fleet:
             return result
         deadline = time.monotonic() + wait_s
         accepted: set[str] = set()
+        refused: dict[str, str] = {}
         while True:
             for aid, st in self.states(timeout_s=min(1.0, max(0.1, deadline - time.monotonic()))).items():
                 if st.cmd_id == cmd.cmd_id:
                     accepted.add(aid)
-            if accepted >= set(expected) or time.monotonic() >= deadline:
+                elif st.refusal is not None and st.refusal.cmd_id == cmd.cmd_id:
+                    refused[aid] = st.refusal.reason  # an answer too: no need to wait for it any longer
+            if accepted | set(refused) >= set(expected) or time.monotonic() >= deadline:
                 break
             time.sleep(0.05)
         result.accepted = sorted(accepted)
-        result.missing = sorted(set(expected) - accepted)
+        result.refused = dict(sorted(refused.items()))
+        result.missing = sorted(set(expected) - accepted - set(refused))
         return result
 
     @staticmethod
@@ -334,3 +383,23 @@ class Fleet:
     def remove_obstacle(self, oid: str) -> None:
         """Delete an obstacle: every agent forgets it."""
         self.bus.delete(keys.obstacle_key(self.fleet, oid), CONTROL_QOS)
+
+    def set_fence(self, polygon_m: Sequence[tuple[float, float]], z_min_m: float = 0.0,
+                  z_max_m: float | None = None) -> FenceMsg:  # fmt: skip
+        """Put the geofence (validated first: ValueError says why not); every agent keeps inside it."""
+        msg = FenceMsg(polygon_m=tuple((float(x), float(y)) for x, y in polygon_m), z_min_m=z_min_m, z_max_m=z_max_m)
+        self.bus.put(keys.fence_key(self.fleet), encode(msg), FENCE_ENCODING, CONTROL_QOS)
+        return msg
+
+    def clear_fence(self) -> None:
+        """Delete the geofence: the agents fly without one."""
+        self.bus.delete(keys.fence_key(self.fleet), CONTROL_QOS)
+
+    def fence(self, timeout_s: float = 1.0) -> FenceMsg | None:
+        """The fence the agents hold (the first valid answer), or None when they hold none."""
+        for r in self.bus.get(keys.fence_key(self.fleet), timeout_s=timeout_s).wait():
+            try:
+                return decode_fence(r.payload or b"")
+            except ValueError as exc:
+                self._skip("fence", r.key, exc)
+        return None

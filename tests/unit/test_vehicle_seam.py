@@ -107,6 +107,7 @@ def test_a_push_to_an_outside_vehicle_is_refused_and_counted_and_an_estop_reache
     key = keys.agent_cmd_key("demo", "a", "push")
     core.handle_command(key, encode(PushCmd(cmd_id="p1", dpos_m=(1.0, 0.0, 0.0))), 0.04)
     assert core.counters.rejected == 1 and core.mission.cmd_id is None
+    assert core.batch.refusal[0].cmd_id == "p1" and "push refused" in core.batch.refusal[0].reason  # in its state
     core.handle_command(keys.agent_cmd_key("demo", "a", "estop"), encode(EstopCmd(cmd_id="e1")), 0.06)
     assert v.stops == 1 and core.batch.ist[0, tk.I_ESTOP] == 1
 
