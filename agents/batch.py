@@ -92,6 +92,7 @@ def _config_row(cfg: AgentConfig) -> list[float]:
     row[tk.C_ESTOP] = cfg.estop_descent_mps
     row[tk.C_LOSS], row[tk.C_LOSS_LAND] = cfg.link_loss_s, cfg.link_loss_land_s
     row[tk.C_LOSS_ACT] = ("hold", "land", "return").index(cfg.link_loss_action)
+    row[tk.C_BATT_WARN], row[tk.C_BATT_CRIT] = cfg.battery_warning, cfg.battery_critical
     return row
 
 
@@ -195,6 +196,7 @@ class CoreBatch(BatchStates, BatchFence):
         fs[tk.F_POS : tk.F_POS + 3] = self.xs[i, :3]
         fs[tk.F_HEARD] = -math.inf  # alone until it hears a peer or the operator (no link to lose yet)
         fs[tk.F_HOME : tk.F_HOME + 2] = (cfg.x0_m, cfg.y0_m)
+        fs[tk.F_BATTERY] = cfg.battery_start  # drained by the tick for a simulated vehicle only
         self.ist[i, tk.I_WAIT] = -1
         if not isinstance(v, Quadrotor):
             self._start_outside(i, v)

@@ -69,6 +69,16 @@ class BatchStates:
         """The health agent i publishes (``swarm.wire.messages.HealthMsg``), now or at a `snapshot`."""
         v = at or self
         fs, ist = v.fs[i], v.ist[i]
+        if ist[tk.I_ESTOP] == 1:
+            failsafe: str | None = "estop"
+        elif ist[tk.I_BATTERY] >= tk.B_RETURN:
+            failsafe = "battery"
+        else:
+            failsafe = "link_loss" if ist[tk.I_LOSS] != tk.L_NONE else None
+        vehicle = _vehicle_fields(v.vehicle_health[i])
+        charge = round(float(fs[tk.F_BATTERY]), 3)
+        if ist[tk.I_SIM] == 1 and charge < 1.0:  # the simulated vehicle's, once it is no longer full
+            vehicle["battery"] = charge
         return HealthMsg.model_construct(
             late=int(ist[tk.I_LATE]),
             lost=int(ist[tk.I_LOST]),
@@ -77,8 +87,9 @@ class BatchStates:
             lateness_ms=round(float(fs[tk.F_LATENESS]) * 1e3, 1),
             impaired=v.impaired[i],
             pace=v.pace[i],
-            failsafe="estop" if ist[tk.I_ESTOP] == 1 else ("link_loss" if ist[tk.I_LOSS] != tk.L_NONE else None),
-            **_vehicle_fields(v.vehicle_health[i]),
+            failsafe=failsafe,
+            battery_low=bool(ist[tk.I_BATTERY] != tk.B_OK),
+            **vehicle,
         )
 
     def state(self, i: int, t_s: float) -> StateMsg:

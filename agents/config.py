@@ -111,6 +111,18 @@ class AgentConfig(BaseModel):
     link_loss_action: Literal["hold", "land", "return"] = Field(
         "hold", description="link loss: hold where it is, land at once, or head back to where it took off"
     )
+    # The levels are the operator's policy (how much reserve gets a vehicle home across this arena), not
+    # a property of the airframe, whose capacity and power are in sim.params.QuadParams.
+    battery_start: float = Field(
+        1.0, ge=0, le=1, allow_inf_nan=False, description="the simulated vehicle's charge at the start (1: full)"
+    )
+    battery_warning: float = Field(
+        0.3, ge=0, le=1, allow_inf_nan=False, description="below this charge health says the battery is low"
+    )
+    battery_critical: float = Field(
+        0.15, ge=0, le=1, allow_inf_nan=False,
+        description="below this charge the battery failsafe: home to where it took off, and land there",
+    )
     stats_replies_per_s: float = Field(
         20.0,
         gt=0,
@@ -201,6 +213,12 @@ class AgentConfig(BaseModel):
     @classmethod
     def _fleet(cls, v: str) -> str:
         return check_name(v, "fleet")
+
+    @model_validator(mode="after")
+    def _battery_levels(self) -> AgentConfig:
+        if self.battery_critical > self.battery_warning:
+            raise ValueError(f"battery_critical = {self.battery_critical} must not exceed battery_warning")
+        return self
 
     @model_validator(mode="after")
     def _rates(self) -> AgentConfig:

@@ -73,7 +73,7 @@ def agent_configs(scn: Scenario, seed: int, fleet: str | None = None) -> list[Ag
 def _agent_configs(scn: Scenario, seed: int, fleet: str | None) -> list[AgentConfig]:
     return [
         AgentConfig(
-            **scn.agent,
+            **(scn.agent if a.battery is None else {**scn.agent, "battery_start": a.battery}),
             id=a.id,
             fleet=fleet or scn.fleet,
             x0_m=a.x0_m,

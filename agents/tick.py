@@ -32,6 +32,7 @@ from agents.rules import (
     shares_goal,
 )
 from agents.uncertainty import AIRBORNE_Z_M
+from sim.params import P_BATTERY_WH, P_G, P_HOVER_W, P_MASS
 from sim.quadrotor import advance
 from swarm.pso import kernels as pk
 from swarm.world import route
@@ -89,7 +90,8 @@ F_WAY = F_ROUTE + route.R_COLS  # F_WAY, +1: the point the last plan headed for 
 F_HEARD = F_WAY + 2  # the last time it heard a peer's state or the operator (-inf: never: a lone agent)
 F_LOSS_AT = F_WAY + 3  # when its link loss began
 F_HOME = F_WAY + 4  # F_HOME, +1: where it last took off
-NF = F_WAY + 6
+F_BATTERY = F_WAY + 6  # the battery's remaining charge, 0 to 1 (the simulated vehicle's; `drain`)
+NF = F_WAY + 7
 # ist: (N, NI) int64
 I_MODE = 0
 I_GOAL = 1  # rules.G_*
@@ -107,8 +109,11 @@ I_SIM = 11  # 1: the batch steps its simulated vehicle; 0: the vehicle is outsid
 I_ESTOP = 12  # 1: an emergency stop is in force (descend at C_ESTOP, stay down until a takeoff)
 I_LOSS = 13  # link loss: L_NONE, L_HOLD (holding, or returning home) or L_LANDING (its failsafe landed it)
 I_MEMBERS = 14  # how many live peers liveliness shows it (set by the batch): a live member is a working link
-NI = 15
+I_BATTERY = 15  # the battery failsafe: B_OK, B_LOW (below the warning level), B_RETURN (heading home), B_LANDING
+NI = 16
 L_NONE, L_HOLD, L_LANDING = 0, 1, 2
+B_OK, B_LOW, B_RETURN, B_LANDING = 0, 1, 2, 3
+HOME_TOL_M = 0.1  # the battery failsafe lands once within this of where it took off
 A_HOLD, A_LAND, A_RETURN = 0, 1, 2  # link_loss_action
 # cf: (N, NC) float64, from AgentConfig and PlannerParams
 C_STALE, C_KEEP, C_LOST, C_PEER_SPEED, C_PEER_ACCEL = 0, 1, 2, 3, 4
@@ -129,7 +134,8 @@ C_GUARD, C_KEEP_APART, C_WARM, C_NP, C_NI, C_NPOL = 19, 20, 21, 22, 23, 24
 C_ROUTE = 25  # the route's clearance (0: no route)
 C_ESTOP = 26  # the emergency stop's descent rate (m/s)
 C_LOSS, C_LOSS_LAND, C_LOSS_ACT = 27, 28, 29  # link_loss_s (0: off), link_loss_land_s, link_loss_action (A_*)
-NC = 30
+C_BATT_WARN, C_BATT_CRIT = 30, 31  # battery_warning, battery_critical (fractions of a full battery)
+NC = 32
 E_REF = 1  # tick_agent's error: the reference is not finite (the vehicle cannot step)
 
 
@@ -187,6 +193,7 @@ def _link_loss(i: int, now_s: float, fs: np.ndarray, ist: np.ndarray, cf: np.nda
     fs[i, F_HEARD] = heard
     state, mode = ist[i, I_LOSS], ist[i, I_MODE]
     silent = cf[i, C_LOSS] > 0.0 and heard > -np.inf and now_s - heard > cf[i, C_LOSS] and ist[i, I_ESTOP] == 0
+    silent = silent and ist[i, I_BATTERY] < B_RETURN  # the battery failsafe goes first: home, not where it is
     if not silent:
         if state == L_LANDING and mode == M_LANDING:  # back before it landed: fly on
             ist[i, I_MODE] = M_TAKEOFF
@@ -210,6 +217,49 @@ def _link_loss(i: int, now_s: float, fs: np.ndarray, ist: np.ndarray, cf: np.nda
     fs[i, F_HOVER + 1] = fs[i, F_POS + 1]
     fs[i, F_REF] = fs[i, F_POS]
     fs[i, F_REF + 1] = fs[i, F_POS + 1]
+
+
+@njit(cache=True, nogil=True)
+def drain(i: int, dt_s: float, u: np.ndarray, fs: np.ndarray, qp: np.ndarray) -> None:
+    """Draw agent i's battery down for `dt_s` at the power its last thrust takes (sim/params.py, "Battery").
+
+    Rotor-disc momentum theory: the power grows with the thrust to the power 1.5, calibrated by the
+    power in hover. It only reads the thrust, so that the flight is the same with a battery or without.
+    """
+    thrust = max(u[i, 0], 0.0) / (qp[P_MASS] * qp[P_G])
+    power_w = qp[P_HOVER_W] * thrust * math.sqrt(thrust)
+    fs[i, F_BATTERY] = max(fs[i, F_BATTERY] - power_w * dt_s / (3600.0 * qp[P_BATTERY_WH]), 0.0)
+
+
+@njit(cache=True, nogil=True)
+def _battery(i: int, fs: np.ndarray, ist: np.ndarray, cf: np.ndarray) -> None:
+    """The battery failsafe: say so below battery_warning; below battery_critical head home and land there.
+
+    Home is where it last took off (F_HOME). It heads there as it holds a point (F_HOVER), planning
+    with its neighbours all the way so that it keeps clear of them, and lands within HOME_TOL_M of
+    it with its horizontal reference on it. An emergency stop overrides it; the fence still clips
+    its steps; link loss yields to it. A charge does not come back: once down, it stays down (a
+    takeoff lands again at once).
+    """
+    charge = fs[i, F_BATTERY]
+    state, mode = ist[i, I_BATTERY], ist[i, I_MODE]
+    if charge >= cf[i, C_BATT_CRIT]:
+        ist[i, I_BATTERY] = B_LOW if charge < cf[i, C_BATT_WARN] else B_OK
+        return
+    if ist[i, I_ESTOP] == 1 or not (mode == M_FLYING or mode == M_TAKEOFF):
+        return
+    if state < B_RETURN or state == B_LANDING:  # just reached, or taken off again: home
+        ist[i, I_BATTERY] = B_RETURN
+        fs[i, F_HOVER] = fs[i, F_HOME]
+        fs[i, F_HOVER + 1] = fs[i, F_HOME + 1]
+        fs[i, F_LAST_PLAN] = -np.inf
+    if np.hypot(fs[i, F_POS] - fs[i, F_HOME], fs[i, F_POS + 1] - fs[i, F_HOME + 1]) < HOME_TOL_M:
+        ist[i, I_BATTERY] = B_LANDING
+        ist[i, I_MODE] = M_LANDING
+        fs[i, F_HOVER] = fs[i, F_HOME]
+        fs[i, F_HOVER + 1] = fs[i, F_HOME + 1]
+        fs[i, F_REF] = fs[i, F_HOME]
+        fs[i, F_REF + 1] = fs[i, F_HOME + 1]
 
 
 @njit(cache=True, nogil=True)
@@ -274,7 +324,8 @@ def plan_agent(
         landed[j] = (tflags[i, s] & LANDED) != 0
     obs_pts = np.empty((max(n_obs, 1), 2))
     m = sensed_points(obs, n_obs, x, y, cf[i, C_DOBS], obs_pts)
-    has_target = fs[i, F_TGT] == fs[i, F_TGT] and ist[i, I_LOSS] == L_NONE  # cut off: hold, or head home
+    # cut off: hold, or head home; a battery at its critical level: home
+    has_target = fs[i, F_TGT] == fs[i, F_TGT] and ist[i, I_LOSS] == L_NONE and ist[i, I_BATTERY] < B_RETURN
     radius = fs[i, F_RADIUS]
     way = np.empty(3)  # where to head (the target, or the farthest point of the route seen) and the way to go
     fenced = fence.shape[0] > 3
@@ -496,6 +547,7 @@ def tick_agent(
     plan reads only its own row, its table and the obstacles), so that the plans can be timed apart.
     """
     _link_loss(i, now_s, fs, ist, cf, tcount, ttf)
+    _battery(i, fs, ist, cf)
     mode = ist[i, I_MODE]
     ist[i, I_WAIT] = -1
     ist[i, I_PLANNED] = 0
@@ -526,6 +578,7 @@ def tick_agent(
         if not (math.isfinite(ref[0]) and math.isfinite(ref[1]) and math.isfinite(ref[2])):
             return E_REF
         advance(xs[i], ref, yaw[i, 0], mode != M_LANDED, n_steps, gains, qp, sim_dt_s, u[i])
+        drain(i, dt_s, u, fs, qp)
     x, y, z = xs[i, 0], xs[i, 1], xs[i, 2]
     fs[i, F_POS] = x
     fs[i, F_POS + 1] = y

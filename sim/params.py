@@ -6,6 +6,16 @@ dataclasses are the readable, validated form; the vectors are what the kernels i
 
 Vehicle: a Parrot AR.Drone 2.0 class quadrotor with its indoor hull (docs/paper.md, "Control").
 Where no primary identification source was checked, the value is marked *estimate*.
+
+Battery: the AR.Drone 2.0's stock pack is 1000 mAh at 11.1 V (3 cells), 11.1 Wh, and the maker
+gives about 12 minutes of flight on it (Parrot's AR.Drone 2.0 product specification), so the
+vehicle draws about 11.1 Wh / 0.2 h = 55.5 W in hover. The simulated vehicle drains its battery
+from its collective thrust T by rotor-disc momentum theory, P = P_hover (T / (m g))^1.5: the
+power of an ideal rotor grows with the thrust to the power 1.5, and the hover figure calibrates
+it. A full battery so lasts about 12 minutes in hover, less while the vehicle climbs or turns
+hard, and nothing is drawn with the motors off. The drain only reads the thrust: it changes
+nothing of the flight's arithmetic (the battery's levels and what the agent does at them are in
+``agents.config.AgentConfig``).
 """
 
 from __future__ import annotations
@@ -29,7 +39,9 @@ P_G = 9  # m/s^2, gravity magnitude (acts along -z world)
 P_DRAG = 10  # 1/s, linear translational drag per unit mass (dv -= drag * v)
 P_GROUND_FRICTION = 11  # 1/s, horizontal velocity decay rate while in ground contact
 P_ARM = 12  # m, rotor-to-centre distance (documentation / torque limit derivation only)
-N_PARAMS = 13
+P_BATTERY_WH = 13  # Wh, the battery's capacity when full
+P_HOVER_W = 14  # W, the electrical power drawn in hover (thrust m g)
+N_PARAMS = 15
 
 # ---- ControlGains.as_array() layout ----------------------------------------------------------
 G_KP_XY = 0  # 1/s^2, horizontal position stiffness (per unit mass)
@@ -45,6 +57,8 @@ N_GAINS = 8
 _G_MPS2 = 9.81
 _MASS_KG = 0.42
 _THRUST_TO_WEIGHT = 2.2
+_BATTERY_WH = 1.0 * 11.1  # 1000 mAh at 11.1 V
+_HOVER_MIN = 12.0  # minutes of flight on a full battery
 
 
 @dataclass(frozen=True)
@@ -76,20 +90,23 @@ class QuadParams:
     drag_per_s: float = 0.0
     # Crude ground contact: horizontal speed decays as exp(-rate * t) while touching z = 0.
     ground_friction_per_s: float = 20.0
+    # AR.Drone 2.0 specification: 1000 mAh, 11.1 V; about 12 minutes of flight on it (module docstring).
+    battery_wh: float = _BATTERY_WH
+    hover_power_w: float = _BATTERY_WH * 60.0 / _HOVER_MIN
 
     def __post_init__(self) -> None:
         """Reject non-physical values with ValueError naming the field."""
         for name, value in zip(self.__dataclass_fields__, astuple(self), strict=True):
             if not math.isfinite(value):
                 raise ValueError(f"{name} must be finite, got {value!r}")
-        for name in ("mass_kg", "ixx_kgm2", "iyy_kgm2", "izz_kgm2", "f_max_n", "g_mps2"):
+        for name in ("mass_kg", "ixx_kgm2", "iyy_kgm2", "izz_kgm2", "f_max_n", "g_mps2", "battery_wh"):
             if getattr(self, name) <= 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         if not 0.0 <= self.f_min_n < self.f_max_n:
             raise ValueError("f_min_n must satisfy 0 <= f_min_n < f_max_n")
         if not 0.0 < self.tilt_max_rad < math.pi / 2:
             raise ValueError("tilt_max_rad must be in (0, pi/2)")
-        for name in ("tau_xy_max_nm", "tau_z_max_nm", "drag_per_s", "ground_friction_per_s", "arm_m"):
+        for name in ("tau_xy_max_nm", "tau_z_max_nm", "drag_per_s", "ground_friction_per_s", "arm_m", "hover_power_w"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
 
@@ -109,6 +126,8 @@ class QuadParams:
         p[P_DRAG] = self.drag_per_s
         p[P_GROUND_FRICTION] = self.ground_friction_per_s
         p[P_ARM] = self.arm_m
+        p[P_BATTERY_WH] = self.battery_wh
+        p[P_HOVER_W] = self.hover_power_w
         return p
 
 

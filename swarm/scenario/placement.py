@@ -22,12 +22,18 @@ FormationShape = Literal["lattice", "ring", "antipodes", "random", "mirror"]
 
 
 class AgentSpec(BaseModel):
-    """One agent of a listed placement: its id (a key-safe name) and its start position (m)."""
+    """One agent of a listed placement: its id (a key-safe name), its start position (m) and its charge.
+
+    `battery` (since 0.3.0): the simulated vehicle's charge at the start, 0 to 1, for this agent
+    alone (None: [agent] battery_start, full by default), so that one scenario can send some agents
+    up with less charge than the others.
+    """
 
     model_config = _CFG
     id: str
     x0_m: Num
     y0_m: Num
+    battery: float | None = Field(None, ge=0.0, le=1.0, allow_inf_nan=False)
 
     @field_validator("id")
     @classmethod

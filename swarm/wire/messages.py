@@ -50,7 +50,8 @@ Mode = Literal["landed", "takeoff", "flying", "landing"]
 # is inside an obstacle or taken by a landed agent; it holds its position until that changes).
 GoalStatus = Literal["none", "going", "arrived", "blocked", "unreachable"]
 # The failsafe in force (HealthMsg.failsafe): "estop", an emergency stop (`swarm estop`); "link_loss", it has
-# heard neither a peer nor the operator for link_loss_s (it holds, then lands).
+# heard neither a peer nor the operator for link_loss_s (it holds, then lands); "battery", its battery fell below
+# the critical level (it heads back to where it took off and lands there).
 # A later version may add others: any short lower-case name is taken, so that a newer agent's state is not refused.
 Failsafe = Annotated[str, StringConstraints(pattern=r"^[a-z_]{1,32}$")]
 
@@ -73,13 +74,19 @@ class HealthMsg(BaseModel):
     slowed its loop and its states, ``agents.live.loop.Pace``). `pace` is on the wire only when above 1.
     `failsafe` (since 0.3.0, on the wire only when set): the failsafe in force, "estop" after an
     emergency stop (the agent descends at once and stays down until a takeoff), "link_loss" while it
-    hears no one (it holds, then lands); receivers that do not know it ignore it, and see the mode it
-    flies in.
+    hears no one (it holds, then lands), "battery" once its battery is below the critical level (it
+    heads back to where it took off, keeping clear of the others, and lands there); receivers that do
+    not know it ignore it, and see the mode it flies in.
+    `battery` (since 0.3.0, on the wire only when set): the remaining charge, 0 to 1: the autopilot's
+    report for a vehicle behind one, the simulated vehicle's own once it is no longer full.
+    `battery_low` (since 0.3.0, on the wire only when true): the charge is below the warning level.
+    It is a warning, not a failsafe: the agent flies on as before, and `failsafe` stays unset until
+    the critical level.
     An agent that flies a vehicle behind an autopilot (since 0.3.0; absent for the simulated one):
     `vehicle_link` "ok" or "lost" (nothing heard from the autopilot for a second), `telemetry_age_ms`
     the age of the position it reports (receivers add it to the state's age, as `lateness_ms`),
-    `battery` the remaining charge (0 to 1, when the autopilot reports it) and `vehicle_error` the
-    autopilot's refusal in force, with its reason.
+    `battery` as above (when the autopilot reports it) and `vehicle_error` the autopilot's refusal in
+    force, with its reason.
     """
 
     model_config = _STRICT
@@ -95,12 +102,15 @@ class HealthMsg(BaseModel):
     telemetry_age_ms: Annotated[FiniteFloat, Field(ge=0.0)] | None = None
     battery: Annotated[FiniteFloat, Field(ge=0.0, le=1.0)] | None = None
     vehicle_error: Annotated[str, Field(max_length=120)] | None = None
+    battery_low: bool = False
 
     @model_serializer(mode="wrap")
     def _drop_defaults(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
         out: dict[str, Any] = handler(self)
         if out.get("pace") == 1:
             del out["pace"]
+        if out.get("battery_low") is False:
+            del out["battery_low"]
         for name in _OPTIONAL:
             if out.get(name, 0) is None:
                 del out[name]
@@ -108,10 +118,10 @@ class HealthMsg(BaseModel):
 
     @property
     def ok(self) -> bool:
-        """Nothing late, lost or slowed, the loop on time (one 50 Hz period), no failsafe, the vehicle's link up."""
+        """Nothing late, lost or slowed, the loop on time (one 50 Hz period), no failsafe nor low battery, link up."""
         bad = self.late or self.lost or self.speed < 1.0 or self.lateness_ms > 20.0 or self.impaired
         vehicle_bad = self.vehicle_link == "lost" or self.vehicle_error is not None
-        return not (bad or vehicle_bad or self.failsafe is not None)
+        return not (bad or vehicle_bad or self.battery_low or self.failsafe is not None)
 
     def summary(self) -> str:
         """A short text for tables and logs: "ok", or what is wrong."""
@@ -122,6 +132,7 @@ class HealthMsg(BaseModel):
         parts += [f"loop +{self.lateness_ms:.0f} ms" if self.lateness_ms > 20.0 else ""]
         parts += [f"paced 1/{self.pace}" if self.pace > 1 else "", self.failsafe or ""]
         parts += ["vehicle link lost" if self.vehicle_link == "lost" else "", self.vehicle_error or ""]
+        parts += [f"battery low {self.battery or 0.0:.0%}" if self.battery_low else ""]
         return ", ".join(p for p in parts if p)
 
 
