@@ -5,7 +5,6 @@ an emergency stop overrides it; a scenario can start agents with less charge, on
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +15,7 @@ from agents.config import AgentConfig
 from agents.lockstep import agent_configs, run_lockstep
 from sim.params import QuadParams
 from swarm.scenario import Scenario, load_scenario, shipped_scenario
-from swarm.wire.messages import HealthMsg, decode_state, encode
+from swarm.wire.messages import HealthMsg, TargetCmd, decode_state, encode
 
 HOVER_S = 12 * 60.0  # the maker's figure for a full battery
 
@@ -105,9 +104,7 @@ def test_an_emergency_stop_overrides_it() -> None:
     assert abs(b.xs[0, 0] - x) < 0.3  # down where it was stopped, not at home
 
 
-def _target(x: float, y: float):  # noqa: ANN202
-    from swarm.wire.messages import TargetCmd
-
+def _target(x: float, y: float) -> TargetCmd:
     return TargetCmd(cmd_id="t", x_m=x, y_m=y, radius_m=0.0)
 
 
@@ -131,7 +128,7 @@ def test_eight_agents_those_reaching_the_critical_level_land_home_and_none_come_
     assert res.metrics["safety_violations"] == 0
     homes = {a.id: (a.x0_m, a.y0_m) for a in scn.agents_at(res.seed)}
     for core in res.cores:
-        cid = core.cfg.id if hasattr(core, "cfg") else core.id
+        cid = core.cfg.id
         last = res.runlog.last[cid]
         if int(cid.removeprefix("uav")) in low:
             assert last.health.failsafe == "battery" and last.mode == "landed", cid
@@ -143,7 +140,7 @@ def test_eight_agents_those_reaching_the_critical_level_land_home_and_none_come_
             assert last.health.failsafe is None and last.mode == "flying", cid
 
 
-def test_a_scenario_starts_agents_with_less_charge(tmp_path: Path) -> None:
+def test_a_scenario_starts_agents_with_less_charge() -> None:
     scn = _circle_of_eight({2: 0.4})
     cfgs = agent_configs(scn, 0)
     assert [c.battery_start for c in cfgs] == [1.0, 1.0, 0.4, 1.0, 1.0, 1.0, 1.0, 1.0]
