@@ -10,6 +10,11 @@ each seed, the fleet is flown by `run_lockstep` and scored by `swarm sim`'s metr
 - min separation and min clearance to the walls' surfaces;
 - the same case once with routes off (`route_clear_m = 0`, the paper's planner alone): how many arrive.
 
+A fence: the 16-agent circle swap inside a 13 m square fence (`[fence]`), with the goals of 6 agents
+(three pairs of antipodes, 37.5 %) moved out to 2.2 times as far, beyond it: over the seeds, how many
+targets were refused, how many of the others arrived, pairs closer than c and the largest excursion
+beyond the fence (`fence_excursion_m`).
+
 Then the route's own cost: `plan_route` over 200 random maps of 50 obstacles (circles and walls) in a
 100 m x 100 m area between random ends, warm, its median, p95 and largest time.
 
@@ -35,6 +40,7 @@ from bench_goals import AllArrived
 from agents.config import AgentConfig
 from agents.lockstep import run_lockstep
 from swarm.scenario import Scenario, load_scenario, shipped_scenario
+from swarm.wire.messages import decode_state
 from swarm.world import route
 from swarm.world.obstacle_kernels import CIRCLE, SEGMENT
 from swarm.world.obstacles import obstacle_row
@@ -103,6 +109,51 @@ def run_one(task: tuple[str, int, int, float, float | None]) -> dict:
     }  # fmt: skip
 
 
+FENCE = [[-6.5, -6.5], [6.5, -6.5], [6.5, 6.5], [-6.5, 6.5]]
+MOVED = (0, 8, 3, 11, 5, 13)  # three pairs of antipodes: no agent's goal is where a refused one holds
+
+
+def fence_swap(seed: int) -> Scenario:
+    """The 16-agent swap with own targets to the antipodes, those of MOVED 2.2 times as far, in a fence."""
+    scn = load_scenario(shipped_scenario("swap-circle"))
+    d = scn.model_dump()
+    d["agents"].pop("list", None)
+    starts = [(a.id, a.x0_m, a.y0_m) for a in scn.agents_at(seed)]
+    far = [2.2 if k in MOVED else 1.0 for k in range(len(starts))]
+    d["events"] = [{"t_s": 3.0, "kind": "target", "agent": a, "x_m": -x * far[k], "y_m": -y * far[k],
+                    "radius_m": 0.0} for k, (a, x, y) in enumerate(starts)]  # fmt: skip
+    d["fence"] = {"polygon_m": FENCE, "z_max_m": 3.0}
+    d["duration_s"] = 45.0
+    return Scenario.model_validate(d)
+
+
+def run_fence(seed: int) -> dict:
+    """One seed of the fenced swap: refusals counted from the states as they were published."""
+    refused: set[str] = set()
+
+    def tap(t_s: float, key: str, payload: bytes | None) -> None:
+        if "/state/" in key and payload:
+            st = decode_state(payload)
+            if st.refusal is not None:
+                refused.add(st.id)
+
+    m = run_lockstep(fence_swap(seed), seed=seed, tap=tap).metrics
+    return {"seed": seed, "refused": len(refused), "arrived": m["arrived"], "violations": m["safety_violations"],
+            "min_separation_m": m["min_separation_m"], "fence_excursion_m": m["fence_excursion_m"]}  # fmt: skip
+
+
+def summarise_fence(runs: list[dict]) -> dict:
+    """The fenced swap over its seeds."""
+    return {
+        "case": "swap-circle N=16 in a fence, 6 goals outside", "runs": len(runs),
+        "refused_per_run": sorted({r["refused"] for r in runs}),
+        "arrived_per_run": sorted({r["arrived"] for r in runs}),
+        "runs_with_violations": sum(r["violations"] > 0 for r in runs),
+        "min_separation_m": min(r["min_separation_m"] for r in runs),
+        "fence_excursion_m_max": max(r["fence_excursion_m"] for r in runs),
+    }  # fmt: skip
+
+
 def random_map(rng: np.random.Generator, m: int = 50, side_m: float = 100.0) -> np.ndarray:
     """`m` obstacles in a square of `side_m`: half circles (0.3-2 m), half walls (up to 11 m, 0.1 m thick)."""
     obs = np.zeros((m, 6))
@@ -168,6 +219,7 @@ def main() -> None:
     with mp.get_context("spawn").Pool(args.jobs) as pool:
         runs = pool.map(run_one, tasks, chunksize=1)
         lone = dict(zip(cases, pool.starmap(lone_time_s, cases), strict=True))
+        fence_runs = pool.map(run_fence, range(2 if args.quick else seeds), chunksize=1)
     rows = []
     for name, n in cases:
         mine = [r for r in runs if r["case"] == f"{name} N={n}"]
@@ -176,9 +228,12 @@ def main() -> None:
         row["without_routes_arrived"] = f"{off['arrived']} of {n}"
         rows.append(row)
         print(json.dumps(row))
+    fence = summarise_fence(fence_runs)
+    print(json.dumps(fence))
     cost = route_cost(20 if args.quick else 200)
     print("route, 50 obstacles in 100 m x 100 m:", json.dumps(cost))
-    out = {"quick": args.quick, "seeds": seeds, "cases": rows, "route_cost": cost, "runs": runs,
+    out = {"quick": args.quick, "seeds": seeds, "cases": rows, "fence": fence, "fence_runs": fence_runs,
+           "route_cost": cost, "runs": runs,
            "wall_s": round(time.perf_counter() - t0, 1)}  # fmt: skip
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=1) + "\n")

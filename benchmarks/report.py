@@ -180,7 +180,7 @@ SECTIONS = [
         "route round the walls (`route_clear_m`, docs/design.md). A run succeeds when every agent comes within "
         "0.1 m of its goal and no pair comes closer than c. The lone time is the longest route of the case flown "
         "by its agent alone with the same planner. Each case is flown once more without routes (the paper's "
-        "planner alone).",
+        "planner alone). Then the 16-agent circle swap inside a fence with 6 of its goals moved out beyond it.",
         render_world,
     ),
     Section(

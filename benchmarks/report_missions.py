@@ -215,6 +215,13 @@ def render_world(data: Any) -> list[str]:
     out = table(["case", "seeds", "success", "makespan p50 / p95 s", "lone agent's longest route s (m)",
                  "makespan p95 / lone", "min separation m", "runs with violations", "min wall clearance m",
                  "without routes: arrived"], rows)  # fmt: skip
+    fence = dig(data, "fence")
+    if fence:
+        out += ["", f"{fence.get('case')}, {num(fence.get('runs'))} seeds: refused per run "
+                f"{fence.get('refused_per_run')}, arrived per run {fence.get('arrived_per_run')} (of 16), "
+                f"{num(fence.get('runs_with_violations'))} runs with a pair closer than c (min separation "
+                f"{num(fence.get('min_separation_m'))} m), largest excursion beyond the fence "
+                f"{num(fence.get('fence_excursion_m_max'))} m."]  # fmt: skip
     cost = dig(data, "route_cost")
     if cost:
         out += ["", f"A route (`plan_route`) over {num(cost.get('obstacles'))} obstacles in a 100 m x 100 m area, "

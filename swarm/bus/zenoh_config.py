@@ -103,6 +103,19 @@ def free_port(host: str = SEED_HOST) -> int:
         return int(s.getsockname()[1])
 
 
+def free_udp_port(host: str = SEED_HOST) -> int:
+    """A port as `free_port` picks it that is also free for UDP on `host` (a MAVLink link listens on one)."""
+    for _ in range(50):
+        port = free_port(host)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind((host, port))
+            except OSError:
+                continue
+        return port
+    raise RuntimeError(f"no free UDP port on {host}")
+
+
 def free_ports(n: int, host: str = SEED_HOST) -> list[int]:
     """`n` distinct ports as `free_port` picks them."""
     return [free_port(host) for _ in range(n)]

@@ -4,21 +4,17 @@ before it flies, and `swarm fence clear` lets the same target through."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import time
 from collections.abc import Callable
 
 import pytest
 
 from swarm.testing import SwarmFleet
+from tests.integration.operator_cli import cli
 
 pytestmark = [pytest.mark.integration]
 
 
-def cli(fleet: SwarmFleet, *args: str) -> subprocess.CompletedProcess[str]:
-    base = ["--fleet", fleet.fleet_name, "--connect", fleet.endpoints[0]]
-    return subprocess.run([sys.executable, "-m", "swarm.cli", *args, *base], capture_output=True, text=True, timeout=30)
 
 
 @pytest.mark.timeout(120)

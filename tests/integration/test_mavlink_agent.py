@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 import signal
-import socket
 import sys
 import threading
 import time
@@ -24,7 +23,7 @@ from pymavlink import mavutil
 
 from agents.vehicles.frames import VehicleFrame
 from agents.vehicles.modes import mode_name
-from swarm.bus.zenoh_config import free_port
+from swarm.bus.zenoh_config import free_udp_port
 from swarm.run.process_groups import signal_group
 from swarm.testing import SwarmFleet
 
@@ -33,17 +32,6 @@ ORIGIN, HEADING = (5.0, -3.0, 0.0), 30.0
 LOSS_S = 1.0  # the stand-in's COM_OF_LOSS_T
 
 
-def free_udp_port() -> int:
-    """A port free for UDP on 127.0.0.1 (free_port picks it for TCP)."""
-    for _ in range(50):
-        port = free_port()
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                continue
-        return port
-    raise RuntimeError("no free UDP port on 127.0.0.1")
 
 
 class Watch:

@@ -31,31 +31,20 @@ from mavsdk.plugins.offboard import OffboardError, OffboardResult, PositionNedYa
 from mavsdk.plugins.telemetry import FlightMode
 from pymavlink.dialects.v20 import ardupilotmega as ml
 
-from swarm.bus.zenoh_config import free_port
+from swarm.bus.zenoh_config import free_udp_port
 from swarm.run.process_groups import signal_group, wait_or_kill
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 HOME = (47.397742, 8.545594, 488.0)
 
 
-def _free_udp_port() -> int:
-    """A port free for UDP on 127.0.0.1 and outside the ephemeral range (free_port picks it for TCP)."""
-    for _ in range(50):
-        port = free_port()
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                continue
-        return port
-    raise RuntimeError("no free UDP port on 127.0.0.1")
 
 
 class Sitl:
     """One `swarm sitl` process: the port it sends to (MAVSDK's), the port it listens on, its output."""
 
     def __init__(self, *options: str) -> None:
-        self.gcs_port, self.own_port = _free_udp_port(), _free_udp_port()
+        self.gcs_port, self.own_port = free_udp_port(), free_udp_port()
         cmd = [sys.executable, "-m", "swarm.cli", "sitl", "--port", str(self.gcs_port)]
         cmd += ["--listen-port", str(self.own_port), *options]
         self.proc = subprocess.Popen(
