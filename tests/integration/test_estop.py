@@ -37,9 +37,14 @@ def test_estop_lands_every_agent_at_once_and_only_a_takeoff_lifts_them(
     took_s = time.monotonic() - t0
     fleet.wait_until(lambda: {s.mode for s in fleet.states().values()} == {"landed"}, 15.0, "every agent landed")
     client.set_target(0.0, -2.0, wait_s=3.0)
-    time.sleep(1.0)  # a target heard while stopped: give it time to (wrongly) lift anyone
-    st = fleet.states()
-    assert all(s.mode == "landed" and s.pos_m[2] < 0.05 for s in st.values()), st
+    taken = {a: s.seq for a, s in fleet.states().items()}
+
+    def a_second_of_states_on_the_ground() -> bool:  # each state read until 20 more (1 s) came: still down
+        st = fleet.states()
+        assert all(s.mode == "landed" and s.pos_m[2] < 0.05 for s in st.values()), st
+        return all(st[a].seq >= taken[a] + 20 for a in taken)
+
+    fleet.wait_until(a_second_of_states_on_the_ground, 10.0, "a second of states after the target")
     r = cli(fleet, "takeoff")
     assert r.returncode == 0, r.stderr
     fleet.wait_until(

@@ -45,9 +45,15 @@ def test_a_killed_operator_tool_leaves_a_lone_agent_cut_off_a_closed_one_does_no
     finally:
         if quiet.poll() is None:
             os.killpg(quiet.pid, signal.SIGKILL)
-    time.sleep(LOSS["link_loss_s"] + 1.5)  # long enough for a failsafe that should not come
-    st = fleet.states()["uav0"]
-    assert st.mode == "flying" and st.health.failsafe is None, st.health
+    closed = fleet.states()["uav0"].seq
+    span = round((LOSS["link_loss_s"] + 1.5) * 20)  # states of longer than link_loss_s at 20 Hz
+
+    def flying_on() -> bool:  # each state read meanwhile: flying, no failsafe
+        st = fleet.states()["uav0"]
+        assert st.mode == "flying" and st.health.failsafe is None, st.health
+        return st.seq >= closed + span
+
+    fleet.wait_until(flying_on, 15.0, "link_loss_s and more of states after the tool closed")
     killed = tool(fleet, 60.0)
     try:
         os.killpg(killed.pid, signal.SIGKILL)
