@@ -193,7 +193,7 @@ class _Lockstep:
                 rnd.refused[j] = (key, str(exc))
         self.rounds[k] = rnd
         self.net.send_round(k, len(self.cfgs))
-        self.rec.add_round(now, self.rec.agents, b.xs[:, 0:3], b.fs[:, tk.F_REF : tk.F_REF + 3])
+        self.rec.add_round(now, self.rec.agents, b.xs[:, 0:3], b.fs[:, tk.F_REF : tk.F_REF + 3], b.fs[:, tk.F_BATTERY])
         self.last = (now, seqs, b.snapshot())
 
     def deliver(self, k: int, now: float) -> None:

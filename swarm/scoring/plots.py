@@ -32,7 +32,11 @@ def plot_run(rec: RunLog, path: str | Path, *, title: str, duration_s: float, dd
 
     tg, pos, ref = rec.grid(0.05, duration_s)
     n = len(rec.agents)
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 5.5), constrained_layout=True)
+    drained = any(c < 0.999 for s in rec.battery.values() for _, c in s)
+    fig, axes = plt.subplots(1, 3 if drained else 2, figsize=(19 if drained else 13, 5.5), constrained_layout=True)
+    ax, bx = axes[0], axes[1]
+    if drained:
+        _plot_battery(axes[2], rec, colours=plt.rcParams["axes.prop_cycle"].by_key()["color"])
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     targets = [e for e in rec.events if isinstance(e, TargetRecord) and e.agent is None]
     _plot_trajectories(ax, rec, pos, ref, colours)
@@ -113,6 +117,20 @@ def _plot_formation_sites(ax: Axes, rec: RunLog) -> None:
         if isinstance(e, FormationRecord) and e.shape not in _OWN_GOAL_SHAPES:  # each agent's site
             sites = np.array(list(e.sites.values()))
             ax.plot(sites[:, 0], sites[:, 1], "k+", ms=6, mew=1, label="formation sites")
+
+
+def _plot_battery(ax: Axes, rec: RunLog, colours: list[str]) -> None:
+    """Each agent's battery charge over the run (the simulated vehicle's, or its autopilot's report)."""
+    for k, (agent, samples) in enumerate(sorted(rec.battery.items())):
+        t, c = zip(*samples, strict=True)
+        ax.plot(t, [100.0 * v for v in c], color=colours[k % len(colours)], lw=1.0,
+                label=agent if len(rec.battery) <= 12 else None)  # fmt: skip
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("battery [%]")
+    ax.grid(alpha=0.3)
+    if ax.get_legend_handles_labels()[1]:
+        ax.legend(fontsize=7, loc="best")
+    ax.set_title("battery per agent")
 
 
 def _plot_obstacles(ax: Axes, rec: RunLog) -> None:

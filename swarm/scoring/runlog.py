@@ -7,6 +7,7 @@ re-flight fill a `RunLog`; `swarm.scoring.metrics` scores it and `swarm.scoring.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -20,6 +21,9 @@ if TYPE_CHECKING:
     from swarm.scenario.spec import Scenario
 
 
+BATTERY_EVERY_S = 1.0  # a run's battery charges are kept at most this often per agent
+
+
 @dataclass
 class RunLog:
     """What an observer of the fleet saw: states per agent and the events sent, on one time base."""
@@ -31,6 +35,7 @@ class RunLog:
     last: dict[str, StateMsg] = field(default_factory=dict)
     events: list[EventRecord] = field(default_factory=list)  # typed records (swarm/scenario/events.py)
     obstacles: list[tuple[float, str, Obstacle | None]] = field(default_factory=list)
+    battery: dict[str, list[tuple[float, float]]] = field(default_factory=dict)  # (t, charge), once a second
 
     def add_state(self, t_s: float, msg: StateMsg) -> None:
         """Record `msg` as heard at `t_s` (s, the observer's clock): its position, reference and last state."""
@@ -38,9 +43,26 @@ class RunLog:
         self.pos.setdefault(msg.id, []).append(msg.pos_m)
         self.ref.setdefault(msg.id, []).append(msg.ref_m)
         self.last[msg.id] = msg
+        if msg.health is not None and getattr(msg.health, "battery", None) is not None:
+            self._battery(msg.id, t_s, float(msg.health.battery))
 
-    def add_round(self, t_s: float, ids: list[str], pos_m: np.ndarray, ref_m: np.ndarray) -> None:
-        """Record the states of `ids` heard at `t_s`: their (n, 3) positions and references (`last` is the caller's)."""
+    def _battery(self, agent: str, t_s: float, charge: float) -> None:
+        """Keep agent's battery charge at `t_s` if its last sample is a second old or more (a figure's resolution)."""
+        got = self.battery.setdefault(agent, [])
+        if not got or t_s - got[-1][0] >= BATTERY_EVERY_S:
+            got.append((t_s, charge))
+
+    def add_round(
+        self, t_s: float, ids: list[str], pos_m: np.ndarray, ref_m: np.ndarray, battery: np.ndarray | None = None
+    ) -> None:
+        """Record the states of `ids` heard at `t_s`: their (n, 3) positions, references and (n,) battery charges.
+
+        `last` is the caller's to keep.
+        """
+        last = next(iter(self.battery.values()))[-1][0] if self.battery else -math.inf
+        if battery is not None and t_s - last >= BATTERY_EVERY_S:
+            for a, c in zip(ids, battery.tolist(), strict=True):
+                self._battery(a, t_s, c)
         t, pos, ref = self.t, self.pos, self.ref
         for a, p, r in zip(ids, pos_m.tolist(), ref_m.tolist(), strict=True):
             if a not in t:
