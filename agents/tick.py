@@ -178,6 +178,16 @@ def _expire_lost(
 
 
 @njit(cache=True, nogil=True)
+def _land_at(i: int, fs: np.ndarray, ist: np.ndarray, at: int) -> None:
+    """A failsafe lands agent i on the point in fs columns `at`, `at` + 1: held there as it descends."""
+    ist[i, I_MODE] = M_LANDING
+    fs[i, F_HOVER] = fs[i, at]
+    fs[i, F_HOVER + 1] = fs[i, at + 1]
+    fs[i, F_REF] = fs[i, at]
+    fs[i, F_REF + 1] = fs[i, at + 1]
+
+
+@njit(cache=True, nogil=True)
 def _link_loss(i: int, now_s: float, fs: np.ndarray, ist: np.ndarray, cf: np.ndarray, tcount: np.ndarray,
                ttf: np.ndarray) -> None:  # fmt: skip
     """The link-loss failsafe: hold (or head home) after link_loss_s without a word, land after link_loss_land_s more.
@@ -211,12 +221,8 @@ def _link_loss(i: int, now_s: float, fs: np.ndarray, ist: np.ndarray, cf: np.nda
             return
     elif not (state == L_HOLD and now_s - fs[i, F_LOSS_AT] > cf[i, C_LOSS_LAND] and mode == M_FLYING):
         return
-    ist[i, I_LOSS] = L_LANDING  # land where it is
-    ist[i, I_MODE] = M_LANDING
-    fs[i, F_HOVER] = fs[i, F_POS]
-    fs[i, F_HOVER + 1] = fs[i, F_POS + 1]
-    fs[i, F_REF] = fs[i, F_POS]
-    fs[i, F_REF + 1] = fs[i, F_POS + 1]
+    ist[i, I_LOSS] = L_LANDING
+    _land_at(i, fs, ist, F_POS)  # where it is
 
 
 @njit(cache=True, nogil=True)
@@ -255,11 +261,7 @@ def _battery(i: int, fs: np.ndarray, ist: np.ndarray, cf: np.ndarray) -> None:
         fs[i, F_LAST_PLAN] = -np.inf
     if np.hypot(fs[i, F_POS] - fs[i, F_HOME], fs[i, F_POS + 1] - fs[i, F_HOME + 1]) < HOME_TOL_M:
         ist[i, I_BATTERY] = B_LANDING
-        ist[i, I_MODE] = M_LANDING
-        fs[i, F_HOVER] = fs[i, F_HOME]
-        fs[i, F_HOVER + 1] = fs[i, F_HOME + 1]
-        fs[i, F_REF] = fs[i, F_HOME]
-        fs[i, F_REF + 1] = fs[i, F_HOME + 1]
+        _land_at(i, fs, ist, F_HOME)
 
 
 @njit(cache=True, nogil=True)
