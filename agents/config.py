@@ -12,6 +12,13 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from swarm.pso.params import PlannerParams
 from swarm.wire.keys import check_name
 
+# The defences an attack test may switch off (AgentConfig.inject_weaken, `--inject weaken=A+B`), so that
+# the same attack is shown to succeed without its defence and to fail with it. Never for a real flight.
+DEFENCES: dict[str, str] = {
+    "freshness": "a peer's seq and t_s may run ahead of the receiver's time since its last state (update_slot)",
+    "max_message_size": "Zenoh reassembles messages of any size (its 1 GiB default) instead of the fleet's bound",
+}
+
 
 class AgentConfig(BaseModel):
     """Everything an agent needs to fly; passed down explicitly, never read from globals."""
@@ -183,10 +190,29 @@ class AgentConfig(BaseModel):
         "as on a host that cannot keep up",
     )
 
+    inject_weaken: tuple[str, ...] = Field(
+        (),
+        description="test tool: the defences (agents.config.DEFENCES) switched off, so that an attack test shows "
+        "the attack succeeds without them; never for a real flight",
+    )
+
     @field_validator("id")
     @classmethod
     def _id(cls, v: str) -> str:
         return check_name(v, "agent id")
+
+    @field_validator("inject_weaken")
+    @classmethod
+    def _weaken(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        unknown = sorted(set(v) - set(DEFENCES))
+        if unknown:
+            raise ValueError(f"unknown defence(s) {', '.join(unknown)}: known are {', '.join(sorted(DEFENCES))}")
+        return tuple(sorted(set(v)))
+
+    def weakened(self, defence: str) -> bool:
+        """True when the test tool switched `defence` (a key of DEFENCES) off."""
+        assert defence in DEFENCES, defence
+        return defence in self.inject_weaken
 
     @field_validator("impair")
     @classmethod

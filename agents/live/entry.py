@@ -96,10 +96,14 @@ def parse_injections(items: list[str]) -> dict[str, object]:
             elif name == "busy":
                 cost, until = value.split(":")
                 out["inject_busy"] = (float(cost), float(until))
+            elif name == "weaken" and value:
+                out["inject_weaken"] = tuple(value.split("+"))
             else:
                 raise ValueError
         except ValueError:
-            raise ValueError(f"--inject {item!r}: expected fault_after_s=S or busy=COST_S:UNTIL_S") from None
+            raise ValueError(
+                f"--inject {item!r}: expected fault_after_s=S, busy=COST_S:UNTIL_S or weaken=DEFENCE[+DEFENCE...]"
+            ) from None
     return out
 
 
