@@ -5,8 +5,10 @@ and vehicle. They share the interpreter, one wall-clock loop (a process wakes on
 instead of K times) and one `CoreBatch`: each agent takes its inputs, then one compiled call ticks
 them all (vehicles, modes, plans), then each answers and publishes (`BatchStep`). Behind routers without
 keys they also share one Zenoh session (`shared_link`): the router then holds one session per host,
-not per agent, and a sample for the host crosses the link once. With keys each agent keeps a
-session of its own, since a session speaks with one identity. Nothing of one agent's state is
+not per agent, and a sample for the host crosses the link once. With keys they share one session
+too when the roster has a host identity that speaks for exactly them (`swarm launch --secure`
+makes one per host process); otherwise each agent keeps a session of its own, since a session
+speaks with one identity. Nothing of one agent's state is
 visible to another; they hear each other over Zenoh like agents in different processes do.
 
     python -m agents.live.host SPEC.json
@@ -62,14 +64,17 @@ def open_patiently(link: LinkOptions, stop: threading.Event, patience_s: float =
 
 
 def shared_link(links: list[LinkOptions]) -> bool:
-    """Whether the agents of a host can share one session: several clients of the same routers, without keys.
+    """Whether the agents of a host can share one session: several clients of the same routers.
 
     A peer listens on an endpoint of its own that others connect to, and a session speaks with one
-    identity; clients that only connect, with one configuration, can share.
+    identity; clients that only connect, with one configuration, can share: without keys, or with
+    keys as one host identity (the roster lets it speak for exactly these agents; an agent's own
+    identity speaks for it alone).
     """
-    if len(links) < 2 or any(ln.mode != "client" or ln.keys is not None or ln.listen for ln in links):
+    if len(links) < 2 or any(ln.mode != "client" or ln.listen for ln in links):
         return False
-    return len({(tuple(ln.connect or ()), ln.multicast, ln.zenoh_config, ln.lease_ms) for ln in links}) == 1
+    return len({(tuple(ln.connect or ()), ln.multicast, ln.zenoh_config, ln.lease_ms, ln.keys, ln.identity)
+                for ln in links}) == 1  # fmt: skip
 
 
 def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threading.Event) -> int:

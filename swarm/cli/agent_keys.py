@@ -61,7 +61,14 @@ def keys_verb(sub: Any, common: argparse.ArgumentParser) -> None:
     k = ks.add_parser("add", help="sign one more identity with the fleet's CA key")
     k.add_argument("dir")
     k.add_argument("name", help="identity name (an agent's is its --id)")
-    k.add_argument("--role", required=True, choices=("agent", "operator", "observer", "router"))
+    k.add_argument("--role", required=True, choices=("agent", "operator", "observer", "router", "host"))
+    k.add_argument(
+        "--speaks-for",
+        default=None,
+        metavar="IDS",
+        help="a host's agents, comma-separated: the process of that host runs them over one session and may speak "
+        "for them, and for no other agent",
+    )
     k.add_argument("--hosts", default=None, help="SANs (default: the roster's hosts)")
     k.add_argument("--ca-dir", default=None, metavar="CA_DIR", help="the CA's folder (default DIR/ca/, or DIR/ca.key)")
     k = ks.add_parser("export", help="what one node needs, in a folder of its own: ca.pem, NAME.pem, NAME.key, roster")
@@ -122,8 +129,12 @@ def cmd_keys(args: argparse.Namespace) -> int:
         if args.action == "init":
             _keys_init(args, hosts)
         elif args.action == "add":
-            m = add_identity(args.dir, args.name, args.role, hosts, ca_dir=args.ca_dir)
-            print(f"added {m.name} ({m.role}) to {args.dir}", file=sys.stderr)
+            if (args.role == "host") != bool(args.speaks_for):
+                raise UsageError("--speaks-for IDS goes with --role host, and a host needs it")
+            agents = _names(args.speaks_for, "--speaks-for") if args.speaks_for else ()
+            m = add_identity(args.dir, args.name, args.role, hosts, ca_dir=args.ca_dir, agents=tuple(agents))
+            also = f", speaking for {', '.join(m.agents)}" if m.agents else ""
+            print(f"added {m.name} ({m.role}{also}) to {args.dir}", file=sys.stderr)
         elif args.action == "export":
             files = export_identity(args.dir, args.name, args.out, force=args.force)
             print(f"{args.name}'s node keys in {args.out}: {', '.join(f.name for f in files)}", file=sys.stderr)

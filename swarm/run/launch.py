@@ -111,8 +111,10 @@ def launch(
     logs = out / "agents"
     logs.mkdir(parents=True, exist_ok=True)
     standins, cfgs = StandIns.plan(cfgs, logs) if vehicle == "mavlink" else (StandIns([], []), cfgs)
-    if secure:
-        keys_dir = throwaway_keys(out / "keys", fleet, [c.id for c in cfgs], router=ROUTER_IDENTITY if router else None)
+    ids = [c.id for c in cfgs]
+    if secure:  # behind a router, each host process gets an identity that speaks for its agents only
+        groups = host_groups(ids, agents_per_process) if router and agents_per_process > 1 else {}
+        keys_dir = throwaway_keys(out / "keys", fleet, ids, router=ROUTER_IDENTITY if router else None, groups=groups)
     if keys_dir is not None:
         check_roster(Path(keys_dir), fleet, [c.id for c in cfgs], operator, ROUTER_IDENTITY if router else None)
     n_procs = -(-len(cfgs) // agents_per_process)
@@ -259,8 +261,21 @@ def _score(
         return score_scenario(rec, scn, seed, plan_times)
 
 
-def throwaway_keys(keys_dir: Path, fleet: str, agent_ids: list[str], router: str | None = None) -> Path:
+def host_groups(agent_ids: list[str], per_process: int) -> dict[str, list[str]]:
+    """The host identities of a launch: `host-J` for the J-th process, speaking for its agents."""
+    return {f"host-{j}": agent_ids[i : i + per_process] for j, i in enumerate(range(0, len(agent_ids), per_process))}
+
+
+def throwaway_keys(
+    keys_dir: Path,
+    fleet: str,
+    agent_ids: list[str],
+    router: str | None = None,
+    groups: dict[str, list[str]] | None = None,
+) -> Path:
     """A fresh CA and identities for one run (`--secure`), replacing only a previous run's folder.
+
+    `groups`: host identities, each with the agents it speaks for (`host_groups`).
 
     swarm.security.throwaway_keys: a folder without its marker is refused (LaunchError), never deleted.
     """
@@ -268,7 +283,7 @@ def throwaway_keys(keys_dir: Path, fleet: str, agent_ids: list[str], router: str
     from swarm.security import throwaway_keys as make
 
     try:
-        return make(keys_dir, fleet, agent_ids, router=router)
+        return make(keys_dir, fleet, agent_ids, router=router, host_groups=groups)
     except KeysError as exc:
         raise LaunchError(str(exc)) from None
 

@@ -134,8 +134,21 @@ class Launch:
             cmd += ["--connect", ep]
         return cmd
 
+    def host_identity(self, group: list[LaunchedAgent]) -> str | None:
+        """The roster's host identity that speaks for exactly `group` (behind a router, with keys), or None."""
+        if not (self.keys_dir and self.router):
+            return None
+        from swarm.security import load_roster
+
+        return load_roster(self.keys_dir).host_for([a.cfg.id for a in group])
+
     def _host_cmd(self, group: list[LaunchedAgent]) -> list[str]:
-        spec = {"agents": [{"config": a.cfg.model_dump(), "link": self._link(a)} for a in group]}
+        """`python -m agents.live.host` for `group`: one session under a host identity when the roster has one."""
+        links = [self._link(a) for a in group]
+        host = self.host_identity(group)
+        if host is not None:  # the agents share one session, as their host
+            links = [{**ln, "identity": host} for ln in links]
+        spec = {"agents": [{"config": a.cfg.model_dump(), "link": ln} for a, ln in zip(group, links, strict=True)]}
         spec_path = group[0].log_path.with_suffix(".host.json")
         spec_path.write_text(json.dumps(spec, indent=1))
         return [sys.executable, "-m", "agents.live.host", str(spec_path)]

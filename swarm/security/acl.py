@@ -11,6 +11,8 @@ Every member of the roster may subscribe to, query and hear the fleet's keys. On
 * agent ``a`` may put its own state (``swarm/<f>/state/*/*/a``), hold its own liveliness token
   (``swarm/<f>/alive/a``), answer queries on its state, its stats key, the obstacle map and the fence, and is
   sent the commands addressed to it (``swarm/<f>/agent/a/cmd/*``) besides the fleet's;
+* a host (one process running several agents, behind a router, over one session) may do what each of
+  the agents its roster entry names may, as them, and nothing as any other agent;
 * an operator may put commands to the fleet and to any agent, and put or delete obstacles and the fence;
 * an observer has nothing more: it can read and never put, declare a token or answer a query;
 * a router may send and receive anything of the fleet: it relays its clients, and the rules it holds
@@ -53,6 +55,21 @@ def _rule(rid: str, flow: str, messages: list[str], key_exprs: list[str]) -> dic
     return {"id": rid, "permission": "allow", "flows": [flow], "messages": messages, "key_exprs": key_exprs}
 
 
+def _own_rules(p: str, own: str, ids: list[str]) -> list[dict[str, Any]]:
+    """What the identity speaking for agents `ids` may do as them (rule ids prefixed `own`)."""
+    return [
+        _rule(
+            f"{own}-in",
+            "ingress",
+            ["put", "delete", "declare_queryable", "reply"],
+            [k for a in ids for k in (f"{p}/state/*/*/{a}", f"{p}/agent/{a}/stats")],
+        ),
+        _rule(f"{own}-obstacles-in", "ingress", ["declare_queryable", "reply"], [f"{p}/obstacle/*", f"{p}/fence"]),
+        _rule(f"{own}-token-in", "ingress", ["liveliness_token"], [f"{p}/alive/{a}" for a in ids]),
+        _rule(f"{own}-cmd-out", "egress", ["put"], [f"{p}/agent/{a}/cmd/*" for a in ids]),
+    ]
+
+
 def access_control(roster: Roster) -> dict[str, Any]:
     """The ``access_control`` section of every secure node of the roster's fleet (default deny)."""
     p = keys.fleet_prefix(roster.fleet)
@@ -75,26 +92,16 @@ def access_control(roster: Roster) -> dict[str, Any]:
             rules += [_rule(rid, flow, msgs, [f"{p}/{k}" for k in kx]) for rid, flow, msgs, kx in role_rules]
             subjects.append({"id": f"{role}s", "cert_common_names": names})
             policies.append({"rules": [r[0] for r in role_rules], "subjects": [f"{role}s"]})
-    for i, a in enumerate(roster.named("agent")):
-        own = f"own-{i}"
-        rules += [
-            _rule(
-                f"{own}-in",
-                "ingress",
-                ["put", "delete", "declare_queryable", "reply"],
-                [f"{p}/state/*/*/{a}", f"{p}/agent/{a}/stats"],
-            ),
-            _rule(f"{own}-obstacles-in", "ingress", ["declare_queryable", "reply"], [f"{p}/obstacle/*", f"{p}/fence"]),
-            _rule(f"{own}-token-in", "ingress", ["liveliness_token"], [f"{p}/alive/{a}"]),
-            _rule(f"{own}-cmd-out", "egress", ["put"], [f"{p}/agent/{a}/cmd/*"]),
-        ]
-        subjects.append({"id": f"agent-{i}", "cert_common_names": [a]})
-        policies.append(
-            {
-                "rules": [f"{own}-in", f"{own}-obstacles-in", f"{own}-token-in", f"{own}-cmd-out"],
-                "subjects": [f"agent-{i}"],
-            }
-        )
+    # Each agent speaks for itself; a host identity (one session for the agents of one process) for
+    # exactly the agents its roster entry names, with the same rules as theirs.
+    speakers = [(f"agent-{i}", f"own-{i}", [a]) for i, a in enumerate(roster.named("agent"))]
+    speakers += [(f"host-{i}", f"host-{i}", list(roster.agents_of(h))) for i, h in enumerate(roster.named("host"))]
+    names = roster.named("agent") + roster.named("host")
+    for (subject, own, ids), name in zip(speakers, names, strict=True):
+        rules += _own_rules(p, own, ids)
+        subjects.append({"id": subject, "cert_common_names": [name]})
+        policies.append({"rules": [f"{own}-in", f"{own}-obstacles-in", f"{own}-token-in", f"{own}-cmd-out"],
+                         "subjects": [subject]})  # fmt: skip
     return {
         "enabled": True,
         "default_permission": "deny",

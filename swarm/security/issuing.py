@@ -61,8 +61,11 @@ def init_keys(
     router: str | None = None,
     ca_dir: str | Path | None = None,
     keep_ca: bool = True,
+    host_groups: dict[str, list[str]] | None = None,
 ) -> Roster:
     """Make a fleet CA and the identities of `agents`, `operator`, `observer` (and `router`, if named).
+
+    `host_groups`: host identities, each name with the agents it speaks for (`Roster`, role "host").
 
     The CA's key goes to `ca_dir` (default `keys_dir`/ca), never beside the identities; with
     `keep_ca=False` it is never written at all (a throwaway CA: nobody can issue one more identity).
@@ -76,6 +79,7 @@ def init_keys(
     )
     if router is not None:
         members += (Member(check_name(router, "router name"), "router"),)
+    members += tuple(Member(check_name(h, "host name"), "host", tuple(ids)) for h, ids in (host_groups or {}).items())
     roster = Roster(check_name(fleet, "fleet"), members, tuple(hosts))  # validates before anything is written
     if ca_home.resolve() == d.resolve():
         raise KeysError(f"--ca-dir {ca_home} is the keys directory itself: the CA's key is kept apart from identities")
@@ -124,15 +128,24 @@ def find_ca(keys_dir: Path, ca_dir: str | Path | None = None) -> Credentials:
 
 
 def add_identity(
-    keys_dir: str | Path, name: str, role: str, hosts: list[str] | None = None, *, ca_dir: str | Path | None = None
+    keys_dir: str | Path,
+    name: str,
+    role: str,
+    hosts: list[str] | None = None,
+    *,
+    ca_dir: str | Path | None = None,
+    agents: tuple[str, ...] = (),
 ) -> Member:
-    """Sign one more identity with the directory's CA (found by `find_ca`) and add it to the roster."""
+    """Sign one more identity with the directory's CA (found by `find_ca`) and add it to the roster.
+
+    `agents`: a host's, the agents of the roster it speaks for (KeysError for any other role).
+    """
     d = Path(keys_dir)
     roster = load_roster(d)
     check_name(name, "identity name")
     if roster.role_of(name) is not None:
         raise KeysError(f"identity {name!r} is already in the roster of {d} (role {roster.role_of(name)})")
-    member = Member(name, role)
+    member = Member(name, role, tuple(agents))
     new = Roster(roster.fleet, (*roster.members, member), roster.hosts)  # validates the role
     ca = find_ca(d, ca_dir)
     write_credentials(make_identity(ca, name, list(hosts or roster.hosts)), d / f"{name}.pem", d / f"{name}.key")
@@ -181,7 +194,13 @@ def export_identity(keys_dir: str | Path, name: str, out: str | Path, *, force: 
 
 
 def throwaway_keys(
-    keys_dir: Path, fleet: str, agent_ids: list[str], *, router: str | None = None, hosts: list[str] | None = None
+    keys_dir: Path,
+    fleet: str,
+    agent_ids: list[str],
+    *,
+    router: str | None = None,
+    hosts: list[str] | None = None,
+    host_groups: dict[str, list[str]] | None = None,
 ) -> Path:
     """A fresh CA and identities for one run (`--secure`), replacing only a folder this function made.
 
@@ -202,5 +221,5 @@ def throwaway_keys(
     (keys_dir / THROWAWAY_MARKER).write_text(  # first: a run stopped half-way leaves a folder the next may replace
         "made by `swarm launch --secure` / `swarm demo --secure` for one run; the next run replaces this folder\n"
     )
-    init_keys(keys_dir, fleet, agent_ids, hosts, router=router, keep_ca=False)
+    init_keys(keys_dir, fleet, agent_ids, hosts, router=router, keep_ca=False, host_groups=host_groups)
     return keys_dir

@@ -5,7 +5,8 @@ Layout (part of the contract, docs/contract.md, "Security"; any Zenoh client can
     DIR/ca.pem          the fleet CA's certificate (every node trusts it, and only it)
     DIR/<name>.pem      the certificate of identity <name>: CN = <name>, signed by the CA
     DIR/<name>.key      its private key (mode 0600: a key others may read is refused)
-    DIR/roster.json     {"v": 1, "fleet": F, "hosts": [...], "identities": [{"name": N, "role": R}, ...]}
+    DIR/roster.json     {"v": 1, "fleet": F, "hosts": [...], "identities": [{"name": N, "role": R}, ...]};
+                        a host's entry also has "agents": [ids]
     DIR/ca/ca.key       the CA's private key, apart (mode 0600, folder 0700; or `keys init --ca-dir`
                         elsewhere): needed only to issue identities (swarm.security.issuing), never by a node
 
@@ -15,8 +16,9 @@ identities, still loads; a node warns, once, when it finds the CA's key in its k
 
 Roles: ``agent`` (one per drone, name = its ``--id``), ``operator`` (commands the fleet, puts
 obstacles), ``observer`` (reads only) and ``router`` (a fleet router, trusted to relay its clients;
-made only when asked). The roster is what the access-control rules are generated from: a name not in
-it gets nothing.
+made only when asked), ``host`` (one process running several agents behind a router with one
+session: it may speak for exactly the agents its entry names, no others). The roster is what the
+access-control rules are generated from: a name not in it gets nothing.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from typing import Any
 from swarm.security.pki import KeysError, check_identity, read_file
 from swarm.wire.keys import check_name
 
-ROLES = ("agent", "operator", "observer", "router")
+ROLES = ("agent", "operator", "observer", "router", "host")
 ROSTER_FILE = "roster.json"
 ROSTER_VERSION = 1
 CA_CERT, CA_KEY = "ca.pem", "ca.key"
@@ -47,6 +49,7 @@ class Member:
 
     name: str
     role: str
+    agents: tuple[str, ...] = ()  # a host's: the agents its process runs, the only ones it may speak for
 
 
 @dataclass(frozen=True)
@@ -67,10 +70,29 @@ class Roster:
             if m.name in seen or m.name == "ca":
                 raise KeysError(f"identity name {m.name!r} is used twice (or is 'ca')")
             seen.add(m.name)
+        agents = set(self.named("agent"))
+        for m in self.members:
+            if m.role != "host" and m.agents:
+                raise KeysError(f"identity {m.name!r} has role {m.role!r}: only a host speaks for agents")
+            if m.role == "host":
+                if not m.agents:
+                    raise KeysError(f"host {m.name!r} speaks for no agent: a host identity names the agents it runs")
+                strangers = [a for a in m.agents if a not in agents]
+                if strangers:
+                    raise KeysError(f"host {m.name!r} speaks for {', '.join(strangers)}, not agents of the roster")
 
     def named(self, role: str) -> list[str]:
         """The names of the identities of `role`, in roster order."""
         return [m.name for m in self.members if m.role == role]
+
+    def agents_of(self, name: str) -> tuple[str, ...]:
+        """The agents host `name` speaks for (empty for any other identity)."""
+        return next((m.agents for m in self.members if m.name == name), ())
+
+    def host_for(self, agent_ids: list[str]) -> str | None:
+        """The host identity that speaks for exactly `agent_ids` (in any order), or None."""
+        want = set(agent_ids)
+        return next((m.name for m in self.members if m.role == "host" and set(m.agents) == want), None)
 
     def role_of(self, name: str) -> str | None:
         """The role of identity `name`, or None if the roster does not hold it."""
@@ -82,7 +104,10 @@ class Roster:
             "v": ROSTER_VERSION,
             "fleet": self.fleet,
             "hosts": list(self.hosts),
-            "identities": [{"name": m.name, "role": m.role} for m in self.members],
+            "identities": [
+                {"name": m.name, "role": m.role, **({"agents": list(m.agents)} if m.agents else {})}
+                for m in self.members
+            ],
         }
 
     @classmethod
@@ -91,7 +116,10 @@ class Roster:
         try:
             if data.get("v") != ROSTER_VERSION:
                 raise KeysError(f"{where}: version {data.get('v')!r}, expected {ROSTER_VERSION}")
-            members = tuple(Member(str(e["name"]), str(e["role"])) for e in data["identities"])
+            members = tuple(
+                Member(str(e["name"]), str(e["role"]), tuple(str(a) for a in e.get("agents", ())))
+                for e in data["identities"]
+            )
             return cls(str(data["fleet"]), members, tuple(str(h) for h in data.get("hosts", DEFAULT_HOSTS)))
         except KeysError:
             raise
