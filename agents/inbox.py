@@ -158,6 +158,50 @@ def _cells(rows: np.ndarray, senders: np.ndarray, cell_m: float) -> tuple:
     return x0, y0, ny, key[at], senders[at]
 
 
+@njit(cache=True, nogil=True)
+def _take_near(
+    i: int, x0: float, y0: float, ny: int, keys: np.ndarray, order: np.ndarray, cell_m: float,
+    rows: np.ndarray, seqs: np.ndarray, kof: np.ndarray, hear_m2: float, now_s: float,
+    fs: np.ndarray, cf: np.ndarray, max_transit: np.ndarray, count: np.ndarray, peer: np.ndarray, tf: np.ndarray,
+    tseq: np.ndarray, flags: np.ndarray, gone: np.ndarray, n_gone: np.ndarray, full: np.ndarray,
+) -> None:  # fmt: skip
+    """Receiver i takes the rows of the binned senders (`_cells`) within hearing, in ascending sender order."""
+    x, y = fs[i, tk.F_POS], fs[i, tk.F_POS + 1]
+    if not (abs(x) < 1e15 and abs(y) < 1e15):
+        return  # not finite, or far beyond the wire's ranges, where no sender can be
+    cx = int(math.floor((x - x0) / cell_m))
+    cy = int(math.floor((y - y0) / cell_m))
+    if cy < -1 or cy > ny - 2:
+        return
+    lo = np.empty(3, dtype=np.int64)
+    hi = np.empty(3, dtype=np.int64)
+    m = 0
+    for d in range(3):
+        ax = cx - 1 + d
+        lo[d] = np.searchsorted(keys, ax * ny + max(cy - 1, 0), "left")
+        hi[d] = np.searchsorted(keys, ax * ny + min(cy + 1, ny - 1), "right")
+        m += max(hi[d] - lo[d], 0)
+    cand = np.empty(m, dtype=np.int64)
+    m = 0
+    for d in range(3):
+        for a in range(lo[d], hi[d]):
+            cand[m] = order[a]
+            m += 1
+    cand.sort()
+    for j in cand:
+        if j == i:
+            continue
+        row = rows[j]
+        dx = x - row[R_X]
+        dy = y - row[R_Y]
+        if dx * dx + dy * dy <= hear_m2:
+            got = _take(i, kof[j], row, seqs[j], now_s, now_s - row[R_T], cf, max_transit, count, peer, tf,
+                        tseq, flags, gone, n_gone)  # fmt: skip
+            if got == FULL:
+                full[i] = 1
+                return
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def take_round(
     senders: np.ndarray, rows: np.ndarray, seqs: np.ndarray, kof: np.ndarray, hear_m: float, hear_m2: float,
@@ -168,9 +212,11 @@ def take_round(
     """Every receiver takes the rows of `senders` (ascending) within hearing, in ascending sender order.
 
     Heard: within `hear_m2` (the square of the hearing radius `hear_m`, compared as a bus would).
+    The receivers (the rows of `fs`) are shared out over every core; `take_round_each` is the same
+    on one thread, for a few receivers, where waking the cores costs more than the work.
 
-    Receivers are the rows of `fs`; a receiver whose table fills up stops and is marked in `full`
-    (its caller makes room and gives the round again: a row taken once is refused the second time).
+    A receiver whose table fills up stops and is marked in `full` (its caller makes room and gives
+    the round again: a row taken once is refused the second time).
     """
     if len(senders) == 0:
         return
@@ -178,40 +224,25 @@ def take_round(
     x0, y0, ny, keys, order = _cells(rows, senders, cell_m)
     for row_i in prange(fs.shape[0]):
         i = np.int64(row_i)  # prange counts in uint64: the kernels it calls are typed (and cached) for int64
-        x, y = fs[i, tk.F_POS], fs[i, tk.F_POS + 1]
-        if not (abs(x) < 1e15 and abs(y) < 1e15):
-            continue  # not finite, or far beyond the wire's ranges, where no sender can be
-        cx = int(math.floor((x - x0) / cell_m))
-        cy = int(math.floor((y - y0) / cell_m))
-        if cy < -1 or cy > ny - 2:
-            continue
-        lo = np.empty(3, dtype=np.int64)
-        hi = np.empty(3, dtype=np.int64)
-        m = 0
-        for d in range(3):
-            ax = cx - 1 + d
-            lo[d] = np.searchsorted(keys, ax * ny + max(cy - 1, 0), "left")
-            hi[d] = np.searchsorted(keys, ax * ny + min(cy + 1, ny - 1), "right")
-            m += max(hi[d] - lo[d], 0)
-        cand = np.empty(m, dtype=np.int64)
-        m = 0
-        for d in range(3):
-            for a in range(lo[d], hi[d]):
-                cand[m] = order[a]
-                m += 1
-        cand.sort()
-        for j in cand:
-            if j == i:
-                continue
-            row = rows[j]
-            dx = x - row[R_X]
-            dy = y - row[R_Y]
-            if dx * dx + dy * dy <= hear_m2:
-                got = _take(i, kof[j], row, seqs[j], now_s, now_s - row[R_T], cf, max_transit, count, peer, tf,
-                            tseq, flags, gone, n_gone)  # fmt: skip
-                if got == FULL:
-                    full[i] = 1
-                    break
+        _take_near(i, x0, y0, ny, keys, order, cell_m, rows, seqs, kof, hear_m2, now_s, fs, cf, max_transit, count,
+                   peer, tf, tseq, flags, gone, n_gone, full)  # fmt: skip
+
+
+@njit(cache=True, nogil=True)
+def take_round_each(
+    senders: np.ndarray, rows: np.ndarray, seqs: np.ndarray, kof: np.ndarray, hear_m: float, hear_m2: float,
+    now_s: float,
+    fs: np.ndarray, cf: np.ndarray, max_transit: np.ndarray, count: np.ndarray, peer: np.ndarray, tf: np.ndarray,
+    tseq: np.ndarray, flags: np.ndarray, gone: np.ndarray, n_gone: np.ndarray, full: np.ndarray,
+) -> None:  # fmt: skip
+    """`take_round` on one thread (each receiver takes exactly what it takes there)."""
+    if len(senders) == 0:
+        return
+    cell_m = max(hear_m, 1e-3) * (1.0 + 1e-9) + 1e-9
+    x0, y0, ny, keys, order = _cells(rows, senders, cell_m)
+    for i in range(fs.shape[0]):
+        _take_near(i, x0, y0, ny, keys, order, cell_m, rows, seqs, kof, hear_m2, now_s, fs, cf, max_transit, count,
+                   peer, tf, tseq, flags, gone, n_gone, full)  # fmt: skip
 
 
 def state_row(msg: StateMsg) -> list[float]:

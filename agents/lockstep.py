@@ -21,11 +21,11 @@ import numpy as np
 from pydantic import ValidationError
 
 from agents import tick as tk
-from agents.batch import CoreBatch
+from agents.batch import PARALLEL_MIN, CoreBatch
 from agents.batch_states import BatchSnapshot
 from agents.config import AgentConfig
 from agents.core import AgentCore, publication_due
-from agents.inbox import R_X, R_Y, publication_rows, take_listed, take_round
+from agents.inbox import R_X, R_Y, publication_rows, take_listed, take_round, take_round_each
 from sim.quadrotor import Quadrotor
 from swarm.scenario import NetworkSpec, Scenario
 from swarm.scenario.events import event_messages, obstacle_msg, obstacle_payload
@@ -217,10 +217,11 @@ class _Lockstep:
             self._refuse(rnd, j, np.arange(len(self.cfgs)), now)
         good = senders[rnd.ok[senders]]
         t = b.tables
+        take = take_round if b.parallel and len(self.cfgs) >= PARALLEL_MIN else take_round_each  # as the tick
         while True:
             full = np.zeros(len(self.cfgs), dtype=np.int8)
             with b.lock:
-                take_round(good, rnd.rows, rnd.seqs, self.kof, math.sqrt(self.hear_m2), self.hear_m2, now, b.fs, b.cf,
+                take(good, rnd.rows, rnd.seqs, self.kof, math.sqrt(self.hear_m2), self.hear_m2, now, b.fs, b.cf,
                            self.max_transit, t.count, t.peer, t.tf, t.seq, t.flags, t.gone, t.n_gone, full)  # fmt: skip
             if not full.any():
                 return
