@@ -462,9 +462,13 @@ class CoreBatch(BatchStates, BatchFence):
         except ValueError as exc:
             self.reject(i, now_s, key, str(exc))
             return
-        if cmd.cmd_id in self.seen[i]:
+        seen = cmd.cmd_id in self.seen[i]
+        if seen and not isinstance(cmd, EstopCmd):  # an emergency stop is obeyed whenever it comes
             return
-        self.seen[i].append(cmd.cmd_id)
+        if not seen:
+            self.seen[i].append(cmd.cmd_id)
+            if agent is None:  # its id is handed over to restarted agents (agents.handover)
+                self.memory[i].fleet_seen(cmd.cmd_id)
         if agent is None and not isinstance(cmd, PushCmd):  # served to late joiners (docs/network.md)
             self.memory[i].fleet_command(key, payload, cmd.cmd_id, now_s)
         why = self.refuses(i, cmd)
@@ -478,6 +482,13 @@ class CoreBatch(BatchStates, BatchFence):
             self.cmd_id[i] = taken
             self.reject(i, now_s, key, str(exc))
             self.refuse(i, cmd.cmd_id, str(exc))
+
+    def mark_seen(self, i: int, cmd_ids: Sequence[str]) -> None:
+        """Command ids agent i ignores from now on, as if it had taken them (handed over at its restart)."""
+        seen = self.seen[i]
+        for c in dict.fromkeys(cmd_ids):
+            if c not in seen:
+                seen.append(c)
 
     def apply_command(self, i: int, cmd: TargetCmd | PushCmd | TakeoffCmd | LandCmd | EstopCmd) -> None:
         """What a validated command does to agent i."""

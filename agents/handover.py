@@ -13,7 +13,10 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from swarm.bus import Query, Sample, Transport
@@ -21,11 +24,15 @@ from swarm.wire import keys
 from swarm.wire.messages import (
     CMD_ENCODING,
     FENCE_ENCODING,
+    MISSION_ENCODING,
     OBSTACLE_ENCODING,
     STATE_ENCODING,
     STATS_ENCODING,
+    MissionMsg,
     StateMsg,
     StatsMsg,
+    decode_command,
+    decode_mission,
     decode_state,
     encode,
     encode_stats,
@@ -42,6 +49,12 @@ MISSION_KEEP_S = 300.0  # a departed peer's last state is remembered this long, 
 # A state sent this long after a fleet command reached us shows it if its sender took it: the sender
 # takes it at its next tick (0.1 s apart when paced), and may run late.
 CMD_SHOWN_S = 0.5
+# A restarted agent's own state, stamped by its own clock before the restart, may be at most this far
+# ahead of that clock now (the margin the neighbour table allows a peer's clock too): an answer holding
+# one further ahead cannot be genuine and counts for nothing (docs/contract.md, "Commands").
+MISSION_AHEAD_S = 2.0
+FLEET_IDS_KEPT = 64  # ids of the fleet's recent commands an answer hands over (the window across a restart)
+SHOWN_IDS_KEPT = 16  # ids of the commands a peer's states showed, handed over to it at its restart
 
 
 class MissionMemory:
@@ -62,6 +75,8 @@ class MissionMemory:
         self._fleet_cmd_id: str | None = None
         self._showed: set[str] = set()  # peers a state of which showed the fleet command in force
         self._departed: dict[str, float] = {}  # departed peer -> when (its last state is forgotten later)
+        self.fleet_ids: deque[str] = deque(maxlen=FLEET_IDS_KEPT)  # the fleet commands' ids, pushes too
+        self.shown_ids: dict[str, deque[str]] = {}  # peer -> the command ids its states showed, oldest first
 
     def heard(self, msg: StateMsg, sent_s: float) -> None:
         """A peer's state was accepted; it was sent at `sent_s` (s, our clock)."""
@@ -69,14 +84,25 @@ class MissionMemory:
             self.forget(next(iter(self.last_heard)))  # the dict is in the order heard: the oldest first
         self.last_heard[msg.id] = msg
         self.last_heard_sent_s[msg.id] = sent_s
-        if msg.cmd_id is not None and msg.cmd_id == self._fleet_cmd_id:
-            self._showed.add(msg.id)
+        if msg.cmd_id is not None:
+            shown = self.shown_ids.get(msg.id)
+            if shown is None:
+                shown = self.shown_ids[msg.id] = deque(maxlen=SHOWN_IDS_KEPT)
+            if not shown or shown[-1] != msg.cmd_id:
+                shown.append(msg.cmd_id)
+            if msg.cmd_id == self._fleet_cmd_id:
+                self._showed.add(msg.id)
 
     def forget(self, agent_id: str) -> None:
         """Forget what was heard of `agent_id` (a full memory, or a stranger the neighbour table let go)."""
         self.last_heard.pop(agent_id, None)
         self.last_heard_sent_s.pop(agent_id, None)
+        self.shown_ids.pop(agent_id, None)
         self._showed.discard(agent_id)
+
+    def fleet_seen(self, cmd_id: str) -> None:
+        """A fleet command (a push too) with a new `cmd_id` came: its id is handed over to restarted agents."""
+        self.fleet_ids.append(cmd_id)
 
     def fleet_command(self, key: str, payload: bytes, cmd_id: str, now_s: float) -> None:
         """A fleet command (not a push) was taken at `now_s`: it is the one in force, served to joiners."""
@@ -93,9 +119,7 @@ class MissionMemory:
         for gone in [a for a, t in self._departed.items() if now_s - t > MISSION_KEEP_S]:
             del self._departed[gone]
             if gone not in members:
-                self.last_heard.pop(gone, None)
-                self.last_heard_sent_s.pop(gone, None)
-                self._showed.discard(gone)
+                self.forget(gone)
 
     def mission_of(self, agent_id: str) -> StateMsg | None:
         """The state a restarted `agent_id` takes its mission from: its newest, unless it may predate the command.
@@ -115,6 +139,16 @@ class MissionMemory:
             return msg
         sent_s = self.last_heard_sent_s.get(agent_id, -math.inf)
         return msg if sent_s >= self.fleet_cmd_s + CMD_SHOWN_S else None
+
+    def answer_for(self, asked: str, me: str) -> MissionMsg | None:
+        """What `me` answers a restarted or late `asked`: its state, the fleet command, the ids; None if nothing."""
+        msg = self.mission_of(asked)
+        ids = dict.fromkeys([*self.fleet_ids, *self.shown_ids.get(asked, ())])  # in order, once each
+        if msg is None and self.fleet_cmd is None and not ids:
+            return None
+        verb, cmd = (keys.last_chunk(self.fleet_cmd[0]), self.fleet_cmd[1]) if self.fleet_cmd else (None, None)
+        state = encode(msg) if msg is not None else None
+        return MissionMsg(id=me, state=state, fleet_verb=verb, fleet_cmd=cmd, cmd_ids=tuple(ids))  # type: ignore[arg-type]
 
 
 def fetch_before_join(
@@ -136,23 +170,140 @@ def fetch_before_join(
         core.handle_fence(r.key, r.payload, now())
     for r in t.liveliness_get(keys.alive_selector(fleet), timeout_s=GET_TIMEOUT_S).wait():
         core.peer_joined(keys.last_chunk(r.key))
-    mission = t.get(keys.mission_key(fleet, cfg.id), timeout_s=GET_TIMEOUT_S)
+    answers = t.get(keys.mission_answers_selector(fleet, cfg.id), timeout_s=GET_TIMEOUT_S)
+    mission = t.get(keys.mission_key(fleet, cfg.id), timeout_s=GET_TIMEOUT_S)  # agents before 0.3.0 answer these
     fleet_cmd = t.get(keys.fleet_cmd_selector(fleet), timeout_s=GET_TIMEOUT_S)
     for pending in [t.get(sel, timeout_s=GET_TIMEOUT_S) for sel in state_selectors]:
         for r in pending.wait():
             on_state(r)
-    adopt_mission(core, cfg.id, mission.wait(), fleet_cmd.wait(), now)
+    adopt_mission(core, cfg.id, mission.wait(), fleet_cmd.wait(), now, answers=answers.wait(), wall_s=time.time())
+
+
+@dataclass(frozen=True)
+class Ballot:
+    """One answering identity's answer to a restart: who, its state of us and that state's t_s, its fleet command."""
+
+    voter: str
+    t_s: float  # the state's t_s (-inf without a state)
+    state: StateMsg | None
+    fleet_cmd: tuple[str, bytes] | None  # (key, payload)
+    cmd_ids: tuple[str, ...]
+
+
+def ballots(core: AgentCore, agent_id: str, answers: Iterable[Sample], wall_s: float, now_s: float) -> list[Ballot]:
+    """The answers to `agent_id`'s restart, one per answering identity: its newest that holds nothing refused.
+
+    The identity is the answering agent's id, the last chunk of the key the answer came on (with
+    keys the access rules let only that agent's certificate answer there); an answer whose payload
+    names another, or that holds a state not of `agent_id`, a state stamped more than
+    MISSION_AHEAD_S ahead of our wall clock `wall_s`, or a malformed command, is refused and counted (at
+    `now_s`, the agent's clock), and
+    counts for nothing. The test switch "mission_votes" makes every reply a voter of its own,
+    "mission_future" lets a state from the future through.
+    """
+    cfg, fleet = core.cfg, core.cfg.fleet
+    per_reply, future_ok = cfg.weakened("mission_votes"), cfg.weakened("mission_future")
+    best: dict[str, Ballot] = {}
+    for n, (key, data) in enumerate(answers):
+        try:
+            asked, voter = keys.parse_mission_answer_key(key, fleet)
+            msg = decode_mission(data or b"")
+            if asked != agent_id or msg.id != voter:
+                raise ValueError(f"answer of {msg.id!r} about {asked!r} on the key of {voter!r}")
+            state = decode_state(msg.state) if msg.state is not None else None
+            if state is not None and state.id != agent_id:
+                raise ValueError(f"mission answer holds a state of {state.id!r}")
+            if state is not None and state.t_s > wall_s + MISSION_AHEAD_S and not future_ok:
+                raise ValueError(f"mission answer holds a state {state.t_s - wall_s:.1f} s ahead of our clock")
+            fleet_cmd = None
+            if msg.fleet_verb is not None and msg.fleet_cmd is not None:
+                decode_command(msg.fleet_verb, msg.fleet_cmd)
+                fleet_cmd = (keys.fleet_cmd_key(fleet, msg.fleet_verb), msg.fleet_cmd)
+        except ValueError as exc:
+            core.reject(now_s, key, str(exc))
+            continue
+        b = Ballot(f"{voter}#{n}" if per_reply else voter, state.t_s if state else -math.inf, state, fleet_cmd,
+                   msg.cmd_ids)  # fmt: skip
+        if b.voter not in best or b.t_s > best[b.voter].t_s:
+            best[b.voter] = b
+    return list(best.values())
+def _most(votes: dict[object, set[str]]) -> object | None:
+    """The choice held by strictly more voters than any other; None when two or more share the most."""
+    if not votes:
+        return None
+    ranked = sorted(votes, key=lambda c: len(votes[c]), reverse=True)
+    if len(ranked) > 1 and len(votes[ranked[0]]) == len(votes[ranked[1]]):
+        return None
+    return ranked[0]
+
+
+def _mission(st: StateMsg) -> tuple[object, ...]:
+    """What a restarted agent takes from a state of its own: the command, the target and radius, up or down."""
+    return st.cmd_id, st.target_m, st.radius_m, st.mode in ("landing", "landed")
 
 
 def adopt_mission(
+    core: AgentCore,
+    agent_id: str,
+    replies: list[Sample],
+    fleet_cmds: list[Sample],
+    now: Callable[[], float],
+    *,
+    answers: Iterable[Sample] = (),
+    wall_s: float | None = None,
+) -> None:
+    """A restarted or late agent takes over its mission (docs/network.md, docs/contract.md "Commands").
+
+    `answers` are the answers on ``.../agent/<id>/mission/<answerer>``, counted one vote per answering
+    identity (`ballots`): the mission of its own state that strictly more identities hold than any
+    other (a restart), else the fleet command in force that strictly more hold (a late join, or no
+    majority); on a tie nothing of the tied is taken, so one identity never decides against another
+    that disagrees. The command ids they hand over are then marked seen (a replay of them does
+    nothing). `replies` (states on ``.../agent/<id>/mission``) and `fleet_cmds` (on ``cmd/*``) are
+    what agents before 0.3.0 answer: taken only when no answer came, as before (the newest state;
+    the fleet command most replies hold). `wall_s`: our wall clock now, against which a state's t_s
+    is judged (default: time.time()). A reply that is not what it should be is refused and counted.
+    """
+    cfg = core.cfg
+    got = ballots(core, agent_id, answers, time.time() if wall_s is None else wall_s, now())
+    if not got:
+        _adopt_legacy(core, agent_id, replies, fleet_cmds, now)
+        return
+    states: dict[object, set[str]] = {}
+    cmds: dict[object, set[str]] = {}
+    for b in got:
+        if b.state is not None and b.state.cmd_id is not None:
+            states.setdefault(_mission(b.state), set()).add(b.voter)
+        if b.fleet_cmd is not None:
+            cmds.setdefault(b.fleet_cmd, set()).add(b.voter)
+    choice, fleet_cmd = _most(states), _most(cmds)
+    if choice is None and states and cfg.weakened("mission_votes"):  # switched off: the newest of the most held
+        top = max(len(v) for v in states.values())
+        choice = _mission(max((b.state for b in got if b.state and len(states[_mission(b.state)]) == top),
+                              key=lambda m: m.t_s))  # fmt: skip
+    if choice is None and len(states) > 1:
+        log.warning("%s: %d answering agents disagree on its mission: none taken", agent_id, len(got))
+    adopted = False
+    if choice is not None:
+        own = max((b.state for b in got if b.state is not None and _mission(b.state) == choice), key=lambda m: m.t_s)
+        adopted = core.adopt_mission(own, now())
+        if adopted:
+            log.info("%s: %d of %d answering agents hold its mission", agent_id, len(states[choice]), len(got))
+    if fleet_cmd is not None:
+        key, data = fleet_cmd  # type: ignore[misc]
+        if not adopted and core.adopt_fleet_command(key, data, now()):
+            log.info("%s: adopted the fleet command in force (%s)", agent_id, keys.last_chunk(key))
+        elif adopted:  # in force all the same: answered to the next joiner
+            core.memory.fleet_command(key, data, decode_command(keys.last_chunk(key), data).cmd_id, now())
+            core.memory.taken_at_join()
+    if not cfg.weakened("cmd_dedup"):
+        core.batch.mark_seen(core.row, [i for b in got for i in b.cmd_ids])
+
+
+def _adopt_legacy(
     core: AgentCore, agent_id: str, replies: list[Sample], fleet_cmds: list[Sample], now: Callable[[], float]
 ) -> None:
-    """A restarted or late agent takes over its mission (docs/network.md).
-
-    The newest state of its own that a neighbour remembers (a restart), else the fleet command in
-    force that the others answer with (a late join): the one most of them hold, the newest on a tie.
-    A reply that is not a state is refused and counted.
-    """
+    """What agents before 0.3.0 answer: the newest state of its own handed back, else the most held fleet command."""
     own: list[StateMsg] = []
     for key, data in replies:
         try:
@@ -204,6 +355,14 @@ def answer(
     if kind == "fleet_cmd":  # the fleet command in force, for a late joiner
         last = core.memory.fleet_cmd
         return [(last[0], last[1], CMD_ENCODING)] if last is not None and keys.intersects(q.key, last[0]) else []
+    if kind == "mission_answer":  # since 0.3.0: on a key that names us, what we hold for the agent asked about
+        parts = q.key.split("/")
+        asked = parts[3] if len(parts) == 6 else ""
+        if not keys.NAME_RE.fullmatch(asked) or asked == cfg.id:
+            return []
+        key = keys.mission_answer_key(fleet, asked, cfg.id)
+        got = core.memory.answer_for(asked, cfg.id) if keys.intersects(q.key, key) else None
+        return [] if got is None else [(key, encode(got), MISSION_ENCODING)]
     if kind == "mission":  # the last state we heard of the agent asked about, unless older than the fleet command
         agent = q.key.split("/")[-2]
         msg = core.memory.mission_of(agent) if keys.NAME_RE.fullmatch(agent) else None

@@ -62,6 +62,7 @@ class _Inputs:
     obstacle_qbl: Inbox[Query]
     stats_qbl: Inbox[Query]
     mission_qbl: Inbox[Query]
+    answer_qbl: Inbox[Query]
     fleet_cmd_qbl: Inbox[Query]
     token: Entity
     fence: Inbox[Sample]
@@ -78,6 +79,7 @@ class _Inputs:
             self.obstacle_qbl,
             self.stats_qbl,
             self.mission_qbl,
+            self.answer_qbl,
             self.fleet_cmd_qbl,
             self.fence,
             self.fence_qbl,
@@ -123,9 +125,11 @@ class AgentRuntime:
         # Stats and mission replies cost the loop's time (a full stats reply is tens of kB), and a
         # query does not say who asks (zenoh's source_info is the querier's to set, or to forge), so
         # each kind has one bound for all askers (docs/contract.md, "Limits").
+        missions = TokenBucket(cfg.mission_replies_per_s)  # one bound for both forms of the mission query
         self._query_buckets = {
             "stats": TokenBucket(cfg.stats_replies_per_s),
-            "mission": TokenBucket(cfg.mission_replies_per_s),
+            "mission": missions,
+            "mission_answer": missions,
         }
         self.queries_refused = 0
         self._query_log = RateLimitedLog(log, QUERY_LOG_S)
@@ -271,14 +275,15 @@ class AgentRuntime:
         self._late_join(t)  # before our own queryables exist: a get would wait for them to time out
         obstacle_qbl = t.queryable(keys.obstacle_selector(fleet), 64)
         stats_qbl = t.queryable(keys.stats_key(fleet, cfg.id), 16)
-        mission_qbl = t.queryable(keys.mission_selector(fleet), 64)
+        mission_qbl = t.queryable(keys.mission_selector(fleet), 64)  # the form agents before 0.3.0 ask
+        answer_qbl = t.queryable(keys.mission_answer_queryable(fleet, cfg.id), 64)
         fleet_cmd_qbl = t.queryable(keys.fleet_cmd_selector(fleet), 64)
         fence_qbl = t.queryable(keys.fence_key(fleet), 16)
         self._declare_state_key(t, core.cell())
         token = t.liveliness_token(keys.alive_key(fleet, cfg.id))
         self._io = _Inputs(
-            cmds_fleet, cmds_own, obstacles, members, obstacle_qbl, stats_qbl, mission_qbl, fleet_cmd_qbl, token,
-            fence, fence_qbl, operators,
+            cmds_fleet, cmds_own, obstacles, members, obstacle_qbl, stats_qbl, mission_qbl, answer_qbl, fleet_cmd_qbl,
+            token, fence, fence_qbl, operators,
         )  # fmt: skip
         ln = self.link
         peer = f"listening on {', '.join(ln.listen) if ln.listen else 'the local seed range'}"
@@ -309,6 +314,7 @@ class AgentRuntime:
                 ("obstacle", io.obstacle_qbl),
                 ("stats", io.stats_qbl),
                 ("mission", io.mission_qbl),
+                ("mission_answer", io.answer_qbl),
                 ("fleet_cmd", io.fleet_cmd_qbl),
                 ("fence", io.fence_qbl),
             )

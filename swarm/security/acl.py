@@ -10,7 +10,9 @@ Every member of the roster may subscribe to, query and hear the fleet's keys. On
 
 * agent ``a`` may put its own state (``swarm/<f>/state/*/*/a``), hold its own liveliness token
   (``swarm/<f>/alive/a``), answer queries on its state, its stats key, the obstacle map and the fence, and is
-  sent the commands addressed to it (``swarm/<f>/agent/a/cmd/*``) besides the fleet's;
+  sent the commands addressed to it (``swarm/<f>/agent/a/cmd/*``) besides the fleet's; it answers a
+  restarted agent's mission query on the key that names it (``swarm/<f>/agent/*/mission/a``), and only
+  ``a`` is sent the answers to its own (``swarm/<f>/agent/a/mission/*``);
 * an operator may put commands to the fleet and to any agent, and put or delete obstacles and the fence;
 * an observer has nothing more: it can read and never put, declare a token or answer a query;
 * a router may send and receive anything of the fleet: it relays its clients, and the rules it holds
@@ -87,11 +89,17 @@ def access_control(roster: Roster) -> dict[str, Any]:
             _rule(f"{own}-obstacles-in", "ingress", ["declare_queryable", "reply"], [f"{p}/obstacle/*", f"{p}/fence"]),
             _rule(f"{own}-token-in", "ingress", ["liveliness_token"], [f"{p}/alive/{a}"]),
             _rule(f"{own}-cmd-out", "egress", ["put"], [f"{p}/agent/{a}/cmd/*"]),
+            # a restart's mission answers: each agent answers on the key that names it, and they go to the asker only
+            _rule(f"{own}-mission-in", "ingress", ["declare_queryable", "reply"], [f"{p}/agent/*/mission/{a}"]),
+            _rule(f"{own}-mission-out", "egress", ["reply"], [f"{p}/agent/{a}/mission/*"]),
         ]
         subjects.append({"id": f"agent-{i}", "cert_common_names": [a]})
         policies.append(
             {
-                "rules": [f"{own}-in", f"{own}-obstacles-in", f"{own}-token-in", f"{own}-cmd-out"],
+                "rules": [
+                    f"{own}-in", f"{own}-obstacles-in", f"{own}-token-in", f"{own}-cmd-out", f"{own}-mission-in",
+                    f"{own}-mission-out",
+                ],  # fmt: skip
                 "subjects": [f"agent-{i}"],
             }
         )

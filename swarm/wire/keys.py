@@ -135,6 +135,32 @@ def mission_selector(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/agent/*/mission"
 
 
+def mission_answer_key(fleet: str, asked: str, answerer: str) -> str:
+    """``swarm/<fleet>/agent/<asked>/mission/<answerer>`` (since 0.3.0): `answerer`'s answer to a restarted `asked`.
+
+    The answerer's id is the key's last chunk, so that access rules bind it to the answerer's certificate.
+    """
+    return f"{mission_key(fleet, asked)}/{check_name(answerer, 'agent id')}"
+
+
+def mission_answers_selector(fleet: str, asked: str) -> str:
+    """``swarm/<fleet>/agent/<asked>/mission/*``: what a restarted `asked` queries, one answer per answering agent."""
+    return f"{mission_key(fleet, asked)}/*"
+
+
+def mission_answer_queryable(fleet: str, answerer: str) -> str:
+    """``swarm/<fleet>/agent/*/mission/<answerer>``: where `answerer` declares its queryable of mission answers."""
+    return f"{fleet_prefix(fleet)}/agent/*/mission/{check_name(answerer, 'agent id')}"
+
+
+def parse_mission_answer_key(key: str, fleet: str) -> tuple[str, str]:
+    """``swarm/<fleet>/agent/<asked>/mission/<answerer>`` -> (asked, answerer); ValueError if it is not one."""
+    parts = key.split("/")
+    if len(parts) != 6 or parts[0] != ROOT or parts[1] != fleet or parts[2] != "agent" or parts[4] != "mission":
+        raise ValueError(f"not a mission answer key of fleet {fleet!r}: {key!r}")
+    return check_name(parts[3], "agent id"), check_name(parts[5], "agent id")
+
+
 def _verb(verb: str) -> str:
     if verb not in VERBS:
         raise ValueError(f"unknown command verb {verb!r}: expected one of {', '.join(VERBS)}")

@@ -344,6 +344,35 @@ def _plain(x: Any) -> Any:
     return x
 
 
+MISSION_IDS = 80  # command ids a mission answer hands over at most (64 fleet, 16 of the asked agent's own)
+MAX_MISSION_PAYLOAD_B = 3 * MAX_PAYLOAD_B  # a state, a command and the ids
+
+
+class MissionMsg(BaseModel):
+    """An agent's answer to a restarted or late agent (since 0.3.0), on ``.../agent/<asked>/mission/<id>``.
+
+    `state`: the last state of the asked agent the answerer heard (a ``swarm.state.v1`` payload), unless
+    it may predate the fleet command in force; `fleet_verb` and `fleet_cmd`: the fleet command in
+    force, exactly as it was put (a ``swarm.cmd.v1`` payload); `cmd_ids`: the ids of the recent fleet
+    commands the answerer took and of the commands the asked agent's states showed, so that a
+    restarted agent still ignores them (docs/contract.md, "Commands").
+    """
+
+    model_config = _STRICT
+    v: Literal[1] = 1
+    id: AgentId
+    state: Annotated[bytes, Field(max_length=MAX_PAYLOAD_B)] | None = None
+    fleet_verb: Literal["target", "push", "takeoff", "land", "estop"] | None = None
+    fleet_cmd: Annotated[bytes, Field(max_length=MAX_PAYLOAD_B)] | None = None
+    cmd_ids: Annotated[tuple[CmdId, ...], Field(max_length=MISSION_IDS)] = ()
+
+    @model_validator(mode="after")
+    def _both_or_neither(self) -> MissionMsg:
+        if (self.fleet_verb is None) != (self.fleet_cmd is None):
+            raise ValueError("fleet_verb and fleet_cmd come together")
+        return self
+
+
 Command = TargetCmd | PushCmd | TakeoffCmd | LandCmd | EstopCmd
 ObstacleMsg = Annotated[CircleObstacleMsg | SegmentObstacleMsg, Field(discriminator="kind")]
 
@@ -359,6 +388,7 @@ _OBSTACLE: TypeAdapter[CircleObstacleMsg | SegmentObstacleMsg] = TypeAdapter(Obs
 _COMMAND = {verb: TypeAdapter(model) for verb, model in COMMANDS.items()}
 _STATS = TypeAdapter(StatsMsg)
 _FENCE = TypeAdapter(FenceMsg)
+_MISSION = TypeAdapter(MissionMsg)
 
 STATE_ENCODING = "application/msgpack;swarm.state.v1"
 CMD_ENCODING = "application/msgpack;swarm.cmd.v1"
@@ -366,6 +396,7 @@ OBSTACLE_ENCODING = "application/msgpack;swarm.obstacle.v1"
 STATS_ENCODING = "application/msgpack;swarm.stats.v1"
 FENCE_ENCODING = "application/msgpack;swarm.fence.v1"
 HEARTBEAT_ENCODING = "application/msgpack;swarm.heartbeat.v1"
+MISSION_ENCODING = "application/msgpack;swarm.mission.v1"
 
 
 def encode_heartbeat() -> bytes:
@@ -493,6 +524,11 @@ def decode_fence(payload: bytes) -> FenceMsg:
 def decode_stats(payload: bytes) -> StatsMsg:
     """A stats reply, validated (BadMessage with the reason otherwise)."""
     return _validate(_STATS, payload, MAX_STATS_PAYLOAD_B)
+
+
+def decode_mission(payload: bytes) -> MissionMsg:
+    """A mission answer (since 0.3.0), validated (BadMessage with the reason otherwise)."""
+    return _validate(_MISSION, payload, MAX_MISSION_PAYLOAD_B)
 
 
 def parse_state(key: str, payload: bytes, fleet: str) -> StateMsg:

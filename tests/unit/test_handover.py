@@ -37,12 +37,22 @@ def mission_replies(nbr: AgentCore, aid: str) -> list[tuple[str, bytes]]:
     return [(k, p) for k, p, _enc in answer("mission", q, nbr, nbr.cfg, ("", None), lambda _brief: None)]
 
 
-def restart(aid: str, neighbours: list[AgentCore], now_s: float) -> AgentCore:
-    """`aid` restarted: it asks each neighbour for its mission and the fleet command, as at a join."""
+def named_answers(nbr: AgentCore, aid: str) -> list[tuple[str, bytes]]:
+    """What `nbr` answers to `swarm/<fleet>/agent/<aid>/mission/*` (since 0.3.0), as the runtime would send it."""
+    q = SimpleNamespace(key=keys.mission_answers_selector(FLEET, aid), parameters="")
+    return [(k, p) for k, p, _enc in answer("mission_answer", q, nbr, nbr.cfg, ("", None), lambda _brief: None)]
+
+
+def restart(aid: str, neighbours: list[AgentCore], now_s: float, legacy: bool = False) -> AgentCore:
+    """`aid` restarted: it asks each neighbour for its mission and the fleet command, as at a join.
+
+    `legacy`: the neighbours are agents before 0.3.0, which answer only the old mission and fleet-command queries.
+    """
     joiner = core_of(aid)
     mission = [r for n in neighbours for r in mission_replies(n, aid)]
     fleet_cmds = [n.memory.fleet_cmd for n in neighbours if n.memory.fleet_cmd is not None]
-    adopt_mission(joiner, aid, mission, fleet_cmds, lambda: now_s)
+    answers = [] if legacy else [r for n in neighbours for r in named_answers(n, aid)]
+    adopt_mission(joiner, aid, mission, fleet_cmds, lambda: now_s, answers=answers)
     return joiner
 
 
@@ -85,6 +95,7 @@ def test_a_state_that_shows_the_fleet_command_is_handed_back_at_once() -> None:
     hear(nbr, "uav1", cmd, 1.05, 1.06)
     assert len(mission_replies(nbr, "uav1")) == 1
     assert restart("uav1", [nbr], 2.0).mission.cmd_id == "c1"
+    assert restart("uav1", [nbr], 2.0, legacy=True).mission.cmd_id == "c1"  # from an agent before 0.3.0 too
 
 
 def test_a_neighbour_that_took_the_fleet_command_at_its_own_join_hands_back_what_it_hears() -> None:

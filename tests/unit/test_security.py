@@ -164,6 +164,17 @@ def test_the_acl_is_default_deny_and_gives_each_agent_its_own_keys_only(keys_dir
     assert allowed("observer", "egress", "put", "swarm/f/state/3/4/a2")
     assert not allowed("observer", "ingress", "declare_subscriber", "swarm/g/state/**")  # another fleet
     assert not allowed("stranger", "ingress", "declare_subscriber", "swarm/f/state/**")
+    # a restart's mission answers: each agent on the key naming it, sent to the asker only; nobody else answers
+    assert allowed("a1", "ingress", "reply", "swarm/f/agent/a2/mission/a1")
+    assert allowed("a1", "ingress", "declare_queryable", "swarm/f/agent/*/mission/a1")
+    assert allowed("a2", "egress", "reply", "swarm/f/agent/a2/mission/a1")
+    assert not allowed("a1", "egress", "reply", "swarm/f/agent/a2/mission/a1")
+    for cn in ("a1", "observer", "operator"):
+        assert not allowed(cn, "ingress", "reply", "swarm/f/agent/a2/mission/a2")
+        assert not allowed(cn, "ingress", "reply", "swarm/f/agent/a2/mission")  # the form before 0.3.0
+        assert not allowed(cn, "ingress", "reply", "swarm/f/cmd/target")
+    assert not allowed("observer", "ingress", "declare_queryable", "swarm/f/agent/*/mission/observer")
+    assert not allowed("observer", "egress", "reply", "swarm/f/agent/a2/mission/a1")
 
 
 def test_the_security_block_is_a_config_zenoh_accepts(keys_dir: Path) -> None:
