@@ -17,7 +17,7 @@ from swarm.wire.keys import check_name
 DEFENCES: dict[str, str] = {
     "freshness": "a peer's seq and t_s may run ahead of the receiver's time since its last state (update_slot)",
     "max_message_size": "Zenoh reassembles messages of any size (its 1 GiB default) instead of the fleet's bound",
-    "mission_votes": "a restart's mission answers count one vote per reply, not per answering identity",
+    "mission_votes": "a restart takes the newest state any one answer hands over, not the one most identities hold",
     "mission_future": "a restart takes a mission answer whose state is stamped far ahead of its own clock",
     "cmd_dedup": "a restarted agent forgets the command ids its mission answers hand over, so a replay is taken",
 }

@@ -198,13 +198,12 @@ def ballots(core: AgentCore, agent_id: str, answers: Iterable[Sample], wall_s: f
     names another, or that holds a state not of `agent_id`, a state stamped more than
     MISSION_AHEAD_S ahead of our wall clock `wall_s`, or a malformed command, is refused and counted (at
     `now_s`, the agent's clock), and
-    counts for nothing. The test switch "mission_votes" makes every reply a voter of its own,
-    "mission_future" lets a state from the future through.
+    counts for nothing. The test switch "mission_future" lets a state from the future through.
     """
     cfg, fleet = core.cfg, core.cfg.fleet
-    per_reply, future_ok = cfg.weakened("mission_votes"), cfg.weakened("mission_future")
+    future_ok = cfg.weakened("mission_future")
     best: dict[str, Ballot] = {}
-    for n, (key, data) in enumerate(answers):
+    for key, data in answers:
         try:
             asked, voter = keys.parse_mission_answer_key(key, fleet)
             msg = decode_mission(data or b"")
@@ -222,8 +221,7 @@ def ballots(core: AgentCore, agent_id: str, answers: Iterable[Sample], wall_s: f
         except ValueError as exc:
             core.reject(now_s, key, str(exc))
             continue
-        b = Ballot(f"{voter}#{n}" if per_reply else voter, state.t_s if state else -math.inf, state, fleet_cmd,
-                   msg.cmd_ids)  # fmt: skip
+        b = Ballot(voter, state.t_s if state else -math.inf, state, fleet_cmd, msg.cmd_ids)
         if b.voter not in best or b.t_s > best[b.voter].t_s:
             best[b.voter] = b
     return list(best.values())
@@ -277,10 +275,8 @@ def adopt_mission(
         if b.fleet_cmd is not None:
             cmds.setdefault(b.fleet_cmd, set()).add(b.voter)
     choice, fleet_cmd = _most(states), _most(cmds)
-    if choice is None and states and cfg.weakened("mission_votes"):  # switched off: the newest of the most held
-        top = max(len(v) for v in states.values())
-        choice = _mission(max((b.state for b in got if b.state and len(states[_mission(b.state)]) == top),
-                              key=lambda m: m.t_s))  # fmt: skip
+    if states and cfg.weakened("mission_votes"):  # switched off: the newest state handed over decides, as one answer
+        choice = _mission(max((b.state for b in got if b.state and b.state.cmd_id), key=lambda m: m.t_s))
     if choice is None and len(states) > 1:
         log.warning("%s: %d answering agents disagree on its mission: none taken", agent_id, len(got))
     adopted = False

@@ -51,7 +51,7 @@ def test_one_identity_answering_many_times_does_not_decide_against_two(weaken: t
     honest = fleet_of(2, "v", target("c1", 2.0))
     answers = [r for n in honest for r in named_answers(n, "v")] + [forged("liar", "v", NOW_S - 1.0)] * 20
     got = restart(joiner("v", weaken), answers)
-    if weaken:  # every reply a vote: the 20 replies of one identity decide
+    if weaken:  # the newest state handed over decides: the liar's, stamped a second ago
         assert got.mission.cmd_id == "evil" and got.mission.target_m[:2] == (9.0, 9.0)  # type: ignore[index]
     else:
         assert got.mission.cmd_id == "c1" and got.mission.target_m[:2] == (2.0, 0.0)  # type: ignore[index]
