@@ -287,7 +287,7 @@ def test_a_captured_command_replayed_to_a_restarted_agent_does_nothing(fleet3: F
                 wait_until(lambda: len(list(op.session.info.peers_zid())) >= nodes, 10.0, "the operator linked to all")
             w = Witness(op)
             old = op.set_target(-2.0, 1.0, radius_m=1.5, wait_s=10.0)
-            wait_until(lambda: any(old.cmd_id.encode() in p for _k, p in captured), 10.0, "the stolen credential capturing it")
+            wait_until(lambda: any(old.cmd_id.encode() in p for _k, p in captured), 10.0, "the thief capturing it")
             new = op.set_target(2.0, 1.0, radius_m=1.5, wait_s=10.0)
             assert set(AGENTS) <= set(new.accepted)
             replay = next((k, p) for k, p in captured if old.cmd_id.encode() in p)
