@@ -52,8 +52,13 @@ from swarm.wire.messages import (
 from swarm.world.fence import Fence
 from swarm.world.neighbourhood import (
     AHEAD,
+    CHECK_AHEAD,
+    CHECK_ALL,
+    CHECK_RESTART,
     FULL,
+    HEARD_FLAGS,
     REFUSED,
+    RESTART,
     T_LOST,
     T_RX,
     TAKEN,
@@ -62,6 +67,7 @@ from swarm.world.neighbourhood import (
     hold_out,
     readmit_peer,
     remove_slot,
+    renew_peer,
     update_slot,
 )
 from swarm.world.obstacles import ObstacleMap
@@ -93,7 +99,27 @@ def _config_row(cfg: AgentConfig) -> list[float]:
     row[tk.C_LOSS], row[tk.C_LOSS_LAND] = cfg.link_loss_s, cfg.link_loss_land_s
     row[tk.C_LOSS_ACT] = ("hold", "land", "return").index(cfg.link_loss_action)
     row[tk.C_BATT_WARN], row[tk.C_BATT_CRIT] = cfg.battery_warning, cfg.battery_critical
+    row[tk.C_CHECKS] = freshness_checks(cfg)
     return row
+
+
+def freshness_checks(cfg: AgentConfig) -> int:
+    """The checks `update_slot` makes of a peer's state for this agent: all, but those a test tool switched off."""
+    checks = CHECK_ALL
+    if cfg.weakened("freshness"):
+        checks &= ~CHECK_AHEAD
+    if cfg.weakened("seq_restart"):
+        checks &= ~CHECK_RESTART
+    return checks
+
+
+def _refusal_reason(got: int, msg: StateMsg) -> str | None:
+    """Why `update_slot` refused a state, for the counted rejections (None: a duplicate or late one, not counted)."""
+    if got == AHEAD:
+        return f"seq {msg.seq} or t_s {msg.t_s:.3f} runs further ahead of its last state than the time since explains"
+    if got == RESTART:
+        return f"seq {msg.seq} goes back (a restart) with no new liveliness token, within the peer's lease"
+    return None
 
 
 class CoreBatch(BatchStates, BatchFence):
@@ -289,15 +315,15 @@ class CoreBatch(BatchStates, BatchFence):
             while True:
                 got = update_slot(t.count, t.peer, t.tf, t.seq, t.flags, t.gone, t.n_gone, i, k, now_s,
                                   p[0], p[1], p[2], v[0], v[1], v[2], msg.t_s, msg.seq, gx, gy, gr,
-                                  msg.mode == "landed", transit_s, lag_s, cfg.max_transit_s, cfg.keep_s)  # fmt: skip
+                                  msg.mode == "landed", transit_s, lag_s, cfg.max_transit_s, cfg.keep_s,
+                                  int(self.cf[i, tk.C_CHECKS]))  # fmt: skip
                 if got != FULL:
                     break
                 self._reserve(t.capacity + 1)
-            if got == AHEAD:
-                self.reject(i, now_s, f"state of {msg.id}", f"seq {msg.seq} or t_s {msg.t_s:.3f} runs further ahead "
-                            "of its last state than the time since explains")  # fmt: skip
-                return
             if got != TAKEN:
+                why = _refusal_reason(got, msg)
+                if why is not None:
+                    self.reject(i, now_s, f"state of {msg.id}", why)
                 return
             j = find_slot(t.count, t.peer, i, k)
             lost_at = t.tf[i, j, T_LOST]
@@ -355,9 +381,9 @@ class CoreBatch(BatchStates, BatchFence):
                 self._reserve(t.capacity * 2)
         for p in np.flatnonzero(got != REFUSED):
             i, msg, now_s, transit_s = pend[p]
-            if got[p] == AHEAD:
-                self.reject(i, now_s, f"state of {msg.id}", f"seq {msg.seq} or t_s {msg.t_s:.3f} runs further ahead "
-                            "of its last state than the time since explains")  # fmt: skip
+            why = _refusal_reason(int(got[p]), msg)
+            if why is not None:
+                self.reject(i, now_s, f"state of {msg.id}", why)
             else:
                 bounded = min(max(transit_s, 0.0), self.cfgs[i].max_transit_s)
                 self.memory[i].heard(msg, now_s - bounded)
@@ -388,16 +414,25 @@ class CoreBatch(BatchStates, BatchFence):
             self.nbrs = np.concatenate([self.nbrs, grow], axis=1)
 
     def peer_joined(self, i: int, agent_id: str) -> None:
-        """Liveliness said `agent_id` is alive (agent i's own id is ignored)."""
+        """Liveliness said `agent_id` is alive (agent i's own id is ignored).
+
+        A peer that was not a member (it left, or was never heard of) declared a new token, as a
+        restarted process does: its next state may restart its seq (`update_slot`). A token a member
+        already holds renews nothing.
+        """
         if agent_id == self.ids[i]:
             return
-        self.member_set(i).add(agent_id)
+        members = self.member_set(i)
+        renewed = agent_id not in members
+        members.add(agent_id)
         self.ist[i, tk.I_MEMBERS] = len(self.members[i] or ())
         t = self.tables
         with self.lock:
             k = t.known(agent_id)
             if k >= 0:
                 readmit_peer(t.gone, t.n_gone, i, k)
+                if renewed:
+                    renew_peer(t.count, t.peer, t.flags, i, k)
                 j = find_slot(t.count, t.peer, i, k)
                 if j >= 0:
                     t.tf[i, j, T_LOST] = math.nan
@@ -441,7 +476,7 @@ class CoreBatch(BatchStates, BatchFence):
                 silent = now_s - f[6]
                 range_m = self.cfgs[i].params.range_m
                 silent_near = bool(
-                    d2 <= range_m * range_m and cfg.stale_s < silent <= cfg.lost_s and not t.flags[i, j]
+                    d2 <= range_m * range_m and cfg.stale_s < silent <= cfg.lost_s and not t.flags[i, j] & HEARD_FLAGS
                 )
             if silent_near:
                 t.tf[i, j, T_LOST] = now_s

@@ -16,6 +16,7 @@ from swarm.wire.keys import check_name
 # the same attack is shown to succeed without its defence and to fail with it. Never for a real flight.
 DEFENCES: dict[str, str] = {
     "freshness": "a peer's seq and t_s may run ahead of the receiver's time since its last state (update_slot)",
+    "seq_restart": "a peer's seq may go back (a restart) with its clock ahead, with no new token, within its lease",
     "max_message_size": "Zenoh reassembles messages of any size (its 1 GiB default) instead of the fleet's bound",
 }
 

@@ -110,7 +110,8 @@ def _take(
     lag = min(row[R_LAT] * 1e-3, cf[i, tk.C_KEEP])
     got = update_slot(count, peer, tf, tseq, flags, gone, n_gone, i, k, now_s, row[R_PX], row[R_PY], row[R_PZ],
                       row[R_VX], row[R_VY], row[R_VZ], row[R_T], seq, row[R_GX], row[R_GY], row[R_GR],
-                      row[R_LANDED] == 1.0, transit, lag, max_transit[i], cf[i, tk.C_KEEP])  # fmt: skip
+                      row[R_LANDED] == 1.0, transit, lag, max_transit[i], cf[i, tk.C_KEEP],
+                      int(cf[i, tk.C_CHECKS]))  # fmt: skip
     if got == TAKEN:
         j = find_slot(count, peer, i, k)
         lost_at = tf[i, j, T_LOST]

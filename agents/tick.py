@@ -135,7 +135,8 @@ C_ROUTE = 25  # the route's clearance (0: no route)
 C_ESTOP = 26  # the emergency stop's descent rate (m/s)
 C_LOSS, C_LOSS_LAND, C_LOSS_ACT = 27, 28, 29  # link_loss_s (0: off), link_loss_land_s, link_loss_action (A_*)
 C_BATT_WARN, C_BATT_CRIT = 30, 31  # battery_warning, battery_critical (fractions of a full battery)
-NC = 32
+C_CHECKS = 32  # the freshness checks of a peer's state (swarm.world.neighbourhood.CHECK_*; all but in tests)
+NC = 33
 E_REF = 1  # tick_agent's error: the reference is not finite (the vehicle cannot step)
 
 

@@ -41,10 +41,16 @@ TF = 13
 # its last accepted state, beyond the transit the receiver allows (docs/contract.md, "Bad input")
 AHEAD_MARGIN_S = 2.0
 MAX_SEQ_RATE_HZ = 1000.0  # states per second a peer can publish at the most (state_rate_hz <= 500)
-TAKEN, REFUSED, FULL, AHEAD = 1, 0, -1, -2  # update_slot's results
+TAKEN, REFUSED, FULL, AHEAD, RESTART = 1, 0, -1, -2, -3  # update_slot's results
+# update_slot's checks (a bit mask; a test tool may switch one off: agents.config.DEFENCES)
+CHECK_AHEAD = 1  # a seq or t_s may run ahead only as far as the time since the last accepted state explains
+CHECK_RESTART = 2  # a seq may go back (a restart) only with a new liveliness token or once the lease ran out
+CHECK_ALL = CHECK_AHEAD | CHECK_RESTART
 # tflags: (R, K) uint8 bits
 LANDED = 1  # its mode is "landed"
 LEFT = 2  # fell silent out of hearing (`around`), until heard again
+RENEWED = 4  # its liveliness token was declared again since the state held: its next state may restart seq
+HEARD_FLAGS = LANDED | LEFT  # what the state and hearing say (RENEWED is about the token)
 
 
 class PeerView(NamedTuple):
@@ -177,21 +183,33 @@ def update_slot(
     lag_s: float,
     max_transit_s: float = 1.0,
     quiet_s: float = 3.0,
+    checks: int = CHECK_ALL,
 ) -> int:
-    """Store a state of peer `k` as receiver `r`'s latest of it: TAKEN (1), REFUSED (0), FULL (-1) or AHEAD (-2).
+    """Store a state of peer `k` as receiver `r`'s latest: TAKEN (1), REFUSED (0), FULL (-1), AHEAD or RESTART.
 
-    REFUSED: the peer is held out (it left, and `now_s` is before the hold's end), or the state is
-    older than the one held in both its seq and its sender clock (a restarted peer starts its seq
-    again from 0, so an older seq is taken when the sender's clock moved forward) while the held one
-    arrived within `quiet_s`: a held state that nothing newer followed for `quiet_s` gives way to
-    one that looks older (a restart whose clock went back, or a held state that was forged). A
-    held-out peer whose hold is over is taken again and the hold dropped.
+    REFUSED: the peer is held out (it left, and `now_s` is before the hold's end), or the state's seq
+    is not above the one held and its sender clock is not ahead either (a duplicate, or one overtaken
+    on the way). A held-out peer whose hold is over is taken again and the hold dropped.
+
+    RESTART: the seq is not above the one held while its clock is ahead: a claim that the peer
+    restarted (a new process counts its seq from 0 again). A sequence may restart only with a new
+    liveliness token (the RENEWED flag, set by `renew_peer` when a departed peer joins again, as a
+    restarted process does) or once the peer's lease has run out: the held state arrived longer
+    than `quiet_s` ago (the receivers pass keep_s, the fleet's lease of 3 s, the agents' Zenoh lease).
+    A restart without either is refused, so a forged state with a low seq from a live peer can
+    neither reset its entry nor, by its low seq, make its genuine states that follow look too far
+    ahead. Any state that looks older (RESTART or REFUSED) is taken once the lease ran out or after
+    a new token: a genuine restarted peer is refused for one lease at the most. The first state taken
+    clears RENEWED.
 
     AHEAD: the state's clock or seq ran further ahead of the held one than the receiver's own time
     since it took that one can explain: more than that time plus `max_transit_s` plus
     AHEAD_MARGIN_S in seconds, or MAX_SEQ_RATE_HZ states a second of it in seq. No clock is
     compared with the receiver's: only differences of the peer's own clock. So one forged state
     with a seq or a time far ahead cannot make the genuine ones that follow look old.
+
+    `checks`: which of CHECK_AHEAD and CHECK_RESTART apply (all, but for a test tool's weakened
+    agent: without CHECK_RESTART a seq that goes back with its clock ahead is taken, as before).
     """
     for g in range(n_gone[r]):
         if gone[r, g, 0] == k:
@@ -212,12 +230,17 @@ def update_slot(
         tf[r, i, T_LOST] = np.nan
     else:
         since = now_s - tf[r, i, T_RX]
-        if msg_seq <= seq[r, i] and sent_s <= tf[r, i, T_SENT]:
-            if since <= quiet_s:
-                return REFUSED
-        else:
+        if msg_seq <= seq[r, i]:
+            restart = flags[r, i] & RENEWED or since > quiet_s
+            if not restart:
+                if sent_s <= tf[r, i, T_SENT]:
+                    return REFUSED
+                if checks & CHECK_RESTART:
+                    return RESTART
+        if msg_seq > seq[r, i] or sent_s > tf[r, i, T_SENT]:
             room = max(since, 0.0) + max_transit_s + AHEAD_MARGIN_S
-            if sent_s - tf[r, i, T_SENT] > room or (msg_seq - seq[r, i]) > room * MAX_SEQ_RATE_HZ:
+            ahead = sent_s - tf[r, i, T_SENT] > room or (msg_seq - seq[r, i]) > room * MAX_SEQ_RATE_HZ
+            if ahead and checks & CHECK_AHEAD:
                 return AHEAD
     tf[r, i, T_PX] = px
     tf[r, i, T_PY] = py
@@ -286,6 +309,14 @@ def readmit_peer(gone: np.ndarray, n_gone: np.ndarray, r: int, k: int) -> None:
             gone[r, g, 1] = gone[r, last, 1]
             n_gone[r] = last
             return
+
+
+@njit(cache=True, nogil=True)
+def renew_peer(count: np.ndarray, peer: np.ndarray, flags: np.ndarray, r: int, k: int) -> None:
+    """Peer `k` declared a new liveliness token (it had left): its next state at receiver `r` may restart its seq."""
+    i = find_slot(count, peer, r, k)
+    if i >= 0:
+        flags[r, i] |= RENEWED
 
 
 @njit(cache=True, nogil=True)
@@ -463,7 +494,7 @@ class NeighbourTable:
         return self.tables.tf[self.row, :, T_RX]
 
     def update(self, msg: StateMsg, now_s: float, transit_s: float = 0.0, lag_s: float = 0.0) -> bool:
-        """Store `msg` as the peer's latest state; False if it is older than what the table holds, or held out.
+        """Store `msg` as the peer's latest state; False if it is refused (`update_slot`), or held out.
 
         `transit_s` (>= 0) is how long the state was on its way; `lag_s` (>= 0) how far behind its
         own loop says it runs: both add to the state's age.
@@ -496,12 +527,13 @@ class NeighbourTable:
                 hold_out(t.gone, t.n_gone, self.row, k, now_s, hold_s)
 
     def readmit(self, agent_id: str) -> None:
-        """The peer joined (again): its states are taken at once."""
+        """The peer joined again (a new liveliness token): its states are taken at once, its seq may restart."""
         with self._lock:
             t = self.tables
             k = t.known(agent_id)
             if k >= 0:
                 readmit_peer(t.gone, t.n_gone, self.row, k)
+                renew_peer(t.count, t.peer, t.flags, self.row, k)
 
     def within(
         self, x_m: float, y_m: float, range_m: float, now_s: float, stale_s: float
@@ -555,7 +587,8 @@ class NeighbourTable:
             f = t.tf[self.row, i]
             d2 = (f[T_PX] - x_m) ** 2 + (f[T_PY] - y_m) ** 2
             silent = now_s - f[T_RX]
-            return bool(d2 <= range_m * range_m and stale_s < silent <= lost_s and not t.flags[self.row, i])
+            heard = t.flags[self.row, i] & HEARD_FLAGS
+            return bool(d2 <= range_m * range_m and stale_s < silent <= lost_s and not heard)
 
     def lost_near(self, x_m: float, y_m: float, range_m: float, now_s: float, keep_s: float) -> int:
         """How many held peers were last heard within `range_m` of (x, y), longer than `keep_s` ago."""

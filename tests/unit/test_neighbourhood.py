@@ -41,12 +41,39 @@ def test_the_arrays_double_when_a_peer_more_comes_and_keep_what_they_held() -> N
     assert held(t) == {f"p{i}": (float(i), i) for i in range(9)}
 
 
-def test_older_states_are_refused_and_a_restart_is_taken_when_the_clock_moved() -> None:
+def test_older_states_are_refused_and_a_restart_needs_a_new_token() -> None:
     t = NeighbourTable()
     assert t.update(state("a", 1.0, seq=5, t_s=2.0), 0.0)
     assert not t.update(state("a", 9.0, seq=4, t_s=1.0), 0.1)  # older in both
-    assert t.update(state("a", 3.0, seq=0, t_s=3.0), 0.2)  # a restart: seq from 0, later clock
+    assert not t.update(state("a", 3.0, seq=0, t_s=3.0), 0.2)  # seq from 0, later clock, the same token
+    assert held(t) == {"a": (1.0, 5)}
+    t.readmit("a")  # it joined again: a new liveliness token
+    assert t.update(state("a", 3.0, seq=0, t_s=0.1), 0.3)  # a restart: seq and clock from 0
     assert held(t) == {"a": (3.0, 0)}
+    assert not t.update(state("a", 4.0, seq=0, t_s=0.2), 0.4)  # the new token served one restart only
+    assert t.update(state("a", 4.0, seq=1, t_s=0.2), 0.4)
+
+
+def test_a_restart_without_a_new_token_is_taken_once_the_lease_ran_out() -> None:
+    t = NeighbourTable()
+    assert t.update(state("a", 1.0, seq=500, t_s=50.0), 0.0)
+    assert not t.update(state("a", 2.0, seq=0, t_s=0.1), 2.9)  # within the lease (quiet_s, 3 s)
+    assert t.update(state("a", 2.0, seq=1, t_s=0.2), 3.1)  # a lease after the last one taken
+    assert held(t) == {"a": (2.0, 1)}
+
+
+def test_a_forged_low_seq_state_neither_resets_nor_freezes_a_live_peer() -> None:
+    """A peer that flew for an hour (seq 72,000 at 20 Hz): a forged state with seq 0 and its clock
+    a little ahead is refused, and its genuine states go on being taken. Taken, its seq 0 would
+    have made every genuine state look 72,000 states ahead (AHEAD) for over a minute."""
+    t = NeighbourTable()
+    seq0, t0 = 72_000, 3600.0
+    for k in range(5):
+        assert t.update(state("p1", 1.0, seq=seq0 + k, t_s=t0 + 0.05 * k), 0.05 * k)
+    assert not t.update(state("p1", 9.0, seq=0, t_s=t0 + 0.25), 0.25)  # forged
+    for k in range(5, 10):
+        assert t.update(state("p1", 1.0, seq=seq0 + k, t_s=t0 + 0.05 * k), 0.05 * k)
+    assert held(t)["p1"] == (1.0, seq0 + 9)
 
 
 def test_within_takes_fresh_peers_in_range_only() -> None:

@@ -129,3 +129,47 @@ def test_an_agent_restarted_under_a_crowd_takes_off_once_the_one_above_steps_awa
     assert newcomer.flight.mode == "flying", f"still {newcomer.flight.mode} after 15 s"
     assert mid.counters.evictions > 0
     assert closest >= mid.params.c_m + EVICT_MARGIN_M  # 0.874 m
+
+
+def _peer_x(core: AgentCore, aid: str) -> float:
+    t = core.batch.tables
+    return float(t.tf[0, t.peer[0, : t.count[0]].tolist().index(t.known(aid)), 0])
+
+
+def _heard_for_a_while(weaken: tuple[str, ...] = ()) -> AgentCore:
+    """An agent that heard member p1 at x = 1 for 2 s (seq 0..39 at 20 Hz, p1's clock 100 s)."""
+    core = AgentCore(AgentConfig(id="a0", fleet="demo", inject_weaken=weaken), Quadrotor())
+    core.peer_joined("p1")
+    for k in range(40):
+        core.accept_state(state_msg("p1", 1.0, seq=k, t_s=100.0 + 0.05 * k), 0.05 * k)
+    return core
+
+
+def test_a_fake_restart_of_a_live_peer_is_refused_and_counted() -> None:
+    """A state with seq 0 and p1's clock just ahead, on p1's key while p1 lives (its token held): refused
+    and counted, p1's entry kept; p1's genuine states go on being taken. A token p1 already holds
+    renews nothing (Zenoh may report it twice)."""
+    core = _heard_for_a_while()
+    core.peer_joined("p1")  # the same token again
+    core.accept_state(state_msg("p1", 9.0, seq=0, t_s=102.0), 2.0)
+    assert core.counters.rejected == 1 and _peer_x(core, "p1") == 1.0
+    core.accept_state(state_msg("p1", 1.1, seq=40, t_s=102.0), 2.0)
+    assert _peer_x(core, "p1") == 1.1
+
+
+def test_with_the_restart_check_off_a_fake_restart_is_taken() -> None:
+    core = _heard_for_a_while(weaken=("seq_restart",))
+    core.accept_state(state_msg("p1", 9.0, seq=0, t_s=102.0), 2.0)
+    assert core.counters.rejected == 0 and _peer_x(core, "p1") == 9.0
+
+
+def test_a_restarted_peer_that_left_near_is_taken_at_once_with_its_new_token() -> None:
+    """p1 stops (silent 1 s: longer than stale_s) and leaves liveliness while near, so it is kept as lost;
+    restarted, it declares a new token: its seq 0 on a clock from 0 is taken at once, well within
+    the lease of its last state."""
+    core = _heard_for_a_while()
+    core.peer_left("p1", 3.0)
+    assert "p1" in core.batch.tables.names and _peer_x(core, "p1") == 1.0  # lost, kept
+    core.peer_joined("p1")  # a new token: a new process
+    core.accept_state(state_msg("p1", 1.2, seq=0, t_s=0.1), 3.1)
+    assert core.counters.rejected == 0 and _peer_x(core, "p1") == 1.2
