@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from swarm.bus.zenoh_bus import ZenohTransport
-from swarm.bus.zenoh_config import DEFAULT_LEASE_MS, open_agent_session
+from swarm.bus.zenoh_config import DEFAULT_LEASE_MS, MAX_MESSAGE_B, ZENOH_MAX_MESSAGE_B, open_agent_session
 
 
 @dataclass(frozen=True)
@@ -22,11 +22,12 @@ class LinkOptions:
     identity: str | None = None  # the agent's name in `keys` (its id)
 
 
-def open_runtime_session(link: LinkOptions) -> ZenohTransport:
+def open_runtime_session(link: LinkOptions, unbounded: bool = False) -> ZenohTransport:
     """Open the Zenoh session `link` describes, as a transport (RuntimeError or ValueError saying why not).
 
     With keys, a peer holds the fleet's access rules (every peer of a mesh must); a client leaves
-    them to its router, the only node it talks to.
+    them to its router, the only node it talks to. `unbounded`: a test tool's weakened agent
+    (defence "max_message_size" off) reassembles messages up to Zenoh's own 1 GiB default.
     """
     security = None
     if link.keys is not None:
@@ -44,5 +45,6 @@ def open_runtime_session(link: LinkOptions) -> ZenohTransport:
         lease_ms=link.lease_ms,
         mode=link.mode,
         security=security,
+        max_message_b=ZENOH_MAX_MESSAGE_B if unbounded else MAX_MESSAGE_B,
     )
     return ZenohTransport(session)

@@ -149,6 +149,7 @@ def _load_user_config(path: str | Path | None) -> dict[str, Any]:
 # The largest message a session reassembles before anything judges it (Zenoh's default is 1 GiB):
 # twice the largest legitimate payload, a stats reply of at most MAX_STATS_PAYLOAD_B (1 MiB).
 MAX_MESSAGE_B = 2 * MAX_STATS_PAYLOAD_B
+ZENOH_MAX_MESSAGE_B = 1 << 30  # Zenoh's own default (a test tool's weakened agent keeps it)
 _DEFAULTS: dict[str, Any] = {
     "transport": {"shared_memory": {"enabled": False}, "link": {"rx": {"max_message_size": MAX_MESSAGE_B}}}
 }
@@ -164,11 +165,13 @@ def build_config(
     lease_ms: int = DEFAULT_LEASE_MS,
     security: dict[str, Any] | None = None,
     to_peer: str = "greater-zid",
+    max_message_b: int = MAX_MESSAGE_B,
 ) -> zenoh.Config:
     """A zenoh.Config for the fleet; ValueError with a clear message on a bad user config.
 
     `security` (swarm.security.node_security: mutual TLS and access control) is merged over
-    everything else. `to_peer` is gossip's autoconnect strategy towards peers.
+    everything else. `to_peer` is gossip's autoconnect strategy towards peers. `max_message_b`:
+    the largest message the session reassembles (ZENOH_MAX_MESSAGE_B only for a test tool's attack).
     """
     ours: dict[str, Any] = {
         "mode": mode,
@@ -177,7 +180,7 @@ def build_config(
             "multicast": {"enabled": bool(multicast)},
             "gossip": {"enabled": True, "autoconnect_strategy": {"to_peer": to_peer, "to_router": "always"}},
         },
-        "transport": {"link": {"tx": {"lease": lease_ms, "keep_alive": 4}}},
+        "transport": {"link": {"tx": {"lease": lease_ms, "keep_alive": 4}, "rx": {"max_message_size": max_message_b}}},
     }
     if mode != "client":
         ours["listen"] = {"endpoints": list(listen or [])}
@@ -203,6 +206,7 @@ def open_agent_session(
     lease_ms: int = DEFAULT_LEASE_MS,
     mode: str = "peer",
     security: dict[str, Any] | None = None,
+    max_message_b: int = MAX_MESSAGE_B,
 ) -> tuple[zenoh.Session, list[str]]:
     """Open a peer session; with no listen endpoint given, take the first free seed port (or any port).
 
@@ -216,6 +220,7 @@ def open_agent_session(
         "zenoh_config": zenoh_config,
         "lease_ms": lease_ms,
         "security": security,
+        "max_message_b": max_message_b,
     }
     if mode == "client":
         if not connect:

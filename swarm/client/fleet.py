@@ -44,6 +44,7 @@ from swarm.wire.messages import (
     TargetCmd,
     decode_fence,
     decode_obstacle,
+    decode_state,
     decode_stats,
     encode,
     encode_heartbeat,
@@ -83,6 +84,9 @@ class Fleet:
         self.bus: Transport = ZenohTransport(session) if isinstance(session, zenoh.Session) else session
         self.fleet = keys.check_name(fleet, "fleet")
         self.bad_replies = 0  # replies skipped because they did not validate (each one logged)
+        # a test's switch: believe the id a state's payload names, not its key's (the defence off, so that
+        # an attack test shows the forgery would show without it); never set outside tests
+        self._trust_payload_id = False
         self._subs: list[Entity] = []
         self._beat: tuple[threading.Event, threading.Thread, str] | None = None
 
@@ -220,12 +224,20 @@ class Fleet:
         out: dict[str, StateMsg] = {}
         for r in self.bus.get(sel, timeout_s=timeout_s).wait():
             try:
-                msg = parse_state(r.key, r.payload or b"", self.fleet)
+                msg = self._parse_state(r.key, r.payload or b"")
             except BadMessage as exc:
                 self._skip("state", r.key, exc)
                 continue
             out[msg.id] = msg
         return dict(sorted(out.items()))
+
+    def _parse_state(self, key: str, payload: bytes) -> StateMsg:
+        """`parse_state` of the fleet; BadMessage says why not."""
+        if self._trust_payload_id:  # the defence off (tests only): the key's fleet checked, its id not
+            if keys.parse_state_key(key)[0] != self.fleet:
+                raise BadMessage(f"key is not of fleet {self.fleet!r}")
+            return decode_state(payload)
+        return parse_state(key, payload, self.fleet)
 
     def agent_stats(self, timeout_s: float = 1.0, brief: bool = False) -> dict[str, StatsMsg]:
         """Each agent's planner and loop statistics (swarm/<fleet>/agent/<id>/stats), validated, by id.
@@ -270,7 +282,7 @@ class Fleet:
 
         def _on(sample: Sample) -> None:
             try:
-                msg = parse_state(sample.key, sample.payload or b"", self.fleet)
+                msg = self._parse_state(sample.key, sample.payload or b"")
             except BadMessage as exc:
                 self._skip("state", sample.key, exc)
                 return

@@ -220,11 +220,13 @@ def _read_unindexed(rf: RecordingFile, why: Exception) -> None:
     rf.topics = dict(counts)
 
 
-def to_runlog(rf: RecordingFile) -> tuple[RunLog, dict[str, Any]]:
+def to_runlog(rf: RecordingFile, *, _trust_payload_id: bool = False) -> tuple[RunLog, dict[str, Any]]:
     """The RunLog (states, events, obstacles; t in s from t0_ns) and the run's figure parameters.
 
     Events come from /swarm/events when the file has it (sim, launch); otherwise they are rebuilt from
-    the commands sent (a live recording).
+    the commands sent (a live recording). A state whose payload names another agent than its key is
+    refused and counted (`_trust_payload_id`: a test's switch that turns that defence off, so that an
+    attack test shows the forgery would show without it).
     """
     t0 = rf.t0_ns
     agents_md = [a for a in rf.metadata.get("agents", "").split(",") if a]
@@ -238,7 +240,8 @@ def to_runlog(rf: RecordingFile) -> tuple[RunLog, dict[str, Any]]:
         try:
             if s.family == "state" and s.payload is not None:
                 msg = decode_state(s.payload)
-                if msg.id != keys.last_chunk(s.key):  # the id is the key's: a payload naming another is refused
+                # the id is the key's: a payload naming another is refused
+                if msg.id != keys.last_chunk(s.key) and not _trust_payload_id:
                     raise BadMessage(f"id {msg.id!r} disagrees with its key {s.key}")
                 if msg.id not in rec.agents:
                     rec.agents.append(msg.id)

@@ -593,15 +593,13 @@ def test_a_client_that_sees_no_member_while_agents_start_opens_a_new_session(
     assert states["uav0"].mode == "flying"
 
 
-@pytest.mark.timeout(90)
-def test_one_state_with_seq_and_t_s_far_ahead_does_not_freeze_a_neighbour(
-    swarm_fleet: Callable[..., SwarmFleet],
-) -> None:
-    """From the attacker's side: a process on the host puts one state on uav0's own key with the seq
-    2^62 and a t_s a million seconds ahead. uav1 refuses and counts it, and goes on taking uav0's
-    genuine states: uav0 stays its neighbour, neither late nor lost (before, uav1 refused every
-    genuine state after it and counted uav0 as lost while it flew 3 m away)."""
-    fleet = swarm_fleet(2, positions=[(-1.5, 0.0), (1.5, 0.0)])
+def _weakened(defence: str, on: bool) -> tuple[str, ...]:
+    """The agents' options of an attack test: its defence on, or switched off (`--inject weaken=NAME`)."""
+    return () if on else ("--inject", f"weaken={defence}")
+
+
+def _neighbours_pair(fleet: SwarmFleet) -> dict[str, Any]:
+    """uav0 and uav1's states once each plans with the other."""
     fl = fleet.client
 
     def both_neighbours() -> dict[str, Any] | None:
@@ -609,12 +607,33 @@ def test_one_state_with_seq_and_t_s_far_ahead_does_not_freeze_a_neighbour(
         ok = {"uav0", "uav1"} <= st.keys() and "uav0" in st["uav1"].neighbours and "uav1" in st["uav0"].neighbours
         return st if ok else None
 
-    st = fleet.wait_until(both_neighbours, 20.0, "uav0 and uav1 to plan with each other")
+    return fleet.wait_until(both_neighbours, 20.0, "uav0 and uav1 to plan with each other")
+
+
+@pytest.mark.timeout(90)
+@pytest.mark.parametrize("defence", ["on", "off"])
+def test_one_state_with_seq_and_t_s_far_ahead_does_not_freeze_a_neighbour(
+    swarm_fleet: Callable[..., SwarmFleet], defence: str
+) -> None:
+    """From the attacker's side: a process on the host puts one state on uav0's own key with the seq
+    2^62 and a t_s a million seconds ahead. uav1 refuses and counts it, and goes on taking uav0's
+    genuine states: uav0 stays its neighbour, neither late nor lost. With the freshness check off
+    (`weaken=freshness`) the attack works: uav1 takes the forgery, refuses the genuine states that
+    follow as older, and counts uav0 as late while it flies 3 m away."""
+    on = defence == "on"
+    fleet = swarm_fleet(2, positions=[(-1.5, 0.0), (1.5, 0.0)], agent_args=_weakened("freshness", on))
+    fl = fleet.client
+    st = _neighbours_pair(fleet)
     forged = st["uav0"].model_dump()
     forged.update(seq=2**62, t_s=forged["t_s"] + 1e6, pos_m=(1.0, 0.0, 1.0))
     rejected_before = st["uav1"].rejected
     fl.session.put(f"swarm/{fleet.fleet_name}/state/0/0/uav0", msgpack.packb(forged),
                    congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
+    if not on:
+        late = fleet.wait_until(lambda: (s := fl.states().get("uav1")) and s.health and s.health.late > 0 and s,
+                                10.0, "uav1 to count uav0 as late")  # fmt: skip
+        assert late.rejected == rejected_before, late  # taken, not counted
+        return
 
     def counted() -> dict[str, Any] | None:
         s = fl.states()
@@ -631,42 +650,122 @@ def test_one_state_with_seq_and_t_s_far_ahead_does_not_freeze_a_neighbour(
     assert after.health is not None and after.health.late == 0 and after.health.lost == 0, after.health
 
 
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("defence", ["on", "off"])
+def test_a_fake_restart_of_a_live_agent_is_refused_and_a_real_one_is_taken(
+    swarm_fleet: Callable[..., SwarmFleet], defence: str
+) -> None:
+    """From the attacker's side: while uav1 flies 3 m from uav0, a process puts states on uav1's own key
+    that claim a restart (seq from 0, uav1's clock a second ahead) 0.3 m from uav0. uav1's token
+    never changed, so uav0 refuses and counts them, and never plans with one (the closest neighbour
+    it planned with stays over 2 m). Then uav1 is killed and started again (a new token): uav0 takes
+    the new process's states, seq from 0, and plans with it again. With the restart check off
+    (`weaken=seq_restart`) the fake restart is taken: uav0 plans with a uav1 0.3 m away. (The test's
+    client is attached to uav0, which stays up.)"""
+    on = defence == "on"
+    fleet = swarm_fleet(2, positions=[(-1.5, 0.0), (1.5, 0.0)], agent_args=_weakened("seq_restart", on))
+    fl = fleet.client
+    st = _neighbours_pair(fleet)
+    assert fl.stats()["uav0"]["closest_m"] > 2.0
+    forged = st["uav1"].model_dump()
+    t0, sent = forged["t_s"] + 1.0, time.monotonic()
+    rejected_before = st["uav0"].rejected
+
+    def fake_restart(k: int) -> None:
+        forged.update(seq=k, t_s=t0 + time.monotonic() - sent, pos_m=(-1.2, 0.0, 1.0))
+        fl.session.put(f"swarm/{fleet.fleet_name}/state/0/0/uav1", msgpack.packb(forged),
+                       congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
+
+    def planned_near() -> dict[str, Any] | None:
+        for k in range(10):  # 10 fake states, 10 ms apart, between each look
+            fake_restart(k)
+            time.sleep(0.01)
+        got = fl.stats().get("uav0")
+        return got if got is not None and got["closest_m"] is not None and got["closest_m"] < 1.0 else None
+
+    if not on:
+        fleet.wait_until(planned_near, 10.0, "uav0 to plan with the fake uav1 0.3 m away")
+        return
+    for _ in range(20):  # 200 fake states over 2 s and more: none planned with
+        assert planned_near() is None
+    after = fl.states()["uav0"]
+    assert after.rejected >= rejected_before + 100, after.rejected - rejected_before  # each counted (some in flight)
+    assert "uav1" in after.neighbours and after.health is not None and after.health.late == 0, after
+    fleet.kill("uav1")  # in flight: no goodbye, its token goes with its lease
+    fleet.wait_until(lambda: (s := fl.states().get("uav0")) and "uav1" not in s.neighbours, 10.0,
+                     "uav0 to stop planning with the killed uav1")  # fmt: skip
+    again = fleet.restart("uav1", at_m=tuple(st["uav1"].pos_m[:2]))  # a new process, a new token, seq from 0
+    t_up = time.monotonic()
+    fleet.wait_until(lambda: (s := fl.states().get("uav0")) and "uav1" in s.neighbours and s.health.lost == 0, 10.0,
+                     "uav0 to plan with the restarted uav1")  # fmt: skip
+    print(f"restarted uav1 (pid {again.pid}) planned with by uav0 {time.monotonic() - t_up:.2f} s after it flew")
+
+
 @pytest.mark.timeout(90)
+@pytest.mark.parametrize("defence", ["on", "off"])
 def test_a_huge_put_on_a_command_key_is_dropped_before_it_is_reassembled(
-    swarm_fleet: Callable[..., SwarmFleet],
+    swarm_fleet: Callable[..., SwarmFleet], defence: str
 ) -> None:
     """From the attacker's side: a plain Zenoh session (its own limit at Zenoh's 1 GiB default) puts
-    four 50 MB payloads on the fleet's command key. The agent's session reassembles nothing larger
-    than its bound (swarm.bus.zenoh_config.MAX_MESSAGE_B, 2 MiB): its memory grows by less than
-    20 MiB (without the bound, by the 50 MB a message), and it keeps flying and answering."""
+    two 50 MB payloads on the fleet's command key. The agent's session reassembles nothing larger
+    than its bound (swarm.bus.zenoh_config.MAX_MESSAGE_B, 2 MiB): its memory, sampled every few
+    milliseconds while the puts go, grows by less than 20 MiB, and it keeps flying and answering.
+    With the bound off (`weaken=max_message_size`) the agent reassembles them: it grows by 40 MiB
+    and more."""
+    import threading
+
     import psutil
 
-    fleet = swarm_fleet(1)
+    on = defence == "on"
+    fleet = swarm_fleet(1, agent_args=_weakened("max_message_size", on))
     agent = fleet.agent(fleet.ids[0])
     aid = fleet.ids[0]
     cfg = zenoh.Config.from_json5(json.dumps({
         "mode": "client", "connect": {"endpoints": fleet.endpoints[:1]}, "scouting": {"multicast": {"enabled": False}},
     }))  # fmt: skip
-    rss0 = psutil.Process(agent.pid).memory_info().rss
-    with zenoh.open(cfg) as s:
-        for _ in range(4):
-            s.put(f"swarm/{fleet.fleet_name}/cmd/target", b"x" * (50 << 20),
-                  congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
-        seq0 = fleet.client.states()[aid].seq
-        st = fleet.wait_until(lambda: (x := fleet.client.states().get(aid)) and x.seq > seq0 + 20 and x, 10.0,
-                              "the agent to go on publishing")  # fmt: skip
-    grown_mib = (psutil.Process(agent.pid).memory_info().rss - rss0) / 2**20
-    assert grown_mib < 20.0, grown_mib
+    proc = psutil.Process(agent.pid)
+    rss0 = proc.memory_info().rss
+    peak, done = [rss0], threading.Event()
+
+    def sample() -> None:
+        while not done.is_set():
+            peak[0] = max(peak[0], proc.memory_info().rss)
+            time.sleep(0.002)
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
+    try:
+        with zenoh.open(cfg) as s:
+            for _ in range(2):
+                s.put(f"swarm/{fleet.fleet_name}/cmd/target", b"x" * (50 << 20),
+                      congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
+            seq0 = fleet.client.states()[aid].seq
+            st = fleet.wait_until(lambda: (x := fleet.client.states().get(aid)) and x.seq > seq0 + 20 and x, 10.0,
+                                  "the agent to go on publishing")  # fmt: skip
+    finally:
+        done.set()
+        sampler.join()
+    grown_mib = (peak[0] - rss0) / 2**20
+    print(f"defence {defence}: peak RSS grew by {grown_mib:.1f} MiB")
     assert st.mode == "flying"
+    if on:
+        assert grown_mib < 20.0, grown_mib
+    else:
+        assert grown_mib > 40.0, grown_mib
 
 
 @pytest.mark.timeout(90)
-def test_a_state_that_names_another_agent_than_its_key_never_shows(swarm_fleet: Callable[..., SwarmFleet]) -> None:
+@pytest.mark.parametrize("defence", ["on", "off"])
+def test_a_state_that_names_another_agent_than_its_key_never_shows(
+    swarm_fleet: Callable[..., SwarmFleet], defence: str
+) -> None:
     """From the attacker's side: a session answers gets on uav0's state key, and puts on it, with a
     state that says it is uav1 at (9, 9). The operator's client takes an agent's id from the key: the
-    forgery is skipped and counted, uav1 shows where it flies, in `states` and to a subscriber."""
+    forgery is skipped and counted, uav1 shows where it flies, in `states` and to a subscriber. With
+    that check off (the client's test switch `_trust_payload_id`) the forged uav1 shows at (9, 9)."""
     fleet = start_three(swarm_fleet)
     fl, f = fleet.client, fleet.fleet_name
+    fl._trust_payload_id = defence == "off"
     st = fleet.wait_ready()
     forged = st["uav1"].model_dump()
     forged.update(pos_m=(9.0, 9.0, 1.0), seq=st["uav1"].seq + 1000)
@@ -682,6 +781,10 @@ def test_a_state_that_names_another_agent_than_its_key_never_shows(swarm_fleet: 
         bad0 = fl.bad_replies
         for _ in range(5):
             s.put(key, payload)
+        if defence == "off":  # the attack works: the forged uav1 shows, to `states` and to the subscriber
+            fleet.wait_until(lambda: fl.states()["uav1"].pos_m[0] > 5.0, 5.0, "the forged uav1 to show")
+            fleet.wait_until(lambda: any(m.pos_m[0] > 5.0 for m in seen), 5.0, "the subscriber to see it")
+            return
         got = fl.states()
         assert fl.bad_replies > bad0  # the forged answer was counted
         assert got["uav1"].pos_m[0] < 5.0 and got["uav0"].id == "uav0", got["uav1"]

@@ -538,3 +538,21 @@ def test_a_recorded_state_whose_payload_names_another_agent_than_its_key_is_refu
     run, _info = to_runlog(rf)
     assert "a2" not in run.t and run.pos["a1"] == [(1.0, 0.0, 1.0)]
     assert any("1 sample(s) the wire's decoders refuse were skipped" in w for w in rf.warnings), rf.warnings
+
+
+@pytest.mark.parametrize("defence", ["on", "off"])
+def test_a_recorded_state_that_names_another_agent_than_its_key_is_refused(tmp_path: Path, defence: str) -> None:
+    """A state on a0's key whose payload says it is a1 at x = 9: the reader takes ids from keys and skips
+    it, counted; with that check off (the reader's test switch) the forged a1 would show at x = 9."""
+    path = tmp_path / "forged.mcap"
+    rec = Recorder([McapSink(path)])
+    rec.wire(0.0, keys.state_key("f", "a1", (0, 0)), encode(state_msg("a1", seq=0, x_m=1.0)))
+    rec.wire(0.1, keys.state_key("f", "a0", (0, 0)), encode(state_msg("a1", seq=1, x_m=9.0)))  # forged
+    rec.close()
+    rf = open_recording(path)
+    run, _info = to_runlog(rf, _trust_payload_id=defence == "off")
+    xs = [p[0] for p in run.pos["a1"]]
+    if defence == "on":
+        assert xs == [1.0] and any("skipped" in w for w in rf.warnings), rf.warnings
+    else:
+        assert xs == [1.0, 9.0]
