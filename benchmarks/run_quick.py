@@ -57,6 +57,7 @@ BENCHMARKS = [  # in lockstep first, then real processes; a report after the run
     Bench("busy_host", "busy_host.py"),
     Bench("bench_estop", "bench_estop.py"),
     Bench("flood_queries", "flood_queries.py"),
+    Bench("flood_observer", "flood_observer.py"),
     Bench("soak", "soak.py"),
     Bench("bench_testkit", "bench_testkit.py"),
     Bench("compare", "compare.py", ("HEAD",)),
