@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from types import SimpleNamespace
 
 from agents.config import AgentConfig
@@ -23,12 +24,16 @@ def target(cmd_id: str, x: float, agent: str | None = None) -> tuple[str, bytes]
     return key, encode(TargetCmd(cmd_id=cmd_id, x_m=x, y_m=0.0))
 
 
+_SEQ = itertools.count(1)
+
+
 def hear(nbr: AgentCore, aid: str, cmd: tuple[str, bytes] | None, sent_s: float, received_s: float) -> None:
     """`nbr` receives at `received_s` the state `aid` sent at `sent_s` after it took `cmd` (one clock)."""
     core = core_of(aid)
     if cmd is not None:
         core.handle_command(*cmd, sent_s)
-    nbr.handle_state(keys.state_key(FLEET, aid, (0, 0)), encode(core.state(sent_s)), received_s, sender_clock=True)
+    msg = core.state(sent_s).model_copy(update={"seq": next(_SEQ)})  # one agent's states: its seq goes up
+    nbr.handle_state(keys.state_key(FLEET, aid, (0, 0)), encode(msg), received_s, sender_clock=True)
 
 
 def mission_replies(nbr: AgentCore, aid: str) -> list[tuple[str, bytes]]:
