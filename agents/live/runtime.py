@@ -141,6 +141,7 @@ class AgentRuntime:
         # rejection count (the core's lock) and these receive counters (their own lock).
         self.rx = RxCounters()
         self._answers: list[tuple[Query, list[Reply]]] = []  # made by `step`, sent by `flush`
+        self._stats_replies: dict[bool, list[Reply]] = {}
         self._queries: list[tuple[str, Query]] = []  # taken by `prepare`, answered by `finish`
         self._last_payload: bytes | None = None  # the newest state put (answers `get` on our key)
         self._outbox: bytes | None = None  # made by `step`, put by `flush`
@@ -346,6 +347,7 @@ class AgentRuntime:
             self._health_log.warn(now, "%s: health: %s", cfg.id, health.summary())
         self.ticks += periods
         # Answered on the key the queries came in on: before a cell change moves our state key.
+        self._stats_replies: dict[bool, list[Reply]] = {}  # this step's stats replies, by `brief`
         self._answers = [(q, self._answer(kind, q) if self._may_answer(kind, now) else []) for kind, q in queries]
         self._queries = []
         if publication_due(self.ticks - periods, self.ticks, cfg):
@@ -485,7 +487,19 @@ class AgentRuntime:
         return False
 
     def _answer(self, kind: str, q: Query) -> list[Reply]:
-        """Replies to a query on our state key, the obstacles we know, a mission or our stats (`agents.handover`)."""
+        """Replies to a query on our state key, the obstacles we know, a mission or our stats (`agents.handover`).
+
+        The stats queries of one step share one reply (of each form, full or brief): it is the
+        costliest to make (tens of kB), and a burst of askers gets the same agent at the same step.
+        """
+        if kind == "stats":
+            brief = "brief" in q.parameters
+            made = self._stats_replies.get(brief)
+            if made is None:
+                made = self._stats_replies[brief] = answer(
+                    kind, q, self.core, self.cfg, (self._key, self._last_payload), self.stats_msg
+                )
+            return made
         return answer(kind, q, self.core, self.cfg, (self._key, self._last_payload), self.stats_msg)
 
     def stats_msg(self, brief: bool = False) -> StatsMsg:
