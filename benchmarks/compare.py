@@ -1,6 +1,6 @@
 """A speed guard: the headline figures of a git revision and of the working tree, side by side.
 
-    python benchmarks/compare.py REF [--quick] [--repeats N] [--out FILE]
+    python benchmarks/compare.py REF [--quick] [--repeats N] [--only KIND,...] [--out FILE]
 
 REF (any revision git names: a commit, a tag, HEAD~3) is checked out with `git worktree add --detach`
 into a temporary directory, removed at the end. Every measurement is a child process run with
@@ -25,7 +25,8 @@ The figures (each on the scenario file and the code of its own tree):
      --agents-per-process 50 --json`: wall seconds of the whole command, deadline misses, safety
      violations, minimum separation and arrived agents from its metrics.
 
-`--quick` (seconds, for benchmarks/run_quick.py): lockstep with 300 and 100 agents for 8 s of flight,
+`--only lockstep,plan,fleet,host` measures those kinds of figure alone (to chase one ratio with more
+repeats). `--quick` (seconds, for benchmarks/run_quick.py): lockstep with 300 and 100 agents for 8 s of flight,
 50 scenes, a fleet of 3 for 3 s, a host run of 20 agents (10 per process) for 8 s of flight (the
 scenario file is copied with its duration shortened); its JSON's meta says "quick": true.
 
@@ -290,10 +291,14 @@ def attempt(fn: Callable[[Side], dict[str, Any]], side: Side) -> dict[str, Any]:
         return {"error": str(exc)}
 
 
-def compare(sides: tuple[Side, Side], sz: Sizes, repeats: int) -> list[dict[str, Any]]:
-    """Every figure, REF and tree interleaved `repeats` times; one result row per figure and field."""
+def compare(
+    sides: tuple[Side, Side], sz: Sizes, repeats: int, only: set[str] | None = None
+) -> list[dict[str, Any]]:
+    """Every figure (of the kinds in `only`), REF and tree interleaved `repeats` times; a row per figure and field."""
     rows: list[dict[str, Any]] = []
     for name, kind, fn in figures(sz):
+        if only is not None and kind not in only:
+            continue
         runs: dict[str, list[dict[str, Any]]] = {s.label: [] for s in sides}
         for k in range(repeats):
             for s in sides:
@@ -351,8 +356,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("ref", metavar="REF", help="the git revision to compare the working tree with")
     ap.add_argument("--repeats", type=int, default=None, help="runs of each figure per tree (default 3, quick 1)")
     add_quick_option(ap, "lockstep 300 and 100 agents for 8 s, 50 scenes, a fleet of 3 for 3 s, 20 hosted for 8 s")
+    ap.add_argument("--only", default=None, metavar="KIND,...", help=f"only these kinds: {', '.join(ROWS)}")
     add_out_option(ap, "compare")
     a = ap.parse_args(argv)
+    only = None if a.only is None else set(a.only.split(","))
+    if only is not None and not only <= set(ROWS):
+        ap.error(f"--only: unknown kind(s) {', '.join(sorted(only - set(ROWS)))}; known: {', '.join(ROWS)}")
     sz, repeats = (QUICK if a.quick else FULL), a.repeats or (1 if a.quick else 3)
     out_path = a.out.resolve()
     tmp = Path(tempfile.mkdtemp(prefix="swarm-compare-"))
@@ -368,7 +377,7 @@ def main(argv: list[str] | None = None) -> int:
         for s in sides:
             s.tmp.mkdir()
             prime(s, sz)
-        rows = compare(sides, sz, repeats)
+        rows = compare(sides, sz, repeats, only)
     finally:
         os.chdir(cwd)
         if wt.exists():
@@ -377,7 +386,8 @@ def main(argv: list[str] | None = None) -> int:
     print_table(rows, sides[0].label)
     meta = {**run_meta(), "quick": a.quick, "ref": a.ref, "ref_commit": ref_commit,
             "tree": str(ROOT), "tree_head": head, "tree_dirty": dirty,
-            "repeats": repeats, "sizes": sz.__dict__, "wall_s": round(time.monotonic() - t0, 1)}  # fmt: skip
+            "repeats": repeats, "only": sorted(only) if only else None, "sizes": sz.__dict__,
+            "wall_s": round(time.monotonic() - t0, 1)}  # fmt: skip
     print(f"\nwrote {write_json(out_path, {'meta': meta, 'rows': rows})} ({meta['wall_s']:.0f} s)")
     failed = sorted({r["figure"] for r in rows if r["errors"]})
     if failed:
