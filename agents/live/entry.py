@@ -167,7 +167,8 @@ def run(args: argparse.Namespace) -> int:
     if args.as_ not in (None, args.id):
         raise ValueError(f"an agent's identity is its --id ({args.id!r}): --as {args.as_} makes no sense here")
     listen = [args.listen] if args.listen else None
-    keys_dir = checked_keys(args, args.id, cfg.fleet, listen, args.connect)  # with keys: tls/ only, a valid identity
+    client = args.mode == "client" and not cfg.weakened("router_only")  # a client's roster must hold a router
+    keys_dir = checked_keys(args, args.id, cfg.fleet, listen, args.connect, client=client)  # tls/ only, an identity
     link = LinkOptions(
         mode=args.mode,
         listen=listen,

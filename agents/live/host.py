@@ -23,6 +23,7 @@ import logging
 import sys
 import threading
 import time
+from collections.abc import Collection
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -41,17 +42,20 @@ log = logging.getLogger("swarm.agent")
 OPEN_PATIENCE_S = 60.0  # how long a host keeps trying to reach a busy router before it gives up
 
 
-def open_patiently(link: LinkOptions, stop: threading.Event, patience_s: float = OPEN_PATIENCE_S) -> ZenohTransport:
+def open_patiently(
+    link: LinkOptions, stop: threading.Event, patience_s: float = OPEN_PATIENCE_S, weakened: Collection[str] = ()
+) -> ZenohTransport:
     """A session for one agent of this host, tried again while a router is late or busy.
 
     A router taking hundreds of clients at once can let a handshake time out; a client then tries
     again (1, 2, 4, 5, 5 ... s apart) until `patience_s` has passed, instead of ending the whole
-    host. A peer session, or a stop, fails at once.
+    host. A peer session, or a stop, fails at once. `weakened`: the agent's switched-off defences
+    (`open_runtime_session`).
     """
     deadline, gap = time.monotonic() + patience_s, 1.0
     while True:
         try:
-            return open_runtime_session(link)
+            return open_runtime_session(link, weakened)
         except RuntimeError as exc:
             if link.mode != "client" or stop.is_set() or time.monotonic() + gap > deadline:
                 raise
@@ -87,10 +91,12 @@ def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threadin
         try:
             shared = shared_link(links)
             if shared:
-                one = stack.enter_context(open_patiently(links[0], stop))
+                one = stack.enter_context(open_patiently(links[0], stop, weakened=cfgs[0].inject_weaken))
                 sessions = [one] * len(agents)
             else:
-                sessions = [stack.enter_context(open_patiently(a.link, stop)) for a in agents]
+                sessions = [
+                    stack.enter_context(open_patiently(a.link, stop, weakened=a.cfg.inject_weaken)) for a in agents
+                ]
             # Each start waits on a few gets (late join); the agents of a host start side by side.
             t0 = time.monotonic()  # one clock for the agents of the batch
             with ThreadPoolExecutor(max_workers=min(16, len(agents))) as pool:

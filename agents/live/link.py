@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import dataclass
 
 from swarm.bus.zenoh_bus import ZenohTransport
@@ -22,20 +23,25 @@ class LinkOptions:
     identity: str | None = None  # the agent's name in `keys` (its id)
 
 
-def open_runtime_session(link: LinkOptions) -> ZenohTransport:
+def open_runtime_session(link: LinkOptions, weakened: Collection[str] = ()) -> ZenohTransport:
     """Open the Zenoh session `link` describes, as a transport (RuntimeError or ValueError saying why not).
 
-    With keys, a peer holds the fleet's access rules (every peer of a mesh must); a client leaves
-    them to its router, the only node it talks to.
+    With keys, a peer holds the fleet's access rules (every peer of a mesh must); a client holds a
+    client's (only a router's certificate carries the fleet to and from it: whatever else answers
+    at the router's address, an observer's or an agent's certificate, gets nothing and is not
+    obeyed), unless the test tool `weakened` it ("router_only" of agents.config.DEFENCES).
     """
     security = None
     if link.keys is not None:
         from swarm.security import KeysError, node_security
 
+        client = link.mode == "client"
         try:
-            security = node_security(link.keys, link.identity or "", enforce=link.mode != "client")
-        except KeysError as exc:
-            raise RuntimeError(str(exc)) from None
+            security = node_security(
+                link.keys, link.identity or "", enforce=not (client and "router_only" in weakened), client=client
+            )
+        except KeysError as exc:  # a ValueError: what the keys hold will not change, so never tried again
+            raise ValueError(str(exc)) from None
     session, _listen = open_agent_session(
         listen=link.listen,
         connect=link.connect,

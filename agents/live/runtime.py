@@ -233,7 +233,7 @@ class AgentRuntime:
             tune_interpreter()
             if self.stop.is_set():  # stopped while warming up: never join
                 return 0
-            with open_runtime_session(self.link) as t:
+            with open_runtime_session(self.link, self.cfg.inject_weaken) as t:
                 try:
                     if not self.start(t):
                         return 1

@@ -1,6 +1,6 @@
 """Mutual TLS and access control for a fleet: keys (`keystore` loads, `issuing` makes, `pki`) and Zenoh's `acl`."""
 
-from swarm.security.acl import access_control, security_config, tls_block
+from swarm.security.acl import access_control, client_access_control, security_config, tls_block
 from swarm.security.issuing import THROWAWAY_MARKER, add_identity, export_identity, init_keys, throwaway_keys
 from swarm.security.keystore import (
     DEFAULT_HOSTS,
@@ -28,6 +28,7 @@ __all__ = [
     "add_identity",
     "check_links",
     "checked_keys",
+    "client_access_control",
     "export_identity",
     "init_keys",
     "list_identities",

@@ -18,6 +18,12 @@ Every member of the roster may subscribe to, query and hear the fleet's keys. On
 
 A role's rules exist only when the roster holds an identity of it: a roster without a router (a peer
 mesh) gives no certificate the right to relay, so no node of that fleet trusts one.
+
+A client behind routers holds rules of its own too (`client_access_control`): its only links are to
+whoever answers at its routers' addresses, and every identity's certificate is valid for the same
+host names, so the address proves nothing. It sends and accepts the fleet's messages only over a link
+whose certificate is one of the roster's routers; any other certificate there, the observer's or an
+agent's, gets nothing from it and has nothing of its messages obeyed.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ from __future__ import annotations
 from typing import Any
 
 from swarm.security.keystore import Identity, Roster
+from swarm.security.pki import KeysError
 from swarm.wire import keys
 
 READ_IN = ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"]
@@ -104,6 +111,30 @@ def access_control(roster: Roster) -> dict[str, Any]:
     }
 
 
+def client_access_control(roster: Roster) -> dict[str, Any]:
+    """The ``access_control`` section of a client of the fleet's routers: a router's link carries all, any other none.
+
+    KeysError when the roster holds no router: such a client would accept nothing, and its keys
+    were made for a mesh (`swarm keys add DIR router --role router` adds one).
+    """
+    routers = roster.named("router")
+    if not routers:
+        raise KeysError(
+            f"the roster of fleet {roster.fleet!r} holds no router identity, so a client-mode agent would trust no "
+            "link: behind a router, add one with `swarm keys add DIR router --role router` (and run the router as "
+            "it, and hand the agents the new roster), or run the agents as peers of a mesh"
+        )
+    p = keys.fleet_prefix(roster.fleet)
+    rules = [_rule(rid, flow, msgs, [f"{p}/{k}" for k in kx]) for rid, flow, msgs, kx in _ROLE_RULES["router"]]
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": [{"id": "routers", "cert_common_names": routers}],
+        "policies": [{"rules": [r["id"] for r in rules], "subjects": ["routers"]}],
+    }
+
+
 def tls_block(identity: Identity) -> dict[str, Any]:
     """``transport/link/tls``: trust the fleet CA only, present the identity's certificate both ways."""
     cert, key = str(identity.cert), str(identity.key)
@@ -118,13 +149,16 @@ def tls_block(identity: Identity) -> dict[str, Any]:
     }
 
 
-def security_config(identity: Identity, *, enforce: bool = True) -> dict[str, Any]:
+def security_config(identity: Identity, *, enforce: bool = True, client: bool = False) -> dict[str, Any]:
     """The part of a node's Zenoh config that makes it a secure member of the identity's fleet.
 
-    `enforce`: hold the access-control rules (every peer of a mesh and every router; a client
-    behind a router leaves it to the router, whose link is the only one it has).
+    `enforce`: hold access-control rules: the fleet's (`access_control`: every peer of a mesh, every
+    router, every operator tool), or with `client` those of a client of the routers
+    (`client_access_control`: a client-mode agent, whose every link should be a router). Without
+    `enforce` the node holds none and trusts whatever answers at the addresses it dials.
     """
     out: dict[str, Any] = {"transport": {"link": {"protocols": ["tls"], "tls": tls_block(identity)}}}
     if enforce:
-        out["access_control"] = access_control(identity.roster)
+        roster = identity.roster
+        out["access_control"] = client_access_control(roster) if client else access_control(roster)
     return out

@@ -11,7 +11,7 @@ import ipaddress
 from pathlib import Path
 from typing import Any
 
-from swarm.security.acl import security_config
+from swarm.security.acl import client_access_control, security_config
 from swarm.security.keystore import load_identity
 
 
@@ -63,9 +63,18 @@ def check_links(listen: list[str] | None, connect: list[str] | None, *, secure: 
 
 
 def checked_keys(
-    args: Any, identity: str, fleet: str | None, listen: list[str] | None, connect: list[str] | None
+    args: Any,
+    identity: str,
+    fleet: str | None,
+    listen: list[str] | None,
+    connect: list[str] | None,
+    *,
+    client: bool = False,
 ) -> str | None:
     """Check a node's endpoints and identity against its `--keys` / `--insecure` options (`args`).
+
+    `client`: the node is a client of the fleet's routers, so its roster must hold one (the only
+    certificates it will trust; `swarm.security.acl.client_access_control`).
 
     Returns:
         The keys directory, or None for a node without keys (it may listen on loopback only, unless
@@ -78,10 +87,17 @@ def checked_keys(
     keys_dir = getattr(args, "keys", None)
     check_links(listen, connect, secure=keys_dir is not None, insecure=getattr(args, "insecure", False))
     if keys_dir is not None:
-        load_identity(keys_dir, identity, fleet)
+        loaded = load_identity(keys_dir, identity, fleet)
+        if client:
+            client_access_control(loaded.roster)  # KeysError (what to run) when the roster holds no router
     return keys_dir
 
 
-def node_security(keys_dir: str | Path, name: str, fleet: str | None = None, *, enforce: bool = True) -> dict[str, Any]:
-    """The Zenoh config block of identity `name` of `keys_dir` (checked: KeysError naming what is wrong)."""
-    return security_config(load_identity(keys_dir, name, fleet), enforce=enforce)
+def node_security(
+    keys_dir: str | Path, name: str, fleet: str | None = None, *, enforce: bool = True, client: bool = False
+) -> dict[str, Any]:
+    """The Zenoh config block of identity `name` of `keys_dir` (checked: KeysError naming what is wrong).
+
+    `enforce` and `client`: which rules the node holds (`swarm.security.acl.security_config`).
+    """
+    return security_config(load_identity(keys_dir, name, fleet), enforce=enforce, client=client)

@@ -17,6 +17,7 @@ from swarm.security import (
     access_control,
     add_identity,
     check_links,
+    client_access_control,
     init_keys,
     list_identities,
     load_identity,
@@ -184,6 +185,32 @@ def test_the_security_block_is_a_config_zenoh_accepts(keys_dir: Path) -> None:
     assert "access_control" not in node_security(keys_dir, "a1", enforce=False)
 
 
+def test_a_client_trusts_the_rosters_routers_only(keys_dir: Path, tmp_path: Path) -> None:
+    import zenoh
+
+    roster = load_roster(keys_dir)
+    acl = client_access_control(roster)
+    assert acl["enabled"] and acl["default_permission"] == "deny"
+    assert acl["subjects"] == [{"id": "routers", "cert_common_names": ["router"]}]  # no agent, operator or observer
+    (policy,) = acl["policies"]
+    rules = [r for r in acl["rules"] if r["id"] in policy["rules"]]
+    assert {f for r in rules for f in r["flows"]} == {"ingress", "egress"}
+    assert all(r["key_exprs"] == ["swarm/f/**"] and r["permission"] == "allow" for r in rules)
+    sec = node_security(keys_dir, "a1", "f", client=True)
+    assert sec["access_control"] == acl
+    zenoh.Config.from_json5(json.dumps(sec))  # a config Zenoh takes
+    # several routers: each of them, and only they
+    more = _copy(keys_dir, tmp_path)
+    add_identity(more, "router2", "router")
+    assert client_access_control(load_roster(more))["subjects"][0]["cert_common_names"] == ["router", "router2"]
+    # keys of a mesh (no router): a client would trust nobody; the message says what to run
+    mesh = tmp_path / "mesh"
+    init_keys(mesh, "f", ["a1"])
+    with pytest.raises(KeysError, match="holds no router identity.*swarm keys add DIR router --role router"):
+        node_security(mesh, "a1", "f", client=True)
+    assert "access_control" in node_security(mesh, "a1", "f")  # a peer of the mesh holds the fleet's rules
+
+
 @pytest.mark.parametrize(
     ("listen", "connect", "secure", "insecure", "why"),
     [
@@ -241,15 +268,19 @@ def test_verbs_refuse_links_their_security_forbids_before_opening_anything(keys_
 
 
 @pytest.mark.timeout(60)
-def test_an_agent_refuses_tcp_with_keys_and_a_non_loopback_listen_without(keys_dir: Path) -> None:
+def test_an_agent_refuses_tcp_with_keys_and_a_non_loopback_listen_without(keys_dir: Path, tmp_path: Path) -> None:
     import subprocess
     import sys
+
+    mesh = tmp_path / "mesh"
+    init_keys(mesh, "f", ["a1"])  # no router: a client-mode agent of these keys is refused before it opens anything
 
     base = [sys.executable, "-m", "agents", "--id", "a1", "--fleet", "f"]
     for extra, why in (
         (["--keys", str(keys_dir), "--listen", "tcp/127.0.0.1:7450"], "is not tls/"),
         (["--listen", "tcp/0.0.0.0:7450"], "refusing to listen on 'tcp/0.0.0.0:7450' without --keys"),
         (["--keys", str(keys_dir), "--as", "a2"], "an agent's identity is its --id"),
+        (["--keys", str(mesh), "--mode", "client", "--connect", "tls/127.0.0.1:7447"], "holds no router identity"),
     ):
         res = subprocess.run([*base, *extra], capture_output=True, text=True, timeout=50, stdin=subprocess.DEVNULL)
         assert res.returncode == 2 and why in res.stderr, res.stderr
