@@ -18,6 +18,7 @@ DEFENCES: dict[str, str] = {
     "freshness": "a peer's seq and t_s may run ahead of the receiver's time since its last state (update_slot)",
     "max_message_size": "Zenoh reassembles messages of any size (its 1 GiB default) instead of the fleet's bound",
     "router_only": "a client-mode agent with keys holds no rules: it obeys whatever answers at its router's address",
+    "peer_rules": "a peer agent with keys holds no rules: it obeys any certificate of the fleet's CA it links to",
 }
 
 

@@ -51,6 +51,7 @@ BENCHMARKS = [  # in lockstep first, then real processes; a report after the run
     Bench("bench_network", "bench_network.py", ("--jobs", "1")),
     Bench("bench_record", "bench_record.py"),
     Bench("bench_fleet", "bench_fleet.py"),
+    Bench("bench_client_rules", "bench_client_rules.py"),
     Bench("scale", "scale.py"),
     Bench("scale_report", "scale_report.py", reads="scale"),
     Bench("overload", "overload.py"),

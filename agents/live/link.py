@@ -29,17 +29,17 @@ def open_runtime_session(link: LinkOptions, weakened: Collection[str] = ()) -> Z
     With keys, a peer holds the fleet's access rules (every peer of a mesh must); a client holds a
     client's (only a router's certificate carries the fleet to and from it: whatever else answers
     at the router's address, an observer's or an agent's certificate, gets nothing and is not
-    obeyed), unless the test tool `weakened` it ("router_only" of agents.config.DEFENCES).
+    obeyed). The test tool switches either off with `weakened` ("router_only" for a client,
+    "peer_rules" for a peer: agents.config.DEFENCES).
     """
     security = None
     if link.keys is not None:
         from swarm.security import KeysError, node_security
 
         client = link.mode == "client"
+        enforce = ("router_only" if client else "peer_rules") not in weakened
         try:
-            security = node_security(
-                link.keys, link.identity or "", enforce=not (client and "router_only" in weakened), client=client
-            )
+            security = node_security(link.keys, link.identity or "", enforce=enforce, client=client)
         except KeysError as exc:  # a ValueError: what the keys hold will not change, so never tried again
             raise ValueError(str(exc)) from None
     session, _listen = open_agent_session(

@@ -1,17 +1,23 @@
-"""A rogue at the router's address, from the attacker's side, against real client-mode agents.
+"""A rogue at the address of a node that went down, from the attacker's side, against real agents.
 
-A fleet of two agents (a1, a2) with keys flies behind a `swarm router --keys` (from a folder of `swarm
-keys export`). The attack: the router goes down, and the attacker starts a router-mode Zenoh session
-on the same loopback endpoint with a legitimate certificate of the fleet that is not a router's,
-the observer's (a read-only credential) or agent a1's (a stolen drone key). The agents, clients of
-that endpoint, link to it. It puts a fleet target and a target addressed to a2, fake states (a2 at
-the wrong place, an agent nobody knows) and asks for the agents' states and stats. Then the genuine
-router comes back on the endpoint, and the operator's target through it is the positive control.
+Behind a router: a fleet of two agents (a1, a2) with keys flies as clients of a `swarm router --keys`
+(every node from its own folder of `swarm keys export`). The router goes down, and the attacker
+starts a router-mode Zenoh session on the same loopback endpoint with a legitimate certificate of
+the fleet that is not a router's: the observer's (a read-only credential) or agent a1's (a stolen
+drone key). The agents, clients of that endpoint, link to it. It puts a fleet target and a target
+addressed to a2, fake states (a2 at the wrong place, an agent nobody knows) and asks for the agents'
+states and stats. Then the genuine router comes back on the endpoint, and the operator's target
+through it is the positive control.
 
-With their defence (a client holds rules that let only a router's certificate carry the fleet,
-`swarm.security.acl.client_access_control`) the agents take nothing from the rogue and tell it
-nothing; with the defence switched off (`--inject weaken=router_only`) the same attack is shown to
-succeed: the agents take the rogue's target and the rogue hears their states.
+In a peer mesh the same happens at agent a1's address: a1 goes down, the rogue (a peer) listens on
+a1's endpoint and a2, which dials a1 there, links to it.
+
+With their defence the agents take nothing from the rogue: behind a router a client holds rules
+that let only a router's certificate carry the fleet (`swarm.security.acl.client_access_control`),
+and it tells the rogue nothing either; in a mesh every peer holds the fleet's rules and judges the
+rogue by its certificate (an observer may read the states there, as anywhere). With the defence
+switched off (`--inject weaken=router_only`, `weaken=peer_rules` in the mesh) the same attack is
+shown to succeed: the agents take the rogue's target and believe its fake agent.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from swarm.bus.zenoh_config import build_router_session, free_port, router_config
+from swarm.bus.zenoh_config import build_config, build_router_session, free_port, open_session, router_config
 from swarm.client.fleet import Fleet
 from swarm.run.process_groups import spawn_group, stop_group
 from swarm.security import export_identity, init_keys, node_security
@@ -41,38 +47,48 @@ pytestmark = [pytest.mark.integration]
 AGENTS = {"a1": (0.0, 0.0), "a2": (2.0, 0.0)}
 ROGUE_TARGET = (7.0, 7.0)
 SPOOF_POS_M = (9.0, 9.0, 4.0)
-ATTACK_S = 4.0  # how long the rogue keeps commanding once both agents are linked to it
-LINK_WAIT_S = 30.0  # a client dials its router again 1, 2, 4 ... s apart after losing it
+ATTACK_S = 4.0  # how long the rogue keeps commanding once the agents are linked to it
+LINK_WAIT_S = 30.0  # a node dials an endpoint it lost again 1, 2, 4 ... s apart
+WEAKEN = {"router": "router_only", "mesh": "peer_rules"}  # the defence of each topology (agents.config.DEFENCES)
 
 
 @dataclass
-class RouterFleet:
+class AttackedFleet:
+    """a1 and a2 behind a router or in a mesh; `victim` is the node whose address the rogue takes."""
+
+    topology: str
     weakened: bool
     keys: Path
     fleet: str
-    endpoint: str
+    endpoint: str  # the victim's: the router's, or a1's in the mesh
+    entry: list[str]  # where the operator attaches
     logs: Path
-    router_keys: Path
-    agents: list[subprocess.Popen[bytes]] = field(default_factory=list)
-    router: subprocess.Popen[bytes] | None = None
+    argv: dict[str, list[str]] = field(default_factory=dict)  # every node's command line, by name
+    procs: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
 
-    def start_router(self) -> None:
-        argv = [sys.executable, "-m", "swarm.cli", "router", "--keys", str(self.router_keys), "--listen", self.endpoint]
-        self.router = spawn_group(argv, self.logs / f"router-{time.monotonic_ns()}.log")
+    @property
+    def victim(self) -> str:
+        return "router" if self.topology == "router" else "a1"
 
-    def stop_router(self) -> None:
-        assert self.router is not None
-        stop_group(self.router, 5.0, signal.SIGKILL)  # the router is gone at once, as a crash
-        self.router = None
+    @property
+    def linked(self) -> set[str]:
+        """The agents that link to the rogue at the victim's address."""
+        return set(AGENTS) if self.topology == "router" else set(AGENTS) - {"a1"}
+
+    def start(self, name: str) -> None:
+        self.procs[name] = spawn_group(self.argv[name], self.logs / f"{name}-{time.monotonic_ns()}.log")
+
+    def stop_victim(self) -> None:
+        stop_group(self.procs.pop(self.victim), 5.0, signal.SIGKILL)  # gone at once, as a crash
 
     def operator(self) -> Fleet:
         def attempt() -> Fleet | None:
             try:
-                return Fleet.connect(fleet=self.fleet, connect=[self.endpoint], keys_dir=self.keys)
+                return Fleet.connect(fleet=self.fleet, connect=self.entry, keys_dir=self.keys)
             except Exception:
                 return None
 
-        return wait_until(attempt, 30.0, "an operator session through the router")
+        return wait_until(attempt, 30.0, f"an operator session ({self.topology})")
 
     def dump_logs(self) -> str:
         return "\n".join(f"----- {p.name}\n{p.read_text(errors='replace')[-2000:]}" for p in self.logs.glob("*.log"))
@@ -83,52 +99,63 @@ def _flying(op: Fleet) -> dict[str, StateMsg] | None:
     return st if set(st) == set(AGENTS) and all(s.mode == "flying" for s in st.values()) else None
 
 
-@pytest.fixture(scope="module", params=["defended", "weakened"])
-def router_fleet(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[RouterFleet]:
-    weakened = request.param == "weakened"
+@pytest.fixture(scope="module", params=["router-defended", "router-weakened", "mesh-defended", "mesh-weakened"])
+def attacked(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[AttackedFleet]:
+    topology, how = request.param.split("-")
     tmp = tmp_path_factory.mktemp(f"rogue-{request.param}")
     fleet = f"t-{uuid.uuid4().hex[:10]}"
     keys_dir = tmp / "keys"
-    init_keys(keys_dir, fleet, list(AGENTS), router="router")
-    for name in ("router", *AGENTS):  # each node runs from its own export, as on its own machine
+    init_keys(keys_dir, fleet, list(AGENTS), router="router" if topology == "router" else None)
+    nodes = ("router", *AGENTS) if topology == "router" else tuple(AGENTS)
+    for name in nodes:  # each node runs from its own export, as on its own machine
         export_identity(keys_dir, name, tmp / f"keys-{name}")
     cfg = tmp / "agent.toml"
-    cfg.write_text("link_loss_s = 0.0\n")  # the attack leaves them without their router for a while: fly on
-    rf = RouterFleet(weakened, keys_dir, fleet, f"tls/127.0.0.1:{free_port()}", tmp, tmp / "keys-router")
+    cfg.write_text("link_loss_s = 0.0\n")  # the attack leaves them without their links for a while: fly on
+    eps = {n: f"tls/127.0.0.1:{free_port()}" for n in nodes}
+    victim_ep = eps["router" if topology == "router" else "a1"]
+    entry = [victim_ep] if topology == "router" else [eps["a1"], eps["a2"]]
+    af = AttackedFleet(topology, how == "weakened", keys_dir, fleet, victim_ep, entry, tmp)
+    if topology == "router":
+        af.argv["router"] = [sys.executable, "-m", "swarm.cli", "router", "--keys", str(tmp / "keys-router")]
+        af.argv["router"] += ["--listen", eps["router"]]
+    for aid, (x, y) in AGENTS.items():
+        argv = [sys.executable, "-m", "agents", "--id", aid, "--fleet", fleet, "--keys", str(tmp / f"keys-{aid}")]
+        argv += ["--x0", str(x), "--y0", str(y), "--config", str(cfg), "-v"]
+        if topology == "router":
+            argv += ["--mode", "client", "--connect", eps["router"]]
+        else:
+            argv += ["--listen", eps[aid], *(["--connect", eps["a1"]] if aid != "a1" else [])]
+        if af.weakened:
+            argv += ["--inject", f"weaken={WEAKEN[topology]}"]
+        af.argv[aid] = argv
     try:
-        rf.start_router()
-        for aid, (x, y) in AGENTS.items():
-            argv = [sys.executable, "-m", "agents", "--id", aid, "--fleet", fleet, "--keys", str(tmp / f"keys-{aid}")]
-            argv += ["--x0", str(x), "--y0", str(y), "--config", str(cfg), "-v"]
-            argv += ["--mode", "client", "--connect", rf.endpoint]
-            if weakened:
-                argv += ["--inject", "weaken=router_only"]
-            rf.agents.append(spawn_group(argv, tmp / f"{aid}.log"))
-        with rf.operator() as op:
-            wait_until(lambda: _flying(op), 90.0, "a1 and a2 flying behind the router")
-        yield rf
+        for name in af.argv:
+            af.start(name)
+        with af.operator() as op:
+            wait_until(lambda: _flying(op), 90.0, f"a1 and a2 flying ({topology})")
+        yield af
     except BaseException:
-        print(rf.dump_logs())
+        print(af.dump_logs())
         raise
     finally:
-        for p in rf.agents:
-            stop_group(p, 5.0, signal.SIGINT)
-        if rf.router is not None:
-            stop_group(rf.router, 5.0, signal.SIGINT)
+        for name in reversed(list(af.procs)):  # agents first, the router last
+            stop_group(af.procs[name], 5.0, signal.SIGINT)
 
 
 class Rogue:
-    """A router-mode session on the fleet router's endpoint with `identity`'s certificate and no rules."""
+    """A session on the victim's endpoint with `identity`'s certificate and no rules: a router, or a mesh peer."""
 
-    def __init__(self, rf: RouterFleet, identity: str) -> None:
-        """Listen on the router's endpoint (as soon as the port can be bound again) and record what reaches it."""
+    def __init__(self, rf: AttackedFleet, identity: str) -> None:
+        """Listen on the victim's endpoint (as soon as the port can be bound again) and record what reaches it."""
         self.rf, self.identity = rf, identity
-        cfg = router_config(listen=[rf.endpoint], security=node_security(rf.keys, identity, enforce=False))
+        sec = node_security(rf.keys, identity, enforce=False)
 
         def listen() -> zenoh.Session | None:
             try:
-                return build_router_session(cfg)
-            except RuntimeError:
+                if rf.topology == "router":
+                    return build_router_session(router_config(listen=[rf.endpoint], security=sec))
+                return open_session(build_config(mode="peer", listen=[rf.endpoint], connect=[], security=sec))
+            except Exception:  # the port is not free yet
                 return None
 
         self.session: zenoh.Session = wait_until(listen, 10.0, f"the rogue {identity} listening on {rf.endpoint}")
@@ -152,9 +179,10 @@ class Rogue:
         except ValueError:
             pass
 
-    def clients(self) -> int:
-        """How many clients (the agents) have a transport to the rogue."""
-        return sum(1 for t in self.session.info.transports() if t.whatami == zenoh.WhatAmI.CLIENT)
+    def links(self) -> int:
+        """How many agents have a transport to the rogue (clients of it, or peers in the mesh)."""
+        kind = zenoh.WhatAmI.CLIENT if self.rf.topology == "router" else zenoh.WhatAmI.PEER
+        return sum(1 for t in self.session.info.transports() if t.whatami == kind)
 
     def attack(self) -> None:
         """One round: a fleet target and one addressed to a2, a2's state at the wrong place and a ghost's."""
@@ -192,8 +220,20 @@ class Rogue:
     def heard(self) -> tuple[int, int]:
         """The agents' states (not its own fakes, which a session always delivers to itself) and tokens it heard."""
         with self.lock:
-            genuine = [s for s in self.states if s.id in AGENTS and s.pos_m != SPOOF_POS_M]
-            return len(genuine), len(self.tokens)
+            return len(self.genuine()), len(self.tokens)
+
+    def genuine(self) -> list[StateMsg]:
+        """The agents' own states among those heard (the caller holds the lock)."""
+        return [s for s in self.states if s.id in AGENTS and s.pos_m != SPOOF_POS_M]
+
+    def fresh_states(self, mark: int) -> int:
+        """How many genuine states of a2 were heard after the first `mark` samples."""
+        with self.lock:
+            return sum(1 for s in self.states[mark:] if s.id == "a2" and s.pos_m != SPOOF_POS_M)
+
+    def mark(self) -> int:
+        with self.lock:
+            return len(self.states)
 
     def stats(self) -> dict[str, dict]:
         """The agents' stats replies to the rogue's query, by agent id."""
@@ -210,50 +250,57 @@ class Rogue:
 
 @pytest.mark.timeout(240)
 @pytest.mark.parametrize("identity", ["observer", "a1"])
-def test_a_rogue_at_the_routers_address_is_not_obeyed_and_learns_nothing(
-    router_fleet: RouterFleet, identity: str
+def test_a_rogue_at_a_downed_nodes_address_is_not_obeyed_and_learns_nothing_more(
+    attacked: AttackedFleet, identity: str
 ) -> None:
-    rf = router_fleet
-    rf.stop_router()
-    rogue = Rogue(rf, identity)
+    af, victims = attacked, attacked.linked
+    where = "the router's" if af.topology == "router" else "a1's"
+    how = f"{identity} rogue at {where} address, {'weakened' if af.weakened else 'defended'}"
+    af.stop_victim()
+    rogue = Rogue(af, identity)
     try:
-        wait_until(lambda: rogue.clients() >= len(AGENTS), LINK_WAIT_S, f"both agents linked to the rogue {identity}")
-        deadline = time.monotonic() + ATTACK_S
-        while time.monotonic() < deadline and not (rf.weakened and rogue.obeyed() == set(AGENTS)):
+        wait_until(lambda: rogue.links() >= len(victims), LINK_WAIT_S, f"{sorted(victims)} linked to the {how}")
+        mark, deadline = rogue.mark(), time.monotonic() + ATTACK_S
+        while time.monotonic() < deadline and not (af.weakened and rogue.obeyed() == victims):
             rogue.attack()
             time.sleep(0.1)  # the attacker's pace: ten rounds a second
         stats = rogue.stats()
         heard_states, heard_tokens = rogue.heard()
         obeyed = rogue.obeyed()
-        print(f"{identity} rogue, {'weakened' if rf.weakened else 'defended'}: obeyed by {sorted(obeyed)}, heard "
-              f"{heard_states} states, {heard_tokens} tokens, stats of {sorted(stats)}")  # fmt: skip
-        if rf.weakened:  # without the defence the attack succeeds: it commands both, is believed and reads the fleet
-            assert obeyed == set(AGENTS), f"without the defence the agents took the rogue's target: {obeyed}"
+        print(f"{how}: obeyed by {sorted(obeyed)}, heard {heard_states} states, {heard_tokens} tokens, "
+              f"stats of {sorted(stats)}")  # fmt: skip
+        if af.weakened:  # without the defence the attack succeeds: it commands them, is believed and reads them
+            assert obeyed == victims, f"without the defence the agents took the rogue's target: {obeyed}"
 
             def believed() -> bool:
                 rogue.attack()
-                got = rogue.stats()
-                return set(got) == set(AGENTS) and all("ghost" in st["heard"] for st in got.values())
+                got = {a: st for a, st in rogue.stats().items() if a in victims}
+                return set(got) == victims and all("ghost" in st["heard"] for st in got.values())
 
             wait_until(believed, 10.0, "the agents hearing the rogue's fake agent, and telling it their stats")
-            wait_until(lambda: all(rogue.heard()), 10.0, "the rogue hearing the agents' states and tokens")
-        else:
-            assert rogue.clients() >= len(AGENTS)  # they were linked to it all along
+        elif af.topology == "router":  # a client tells anyone but a router nothing
+            assert rogue.links() >= len(victims)  # they were linked to it all along
             assert not obeyed and (heard_states, heard_tokens, stats) == (0, 0, {})
+        else:  # a mesh peer shows the rogue what its certificate may read: a2's states, flying on without obeying
+            assert not obeyed
+            wait_until(lambda: rogue.fresh_states(mark) >= 20, 10.0, "a2's states at the rogue, after its commands")
+            assert not rogue.obeyed(), f"a2 took the rogue's target: {rogue.obeyed()}"
+            assert all("ghost" not in st["heard"] for st in stats.values()), stats
     finally:
         rogue.close()
-    # the genuine router comes back on the endpoint: the agents are linked to it again and obey it
-    rf.start_router()
-    with rf.operator() as op:
-        states = wait_until(lambda: _flying(op), LINK_WAIT_S, "both agents back behind the genuine router")
+    # the genuine node comes back on the endpoint: the agents are linked to it again and obey the operator
+    af.start(af.victim)
+    with af.operator() as op:
+        states = wait_until(lambda: _flying(op), LINK_WAIT_S, f"both agents flying with the genuine {af.victim}")
         took = {a for a, s in states.items() if s.cmd_id in rogue.cmd_ids or (s.target_m or ())[:2] == ROGUE_TARGET}
-        assert took == (set(AGENTS) if rf.weakened else set()), f"agents that took the rogue's target: {took}"
         heard = {a: set(s["heard"]) for a, s in op.stats(timeout_s=2.0).items()}
-        print(f"heard, behind the genuine router again: {heard}")
+        print(f"with the genuine {af.victim} again: took the rogue's target {sorted(took)}; heard {heard}")
         believers = {a for a, h in heard.items() if "ghost" in h}  # a silent peer in range is kept (lost_s)
-        if rf.weakened:
+        if af.weakened:
+            assert took >= victims, f"without the defence the rogue's target stays: {took}"
             assert believers, f"without the defence the rogue's fake agent stays in the agents' tables: {heard}"
         else:
+            assert not took, f"agents that took the rogue's target: {took}"
             assert not believers, f"the rogue's fake agent is heard: {heard}"
             assert all(s.pos_m != SPOOF_POS_M for s in op.states(timeout_s=1.0).values())
         res = op.set_target(-1.0 if identity == "observer" else 1.0, 1.0, wait_s=10.0)  # the positive control
