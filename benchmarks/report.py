@@ -47,6 +47,7 @@ from report_missions import (
     world_row,
 )
 from report_sections import (
+    render_client_rules,
     render_fleet,
     render_fleet_secure,
     render_lockstep,
@@ -154,6 +155,16 @@ SECTIONS = [
         "(secure over plain) in the same run, then their medians over the runs. Start-up: warm no-climb "
         "start-ups of a plain and a secure agent, interleaved.",
         render_fleet_secure,
+    ),
+    Section(
+        "Client rules", "bench_client_rules.json", "python benchmarks/bench_client_rules.py",
+        "Two secure fleets of client-mode agents, each behind its own `swarm router --keys`, fly together: in "
+        "one the agents hold the client's access rules (only a router's certificate carries the fleet, "
+        "docs/security.md 4.2), in the other none (`--inject weaken=router_only`). One window each run, the "
+        "ratios run by run (rules over none), then their medians. CPU per agent and the routers' from /proc; "
+        "the latency is the agents' own measure (their stats' `latency_ms`, the last 1,000 states each heard), "
+        "pooled over the fleet.",
+        render_client_rules,
     ),
     Section(
         "Test kit", "bench_testkit.json", "python benchmarks/bench_testkit.py",

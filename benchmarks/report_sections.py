@@ -241,6 +241,26 @@ def render_fleet_secure(data: Any) -> list[str]:
     return out
 
 
+def render_client_rules(data: Any) -> list[str]:
+    rows = []
+    for i, r in enumerate(dig(data, "runs") or []):
+        on, off = r.get("rules") or {}, r.get("none") or {}
+        rows.append([
+            num(i + 1), num(on.get("cpu_pct_per_agent")), num(off.get("cpu_pct_per_agent")),
+            f"{num(r.get('cpu_ratio'))}x",
+            num(dig(on, "latency_ms", "p99")), num(dig(off, "latency_ms", "p99")), f"{num(r.get('p99_ratio'))}x",
+            num(on.get("router_cpu_pct")), num(off.get("router_cpu_pct")),
+        ])
+    sm = dig(data, "summary") or {}
+    rows.append(["median", "", "", f"{num(sm.get('cpu_ratio_median'))}x", "", "", f"{num(sm.get('p99_ratio_median'))}x",
+                 "", f"router {num(sm.get('router_cpu_ratio_median'))}x"])
+    n, window = num(dig(data, "agents")), num(dig(data, "seconds"))
+    out = [f"{n} client-mode agents a fleet, one {window} s window a run:", ""]
+    out += table(["run", "CPU % per agent, rules", "none", "rules / none", "latency p99 ms, rules", "none",
+                  "rules / none", "router CPU %, rules", "none"], rows)
+    return out
+
+
 def render_testkit(data: Any) -> list[str]:
     f3 = dig(data, "fleet3") or {}
     out = ["`SwarmFleet.start_fleet(3)` and `close()`, warm numba cache:", ""]
