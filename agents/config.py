@@ -16,7 +16,11 @@ from swarm.wire.keys import check_name
 # the same attack is shown to succeed without its defence and to fail with it. Never for a real flight.
 DEFENCES: dict[str, str] = {
     "freshness": "a peer's seq and t_s may run ahead of the receiver's time since its last state (update_slot)",
+    "seq_restart": "a peer's seq may go back (a restart) with its clock ahead, with no new token, within its lease",
     "max_message_size": "Zenoh reassembles messages of any size (its 1 GiB default) instead of the fleet's bound",
+    "mission_votes": "a restart takes the newest state any one answer hands over, not the one most identities hold",
+    "mission_future": "a restart takes a mission answer whose state is stamped far ahead of its own clock",
+    "cmd_dedup": "a restarted agent forgets the command ids its mission answers hand over, so a replay is taken",
     "router_only": "a client-mode agent with keys holds no rules: it obeys whatever answers at its router's address",
     "peer_rules": "a peer agent with keys holds no rules: it obeys any certificate of the fleet's CA it links to",
 }

@@ -57,7 +57,7 @@ def open_patiently(
     deadline, gap = time.monotonic() + patience_s, 1.0
     while True:
         try:
-            return open_runtime_session(link, weakened)
+            return open_runtime_session(link, weakened=weakened)
         except RuntimeError as exc:
             if link.mode != "client" or stop.is_set() or time.monotonic() + gap > deadline:
                 raise

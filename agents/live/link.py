@@ -6,7 +6,7 @@ from collections.abc import Collection
 from dataclasses import dataclass
 
 from swarm.bus.zenoh_bus import ZenohTransport
-from swarm.bus.zenoh_config import DEFAULT_LEASE_MS, open_agent_session
+from swarm.bus.zenoh_config import DEFAULT_LEASE_MS, MAX_MESSAGE_B, ZENOH_MAX_MESSAGE_B, open_agent_session
 
 
 @dataclass(frozen=True)
@@ -23,14 +23,17 @@ class LinkOptions:
     identity: str | None = None  # the agent's name in `keys` (its id)
 
 
-def open_runtime_session(link: LinkOptions, weakened: Collection[str] = ()) -> ZenohTransport:
+def open_runtime_session(
+    link: LinkOptions, unbounded: bool = False, *, weakened: Collection[str] = ()
+) -> ZenohTransport:
     """Open the Zenoh session `link` describes, as a transport (RuntimeError or ValueError saying why not).
 
     With keys, a peer holds the fleet's access rules (every peer of a mesh must); a client holds a
     client's (only a router's certificate carries the fleet to and from it: whatever else answers
     at the router's address, an observer's or an agent's certificate, gets nothing and is not
     obeyed). The test tool switches either off with `weakened` ("router_only" for a client,
-    "peer_rules" for a peer: agents.config.DEFENCES).
+    "peer_rules" for a peer: agents.config.DEFENCES). `unbounded`: a test tool's weakened agent
+    (defence "max_message_size" off) reassembles messages up to Zenoh's own 1 GiB default.
     """
     security = None
     if link.keys is not None:
@@ -50,5 +53,6 @@ def open_runtime_session(link: LinkOptions, weakened: Collection[str] = ()) -> Z
         lease_ms=link.lease_ms,
         mode=link.mode,
         security=security,
+        max_message_b=ZENOH_MAX_MESSAGE_B if unbounded else MAX_MESSAGE_B,
     )
     return ZenohTransport(session)

@@ -10,7 +10,9 @@ Every member of the roster may subscribe to, query and hear the fleet's keys. On
 
 * agent ``a`` may put its own state (``swarm/<f>/state/*/*/a``), hold its own liveliness token
   (``swarm/<f>/alive/a``), answer queries on its state, its stats key, the obstacle map and the fence, and is
-  sent the commands addressed to it (``swarm/<f>/agent/a/cmd/*``) besides the fleet's;
+  sent the commands addressed to it (``swarm/<f>/agent/a/cmd/*``) besides the fleet's; it answers a
+  restarted agent's mission query on the key that names it (``swarm/<f>/agent/*/mission/a``), and only
+  ``a`` is sent the answers to its own (``swarm/<f>/agent/a/mission/*``);
 * a host (one process running several agents, behind a router, over one session) may do what each of
   the agents its roster entry names may, as them, and nothing as any other agent;
 * an operator may put commands to the fleet and to any agent, and put or delete obstacles and the fence;
@@ -62,6 +64,9 @@ def _rule(rid: str, flow: str, messages: list[str], key_exprs: list[str]) -> dic
     return {"id": rid, "permission": "allow", "flows": [flow], "messages": messages, "key_exprs": key_exprs}
 
 
+OWN_RULES = ("in", "obstacles-in", "token-in", "cmd-out", "mission-in", "mission-out")  # `_own_rules`, by suffix
+
+
 def _own_rules(p: str, own: str, ids: list[str]) -> list[dict[str, Any]]:
     """What the identity speaking for agents `ids` may do as them (rule ids prefixed `own`)."""
     return [
@@ -74,6 +79,11 @@ def _own_rules(p: str, own: str, ids: list[str]) -> list[dict[str, Any]]:
         _rule(f"{own}-obstacles-in", "ingress", ["declare_queryable", "reply"], [f"{p}/obstacle/*", f"{p}/fence"]),
         _rule(f"{own}-token-in", "ingress", ["liveliness_token"], [f"{p}/alive/{a}" for a in ids]),
         _rule(f"{own}-cmd-out", "egress", ["put"], [f"{p}/agent/{a}/cmd/*" for a in ids]),
+        # a restart's mission answers: each agent answers on the key that names it, and they go to the asker only
+        _rule(
+            f"{own}-mission-in", "ingress", ["declare_queryable", "reply"], [f"{p}/agent/*/mission/{a}" for a in ids]
+        ),
+        _rule(f"{own}-mission-out", "egress", ["reply"], [f"{p}/agent/{a}/mission/*" for a in ids]),
     ]
 
 
@@ -107,8 +117,7 @@ def access_control(roster: Roster) -> dict[str, Any]:
     for (subject, own, ids), name in zip(speakers, names, strict=True):
         rules += _own_rules(p, own, ids)
         subjects.append({"id": subject, "cert_common_names": [name]})
-        policies.append({"rules": [f"{own}-in", f"{own}-obstacles-in", f"{own}-token-in", f"{own}-cmd-out"],
-                         "subjects": [subject]})  # fmt: skip
+        policies.append({"rules": [f"{own}-{r}" for r in OWN_RULES], "subjects": [subject]})
     return {
         "enabled": True,
         "default_permission": "deny",
