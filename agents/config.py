@@ -21,6 +21,8 @@ DEFENCES: dict[str, str] = {
     "mission_votes": "a restart takes the newest state any one answer hands over, not the one most identities hold",
     "mission_future": "a restart takes a mission answer whose state is stamped far ahead of its own clock",
     "cmd_dedup": "a restarted agent forgets the command ids its mission answers hand over, so a replay is taken",
+    "router_only": "a client-mode agent with keys holds no rules: it obeys whatever answers at its router's address",
+    "peer_rules": "a peer agent with keys holds no rules: it obeys any certificate of the fleet's CA it links to",
 }
 
 

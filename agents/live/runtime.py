@@ -238,7 +238,8 @@ class AgentRuntime:
             tune_interpreter()
             if self.stop.is_set():  # stopped while warming up: never join
                 return 0
-            with open_runtime_session(self.link, self.cfg.weakened("max_message_size")) as t:
+            weak = self.cfg.inject_weaken
+            with open_runtime_session(self.link, self.cfg.weakened("max_message_size"), weakened=weak) as t:
                 try:
                     if not self.start(t):
                         return 1
