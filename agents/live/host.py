@@ -162,7 +162,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     stop = threading.Event()
     stop_on_signals(stop)
-    return run_agents(cfgs, links, stop)
+    try:
+        return run_agents(cfgs, links, stop)
+    except ValueError as exc:  # what the keys hold (or the spec asks) will not change by trying again
+        print(f"agents.live.host: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
