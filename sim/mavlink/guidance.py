@@ -46,6 +46,40 @@ class SetpointStream:
         return self.age_s(now_s) <= STREAM_GAP_S and now_s - self.first_s > STREAM_PROOF_S
 
 
+class StreamRate:
+    """The gaps between the setpoints that came, for a figure of the stream's steadiness (`summary`)."""
+
+    MAX_GAPS = 1 << 20  # about 9 h at 30 Hz; beyond it the oldest half is dropped
+
+    def __init__(self) -> None:
+        """No setpoint yet."""
+        self.count = 0
+        self.last_s = math.nan
+        self.gaps_s: list[float] = []
+
+    def add(self, now_s: float) -> None:
+        """A setpoint arrived at `now_s`."""
+        if self.count:
+            self.gaps_s.append(now_s - self.last_s)
+            if len(self.gaps_s) > self.MAX_GAPS:
+                del self.gaps_s[: self.MAX_GAPS // 2]
+        self.count += 1
+        self.last_s = now_s
+
+    def summary(self) -> dict[str, float | int | None]:
+        """Setpoints taken, their mean rate, the 5th percentile of the rate between two of them, the longest gap."""
+        gaps = sorted(self.gaps_s)
+        if not gaps:
+            return {"setpoints": self.count, "mean_hz": None, "p5_hz": None, "max_gap_ms": None}
+        p95 = gaps[min(len(gaps) - 1, math.ceil(0.95 * len(gaps)) - 1)]
+        return {
+            "setpoints": self.count,
+            "mean_hz": round(len(gaps) / sum(gaps), 2) if sum(gaps) > 0 else None,
+            "p5_hz": round(1.0 / p95, 2) if p95 > 0 else None,
+            "max_gap_ms": round(1000.0 * gaps[-1], 1),
+        }
+
+
 @dataclass(frozen=True)
 class Leads:
     """How far ahead of the vehicle a reference goes per m/s of wanted velocity: kd / kp, per axis (s)."""

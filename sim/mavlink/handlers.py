@@ -4,6 +4,8 @@ A command addressed to another system, or to a component other than the autopilo
 is not for us and gets no answer. Every command for us is answered with a COMMAND_ACK, including
 those the stand-in does not implement (MAV_RESULT_UNSUPPORTED), so a ground station never waits
 out its retries. SET_MODE (the message, not the command) is answered as MAV_CMD_DO_SET_MODE is.
+MAV_CMD_SET_MESSAGE_INTERVAL sets a telemetry stream's rate (DENIED for a message it does not
+stream), MAV_CMD_GET_MESSAGE_INTERVAL answers with MESSAGE_INTERVAL after its ack.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import numpy as np
 
 from sim.mavlink import telemetry
 from sim.mavlink.flight import Flight
+from sim.mavlink.guidance import StreamRate
 from sim.mavlink.link import common as ml
 from sim.mavlink.modes import ACCEPTED, DENIED, UNSUPPORTED, Phase, phase_of, px4_split
 from sim.mavlink.params import Params
@@ -46,10 +49,22 @@ def _axes(mask: int, bits: tuple[int, int, int], values: tuple[float, float, flo
 class Dispatcher:
     """Routes received messages to the flight logic and answers them on the link."""
 
-    def __init__(self, flight: Flight, params: Params, mav: Any, sysid: int, home: tuple[float, float, float]) -> None:
-        """Answer for system `sysid` through the encoder `mav`; `home` is (lat, lon, alt AMSL)."""
+    def __init__(
+        self,
+        flight: Flight,
+        params: Params,
+        mav: Any,
+        sysid: int,
+        home: tuple[float, float, float],
+        streams: telemetry.Streams | None = None,
+    ) -> None:
+        """Answer for system `sysid` through the encoder `mav`; `home` is (lat, lon, alt AMSL); `streams`: the rates."""
         self.flight, self.params, self.mav, self.sysid, self.home = flight, params, mav, sysid, home
+        self.streams = streams or telemetry.Streams()
         self._frame_warned = False
+        self.rate = StreamRate()  # the setpoints for us, in our frame, as they came
+        self.commands = 0  # COMMAND_LONG, COMMAND_INT and SET_MODE for us
+        self.acks = 0  # COMMAND_ACK sent
 
     def _for_us(self, msg: Any) -> bool:
         return msg.target_system in (0, self.sysid) and getattr(msg, "target_component", 0) in (0, 1)
@@ -64,6 +79,7 @@ class Dispatcher:
             p = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
             self._command(msg, p, now_s)
         elif kind == "SET_MODE" and msg.target_system == self.sysid:
+            self.commands += 1
             result = self._mode(now_s, msg.base_mode, *self._split(msg.custom_mode))
             self._ack(msg, ml.MAV_CMD_DO_SET_MODE, result)
         elif kind == "SET_POSITION_TARGET_LOCAL_NED" and self._for_us(msg):
@@ -75,6 +91,7 @@ class Dispatcher:
         return px4_split(custom_mode) if self.flight.autopilot == "px4" else (custom_mode, 0)
 
     def _ack(self, msg: Any, command: int, result: int) -> None:
+        self.acks += 1
         self.mav.command_ack_send(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
 
     def _mode(self, now_s: float, base_mode: float, main: float, sub: float) -> int:
@@ -85,6 +102,7 @@ class Dispatcher:
 
     def _command(self, msg: Any, p: tuple[float, ...], now_s: float) -> None:
         cmd, f = msg.command, self.flight
+        self.commands += 1
         result, then = ACCEPTED, None
         if cmd == ml.MAV_CMD_COMPONENT_ARM_DISARM:
             result = f.arm(now_s, p[0] > 0.5, _whole(p[1]) == ARM_FORCE_MAGIC)
@@ -100,6 +118,11 @@ class Dispatcher:
             result = self._mode(now_s, p[0], p[1], p[2])
         elif cmd == ml.MAV_CMD_DO_FLIGHTTERMINATION:
             result = f.terminate() if p[0] > 0.5 else ACCEPTED
+        elif cmd == ml.MAV_CMD_SET_MESSAGE_INTERVAL:
+            result = ACCEPTED if self.streams.set_interval(_whole(p[0]), p[1]) else DENIED
+        elif cmd == ml.MAV_CMD_GET_MESSAGE_INTERVAL:
+            wanted = _whole(p[0])
+            then = lambda: self.mav.message_interval_send(wanted, self.streams.interval_us(wanted))  # noqa: E731
         elif cmd in (ml.MAV_CMD_REQUEST_MESSAGE, ml.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             wanted = _whole(p[0]) if cmd == ml.MAV_CMD_REQUEST_MESSAGE else ml.MAVLINK_MSG_ID_AUTOPILOT_VERSION
             then = self._message_sender(wanted)
@@ -132,6 +155,7 @@ class Dispatcher:
                 self._frame_warned = True
                 self.flight.notice(4, f"setpoints in frame {msg.coordinate_frame} ignored: only MAV_FRAME_LOCAL_NED")
             return
+        self.rate.add(now_s)
         pos = _axes(msg.type_mask, _POS_IGNORE, (msg.x, msg.y, msg.z))
         vel = _axes(msg.type_mask, _VEL_IGNORE, (msg.vx, msg.vy, msg.vz))
         if pos is not None or vel is not None:

@@ -4,6 +4,8 @@ The stand-in binds one UDP socket to 127.0.0.1 (a given port, or one the system 
 every message it emits to each fixed target (PX4 SITL's way: it sends to 14540 + i, where a ground
 station listens with `udpin://`) and to every address it heard from in the last `PEER_TTL_S` (so a
 ground station may instead send first, with `udpout://` to the bound port, and be answered there).
+What one step sends goes out packed in one datagram (`hold`, `flush`), as PX4 packs what its MAVLink
+loop sends into UDP packets; a receiver parses each datagram as a stream of messages.
 Nothing here binds to or sends to another address than 127.0.0.1.
 """
 
@@ -21,6 +23,7 @@ except ImportError as exc:  # an optional extra: say which
 
 LOOPBACK = "127.0.0.1"
 PEER_TTL_S = 10.0
+MAX_PACKET = 1400  # bytes of messages packed into one datagram at most (under an Ethernet MTU)
 MAX_DATAGRAMS = 256  # read per call at most, so a flood cannot starve the step
 MAV_COMP_ID_AUTOPILOT1 = 1
 
@@ -37,8 +40,15 @@ class _Out:
 
     def __init__(self, link: Link) -> None:
         self.link = link
+        self.held: list[bytes] | None = None  # between `Link.hold` and `Link.flush`: the messages to send as one
 
     def write(self, buf: bytes) -> None:
+        if self.held is not None:
+            self.held.append(buf)
+            return
+        self.send(buf)
+
+    def send(self, buf: bytes) -> None:
         for addr in self.link.destinations():
             try:
                 self.link.sock.sendto(buf, addr)
@@ -62,7 +72,8 @@ class Link:
         self.sock.setblocking(False)
         dialect: Any = ardupilotmega if autopilot == "ardupilot" else common
         self.dialect = dialect
-        self.mav = dialect.MAVLink(_Out(self), srcSystem=sysid, srcComponent=MAV_COMP_ID_AUTOPILOT1)
+        self._out = _Out(self)
+        self.mav = dialect.MAVLink(self._out, srcSystem=sysid, srcComponent=MAV_COMP_ID_AUTOPILOT1)
         self._parser = dialect.MAVLink(None, srcSystem=sysid, srcComponent=MAV_COMP_ID_AUTOPILOT1)
         self._parser.robust_parsing = True  # a bad datagram is dropped, not raised
 
@@ -94,6 +105,22 @@ class Link:
                 if msg.get_type() != "BAD_DATA":
                     out.append(msg)
         return out
+
+    def hold(self) -> None:
+        """Keep what is sent from now on, to go in as few datagrams as `flush` can."""
+        self._out.held = []
+
+    def flush(self) -> None:
+        """Send what was held since `hold`: the messages packed into datagrams of at most MAX_PACKET bytes."""
+        held, self._out.held = self._out.held or [], None
+        packet = b""
+        for buf in held:
+            if packet and len(packet) + len(buf) > MAX_PACKET:
+                self._out.send(packet)
+                packet = b""
+            packet += buf
+        if packet:
+            self._out.send(packet)
 
     def close(self) -> None:
         """Close the socket."""

@@ -2,8 +2,9 @@
 
 One thread (the caller's, or one `start` makes) waits on the socket with `select` until the next
 step is due, so commands are answered as they arrive and an idle stand-in sleeps between steps (a
-few per cent of a core). A step flies the model 20 ms and sends the fast telemetry; the slow
-telemetry goes every tenth step and the HEARTBEAT every fiftieth, or at once after a mode change.
+few per cent of a core). A step flies the model 20 ms and sends the telemetry streams whose time
+came (`telemetry.Streams`: 50 Hz, 5 Hz and 1 Hz by default, each settable), packed in one datagram,
+and the HEARTBEAT every fiftieth step, or at once after a mode change.
 When the host falls more than five steps behind, the schedule restarts from now instead of racing
 to catch up, so the model never runs faster than the wall clock.
 """
@@ -15,6 +16,7 @@ import select
 import threading
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -46,7 +48,7 @@ class StandInConfig:
 class StandIn:
     """One stand-in autopilot: the flight logic, the link and the real-time loop."""
 
-    SLOW_EVERY, HEARTBEAT_EVERY = 10, 50
+    HEARTBEAT_EVERY = 50
 
     def __init__(self, config: StandInConfig) -> None:
         """Bind the socket and make the model ready (its kernels compiled), but send nothing yet."""
@@ -55,7 +57,8 @@ class StandIn:
         self.flight = Flight(config.autopilot, self.params, config.not_ready, dt_s=1.0 / config.rate_hz)
         targets = () if config.gcs_port is None else (("127.0.0.1", config.gcs_port),)
         self.link = Link(config.sysid, config.autopilot, config.listen_port, targets)
-        self.dispatch = Dispatcher(self.flight, self.params, self.link.mav, config.sysid, config.home)
+        self.streams = telemetry.Streams()
+        self.dispatch = Dispatcher(self.flight, self.params, self.link.mav, config.sysid, config.home, self.streams)
         Quadrotor().step(np.zeros(3), 0.02)  # compile (or load) the model's kernel before the clock starts
         self._t0 = time.monotonic()
         self._steps = 0
@@ -100,18 +103,27 @@ class StandIn:
         now = self.now_s()
         f.step(now)
         boot_ms = int(now * 1000)
+        self.link.hold()
+        try:
+            self._send_step(f, mav, home, boot_ms)
+        finally:
+            self.link.flush()
+        self._steps += 1
+
+    def _send_step(self, f: Flight, mav: Any, home: tuple[float, float, float], boot_ms: int) -> None:
         if self._steps % self.HEARTBEAT_EVERY == 0 or f.mode_changed:
             f.mode_changed = False
             telemetry.heartbeat(mav, f)
-        if self._steps % self.HEARTBEAT_EVERY == 0:
-            telemetry.home_position(mav, home)
-        telemetry.fast(mav, f, boot_ms, home)
-        if self._steps % self.SLOW_EVERY == 0:
-            telemetry.slow(mav, f, boot_ms, home)
+        for send in self.streams.due(boot_ms / 1000.0, self.flight.dt_s):
+            send(mav, f, boot_ms, home)
         while f.notices:
             severity, text = f.notices.pop(0)
             mav.statustext_send(severity, text.encode()[:50])
-        self._steps += 1
+
+    def stats(self) -> dict[str, object]:
+        """What it took: the setpoint stream's figures (`StreamRate.summary`), the commands and the acks sent."""
+        d = self.dispatch
+        return {"sysid": self.config.sysid, **d.rate.summary(), "commands": d.commands, "acks": d.acks}
 
     def start(self) -> StandIn:
         """Run in a thread of its own (a daemon); `stop()` ends it."""

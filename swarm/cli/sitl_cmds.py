@@ -4,12 +4,14 @@ Which side listens: like PX4's SITL, the stand-in sends to a ground station's po
 default 14540 + sysid - 1, where MAVSDK listens with `udpin://127.0.0.1:PORT`), and it also listens
 on a port of its own (`--listen-port`, default a free one; the line it prints names it), where a
 ground station may send first with `udpout://127.0.0.1:PORT` and be answered. `--port 0` sends
-only to those who sent first. Both sides are 127.0.0.1.
+only to those who sent first. Both sides are 127.0.0.1. On its way out it prints one line, `swarm sitl: stats
+{...}`: the setpoints it took and their rates, the commands and the acks it sent (`StandIn.stats`).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import signal
 import sys
 import threading
@@ -97,5 +99,6 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+    print(f"swarm sitl: stats {json.dumps(standin.stats())}", flush=True)
     print("swarm sitl: stopped", file=sys.stderr)
     return EXIT_OK
