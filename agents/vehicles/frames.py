@@ -15,6 +15,7 @@ The attitude goes through the rotation matrix: R_world_flu = R_world_ned R_ned_f
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -52,9 +53,6 @@ def matrix_to_quat(r: np.ndarray) -> np.ndarray:
     return out if out[0] >= 0.0 else -out
 
 
-_FRD_FLU = np.diag([1.0, -1.0, -1.0])  # FLU body coordinates -> FRD (its own inverse)
-
-
 @dataclass(frozen=True)
 class VehicleFrame:
     """One autopilot's local NED frame in the fleet's world: its origin [m] and heading [deg]."""
@@ -62,6 +60,8 @@ class VehicleFrame:
     origin_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     heading_deg: float = 0.0
     _r: np.ndarray = field(init=False, repr=False, compare=False)  # (3, 3): NED coordinates -> world
+    _cs: tuple[float, float] = field(init=False, repr=False, compare=False)  # cos h, sin h
+    _q: tuple[float, float, float, float] = field(init=False, repr=False, compare=False)  # _r as a quaternion
 
     def __post_init__(self) -> None:
         """Make the rotation once: its columns are north, east and down in world coordinates."""
@@ -69,23 +69,46 @@ class VehicleFrame:
         c, s = math.cos(h), math.sin(h)
         r = np.array([[-s, c, 0.0], [c, s, 0.0], [0.0, 0.0, -1.0]])
         object.__setattr__(self, "_r", r)
+        object.__setattr__(self, "_cs", (c, s))
+        object.__setattr__(self, "_q", tuple(float(x) for x in matrix_to_quat(r)))
 
-    def ned_vector(self, v_w: np.ndarray) -> np.ndarray:
+    # The agent turns every telemetry message and every setpoint: in plain floats, a few microseconds
+    # each, where numpy's small matrix products cost ten times that.
+    def ned_vector(self, v_w: Sequence[float]) -> np.ndarray:
         """A (3,) world vector (a velocity, a displacement) in NED."""
-        return self._r.T @ np.asarray(v_w, dtype=np.float64)
+        c, s = self._cs
+        x, y, z = (float(v) for v in v_w)
+        return np.array((c * y - s * x, s * y + c * x, -z))
 
-    def world_vector(self, v_ned: np.ndarray) -> np.ndarray:
+    def world_vector(self, v_ned: Sequence[float]) -> np.ndarray:
         """A (3,) NED vector in the world frame; the inverse of `ned_vector`."""
-        return self._r @ np.asarray(v_ned, dtype=np.float64)
+        c, s = self._cs
+        n, e, d = v_ned
+        return np.array((c * e - s * n, c * n + s * e, -d))
 
-    def ned_point(self, p_w: np.ndarray) -> np.ndarray:
+    def ned_point(self, p_w: Sequence[float]) -> np.ndarray:
         """A (3,) world position as the autopilot's local NED position."""
-        return self.ned_vector(np.asarray(p_w, dtype=np.float64) - np.asarray(self.origin_m))
+        o = self.origin_m
+        return self.ned_vector((float(p_w[0]) - o[0], float(p_w[1]) - o[1], float(p_w[2]) - o[2]))
 
-    def world_point(self, p_ned: np.ndarray) -> np.ndarray:
+    def world_point(self, p_ned: Sequence[float]) -> np.ndarray:
         """A (3,) local NED position in the fleet's world; the inverse of `ned_point`."""
-        return self.world_vector(p_ned) + np.asarray(self.origin_m)
+        c, s = self._cs
+        n, e, d = p_ned
+        o = self.origin_m
+        return np.array((c * e - s * n + o[0], c * n + s * e + o[1], o[2] - d))
 
-    def world_attitude(self, q_ned_frd: np.ndarray) -> np.ndarray:
-        """MAVLink's attitude (w, x, y, z; FRD body -> NED) as the fleet's (FLU body -> world), w >= 0."""
-        return matrix_to_quat(self._r @ quat_to_matrix(q_ned_frd) @ _FRD_FLU)
+    def world_attitude(self, q_ned_frd: Sequence[float]) -> np.ndarray:
+        """MAVLink's attitude (w, x, y, z; FRD body -> NED) as the fleet's (FLU body -> world), w >= 0.
+
+        q_world_ned * q_ned_frd * q_frd_flu, the last the half turn about x (0, 1, 0, 0).
+        """
+        aw, ax, ay, az = self._q
+        bw, bx, by, bz = q_ned_frd
+        w = aw * bw - ax * bx - ay * by - az * bz  # a * b
+        x = aw * bx + ax * bw + ay * bz - az * by
+        y = aw * by - ax * bz + ay * bw + az * bx
+        z = aw * bz + ax * by - ay * bx + az * bw
+        n = math.sqrt(w * w + x * x + y * y + z * z) or 1.0
+        n = n if x <= 0.0 else -n  # (w, x, y, z) * (0, 1, 0, 0) = (-x, w, z, -y), its w made >= 0
+        return np.array((-x / n, w / n, z / n, -y / n))

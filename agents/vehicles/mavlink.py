@@ -2,9 +2,10 @@
 
 The agent's loop stays as it is: before a tick it reads the newest telemetry (turned into the
 fleet's frame by `VehicleFrame`), after it `step` hands over the reference, which only replaces the
-latest one. The vehicle's own sending thread keeps the autopilot fed whatever the agent's pace:
-SET_POSITION_TARGET_LOCAL_NED (position and velocity feed-forward) at SETPOINT_HZ, our HEARTBEAT
-(an onboard controller) at 1 Hz, and the commands' resends (`MavlinkLink.service`).
+latest one. The link's own thread keeps the autopilot fed whatever the agent's pace, between the
+messages it waits for: SET_POSITION_TARGET_LOCAL_NED (position and velocity feed-forward) at
+SETPOINT_HZ, our HEARTBEAT (an onboard controller) at 1 Hz, and the commands' resends
+(`MavlinkLink.service`).
 
 Taking control (a thread of its own, started when the agent first turns its motors on):
 
@@ -46,6 +47,7 @@ if TYPE_CHECKING:
 log = logging.getLogger("swarm.agent.mavlink")
 
 SETPOINT_HZ = 30.0  # PX4 wants more than 2 Hz; 30 Hz leaves room for a busy host
+SETPOINT_SLACK_S = 0.25 / SETPOINT_HZ  # a setpoint may go this much early, with the telemetry's wake-up
 HEARTBEAT_S = 1.0
 LINK_LOST_S = 1.0  # nothing from the autopilot for this long: the link is lost
 PROOF_S = 1.2  # setpoints streamed this long before PX4 is asked for Offboard
@@ -53,6 +55,13 @@ CONNECT_TIMEOUT_S = 30.0
 RETRY_S = 5.0  # a refused attempt to take control is tried again after this
 OUTCOME_S = 5.0  # a request's outcome is waited for this long (its acks' tries and grace are shorter)
 MAX_FEED_FORWARD_MPS = 5.0
+TELEMETRY_HZ = 30.0  # LOCAL_POSITION_NED and ATTITUDE_QUATERNION asked at this rate (PX4's onboard default)
+# MAV_CMD_SET_MESSAGE_INTERVAL at connect: (message id, interval in microseconds; -1 stops it)
+RATES = ((ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1e6 / TELEMETRY_HZ),
+         (ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 1e6 / TELEMETRY_HZ),
+         (ml.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 1e6),  # only home's altitude is read from it
+         (ml.MAVLINK_MSG_ID_ATTITUDE, -1.0))  # fmt: skip  # the quaternion says the same
+CLOSE_ACK_S = 0.5  # at close, the Hold request's answer is waited for this long
 GROUND_M = 0.2  # below this above home, with no landed state reported, the vehicle is on the ground
 ONBOARD_COMPUTER = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 # position and velocity; acceleration, yaw and yaw rate ignored
@@ -69,8 +78,8 @@ class MavlinkVehicle(MavlinkRequests):
         self.refusals = 0
         self.setpoints_sent = 0
         self._lock = threading.Lock()
-        self._ref_w: np.ndarray | None = None
-        self._ff_w = np.zeros(3)
+        self._ref_w: tuple[float, float, float] | None = None
+        self._ff_w: tuple[float, ...] = (0.0, 0.0, 0.0)
         self._want = False  # the agent's motors_on at its last step
         self._engaged = False  # the autopilot follows our setpoints
         self._stopped = False  # an emergency stop or a landing: no taking control until the next takeoff
@@ -82,8 +91,8 @@ class MavlinkVehicle(MavlinkRequests):
         self._seen_ours = False  # a HEARTBEAT in our mode came since control was taken
         self._t0 = time.monotonic()
         self._stop = threading.Event()
-        self._tx = threading.Thread(target=self._send_loop, name=f"mavlink-tx-{link.sysid}", daemon=True)
-        self._tx.start()
+        self._due = self._next_beat = time.monotonic()
+        link.set_periodic(self._send, SETPOINT_SLACK_S)
 
     @classmethod
     def connect(cls, spec: VehicleSpec, cfg: AgentConfig, timeout_s: float = CONNECT_TIMEOUT_S) -> MavlinkVehicle:
@@ -110,10 +119,25 @@ class MavlinkVehicle(MavlinkRequests):
                                f"within {timeout_s:g} s")  # fmt: skip
         frame = VehicleFrame(cfg.vehicle_origin_m, cfg.vehicle_heading_deg)
         v = cls(link, frame, cfg.vehicle_estop, cfg.takeoff_z_m)
+        threading.Thread(target=v._ask_rates, name="mavlink-rates", daemon=True).start()
         p = v.pos_w
         log.info("%s: vehicle: %s system %d on %s, at (%.2f, %.2f, %.2f) m in the fleet's frame", cfg.id,
                  autopilot_name(link.tel.autopilot), cfg.vehicle_sysid, spec.text, *p)  # fmt: skip
         return v
+
+    def _ask_rates(self) -> None:
+        """Ask the autopilot for the telemetry the agent reads at the rates it needs (RATES), one at a time.
+
+        An autopilot that refuses keeps its own rates; the vehicle flies either way (the link decodes
+        only what it reads).
+        """
+        for msg_id, interval_us in RATES:
+            try:
+                self.link.command("message interval", ml.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us).result(
+                    OUTCOME_S
+                )
+            except Exception as exc:  # VehicleRefused, no answer
+                log.info("system %d: message %d's interval not set: %s", self.link.sysid, msg_id, exc)
 
     # -- what it reports -----------------------------------------------------------------------------
     @property
@@ -152,10 +176,12 @@ class MavlinkVehicle(MavlinkRequests):
 
         The first step with the motors on takes control; the first with them off after that lands.
         """
-        ref = np.asarray(ref_pos_w, dtype=np.float64).copy()
+        ref = (float(ref_pos_w[0]), float(ref_pos_w[1]), float(ref_pos_w[2]))  # plain floats: this is every tick
         with self._lock:
-            if self._ref_w is not None and duration_s > 0:
-                self._ff_w = np.clip((ref - self._ref_w) / duration_s, -MAX_FEED_FORWARD_MPS, MAX_FEED_FORWARD_MPS)
+            prev = self._ref_w
+            if prev is not None and duration_s > 0:
+                cap = MAX_FEED_FORWARD_MPS
+                self._ff_w = tuple(min(max((a - b) / duration_s, -cap), cap) for a, b in zip(ref, prev, strict=True))
             self._ref_w = ref
             rising, falling = motors_on and not self._want, self._want and not motors_on
             self._want = motors_on
@@ -241,21 +267,22 @@ class MavlinkVehicle(MavlinkRequests):
 
         fut.add_done_callback(done)
 
-    # -- the sending thread ----------------------------------------------------------------------------
-    def _send_loop(self) -> None:
+    # -- what is sent on time (on the link's thread) ------------------------------------------------
+    def _send(self, now: float) -> float:
+        """The setpoint, the HEARTBEAT when due, the resends, the watch; returns when to come again."""
+        if self._stop.is_set():
+            return math.inf
+        self._send_setpoint(now)
+        if now >= self._next_beat:
+            self.link.send("heartbeat", ml.MAV_TYPE_ONBOARD_CONTROLLER, ml.MAV_AUTOPILOT_INVALID, 0, 0,
+                           ml.MAV_STATE_ACTIVE)  # fmt: skip
+            self._next_beat = now + HEARTBEAT_S
+        self.link.service(now)
+        self._watch()
         period = 1.0 / SETPOINT_HZ
-        due = next_beat = time.monotonic()
-        while not self._stop.is_set():
-            now = time.monotonic()
-            self._send_setpoint(now)
-            if now >= next_beat:
-                self.link.send("heartbeat", ml.MAV_TYPE_ONBOARD_CONTROLLER, ml.MAV_AUTOPILOT_INVALID, 0, 0,
-                               ml.MAV_STATE_ACTIVE)  # fmt: skip
-                next_beat = now + HEARTBEAT_S
-            self.link.service(now)
-            self._watch()
-            due = due + period if now - due < 5 * period else now + period  # far behind: restart the schedule
-            self._stop.wait(max(0.0, due - time.monotonic()))
+        prev = self._due
+        self._due = prev + period if now - prev < 5 * period else now + period  # far behind: restart the schedule
+        return self._due
 
     def _send_setpoint(self, now: float) -> None:
         with self._lock:
@@ -291,7 +318,15 @@ class MavlinkVehicle(MavlinkRequests):
     def close(self) -> None:
         """Stop streaming; ask the autopilot to hold if it was following us; close the link."""
         self._stop.set()
-        self._tx.join(1.0)
+        self.link.set_periodic(None)
+        link = self.link
         if self._engaged:
-            self.hold()
-        self.link.close()
+            try:  # the receive thread still runs: wait a little for the answer, so the count below has it
+                self.hold().result(CLOSE_ACK_S)
+            except Exception as exc:  # VehicleRefused, or no answer in time
+                log.warning("system %d: hold at close: %s", link.sysid, exc)
+        acks = ", ".join(f"{name} {result} {n}" for (name, result), n in sorted(link.acks.items()))
+        log.info("system %d: %d requests, %d answered by a COMMAND_ACK, %d without one; %d setpoints sent; "
+                 "acks: %s", link.sysid, link.requests, link.answered, link.unanswered, self.setpoints_sent,
+                 acks or "none")  # fmt: skip
+        link.close()

@@ -1,43 +1,59 @@
-"""One MAVLink link to one autopilot: its own receive thread, the latest telemetry, commands and their acks.
+"""One MAVLink link to one autopilot: its own thread, the latest telemetry, commands and their acks.
 
-The receive thread keeps only the newest of each telemetry message from the target system's
-autopilot (component 1), so a reader takes the latest at any time and never waits for the wire.
+The link's thread keeps only the newest of each telemetry message from the target system's
+autopilot (component 1), so a reader takes the latest at any time and never waits for the wire; it
+decodes only the messages in WANTED, skipping the others on their headers (agents/vehicles/mavlink_io.py).
 A command is a COMMAND_LONG with a `Future`: resent (confirmation + 1) when no COMMAND_ACK comes
 within ACK_TIMEOUT_S, up to ACK_TRIES; an ack other than ACCEPTED resolves it, after STATUSTEXT_GRACE_S,
 with a `VehicleRefused` that carries the ack's result and the STATUSTEXT lines the autopilot said
 meanwhile (PX4 gives its reason there, just after the ack). `service` does the resending and the
-resolving; the vehicle's sending thread calls it. Every ack is logged and counted.
+resolving; the vehicle's periodic work (`set_periodic`, on the link's thread) calls it. Every ack is
+logged and counted.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import os
 import threading
 import time
 from collections import Counter, deque
+from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any
-
-import numpy as np
 
 from agents.vehicle import VehicleRefused
 
 MISSING = "a MAVLink vehicle needs pymavlink: pip install 'zenoh-swarm[mavlink]'"
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink picks its protocol: MAVLink 2, as PX4 and ArduPilot speak
 try:
-    from pymavlink import mavutil
     from pymavlink.dialects.v20 import ardupilotmega as ml
+
+    from agents.vehicles.mavlink_io import (
+        ATTITUDE_QUATERNION,
+        GLOBAL_POSITION_INT,
+        LOCAL_POSITION_NED,
+        FrameReader,
+        SerialPort,
+        UdpPort,
+    )
 except ImportError as exc:  # an optional extra: say which
     raise ImportError(MISSING) from exc
 
 log = logging.getLogger("swarm.agent.mavlink")
 
 ACK_TIMEOUT_S, ACK_TRIES = 1.0, 3
+IDLE_WAIT_S = 0.05  # the longest the link's thread sleeps on its port
 STATUSTEXT_GRACE_S = 0.25  # a refusal waits this long for the autopilot's reason in a STATUSTEXT
 TEXTS_KEPT = 16
 AUTOPILOT_COMPONENT = 1
+# what the vehicle reads; every other message is skipped on its header
+WANTED = frozenset({ml.MAVLINK_MSG_ID_HEARTBEAT, LOCAL_POSITION_NED, ATTITUDE_QUATERNION,
+                    ml.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, ml.MAVLINK_MSG_ID_BATTERY_STATUS,
+                    ml.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, ml.MAVLINK_MSG_ID_STATUSTEXT,
+                    ml.MAVLINK_MSG_ID_COMMAND_ACK})  # fmt: skip
 RESULTS = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED", 5: "IN_PROGRESS",
            6: "CANCELLED"}  # fmt: skip
 
@@ -46,10 +62,10 @@ RESULTS = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTE
 class Telemetry:
     """The newest of what the autopilot reports, each with the monotonic time it arrived (NaN: never)."""
 
-    pos_ned: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    vel_ned: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    pos_ned: tuple[float, ...] = (0.0, 0.0, 0.0)
+    vel_ned: tuple[float, ...] = (0.0, 0.0, 0.0)
     pos_at: float = float("nan")
-    quat_ned: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    quat_ned: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0)  # w, x, y, z: FRD body -> NED
     heard_at: float = float("nan")  # anything from the autopilot
     autopilot: int = -1  # HEARTBEAT.autopilot: MAV_AUTOPILOT_PX4 (12), MAV_AUTOPILOT_ARDUPILOTMEGA (3)
     custom_mode: int = 0
@@ -71,26 +87,46 @@ class _Pending:
 
 
 class MavlinkLink:
-    """The connection (pymavlink's), the receive thread, the telemetry and the commands in flight."""
+    """The port, pymavlink's encoder, the receive thread, the telemetry and the commands in flight."""
 
     def __init__(self, device: str, baud: int, sysid: int, component: int) -> None:
-        """Open `device` (pymavlink's form) as (`sysid`, `component`), talking to system `sysid`'s autopilot."""
+        """Open `device` (pymavlink's form) as (`sysid`, `component`), talking to system `sysid`'s autopilot.
+
+        OSError when it cannot be opened; ImportError for a serial device without pyserial.
+        """
         self.sysid = sysid
-        self.conn: Any = mavutil.mavlink_connection(device, baud=baud, source_system=sysid, source_component=component)
+        udp = device.startswith(("udpin:", "udpout:"))
+        self.port: UdpPort | SerialPort = UdpPort(device) if udp else SerialPort(device, baud)
+        self.mav: Any = ml.MAVLink(self.port, srcSystem=sysid, srcComponent=component)
+        self.reader = FrameReader(ml.MAVLink(None), sysid, AUTOPILOT_COMPONENT, WANTED, stream=not udp)
         self.tel = Telemetry()
         self.lock = threading.Lock()  # the telemetry, the pending commands and the sends
         self.heard = threading.Condition(self.lock)  # notified at every message from the autopilot
         self.acks: Counter[tuple[str, str]] = Counter()
+        self.requests = 0  # COMMAND_LONG requests made (resends not counted)
+        self.answered = 0  # requests a final COMMAND_ACK (not IN_PROGRESS) answered
+        self.unanswered = 0  # requests that ran out of tries without a COMMAND_ACK
         self._pending: dict[int, _Pending] = {}
         self._stop = threading.Event()
-        self._rx = threading.Thread(target=self._receive, name=f"mavlink-rx-{sysid}", daemon=True)
+        self._periodic: Callable[[float], float] | None = None
+        self._slack_s = 0.0
+        self._rx = threading.Thread(target=self._receive, name=f"mavlink-io-{sysid}", daemon=True)
         self._rx.start()
+
+    def set_periodic(self, fn: Callable[[float], float] | None, slack_s: float = 0.0) -> None:
+        """Call `fn(now)` from the link's thread when it is due, first at once; it returns when it is due next.
+
+        The vehicle's setpoints, HEARTBEAT and resends go this way, on the thread that waits for the
+        autopilot's messages anyway: it sleeps until a datagram comes or the next call is due. A call
+        due within `slack_s` of a datagram's arrival is made then, which saves the thread a wake-up.
+        """
+        self._periodic, self._slack_s = fn, slack_s
 
     # -- sending -----------------------------------------------------------------------------------
     def send(self, name: str, *args: Any) -> None:
         """Send one message by pymavlink's `<name>_send` (under the lock: three threads send)."""
         with self.lock:
-            getattr(self.conn.mav, f"{name}_send")(*args)
+            getattr(self.mav, f"{name}_send")(*args)
 
     def command(self, name: str, command: int, *params: float) -> Future[None]:
         """Send a COMMAND_LONG to the autopilot; the outcome arrives with its COMMAND_ACK (see the module)."""
@@ -101,7 +137,8 @@ class MavlinkLink:
             if old is not None:  # the same command again: the newer request is the one answered
                 old.future.set_exception(VehicleRefused(old.name, "superseded by a newer request"))
             self._pending[command] = _Pending(name, p, fut, time.monotonic())
-            self.conn.mav.command_long_send(self.sysid, AUTOPILOT_COMPONENT, command, 0, *p)
+            self.requests += 1
+            self.mav.command_long_send(self.sysid, AUTOPILOT_COMPONENT, command, 0, *p)
         return fut
 
     def service(self, now: float) -> None:
@@ -117,11 +154,11 @@ class MavlinkLink:
                 elif now - pend.sent_at >= ACK_TIMEOUT_S * pend.tries:
                     if pend.tries >= ACK_TRIES:
                         del self._pending[command]
+                        self.unanswered += 1
                         why = f"no COMMAND_ACK in {ACK_TIMEOUT_S * ACK_TRIES:g} s"
                         done.append((pend.future, VehicleRefused(pend.name, why)))
                     else:
-                        mav = self.conn.mav
-                        mav.command_long_send(self.sysid, AUTOPILOT_COMPONENT, command, pend.tries, *pend.params)
+                        self.mav.command_long_send(self.sysid, AUTOPILOT_COMPONENT, command, pend.tries, *pend.params)
                         pend.tries += 1
         for fut, exc in done:
             fut.set_exception(exc)
@@ -132,53 +169,67 @@ class MavlinkLink:
 
     # -- receiving -----------------------------------------------------------------------------------
     def _receive(self) -> None:
+        due = -math.inf
         while not self._stop.is_set():
+            fn = self._periodic
+            if fn is None:
+                due = -math.inf
+            elif time.monotonic() >= due - self._slack_s:
+                try:
+                    due = fn(time.monotonic())
+                except Exception:  # a bug in the caller's periodic work must not end the link
+                    log.exception("system %d: periodic call failed", self.sysid)
+                    due = time.monotonic() + IDLE_WAIT_S
+            wait = IDLE_WAIT_S if fn is None else min(IDLE_WAIT_S, max(0.0, due - time.monotonic()))
             try:
-                msg = self.conn.recv_match(blocking=True, timeout=0.05)
-            except Exception as exc:  # a closed socket at the end, a serial port gone, bytes pymavlink chokes on
+                chunks = self.port.read(wait)
+            except Exception as exc:  # a closed socket at the end, a serial port gone
                 if self._stop.is_set():
                     return
                 log.debug("system %d: receive failed: %s", self.sysid, exc)
-                time.sleep(0.05)  # a port that fails at once would otherwise spin
+                time.sleep(wait)  # a port that fails at once would otherwise spin
                 continue
-            if msg is None or msg.get_type() == "BAD_DATA":
-                continue
-            if msg.get_srcSystem() != self.sysid or msg.get_srcComponent() != AUTOPILOT_COMPONENT:
-                continue
-            try:
-                self._take(msg)
-            except Exception:  # one odd message must not end the link
-                log.exception("system %d: message %s not taken", self.sysid, msg.get_type())
+            for data in chunks:
+                for msgid, value in self.reader.feed(data):
+                    try:
+                        self._take(msgid, value)
+                    except Exception:  # one odd message must not end the link
+                        log.exception("system %d: message %d not taken", self.sysid, msgid)
 
-    def _take(self, msg: Any) -> None:
-        kind, now, t = msg.get_type(), time.monotonic(), self.tel
+    def _take(self, msgid: int, msg: Any) -> None:
+        """One message: `msg` is a tuple of values for the two fast ones (`mavlink_io`), else pymavlink's."""
+        now, t = time.monotonic(), self.tel
         ack = None
         with self.lock:
             t.heard_at = now
-            if kind == "LOCAL_POSITION_NED":
-                t.pos_ned = np.array([msg.x, msg.y, msg.z])
-                t.vel_ned = np.array([msg.vx, msg.vy, msg.vz])
-                t.pos_at = now
-            elif kind == "ATTITUDE_QUATERNION":
-                t.quat_ned = np.array([msg.q1, msg.q2, msg.q3, msg.q4])
-            elif kind == "HEARTBEAT":
-                t.autopilot, t.custom_mode = msg.autopilot, msg.custom_mode
-                t.armed = bool(msg.base_mode & ml.MAV_MODE_FLAG_SAFETY_ARMED)
-            elif kind == "GLOBAL_POSITION_INT":
-                t.home_amsl_m = (msg.alt - msg.relative_alt) / 1000.0
-            elif kind == "BATTERY_STATUS":
-                t.battery = None if msg.battery_remaining < 0 else msg.battery_remaining / 100.0
-            elif kind == "EXTENDED_SYS_STATE":
-                t.landed_state = msg.landed_state
-            elif kind == "STATUSTEXT":
-                text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode(errors="replace")
-                t.texts.append((now, msg.severity, text.rstrip("\x00")))
-                log.info("system %d says: %s", self.sysid, text.rstrip("\x00"))
-            elif kind == "COMMAND_ACK":
-                ack = self._ack(msg, now)
+            if msgid == LOCAL_POSITION_NED:
+                t.pos_ned, t.vel_ned, t.pos_at = msg[1:4], msg[4:7], now
+            elif msgid == ATTITUDE_QUATERNION:
+                t.quat_ned = msg[1:5]
+            elif msgid == GLOBAL_POSITION_INT:
+                t.home_amsl_m = (msg[3] - msg[4]) / 1000.0  # altitude AMSL less altitude above home
+            else:
+                ack = self._take_other(msg.get_type(), msg, now)
             self.heard.notify_all()
         if ack is not None:
             ack.set_result(None)
+
+    def _take_other(self, kind: str, msg: Any, now: float) -> Future[None] | None:
+        t = self.tel
+        if kind == "HEARTBEAT":
+            t.autopilot, t.custom_mode = msg.autopilot, msg.custom_mode
+            t.armed = bool(msg.base_mode & ml.MAV_MODE_FLAG_SAFETY_ARMED)
+        elif kind == "BATTERY_STATUS":
+            t.battery = None if msg.battery_remaining < 0 else msg.battery_remaining / 100.0
+        elif kind == "EXTENDED_SYS_STATE":
+            t.landed_state = msg.landed_state
+        elif kind == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode(errors="replace")
+            t.texts.append((now, msg.severity, text.rstrip("\x00")))
+            log.info("system %d says: %s", self.sysid, text.rstrip("\x00"))
+        elif kind == "COMMAND_ACK":
+            return self._ack(msg, now)
+        return None
 
     def _ack(self, msg: Any, now: float) -> Future[None] | None:
         """Count and log an ack; returns the future it grants (resolved outside the lock)."""
@@ -189,6 +240,8 @@ class MavlinkLink:
         log.info("system %d: %s: %s", self.sysid, name, result)
         if pend is None or msg.result == 5:  # not ours, or IN_PROGRESS: the final ack is still to come
             return None
+        if pend.refused is None:
+            self.answered += 1
         if msg.result == 0:
             del self._pending[msg.command]
             return pend.future
@@ -200,6 +253,6 @@ class MavlinkLink:
         self._stop.set()
         self._rx.join(1.0)
         try:
-            self.conn.close()
+            self.port.close()
         except OSError:
             pass
