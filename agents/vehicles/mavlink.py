@@ -47,7 +47,7 @@ if TYPE_CHECKING:
 log = logging.getLogger("swarm.agent.mavlink")
 
 SETPOINT_HZ = 30.0  # PX4 wants more than 2 Hz; 30 Hz leaves room for a busy host
-SETPOINT_SLACK_S = 0.25 / SETPOINT_HZ  # a setpoint may go this much early, with the telemetry's wake-up
+SETPOINT_SLACK_S = 0.25 / SETPOINT_HZ  # a setpoint may go this much early, on the telemetry's wake-up
 HEARTBEAT_S = 1.0
 LINK_LOST_S = 1.0  # nothing from the autopilot for this long: the link is lost
 PROOF_S = 1.2  # setpoints streamed this long before PX4 is asked for Offboard
@@ -279,9 +279,9 @@ class MavlinkVehicle(MavlinkRequests):
             self._next_beat = now + HEARTBEAT_S
         self.link.service(now)
         self._watch()
-        period = 1.0 / SETPOINT_HZ
-        prev = self._due
-        self._due = prev + period if now - prev < 5 * period else now + period  # far behind: restart the schedule
+        # from this send, not from when it was due: a send made early (SETPOINT_SLACK_S, with a datagram's
+        # wake-up) or late (a busy host) never makes the gap to the next one longer than a period
+        self._due = now + 1.0 / SETPOINT_HZ
         return self._due
 
     def _send_setpoint(self, now: float) -> None:
