@@ -56,6 +56,7 @@ BENCHMARKS = [  # in lockstep first, then real processes; a report after the run
     Bench("overload", "overload.py"),
     Bench("busy_host", "busy_host.py"),
     Bench("bench_estop", "bench_estop.py"),
+    Bench("bench_mavlink", "bench_mavlink.py"),
     Bench("flood_queries", "flood_queries.py"),
     Bench("soak", "soak.py"),
     Bench("bench_testkit", "bench_testkit.py"),

@@ -40,7 +40,7 @@ from agents.vehicles import make_vehicle
 from agents.warmup import warm_up
 from swarm.bus import Entity, Inbox, PendingGet, Publisher, QoS, Query, Sample, Transport
 from swarm.wire import keys
-from swarm.wire.messages import STATE_ENCODING, StatsMsg, encode, parse_state
+from swarm.wire.messages import STATE_ENCODING, VEHICLE_ENCODING, StatsMsg, encode, parse_state
 
 __all__ = ["AgentRuntime", "LinkOptions", "StateParser", "open_runtime_session", "run_agent", "shared_state_parser"]
 
@@ -49,6 +49,7 @@ log = logging.getLogger("swarm.agent")
 _RING = 1024  # per input inbox; the newest are kept if the loop falls behind
 HEALTH_LOG_S = 5.0  # an unhealthy agent warns at most this often
 QUERY_LOG_S = 5.0  # queries refused by their rate bound are logged at most this often
+VEHICLE_PERIOD_S = 0.2  # a MAVLink vehicle's telemetry is put at 5 Hz (docs/contract.md, "Vehicle telemetry")
 
 
 @dataclass
@@ -142,6 +143,9 @@ class AgentRuntime:
         self._outbox: bytes | None = None  # made by `step`, put by `flush`
         self._t0 = time.monotonic()
         self._pub: Publisher | None = None
+        self._vehicle_pub: Publisher | None = None  # a MAVLink vehicle's telemetry (`telemetry_msg`)
+        self._vehicle_out: bytes | None = None
+        self._vehicle_at = -float("inf")
         self._state_qbl: Inbox[Query] | None = None
         self._cell: tuple[int, int] | None = None
         self._key = ""
@@ -275,6 +279,9 @@ class AgentRuntime:
         fleet_cmd_qbl = t.queryable(keys.fleet_cmd_selector(fleet), 64)
         fence_qbl = t.queryable(keys.fence_key(fleet), 16)
         self._declare_state_key(t, core.cell())
+        if hasattr(core.vehicle, "telemetry_msg"):
+            qos = QoS(block=False, priority="data_high")
+            self._vehicle_pub = t.publisher(keys.vehicle_key(fleet, cfg.id), VEHICLE_ENCODING, qos)
         token = t.liveliness_token(keys.alive_key(fleet, cfg.id))
         self._io = _Inputs(
             cmds_fleet, cmds_own, obstacles, members, obstacle_qbl, stats_qbl, mission_qbl, fleet_cmd_qbl, token,
@@ -350,6 +357,9 @@ class AgentRuntime:
                 if cfg.state_filter == "cells":
                     self._follow_cells(t, cell)
             self._last_payload = self._outbox = payload
+        if self._vehicle_pub is not None and now - self._vehicle_at >= VEHICLE_PERIOD_S:
+            self._vehicle_at = now
+            self._vehicle_out = encode(core.vehicle.telemetry_msg(cfg.id, time.time()))  # type: ignore[attr-defined]
 
     def flush(self) -> None:
         """Put the state `step` made, then answer the queries it took.
@@ -361,6 +371,9 @@ class AgentRuntime:
         if self._outbox is not None and self._pub is not None:
             self._pub.put(self._outbox)
             self._outbox = None
+        if self._vehicle_out is not None and self._vehicle_pub is not None:
+            self._vehicle_pub.put(self._vehicle_out)
+            self._vehicle_out = None
         answers, self._answers = self._answers, []
         for q, replies in answers:
             try:
@@ -398,7 +411,7 @@ class AgentRuntime:
     def close(self) -> None:
         """Undeclare every entity (before the session closes, so that nothing is left dangling)."""
         io = self._io.entities() if self._io is not None else []
-        for e in [*self._state_subs.values(), *io, self._pub, self._state_qbl]:
+        for e in [*self._state_subs.values(), *io, self._pub, self._state_qbl, self._vehicle_pub]:
             if e is not None:
                 try:
                     e.undeclare()
@@ -406,7 +419,7 @@ class AgentRuntime:
                     pass
         self._state_subs.clear()
         self._io = None
-        self._pub = self._state_qbl = None
+        self._pub = self._state_qbl = self._vehicle_pub = None
 
     def log_summary(self) -> None:
         """Log the run's tick, deadline-miss and rejection counts."""

@@ -39,6 +39,7 @@ from agents.vehicles.frames import VehicleFrame
 from agents.vehicles.mavlink_link import MavlinkLink, ml
 from agents.vehicles.modes import autopilot_name, mode_name
 from agents.vehicles.requests import MavlinkRequests
+from swarm.wire.messages import VehicleMsg
 
 if TYPE_CHECKING:
     from agents.config import AgentConfig
@@ -166,6 +167,27 @@ class MavlinkVehicle(MavlinkRequests):
             link_ok = now - t.heard_at <= LINK_LOST_S
             mode = mode_name(t.autopilot, t.custom_mode)
             return VehicleHealth(link_ok, now - t.pos_at, t.battery, t.armed, mode, self._error)
+
+    def telemetry_msg(self, agent_id: str, t_s: float) -> VehicleMsg:
+        """What the autopilot reported and what was last asked of it, as put on ``swarm/<fleet>/vehicle/<id>``."""
+        now = time.monotonic()
+        with self._lock:
+            ref = self._ref_w
+        sp = None if ref is None else tuple(float(x) for x in self.frame.ned_point(ref))
+        link = self.link
+        with link.lock:
+            t = link.tel
+            age = now - t.pos_at
+            return VehicleMsg(
+                id=agent_id, t_s=t_s, sysid=link.sysid, autopilot=autopilot_name(t.autopilot)[:32],
+                mode=mode_name(t.autopilot, t.custom_mode)[:32], armed=t.armed, landed_state=t.landed_state & 0xFF,
+                pos_ned_m=tuple(map(float, t.pos_ned)), vel_ned_mps=tuple(map(float, t.vel_ned)),
+                quat_ned_frd=tuple(map(float, t.quat_ned)), setpoint_ned_m=sp,
+                battery=None if t.battery is None else min(1.0, max(0.0, t.battery)),
+                link="ok" if now - t.heard_at <= LINK_LOST_S else "lost",
+                telemetry_age_ms=round(1000.0 * age, 1) if math.isfinite(age) else 0.0,
+                setpoints_sent=self.setpoints_sent, requests=link.requests, requests_acked=link.answered,
+            )  # fmt: skip
 
     # -- the agent's loop ----------------------------------------------------------------------------
     def reset(self, pos_w: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:

@@ -26,14 +26,17 @@ from swarm.wire.messages import (
     FENCE_ENCODING,
     OBSTACLE_ENCODING,
     STATE_ENCODING,
+    VEHICLE_ENCODING,
     BadMessage,
     decode_command,
     decode_fence,
     decode_obstacle,
     decode_state,
+    decode_vehicle,
 )
 
-_ENCODING = {"state": STATE_ENCODING, "cmd": CMD_ENCODING, "obstacle": OBSTACLE_ENCODING, "fence": FENCE_ENCODING}
+_ENCODING = {"state": STATE_ENCODING, "cmd": CMD_ENCODING, "obstacle": OBSTACLE_ENCODING, "fence": FENCE_ENCODING,
+             "vehicle": VEHICLE_ENCODING}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -86,6 +89,9 @@ def checked(s: Sample) -> bool:
         elif s.family == "fence":
             if s.payload is not None:
                 decode_fence(s.payload)
+        elif s.family == "vehicle":
+            if s.payload is None or decode_vehicle(s.payload).id != keys.last_chunk(s.key):
+                return False
         else:
             keys.check_name(keys.last_chunk(s.key), "agent id")
         return True

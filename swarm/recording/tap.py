@@ -1,6 +1,7 @@
 """Hear every wire sample of a fleet on a Zenoh session, as a recorder needs them.
 
-One subscriber per recorded key family (states, fleet and agent commands, obstacles) and one on
+One subscriber per recorded key family (states, fleet and agent commands, obstacles, the MAVLink
+vehicles' telemetry) and one on
 the liveliness tokens, with history, so that the members present when the recording starts are
 reported as joins. The obstacles already in the world are asked for once at the start.
 """
@@ -46,6 +47,7 @@ def tap_fleet(session: zenoh.Session, fleet: str, on_sample: WireCallback, timeo
         for sel in (keys.state_selector(fleet), keys.fleet_cmd_selector(fleet), f"{prefix}/agent/*/cmd/*")
     ]
     subs.append(session.declare_subscriber(keys.obstacle_selector(fleet), on_put))
+    subs.append(session.declare_subscriber(keys.vehicle_selector(fleet), on_put))
     subs.append(session.liveliness().declare_subscriber(keys.alive_selector(fleet), on_token, history=True))
     for r in session.get(keys.obstacle_selector(fleet), replies(), timeout=timeout_s):
         if r.ok:

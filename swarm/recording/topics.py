@@ -13,7 +13,7 @@ from typing import Any
 import msgpack
 
 from swarm.wire import keys
-from swarm.wire.messages import CMD_ENCODING, FENCE_ENCODING, OBSTACLE_ENCODING, STATE_ENCODING
+from swarm.wire.messages import CMD_ENCODING, FENCE_ENCODING, OBSTACLE_ENCODING, STATE_ENCODING, VEHICLE_ENCODING
 
 RAW_ENCODING = "msgpack"  # MCAP message encoding of the raw channels (the envelope)
 RAW_SCHEMA = "swarm.wire.v1"  # schema name of the envelope
@@ -25,6 +25,7 @@ FAMILIES: dict[str, tuple[str, str]] = {
     "cmd": ("/swarm/cmd", CMD_ENCODING),
     "obstacle": ("/swarm/obstacle", OBSTACLE_ENCODING),
     "fence": ("/swarm/fence", FENCE_ENCODING),  # since 0.3.0
+    "vehicle": ("/swarm/vehicle", VEHICLE_ENCODING),  # since 0.3.0: a MAVLink vehicle's telemetry
 }
 RAW_TOPICS = {topic: family for family, (topic, _enc) in FAMILIES.items()}
 STATE_TOPIC = FAMILIES["state"][0]
@@ -50,7 +51,7 @@ _FAMILY: dict[str, str] = {}  # key -> its family, for the keys seen
 
 
 def family_of(key: str) -> str:
-    """The key family of a fleet key: state, alive, cmd, obstacle or fence; NotFleetKey otherwise."""
+    """The key family of a fleet key: state, alive, cmd, obstacle, fence or vehicle; NotFleetKey otherwise."""
     family = _FAMILY.get(key)
     if family is not None:
         return family
@@ -62,7 +63,7 @@ def family_of(key: str) -> str:
     kind = parts[2]
     if kind == "state" and len(parts) == 6:
         family = "state"
-    elif kind in ("alive", "obstacle") and len(parts) == 4:
+    elif kind in ("alive", "obstacle", "vehicle") and len(parts) == 4:
         family = kind
     elif (kind == "cmd" and len(parts) == 4) or (kind == "agent" and len(parts) == 6 and parts[4] == "cmd"):
         family = "cmd"

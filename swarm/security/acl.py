@@ -8,7 +8,8 @@ Everything not allowed is denied; a denied message vanishes silently.
 
 Every member of the roster may subscribe to, query and hear the fleet's keys. On top of that:
 
-* agent ``a`` may put its own state (``swarm/<f>/state/*/*/a``), hold its own liveliness token
+* agent ``a`` may put its own state (``swarm/<f>/state/*/*/a``) and, flying a MAVLink vehicle, its
+  vehicle's telemetry (``swarm/<f>/vehicle/a``, since 0.3.0), hold its own liveliness token
   (``swarm/<f>/alive/a``), answer queries on its state, its stats key, the obstacle map and the fence, and is
   sent the commands addressed to it (``swarm/<f>/agent/a/cmd/*``) besides the fleet's;
 * an operator may put commands to the fleet and to any agent, and put or delete obstacles and the fence;
@@ -64,7 +65,8 @@ def access_control(roster: Roster) -> dict[str, Any]:
             "data-out",
             "egress",
             DATA,
-            [f"{p}/state/**", f"{p}/alive/*", f"{p}/obstacle/*", f"{p}/fence", f"{p}/cmd/*", f"{p}/agent/*/stats"],
+            [f"{p}/state/**", f"{p}/alive/*", f"{p}/obstacle/*", f"{p}/fence", f"{p}/cmd/*", f"{p}/agent/*/stats",
+             f"{p}/vehicle/*"],  # fmt: skip
         ),
     ]
     subjects: list[dict[str, Any]] = [{"id": "members", "cert_common_names": everyone}]
@@ -82,7 +84,7 @@ def access_control(roster: Roster) -> dict[str, Any]:
                 f"{own}-in",
                 "ingress",
                 ["put", "delete", "declare_queryable", "reply"],
-                [f"{p}/state/*/*/{a}", f"{p}/agent/{a}/stats"],
+                [f"{p}/state/*/*/{a}", f"{p}/agent/{a}/stats", f"{p}/vehicle/{a}"],
             ),
             _rule(f"{own}-obstacles-in", "ingress", ["declare_queryable", "reply"], [f"{p}/obstacle/*", f"{p}/fence"]),
             _rule(f"{own}-token-in", "ingress", ["liveliness_token"], [f"{p}/alive/{a}"]),

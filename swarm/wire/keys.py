@@ -125,6 +125,16 @@ def stats_selector(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/agent/*/stats"
 
 
+def vehicle_key(fleet: str, agent_id: str) -> str:
+    """``swarm/<fleet>/vehicle/<id>``: the telemetry of the autopilot `agent_id` flies (since 0.3.0)."""
+    return f"{fleet_prefix(fleet)}/vehicle/{check_name(agent_id, 'agent id')}"
+
+
+def vehicle_selector(fleet: str) -> str:
+    """Every agent's vehicle telemetry."""
+    return f"{fleet_prefix(fleet)}/vehicle/*"
+
+
 def mission_key(fleet: str, agent_id: str) -> str:
     """``swarm/<fleet>/agent/<id>/mission``: the last state of `agent_id` its neighbours remember (docs/network.md)."""
     return f"{fleet_prefix(fleet)}/agent/{check_name(agent_id, 'agent id')}/mission"

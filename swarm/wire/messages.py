@@ -336,6 +336,35 @@ class StatsMsg(BaseModel):
         return _plain({"v": self.v, **self.model_dump(exclude_unset=True)})
 
 
+class VehicleMsg(BaseModel):
+    """A MAVLink vehicle's telemetry as its agent reads it, put on ``swarm/<fleet>/vehicle/<id>`` (since 0.3.0).
+
+    In the autopilot's own terms and frame (local NED, body FRD), next to the agent's state in the
+    fleet's frame: what the autopilot reported, what the agent last asked of it, and the link's
+    counters. Fields a later version adds are kept (``extra="allow"``).
+    """
+
+    model_config = ConfigDict(frozen=True, extra="allow", strict=True)
+    v: Literal[1] = 1
+    id: AgentId
+    t_s: FiniteFloat  # the agent's wall clock (UNIX seconds), as a state's
+    sysid: Annotated[int, Field(ge=1, le=255)]
+    autopilot: Annotated[str, StringConstraints(max_length=32)]  # "px4", "ardupilot", "autopilot N"
+    mode: Annotated[str, StringConstraints(max_length=32)]  # in the autopilot's words: "offboard", "hold", ...
+    armed: bool
+    landed_state: Annotated[int, Field(ge=0, le=255)]  # MAV_LANDED_STATE (0: not reported)
+    pos_ned_m: tuple[FiniteFloat, FiniteFloat, FiniteFloat]  # LOCAL_POSITION_NED
+    vel_ned_mps: tuple[FiniteFloat, FiniteFloat, FiniteFloat]
+    quat_ned_frd: tuple[FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat]  # ATTITUDE_QUATERNION, w x y z
+    setpoint_ned_m: tuple[FiniteFloat, FiniteFloat, FiniteFloat] | None  # the last one sent (None before any)
+    battery: Annotated[float, Field(ge=0.0, le=1.0)] | None  # BATTERY_STATUS (None: not reported)
+    link: Literal["ok", "lost"]
+    telemetry_age_ms: Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+    setpoints_sent: Count
+    requests: Count  # COMMAND_LONG requests made
+    requests_acked: Count  # of them, answered by a final COMMAND_ACK
+
+
 def _plain(x: Any) -> Any:
     if isinstance(x, dict):
         return {k: _plain(v) for k, v in x.items()}
@@ -359,6 +388,7 @@ _OBSTACLE: TypeAdapter[CircleObstacleMsg | SegmentObstacleMsg] = TypeAdapter(Obs
 _COMMAND = {verb: TypeAdapter(model) for verb, model in COMMANDS.items()}
 _STATS = TypeAdapter(StatsMsg)
 _FENCE = TypeAdapter(FenceMsg)
+_VEHICLE = TypeAdapter(VehicleMsg)
 
 STATE_ENCODING = "application/msgpack;swarm.state.v1"
 CMD_ENCODING = "application/msgpack;swarm.cmd.v1"
@@ -366,6 +396,7 @@ OBSTACLE_ENCODING = "application/msgpack;swarm.obstacle.v1"
 STATS_ENCODING = "application/msgpack;swarm.stats.v1"
 FENCE_ENCODING = "application/msgpack;swarm.fence.v1"
 HEARTBEAT_ENCODING = "application/msgpack;swarm.heartbeat.v1"
+VEHICLE_ENCODING = "application/msgpack;swarm.vehicle.v1"  # since 0.3.0
 
 
 def encode_heartbeat() -> bytes:
@@ -488,6 +519,11 @@ def decode_obstacle(payload: bytes) -> CircleObstacleMsg | SegmentObstacleMsg:
 def decode_fence(payload: bytes) -> FenceMsg:
     """A fence payload, validated (BadMessage with the reason otherwise)."""
     return _validate(_FENCE, payload)
+
+
+def decode_vehicle(payload: bytes) -> VehicleMsg:
+    """A vehicle telemetry payload, validated (BadMessage with the reason otherwise)."""
+    return _validate(_VEHICLE, payload)
 
 
 def decode_stats(payload: bytes) -> StatsMsg:

@@ -21,6 +21,7 @@ from swarm.recording.scene import MODE_COLOURS, Drawn, FleetView, scene_message
 from swarm.recording.topics import (
     FAMILIES,
     envelope_key,
+    family_of,
     pack_batch,
     pack_envelope,
     unpack_batch,
@@ -108,6 +109,7 @@ def test_channels_schemas_counts_and_order(recorded: tuple[Path, Recorder, objec
             "/swarm/alive",
             "/swarm/cmd",
             "/swarm/obstacle",
+            "/swarm/vehicle",
             "/swarm/fence",
             "/tf",
             "/scene",
@@ -466,7 +468,8 @@ def test_envelope_round_trip_and_fleet_rename() -> None:
     assert with_fleet(key, "g") == keys.agent_cmd_key("g", "a", "land")
     with pytest.raises(ValueError):
         unpack_envelope(encode_list())
-    assert set(FAMILIES) == {"state", "alive", "cmd", "obstacle", "fence"}
+    assert set(FAMILIES) == {"state", "alive", "cmd", "obstacle", "fence", "vehicle"}
+    assert family_of(keys.vehicle_key("f", "a")) == "vehicle"
 
 
 def encode_list() -> bytes:
