@@ -130,6 +130,7 @@ class AgentRuntime:
         }
         self.queries_refused = 0
         self._query_log = RateLimitedLog(log, QUERY_LOG_S)
+        self._vehicle_log = RateLimitedLog(log, HEALTH_LOG_S)
         self._state_qos = QoS(block=False, priority="data_high", express=cfg.state_express)
         self._bus: Transport | None = None
         self.shared_session = False  # the session carries other local agents' states too (`start`)
@@ -359,7 +360,10 @@ class AgentRuntime:
             self._last_payload = self._outbox = payload
         if self._vehicle_pub is not None and now - self._vehicle_at >= VEHICLE_PERIOD_S:
             self._vehicle_at = now
-            self._vehicle_out = encode(core.vehicle.telemetry_msg(cfg.id, time.time()))  # type: ignore[attr-defined]
+            try:
+                self._vehicle_out = encode(core.vehicle.telemetry_msg(cfg.id, time.time()))  # type: ignore[attr-defined]
+            except ValueError as exc:  # pydantic's: a value the autopilot reported that the message cannot carry
+                self._vehicle_log.warn(now, "%s: vehicle telemetry not put: %s", cfg.id, str(exc).splitlines()[0])
 
     def flush(self) -> None:
         """Put the state `step` made, then answer the queries it took.

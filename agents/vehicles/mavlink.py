@@ -169,15 +169,18 @@ class MavlinkVehicle(MavlinkRequests):
             return VehicleHealth(link_ok, now - t.pos_at, t.battery, t.armed, mode, self._error)
 
     def telemetry_msg(self, agent_id: str, t_s: float) -> VehicleMsg:
-        """What the autopilot reported and what was last asked of it, as put on ``swarm/<fleet>/vehicle/<id>``."""
-        now = time.monotonic()
+        """What the autopilot reported and what was last asked of it, as put on ``swarm/<fleet>/vehicle/<id>``.
+
+        pydantic's ValidationError when a value is not a finite number (an autopilot that reports NaN).
+        """
         with self._lock:
             ref = self._ref_w
         sp = None if ref is None else tuple(float(x) for x in self.frame.ned_point(ref))
         link = self.link
         with link.lock:
             t = link.tel
-            age = now - t.pos_at
+            now = time.monotonic()  # under the link's lock: no telemetry newer than it
+            age = max(0.0, now - t.pos_at)
             return VehicleMsg(
                 id=agent_id, t_s=t_s, sysid=link.sysid, autopilot=autopilot_name(t.autopilot)[:32],
                 mode=mode_name(t.autopilot, t.custom_mode)[:32], armed=t.armed, landed_state=t.landed_state & 0xFF,
