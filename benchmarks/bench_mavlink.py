@@ -12,8 +12,9 @@ Two parts, each over real processes on loopback:
   of them and the longest gap; from each agent's last lines: its requests (COMMAND_LONG) and how many
   a COMMAND_ACK answered; the stand-ins count the commands they took and the acks they sent. The
   CPU of the agents and of the stand-ins over the flight (from the takeoff to the scenario's end),
-  apart. Targets: errors <= 0.05 m, 0 violations, 16 of 16 arrive, every stand-in's p5 >= 20 Hz,
-  100 % of requests acknowledged.
+  apart. The 16-agent run is behind a router (`swarm launch --router`), fewer links for 2 cores
+  to carry; `--router` puts paper-4.4 there too. Targets: errors <= 0.05 m, 0 violations, 16 of 16
+  arrive, every stand-in's p5 >= 20 Hz, 100 % of requests acknowledged.
 * **cpu**: side by side in one fleet, `--pairs` agents flying the built-in model and as many flying a
   stand-in each, all with `adaptive_pace = false` (so that every one runs its loop at 50 Hz: with
   pacing on, the host's load decides each agent's rate and the comparison with it); the fleet is sent
@@ -46,6 +47,8 @@ from swarm.run.launch import LaunchProbe, launch
 from swarm.scenario import load_scenario, shipped_scenario
 from swarm.testing import SwarmFleet
 
+STARTUP_S = 300.0  # 16 agents and 16 stand-ins starting on a shared 2-core host take minutes, not seconds
+ROUTER_FROM = 10  # fleets of this many agents fly behind a router (`--router`: every one), as on 2 cores they should
 STATS = re.compile(r"^swarm sitl: stats (\{.*\})$", re.M)
 SUMMARY = re.compile(r"system (\d+): (\d+) requests, (\d+) answered by a COMMAND_ACK, (\d+) without one")
 
@@ -65,7 +68,7 @@ def fly(name: str, quick: bool, router: bool, tmp: Path) -> dict[str, Any]:
     probe = _Probe()
     t0 = time.monotonic()
     metrics, _rec = launch(scn, out, fleet=f"mav-{uuid.uuid4().hex[:6]}", router=router, vehicle="mavlink",
-                           probe=probe)  # fmt: skip
+                           probe=probe, startup_timeout_s=STARTUP_S)  # fmt: skip
     wall = time.monotonic() - t0
     logs = out / "agents"
     stand = [json.loads(m.group(1)) for f in sorted(logs.glob("*.sitl.log")) for m in STATS.finditer(f.read_text())]
@@ -222,7 +225,8 @@ def main() -> None:
         if a.only in (None, "fleet"):
             for name in ("paper-4.4",) if a.quick else ("paper-4.4", "swap-circle"):
                 print(f"{name} on MAVLink stand-ins ...", flush=True)
-                rows.append(fly(name, a.quick, a.router, tmp))
+                n = load_scenario(shipped_scenario(name)).agents.count
+                rows.append(fly(name, a.quick, a.router or n >= ROUTER_FROM, tmp))
                 print(json.dumps(rows[-1]), flush=True)
         if a.only in (None, "cpu"):
             print(f"cpu: {a.pairs} simulated and {a.pairs} MAVLink agents side by side ...", flush=True)
