@@ -324,20 +324,22 @@ class MavlinkVehicle(MavlinkRequests):
 
     def _watch(self) -> None:
         """Log the link's loss and return, and a mode change away from ours while in control."""
-        h = self.health()
-        if h.link_ok != self._link_was_ok:
-            self._link_was_ok = h.link_ok
-            if h.link_ok:
+        with self.link.lock:  # the two fields it needs, not a whole `health()`, 30 times a second
+            t = self.link.tel
+            link_ok, mode = time.monotonic() - t.heard_at <= LINK_LOST_S, mode_name(t.autopilot, t.custom_mode)
+        if link_ok != self._link_was_ok:
+            self._link_was_ok = link_ok
+            if link_ok:
                 log.warning("system %d: link back", self.link.sysid)
             else:
                 log.warning("system %d: link lost: nothing heard for %.1f s", self.link.sysid, LINK_LOST_S)
-        ours = h.mode in ("offboard", "guided")
+        ours = mode in ("offboard", "guided")
         if self._engaged and ours:
             self._seen_ours = True
-        if h.link_ok and self._engaged and self._seen_ours and not ours:
+        if link_ok and self._engaged and self._seen_ours and not ours:
             with self._lock:
                 self._engaged, self._stopped = False, True
-                self._error = f"the autopilot left {'Offboard' if self.px4 else 'GUIDED'} for {h.mode}"
+                self._error = f"the autopilot left {'Offboard' if self.px4 else 'GUIDED'} for {mode}"
             log.warning("system %d: %s; control is not taken back until a new takeoff", self.link.sysid, self._error)
 
     def close(self) -> None:

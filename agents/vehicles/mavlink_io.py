@@ -28,7 +28,6 @@ from pymavlink.generator import mavcrc
 MAGIC_V1, MAGIC_V2 = 0xFE, 0xFD
 SIGNED = 0x01  # MAVLink 2 incompat flag: a 13-byte signature follows the CRC
 LOCAL_POSITION_NED, ATTITUDE_QUATERNION, GLOBAL_POSITION_INT = 32, 31, 33
-MAX_DATAGRAMS = 64  # read per wake-up at most
 _POSITION = struct.Struct("<Iffffff")  # time_boot_ms, x, y, z, vx, vy, vz
 _ATTITUDE = struct.Struct("<Ifffffff")  # time_boot_ms, q1..q4, rollspeed, pitchspeed, yawspeed (no extension)
 _GLOBAL = struct.Struct("<IiiiihhhH")  # time_boot_ms, lat, lon, alt, relative_alt, vx, vy, vz, hdg
@@ -144,22 +143,19 @@ class UdpPort:
                 pass
 
     def read(self, timeout_s: float) -> list[bytes]:
-        """The datagrams that came within `timeout_s` (up to MAX_DATAGRAMS), noting the sender to answer."""
+        """The datagram that came within `timeout_s`, if one did, noting the sender to answer."""
+        # One datagram a call: an autopilot packs a step's messages into one, so there is rarely a second
+        # waiting, and asking for it would cost a system call every wake-up; the next call takes it at once.
         ready, _, _ = select.select([self.sock], [], [], timeout_s)
-        out: list[bytes] = []
         if not ready:
-            return out
-        for _ in range(MAX_DATAGRAMS):
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:  # an ICMP error reported on a later read
-                continue
-            if not self.fixed:
-                self.dest = addr
-            out.append(data)
-        return out
+            return []
+        try:
+            data, addr = self.sock.recvfrom(65535)
+        except (BlockingIOError, InterruptedError, OSError):  # OSError: an ICMP error reported on this read
+            return []
+        if not self.fixed:
+            self.dest = addr
+        return [data]
 
     def close(self) -> None:
         """Close the socket."""
