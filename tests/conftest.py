@@ -1,56 +1,149 @@
-"""Order of the suite, and the launches that start with it (tests/early_start.py).
+"""Order of the suite, its parallel lanes, and the launches that start with it (tests/early_start.py).
 
-The unit tests run first, then the integration tests (each group in collection order). A test
-marked `@pytest.mark.early_start(RUN)` checks a long `swarm launch` RUN that the session starts
-when its first test starts, so that the run's wall-clock flight overlaps the unit tests instead
-of adding to the suite; those tests come right after the unit tests, each waits for its run and
-then asserts on it, and the other integration tests (which start fleets of their own) follow
-once every early run has ended.
+The suite runs in parallel lanes (pytest-xdist workers; `-n auto` in pyproject's addopts, as many
+as `pytest_xdist_auto_num_workers` below says; `-n 0` runs it in one process). Most integration
+tests wait on wall-clock flight while their agents use a fraction of a core, and most unit tests
+burn one core: lanes let one kind fill the other's waits. Tests go to whichever lane is free, one
+at a time (`--dist loadgroup`), in the order set here, except that the tests of a module sharing a
+module- or class-scoped fixture (a fleet, a wheel, keys) stay together in one lane, so that the
+fixture is made once as in a single process. A new test needs nothing for any of this.
+
+In lanes, the order is longest first: the tests marked `@pytest.mark.early_start(RUN)` (each checks
+a long `swarm launch` RUN, which starts when its test starts), then the other integration tests
+spread among the unit tests, so that no lane is left with a long test at the end. In one process
+(`-n 0`) the unit tests run first, then the early_start tests, then the other integration tests
+(each group in collection order); the session starts every early run when its first test starts,
+so that their flights overlap the unit tests instead of adding to the suite, and each early_start
+test waits for its run and asserts on it; the integration tests that start fleets of their own
+follow once every early run has ended.
+
+Each test process plans on one numba thread (`_one_numba_thread`).
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
+from contextlib import contextmanager
 
 import pytest
 
 from tests.early_start import EarlyLanes, EarlyLaunch
+
+LANES_PER_CORE = 2  # xdist workers per core: about half of an integration test's time is waiting
 
 
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line(
         "markers", "early_start(run): the test checks an EarlyLaunch that the session starts with its first test"
     )
+    _one_numba_thread()
 
 
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Unit tests, then the early_start tests (their runs are done or nearly), then the other integration tests."""
+def _one_numba_thread() -> None:
+    """Parallel kernels (lockstep's rounds and plans) on one thread in this process.
 
-    def group(item: pytest.Item) -> int:
-        if "integration" not in item.path.parts:
-            return 0
-        return 1 if item.get_closest_marker("early_start") else 2
+    The lanes are the suite's parallelism. A numba parallel region on two threads, with the other
+    core busy with another lane or a fleet, waits at its barrier for a thread that is not running:
+    paper-4.4 in lockstep took 4x the wall time and 6x the CPU of one thread. The bytes of a run do
+    not depend on the thread count (tests/unit/test_lockstep_batch.py checks it at 1 and at 2+).
+    """
+    import numba
 
-    items.sort(key=group)  # stable: collection order within each group
+    numba.set_num_threads(1)
+
+
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
+    """`-n auto`: LANES_PER_CORE lanes per core this process may run on (at least 2)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return max(2, LANES_PER_CORE * cores)
+
+
+def _in_lanes(config: pytest.Config) -> bool:
+    """Whether this process is an xdist worker (a lane), not a session of its own."""
+    return hasattr(config, "workerinput")
+
+
+def _shared_scope(item: pytest.Item) -> str | None:
+    """The node id of the module (or package) whose fixture of a wider scope than a test `item` uses, if any."""
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return None
+    for defs in info.name2fixturedefs.values():
+        if defs and defs[-1].scope in ("class", "module", "package") and defs[-1].baseid:
+            if defs[-1].scope == "package":
+                return defs[-1].baseid
+            return item.nodeid.split("::", 1)[0]
+    return None
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The order of the module docstring; in lanes, a group for the tests that share a fixture."""
+
+    def integration(item: pytest.Item) -> bool:
+        return "integration" in item.path.parts
+
+    def early(item: pytest.Item) -> bool:
+        return item.get_closest_marker("early_start") is not None
+
+    if not _in_lanes(config):
+        items.sort(key=lambda item: 0 if not integration(item) else 1 if early(item) else 2)  # stable
+        return
+    for item in items:
+        if scope := _shared_scope(item):
+            item.add_marker(pytest.mark.xdist_group(scope))
+    first = [i for i in items if integration(i) and early(i)]
+    spread = [i for i in items if integration(i) and not early(i)]
+    units = [i for i in items if not integration(i)]
+    # The k-th of the spread tests goes before the unit test at k/len(spread) of 3/4 of the units:
+    # every lane draws from both kinds, and the last quarter is short tests only.
+    keyed = [(k / max(len(spread), 1) * 0.75, 0, k, i) for k, i in enumerate(spread)]
+    keyed += [(k / max(len(units), 1), 1, k, i) for k, i in enumerate(units)]
+    items[:] = first + [i for *_key, i in sorted(keyed, key=lambda t: t[:3])]
 
 
 @pytest.fixture(scope="session", autouse=True)
 def _early_starts(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
-    """Start the early runs of the selected tests, in their order; stop what still runs at the end."""
+    """In one process: start the early runs of the selected tests, in their order; stop what still runs at the end."""
+    if _in_lanes(request.config):  # each lane has every test collected: a run starts with its own test there
+        yield
+        return
+    runs = _early_runs(request.session.items)
+    with _lanes_of(runs, tmp_path_factory):
+        yield
+
+
+@pytest.fixture(autouse=True)
+def _early_start_here(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """In lanes: an early_start test's run starts when the test starts (the other lanes keep the cores busy)."""
+    if not _in_lanes(request.config) or request.node.get_closest_marker("early_start") is None:
+        yield
+        return
+    with _lanes_of(_early_runs([request.node]), tmp_path_factory):
+        yield
+
+
+def _early_runs(items: list[pytest.Item]) -> list[EarlyLaunch]:
     runs: list[EarlyLaunch] = []
-    for item in request.session.items:
+    for item in items:
         for mark in item.iter_markers("early_start"):
             run = mark.args[0]
             if not isinstance(run, EarlyLaunch):
                 raise TypeError(f"{item.nodeid}: early_start takes an EarlyLaunch, not {run!r}")
             if run not in runs:
                 runs.append(run)
+    return runs
+
+
+@contextmanager
+def _lanes_of(runs: list[EarlyLaunch], tmp_path_factory: pytest.TempPathFactory) -> Iterator[EarlyLanes]:
+    """EarlyLanes for `runs`, started on entry and stopped on exit."""
     # Made here, on the main thread: pytest's temp factory is not thread-safe (two threads creating its
     # base directory at once end with one of them refused as "not a normalized and relative path").
     dirs = {run.name: tmp_path_factory.mktemp(f"early-{run.name}") for run in runs}
     lanes = EarlyLanes(runs, dirs.__getitem__)
     lanes.start()
     try:
-        yield
+        yield lanes
     finally:
         lanes.stop()

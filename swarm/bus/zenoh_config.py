@@ -12,6 +12,7 @@ A user's own JSON5 config (`--zenoh-config`) is merged *under* ours: ours wins o
 from __future__ import annotations
 
 import json
+import os
 import random
 import socket
 import time
@@ -76,6 +77,33 @@ def _ephemeral_range() -> tuple[int, int]:
 
 _handed_out: set[int] = set()  # ports this process gave out: never twice
 
+# Processes that pick ports at the same time, each with its own `_handed_out` (parallel test workers
+# and what they start), can each find the same port free before anyone binds it. Set to "K/N"
+# (0 <= K < N), this process and its children pick only from the K-th of N equal slices of the range,
+# so that N such groups never hand out the same port. The test kit sets it in each pytest-xdist worker.
+PORT_SLICE_ENV = "SWARM_PORT_SLICE"
+
+
+def port_range() -> tuple[int, int]:
+    """Where `free_port` picks: [lo, hi), below the ephemeral range, narrowed by SWARM_PORT_SLICE.
+
+    Raises:
+        ValueError: SWARM_PORT_SLICE is set but not "K/N" with 0 <= K < N.
+    """
+    eph_lo, _hi = _ephemeral_range()
+    lo, hi = (20000, eph_lo) if eph_lo > 21000 else (eph_lo // 2, eph_lo)
+    spec = os.environ.get(PORT_SLICE_ENV, "").strip()
+    if not spec:
+        return lo, hi
+    try:
+        k, n = (int(x) for x in spec.split("/"))
+    except ValueError:
+        k, n = -1, 0
+    if not 0 <= k < n or (hi - lo) // n < 16:
+        raise ValueError(f"{PORT_SLICE_ENV}={spec!r}: expected K/N with 0 <= K < N and N <= {(hi - lo) // 16}")
+    width = (hi - lo) // n
+    return lo + k * width, lo + (k + 1) * width
+
 
 def free_port(host: str = SEED_HOST) -> int:
     """A TCP port that is free now and outside the OS's ephemeral range.
@@ -83,12 +111,12 @@ def free_port(host: str = SEED_HOST) -> int:
     Tests and `swarm launch` give one to each agent to listen on. A port from the ephemeral range
     can be taken by any outgoing connection before the agent that was given it binds it, and a
     starting mesh opens thousands of connections. Ports below the range are only ever taken by
-    someone binding them on purpose.
+    someone binding them on purpose. The pick is random within `port_range()`.
     """
-    lo, _hi = _ephemeral_range()
+    lo, hi = port_range()
     rng = random.Random()
     for _ in range(200):
-        port = rng.randrange(20000, lo) if lo > 21000 else rng.randrange(lo // 2, lo)
+        port = rng.randrange(lo, hi)
         if port in _handed_out:  # not bound yet by whoever got it
             continue
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:

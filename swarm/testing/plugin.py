@@ -9,11 +9,17 @@ Every fleet a test starts is stopped when the test ends, passed, failed or inter
 fixture's finalizer stops it, pytest runs finalizers after a Ctrl-C too, and while a fleet runs a
 SIGTERM to pytest (a cancelled CI job) is turned into KeyboardInterrupt so that they run then as
 well. A failing test's report gets the tail of every log of its fleets, one section per process.
+
+Under pytest-xdist, each worker picks free ports from a slice of its own (SWARM_PORT_SLICE, see
+`swarm.bus.zenoh_config.port_range`), it and every process it starts: two workers starting fleets
+at the same moment never give two agents the same port.
 """
 
 from __future__ import annotations
 
 import atexit
+import os
+import re
 import signal
 import threading
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -64,6 +70,14 @@ def _close_all() -> None:
     """Last resort if the interpreter exits with fleets still open (pytest.exit, an internal error)."""
     for fl in list(_live):
         _close(fl)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """In a pytest-xdist worker `gwK` of N: ports from slice K of N, unless a slice is set already."""
+    worker = re.fullmatch(r"gw(\d+)", os.environ.get("PYTEST_XDIST_WORKER", ""))
+    count = os.environ.get("PYTEST_XDIST_WORKER_COUNT", "")
+    if worker and count.isdigit() and int(count) > 1 and not os.environ.get("SWARM_PORT_SLICE"):
+        os.environ["SWARM_PORT_SLICE"] = f"{int(worker.group(1)) % int(count)}/{count}"
 
 
 @pytest.fixture

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import socket
 
-from swarm.bus.zenoh_config import _ephemeral_range, free_ports
+import pytest
+
+from swarm.bus.zenoh_config import PORT_SLICE_ENV, _ephemeral_range, free_ports, port_range
 
 
 def test_free_ports_are_distinct_bindable_and_below_the_ephemeral_range() -> None:
@@ -14,6 +16,24 @@ def test_free_ports_are_distinct_bindable_and_below_the_ephemeral_range() -> Non
     assert all(p < lo for p in ports)  # an outgoing connection cannot take them before the agent binds
     with socket.socket() as s:
         s.bind(("127.0.0.1", ports[0]))
+
+
+def test_port_slices_split_the_range_and_each_process_picks_in_its_own(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Parallel workers (and what they start) given K/N of SWARM_PORT_SLICE never hand out the same port."""
+    monkeypatch.delenv(PORT_SLICE_ENV, raising=False)
+    whole = port_range()
+    slices = []
+    for k in range(3):
+        monkeypatch.setenv(PORT_SLICE_ENV, f"{k}/3")
+        lo, hi = port_range()
+        assert whole[0] <= lo < hi <= whole[1]
+        assert all(lo <= p < hi for p in free_ports(50))
+        slices.append((lo, hi))
+    assert slices[0][1] <= slices[1][0] and slices[1][1] <= slices[2][0]  # disjoint, in order
+    for bad in ("3/3", "-1/2", "1", "a/b", "0/0", "0/100000"):
+        monkeypatch.setenv(PORT_SLICE_ENV, bad)
+        with pytest.raises(ValueError, match=PORT_SLICE_ENV):
+            port_range()
 
 
 def test_a_router_takes_more_than_zenohs_default_1000_sessions() -> None:
