@@ -17,11 +17,16 @@ so that their flights overlap the unit tests instead of adding to the suite, and
 test waits for its run and asserts on it; the integration tests that start fleets of their own
 follow once every early run has ended.
 
+A test that measures time on the host (a rate, a delay with a tight bound) is marked
+`@pytest.mark.alone`: in lanes it starts once no other lane runs a test, and no lane starts one
+until it has ended (`_host_to_itself`); elsewhere the mark does nothing.
+
 Each test process plans on one numba thread (`_one_numba_thread`).
 """
 
 from __future__ import annotations
 
+import fcntl
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -36,6 +41,9 @@ LANES_PER_CORE = 2  # xdist workers per core: about half of an integration test'
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line(
         "markers", "early_start(run): the test checks an EarlyLaunch that the session starts with its first test"
+    )
+    config.addinivalue_line(
+        "markers", "alone: the test measures time on the host; in parallel lanes, no other test runs beside it"
     )
     _one_numba_thread()
 
@@ -147,3 +155,35 @@ def _lanes_of(runs: list[EarlyLaunch], tmp_path_factory: pytest.TempPathFactory)
         yield lanes
     finally:
         lanes.stop()
+
+
+@pytest.hookimpl(hookwrapper=True, tryfirst=True)  # outside pytest-timeout's timer: the wait is not the test's
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
+    """In lanes: every test shares the host with the other lanes' tests, except an `alone` one."""
+    if not _in_lanes(item.config):
+        yield
+        return
+    with _host_to_itself(item.config, alone=item.get_closest_marker("alone") is not None):
+        yield
+
+
+@contextmanager
+def _host_to_itself(config: pytest.Config, alone: bool) -> Iterator[None]:
+    """A shared lock on the run's lanes file for a test, an exclusive one for an `alone` test.
+
+    Both files are in the directory the lanes' temporary directories share. A test passes the gate
+    (shared) to take the lanes file shared, and leaves the gate at once; an `alone` test holds the
+    gate exclusively while it waits for the lanes file, so that no test starts meanwhile and it
+    waits only for the tests already running.
+    """
+    shared = config._tmp_path_factory.getbasetemp().parent  # type: ignore[attr-defined]
+    with open(shared / "lanes.gate", "a+b") as gate, open(shared / "lanes.run", "a+b") as run:
+        fcntl.flock(gate, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
+        fcntl.flock(run, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
+        if not alone:
+            fcntl.flock(gate, fcntl.LOCK_UN)
+        try:
+            yield
+        finally:
+            fcntl.flock(run, fcntl.LOCK_UN)
+            fcntl.flock(gate, fcntl.LOCK_UN)

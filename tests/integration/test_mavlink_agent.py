@@ -154,6 +154,7 @@ def test_an_agent_flies_the_stand_in_to_a_fleet_target_in_the_fleets_frame(rig: 
     fleet.wait_until(lambda: fleet.states()["uav0"].mode == "landed", 20.0, "uav0 landed")
 
 
+@pytest.mark.alone  # Hold within 0.1 s of the autopilot's 1 s offboard timeout
 @pytest.mark.timeout(150)
 def test_a_killed_agent_leaves_its_autopilot_holding_and_a_restarted_one_takes_it_over(rig: Rig) -> None:
     w = rig.sitl(1)
@@ -221,6 +222,7 @@ def test_an_autopilot_that_refuses_to_arm_gives_a_clear_error_and_the_agent_keep
     assert "Preflight Fail: no GPS fix" in fleet.logs("uav0") and "Traceback" not in fleet.logs("uav0")
 
 
+@pytest.mark.alone  # a rate at the 5th percentile
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("busy", [None, "busy=0.03:25"], ids=["idle", "busy"])
 def test_setpoints_reach_the_autopilot_at_a_steady_rate_whatever_the_agents_pace(rig: Rig, busy: str | None) -> None:
