@@ -87,8 +87,9 @@ def test_launch_paper_4_4_over_three_processes() -> None:
 @pytest.mark.timeout(150)
 @pytest.mark.early_start(LATTICE)
 def test_launch_several_agents_per_process_forms_the_lattice() -> None:
-    """--agents-per-process 3: 6 agents in 2 processes, each agent its own session, token and planner;
-    --secure: the router, every agent and the launcher over mutual TLS with a throwaway CA."""
+    """--agents-per-process 3: 6 agents in 2 processes, each agent its own token and planner; --secure: the
+    router, every agent and the launcher over mutual TLS with a throwaway CA, each host process over one
+    session as the host identity that speaks for its three agents."""
     res = LATTICE.result()
     assert res.returncode == 0, res.stderr[-4000:]
     out = LATTICE.out
@@ -102,9 +103,14 @@ def test_launch_several_agents_per_process_forms_the_lattice() -> None:
     assert m["min_separation_m"] > 0.8 and m["safety_violations"] == 0
     hosts = sorted((out / "agents").glob("*.host.json"))
     assert len(hosts) == 2
-    for h in hosts:  # the log of each host process names its three agents, each with its own identity
+    roster = json.loads((out / "keys" / "roster.json").read_text())["identities"]
+    speaks = {e["name"]: e["agents"] for e in roster if e["role"] == "host"}
+    assert speaks == {"host-0": ["uav0", "uav1", "uav2"], "host-1": ["uav3", "uav4", "uav5"]}, speaks
+    for h in hosts:  # the log of each host process names its three agents, over one session as their host
         log = h.with_name(h.name.replace(".host.json", ".log")).read_text()
-        assert "3 agents in this process, a Zenoh session each" in log, log[-2000:]
+        assert "3 agents in this process, one Zenoh session" in log, log[-2000:]
+        links = {a["link"]["identity"] for a in json.loads(h.read_text())["agents"]}
+        assert len(links) == 1 and links <= set(speaks), links
 
 
 @pytest.mark.timeout(150)
