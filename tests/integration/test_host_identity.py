@@ -13,7 +13,6 @@ import json
 import signal
 import subprocess
 import sys
-import threading
 import time
 import uuid
 from collections.abc import Iterator
@@ -30,7 +29,9 @@ from swarm.run.process_groups import spawn_group, stop_group
 from swarm.security import init_keys, node_security
 from swarm.testing.wait import wait_until
 from swarm.wire import keys
-from swarm.wire.messages import StateMsg, encode
+from swarm.wire.messages import encode
+from tests.factories import state_msg
+from tests.integration.witness import StateWitness
 
 pytestmark = [pytest.mark.integration]
 HOSTED = {"h1": (0.0, 0.0), "h2": (2.0, 0.0)}
@@ -110,32 +111,8 @@ def test_the_host_runs_its_agents_over_one_session(hosted: HostedFleet) -> None:
     assert "2 agents in this process, one Zenoh session: h1, h2" in log, log[-2000:]
 
 
-class Witness:
-    """Every state the operator's session hears."""
-
-    def __init__(self, fl: Fleet) -> None:
-        self.lock = threading.Lock()
-        self.states: list[StateMsg] = []
-        fl.subscribe(self._on)
-
-    def _on(self, st: StateMsg) -> None:
-        with self.lock:
-            self.states.append(st)
-
-    def since(self, mark: int) -> list[StateMsg]:
-        with self.lock:
-            return list(self.states[mark:])
-
-    def mark(self) -> int:
-        with self.lock:
-            return len(self.states)
-
-
 def _spoof(aid: str) -> bytes:
-    return encode(StateMsg(id=aid, seq=10**9, t_s=time.time(), pos_m=SPOOF_POS_M, vel_mps=(0.0, 0.0, 0.0),
-                           quat_wxyz=(1.0, 0.0, 0.0, 0.0), ref_m=SPOOF_POS_M, target_m=None, radius_m=1.0,
-                           mode="flying", neighbours=(), cost=0.0, cmd_id=None, rejected=0,
-                           deadline_misses=0))  # fmt: skip
+    return encode(state_msg(aid, seq=10**9, t_s=time.time(), pos_m=SPOOF_POS_M, ref_m=SPOOF_POS_M))
 
 
 @pytest.mark.timeout(120)
@@ -145,7 +122,7 @@ def test_a_stolen_host_credential_speaks_for_its_agents_and_no_other(hosted: Hos
     entities: list[object] = []
     try:
         with hf.operator() as op:
-            witness = Witness(op)
+            witness = StateWitness(op)
             wait_until(lambda: {s.id for s in witness.since(0)} >= set(AGENTS), 20.0, "the witness hearing all")
             # the positive control: as h1 the credential's puts arrive (a state at the spoofed position)
             h1_key = keys.state_key(hf.fleet, "h1", (0, 0))

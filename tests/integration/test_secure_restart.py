@@ -14,7 +14,6 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
-import threading
 import time
 import uuid
 from collections.abc import Iterator
@@ -32,6 +31,7 @@ from swarm.security import init_keys, node_security
 from swarm.testing.wait import wait_until
 from swarm.wire import keys
 from swarm.wire.messages import CMD_ENCODING, MissionMsg, StateMsg, TargetCmd, encode
+from tests.integration.witness import StateWitness
 
 pytestmark = [pytest.mark.integration]
 AGENTS = {"a1": (0.0, 0.0), "a2": (2.0, 0.0), "a3": (0.0, 2.0)}
@@ -92,34 +92,6 @@ class Fleet3:
 
     def dump_logs(self) -> str:
         return "\n".join(f"----- {p.name}\n{p.read_text(errors='replace')[-3000:]}" for p in self.logs.glob("*.log"))
-
-
-class Witness:
-    """Every state the operator hears (a subscriber on the fleet's states)."""
-
-    def __init__(self, fl: Fleet) -> None:
-        self.lock = threading.Lock()
-        self.states: list[StateMsg] = []
-        fl.subscribe(self._on)
-
-    def _on(self, st: StateMsg) -> None:
-        with self.lock:
-            self.states.append(st)
-
-    def of(self, aid: str, since_t_s: float) -> list[StateMsg]:
-        """The states of `aid` stamped at or after `since_t_s` (its process started then: the same host clock)."""
-        with self.lock:
-            return [s for s in self.states if s.id == aid and s.t_s >= since_t_s]
-
-    def first_showing(self, aid: str, since_t_s: float, what: str, cond: object) -> tuple[StateMsg, StateMsg]:
-        """Wait until a state of `aid` since `since_t_s` satisfies `cond`; (its first state, that state)."""
-
-        def got() -> tuple[StateMsg, StateMsg] | None:
-            sts = self.of(aid, since_t_s)
-            hit = next((s for s in sts if cond(s)), None)  # type: ignore[operator]
-            return (sts[0], hit) if hit is not None else None
-
-        return wait_until(got, 60.0, what)
 
 
 @pytest.fixture(scope="module", params=["mesh", "router"])
@@ -207,7 +179,7 @@ def _targeted(s: StateMsg) -> bool:
 def test_a_restarted_and_a_late_agent_with_keys_adopt_the_missions_in_force_within_1_s(fleet3: Fleet3) -> None:
     f = fleet3
     with f.operator() as op:
-        w = Witness(op)
+        w = StateWitness(op)
         fleet_t = op.set_target(1.0, 1.0, radius_m=1.5, wait_s=10.0)
         own_t = op.set_target(-1.0, 3.0, radius_m=0.0, agent="a3", wait_s=10.0)
         assert fleet_t.accepted == sorted(AGENTS) and own_t.accepted == ["a3"]
@@ -232,7 +204,7 @@ def test_one_identity_answering_many_times_does_not_decide_a_restart(fleet3: Fle
     liar = Liar(f, copies=20, ahead_s=0.0)  # a plausible time: now
     try:
         with f.operator() as op:
-            w = Witness(op)
+            w = StateWitness(op)
             res = op.set_target(-1.0, -1.0, radius_m=1.5, wait_s=10.0)
             assert set(AGENTS) <= set(res.accepted)
             for weaken in ((), ("mission_votes",)):
@@ -256,7 +228,7 @@ def test_a_far_future_answer_wins_nothing_for_a_late_joiner(fleet3: Fleet3) -> N
     liar = Liar(f, copies=1, ahead_s=1e6)  # the only state anyone hands over, stamped 11 days ahead
     try:
         with f.operator() as op:
-            w = Witness(op)
+            w = StateWitness(op)
             res = op.set_target(1.0, -1.0, radius_m=1.5, wait_s=10.0)
             for aid, weaken in (("l1", ()), ("l2", ("mission_future",))):
                 t0 = f.start(aid, LATE[aid], *weaken)
@@ -285,7 +257,7 @@ def test_a_captured_command_replayed_to_a_restarted_agent_does_nothing(fleet3: F
             if f.topology == "mesh":  # the operator dials every node it hears of: the liar too, which listens
                 nodes = sum(p.poll() is None for p in f.procs.values()) + 1
                 wait_until(lambda: len(list(op.session.info.peers_zid())) >= nodes, 10.0, "the operator linked to all")
-            w = Witness(op)
+            w = StateWitness(op)
             old = op.set_target(-2.0, 1.0, radius_m=1.5, wait_s=10.0)
             wait_until(lambda: any(old.cmd_id.encode() in p for _k, p in captured), 10.0, "the thief capturing it")
             new = op.set_target(2.0, 1.0, radius_m=1.5, wait_s=10.0)

@@ -17,7 +17,6 @@ import datetime as dt
 import signal
 import subprocess
 import sys
-import threading
 import time
 import uuid
 from collections.abc import Iterator
@@ -48,6 +47,7 @@ from swarm.wire.messages import (
     TargetCmd,
     encode,
 )
+from tests.integration.witness import StateWitness
 
 pytestmark = [pytest.mark.integration]
 AGENTS = {"a1": (0.0, 0.0), "a2": (2.0, 0.0)}
@@ -138,36 +138,6 @@ def _connect(sf: SecureFleet, identity: str = "operator") -> Fleet:
             return None
 
     return wait_until(attempt, 30.0, f"a {identity} session")
-
-
-class StateWitness:
-    """Every state a session hears, by agent id (a subscriber on all of the fleet's states)."""
-
-    def __init__(self, fl: Fleet) -> None:
-        self.lock = threading.Lock()
-        self.states: list[StateMsg] = []
-        fl.subscribe(self._on)
-
-    def _on(self, st: StateMsg) -> None:
-        with self.lock:
-            self.states.append(st)
-
-    def mark(self) -> int:
-        with self.lock:
-            return len(self.states)
-
-    def since(self, mark: int) -> list[StateMsg]:
-        with self.lock:
-            return list(self.states[mark:])
-
-    def wait_states(self, mark: int, n: int, ids: set[str], what: str) -> list[StateMsg]:
-        """Wait until each of `ids` published `n` states after `mark`; returns those states."""
-
-        def enough() -> list[StateMsg] | None:
-            got = self.since(mark)
-            return got if all(sum(s.id == i for s in got) >= n for i in ids) else None
-
-        return wait_until(enough, 30.0, what)
 
 
 def _self_signed(tmp: Path, cn: str) -> tuple[Path, Path]:
