@@ -42,6 +42,7 @@ from swarm.security import export_identity, init_keys, node_security
 from swarm.testing.wait import wait_until
 from swarm.wire import keys
 from swarm.wire.messages import CMD_ENCODING, StateMsg, TargetCmd, decode_stats, encode, parse_state
+from tests.factories import state_msg
 
 pytestmark = [pytest.mark.integration]
 AGENTS = {"a1": (0.0, 0.0), "a2": (2.0, 0.0)}
@@ -193,23 +194,7 @@ class Rogue:
             self.session.put(key, encode(cmd), encoding=zenoh.Encoding(CMD_ENCODING))
         self.seq += 1
         for aid, pos in (("a2", SPOOF_POS_M), ("ghost", (0.0, 2.5, 4.0))):
-            fake = StateMsg(
-                id=aid,
-                seq=self.seq,
-                t_s=time.time(),
-                pos_m=pos,
-                vel_mps=(0.0, 0.0, 0.0),
-                quat_wxyz=(1.0, 0.0, 0.0, 0.0),
-                ref_m=pos,
-                target_m=None,
-                radius_m=1.0,
-                mode="flying",
-                neighbours=(),
-                cost=0.0,
-                cmd_id=None,
-                rejected=0,
-                deadline_misses=0,
-            )
+            fake = state_msg(aid, seq=self.seq, t_s=time.time(), pos_m=pos, ref_m=pos)
             self.session.put(keys.state_key(fl, aid, (0, 0)), encode(fake))
 
     def obeyed(self) -> set[str]:
