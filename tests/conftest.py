@@ -21,13 +21,19 @@ A test that measures time on the host (a rate, a delay with a tight bound) is ma
 `@pytest.mark.alone`: in lanes it starts once no other lane runs a test, and no lane starts one
 until it has ended (`_host_to_itself`); elsewhere the mark does nothing.
 
-Each test process plans on one numba thread (`_one_numba_thread`).
+Each test process plans on one numba thread (`_one_numba_thread`). Before the lanes start, one child
+process compiles (a fresh checkout) or loads every numba kernel the agents and lockstep fly with
+(`_fill_numba_cache`): lanes and the agents they start would otherwise all compile the same kernels
+at once on a cold cache, each taking several times as long and racing to write the cache.
 """
 
 from __future__ import annotations
 
 import fcntl
 import os
+import subprocess
+import sys
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -46,6 +52,33 @@ def pytest_configure(config: pytest.Config) -> None:
         "markers", "alone: the test measures time on the host; in parallel lanes, no other test runs beside it"
     )
     _one_numba_thread()
+    if not _in_lanes(config) and (config.getoption("numprocesses", None) or 0) and not config.getoption("collectonly"):
+        _fill_numba_cache()
+
+
+# What the agents and lockstep fly with: an agent's and a host's kernels, and lockstep's rounds and
+# ticks on one thread and on all (a batch of PARALLEL_MIN or more agents).
+_FILL_CACHE = """
+from agents.config import AgentConfig
+from agents.lockstep import run_lockstep
+from agents.warmup import warm_up
+from swarm.scenario import load_scenario, shipped_scenario
+cfg = AgentConfig(id="fill", fleet="fill")
+warm_up(cfg, agents=64)
+warm_up(cfg, agents=4, host=True)
+run_lockstep(load_scenario(shipped_scenario("paper-4.4")), until=lambda cores: True)
+run_lockstep(load_scenario(shipped_scenario("scale-lattice")).with_agents(20), until=lambda cores: True)
+"""
+
+
+def _fill_numba_cache() -> None:
+    """Compile or load the agents' numba kernels once, in a child process, before the lanes start."""
+    t0 = time.monotonic()
+    res = subprocess.run([sys.executable, "-c", _FILL_CACHE], capture_output=True, text=True, timeout=900)
+    if res.returncode != 0:  # the tests that need the kernels will fail and say why; the order is kept
+        print(f"numba kernels not compiled ahead of the lanes:\n{res.stderr[-2000:]}", file=sys.stderr)
+    else:
+        print(f"numba kernels compiled or loaded ahead of the lanes in {time.monotonic() - t0:.0f} s", file=sys.stderr)
 
 
 def _one_numba_thread() -> None:
