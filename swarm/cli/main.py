@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import os
 import signal
 import sys
 import threading
@@ -262,6 +263,18 @@ def _state_batch_option(p: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
+def _native_output_to_stderr() -> None:
+    """What native code writes to the process's stdout (Zenoh's own log lines) goes to stderr; print keeps stdout.
+
+    With `--json` stdout is one JSON document for a script: an error line that Zenoh's Rust side
+    writes to file descriptor 1 (a dropped query, a closed link) would make it unreadable.
+    """
+    sys.stdout.flush()
+    out = os.dup(1)
+    os.dup2(2, 1)
+    sys.stdout = open(out, "w", encoding="utf-8", closefd=True)  # noqa: SIM115  # the process's stdout until exit
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the `swarm` command on `argv` (default: the process's arguments); the exit code."""
     from pydantic import ValidationError
@@ -274,6 +287,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     args.fleet_given = any(a == "--fleet" or a.startswith("--fleet=") for a in (sys.argv[1:] if argv is None else argv))
+    if argv is None and getattr(args, "json", False):
+        _native_output_to_stderr()
     level = logging.WARNING - 10 * args.verbose
     logging.basicConfig(level=level, stream=sys.stderr, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:

@@ -7,6 +7,7 @@ users of the machine is refused with the file and the fix, a user whose own fold
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import stat
@@ -324,3 +325,23 @@ def test_swarm_keys_help_says_where_the_ca_key_lives_and_the_permission_rule(
     text = " ".join(capsys.readouterr().out.split())
     for needle in ("DIR/ca/ca.key", "--ca-dir", "swarm keys export DIR NAME OUT", "chmod 600 FILE", "export"):
         assert needle in text
+
+
+def test_a_json_command_keeps_stdout_for_its_json_when_native_code_writes_to_it(keys: Path) -> None:
+    """Zenoh's Rust side logs to file descriptor 1: with --json that line must go to stderr, not into the JSON."""
+    code = (
+        "import os, sys, importlib\n"
+        f"sys.argv = ['swarm', 'keys', 'list', {str(keys)!r}, '--json']\n"
+        "importlib.import_module('swarm.cli.main')\n"
+        "mm = sys.modules['swarm.cli.main']\n"
+        "swap = mm._native_output_to_stderr\n"
+        "def then_a_native_line():\n"
+        "    swap()\n"
+        "    os.write(1, b'ERROR zenoh::api::session: a line of Zenoh\\n')\n"
+        "mm._native_output_to_stderr = then_a_native_line\n"
+        "sys.exit(mm.main())\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert [r["name"] for r in json.loads(res.stdout)][:1] == ["a1"]
+    assert "a line of Zenoh" in res.stderr
