@@ -32,12 +32,22 @@ import tempfile
 import threading
 import time
 import uuid
-from collections import Counter
 from pathlib import Path
 from typing import Any
 
 from flood_queries import MIB, rss_b
-from harness import HOST, Procs, add_out_option, add_quick_option, pct, rnd, run_meta, wait_for, write_json
+from harness import (
+    HOST,
+    Procs,
+    add_out_option,
+    add_quick_option,
+    pct,
+    query_flood,
+    rnd,
+    run_meta,
+    wait_for,
+    write_json,
+)
 from procstat import proc_cpu_s
 
 TARGETS = {"rss_growth_mib_max": 20.0, "lateness_ms_p99_max": 5.0}
@@ -140,21 +150,7 @@ def run(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
         attacker.put(f"swarm/{fleet}/cmd/target", b"x" * (args.put_mb << 20))
         put_s = time.monotonic() - t0
         phase[0] = "flood"
-        got: Counter[str] = Counter()
-        sel = f"swarm/{fleet}/agent/*/stats"
-        deadline = time.monotonic() + args.seconds
-
-        def loop() -> None:
-            while time.monotonic() < deadline:
-                names = [str(r.ok.key_expr).split("/")[-2] for r in attacker.get(sel, timeout=2.0) if r.ok]
-                with lock:
-                    got.update(names)
-
-        workers = [threading.Thread(target=loop, daemon=True) for _ in range(args.threads)]
-        for w in workers:
-            w.start()
-        for w in workers:
-            w.join(timeout=args.seconds + 10.0)
+        got = query_flood(attacker, f"swarm/{fleet}/agent/*/stats", args.threads, args.seconds)
         phase[0] = None
         dt = time.monotonic() - t0
         end = peaks.stop()

@@ -22,11 +22,10 @@ import argparse
 import tempfile
 import threading
 import time
-from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from harness import add_out_option, add_quick_option, pct, rnd, run_meta, write_json
+from harness import add_out_option, add_quick_option, pct, query_flood, rnd, run_meta, write_json
 from procstat import proc_cpu_s
 
 from swarm.testing.harness import SwarmFleet
@@ -77,24 +76,9 @@ def run(args: argparse.Namespace, bounded: bool, tmp: Path) -> dict[str, Any]:
         pids = {a: fleet.agent(a).pid for a in ids}
         rss0 = {a: rss_b(p) for a, p in pids.items()}
         cpu0 = {a: proc_cpu_s(p) for a, p in pids.items()}
-        got: Counter[str] = Counter()
-        s = fl.session
-        sel = f"swarm/{fleet.fleet_name}/agent/*/stats"
         t0 = time.monotonic()
-        deadline = t0 + args.seconds
         flooding.set()
-
-        def loop() -> None:
-            while time.monotonic() < deadline:
-                ids_ = [str(r.ok.key_expr).split("/")[-2] for r in s.get(sel, timeout=2.0) if r.ok]
-                with lock:
-                    got.update(ids_)
-
-        workers = [threading.Thread(target=loop, daemon=True) for _ in range(args.threads)]
-        for w in workers:
-            w.start()
-        for w in workers:
-            w.join(timeout=args.seconds + 10.0)
+        got = query_flood(fl.session, f"swarm/{fleet.fleet_name}/agent/*/stats", args.threads, args.seconds)
         flooding.clear()
         dt = time.monotonic() - t0
         rss1 = {a: rss_b(p) for a, p in pids.items()}

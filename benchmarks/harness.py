@@ -29,7 +29,9 @@ import signal
 import statistics
 import subprocess
 import sys
+import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
@@ -83,6 +85,30 @@ class Procs:
 
 
 # ---- waiting ----------------------------------------------------------------------------------
+def query_flood(session: Any, selector: str, threads: int, seconds: float) -> Counter[str]:  # noqa: ANN401
+    """`threads` gets in parallel on `selector` through a zenoh `session`, each again as soon as it ends.
+
+    For `seconds`; returns how many replies came from each agent (the id in the reply's key,
+    `swarm/<fleet>/agent/<id>/stats`).
+    """
+    got: Counter[str] = Counter()
+    lock = threading.Lock()
+    deadline = time.monotonic() + seconds
+
+    def loop() -> None:
+        while time.monotonic() < deadline:
+            names = [str(r.ok.key_expr).split("/")[-2] for r in session.get(selector, timeout=2.0) if r.ok]
+            with lock:
+                got.update(names)
+
+    workers = [threading.Thread(target=loop, daemon=True) for _ in range(threads)]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join(timeout=seconds + 10.0)
+    return got
+
+
 def wait_for(
     pred: Callable[[], T | None],
     timeout_s: float,
