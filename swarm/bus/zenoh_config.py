@@ -81,6 +81,8 @@ _handed_out: set[int] = set()  # ports this process gave out: never twice
 # and what they start), can each find the same port free before anyone binds it. Set to "K/N"
 # (0 <= K < N), this process and its children pick only from the K-th of N equal slices of the range,
 # so that N such groups never hand out the same port. The test kit sets it in each pytest-xdist worker.
+# Slices nest: slice K*M+J of N*M lies within slice K of N (`port_slices`), so a process in a slice
+# can give M children (or groups of them) disjoint slices of its own.
 PORT_SLICE_ENV = "SWARM_PORT_SLICE"
 
 
@@ -101,8 +103,19 @@ def port_range() -> tuple[int, int]:
         k, n = -1, 0
     if not 0 <= k < n or (hi - lo) // n < 16:
         raise ValueError(f"{PORT_SLICE_ENV}={spec!r}: expected K/N with 0 <= K < N and N <= {(hi - lo) // 16}")
-    width = (hi - lo) // n
-    return lo + k * width, lo + (k + 1) * width
+    return lo + k * (hi - lo) // n, lo + (k + 1) * (hi - lo) // n  # bounds at whole fractions: slices nest
+
+
+def port_slices(m: int) -> list[str]:
+    """`m` values of SWARM_PORT_SLICE that split this process's `port_range()` into disjoint parts.
+
+    This process's slice K of N (the whole range when it is unset) gives K*M+J of N*M for J < M:
+    children given these pick ports inside this process's slice, and never the same as each other.
+    """
+    spec = os.environ.get(PORT_SLICE_ENV, "").strip() or "0/1"
+    port_range()  # a malformed spec raises here
+    k, n = (int(x) for x in spec.split("/"))
+    return [f"{k * m + j}/{n * m}" for j in range(m)]
 
 
 def free_port(host: str = SEED_HOST) -> int:

@@ -6,7 +6,7 @@ import socket
 
 import pytest
 
-from swarm.bus.zenoh_config import PORT_SLICE_ENV, _ephemeral_range, free_ports, port_range
+from swarm.bus.zenoh_config import PORT_SLICE_ENV, _ephemeral_range, free_ports, port_range, port_slices
 
 
 def test_free_ports_are_distinct_bindable_and_below_the_ephemeral_range() -> None:
@@ -34,6 +34,33 @@ def test_port_slices_split_the_range_and_each_process_picks_in_its_own(monkeypat
         monkeypatch.setenv(PORT_SLICE_ENV, bad)
         with pytest.raises(ValueError, match=PORT_SLICE_ENV):
             port_range()
+
+
+def test_port_slices_nest_exactly_within_the_slice_they_split(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A process in slice K of N gives M children slices that tile its own range, with no port outside it."""
+    for parent in ("", "0/3", "1/3", "2/3", "5/7"):
+        if parent:
+            monkeypatch.setenv(PORT_SLICE_ENV, parent)
+        else:
+            monkeypatch.delenv(PORT_SLICE_ENV, raising=False)
+        lo, hi = port_range()
+        for m in (1, 2, 3):
+            subs = port_slices(m)
+            assert len(subs) == m
+            ranges = []
+            for spec in subs:
+                monkeypatch.setenv(PORT_SLICE_ENV, spec)
+                ranges.append(port_range())
+            assert ranges[0][0] == lo and ranges[-1][1] == hi
+            assert all(a[1] == b[0] for a, b in zip(ranges, ranges[1:], strict=False))  # tiles: disjoint, no gap
+            assert all(r[0] < r[1] for r in ranges)
+            if parent:
+                monkeypatch.setenv(PORT_SLICE_ENV, parent)
+            else:
+                monkeypatch.delenv(PORT_SLICE_ENV)
+    monkeypatch.setenv(PORT_SLICE_ENV, "2/2")
+    with pytest.raises(ValueError, match=PORT_SLICE_ENV):
+        port_slices(2)
 
 
 def test_a_router_takes_more_than_zenohs_default_1000_sessions() -> None:
