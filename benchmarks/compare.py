@@ -1,6 +1,6 @@
 """A speed guard: the headline figures of a git revision and of the working tree, side by side.
 
-    python benchmarks/compare.py REF [--quick] [--repeats N] [--only KIND,...] [--out FILE]
+    python benchmarks/compare.py REF [--quick] [--repeats N] [--only KIND,...] [--share-cache] [--out FILE]
 
 REF (any revision git names: a commit, a tag, HEAD~3) is checked out with `git worktree add --detach`
 into a temporary directory, removed at the end. Every measurement is a child process run with
@@ -26,9 +26,14 @@ The figures (each on the scenario file and the code of its own tree):
      violations, minimum separation and arrived agents from its metrics.
 
 `--only lockstep,plan,fleet,host` measures those kinds of figure alone (to chase one ratio with more
-repeats). `--quick` (seconds, for benchmarks/run_quick.py): lockstep with 300 and 100 agents for 8 s of flight,
-50 scenes, a fleet of 3 for 3 s, a host run of 20 agents (10 per process) for 8 s of flight (the
-scenario file is copied with its duration shortened); its JSON's meta says "quick": true.
+repeats). `--quick` (seconds, for benchmarks/run_quick.py): every figure by the same code at tiny sizes,
+once per tree, both trees' runs of a figure at the same time (two threads; each tree's children pick
+ports from a slice of their own, `port_slices`): lockstep with 30 and 15 agents for 4 s of flight, 20
+scenes, a fleet of 3 for a 2 s window after 0.5 s of settling, a host run of 2 agents in one process
+for 4 s of flight (the scenario file is copied with its duration shortened); its JSON's meta says
+"quick": true. Under `--quick` (or with `--share-cache`) the tree's kernels are primed first, and if
+REF's packages hold exactly the tree's sources (REF == HEAD of a clean tree, as in CI) their numba
+cache is copied into REF's checkout (`share_numba_cache`) instead of REF compiling them all again.
 
 The table gives each figure for REF and for the tree, their ratio tree / REF and which way is better;
 the JSON (default benchmarks/results/compare.json) holds every run as well. A run that fails (a child
@@ -45,9 +50,11 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import uuid
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -66,7 +73,10 @@ from harness import (
     write_json,
 )
 
+from swarm.bus.zenoh_config import PORT_SLICE_ENV, port_slices
+
 ROOT = Path(__file__).resolve().parents[1]
+PICKING_PORTS = threading.Lock()  # free_port in this process, from the threads of sides run at once
 SCENARIO = "scenarios/scale-lattice.toml"
 MIB = 2**20
 
@@ -140,10 +150,11 @@ class Side:
     label: str
     root: Path
     tmp: Path
+    ports: str | None = None  # its children's SWARM_PORT_SLICE, when both sides run at once
 
     def env(self) -> dict[str, str]:
-        """What a child's environment adds: this tree first on sys.path."""
-        return {"PYTHONPATH": str(self.root)}
+        """What a child's environment adds: this tree first on sys.path (and its own ports, if any)."""
+        return {"PYTHONPATH": str(self.root), **({PORT_SLICE_ENV: self.ports} if self.ports else {})}
 
 
 @dataclass(frozen=True)
@@ -157,10 +168,11 @@ class Sizes:
     window_s: float
     host: int
     per_process: int
+    settle_s: float = SETTLE_S  # the fleet's, from all flying to its window
 
 
 FULL = Sizes(lockstep=(300, 1000), flight_s=None, scenes=200, fleet=10, window_s=20.0, host=300, per_process=50)
-QUICK = Sizes(lockstep=(300, 100), flight_s=8.0, scenes=50, fleet=3, window_s=3.0, host=20, per_process=10)
+QUICK = Sizes(lockstep=(30, 15), flight_s=4.0, scenes=20, fleet=3, window_s=2.0, host=2, per_process=2, settle_s=0.5)
 
 
 # ---- children ---------------------------------------------------------------------------------
@@ -228,9 +240,10 @@ def fleet(side: Side, sz: Sizes) -> dict[str, Any]:
     procs = Procs(side.tmp)
     name = f"cmp-{uuid.uuid4().hex[:8]}"
     try:
-        lay = start_fleet(procs, name, sz.fleet, side.tmp, 0.1, tree=side.root, raw_pair=False)
+        with PICKING_PORTS:  # this process picks the agents' ports: one side at a time
+            lay = start_fleet(procs, name, sz.fleet, side.tmp, 0.1, tree=side.root, raw_pair=False)
         wait_observed(procs, lay, time.time(), timeout_s=120.0)
-        time.sleep(SETTLE_S)
+        time.sleep(sz.settle_s)
         win = measure_window({k: p.pid for k, p in lay.agents.items()}, sz.window_s)
     finally:
         procs.close()
@@ -292,15 +305,25 @@ def attempt(fn: Callable[[Side], dict[str, Any]], side: Side) -> dict[str, Any]:
 
 
 def compare(
-    sides: tuple[Side, Side], sz: Sizes, repeats: int, only: set[str] | None = None
+    sides: tuple[Side, Side], sz: Sizes, repeats: int, only: set[str] | None = None, at_once: bool = False
 ) -> list[dict[str, Any]]:
-    """Every figure (of the kinds in `only`), REF and tree interleaved `repeats` times; a row per figure and field."""
+    """Every figure (of the kinds in `only`), REF and tree interleaved `repeats` times; a row per figure and field.
+
+    `at_once` (--quick): each run of a figure on both sides at the same time, in two threads.
+    """
     rows: list[dict[str, Any]] = []
     for name, kind, fn in figures(sz):
         if only is not None and kind not in only:
             continue
         runs: dict[str, list[dict[str, Any]]] = {s.label: [] for s in sides}
         for k in range(repeats):
+            if at_once:
+                both = " and ".join(s.label for s in sides)
+                print(f"{name} on {both} at once ({k + 1} of {repeats}) ...", flush=True)
+                with ThreadPoolExecutor(len(sides)) as pool:
+                    for s, got in zip(sides, pool.map(attempt, [fn] * len(sides), sides), strict=True):
+                        runs[s.label].append(got)
+                continue
             for s in sides:
                 print(f"{name} on {s.label} ({k + 1} of {repeats}) ...", flush=True)
                 runs[s.label].append(attempt(fn, s))
@@ -342,6 +365,34 @@ def git(*args: str) -> str:
     return p.stdout.strip()
 
 
+def share_numba_cache(src: Path, dst: Path) -> list[str]:
+    """Copy `src`'s numba cache into the checkout `dst` if `dst`'s code is `src`'s; the packages copied.
+
+    The packages are the top-level folders with an `__init__.py` (but `tests`). Their cache files
+    (`__pycache__/*.nbi`, `*.nbc`) are copied only if both trees have the same packages, holding the
+    same .py files with the same bytes: numba keys a cached kernel by its own source file's content,
+    not by the kernels it inlines from other files, so one file that differs anywhere could leave a
+    stale kernel. Then REF loads what it would have compiled (REF == HEAD in CI: its compilation is
+    skipped). Otherwise nothing is copied and REF compiles for itself.
+    """
+
+    def packages(root: Path) -> list[str]:
+        return sorted(p.parent.name for p in root.glob("*/__init__.py") if p.parent.name != "tests")
+
+    def sources(root: Path, pkg: str) -> dict[Path, bytes]:
+        return {p.relative_to(root): p.read_bytes() for p in (root / pkg).rglob("*.py")}
+
+    pkgs = packages(src)
+    if not pkgs or pkgs != packages(dst) or any(sources(src, pkg) != sources(dst, pkg) for pkg in pkgs):
+        return []
+    for pkg in pkgs:
+        for p in [p for pat in ("*.nbi", "*.nbc") for p in (src / pkg).rglob(f"__pycache__/{pat}")]:
+            to = dst / p.relative_to(src)
+            to.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(p, to)
+    return pkgs
+
+
 def prime(side: Side, sz: Sizes) -> None:
     """Compile (a fresh checkout) or load every numba kernel of `side` once, before any figure is timed."""
     print(f"numba kernels of {side.label} (compiled the first time) ...", flush=True)
@@ -355,8 +406,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("ref", metavar="REF", help="the git revision to compare the working tree with")
     ap.add_argument("--repeats", type=int, default=None, help="runs of each figure per tree (default 3, quick 1)")
-    add_quick_option(ap, "lockstep 300 and 100 agents for 8 s, 50 scenes, a fleet of 3 for 3 s, 20 hosted for 8 s")
+    add_quick_option(ap, "lockstep 30 and 15 agents for 4 s, 20 scenes, a fleet of 3 for 2 s, 2 hosted for 4 s")
     ap.add_argument("--only", default=None, metavar="KIND,...", help=f"only these kinds: {', '.join(ROWS)}")
+    ap.add_argument("--share-cache", action="store_true",
+                    help="REF loads the tree's numba cache when its sources are the tree's (always under --quick)")
     add_out_option(ap, "compare")
     a = ap.parse_args(argv)
     only = None if a.only is None else set(a.only.split(","))
@@ -373,11 +426,21 @@ def main(argv: list[str] | None = None) -> int:
         ref_commit = git("-C", str(wt), "rev-parse", "HEAD")
         head, dirty = git("rev-parse", "HEAD"), bool(git("status", "--porcelain"))
         os.chdir(tmp)  # every child's working directory: outside the repository
-        sides = (Side(f"REF {a.ref}", wt, tmp / "a"), Side("tree", ROOT, tmp / "b"))
+        ports = port_slices(2) if a.quick else [None, None]  # at once: each side's children pick their own ports
+        sides = (Side(f"REF {a.ref}", wt, tmp / "a", ports[0]), Side("tree", ROOT, tmp / "b", ports[1]))
         for s in sides:
             s.tmp.mkdir()
-            prime(s, sz)
-        rows = compare(sides, sz, repeats, only)
+        shared: list[str] = []
+        if a.share_cache or a.quick:
+            prime(sides[1], sz)  # the tree's kernels first: REF may load them
+            if shared := share_numba_cache(ROOT, wt):  # then REF's are the ones the tree's priming left
+                print(f"REF's {', '.join(shared)}: the tree's very sources; their numba cache copied", flush=True)
+            else:
+                prime(sides[0], sz)
+        else:
+            for s in sides:
+                prime(s, sz)
+        rows = compare(sides, sz, repeats, only, at_once=a.quick)
     finally:
         os.chdir(cwd)
         if wt.exists():
@@ -387,6 +450,7 @@ def main(argv: list[str] | None = None) -> int:
     meta = {**run_meta(), "quick": a.quick, "ref": a.ref, "ref_commit": ref_commit,
             "tree": str(ROOT), "tree_head": head, "tree_dirty": dirty,
             "repeats": repeats, "only": sorted(only) if only else None, "sizes": sz.__dict__,
+            "numba_cache_shared": shared,
             "wall_s": round(time.monotonic() - t0, 1)}  # fmt: skip
     print(f"\nwrote {write_json(out_path, {'meta': meta, 'rows': rows})} ({meta['wall_s']:.0f} s)")
     failed = sorted({r["figure"] for r in rows if r["errors"]})
