@@ -14,7 +14,8 @@ the sender's `t_s`, pooled over the fleet).
 
     python benchmarks/bench_client_rules.py [--quick] [--agents 6] [--seconds 20] [--repeats 3]
 
-Writes benchmarks/results/bench_client_rules.json.
+Writes benchmarks/results/bench_client_rules.json. `--quick`: 2 agents a fleet, one 3 s window
+(seconds; its JSON says `"quick": true`).
 """
 
 from __future__ import annotations
@@ -137,11 +138,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--agents", type=int, default=6, help="agents per fleet (default 6)")
     ap.add_argument("--seconds", type=float, default=20.0, help="the measured window (default 20 s)")
     ap.add_argument("--repeats", type=int, default=3, help="pairs run one after the other (default 3)")
-    add_quick_option(ap, "3 agents a fleet, one 5 s window")
+    add_quick_option(ap, "2 agents a fleet, one 3 s window")
     add_out_option(ap, "bench_client_rules")
     a = ap.parse_args(argv)
     if a.quick:
-        a.agents, a.seconds, a.repeats = 3, 5.0, 1
+        a.agents, a.seconds, a.repeats = 2, 3.0, 1
     runs = []
     with tempfile.TemporaryDirectory(prefix="bench-client-rules-") as d:
         for rep in range(a.repeats):

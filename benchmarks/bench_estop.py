@@ -23,8 +23,8 @@ send, as benchmarks/busy_host.py does, so that the agents compete for the cores.
 agent falling within 0.25 s of the send, at p99 on arrival. Writes
 benchmarks/results/bench_estop.json (`--out`).
 
-`--quick`: 4 agents, the quiet condition only (seconds: the code path, not the figures; its JSON
-says `"quick": true`).
+`--quick`: 4 agents, the quiet condition only, and no takeoff after it (seconds: the code path, not the
+figures; its JSON says `"quick": true`).
 """
 
 from __future__ import annotations
@@ -143,8 +143,8 @@ def wait_until(pred: Any, timeout_s: float, what: str) -> Any:
 
 
 def measure(fleet: SwarmFleet, obs: Observer, ids: list[str], condition: str, args: argparse.Namespace,
-            tmp: Path) -> dict[str, Any]:  # fmt: skip
-    """One emergency stop of the whole fleet in `condition` ("quiet" or "busy"), then a takeoff again."""
+            tmp: Path, back_up: bool = True) -> dict[str, Any]:  # fmt: skip
+    """One emergency stop of the whole fleet in `condition` ("quiet" or "busy"), then (`back_up`) a takeoff again."""
     procs = Procs(tmp)
     out: dict[str, Any] = {"condition": condition}
     try:
@@ -185,6 +185,8 @@ def measure(fleet: SwarmFleet, obs: Observer, ids: list[str], condition: str, ar
                                for a, r in sorted(per_agent.items())}  # fmt: skip
     finally:
         procs.close(grace_s=5.0)
+    if not back_up:
+        return out
     # back up for the next condition: the stop holds until a takeoff
     wait_until(lambda: all(s.mode == "landed" for s in obs.latest().values()), 30.0, "every agent landed")
     fleet.client.takeoff(1.0, wait_s=0)
@@ -217,7 +219,7 @@ def main() -> None:
         fleet.client.subscribe(obs)
         print(f"{len(ids)} agents flying after {out['all_flying_s']} s", flush=True)
         for c in conditions:
-            r = measure(fleet, obs, ids, c, args, Path(tmp))
+            r = measure(fleet, obs, ids, c, args, Path(tmp), back_up=not (args.quick and c == conditions[-1]))
             out["conditions"][c] = r
             print(f"{c}:", flush=True)
             for f in FIGURES:

@@ -23,7 +23,8 @@ Two parts, each over real processes on loopback:
   to the median simulated agent's, per window, and its median over the windows (target <= 1.3); the
   stand-ins' CPU is counted apart.
 
-`--quick`: paper-4.4 cut to its first target, and one pair over one 5 s window.
+`--quick`: paper-4.4 cut to its first target (6 s of flight after it), and one pair over one 3 s
+window (seconds; its JSON says `"quick": true`).
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ from swarm.scenario import load_scenario, shipped_scenario
 from swarm.testing import SwarmFleet
 
 STARTUP_S = 300.0  # 16 agents and 16 stand-ins starting on a shared 2-core host take minutes, not seconds
+QUICK_AFTER_S = 6.0  # --quick: seconds of flight after the first target (enough to arrive from the start box)
 ROUTER_FROM = 10  # fleets of this many agents fly behind a router (`--router`: every one), as on 2 cores they should
 STATS = re.compile(r"^swarm sitl: stats (\{.*\})$", re.M)
 SUMMARY = re.compile(r"system (\d+): (\d+) requests, (\d+) answered by a COMMAND_ACK, (\d+) without one")
@@ -61,9 +63,9 @@ def agent_pids(run: Any) -> list[int]:
 def fly(name: str, quick: bool, router: bool, tmp: Path) -> dict[str, Any]:
     """One `launch --vehicle mavlink` of the shipped scenario `name`, and its row (see the module docstring)."""
     scn = load_scenario(shipped_scenario(name))
-    if quick:  # the first target only
+    if quick:  # the first target only, and the flight ends soon after it
         first = scn.events[0]
-        scn = scn.model_copy(update={"events": [first], "duration_s": first.t_s + 11.0})
+        scn = scn.model_copy(update={"events": [first], "duration_s": first.t_s + QUICK_AFTER_S})
     out = tmp / name
     probe = _Probe()
     t0 = time.monotonic()
@@ -213,11 +215,11 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5, help="cpu: measurement windows")
     ap.add_argument("--window-s", type=float, default=20.0, help="cpu: length of a window [s]")
     ap.add_argument("--only", choices=("fleet", "cpu"), default=None, help="run one part only")
-    add_quick_option(ap, "paper-4.4's first target on 3 stand-ins, one pair over one 5 s window")
+    add_quick_option(ap, "paper-4.4's first target on 3 stand-ins, one pair over one 3 s window")
     add_out_option(ap, "bench_mavlink")
     a = ap.parse_args()
     if a.quick:
-        a.pairs, a.repeats, a.window_s = 1, 1, 5.0
+        a.pairs, a.repeats, a.window_s = 1, 1, 3.0
     rows: list[dict[str, Any]] = []
     cpu: dict[str, Any] | None = None
     with tempfile.TemporaryDirectory(prefix="bench-mavlink-") as d:

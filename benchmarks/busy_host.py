@@ -1,7 +1,7 @@
 """Busy host: does a small fleet keep its state rate and latency beside busy processes that are not its own?
 
     python benchmarks/busy_host.py [--quick] [--seconds S] [--out FILE]
-                                   [--agents 3] [--settle S] [--lead S] [--load-timeout S] [--logs DIR]
+                                   [--agents 3] [--busy-loops N] [--settle S] [--lead S] [--load-timeout S] [--logs DIR]
 
 An agent paces (wakes up less often, and publishes its states at most as often: 10 Hz instead of
 20 Hz with the default settings) when the host cannot keep up with it (agents.live.loop.Pace). Two
@@ -54,8 +54,9 @@ Every child (busy loops, agents, observer) runs in its own process group and is 
 (SIGINT, then SIGKILL after a grace period) when its run ends, whatever happened. Nothing listens
 or connects off loopback. Writes benchmarks/results/busy_host.json (`--out`).
 
-`--quick`: 3 s windows after 1 s of settling, no wait for the load average (seconds; its JSON says
-`"quick": true` in its `meta`).
+`--quick`: 2 agents, 2 s windows after 0.5 s of settling, one busy loop (`--busy-loops`, by default
+one per core), no wait for the load average: the four runs and their figures as ever, in seconds
+(its JSON says `"quick": true` in its `meta`).
 """
 
 from __future__ import annotations
@@ -182,7 +183,7 @@ def run_one(args: argparse.Namespace, variant: str, condition: str, logs: Path) 
         busy: list[int] = []
         t_busy = time.monotonic()
         if condition == "busy":
-            busy = [procs.spawn([sys.executable, "-c", BUSY_LOOP], "busy").pid for _ in range(cores())]
+            busy = [procs.spawn([sys.executable, "-c", BUSY_LOOP], "busy").pid for _ in range(args.busy_loops)]
         seeds: list[str] = []
         endpoints: list[str] = []
         agent_pids: dict[str, int] = {}
@@ -334,9 +335,11 @@ def print_table(runs: list[dict[str, Any]], quick: bool) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Run the four runs (module docstring), print the table, write the JSON."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--agents", type=int, default=3)
-    ap.add_argument("--seconds", type=float, default=None, help="the measured window of each run (20; --quick 3)")
-    ap.add_argument("--settle", type=float, default=None, help="seconds after all fly before the window (5; --quick 1)")
+    ap.add_argument("--agents", type=int, default=None, help="agents in each run (3; --quick 2)")
+    ap.add_argument("--seconds", type=float, default=None, help="the measured window of each run (20; --quick 2)")
+    ap.add_argument(
+        "--settle", type=float, default=None, help="seconds after all fly before the window (5; --quick 0.5)"
+    )
     ap.add_argument(
         "--lead",
         type=float,
@@ -349,14 +352,17 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="busy: wait up to this long more for the load per core to reach 1.0 (120; --quick 0)",
     )
+    ap.add_argument("--busy-loops", type=int, default=None, help="busy: busy loops (one per core; --quick 1)")
     ap.add_argument("--timeout", type=float, default=90.0, help="seconds for every agent to be flying")
     ap.add_argument("--logs", type=Path, default=None, help="keep the children's logs in DIR (default: removed)")
-    add_quick_option(ap, "3 s windows after 1 s of settling, no wait for the load average")
+    add_quick_option(ap, "2 agents, 2 s windows after 0.5 s of settling, one busy loop, no wait for the load average")
     add_out_option(ap, "busy_host")
     a = ap.parse_args(argv)
     for name, full, quick in (
-        ("seconds", 20.0, 3.0),
-        ("settle", 5.0, 1.0),
+        ("agents", 3, 2),
+        ("busy_loops", cores(), 1),
+        ("seconds", 20.0, 2.0),
+        ("settle", 5.0, 0.5),
         ("lead", 20.0, 0.0),
         ("load_timeout", 120.0, 0.0),
     ):
@@ -368,6 +374,7 @@ def main(argv: list[str] | None = None) -> int:
         "quick": a.quick,
         "agents": a.agents,
         "cores": cores(),
+        "busy_loops": a.busy_loops,
         "seconds": a.seconds,
         "settle_s": a.settle,
         "lead_s": a.lead,
