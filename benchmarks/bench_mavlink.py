@@ -23,8 +23,8 @@ Two parts, each over real processes on loopback:
   to the median simulated agent's, per window, and its median over the windows (target <= 1.3); the
   stand-ins' CPU is counted apart.
 
-`--quick`: paper-4.4 cut to its first target (6 s of flight after it), and one pair over one 3 s
-window (seconds; its JSON says `"quick": true`).
+`--quick`: paper-4.4 with 2 of its agents (2 stand-ins), cut to its first target (6 s of flight after
+it), and one pair over one 3 s window (seconds; its JSON says `"quick": true`).
 """
 
 from __future__ import annotations
@@ -63,9 +63,9 @@ def agent_pids(run: Any) -> list[int]:
 def fly(name: str, quick: bool, router: bool, tmp: Path) -> dict[str, Any]:
     """One `launch --vehicle mavlink` of the shipped scenario `name`, and its row (see the module docstring)."""
     scn = load_scenario(shipped_scenario(name))
-    if quick:  # the first target only, and the flight ends soon after it
+    if quick:  # two of its agents, the first target only, and the flight ends soon after it
         first = scn.events[0]
-        scn = scn.model_copy(update={"events": [first], "duration_s": first.t_s + QUICK_AFTER_S})
+        scn = scn.with_agents(2).model_copy(update={"events": [first], "duration_s": first.t_s + QUICK_AFTER_S})
     out = tmp / name
     probe = _Probe()
     t0 = time.monotonic()
@@ -80,7 +80,7 @@ def fly(name: str, quick: bool, router: bool, tmp: Path) -> dict[str, Any]:
     p5s = [s["p5_hz"] for s in stand if s["p5_hz"] is not None]
     requests, answered = sum(int(s[1]) for s in summ), sum(int(s[2]) for s in summ)
     row = {
-        "case": name + (" (first target)" if quick else ""),
+        "case": name + (" (2 agents, first target)" if quick else ""),
         "agents": metrics["agents"],
         "topology": metrics["topology"],
         "arrived": metrics["arrived"],
@@ -215,7 +215,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5, help="cpu: measurement windows")
     ap.add_argument("--window-s", type=float, default=20.0, help="cpu: length of a window [s]")
     ap.add_argument("--only", choices=("fleet", "cpu"), default=None, help="run one part only")
-    add_quick_option(ap, "paper-4.4's first target on 3 stand-ins, one pair over one 3 s window")
+    add_quick_option(ap, "paper-4.4's first target on 2 stand-ins, one pair over one 3 s window")
     add_out_option(ap, "bench_mavlink")
     a = ap.parse_args()
     if a.quick:

@@ -54,9 +54,10 @@ Every child (busy loops, agents, observer) runs in its own process group and is 
 (SIGINT, then SIGKILL after a grace period) when its run ends, whatever happened. Nothing listens
 or connects off loopback. Writes benchmarks/results/busy_host.json (`--out`).
 
-`--quick`: 2 agents, 2 s windows after 0.5 s of settling, one busy loop (`--busy-loops`, by default
-one per core), no wait for the load average: the four runs and their figures as ever, in seconds
-(its JSON says `"quick": true` in its `meta`).
+`--quick`: two of the four runs (quiet/host load and busy/own wait: each rule, each condition), 2
+agents, 2 s windows after 0.5 s of settling, one busy loop (`--busy-loops`, by default one per core),
+no wait for the load average; the same figures, in seconds (its JSON says `"quick": true` in its
+`meta`).
 """
 
 from __future__ import annotations
@@ -332,6 +333,16 @@ def print_table(runs: list[dict[str, Any]], quick: bool) -> None:
             )
 
 
+def plan(quick: bool) -> list[tuple[str, str]]:
+    """The runs' (condition, variant) in order: every pair, or under --quick each rule in one condition.
+
+    --quick: quiet/host load and busy/own wait (the default rule beside the busy loops): both rules and
+    both conditions, by the same code, in half the runs.
+    """
+    pairs = [(c, v) for c in CONDITIONS for v in VARIANTS]
+    return [pairs[1], pairs[2]] if quick else pairs
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the four runs (module docstring), print the table, write the JSON."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -355,7 +366,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--busy-loops", type=int, default=None, help="busy: busy loops (one per core; --quick 1)")
     ap.add_argument("--timeout", type=float, default=90.0, help="seconds for every agent to be flying")
     ap.add_argument("--logs", type=Path, default=None, help="keep the children's logs in DIR (default: removed)")
-    add_quick_option(ap, "2 agents, 2 s windows after 0.5 s of settling, one busy loop, no wait for the load average")
+    add_quick_option(ap, "2 of the 4 runs, 2 agents, 2 s windows after 0.5 s of settling, one busy loop")
     add_out_option(ap, "busy_host")
     a = ap.parse_args(argv)
     for name, full, quick in (
@@ -394,16 +405,15 @@ def main(argv: list[str] | None = None) -> int:
         logs = a.logs or Path(tmpdir)
         logs.mkdir(parents=True, exist_ok=True)
         warm_numba_cache(logs / "warm-up.log")
-        for condition in CONDITIONS:
-            for variant in VARIANTS:
-                print(f"{variant} / {condition}: {a.agents} agents ...", flush=True)
-                runs.append(run_one(a, variant, condition, logs))
-                r = runs[-1]
-                print(
-                    f"  share min {r['share_min']:.2f}, p50 {f2(r['p50_ms'])} ms, p99 {f2(r['p99_ms'])} ms, "
-                    f"paced {r['paced_by_rate']}, load/core {r['load_per_core_start']:.2f}",
-                    flush=True,
-                )
+        for condition, variant in plan(a.quick):
+            print(f"{variant} / {condition}: {a.agents} agents ...", flush=True)
+            runs.append(run_one(a, variant, condition, logs))
+            r = runs[-1]
+            print(
+                f"  share min {r['share_min']:.2f}, p50 {f2(r['p50_ms'])} ms, p99 {f2(r['p99_ms'])} ms, "
+                f"paced {r['paced_by_rate']}, load/core {r['load_per_core_start']:.2f}",
+                flush=True,
+            )
     print_table(runs, a.quick)
     print(f"wrote {write_json(a.out, {'meta': meta, 'runs': runs})}")
     return 0
