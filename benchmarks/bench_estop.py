@@ -23,7 +23,7 @@ send, as benchmarks/busy_host.py does, so that the agents compete for the cores.
 agent falling within 0.25 s of the send, at p99 on arrival. Writes
 benchmarks/results/bench_estop.json (`--out`).
 
-`--quick`: 4 agents, the quiet condition only, and no takeoff after it (seconds: the code path, not the
+`--quick`: 2 agents, the quiet condition only, and no takeoff after it (seconds: the code path, not the
 figures; its JSON says `"quick": true`).
 """
 
@@ -200,11 +200,11 @@ def main() -> None:
     ap.add_argument("--busy-per-core", type=int, default=2, help="busy loops per core in the busy condition")
     ap.add_argument("--lead", type=float, default=5.0, help="busy loops run this long before the send [s]")
     ap.add_argument("--timeout", type=float, default=180.0, help="for the whole fleet to fly [s]")
-    add_quick_option(ap, "4 agents, the quiet condition only")
+    add_quick_option(ap, "2 agents, the quiet condition only")
     add_out_option(ap, "bench_estop")
     args = ap.parse_args()
     if args.quick:
-        args.agents = 4
+        args.agents = 2
     conditions = ["quiet"] if args.quick else ["quiet", "busy"]
     out: dict[str, Any] = {"meta": run_meta(), "quick": args.quick, "agents": args.agents, "target_s": TARGET_S,
                            "conditions": {}}  # fmt: skip

@@ -20,8 +20,8 @@ Then the route's own cost: `plan_route` over 200 random maps of 50 obstacles (ci
 
     nice -n 10 python benchmarks/bench_world.py [--seeds 20] [--jobs 2] [--quick] [--out FILE]
 
-`--quick`: the wall with 4 agents, one seed (without routes for 60 s only), 20 maps (seconds); its JSON
-says `"quick": true`.
+`--quick`: the wall with 4 agents, one seed (without routes for 30 s only), one fenced swap, 20 maps
+(seconds); its JSON says `"quick": true`.
 Writes benchmarks/results/bench_world.json.
 """
 
@@ -212,14 +212,14 @@ def main() -> None:
     ap.add_argument("--out", default=str(HERE / "results" / "bench_world.json"))
     args = ap.parse_args()
     cases, seeds = (QUICK, 1) if args.quick else (CASES, args.seeds)
-    clear, off_s = AgentConfig(id="x").route_clear_m, (60.0 if args.quick else None)
+    clear, off_s = AgentConfig(id="x").route_clear_m, (30.0 if args.quick else None)
     tasks = [(name, n, s, clear, None) for name, n in cases for s in range(seeds)]
     tasks += [(name, n, 0, 0.0, off_s) for name, n in cases]  # routes off: how many the walls trap
     t0 = time.perf_counter()
     with mp.get_context("spawn").Pool(args.jobs) as pool:
         runs = pool.map(run_one, tasks, chunksize=1)
         lone = dict(zip(cases, pool.starmap(lone_time_s, cases), strict=True))
-        fence_runs = pool.map(run_fence, range(2 if args.quick else seeds), chunksize=1)
+        fence_runs = pool.map(run_fence, range(1 if args.quick else seeds), chunksize=1)
     rows = []
     for name, n in cases:
         mine = [r for r in runs if r["case"] == f"{name} N={n}"]

@@ -29,7 +29,7 @@ The figures (each on the scenario file and the code of its own tree):
 repeats). `--quick` (seconds, for benchmarks/run_quick.py): every figure by the same code at tiny sizes,
 once per tree, both trees' runs of a figure at the same time (two threads; each tree's children pick
 ports from a slice of their own, `port_slices`): lockstep with 30 and 15 agents for 4 s of flight, 20
-scenes, a fleet of 3 for a 2 s window after 0.5 s of settling, a host run of 2 agents in one process
+scenes, a fleet of 2 for a 2 s window after 0.5 s of settling, a host run of 2 agents in one process
 for 4 s of flight (the scenario file is copied with its duration shortened); its JSON's meta says
 "quick": true. Under `--quick` (or with `--share-cache`) the tree's kernels are primed first, and if
 REF's packages hold exactly the tree's sources (REF == HEAD of a clean tree, as in CI) their numba
@@ -172,7 +172,7 @@ class Sizes:
 
 
 FULL = Sizes(lockstep=(300, 1000), flight_s=None, scenes=200, fleet=10, window_s=20.0, host=300, per_process=50)
-QUICK = Sizes(lockstep=(30, 15), flight_s=4.0, scenes=20, fleet=3, window_s=2.0, host=2, per_process=2, settle_s=0.5)
+QUICK = Sizes(lockstep=(30, 15), flight_s=4.0, scenes=20, fleet=2, window_s=2.0, host=2, per_process=2, settle_s=0.5)
 
 
 # ---- children ---------------------------------------------------------------------------------
@@ -406,7 +406,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("ref", metavar="REF", help="the git revision to compare the working tree with")
     ap.add_argument("--repeats", type=int, default=None, help="runs of each figure per tree (default 3, quick 1)")
-    add_quick_option(ap, "lockstep 30 and 15 agents for 4 s, 20 scenes, a fleet of 3 for 2 s, 2 hosted for 4 s")
+    add_quick_option(ap, "lockstep 30 and 15 agents for 4 s, 20 scenes, a fleet of 2 for 2 s, 2 hosted for 4 s")
     ap.add_argument("--only", default=None, metavar="KIND,...", help=f"only these kinds: {', '.join(ROWS)}")
     ap.add_argument("--share-cache", action="store_true",
                     help="REF loads the tree's numba cache when its sources are the tree's (always under --quick)")

@@ -31,7 +31,7 @@ run (one fleet at a time), for a side-by-side in one JSON. Writes benchmarks/res
     python benchmarks/overload.py [--agents 60] [--seconds 60] [--every 2] [--target X,Y] [--set FIELD=VALUE]
                                   [--compare FIELD=VALUE] [--quick] [--out FILE]
 
-`--quick`: 3 agents watched for 3 s, a poll a second (seconds: no overload, the code path only; its
+`--quick`: 2 agents watched for 3 s, a poll a second (seconds: no overload, the code path only; its
 JSON says `"quick": true`).
 """
 
@@ -108,11 +108,11 @@ def main() -> None:
     ap.add_argument("--compare", action="append", default=[], metavar="FIELD=VALUE",
                     help="then the same run with these fields too (e.g. adaptive_pace=false), side by side; "
                          "repeatable")
-    add_quick_option(ap, "3 agents watched for 3 s")
+    add_quick_option(ap, "2 agents watched for 3 s")
     add_out_option(ap, "overload")
     args = ap.parse_args()
     if args.quick:
-        args.agents, args.seconds, args.every = 3, 3.0, 1.0
+        args.agents, args.seconds, args.every = 2, 3.0, 1.0
     config = parse_settings(args.set)
     out: dict[str, Any] = {"meta": run_meta(), "quick": args.quick, **measure(args, config)}
     if args.compare:

@@ -28,7 +28,7 @@ last, and also from the first sample. Writes benchmarks/results/soak.json.
     python benchmarks/soak.py [--minutes 10] [--agents 20] [--victims 10] [--kill-every 5] [--cmd-every 4]
                               [--states FILE.jsonl] [--quick] [--out FILE]
 
-`--quick`: 3 agents for 8 s, one of them killed and restarted once, a command every 3 s, RSS every 2 s
+`--quick`: 2 agents for 8 s, one of them killed and restarted once, a command every 3 s, RSS every 2 s
 (seconds; its JSON says `"quick": true`).
 """
 
@@ -183,11 +183,11 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--states", type=Path, default=None, metavar="FILE.jsonl",
                     help="also write every state received, one JSON object per line, for analysis")
-    add_quick_option(ap, "3 agents for 8 s, one kill -9 and restart")
+    add_quick_option(ap, "2 agents for 8 s, one kill -9 and restart")
     add_out_option(ap, "soak")
     args = ap.parse_args()
     if args.quick:
-        args.minutes, args.agents, args.victims = 8 / 60, 3, 1
+        args.minutes, args.agents, args.victims = 8 / 60, 2, 1
         args.kill_every, args.cmd_every, args.wait, args.rss_every, args.warmup = 2.0, 3.0, 3.0, 2.0, 2.0
     rng = random.Random(args.seed)
     c_m = PlannerParams().c_m
