@@ -26,14 +26,15 @@ The figures (each on the scenario file and the code of its own tree):
      violations, minimum separation and arrived agents from its metrics.
 
 `--only lockstep,plan,fleet,host` measures those kinds of figure alone (to chase one ratio with more
-repeats). `--quick` (seconds, for benchmarks/run_quick.py): every figure by the same code at tiny sizes,
+repeats). `--quick` (seconds, for benchmarks/run_quick.py): every kind of figure by the same code at tiny sizes,
 once per tree, both trees' runs of a figure at the same time (two threads; each tree's children pick
-ports from a slice of their own, `port_slices`): lockstep with 30 and 15 agents for 4 s of flight, 20
+ports from a slice of their own, `port_slices`): lockstep with 30 agents for 4 s of flight, 20
 scenes, a fleet of 2 for a 2 s window after 0.5 s of settling, a host run of 2 agents in one process
 for 4 s of flight (the scenario file is copied with its duration shortened); its JSON's meta says
-"quick": true. Under `--quick` (or with `--share-cache`) the tree's kernels are primed first, and if
-REF's packages hold exactly the tree's sources (REF == HEAD of a clean tree, as in CI) their numba
-cache is copied into REF's checkout (`share_numba_cache`) instead of REF compiling them all again.
+"quick": true. Under `--quick` (or with `--share-cache`) the tree's kernels are primed first (under
+`--quick`, only if its numba cache does not look warm already), and if REF's packages hold exactly
+the tree's sources (REF == HEAD of a clean tree, as in CI) their numba cache is copied into REF's
+checkout (`share_numba_cache`) instead of REF compiling them all again.
 
 The table gives each figure for REF and for the tree, their ratio tree / REF and which way is better;
 the JSON (default benchmarks/results/compare.json) holds every run as well. A run that fails (a child
@@ -74,6 +75,7 @@ from harness import (
 )
 
 from swarm.bus.zenoh_config import PORT_SLICE_ENV, port_slices
+from swarm.testing.agent import numba_cache_looks_warm
 
 ROOT = Path(__file__).resolve().parents[1]
 PICKING_PORTS = threading.Lock()  # free_port in this process, from the threads of sides run at once
@@ -172,7 +174,7 @@ class Sizes:
 
 
 FULL = Sizes(lockstep=(300, 1000), flight_s=None, scenes=200, fleet=10, window_s=20.0, host=300, per_process=50)
-QUICK = Sizes(lockstep=(30, 15), flight_s=4.0, scenes=20, fleet=2, window_s=2.0, host=2, per_process=2, settle_s=0.5)
+QUICK = Sizes(lockstep=(30,), flight_s=4.0, scenes=20, fleet=2, window_s=2.0, host=2, per_process=2, settle_s=0.5)
 
 
 # ---- children ---------------------------------------------------------------------------------
@@ -406,7 +408,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("ref", metavar="REF", help="the git revision to compare the working tree with")
     ap.add_argument("--repeats", type=int, default=None, help="runs of each figure per tree (default 3, quick 1)")
-    add_quick_option(ap, "lockstep 30 and 15 agents for 4 s, 20 scenes, a fleet of 2 for 2 s, 2 hosted for 4 s")
+    add_quick_option(ap, "lockstep 30 agents for 4 s, 20 scenes, a fleet of 2 for 2 s, 2 hosted for 4 s")
     ap.add_argument("--only", default=None, metavar="KIND,...", help=f"only these kinds: {', '.join(ROWS)}")
     ap.add_argument("--share-cache", action="store_true",
                     help="REF loads the tree's numba cache when its sources are the tree's (always under --quick)")
@@ -432,7 +434,8 @@ def main(argv: list[str] | None = None) -> int:
             s.tmp.mkdir()
         shared: list[str] = []
         if a.share_cache or a.quick:
-            prime(sides[1], sz)  # the tree's kernels first: REF may load them
+            if not (a.quick and numba_cache_looks_warm()):
+                prime(sides[1], sz)  # the tree's kernels first: REF may load them
             if shared := share_numba_cache(ROOT, wt):  # then REF's are the ones the tree's priming left
                 print(f"REF's {', '.join(shared)}: the tree's very sources; their numba cache copied", flush=True)
             else:
