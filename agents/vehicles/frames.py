@@ -80,6 +80,16 @@ class VehicleFrame:
         x, y, z = (float(v) for v in v_w)
         return np.array((c * y - s * x, s * y + c * x, -z))
 
+    def ned_setpoint(
+        self, p_w: Sequence[float], v_w: Sequence[float]
+    ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """A world position and velocity as NED ones, in plain floats (the link packs them 30 times a second)."""
+        c, s = self._cs
+        o = self.origin_m
+        x, y, z = float(p_w[0]) - o[0], float(p_w[1]) - o[1], float(p_w[2]) - o[2]
+        vx, vy, vz = float(v_w[0]), float(v_w[1]), float(v_w[2])
+        return (c * y - s * x, s * y + c * x, -z), (c * vy - s * vx, s * vy + c * vx, -vz)
+
     def world_vector(self, v_ned: Sequence[float]) -> np.ndarray:
         """A (3,) NED vector in the world frame; the inverse of `ned_vector`."""
         c, s = self._cs

@@ -2,10 +2,9 @@
 
 The agent's loop stays as it is: before a tick it reads the newest telemetry (turned into the
 fleet's frame by `VehicleFrame`), after it `step` hands over the reference, which only replaces the
-latest one. The link's own thread keeps the autopilot fed whatever the agent's pace, between the
-messages it waits for: SET_POSITION_TARGET_LOCAL_NED (position and velocity feed-forward) at
-SETPOINT_HZ, our HEARTBEAT (an onboard controller) at 1 Hz, and the commands' resends
-(`MavlinkLink.service`).
+latest one. The link's own thread keeps the autopilot fed whatever the agent's pace, on its own
+setpoint clock: SET_POSITION_TARGET_LOCAL_NED (position and velocity feed-forward) at SETPOINT_HZ,
+our HEARTBEAT (an onboard controller) at 1 Hz, and the commands' resends (`MavlinkLink.service`).
 
 Taking control (a thread of its own, started when the agent first turns its motors on):
 
@@ -48,7 +47,7 @@ if TYPE_CHECKING:
 log = logging.getLogger("swarm.agent.mavlink")
 
 SETPOINT_HZ = 30.0  # PX4 wants more than 2 Hz; 30 Hz leaves room for a busy host
-SETPOINT_SLACK_S = 0.25 / SETPOINT_HZ  # a setpoint may go this much early, on the telemetry's wake-up
+POLL_FRESH_S = 0.5 / SETPOINT_HZ  # the agent's tick polls the link unless the link's thread did this recently
 HEARTBEAT_S = 1.0
 LINK_LOST_S = 1.0  # nothing from the autopilot for this long: the link is lost
 PROOF_S = 1.2  # setpoints streamed this long before PX4 is asked for Offboard
@@ -93,7 +92,7 @@ class MavlinkVehicle(MavlinkRequests):
         self._t0 = time.monotonic()
         self._stop = threading.Event()
         self._due = self._next_beat = time.monotonic()
-        link.set_periodic(self._send, SETPOINT_SLACK_S)
+        link.set_periodic(self._send)
 
     @classmethod
     def connect(cls, spec: VehicleSpec, cfg: AgentConfig, timeout_s: float = CONNECT_TIMEOUT_S) -> MavlinkVehicle:
@@ -143,7 +142,13 @@ class MavlinkVehicle(MavlinkRequests):
     # -- what it reports -----------------------------------------------------------------------------
     @property
     def pos_w(self) -> np.ndarray:
-        """The latest LOCAL_POSITION_NED in the fleet's world frame [m]."""
+        """The latest LOCAL_POSITION_NED in the fleet's world frame [m], the link polled first if it was not lately.
+
+        The agent's loop reads it first of the telemetry before each tick: unless the link's thread
+        polled within POLL_FRESH_S, it takes what the autopilot sent since, so a tick never sees
+        telemetry that waited longer than that on the port.
+        """
+        self.link.poll(POLL_FRESH_S)
         with self.link.lock:
             return self.frame.world_point(self.link.tel.pos_ned)
 
@@ -304,8 +309,8 @@ class MavlinkVehicle(MavlinkRequests):
             self._next_beat = now + HEARTBEAT_S
         self.link.service(now)
         self._watch()
-        # from this send, not from when it was due: a send made early (SETPOINT_SLACK_S, with a datagram's
-        # wake-up) or late (a busy host) never makes the gap to the next one longer than a period
+        # from this send, not from when it was due: a send made late (a busy host) never makes the gap
+        # to the next one longer than a period
         self._due = now + 1.0 / SETPOINT_HZ
         return self._due
 
@@ -314,10 +319,9 @@ class MavlinkVehicle(MavlinkRequests):
             ref, ff = self._ref_w, self._ff_w
         if ref is None:
             return
-        p, v = self.frame.ned_point(ref), self.frame.ned_vector(ff)
+        p, v = self.frame.ned_setpoint(ref, ff)
         boot_ms = int((now - self._t0) * 1000) & 0xFFFFFFFF
-        self.link.send("set_position_target_local_ned", boot_ms, self.link.sysid, 1, ml.MAV_FRAME_LOCAL_NED,
-                       TYPE_MASK, *p, *v, 0.0, 0.0, 0.0, 0.0, 0.0)  # fmt: skip
+        self.link.send_setpoint(boot_ms, ml.MAV_FRAME_LOCAL_NED, TYPE_MASK, p, v)
         self.setpoints_sent += 1
         if math.isnan(self._stream_since):
             self._stream_since = now

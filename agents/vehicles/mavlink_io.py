@@ -8,8 +8,11 @@ skipped on its header alone, before its CRC. The others are checked (CRC-16/MCRF
 message's CRC extra; pymavlink's, in C by fastcrc when it is installed) and decoded:
 LOCAL_POSITION_NED, ATTITUDE_QUATERNION and GLOBAL_POSITION_INT (those that come at tens of hertz)
 straight into tuples of numbers, the rarer ones (HEARTBEAT, COMMAND_ACK, STATUSTEXT, ...) by
-pymavlink's own `decode`. pymavlink still encodes what
-the vehicle sends: its `MAVLink` writes to a port's `write`.
+pymavlink's own `decode`. pymavlink still encodes what the vehicle sends, but for its 30 Hz
+SET_POSITION_TARGET_LOCAL_NED, which `setpoint_frame` packs with one precomputed struct.
+
+A port is read without waiting (`drain`: whatever has come): the link's own thread drains it on its
+setpoint clock and the agent's loop before it reads the telemetry, so no thread wakes for a datagram.
 
 A UDP port in (`udpin:HOST:PORT`) listens there and answers whoever sent to it last, as pymavlink's
 does; out (`udpout:HOST:PORT`) sends there from a port of its own and hears the answers on it. A
@@ -18,7 +21,6 @@ serial port needs pyserial.
 
 from __future__ import annotations
 
-import select
 import socket
 import struct
 from typing import Any
@@ -32,6 +34,11 @@ _POSITION = struct.Struct("<Iffffff")  # time_boot_ms, x, y, z, vx, vy, vz
 _ATTITUDE = struct.Struct("<Ifffffff")  # time_boot_ms, q1..q4, rollspeed, pitchspeed, yawspeed (no extension)
 _GLOBAL = struct.Struct("<IiiiihhhH")  # time_boot_ms, lat, lon, alt, relative_alt, vx, vy, vz, hdg
 _FAST = {LOCAL_POSITION_NED: _POSITION, ATTITUDE_QUATERNION: _ATTITUDE, GLOBAL_POSITION_INT: _GLOBAL}
+SET_POSITION_TARGET_LOCAL_NED = 84
+# time_boot_ms, x, y, z, vx, vy, vz, afx, afy, afz, yaw, yaw_rate, type_mask, target system, component, frame
+_SETPOINT = struct.Struct("<I11fHBBB")
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bits)
+MAX_DRAIN = 64  # datagrams (or serial reads) taken per drain at most, so a flood cannot hold a reader
 _crc_c = mavcrc.mcrf4xx  # fastcrc's CRC-16/MCRF4XX, or None
 
 
@@ -109,6 +116,22 @@ class FrameReader:
         return out
 
 
+def setpoint_frame(
+    seq: int, sysid: int, compid: int, crc_extra: int, boot_ms: int, target: tuple[int, int], frame: int,
+    type_mask: int, pos: tuple[float, float, float], vel: tuple[float, float, float],
+) -> bytes:
+    """One unsigned MAVLink 2 SET_POSITION_TARGET_LOCAL_NED frame, byte for byte what pymavlink's encoder makes.
+
+    Acceleration, yaw and yaw rate are zero; `crc_extra` is the message's (pymavlink's class has it).
+    """
+    payload = _SETPOINT.pack(boot_ms, *pos, *vel, 0.0, 0.0, 0.0, 0.0, 0.0, type_mask, target[0], target[1], frame)
+    payload = payload.rstrip(b"\x00") or b"\x00"  # MAVLink 2 drops trailing zeros (one byte at least)
+    msgid = SET_POSITION_TARGET_LOCAL_NED
+    head = _HEADER_V2.pack(MAGIC_V2, len(payload), 0, 0, seq & 0xFF, sysid, compid, msgid & 0xFFFF, msgid >> 16)
+    body = head + payload
+    return body + struct.pack("<H", crc16(body[1:] + bytes((crc_extra,))))
+
+
 def mav_map(mav: Any) -> dict[int, Any]:
     """The message classes of `mav`'s dialect, by message id."""
     import sys
@@ -142,20 +165,21 @@ class UdpPort:
             except OSError:  # nobody there (ICMP refused), a full buffer: UDP, the next one goes
                 pass
 
-    def read(self, timeout_s: float) -> list[bytes]:
-        """The datagram that came within `timeout_s`, if one did, noting the sender to answer."""
-        # One datagram a call: an autopilot packs a step's messages into one, so there is rarely a second
-        # waiting, and asking for it would cost a system call every wake-up; the next call takes it at once.
-        ready, _, _ = select.select([self.sock], [], [], timeout_s)
-        if not ready:
-            return []
-        try:
-            data, addr = self.sock.recvfrom(65535)
-        except (BlockingIOError, InterruptedError, OSError):  # OSError: an ICMP error reported on this read
-            return []
-        if not self.fixed:
+    def drain(self) -> list[bytes]:
+        """The datagrams waiting (MAX_DRAIN at most), at once, noting the last sender to answer."""
+        out: list[bytes] = []
+        addr = None
+        for _ in range(MAX_DRAIN):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # an ICMP error reported on this read: the next datagram may be there
+                continue
+            out.append(data)
+        if addr is not None and not self.fixed:
             self.dest = addr
-        return [data]
+        return out
 
     def close(self) -> None:
         """Close the socket."""
@@ -178,11 +202,15 @@ class SerialPort:
         """Send one encoded message."""
         self.port.write(buf)
 
-    def read(self, timeout_s: float) -> list[bytes]:
-        """What came within `timeout_s`."""
-        select.select([self.port.fileno()], [], [], timeout_s)
-        data = self.port.read(self.port.in_waiting or 1)
-        return [data] if data else []
+    def drain(self) -> list[bytes]:
+        """What has come, at once."""
+        out: list[bytes] = []
+        for _ in range(MAX_DRAIN):
+            waiting = self.port.in_waiting
+            if not waiting:
+                break
+            out.append(self.port.read(waiting))
+        return out
 
     def close(self) -> None:
         """Close the device."""

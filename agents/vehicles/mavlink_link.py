@@ -1,8 +1,12 @@
 """One MAVLink link to one autopilot: its own thread, the latest telemetry, commands and their acks.
 
-The link's thread keeps only the newest of each telemetry message from the target system's
-autopilot (component 1), so a reader takes the latest at any time and never waits for the wire; it
-decodes only the messages in WANTED, skipping the others on their headers (agents/vehicles/mavlink_io.py).
+The link keeps only the newest of each telemetry message from the target system's autopilot
+(component 1), so a reader takes the latest at any time and never waits for the wire; it decodes
+only the messages in WANTED, skipping the others on their headers (agents/vehicles/mavlink_io.py).
+Nothing waits on the port: `poll` takes what has come, from the link's own thread on the clock of
+its periodic work (the setpoints, 30 times a second) and from the agent's loop before it reads the
+telemetry (`MavlinkVehicle.pos_w`), so the telemetry is as fresh as when it was read, and no thread
+wakes for a datagram: an autopilot sends some 35 a second, and a wake-up cost more than its decoding.
 A command is a COMMAND_LONG with a `Future`: resent (confirmation + 1) when no COMMAND_ACK comes
 within ACK_TIMEOUT_S, up to ACK_TRIES; an ack other than ACCEPTED resolves it, after STATUSTEXT_GRACE_S,
 with a `VehicleRefused` that carries the ack's result and the STATUSTEXT lines the autopilot said
@@ -38,6 +42,7 @@ try:
         FrameReader,
         SerialPort,
         UdpPort,
+        setpoint_frame,
     )
 except ImportError as exc:  # an optional extra: say which
     raise ImportError(MISSING) from exc
@@ -45,7 +50,7 @@ except ImportError as exc:  # an optional extra: say which
 log = logging.getLogger("swarm.agent.mavlink")
 
 ACK_TIMEOUT_S, ACK_TRIES = 1.0, 3
-IDLE_WAIT_S = 0.05  # the longest the link's thread sleeps on its port
+IDLE_WAIT_S = 0.05  # the longest the link's thread sleeps between two polls
 STATUSTEXT_GRACE_S = 0.25  # a refusal waits this long for the autopilot's reason in a STATUSTEXT
 TEXTS_KEPT = 16
 AUTOPILOT_COMPONENT = 1
@@ -54,6 +59,7 @@ WANTED = frozenset({ml.MAVLINK_MSG_ID_HEARTBEAT, LOCAL_POSITION_NED, ATTITUDE_QU
                     ml.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, ml.MAVLINK_MSG_ID_BATTERY_STATUS,
                     ml.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, ml.MAVLINK_MSG_ID_STATUSTEXT,
                     ml.MAVLINK_MSG_ID_COMMAND_ACK})  # fmt: skip
+SETPOINT_CRC_EXTRA = ml.MAVLink_set_position_target_local_ned_message.crc_extra
 RESULTS = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED", 5: "IN_PROGRESS",
            6: "CANCELLED"}  # fmt: skip
 
@@ -109,24 +115,36 @@ class MavlinkLink:
         self._pending: dict[int, _Pending] = {}
         self._stop = threading.Event()
         self._periodic: Callable[[float], float] | None = None
-        self._slack_s = 0.0
-        self._rx = threading.Thread(target=self._receive, name=f"mavlink-io-{sysid}", daemon=True)
+        self._rx_lock = threading.Lock()  # the port and the frame reader: two threads poll
+        self.polled_at = -math.inf  # when `poll` last read the port (monotonic)
+        self._rx = threading.Thread(target=self._run, name=f"mavlink-io-{sysid}", daemon=True)
         self._rx.start()
 
-    def set_periodic(self, fn: Callable[[float], float] | None, slack_s: float = 0.0) -> None:
+    def set_periodic(self, fn: Callable[[float], float] | None) -> None:
         """Call `fn(now)` from the link's thread when it is due, first at once; it returns when it is due next.
 
-        The vehicle's setpoints, HEARTBEAT and resends go this way, on the thread that waits for the
-        autopilot's messages anyway: it sleeps until a datagram comes or the next call is due. A call
-        due within `slack_s` of a datagram's arrival is made then, which saves the thread a wake-up.
+        The vehicle's setpoints, HEARTBEAT and resends go this way; the thread polls the port just
+        before each call, and sleeps between them (IDLE_WAIT_S at most).
         """
-        self._periodic, self._slack_s = fn, slack_s
+        self._periodic = fn
 
     # -- sending -----------------------------------------------------------------------------------
     def send(self, name: str, *args: Any) -> None:
         """Send one message by pymavlink's `<name>_send` (under the lock: three threads send)."""
         with self.lock:
             getattr(self.mav, f"{name}_send")(*args)
+
+    def send_setpoint(
+        self, boot_ms: int, frame: int, type_mask: int, pos: tuple[float, float, float],
+        vel: tuple[float, float, float],
+    ) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED to the autopilot, packed by `setpoint_frame` in pymavlink's sequence."""
+        with self.lock:
+            mav = self.mav
+            buf = setpoint_frame(mav.seq, self.sysid, mav.srcComponent, SETPOINT_CRC_EXTRA, boot_ms,
+                                 (self.sysid, AUTOPILOT_COMPONENT), frame, type_mask, pos, vel)  # fmt: skip
+            mav.seq = (mav.seq + 1) % 256
+            self.port.write(buf)
 
     def command(self, name: str, command: int, *params: float) -> Future[None]:
         """Send a COMMAND_LONG to the autopilot; the outcome arrives with its COMMAND_ACK (see the module)."""
@@ -168,50 +186,65 @@ class MavlinkLink:
         return ": ".join([RESULTS.get(result, f"result {result}"), *said[-3:]])
 
     # -- receiving -----------------------------------------------------------------------------------
-    def _receive(self) -> None:
+    def _run(self) -> None:
+        """The link's thread: poll, make the periodic call when it is due, sleep until the next one."""
         due = -math.inf
         while not self._stop.is_set():
-            fn = self._periodic
+            self.poll()
+            fn, now = self._periodic, time.monotonic()
             if fn is None:
-                due = -math.inf
-            elif time.monotonic() >= due - self._slack_s:
+                due = now + IDLE_WAIT_S
+            elif now >= due:
                 try:
-                    due = fn(time.monotonic())
+                    due = fn(now)
                 except Exception:  # a bug in the caller's periodic work must not end the link
                     log.exception("system %d: periodic call failed", self.sysid)
-                    due = time.monotonic() + IDLE_WAIT_S
-            wait = IDLE_WAIT_S if fn is None else min(IDLE_WAIT_S, max(0.0, due - time.monotonic()))
-            try:
-                chunks = self.port.read(wait)
-            except Exception as exc:  # a closed socket at the end, a serial port gone
-                if self._stop.is_set():
-                    return
-                log.debug("system %d: receive failed: %s", self.sysid, exc)
-                time.sleep(wait)  # a port that fails at once would otherwise spin
-                continue
-            for data in chunks:
-                for msgid, value in self.reader.feed(data):
-                    try:
-                        self._take(msgid, value)
-                    except Exception:  # one odd message must not end the link
-                        log.exception("system %d: message %d not taken", self.sysid, msgid)
+                    due = now + IDLE_WAIT_S
+            wait = min(IDLE_WAIT_S, due - time.monotonic())
+            if wait > 0:
+                self._stop.wait(wait)
 
-    def _take(self, msgid: int, msg: Any) -> None:
-        """One message: `msg` is a tuple of values for the two fast ones (`mavlink_io`), else pymavlink's."""
+    def poll(self, unless_within_s: float = 0.0) -> None:
+        """Take what has come on the port, at once (from any thread); a port's error is logged, never raised.
+
+        `unless_within_s`: nothing when the port was polled that recently.
+        """
+        if unless_within_s > 0.0 and time.monotonic() - self.polled_at < unless_within_s:
+            return
+        with self._rx_lock:
+            self.polled_at = time.monotonic()
+            try:
+                chunks = self.port.drain()
+            except Exception as exc:  # a closed socket at the end, a serial port gone
+                if not self._stop.is_set():
+                    log.debug("system %d: receive failed: %s", self.sysid, exc)
+                return
+            taken = [m for data in chunks for m in self.reader.feed(data)]
+        if taken:
+            self._take(taken)
+
+    def _take(self, taken: list[tuple[int, Any]]) -> None:
+        """The messages of one poll: a tuple of values for the fast ones (`mavlink_io`), else pymavlink's."""
         now, t = time.monotonic(), self.tel
-        ack = None
+        acks: list[Future[None]] = []
         with self.lock:
             t.heard_at = now
-            if msgid == LOCAL_POSITION_NED:
-                t.pos_ned, t.vel_ned, t.pos_at = msg[1:4], msg[4:7], now
-            elif msgid == ATTITUDE_QUATERNION:
-                t.quat_ned = msg[1:5]
-            elif msgid == GLOBAL_POSITION_INT:
-                t.home_amsl_m = (msg[3] - msg[4]) / 1000.0  # altitude AMSL less altitude above home
-            else:
-                ack = self._take_other(msg.get_type(), msg, now)
+            for msgid, msg in taken:
+                try:
+                    if msgid == LOCAL_POSITION_NED:
+                        t.pos_ned, t.vel_ned, t.pos_at = msg[1:4], msg[4:7], now
+                    elif msgid == ATTITUDE_QUATERNION:
+                        t.quat_ned = msg[1:5]
+                    elif msgid == GLOBAL_POSITION_INT:
+                        t.home_amsl_m = (msg[3] - msg[4]) / 1000.0  # altitude AMSL less altitude above home
+                    else:
+                        ack = self._take_other(msg.get_type(), msg, now)
+                        if ack is not None:
+                            acks.append(ack)
+                except Exception:  # one odd message must not end the link
+                    log.exception("system %d: message %d not taken", self.sysid, msgid)
             self.heard.notify_all()
-        if ack is not None:
+        for ack in acks:
             ack.set_result(None)
 
     def _take_other(self, kind: str, msg: Any, now: float) -> Future[None] | None:
