@@ -47,7 +47,7 @@ if TYPE_CHECKING:
 log = logging.getLogger("swarm.agent.mavlink")
 
 SETPOINT_HZ = 30.0  # PX4 wants more than 2 Hz; 30 Hz leaves room for a busy host
-POLL_FRESH_S = 0.5 / SETPOINT_HZ  # the agent's tick polls the link unless the link's thread did this recently
+POLL_FRESH_S = 1.5 / SETPOINT_HZ  # the agent's tick polls the link only when the link's thread is this late
 HEARTBEAT_S = 1.0
 LINK_LOST_S = 1.0  # nothing from the autopilot for this long: the link is lost
 PROOF_S = 1.2  # setpoints streamed this long before PX4 is asked for Offboard
@@ -142,11 +142,11 @@ class MavlinkVehicle(MavlinkRequests):
     # -- what it reports -----------------------------------------------------------------------------
     @property
     def pos_w(self) -> np.ndarray:
-        """The latest LOCAL_POSITION_NED in the fleet's world frame [m], the link polled first if it was not lately.
+        """The latest LOCAL_POSITION_NED in the fleet's world frame [m]; the link polled first if it was not lately.
 
-        The agent's loop reads it first of the telemetry before each tick: unless the link's thread
-        polled within POLL_FRESH_S, it takes what the autopilot sent since, so a tick never sees
-        telemetry that waited longer than that on the port.
+        The link's thread polls at each setpoint (SETPOINT_HZ); the agent's loop reads this first of the
+        telemetry before each tick and polls the link itself when the thread has not for POLL_FRESH_S
+        (a busy host), so no tick sees telemetry that waited on the port longer than that.
         """
         self.link.poll(POLL_FRESH_S)
         with self.link.lock:
