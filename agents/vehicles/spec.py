@@ -4,7 +4,8 @@
   PX4 SITL and `swarm sitl` send (14540 + instance), and where an autopilot's telemetry stream lands.
 * `mavlink:udpin://HOST:PORT` is the same; `mavlink:udpout://HOST:PORT` sends to the autopilot's
   own port first and is answered there.
-* `mavlink:serial:///dev/ttyX:BAUD` is a serial port (a companion computer wired to TELEM2).
+* `mavlink:serial:///dev/ttyX:BAUD` is a serial port (a companion computer wired to TELEM2), BAUD
+  from 1200 to 4000000 (since 0.4.0 a rate outside it is refused here: 0 would hang the line up).
 
 Nothing here opens anything; a bad text is a ValueError that names the forms.
 """
@@ -17,7 +18,8 @@ from typing import Literal, NamedTuple
 FORMS = "sim, mavlink:udp://HOST:PORT, mavlink:udpin://HOST:PORT, mavlink:udpout://HOST:PORT or " \
         "mavlink:serial:///dev/DEVICE:BAUD"  # fmt: skip
 _NET = re.compile(r"^mavlink:(udp|udpin|udpout)://([A-Za-z0-9.\-]+):(\d{1,5})$")
-_SERIAL = re.compile(r"^mavlink:serial://(/[^:]+):(\d{3,7})$")
+_SERIAL = re.compile(r"^mavlink:serial://(/[^:]+):(\d{1,8})$")
+BAUD_MIN, BAUD_MAX = 1200, 4_000_000  # a serial link's rates: ArduPilot's SERIALn_BAUD spans 1200 to 2 Mbaud
 
 
 class VehicleSpec(NamedTuple):
@@ -43,5 +45,9 @@ def parse_vehicle(text: str) -> VehicleSpec:
         return VehicleSpec("mavlink", f"{way}:{host}:{port}", text=text)
     m = _SERIAL.match(text)
     if m:
-        return VehicleSpec("mavlink", m.group(1), int(m.group(2)), text=text)
+        baud = int(m.group(2))
+        if not BAUD_MIN <= baud <= BAUD_MAX:  # 0 would hang the line up (B0), not set a rate
+            raise ValueError(f"vehicle {text!r}: baud rate {baud} is not {BAUD_MIN} to {BAUD_MAX} "
+                             "(PX4's TELEM2 to a companion: 921600; ArduPilot's default: 57600)")  # fmt: skip
+        return VehicleSpec("mavlink", m.group(1), baud, text=text)
     raise ValueError(f"vehicle {text!r}: expected {FORMS}")

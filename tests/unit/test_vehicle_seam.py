@@ -141,9 +141,14 @@ def test_modes_and_vehicle_forms() -> None:
     assert parse_vehicle("mavlink:udp://127.0.0.1:14540").device == "udpin:127.0.0.1:14540"
     assert parse_vehicle("mavlink:udpout://127.0.0.1:14580").device == "udpout:127.0.0.1:14580"
     assert parse_vehicle("mavlink:serial:///dev/ttyAMA0:921600")[1:3] == ("/dev/ttyAMA0", 921600)
-    for bad in ("mavlink:tcp://x:1", "mavlink:udp://127.0.0.1", "px4", "mavlink:udp://127.0.0.1:99999"):
+    for bad in ("mavlink:tcp://x:1", "mavlink:udp://127.0.0.1", "px4", "mavlink:udp://127.0.0.1:99999",
+                "mavlink:serial:///dev/ttyUSB0"):  # fmt: skip
         with pytest.raises(ValueError, match="expected|port"):
             parse_vehicle(bad)
+    assert parse_vehicle("mavlink:serial:///dev/ttyS0:1200").baud == 1200
+    for rate in ("0", "000", "300", "5000000"):  # 0 is a hang-up on a tty, not a rate; the others are out of range
+        with pytest.raises(ValueError, match=f"baud rate {int(rate)} is not 1200 to 4000000"):
+            parse_vehicle(f"mavlink:serial:///dev/ttyS0:{rate}")
     with pytest.raises(ValueError, match="vehicle"):
         AgentConfig(id="a", vehicle="mavlink:udp://nowhere")
     cfg = AgentConfig(id="a", vehicle="mavlink:udp://127.0.0.1:14540", vehicle_origin_m=(1.0, 2.0, 0.0))
@@ -207,7 +212,7 @@ def test_a_link_that_cannot_open_is_a_clear_error_not_a_crash() -> None:
 
     from agents.vehicles import make_vehicle
 
-    with pytest.raises(RuntimeError, match="pyserial|cannot open"):
+    with pytest.raises(RuntimeError, match="cannot open mavlink:serial:///dev/nonexistent-tty:57600: .*No such file"):
         make_vehicle(AgentConfig(id="a", vehicle="mavlink:serial:///dev/nonexistent-tty:57600"))
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
         taken.bind(("127.0.0.1", 0))
