@@ -67,3 +67,37 @@ def test_a_serial_stream_cut_anywhere_gives_every_frame_once_and_skips_the_other
         assert [p[1] for p in positions] == [float(k) for k in range(30)]
         assert sum(mid == 0 for mid, _ in got) == 30 and reader.bad == 0
         assert reader.skipped == 60
+
+
+def test_the_agents_tick_polls_the_link_only_when_the_links_thread_is_late() -> None:
+    import math
+    import socket
+    import time
+
+    from agents.vehicles.mavlink_link import MavlinkLink
+
+    link = MavlinkLink("udpin:127.0.0.1:0", 57600, 1, 191)
+    link._stop.set()  # the link's own thread stopped, as on a host too busy to run it: only these polls read
+    link._rx.join(1.0)
+    sink = _Sink()
+    ap = ml.MAVLink(sink, srcSystem=1, srcComponent=1)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def send_and_poll(x: float, unless_within_s: float) -> float:
+        ap.local_position_ned_send(10, x, 0.0, -1.0, 0.0, 0.0, 0.0)
+        tx.sendto(sink.out[-1], link.port.sock.getsockname())
+        deadline = time.monotonic() + 2.0
+        while True:
+            link.poll(unless_within_s)
+            if link.tel.pos_ned[0] == x or time.monotonic() > deadline:
+                return float(link.tel.pos_ned[0])
+            time.sleep(0.01)
+
+    try:
+        assert send_and_poll(1.0, 0.0) == 1.0 and not math.isnan(link.tel.pos_at)
+        assert send_and_poll(2.0, 60.0) == 1.0  # the port was polled within 60 s: the tick leaves it
+        link.polled_at = -math.inf  # ... and now it was not
+        assert send_and_poll(3.0, 60.0) == 3.0  # both waiting datagrams taken, the newest kept
+    finally:
+        tx.close()
+        link.port.close()
