@@ -228,6 +228,9 @@ class MavlinkVehicle(MavlinkRequests):
             self._outcome(self.land())
         if flow is not None:
             flow.start()
+        now = time.monotonic()
+        if now >= self._due and self._claim(now):  # the link's thread is late (a busy host): the loop sends it
+            self._send_setpoint(now)
 
     def push(self, dpos_m: tuple[float, ...] = (0.0, 0.0, 0.0), dvel_mps: tuple[float, ...] = (0.0, 0.0, 0.0)) -> None:
         """Refused: a command cannot displace a real vehicle (the simulated one's test tool)."""
@@ -302,17 +305,28 @@ class MavlinkVehicle(MavlinkRequests):
         """The setpoint, the HEARTBEAT when due, the resends, the watch; returns when to come again."""
         if self._stop.is_set():
             return math.inf
-        self._send_setpoint(now)
+        if self._claim(now):
+            self._send_setpoint(now)
         if now >= self._next_beat:
             self.link.send("heartbeat", ml.MAV_TYPE_ONBOARD_CONTROLLER, ml.MAV_AUTOPILOT_INVALID, 0, 0,
                            ml.MAV_STATE_ACTIVE)  # fmt: skip
             self._next_beat = now + HEARTBEAT_S
         self.link.service(now)
         self._watch()
-        # from this send, not from when it was due: a send made late (a busy host) never makes the gap
-        # to the next one longer than a period
-        self._due = now + 1.0 / SETPOINT_HZ
         return self._due
+
+    def _claim(self, now: float) -> bool:
+        """True when a setpoint is due at `now`, the next then made due (once: two threads may ask)."""
+        with self._lock:
+            if now < self._due:
+                return False
+            # a period after this one was due, so that a send late by the wake-up's usual delay (on a busy
+            # host, a switch interval for the GIL) is not late again on top of it at the next; never less
+            # than half a period after this send, so that one very late is not followed by a burst
+            period = 1.0 / SETPOINT_HZ
+            nxt = self._due + period
+            self._due = nxt if nxt >= now + 0.5 * period else now + period
+            return True
 
     def _send_setpoint(self, now: float) -> None:
         with self._lock:

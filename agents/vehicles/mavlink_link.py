@@ -187,10 +187,14 @@ class MavlinkLink:
 
     # -- receiving -----------------------------------------------------------------------------------
     def _run(self) -> None:
-        """The link's thread: poll, make the periodic call when it is due, sleep until the next one."""
+        """The link's thread: make the periodic call when it is due, poll, sleep until the next call.
+
+        The call first, then the poll: on a host where another thread holds the GIL, each system
+        call of the poll may wait a switch interval (5 ms) for it, and a setpoint made to wait for
+        them would come late every period.
+        """
         due = -math.inf
         while not self._stop.is_set():
-            self.poll()
             fn, now = self._periodic, time.monotonic()
             if fn is None:
                 due = now + IDLE_WAIT_S
@@ -200,6 +204,7 @@ class MavlinkLink:
                 except Exception:  # a bug in the caller's periodic work must not end the link
                     log.exception("system %d: periodic call failed", self.sysid)
                     due = now + IDLE_WAIT_S
+            self.poll()
             wait = min(IDLE_WAIT_S, due - time.monotonic())
             if wait > 0:
                 self._stop.wait(wait)
