@@ -4,9 +4,9 @@ The link keeps only the newest of each telemetry message from the target system'
 (component 1), so a reader takes the latest at any time and never waits for the wire; it decodes
 only the messages in WANTED, skipping the others on their headers (agents/vehicles/mavlink_io.py).
 Nothing waits on the port: `poll` takes what has come, from the link's own thread on the clock of
-its periodic work (the setpoints, 30 times a second) and from the agent's loop before it reads the
-telemetry (`MavlinkVehicle.pos_w`), so the telemetry is as fresh as when it was read, and no thread
-wakes for a datagram: an autopilot sends some 35 a second, and a wake-up cost more than its decoding.
+its periodic work (the setpoints, 30 times a second), and from the agent's loop when that thread is
+late (`MavlinkVehicle.pos_w`), so no thread wakes for a datagram: an autopilot sends some 35 a
+second, and a wake-up cost more than its decoding.
 A command is a COMMAND_LONG with a `Future`: resent (confirmation + 1) when no COMMAND_ACK comes
 within ACK_TIMEOUT_S, up to ACK_TRIES; an ack other than ACCEPTED resolves it, after STATUSTEXT_GRACE_S,
 with a `VehicleRefused` that carries the ack's result and the STATUSTEXT lines the autopilot said
@@ -124,7 +124,7 @@ class MavlinkLink:
         """Call `fn(now)` from the link's thread when it is due, first at once; it returns when it is due next.
 
         The vehicle's setpoints, HEARTBEAT and resends go this way; the thread polls the port just
-        before each call, and sleeps between them (IDLE_WAIT_S at most).
+        after each call, and sleeps between them (IDLE_WAIT_S at most).
         """
         self._periodic = fn
 
