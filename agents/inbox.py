@@ -21,9 +21,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
 
 from agents import tick as tk
+from swarm.kernels import njit, prange
 from swarm.wire.grid import F32_MAX, STATE_GRID
 from swarm.wire.messages import MAX_COORD_M, MAX_SPEED_MPS, StateMsg
 from swarm.world.neighbourhood import FULL, T_LOST, TAKEN, find_slot, update_slot

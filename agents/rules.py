@@ -10,8 +10,8 @@ batch of agents give the same bits.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from swarm.kernels import njit
 from swarm.pso.kernels import apart_points, apart_step, nearest_of_disk
 from swarm.world.obstacle_kernels import min_clearance
 

@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
 
 from agents.rules import (
     G_UNREACHABLE,
@@ -34,6 +33,7 @@ from agents.rules import (
 from agents.uncertainty import AIRBORNE_Z_M
 from sim.params import P_BATTERY_WH, P_G, P_HOVER_W, P_MASS
 from sim.quadrotor import advance
+from swarm.kernels import njit, prange
 from swarm.pso import kernels as pk
 from swarm.world import route
 from swarm.world.fence import MARGIN_M as FENCE_MARGIN_M

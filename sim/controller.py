@@ -39,7 +39,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from sim.dynamics import Input, State, as_tuple
 from sim.params import (
@@ -63,6 +62,7 @@ from sim.params import (
     P_TILT_MAX,
 )
 from sim.state import PX, PY, PZ, QW, QX, QY, QZ, VX, VY, VZ, WX, WY, WZ
+from swarm.kernels import njit
 
 
 @njit(cache=True)

@@ -16,10 +16,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from sim.params import P_DRAG, P_G, P_GROUND_FRICTION, P_IXX, P_IYY, P_IZZ, P_MASS
 from sim.state import N_STATE, PX, PY, QW, QX, QY, QZ, VX, VY, VZ, WX, WY, WZ
+from swarm.kernels import njit
 
 # A state as 13 floats / an input as 4 floats (typing aid; numba sees UniTuple(float64, n)).
 State = tuple[float, ...]

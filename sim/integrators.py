@@ -10,9 +10,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from sim.dynamics import Input, State, as_tuple, derivative_t, store
+from swarm.kernels import njit
 
 
 @njit(cache=True)

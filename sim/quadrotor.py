@@ -14,7 +14,6 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from numba import njit
 
 from sim.controller import control_t
 from sim.dynamics import as_tuple, ground_t, store
@@ -22,6 +21,7 @@ from sim.integrators import rk4_t
 from sim.params import ControlGains, QuadParams
 from sim.ready import AlwaysReady
 from sim.state import N_STATE, OMEGA, POS, QUAT, VEL, make_state
+from swarm.kernels import njit
 
 Vec3 = Sequence[float] | np.ndarray
 _DEFAULT_PARAMS = QuadParams()  # frozen, so sharing the default instance is safe

@@ -134,10 +134,14 @@ def run(args: argparse.Namespace) -> int:
 
     numba imports SciPy's BLAS wrappers whenever SciPy is installed (it is, with the dev extra); an
     agent never uses them, and they cost tens of MiB of RSS per process, so SciPy is hidden from it.
+    The kernels are those compiled ahead of time when the cache holds them (`agents.compiled`).
     """
     sys.modules.setdefault("scipy", None)  # type: ignore[arg-type]
+    from agents.compiled import prefer_compiled
     from agents.live.footprint import lean_zenoh_runtime
 
+    kernels = prefer_compiled()  # before any kernel module: without numba when they are compiled ahead
+    logging.getLogger("swarm.agent").info("%s: kernels: %s", args.id, kernels)
     lean_zenoh_runtime()
     from agents.config import load_agent_config
     from agents.live.link import LinkOptions

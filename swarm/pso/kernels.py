@@ -19,7 +19,8 @@ Why the module is shaped this way:
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from swarm.kernels import njit
 
 # Layout of the float64 parameter vector (PlannerParams.as_array()).
 P_RHO = 0  # rho, weight of the target term (eq. 6)

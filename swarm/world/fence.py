@@ -13,8 +13,8 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
+from swarm.kernels import njit
 from swarm.wire.messages import FenceMsg
 
 MARGIN_M = 0.3  # an agent's reference stays this far inside the fence; a target must be at least this far in

@@ -24,8 +24,8 @@ import threading
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
+from swarm.kernels import njit
 from swarm.wire.messages import StateMsg
 
 # tf: (R, K, TF) float64 per slot
@@ -505,7 +505,8 @@ class NeighbourTable:
             k = t.peer_index(msg.id)
             while True:
                 got = update_slot(t.count, t.peer, t.tf, t.seq, t.flags, t.gone, t.n_gone, self.row, k, now_s,
-                                  *f[:6], f[6], f[7], f[8], f[9], f[10], f[11], transit_s, lag_s)  # fmt: skip
+                                  *f[:6], f[6], f[7], f[8], f[9], f[10], f[11], transit_s, lag_s, 1.0, 3.0,
+                                  CHECK_ALL)  # fmt: skip  (every argument: the kernels compiled ahead have no defaults)
                 if got != FULL:
                     return got == TAKEN
                 t.reserve(t.capacity + 1)

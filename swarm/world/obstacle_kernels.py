@@ -9,7 +9,8 @@ obstacle, the agents' compiled plan for every sensed one.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from swarm.kernels import njit
 
 O_KIND, O_AX, O_AY, O_BX, O_BY, O_R = 0, 1, 2, 3, 4, 5
 CIRCLE, SEGMENT = 0.0, 1.0

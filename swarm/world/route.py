@@ -17,8 +17,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from swarm.kernels import njit
 from swarm.world.obstacle_kernels import O_AX, O_AY, O_BX, O_BY, O_R
 
 MAX_LEGS = 32  # a route keeps at most this many points (the last is the goal)

@@ -24,19 +24,20 @@ PACKAGES = ("swarm", "agents", "sim")
 
 # part -> (its module prefixes, the parts it may import). Read bottom-up: each row builds on rows above it.
 PARTS: dict[str, tuple[set[str], set[str]]] = {
-    "vehicle": ({"sim"}, set()),
+    "kernels": ({"swarm.kernels"}, set()),
+    "vehicle": ({"sim"}, {"kernels"}),
     "stand-in": ({"sim.mavlink"}, {"vehicle"}),
     "wire": ({"swarm.wire"}, set()),
-    "planner": ({"swarm.pso"}, set()),
-    "world": ({"swarm.world"}, {"wire", "planner"}),
+    "planner": ({"swarm.pso"}, {"kernels"}),
+    "world": ({"swarm.world"}, {"kernels", "wire", "planner"}),
     "bus": ({"swarm.bus"}, {"wire"}),
     "security": ({"swarm.security"}, {"wire", "bus"}),
     "scenario": ({"swarm.scenario"}, {"wire", "planner", "world"}),
-    "scoring": ({"swarm.scoring"}, {"wire", "planner", "world", "scenario"}),
+    "scoring": ({"swarm.scoring"}, {"kernels", "wire", "planner", "world", "scenario"}),
     "recording": ({"swarm.recording"}, {"wire", "planner", "world", "bus", "security", "scenario", "scoring"}),
     "agent": (
         {"agents"},
-        {"vehicle", "wire", "planner", "world", "bus", "security", "scenario", "scoring", "old paths"},
+        {"kernels", "vehicle", "wire", "planner", "world", "bus", "security", "scenario", "scoring", "old paths"},
     ),
     "client": ({"swarm.client"}, {"wire", "bus", "security"}),
     "run": (
