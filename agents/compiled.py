@@ -14,12 +14,14 @@ next start finds it; one build at a time (a lock file), and a build that failed 
 for the same key (its log stays in the cache). The wheel stays pure Python and a first run works
 wherever numba does; a machine without a C compiler simply keeps numba's kernels.
 
-`build` runs the warm-up with numba's kernels (a fresh numba cache: nothing is loaded, every
-kernel is compiled in the child), takes the argument types of every kernel it called from Python
-(one signature each), and compiles exactly those functions, with everything they call, for this
-machine's CPU. The parallel kernels (`prange`) of lockstep and of hosts of many agents are not
-among them: those processes keep numba. The compiled kernels hold the GIL while they run (numba's
-`nogil` has no ahead-of-time form): a one-agent process ticks one agent, tens of microseconds.
+`build` fills numba's cache by a warm-up in a child of its own (as an agent's would), then runs the
+warm-up again loading from that cache: loaded, a kernel that only other kernels call is not loaded
+on its own, so the kernels with a signature are exactly those called from Python, with the
+argument types Python passed (`entry_signatures`). It compiles exactly those functions, with
+everything they call, for this machine's CPU. The parallel kernels (`prange`) of lockstep and of
+hosts of many agents are not among them: those processes keep numba. The compiled kernels hold the
+GIL while they run (numba's `nogil` has no ahead-of-time form): a one-agent process ticks one agent,
+tens of microseconds.
 
     python -m agents.compiled build   # compile now (what the background child runs)
     python -m agents.compiled status  # the key, the file, and whether it is there
@@ -179,7 +181,7 @@ def entry_signatures() -> dict[tuple[str, str], Any]:
 def build(folder: Path | None = None) -> Path:
     """Compile the one-agent process's kernels into the cache (`folder`, default `kernels.cache_dir()`).
 
-    Run in a process of its own (numba is imported, and every kernel compiled afresh). Returns the
+    Run in a process of its own (numba is imported, its cache filled and loaded). Returns the
     module's path; an existing module for this key is kept. The file appears atomically (written
     aside, then renamed), so an agent starting meanwhile sees it whole or not at all.
     """

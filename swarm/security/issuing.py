@@ -14,8 +14,6 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from cryptography.hazmat.primitives import serialization
-
 from swarm.security.keystore import (
     CA_CERT,
     CA_DIR,
@@ -37,6 +35,7 @@ from swarm.security.pki import (
     make_ca,
     make_identity,
     read_file,
+    serialization,
     write_credentials,
 )
 from swarm.wire.keys import check_name

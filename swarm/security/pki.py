@@ -11,17 +11,44 @@ others may read is refused when it is loaded, as ssh refuses one: whoever can re
 from __future__ import annotations
 
 import datetime as dt
+import importlib
 import ipaddress
 import os
 import stat
 from dataclasses import dataclass
 from pathlib import Path
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
 
-from cryptography import x509
-from cryptography.exceptions import InvalidSignature
-from cryptography.hazmat.primitives import hashes, serialization
-from cryptography.hazmat.primitives.asymmetric import ec
-from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+if TYPE_CHECKING:
+    from cryptography import x509
+    from cryptography.hazmat.primitives.asymmetric import ec
+
+
+class _OnFirstUse:
+    """A module imported when one of its names is first read: a node without keys never loads cryptography.
+
+    cryptography's bindings cost an agent process about 6 MiB of RSS, and only `--keys` needs them.
+    """
+
+    def __init__(self, name: str) -> None:
+        """`name`: the module to import on first use."""
+        self._name = name
+        self._module: ModuleType | None = None
+
+    def __getattr__(self, attr: str) -> Any:
+        if self._module is None:
+            self._module = importlib.import_module(self._name)
+        return getattr(self._module, attr)
+
+
+if not TYPE_CHECKING:
+    x509 = _OnFirstUse("cryptography.x509")
+    ec = _OnFirstUse("cryptography.hazmat.primitives.asymmetric.ec")
+hashes = _OnFirstUse("cryptography.hazmat.primitives.hashes")
+serialization = _OnFirstUse("cryptography.hazmat.primitives.serialization")
+oid = _OnFirstUse("cryptography.x509.oid")
+exceptions = _OnFirstUse("cryptography.exceptions")
 
 CA_DAYS = 3650
 IDENTITY_DAYS = 825
@@ -78,7 +105,7 @@ def _key_usage(ca: bool) -> x509.KeyUsage:
 def make_ca(fleet: str, days: int = CA_DAYS) -> Credentials:
     """A self-signed CA for `fleet` (``CN = swarm-<fleet>-ca``) that may sign identities only."""
     key = ec.generate_private_key(ec.SECP256R1())
-    name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, f"swarm-{fleet}-ca")])
+    name = x509.Name([x509.NameAttribute(oid.NameOID.COMMON_NAME, f"swarm-{fleet}-ca")])
     now = _now()
     cert = (
         x509.CertificateBuilder()
@@ -98,6 +125,7 @@ def make_ca(fleet: str, days: int = CA_DAYS) -> Credentials:
 
 def make_identity(ca: Credentials, name: str, hosts: list[str], days: int = IDENTITY_DAYS) -> Credentials:
     """A certificate with ``CN = name`` and SANs `hosts`, signed by `ca`."""
+    usage = oid.ExtendedKeyUsageOID
     ca_cert = x509.load_pem_x509_certificate(ca.cert_pem)
     ca_key = serialization.load_pem_private_key(ca.key_pem, password=None)
     if not isinstance(ca_key, ec.EllipticCurvePrivateKey):
@@ -108,7 +136,7 @@ def make_identity(ca: Credentials, name: str, hosts: list[str], days: int = IDEN
     now = _now()
     cert = (
         x509.CertificateBuilder()
-        .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)]))
+        .subject_name(x509.Name([x509.NameAttribute(oid.NameOID.COMMON_NAME, name)]))
         .issuer_name(ca_cert.subject)
         .public_key(key.public_key())
         .serial_number(x509.random_serial_number())
@@ -116,7 +144,7 @@ def make_identity(ca: Credentials, name: str, hosts: list[str], days: int = IDEN
         .not_valid_after(min(now + dt.timedelta(days=days), ca_cert.not_valid_after_utc))
         .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
         .add_extension(_key_usage(ca=False), critical=True)
-        .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]), False)
+        .add_extension(x509.ExtendedKeyUsage([usage.SERVER_AUTH, usage.CLIENT_AUTH]), False)
         .add_extension(_san(hosts), critical=False)
         .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False)
         .sign(ca_key, hashes.SHA256())
@@ -177,7 +205,7 @@ def load_cert(path: Path, what: str) -> x509.Certificate:
 
 def common_name(cert: x509.Certificate) -> str | None:
     """The first CN of `cert`'s subject, or None."""
-    cns = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
+    cns = cert.subject.get_attributes_for_oid(oid.NameOID.COMMON_NAME)
     return str(cns[0].value) if cns else None
 
 
@@ -198,7 +226,7 @@ def check_identity(ca_path: Path, cert_path: Path, key_path: Path, name: str) ->
         raise KeysError(f"the private key of {name!r} {key_path} is not an unencrypted PEM private key") from None
     try:
         cert.verify_directly_issued_by(ca)
-    except (ValueError, TypeError, InvalidSignature):
+    except (ValueError, TypeError, exceptions.InvalidSignature):
         raise KeysError(f"the certificate {cert_path} is not signed by the fleet CA {ca_path}") from None
     cn = common_name(cert)
     if cn != name:
