@@ -217,9 +217,7 @@ def build(folder: Path | None = None) -> Path:
             cc.compile()
             built = Path(tmp) / mod.name
             os.replace(built, mod)
-        for old in mod.parent.glob(kernels.MODULE_PREFIX + "*"):
-            if not old.name.startswith(kernels.module_name(key)) and old.suffix != ".lock":
-                old.unlink(missing_ok=True)  # other keys' modules: stale sources, another numba
+        prune(mod.parent)
         print(f"compiled {len(entries)} kernels in {time.monotonic() - t0:.1f} s: {mod}", flush=True)
         return mod
     except Exception as exc:
@@ -227,6 +225,19 @@ def build(folder: Path | None = None) -> Path:
         raise
     finally:
         lock.unlink(missing_ok=True)
+
+
+KEEP = 8  # modules kept in the cache: other checkouts, versions or Pythons of this user may use theirs
+
+
+def prune(folder: Path, keep: int = KEEP) -> None:
+    """Remove all but the `keep` most recently built modules from `folder` (and their failure logs)."""
+    mods = sorted(folder.glob(kernels.MODULE_PREFIX + "*.so"), key=lambda p: p.stat().st_mtime, reverse=True)
+    for old in mods[keep:]:
+        old.unlink(missing_ok=True)
+    for log_file in folder.glob(kernels.MODULE_PREFIX + "*.failed.log"):
+        if time.time() - log_file.stat().st_mtime > 30 * 86400:  # a month on: worth another try
+            log_file.unlink(missing_ok=True)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -8,7 +8,8 @@ PYTHONPATH set to one tree (REF's checkout or this working tree) and its working
 the repository, so the same command measures each tree's code on the same machine. The runs are
 interleaved (REF, tree, REF, tree, ...), `--repeats` of each (default 3; 1 under --quick), and each
 figure is the median over its runs. Before any figure, each tree's numba kernels are compiled or
-loaded from its cache by a child of their own, so no figure counts a compilation.
+loaded from its cache by a child of their own, so no figure counts a compilation; a tree whose
+agents fly kernels compiled ahead of time (agents/compiled.py) has them built then, as its tests do.
 
 The figures (each on the scenario file and the code of its own tree):
   1. lockstep 300: wall seconds of `agents.lockstep.run_lockstep` on scenarios/scale-lattice.toml with
@@ -19,8 +20,9 @@ The figures (each on the scenario file and the code of its own tree):
      same for both trees): 10 neighbours 1-2.5 m away, 5 obstacle points 0.9-2 m away, the goal
      1.5-4 m away; warm (a first pass over the scenes is not timed).
   4. fleet of 10: 10 plain `python -m agents` processes on loopback (explicit endpoints, multicast
-     off) for a 20 s window once all fly: CPU % of a core per agent and RSS MiB per agent (medians
-     over the agents), and the state latency p99 seen by a raw Zenoh observer (fleet_observer.py).
+     off) for a 20 s window once all fly: CPU % of a core per agent, RSS MiB per agent (sampled every
+     ~2 s) and USS and PSS MiB per agent (smaps at the window's end), medians over the agents, and
+     the state latency p99 seen by a raw Zenoh observer (fleet_observer.py).
   5. host run of 300: `python -m swarm.cli launch scale-lattice.toml --router --agents 300
      --agents-per-process 50 --json`: wall seconds of the whole command, deadline misses, safety
      violations, minimum separation and arrived agents from its metrics.
@@ -239,9 +241,11 @@ def fleet(side: Side, sz: Sizes) -> dict[str, Any]:
     cpu = [100 * (c1.user + c1.system - c0.user - c0.system) / win.elapsed_s
            for c0, c1 in ((win.cpu0[k], win.cpu1[k]) for k in lay.ids)]  # fmt: skip
     rss = [median(win.rss[k]) / MIB for k in lay.ids]
+    uss = [win.full[k].uss / MIB for k in lay.ids]
+    pss = [win.full[k].pss / MIB for k in lay.ids]
     lat = window_stats(rows, win.w0, win.w1, chunks=5 if sz.window_s >= 10 else 1)
-    return {"cpu_pct": median(cpu), "rss_mib": median(rss), "latency_p99_ms": lat["p99_ms"],
-            "states": lat["pooled"]["n"]}  # fmt: skip
+    return {"cpu_pct": median(cpu), "rss_mib": median(rss), "uss_mib": median(uss), "pss_mib": median(pss),
+            "latency_p99_ms": lat["p99_ms"], "states": lat["pooled"]["n"]}  # fmt: skip
 
 
 def host_run(side: Side, sz: Sizes) -> dict[str, Any]:
@@ -263,6 +267,7 @@ ROWS = {
                  ("safety_violations", "safety violations", "", "lower (0)")],
     "plan": [("plan_us", "swarm.plan", "us", "lower")],
     "fleet": [("cpu_pct", "CPU per agent", "% core", "lower"), ("rss_mib", "RSS per agent", "MiB", "lower"),
+              ("uss_mib", "USS per agent", "MiB", "lower"), ("pss_mib", "PSS per agent", "MiB", "lower"),
               ("latency_p99_ms", "state latency p99", "ms", "lower")],
     "host": [("wall_s", "wall", "s", "lower"), ("deadline_misses", "deadline misses", "", "lower"),
              ("safety_violations", "safety violations", "", "lower (0)"),
@@ -348,6 +353,9 @@ def prime(side: Side, sz: Sizes) -> None:
     scn = scenario_file(side, sz.flight_s)
     wall = run_child(side, [sys.executable, "-P", "-c", PRIME_CHILD, str(scn)], "prime", 1800)
     print(f"  {wall:.1f} s", flush=True)
+    if (side.root / "agents" / "compiled.py").exists():  # a tree whose agents fly kernels compiled ahead
+        wall = run_child(side, [sys.executable, "-P", "-m", "agents.compiled", "build"], "compiled", 1800)
+        print(f"  the agents' kernels compiled ahead (or found): {wall:.1f} s", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:

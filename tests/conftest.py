@@ -24,7 +24,9 @@ until it has ended (`_host_to_itself`); elsewhere the mark does nothing.
 Each test process plans on one numba thread (`_one_numba_thread`). Before the lanes start, one child
 process compiles (a fresh checkout) or loads every numba kernel the agents and lockstep fly with
 (`_fill_numba_cache`): lanes and the agents they start would otherwise all compile the same kernels
-at once on a cold cache, each taking several times as long and racing to write the cache.
+at once on a cold cache, each taking several times as long and racing to write the cache. Then
+the one-agent process's kernels are compiled ahead of time into the per-user cache, unless it holds
+them for this code (`agents.compiled`), so that the agents the tests start fly with them.
 """
 
 from __future__ import annotations
@@ -79,6 +81,15 @@ def _fill_numba_cache() -> None:
         print(f"numba kernels not compiled ahead of the lanes:\n{res.stderr[-2000:]}", file=sys.stderr)
     else:
         print(f"numba kernels compiled or loaded ahead of the lanes in {time.monotonic() - t0:.0f} s", file=sys.stderr)
+    # The one-agent processes' kernels compiled ahead of time (agents.compiled), unless the cache holds
+    # them for this code: else the first agent would build them in the background, beside the tests.
+    t0 = time.monotonic()
+    build = [sys.executable, "-m", "agents.compiled", "build"]
+    res = subprocess.run(build, capture_output=True, text=True, timeout=900)
+    if res.returncode != 0:  # the agents fly numba's kernels, as without the module
+        print(f"agents' kernels not compiled ahead:\n{(res.stdout + res.stderr)[-2000:]}", file=sys.stderr)
+    else:
+        print(f"agents' kernels compiled ahead or found in {time.monotonic() - t0:.0f} s", file=sys.stderr)
 
 
 def _one_numba_thread() -> None:
