@@ -9,10 +9,11 @@ ships), and the process then holds only the machine code it runs (`swarm.kernels
 `prefer_compiled`, called by the agent's entry before anything imports a kernel, loads the module
 from the per-user cache when it is there for this very code (`swarm.kernels.kernel_key`). When it
 is not (a first run, a changed source, another numba), the agent flies with numba's kernels as
-before and starts `build` in a child of its own, in the background at low priority, so that the
-next start finds it; one build at a time (a lock file), and a build that failed is not retried
-for the same key (its log stays in the cache). The wheel stays pure Python and a first run works
-wherever numba does; a machine without a C compiler simply keeps numba's kernels.
+before and, once its warm-up has filled numba's cache, starts `build` in a child of its own, in the
+background at low priority, so that the next start finds it; one build at a time (a lock file),
+and a build that failed is not retried for the same key (its log stays in the cache). The wheel
+stays pure Python and a first run works wherever numba does; a machine without a C compiler simply
+keeps numba's kernels.
 
 `build` fills numba's cache by a warm-up in a child of its own (as an agent's would), then runs the
 warm-up again loading from that cache: loaded, a kernel that only other kernels call is not loaded
@@ -101,10 +102,27 @@ def prefer_compiled() -> str:
         if failed.exists() or lock.exists() and _lock_alive(lock):
             return "numba"
         mod.parent.mkdir(parents=True, exist_ok=True)
-        start_build(mod.parent)
+        _pending.append(mod.parent)  # started once numba's cache is filled (`start_pending_build`)
     except OSError as exc:
         log.debug("compiled kernels unavailable: %s", exc)
     return "numba"
+
+
+_pending: list[Path] = []  # the cache folder of a build `prefer_compiled` found missing
+
+
+def start_pending_build() -> None:
+    """Start the build `prefer_compiled` found missing, if any; call after the agent's warm-up.
+
+    By then the agent has filled numba's cache (a first run compiles every kernel, for seconds):
+    the build loads the kernels from it instead of compiling them a second time beside the agent.
+    """
+    while _pending:
+        folder = _pending.pop()
+        try:
+            start_build(folder)
+        except OSError as exc:
+            log.debug("compiled kernels not built: %s", exc)
 
 
 def _lock_alive(lock: Path) -> bool:

@@ -171,8 +171,12 @@ def print_startup(su: dict[str, Any]) -> None:
     keys = ("token", "first_state", "first_flying_state")
     rows = [["cold (no-climb)", *(su["cold"].get(k) for k in keys)]] if su.get("cold") else []
     rows += [[f"warm {v} (median)", *(wm[v].get(k) for k in keys)] for v in wm]
+    nm = su.get("numba_warm_median") or {}
+    rows += [[f"warm {v}, numba's kernels (median)", *(nm[v].get(k) for k in keys)] for v in nm]
     table("3. start-up [s from spawn]", ["run", "token", "first state", "first plan*"], rows)
     print("   * first state with mode 'flying'; 'default' includes the simulated 1 m climb")
+    if su.get("cold_build_s") is not None:
+        print(f"   the compiled kernels the cold agent started: in the cache {su['cold_build_s']} s after its spawn")
     ph_c = (su.get("cold") or {}).get("phases") or {}
     ph_w = (wm.get("no-climb-probe") or {}).get("phases") or {}
     if ph_c or ph_w:

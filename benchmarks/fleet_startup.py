@@ -28,11 +28,18 @@ STARTUP_DEFS = {
     "first_plan": "'no-climb': t_s of the first state with mode 'flying' (takeoff_z_m = 0.05 so the agent "
     "is flying at tick 1 and plans in that tick; the state is put up to 50 ms later). 'default': the "
     "same with the default 1 m takeoff, so it includes the simulated climb",
-    "cold": "NUMBA_CACHE_DIR = a fresh empty dir (numba compiles); warm = that dir again",
+    "cold": "NUMBA_CACHE_DIR and SWARM_KERNEL_CACHE = fresh empty dirs (numba compiles, no compiled kernels); "
+    "warm = those dirs again, once the build the cold agent started in the background has put the compiled "
+    "kernels there (cold_build_s: from its spawn to the module's file)",
+    "kernels": "warm_runs / warm_median: the agent as it starts by default (the compiled kernels once built); "
+    "numba_warm_runs / numba_warm_median: the same with SWARM_COMPILED_KERNELS=0 (numba's kernels), interleaved",
 }
+COMPILED_GLOB = "swarm_kernels_*.so"  # agents.compiled's modules in a kernel cache
 
 
-def startup_once(tmp: Path, numba_dir: Path | None, variant: str, secure: bool = False) -> dict[str, Any]:
+def startup_once(
+    tmp: Path, numba_dir: Path | None, variant: str, secure: bool = False, env: dict[str, str] | None = None
+) -> dict[str, Any]:
     """One agent into an empty fleet watched by a peer session here; times from just before Popen.
 
     Args:
@@ -41,6 +48,7 @@ def startup_once(tmp: Path, numba_dir: Path | None, variant: str, secure: bool =
         variant: "default" (the 1 m take-off) or "no-climb" (flying from tick 1).
         secure: the agent with keys (a throwaway CA; it checks its identity and holds the access
             rules), over mutual TLS to the watching session (the fleet's observer).
+        env: more of the agent's environment (its kernel cache, SWARM_COMPILED_KERNELS).
     """
     import msgpack
     import zenoh
@@ -62,6 +70,7 @@ def startup_once(tmp: Path, numba_dir: Path | None, variant: str, secure: bool =
         extra_keys = ["--keys", str(keys)]
     else:
         extra_keys = []
+    extra_env = dict(env or {})
     ev: dict[str, float] = {}
     lock = threading.Lock()
 
@@ -91,6 +100,7 @@ def startup_once(tmp: Path, numba_dir: Path | None, variant: str, secure: bool =
         ]
         try:
             env = {"NUMBA_CACHE_DIR": str(numba_dir)} if numba_dir else {}  # None: numba's own cache
+            env.update(extra_env)
             cmd = agent_cmd(fleet, "uav0", 0.0, 0.0, ep, [watch_ep], *extra, *extra_keys)
             t_spawn = time.time()
             procs.spawn(cmd, "startup", env=env)
@@ -113,15 +123,40 @@ def run_startup(
         The `startup` record of bench_fleet.json: `definitions`, `cold`, `warm_runs`, `warm_median`.
     """
     out: dict[str, Any] = {"definitions": STARTUP_DEFS}
+    env: dict[str, str] = {}
     if cold:
         numba_dir: Path | None = Path(tempfile.mkdtemp(prefix="numba-bench-", dir=tmp))
-        out["cold"] = startup_once(tmp, numba_dir, "no-climb")  # fills numba_dir
+        kernel_dir = Path(tempfile.mkdtemp(prefix="kernels-bench-", dir=tmp))
+        env = {"SWARM_KERNEL_CACHE": str(kernel_dir)}
+        t0 = time.monotonic()
+        out["cold"] = startup_once(tmp, numba_dir, "no-climb", env=env)  # fills numba_dir, starts the build
+        out["cold_build_s"] = wait_compiled(kernel_dir, t0)
     else:
         numba_dir = None
     warm: dict[str, list[dict[str, Any]]] = {v: [] for v in variants}
+    plain: dict[str, list[dict[str, Any]]] = {v: [] for v in variants}
     for _ in range(warm_runs):  # interleaved
         for v in variants:
-            warm[v].append(startup_once(tmp, numba_dir, v))
+            warm[v].append(startup_once(tmp, numba_dir, v, env=env))
+            plain[v].append(startup_once(tmp, numba_dir, v, env={**env, "SWARM_COMPILED_KERNELS": "0"}))
     out["warm_runs"] = warm
     out["warm_median"] = {v: median_fields(rs) for v, rs in warm.items()}
+    out["numba_warm_runs"] = plain
+    out["numba_warm_median"] = {v: median_fields(rs) for v, rs in plain.items()}
     return out
+
+
+def wait_compiled(kernel_dir: Path, t0: float, timeout_s: float = 900.0) -> float | None:
+    """Seconds from `t0` until a compiled kernels' module is in `kernel_dir` (None: none within `timeout_s`).
+
+    A tree without compiled kernels has no such build: it returns None at once.
+    """
+    if not (Path(__file__).resolve().parents[1] / "agents" / "compiled.py").exists():
+        return None
+    while time.monotonic() - t0 < timeout_s:
+        if any(kernel_dir.glob(COMPILED_GLOB)):
+            return round(time.monotonic() - t0, 1)
+        if any(kernel_dir.glob("*.failed.log")):
+            return None
+        time.sleep(0.5)
+    return None

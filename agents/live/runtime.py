@@ -26,6 +26,7 @@ import time
 from dataclasses import dataclass
 
 from agents.batch import CoreBatch
+from agents.compiled import start_pending_build
 from agents.config import AgentConfig
 from agents.core import AgentCore, publication_due
 from agents.handover import Reply, answer, fetch_before_join
@@ -240,6 +241,7 @@ class AgentRuntime:
         """Warm up, open a Zenoh session, join and fly until `stop`; the process exit code."""
         try:
             warm_up(self.cfg)  # before the agent announces itself: a member that answers is ready to fly
+            start_pending_build()  # the compiled kernels for the next start, if the cache lacks them
             tune_interpreter()
             if self.stop.is_set():  # stopped while warming up: never join
                 return 0

@@ -151,6 +151,7 @@ def _no_module(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> list[Path]:
     monkeypatch.delenv(compiled.OFF_ENV, raising=False)
     started: list[Path] = []
     monkeypatch.setattr(compiled, "start_build", started.append)
+    monkeypatch.setattr(compiled, "_pending", [])
     return started
 
 
@@ -159,7 +160,10 @@ def test_without_the_module_an_agent_keeps_numba_and_starts_one_build(
 ) -> None:
     started = _no_module(monkeypatch, tmp_path)
     assert compiled.prefer_compiled() == "numba"
-    assert started == [tmp_path]
+    assert started == []  # not yet: the agent's warm-up first fills numba's cache
+    compiled.start_pending_build()
+    compiled.start_pending_build()
+    assert started == [tmp_path]  # once
 
 
 def test_no_build_while_one_runs_nor_after_one_failed(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
