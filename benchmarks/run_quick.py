@@ -48,6 +48,7 @@ BENCHMARKS = [  # in lockstep first, then real processes; a report after the run
     Bench("bench_paper", "bench_paper.py"),
     Bench("bench_goals", "bench_goals.py"),
     Bench("bench_world", "bench_world.py", ("--jobs", "1")),
+    Bench("bench_compiled", "bench_compiled.py"),
     Bench("bench_network", "bench_network.py", ("--jobs", "1")),
     Bench("bench_record", "bench_record.py"),
     Bench("bench_fleet", "bench_fleet.py"),
