@@ -38,7 +38,12 @@ COMPILED_GLOB = "swarm_kernels_*.so"  # agents.compiled's modules in a kernel ca
 
 
 def startup_once(
-    tmp: Path, numba_dir: Path | None, variant: str, secure: bool = False, env: dict[str, str] | None = None
+    tmp: Path,
+    numba_dir: Path | None,
+    variant: str,
+    secure: bool = False,
+    env: dict[str, str] | None = None,
+    timeout_s: float = 120.0,
 ) -> dict[str, Any]:
     """One agent into an empty fleet watched by a peer session here; times from just before Popen.
 
@@ -49,6 +54,7 @@ def startup_once(
         secure: the agent with keys (a throwaway CA; it checks its identity and holds the access
             rules), over mutual TLS to the watching session (the fleet's observer).
         env: more of the agent's environment (its kernel cache, SWARM_COMPILED_KERNELS).
+        timeout_s: how long its first flying state may take (a cold start compiles for minutes on a busy host).
     """
     import msgpack
     import zenoh
@@ -104,7 +110,7 @@ def startup_once(
             cmd = agent_cmd(fleet, "uav0", 0.0, 0.0, ep, [watch_ep], *extra, *extra_keys)
             t_spawn = time.time()
             procs.spawn(cmd, "startup", env=env)
-            wait_for(lambda: "first_flying_state" in ev, 120.0, "first flying state", period_s=0.005, procs=procs)
+            wait_for(lambda: "first_flying_state" in ev, timeout_s, "first flying state", period_s=0.005, procs=procs)
         finally:
             procs.close()
             for sub in subs:
@@ -129,7 +135,7 @@ def run_startup(
         kernel_dir = Path(tempfile.mkdtemp(prefix="kernels-bench-", dir=tmp))
         env = {"SWARM_KERNEL_CACHE": str(kernel_dir)}
         t0 = time.monotonic()
-        out["cold"] = startup_once(tmp, numba_dir, "no-climb", env=env)  # fills numba_dir, starts the build
+        out["cold"] = startup_once(tmp, numba_dir, "no-climb", env=env, timeout_s=900.0)  # fills numba_dir, builds
         out["cold_build_s"] = wait_compiled(kernel_dir, t0)
     else:
         numba_dir = None
