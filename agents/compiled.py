@@ -20,9 +20,8 @@ warm-up again loading from that cache: loaded, a kernel that only other kernels 
 on its own, so the kernels with a signature are exactly those called from Python, with the
 argument types Python passed (`entry_signatures`). It compiles exactly those functions, with
 everything they call, for this machine's CPU. The parallel kernels (`prange`) of lockstep and of
-hosts of many agents are not among them: those processes keep numba. The compiled kernels hold the
-GIL while they run (numba's `nogil` has no ahead-of-time form): a one-agent process ticks one agent,
-tens of microseconds.
+hosts of many agents are not among them: those processes keep numba. As numba's `nogil` kernels,
+the compiled ones release the GIL while they run (`_releasing_the_gil`).
 
     python -m agents.compiled build   # compile now (what the background child runs)
     python -m agents.compiled status  # the key, the file, and whether it is there
@@ -31,12 +30,14 @@ tens of microseconds.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -229,10 +230,13 @@ def build(folder: Path | None = None) -> Path:
             cc = CC(kernels.module_name(key))
             cc.output_dir = tmp
             cc.target_cpu = ll.get_host_cpu_name()
+            nogil = True
             for (mname, name), sig in sorted(entries.items()):
-                fn = getattr(sys.modules[mname], name).py_func
-                cc.export(kernels.export_name(mname, name), sig)(fn)
-            cc.compile()
+                kernel = getattr(sys.modules[mname], name)
+                nogil = nogil and bool(kernel.targetoptions.get("nogil"))
+                cc.export(kernels.export_name(mname, name), sig)(kernel.py_func)
+            with _releasing_the_gil(nogil):
+                cc.compile()
             built = Path(tmp) / mod.name
             os.replace(built, mod)
         prune(mod.parent)
@@ -243,6 +247,32 @@ def build(folder: Path | None = None) -> Path:
         raise
     finally:
         lock.unlink(missing_ok=True)
+
+
+@contextlib.contextmanager
+def _releasing_the_gil(on: bool) -> Iterator[None]:
+    """While pycc compiles: its Python wrappers release the GIL around the compiled call, as `nogil` does.
+
+    pycc takes numba's default compiler flags, which hold the GIL; every kernel an agent calls from
+    Python is `nogil` (its state callback may run meanwhile), so its wrapper is made as numba's is.
+    """
+    if not on:
+        yield
+        return
+    import numba.pycc.compiler as pycc_compiler
+
+    plain = pycc_compiler.Flags
+
+    class NoGilFlags(plain):  # type: ignore[misc, valid-type]
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            super().__init__(*args, **kwargs)
+            self.release_gil = True
+
+    pycc_compiler.Flags = NoGilFlags
+    try:
+        yield
+    finally:
+        pycc_compiler.Flags = plain
 
 
 KEEP = 8  # modules kept in the cache: other checkouts, versions or Pythons of this user may use theirs
