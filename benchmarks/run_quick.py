@@ -72,6 +72,7 @@ BENCHMARKS = [  # started in this order as lanes free up: the longest first, a r
     Bench("bench_lockstep", "bench_lockstep.py"),
     Bench("bench_planner", "bench_planner.py"),
     Bench("bench_world", "bench_world.py", ("--jobs", "1")),
+    Bench("bench_compiled", "bench_compiled.py"),
     Bench("bench_network", "bench_network.py", ("--jobs", "1")),
     Bench("bench_paper", "bench_paper.py"),
     Bench("bench_goals", "bench_goals.py"),
