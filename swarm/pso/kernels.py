@@ -620,6 +620,33 @@ def pso_solve_checked(
 
 
 @njit(cache=True)
+def plan_checked(
+    pos: np.ndarray,  # (2,)
+    target: np.ndarray,  # (2,)
+    nbr: np.ndarray,  # (q, 2)
+    dd: np.ndarray,  # (q,)
+    obs: np.ndarray,  # (m, 2)
+    p: np.ndarray,  # (N_PARAMS,)
+    n_particles: int,
+    n_iters: int,
+    n_polish: int,
+    seed: np.uint64,
+    h_out: np.ndarray,  # (2,) out
+) -> float:
+    """``pso_solve_checked`` after checking the shapes too: the public ``plan``'s fast path, one dispatch.
+
+    Returns L_i(h*) >= 0, or -1.0 when a shape is not the documented one or an input is invalid (h_out
+    untouched); the caller then takes the checked path, which says why (or accepts an empty shape).
+    """
+    q = nbr.shape[0]
+    if pos.shape[0] != 2 or target.shape[0] != 2 or nbr.shape[1] != 2 or dd.shape[0] != q or obs.shape[1] != 2:
+        return -1.0
+    if first_invalid(pos, target, nbr, dd, obs) != 0:
+        return -1.0
+    return pso_solve(pos, target, nbr, dd, obs, p, n_particles, n_iters, n_polish, seed, h_out, False, h_out)
+
+
+@njit(cache=True)
 def pso_solve_many(
     pos: np.ndarray,  # (B, 2)
     target: np.ndarray,  # (B, 2)

@@ -98,8 +98,12 @@ class PlannerParams(BaseModel):
         return super().model_copy(deep=deep)
 
     def as_array(self) -> np.ndarray:
-        """The scalars packed for the kernels, layout ``swarm.pso.kernels.P_*``; shape (N_PARAMS,), read-only."""
-        return self._array
+        """The scalars packed for the kernels, layout ``swarm.pso.kernels.P_*``; shape (N_PARAMS,), read-only.
+
+        Read from the private store directly: ``self._array`` goes through pydantic's ``__getattr__``, which
+        cost more than the rest of a ``plan`` call's checks.
+        """
+        return self.__pydantic_private__["_array"]
 
     def _pack(self) -> np.ndarray:
         p = np.empty(_k.N_PARAMS)  # (N_PARAMS,) float64

@@ -35,13 +35,18 @@ _TICK_TOL = 1e-6
 
 
 def _as_float(value: object, name: str) -> np.ndarray:
-    """``value`` as a C-contiguous float64 array, without copying when it already is one."""
-    if type(value) is np.ndarray and value.dtype == np.float64 and value.flags.c_contiguous:
+    """``value`` as a writable C-contiguous float64 array, without copying when it already is one.
+
+    A read-only array is copied: numba types it apart from a writable one, and a kernel met with a new
+    type compiles again (seconds) inside the call.
+    """
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.flags.c_contiguous and value.flags.writeable:
         return value
     try:
-        return np.ascontiguousarray(value, dtype=np.float64)
+        a = np.ascontiguousarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name}: expected numbers, got {type(value).__name__} ({exc})") from None
+    return a if a.flags.writeable else a.copy()
 
 
 def _vec2(value: object, name: str) -> np.ndarray:
@@ -163,6 +168,78 @@ def plan(
         ValueError: an input has a wrong shape, a non-finite value or a negative desired distance; the
             message names the argument.
     """
+    if same_goal is None:
+        h, word = _plan_fast(position_m, target_m, neighbours_m, desired_m, obstacles_m, params, seed)
+        if h is not None:
+            return h
+    else:
+        word = None
+    return _plan_checked(position_m, target_m, neighbours_m, desired_m, obstacles_m, params, seed, same_goal, word)
+
+
+# The fast path's kernel compiles (or loads) for the one set of argument types ``plan`` passes it, then
+# refuses any other with a TypeError instead of compiling again (a list, an int array, a strided view,
+# a read-only input): those take the checked path, which converts them.
+_FAST = {"ready": False}
+
+
+def _prime_fast() -> None:
+    pts = np.zeros((1, 2))
+    _k.plan_checked(np.zeros(2), np.ones(2), pts, np.ones(1), pts, _DEFAULT_ARRAY, 1, 0, 0, np.uint64(0), np.empty(2))
+    _k.plan_checked.disable_compile()
+    _FAST["ready"] = True
+
+
+def _plan_fast(
+    position_m: object,
+    target_m: object,
+    neighbours_m: object,
+    desired_m: object,
+    obstacles_m: object,
+    params: PlannerParams | None,
+    seed: object,
+) -> tuple[np.ndarray | None, np.uint64 | None]:
+    """``plan`` in one kernel call when every input already is what the kernel takes; else (None, seed word).
+
+    Takes an integer seed or None (OS entropy, whose word is handed on to the checked path on a fall back).
+    Anything irregular (a type, a shape, a bad value, params or seed of another kind) falls back before
+    any error is raised, so that errors come from the checked path, in its order.
+    """
+    if params is None:
+        prm, p = _DEFAULT, _DEFAULT_ARRAY
+    elif type(params) is PlannerParams:
+        prm, p = params, params.as_array()
+    else:
+        return None, None
+    if type(seed) is int or isinstance(seed, np.integer):
+        word = np.uint64(int(seed) & _U64)
+    elif seed is None:
+        word = _seed_word(None)
+    else:  # a Generator is drawn from only once the inputs passed, as the checked path does
+        return None, None
+    if not _FAST["ready"]:
+        _prime_fast()
+    h = np.empty(2)  # (2,)
+    try:
+        f = _k.plan_checked(position_m, target_m, neighbours_m, desired_m, obstacles_m, p, prm.n_particles,
+                            prm.n_iters, prm.n_polish, word, h)
+    except (TypeError, ValueError):  # not the kernel's argument types (numba cannot even type []): the
+        return None, word  # checked path converts or refuses them
+    return (h, word) if f >= 0.0 else (None, word)
+
+
+def _plan_checked(
+    position_m: object,
+    target_m: object,
+    neighbours_m: object,
+    desired_m: object,
+    obstacles_m: object,
+    params: PlannerParams | None,
+    seed: object,
+    same_goal: object,
+    word: np.uint64 | None,
+) -> np.ndarray:
+    """``plan`` with every input checked and converted; ``word``: the seed word already drawn, or None."""
     pos, target, nbr, dd, obs = _inputs(position_m, target_m, neighbours_m, desired_m, obstacles_m)
     prm, p = _param_array(params)
     h = np.empty(2)  # (2,)
@@ -171,12 +248,13 @@ def plan(
         code = _k.first_invalid(pos, target, nbr, dd, obs)
         if code:
             _raise_invalid(code, (pos, target, nbr, dd, obs))
+        word = _seed_word(seed) if word is None else word
         _k.pso_solve_mixed(pos, target, nbr, dd, sep, nbr.shape[0], obs, obs.shape[0], p, prm.n_particles,
-                           prm.n_iters, prm.n_polish, _seed_word(seed), h, False, np.empty((nbr.shape[0], 6)),
+                           prm.n_iters, prm.n_polish, word, h, False, np.empty((nbr.shape[0], 6)),
                            np.empty((obs.shape[0], 3)), np.empty((prm.n_particles, 7)), h)
         return h
-    f = _k.pso_solve_checked(pos, target, nbr, dd, obs, p, prm.n_particles, prm.n_iters, prm.n_polish,
-                             _seed_word(seed), h)
+    word = _seed_word(seed) if word is None else word
+    f = _k.pso_solve_checked(pos, target, nbr, dd, obs, p, prm.n_particles, prm.n_iters, prm.n_polish, word, h)
     if f < 0.0:
         _raise_invalid(int(-f), (pos, target, nbr, dd, obs))
     return h

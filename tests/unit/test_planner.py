@@ -313,6 +313,48 @@ def test_bad_h_and_seed_raise() -> None:
         plan(**GOOD, seed="x")
 
 
+def _forms(a: np.ndarray) -> list:
+    """The same values as other callers pass them: a list, a read-only array, a strided view, big-endian."""
+    ro = a.copy()
+    ro.flags.writeable = False
+    wide = np.zeros(a.shape + (2,))
+    wide[..., 0] = a
+    return [a.tolist(), ro, wide[..., 0], a.astype(">f8")]
+
+
+def test_plan_fast_path_equals_checked_path_and_compiles_once() -> None:
+    """Kernel-ready arrays take one kernel call; every other form takes the checked path, same h* bit for bit.
+
+    The fast kernel keeps its one compiled signature: other forms must not compile it again (a
+    compilation would stall a caller for seconds).
+    """
+    rng = np.random.default_rng(5)
+    for k in range(20):
+        sc = make_scene(rng, ("transit", "hover")[k % 2], 10, 5)
+        args = [np.ascontiguousarray(sc[n], dtype=float) for n in ("pos", "target", "nbr", "dd", "obs")]
+        ref = plan(*args, params=FLEET, seed=k)
+        assert np.array_equal(plan(*args, params=FLEET, seed=np.int64(k)), ref)
+        for i in range(5):
+            for form in _forms(args[i]):
+                other = list(args)
+                other[i] = form
+                assert np.array_equal(plan(*other, params=FLEET, seed=k), ref), (k, i, type(form))
+    assert len(kernels.plan_checked.signatures) == 1
+
+
+def test_plan_generator_seed_drawn_once() -> None:
+    """A Generator seed gives one draw per plan (none for a refused shape), as an int seed of that draw."""
+    g = np.random.default_rng(3)
+    state = g.bit_generator.state
+    with pytest.raises(ValueError, match="neighbours_m"):
+        plan(**dict(GOOD, neighbours_m=np.zeros((2, 3))), seed=g)
+    assert g.bit_generator.state == state
+    twin = np.random.default_rng(3).bit_generator
+    for _ in range(3):
+        assert np.array_equal(plan(**GOOD, seed=g), plan(**GOOD, seed=int(twin.random_raw())))
+    assert g.bit_generator.state == twin.state
+
+
 # --- parameters and trigger -------------------------------------------------------------------------
 
 def test_params_defaults_are_table_1() -> None:
