@@ -459,8 +459,8 @@ def plan_agent(
         pcg_next(rng, i),
         fs[i, F_WARM : F_WARM + 2],
         use_warm,
-        np.empty((max(q, 1), 6)),
-        np.empty((max(m, 1), 3)),
+        np.empty((6, pk.lane_columns(q))),
+        np.empty((3, pk.lane_columns(m))),
         np.empty((max(n_part, 1), 7)),
         h,
     )

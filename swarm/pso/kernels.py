@@ -18,8 +18,13 @@ Why the module is shaped this way:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 # Layout of the float64 parameter vector (PlannerParams.as_array()).
 P_RHO = 0  # rho, weight of the target term (eq. 6)
@@ -52,8 +57,148 @@ _S31 = np.uint64(31)
 _S32 = np.uint64(32)
 _LOW32 = np.uint64(0xFFFFFFFF)
 _INV32 = 1.0 / 4294967296.0
-# fastmath without "nnan"/"ninf": lets LLVM vectorise the neighbour sum, keeps comparisons with inf exact.
+# fastmath without "nnan"/"ninf", on every kernel that inlines ``_cost`` (an inlined function takes its
+# caller's flags): lets LLVM vectorise the neighbour sum, keeps comparisons with inf exact.
 _FM = {"nsz", "arcp", "contract", "afn", "reassoc"}
+
+# The obstacle term of 4 obstacles at once (``_obstacle_lanes``), exp included: x = k ln2 + r, |r| <= ln2 / 2
+# (Cody-Waite, ln2 in two parts), exp(r) by its Taylor polynomial of degree 13 (remainder < 5e-18
+# relative) evaluated by Estrin's scheme (depth 4 instead of Horner's 13), times 2^k built in the exponent
+# bits. Within 2 ulp of the C library's exp, most results equal to it (tests/unit/test_planner.py).
+_LANES = 4
+_LOG2E = 1.4426950408889634
+_LN2_HI = 6.93147180369123816490e-01
+_LN2_LO = 1.90821492927058770002e-10
+_ROUND = 6755399441055744.0  # 1.5 * 2**52: k + _ROUND holds the integer k in its low mantissa bits
+_ROUND_BITS = 0x4338000000000000
+_EXP_LO = -708.0  # below: 0 (the C library's exp is subnormal there, < 3.3e-308)
+_EXP_HI = 709.0  # above: inf (the C library's exp overflows from 709.78)
+_TAYLOR = tuple(1.0 / math.factorial(n) for n in range(14))
+
+
+def _vec_exp(builder: ir.IRBuilder, x0: ir.Value) -> ir.Value:
+    """The exp of each lane of x0, in LLVM vector IR without fast-math flags (the rounding must not fold)."""
+    vec = x0.type
+    n_lanes = vec.count
+    ivec = ir.VectorType(ir.IntType(64), n_lanes)
+
+    def const(v: float) -> ir.Constant:
+        return ir.Constant(vec, [v] * n_lanes)
+
+    def intr(name: str, n: int) -> ir.Function:
+        return cgutils.get_or_insert_function(builder.module, ir.FunctionType(vec, [vec] * n), f"{name}.v{n_lanes}f64")
+
+    fma = intr("llvm.fma", 3)
+    low = builder.fcmp_ordered("<", x0, const(_EXP_LO))
+    high = builder.fcmp_ordered(">", x0, const(_EXP_HI))
+    x = builder.select(low, const(_EXP_LO), builder.select(high, const(_EXP_HI), x0))
+    kf = builder.call(intr("llvm.rint", 1), [builder.fmul(x, const(_LOG2E))])
+    r = builder.call(fma, [kf, const(-_LN2_HI), x])
+    r = builder.call(fma, [kf, const(-_LN2_LO), r])
+    # Estrin: pairs c_2i + c_2i+1 r, then pairs of pairs with r^2, r^4, r^8 (depth 4 instead of 13)
+    terms = [builder.call(fma, [const(_TAYLOR[i + 1]), r, const(_TAYLOR[i])]) for i in range(0, 14, 2)]
+    power = builder.fmul(r, r)
+    while len(terms) > 1:
+        nxt = [builder.call(fma, [terms[i + 1], power, terms[i]]) for i in range(0, len(terms) - 1, 2)]
+        if len(terms) % 2:
+            nxt.append(terms[-1])
+        terms = nxt
+        power = builder.fmul(power, power)
+    k = builder.sub(builder.bitcast(builder.fadd(kf, const(_ROUND)), ivec), ir.Constant(ivec, [_ROUND_BITS] * n_lanes))
+    scale = builder.bitcast(builder.shl(builder.add(k, ir.Constant(ivec, [1023] * n_lanes)),
+                                        ir.Constant(ivec, [52] * n_lanes)), vec)
+    e = builder.fmul(terms[0], scale)
+    return builder.select(low, const(0.0), builder.select(high, const(math.inf), e))
+
+
+def _lane_sum(builder: ir.IRBuilder, v: ir.Value) -> ir.Value:
+    """The lanes of v added pairwise in a fixed order."""
+    lanes = [builder.extract_element(v, ir.Constant(ir.IntType(32), i)) for i in range(v.type.count)]
+    while len(lanes) > 1:
+        lanes = [builder.fadd(lanes[i], lanes[i + 1]) for i in range(0, len(lanes), 2)]
+    return lanes[0]
+
+
+@intrinsic
+def _obstacle_lanes(typingctx, ox, oy, og, k0, x, y, c_over_sigma, inv_sigma):  # noqa: ANN001, ANN202
+    """The obstacle terms of the obstacles k0 .. k0 + _LANES - 1 in one vector pass.
+
+    That is the sum over l of exp(c / sigma - d_l / sigma) + GUARD_GAIN max(0, guard_l - d_l), d_l the
+    distance from (x, y) to (ox, oy)[k0 + l]; the rows must hold k0 + _LANES columns.
+
+    A lane padded with x = y = inf and guard 0 adds exactly 0. LLVM emits the lanes as vector
+    instructions (one AVX2 register), so 4 obstacles cost about one exp of the C library; the lanes are
+    added in a fixed order, and no fast-math flag of the caller reaches this code, so the result is the
+    same on every call.
+    """
+    sig = types.float64(ox, oy, og, types.intp, types.float64, types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202
+        vec = ir.VectorType(ir.DoubleType(), _LANES)
+
+        def row(i: int) -> ir.Value:
+            ary = context.make_array(signature.args[i])(context, builder, args[i])
+            return builder.load(builder.bitcast(builder.gep(ary.data, [args[3]]), vec.as_pointer()), align=8)
+
+        def splat(v: ir.Value) -> ir.Value:
+            return _splat(builder, v, vec)
+
+        dx = builder.fsub(row(0), splat(args[4]))
+        dy = builder.fsub(row(1), splat(args[5]))
+        sqrt = cgutils.get_or_insert_function(builder.module, ir.FunctionType(vec, [vec]), f"llvm.sqrt.v{_LANES}f64")
+        d = builder.call(sqrt, [builder.fadd(builder.fmul(dx, dx), builder.fmul(dy, dy))])
+        e = _vec_exp(builder, builder.fsub(splat(args[6]), builder.fmul(d, splat(args[7]))))
+        zero = ir.Constant(vec, [0.0] * _LANES)
+        gap = builder.fsub(row(2), d)
+        wall = builder.fmul(ir.Constant(vec, [GUARD_GAIN] * _LANES),
+                            builder.select(builder.fcmp_ordered(">", gap, zero), gap, zero))
+        return _lane_sum(builder, builder.fadd(e, wall))
+
+    return sig, codegen
+
+
+@intrinsic
+def _neighbour_lanes(typingctx, nx, ny, nw, ns, ng, ndd, k0, x, y):  # noqa: ANN001, ANN202
+    """The neighbour terms of the neighbours k0 .. k0 + _LANES - 1 in one vector pass.
+
+    That is the sum over l of w |d - dd| + s max(0, dd - d) + GUARD_GAIN max(0, guard - d) (the rows of
+    ``nb``, layout in ``_cost``), d the distance of neighbour k0 + l to (x, y).
+
+    A lane padded with w = s = guard = 0 (and a finite position) adds exactly 0; lanes added in a
+    fixed order, as in ``_obstacle_lanes``.
+    """
+    sig = types.float64(nx, ny, nw, ns, ng, ndd, types.intp, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202
+        vec = ir.VectorType(ir.DoubleType(), _LANES)
+
+        def row(i: int) -> ir.Value:
+            ary = context.make_array(signature.args[i])(context, builder, args[i])
+            return builder.load(builder.bitcast(builder.gep(ary.data, [args[6]]), vec.as_pointer()), align=8)
+
+        zero = ir.Constant(vec, [0.0] * _LANES)
+
+        def pos(v: ir.Value) -> ir.Value:
+            return builder.select(builder.fcmp_ordered(">", v, zero), v, zero)
+
+        dx = builder.fsub(row(0), _splat(builder, args[7], vec))
+        dy = builder.fsub(row(1), _splat(builder, args[8], vec))
+        sqrt = cgutils.get_or_insert_function(builder.module, ir.FunctionType(vec, [vec]), f"llvm.sqrt.v{_LANES}f64")
+        d = builder.call(sqrt, [builder.fadd(builder.fmul(dx, dx), builder.fmul(dy, dy))])
+        e = builder.fsub(d, row(5))
+        fabs = cgutils.get_or_insert_function(builder.module, ir.FunctionType(vec, [vec]), f"llvm.fabs.v{_LANES}f64")
+        t = builder.fadd(builder.fmul(row(2), builder.call(fabs, [e])), builder.fmul(row(3), pos(builder.fneg(e))))
+        t = builder.fadd(t, builder.fmul(ir.Constant(vec, [GUARD_GAIN] * _LANES), pos(builder.fsub(row(4), d))))
+        return _lane_sum(builder, t)
+
+    return sig, codegen
+
+
+def _splat(builder: ir.IRBuilder, v: ir.Value, vec: ir.VectorType) -> ir.Value:
+    """A vector of type vec with v in every lane."""
+    one = builder.insert_element(ir.Constant(vec, ir.Undefined), v, ir.Constant(ir.IntType(32), 0))
+    mask = ir.Constant(ir.VectorType(ir.IntType(32), vec.count), [0] * vec.count)
+    return builder.shuffle_vector(one, ir.Constant(vec, ir.Undefined), mask)
 
 
 @njit(cache=True, inline="always")
@@ -64,7 +209,7 @@ def _mix(z: np.uint64) -> np.uint64:
     return z ^ (z >> _S31)
 
 
-@njit(cache=True, inline="always", fastmath=_FM)
+@njit(cache=True, inline="always")
 def _cost(
     hx: float,
     hy: float,
@@ -72,9 +217,9 @@ def _cost(
     py: float,
     tx: float,
     ty: float,
-    nb: np.ndarray,  # (>=nq, 6) float64: x_j, y_j, a_ij, dd_ij, guard_j, sep_j (0: formation neighbour)
+    nb: np.ndarray,  # (6, >=lane_columns(nq)) float64, by rows: x_j, y_j, w_j, s_j, guard_j, dd_ij (``_prepare``)
     nq: int,
-    ob: np.ndarray,  # (>=nm, 3) float64: x_obs_k, y_obs_k, guard_k
+    ob: np.ndarray,  # (3, >=lane_columns(nm)) float64, by rows: x_obs_k, y_obs_k, guard_k (``_prepare``)
     nm: int,
     rho: float,
     inv_sigma: float,
@@ -85,31 +230,28 @@ def _cost(
 ) -> float:
     """L_i(h) of eq. 6 with the weights a_ij already computed (eq. 3) and the sets already filtered.
 
-    A neighbour with sep_j = 0 (it shares this agent's goal) adds the paper's a_ij |d_ij - dd_ij|; one with
-    sep_j > 0 (it does not) adds only the one-sided sep_j a_ij max(0, dd_ij - d_ij). (bx, by) is the
-    passing-side preference: the cost falls by bx hx + by hy (zero when no neighbour needs passing).
+    A neighbour that shares this agent's goal has w_j = a_ij, s_j = 0: the paper's a_ij |d_ij - dd_ij|;
+    one that does not (sep_j > 0) has w_j = 0, s_j = sep_j a_ij: only the one-sided s_j max(0, dd_ij - d_ij).
+    Neighbours and obstacles are taken _LANES at a time, by ``_neighbour_lanes`` and ``_obstacle_lanes``, in vector
+    instructions (``_prepare`` pads their rows to whole lanes, ``lane_columns``).
+    (bx, by) is the passing-side preference: the cost falls by bx hx + by hy.
     """
     x = px + hx
     y = py + hy
     dx = tx - x
     dy = ty - y
     f = rho * abs(np.sqrt(dx * dx + dy * dy) - dd_ip) - bx * hx - by * hy
-    for j in range(nq):
-        dx = nb[j, 0] - x
-        dy = nb[j, 1] - y
-        d = np.sqrt(dx * dx + dy * dy)
-        e = d - nb[j, 3]
-        if nb[j, 5] == 0.0:
-            f += nb[j, 2] * abs(e)
-        else:
-            f += nb[j, 5] * nb[j, 2] * max(0.0, -e)
-        f += GUARD_GAIN * max(0.0, nb[j, 4] - d)
-    for k in range(nm):
-        dx = ob[k, 0] - x
-        dy = ob[k, 1] - y
-        d = np.sqrt(dx * dx + dy * dy)
-        f += np.exp(c_over_sigma - d * inv_sigma) + GUARD_GAIN * max(0.0, ob[k, 2] - d)
+    for j0 in range(0, nq, _LANES):
+        f += _neighbour_lanes(nb[0], nb[1], nb[2], nb[3], nb[4], nb[5], j0, x, y)
+    for k0 in range(0, nm, _LANES):
+        f += _obstacle_lanes(ob[0], ob[1], ob[2], k0, x, y, c_over_sigma, inv_sigma)
     return f
+
+
+@njit(cache=True)
+def lane_columns(m: int) -> int:
+    """Scratch columns for m points in whole lanes: ``nb`` takes those of q neighbours, ``ob`` of m obstacles."""
+    return max(_LANES, -(-m // _LANES) * _LANES)
 
 
 @njit(cache=True)
@@ -123,8 +265,8 @@ def _prepare(
     obs: np.ndarray,  # (m, 2)
     nm_in: int,
     p: np.ndarray,  # (N_PARAMS,) float64
-    nb: np.ndarray,  # (>=q, 6) out: kept neighbours x, y, a_ij, dd_ij, guard, sep
-    ob: np.ndarray,  # (>=m, 3) out: kept obstacle points, guard
+    nb: np.ndarray,  # (6, >=lane_columns(q)) out: kept neighbours by rows, layout in ``_cost``, padded
+    ob: np.ndarray,  # (3, >=lane_columns(m)) out: kept obstacle points and guards, padded to whole lanes
     bias: np.ndarray,  # (2,) out: passing-side preference (bx, by)
 ) -> tuple[int, int]:
     """Keep the neighbours with d_ij <= l (eq. 2) and the obstacles within d_obs; weight them (eq. 3).
@@ -158,12 +300,13 @@ def _prepare(
         dy = nbr[j, 1] - py
         d = np.sqrt(dx * dx + dy * dy)
         if d <= range_m:
-            nb[nq, 0] = nbr[j, 0]
-            nb[nq, 1] = nbr[j, 1]
-            nb[nq, 2] = 1.0 + np.exp((c - d) / sigma)
-            nb[nq, 3] = dd[j]
-            nb[nq, 4] = p[P_GUARD]
-            nb[nq, 5] = sep[j]
+            a = 1.0 + np.exp((c - d) / sigma)
+            nb[0, nq] = nbr[j, 0]
+            nb[1, nq] = nbr[j, 1]
+            nb[2, nq] = a if sep[j] == 0.0 else 0.0
+            nb[3, nq] = 0.0 if sep[j] == 0.0 else sep[j] * a
+            nb[4, nq] = p[P_GUARD]
+            nb[5, nq] = dd[j]
             if sep[j] > 0.0 and gain > 0.0 and 0.0 < d < pass_range and dg > 0.0:
                 ex = dx / d
                 ey = dy / d
@@ -173,15 +316,22 @@ def _prepare(
                     bx += w * ey
                     by -= w * ex
             nq += 1
+    for j in range(nq, lane_columns(nq)):  # the lanes of _neighbour_lanes past nq add 0
+        for r in range(6):
+            nb[r, j] = 0.0
     nm = 0
     for k in range(nm_in):
         dx = obs[k, 0] - px
         dy = obs[k, 1] - py
         if np.sqrt(dx * dx + dy * dy) <= d_obs_m:
-            ob[nm, 0] = obs[k, 0]
-            ob[nm, 1] = obs[k, 1]
-            ob[nm, 2] = p[P_GUARD_OBS]
+            ob[0, nm] = obs[k, 0]
+            ob[1, nm] = obs[k, 1]
+            ob[2, nm] = p[P_GUARD_OBS]
             nm += 1
+    for k in range(nm, lane_columns(nm)):  # the lanes of _obstacle_lanes past nm add 0
+        ob[0, k] = np.inf
+        ob[1, k] = np.inf
+        ob[2, k] = 0.0
     bias[0] = bx
     bias[1] = by
     return nq, nm
@@ -259,7 +409,7 @@ def cost_at(
     return f
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FM)
 def filtered_cost_mixed(
     hx: float,
     hy: float,
@@ -272,8 +422,8 @@ def filtered_cost_mixed(
     p: np.ndarray,  # (N_PARAMS,) float64
 ) -> float:
     """L_i(h) after the range filtering of Algorithm 1, each neighbour's term chosen by ``sep``."""
-    nb = np.empty((nbr.shape[0], 6))
-    ob = np.empty((obs.shape[0], 3))
+    nb = np.empty((6, lane_columns(nbr.shape[0])))
+    ob = np.empty((3, lane_columns(obs.shape[0])))
     bias = np.empty(2)
     sigma = p[P_SIGMA]
     c = p[P_C]
@@ -313,7 +463,7 @@ def _clip_eval(
     sf[i] = _cost(x, y, px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip, bx, by)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FM)
 def _polish(
     h: np.ndarray,  # (2,) in: start point, out: best point
     f0: float,
@@ -402,7 +552,7 @@ def _polish(
     return sf[k]
 
 
-@njit(cache=True, nogil=True)  # the agent's state callback may run while it plans
+@njit(cache=True, nogil=True, fastmath=_FM)  # nogil: the agent's state callback may run while it plans
 def pso_solve_mixed(
     pos: np.ndarray,  # (2,)
     target: np.ndarray,  # (2,)
@@ -419,8 +569,8 @@ def pso_solve_mixed(
     seed: np.uint64,
     warm: np.ndarray,  # (2,) previous h*
     use_warm: bool,
-    nb: np.ndarray,  # (>=nq_in, 6) scratch
-    ob: np.ndarray,  # (>=nm_in, 3) scratch
+    nb: np.ndarray,  # (6, >=lane_columns(nq_in)) scratch
+    ob: np.ndarray,  # (3, >=lane_columns(nm_in)) scratch
     sw: np.ndarray,  # (>=n_particles, 7) scratch: x, y, vx, vy, pbest x, pbest y, pbest f
     h_out: np.ndarray,  # (2,) out
 ) -> float:
@@ -447,6 +597,10 @@ def pso_solve_mixed(
     py = pos[1]
     tx = target[0]
     ty = target[1]
+    n = max(n_particles, 1)
+    if (nb.shape[0] != 6 or nb.shape[1] < lane_columns(nq_in) or ob.shape[0] != 3 or ob.shape[1] < lane_columns(nm_in)
+            or sw.shape[0] < n or sw.shape[1] != 7):
+        raise ValueError("pso_solve_mixed: scratch nb (6, lane_columns(q)), ob (3, lane_columns(m)), sw (n, 7)")
     bias = np.empty(2)
     nq, nm = _prepare(pos, target, nbr, dd, sep, nq_in, obs, nm_in, p, nb, ob, bias)
     bx = bias[0]
@@ -457,7 +611,6 @@ def pso_solve_mixed(
     gx = 0.0
     gy = 0.0
     gf = np.inf
-    n = max(n_particles, 1)
     for i in range(n):
         if i == 0:
             x = 0.0
@@ -506,33 +659,28 @@ def pso_solve_mixed(
                   + c2 * (float(z2 & _LOW32) * _INV32) * (gy - y))
             vx = min(max(vx, -vmax), vmax)
             vy = min(max(vy, -vmax), vmax)
+            # Branch-free where the outcome is a coin toss (a wall hit, a personal best): selects, not
+            # jumps, since a mispredicted jump costs more than the work it skips. Same values as the
+            # branches they replace; the global best stays a branch (rarely taken, well predicted).
             x += vx
             y += vy
-            if x > hmax:
-                x = hmax
-                vx = 0.0
-            elif x < -hmax:
-                x = -hmax
-                vx = 0.0
-            if y > hmax:
-                y = hmax
-                vy = 0.0
-            elif y < -hmax:
-                y = -hmax
-                vy = 0.0
+            vx = vx if -hmax <= x <= hmax else 0.0
+            vy = vy if -hmax <= y <= hmax else 0.0
+            x = min(max(x, -hmax), hmax)
+            y = min(max(y, -hmax), hmax)
             sw[i, 0] = x
             sw[i, 1] = y
             sw[i, 2] = vx
             sw[i, 3] = vy
             f = _cost(x, y, px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip, bx, by)
-            if f < sw[i, 6]:
-                sw[i, 4] = x
-                sw[i, 5] = y
-                sw[i, 6] = f
-                if f < gf:
-                    gf = f
-                    gx = x
-                    gy = y
+            better = f < sw[i, 6]
+            sw[i, 4] = x if better else sw[i, 4]
+            sw[i, 5] = y if better else sw[i, 5]
+            sw[i, 6] = f if better else sw[i, 6]
+            if f < gf:  # implies better: the global best is the least of the personal bests
+                gf = f
+                gx = x
+                gy = y
     if n_polish > 0:
         h_out[0] = gx
         h_out[1] = gy
@@ -559,8 +707,8 @@ def pso_solve_buffers(
     seed: np.uint64,
     warm: np.ndarray,  # (2,) previous h*
     use_warm: bool,
-    nb: np.ndarray,  # (>=nq_in, 6) scratch
-    ob: np.ndarray,  # (>=nm_in, 3) scratch
+    nb: np.ndarray,  # (6, >=lane_columns(nq_in)) scratch
+    ob: np.ndarray,  # (3, >=lane_columns(nm_in)) scratch
     sw: np.ndarray,  # (>=n_particles, 7) scratch
     h_out: np.ndarray,  # (2,) out
 ) -> float:
@@ -588,8 +736,8 @@ def pso_solve(
     """Minimise L_i(h) (eq. 6) over [-h_max, h_max]^2 for one agent; write h* into h_out, return L_i(h*)."""
     q = nbr.shape[0]
     m = obs.shape[0]
-    nb = np.empty((q, 6))
-    ob = np.empty((m, 3))
+    nb = np.empty((6, lane_columns(q)))
+    ob = np.empty((3, lane_columns(m)))
     sw = np.empty((max(n_particles, 1), 7))
     return pso_solve_buffers(pos, target, nbr, dd, q, obs, m, p, n_particles, n_iters, n_polish, seed, warm,
                              use_warm, nb, ob, sw, h_out)
@@ -666,8 +814,8 @@ def pso_solve_many(
     cost_out: np.ndarray,  # (B,) out
 ) -> None:
     """``pso_solve`` for B independent agents in one call; row b equals pso_solve on row b's data."""
-    nb = np.empty((nbr.shape[1], 6))
-    ob = np.empty((obs.shape[1], 3))
+    nb = np.empty((6, lane_columns(nbr.shape[1])))
+    ob = np.empty((3, lane_columns(obs.shape[1])))
     sw = np.empty((max(n_particles, 1), 7))
     for b in range(pos.shape[0]):
         cost_out[b] = pso_solve_buffers(pos[b], target[b], nbr[b], dd[b], nq[b], obs[b], nm[b], p, n_particles,

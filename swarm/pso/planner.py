@@ -250,8 +250,8 @@ def _plan_checked(
             _raise_invalid(code, (pos, target, nbr, dd, obs))
         word = _seed_word(seed) if word is None else word
         _k.pso_solve_mixed(pos, target, nbr, dd, sep, nbr.shape[0], obs, obs.shape[0], p, prm.n_particles,
-                           prm.n_iters, prm.n_polish, word, h, False, np.empty((nbr.shape[0], 6)),
-                           np.empty((obs.shape[0], 3)), np.empty((prm.n_particles, 7)), h)
+                           prm.n_iters, prm.n_polish, word, h, False, np.empty((6, _k.lane_columns(nbr.shape[0]))),
+                           np.empty((3, _k.lane_columns(obs.shape[0]))), np.empty((prm.n_particles, 7)), h)
         return h
     word = _seed_word(seed) if word is None else word
     f = _k.pso_solve_checked(pos, target, nbr, dd, obs, p, prm.n_particles, prm.n_iters, prm.n_polish, word, h)
@@ -333,9 +333,9 @@ class PsoPlanner:
         self._ni = self.params.n_iters
         self._npol = self.params.n_polish
         self._sw = np.empty((self._np, 7))  # particle state, layout in kernels.pso_solve_buffers
-        self._nb = np.empty((0, 6))  # (q, 6) kept neighbours, grown on demand
+        self._nb = np.empty((6, _k.lane_columns(0)))  # (6, >=lane_columns(q)) kept neighbours, grown on demand
         self._zeros = np.zeros(0)  # (q,) every neighbour a formation neighbour, grown on demand
-        self._ob = np.empty((0, 3))  # (m, 3) kept obstacle points, grown on demand
+        self._ob = np.empty((3, _k.lane_columns(0)))  # (3, >=lane_columns(m)) kept obstacle points, grown on demand
 
     def reset(self) -> None:
         """Forget the warm start (after a jump of target, a landing, ...)."""
@@ -367,14 +367,14 @@ class PsoPlanner:
             self._p = _with(self._p, _k.P_PASS_GAIN, pass_gain)
         q = nbr.shape[0]
         m = obs.shape[0]
-        if self._nb.shape[0] < q:
-            self._nb = np.empty((max(q, 2 * self._nb.shape[0]), 6))
+        if self._nb.shape[1] < q:
+            self._nb = np.empty((6, _k.lane_columns(max(q, 2 * self._nb.shape[1]))))
         if sep is None:
             if self._zeros.shape[0] < q:
                 self._zeros = np.zeros(max(q, 2 * self._zeros.shape[0]))
             sep = self._zeros
-        if self._ob.shape[0] < m:
-            self._ob = np.empty((max(m, 2 * self._ob.shape[0]), 3))
+        if self._ob.shape[1] < m:
+            self._ob = np.empty((3, _k.lane_columns(max(m, 2 * self._ob.shape[1]))))
         h = np.empty(2)  # (2,)
         f = _k.pso_solve_mixed(position, target, nbr, dd, sep, q, obs, m, self._p, self._np, self._ni, self._npol,
                                  np.uint64(self._bits.random_raw()), self._warm,

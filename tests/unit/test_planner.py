@@ -313,6 +313,51 @@ def test_bad_h_and_seed_raise() -> None:
         plan(**GOOD, seed="x")
 
 
+def test_vector_exp_within_two_ulp_of_the_c_library() -> None:
+    """The obstacle term's exp (vector lanes, ``kernels._obstacle_lanes``) is the C library's to 2 ulp.
+
+    One obstacle on the agent itself with c / sigma = u has the term exp(u); the padded lanes add 0.
+    """
+    from numba import njit
+
+    lanes = kernels._LANES
+
+    @njit
+    def term(u: np.ndarray, out: np.ndarray) -> None:
+        ox = np.full(lanes, np.inf)
+        oy = np.full(lanes, np.inf)
+        og = np.zeros(lanes)
+        ox[0] = 0.0
+        oy[0] = 0.0
+        for i in range(u.shape[0]):
+            out[i] = kernels._obstacle_lanes(ox, oy, og, 0, 0.0, 0.0, u[i], 1.0)
+
+    rng = np.random.default_rng(0)
+    u = np.concatenate([rng.uniform(-12.0, 3.0, 20_000), rng.uniform(-700.0, 700.0, 20_000), [0.0, -708.0, 709.0]])
+    out = np.empty_like(u)
+    term(u, out)
+    ref = np.exp(u)
+    assert np.max(np.abs(out - ref) / ref) <= 4.5e-16  # 2 ulp of the result
+    assert np.mean(out == ref) > 0.5  # most of them equal to it
+    edge = np.array([-720.0, -np.inf, 710.0, 800.0])
+    term(edge, out[:4])
+    assert list(out[:4]) == [0.0, 0.0, np.inf, np.inf]  # the C library: < 1e-312, 0, inf, inf
+
+
+@pytest.mark.parametrize("guard", [True, False])
+def test_cost_matches_reference_for_every_lane_fill(guard: bool) -> None:
+    """The vector lanes (4 neighbours or obstacles a pass, the last padded) give the reference cost for any
+    q and m, so no padded lane adds anything."""
+    prm = FLEET.model_copy(update={"guard": guard})
+    rng = np.random.default_rng(11)
+    for q in range(2 * kernels._LANES + 2):
+        for m in range(2 * kernels._LANES + 2):
+            sc = make_scene(rng, "transit", q, m)
+            hs = rng.uniform(-0.4, 0.4, (3, 2))
+            got = [cost(h, sc["pos"], sc["target"], sc["nbr"], sc["dd"], sc["obs"], prm) for h in hs]
+            np.testing.assert_allclose(got, ref_cost(hs, **sc, prm=prm), rtol=1e-12, err_msg=f"q={q} m={m}")
+
+
 def _forms(a: np.ndarray) -> list:
     """The same values as other callers pass them: a list, a read-only array, a strided view, big-endian."""
     ro = a.copy()
