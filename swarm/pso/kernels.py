@@ -126,10 +126,9 @@ def _obstacle_lanes(typingctx, ox, oy, og, k0, x, y, c_over_sigma, inv_sigma):  
     That is the sum over l of exp(c / sigma - d_l / sigma) + GUARD_GAIN max(0, guard_l - d_l), d_l the
     distance from (x, y) to (ox, oy)[k0 + l]; the rows must hold k0 + _LANES columns.
 
-    A lane padded with x = y = inf and guard 0 adds exactly 0. LLVM emits the lanes as vector
-    instructions (one AVX2 register), so 4 obstacles cost about one exp of the C library; the lanes are
-    added in a fixed order, and no fast-math flag of the caller reaches this code, so the result is the
-    same on every call.
+    LLVM emits the lanes as vector instructions (one AVX2 register), so 4 obstacles cost about one exp
+    of the C library; the lanes are added in a fixed order, and no fast-math flag of the caller reaches
+    this code, so the result is the same on every call.
     """
     sig = types.float64(ox, oy, og, types.intp, types.float64, types.float64, types.float64, types.float64)
 
@@ -164,8 +163,7 @@ def _neighbour_lanes(typingctx, nx, ny, nw, ns, ng, ndd, k0, x, y):  # noqa: ANN
     That is the sum over l of w |d - dd| + s max(0, dd - d) + GUARD_GAIN max(0, guard - d) (the rows of
     ``nb``, layout in ``_cost``), d the distance of neighbour k0 + l to (x, y).
 
-    A lane padded with w = s = guard = 0 (and a finite position) adds exactly 0; lanes added in a
-    fixed order, as in ``_obstacle_lanes``.
+    The lanes are added in a fixed order, as in ``_obstacle_lanes``.
     """
     sig = types.float64(nx, ny, nw, ns, ng, ndd, types.intp, types.float64, types.float64)
 
@@ -232,8 +230,8 @@ def _cost(
 
     A neighbour that shares this agent's goal has w_j = a_ij, s_j = 0: the paper's a_ij |d_ij - dd_ij|;
     one that does not (sep_j > 0) has w_j = 0, s_j = sep_j a_ij: only the one-sided s_j max(0, dd_ij - d_ij).
-    Neighbours and obstacles are taken _LANES at a time, by ``_neighbour_lanes`` and ``_obstacle_lanes``, in vector
-    instructions (``_prepare`` pads their rows to whole lanes, ``lane_columns``).
+    Whole groups of _LANES neighbours and obstacles go to ``_neighbour_lanes`` and ``_obstacle_lanes``, in
+    vector instructions; the rest (fewer than _LANES) term by term, the same terms with the C library's exp.
     (bx, by) is the passing-side preference: the cost falls by bx hx + by hy.
     """
     x = px + hx
@@ -241,10 +239,23 @@ def _cost(
     dx = tx - x
     dy = ty - y
     f = rho * abs(np.sqrt(dx * dx + dy * dy) - dd_ip) - bx * hx - by * hy
-    for j0 in range(0, nq, _LANES):
+    full = nq - nq % _LANES
+    for j0 in range(0, full, _LANES):
         f += _neighbour_lanes(nb[0], nb[1], nb[2], nb[3], nb[4], nb[5], j0, x, y)
-    for k0 in range(0, nm, _LANES):
+    for j in range(full, nq):  # the rest one by one: a vector pass costs more than 3 scalar terms
+        dx = nb[0, j] - x
+        dy = nb[1, j] - y
+        d = np.sqrt(dx * dx + dy * dy)
+        e = d - nb[5, j]
+        f += nb[2, j] * abs(e) + nb[3, j] * max(0.0, -e) + GUARD_GAIN * max(0.0, nb[4, j] - d)
+    full = nm - nm % _LANES
+    for k0 in range(0, full, _LANES):
         f += _obstacle_lanes(ob[0], ob[1], ob[2], k0, x, y, c_over_sigma, inv_sigma)
+    for k in range(full, nm):
+        dx = ob[0, k] - x
+        dy = ob[1, k] - y
+        d = np.sqrt(dx * dx + dy * dy)
+        f += np.exp(c_over_sigma - d * inv_sigma) + GUARD_GAIN * max(0.0, ob[2, k] - d)
     return f
 
 
@@ -265,8 +276,8 @@ def _prepare(
     obs: np.ndarray,  # (m, 2)
     nm_in: int,
     p: np.ndarray,  # (N_PARAMS,) float64
-    nb: np.ndarray,  # (6, >=lane_columns(q)) out: kept neighbours by rows, layout in ``_cost``, padded
-    ob: np.ndarray,  # (3, >=lane_columns(m)) out: kept obstacle points and guards, padded to whole lanes
+    nb: np.ndarray,  # (6, >=lane_columns(q)) out: kept neighbours by rows, layout in ``_cost``
+    ob: np.ndarray,  # (3, >=lane_columns(m)) out: kept obstacle points and guards, by rows
     bias: np.ndarray,  # (2,) out: passing-side preference (bx, by)
 ) -> tuple[int, int]:
     """Keep the neighbours with d_ij <= l (eq. 2) and the obstacles within d_obs; weight them (eq. 3).
@@ -316,9 +327,6 @@ def _prepare(
                     bx += w * ey
                     by -= w * ex
             nq += 1
-    for j in range(nq, lane_columns(nq)):  # the lanes of _neighbour_lanes past nq add 0
-        for r in range(6):
-            nb[r, j] = 0.0
     nm = 0
     for k in range(nm_in):
         dx = obs[k, 0] - px
@@ -328,10 +336,6 @@ def _prepare(
             ob[1, nm] = obs[k, 1]
             ob[2, nm] = p[P_GUARD_OBS]
             nm += 1
-    for k in range(nm, lane_columns(nm)):  # the lanes of _obstacle_lanes past nm add 0
-        ob[0, k] = np.inf
-        ob[1, k] = np.inf
-        ob[2, k] = 0.0
     bias[0] = bx
     bias[1] = by
     return nq, nm
@@ -659,28 +663,33 @@ def pso_solve_mixed(
                   + c2 * (float(z2 & _LOW32) * _INV32) * (gy - y))
             vx = min(max(vx, -vmax), vmax)
             vy = min(max(vy, -vmax), vmax)
-            # Branch-free where the outcome is a coin toss (a wall hit, a personal best): selects, not
-            # jumps, since a mispredicted jump costs more than the work it skips. Same values as the
-            # branches they replace; the global best stays a branch (rarely taken, well predicted).
             x += vx
             y += vy
-            vx = vx if -hmax <= x <= hmax else 0.0
-            vy = vy if -hmax <= y <= hmax else 0.0
-            x = min(max(x, -hmax), hmax)
-            y = min(max(y, -hmax), hmax)
+            if x > hmax:
+                x = hmax
+                vx = 0.0
+            elif x < -hmax:
+                x = -hmax
+                vx = 0.0
+            if y > hmax:
+                y = hmax
+                vy = 0.0
+            elif y < -hmax:
+                y = -hmax
+                vy = 0.0
             sw[i, 0] = x
             sw[i, 1] = y
             sw[i, 2] = vx
             sw[i, 3] = vy
             f = _cost(x, y, px, py, tx, ty, nb, nq, ob, nm, rho, inv_sigma, c_over_sigma, dd_ip, bx, by)
-            better = f < sw[i, 6]
-            sw[i, 4] = x if better else sw[i, 4]
-            sw[i, 5] = y if better else sw[i, 5]
-            sw[i, 6] = f if better else sw[i, 6]
-            if f < gf:  # implies better: the global best is the least of the personal bests
-                gf = f
-                gx = x
-                gy = y
+            if f < sw[i, 6]:
+                sw[i, 4] = x
+                sw[i, 5] = y
+                sw[i, 6] = f
+                if f < gf:
+                    gf = f
+                    gx = x
+                    gy = y
     if n_polish > 0:
         h_out[0] = gx
         h_out[1] = gy
