@@ -37,7 +37,8 @@ class PlannerParams(BaseModel):
     in every cell (hover q = 2, m = 0: 98 % within 1 % of f*, pyswarms 65 %), at 8-44 us per kernel
     call; 10 x 10 + 80 was 20-80x worse in median gap for 10 % less time, and 16 x 16 + 100 barely better
     for 20-30 % more. Interleaved with the other solvers (cold caches), ``swarm.plan`` at q = 10, m = 5 ran
-    in a median of 90-100 us, 100-124x faster than pyswarms 40 x 50 in the same run.
+    in a median of 90-100 us, 100-124x faster than pyswarms 40 x 50 in the same run (before the cost was
+    summed in vector lanes: since, about half that, docs/results.md).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
