@@ -171,6 +171,40 @@ def njit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
     return decorate
 
 
+def intrinsic(plain: Callable[[], Callable[..., Any]]) -> Callable[[Callable[..., Any]], Any]:
+    """`numba.extending.intrinsic`, or with compiled kernels in use, the plain Python function `plain()` gives.
+
+    An intrinsic is code generated for numba's compiler, so it runs only inside numba's kernels: the
+    compiled module holds it inlined in every kernel that calls it, and a kernel the module lacks runs
+    as Python (`PlainKernel`) with `plain()`, the same terms, in its place. `plain` is called at the
+    first use, so it may name a function defined further down its module.
+    """
+
+    def decorate(fn: Callable[..., Any]) -> Any:
+        if _compiled is None:
+            from numba.extending import intrinsic as numba_intrinsic
+
+            return numba_intrinsic(fn)
+        return _Deferred(plain)
+
+    return decorate
+
+
+class _Deferred:
+    """A plain function looked up at its first call (`intrinsic` with compiled kernels)."""
+
+    def __init__(self, get: Callable[[], Callable[..., Any]]) -> None:
+        """Keep `get`: called at the first call."""
+        self._get = get
+        self._fn: Callable[..., Any] | None = None
+
+    def __call__(self, *args: Any) -> Any:
+        """The plain function's result for `args`."""
+        if self._fn is None:
+            self._fn = self._get()
+        return self._fn(*args)
+
+
 def __getattr__(name: str) -> Any:
     """`prange`: numba's (numba's kernels) or `range` (compiled: the parallel kernels are not compiled ahead)."""
     if name == "prange":

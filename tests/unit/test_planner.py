@@ -313,6 +313,93 @@ def test_bad_h_and_seed_raise() -> None:
         plan(**GOOD, seed="x")
 
 
+def test_vector_exp_within_two_ulp_of_the_c_library() -> None:
+    """The obstacle term's exp (vector lanes, ``kernels._obstacle_lanes``) is the C library's to 2 ulp.
+
+    One obstacle on the agent itself with c / sigma = u has the term exp(u); the padded lanes add 0.
+    """
+    from numba import njit
+
+    lanes = kernels._LANES
+
+    @njit
+    def term(u: np.ndarray, out: np.ndarray) -> None:
+        ox = np.full(lanes, np.inf)
+        oy = np.full(lanes, np.inf)
+        og = np.zeros(lanes)
+        ox[0] = 0.0
+        oy[0] = 0.0
+        for i in range(u.shape[0]):
+            out[i] = kernels._obstacle_lanes(ox, oy, og, 0, 0.0, 0.0, u[i], 1.0)
+
+    rng = np.random.default_rng(0)
+    u = np.concatenate([rng.uniform(-12.0, 3.0, 20_000), rng.uniform(-700.0, 700.0, 20_000), [0.0, -708.0, 709.0]])
+    out = np.empty_like(u)
+    term(u, out)
+    ref = np.exp(u)
+    assert np.max(np.abs(out - ref) / ref) <= 4.5e-16  # 2 ulp of the result
+    assert np.mean(out == ref) > 0.5  # most of them equal to it
+    edge = np.array([-720.0, -np.inf, 710.0, 800.0])
+    term(edge, out[:4])
+    assert list(out[:4]) == [0.0, 0.0, np.inf, np.inf]  # the C library: < 1e-312, 0, inf, inf
+
+
+@pytest.mark.parametrize("guard", [True, False])
+def test_cost_matches_reference_for_every_lane_fill(guard: bool) -> None:
+    """The vector lanes (4 neighbours or obstacles a pass, the last padded) give the reference cost for any
+    q and m, so no padded lane adds anything."""
+    prm = FLEET.model_copy(update={"guard": guard})
+    rng = np.random.default_rng(11)
+    for q in range(2 * kernels._LANES + 2):
+        for m in range(2 * kernels._LANES + 2):
+            sc = make_scene(rng, "transit", q, m)
+            hs = rng.uniform(-0.4, 0.4, (3, 2))
+            got = [cost(h, sc["pos"], sc["target"], sc["nbr"], sc["dd"], sc["obs"], prm) for h in hs]
+            np.testing.assert_allclose(got, ref_cost(hs, **sc, prm=prm), rtol=1e-12, err_msg=f"q={q} m={m}")
+
+
+def _forms(a: np.ndarray) -> list:
+    """The same values as other callers pass them: a list, a read-only array, a strided view, big-endian."""
+    ro = a.copy()
+    ro.flags.writeable = False
+    wide = np.zeros(a.shape + (2,))
+    wide[..., 0] = a
+    return [a.tolist(), ro, wide[..., 0], a.astype(">f8")]
+
+
+def test_plan_fast_path_equals_checked_path_and_compiles_once() -> None:
+    """Kernel-ready arrays take one kernel call; every other form takes the checked path, same h* bit for bit.
+
+    The fast kernel keeps its one compiled signature: other forms must not compile it again (a
+    compilation would stall a caller for seconds).
+    """
+    rng = np.random.default_rng(5)
+    for k in range(20):
+        sc = make_scene(rng, ("transit", "hover")[k % 2], 10, 5)
+        args = [np.ascontiguousarray(sc[n], dtype=float) for n in ("pos", "target", "nbr", "dd", "obs")]
+        ref = plan(*args, params=FLEET, seed=k)
+        assert np.array_equal(plan(*args, params=FLEET, seed=np.int64(k)), ref)
+        for i in range(5):
+            for form in _forms(args[i]):
+                other = list(args)
+                other[i] = form
+                assert np.array_equal(plan(*other, params=FLEET, seed=k), ref), (k, i, type(form))
+    assert len(kernels.plan_checked.signatures) == 1
+
+
+def test_plan_generator_seed_drawn_once() -> None:
+    """A Generator seed gives one draw per plan (none for a refused shape), as an int seed of that draw."""
+    g = np.random.default_rng(3)
+    state = g.bit_generator.state
+    with pytest.raises(ValueError, match="neighbours_m"):
+        plan(**dict(GOOD, neighbours_m=np.zeros((2, 3))), seed=g)
+    assert g.bit_generator.state == state
+    twin = np.random.default_rng(3).bit_generator
+    for _ in range(3):
+        assert np.array_equal(plan(**GOOD, seed=g), plan(**GOOD, seed=int(twin.random_raw())))
+    assert g.bit_generator.state == twin.state
+
+
 # --- parameters and trigger -------------------------------------------------------------------------
 
 def test_params_defaults_are_table_1() -> None:
@@ -357,3 +444,20 @@ def test_model_copy_with_update_repacks_and_validates() -> None:
     assert q.guard is False and q.as_array()[kernels.P_GUARD] == 0.0 and q.as_array()[kernels.P_C] == 1.0
     with pytest.raises(ValueError):
         p.model_copy(update={"sigma": -1.0})
+
+
+def test_the_plain_forms_of_the_vector_passes_give_the_same_terms() -> None:
+    """With compiled kernels a kernel the module lacks runs as Python, with these in place of the intrinsics."""
+    rng = np.random.default_rng(9)
+    ob = rng.uniform(-2, 2, (3, 8))
+    nb = rng.uniform(-2, 2, (6, 8))
+    for _ in range(20):
+        x, y = rng.uniform(-2, 2, 2)
+        d = np.hypot(ob[0, 2:6] - x, ob[1, 2:6] - y)
+        want = np.exp(0.8 - d * 2.5) + kernels.GUARD_GAIN * np.maximum(0.0, ob[2, 2:6] - d)
+        assert kernels._obstacle_terms(*ob, 2, x, y, 0.8, 2.5) == pytest.approx(want.sum(), rel=1e-12)
+        d = np.hypot(nb[0, 4:8] - x, nb[1, 4:8] - y)
+        e = d - nb[5, 4:8]
+        want = nb[2, 4:8] * np.abs(e) + nb[3, 4:8] * np.maximum(0.0, -e)
+        want += kernels.GUARD_GAIN * np.maximum(0.0, nb[4, 4:8] - d)
+        assert kernels._neighbour_terms(*nb, 4, x, y) == pytest.approx(want.sum(), rel=1e-12)
