@@ -79,6 +79,24 @@ def warm_up(cfg: AgentConfig, agents: int = 1, host: bool = False) -> None:
     table.around(0.0, 0.0, 3.0, 0.0, 3.0, 1.2, stale_s=0.5, hear_m=3.0, lost_s=np.inf)
 
 
+def warm_every_kernel() -> None:
+    """Compile (a fresh checkout) or load every kernel the agents and lockstep fly with, in this process.
+
+    An agent's and a host's kernels, and lockstep's rounds and ticks on one thread and on all (a batch
+    of PARALLEL_MIN or more agents). The test suite and the quick benchmarks run it in one child
+    before their parallel lanes start: lanes and the agents they start would otherwise all compile the
+    same kernels at once on a cold cache, each several times slower, racing to write the cache.
+    """
+    from agents.lockstep import run_lockstep
+    from swarm.scenario import load_scenario, shipped_scenario
+
+    cfg = AgentConfig(id="fill", fleet="fill")
+    warm_up(cfg, agents=64)
+    warm_up(cfg, agents=4, host=True)
+    run_lockstep(load_scenario(shipped_scenario("paper-4.4")), until=lambda cores: True)
+    run_lockstep(load_scenario(shipped_scenario("scale-lattice")).with_agents(20), until=lambda cores: True)
+
+
 def encode_target(fleet: str) -> bytes:
     """A target command (warm-up traffic)."""
     import msgpack

@@ -80,19 +80,7 @@ BENCHMARKS = [  # started in this order as lanes free up: the longest first, a r
     Bench("scale_report", "scale_report.py", reads="scale"),
 ]
 
-# What the agents and lockstep fly with (as the test suite fills it before its lanes): an agent's and
-# a host's kernels, and lockstep's rounds and ticks on one thread and on all.
-FILL_CACHE = """
-from agents.config import AgentConfig
-from agents.lockstep import run_lockstep
-from agents.warmup import warm_up
-from swarm.scenario import load_scenario, shipped_scenario
-cfg = AgentConfig(id="fill", fleet="fill")
-warm_up(cfg, agents=64)
-warm_up(cfg, agents=4, host=True)
-run_lockstep(load_scenario(shipped_scenario("paper-4.4")), until=lambda cores: True)
-run_lockstep(load_scenario(shipped_scenario("scale-lattice")).with_agents(20), until=lambda cores: True)
-"""
+FILL_CACHE = "from agents.warmup import warm_every_kernel; warm_every_kernel()"  # as the test suite does
 
 
 def command(b: Bench, out_dir: Path, script_dir: Path = HERE) -> list[str]:

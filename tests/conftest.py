@@ -58,19 +58,7 @@ def pytest_configure(config: pytest.Config) -> None:
         _fill_numba_cache()
 
 
-# What the agents and lockstep fly with: an agent's and a host's kernels, and lockstep's rounds and
-# ticks on one thread and on all (a batch of PARALLEL_MIN or more agents).
-_FILL_CACHE = """
-from agents.config import AgentConfig
-from agents.lockstep import run_lockstep
-from agents.warmup import warm_up
-from swarm.scenario import load_scenario, shipped_scenario
-cfg = AgentConfig(id="fill", fleet="fill")
-warm_up(cfg, agents=64)
-warm_up(cfg, agents=4, host=True)
-run_lockstep(load_scenario(shipped_scenario("paper-4.4")), until=lambda cores: True)
-run_lockstep(load_scenario(shipped_scenario("scale-lattice")).with_agents(20), until=lambda cores: True)
-"""
+_FILL_CACHE = "from agents.warmup import warm_every_kernel; warm_every_kernel()"
 
 
 def _fill_numba_cache() -> None:
