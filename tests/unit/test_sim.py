@@ -387,12 +387,14 @@ def test_bad_input_raises(call: Callable[[], object], name: str) -> None:
 
 
 def test_sim_imports_only_numpy_and_numba() -> None:
-    """sim/ never imports zenoh, pydantic, scipy, swarm or agents (docs/design.md, packages)."""
+    """sim/ never imports zenoh, pydantic, scipy, agents, or of swarm more than its numba seam (docs/design.md)."""
     allowed = {"numpy", "numba", "sim", "math", "dataclasses", "collections", "concurrent", "typing", "__future__"}
     for path in (_ROOT / "sim").glob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.Import):
                 roots = {alias.name.split(".")[0] for alias in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.module == "swarm.kernels":
+                continue  # numba's njit, or the same kernels compiled ahead of time (the kernels layer)
             elif isinstance(node, ast.ImportFrom):
                 roots = {(node.module or "").split(".")[0]}
             else:
