@@ -79,6 +79,14 @@ def lockstep_row(lock: Any) -> str | None:
 
 
 def fleet_row(fleet: Any) -> str | None:
+    med = dig(fleet, "medians") or {}
+    if med:  # --repeats: the median over the runs of each size
+        return "; ".join(
+            f"{n} agents: {num(dig(m, 'ratio_p99_vs_raw_pair', 'median'))}x a raw pair, "
+            f"{num(dig(m, 'ratio_p99_vs_raw_fleet', 'median'))}x a raw fleet, "
+            f"{num(dig(m, 'cpu_pct_mean', 'median'))} % of a core per agent (medians of {num(m.get('runs'))} runs)"
+            for n, m in med.items()
+        )
     fl = dig(fleet, "fleets") or []
     if not fl:
         return None
