@@ -300,7 +300,7 @@ def _cost(
     return f
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # the agent calls it from Python: nogil, as every kernel compiled ahead for it
 def lane_columns(m: int) -> int:
     """Scratch columns for m points in whole lanes: ``nb`` takes those of q neighbours, ``ob`` of m obstacles."""
     return max(_LANES, -(-m // _LANES) * _LANES)

@@ -112,6 +112,28 @@ def test_the_compiled_kernels_fly_the_same_flight_to_the_bit_without_numba(built
         assert aot[k] == jit[k], k
 
 
+_NOGIL = """
+import json
+from agents.compiled import entry_signatures
+from agents.config import AgentConfig
+from agents.warmup import warm_up
+import sys
+warm_up(AgentConfig(id="x"))
+flags = {f"{m}.{n}": bool(getattr(sys.modules[m], n).targetoptions.get("nogil")) for m, n in entry_signatures()}
+print(json.dumps(flags))
+"""
+
+
+def test_every_kernel_the_agent_calls_from_python_is_nogil() -> None:
+    """The module's wrappers release the GIL only if every kernel it exports is nogil (agents.compiled.build):
+    one without would make the state callback wait for every tick again."""
+    out = subprocess.run([sys.executable, "-P", "-c", _NOGIL], capture_output=True, text=True, timeout=600,
+                         env=_tree_env(), cwd=ROOT)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    flags = json.loads(out.stdout.strip().splitlines()[-1])
+    assert len(flags) >= 10 and all(flags.values()), flags
+
+
 def test_a_kernel_missing_from_the_module_runs_as_python_and_is_counted(monkeypatch: pytest.MonkeyPatch) -> None:
     def double(x: float) -> float:
         return 2.0 * x
