@@ -16,7 +16,7 @@ import numpy as np
 from agents import tick as tk
 from agents.rules import GOAL_NAMES
 from sim.ready import VehicleHealth
-from swarm.wire.messages import HealthMsg, Refusal, StateMsg
+from swarm.wire.messages import HealthMsg, Refusal, StateMsg, pack_state
 
 if TYPE_CHECKING:
     from swarm.world.neighbourhood import Tables
@@ -91,6 +91,52 @@ class BatchStates:
             battery_low=bool(ist[tk.I_BATTERY] != tk.B_OK),
             **vehicle,
         )
+
+    def health_wire(self, i: int) -> dict[str, object]:
+        """`health_msg(i).model_dump()`, built from the arrays without a model (a host's agents, at every state)."""
+        fs, ist = self.fs[i], self.ist[i]
+        out: dict[str, object] = {
+            "late": int(ist[tk.I_LATE]),
+            "lost": int(ist[tk.I_LOST]),
+            "uncertainty_m": round(float(fs[tk.F_UNC]), 3),
+            "speed": round(float(fs[tk.F_SPEED]), 3),
+            "lateness_ms": round(float(fs[tk.F_LATENESS]) * 1e3, 1),
+            "impaired": self.impaired[i],
+        }
+        if self.pace[i] != 1:
+            out["pace"] = self.pace[i]
+        if ist[tk.I_ESTOP] == 1:
+            out["failsafe"] = "estop"
+        elif ist[tk.I_BATTERY] >= tk.B_RETURN:
+            out["failsafe"] = "battery"
+        elif ist[tk.I_LOSS] != tk.L_NONE:
+            out["failsafe"] = "link_loss"
+        vehicle = _vehicle_fields(self.vehicle_health[i])
+        charge = round(float(fs[tk.F_BATTERY]), 3)
+        if ist[tk.I_SIM] == 1 and charge < 1.0:
+            vehicle["battery"] = charge
+        for name in ("vehicle_link", "telemetry_age_ms", "battery", "vehicle_error"):
+            if vehicle.get(name) is not None:
+                out[name] = vehicle[name]
+        if ist[tk.I_BATTERY] != tk.B_OK:
+            out["battery_low"] = True
+        return out
+
+    def state_payload(self, i: int, t_s: float, health: dict[str, object]) -> bytes:
+        """`encode(state(i, t_s))` with `health` (`health_wire(i)`), packed from the arrays; increments `seq`."""
+        seq = int(self.seq[i])
+        self.seq[i] = seq + 1
+        fs, x, ist = self.fs[i], self.xs[i].tolist(), self.ist[i]
+        tgt = fs[tk.F_TGT : tk.F_TGT + 3].tolist()
+        names = self.tables.names
+        refusal = self.refusal[i]
+        return pack_state(
+            self.ids[i], seq, t_s, x[0:3], x[3:6], x[6:10], fs[tk.F_REF : tk.F_REF + 3].tolist(),
+            None if math.isnan(tgt[0]) else tgt, float(fs[tk.F_RADIUS]), tk.MODE_NAMES[ist[tk.I_MODE]],
+            [names[k] for k in self.nbrs[i, : ist[tk.I_NNB]].tolist()], float(fs[tk.F_COST]), self.cmd_id[i],
+            self.rejected[i], self.deadline_misses[i], GOAL_NAMES[ist[tk.I_GOAL]], health,
+            None if refusal is None else refusal.model_dump(),
+        )  # fmt: skip
 
     def state(self, i: int, t_s: float) -> StateMsg:
         """Agent i's state to publish now (`t_s`: the sender's clock); increments its `seq`.

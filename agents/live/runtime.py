@@ -41,7 +41,7 @@ from agents.vehicles import make_vehicle
 from agents.warmup import warm_up
 from swarm.bus import Entity, Inbox, PendingGet, Publisher, QoS, Query, Sample, Transport
 from swarm.wire import keys
-from swarm.wire.messages import STATE_ENCODING, VEHICLE_ENCODING, StatsMsg, encode, parse_state
+from swarm.wire.messages import STATE_ENCODING, VEHICLE_ENCODING, HealthMsg, StatsMsg, encode, parse_state
 
 __all__ = ["AgentRuntime", "LinkOptions", "StateParser", "open_runtime_session", "run_agent", "shared_state_parser"]
 
@@ -353,9 +353,10 @@ class AgentRuntime:
         """What comes after the tick (at the agent's time `now`): health, the answers and the state to put."""
         t, cfg, core, queries = self._bus, self.cfg, self.core, self._queries
         assert t is not None
-        health = core.health_msg()
-        if not health.ok and core.flight.mode == "flying":
-            self._health_log.warn(now, "%s: health: %s", cfg.id, health.summary())
+        b, row = core.batch, core.row
+        health = b.health_wire(row)  # the fields the state carries, without a model
+        if not HealthMsg.wire_ok(health) and core.flight.mode == "flying":
+            self._health_log.warn(now, "%s: health: %s", cfg.id, HealthMsg.model_construct(**health).summary())
         self.ticks += periods
         # Answered on the key the queries came in on: before a cell change moves our state key.
         self._stats_replies: dict[bool, list[Reply]] = {}  # this step's stats replies, by `brief`
@@ -363,7 +364,7 @@ class AgentRuntime:
         self._queries = []
         if publication_due(self.ticks - periods, self.ticks, cfg):
             cell = core.cell()
-            payload = encode(core.state(time.time()))
+            payload = b.state_payload(row, time.time(), health)  # `encode(core.state(...))`, byte for byte
             if cell != self._cell:
                 self._declare_state_key(t, cell)
                 if cfg.state_filter == "cells":

@@ -12,6 +12,7 @@ and refuses one it knows with a value out of its range, a missing required field
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Annotated, Any, Literal
 
 import msgpack
@@ -122,6 +123,14 @@ class HealthMsg(BaseModel):
         bad = self.late or self.lost or self.speed < 1.0 or self.lateness_ms > 20.0 or self.impaired
         vehicle_bad = self.vehicle_link == "lost" or self.vehicle_error is not None
         return not (bad or vehicle_bad or self.battery_low or self.failsafe is not None)
+
+    @staticmethod
+    def wire_ok(fields: dict[str, Any]) -> bool:
+        """`ok` of the health whose `model_dump()` is `fields` (what a batch packs), without a model."""
+        f = fields
+        bad = f["late"] or f["lost"] or f["speed"] < 1.0 or f["lateness_ms"] > 20.0 or f["impaired"]
+        vehicle_bad = f.get("vehicle_link") == "lost" or f.get("vehicle_error") is not None
+        return not (bad or vehicle_bad or f.get("battery_low", False) or f.get("failsafe") is not None)
 
     def summary(self) -> str:
         """A short text for tables and logs: "ok", or what is wrong."""
@@ -448,28 +457,46 @@ def encode_state(msg: StateMsg) -> bytes:
     Three maps are packed (msgpack's single-float switch is for a whole call) and their one-byte
     headers merged into one map's (18 fields, 19 with a refusal).
     """
+    return pack_state(
+        msg.id, msg.seq, msg.t_s, msg.pos_m, msg.vel_mps, msg.quat_wxyz, msg.ref_m, msg.target_m, msg.radius_m,
+        msg.mode, msg.neighbours, msg.cost, msg.cmd_id, msg.rejected, msg.deadline_misses, msg.goal_status,
+        None if msg.health is None else msg.health.model_dump(),
+        None if msg.refusal is None else msg.refusal.model_dump(), msg.v,
+    )  # fmt: skip
+
+
+def pack_state(
+    agent_id: str, seq: int, t_s: float, pos_m: Sequence[float], vel_mps: Sequence[float], quat_wxyz: Sequence[float],
+    ref_m: Sequence[float], target_m: Sequence[float] | None, radius_m: float, mode: str, neighbours: Sequence[str],
+    cost: float, cmd_id: str | None, rejected: int, deadline_misses: int, goal_status: str,
+    health: dict[str, Any] | None, refusal: dict[str, Any] | None, v: int = 1,
+) -> bytes:  # fmt: skip
+    """`encode_state` of the state with these fields (`health` and `refusal` as their models dump them), unchecked.
+
+    A batch of agents packs its states from its arrays with it, without a model per state.
+    """
     g = STATE_GRID
-    head = {"v": msg.v, "id": msg.id, "seq": msg.seq, "t_s": msg.t_s}
+    head = {"v": v, "id": agent_id, "seq": seq, "t_s": t_s}
     single = {
-        "pos_m": grid3(msg.pos_m, g["pos_m"]),
-        "vel_mps": grid3(msg.vel_mps, g["vel_mps"]),
-        "quat_wxyz": grid3(msg.quat_wxyz, g["quat_wxyz"]),
-        "ref_m": grid3(msg.ref_m, g["ref_m"]),
-        "target_m": grid3(msg.target_m, g["target_m"]),
-        "radius_m": on_state_grid(msg.radius_m, g["radius_m"]),
-        "mode": msg.mode,
-        "neighbours": msg.neighbours,
-        "cost": in_single_range(msg.cost),
+        "pos_m": grid3(pos_m, g["pos_m"]),
+        "vel_mps": grid3(vel_mps, g["vel_mps"]),
+        "quat_wxyz": grid3(quat_wxyz, g["quat_wxyz"]),
+        "ref_m": grid3(ref_m, g["ref_m"]),
+        "target_m": grid3(target_m, g["target_m"]),
+        "radius_m": on_state_grid(radius_m, g["radius_m"]),
+        "mode": mode,
+        "neighbours": neighbours,
+        "cost": in_single_range(cost),
     }
     tail = {
-        "cmd_id": msg.cmd_id,
-        "rejected": msg.rejected,
-        "deadline_misses": msg.deadline_misses,
-        "goal_status": msg.goal_status,
-        "health": None if msg.health is None else msg.health.model_dump(),
+        "cmd_id": cmd_id,
+        "rejected": rejected,
+        "deadline_misses": deadline_misses,
+        "goal_status": goal_status,
+        "health": health,
     }
-    if msg.refusal is not None:  # since 0.3.0, only when set: older receivers ignore it
-        tail["refusal"] = msg.refusal.model_dump()
+    if refusal is not None:  # since 0.3.0, only when set: older receivers ignore it
+        tail["refusal"] = refusal
     pk = packers()
     return b"".join((
         map_header(len(head) + len(single) + len(tail)),

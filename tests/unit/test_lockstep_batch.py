@@ -149,3 +149,56 @@ def test_states_deferred_to_the_tick_leave_the_tables_as_taken_one_by_one() -> N
         assert np.array_equal(a.seq[i, : a.count[i]], b.seq[i, : b.count[i]])
         assert one.memory[i].last_heard_sent_s == deferred.memory[i].last_heard_sent_s
     assert one.rejected == deferred.rejected and sum(one.rejected) > 0
+
+
+def test_a_state_packed_from_the_arrays_is_byte_for_byte_the_encoded_state() -> None:
+    """A host packs its agents' states from the batch's arrays (`state_payload`, `health_wire`), without a
+    model per state: the same bytes as `encode(state(...))`, the same health fields and the same `ok`,
+    over random arrays that reach every optional field (failsafes, battery, pace, a vehicle of its own,
+    a refusal, a command id, neighbours, no target)."""
+    from sim.ready import VehicleHealth
+    from swarm.wire.messages import HealthMsg, Refusal
+
+    rng = np.random.default_rng(5)
+    n = 40
+    cfgs = [AgentConfig(id=f"a{i}", x0_m=float(i)) for i in range(n)]
+    a, b = CoreBatch(cfgs), CoreBatch(cfgs)
+    for k in range(6):
+        a.tables.peer_index(f"p{k}")
+        b.tables.peer_index(f"p{k}")
+    seen_ok = set()
+    for trial in range(25):
+        for batch in (a, b):
+            r = np.random.default_rng(trial)
+            batch.xs[:] = r.uniform(-50, 50, batch.xs.shape)
+            batch.fs[:] = r.uniform(0, 2, batch.fs.shape)
+            batch.fs[:, tk.F_TGT][r.random(n) < 0.3] = math.nan
+            batch.fs[:, tk.F_BATTERY] = r.choice([1.0, 0.42, 0.999], n)
+            batch.fs[:, tk.F_LATENESS] = r.choice([0.0, 0.005, 0.05], n)
+            batch.fs[:, tk.F_SPEED] = r.choice([1.0, 0.5], n)
+            for col, hi in ((tk.I_MODE, 4), (tk.I_GOAL, 3), (tk.I_ESTOP, 2), (tk.I_LOSS, 3), (tk.I_BATTERY, 4),
+                            (tk.I_SIM, 2), (tk.I_LATE, 2), (tk.I_LOST, 2), (tk.I_NNB, 4)):  # fmt: skip
+                batch.ist[:, col] = r.integers(0, hi, n)
+            batch.nbrs[:, :4] = r.integers(0, 6, (n, 4))
+            batch.pace = [int(p) for p in r.choice([1, 1, 3], n)]
+            batch.impaired = [bool(x) for x in r.random(n) < 0.2]
+            batch.cmd_id = [None if x < 0.5 else f"c{trial}" for x in r.random(n)]
+            batch.refusal = [None if x < 0.7 else Refusal(cmd_id="r1", reason="outside the fence") for x in r.random(n)]
+            batch.vehicle_health = [
+                None if x < 0.5 else VehicleHealth(bool(x < 0.8), float(x), None if x > 0.9 else 0.5, True, "OFFBOARD",
+                                                   None if x < 0.7 else "denied")  # fmt: skip
+                for x in r.random(n)
+            ]
+            for i in np.flatnonzero(r.random(n) < 0.4):  # healthy ones
+                batch.ist[i, [tk.I_LATE, tk.I_LOST, tk.I_ESTOP, tk.I_LOSS, tk.I_BATTERY]] = 0
+                batch.fs[i, [tk.F_SPEED, tk.F_BATTERY, tk.F_LATENESS]] = (1.0, 1.0, 0.0)
+                batch.impaired[i], batch.vehicle_health[i] = False, None
+        for i in range(n):
+            health = b.health_wire(i)
+            model = a.health_msg(i)
+            assert health == model.model_dump()
+            assert HealthMsg.wire_ok(health) == model.ok
+            seen_ok.add(model.ok)
+            assert b.state_payload(i, 1000.0 + trial, health) == encode(a.state(i, 1000.0 + trial)), (trial, i)
+    assert seen_ok == {True, False}
+    assert np.array_equal(a.seq, b.seq)
