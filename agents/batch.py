@@ -168,6 +168,7 @@ class CoreBatch(BatchStates, BatchFence):
         self.deferring = False  # states go through `defer_state` (a host's batch, agents.live.host)
         self.obstacles = ObstacleMap(limit=min(c.max_obstacles for c in cfgs))
         self.max_peers = [c.max_peers for c in cfgs]
+        self._max_peers = np.array(self.max_peers, dtype=np.int64)
         self.vehicles = list(vehicles) if vehicles is not None else [Quadrotor(dt_s=self.sim_dt_s) for _ in cfgs]
         sim = [v for v in self.vehicles if isinstance(v, Quadrotor)]
         self.qp = (sim[0]._p if sim else Quadrotor()._p).copy()
@@ -348,62 +349,92 @@ class CoreBatch(BatchStates, BatchFence):
             pend, self._deferred = self._deferred, []
         if not pend:
             return
-        t = self.tables
-        if int(t.count.max()) + len(pend) >= min(self.max_peers):  # near a bound: admit one by one
-            with self.lock:
-                pend = self._admit_pending(pend)
-            if not pend:
-                return
-        index: dict[int, int] = {}  # a state heard by several agents of the batch is one row
-        rows: list[list[float]] = []
-        seqs: list[int] = []
+        index: dict[int, int] = {}  # a state heard by several agents of the batch is one message
+        msgs: list[StateMsg] = []
         which = np.empty(len(pend), dtype=np.int64)
         for p, (_i, msg, _now, _tr) in enumerate(pend):
             j = index.get(id(msg))
             if j is None:
-                j = index[id(msg)] = len(rows)
-                rows.append(state_row(msg))
-                seqs.append(msg.seq)
+                j = index[id(msg)] = len(msgs)
+                msgs.append(msg)
             which[p] = j
         recv = np.array([e[0] for e in pend], dtype=np.int64)
-        kof = np.array([t.peer_index(e[1].id) for e in pend], dtype=np.int64)
-        now = np.array([e[2] for e in pend])
-        transit = np.array([e[3] for e in pend])
-        got = np.zeros(len(pend), dtype=np.int64)
-        rows_a, seqs_a = np.array(rows), np.array(seqs, dtype=np.int64)
+        self.take_states(msgs, recv, which, np.array([e[2] for e in pend]), np.array([e[3] for e in pend]))
+
+    def take_states(
+        self, msgs: Sequence[StateMsg], recv: np.ndarray, which: np.ndarray, now_s: np.ndarray, transit_s: np.ndarray
+    ) -> None:
+        """Pair p: agent recv[p] takes msgs[which[p]], received at now_s[p] after transit_s[p], in pair order.
+
+        `accept_state`'s rules for every pair, in one compiled call: the same tables, counts and
+        rejections as `accept_state` pair by pair. A message is decoded into its row once, however
+        many agents take it. A pair whose receiver is the message's sender is left out.
+        """
+        if len(recv) == 0:
+            return
+        t = self.tables
+        kof_m = np.array([t.peer_index(m.id) for m in msgs], dtype=np.int64)
+        own = np.array([self.index.get(m.id, -1) for m in msgs], dtype=np.int64)
+        keep = own[which] != recv
+        if not keep.all():
+            recv, which, now_s, transit_s = recv[keep], which[keep], now_s[keep], transit_s[keep]
+            if len(recv) == 0:
+                return
+        near = t.count[: len(self.ids)] + np.bincount(recv, minlength=len(self.ids)) >= self._max_peers
+        if near.any():  # a receiver near its bound: its new peers are admitted one by one
+            with self.lock:
+                keep = self._admit_pairs(msgs, recv, which, now_s, near)
+            recv, which, now_s, transit_s = recv[keep], which[keep], now_s[keep], transit_s[keep]
+            if len(recv) == 0:
+                return
+        rows_a = np.array([state_row(m) for m in msgs])
+        seqs_a = np.array([m.seq for m in msgs], dtype=np.int64)
+        kof = kof_m[which]
+        got = np.zeros(len(recv), dtype=np.int64)
         with self.lock:
             p = 0
             while True:
-                p = take_pairs(recv, which, kof, rows_a, seqs_a, now, transit, self.cf, self.max_transit, t.count,
+                p = take_pairs(recv, which, kof, rows_a, seqs_a, now_s, transit_s, self.cf, self.max_transit, t.count,
                                t.peer, t.tf, t.seq, t.flags, t.gone, t.n_gone, got, p)  # fmt: skip
-                if p == len(pend):
+                if p == len(recv):
                     break
                 self._reserve(t.capacity * 2)
-        for p in np.flatnonzero(got != REFUSED):
-            i, msg, now_s, transit_s = pend[p]
+        taken = got == TAKEN
+        for p in np.flatnonzero(~taken & (got != REFUSED)):  # rare: a state refused for a reason
+            i, msg = int(recv[p]), msgs[which[p]]
             why = _refusal_reason(int(got[p]), msg)
             if why is not None:
-                self.reject(i, now_s, f"state of {msg.id}", why)
-            else:
-                bounded = min(max(transit_s, 0.0), self.cfgs[i].max_transit_s)
-                self.memory[i].heard(msg, now_s - bounded)
+                self.reject(i, float(now_s[p]), f"state of {msg.id}", why)
+        if not taken.any():
+            return
+        tr, wh = recv[taken], which[taken]
+        sent = now_s[taken] - np.minimum(np.maximum(transit_s[taken], 0.0), self.max_transit[tr])
+        order = np.argsort(tr, kind="stable")  # each agent's states in the order they came
+        tr, wh, sent = tr[order], wh[order], sent[order]
+        cuts = np.flatnonzero(np.diff(tr)) + 1
+        starts = [0, *cuts.tolist()]
+        ends = [*cuts.tolist(), len(tr)]
+        whl, sentl = wh.tolist(), sent.tolist()
+        for a, b in zip(starts, ends, strict=True):
+            self.memory[int(tr[a])].heard_all([msgs[j] for j in whl[a:b]], sentl[a:b])
 
-    def _admit_pending(
-        self, pend: list[tuple[int, StateMsg, float, float]]
-    ) -> list[tuple[int, StateMsg, float, float]]:
-        """The deferred states whose peers `_admit` lets into their receivers' tables (the caller holds `lock`)."""
+    def _admit_pairs(
+        self, msgs: Sequence[StateMsg], recv: np.ndarray, which: np.ndarray, now_s: np.ndarray, near: np.ndarray
+    ) -> np.ndarray:
+        """Which pairs `_admit` lets in, for the receivers `near` their bound (the caller holds `lock`)."""
+        keep = np.ones(len(recv), dtype=bool)
         new: dict[int, set[str]] = {}  # receiver -> the new peers let in by this call
-        out = []
-        for e in pend:
-            i, msg, now_s, _ = e
+        t = self.tables
+        for p in np.flatnonzero(near[recv]):
+            i, msg = int(recv[p]), msgs[which[p]]
             fresh = new.setdefault(i, set())
-            if msg.id in fresh or self._admit(i, msg.id, now_s, len(fresh)):
-                t = self.tables
+            if msg.id in fresh or self._admit(i, msg.id, float(now_s[p]), len(fresh)):
                 k = t.known(msg.id)
                 if k < 0 or find_slot(t.count, t.peer, i, k) < 0:
                     fresh.add(msg.id)
-                out.append(e)
-        return out
+            else:
+                keep[p] = False
+        return keep
 
     def _reserve(self, needed: int) -> None:
         """Room for `needed` peers per agent (the tables and what each planned with)."""

@@ -93,6 +93,25 @@ class MissionMemory:
             if msg.cmd_id == self._fleet_cmd_id:
                 self._showed.add(msg.id)
 
+    def heard_all(self, msgs: list[StateMsg], sent_s: list[float]) -> None:
+        """`heard` for each of `msgs` in turn (the states a host's tick took for this agent)."""
+        last, sent_at, limit, fleet_cmd = self.last_heard, self.last_heard_sent_s, self.limit, self._fleet_cmd_id
+        for msg, at in zip(msgs, sent_s, strict=True):
+            a = msg.id
+            if last.pop(a, None) is None and len(last) >= limit:
+                self.forget(next(iter(last)))
+            last[a] = msg
+            sent_at[a] = at
+            c = msg.cmd_id
+            if c is not None:
+                shown = self.shown_ids.get(a)
+                if shown is None:
+                    shown = self.shown_ids[a] = deque(maxlen=SHOWN_IDS_KEPT)
+                if not shown or shown[-1] != c:
+                    shown.append(c)
+                if c == fleet_cmd:
+                    self._showed.add(a)
+
     def forget(self, agent_id: str) -> None:
         """Forget what was heard of `agent_id` (a full memory, or a stranger the neighbour table let go)."""
         self.last_heard.pop(agent_id, None)
@@ -158,18 +177,23 @@ def fetch_before_join(
     state_selectors: list[str],
     on_state: Callable[[Sample], None],
     now: Callable[[], float],
+    members: Iterable[str] | None = None,
 ) -> None:
     """Fetch the obstacle map, the fence, the members, the states on `state_selectors`, then take over a mission.
 
     `on_state` takes each state reply as the subscription would; `now()` is the agent's clock (s).
+    `members`: the members as its host's liveliness subscription already knows them, in place of a
+    get of its own (`agents.live.host_members`).
     """
     fleet = cfg.fleet
     for r in t.get(keys.obstacle_selector(fleet), timeout_s=GET_TIMEOUT_S).wait():
         core.handle_obstacle(r.key, r.payload, now())
     for r in t.get(keys.fence_key(fleet), timeout_s=GET_TIMEOUT_S).wait():
         core.handle_fence(r.key, r.payload, now())
-    for r in t.liveliness_get(keys.alive_selector(fleet), timeout_s=GET_TIMEOUT_S).wait():
-        core.peer_joined(keys.last_chunk(r.key))
+    if members is None:
+        members = [keys.last_chunk(r.key) for r in t.liveliness_get(keys.alive_selector(fleet), GET_TIMEOUT_S).wait()]
+    for aid in members:
+        core.peer_joined(aid)
     answers = t.get(keys.mission_answers_selector(fleet, cfg.id), timeout_s=GET_TIMEOUT_S)
     mission = t.get(keys.mission_key(fleet, cfg.id), timeout_s=GET_TIMEOUT_S)  # agents before 0.4.0 answer these
     fleet_cmd = t.get(keys.fleet_cmd_selector(fleet), timeout_s=GET_TIMEOUT_S)

@@ -35,6 +35,13 @@ class RxCounters:
             if latency_ms is not None:
                 self.latency_ms.append(latency_ms)
 
+    def count_many(self, n_states: int, n_bytes: int, latency_ms: list[float]) -> None:
+        """`n_states` samples of `n_bytes` in all, with the latencies of the valid ones (a host's tick)."""
+        with self._lock:
+            self.states += n_states
+            self.bytes += n_bytes
+            self.latency_ms.extend(latency_ms)
+
     def snapshot(self) -> tuple[int, int, list[float]]:
         """(states, bytes, latencies) at one instant."""
         with self._lock:
