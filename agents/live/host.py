@@ -32,11 +32,14 @@ from pathlib import Path
 from agents.batch import CoreBatch
 from agents.config import AgentConfig
 from agents.live.footprint import lean_zenoh_runtime
+from agents.live.host_members import HostMembers
+from agents.live.host_states import HostStates
 from agents.live.link import LinkOptions, open_runtime_session
 from agents.live.loop import loop_pace, run_loop, stop_on_signals, tune_interpreter
 from agents.live.receive import shared_state_parser
 from agents.live.runtime import AgentRuntime
 from agents.warmup import warm_up
+from swarm.bus import Transport
 from swarm.bus.zenoh_bus import ZenohTransport
 from swarm.wire.messages import parse_state
 
@@ -104,13 +107,24 @@ def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threadin
                 ]
             # Each start waits on a few gets (late join); the agents of a host start side by side.
             t0 = time.monotonic()  # one clock for the agents of the batch
+            host_states = host_states_for(agents, sessions[0], batch, t0) if shared and batch is not None else None
+            if host_states is not None:
+                stack.callback(host_states.close)  # after the agents close, before the session does
+            host_members = None
+            if shared and batch is not None:
+                host_members = HostMembers(sessions[0], cfgs[0].fleet, cfgs[0].id, lambda: time.monotonic() - t0)
+                stack.callback(host_members.close)
+                for a in agents:
+                    a.host_members = host_members
             with ThreadPoolExecutor(max_workers=min(16, len(agents))) as pool:
                 ok = list(pool.map(lambda pair: pair[0].start(pair[1], shared, t0), zip(agents, sessions, strict=True)))
             if not all(ok):
                 return 1
             how = "one Zenoh session" if shared else "a Zenoh session each"
             log.info("%d agents in this process, %s: %s", len(agents), how, ", ".join(c.id for c in cfgs))
-            step_all = None if batch is None else BatchStep(batch, agents)
+            if host_members is not None:
+                host_members.joined(time.monotonic() - t0)
+            step_all = None if batch is None else BatchStep(batch, agents, host_states, host_members)
             run_loop(stop, agents[0].core.control_dt_s, agents, loop_pace(cfgs[0]), step_all)
         finally:
             for a in agents:  # started or not: close() undeclares what exists
@@ -120,20 +134,60 @@ def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threadin
     return 0
 
 
+def host_states_for(agents: list[AgentRuntime], t: Transport, batch: CoreBatch, t0: float) -> HostStates | None:
+    """The host's state subscriptions for its agents that share session `t`, but those that emulate a bad network.
+
+    Samples wait for the tick when every such agent takes its states by tick (else a callback decodes
+    each as it comes). None when no agent takes part.
+    """
+    mine = [a for a in agents if not a.impaired]
+    if not mine:
+        return None
+    by_tick = all(a.cfg.state_delivery == "tick" for a in mine)
+    hs = HostStates(t, mine[0].cfg.fleet, batch, {a.core.row: a.rx for a in mine}, lambda: time.monotonic() - t0,
+                    by_tick)  # fmt: skip
+    for a in mine:
+        a.host_states = hs
+    return hs
+
+
 class BatchStep:
     """One wake-up of a host's agents: each takes its inputs, one tick of their batch, each publishes."""
 
-    def __init__(self, batch: CoreBatch, agents: list[AgentRuntime]) -> None:
-        """The agents, rows 0..K-1 of `batch` in that order; their states are taken at the tick from now on."""
-        self.batch, self.agents = batch, agents
+    def __init__(
+        self,
+        batch: CoreBatch,
+        agents: list[AgentRuntime],
+        host_states: HostStates | None = None,
+        host_members: HostMembers | None = None,
+    ) -> None:
+        """The agents, rows 0..K-1 of `batch` in that order; their states are taken at the tick from now on.
+
+        `host_states`: the state subscriptions the host holds for (most of) them, taken before each
+        tick; `host_members`: the liveliness subscription and re-reads it holds for all of them.
+        """
+        self.batch, self.agents, self.host_states, self.host_members = batch, agents, host_states, host_members
         batch.deferring = True
+
+    def _members(self) -> list[tuple[str, set[str]]]:
+        return [(a.cfg.id, self.batch.member_set(a.core.row)) for a in self.agents]
 
     def __call__(self, periods: int) -> None:
         """`periods` control periods for every agent (`AgentRuntime.step`, with the tick done once)."""
         now = 0.0
+        hm = self.host_members
+        if hm is not None:  # this tick's liveliness events, and what a re-read found, before the agents' inputs
+            missed = hm.pump(hm.now(), self._members)
+            for a in self.agents:
+                if a.cfg.id in missed:
+                    a.host_missed = missed[a.cfg.id]
         for a in self.agents:
             now = a.prepare(periods)
-        self.batch.take_deferred()  # the neighbours' states every agent heard, in one compiled call
+        hs = self.host_states
+        if hs is not None:
+            hs.set_by_tick(hs.configured_tick or self.agents[0].core.loop.pace > 1)  # a paced loop takes by tick
+            hs.take()  # every state the host heard for them, in one compiled call
+        self.batch.take_deferred()  # the neighbours' states its other agents heard, in one compiled call
         self.batch.tick(now, periods)  # one compiled call for the vehicles, the modes and the plans
         for a in self.agents:
             a.finish(periods, now)

@@ -87,12 +87,16 @@ class Reconciler:
     def finish(self, now_s: float, members: set[str], own_id: str) -> list[str]:
         """The get is over: the members it found that `members` lacks, sorted; schedules the next one."""
         missed = sorted(self._names - members - self._departed - {own_id})
-        self.in_flight = False
         self._names.clear()
-        self.found += len(missed)
-        self.gap_s = reconcile_gap_s(self.gap_s, len(missed), len(members))
-        self._schedule(now_s)  # the next re-read counts from this one's answer, with the new gap
+        self.over(now_s, len(missed), len(members))
         return missed
+
+    def over(self, now_s: float, found: int, n_members: int) -> None:
+        """A get is over that found `found` missed members of `n_members`: schedules the next one."""
+        self.in_flight = False
+        self.found += found
+        self.gap_s = reconcile_gap_s(self.gap_s, found, n_members)
+        self._schedule(now_s)  # the next re-read counts from this one's answer, with the new gap
 
     def _schedule(self, now_s: float) -> None:
         self.next_s = now_s + self.gap_s * (0.75 + 0.5 * self._rng.random())

@@ -31,6 +31,8 @@ from agents.config import AgentConfig
 from agents.core import AgentCore, publication_due
 from agents.handover import Reply, answer, fetch_before_join
 from agents.impair import ImpairedInbox, parse_impairment
+from agents.live.host_members import HostMembers
+from agents.live.host_states import HostStates, cells_around
 from agents.live.link import LinkOptions, open_runtime_session
 from agents.live.loop import loop_pace, run_loop, stop_on_signals, tune_interpreter
 from agents.live.membership import Reconciler
@@ -157,6 +159,11 @@ class AgentRuntime:
         self._cell: tuple[int, int] | None = None
         self._key = ""
         self._state_subs: dict[tuple[int, int] | None, Inbox[Sample]] = {}  # by cell (None: the whole fleet)
+        # A host's agents sharing a session hear states through the host's subscriptions (set before `start`).
+        self.host_states: HostStates | None = None
+        # ... and the fleet's members through the host's liveliness subscription and re-reads.
+        self.host_members: HostMembers | None = None
+        self.host_missed: list[str] = []  # the members the host's last re-read found this agent lacked
         # Test tools (AgentConfig.inject_*): an unhandled error must end the process and withdraw its
         # token; a step that costs more than its period makes a host that cannot keep up.
         self._fault_at = cfg.inject_fault_after_s
@@ -165,6 +172,11 @@ class AgentRuntime:
         self.membership = Reconciler(random.Random(cfg.id))
         self._alive_get: PendingGet | None = None  # the membership re-read in flight
         self.ticks = 0
+
+    @property
+    def impaired(self) -> bool:
+        """Whether the agent emulates a bad network (`AgentConfig.impair`): its states are delayed one by one."""
+        return self._impaired is not None
 
     @property
     def reconciled(self) -> int:
@@ -178,7 +190,10 @@ class AgentRuntime:
         With cell_m >= range_m every neighbour within range is in one of them, so the inbound rate
         follows the local density, not the fleet's size (docs/contract.md, "Keys").
         """
-        wanted = _cells_around(cell)
+        if self.host_states is not None:
+            self.host_states.follow(self.core.row, cell)
+            return
+        wanted = cells_around(cell)
         for c in wanted - self._state_subs.keys():
             self._state_subs[c] = self._subscribe_states(t, self._state_selector(c))
         for c in [c for c in self._state_subs if c not in wanted]:
@@ -272,7 +287,10 @@ class AgentRuntime:
             return False
         self._t0 = time.monotonic() if t0 is None else t0
         if cfg.state_filter == "all":  # one subscription on every state of the fleet (for comparison)
-            self._state_subs[None] = self._subscribe_states(t, self._state_selector(None))
+            if self.host_states is not None:
+                self.host_states.follow(core.row, None)
+            else:
+                self._state_subs[None] = self._subscribe_states(t, self._state_selector(None))
         else:
             self._follow_cells(t, core.cell())
         cmds_fleet = t.subscribe(keys.fleet_cmd_selector(fleet), capacity=64)
@@ -280,7 +298,10 @@ class AgentRuntime:
         obstacles = t.subscribe(keys.obstacle_selector(fleet), capacity=256)
         fence = t.subscribe(keys.fence_key(fleet), capacity=16)
         operators = t.subscribe(keys.operator_selector(fleet), capacity=16)
-        members = t.liveliness_subscribe(keys.alive_selector(fleet), capacity=_RING, history=True)
+        if self.host_members is not None:
+            members = self.host_members.view()
+        else:
+            members = t.liveliness_subscribe(keys.alive_selector(fleet), capacity=_RING, history=True)
         self._late_join(t)  # before our own queryables exist: a get would wait for them to time out
         obstacle_qbl = t.queryable(keys.obstacle_selector(fleet), 64)
         stats_qbl = t.queryable(keys.stats_key(fleet, cfg.id), 16)
@@ -404,6 +425,10 @@ class AgentRuntime:
         """Membership re-read from liveliness (`agents.live.membership`): the joins the subscriber missed."""
         fixes: list[tuple[str, str, bytes | None]] = []
         m = self.membership
+        if self.host_members is not None:  # the host re-reads for all its agents
+            missed, self.host_missed = self.host_missed, []
+            m.found += len(missed)
+            return [("joined", keys.alive_key(self.cfg.fleet, a), None) for a in missed]
         if self._alive_get is not None:
             replies, done = self._alive_get.poll()
             m.heard(keys.last_chunk(r.key) for r in replies)
@@ -434,6 +459,8 @@ class AgentRuntime:
                 except Exception:  # already gone with the session; nothing to withdraw
                     pass
         self._state_subs.clear()
+        if self.host_states is not None:
+            self.host_states.leave(self.core.row)
         self._io = None
         self._pub = self._state_qbl = self._vehicle_pub = None
 
@@ -454,10 +481,11 @@ class AgentRuntime:
         # and replies from the neighbours only (a get of every state costs the fleet N replies per
         # joining agent, N^2 for a fleet's start).
         if self.cfg.state_filter == "cells":
-            sels = [keys.state_cell_selector(self.cfg.fleet, c) for c in sorted(_cells_around(self.core.cell()))]
+            sels = [keys.state_cell_selector(self.cfg.fleet, c) for c in sorted(cells_around(self.core.cell()))]
         else:
             sels = [keys.state_selector(self.cfg.fleet)]
-        fetch_before_join(t, self.core, self.cfg, sels, self._on_state, self._now)
+        known = None if self.host_members is None else self.host_members.members_now()
+        fetch_before_join(t, self.core, self.cfg, sels, self._on_state, self._now, known)
 
     def _now(self) -> float:
         return time.monotonic() - self._t0
@@ -529,7 +557,9 @@ class AgentRuntime:
             self.core,
             self.rx,
             ticks=self.ticks,
-            state_subscriptions=len(self._state_subs),
+            state_subscriptions=len(self._state_subs)
+            if self.host_states is None
+            else self.host_states.followed(self.core.row),
             reconciled=self.reconciled,
             queries_refused=self.queries_refused,
             brief=brief,
@@ -538,12 +568,6 @@ class AgentRuntime:
     def stats(self, brief: bool = False) -> dict[str, object]:
         """`stats_msg` as the plain map the wire carries."""
         return self.stats_msg(brief).wire()
-
-
-def _cells_around(cell: tuple[int, int]) -> set[tuple[int, int]]:
-    """The 3 x 3 cells centred on `cell`: where every neighbour within range_m <= cell_m is."""
-    cx, cy = cell
-    return {(cx + dx, cy + dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)}
 
 
 def run_agent(cfg: AgentConfig, link: LinkOptions | None = None) -> int:

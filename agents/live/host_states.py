@@ -1,0 +1,217 @@
+"""The states a host's agents hear, taken once for the host: one subscription per cell, one decode per sample.
+
+Agents of one process that share a session (`agents.live.host`) would each subscribe to the 3 x 3
+cells around them; neighbours share most of those cells, so every sample would cross into Python
+once per agent that follows its cell, to be decoded (or looked up), counted and queued one by one.
+Here the host declares each cell once (while any of its agents follows it) and a sample is decoded
+once; at the host's tick its pairs (each agent that follows the sample's cell, with that state) go
+into the batch's tables in one compiled call (`CoreBatch.take_states`), and each agent's receive
+counters and mission memory take their share in one call.
+
+The rules are an agent's own (`agents.live.receive`): every agent that follows a cell counts each
+sample on it, refuses a bad one (counted in its own rejections), and never takes its own id; the
+tables take each pair by `accept_state`'s rules. An agent that emulates a bad network
+(`agents.impair`) keeps subscriptions of its own: its samples are delayed one by one.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from agents.batch import CoreBatch
+from agents.live.stats import RxCounters
+from swarm.bus import Inbox, Sample, Transport
+from swarm.wire import keys
+from swarm.wire.messages import StateMsg, parse_state
+
+log = logging.getLogger("swarm.agent")
+
+Cell = tuple[int, int] | None  # None: every state of the fleet (state_filter "all")
+RING = 1024  # per cell's inbox, as an agent's own
+
+
+def cells_around(cell: tuple[int, int]) -> set[tuple[int, int]]:
+    """The 3 x 3 cells centred on `cell`: where every neighbour within range_m <= cell_m is."""
+    cx, cy = cell
+    return {(cx + dx, cy + dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)}
+
+
+class HostStates:
+    """The state subscriptions of a host's agents (their rows in `batch`), shared by cell."""
+
+    def __init__(
+        self,
+        t: Transport,
+        fleet: str,
+        batch: CoreBatch,
+        rx: dict[int, RxCounters],
+        now: Callable[[], float],
+        by_tick: bool,
+    ) -> None:
+        """For the agents whose rows are the keys of `rx` (their receive counters), on `t`.
+
+        `now()`: the host's agent clock (s). `by_tick`: samples wait in each cell's inbox for the
+        tick; else a callback on Zenoh's thread decodes each as it comes, to be taken at the tick.
+        """
+        self.t, self.fleet, self.batch, self.rx, self.now, self.by_tick = t, fleet, batch, rx, now, by_tick
+        self.configured_tick = by_tick  # as configured; a paced loop takes by tick too (`set_by_tick`)
+        self._lock = threading.Lock()  # the subscriptions and followers (agents start side by side)
+        self._subs: dict[Cell, Inbox[Sample]] = {}
+        self._followers: dict[Cell, set[int]] = {}
+        self._rows_of: dict[Cell, np.ndarray] = {}  # the followers as an array, made when first needed
+        self._follows: dict[int, set[Cell]] = {}  # row -> the cells it follows
+        self._pending: list[tuple[StateMsg, Cell, float, float, int]] = []  # decoded by the callback
+        self._bad: list[tuple[Cell, str, str, int]] = []  # (cell, key, reason, bytes) refused by the callback
+        self.samples = 0  # state samples that reached the host (each once, however many agents follow it)
+
+    # -- following -----------------------------------------------------------------------------------
+    def follow(self, row: int, cell: tuple[int, int] | None) -> None:
+        """Agent `row` follows the 3 x 3 cells around `cell` (None: every state): new cells first, then the old go."""
+        wanted: set[Cell] = {None} if cell is None else set(cells_around(cell))
+        with self._lock:
+            before = self._follows.get(row, set())
+            for c in wanted - before:
+                if c not in self._subs:
+                    self._subs[c] = self._subscribe(c)
+                self._followers.setdefault(c, set()).add(row)
+                self._rows_of.pop(c, None)
+            self._follows[row] = wanted
+            self._drop(row, before - wanted)
+
+    def leave(self, row: int) -> None:
+        """Agent `row` follows nothing any more (it closes); a cell nobody follows is undeclared."""
+        with self._lock:
+            self._drop(row, self._follows.pop(row, set()))
+
+    def followed(self, row: int) -> int:
+        """How many subscriptions agent `row` follows (its stats' state_subscriptions)."""
+        return len(self._follows.get(row, ()))
+
+    def _drop(self, row: int, cells: set[Cell]) -> None:
+        for c in cells:
+            rows = self._followers.get(c)
+            if rows is None:
+                continue
+            rows.discard(row)
+            self._rows_of.pop(c, None)
+            if not rows:
+                del self._followers[c]
+                sub = self._subs.pop(c, None)
+                if sub is not None:
+                    try:
+                        sub.undeclare()
+                    except Exception:  # already gone with the session
+                        pass
+
+    def _selector(self, c: Cell) -> str:
+        return keys.state_selector(self.fleet) if c is None else keys.state_cell_selector(self.fleet, c)
+
+    def _subscribe(self, c: Cell) -> Inbox[Sample]:
+        # The session is the host's: the states of its own agents come through it too (a receiver
+        # never takes its own).
+        if self.by_tick:
+            return self.t.subscribe(self._selector(c), None, capacity=RING)
+        return self.t.subscribe(self._selector(c), lambda s, c=c: self._on_sample(s, c))
+
+    def set_by_tick(self, by_tick: bool) -> None:
+        """Take the samples at the tick (a paced loop), or by callback: every subscription is declared anew."""
+        if by_tick == self.by_tick:
+            return
+        with self._lock:
+            was_tick, self.by_tick = self.by_tick, by_tick
+            for c, old in list(self._subs.items()):
+                self._subs[c] = self._subscribe(c)
+                if was_tick:  # what the old inbox still holds is not lost
+                    for smp in old.drain():
+                        self._on_sample(smp, c)
+                old.undeclare()
+
+    def close(self) -> None:
+        """Undeclare every subscription (before the session closes)."""
+        with self._lock:
+            for sub in self._subs.values():
+                try:
+                    sub.undeclare()
+                except Exception:
+                    pass
+            self._subs.clear()
+            self._followers.clear()
+            self._rows_of.clear()
+            self._follows.clear()
+
+    # -- receiving -----------------------------------------------------------------------------------
+    def _on_sample(self, sample: Sample, c: Cell) -> None:
+        """One sample on cell `c`: decoded once, kept for the tick; never raises (Zenoh's thread)."""
+        key, data = sample
+        data = data or b""
+        try:
+            msg = parse_state(key, data, self.fleet)
+        except ValueError as exc:
+            with self._lock:
+                self._bad.append((c, key, str(exc), len(data)))
+            return
+        except Exception:  # a bug here must not die silently in the bus's thread
+            log.exception("host: unexpected error on a state sample")
+            return
+        now = self.now()
+        with self._lock:
+            self._pending.append((msg, c, now, time.time() - msg.t_s, len(data)))
+
+    def _rows(self, c: Cell) -> np.ndarray:
+        rows = self._rows_of.get(c)
+        if rows is None:
+            rows = self._rows_of[c] = np.array(sorted(self._followers.get(c, ())), dtype=np.int64)
+        return rows
+
+    def take(self) -> None:
+        """Everything heard since the last tick into the tables (before the batch's tick), counted per agent."""
+        if self.by_tick:
+            with self._lock:
+                subs = list(self._subs.items())
+            for c, sub in subs:
+                for smp in sub.drain():
+                    self._on_sample(smp, c)
+        with self._lock:
+            pend, self._pending = self._pending, []
+            bad, self._bad = self._bad, []
+            rows_of = [self._rows(c) for _m, c, _n, _t, _b in pend]
+            bad_rows = [self._rows(c) for c, _k, _r, _b in bad]
+        self.samples += len(pend) + len(bad)
+        for (_c, key, reason, n_bytes), rows in zip(bad, bad_rows, strict=True):
+            now = self.now()
+            for i in rows.tolist():
+                self.rx[i].count(n_bytes)
+                self.batch.reject(i, now, key, reason)
+        if pend:
+            self._take(pend, rows_of)
+
+    def _take(self, pend: Sequence[tuple[StateMsg, Cell, float, float, int]], rows_of: list[np.ndarray]) -> None:
+        msgs = [p[0] for p in pend]
+        lens = np.array([len(r) for r in rows_of], dtype=np.int64)
+        recv = np.concatenate(rows_of) if rows_of else np.zeros(0, dtype=np.int64)
+        which = np.repeat(np.arange(len(pend), dtype=np.int64), lens)
+        index = self.batch.index
+        own = np.array([index.get(m.id, -1) for m in msgs], dtype=np.int64)
+        keep = own[which] != recv  # an agent never hears itself (nor counts a stranger with its id)
+        recv, which = recv[keep], which[keep]
+        if len(recv) == 0:
+            return
+        now = np.array([p[2] for p in pend])[which]
+        transit = np.array([p[3] for p in pend])[which]
+        n_bytes = np.array([p[4] for p in pend], dtype=np.int64)[which]
+        order = np.argsort(recv, kind="stable")
+        r_o = recv[order]
+        cuts = (np.flatnonzero(np.diff(r_o)) + 1).tolist()
+        lat = (transit[order] * 1e3).tolist()
+        b_o = np.cumsum(n_bytes[order]).tolist()
+        start = 0
+        for end in [*cuts, len(r_o)]:
+            got = b_o[end - 1] - (b_o[start - 1] if start else 0)
+            self.rx[int(r_o[start])].count_many(end - start, got, lat[start:end])
+            start = end
+        self.batch.take_states(msgs, recv, which, now, transit)
