@@ -27,7 +27,7 @@ from agents.batch_fence import BatchFence
 from agents.batch_states import BatchStates
 from agents.config import AgentConfig
 from agents.handover import MissionMemory
-from agents.inbox import state_row, take_pairs
+from agents.inbox import PackedState, state_row, take_pairs
 from agents.ratelog import RateLimitedLog
 from agents.rules import AIRBORNE_Z_M
 from agents.uncertainty import peer_lag_s
@@ -362,13 +362,21 @@ class CoreBatch(BatchStates, BatchFence):
         self.take_states(msgs, recv, which, np.array([e[2] for e in pend]), np.array([e[3] for e in pend]))
 
     def take_states(
-        self, msgs: Sequence[StateMsg], recv: np.ndarray, which: np.ndarray, now_s: np.ndarray, transit_s: np.ndarray
+        self,
+        msgs: Sequence[StateMsg | PackedState],
+        recv: np.ndarray,
+        which: np.ndarray,
+        now_s: np.ndarray,
+        transit_s: np.ndarray,
+        rows: np.ndarray | None = None,
     ) -> None:
         """Pair p: agent recv[p] takes msgs[which[p]], received at now_s[p] after transit_s[p], in pair order.
 
         `accept_state`'s rules for every pair, in one compiled call: the same tables, counts and
         rejections as `accept_state` pair by pair. A message is decoded into its row once, however
-        many agents take it. A pair whose receiver is the message's sender is left out.
+        many agents take it (`rows`: the messages' rows, `state_row` of each, when the caller has
+        them; a `PackedState` needs its row there). A pair whose receiver is the message's sender is
+        left out.
         """
         if len(recv) == 0:
             return
@@ -387,7 +395,7 @@ class CoreBatch(BatchStates, BatchFence):
             recv, which, now_s, transit_s = recv[keep], which[keep], now_s[keep], transit_s[keep]
             if len(recv) == 0:
                 return
-        rows_a = np.array([state_row(m) for m in msgs])
+        rows_a = np.array([state_row(m) for m in msgs]) if rows is None else rows  # type: ignore[arg-type]
         seqs_a = np.array([m.seq for m in msgs], dtype=np.int64)
         kof = kof_m[which]
         got = np.zeros(len(recv), dtype=np.int64)

@@ -19,6 +19,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+from agents.inbox import PackedState
 from swarm.bus import Query, Sample, Transport
 from swarm.wire import keys
 from swarm.wire.messages import (
@@ -68,7 +69,7 @@ class MissionMemory:
     def __init__(self, limit: int = 1000) -> None:
         """Nothing heard, no fleet command yet; `limit` peers remembered at most."""
         self.limit = limit
-        self.last_heard: dict[str, StateMsg] = {}  # each peer's newest state, kept after it departs
+        self.last_heard: dict[str, StateMsg | PackedState] = {}  # each peer's newest state, kept after it departs
         self.last_heard_sent_s: dict[str, float] = {}  # when it was sent, on our clock (received - transit)
         self.fleet_cmd: tuple[str, bytes] | None = None  # (key, payload) of the fleet command in force
         self.fleet_cmd_s = -math.inf  # when it reached us (our clock)
@@ -93,7 +94,7 @@ class MissionMemory:
             if msg.cmd_id == self._fleet_cmd_id:
                 self._showed.add(msg.id)
 
-    def heard_all(self, msgs: list[StateMsg], sent_s: list[float]) -> None:
+    def heard_all(self, msgs: list[StateMsg | PackedState], sent_s: list[float]) -> None:
         """`heard` for each of `msgs` in turn (the states a host's tick took for this agent)."""
         last, sent_at, limit, fleet_cmd = self.last_heard, self.last_heard_sent_s, self.limit, self._fleet_cmd_id
         for msg, at in zip(msgs, sent_s, strict=True):
@@ -152,6 +153,8 @@ class MissionMemory:
         already showed the fleet command: then a command to it alone came after.
         """
         msg = self.last_heard.get(agent_id)
+        if isinstance(msg, PackedState):  # an agent of our own host: decoded when asked for
+            msg = msg.decoded()
         if msg is None or self._fleet_cmd_id is None or msg.cmd_id == self._fleet_cmd_id:
             return msg
         if agent_id in self._showed:

@@ -25,7 +25,7 @@ import numpy as np
 from agents import tick as tk
 from swarm.kernels import njit, prange
 from swarm.wire.grid import F32_MAX, STATE_GRID
-from swarm.wire.messages import MAX_COORD_M, MAX_SPEED_MPS, StateMsg
+from swarm.wire.messages import MAX_COORD_M, MAX_SPEED_MPS, StateMsg, decode_state
 from swarm.world.neighbourhood import FULL, T_LOST, TAKEN, find_slot, update_slot
 
 # a publication row (float64)
@@ -244,6 +244,24 @@ def take_round_each(
     for i in range(fs.shape[0]):
         _take_near(i, x0, y0, ny, keys, order, cell_m, rows, seqs, kof, hear_m2, now_s, fs, cf, max_transit, count,
                    peer, tf, tseq, flags, gone, n_gone, full)  # fmt: skip
+
+
+class PackedState:
+    """A state this process packed itself (an agent of its host), with what a receiver reads of it before decoding.
+
+    It stands in for the decoded `StateMsg` where only these fields are read (the tables take its
+    row from the sender's arrays); `decoded()` gives the message, as a receiver would decode it.
+    """
+
+    __slots__ = ("cmd_id", "id", "payload", "seq", "t_s")
+
+    def __init__(self, agent_id: str, seq: int, t_s: float, cmd_id: str | None, payload: bytes) -> None:
+        """The state of `agent_id` packed as `payload`, with its seq, t_s and cmd_id."""
+        self.id, self.seq, self.t_s, self.cmd_id, self.payload = agent_id, seq, t_s, cmd_id, payload
+
+    def decoded(self) -> StateMsg:
+        """The message, as the wire gives it."""
+        return decode_state(self.payload)
 
 
 def state_row(msg: StateMsg) -> list[float]:

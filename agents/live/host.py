@@ -189,8 +189,11 @@ class BatchStep:
             hs.take()  # every state the host heard for them, in one compiled call
         self.batch.take_deferred()  # the neighbours' states its other agents heard, in one compiled call
         self.batch.tick(now, periods)  # one compiled call for the vehicles, the modes and the plans
+        wall = time.time()  # one send time for the states of this wake-up
         for a in self.agents:
-            a.finish(periods, now)
+            a.finish(periods, now, wall)
+        if hs is not None:  # the host's own states reach its agents from its arrays, not back through Zenoh
+            hs.published([(a.core.row, *out) for a in self.agents if (out := a.outbox) is not None], wall)
 
 
 def load_spec(path: str | Path) -> tuple[list[AgentConfig], list[LinkOptions]]:

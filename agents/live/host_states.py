@@ -6,7 +6,10 @@ once per agent that follows its cell, to be decoded (or looked up), counted and 
 Here the host declares each cell once (while any of its agents follows it) and a sample is decoded
 once; at the host's tick its pairs (each agent that follows the sample's cell, with that state) go
 into the batch's tables in one compiled call (`CoreBatch.take_states`), and each agent's receive
-counters and mission memory take their share in one call.
+counters and mission memory take their share in one call. The host's own agents' states do not come
+back through Zenoh to be decoded: the subscriptions take other sessions' samples only, and each
+state the host puts reaches its other agents from the arrays it was packed from (its row as a
+receiver would decode it, `agents.inbox.publication_rows`), at the next tick, as its sample would.
 
 The rules are an agent's own (`agents.live.receive`): every agent that follows a cell counts each
 sample on it, refuses a bad one (counted in its own rejections), and never takes its own id; the
@@ -24,6 +27,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from agents.batch import CoreBatch
+from agents.inbox import R_PX, R_PY, R_X, R_Y, PackedState, publication_rows, state_row
 from agents.live.stats import RxCounters
 from swarm.bus import Inbox, Sample, Transport
 from swarm.wire import keys
@@ -65,7 +69,9 @@ class HostStates:
         self._followers: dict[Cell, set[int]] = {}
         self._rows_of: dict[Cell, np.ndarray] = {}  # the followers as an array, made when first needed
         self._follows: dict[int, set[Cell]] = {}  # row -> the cells it follows
-        self._pending: list[tuple[StateMsg, Cell, float, float, int]] = []  # decoded by the callback
+        # (message, cell, received at, transit, bytes, its row or None: decode it), by the callback or `published`
+        self._pending: list[tuple[StateMsg | PackedState, Cell, float, float, int, np.ndarray | None]] = []
+        self._own: list[tuple[PackedState, Cell, float, int, np.ndarray]] = []  # by tick: (.., sent at, ..)
         self._bad: list[tuple[Cell, str, str, int]] = []  # (cell, key, reason, bytes) refused by the callback
         self.samples = 0  # state samples that reached the host (each once, however many agents follow it)
 
@@ -112,11 +118,10 @@ class HostStates:
         return keys.state_selector(self.fleet) if c is None else keys.state_cell_selector(self.fleet, c)
 
     def _subscribe(self, c: Cell) -> Inbox[Sample]:
-        # The session is the host's: the states of its own agents come through it too (a receiver
-        # never takes its own).
+        # Other sessions' samples only: the host's own states reach its agents by `published`.
         if self.by_tick:
-            return self.t.subscribe(self._selector(c), None, capacity=RING)
-        return self.t.subscribe(self._selector(c), lambda s, c=c: self._on_sample(s, c))
+            return self.t.subscribe(self._selector(c), None, capacity=RING, remote_only=True)
+        return self.t.subscribe(self._selector(c), lambda s, c=c: self._on_sample(s, c), remote_only=True)
 
     def set_by_tick(self, by_tick: bool) -> None:
         """Take the samples at the tick (a paced loop), or by callback: every subscription is declared anew."""
@@ -160,7 +165,36 @@ class HostStates:
             return
         now = self.now()
         with self._lock:
-            self._pending.append((msg, c, now, time.time() - msg.t_s, len(data)))
+            self._pending.append((msg, c, now, time.time() - msg.t_s, len(data), None))
+
+    def published(self, states: Sequence[tuple[int, bytes, tuple[int, int]]], wall_s: float) -> None:
+        """The states the host's agents are about to put (row, payload, cell), all sent at `wall_s`.
+
+        Each is taken by the host's other agents that follow its cell at the next tick, with the row
+        a receiver would decode from it. One the wire would refuse, or one of a vehicle of its own
+        (whose telemetry age a receiver adds), goes through the decoder as a sample would.
+        """
+        if not states:
+            return
+        b = self.batch
+        idx = np.array([r for r, _p, _c in states], dtype=np.int64)
+        rows, ok = publication_rows(b.fs[idx], b.xs[idx], b.ist[idx], wall_s)
+        rows[:, R_X], rows[:, R_Y] = rows[:, R_PX], rows[:, R_PY]  # as `state_row` gives them
+        now, transit = self.now(), time.time() - wall_s
+        own, decode = [], []
+        for k, (r, payload, cell) in enumerate(states):
+            if not ok[k] or b.vehicle_health[r] is not None:
+                decode.append((Sample(keys.state_key(self.fleet, b.ids[r], cell), payload), cell))
+                continue
+            msg = PackedState(b.ids[r], int(b.seq[r]) - 1, wall_s, b.cmd_id[r], payload)
+            own.append((msg, cell, len(payload), rows[k]))
+        with self._lock:
+            if self.by_tick:  # received when the tick takes them, as a drained sample would be
+                self._own.extend((m, c, wall_s, n, row) for m, c, n, row in own)
+            else:
+                self._pending.extend((m, c, now, transit, n, row) for m, c, n, row in own)
+        for smp, cell in decode:
+            self._on_sample(smp, cell)
 
     def _rows(self, c: Cell) -> np.ndarray:
         rows = self._rows_of.get(c)
@@ -178,8 +212,12 @@ class HostStates:
                     self._on_sample(smp, c)
         with self._lock:
             pend, self._pending = self._pending, []
+            if self._own:
+                now, wall = self.now(), time.time()
+                pend += [(m, c, now, wall - sent, n, row) for m, c, sent, n, row in self._own]
+                self._own = []
             bad, self._bad = self._bad, []
-            rows_of = [self._rows(c) for _m, c, _n, _t, _b in pend]
+            rows_of = [self._rows(p[1]) for p in pend]
             bad_rows = [self._rows(c) for c, _k, _r, _b in bad]
         self.samples += len(pend) + len(bad)
         for (_c, key, reason, n_bytes), rows in zip(bad, bad_rows, strict=True):
@@ -190,7 +228,11 @@ class HostStates:
         if pend:
             self._take(pend, rows_of)
 
-    def _take(self, pend: Sequence[tuple[StateMsg, Cell, float, float, int]], rows_of: list[np.ndarray]) -> None:
+    def _take(
+        self,
+        pend: Sequence[tuple[StateMsg | PackedState, Cell, float, float, int, np.ndarray | None]],
+        rows_of: list[np.ndarray],
+    ) -> None:
         msgs = [p[0] for p in pend]
         lens = np.array([len(r) for r in rows_of], dtype=np.int64)
         recv = np.concatenate(rows_of) if rows_of else np.zeros(0, dtype=np.int64)
@@ -214,4 +256,5 @@ class HostStates:
             got = b_o[end - 1] - (b_o[start - 1] if start else 0)
             self.rx[int(r_o[start])].count_many(end - start, got, lat[start:end])
             start = end
-        self.batch.take_states(msgs, recv, which, now, transit)
+        rows = np.array([state_row(p[0]) if p[5] is None else p[5] for p in pend])  # type: ignore[arg-type]
+        self.batch.take_states(msgs, recv, which, now, transit, rows)

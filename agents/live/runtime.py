@@ -370,8 +370,11 @@ class AgentRuntime:
         self._queries = queries
         return now
 
-    def finish(self, periods: int, now: float) -> None:
-        """What comes after the tick (at the agent's time `now`): health, the answers and the state to put."""
+    def finish(self, periods: int, now: float, wall_s: float | None = None) -> None:
+        """What comes after the tick (at the agent's time `now`): health, the answers and the state to put.
+
+        `wall_s`: the wall clock its state says it was sent at (a host gives one for all its agents).
+        """
         t, cfg, core, queries = self._bus, self.cfg, self.core, self._queries
         assert t is not None
         b, row = core.batch, core.row
@@ -385,7 +388,7 @@ class AgentRuntime:
         self._queries = []
         if publication_due(self.ticks - periods, self.ticks, cfg):
             cell = core.cell()
-            payload = b.state_payload(row, time.time(), health)  # `encode(core.state(...))`, byte for byte
+            payload = b.state_payload(row, time.time() if wall_s is None else wall_s, health)  # encode(state(...))
             if cell != self._cell:
                 self._declare_state_key(t, cell)
                 if cfg.state_filter == "cells":
@@ -397,6 +400,11 @@ class AgentRuntime:
                 self._vehicle_out = encode(core.vehicle.telemetry_msg(cfg.id, time.time()))  # type: ignore[attr-defined]
             except ValueError as exc:  # pydantic's: a value the autopilot reported that the message cannot carry
                 self._vehicle_log.warn(now, "%s: vehicle telemetry not put: %s", cfg.id, str(exc).splitlines()[0])
+
+    @property
+    def outbox(self) -> tuple[bytes, tuple[int, int]] | None:
+        """The state `finish` made for `flush` to put, with the cell it goes under; None if none."""
+        return None if self._outbox is None or self._cell is None else (self._outbox, self._cell)
 
     def flush(self) -> None:
         """Put the state `step` made, then answer the queries it took.

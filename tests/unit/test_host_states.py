@@ -26,7 +26,7 @@ from swarm.bus import CONTROL_QOS
 from swarm.bus.memory_bus import MemoryNetwork
 from swarm.wire import keys
 from swarm.wire.messages import encode
-from swarm.world.neighbourhood import T_RX
+from swarm.world.neighbourhood import T_GR, T_GX, T_GY, T_PX, T_PY, T_PZ, T_SENT, T_VX, T_VY, T_VZ
 from tests.factories import state_msg
 
 
@@ -54,12 +54,18 @@ class Host:
 
 
 def _tables(h: Host) -> list[tuple]:
+    """Each agent's table: its peers, their seqs, positions, velocities, targets, and the outsiders' t_s.
+
+    (The receipt times are each host's own; so are its agents' send times.)
+    """
     t = h.batch.tables
     out = []
+    cols = [T_PX, T_PY, T_PZ, T_VX, T_VY, T_VZ, T_GX, T_GY, T_GR]
     for i in range(4):
         n = int(t.count[i])
-        tf = np.delete(t.tf[i, :n], T_RX, axis=1)
-        out.append(([t.names[k] for k in t.peer[i, :n]], t.seq[i, :n].tolist(), tf[:, :6].round(9).tolist()))
+        names = [t.names[k] for k in t.peer[i, :n]]
+        sent = [float(t.tf[i, j, T_SENT]) for j in range(n) if names[j].startswith("p")]
+        out.append((names, t.seq[i, :n].tolist(), np.nan_to_num(t.tf[i, :n][:, cols], nan=-1.0).tolist(), sent))
     return out
 
 
