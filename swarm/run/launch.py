@@ -48,6 +48,8 @@ __all__ = [
 
 log = logging.getLogger("swarm.launch")
 MESH_MAX_PROCESSES = 50  # beyond this a peer mesh on one 2-core host is not real time (docs/results.md)
+TAKEOFF_WAIT_S = 5.0  # how long the takeoff may take to show in every state: this ...
+TAKEOFF_WAIT_PER_AGENT_S = 0.05  # ... and this per agent (a fleet that has just started answers its joiners)
 
 
 class LaunchProbe:
@@ -239,9 +241,12 @@ def _fly(
         from swarm.recording.tap import tap_fleet
 
         tap_fleet(fl.session, fleet, lambda key, payload: tap(time.monotonic() - t0[0], key, payload))
-    res = fl.takeoff(z_m=scn.takeoff_z_m, wait_s=5.0)
+    # A fleet that has just started is still answering its joiners' reads: a thousand agents take
+    # tens of seconds to show the takeoff in their states, ten take well under one.
+    res = fl.takeoff(z_m=scn.takeoff_z_m, wait_s=TAKEOFF_WAIT_S + TAKEOFF_WAIT_PER_AGENT_S * len(run.agents))
     if res.missing:
-        raise LaunchError(f"takeoff not accepted by {', '.join(res.missing)}")
+        more = f" and {len(res.missing) - 10} more" if len(res.missing) > 10 else ""
+        raise LaunchError(f"takeoff not accepted by {', '.join(res.missing[:10])}{more}")
     if probe:
         probe.flying(fl, run)
     _drive(fl, scn, seed, fleet, rec, lock, t0[0], run, note)
