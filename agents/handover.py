@@ -189,18 +189,24 @@ def fetch_before_join(
     get of its own (`agents.live.host_members`).
     """
     fleet = cfg.fleet
-    for r in t.get(keys.obstacle_selector(fleet), timeout_s=GET_TIMEOUT_S).wait():
-        core.handle_obstacle(r.key, r.payload, now())
-    for r in t.get(keys.fence_key(fleet), timeout_s=GET_TIMEOUT_S).wait():
-        core.handle_fence(r.key, r.payload, now())
-    if members is None:
-        members = [keys.last_chunk(r.key) for r in t.liveliness_get(keys.alive_selector(fleet), GET_TIMEOUT_S).wait()]
-    for aid in members:
-        core.peer_joined(aid)
+    # Every get goes out at once (each waits for the slowest member's next tick), then their replies
+    # are taken in this order: obstacles, fence, members, states, the mission.
+    obstacles = t.get(keys.obstacle_selector(fleet), timeout_s=GET_TIMEOUT_S)
+    fence = t.get(keys.fence_key(fleet), timeout_s=GET_TIMEOUT_S)
+    alive = None if members is not None else t.liveliness_get(keys.alive_selector(fleet), GET_TIMEOUT_S)
     answers = t.get(keys.mission_answers_selector(fleet, cfg.id), timeout_s=GET_TIMEOUT_S)
     mission = t.get(keys.mission_key(fleet, cfg.id), timeout_s=GET_TIMEOUT_S)  # agents before 0.4.0 answer these
     fleet_cmd = t.get(keys.fleet_cmd_selector(fleet), timeout_s=GET_TIMEOUT_S)
-    for pending in [t.get(sel, timeout_s=GET_TIMEOUT_S) for sel in state_selectors]:
+    states = [t.get(sel, timeout_s=GET_TIMEOUT_S) for sel in state_selectors]
+    for r in obstacles.wait():
+        core.handle_obstacle(r.key, r.payload, now())
+    for r in fence.wait():
+        core.handle_fence(r.key, r.payload, now())
+    if alive is not None:
+        members = [keys.last_chunk(r.key) for r in alive.wait()]
+    for aid in members or ():
+        core.peer_joined(aid)
+    for pending in states:
         for r in pending.wait():
             on_state(r)
     adopt_mission(core, cfg.id, mission.wait(), fleet_cmd.wait(), now, answers=answers.wait(), wall_s=time.time())
