@@ -159,7 +159,6 @@ def test_a_state_packed_from_the_arrays_is_byte_for_byte_the_encoded_state() -> 
     from sim.ready import VehicleHealth
     from swarm.wire.messages import HealthMsg, Refusal
 
-    rng = np.random.default_rng(5)
     n = 40
     cfgs = [AgentConfig(id=f"a{i}", x0_m=float(i)) for i in range(n)]
     a, b = CoreBatch(cfgs), CoreBatch(cfgs)
