@@ -101,10 +101,11 @@ def _random_map(seed: int) -> tuple[np.ndarray, tuple[float, float], tuple[float
     return obs, start, goal
 
 
-# Known: on about 1 map in 1,000 of this kind (seeds 19 and 2119 among the first 3,000) the grid's
-# path rounds a segment's end through the clearance band, and legs that end in the band may keep
-# less than the clearance (0.42 and 0.52 m of 0.6). Hypothesis draws its examples from a fixed
-# sequence here, so that the suite does not pass or fail by the draw; the two maps are kept below.
+# Known: on about 1 map in 1,000 of this kind (seeds 19 and 2119 among the first 3,000) the route
+# keeps less than the clearance (0.42 and 0.52 m of 0.6): on 19 it takes a passage 1.05 m wide
+# between two obstacles (narrower than twice the clearance) through the clearance band; on 2119 it
+# rounds one segment's end through the band. Hypothesis draws its examples from a fixed sequence
+# here, so that the suite does not pass or fail by the draw; the two maps are kept below.
 @settings(max_examples=40, deadline=None, derandomize=True)
 @given(st.integers(0, 2**32 - 1))
 def test_on_random_maps_a_route_never_cuts_an_obstacle_and_repeats_itself(seed: int) -> None:
