@@ -181,13 +181,16 @@ class HostStates:
         rows, ok = publication_rows(b.fs[idx], b.xs[idx], b.ist[idx], wall_s)
         rows[:, R_X], rows[:, R_Y] = rows[:, R_PX], rows[:, R_PY]  # as `state_row` gives them
         now, transit = self.now(), time.time() - wall_s
-        own, decode = [], []
+        every = None in self._followers  # agents that follow every state hear it too (`follow(row, None)`)
+        own: list[tuple[PackedState, Cell, int, np.ndarray]] = []
+        decode: list[tuple[Sample, Cell]] = []
         for k, (r, payload, cell) in enumerate(states):
-            if not ok[k] or b.vehicle_health[r] is not None:
-                decode.append((Sample(keys.state_key(self.fleet, b.ids[r], cell), payload), cell))
-                continue
-            msg = PackedState(b.ids[r], int(b.seq[r]) - 1, wall_s, b.cmd_id[r], payload)
-            own.append((msg, cell, len(payload), rows[k]))
+            for c in (cell, None) if every else (cell,):
+                if not ok[k] or b.vehicle_health[r] is not None:
+                    decode.append((Sample(keys.state_key(self.fleet, b.ids[r], cell), payload), c))
+                    continue
+                msg = PackedState(b.ids[r], int(b.seq[r]) - 1, wall_s, b.cmd_id[r], payload)
+                own.append((msg, c, len(payload), rows[k]))
         with self._lock:
             if self.by_tick:  # received when the tick takes them, as a drained sample would be
                 self._own.extend((m, c, wall_s, n, row) for m, c, n, row in own)

@@ -31,9 +31,10 @@ from tests.factories import state_msg
 
 
 class Host:
-    def __init__(self, net: MemoryNetwork, fleet: str, shared: bool, delivery: str) -> None:
+    def __init__(self, net: MemoryNetwork, fleet: str, shared: bool, delivery: str, states: str = "cells") -> None:
         cfgs = [
-            AgentConfig(id=f"u{i}", fleet=fleet, x0_m=1.5 * i, seed=1, state_delivery=delivery, auto_takeoff=False)
+            AgentConfig(id=f"u{i}", fleet=fleet, x0_m=1.5 * i, seed=1, state_delivery=delivery, auto_takeoff=False,
+                        state_filter=states)  # fmt: skip
             for i in range(4)
         ]
         self.batch = CoreBatch(cfgs, parallel=False)
@@ -69,13 +70,13 @@ def _tables(h: Host) -> list[tuple]:
     return out
 
 
-@pytest.mark.parametrize("delivery", ["callback", "tick"])
+@pytest.mark.parametrize(("delivery", "states"), [("callback", "cells"), ("tick", "cells"), ("callback", "all")])
 def test_the_host_path_keeps_the_tables_counts_and_rejections_of_each_agents_own(
-    delivery: str, monkeypatch: pytest.MonkeyPatch
+    delivery: str, states: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setattr(handover, "GET_TIMEOUT_S", 0.01)  # nobody steps the agents to answer a joiner's gets
     net = MemoryNetwork()
-    host, own = Host(net, "ha", True, delivery), Host(net, "hb", False, delivery)
+    host, own = Host(net, "ha", True, delivery, states), Host(net, "hb", False, delivery, states)
     assert host.hs is not None and own.hs is None
     assert all(a.host_states is host.hs and not a._state_subs for a in host.agents)
     outsiders = [net.transport() for _ in range(2)]
@@ -119,7 +120,8 @@ def test_the_host_path_keeps_the_tables_counts_and_rejections_of_each_agents_own
     assert sum(a.core.counters.rejected for a in host.agents) >= 2 * 2  # garbage and deletion, by each follower
     assert [a.core.cell() for a in host.agents] == [a.core.cell() for a in own.agents]
     assert host.agents[3].core.cell()[0] >= 8  # it moved: the host follows its new cells
-    assert host.hs.followed(3) == 9 and host.hs.samples > 0
+    assert host.hs.followed(3) == (9 if states == "cells" else 1) and host.hs.samples > 0
+    assert any(n.startswith("u") for names, *_ in _tables(host) for n in names)  # its own agents hear each other
     for h in (host, own):
         for a in h.agents:
             a.close()
