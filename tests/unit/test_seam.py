@@ -66,7 +66,9 @@ def test_a_member_that_never_accepts_is_reported_missing(bus: Bus) -> None:
     mute.liveliness_token(keys.alive_key(FLEET, "ghost"))
     mute.liveliness_token("swarm/mem/alive/NOT-A-NAME")  # refused by Fleet, never expected to accept
     fl = bus.fleet()
-    res = fl.takeoff(wait_s=0.3)
+    # Long enough for a0's first steps in a fresh worker (the vehicle's compiled code loads then):
+    # the wait ends at its deadline anyway, as the ghost never answers.
+    res = fl.takeoff(wait_s=3.0)
     assert res.accepted == ["a0"] and res.missing == ["ghost"] and not res.ok
     assert fl.bad_replies == 1
 
