@@ -15,12 +15,24 @@ class RateLimitedLog:
 
     def warn(self, now_s: float, msg: str, *args: object) -> None:
         """Warn `msg % args` at `now_s` (s) unless the last warning is younger than `period_s`; else count it."""
+        if self.due(now_s):
+            self.emit(now_s, msg, *args)
+
+    def due(self, now_s: float) -> bool:
+        """Whether a warning at `now_s` would be logged; if not, it is counted as suppressed.
+
+        For a warning whose text is costly to make: `if log.due(now): log.emit(now, msg, make())`.
+        """
         if now_s - self._last >= self._period:
-            extra = f" ({self._suppressed} more suppressed)" if self._suppressed else ""
-            self._log.warning(msg + extra, *args)
-            self._last, self._suppressed = now_s, 0
-        else:
-            self._suppressed += 1
+            return True
+        self._suppressed += 1
+        return False
+
+    def emit(self, now_s: float, msg: str, *args: object) -> None:
+        """Log `msg % args` now, with the count suppressed since the last one (after `due` said so)."""
+        extra = f" ({self._suppressed} more suppressed)" if self._suppressed else ""
+        self._log.warning(msg + extra, *args)
+        self._last, self._suppressed = now_s, 0
 
 
 class TokenBucket:
