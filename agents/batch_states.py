@@ -14,12 +14,21 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from agents import tick as tk
+from agents.inbox import on_grid
 from agents.rules import GOAL_NAMES
 from sim.ready import VehicleHealth
-from swarm.wire.messages import HealthMsg, Refusal, StateMsg, pack_state
+from swarm.wire.grid import STATE_GRID
+from swarm.wire.messages import HealthMsg, Refusal, StateMsg, pack_state, pack_state_on_grid
 
 if TYPE_CHECKING:
     from swarm.world.neighbourhood import Tables
+
+# The columns of `wire_kinematics`, each with its grid: position, velocity, attitude, reference, target, radius.
+_G = STATE_GRID
+_KIN_PER_UNIT = np.array(
+    [_G["pos_m"]] * 3 + [_G["vel_mps"]] * 3 + [_G["quat_wxyz"]] * 4 + [_G["ref_m"]] * 3 + [_G["target_m"]] * 3
+    + [_G["radius_m"]]
+)  # fmt: skip
 
 
 class BatchStates:
@@ -122,21 +131,43 @@ class BatchStates:
             out["battery_low"] = True
         return out
 
-    def state_payload(self, i: int, t_s: float, health: dict[str, object]) -> bytes:
-        """`encode(state(i, t_s))` with `health` (`health_wire(i)`), packed from the arrays; increments `seq`."""
+    def wire_kinematics(self) -> list[list[float]]:
+        """Every agent's kinematics on the wire's grids, rounded in one array operation (a host, per wake-up).
+
+        Row i holds position, velocity, attitude, reference, target (NaN: none) and radius, each value
+        `on_state_grid`'s double bit for bit; `state_payload(i, ..., kin=row)` packs it as it is.
+        """
+        fs = self.fs
+        x = np.concatenate((self.xs[:, 0:10], fs[:, tk.F_REF : tk.F_REF + 3], fs[:, tk.F_TGT : tk.F_TGT + 3],
+                            fs[:, tk.F_RADIUS : tk.F_RADIUS + 1]), axis=1)  # fmt: skip
+        with np.errstate(over="ignore", invalid="ignore"):
+            return (on_grid(x, _KIN_PER_UNIT) + 0.0).tolist()  # + 0.0: -0.0 to 0.0, as round() gives it
+
+    def state_payload(
+        self, i: int, t_s: float, health: dict[str, object], kin: list[float] | None = None
+    ) -> bytes:
+        """`encode(state(i, t_s))` with `health` (`health_wire(i)`), packed from the arrays; increments `seq`.
+
+        `kin`: row i of `wire_kinematics()` made since the last tick, if the caller has it.
+        """
         seq = int(self.seq[i])
         self.seq[i] = seq + 1
-        fs, x, ist = self.fs[i], self.xs[i].tolist(), self.ist[i]
-        tgt = fs[tk.F_TGT : tk.F_TGT + 3].tolist()
+        fs, ist = self.fs[i], self.ist[i]
         names = self.tables.names
         refusal = self.refusal[i]
-        return pack_state(
-            self.ids[i], seq, t_s, x[0:3], x[3:6], x[6:10], fs[tk.F_REF : tk.F_REF + 3].tolist(),
-            None if math.isnan(tgt[0]) else tgt, float(fs[tk.F_RADIUS]), tk.MODE_NAMES[ist[tk.I_MODE]],
-            [names[k] for k in self.nbrs[i, : ist[tk.I_NNB]].tolist()], float(fs[tk.F_COST]), self.cmd_id[i],
-            self.rejected[i], self.deadline_misses[i], GOAL_NAMES[ist[tk.I_GOAL]], health,
-            None if refusal is None else refusal.model_dump(),
+        tail = (
+            tk.MODE_NAMES[ist[tk.I_MODE]], [names[k] for k in self.nbrs[i, : ist[tk.I_NNB]].tolist()],
+            float(fs[tk.F_COST]), self.cmd_id[i], self.rejected[i], self.deadline_misses[i],
+            GOAL_NAMES[ist[tk.I_GOAL]], health, None if refusal is None else refusal.model_dump(),
         )  # fmt: skip
+        if kin is not None:
+            tgt = kin[13:16]
+            return pack_state_on_grid(self.ids[i], seq, t_s, kin[0:3], kin[3:6], kin[6:10], kin[10:13],
+                                      None if math.isnan(tgt[0]) else tgt, kin[16], *tail)  # fmt: skip
+        x = self.xs[i].tolist()
+        tgt = fs[tk.F_TGT : tk.F_TGT + 3].tolist()
+        return pack_state(self.ids[i], seq, t_s, x[0:3], x[3:6], x[6:10], fs[tk.F_REF : tk.F_REF + 3].tolist(),
+                          None if math.isnan(tgt[0]) else tgt, float(fs[tk.F_RADIUS]), *tail)  # fmt: skip
 
     def state(self, i: int, t_s: float) -> StateMsg:
         """Agent i's state to publish now (`t_s`: the sender's clock); increments its `seq`.

@@ -190,8 +190,9 @@ class BatchStep:
         self.batch.take_deferred()  # the neighbours' states its other agents heard, in one compiled call
         self.batch.tick(now, periods)  # one compiled call for the vehicles, the modes and the plans
         wall = time.time()  # one send time for the states of this wake-up
+        kin = self.batch.wire_kinematics()  # every state's kinematics on the wire's grids, in one go
         for a in self.agents:
-            a.finish(periods, now, wall)
+            a.finish(periods, now, wall, kin[a.core.row])
         if hs is not None:  # the host's own states reach its agents from its arrays, not back through Zenoh
             hs.published([(a.core.row, *out) for a in self.agents if (out := a.outbox) is not None], wall)
 

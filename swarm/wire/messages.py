@@ -476,14 +476,28 @@ def pack_state(
     A batch of agents packs its states from its arrays with it, without a model per state.
     """
     g = STATE_GRID
+    return pack_state_on_grid(
+        agent_id, seq, t_s, grid3(pos_m, g["pos_m"]), grid3(vel_mps, g["vel_mps"]), grid3(quat_wxyz, g["quat_wxyz"]),
+        grid3(ref_m, g["ref_m"]), grid3(target_m, g["target_m"]), on_state_grid(radius_m, g["radius_m"]), mode,
+        neighbours, cost, cmd_id, rejected, deadline_misses, goal_status, health, refusal, v,
+    )  # fmt: skip
+
+
+def pack_state_on_grid(
+    agent_id: str, seq: int, t_s: float, pos_m: Sequence[float], vel_mps: Sequence[float], quat_wxyz: Sequence[float],
+    ref_m: Sequence[float], target_m: Sequence[float] | None, radius_m: float, mode: str, neighbours: Sequence[str],
+    cost: float, cmd_id: str | None, rejected: int, deadline_misses: int, goal_status: str,
+    health: dict[str, Any] | None, refusal: dict[str, Any] | None, v: int = 1,
+) -> bytes:  # fmt: skip
+    """`pack_state` of kinematics already on their grids (`on_state_grid` of each value, as a batch rounds them all)."""
     head = {"v": v, "id": agent_id, "seq": seq, "t_s": t_s}
     single = {
-        "pos_m": grid3(pos_m, g["pos_m"]),
-        "vel_mps": grid3(vel_mps, g["vel_mps"]),
-        "quat_wxyz": grid3(quat_wxyz, g["quat_wxyz"]),
-        "ref_m": grid3(ref_m, g["ref_m"]),
-        "target_m": grid3(target_m, g["target_m"]),
-        "radius_m": on_state_grid(radius_m, g["radius_m"]),
+        "pos_m": pos_m,
+        "vel_mps": vel_mps,
+        "quat_wxyz": quat_wxyz,
+        "ref_m": ref_m,
+        "target_m": target_m,
+        "radius_m": radius_m,
         "mode": mode,
         "neighbours": neighbours,
         "cost": in_single_range(cost),

@@ -11,6 +11,7 @@ threads. The rows a round is made of are what a receiver decodes from the wire.
 from __future__ import annotations
 
 import math
+import struct
 
 import numba
 import numpy as np
@@ -151,6 +152,31 @@ def test_states_deferred_to_the_tick_leave_the_tables_as_taken_one_by_one() -> N
     assert one.rejected == deferred.rejected and sum(one.rejected) > 0
 
 
+def test_kinematics_rounded_all_at_once_are_the_grid_values_bit_for_bit() -> None:
+    """`wire_kinematics` rounds every agent's kinematics in one array operation: each value must be the
+    double `on_state_grid` gives, bit for bit (a state's bytes carry the sign of zero), at the grid's
+    halves, at tiny negatives, beyond the grid, beyond single precision, at infinities and NaN."""
+    from swarm.wire.grid import STATE_GRID, on_state_grid
+
+    cfgs = [AgentConfig(id=f"a{i}", x0_m=float(i)) for i in range(8)]
+    b = CoreBatch(cfgs)
+    r = np.random.default_rng(5)
+    odd = [0.0, -0.0, -1e-9, 1e-9, 0.5 / 1024, -0.5 / 1024, 1.5 / 1024, -2.5 / 1024, 16383.99, 16384.0, -16384.0,
+           2.0**24, 1e39, -1e39, 3e38, math.inf, -math.inf, math.nan, 0.5 / 4096, -1.5 / 4096]  # fmt: skip
+    cols = list(range(10)) + [tk.F_REF + k for k in range(3)] + [tk.F_TGT + k for k in range(3)] + [tk.F_RADIUS]
+    units = [STATE_GRID[f] for f in ["pos_m"] * 3 + ["vel_mps"] * 3 + ["quat_wxyz"] * 4 + ["ref_m"] * 3]
+    units += [STATE_GRID["target_m"]] * 3 + [STATE_GRID["radius_m"]]
+    for trial in range(30):
+        vals = r.choice(odd + list(r.uniform(-20, 20, 20)), (8, 17))
+        for j, c in enumerate(cols):
+            (b.xs if j < 10 else b.fs)[:, c] = vals[:, j]
+        for i, row in enumerate(b.wire_kinematics()):
+            for j, got in enumerate(row):
+                want = on_state_grid(float(vals[i, j]), units[j])
+                assert struct.pack("<d", got) == struct.pack("<d", want) or (math.isnan(got) and math.isnan(want)), (
+                    trial, i, j, vals[i, j], got, want)  # fmt: skip
+
+
 def test_a_state_packed_from_the_arrays_is_byte_for_byte_the_encoded_state() -> None:
     """A host packs its agents' states from the batch's arrays (`state_payload`, `health_wire`), without a
     model per state: the same bytes as `encode(state(...))`, the same health fields and the same `ok`,
@@ -192,12 +218,14 @@ def test_a_state_packed_from_the_arrays_is_byte_for_byte_the_encoded_state() -> 
                 batch.ist[i, [tk.I_LATE, tk.I_LOST, tk.I_ESTOP, tk.I_LOSS, tk.I_BATTERY]] = 0
                 batch.fs[i, [tk.F_SPEED, tk.F_BATTERY, tk.F_LATENESS]] = (1.0, 1.0, 0.0)
                 batch.impaired[i], batch.vehicle_health[i] = False, None
+        kin = b.wire_kinematics() if trial % 2 else None  # a host's rounding of all rows at once, or none
         for i in range(n):
             health = b.health_wire(i)
             model = a.health_msg(i)
             assert health == model.model_dump()
             assert HealthMsg.wire_ok(health) == model.ok
             seen_ok.add(model.ok)
-            assert b.state_payload(i, 1000.0 + trial, health) == encode(a.state(i, 1000.0 + trial)), (trial, i)
+            got = b.state_payload(i, 1000.0 + trial, health, None if kin is None else kin[i])
+            assert got == encode(a.state(i, 1000.0 + trial)), (trial, i)
     assert seen_ok == {True, False}
     assert np.array_equal(a.seq, b.seq)
