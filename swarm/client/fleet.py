@@ -54,6 +54,9 @@ from swarm.wire.messages import (
 log = logging.getLogger("swarm.fleet")
 Obstacle = CircleObstacleMsg | SegmentObstacleMsg
 SETTLE_S = 3.0  # a secure tool's longest wait for its direct links to the whole mesh
+# A command's acceptance is read from gets of every state: a thousand agents in busy hosts answer one
+# in one to two seconds, so a poll waits up to this per member (and 1 s at least) before it asks again.
+POLL_S_PER_MEMBER = 0.003
 HEARTBEAT_S = 1.0  # an operator tool's heartbeat period (the agents' link_loss_s is 10 s by default)
 
 
@@ -306,8 +309,9 @@ class Fleet:
         deadline = time.monotonic() + wait_s
         accepted: set[str] = set()
         refused: dict[str, str] = {}
+        poll_s = max(1.0, POLL_S_PER_MEMBER * len(expected))
         while True:
-            for aid, st in self.states(timeout_s=min(1.0, max(0.1, deadline - time.monotonic()))).items():
+            for aid, st in self.states(timeout_s=min(poll_s, max(0.1, deadline - time.monotonic()))).items():
                 if st.cmd_id == cmd.cmd_id:
                     accepted.add(aid)
                 elif st.refusal is not None and st.refusal.cmd_id == cmd.cmd_id:
