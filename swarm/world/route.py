@@ -26,7 +26,6 @@ MAX_SIDE = 200  # the grid has at most this many cells a side ...
 MIN_CELL_M = 0.2  # ... and cells of at least this size
 MARGIN_M = 6.0  # the grid reaches this far beyond the agent and its goal ...
 MARGIN_FRAC = 0.5  # ... or this fraction of the distance between them, whichever is more
-BAND_COST = 8.0  # a cell within the clearance (not inside an obstacle) costs this many times its length
 HEURISTIC_W = 1.5  # A* weighs its distance estimate this much: far fewer cells searched, a route at most this
 # much longer than the grid's shortest (pulled tight into straight legs afterwards, it is rarely longer at all)
 FREE_SEARCH = 8  # an agent or goal in a blocked cell starts from the nearest free cell this many cells away
@@ -101,7 +100,14 @@ def map_key(obs: np.ndarray, n_obs: int) -> float:
 @njit(cache=True, nogil=True)
 def _cost_grid(obs: np.ndarray, n_obs: int, x0: float, y0: float, cell: float, w: int, h: int,
                clear_m: float) -> np.ndarray:  # fmt: skip
-    """Each cell's cost per unit length: 1 free, BAND_COST within the clearance, inf where it may touch an obstacle."""
+    """Each cell's cost per unit length: 1 where the whole cell keeps the clearance, inf where it may not.
+
+    A cell is blocked when its centre is within the clearance plus half the cell's diagonal of a
+    surface. So a step between the centres of two free neighbours keeps the clearance everywhere
+    (each of its points is within half a diagonal of one of the two centres), and a path of free
+    cells is clear before it is pulled tight. A passage narrower than that is not taken: routing an
+    agent through it would lead it closer than the clearance, or stall it there.
+    """
     cost = np.ones(w * h)
     half = _DIAG * 0.5 * cell  # a cell centre this far from a surface: the cell may reach it
     for k in range(n_obs):
@@ -116,11 +122,8 @@ def _cost_grid(obs: np.ndarray, n_obs: int, x0: float, y0: float, cell: float, w
         j1 = min(h - 1, int((max(ay, by) + band - y0) / cell) + 1)
         for j in range(j0, j1 + 1):
             for i in range(i0, i1 + 1):
-                d = _pt_seg(x0 + i * cell, y0 + j * cell, ax, ay, bx, by)
-                if d < o[O_R] + half:
+                if _pt_seg(x0 + i * cell, y0 + j * cell, ax, ay, bx, by) < band:
                     cost[j * w + i] = np.inf
-                elif d < band and cost[j * w + i] < BAND_COST:
-                    cost[j * w + i] = BAND_COST
     return cost
 
 

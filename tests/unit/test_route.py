@@ -101,20 +101,20 @@ def _random_map(seed: int) -> tuple[np.ndarray, tuple[float, float], tuple[float
     return obs, start, goal
 
 
-# Known: on about 1 map in 1,000 of this kind (seeds 19 and 2119 among the first 3,000) the route
-# keeps less than the clearance (0.42 and 0.52 m of 0.6): on 19 it takes a passage 1.05 m wide
-# between two obstacles (narrower than twice the clearance) through the clearance band; on 2119 it
-# rounds one segment's end through the band. Hypothesis draws its examples from a fixed sequence
-# here, so that the suite does not pass or fail by the draw; the two maps are kept below.
+# On about 1 map in 1,000 of this kind a route used to keep less than the clearance (seeds 19 and
+# 2119 among the first 3,000, at 0.42 and 0.52 m of 0.6): on 19 it took a passage 1.05 m wide
+# between two obstacles, narrower than twice the clearance; on 2119 it rounded one segment's end
+# through the band a grid search let it cross at a cost. The grid now blocks every cell that may
+# hold a point within the clearance; the two maps are kept below. Hypothesis draws its examples
+# from a fixed sequence here, so that the suite does not pass or fail by the draw.
 @settings(max_examples=40, deadline=None, derandomize=True)
 @given(st.integers(0, 2**32 - 1))
 def test_on_random_maps_a_route_never_cuts_an_obstacle_and_repeats_itself(seed: int) -> None:
     _check_random_map(seed)
 
 
-@pytest.mark.xfail(strict=True, reason="a route may round a segment's end inside its clearance band")
 @pytest.mark.parametrize("seed", [19, 2119])
-def test_the_known_maps_where_a_route_rounds_a_segment_end_inside_the_clearance(seed: int) -> None:
+def test_the_maps_where_a_route_once_kept_less_than_the_clearance(seed: int) -> None:
     _check_random_map(seed)
 
 
