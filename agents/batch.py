@@ -27,6 +27,7 @@ from agents.batch_fence import BatchFence
 from agents.batch_states import BatchStates
 from agents.config import AgentConfig
 from agents.handover import MissionMemory
+from agents.heard import HeardLog
 from agents.inbox import PackedState, state_row, take_pairs
 from agents.ratelog import RateLimitedLog
 from agents.rules import AIRBORNE_Z_M
@@ -180,7 +181,9 @@ class CoreBatch(BatchStates, BatchFence):
         self.seen: list[deque[str]] = [deque(maxlen=SEEN_CMDS) for _ in cfgs]
         self.members: list[set[str] | None] = [set() for _ in cfgs]  # None: everyone of `everyone` but itself
         self.everyone: frozenset[str] = frozenset()
-        self.memory = [MissionMemory(c.max_peers) for c in cfgs]
+        self.heard = HeardLog()  # the states the batch's takes accepted, folded into the memories when read
+        self.memory = [MissionMemory(c.max_peers, self.heard) for c in cfgs]
+        self.heard.memories = self.memory
         self.rejected = [0] * n
         self.deadline_misses = [0] * n
         self.seq = np.zeros(n, dtype=np.int64)  # the next state's seq of each agent
@@ -415,16 +418,9 @@ class CoreBatch(BatchStates, BatchFence):
                 self.reject(i, float(now_s[p]), f"state of {msg.id}", why)
         if not taken.any():
             return
-        tr, wh = recv[taken], which[taken]
+        tr = recv[taken]
         sent = now_s[taken] - np.minimum(np.maximum(transit_s[taken], 0.0), self.max_transit[tr])
-        order = np.argsort(tr, kind="stable")  # each agent's states in the order they came
-        tr, wh, sent = tr[order], wh[order], sent[order]
-        cuts = np.flatnonzero(np.diff(tr)) + 1
-        starts = [0, *cuts.tolist()]
-        ends = [*cuts.tolist(), len(tr)]
-        whl, sentl = wh.tolist(), sent.tolist()
-        for a, b in zip(starts, ends, strict=True):
-            self.memory[int(tr[a])].heard_all([msgs[j] for j in whl[a:b]], sentl[a:b])
+        self.heard.add(msgs, tr, which[taken], sent)  # into the memories when one is next read (agents.heard)
 
     def _admit_pairs(
         self, msgs: Sequence[StateMsg], recv: np.ndarray, which: np.ndarray, now_s: np.ndarray, near: np.ndarray

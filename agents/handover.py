@@ -19,6 +19,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+from agents.heard import HeardLog
 from agents.inbox import PackedState
 from swarm.bus import Query, Sample, Transport
 from swarm.wire import keys
@@ -66,66 +67,93 @@ class MissionMemory:
     a fleet without keys) would be kept for good, since only a departure from liveliness forgets one.
     """
 
-    def __init__(self, limit: int = 1000) -> None:
-        """Nothing heard, no fleet command yet; `limit` peers remembered at most."""
+    def __init__(self, limit: int = 1000, log: HeardLog | None = None) -> None:
+        """Nothing heard, no fleet command yet; `limit` peers remembered at most.
+
+        `log`: the batch's log of the states its agents took (`agents.heard`), folded in before
+        anything here is read or changed; None: states come through `heard` alone.
+        """
         self.limit = limit
-        self.last_heard: dict[str, StateMsg | PackedState] = {}  # each peer's newest state, kept after it departs
-        self.last_heard_sent_s: dict[str, float] = {}  # when it was sent, on our clock (received - transit)
+        self._log = log
+        self._last: dict[str, StateMsg | PackedState] = {}  # each peer's newest state, kept after it departs
+        self._sent: dict[str, float] = {}  # when it was sent, on our clock (received - transit)
         self.fleet_cmd: tuple[str, bytes] | None = None  # (key, payload) of the fleet command in force
         self.fleet_cmd_s = -math.inf  # when it reached us (our clock)
         self._fleet_cmd_id: str | None = None
         self._showed: set[str] = set()  # peers a state of which showed the fleet command in force
         self._departed: dict[str, float] = {}  # departed peer -> when (its last state is forgotten later)
         self.fleet_ids: deque[str] = deque(maxlen=FLEET_IDS_KEPT)  # the fleet commands' ids, pushes too
-        self.shown_ids: dict[str, deque[str]] = {}  # peer -> the command ids its states showed, oldest first
+        self._shown: dict[str, deque[str]] = {}  # peer -> the command ids its states showed, oldest first
+
+    def _fold(self) -> None:
+        if self._log is not None:
+            self._log.fold()
+
+    @property
+    def last_heard(self) -> dict[str, StateMsg | PackedState]:
+        """Each peer's newest state, kept after it departs, in the order last heard (the oldest first)."""
+        self._fold()
+        return self._last
+
+    @property
+    def last_heard_sent_s(self) -> dict[str, float]:
+        """When each of `last_heard` was sent, on our clock (received - transit)."""
+        self._fold()
+        return self._sent
+
+    @property
+    def shown_ids(self) -> dict[str, deque[str]]:
+        """Peer -> the command ids its states showed, oldest first (SHOWN_IDS_KEPT at most)."""
+        self._fold()
+        return self._shown
 
     def heard(self, msg: StateMsg, sent_s: float) -> None:
         """A peer's state was accepted; it was sent at `sent_s` (s, our clock)."""
-        if self.last_heard.pop(msg.id, None) is None and len(self.last_heard) >= self.limit:
-            self.forget(next(iter(self.last_heard)))  # the dict is in the order heard: the oldest first
-        self.last_heard[msg.id] = msg
-        self.last_heard_sent_s[msg.id] = sent_s
-        if msg.cmd_id is not None:
-            shown = self.shown_ids.get(msg.id)
-            if shown is None:
-                shown = self.shown_ids[msg.id] = deque(maxlen=SHOWN_IDS_KEPT)
-            if not shown or shown[-1] != msg.cmd_id:
-                shown.append(msg.cmd_id)
-            if msg.cmd_id == self._fleet_cmd_id:
-                self._showed.add(msg.id)
+        self._fold()
+        self._heard_each([msg], [sent_s])
 
-    def heard_all(self, msgs: list[StateMsg | PackedState], sent_s: list[float]) -> None:
-        """`heard` for each of `msgs` in turn (the states a host's tick took for this agent)."""
-        last, sent_at, limit, fleet_cmd = self.last_heard, self.last_heard_sent_s, self.limit, self._fleet_cmd_id
+    def _heard_each(self, msgs: list[StateMsg | PackedState], sent_s: list[float]) -> None:
+        """`heard` for each of `msgs` in turn (the log folded already)."""
+        last, sent_at, limit = self._last, self._sent, self.limit
         for msg, at in zip(msgs, sent_s, strict=True):
             a = msg.id
             if last.pop(a, None) is None and len(last) >= limit:
-                self.forget(next(iter(last)))
+                self._forget(next(iter(last)))  # the dict is in the order heard: the oldest first
             last[a] = msg
             sent_at[a] = at
             c = msg.cmd_id
             if c is not None:
-                shown = self.shown_ids.get(a)
-                if shown is None:
-                    shown = self.shown_ids[a] = deque(maxlen=SHOWN_IDS_KEPT)
-                if not shown or shown[-1] != c:
-                    shown.append(c)
-                if c == fleet_cmd:
-                    self._showed.add(a)
+                self._shown_one(a, c)
+
+    def _shown_one(self, a: str, c: str) -> None:
+        """A state of peer `a` showed command id `c`."""
+        shown = self._shown.get(a)
+        if shown is None:
+            shown = self._shown[a] = deque(maxlen=SHOWN_IDS_KEPT)
+        if not shown or shown[-1] != c:
+            shown.append(c)
+        if c == self._fleet_cmd_id:
+            self._showed.add(a)
 
     def forget(self, agent_id: str) -> None:
         """Forget what was heard of `agent_id` (a full memory, or a stranger the neighbour table let go)."""
-        self.last_heard.pop(agent_id, None)
-        self.last_heard_sent_s.pop(agent_id, None)
-        self.shown_ids.pop(agent_id, None)
+        self._fold()
+        self._forget(agent_id)
+
+    def _forget(self, agent_id: str) -> None:
+        self._last.pop(agent_id, None)
+        self._sent.pop(agent_id, None)
+        self._shown.pop(agent_id, None)
         self._showed.discard(agent_id)
 
     def fleet_seen(self, cmd_id: str) -> None:
         """A fleet command (a push too) with a new `cmd_id` came: its id is handed over to restarted agents."""
+        self._fold()
         self.fleet_ids.append(cmd_id)
 
     def fleet_command(self, key: str, payload: bytes, cmd_id: str, now_s: float) -> None:
         """A fleet command (not a push) was taken at `now_s`: it is the one in force, served to joiners."""
+        self._fold()  # what was heard before it showed the command in force before it
         self.fleet_cmd, self.fleet_cmd_s, self._fleet_cmd_id = (key, payload), now_s, cmd_id
         self._showed.clear()
 
@@ -135,11 +163,12 @@ class MissionMemory:
 
     def departed(self, agent_id: str, now_s: float, members: set[str]) -> None:
         """`agent_id` left at `now_s`; states of peers gone (and not back) for MISSION_KEEP_S are forgotten."""
+        self._fold()
         self._departed[agent_id] = now_s
         for gone in [a for a, t in self._departed.items() if now_s - t > MISSION_KEEP_S]:
             del self._departed[gone]
             if gone not in members:
-                self.forget(gone)
+                self._forget(gone)
 
     def mission_of(self, agent_id: str) -> StateMsg | None:
         """The state a restarted `agent_id` takes its mission from: its newest, unless it may predate the command.
@@ -152,14 +181,14 @@ class MissionMemory:
         time on our clock: receipt minus the measured transit), or if an earlier state of that agent
         already showed the fleet command: then a command to it alone came after.
         """
-        msg = self.last_heard.get(agent_id)
+        msg = self.last_heard.get(agent_id)  # the log folded in
         if isinstance(msg, PackedState):  # an agent of our own host: decoded when asked for
             msg = msg.decoded()
         if msg is None or self._fleet_cmd_id is None or msg.cmd_id == self._fleet_cmd_id:
             return msg
         if agent_id in self._showed:
             return msg
-        sent_s = self.last_heard_sent_s.get(agent_id, -math.inf)
+        sent_s = self._sent.get(agent_id, -math.inf)
         return msg if sent_s >= self.fleet_cmd_s + CMD_SHOWN_S else None
 
     def answer_for(self, asked: str, me: str) -> MissionMsg | None:

@@ -1,0 +1,119 @@
+"""The states a batch's agents took, kept as arrays until their memories are read.
+
+Every agent remembers each peer's newest state and the command ids its states showed
+(`agents.handover.MissionMemory`), for a peer's restart. Applied state by state, that memory is a
+few dictionary operations per pair (receiver, state) on every tick: in a host of 100 agents that
+each hear a dozen neighbours, over a thousand pairs a tick, and the largest part of a host's Python
+after the tables themselves. Yet it is read only when a peer restarts or leaves, a command comes,
+or a table lets a stranger go.
+
+So a batch hands each tick's pairs to a `HeardLog` as the arrays it already has, and the log folds
+them into the memories when one of them is next read or written, or every `FOLD_TAKES` takes.
+A fold does per distinct (receiver, peer) what a pair would have done: the peer's newest state and
+its send time, in the order of their last hearing, and each change of the command id a peer's
+states showed, in order. The memories end exactly as if every pair had been applied in turn
+(tests/unit/test_heard.py); a receiver whose memory would overflow its bound during the fold has
+its pairs applied one by one, since which peers it forgets then depends on the order.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from agents.handover import MissionMemory
+
+FOLD_TAKES = 16  # takes kept before they are folded anyway (1.6 s at 10 Hz): the log's memory stays small
+
+
+class _Heard(Protocol):  # a StateMsg or a PackedState
+    @property
+    def id(self) -> str: ...
+    @property
+    def cmd_id(self) -> str | None: ...
+
+
+_Entry = tuple[Sequence[_Heard], np.ndarray, np.ndarray, np.ndarray]  # (msgs, recv, which, sent_s) of one take
+
+
+class HeardLog:
+    """The pairs a batch's takes accepted, not yet in its agents' memories (`memories[row]`)."""
+
+    def __init__(self) -> None:
+        """An empty log; the batch sets `memories` (its agents' memories, by row)."""
+        self.memories: list[MissionMemory] = []
+        self._entries: list[_Entry] = []
+        self._lock = threading.Lock()
+
+    def add(self, msgs: Sequence[_Heard], recv: np.ndarray, which: np.ndarray, sent_s: np.ndarray) -> None:
+        """Pair p: agent recv[p] accepted msgs[which[p]], sent at sent_s[p] (its clock); pairs in the order heard."""
+        if len(recv):
+            self._entries.append((msgs, recv, which, sent_s))
+            if len(self._entries) >= FOLD_TAKES:
+                self.fold()
+
+    def fold(self) -> None:
+        """Every pair logged so far into the memories (before one of them is read or changed)."""
+        if not self._entries:
+            return
+        with self._lock:
+            entries, self._entries = self._entries, []
+            if entries:
+                _fold(self.memories, entries)
+
+
+def _fold(memories: list[MissionMemory], entries: list[_Entry]) -> None:
+    msgs: list[_Heard] = []
+    which_parts = []
+    for ms, _r, w, _s in entries:
+        which_parts.append(w + len(msgs))
+        msgs.extend(ms)
+    recv = np.concatenate([e[1] for e in entries]).astype(np.int64, copy=False)
+    which = np.concatenate(which_parts).astype(np.int64, copy=False)
+    sent = np.concatenate([e[3] for e in entries]).tolist()
+    names: dict[str, int] = {}
+    cmds: dict[str, int] = {}
+    snd_m = np.fromiter((names.setdefault(m.id, len(names)) for m in msgs), np.int64, len(msgs))
+    cmd_m = np.fromiter((-1 if (c := m.cmd_id) is None else cmds.setdefault(c, len(cmds)) for m in msgs),
+                        np.int64, len(msgs))  # fmt: skip
+    ids, cmd_ids = list(names), list(cmds)
+    snd, cmd = snd_m[which], cmd_m[which]
+    pos = np.arange(len(recv), dtype=np.int64)
+    key = recv * len(ids) + snd  # one per (receiver, peer)
+    order = np.lexsort((pos, key))  # by pair, then in the order heard
+    k_o = key[order]
+    newest = order[np.r_[k_o[1:] != k_o[:-1], True]]  # each pair's last hearing
+    newest = newest[np.lexsort((newest, recv[newest]))]  # by receiver, each in the order of its last hearing
+    r_new = recv[newest]
+    cuts = np.flatnonzero(np.diff(r_new)) + 1
+    exact: set[int] = set()
+    whl, sndl, newl = which.tolist(), snd.tolist(), newest.tolist()
+    for a, b in zip([0, *cuts.tolist()], [*cuts.tolist(), len(newl)], strict=True):
+        i = int(r_new[a])
+        mem = memories[i]
+        last, sent_at = mem._last, mem._sent
+        got = [ids[sndl[p]] for p in newl[a:b]]
+        if len(last) + sum(1 for x in got if x not in last) > mem.limit:  # it would forget some: in turn
+            exact.add(i)
+            mine = np.flatnonzero(recv == i).tolist()
+            mem._heard_each([msgs[whl[p]] for p in mine], [sent[p] for p in mine])
+            continue
+        for x, p in zip(got, newl[a:b], strict=True):
+            last.pop(x, None)  # to the end: the order heard
+            last[x] = msgs[whl[p]]
+            sent_at[x] = sent[p]
+    has = np.flatnonzero(cmd >= 0)
+    if len(has) == 0:
+        return
+    order = has[np.lexsort((pos[has], key[has]))]  # the pairs that show a command, by pair then as heard
+    k_o, c_o = key[order], cmd[order]
+    change = order[np.r_[True, (k_o[1:] != k_o[:-1]) | (c_o[1:] != c_o[:-1])]]  # a pair's first, or a new id
+    for p in change.tolist():
+        i = int(recv[p])
+        if i in exact:
+            continue
+        memories[i]._shown_one(ids[sndl[p]], cmd_ids[int(cmd[p])])
