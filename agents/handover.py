@@ -164,11 +164,13 @@ class MissionMemory:
     def departed(self, agent_id: str, now_s: float, members: set[str]) -> None:
         """`agent_id` left at `now_s`; states of peers gone (and not back) for MISSION_KEEP_S are forgotten."""
         self._fold()
-        self._departed[agent_id] = now_s
-        for gone in [a for a, t in self._departed.items() if now_s - t > MISSION_KEEP_S]:
-            del self._departed[gone]
-            if gone not in members:
-                self._forget(gone)
+        gone_at = self._departed
+        gone_at.pop(agent_id, None)  # to the end: in the order they left (the agent's clock never goes back)
+        gone_at[agent_id] = now_s
+        while (first := next(iter(gone_at))) != agent_id and now_s - gone_at[first] > MISSION_KEEP_S:
+            del gone_at[first]  # the longest gone first: a fleet's departures cost one look each, not one per peer gone
+            if first not in members:
+                self._forget(first)
 
     def mission_of(self, agent_id: str) -> StateMsg | None:
         """The state a restarted `agent_id` takes its mission from: its newest, unless it may predate the command.

@@ -95,3 +95,21 @@ def test_the_log_folds_by_itself_after_its_takes() -> None:
     for k in range(FOLD_TAKES):
         log.add([Msg(f"p{k}", None, k)], one, one, np.zeros(1))
     assert not log._entries and len(m._last) == FOLD_TAKES  # read without folding: it was folded
+
+
+def test_a_departed_peer_is_forgotten_after_mission_keep_s_from_its_last_departure() -> None:
+    from agents.handover import MISSION_KEEP_S
+
+    m = MissionMemory(100)
+    for k, p in enumerate(["a", "b", "c", "back"]):
+        m.heard(Msg(p, None, k), 0.0)  # type: ignore[arg-type]
+    m.departed("a", 0.0, set())
+    m.departed("back", 1.0, set())
+    m.departed("b", 10.0, set())
+    m.departed("back", 20.0, set())  # left again: its time counts from now
+    m.departed("c", MISSION_KEEP_S + 5.0, {"a"})  # "a" came back (a member): it is not forgotten
+    assert set(m.last_heard) == {"a", "b", "c", "back"}
+    m.departed("c", MISSION_KEEP_S + 15.0, set())
+    assert set(m.last_heard) == {"a", "c", "back"}  # "b": gone for longer than MISSION_KEEP_S
+    m.departed("c", MISSION_KEEP_S + 25.0, set())
+    assert set(m.last_heard) == {"a", "c"}
