@@ -3,12 +3,13 @@
 Each agent keeps everything an agent process has: its own liveliness token, subscriptions, planner
 and vehicle. They share the interpreter, one wall-clock loop (a process wakes once per period
 instead of K times) and one `CoreBatch`: each agent takes its inputs, then one compiled call ticks
-them all (vehicles, modes, plans), then each answers and publishes (`BatchStep`). Behind routers without
-keys they also share one Zenoh session (`shared_link`): the router then holds one session per host,
-not per agent, and a sample for the host crosses the link once. With keys they share one session
-too when the roster has a host identity that speaks for exactly them (`swarm launch --secure`
-makes one per host process); otherwise each agent keeps a session of its own, since a session
-speaks with one identity. Nothing of one agent's state is
+them all (vehicles, modes, plans), then each answers and publishes (`BatchStep`). Behind routers
+without keys they also share one Zenoh session (`shared_link`): the router then holds one session
+per host, not per agent, and a sample for the host crosses the link once; the fleet-wide
+subscriptions and queryables (`host_inputs`) and the liveliness reads (`host_members`) are then the
+host's too. With keys they share one session too when the roster has a host identity that speaks
+for exactly them (`swarm launch --secure` makes one per host process); otherwise each agent keeps a
+session of its own, since a session speaks with one identity. Nothing of one agent's state is
 visible to another; they hear each other over Zenoh like agents in different processes do.
 
     python -m agents.live.host SPEC.json
@@ -32,6 +33,7 @@ from pathlib import Path
 from agents.batch import CoreBatch
 from agents.config import AgentConfig
 from agents.live.footprint import lean_zenoh_runtime
+from agents.live.host_inputs import HostInputs
 from agents.live.host_members import HostMembers
 from agents.live.host_states import HostStates
 from agents.live.link import LinkOptions, open_runtime_session
@@ -110,12 +112,14 @@ def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threadin
             host_states = host_states_for(agents, sessions[0], batch, t0) if shared and batch is not None else None
             if host_states is not None:
                 stack.callback(host_states.close)  # after the agents close, before the session does
-            host_members = None
+            host_members = host_inputs = None
             if shared and batch is not None:
                 host_members = HostMembers(sessions[0], cfgs[0].fleet, cfgs[0].id, lambda: time.monotonic() - t0)
                 stack.callback(host_members.close)
+                host_inputs = HostInputs(sessions[0], cfgs[0].fleet)
+                stack.callback(host_inputs.close)
                 for a in agents:
-                    a.host_members = host_members
+                    a.host_members, a.host_inputs = host_members, host_inputs
             with ThreadPoolExecutor(max_workers=min(16, len(agents))) as pool:
                 ok = list(pool.map(lambda pair: pair[0].start(pair[1], shared, t0), zip(agents, sessions, strict=True)))
             if not all(ok):
@@ -124,7 +128,9 @@ def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threadin
             log.info("%d agents in this process, %s: %s", len(agents), how, ", ".join(c.id for c in cfgs))
             if host_members is not None:
                 host_members.joined(time.monotonic() - t0)
-            step_all = None if batch is None else BatchStep(batch, agents, host_states, host_members)
+            if host_inputs is not None:
+                host_inputs.open_queryables()  # the fleet-wide queries: answered from the first tick on
+            step_all = None if batch is None else BatchStep(batch, agents, host_states, host_members, host_inputs)
             run_loop(stop, agents[0].core.control_dt_s, agents, loop_pace(cfgs[0]), step_all)
         finally:
             for a in agents:  # started or not: close() undeclares what exists
@@ -160,13 +166,17 @@ class BatchStep:
         agents: list[AgentRuntime],
         host_states: HostStates | None = None,
         host_members: HostMembers | None = None,
+        host_inputs: HostInputs | None = None,
     ) -> None:
         """The agents, rows 0..K-1 of `batch` in that order; their states are taken at the tick from now on.
 
         `host_states`: the state subscriptions the host holds for (most of) them, taken before each
-        tick; `host_members`: the liveliness subscription and re-reads it holds for all of them.
+        tick; `host_members`: the liveliness subscription and re-reads it holds for all of them;
+        `host_inputs`: its fleet-wide subscriptions and queryables, taken before each tick and
+        answered after it.
         """
         self.batch, self.agents, self.host_states, self.host_members = batch, agents, host_states, host_members
+        self.host_inputs = host_inputs
         batch.deferring = True
 
     def _members(self) -> list[tuple[str, set[str]]]:
@@ -181,6 +191,9 @@ class BatchStep:
             for a in self.agents:
                 if a.cfg.id in missed:
                     a.host_missed = missed[a.cfg.id]
+        hi = self.host_inputs
+        if hi is not None:  # this tick's fleet-wide samples and queries, for every agent
+            hi.pump()
         for a in self.agents:
             now = a.prepare(periods)
         hs = self.host_states
@@ -193,6 +206,8 @@ class BatchStep:
         kin = self.batch.wire_kinematics()  # every state's kinematics on the wire's grids, in one go
         for a in self.agents:
             a.finish(periods, now, wall, kin[a.core.row])
+        if hi is not None:
+            hi.answer(self.agents, now)
         if hs is not None:  # the host's own states reach its agents from its arrays, not back through Zenoh
             hs.published([(a.core.row, *out) for a in self.agents if (out := a.outbox) is not None], wall)
 

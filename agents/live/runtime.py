@@ -31,6 +31,7 @@ from agents.config import AgentConfig
 from agents.core import AgentCore, publication_due
 from agents.handover import Reply, answer, fetch_before_join
 from agents.impair import ImpairedInbox, parse_impairment
+from agents.live.host_inputs import QUERYABLES, HostInputs
 from agents.live.host_members import HostMembers
 from agents.live.host_states import HostStates, cells_around
 from agents.live.link import LinkOptions, open_runtime_session
@@ -63,15 +64,19 @@ class _Inputs:
     cmds_own: Inbox[Sample]
     obstacles: Inbox[Sample]
     members: Inbox[Sample]
-    obstacle_qbl: Inbox[Query]
     stats_qbl: Inbox[Query]
-    mission_qbl: Inbox[Query]
     answer_qbl: Inbox[Query]
-    fleet_cmd_qbl: Inbox[Query]
     token: Entity
     fence: Inbox[Sample]
-    fence_qbl: Inbox[Query]
     operators: Inbox[Sample]
+    fleet_qbls: list[tuple[str, Inbox[Query]]]  # the fleet-wide queries' (none: the host answers them)
+
+    def __post_init__(self) -> None:
+        fleet = dict(self.fleet_qbls)  # the order they are answered in, as before 0.4.0
+        order = [("obstacle", None), ("stats", self.stats_qbl), ("mission", None), ("mission_answer", self.answer_qbl),
+                 ("fleet_cmd", None), ("fence", None)]  # fmt: skip
+        self.qbls = [(kind, qbl if qbl is not None else fleet[kind]) for kind, qbl in order
+                     if qbl is not None or kind in fleet]
 
     def entities(self) -> list[Entity]:
         return [
@@ -80,14 +85,11 @@ class _Inputs:
             self.cmds_own,
             self.obstacles,
             self.members,
-            self.obstacle_qbl,
             self.stats_qbl,
-            self.mission_qbl,
             self.answer_qbl,
-            self.fleet_cmd_qbl,
             self.fence,
-            self.fence_qbl,
             self.operators,
+            *(qbl for _k, qbl in self.fleet_qbls),
         ]
 
 
@@ -161,8 +163,10 @@ class AgentRuntime:
         self._state_subs: dict[tuple[int, int] | None, Inbox[Sample]] = {}  # by cell (None: the whole fleet)
         # A host's agents sharing a session hear states through the host's subscriptions (set before `start`).
         self.host_states: HostStates | None = None
-        # ... and the fleet's members through the host's liveliness subscription and re-reads.
+        # ... and the fleet's members through the host's liveliness subscription and re-reads,
         self.host_members: HostMembers | None = None
+        # ... and the fleet-wide commands, obstacles, fence and queries through the host's own.
+        self.host_inputs: HostInputs | None = None
         self.host_missed: list[str] = []  # the members the host's last re-read found this agent lacked
         # Test tools (AgentConfig.inject_*): an unhandled error must end the process and withdraw its
         # token; a step that costs more than its period makes a host that cannot keep up.
@@ -293,31 +297,31 @@ class AgentRuntime:
                 self._state_subs[None] = self._subscribe_states(t, self._state_selector(None))
         else:
             self._follow_cells(t, core.cell())
-        cmds_fleet = t.subscribe(keys.fleet_cmd_selector(fleet), capacity=64)
+        hi = self.host_inputs
+        if hi is not None:
+            cmds_fleet, obstacles, fence, operators = (hi.view(n) for n in ("cmds_fleet", "obstacles", "fence",
+                                                                              "operators"))  # fmt: skip
+        else:
+            cmds_fleet = t.subscribe(keys.fleet_cmd_selector(fleet), capacity=64)
+            obstacles = t.subscribe(keys.obstacle_selector(fleet), capacity=256)
+            fence = t.subscribe(keys.fence_key(fleet), capacity=16)
+            operators = t.subscribe(keys.operator_selector(fleet), capacity=16)
         cmds_own = t.subscribe(keys.agent_cmd_selector(fleet, cfg.id), capacity=64)
-        obstacles = t.subscribe(keys.obstacle_selector(fleet), capacity=256)
-        fence = t.subscribe(keys.fence_key(fleet), capacity=16)
-        operators = t.subscribe(keys.operator_selector(fleet), capacity=16)
         if self.host_members is not None:
             members = self.host_members.view()
         else:
             members = t.liveliness_subscribe(keys.alive_selector(fleet), capacity=_RING, history=True)
         self._late_join(t)  # before our own queryables exist: a get would wait for them to time out
-        obstacle_qbl = t.queryable(keys.obstacle_selector(fleet), 64)
         stats_qbl = t.queryable(keys.stats_key(fleet, cfg.id), 16)
-        mission_qbl = t.queryable(keys.mission_selector(fleet), 64)  # the form agents before 0.4.0 ask
         answer_qbl = t.queryable(keys.mission_answer_queryable(fleet, cfg.id), 64)
-        fleet_cmd_qbl = t.queryable(keys.fleet_cmd_selector(fleet), 64)
-        fence_qbl = t.queryable(keys.fence_key(fleet), 16)
+        fleet_qbls = [] if hi is not None else [(kind, t.queryable(sel(fleet), ring)) for kind, sel, ring in QUERYABLES]
         self._declare_state_key(t, core.cell())
         if hasattr(core.vehicle, "telemetry_msg"):
             qos = QoS(block=False, priority="data_high")
             self._vehicle_pub = t.publisher(keys.vehicle_key(fleet, cfg.id), VEHICLE_ENCODING, qos)
         token = t.liveliness_token(keys.alive_key(fleet, cfg.id))
-        self._io = _Inputs(
-            cmds_fleet, cmds_own, obstacles, members, obstacle_qbl, stats_qbl, mission_qbl, answer_qbl, fleet_cmd_qbl,
-            token, fence, fence_qbl, operators,
-        )  # fmt: skip
+        self._io = _Inputs(cmds_fleet, cmds_own, obstacles, members, stats_qbl, answer_qbl, token, fence, operators,
+                           fleet_qbls)  # fmt: skip
         ln = self.link
         peer = f"listening on {', '.join(ln.listen) if ln.listen else 'the local seed range'}"
         where = f"client of {', '.join(ln.connect or [])}" if ln.mode == "client" else peer
@@ -340,19 +344,7 @@ class AgentRuntime:
                 for smp in sub.drain():
                     self._on_state(smp)
         inbox = self._collect(io)
-        queries = [
-            (kind, q)
-            for kind, qbl in (
-                ("state", self._state_qbl),
-                ("obstacle", io.obstacle_qbl),
-                ("stats", io.stats_qbl),
-                ("mission", io.mission_qbl),
-                ("mission_answer", io.answer_qbl),
-                ("fleet_cmd", io.fleet_cmd_qbl),
-                ("fence", io.fence_qbl),
-            )
-            for q in qbl.drain()
-        ]
+        queries = [(kind, q) for kind, qbl in (("state", self._state_qbl), *io.qbls) for q in qbl.drain()]
         now = self._now()
         if self._fault_at is not None and now > self._fault_at:
             raise RuntimeError("injected fault (inject_fault_after_s)")
@@ -559,6 +551,10 @@ class AgentRuntime:
                 )
             return made
         return answer(kind, q, self.core, self.cfg, (self._key, self._last_payload), self.stats_msg)
+
+    def fleet_answer(self, kind: str, q: Query, now: float) -> list[Reply]:
+        """This agent's replies to a fleet-wide query its host took for all its agents (`agents.live.host_inputs`)."""
+        return self._answer(kind, q) if self._may_answer(kind, now) else []
 
     def stats_msg(self, brief: bool = False) -> StatsMsg:
         """Planner and loop statistics, served on the stats key (`agents.live.stats.build_stats`)."""
