@@ -47,13 +47,15 @@ class HeardLog:
         """An empty log; the batch sets `memories` (its agents' memories, by row)."""
         self.memories: list[MissionMemory] = []
         self._entries: list[_Entry] = []
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # a memory may be read on another thread than the takes
 
     def add(self, msgs: Sequence[_Heard], recv: np.ndarray, which: np.ndarray, sent_s: np.ndarray) -> None:
         """Pair p: agent recv[p] accepted msgs[which[p]], sent at sent_s[p] (its clock); pairs in the order heard."""
         if len(recv):
-            self._entries.append((msgs, recv, which, sent_s))
-            if len(self._entries) >= FOLD_TAKES:
+            with self._lock:
+                self._entries.append((msgs, recv, which, sent_s))
+                full = len(self._entries) >= FOLD_TAKES
+            if full:
                 self.fold()
 
     def fold(self) -> None:
