@@ -87,6 +87,13 @@ class AgentConfig(BaseModel):
         description="tick on multiples of the period of the wall clock, so the agents of a host publish together "
         "and a receiver takes its neighbours' states in one wake-up",
     )
+    tick_phase: float = Field(
+        0.0,
+        ge=0.0,
+        lt=1.0,
+        description="with align_ticks: tick this fraction of a period after the wall clock's multiples (since "
+        "0.4.0; `swarm launch` spreads its processes over the period, so that they do not all wake at once)",
+    )
     adaptive_pace: bool = Field(
         True,
         description="while the host cannot keep up (a fifth of the loop's wake-ups late), wake up less often: "

@@ -36,6 +36,8 @@ class _Config(Protocol):
     def id(self) -> str: ...
     @property
     def align_ticks(self) -> bool: ...
+    @property
+    def tick_phase(self) -> float: ...
 
 
 class _Params(Protocol):
@@ -292,8 +294,9 @@ def run_loop(
     pace = pace or Pace((1,))
     k = pace.pace  # control periods per wake-up
     next_t = time.monotonic()  # when the next wake-up is due: each step covers the periods from then
+    offset_s = agents[0].cfg.tick_phase * period_s  # after the wall clock's multiples (a launch spreads its processes)
     if agents[0].cfg.align_ticks:  # tick on the wall clock's multiples of the period, like every agent here
-        next_t += (-time.time()) % period_s
+        next_t += (offset_s - time.time()) % period_s
         time.sleep(max(0.0, next_t - time.monotonic()))
     periods = k
     while not stop.is_set():
@@ -335,7 +338,7 @@ def run_loop(
                 periods = k
             if agents[0].cfg.align_ticks:  # on the wall clock's periods: the next step ends on a multiple of the pace
                 end_wall = time.time() + (next_t + periods * period_s - time.monotonic())
-                periods += round(((-end_wall) % (k * period_s)) / period_s) % k
+                periods += round(((offset_s - end_wall) % (k * period_s)) / period_s) % k
         if not late:
             # Not stop.wait: a Condition wait costs more CPU per period than a sleep; a signal handler
             # setting `stop` still ends the loop within one period. Read the clock again: a pace

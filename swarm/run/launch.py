@@ -172,6 +172,7 @@ def _plan_processes(
     Plain TCP, or TLS with `keys_dir`; the start gap defaults to 20 ms per process in a mesh of more
     than 20, none behind a router. Warns when a mesh has more than MESH_MAX_PROCESSES processes.
     """
+    cfgs = spread_ticks(cfgs, agents_per_process)
     ports = free_ports(len(cfgs) + 1)  # distinct; the last one for the router
     eps = [f"{'tls' if keys_dir else 'tcp'}/{SEED_HOST}:{p}" for p in ports]
     run = Launch([LaunchedAgent(c, ep, logs / f"{c.id}.log") for c, ep in zip(cfgs, eps[:-1], strict=True)])
@@ -264,6 +265,22 @@ def _score(
     with lock:
         plan_times = [t for s in stats.values() for t in s.get("plan_times_us", [])]
         return score_scenario(rec, scn, seed, plan_times)
+
+
+def spread_ticks(cfgs: list[AgentConfig], per_process: int) -> list[AgentConfig]:
+    """With `align_ticks`, process j of P ticks j / P of a period after the wall clock's multiples.
+
+    Aligned processes that all woke at once would queue for the CPU together every period: on two
+    cores, 10 hosts of 100 agents were late in 43 % of their periods. Spread over the period, each
+    finds the CPU as free as the average load allows. A scenario's own `tick_phase` is kept.
+    """
+    n_procs = -(-len(cfgs) // per_process)
+    out = []
+    for i, c in enumerate(cfgs):
+        if c.align_ticks and c.tick_phase == 0.0 and n_procs > 1:
+            c = c.model_copy(update={"tick_phase": (i // per_process) / n_procs})
+        out.append(c)
+    return out
 
 
 def host_groups(agent_ids: list[str], per_process: int) -> dict[str, list[str]]:

@@ -169,7 +169,7 @@ class Agent:
     stop: threading.Event
     until: float
     cost_s: float
-    cfg: SimpleNamespace = field(default_factory=lambda: SimpleNamespace(id="uav0", align_ticks=False))
+    cfg: SimpleNamespace = field(default_factory=lambda: SimpleNamespace(id="uav0", align_ticks=False, tick_phase=0.0))
     core: FakeCore = field(default_factory=lambda: FakeCore())
     periods: int = 0
     wakeups: int = 0
@@ -214,8 +214,9 @@ def test_a_loop_whose_step_costs_more_than_its_period_slows_to_once_per_tau_and_
         assert a.periods * PERIOD_S == pytest.approx(30.0, abs=0.2)
 
 
+@pytest.mark.parametrize("phase", [0.0, 0.45])
 def test_a_paced_loop_comes_back_when_its_host_frees_up_and_its_wakeups_sit_on_the_wall_clock_meanwhile(
-    monkeypatch: pytest.MonkeyPatch,
+    monkeypatch: pytest.MonkeyPatch, phase: float
 ) -> None:
     clock = FakeClock()
     monkeypatch.setattr(loop, "time", clock)
@@ -224,6 +225,8 @@ def test_a_paced_loop_comes_back_when_its_host_frees_up_and_its_wakeups_sit_on_t
     stop = threading.Event()
     agent = Agent(clock, stop, clock.t + 40.0, 0.025)  # 25 ms per step for the first 10 s, then 1 ms
     agent.cfg.align_ticks = True
+    agent.cfg.tick_phase = phase  # its wake-ups sit that fraction of a period after the wall clock's multiples
+    off = phase * PERIOD_S
     wakeups: list[tuple[float, int]] = []
     step = agent.step
 
@@ -240,7 +243,7 @@ def test_a_paced_loop_comes_back_when_its_host_frees_up_and_its_wakeups_sit_on_t
     # align_ticks: once the host kept up, each paced wake-up falls on a multiple of 100 ms (while the
     # steps still overran, the late ones ran at once, off it)
     t_paced = [t for t, k in wakeups if k == 5 and t > agent.until - 29.0]
-    on_grid = [abs(t / 0.1 - round(t / 0.1)) < 1e-6 for t in t_paced]
+    on_grid = [abs((t - off) / 0.1 - round((t - off) / 0.1)) < 1e-6 for t in t_paced]
     assert len(on_grid) > 50 and all(on_grid)
     assert agent.periods * PERIOD_S == pytest.approx(40.0, abs=0.05)  # and simulated time kept real time
 
