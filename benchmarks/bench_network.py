@@ -84,11 +84,11 @@ def cell(runs: list[dict], base: dict[int, dict]) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=5, help="seeds per cell of paper-4.4 (the issue asks 100)")
+    ap.add_argument("--seeds", type=int, default=5, help="seeds per cell of paper-4.4")
     ap.add_argument("--swap-seeds", type=int, default=None, help="seeds per cell of the swap (default: --seeds)")
     ap.add_argument("--jitter", type=float, default=0.05, help="delay jitter when the delay is not 0 [s]")
     ap.add_argument("--jobs", type=int, default=2, help="parallel processes")
-    add_quick_option(ap, "paper-4.4, 1 seed, delays 0 and 0.3 s, losses 0 and 20 %")
+    add_quick_option(ap, "paper-4.4, 1 seed, delays 0 and 0.3 s, losses 0 and 20 %%")
     add_out_option(ap, "bench_network")
     args = ap.parse_args()
     seeds = {"paper-4.4": args.seeds, "swap-circle": args.swap_seeds if args.swap_seeds is not None else args.seeds}
