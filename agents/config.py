@@ -92,7 +92,8 @@ class AgentConfig(BaseModel):
         ge=0.0,
         lt=1.0,
         description="with align_ticks: tick this fraction of a period after the wall clock's multiples (since "
-        "0.4.0; `swarm launch` spreads its processes over the period, so that they do not all wake at once)",
+        "0.4.0; `swarm launch` spreads its hosts of several agents over the period, so that they do not all wake "
+        "at once)",
     )
     adaptive_pace: bool = Field(
         True,

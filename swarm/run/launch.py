@@ -268,16 +268,19 @@ def _score(
 
 
 def spread_ticks(cfgs: list[AgentConfig], per_process: int) -> list[AgentConfig]:
-    """With `align_ticks`, process j of P ticks j / P of a period after the wall clock's multiples.
+    """With `align_ticks`, host j of P (of several agents each) ticks j / P of a period after the clock's multiples.
 
-    Aligned processes that all woke at once would queue for the CPU together every period: on two
-    cores, 10 hosts of 100 agents were late in 43 % of their periods. Spread over the period, each
-    finds the CPU as free as the average load allows. A scenario's own `tick_phase` is kept.
+    Hosts that all woke at once would queue for the CPU together every period. Spread over it, each
+    finds the CPU as free as the average load allows (on two cores, 300 agents in 6 hosts of 50
+    took 60 % of a core instead of 72 %, 500 in 5 hosts of 100 79 % instead of 84 %). Agents of
+    their own process stay aligned: there a state burst wakes a receiver's Zenoh threads once, and
+    spread they took 20-40 % more CPU per agent at 10 and 20 agents. A scenario's own
+    `tick_phase` is kept.
     """
     n_procs = -(-len(cfgs) // per_process)
     out = []
     for i, c in enumerate(cfgs):
-        if c.align_ticks and c.tick_phase == 0.0 and n_procs > 1:
+        if c.align_ticks and c.tick_phase == 0.0 and n_procs > 1 and per_process > 1:
             c = c.model_copy(update={"tick_phase": (i // per_process) / n_procs})
         out.append(c)
     return out

@@ -215,15 +215,15 @@ def test_impair_spec_and_the_receive_path() -> None:
     assert parse_impairment(launched) == imp
 
 
-def test_a_launch_spreads_its_aligned_processes_over_the_period() -> None:
+def test_a_launch_spreads_its_aligned_hosts_over_the_period() -> None:
     from agents.config import AgentConfig
     from swarm.run.launch import spread_ticks
 
     cfgs = [AgentConfig(id=f"u{i}", align_ticks=True) for i in range(7)]
     got = [c.tick_phase for c in spread_ticks(cfgs, 3)]  # processes of 3, 3 and 1 agents
     assert got == [0.0, 0.0, 0.0, 1 / 3, 1 / 3, 1 / 3, 2 / 3]
-    assert [c.tick_phase for c in spread_ticks(cfgs, 1)] == [i / 7 for i in range(7)]
+    assert [c.tick_phase for c in spread_ticks(cfgs, 1)] == [0.0] * 7  # an agent per process stays aligned
     plain = [AgentConfig(id=f"u{i}") for i in range(3)]  # not aligned: nothing to spread
     assert [c.tick_phase for c in spread_ticks(plain, 1)] == [0.0] * 3
-    own = [AgentConfig(id=f"u{i}", align_ticks=True, tick_phase=0.5) for i in range(3)]  # the scenario's own
-    assert [c.tick_phase for c in spread_ticks(own, 1)] == [0.5] * 3
+    own = [AgentConfig(id=f"u{i}", align_ticks=True, tick_phase=0.5) for i in range(4)]  # the scenario's own
+    assert [c.tick_phase for c in spread_ticks(own, 2)] == [0.5] * 4
