@@ -72,7 +72,7 @@ class _Inputs:
     fleet_qbls: list[tuple[str, Inbox[Query]]]  # the fleet-wide queries' (none: the host answers them)
 
     def __post_init__(self) -> None:
-        fleet = dict(self.fleet_qbls)  # the order they are answered in, as before 0.4.0
+        fleet = dict(self.fleet_qbls)  # answered in this order, an agent's own and the fleet-wide ones
         order = [("obstacle", None), ("stats", self.stats_qbl), ("mission", None), ("mission_answer", self.answer_qbl),
                  ("fleet_cmd", None), ("fence", None)]  # fmt: skip
         self.qbls = [(kind, qbl if qbl is not None else fleet[kind]) for kind, qbl in order

@@ -271,11 +271,11 @@ def spread_ticks(cfgs: list[AgentConfig], per_process: int) -> list[AgentConfig]
     """With `align_ticks`, host j of P (of several agents each) ticks j / P of a period after the clock's multiples.
 
     Hosts that all woke at once would queue for the CPU together every period. Spread over it, each
-    finds the CPU as free as the average load allows (on two cores, 300 agents in 6 hosts of 50
-    took 60 % of a core instead of 72 %, 500 in 5 hosts of 100 79 % instead of 84 %). Agents of
-    their own process stay aligned: there a state burst wakes a receiver's Zenoh threads once, and
-    spread they took 20-40 % more CPU per agent at 10 and 20 agents. A scenario's own
-    `tick_phase` is kept.
+    finds the CPU as free as the average load allows: on two cores, 1,000 agents in 10 hosts of 100
+    heard their neighbours' states with a p99 latency of 285-292 ms instead of 690-925 ms (runs
+    side by side). Agents of their own process stay aligned: there a state burst wakes a
+    receiver's Zenoh threads once, and spread they took 20-40 % more CPU per agent at 10 and 20
+    agents. A scenario's own `tick_phase` is kept.
     """
     n_procs = -(-len(cfgs) // per_process)
     out = []
