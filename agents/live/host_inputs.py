@@ -23,6 +23,7 @@ import logging
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
+from agents.live.host_members import HostView
 from swarm.bus import Entity, Inbox, Query, Sample, Transport
 from swarm.wire import keys
 
@@ -47,19 +48,6 @@ QUERYABLES: tuple[tuple[str, Callable[[str], str], int], ...] = (
 )
 
 
-class _View:
-    """An agent's inbox of one of the host's subscriptions: this tick's samples."""
-
-    def __init__(self, host: HostInputs, name: str) -> None:
-        self._host, self._name = host, name
-
-    def drain(self) -> list[Sample]:
-        return self._host.samples[self._name]
-
-    def undeclare(self) -> None:  # the host's subscription is the host's to undeclare
-        pass
-
-
 class HostInputs:
     """The fleet-wide subscriptions and queryables of a host's agents that share session `t`."""
 
@@ -76,7 +64,7 @@ class HostInputs:
 
     def view(self, name: str) -> Inbox[Sample]:
         """An agent's inbox for subscription `name` (in place of a subscription of its own)."""
-        return _View(self, name)
+        return HostView(lambda: self.samples[name])
 
     def open_queryables(self) -> None:
         """Declare the queryables (once the host's agents have fetched what they need to join)."""

@@ -27,17 +27,19 @@ log = logging.getLogger("swarm.agent")
 EVENTS_KEPT = 1 << 14  # the subscription's ring: a fleet's tokens at a host's start, with room
 
 
-class _View:
-    """An agent's inbox of liveliness events: this tick's events of the host's subscription."""
+class HostView:
+    """An agent's inbox on one of its host's subscriptions: `drain` gives this tick's samples, to every agent."""
 
-    def __init__(self, host: HostMembers) -> None:
-        self._host = host
+    def __init__(self, tick: Callable[[], list[Sample]]) -> None:
+        """`tick()`: the samples the host took at this tick."""
+        self._tick = tick
 
     def drain(self) -> list[Sample]:
-        return self._host.events
+        """This tick's samples (the same list for every agent of the host)."""
+        return self._tick()
 
-    def undeclare(self) -> None:  # the host's subscription is the host's to undeclare
-        pass
+    def undeclare(self) -> None:
+        """Nothing: the host's subscription is the host's to undeclare."""
 
 
 class HostMembers:
@@ -57,9 +59,9 @@ class HostMembers:
         self._departed: set[str] = set()
         self.found = 0
 
-    def view(self) -> _View:
+    def view(self) -> HostView:
         """An agent's liveliness inbox (in place of a subscription of its own)."""
-        return _View(self)
+        return HostView(lambda: self.events)
 
     def members_now(self) -> set[str]:
         """The ids alive as the subscription has said so far (a joiner's members, in place of a get of its own)."""
