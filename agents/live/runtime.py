@@ -31,7 +31,7 @@ from agents.config import AgentConfig
 from agents.core import AgentCore, publication_due
 from agents.handover import Reply, answer, fetch_before_join
 from agents.impair import ImpairedInbox, parse_impairment
-from agents.live.host_inputs import QUERYABLES, HostInputs
+from agents.live.host_inputs import QUERYABLES, SUBSCRIPTIONS, HostInputs
 from agents.live.host_members import HostMembers
 from agents.live.host_states import HostStates, cells_around
 from agents.live.link import LinkOptions, open_runtime_session
@@ -297,15 +297,11 @@ class AgentRuntime:
                 self._state_subs[None] = self._subscribe_states(t, self._state_selector(None))
         else:
             self._follow_cells(t, core.cell())
-        hi = self.host_inputs
-        if hi is not None:
-            cmds_fleet, obstacles, fence, operators = (hi.view(n) for n in ("cmds_fleet", "obstacles", "fence",
-                                                                              "operators"))  # fmt: skip
-        else:
-            cmds_fleet = t.subscribe(keys.fleet_cmd_selector(fleet), capacity=64)
-            obstacles = t.subscribe(keys.obstacle_selector(fleet), capacity=256)
-            fence = t.subscribe(keys.fence_key(fleet), capacity=16)
-            operators = t.subscribe(keys.operator_selector(fleet), capacity=16)
+        hi = self.host_inputs  # the fleet-wide subscriptions: the host's, or the agent's own, of the same table
+        cmds_fleet, obstacles, fence, operators = (
+            hi.view(name) if hi is not None else t.subscribe(sel(fleet), capacity=ring)
+            for name, sel, ring in SUBSCRIPTIONS
+        )
         cmds_own = t.subscribe(keys.agent_cmd_selector(fleet, cfg.id), capacity=64)
         if self.host_members is not None:
             members = self.host_members.view()
