@@ -15,6 +15,7 @@ import numpy as np
 from agents import tick as tk
 from agents.batch import PARALLEL_MIN, CoreBatch
 from agents.config import AgentConfig
+from agents.state_scan import scan_states
 from swarm.pso.planner import PsoPlanner
 from swarm.wire.messages import CircleObstacleMsg, SegmentObstacleMsg, StateMsg, encode
 from swarm.world.neighbourhood import NeighbourTable
@@ -56,6 +57,7 @@ def warm_up(cfg: AgentConfig, agents: int = 1, host: bool = False) -> None:
     if host:
         batch.defer_state(1, _peer_state(0.6).model_copy(update={"seq": 99, "t_s": t}), t, 0.01)
         batch.take_deferred()
+        scan_states([b"\x80"])  # the host's scan of the states it hears (agents.live.host_states)
     batch.peer_left(0, "warm-up-peer", t)
     batch.peer_joined(0, "warm-up-peer")
     batch.plan_now(1, t, np.array([1.0, 0.0, 1.0]))

@@ -4,9 +4,10 @@ Agents of one process that share a session (`agents.live.host`) would each subsc
 cells around them; neighbours share most of those cells, so every sample would cross into Python
 once per agent that follows its cell, to be decoded (or looked up), counted and queued one by one.
 Here the host declares each cell once (while any of its agents follows it) and a sample is decoded
-once; at the host's tick its pairs (each agent that follows the sample's cell, with that state) go
-into the batch's tables in one compiled call (`CoreBatch.take_states`), and each agent's receive
-counters and mission memory take their share in one call. The host's own agents' states do not come
+once, at the host's tick, with the others in one compiled scan (`agents.state_scan`; the model
+decodes what the scan leaves); then its pairs (each agent that follows the sample's cell, with
+that state) go into the batch's tables in one compiled call (`CoreBatch.take_states`), and each
+agent's receive counters and mission memory take their share in one call. The host's own agents' states do not come
 back through Zenoh to be decoded: the subscriptions take other sessions' samples only, and each
 state the host puts reaches its other agents from the arrays it was packed from (its row as a
 receiver would decode it, `agents.inbox.publication_rows`), at the next tick, as its sample would.
@@ -19,6 +20,7 @@ tables take each pair by `accept_state`'s rules. An agent that emulates a bad ne
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
@@ -27,8 +29,9 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from agents.batch import CoreBatch
-from agents.inbox import R_PX, R_PY, R_X, R_Y, PackedState, publication_rows, state_row
+from agents.inbox import R_PX, R_PY, R_T, R_X, R_Y, PackedState, publication_rows, state_row
 from agents.live.stats import RxCounters
+from agents.state_scan import scan_states
 from swarm.bus import Inbox, Sample, Transport
 from swarm.wire import keys
 from swarm.wire.messages import StateMsg, parse_state
@@ -37,6 +40,29 @@ log = logging.getLogger("swarm.agent")
 
 Cell = tuple[int, int] | None  # None: every state of the fleet (state_filter "all")
 RING = 1024  # per cell's inbox, as an agent's own
+
+
+class _Raw:
+    """A state sample as it came, with the wall clock when it came: decoded at the tick, with the others."""
+
+    __slots__ = ("data", "key", "wall")
+
+    def __init__(self, key: str, data: bytes, wall: float) -> None:
+        self.key, self.data, self.wall = key, data, wall
+
+
+# (message, cell, received at, transit, bytes, its row or None: decode it); a `_Raw` message: not decoded yet
+_Pending = tuple[StateMsg | PackedState | _Raw, Cell, float, float, int, np.ndarray | None]
+
+
+@functools.lru_cache(maxsize=1 << 16)
+def _key_id(key: str, fleet: str) -> tuple[str, bytes] | None:
+    """The id a state key of `fleet` names, as text and as bytes; None if it is not one."""
+    try:
+        key_fleet, _cx, _cy, key_id = keys.parse_state_key(key)
+    except ValueError:
+        return None
+    return (key_id, key_id.encode()) if key_fleet == fleet else None
 
 
 def cells_around(cell: tuple[int, int]) -> set[tuple[int, int]]:
@@ -69,10 +95,8 @@ class HostStates:
         self._followers: dict[Cell, set[int]] = {}
         self._rows_of: dict[Cell, np.ndarray] = {}  # the followers as an array, made when first needed
         self._follows: dict[int, set[Cell]] = {}  # row -> the cells it follows
-        # (message, cell, received at, transit, bytes, its row or None: decode it), by the callback or `published`
-        self._pending: list[tuple[StateMsg | PackedState, Cell, float, float, int, np.ndarray | None]] = []
+        self._pending: list[_Pending] = []  # by the callback, the tick's drain or `published`
         self._own: list[tuple[PackedState, Cell, float, int, np.ndarray]] = []  # by tick: (.., sent at, ..)
-        self._bad: list[tuple[Cell, str, str, int]] = []  # (cell, key, reason, bytes) refused by the callback
         self.samples = 0  # state samples that reached the host (each once, however many agents follow it)
 
     # -- following -----------------------------------------------------------------------------------
@@ -151,21 +175,12 @@ class HostStates:
 
     # -- receiving -----------------------------------------------------------------------------------
     def _on_sample(self, sample: Sample, c: Cell) -> None:
-        """One sample on cell `c`: decoded once, kept for the tick; never raises (Zenoh's thread)."""
+        """One sample on cell `c`, kept for the tick to decode with the others; never raises (Zenoh's thread)."""
         key, data = sample
         data = data or b""
-        try:
-            msg = parse_state(key, data, self.fleet)
-        except ValueError as exc:
-            with self._lock:
-                self._bad.append((c, key, str(exc), len(data)))
-            return
-        except Exception:  # a bug here must not die silently in the bus's thread
-            log.exception("host: unexpected error on a state sample")
-            return
-        now = self.now()
+        raw = (_Raw(key, data, time.time()), c, self.now(), 0.0, len(data), None)
         with self._lock:
-            self._pending.append((msg, c, now, time.time() - msg.t_s, len(data), None))
+            self._pending.append(raw)
 
     def published(self, states: Sequence[tuple[int, bytes, tuple[int, int]]], wall_s: float) -> None:
         """The states the host's agents are about to put (row, payload, cell), all sent at `wall_s`.
@@ -210,19 +225,23 @@ class HostStates:
         if self.by_tick:
             with self._lock:
                 subs = list(self._subs.items())
-            for c, sub in subs:
-                for smp in sub.drain():
-                    self._on_sample(smp, c)
+            now, wall = self.now(), time.time()  # received when the tick takes them
+            drained = [(_Raw(key, data or b"", wall), c, now, 0.0, len(data or b""), None)
+                       for c, sub in subs for key, data in sub.drain()]  # fmt: skip
+            if drained:
+                with self._lock:
+                    self._pending.extend(drained)
         with self._lock:
             pend, self._pending = self._pending, []
             if self._own:
                 now, wall = self.now(), time.time()
                 pend += [(m, c, now, wall - sent, n, row) for m, c, sent, n, row in self._own]
                 self._own = []
-            bad, self._bad = self._bad, []
+        self.samples += len(pend)
+        pend, bad = self._decoded(pend)
+        with self._lock:
             rows_of = [self._rows(p[1]) for p in pend]
             bad_rows = [self._rows(c) for c, _k, _r, _b in bad]
-        self.samples += len(pend) + len(bad)
         for (_c, key, reason, n_bytes), rows in zip(bad, bad_rows, strict=True):
             now = self.now()
             for i in rows.tolist():
@@ -230,6 +249,42 @@ class HostStates:
                 self.batch.reject(i, now, key, reason)
         if pend:
             self._take(pend, rows_of)
+
+    def _decoded(self, pend: list[_Pending]) -> tuple[list[_Pending], list[tuple[Cell, str, str, int]]]:
+        """`pend` with every sample decoded, in its place (`agents.state_scan`, else the model), and those refused.
+
+        A sample the scan vouches for becomes a `PackedState` with its row, once its key's fleet and
+        id agree with it; any other goes through `parse_state`, which decodes it or says why not.
+        """
+        at = [k for k, p in enumerate(pend) if type(p[0]) is _Raw]
+        if not at:
+            return pend, []
+        raws: list[_Raw] = [pend[k][0] for k in at]  # type: ignore[misc]
+        rows, seqs, spans = scan_states([r.data for r in raws])
+        out: list[_Pending | None] = list(pend)
+        bad: list[tuple[Cell, str, str, int]] = []
+        for j, (k, r, seq, (i0, n_id, c0, n_cmd), t_s) in enumerate(
+            zip(at, raws, seqs.tolist(), spans.tolist(), rows[:, R_T].tolist(), strict=True)
+        ):
+            _r, c, now, _t, n, _row = pend[k]
+            data = r.data
+            if seq >= 0:
+                who = _key_id(r.key, self.fleet)
+                if who is not None and data[i0 : i0 + n_id] == who[1]:
+                    cmd = None if c0 < 0 else data[c0 : c0 + n_cmd].decode("ascii")
+                    out[k] = (PackedState(who[0], seq, t_s, cmd, data), c, now, r.wall - t_s, n, rows[j])
+                    continue
+            out[k] = None
+            try:
+                msg = parse_state(r.key, data, self.fleet)
+            except ValueError as exc:
+                bad.append((c, r.key, str(exc), n))
+                continue
+            except Exception:  # a bug here must not end the host's loop
+                log.exception("host: unexpected error on a state sample")
+                continue
+            out[k] = (msg, c, now, r.wall - msg.t_s, n, None)
+        return [p for p in out if p is not None], bad
 
     def _take(
         self,
