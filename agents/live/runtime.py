@@ -54,6 +54,9 @@ _RING = 1024  # per input inbox; the newest are kept if the loop falls behind
 HEALTH_LOG_S = 5.0  # an unhealthy agent warns at most this often
 QUERY_LOG_S = 5.0  # queries refused by their rate bound are logged at most this often
 VEHICLE_PERIOD_S = 0.2  # a MAVLink vehicle's telemetry is put at 5 Hz (docs/contract.md, "Vehicle telemetry")
+# State publishers kept for the cells an agent left last: one that hovers on a cell's border goes back
+# and forth between two keys, and declaring a publisher costs about 20 puts (70-140 us behind a router).
+KEEP_PUBLISHERS = 3
 
 
 @dataclass
@@ -154,6 +157,7 @@ class AgentRuntime:
         self._outbox: bytes | None = None  # made by `step`, put by `flush`
         self._t0 = time.monotonic()
         self._pub: Publisher | None = None
+        self._left_pubs: dict[tuple[int, int], Publisher] = {}  # by cell, the oldest first (`_declare_state_key`)
         self._vehicle_pub: Publisher | None = None  # a MAVLink vehicle's telemetry (`telemetry_msg`)
         self._vehicle_out: bytes | None = None
         self._vehicle_at = -float("inf")
@@ -245,16 +249,30 @@ class AgentRuntime:
             if self._pub is not None:  # the queryable on the same key stays: no query is dropped
                 old_pub, self._pub = self._pub, t.publisher(self._key, STATE_ENCODING, self._state_qos)
                 old_pub.undeclare()
+            self._drop_left_pubs(0)  # of the old QoS
 
     def _declare_state_key(self, t: Transport, cell: tuple[int, int]) -> None:
-        """Publisher and queryable on the state key of `cell` (new ones first, then the old go)."""
+        """Publisher and queryable on the state key of `cell` (new ones first, then the old go).
+
+        The publishers of the last cells left (KEEP_PUBLISHERS) stay declared, unused, for a return;
+        the queryable is only ever the current cell's: a get on a cell finds the agents in it.
+        """
         key = keys.state_key(self.cfg.fleet, self.cfg.id, cell)
-        pub = t.publisher(key, STATE_ENCODING, self._state_qos)
+        pub = self._left_pubs.pop(cell, None)
+        if pub is None:
+            pub = t.publisher(key, STATE_ENCODING, self._state_qos)
         qbl = t.queryable(key, 64)
-        for old in (self._pub, self._state_qbl):
-            if old is not None:
-                old.undeclare()
+        if self._state_qbl is not None:
+            self._state_qbl.undeclare()
+        if self._pub is not None and self._cell is not None:
+            self._left_pubs[self._cell] = self._pub
+        self._drop_left_pubs(KEEP_PUBLISHERS)
         self._pub, self._state_qbl, self._cell, self._key = pub, qbl, cell, key
+
+    def _drop_left_pubs(self, keep: int) -> None:
+        """Undeclare the publishers of cells left, the oldest first, until `keep` remain."""
+        while len(self._left_pubs) > keep:
+            self._left_pubs.pop(next(iter(self._left_pubs))).undeclare()
 
     def run(self) -> int:
         """Warm up, open a Zenoh session, join and fly until `stop`; the process exit code."""
@@ -449,13 +467,15 @@ class AgentRuntime:
     def close(self) -> None:
         """Undeclare every entity (before the session closes, so that nothing is left dangling)."""
         io = self._io.entities() if self._io is not None else []
-        for e in [*self._state_subs.values(), *io, self._pub, self._state_qbl, self._vehicle_pub]:
+        for e in [*self._state_subs.values(), *io, self._pub, *self._left_pubs.values(), self._state_qbl,
+                  self._vehicle_pub]:  # fmt: skip
             if e is not None:
                 try:
                     e.undeclare()
                 except Exception:  # already gone with the session; nothing to withdraw
                     pass
         self._state_subs.clear()
+        self._left_pubs.clear()
         if self.host_states is not None:
             self.host_states.leave(self.core.row)
         self._io = None

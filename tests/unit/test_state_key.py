@@ -1,0 +1,88 @@
+"""An agent's state key follows its cell; the publishers of the cells it left last stay for a return.
+
+An agent that hovers on a cell's border crosses it back and forth. Its state must always go out
+under the key of the cell it is in, and a get on a cell must find exactly the agents in it; but
+declaring a publisher costs about twenty puts, so the publishers of the last cells left
+(KEEP_PUBLISHERS) are kept, unused, and taken again on a return. The queryable moves every time.
+"""
+
+from __future__ import annotations
+
+import threading
+
+from agents.config import AgentConfig
+from agents.live.runtime import KEEP_PUBLISHERS, AgentRuntime, LinkOptions
+from swarm.bus.memory_bus import MemoryNetwork
+from swarm.wire import keys
+
+FLEET = "keyed"
+CELL_M = 3.0
+
+
+def _agent(net: MemoryNetwork) -> tuple[AgentRuntime, list[str]]:
+    cfg = AgentConfig(
+        id="a1",
+        fleet=FLEET,
+        x0_m=1.0,
+        y0_m=1.0,
+        cell_m=CELL_M,
+        auto_takeoff=False,
+        state_rate_hz=20.0,
+        control_rate_hz=20.0,
+    )  # a state every tick
+    agent = AgentRuntime(cfg, threading.Event(), LinkOptions())
+    t = net.transport()
+    declared: list[str] = []
+    publisher = t.publisher
+    t.publisher = lambda key, enc, qos: (declared.append(key), publisher(key, enc, qos))[1]  # type: ignore[method-assign]
+    assert agent.start(t)
+    return agent, declared
+
+
+def _fly_to(agent: AgentRuntime, x: float) -> None:
+    agent.core.batch.xs[agent.core.row, 0] = x
+    agent.step(1)
+    agent.flush()
+
+
+def _mine(net: MemoryNetwork, kind: str) -> list[str]:
+    return sorted(d.key for d in net._decls if d.kind == kind and d.key.startswith(f"swarm/{FLEET}/state/"))
+
+
+def test_a_border_crossed_back_and_forth_declares_each_cell_once_and_keys_each_state_by_its_cell() -> None:
+    net = MemoryNetwork()
+    heard = net.transport().subscribe(keys.state_selector(FLEET), capacity=256)
+    agent, declared = _agent(net)
+    asker = net.transport()
+    for k in range(12):
+        x = CELL_M - 0.01 if k % 2 else CELL_M + 0.01  # the border between cells 0 and 1
+        _fly_to(agent, x)
+        cell = keys.cell_of(x, 1.0, CELL_M)
+        key = keys.state_key(FLEET, "a1", cell)
+        assert [k_ for k_, _p in heard.drain()] == [key]  # under the cell it is in
+        assert _mine(net, "queryable") == [key]  # a get finds it in its cell only
+        other = (1 - cell[0], cell[1])
+        found = asker.get(keys.state_cell_selector(FLEET, cell), timeout_s=1.0)
+        gone = asker.get(keys.state_cell_selector(FLEET, other), timeout_s=1.0)
+        agent.step(1)
+        agent.flush()
+        heard.drain()
+        assert [r.key for r in found.wait()] == [key]
+        assert gone.wait() == []
+    assert sorted(declared) == sorted({keys.state_key(FLEET, "a1", (c, 0)) for c in (0, 1)})  # once each
+    agent.close()
+    assert _mine(net, "publisher") == [] and _mine(net, "queryable") == []
+
+
+def test_an_agent_that_flies_on_keeps_only_the_publishers_of_the_last_cells_it_left() -> None:
+    net = MemoryNetwork()
+    agent, declared = _agent(net)
+    for c in range(8):
+        _fly_to(agent, (c + 0.5) * CELL_M)
+        assert len(_mine(net, "publisher")) == min(c + 1, 1 + KEEP_PUBLISHERS)
+    _fly_to(agent, 0.5 * CELL_M)  # long left: declared again
+    assert declared.count(keys.state_key(FLEET, "a1", (0, 0))) == 2
+    _fly_to(agent, 7.5 * CELL_M)  # just left: taken again
+    assert declared.count(keys.state_key(FLEET, "a1", (7, 0))) == 1
+    agent.close()
+    assert _mine(net, "publisher") == []
