@@ -8,16 +8,20 @@ the end of a run from the snapshot of its last publication).
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, NamedTuple
 
+import msgpack
 import numpy as np
 
+from agents import state_pack as sp
 from agents import tick as tk
 from agents.inbox import on_grid
 from agents.rules import GOAL_NAMES
 from sim.ready import VehicleHealth
-from swarm.wire.grid import STATE_GRID
+from swarm.wire.grid import STATE_GRID, in_single_range
 from swarm.wire.messages import HealthMsg, Refusal, StateMsg, pack_state, pack_state_on_grid
 
 if TYPE_CHECKING:
@@ -131,17 +135,78 @@ class BatchStates:
             out["battery_low"] = True
         return out
 
+    def state_payloads(self, rows: Sequence[int], t_s: float, kin: np.ndarray) -> dict[int, tuple[bytes, bool]]:
+        """`state_payload(i, t_s, health_wire(i), kin[i])` of the agents `rows`, in one compiled call.
+
+        Each packed agent's (payload, whether its health is ok), by `agents.state_pack`; its seq goes
+        up by one. An agent left out (a refusal to report, a vehicle of its own, a value the wire
+        would refuse) is packed the usual way by its caller. `kin`: `wire_kinematics_array()` made since the last tick.
+        """
+        mine = [i for i in rows if self.refusal[i] is None and self.vehicle_health[i] is None]
+        if not mine:
+            return {}
+        idx = np.array(mine, dtype=np.int64)
+        fs, ist = self.fs[idx], self.ist[idx]
+        unc = [round(x, 3) for x in fs[:, tk.F_UNC].tolist()]
+        speed = [round(x, 3) for x in fs[:, tk.F_SPEED].tolist()]
+        late_ms = [round(x * 1e3, 1) for x in fs[:, tk.F_LATENESS].tolist()]
+        charge = [round(x, 3) for x in fs[:, tk.F_BATTERY].tolist()]
+        sim = (ist[:, tk.I_SIM] == 1).tolist()
+        battery = [c if s and c < 1.0 else math.nan for c, s in zip(charge, sim, strict=True)]
+        health = np.array([unc, speed, late_ms, battery]).T.copy()
+        fsafe = np.where(ist[:, tk.I_ESTOP] == 1, 1, np.where(ist[:, tk.I_BATTERY] >= tk.B_RETURN, 2,
+                         np.where(ist[:, tk.I_LOSS] != tk.L_NONE, 3, 0)))  # fmt: skip
+        low = ist[:, tk.I_BATTERY] != tk.B_OK
+        impaired = np.array([self.impaired[i] for i in mine], dtype=bool)
+        hflags = impaired * sp.H_IMPAIRED + low * sp.H_LOW + (fsafe << sp.H_FAILSAFE_SHIFT)
+        counts = np.array([(self.rejected[i], self.deadline_misses[i], self.pace[i]) for i in mine], dtype=np.int64)
+        cost = [in_single_range(x) for x in fs[:, tk.F_COST].tolist()]
+        cmds = [_packed_cmd(self.cmd_id[i]) for i in mine]
+        got = sp.pack_states(idx, self.seq, t_s, kin[idx], self.ist, cost, self.nbrs, self._packed_ids(),
+                             self._packed_names(), cmds, counts, health, hflags)  # fmt: skip
+        bad = (ist[:, tk.I_LATE] != 0) | (ist[:, tk.I_LOST] != 0) | impaired | low | (fsafe != 0)
+        bad |= (np.array(speed) < 1.0) | (np.array(late_ms) > 20.0)
+        return {i: (p, not b) for i, p, b in zip(mine, got, bad.tolist(), strict=True) if p is not None}
+
+    def _packed_ids(self) -> tuple[np.ndarray, np.ndarray]:
+        got = getattr(self, "_ids_packed", None)
+        if got is None:
+            got = self._ids_packed = sp.packed_table([msgpack.packb(a) for a in self.ids])
+        return got
+
+    def _packed_names(self) -> tuple[np.ndarray, np.ndarray]:
+        """The peers' names packed, by peer index (made again when the tables interned or reused one)."""
+        names = self.tables.names
+        known: list[str] | None = getattr(self, "_names_known", None)
+        if known is None or known != names:
+            each: list[bytes] = getattr(self, "_names_each", [])
+            known = known or []
+            for k, name in enumerate(names):
+                if k >= len(known) or known[k] != name:
+                    packed = msgpack.packb(name)
+                    if k < len(each):
+                        each[k] = packed
+                    else:
+                        each.append(packed)
+            self._names_each, self._names_known = each, list(names)
+            self._names_packed = sp.packed_table(each)
+        return self._names_packed
+
+    def wire_kinematics_array(self) -> np.ndarray:
+        """`wire_kinematics` as an array (N, 17)."""
+        fs = self.fs
+        x = np.concatenate((self.xs[:, 0:10], fs[:, tk.F_REF : tk.F_REF + 3], fs[:, tk.F_TGT : tk.F_TGT + 3],
+                            fs[:, tk.F_RADIUS : tk.F_RADIUS + 1]), axis=1)  # fmt: skip
+        with np.errstate(over="ignore", invalid="ignore"):
+            return on_grid(x, _KIN_PER_UNIT) + 0.0  # + 0.0: -0.0 to 0.0, as round() gives it
+
     def wire_kinematics(self) -> list[list[float]]:
         """Every agent's kinematics on the wire's grids, rounded in one array operation (a host, per wake-up).
 
         Row i holds position, velocity, attitude, reference, target (NaN: none) and radius, each value
         `on_state_grid`'s double bit for bit; `state_payload(i, ..., kin=row)` packs it as it is.
         """
-        fs = self.fs
-        x = np.concatenate((self.xs[:, 0:10], fs[:, tk.F_REF : tk.F_REF + 3], fs[:, tk.F_TGT : tk.F_TGT + 3],
-                            fs[:, tk.F_RADIUS : tk.F_RADIUS + 1]), axis=1)  # fmt: skip
-        with np.errstate(over="ignore", invalid="ignore"):
-            return (on_grid(x, _KIN_PER_UNIT) + 0.0).tolist()  # + 0.0: -0.0 to 0.0, as round() gives it
+        return self.wire_kinematics_array().tolist()
 
     def state_payload(
         self, i: int, t_s: float, health: dict[str, object], kin: list[float] | None = None
@@ -227,6 +292,11 @@ class BatchSnapshot(NamedTuple):
     impaired: list[bool]
     pace: list[int]
     vehicle_health: list[VehicleHealth | None]
+
+
+@functools.lru_cache(maxsize=4096)
+def _packed_cmd(cmd_id: str | None) -> bytes:
+    return msgpack.packb(cmd_id)
 
 
 def _vehicle_fields(h: VehicleHealth | None) -> dict[str, object]:

@@ -58,6 +58,7 @@ def warm_up(cfg: AgentConfig, agents: int = 1, host: bool = False) -> None:
         batch.defer_state(1, _peer_state(0.6).model_copy(update={"seq": 99, "t_s": t}), t, 0.01)
         batch.take_deferred()
         scan_states([b"\x80"])  # the host's scan of the states it hears (agents.live.host_states)
+        batch.state_payloads([0, 1], t, batch.wire_kinematics_array())  # and its packing of its agents' states
     batch.peer_left(0, "warm-up-peer", t)
     batch.peer_joined(0, "warm-up-peer")
     batch.plan_now(1, t, np.array([1.0, 0.0, 1.0]))

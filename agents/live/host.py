@@ -32,6 +32,7 @@ from pathlib import Path
 
 from agents.batch import CoreBatch
 from agents.config import AgentConfig
+from agents.core import publication_due
 from agents.live.footprint import lean_zenoh_runtime
 from agents.live.host_inputs import HostInputs
 from agents.live.host_members import HostMembers
@@ -203,9 +204,13 @@ class BatchStep:
         self.batch.take_deferred()  # the neighbours' states its other agents heard, in one compiled call
         self.batch.tick(now, periods)  # one compiled call for the vehicles, the modes and the plans
         wall = time.time()  # one send time for the states of this wake-up
-        kin = self.batch.wire_kinematics()  # every state's kinematics on the wire's grids, in one go
+        kin = self.batch.wire_kinematics_array()  # every state's kinematics on the wire's grids, in one go
+        due = [a.core.row for a in self.agents if publication_due(a.ticks, a.ticks + periods, a.cfg)]
+        packed = self.batch.state_payloads(due, wall, kin)  # their states, in one compiled call
         for a in self.agents:
-            a.finish(periods, now, wall, kin[a.core.row])
+            row = a.core.row
+            got = packed.get(row)
+            a.finish(periods, now, wall, kin[row].tolist() if got is None else None, got)
         if hi is not None:
             hi.answer(self.agents, now)
         if hs is not None:  # the host's own states reach its agents from its arrays, not back through Zenoh

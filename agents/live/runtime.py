@@ -376,18 +376,29 @@ class AgentRuntime:
         self._queries = queries
         return now
 
-    def finish(self, periods: int, now: float, wall_s: float | None = None, kin: list[float] | None = None) -> None:
+    def finish(
+        self,
+        periods: int,
+        now: float,
+        wall_s: float | None = None,
+        kin: list[float] | None = None,
+        packed: tuple[bytes, bool] | None = None,
+    ) -> None:
         """What comes after the tick (at the agent's time `now`): health, the answers and the state to put.
 
         `wall_s`: the wall clock its state says it was sent at (a host gives one for all its agents);
-        `kin`: its row of the batch's `wire_kinematics()` after this tick (a host rounds all at once).
+        `kin`: its row of the batch's `wire_kinematics()` after this tick (a host rounds all at once);
+        `packed`: its state already packed for this tick, and whether its health is ok (a host packs
+        most of its agents' states at once, `CoreBatch.state_payloads`).
         """
         t, cfg, core, queries = self._bus, self.cfg, self.core, self._queries
         assert t is not None
         b, row = core.batch, core.row
-        health = b.health_wire(row)  # the fields the state carries, without a model
-        if not HealthMsg.wire_ok(health) and core.flight.mode == "flying" and self._health_log.due(now):
-            self._health_log.emit(now, "%s: health: %s", cfg.id, HealthMsg.model_construct(**health).summary())
+        health = b.health_wire(row) if packed is None else None  # the fields the state carries, without a model
+        ok = HealthMsg.wire_ok(health) if health is not None else packed is not None and packed[1]
+        if not ok and core.flight.mode == "flying" and self._health_log.due(now):
+            summary = HealthMsg.model_construct(**(health if health is not None else b.health_wire(row))).summary()
+            self._health_log.emit(now, "%s: health: %s", cfg.id, summary)
         self.ticks += periods
         # Answered on the key the queries came in on: before a cell change moves our state key.
         self._stats_replies: dict[bool, list[Reply]] = {}  # this step's stats replies, by `brief`
@@ -395,7 +406,11 @@ class AgentRuntime:
         self._queries = []
         if publication_due(self.ticks - periods, self.ticks, cfg):
             cell = core.cell()
-            payload = b.state_payload(row, time.time() if wall_s is None else wall_s, health, kin)  # encode(state(...))
+            if packed is not None:
+                payload = packed[0]
+            else:  # encode(state(...))
+                fields = health if health is not None else b.health_wire(row)
+                payload = b.state_payload(row, time.time() if wall_s is None else wall_s, fields, kin)
             if cell != self._cell:
                 self._declare_state_key(t, cell)
                 if cfg.state_filter == "cells":
