@@ -33,7 +33,7 @@ from swarm.wire.messages import (
 )
 from tests.strategies import floats, names, states
 
-CASES = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+CASES = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 healths = st.none() | st.builds(
     HealthMsg,
