@@ -77,21 +77,25 @@ def _uint(out: np.ndarray, p: int, v: int) -> int:
 
 
 @njit(cache=True, nogil=True)
+def _big_endian(out: np.ndarray, p: int, head: int, t: np.ndarray) -> int:
+    """`head`, then the bytes of the scratch value t (a float's) in big-endian order."""
+    out[p] = head
+    n = len(t)
+    for q in range(n):
+        out[p + 1 + q] = t[n - 1 - q] if _LITTLE else t[q]
+    return p + 1 + n
+
+
+@njit(cache=True, nogil=True)
 def _f64(out: np.ndarray, p: int, x: float, f8: np.ndarray, t8: np.ndarray) -> int:
     f8[0] = x
-    out[p] = 0xCB
-    for q in range(8):
-        out[p + 1 + q] = t8[7 - q] if _LITTLE else t8[q]
-    return p + 9
+    return _big_endian(out, p, 0xCB, t8)
 
 
 @njit(cache=True, nogil=True)
 def _f32(out: np.ndarray, p: int, x: float, f4: np.ndarray, t4: np.ndarray) -> int:
     f4[0] = x
-    out[p] = 0xCA
-    for q in range(4):
-        out[p + 1 + q] = t4[3 - q] if _LITTLE else t4[q]
-    return p + 5
+    return _big_endian(out, p, 0xCA, t4)
 
 
 @njit(cache=True, nogil=True)

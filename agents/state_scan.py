@@ -95,6 +95,19 @@ def _str(buf: np.ndarray, p: int, e: int) -> tuple[int, int]:
 
 
 @njit(cache=True, nogil=True)
+def _count(buf: np.ndarray, p: int, e: int, fix: int, long: int) -> tuple[int, int]:
+    """(entries, next) of the map or array header at p, fix form (`fix` + n) or 16-bit (`long`); next -1: none."""
+    if p >= e:
+        return 0, -1
+    b = np.int64(buf[p])
+    if fix <= b <= fix + 0x0F:
+        return b & 0x0F, p + 1
+    if b == long and p + 3 <= e:
+        return (np.int64(buf[p + 1]) << 8) | np.int64(buf[p + 2]), p + 3
+    return 0, -1
+
+
+@njit(cache=True, nogil=True)
 def _uint(buf: np.ndarray, p: int, e: int) -> tuple[int, int]:
     """(value, next) of the msgpack unsigned integer at p that fits a signed 64-bit one; next -1 if none."""
     if p >= e:
@@ -222,12 +235,8 @@ def _scan(buf: np.ndarray, s: int, e: int, names: np.ndarray, noffs: np.ndarray,
     """Scan the payload buf[s:e] into row and span; its seq, or -1 if the scan cannot vouch for it."""
     if e - s > MAX_PAYLOAD_B or s >= e:
         return -1
-    b = np.int64(buf[s])
-    if 0x80 <= b <= 0x8F:
-        n, p = b & 0x0F, s + 1
-    elif b == 0xDE and s + 3 <= e:
-        n, p = (np.int64(buf[s + 1]) << 8) | np.int64(buf[s + 2]), s + 3
-    else:
+    n, p = _count(buf, s, e, 0x80, 0xDE)
+    if p < 0:
         return -1
     seen, hint, seq = 0, 0, -1
     has_tgt, radius, landed, late_ms = False, 0.0, False, 0.0
@@ -291,12 +300,8 @@ def _scan(buf: np.ndarray, s: int, e: int, names: np.ndarray, noffs: np.ndarray,
                 if j == 8:
                     has_tgt, tx, ty = True, tmp[0], tmp[1]
         elif j == 11:  # neighbours
-            c = np.int64(buf[p])
-            if 0x90 <= c <= 0x9F:
-                m, p = c & 0x0F, p + 1
-            elif c == 0xDC and p + 3 <= e:
-                m, p = (np.int64(buf[p + 1]) << 8) | np.int64(buf[p + 2]), p + 3
-            else:
+            m, p = _count(buf, p, e, 0x90, 0xDC)
+            if p < 0:
                 return -1
             for _k in range(m):
                 vs, vn = _str(buf, p, e)
