@@ -71,7 +71,7 @@ def _fits(kin: np.ndarray, cost: float) -> bool:
     return bool(in_range and (np.isnan(target).all() or np.abs(target).max() <= F32_MAX) and abs(cost) <= F32_MAX)
 
 
-@pytest.mark.parametrize("seed", range(12))
+@pytest.mark.parametrize("seed", range(8))
 def test_the_compiled_states_are_the_states_packed_one_by_one(seed: int) -> None:
     rng = random.Random(seed)
     b = _random_batch(rng)

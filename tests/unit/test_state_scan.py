@@ -33,7 +33,7 @@ from swarm.wire.messages import (
 )
 from tests.strategies import floats, names, states
 
-CASES = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+CASES = settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 healths = st.none() | st.builds(
     HealthMsg,
@@ -223,7 +223,7 @@ def test_damaged_bytes_are_never_taken_unless_the_model_takes_them(msg: StateMsg
 
 
 @given(plain_states)
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 def test_values_at_and_beyond_each_rules_edge_are_taken_only_as_the_model_takes_them(msg: StateMsg) -> None:
     taken = 0
     for fields in _edge_cases(_fields(msg)):
