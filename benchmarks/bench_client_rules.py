@@ -58,7 +58,8 @@ def start(procs: Procs, kind: str, n: int, tmp: Path) -> dict[str, Any]:
     keys = tmp / f"keys-{fleet}"
     init_keys(keys, fleet, ids, router="router", keep_ca=False)  # no CA key: nobody signs more
     ep = f"tls/{HOST}:{free_port()}"
-    router = procs.spawn([sys.executable, "-m", "swarm.cli", "router", "--keys", str(keys), "--listen", ep], "router")
+    router = procs.spawn_router([sys.executable, "-m", "swarm.cli", "router", "--keys", str(keys), "--listen", ep],
+                                "router")  # fmt: skip
     agents = {}
     cols = max(1, int(n**0.5 + 0.999))
     for i, aid in enumerate(ids):

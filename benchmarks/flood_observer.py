@@ -68,8 +68,8 @@ def _fleet_up(procs: Procs, keys: Path, fleet: str, n: int) -> tuple[str, dict[s
     from swarm.client.fleet import Fleet
 
     router = f"tls/{HOST}:{free_port()}"
-    pids = {"router": procs.spawn([sys.executable, "-m", "swarm.cli", "router", "--keys", str(keys), "--listen",
-                                   router], "router").pid}  # fmt: skip
+    pids = {"router": procs.spawn_router([sys.executable, "-m", "swarm.cli", "router", "--keys", str(keys),
+                                          "--listen", router], "router").pid}  # fmt: skip
     for i in range(n):
         aid = f"uav{i}"
         cmd = [sys.executable, "-m", "agents", "--id", aid, "--fleet", fleet, "--keys", str(keys), "--mode", "client",

@@ -66,11 +66,23 @@ class Procs:
         """The log file of the `k`-th child, named `name`."""
         return self.tmp / f"{name}-{k}.log"
 
+    def spawn_router(self, cmd: list[str], name: str, timeout_s: float = 60.0) -> subprocess.Popen[bytes]:
+        """Start `swarm router ...` (`cmd`) and wait until its log says it listens.
+
+        A client agent started before its router listens exits at once ("no router reachable").
+        """
+        p = self.spawn(cmd, name)
+        log = self.log(len(self.procs) - 1, name)
+        wait_for(lambda: "listening on" in _text(log), timeout_s, f"{name} to listen", procs=self)
+        return p
+
     def check(self) -> None:
-        """Raise `RuntimeError` naming the first child that has exited (a benchmark's children run until closed)."""
+        """Raise `RuntimeError` naming the first child that has exited, with its log's end (the log goes with `tmp`)."""
         for k, (name, p) in enumerate(zip(self.names, self.procs, strict=True)):
             if p.poll() is not None:
-                raise RuntimeError(f"{name} exited with {p.returncode}; see {self.log(k, name)}")
+                log = self.log(k, name)
+                tail = "\n".join(_text(log).splitlines()[-12:]) or "(empty log)"
+                raise RuntimeError(f"{name} exited with {p.returncode}; the end of {log}:\n{tail}")
 
     def close(self, grace_s: float = 15.0) -> None:
         """Stop every child with `swarm.run.process_groups.stop_groups`: SIGINT to every group at once (and
@@ -85,6 +97,13 @@ class Procs:
 
 
 # ---- waiting ----------------------------------------------------------------------------------
+def _text(path: Path) -> str:
+    try:
+        return path.read_text(errors="replace")
+    except OSError:  # not written yet
+        return ""
+
+
 def query_flood(session: Any, selector: str, threads: int, seconds: float) -> Counter[str]:  # noqa: ANN401
     """`threads` gets in parallel on `selector` through a zenoh `session`, each again as soon as it ends.
 
