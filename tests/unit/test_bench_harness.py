@@ -124,15 +124,32 @@ def test_wait_for_sees_an_event_set_by_another_thread() -> None:
 
 
 @pytest.mark.timeout(30)
-def test_a_child_that_exits_ends_the_wait_naming_it(tmp_path: Path) -> None:
+def test_a_child_that_exits_ends_the_wait_naming_it_with_its_logs_end(tmp_path: Path) -> None:
     procs = harness.Procs(tmp_path)
     try:
         procs.spawn([sys.executable, "-c", "print('bye'); raise SystemExit(3)"], "quitter")
-        with pytest.raises(RuntimeError, match=r"quitter exited with 3; see .*quitter-0\.log"):
+        with pytest.raises(RuntimeError, match=r"quitter exited with 3; the end of .*quitter-0\.log:\nbye"):
             harness.wait_for(lambda: False, 20.0, "never", period_s=0.01, procs=procs)
-        assert "bye" in (tmp_path / "quitter-0.log").read_text()
     finally:
         procs.close()
+
+
+@pytest.mark.timeout(30)
+def test_a_router_that_dies_before_it_listens_ends_the_wait_with_its_log(tmp_path: Path) -> None:
+    procs = harness.Procs(tmp_path)
+    try:
+        with pytest.raises(RuntimeError, match=r"router exited with 2; the end of .*router-0\.log:\nno keys"):
+            procs.spawn_router([sys.executable, "-c", "print('no keys'); raise SystemExit(2)"], "router", 20.0)
+    finally:
+        procs.close()
+    up = harness.Procs(tmp_path / "up")
+    (tmp_path / "up").mkdir()
+    try:  # one that listens is returned running
+        p = up.spawn_router([sys.executable, "-c", "import time; print('router z listening on x', flush=True);"
+                             " time.sleep(30)"], "router", 20.0)  # fmt: skip
+        assert p.poll() is None
+    finally:
+        up.close()
 
 
 @pytest.mark.timeout(30)
