@@ -22,12 +22,12 @@ import numpy as np
 
 from agents import tick as tk
 from agents.rules import GOAL_NAMES
+from agents.state_scan import TOP, packed_table
 from swarm.kernels import njit
 from swarm.wire.grid import F32_MAX
 
 # the pieces every payload is made of, each packed once: keys, and the values that come from a short list
-_TOP = ("v", "id", "seq", "t_s", "pos_m", "vel_mps", "quat_wxyz", "ref_m", "target_m", "radius_m", "mode",
-        "neighbours", "cost", "cmd_id", "rejected", "deadline_misses", "goal_status", "health")  # fmt: skip
+_TOP = TOP  # the contract's order (agents.state_scan reads them in it)
 _HEALTH = ("late", "lost", "uncertainty_m", "speed", "lateness_ms", "impaired", "pace", "failsafe", "battery",
            "battery_low")  # fmt: skip
 FAILSAFES = ("estop", "battery", "link_loss")  # 1, 2, 3 in the flags (0: none), as `health_wire` ranks them
@@ -41,13 +41,6 @@ _LITTLE = sys.byteorder == "little"
 H_IMPAIRED, H_LOW = 1, 2
 H_FAILSAFE_SHIFT = 2
 KIN = 17  # the columns of `BatchStates.wire_kinematics`
-
-
-def packed_table(items: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray]:
-    """Packed pieces as one buffer and their offsets (piece k is buf[off[k]:off[k+1]])."""
-    off = np.zeros(len(items) + 1, dtype=np.int64)
-    off[1:] = np.cumsum([len(b) for b in items])
-    return np.frombuffer(b"".join(items), dtype=np.uint8).copy(), off
 
 
 PIECES, PIECE_OFF = packed_table([msgpack.packb(p) for p in _PIECES])

@@ -23,7 +23,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from agents import tick as tk
 from agents.inbox import NR, R_GR, R_GX, R_GY, R_LANDED, R_LAT, R_PX, R_T, R_VX, R_X, R_Y
+from agents.rules import GOAL_NAMES
 from swarm.kernels import njit
 from swarm.wire.messages import MAX_COORD_M, MAX_PAYLOAD_B, MAX_SPEED_MPS
 
@@ -31,8 +33,8 @@ TOP = ("v", "id", "seq", "t_s", "pos_m", "vel_mps", "quat_wxyz", "ref_m", "targe
        "neighbours", "cost", "cmd_id", "rejected", "deadline_misses", "goal_status", "health")  # fmt: skip
 HEALTH = ("late", "lost", "uncertainty_m", "speed", "lateness_ms", "impaired", "pace", "failsafe", "vehicle_link",
           "telemetry_age_ms", "battery", "vehicle_error", "battery_low")  # fmt: skip
-MODES = ("landed", "takeoff", "flying", "landing")
-GOALS = ("none", "going", "arrived", "blocked", "unreachable")
+MODES = tk.MODE_NAMES
+GOALS = GOAL_NAMES
 REQUIRED = (1 << 16) - 1  # v .. deadline_misses: goal_status and health may be left out
 CMD_ID_MAX = 64
 PACE_MAX = 500
@@ -42,15 +44,15 @@ _LITTLE = sys.byteorder == "little"
 S_ID, S_ID_N, S_CMD, S_CMD_N = 0, 1, 2, 3
 
 
-def _table(names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
-    data = [n.encode("ascii") for n in names]
-    offs = np.zeros(len(data) + 1, dtype=np.int64)
-    offs[1:] = np.cumsum([len(d) for d in data])
-    return np.frombuffer(b"".join(data), dtype=np.uint8).copy(), offs
+def packed_table(items: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray]:
+    """Byte strings as one buffer and their offsets (item k is buf[off[k]:off[k+1]])."""
+    off = np.zeros(len(items) + 1, dtype=np.int64)
+    off[1:] = np.cumsum([len(b) for b in items])
+    return np.frombuffer(b"".join(items), dtype=np.uint8).copy(), off
 
 
 # one table of every name: the top-level keys, the health's, the modes, the goal statuses
-_NAMES, _NOFFS = _table((*TOP, *HEALTH, *MODES, *GOALS))
+_NAMES, _NOFFS = packed_table([n.encode("ascii") for n in (*TOP, *HEALTH, *MODES, *GOALS)])
 _H0 = len(TOP)
 _M0 = _H0 + len(HEALTH)
 _G0 = _M0 + len(MODES)
