@@ -117,7 +117,7 @@ def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threadin
             if shared and batch is not None:
                 host_members = HostMembers(sessions[0], cfgs[0].fleet, cfgs[0].id, lambda: time.monotonic() - t0)
                 stack.callback(host_members.close)
-                host_inputs = HostInputs(sessions[0], cfgs[0].fleet)
+                host_inputs = HostInputs(sessions[0], cfgs[0].fleet, len(agents))
                 stack.callback(host_inputs.close)
                 for a in agents:
                     a.host_members, a.host_inputs = host_members, host_inputs
@@ -205,12 +205,12 @@ class BatchStep:
         self.batch.tick(now, periods)  # one compiled call for the vehicles, the modes and the plans
         wall = time.time()  # one send time for the states of this wake-up
         kin = self.batch.wire_kinematics_array()  # every state's kinematics on the wire's grids, in one go
-        due = [a.core.row for a in self.agents if publication_due(a.ticks, a.ticks + periods, a.cfg)]
-        packed = self.batch.state_payloads(due, wall, kin)  # their states, in one compiled call
+        due = {a.core.row for a in self.agents if publication_due(a.ticks, a.ticks + periods, a.cfg)}
+        packed = self.batch.state_payloads(sorted(due), wall, kin)  # their states, in one compiled call
         for a in self.agents:
             row = a.core.row
-            got = packed.get(row)
-            a.finish(periods, now, wall, kin[row].tolist() if got is None else None, got)
+            got = packed.get(row)  # one packed on its own (rare) takes its row of `kin`
+            a.finish(periods, now, wall, kin[row].tolist() if got is None and row in due else None, got)
         if hi is not None:
             hi.answer(self.agents, now)
         if hs is not None:  # the host's own states reach its agents from its arrays, not back through Zenoh

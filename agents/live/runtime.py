@@ -320,7 +320,10 @@ class AgentRuntime:
             hi.view(name) if hi is not None else t.subscribe(sel(fleet), capacity=ring)
             for name, sel, ring in SUBSCRIPTIONS
         )
-        cmds_own = t.subscribe(keys.agent_cmd_selector(fleet, cfg.id), capacity=64)
+        if hi is not None:  # the host's one subscription on every agent's commands
+            cmds_own = hi.own_view(cfg.id)
+        else:
+            cmds_own = t.subscribe(keys.agent_cmd_selector(fleet, cfg.id), capacity=64)
         if self.host_members is not None:
             members = self.host_members.view()
         else:
@@ -353,12 +356,16 @@ class AgentRuntime:
         """What comes before the tick: the inputs taken and applied; returns the agent's time now."""
         t, io, core = self._bus, self._io, self.core
         assert t is not None and io is not None and self._state_qbl is not None, "step before start"
-        if self._by_tick:
+        if self._state_subs and self._by_tick:
             for sub in self._state_subs.values():
                 for smp in sub.drain():
                     self._on_state(smp)
         inbox = self._collect(io)
-        queries = [(kind, q) for kind, qbl in (("state", self._state_qbl), *io.qbls) for q in qbl.drain()]
+        queries = [("state", q) for q in self._state_qbl.drain()]
+        for kind, qbl in io.qbls:  # mostly empty: no list is made for an empty one
+            got = qbl.drain()
+            if got:
+                queries += [(kind, q) for q in got]
         now = self._now()
         if self._fault_at is not None and now > self._fault_at:
             raise RuntimeError("injected fault (inject_fault_after_s)")
@@ -368,8 +375,11 @@ class AgentRuntime:
                 pass
         # No lock is held across the tick: a state callback meanwhile waits only for the neighbour
         # table's own lock (microseconds), not for the vehicle step and the plan.
-        self._apply(inbox, now)
-        self._apply(self._reconcile(t, now), now)  # after the inbox: its joins and departures are known
+        if inbox:
+            self._apply(inbox, now)
+        fixes = self._reconcile(t, now)
+        if fixes:  # after the inbox: its joins and departures are known
+            self._apply(fixes, now)
         if self._impaired is not None:
             for msg in self._impaired.due(now):
                 core.accept_state(msg, now, time.time() - msg.t_s)
@@ -401,9 +411,10 @@ class AgentRuntime:
             self._health_log.emit(now, "%s: health: %s", cfg.id, summary)
         self.ticks += periods
         # Answered on the key the queries came in on: before a cell change moves our state key.
-        self._stats_replies: dict[bool, list[Reply]] = {}  # this step's stats replies, by `brief`
-        self._answers = [(q, self._answer(kind, q) if self._may_answer(kind, now) else []) for kind, q in queries]
-        self._queries = []
+        if queries:
+            self._stats_replies = {}  # this step's stats replies, by `brief`
+            self._answers = [(q, self._answer(kind, q) if self._may_answer(kind, now) else []) for kind, q in queries]
+            self._queries = []
         if publication_due(self.ticks - periods, self.ticks, cfg):
             cell = core.cell()
             if packed is not None:
@@ -441,7 +452,10 @@ class AgentRuntime:
         if self._vehicle_out is not None and self._vehicle_pub is not None:
             self._vehicle_pub.put(self._vehicle_out)
             self._vehicle_out = None
-        answers, self._answers = self._answers, []
+        answers = self._answers
+        if not answers:
+            return
+        self._answers = []
         for q, replies in answers:
             try:
                 for key, data, enc in replies:
@@ -456,7 +470,10 @@ class AgentRuntime:
         fixes: list[tuple[str, str, bytes | None]] = []
         m = self.membership
         if self.host_members is not None:  # the host re-reads for all its agents
-            missed, self.host_missed = self.host_missed, []
+            missed = self.host_missed
+            if not missed:
+                return fixes
+            self.host_missed = []
             m.found += len(missed)
             return [("joined", keys.alive_key(self.cfg.fleet, a), None) for a in missed]
         if self._alive_get is not None:
@@ -529,13 +546,17 @@ class AgentRuntime:
     def _collect(self, io: _Inputs) -> list[tuple[str, str, bytes | None]]:
         """Everything queued since the last tick, as (kind, key, data); no lock held."""
         inbox: list[tuple[str, str, bytes | None]] = []
-        for key, payload in io.members.drain():
-            inbox.append(("left" if payload is None else "joined", key, None))
+        got = io.members.drain()  # each mostly empty: no generator is made for an empty one
+        if got:
+            inbox += [("left" if payload is None else "joined", key, None) for key, payload in got]
         for sub in (io.cmds_fleet, io.cmds_own):
-            inbox.extend(("cmd", key, payload or b"") for key, payload in sub.drain())
-        inbox.extend(("obstacle", key, payload) for key, payload in io.obstacles.drain())
-        inbox.extend(("fence", key, payload) for key, payload in io.fence.drain())
-        inbox.extend(("operator", key, payload) for key, payload in io.operators.drain())
+            got = sub.drain()
+            if got:
+                inbox += [("cmd", key, payload or b"") for key, payload in got]
+        for kind, sub in (("obstacle", io.obstacles), ("fence", io.fence), ("operator", io.operators)):
+            got = sub.drain()
+            if got:
+                inbox += [(kind, key, payload) for key, payload in got]
         return inbox
 
     def _apply(self, inbox: list[tuple[str, str, bytes | None]], now: float) -> None:

@@ -46,14 +46,17 @@ class _Inbox(Generic[T]):
     ) -> None:
         self._entity = entity
         self._convert = convert
+        # a callback subscription queues nothing here; else the channel's try_recv, looked up once
+        self._recv = None if convert is None else entity.try_recv  # type: ignore[union-attr]
 
     def drain(self) -> list[T]:
-        if self._convert is None:  # a callback subscription: nothing queues here
+        recv = self._recv  # most inboxes are empty at most ticks: that case makes no list
+        if recv is None or (item := recv()) is None:
             return []
-        out: list[T] = []
-        recv = self._entity.try_recv  # type: ignore[union-attr]
+        convert = self._convert
+        out: list[T] = [convert(item)]  # type: ignore[misc]
         while (item := recv()) is not None:
-            out.append(self._convert(item))
+            out.append(convert(item))  # type: ignore[misc]
         return out
 
     def undeclare(self) -> None:
