@@ -39,6 +39,8 @@ SUBSCRIPTIONS: tuple[tuple[str, Callable[[str], str], int], ...] = (
     ("fence", keys.fence_key, 16),
     ("operators", keys.operator_selector, 16),
 )
+OWN_RING = 64  # commands kept per agent of the host between two ticks, as an agent's own subscription
+_NONE: list[Sample] = []  # an agent's commands at a tick that brought none (never changed)
 # (kind, key expression of a fleet, ring) per queryable: the queries every agent of a fleet answers
 QUERYABLES: tuple[tuple[str, Callable[[str], str], int], ...] = (
     ("obstacle", keys.obstacle_selector, 64),
@@ -51,12 +53,23 @@ QUERYABLES: tuple[tuple[str, Callable[[str], str], int], ...] = (
 class HostInputs:
     """The fleet-wide subscriptions and queryables of a host's agents that share session `t`."""
 
-    def __init__(self, t: Transport, fleet: str) -> None:
-        """Subscribe on `t` (before the agents start: their first tick takes what came meanwhile)."""
+    def __init__(self, t: Transport, fleet: str, n_agents: int = 1) -> None:
+        """Subscribe on `t` (before the agents start: their first tick takes what came meanwhile).
+
+        Besides the fleet-wide keys, one subscription takes the commands addressed to each agent
+        (`agent/*/cmd/*`), with room for `OWN_RING` of them per agent of the host (`n_agents`),
+        instead of one subscription per agent: every subscription a session holds costs it about
+        0.3 us on each key it declares (a publisher on a new cell, at every crossing), and one
+        inbox more to drain every tick. Each agent takes those addressed to it at its next tick, as
+        its own subscription would have; those to agents of other hosts are dropped (behind a
+        secure router none reaches the host: its rules send each identity its own agents' only).
+        """
         self.t, self.fleet = t, fleet
         self._subs: dict[str, Inbox[Sample]] = {
             name: t.subscribe(sel(fleet), capacity=ring) for name, sel, ring in SUBSCRIPTIONS
         }
+        self._own = t.subscribe(keys.agents_cmd_selector(fleet), capacity=OWN_RING * max(1, n_agents))
+        self.own: dict[str, list[Sample]] = {}  # this tick's commands, by the agent id they are addressed to
         self._qbls: list[tuple[str, Inbox[Query]]] = []
         self.samples: dict[str, list[Sample]] = {name: [] for name in self._subs}
         self.queries: list[tuple[str, Query]] = []
@@ -66,6 +79,10 @@ class HostInputs:
         """An agent's inbox for subscription `name` (in place of a subscription of its own)."""
         return HostView(lambda: self.samples[name])
 
+    def own_view(self, agent_id: str) -> Inbox[Sample]:
+        """Agent `agent_id`'s inbox for the commands addressed to it."""
+        return HostView(lambda: self.own.get(agent_id, _NONE))
+
     def open_queryables(self) -> None:
         """Declare the queryables (once the host's agents have fetched what they need to join)."""
         self._qbls = [(kind, self.t.queryable(sel(self.fleet), ring)) for kind, sel, ring in QUERYABLES]
@@ -74,6 +91,12 @@ class HostInputs:
         """Once per host tick, before its agents take their inputs: this tick's samples and queries."""
         for name, sub in self._subs.items():
             self.samples[name] = sub.drain()
+        own: dict[str, list[Sample]] = {}
+        for smp in self._own.drain():  # swarm/<fleet>/agent/<id>/cmd/<verb>, any verb: the agent judges it
+            parts = smp.key.split("/")
+            if len(parts) == 6:
+                own.setdefault(parts[3], []).append(smp)
+        self.own = own
         self.queries = [(kind, q) for kind, qbl in self._qbls for q in qbl.drain()]
 
     def answer(self, agents: Sequence[AgentRuntime], now_s: float) -> None:
@@ -97,7 +120,7 @@ class HostInputs:
 
     def entities(self) -> list[Entity]:
         """The host's subscriptions and queryables."""
-        return [*self._subs.values(), *(qbl for _k, qbl in self._qbls)]
+        return [*self._subs.values(), self._own, *(qbl for _k, qbl in self._qbls)]
 
     def close(self) -> None:
         """Undeclare everything (before the session closes)."""

@@ -84,6 +84,11 @@ def agent_cmd_selector(fleet: str, agent_id: str) -> str:
     return f"{fleet_prefix(fleet)}/agent/{check_name(agent_id, 'agent id')}/cmd/*"
 
 
+def agents_cmd_selector(fleet: str) -> str:
+    """Every command addressed to one agent, whichever (the agents of one host share one subscription)."""
+    return f"{fleet_prefix(fleet)}/agent/*/cmd/*"
+
+
 def obstacle_key(fleet: str, oid: str) -> str:
     """An obstacle of the world: ``swarm/<fleet>/obstacle/<oid>``."""
     return f"{fleet_prefix(fleet)}/obstacle/{check_name(oid, 'obstacle id')}"

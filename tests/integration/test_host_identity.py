@@ -109,6 +109,11 @@ def hosted(tmp_path_factory: pytest.TempPathFactory) -> Iterator[HostedFleet]:
 def test_the_host_runs_its_agents_over_one_session(hosted: HostedFleet) -> None:
     log = (hosted.logs / "host.log").read_text()
     assert "2 agents in this process, one Zenoh session: h1, h2" in log, log[-2000:]
+    # behind the secure router, the host's one subscription on agent/*/cmd/* brings each of its
+    # agents the commands addressed to it: each acknowledges its own
+    with hosted.operator() as op:
+        for aid in ("h1", "h2"):
+            assert op.push(aid, dvel_mps=(0.0, 0.0, 0.0), wait_s=10.0).accepted == [aid]
 
 
 def _spoof(aid: str) -> bytes:

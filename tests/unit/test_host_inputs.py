@@ -1,8 +1,9 @@
 """A host's fleet-wide subscriptions and queryables (`agents.live.host_inputs`) keep every agent's own rules.
 
 Two hosts of the same three agents run side by side on one in-memory network, in two fleets: one
-takes the fleet's commands, obstacles and fence and answers the fleet-wide queries through the
-host's one subscription and queryable per key, the other through each agent's own. Every agent
+takes the fleet's commands, obstacles and fence, and the commands addressed to each agent, and
+answers the fleet-wide queries through the host's one subscription and queryable per key, the
+other through each agent's own. Every agent
 must take the same inputs and count the same rejections, and a get must hear the same distinct
 replies: once from the host, once per agent from the others.
 """
@@ -45,7 +46,7 @@ class Host:
                        for i, c in enumerate(cfgs)]  # fmt: skip
         self.t = net.transport()
         t0 = time.monotonic()
-        self.hi = HostInputs(self.t, fleet) if shared else None
+        self.hi = HostInputs(self.t, fleet, len(cfgs)) if shared else None
         for a in self.agents:
             a.host_inputs = self.hi
             assert a.start(self.t, True, t0)
@@ -110,3 +111,35 @@ def test_a_host_takes_and_answers_the_fleet_wide_keys_once_for_all_its_agents(mo
             a.close()
     shared.hi.close()
     assert not [d for d in net._decls if d.session == shared.t.id]  # nothing left declared
+
+
+def test_a_host_takes_each_agents_own_commands_through_one_subscription(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(handover, "GET_TIMEOUT_S", 0.01)
+    net = MemoryNetwork()
+    shared, own = Host(net, "hc-a", True), Host(net, "hc-b", False)
+    sel = {h.fleet: keys.agents_cmd_selector(h.fleet) for h in (shared, own)}
+    mine = [d for d in net._decls if d.kind == "sub" and d.session == shared.t.id and "/agent/" in d.key]
+    assert [d.key for d in mine] == [sel[shared.fleet]]  # one for the host, none per agent
+    theirs = [d.key for d in net._decls if d.kind == "sub" and d.session == own.t.id and "/agent/" in d.key]
+    assert sorted(theirs) == sorted(keys.agent_cmd_selector(own.fleet, f"u{i}") for i in range(3))
+    outside = net.transport()
+    for h in (shared, own):
+        f = h.fleet
+        for i, x in ((0, 5.0), (2, 7.0)):
+            cmd = encode(TargetCmd(cmd_id=f"c{i}", x_m=x, y_m=1.0))
+            outside.put(keys.agent_cmd_key(f, f"u{i}", "target"), cmd, CMD_ENCODING, CONTROL_QOS)
+        outside.put(keys.agent_cmd_key(f, "u1", "target"), b"\x01garbage", CMD_ENCODING, CONTROL_QOS)
+        outside.put(f"{keys.fleet_prefix(f)}/agent/u2/cmd/bogus", b"", CMD_ENCODING, CONTROL_QOS)  # no such verb
+        stranger = encode(TargetCmd(cmd_id="s9", x_m=9.0, y_m=1.0))  # to an agent of no host here
+        outside.put(keys.agent_cmd_key(f, "u9", "target"), stranger, CMD_ENCODING, CONTROL_QOS)
+    for h in (shared, own):
+        h.step()
+    for h in (shared, own):
+        assert [h.batch.cmd_id[a.core.row] for a in h.agents] == ["c0", None, "c2"], h.fleet
+        assert h.batch.rejected == [0, 1, 1], h.fleet  # u1 refused the garbage, u2 the verb, each its own
+    for h in (shared, own):
+        for a in h.agents:
+            a.close()
+    assert shared.hi is not None
+    shared.hi.close()
+    assert not [d for d in net._decls if d.session == shared.t.id]
