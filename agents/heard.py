@@ -8,7 +8,10 @@ after the tables themselves. Yet it is read only when a peer restarts or leaves,
 or a table lets a stranger go.
 
 So a batch hands each tick's pairs to a `HeardLog` as the arrays it already has, and the log folds
-them into the memories when one of them is next read or written, or every `FOLD_TAKES` takes.
+them into the memories when one of them is next read or written, or every `FOLD_TAKES` takes. A
+host's loop folds in its spare time instead (`spare_time`): after the tick's states are out, before
+it sleeps, so that the fold (some 40 ms of CPU every 1.6 s in a host of 250 agents) does not make
+that tick late; the log then folds by itself only once it holds `SPARE_TAKES_MAX` takes.
 A fold does per distinct (receiver, peer) what a pair would have done: the peer's newest state and
 its send time, in the order of their last hearing, and each change of the command id a peer's
 states showed, in order. The memories end exactly as if every pair had been applied in turn
@@ -28,6 +31,7 @@ if TYPE_CHECKING:
     from agents.handover import MissionMemory
 
 FOLD_TAKES = 16  # takes kept before they are folded anyway (1.6 s at 10 Hz): the log's memory stays small
+SPARE_TAKES_MAX = 4 * FOLD_TAKES  # with `spare_time`: the takes kept at most if the loop finds no spare time
 
 
 class _Heard(Protocol):  # a StateMsg or a PackedState
@@ -48,15 +52,20 @@ class HeardLog:
         self.memories: list[MissionMemory] = []
         self._entries: list[_Entry] = []
         self._lock = threading.Lock()  # a memory may be read on another thread than the takes
+        self.spare_time = False  # True: the loop folds the log in its spare time (`fold_due`), not `add`
 
     def add(self, msgs: Sequence[_Heard], recv: np.ndarray, which: np.ndarray, sent_s: np.ndarray) -> None:
         """Pair p: agent recv[p] accepted msgs[which[p]], sent at sent_s[p] (its clock); pairs in the order heard."""
         if len(recv):
             with self._lock:
                 self._entries.append((msgs, recv, which, sent_s))
-                full = len(self._entries) >= FOLD_TAKES
+                full = len(self._entries) >= (SPARE_TAKES_MAX if self.spare_time else FOLD_TAKES)
             if full:
                 self.fold()
+
+    def fold_due(self) -> bool:
+        """Whether the log holds `FOLD_TAKES` takes or more: a loop with `spare_time` folds it then."""
+        return len(self._entries) >= FOLD_TAKES
 
     def fold(self) -> None:
         """Every pair logged so far into the memories (before one of them is read or changed)."""

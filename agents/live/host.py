@@ -132,7 +132,8 @@ def run_agents(cfgs: list[AgentConfig], links: list[LinkOptions], stop: threadin
             if host_inputs is not None:
                 host_inputs.open_queryables()  # the fleet-wide queries: answered from the first tick on
             step_all = None if batch is None else BatchStep(batch, agents, host_states, host_members, host_inputs)
-            run_loop(stop, agents[0].core.control_dt_s, agents, loop_pace(cfgs[0]), step_all)
+            spare = None if step_all is None else step_all.spare
+            run_loop(stop, agents[0].core.control_dt_s, agents, loop_pace(cfgs[0]), step_all, spare)
         finally:
             for a in agents:  # started or not: close() undeclares what exists
                 a.close()  # before the sessions close (the ExitStack closes them in reverse order)
@@ -179,6 +180,12 @@ class BatchStep:
         self.batch, self.agents, self.host_states, self.host_members = batch, agents, host_states, host_members
         self.host_inputs = host_inputs
         batch.deferring = True
+        batch.heard.spare_time = True  # folded by `spare`, between the loop's periods
+
+    def spare(self) -> None:
+        """Between two wake-ups: fold what the agents heard into their memories once it is due (`agents.heard`)."""
+        if self.batch.heard.fold_due():
+            self.batch.heard.fold()
 
     def _members(self) -> list[tuple[str, set[str]]]:
         return [(a.cfg.id, self.batch.member_set(a.core.row)) for a in self.agents]

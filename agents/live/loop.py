@@ -278,10 +278,14 @@ def run_loop(
     agents: Sequence[Stepped],
     pace: Pace | None = None,
     step_all: Callable[[int], None] | None = None,
+    spare: Callable[[], None] | None = None,
 ) -> None:
     """Step `agents` every `period_s` (times `pace.pace`) against the wall clock until `stop`.
 
     `step_all(periods)`, if given, steps them all at once instead of each `step` (a host's batch).
+    `spare()`, if given, runs after each step's states are out and its lateness is taken, before the
+    loop sleeps: work that must be done now and then, but not within a period (a host's fold of the
+    states its agents heard, `agents.heard`). The time it takes counts against the next period.
 
     A late wake-up counts one deadline miss per agent and the next step catches the vehicles up by the
     periods missed, so simulated time stays real time. With `pace`, a loop that is often late wakes
@@ -339,6 +343,9 @@ def run_loop(
             if agents[0].cfg.align_ticks:  # on the wall clock's periods: the next step ends on a multiple of the pace
                 end_wall = time.time() + (next_t + periods * period_s - time.monotonic())
                 periods += round(((offset_s - end_wall) % (k * period_s)) / period_s) % k
+        if spare is not None:
+            spare()
+            changed = True  # it took time: read the clock again
         if not late:
             # Not stop.wait: a Condition wait costs more CPU per period than a sleep; a signal handler
             # setting `stop` still ends the loop within one period. Read the clock again: a pace

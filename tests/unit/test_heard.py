@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from agents.handover import MissionMemory
-from agents.heard import FOLD_TAKES, HeardLog
+from agents.heard import FOLD_TAKES, SPARE_TAKES_MAX, HeardLog
 
 
 @dataclass(frozen=True)
@@ -95,6 +95,21 @@ def test_the_log_folds_by_itself_after_its_takes() -> None:
     for k in range(FOLD_TAKES):
         log.add([Msg(f"p{k}", None, k)], one, one, np.zeros(1))
     assert not log._entries and len(m._last) == FOLD_TAKES  # read without folding: it was folded
+
+
+def test_a_log_folded_in_spare_time_waits_for_the_loop_but_stays_bounded() -> None:
+    log = HeardLog()
+    log.spare_time = True
+    m = MissionMemory(100, log)
+    log.memories = [m]
+    one = np.zeros(1, dtype=np.int64)
+    for k in range(SPARE_TAKES_MAX - 1):
+        log.add([Msg(f"p{k}", None, k)], one, one, np.zeros(1))
+        assert log.fold_due() == (k + 1 >= FOLD_TAKES)
+    assert len(log._entries) == SPARE_TAKES_MAX - 1 and not m._last  # nothing folded by the takes themselves
+    log.add([Msg("last", None, SPARE_TAKES_MAX)], one, one, np.zeros(1))
+    assert not log._entries and len(m._last) == SPARE_TAKES_MAX  # the bound: it folded by itself
+    assert list(m.last_heard)[-1] == "last"
 
 
 def test_a_departed_peer_is_forgotten_after_mission_keep_s_from_its_last_departure() -> None:
