@@ -48,6 +48,31 @@ from swarm.wire.messages import parse_state
 
 log = logging.getLogger("swarm.agent")
 OPEN_PATIENCE_S = 60.0  # how long a host keeps trying to reach a busy router before it gives up
+# State publishers a host declares per wake-up at most. A formation can move most of a host's agents
+# to another cell in the same period, and each move declared a publisher at once: 30 us of the loop's
+# CPU on a quiet host, but in a host of 250 agents behind a router the cell changes of one wake-up took
+# up to 120 ms of its CPU. The others put on the session meanwhile, under the same key (0.9 us more
+# per put than a publisher's); the queryable always moves at once.
+DECLARES_PER_TICK = 10
+
+
+class DeclareBudget:
+    """At most `per_tick` publisher declarations per wake-up (`AgentRuntime.may_declare`)."""
+
+    def __init__(self, per_tick: int) -> None:
+        """`per_tick` declarations for each wake-up."""
+        self.per_tick = self.left = per_tick
+
+    def renew(self) -> None:
+        """A new wake-up: `per_tick` declarations again."""
+        self.left = self.per_tick
+
+    def take(self) -> bool:
+        """Whether one more declaration fits in this wake-up (and count it)."""
+        if self.left <= 0:
+            return False
+        self.left -= 1
+        return True
 
 
 def open_patiently(
@@ -181,6 +206,9 @@ class BatchStep:
         self.host_inputs = host_inputs
         batch.deferring = True
         batch.heard.spare_time = True  # folded by `spare`, between the loop's periods
+        self.declares = DeclareBudget(DECLARES_PER_TICK)
+        for a in agents:
+            a.may_declare = self.declares.take
 
     def spare(self) -> None:
         """Between two wake-ups: fold what the agents heard into their memories once it is due (`agents.heard`)."""
@@ -193,6 +221,7 @@ class BatchStep:
     def __call__(self, periods: int) -> None:
         """`periods` control periods for every agent (`AgentRuntime.step`, with the tick done once)."""
         now = 0.0
+        self.declares.renew()
         hm = self.host_members
         if hm is not None:  # this tick's liveliness events, and what a re-read found, before the agents' inputs
             missed = hm.pump(hm.now(), self._members)

@@ -23,6 +23,7 @@ import logging
 import random
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from agents.batch import CoreBatch
@@ -158,6 +159,9 @@ class AgentRuntime:
         self._t0 = time.monotonic()
         self._pub: Publisher | None = None
         self._left_pubs: dict[tuple[int, int], Publisher] = {}  # by cell, the oldest first (`_declare_state_key`)
+        # A host's bound on the publishers its agents declare per wake-up (None: no bound): one over it
+        # puts its states on the session, under the same key, until a later wake-up declares its publisher.
+        self.may_declare: Callable[[], bool] | None = None
         self._vehicle_pub: Publisher | None = None  # a MAVLink vehicle's telemetry (`telemetry_msg`)
         self._vehicle_out: bytes | None = None
         self._vehicle_at = -float("inf")
@@ -255,11 +259,13 @@ class AgentRuntime:
         """Publisher and queryable on the state key of `cell` (new ones first, then the old go).
 
         The publishers of the last cells left (KEEP_PUBLISHERS) stay declared, unused, for a return;
-        the queryable is only ever the current cell's: a get on a cell finds the agents in it.
+        the queryable is only ever the current cell's: a get on a cell finds the agents in it. Over a
+        host's bound (`may_declare`), the publisher waits for a later wake-up (`finish`); the states
+        go out under the key meanwhile, by session puts (`flush`).
         """
         key = keys.state_key(self.cfg.fleet, self.cfg.id, cell)
         pub = self._left_pubs.pop(cell, None)
-        if pub is None:
+        if pub is None and (self.may_declare is None or self.may_declare()):
             pub = t.publisher(key, STATE_ENCODING, self._state_qos)
         qbl = t.queryable(key, 64)
         if self._state_qbl is not None:
@@ -426,6 +432,8 @@ class AgentRuntime:
                 self._declare_state_key(t, cell)
                 if cfg.state_filter == "cells":
                     self._follow_cells(t, cell)
+            elif self._pub is None and self.may_declare is not None and self.may_declare():  # its turn came
+                self._pub = t.publisher(self._key, STATE_ENCODING, self._state_qos)
             self._last_payload = self._outbox = payload
         if self._vehicle_pub is not None and now - self._vehicle_at >= VEHICLE_PERIOD_S:
             self._vehicle_at = now
@@ -446,9 +454,13 @@ class AgentRuntime:
         in one burst, so the bus's threads (ours and the router's) wake once for all of them instead
         of once per agent, and batch what shares a link.
         """
-        if self._outbox is not None and self._pub is not None:
-            self._pub.put(self._outbox)
-            self._outbox = None
+        if self._outbox is not None:
+            if self._pub is not None:
+                self._pub.put(self._outbox)
+                self._outbox = None
+            elif self._bus is not None and self._state_qbl is not None:  # its key's publisher waits its turn
+                self._bus.put(self._key, self._outbox, STATE_ENCODING, self._state_qos)
+                self._outbox = None
         if self._vehicle_out is not None and self._vehicle_pub is not None:
             self._vehicle_pub.put(self._vehicle_out)
             self._vehicle_out = None

@@ -86,3 +86,23 @@ def test_an_agent_that_flies_on_keeps_only_the_publishers_of_the_last_cells_it_l
     assert declared.count(keys.state_key(FLEET, "a1", (7, 0))) == 1
     agent.close()
     assert _mine(net, "publisher") == []
+
+
+def test_over_a_hosts_bound_on_declarations_the_state_goes_out_under_its_new_key_until_its_turn() -> None:
+    net = MemoryNetwork()
+    heard = net.transport().subscribe(keys.state_selector(FLEET), capacity=256)
+    agent, declared = _agent(net)
+    heard.drain()
+    turns = [False, False, True]  # the host's budget: spent for two wake-ups, then one declaration left
+    agent.may_declare = lambda: turns.pop(0) if turns else False
+    new_key = keys.state_key(FLEET, "a1", (1, 0))
+    for _ in range(2):
+        _fly_to(agent, 1.5 * CELL_M)
+        assert [k for k, _p in heard.drain()] == [new_key]  # under the cell it is in, at once
+        assert new_key not in declared and _mine(net, "queryable") == [new_key]  # a get finds it there too
+    _fly_to(agent, 1.5 * CELL_M)  # its turn: the publisher is declared, and used from now on
+    assert [k for k, _p in heard.drain()] == [new_key] and declared.count(new_key) == 1
+    _fly_to(agent, 1.5 * CELL_M)
+    assert [k for k, _p in heard.drain()] == [new_key] and declared.count(new_key) == 1
+    agent.close()
+    assert _mine(net, "publisher") == [] and _mine(net, "queryable") == []
