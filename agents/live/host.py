@@ -51,7 +51,7 @@ OPEN_PATIENCE_S = 60.0  # how long a host keeps trying to reach a busy router be
 # State publishers a host declares per wake-up at most. A formation can move most of a host's agents
 # to another cell in the same period, and each move declared a publisher at once: 30 us of the loop's
 # CPU on a quiet host, but in a host of 250 agents behind a router the cell changes of one wake-up took
-# up to 120 ms of its CPU. The others put on the session meanwhile, under the same key (0.9 us more
+# up to 120 ms of its CPU. The others put on the session meanwhile, under the same key (a few us more
 # per put than a publisher's); the queryable always moves at once.
 DECLARES_PER_TICK = 10
 
