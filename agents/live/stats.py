@@ -9,12 +9,16 @@ from __future__ import annotations
 import math
 import threading
 from collections import deque
+from collections.abc import Sequence
+
+import numpy as np
 
 from agents.core import AgentCore
 from swarm.wire.messages import PlanTimes, StatsMsg
 
 LATENCY_KEPT = 1000  # state latencies kept for statistics (the most recent)
 PLAN_TIMES_SENT = 2000  # the most recent plan times in a full reply
+SORT_BELOW = 256  # fewer values than this are sorted or rounded in Python: numpy's call costs more there
 
 
 class RxCounters:
@@ -48,8 +52,18 @@ class RxCounters:
             return self.states, self.bytes, list(self.latency_ms)
 
 
-def _percentile(ordered: list[float], q: float) -> float | None:
-    return round(ordered[min(len(ordered) - 1, math.floor(q * len(ordered)))], 1) if ordered else None
+def _percentiles(values: Sequence[float], qs: tuple[float, ...]) -> list[float | None]:
+    """Each q-quantile of `values` as the q*n-th of them in order (rounded to 0.1), None for none.
+
+    By selection, not a sort: an agent keeps up to 20,000 plan times, which sort in about 2.5 ms, a
+    stall of a host's loop when a stats query reaches its hundreds of agents in one period.
+    """
+    n = len(values)
+    if not n:
+        return [None for _ in qs]
+    at = [min(n - 1, math.floor(q * n)) for q in qs]
+    part = sorted(values) if n < SORT_BELOW else np.partition(np.fromiter(values, np.float64, n), at)
+    return [round(float(part[i]), 1) for i in at]
 
 
 def build_stats(
@@ -68,13 +82,13 @@ def build_stats(
     keeps their sizes, so that polling a large fleet while it starts stays cheap.
     """
     rx_states, rx_bytes, latencies = rx.snapshot()
-    recent = list(core.counters.plan_times_us)  # the last PLAN_TIMES_KEPT plans
-    ordered = sorted(recent)
+    recent = core.counters.plan_times_us  # the last PLAN_TIMES_KEPT plans
+    p50, p99 = _percentiles(recent, (0.5, 0.99))
     fields: dict[str, object] = {
         "id": core.cfg.id,
         "ticks": ticks,
         "plans": core.counters.plans,
-        "plan_time_us": PlanTimes(p50=_percentile(ordered, 0.5), p99=_percentile(ordered, 0.99)),
+        "plan_time_us": PlanTimes(p50=p50, p99=p99),
         "deadline_misses": core.counters.deadline_misses,
         "rejected": core.counters.rejected,
         "state_subscriptions": state_subscriptions,
@@ -91,10 +105,12 @@ def build_stats(
     }
     if not brief:
         fields |= {
-            "plan_times_us": tuple(float(t) for t in recent[-PLAN_TIMES_SENT:]),
+            "plan_times_us": tuple(float(t) for t in list(recent)[-PLAN_TIMES_SENT:]),
             "obstacles": tuple(sorted(core.picture.obstacles.items)),
             "members": tuple(sorted(core.picture.members)),
             "heard": tuple(sorted(core.picture.table.ids)),
-            "latency_ms": tuple(round(x, 3) for x in latencies),
+            "latency_ms": tuple(round(x, 3) for x in latencies)
+            if len(latencies) < SORT_BELOW
+            else tuple(np.round(np.array(latencies, dtype=np.float64), 3).tolist()),
         }
     return StatsMsg.model_validate(fields)

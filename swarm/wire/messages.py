@@ -536,8 +536,12 @@ def encode(msg: BaseModel) -> bytes:
 
 
 def encode_stats(msg: StatsMsg) -> bytes:
-    """Pack a stats reply: the fields it was built with (a brief reply leaves out the lists)."""
-    return msgpack.packb(msg.wire(), use_bin_type=True)
+    """Pack a stats reply: the fields it was built with (a brief reply leaves out the lists).
+
+    The bytes of `msg.wire()` packed, without making its lists first: msgpack packs a tuple as it
+    packs a list.
+    """
+    return msgpack.packb({"v": msg.v, **msg.model_dump(exclude_unset=True)}, use_bin_type=True)
 
 
 def _unpack(payload: bytes, limit_b: int = MAX_PAYLOAD_B) -> Any:

@@ -120,6 +120,7 @@ def test_stats_are_typed_brief_leaves_out_the_lists_and_bad_replies_are_skipped(
     brief = fl.stats(brief=True)["a1"]
     assert "members" not in brief and "plan_times_us" not in brief and brief["n_members"] == 1
     assert decode_stats(encode_stats(good)) == good
+    assert encode_stats(good) == msgpack.packb(good.wire(), use_bin_type=True)  # the bytes of its plain map
 
 
 def test_stats_wire_fields_are_the_agents_map() -> None:
