@@ -29,6 +29,7 @@ from agents.config import AgentConfig
 from agents.handover import MissionMemory
 from agents.heard import HeardLog
 from agents.inbox import PackedState, state_row, take_pairs
+from agents.plan_times import PlanTimes
 from agents.ratelog import RateLimitedLog
 from agents.rules import AIRBORNE_Z_M
 from agents.uncertainty import peer_lag_s
@@ -76,7 +77,6 @@ from swarm.world.obstacles import ObstacleMap
 log = logging.getLogger("swarm.agent")
 
 SEEN_CMDS = 256  # how many recent cmd_ids are remembered for idempotence
-PLAN_TIMES_KEPT = 20_000  # plan durations kept for statistics (a bounded memory)
 LIMIT_LOG_S = 5.0  # a bound that refuses input says so at most this often per agent
 PARALLEL_MIN = 16  # from this many agents a tick runs on every core
 _MODE = {name: k for k, name in enumerate(tk.MODE_NAMES)}
@@ -190,7 +190,7 @@ class CoreBatch(BatchStates, BatchFence):
         self.pace = [1] * n
         self.impaired = [False] * n
         self.vehicle_health: list[VehicleHealth | None] = [None] * n  # set at each tick for a vehicle of its own
-        self.plan_times_us: list[deque[float]] = [deque(maxlen=PLAN_TIMES_KEPT) for _ in cfgs]
+        self.plan_times = PlanTimes(n)  # each agent's recent plan durations [us]
         self.collect_plan_times = True
         self._reject_lock = threading.Lock()
         self._reject_log = [RateLimitedLog(log) for _ in cfgs]
@@ -695,8 +695,8 @@ class CoreBatch(BatchStates, BatchFence):
             raise ValueError(f"{self.ids[i]}: ref_pos_w must be 3 finite numbers, got {self.fs[i, :3]!r}")
         if self.collect_plan_times:
             planned = rows[ist[rows, tk.I_PLANNED] == 1]
-            for i in planned:
-                self.plan_times_us[i].append(elapsed_us / len(planned))
+            if len(planned):
+                self.plan_times.add(planned, elapsed_us / len(planned))
         waiting = rows[ist[rows, tk.I_WAIT] >= 0]
         for i in waiting:
             above = self.tables.names[self.tables.peer[i, ist[i, tk.I_WAIT]]]

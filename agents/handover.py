@@ -32,12 +32,10 @@ from swarm.wire.messages import (
     STATS_ENCODING,
     MissionMsg,
     StateMsg,
-    StatsMsg,
     decode_command,
     decode_mission,
     decode_state,
     encode,
-    encode_stats,
 )
 
 if TYPE_CHECKING:
@@ -391,12 +389,12 @@ def answer(
     core: AgentCore,
     cfg: AgentConfig,
     own_state: tuple[str, bytes | None],
-    stats: Callable[[bool], StatsMsg],
+    stats: Callable[[bool], bytes],
 ) -> list[Reply]:
     """Replies to a query of `kind`: on our state key, the obstacles, the fleet command, a mission, stats.
 
     `own_state` is our state key and the newest payload put on it (None before the first);
-    `stats(brief)` makes the stats reply.
+    `stats(brief)` packs the stats reply.
     """
     fleet = cfg.fleet
     if kind == "state":  # before the first publication there is no state yet: an empty answer
@@ -429,4 +427,4 @@ def answer(
         key = keys.mission_key(fleet, agent) if msg is not None else ""
         return [(key, encode(msg), STATE_ENCODING)] if msg is not None else []
     brief = "brief" in q.parameters  # `...stats?brief`: counters only, no sample lists
-    return [(keys.stats_key(fleet, cfg.id), encode_stats(stats(brief)), STATS_ENCODING)]
+    return [(keys.stats_key(fleet, cfg.id), stats(brief), STATS_ENCODING)]

@@ -124,7 +124,7 @@ def run_lockstep(
             if until is not None and until(run.cores):
                 break
     rec = run.finish()
-    plan_times = [t for q in run.batch.plan_times_us for t in q]
+    plan_times = run.batch.plan_times.values()
     return LockstepResult(rec, run.cores, score_scenario(rec, scn, run.seed, plan_times), run.seed)
 
 

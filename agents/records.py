@@ -230,9 +230,9 @@ class Counters(_Row):
         return int(self._b.ist[self._i, tk.I_EVICT])
 
     @property
-    def plan_times_us(self) -> deque[float]:
-        """Recent plan durations (the compiled tick of a tick that planned) [us]."""
-        return self._b.plan_times_us[self._i]
+    def plan_times_us(self) -> np.ndarray:
+        """Recent plan durations, oldest first (the compiled tick of a tick that planned) [us]."""
+        return self._b.plan_times.recent(self._i)
 
 
 class LoopHealth(_Row):

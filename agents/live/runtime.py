@@ -39,7 +39,7 @@ from agents.live.link import LinkOptions, open_runtime_session
 from agents.live.loop import loop_pace, run_loop, stop_on_signals, tune_interpreter
 from agents.live.membership import Reconciler
 from agents.live.receive import StateParser, StateReceiver, shared_state_parser
-from agents.live.stats import RxCounters, build_stats
+from agents.live.stats import RxCounters, build_stats, stats_payload
 from agents.ratelog import RateLimitedLog, TokenBucket
 from agents.vehicles import make_vehicle
 from agents.warmup import warm_up
@@ -611,28 +611,32 @@ class AgentRuntime:
             made = self._stats_replies.get(brief)
             if made is None:
                 made = self._stats_replies[brief] = answer(
-                    kind, q, self.core, self.cfg, (self._key, self._last_payload), self.stats_msg
+                    kind, q, self.core, self.cfg, (self._key, self._last_payload), self.stats_payload
                 )
             return made
-        return answer(kind, q, self.core, self.cfg, (self._key, self._last_payload), self.stats_msg)
+        return answer(kind, q, self.core, self.cfg, (self._key, self._last_payload), self.stats_payload)
 
     def fleet_answer(self, kind: str, q: Query, now: float) -> list[Reply]:
         """This agent's replies to a fleet-wide query its host took for all its agents (`agents.live.host_inputs`)."""
         return self._answer(kind, q) if self._may_answer(kind, now) else []
 
-    def stats_msg(self, brief: bool = False) -> StatsMsg:
-        """Planner and loop statistics, served on the stats key (`agents.live.stats.build_stats`)."""
-        return build_stats(
-            self.core,
-            self.rx,
-            ticks=self.ticks,
-            state_subscriptions=len(self._state_subs)
+    def _stats_counts(self) -> dict[str, int]:
+        return {
+            "ticks": self.ticks,
+            "state_subscriptions": len(self._state_subs)
             if self.host_states is None
             else self.host_states.followed(self.core.row),
-            reconciled=self.reconciled,
-            queries_refused=self.queries_refused,
-            brief=brief,
-        )
+            "reconciled": self.reconciled,
+            "queries_refused": self.queries_refused,
+        }
+
+    def stats_msg(self, brief: bool = False) -> StatsMsg:
+        """Planner and loop statistics (`agents.live.stats.build_stats`)."""
+        return build_stats(self.core, self.rx, brief=brief, **self._stats_counts())
+
+    def stats_payload(self, brief: bool = False) -> bytes:
+        """`stats_msg` packed as the stats key serves it (`agents.live.stats.stats_payload`: the same bytes)."""
+        return stats_payload(self.core, self.rx, brief=brief, **self._stats_counts())
 
     def stats(self, brief: bool = False) -> dict[str, object]:
         """`stats_msg` as the plain map the wire carries."""

@@ -9,16 +9,16 @@ from __future__ import annotations
 import math
 import threading
 from collections import deque
-from collections.abc import Sequence
 
+import msgpack
 import numpy as np
 
 from agents.core import AgentCore
-from swarm.wire.messages import PlanTimes, StatsMsg
+from swarm.wire.messages import StatsMsg, encode_stats
 
 LATENCY_KEPT = 1000  # state latencies kept for statistics (the most recent)
 PLAN_TIMES_SENT = 2000  # the most recent plan times in a full reply
-SORT_BELOW = 256  # fewer values than this are sorted or rounded in Python: numpy's call costs more there
+SORT_BELOW = 256  # fewer latencies than this are rounded in Python: numpy's call costs more there
 
 
 class RxCounters:
@@ -52,7 +52,7 @@ class RxCounters:
             return self.states, self.bytes, list(self.latency_ms)
 
 
-def _percentiles(values: Sequence[float], qs: tuple[float, ...]) -> list[float | None]:
+def _percentiles(values: np.ndarray, qs: tuple[float, ...]) -> list[float | None]:
     """Each q-quantile of `values` as the q*n-th of them in order (rounded to 0.1), None for none.
 
     By selection, not a sort: an agent keeps up to 20,000 plan times, which sort in about 2.5 ms, a
@@ -62,8 +62,87 @@ def _percentiles(values: Sequence[float], qs: tuple[float, ...]) -> list[float |
     if not n:
         return [None for _ in qs]
     at = [min(n - 1, math.floor(q * n)) for q in qs]
-    part = sorted(values) if n < SORT_BELOW else np.partition(np.fromiter(values, np.float64, n), at)
+    part = np.partition(values, at)
     return [round(float(part[i]), 1) for i in at]
+
+
+def stats_fields(
+    core: AgentCore,
+    rx: RxCounters,
+    *,
+    ticks: int,
+    state_subscriptions: int,
+    reconciled: int,
+    queries_refused: int = 0,
+    brief: bool = False,
+) -> dict[str, object]:
+    """The fields of the stats reply of the agent around `core`, in `StatsMsg`'s order, as plain values.
+
+    `brief` leaves out the lists (recent plan times and latencies, members, heard, obstacles) but
+    keeps their sizes, so that polling a large fleet while it starts stays cheap.
+    """
+    b, i = core.batch, core.row
+    rx_states, rx_bytes, latencies = rx.snapshot()
+    recent = core.counters.plan_times_us  # the last PLAN_TIMES_KEPT plans, oldest first (agents.plan_times)
+    p50, p99 = _percentiles(recent, (0.5, 0.99))
+    fields: dict[str, object] = {
+        "id": core.cfg.id,
+        "ticks": ticks,
+        "plans": core.counters.plans,
+        "plan_time_us": {"p50": p50, "p99": p99},
+    }
+    if not brief:
+        fields["plan_times_us"] = tuple(recent[-PLAN_TIMES_SENT:].tolist())
+    fields |= {"deadline_misses": core.counters.deadline_misses, "rejected": core.counters.rejected}
+    if not brief:
+        fields |= {
+            "obstacles": tuple(sorted(core.picture.obstacles.items)),
+            "members": tuple(sorted(core.picture.members)),
+            "heard": tuple(sorted(core.picture.table.ids)),
+        }
+    fields |= {
+        "state_subscriptions": state_subscriptions,
+        "reconciled": reconciled,
+        "rx_states": rx_states,
+        "rx_bytes": rx_bytes,
+    }
+    if not brief:
+        fields["latency_ms"] = (
+            tuple(round(x, 3) for x in latencies)
+            if len(latencies) < SORT_BELOW
+            else tuple(np.round(np.array(latencies, dtype=np.float64), 3).tolist())
+        )
+    closest = core.picture.closest_m
+    fields |= {
+        "closest_m": None if math.isinf(closest) else round(closest, 4),
+        "n_members": len(core.picture.members),
+        "n_heard": len(core.picture.table),
+        "kept_apart": core.counters.kept_apart,
+        "queries_refused": queries_refused,
+        "obstacles_refused": b.refused_obstacles[i],
+        "peers_refused": b.refused_peers[i],
+    }
+    return fields
+
+
+_COUNTS = ("ticks", "plans", "deadline_misses", "rejected", "state_subscriptions", "reconciled", "rx_states",
+           "rx_bytes", "n_members", "n_heard", "kept_apart", "queries_refused", "obstacles_refused", "peers_refused")
+_V = StatsMsg.model_fields["v"].default
+
+
+def _plainly_valid(fields: dict[str, object]) -> bool:
+    """Whether `StatsMsg` would take `fields` as they are: counts ints >= 0, every float finite.
+
+    The ids come from the agent's configuration and the wire, each checked where it entered. A sum
+    is finite only if each of its terms is (a false "no" just takes the model's path).
+    """
+    pt = fields["plan_time_us"]
+    floats = [pt["p50"] or 0.0, pt["p99"] or 0.0, fields["closest_m"] or 0.0]  # type: ignore[index]
+    for name in ("plan_times_us", "latency_ms"):
+        got = fields.get(name)
+        if got:
+            floats.append(sum(got))  # type: ignore[arg-type]
+    return all(type(fields[k]) is int and fields[k] >= 0 for k in _COUNTS) and math.isfinite(sum(floats))  # type: ignore[operator]
 
 
 def build_stats(
@@ -76,41 +155,30 @@ def build_stats(
     queries_refused: int = 0,
     brief: bool = False,
 ) -> StatsMsg:
-    """The stats reply of the agent around `core`.
+    """The stats reply of the agent around `core` (`stats_fields`), as the model."""
+    return StatsMsg.model_validate(stats_fields(core, rx, ticks=ticks, state_subscriptions=state_subscriptions,
+                                                reconciled=reconciled, queries_refused=queries_refused, brief=brief))
 
-    `brief` leaves out the lists (recent plan times and latencies, members, heard, obstacles) but
-    keeps their sizes, so that polling a large fleet while it starts stays cheap.
+
+def stats_payload(
+    core: AgentCore,
+    rx: RxCounters,
+    *,
+    ticks: int,
+    state_subscriptions: int,
+    reconciled: int,
+    queries_refused: int = 0,
+    brief: bool = False,
+) -> bytes:
+    """`encode_stats(build_stats(...))`, the same bytes, packed from the plain fields without the model.
+
+    A reply is made for every agent a stats query reaches, in the period it comes: through the model,
+    a full one of an agent in a fleet of 1,000 cost about 0.8 ms (its 1,000 members validated and
+    dumped again), so one `Fleet.stats()` held a host of 250 agents for some 200 ms. Fields the model
+    would refuse take its path, which raises as before.
     """
-    rx_states, rx_bytes, latencies = rx.snapshot()
-    recent = core.counters.plan_times_us  # the last PLAN_TIMES_KEPT plans
-    p50, p99 = _percentiles(recent, (0.5, 0.99))
-    fields: dict[str, object] = {
-        "id": core.cfg.id,
-        "ticks": ticks,
-        "plans": core.counters.plans,
-        "plan_time_us": PlanTimes(p50=p50, p99=p99),
-        "deadline_misses": core.counters.deadline_misses,
-        "rejected": core.counters.rejected,
-        "state_subscriptions": state_subscriptions,
-        "reconciled": reconciled,
-        "rx_states": rx_states,
-        "rx_bytes": rx_bytes,
-        "closest_m": None if math.isinf(core.picture.closest_m) else round(core.picture.closest_m, 4),
-        "n_members": len(core.picture.members),
-        "n_heard": len(core.picture.table),
-        "kept_apart": core.counters.kept_apart,
-        "queries_refused": queries_refused,
-        "obstacles_refused": core.batch.refused_obstacles[core.row],
-        "peers_refused": core.batch.refused_peers[core.row],
-    }
-    if not brief:
-        fields |= {
-            "plan_times_us": tuple(float(t) for t in list(recent)[-PLAN_TIMES_SENT:]),
-            "obstacles": tuple(sorted(core.picture.obstacles.items)),
-            "members": tuple(sorted(core.picture.members)),
-            "heard": tuple(sorted(core.picture.table.ids)),
-            "latency_ms": tuple(round(x, 3) for x in latencies)
-            if len(latencies) < SORT_BELOW
-            else tuple(np.round(np.array(latencies, dtype=np.float64), 3).tolist()),
-        }
-    return StatsMsg.model_validate(fields)
+    fields = stats_fields(core, rx, ticks=ticks, state_subscriptions=state_subscriptions, reconciled=reconciled,
+                          queries_refused=queries_refused, brief=brief)  # fmt: skip
+    if not _plainly_valid(fields):
+        return encode_stats(StatsMsg.model_validate(fields))
+    return msgpack.packb({"v": _V, **fields}, use_bin_type=True)

@@ -11,7 +11,9 @@ import logging
 import threading
 
 import msgpack
+import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from agents.config import AgentConfig
 from agents.live.runtime import AgentRuntime, LinkOptions
@@ -19,7 +21,14 @@ from swarm.bus import CONTROL_QOS, Sample
 from swarm.bus.memory_bus import MemoryNetwork
 from swarm.client.fleet import Fleet
 from swarm.wire import keys
-from swarm.wire.messages import STATS_ENCODING, CircleObstacleMsg, decode_stats, encode_stats
+from swarm.wire.messages import (
+    OBSTACLE_ENCODING,
+    STATS_ENCODING,
+    CircleObstacleMsg,
+    decode_stats,
+    encode,
+    encode_stats,
+)
 
 FLEET = "mem"
 
@@ -153,6 +162,36 @@ def test_stats_wire_fields_are_the_agents_map() -> None:
         "peers_refused",
     ]
     assert msgpack.unpackb(encode_stats(a.stats_msg())) == wire
+
+
+def test_a_stats_reply_is_packed_without_the_model_to_the_same_bytes(bus: Bus) -> None:
+    """`stats_payload` (what the stats key serves) packs exactly `encode_stats(stats_msg())`, brief or full.
+
+    With obstacles, members, many plan times and latencies; a value the model refuses takes the
+    model's path, which refuses it as before.
+    """
+    a0 = bus.agent("a0")
+    bus.agent("a1", x0_m=1.5)
+    bus.agent("a2", x0_m=3.0)
+    bus.step(20)
+    rock = encode(CircleObstacleMsg(kind="circle", centre_m=(5.0, 5.0), radius_m=0.5))
+    bus.net.transport().put(keys.obstacle_key(FLEET, "rock"), rock, OBSTACLE_ENCODING, CONTROL_QOS)
+    bus.step(3)
+
+    def same() -> None:
+        for brief in (False, True):
+            assert a0.stats_payload(brief) == encode_stats(a0.stats_msg(brief)), brief
+
+    assert a0.stats_msg().members == ("a1", "a2") and a0.stats_msg().obstacles == ("rock",)
+    same()
+    b, i = a0.core.batch, a0.core.row
+    b.plan_times.add(np.array([i]), 12.25)
+    for k in range(600):
+        a0.rx.count(10, 0.001 * k)
+    same()
+    a0.rx.count(10, float("nan"))  # not a latency the model takes
+    with pytest.raises(ValidationError):
+        a0.stats_payload(False)
 
 
 def test_neighbours_states_reach_the_planner_view_and_bad_ones_are_counted(bus: Bus) -> None:
