@@ -3,14 +3,15 @@
 Each agent keeps everything an agent process has: its own liveliness token, subscriptions, planner
 and vehicle. They share the interpreter, one wall-clock loop (a process wakes once per period
 instead of K times) and one `CoreBatch`: each agent takes its inputs, then one compiled call ticks
-them all (vehicles, modes, plans), then each answers and publishes (`BatchStep`). Behind routers
-without keys they also share one Zenoh session (`shared_link`): the router then holds one session
-per host, not per agent, and a sample for the host crosses the link once; the fleet-wide
-subscriptions and queryables (`host_inputs`) and the liveliness reads (`host_members`) are then the
-host's too. With keys they share one session too when the roster has a host identity that speaks
-for exactly them (`swarm launch --secure` makes one per host process); otherwise each agent keeps a
-session of its own, since a session speaks with one identity. Nothing of one agent's state is
-visible to another; they hear each other over Zenoh like agents in different processes do.
+them all (vehicles, modes, plans), then each publishes (`BatchStep`); the fleet-wide queries are
+answered once the states are out. Behind routers without keys they also share one Zenoh session
+(`shared_link`): the router then holds one session per host, not per agent, and a sample for the
+host crosses the link once; the fleet-wide subscriptions and queryables (`host_inputs`) and the
+liveliness reads (`host_members`) are then the host's too. With keys they share one session too
+when the roster has a host identity that speaks for exactly them (`swarm launch --secure` makes one
+per host process); otherwise each agent keeps a session of its own, since a session speaks with one
+identity. Nothing of one agent's state is visible to another; they hear each other over Zenoh like
+agents in different processes do.
 
     python -m agents.live.host SPEC.json
 
@@ -200,18 +201,27 @@ class BatchStep:
         `host_states`: the state subscriptions the host holds for (most of) them, taken before each
         tick; `host_members`: the liveliness subscription and re-reads it holds for all of them;
         `host_inputs`: its fleet-wide subscriptions and queryables, taken before each tick and
-        answered after it.
+        answered after its states are out (`spare`).
         """
         self.batch, self.agents, self.host_states, self.host_members = batch, agents, host_states, host_members
         self.host_inputs = host_inputs
         batch.deferring = True
         batch.heard.spare_time = True  # folded by `spare`, between the loop's periods
         self.declares = DeclareBudget(DECLARES_PER_TICK)
+        self._now = 0.0  # the agents' time at the last wake-up
         for a in agents:
             a.may_declare = self.declares.take
 
     def spare(self) -> None:
-        """Between two wake-ups: fold what the agents heard into their memories once it is due (`agents.heard`)."""
+        """Between two wake-ups: the fleet-wide queries of this one, then the memories' fold when due (`agents.heard`).
+
+        A query to every agent (`Fleet.stats()`) has each of the host's agents make its reply, some
+        20-50 ms for 250 of them: answered after the wake-up's states are out, that time no longer
+        delays them (the replies still say what the agents knew after this tick).
+        """
+        hi = self.host_inputs
+        if hi is not None:
+            hi.answer(self.agents, self._now)
         if self.batch.heard.fold_due():
             self.batch.heard.fold()
 
@@ -247,8 +257,7 @@ class BatchStep:
             row = a.core.row
             got = packed.get(row)  # one packed on its own (rare) takes its row of `kin`
             a.finish(periods, now, wall, kin[row].tolist() if got is None and row in due else None, got)
-        if hi is not None:
-            hi.answer(self.agents, now)
+        self._now = now  # the fleet-wide queries are answered at this time, by `spare`
         if hs is not None:  # the host's own states reach its agents from its arrays, not back through Zenoh
             hs.published([(a.core.row, *out) for a in self.agents if (out := a.outbox) is not None], wall)
 

@@ -55,10 +55,11 @@ class Host:
         self.step_all = BatchStep(self.batch, self.agents, host_states_for(self.agents, self.t, self.batch, t0),
                                   None, self.hi)  # fmt: skip
 
-    def step(self) -> None:
+    def step(self) -> None:  # as the host's loop: the step, the puts, then the spare time's answers
         self.step_all(1)
         for a in self.agents:
             a.flush()
+        self.step_all.spare()
 
 
 def _get(net: MemoryNetwork, hosts: list[Host], selector: str) -> list[tuple[str, bytes | None]]:
