@@ -102,10 +102,8 @@ SECTIONS = [
         "Fleet over Zenoh", "bench_fleet.json", "python benchmarks/bench_fleet.py --repeats 3",
         "Real agent processes on loopback. The benchmark measures latency from outside, by the fleet's observer "
         "(a plain zenoh-python session of its own process subscribed to every state), from a state's `t_s` to "
-        "its callback's first line, with the agents' own stats replies beside it; the figures below are of an "
-        "earlier run that measured inside a probe agent, from a neighbour's `t_s` to its state entering the "
-        "planner's table, and are to be taken again with the observer. Two raw zenoh-python baselines in the "
-        "same invocation: a raw pair (one "
+        "its callback's first line, with the agents' own stats replies beside it. Two raw zenoh-python "
+        "baselines in the same invocation: a raw pair (one "
         "publisher, one subscriber, the same payload at 20 Hz with the same QoS, in the same window) and a "
         "raw fleet (N plain peers all-to-all, in a second window next to ours). `--quick` (seconds: one fleet "
         "of 3, 2 s windows) only checks that the benchmark runs.",
@@ -287,7 +285,7 @@ def headline_rows(results_dir: Path = RESULTS_DIR) -> list[tuple[str, str, str]]
         ("lockstep, one process", lockstep_row(load(results_dir, "bench_lockstep.json")), "bench_lockstep.json"),
         ("fleet over Zenoh: state latency p99, ours over raw zenoh-python",
          fleet_row(load(results_dir, "bench_fleet.json")), "bench_fleet.json"),
-        ("scale: the largest fleet with < 5 % late periods", scale_row(load(results_dir, "scale.json")),
+        ("scale: the largest fleets with < 1 % and < 5 % late periods", scale_row(load(results_dir, "scale.json")),
          "scale.json"),
         ("recorder: MCAP file and live Foxglove", record_row(load(results_dir, "bench_record.json")),
          "bench_record.json"),

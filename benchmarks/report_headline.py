@@ -100,18 +100,31 @@ def fleet_row(fleet: Any) -> str | None:
 
 
 def scale_row(scale: Any) -> str | None:
-    rows = rows_of(scale)
-    ok = [r for r in rows if not r.get("error") and isinstance(r.get("miss_ratio"), (int, float))
-          and r["miss_ratio"] < 0.05]
-    if not ok:
+    """The largest fleet with < 1 % late periods (the target) and < 5 %, and the largest run if neither is it."""
+    rows = [r for r in rows_of(scale) if not r.get("error") and isinstance(r.get("miss_ratio"), (int, float))]
+    if not rows:
         return None
-    best = max(ok, key=lambda r: (r.get("n") or 0, -r["miss_ratio"], -(r.get("agents_per_process") or 1)))
-    tried = max(r.get("n") or 0 for r in rows)
-    return (
-        f"{num(best.get('n'))} agents (of up to {num(tried)} run), {best.get('topology')}, "
-        f"{num(best.get('agents_per_process'))} per process: {pct(best.get('miss_ratio'))} late, all members in "
-        f"{num(best.get('membership_s'))} s, {num(best.get('cpu_pct_agent'))} % of a core per agent"
-    )
+
+    def largest(below: float) -> dict[str, Any] | None:
+        ok = [r for r in rows if r["miss_ratio"] < below]
+        key = lambda r: (r.get("n") or 0, -r["miss_ratio"], -(r.get("agents_per_process") or 1))  # noqa: E731
+        return max(ok, key=key) if ok else None
+
+    def run(r: dict[str, Any]) -> str:
+        return (f"{num(r.get('n'))} agents, {r.get('topology')}, {num(r.get('agents_per_process'))} per process: "
+                f"{pct(r.get('miss_ratio'))} late, all members in {num(r.get('membership_s'))} s, "
+                f"{num(r.get('cpu_pct_agent'))} % of a core per agent")
+
+    parts, shown = [], []
+    for below in (0.01, 0.05):
+        r = largest(below)
+        if r is not None and r not in shown:
+            parts.append(f"< {below * 100:g} % late: {run(r)}")
+            shown.append(r)
+    top = max(rows, key=lambda r: (r.get("n") or 0, -r["miss_ratio"]))
+    if top not in shown:
+        parts.append(f"largest run: {run(top)}")
+    return "; ".join(parts)
 
 
 def record_row(record: Any) -> str | None:
