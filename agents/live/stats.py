@@ -172,9 +172,9 @@ def stats_payload(
 ) -> bytes:
     """`encode_stats(build_stats(...))`, the same bytes, packed from the plain fields without the model.
 
-    A reply is made for every agent a stats query reaches, in the period it comes: through the model,
-    a full one of an agent in a fleet of 1,000 cost about 0.8 ms (its 1,000 members validated and
-    dumped again), so one `Fleet.stats()` held a host of 250 agents for some 200 ms. Fields the model
+    A reply is made for every agent a stats query reaches, and a host of 250 makes 250 of them for one
+    `Fleet.stats()`: through the model, a full one of an agent in a fleet of 1,000 costs 0.4-0.8 ms
+    (its 1,000 members validated, then dumped again; benchmarks/bench_stats.py). Fields the model
     would refuse take its path, which raises as before.
     """
     fields = stats_fields(core, rx, ticks=ticks, state_subscriptions=state_subscriptions, reconciled=reconciled,
