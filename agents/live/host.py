@@ -211,14 +211,18 @@ class BatchStep:
         self._now = 0.0  # the agents' time at the last wake-up
         for a in agents:
             a.may_declare = self.declares.take
+            a.stats_later = True  # answered by `spare`
 
     def spare(self) -> None:
-        """Between two wake-ups: the fleet-wide queries of this one, then the memories' fold when due (`agents.heard`).
+        """Between two wake-ups: the queries of this one, then the memories' fold when due (`agents.heard`).
 
-        A query to every agent (`Fleet.stats()`) has each of the host's agents make its reply, some
-        20-50 ms for 250 of them: answered after the wake-up's states are out, that time no longer
-        delays them (the replies still say what the agents knew after this tick).
+        A query to every agent (`Fleet.stats()` on each agent's stats key, a joiner's read of the
+        obstacles on the fleet-wide keys) has each of the host's agents make a reply, 20-50 ms for
+        250 brief stats replies: answered once the wake-up's states are out, that time no longer
+        delays them (the replies still say what the agents knew after its tick).
         """
+        for a in self.agents:
+            a.answer_later(self._now)
         hi = self.host_inputs
         if hi is not None:
             hi.answer(self.agents, self._now)

@@ -39,7 +39,7 @@ from agents.live.link import LinkOptions, open_runtime_session
 from agents.live.loop import loop_pace, run_loop, stop_on_signals, tune_interpreter
 from agents.live.membership import Reconciler
 from agents.live.receive import StateParser, StateReceiver, shared_state_parser
-from agents.live.stats import RxCounters, build_stats, stats_payload
+from agents.live.stats import RxCounters, pack_stats, stats_fields
 from agents.ratelog import RateLimitedLog, TokenBucket
 from agents.vehicles import make_vehicle
 from agents.warmup import warm_up
@@ -153,6 +153,8 @@ class AgentRuntime:
         self.rx = RxCounters()
         self._answers: list[tuple[Query, list[Reply]]] = []  # made by `step`, sent by `flush`
         self._stats_replies: dict[bool, list[Reply]] = {}
+        self.stats_later = False  # a host's agent: stats queries are answered by `answer_later`, between wake-ups
+        self._later: list[Query] = []  # the stats queries `answer_later` answers
         self._queries: list[tuple[str, Query]] = []  # taken by `prepare`, answered by `finish`
         self._last_payload: bytes | None = None  # the newest state put (answers `get` on our key)
         self._outbox: bytes | None = None  # made by `step`, put by `flush`
@@ -419,6 +421,9 @@ class AgentRuntime:
         # Answered on the key the queries came in on: before a cell change moves our state key.
         if queries:
             self._stats_replies = {}  # this step's stats replies, by `brief`
+            if self.stats_later:
+                self._later += [q for kind, q in queries if kind == "stats"]
+                queries = [(kind, q) for kind, q in queries if kind != "stats"]
             self._answers = [(q, self._answer(kind, q) if self._may_answer(kind, now) else []) for kind, q in queries]
             self._queries = []
         if publication_due(self.ticks - periods, self.ticks, cfg):
@@ -468,6 +473,23 @@ class AgentRuntime:
         if not answers:
             return
         self._answers = []
+        self._send(answers)
+
+    def answer_later(self, now: float) -> None:
+        """Make and send the replies to the stats queries `finish` left for later (`stats_later`).
+
+        A host calls it once its wake-up's states are out: a `Fleet.stats()` has every agent of the
+        host make a reply (a brief one 25-50 us, a full one 0.1-0.7 ms, benchmarks/bench_stats.py),
+        which made inside the wake-up held back the states of all of them. The replies say what the
+        agent knew after that wake-up's tick, as `finish`'s would.
+        """
+        if not self._later:
+            return
+        queries, self._later = self._later, []
+        self._stats_replies = {}
+        self._send([(q, self._answer("stats", q) if self._may_answer("stats", now) else []) for q in queries])
+
+    def _send(self, answers: list[tuple[Query, list[Reply]]]) -> None:
         for q, replies in answers:
             try:
                 for key, data, enc in replies:
@@ -620,23 +642,18 @@ class AgentRuntime:
         """This agent's replies to a fleet-wide query its host took for all its agents (`agents.live.host_inputs`)."""
         return self._answer(kind, q) if self._may_answer(kind, now) else []
 
-    def _stats_counts(self) -> dict[str, int]:
-        return {
-            "ticks": self.ticks,
-            "state_subscriptions": len(self._state_subs)
-            if self.host_states is None
-            else self.host_states.followed(self.core.row),
-            "reconciled": self.reconciled,
-            "queries_refused": self.queries_refused,
-        }
+    def _stats_fields(self, brief: bool) -> dict[str, object]:
+        subs = len(self._state_subs) if self.host_states is None else self.host_states.followed(self.core.row)
+        return stats_fields(self.core, self.rx, ticks=self.ticks, state_subscriptions=subs,
+                            reconciled=self.reconciled, queries_refused=self.queries_refused, brief=brief)  # fmt: skip
 
     def stats_msg(self, brief: bool = False) -> StatsMsg:
-        """Planner and loop statistics (`agents.live.stats.build_stats`)."""
-        return build_stats(self.core, self.rx, brief=brief, **self._stats_counts())
+        """Planner and loop statistics (`agents.live.stats.stats_fields`)."""
+        return StatsMsg.model_validate(self._stats_fields(brief))
 
     def stats_payload(self, brief: bool = False) -> bytes:
-        """`stats_msg` packed as the stats key serves it (`agents.live.stats.stats_payload`: the same bytes)."""
-        return stats_payload(self.core, self.rx, brief=brief, **self._stats_counts())
+        """`stats_msg` packed as the stats key serves it (`agents.live.stats.pack_stats`: the same bytes)."""
+        return pack_stats(self._stats_fields(brief))
 
     def stats(self, brief: bool = False) -> dict[str, object]:
         """`stats_msg` as the plain map the wire carries."""

@@ -145,40 +145,14 @@ def _plainly_valid(fields: dict[str, object]) -> bool:
     return all(type(fields[k]) is int and fields[k] >= 0 for k in _COUNTS) and math.isfinite(sum(floats))  # type: ignore[operator]
 
 
-def build_stats(
-    core: AgentCore,
-    rx: RxCounters,
-    *,
-    ticks: int,
-    state_subscriptions: int,
-    reconciled: int,
-    queries_refused: int = 0,
-    brief: bool = False,
-) -> StatsMsg:
-    """The stats reply of the agent around `core` (`stats_fields`), as the model."""
-    return StatsMsg.model_validate(stats_fields(core, rx, ticks=ticks, state_subscriptions=state_subscriptions,
-                                                reconciled=reconciled, queries_refused=queries_refused, brief=brief))
-
-
-def stats_payload(
-    core: AgentCore,
-    rx: RxCounters,
-    *,
-    ticks: int,
-    state_subscriptions: int,
-    reconciled: int,
-    queries_refused: int = 0,
-    brief: bool = False,
-) -> bytes:
-    """`encode_stats(build_stats(...))`, the same bytes, packed from the plain fields without the model.
+def pack_stats(fields: dict[str, object]) -> bytes:
+    """`encode_stats(StatsMsg.model_validate(fields))` for `stats_fields`' fields: the same bytes, without the model.
 
     A reply is made for every agent a stats query reaches, and a host of 250 makes 250 of them for one
     `Fleet.stats()`: through the model, a full one of an agent in a fleet of 1,000 costs 0.4-0.8 ms
     (its 1,000 members validated, then dumped again; benchmarks/bench_stats.py). Fields the model
     would refuse take its path, which raises as before.
     """
-    fields = stats_fields(core, rx, ticks=ticks, state_subscriptions=state_subscriptions, reconciled=reconciled,
-                          queries_refused=queries_refused, brief=brief)  # fmt: skip
     if not _plainly_valid(fields):
         return encode_stats(StatsMsg.model_validate(fields))
     return msgpack.packb({"v": _V, **fields}, use_bin_type=True)

@@ -31,6 +31,7 @@ from swarm.wire.messages import (
     STATE_ENCODING,
     CircleObstacleMsg,
     TargetCmd,
+    decode_stats,
     encode,
 )
 from tests.factories import state_msg
@@ -144,3 +145,32 @@ def test_a_host_takes_each_agents_own_commands_through_one_subscription(monkeypa
     assert shared.hi is not None
     shared.hi.close()
     assert not [d for d in net._decls if d.session == shared.t.id]
+
+
+def test_a_host_answers_stats_queries_once_its_states_are_out() -> None:
+    """A `Fleet.stats()` reaches every agent's stats key: a host's agents make and send their replies
+    between two wake-ups (`BatchStep.spare`), not inside the wake-up whose states they would delay;
+    a one-agent process still answers in its step. The replies tell the ticks of the wake-up just ended."""
+    net = MemoryNetwork()
+    h = Host(net, "hs-a", True)
+    h.step()
+    asker = net.transport()
+    pending = asker.get(keys.stats_selector(h.fleet), timeout_s=2.0, parameters="brief")
+    h.step_all(1)
+    for a in h.agents:
+        a.flush()
+    got, over = pending.poll()
+    assert got == [] and not over  # the wake-up's states are out, the replies not yet made
+    h.step_all.spare()
+    replies = {r.id: r for r in (decode_stats(p or b"") for _k, p in pending.wait())}
+    assert sorted(replies) == ["u0", "u1", "u2"]
+    assert all(r.ticks == 2 and r.plan_times_us is None for r in replies.values())  # brief, after the 2nd tick
+    lone = AgentRuntime(AgentConfig(id="solo", fleet=h.fleet, x0_m=30.0, seed=1, auto_takeoff=False),
+                        threading.Event(), LinkOptions())  # fmt: skip
+    assert lone.start(net.transport())
+    pending = asker.get(keys.stats_key(h.fleet, "solo"), timeout_s=2.0)
+    lone.step(1)
+    lone.flush()
+    assert [decode_stats(p or b"").ticks for _k, p in pending.poll()[0]] == [1]  # answered in its own step
+    for a in [*h.agents, lone]:
+        a.close()
