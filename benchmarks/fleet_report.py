@@ -173,6 +173,8 @@ def print_startup(su: dict[str, Any]) -> None:
     rows += [[f"warm {v} (median)", *(wm[v].get(k) for k in keys)] for v in wm]
     nm = su.get("numba_warm_median") or {}
     rows += [[f"warm {v}, numba's kernels (median)", *(nm[v].get(k) for k in keys)] for v in nm]
+    if su.get("nobytecode_median"):
+        rows.append(["warm no-climb, no bytecode cache (median)", *(su["nobytecode_median"].get(k) for k in keys)])
     table("3. start-up [s from spawn]", ["run", "token", "first state", "first plan*"], rows)
     print("   * first state with mode 'flying'; 'default' includes the simulated 1 m climb")
     if su.get("cold_build_s") is not None:

@@ -4,7 +4,10 @@ One plain agent at a time joins an empty fleet watched by a raw Zenoh peer sessi
 times from just before `Popen` are taken from what that session receives: the liveliness token, the
 first state and the first state with mode 'flying' (`STARTUP_DEFS` defines each). The numba cache
 is cold for the first run (a fresh `NUMBA_CACHE_DIR`) and warm for the others (the same folder
-again). Nothing is measured inside the agent.
+again). So is Python's bytecode: the agents write and read it under a `PYTHONPYCACHEPREFIX` of the
+run's own, as an installed package has its `.pyc` files, whatever this shell's
+PYTHONDONTWRITEBYTECODE says; a start that compiles every module from source at each start (that
+variable set, no cache) is measured beside it. Nothing is measured inside the agent.
 """
 
 from __future__ import annotations
@@ -31,6 +34,9 @@ STARTUP_DEFS = {
     "cold": "NUMBA_CACHE_DIR and SWARM_KERNEL_CACHE = fresh empty dirs (numba compiles, no compiled kernels); "
     "warm = those dirs again, once the build the cold agent started in the background has put the compiled "
     "kernels there (cold_build_s: from its spawn to the module's file)",
+    "bytecode": "warm runs read Python's bytecode from a PYTHONPYCACHEPREFIX of the run's own, which the cold run "
+    "filled (as pip's install of the wheel compiles it); nobytecode_runs: warm no-climb starts with "
+    "PYTHONDONTWRITEBYTECODE=1 and no cache, every module compiled from source at each start",
     "kernels": "warm_runs / warm_median: the agent as it starts by default (the compiled kernels once built); "
     "numba_warm_runs / numba_warm_median: the same with SWARM_COMPILED_KERNELS=0 (numba's kernels), interleaved",
 }
@@ -44,6 +50,7 @@ def startup_once(
     secure: bool = False,
     env: dict[str, str] | None = None,
     timeout_s: float = 120.0,
+    pycache: Path | None = None,
 ) -> dict[str, Any]:
     """One agent into an empty fleet watched by a peer session here; times from just before Popen.
 
@@ -54,6 +61,8 @@ def startup_once(
         secure: the agent with keys (a throwaway CA; it checks its identity and holds the access
             rules), over mutual TLS to the watching session (the fleet's observer).
         env: more of the agent's environment (its kernel cache, SWARM_COMPILED_KERNELS).
+        pycache: where the agent writes and reads its bytecode (PYTHONPYCACHEPREFIX, with
+            PYTHONDONTWRITEBYTECODE lifted); None: as this process's environment says.
         timeout_s: how long its first flying state may take (a cold start compiles for minutes on a busy host).
     """
     import msgpack
@@ -107,6 +116,8 @@ def startup_once(
         try:
             env = {"NUMBA_CACHE_DIR": str(numba_dir)} if numba_dir else {}  # None: numba's own cache
             env.update(extra_env)
+            if pycache is not None:
+                env.update(PYTHONPYCACHEPREFIX=str(pycache), PYTHONDONTWRITEBYTECODE="")  # empty: unset
             cmd = agent_cmd(fleet, "uav0", 0.0, 0.0, ep, [watch_ep], *extra, *extra_keys)
             t_spawn = time.time()
             procs.spawn(cmd, "startup", env=env)
@@ -130,25 +141,33 @@ def run_startup(
     """
     out: dict[str, Any] = {"definitions": STARTUP_DEFS}
     env: dict[str, str] = {}
+    pyc = Path(tempfile.mkdtemp(prefix="pycache-bench-", dir=tmp))  # the agents' bytecode, from the first start on
     if cold:
         numba_dir: Path | None = Path(tempfile.mkdtemp(prefix="numba-bench-", dir=tmp))
         kernel_dir = Path(tempfile.mkdtemp(prefix="kernels-bench-", dir=tmp))
         env = {"SWARM_KERNEL_CACHE": str(kernel_dir)}
         t0 = time.monotonic()
-        out["cold"] = startup_once(tmp, numba_dir, "no-climb", env=env, timeout_s=900.0)  # fills numba_dir, builds
+        # fills numba_dir and the bytecode, and starts the compiled kernels' build
+        out["cold"] = startup_once(tmp, numba_dir, "no-climb", env=env, timeout_s=900.0, pycache=pyc)
         out["cold_build_s"] = wait_compiled(kernel_dir, t0)
     else:
         numba_dir = None
+        startup_once(tmp, numba_dir, "no-climb", pycache=pyc)  # not measured: writes the bytecode
     warm: dict[str, list[dict[str, Any]]] = {v: [] for v in variants}
     plain: dict[str, list[dict[str, Any]]] = {v: [] for v in variants}
+    source: list[dict[str, Any]] = []
+    no_pyc = {**env, "PYTHONDONTWRITEBYTECODE": "1"}
     for _ in range(warm_runs):  # interleaved
         for v in variants:
-            warm[v].append(startup_once(tmp, numba_dir, v, env=env))
-            plain[v].append(startup_once(tmp, numba_dir, v, env={**env, "SWARM_COMPILED_KERNELS": "0"}))
+            warm[v].append(startup_once(tmp, numba_dir, v, env=env, pycache=pyc))
+            plain[v].append(startup_once(tmp, numba_dir, v, env={**env, "SWARM_COMPILED_KERNELS": "0"}, pycache=pyc))
+        source.append(startup_once(tmp, numba_dir, "no-climb", env=no_pyc))
     out["warm_runs"] = warm
     out["warm_median"] = {v: median_fields(rs) for v, rs in warm.items()}
     out["numba_warm_runs"] = plain
     out["numba_warm_median"] = {v: median_fields(rs) for v, rs in plain.items()}
+    out["nobytecode_runs"] = source
+    out["nobytecode_median"] = median_fields(source)
     return out
 
 

@@ -111,13 +111,19 @@ def render_fleet(data: Any) -> list[str]:
         )
     su = dig(data, "startup")
     if su:
-        out += ["", "Start-up, seconds from spawn:", ""]
+        out += ["", "Start-up, seconds from spawn (warm: numba's cache, the compiled kernels and Python's bytecode "
+                "from the runs before, as an installed package has its `.pyc` files; 'no bytecode cache': "
+                "every module compiled from source at each start):", ""]
         rows = [["cold numba cache", num(dig(su, "cold", "token")), num(dig(su, "cold", "first_state")),
                  num(dig(su, "cold", "first_flying_state"))]]
         for v in ("default", "no-climb"):
             w = dig(su, "warm_median", v) or {}
             rows.append([f"warm, {v} (median)", num(w.get("token")), num(w.get("first_state")),
                          num(w.get("first_flying_state"))])
+        nb = dig(su, "nobytecode_median")
+        if nb:
+            rows.append(["warm, no-climb, no bytecode cache (median)", num(nb.get("token")),
+                         num(nb.get("first_state")), num(nb.get("first_flying_state"))])
         out += table(["start", "liveliness token", "first state", "first flying state"], rows)
     return out
 
