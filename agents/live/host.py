@@ -42,6 +42,7 @@ from agents.live.link import LinkOptions, open_runtime_session
 from agents.live.loop import loop_pace, run_loop, stop_on_signals, tune_interpreter
 from agents.live.receive import shared_state_parser
 from agents.live.runtime import AgentRuntime
+from agents.live.stats import RxTable
 from agents.warmup import warm_up
 from swarm.bus import Transport
 from swarm.bus.zenoh_bus import ZenohTransport
@@ -178,8 +179,10 @@ def host_states_for(agents: list[AgentRuntime], t: Transport, batch: CoreBatch, 
     if not mine:
         return None
     by_tick = all(a.cfg.state_delivery == "tick" for a in mine)
-    hs = HostStates(t, mine[0].cfg.fleet, batch, {a.core.row: a.rx for a in mine}, lambda: time.monotonic() - t0,
-                    by_tick)  # fmt: skip
+    rx = RxTable(len(batch.ids))  # their receive counters, counted for all at each tick
+    for a in mine:
+        a.use_rx(rx.view(a.core.row))
+    hs = HostStates(t, mine[0].cfg.fleet, batch, rx, lambda: time.monotonic() - t0, by_tick)
     for a in mine:
         a.host_states = hs
     return hs
@@ -245,7 +248,12 @@ class BatchStep:
         hi = self.host_inputs
         if hi is not None:  # this tick's fleet-wide samples and queries, for every agent
             hi.pump()
+        # Most wake-ups bring the host no liveliness event, fleet-wide sample nor command: its agents
+        # then skip their six views of them (a few microseconds each, a twentieth of a quiet tick).
+        quiet = hm is not None and hi is not None and not hm.events and not any(hi.samples.values())
+        own = hi.own if hi is not None else {}
         for a in self.agents:
+            a.inputs_quiet = quiet and a.cfg.id not in own
             now = a.prepare(periods)
         hs = self.host_states
         if hs is not None:

@@ -30,7 +30,7 @@ import numpy as np
 
 from agents.batch import CoreBatch
 from agents.inbox import R_PX, R_PY, R_T, R_X, R_Y, PackedState, publication_rows, state_row
-from agents.live.stats import RxCounters
+from agents.live.stats import RxTable
 from agents.state_scan import scan_states
 from swarm.bus import Inbox, Sample, Transport
 from swarm.wire import keys
@@ -79,11 +79,11 @@ class HostStates:
         t: Transport,
         fleet: str,
         batch: CoreBatch,
-        rx: dict[int, RxCounters],
+        rx: RxTable,
         now: Callable[[], float],
         by_tick: bool,
     ) -> None:
-        """For the agents whose rows are the keys of `rx` (their receive counters), on `t`.
+        """For the agents of `batch` that follow cells here, their receive counters the rows of `rx`, on `t`.
 
         `now()`: the host's agent clock (s). `by_tick`: samples wait in each cell's inbox for the
         tick; else a callback on Zenoh's thread decodes each as it comes, to be taken at the tick.
@@ -245,7 +245,7 @@ class HostStates:
         for (_c, key, reason, n_bytes), rows in zip(bad, bad_rows, strict=True):
             now = self.now()
             for i in rows.tolist():
-                self.rx[i].count(n_bytes)
+                self.rx.count(i, n_bytes)
                 self.batch.reject(i, now, key, reason)
         if pend:
             self._take(pend, rows_of)
@@ -305,14 +305,6 @@ class HostStates:
         transit = np.array([p[3] for p in pend])[which]
         n_bytes = np.array([p[4] for p in pend], dtype=np.int64)[which]
         order = np.argsort(recv, kind="stable")
-        r_o = recv[order]
-        cuts = (np.flatnonzero(np.diff(r_o)) + 1).tolist()
-        lat = (transit[order] * 1e3).tolist()
-        b_o = np.cumsum(n_bytes[order]).tolist()
-        start = 0
-        for end in [*cuts, len(r_o)]:
-            got = b_o[end - 1] - (b_o[start - 1] if start else 0)
-            self.rx[int(r_o[start])].count_many(end - start, got, lat[start:end])
-            start = end
+        self.rx.count_pairs(recv[order], n_bytes[order], transit[order] * 1e3)  # each receiver's in the order heard
         rows = np.array([state_row(p[0]) if p[5] is None else p[5] for p in pend])  # type: ignore[arg-type]
         self.batch.take_states(msgs, recv, which, now, transit, rows)

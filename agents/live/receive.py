@@ -17,7 +17,7 @@ from collections.abc import Callable
 
 from agents.core import AgentCore
 from agents.impair import ImpairedInbox
-from agents.live.stats import RxCounters
+from agents.live.stats import RxCounters, RxView
 from swarm.bus import Sample
 from swarm.wire.messages import StateMsg, parse_state
 
@@ -44,7 +44,7 @@ class StateReceiver:
         core: AgentCore,
         fleet: str,
         parse: StateParser,
-        rx: RxCounters,
+        rx: RxCounters | RxView,
         impaired: ImpairedInbox | None,
         now: Callable[[], float],
     ) -> None:

@@ -39,7 +39,7 @@ from agents.live.link import LinkOptions, open_runtime_session
 from agents.live.loop import loop_pace, run_loop, stop_on_signals, tune_interpreter
 from agents.live.membership import Reconciler
 from agents.live.receive import StateParser, StateReceiver, shared_state_parser
-from agents.live.stats import RxCounters, pack_stats, stats_fields
+from agents.live.stats import RxCounters, RxView, pack_stats, stats_fields
 from agents.ratelog import RateLimitedLog, TokenBucket
 from agents.vehicles import make_vehicle
 from agents.warmup import warm_up
@@ -150,7 +150,7 @@ class AgentRuntime:
         self._io: _Inputs | None = None
         # The state callback shares with the loop only the neighbour table (its own lock), the
         # rejection count (the core's lock) and these receive counters (their own lock).
-        self.rx = RxCounters()
+        self.rx: RxCounters | RxView = RxCounters()
         self._answers: list[tuple[Query, list[Reply]]] = []  # made by `step`, sent by `flush`
         self._stats_replies: dict[bool, list[Reply]] = {}
         self.stats_later = False  # a host's agent: stats queries are answered by `answer_later`, between wake-ups
@@ -178,6 +178,9 @@ class AgentRuntime:
         # ... and the fleet-wide commands, obstacles, fence and queries through the host's own.
         self.host_inputs: HostInputs | None = None
         self.host_missed: list[str] = []  # the members the host's last re-read found this agent lacked
+        # Set by a host's wake-up: none of the host's subscriptions brought this agent anything this
+        # time (no liveliness event, fleet-wide sample or command of its own), so `prepare` skips them.
+        self.inputs_quiet = False
         # Test tools (AgentConfig.inject_*): an unhandled error must end the process and withdraw its
         # token; a step that costs more than its period makes a host that cannot keep up.
         self._fault_at = cfg.inject_fault_after_s
@@ -186,6 +189,12 @@ class AgentRuntime:
         self.membership = Reconciler(random.Random(cfg.id))
         self._alive_get: PendingGet | None = None  # the membership re-read in flight
         self.ticks = 0
+
+    def use_rx(self, rx: RxView) -> None:
+        """Count what this agent receives in `rx` (its row of its host's `RxTable`), before it starts."""
+        if self.rx.states:
+            raise RuntimeError("use_rx after samples were counted")
+        self.rx = self._receive.rx = rx
 
     @property
     def impaired(self) -> bool:
@@ -368,8 +377,9 @@ class AgentRuntime:
             for sub in self._state_subs.values():
                 for smp in sub.drain():
                     self._on_state(smp)
-        inbox = self._collect(io)
-        queries = [("state", q) for q in self._state_qbl.drain()]
+        inbox = [] if self.inputs_quiet else self._collect(io)
+        got = self._state_qbl.drain()
+        queries = [("state", q) for q in got] if got else []
         for kind, qbl in io.qbls:  # mostly empty: no list is made for an empty one
             got = qbl.drain()
             if got:

@@ -52,6 +52,94 @@ class RxCounters:
             return self.states, self.bytes, list(self.latency_ms)
 
 
+class RxTable:
+    """The receive counters of a host's agents, one row each, as arrays: a tick counts all its pairs at once.
+
+    A host's tick hands its agents a few thousand (receiver, state) pairs; counted agent by agent
+    (`RxCounters.count_many`), that was 250 Python calls and a list of latencies each, about a
+    twentieth of the host's CPU. Here one call adds every pair (`count_pairs`) and each agent keeps
+    its last `kept` latencies in a ring of its row; `view(row)` is an agent's `RxCounters`, the
+    same counts and latencies in the same order.
+    """
+
+    def __init__(self, n_rows: int, kept: int = LATENCY_KEPT) -> None:
+        """Counters for rows 0..n_rows-1 at zero."""
+        self._lock = threading.Lock()
+        self.kept = kept
+        self.states = np.zeros(n_rows, dtype=np.int64)
+        self.bytes = np.zeros(n_rows, dtype=np.int64)
+        self._lat = np.zeros((n_rows, kept))  # ring of each row's latencies [ms]
+        self._written = np.zeros(n_rows, dtype=np.int64)  # latencies ever written per row
+
+    def view(self, row: int) -> RxView:
+        """Agent `row`'s counters."""
+        return RxView(self, row)
+
+    def count_pairs(self, rows: np.ndarray, n_bytes: np.ndarray, latency_ms: np.ndarray) -> None:
+        """Pair p: agent rows[p] took a valid state of n_bytes[p] after latency_ms[p].
+
+        `rows` sorted, each row's pairs in the order heard (a stable sort of the tick's pairs).
+        """
+        if not len(rows):
+            return
+        n, kept = len(self.states), self.kept
+        counts = np.bincount(rows, minlength=n)
+        got = np.rint(np.bincount(rows, weights=n_bytes, minlength=n)).astype(np.int64)
+        first = np.cumsum(counts) - counts  # each row's first pair
+        rank = np.arange(len(rows)) - first[rows]
+        newest = rank >= counts[rows] - kept  # more than `kept` in one call: only the newest stay
+        r, k = rows[newest], rank[newest]
+        with self._lock:
+            self._lat[r, (self._written[r] + k) % kept] = latency_ms[newest]
+            self._written += counts
+            self.states += counts
+            self.bytes += got
+
+    def count(self, row: int, n_bytes: int, latency_ms: float | None = None) -> None:
+        """One sample of `n_bytes` for agent `row`, with its latency when it was a valid state."""
+        with self._lock:
+            self.states[row] += 1
+            self.bytes[row] += n_bytes
+            if latency_ms is not None:
+                self._lat[row, self._written[row] % self.kept] = latency_ms
+                self._written[row] += 1
+
+    def snapshot(self, row: int) -> tuple[int, int, list[float]]:
+        """Agent `row`'s (states, bytes, latencies oldest first) at one instant."""
+        with self._lock:
+            w, kept = int(self._written[row]), self.kept
+            lat = self._lat[row, :w] if w <= kept else np.roll(self._lat[row], -(w % kept))
+            return int(self.states[row]), int(self.bytes[row]), lat.tolist()
+
+
+class RxView:
+    """One agent's row of an `RxTable`, with `RxCounters`' face."""
+
+    __slots__ = ("row", "table")
+
+    def __init__(self, table: RxTable, row: int) -> None:
+        """Row `row` of `table`."""
+        self.table, self.row = table, row
+
+    @property
+    def states(self) -> int:
+        """State samples received, valid or not."""
+        return int(self.table.states[self.row])
+
+    @property
+    def bytes(self) -> int:
+        """Their bytes."""
+        return int(self.table.bytes[self.row])
+
+    def count(self, n_bytes: int, latency_ms: float | None = None) -> None:
+        """One sample of `n_bytes`; with its latency when it was a valid state of another agent."""
+        self.table.count(self.row, n_bytes, latency_ms)
+
+    def snapshot(self) -> tuple[int, int, list[float]]:
+        """(states, bytes, latencies) at one instant."""
+        return self.table.snapshot(self.row)
+
+
 def _percentiles(values: np.ndarray, qs: tuple[float, ...]) -> list[float | None]:
     """Each q-quantile of `values` as the q*n-th of them in order (rounded to 0.1), None for none.
 
@@ -68,7 +156,7 @@ def _percentiles(values: np.ndarray, qs: tuple[float, ...]) -> list[float | None
 
 def stats_fields(
     core: AgentCore,
-    rx: RxCounters,
+    rx: RxCounters | RxView,
     *,
     ticks: int,
     state_subscriptions: int,
