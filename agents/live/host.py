@@ -31,6 +31,9 @@ from collections.abc import Collection
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import numpy as np
+
+from agents import tick as tk
 from agents.batch import CoreBatch
 from agents.config import AgentConfig
 from agents.core import publication_due
@@ -211,6 +214,7 @@ class BatchStep:
         batch.deferring = True
         batch.heard.spare_time = True  # folded by `spare`, between the loop's periods
         self.declares = DeclareBudget(DECLARES_PER_TICK)
+        self._cell_m = np.array([[a.cfg.cell_m] for a in agents])  # (K, 1): each agent's cell side [m]
         self._now = 0.0  # the agents' time at the last wake-up
         for a in agents:
             a.may_declare = self.declares.take
@@ -231,6 +235,13 @@ class BatchStep:
             hi.answer(self.agents, self._now)
         if self.batch.heard.fold_due():
             self.batch.heard.fold()
+
+    def _cells(self) -> list[tuple[int, int] | None]:
+        """Each agent's key cell after the tick (`AgentCore.cell`), all at once; None where a position is not finite."""
+        xy = self.batch.fs[: len(self.agents), tk.F_POS : tk.F_POS + 2]
+        c = np.floor(xy / self._cell_m)  # math.floor(x / cell_m) of each, as AgentCore.cell
+        ok = np.isfinite(c).all(axis=1).tolist()
+        return [(x, y) if k else None for (x, y), k in zip(c.astype(np.int64, copy=False).tolist(), ok, strict=True)]
 
     def _members(self) -> list[tuple[str, set[str]]]:
         return [(a.cfg.id, self.batch.member_set(a.core.row)) for a in self.agents]
@@ -263,12 +274,13 @@ class BatchStep:
         self.batch.tick(now, periods)  # one compiled call for the vehicles, the modes and the plans
         wall = time.time()  # one send time for the states of this wake-up
         kin = self.batch.wire_kinematics_array()  # every state's kinematics on the wire's grids, in one go
-        due = {a.core.row for a in self.agents if publication_due(a.ticks, a.ticks + periods, a.cfg)}
-        packed = self.batch.state_payloads(sorted(due), wall, kin)  # their states, in one compiled call
-        for a in self.agents:
+        due = [publication_due(a.ticks, a.ticks + periods, a.cfg) for a in self.agents]  # by row
+        packed = self.batch.state_payloads([i for i, d in enumerate(due) if d], wall, kin)  # in one compiled call
+        cells = self._cells()
+        for a, d, cell in zip(self.agents, due, cells, strict=True):
             row = a.core.row
             got = packed.get(row)  # one packed on its own (rare) takes its row of `kin`
-            a.finish(periods, now, wall, kin[row].tolist() if got is None and row in due else None, got)
+            a.finish(periods, now, wall, kin[row].tolist() if got is None and d else None, got, due=d, cell=cell)
         self._now = now  # the fleet-wide queries are answered at this time, by `spare`
         if hs is not None:  # the host's own states reach its agents from its arrays, not back through Zenoh
             hs.published([(a.core.row, *out) for a in self.agents if (out := a.outbox) is not None], wall)

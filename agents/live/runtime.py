@@ -411,13 +411,18 @@ class AgentRuntime:
         wall_s: float | None = None,
         kin: list[float] | None = None,
         packed: tuple[bytes, bool] | None = None,
+        *,
+        due: bool | None = None,
+        cell: tuple[int, int] | None = None,
     ) -> None:
         """What comes after the tick (at the agent's time `now`): health, the answers and the state to put.
 
         `wall_s`: the wall clock its state says it was sent at (a host gives one for all its agents);
         `kin`: its row of the batch's `wire_kinematics()` after this tick (a host rounds all at once);
         `packed`: its state already packed for this tick, and whether its health is ok (a host packs
-        most of its agents' states at once, `CoreBatch.state_payloads`).
+        most of its agents' states at once, `CoreBatch.state_payloads`); `due`: whether a state is due
+        (`publication_due` of this step) and `cell`: its key cell (`AgentCore.cell`), when a host has
+        worked them out for all its agents at once.
         """
         t, cfg, core, queries = self._bus, self.cfg, self.core, self._queries
         assert t is not None
@@ -436,8 +441,8 @@ class AgentRuntime:
                 queries = [(kind, q) for kind, q in queries if kind != "stats"]
             self._answers = [(q, self._answer(kind, q) if self._may_answer(kind, now) else []) for kind, q in queries]
             self._queries = []
-        if publication_due(self.ticks - periods, self.ticks, cfg):
-            cell = core.cell()
+        if publication_due(self.ticks - periods, self.ticks, cfg) if due is None else due:
+            cell = core.cell() if cell is None else cell
             if packed is not None:
                 payload = packed[0]
             else:  # encode(state(...))

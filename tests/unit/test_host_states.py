@@ -119,6 +119,7 @@ def test_the_host_path_keeps_the_tables_counts_and_rejections_of_each_agents_own
         assert a.stats_msg().state_subscriptions == b.stats_msg().state_subscriptions
     assert sum(a.core.counters.rejected for a in host.agents) >= 2 * 2  # garbage and deletion, by each follower
     assert [a.core.cell() for a in host.agents] == [a.core.cell() for a in own.agents]
+    assert [a._cell for a in host.agents] == [a.core.cell() for a in host.agents]  # the keys its states went under
     assert host.agents[3].core.cell()[0] >= 8  # it moved: the host follows its new cells
     assert host.hs.followed(3) == (9 if states == "cells" else 1) and host.hs.samples > 0
     assert any(n.startswith("u") for names, *_ in _tables(host) for n in names)  # its own agents hear each other
