@@ -93,38 +93,41 @@ def _fold(memories: list[MissionMemory], entries: list[_Entry]) -> None:
                         np.int64, len(msgs))  # fmt: skip
     ids, cmd_ids = list(names), list(cmds)
     snd, cmd = snd_m[which], cmd_m[which]
-    pos = np.arange(len(recv), dtype=np.int64)
     key = recv * len(ids) + snd  # one per (receiver, peer)
-    order = np.lexsort((pos, key))  # by pair, then in the order heard
+    order = np.argsort(key, kind="stable")  # by pair, then in the order heard
     k_o = key[order]
     newest = order[np.r_[k_o[1:] != k_o[:-1], True]]  # each pair's last hearing
     newest = newest[np.lexsort((newest, recv[newest]))]  # by receiver, each in the order of its last hearing
     r_new = recv[newest]
     cuts = np.flatnonzero(np.diff(r_new)) + 1
     exact: set[int] = set()
-    whl, sndl, newl = which.tolist(), snd.tolist(), newest.tolist()
-    for a, b in zip([0, *cuts.tolist()], [*cuts.tolist(), len(newl)], strict=True):
+    w_new, s_new = which[newest].tolist(), snd[newest].tolist()  # only the newest hearings are read below
+    for a, b in zip([0, *cuts.tolist()], [*cuts.tolist(), len(newest)], strict=True):
         i = int(r_new[a])
         mem = memories[i]
         last, sent_at = mem._last, mem._sent
-        got = [ids[sndl[p]] for p in newl[a:b]]
-        if len(last) + sum(1 for x in got if x not in last) > mem.limit:  # it would forget some: in turn
+        got = [ids[k] for k in s_new[a:b]]
+        if len(last) + len(got) > mem.limit and len(last) + sum(1 for x in got if x not in last) > mem.limit:
+            # it would forget some: in turn
             exact.add(i)
             mine = np.flatnonzero(recv == i).tolist()
-            mem._heard_each([msgs[whl[p]] for p in mine], [sent[p] for p in mine])
+            mem._heard_each([msgs[which[p]] for p in mine], [sent[p] for p in mine])
             continue
-        for x, p in zip(got, newl[a:b], strict=True):
+        for x, w, p in zip(got, w_new[a:b], newest[a:b].tolist(), strict=True):
             last.pop(x, None)  # to the end: the order heard
-            last[x] = msgs[whl[p]]
+            last[x] = msgs[w]
             sent_at[x] = sent[p]
-    has = np.flatnonzero(cmd >= 0)
-    if len(has) == 0:
+    has = cmd[order] >= 0  # the pairs that show a command, by pair then as heard
+    if not has.any():
         return
-    order = has[np.lexsort((pos[has], key[has]))]  # the pairs that show a command, by pair then as heard
+    order = order[has]
     k_o, c_o = key[order], cmd[order]
     change = order[np.r_[True, (k_o[1:] != k_o[:-1]) | (c_o[1:] != c_o[:-1])]]  # a pair's first, or a new id
-    for p in change.tolist():
-        i = int(recv[p])
+    for i, k, c in zip(recv[change].tolist(), snd[change].tolist(), cmd[change].tolist(), strict=True):
         if i in exact:
             continue
-        memories[i]._shown_one(ids[sndl[p]], cmd_ids[int(cmd[p])])
+        mem, a, cid = memories[i], ids[k], cmd_ids[c]
+        shown = mem._shown.get(a)  # most folds show a peer's same id again: nothing changes then
+        if shown and shown[-1] == cid and (cid != mem._fleet_cmd_id or a in mem._showed):
+            continue
+        mem._shown_one(a, cid)
