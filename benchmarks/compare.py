@@ -26,8 +26,10 @@ The figures (each on the scenario file and the code of its own tree):
   5. host run of 300: `python -m swarm.cli launch scale-lattice.toml --router --agents 300
      --agents-per-process 50 --json`: wall seconds of the whole command, deadline misses, safety
      violations, minimum separation and arrived agents from its metrics.
+  6. host wake-up of 250: CPU per wake-up of a host of 250 agents beside another one on an
+     in-memory network, in one process (benchmarks/bench_host.py, its median and p90 over 150 wake-ups).
 
-`--only lockstep,plan,fleet,host` measures those kinds of figure alone (to chase one ratio with more
+`--only lockstep,plan,fleet,host,hosttick` measures those kinds of figure alone (to chase one ratio with more
 repeats). `--quick` (seconds, for benchmarks/run_quick.py): every kind of figure by the same code at tiny sizes,
 once per tree, both trees' runs of a figure at the same time (two threads; each tree's children pick
 ports from a slice of their own, `port_slices`): lockstep with 30 agents for 4 s of flight, 20
@@ -173,10 +175,13 @@ class Sizes:
     host: int
     per_process: int
     settle_s: float = SETTLE_S  # the fleet's, from all flying to its window
+    tick_agents: int = 250  # the in-process host's agents (bench_host.py)
+    tick_ticks: int = 150  # and its wake-ups measured
 
 
 FULL = Sizes(lockstep=(300, 1000), flight_s=None, scenes=200, fleet=10, window_s=20.0, host=300, per_process=50)
-QUICK = Sizes(lockstep=(30,), flight_s=4.0, scenes=20, fleet=2, window_s=2.0, host=2, per_process=2, settle_s=0.5)
+QUICK = Sizes(lockstep=(30,), flight_s=4.0, scenes=20, fleet=2, window_s=2.0, host=2, per_process=2, settle_s=0.5,
+              tick_agents=10, tick_ticks=10)
 
 
 # ---- children ---------------------------------------------------------------------------------
@@ -263,6 +268,12 @@ def fleet(side: Side, sz: Sizes) -> dict[str, Any]:
             "latency_p99_ms": lat["p99_ms"], "states": lat["pooled"]["n"]}  # fmt: skip
 
 
+def host_tick(side: Side, sz: Sizes) -> dict[str, Any]:
+    """Figure 6: CPU per wake-up of a host of `sz.tick_agents` beside another, in one process (bench_host.py)."""
+    src = (Path(__file__).resolve().parent / "bench_host.py").read_text()
+    return python_child(side, src, ["--child", str(sz.tick_agents), str(sz.tick_ticks)], "hosttick", 1800)
+
+
 def host_run(side: Side, sz: Sizes) -> dict[str, Any]:
     """Figure 5: `swarm launch --router` of the lattice on this host; the command's wall time and metrics."""
     out = side.tmp / f"launch-{uuid.uuid4().hex[:8]}"
@@ -287,6 +298,8 @@ ROWS = {
     "host": [("wall_s", "wall", "s", "lower"), ("deadline_misses", "deadline misses", "", "lower"),
              ("safety_violations", "safety violations", "", "lower (0)"),
              ("min_separation_m", "min separation", "m", "higher"), ("arrived", "arrived", "", "higher")],
+    "hosttick": [("cpu_ms_median", "CPU per wake-up", "ms", "lower"), ("cpu_ms_p90", "CPU per wake-up p90", "ms",
+                  "lower")],
 }  # fmt: skip
 
 
@@ -299,6 +312,7 @@ def figures(sz: Sizes) -> list[tuple[str, str, Callable[[Side], dict[str, Any]]]
     out.append((f"plan ({sz.scenes} scenes)", "plan", lambda s: planner(s, sz)))
     out.append((f"fleet of {sz.fleet} ({sz.window_s:g} s)", "fleet", lambda s: fleet(s, sz)))
     out.append((f"host run of {sz.host}{flight}", "host", lambda s: host_run(s, sz)))
+    out.append((f"host wake-up of {sz.tick_agents} (in process)", "hosttick", lambda s: host_tick(s, sz)))
     return out
 
 

@@ -74,6 +74,7 @@ BENCHMARKS = [  # started in this order as lanes free up: the longest first, a r
     Bench("bench_world", "bench_world.py", ("--jobs", "1")),
     Bench("bench_compiled", "bench_compiled.py"),
     Bench("bench_stats", "bench_stats.py"),
+    Bench("bench_host", "bench_host.py"),
     Bench("bench_network", "bench_network.py", ("--jobs", "1")),
     Bench("bench_paper", "bench_paper.py"),
     Bench("bench_goals", "bench_goals.py"),
