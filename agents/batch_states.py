@@ -147,13 +147,12 @@ class BatchStates:
             return {}
         idx = np.array(mine, dtype=np.int64)
         fs, ist = self.fs[idx], self.ist[idx]
-        unc = [round(x, 3) for x in fs[:, tk.F_UNC].tolist()]
-        speed = [round(x, 3) for x in fs[:, tk.F_SPEED].tolist()]
-        late_ms = [round(x * 1e3, 1) for x in fs[:, tk.F_LATENESS].tolist()]
-        charge = [round(x, 3) for x in fs[:, tk.F_BATTERY].tolist()]
-        sim = (ist[:, tk.I_SIM] == 1).tolist()
-        battery = [c if s and c < 1.0 else math.nan for c, s in zip(charge, sim, strict=True)]
-        health = np.array([unc, speed, late_ms, battery]).T.copy()
+        unc = _rounded(fs[:, tk.F_UNC], 3)
+        speed = _rounded(fs[:, tk.F_SPEED], 3)
+        late_ms = _rounded(fs[:, tk.F_LATENESS] * 1e3, 1)
+        charge = _rounded(fs[:, tk.F_BATTERY], 3)
+        battery = np.where((ist[:, tk.I_SIM] == 1) & (charge < 1.0), charge, math.nan)
+        health = np.stack([unc, speed, late_ms, battery], axis=1)
         fsafe = np.where(ist[:, tk.I_ESTOP] == 1, 1, np.where(ist[:, tk.I_BATTERY] >= tk.B_RETURN, 2,
                          np.where(ist[:, tk.I_LOSS] != tk.L_NONE, 3, 0)))  # fmt: skip
         low = ist[:, tk.I_BATTERY] != tk.B_OK
@@ -165,7 +164,7 @@ class BatchStates:
         got = sp.pack_states(idx, self.seq, t_s, kin[idx], self.ist, cost, self.nbrs, self._packed_ids(),
                              self._packed_names(), cmds, counts, health, hflags)  # fmt: skip
         bad = (ist[:, tk.I_LATE] != 0) | (ist[:, tk.I_LOST] != 0) | impaired | low | (fsafe != 0)
-        bad |= (np.array(speed) < 1.0) | (np.array(late_ms) > 20.0)
+        bad |= (speed < 1.0) | (late_ms > 20.0)
         return {i: (p, not b) for i, p, b in zip(mine, got, bad.tolist(), strict=True) if p is not None}
 
     def _packed_ids(self) -> tuple[np.ndarray, np.ndarray]:
@@ -292,6 +291,17 @@ class BatchSnapshot(NamedTuple):
     impaired: list[bool]
     pace: list[int]
     vehicle_health: list[VehicleHealth | None]
+
+
+def _rounded(a: np.ndarray, ndigits: int) -> np.ndarray:
+    """Python's `round(x, ndigits)` of each of `a` (correctly rounded, as a one-agent state is), each distinct value once.
+
+    Most of a host's agents share their speed factor, lateness and charge: rounding each distinct
+    value once took a host's 1,000 rounds per wake-up to a few dozen.
+    """
+    u, inv = np.unique(a, return_inverse=True)  # 0.0 and -0.0 are one value there, and every NaN
+    r = np.array([round(x, ndigits) for x in u.tolist()], dtype=np.float64)[inv.reshape(-1)]
+    return np.where(np.isnan(a), a, np.copysign(r, a))  # round keeps x's sign, and a NaN as it is
 
 
 @functools.lru_cache(maxsize=4096)

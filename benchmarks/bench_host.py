@@ -8,12 +8,14 @@ in place of Zenoh. Their agents stand on the large-fleet grid of scenarios/scale
 apart, cells of 2.5 m, the large-fleet profile: 10 Hz, states taken at the tick), host B's beside
 host A's, and each flies to a goal 5 m east and 3 m north of its start, so agents cross cells and
 hear each other's hosts as in a launch. The agents' clocks run at 10 Hz of virtual time, one period
-for each step of both hosts, however long the in-memory network takes to deliver (a host's loop
-would sleep out the rest of its period); the thread's CPU time of host A's wake-up (`BatchStep`)
-and of its spare time (`BatchStep.spare`) is measured, not that of its puts (the in-memory
-network's deliveries stand in for Zenoh's, which run on Zenoh's threads). After 5 wake-ups not
-counted, the median and p90 over the wake-ups, the median of those over `--repeats` runs (each in
-a fresh process).
+for each step of both hosts (B half a period after A, as a launch spreads its hosts), however
+long the in-memory network takes to deliver (a host's loop would sleep out the rest of its
+period); the agents' log (their health, as in a launch) is kept out of the output. The thread's
+CPU time of host A's wake-up (`BatchStep`) and of its spare time (`BatchStep.spare`) is
+measured, not that of its puts (the in-memory network's deliveries stand in for Zenoh's, which
+run on Zenoh's threads). After 5 wake-ups not counted, the median and p90 over the wake-ups, the
+median of those over `--repeats` runs (each in a fresh process); `health_not_ok`: host A's agents
+whose health was not ok at the end.
 
 What it is for: the Python of a host's wake-up (its agents' inputs, the states taken, packed and
 handed on, their answers) without the noise of a launch, whose late periods swing from run to run
@@ -47,7 +49,7 @@ def measure(k: int, ticks: int) -> dict[str, object]:
     from agents.live.runtime import AgentRuntime, LinkOptions
     from agents.warmup import warm_up
     from swarm.bus.memory_bus import MemoryNetwork
-    from swarm.wire.messages import TargetCmd
+    from swarm.wire.messages import HealthMsg, TargetCmd
 
     handover.GET_TIMEOUT_S = 0.01  # a joiner's gets: nobody answers them before the hosts step
     net = MemoryNetwork()
@@ -95,12 +97,14 @@ def measure(k: int, ticks: int) -> dict[str, object]:
         c2 = time.thread_time()
         a_step.spare()
         c3 = time.thread_time()
+        mono[0] += 0.05  # host B wakes half a period after A, as a launch spreads its hosts' ticks
+        wall[0] += 0.05
         b_step(1)
         for a in b_runs:
             a.flush()
         b_step.spare()
-        mono[0] += 0.1
-        wall[0] += 0.1
+        mono[0] += 0.05
+        wall[0] += 0.05
         if n >= 5:
             step_s.append(c1 - c0)
             spare_s.append(c3 - c2)
@@ -118,7 +122,7 @@ def measure(k: int, ticks: int) -> dict[str, object]:
         "step_ms_median": 1e3 * step_s[len(step_s) // 2],
         "spare_ms_median": 1e3 * spare_s[len(spare_s) // 2],
         "samples_per_tick": hs.samples / (5 + ticks),
-        "misses": sum(a.core.counters.deadline_misses for a in a_runs),
+        "health_not_ok": sum(not HealthMsg.wire_ok(a.core.batch.health_wire(a.core.row)) for a in a_runs),
     }
 
 
@@ -152,7 +156,11 @@ def main(argv: list[str] | None = None) -> int:
         for r in range(repeats):
             out = Path(tmp) / f"run{r}.json"
             cmd = [sys.executable, "-P", str(Path(__file__).resolve()), "--child", str(k), str(ticks), str(out)]
-            subprocess.run(cmd, check=True, timeout=1800, cwd=tmp, stdout=subprocess.DEVNULL)
+            done = subprocess.run(cmd, timeout=1800, cwd=tmp, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                  text=True)  # fmt: skip
+            if done.returncode != 0:  # the agents' own log lines (health) go to stderr: its end says why
+                print("\n".join(done.stderr.splitlines()[-20:]), file=sys.stderr)
+                return 1
             runs.append(json.loads(out.read_text()))
             got = runs[-1]
             print(f"run {r + 1}: host of {k}: CPU per wake-up median {got['cpu_ms_median']:.2f} ms "
