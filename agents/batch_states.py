@@ -294,7 +294,7 @@ class BatchSnapshot(NamedTuple):
 
 
 def _rounded(a: np.ndarray, ndigits: int) -> np.ndarray:
-    """Python's `round(x, ndigits)` of each of `a` (correctly rounded, as a one-agent state is), each distinct value once.
+    """Python's `round(x, ndigits)` of each of `a` (correctly rounded, as a one-agent state is), each value once.
 
     Most of a host's agents share their speed factor, lateness and charge: rounding each distinct
     value once took a host's 1,000 rounds per wake-up to a few dozen.
