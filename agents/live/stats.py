@@ -39,13 +39,6 @@ class RxCounters:
             if latency_ms is not None:
                 self.latency_ms.append(latency_ms)
 
-    def count_many(self, n_states: int, n_bytes: int, latency_ms: list[float]) -> None:
-        """`n_states` samples of `n_bytes` in all, with the latencies of the valid ones (a host's tick)."""
-        with self._lock:
-            self.states += n_states
-            self.bytes += n_bytes
-            self.latency_ms.extend(latency_ms)
-
     def snapshot(self) -> tuple[int, int, list[float]]:
         """(states, bytes, latencies) at one instant."""
         with self._lock:
@@ -55,11 +48,11 @@ class RxCounters:
 class RxTable:
     """The receive counters of a host's agents, one row each, as arrays: a tick counts all its pairs at once.
 
-    A host's tick hands its agents a few thousand (receiver, state) pairs; counted agent by agent
-    (`RxCounters.count_many`), that was 250 Python calls and a list of latencies each, about a
-    twentieth of the host's CPU. Here one call adds every pair (`count_pairs`) and each agent keeps
-    its last `kept` latencies in a ring of its row; `view(row)` is an agent's `RxCounters`, the
-    same counts and latencies in the same order.
+    A host's tick hands its agents a few thousand (receiver, state) pairs; counted agent by agent,
+    that was 250 Python calls and a list of latencies each, about a twentieth of the host's CPU.
+    Here one call adds every pair (`count_pairs`) and each agent keeps its last `kept` latencies in
+    a ring of its row; `view(row)` is an agent's `RxCounters`, the same counts and latencies in the
+    same order.
     """
 
     def __init__(self, n_rows: int, kept: int = LATENCY_KEPT) -> None:
