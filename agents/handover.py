@@ -398,8 +398,8 @@ def answer(
     """
     fleet = cfg.fleet
     if kind == "state":  # before the first publication there is no state yet: an empty answer
-        key, payload = own_state
-        return [(key, payload, STATE_ENCODING)] if payload else []
+        key, payload = own_state  # (a queryable left on the cell before, over a host's bound: only if it matches)
+        return [(key, payload, STATE_ENCODING)] if payload and keys.intersects(q.key, key) else []
     if kind == "obstacle":
         out = []
         for oid, obs in core.picture.obstacles.items.items():

@@ -57,12 +57,21 @@ OPEN_PATIENCE_S = 60.0  # how long a host keeps trying to reach a busy router be
 # to another cell in the same period, and each move declared a publisher at once: 30 us of the loop's
 # CPU on a quiet host, but in a host of 250 agents behind a router the cell changes of one wake-up took
 # up to 120 ms of its CPU. The others put on the session meanwhile, under the same key (a few us more
-# per put than a publisher's); the queryable always moves at once.
+# per put than a publisher's).
 DECLARES_PER_TICK = 10
+# State queryables a host moves to a new cell per wake-up at most. With 1,000 agents in 4 hosts of 250
+# behind a router, a formation moved 60-210 of a host's agents to new cells in one wake-up, every few
+# seconds while they flew in step: the queryables' moves (a declaration, then an undeclaration, about
+# 0.2 ms of CPU together on that loaded host) took 10-45 ms of the wake-up, in every host at once, and
+# made most of the flight's late periods. One over the bound stays on the cell it left until its turn,
+# answering only the gets its new key matches (a get of every state); a get of its new cell misses it
+# meanwhile, as a get of a cell misses an agent that has not joined yet. Its subscriptions (what it
+# hears) never wait.
+QUERYABLE_MOVES_PER_TICK = 20
 
 
 class DeclareBudget:
-    """At most `per_tick` publisher declarations per wake-up (`AgentRuntime.may_declare`)."""
+    """At most `per_tick` declarations of one kind per wake-up (`AgentRuntime.may_declare`, `may_move_queryable`)."""
 
     def __init__(self, per_tick: int) -> None:
         """`per_tick` declarations for each wake-up."""
@@ -214,10 +223,12 @@ class BatchStep:
         batch.deferring = True
         batch.heard.spare_time = True  # folded by `spare`, between the loop's periods
         self.declares = DeclareBudget(DECLARES_PER_TICK)
+        self.moves = DeclareBudget(QUERYABLE_MOVES_PER_TICK)
         self._cell_m = np.array([[a.cfg.cell_m] for a in agents])  # (K, 1): each agent's cell side [m]
         self._now = 0.0  # the agents' time at the last wake-up
         for a in agents:
             a.may_declare = self.declares.take
+            a.may_move_queryable = self.moves.take
             a.stats_later = True  # answered by `spare`
 
     def spare(self) -> None:
@@ -250,6 +261,7 @@ class BatchStep:
         """`periods` control periods for every agent (`AgentRuntime.step`, with the tick done once)."""
         now = 0.0
         self.declares.renew()
+        self.moves.renew()
         hm = self.host_members
         if hm is not None:  # this tick's liveliness events, and what a re-read found, before the agents' inputs
             missed = hm.pump(hm.now(), self._members)

@@ -164,10 +164,14 @@ class AgentRuntime:
         # A host's bound on the publishers its agents declare per wake-up (None: no bound): one over it
         # puts its states on the session, under the same key, until a later wake-up declares its publisher.
         self.may_declare: Callable[[], bool] | None = None
+        # Its bound on the queryables moved to a new cell per wake-up (None: no bound): one over it stays
+        # on the cell it left, answering only what its new key answers, until a later wake-up moves it.
+        self.may_move_queryable: Callable[[], bool] | None = None
         self._vehicle_pub: Publisher | None = None  # a MAVLink vehicle's telemetry (`telemetry_msg`)
         self._vehicle_out: bytes | None = None
         self._vehicle_at = -float("inf")
         self._state_qbl: Inbox[Query] | None = None
+        self._qbl_cell: tuple[int, int] | None = None  # the cell of `_state_qbl` (lags `_cell` over a bound)
         self._cell: tuple[int, int] | None = None
         self._key = ""
         self._state_subs: dict[tuple[int, int] | None, Inbox[Sample]] = {}  # by cell (None: the whole fleet)
@@ -269,22 +273,30 @@ class AgentRuntime:
     def _declare_state_key(self, t: Transport, cell: tuple[int, int]) -> None:
         """Publisher and queryable on the state key of `cell` (new ones first, then the old go).
 
-        The publishers of the last cells left (KEEP_PUBLISHERS) stay declared, unused, for a return;
-        the queryable is only ever the current cell's: a get on a cell finds the agents in it. Over a
-        host's bound (`may_declare`), the publisher waits for a later wake-up (`finish`); the states
-        go out under the key meanwhile, by session puts (`flush`).
+        The publishers of the last cells left (KEEP_PUBLISHERS) stay declared, unused, for a return.
+        The queryable is the current cell's: a get on a cell finds the agents in it. Over a host's
+        bounds (`may_declare`, `may_move_queryable`) either waits for a later wake-up (`finish`): the
+        states go out under the new key meanwhile, by session puts (`flush`), and the queryable left on
+        the old cell answers only the gets its new key matches (a get of every state, not one of the
+        old cell).
         """
         key = keys.state_key(self.cfg.fleet, self.cfg.id, cell)
         pub = self._left_pubs.pop(cell, None)
         if pub is None and (self.may_declare is None or self.may_declare()):
             pub = t.publisher(key, STATE_ENCODING, self._state_qos)
-        qbl = t.queryable(key, 64)
-        if self._state_qbl is not None:
-            self._state_qbl.undeclare()
+        if self._state_qbl is None or self.may_move_queryable is None or self.may_move_queryable():
+            self._move_queryable(t, key, cell)
         if self._pub is not None and self._cell is not None:
             self._left_pubs[self._cell] = self._pub
         self._drop_left_pubs(KEEP_PUBLISHERS)
-        self._pub, self._state_qbl, self._cell, self._key = pub, qbl, cell, key
+        self._pub, self._cell, self._key = pub, cell, key
+
+    def _move_queryable(self, t: Transport, key: str, cell: tuple[int, int]) -> None:
+        """The state queryable on `key` (of `cell`): the new one first, then the old goes."""
+        qbl = t.queryable(key, 64)
+        if self._state_qbl is not None:
+            self._state_qbl.undeclare()
+        self._state_qbl, self._qbl_cell = qbl, cell
 
     def _drop_left_pubs(self, keep: int) -> None:
         """Undeclare the publishers of cells left, the oldest first, until `keep` remain."""
@@ -452,8 +464,11 @@ class AgentRuntime:
                 self._declare_state_key(t, cell)
                 if cfg.state_filter == "cells":
                     self._follow_cells(t, cell)
-            elif self._pub is None and self.may_declare is not None and self.may_declare():  # its turn came
-                self._pub = t.publisher(self._key, STATE_ENCODING, self._state_qos)
+            else:  # a publisher or a queryable that waited for its turn over a host's bound
+                if self._pub is None and self.may_declare is not None and self.may_declare():
+                    self._pub = t.publisher(self._key, STATE_ENCODING, self._state_qos)
+                if self._qbl_cell != cell and self.may_move_queryable is not None and self.may_move_queryable():
+                    self._move_queryable(t, self._key, cell)
             self._last_payload = self._outbox = payload
         if self._vehicle_pub is not None and now - self._vehicle_at >= VEHICLE_PERIOD_S:
             self._vehicle_at = now

@@ -3,7 +3,9 @@
 An agent that hovers on a cell's border crosses it back and forth. Its state must always go out
 under the key of the cell it is in, and a get on a cell must find exactly the agents in it; but
 declaring a publisher costs about twenty puts, so the publishers of the last cells left
-(KEEP_PUBLISHERS) are kept, unused, and taken again on a return. The queryable moves every time.
+(KEEP_PUBLISHERS) are kept, unused, and taken again on a return. The queryable moves every time,
+at once unless a host's bound on moves per wake-up makes it wait (then it answers only what its new
+key matches).
 """
 
 from __future__ import annotations
@@ -106,3 +108,32 @@ def test_over_a_hosts_bound_on_declarations_the_state_goes_out_under_its_new_key
     assert [k for k, _p in heard.drain()] == [new_key] and declared.count(new_key) == 1
     agent.close()
     assert _mine(net, "publisher") == [] and _mine(net, "queryable") == []
+
+
+def test_over_a_hosts_bound_on_queryable_moves_a_get_finds_the_agent_only_where_its_new_key_matches() -> None:
+    net = MemoryNetwork()
+    agent, _declared = _agent(net)
+    asker = net.transport()
+    turns = [False] * 4 + [True]  # the host's bound on moves (one ask per wake-up): spent for four, then one left
+    agent.may_move_queryable = lambda: turns.pop(0) if turns else False
+    old_key, new_key = (keys.state_key(FLEET, "a1", (c, 0)) for c in (0, 1))
+    for _ in range(2):
+        _fly_to(agent, 1.5 * CELL_M)
+        assert _mine(net, "queryable") == [old_key]  # still on the cell it left
+        old_cell = asker.get(keys.state_cell_selector(FLEET, (0, 0)), timeout_s=1.0)
+        new_cell = asker.get(keys.state_cell_selector(FLEET, (1, 0)), timeout_s=1.0)
+        every = asker.get(keys.state_selector(FLEET), timeout_s=1.0)
+        agent.step(1)
+        agent.flush()
+        assert old_cell.wait() == []  # it is not there any more: no answer under a key it left
+        assert new_cell.wait() == []  # not found there before its turn
+        assert [r.key for r in every.wait()] == [new_key]  # a get of every state: under the key it is in
+    assert agent.core.counters.rejected == 0 and not turns[:-1]  # no refused reply meanwhile; asked once a wake-up
+    _fly_to(agent, 1.5 * CELL_M)  # its turn
+    assert _mine(net, "queryable") == [new_key] and not turns
+    found = asker.get(keys.state_cell_selector(FLEET, (1, 0)), timeout_s=1.0)
+    agent.step(1)
+    agent.flush()
+    assert [r.key for r in found.wait()] == [new_key]
+    agent.close()
+    assert _mine(net, "queryable") == []
