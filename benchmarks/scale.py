@@ -17,7 +17,8 @@ subscribes to every state), and K agents per process. A probe on the launch meas
   range_peers_*     the others within range l of the median agent, likewise: what an ideal filter
                     (one that delivered exactly the neighbours the planner may use) would deliver
   latency p50 / p99 publication (sender's wall clock in the state) to the receiver's planner view
-                    (its state callback), pooled over every agent's most recent 1,000 samples
+                    (its state callback), pooled over every agent's most recent 1,000 samples (from
+                    full stats replies taken just after the window, which ends on brief ones)
   cpu_pct_agent     utime + stime of every agent process over the flight / flight time / N, in % of
                     one core (the router's own CPU is reported apart)
   cpu_split_pct     the same CPU by thread name, in % of one core: "python" (the agents' own code:
@@ -133,7 +134,12 @@ class ScaleProbe(LaunchProbe):
         if self.timer is not None:
             self.timer.cancel()  # not started yet: it never will (no steady figure)
             self.timer.join(timeout=15.0)  # under way: it ends before the last snapshot
-        t1, st1, cpu1, threads1 = self._snapshot(fl, brief=False)
+        # The window ends on brief replies (its counters: ticks, deadline misses, rx). A full reply costs
+        # an agent 0.1-0.8 ms to make (its lists), 200 ms of CPU for a host of 250 at once: taken first,
+        # its stall made late periods in the agents that answered after the first ones. The lists (the
+        # latencies, the plan times) come from full replies taken once the window is closed.
+        t1, st1, cpu1, threads1 = self._snapshot(fl, brief=True)
+        full = fl.stats(timeout_s=10.0)
         t0, st0, cpu0, threads0 = self.s0
         if self.s_steady is not None and self.s_steady.t < t1:
             ts, sts = self.s_steady.t, self.s_steady.stats
@@ -146,7 +152,7 @@ class ScaleProbe(LaunchProbe):
         misses = sum(st1[a]["deadline_misses"] - st0[a]["deadline_misses"] for a in both)
         rx = [(st1[a]["rx_states"] - st0[a]["rx_states"]) / dt for a in both]
         rxb = [(st1[a]["rx_bytes"] - st0[a]["rx_bytes"]) / dt for a in both]
-        lat = [x for a in both for x in st1[a].get("latency_ms", [])]
+        lat = [x for a in both if a in full for x in full[a].get("latency_ms", [])]
         plan_p50 = [st1[a]["plan_time_us"]["p50"] for a in both if st1[a]["plan_time_us"]["p50"] is not None]
         plans = sum(st1[a]["plans"] - st0[a]["plans"] for a in both)
         closest = [st1[a]["closest_m"] for a in both if st1[a].get("closest_m") is not None]
