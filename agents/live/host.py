@@ -62,8 +62,8 @@ DECLARES_PER_TICK = 10
 # State queryables a host moves to a new cell per wake-up at most. With 1,000 agents in 4 hosts of 250
 # behind a router, a formation moved 60-210 of a host's agents to new cells in one wake-up, every few
 # seconds while they flew in step: the queryables' moves (a declaration, then an undeclaration, about
-# 0.2 ms of CPU together on that loaded host) took 10-45 ms of the wake-up, in every host at once, and
-# made most of the flight's late periods. One over the bound stays on the cell it left until its turn,
+# 0.2 ms of CPU together on that loaded host) took 10-45 ms of the wake-up, in every host at once: the
+# wake-ups that came late in the flight were those. One over the bound stays on the cell it left until its turn,
 # answering only the gets its new key matches (a get of every state); a get of its new cell misses it
 # meanwhile, as a get of a cell misses an agent that has not joined yet. Its subscriptions (what it
 # hears) never wait.
