@@ -165,7 +165,7 @@ class AgentRuntime:
         # puts its states on the session, under the same key, until a later wake-up declares its publisher.
         self.may_declare: Callable[[], bool] | None = None
         # Its bound on the queryables moved to a new cell per wake-up (None: no bound): one over it stays
-        # on the cell it left, answering only what its new key answers, until a later wake-up moves it.
+        # on the cell it left, answering only the gets its new key matches, until a later wake-up moves it.
         self.may_move_queryable: Callable[[], bool] | None = None
         self._vehicle_pub: Publisher | None = None  # a MAVLink vehicle's telemetry (`telemetry_msg`)
         self._vehicle_out: bytes | None = None
@@ -284,7 +284,9 @@ class AgentRuntime:
         pub = self._left_pubs.pop(cell, None)
         if pub is None and (self.may_declare is None or self.may_declare()):
             pub = t.publisher(key, STATE_ENCODING, self._state_qos)
-        if self._state_qbl is None or self.may_move_queryable is None or self.may_move_queryable():
+        if self._qbl_cell != cell and (
+            self._state_qbl is None or self.may_move_queryable is None or self.may_move_queryable()
+        ):  # (back in the cell its queryable waited on: nothing to move)
             self._move_queryable(t, key, cell)
         if self._pub is not None and self._cell is not None:
             self._left_pubs[self._cell] = self._pub

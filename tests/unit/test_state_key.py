@@ -137,3 +137,25 @@ def test_over_a_hosts_bound_on_queryable_moves_a_get_finds_the_agent_only_where_
     assert [r.key for r in found.wait()] == [new_key]
     agent.close()
     assert _mine(net, "queryable") == []
+
+
+def test_a_queryable_waiting_for_its_turn_stays_put_when_the_agent_comes_back_to_its_cell() -> None:
+    net = MemoryNetwork()
+    agent, _declared = _agent(net)
+    asked: list[bool] = []
+    agent.may_move_queryable = lambda: asked.append(False) or False  # the host's bound: always spent
+    t = agent._bus
+    assert t is not None
+    moved: list[str] = []
+    queryable = t.queryable
+    t.queryable = lambda key, capacity=64: (moved.append(key), queryable(key, capacity))[1]  # type: ignore[method-assign]
+    old_key = keys.state_key(FLEET, "a1", (0, 0))
+    _fly_to(agent, 1.5 * CELL_M)  # into cell 1: its queryable waits on cell 0
+    assert _mine(net, "queryable") == [old_key] and len(asked) == 1
+    _fly_to(agent, 0.5 * CELL_M)  # back in cell 0, where its queryable is: nothing to move, no turn asked
+    assert _mine(net, "queryable") == [old_key] and moved == [] and len(asked) == 1
+    found = net.transport().get(keys.state_cell_selector(FLEET, (0, 0)), timeout_s=1.0)
+    agent.step(1)
+    agent.flush()
+    assert [r.key for r in found.wait()] == [old_key] and len(asked) == 1
+    agent.close()
