@@ -134,10 +134,10 @@ class ScaleProbe(LaunchProbe):
         if self.timer is not None:
             self.timer.cancel()  # not started yet: it never will (no steady figure)
             self.timer.join(timeout=15.0)  # under way: it ends before the last snapshot
-        # The window ends on brief replies (its counters: ticks, deadline misses, rx). A full reply costs
-        # an agent 0.1-0.8 ms to make (its lists), 200 ms of CPU for a host of 250 at once: taken first,
-        # its stall made late periods in the agents that answered after the first ones. The lists (the
-        # latencies, the plan times) come from full replies taken once the window is closed.
+        # The window ends on brief replies (its counters: ticks, deadline misses, rx, plan times' p50). A
+        # full reply costs an agent 0.1-0.8 ms to make (its lists), 200 ms of CPU for a host of 250 at
+        # once: taken first, its stall made late periods in the agents that answered after the first
+        # ones. The latencies (a list) come from full replies taken once the window is closed.
         t1, st1, cpu1, threads1 = self._snapshot(fl, brief=True)
         full = fl.stats(timeout_s=10.0)
         t0, st0, cpu0, threads0 = self.s0
