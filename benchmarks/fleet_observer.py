@@ -14,9 +14,10 @@ per agent, each change of the state's `deadline_misses` counter with its receipt
 
 Every `--status-every` s it writes `FILE.status` (atomically): the members (liveliness) and when
 each first joined, each agent's last mode and how many of its states were heard, so that a parent
-can wait until the fleet flies without a client of its own. On SIGINT or SIGTERM it writes `FILE`: {"rx", "misses",
-"members"}. With `--link-json` (a JSON object of Zenoh config paths and values, e.g. the
-`transport/link` block of an observer identity) it joins a secure fleet the same way.
+can wait until the fleet flies without a client of its own. On SIGINT or SIGTERM it writes `FILE`
+({"rx", "misses", "members"}) before it closes its session. With `--link-json` (a JSON object of Zenoh
+config paths and values, e.g. the `transport/link` block of an observer identity) it joins a secure
+fleet the same way.
 
 Only the standard library, zenoh and msgpack are imported, so the same observer watches the agents
 of any version of the repository (`benchmarks/compare.py`).
@@ -140,9 +141,11 @@ def main(argv: list[str] | None = None) -> int:
             while not stop.wait(a.status_every):
                 write_atomic(status, seen.status())
         finally:
+            # The file first: undeclaring and closing the session can take seconds on a loaded host, and
+            # the parent waits for the file, not for the process.
+            write_atomic(a.out, seen.result())
             for sub in subs:
                 sub.undeclare()
-    write_atomic(a.out, seen.result())
     return 0
 
 
