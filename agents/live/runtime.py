@@ -39,7 +39,7 @@ from agents.live.link import LinkOptions, open_runtime_session
 from agents.live.loop import loop_pace, run_loop, stop_on_signals, tune_interpreter
 from agents.live.membership import Reconciler
 from agents.live.receive import StateParser, StateReceiver, shared_state_parser
-from agents.live.stats import RxCounters, RxView, pack_stats, stats_fields
+from agents.live.stats import RxCounters, RxView, SortedOnce, pack_stats, stats_fields
 from agents.ratelog import RateLimitedLog, TokenBucket
 from agents.vehicles import make_vehicle
 from agents.warmup import warm_up
@@ -151,6 +151,7 @@ class AgentRuntime:
         # The state callback shares with the loop only the neighbour table (its own lock), the
         # rejection count (the core's lock) and these receive counters (their own lock).
         self.rx: RxCounters | RxView = RxCounters()
+        self._members_sorted = SortedOnce()  # its members as its full stats replies list them
         self._answers: list[tuple[Query, list[Reply]]] = []  # made by `step`, sent by `flush`
         self._stats_replies: dict[bool, list[Reply]] = {}
         self.stats_later = False  # a host's agent: stats queries are answered by `answer_later`, between wake-ups
@@ -677,7 +678,8 @@ class AgentRuntime:
     def _stats_fields(self, brief: bool) -> dict[str, object]:
         subs = len(self._state_subs) if self.host_states is None else self.host_states.followed(self.core.row)
         return stats_fields(self.core, self.rx, ticks=self.ticks, state_subscriptions=subs,
-                            reconciled=self.reconciled, queries_refused=self.queries_refused, brief=brief)  # fmt: skip
+                            reconciled=self.reconciled, queries_refused=self.queries_refused, brief=brief,
+                            members=self._members_sorted)  # fmt: skip
 
     def stats_msg(self, brief: bool = False) -> StatsMsg:
         """Planner and loop statistics (`agents.live.stats.stats_fields`)."""

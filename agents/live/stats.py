@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import threading
 from collections import deque
+from collections.abc import Set
 
 import msgpack
 import numpy as np
@@ -133,18 +134,48 @@ class RxView:
         return self.table.snapshot(self.row)
 
 
+class SortedOnce:
+    """A set's members as a sorted tuple, sorted again only when the set changed since the last call.
+
+    A full stats reply lists an agent's members: in a fleet of 1,000, sorting them took about a third
+    of the reply, and a host of 250 makes 250 replies for one `Fleet.stats()`. Membership changes
+    seldom; comparing the set with the copy kept costs a fraction of a sort.
+    """
+
+    __slots__ = ("_seen", "_sorted")
+
+    def __init__(self) -> None:
+        """Nothing seen yet."""
+        self._seen: frozenset[str] = frozenset()
+        self._sorted: tuple[str, ...] = ()
+
+    def of(self, items: Set[str]) -> tuple[str, ...]:
+        """`tuple(sorted(items))`."""
+        if items != self._seen:
+            self._seen = frozenset(items)
+            self._sorted = tuple(sorted(self._seen))
+        return self._sorted
+
+
 def _percentiles(values: np.ndarray, qs: tuple[float, ...]) -> list[float | None]:
     """Each q-quantile of `values` as the q*n-th of them in order (rounded to 0.1), None for none.
 
-    By selection, not a sort: an agent keeps up to 20,000 plan times, which sort in about 2.5 ms, a
-    stall of a host's loop when a stats query reaches its hundreds of agents in one period.
+    By selection, not a sort: an agent keeps up to 20,000 plan times, whose sort is a stall of a host's
+    loop when a stats query reaches its hundreds of agents in one period. One selection per quantile,
+    each in what lies above the one before: numpy's partition at several positions at once took 8x
+    as long as at one (20,000 values: 290 us against 35 us), more than a sort.
     """
     n = len(values)
     if not n:
         return [None for _ in qs]
     at = [min(n - 1, math.floor(q * n)) for q in qs]
-    part = np.partition(values, at)
-    return [round(float(part[i]), 1) for i in at]
+    got: dict[int, float] = {}
+    rest, lo = values, 0  # rest holds the values ranked lo..n-1
+    for k in sorted(set(at)):
+        rest = np.partition(rest, k - lo)
+        got[k] = float(rest[k - lo])
+        rest, lo = rest[k - lo :], k
+    return [round(got[k], 1) for k in at]
 
 
 def stats_fields(
@@ -156,11 +187,13 @@ def stats_fields(
     reconciled: int,
     queries_refused: int = 0,
     brief: bool = False,
+    members: SortedOnce | None = None,
 ) -> dict[str, object]:
     """The fields of the stats reply of the agent around `core`, in `StatsMsg`'s order, as plain values.
 
     `brief` leaves out the lists (recent plan times and latencies, members, heard, obstacles) but
-    keeps their sizes, so that polling a large fleet while it starts stays cheap.
+    keeps their sizes, so that polling a large fleet while it starts stays cheap. `members`: the
+    agent's own `SortedOnce` of its members, kept from one reply to the next.
     """
     b, i = core.batch, core.row
     rx_states, rx_bytes, latencies = rx.snapshot()
@@ -178,7 +211,7 @@ def stats_fields(
     if not brief:
         fields |= {
             "obstacles": tuple(sorted(core.picture.obstacles.items)),
-            "members": tuple(sorted(core.picture.members)),
+            "members": (members or SortedOnce()).of(core.picture.members),
             "heard": tuple(sorted(core.picture.table.ids)),
         }
     fields |= {
