@@ -75,9 +75,10 @@ class AgentConfig(BaseModel):
         "cells", description="hear the 3 x 3 cells around the agent's own (needs cell_m >= range_m), or all states"
     )
     state_delivery: Literal["callback", "tick"] = Field(
-        "callback",
-        description="how neighbour states reach the planner view: a Python callback thread as they land "
-        "(lowest latency), or drained once per tick (fewest wake-ups)",
+        "tick",
+        description="how neighbour states reach the planner view: drained once per tick, before it plans "
+        "(no thread woken per sample), or by a Python callback thread as they land (the view between ticks "
+        "is newer; the planner reads it at the tick either way)",
     )
     state_express: bool = Field(
         True, description="publish states express (lowest latency, docs/contract.md, \"Keys\"); false lets Zenoh batch"
