@@ -20,6 +20,7 @@ from swarm.wire.messages import StatsMsg, encode_stats
 LATENCY_KEPT = 1000  # state latencies kept for statistics (the most recent)
 PLAN_TIMES_SENT = 2000  # the most recent plan times in a full reply
 SORT_BELOW = 256  # fewer latencies than this are rounded in Python: numpy's call costs more there
+SELECT_EACH_FROM = 4096  # above this many plan times, one partition per percentile (`_percentiles`)
 
 
 class RxCounters:
@@ -163,12 +164,16 @@ def _percentiles(values: np.ndarray, qs: tuple[float, ...]) -> list[float | None
     By selection, not a sort: an agent keeps up to 20,000 plan times, whose sort is a stall of a host's
     loop when a stats query reaches its hundreds of agents in one period. One selection per quantile,
     each in what lies above the one before: numpy's partition at several positions at once took 8x
-    as long as at one (20,000 values: 290 us against 35 us), more than a sort.
+    as long as at one (20,000 values: 290 us against 35 us), more than a sort. Up to a few thousand
+    values the one call costs less than several.
     """
     n = len(values)
     if not n:
         return [None for _ in qs]
     at = [min(n - 1, math.floor(q * n)) for q in qs]
+    if n <= SELECT_EACH_FROM:
+        part = np.partition(values, at)
+        return [round(float(part[i]), 1) for i in at]
     got: dict[int, float] = {}
     rest, lo = values, 0  # rest holds the values ranked lo..n-1
     for k in sorted(set(at)):

@@ -1,8 +1,8 @@
 """Two parts of an agent's stats reply made cheaper than the obvious way, against the obvious way.
 
 The plan-time percentiles (`agents.live.stats._percentiles`): the q*n-th value in order, by one
-selection per quantile. The members' list (`SortedOnce`): sorted again whenever the set changed,
-also when a member left and another joined (the same size).
+selection per quantile (from a few thousand values on). The members' list (`SortedOnce`): sorted
+again whenever the set changed, also when a member left and another joined (the same size).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from agents.live.stats import SortedOnce, _percentiles
 def test_each_quantile_is_the_value_of_its_rank_in_the_sorted_values(qs: tuple[float, ...]) -> None:
     rng = np.random.default_rng(7)
     for trial in range(300):
-        n = int(rng.integers(1, 500))
+        n = int(rng.integers(1, 500)) if trial % 4 else int(rng.integers(4000, 9000))  # both of its ways
         values = [rng.lognormal(3.0, 0.5, n), np.round(rng.normal(0.0, 3.0, n)), np.full(n, 12.5)][trial % 3]
         kept = values.copy()
         ranked = np.sort(values)
