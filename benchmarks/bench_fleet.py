@@ -10,7 +10,8 @@ Sections (all in one invocation, same machine):
      first line minus the state's `t_s` (the sender's clock, same host). It covers the agents'
      publication path (from the time stamp through their loop's put, Zenoh and the kernel) under
      the load of the whole fleet. Beside it, "agents": what the agents' stats replies say of their own
-     receive path (t_s to their planner view, each agent's last 1,000 states). Two raw baselines:
+     receive path (t_s to their planner view, each agent's last 1,000 states; by default the view
+     takes them at the tick, `state_delivery`, so this includes the wait for it). Two raw baselines:
      - a raw pair, in the same window on the same loaded machine: one plain zenoh-python process
        puts a msgpack dict of the same size at 20 Hz (DROP, DATA_HIGH, express) and another receives
        it (a) with a plain callback and (b) through a RingChannel drained every 10 ms;

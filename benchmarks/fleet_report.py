@@ -126,7 +126,8 @@ def _cells(f: dict[str, Any], cols: list[tuple[str, tuple[str, ...]]]) -> list[A
 LATENCY_NOTES = """\
 ours: every agent's states at the fleet's observer (a raw zenoh-python session of its own process):
 its callback's time.time() minus the state's t_s; agents: the agents' own stats replies at the
-window's end (their last 1,000 states of others, t_s to their planner view; no chunks)
+window's end (their last 1,000 states of others, t_s to their planner view, which by default
+takes them at the tick: up to a control period later; no chunks)
 raw-cb, ring10: one raw publisher and subscriber in our window; rawfleet: N raw peers all-to-all
 (the fleet's traffic) in a second window, next to ours, where ours is 'ours p99 (2)'; p99/rawfleet
 is ours (2) over rawfleet, the other ratios are ours over raw in the first window"""
