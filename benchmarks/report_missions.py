@@ -4,6 +4,7 @@ every figure from that JSON."""
 
 from __future__ import annotations
 
+import statistics
 from collections import Counter
 from typing import Any
 
@@ -104,6 +105,21 @@ def _just_restarted(close: dict[str, Any]) -> bool:
     return False
 
 
+def _survivors_rss(data: Any, warmup: Any) -> tuple[float, float] | None:
+    """Median RSS MiB of the agents that lived the whole run: at the first sample after `warmup` s, and the last."""
+    series = dig(data, "rss_mib") or {}
+    t0 = warmup if isinstance(warmup, int | float) else 0.0
+    first, last = [], []
+    for name, samples in series.items():
+        if name in ("router", "operator"):
+            continue
+        kept = [v for t, v in samples if t >= t0]
+        if kept:
+            first.append(kept[0])
+            last.append(kept[-1])
+    return (statistics.median(first), statistics.median(last)) if first else None
+
+
 def render_soak(data: Any) -> list[str]:
     router = dig(data, "router_rss_mib") or []
     warmup = dig(data, "rss_warmup_s")
@@ -120,6 +136,9 @@ def render_soak(data: Any) -> list[str]:
         [f"their RSS growth{after}, median / max", f"{num(dig(data, 'rss_growth_median_pct'))} % / "
          f"{num(dig(data, 'rss_growth_max_pct'))} %"],
     ]
+    kept = _survivors_rss(data, warmup)
+    if kept:  # the same growth in MiB: a percentage depends on what the process held to begin with
+        rows.append([f"their RSS MiB{after} / at the end, median", f"{num(kept[0])} / {num(kept[1])}"])
     if dig(data, "rss_growth_from_start_median_pct") is not None:
         rows.append(["their RSS growth from the first sample, median",
                      f"{num(dig(data, 'rss_growth_from_start_median_pct'))} %"])
