@@ -179,14 +179,19 @@ def plan(
 
 # The fast path's kernel compiles (or loads) for the one set of argument types ``plan`` passes it, then
 # refuses any other with a TypeError instead of compiling again (a list, an int array, a strided view,
-# a read-only input): those take the checked path, which converts them.
-_FAST = {"ready": False}
+# a read-only input): those take the checked path, which converts them. In a process flying the kernels
+# compiled ahead of time (`swarm.kernels.use_compiled`, an agent's), the module holds no such kernel:
+# every call takes the checked path, whose kernels then run as plain Python (slow, but the same plan).
+_FAST = {"ready": False, "usable": False}
 
 
 def _prime_fast() -> None:
-    pts = np.zeros((1, 2))
-    _k.plan_checked(np.zeros(2), np.ones(2), pts, np.ones(1), pts, _DEFAULT_ARRAY, 1, 0, 0, np.uint64(0), np.empty(2))
-    _k.plan_checked.disable_compile()
+    if hasattr(_k.plan_checked, "disable_compile"):  # a numba dispatcher (else no fast path: see above)
+        pts = np.zeros((1, 2))
+        _k.plan_checked(np.zeros(2), np.ones(2), pts, np.ones(1), pts, _DEFAULT_ARRAY, 1, 0, 0, np.uint64(0),
+                        np.empty(2))  # fmt: skip
+        _k.plan_checked.disable_compile()
+        _FAST["usable"] = True
     _FAST["ready"] = True
 
 
@@ -217,8 +222,11 @@ def _plan_fast(
         word = _seed_word(None)
     else:  # a Generator is drawn from only once the inputs passed, as the checked path does
         return None, None
-    if not _FAST["ready"]:
-        _prime_fast()
+    if not _FAST["usable"]:  # one look-up per call once primed
+        if not _FAST["ready"]:
+            _prime_fast()
+        if not _FAST["usable"]:
+            return None, word
     h = np.empty(2)  # (2,)
     try:
         f = _k.plan_checked(position_m, target_m, neighbours_m, desired_m, obstacles_m, p, prm.n_particles,

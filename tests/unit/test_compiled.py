@@ -112,6 +112,37 @@ def test_the_compiled_kernels_fly_the_same_flight_to_the_bit_without_numba(built
         assert aot[k] == jit[k], k
 
 
+_PLAN = """
+import json, sys
+import numpy as np
+from swarm import kernels
+if sys.argv[1] == "compiled":
+    assert kernels.use_compiled(kernels.compiled_path(kernels.kernel_key())), "no compiled module"
+import swarm
+scene = dict(position_m=np.zeros(2), target_m=np.array([3.0, 1.0]), neighbours_m=np.array([[1.0, 0.2], [0.5, -1.0]]),
+             desired_m=np.full(2, 1.5), obstacles_m=np.array([[1.2, 1.0]]))
+h = swarm.plan(**scene, seed=3)
+print(json.dumps({"h": h.tolist(), "cost_h": swarm.cost(h, **scene), "cost_0": swarm.cost(np.zeros(2), **scene),
+                  "numba": "numba" in sys.modules, "fallbacks": kernels.fallbacks}))
+"""
+
+
+@pytest.mark.timeout(1800)
+def test_plan_works_in_a_process_that_flies_the_compiled_kernels(built: Path) -> None:
+    """An agent's process (compiled kernels) holds no kernel of `swarm.plan`'s fast path: a call there takes
+    the checked path, whose kernels run as plain Python, and gives numba's plan (it raised AttributeError)."""
+    got = {}
+    for mode in ("numba", "compiled"):
+        out = subprocess.run([sys.executable, "-P", "-c", _PLAN, mode], capture_output=True, text=True, timeout=600,
+                             env=_tree_env(), cwd=ROOT)  # fmt: skip
+        assert out.returncode == 0, out.stderr[-3000:]
+        got[mode] = json.loads(out.stdout.strip().splitlines()[-1])
+    jit, aot = got["numba"], got["compiled"]
+    assert not aot["numba"] and aot["fallbacks"]  # no numba: the plan's kernels ran as Python, counted
+    assert aot["cost_h"] < aot["cost_0"]  # a plan that moves toward the target, never worse than h = 0
+    assert aot["h"] == pytest.approx(jit["h"], abs=1e-9)
+
+
 _NOGIL = """
 import json
 from agents.compiled import entry_signatures
