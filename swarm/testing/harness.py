@@ -313,6 +313,22 @@ class SwarmFleet(AgentControl):
         """
         return wait_until(predicate, timeout_s, what, period_s=period_s, describe=self.describe)
 
+    def wait_state(
+        self, agent_id: str, predicate: Callable[[StateMsg], object], timeout_s: float = 10.0, what: str = ""
+    ) -> StateMsg:
+        """Poll `agent_id`'s state until `predicate(state)` is truthy and return that state.
+
+        A poll the agent does not answer within `states()`'s timeout (a loaded host) is asked again, as
+        a state that does not hold yet is; on timeout, WaitTimeout names `what` (default: the agent's
+        state to hold) with the fleet's description, as `wait_until` does.
+        """
+
+        def holds() -> StateMsg | None:
+            st = self.states().get(agent_id)
+            return st if st is not None and predicate(st) else None
+
+        return self.wait_until(holds, timeout_s, what or f"{agent_id}'s state to hold")
+
     def wait_members(self, ids: Iterable[str] | None = None, timeout_s: float = READY_TIMEOUT_S) -> list[str]:
         """Wait until every agent of `ids` (default: all) is a member (its token is up); returns the members."""
         want = set(self.ids if ids is None else ids)

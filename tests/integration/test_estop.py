@@ -59,7 +59,7 @@ def test_estop_to_one_agent_stops_that_one_alone(swarm_fleet: Callable[..., Swar
     fleet = swarm_fleet(2, positions=POSITIONS[:2])
     r = cli(fleet, "estop", "uav1")
     assert r.returncode == 0 and "uav1" in r.stdout, (r.stdout, r.stderr)
-    fleet.wait_until(lambda: fleet.states()["uav1"].mode == "landed", 15.0, "uav1 landed")
+    fleet.wait_state("uav1", lambda s: s.mode == "landed", 15.0, "uav1 landed")
     st = fleet.states()
     assert st["uav0"].mode == "flying" and st["uav0"].health.failsafe is None
     assert st["uav1"].health.failsafe == "estop"

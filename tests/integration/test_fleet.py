@@ -379,7 +379,7 @@ def test_operator_cli_target_push_land(
     fleet.wait_until(lambda: "rock" in json.loads(cli("obstacle", "list")[1]), 10.0, "the rock in obstacle list")
     r = subprocess.run([sys.executable, "-m", "swarm.cli", "land", *base], capture_output=True, text=True, timeout=30)
     assert r.returncode == 0, r.stderr
-    fleet.wait_until(lambda: fleet.states()["uav0"].mode == "landed", 15.0, "uav0 landed")
+    fleet.wait_state("uav0", lambda s: s.mode == "landed", 15.0, "uav0 landed")
 
 
 @pytest.mark.timeout(60)
@@ -788,7 +788,7 @@ def test_a_state_that_names_another_agent_than_its_key_never_shows(
         for _ in range(5):
             s.put(key, payload)
         if defence == "off":  # the attack works: the forged uav1 shows, to `states` and to the subscriber
-            fleet.wait_until(lambda: fl.states()["uav1"].pos_m[0] > 5.0, 5.0, "the forged uav1 to show")
+            fleet.wait_state("uav1", lambda x: x.pos_m[0] > 5.0, 5.0, "the forged uav1 to show")
             fleet.wait_until(lambda: any(m.pos_m[0] > 5.0 for m in seen), 5.0, "the subscriber to see it")
             return
         got = fl.states()

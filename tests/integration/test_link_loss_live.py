@@ -59,9 +59,9 @@ def test_a_killed_operator_tool_leaves_a_lone_agent_cut_off_a_closed_one_does_no
         os.killpg(killed.pid, signal.SIGKILL)
         killed.wait(timeout=10)
         t0 = time.monotonic()
-        fleet.wait_until(lambda: fleet.states()["uav0"].health.failsafe == "link_loss", 10.0, "uav0 in link loss")
+        fleet.wait_state("uav0", lambda s: s.health.failsafe == "link_loss", 10.0, "uav0 in link loss")
         held_s = time.monotonic() - t0
-        fleet.wait_until(lambda: fleet.states()["uav0"].mode in ("landing", "landed"), 10.0, "uav0 landing")
+        fleet.wait_state("uav0", lambda s: s.mode in ("landing", "landed"), 10.0, "uav0 landing")
         landing_s = time.monotonic() - t0
     finally:
         if killed.poll() is None:

@@ -145,13 +145,13 @@ def test_an_agent_flies_the_stand_in_to_a_fleet_target_in_the_fleets_frame(rig: 
     share = {a: (cpu_s(p) - before[a]) / (time.monotonic() - t0) for a, p in pids.items()}
     print(f"CPU while hovering: MAVLink agent {share['uav0']:.1%} of a core, simulated agent {share['uav1']:.1%}")
     res = fleet.client.push("uav0", dpos_m=(1.0, 0.0, 0.0), wait_s=0.5)  # does not apply: refused, counted
-    fleet.wait_until(lambda: fleet.states()["uav0"].rejected >= 1, 5.0, "the push counted in rejected")
+    fleet.wait_state("uav0", lambda s: s.rejected >= 1, 5.0, "the push counted in rejected")
     assert fleet.agent("uav0").returncode is None, res
     t_stop = time.monotonic()
     fleet.client.estop(agent="uav0")
     fleet.wait_until(lambda: w.first("land", t_stop), 2.0, "the autopilot landing at the estop")
     print(f"estop: the autopilot in Land {w.first('land', t_stop) - t_stop:.2f} s after it was sent")
-    fleet.wait_until(lambda: fleet.states()["uav0"].mode == "landed", 20.0, "uav0 landed")
+    fleet.wait_state("uav0", lambda s: s.mode == "landed", 20.0, "uav0 landed")
 
 
 @pytest.mark.alone  # Hold within 0.1 s of the autopilot's 1 s offboard timeout
@@ -272,7 +272,7 @@ def test_an_agent_flies_the_ardupilot_stand_in_in_guided(rig: Rig) -> None:
     assert math.dist(st.pos_m, (4.0, -4.0, 1.0)) <= 0.1 and st.health.vehicle_error is None
     assert "takeoff: ACCEPTED" in fleet.logs("uav0")
     fleet.client.land(agent="uav0")
-    fleet.wait_until(lambda: fleet.states()["uav0"].mode == "landed", 20.0, "uav0 landed")
+    fleet.wait_state("uav0", lambda s: s.mode == "landed", 20.0, "uav0 landed")
     fleet.wait_until(lambda: w.mode == "land", 5.0, "the autopilot asked to land once the agent is down")
 
 

@@ -54,7 +54,7 @@ def test_kill_9_mid_mission_and_the_restarted_agent_resumes_its_target(swarm_fle
     # its own target, 2 m away from its start and from the others: what matters is that it resumes it
     res = fl.set_target(0.0, 4.0, radius_m=0.0, agent="uav2", wait_s=10.0)
     assert res.ok
-    fleet.wait_until(lambda: fl.states()["uav2"].goal_status == "going", 10.0, "uav2 on its way")
+    fleet.wait_state("uav2", lambda s: s.goal_status == "going", 10.0, "uav2 on its way")
     first = fleet.agent("uav2").pid
     fleet.kill("uav2")  # SIGKILL: its mission existed only in its memory and its last states
     again = fleet.restart("uav2")

@@ -33,7 +33,7 @@ from pathlib import Path
 def test_fails_on_purpose(swarm_fleet):
     fleet = swarm_fleet(1)
     (Path(__file__).parent / "failing-fleet.txt").write_text(fleet.fleet_name)
-    fleet.wait_until(lambda: fleet.states()["uav0"].mode == "landed", 2.0, "uav0 to land by itself")
+    fleet.wait_state("uav0", lambda s: s.mode == "landed", 2.0, "uav0 to land by itself")
 """
 
 INTERRUPTED = """

@@ -183,7 +183,8 @@ def test_a_restarted_and_a_late_agent_with_keys_adopt_the_missions_in_force_with
         fleet_t = op.set_target(1.0, 1.0, radius_m=1.5, wait_s=10.0)
         own_t = op.set_target(-1.0, 3.0, radius_m=0.0, agent="a3", wait_s=10.0)
         assert fleet_t.accepted == sorted(AGENTS) and own_t.accepted == ["a3"]
-        wait_until(lambda: op.states()["a3"].cmd_id == own_t.cmd_id, 10.0, "a3 showing its own target")
+        wait_until(lambda: (s := op.states().get("a3")) is not None and s.cmd_id == own_t.cmd_id, 10.0,
+                   "a3 showing its own target")
         f.kill("a3")
         wait_until(lambda: "a3" not in op.members(timeout_s=0.5), 10.0, "a3's token to go")
         t0 = f.start("a3", AGENTS["a3"])

@@ -13,6 +13,7 @@ import sys
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -133,6 +134,20 @@ def test_a_fleet_without_agents_says_so(tmp_path: Path) -> None:
     with pytest.raises(RuntimeError, match="closed"):
         fl.start("uav0", wait=False)
     assert SwarmFleet(tmp_path).fleet_name != fl.fleet_name
+
+
+def test_wait_state_asks_again_when_the_agent_did_not_answer(tmp_path: Path) -> None:
+    """A poll the agent does not answer in time (a loaded host) is not an error, as a state that does
+    not hold yet is not: both are asked again, and the first state that holds is returned."""
+    fl = SwarmFleet(tmp_path)
+    landed = SimpleNamespace(mode="landed")
+    answers = iter([{}, {"uav1": landed}, {"uav0": SimpleNamespace(mode="flying")}, {}, {"uav0": landed}])
+    fl.states = lambda timeout_s=0.5: next(answers)  # type: ignore[method-assign]
+    assert fl.wait_state("uav0", lambda s: s.mode == "landed", 5.0, "uav0 landed") is landed
+    fl.states = lambda timeout_s=0.5: {"uav1": landed}  # type: ignore[method-assign]
+    with pytest.raises(WaitTimeout, match="uav0's state to hold"):
+        fl.wait_state("uav0", lambda s: True, 0.2)
+    fl.close()
 
 
 def test_swarm_sim_flies_a_scenario_given_as_a_dict(swarm_sim: Callable[..., SimResult]) -> None:
