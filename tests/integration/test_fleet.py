@@ -636,8 +636,7 @@ def test_one_state_with_seq_and_t_s_far_ahead_does_not_freeze_a_neighbour(
     fl.session.put(f"swarm/{fleet.fleet_name}/state/0/0/uav0", msgpack.packb(forged),
                    congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
     if not on:
-        late = fleet.wait_until(lambda: (s := fl.states().get("uav1")) and s.health and s.health.late > 0 and s,
-                                10.0, "uav1 to count uav0 as late")  # fmt: skip
+        late = fleet.wait_state("uav1", lambda s: s.health and s.health.late > 0, 10.0, "uav1 to count uav0 as late")
         assert late.rejected == rejected_before, late  # taken, not counted
         return
 
@@ -647,11 +646,8 @@ def test_one_state_with_seq_and_t_s_far_ahead_does_not_freeze_a_neighbour(
 
     seq0 = fleet.wait_until(counted, 10.0, "uav1 to count the forged state")["uav1"].seq
 
-    def two_seconds_on() -> Any:  # 40 states of uav1 later (20 Hz): longer than stale_s, a frozen entry is late
-        s = fl.states().get("uav1")
-        return s if s is not None and s.seq >= seq0 + 40 else None
-
-    after = fleet.wait_until(two_seconds_on, 10.0, "uav1 to publish 2 s more")
+    # 40 states of uav1 later (20 Hz): longer than stale_s, a frozen entry is late
+    after = fleet.wait_state("uav1", lambda s: s.seq >= seq0 + 40, 10.0, "uav1 to publish 2 s more")
     assert "uav0" in after.neighbours, after
     assert after.health is not None and after.health.late == 0 and after.health.lost == 0, after.health
 
@@ -698,11 +694,10 @@ def test_a_fake_restart_of_a_live_agent_is_refused_and_a_real_one_is_taken(
     assert after.rejected >= rejected_before + 100, after.rejected - rejected_before  # each counted (some in flight)
     assert "uav1" in after.neighbours and after.health is not None and after.health.late == 0, after
     fleet.kill("uav1")  # in flight: no goodbye, its token goes with its lease
-    fleet.wait_until(lambda: (s := fl.states().get("uav0")) and "uav1" not in s.neighbours, 10.0,
-                     "uav0 to stop planning with the killed uav1")  # fmt: skip
+    fleet.wait_state("uav0", lambda s: "uav1" not in s.neighbours, 10.0, "uav0 to stop planning with the killed uav1")
     again = fleet.restart("uav1", at_m=tuple(st["uav1"].pos_m[:2]))  # a new process, a new token, seq from 0
     t_up = time.monotonic()
-    fleet.wait_until(lambda: (s := fl.states().get("uav0")) and "uav1" in s.neighbours and s.health.lost == 0, 10.0,
+    fleet.wait_state("uav0", lambda s: "uav1" in s.neighbours and s.health.lost == 0, 10.0,
                      "uav0 to plan with the restarted uav1")  # fmt: skip
     print(f"restarted uav1 (pid {again.pid}) planned with by uav0 {time.monotonic() - t_up:.2f} s after it flew")
 
@@ -746,8 +741,7 @@ def test_a_huge_put_on_a_command_key_is_dropped_before_it_is_reassembled(
                 s.put(f"swarm/{fleet.fleet_name}/cmd/target", b"x" * (50 << 20),
                       congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
             seq0 = fleet.client.states()[aid].seq
-            st = fleet.wait_until(lambda: (x := fleet.client.states().get(aid)) and x.seq > seq0 + 20 and x, 10.0,
-                                  "the agent to go on publishing")  # fmt: skip
+            st = fleet.wait_state(aid, lambda x: x.seq > seq0 + 20, 10.0, "the agent to go on publishing")
     finally:
         done.set()
         sampler.join()

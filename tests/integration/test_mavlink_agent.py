@@ -26,6 +26,7 @@ from agents.vehicles.modes import mode_name
 from swarm.bus.zenoh_config import free_udp_port
 from swarm.run.process_groups import signal_group
 from swarm.testing import SwarmFleet
+from swarm.wire.messages import StateMsg
 
 pytestmark = [pytest.mark.integration]
 ORIGIN, HEADING = (5.0, -3.0, 0.0), 30.0
@@ -210,12 +211,11 @@ def test_an_autopilot_that_refuses_to_arm_gives_a_clear_error_and_the_agent_keep
     rig.agent("uav0", wait=False)
     fleet = rig.fleet
 
-    def refused() -> object:
-        s = fleet.states().get("uav0")
-        err = s.health.vehicle_error if s is not None and s.health is not None else None
-        return s if err and "no GPS fix" in err else None
+    def refused(s: StateMsg) -> bool:
+        err = s.health.vehicle_error if s.health is not None else None
+        return bool(err and "no GPS fix" in err)
 
-    st = fleet.wait_until(refused, 30.0, "uav0's health naming the autopilot's reason")
+    st = fleet.wait_state("uav0", refused, 30.0, "uav0's health naming the autopilot's reason")
     assert st.health.vehicle_error.startswith("arm refused: TEMPORARILY_REJECTED") and st.pos_m[2] < 0.05
     assert w.mode == "hold" and fleet.agent("uav0").returncode is None
     fleet.wait_until(lambda: fleet.logs("uav0").count("arm refused") >= 2, 15.0, "a second attempt, refused again")

@@ -31,7 +31,7 @@ def test_swarm_record_writes_the_vehicles_telemetry_beside_the_agents_states(tmp
         args = ["--vehicle", f"mavlink:udp://127.0.0.1:{gcs}", "--vehicle-sysid", "3",
                 "--vehicle-origin", ",".join(map(str, ORIGIN))]  # fmt: skip
         fleet.start("uav0", ORIGIN[0], ORIGIN[1], args)  # waits until it is a member and flying
-        wait_until(lambda: fleet.states().get("uav0") and fleet.states()["uav0"].pos_m[2] > 0.9, 30.0, "the climb")
+        fleet.wait_state("uav0", lambda s: s.pos_m[2] > 0.9, 30.0, "the climb")
         out = tmp_path / "run.mcap"
         rec = fleet.spawn("record", [sys.executable, "-m", "swarm.cli", "record", "-o", str(out), "--fleet",
                                      fleet.fleet_name, "--connect", fleet.endpoints[0], "--duration", "3"])  # fmt: skip

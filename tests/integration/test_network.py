@@ -59,8 +59,9 @@ def test_kill_9_mid_mission_and_the_restarted_agent_resumes_its_target(swarm_fle
     fleet.kill("uav2")  # SIGKILL: its mission existed only in its memory and its last states
     again = fleet.restart("uav2")
     assert again.pid != first
-    st = fleet.wait_until(
-        lambda: (s := fl.states().get("uav2")) is not None and s.target_m is not None and s,
+    st = fleet.wait_state(
+        "uav2",
+        lambda s: s.target_m is not None,
         5.0,
         "the restarted uav2 to carry a target",
     )
